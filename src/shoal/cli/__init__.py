@@ -1,0 +1,53 @@
+"""The ``shoal`` command.
+
+Each group of commands lives in its own module and registers itself on
+:data:`app`; heavy imports happen inside the command functions so that
+``shoal --help`` stays fast.  Errors shoal raises on purpose
+(:class:`~shoal.errors.ShoalError`) are printed as one line to stderr with
+exit status 2, never as a traceback.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+from shoal.cli._app import app
+
+# Command modules register themselves on `app` when imported.  Each group of
+# commands has its own module; a module named here that is not yet written is
+# skipped (and only that: an ImportError inside an existing module is raised).
+_COMMAND_MODULES = ("data", "solve", "wire", "evaluate", "study", "report")
+for _name in _COMMAND_MODULES:
+    try:
+        importlib.import_module(f"shoal.cli.{_name}")
+    except ModuleNotFoundError as _exc:
+        if _exc.name != f"shoal.cli.{_name}":
+            raise
+
+__all__ = ["app", "main"]
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the console script; returns the exit status."""
+    from shoal.errors import ShoalError
+
+    try:
+        app(args=argv, prog_name="shoal")
+    except SystemExit as exc:  # click exits here after usage errors, --help, typer.Exit
+        code = exc.code
+        return code if isinstance(code, int) else (0 if code is None else 1)
+    except ShoalError as exc:
+        print(f"shoal: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"shoal: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("shoal: interrupted", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

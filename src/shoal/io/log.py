@@ -1,0 +1,289 @@
+"""Read, validate and write the heartbeat log (JSON Lines, one heartbeat a line).
+
+Format (``docs/formats.md`` has the full text)::
+
+    {"id": 3, "t": 12.50, "depth": 21.3, "heading": 47.0, "speed": 0.8,
+     "ranges": [{"id": 1, "r": 12.31, "t": 12.29}, {"id": 4, "r": 33.05}],
+     "gps": {"lat": 42.14, "lon": 12.24}}
+
+``id`` and ``t`` are required; ``depth`` (m, positive down), ``heading`` (deg
+clockwise from north, [0, 360)), ``speed`` (m/s through water), ``ranges`` and
+``gps`` are optional.  Any other key is kept in :attr:`Heartbeat.extra` and
+otherwise ignored.
+
+Every reader in shoal goes through :func:`read_log`, which either stops at the
+first bad line (``on_error="raise"``, a :class:`~shoal.errors.LogFormatError`
+naming file, line and field) or skips bad lines (``on_error="skip"``), counting
+them and writing each rejected line, with its reasons, to a rejects file.
+Nothing is dropped silently.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterable, Literal
+
+from shoal.errors import LogFormatError
+from shoal.model import GpsFix, Heartbeat, Range
+
+__all__ = ["LogReadResult", "Problem", "parse_heartbeat", "read_log", "validate_log", "write_log"]
+
+OnError = Literal["raise", "skip", "collect"]
+
+
+@dataclass(frozen=True, slots=True)
+class Problem:
+    """One problem found in an input file."""
+
+    file: str
+    line: int
+    field: str | None
+    message: str
+
+    def __str__(self) -> str:
+        f = f": {self.field}" if self.field else ""
+        return f"{self.file} line {self.line}{f}: {self.message}"
+
+    def as_error(self) -> LogFormatError:
+        return LogFormatError(self.message, file=self.file, line=self.line, field=self.field)
+
+
+@dataclass(frozen=True, slots=True)
+class LogReadResult:
+    """What :func:`read_log` read.
+
+    Attributes
+    ----------
+    heartbeats : tuple of Heartbeat
+        The valid heartbeats, in file order.
+    problems : tuple of Problem
+        Every problem found (empty when the log is clean).
+    n_lines : int
+        Non-blank lines read.
+    n_rejected : int
+        Lines rejected (each may have several problems).
+    rejects_path : str or None
+        Where rejected lines were written, if anywhere.
+    """
+
+    heartbeats: tuple[Heartbeat, ...]
+    problems: tuple[Problem, ...]
+    n_lines: int
+    n_rejected: int
+    rejects_path: str | None = None
+
+    @property
+    def ok(self) -> bool:
+        return not self.problems
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_num(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def parse_heartbeat(obj: Any, *, file: str = "<log>", line: int = 0) -> tuple[Heartbeat | None, list[Problem]]:
+    """Validate one decoded JSON value and build a :class:`Heartbeat`.
+
+    Returns ``(heartbeat, [])`` when valid, ``(None, problems)`` otherwise; it
+    never raises on bad input.
+
+    Examples
+    --------
+    >>> hb, probs = parse_heartbeat({"id": 1, "t": 0.0, "ranges": [{"id": 1, "r": 3.0}]})
+    >>> hb is None, [p.message for p in probs]
+    (True, ['range to itself (robot 1)'])
+    """
+    probs: list[Problem] = []
+
+    def bad(field: str | None, msg: str) -> None:
+        probs.append(Problem(file, line, field, msg))
+
+    if not isinstance(obj, dict):
+        bad(None, f"a heartbeat must be a JSON object, got {type(obj).__name__}")
+        return None, probs
+
+    rid = obj.get("id")
+    if "id" not in obj:
+        bad("id", "missing required field 'id'")
+    elif not _is_int(rid) or rid < 0:
+        bad("id", f"must be a non-negative integer robot id, got {rid!r}")
+
+    t = obj.get("t")
+    if "t" not in obj:
+        bad("t", "missing required field 't'")
+    elif not _is_num(t) or not math.isfinite(t):
+        bad("t", f"must be a finite number of seconds, got {t!r}")
+
+    def opt_num(name: str, lo: float | None, hi: float | None, hi_open: bool, unit: str) -> float | None:
+        if name not in obj or obj[name] is None:
+            return None
+        v = obj[name]
+        if not _is_num(v) or not math.isfinite(v):
+            bad(name, f"must be a finite number ({unit}), got {v!r}")
+            return None
+        if lo is not None and v < lo:
+            bad(name, f"is {v} {unit}; must be >= {lo}")
+            return None
+        if hi is not None and (v >= hi if hi_open else v > hi):
+            bad(name, f"is {v} {unit}; must be {'<' if hi_open else '<='} {hi}")
+            return None
+        return float(v)
+
+    depth = opt_num("depth", 0.0, None, False, "m")
+    heading = opt_num("heading", 0.0, 360.0, True, "deg")
+    speed = opt_num("speed", 0.0, None, False, "m/s")
+
+    ranges: list[Range] = []
+    raw_ranges = obj.get("ranges", [])
+    if raw_ranges is None:
+        raw_ranges = []
+    if not isinstance(raw_ranges, list):
+        bad("ranges", f"must be a list of {{id, r[, t]}} objects, got {type(raw_ranges).__name__}")
+        raw_ranges = []
+    seen: set[int] = set()
+    for k, rr in enumerate(raw_ranges):
+        fld = f"ranges[{k}]"
+        if not isinstance(rr, dict):
+            bad(fld, f"must be an object {{id, r[, t]}}, got {rr!r}")
+            continue
+        nid, r, rt = rr.get("id"), rr.get("r"), rr.get("t")
+        ok = True
+        if "id" not in rr:
+            bad(f"{fld}.id", "missing neighbour id"); ok = False
+        elif not _is_int(nid) or nid < 0:
+            bad(f"{fld}.id", f"must be a non-negative integer robot id, got {nid!r}"); ok = False
+        elif _is_int(rid) and nid == rid:
+            bad(f"{fld}.id", f"range to itself (robot {nid})"); ok = False
+        elif nid in seen:
+            bad(f"{fld}.id", f"second range to robot {nid} in one heartbeat"); ok = False
+        if "r" not in rr:
+            bad(f"{fld}.r", "missing range 'r'"); ok = False
+        elif not _is_num(r) or not math.isfinite(r):
+            who = f" to robot {nid}" if _is_int(nid) else ""
+            bad(f"{fld}.r", f"range{who} is {r!r}; ranges must be finite numbers of metres"); ok = False
+        elif r < 0:
+            bad(f"{fld}.r", f"range to robot {nid} is {r} m; ranges must be >= 0"); ok = False
+        if rt is not None and (not _is_num(rt) or not math.isfinite(rt)):
+            bad(f"{fld}.t", f"must be a finite number of seconds, got {rt!r}"); ok = False
+        if ok:
+            seen.add(nid)
+            ranges.append(Range(int(nid), float(r), None if rt is None else float(rt)))
+
+    gps = None
+    g = obj.get("gps")
+    if g is not None:
+        if not isinstance(g, dict) or "lat" not in g or "lon" not in g:
+            bad("gps", f"must be an object {{lat, lon}}, got {g!r}")
+        else:
+            lat, lon = g["lat"], g["lon"]
+            if not _is_num(lat) or not math.isfinite(lat) or not -90 <= lat <= 90:
+                bad("gps.lat", f"must be a latitude in [-90, 90] deg, got {lat!r}")
+            elif not _is_num(lon) or not math.isfinite(lon) or not -180 <= lon <= 180:
+                bad("gps.lon", f"must be a longitude in [-180, 180] deg, got {lon!r}")
+            else:
+                gps = GpsFix(float(lat), float(lon))
+
+    if probs:
+        return None, probs
+    known = {"id", "t", "depth", "heading", "speed", "ranges", "gps"}
+    extra = {k: v for k, v in obj.items() if k not in known}
+    return Heartbeat(int(rid), float(t), depth, heading, speed, tuple(ranges), gps, extra), []
+
+
+def read_log(path: str | os.PathLike, *, on_error: OnError = "raise",
+             rejects: str | os.PathLike | None = None) -> LogReadResult:
+    """Read a heartbeat log, validating every line.
+
+    Parameters
+    ----------
+    path : path-like
+        The JSON Lines log.
+    on_error : {"raise", "skip", "collect"}
+        ``"raise"``: stop at the first bad line with a
+        :class:`~shoal.errors.LogFormatError` (file, line, field).
+        ``"skip"``: reject bad lines, count them, and carry on.
+        ``"collect"``: like skip; used by ``shoal validate`` to list everything.
+    rejects : path-like, optional
+        With ``"skip"``/``"collect"``, write each rejected line here as JSON
+        ``{"line": N, "problems": [...], "text": "<the raw line>"}``.
+
+    Raises
+    ------
+    LogFormatError
+        With ``on_error="raise"`` on the first bad line; also if the file
+        cannot be read or is not UTF-8 text.
+    """
+    if on_error not in ("raise", "skip", "collect"):
+        raise ValueError(f"on_error must be 'raise', 'skip' or 'collect'; got {on_error!r}")
+    fname = os.fspath(path)
+    try:
+        fh = open(fname, "r", encoding="utf-8")
+    except OSError as exc:
+        raise LogFormatError(f"cannot open: {exc.strerror}", file=fname) from None
+    heartbeats: list[Heartbeat] = []
+    problems: list[Problem] = []
+    rejected: list[dict[str, Any]] = []
+    n_lines = 0
+    with fh:
+        lineno = 0
+        while True:
+            try:
+                text = fh.readline()
+            except UnicodeDecodeError as exc:
+                p = Problem(fname, lineno + 1, None, f"not UTF-8 text ({exc.reason})")
+                if on_error == "raise":
+                    raise p.as_error() from None
+                problems.append(p)
+                break
+            if not text:
+                break
+            lineno += 1
+            if not text.strip():
+                continue
+            n_lines += 1
+            try:
+                obj = json.loads(text)
+            except json.JSONDecodeError as exc:
+                probs = [Problem(fname, lineno, None, f"bad JSON: {exc.msg} at column {exc.colno}")]
+                hb = None
+            else:
+                hb, probs = parse_heartbeat(obj, file=fname, line=lineno)
+            if probs:
+                if on_error == "raise":
+                    raise probs[0].as_error()
+                problems.extend(probs)
+                rejected.append({"line": lineno, "problems": [str(p) for p in probs], "text": text.rstrip("\n")})
+            else:
+                heartbeats.append(hb)
+    rej_path = None
+    if rejects is not None and rejected:
+        rej_path = os.fspath(rejects)
+        Path(rej_path).parent.mkdir(parents=True, exist_ok=True)
+        with open(rej_path, "w", encoding="utf-8") as out:
+            for r in rejected:
+                out.write(json.dumps(r) + "\n")
+    return LogReadResult(tuple(heartbeats), tuple(problems), n_lines, len(rejected), rej_path)
+
+
+def validate_log(path: str | os.PathLike) -> LogReadResult:
+    """Check a log and collect every problem (``shoal validate``)."""
+    return read_log(path, on_error="collect")
+
+
+def write_log(path: str | os.PathLike, heartbeats: Iterable[Heartbeat]) -> int:
+    """Write heartbeats as JSON Lines; return the number of bytes written."""
+    n = 0
+    with open(path, "w", encoding="utf-8", newline="\n") as fh:
+        for hb in heartbeats:
+            s = json.dumps(hb.to_dict(), separators=(",", ":"), allow_nan=False) + "\n"
+            fh.write(s)
+            n += len(s.encode("utf-8"))
+    return n

@@ -1,0 +1,179 @@
+"""Truth and estimate tables (CSV), as ``docs/formats.md`` defines them.
+
+* truth: ``t,id,north,east,down`` -- absolute NED metres of each robot at ``t``.
+* estimate: ``t,id,north,east,down,status,candidates`` plus optional
+  ``sigma_north,sigma_east,lat,lon``; ``north,east`` are relative to the origin
+  robot at the same ``t``; ``status`` is ``unique``, ``ambiguous`` or
+  ``unresolved``; ``candidates`` is how many configurations fit the data.
+
+A :class:`Table` holds one numpy array per column.  Readers validate every row
+and name file, line and column for any bad value.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+from dataclasses import dataclass
+from typing import Iterable, Mapping
+
+import numpy as np
+
+from shoal.errors import LogFormatError
+
+__all__ = [
+    "ESTIMATE_COLUMNS",
+    "ESTIMATE_OPTIONAL",
+    "STATUSES",
+    "TRUTH_COLUMNS",
+    "Table",
+    "read_estimate",
+    "read_truth",
+    "write_estimate",
+    "write_truth",
+]
+
+TRUTH_COLUMNS = ("t", "id", "north", "east", "down")
+ESTIMATE_COLUMNS = ("t", "id", "north", "east", "down", "status", "candidates")
+ESTIMATE_OPTIONAL = ("sigma_north", "sigma_east", "lat", "lon")
+STATUSES = ("unique", "ambiguous", "unresolved")
+
+_INT_COLS = {"id", "candidates"}
+_STR_COLS = {"status"}
+
+
+@dataclass(frozen=True)
+class Table:
+    """Columns of equal length, one numpy array each (``table["north"]``)."""
+
+    columns: Mapping[str, np.ndarray]
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.columns[name]
+
+    def __contains__(self, name: str) -> bool:
+        return name in self.columns
+
+    def __len__(self) -> int:
+        return len(next(iter(self.columns.values()))) if self.columns else 0
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(self.columns)
+
+
+def _read(path: str | os.PathLike, required: tuple[str, ...], optional: tuple[str, ...]) -> Table:
+    fname = os.fspath(path)
+    try:
+        fh = open(fname, newline="", encoding="utf-8")
+    except OSError as exc:
+        raise LogFormatError(f"cannot open: {exc.strerror}", file=fname) from None
+    with fh:
+        reader = csv.reader(fh)
+        try:
+            header = next(reader)
+        except StopIteration:
+            raise LogFormatError("empty file; expected a header " + ",".join(required), file=fname, line=1) from None
+        header = [h.strip() for h in header]
+        missing = [c for c in required if c not in header]
+        if missing:
+            raise LogFormatError(f"header lacks column(s) {', '.join(missing)}; "
+                                 f"expected {','.join(required)}", file=fname, line=1)
+        cols = [c for c in header if c in required or c in optional]
+        idx = {c: header.index(c) for c in cols}
+        data: dict[str, list] = {c: [] for c in cols}
+        for row in reader:
+            lineno = reader.line_num
+            if not row or all(not x.strip() for x in row):
+                continue
+            if len(row) != len(header):
+                raise LogFormatError(f"has {len(row)} fields; the header has {len(header)}",
+                                     file=fname, line=lineno)
+            for c in cols:
+                s = row[idx[c]].strip()
+                if c in _STR_COLS:
+                    if s not in STATUSES:
+                        raise LogFormatError(f"is {s!r}; must be one of {', '.join(STATUSES)}",
+                                             file=fname, line=lineno, field=c)
+                    data[c].append(s)
+                elif c in _INT_COLS:
+                    try:
+                        v = int(s)
+                    except ValueError:
+                        raise LogFormatError(f"is {s!r}; must be an integer", file=fname,
+                                             line=lineno, field=c) from None
+                    if v < 0:
+                        raise LogFormatError(f"is {v}; must be >= 0", file=fname, line=lineno, field=c)
+                    data[c].append(v)
+                else:
+                    if s == "" and c in optional:
+                        data[c].append(math.nan)
+                        continue
+                    try:
+                        v = float(s)
+                    except ValueError:
+                        raise LogFormatError(f"is {s!r}; must be a number", file=fname,
+                                             line=lineno, field=c) from None
+                    if not math.isfinite(v) and c not in optional:
+                        raise LogFormatError(f"is {s!r}; must be finite", file=fname, line=lineno, field=c)
+                    data[c].append(v)
+    out = {}
+    for c in cols:
+        if c in _STR_COLS:
+            out[c] = np.array(data[c], dtype=object)
+        elif c in _INT_COLS:
+            out[c] = np.array(data[c], dtype=np.int64)
+        else:
+            out[c] = np.array(data[c], dtype=float)
+    return Table(out)
+
+
+def read_truth(path: str | os.PathLike) -> Table:
+    """Read a truth table ``t,id,north,east,down`` (s, -, m, m, m)."""
+    return _read(path, TRUTH_COLUMNS, ())
+
+
+def read_estimate(path: str | os.PathLike) -> Table:
+    """Read an estimate table (see module docstring)."""
+    return _read(path, ESTIMATE_COLUMNS, ESTIMATE_OPTIONAL)
+
+
+def _fmt(v) -> str:
+    if isinstance(v, (float, np.floating)):
+        return "" if not math.isfinite(v) else f"{v:.6f}".rstrip("0").rstrip(".") if v != 0 else "0"
+    return str(v)
+
+
+def _write(path: str | os.PathLike, cols: Iterable[str], data: Mapping[str, np.ndarray]) -> int:
+    cols = list(cols)
+    arrays = [np.asarray(data[c]) for c in cols]
+    n = len(arrays[0]) if arrays else 0
+    for c, a in zip(cols, arrays):
+        if len(a) != n:
+            raise ValueError(f"column {c!r} has {len(a)} rows; expected {n}")
+    lines = [",".join(cols)]
+    # Floats as plain decimals with micrometre resolution.
+    conv = []
+    for c, a in zip(cols, arrays):
+        if a.dtype.kind == "f":
+            conv.append([_fmt(float(x)) for x in a])
+        else:
+            conv.append([str(x) for x in a.tolist()])
+    for i in range(n):
+        lines.append(",".join(col[i] for col in conv))
+    text = "\n".join(lines) + "\n"
+    with open(path, "w", encoding="utf-8", newline="") as fh:
+        fh.write(text)
+    return len(text.encode("utf-8"))
+
+
+def write_truth(path: str | os.PathLike, data: Mapping[str, np.ndarray]) -> int:
+    """Write a truth table; ``data`` maps each of ``TRUTH_COLUMNS`` to an array. Returns bytes."""
+    return _write(path, TRUTH_COLUMNS, data)
+
+
+def write_estimate(path: str | os.PathLike, data: Mapping[str, np.ndarray]) -> int:
+    """Write an estimate table; optional columns are written when present in ``data``."""
+    cols = list(ESTIMATE_COLUMNS) + [c for c in ESTIMATE_OPTIONAL if c in data]
+    return _write(path, cols, data)
