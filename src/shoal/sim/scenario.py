@@ -1,0 +1,388 @@
+"""Scenario description for the simulator: every parameter, its unit, its default.
+
+A scenario is a TOML file (``docs/scenario.md`` and ``examples/scenario.toml``
+annotate every key).  Everything has a default, so an empty file is the
+embedded default scenario: 20 robots 3-50 m apart, at most 4 km/h, depths
+between 5 and 100 m, 4 s heartbeat cycles (the paper's numbers).
+
+Validation happens once, here: :func:`load_scenario` turns every bad key or
+value into one :class:`~shoal.errors.ConfigError` that lists each problem as
+"``acoustics.range_noise_m = -1.0``: must be >= 0".
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tomllib
+from importlib import resources
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from shoal.errors import ConfigError
+
+__all__ = [
+    "Acoustics",
+    "Clocks",
+    "Faults",
+    "Motion",
+    "Output",
+    "Scenario",
+    "Schedule",
+    "Sensors",
+    "Swarm",
+    "default_scenario",
+    "load_scenario",
+    "scenario_from_dict",
+    "scenario_to_toml",
+]
+
+KMH = 1000.0 / 3600.0
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+
+
+class Swarm(_Model):
+    """Who is in the swarm and where it starts."""
+
+    n_robots: int = Field(20, ge=2, le=100_000, description="number of robots")
+    first_id: int = Field(1, ge=0, description="robot ids are first_id, first_id+1, ...")
+    formation: Literal["cluster", "grid", "line"] = Field(
+        "cluster", description="initial layout: random cluster, planar patch (grid), line ('pipe')")
+    spacing_m: float = Field(8.0, gt=0, le=1000, description="grid / line spacing (m)")
+    cluster_radius_m: float = Field(20.0, gt=0, le=10_000, description="cluster: radius of the start disk (m)")
+    min_separation_m: float = Field(3.0, ge=0, le=100, description="no two robots start closer than this (m)")
+    line_bearing_deg: float = Field(90.0, ge=0, lt=360, description="line formation axis, deg clockwise from north")
+    start_depth_m: float = Field(30.0, ge=0, le=11_000, description="mean starting depth (m)")
+    start_depth_spread_m: float = Field(10.0, ge=0, le=11_000, description="starting depths uniform within +/- this (m)")
+    heading_spread_deg: float = Field(30.0, ge=0, le=180, description="starting headings: migration heading +/- std (deg)")
+    depth_min_m: float = Field(5.0, ge=0, le=11_000, description="shallowest operating depth (m)")
+    depth_max_m: float = Field(100.0, gt=0, le=11_000, description="deepest operating depth (m)")
+
+    @model_validator(mode="after")
+    def _depths(self):
+        if self.depth_max_m <= self.depth_min_m:
+            raise ValueError(f"depth_max_m ({self.depth_max_m}) must be > depth_min_m ({self.depth_min_m})")
+        return self
+
+
+class Waypoints(_Model):
+    """A scripted track for one robot: points visited in order at cruise speed."""
+
+    robot: int = Field(..., ge=0, description="robot id")
+    points: list[tuple[float, float, float]] = Field(..., min_length=1,
+                                                     description="[[north_m, east_m, down_m], ...]")
+
+
+class Motion(_Model):
+    """How the robots move (Reynolds flocking, formation keeping or waypoints)."""
+
+    mode: Literal["flocking", "formation", "waypoints"] = Field("flocking", description="motion model")
+    dt_s: float = Field(0.5, gt=0, le=10, description="integration step (s)")
+    max_speed_mps: float = Field(4 * KMH, gt=0, le=10, description="speed limit through water (m/s); 4 km/h")
+    cruise_speed_mps: float = Field(0.7, ge=0, le=10, description="mean cruise speed (m/s)")
+    speed_spread: float = Field(0.25, ge=0, le=1, description="per-robot cruise speed spread (fraction, std)")
+    speed_wander: float = Field(0.15, ge=0, le=1, description="speed random-walk amplitude (fraction of cruise)")
+    max_turn_rate_dps: float = Field(15.0, gt=0, le=360, description="turn-rate limit (deg/s)")
+    max_accel_mps2: float = Field(0.2, gt=0, le=10, description="acceleration limit (m/s^2)")
+    wander_dps: float = Field(4.0, ge=0, le=90, description="random heading wander (deg/s, random walk std per sqrt s)")
+    migration_heading_deg: float = Field(45.0, ge=0, lt=360, description="migration goal direction, deg from north")
+    migration_turn_dps: float = Field(0.5, ge=0, le=90, description="how fast the migration direction wanders (deg/s)")
+    separation_m: float = Field(8.0, ge=0, le=1000, description="flocking: keep at least this from neighbours (m)")
+    neighbour_radius_m: float = Field(30.0, gt=0, le=10_000, description="flocking: who counts as a neighbour (m)")
+    w_separation: float = Field(2.0, ge=0, le=100, description="flocking weight: separation")
+    w_alignment: float = Field(0.5, ge=0, le=100, description="flocking weight: alignment")
+    w_cohesion: float = Field(0.4, ge=0, le=100, description="flocking weight: cohesion")
+    w_migration: float = Field(0.5, ge=0, le=100, description="flocking weight: migration goal")
+    formation_gain: float = Field(0.05, gt=0, le=10, description="formation: slot-keeping gain (1/s)")
+    vertical: bool = Field(True, description="robots change depth within the depth limits")
+    max_vertical_speed_mps: float = Field(0.1, ge=0, le=5, description="vertical speed limit (m/s)")
+    depth_change_period_s: float = Field(90.0, gt=0, description="mean time between new target depths (s)")
+    depth_step_m: float = Field(10.0, ge=0, le=1000, description="a new target depth is within +/- this of the current (m)")
+    current_north_mps: float = Field(0.0, ge=-5, le=5, description="water current, north component (m/s)")
+    current_east_mps: float = Field(0.0, ge=-5, le=5, description="water current, east component (m/s)")
+    waypoints: list[Waypoints] = Field(default_factory=list, description="waypoint tracks (mode = 'waypoints')")
+
+    @model_validator(mode="after")
+    def _speeds(self):
+        if self.cruise_speed_mps > self.max_speed_mps:
+            raise ValueError(f"cruise_speed_mps ({self.cruise_speed_mps}) must be <= max_speed_mps "
+                             f"({self.max_speed_mps})")
+        return self
+
+
+class Acoustics(_Model):
+    """One-way travel-time ranging: sound speed, noise, multipath, loss."""
+
+    sound_speed_model: Literal["mackenzie", "teos10", "constant"] = Field(
+        "mackenzie", description="true sound speed: Mackenzie (1981), TEOS-10 (gsw) or constant")
+    sound_speed_mps: float = Field(1500.0, ge=1300, le=1700, description="true sound speed for 'constant' (m/s)")
+    temperature_c: float = Field(13.5, ge=-2, le=40, description="water temperature at the surface (deg C)")
+    temperature_gradient_c_per_m: float = Field(-0.02, ge=-1, le=1, description="temperature change per m of depth")
+    salinity_psu: float = Field(38.0, ge=0, le=42, description="practical salinity (PSU)")
+    latitude_deg: float = Field(42.14, ge=-90, le=90, description="latitude for TEOS-10 pressure (deg)")
+    assumed_sound_speed_mps: float = Field(1500.0, ge=1300, le=1700,
+                                           description="speed the robots convert time of flight with (m/s)")
+    range_noise_m: float = Field(0.1, ge=0, le=100, description="Gaussian range noise, std (m)")
+    outlier_rate: float = Field(0.02, ge=0, le=1, description="fraction of ranges that are late multipath arrivals")
+    outlier_extra_m: float = Field(3.0, ge=0, le=1000, description="mean extra path of a late arrival (m), exponential")
+    max_range_m: float = Field(150.0, gt=0, le=100_000, description="no ping is heard beyond this (m)")
+    loss_base: float = Field(0.02, ge=0, le=1, description="packet loss probability at zero range")
+    loss_exponent: float = Field(4.0, gt=0, le=100, description="loss grows as (range / max_range)^exponent")
+
+
+class Clocks(_Model):
+    """Each robot's clock: offset and drift against true time."""
+
+    offset_std_s: float = Field(1e-5, ge=0, le=10, description="clock offset per robot, std (s); 1e-5 s is 1.5 cm")
+    drift_std_ppm: float = Field(0.01, ge=0, le=1000, description="clock drift per robot, std (parts per million)")
+
+
+class Schedule(_Model):
+    """TDMA heartbeat schedule: one slot per robot, in id order, every cycle."""
+
+    mode: Literal["fixed", "tdma"] = Field(
+        "fixed", description="'fixed': cycle_period_s; 'tdma': slot from heartbeat size and bit rate")
+    cycle_period_s: float = Field(4.0, gt=0, le=100_000, description="heartbeat cycle (s), mode 'fixed'")
+    bit_rate_bps: float = Field(80.0, gt=0, le=1e7, description="acoustic link bit rate (bit/s), mode 'tdma'")
+    heartbeat_bytes: int = Field(32, ge=1, le=65_536, description="heartbeat frame size (bytes), mode 'tdma'")
+    guard_s: float = Field(0.1, ge=0, le=100, description="guard time per slot (s), mode 'tdma'")
+    jitter_std_s: float = Field(0.005, ge=0, le=10, description="emission time jitter, std (s)")
+    start_s: float = Field(0.0, ge=0, description="time of the first slot (s)")
+
+
+class Sensors(_Model):
+    """Compass, depth meter, speed log, GPS."""
+
+    compass_noise_deg: float = Field(2.0, ge=0, le=180, description="compass noise, std (deg)")
+    compass_bias_std_deg: float = Field(0.5, ge=0, le=180, description="per-robot compass bias, std (deg)")
+    depth_noise_m: float = Field(0.05, ge=0, le=100, description="depth meter noise, std (m)")
+    depth_bias_std_m: float = Field(0.02, ge=0, le=100, description="per-robot depth bias, std (m)")
+    speed_log: bool = Field(True, description="robots carry a speed log (speed through water)")
+    speed_noise_frac: float = Field(0.03, ge=0, le=1, description="speed log noise, std as a fraction of speed")
+    gps_noise_m: float = Field(2.0, ge=0, le=1000, description="GPS noise per horizontal axis, std (m)")
+    surface_depth_m: float = Field(0.5, ge=0, le=10, description="a robot shallower than this gets GPS fixes (m)")
+
+
+class RobotWindow(_Model):
+    robot: int = Field(..., ge=0, description="robot id")
+    start_s: float = Field(..., ge=0, description="start (s)")
+    end_s: float = Field(math.inf, description="end (s); omitted: until the end of the run")
+
+    @model_validator(mode="after")
+    def _order(self):
+        if self.end_s <= self.start_s:
+            raise ValueError(f"end_s ({self.end_s}) must be > start_s ({self.start_s})")
+        return self
+
+
+class LossBurst(_Model):
+    start_s: float = Field(..., ge=0, description="start (s)")
+    end_s: float = Field(..., description="end (s)")
+    loss: float = Field(0.8, ge=0, le=1, description="packet loss probability during the burst")
+
+    @model_validator(mode="after")
+    def _order(self):
+        if self.end_s <= self.start_s:
+            raise ValueError(f"end_s ({self.end_s}) must be > start_s ({self.start_s})")
+        return self
+
+
+class Faults(_Model):
+    """Things that go wrong, and scripted surfacing of a scout."""
+
+    lost: list[RobotWindow] = Field(default_factory=list,
+                                    description="robot lost from start_s on: never heard again")
+    silent: list[RobotWindow] = Field(default_factory=list,
+                                      description="robot does not transmit between start_s and end_s")
+    loss_bursts: list[LossBurst] = Field(default_factory=list, description="bursts of packet loss")
+    surface: list[RobotWindow] = Field(default_factory=list,
+                                       description="robot goes to the surface (GPS fixes) between start_s and end_s")
+
+
+class Output(_Model):
+    """What the simulator writes."""
+
+    truth_period_s: float = Field(1.0, gt=0, le=3600, description="truth table sampling period (s)")
+    log_receiver: int | None = Field(None, ge=0, description="log only what this robot heard (default: everything)")
+
+
+class Scenario(_Model):
+    """A complete, reproducible simulation: write it back with :func:`scenario_to_toml`."""
+
+    name: str = Field("default", description="label")
+    seed: int | None = Field(None, ge=0, description="random seed; written into every output")
+    duration_s: float = Field(120.0, gt=0, le=10 * 86_400, description="mission length (s)")
+    origin_lat_deg: float = Field(42.14, ge=-90, le=90, description="latitude of the NED origin (deg)")
+    origin_lon_deg: float = Field(12.24, ge=-180, le=180, description="longitude of the NED origin (deg)")
+    swarm: Swarm = Field(default_factory=Swarm)
+    motion: Motion = Field(default_factory=Motion)
+    acoustics: Acoustics = Field(default_factory=Acoustics)
+    clocks: Clocks = Field(default_factory=Clocks)
+    schedule: Schedule = Field(default_factory=Schedule)
+    sensors: Sensors = Field(default_factory=Sensors)
+    faults: Faults = Field(default_factory=Faults)
+    output: Output = Field(default_factory=Output)
+
+    @property
+    def ids(self) -> list[int]:
+        """Robot ids, in TDMA slot order."""
+        return list(range(self.swarm.first_id, self.swarm.first_id + self.swarm.n_robots))
+
+    @model_validator(mode="after")
+    def _robot_refs(self):
+        ids = set(self.ids)
+        refs = [("motion.waypoints", w.robot) for w in self.motion.waypoints]
+        for kind in ("lost", "silent", "surface"):
+            refs += [(f"faults.{kind}", w.robot) for w in getattr(self.faults, kind)]
+        if self.output.log_receiver is not None:
+            refs.append(("output.log_receiver", self.output.log_receiver))
+        for where, rid in refs:
+            if rid not in ids:
+                raise ValueError(f"{where} names robot {rid}, which is not in the swarm "
+                                 f"(ids {min(ids)}..{max(ids)})")
+        if self.motion.mode == "waypoints":
+            missing = ids - {w.robot for w in self.motion.waypoints}
+            if missing:
+                raise ValueError(f"motion.mode = 'waypoints' but robots {sorted(missing)[:5]} have no waypoints")
+        return self
+
+    def with_updates(self, **sections: dict[str, Any] | Any) -> "Scenario":
+        """A validated copy with some values changed.
+
+        Examples
+        --------
+        >>> s = default_scenario().with_updates(swarm={"n_robots": 4}, duration_s=30.0)
+        >>> s.swarm.n_robots, s.duration_s
+        (4, 30.0)
+        """
+        data = self.model_dump()
+        for key, val in sections.items():
+            if isinstance(val, dict) and isinstance(data.get(key), dict):
+                data[key] = {**data[key], **val}
+            else:
+                data[key] = val
+        return scenario_from_dict(data)
+
+
+def _field_info(loc: tuple) -> tuple[str, str]:
+    """(description, allowed range) of the scenario field at ``loc``, if known."""
+    model: Any = Scenario
+    info = None
+    for part in loc:
+        if isinstance(part, int):
+            continue
+        fields = getattr(model, "model_fields", None)
+        if not fields or part not in fields:
+            return "", ""
+        info = fields[part]
+        ann = info.annotation
+        args = getattr(ann, "__args__", ())
+        model = next((a for a in (ann, *args) if isinstance(a, type) and issubclass(a, BaseModel)), None)
+        if model is None:
+            break
+    if info is None:
+        return "", ""
+    lo = hi = None
+    lo_op, hi_op = "[", "]"
+    for m in info.metadata:
+        for attr, op in (("ge", "["), ("gt", "(")):
+            if getattr(m, attr, None) is not None:
+                lo, lo_op = getattr(m, attr), op
+        for attr, op in (("le", "]"), ("lt", ")")):
+            if getattr(m, attr, None) is not None:
+                hi, hi_op = getattr(m, attr), op
+    rng = ""
+    if lo is not None or hi is not None:
+        rng = f"{lo_op}{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}{hi_op}"
+    return info.description or "", rng
+
+
+def _format_errors(exc: ValidationError) -> list[tuple[str, str]]:
+    out = []
+    for err in exc.errors():
+        loc_t = tuple(err["loc"])
+        loc = ".".join(str(x) for x in loc_t) or "scenario"
+        typ = err["type"]
+        ctx = err.get("ctx") or {}
+        if typ == "extra_forbidden":
+            out.append((loc, "unknown parameter (see docs/scenario.md for the keys)"))
+            continue
+        if typ == "missing":
+            out.append((loc, "required parameter is missing"))
+            continue
+        if typ == "value_error":
+            out.append((loc, str(ctx.get("error", err["msg"]))))
+            continue
+        desc, rng = _field_info(loc_t)
+        val = err.get("input")
+        what = f" ({desc})" if desc else ""
+        allowed = f"; allowed range {rng}" if rng else ""
+        out.append((loc, f"= {val!r}: {err['msg'].lower()}{allowed}{what}"))
+    return out
+
+
+def scenario_from_dict(data: dict[str, Any], *, file: str | None = None) -> Scenario:
+    """Validate a scenario given as nested dictionaries (as read from TOML).
+
+    Examples
+    --------
+    >>> scenario_from_dict({"acoustics": {"range_noise_m": -1.0}})
+    Traceback (most recent call last):
+    ...
+    shoal.errors.ConfigError: invalid scenario:
+      acoustics.range_noise_m = -1.0: input should be greater than or equal to 0; allowed range [0, 100] (Gaussian range noise, std (m))
+    """
+    try:
+        return Scenario.model_validate(data)
+    except ValidationError as exc:
+        probs = _format_errors(exc)
+        where = f"{file}: " if file else ""
+        lines = [f"{where}{loc} {msg}" if msg.startswith("=") else f"{where}{loc}: {msg}" for loc, msg in probs]
+        raise ConfigError("invalid scenario:\n  " + "\n  ".join(lines), file=file, problems=probs) from None
+
+
+def load_scenario(path: str | os.PathLike) -> Scenario:
+    """Read and validate a scenario TOML file.
+
+    Raises
+    ------
+    ConfigError
+        Unreadable file, bad TOML (with line), unknown keys, out-of-range values;
+        the message names every bad parameter, its value and the allowed range.
+    """
+    fname = os.fspath(path)
+    try:
+        with open(fname, "rb") as fh:
+            data = tomllib.load(fh)
+    except OSError as exc:
+        raise ConfigError(f"{fname}: cannot open: {exc.strerror}", file=fname) from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{fname}: bad TOML: {exc}", file=fname) from None
+    return scenario_from_dict(data, file=fname)
+
+
+def default_scenario() -> Scenario:
+    """The embedded default scenario (``shoal/data/default.toml``)."""
+    text = resources.files("shoal").joinpath("data/default.toml").read_text(encoding="utf-8")
+    return scenario_from_dict(tomllib.loads(text), file="<default scenario>")
+
+
+def _strip(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {k: _strip(v) for k, v in obj.items() if v is not None}
+    if isinstance(obj, (list, tuple)):
+        return [_strip(v) for v in obj]
+    if isinstance(obj, float) and math.isinf(obj):
+        return 1e300  # TOML has inf, but keep files readable by strict readers
+    return obj
+
+
+def scenario_to_toml(scenario: Scenario) -> str:
+    """The fully resolved scenario as TOML text (every parameter, the seed included)."""
+    import tomli_w
+
+    return tomli_w.dumps(_strip(scenario.model_dump()))

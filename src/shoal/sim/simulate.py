@@ -1,0 +1,351 @@
+"""The swarm simulator: motion, TDMA heartbeats, acoustic ranging, sensors, faults.
+
+``simulate(scenario, rng=seed)`` returns a :class:`SimResult` holding the true
+trajectories, every emission and every reception (columnar numpy arrays), and
+builds the heartbeat log from them on demand.  See ``docs/simulator.md`` for
+the models and their parameters.
+
+What a heartbeat carries (the paper's heartbeat): sender id, emission time (the
+sender's clock), compass heading, depth, speed through water where a speed log
+is fitted, a GPS fix when at the surface, and the sender's latest range to each
+neighbour heard since its previous heartbeat, stamped with the arrival time of
+that neighbour's ping (the sender's clock).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from shoal.model import GpsFix, Heartbeat, Range
+from shoal.sim.acoustics import detection_loss_probability, sound_speed
+from shoal.sim.motion import Trajectory, simulate_motion
+from shoal.sim.scenario import Scenario, default_scenario
+
+__all__ = ["SimResult", "cycle_period", "simulate"]
+
+
+def cycle_period(sc: Scenario) -> float:
+    """Heartbeat cycle length in seconds for the scenario's schedule.
+
+    ``fixed``: ``cycle_period_s``.  ``tdma``: ``n_robots`` slots, each long
+    enough for the frame at the link bit rate, the longest flight time at the
+    maximum range (at 1500 m/s) and a guard time.
+
+    Examples
+    --------
+    >>> sc = default_scenario().with_updates(schedule={"mode": "tdma", "bit_rate_bps": 80.0})
+    >>> round(cycle_period(sc), 2)   # 20 slots of 32*8/80 s + 150/1500 s + 0.1 s
+    68.0
+    """
+    s = sc.schedule
+    if s.mode == "fixed":
+        return s.cycle_period_s
+    slot = s.heartbeat_bytes * 8.0 / s.bit_rate_bps + sc.acoustics.max_range_m / 1500.0 + s.guard_s
+    return sc.swarm.n_robots * slot
+
+
+@dataclass(frozen=True)
+class SimResult:
+    """Everything a simulation produced.
+
+    Attributes
+    ----------
+    scenario : Scenario
+        The fully resolved scenario, its ``seed`` set.
+    ids : ndarray of int, shape (n_robots,)
+        Robot ids; robot index ``k`` has id ``ids[k]``.
+    trajectory : Trajectory
+        True motion.
+    emissions : dict of ndarray
+        One row per heartbeat emitted: ``robot`` (index), ``cycle``,
+        ``t_true`` (s), ``t_stamp`` (sender's clock, s), ``heading`` (deg,
+        measured), ``depth`` (m, measured), ``speed`` (m/s, measured, NaN
+        without a speed log), ``lat``/``lon`` (deg, NaN unless surfaced).
+    receptions : dict of ndarray
+        One row per ping that arrived: ``rx``/``tx`` (robot index),
+        ``emission`` (row in ``emissions``), ``t_arrival`` (true, s),
+        ``t_stamp`` (receiver's clock, s), ``r`` (measured range, m),
+        ``path_m`` (true travel path, m), ``c_true`` (m/s), ``outlier``
+        (bool), ``reported`` (bool: carried in a later heartbeat).
+    stats : dict
+        Counts: pings attempted (in range), lost, received, outliers, ...
+    """
+
+    scenario: Scenario
+    ids: np.ndarray
+    trajectory: Trajectory
+    emissions: dict[str, np.ndarray]
+    receptions: dict[str, np.ndarray]
+    stats: dict[str, Any]
+    _cache: dict = field(default_factory=dict, repr=False, compare=False)
+
+    @property
+    def seed(self) -> int:
+        return int(self.scenario.seed)
+
+    @property
+    def cycle_period_s(self) -> float:
+        return cycle_period(self.scenario)
+
+    def positions_at(self, t, ids) -> np.ndarray:
+        """True NED positions (m) of robots ``ids`` at times ``t`` (broadcast)."""
+        ids = np.asarray(ids)
+        idx = np.searchsorted(self.ids, ids)
+        return self.trajectory.positions_at(t, idx)
+
+    @property
+    def logged(self) -> np.ndarray:
+        """Indices of the emissions that make up the log (all, or what ``log_receiver`` heard)."""
+        if "logged" not in self._cache:
+            rcv = self.scenario.output.log_receiver
+            n_em = len(self.emissions["robot"])
+            if rcv is None:
+                sel = np.arange(n_em)
+            else:
+                k = int(np.searchsorted(self.ids, rcv))
+                heard = np.zeros(n_em, bool)
+                heard[self.receptions["emission"][self.receptions["rx"] == k]] = True
+                heard |= self.emissions["robot"] == k
+                sel = np.nonzero(heard)[0]
+            self._cache["logged"] = sel
+        return self._cache["logged"]
+
+    @property
+    def heartbeats(self) -> tuple[Heartbeat, ...]:
+        """The heartbeat log, in emission order."""
+        if "heartbeats" not in self._cache:
+            self._cache["heartbeats"] = tuple(self.iter_heartbeats())
+        return self._cache["heartbeats"]
+
+    def iter_heartbeats(self):
+        em, rc = self.emissions, self.receptions
+        rep = np.nonzero(rc["reported"])[0]
+        carrier = rc["carried_by"][rep]
+        order = np.argsort(carrier, kind="stable")
+        rep = rep[order]
+        carrier = carrier[order]
+        starts = np.searchsorted(carrier, np.arange(len(em["robot"]) + 1))
+        ids = self.ids
+        speed_log = self.scenario.sensors.speed_log
+        for e in self.logged:
+            rows = rep[starts[e]:starts[e + 1]]
+            ranges = tuple(Range(int(ids[rc["tx"][q]]), float(rc["r"][q]), float(rc["t_stamp"][q])) for q in rows)
+            lat = em["lat"][e]
+            gps = None if math.isnan(lat) else GpsFix(float(lat), float(em["lon"][e]))
+            yield Heartbeat(
+                id=int(ids[em["robot"][e]]), t=float(em["t_stamp"][e]), depth=float(em["depth"][e]),
+                heading=float(em["heading"][e]), speed=float(em["speed"][e]) if speed_log else None,
+                ranges=ranges, gps=gps)
+
+    def truth(self, period_s: float | None = None) -> dict[str, np.ndarray]:
+        """Truth table columns ``t,id,north,east,down`` sampled every ``period_s``."""
+        period = period_s or self.scenario.output.truth_period_s
+        tr = self.trajectory
+        t = np.arange(0.0, tr.times[-1] + 1e-9, period)
+        n = len(self.ids)
+        tt = np.repeat(t, n)
+        kk = np.tile(np.arange(n), len(t))
+        p = tr.positions_at(tt, kk)
+        return {"t": tt, "id": self.ids[kk], "north": p[:, 0], "east": p[:, 1], "down": p[:, 2]}
+
+
+def _as_rng(rng) -> tuple[np.random.Generator, int]:
+    if isinstance(rng, np.random.Generator):
+        seed = int(rng.integers(0, 2**31 - 1))
+        return np.random.default_rng(seed), seed
+    if rng is None:
+        seed = int(np.random.SeedSequence().entropy % (2**31 - 1))
+    else:
+        seed = int(rng)
+    return np.random.default_rng(seed), seed
+
+
+def simulate(scenario: Scenario | None = None, *, rng: np.random.Generator | int | None = None) -> SimResult:
+    """Simulate a swarm mission and its heartbeat log.
+
+    Parameters
+    ----------
+    scenario : Scenario, optional
+        Default: :func:`~shoal.sim.scenario.default_scenario`.
+    rng : Generator, int or None
+        Randomness.  An int is a seed; ``None`` takes ``scenario.seed`` if set,
+        else a fresh seed.  The seed used is written into ``result.scenario``,
+        so ``simulate(result.scenario)`` repeats the run exactly.
+
+    Examples
+    --------
+    >>> res = simulate(default_scenario().with_updates(swarm={"n_robots": 4}, duration_s=20.0), rng=1)
+    >>> len(res.heartbeats), res.heartbeats[0].id, res.scenario.seed
+    (20, 1, 1)
+    """
+    sc = scenario if scenario is not None else default_scenario()
+    if rng is None and sc.seed is not None:
+        rng = sc.seed
+    gen, seed = _as_rng(rng)
+    sc = sc.with_updates(seed=seed)
+    n = sc.swarm.n_robots
+    ids = np.asarray(sc.ids, dtype=np.int64)
+    index = {int(r): k for k, r in enumerate(ids)}
+
+    traj = simulate_motion(sc, np.random.default_rng([seed, 1]))
+    g = np.random.default_rng([seed, 2])
+
+    # per-robot constants: clocks and sensor biases
+    clk_off = sc.clocks.offset_std_s * g.standard_normal(n)
+    clk_drift = sc.clocks.drift_std_ppm * 1e-6 * g.standard_normal(n)
+    compass_bias = sc.sensors.compass_bias_std_deg * g.standard_normal(n)
+    depth_bias = sc.sensors.depth_bias_std_m * g.standard_normal(n)
+
+    def clock(k, t):
+        return t + clk_off[k] + clk_drift[k] * t
+
+    # ---- emissions (TDMA) ----
+    T = cycle_period(sc)
+    slot = T / n
+    t_end = traj.times[-1]
+    n_cycles = int(np.floor((t_end - sc.schedule.start_s) / T)) + 1
+    cyc = np.repeat(np.arange(n_cycles), n)
+    rob = np.tile(np.arange(n), n_cycles)
+    jitter = np.clip(sc.schedule.jitter_std_s * g.standard_normal(len(cyc)), -0.25 * slot, 0.25 * slot)
+    t_em = sc.schedule.start_s + cyc * T + rob * slot + jitter
+    t_em = np.maximum(t_em, 0.0)
+    keep = t_em <= t_end
+    lost_at = np.full(n, np.inf)
+    for w in sc.faults.lost:
+        lost_at[index[w.robot]] = min(lost_at[index[w.robot]], w.start_s)
+    keep &= t_em < lost_at[rob]
+    for w in sc.faults.silent:
+        k = index[w.robot]
+        keep &= ~((rob == k) & (t_em >= w.start_s) & (t_em < w.end_s))
+    cyc, rob, t_em = cyc[keep], rob[keep], t_em[keep]
+    n_em = len(t_em)
+
+    p_em = traj.positions_at(t_em, rob)
+    head_true, speed_true = traj.heading_speed_at(t_em, rob)
+    se = sc.sensors
+    heading_meas = (head_true + compass_bias[rob] + se.compass_noise_deg * g.standard_normal(n_em)) % 360.0
+    heading_meas = np.where(heading_meas >= 360.0, 0.0, heading_meas)
+    depth_meas = np.maximum(p_em[:, 2] + depth_bias[rob] + se.depth_noise_m * g.standard_normal(n_em), 0.0)
+    if se.speed_log:
+        speed_meas = np.maximum(speed_true * (1.0 + se.speed_noise_frac * g.standard_normal(n_em)), 0.0)
+    else:
+        speed_meas = np.full(n_em, np.nan)
+    lat = np.full(n_em, np.nan)
+    lon = np.full(n_em, np.nan)
+    surf = p_em[:, 2] < se.surface_depth_m
+    if np.any(surf):
+        import pymap3d
+
+        noisy = p_em[surf, :2] + se.gps_noise_m * g.standard_normal((int(surf.sum()), 2))
+        la, lo, _ = pymap3d.ned2geodetic(noisy[:, 0], noisy[:, 1], p_em[surf, 2], sc.origin_lat_deg,
+                                         sc.origin_lon_deg, 0.0)
+        lat[surf], lon[surf] = la, lo
+    emissions = {"robot": rob, "cycle": cyc, "t_true": t_em, "t_stamp": clock(rob, t_em),
+                 "heading": heading_meas, "depth": depth_meas, "speed": speed_meas, "lat": lat, "lon": lon}
+
+    # ---- pings: every emission to every other robot in range ----
+    ac = sc.acoustics
+    c_kw = dict(temperature_c=ac.temperature_c, temperature_gradient_c_per_m=ac.temperature_gradient_c_per_m,
+                salinity_psu=ac.salinity_psu, constant_mps=ac.sound_speed_mps,
+                latitude_deg=ac.latitude_deg, longitude_deg=sc.origin_lon_deg)
+    margin = 2.0 * sc.motion.max_speed_mps * T + 5.0
+    E, RX = [], []
+    for c in range(n_cycles):
+        sel = np.nonzero(cyc == c)[0]
+        if len(sel) == 0:
+            continue
+        if n <= 200:
+            e = np.repeat(sel, n)
+            r = np.tile(np.arange(n), len(sel))
+            ok = r != rob[e]
+        else:
+            from scipy.spatial import cKDTree
+
+            pm = traj.positions_at(np.full(n, t_em[sel].mean()), np.arange(n))
+            pairs = cKDTree(pm).query_pairs(ac.max_range_m + margin, output_type="ndarray")
+            a = np.concatenate([pairs[:, 0], pairs[:, 1]])
+            b = np.concatenate([pairs[:, 1], pairs[:, 0]])
+            pos_of = np.full(n, -1)
+            pos_of[rob[sel]] = sel
+            e, r = pos_of[a], b
+            ok = e >= 0
+        E.append(e[ok])
+        RX.append(r[ok])
+    e = np.concatenate(E) if E else np.zeros(0, np.int64)
+    rx = np.concatenate(RX) if RX else np.zeros(0, np.int64)
+    tx = rob[e]
+    te = t_em[e]
+    ps = p_em[e]
+    alive = te < lost_at[rx]
+    e, rx, tx, te, ps = e[alive], rx[alive], tx[alive], te[alive], ps[alive]
+    # true sound speed: mean of the speeds at both ends' depths (straight ray)
+    pr = traj.positions_at(te, rx)
+    c_true = 0.5 * (sound_speed(ac.sound_speed_model, ps[:, 2], **c_kw)
+                    + sound_speed(ac.sound_speed_model, pr[:, 2], **c_kw))
+    # motion during flight: the receiver moves while the ping travels
+    ta = te + np.linalg.norm(pr - ps, axis=1) / c_true
+    for _ in range(3):
+        pr = traj.positions_at(ta, rx)
+        ta = te + np.linalg.norm(pr - ps, axis=1) / c_true
+    path = np.linalg.norm(pr - ps, axis=1)
+    in_range = path < ac.max_range_m
+    p_loss = detection_loss_probability(path, base=ac.loss_base, exponent=ac.loss_exponent,
+                                        max_range_m=ac.max_range_m)
+    for b in sc.faults.loss_bursts:
+        inb = (te >= b.start_s) & (te < b.end_s)
+        p_loss = np.where(inb, np.maximum(p_loss, b.loss), p_loss)
+    heard = g.uniform(size=len(e)) >= p_loss
+    outlier = g.uniform(size=len(e)) < ac.outlier_rate
+    extra = np.where(outlier, g.exponential(ac.outlier_extra_m, size=len(e)), 0.0)
+    noise = ac.range_noise_m * g.standard_normal(len(e))
+    t_rx_stamp = clock(rx, ta)
+    r_meas = ac.assumed_sound_speed_mps * (t_rx_stamp - emissions["t_stamp"][e]) + noise + extra
+    stats = {
+        "seed": seed,
+        "n_robots": n,
+        "n_cycles": n_cycles,
+        "cycle_period_s": T,
+        "n_emissions": n_em,
+        "n_pings_in_range": int(in_range.sum()),
+        "n_lost": int((in_range & ~heard).sum()),
+    }
+    got = heard & in_range & (r_meas >= 0)
+    rc = {"rx": rx[got], "tx": tx[got], "emission": e[got], "t_arrival": ta[got], "t_stamp": t_rx_stamp[got],
+          "r": r_meas[got], "path_m": path[got], "c_true": c_true[got], "outlier": outlier[got],
+          "p_loss": p_loss[got]}
+    stats["n_received"] = int(got.sum())
+    stats["n_outliers"] = int(rc["outlier"].sum())
+
+    # ---- which reception each heartbeat reports: per receiver, the latest range to each
+    #      neighbour since its previous heartbeat ----
+    m = len(rc["rx"])
+    carried = np.full(m, -1, dtype=np.int64)
+    reported = np.zeros(m, bool)
+    em_order = np.lexsort((t_em, rob))  # by robot, then time
+    for k in range(n):
+        mine = em_order[rob[em_order] == k]
+        if len(mine) == 0:
+            continue
+        q = np.nonzero(rc["rx"] == k)[0]
+        if len(q) == 0:
+            continue
+        # the next own emission after each arrival carries it
+        nxt = np.searchsorted(t_em[mine], rc["t_arrival"][q], side="right")
+        has = nxt < len(mine)
+        q, nxt = q[has], nxt[has]
+        carried[q] = mine[nxt]
+        # keep only the latest per (carrier, neighbour)
+        key = carried[q] * (n + 1) + rc["tx"][q]
+        order = np.lexsort((rc["t_arrival"][q], key))
+        qs, ks = q[order], key[order]
+        last = np.r_[ks[1:] != ks[:-1], True]
+        reported[qs[last]] = True
+    rc["carried_by"] = carried
+    rc["reported"] = reported
+    stats["n_reported"] = int(reported.sum())
+    stats["n_unreported"] = int(m - reported.sum())
+    return SimResult(sc, ids, traj, emissions, rc, stats)
