@@ -35,3 +35,52 @@ def validate(
         msg += f"; rejected lines written to {res.rejects_path}"
     typer.echo(msg, err=True)
     raise typer.Exit(1)
+
+
+def _print_sim_summary(summary: dict, out: Path) -> None:
+    re = summary["range_error"]
+    st = summary["stats"]
+    total = sum(summary["bytes"].values())
+    typer.echo(f"simulated {summary['robots']} robots for {summary['duration_s']:.0f} s "
+               f"({summary['cycles']} cycles of {summary['cycle_period_s']:.2f} s), seed {summary['seed']}")
+    typer.echo(f"  heartbeats {summary['heartbeats']}, ranges {summary['ranges']} "
+               f"(pings in range {st['n_pings_in_range']}, lost {st['n_lost']}, late multipath {st['n_outliers']})")
+    typer.echo(f"  range error vs truth: mean {re['bias_m']:+.3f} m, mean |err| {re['mean_abs_m']:.3f} m, "
+               f"rms {re['rms_m']:.3f} m (sound-speed scale {re['scale_predicted']:.5f})")
+    typer.echo(f"  wrote {total} bytes to {out}/ ({', '.join(Path(p).name for p in summary['files'].values())}); "
+               f"{summary['bytes_per_heartbeat_json']:.0f} bytes per heartbeat as JSON")
+
+
+@app.command()
+def simulate(
+    scenario: Path = typer.Argument(..., help="Scenario file (TOML); see docs/scenario.md."),
+    out: Path = typer.Option(..., "--out", "-o", help="Output folder."),
+    seed: int | None = typer.Option(None, "--seed", help="Random seed (default: the scenario's, else fresh)."),
+) -> None:
+    """Simulate a swarm mission: writes heartbeats.jsonl, truth.csv, scenario.toml (resolved, with seed)."""
+    from shoal.io.run import write_run
+    from shoal.sim import load_scenario, simulate as run_sim
+
+    sc = load_scenario(scenario)
+    res = run_sim(sc, rng=seed)
+    summary = write_run(res, out)
+    _print_sim_summary(summary, out)
+
+
+@app.command()
+def demo(
+    out: Path = typer.Option(Path("shoal-demo"), "--out", "-o", help="Output folder."),
+    seed: int = typer.Option(1, "--seed", help="Random seed."),
+) -> None:
+    """Run the whole job on the embedded default scenario (20 robots, 4 s cycles)."""
+    from shoal.io.run import write_run
+    from shoal.sim import default_scenario, simulate as run_sim
+
+    res = run_sim(default_scenario(), rng=seed)
+    summary = write_run(res, out)
+    _print_sim_summary(summary, out)
+    try:
+        from shoal.cli import _demo_pipeline
+    except ImportError:
+        return
+    _demo_pipeline.run(res, out, summary)

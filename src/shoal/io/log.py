@@ -225,7 +225,7 @@ def read_log(path: str | os.PathLike, *, on_error: OnError = "raise",
         raise ValueError(f"on_error must be 'raise', 'skip' or 'collect'; got {on_error!r}")
     fname = os.fspath(path)
     try:
-        fh = open(fname, "r", encoding="utf-8")
+        fh = open(fname, "rb")
     except OSError as exc:
         raise LogFormatError(f"cannot open: {exc.strerror}", file=fname) from None
     heartbeats: list[Heartbeat] = []
@@ -233,34 +233,30 @@ def read_log(path: str | os.PathLike, *, on_error: OnError = "raise",
     rejected: list[dict[str, Any]] = []
     n_lines = 0
     with fh:
-        lineno = 0
-        while True:
+        for lineno, raw in enumerate(fh, start=1):
             try:
-                text = fh.readline()
+                text = raw.decode("utf-8")
             except UnicodeDecodeError as exc:
-                p = Problem(fname, lineno + 1, None, f"not UTF-8 text ({exc.reason})")
-                if on_error == "raise":
-                    raise p.as_error() from None
-                problems.append(p)
-                break
-            if not text:
-                break
-            lineno += 1
-            if not text.strip():
-                continue
-            n_lines += 1
-            try:
-                obj = json.loads(text)
-            except json.JSONDecodeError as exc:
-                probs = [Problem(fname, lineno, None, f"bad JSON: {exc.msg} at column {exc.colno}")]
+                text = raw.decode("utf-8", errors="replace")
+                probs = [Problem(fname, lineno, None, f"not UTF-8 text ({exc.reason} at byte {exc.start})")]
                 hb = None
             else:
-                hb, probs = parse_heartbeat(obj, file=fname, line=lineno)
+                if not text.strip():
+                    continue
+                try:
+                    obj = json.loads(text)
+                except json.JSONDecodeError as exc:
+                    probs = [Problem(fname, lineno, None, f"bad JSON: {exc.msg} at column {exc.colno}")]
+                    hb = None
+                else:
+                    hb, probs = parse_heartbeat(obj, file=fname, line=lineno)
+            n_lines += 1
             if probs:
                 if on_error == "raise":
                     raise probs[0].as_error()
                 problems.extend(probs)
-                rejected.append({"line": lineno, "problems": [str(p) for p in probs], "text": text.rstrip("\n")})
+                rejected.append({"line": lineno, "problems": [str(p) for p in probs],
+                                 "text": text.rstrip("\r\n")})
             else:
                 heartbeats.append(hb)
     rej_path = None

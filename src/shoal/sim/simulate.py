@@ -73,6 +73,10 @@ class SimResult:
         (bool), ``reported`` (bool: carried in a later heartbeat).
     stats : dict
         Counts: pings attempted (in range), lost, received, outliers, ...
+    pings : dict of ndarray
+        Every ping attempted within ``max_range_m``, heard or not: ``tx``,
+        ``rx``, ``t_emit`` (s), ``path_m``, ``p_loss`` (the loss probability
+        applied) and ``heard`` (bool); for checking the loss model.
     """
 
     scenario: Scenario
@@ -81,6 +85,7 @@ class SimResult:
     emissions: dict[str, np.ndarray]
     receptions: dict[str, np.ndarray]
     stats: dict[str, Any]
+    pings: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
     _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     @property
@@ -318,6 +323,9 @@ def simulate(scenario: Scenario | None = None, *, rng: np.random.Generator | int
           "r": r_meas[got], "path_m": path[got], "c_true": c_true[got], "outlier": outlier[got],
           "p_loss": p_loss[got]}
     stats["n_received"] = int(got.sum())
+    stats["n_negative_dropped"] = int((heard & in_range & (r_meas < 0)).sum())
+    pings = {"tx": tx[in_range], "rx": rx[in_range], "t_emit": te[in_range], "path_m": path[in_range],
+             "p_loss": p_loss[in_range], "heard": heard[in_range]}
     stats["n_outliers"] = int(rc["outlier"].sum())
 
     # ---- which reception each heartbeat reports: per receiver, the latest range to each
@@ -348,4 +356,4 @@ def simulate(scenario: Scenario | None = None, *, rng: np.random.Generator | int
     rc["reported"] = reported
     stats["n_reported"] = int(reported.sum())
     stats["n_unreported"] = int(m - reported.sum())
-    return SimResult(sc, ids, traj, emissions, rc, stats)
+    return SimResult(sc, ids, traj, emissions, rc, stats, pings)
