@@ -201,3 +201,30 @@ def test_bad_arguments(kwargs, match):
 def test_bad_motion_noise():
     with pytest.raises(ValueError, match="heading_sigma_deg"):
         MotionNoise(heading_sigma_deg=0)
+
+
+def test_bound_for_log_equals_direct_bound_on_the_same_ranges():
+    """crlb_for_log with window 1 is crlb() on each cycle's reported pairs at the cycle centre."""
+    from shoal.eval.crlb import crlb_for_log
+    from shoal.io.tables import Table
+    from shoal.sim import default_scenario, simulate
+    from shoal.solve.epochs import build_epochs
+
+    res = simulate(default_scenario().with_updates(swarm={"n_robots": 5}, duration_s=16.0), rng=2)
+    truth = Table({k: np.asarray(v) for k, v in res.truth().items()})
+    lb = crlb_for_log(res.heartbeats, truth, sigma_r_m=SIGMA_R_M, window=1)
+    ep = build_epochs(res.heartbeats)
+    k = 1
+    centre = lb.cycle_times_s[k]
+    P, D = np.empty((5, 2)), np.empty(5)
+    for j, rid in enumerate(ep.ids):
+        sel = truth["id"] == rid
+        P[j] = [np.interp(centre, truth["t"][sel], truth[c][sel]) for c in ("north", "east")]
+        D[j] = np.interp(centre, truth["t"][sel], truth["down"][sel])
+    sel = ep.ranges.cycle == k
+    direct = crlb(P, D, np.column_stack([ep.ranges.rx[sel], ep.ranges.tx[sel]]), sigma_r_m=SIGMA_R_M)
+    np.testing.assert_allclose(lb.per_robot_m[k], direct.per_robot_m[0], rtol=1e-9)
+    assert lb.at([centre], [int(ep.ids[2])])[0] == pytest.approx(direct.per_robot_m[0, 2])
+    # a longer window with odometry also fixes the rotation, so it bounds more: never below zero, finite
+    lb3 = crlb_for_log(res.heartbeats, truth, sigma_r_m=SIGMA_R_M, window=3)
+    assert np.all(np.isfinite(lb3.per_robot_m[2]))

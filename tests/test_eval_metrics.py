@@ -229,3 +229,13 @@ def test_round_trip_through_csv(case, tmp_path):
     a = evaluate(read_estimate(tmp_path / "e.csv"), read_truth(tmp_path / "t.csv"))
     b = evaluate(est, truth)
     assert a.rmse_m == pytest.approx(b.rmse_m, abs=1e-5)  # CSV keeps micrometres
+
+
+def test_crlb_per_row_uses_committed_rows(case):
+    truth, est = case
+    per_row = np.where(est["status"] == "unique", 0.2, 50.0)
+    per_row[np.flatnonzero(est["status"] == "unique")[0]] = np.inf  # an unplaced row is ignored
+    ev = evaluate(est, truth, crlb_m=per_row)
+    assert ev.crlb_m == pytest.approx(0.2)
+    with pytest.raises(ValueError, match="shape"):
+        evaluate(est, truth, crlb_m=np.ones(3))

@@ -28,7 +28,7 @@ import numpy as np
 
 from shoal.io.tables import Table
 
-__all__ = ["Evaluation", "evaluate", "horizontal_errors", "truth_relative"]
+__all__ = ["Evaluation", "default_origin", "evaluate", "horizontal_errors", "truth_relative"]
 
 #: Estimate north/east within this of zero (metres) count as "the origin row".
 ORIGIN_ATOL_M = 1e-6
@@ -118,7 +118,8 @@ class Evaluation:
         return out
 
 
-def _default_origin(estimate: Table) -> int:
+def default_origin(estimate: Table) -> int:
+    """The origin robot of an estimate: the smallest id whose north/east are all ~0, else the smallest id."""
     ids = np.asarray(estimate["id"])
     n, e = np.asarray(estimate["north"], float), np.asarray(estimate["east"], float)
     zero = (np.abs(n) <= ORIGIN_ATOL_M) & (np.abs(e) <= ORIGIN_ATOL_M)
@@ -194,7 +195,7 @@ def horizontal_errors(estimate: Table, truth: Table, origin: int) -> np.ndarray:
 
 
 def evaluate(estimate: Table, truth: Table, *, origin: int | None = None,
-             wrong_threshold_m: float = 1.0, crlb_m: float | None = None) -> Evaluation:
+             wrong_threshold_m: float = 1.0, crlb_m: float | np.ndarray | None = None) -> Evaluation:
     """Score an estimate against the truth.
 
     Parameters
@@ -210,9 +211,11 @@ def evaluate(estimate: Table, truth: Table, *, origin: int | None = None,
         zero (the smallest such id), else the smallest id.
     wrong_threshold_m : float
         A committed row off by more than this many metres is a wrong commit.
-    crlb_m : float, optional
-        RMS Cramer-Rao bound for the same data (:mod:`shoal.eval.crlb`), metres;
-        when given, ``rmse_to_crlb`` is reported.
+    crlb_m : float or ndarray, shape (len(estimate),), optional
+        Cramer-Rao bound for the same data (:mod:`shoal.eval.crlb`), metres:
+        one RMS figure, or one bound per estimate row (then its RMS over the
+        committed rows, ignoring rows the data cannot place, is used); when
+        given, ``rmse_to_crlb`` is reported.
 
     Returns
     -------
@@ -242,13 +245,15 @@ def evaluate(estimate: Table, truth: Table, *, origin: int | None = None,
     if not (isinstance(wrong_threshold_m, (int, float)) and wrong_threshold_m > 0
             and math.isfinite(wrong_threshold_m)):
         raise ValueError(f"wrong_threshold_m must be a positive number of metres; got {wrong_threshold_m!r}")
-    if crlb_m is not None and not (crlb_m > 0 and math.isfinite(crlb_m)):
-        raise ValueError(f"crlb_m must be a positive number of metres; got {crlb_m!r}")
     if len(estimate) == 0:
         raise ValueError("the estimate table has no rows")
+    if crlb_m is not None and np.ndim(crlb_m) == 0 and not (crlb_m > 0 and math.isfinite(crlb_m)):
+        raise ValueError(f"crlb_m must be a positive number of metres; got {crlb_m!r}")
+    if crlb_m is not None and np.ndim(crlb_m) > 0 and np.shape(crlb_m) != (len(estimate),):
+        raise ValueError(f"crlb_m per row must have shape ({len(estimate)},); got {np.shape(crlb_m)}")
     ids_all = np.asarray(estimate["id"])
     if origin is None:
-        origin = _default_origin(estimate)
+        origin = default_origin(estimate)
     origin = int(origin)
     if origin not in set(np.unique(np.asarray(truth["id"])).tolist()):
         raise ValueError(f"origin robot {origin} has no rows in the truth table")
@@ -270,6 +275,11 @@ def evaluate(estimate: Table, truth: Table, *, origin: int | None = None,
         wrong = float(np.mean(ec > wrong_threshold_m))
     else:
         rmse = p95 = emax = wrong = math.nan
+
+    if crlb_m is not None and np.ndim(crlb_m) > 0:
+        cb = np.asarray(crlb_m, float)[keep][committed]
+        cb = cb[np.isfinite(cb)]
+        crlb_m = float(np.sqrt(np.mean(cb ** 2))) if cb.size else None
 
     cycles = np.unique(t)
     cand_cycle = np.array([int(cands[t == c].max()) for c in cycles], dtype=np.int64)
@@ -295,6 +305,6 @@ def evaluate(estimate: Table, truth: Table, *, origin: int | None = None,
         cycle_times_s=cycles,
         candidates_per_cycle=cand_cycle,
         crlb_m=None if crlb_m is None else float(crlb_m),
-        rmse_to_crlb=None if (crlb_m is None or not n_comm) else rmse / float(crlb_m),
+        rmse_to_crlb=None if (crlb_m is None or not n_comm or crlb_m <= 0) else rmse / float(crlb_m),
         errors_m=err,
     )

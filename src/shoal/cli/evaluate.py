@@ -1,0 +1,95 @@
+"""Commands on results: ``shoal evaluate`` and ``shoal compare``."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import typer
+
+from shoal.cli._app import app
+
+
+def _fmt_m(v) -> str:
+    return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.3f} m"
+
+
+def _fmt_pct(v) -> str:
+    return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{100 * v:.1f} %"
+
+
+def _summary(ev, est_path, truth_path, bound_note: str | None) -> str:
+    c = ev.candidates_per_cycle
+    lines = [
+        f"{est_path} against {truth_path} (origin robot {ev.origin})",
+        f"  committed          {ev.n_committed} of {ev.n_rows} robot-cycles ({_fmt_pct(ev.committed_fraction)})",
+        f"  RMSE               {_fmt_m(ev.rmse_m)}",
+        f"  95th percentile    {_fmt_m(ev.p95_m)}",
+        f"  max error          {_fmt_m(ev.max_error_m)}",
+        f"  wrong commits      {_fmt_pct(ev.wrong_commit_rate)} (off by more than {ev.wrong_threshold_m:g} m)",
+    ]
+    if ev.cycles_to_unique is None:
+        lines.append(f"  first unique       never, in {len(ev.cycle_times_s)} cycles")
+    else:
+        lines.append(f"  first unique       cycle {ev.cycles_to_unique} of {len(ev.cycle_times_s)}, "
+                     f"{ev.time_to_unique_s:.1f} s after the first")
+    if len(c):
+        lines.append(f"  candidates/cycle   first {int(c[0])}, max {int(c.max())}, last {int(c[-1])}")
+    if ev.crlb_m is not None:
+        ratio = "-" if ev.rmse_to_crlb is None else f"{ev.rmse_to_crlb:.2f}"
+        lines.append(f"  Cramer-Rao bound   {_fmt_m(ev.crlb_m)} ({bound_note}); RMSE/bound {ratio}")
+    return "\n".join(lines)
+
+
+@app.command()
+def evaluate(
+    estimate: Path = typer.Argument(..., help="Estimate table (CSV: t,id,north,east,down,status,candidates)."),
+    truth: Path = typer.Option(..., "--truth", help="Truth table (CSV: t,id,north,east,down)."),
+    origin: int | None = typer.Option(None, "--origin", help="Origin robot id (default: the robot whose "
+                                      "estimate is all zero, else the smallest id)."),
+    threshold: float = typer.Option(1.0, "--threshold", help="A committed position off by more than this "
+                                    "(m) is a wrong commit."),
+    log: Path | None = typer.Option(None, "--log", help="Heartbeat log of the run: with --sigma-r, "
+                                    "report the Cramer-Rao bound and RMSE/bound."),
+    sigma_r: float | None = typer.Option(None, "--sigma-r", help="Range noise std (m) for the bound."),
+    window: int = typer.Option(3, "--window", help="Cycles of ranges and odometry per bound."),
+    as_json: bool = typer.Option(False, "--json", help="Print the figures as JSON."),
+) -> None:
+    """Score an estimate against the truth: RMSE, 95th percentile, wrong commits, time to unique.
+
+    Truth is interpolated at each estimate time and made relative to the origin
+    robot at that time; figures are over the robots other than the origin.
+    """
+    from shoal.errors import ShoalError
+    from shoal.eval.metrics import evaluate as _evaluate
+    from shoal.io.tables import read_estimate, read_truth
+
+    est_t = read_estimate(estimate)
+    truth_t = read_truth(truth)
+    if (log is None) != (sigma_r is None):
+        raise ShoalError("--log and --sigma-r go together (the bound needs the ranges and their noise)")
+    bound, note = None, None
+    try:
+        if log is not None:
+            from shoal.eval.crlb import crlb_for_log
+            from shoal.eval.metrics import default_origin
+            from shoal.io.log import read_log
+
+            o = origin if origin is not None else default_origin(est_t)
+            lb = crlb_for_log(read_log(log).heartbeats, truth_t, sigma_r_m=sigma_r, origin=o, window=window)
+            bound = lb.at(est_t["t"], est_t["id"])
+            note = (f"window {lb.window} cycles, "
+                    + ("ranges only" if lb.motion is None else
+                       "ranges + compass" + (" + speed" if lb.motion.speed_sigma_frac else "")))
+        ev = _evaluate(est_t, truth_t, origin=origin, wrong_threshold_m=threshold, crlb_m=bound)
+    except ShoalError:
+        raise
+    except ValueError as exc:  # a bad value in the inputs: one line, not a traceback
+        raise ShoalError(str(exc)) from None
+    if as_json:
+        d = ev.to_dict()
+        d.update(estimate=str(estimate), truth=str(truth), crlb_note=note)
+        typer.echo(json.dumps(d, indent=2))
+    else:
+        typer.echo(_summary(ev, estimate, truth, note))

@@ -1,0 +1,95 @@
+"""``shoal evaluate`` and ``shoal compare`` end to end on a small simulated run."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from shoal.cli import main
+from shoal.io.log import write_log
+from shoal.io.tables import read_truth, write_estimate, write_truth
+
+NOISE_M = 0.2
+SEED = 3
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    from shoal.sim import default_scenario, simulate
+
+    d = tmp_path_factory.mktemp("run")
+    sc = default_scenario().with_updates(swarm={"n_robots": 6}, duration_s=24.0)
+    res = simulate(sc, rng=SEED)
+    write_log(d / "log.jsonl", res.heartbeats)
+    write_truth(d / "truth.csv", res.truth())
+    truth = read_truth(d / "truth.csv")
+    # An estimate: truth relative to robot 1 at each cycle + noise; unresolved first cycle.
+    rng = np.random.default_rng(SEED)
+    ids = np.unique(truth["id"])
+    rows = {k: [] for k in ("t", "id", "north", "east", "down", "status", "candidates")}
+    for k, t in enumerate(np.arange(2.0, 22.0, 4.0)):
+        pos = {}
+        for i in ids:
+            sel = truth["id"] == i
+            pos[i] = np.array([np.interp(t, truth["t"][sel], truth[c][sel]) for c in ("north", "east", "down")])
+        for i in ids:
+            rel = pos[i][:2] - pos[ids[0]][:2]
+            if i != ids[0]:
+                rel = rel + rng.normal(0, NOISE_M, 2)
+            rows["t"].append(t); rows["id"].append(int(i)); rows["north"].append(rel[0])
+            rows["east"].append(rel[1]); rows["down"].append(pos[i][2])
+            rows["status"].append("unresolved" if k == 0 else "unique"); rows["candidates"].append(8 if k == 0 else 1)
+    write_estimate(d / "est.csv", {k: np.array(v, dtype=object if k == "status" else None) for k, v in rows.items()})
+    return d
+
+
+def test_evaluate_prints_summary(run, capsys):
+    rc = main(["evaluate", str(run / "est.csv"), "--truth", str(run / "truth.csv")])
+    out = capsys.readouterr().out
+    assert rc == 0
+    assert "RMSE" in out and "origin robot 1" in out and "cycle 2 of 5" in out
+
+
+def test_evaluate_json_matches_library(run, capsys):
+    from shoal.eval import evaluate
+    from shoal.io.tables import read_estimate
+
+    rc = main(["evaluate", str(run / "est.csv"), "--truth", str(run / "truth.csv"), "--json", "--threshold", "0.5"])
+    d = json.loads(capsys.readouterr().out)
+    ev = evaluate(read_estimate(run / "est.csv"), read_truth(run / "truth.csv"), wrong_threshold_m=0.5)
+    assert rc == 0
+    assert d["rmse_m"] == pytest.approx(ev.rmse_m)
+    assert d["wrong_commit_rate"] == pytest.approx(ev.wrong_commit_rate)
+    assert d["cycles_to_unique"] == 2 and d["origin"] == 1
+
+
+def test_evaluate_with_bound(run, capsys):
+    rc = main(["evaluate", str(run / "est.csv"), "--truth", str(run / "truth.csv"), "--json",
+               "--log", str(run / "log.jsonl"), "--sigma-r", "0.1"])
+    d = json.loads(capsys.readouterr().out)
+    assert rc == 0
+    assert d["crlb_m"] > 0 and d["rmse_to_crlb"] == pytest.approx(d["rmse_m"] / d["crlb_m"])
+
+
+def test_evaluate_bad_file_is_one_line_error(run, tmp_path, capsys):
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t,id,north,east,down,status,candidates\n1.0,2,x,0,0,unique,1\n")
+    rc = main(["evaluate", str(bad), "--truth", str(run / "truth.csv")])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert err.startswith("shoal: error: ") and "line 2" in err and "north" in err
+
+
+def test_evaluate_time_outside_truth_is_one_line_error(run, tmp_path, capsys):
+    late = tmp_path / "late.csv"
+    late.write_text("t,id,north,east,down,status,candidates\n999.0,1,0,0,0,unique,1\n999.0,2,3,4,0,unique,1\n")
+    rc = main(["evaluate", str(late), "--truth", str(run / "truth.csv")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "outside the truth" in err and "Traceback" not in err
+
+
+def test_evaluate_missing_file(run, tmp_path, capsys):
+    rc = main(["evaluate", str(tmp_path / "nope.csv"), "--truth", str(run / "truth.csv")])
+    assert rc == 2 and "cannot open" in capsys.readouterr().err
