@@ -40,7 +40,7 @@ def _line_numbers(path: Path) -> list[int]:
 
 
 def _layout_for(log: Path, heartbeats: Any, *, cycle_period: float | None, t0: float | None,
-                sound_speed: float, time_tolerance: float, tag_bytes: int, tag_only: bool,
+                sound_speed: float, time_tolerance: float | None, tag_bytes: int, tag_only: bool,
                 drop_stale: bool) -> Any:
     from shoal.errors import ConfigError, LogFormatError
     from shoal.io.wire import WireLayout
@@ -76,7 +76,8 @@ def _field_error(exc: Exception, log: Path, line: int) -> Exception:
 _CYCLE = typer.Option(None, "--cycle-period", help="TDMA cycle period, s (default: inferred from the log).")
 _T0 = typer.Option(None, "--t0", help="Start of cycle 0, s (default: the log's first emission).")
 _C = typer.Option(1500.0, "--sound-speed", help="Sound speed assumed for ranges, m/s.")
-_TOL = typer.Option(0.01, "--time-tolerance", help="Largest distance of a time from its TDMA slot, s.")
+_TOL = typer.Option(None, "--time-tolerance",
+                    help="Largest distance of a time from its TDMA slot, s (default: a quarter of a slot).")
 _TAGB = typer.Option(4, "--tag-bytes", help="Authentication tag length, bytes (with --key).")
 _TAGONLY = typer.Option(False, "--tag-only", help="Authenticated frames carry no CRC (the tag protects them).")
 _STALE = typer.Option(False, "--drop-stale", help="Leave out ranges too old for the age field instead of failing.")
@@ -90,7 +91,7 @@ def encode_cmd(
     cycle_period: float | None = _CYCLE,
     t0: float | None = _T0,
     sound_speed: float = _C,
-    time_tolerance: float = _TOL,
+    time_tolerance: float | None = _TOL,
     tag_bytes: int = _TAGB,
     tag_only: bool = _TAGONLY,
     drop_stale: bool = _STALE,
@@ -163,7 +164,7 @@ def link_cmd(
     cycle_period: float | None = _CYCLE,
     t0: float | None = _T0,
     sound_speed: float = _C,
-    time_tolerance: float = _TOL,
+    time_tolerance: float | None = _TOL,
     drop_stale: bool = _STALE,
 ) -> None:
     """Print what the log costs on the acoustic link: bytes per heartbeat, bits per cycle, cycle length.

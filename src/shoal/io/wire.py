@@ -278,9 +278,13 @@ class WireLayout:
         receiver's clock must be within 8 cycles of the emission time).
     age_bits : int
         Width of a range's age in cycles (default 2: up to 3 cycles old).
-    time_tolerance_s : float
+    time_tolerance_s : float or None
         Largest accepted distance (seconds) between a heartbeat's ``t`` (or a
         range's ``t``) and the schedule; beyond it :func:`encode` refuses.
+        Within it the time is snapped to the slot: the wire assumes modems
+        that start on their slot (synchronous-clock one-way-travel-time
+        ranging), so the snap is the emission jitter.  ``None`` (default): a
+        quarter of the shortest gap between two slots (:attr:`tolerance_s`).
     tag_bytes : int
         Length of the authentication tag, bytes (2 to 32; default 4).
     crc_with_tag : bool
@@ -308,11 +312,12 @@ class WireLayout:
     range_ext_bits: int = 14
     counter_bits: int = 4
     age_bits: int = 2
-    time_tolerance_s: float = 0.01
+    time_tolerance_s: float | None = None
     tag_bytes: int = 4
     crc_with_tag: bool = True
     on_stale: StalePolicy = "raise"
     _index: Mapping[int, int] = field(init=False, repr=False, compare=False, hash=False)
+    _tol: float = field(init=False, repr=False, compare=False, hash=False)
 
     def __post_init__(self) -> None:
         ids = tuple(self.ids)
@@ -347,12 +352,14 @@ class WireLayout:
         num("t0_s", self.t0_s)
         pos("sound_speed_mps", self.sound_speed_mps)
         pos("range_resolution_m", self.range_resolution_m)
-        if not isinstance(self.time_tolerance_s, (int, float)) or not 0 <= self.time_tolerance_s < self.cycle_period_s / 2:
-            raise ValueError(f"The 'time_tolerance_s' parameter of WireLayout must be in [0, cycle_period_s/2). "
-                             f"Got {self.time_tolerance_s!r} instead.")
         for k, o in enumerate(offs):
             if o is not None:
                 num(f"slot_offsets_s[{k}]", o)
+        tol = self.time_tolerance_s
+        if tol is not None and (not isinstance(tol, (int, float)) or isinstance(tol, bool)
+                                or not 0 <= tol < self.cycle_period_s / 4):
+            raise ValueError(f"The 'time_tolerance_s' parameter of WireLayout must be None or in "
+                             f"[0, cycle_period_s / 4 = {self.cycle_period_s / 4:g}). Got {tol!r} instead.")
         integer("range_bits", self.range_bits, 2, 24)
         integer("range_ext_bits", self.range_ext_bits, 1, 24)
         integer("counter_bits", self.counter_bits, 1, 16)
@@ -363,6 +370,14 @@ class WireLayout:
         if self.on_stale not in ("raise", "drop"):
             raise ValueError(f"The 'on_stale' parameter of WireLayout must be 'raise' or 'drop'. Got {self.on_stale!r} instead.")
         object.__setattr__(self, "_index", {rid: k for k, rid in enumerate(ids)})
+        if tol is None:
+            known = sorted(o % self.cycle_period_s for o in offs if o is not None)
+            gaps = [b - a for a, b in zip(known, known[1:]) if b - a > 1e-9]
+            if len(known) > 1:
+                gaps.append(known[0] + self.cycle_period_s - known[-1])
+            tol = 0.25 * min([g for g in gaps if g > 1e-9] or [self.cycle_period_s])
+            tol = min(tol, self.cycle_period_s / 8)
+        object.__setattr__(self, "_tol", float(tol))
 
     # -- derived widths -----------------------------------------------------
     @property
@@ -379,6 +394,11 @@ class WireLayout:
     def bitmap_bits(self) -> int:
         """Width of the neighbour bitmap: ``n_robots - 1`` (at least 1)."""
         return max(1, self.n_robots - 1)
+
+    @property
+    def tolerance_s(self) -> float:
+        """The time tolerance in force: ``time_tolerance_s``, or a quarter of the shortest slot gap."""
+        return self._tol
 
     @property
     def tag_bits(self) -> int:
@@ -447,8 +467,11 @@ class WireLayout:
         * ``ids``: every sender and every neighbour, sorted.
         * ``cycle_period_s`` (unless given): the gaps between successive
           heartbeats of each robot are whole multiples of the period (lost
-          heartbeats make 2x, 3x gaps); with ``d`` the shortest gap, the period
-          is ``sum(gaps) / sum(round(gap / d))``.
+          heartbeats make 2x, 3x gaps); with ``d`` the shortest gap (ignoring
+          gaps under half the median), a first period is
+          ``sum(gaps) / sum(round(gap / d))``; it numbers every robot's
+          cycles, and the period is the least-squares slope of emission time
+          against cycle number (one intercept per robot).
         * ``t0_s`` (unless given): the earliest emission in the log.
         * each robot's slot offset: the circular mean of its emission times
           modulo the period; emission times come from its own heartbeats and
@@ -474,24 +497,36 @@ class WireLayout:
                 ids.add(rg.id)
                 if rg.t is not None:
                     samples.setdefault(rg.id, []).append(rg.t - rg.r / sound_speed_mps)
-        tol = kwargs.get("time_tolerance_s", 0.01)
         if cycle_period_s is None:
             gaps = []
             for ts in sent.values():
                 ts = sorted(ts)
-                gaps.extend(b - a for a, b in zip(ts, ts[1:]) if b - a > tol)
+                gaps.extend(b - a for a, b in zip(ts, ts[1:]) if b - a > 1e-6)
             if not gaps:
                 raise ValueError("cannot infer the TDMA cycle period: no robot sent two heartbeats "
                                  "at different times; give cycle_period_s")
-            d = min(gaps)
-            cycle_period_s = sum(gaps) / sum(max(1, round(g / d)) for g in gaps)
+            med = sorted(gaps)[len(gaps) // 2]
+            d = min(g for g in gaps if g >= 0.5 * med)  # near-duplicates do not set the period
+            period0 = sum(g for g in gaps if g >= 0.5 * d) / sum(round(g / d) for g in gaps if g >= 0.5 * d)
+            # refine: least-squares slope of emission time against cycle number, one intercept per robot
+            sxy = sxx = 0.0
+            for ts in sent.values():
+                ts = sorted(ts)
+                cyc = [round((x - ts[0]) / period0) for x in ts]
+                if cyc[-1] == 0:
+                    continue
+                mc, mt = sum(cyc) / len(cyc), sum(ts) / len(ts)
+                sxy += sum((c - mc) * (x - mt) for c, x in zip(cyc, ts))
+                sxx += sum((c - mc) ** 2 for c in cyc)
+            cycle_period_s = sxy / sxx if sxx > 0 else period0
         period = float(cycle_period_s)
         if t0_s is None:
             t0_s = min(hb.t for hb in hbs)
         id_list = tuple(sorted(ids))
+        n_ids = len(id_list)
         offs: list[float | None] = []
         for rid in id_list:
-            s = samples.get(rid)
+            s = sent.get(rid) or samples.get(rid)  # a robot's own heartbeats, else the pings heard from it
             if not s:
                 offs.append(None)
                 continue
@@ -499,7 +534,7 @@ class WireLayout:
             c = sum(math.cos(a) for a in ang)
             si = sum(math.sin(a) for a in ang)
             off = (math.atan2(si, c) % (2 * math.pi)) * period / (2 * math.pi)
-            if off > period - max(tol, 1e-9):  # a slot at the very end of the cycle is the start
+            if off > period - 0.5 * min(period / n_ids, period / 8):  # just before t0: the first slot
                 off -= period
             offs.append(round(off, 9))
         return cls(id_list, period, tuple(offs), t0_s=float(t0_s), sound_speed_mps=sound_speed_mps, **kwargs)
@@ -609,8 +644,8 @@ def _cycle_of(layout: WireLayout, idx: int, t: float) -> int:
 
 
 def _latest_ping_cycle(layout: WireLayout, j: int, t_emit: float, tof: float) -> int:
-    """Cycle of neighbour ``j``'s latest ping that arrived by ``t_emit`` (+ tolerance)."""
-    return math.floor((t_emit + layout.time_tolerance_s - tof - layout.t0_s - layout.slot_offsets_s[j])
+    """Cycle of neighbour ``j``'s latest ping that arrived by ``t_emit`` (+ twice the tolerance)."""
+    return math.floor((t_emit + 2 * layout.tolerance_s - tof - layout.t0_s - layout.slot_offsets_s[j])
                       / layout.cycle_period_s)
 
 
@@ -626,10 +661,10 @@ def _plan(hb: Heartbeat, layout: WireLayout, tagged: bool) -> tuple[dict[str, in
     t = _finite(hb.t, "t", "s")
     cycle = _cycle_of(layout, idx, t)
     t_sched = layout.emission_time(hb.id, cycle)
-    if abs(t - t_sched) > layout.time_tolerance_s:
+    if abs(t - t_sched) > layout.tolerance_s:
         raise _FieldValueError(
             f"emission time {t!r} s is {t - t_sched:+.4g} s off robot {hb.id}'s TDMA slot "
-            f"(nearest slot {t_sched:.6g} s, tolerance {layout.time_tolerance_s} s)", "t")
+            f"(nearest slot {t_sched:.6g} s, tolerance {layout.tolerance_s} s)", "t")
     v: dict[str, int] = {"version": WIRE_VERSION, "sender": idx, "cycle": cycle % (1 << layout.counter_bits)}
     for flag, attr in (("has_depth", "depth"), ("has_heading", "heading"), ("has_speed", "speed")):
         x = getattr(hb, attr)
@@ -682,11 +717,11 @@ def _plan(hb: Heartbeat, layout: WireLayout, tagged: bool) -> tuple[dict[str, in
                         f"range to robot {rg.id} measured at {rt!r} s, after the heartbeat's slot "
                         f"({t_sched:.6g} s)", f"{where}.t")
                 t_rec = layout.emission_time(rg.id, m_r) + tof_q
-                if abs(rt - t_rec) > layout.time_tolerance_s + f_r.step(layout) / layout.sound_speed_mps:
+                if abs(rt - t_rec) > layout.tolerance_s + f_r.step(layout) / layout.sound_speed_mps:
                     raise _FieldValueError(
                         f"range to robot {rg.id} measured at {rt!r} s, {rt - t_rec:+.4g} s off the arrival "
                         f"of robot {rg.id}'s ping ({t_rec:.6g} s = slot + r / {layout.sound_speed_mps} m/s); "
-                        f"tolerance {layout.time_tolerance_s} s", f"{where}.t")
+                        f"tolerance {layout.tolerance_s} s", f"{where}.t")
                 if age > layout.max_age_cycles:
                     if layout.on_stale == "drop":
                         continue
@@ -767,7 +802,7 @@ def encode(hb: Heartbeat, layout: WireLayout, *, key: bytes | None = None) -> by
     ----------
     hb : Heartbeat
         The heartbeat; its ``t`` must sit on the sender's TDMA slot (within
-        ``layout.time_tolerance_s``), and each range's ``t``, when given, on
+        ``layout.tolerance_s``), and each range's ``t``, when given, on
         the arrival of a recent ping of that neighbour.
     layout : WireLayout
         The swarm and its schedule.
@@ -1016,8 +1051,6 @@ def decode(frame: bytes, layout: WireLayout, *, key: bytes | None = None, now: f
         raise DecodeError(f"frame has {spare // 8} unexpected trailing bytes (payload is {(rd.pos + 7) // 8} bytes)")
     if spare and rd.get(spare, "pad"):
         raise DecodeError("frame padding bits are not zero")
-    if values["neighbours"] >> layout.bitmap_bits:
-        raise DecodeError("neighbour bitmap has bits beyond the swarm")
     if layout.n_robots == 1 and values["neighbours"]:
         raise DecodeError("neighbour bitmap names a robot in a one-robot swarm")
     if values["has_ages"] and not any(it["range_age"] for it in items):
@@ -1032,7 +1065,10 @@ def decode(frame: bytes, layout: WireLayout, *, key: bytes | None = None, now: f
         j = pos if pos < idx else pos + 1
         rq = _range_value(it, layout)
         rt = None
-        if layout.slot_offsets_s[j] is not None:
+        if layout.slot_offsets_s[j] is None:
+            if it["range_age"]:
+                raise DecodeError(f"range to robot {layout.ids[j]} carries an age, but that robot has no TDMA slot")
+        else:
             tof = rq / layout.sound_speed_mps
             m_ping = _latest_ping_cycle(layout, j, t_emit, tof) - it["range_age"]
             rt = layout.emission_time(layout.ids[j], m_ping) + tof

@@ -1,0 +1,735 @@
+"""The binary heartbeat codec (issue 7): golden frames, round trip, fuzz, authentication, files, CLI."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as st
+
+from shoal.cli import main
+from shoal.errors import AuthenticationError, ChecksumError, DecodeError
+from shoal.io.log import read_log, write_log
+from shoal.io.wire import (
+    FIELDS,
+    ReplayGuard,
+    WireLayout,
+    crc16,
+    cycle_length_s,
+    decode,
+    encode,
+    field_table_markdown,
+    frame_size_bytes,
+    max_frame_size_bytes,
+    quantise,
+    read_frames,
+    write_frames,
+)
+from shoal.model import GpsFix, Heartbeat, Range
+
+C = 1500.0  # m/s, the default assumed sound speed
+KEY = b"shoal-test-swarm-key-0123456789!"
+OTHER_KEY = b"an-intruder-key-0123456789abcdef"
+atol_t = 1e-6  # 1 microsecond of float slack on times up to ~1e7 s
+
+LAY4 = WireLayout.tdma(4, cycle_period_s=8.0)
+LAY20 = WireLayout.tdma(20, cycle_period_s=64.0)
+
+
+def _bits(frame: bytes) -> str:
+    return "".join(f"{b:08b}" for b in frame)
+
+
+def full20(sender=7, cycle=3, layout=LAY20, base=3.0, step=2.5):
+    """A 20-robot heartbeat with all 19 ranges (3.0 .. 48.0 m), depth, heading, speed; times on the schedule."""
+    t = layout.emission_time(sender, cycle)
+    rs = []
+    for k, j in enumerate(x for x in layout.ids if x != sender):
+        r = base + step * k
+        m = math.floor((t - r / C - layout.t0_s - layout.slot_offsets_s[layout.index(j)]) / layout.cycle_period_s)
+        rs.append(Range(j, r, layout.emission_time(j, m) + r / C))
+    return Heartbeat(sender, t, depth=42.0, heading=123.0, speed=0.8, ranges=tuple(rs))
+
+
+def swarm_log(n=20, cycles=6, period=8.0, seed=0, loss=0.0, radius=20.0, t0=0.0):
+    """A TDMA-consistent log: robots in a disc, moving together; each heartbeat carries the latest range
+    heard from each neighbour (older ones when pings were lost)."""
+    rng = np.random.default_rng(seed)
+    lay = WireLayout.tdma(n, period, t0_s=t0)
+    a, rad = rng.uniform(0, 2 * np.pi, n), radius * np.sqrt(rng.uniform(0, 1, n))
+    p0 = np.c_[rad * np.cos(a), rad * np.sin(a)]
+    hd = (40.0 + rng.normal(0, 10, n)) % 360
+    sp = rng.uniform(0.5, 1.0, n)
+    vel = np.c_[np.cos(np.radians(hd)), np.sin(np.radians(hd))] * sp[:, None]
+    dp = rng.uniform(5, 95, n)
+    last: dict[tuple[int, int], Range] = {}
+    hbs = []
+    for t, i in sorted((lay.emission_time(i, k), i) for k in range(cycles) for i in range(n)):
+        rs = tuple(last[(i, j)] for j in range(n) if (i, j) in last)
+        hbs.append(Heartbeat(i, t, round(float(dp[i]), 2), round(float(hd[i]), 1), round(float(sp[i]), 2), rs))
+        for j in range(n):
+            if j != i and rng.uniform() >= loss:
+                r = float(np.linalg.norm(p0[i] + vel[i] * (t - t0) - p0[j] - vel[j] * (t - t0)))
+                last[(j, i)] = Range(i, r, t + r / C)
+    return hbs, lay
+
+
+# ---------------------------------------------------------------------------
+# Golden frames
+# ---------------------------------------------------------------------------
+
+GOLDEN_SMALL = "52c23203da00e0c2"
+GOLDEN_FULL20 = "4e7c7ffff0f0dca0694126d68cd733fe3131a558ef995d771fc06915f4dccc"
+GOLDEN_FULL20_KEYED = "4e7cfffff0f0dca0694126d68cd733fe3131a558ef995d771fc06915f4626f67d0c224"
+GOLDEN_EDGE = "655bff946811a0032684c12555c0d592"
+
+
+def test_golden_small_frame_bit_by_bit():
+    hb = Heartbeat(id=1, t=18.0, depth=12.3, heading=90.0, ranges=(Range(0, 20.0),))
+    frame = encode(hb, LAY4)
+    assert frame.hex() == GOLDEN_SMALL
+    # read the bits by hand, independently of the codec (docs/wire.md order)
+    b = _bits(frame)
+    assert int(b[0:2], 2) == 1                 # version
+    assert int(b[2:4], 2) == 1                 # sender index (2 bits for 4 robots)
+    assert int(b[4:8], 2) == 2                 # cycle 2: 18.0 = 2 * 8.0 + 1 * 2.0
+    assert b[8:14] == "110000"                 # depth, heading; no speed, gps, ages, tag
+    assert b[14:17] == "100"                   # neighbour bitmap over robots 0, 2, 3
+    assert int(b[17:26], 2) == 200             # 20.0 m in 0.1 m
+    assert int(b[26:37], 2) == 123             # 12.3 m in 0.1 m
+    assert int(b[37:46], 2) * 360 / 512 == 90.0
+    assert b[46:48] == "00"                    # padding
+    assert int(b[48:64], 2) == crc16(frame[:6])
+    d = decode(frame, LAY4, now=18.05)
+    assert (d.id, d.t, d.depth, d.heading, d.speed, d.gps) == (1, 18.0, 12.3, 90.0, None, None)
+    (rg,) = d.ranges
+    assert rg.id == 0 and rg.r == 20.0
+    assert rg.t == pytest.approx(16.0 + 20.0 / C, abs=1e-12)  # robot 0's ping of cycle 2 + time of flight
+
+
+def test_golden_full_20_robot_frame():
+    hb = full20()
+    frame = encode(hb, LAY20)
+    assert len(frame) == 31
+    assert frame.hex() == GOLDEN_FULL20
+    b = _bits(frame)
+    assert int(b[2:7], 2) == 7 and b[17:36] == "1" * 19
+    r = [int(b[36 + 9 * k: 45 + 9 * k], 2) for k in range(19)]
+    assert r == [30 + 25 * k for k in range(19)]  # 3.0 m + 2.5 m steps
+    d = decode(bytes.fromhex(GOLDEN_FULL20), LAY20, now=hb.t + 0.1)
+    assert d == quantise(hb, LAY20)
+    assert [x.r for x in d.ranges] == pytest.approx([x.r for x in hb.ranges], abs=1e-9)
+
+
+def test_golden_keyed_frame():
+    hb = full20()
+    frame = encode(hb, LAY20, key=KEY)
+    assert frame.hex() == GOLDEN_FULL20_KEYED
+    plain = bytearray(bytes.fromhex(GOLDEN_FULL20)[:29])
+    plain[2] |= 0x80  # bit 16: the 'tagged' flag
+    assert len(frame) == 35 and frame[:29] == bytes(plain)  # payload, then 4 tag bytes, then the CRC
+    assert decode(frame, LAY20, key=KEY, now=hb.t) == quantise(hb, LAY20)
+
+
+def test_golden_escape_age_gps_frame():
+    lay = WireLayout.tdma([10, 11, 12], cycle_period_s=6.0, t0_s=100.0)
+    t = lay.emission_time(12, 5)                                     # 100 + 30 + 4 = 134
+    r_far, r_old = 312.34, 7.0
+    hb = Heartbeat(12, t, heading=359.9, gps=GpsFix(42.14, 12.24), ranges=(
+        Range(10, r_far, lay.emission_time(10, 5) + r_far / C),      # latest ping, escaped range
+        Range(11, r_old, lay.emission_time(11, 3) + r_old / C),      # two cycles older than the latest
+    ))
+    frame = encode(hb, lay)
+    assert frame.hex() == GOLDEN_EDGE
+    d = decode(frame, lay, now=t)
+    assert d.heading == 0.0 and d.gps == GpsFix(pytest.approx(42.14), pytest.approx(12.24))
+    assert d.ranges[0].r == pytest.approx(312.3) and d.ranges[1].r == 7.0
+    assert d.ranges[1].t == pytest.approx(hb.ranges[1].t, abs=atol_t)
+
+
+def test_crc16_is_ccitt_false():
+    assert crc16(b"123456789") == 0x29B1  # the catalogue check value of CRC-16/CCITT-FALSE
+    assert crc16(b"") == 0xFFFF
+
+
+# ---------------------------------------------------------------------------
+# Sizes
+# ---------------------------------------------------------------------------
+
+
+def test_20_robots_19_ranges_fit_one_32_byte_frame():
+    hb = full20()
+    assert len(hb.ranges) == 19
+    assert len(encode(hb, LAY20)) <= 32
+    assert frame_size_bytes(hb, LAY20) == len(encode(hb, LAY20)) == 31
+    # the same heartbeat as compact JSON is more than 20 times longer
+    assert len(json.dumps(hb.to_dict(), separators=(",", ":"))) > 20 * 31
+
+
+def test_sizes_with_tag():
+    hb = full20()
+    assert len(encode(hb, LAY20, key=KEY)) == frame_size_bytes(hb, LAY20, key=KEY) == 35
+    compact = WireLayout.tdma(20, 64.0, tag_bytes=3, crc_with_tag=False)
+    assert len(encode(hb, compact, key=KEY)) == 32
+
+
+def test_max_frame_size_matches_encoded_size():
+    for n in (2, 3, 7, 20, 33):
+        lay = WireLayout.tdma(n, cycle_period_s=10.0)
+        hb = full20(sender=0, cycle=4, layout=lay, base=1.0, step=50.0 / n)
+        hb = Heartbeat(hb.id, hb.t, 99.0, 180.0, 1.0, hb.ranges)
+        assert max_frame_size_bytes(lay) == len(encode(hb, lay))
+        assert max_frame_size_bytes(lay, key=KEY) == len(encode(hb, lay, key=KEY))
+        g = Heartbeat(hb.id, hb.t, 99.0, 180.0, 1.0, hb.ranges, GpsFix(-33.9, 151.2))
+        assert max_frame_size_bytes(lay, gps=True) == len(encode(g, lay))
+
+
+def test_cycle_length():
+    # 20 slots of 32 bytes at 80 bit/s (3.2 s each) plus a 50 m guard
+    assert cycle_length_s(32, 20, 80.0, guard_s=50 / C) == pytest.approx(20 * (3.2 + 1 / 30))
+    with pytest.raises(ValueError, match="bitrate"):
+        cycle_length_s(32, 20, 0.0)
+
+
+# ---------------------------------------------------------------------------
+# Round trip (Hypothesis)
+# ---------------------------------------------------------------------------
+
+finite = dict(allow_nan=False, allow_infinity=False)
+
+
+@st.composite
+def layout_and_heartbeat(draw):
+    n = draw(st.integers(1, 24))
+    ids = sorted(draw(st.sets(st.integers(0, 5000), min_size=n, max_size=n)))
+    period = draw(st.floats(1.0, 600.0, **finite))
+    t0 = draw(st.floats(-1e5, 1e5, **finite))
+    if draw(st.booleans()):
+        lay = WireLayout.tdma(ids, period, t0_s=t0)
+    else:  # uneven slots, any order
+        fr = sorted(draw(st.lists(st.floats(0.0, 0.999), min_size=n, max_size=n)))
+        assume(all(b - a > 0.01 for a, b in zip(fr, fr[1:])))
+        perm = draw(st.permutations(range(n)))
+        lay = WireLayout(tuple(ids), period, tuple(fr[perm[k]] * period for k in range(n)), t0_s=t0)
+    tol = lay.tolerance_s
+    sender = draw(st.sampled_from(ids))
+    cycle = draw(st.integers(-20_000, 20_000))
+    t_sched = lay.emission_time(sender, cycle)
+    t = t_sched + draw(st.floats(-0.99, 0.99)) * tol
+    ranges = []
+    for j in draw(st.lists(st.sampled_from([i for i in ids if i != sender] or [None]), unique=True)):
+        if j is None:
+            break
+        r = draw(st.one_of(st.floats(0.0, 60.0), st.floats(0.0, lay.max_range_m)))
+        tof = r / C
+        x = (t_sched - tof - t0 - lay.slot_offsets_s[lay.index(j)]) / period
+        assume(abs(x - round(x)) > 3 * tol / period + 1e-6)  # not at the edge of "latest ping"
+        age = draw(st.integers(0, lay.max_age_cycles))
+        if draw(st.booleans()):
+            rt = lay.emission_time(j, math.floor(x) - age) + tof + draw(st.floats(-0.9, 0.9)) * tol
+        else:
+            rt = None
+        ranges.append(Range(j, r, rt))
+    opt = draw(st.fixed_dictionaries({
+        "depth": st.none() | st.floats(0.0, 204.7),
+        "heading": st.none() | st.floats(0.0, 360.0, exclude_max=True),
+        "speed": st.none() | st.floats(0.0, 1.24),
+        "gps": st.none() | st.builds(GpsFix, st.floats(-90.0, 90.0), st.floats(-180.0, 180.0)),
+    }))
+    return lay, Heartbeat(sender, t, ranges=tuple(ranges), **opt)
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.filter_too_much, HealthCheck.too_slow])
+@given(layout_and_heartbeat(), st.booleans())
+def test_round_trip_within_quantisation_step(case, keyed):
+    lay, hb = case
+    key = KEY if keyed else None
+    frame = encode(hb, lay, key=key)
+    assert len(frame) == frame_size_bytes(hb, lay, key=key)
+    # a receiver whose clock is up to 7 cycles off still resolves the counter
+    now = hb.t + 7.4 * lay.cycle_period_s * (1 if hb.id % 2 else -1)
+    d = decode(frame, lay, key=key, now=now)
+    assert d.id == hb.id
+    assert abs(d.t - hb.t) <= lay.tolerance_s + atol_t
+    for name, step in (("depth", 0.1), ("speed", 0.04)):
+        a, b = getattr(hb, name), getattr(d, name)
+        assert (a is None) == (b is None)
+        if a is not None:
+            assert abs(a - b) <= step / 2 + 1e-9
+    if hb.heading is None:
+        assert d.heading is None
+    else:
+        diff = (d.heading - hb.heading + 180.0) % 360.0 - 180.0
+        assert abs(diff) <= 360 / 1024 + 1e-9 and 0 <= d.heading < 360
+    if hb.gps is None:
+        assert d.gps is None
+    else:
+        assert abs(d.gps.lat - hb.gps.lat) <= 0.5e-5 + 1e-9 and abs(d.gps.lon - hb.gps.lon) <= 0.5e-5 + 1e-9
+    assert sorted(r.id for r in d.ranges) == sorted(r.id for r in hb.ranges)
+    assert [r.id for r in d.ranges] == sorted((r.id for r in hb.ranges), key=lay.index)
+    by_id = {r.id: r for r in hb.ranges}
+    for rg in d.ranges:
+        orig = by_id[rg.id]
+        assert abs(rg.r - orig.r) <= lay.range_resolution_m / 2 + 1e-9
+        assert rg.t <= d.t + 2 * lay.tolerance_s + 1e-6  # heard before the heartbeat
+        if orig.t is not None:
+            # the documented error: the snap of the neighbour's emission to its slot + range step / c
+            assert abs(rg.t - orig.t) <= lay.tolerance_s + lay.range_resolution_m / C + atol_t
+    # canonical: the decoded heartbeat encodes to the same bytes; quantising twice changes nothing
+    assert encode(d, lay, key=key) == frame
+    if not keyed:
+        assert quantise(d, lay) == d
+
+
+def test_range_time_comes_from_the_schedule_when_the_log_has_none():
+    hb = full20()
+    bare = Heartbeat(hb.id, hb.t, ranges=tuple(Range(r.id, r.r) for r in hb.ranges))
+    q = quantise(bare, LAY20)
+    assert [r.t for r in q.ranges] == pytest.approx([r.t for r in hb.ranges], abs=0.05 / C + atol_t)
+
+
+def test_swarm_log_with_loss_round_trips_with_ages():
+    hbs, lay = swarm_log(n=8, cycles=8, loss=0.4, seed=3)
+    lay = dataclasses.replace(lay, age_bits=3)  # up to 7 cycles old: 40 % loss makes long gaps
+    aged = 0
+    for hb in hbs:
+        d = quantise(hb, lay)
+        assert [r.t for r in d.ranges] == pytest.approx([r.t for r in sorted(hb.ranges, key=lambda r: r.id)],
+                                                         abs=0.05 / C + atol_t)
+        aged += any(r.t < hb.t - lay.cycle_period_s for r in hb.ranges)
+    assert aged > 0  # the log did exercise the age field
+
+
+def test_stale_ranges_raise_or_drop():
+    hbs, lay = swarm_log(n=3, cycles=8, loss=0.0)
+    hb = hbs[-1]
+    j = hb.ranges[0].id
+    old = Range(j, hb.ranges[0].r, hb.ranges[0].t - 4 * lay.cycle_period_s)  # 4 cycles older; age field holds 3
+    stale = Heartbeat(hb.id, hb.t, ranges=(old,) + hb.ranges[1:])
+    with pytest.raises(ValueError, match=r"ranges\[0\].t: range to robot \d+ is 4 cycles old"):
+        encode(stale, lay)
+    dropped = quantise(stale, WireLayout.tdma(3, lay.cycle_period_s, on_stale="drop"))
+    assert [r.id for r in dropped.ranges] == [r.id for r in hb.ranges[1:]]
+
+
+# ---------------------------------------------------------------------------
+# Bad values for the encoder
+# ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("change, words", [
+    (dict(t=18.6), r"t: emission time 18.6 s is \+0.6 s off robot 1's TDMA slot \(nearest slot 18 s, tolerance 0.5 s\)"),
+    (dict(id=9), r"id: robot 9 is not in the wire layout"),
+    (dict(depth=250.0), r"depth: 250.0 m is outside what the 11-bit wire field carries \(\[0, 204.7\] m"),
+    (dict(depth=-1.0), r"depth: -1.0 m is outside"),
+    (dict(speed=1.5), r"speed: 1.5 m/s is outside what the 5-bit wire field carries \(\[0, 1.24\] m/s"),
+    (dict(heading=360.0), r"heading: 360.0 deg is outside \[0, 360\)"),
+    (dict(heading=float("nan")), r"heading: must be a finite number"),
+    (dict(gps=GpsFix(91.0, 0.0)), r"gps.lat: 91.0 deg is outside"),
+    (dict(ranges=(Range(1, 3.0),)), r"ranges\[0\].id: range to itself"),
+    (dict(ranges=(Range(7, 3.0),)), r"ranges\[0\].id: neighbour 7 is not in the wire layout"),
+    (dict(ranges=(Range(0, 3.0), Range(0, 4.0))), r"ranges\[1\].id: second range to robot 0"),
+    (dict(ranges=(Range(0, -0.2),)), r"ranges\[0\].r: range to robot 0 is -0.2 m; ranges must be >= 0"),
+    (dict(ranges=(Range(0, 2000.0),)), r"ranges\[0\].r: range to robot 0 is 2000.0 m; the wire carries at most 1689.4 m"),
+    (dict(ranges=(Range(0, 20.0, 17.9),)), r"ranges\[0\].t: range to robot 0 measured at 17.9 s, \+1.887 s off the arrival"),
+    (dict(ranges=(Range(0, 20.0, 24.0 + 20 / C),)), r"ranges\[0\].t: range to robot 0 measured at 24.01.* s, after"),
+])
+def test_encode_refuses_what_the_wire_cannot_carry(change, words):
+    base = dict(id=1, t=18.0, depth=12.3, heading=90.0, ranges=(Range(0, 20.0),))
+    base.update(change)
+    with pytest.raises(ValueError, match=words):
+        encode(Heartbeat(**base), LAY4)
+
+
+def test_short_key_refused():
+    with pytest.raises(ValueError, match="at least 16 bytes"):
+        encode(full20(), LAY20, key=b"short")
+
+
+@pytest.mark.parametrize("kw, words", [
+    (dict(ids=(), cycle_period_s=1.0, slot_offsets_s=()), "at least one robot"),
+    (dict(ids=(1, 1), cycle_period_s=1.0, slot_offsets_s=(0.0, 0.5)), r"distinct; repeated: \[1\]"),
+    (dict(ids=(1, 2), cycle_period_s=1.0, slot_offsets_s=(0.0,)), "one slot offset per id"),
+    (dict(ids=(1,), cycle_period_s=-4.0, slot_offsets_s=(0.0,)), r"'cycle_period_s' .* > 0. Got -4.0"),
+    (dict(ids=(1,), cycle_period_s=4.0, slot_offsets_s=(0.0,), range_bits=1), r"'range_bits' .* \[2, 24\]. Got 1"),
+    (dict(ids=(1,), cycle_period_s=4.0, slot_offsets_s=(0.0,), tag_bytes=1), r"'tag_bytes'"),
+    (dict(ids=(1,), cycle_period_s=4.0, slot_offsets_s=(0.0,), time_tolerance_s=2.0), r"'time_tolerance_s'"),
+    (dict(ids=(1,), cycle_period_s=4.0, slot_offsets_s=(0.0,), on_stale="ignore"), r"'on_stale'"),
+])
+def test_layout_validation_names_parameter_and_value(kw, words):
+    with pytest.raises((ValueError, TypeError), match=words):
+        WireLayout(**kw)
+
+
+def test_layout_inferred_from_log_matches_schedule():
+    hbs, lay = swarm_log(n=12, cycles=6, period=7.5, t0=30.0, loss=0.3, seed=5)
+    drop = {3, 4, 5, 17, 40}  # lost heartbeats make 2x gaps
+    inf = WireLayout.from_heartbeats([h for k, h in enumerate(hbs) if k not in drop])
+    assert inf.ids == lay.ids
+    assert inf.cycle_period_s == pytest.approx(7.5, abs=1e-9)
+    assert inf.t0_s == pytest.approx(30.0)
+    assert [inf.emission_time(i, 2) for i in inf.ids] == pytest.approx([lay.emission_time(i, 2) for i in lay.ids])
+    assert inf.tolerance_s == pytest.approx(0.25 * 7.5 / 12)
+    with pytest.raises(ValueError, match="no robot sent two heartbeats"):
+        WireLayout.from_heartbeats(hbs[:3])
+
+
+def test_layout_json_round_trip():
+    lay = WireLayout((4, 9, 2), 12.0, (0.0, None, 6.5), t0_s=3.0, tag_bytes=8, on_stale="drop")
+    assert WireLayout.from_dict(json.loads(json.dumps(lay.to_dict()))) == lay
+    with pytest.raises(ValueError, match="unknown wire layout parameters: \\['colour'\\]"):
+        WireLayout.from_dict({**lay.to_dict(), "colour": 1})
+
+
+# ---------------------------------------------------------------------------
+# Corrupted and random frames: only DecodeError
+# ---------------------------------------------------------------------------
+
+FRAMES = [encode(full20(), LAY20), encode(full20(sender=0, cycle=9), LAY20),
+          encode(Heartbeat(1, 18.0, depth=12.3, heading=90.0, ranges=(Range(0, 20.0),)), LAY4)]
+
+
+def _decode_or_decode_error(frame, lay, key=None, now=200.0):
+    try:
+        hb = decode(frame, lay, key=key, now=now)
+    except DecodeError:
+        return None
+    # anything accepted is a canonical frame
+    assert encode(hb, lay, key=key) == frame
+    return hb
+
+
+def test_every_single_bit_flip_is_a_checksum_error():
+    for frame in FRAMES:
+        lay = LAY4 if len(frame) < 20 else LAY20
+        for k in range(8 * len(frame)):
+            bad = bytearray(frame)
+            bad[k // 8] ^= 0x80 >> (k % 8)
+            with pytest.raises(ChecksumError):
+                decode(bytes(bad), lay, now=200.0)
+
+
+def test_random_two_and_three_bit_errors_are_checksum_errors():
+    rng = np.random.default_rng(7)
+    frame = FRAMES[0]
+    for _ in range(3000):
+        bad = bytearray(frame)
+        for k in rng.choice(8 * len(frame), size=int(rng.integers(2, 4)), replace=False):
+            bad[k // 8] ^= 0x80 >> (k % 8)
+        with pytest.raises(ChecksumError):
+            decode(bytes(bad), LAY20, now=200.0)
+
+
+@settings(max_examples=400, deadline=None)
+@given(st.binary(max_size=80), st.booleans())
+def test_fuzz_random_bytes(data, fix_crc):
+    if fix_crc:  # get past the CRC so the parser itself is exercised
+        data = data + crc16(data).to_bytes(2, "big")
+    for lay in (LAY4, LAY20):
+        _decode_or_decode_error(data, lay)
+        try:
+            decode(data, lay, key=KEY, now=0.0)
+        except DecodeError:
+            pass
+
+
+@settings(max_examples=400, deadline=None)
+@given(st.sampled_from(FRAMES), st.data())
+def test_fuzz_mutated_frames(frame, data):
+    lay = LAY4 if len(frame) < 20 else LAY20
+    body = bytearray(frame[:-2])
+    op = data.draw(st.sampled_from(["flip", "truncate", "extend", "insert", "delete", "splice"]))
+    if op == "flip":
+        for k in data.draw(st.lists(st.integers(0, 8 * len(body) - 1), min_size=1, max_size=6)):
+            body[k // 8] ^= 0x80 >> (k % 8)
+    elif op == "truncate":
+        body = body[: data.draw(st.integers(0, len(body)))]
+    elif op == "extend":
+        body += data.draw(st.binary(min_size=1, max_size=8))
+    elif op == "insert":
+        k = data.draw(st.integers(0, len(body)))
+        body[k:k] = data.draw(st.binary(min_size=1, max_size=4))
+    elif op == "delete":
+        k = data.draw(st.integers(0, len(body) - 1))
+        del body[k: k + data.draw(st.integers(1, 4))]
+    else:
+        other = data.draw(st.sampled_from(FRAMES))
+        k = data.draw(st.integers(0, len(body)))
+        body = body[:k] + bytearray(other[k:-2])
+    bad = bytes(body) + crc16(bytes(body)).to_bytes(2, "big")  # valid CRC: the parser must cope
+    _decode_or_decode_error(bad, lay, now=data.draw(st.floats(-1e6, 1e6)))
+    _decode_or_decode_error(bytes(body) + frame[-2:], lay)
+
+
+def test_decode_error_messages():
+    f = FRAMES[0]
+    with pytest.raises(DecodeError, match="truncated"):
+        decode(f[:3], LAY20, now=200.0)
+    b = bytearray(f[:-2]); b[0] = (b[0] & 0x3F) | 0x80  # version 2
+    with pytest.raises(DecodeError, match="unsupported wire version 2"):
+        decode(bytes(b) + crc16(bytes(b)).to_bytes(2, "big"), LAY20, now=200.0)
+    b = bytearray(f[:-2]); b[0] = (b[0] & 0xC1) | (25 << 1)  # sender index 25 of 20
+    with pytest.raises(DecodeError, match="sender index 25 is not in the layout"):
+        decode(bytes(b) + crc16(bytes(b)).to_bytes(2, "big"), LAY20, now=200.0)
+    b = f[:-2] + b"\0"
+    with pytest.raises(DecodeError, match="unexpected trailing bytes"):
+        decode(b + crc16(b).to_bytes(2, "big"), LAY20, now=200.0)
+    with pytest.raises(ValueError, match="needs the receiver's clock"):
+        decode(f, LAY20)
+
+
+# ---------------------------------------------------------------------------
+# Authentication: tampered, forged, replayed -> 100 % refused
+# ---------------------------------------------------------------------------
+
+
+def test_tampered_frames_all_refused_even_with_a_fixed_crc():
+    hb = full20()
+    frame = encode(hb, LAY20, key=KEY)
+    payload_tag = frame[:-2]
+    n = 0
+    for k in range(8 * len(payload_tag)):
+        bad = bytearray(payload_tag)
+        bad[k // 8] ^= 0x80 >> (k % 8)
+        bad = bytes(bad) + crc16(bytes(bad)).to_bytes(2, "big")  # the attacker recomputes the CRC
+        with pytest.raises(DecodeError) as ei:
+            decode(bad, LAY20, key=KEY, now=hb.t)
+        if k >= 7:  # past the version and sender fields, which are checked before the tag
+            assert isinstance(ei.value, AuthenticationError)
+            n += 1
+    assert n == 8 * len(payload_tag) - 7
+
+
+def test_forged_frames_refused():
+    hb = full20()
+    forged = encode(hb, LAY20, key=OTHER_KEY)  # an intruder's modem without the swarm key
+    with pytest.raises(AuthenticationError, match="tag mismatch"):
+        decode(forged, LAY20, key=KEY, now=hb.t)
+    rng = np.random.default_rng(1)
+    good = encode(hb, LAY20, key=KEY)
+    for _ in range(500):  # random tags never pass
+        tag = rng.bytes(4)
+        body = good[:29] + tag
+        with pytest.raises(AuthenticationError):
+            decode(body + crc16(body).to_bytes(2, "big"), LAY20, key=KEY, now=hb.t)
+    with pytest.raises(AuthenticationError, match="no authentication tag, and a key is required"):
+        decode(encode(hb, LAY20), LAY20, key=KEY, now=hb.t)
+    with pytest.raises(AuthenticationError, match="carries an authentication tag but no key"):
+        decode(good, LAY20, now=hb.t)
+
+
+def test_replayed_frames_refused():
+    guard = ReplayGuard()
+    hbs, lay = swarm_log(n=5, cycles=40, period=8.0)
+    frames = [(hb.t, encode(hb, lay, key=KEY)) for hb in hbs]
+    for t, f in frames:
+        decode(f, lay, key=KEY, now=t + 0.02, replay_guard=guard)
+    # the same frames again: within the counter window (same cycle), and after the counter wrapped
+    for t, f in frames:
+        with pytest.raises(AuthenticationError, match="replayed"):
+            decode(f, lay, key=KEY, now=t + 3 * lay.cycle_period_s, replay_guard=guard)
+        with pytest.raises(AuthenticationError, match="tag mismatch"):
+            decode(f, lay, key=KEY, now=t + 16 * lay.cycle_period_s, replay_guard=ReplayGuard())
+    # a refused frame does not poison the guard: the genuine next cycle is accepted
+    hb = hbs[-1]
+    nxt = Heartbeat(hb.id, hb.t + lay.cycle_period_s, ranges=())
+    decode(encode(nxt, lay, key=KEY), lay, key=KEY, now=nxt.t, replay_guard=guard)
+
+
+def test_replay_guard_window():
+    g = ReplayGuard(window_cycles=4)
+    for c in range(10):
+        g.check(2, c); g.record(2, c)
+    with pytest.raises(AuthenticationError, match="older than the replay window"):
+        g.check(2, 5)
+    g.check(3, 5)  # another sender is independent
+
+
+def test_compact_tag_without_crc():
+    lay = WireLayout.tdma(20, 64.0, tag_bytes=3, crc_with_tag=False)
+    hb = full20(layout=lay)
+    f = encode(hb, lay, key=KEY)
+    assert len(f) == 32 and decode(f, lay, key=KEY, now=hb.t) == quantise(hb, lay)
+    for k in range(8 * len(f)):  # with no CRC, the tag catches every corruption
+        bad = bytearray(f)
+        bad[k // 8] ^= 0x80 >> (k % 8)
+        with pytest.raises(DecodeError):
+            decode(bytes(bad), lay, key=KEY, now=hb.t)
+
+
+# ---------------------------------------------------------------------------
+# Files of frames
+# ---------------------------------------------------------------------------
+
+
+def _frames_file(tmp_path, key=None, n=6, cycles=4):
+    hbs, lay = swarm_log(n=n, cycles=cycles)
+    p = tmp_path / "frames.bin"
+    write_frames(p, lay, [(hb.t, encode(hb, lay, key=key)) for hb in hbs])
+    return p, hbs, lay
+
+
+def test_frame_file_round_trip(tmp_path):
+    p, hbs, lay = _frames_file(tmp_path)
+    res = read_frames(p)
+    assert res.ok and res.n_frames == len(hbs) and res.layout == lay
+    assert list(res.heartbeats) == [quantise(h, lay) for h in hbs]
+
+
+def test_frame_file_corruption_loses_only_the_damaged_frames(tmp_path):
+    p, hbs, lay = _frames_file(tmp_path)
+    data = bytearray(p.read_bytes())
+    recs = [m.start() for m in re.finditer(re.escape(b"\xa5\x5a"), bytes(data))]
+    head_end = recs[0]
+    # frame 3's body, frame 10's record header (its length), 5 garbage bytes before frame 15
+    sizes = [len(encode(h, lay)) for h in hbs]
+    starts = [head_end]
+    for s in sizes[:-1]:
+        starts.append(starts[-1] + 13 + s)
+    data[starts[3] + 13 + 4] ^= 0x10
+    data[starts[10] + 2] ^= 0x01
+    data[starts[15]:starts[15]] = b"\x00\x01\x02\x03\x04"
+    p.write_bytes(bytes(data))
+    rej = tmp_path / "rej.jsonl"
+    res = read_frames(p, rejects=rej)
+    got = {h.t for h in res.heartbeats}
+    want = {quantise(h, lay).t for k, h in enumerate(hbs) if k not in (3, 10)}
+    assert got == want and len(res.heartbeats) == len(hbs) - 2
+    assert res.counts()["checksum"] == 1 and res.counts()["record"] == 2
+    lines = [json.loads(x) for x in rej.read_text().splitlines()]
+    assert len(lines) == 3 and {"frame", "offset", "kind", "error", "hex"} <= set(lines[0])
+    with pytest.raises(ChecksumError, match=r"frames.bin frame 3 \(byte \d+\): CRC mismatch"):
+        read_frames(p, on_error="raise")
+
+
+def test_frame_file_truncated_and_bad_header(tmp_path):
+    p, hbs, lay = _frames_file(tmp_path)
+    data = p.read_bytes()
+    p.write_bytes(data[:-5])
+    res = read_frames(p)
+    assert len(res.heartbeats) == len(hbs) - 1 and "truncated" in res.problems[0].message
+    p.write_bytes(b"JUNKJUNK" + data[8:])
+    with pytest.raises(DecodeError, match="not a shoal frame file"):
+        read_frames(p)
+    bad = bytearray(data); bad[20] ^= 0xFF
+    p.write_bytes(bytes(bad))
+    with pytest.raises(DecodeError, match="file header"):
+        read_frames(p)
+
+
+def test_frame_file_replays_and_wrong_key(tmp_path):
+    p, hbs, lay = _frames_file(tmp_path, key=KEY)
+    data = p.read_bytes()
+    first = data.index(b"\xa5\x5a")
+    second = data.index(b"\xa5\x5a", first + 1)
+    p.write_bytes(data + data[first:second])  # an attacker re-sends the first frame
+    res = read_frames(p, key=KEY)
+    assert len(res.heartbeats) == len(hbs) and res.counts() == {"authentication": 1}
+    res = read_frames(p, key=OTHER_KEY)
+    assert not res.heartbeats and res.counts() == {"authentication": len(hbs) + 1}
+
+
+# ---------------------------------------------------------------------------
+# CLI
+# ---------------------------------------------------------------------------
+
+
+@pytest.fixture()
+def log_file(tmp_path):
+    hbs, _ = swarm_log(n=20, cycles=3, period=64.0, loss=0.05, seed=2)
+    p = tmp_path / "log.jsonl"
+    write_log(p, hbs)
+    return p
+
+
+def test_cli_encode_decode_round_trip(tmp_path, log_file, capsys):
+    out, back = tmp_path / "f.bin", tmp_path / "back.jsonl"
+    assert main(["encode", str(log_file), "--out", str(out)]) == 0
+    assert "60 frames" in capsys.readouterr().out
+    assert main(["decode", str(out), "--out", str(back)]) == 0
+    orig = read_log(log_file).heartbeats
+    got = read_log(back).heartbeats
+    lay = WireLayout.from_heartbeats(orig)
+    assert [h.to_dict() for h in got] == [quantise(h, lay).to_dict() for h in orig]  # the log keeps 1e-6
+
+
+def test_cli_keyed_and_corrupted(tmp_path, log_file, capsys):
+    key = tmp_path / "swarm.key"
+    key.write_bytes(KEY)
+    out, back = tmp_path / "f.bin", tmp_path / "back.jsonl"
+    assert main(["encode", str(log_file), "--out", str(out), "--key", str(key)]) == 0
+    data = bytearray(out.read_bytes())
+    data[-3] ^= 0x04  # corrupt the last frame
+    out.write_bytes(bytes(data))
+    capsys.readouterr()
+    assert main(["decode", str(out), "--out", str(back), "--key", str(key)]) == 1
+    err = capsys.readouterr().err
+    assert "59 heartbeats decoded" in err and "1 refused (1 checksum)" in err
+    rej = Path(str(back) + ".rejects.jsonl")
+    assert rej.exists() and len(rej.read_text().splitlines()) == 1
+    assert len(read_log(back).heartbeats) == 59
+    assert main(["decode", str(out), "--out", str(back), "--key", str(key), "--strict"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("shoal: error: ") and "frame 59" in err and "CRC mismatch" in err
+    assert "Traceback" not in err
+    other = tmp_path / "other.key"
+    other.write_bytes(OTHER_KEY)
+    assert main(["decode", str(out), "--out", str(back), "--key", str(other)]) == 1
+    assert "60 refused (59 authentication, 1 checksum)" in capsys.readouterr().err
+    assert main(["decode", str(out), "--out", str(back)]) == 1  # no key for tagged frames
+    assert "but no key was given" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("args, words", [
+    (["encode", "{missing}", "--out", "{tmp}/f.bin"], "cannot open"),
+    (["decode", "{log}", "--out", "{tmp}/x.jsonl"], "not a shoal frame file"),
+    (["encode", "{log}", "--out", "{tmp}/f.bin", "--key", "{short}"], "key file holds 5 bytes"),
+    (["encode", "{bad}", "--out", "{tmp}/f.bin"], "line 2: t: emission time 100.3 s is"),
+    (["encode", "{log}", "--out", "{tmp}/f.bin", "--cycle-period", "-1"], "'cycle_period_s'"),
+    (["link", "{log}", "--bitrate", "0"], "--bitrate must be > 0"),
+])
+def test_cli_bad_input_is_one_line_exit_2(tmp_path, log_file, capsys, args, words):
+    short = tmp_path / "short.key"
+    short.write_bytes(b"12345")
+    hbs = read_log(log_file).heartbeats
+    bad = tmp_path / "bad.jsonl"
+    write_log(bad, [hbs[0], Heartbeat(hbs[1].id, 100.3), *hbs[2:]])
+    names = dict(missing=tmp_path / "nope.jsonl", tmp=tmp_path, log=log_file, short=short, bad=bad)
+    assert main([a.format(**names) for a in args]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("shoal: error: ") and words in err and err.count("\n") == 1
+
+
+def test_cli_link_prints_sizes(log_file, capsys):
+    assert main(["link", str(log_file), "--bitrate", "80", "--bitrate", "1000"]) == 0
+    out = capsys.readouterr().out
+    hbs = read_log(log_file).heartbeats
+    lay = WireLayout.from_heartbeats(hbs)
+    sizes = [frame_size_bytes(h, lay) for h in hbs]
+    js = [len(json.dumps(h.to_dict(), separators=(",", ":"))) for h in hbs]
+    assert "60 heartbeats from 20 robots" in out
+    assert re.search(rf"bytes/heartbeat, max\s+{max(sizes)}\s+{max(js)}", out)
+    assert re.search(rf"bits/cycle, max\s+{8 * 20 * max(sizes)}\s", out)
+    guard = max(r.r for h in hbs for r in h.ranges) / C
+    assert f"{cycle_length_s(max(sizes), 20, 80.0, guard_s=guard):.2f} s" in out
+    assert main(["link", str(log_file), "--tag-bytes", "4"]) == 0
+    assert re.search(rf"bytes/heartbeat, max\s+{max(sizes) + 4}\s", capsys.readouterr().out)
+
+
+# ---------------------------------------------------------------------------
+# The document matches the code
+# ---------------------------------------------------------------------------
+
+
+def test_docs_field_table_matches_code():
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "wire.md").read_text()
+    m = re.search(r"<!-- fields:begin -->\n(.*?)<!-- fields:end -->", doc, re.S)
+    assert m, "docs/wire.md lost its field table markers"
+    assert m.group(1) == field_table_markdown()
+    assert [f.name for f in FIELDS][:3] == ["version", "sender", "cycle"]
