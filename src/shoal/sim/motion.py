@@ -61,9 +61,13 @@ class Trajectory:
         if len(self.times) == 1:
             return self.pos[0, robot_index]
         k, f = self._index(t)
-        a = self.pos[k, robot_index]
-        b = self.pos[k + 1, robot_index]
-        return a + (b - a) * f[..., None]
+        n = self.pos.shape[1]
+        flat = self.pos.reshape(-1, 3)
+        q = (k * n + robot_index).ravel()
+        a = flat.take(q, axis=0)
+        b = flat.take(q + n, axis=0)
+        out = a + (b - a) * f.ravel()[:, None]
+        return out.reshape(t.shape + (3,))
 
     def heading_speed_at(self, t, robot_index) -> tuple[np.ndarray, np.ndarray]:
         """Heading (deg) and speed (m/s) through water at ``t`` (nearest earlier sample)."""
@@ -78,11 +82,13 @@ def wrap_deg(a):
     return (np.asarray(a) + 180.0) % 360.0 - 180.0
 
 
-def neighbour_pairs(p2: np.ndarray, radius: float):
-    """All ordered pairs (i, j), i != j, closer than ``radius`` horizontally.
+def neighbour_pairs(p2: np.ndarray, radius: float, max_neighbours: int = 16):
+    """Ordered pairs (i, j), i != j, closer than ``radius`` horizontally.
 
     Returns ``i, j, d, u`` with ``u`` the unit vector from i to j, shape (m, 2).
-    Dense for small swarms, a KD-tree for large ones.
+    Small swarms (<= 400) use every neighbour in the radius; larger ones, for
+    speed, each robot's ``max_neighbours`` nearest within it (topological
+    interaction, as observed in starling flocks).
     """
     n = len(p2)
     if n <= 400:
@@ -95,12 +101,14 @@ def neighbour_pairs(p2: np.ndarray, radius: float):
         return i, j, d, u
     from scipy.spatial import cKDTree
 
-    pairs = cKDTree(p2).query_pairs(radius, output_type="ndarray")
-    i = np.concatenate([pairs[:, 0], pairs[:, 1]])
-    j = np.concatenate([pairs[:, 1], pairs[:, 0]])
-    diff = p2[j] - p2[i]
-    d = np.hypot(diff[:, 0], diff[:, 1])
-    u = diff / np.maximum(d, 1e-9)[:, None]
+    k = min(max_neighbours + 1, n)
+    dist, jj = cKDTree(p2).query(p2, k=k, distance_upper_bound=radius)
+    dist, jj = dist[:, 1:], jj[:, 1:]  # drop self
+    ok = np.isfinite(dist)
+    i = np.nonzero(ok)[0]
+    j = jj[ok]
+    d = dist[ok]
+    u = (p2[j] - p2[i]) / np.maximum(d, 1e-9)[:, None]
     return i, j, d, u
 
 
@@ -226,20 +234,24 @@ def simulate_motion(sc: Scenario, rng: np.random.Generator) -> Trajectory:
             close = d < m.separation_m
             if np.any(close):
                 w = (m.separation_m / np.maximum(d[close], 0.1) - 1.0)
-                np.add.at(sep, i[close], -u[close] * w[:, None])
+                sep[:, 0] = -np.bincount(i[close], u[close, 0] * w, minlength=n)
+                sep[:, 1] = -np.bincount(i[close], u[close, 1] * w, minlength=n)
             # slow down when a close neighbour is ahead
             slow = np.ones(n)
             ahead = close & (np.einsum("ij,ij->i", u, hu[i]) > 0.0)
             if np.any(ahead):
                 f = np.clip((d[ahead] - sep_min) / max(m.separation_m - sep_min, 1e-6), 0.0, 1.0)
-                np.minimum.at(slow, i[ahead], f)
+                order = np.lexsort((f, i[ahead]))
+                ia, fa = i[ahead][order], f[order]
+                first = np.r_[True, ia[1:] != ia[:-1]]
+                slow[ia[first]] = fa[first]
             if m.mode == "flocking":
                 inr = d < m.neighbour_radius_m
                 cnt = np.bincount(i[inr], minlength=n).astype(float)
-                align = np.zeros((n, 2))
-                np.add.at(align, i[inr], hu[j[inr]])
-                coh = np.zeros((n, 2))
-                np.add.at(coh, i[inr], (p[j[inr], :2] - p[i[inr], :2]))
+                ii, jj = i[inr], j[inr]
+                align = np.c_[np.bincount(ii, hu[jj, 0], minlength=n), np.bincount(ii, hu[jj, 1], minlength=n)]
+                rel = p[jj, :2] - p[ii, :2]
+                coh = np.c_[np.bincount(ii, rel[:, 0], minlength=n), np.bincount(ii, rel[:, 1], minlength=n)]
                 has = cnt > 0
                 align[has] /= cnt[has, None]
                 coh[has] /= (cnt[has, None] * m.neighbour_radius_m)

@@ -257,7 +257,7 @@ def simulate(scenario: Scenario | None = None, *, rng: np.random.Generator | int
     c_kw = dict(temperature_c=ac.temperature_c, temperature_gradient_c_per_m=ac.temperature_gradient_c_per_m,
                 salinity_psu=ac.salinity_psu, constant_mps=ac.sound_speed_mps,
                 latitude_deg=ac.latitude_deg, longitude_deg=sc.origin_lon_deg)
-    margin = 2.0 * sc.motion.max_speed_mps * T + 5.0
+    margin = sc.motion.max_speed_mps * T + 1.0  # pairs are culled at mid-cycle positions
     E, RX = [], []
     for c in range(n_cycles):
         sel = np.nonzero(cyc == c)[0]
@@ -285,15 +285,16 @@ def simulate(scenario: Scenario | None = None, *, rng: np.random.Generator | int
     tx = rob[e]
     te = t_em[e]
     ps = p_em[e]
-    alive = te < lost_at[rx]
-    e, rx, tx, te, ps = e[alive], rx[alive], tx[alive], te[alive], ps[alive]
+    if np.isfinite(lost_at).any():  # a lost robot hears nothing any more
+        alive = te < lost_at[rx]
+        e, rx, tx, te, ps = e[alive], rx[alive], tx[alive], te[alive], ps[alive]
     # true sound speed: mean of the speeds at both ends' depths (straight ray)
     pr = traj.positions_at(te, rx)
     c_true = 0.5 * (sound_speed(ac.sound_speed_model, ps[:, 2], **c_kw)
                     + sound_speed(ac.sound_speed_model, pr[:, 2], **c_kw))
     # motion during flight: the receiver moves while the ping travels
     ta = te + np.linalg.norm(pr - ps, axis=1) / c_true
-    for _ in range(3):
+    for _ in range(1):  # each step gains a factor v/c ~ 1e-3: one leaves < 1e-4 m
         pr = traj.positions_at(ta, rx)
         ta = te + np.linalg.norm(pr - ps, axis=1) / c_true
     path = np.linalg.norm(pr - ps, axis=1)
@@ -333,20 +334,16 @@ def simulate(scenario: Scenario | None = None, *, rng: np.random.Generator | int
     m = len(rc["rx"])
     carried = np.full(m, -1, dtype=np.int64)
     reported = np.zeros(m, bool)
-    em_order = np.lexsort((t_em, rob))  # by robot, then time
-    for k in range(n):
-        mine = em_order[rob[em_order] == k]
-        if len(mine) == 0:
-            continue
-        q = np.nonzero(rc["rx"] == k)[0]
-        if len(q) == 0:
-            continue
-        # the next own emission after each arrival carries it
-        nxt = np.searchsorted(t_em[mine], rc["t_arrival"][q], side="right")
-        has = nxt < len(mine)
-        q, nxt = q[has], nxt[has]
-        carried[q] = mine[nxt]
-        # keep only the latest per (carrier, neighbour)
+    if m:
+        big = float(t_end) + 10.0 * T + 10.0
+        em_order = np.lexsort((t_em, rob))  # by robot, then time
+        em_key = rob[em_order] * big + t_em[em_order]
+        nxt = np.searchsorted(em_key, rc["rx"] * big + rc["t_arrival"], side="right")
+        ok = nxt < n_em
+        ok[ok] = rob[em_order[nxt[ok]]] == rc["rx"][ok]  # the next emission is the receiver's own
+        carried[ok] = em_order[nxt[ok]]
+        q = np.nonzero(ok)[0]
+        # keep only the latest range per (carrier, neighbour)
         key = carried[q] * (n + 1) + rc["tx"][q]
         order = np.lexsort((rc["t_arrival"][q], key))
         qs, ks = q[order], key[order]
