@@ -283,12 +283,14 @@ def simulate_motion(sc: Scenario, rng: np.random.Generator) -> Trajectory:
                 nt = p[change, 2] + rng.uniform(-m.depth_step_m, m.depth_step_m, size=int(change.sum()))
                 target_depth[change] = np.clip(nt, sw.depth_min_m, sw.depth_max_m)
         td = target_depth.copy()
+        vmax_z = np.full(n, m.max_vertical_speed_mps)
         for ri, t0, t1 in surf:
-            if t0 <= t < t1:
-                td[ri] = 0.0
+            if t0 <= t < t1:  # a scout surfacing ascends at 3x the normal vertical speed, aiming above 0
+                td[ri] = -1.0
+                vmax_z[ri] = 3.0 * max(m.max_vertical_speed_mps, 0.1)
             elif t >= t1 and target_depth[ri] < sw.depth_min_m:
                 target_depth[ri] = td[ri] = sw.depth_min_m
-        vz = np.clip((td - p[:, 2]) * 0.05, -m.max_vertical_speed_mps, m.max_vertical_speed_mps)
+        vz = np.clip((td - p[:, 2]) * 0.05, -vmax_z, vmax_z)
         vz = np.where(gone, 0.0, vz)
 
         hr = np.radians(h)

@@ -35,6 +35,7 @@ __all__ = [
     "default_scenario",
     "load_scenario",
     "scenario_from_dict",
+    "scenario_reference_markdown",
     "scenario_to_toml",
 ]
 
@@ -272,6 +273,7 @@ def _field_info(loc: tuple) -> tuple[str, str]:
     """(description, allowed range) of the scenario field at ``loc``, if known."""
     model: Any = Scenario
     info = None
+    model_of_last, last_key = Scenario, ""
     for part in loc:
         if isinstance(part, int):
             continue
@@ -279,6 +281,7 @@ def _field_info(loc: tuple) -> tuple[str, str]:
         if not fields or part not in fields:
             return "", ""
         info = fields[part]
+        model_of_last, last_key = model, part
         ann = info.annotation
         args = getattr(ann, "__args__", ())
         model = next((a for a in (ann, *args) if isinstance(a, type) and issubclass(a, BaseModel)), None)
@@ -286,19 +289,8 @@ def _field_info(loc: tuple) -> tuple[str, str]:
             break
     if info is None:
         return "", ""
-    lo = hi = None
-    lo_op, hi_op = "[", "]"
-    for m in info.metadata:
-        for attr, op in (("ge", "["), ("gt", "(")):
-            if getattr(m, attr, None) is not None:
-                lo, lo_op = getattr(m, attr), op
-        for attr, op in (("le", "]"), ("lt", ")")):
-            if getattr(m, attr, None) is not None:
-                hi, hi_op = getattr(m, attr), op
-    rng = ""
-    if lo is not None or hi is not None:
-        rng = f"{lo_op}{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}{hi_op}"
-    return info.description or "", rng
+    parent = model_of_last
+    return _field_info_for(parent, last_key)
 
 
 def _format_errors(exc: ValidationError) -> list[tuple[str, str]]:
@@ -386,3 +378,58 @@ def scenario_to_toml(scenario: Scenario) -> str:
     import tomli_w
 
     return tomli_w.dumps(_strip(scenario.model_dump()))
+
+
+def scenario_reference_markdown() -> str:
+    """Markdown tables of every scenario parameter: key, default, allowed range, meaning.
+
+    ``docs/scenario.md`` embeds this text; a test keeps the two in step.
+    """
+    sections: list[tuple[str, type[BaseModel]]] = [("(top level)", Scenario)]
+    for name, info in Scenario.model_fields.items():
+        ann = info.annotation
+        if isinstance(ann, type) and issubclass(ann, BaseModel):
+            sections.append((f"[{name}]", ann))
+    extra = [("[[motion.waypoints]]", Waypoints), ("[[faults.lost]], [[faults.silent]], [[faults.surface]]",
+                                                   RobotWindow), ("[[faults.loss_bursts]]", LossBurst)]
+    out = []
+    for title, model in sections + extra:
+        out.append(f"### {title}\n")
+        out.append("| key | default | allowed | meaning |")
+        out.append("|---|---|---|---|")
+        for key, info in model.model_fields.items():
+            ann = info.annotation
+            if isinstance(ann, type) and issubclass(ann, BaseModel):
+                continue
+            if info.is_required():
+                default = "(required)"
+            elif info.default_factory is not None:
+                default = "[]"
+            else:
+                default = repr(info.default).replace("inf", "end of run")
+            _, rng = _field_info_for(model, key)
+            if getattr(ann, "__origin__", None) is Literal or str(ann).startswith("typing.Literal"):
+                rng = " / ".join(repr(a) for a in ann.__args__)
+            out.append(f"| `{key}` | `{default}` | {rng or '-'} | {info.description or ''} |")
+        out.append("")
+    return "\n".join(out)
+
+
+def _field_info_for(model: type[BaseModel], key: str) -> tuple[str, str]:
+    info = model.model_fields[key]
+    lo = hi = None
+    lo_op, hi_op = "[", "]"
+    for m in info.metadata:
+        for attr, op in (("ge", "["), ("gt", "(")):
+            if getattr(m, attr, None) is not None:
+                lo, lo_op = getattr(m, attr), op
+        for attr, op in (("le", "]"), ("lt", ")")):
+            if getattr(m, attr, None) is not None:
+                hi, hi_op = getattr(m, attr), op
+    if lo is None and hi is None:
+        return info.description or "", ""
+    return info.description or "", f"{lo_op}{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}{hi_op}"
+
+
+if __name__ == "__main__":  # python -m shoal.sim.scenario > reference (docs/scenario.md embeds it)
+    print(scenario_reference_markdown())
