@@ -93,3 +93,28 @@ def test_evaluate_time_outside_truth_is_one_line_error(run, tmp_path, capsys):
 def test_evaluate_missing_file(run, tmp_path, capsys):
     rc = main(["evaluate", str(tmp_path / "nope.csv"), "--truth", str(run / "truth.csv")])
     assert rc == 2 and "cannot open" in capsys.readouterr().err
+
+
+def test_compare_prints_table(run, capsys):
+    rc = main(["compare", str(run / "log.jsonl"), "--truth", str(run / "truth.csv"),
+               "--methods", "classical_mds,factor_graph"])
+    out = capsys.readouterr().out
+    assert rc == 0
+    assert "classical_mds" in out and "Procrustes" in out and "RMSE/CRLB" in out
+
+
+def test_compare_json_and_solver_row(run, capsys):
+    pytest.importorskip("shoal.solve")
+    rc = main(["compare", str(run / "log.jsonl"), "--truth", str(run / "truth.csv"),
+               "--methods", "classical_mds,shoal", "--json", "--no-bound"])
+    d = json.loads(capsys.readouterr().out)
+    assert rc == 0
+    rows = {r["method"]: r for r in d["rows"]}
+    assert rows["classical_mds"]["aligned"] is True and rows["classical_mds"]["rmse_m"] > 0
+    assert rows["shoal"]["aligned"] is False
+    assert rows["shoal"]["status"] == "ok" or rows["shoal"]["status"].startswith("failed")
+
+
+def test_compare_unknown_method_is_an_error(run, capsys):
+    rc = main(["compare", str(run / "log.jsonl"), "--truth", str(run / "truth.csv"), "--methods", "nope"])
+    assert rc == 2 and "unknown method" in capsys.readouterr().err

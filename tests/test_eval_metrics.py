@@ -239,3 +239,29 @@ def test_crlb_per_row_uses_committed_rows(case):
     assert ev.crlb_m == pytest.approx(0.2)
     with pytest.raises(ValueError, match="shape"):
         evaluate(est, truth, crlb_m=np.ones(3))
+
+
+def test_outside_drop_leaves_rows_out_and_counts_them(case):
+    truth, est = case
+    late_t = est["t"].max() + 100.0
+    extra = {k: np.concatenate([v, v[-5:]]) for k, v in est.columns.items()}
+    extra["t"][-5:] = late_t
+    longer = Table(extra)
+    with pytest.raises(ValueError, match="outside the truth"):
+        evaluate(longer, truth)
+    ev = evaluate(longer, truth, outside="drop")
+    assert ev.n_outside == 5
+    assert ev.rmse_m == pytest.approx(evaluate(est, truth).rmse_m, abs=ATOL_M)
+
+
+def test_unplaced_rows_do_not_hide_the_origin_nor_count_as_commits(case):
+    truth, est = case
+    north, east = est["north"].copy(), est["east"].copy()
+    first = est["t"] == est["t"][0]
+    north[first], east[first] = np.nan, np.nan  # nobody placed in the first cycle
+    status = est["status"].copy()
+    status[first] = "unique"  # even if (wrongly) marked unique
+    ev = evaluate(Table({**est.columns, "north": north, "east": east, "status": status}), truth)
+    assert ev.origin == 2
+    assert ev.n_committed == evaluate(est, truth).n_committed
+    assert ev.cycles_to_unique == evaluate(est, truth).cycles_to_unique

@@ -93,3 +93,77 @@ def evaluate(
         typer.echo(json.dumps(d, indent=2))
     else:
         typer.echo(_summary(ev, estimate, truth, note))
+
+
+@app.command()
+def compare(
+    log: Path = typer.Argument(..., help="Heartbeat log (JSON Lines)."),
+    truth: Path = typer.Option(..., "--truth", help="Truth table (CSV: t,id,north,east,down)."),
+    origin: int | None = typer.Option(None, "--origin", help="Origin robot id (default: the smallest id)."),
+    methods: str | None = typer.Option(None, "--methods", help="Comma-separated subset of "
+                                       "classical_mds,smacof,sdp,factor_graph,shoal (default: all)."),
+    sigma_r: float = typer.Option(0.1, "--sigma-r", help="Range noise std (m): told to the factor graph, "
+                                  "and used for the Cramer-Rao bound column."),
+    threshold: float = typer.Option(1.0, "--threshold", help="Wrong-commit threshold (m)."),
+    no_bound: bool = typer.Option(False, "--no-bound", help="Leave out the RMSE/CRLB column."),
+    as_json: bool = typer.Option(False, "--json", help="Print the rows as JSON."),
+) -> None:
+    """Peers side by side on one log: classical MDS, SMACOF, SDP, factor graph, and the shoal solver.
+
+    The peers cannot know the swarm's rotation or reflection, so each is
+    aligned to the truth by Procrustes (the table says so); the shoal solver is
+    scored as it is.  Peers whose package is not installed say so in their row
+    (pip install 'shoal[peers]').
+    """
+    import numpy as np
+
+    from shoal.errors import ShoalError
+    from shoal.eval.peers import compare as _compare
+    from shoal.eval.peers import format_table
+    from shoal.io.log import read_log
+    from shoal.io.tables import read_truth
+
+    if not (sigma_r > 0):
+        raise ShoalError(f"--sigma-r must be > 0 m; got {sigma_r}")
+    hbs = read_log(log).heartbeats
+    truth_t = read_truth(truth)
+    names = None if methods is None else [m.strip() for m in methods.split(",") if m.strip()]
+    try:
+        results = _compare(hbs, truth_t, origin=origin, methods=names, sigma_r_m=sigma_r,
+                           wrong_threshold_m=threshold)
+        bounds = None
+        if not no_bound:
+            from shoal.eval.crlb import crlb_for_log
+
+            o = origin if origin is not None else int(min(hb.id for hb in hbs))
+            bounds = {}
+            for key, w in (("aligned", 1), ("unaligned", 3)):
+                lb = crlb_for_log(hbs, truth_t, sigma_r_m=sigma_r, origin=o, window=w)
+                per = lb.per_robot_m[:, lb.ids != o]
+                fin = per[np.isfinite(per)]
+                bounds[key] = float(np.sqrt(np.mean(fin ** 2))) if fin.size else None
+    except ShoalError:
+        raise
+    except ValueError as exc:
+        raise ShoalError(str(exc)) from None
+    if as_json:
+        rows = []
+        for r in results:
+            d = {"method": r.method, "aligned": r.aligned, "status": r.status, "time_s": r.time_s,
+                 "n_cycles": r.n_cycles}
+            if r.evaluation is not None:
+                d.update({k: v for k, v in r.evaluation.to_dict().items()
+                          if k not in ("cycle_times_s", "candidates_per_cycle")})
+            rows.append(d)
+        typer.echo(json.dumps({"log": str(log), "truth": str(truth), "crlb_m": bounds, "rows": rows},
+                              indent=2, default=lambda v: None))
+        return
+    typer.echo(f"{log}: {len(hbs)} heartbeats; errors relative to robot "
+               f"{origin if origin is not None else min(hb.id for hb in hbs)}, "
+               f"wrong commit = off by more than {threshold:g} m")
+    typer.echo(format_table(results, bounds=bounds))
+    if bounds:
+        fmt = lambda v: "-" if v is None else f"{v:.3f} m"  # noqa: E731
+        typer.echo(f"CRLB (sigma_r {sigma_r:g} m): aligned rows against the one-cycle bound with the rotation "
+                   f"aligned ({fmt(bounds['aligned'])}); unaligned rows against the 3-cycle bound with "
+                   f"compass/speed odometry ({fmt(bounds['unaligned'])}).")

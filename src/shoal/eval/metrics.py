@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -78,6 +78,9 @@ class Evaluation:
         ``rmse_m / crlb_m`` (1 is the best any unbiased estimator can do).
     errors_m : ndarray, shape (n_rows,)
         Horizontal error of each scored row, metres, in estimate order.
+    n_outside : int
+        Rows left out because their time lies outside the truth
+        (``outside="drop"``).
     """
 
     origin: int
@@ -96,6 +99,7 @@ class Evaluation:
     crlb_m: float | None = None
     rmse_to_crlb: float | None = None
     errors_m: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
+    n_outside: int = 0
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict (NaN becomes None; arrays become lists)."""
@@ -112,7 +116,7 @@ class Evaluation:
         out = {k: clean(getattr(self, k)) for k in (
             "origin", "wrong_threshold_m", "n_rows", "n_committed", "rmse_m", "p95_m",
             "max_error_m", "wrong_commit_rate", "committed_fraction", "time_to_unique_s",
-            "cycles_to_unique", "crlb_m", "rmse_to_crlb")}
+            "cycles_to_unique", "crlb_m", "rmse_to_crlb", "n_outside")}
         out["cycle_times_s"] = clean(self.cycle_times_s)
         out["candidates_per_cycle"] = clean(self.candidates_per_cycle)
         return out
@@ -122,9 +126,10 @@ def default_origin(estimate: Table) -> int:
     """The origin robot of an estimate: the smallest id whose north/east are all ~0, else the smallest id."""
     ids = np.asarray(estimate["id"])
     n, e = np.asarray(estimate["north"], float), np.asarray(estimate["east"], float)
+    placed = np.isfinite(n) & np.isfinite(e)  # rows without a position (NaN) say nothing
     zero = (np.abs(n) <= ORIGIN_ATOL_M) & (np.abs(e) <= ORIGIN_ATOL_M)
     uniq = np.unique(ids)
-    all_zero = [int(i) for i in uniq if np.all(zero[ids == i])]
+    all_zero = [int(i) for i in uniq if np.any(placed[ids == i]) and np.all(zero[(ids == i) & placed])]
     return all_zero[0] if all_zero else int(uniq[0])
 
 
@@ -195,7 +200,8 @@ def horizontal_errors(estimate: Table, truth: Table, origin: int) -> np.ndarray:
 
 
 def evaluate(estimate: Table, truth: Table, *, origin: int | None = None,
-             wrong_threshold_m: float = 1.0, crlb_m: float | np.ndarray | None = None) -> Evaluation:
+             wrong_threshold_m: float = 1.0, crlb_m: float | np.ndarray | None = None,
+             outside: Literal["raise", "drop"] = "raise") -> Evaluation:
     """Score an estimate against the truth.
 
     Parameters
@@ -216,6 +222,10 @@ def evaluate(estimate: Table, truth: Table, *, origin: int | None = None,
         one RMS figure, or one bound per estimate row (then its RMS over the
         committed rows, ignoring rows the data cannot place, is used); when
         given, ``rmse_to_crlb`` is reported.
+    outside : {"raise", "drop"}
+        What to do with estimate rows whose time lies outside the truth's time
+        span (for any robot they involve): raise ValueError, or leave them out
+        and count them in ``n_outside``.
 
     Returns
     -------
@@ -251,12 +261,24 @@ def evaluate(estimate: Table, truth: Table, *, origin: int | None = None,
         raise ValueError(f"crlb_m must be a positive number of metres; got {crlb_m!r}")
     if crlb_m is not None and np.ndim(crlb_m) > 0 and np.shape(crlb_m) != (len(estimate),):
         raise ValueError(f"crlb_m per row must have shape ({len(estimate)},); got {np.shape(crlb_m)}")
-    ids_all = np.asarray(estimate["id"])
+    if outside not in ("raise", "drop"):
+        raise ValueError(f"outside must be 'raise' or 'drop'; got {outside!r}")
     if origin is None:
         origin = default_origin(estimate)
     origin = int(origin)
     if origin not in set(np.unique(np.asarray(truth["id"])).tolist()):
         raise ValueError(f"origin robot {origin} has no rows in the truth table")
+    n_outside = 0
+    if outside == "drop":
+        inside = _inside_truth(estimate, truth, origin)
+        n_outside = int((~inside).sum())
+        if n_outside:
+            estimate = Table({k: np.asarray(v)[inside] for k, v in estimate.columns.items()})
+            if crlb_m is not None and np.ndim(crlb_m) > 0:
+                crlb_m = np.asarray(crlb_m)[inside]
+        if len(estimate) == 0:
+            raise ValueError("no estimate row lies within the truth's time span")
+    ids_all = np.asarray(estimate["id"])
 
     keep = ids_all != origin
     t = np.asarray(estimate["t"], float)
@@ -265,7 +287,8 @@ def evaluate(estimate: Table, truth: Table, *, origin: int | None = None,
     sub = Table({k: np.asarray(estimate[k])[keep] for k in ("t", "id", "north", "east")})
     err = horizontal_errors(sub, truth, origin) if keep.any() else np.zeros(0)
 
-    committed = status[keep] == "unique"
+    # a "unique" row without a position (NaN) commits nothing
+    committed = (status[keep] == "unique") & np.isfinite(err)
     ec = err[committed]
     n_rows, n_comm = int(keep.sum()), int(committed.sum())
     if n_comm:
@@ -283,11 +306,11 @@ def evaluate(estimate: Table, truth: Table, *, origin: int | None = None,
 
     cycles = np.unique(t)
     cand_cycle = np.array([int(cands[t == c].max()) for c in cycles], dtype=np.int64)
-    t_keep, st_keep = t[keep], status[keep]
+    t_keep = t[keep]
     first = None
     for k, c in enumerate(cycles):
         rows = t_keep == c
-        if rows.any() and np.all(st_keep[rows] == "unique"):
+        if rows.any() and np.all(committed[rows]):
             first = k
             break
     return Evaluation(
@@ -307,4 +330,22 @@ def evaluate(estimate: Table, truth: Table, *, origin: int | None = None,
         crlb_m=None if crlb_m is None else float(crlb_m),
         rmse_to_crlb=None if (crlb_m is None or not n_comm or crlb_m <= 0) else rmse / float(crlb_m),
         errors_m=err,
+        n_outside=n_outside,
     )
+
+
+def _inside_truth(estimate: Table, truth: Table, origin: int) -> np.ndarray:
+    """Rows whose time lies within the truth span of both their robot and the origin."""
+    tt, tid = np.asarray(truth["t"], float), np.asarray(truth["id"])
+    span = {int(i): (tt[tid == i].min(), tt[tid == i].max()) for i in np.unique(tid)}
+    t = np.asarray(estimate["t"], float)
+    ids = np.asarray(estimate["id"])
+    lo_o, hi_o = span[origin]
+    ok = (t >= lo_o - TIME_ATOL_S) & (t <= hi_o + TIME_ATOL_S)
+    for i in np.unique(ids):
+        if int(i) not in span:
+            continue  # reported as a missing robot by the interpolation
+        lo, hi = span[int(i)]
+        m = ids == i
+        ok[m] &= (t[m] >= lo - TIME_ATOL_S) & (t[m] <= hi + TIME_ATOL_S)
+    return ok

@@ -1,0 +1,548 @@
+"""Peers side by side: other ways to get a shape from ranges, on the same log.
+
+Each TDMA cycle of the log (cut by :func:`shoal.solve.epochs.build_epochs`)
+gives one matrix of horizontal ranges: every range reported in the cycle, the
+median of a pair's reports (both directions), made horizontal with the known
+depths, ``h = sqrt(r^2 - dz^2)``.  On it run
+
+``classical_mds``
+    Torgerson's classical MDS, own numpy code, eigenvector signs fixed so the
+    output is deterministic; missing pairs filled with graph shortest paths.
+``smacof``
+    scikit-learn's metric MDS (stress majorisation) started from classical MDS.
+``sdp``
+    A semidefinite relaxation (cvxpy + Clarabel): the Gram matrix ``G >= 0``
+    of the centred positions minimising ``sum |G_ii + G_jj - 2 G_ij - h_ij^2|``
+    over the measured pairs, then its best rank-2 factor.
+``factor_graph``
+    Least squares on a GTSAM factor graph: a ``RangeFactor2`` (Point2 to
+    Point2) per measured pair with a Huber-robust noise model, a prior holding
+    the origin at zero, started from classical MDS, Levenberg-Marquardt.
+
+None of them can know the rotation or the reflection of the swarm (ranges do
+not carry it), so each is given its best chance: its configuration, relative
+to the origin robot, is rotated -- and reflected where that fits better -- onto
+the truth by orthogonal Procrustes about the origin, which minimises exactly
+the error :func:`shoal.eval.evaluate` measures.  The table says so.  The
+shoal solver, when installed, is scored as it is: not aligned.
+
+The peers' packages (scikit-learn, cvxpy + clarabel, gtsam) are optional
+extras imported inside the functions; a peer whose package is missing gets
+the status ``"not installed"`` instead of an exception.
+
+Every range of a cycle is used as if taken at the cycle's centre, which is
+what a snapshot method has to do; the robots move during a cycle, so this is
+part of the peers' error (the shoal solver uses each range at its own time).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+
+from shoal.eval.metrics import Evaluation, evaluate
+from shoal.io.tables import Table
+
+__all__ = [
+    "CycleRanges",
+    "PEERS",
+    "PeerResult",
+    "classical_mds",
+    "compare",
+    "cycle_ranges",
+    "factor_graph",
+    "format_table",
+    "procrustes_align",
+    "sdp_relaxation",
+    "smacof",
+]
+
+#: Huber threshold of the factor graph, in standard deviations (95 % efficiency).
+HUBER_K = 1.345
+
+
+# --------------------------------------------------------------------------- #
+# Range matrices per cycle
+
+
+@dataclass(frozen=True)
+class CycleRanges:
+    """The horizontal ranges of one TDMA cycle.
+
+    Attributes
+    ----------
+    t_s : float
+        Cycle centre, seconds.
+    ids : ndarray of int, shape (n,)
+        Robots present (each with at least two measured pairs).
+    horizontal_m : ndarray, shape (n, n)
+        Symmetric horizontal ranges, metres; NaN where the pair was not measured;
+        zero diagonal.
+    depth_m : ndarray, shape (n,)
+        Depth of each robot at the centre, metres.
+    """
+
+    t_s: float
+    ids: np.ndarray
+    horizontal_m: np.ndarray
+    depth_m: np.ndarray
+
+    @property
+    def mask(self) -> np.ndarray:
+        """Measured pairs (off-diagonal, finite)."""
+        m = np.isfinite(self.horizontal_m)
+        np.fill_diagonal(m, False)
+        return m
+
+
+def cycle_ranges(heartbeats, *, min_pairs: int = 2) -> list[CycleRanges]:
+    """Cut a log into cycles and build each cycle's horizontal range matrix.
+
+    Parameters
+    ----------
+    heartbeats : sequence of Heartbeat
+    min_pairs : int
+        A robot with fewer measured pairs in a cycle is left out of it.
+
+    Returns
+    -------
+    list of CycleRanges
+        One per cycle that has at least three robots.
+    """
+    from shoal.solve.epochs import build_epochs
+
+    ep = build_epochs(heartbeats)
+    n = ep.n_robots
+    rg = ep.ranges
+    out = []
+    for k in range(ep.n_cycles):
+        t = 0.5 * (ep.boundaries[k] + ep.boundaries[k + 1])
+        sel = (rg.cycle == k) & (rg.rx != rg.tx)
+        if not sel.any():
+            continue
+        reports: dict[tuple[int, int], list[float]] = {}
+        for a, b, r in zip(rg.rx[sel], rg.tx[sel], rg.r[sel]):
+            reports.setdefault((min(a, b), max(a, b)), []).append(float(r))
+        R = np.full((n, n), np.nan)
+        for (a, b), rs in reports.items():
+            R[a, b] = R[b, a] = float(np.median(rs))
+        depth = ep.depth(np.arange(n), np.full(n, t))
+        dz = depth[:, None] - depth[None, :]
+        H = np.sqrt(np.clip(R ** 2 - dz ** 2, 0.0, None))
+        # drop robots with too few pairs, repeatedly (dropping one can starve another)
+        keep = np.ones(n, bool)
+        while True:
+            cnt = (np.isfinite(H) & keep[None, :]).sum(axis=1)
+            bad = keep & (cnt < min_pairs)
+            if not bad.any():
+                break
+            keep &= ~bad
+        if keep.sum() < 3:
+            continue
+        Hk = H[np.ix_(keep, keep)]
+        np.fill_diagonal(Hk, 0.0)
+        out.append(CycleRanges(float(t), np.asarray(ep.ids)[keep], Hk, depth[keep]))
+    return out
+
+
+def _complete(D: np.ndarray) -> np.ndarray:
+    """Fill missing distances with graph shortest paths (NaN where disconnected)."""
+    if np.all(np.isfinite(D)):
+        return D
+    from scipy.sparse.csgraph import shortest_path
+
+    W = np.where(np.isfinite(D), D, 0.0)
+    S = shortest_path(W, method="D", directed=False)
+    S[np.isinf(S)] = np.nan
+    return np.where(np.isfinite(D), D, S)
+
+
+# --------------------------------------------------------------------------- #
+# The peers: distances (n, n) -> positions (n, 2), arbitrary rotation
+
+
+def classical_mds(distances_m: np.ndarray) -> np.ndarray:
+    """Classical (Torgerson) MDS in two dimensions.
+
+    Parameters
+    ----------
+    distances_m : ndarray, shape (n, n)
+        Symmetric distances, metres; NaN entries are filled with graph
+        shortest paths first.
+
+    Returns
+    -------
+    ndarray, shape (n, 2)
+        Centred positions, metres, in an arbitrary rotation/reflection; each
+        axis's sign chosen so that its largest-magnitude coordinate is positive
+        (deterministic, as scikit-learn's ``svd_flip``).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> P = np.array([[0.0, 0.0], [3.0, 0.0], [0.0, 4.0]])
+    >>> D = np.linalg.norm(P[:, None] - P[None], axis=-1)
+    >>> X = classical_mds(D)
+    >>> bool(np.allclose(np.linalg.norm(X[:, None] - X[None], axis=-1), D))
+    True
+    """
+    D = _complete(np.asarray(distances_m, float))
+    if not np.all(np.isfinite(D)):
+        raise ValueError("classical_mds needs a connected set of distances")
+    n = len(D)
+    J = np.eye(n) - 1.0 / n
+    B = -0.5 * J @ (D ** 2) @ J
+    w, V = np.linalg.eigh(B)
+    top = np.argsort(w)[::-1][:2]
+    w, V = np.clip(w[top], 0.0, None), V[:, top]
+    signs = np.sign(V[np.argmax(np.abs(V), axis=0), np.arange(2)])
+    signs[signs == 0] = 1.0
+    return V * signs * np.sqrt(w)
+
+
+def smacof(distances_m: np.ndarray, *, rng: int = 0) -> np.ndarray:
+    """Metric MDS by stress majorisation (scikit-learn), from classical MDS.
+
+    Parameters
+    ----------
+    distances_m : ndarray, shape (n, n)
+        Symmetric distances, metres (missing ones filled by shortest paths).
+    rng : int
+        ``random_state`` for scikit-learn (unused with the classical start,
+        given for determinism).
+
+    Returns
+    -------
+    ndarray, shape (n, 2)
+    """
+    from sklearn.manifold import MDS
+
+    D = _complete(np.asarray(distances_m, float))
+    mds = MDS(n_components=2, metric_mds=True, metric="precomputed", init="classical_mds",
+              random_state=rng, normalized_stress="auto")
+    return np.asarray(mds.fit_transform(D), float)
+
+
+def sdp_relaxation(distances_m: np.ndarray) -> np.ndarray:
+    """Semidefinite relaxation of localisation from ranges (cvxpy, Clarabel).
+
+    Minimise ``sum |G_ii + G_jj - 2 G_ij - d_ij^2|`` over the measured pairs
+    subject to ``G`` positive semidefinite and centred (``1^T G 1 = 0``); the
+    L1 fit keeps an outlier from spreading over every pair.  Positions are the
+    best rank-2 factor of ``G``.
+
+    Parameters
+    ----------
+    distances_m : ndarray, shape (n, n)
+        Symmetric distances, metres; NaN where not measured.
+
+    Returns
+    -------
+    ndarray, shape (n, 2)
+    """
+    import cvxpy as cp
+    import scipy.sparse as sp
+
+    D = np.asarray(distances_m, float)
+    n = len(D)
+    iu, ju = np.triu_indices(n, 1)
+    m = np.isfinite(D[iu, ju])
+    # solve in units of the median range: keeps the conic solver well scaled
+    unit = float(np.median(D[iu[m], ju[m]])) if m.any() else 1.0
+    unit = unit if unit > 0 else 1.0
+    D = D / unit
+    iu, ju = iu[m], ju[m]
+    rows = np.repeat(np.arange(len(iu)), 3)
+    cols = np.column_stack([iu * n + iu, ju * n + ju, iu * n + ju]).ravel()
+    vals = np.tile([1.0, 1.0, -2.0], len(iu))
+    A = sp.csr_matrix((vals, (rows, cols)), shape=(len(iu), n * n))
+    G = cp.Variable((n, n), PSD=True)
+    resid = A @ cp.vec(G, order="C") - D[iu, ju] ** 2
+    prob = cp.Problem(cp.Minimize(cp.norm1(resid)), [cp.sum(G) == 0])
+    prob.solve(solver=cp.CLARABEL)
+    if G.value is None:
+        raise RuntimeError(f"the SDP solver returned {prob.status}")
+    w, V = np.linalg.eigh(0.5 * (G.value + G.value.T))
+    top = np.argsort(w)[::-1][:2]
+    return unit * V[:, top] * np.sqrt(np.clip(w[top], 0.0, None))
+
+
+def factor_graph(distances_m: np.ndarray, *, origin_index: int = 0, sigma_r_m: float = 0.1,
+                 init: np.ndarray | None = None) -> np.ndarray:
+    """Robust least squares on a GTSAM factor graph of point-to-point ranges.
+
+    Parameters
+    ----------
+    distances_m : ndarray, shape (n, n)
+        Symmetric distances, metres; NaN where not measured.
+    origin_index : int
+        Robot held at zero by a tight prior.
+    sigma_r_m : float
+        Range noise standard deviation, metres (Huber threshold
+        ``HUBER_K * sigma_r_m``).
+    init : ndarray, shape (n, 2), optional
+        Starting positions (default: classical MDS).
+
+    Returns
+    -------
+    ndarray, shape (n, 2)
+    """
+    import gtsam
+
+    D = np.asarray(distances_m, float)
+    n = len(D)
+    x0 = classical_mds(D) if init is None else np.asarray(init, float)
+    x0 = x0 - x0[origin_index]
+    graph = gtsam.NonlinearFactorGraph()
+    base = gtsam.noiseModel.Isotropic.Sigma(1, sigma_r_m)
+    robust = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(HUBER_K), base)
+    for i, j in zip(*np.triu_indices(n, 1)):
+        if np.isfinite(D[i, j]):
+            graph.add(gtsam.RangeFactor2(int(i), int(j), float(D[i, j]), robust))
+    graph.add(gtsam.PriorFactorPoint2(int(origin_index), np.zeros(2),
+                                      gtsam.noiseModel.Isotropic.Sigma(2, 1e-3)))
+    values = gtsam.Values()
+    for i in range(n):
+        values.insert(int(i), np.asarray(x0[i], float))
+    result = gtsam.LevenbergMarquardtOptimizer(graph, values, gtsam.LevenbergMarquardtParams()).optimize()
+    return np.array([result.atPoint2(int(i)) for i in range(n)], float)
+
+
+def procrustes_align(positions_m: np.ndarray, truth_rel_m: np.ndarray, origin_index: int, *,
+                     allow_reflection: bool = True) -> np.ndarray:
+    """Rotate (and reflect) a configuration about its origin onto the truth.
+
+    Parameters
+    ----------
+    positions_m : ndarray, shape (n, 2)
+        Estimated positions in any frame, metres.
+    truth_rel_m : ndarray, shape (n, 2)
+        True positions relative to the origin robot, metres.
+    origin_index : int
+        Row of the origin robot.
+    allow_reflection : bool
+        Allow an improper orthogonal matrix (a mirror image).
+
+    Returns
+    -------
+    ndarray, shape (n, 2)
+        ``(positions - positions[origin]) @ Q`` with the orthogonal ``Q``
+        minimising the squared distance to ``truth_rel_m``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> Y = np.array([[0.0, 0.0], [10.0, 0.0], [0.0, 5.0]])
+    >>> X = Y * [1, -1] + 7.0          # mirrored and shifted
+    >>> bool(np.allclose(procrustes_align(X, Y, 0), Y))
+    True
+    """
+    X = np.asarray(positions_m, float)
+    X = X - X[origin_index]
+    Y = np.asarray(truth_rel_m, float)
+    U, _, Vt = np.linalg.svd(X.T @ Y)
+    if not allow_reflection and np.linalg.det(U @ Vt) < 0:
+        U[:, -1] *= -1
+    return X @ (U @ Vt)
+
+
+#: The peers by name: (function taking (distances, origin_index, sigma_r_m), package to import).
+PEERS: dict[str, tuple[Callable[..., np.ndarray], str | None]] = {
+    "classical_mds": (lambda D, o, s: classical_mds(D), None),
+    "smacof": (lambda D, o, s: smacof(D), "sklearn"),
+    "sdp": (lambda D, o, s: sdp_relaxation(D), "cvxpy"),
+    "factor_graph": (lambda D, o, s: factor_graph(D, origin_index=o, sigma_r_m=s), "gtsam"),
+}
+SOLVER = "shoal"
+
+
+# --------------------------------------------------------------------------- #
+# Side by side
+
+
+@dataclass(frozen=True)
+class PeerResult:
+    """One row of the comparison.
+
+    Attributes
+    ----------
+    method : str
+    aligned : bool
+        Rotated/reflected onto the truth by Procrustes before scoring.
+    status : str
+        ``"ok"``, ``"not installed"`` or ``"failed: <why>"``.
+    evaluation : Evaluation or None
+    time_s : float
+        Wall time of the method itself (alignment and scoring excluded), seconds.
+    n_cycles : int
+        Cycles it produced a configuration for.
+    estimate : Table or None
+        Its estimate table (relative to the origin, after alignment if any).
+    """
+
+    method: str
+    aligned: bool
+    status: str
+    evaluation: Evaluation | None = None
+    time_s: float = math.nan
+    n_cycles: int = 0
+    estimate: Table | None = field(default=None, repr=False)
+
+
+def _installed(module: str | None) -> bool:
+    if module is None:
+        return True
+    import importlib.util
+
+    return importlib.util.find_spec(module) is not None
+
+
+def _truth_at(truth: Table, t: float, ids: np.ndarray, origin: int) -> np.ndarray:
+    from shoal.eval.metrics import truth_relative
+
+    return truth_relative(truth, np.full(len(ids), t), ids, origin)
+
+
+def _run_peer(name, fn, cycles, truth, origin, sigma_r_m, wrong_threshold_m) -> PeerResult:
+    rows = {k: [] for k in ("t", "id", "north", "east", "down", "status", "candidates")}
+    spent = 0.0
+    n_ok = 0
+    for cyc in cycles:
+        if origin not in cyc.ids:
+            continue
+        o = int(np.flatnonzero(cyc.ids == origin)[0])
+        t0 = time.perf_counter()
+        X = fn(cyc.horizontal_m, o, sigma_r_m)
+        spent += time.perf_counter() - t0
+        if not np.all(np.isfinite(X)):
+            continue
+        try:
+            ref = _truth_at(truth, cyc.t_s, cyc.ids, origin)
+        except ValueError:  # the cycle lies outside the truth: nothing to align it to
+            continue
+        Xa = procrustes_align(X, ref, o)
+        n_ok += 1
+        rows["t"] += [cyc.t_s] * len(cyc.ids)
+        rows["id"] += [int(i) for i in cyc.ids]
+        rows["north"] += Xa[:, 0].tolist()
+        rows["east"] += Xa[:, 1].tolist()
+        rows["down"] += cyc.depth_m.tolist()
+        rows["status"] += ["unique"] * len(cyc.ids)
+        rows["candidates"] += [1] * len(cyc.ids)
+    if not n_ok:
+        return PeerResult(name, True, "failed: no cycle with the origin", time_s=spent)
+    est = Table({k: np.array(v, dtype=object) if k == "status" else np.asarray(v) for k, v in rows.items()})
+    ev = evaluate(est, truth, origin=origin, wrong_threshold_m=wrong_threshold_m, outside="drop")
+    return PeerResult(name, True, "ok", ev, spent, n_ok, est)
+
+
+def _run_solver(heartbeats, truth, origin, wrong_threshold_m, solver_method) -> PeerResult:
+    try:
+        from shoal.solve import solve
+    except ImportError:
+        return PeerResult(SOLVER, False, "not installed")
+    t0 = time.perf_counter()
+    try:
+        sol = solve(list(heartbeats), method=solver_method, origin=origin)
+    except Exception as exc:  # a peer row reports failure; the table still prints
+        return PeerResult(SOLVER, False, f"failed: {type(exc).__name__}: {exc}")
+    spent = time.perf_counter() - t0
+    est = sol.to_estimate_table()
+    if not isinstance(est, Table):
+        est = Table({k: np.asarray(v) for k, v in dict(est).items()})
+    ev = evaluate(est, truth, origin=origin, wrong_threshold_m=wrong_threshold_m, outside="drop")
+    return PeerResult(SOLVER, False, "ok", ev, spent, len(ev.cycle_times_s), est)
+
+
+def compare(heartbeats, truth: Table, *, origin: int | None = None,
+            methods: Sequence[str] | None = None, sigma_r_m: float = 0.1,
+            wrong_threshold_m: float = 1.0, solver_method: str = "speed") -> list[PeerResult]:
+    """Run the peers (and the shoal solver) on one log and score each against the truth.
+
+    Parameters
+    ----------
+    heartbeats : sequence of Heartbeat
+    truth : Table
+        Truth table, absolute NED metres.
+    origin : int, optional
+        Origin robot id (default: the smallest id in the log).
+    methods : sequence of str, optional
+        Any of :data:`PEERS` and ``"shoal"``; default all.
+    sigma_r_m : float
+        Range noise the factor graph is told, metres.
+    wrong_threshold_m : float
+        Wrong-commit threshold, metres.
+    solver_method : str
+        ``method=`` for :func:`shoal.solve.solve`.
+
+    Returns
+    -------
+    list of PeerResult
+        In the order of ``methods``.
+
+    Raises
+    ------
+    ValueError
+        An unknown method name.
+    """
+    names = list(PEERS) + [SOLVER] if methods is None else list(methods)
+    unknown = [m for m in names if m not in PEERS and m != SOLVER]
+    if unknown:
+        raise ValueError(f"unknown method(s) {', '.join(map(repr, unknown))}; "
+                         f"choose from {', '.join(list(PEERS) + [SOLVER])}")
+    heartbeats = list(heartbeats)
+    cycles = cycle_ranges(heartbeats)
+    if origin is None:
+        origin = int(min(hb.id for hb in heartbeats))
+    out = []
+    for name in names:
+        if name == SOLVER:
+            out.append(_run_solver(heartbeats, truth, origin, wrong_threshold_m, solver_method))
+            continue
+        fn, module = PEERS[name]
+        if not _installed(module):
+            out.append(PeerResult(name, True, "not installed"))
+            continue
+        try:
+            out.append(_run_peer(name, fn, cycles, truth, origin, sigma_r_m, wrong_threshold_m))
+        except ImportError:
+            out.append(PeerResult(name, True, "not installed"))
+        except Exception as exc:  # one peer failing must not hide the others
+            out.append(PeerResult(name, True, f"failed: {type(exc).__name__}: {exc}"))
+    return out
+
+
+def format_table(results: Sequence[PeerResult], *, bounds: dict[str, float] | None = None) -> str:
+    """The comparison as a plain-text table.
+
+    ``bounds`` maps ``"aligned"`` and/or ``"unaligned"`` to an RMS Cramer-Rao
+    bound (metres); when given, an ``RMSE/CRLB`` column is added, each method
+    against the bound that matches how it is scored.
+    """
+    head = ["method", "aligned to truth", "RMSE m", "p95 m", "wrong %", "committed %", "cycles", "time s"]
+    if bounds:
+        head.append("RMSE/CRLB")
+    rows = []
+    for r in results:
+        if r.evaluation is None:
+            row = [r.method, "yes (Procrustes)" if r.aligned else "no", r.status] + [""] * (len(head) - 3)
+        else:
+            e = r.evaluation
+
+            def f(v, p=3):
+                return "-" if v is None or not math.isfinite(v) else f"{v:.{p}f}"
+
+            row = [r.method, "yes (Procrustes)" if r.aligned else "no", f(e.rmse_m), f(e.p95_m),
+                   f(100 * e.wrong_commit_rate, 1), f(100 * e.committed_fraction, 1), str(r.n_cycles),
+                   f(r.time_s, 2)]
+            if bounds:
+                b = bounds.get("aligned" if r.aligned else "unaligned")
+                row.append(f(e.rmse_m / b, 2) if b and math.isfinite(e.rmse_m) else "-")
+        rows.append(row)
+    widths = [max(len(str(x)) for x in col) for col in zip(head, *rows)]
+    line = lambda cells: "  ".join(str(c).ljust(w) for c, w in zip(cells, widths)).rstrip()  # noqa: E731
+    return "\n".join([line(head), line(["-" * w for w in widths])] + [line(r) for r in rows])

@@ -1,0 +1,183 @@
+"""shoal.eval.peers: each peer recovers an exact shape after alignment; missing packages are rows."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from shoal.eval import peers
+from shoal.eval.peers import (
+    PEERS,
+    classical_mds,
+    compare,
+    cycle_ranges,
+    format_table,
+    procrustes_align,
+)
+from shoal.io.tables import Table
+from shoal.model import Heartbeat, Range
+
+EXACT_ATOL_M = 1e-6     # closed-form routes on exact data
+SOLVER_ATOL_M = 1e-3    # iterative / conic solvers on exact data (a millimetre)
+PERIOD_S = 4.0
+
+
+def _layout(n=6, seed=4):
+    rng = np.random.default_rng(seed)
+    P = rng.uniform(-25, 25, (n, 2))
+    D = rng.uniform(5, 40, n)
+    return P, D
+
+
+def _dist(P):
+    return np.linalg.norm(P[:, None] - P[None], axis=-1)
+
+
+def _static_log(P, depth, n_cycles=3, drop=()):
+    """Static robots, TDMA slots 0.2 s apart, exact 3-D ranges to every other robot."""
+    n = len(P)
+    hbs = []
+    for k in range(n_cycles):
+        for i in range(n):
+            t = PERIOD_S * k + 0.2 * i + 0.1
+            rs = tuple(Range(j + 1, float(math.sqrt(((P[i] - P[j]) ** 2).sum() + (depth[i] - depth[j]) ** 2)),
+                             t - 0.05) for j in range(n) if j != i and (i, j) not in drop and (j, i) not in drop)
+            hbs.append(Heartbeat(id=i + 1, t=t, depth=float(depth[i]), heading=0.0, speed=0.0, ranges=rs))
+    return hbs
+
+
+def _static_truth(P, depth, t_end):
+    n = len(P)
+    t = np.repeat([0.0, t_end], n)
+    return Table({"t": t, "id": np.tile(np.arange(1, n + 1), 2), "north": np.tile(P[:, 0], 2),
+                  "east": np.tile(P[:, 1], 2), "down": np.tile(depth, 2)})
+
+
+def test_procrustes_undoes_rotation_and_reflection():
+    P, _ = _layout()
+    Y = P - P[2]
+    c, s = math.cos(1.1), math.sin(1.1)
+    X = (P @ np.array([[c, -s], [s, c]])) * [1, -1] + [40.0, -7.0]
+    np.testing.assert_allclose(procrustes_align(X, Y, 2), Y, atol=EXACT_ATOL_M)
+    # without reflection a mirror image cannot be undone
+    assert np.abs(procrustes_align(X, Y, 2, allow_reflection=False) - Y).max() > 1.0
+
+
+def test_classical_mds_reproduces_distances_and_is_deterministic():
+    P, _ = _layout(8)
+    D = _dist(P)
+    X = classical_mds(D)
+    np.testing.assert_allclose(_dist(X), D, atol=EXACT_ATOL_M)
+    np.testing.assert_allclose(X.mean(axis=0), 0.0, atol=EXACT_ATOL_M)  # centred
+    # equivalence: classical MDS of exact distances is PCA of the centred points, up to axis signs
+    C = P - P.mean(axis=0)
+    _, _, Vt = np.linalg.svd(C, full_matrices=False)
+    pca = C @ Vt.T
+    for a in range(2):
+        assert min(np.abs(X[:, a] - pca[:, a]).max(), np.abs(X[:, a] + pca[:, a]).max()) < EXACT_ATOL_M
+    # deterministic sign: the same input relabelled back gives the same axes
+    perm = np.random.default_rng(1).permutation(len(P))
+    X2 = classical_mds(D[np.ix_(perm, perm)])
+    np.testing.assert_allclose(X2[np.argsort(perm)], X, atol=EXACT_ATOL_M)
+
+
+def test_classical_mds_fills_a_missing_pair():
+    P, _ = _layout(7)
+    D = _dist(P)
+    D[0, 5] = D[5, 0] = np.nan
+    X = classical_mds(D)
+    err = np.abs(_dist(X) - _dist(P))
+    assert np.isfinite(X).all() and np.nanmax(err) < 0.5 * np.nanmax(_dist(P))
+
+
+@pytest.mark.parametrize("name", list(PEERS))
+def test_each_peer_recovers_an_exact_shape(name):
+    fn, module = PEERS[name]
+    if module is not None:
+        pytest.importorskip(module)
+    P, _ = _layout(7)
+    D = _dist(P)
+    X = fn(D, 0, 0.1)
+    Y = P - P[0]
+    tol = EXACT_ATOL_M if name == "classical_mds" else SOLVER_ATOL_M
+    np.testing.assert_allclose(procrustes_align(X, Y, 0), Y, atol=tol)
+
+
+@pytest.mark.parametrize("name", ["sdp", "factor_graph"])
+def test_peers_that_take_missing_pairs(name):
+    fn, module = PEERS[name]
+    pytest.importorskip(module)
+    P, _ = _layout(7)
+    D = _dist(P)
+    D[1, 4] = D[4, 1] = np.nan  # still globally rigid: 20 of 21 pairs
+    Y = P - P[0]
+    np.testing.assert_allclose(procrustes_align(fn(D, 0, 0.1), Y, 0), Y, atol=SOLVER_ATOL_M)
+
+
+def test_factor_graph_is_robust_to_one_outlier():
+    pytest.importorskip("gtsam")
+    P, _ = _layout(8)
+    D = _dist(P)
+    D[2, 6] = D[6, 2] = D[2, 6] + 5.0  # a late multipath arrival
+    Y = P - P[0]
+    err = np.abs(procrustes_align(PEERS["factor_graph"][0](D, 0, 0.1), Y, 0) - Y).max()
+    plain = np.abs(procrustes_align(classical_mds(D), Y, 0) - Y).max()
+    assert err < plain
+
+
+def test_cycle_ranges_are_horizontal_and_symmetric():
+    P, depth = _layout(5)
+    cyc = cycle_ranges(_static_log(P, depth, drop={(0, 3)}))
+    assert len(cyc) == 3
+    c = cyc[1]
+    np.testing.assert_array_equal(c.ids, np.arange(1, 6))
+    H = _dist(P)
+    H[0, 3] = H[3, 0] = np.nan
+    np.testing.assert_allclose(c.horizontal_m, H, atol=1e-9)
+    np.testing.assert_allclose(c.depth_m, depth, atol=1e-9)
+    assert not c.mask[0, 3] and c.mask[0, 1]
+
+
+def test_compare_on_exact_static_log_recovers_truth():
+    P, depth = _layout(6)
+    hbs = _static_log(P, depth)
+    truth = _static_truth(P, depth, 3 * PERIOD_S + 1)
+    res = compare(hbs, truth, methods=list(PEERS))
+    assert [r.method for r in res] == list(PEERS)
+    for r in res:
+        if r.status == "not installed":
+            continue
+        assert r.status == "ok", r.status
+        assert r.aligned
+        assert r.evaluation.rmse_m < SOLVER_ATOL_M
+        assert r.evaluation.wrong_commit_rate == 0
+        assert r.n_cycles == 3
+    text = format_table(res, bounds={"aligned": 0.05})
+    assert "classical_mds" in text and "Procrustes" in text and "RMSE/CRLB" in text
+
+
+def test_missing_package_is_a_row_not_a_crash(monkeypatch):
+    P, depth = _layout(5)
+    monkeypatch.setattr(peers, "_installed", lambda module: module is None)
+    res = compare(_static_log(P, depth), _static_truth(P, depth, 20.0), methods=["classical_mds", "sdp", "smacof"])
+    assert [r.status for r in res] == ["ok", "not installed", "not installed"]
+    assert "not installed" in format_table(res)
+
+
+def test_failing_peer_is_reported(monkeypatch):
+    P, depth = _layout(5)
+
+    def boom(D, o, s):
+        raise RuntimeError("diverged")
+
+    monkeypatch.setitem(peers.PEERS, "classical_mds", (boom, None))
+    res = compare(_static_log(P, depth), _static_truth(P, depth, 20.0), methods=["classical_mds"])
+    assert res[0].status.startswith("failed") and "diverged" in res[0].status
+
+
+def test_unknown_method():
+    P, depth = _layout(4)
+    with pytest.raises(ValueError, match="unknown method"):
+        compare(_static_log(P, depth), _static_truth(P, depth, 20.0), methods=["nope"])
