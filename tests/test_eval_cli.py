@@ -85,9 +85,19 @@ def test_evaluate_bad_file_is_one_line_error(run, tmp_path, capsys):
 def test_evaluate_time_outside_truth_is_one_line_error(run, tmp_path, capsys):
     late = tmp_path / "late.csv"
     late.write_text("t,id,north,east,down,status,candidates\n999.0,1,0,0,0,unique,1\n999.0,2,3,4,0,unique,1\n")
-    rc = main(["evaluate", str(late), "--truth", str(run / "truth.csv")])
+    rc = main(["evaluate", str(late), "--truth", str(run / "truth.csv"), "--strict-times"])
     err = capsys.readouterr().err
     assert rc == 2 and "outside the truth" in err and "Traceback" not in err
+    rc = main(["evaluate", str(late), "--truth", str(run / "truth.csv")])
+    assert rc == 2 and "no estimate row lies within" in capsys.readouterr().err
+
+
+def test_evaluate_leaves_out_rows_past_the_truth(run, tmp_path, capsys):
+    text = (run / "est.csv").read_text()
+    (tmp_path / "longer.csv").write_text(text + "999.0,1,0,0,0,unique,1\n999.0,2,3,4,0,unique,1\n")
+    rc = main(["evaluate", str(tmp_path / "longer.csv"), "--truth", str(run / "truth.csv")])
+    out = capsys.readouterr().out
+    assert rc == 0 and "2 rows outside the truth" in out
 
 
 def test_evaluate_missing_file(run, tmp_path, capsys):

@@ -265,3 +265,12 @@ def test_unplaced_rows_do_not_hide_the_origin_nor_count_as_commits(case):
     assert ev.origin == 2
     assert ev.n_committed == evaluate(est, truth).n_committed
     assert ev.cycles_to_unique == evaluate(est, truth).cycles_to_unique
+
+
+def test_public_surface_is_pinned():
+    import shoal.eval
+
+    assert shoal.eval.__all__ == sorted(shoal.eval.__all__)
+    public = {n for n in dir(shoal.eval) if not n.startswith("_")} - {"metrics", "peers"}
+    assert public == set(shoal.eval.__all__)
+    assert callable(shoal.eval.crlb)  # the function, not the module of the same name

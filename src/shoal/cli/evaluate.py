@@ -36,6 +36,8 @@ def _summary(ev, est_path, truth_path, bound_note: str | None) -> str:
                      f"{ev.time_to_unique_s:.1f} s after the first")
     if len(c):
         lines.append(f"  candidates/cycle   first {int(c[0])}, max {int(c.max())}, last {int(c[-1])}")
+    if ev.n_outside:
+        lines.append(f"  not scored         {ev.n_outside} rows outside the truth's time span")
     if ev.crlb_m is not None:
         ratio = "-" if ev.rmse_to_crlb is None else f"{ev.rmse_to_crlb:.2f}"
         lines.append(f"  Cramer-Rao bound   {_fmt_m(ev.crlb_m)} ({bound_note}); RMSE/bound {ratio}")
@@ -54,6 +56,8 @@ def evaluate(
                                     "report the Cramer-Rao bound and RMSE/bound."),
     sigma_r: float | None = typer.Option(None, "--sigma-r", help="Range noise std (m) for the bound."),
     window: int = typer.Option(3, "--window", help="Cycles of ranges and odometry per bound."),
+    strict_times: bool = typer.Option(False, "--strict-times", help="Fail on an estimate row outside the "
+                                      "truth's time span (default: leave it out and say how many)."),
     as_json: bool = typer.Option(False, "--json", help="Print the figures as JSON."),
 ) -> None:
     """Score an estimate against the truth: RMSE, 95th percentile, wrong commits, time to unique.
@@ -82,7 +86,8 @@ def evaluate(
             note = (f"window {lb.window} cycles, "
                     + ("ranges only" if lb.motion is None else
                        "ranges + compass" + (" + speed" if lb.motion.speed_sigma_frac else "")))
-        ev = _evaluate(est_t, truth_t, origin=origin, wrong_threshold_m=threshold, crlb_m=bound)
+        ev = _evaluate(est_t, truth_t, origin=origin, wrong_threshold_m=threshold, crlb_m=bound,
+                       outside="raise" if strict_times else "drop")
     except ShoalError:
         raise
     except ValueError as exc:  # a bad value in the inputs: one line, not a traceback
