@@ -11,6 +11,15 @@ import typer
 from shoal.cli._app import app
 
 
+def _solver_window(default: int = 3) -> int:
+    """The shoal solver's default window (cycles), so the bound sees the same data; else ``default``."""
+    try:
+        from shoal.solve import SpeedOptions
+    except ImportError:
+        return default
+    return int(getattr(SpeedOptions(), "window", default))
+
+
 def _fmt_m(v) -> str:
     return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.3f} m"
 
@@ -55,7 +64,8 @@ def evaluate(
     log: Path | None = typer.Option(None, "--log", help="Heartbeat log of the run: with --sigma-r, "
                                     "report the Cramer-Rao bound and RMSE/bound."),
     sigma_r: float | None = typer.Option(None, "--sigma-r", help="Range noise std (m) for the bound."),
-    window: int = typer.Option(3, "--window", help="Cycles of ranges and odometry per bound."),
+    window: int | None = typer.Option(None, "--window", help="Cycles of ranges and odometry per bound "
+                                      "(default: the shoal solver's window)."),
     strict_times: bool = typer.Option(False, "--strict-times", help="Fail on an estimate row outside the "
                                       "truth's time span (default: leave it out and say how many)."),
     as_json: bool = typer.Option(False, "--json", help="Print the figures as JSON."),
@@ -81,7 +91,8 @@ def evaluate(
             from shoal.io.log import read_log
 
             o = origin if origin is not None else default_origin(est_t)
-            lb = crlb_for_log(read_log(log).heartbeats, truth_t, sigma_r_m=sigma_r, origin=o, window=window)
+            lb = crlb_for_log(read_log(log).heartbeats, truth_t, sigma_r_m=sigma_r, origin=o,
+                              window=window or _solver_window())
             bound = lb.at(est_t["t"], est_t["id"])
             note = (f"window {lb.window} cycles, "
                     + ("ranges only" if lb.motion is None else
@@ -142,7 +153,7 @@ def compare(
 
             o = origin if origin is not None else int(min(hb.id for hb in hbs))
             bounds = {}
-            for key, w in (("aligned", 1), ("unaligned", 3)):
+            for key, w in (("aligned", 1), ("unaligned", _solver_window())):
                 lb = crlb_for_log(hbs, truth_t, sigma_r_m=sigma_r, origin=o, window=w)
                 per = lb.per_robot_m[:, lb.ids != o]
                 fin = per[np.isfinite(per)]
@@ -170,5 +181,5 @@ def compare(
     if bounds:
         fmt = lambda v: "-" if v is None else f"{v:.3f} m"  # noqa: E731
         typer.echo(f"CRLB (sigma_r {sigma_r:g} m): aligned rows against the one-cycle bound with the rotation "
-                   f"aligned ({fmt(bounds['aligned'])}); unaligned rows against the 3-cycle bound with "
-                   f"compass/speed odometry ({fmt(bounds['unaligned'])}).")
+                   f"aligned ({fmt(bounds['aligned'])}); unaligned rows against the {_solver_window()}-cycle bound "
+                   f"with compass/speed odometry ({fmt(bounds['unaligned'])}).")
