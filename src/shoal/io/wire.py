@@ -194,7 +194,7 @@ class _FieldValueError(ValueError):
 
 
 def _max_code(f: Field, layout: "WireLayout") -> int:
-    top = (1 << f.width(layout)) - 1
+    top = (1 << layout._w[f.name]) - 1
     return top - 1 if f.name == "range" else top  # all-ones range code is the escape
 
 
@@ -207,31 +207,29 @@ def field_range(f: Field, layout: "WireLayout") -> tuple[float, float] | None:
     if f.name == "range_ext":
         lo = layout.range_escape_m
     if f.wrap:
-        return lo, lo + ((1 << f.width(layout)) - 1) * step
+        return lo, lo + ((1 << layout._w[f.name]) - 1) * step
     top = lo + _max_code(f, layout) * step
     return lo, top if f.hi is None else min(top, f.hi)
 
 
 def _to_code(f: Field, x: float, layout: "WireLayout", where: str) -> int:
-    step = f.step(layout)
-    lo = layout.range_escape_m if f.name == "range_ext" else f.lo
+    step = layout._step[f.name]
+    lo = layout._lo[f.name]
     if f.wrap:
         if not lo <= x < f.hi:
             raise _FieldValueError(f"{x!r} {f.unit} is outside [{_fmt(lo)}, {_fmt(f.hi)}) {f.unit}", where)
-        return round((x - lo) / step) % (1 << f.width(layout))
+        return round((x - lo) / step) % (1 << layout._w[f.name])
     q = round((x - lo) / step)
-    if q < 0 or q > _max_code(f, layout) or (f.hi is not None and x > f.hi):
+    if q < 0 or q > layout._top[f.name] or (f.hi is not None and x > f.hi):
         a, b = field_range(f, layout)
         raise _FieldValueError(
-            f"{x!r} {f.unit} is outside what the {f.width(layout)}-bit wire field carries "
+            f"{x!r} {f.unit} is outside what the {layout._w[f.name]}-bit wire field carries "
             f"([{_fmt(a)}, {_fmt(b)}] {f.unit} in steps of {_fmt(step)})", where)
     return q
 
 
 def _from_code(f: Field, q: int, layout: "WireLayout") -> float:
-    step = f.step(layout)
-    lo = layout.range_escape_m if f.name == "range_ext" else f.lo
-    return round(lo + q * step, 9)
+    return round(layout._lo[f.name] + q * layout._step[f.name], 9)
 
 
 def _fmt(x: float) -> str:
@@ -318,6 +316,10 @@ class WireLayout:
     on_stale: StalePolicy = "raise"
     _index: Mapping[int, int] = field(init=False, repr=False, compare=False, hash=False)
     _tol: float = field(init=False, repr=False, compare=False, hash=False)
+    _w: Mapping[str, int] = field(init=False, repr=False, compare=False, hash=False)
+    _step: Mapping[str, float] = field(init=False, repr=False, compare=False, hash=False)
+    _lo: Mapping[str, float] = field(init=False, repr=False, compare=False, hash=False)
+    _top: Mapping[str, int] = field(init=False, repr=False, compare=False, hash=False)
 
     def __post_init__(self) -> None:
         ids = tuple(self.ids)
@@ -378,6 +380,14 @@ class WireLayout:
             tol = 0.25 * min([g for g in gaps if g > 1e-9] or [self.cycle_period_s])
             tol = min(tol, self.cycle_period_s / 8)
         object.__setattr__(self, "_tol", float(tol))
+        # per-field widths, steps, offsets and top codes under this layout (the codec's hot path)
+        w = {f.name: f.width(self) for f in _PAYLOAD}
+        object.__setattr__(self, "_w", w)
+        object.__setattr__(self, "_step", {f.name: f.step(self) for f in _PAYLOAD})
+        lo = {f.name: f.lo for f in _PAYLOAD}
+        lo["range_ext"] = self.range_escape_m
+        object.__setattr__(self, "_lo", lo)
+        object.__setattr__(self, "_top", {n: (1 << b) - 1 - (n == "range") for n, b in w.items()})
 
     # -- derived widths -----------------------------------------------------
     @property
@@ -680,7 +690,7 @@ def _plan(hb: Heartbeat, layout: WireLayout, tagged: bool) -> tuple[dict[str, in
 
     escape = (1 << layout.range_bits) - 1
     items: dict[int, dict[str, int]] = {}
-    f_r, f_ext = _BY_NAME["range"], _BY_NAME["range_ext"]
+    f_ext = _BY_NAME["range_ext"]
     for k, rg in enumerate(hb.ranges):
         where = f"ranges[{k}]"
         if rg.id == hb.id:
@@ -694,7 +704,7 @@ def _plan(hb: Heartbeat, layout: WireLayout, tagged: bool) -> tuple[dict[str, in
         r = _finite(rg.r, f"{where}.r", "m")
         if r < 0:
             raise _FieldValueError(f"range to robot {rg.id} is {r} m; ranges must be >= 0", f"{where}.r")
-        if r > layout.max_range_m + layout.range_resolution_m / 2:
+        if r > layout._lo["range_ext"] + layout._top["range_ext"] * layout.range_resolution_m + layout.range_resolution_m / 2:
             raise _FieldValueError(f"range to robot {rg.id} is {r} m; the wire carries at most "
                                    f"{layout.max_range_m} m", f"{where}.r")
         code = round(r / layout.range_resolution_m)
@@ -717,7 +727,7 @@ def _plan(hb: Heartbeat, layout: WireLayout, tagged: bool) -> tuple[dict[str, in
                         f"range to robot {rg.id} measured at {rt!r} s, after the heartbeat's slot "
                         f"({t_sched:.6g} s)", f"{where}.t")
                 t_rec = layout.emission_time(rg.id, m_r) + tof_q
-                if abs(rt - t_rec) > layout.tolerance_s + f_r.step(layout) / layout.sound_speed_mps:
+                if abs(rt - t_rec) > layout.tolerance_s + layout.range_resolution_m / layout.sound_speed_mps:
                     raise _FieldValueError(
                         f"range to robot {rg.id} measured at {rt!r} s, {rt - t_rec:+.4g} s off the arrival "
                         f"of robot {rg.id}'s ping ({t_rec:.6g} s = slot + r / {layout.sound_speed_mps} m/s); "
@@ -767,10 +777,10 @@ def _pack(values: Mapping[str, int], items: Sequence[Mapping[str, int]], layout:
                 for it in items:
                     for g in _RANGE_GROUP:
                         if _present(g, it, values):
-                            w.put(it[g.name], g.width(layout))
+                            w.put(it[g.name], layout._w[g.name])
             continue
         if _present(f, values, values):
-            w.put(values[f.name], f.width(layout))
+            w.put(values[f.name], layout._w[f.name])
     return w.to_bytes()
 
 
@@ -784,10 +794,10 @@ def _payload_bits(values: Mapping[str, int], items: Sequence[Mapping[str, int]],
     for f in _PAYLOAD:
         if f.group == "range":
             if f is _RANGE_GROUP[0]:
-                n += sum(g.width(layout) for it in items for g in _RANGE_GROUP if _present(g, it, values))
+                n += sum(layout._w[g.name] for it in items for g in _RANGE_GROUP if _present(g, it, values))
             continue
         if _present(f, values, values):
-            n += f.width(layout)
+            n += layout._w[f.name]
     return n
 
 
@@ -873,7 +883,7 @@ def max_frame_size_bytes(layout: WireLayout, *, key: bytes | None = None, gps: b
     32
     """
     n = layout.n_robots - 1
-    bits = sum(f.width(layout) for f in _PAYLOAD if f.group is None and f.when is None)
+    bits = sum(layout._w[f.name] for f in _PAYLOAD if f.group is None and f.when is None)
     bits += n * (layout.range_bits + (layout.age_bits if ages else 0))
     bits += sum(_BY_NAME[x].width(layout) for x in ("depth", "heading", "speed"))
     if gps:
@@ -996,7 +1006,7 @@ def decode(frame: bytes, layout: WireLayout, *, key: bytes | None = None, now: f
     hr = _BitReader(frame[: (head_bits + 7) // 8])
     head: dict[str, int] = {}
     for f in _PAYLOAD[: 3 + len(_FLAGS)]:
-        head[f.name] = hr.get(f.width(layout), f.name)
+        head[f.name] = hr.get(layout._w[f.name], f.name)
     tagged = bool(head["tagged"])
     n_trailer = _trailer_bytes(layout, tagged)
     if len(frame) <= n_trailer:
@@ -1040,12 +1050,12 @@ def decode(frame: bytes, layout: WireLayout, *, key: bytes | None = None, now: f
                         if g.name == "range_ext":
                             it["escaped"] = int(it["range"] == (1 << layout.range_bits) - 1)
                         if _present(g, it, values):
-                            it[g.name] = rd.get(g.width(layout), g.name)
+                            it[g.name] = rd.get(layout._w[g.name], g.name)
                     it.setdefault("range_age", 0)
                     items.append(it)
             continue
         if _present(f, values, values):
-            values[f.name] = rd.get(f.width(layout), f.name)
+            values[f.name] = rd.get(layout._w[f.name], f.name)
     spare = rd.n - rd.pos
     if spare >= 8:
         raise DecodeError(f"frame has {spare // 8} unexpected trailing bytes (payload is {(rd.pos + 7) // 8} bytes)")
