@@ -57,9 +57,10 @@ def full20(sender=7, cycle=3, layout=LAY20, base=3.0, step=2.5):
     return Heartbeat(sender, t, depth=42.0, heading=123.0, speed=0.8, ranges=tuple(rs))
 
 
-def swarm_log(n=20, cycles=6, period=8.0, seed=0, loss=0.0, radius=20.0, t0=0.0):
+def swarm_log(n=20, cycles=6, period=8.0, seed=0, loss=0.0, radius=20.0, t0=0.0, jitter=0.0):
     """A TDMA-consistent log: robots in a disc, moving together; each heartbeat carries the latest range
-    heard from each neighbour (older ones when pings were lost)."""
+    heard from each neighbour (older ones when pings were lost).  ``jitter``: std (s) of the emission
+    time around the slot (the log and the ranges then use the actual emission)."""
     rng = np.random.default_rng(seed)
     lay = WireLayout.tdma(n, period, t0_s=t0)
     a, rad = rng.uniform(0, 2 * np.pi, n), radius * np.sqrt(rng.uniform(0, 1, n))
@@ -70,7 +71,9 @@ def swarm_log(n=20, cycles=6, period=8.0, seed=0, loss=0.0, radius=20.0, t0=0.0)
     dp = rng.uniform(5, 95, n)
     last: dict[tuple[int, int], Range] = {}
     hbs = []
-    for t, i in sorted((lay.emission_time(i, k), i) for k in range(cycles) for i in range(n)):
+    slots = [(lay.emission_time(i, k), i) for k in range(cycles) for i in range(n)]
+    dt = np.clip(jitter * rng.standard_normal(len(slots)), -3 * jitter, 3 * jitter)
+    for t, i in sorted((t + float(d), i) for (t, i), d in zip(slots, dt)):
         rs = tuple(last[(i, j)] for j in range(n) if (i, j) in last)
         hbs.append(Heartbeat(i, t, round(float(dp[i]), 2), round(float(hd[i]), 1), round(float(sp[i]), 2), rs))
         for j in range(n):
@@ -285,6 +288,21 @@ def test_round_trip_within_quantisation_step(case, keyed):
     assert encode(d, lay, key=key) == frame
     if not keyed:
         assert quantise(d, lay) == d
+
+
+def test_jittered_emissions_snap_to_their_slots():
+    hbs, lay = swarm_log(n=20, cycles=10, period=4.0, jitter=0.005, loss=0.1, seed=11)
+    inf = WireLayout.from_heartbeats(hbs)
+    assert inf.cycle_period_s == pytest.approx(4.0, abs=2e-4)
+    assert inf.tolerance_s == pytest.approx(0.05, rel=0.05)  # a quarter of the 0.2 s slot, as fitted
+    for hb in hbs:
+        q = quantise(hb, inf)
+        assert abs(q.t - hb.t) <= 0.015 + 0.002  # the jitter (3 std at most) plus the fit
+        assert [r.r for r in q.ranges] == pytest.approx([r.r for r in sorted(hb.ranges, key=lambda r: r.id)],
+                                                         abs=0.05 + 1e-9)
+        assert [r.t for r in q.ranges] == pytest.approx([r.t for r in sorted(hb.ranges, key=lambda r: r.id)],
+                                                         abs=0.017 + 0.05 / C)
+        assert len(encode(hb, inf)) <= 32
 
 
 def test_range_time_comes_from_the_schedule_when_the_log_has_none():

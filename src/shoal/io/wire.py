@@ -48,7 +48,7 @@ import json
 import math
 import os
 import struct
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Iterator, Literal, Mapping, Sequence
 
@@ -670,6 +670,8 @@ def _plan(hb: Heartbeat, layout: WireLayout, tagged: bool) -> tuple[dict[str, in
         raise _FieldValueError(f"robot {hb.id} has no TDMA slot in the wire layout, so it cannot send", "id")
     t = _finite(hb.t, "t", "s")
     cycle = _cycle_of(layout, idx, t)
+    if not -(2 ** 62) < cycle < 2 ** 62:
+        raise _FieldValueError(f"emission time {t!r} s is too far from the layout's t0 ({layout.t0_s} s)", "t")
     t_sched = layout.emission_time(hb.id, cycle)
     if abs(t - t_sched) > layout.tolerance_s:
         raise _FieldValueError(
@@ -1026,6 +1028,8 @@ def decode(frame: bytes, layout: WireLayout, *, key: bytes | None = None, now: f
     m = 1 << layout.counter_bits
     c_est = (now - layout.t0_s - layout.slot_offsets_s[idx]) / layout.cycle_period_s
     cycle = head["cycle"] + m * round((c_est - head["cycle"]) / m)
+    if not -(2 ** 62) < cycle < 2 ** 62:
+        raise ValueError(f"now = {now!r} s is too far from the layout's t0 ({layout.t0_s} s)")
     payload = frame[: len(frame) - n_trailer]
     if tagged:
         if key is None:
