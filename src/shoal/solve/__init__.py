@@ -1,0 +1,174 @@
+"""Solvers: from a heartbeat log to the swarm's configuration, cycle by cycle.
+
+One entry point, :func:`solve`, and a registry of methods by name, so that a
+new method plugs in with :func:`register_method` and is immediately covered by
+the contract tests (``tests/test_solve_contract.py``) that every method must
+pass.  Registered here:
+
+* ``"speed"`` -- Method 1 (paper section 8): known speed and heading.
+
+Building blocks shared by the methods: :mod:`shoal.solve.epochs` (cycles,
+ranges at their measurement times, dead reckoning), the constellation and
+candidate search, and the frozen :class:`Solution`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields, replace
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from shoal.model import Heartbeat
+from shoal.solve._fit import FitOptions
+from shoal.solve._result import CycleEstimate, Solution
+from shoal.solve._speed import SpeedOptions, solve_speed
+from shoal.solve._window import MotionNoise
+from shoal.solve.epochs import Epochs, build_epochs
+
+__all__ = [
+    "CycleEstimate",
+    "FitOptions",
+    "MethodSpec",
+    "MotionNoise",
+    "Solution",
+    "SpeedOptions",
+    "available_methods",
+    "build_epochs",
+    "register_method",
+    "solve",
+]
+
+
+@dataclass(frozen=True)
+class MethodSpec:
+    """A registered solver method.
+
+    Attributes
+    ----------
+    name : str
+    run : callable
+        ``run(epochs, origin_index, options, rng) -> Solution``.
+    options : type
+        Frozen dataclass of its options; :func:`solve` builds it from keyword
+        arguments (unknown keywords are a ``TypeError``).
+    needs_speed : bool
+        Whether the method needs a speed log in every heartbeat.
+    description : str
+    """
+
+    name: str
+    run: Callable[[Epochs, int, Any, np.random.Generator], Solution]
+    options: type
+    needs_speed: bool = False
+    description: str = ""
+
+
+_METHODS: dict[str, MethodSpec] = {}
+
+
+def register_method(name: str, run: Callable, options: type, *, needs_speed: bool = False,
+                    description: str = "", replace_existing: bool = False) -> MethodSpec:
+    """Register a solver method under ``name`` (``solve(..., method=name)``)."""
+    if not isinstance(name, str) or not name:
+        raise ValueError(f"method name must be a non-empty string; got {name!r}")
+    if name in _METHODS and not replace_existing:
+        raise ValueError(f"method {name!r} is already registered")
+    spec = MethodSpec(name, run, options, needs_speed, description)
+    _METHODS[name] = spec
+    return spec
+
+
+def available_methods() -> tuple[str, ...]:
+    """Names of the registered methods, sorted."""
+    return tuple(sorted(_METHODS))
+
+
+def _run_speed(ep: Epochs, origin: int, opts: SpeedOptions, rng: np.random.Generator) -> Solution:
+    return solve_speed(ep, origin, opts)
+
+
+register_method("speed", _run_speed, SpeedOptions, needs_speed=True,
+                description="Method 1 (paper section 8): known speed along compass heading")
+
+
+def _make_options(spec: MethodSpec, kwargs: dict[str, Any]):
+    names = {f.name for f in fields(spec.options)}
+    bad = sorted(set(kwargs) - names)
+    if bad:
+        raise TypeError(f"solve() got unexpected option(s) {', '.join(map(repr, bad))} for method "
+                        f"{spec.name!r}; its options are {', '.join(sorted(names))}")
+    return spec.options(**kwargs)
+
+
+def solve(heartbeats: Sequence[Heartbeat] | Epochs, *, method: str = "speed", origin: int | None = None,
+          period_s: float | None = None, sound_speed_mps: float = 1500.0,
+          rng: np.random.Generator | int | None = None, **options: Any) -> Solution:
+    """The swarm's configuration at every heartbeat cycle of a log.
+
+    Parameters
+    ----------
+    heartbeats : sequence of Heartbeat, or Epochs
+        The log (any order), e.g. ``read_log(path).heartbeats``.
+    method : str
+        A registered method (:func:`available_methods`); ``"speed"`` is
+        Method 1, which needs speed and heading in the heartbeats.
+    origin : int, optional
+        Id of the origin robot; default the smallest id.
+    period_s : float, optional
+        Heartbeat cycle period (s); inferred from the log when None.
+    sound_speed_mps : float
+        Sound speed the ranges were converted with (m/s), for ping emission times.
+    rng : Generator, int or None
+        Randomness for methods that use it (Method 1 is deterministic).
+    **options
+        Method options, e.g. ``window=4``, ``n_rotations=24``; see
+        :class:`SpeedOptions`.
+
+    Returns
+    -------
+    Solution
+        Per cycle: status (``unique`` / ``ambiguous`` / ``unresolved``) with a
+        message, the configuration relative to the origin, every candidate,
+        covariance.  Not converging is a status, never an exception.
+
+    Raises
+    ------
+    ValueError
+        Unknown method, origin not in the log, empty log, or a method needing
+        data the log lacks (e.g. no speed for ``"speed"``).
+    TypeError
+        An option the method does not have.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from shoal.model import Heartbeat, Range
+    >>> sol = solve([Heartbeat(id=1, t=0.0, speed=0.0, heading=0.0)], method="speed")
+    >>> sol.status
+    ('unresolved',)
+    """
+    if method not in _METHODS:
+        raise ValueError(f"unknown method {method!r}; available: {', '.join(available_methods())}")
+    spec = _METHODS[method]
+    opts = _make_options(spec, options)
+    ep = heartbeats if isinstance(heartbeats, Epochs) else build_epochs(
+        list(heartbeats), period_s=period_s if period_s is not None else _period_or_default(heartbeats),
+        sound_speed_mps=sound_speed_mps)
+    o = int(ep.ids[0]) if origin is None else int(origin)
+    oi = ep.index_of(o)
+    if spec.needs_speed:
+        hs = ep.has_speed()
+        if not hs.any():
+            raise ValueError(f"method {method!r} needs speed and heading in the heartbeats; this log has none "
+                             "(use a method without speed)")
+    gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+    return spec.run(ep, oi, opts, gen)
+
+
+def _period_or_default(heartbeats) -> float | None:
+    from shoal.solve.epochs import infer_cycle_period
+    try:
+        return infer_cycle_period(list(heartbeats))
+    except ValueError:
+        return 1.0

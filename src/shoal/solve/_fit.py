@@ -1,0 +1,162 @@
+"""Fitting one window: robust refinement, outlier acceptance test, chi-square, uncertainty.
+
+Shared by every method that uses :class:`~shoal.solve._window.Window`-like
+problems (``residuals``, ``jacobian``, ``pack``/``unpack``, ``range_mask``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg as sla
+import scipy.sparse as sp
+from scipy.stats import chi2 as _chi2
+
+from shoal.solve._lsq import levenberg_marquardt
+
+__all__ = ["Fit", "FitOptions", "fit_window", "relative_covariance", "rotation_std"]
+
+
+@dataclass(frozen=True)
+class FitOptions:
+    """How a window is refined and accepted.
+
+    Attributes
+    ----------
+    huber_k : float
+        Huber threshold in sigmas (robust loss during refinement).
+    reject_sigma : float
+        A range whose normalised residual exceeds this after refinement is
+        flagged as an outlier and excluded (then the window is refitted).
+    max_reject_frac : float
+        A candidate needing more than this fraction of its ranges rejected fails.
+    chi2_alpha : float
+        Significance of the chi-square acceptance test: a correct candidate
+        is rejected with this probability when the sigmas are right.
+    max_iter : int
+        Iterations per refinement.
+    """
+
+    huber_k: float = 2.5
+    reject_sigma: float = 4.0
+    max_reject_frac: float = 0.1
+    chi2_alpha: float = 1e-3
+    max_iter: int = 40
+
+
+@dataclass(frozen=True)
+class Fit:
+    """One converged solution of a window problem."""
+
+    x: np.ndarray
+    P: np.ndarray          # (n, n_nodes, 2) node positions (origin at node 0 is (0, 0))
+    delta: np.ndarray      # (n_intervals,) common heading offsets, rad
+    chi2: float            # sum of squared normalised residuals of the kept residuals
+    dof: int
+    chi2_limit: float
+    keep: np.ndarray       # (n_ranges,) ranges kept
+    n_rejected: int
+    nfev: int
+    converged: bool
+    passed: bool
+    message: str
+
+
+def fit_window(win, x0: np.ndarray, opts: FitOptions = FitOptions(), *, max_iter: int | None = None,
+               max_rounds: int = 4) -> Fit:
+    """Refine ``x0`` on ``win`` with a Huber loss, reject outliers, refit, test chi-square."""
+    R = win.n_ranges
+    keep = np.ones(R, bool)
+    x = np.asarray(x0, float)
+    nfev = 0
+    res = None
+    for _ in range(max_rounds):
+        res = levenberg_marquardt(win.residuals, None, x, normal=win.normal_equations,
+                                  mask=win.range_mask(keep),
+                                  huber_k=opts.huber_k, max_iter=max_iter or opts.max_iter)
+        nfev += res.nfev
+        x = res.x
+        er = np.abs(res.residuals[:R])
+        new = er <= opts.reject_sigma
+        if np.array_equal(new, keep):
+            break
+        keep = new
+    e = res.residuals
+    m = win.range_mask(keep)
+    c2 = float(np.sum(e[m] ** 2))
+    dof = int(m.sum() - win.n_x)
+    lim = float(_chi2.ppf(1 - opts.chi2_alpha, max(dof, 1)))
+    n_rej = int(R - keep.sum())
+    passed = bool(dof > 0 and c2 <= lim and n_rej <= opts.max_reject_frac * max(R, 1))
+    why = "ok" if passed else (
+        f"chi-square {c2:.1f} > {lim:.1f} (dof {dof})" if c2 > lim else
+        f"{n_rej} of {R} ranges rejected" if n_rej > opts.max_reject_frac * R else f"dof {dof}")
+    P, delta = win.unpack(x)
+    return Fit(x, P, delta, c2, dof, lim, keep, n_rej, nfev, res.converged, passed, why)
+
+
+def _normal_matrix(win, fit: Fit) -> np.ndarray:
+    m = win.range_mask(fit.keep).astype(float)
+    H, _ = win.normal_equations(fit.x, np.zeros(win.n_res), m)
+    return H
+
+
+def _solve_h(H: np.ndarray, B: np.ndarray):
+    try:
+        c = sla.cho_factor(H, check_finite=False)
+        return sla.cho_solve(c, B, check_finite=False)
+    except (np.linalg.LinAlgError, ValueError):
+        return None
+
+
+def _last_node_cols(win) -> np.ndarray:
+    return win.colmap()[:, -1, :]          # (n, 2); never -1 since n_nodes >= 2
+
+
+def rotation_std(win, fit: Fit, H: np.ndarray | None = None) -> float:
+    """Standard deviation (rad) of the configuration's rotation at the last node.
+
+    The rotation of the relative configuration ``q_i = P[i, -1] - P[o, -1]``
+    is read by the linear functional ``sum_i q_i x dq_i / sum_i |q_i|^2``; its
+    variance is ``a^T (J^T J)^-1 a``.  Infinite when ``J^T J`` is singular: the
+    data then carry no information on the rotation at all.
+    """
+    H = _normal_matrix(win, fit) if H is None else H
+    q = fit.P[:, -1] - fit.P[win.origin, -1]
+    S = float(np.sum(q * q))
+    if S <= 0:
+        return float("inf")
+    cols = _last_node_cols(win)
+    a = np.zeros(win.n_x)
+    # d theta / d P[i, -1] = (-q_e, q_n) / S; origin gets minus the sum.
+    ga = np.column_stack([-q[:, 1], q[:, 0]]) / S
+    ga[win.origin] -= ga.sum(axis=0)
+    np.add.at(a, cols.ravel(), ga.ravel())
+    v = _solve_h(H, a)
+    if v is None:
+        return float("inf")
+    var = float(a @ v)
+    return float(np.sqrt(var)) if var > 0 else float("inf")
+
+
+def relative_covariance(win, fit: Fit, H: np.ndarray | None = None) -> np.ndarray:
+    """Covariance (m^2) of each robot's last-node position relative to the origin, (n, 2, 2).
+
+    From ``(J^T J)^-1`` of the normalised residuals (the sigmas are taken as
+    known, not rescaled by the fit); NaN when singular.
+    """
+    H = _normal_matrix(win, fit) if H is None else H
+    cols = _last_node_cols(win)
+    E = np.zeros((win.n_x, 2 * win.n))
+    E[cols.ravel(), np.arange(2 * win.n)] = 1.0
+    C = _solve_h(H, E)
+    out = np.full((win.n, 2, 2), np.nan)
+    if C is None:
+        return out
+    Cl = C[cols.ravel()].reshape(win.n, 2, win.n, 2)        # cov between last-node entries
+    o = win.origin
+    for i in range(win.n):
+        out[i] = Cl[i, :, i, :] + Cl[o, :, o, :] - Cl[i, :, o, :] - Cl[o, :, i, :]
+    out[o] = 0.0
+    return out

@@ -1,0 +1,115 @@
+"""A small Levenberg-Marquardt solver on the normal equations, with Huber IRLS.
+
+Why not :func:`scipy.optimize.least_squares` for the window smoother: its
+``trf`` method factorises the tall Jacobian (SVD) at every step, while the
+smoother's normal matrix ``J^T J`` is small (2 x robots x nodes) and cheap to
+form from the sparse Jacobian; solving it with a Cholesky factorisation is
+5-10x faster here, and the same factor gives the covariance.  The Huber loss
+is applied by iteratively reweighted least squares (IRLS), whose weights are
+also what the outlier acceptance test reads.  ``tests/test_solve_speed.py``
+checks that this solver and ``least_squares`` reach the same minimum.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+import scipy.linalg as sla
+import scipy.sparse as sp
+
+__all__ = ["LMResult", "huber_weights", "levenberg_marquardt"]
+
+
+@dataclass(frozen=True)
+class LMResult:
+    x: np.ndarray
+    residuals: np.ndarray
+    cost: float          # robust cost sum rho(e) (0.5 e^2 inside the Huber threshold)
+    nfev: int
+    n_iter: int
+    converged: bool
+    message: str
+
+
+def huber_weights(e: np.ndarray, k: float | None) -> np.ndarray:
+    """IRLS weights of the Huber loss at threshold ``k`` (1 inside, k/|e| outside)."""
+    if k is None:
+        return np.ones_like(e)
+    a = np.abs(e)
+    return np.where(a <= k, 1.0, k / np.maximum(a, 1e-300))
+
+
+def _rho(e: np.ndarray, k: float | None, mask: np.ndarray) -> float:
+    e = e[mask]
+    if k is None:
+        return 0.5 * float(e @ e)
+    a = np.abs(e)
+    return float(np.sum(np.where(a <= k, 0.5 * e * e, k * a - 0.5 * k * k)))
+
+
+def levenberg_marquardt(fun: Callable[[np.ndarray], np.ndarray],
+                        jac: Callable[[np.ndarray], sp.spmatrix] | None, x0: np.ndarray, *,
+                        normal: Callable | None = None,
+                        mask: np.ndarray | None = None, huber_k: float | None = None,
+                        max_iter: int = 50, xtol: float = 1e-4, ftol: float = 1e-5) -> LMResult:
+    """Minimise ``sum rho(fun(x)[mask])`` by damped Gauss-Newton (Marquardt scaling).
+
+    ``fun`` returns normalised residuals, shape (m,); ``jac`` their Jacobian,
+    sparse or dense (m, n); or ``normal(x, e, w)`` returns ``(J^T W J, J^T W e)``
+    directly (faster for structured problems).  ``mask`` (bool, shape (m,))
+    excludes residuals (rejected outliers).  Converged when a step is below
+    ``xtol`` (absolute, in the units of x) or the cost decreases by less than
+    ``ftol`` relative.  Not converging within ``max_iter`` is reported in the
+    result, never raised.
+    """
+    x = np.array(x0, dtype=float)
+    e = fun(x)
+    m = np.ones(len(e), bool) if mask is None else np.asarray(mask, bool)
+    cost = _rho(e, huber_k, m)
+    lam = 1e-4
+    nfev = 1
+    it = 0
+    converged = False
+    msg = "maximum number of iterations reached"
+    for it in range(1, max_iter + 1):
+        w = huber_weights(e, huber_k) * m
+        if normal is not None:
+            H, g = normal(x, e, w)
+        else:
+            J = jac(x)
+            Jw = sp.diags(w) @ J if sp.issparse(J) else J * w[:, None]
+            H = (J.T @ Jw).toarray() if sp.issparse(J) else J.T @ Jw
+            g = Jw.T @ e
+        d = np.diag(H).copy()
+        d[d <= 0] = 1.0
+        improved = False
+        for _ in range(12):
+            A = H + lam * np.diag(d)
+            try:
+                c = sla.cho_factor(A, check_finite=False)
+                step = -sla.cho_solve(c, g, check_finite=False)
+            except (np.linalg.LinAlgError, ValueError):
+                lam *= 10.0
+                continue
+            xn = x + step
+            en = fun(xn)
+            nfev += 1
+            cn = _rho(en, huber_k, m)
+            if np.isfinite(cn) and cn <= cost:
+                improved = True
+                break
+            lam *= 5.0
+        if not improved:
+            converged = True  # no descent possible: at a (numerical) minimum
+            msg = "no further decrease"
+            break
+        dcost = cost - cn
+        x, e, cost = xn, en, cn
+        lam = max(lam / 5.0, 1e-12)
+        if np.max(np.abs(step)) <= xtol or dcost <= ftol * max(cost, 1e-12):
+            converged = True
+            msg = "converged"
+            break
+    return LMResult(x, e, cost, nfev, it, converged, msg)

@@ -1,0 +1,192 @@
+"""The frozen result of :func:`shoal.solve.solve`."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+__all__ = ["CycleEstimate", "Solution"]
+
+
+@dataclass(frozen=True)
+class CycleEstimate:
+    """The swarm configuration after one heartbeat cycle.
+
+    Attributes
+    ----------
+    cycle : int
+        Cycle index (0 = first cycle of the log).
+    t : float
+        Time the configuration refers to (s): the end of the cycle.
+    status : str
+        ``unique`` (committed), ``ambiguous`` (several candidates, or the motion
+        cannot tell them apart; ``positions`` holds the best) or ``unresolved``.
+    message : str
+        Why: e.g. how many candidates passed, or why rotation is not observable.
+    positions : ndarray, shape (n_robots, 2)
+        (north, east) of every robot relative to the origin at ``t``, metres;
+        NaN for robots not placed.
+    robot_status : ndarray of str, shape (n_robots,)
+        Per-robot status (a robot with too few ranges is ``unresolved`` even
+        when the rest is ``unique``).
+    depth : ndarray, shape (n_robots,)
+        Measured depth at ``t``, metres (positive down).
+    sigma : ndarray, shape (n_robots, 2)
+        Standard deviation of ``positions`` (north, east), metres; NaN unknown.
+    covariance : ndarray, shape (n_robots, 2, 2)
+        Covariance of ``positions`` relative to the origin, m^2.
+    candidates : tuple of ndarray, shape (n_robots, 2) each
+        Every candidate configuration that passed, best first.
+    n_candidates : int
+        How many candidates fit the data (``len(candidates)``, or the number
+        of distinct solutions found when the rotation is free).
+    cost : float
+        Chi-square of the best candidate (sum of squared normalised residuals).
+    dof : int
+        Its degrees of freedom.
+    nfev : int
+        Residual evaluations spent on this cycle.
+    n_rejected : int
+        Ranges flagged as outliers and excluded in the best candidate.
+    rotation_std_deg : float
+        Standard deviation of the configuration's rotation, degrees (inf: free).
+    solve_time_s : float
+        Wall-clock time spent on this cycle.
+    """
+
+    cycle: int
+    t: float
+    status: str
+    message: str
+    positions: np.ndarray
+    robot_status: np.ndarray
+    depth: np.ndarray
+    sigma: np.ndarray
+    covariance: np.ndarray
+    candidates: tuple[np.ndarray, ...]
+    n_candidates: int
+    cost: float
+    dof: int
+    nfev: int
+    n_rejected: int
+    rotation_std_deg: float
+    solve_time_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class Solution:
+    """What :func:`shoal.solve.solve` found, cycle by cycle.
+
+    Attributes
+    ----------
+    method : str
+        Registered method name.
+    ids : ndarray of int, shape (n_robots,)
+        Robot ids; row ``k`` of every per-robot array is robot ``ids[k]``.
+    origin : int
+        Id of the origin robot.
+    period_s : float
+        Heartbeat cycle period used, seconds.
+    cycles : tuple of CycleEstimate
+        One per cycle of the log.
+    options : dict
+        The options the method ran with.
+    """
+
+    method: str
+    ids: np.ndarray
+    origin: int
+    period_s: float
+    cycles: tuple[CycleEstimate, ...]
+    options: dict[str, Any] = field(default_factory=dict)
+
+    # -- the fixed fields the style guide asks for, across cycles -------------------
+    @property
+    def times(self) -> np.ndarray:
+        """Cycle times (s), shape (n_cycles,)."""
+        return np.array([c.t for c in self.cycles])
+
+    @property
+    def configurations(self) -> np.ndarray:
+        """Positions relative to the origin, shape (n_cycles, n_robots, 2), metres."""
+        return np.array([c.positions for c in self.cycles]).reshape(len(self.cycles), len(self.ids), 2)
+
+    @property
+    def status(self) -> tuple[str, ...]:
+        return tuple(c.status for c in self.cycles)
+
+    @property
+    def message(self) -> str:
+        """The last cycle's message."""
+        return self.cycles[-1].message if self.cycles else "no cycles"
+
+    @property
+    def candidates(self) -> tuple[tuple[np.ndarray, ...], ...]:
+        return tuple(c.candidates for c in self.cycles)
+
+    @property
+    def n_candidates(self) -> np.ndarray:
+        return np.array([c.n_candidates for c in self.cycles], dtype=np.int64)
+
+    @property
+    def cost(self) -> np.ndarray:
+        return np.array([c.cost for c in self.cycles])
+
+    @property
+    def nfev(self) -> int:
+        return int(sum(c.nfev for c in self.cycles))
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """Per cycle and robot, relative to the origin: shape (n_cycles, n_robots, 2, 2), m^2."""
+        return np.array([c.covariance for c in self.cycles]).reshape(len(self.cycles), len(self.ids), 2, 2)
+
+    @property
+    def first_unique_cycle(self) -> int | None:
+        """Index of the first cycle with status ``unique``, or None."""
+        for c in self.cycles:
+            if c.status == "unique":
+                return c.cycle
+        return None
+
+    def to_estimate_table(self) -> dict[str, np.ndarray]:
+        """Columns of the estimate CSV (:func:`shoal.io.tables.write_estimate`).
+
+        One row per cycle and robot: ``t,id,north,east,down,status,candidates,
+        sigma_north,sigma_east``; ``north, east`` relative to the origin robot
+        at the same ``t`` (NaN where a robot is not placed).
+        """
+        n = len(self.ids)
+        t = np.repeat(self.times, n)
+        ids = np.tile(self.ids, len(self.cycles))
+        pos = self.configurations.reshape(-1, 2)
+        return {
+            "t": t,
+            "id": ids,
+            "north": pos[:, 0],
+            "east": pos[:, 1],
+            "down": np.concatenate([c.depth for c in self.cycles]) if self.cycles else np.zeros(0),
+            "status": np.concatenate([c.robot_status for c in self.cycles]).astype(object)
+            if self.cycles else np.zeros(0, object),
+            "candidates": np.repeat(self.n_candidates, n),
+            "sigma_north": np.concatenate([c.sigma[:, 0] for c in self.cycles]) if self.cycles else np.zeros(0),
+            "sigma_east": np.concatenate([c.sigma[:, 1] for c in self.cycles]) if self.cycles else np.zeros(0),
+        }
+
+    def candidate_records(self) -> list[dict[str, Any]]:
+        """One JSON-ready dict per cycle with every candidate configuration.
+
+        ``{"cycle", "t", "status", "n_candidates", "message", "ids",
+        "candidates": [[[north, east] | null, ...], ...]}`` -- the data for
+        ghost-robot figures.
+        """
+        out = []
+        for c in self.cycles:
+            cands = [[None if not np.all(np.isfinite(p)) else [round(float(p[0]), 4), round(float(p[1]), 4)]
+                      for p in cand] for cand in c.candidates]
+            out.append({"cycle": c.cycle, "t": round(float(c.t), 6), "status": c.status,
+                        "n_candidates": c.n_candidates, "message": c.message,
+                        "ids": [int(i) for i in self.ids], "candidates": cands})
+        return out

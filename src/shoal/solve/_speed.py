@@ -1,0 +1,474 @@
+"""Method 1 (paper section 8): known speed and heading.
+
+At every cycle ``k`` the solver looks at a window of the last ``window``
+cycles and asks: which configurations fit *both* the ranges (each at its own
+measurement time) and the known displacements (speed along heading)?
+
+1. **Constellation** (:func:`choose_constellation`): the origin plus a few
+   neighbours, all pairwise ranged, chosen for good triangle geometry.
+2. **Candidates** (:func:`search_candidates`): ranges alone fix the
+   constellation only up to rotation and reflection, so the window problem is
+   started from the ranges-only shape (classical MDS) x {as is, mirrored} x a
+   grid of rotations, each refined (robust loss, outlier rejection), the
+   converged solutions clustered, and each cluster accepted by a chi-square
+   test on its cost.
+3. **Whole swarm**: every other robot is placed against each candidate like a
+   GPS receiver against satellites (:func:`shoal.geometry.multilaterate`),
+   then the whole window is refined jointly and tested again.  A robot
+   ranged to fewer than 3 placed robots stays ``unresolved``.
+4. **Decision**: ``unique`` when exactly one candidate passes, its rotation is
+   determined (standard deviation below ``max_rotation_std_deg``) and it is
+   consistent with the previous cycle's candidates; afterwards the committed
+   solution is tracked (warm-started each cycle) while it keeps passing.
+   When the rotation is not determined -- e.g. a uniform translation, where
+   all relative displacements vanish -- the status says so and never guesses.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from shoal.geometry import classical_mds, configuration_distance, multilaterate, reflect, rotation_matrix
+from shoal.solve._fit import Fit, FitOptions, fit_window, relative_covariance, rotation_std, _normal_matrix
+from shoal.solve._result import CycleEstimate, Solution
+from shoal.solve._window import MotionNoise, Window, make_window
+from shoal.solve.epochs import Epochs
+
+__all__ = ["SpeedOptions", "choose_constellation", "search_candidates", "solve_speed"]
+
+
+@dataclass(frozen=True)
+class SpeedOptions:
+    """Parameters of Method 1 (all have defaults matching the paper's robots).
+
+    Attributes
+    ----------
+    window : int
+        Cycles in the sliding window.
+    constellation_size : int
+        Robots in the constellation, origin included (at least 3).
+    n_rotations : int
+        Rotation grid of the multi-start (per reflection); 24 is every 15 deg.
+    cluster_tol_m : float
+        Two solutions closer than this (RMS over robots and nodes, relative to
+        the origin) are the same candidate.
+    max_rotation_std_deg : float
+        Commit only when the rotation's standard deviation is below this.
+    consistency_tol_m : float
+        A new unique solution must lie this close (RMS) to one of the previous
+        cycle's candidates.
+    min_motion_m : float
+        Below this dead-reckoned displacement in the window nobody has moved
+        (``unresolved``); above it an undetermined rotation is ``ambiguous``.
+    max_extend : int
+        At most this many constellation candidates are extended to the whole
+        swarm per cycle (best first); when more pass, the cycle is ambiguous.
+    noise : MotionNoise
+    fit : FitOptions
+    """
+
+    window: int = 4
+    constellation_size: int = 5
+    n_rotations: int = 24
+    cluster_tol_m: float = 0.5
+    max_rotation_std_deg: float = 1.5
+    consistency_tol_m: float = 1.0
+    min_motion_m: float = 0.5
+    max_extend: int = 16
+    noise: MotionNoise = field(default_factory=MotionNoise)
+    fit: FitOptions = field(default_factory=FitOptions)
+
+    def __post_init__(self):
+        if not (isinstance(self.window, int) and self.window >= 1):
+            raise ValueError(f"The 'window' parameter of solve must be an int >= 1. Got {self.window!r} instead.")
+        if not (isinstance(self.constellation_size, int) and self.constellation_size >= 3):
+            raise ValueError("The 'constellation_size' parameter of solve must be an int >= 3. "
+                             f"Got {self.constellation_size!r} instead.")
+        if not (isinstance(self.n_rotations, int) and self.n_rotations >= 1):
+            raise ValueError(f"The 'n_rotations' parameter of solve must be an int >= 1. "
+                             f"Got {self.n_rotations!r} instead.")
+
+
+# ---------------------------------------------------------------------------------------
+# constellation
+
+
+def _pair_ranges(ep: Epochs, k0: int, k1: int) -> tuple[np.ndarray, np.ndarray]:
+    """Mean horizontal range and count per robot pair over cycles k0..k1, (n, n) each."""
+    R = ep.ranges
+    sel = (R.cycle >= k0) & (R.cycle <= k1)
+    a, b, r = R.rx[sel], R.tx[sel], R.r[sel]
+    dz = ep.depth(a, R.t_rx[sel]) - ep.depth(b, R.t_tx[sel])
+    h = np.sqrt(np.maximum(r * r - dz * dz, 0.0))
+    n = ep.n_robots
+    s = np.zeros((n, n))
+    c = np.zeros((n, n))
+    np.add.at(s, (a, b), h)
+    np.add.at(c, (a, b), 1.0)
+    s, c = s + s.T, c + c.T
+    with np.errstate(invalid="ignore", divide="ignore"):
+        m = np.where(c > 0, s / c, np.nan)
+    np.fill_diagonal(m, 0.0)
+    return m, c
+
+
+def choose_constellation(ep: Epochs, origin: int, k0: int, k1: int, size: int,
+                         allowed: np.ndarray | None = None) -> np.ndarray:
+    """Origin plus up to ``size - 1`` neighbours, all pairwise ranged, well spread.
+
+    Greedy: each new member must have ranges to every current member; among
+    those, the one maximising the smallest singular value of the centred
+    members' MDS coordinates (a fat, not collinear, constellation), ties by
+    number of ranges.
+
+    Returns
+    -------
+    ndarray of int
+        Global robot indices, origin first.
+    """
+    m, c = _pair_ranges(ep, k0, k1)
+    n = ep.n_robots
+    ok = np.ones(n, bool) if allowed is None else allowed.copy()
+    members = [origin]
+    while len(members) < size:
+        conn = np.all(c[np.ix_(np.arange(n), members)] > 0, axis=1) & ok
+        conn[members] = False
+        cand = np.flatnonzero(conn)
+        if cand.size == 0:
+            break
+        best, best_score = None, -np.inf
+        for j in cand:
+            mm = members + [int(j)]
+            if len(mm) < 3:
+                score = (c[j, members].sum(), -abs(m[j, origin] - np.nanmedian(m[origin, cand])))
+                score = score[0] * 1e3 + score[1]
+            else:
+                x = classical_mds(m[np.ix_(mm, mm)])
+                sv = np.linalg.svd(x - x.mean(axis=0), compute_uv=False)
+                score = sv[-1] * 1e3 + c[j, members].sum()
+            if score > best_score:
+                best, best_score = int(j), score
+        members.append(best)
+    return np.array(members, np.int64)
+
+
+# ---------------------------------------------------------------------------------------
+# candidates on one window
+
+
+def _relative_nodes(win: Window, P: np.ndarray) -> np.ndarray:
+    """Node positions relative to the origin, shape (n_nodes, n, 2) (nodes first)."""
+    return np.swapaxes(P - P[win.origin][None], 0, 1)
+
+
+def _cluster(win: Window, fits: list[Fit], tol: float) -> list[Fit]:
+    """Greedy clustering, best (lowest chi-square) first."""
+    order = sorted(range(len(fits)), key=lambda i: fits[i].chi2)
+    reps: list[Fit] = []
+    for i in order:
+        f = fits[i]
+        rel = _relative_nodes(win, f.P)
+        if any(configuration_distance(rel, _relative_nodes(win, g.P), origin=win.origin) < tol for g in reps):
+            continue
+        reps.append(f)
+    return reps
+
+
+def _initial_shape(ep: Epochs, win: Window) -> np.ndarray:
+    """Ranges-only shape of the window's robots (MDS of the mean horizontal ranges)."""
+    k0, k1 = win.cycles
+    m, c = _pair_ranges(ep, k0, k1)
+    sub = m[np.ix_(win.robots, win.robots)]
+    if np.any(~np.isfinite(sub)):
+        from scipy.sparse.csgraph import shortest_path
+        g = np.where(np.isfinite(sub), sub, 0.0)
+        sub = shortest_path(g, directed=False)
+        sub[~np.isfinite(sub)] = np.nanmax(sub[np.isfinite(sub)]) if np.isfinite(sub).any() else 10.0
+    return classical_mds(sub)
+
+
+def search_candidates(ep: Epochs, win: Window, opts: SpeedOptions) -> tuple[list[Fit], list[Fit], int]:
+    """Multi-start over {reflection} x rotation grid on ``win``.
+
+    Returns
+    -------
+    passed : list of Fit
+        Distinct candidates passing the chi-square test, best first.
+    distinct : list of Fit
+        All distinct converged solutions (passed or not), best first.
+    nfev : int
+    """
+    X0 = _initial_shape(ep, win)
+    X0 = X0 - X0[win.origin]
+    fits = []
+    nfev = 0
+    for refl in (False, True):
+        Y = reflect(X0) if refl else X0
+        for th in 2 * np.pi * np.arange(opts.n_rotations) / opts.n_rotations:
+            P0 = win.initial_from_shape(Y @ rotation_matrix(th).T)
+            f = fit_window(win, win.pack(P0), opts.fit, max_iter=8, max_rounds=1)
+            nfev += f.nfev
+            fits.append(f)
+    # screen: refine fully only one start per basin
+    fits = [fit_window(win, f.x, opts.fit) for f in _cluster(win, fits, opts.cluster_tol_m)]
+    nfev += sum(f.nfev for f in fits)
+    distinct = _cluster(win, fits, opts.cluster_tol_m)
+    return [f for f in distinct if f.passed], distinct, nfev
+
+
+# ---------------------------------------------------------------------------------------
+# whole swarm
+
+
+def _placeable(ep: Epochs, base: np.ndarray, pool: np.ndarray, k0: int, k1: int) -> list[int]:
+    """Order in which robots of ``pool`` can be placed: each needs ranges to >= 3 placed robots."""
+    _, c = _pair_ranges(ep, k0, k1)
+    placed = list(base)
+    order = []
+    left = set(int(j) for j in pool) - set(int(b) for b in base)
+    while left:
+        cnt = {j: int(np.sum(c[j, placed] > 0)) for j in left}
+        j = max(cnt, key=lambda q: (cnt[q], -q))
+        if cnt[j] < 3:
+            break
+        order.append(j)
+        placed.append(j)
+        left.remove(j)
+    return order
+
+
+def extend_to_swarm(ep: Epochs, cwin: Window, cfit: Fit, fwin: Window) -> np.ndarray:
+    """Initial node positions of ``fwin``'s robots from a constellation solution.
+
+    Constellation robots keep their node positions; every other robot is
+    multilaterated, in ``fwin.robots`` order, against the robots placed before
+    it (constellation first): its position at the first node ``X_j`` is the
+    unknown, its track ``X_j + DR_j(t) - DR_j(T_0)``, and each range to a placed
+    robot ``k`` gives the anchor ``p_k(t_k) - (DR_j(t_j) - DR_j(T_0))``.
+    """
+    n = fwin.n
+    P = np.full((n, fwin.n_nodes, 2), np.nan)
+    gl = {int(g): i for i, g in enumerate(fwin.robots)}
+    for ci, g in enumerate(cwin.robots):
+        P[gl[int(g)]] = cfit.P[ci]
+    placed = np.zeros(n, bool)
+    placed[[gl[int(g)] for g in cwin.robots]] = True
+    for j in range(n):
+        if placed[j]:
+            continue
+        # ranges of fwin between j and a placed robot
+        sa = (fwin.a == j) & placed[fwin.b]
+        sb = (fwin.b == j) & placed[fwin.a]
+        anchors, rr, dzz = [], [], []
+        if sa.any():
+            pk = fwin.positions(P, fwin.b[sa], fwin.mb[sa], fwin.wb[sa], fwin.dlt_b[sa])
+            own = (1 - fwin.wa[sa])[:, None] * fwin.drn[j, fwin.ma[sa]] + fwin.wa[sa][:, None] * \
+                fwin.drn[j, fwin.ma[sa] + 1] + fwin.dlt_a[sa] - fwin.drn[j, 0]
+            anchors.append(pk - own)
+            rr.append(fwin.r[sa])
+            dzz.append(fwin.dz[sa])
+        if sb.any():
+            pk = fwin.positions(P, fwin.a[sb], fwin.ma[sb], fwin.wa[sb], fwin.dlt_a[sb])
+            own = (1 - fwin.wb[sb])[:, None] * fwin.drn[j, fwin.mb[sb]] + fwin.wb[sb][:, None] * \
+                fwin.drn[j, fwin.mb[sb] + 1] + fwin.dlt_b[sb] - fwin.drn[j, 0]
+            anchors.append(pk - own)
+            rr.append(fwin.r[sb])
+            dzz.append(fwin.dz[sb])
+        if not anchors:
+            continue
+        A = np.concatenate(anchors)
+        res = multilaterate(A, np.concatenate(rr), sigma_m=0.1, depth_diff_m=np.concatenate(dzz),
+                            loss="huber", f_scale=2.5)
+        if np.all(np.isfinite(res.position)):
+            P[j] = res.position + fwin.drn[j] - fwin.drn[j, 0]
+            placed[j] = True
+    return P
+
+
+# ---------------------------------------------------------------------------------------
+# driver
+
+
+@dataclass
+class _Track:
+    win: Window
+    fit: Fit
+
+
+def _shift(ep: Epochs, prev: _Track, new: Window) -> np.ndarray:
+    """Warm start on ``new`` from a fit on ``prev.win`` (same robots or a subset)."""
+    P = np.zeros((new.n, new.n_nodes, 2))
+    gl = {int(g): i for i, g in enumerate(prev.win.robots)}
+    for i, g in enumerate(new.robots):
+        pi = gl.get(int(g))
+        for m, t in enumerate(new.nodes_t):
+            k = np.flatnonzero(np.isclose(prev.win.nodes_t, t))
+            if pi is None:
+                P[i, m] = np.nan
+            elif k.size:
+                P[i, m] = prev.fit.P[pi, k[0]]
+            else:  # a new node: dead-reckon from the latest known one
+                P[i, m] = P[i, m - 1] + new.drn[i, m] - new.drn[i, m - 1]
+    return P - P[new.origin, 0]
+
+
+def _positions_at_end(ep: Epochs, win: Window, fit: Fit) -> np.ndarray:
+    """(n_robots, 2) positions relative to the origin at the window's last node (NaN: not in win)."""
+    out = np.full((ep.n_robots, 2), np.nan)
+    q = fit.P[:, -1] - fit.P[win.origin, -1]
+    out[win.robots] = q
+    return out
+
+
+def solve_speed(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions()) -> Solution:
+    """Run Method 1 over every cycle of ``ep`` with ``origin`` (a robot *index*)."""
+    n = ep.n_robots
+    cycles = []
+    track: _Track | None = None
+    prev_cands: list[np.ndarray] | None = None   # previous cycle's candidates at its end node (rel)
+    prev_free = True                            # previous cycle had a free rotation / nothing
+    has_motion = ep.has_speed()
+    for k in range(ep.n_cycles):
+        t_start = time.perf_counter()
+        k0 = max(0, k - opts.window + 1)
+        t_end = ep.boundaries[k + 1]
+        depth = ep.depth(np.arange(n), np.full(n, t_end))
+        nfev = 0
+        msg_lost = ""
+        status, msg = "unresolved", ""
+        best_fit, best_win, cands = None, None, []
+        rot_std = float("inf")
+        n_cand = 0
+
+        # 1. tracking a committed solution
+        if track is not None:
+            fwin = make_window(ep, track.win.robots, origin, k0, k, noise=opts.noise)
+            P0 = _shift(ep, track, fwin)
+            f = fit_window(fwin, fwin.pack(P0), opts.fit)
+            nfev += f.nfev
+            if f.passed:
+                H = _normal_matrix(fwin, f)
+                rs = rotation_std(fwin, f, H)
+                track = _Track(fwin, f)
+                best_fit, best_win, cands, rot_std, n_cand = f, fwin, [f], rs, 1
+                status = "unique"
+                msg = f"tracking the committed candidate (chi-square {f.chi2:.1f}, dof {f.dof}, " \
+                      f"{f.n_rejected} ranges rejected)"
+            else:
+                track = None
+                msg_lost = f"committed candidate no longer fits ({f.message}); searching again"
+
+        # 2. search
+        if best_fit is None:
+            const = choose_constellation(ep, origin, k0, k, opts.constellation_size, allowed=has_motion)
+            if len(const) < 3:
+                msg = f"constellation incomplete: origin has full ranges to only {len(const) - 1} robot(s)"
+            else:
+                cwin = make_window(ep, const, origin, k0, k, noise=opts.noise)
+                c_passed, c_all, nf = search_candidates(ep, cwin, opts)
+                nfev += nf
+                order = _placeable(ep, const, np.flatnonzero(has_motion), k0, k)
+                robots = np.concatenate([const, np.array(order, np.int64)])
+                fwin = make_window(ep, robots, origin, k0, k, noise=opts.noise) if order else cwin
+                full = []
+                for cf in c_passed[:opts.max_extend]:
+                    P0 = extend_to_swarm(ep, cwin, cf, fwin) if order else cf.P
+                    if not np.all(np.isfinite(P0)):
+                        continue
+                    f = fit_window(fwin, fwin.pack(P0), opts.fit)
+                    nfev += f.nfev
+                    full.append(f)
+                distinct = _cluster(fwin, full, opts.cluster_tol_m)
+                passed = [f for f in distinct if f.passed]
+                n_cand = len(passed) + max(0, len(c_passed) - opts.max_extend)
+                if passed:
+                    best_fit, best_win = passed[0], fwin
+                    cands = passed
+                    rot_std = rotation_std(fwin, best_fit)
+                elif c_all:
+                    msg = f"no candidate passes the chi-square test (best: {(distinct or c_all)[0].message})"
+                if msg_lost:
+                    msg = msg_lost + ("; " + msg if msg else "")
+
+        # 3. decide
+        positions = np.full((n, 2), np.nan)
+        sigma = np.full((n, 2), np.nan)
+        cov = np.full((n, 2, 2), np.nan)
+        robot_status = np.full(n, "unresolved", dtype=object)
+        cand_confs: tuple[np.ndarray, ...] = ()
+        this_free = True
+        if best_fit is not None:
+            cand_confs = tuple(_positions_at_end(ep, best_win, f) for f in cands)
+            rot_ok = rot_std <= np.deg2rad(opts.max_rotation_std_deg)
+            motion = float(np.max(np.linalg.norm(best_win.drn[:, -1] - best_win.drn[:, 0], axis=1)))
+            rel_disp = best_win.drn[:, -1] - best_win.drn[:, 0]
+            rel_disp = rel_disp - rel_disp.mean(axis=0)
+            spread = float(np.sqrt(np.mean(np.sum(rel_disp ** 2, axis=1))))
+            this_free = not rot_ok
+            if status == "unique":
+                pass
+            elif not rot_ok:
+                if motion < opts.min_motion_m:
+                    status = "unresolved"
+                    msg = (f"no motion yet (largest displacement {motion:.2f} m): ranges fix the shape only "
+                           f"up to rotation and reflection")
+                else:
+                    status = "ambiguous"
+                    msg = (f"the motion carries no rotation information: relative displacements spread "
+                           f"{spread:.2f} m over the window (a uniform translation?), rotation std "
+                           f"{np.rad2deg(rot_std):.1f} deg > {opts.max_rotation_std_deg} deg; "
+                           f"{n_cand} candidate(s) found, rotation and reflection free")
+            elif n_cand > 1:
+                status = "ambiguous"
+                msg = f"{n_cand} candidates fit the data"
+            else:
+                cur = cand_confs[0]
+                consistent = prev_free or prev_cands is None or any(
+                    _consistent(ep, best_win, best_fit, pc, opts.consistency_tol_m) for pc in prev_cands)
+                if consistent:
+                    status = "unique"
+                    msg = (f"one candidate fits (chi-square {best_fit.chi2:.1f}, dof {best_fit.dof}, "
+                           f"{best_fit.n_rejected} ranges rejected, rotation std "
+                           f"{np.rad2deg(rot_std):.2f} deg)")
+                    track = _Track(best_win, best_fit)
+                else:
+                    status = "ambiguous"
+                    msg = "one candidate fits but it matches none of the previous cycle's candidates"
+            if status != "unresolved":
+                positions = cand_confs[0].copy()
+                cv = relative_covariance(best_win, best_fit)
+                cov[best_win.robots] = cv
+                sigma[best_win.robots] = np.sqrt(np.stack([cv[:, 0, 0], cv[:, 1, 1]], axis=1))
+                robot_status[best_win.robots] = status
+            prev_cands = [(best_win.robots, f.P[:, -1] - f.P[best_win.origin, -1]) for f in cands]
+        else:
+            prev_cands = None
+        prev_free = this_free
+        cycles.append(CycleEstimate(
+            cycle=k, t=float(t_end), status=status, message=msg, positions=positions,
+            robot_status=robot_status, depth=depth, sigma=sigma, covariance=cov, candidates=cand_confs,
+            n_candidates=int(n_cand), cost=float(best_fit.chi2) if best_fit else float("nan"),
+            dof=int(best_fit.dof) if best_fit else 0, nfev=int(nfev),
+            n_rejected=int(best_fit.n_rejected) if best_fit else 0,
+            rotation_std_deg=float(np.rad2deg(rot_std)), solve_time_s=time.perf_counter() - t_start))
+    return Solution("speed", ep.ids.copy(), int(ep.ids[origin]), ep.period_s, tuple(cycles),
+                    options=asdict(opts))
+
+
+def _consistent(ep: Epochs, win: Window, fit: Fit, prev, tol: float) -> bool:
+    """Does ``fit`` match a previous candidate (given at the previous window's end node)?"""
+    robots, rel = prev
+    # the previous end node is this window's second-to-last node
+    if win.n_nodes < 2:
+        return True
+    q = fit.P[:, -2] - fit.P[win.origin, -2]
+    gl = {int(g): i for i, g in enumerate(robots)}
+    common = [(i, gl[int(g)]) for i, g in enumerate(win.robots) if int(g) in gl]
+    if len(common) < 2:
+        return True
+    a = np.array([q[i] for i, _ in common])
+    b = np.array([rel[j] for _, j in common])
+    return float(np.sqrt(np.mean(np.sum((a - b) ** 2, axis=1)))) < tol

@@ -1,0 +1,341 @@
+"""The Method-1 window problem: node positions of each robot over a few cycles.
+
+Unknowns: the horizontal position ``P[i, m]`` (north, east; m) of every robot
+``i`` of the problem at every node time ``T_m`` (the cycle boundaries of the
+window), plus one common heading offset ``delta_m`` per interval (rad).  Between nodes a
+robot follows its dead-reckoned track ``DR_i`` with a correction that is
+linear in time::
+
+    p_i(t) = (1 - w) P[i, m] + w P[i, m+1] + DR_i(t) - (1 - w) DR_i(T_m) - w DR_i(T_m+1),
+    w = (t - T_m) / (T_m+1 - T_m)
+
+so each range is used at its own times (receiver at ``t_rx``, pinger at
+``t_tx``) while the unknowns stay few.  Residuals, all normalised by their
+standard deviation:
+
+* range: ``(sqrt(|p_a(t_rx) - p_b(t_tx)|^2 + dz^2) - r) / sigma_r`` -- slant
+  ranges are compared directly with the measured depth difference ``dz``, so
+  no ``sqrt(r^2 - dz^2)`` of a noisy ``r < |dz|`` is ever taken;
+* odometry: ``(P[i, m+1] - P[i, m] - R(delta_m) (DR_i(T_m+1) - DR_i(T_m))) / sigma_odo``,
+  ``sigma_odo^2 = ((speed_frac^2 + sigma_heading^2 + odo_frac^2) |D|^2 + floor^2) / 2`` per axis.
+
+* prior: ``delta_m / sigma_delta``.
+
+Gauge: the origin robot's position at the first node is fixed at (0, 0).
+Rotation is left free: only the odometry (a NED-frame displacement) fixes it.
+
+A water current needs no unknown here: it adds the same displacement to
+every robot, and the node positions' common translation per node is free in
+the ranges (they see only differences), so the fit absorbs a current exactly;
+only the ~1/1500 s range timing sees it (millimetres).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from shoal.solve.epochs import Epochs
+
+__all__ = ["MotionNoise", "Window", "make_window"]
+
+
+@dataclass(frozen=True)
+class MotionNoise:
+    """Sensor noise the residuals are normalised with (defaults: the paper's robots).
+
+    Attributes
+    ----------
+    sigma_range_m : float
+        Range noise, std, metres.
+    sigma_depth_m : float
+        Depth meter noise, std, metres (enters the slant-range sigma).
+    speed_frac : float
+        Speed log noise, std as a fraction of the speed.
+    sigma_heading_deg : float
+        Compass noise, std, degrees.
+    odo_frac : float
+        Odometry model error as a fraction of the displacement (heading and
+        speed change between the once-per-cycle samples; about 5 % for the
+        simulator's flocking robots).
+    odo_floor_m : float
+        Odometry model error per cycle, std, metres.
+    sigma_common_heading_deg : float
+        Prior std (deg) of a heading error common to every robot in one
+        interval (the flock turns together between the once-per-cycle compass
+        samples).  A common heading error rotates every displacement alike,
+        exactly like a rotation of the configuration, so it must be modelled
+        or the rotation is overconfident; 0 disables it.
+    range_scale_frac : float
+        Range error proportional to the range, std as a fraction (an assumed
+        sound speed 0.3 % off, e.g. 1500 vs 1505 m/s, scales every range).
+    """
+
+    sigma_range_m: float = 0.1
+    sigma_depth_m: float = 0.05
+    speed_frac: float = 0.03
+    sigma_heading_deg: float = 2.0
+    odo_frac: float = 0.05
+    odo_floor_m: float = 0.15
+    range_scale_frac: float = 0.003
+    sigma_common_heading_deg: float = 2.0
+
+
+@dataclass(frozen=True)
+class Window:
+    """Arrays of one window problem (local robot indices ``0..n-1``).
+
+    Parameter vector ``x``: the free node positions (every ``P[i, m]`` but the
+    origin's first node), then one common heading offset ``delta[m]`` (rad) per
+    interval when ``sigma_delta > 0``.  Residual vector: ranges, odometry
+    (robot-major, then interval, then axis), then the ``delta`` priors.
+    """
+
+    robots: np.ndarray        # (n,) global robot indices
+    origin: int               # local index of the origin
+    nodes_t: np.ndarray       # (M+1,)
+    cycles: tuple[int, int]   # first and last cycle of the window
+    # ranges
+    gid: np.ndarray           # (R,) row in epochs.ranges
+    a: np.ndarray
+    b: np.ndarray
+    ma: np.ndarray
+    wa: np.ndarray
+    mb: np.ndarray
+    wb: np.ndarray
+    dlt_a: np.ndarray         # (R, 2) intra-interval dead-reckoning wiggle
+    dlt_b: np.ndarray
+    r: np.ndarray
+    dz: np.ndarray
+    sig_r: np.ndarray
+    # odometry
+    drn: np.ndarray           # (n, M+1, 2) dead reckoning at the nodes
+    sig_odo: np.ndarray       # (n, M)
+    sigma_delta: float        # prior std of the common heading offset per interval (rad); 0: none
+
+    @property
+    def n(self) -> int:
+        return len(self.robots)
+
+    @property
+    def n_nodes(self) -> int:
+        return len(self.nodes_t)
+
+    @property
+    def n_ranges(self) -> int:
+        return len(self.r)
+
+    @property
+    def n_delta(self) -> int:
+        return self.n_nodes - 1 if self.sigma_delta > 0 else 0
+
+    @property
+    def n_p(self) -> int:
+        return 2 * self.n * self.n_nodes - 2
+
+    @property
+    def n_x(self) -> int:
+        return self.n_p + self.n_delta
+
+    @property
+    def n_res(self) -> int:
+        return self.n_ranges + 2 * self.n * (self.n_nodes - 1) + self.n_delta
+
+    # -- parameter vector <-> node positions ------------------------------------------
+    def _free(self) -> np.ndarray:
+        f = np.ones((self.n, self.n_nodes, 2), bool)
+        f[self.origin, 0] = False
+        return f
+
+    def pack(self, P: np.ndarray, delta: np.ndarray | None = None) -> np.ndarray:
+        """Parameter vector from node positions (translated so the origin's first node is 0)."""
+        x = (P - P[self.origin, 0])[self._free()]
+        d = np.zeros(self.n_delta) if delta is None or self.n_delta == 0 else np.asarray(delta)[:self.n_delta]
+        return np.concatenate([x, d])
+
+    def unpack(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Node positions (n, n_nodes, 2) and heading offsets (n_delta,) from ``x``."""
+        P = np.zeros((self.n, self.n_nodes, 2))
+        P[self._free()] = x[:self.n_p]
+        return P, np.asarray(x[self.n_p:self.n_p + self.n_delta])
+
+    def colmap(self) -> np.ndarray:
+        """Column of each (robot, node, axis) entry of P in x (-1 when fixed)."""
+        cm = np.full((self.n, self.n_nodes, 2), -1, np.int64)
+        cm[self._free()] = np.arange(self.n_p)
+        return cm
+
+    def positions(self, P: np.ndarray, robot: np.ndarray, m: np.ndarray, w: np.ndarray,
+                  dlt: np.ndarray) -> np.ndarray:
+        """Positions of ``robot`` at times given by interval ``m`` and weight ``w`` (see module doc)."""
+        return (1 - w)[:, None] * P[robot, m] + w[:, None] * P[robot, m + 1] + dlt
+
+    def initial_from_shape(self, X: np.ndarray) -> np.ndarray:
+        """Node positions from a shape at the first node, dead-reckoned forward.
+
+        ``X`` (n, 2): each robot's position relative to the origin at ``T_0``.
+        """
+        X = np.asarray(X, float) - X[self.origin]
+        return X[:, None, :] + self.drn - self.drn[:, :1, :]
+
+    # -- residuals and Jacobian ----------------------------------------------------
+    def _odo_parts(self, delta):
+        D = np.diff(self.drn, axis=1)                                   # (n, M, 2)
+        if self.n_delta:
+            c, s = np.cos(delta), np.sin(delta)
+            RD = np.stack([c * D[..., 0] - s * D[..., 1], s * D[..., 0] + c * D[..., 1]], axis=-1)
+            dRD = np.stack([-s * D[..., 0] - c * D[..., 1], c * D[..., 0] - s * D[..., 1]], axis=-1)
+            return RD, dRD
+        return D, None
+
+    def residuals(self, x: np.ndarray) -> np.ndarray:
+        """Normalised residuals, shape (n_res,)."""
+        P, delta = self.unpack(x)
+        pa = self.positions(P, self.a, self.ma, self.wa, self.dlt_a)
+        pb = self.positions(P, self.b, self.mb, self.wb, self.dlt_b)
+        d = pa - pb
+        rho = np.sqrt(np.sum(d * d, axis=1) + self.dz * self.dz)
+        er = (rho - self.r) / self.sig_r
+        RD, _ = self._odo_parts(delta)
+        eo = (P[:, 1:] - P[:, :-1] - RD) / self.sig_odo[:, :, None]
+        out = [er, eo.ravel()]
+        if self.n_delta:
+            out.append(delta / self.sigma_delta)
+        return np.concatenate(out)
+
+    def _pattern(self):
+        if not hasattr(self, "_pat"):
+            cm = self.colmap()
+            rc = np.stack([cm[self.a, self.ma, 0], cm[self.a, self.ma, 1],
+                           cm[self.a, self.ma + 1, 0], cm[self.a, self.ma + 1, 1],
+                           cm[self.b, self.mb, 0], cm[self.b, self.mb, 1],
+                           cm[self.b, self.mb + 1, 0], cm[self.b, self.mb + 1, 1]], axis=1)
+            n, M = self.n, self.n_nodes - 1
+            ii, mm, cc = (g.ravel() for g in np.meshgrid(np.arange(n), np.arange(M), np.arange(2), indexing="ij"))
+            oc = [cm[ii, mm + 1, cc], cm[ii, mm, cc]]
+            if self.n_delta:
+                oc.append(self.n_p + mm)
+            object.__setattr__(self, "_pat", (rc, np.stack(oc, axis=1), ii, mm, cc))
+        return self._pat
+
+    def _blocks(self, x: np.ndarray):
+        """Jacobian as row blocks: [(cols (m, k), vals (m, k))] for ranges, odometry, priors."""
+        P, delta = self.unpack(x)
+        rc, oc, ii, mm, cc = self._pattern()
+        pa = self.positions(P, self.a, self.ma, self.wa, self.dlt_a)
+        pb = self.positions(P, self.b, self.mb, self.wb, self.dlt_b)
+        d = pa - pb
+        rho = np.sqrt(np.sum(d * d, axis=1) + self.dz * self.dz)
+        g = d / (np.maximum(rho, 1e-9) * self.sig_r)[:, None]
+        wa, wb = self.wa[:, None], self.wb[:, None]
+        rv = np.concatenate([(1 - wa) * g, wa * g, -(1 - wb) * g, -wb * g], axis=1)
+        s = self.sig_odo[ii, mm]
+        ov = [1.0 / s, -1.0 / s]
+        if self.n_delta:
+            _, dRD = self._odo_parts(delta)
+            ov.append(-dRD[ii, mm, cc] / s)
+        ov = np.stack(ov, axis=1)
+        out = []
+        for c, v in ((rc, rv), (oc, ov)):
+            out.append((np.maximum(c, 0), np.where(c >= 0, v, 0.0)))
+        if self.n_delta:
+            out.append((self.n_p + np.arange(self.n_delta)[:, None],
+                        np.full((self.n_delta, 1), 1.0 / self.sigma_delta)))
+        return out
+
+    def jacobian(self, x: np.ndarray) -> sp.csr_matrix:
+        """Sparse Jacobian of :meth:`residuals`, shape (n_res, n_x)."""
+        rows, cols, vals = [], [], []
+        start = 0
+        for c, v in self._blocks(x):
+            m, k = c.shape
+            rows.append(np.repeat(np.arange(start, start + m), k))
+            cols.append(c.ravel())
+            vals.append(v.ravel())
+            start += m
+        return sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                             shape=(self.n_res, self.n_x))
+
+    def normal_equations(self, x: np.ndarray, e: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``H = J^T W J`` (dense) and ``g = J^T W e`` without forming J: O(nnz) with bincount."""
+        nx = self.n_x
+        Hf = np.zeros(nx * nx)
+        g = np.zeros(nx)
+        start = 0
+        for c, v in self._blocks(x):
+            m = len(c)
+            ww = w[start:start + m]
+            ee = e[start:start + m]
+            start += m
+            vw = v * ww[:, None]
+            idx = (c[:, :, None] * nx + c[:, None, :]).ravel()
+            Hf += np.bincount(idx, weights=(vw[:, :, None] * v[:, None, :]).ravel(), minlength=nx * nx)
+            g += np.bincount(c.ravel(), weights=(vw * ee[:, None]).ravel(), minlength=nx)
+        return Hf.reshape(nx, nx), g
+
+    def range_mask(self, keep_ranges: np.ndarray) -> np.ndarray:
+        """Residual mask from a per-range keep mask (odometry and priors always kept)."""
+        return np.concatenate([np.asarray(keep_ranges, bool), np.ones(self.n_res - self.n_ranges, bool)])
+
+
+def make_window(ep: Epochs, robots: np.ndarray, origin: int, k0: int, k1: int, *,
+                noise: MotionNoise = MotionNoise(), exclude: np.ndarray | None = None) -> Window:
+    """Build the window problem for cycles ``k0..k1`` and the given robots.
+
+    Parameters
+    ----------
+    ep : Epochs
+    robots : ndarray of int
+        Global robot indices in the problem (must include ``origin``).
+    origin : int
+        Global index of the origin robot.
+    k0, k1 : int
+        First and last cycle of the window (inclusive).
+    noise : MotionNoise
+    exclude : ndarray of bool, shape (len(ep.ranges),), optional
+        Ranges never to use (e.g. rejected earlier).
+    """
+    robots = np.asarray(robots, np.int64)
+    loc = np.full(ep.n_robots, -1, np.int64)
+    loc[robots] = np.arange(len(robots))
+    nodes = ep.boundaries[k0:k1 + 2]
+    M = len(nodes) - 1
+    R = ep.ranges
+    sel = (R.cycle >= k0) & (R.cycle <= k1) & (loc[R.rx] >= 0) & (loc[R.tx] >= 0)
+    if exclude is not None:
+        sel &= ~exclude
+    gid = np.flatnonzero(sel)
+    a, b = loc[R.rx[gid]], loc[R.tx[gid]]
+    ta, tb = R.t_rx[gid], R.t_tx[gid]
+
+    def seg(t):
+        m = np.clip(np.searchsorted(nodes, t, side="right") - 1, 0, M - 1)
+        w = (t - nodes[m]) / (nodes[m + 1] - nodes[m])
+        return m, w
+
+    ma, wa = seg(ta)
+    mb, wb = seg(tb)
+    drn = ep.dead_reckon(robots[:, None], nodes[None, :])           # (n, M+1, 2)
+    if not np.all(np.isfinite(drn)):
+        bad = robots[~np.all(np.isfinite(drn), axis=(1, 2))]
+        raise ValueError("method 'speed' needs speed and heading from every robot; robot(s) "
+                         f"{', '.join(str(int(ep.ids[i])) for i in bad)} report none")
+
+    def wiggle(li, gi, m, w, t):
+        dr = ep.dead_reckon(gi, t)
+        return dr - (1 - w)[:, None] * drn[li, m] - w[:, None] * drn[li, m + 1]
+
+    dlt_a = wiggle(a, R.rx[gid], ma, wa, ta)
+    dlt_b = wiggle(b, R.tx[gid], mb, wb, tb)
+    r = R.r[gid]
+    dz = ep.depth(R.rx[gid], ta) - ep.depth(R.tx[gid], tb)
+    frac = np.clip(np.abs(dz) / np.maximum(r, 1e-6), 0, 1)
+    sig_r = np.sqrt(noise.sigma_range_m ** 2 + 2 * (frac * noise.sigma_depth_m) ** 2
+                    + (noise.range_scale_frac * r) ** 2)
+    D = np.linalg.norm(np.diff(drn, axis=1), axis=2)                # (n, M)
+    k2 = noise.speed_frac ** 2 + np.deg2rad(noise.sigma_heading_deg) ** 2 + noise.odo_frac ** 2
+    sig_odo = np.sqrt((k2 * D * D + noise.odo_floor_m ** 2) / 2.0)
+    return Window(robots, int(loc[origin]), nodes, (k0, k1), gid, a, b, ma, wa, mb, wb, dlt_a, dlt_b,
+                  r, dz, sig_r, drn, sig_odo, float(np.deg2rad(noise.sigma_common_heading_deg)))

@@ -1,0 +1,354 @@
+"""From a heartbeat log to measurement arrays: cycles, ranges at their times, tracks.
+
+Heartbeats arrive one robot at a time (TDMA): every robot broadcasts once per
+cycle, in its slot, and each heartbeat carries the ranges the sender measured
+since its previous one, each stamped with when the neighbour's ping arrived.
+Everyone moves during a cycle, so a solver must use each range at its own
+time: the receiver at ``t_rx`` and the sender at its emission time
+``t_tx = t_rx - r / c``.
+
+* :func:`infer_cycle_period` -- the cycle period from the log, robust to lost
+  heartbeats;
+* :func:`build_epochs` -- group heartbeats into cycles and collect every range
+  and every robot's depth / heading / speed samples into arrays
+  (:class:`Epochs`);
+* :meth:`Epochs.dead_reckon` -- each robot's displacement from speed along
+  heading (heading interpolated on the circle), the known motion of Method 1.
+
+Robots are referred to by *index* into :attr:`Epochs.ids` everywhere in the
+arrays.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+
+from shoal.model import Heartbeat
+
+__all__ = ["Epochs", "RangeArrays", "build_epochs", "infer_cycle_period"]
+
+
+def infer_cycle_period(heartbeats: Sequence[Heartbeat]) -> float:
+    """The heartbeat cycle period (s), from the gaps between each robot's heartbeats.
+
+    Every robot broadcasts once per cycle, so most gaps between a robot's
+    consecutive heartbeats equal the period; a lost heartbeat makes a gap of
+    two (or more) periods.  The estimate is the median gap, refined by
+    dividing every gap by its nearest integer multiple of it.
+
+    Parameters
+    ----------
+    heartbeats : sequence of Heartbeat
+
+    Returns
+    -------
+    float
+        Seconds.
+
+    Raises
+    ------
+    ValueError
+        If no robot has two heartbeats at different times.
+
+    Examples
+    --------
+    >>> from shoal.model import Heartbeat
+    >>> hbs = [Heartbeat(id=i, t=4.0 * k + 0.2 * i) for k in range(6) for i in range(3)
+    ...        if (k, i) != (2, 1)]
+    >>> round(infer_cycle_period(hbs), 9)
+    4.0
+    """
+    by: dict[int, list[float]] = {}
+    for hb in heartbeats:
+        by.setdefault(hb.id, []).append(hb.t)
+    gaps = []
+    for ts in by.values():
+        d = np.diff(np.sort(np.asarray(ts, dtype=float)))
+        gaps.append(d[d > 1e-9])
+    g = np.concatenate(gaps) if gaps else np.zeros(0)
+    if g.size == 0:
+        raise ValueError("cannot infer the cycle period: no robot has two heartbeats at different times")
+    p0 = float(np.median(g))
+    k = np.maximum(np.round(g / p0), 1.0)
+    keep = np.abs(g / k - p0) < 0.25 * p0
+    return float(np.median(g[keep] / k[keep])) if keep.any() else p0
+
+
+@dataclass(frozen=True)
+class RangeArrays:
+    """Every range of a log, one row each (arrays of equal length ``n``).
+
+    Attributes
+    ----------
+    rx, tx : ndarray of int, shape (n,)
+        Robot index of the receiver (the heartbeat's sender, who measured the
+        range) and of the transmitter (the neighbour whose ping was heard).
+    t_rx, t_tx : ndarray, shape (n,)
+        Arrival time of the ping, and its emission time ``t_rx - r / c`` (s).
+    r : ndarray, shape (n,)
+        Slant range, metres.
+    cycle : ndarray of int, shape (n,)
+        Cycle of the reception time.
+    heartbeat : ndarray of int, shape (n,)
+        Index of the heartbeat (in the input order) that carried the range.
+    """
+
+    rx: np.ndarray
+    tx: np.ndarray
+    t_rx: np.ndarray
+    t_tx: np.ndarray
+    r: np.ndarray
+    cycle: np.ndarray
+    heartbeat: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.r)
+
+    def select(self, mask: np.ndarray) -> "RangeArrays":
+        """The rows where ``mask`` is true (or at the given indices)."""
+        return RangeArrays(*(getattr(self, f)[mask] for f in
+                             ("rx", "tx", "t_rx", "t_tx", "r", "cycle", "heartbeat")))
+
+
+@dataclass(frozen=True)
+class Epochs:
+    """A heartbeat log cut into cycles, as arrays.
+
+    Attributes
+    ----------
+    ids : ndarray of int, shape (n_robots,)
+        Robot ids, sorted; arrays below use indices into it.
+    period_s : float
+        Cycle period, seconds.
+    boundaries : ndarray, shape (n_cycles + 1,)
+        Cycle ``k`` spans ``[boundaries[k], boundaries[k + 1])`` (s).
+    hb_robot, hb_t, hb_cycle : ndarray, shape (n_heartbeats,)
+        Each heartbeat's robot index, emission time and cycle.
+    depth_m, heading_deg, speed_mps : ndarray, shape (n_heartbeats,)
+        Each heartbeat's sensors (NaN where absent).
+    ranges : RangeArrays
+        Every range.
+    sound_speed_mps : float
+        Sound speed used for ``t_tx``.
+    """
+
+    ids: np.ndarray
+    period_s: float
+    boundaries: np.ndarray
+    hb_robot: np.ndarray
+    hb_t: np.ndarray
+    hb_cycle: np.ndarray
+    depth_m: np.ndarray
+    heading_deg: np.ndarray
+    speed_mps: np.ndarray
+    ranges: RangeArrays
+    sound_speed_mps: float = 1500.0
+    _cache: dict = field(default_factory=dict, compare=False, repr=False)
+
+    @property
+    def n_robots(self) -> int:
+        return len(self.ids)
+
+    @property
+    def n_cycles(self) -> int:
+        return len(self.boundaries) - 1
+
+    def index_of(self, robot_id: int) -> int:
+        """Index of robot ``robot_id`` in :attr:`ids` (ValueError if absent)."""
+        k = int(np.searchsorted(self.ids, robot_id))
+        if k >= len(self.ids) or self.ids[k] != robot_id:
+            raise ValueError(f"robot {robot_id} is not in the log (robots: {_fmt_ids(self.ids)})")
+        return k
+
+    def has_speed(self) -> np.ndarray:
+        """Per robot: whether it reported both speed and heading at least once."""
+        out = np.zeros(self.n_robots, bool)
+        ok = np.isfinite(self.speed_mps) & np.isfinite(self.heading_deg)
+        out[np.unique(self.hb_robot[ok])] = True
+        return out
+
+    def depth(self, robot: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """Depth (m) of robots ``robot`` at times ``t``, linear between its samples.
+
+        Held constant beyond the first/last sample; 0 for a robot with no depth.
+        """
+        robot = np.asarray(robot, int)
+        t = np.asarray(t, float)
+        out = np.zeros(np.broadcast(robot, t).shape)
+        rb, tb = np.broadcast_arrays(robot, t)
+        for i in np.unique(rb):
+            sel = rb == i
+            ts, ds = self._series(i, "depth")
+            if ts.size:
+                out[sel] = np.interp(tb[sel], ts, ds)
+        return out
+
+    def _series(self, i: int, what: str):
+        key = (i, what)
+        if key not in self._cache:
+            sel = self.hb_robot == i
+            t = self.hb_t[sel]
+            if what == "depth":
+                v = self.depth_m[sel]
+                ok = np.isfinite(v)
+                self._cache[key] = (t[ok], v[ok])
+            else:
+                s, h = self.speed_mps[sel], self.heading_deg[sel]
+                ok = np.isfinite(s) & np.isfinite(h)
+                self._cache[key] = (t[ok], s[ok], np.unwrap(np.deg2rad(h[ok])))
+        return self._cache[key]
+
+    def _dr_grid(self, i: int, step_s: float):
+        key = (i, "dr", step_s)
+        if key not in self._cache:
+            ts, s, h = self._series(i, "motion")
+            if ts.size == 0:
+                self._cache[key] = None
+                return None
+            lo = min(self.boundaries[0], self.hb_t.min()) - self.period_s
+            hi = max(self.boundaries[-1], self.hb_t.max()) + self.period_s
+            n = int(np.ceil((hi - lo) / step_s)) + 1
+            grid = lo + step_s * np.arange(n)
+            sp = np.interp(grid, ts, s)
+            hd = np.interp(grid, ts, h)
+            v = sp[:, None] * np.column_stack([np.cos(hd), np.sin(hd)])
+            cum = np.zeros((n, 2))
+            cum[1:] = np.cumsum(0.5 * (v[1:] + v[:-1]) * step_s, axis=0)
+            self._cache[key] = (grid, cum)
+        return self._cache[key]
+
+    def dead_reckon(self, robot: np.ndarray, t: np.ndarray, *, step_s: float = 0.1) -> np.ndarray:
+        """Dead-reckoned position of robots at times, from speed along heading.
+
+        The velocity is ``speed * (cos psi, sin psi)`` in (north, east), speed
+        interpolated linearly and heading on the circle between the robot's
+        heartbeats (held beyond its first/last), integrated with the
+        trapezoid rule on a ``step_s`` grid.  Only differences are
+        meaningful: the zero is arbitrary (but fixed per robot).
+
+        Parameters
+        ----------
+        robot : ndarray of int
+            Robot indices.
+        t : ndarray
+            Times (s), broadcast against ``robot``.
+
+        Returns
+        -------
+        ndarray, shape (..., 2)
+            (north, east), metres; NaN for a robot without speed/heading.
+        """
+        robot = np.asarray(robot, int)
+        t = np.asarray(t, float)
+        rb, tb = np.broadcast_arrays(robot, t)
+        out = np.full(rb.shape + (2,), np.nan)
+        for i in np.unique(rb):
+            g = self._dr_grid(int(i), step_s)
+            if g is None:
+                continue
+            sel = rb == i
+            grid, cum = g
+            out[sel, 0] = np.interp(tb[sel], grid, cum[:, 0])
+            out[sel, 1] = np.interp(tb[sel], grid, cum[:, 1])
+        return out
+
+
+def _fmt_ids(ids) -> str:
+    ids = list(map(int, ids))
+    return ", ".join(map(str, ids[:12])) + (" ..." if len(ids) > 12 else "")
+
+
+def build_epochs(heartbeats: Sequence[Heartbeat], *, period_s: float | None = None,
+                 sound_speed_mps: float = 1500.0) -> Epochs:
+    """Group heartbeats into cycles and collect every measurement into arrays.
+
+    Cycle boundaries are placed in the widest gap of the TDMA schedule (the
+    phase, modulo the period, where no heartbeat is ever emitted), preferring
+    the gap just before the smallest id's slot, so emission jitter never moves
+    a heartbeat across a boundary.
+
+    Parameters
+    ----------
+    heartbeats : sequence of Heartbeat
+        In any order.
+    period_s : float, optional
+        Cycle period (s); inferred with :func:`infer_cycle_period` when None.
+    sound_speed_mps : float
+        Sound speed (m/s) for the ping emission time ``t_rx - r / c``.
+
+    Returns
+    -------
+    Epochs
+
+    Raises
+    ------
+    ValueError
+        If there are no heartbeats, or the period is not positive.
+
+    Examples
+    --------
+    >>> from shoal.model import Heartbeat, Range
+    >>> hbs = [Heartbeat(id=1, t=0.0), Heartbeat(id=2, t=0.5, ranges=(Range(1, 10.0, 0.007),)),
+    ...        Heartbeat(id=1, t=4.0), Heartbeat(id=2, t=4.5)]
+    >>> ep = build_epochs(hbs)
+    >>> ep.period_s, ep.n_cycles, ep.ranges.rx.tolist(), ep.ranges.tx.tolist()
+    (4.0, 2, [1], [0])
+    """
+    hbs = list(heartbeats)
+    if not hbs:
+        raise ValueError("no heartbeats")
+    if period_s is None:
+        period_s = infer_cycle_period(hbs)
+    if not period_s > 0:
+        raise ValueError(f"period_s must be > 0; got {period_s!r}")
+    ids = np.array(sorted({hb.id for hb in hbs} | {rg.id for hb in hbs for rg in hb.ranges}), dtype=np.int64)
+    index = {int(v): k for k, v in enumerate(ids)}
+    hb_t = np.array([hb.t for hb in hbs], float)
+    hb_robot = np.array([index[hb.id] for hb in hbs], np.int64)
+    nan = float("nan")
+    depth = np.array([nan if hb.depth is None else hb.depth for hb in hbs], float)
+    heading = np.array([nan if hb.heading is None else hb.heading for hb in hbs], float)
+    speed = np.array([nan if hb.speed is None else hb.speed for hb in hbs], float)
+
+    # Phase of the cycle boundary: middle of the widest schedule gap.
+    tmin = float(hb_t.min())
+    ph = np.sort(np.mod(hb_t - tmin, period_s))
+    gaps = np.diff(np.concatenate([ph, [ph[0] + period_s]]))
+    k = int(np.argmax(gaps))
+    first_ph = np.median(np.mod(hb_t[hb_robot == hb_robot.min()] - tmin, period_s))
+    # Prefer the gap that ends at the smallest id's slot when it is nearly as wide.
+    ends = np.mod(ph + gaps, period_s)
+    circ = np.abs(np.mod(ends - first_ph + period_s / 2, period_s) - period_s / 2)
+    cand = np.flatnonzero((gaps >= 0.5 * gaps[k]) & (circ < 0.5 * gaps[k] + 1e-9))
+    if cand.size:
+        k = int(cand[0])
+    boundary_phase = ph[k] + 0.5 * gaps[k]
+    start = tmin + boundary_phase - period_s * np.ceil(boundary_phase / period_s)
+    if start > tmin:
+        start -= period_s
+    while start + period_s <= tmin:
+        start += period_s
+    n_cycles = int(np.floor((hb_t.max() - start) / period_s)) + 1
+    boundaries = start + period_s * np.arange(n_cycles + 1)
+    hb_cycle = np.clip(np.floor((hb_t - start) / period_s).astype(np.int64), 0, n_cycles - 1)
+
+    rx, tx, trx, rr, hbi = [], [], [], [], []
+    for h, hb in enumerate(hbs):
+        for rg in hb.ranges:
+            rx.append(index[hb.id])
+            tx.append(index[rg.id])
+            trx.append(hb.t if rg.t is None else rg.t)
+            rr.append(rg.r)
+            hbi.append(h)
+    rx_a = np.array(rx, np.int64)
+    trx_a = np.array(trx, float)
+    r_a = np.array(rr, float)
+    cyc = np.clip(np.floor((trx_a - start) / period_s).astype(np.int64), 0, n_cycles - 1) if len(rr) else \
+        np.zeros(0, np.int64)
+    ranges = RangeArrays(rx_a, np.array(tx, np.int64), trx_a, trx_a - r_a / sound_speed_mps, r_a, cyc,
+                         np.array(hbi, np.int64))
+    return Epochs(ids, float(period_s), boundaries, hb_robot, hb_t, hb_cycle, depth, heading, speed,
+                  ranges, float(sound_speed_mps))

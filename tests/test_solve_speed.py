@@ -1,0 +1,188 @@
+"""Method 1 (known speed and heading): reference cases, invariance, degenerate motion, Jacobians."""
+
+import numpy as np
+import pytest
+import scipy.optimize as so
+
+from shoal.geometry import reflect, rotation_matrix
+from shoal.model import Heartbeat, Range
+from shoal.solve import MotionNoise, solve
+from shoal.solve._fit import fit_window
+from shoal.solve._lsq import levenberg_marquardt
+from shoal.solve._synthetic import exact_log
+from shoal.solve._window import make_window
+from shoal.solve.epochs import build_epochs, infer_cycle_period
+
+atol_m = 1e-3  # a millimetre: exact-data answers
+#: near-exact sensors for the hand-built cases (the defaults model the simulator's robots)
+EXACT = MotionNoise(sigma_range_m=0.01, sigma_depth_m=0.01, speed_frac=0.001, sigma_heading_deg=0.05,
+                    odo_frac=0.0, odo_floor_m=0.005, range_scale_frac=0.0, sigma_common_heading_deg=0.05)
+
+P0 = np.array([[0.0, 0.0], [12.0, 3.0], [4.0, 14.0], [-9.0, 7.0]])
+Z = np.array([10.0, 14.0, 8.0, 20.0])
+V_GENERIC = np.array([[0.5, 0.2], [0.1, 0.6], [-0.3, 0.4], [0.6, -0.2]])
+
+
+def _rel(truth, t):
+    p = truth(t)
+    return p - p[0]
+
+
+def _rms(a, b):
+    return float(np.sqrt(np.mean(np.sum((a - b) ** 2, axis=1))))
+
+
+def test_generic_motion_is_unique_and_exact():
+    hbs, truth = exact_log(P0, V_GENERIC, Z, n_cycles=3)
+    sol = solve(hbs, noise=EXACT)
+    assert sol.status[-1] == "unique"
+    for c in sol.cycles:
+        if c.status == "unique":
+            assert c.n_candidates == 1
+            assert _rms(c.positions, _rel(truth, c.t)) < atol_m
+            assert np.all(c.sigma[1:] > 0) and np.all(np.isfinite(c.sigma))
+
+
+def test_parallel_motion_leaves_exactly_the_mirror_candidate():
+    # every robot on heading 45 deg at its own speed: all relative displacements lie on the
+    # 45-deg line, so the mirror image across that line (through the origin) fits equally well.
+    v = np.array([[0.5, 0.5], [0.2, 0.2], [0.8, 0.8], [0.4, 0.4]])
+    hbs, truth = exact_log(P0, v, Z, n_cycles=3)
+    sol = solve(hbs, noise=EXACT)
+    for c in sol.cycles:
+        assert c.status == "ambiguous" and c.n_candidates == 2
+        tr = _rel(truth, c.t)
+        expected = [tr, reflect(tr, np.pi / 4)]
+        for e in expected:  # each expected candidate is found exactly once ...
+            assert sum(_rms(cand, e) < 0.01 for cand in c.candidates) == 1
+        for cand in c.candidates:  # ... and each reproduces the ranges (same pairwise distances)
+            d = np.linalg.norm(cand[:, None] - cand[None], axis=-1)
+            dt = np.linalg.norm(tr[:, None] - tr[None], axis=-1)
+            assert np.max(np.abs(d - dt)) < 0.01
+
+
+def test_uniform_translation_is_never_committed_and_says_why():
+    v = np.tile([[0.5, 0.3]], (4, 1))
+    hbs, _ = exact_log(P0, v, Z, n_cycles=4)
+    sol = solve(hbs, noise=EXACT)
+    assert "unique" not in sol.status
+    assert all(s == "ambiguous" for s in sol.status)
+    assert all("no rotation information" in c.message for c in sol.cycles)
+    assert np.all(sol.n_candidates > 2)
+
+
+def test_no_motion_is_unresolved_without_positions():
+    hbs, _ = exact_log(P0, np.zeros((4, 2)), Z, n_cycles=2)
+    sol = solve(hbs, noise=EXACT)
+    assert all(s == "unresolved" for s in sol.status)
+    assert np.all(np.isnan(sol.configurations))
+    assert "no motion" in sol.message
+
+
+def test_relabelling_robots_gives_the_same_answer():
+    hbs, truth = exact_log(P0, V_GENERIC, Z, n_cycles=3, ids=[1, 2, 3, 4])
+    perm = [40, 7, 13, 2]  # new ids, origin 40 keeps robot 0's role; slot order unchanged
+    hbs2, _ = exact_log(P0, V_GENERIC, Z, n_cycles=3, ids=perm)
+    a = solve(hbs, noise=EXACT, origin=1)
+    b = solve(hbs2, noise=EXACT, origin=40)
+    ca, cb = a.cycles[-1], b.cycles[-1]
+    assert ca.status == cb.status == "unique"
+    order = np.searchsorted(b.ids, perm)
+    # cycle boundaries follow the smallest id's slot, so compare each with the truth at its own time
+    assert _rms(ca.positions, _rel(truth, ca.t)) < atol_m
+    assert _rms(cb.positions[order], _rel(truth, cb.t)) < atol_m
+
+
+@pytest.mark.parametrize("theta", [0.9, -2.0])
+def test_moving_and_rotating_the_scene_moves_the_answer_with_it(theta):
+    Rm = rotation_matrix(theta)
+    hbs, truth = exact_log(P0, V_GENERIC, Z, n_cycles=3)
+    hbs2, _ = exact_log(P0 @ Rm.T + [100.0, -50.0], V_GENERIC @ Rm.T, Z, n_cycles=3)
+    a, b = solve(hbs, noise=EXACT).cycles[-1], solve(hbs2, noise=EXACT).cycles[-1]
+    assert a.status == b.status == "unique"
+    assert np.allclose(a.positions @ Rm.T, b.positions, atol=atol_m)
+
+
+def test_outlier_is_flagged_and_excluded():
+    hbs, truth = exact_log(P0, V_GENERIC, Z, n_cycles=3, range_noise_m=0.01, rng=3)
+    hbs = list(hbs)
+    k = next(i for i, hb in enumerate(hbs) if hb.t > 5 and len(hb.ranges) >= 3)
+    rs = list(hbs[k].ranges)
+    rs[0] = Range(rs[0].id, rs[0].r + 4.0, rs[0].t)  # a late multipath arrival
+    hbs[k] = Heartbeat(hbs[k].id, hbs[k].t, hbs[k].depth, hbs[k].heading, hbs[k].speed, tuple(rs))
+    sol = solve(hbs, noise=EXACT)
+    c = sol.cycles[-1]
+    assert c.status == "unique" and c.n_rejected >= 1
+    assert _rms(c.positions, _rel(truth, c.t)) < 0.05
+
+
+def test_robot_with_too_few_ranges_stays_unresolved():
+    p = np.vstack([P0, [[20.0, 20.0]]])
+    v = np.vstack([V_GENERIC, [[0.2, 0.1]]])
+    z = np.append(Z, 12.0)
+    drop = [(5, j) for j in (2, 3, 4)] + [(j, 5) for j in (2, 3, 4)]  # robot 5 hears only robot 1
+    hbs, truth = exact_log(p, v, z, n_cycles=3, drop=drop)
+    c = solve(hbs, noise=EXACT).cycles[-1]
+    assert c.status == "unique"
+    assert c.robot_status[4] == "unresolved" and np.all(np.isnan(c.positions[4]))
+    assert all(s == "unique" for s in c.robot_status[:4])
+
+
+def test_cycle_period_inference_survives_lost_heartbeats():
+    hbs, _ = exact_log(P0, V_GENERIC, Z, n_cycles=8, period_s=3.5)
+    kept = [hb for i, hb in enumerate(hbs) if i % 5 != 2]
+    assert infer_cycle_period(kept) == pytest.approx(3.5, rel=1e-9)
+    ep = build_epochs(kept)
+    assert ep.n_cycles == 8
+    # every heartbeat of cycle k lies inside that cycle's bounds
+    assert np.all((ep.hb_t >= ep.boundaries[ep.hb_cycle]) & (ep.hb_t < ep.boundaries[ep.hb_cycle + 1]))
+
+
+def _window():
+    hbs, _ = exact_log(P0, V_GENERIC, Z, n_cycles=3, range_noise_m=0.05, rng=1)
+    ep = build_epochs(hbs)
+    return make_window(ep, np.arange(4), 0, 0, 2)
+
+
+def test_window_jacobian_matches_finite_differences():
+    win = _window()
+    x = np.random.default_rng(0).normal(size=win.n_x) * 3
+    x[win.n_p:] = 0.02
+    J = win.jacobian(x).toarray()
+    Jn = np.empty_like(J)
+    for k in range(win.n_x):  # central differences
+        h = np.zeros(win.n_x)
+        h[k] = 1e-6
+        Jn[:, k] = (win.residuals(x + h) - win.residuals(x - h)) / 2e-6
+    assert np.max(np.abs(J - Jn)) < 1e-6
+    # the normal equations formed without J agree with J^T W J
+    e = win.residuals(x)
+    w = np.random.default_rng(1).uniform(size=len(e))
+    H, g = win.normal_equations(x, e, w)
+    assert np.allclose(H, J.T @ (w[:, None] * J)) and np.allclose(g, J.T @ (w * e))
+
+
+def test_lm_reaches_the_same_minimum_as_scipy_least_squares():
+    win = _window()
+    x0 = np.random.default_rng(2).normal(size=win.n_x) * 0.3 + win.pack(win.initial_from_shape(P0 - P0[0]))
+    ours = levenberg_marquardt(win.residuals, None, x0, normal=win.normal_equations, ftol=1e-12, xtol=1e-10)
+    ref = so.least_squares(win.residuals, x0, jac=lambda x: win.jacobian(x).toarray(), method="lm",
+                           xtol=1e-12, ftol=1e-12)
+    assert np.allclose(ours.x, ref.x, atol=1e-5)
+    assert ours.cost == pytest.approx(0.5 * float(ref.fun @ ref.fun), rel=1e-8)
+
+
+def test_simulated_swarm_commits_early_and_close(tmp_path):
+    sim = pytest.importorskip("shoal.sim")
+    sc = sim.default_scenario().with_updates(swarm={"n_robots": 12}, duration_s=28.0)
+    res = sim.simulate(sc, rng=11)
+    sol = solve(res.heartbeats)
+    # issue 3 asks for cycle index 2; with the simulator's once-per-cycle compass samples of
+    # robots turning ~8 deg/s the rotation is determined later (benchmarks/accept_speed.py)
+    assert sol.first_unique_cycle is not None and sol.first_unique_cycle <= 5
+    for c in sol.cycles:
+        if c.status == "unique":
+            tr = res.positions_at(np.full(len(sol.ids), c.t), sol.ids)[:, :2]
+            tr = tr - tr[0]
+            ok = np.all(np.isfinite(c.positions), axis=1)
+            assert _rms(c.positions[ok], tr[ok]) < 1.5  # never a wrong (mirror/rotated) candidate
