@@ -302,7 +302,7 @@ def test_jittered_emissions_snap_to_their_slots():
                                                          abs=0.05 + 1e-9)
         assert [r.t for r in q.ranges] == pytest.approx([r.t for r in sorted(hb.ranges, key=lambda r: r.id)],
                                                          abs=0.017 + 0.05 / C)
-        assert len(encode(hb, inf)) <= 32
+        assert len(encode(hb, inf)) == frame_size_bytes(hb, inf) <= 36  # 36: stale ranges carry ages
 
 
 def test_range_time_comes_from_the_schedule_when_the_log_has_none():
