@@ -457,9 +457,14 @@ def test_fuzz_random_bytes(data, fix_crc):
             pass
 
 
+FRAMES_KEYED = [encode(full20(), LAY20, key=KEY),
+                encode(Heartbeat(1, 18.0, depth=12.3, heading=90.0, ranges=(Range(0, 20.0),)), LAY4, key=KEY)]
+
+
 @settings(max_examples=400, deadline=None)
-@given(st.sampled_from(FRAMES), st.data())
-def test_fuzz_mutated_frames(frame, data):
+@given(st.sampled_from([(f, None) for f in FRAMES] + [(f, KEY) for f in FRAMES_KEYED]), st.data())
+def test_fuzz_mutated_frames(case, data):
+    frame, key = case
     lay = LAY4 if len(frame) < 20 else LAY20
     body = bytearray(frame[:-2])
     op = data.draw(st.sampled_from(["flip", "truncate", "extend", "insert", "delete", "splice"]))
@@ -481,8 +486,8 @@ def test_fuzz_mutated_frames(frame, data):
         k = data.draw(st.integers(0, len(body)))
         body = body[:k] + bytearray(other[k:-2])
     bad = bytes(body) + crc16(bytes(body)).to_bytes(2, "big")  # valid CRC: the parser must cope
-    _decode_or_decode_error(bad, lay, now=data.draw(st.floats(-1e6, 1e6)))
-    _decode_or_decode_error(bytes(body) + frame[-2:], lay)
+    _decode_or_decode_error(bad, lay, key=key, now=data.draw(st.floats(-1e6, 1e6)))
+    _decode_or_decode_error(bytes(body) + frame[-2:], lay, key=key)
 
 
 def test_decode_error_messages():
