@@ -26,6 +26,7 @@ from shoal.io.wire import (
     encode,
     field_table_markdown,
     frame_size_bytes,
+    link_budget,
     max_frame_size_bytes,
     quantise,
     read_frames,
@@ -191,6 +192,20 @@ def test_max_frame_size_matches_encoded_size():
         assert max_frame_size_bytes(lay, key=KEY) == len(encode(hb, lay, key=KEY))
         g = Heartbeat(hb.id, hb.t, 99.0, 180.0, 1.0, hb.ranges, GpsFix(-33.9, 151.2))
         assert max_frame_size_bytes(lay, gps=True) == len(encode(g, lay))
+
+
+def test_link_budget_of_full_heartbeats():
+    hbs = [full20(sender=i, cycle=2) for i in range(20)]
+    lb = link_budget(hbs, LAY20, bitrates_bps=[80.0])
+    js = [len(json.dumps(h.to_dict(), separators=(",", ":"))) for h in hbs]
+    assert (lb.wire_bytes_max, lb.wire_bytes_mean, lb.json_bytes_max) == (31, 31.0, max(js))
+    assert lb.guard_m == 48.0 and lb.wire_bits_per_cycle_max == 20 * 31 * 8
+    ((b, wire_s, json_s),) = lb.cycles
+    assert b == 80.0 and wire_s == pytest.approx(20 * (31 * 8 / 80 + 48 / C))
+    assert json_s > 20 * wire_s
+    assert link_budget(hbs, LAY20, key=KEY).wire_bytes_max == 35
+    with pytest.raises(ValueError, match="at least one heartbeat"):
+        link_budget([], LAY20)
 
 
 def test_cycle_length():

@@ -174,11 +174,10 @@ def link_cmd(
     bit rate is n_robots x (largest frame / bit rate + guard), the guard being
     the propagation time over the longest range; modem preambles are not counted.
     """
-    import json
     import statistics
 
     from shoal.errors import ConfigError
-    from shoal.io.wire import _FieldValueError, cycle_length_s, frame_size_bytes
+    from shoal.io.wire import _FieldValueError, frame_size_bytes, link_budget
 
     for b in bitrate:
         if not b > 0:
@@ -190,29 +189,23 @@ def link_cmd(
                          time_tolerance=time_tolerance, tag_bytes=tag_bytes or 4, tag_only=tag_only,
                          drop_stale=drop_stale)
     key = b"\0" * 16 if tag_bytes else None  # the size depends only on whether a tag is sent
-    wire, js = [], []
-    for hb, line in zip(hbs, lines):
+    for hb, line in zip(hbs, lines):  # name the first heartbeat the wire cannot carry
         try:
-            wire.append(frame_size_bytes(hb, layout, key=key))
+            frame_size_bytes(hb, layout, key=key)
         except _FieldValueError as exc:
             raise _field_error(exc, log, line) from None
-        js.append(len(json.dumps(hb.to_dict(), separators=(",", ":"), allow_nan=False).encode("utf-8")))
-    n = layout.n_robots
-    longest = max((rg.r for hb in hbs for rg in hb.ranges), default=0.0)
-    guard_m = longest if max_range is None else max_range
-    guard = guard_m / sound_speed
+    lb = link_budget(hbs, layout, bitrates_bps=bitrate, key=key, guard_m=max_range)
+    n = lb.n_robots
     n_ranges = statistics.mean(len(hb.ranges) for hb in hbs)
     auth = f", {tag_bytes}-byte tag{' (no CRC)' if tag_only else ''}" if tag_bytes else ""
-    typer.echo(f"{log}: {len(hbs)} heartbeats from {n} robots, {n_ranges:.1f} ranges each on average; "
+    typer.echo(f"{log}: {lb.n_heartbeats} heartbeats from {n} robots, {n_ranges:.1f} ranges each on average; "
                f"TDMA cycle {layout.cycle_period_s:.6g} s" + ("" if cycle_period else " (inferred from the log)"))
     typer.echo(f"{'':24}{'wire' + auth:>18}{'JSON':>12}")
-    typer.echo(f"{'bytes/heartbeat, mean':24}{statistics.mean(wire):>18.1f}{statistics.mean(js):>12.1f}")
-    typer.echo(f"{'bytes/heartbeat, max':24}{max(wire):>18d}{max(js):>12d}")
-    typer.echo(f"{'bits/cycle, mean':24}{8 * n * statistics.mean(wire):>18.0f}{8 * n * statistics.mean(js):>12.0f}")
-    typer.echo(f"{'bits/cycle, max':24}{8 * n * max(wire):>18d}{8 * n * max(js):>12d}")
-    typer.echo(f"cycle length = {n} x (max frame / bit rate + guard {guard:.4f} s = {guard_m:.1f} m / "
+    typer.echo(f"{'bytes/heartbeat, mean':24}{lb.wire_bytes_mean:>18.1f}{lb.json_bytes_mean:>12.1f}")
+    typer.echo(f"{'bytes/heartbeat, max':24}{lb.wire_bytes_max:>18d}{lb.json_bytes_max:>12d}")
+    typer.echo(f"{'bits/cycle, mean':24}{8 * n * lb.wire_bytes_mean:>18.0f}{8 * n * lb.json_bytes_mean:>12.0f}")
+    typer.echo(f"{'bits/cycle, max':24}{lb.wire_bits_per_cycle_max:>18d}{lb.json_bits_per_cycle_max:>12d}")
+    typer.echo(f"cycle length = {n} x (max frame / bit rate + guard {lb.guard_s:.4f} s = {lb.guard_m:.1f} m / "
                f"{sound_speed:g} m/s):")
-    for b in bitrate:
-        cw = cycle_length_s(max(wire), n, b, guard_s=guard)
-        cj = cycle_length_s(max(js), n, b, guard_s=guard)
+    for b, cw, cj in lb.cycles:
         typer.echo(f"{f'  at {b:g} bit/s':24}{cw:>16.2f} s{cj:>10.1f} s")
