@@ -771,3 +771,19 @@ def test_docs_field_table_matches_code():
     assert m, "docs/wire.md lost its field table markers"
     assert m.group(1) == field_table_markdown()
     assert [f.name for f in FIELDS][:3] == ["version", "sender", "cycle"]
+
+
+def test_docs_size_tables_match_code():
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "wire.md").read_text()
+    rows = re.findall(r"^\| (\d+) \| (\d+) \| (\d+) \| (\d+) \| (\d+) \| (\d+) \|$", doc, re.M)
+    assert len(rows) >= 5
+    for n, *sizes in rows:
+        lay = WireLayout.tdma(int(n), 60.0)
+        compact = WireLayout.tdma(int(n), 60.0, tag_bytes=3, crc_with_tag=False)
+        want = [max_frame_size_bytes(lay), max_frame_size_bytes(lay, key=KEY), max_frame_size_bytes(compact, key=KEY),
+                max_frame_size_bytes(lay, gps=True), max_frame_size_bytes(lay, ages=True)]
+        assert [int(x) for x in sizes] == want, f"docs/wire.md size row for {n} robots"
+    hb = full20()
+    assert f"| no tag (CRC-16) | **{len(encode(hb, LAY20))}** |" in doc
+    assert f"| 4-byte tag + CRC-16 (default) | {len(encode(hb, LAY20, key=KEY))} |" in doc
+    assert "683 bytes" in doc and len(json.dumps(hb.to_dict(), separators=(",", ":"))) == 683
