@@ -3,7 +3,7 @@
 >>> from shoal.sim import default_scenario, simulate
 >>> res = simulate(default_scenario().with_updates(duration_s=12.0), rng=7)
 >>> res.scenario.swarm.n_robots, len(res.heartbeats)
-(20, 80)
+(20, 61)
 """
 
 from shoal.sim.acoustics import detection_loss_probability, mackenzie_sound_speed, sound_speed

@@ -46,7 +46,7 @@ def teos10_sound_speed(temperature_c, salinity_psu, depth_m, latitude_deg=42.0, 
 
     Examples
     --------
-    >>> round(float(teos10_sound_speed(13.5, 38.0, 30.0)), 1)  # doctest: +SKIP
+    >>> round(float(teos10_sound_speed(13.5, 38.0, 30.0)), 1)  # needs gsw (the 'ocean' extra)
     1505.9
     """
     try:

@@ -255,11 +255,22 @@ def simulate_motion(sc: Scenario, rng: np.random.Generator) -> Trajectory:
                 has = cnt > 0
                 align[has] /= cnt[has, None]
                 coh[has] /= (cnt[has, None] * m.neighbour_radius_m)
+                # keep the group together, as the mission controller does: a straggler with fewer
+                # than two neighbours, or a robot farther than swarm_radius_m from the swarm's
+                # centroid, is pulled back towards it (a split sub-flock would never rejoin)
+                to_c = p[:, :2].mean(axis=0) - p[:, :2]
+                dc = np.hypot(to_c[:, 0], to_c[:, 1])
+                far = np.clip((dc - m.swarm_radius_m) / m.swarm_radius_m, 0.0, 2.0)
+                coh = coh + far[:, None] * to_c / np.maximum(dc, 1e-9)[:, None]
+                few = cnt < 2
+                if np.any(few):
+                    coh[few] = to_c[few] / np.maximum(dc[few], 1e-9)[:, None]
+                    align[few] = 0.0
                 desired = (m.w_separation * sep + m.w_alignment * align + m.w_cohesion * coh * 4.0
                            + m.w_migration * mig_u[None, :])
                 # speed matching: a robot ahead of its neighbours eases off, one behind catches up
                 ahead_m = -np.einsum("ij,ij->i", coh * m.neighbour_radius_m, hu)
-                v_target = v_target * np.clip(1.0 - m.w_cohesion * ahead_m / 10.0, 0.3, 1.6)
+                v_target = np.clip(v_target - 0.1 * m.w_cohesion * ahead_m, 0.0, m.max_speed_mps)
             else:  # formation: keep the slot relative to a centre moving on the migration heading
                 centre = centre + m.cruise_speed_mps * mig_u * dt
                 err = (centre + slots) - p[:, :2]

@@ -94,6 +94,8 @@ class Motion(_Model):
     migration_turn_dps: float = Field(0.5, ge=0, le=90, description="how fast the migration direction wanders (deg/s)")
     separation_m: float = Field(8.0, ge=0, le=1000, description="flocking: keep at least this from neighbours (m)")
     neighbour_radius_m: float = Field(30.0, gt=0, le=10_000, description="flocking: who counts as a neighbour (m)")
+    swarm_radius_m: float = Field(22.0, gt=0, le=100_000,
+                                  description="flocking: robots farther than this from the centroid steer back (m)")
     w_separation: float = Field(2.0, ge=0, le=100, description="flocking weight: separation")
     w_alignment: float = Field(0.5, ge=0, le=100, description="flocking weight: alignment")
     w_cohesion: float = Field(0.4, ge=0, le=100, description="flocking weight: cohesion")

@@ -185,7 +185,7 @@ def simulate(scenario: Scenario | None = None, *, rng: np.random.Generator | int
     --------
     >>> res = simulate(default_scenario().with_updates(swarm={"n_robots": 4}, duration_s=20.0), rng=1)
     >>> len(res.heartbeats), res.heartbeats[0].id, res.scenario.seed
-    (20, 1, 1)
+    (21, 1, 1)
     """
     sc = scenario if scenario is not None else default_scenario()
     if rng is None and sc.seed is not None:
@@ -211,7 +211,7 @@ def simulate(scenario: Scenario | None = None, *, rng: np.random.Generator | int
     # ---- emissions (TDMA) ----
     T = cycle_period(sc)
     slot = T / n
-    t_end = traj.times[-1]
+    t_end = min(float(traj.times[-1]), sc.duration_s)  # no heartbeat after the mission ends
     n_cycles = int(np.floor((t_end - sc.schedule.start_s) / T)) + 1
     cyc = np.repeat(np.arange(n_cycles), n)
     rob = np.tile(np.arange(n), n_cycles)
@@ -297,6 +297,9 @@ def simulate(scenario: Scenario | None = None, *, rng: np.random.Generator | int
     for _ in range(1):  # each step gains a factor v/c ~ 1e-3: one leaves < 1e-4 m
         pr = traj.positions_at(ta, rx)
         ta = te + np.linalg.norm(pr - ps, axis=1) / c_true
+    if np.isfinite(lost_at).any():  # ... nor anything arriving after it was lost
+        alive = ta < lost_at[rx]
+        e, rx, tx, te, ps, pr, ta, c_true = (a[alive] for a in (e, rx, tx, te, ps, pr, ta, c_true))
     path = np.linalg.norm(pr - ps, axis=1)
     in_range = path < ac.max_range_m
     p_loss = detection_loss_probability(path, base=ac.loss_base, exponent=ac.loss_exponent,
