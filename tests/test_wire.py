@@ -787,3 +787,26 @@ def test_docs_size_tables_match_code():
     assert f"| no tag (CRC-16) | **{len(encode(hb, LAY20))}** |" in doc
     assert f"| 4-byte tag + CRC-16 (default) | {len(encode(hb, LAY20, key=KEY))} |" in doc
     assert "683 bytes" in doc and len(json.dumps(hb.to_dict(), separators=(",", ":"))) == 683
+
+
+def test_fault_injection_counts_match(tmp_path):
+    """Issue 7: 20 robots, 30 % ping loss, 5 % of frames corrupted -> exactly those refused, the rest intact."""
+    hbs, lay = swarm_log(n=20, cycles=5, period=64.0, loss=0.3, seed=21)
+    lay = dataclasses.replace(lay, on_stale="drop")
+    rng = np.random.default_rng(4)
+    frames = [encode(h, lay, key=KEY) for h in hbs]
+    bad = set(rng.choice(len(frames), size=len(frames) // 20, replace=False).tolist())
+    sent = []
+    for k, f in enumerate(frames):
+        if k in bad:
+            f = bytearray(f)
+            for bit in rng.choice(8 * len(f), size=int(rng.integers(1, 4)), replace=False):
+                f[bit // 8] ^= 0x80 >> (bit % 8)
+            f = bytes(f)
+        sent.append((hbs[k].t + 0.03, f))
+    p = tmp_path / "frames.bin"
+    write_frames(p, lay, sent)
+    res = read_frames(p, key=KEY, rejects=tmp_path / "rej.jsonl")
+    assert res.n_frames == len(frames) and res.counts() == {"checksum": len(bad)}
+    assert sorted(pr.frame for pr in res.problems) == sorted(bad)
+    assert list(res.heartbeats) == [quantise(h, lay) for k, h in enumerate(hbs) if k not in bad]
