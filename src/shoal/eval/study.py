@@ -1,0 +1,479 @@
+"""Monte Carlo studies over scenario parameters, on Dask.
+
+A *sweep* (TOML) names a base scenario, a grid of scenario parameters, the
+methods to run and the seeds; every combination (parameters x method x seed)
+is one *cell*: simulate, solve (or run a peer), score against the truth,
+optionally with the Cramer-Rao bound.  Cells run on ``dask.distributed``: an
+embedded :class:`~distributed.LocalCluster` by default, or a running
+``dask scheduler`` when an address is given, so the same sweep moves to a real
+cluster unchanged.  Each finished cell is written at once to
+``OUT/cells/<cell id>.parquet`` by the client, so an interrupted study resumes
+where it stopped (finished cells are not rerun; failed ones are); at the end
+all cells are gathered into ``OUT/results.parquet``.
+
+Sweep file::
+
+    [sweep]
+    methods = ["speed", "factor_graph"]   # solver methods and/or peers
+    seeds = 4                             # 0..3; or a list [1, 5, 9]
+    bound = true                          # also the Cramer-Rao bound
+    wrong_threshold_m = 1.0
+    base = "default"                      # or a scenario TOML, relative to this file
+
+    [base]                                # overrides of the base scenario
+    duration_s = 40.0
+
+    [grid]                                # dotted scenario parameter = values
+    "swarm.n_robots" = [4, 8]
+    "acoustics.range_noise_m" = [0.05, 0.1, 0.3]
+
+Dask and pyarrow are optional extras (``shoal[study]``), imported only here.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+import logging
+import math
+import os
+import time
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Sequence
+
+from shoal.errors import ConfigError
+
+__all__ = ["Cell", "StudyResult", "Sweep", "load_sweep", "run_cell", "run_study", "summarise"]
+
+_SWEEP_KEYS = {"methods", "seeds", "bound", "wrong_threshold_m", "base", "first_seed"}
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One Monte Carlo cell: scenario parameters, method, seed."""
+
+    params: tuple[tuple[str, Any], ...]
+    method: str
+    seed: int
+
+    @property
+    def id(self) -> str:
+        """Stable 16-hex-digit id of the cell (its parameters, method and seed)."""
+        key = json.dumps([list(map(list, self.params)), self.method, self.seed], sort_keys=True, default=str)
+        return hashlib.sha1(key.encode()).hexdigest()[:16]
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """A parsed sweep: see the module docstring.
+
+    Attributes
+    ----------
+    base : dict
+        The base scenario, as nested dicts (validated).
+    grid : tuple of (str, tuple)
+        Dotted scenario parameter and its values, in file order.
+    methods : tuple of str
+    seeds : tuple of int
+    bound : bool
+    wrong_threshold_m : float
+    file : str or None
+    """
+
+    base: dict
+    grid: tuple[tuple[str, tuple], ...]
+    methods: tuple[str, ...]
+    seeds: tuple[int, ...]
+    bound: bool = True
+    wrong_threshold_m: float = 1.0
+    file: str | None = None
+
+    def cells(self) -> list[Cell]:
+        """Every cell, parameters varying slowest, seeds fastest."""
+        keys = [k for k, _ in self.grid]
+        combos = itertools.product(*(v for _, v in self.grid)) if self.grid else [()]
+        return [Cell(tuple(zip(keys, combo)), m, s) for combo in combos for m in self.methods for s in self.seeds]
+
+
+def _set_dotted(data: dict, dotted: str, value: Any) -> None:
+    parts = dotted.split(".")
+    d = data
+    for p in parts[:-1]:
+        if not isinstance(d.get(p), dict):
+            d[p] = {}
+        d = d[p]
+    d[parts[-1]] = value
+
+
+def _scenario_dict(base: dict, params: Sequence[tuple[str, Any]]) -> dict:
+    data = json.loads(json.dumps(base))
+    for k, v in params:
+        _set_dotted(data, k, v)
+    return data
+
+
+def _known_methods() -> tuple[str, ...]:
+    from shoal.eval.peers import PEERS
+
+    try:
+        from shoal.solve import available_methods
+        solver = tuple(available_methods())
+    except ImportError:
+        solver = ()
+    return solver + tuple(PEERS)
+
+
+def load_sweep(path: str | os.PathLike) -> Sweep:
+    """Read and validate a sweep TOML file.
+
+    Every grid combination is validated as a scenario up front, so a bad value
+    fails before anything runs.
+
+    Raises
+    ------
+    ConfigError
+        Unreadable file, bad TOML, unknown keys or methods, bad values; lists
+        every problem found.
+    """
+    from shoal.sim.scenario import default_scenario, load_scenario, scenario_from_dict
+
+    fname = os.fspath(path)
+    try:
+        with open(fname, "rb") as fh:
+            data = tomllib.load(fh)
+    except OSError as exc:
+        raise ConfigError(f"{fname}: cannot open: {exc.strerror}", file=fname) from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{fname}: bad TOML: {exc}", file=fname) from None
+    problems: list[tuple[str, str]] = []
+    extra = sorted(set(data) - {"sweep", "base", "grid"})
+    problems += [(k, "unknown table; expected [sweep], [base], [grid]") for k in extra]
+    sw = data.get("sweep", {})
+    problems += [(f"sweep.{k}", "unknown key") for k in sorted(set(sw) - _SWEEP_KEYS)]
+
+    methods = sw.get("methods", ["speed"])
+    if isinstance(methods, str):
+        methods = [methods]
+    known = _known_methods()
+    if not (isinstance(methods, list) and all(isinstance(m, str) for m in methods)):
+        methods = [str(methods)]
+    bad_m = [m for m in methods if m not in known]
+    if bad_m or not methods:
+        problems.append(("sweep.methods", f"= {methods!r}: choose from {', '.join(known)}"))
+    seeds = sw.get("seeds", 1)
+    first = sw.get("first_seed", 0)
+    if isinstance(seeds, int) and not isinstance(seeds, bool) and seeds >= 1 and isinstance(first, int):
+        seeds = list(range(first, first + seeds))
+    if not (isinstance(seeds, list) and seeds and all(isinstance(s, int) and s >= 0 for s in seeds)):
+        problems.append(("sweep.seeds", f"= {sw.get('seeds')!r}: a count >= 1 or a list of seeds >= 0"))
+        seeds = [0]
+    thr = sw.get("wrong_threshold_m", 1.0)
+    if not (isinstance(thr, (int, float)) and thr > 0):
+        problems.append(("sweep.wrong_threshold_m", f"= {thr!r}: must be > 0 m"))
+    bound = sw.get("bound", True)
+    if not isinstance(bound, bool):
+        problems.append(("sweep.bound", f"= {bound!r}: must be true or false"))
+
+    base_name = sw.get("base", "default")
+    try:
+        if base_name == "default":
+            base_sc = default_scenario()
+        else:
+            p = Path(base_name)
+            base_sc = load_scenario(p if p.is_absolute() else Path(fname).parent / p)
+        base = base_sc.model_dump()
+        for k, v in data.get("base", {}).items():
+            if isinstance(v, dict) and isinstance(base.get(k), dict):
+                base[k] = {**base[k], **v}
+            else:
+                base[k] = v
+        scenario_from_dict(base, file=fname)
+    except ConfigError as exc:
+        problems.append(("base", exc.message))
+        base = {}
+
+    grid_t = data.get("grid", {})
+    grid = []
+    for k, v in grid_t.items():
+        vals = v if isinstance(v, list) else [v]
+        if not vals:
+            problems.append((f"grid.{k}", "needs at least one value"))
+            continue
+        grid.append((k, tuple(vals)))
+    if base and not problems:
+        keys = [k for k, _ in grid]
+        for combo in itertools.product(*(v for _, v in grid)):
+            try:
+                scenario_from_dict(_scenario_dict(base, list(zip(keys, combo))), file=fname)
+            except ConfigError as exc:
+                where = ", ".join(f"{k}={c!r}" for k, c in zip(keys, combo))
+                problems += [(f"grid[{where}] {loc}", msg) for loc, msg in exc.problems]
+                break
+    if problems:
+        lines = [f"{loc}: {msg}" if not msg.startswith("=") else f"{loc} {msg}" for loc, msg in problems]
+        raise ConfigError(f"{fname}: invalid sweep:\n  " + "\n  ".join(lines), file=fname, problems=problems)
+    return Sweep(base=base, grid=tuple(grid), methods=tuple(methods), seeds=tuple(seeds),
+                 bound=bound, wrong_threshold_m=float(thr), file=fname)
+
+
+def run_cell(base: dict, cell: Cell, *, bound: bool = True, wrong_threshold_m: float = 1.0) -> dict:
+    """Simulate, solve and score one cell; never raises (a failure is a row).
+
+    Returns
+    -------
+    dict
+        ``cell``, the parameters (one key each), ``method``, ``seed``,
+        ``status`` ("ok" or "failed: ..."), ``rmse_m``, ``p95_m``,
+        ``wrong_commit_rate``, ``committed_fraction``, ``cycles_to_unique``,
+        ``time_to_unique_s``, ``crlb_m``, ``rmse_to_crlb``, ``solve_time_s``,
+        ``n_cycles``.
+    """
+    row: dict[str, Any] = {"cell": cell.id, **{k: v for k, v in cell.params}, "method": cell.method,
+                           "seed": int(cell.seed)}
+    empty = dict(rmse_m=None, p95_m=None, wrong_commit_rate=None, committed_fraction=None,
+                 cycles_to_unique=None, time_to_unique_s=None, crlb_m=None, rmse_to_crlb=None,
+                 solve_time_s=None, n_cycles=None)
+    try:
+        import numpy as np
+
+        from shoal.eval.metrics import evaluate
+        from shoal.eval.peers import PEERS, compare
+        from shoal.io.tables import Table
+        from shoal.sim import simulate
+        from shoal.sim.scenario import scenario_from_dict
+
+        sc = scenario_from_dict(_scenario_dict(base, cell.params))
+        res = simulate(sc, rng=int(cell.seed))
+        hbs = res.heartbeats
+        truth = Table({k: np.asarray(v) for k, v in res.truth().items()})
+        origin = int(min(hb.id for hb in hbs))
+        t0 = time.perf_counter()
+        if cell.method in PEERS:
+            pr = compare(hbs, truth, origin=origin, methods=[cell.method],
+                         sigma_r_m=max(sc.acoustics.range_noise_m, 1e-3), wrong_threshold_m=wrong_threshold_m)[0]
+            if pr.evaluation is None:
+                return {**row, **empty, "status": pr.status}
+            est, spent = pr.estimate, pr.time_s
+        else:
+            from shoal.solve import solve
+
+            d = solve(hbs, method=cell.method, origin=origin).to_estimate_table()
+            est = d if isinstance(d, Table) else Table({k: np.asarray(v) for k, v in d.items()})
+            spent = time.perf_counter() - t0
+        crlb_rows = None
+        if bound:
+            from shoal.eval.crlb import crlb_for_log
+
+            window = 1 if cell.method in PEERS else _solver_window()
+            lb = crlb_for_log(hbs, truth, sigma_r_m=max(sc.acoustics.range_noise_m, 1e-3), origin=origin,
+                              window=window)
+            crlb_rows = lb.at(est["t"], est["id"])
+        ev = evaluate(est, truth, origin=origin, wrong_threshold_m=wrong_threshold_m, crlb_m=crlb_rows,
+                      outside="drop")
+
+        def num(v):
+            return None if v is None or (isinstance(v, float) and not math.isfinite(v)) else float(v)
+
+        return {**row, "status": "ok", "rmse_m": num(ev.rmse_m), "p95_m": num(ev.p95_m),
+                "wrong_commit_rate": num(ev.wrong_commit_rate), "committed_fraction": num(ev.committed_fraction),
+                "cycles_to_unique": ev.cycles_to_unique, "time_to_unique_s": num(ev.time_to_unique_s),
+                "crlb_m": num(ev.crlb_m), "rmse_to_crlb": num(ev.rmse_to_crlb), "solve_time_s": float(spent),
+                "n_cycles": int(len(ev.cycle_times_s))}
+    except Exception as exc:  # a cell that fails is a result, not the end of the study
+        return {**row, **empty, "status": f"failed: {type(exc).__name__}: {exc}"}
+
+
+def _solver_window(default: int = 3) -> int:
+    try:
+        from shoal.solve import SpeedOptions
+    except ImportError:
+        return default
+    return int(getattr(SpeedOptions(), "window", default))
+
+
+@dataclass(frozen=True)
+class StudyResult:
+    """What :func:`run_study` did.
+
+    Attributes
+    ----------
+    results_path : Path
+        ``OUT/results.parquet``: one row per cell.
+    n_cells, n_run, n_skipped, n_failed : int
+        Cells in the sweep, run now, already finished (skipped), failed.
+    wall_s : float
+    """
+
+    results_path: Path
+    n_cells: int
+    n_run: int
+    n_skipped: int
+    n_failed: int
+    wall_s: float
+
+
+def _write_row(path: Path, row: dict) -> None:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    tmp = path.with_suffix(".tmp")
+    pq.write_table(pa.Table.from_pylist([row]), tmp)
+    os.replace(tmp, path)
+
+
+def _read_row(path: Path) -> dict | None:
+    import pyarrow.parquet as pq
+
+    try:
+        rows = pq.read_table(path).to_pylist()
+    except Exception:  # a torn file from an interrupted run: rerun that cell
+        return None
+    return rows[0] if rows else None
+
+
+def run_study(sweep: Sweep, out: str | os.PathLike, *, workers: int | None = None,
+              scheduler: str | None = None, progress: bool = False) -> StudyResult:
+    """Run every cell of a sweep on Dask, resumably.
+
+    Parameters
+    ----------
+    sweep : Sweep
+    out : path
+        Output folder (created): ``cells/`` holds one Parquet file per
+        finished cell, ``results.parquet`` all of them, ``sweep.json`` the
+        resolved sweep.
+    workers : int, optional
+        Worker processes of the embedded local cluster (default 2); ignored
+        with ``scheduler``.
+    scheduler : str, optional
+        Address of a running ``dask scheduler`` (``tcp://127.0.0.1:8786``).
+    progress : bool
+        Show a progress bar (rich) on stderr.
+
+    Returns
+    -------
+    StudyResult
+    """
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+    from distributed import Client, LocalCluster, as_completed
+
+    t_start = time.perf_counter()
+    out = Path(out)
+    cells_dir = out / "cells"
+    cells_dir.mkdir(parents=True, exist_ok=True)
+    (out / "sweep.json").write_text(json.dumps({
+        "file": sweep.file, "grid": [[k, list(v)] for k, v in sweep.grid], "methods": list(sweep.methods),
+        "seeds": list(sweep.seeds), "bound": sweep.bound, "wrong_threshold_m": sweep.wrong_threshold_m,
+        "base": sweep.base}, indent=2, default=str))
+    cells = sweep.cells()
+    rows: dict[str, dict] = {}
+    todo = []
+    for c in cells:
+        f = cells_dir / f"{c.id}.parquet"
+        prev = _read_row(f) if f.exists() else None
+        if prev is not None and prev.get("status") == "ok":
+            rows[c.id] = prev
+        else:
+            todo.append(c)
+    n_failed = 0
+    if todo:
+        if workers is not None and workers < 1:
+            raise ValueError(f"workers must be >= 1; got {workers}")
+        cluster = None
+        if scheduler:
+            client = Client(scheduler, timeout="20s")
+        else:
+            cluster = LocalCluster(n_workers=workers or 2, threads_per_worker=1, processes=True,
+                                   silence_logs=logging.ERROR, dashboard_address=None)
+            client = Client(cluster)
+        try:
+            futs = {client.submit(run_cell, sweep.base, c, bound=sweep.bound,
+                                  wrong_threshold_m=sweep.wrong_threshold_m, pure=False, key=f"cell-{c.id}"): c
+                    for c in todo}
+            bar = None
+            if progress:
+                from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
+                from rich.console import Console
+
+                bar = Progress("[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
+                               TimeRemainingColumn(), console=Console(stderr=True), transient=False)
+                bar.start()
+                task = bar.add_task(f"{len(todo)} cells ({len(cells) - len(todo)} done before)", total=len(todo))
+            try:
+                for fut in as_completed(futs):
+                    c = futs[fut]
+                    try:
+                        row = fut.result()
+                    except Exception as exc:  # the worker died: record it, keep going
+                        row = {"cell": c.id, **dict(c.params), "method": c.method, "seed": c.seed,
+                               "status": f"failed: {type(exc).__name__}: {exc}"}
+                    _write_row(cells_dir / f"{c.id}.parquet", row)
+                    rows[c.id] = row
+                    n_failed += row.get("status") != "ok"
+                    if bar is not None:
+                        bar.advance(task)
+            finally:
+                if bar is not None:
+                    bar.stop()
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+    ordered = [rows[c.id] for c in cells if c.id in rows]
+    table = pa.Table.from_pylist(_uniform(ordered))
+    res_path = out / "results.parquet"
+    pq.write_table(table, res_path)
+    return StudyResult(res_path, len(cells), len(todo), len(cells) - len(todo), n_failed,
+                       time.perf_counter() - t_start)
+
+
+def _uniform(rows: list[dict]) -> list[dict]:
+    keys: list[str] = []
+    for r in rows:
+        for k in r:
+            if k not in keys:
+                keys.append(k)
+    return [{k: r.get(k) for k in keys} for r in rows]
+
+
+def summarise(results_path: str | os.PathLike, by: Sequence[str] | None = None) -> str:
+    """A plain-text table of a study: per parameter combination and method, over seeds.
+
+    Columns: cells, failed, mean RMSE, mean wrong-commit rate, median cycles to
+    unique (over the seeds that got there), mean RMSE/CRLB.
+    """
+    import pyarrow.parquet as pq
+
+    rows = pq.read_table(results_path).to_pylist()
+    if not rows:
+        return "(no cells)"
+    fixed = {"cell", "method", "seed", "status", "rmse_m", "p95_m", "wrong_commit_rate", "committed_fraction",
+             "cycles_to_unique", "time_to_unique_s", "crlb_m", "rmse_to_crlb", "solve_time_s", "n_cycles"}
+    if by is None:
+        by = [k for k in rows[0] if k not in fixed]
+    groups: dict[tuple, list[dict]] = {}
+    for r in rows:
+        groups.setdefault(tuple(r.get(k) for k in by) + (r["method"],), []).append(r)
+
+    def mean(vals):
+        v = [x for x in vals if x is not None]
+        return f"{sum(v) / len(v):.3f}" if v else "-"
+
+    def median(vals):
+        v = sorted(x for x in vals if x is not None)
+        return "-" if not v else f"{(v[(len(v) - 1) // 2] + v[len(v) // 2]) / 2:g}"
+
+    head = list(by) + ["method", "cells", "failed", "RMSE m", "wrong", "cycles to unique", "RMSE/CRLB"]
+    body = []
+    for key, rs in groups.items():
+        ok = [r for r in rs if r["status"] == "ok"]
+        body.append([str(x) for x in key] + [str(len(rs)), str(len(rs) - len(ok)),
+                    mean(r["rmse_m"] for r in ok), mean(r["wrong_commit_rate"] for r in ok),
+                    median(r["cycles_to_unique"] for r in ok), mean(r["rmse_to_crlb"] for r in ok)])
+    widths = [max(len(x) for x in col) for col in zip(head, *body)]
+    fmt = lambda cells: "  ".join(c.ljust(w) for c, w in zip(cells, widths)).rstrip()  # noqa: E731
+    return "\n".join([fmt(head), fmt(["-" * w for w in widths])] + [fmt(b) for b in body])
