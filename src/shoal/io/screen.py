@@ -1,0 +1,310 @@
+"""Screening a heartbeat log across lines: what no single line can show.
+
+:func:`~shoal.io.log.read_log` checks each line on its own.  A log can still be
+wrong as a whole, and a real one always is a little: heartbeats repeated by a
+relay, heartbeats out of order, a clock that jumped, ranges to robots that
+never speak, ranges measured *after* the heartbeat that carries them, ranges
+beyond the modem's reach, ranges that break the triangle inequality beyond
+what noise and motion allow, robots that vanish.  :func:`screen_heartbeats`
+finds these, excludes what cannot be used (a heartbeat, or one range of it),
+and returns every finding as a :class:`Flag` with a kind and a reason, so that
+the solver keeps running on what remains and nothing is lost silently.
+
+Kinds (``excluded`` says whether the item is removed):
+
+================================  ==========  =================================================
+kind                              excluded    what
+================================  ==========  =================================================
+``duplicate``                     heartbeat   same robot and emission time as an earlier one
+``out_of_order``                  no          arrived before an earlier-emitted one; re-sorted
+``clock_jump``                    heartbeat   emission time off the robot's TDMA slot phase
+``unknown_neighbour``             range       range to an id that never sends heartbeats
+``range_after_emission``          range       measured after the heartbeat carrying it was sent
+``stale_range``                   range       measured more than ``max_age_cycles`` before it
+``beyond_max_range``              range       longer than ``max_range_m``
+``triangle_inequality``           range       breaks r_ik <= r_ij + r_jk beyond noise + motion
+``vanished``                      no          a robot's last heartbeat is long before the end
+================================  ==========  =================================================
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections import Counter
+from dataclasses import dataclass, replace
+from typing import Iterable, Sequence
+
+import numpy as np
+
+from shoal.model import Heartbeat
+
+__all__ = ["Flag", "ScreenResult", "screen_heartbeats", "write_flags"]
+
+EXCLUDING = frozenset({"duplicate", "clock_jump", "unknown_neighbour", "range_after_emission",
+                       "stale_range", "beyond_max_range", "triangle_inequality"})
+
+
+@dataclass(frozen=True, slots=True)
+class Flag:
+    """One finding of :func:`screen_heartbeats`.
+
+    ``position`` is the heartbeat's index in the input sequence (for a log
+    read with :func:`~shoal.io.log.read_log`, its order among valid lines);
+    ``neighbour`` is set when the flag concerns one range of the heartbeat.
+    """
+
+    kind: str
+    robot: int
+    t: float
+    position: int
+    detail: str
+    neighbour: int | None = None
+
+    @property
+    def excluded(self) -> bool:
+        return self.kind in EXCLUDING
+
+    def __str__(self) -> str:
+        what = f"robot {self.robot} heartbeat at t={self.t:.3f} s"
+        if self.neighbour is not None:
+            what += f", range to {self.neighbour}"
+        return f"{self.kind}: {what}: {self.detail}"
+
+    def to_dict(self) -> dict:
+        d = {"kind": self.kind, "robot": self.robot, "t": self.t, "position": self.position,
+             "detail": self.detail, "excluded": self.excluded}
+        if self.neighbour is not None:
+            d["neighbour"] = self.neighbour
+        return d
+
+
+@dataclass(frozen=True)
+class ScreenResult:
+    """Accepted heartbeats (sorted by emission time) and every finding."""
+
+    heartbeats: tuple[Heartbeat, ...]
+    flags: tuple[Flag, ...]
+    period_s: float | None
+
+    @property
+    def counts(self) -> dict[str, int]:
+        """Number of findings of each kind."""
+        return dict(Counter(f.kind for f in self.flags))
+
+    @property
+    def n_heartbeats_excluded(self) -> int:
+        return sum(1 for f in self.flags if f.excluded and f.neighbour is None)
+
+    @property
+    def n_ranges_excluded(self) -> int:
+        return sum(1 for f in self.flags if f.excluded and f.neighbour is not None)
+
+    def summary(self) -> str:
+        if not self.flags:
+            return "screening: nothing to report"
+        parts = ", ".join(f"{k} {v}" for k, v in sorted(self.counts.items()))
+        return (f"screening: {self.n_heartbeats_excluded} heartbeats and {self.n_ranges_excluded} ranges "
+                f"excluded ({parts})")
+
+
+def _period(ts_by_robot: dict[int, np.ndarray]) -> float | None:
+    gaps = [np.diff(ts) for ts in ts_by_robot.values() if len(ts) > 1]
+    g = np.concatenate(gaps) if gaps else np.zeros(0)
+    g = g[g > 1e-9]
+    if g.size == 0:
+        return None
+    p0 = float(np.median(g))
+    k = np.maximum(np.round(g / p0), 1.0)
+    keep = np.abs(g / k - p0) < 0.25 * p0
+    return float(np.median(g[keep] / k[keep])) if keep.any() else p0
+
+
+def screen_heartbeats(
+    heartbeats: Sequence[Heartbeat],
+    *,
+    known_ids: Iterable[int] | None = None,
+    max_range_m: float | None = None,
+    range_noise_m: float = 0.1,
+    max_speed_mps: float = 1.2,
+    slot_tolerance_s: float | None = None,
+    max_age_cycles: float = 3.0,
+    triangle: bool = True,
+) -> ScreenResult:
+    """Screen a log across heartbeats; see the module docstring for the kinds.
+
+    Parameters
+    ----------
+    heartbeats : sequence of Heartbeat
+        In the order received.
+    known_ids : iterable of int, optional
+        Robots known to be in the swarm even if they never transmit; by default
+        the senders seen in the log.
+    max_range_m : float, optional
+        The modem's maximum range (m); longer ranges are excluded.
+    range_noise_m : float
+        Range noise std (m), for the triangle-inequality tolerance.
+    max_speed_mps : float
+        Speed limit (m/s): robots move between the three ranges of a triangle.
+    slot_tolerance_s : float, optional
+        How far (s) a heartbeat may be from its robot's usual TDMA phase;
+        default a quarter of the cycle period.
+    max_age_cycles : float
+        A range older than this many cycles at emission is stale.
+    triangle : bool
+        Run the triangle-inequality test (per cycle, for swarms up to 300).
+
+    Examples
+    --------
+    >>> from shoal.model import Range
+    >>> hbs = [Heartbeat(1, 0.0), Heartbeat(2, 1.0, ranges=(Range(9, 5.0, 0.5),)), Heartbeat(1, 0.0)]
+    >>> res = screen_heartbeats(hbs)
+    >>> [str(f) for f in res.flags]  # doctest: +NORMALIZE_WHITESPACE
+    ['duplicate: robot 1 heartbeat at t=0.000 s: repeats the heartbeat at position 0',
+     'unknown_neighbour: robot 2 heartbeat at t=1.000 s, range to 9: robot 9 never sends a heartbeat']
+    """
+    flags: list[Flag] = []
+    hbs = list(heartbeats)
+    # 1. duplicates (first copy kept), then order among the rest
+    seen: dict[tuple[int, float], int] = {}
+    kept: list[int] = []
+    for k, hb in enumerate(hbs):
+        key = (hb.id, round(hb.t, 6))
+        if key in seen:
+            flags.append(Flag("duplicate", hb.id, hb.t, k, f"repeats the heartbeat at position {seen[key]}"))
+            continue
+        seen[key] = k
+        kept.append(k)
+    # 2. clock jumps against each robot's TDMA phase
+    ts_by: dict[int, list[float]] = {}
+    kept_sorted = sorted(kept, key=lambda k: hbs[k].t)
+    for k in kept_sorted:
+        ts_by.setdefault(hbs[k].id, []).append(hbs[k].t)
+    ts_arr = {r: np.asarray(v) for r, v in ts_by.items()}
+    period = _period(ts_arr)
+    if period is not None:
+        tol = slot_tolerance_s if slot_tolerance_s is not None else 0.25 * period
+        phase_ref = {}
+        for r, ts in ts_arr.items():
+            ph = np.angle(np.exp(2j * np.pi * ts / period))
+            phase_ref[r] = float(np.angle(np.median(np.cos(ph)) + 1j * np.median(np.sin(ph))))
+        good = []
+        for k in kept:
+            hb = hbs[k]
+            ph = np.angle(np.exp(1j * (2 * np.pi * hb.t / period - phase_ref[hb.id])))
+            off = abs(ph) * period / (2 * np.pi)
+            if off > tol:
+                flags.append(Flag("clock_jump", hb.id, hb.t, k,
+                                  f"{off:.2f} s off robot {hb.id}'s TDMA slot (cycle {period:.2f} s, "
+                                  f"tolerance {tol:.2f} s)"))
+            else:
+                good.append(k)
+        kept = good
+    # order, judged without the heartbeats whose clock jumped
+    latest_t = -math.inf
+    for k in kept:
+        if hbs[k].t < latest_t - 1e-9:
+            flags.append(Flag("out_of_order", hbs[k].id, hbs[k].t, k,
+                              f"received after a heartbeat emitted at t={latest_t:.3f} s; re-sorted"))
+        latest_t = max(latest_t, hbs[k].t)
+    kept.sort(key=lambda k: (hbs[k].t, k))
+    senders = {hbs[k].id for k in kept}
+    known = senders | set(known_ids or ())
+    # 3. per-range checks
+    out: list[Heartbeat] = []
+    out_pos: list[int] = []
+    for k in kept:
+        hb = hbs[k]
+        keep_r = []
+        for rg in hb.ranges:
+            t_m = hb.t if rg.t is None else rg.t
+            why = None
+            if rg.id not in known:
+                why = ("unknown_neighbour", f"robot {rg.id} never sends a heartbeat")
+            elif t_m > hb.t + 1e-6:
+                why = ("range_after_emission", f"measured at t={t_m:.3f} s, after the heartbeat was sent")
+            elif period is not None and hb.t - t_m > max_age_cycles * period:
+                why = ("stale_range", f"measured {hb.t - t_m:.1f} s before the heartbeat "
+                                      f"(> {max_age_cycles:g} cycles)")
+            elif max_range_m is not None and rg.r > max_range_m:
+                why = ("beyond_max_range", f"{rg.r:.2f} m > max range {max_range_m:g} m")
+            if why:
+                flags.append(Flag(why[0], hb.id, hb.t, k, why[1], rg.id))
+            else:
+                keep_r.append(rg)
+        out.append(hb if len(keep_r) == len(hb.ranges) else replace(hb, ranges=tuple(keep_r)))
+        out_pos.append(k)
+    # 4. triangle inequality, per cycle
+    if triangle and period is not None and len(known) <= 300:
+        out = _triangle(out, out_pos, period, range_noise_m, max_speed_mps, flags)
+    # 5. robots that vanish
+    if period is not None and out:
+        t_end = max(h.t for h in out)
+        last: dict[int, tuple[float, int]] = {}
+        for h, k in zip(out, out_pos):
+            last[h.id] = (h.t, k)
+        for r, (t_last, k) in sorted(last.items()):
+            if t_end - t_last > 3 * period:
+                flags.append(Flag("vanished", r, t_last, k,
+                                  f"last heard at t={t_last:.1f} s, {t_end - t_last:.0f} s before the end of the log"))
+    return ScreenResult(tuple(out), tuple(flags), period)
+
+
+def _triangle(out, out_pos, period, sigma, vmax, flags):
+    """Exclude, greedily, the ranges taking part in the most violated triangles, cycle by cycle."""
+    ids = sorted({h.id for h in out} | {rg.id for h in out for rg in h.ranges})
+    idx = {r: i for i, r in enumerate(ids)}
+    n = len(ids)
+    t0 = min(h.t for h in out)
+    cyc = {}
+    for q, h in enumerate(out):
+        for rg in h.ranges:
+            t_m = h.t if rg.t is None else rg.t
+            c = int(math.floor((t_m - t0) / period))
+            cyc.setdefault(c, []).append((q, rg.id, idx[h.id], idx[rg.id], rg.r, t_m))
+    drop: set[tuple[int, int]] = set()
+    for c, rows in cyc.items():
+        D = np.full((n, n), np.nan)
+        T = np.full((n, n), np.nan)
+        src: dict[tuple[int, int], list[tuple[int, int]]] = {}
+        for q, nb, i, j, r, t_m in rows:
+            a, b = min(i, j), max(i, j)
+            src.setdefault((a, b), []).append((q, nb))
+            if np.isnan(D[a, b]) or r < D[a, b]:  # the shorter of two directions (late echoes are long)
+                D[a, b] = D[b, a] = r
+                T[a, b] = T[b, a] = t_m
+        while True:
+            # violation of D[i,k] > D[i,j] + D[j,k] + tol, tol from noise and motion between measurements
+            s = D[:, :, None] + D[None, :, :]  # s[i, j, k] = D[i,j] + D[j,k]
+            dt = np.fmax(np.abs(T[:, :, None] - T[None, :, :]), np.abs(T[:, None, :] - T[:, :, None]))
+            tol = 3.0 * sigma * math.sqrt(3.0) + 2.0 * vmax * np.nan_to_num(dt) + 0.05
+            v = D[:, None, :] > s + tol
+            v &= ~np.isnan(s)
+            if not v.any():
+                break
+            count = v.sum(axis=1)  # per (i, k): triangles in which the long side (i,k) is too long
+            a, b = np.unravel_index(np.argmax(count + count.T), count.shape)
+            for q, nb in src.get((min(a, b), max(a, b)), []):
+                drop.add((q, nb))
+            D[a, b] = D[b, a] = np.nan
+    if not drop:
+        return out
+    res = []
+    for q, h in enumerate(out):
+        bad = [rg for rg in h.ranges if (q, rg.id) in drop]
+        for rg in bad:
+            flags.append(Flag("triangle_inequality", h.id, h.t, out_pos[q],
+                              f"range {rg.r:.2f} m is longer than a path through two other robots allows", rg.id))
+        res.append(h if not bad else replace(h, ranges=tuple(rg for rg in h.ranges if (q, rg.id) not in drop)))
+    return res
+
+
+def write_flags(path: str | os.PathLike, flags: Iterable[Flag]) -> int:
+    """Write flags as JSON Lines (the rejects file of screening); returns how many."""
+    n = 0
+    with open(path, "w", encoding="utf-8") as fh:
+        for f in flags:
+            fh.write(json.dumps(f.to_dict()) + "\n")
+            n += 1
+    return n
