@@ -271,6 +271,9 @@ def test_public_surface_is_pinned():
     import shoal.eval
 
     assert shoal.eval.__all__ == sorted(shoal.eval.__all__)
-    public = {n for n in dir(shoal.eval) if not n.startswith("_")} - {"metrics", "peers"}
+    import types
+
+    public = {n for n in dir(shoal.eval) if not n.startswith("_")
+              and not isinstance(getattr(shoal.eval, n), types.ModuleType)}
     assert public == set(shoal.eval.__all__)
     assert callable(shoal.eval.crlb)  # the function, not the module of the same name
