@@ -88,10 +88,10 @@ def swarm_log(n=20, cycles=6, period=8.0, seed=0, loss=0.0, radius=20.0, t0=0.0,
 # Golden frames
 # ---------------------------------------------------------------------------
 
-GOLDEN_SMALL = "52c23203da00e0c2"
-GOLDEN_FULL20 = "4e7c7ffff0f0dca0694126d68cd733fe3131a558ef995d771fc06915f4dccc"
-GOLDEN_FULL20_KEYED = "4e7cfffff0f0dca0694126d68cd733fe3131a558ef995d771fc06915f4626f67d0c224"
-GOLDEN_EDGE = "655bff946811a0032684c12555c0d592"
+GOLDEN_SMALL = "55846407b4005229"
+GOLDEN_FULL20 = "4ef8ffffe1e1b940d2824dad19ae67fc62634ab1df32baee3f80d22bd43f4f"
+GOLDEN_FULL20_KEYED = "4ef9ffffe1e1b940d2824dad19ae67fc62634ab1df32baee3f80d22bd4b26a534842ee"
+GOLDEN_EDGE = "6ab7ff28d02340064d09824aab809a2b"
 
 
 def test_golden_small_frame_bit_by_bit():
@@ -102,13 +102,13 @@ def test_golden_small_frame_bit_by_bit():
     b = _bits(frame)
     assert int(b[0:2], 2) == 1                 # version
     assert int(b[2:4], 2) == 1                 # sender index (2 bits for 4 robots)
-    assert int(b[4:8], 2) == 2                 # cycle 2: 18.0 = 2 * 8.0 + 1 * 2.0
-    assert b[8:14] == "110000"                 # depth, heading; no speed, gps, ages, tag
-    assert b[14:17] == "100"                   # neighbour bitmap over robots 0, 2, 3
-    assert int(b[17:26], 2) == 200             # 20.0 m in 0.1 m
-    assert int(b[26:37], 2) == 123             # 12.3 m in 0.1 m
-    assert int(b[37:46], 2) * 360 / 512 == 90.0
-    assert b[46:48] == "00"                    # padding
+    assert int(b[4:7], 2) == 2                 # cycle 2: 18.0 = 2 * 8.0 + 1 * 2.0
+    assert b[7:13] == "110000"                 # depth, heading; no speed, gps, ages, tag
+    assert b[13:16] == "100"                   # neighbour bitmap over robots 0, 2, 3
+    assert int(b[16:25], 2) == 200             # 20.0 m in 0.1 m
+    assert int(b[25:36], 2) == 123             # 12.3 m in 0.1 m
+    assert int(b[36:45], 2) * 360 / 512 == 90.0
+    assert b[45:48] == "000"                   # padding
     assert int(b[48:64], 2) == crc16(frame[:6])
     d = decode(frame, LAY4, now=18.05)
     assert (d.id, d.t, d.depth, d.heading, d.speed, d.gps) == (1, 18.0, 12.3, 90.0, None, None)
@@ -123,8 +123,8 @@ def test_golden_full_20_robot_frame():
     assert len(frame) == 31
     assert frame.hex() == GOLDEN_FULL20
     b = _bits(frame)
-    assert int(b[2:7], 2) == 7 and b[17:36] == "1" * 19
-    r = [int(b[36 + 9 * k: 45 + 9 * k], 2) for k in range(19)]
+    assert int(b[2:7], 2) == 7 and int(b[7:10], 2) == 3 and b[16:35] == "1" * 19
+    r = [int(b[35 + 9 * k: 44 + 9 * k], 2) for k in range(19)]
     assert r == [30 + 25 * k for k in range(19)]  # 3.0 m + 2.5 m steps
     d = decode(bytes.fromhex(GOLDEN_FULL20), LAY20, now=hb.t + 0.1)
     assert d == quantise(hb, LAY20)
@@ -136,7 +136,7 @@ def test_golden_keyed_frame():
     frame = encode(hb, LAY20, key=KEY)
     assert frame.hex() == GOLDEN_FULL20_KEYED
     plain = bytearray(bytes.fromhex(GOLDEN_FULL20)[:29])
-    plain[2] |= 0x80  # bit 16: the 'tagged' flag
+    plain[1] |= 0x01  # bit 15: the 'tagged' flag
     assert len(frame) == 35 and frame[:29] == bytes(plain)  # payload, then 4 tag bytes, then the CRC
     assert decode(frame, LAY20, key=KEY, now=hb.t) == quantise(hb, LAY20)
 
@@ -257,7 +257,7 @@ def layout_and_heartbeat(draw):
     opt = draw(st.fixed_dictionaries({
         "depth": st.none() | st.floats(0.0, 204.7),
         "heading": st.none() | st.floats(0.0, 360.0, exclude_max=True),
-        "speed": st.none() | st.floats(0.0, 1.24),
+        "speed": st.none() | st.floats(0.0, 2.52),
         "gps": st.none() | st.builds(GpsFix, st.floats(-90.0, 90.0), st.floats(-180.0, 180.0)),
     }))
     return lay, Heartbeat(sender, t, ranges=tuple(ranges), **opt)
@@ -270,8 +270,8 @@ def test_round_trip_within_quantisation_step(case, keyed):
     key = KEY if keyed else None
     frame = encode(hb, lay, key=key)
     assert len(frame) == frame_size_bytes(hb, lay, key=key)
-    # a receiver whose clock is up to 7 cycles off still resolves the counter
-    now = hb.t + 7.4 * lay.cycle_period_s * (1 if hb.id % 2 else -1)
+    # a receiver whose clock is up to 3 cycles off still resolves the counter
+    now = hb.t + 3.4 * lay.cycle_period_s * (1 if hb.id % 2 else -1)
     d = decode(frame, lay, key=key, now=now)
     assert d.id == hb.id
     assert abs(d.t - hb.t) <= lay.tolerance_s + atol_t
@@ -361,7 +361,7 @@ def test_stale_ranges_raise_or_drop():
     (dict(id=9), r"id: robot 9 is not in the wire layout"),
     (dict(depth=250.0), r"depth: 250.0 m is outside what the 11-bit wire field carries \(\[0, 204.7\] m"),
     (dict(depth=-1.0), r"depth: -1.0 m is outside"),
-    (dict(speed=1.5), r"speed: 1.5 m/s is outside what the 5-bit wire field carries \(\[0, 1.24\] m/s"),
+    (dict(speed=2.6), r"speed: 2.6 m/s is outside what the 6-bit wire field carries \(\[0, 2.52\] m/s"),
     (dict(heading=360.0), r"heading: 360.0 deg is outside \[0, 360\)"),
     (dict(heading=float("nan")), r"heading: must be a finite number"),
     (dict(gps=GpsFix(91.0, 0.0)), r"gps.lat: 91.0 deg is outside"),
@@ -573,7 +573,7 @@ def test_replayed_frames_refused():
         with pytest.raises(AuthenticationError, match="replayed"):
             decode(f, lay, key=KEY, now=t + 3 * lay.cycle_period_s, replay_guard=guard)
         with pytest.raises(AuthenticationError, match="tag mismatch"):
-            decode(f, lay, key=KEY, now=t + 16 * lay.cycle_period_s, replay_guard=ReplayGuard())
+            decode(f, lay, key=KEY, now=t + 8 * lay.cycle_period_s, replay_guard=ReplayGuard())
     # a refused frame does not poison the guard: the genuine next cycle is accepted
     hb = hbs[-1]
     nxt = Heartbeat(hb.id, hb.t + lay.cycle_period_s, ranges=())

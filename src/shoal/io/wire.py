@@ -9,7 +9,7 @@ What makes the frame small:
 
 * **emission time** is not sent as a number: in the TDMA schedule robot ``i``
   emits at ``t0_s + c * cycle_period_s + slot_offsets_s[i]``; the frame carries
-  only ``c mod 2**counter_bits`` (4 bits) and the receiver resolves the wrap
+  only ``c mod 2**counter_bits`` (3 bits) and the receiver resolves the wrap
   from its own clock (``now``);
 * **neighbour ids** are a bitmap, one bit per other robot of the swarm, in
   layout order; the ranges follow in that order;
@@ -168,7 +168,7 @@ FIELDS: tuple[Field, ...] = (
     Field("depth", 11, unit="m", resolution=0.1, when="has_depth", description="depth, positive down"),
     Field("heading", 9, unit="deg", resolution=_HEADING_STEP, hi=360.0, when="has_heading", wrap=True,
           description="compass heading, clockwise from north"),
-    Field("speed", 5, unit="m/s", resolution=0.04, when="has_speed", description="speed through water"),
+    Field("speed", 6, unit="m/s", resolution=0.04, when="has_speed", description="speed through water"),
     Field("gps_lat", 25, unit="deg", resolution=1e-5, lo=-90.0, hi=90.0, when="has_gps", description="WGS84 latitude"),
     Field("gps_lon", 26, unit="deg", resolution=1e-5, lo=-180.0, hi=180.0, when="has_gps", description="WGS84 longitude"),
     Field("pad", "(to byte)", group="trailer", description="0 to 7 zero bits up to a byte boundary"),
@@ -274,8 +274,9 @@ class WireLayout:
     range_ext_bits : int
         Width of the long-range extension (default 14: up to 1689.4 m).
     counter_bits : int
-        Width of the cycle counter (default 4: wraps every 16 cycles; the
-        receiver's clock must be within 8 cycles of the emission time).
+        Width of the cycle counter (default 3: wraps every 8 cycles; the
+        receiver's clock must be within 4 cycles of the emission time, and
+        TDMA keeps clocks within milliseconds).
     age_bits : int
         Width of a range's age in cycles (default 2: up to 3 cycles old).
     time_tolerance_s : float or None
@@ -310,7 +311,7 @@ class WireLayout:
     range_resolution_m: float = 0.1
     range_bits: int = 9
     range_ext_bits: int = 14
-    counter_bits: int = 4
+    counter_bits: int = 3
     age_bits: int = 2
     time_tolerance_s: float | None = None
     tag_bytes: int = 4
@@ -840,7 +841,7 @@ def encode(hb: Heartbeat, layout: WireLayout, *, key: bytes | None = None) -> by
     >>> lay = WireLayout.tdma(4, cycle_period_s=8.0)
     >>> hb = Heartbeat(id=1, t=18.0, depth=12.3, heading=90.0, ranges=(Range(0, 20.0),))
     >>> encode(hb, lay).hex()
-    '52c23203da00e0c2'
+    '55846407b4005229'
     """
     key = _check_key(key)
     values, items, cycle = _plan(hb, layout, key is not None)
@@ -966,7 +967,7 @@ def decode(frame: bytes, layout: WireLayout, *, key: bytes | None = None, now: f
     now : float
         The receiver's clock (s): the cycle counter's wrap is resolved to the
         cycle whose emission time is nearest to ``now``.  Must be within
-        ``2**(counter_bits - 1)`` cycles of the emission (8 by default).
+        ``2**(counter_bits - 1)`` cycles of the emission (4 by default).
     replay_guard : ReplayGuard, optional
         Refuse a (sender, cycle) already accepted.
 
@@ -990,7 +991,7 @@ def decode(frame: bytes, layout: WireLayout, *, key: bytes | None = None, now: f
     Examples
     --------
     >>> lay = WireLayout.tdma(4, cycle_period_s=8.0)
-    >>> hb = decode(bytes.fromhex("52c23203da00e0c2"), lay, now=18.1)
+    >>> hb = decode(bytes.fromhex("55846407b4005229"), lay, now=18.1)
     >>> hb.t, hb.depth, hb.heading, hb.ranges
     (18.0, 12.3, 90.0, (Range(id=0, r=20.0, t=16.0133...),))
     """
