@@ -103,7 +103,8 @@ def _make_options(spec: MethodSpec, kwargs: dict[str, Any]):
 
 def solve(heartbeats: Sequence[Heartbeat] | Epochs, *, method: str = "speed", origin: int | None = None,
           period_s: float | None = None, sound_speed_mps: float = 1500.0,
-          rng: np.random.Generator | int | None = None, **options: Any) -> Solution:
+          rng: np.random.Generator | int | None = None, blas_threads: int | None = 1,
+          **options: Any) -> Solution:
     """The swarm's configuration at every heartbeat cycle of a log.
 
     Parameters
@@ -121,6 +122,10 @@ def solve(heartbeats: Sequence[Heartbeat] | Epochs, *, method: str = "speed", or
         Sound speed the ranges were converted with (m/s), for ping emission times.
     rng : Generator, int or None
         Randomness for methods that use it (Method 1 is deterministic).
+    blas_threads : int or None
+        BLAS threads while solving (needs ``threadpoolctl``; None: leave as
+        is).  The solver factorises many small matrices, for which
+        multi-threaded OpenBLAS is up to 30x slower on a loaded 2-core machine.
     **options
         Method options, e.g. ``window=4``, ``n_rotations=24``; see
         :class:`SpeedOptions`.
@@ -163,7 +168,19 @@ def solve(heartbeats: Sequence[Heartbeat] | Epochs, *, method: str = "speed", or
             raise ValueError(f"method {method!r} needs speed and heading in the heartbeats; this log has none "
                              "(use a method without speed)")
     gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
-    return spec.run(ep, oi, opts, gen)
+    with _blas_limit(blas_threads):
+        return spec.run(ep, oi, opts, gen)
+
+
+def _blas_limit(n: int | None):
+    import contextlib
+    if n is None:
+        return contextlib.nullcontext()
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # optional: only speed depends on it
+        return contextlib.nullcontext()
+    return threadpool_limits(limits=n, user_api="blas")
 
 
 def _period_or_default(heartbeats) -> float | None:

@@ -34,7 +34,7 @@ import numpy as np
 from shoal.geometry import classical_mds, configuration_distance, multilaterate, reflect, rotation_matrix
 from shoal.solve._fit import Fit, FitOptions, fit_window, relative_covariance, rotation_std, _normal_matrix
 from shoal.solve._result import CycleEstimate, Solution
-from shoal.solve._window import MotionNoise, Window, make_window
+from shoal.solve._window import MotionNoise, Window, make_window, marginal_prior, prior_for
 from shoal.solve.epochs import Epochs
 
 __all__ = ["SpeedOptions", "choose_constellation", "search_candidates", "solve_speed"]
@@ -66,6 +66,10 @@ class SpeedOptions:
     max_extend : int
         At most this many constellation candidates are extended to the whole
         swarm per cycle (best first); when more pass, the cycle is ambiguous.
+    carry_prior : bool
+        While tracking a committed solution, keep the information of the
+        cycle leaving the window as a prior (fixed-lag smoothing), so the
+        rotation keeps improving over the whole track.
     noise : MotionNoise
     fit : FitOptions
     """
@@ -74,10 +78,11 @@ class SpeedOptions:
     constellation_size: int = 5
     n_rotations: int = 24
     cluster_tol_m: float = 0.5
-    max_rotation_std_deg: float = 1.5
+    max_rotation_std_deg: float = 2.5
     consistency_tol_m: float = 1.0
     min_motion_m: float = 0.5
     max_extend: int = 16
+    carry_prior: bool = True
     noise: MotionNoise = field(default_factory=MotionNoise)
     fit: FitOptions = field(default_factory=FitOptions)
 
@@ -346,6 +351,8 @@ def solve_speed(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions()) ->
         # 1. tracking a committed solution
         if track is not None:
             fwin = make_window(ep, track.win.robots, origin, k0, k, noise=opts.noise)
+            if opts.carry_prior and k0 == track.win.cycles[0] + 1:
+                fwin = prior_for(fwin, *marginal_prior(track.win, track.fit.x, track.fit.keep))
             P0 = _shift(ep, track, fwin)
             f = fit_window(fwin, fwin.pack(P0), opts.fit)
             nfev += f.nfev
@@ -411,16 +418,21 @@ def solve_speed(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions()) ->
             if status == "unique":
                 pass
             elif not rot_ok:
+                noise_m = float(np.sqrt(np.sum(best_win.sig_odo ** 2, axis=1)).mean())
                 if motion < opts.min_motion_m:
                     status = "unresolved"
                     msg = (f"no motion yet (largest displacement {motion:.2f} m): ranges fix the shape only "
                            f"up to rotation and reflection")
-                else:
+                elif spread < 2.0 * noise_m:
                     status = "ambiguous"
                     msg = (f"the motion carries no rotation information: relative displacements spread "
-                           f"{spread:.2f} m over the window (a uniform translation?), rotation std "
-                           f"{np.rad2deg(rot_std):.1f} deg > {opts.max_rotation_std_deg} deg; "
+                           f"{spread:.2f} m over the window, below the odometry noise {noise_m:.2f} m "
+                           f"(a uniform translation); rotation std {np.rad2deg(rot_std):.1f} deg, "
                            f"{n_cand} candidate(s) found, rotation and reflection free")
+                else:
+                    status = "ambiguous"
+                    msg = (f"rotation not yet determined: std {np.rad2deg(rot_std):.1f} deg > "
+                           f"{opts.max_rotation_std_deg} deg with {n_cand} candidate(s); waiting for more motion")
             elif n_cand > 1:
                 status = "ambiguous"
                 msg = f"{n_cand} candidates fit the data"

@@ -114,6 +114,9 @@ class Window:
     drn: np.ndarray           # (n, M+1, 2) dead reckoning at the nodes
     sig_odo: np.ndarray       # (n, M)
     sigma_delta: float        # prior std of the common heading offset per interval (rad); 0: none
+    rcycle: np.ndarray = None  # (R,) cycle of each range
+    prior_L: np.ndarray = None   # (k, 2n) square-root information of the first-node prior
+    prior_mu: np.ndarray = None  # (n, 2) prior mean of the first node (relative to the origin)
 
     @property
     def n(self) -> int:
@@ -140,8 +143,17 @@ class Window:
         return self.n_p + self.n_delta
 
     @property
+    def n_prior(self) -> int:
+        return 0 if self.prior_L is None else len(self.prior_L)
+
+    @property
     def n_res(self) -> int:
-        return self.n_ranges + 2 * self.n * (self.n_nodes - 1) + self.n_delta
+        return self.n_ranges + 2 * self.n * (self.n_nodes - 1) + self.n_delta + self.n_prior
+
+    def with_prior(self, L: np.ndarray, mu: np.ndarray) -> "Window":
+        """This window with a prior ``|L (P[:, 0] - mu).ravel()|^2`` on the first node."""
+        from dataclasses import replace
+        return replace(self, prior_L=np.asarray(L, float), prior_mu=np.asarray(mu, float))
 
     # -- parameter vector <-> node positions ------------------------------------------
     def _free(self) -> np.ndarray:
@@ -203,6 +215,8 @@ class Window:
         out = [er, eo.ravel()]
         if self.n_delta:
             out.append(delta / self.sigma_delta)
+        if self.n_prior:
+            out.append(self.prior_L @ (P[:, 0] - self.prior_mu).ravel())
         return np.concatenate(out)
 
     def _pattern(self):
@@ -243,6 +257,10 @@ class Window:
         if self.n_delta:
             out.append((self.n_p + np.arange(self.n_delta)[:, None],
                         np.full((self.n_delta, 1), 1.0 / self.sigma_delta)))
+        if self.n_prior:
+            c0 = self.colmap()[:, 0, :].ravel()
+            c = np.broadcast_to(c0, self.prior_L.shape)
+            out.append((np.maximum(c, 0), np.where(c >= 0, self.prior_L, 0.0)))
         return out
 
     def jacobian(self, x: np.ndarray) -> sp.csr_matrix:
@@ -264,12 +282,19 @@ class Window:
         Hf = np.zeros(nx * nx)
         g = np.zeros(nx)
         start = 0
-        for c, v in self._blocks(x):
+        blocks = self._blocks(x)
+        for bi, (c, v) in enumerate(blocks):
             m = len(c)
             ww = w[start:start + m]
             ee = e[start:start + m]
             start += m
             vw = v * ww[:, None]
+            if self.n_prior and bi == len(blocks) - 1:   # dense prior block: add directly
+                cc = c[0]
+                H = Hf.reshape(nx, nx)
+                H[np.ix_(cc, cc)] += v.T @ vw
+                np.add.at(g, cc, vw.T @ ee)
+                continue
             idx = (c[:, :, None] * nx + c[:, None, :]).ravel()
             Hf += np.bincount(idx, weights=(vw[:, :, None] * v[:, None, :]).ravel(), minlength=nx * nx)
             g += np.bincount(c.ravel(), weights=(vw * ee[:, None]).ravel(), minlength=nx)
@@ -338,4 +363,114 @@ def make_window(ep: Epochs, robots: np.ndarray, origin: int, k0: int, k1: int, *
     k2 = noise.speed_frac ** 2 + np.deg2rad(noise.sigma_heading_deg) ** 2 + noise.odo_frac ** 2
     sig_odo = np.sqrt((k2 * D * D + noise.odo_floor_m ** 2) / 2.0)
     return Window(robots, int(loc[origin]), nodes, (k0, k1), gid, a, b, ma, wa, mb, wb, dlt_a, dlt_b,
-                  r, dz, sig_r, drn, sig_odo, float(np.deg2rad(noise.sigma_common_heading_deg)))
+                  r, dz, sig_r, drn, sig_odo, float(np.deg2rad(noise.sigma_common_heading_deg)),
+                  rcycle=R.cycle[gid])
+
+
+def marginal_prior(win: Window, x: np.ndarray, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Information on the second node left by dropping the window's first cycle.
+
+    Fixed-lag smoothing: the factors that touch only the first interval (its
+    cycle's ranges, its odometry, its heading offset, and this window's own
+    prior) are kept as a Gaussian prior on node 1 by marginalising node 0 out
+    (Schur complement), so information -- in particular on the rotation --
+    accumulates over the whole track instead of being forgotten with the
+    window.  Computed without a gauge (all robots' node-0 and node-1
+    positions free): the result is invariant to a common translation.
+
+    Returns
+    -------
+    robots : ndarray of int, shape (n,)
+        Global robot indices (the window's).
+    Lambda : ndarray, shape (2n, 2n)
+        Information matrix on node-1 positions, (robot, axis) order, 1/m^2.
+    mu : ndarray, shape (n, 2)
+        Node-1 positions relative to the origin (the prior mean).
+    """
+    n = win.n
+    P, delta = win.unpack(x)
+    nv = 4 * n + 1                        # node 0, node 1, delta_0
+
+    def col(robot, node, axis):
+        return node * 2 * n + 2 * robot + axis
+
+    rows_c, rows_v = [], []
+    sel = (win.rcycle == win.cycles[0]) & keep & (win.ma == 0) & (win.mb == 0)
+    if sel.any():
+        a, b, wa, wb = win.a[sel], win.b[sel], win.wa[sel], win.wb[sel]
+        pa = win.positions(P, a, win.ma[sel], wa, win.dlt_a[sel])
+        pb = win.positions(P, b, win.mb[sel], wb, win.dlt_b[sel])
+        d = pa - pb
+        rho = np.sqrt(np.sum(d * d, axis=1) + win.dz[sel] ** 2)
+        g = d / (np.maximum(rho, 1e-9) * win.sig_r[sel])[:, None]
+        cols = np.stack([col(a, 0, 0), col(a, 0, 1), col(a, 1, 0), col(a, 1, 1),
+                         col(b, 0, 0), col(b, 0, 1), col(b, 1, 0), col(b, 1, 1)], axis=1)
+        vals = np.concatenate([(1 - wa)[:, None] * g, wa[:, None] * g, -(1 - wb)[:, None] * g,
+                               -wb[:, None] * g], axis=1)
+        rows_c.append(cols)
+        rows_v.append(vals)
+    # odometry of interval 0 (with the common heading offset delta_0)
+    D = win.drn[:, 1] - win.drn[:, 0]
+    s = win.sig_odo[:, 0]
+    i = np.arange(n)
+    for ax in (0, 1):
+        cols = [col(i, 1, ax), col(i, 0, ax)]
+        vals = [1.0 / s, -1.0 / s]
+        if win.n_delta:
+            c, sn = np.cos(delta[0]), np.sin(delta[0])
+            dRD = (-sn * D[:, 0] - c * D[:, 1]) if ax == 0 else (c * D[:, 0] - sn * D[:, 1])
+            cols.append(np.full(n, 4 * n))
+            vals.append(-dRD / s)
+        rows_c.append(np.stack(cols, axis=1))
+        rows_v.append(np.stack(vals, axis=1))
+    H = np.zeros((nv, nv))
+    for c, v in zip(rows_c, rows_v):
+        idx = (c[:, :, None] * nv + c[:, None, :]).ravel()
+        H += np.bincount(idx, weights=(v[:, :, None] * v[:, None, :]).ravel(), minlength=nv * nv).reshape(nv, nv)
+    if win.n_delta:
+        H[4 * n, 4 * n] += 1.0 / win.sigma_delta ** 2
+    else:
+        H[4 * n, 4 * n] += 1.0
+    if win.n_prior:
+        c0 = np.arange(2 * n)
+        H[np.ix_(c0, c0)] += win.prior_L.T @ win.prior_L
+    m = np.r_[np.arange(2 * n), 4 * n]
+    k = np.arange(2 * n, 4 * n)
+    Hmm = H[np.ix_(m, m)]
+    Hmk = H[np.ix_(m, k)]
+    Lam = H[np.ix_(k, k)] - Hmk.T @ np.linalg.solve(Hmm, Hmk)
+    Lam = 0.5 * (Lam + Lam.T)
+    mu = P[:, 1] - P[win.origin, 1]
+    return win.robots.copy(), Lam, mu
+
+
+def prior_for(win: Window, robots: np.ndarray, Lam: np.ndarray, mu: np.ndarray) -> Window:
+    """``win`` with the prior (from :func:`marginal_prior`) mapped onto its robots.
+
+    Robots of the prior missing from ``win`` are marginalised out; robots of
+    ``win`` without prior get none.  The translation null space of ``Lam``
+    is dropped, so only relative positions (and the rotation) are constrained.
+    """
+    gl = {int(g): i for i, g in enumerate(robots)}
+    common = [(j, gl[int(g)]) for j, g in enumerate(win.robots) if int(g) in gl]
+    if len(common) < 2:
+        return win
+    keep_old = np.array([o for _, o in common])
+    drop_old = np.setdiff1d(np.arange(len(robots)), keep_old)
+    kv = np.stack([2 * keep_old, 2 * keep_old + 1], axis=1).ravel()
+    if drop_old.size:
+        dv = np.stack([2 * drop_old, 2 * drop_old + 1], axis=1).ravel()
+        A = Lam[np.ix_(kv, kv)] - Lam[np.ix_(kv, dv)] @ np.linalg.solve(Lam[np.ix_(dv, dv)], Lam[np.ix_(dv, kv)])
+    else:
+        A = Lam[np.ix_(kv, kv)]
+    n = win.n
+    big = np.zeros((2 * n, 2 * n))
+    new = np.array([j for j, _ in common])
+    nv_ = np.stack([2 * new, 2 * new + 1], axis=1).ravel()
+    big[np.ix_(nv_, nv_)] = 0.5 * (A + A.T)
+    w, V = np.linalg.eigh(big)
+    ok = w > 1e-9 * max(w.max(), 1e-300)
+    L = (np.sqrt(w[ok])[:, None] * V[:, ok].T)
+    m = np.zeros((n, 2))
+    m[new] = mu[keep_old] - mu[gl[int(win.robots[win.origin])]] if int(win.robots[win.origin]) in gl else mu[keep_old]
+    return win.with_prior(L, m)

@@ -1,0 +1,105 @@
+"""Acceptance study for Method 1 (issue 3): simulated 20-robot swarms, many seeds.
+
+Scenario: the default (20 robots 3-50 m apart, flocking at ~0.7 m/s, 4 s TDMA
+cycles, range noise 0.1 m, 2 % multipath outliers, compass 2 deg (+0.5 deg
+bias), speed log 3 %), ``--cycles`` cycles.  Per seed: the first cycle with
+status ``unique``, the RMSE of committed rows against the truth (all robots but
+the origin), the largest committed row error, and whether a *wrong candidate*
+was ever committed (a committed configuration more than ``--wrong-m`` RMS from
+the truth: a mirror image or a rotated ghost, not an imprecise true one).
+The row-level figure of ``shoal.eval.evaluate`` (rows > 1 m off) is printed too.
+
+Run:  python benchmarks/accept_speed.py --seeds 50 [--jobs 2] [--json OUT] [--current 0.1]
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # small matrices: one BLAS thread per process
+
+import argparse
+import json
+import time
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+
+
+def run_seed(seed: int, n: int, cycles: int, wrong_m: float, current: float, outliers: float | None):
+    from shoal.sim import default_scenario, simulate
+    from shoal.solve import solve
+
+    upd = {"swarm": {"n_robots": n}, "duration_s": 4.0 * cycles}
+    if current:
+        upd["motion"] = {"current_north_mps": current}
+    if outliers is not None:
+        upd["acoustics"] = {"outlier_rate": outliers}
+    res = simulate(default_scenario().with_updates(**upd), rng=seed)
+    t0 = time.perf_counter()
+    sol = solve(res.heartbeats, method="speed")
+    dt = time.perf_counter() - t0
+    errs, wrong, rows_over_1m = [], False, 0
+    for c in sol.cycles:
+        if c.status != "unique":
+            continue
+        tr = res.positions_at(np.full(len(sol.ids), c.t), sol.ids)[:, :2]
+        tr = tr - tr[np.searchsorted(sol.ids, sol.origin)]
+        ok = np.all(np.isfinite(c.positions), axis=1)
+        ok[np.searchsorted(sol.ids, sol.origin)] = False
+        e = np.linalg.norm(c.positions[ok] - tr[ok], axis=1)
+        errs.append(e)
+        rows_over_1m += int(np.sum(e > 1.0))
+        if np.sqrt(np.mean(e ** 2)) > wrong_m:
+            wrong = True
+    e = np.concatenate(errs) if errs else np.zeros(0)
+    return {"seed": seed, "first_unique_cycle": sol.first_unique_cycle,
+            "rmse_m": float(np.sqrt(np.mean(e ** 2))) if e.size else float("nan"),
+            "max_m": float(e.max()) if e.size else float("nan"), "committed_rows": int(e.size),
+            "rows_over_1m": rows_over_1m, "wrong_candidate": wrong, "solve_s": dt,
+            "s_per_cycle": dt / max(len(sol.cycles), 1)}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=50)
+    ap.add_argument("--first-seed", type=int, default=1)
+    ap.add_argument("--robots", type=int, default=20)
+    ap.add_argument("--cycles", type=int, default=10)
+    ap.add_argument("--wrong-m", type=float, default=3.0)
+    ap.add_argument("--current", type=float, default=0.0, help="north current (m/s)")
+    ap.add_argument("--outliers", type=float, default=None, help="outlier rate (default: scenario's 0.02)")
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--json", default=None)
+    a = ap.parse_args(argv)
+    seeds = list(range(a.first_seed, a.first_seed + a.seeds))
+    with ProcessPoolExecutor(a.jobs) as ex:
+        rows = list(ex.map(run_seed, seeds, [a.robots] * len(seeds), [a.cycles] * len(seeds),
+                           [a.wrong_m] * len(seeds), [a.current] * len(seeds), [a.outliers] * len(seeds)))
+    print(f"{'seed':>5} {'unique@':>7} {'rmse_m':>7} {'max_m':>6} {'rows>1m':>7} {'wrong':>5} {'s/cycle':>7}")
+    for r in rows:
+        fu = "-" if r["first_unique_cycle"] is None else r["first_unique_cycle"]
+        print(f"{r['seed']:>5} {fu:>7} {r['rmse_m']:>7.3f} {r['max_m']:>6.2f} {r['rows_over_1m']:>7} "
+              f"{str(r['wrong_candidate']):>5} {r['s_per_cycle']:>7.3f}")
+    fu = np.array([np.inf if r["first_unique_cycle"] is None else r["first_unique_cycle"] for r in rows])
+    allerr = np.array([r["rmse_m"] for r in rows])
+    n_rows = sum(r["committed_rows"] for r in rows)
+    pooled = np.sqrt(np.nansum([r["rmse_m"] ** 2 * r["committed_rows"] for r in rows]) / max(n_rows, 1))
+    summary = {
+        "seeds": len(rows), "robots": a.robots, "cycles": a.cycles, "current_mps": a.current,
+        "unique_by_cycle_2": int(np.sum(fu <= 2)), "unique_by_cycle_4": int(np.sum(fu <= 4)),
+        "never_unique": int(np.sum(~np.isfinite(fu))),
+        "median_first_unique_cycle": float(np.median(fu)),
+        "pooled_rmse_m": float(pooled), "median_seed_rmse_m": float(np.nanmedian(allerr)),
+        "wrong_candidate_seeds": int(sum(r["wrong_candidate"] for r in rows)),
+        "rows_over_1m": int(sum(r["rows_over_1m"] for r in rows)), "committed_rows": int(n_rows),
+        "mean_s_per_cycle": float(np.mean([r["s_per_cycle"] for r in rows])),
+    }
+    print(json.dumps(summary, indent=1))
+    if a.json:
+        with open(a.json, "w") as fh:
+            json.dump({"summary": summary, "rows": rows}, fh, indent=1)
+
+
+if __name__ == "__main__":
+    main()
