@@ -156,6 +156,15 @@ def initial_layout(swarm: Swarm, migration_heading_deg: float, rng: np.random.Ge
     return np.c_[pts, depth], heading
 
 
+def _sum_by(index, vec, n):
+    """Sum rows of ``vec`` (m, 2) into ``n`` bins by ``index``: shape (n, 2), float."""
+    out = np.zeros((n, 2))
+    if len(index):
+        out[:, 0] = np.bincount(index, vec[:, 0], minlength=n)
+        out[:, 1] = np.bincount(index, vec[:, 1], minlength=n)
+    return out
+
+
 def _ou(x, tau, sigma, dt, rng):
     """One step of an Ornstein-Uhlenbeck process with stationary std ``sigma``."""
     a = np.exp(-dt / tau)
@@ -192,6 +201,7 @@ def simulate_motion(sc: Scenario, rng: np.random.Generator) -> Trajectory:
     h = head0.copy()
     v = cruise.copy() if m.mode != "waypoints" else cruise.copy()
     wander = np.zeros(n)
+    wander_rate = np.zeros(n)
     speed_dev = np.zeros(n)
     target_depth = p[:, 2].copy()
     mig = m.migration_heading_deg
@@ -203,7 +213,6 @@ def simulate_motion(sc: Scenario, rng: np.random.Generator) -> Trajectory:
         lost_at[index[w.robot]] = min(lost_at[index[w.robot]], w.start_s)
     surf = [(index[w.robot], w.start_s, w.end_s) for w in sc.faults.surface]
 
-    sigma_wander = m.wander_dps * np.sqrt(30.0 / 2.0)  # OU with 30 s memory: random walk of wander_dps/sqrt(s)
     sep_min = sw.min_separation_m
     for k in range(n_steps):
         t = times[k]
@@ -212,7 +221,10 @@ def simulate_motion(sc: Scenario, rng: np.random.Generator) -> Trajectory:
             break
         mig = mig + m.migration_turn_dps * np.sqrt(dt) * rng.standard_normal()
         mig_u = np.array([np.cos(np.radians(mig)), np.sin(np.radians(mig))])
-        wander = _ou(wander, 30.0, sigma_wander, dt, rng)
+        # heading wander: a smooth random turn rate (OU, 10 s memory, std wander_dps) integrated into an
+        # offset that relaxes over a minute -- robots meander, they do not jitter
+        wander_rate = _ou(wander_rate, 10.0, m.wander_dps, dt, rng)
+        wander = wander * (1.0 - dt / 60.0) + wander_rate * dt
         speed_dev = _ou(speed_dev, 20.0, m.speed_wander, dt, rng)
         v_target = np.clip(cruise * (1 + speed_dev), 0.0, m.max_speed_mps)
         hu = np.c_[np.cos(np.radians(h)), np.sin(np.radians(h))]
@@ -234,8 +246,7 @@ def simulate_motion(sc: Scenario, rng: np.random.Generator) -> Trajectory:
             close = d < m.separation_m
             if np.any(close):
                 w = (m.separation_m / np.maximum(d[close], 0.1) - 1.0)
-                sep[:, 0] = -np.bincount(i[close], u[close, 0] * w, minlength=n)
-                sep[:, 1] = -np.bincount(i[close], u[close, 1] * w, minlength=n)
+                sep = -_sum_by(i[close], u[close] * w[:, None], n)
             # slow down when a close neighbour is ahead
             slow = np.ones(n)
             ahead = close & (np.einsum("ij,ij->i", u, hu[i]) > 0.0)
@@ -246,40 +257,54 @@ def simulate_motion(sc: Scenario, rng: np.random.Generator) -> Trajectory:
                 first = np.r_[True, ia[1:] != ia[:-1]]
                 slow[ia[first]] = fa[first]
             if m.mode == "flocking":
+                # Zones (Couzin et al. 2002): repulsion below separation_m (above), orientation up to
+                # alignment_radius_m, attraction up to neighbour_radius_m.
                 inr = d < m.neighbour_radius_m
                 cnt = np.bincount(i[inr], minlength=n).astype(float)
-                ii, jj = i[inr], j[inr]
-                align = np.c_[np.bincount(ii, hu[jj, 0], minlength=n), np.bincount(ii, hu[jj, 1], minlength=n)]
-                rel = p[jj, :2] - p[ii, :2]
-                coh = np.c_[np.bincount(ii, rel[:, 0], minlength=n), np.bincount(ii, rel[:, 1], minlength=n)]
-                has = cnt > 0
-                align[has] /= cnt[has, None]
-                coh[has] /= (cnt[has, None] * m.neighbour_radius_m)
+                ori = inr & (d >= m.separation_m) & (d < m.alignment_radius_m)
+                att = inr & (d >= m.alignment_radius_m)
+                io, jo = i[ori], j[ori]
+                align = hu + _sum_by(io, hu[jo], n)
+                align /= np.maximum(np.hypot(align[:, 0], align[:, 1]), 1e-9)[:, None]
+                ia = i[att]
+                coh = _sum_by(ia, u[att], n)
+                coh /= np.maximum(np.hypot(coh[:, 0], coh[:, 1]), 1.0)[:, None]
                 # keep the group together, as the mission controller does: a straggler with fewer
                 # than two neighbours, or a robot farther than swarm_radius_m from the swarm's
                 # centroid, is pulled back towards it (a split sub-flock would never rejoin)
                 to_c = p[:, :2].mean(axis=0) - p[:, :2]
                 dc = np.hypot(to_c[:, 0], to_c[:, 1])
                 far = np.clip((dc - m.swarm_radius_m) / m.swarm_radius_m, 0.0, 2.0)
-                coh = coh + far[:, None] * to_c / np.maximum(dc, 1e-9)[:, None]
+                coh = coh + 2.0 * far[:, None] * to_c / np.maximum(dc, 1e-9)[:, None]
                 few = cnt < 2
                 if np.any(few):
-                    coh[few] = to_c[few] / np.maximum(dc[few], 1e-9)[:, None]
-                    align[few] = 0.0
-                desired = (m.w_separation * sep + m.w_alignment * align + m.w_cohesion * coh * 4.0
+                    coh[few] = 2.0 * to_c[few] / np.maximum(dc[few], 1e-9)[:, None]
+                    align[few] = hu[few]
+                desired = (m.w_separation * sep + m.w_alignment * align + m.w_cohesion * coh
                            + m.w_migration * mig_u[None, :])
-                # speed matching: a robot ahead of its neighbours eases off, one behind catches up
-                ahead_m = -np.einsum("ij,ij->i", coh * m.neighbour_radius_m, hu)
-                v_target = np.clip(v_target - 0.1 * m.w_cohesion * ahead_m, 0.0, m.max_speed_mps)
+                # speed matching: a robot ahead of its neighbours' centroid eases off, one behind catches up
+                ii, jj = i[inr], j[inr]
+                rel = p[jj, :2] - p[ii, :2]
+                cen = _sum_by(ii, rel, n)
+                cen /= np.maximum(cnt, 1.0)[:, None]
+                cen = np.where(few[:, None], to_c, cen)
+                ahead_m = -np.einsum("ij,ij->i", cen, hu)
+                v_target = np.clip(v_target - m.speed_matching_gain * ahead_m, 0.0, m.max_speed_mps)
             else:  # formation: keep the slot relative to a centre moving on the migration heading
                 centre = centre + m.cruise_speed_mps * mig_u * dt
                 err = (centre + slots) - p[:, :2]
                 vel = m.cruise_speed_mps * mig_u[None, :] + m.formation_gain * err
                 desired = vel + m.w_separation * sep * 0.3
                 v_target = np.clip(np.hypot(vel[:, 0], vel[:, 1]), 0, m.max_speed_mps)
+        desired = desired + m.w_inertia * hu  # keep going unless the rules say otherwise
+        # guidance is low-pass filtered (time constant guidance_tau_s): the rules steer, they do not jerk
+        a = dt / (m.guidance_tau_s + dt)
+        cmd = desired if k == 0 else (1 - a) * cmd + a * desired
+        desired = cmd
         dn = np.hypot(desired[:, 0], desired[:, 1])
         h_des = np.where(dn > 1e-6, np.degrees(np.arctan2(desired[:, 1], desired[:, 0])), h) + wander
-        dh = np.clip(wrap_deg(h_des - h), -m.max_turn_rate_dps * dt, m.max_turn_rate_dps * dt)
+        # a heading autopilot: proportional turn (time constant 1 / heading_gain), limited in rate
+        dh = np.clip(m.heading_gain * wrap_deg(h_des - h) * dt, -m.max_turn_rate_dps * dt, m.max_turn_rate_dps * dt)
         h = (h + dh) % 360.0
         v_target = v_target * slow
         v = v + np.clip(v_target - v, -m.max_accel_mps2 * dt, m.max_accel_mps2 * dt)
