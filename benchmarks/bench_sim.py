@@ -3,7 +3,7 @@
 Targets (2-core machine): 20 robots for one hour of mission, and 1000 robots
 for 100 cycles, each under 30 s.  Run:  python benchmarks/bench_sim.py [--json OUT]
 
-The 1000-robot swarm is range-limited (50 m) and spread over a ~260 m wide
+The 1000-robot swarm is range-limited (50 m) and spread over a ~500 m wide
 patch; it uses the default 4 s cycle (a 1000-slot TDMA cycle is not
 physical at that rate: the point is the simulator's cost per robot-cycle).
 Figures printed: wall time of `simulate()` (motion, schedule, acoustics,
@@ -45,7 +45,7 @@ def cases():
     yield "20 robots, 1 h", base.with_updates(duration_s=3600.0)
     yield "1000 robots, 100 cycles", base.with_updates(
         duration_s=100 * 4.0 - 1.0,
-        swarm={"n_robots": 1000, "cluster_radius_m": 130.0},
+        swarm={"n_robots": 1000, "cluster_radius_m": 250.0},
         acoustics={"max_range_m": 50.0},
         output={"truth_period_s": 4.0})
 

@@ -193,6 +193,7 @@ def simulate_motion(sc: Scenario, rng: np.random.Generator) -> Trajectory:
         d0 = np.array([wp[k] - wp[0] for wp, k in zip(wps, wp_next)])
         head0 = np.where(np.hypot(d0[:, 0], d0[:, 1]) > 0, np.degrees(np.arctan2(d0[:, 1], d0[:, 0])) % 360, 0.0)
     slots = pos0[:, :2] - pos0[:, :2].mean(axis=0)
+    swarm_radius = m.swarm_radius_m or max(float(np.hypot(slots[:, 0], slots[:, 1]).max()), 10.0)
 
     pos = np.empty((n_steps, n, 3))
     heading = np.empty((n_steps, n))
@@ -274,7 +275,7 @@ def simulate_motion(sc: Scenario, rng: np.random.Generator) -> Trajectory:
                 # centroid, is pulled back towards it (a split sub-flock would never rejoin)
                 to_c = p[:, :2].mean(axis=0) - p[:, :2]
                 dc = np.hypot(to_c[:, 0], to_c[:, 1])
-                far = np.clip((dc - m.swarm_radius_m) / m.swarm_radius_m, 0.0, 2.0)
+                far = np.clip((dc - swarm_radius) / swarm_radius, 0.0, 2.0)
                 coh = coh + 2.0 * far[:, None] * to_c / np.maximum(dc, 1e-9)[:, None]
                 few = cnt < 2
                 if np.any(few):

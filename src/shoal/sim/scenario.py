@@ -99,8 +99,9 @@ class Motion(_Model):
     alignment_radius_m: float = Field(12.0, gt=0, le=10_000, description="flocking: align with neighbours closer than this (m)")
     neighbour_radius_m: float = Field(30.0, gt=0, le=10_000, description="flocking: attraction to neighbours closer than this (m)")
     speed_matching_gain: float = Field(0.04, ge=0, le=10, description="flocking: speed change per m ahead of the neighbours (1/s)")
-    swarm_radius_m: float = Field(20.0, gt=0, le=100_000,
-                                  description="flocking: robots farther than this from the centroid steer back (m)")
+    swarm_radius_m: float | None = Field(
+        None, gt=0, le=100_000,
+        description="flocking: robots farther than this from the centroid steer back (m); default: the start radius")
     w_separation: float = Field(2.0, ge=0, le=100, description="flocking weight: separation")
     w_alignment: float = Field(0.5, ge=0, le=100, description="flocking weight: alignment")
     w_cohesion: float = Field(0.6, ge=0, le=100, description="flocking weight: cohesion")
