@@ -228,3 +228,32 @@ def test_bound_for_log_equals_direct_bound_on_the_same_ranges():
     # a longer window with odometry also fixes the rotation, so it bounds more: never below zero, finite
     lb3 = crlb_for_log(res.heartbeats, truth, sigma_r_m=SIGMA_R_M, window=3)
     assert np.all(np.isfinite(lb3.per_robot_m[2]))
+
+
+def test_fisher_of_ranges_is_jacobian_product():
+    """The block-assembled Fisher matrix equals J^T diag(1/sigma^2) J from the Jacobian."""
+    rng = np.random.default_rng(13)
+    p = rng.uniform(-20, 20, (2, 5, 2))
+    d = rng.uniform(0, 30, (2, 5))
+    pairs = np.array([(0, 0, 1), (0, 2, 3), (1, 0, 3), (1, 1, 2), (1, 3, 1), (0, 0, 1), (1, 4, 0)])
+    sig = rng.uniform(0.05, 0.3, len(pairs))
+    J = range_jacobian(p, d, pairs)
+    b = crlb(p, d, pairs, sigma_r_m=sig)
+    np.testing.assert_allclose(b.fisher, (J / sig[:, None] ** 2).T @ J, rtol=1e-12, atol=1e-12)
+
+
+def test_longer_windows_never_bound_higher():
+    """More cycles of the same data add information: window 0 (all) <= window 2 <= ... at each cycle."""
+    from shoal.eval.crlb import crlb_for_log
+    from shoal.io.tables import Table
+    from shoal.sim import default_scenario, simulate
+
+    res = simulate(default_scenario().with_updates(swarm={"n_robots": 4}, duration_s=20.0), rng=4)
+    truth = Table({k: np.asarray(v) for k, v in res.truth().items()})
+    b2 = crlb_for_log(res.heartbeats, truth, sigma_r_m=SIGMA_R_M, window=2).per_robot_m
+    b0 = crlb_for_log(res.heartbeats, truth, sigma_r_m=SIGMA_R_M, window=0).per_robot_m
+    full = np.isfinite(b2).all(axis=1)
+    assert full.sum() >= 3
+    assert np.all(b0[full] <= b2[full] * (1 + 1e-9))
+    with pytest.raises(ValueError, match="window"):
+        crlb_for_log(res.heartbeats, truth, sigma_r_m=SIGMA_R_M, window=-1)

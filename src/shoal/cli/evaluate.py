@@ -65,7 +65,7 @@ def evaluate(
                                     "report the Cramer-Rao bound and RMSE/bound."),
     sigma_r: float | None = typer.Option(None, "--sigma-r", help="Range noise std (m) for the bound."),
     window: int | None = typer.Option(None, "--window", help="Cycles of ranges and odometry per bound "
-                                      "(default: the shoal solver's window)."),
+                                      "(default: the shoal solver's window; 0: every cycle so far)."),
     strict_times: bool = typer.Option(False, "--strict-times", help="Fail on an estimate row outside the "
                                       "truth's time span (default: leave it out and say how many)."),
     as_json: bool = typer.Option(False, "--json", help="Print the figures as JSON."),
@@ -92,9 +92,9 @@ def evaluate(
 
             o = origin if origin is not None else default_origin(est_t)
             lb = crlb_for_log(read_log(log).heartbeats, truth_t, sigma_r_m=sigma_r, origin=o,
-                              window=window or _solver_window())
+                              window=_solver_window() if window is None else window)
             bound = lb.at(est_t["t"], est_t["id"])
-            note = (f"window {lb.window} cycles, "
+            note = (("all cycles so far, " if lb.window == 0 else f"window {lb.window} cycles, ")
                     + ("ranges only" if lb.motion is None else
                        "ranges + compass" + (" + speed" if lb.motion.speed_sigma_frac else "")))
         ev = _evaluate(est_t, truth_t, origin=origin, wrong_threshold_m=threshold, crlb_m=bound,

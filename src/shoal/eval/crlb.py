@@ -223,10 +223,41 @@ def _odometry_information(p: np.ndarray, motion: MotionNoise) -> np.ndarray:
                     continue  # direction of a displacement that small is no information
                 g = np.array([-delta[1], delta[0]]) / L ** 2
                 info = np.outer(g, g) / sig_psi ** 2
-            H = np.zeros((2, F.shape[0]))
-            H[:, a:a + 2] = -np.eye(2)
-            H[:, b:b + 2] = np.eye(2)
-            F += H.T @ info @ H
+            _add_pair_block(F, a, b, info)
+    return F
+
+
+def _add_pair_block(F: np.ndarray, a: int, b: int, info: np.ndarray) -> None:
+    """``F += H^T info H`` for ``H = [.. -I (at a) .. +I (at b) ..]``, by blocks."""
+    F[a:a + 2, a:a + 2] += info
+    F[b:b + 2, b:b + 2] += info
+    F[a:a + 2, b:b + 2] -= info
+    F[b:b + 2, a:a + 2] -= info
+
+
+def _range_information(p: np.ndarray, d: np.ndarray, pairs: np.ndarray, sig: np.ndarray) -> np.ndarray:
+    """Fisher information ``J^T diag(1/sigma^2) J`` of the ranges, assembled by 2x2 blocks."""
+    n_nodes, n = p.shape[:2]
+    dim = 2 * n_nodes * n
+    F = np.zeros((dim, dim))
+    if not len(pairs):
+        return F
+    k, i, j = pairs[:, 0], pairs[:, 1], pairs[:, 2]
+    dh = p[k, i] - p[k, j]
+    r = np.sqrt((dh ** 2).sum(axis=1) + (d[k, i] - d[k, j]) ** 2)
+    ok = r > 0  # coincident robots: undefined gradient, no information
+    g = np.zeros_like(dh)
+    g[ok] = dh[ok] / r[ok, None]
+    blocks = g[:, :, None] * g[:, None, :] / (sig ** 2)[:, None, None]
+    a = 2 * (k * n + i)
+    b = 2 * (k * n + j)
+    for r0 in (0, 1):
+        for c0 in (0, 1):
+            v = blocks[:, r0, c0]
+            np.add.at(F, (a + r0, a + c0), v)
+            np.add.at(F, (b + r0, b + c0), v)
+            np.add.at(F, (a + r0, b + c0), -v)
+            np.add.at(F, (b + r0, a + c0), -v)
     return F
 
 
@@ -329,8 +360,7 @@ def crlb(positions_m, depths_m=None, pairs=None, *, sigma_r_m: float | np.ndarra
     if not np.all((sig > 0) & np.isfinite(sig)):
         raise ValueError(f"sigma_r_m must be positive and finite; got {sigma_r_m!r}")
 
-    J = range_jacobian(p, d, pr)
-    F = (J / sig[:, None] ** 2).T @ J
+    F = _range_information(p, d, pr, sig)
     linked = motion is not None and n_nodes > 1
     if linked:
         F = F + _odometry_information(p, motion)
@@ -416,7 +446,7 @@ class LogBound:
     origin : int
         Origin robot id.
     window : int
-        Cycles per bound.
+        Cycles per bound (0: all cycles so far).
     motion : MotionNoise or None
         Odometry model used (None: ranges only).
     """
@@ -461,7 +491,8 @@ def crlb_for_log(heartbeats, truth, *, sigma_r_m: float, origin: int | None = No
     origin : int, optional
         Origin robot id (default: the smallest id).
     window : int
-        Cycles per bound (>= 1).
+        Cycles per bound (>= 1); 0: every cycle from the first to this one
+        (the bound of a solver that keeps its whole track).
     motion : MotionNoise, None or "auto"
         ``"auto"``: compass 2 deg, and speed 3 % where the log has speeds
         (heading only otherwise, none without headings).
@@ -474,8 +505,8 @@ def crlb_for_log(heartbeats, truth, *, sigma_r_m: float, origin: int | None = No
     """
     from shoal.solve.epochs import build_epochs
 
-    if int(window) < 1:
-        raise ValueError(f"window must be >= 1; got {window!r}")
+    if int(window) < 0:
+        raise ValueError(f"window must be >= 0 (0: every cycle so far); got {window!r}")
     ep = build_epochs(heartbeats)
     ids = np.asarray(ep.ids)
     o_id = int(ids[0]) if origin is None else int(origin)
@@ -500,7 +531,7 @@ def crlb_for_log(heartbeats, truth, *, sigma_r_m: float, origin: int | None = No
     rg = ep.ranges
     per = np.full((len(centres), len(ids)), np.inf)
     for k in range(len(centres)):
-        k0 = max(0, k - int(window) + 1)
+        k0 = 0 if int(window) == 0 else max(0, k - int(window) + 1)
         sel = (rg.cycle >= k0) & (rg.cycle <= k) & (rg.rx != rg.tx)
         if not sel.any():
             continue
