@@ -53,7 +53,7 @@ def levenberg_marquardt(fun: Callable[[np.ndarray], np.ndarray],
                         jac: Callable[[np.ndarray], sp.spmatrix] | None, x0: np.ndarray, *,
                         normal: Callable | None = None,
                         mask: np.ndarray | None = None, huber_k: float | None = None,
-                        max_iter: int = 50, xtol: float = 1e-4, ftol: float = 1e-5) -> LMResult:
+                        max_iter: int = 50, xtol: float = 1e-4, ftol: float = 1e-4) -> LMResult:
     """Minimise ``sum rho(fun(x)[mask])`` by damped Gauss-Newton (Marquardt scaling).
 
     ``fun`` returns normalised residuals, shape (m,); ``jac`` their Jacobian,

@@ -336,7 +336,10 @@ def solve_speed(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions()) ->
     prev_cands: list[np.ndarray] | None = None   # previous cycle's candidates at its end node (rel)
     prev_free = True                            # previous cycle had a free rotation / nothing
     has_motion = ep.has_speed()
+    t_last = float(ep.hb_t.max())
     for k in range(ep.n_cycles):
+        if k > 0 and ep.boundaries[k + 1] > t_last + 0.5 * ep.period_s:
+            break  # a trailing partial cycle: the log ends before it does
         t_start = time.perf_counter()
         k0 = max(0, k - opts.window + 1)
         t_end = ep.boundaries[k + 1]

@@ -37,6 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from shoal.solve._kernels import accumulate_normal
 from shoal.solve.epochs import Epochs
 
 __all__ = ["MotionNoise", "Window", "make_window"]
@@ -277,9 +278,9 @@ class Window:
                              shape=(self.n_res, self.n_x))
 
     def normal_equations(self, x: np.ndarray, e: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``H = J^T W J`` (dense) and ``g = J^T W e`` without forming J: O(nnz) with bincount."""
+        """``H = J^T W J`` (dense) and ``g = J^T W e`` without forming J (row-block kernel)."""
         nx = self.n_x
-        Hf = np.zeros(nx * nx)
+        H = np.zeros((nx, nx))
         g = np.zeros(nx)
         start = 0
         blocks = self._blocks(x)
@@ -288,17 +289,14 @@ class Window:
             ww = w[start:start + m]
             ee = e[start:start + m]
             start += m
-            vw = v * ww[:, None]
             if self.n_prior and bi == len(blocks) - 1:   # dense prior block: add directly
                 cc = c[0]
-                H = Hf.reshape(nx, nx)
+                vw = v * ww[:, None]
                 H[np.ix_(cc, cc)] += v.T @ vw
                 np.add.at(g, cc, vw.T @ ee)
                 continue
-            idx = (c[:, :, None] * nx + c[:, None, :]).ravel()
-            Hf += np.bincount(idx, weights=(vw[:, :, None] * v[:, None, :]).ravel(), minlength=nx * nx)
-            g += np.bincount(c.ravel(), weights=(vw * ee[:, None]).ravel(), minlength=nx)
-        return Hf.reshape(nx, nx), g
+            accumulate_normal(H, g, c, v, ww, ee)
+        return H, g
 
     def range_mask(self, keep_ranges: np.ndarray) -> np.ndarray:
         """Residual mask from a per-range keep mask (odometry and priors always kept)."""
