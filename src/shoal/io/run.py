@@ -65,6 +65,7 @@ def write_run(result, out_dir: str | os.PathLike) -> dict:
         "stats": result.stats,
         "range_error": range_error_summary(result),
         "bytes_per_heartbeat_json": nbytes["log"] / max(len(hbs), 1),
+        "wire": result.wire_stats if result.scenario.schedule.wire_codec else None,
         "files": {k: str(v) for k, v in paths.items()},
         "bytes": nbytes,
     }

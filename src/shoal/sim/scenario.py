@@ -159,6 +159,8 @@ class Schedule(_Model):
     bit_rate_bps: float = Field(80.0, gt=0, le=1e7, description="acoustic link bit rate (bit/s), mode 'tdma'")
     heartbeat_bytes: int = Field(32, ge=1, le=65_536, description="heartbeat frame size (bytes), mode 'tdma'")
     guard_s: float = Field(0.1, ge=0, le=100, description="guard time per slot (s), mode 'tdma'")
+    wire_codec: bool = Field(False, description="route every heartbeat through the binary codec (docs/wire.md): the log "
+                             "holds what receivers decode; in 'tdma' mode the slot fits the largest frame")
     jitter_std_s: float = Field(0.005, ge=0, le=10, description="emission time jitter, std (s)")
     start_s: float = Field(0.0, ge=0, description="time of the first slot (s)")
 

@@ -44,7 +44,12 @@ def cycle_period(sc: Scenario) -> float:
     s = sc.schedule
     if s.mode == "fixed":
         return s.cycle_period_s
-    slot = s.heartbeat_bytes * 8.0 / s.bit_rate_bps + sc.acoustics.max_range_m / 1500.0 + s.guard_s
+    nbytes = s.heartbeat_bytes
+    if s.wire_codec:  # the largest frame of this swarm (the period does not change frame sizes)
+        from shoal.io.wire import WireLayout, max_frame_size_bytes
+
+        nbytes = max_frame_size_bytes(WireLayout.tdma(sc.ids, 1.0))
+    slot = nbytes * 8.0 / s.bit_rate_bps + sc.acoustics.max_range_m / 1500.0 + s.guard_s
     return sc.swarm.n_robots * slot
 
 
@@ -126,7 +131,40 @@ class SimResult:
             self._cache["heartbeats"] = tuple(self.iter_heartbeats())
         return self._cache["heartbeats"]
 
+    def wire_layout(self):
+        """The codec layout of this run's schedule (``shoal.io.wire.WireLayout``)."""
+        from shoal.io.wire import WireLayout
+
+        return WireLayout.tdma([int(i) for i in self.ids], self.cycle_period_s,
+                               t0_s=self.scenario.schedule.start_s, on_stale="drop")
+
+    @property
+    def wire_stats(self) -> dict[str, int]:
+        """With ``schedule.wire_codec``: heartbeats the codec refused, ranges it dropped as too old."""
+        self.heartbeats
+        return self._cache.get("wire", {})
+
     def iter_heartbeats(self):
+        """Heartbeats in emission order; through the codec when ``schedule.wire_codec`` is set."""
+        if not self.scenario.schedule.wire_codec:
+            yield from self._raw_heartbeats()
+            return
+        from shoal.io.wire import quantise
+
+        layout = self.wire_layout()
+        st = self._cache.setdefault("wire", {"refused": 0, "ranges_dropped": 0, "reasons": {}})
+        for hb in self._raw_heartbeats():
+            try:
+                q = quantise(hb, layout)
+            except ValueError as exc:  # a value the wire cannot carry: counted, with the reason
+                st["refused"] += 1
+                key = str(getattr(exc, "field", "") or exc)[:80]
+                st["reasons"][key] = st["reasons"].get(key, 0) + 1
+                continue
+            st["ranges_dropped"] += len(hb.ranges) - len(q.ranges)
+            yield q
+
+    def _raw_heartbeats(self):
         em, rc = self.emissions, self.receptions
         rep = np.nonzero(rc["reported"])[0]
         carrier = rc["carried_by"][rep]
