@@ -26,7 +26,8 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 
 
-def run_seed(seed: int, n: int, cycles: int, wrong_m: float, current: float, outliers: float | None):
+def run_seed(seed: int, n: int, cycles: int, wrong_m: float, current: float, outliers: float | None,
+             opts: dict | None = None):
     from shoal.sim import default_scenario, simulate
     from shoal.solve import solve
 
@@ -37,9 +38,10 @@ def run_seed(seed: int, n: int, cycles: int, wrong_m: float, current: float, out
         upd["acoustics"] = {"outlier_rate": outliers}
     res = simulate(default_scenario().with_updates(**upd), rng=seed)
     t0 = time.perf_counter()
-    sol = solve(res.heartbeats, method="speed")
+    sol = solve(res.heartbeats, method="speed", **(opts or {}))
     dt = time.perf_counter() - t0
     errs, wrong, rows_over_1m = [], False, 0
+    errs_by_cycle = {}
     for c in sol.cycles:
         if c.status != "unique":
             continue
@@ -49,6 +51,7 @@ def run_seed(seed: int, n: int, cycles: int, wrong_m: float, current: float, out
         ok[np.searchsorted(sol.ids, sol.origin)] = False
         e = np.linalg.norm(c.positions[ok] - tr[ok], axis=1)
         errs.append(e)
+        errs_by_cycle[c.cycle] = e
         rows_over_1m += int(np.sum(e > 1.0))
         if np.sqrt(np.mean(e ** 2)) > wrong_m:
             wrong = True
@@ -57,7 +60,19 @@ def run_seed(seed: int, n: int, cycles: int, wrong_m: float, current: float, out
             "rmse_m": float(np.sqrt(np.mean(e ** 2))) if e.size else float("nan"),
             "max_m": float(e.max()) if e.size else float("nan"), "committed_rows": int(e.size),
             "rows_over_1m": rows_over_1m, "wrong_candidate": wrong, "solve_s": dt,
+            "rmse_from_cycle_5_m": _rmse_from(errs_by_cycle, 5),
             "s_per_cycle": dt / max(len(sol.cycles), 1)}
+
+
+def _pooled_from(rows):
+    v = [r["rmse_from_cycle_5_m"] for r in rows if np.isfinite(r["rmse_from_cycle_5_m"])]
+    return float(np.sqrt(np.mean(np.square(v)))) if v else float("nan")
+
+
+def _rmse_from(errs_by_cycle, k0):
+    e = [v for k, v in errs_by_cycle.items() if k >= k0]
+    e = np.concatenate(e) if e else np.zeros(0)
+    return float(np.sqrt(np.mean(e ** 2))) if e.size else float("nan")
 
 
 def main(argv=None):
@@ -70,12 +85,16 @@ def main(argv=None):
     ap.add_argument("--current", type=float, default=0.0, help="north current (m/s)")
     ap.add_argument("--outliers", type=float, default=None, help="outlier rate (default: scenario's 0.02)")
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--opt", action="append", default=[], metavar="KEY=VALUE",
+                    help="solver option, e.g. --opt max_rotation_std_deg=1.5 (repeatable)")
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
     seeds = list(range(a.first_seed, a.first_seed + a.seeds))
+    opts = {k: float(v) if "." in v else int(v) for k, v in (o.split("=", 1) for o in a.opt)}
     with ProcessPoolExecutor(a.jobs) as ex:
         rows = list(ex.map(run_seed, seeds, [a.robots] * len(seeds), [a.cycles] * len(seeds),
-                           [a.wrong_m] * len(seeds), [a.current] * len(seeds), [a.outliers] * len(seeds)))
+                           [a.wrong_m] * len(seeds), [a.current] * len(seeds), [a.outliers] * len(seeds),
+                           [opts] * len(seeds)))
     print(f"{'seed':>5} {'unique@':>7} {'rmse_m':>7} {'max_m':>6} {'rows>1m':>7} {'wrong':>5} {'s/cycle':>7}")
     for r in rows:
         fu = "-" if r["first_unique_cycle"] is None else r["first_unique_cycle"]
@@ -90,7 +109,9 @@ def main(argv=None):
         "unique_by_cycle_2": int(np.sum(fu <= 2)), "unique_by_cycle_4": int(np.sum(fu <= 4)),
         "never_unique": int(np.sum(~np.isfinite(fu))),
         "median_first_unique_cycle": float(np.median(fu)),
-        "pooled_rmse_m": float(pooled), "median_seed_rmse_m": float(np.nanmedian(allerr)),
+        "options": opts, "outlier_rate": a.outliers,
+        "pooled_rmse_m": float(pooled),
+        "pooled_rmse_from_cycle_5_m": _pooled_from(rows), "median_seed_rmse_m": float(np.nanmedian(allerr)),
         "wrong_candidate_seeds": int(sum(r["wrong_candidate"] for r in rows)),
         "rows_over_1m": int(sum(r["rows_over_1m"] for r in rows)), "committed_rows": int(n_rows),
         "mean_s_per_cycle": float(np.mean([r["s_per_cycle"] for r in rows])),

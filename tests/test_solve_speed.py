@@ -186,3 +186,35 @@ def test_simulated_swarm_commits_early_and_close(tmp_path):
             tr = tr - tr[0]
             ok = np.all(np.isfinite(c.positions), axis=1)
             assert _rms(c.positions[ok], tr[ok]) < 1.5  # never a wrong (mirror/rotated) candidate
+
+
+def test_fixed_lag_prior_matches_the_batch_solution():
+    # incremental (window 2 + marginalised prior) vs batch (one window over every cycle)
+    hbs, truth = exact_log(P0, V_GENERIC, Z, n_cycles=7, range_noise_m=0.02, rng=8)
+    noise = MotionNoise(sigma_range_m=0.02, sigma_depth_m=0.01, speed_frac=0.001, sigma_heading_deg=0.05,
+                        odo_frac=0.0, odo_floor_m=0.005, range_scale_frac=0.0, sigma_common_heading_deg=0.05)
+    inc = solve(hbs, noise=noise, window=2)
+    bat = solve(hbs, noise=noise, window=7)
+    forgetful = solve(hbs, noise=noise, window=2, carry_prior=False)
+    a, b, f = inc.cycles[-1], bat.cycles[-1], forgetful.cycles[-1]
+    assert a.status == b.status == "unique"
+    assert _rms(a.positions, b.positions) < 0.01
+    # the prior carries the rotation information the short window alone would forget
+    assert a.rotation_std_deg == pytest.approx(b.rotation_std_deg, rel=0.2)
+    assert f.rotation_std_deg > 1.2 * a.rotation_std_deg
+
+
+def test_normal_equation_kernels_agree():
+    from shoal.solve import _kernels
+    rng = np.random.default_rng(3)
+    cols = rng.integers(0, 30, size=(200, 8))
+    vals = rng.normal(size=(200, 8))
+    w, e = rng.uniform(size=200), rng.normal(size=200)
+    H1, g1 = np.zeros((30, 30)), np.zeros(30)
+    H2, g2 = np.zeros((30, 30)), np.zeros(30)
+    _kernels._accumulate_numpy(H1, g1, cols, vals, w, e)
+    _kernels.accumulate_normal(H2, g2, cols, vals, w, e)
+    J = np.zeros((200, 30))
+    for r in range(200):
+        np.add.at(J[r], cols[r], vals[r])
+    assert np.allclose(H1, J.T @ (w[:, None] * J)) and np.allclose(H2, H1) and np.allclose(g1, g2)
