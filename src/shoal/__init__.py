@@ -24,8 +24,11 @@ from shoal.errors import (
     ShoalError,
 )
 from shoal.io.log import read_log, validate_log, write_log
+from shoal.io.screen import screen_heartbeats
 from shoal.io.tables import read_estimate, read_truth, write_estimate, write_truth
+from shoal.io.wire import ReplayGuard, WireLayout
 from shoal.model import GpsFix, Heartbeat, Range
+from shoal.sim import Scenario, SimResult, default_scenario, load_scenario, simulate
 
 __version__ = "0.1.0"
 
@@ -38,10 +41,18 @@ __all__ = [
     "Heartbeat",
     "LogFormatError",
     "Range",
+    "ReplayGuard",
+    "Scenario",
     "ShoalError",
+    "SimResult",
+    "WireLayout",
+    "default_scenario",
+    "load_scenario",
     "read_estimate",
     "read_log",
     "read_truth",
+    "screen_heartbeats",
+    "simulate",
     "validate_log",
     "write_estimate",
     "write_log",

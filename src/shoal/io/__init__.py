@@ -1,10 +1,12 @@
-"""File formats: the heartbeat log (JSON Lines) and the truth / estimate tables (CSV).
+"""File formats: the heartbeat log (JSON Lines) and the truth / estimate tables (CSV),
+cross-heartbeat screening of logs, and the binary wire codec (``shoal.io.wire``).
 
 The formats are documented in ``docs/formats.md``; every reader validates at
 the boundary and reports problems with file, line and field.
 """
 
 from shoal.io.log import LogReadResult, Problem, read_log, validate_log, write_log
+from shoal.io.screen import Flag, ScreenResult, screen_heartbeats, write_flags
 from shoal.io.tables import (
     ESTIMATE_COLUMNS,
     TRUTH_COLUMNS,
@@ -17,6 +19,10 @@ from shoal.io.tables import (
 
 __all__ = [
     "ESTIMATE_COLUMNS",
+    "Flag",
+    "ScreenResult",
+    "screen_heartbeats",
+    "write_flags",
     "LogReadResult",
     "Problem",
     "TRUTH_COLUMNS",
