@@ -156,7 +156,8 @@ class Schedule(_Model):
     mode: Literal["fixed", "tdma"] = Field(
         "fixed", description="'fixed': cycle_period_s; 'tdma': slot from heartbeat size and bit rate")
     cycle_period_s: float = Field(4.0, gt=0, le=100_000, description="heartbeat cycle (s), mode 'fixed'")
-    bit_rate_bps: float = Field(80.0, gt=0, le=1e7, description="acoustic link bit rate (bit/s), mode 'tdma'")
+    bit_rate_bps: float = Field(10_000.0, gt=0, le=1e7,
+                                description="acoustic link bit rate (bit/s): sizes 'tdma' slots, checks 'fixed' ones")
     heartbeat_bytes: int = Field(32, ge=1, le=65_536, description="heartbeat frame size (bytes), mode 'tdma'")
     guard_s: float = Field(0.1, ge=0, le=100, description="guard time per slot (s), mode 'tdma'")
     wire_codec: bool = Field(False, description="route every heartbeat through the binary codec (docs/wire.md): the log "

@@ -15,6 +15,7 @@ that neighbour's ping (the sender's clock).
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -249,6 +250,14 @@ def simulate(scenario: Scenario | None = None, *, rng: np.random.Generator | int
     # ---- emissions (TDMA) ----
     T = cycle_period(sc)
     slot = T / n
+    if sc.schedule.mode == "fixed":
+        need = sc.schedule.heartbeat_bytes * 8.0 / sc.schedule.bit_rate_bps + sc.acoustics.max_range_m / 1500.0
+        if need > slot:
+            warnings.warn(
+                f"schedule: a {slot:.3f} s slot ({n} robots in {T:g} s) is shorter than one "
+                f"{sc.schedule.heartbeat_bytes}-byte frame at {sc.schedule.bit_rate_bps:g} bit/s plus the flight time "
+                f"over {sc.acoustics.max_range_m:g} m ({need:.3f} s): real frames would collide; the simulator does "
+                f"not model collisions (use schedule.mode = 'tdma' to size slots from the link)", stacklevel=2)
     t_end = min(float(traj.times[-1]), sc.duration_s)  # no heartbeat after the mission ends
     n_cycles = int(np.floor((t_end - sc.schedule.start_s) / T)) + 1
     cyc = np.repeat(np.arange(n_cycles), n)
