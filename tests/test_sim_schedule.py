@@ -47,7 +47,7 @@ def test_tdma_cycle_period_formula_and_slots():
     frame_s = 32 * 8 / 800.0
     slot = frame_s + sc.acoustics.max_range_m / 1500.0 + 0.1
     assert cycle_period(sc) == pytest.approx(n * slot, rel=1e-12)
-    assert cycle_period(default_scenario().with_updates(schedule={"mode": "tdma"})) == pytest.approx(68.0)
+    assert cycle_period(default_scenario().with_updates(schedule={"mode": "tdma", "bit_rate_bps": 80.0})) == pytest.approx(68.0)
     res = simulate(sc, rng=42)
     em, rc = res.emissions, res.receptions
     assert res.stats["cycle_period_s"] == pytest.approx(n * slot)
