@@ -257,3 +257,14 @@ def test_longer_windows_never_bound_higher():
     assert np.all(b0[full] <= b2[full] * (1 + 1e-9))
     with pytest.raises(ValueError, match="window"):
         crlb_for_log(res.heartbeats, truth, sigma_r_m=SIGMA_R_M, window=-1)
+
+
+def test_log_bound_at_maps_cycle_end_to_its_cycle():
+    from shoal.eval.crlb import LogBound
+
+    lb = LogBound(ids=np.array([1, 2]), cycle_times_s=np.array([2.0, 6.0, 10.0]),
+                  boundaries_s=np.array([0.0, 4.0, 8.0, 12.0]),
+                  per_robot_m=np.array([[0, 0.1], [0, 0.2], [0, 0.3]]), origin=1, window=1, motion=None)
+    got = lb.at([2.0, 4.0, 4.0000001, 5.0, 8.0, 11.0, 20.0], [2] * 7)
+    np.testing.assert_allclose(got, [0.1, 0.1, 0.1, 0.2, 0.2, 0.3, 0.3])
+    assert math.isinf(lb.at([2.0], [7])[0])  # not a robot of the log

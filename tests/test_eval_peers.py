@@ -154,7 +154,7 @@ def test_compare_on_exact_static_log_recovers_truth():
         assert r.evaluation.rmse_m < SOLVER_ATOL_M
         assert r.evaluation.wrong_commit_rate == 0
         assert r.n_cycles == 3
-    text = format_table(res, bounds={"aligned": 0.05})
+    text = format_table(res, ratios={r.method: 2.0 for r in res})
     assert "classical_mds" in text and "Procrustes" in text and "RMSE/CRLB" in text
 
 

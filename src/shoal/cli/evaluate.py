@@ -122,6 +122,8 @@ def compare(
                                   "and used for the Cramer-Rao bound column."),
     threshold: float = typer.Option(1.0, "--threshold", help="Wrong-commit threshold (m)."),
     no_bound: bool = typer.Option(False, "--no-bound", help="Leave out the RMSE/CRLB column."),
+    bound_window: int | None = typer.Option(None, "--bound-window", help="Cycles per bound for the "
+                                            "unaligned rows (default: the solver's window; 0: every cycle so far)."),
     as_json: bool = typer.Option(False, "--json", help="Print the rows as JSON."),
 ) -> None:
     """Peers side by side on one log: classical MDS, SMACOF, SDP, factor graph, and the shoal solver.
@@ -147,17 +149,26 @@ def compare(
     try:
         results = _compare(hbs, truth_t, origin=origin, methods=names, sigma_r_m=sigma_r,
                            wrong_threshold_m=threshold)
-        bounds = None
+        bounds = ratios = None
         if not no_bound:
             from shoal.eval.crlb import crlb_for_log
+            from shoal.eval.peers import bound_ratios
 
             o = origin if origin is not None else int(min(hb.id for hb in hbs))
+            uw = _solver_window() if bound_window is None else bound_window
+            if uw < 0:
+                raise ShoalError(f"--bound-window must be >= 0; got {uw}")
+            lbs = {}
+            for key, w, wanted in (("aligned", 1, any(r.aligned for r in results)),
+                                   ("unaligned", uw, any(not r.aligned for r in results))):
+                lbs[key] = crlb_for_log(hbs, truth_t, sigma_r_m=sigma_r, origin=o, window=w) if wanted else None
+            ratios = bound_ratios(results, truth_t, aligned_bound=lbs["aligned"],
+                                  unaligned_bound=lbs["unaligned"], wrong_threshold_m=threshold)
             bounds = {}
-            for key, w in (("aligned", 1), ("unaligned", _solver_window())):
-                lb = crlb_for_log(hbs, truth_t, sigma_r_m=sigma_r, origin=o, window=w)
-                per = lb.per_robot_m[:, lb.ids != o]
-                fin = per[np.isfinite(per)]
-                bounds[key] = float(np.sqrt(np.mean(fin ** 2))) if fin.size else None
+            for key, lb in lbs.items():
+                fin = None if lb is None else lb.per_robot_m[:, lb.ids != o]
+                fin = None if fin is None else fin[np.isfinite(fin)]
+                bounds[key] = float(np.sqrt(np.mean(fin ** 2))) if fin is not None and fin.size else None
     except ShoalError:
         raise
     except ValueError as exc:
@@ -169,7 +180,8 @@ def compare(
                  "n_cycles": r.n_cycles}
             if r.evaluation is not None:
                 d.update({k: v for k, v in r.evaluation.to_dict().items()
-                          if k not in ("cycle_times_s", "candidates_per_cycle")})
+                          if k not in ("cycle_times_s", "candidates_per_cycle", "crlb_m", "rmse_to_crlb")})
+                d["rmse_to_crlb"] = None if ratios is None else ratios.get(r.method)
             rows.append(d)
         typer.echo(json.dumps({"log": str(log), "truth": str(truth), "crlb_m": bounds, "rows": rows},
                               indent=2, default=lambda v: None))
@@ -177,9 +189,15 @@ def compare(
     typer.echo(f"{log}: {len(hbs)} heartbeats; errors relative to robot "
                f"{origin if origin is not None else min(hb.id for hb in hbs)}, "
                f"wrong commit = off by more than {threshold:g} m")
-    typer.echo(format_table(results, bounds=bounds))
+    typer.echo(format_table(results, ratios=ratios))
     if bounds:
         fmt = lambda v: "-" if v is None else f"{v:.3f} m"  # noqa: E731
-        typer.echo(f"CRLB (sigma_r {sigma_r:g} m): aligned rows against the one-cycle bound with the rotation "
-                   f"aligned ({fmt(bounds['aligned'])}); unaligned rows against the {_solver_window()}-cycle bound "
-                   f"with compass/speed odometry ({fmt(bounds['unaligned'])}).")
+        span = "every cycle so far" if uw == 0 else f"the last {uw} cycles"
+        typer.echo(f"RMSE/CRLB over each method's committed rows (sigma_r {sigma_r:g} m). Aligned rows: one-cycle "
+                   f"bound, rotation aligned (RMS {fmt(bounds['aligned'])}); unaligned rows: bound from {span} "
+                   f"with compass/speed odometry (RMS {fmt(bounds['unaligned'])}).")
+        below = [m for m, v in ratios.items() if v is not None and v < 1
+                 and not next(r for r in results if r.method == m).aligned]
+        if below:
+            typer.echo(f"Below 1 ({', '.join(below)}): the method keeps information from before the bound's "
+                       f"window (its track); --bound-window 0 bounds with every cycle so far.")

@@ -69,6 +69,8 @@ __all__ = ["Crlb", "LogBound", "MotionNoise", "crlb", "crlb_for_log"]
 EIG_RTOL = 1e-9
 #: A gauge direction is "in the null space of F" below this relative residual.
 NULL_RTOL = 1e-8
+#: An estimate time this close to a cycle boundary belongs to the cycle ending there (s).
+BOUNDARY_ATOL_S = 1e-3
 
 
 @dataclass(frozen=True)
@@ -460,9 +462,15 @@ class LogBound:
     motion: MotionNoise | None
 
     def at(self, t_s, ids) -> np.ndarray:
-        """Bound (m) for robots ``ids`` at times ``t_s``: the cycle containing each time."""
+        """Bound (m) for robots ``ids`` at times ``t_s``: the cycle containing each time.
+
+        Cycle ``k`` is taken as ``(boundaries_s[k], boundaries_s[k + 1]]`` (to
+        within ``BOUNDARY_ATOL_S``), so an estimate stamped at the end of a
+        cycle -- as the solver stamps them -- is bounded with that cycle's data.
+        """
         t_s = np.asarray(t_s, float)
-        k = np.clip(np.searchsorted(self.boundaries_s, t_s, side="right") - 1, 0, len(self.cycle_times_s) - 1)
+        k = np.clip(np.searchsorted(self.boundaries_s, t_s - BOUNDARY_ATOL_S, side="left") - 1,
+                    0, len(self.cycle_times_s) - 1)
         col = np.searchsorted(self.ids, np.asarray(ids))
         col = np.clip(col, 0, len(self.ids) - 1)
         out = self.per_robot_m[k, col]

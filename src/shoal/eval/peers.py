@@ -51,6 +51,7 @@ __all__ = [
     "CycleRanges",
     "PEERS",
     "PeerResult",
+    "bound_ratios",
     "classical_mds",
     "compare",
     "cycle_ranges",
@@ -516,33 +517,62 @@ def compare(heartbeats, truth: Table, *, origin: int | None = None,
     return out
 
 
-def format_table(results: Sequence[PeerResult], *, bounds: dict[str, float] | None = None) -> str:
+def format_table(results: Sequence[PeerResult], *, ratios: dict[str, float | None] | None = None) -> str:
     """The comparison as a plain-text table.
 
-    ``bounds`` maps ``"aligned"`` and/or ``"unaligned"`` to an RMS Cramer-Rao
-    bound (metres); when given, an ``RMSE/CRLB`` column is added, each method
-    against the bound that matches how it is scored.
+    ``ratios`` maps a method to its RMSE / Cramer-Rao bound (see
+    :func:`bound_ratios`); when given, an ``RMSE/CRLB`` column is added.
     """
     head = ["method", "aligned to truth", "RMSE m", "p95 m", "wrong %", "committed %", "cycles", "time s"]
-    if bounds:
+    if ratios is not None:
         head.append("RMSE/CRLB")
+
+    def f(v, p=3):
+        return "-" if v is None or not math.isfinite(v) else f"{v:.{p}f}"
+
     rows = []
     for r in results:
         if r.evaluation is None:
             row = [r.method, "yes (Procrustes)" if r.aligned else "no", r.status] + [""] * (len(head) - 3)
         else:
             e = r.evaluation
-
-            def f(v, p=3):
-                return "-" if v is None or not math.isfinite(v) else f"{v:.{p}f}"
-
             row = [r.method, "yes (Procrustes)" if r.aligned else "no", f(e.rmse_m), f(e.p95_m),
                    f(100 * e.wrong_commit_rate, 1), f(100 * e.committed_fraction, 1), str(r.n_cycles),
                    f(r.time_s, 2)]
-            if bounds:
-                b = bounds.get("aligned" if r.aligned else "unaligned")
-                row.append(f(e.rmse_m / b, 2) if b and math.isfinite(e.rmse_m) else "-")
+            if ratios is not None:
+                row.append(f(ratios.get(r.method), 2))
         rows.append(row)
     widths = [max(len(str(x)) for x in col) for col in zip(head, *rows)]
     line = lambda cells: "  ".join(str(c).ljust(w) for c, w in zip(cells, widths)).rstrip()  # noqa: E731
     return "\n".join([line(head), line(["-" * w for w in widths])] + [line(r) for r in rows])
+
+
+def bound_ratios(results: Sequence[PeerResult], truth: Table, *, aligned_bound, unaligned_bound,
+                 wrong_threshold_m: float = 1.0) -> dict[str, float | None]:
+    """RMSE / Cramer-Rao bound of each scored method, over its own committed rows.
+
+    Parameters
+    ----------
+    results : sequence of PeerResult
+    truth : Table
+    aligned_bound, unaligned_bound : LogBound or None
+        :func:`shoal.eval.crlb.crlb_for_log` results: the one-cycle bound
+        (rotation aligned, ``window=1``) for the Procrustes-aligned peers, and
+        the bound over the solver's window (with odometry) for the others.
+
+    Returns
+    -------
+    dict
+        Method name to ratio (None where there is no bound or nothing committed).
+    """
+    out: dict[str, float | None] = {}
+    for r in results:
+        lb = aligned_bound if r.aligned else unaligned_bound
+        if r.estimate is None or r.evaluation is None or lb is None:
+            out[r.method] = None
+            continue
+        per_row = lb.at(r.estimate["t"], r.estimate["id"])
+        ev = evaluate(r.estimate, truth, origin=r.evaluation.origin, wrong_threshold_m=wrong_threshold_m,
+                      crlb_m=per_row, outside="drop")
+        out[r.method] = ev.rmse_to_crlb
+    return out
