@@ -155,3 +155,15 @@ def test_run_cell_with_the_solver(sweep_file):
     assert row["status"] == "ok", row["status"]
     assert row["n_cycles"] >= 2 and row["solve_time_s"] > 0
     assert row["crlb_m"] is None or row["crlb_m"] > 0
+
+
+def test_plots_are_written(sweep_file, tmp_path):
+    pytest.importorskip("matplotlib")
+    from shoal.eval.study import plot_study
+
+    res = run_study(load_sweep(sweep_file), tmp_path / "out", workers=1)
+    files = plot_study(res.results_path, tmp_path / "out" / "plots")
+    names = {f.name for f in files}
+    assert "acoustics.range_noise_m__rmse_m.png" in names
+    for f in files:
+        assert f.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and f.stat().st_size > 5000

@@ -18,6 +18,7 @@ def study(
     scheduler: str | None = typer.Option(None, "--scheduler", help="Address of a running dask scheduler, "
                                          "e.g. tcp://127.0.0.1:8786 (default: an embedded local cluster)."),
     quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
+    plots: bool = typer.Option(True, "--plots/--no-plots", help="Write OUT/plots/*.png (needs matplotlib)."),
 ) -> None:
     """Run a sweep: every parameter combination x method x seed; resumable; results as Parquet.
 
@@ -26,7 +27,7 @@ def study(
     (dask.distributed, pyarrow).
     """
     from shoal.errors import ShoalError
-    from shoal.eval.study import load_sweep, run_study, summarise
+    from shoal.eval.study import load_sweep, plot_study, run_study, summarise
 
     try:
         import distributed  # noqa: F401
@@ -40,3 +41,11 @@ def study(
     typer.echo(summarise(res.results_path))
     typer.echo(f"{res.n_cells} cells: {res.n_run} run now, {res.n_skipped} finished before, "
                f"{res.n_failed} failed; {res.wall_s:.1f} s; results in {res.results_path}")
+    if plots:
+        try:
+            files = plot_study(res.results_path, out / "plots")
+        except ImportError:
+            typer.echo("no plots: matplotlib is not installed", err=True)
+        else:
+            if files:
+                typer.echo(f"plots: {len(files)} in {out / 'plots'}")

@@ -46,7 +46,7 @@ from typing import Any, Sequence
 
 from shoal.errors import ConfigError
 
-__all__ = ["Cell", "StudyResult", "Sweep", "load_sweep", "run_cell", "run_study", "summarise"]
+__all__ = ["PLOT_METRICS", "Cell", "StudyResult", "Sweep", "load_sweep", "plot_study", "run_cell", "run_study", "summarise"]
 
 _SWEEP_KEYS = {"methods", "seeds", "bound", "wrong_threshold_m", "base", "first_seed"}
 
@@ -481,3 +481,73 @@ def summarise(results_path: str | os.PathLike, by: Sequence[str] | None = None) 
     widths = [max(len(x) for x in col) for col in zip(head, *body)]
     fmt = lambda cells: "  ".join(c.ljust(w) for c, w in zip(cells, widths)).rstrip()  # noqa: E731
     return "\n".join([fmt(head), fmt(["-" * w for w in widths])] + [fmt(b) for b in body])
+
+
+#: What the study plots show, per grid parameter: (column, axis label).
+PLOT_METRICS = (("rmse_m", "RMSE of committed positions (m)"),
+                ("cycles_to_unique", "cycles to a unique configuration"),
+                ("wrong_commit_rate", "wrong-commit rate"))
+
+
+def plot_study(results_path: str | os.PathLike, out_dir: str | os.PathLike) -> list[Path]:
+    """PNG figures of a study: each metric against each grid parameter, one line per method.
+
+    For every grid parameter with more than one value and every metric of
+    :data:`PLOT_METRICS`, the mean over seeds (line) and each seed (dots),
+    the other parameters pooled; the RMSE figure also draws the mean
+    Cramer-Rao bound (dashed) where the study computed it.  Needs matplotlib.
+
+    Returns
+    -------
+    list of Path
+        The files written, ``<out_dir>/<parameter>__<metric>.png``.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import pyarrow.parquet as pq
+
+    rows = [r for r in pq.read_table(results_path).to_pylist() if r.get("status") == "ok"]
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    fixed = {"cell", "method", "seed", "status", "rmse_m", "p95_m", "wrong_commit_rate", "committed_fraction",
+             "cycles_to_unique", "time_to_unique_s", "crlb_m", "rmse_to_crlb", "solve_time_s", "n_cycles"}
+    params = [k for k in (rows[0] if rows else {}) if k not in fixed]
+    written = []
+    for p in params:
+        xs = sorted({r[p] for r in rows if r[p] is not None})
+        if len(xs) < 2 or not all(isinstance(x, (int, float)) for x in xs):
+            continue
+        for metric, label in PLOT_METRICS:
+            fig, ax = plt.subplots(figsize=(6, 4), dpi=110)
+            drew = False
+            for m in sorted({r["method"] for r in rows}):
+                pts = [(r[p], r[metric]) for r in rows if r["method"] == m and r[metric] is not None]
+                if not pts:
+                    continue
+                drew = True
+                means = [(x, sum(b for a, b in pts if a == x) / max(1, sum(1 for a, _ in pts if a == x)))
+                         for x in xs if any(a == x for a, _ in pts)]
+                (ln,) = ax.plot([a for a, _ in means], [b for _, b in means], marker="o", label=f"{m} (mean)")
+                ax.scatter([a for a, _ in pts], [b for _, b in pts], s=12, alpha=0.4, color=ln.get_color())
+                if metric == "rmse_m":
+                    cb = [(x, [r["crlb_m"] for r in rows if r["method"] == m and r[p] == x and r["crlb_m"]])
+                          for x in xs]
+                    cb = [(x, sum(v) / len(v)) for x, v in cb if v]
+                    if cb:
+                        ax.plot([a for a, _ in cb], [b for _, b in cb], ls="--", color=ln.get_color(),
+                                label=f"{m}: Cramer-Rao bound")
+            if not drew:
+                plt.close(fig)
+                continue
+            ax.set_xlabel(p)
+            ax.set_ylabel(label)
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=8)
+            fig.tight_layout()
+            f = out / f"{p}__{metric}.png"
+            fig.savefig(f)
+            plt.close(fig)
+            written.append(f)
+    return written
