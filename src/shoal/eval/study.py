@@ -444,8 +444,9 @@ def summarise(results_path: str | os.PathLike, by: Sequence[str] | None = None) 
     """A plain-text table of a study: per parameter combination and method, over seeds.
 
     Columns: cells, failed, mean committed fraction (%), mean RMSE (over the
-    seeds that committed anything), mean wrong-commit rate (%), median cycles
-    to unique (over the seeds that got there), mean RMSE/CRLB.
+    seeds that committed anything), mean wrong-commit rate (%), how many seeds
+    reached a unique configuration, median cycles to unique (over those),
+    mean RMSE/CRLB.
     """
     import pyarrow.parquet as pq
 
@@ -468,8 +469,8 @@ def summarise(results_path: str | os.PathLike, by: Sequence[str] | None = None) 
         v = sorted(x for x in vals if x is not None)
         return "-" if not v else f"{(v[(len(v) - 1) // 2] + v[len(v) // 2]) / 2:g}"
 
-    head = list(by) + ["method", "cells", "failed", "committed %", "RMSE m", "wrong %", "cycles to unique",
-                       "RMSE/CRLB"]
+    head = list(by) + ["method", "cells", "failed", "committed %", "RMSE m", "wrong %", "reached unique",
+                       "cycles to unique", "RMSE/CRLB"]
     body = []
     for key, rs in groups.items():
         ok = [r for r in rs if r["status"] == "ok"]
@@ -477,6 +478,7 @@ def summarise(results_path: str | os.PathLike, by: Sequence[str] | None = None) 
         body.append([str(x) for x in key] + [str(len(rs)), str(len(rs) - len(ok)),
                     mean(pct(r["committed_fraction"]) for r in ok), mean(r["rmse_m"] for r in ok),
                     mean(pct(r["wrong_commit_rate"]) for r in ok),
+                    f"{sum(r['cycles_to_unique'] is not None for r in ok)}/{len(ok)}",
                     median(r["cycles_to_unique"] for r in ok), mean(r["rmse_to_crlb"] for r in ok)])
     widths = [max(len(x) for x in col) for col in zip(head, *body)]
     fmt = lambda cells: "  ".join(c.ljust(w) for c, w in zip(cells, widths)).rstrip()  # noqa: E731
