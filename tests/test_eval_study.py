@@ -167,3 +167,9 @@ def test_plots_are_written(sweep_file, tmp_path):
     assert "acoustics.range_noise_m__rmse_m.png" in names
     for f in files:
         assert f.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and f.stat().st_size > 5000
+
+
+def test_example_sweep_is_valid():
+    root = Path(__file__).resolve().parents[1]
+    sw = load_sweep(root / "examples" / "sweeps" / "range_noise.toml")
+    assert len(sw.cells()) == 18 and "speed" in sw.methods
