@@ -1,0 +1,32 @@
+"""``shoal report``: figures and one self-contained HTML page of a run folder."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from shoal.cli._app import app
+
+
+@app.command()
+def report(
+    run_dir: Path = typer.Argument(..., help="Run folder (shoal simulate / shoal demo output)."),
+    out: Path | None = typer.Option(None, "--out", "-o", help="Folder for the PNGs and report.html "
+                                    "(default: RUN_DIR/report)."),
+    method: str = typer.Option("auto", "--method", help="Solver method when RUN_DIR has no estimate.csv + "
+                               "candidates.jsonl ('auto': speed when the log has speeds)."),
+    sigma_r: float | None = typer.Option(None, "--sigma-r", help="Range noise std (m) for the Cramer-Rao "
+                                         "bound (default: the run's scenario.toml)."),
+    threshold: float = typer.Option(1.0, "--threshold", help="Wrong-commit threshold (m)."),
+) -> None:
+    """Write PNG figures and one offline HTML page (tracks, candidate ghosts, error vs bound,
+    candidate count, interactive time slider) for RUN_DIR; print the page's path.
+
+    Solves the log first when RUN_DIR lacks estimate.csv or candidates.jsonl
+    (and writes them there). Positions: NED metres, relative to the origin robot.
+    """
+    from shoal.viz.report import write_report
+
+    page = write_report(run_dir, out=out, method=method, sigma_r_m=sigma_r, wrong_threshold_m=threshold)
+    typer.echo(str(page))

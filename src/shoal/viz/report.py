@@ -1,0 +1,352 @@
+"""``shoal report``: the figures of a run and one self-contained HTML page.
+
+:func:`write_report` reads a run folder (``shoal simulate`` / ``shoal demo``
+output: ``heartbeats.jsonl``, ``truth.csv``, ``scenario.toml``), takes the
+solver's ``estimate.csv`` + ``candidates.jsonl`` from it (``shoal solve
+--candidates``), or solves the log itself when either is missing, then writes
+into the output folder:
+
+* ``tracks.png``, ``ghosts.png``, ``error.png``, ``candidates.png``
+  (:mod:`shoal.viz.figures`);
+* ``report.html``: the table of figures, an interactive plotly view with a
+  time slider (:func:`shoal.viz.interactive.slider_figure`) and the PNGs.  The
+  page embeds plotly.js and the PNGs (base64 data URIs), so the one file works
+  offline and when copied alone.
+
+matplotlib and plotly are the ``shoal[viz]`` extra.
+"""
+
+from __future__ import annotations
+
+import base64
+import datetime as _dt
+import html
+import json
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+
+from shoal.errors import ShoalError
+
+__all__ = ["FIGURE_FILES", "ReportError", "write_report"]
+
+#: The PNGs the report writes, by figure name.
+FIGURE_FILES = {"tracks": "tracks.png", "ghosts": "ghosts.png", "error": "error.png",
+                "candidates": "candidates.png"}
+#: Range noise assumed for the bound when the run has no readable scenario (m).
+DEFAULT_SIGMA_R_M = 0.1
+
+
+class ReportError(ShoalError):
+    """A run folder cannot be reported on: missing, not a folder, a file missing, or the solve failed.
+
+    ``path`` is the offending file or folder.
+    """
+
+    def __init__(self, message: str, *, path: str | os.PathLike | None = None):
+        self.path = None if path is None else os.fspath(path)
+        self.message = message
+        super().__init__(f"{self.path}: {message}" if self.path else message)
+
+
+def _need_viz():
+    try:
+        import matplotlib  # noqa: F401
+        import plotly  # noqa: F401
+    except ImportError as exc:
+        raise ReportError(f"shoal report needs matplotlib and plotly ({exc.name} is not installed): "
+                          "pip install 'shoal[viz]'") from None
+
+
+def _check_run_dir(run_dir: Path) -> None:
+    if not run_dir.exists():
+        raise ReportError("no such run folder (write one with: shoal simulate SCENARIO --out DIR, or shoal demo)",
+                          path=run_dir)
+    if not run_dir.is_dir():
+        raise ReportError("not a folder; shoal report takes the run folder that shoal simulate / shoal demo "
+                          "wrote", path=run_dir)
+    missing = [f for f in ("heartbeats.jsonl", "truth.csv") if not (run_dir / f).is_file()]
+    if missing:
+        raise ReportError(f"not a run folder: {' and '.join(missing)} missing (a run folder holds "
+                          "heartbeats.jsonl and truth.csv, as shoal simulate writes them)", path=run_dir)
+
+
+def _auto_method(heartbeats) -> str:
+    from shoal.solve import available_methods
+
+    avail = available_methods()
+    has_speed = any(h.speed is not None for h in heartbeats)
+    if has_speed and "speed" in avail:
+        return "speed"
+    for m in ("heading", "method2"):
+        if m in avail:
+            return m
+    raise ReportError("the log has no speeds and no registered solver method works without them "
+                      f"(available: {', '.join(avail)})")
+
+
+def _scenario_info(run_dir: Path) -> tuple[float, str]:
+    """Range noise (m) for the bound, and where it came from."""
+    path = run_dir / "scenario.toml"
+    if path.is_file():
+        try:
+            from shoal.sim import load_scenario
+
+            return float(load_scenario(path).acoustics.range_noise_m), "scenario.toml"
+        except (ShoalError, ValueError, OSError, AttributeError):
+            pass
+    return DEFAULT_SIGMA_R_M, "default (no readable scenario.toml)"
+
+
+def _solver_window(solution) -> int:
+    opts = getattr(solution, "options", None) or {}
+    if "window" in opts:
+        return int(opts["window"])
+    try:
+        from shoal.solve import SpeedOptions
+
+        return int(SpeedOptions().window)
+    except (ImportError, AttributeError):
+        return 4
+
+
+def _png_uri(path: Path) -> str:
+    return "data:image/png;base64," + base64.b64encode(path.read_bytes()).decode("ascii")
+
+
+def _fmt(v, unit: str = "", digits: int = 3) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "–"
+    if isinstance(v, (int, np.integer)):
+        return f"{int(v)}{unit}"
+    return f"{v:.{digits}f}{unit}"
+
+
+def _figures_rows(ev, data, bound_note: str | None, method: str) -> list[tuple[str, str, str]]:
+    """(figure, value, how to read it) for the page's table."""
+    nc = data.n_candidates
+    rows = [
+        ("Method", html.escape(method or "?"), "solver method (speed = Method 1, paper section 8)"),
+        ("Robots, cycles", f"{len(data.ids)}, {len(data.times_s)}", f"origin robot {data.origin}"),
+        ("RMSE", _fmt(ev.rmse_m, " m"), "committed positions vs truth, robots other than the origin"),
+        ("95th percentile", _fmt(ev.p95_m, " m"), "of the same horizontal errors"),
+        ("Max error", _fmt(ev.max_error_m, " m"), ""),
+        ("Cycles to unique", "never" if ev.cycles_to_unique is None else str(ev.cycles_to_unique),
+         "cycles up to the first with every robot committed (minus 1 = motion steps)"),
+        ("Time to unique", "never" if ev.time_to_unique_s is None else _fmt(ev.time_to_unique_s, " s", 1),
+         "after the first cycle"),
+        ("Wrong commits", _fmt(100 * ev.wrong_commit_rate, " %", 1) if math.isfinite(ev.wrong_commit_rate)
+         else "–", f"committed rows off by more than {ev.wrong_threshold_m:g} m (0 is the goal)"),
+        ("Committed", _fmt(100 * ev.committed_fraction, " %", 1), "fraction of robot-cycles committed"),
+        ("Candidates per cycle", f"first {int(nc[0])}, max {int(nc.max())}, last {int(nc[-1])}" if len(nc) else "–",
+         "configurations that fit the data"),
+    ]
+    if ev.crlb_m is not None:
+        rows.append(("Cramér–Rao bound", _fmt(ev.crlb_m, " m"), html.escape(bound_note or "")))
+        rows.append(("RMSE / bound", _fmt(ev.rmse_to_crlb, "", 2), "1 = as good as any unbiased estimator"))
+    else:
+        rows.append(("Cramér–Rao bound", "–", html.escape(bound_note or "not computed")))
+    return rows
+
+
+_CSS = """
+body { font-family: system-ui, -apple-system, "Segoe UI", sans-serif; margin: 0 auto; max-width: 1100px;
+       padding: 1em 1.5em 3em; color: #222; }
+h1 { font-size: 1.5em; margin-bottom: 0.2em; } h2 { font-size: 1.2em; margin-top: 1.8em; }
+.meta { color: #555; font-size: 0.9em; }
+table.figures { border-collapse: collapse; font-size: 0.92em; }
+table.figures td, table.figures th { border-bottom: 1px solid #ddd; padding: 0.3em 0.8em; text-align: left; }
+table.figures td.v { font-variant-numeric: tabular-nums; font-weight: 600; white-space: nowrap; }
+table.figures td.n { color: #666; }
+figure { margin: 1em 0; } figure img { max-width: 100%; border: 1px solid #eee; }
+figcaption { font-size: 0.88em; color: #444; max-width: 60em; }
+"""
+
+
+def _html_page(*, title: str, meta: str, rows, plot_div: str, figures: list[tuple[str, str, str, str]]) -> str:
+    trs = "\n".join(f'<tr><th>{a}</th><td class="v">{b}</td><td class="n">{c}</td></tr>' for a, b, c in rows)
+    figs = "\n".join(
+        f'<h2>{html.escape(h)}</h2>\n<figure id="figure-{name}"><img id="img-{name}" alt="{html.escape(h)}" '
+        f'src="{uri}">\n<figcaption>{cap}</figcaption></figure>'
+        for name, h, uri, cap in figures)
+    return f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>{html.escape(title)}</title>
+<meta name="viewport" content="width=device-width, initial-scale=1"><style>{_CSS}</style></head>
+<body>
+<h1>{html.escape(title)}</h1>
+<p class="meta">{meta}</p>
+<h2>Figures</h2>
+<table class="figures" id="figures-table">
+{trs}
+</table>
+<h2>Interactive view: candidates, reported configuration and truth at each cycle</h2>
+<p class="meta">Positions relative to the origin robot (green star), metres: east to the right, north up.
+Grey: truth; faint blue: every candidate configuration that fits the data; red: the committed configuration
+(orange: the best candidate while still ambiguous). Move the slider (cycle time, s) or press Play.</p>
+{plot_div}
+{figs}
+</body></html>
+"""
+
+
+def write_report(run_dir: str | os.PathLike, solution=None, out: str | os.PathLike | None = None, *,
+                 method: str = "auto", sigma_r_m: float | None = None, wrong_threshold_m: float = 1.0) -> Path:
+    """Write the figures and the HTML page of a run; return the page's path.
+
+    Parameters
+    ----------
+    run_dir : path-like
+        The run folder: ``heartbeats.jsonl`` and ``truth.csv`` (and
+        ``scenario.toml``, for the range noise of the bound).
+    solution : Solution, optional
+        The solver's result for this log (``shoal demo`` passes its own).
+        Without it the report reads ``estimate.csv`` + ``candidates.jsonl``
+        from ``run_dir``; if either is missing it solves the log and writes
+        the missing file(s) there (never overwriting one).
+    out : path-like, optional
+        Folder for the PNGs and ``report.html`` (default ``run_dir/report``).
+    method : str
+        Solver method when it has to solve: ``"auto"`` (Method 1 ``speed``
+        when the log has speeds) or a registered name.
+    sigma_r_m : float, optional
+        Range noise (m) for the Cramér–Rao bound; default the scenario's
+        ``acoustics.range_noise_m``.
+    wrong_threshold_m : float
+        A committed position off by more than this (m) is a wrong commit.
+
+    Returns
+    -------
+    Path
+        ``out/report.html``.
+
+    Raises
+    ------
+    ReportError
+        Missing or invalid run folder, matplotlib/plotly not installed, or the
+        log cannot be solved.
+    LogFormatError
+        A malformed log, table or candidates file.
+    """
+    from shoal.eval.metrics import evaluate
+    from shoal.io.log import read_log
+    from shoal.io.tables import Table, read_truth, write_estimate
+    from shoal.viz import _data, figures as F
+    from shoal.viz.interactive import slider_figure
+
+    run = Path(run_dir)
+    _check_run_dir(run)
+    _need_viz()
+    out_dir = run / "report" if out is None else Path(out)
+    truth = read_truth(run / "truth.csv")
+    heartbeats = read_log(run / "heartbeats.jsonl").heartbeats
+    if not heartbeats:
+        raise ReportError("no heartbeats in the log", path=run / "heartbeats.jsonl")
+    est_path, cand_path = run / "estimate.csv", run / "candidates.jsonl"
+    source = "solution passed in"
+    if solution is None and est_path.is_file() and cand_path.is_file():
+        estimate = _data.read_estimate_table(est_path)
+        data = _data.from_files(estimate, _data.read_candidates(cand_path), truth, source=str(cand_path))
+        source = f"{est_path.name} + {cand_path.name}"
+        method_name = "from files"
+    else:
+        if solution is None:
+            from shoal.solve import solve
+
+            method_name = _auto_method(heartbeats) if method == "auto" else method
+            try:
+                solution = solve(heartbeats, method=method_name)
+            except ShoalError:
+                raise
+            except ValueError as exc:
+                raise ReportError(f"cannot solve the log with method {method_name!r}: {exc}",
+                                  path=run / "heartbeats.jsonl") from None
+            source = f"solved here (method {method_name})"
+        table = solution.to_estimate_table()
+        if not est_path.exists():
+            write_estimate(est_path, table)
+        if not cand_path.exists():
+            with open(cand_path, "w", encoding="utf-8") as fh:
+                for rec in solution.candidate_records():
+                    fh.write(json.dumps(rec, allow_nan=False) + "\n")
+        estimate = Table(table)
+        data = _data.from_solution(solution, truth)
+        method_name = str(solution.method)
+    if len(data.times_s) == 0:
+        raise ReportError("the solve produced no cycles: nothing to report", path=run)
+
+    # bound and figures of merit
+    sig, sig_src = (float(sigma_r_m), "given") if sigma_r_m is not None else _scenario_info(run)
+    bound_rows, bound_cycle, bound_note = None, None, None
+    try:
+        from shoal.eval.crlb import crlb_for_log
+
+        lb = crlb_for_log(heartbeats, truth, sigma_r_m=sig, origin=data.origin, window=_solver_window(solution))
+        bound_rows = lb.at(estimate["t"], estimate["id"])
+        k_n, n = len(data.times_s), len(data.ids)
+        bound_cycle = lb.at(np.repeat(data.times_s, n), np.tile(data.ids, k_n)).reshape(k_n, n)
+        bound_note = (f"σ_r = {sig:g} m ({sig_src}), " + ("all cycles so far, " if lb.window == 0
+                                                          else f"window {lb.window} cycles, ")
+                      + ("ranges only" if lb.motion is None else
+                         "ranges + compass" + (" + speed" if lb.motion.speed_sigma_frac else "")))
+    except (ValueError, ImportError) as exc:
+        bound_note = f"not computed: {exc}"
+    ev = evaluate(estimate, truth, origin=data.origin, wrong_threshold_m=wrong_threshold_m, crlb_m=bound_rows,
+                  outside="drop")
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    oi = data.origin_index
+    rc, ra, bc = F.cycle_errors(data.positions, data.truth_rel, data.robot_status, origin_index=oi,
+                                bound_m=bound_cycle)
+    fu = data.first_unique
+    figs = {
+        "tracks": F.tracks_figure(truth, estimate, origin=data.origin),
+        "ghosts": F.ghosts_figure(data.times_s, data.truth_rel, data.candidates, data.positions, data.status,
+                                  data.n_candidates, ids=data.ids, origin_index=oi),
+        "error": F.error_figure(data.times_s, rc, None if bound_cycle is None else bc, rmse_all_m=ra,
+                                first_unique_s=None if fu is None else float(data.times_s[fu])),
+        "candidates": F.candidate_count_figure(data.times_s, data.n_candidates, data.status),
+    }
+    paths = {}
+    for name, fig in figs.items():
+        paths[name] = out_dir / FIGURE_FILES[name]
+        F.save_png(fig, paths[name])
+    o = data.origin
+    captions = {
+        "tracks": ("Tracks (cf. paper figure 7)",
+                   "Lines: every robot's true track, absolute NED metres (east right, north up); circle = start, "
+                   f"square = end; green, thick: the origin robot {o}. Dots: the committed estimate, which is "
+                   f"relative to robot {o}: it is drawn by adding robot {o}'s <em>true</em> position at each t, "
+                   "so it shows the shape the solver found, not an absolute fix. Hollow orange: rows not committed."),
+        "ghosts": ("Candidate ghosts and the survivor (cf. paper figures 5, 6 and 8)",
+                   "Each panel is one cycle, positions relative to the origin (green star) in metres. Grey: truth; "
+                   "faint blue: every candidate configuration that fits the ranges so far (the ghosts); red: the "
+                   "committed configuration, orange while the solver still has several. Panels: the first cycle, "
+                   "where the candidate count or status changes, and the first unique cycle."),
+        "error": ("Error over time, with its Cramér–Rao bound",
+                  "Red: RMS horizontal error of the committed robots at each cycle (origin excluded), metres, "
+                  "truth interpolated at the cycle time and made relative to the origin. Dashed: the RMS "
+                  "Cramér–Rao bound for the same robots (" + html.escape(bound_note or "") + "). Dotted orange: "
+                  "every placed robot, committed or not. An error near the bound is as good as the data allow."),
+        "candidates": ("Candidate count over time",
+                       "How many configurations fit the data at each cycle (log scale above 10), coloured by the "
+                       "cycle's status: green unique (committed), orange ambiguous, grey unresolved."),
+    }
+    plot = slider_figure(data)
+    plot_div = plot.to_html(full_html=False, include_plotlyjs=True, div_id="shoal-view", auto_play=False,
+                            config={"responsive": True, "displaylogo": False})
+    meta = json.loads((run / "summary.json").read_text(encoding="utf-8")) if (run / "summary.json").is_file() else {}
+    meta_line = (f"Run folder <code>{html.escape(str(run))}</code>; {len(data.ids)} robots, "
+                 f"{len(data.times_s)} cycles; estimate: {html.escape(source)}"
+                 + (f"; seed {html.escape(str(meta.get('seed')))}" if isinstance(meta, dict) and "seed" in meta
+                    else "")
+                 + f". Written {_dt.datetime.now(_dt.timezone.utc).strftime('%Y-%m-%d %H:%M UTC')}. "
+                 "Units: metres, seconds; frame NED (north, east), configuration relative to the origin robot.")
+    page = _html_page(title=f"shoal report: {run.resolve().name}", meta=meta_line,
+                      rows=_figures_rows(ev, data, bound_note, method_name), plot_div=plot_div,
+                      figures=[(name, captions[name][0], _png_uri(paths[name]), captions[name][1])
+                               for name in FIGURE_FILES])
+    page_path = out_dir / "report.html"
+    page_path.write_text(page, encoding="utf-8")
+    return page_path
