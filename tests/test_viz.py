@@ -376,3 +376,21 @@ def test_report_error_is_a_shoal_error():
 
     e = ReportError("bad", path="/x")
     assert isinstance(e, ShoalError) and str(e) == "/x: bad" and e.path == "/x"
+
+
+def test_slider_figure_caps_the_candidates_drawn_per_frame():
+    from shoal.viz._data import RunData
+    from shoal.viz.interactive import MAX_FRAME_CANDIDATES, slider_figure
+
+    truth = np.array([[0.0, 0.0], [3.0, 4.0], [-2.0, 6.0]])
+    many = np.repeat(truth[None], MAX_FRAME_CANDIDATES + 36, axis=0)
+    data = RunData(ids=np.array([1, 2, 3]), origin=1, times_s=np.array([0.0, 4.0]),
+                   status=np.array(["ambiguous", "unique"]), n_candidates=np.array([len(many), 1]),
+                   messages=("", ""), positions=np.stack([truth, truth]),
+                   robot_status=np.array([["ambiguous"] * 3, ["unique"] * 3]),
+                   candidates=(many, truth[None]), truth_rel=np.stack([truth, truth]))
+    fig = slider_figure(data)
+    assert len(fig.frames[0].data[1].x) == 3 * MAX_FRAME_CANDIDATES
+    assert fig.frames[0].data[1].name == f"candidates ({len(many)}, {MAX_FRAME_CANDIDATES} drawn)"
+    assert fig.frames[1].data[1].name == "candidates (1)"
+    assert fig.frames[1].data[2].name == "committed" and fig.frames[0].data[2].name == "best (not committed)"

@@ -440,10 +440,10 @@ def candidate_count_figure(times_s, n_candidates, status):
             ax.scatter(t[m], nc[m], s=28, color=STATUS_COLOURS[s], label=s, zorder=3, edgecolors="black",
                        linewidths=0.4)
     if nc.size and np.nanmax(nc) > 10:
-        from matplotlib.ticker import ScalarFormatter
+        from matplotlib.ticker import FuncFormatter
 
         ax.set_yscale("log")
-        ax.yaxis.set_major_formatter(ScalarFormatter())
+        ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _pos: f"{v:g}"))
     else:
         ax.set_ylim(0, max(2.0, float(np.nanmax(nc)) + 1 if nc.size else 2.0))
         ax.yaxis.get_major_locator().set_params(integer=True)

@@ -9,10 +9,12 @@ import numpy as np
 
 from shoal.viz.figures import CANDIDATE_COLOUR, COMMITTED_COLOUR, ORIGIN_COLOUR, STATUS_COLOURS, TRUTH_COLOUR
 
-__all__ = ["TRACE_NAMES", "slider_figure"]
+__all__ = ["MAX_FRAME_CANDIDATES", "TRACE_NAMES", "slider_figure"]
 
 #: The traces of :func:`slider_figure`, in order; every frame updates the first three.
 TRACE_NAMES = ("truth", "candidates", "reported", "origin")
+#: At most this many candidate configurations per frame (best first), to keep the page small.
+MAX_FRAME_CANDIDATES = 64
 
 
 def _xy(points: np.ndarray, ids, labels: list[str] | None = None):
@@ -26,7 +28,8 @@ def _xy(points: np.ndarray, ids, labels: list[str] | None = None):
 def _frame_traces(data, k: int) -> list[dict]:
     ids = data.ids
     tx, ty, tt = _xy(data.truth_rel[k], ids)
-    cand = data.candidates[k]
+    cand = data.candidates[k][:MAX_FRAME_CANDIDATES]
+    more = len(data.candidates[k]) - len(cand)
     labels = [f"candidate {c + 1}, robot {int(i)}" for c in range(len(cand)) for i in ids]
     cx, cy, ct = _xy(np.asarray(cand).reshape(-1, 2), None, labels) if len(cand) else ([], [], [])
     unique = data.status[k] == "unique"
@@ -40,7 +43,7 @@ def _frame_traces(data, k: int) -> list[dict]:
              hovertemplate="%{text} (truth)<br>east %{x:.2f} m, north %{y:.2f} m<extra></extra>"),
         dict(type="scatter", x=cx, y=cy, text=ct, mode="markers",
              marker=dict(size=7, color=CANDIDATE_COLOUR, opacity=0.35),
-             name=f"candidates ({int(data.n_candidates[k])})",
+             name=f"candidates ({int(data.n_candidates[k])}" + (f", {len(cand)} drawn)" if more > 0 else ")"),
              hovertemplate="%{text}<br>east %{x:.2f} m, north %{y:.2f} m<extra></extra>"),
         dict(type="scatter", x=px, y=py, text=pt, mode="markers",
              marker=dict(size=9, color=colour, line=dict(width=1, color="black")),
