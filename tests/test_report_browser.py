@@ -33,8 +33,18 @@ def _missing(what: str):
     pytest.skip(msg)
 
 
+def _require_browser():
+    try:
+        import playwright.sync_api  # noqa: F401
+    except ImportError:
+        _missing("the playwright package is not installed (pip install 'shoal[browser]')")
+    if not (os.path.isfile(CHROMIUM) and os.access(CHROMIUM, os.X_OK)):
+        _missing(f"{CHROMIUM} not found (apt-get install -y chromium; .ci/run does this)")
+
+
 @pytest.fixture(scope="module")
 def page_path(tmp_path_factory):
+    _require_browser()  # before the run is built: a missing browser says so at once
     for mod in ("matplotlib", "plotly"):
         try:
             __import__(mod)
@@ -51,12 +61,8 @@ def page_path(tmp_path_factory):
 
 
 def test_report_renders_and_the_slider_changes_the_view(page_path, tmp_path):
-    try:
-        from playwright.sync_api import sync_playwright
-    except ImportError:
-        _missing("the playwright package is not installed (pip install 'shoal[browser]')")
-    if not (os.path.isfile(CHROMIUM) and os.access(CHROMIUM, os.X_OK)):
-        _missing(f"{CHROMIUM} not found (apt-get install -y chromium; .ci/run does this)")
+    _require_browser()
+    from playwright.sync_api import sync_playwright
 
     # the page works when copied alone
     alone = tmp_path / "report.html"
