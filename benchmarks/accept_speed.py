@@ -2,7 +2,7 @@
 
 Scenario: the default (20 robots 3-50 m apart, flocking at ~0.7 m/s, 4 s TDMA
 cycles, range noise 0.1 m, 2 % multipath outliers, compass 2 deg (+0.5 deg
-bias), speed log 3 %), ``--cycles`` cycles.  Per seed: the first cycle with
+bias), speed log 3 %), ``--cycles`` cycles (default 30: the default scenario's 120 s mission).  Per seed: the first cycle with
 status ``unique``, the RMSE of committed rows against the truth (all robots but
 the origin), the largest committed row error, and whether a *wrong candidate*
 was ever committed (a committed configuration more than ``--wrong-m`` RMS from
@@ -80,7 +80,7 @@ def main(argv=None):
     ap.add_argument("--seeds", type=int, default=50)
     ap.add_argument("--first-seed", type=int, default=1)
     ap.add_argument("--robots", type=int, default=20)
-    ap.add_argument("--cycles", type=int, default=10)
+    ap.add_argument("--cycles", type=int, default=30, help="cycles per run (30: the default 120 s mission)")
     ap.add_argument("--wrong-m", type=float, default=3.0)
     ap.add_argument("--current", type=float, default=0.0, help="north current (m/s)")
     ap.add_argument("--outliers", type=float, default=None, help="outlier rate (default: scenario's 0.02)")

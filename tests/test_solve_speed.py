@@ -6,7 +6,7 @@ import scipy.optimize as so
 
 from shoal.geometry import reflect, rotation_matrix
 from shoal.model import Heartbeat, Range
-from shoal.solve import MotionNoise, solve
+from shoal.solve import SensorNoise, solve
 from shoal.solve._fit import fit_window
 from shoal.solve._lsq import levenberg_marquardt
 from shoal.solve._synthetic import exact_log
@@ -15,7 +15,7 @@ from shoal.solve.epochs import build_epochs, infer_cycle_period
 
 atol_m = 1e-3  # a millimetre: exact-data answers
 #: near-exact sensors for the hand-built cases (the defaults model the simulator's robots)
-EXACT = MotionNoise(sigma_range_m=0.01, sigma_depth_m=0.01, speed_frac=0.001, sigma_heading_deg=0.05,
+EXACT = SensorNoise(sigma_range_m=0.01, sigma_depth_m=0.01, speed_frac=0.001, sigma_heading_deg=0.05,
                     odo_frac=0.0, odo_floor_m=0.005, range_scale_frac=0.0, sigma_common_heading_deg=0.05)
 
 P0 = np.array([[0.0, 0.0], [12.0, 3.0], [4.0, 14.0], [-9.0, 7.0]])
@@ -191,7 +191,7 @@ def test_simulated_swarm_commits_early_and_close(tmp_path):
 def test_fixed_lag_prior_matches_the_batch_solution():
     # incremental (window 2 + marginalised prior) vs batch (one window over every cycle)
     hbs, truth = exact_log(P0, V_GENERIC, Z, n_cycles=7, range_noise_m=0.02, rng=8)
-    noise = MotionNoise(sigma_range_m=0.02, sigma_depth_m=0.01, speed_frac=0.001, sigma_heading_deg=0.05,
+    noise = SensorNoise(sigma_range_m=0.02, sigma_depth_m=0.01, speed_frac=0.001, sigma_heading_deg=0.05,
                         odo_frac=0.0, odo_floor_m=0.005, range_scale_frac=0.0, sigma_common_heading_deg=0.05)
     inc = solve(hbs, noise=noise, window=2)
     bat = solve(hbs, noise=noise, window=7)

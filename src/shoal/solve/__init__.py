@@ -23,14 +23,14 @@ from shoal.model import Heartbeat
 from shoal.solve._fit import FitOptions
 from shoal.solve._result import CycleEstimate, Solution
 from shoal.solve._speed import SpeedOptions, solve_speed
-from shoal.solve._window import MotionNoise
+from shoal.solve._window import SensorNoise
 from shoal.solve.epochs import Epochs, build_epochs
 
 __all__ = [
     "CycleEstimate",
     "FitOptions",
     "MethodSpec",
-    "MotionNoise",
+    "SensorNoise",
     "Solution",
     "SpeedOptions",
     "available_methods",

@@ -34,7 +34,7 @@ import numpy as np
 from shoal.geometry import classical_mds, configuration_distance, multilaterate, reflect, rotation_matrix
 from shoal.solve._fit import Fit, FitOptions, fit_window, relative_covariance, rotation_std, _normal_matrix
 from shoal.solve._result import CycleEstimate, Solution
-from shoal.solve._window import MotionNoise, Window, make_window, marginal_prior, prior_for
+from shoal.solve._window import SensorNoise, Window, make_window, marginal_prior, prior_for
 from shoal.solve.epochs import Epochs
 
 __all__ = ["SpeedOptions", "choose_constellation", "search_candidates", "solve_speed"]
@@ -70,7 +70,7 @@ class SpeedOptions:
         While tracking a committed solution, keep the information of the
         cycle leaving the window as a prior (fixed-lag smoothing), so the
         rotation keeps improving over the whole track.
-    noise : MotionNoise
+    noise : SensorNoise
     fit : FitOptions
     """
 
@@ -83,7 +83,7 @@ class SpeedOptions:
     min_motion_m: float = 0.5
     max_extend: int = 16
     carry_prior: bool = True
-    noise: MotionNoise = field(default_factory=MotionNoise)
+    noise: SensorNoise = field(default_factory=SensorNoise)
     fit: FitOptions = field(default_factory=FitOptions)
 
     def __post_init__(self):

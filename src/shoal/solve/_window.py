@@ -40,11 +40,11 @@ import scipy.sparse as sp
 from shoal.solve._kernels import accumulate_normal
 from shoal.solve.epochs import Epochs
 
-__all__ = ["MotionNoise", "Window", "make_window"]
+__all__ = ["SensorNoise", "Window", "make_window"]
 
 
 @dataclass(frozen=True)
-class MotionNoise:
+class SensorNoise:
     """Sensor noise the residuals are normalised with (defaults: the paper's robots).
 
     Attributes
@@ -304,7 +304,7 @@ class Window:
 
 
 def make_window(ep: Epochs, robots: np.ndarray, origin: int, k0: int, k1: int, *,
-                noise: MotionNoise = MotionNoise(), exclude: np.ndarray | None = None) -> Window:
+                noise: SensorNoise = SensorNoise(), exclude: np.ndarray | None = None) -> Window:
     """Build the window problem for cycles ``k0..k1`` and the given robots.
 
     Parameters
@@ -316,7 +316,7 @@ def make_window(ep: Epochs, robots: np.ndarray, origin: int, k0: int, k1: int, *
         Global index of the origin robot.
     k0, k1 : int
         First and last cycle of the window (inclusive).
-    noise : MotionNoise
+    noise : SensorNoise
     exclude : ndarray of bool, shape (len(ep.ranges),), optional
         Ranges never to use (e.g. rejected earlier).
     """

@@ -1,0 +1,1089 @@
+"""Method 2 (paper section 9): compass heading and depth, no speed.
+
+The robots report heading and depth but not speed, so every displacement has
+a known direction and an unknown length.  At every cycle ``k`` the solver
+takes a window of the last ``window`` cycles and finds *every* configuration
+of a constellation (origin + a few well-spread neighbours) compatible with the
+ranges and the motion constraints, then keeps only those compatible with the
+preceding cycle's candidates, and commits (``unique``) when one remains.
+
+Unknowns (:class:`HeadingWindow`), per window: each robot's horizontal
+position at the first node ``X_i`` (the origin's is fixed at 0; depths are
+measured), and per robot and interval two motion unknowns ``U[i, m]``:
+
+* ``model="along"`` (default, the stronger model): ``U = (s, e)``, the speed
+  through water along the compass heading and a small cross-track speed
+  ``e`` with a Gaussian prior (compass noise and turns between the
+  once-per-cycle heading samples).  The position at time ``t`` in interval
+  ``m`` is ``X_i + sum_{m'<m} (s D + e D_perp) + s G(t) + e G_perp(t)`` with
+  ``D``, ``G`` the integrals of the unit heading vector ``(cos psi, sin psi)``
+  over the interval / from its start to ``t`` (heading interpolated on the
+  circle).  Constraint: ``0 <= s <= v_max`` (a tolerant hinge penalty); an
+  optional prior on the speed change between intervals.
+* ``model="sign"`` (the paper's constraints): ``U = (v_north, v_east)``, free
+  velocity components with the paper's three kinds of constraint as tolerant
+  hinges: heading sign (``cos psi > 0`` -> north grows; skipped where the sign
+  is within compass noise of zero), maximum speed per axis.
+
+Range bounds (the paper's second kind) are the range residuals themselves
+plus the global search's per-range pruning (:mod:`shoal.solve.global_search`).
+Both models constrain the *through-water* displacement: a uniform current
+adds the same ground displacement to every robot, which cancels in every
+range, so course != heading costs nothing (``docs/method2.md``).
+
+Candidates: multi-start local optimisation (reflection x rotation grid of the
+ranges-only shape x speed guesses) with the shared Levenberg-Marquardt / Huber
+/ outlier / chi-square machinery (:func:`shoal.solve._fit.fit_window`),
+converged solutions clustered by their last-node configuration (single
+linkage), compatible-with-previous pruning, commit when one compact
+candidate with a determined rotation remains.  Then the whole swarm is
+placed against the committed constellation and tracked; each robot's speed
+through water is recovered (:attr:`HeadingCycleEstimate.speed_mps`).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field, replace
+
+import numpy as np
+import scipy.linalg as sla
+from scipy.stats import chi2 as _chi2
+
+from shoal.geometry import classical_mds, multilaterate, reflect, rotation_matrix
+from shoal.solve._fit import Fit, FitOptions, fit_window
+from shoal.solve._kernels import accumulate_normal
+from shoal.solve._result import CycleEstimate, Solution
+from shoal.solve._speed import _pair_ranges, _placeable, choose_constellation
+from shoal.solve.epochs import Epochs
+
+__all__ = ["HeadingCycleEstimate", "HeadingOptions", "HeadingWindow", "cluster_configurations",
+           "make_heading_window", "multistart", "solve_heading", "window_from_arrays"]
+
+KMH = 1.0 / 3.6
+
+
+@dataclass(frozen=True)
+class HeadingOptions:
+    """Parameters of Method 2 (defaults: the paper's robots, ``docs/method2.md``).
+
+    Attributes
+    ----------
+    model : {"along", "sign"}
+        ``"along"``: displacement along the compass heading with unknown
+        non-negative speed (default: fewer unknowns, measured faster to a
+        unique answer); ``"sign"``: the paper's heading-sign constraints.
+    window : int
+        Cycles in the window of the candidate search (the paper needed up to
+        7 motion steps for 3 robots).
+    swarm_window : int
+        Cycles in the whole-swarm refinement and tracking window.
+    constellation_size : int
+        Robots in the constellation, origin included (>= 3).
+    n_rotations : int
+        Rotation grid of the multi-start, per reflection.
+    start_speeds_mps : tuple of float
+        Initial speed guesses of the multi-start (all robots alike).
+    v_max_mps : float
+        Maximum speed through water (the paper: 4 km/h).
+    sigma_range_m, sigma_depth_m, sigma_heading_deg : float
+        Sensor noise (range, depth meter, compass), std.
+    range_scale_frac : float
+        Range error proportional to the range (sound speed), std fraction.
+    cross_sigma_mps : float
+        ``"along"``: prior std of the cross-track speed (compass noise plus
+        turns between heading samples); 0 forces motion exactly along the
+        heading.
+    speed_change_sigma_mps : float
+        ``"along"``: prior std of a robot's speed change from one interval to
+        the next; 0 disables the prior.
+    bound_tol_mps : float
+        Tolerance of the inequality constraints (hinge penalty scale), m/s.
+    cluster_tol_m : float
+        Converged solutions whose last-node configurations are within this
+        RMS distance (single linkage) are one candidate.
+    commit_extent_m : float
+        A candidate is compact when its solutions span at most this (RMS);
+        only a compact candidate can be committed.
+    max_rotation_std_deg : float
+        Commit only when the rotation's standard deviation is below this.
+    consistency_tol_m : float
+        A candidate must lie this close (RMS) to one of the previous cycle's
+        candidates, else it is pruned (and never returns).
+    min_motion_m : float
+        Below this largest displacement nobody has moved (``unresolved``).
+    max_extend : int
+        At most this many candidates are extended to the whole swarm.
+    flocking_prior : bool
+        Rank candidates by how alike the headings of neighbours are in each
+        (flocking: neighbours align); ranking only, never a rejection.
+    close_robots_m : float
+        Fast mode (paper section 9): a neighbour of the origin closer than
+        this is taken at its range straight along the first start's reference
+        axis and rotated with each start, i.e. only the rotation grid remains
+        for it (0: off).
+    fit : FitOptions
+        Robust loss, outlier rejection and chi-square acceptance.
+    """
+
+    model: str = "along"
+    window: int = 8
+    swarm_window: int = 4
+    constellation_size: int = 5
+    n_rotations: int = 36
+    start_speeds_mps: tuple = (0.6,)
+    v_max_mps: float = 4.0 * KMH
+    sigma_range_m: float = 0.1
+    sigma_depth_m: float = 0.05
+    sigma_heading_deg: float = 2.0
+    range_scale_frac: float = 0.003
+    cross_sigma_mps: float = 0.02
+    speed_change_sigma_mps: float = 0.0
+    bound_tol_mps: float = 0.03
+    cluster_tol_m: float = 1.0
+    commit_extent_m: float = 1.0
+    max_rotation_std_deg: float = 2.5
+    consistency_tol_m: float = 1.5
+    min_motion_m: float = 0.5
+    max_extend: int = 8
+    flocking_prior: bool = False
+    close_robots_m: float = 0.0
+    fit: FitOptions = field(default_factory=FitOptions)
+
+    def __post_init__(self):
+        if self.model not in ("along", "sign"):
+            raise ValueError(f"The 'model' parameter of solve must be 'along' or 'sign'. Got {self.model!r} instead.")
+        for name, lo in (("window", 1), ("swarm_window", 1), ("constellation_size", 3), ("n_rotations", 1),
+                         ("max_extend", 1)):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and v >= lo):
+                raise ValueError(f"The {name!r} parameter of solve must be an int >= {lo}. Got {v!r} instead.")
+        if not self.v_max_mps > 0:
+            raise ValueError(f"The 'v_max_mps' parameter of solve must be > 0. Got {self.v_max_mps!r} instead.")
+
+
+@dataclass(frozen=True)
+class HeadingCycleEstimate(CycleEstimate):
+    """A :class:`CycleEstimate` plus what Method 2 recovers once unique.
+
+    Attributes
+    ----------
+    speed_mps : ndarray, shape (n_robots,)
+        Each robot's speed through water over the last interval (m/s), NaN
+        where not committed (the paper: speed is recovered, not measured).
+    """
+
+    speed_mps: np.ndarray = None
+
+
+# ---------------------------------------------------------------------------------------
+# the window problem
+
+
+@dataclass(frozen=True)
+class HeadingWindow:
+    """Arrays of one Method-2 window (local robot indices ``0..n-1``).
+
+    Full parameter vector ``theta``: ``X`` (n, 2) then ``U`` (n, M, 2); the
+    free entries (``free``) form ``x``.  Residual rows: ranges, then priors
+    (cross-track, speed change), then hinge rows (inequality constraints,
+    zero when satisfied).  ``Bf[i, m, c]`` is the displacement of unit ``U[i,
+    m, c]`` over interval ``m``; ``Ba[r, c]`` / ``Bb[r, c]`` the same from the
+    interval start to range ``r``'s time at its receiver / transmitter.
+    """
+
+    robots: np.ndarray
+    origin: int
+    nodes_t: np.ndarray
+    cycles: tuple
+    model: str
+    gid: np.ndarray
+    a: np.ndarray
+    b: np.ndarray
+    ma: np.ndarray
+    mb: np.ndarray
+    Ba: np.ndarray          # (R, 2, 2)
+    Bb: np.ndarray          # (R, 2, 2)
+    r: np.ndarray
+    dz: np.ndarray
+    sig_r: np.ndarray
+    rcycle: np.ndarray
+    Bf: np.ndarray          # (n, M, 2, 2)
+    heading_rad: np.ndarray  # (n, M) interval-mean heading
+    free: np.ndarray        # (n_theta,) bool
+    prior_col: np.ndarray   # (Np,) full column of a Gaussian prior row on U (cross-track)
+    prior_sig: np.ndarray
+    sc_cols: np.ndarray     # (Ns, 2) full columns (a, b): prior on theta[b] - theta[a] (speed change)
+    sc_sig: float
+    hin_col: np.ndarray     # (Nh,) full columns of hinge rows
+    hin_bound: np.ndarray
+    hin_sign: np.ndarray    # +1: theta <= bound (upper), -1: theta >= bound (lower)
+    hin_sig: float
+    v_max: float
+
+    # -- sizes -----------------------------------------------------------------------
+    @property
+    def n(self) -> int:
+        return len(self.robots)
+
+    @property
+    def n_nodes(self) -> int:
+        return len(self.nodes_t)
+
+    @property
+    def M(self) -> int:
+        return len(self.nodes_t) - 1
+
+    @property
+    def n_ranges(self) -> int:
+        return len(self.r)
+
+    @property
+    def n_theta(self) -> int:
+        return 2 * self.n + 2 * self.n * self.M
+
+    @property
+    def n_x(self) -> int:
+        return int(self.free.sum())
+
+    @property
+    def n_obs(self) -> int:
+        """Rows that are observations (ranges, priors); hinge rows are inequalities."""
+        return self.n_ranges + len(self.prior_col) + len(self.sc_cols)
+
+    @property
+    def n_res(self) -> int:
+        return self.n_obs + len(self.hin_col)
+
+    # -- parameters --------------------------------------------------------------------
+    def colmap(self) -> np.ndarray:
+        cm = np.full(self.n_theta, -1, np.int64)
+        cm[self.free] = np.arange(self.n_x)
+        return cm
+
+    def theta(self, x: np.ndarray) -> np.ndarray:
+        th = np.zeros(self.n_theta)
+        th[self.free] = x
+        return th
+
+    def split(self, th: np.ndarray):
+        n, M = self.n, self.M
+        return th[:2 * n].reshape(n, 2), th[2 * n:].reshape(n, M, 2)
+
+    def pack(self, X: np.ndarray, U: np.ndarray) -> np.ndarray:
+        X = np.asarray(X, float) - np.asarray(X, float)[self.origin]
+        return np.concatenate([X.ravel(), np.asarray(U, float).ravel()])[self.free]
+
+    def unpack(self, x: np.ndarray):
+        """Node positions (n, n_nodes, 2) and motion unknowns U (n, M, 2) from ``x``."""
+        X, U = self.split(self.theta(x))
+        return self.node_positions(X, U), U
+
+    def node_positions(self, X: np.ndarray, U: np.ndarray) -> np.ndarray:
+        step = np.einsum("imc,imcd->imd", U, self.Bf)                    # (n, M, 2)
+        P = np.empty((self.n, self.n_nodes, 2))
+        P[:, 0] = X
+        P[:, 1:] = X[:, None, :] + np.cumsum(step, axis=1)
+        return P
+
+    def _ends(self, X, U):
+        P = self.node_positions(X, U)
+        pa = P[self.a, self.ma] + np.einsum("rc,rcd->rd", U[self.a, self.ma], self.Ba)
+        pb = P[self.b, self.mb] + np.einsum("rc,rcd->rd", U[self.b, self.mb], self.Bb)
+        return pa, pb
+
+    def residuals(self, x: np.ndarray) -> np.ndarray:
+        th = self.theta(x)
+        X, U = self.split(th)
+        pa, pb = self._ends(X, U)
+        d = pa - pb
+        rho = np.sqrt(np.sum(d * d, axis=1) + self.dz * self.dz)
+        out = [(rho - self.r) / self.sig_r, th[self.prior_col] / self.prior_sig]
+        if len(self.sc_cols):
+            out.append((th[self.sc_cols[:, 1]] - th[self.sc_cols[:, 0]]) / self.sc_sig)
+        v = th[self.hin_col]
+        out.append(np.maximum(0.0, self.hin_sign * (v - self.hin_bound)) / self.hin_sig)
+        return np.concatenate(out)
+
+    def _range_block(self, th: np.ndarray):
+        X, U = self.split(th)
+        pa, pb = self._ends(X, U)
+        d = pa - pb
+        rho = np.sqrt(np.sum(d * d, axis=1) + self.dz * self.dz)
+        g = d / (np.maximum(rho, 1e-9) * self.sig_r)[:, None]          # (R, 2)
+        R, M, n = self.n_ranges, self.M, self.n
+        cols, vals = [], []
+        mm = np.arange(M)
+        for end, mend, Bend, sgn in ((self.a, self.ma, self.Ba, 1.0), (self.b, self.mb, self.Bb, -1.0)):
+            cols.append(np.stack([2 * end, 2 * end + 1], axis=1))
+            vals.append(sgn * g)
+            # U[end, m', c]: full basis before the end's interval, partial in it, 0 after
+            Bsel = self.Bf[end]                                              # (R, M, 2, 2)
+            before = (mm[None, :] < mend[:, None])[:, :, None, None]
+            at = (mm[None, :] == mend[:, None])[:, :, None, None]
+            B = np.where(before, Bsel, 0.0) + np.where(at, Bend[:, None], 0.0)
+            v = sgn * np.einsum("rmcd,rd->rmc", B, g)                        # (R, M, 2)
+            c = 2 * n + (end[:, None, None] * M + mm[None, :, None]) * 2 + np.arange(2)[None, None, :]
+            cols.append(c.reshape(R, -1))
+            vals.append(v.reshape(R, -1))
+        return np.concatenate(cols, axis=1), np.concatenate(vals, axis=1)
+
+    def normal_equations(self, x: np.ndarray, e: np.ndarray, w: np.ndarray):
+        """``(J^T W J, J^T W e)`` (dense, size n_x) from row blocks (numba kernel)."""
+        th = self.theta(x)
+        cm = self.colmap()
+        H = np.zeros((self.n_x, self.n_x))
+        g = np.zeros(self.n_x)
+        R = self.n_ranges
+        c, v = self._range_block(th)
+        cc = cm[c]
+        accumulate_normal(H, g, np.maximum(cc, 0), np.where(cc >= 0, v, 0.0), w[:R], e[:R])
+        o = R
+        npr = len(self.prior_col)
+        if npr:
+            cc = cm[self.prior_col][:, None]
+            accumulate_normal(H, g, np.maximum(cc, 0), np.where(cc >= 0, 1.0 / self.prior_sig[:, None], 0.0),
+                              w[o:o + npr], e[o:o + npr])
+            o += npr
+        ns = len(self.sc_cols)
+        if ns:
+            cc = cm[self.sc_cols]
+            vv = np.tile([-1.0 / self.sc_sig, 1.0 / self.sc_sig], (ns, 1))
+            accumulate_normal(H, g, np.maximum(cc, 0), np.where(cc >= 0, vv, 0.0), w[o:o + ns], e[o:o + ns])
+            o += ns
+        nh = len(self.hin_col)
+        if nh:
+            active = e[o:o + nh] > 0
+            cc = cm[self.hin_col][:, None]
+            vv = np.where(active, self.hin_sign / self.hin_sig, 0.0)[:, None]
+            accumulate_normal(H, g, np.maximum(cc, 0), np.where(cc >= 0, vv, 0.0), w[o:o + nh], e[o:o + nh])
+        return H, g
+
+    def jacobian_dense(self, x: np.ndarray) -> np.ndarray:
+        """Dense Jacobian of :meth:`residuals` (tests: checked against finite differences)."""
+        th = self.theta(x)
+        cm = self.colmap()
+        e = self.residuals(x)
+        J = np.zeros((self.n_res, self.n_x))
+        c, v = self._range_block(th)
+        for r in range(self.n_ranges):
+            for cj, vj in zip(c[r], v[r]):
+                if cm[cj] >= 0:
+                    J[r, cm[cj]] += vj
+        o = self.n_ranges
+        for k, cj in enumerate(self.prior_col):
+            if cm[cj] >= 0:
+                J[o + k, cm[cj]] = 1.0 / self.prior_sig[k]
+        o += len(self.prior_col)
+        for k, (ca, cb) in enumerate(self.sc_cols):
+            if cm[ca] >= 0:
+                J[o + k, cm[ca]] -= 1.0 / self.sc_sig
+            if cm[cb] >= 0:
+                J[o + k, cm[cb]] += 1.0 / self.sc_sig
+        o += len(self.sc_cols)
+        for k, cj in enumerate(self.hin_col):
+            if e[o + k] > 0 and cm[cj] >= 0:
+                J[o + k, cm[cj]] = self.hin_sign[k] / self.hin_sig
+        return J
+
+    def range_mask(self, keep_ranges: np.ndarray) -> np.ndarray:
+        return np.concatenate([np.asarray(keep_ranges, bool), np.ones(self.n_res - self.n_ranges, bool)])
+
+    # -- linear maps -------------------------------------------------------------------
+    def last_node_map(self) -> np.ndarray:
+        """A (2n, n_x): last-node positions ``P[:, -1].ravel() = A x`` (positions are linear in x)."""
+        A = np.zeros((2 * self.n, self.n_theta))
+        for i in range(self.n):
+            for d in range(2):
+                A[2 * i + d, 2 * i + d] = 1.0
+                base = 2 * self.n + i * self.M * 2
+                A[2 * i + d, base:base + 2 * self.M] = self.Bf[i, :, :, d].ravel()
+        return A[:, self.free]
+
+    def speeds(self, U: np.ndarray) -> np.ndarray:
+        """Speed through water per robot and interval (m/s), shape (n, M)."""
+        if self.model == "along":
+            return np.sqrt(U[..., 0] ** 2 + U[..., 1] ** 2)
+        return np.linalg.norm(U, axis=-1)
+
+
+def _bases(model: str, psi_fn, robots_local, t_from: np.ndarray, t_to: np.ndarray, n_sub: int = 8):
+    """Integrated unit vectors from ``t_from`` to ``t_to`` (per row), shape (R, 2 [c], 2 [axis]).
+
+    ``psi_fn(i, t)``: heading (rad) of local robot ``i`` at times ``t``.
+    """
+    R = len(t_from)
+    out = np.zeros((R, 2, 2))
+    if model == "sign":
+        dt = t_to - t_from
+        out[:, 0, 0] = dt
+        out[:, 1, 1] = dt
+        return out
+    s = (np.arange(n_sub) + 0.5) / n_sub
+    for i in np.unique(robots_local):
+        sel = robots_local == i
+        tt = t_from[sel, None] + (t_to - t_from)[sel, None] * s[None, :]
+        psi = psi_fn(int(i), tt)
+        w = ((t_to - t_from)[sel] / n_sub)[:, None]
+        c, sn = np.cos(psi), np.sin(psi)
+        out[sel, 0, 0] = np.sum(c * w, axis=1)
+        out[sel, 0, 1] = np.sum(sn * w, axis=1)
+        out[sel, 1, 0] = np.sum(-sn * w, axis=1)
+        out[sel, 1, 1] = np.sum(c * w, axis=1)
+    return out
+
+
+def window_from_arrays(*, nodes_t, a, b, t_a, t_b, r, dz, sig_r, psi_fn, origin: int = 0, n: int,
+                       opts: HeadingOptions = HeadingOptions(), robots=None, gid=None, rcycle=None,
+                       cycles=(0, 0)) -> HeadingWindow:
+    """A :class:`HeadingWindow` from raw arrays (local robot indices ``0..n-1``).
+
+    Parameters
+    ----------
+    nodes_t : ndarray, shape (M + 1,)
+        Node times (s).
+    a, b : ndarray of int, shape (R,)
+        Receiver and transmitter of each range.
+    t_a, t_b : ndarray, shape (R,)
+        When each end was where the range measures it (s).
+    r, dz, sig_r : ndarray, shape (R,)
+        Slant range, depth difference ``z_a - z_b`` and range std (m).
+    psi_fn : callable
+        ``psi_fn(i, t) -> heading (rad)`` of robot ``i`` at times ``t`` (array).
+    """
+    nodes = np.asarray(nodes_t, float)
+    M = len(nodes) - 1
+    a = np.asarray(a, np.int64)
+    b = np.asarray(b, np.int64)
+    t_a, t_b = np.asarray(t_a, float), np.asarray(t_b, float)
+
+    def seg(t):
+        return np.clip(np.searchsorted(nodes, t, side="right") - 1, 0, M - 1)
+
+    ma, mb = seg(t_a), seg(t_b)
+    Ba = _bases(opts.model, psi_fn, a, nodes[ma], t_a)
+    Bb = _bases(opts.model, psi_fn, b, nodes[mb], t_b)
+    ii = np.repeat(np.arange(n), M)
+    mmi = np.tile(np.arange(M), n)
+    Bf = _bases(opts.model, psi_fn, ii, nodes[mmi], nodes[mmi + 1]).reshape(n, M, 2, 2)
+    mid = 0.5 * (nodes[:-1] + nodes[1:])
+    heading = np.array([psi_fn(i, mid) for i in range(n)]).reshape(n, M)
+    n_theta = 2 * n + 2 * n * M
+    ucol = (2 * n + (np.arange(n)[:, None, None] * M + np.arange(M)[None, :, None]) * 2
+            + np.arange(2)[None, None, :])                                      # (n, M, 2)
+    free = np.ones(n_theta, bool)
+    free[2 * origin:2 * origin + 2] = False
+    dt = np.diff(nodes)
+    tol_heading = np.sin(2.0 * np.deg2rad(opts.sigma_heading_deg))
+    if opts.model == "along":
+        if opts.cross_sigma_mps > 0:
+            prior_col = ucol[:, :, 1].ravel()
+            prior_sig = np.full(len(prior_col), opts.cross_sigma_mps)
+        else:
+            free[ucol[:, :, 1].ravel()] = False
+            prior_col, prior_sig = np.zeros(0, np.int64), np.zeros(0)
+        sc = np.zeros((0, 2), np.int64)
+        if opts.speed_change_sigma_mps > 0 and M > 1:
+            sc = np.stack([ucol[:, :-1, 0].ravel(), ucol[:, 1:, 0].ravel()], axis=1)
+        s_cols = ucol[:, :, 0].ravel()
+        hin_col = np.concatenate([s_cols, s_cols])
+        hin_bound = np.concatenate([np.zeros(len(s_cols)), np.full(len(s_cols), opts.v_max_mps)])
+        hin_sign = np.concatenate([-np.ones(len(s_cols)), np.ones(len(s_cols))])
+    else:
+        prior_col, prior_sig = np.zeros(0, np.int64), np.zeros(0)
+        sc = np.zeros((0, 2), np.int64)
+        cols, bounds, signs = [], [], []
+        for ax, f in ((0, np.cos), (1, np.sin)):
+            comp = f(heading)                                                   # (n, M)
+            c = ucol[:, :, ax]
+            pos, neg = comp > tol_heading, comp < -tol_heading
+            cols += [c[pos], c[neg]]
+            bounds += [np.zeros(pos.sum()), np.zeros(neg.sum())]
+            signs += [-np.ones(pos.sum()), np.ones(neg.sum())]
+            cols += [c.ravel(), c.ravel()]                                      # |v_axis| <= v_max
+            bounds += [np.full(c.size, opts.v_max_mps), np.full(c.size, -opts.v_max_mps)]
+            signs += [np.ones(c.size), -np.ones(c.size)]
+        hin_col, hin_bound, hin_sign = np.concatenate(cols), np.concatenate(bounds), np.concatenate(signs)
+    r = np.asarray(r, float)
+    return HeadingWindow(
+        robots=np.arange(n) if robots is None else np.asarray(robots, np.int64), origin=int(origin),
+        nodes_t=nodes, cycles=tuple(cycles), model=opts.model,
+        gid=np.arange(len(r)) if gid is None else np.asarray(gid), a=a, b=b, ma=ma, mb=mb, Ba=Ba, Bb=Bb,
+        r=r, dz=np.asarray(dz, float), sig_r=np.asarray(sig_r, float),
+        rcycle=np.zeros(len(r), np.int64) if rcycle is None else np.asarray(rcycle),
+        Bf=Bf, heading_rad=heading, free=free, prior_col=np.asarray(prior_col, np.int64),
+        prior_sig=np.asarray(prior_sig, float), sc_cols=np.asarray(sc, np.int64),
+        sc_sig=float(opts.speed_change_sigma_mps), hin_col=np.asarray(hin_col, np.int64),
+        hin_bound=np.asarray(hin_bound, float), hin_sign=np.asarray(hin_sign, float),
+        hin_sig=float(opts.bound_tol_mps), v_max=float(opts.v_max_mps))
+
+
+def heading_series(ep: Epochs, i: int):
+    """Times and unwrapped headings (rad) of robot ``i`` (global index); empty when none."""
+    key = (i, "heading_only")
+    if key not in ep._cache:
+        sel = (ep.hb_robot == i) & np.isfinite(ep.heading_deg)
+        t = ep.hb_t[sel]
+        o = np.argsort(t)
+        ep._cache[key] = (t[o], np.unwrap(np.deg2rad(ep.heading_deg[sel][o])))
+    return ep._cache[key]
+
+
+def make_heading_window(ep: Epochs, robots: np.ndarray, origin: int, k0: int, k1: int,
+                        opts: HeadingOptions = HeadingOptions(), exclude: np.ndarray | None = None) -> HeadingWindow:
+    """The window problem for cycles ``k0..k1`` and the given robots (global indices).
+
+    Raises
+    ------
+    ValueError
+        If a robot of the problem never reports a heading.
+    """
+    robots = np.asarray(robots, np.int64)
+    loc = np.full(ep.n_robots, -1, np.int64)
+    loc[robots] = np.arange(len(robots))
+    nodes = ep.boundaries[k0:k1 + 2]
+    R = ep.ranges
+    sel = (R.cycle >= k0) & (R.cycle <= k1) & (loc[R.rx] >= 0) & (loc[R.tx] >= 0)
+    if exclude is not None:
+        sel &= ~exclude
+    gid = np.flatnonzero(sel)
+    series = [heading_series(ep, int(g)) for g in robots]
+    bad = [int(ep.ids[g]) for g, (t, _) in zip(robots, series) if t.size == 0]
+    if bad:
+        raise ValueError(f"method 'heading' needs a compass heading from every robot; robot(s) "
+                         f"{', '.join(map(str, bad))} report none")
+
+    def psi_fn(i, t):
+        ts, h = series[i]
+        return np.interp(t, ts, h)
+
+    r = R.r[gid]
+    dz = ep.depth(R.rx[gid], R.t_rx[gid]) - ep.depth(R.tx[gid], R.t_tx[gid])
+    frac = np.clip(np.abs(dz) / np.maximum(r, 1e-6), 0, 1)
+    sig_r = np.sqrt(opts.sigma_range_m ** 2 + 2 * (frac * opts.sigma_depth_m) ** 2
+                    + (opts.range_scale_frac * r) ** 2)
+    return window_from_arrays(nodes_t=nodes, a=loc[R.rx[gid]], b=loc[R.tx[gid]], t_a=R.t_rx[gid],
+                              t_b=R.t_tx[gid], r=r, dz=dz, sig_r=sig_r, psi_fn=psi_fn,
+                              origin=int(loc[origin]), n=len(robots), opts=opts, robots=robots, gid=gid,
+                              rcycle=R.cycle[gid], cycles=(k0, k1))
+
+
+# ---------------------------------------------------------------------------------------
+# fitting, clustering, multi-start
+
+
+def fit_heading(win: HeadingWindow, x0: np.ndarray, fopts: FitOptions, **kw) -> Fit:
+    """:func:`fit_window` with the degrees of freedom counted without the hinge rows.
+
+    ``fit_window`` counts every residual row; hinge rows are inequalities
+    (zero when satisfied), so they add to chi-square when violated but not to
+    the degrees of freedom (adapter: see the report on refactoring ``_fit``).
+    """
+    f = fit_window(win, x0, fopts, **kw)
+    dof = int(f.keep.sum() + win.n_obs - win.n_ranges - win.n_x)
+    lim = float(_chi2.ppf(1 - fopts.chi2_alpha, max(dof, 1)))
+    n_rej = f.n_rejected
+    passed = bool(dof > 0 and f.chi2 <= lim and n_rej <= fopts.max_reject_frac * max(win.n_ranges, 1))
+    why = "ok" if passed else (f"chi-square {f.chi2:.1f} > {lim:.1f} (dof {dof})" if f.chi2 > lim else
+                               f"{n_rej} of {win.n_ranges} ranges rejected" if dof > 0 else f"dof {dof}")
+    return replace(f, dof=dof, chi2_limit=lim, passed=passed, message=why)
+
+
+def last_node_config(win: HeadingWindow, fit: Fit) -> np.ndarray:
+    """(n, 2) last-node positions relative to the origin."""
+    return fit.P[:, -1] - fit.P[win.origin, -1]
+
+
+def cluster_configurations(Q: np.ndarray, link_m: float) -> np.ndarray:
+    """Single-linkage clusters of configurations, labels 0..k-1.
+
+    Two configurations (shape (n, 2) each, relative to the origin) are linked
+    when their RMS distance over robots is at most ``link_m``; clusters are the
+    connected components.  Large inputs are first binned on a lattice of
+    ``link_m / 4`` (the global search returns up to millions of grid points).
+
+    Parameters
+    ----------
+    Q : ndarray, shape (N, n, 2)
+    link_m : float
+
+    Returns
+    -------
+    ndarray of int, shape (N,)
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    Q = np.asarray(Q, float)
+    N = len(Q)
+    if N == 0:
+        return np.zeros(0, np.int64)
+    n = Q.shape[1]
+    F = Q.reshape(N, -1)
+    rad = link_m * np.sqrt(n)
+    if N > 2000:
+        cell = link_m / 4.0
+        keys = np.floor(F / cell).astype(np.int64)
+        uk, inv = np.unique(keys, axis=0, return_inverse=True)
+        pts = (uk + 0.5) * cell
+        rad = rad + cell * np.sqrt(F.shape[1])     # bins: a link may be up to a cell diagonal longer
+    else:
+        pts, inv = F, np.arange(N)
+    tree = cKDTree(pts)
+    pairs = tree.query_pairs(rad, output_type="ndarray")
+    m = len(pts)
+    g = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(m, m)) if len(pairs) else \
+        coo_matrix((m, m))
+    _, lab = connected_components(g, directed=False)
+    lab = lab[np.ravel(inv)]
+    # relabel in order of first appearance
+    _, first = np.unique(lab, return_index=True)
+    order = np.argsort(first)
+    remap = np.empty(len(order), np.int64)
+    remap[order] = np.arange(len(order))
+    return remap[lab]
+
+
+@dataclass
+class Candidate:
+    """A cluster of converged solutions: the best fit plus the cluster's spread."""
+
+    fit: Fit
+    members: list
+    extent_m: float
+    rotation_std: float = float("inf")
+    prior_score: float = 0.0
+    win: "HeadingWindow" = None
+
+
+def _rms(a, b):
+    ok = np.all(np.isfinite(a), axis=1) & np.all(np.isfinite(b), axis=1)
+    return float(np.sqrt(np.mean(np.sum((a[ok] - b[ok]) ** 2, axis=1)))) if ok.any() else float("inf")
+
+
+def group_fits(win: HeadingWindow, fits: list[Fit], link_m: float) -> list[Candidate]:
+    """Cluster fits by last-node configuration; best (lowest chi-square) first, with extents."""
+    if not fits:
+        return []
+    Q = np.array([last_node_config(win, f) for f in fits])
+    lab = cluster_configurations(Q, link_m)
+    out = []
+    for k in range(lab.max() + 1):
+        idx = np.flatnonzero(lab == k)
+        best = min(idx, key=lambda i: fits[i].chi2)
+        ext = max((_rms(Q[i], Q[best]) for i in idx), default=0.0)
+        out.append(Candidate(fits[best], [fits[i] for i in idx], ext))
+    out.sort(key=lambda c: c.fit.chi2)
+    return out
+
+
+def rotation_std(win: HeadingWindow, fit: Fit) -> float:
+    """Std (rad) of the rotation of the last-node configuration, from ``(J^T J)^-1``."""
+    m = win.range_mask(fit.keep).astype(float)
+    e = win.residuals(fit.x)
+    H, _ = win.normal_equations(fit.x, e, m)
+    q = last_node_config(win, fit)
+    S = float(np.sum(q * q))
+    if S <= 0:
+        return float("inf")
+    ga = np.column_stack([-q[:, 1], q[:, 0]]) / S
+    ga[win.origin] -= ga.sum(axis=0)
+    a = win.last_node_map().T @ ga.ravel()
+    try:
+        c = sla.cho_factor(H + 1e-12 * np.eye(len(H)) * max(np.trace(H), 1.0), check_finite=False)
+        var = float(a @ sla.cho_solve(c, a, check_finite=False))
+    except (np.linalg.LinAlgError, ValueError):
+        return float("inf")
+    return float(np.sqrt(var)) if var > 0 else float("inf")
+
+
+def relative_covariance(win: HeadingWindow, fit: Fit) -> np.ndarray:
+    """Covariance (m^2) of each robot's last-node position relative to the origin, (n, 2, 2)."""
+    m = win.range_mask(fit.keep).astype(float)
+    H, _ = win.normal_equations(fit.x, win.residuals(fit.x), m)
+    A = win.last_node_map()
+    out = np.full((win.n, 2, 2), np.nan)
+    try:
+        c = sla.cho_factor(H, check_finite=False)
+        C = A @ sla.cho_solve(c, A.T, check_finite=False)
+    except (np.linalg.LinAlgError, ValueError):
+        return out
+    C = C.reshape(win.n, 2, win.n, 2)
+    o = win.origin
+    for i in range(win.n):
+        out[i] = C[i, :, i, :] + C[o, :, o, :] - C[i, :, o, :] - C[o, :, i, :]
+    out[o] = 0.0
+    return out
+
+
+def initial_shape(ep: Epochs, win: HeadingWindow) -> np.ndarray:
+    """Ranges-only shape at the window's first cycle (classical MDS), relative to the origin."""
+    k0 = win.cycles[0]
+    m, _ = _pair_ranges(ep, k0, k0)
+    sub = m[np.ix_(win.robots, win.robots)]
+    if np.any(~np.isfinite(sub)):
+        m2, _ = _pair_ranges(ep, *win.cycles)
+        sub = np.where(np.isfinite(sub), sub, m2[np.ix_(win.robots, win.robots)])
+    if np.any(~np.isfinite(sub)):
+        from scipy.sparse.csgraph import shortest_path
+        sub = shortest_path(np.where(np.isfinite(sub), sub, 0.0), directed=False)
+        sub[~np.isfinite(sub)] = 10.0
+    X = classical_mds(sub)
+    return X - X[win.origin]
+
+
+def starts(win: HeadingWindow, X0: np.ndarray, opts: HeadingOptions):
+    """The covering set of starts: reflection x rotation grid x speed guesses (x vectors)."""
+    out = []
+    for refl in (False, True):
+        Y = reflect(X0) if refl else X0
+        for th in 2 * np.pi * np.arange(opts.n_rotations) / opts.n_rotations:
+            X = Y @ rotation_matrix(th).T
+            for s in opts.start_speeds_mps:
+                U = np.zeros((win.n, win.M, 2))
+                if win.model == "along":
+                    U[..., 0] = s
+                else:
+                    U[..., 0] = s * np.cos(win.heading_rad)
+                    U[..., 1] = s * np.sin(win.heading_rad)
+                out.append(win.pack(X, U))
+    return out
+
+
+def multistart(win: HeadingWindow, x_starts, opts: HeadingOptions):
+    """Every candidate: screen each start briefly, refine one per basin, cluster, chi-square.
+
+    Returns
+    -------
+    passed : list of Candidate
+        Clusters of solutions passing the chi-square test, best first.
+    n_distinct : int
+        Distinct converged solutions (passed or not).
+    nfev : int
+    """
+    nfev = 0
+    screened = []
+    for x0 in x_starts:
+        f = fit_heading(win, x0, opts.fit, max_iter=10, max_rounds=1)
+        nfev += f.nfev
+        screened.append(f)
+    # one refinement per basin (tight linkage so that separate basins are not merged)
+    Q = np.array([last_node_config(win, f) for f in screened])
+    lab = cluster_configurations(Q, 0.25 * opts.cluster_tol_m)
+    reps = [min(np.flatnonzero(lab == k), key=lambda i: screened[i].chi2) for k in range(lab.max() + 1)]
+    # a start still 10x above the acceptance limit after screening is not refined (measured: such
+    # starts never passed after refinement; 4x above did)
+    reps = [i for i in reps if screened[i].chi2 <= 10.0 * screened[i].chi2_limit]
+    fits = []
+    for i in reps:
+        f = fit_heading(win, screened[i].x, opts.fit)
+        nfev += f.nfev
+        fits.append(f)
+    passed = [f for f in fits if f.passed]
+    return group_fits(win, passed, opts.cluster_tol_m), len(fits), nfev
+
+
+def flocking_score(win: HeadingWindow, q: np.ndarray) -> float:
+    """Flocking prior: mean ``1 - cos`` of heading differences of near neighbours (lower = likelier).
+
+    In a flock, robots closer than the median distance align, so a
+    candidate that puts robots with alike headings next to each other is
+    likelier.  Used only to rank candidates.
+    """
+    psi = win.heading_rad[:, -1]
+    d = np.linalg.norm(q[:, None] - q[None], axis=2)
+    iu = np.triu_indices(len(q), 1)
+    dd = d[iu]
+    if dd.size == 0:
+        return 0.0
+    near = dd <= np.median(dd)
+    c = 1 - np.cos(psi[iu[0]] - psi[iu[1]])
+    w = np.exp(-dd / max(np.median(dd), 1e-6))
+    return float(np.sum(w * c) / np.sum(w)) if near.any() else 0.0
+
+
+# ---------------------------------------------------------------------------------------
+# whole swarm
+
+
+def _extend(ep: Epochs, cwin: HeadingWindow, cfit: Fit, fwin: HeadingWindow, opts: HeadingOptions):
+    """Initial x of ``fwin`` (more robots, possibly fewer cycles) from a constellation fit.
+
+    Constellation robots keep their positions at ``fwin``'s nodes and their
+    speeds; every other robot is multilaterated at each cycle of ``fwin``
+    against robots already placed (their positions at the ranges' times),
+    and its speed initialised from consecutive fixes projected on its heading.
+    Returns None when some robot cannot be placed.
+    """
+    n, M = fwin.n, fwin.M
+    off = int(np.searchsorted(cwin.nodes_t, fwin.nodes_t[0] - 1e-9))
+    Pc, Uc = cwin.unpack(cfit.x)
+    X = np.full((n, 2), np.nan)
+    U = np.zeros((n, M, 2))
+    gl = {int(g): i for i, g in enumerate(fwin.robots)}
+    placed = np.zeros(n, bool)
+    for ci, g in enumerate(cwin.robots):
+        j = gl[int(g)]
+        X[j] = Pc[ci, off]
+        U[j] = Uc[ci, off:off + M]
+        placed[j] = True
+    U[~placed, :, 0] = float(np.median(Uc[..., 0])) if fwin.model == "along" else 0.0
+
+    def pos(rows, end):   # positions of the placed ends of range rows at their times (current X, U)
+        P = fwin.node_positions(np.nan_to_num(X), U)
+        m = fwin.ma[rows] if end == "a" else fwin.mb[rows]
+        B = fwin.Ba[rows] if end == "a" else fwin.Bb[rows]
+        rr = fwin.a[rows] if end == "a" else fwin.b[rows]
+        return P[rr, m] + np.einsum("rc,rcd->rd", U[rr, m], B)
+
+    for _ in range(n):
+        progress = False
+        for j in np.flatnonzero(~placed):
+            fixes = []
+            for m in range(M):
+                sa = np.flatnonzero((fwin.a == j) & placed[fwin.b] & (fwin.ma == m))
+                sb = np.flatnonzero((fwin.b == j) & placed[fwin.a] & (fwin.mb == m))
+                if len(np.unique(np.r_[fwin.b[sa], fwin.a[sb]])) < 3:
+                    fixes.append(None)
+                    continue
+                A = np.concatenate([pos(sa, "b"), pos(sb, "a")])
+                rr = np.concatenate([fwin.r[sa], fwin.r[sb]])
+                dz = np.concatenate([fwin.dz[sa], -fwin.dz[sb]])
+                res = multilaterate(A, rr, sigma_m=0.1, depth_diff_m=dz, loss="huber", f_scale=2.5)
+                fixes.append(res.position if np.all(np.isfinite(res.position)) else None)
+            ok = [m for m, f in enumerate(fixes) if f is not None]
+            if not ok:
+                continue
+            # fixes are mid-cycle positions: X from the first, speeds from differences
+            psi = fwin.heading_rad[j]
+            s0 = U[j, 0, 0]
+            fix0 = fixes[ok[0]]
+            X[j] = fix0 - (ok[0] + 0.5) * np.diff(fwin.nodes_t).mean() * s0 * np.array(
+                [np.cos(psi[0]), np.sin(psi[0])])
+            for m0, m1 in zip(ok[:-1], ok[1:]):
+                d = (fixes[m1] - fixes[m0]) / (fwin.nodes_t[m1] - fwin.nodes_t[m0])
+                for m in range(m0, m1):
+                    if fwin.model == "along":
+                        U[j, m, 0] = float(np.clip(d @ [np.cos(psi[m]), np.sin(psi[m])], 0, opts.v_max_mps))
+                    else:
+                        U[j, m] = d
+            placed[j] = True
+            progress = True
+        if placed.all() or not progress:
+            break
+    if not placed.all():
+        return None
+    return fwin.pack(X, U)
+
+
+# ---------------------------------------------------------------------------------------
+# driver
+
+
+def _prev_match(win: HeadingWindow, cand: "Candidate", prev) -> bool:
+    """Is the candidate (at its node for the previous cycle's end) near a previous candidate?"""
+    robots, rel, t_prev, tol = prev
+    k = np.flatnonzero(np.isclose(win.nodes_t, t_prev))
+    if not k.size:
+        return True
+    P = cand.fit.P
+    q = P[:, k[0]] - P[win.origin, k[0]]
+    gl = {int(g): i for i, g in enumerate(robots)}
+    common = [(i, gl[int(g)]) for i, g in enumerate(win.robots) if int(g) in gl]
+    if len(common) < 3:
+        return True
+    a = np.array([q[i] for i, _ in common])
+    b = np.array([rel[j] for _, j in common])
+    return _rms(a, b) <= tol
+
+
+def _search(ep: Epochs, origin: int, k0: int, k: int, opts: HeadingOptions, prev, has_heading):
+    """Every candidate of cycles ``k0..k``: constellation multi-start, whole-swarm extension, pruning.
+
+    Returns ``(candidates, n_found, message, nfev, history_dropped)``; each
+    candidate carries its window (the whole swarm's when it extends to it).
+    """
+    const = choose_constellation(ep, origin, k0, k, opts.constellation_size, allowed=has_heading)
+    if len(const) < 3:
+        return [], 0, f"constellation incomplete: origin has full ranges to only {len(const) - 1} robot(s)", 0, False
+    cwin = make_heading_window(ep, const, origin, k0, k, opts)
+    X0 = initial_shape(ep, cwin)
+    passed, n_dist, nfev = multistart(cwin, starts(cwin, X0, opts), opts)
+    for c in passed:
+        c.win = cwin
+    msg = "" if passed else f"no candidate passes the chi-square test ({n_dist} distinct solutions)"
+    others = np.array(_placeable(ep, const, np.flatnonzero(has_heading), k0, k), np.int64)
+    if others.size and passed:
+        robots = np.concatenate([const, others])
+        full = []
+        for c in passed[:opts.max_extend]:
+            fwin, f, nf = _fit_swarm(ep, cwin, c.fit, robots, origin, k, opts)
+            nfev += nf
+            if f is not None and f.passed:
+                full.append(Candidate(f, [f], c.extent_m, win=fwin))
+        extra = passed[opts.max_extend:]
+        if full:
+            fwin = full[0].win
+            groups = group_fits(fwin, [c.fit for c in full], opts.cluster_tol_m)
+            ext = {id(c.fit): c.extent_m for c in full}
+            for g in groups:
+                g.win = fwin
+                g.extent_m = max(g.extent_m, max(ext[id(m)] for m in g.members))
+            passed = groups + extra
+        else:
+            msg = "no constellation candidate extends to the whole swarm"
+            passed = []
+    n_found = len(passed)
+    dropped = False
+    if prev is not None and passed:
+        kept = [c for c in passed if any(_prev_match(c.win, c, p) for p in prev)]
+        if not kept:
+            msg = (f"{n_found} candidate(s) fit but none is compatible with the preceding configurations; "
+                   "history dropped")
+            dropped = True
+        passed = kept
+    for c in passed:
+        c.rotation_std = rotation_std(c.win, c.fit)
+        if opts.flocking_prior:
+            c.prior_score = flocking_score(c.win, last_node_config(c.win, c.fit))
+    if opts.flocking_prior:
+        passed.sort(key=lambda c: c.prior_score)
+    return passed, n_found, msg, nfev, dropped
+
+
+def _fit_swarm(ep, cwin, cfit, robots, origin, k, opts):
+    k0 = max(cwin.cycles[0], k - opts.swarm_window + 1)
+    fwin = make_heading_window(ep, robots, origin, k0, k, opts)
+    x0 = _extend(ep, cwin, cfit, fwin, opts)
+    if x0 is None:
+        return fwin, None, 0
+    f = fit_heading(fwin, x0, opts.fit)
+    return fwin, f, f.nfev
+
+
+def _shift_track(ep, win: HeadingWindow, fit: Fit, new: HeadingWindow):
+    """Warm start on ``new`` (same robots, window moved on) from ``fit`` on ``win``."""
+    P, U = win.unpack(fit.x)
+    X = np.zeros((new.n, 2))
+    Un = np.zeros((new.n, new.M, 2))
+    gl = {int(g): i for i, g in enumerate(win.robots)}
+    k0 = int(np.argmin(np.abs(win.nodes_t - new.nodes_t[0])))
+    for i, g in enumerate(new.robots):
+        j = gl[int(g)]
+        X[i] = P[j, k0]
+        for m in range(new.M):
+            mm = k0 + m
+            Un[i, m] = U[j, min(mm, win.M - 1)]
+    return new.pack(X, Un)
+
+
+def solve_heading(ep: Epochs, origin: int, opts: HeadingOptions = HeadingOptions()) -> Solution:
+    """Run Method 2 over every cycle of ``ep`` with ``origin`` (a robot *index*)."""
+    n = ep.n_robots
+    cycles = []
+    track = None                      # (win, fit) of the committed whole swarm
+    prev = None                       # previous cycle's candidates: list of (robots, rel at end, t_end)
+    has_heading = np.array([heading_series(ep, i)[0].size > 0 for i in range(n)])
+    t_last = float(ep.hb_t.max())
+    start_k = 0
+    for k in range(ep.n_cycles):
+        if k > 0 and ep.boundaries[k + 1] > t_last + 0.5 * ep.period_s:
+            break
+        t0 = time.perf_counter()
+        t_end = float(ep.boundaries[k + 1])
+        depth = ep.depth(np.arange(n), np.full(n, t_end))
+        k0 = max(start_k, k - opts.window + 1)
+        status, msg, nfev = "unresolved", "", 0
+        best_win, best_fit, cands, n_cand, rot = None, None, [], 0, float("inf")
+        lost = ""
+        if track is not None:
+            twin, tfit = track
+            fwin = make_heading_window(ep, twin.robots, origin, max(k0, k - opts.swarm_window + 1), k, opts)
+            f = fit_heading(fwin, _shift_track(ep, twin, tfit, fwin), opts.fit)
+            nfev += f.nfev
+            if f.passed:
+                track = (fwin, f)
+                best_win, best_fit = fwin, f
+                cands = [Candidate(f, [f], 0.0, win=fwin)]
+                n_cand, rot = 1, rotation_std(fwin, f)
+                status = "unique"
+                msg = (f"tracking the committed candidate (chi-square {f.chi2:.1f}, dof {f.dof}, "
+                       f"{f.n_rejected} ranges rejected)")
+            else:
+                track = None
+                lost = f"committed candidate no longer fits ({f.message}); searching again"
+        if best_fit is None:
+            cands, n_found, msg, nf, dropped = _search(ep, origin, k0, k, opts, prev, has_heading)
+            nfev += nf
+            if dropped:
+                start_k = k
+            n_cand = len(cands)
+            if cands:
+                best = cands[0]
+                best_win, best_fit, rot = best.win, best.fit, best.rotation_std
+                _, U = best_win.split(best_win.theta(best_fit.x))
+                motion = float(np.max((best_win.speeds(U) * np.diff(best_win.nodes_t)[None, :]).sum(axis=1)))
+                compact = best.extent_m <= opts.commit_extent_m
+                rot_ok = rot <= np.deg2rad(opts.max_rotation_std_deg)
+                if n_cand == 1 and compact and rot_ok:
+                    status = "unique"
+                    msg = (f"one candidate fits (chi-square {best_fit.chi2:.1f}, dof {best_fit.dof}, "
+                           f"{best_fit.n_rejected} ranges rejected, rotation std {np.rad2deg(rot):.2f} deg)")
+                    track = (best_win, best_fit)
+                elif motion < opts.min_motion_m and n_cand == 1:
+                    status = "unresolved"
+                    msg = (f"no motion yet (largest displacement {motion:.2f} m): ranges fix the shape "
+                           "only up to rotation and reflection")
+                else:
+                    status = "ambiguous"
+                    why = [] if n_cand == 1 else [f"{n_cand} candidates fit the data"]
+                    if not compact:
+                        why.append(f"the solutions span {best.extent_m:.1f} m (a continuum)")
+                    if not rot_ok:
+                        why.append(f"rotation std {np.rad2deg(rot):.1f} deg > {opts.max_rotation_std_deg} deg")
+                    msg = "; ".join(why) + "; waiting for more motion"
+            if lost:
+                msg = lost + "; " + msg
+        # outputs
+        positions = np.full((n, 2), np.nan)
+        sigma = np.full((n, 2), np.nan)
+        cov = np.full((n, 2, 2), np.nan)
+        speed = np.full(n, np.nan)
+        robot_status = np.full(n, "unresolved", dtype=object)
+        confs = []
+        if best_fit is not None:
+            for c in cands:
+                q = np.full((n, 2), np.nan)
+                q[c.win.robots] = last_node_config(c.win, c.fit)
+                confs.append(q)
+            if status != "unresolved":
+                positions = confs[0].copy()
+                cv = relative_covariance(best_win, best_fit)
+                cov[best_win.robots] = cv
+                sigma[best_win.robots] = np.sqrt(np.stack([cv[:, 0, 0], cv[:, 1, 1]], axis=1))
+                robot_status[best_win.robots] = status
+                if status == "unique":
+                    _, U = best_win.split(best_win.theta(best_fit.x))
+                    speed[best_win.robots] = best_win.speeds(U)[:, -1]
+            discrete = all(c.extent_m <= 2 * opts.consistency_tol_m and c.rotation_std <= np.deg2rad(30.0)
+                           for c in cands)
+            prev = None
+            if cands and discrete:
+                prev = []
+                for c in cands:
+                    q = last_node_config(c.win, c.fit)
+                    radius = float(np.sqrt(np.mean(np.sum(q * q, axis=1))))
+                    tol = max(opts.consistency_tol_m, 3.0 * c.rotation_std * radius)
+                    prev.append((c.win.robots, q, t_end, tol))
+        else:
+            prev = None
+        cycles.append(HeadingCycleEstimate(
+            cycle=k, t=t_end, status=status, message=msg or "no candidate yet", positions=positions,
+            robot_status=robot_status, depth=depth, sigma=sigma, covariance=cov, candidates=tuple(confs),
+            n_candidates=int(n_cand), cost=float(best_fit.chi2) if best_fit else float("nan"),
+            dof=int(best_fit.dof) if best_fit else 0, nfev=int(nfev),
+            n_rejected=int(best_fit.n_rejected) if best_fit else 0, rotation_std_deg=float(np.rad2deg(rot)),
+            solve_time_s=time.perf_counter() - t0, speed_mps=speed))
+    return Solution("heading", ep.ids.copy(), int(ep.ids[origin]), ep.period_s, tuple(cycles),
+                    options=asdict(opts))
