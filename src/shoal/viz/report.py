@@ -112,6 +112,18 @@ def _solver_window(solution) -> int:
         return 4
 
 
+def _one_blas_thread():
+    """One BLAS thread while the bound is computed (many small eigh/svd: multi-threaded
+    OpenBLAS was 35x slower on a loaded 2-core machine); a no-op without threadpoolctl."""
+    import contextlib
+
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:
+        return contextlib.nullcontext()
+    return threadpool_limits(limits=1, user_api="blas")
+
+
 def _png_uri(path: Path) -> str:
     return "data:image/png;base64," + base64.b64encode(path.read_bytes()).decode("ascii")
 
@@ -282,7 +294,9 @@ def write_report(run_dir: str | os.PathLike, solution=None, out: str | os.PathLi
     try:
         from shoal.eval.crlb import crlb_for_log
 
-        lb = crlb_for_log(heartbeats, truth, sigma_r_m=sig, origin=data.origin, window=_solver_window(solution))
+        with _one_blas_thread():
+            lb = crlb_for_log(heartbeats, truth, sigma_r_m=sig, origin=data.origin,
+                              window=_solver_window(solution))
         bound_rows = lb.at(estimate["t"], estimate["id"])
         k_n, n = len(data.times_s), len(data.ids)
         bound_cycle = lb.at(np.repeat(data.times_s, n), np.tile(data.ids, k_n)).reshape(k_n, n)
