@@ -27,7 +27,7 @@ def _xy(points: np.ndarray, ids, labels: list[str] | None = None):
 
 def _frame_traces(data, k: int) -> list[dict]:
     ids = data.ids
-    tx, ty, tt = _xy(data.truth_rel[k], ids)
+    tx, ty, tt = _xy(data.truth_rel[k], ids, [str(int(i)) for i in ids])
     cand = data.candidates[k][:MAX_FRAME_CANDIDATES]
     more = len(data.candidates[k]) - len(cand)
     labels = [f"candidate {c + 1}, robot {int(i)}" for c in range(len(cand)) for i in ids]
@@ -40,7 +40,7 @@ def _frame_traces(data, k: int) -> list[dict]:
         dict(type="scatter", x=tx, y=ty, text=tt, mode="markers+text", textposition="top right",
              textfont=dict(size=9, color="#666666"),
              marker=dict(size=14, color=TRUTH_COLOUR, opacity=0.55), name="truth",
-             hovertemplate="%{text} (truth)<br>east %{x:.2f} m, north %{y:.2f} m<extra></extra>"),
+             hovertemplate="robot %{text} (truth)<br>east %{x:.2f} m, north %{y:.2f} m<extra></extra>"),
         dict(type="scatter", x=cx, y=cy, text=ct, mode="markers",
              marker=dict(size=7, color=CANDIDATE_COLOUR, opacity=0.35),
              name=f"candidates ({int(data.n_candidates[k])}" + (f", {len(cand)} drawn)" if more > 0 else ")"),
