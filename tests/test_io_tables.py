@@ -51,3 +51,17 @@ def test_estimate_bad_status(tmp_path):
     p.write_text("t,id,north,east,down,status,candidates\n0,1,0,0,5,sure,1\n")
     with pytest.raises(LogFormatError, match="'sure'; must be one of unique, ambiguous, unresolved"):
         read_estimate(p)
+
+
+def test_estimate_unplaced_rows_read_as_nan_but_not_when_unique(tmp_path):
+    p = tmp_path / "e.csv"
+    p.write_text("t,id,north,east,down,status,candidates\n0,1,0,0,5,unique,1\n0,2,,,7,unresolved,0\n")
+    tab = read_estimate(p)
+    assert np.isnan(tab["north"][1]) and tab["status"][1] == "unresolved"
+    data = {k: tab[k] for k in tab.names}
+    write_estimate(tmp_path / "back.csv", data)  # what the writer writes, the reader reads
+    assert np.isnan(read_estimate(tmp_path / "back.csv")["east"][1])
+    p.write_text("t,id,north,east,down,status,candidates\n0,1,0,0,5,unique,1\n\n0,2,,,7,unique,1\n")
+    with pytest.raises(LogFormatError, match="'unique' but has no position") as ei:
+        read_estimate(p)
+    assert ei.value.line == 4

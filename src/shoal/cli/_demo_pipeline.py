@@ -12,8 +12,11 @@ from pathlib import Path
 import typer
 
 
-def run(res, out: Path, summary: dict) -> None:
-    """Solve ``res.heartbeats`` (Method 1 when speeds are logged), write and score the estimate."""
+def run(res, out: Path, summary: dict):
+    """Solve ``res.heartbeats`` (Method 1 when speeds are logged), write and score the estimate.
+
+    Returns the :class:`~shoal.solve.Solution` (``None`` when nothing was solved).
+    """
     from shoal.cli.evaluate import _summary
     from shoal.eval import evaluate
     from shoal.io.tables import read_estimate, read_truth, write_estimate
@@ -21,7 +24,7 @@ def run(res, out: Path, summary: dict) -> None:
 
     if not any(h.speed is not None for h in res.heartbeats):
         typer.echo("  solve: skipped (no speed logs; Method 2 is not available yet)")
-        return
+        return None
     sol = solve(res.heartbeats, method="speed")
     out = Path(out)
     est_path, cand_path = out / "estimate.csv", out / "candidates.jsonl"
@@ -35,3 +38,4 @@ def run(res, out: Path, summary: dict) -> None:
     typer.echo(f"  solve (method speed): {len(sol.cycles)} cycles in {sum(t):.1f} s "
                f"({1e3 * sum(t) / max(len(t), 1):.0f} ms per cycle); wrote {est_path.name}, {cand_path.name}")
     typer.echo(_summary(ev, est_path, summary["files"]["truth"], None))
+    return sol

@@ -79,8 +79,9 @@ def demo(
     res = run_sim(default_scenario(), rng=seed)
     summary = write_run(res, out)
     _print_sim_summary(summary, out)
-    try:
-        from shoal.cli import _demo_pipeline
-    except ImportError:
-        return
-    _demo_pipeline.run(res, out, summary)
+    from shoal.cli import _demo_pipeline
+    from shoal.viz.report import write_report
+
+    sol = _demo_pipeline.run(res, out, summary)
+    page = write_report(out, solution=sol)
+    typer.echo(f"  report: {page}")

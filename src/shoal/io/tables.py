@@ -63,7 +63,8 @@ class Table:
         return tuple(self.columns)
 
 
-def _read(path: str | os.PathLike, required: tuple[str, ...], optional: tuple[str, ...]) -> Table:
+def _read(path: str | os.PathLike, required: tuple[str, ...], optional: tuple[str, ...],
+          nullable: tuple[str, ...] = ()) -> Table:
     fname = os.fspath(path)
     try:
         fh = open(fname, newline="", encoding="utf-8")
@@ -107,7 +108,7 @@ def _read(path: str | os.PathLike, required: tuple[str, ...], optional: tuple[st
                         raise LogFormatError(f"is {v}; must be >= 0", file=fname, line=lineno, field=c)
                     data[c].append(v)
                 else:
-                    if s == "" and c in optional:
+                    if s == "" and (c in optional or c in nullable):
                         data[c].append(math.nan)
                         continue
                     try:
@@ -135,8 +136,32 @@ def read_truth(path: str | os.PathLike) -> Table:
 
 
 def read_estimate(path: str | os.PathLike) -> Table:
-    """Read an estimate table (see module docstring)."""
-    return _read(path, ESTIMATE_COLUMNS, ESTIMATE_OPTIONAL)
+    """Read an estimate table (see module docstring).
+
+    ``north,east,down`` may be empty (NaN) for a robot that is not placed, but
+    only when its status is not ``unique``: a committed row must have a position.
+    """
+    tab = _read(path, ESTIMATE_COLUMNS, ESTIMATE_OPTIONAL, nullable=("north", "east", "down"))
+    missing = np.isnan(tab["north"]) | np.isnan(tab["east"])
+    bad = np.nonzero(missing & (tab["status"] == "unique"))[0]
+    if bad.size:
+        k = int(bad[0])
+        raise LogFormatError(f"robot {tab['id'][k]} at t={tab['t'][k]:g} s is 'unique' but has no position",
+                             file=os.fspath(path), line=_data_line(path, k), field="north")
+    return tab
+
+
+def _data_line(path, k: int) -> int | None:
+    """File line of data row ``k`` (skipping blank lines), for messages."""
+    with open(path, encoding="utf-8") as fh:
+        n = -1
+        for lineno, line in enumerate(fh, start=1):
+            if lineno == 1 or not line.strip():
+                continue
+            n += 1
+            if n == k:
+                return lineno
+    return None
 
 
 def _fmt(v) -> str:
