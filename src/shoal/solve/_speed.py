@@ -57,6 +57,10 @@ class SpeedOptions:
         the origin) are the same candidate.
     max_rotation_std_deg : float
         Commit only when the rotation's standard deviation is below this.
+        It guards precision, not identity (ghosts and mirrors are excluded by
+        the chi-square test): 2 deg commits the simulator's 20-robot swarms by
+        the 2nd-3rd cycle; 1.5 deg waits longer (median 4th cycle) for a lower
+        early error (``benchmarks/accept_speed.py --opt max_rotation_std_deg=1.5``).
     consistency_tol_m : float
         A new unique solution must lie this close (RMS) to one of the previous
         cycle's candidates.
@@ -78,7 +82,7 @@ class SpeedOptions:
     constellation_size: int = 5
     n_rotations: int = 24
     cluster_tol_m: float = 0.5
-    max_rotation_std_deg: float = 2.5
+    max_rotation_std_deg: float = 2.0
     consistency_tol_m: float = 1.0
     min_motion_m: float = 0.5
     max_extend: int = 16
