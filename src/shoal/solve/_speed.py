@@ -297,6 +297,27 @@ def extend_to_swarm(ep: Epochs, cwin: Window, cfit: Fit, fwin: Window) -> np.nda
     return P
 
 
+def _transfer(cwin: Window, cbase: Fit, cf: Fit, fwin: Window, Pbase: np.ndarray) -> np.ndarray:
+    """Initial whole-swarm positions for candidate ``cf`` from those built for ``cbase``.
+
+    The two constellation candidates differ (nearly) by a rotation or a
+    reflection about the origin: the map between their first-node shapes is
+    applied to every other robot's first-node position, which is then
+    dead-reckoned forward; constellation robots keep ``cf``'s nodes.
+    """
+    from shoal.geometry import rigid_align
+    a = cbase.P[:, 0] - cbase.P[cwin.origin, 0]
+    b = cf.P[:, 0] - cf.P[cwin.origin, 0]
+    tf = rigid_align(a, b, allow_reflection=True)
+    X = Pbase[:, 0] - Pbase[fwin.origin, 0]
+    Y = X @ tf.rotation.T + tf.translation
+    P = Y[:, None, :] + fwin.drn - fwin.drn[:, :1, :]
+    gl = {int(g): i for i, g in enumerate(fwin.robots)}
+    for ci, g in enumerate(cwin.robots):
+        P[gl[int(g)]] = cf.P[ci]
+    return P
+
+
 # ---------------------------------------------------------------------------------------
 # driver
 
@@ -388,8 +409,15 @@ def solve_speed(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions()) ->
                 robots = np.concatenate([const, np.array(order, np.int64)])
                 fwin = make_window(ep, robots, origin, k0, k, noise=opts.noise) if order else cwin
                 full = []
+                base = None
                 for cf in c_passed[:opts.max_extend]:
-                    P0 = extend_to_swarm(ep, cwin, cf, fwin) if order else cf.P
+                    if not order:
+                        P0 = cf.P
+                    elif base is None:  # multilaterate the rest against the best candidate ...
+                        base = (cf, extend_to_swarm(ep, cwin, cf, fwin))
+                        P0 = base[1]
+                    else:               # ... and carry them to the others by the rigid map between them
+                        P0 = _transfer(cwin, base[0], cf, fwin, base[1])
                     if not np.all(np.isfinite(P0)):
                         continue
                     f = fit_window(fwin, fwin.pack(P0), opts.fit)
