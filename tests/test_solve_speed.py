@@ -218,3 +218,24 @@ def test_normal_equation_kernels_agree():
     for r in range(200):
         np.add.at(J[r], cols[r], vals[r])
     assert np.allclose(H1, J.T @ (w[:, None] * J)) and np.allclose(H2, H1) and np.allclose(g1, g2)
+
+
+def test_a_robot_that_falls_silent_is_dropped_not_dead_reckoned():
+    # regression (fault-injection run, issue 7): a lost robot kept its last speed and heading
+    # in the dead reckoning and was committed metres off; it must become unresolved.
+    p = np.vstack([P0, [[15.0, -8.0]]])
+    v = np.vstack([V_GENERIC, [[0.3, 0.3]]])
+    z = np.append(Z, 12.0)
+    hbs, truth = exact_log(p, v, z, n_cycles=8, range_noise_m=0.01, rng=2)
+    t_lost = 14.0
+    kept = []
+    for hb in hbs:
+        if hb.id == 5 and hb.t >= t_lost:
+            continue
+        rs = tuple(r for r in hb.ranges if not (r.id == 5 and r.t >= t_lost))
+        kept.append(Heartbeat(hb.id, hb.t, hb.depth, hb.heading, hb.speed, rs))
+    sol = solve(kept, noise=EXACT)
+    last = sol.cycles[-1]
+    assert last.status == "unique"
+    assert last.robot_status[4] == "unresolved" and np.all(np.isnan(last.positions[4]))
+    assert _rms(last.positions[:4], _rel(truth, last.t)[:4]) < 0.05

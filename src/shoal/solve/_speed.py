@@ -232,9 +232,13 @@ def search_candidates(ep: Epochs, win: Window, opts: SpeedOptions) -> tuple[list
 # whole swarm
 
 
-def _placeable(ep: Epochs, base: np.ndarray, pool: np.ndarray, k0: int, k1: int) -> list[int]:
-    """Order in which robots of ``pool`` can be placed: each needs ranges to >= 3 placed robots."""
-    _, c = _pair_ranges(ep, k0, k1)
+def _placeable(ep: Epochs, base: np.ndarray, pool: np.ndarray, k0: int, k1: int,
+               recent: int | None = None) -> list[int]:
+    """Order in which robots of ``pool`` can be placed: each needs ranges to >= 3 placed robots.
+
+    Ranges count over cycles ``k0..k1``, or only the last ``recent`` of them.
+    """
+    _, c = _pair_ranges(ep, k0 if recent is None else max(k0, k1 - recent + 1), k1)
     placed = list(base)
     order = []
     left = set(int(j) for j in pool) - set(int(b) for b in base)
@@ -253,48 +257,73 @@ def extend_to_swarm(ep: Epochs, cwin: Window, cfit: Fit, fwin: Window) -> np.nda
     """Initial node positions of ``fwin``'s robots from a constellation solution.
 
     Constellation robots keep their node positions; every other robot is
-    multilaterated, in ``fwin.robots`` order, against the robots placed before
-    it (constellation first): its position at the first node ``X_j`` is the
-    unknown, its track ``X_j + DR_j(t) - DR_j(T_0)``, and each range to a placed
-    robot ``k`` gives the anchor ``p_k(t_k) - (DR_j(t_j) - DR_j(T_0))``.
+    placed by :func:`place_remaining`.
     """
-    n = fwin.n
-    P = np.full((n, fwin.n_nodes, 2), np.nan)
+    P = np.full((fwin.n, fwin.n_nodes, 2), np.nan)
     gl = {int(g): i for i, g in enumerate(fwin.robots)}
     for ci, g in enumerate(cwin.robots):
         P[gl[int(g)]] = cfit.P[ci]
-    placed = np.zeros(n, bool)
-    placed[[gl[int(g)] for g in cwin.robots]] = True
+    return place_remaining(fwin, P)
+
+
+def place_remaining(fwin: Window, P: np.ndarray) -> np.ndarray:
+    """Fill the NaN rows of ``P`` (n, n_nodes, 2) by multilateration against the placed robots.
+
+    Each unplaced robot ``j`` is placed, in ``fwin.robots`` order, against the
+    robots placed before it, like a GPS receiver against satellites: its
+    position at the first node ``X_j`` is the unknown, its track
+    ``X_j + DR_j(t) - DR_j(T_0)``, and each range to a placed robot ``k`` gives
+    the anchor ``p_k(t_k) - (DR_j(t_j) - DR_j(T_0))``.  Rows that cannot be
+    placed stay NaN.
+    """
+    P = np.array(P, float)
+    n = fwin.n
+    placed = np.all(np.isfinite(P), axis=(1, 2))
     for j in range(n):
         if placed[j]:
             continue
-        # ranges of fwin between j and a placed robot
         sa = (fwin.a == j) & placed[fwin.b]
         sb = (fwin.b == j) & placed[fwin.a]
-        anchors, rr, dzz = [], [], []
-        if sa.any():
-            pk = fwin.positions(P, fwin.b[sa], fwin.mb[sa], fwin.wb[sa], fwin.dlt_b[sa])
-            own = (1 - fwin.wa[sa])[:, None] * fwin.drn[j, fwin.ma[sa]] + fwin.wa[sa][:, None] * \
-                fwin.drn[j, fwin.ma[sa] + 1] + fwin.dlt_a[sa] - fwin.drn[j, 0]
-            anchors.append(pk - own)
-            rr.append(fwin.r[sa])
-            dzz.append(fwin.dz[sa])
-        if sb.any():
-            pk = fwin.positions(P, fwin.a[sb], fwin.ma[sb], fwin.wa[sb], fwin.dlt_a[sb])
-            own = (1 - fwin.wb[sb])[:, None] * fwin.drn[j, fwin.mb[sb]] + fwin.wb[sb][:, None] * \
-                fwin.drn[j, fwin.mb[sb] + 1] + fwin.dlt_b[sb] - fwin.drn[j, 0]
-            anchors.append(pk - own)
-            rr.append(fwin.r[sb])
-            dzz.append(fwin.dz[sb])
-        if not anchors:
+        if len(np.unique(np.concatenate([fwin.b[sa], fwin.a[sb]]))) < 3:
             continue
-        A = np.concatenate(anchors)
-        res = multilaterate(A, np.concatenate(rr), sigma_m=0.1, depth_diff_m=np.concatenate(dzz),
-                            loss="huber", f_scale=2.5)
+        anchors, rr, dzz = [], [], []
+        for sel, other, mo, wo, do, mj, wj, dj in (
+                (sa, fwin.b, fwin.mb, fwin.wb, fwin.dlt_b, fwin.ma, fwin.wa, fwin.dlt_a),
+                (sb, fwin.a, fwin.ma, fwin.wa, fwin.dlt_a, fwin.mb, fwin.wb, fwin.dlt_b)):
+            if not sel.any():
+                continue
+            pk = fwin.positions(P, other[sel], mo[sel], wo[sel], do[sel])
+            own = (1 - wj[sel])[:, None] * fwin.drn[j, mj[sel]] + wj[sel][:, None] * \
+                fwin.drn[j, mj[sel] + 1] + dj[sel] - fwin.drn[j, 0]
+            anchors.append(pk - own)
+            rr.append(fwin.r[sel])
+            dzz.append(fwin.dz[sel])
+        res = multilaterate(np.concatenate(anchors), np.concatenate(rr), sigma_m=0.1,
+                            depth_diff_m=np.concatenate(dzz), loss="huber", f_scale=2.5)
         if np.all(np.isfinite(res.position)):
             P[j] = res.position + fwin.drn[j] - fwin.drn[j, 0]
             placed[j] = True
     return P
+
+
+def _trackable(ep: Epochs, robots: np.ndarray, origin: int, k0: int, k: int, recent: int = 2) -> np.ndarray:
+    """Robots that can stay in (or join) a tracked solution at cycle ``k``.
+
+    A robot must have ranges to at least 3 other such robots within the last
+    ``recent`` cycles (a robot that fell silent or was lost is dropped and
+    becomes ``unresolved`` instead of being dead-reckoned on); the origin always
+    stays.  Robots not yet tracked may join on the same terms.
+    """
+    _, c = _pair_ranges(ep, max(k0, k - recent + 1), k)
+    keep = set(int(r) for r in robots)
+    changed = True
+    while changed:
+        changed = False
+        for j in sorted(keep):
+            if j != origin and sum(1 for q in keep if q != j and c[j, q] > 0) < 3:
+                keep.discard(j)
+                changed = True
+    return np.array([origin] + sorted(keep - {origin}), np.int64)
 
 
 def _transfer(cwin: Window, cbase: Fit, cf: Fit, fwin: Window, Pbase: np.ndarray) -> np.ndarray:
@@ -378,10 +407,21 @@ def solve_speed(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions()) ->
 
         # 1. tracking a committed solution
         if track is not None:
-            fwin = make_window(ep, track.win.robots, origin, k0, k, noise=opts.noise)
+            stay = _trackable(ep, track.win.robots, origin, k0, k)
+            join = [int(j) for j in _placeable(ep, stay, np.flatnonzero(has_motion), k0, k, recent=2)]
+            robots = np.concatenate([stay, np.array(join, np.int64)])
+            fwin = make_window(ep, robots, origin, k0, k, noise=opts.noise)
             if opts.carry_prior and k0 == track.win.cycles[0] + 1:
                 fwin = prior_for(fwin, *marginal_prior(track.win, track.fit.x, track.fit.keep))
             P0 = _shift(ep, track, fwin)
+            if join:
+                P0 = place_remaining(fwin, P0)
+                if not np.all(np.isfinite(P0)):   # a joining robot could not be placed: leave it out
+                    ok = np.all(np.isfinite(P0), axis=(1, 2))
+                    fwin = make_window(ep, robots[ok], origin, k0, k, noise=opts.noise)
+                    if opts.carry_prior and k0 == track.win.cycles[0] + 1:
+                        fwin = prior_for(fwin, *marginal_prior(track.win, track.fit.x, track.fit.keep))
+                    P0 = P0[ok]
             f = fit_window(fwin, fwin.pack(P0), opts.fit)
             nfev += f.nfev
             if f.passed:
