@@ -6,6 +6,8 @@ the contract tests (``tests/test_solve_contract.py``) that every method must
 pass.  Registered here:
 
 * ``"speed"`` -- Method 1 (paper section 8): known speed and heading.
+* ``"heading"`` -- Method 2 (paper section 9): heading and depth, no speed.
+* ``"auto"`` -- ``"speed"`` when every robot reports speed, else ``"heading"``.
 
 Building blocks shared by the methods: :mod:`shoal.solve.epochs` (cycles,
 ranges at their measurement times, dead reckoning), the constellation and
@@ -29,6 +31,7 @@ from shoal.solve.epochs import Epochs, build_epochs
 __all__ = [
     "CycleEstimate",
     "FitOptions",
+    "HeadingOptions",
     "MethodSpec",
     "SensorNoise",
     "Solution",
@@ -90,6 +93,29 @@ def _run_speed(ep: Epochs, origin: int, opts: SpeedOptions, rng: np.random.Gener
 
 register_method("speed", _run_speed, SpeedOptions, needs_speed=True,
                 description="Method 1 (paper section 8): known speed along compass heading")
+
+
+def _run_heading(ep: Epochs, origin: int, opts, rng: np.random.Generator) -> Solution:
+    from shoal.solve._heading import solve_heading
+    return solve_heading(ep, origin, opts)
+
+
+def _run_auto(ep: Epochs, origin: int, opts, rng: np.random.Generator) -> Solution:
+    from shoal.solve._heading import AutoOptions, HeadingOptions, solve_heading  # noqa: F401
+    kw = {} if opts.window is None else {"window": opts.window}
+    if bool(np.all(ep.has_speed())):
+        sol, picked = solve_speed(ep, origin, SpeedOptions(**kw)), "speed"
+    else:
+        sol, picked = solve_heading(ep, origin, HeadingOptions(**kw)), "heading"
+    return replace(sol, method="auto", options={"picked": picked, **sol.options})
+
+
+from shoal.solve._heading import AutoOptions, HeadingOptions  # noqa: E402
+
+register_method("heading", _run_heading, HeadingOptions,
+                description="Method 2 (paper section 9): compass heading and depth, unknown speed")
+register_method("auto", _run_auto, AutoOptions,
+                description="Method 1 when every robot reports speed, else Method 2")
 
 
 def _make_options(spec: MethodSpec, kwargs: dict[str, Any]):

@@ -57,7 +57,7 @@ from shoal.solve._result import CycleEstimate, Solution
 from shoal.solve._speed import _pair_ranges, _placeable, choose_constellation
 from shoal.solve.epochs import Epochs
 
-__all__ = ["HeadingCycleEstimate", "HeadingOptions", "HeadingWindow", "cluster_configurations",
+__all__ = ["AutoOptions", "HeadingCycleEstimate", "HeadingOptions", "HeadingWindow", "cluster_configurations",
            "make_heading_window", "multistart", "solve_heading", "window_from_arrays"]
 
 KMH = 1.0 / 3.6
@@ -163,14 +163,28 @@ class HeadingOptions:
 
 
 @dataclass(frozen=True)
+class AutoOptions:
+    """Options of ``method="auto"``: Method 1 when every robot reports speed, else Method 2.
+
+    Attributes
+    ----------
+    window : int, optional
+        Cycles in the window of whichever method runs (None: its default).
+    """
+
+    window: int | None = None
+
+
+@dataclass(frozen=True)
 class HeadingCycleEstimate(CycleEstimate):
     """A :class:`CycleEstimate` plus what Method 2 recovers once unique.
 
     Attributes
     ----------
     speed_mps : ndarray, shape (n_robots,)
-        Each robot's speed through water over the last interval (m/s), NaN
-        where not committed (the paper: speed is recovered, not measured).
+        Each robot's mean speed through water over the window of the
+        committed solution (m/s; the last interval alone is weakly observed),
+        NaN where not committed (the paper: speed is recovered, not measured).
     """
 
     speed_mps: np.ndarray = None
@@ -1065,7 +1079,7 @@ def solve_heading(ep: Epochs, origin: int, opts: HeadingOptions = HeadingOptions
                 robot_status[best_win.robots] = status
                 if status == "unique":
                     _, U = best_win.split(best_win.theta(best_fit.x))
-                    speed[best_win.robots] = best_win.speeds(U)[:, -1]
+                    speed[best_win.robots] = best_win.speeds(U).mean(axis=1)
             discrete = all(c.extent_m <= 2 * opts.consistency_tol_m and c.rotation_std <= np.deg2rad(30.0)
                            for c in cands)
             prev = None

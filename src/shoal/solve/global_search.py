@@ -18,17 +18,22 @@ What is enumerated, exactly
    step`` initial states.
 2. **Each interval.**  For every state, every robot's displacement along its
    heading is enumerated on a ``grid_m`` grid from 0 to ``v_max * dt``
-   (``ceil(v_max dt / grid_m) + 1`` values per robot), robot by robot
+   (about ``v_max dt / grid_m`` values per robot, extended by three
+   bound tolerances either side with the multi-start's hinge penalty added
+   to the chi-square), robot by robot
    (origin first): as soon as both ends of a range are known the range is
    evaluated and the partial assignment pruned when the range misses by
-   more than ``k_sigma`` effective sigmas (the paper's range bounds;
-   ``sigma_eff^2 = sigma_r^2 + grid_m^2`` covers the grid quantisation).
-   The speed bounds are the grid's limits (the paper's maximum-speed
-   constraint, hard here); the heading sign holds by construction.
+   more than ``k_sigma`` sigmas (the paper's range bounds) or when its
+   cumulative chi-square exceeds the acceptance limit (the same chi-square
+   test as the multi-start; the window's range sigma must cover the grid
+   quantisation, about ``grid_m``).
+   The speed bounds are the grid's limits plus the tolerant hinge (the
+   paper's maximum-speed constraint); the heading sign holds by construction.
 3. **Merging.**  Surviving states whose relative configurations fall in the
    same cell of a ``merge_m`` lattice are merged (the lowest cumulative
    chi-square is kept), so the state count is bounded by the volume of the
-   feasible set, not by the number of paths.
+   feasible set, not by the number of paths (``merge_m`` default 3 grid
+   cells: a finer lattice multiplies the states by up to ``3^(2 n - 2)``).
 4. **Candidates.**  The final states (every grid point within tolerance) are
    clustered by single linkage at ``link_m``
    (:func:`~shoal.solve._heading.cluster_configurations`).
@@ -52,6 +57,8 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
+
+from scipy.stats import chi2 as _chi2
 
 from shoal.geometry import classical_mds, reflect, rotation_matrix
 from shoal.solve._heading import HeadingOptions, HeadingWindow, cluster_configurations, window_from_arrays
@@ -105,22 +112,25 @@ class GlobalSearchResult:
 # kernels
 
 
-def _expand_numpy(P, sp, order, lev_start, ra, rb, cura, curb, Ba, Bb, r, dz, sig, k_sigma, Bf, ds, K, cap):
+def _expand_numpy(P, sp, c2s, order, lev_start, ra, rb, cura, curb, Ba, Bb, r, dz, sig, k_sigma, lim, Bf, ds, K0,
+                  K, vmax, sig_b, cap):
     """Breadth-first expansion (numpy): every state x speed grid, level by level."""
     S, n = sp.shape
     evals = 0
     # frontier: state index, speeds so far (n), chi2
     st = np.arange(S)
     spd = np.zeros((S, n))
-    c2 = np.zeros(S)
+    c2 = c2s.copy()
     for L in range(n):
         i = order[L]
-        kk = np.arange(K[i] + 1)
+        kk = np.arange(K0[i], K[i] + 1)
         st = np.repeat(st, len(kk))
         spd = np.repeat(spd, len(kk), axis=0)
         c2 = np.repeat(c2, len(kk))
         spd[:, i] = np.tile(kk * ds[i], len(st) // len(kk)) if len(kk) else spd[:, i]
         evals += len(st)
+        hv = np.maximum(0.0, -spd[:, i]) + np.maximum(0.0, spd[:, i] - vmax)
+        c2 = c2 + (hv / sig_b) ** 2
         ok = np.ones(len(st), bool)
         for q in range(lev_start[L], lev_start[L + 1]):
             a, b = ra[q], rb[q]
@@ -130,6 +140,7 @@ def _expand_numpy(P, sp, order, lev_start, ra, rb, cura, curb, Ba, Bb, r, dz, si
             e = (np.sqrt(np.sum(d * d, axis=1) + dz[q] ** 2) - r[q]) / sig[q]
             ok &= np.abs(e) <= k_sigma
             c2 = c2 + e * e
+        ok &= c2 <= lim
         st, spd, c2 = st[ok], spd[ok], c2[ok]
     if len(st) > cap:
         return None, None, None, None, evals
@@ -141,8 +152,8 @@ try:  # pragma: no cover - exercised when numba is installed
     import numba
 
     @numba.njit(cache=True, nogil=True)
-    def _expand_numba(P, sp, order, lev_start, ra, rb, cura, curb, Ba, Bb, r, dz, sig, k_sigma, Bf, ds, K,
-                      outP, outS, outC, outI, s_lo, s_hi):
+    def _expand_numba(P, sp, c2s, order, lev_start, ra, rb, cura, curb, Ba, Bb, r, dz, sig, k_sigma, lim, Bf, ds,
+                      K0, K, vmax, sig_b, outP, outS, outC, outI, s_lo, s_hi):
         n = sp.shape[1]
         cap = outP.shape[0]
         cnt = 0
@@ -152,7 +163,8 @@ try:  # pragma: no cover - exercised when numba is installed
         chi = np.zeros(n + 1)
         for s in range(s_lo, s_hi):
             L = 0
-            kk[0] = 0
+            kk[0] = K0[order[0]]
+            chi[0] = c2s[s]
             while L >= 0:
                 i = order[L]
                 if kk[L] > K[i]:
@@ -163,6 +175,10 @@ try:  # pragma: no cover - exercised when numba is installed
                 spd[i] = kk[L] * ds[i]
                 evals += 1
                 c2 = chi[L]
+                if spd[i] < 0.0:
+                    c2 += (spd[i] / sig_b) ** 2
+                elif spd[i] > vmax:
+                    c2 += ((spd[i] - vmax) / sig_b) ** 2
                 ok = True
                 for q in range(lev_start[L], lev_start[L + 1]):
                     a = ra[q]
@@ -176,6 +192,8 @@ try:  # pragma: no cover - exercised when numba is installed
                         ok = False
                         break
                     c2 += e * e
+                if c2 > lim:
+                    ok = False
                 if not ok:
                     kk[L] += 1
                     continue
@@ -192,7 +210,7 @@ try:  # pragma: no cover - exercised when numba is installed
                     kk[L] += 1
                 else:
                     L += 1
-                    kk[L] = 0
+                    kk[L] = K0[order[L]]
         return cnt, evals
 
     HAVE_NUMBA = True
@@ -201,7 +219,7 @@ except ImportError:  # pragma: no cover
 
 
 def _expand(args, use_numba: bool, cap: int, threads: int = 2):
-    P, sp = args[0], args[1]
+    sp = args[1]
     S, n = sp.shape
     if not use_numba:
         Pn, spn, c2, st, ev = _expand_numpy(*args, cap)
@@ -243,14 +261,18 @@ def _merge(P, sp, c2, origin, cell):
         return P, sp, c2
     rel = P - P[:, origin:origin + 1]
     key = np.floor(rel.reshape(len(P), -1) / cell).astype(np.int64)
+    # one int64 hash per cell (odd multipliers, wrap-around); a collision merges two cells (harmless)
+    mult = (np.arange(key.shape[1], dtype=np.int64) * 2 + 1) * np.int64(0x9E3779B97F4A7C15 & 0x7FFFFFFFFFFFFFFF)
+    h = np.sum(key * mult, axis=1)
     o = np.argsort(c2, kind="stable")
-    _, first = np.unique(key[o], axis=0, return_index=True)
+    _, first = np.unique(h[o], return_index=True)
     keep = o[first]
     return P[keep], sp[keep], c2[keep]
 
 
 def global_search(win: HeadingWindow, *, grid_m: float = 0.1, rotation_step_deg: float | None = None,
-                  k_sigma: float = 4.0, merge_m: float | None = None, link_m: float = 1.0,
+                  k_sigma: float | None = None, chi2_alpha: float = 1e-3, chi2_limit: float | None = None,
+                  merge_m: float | None = None, link_m: float = 1.0,
                   shape: np.ndarray | None = None, max_states: int = 2_000_000, use_numba: bool | None = None,
                   threads: int = 2) -> GlobalSearchResult:
     """Exhaustive pruned grid search over a Method-2 window (see the module docstring).
@@ -265,10 +287,18 @@ def global_search(win: HeadingWindow, *, grid_m: float = 0.1, rotation_step_deg:
     rotation_step_deg : float, optional
         Rotation grid of the first node's shape (deg); default
         ``grid_m / max radius`` in degrees.
-    k_sigma : float
-        Per-range pruning bound, in effective sigmas.
+    k_sigma : float, optional
+        Per-range pruning bound in sigmas (default and at most
+        ``sqrt(chi2 limit)``: a single range beyond it fails the total test).
+    chi2_alpha : float
+        The acceptance test of the multi-start (:class:`FitOptions`): a grid
+        point is kept while its cumulative chi-square (window sigmas, which
+        must cover the grid quantisation) is at most the ``1 - chi2_alpha``
+        quantile with the window's degrees of freedom.
+    chi2_limit : float, optional
+        That limit given directly.
     merge_m : float, optional
-        Lattice cell for merging states (m); default ``2 * grid_m``.
+        Lattice cell for merging states (m); default ``3 * grid_m``.
     link_m : float
         Single-linkage distance (RMS over robots, m) of the candidate clusters.
     shape : ndarray, shape (n, 2), optional
@@ -293,7 +323,7 @@ def global_search(win: HeadingWindow, *, grid_m: float = 0.1, rotation_step_deg:
         raise ValueError(f"global_search needs model 'along'; got {win.model!r}")
     use_numba = HAVE_NUMBA if use_numba is None else bool(use_numba and HAVE_NUMBA)
     n, M, o = win.n, win.M, win.origin
-    merge_m = 2 * grid_m if merge_m is None else merge_m
+    merge_m = 3 * grid_m if merge_m is None else merge_m
     B0a = np.linalg.norm(win.Ba[:, 0], axis=1)
     B0b = np.linalg.norm(win.Bb[:, 0], axis=1)
     static = (win.ma == 0) & (win.mb == 0) & (B0a < 1e-9) & (B0b < 1e-9)
@@ -315,14 +345,18 @@ def global_search(win: HeadingWindow, *, grid_m: float = 0.1, rotation_step_deg:
     P = np.array([(reflect(X) if f else X) @ rotation_matrix(t).T for f in (False, True) for t in thetas])
     sp = np.zeros((len(P), n))
     c2 = np.zeros(len(P))
-    sig_eff = np.sqrt(win.sig_r ** 2 + grid_m ** 2)
+    sig_eff = win.sig_r
+    dof = max(win.n_obs - win.n_x, 1)
+    lim = float(_chi2.ppf(1 - chi2_alpha, dof)) if chi2_limit is None else float(chi2_limit)
+    k_sigma = min(k_sigma, np.sqrt(lim)) if k_sigma is not None else np.sqrt(lim)
     t0 = time.perf_counter()
     # static rows prune the initial states (exact data: none is pruned)
     if static.any():
         d = P[:, win.a[static]] - P[:, win.b[static]]
         e = (np.sqrt(np.sum(d * d, axis=2) + win.dz[static] ** 2) - win.r[static]) / sig_eff[static]
-        ok = np.all(np.abs(e) <= k_sigma, axis=1)
-        P, sp, c2 = P[ok], sp[ok], np.sum(e[ok] ** 2, axis=1)
+        c2 = np.sum(e ** 2, axis=1)
+        ok = np.all(np.abs(e) <= k_sigma, axis=1) & (c2 <= lim)
+        P, sp, c2 = P[ok], sp[ok], c2[ok]
     states = [len(P)]
     evals = 0
     truncated = False
@@ -355,26 +389,34 @@ def global_search(win: HeadingWindow, *, grid_m: float = 0.1, rotation_step_deg:
         ln = np.maximum(np.linalg.norm(Bf, axis=1), 1e-9)
         dt = win.nodes_t[m + 1] - win.nodes_t[m]
         ds = grid_m / ln
-        K = np.floor(win.v_max * dt / grid_m + 1e-9).astype(np.int64)
-        K = np.minimum(K, np.floor(win.v_max / ds + 1e-9).astype(np.int64))
-        args = (np.ascontiguousarray(P), np.ascontiguousarray(sp), order, lev_start,
+        # speeds from -3 to v_max + 3 bound tolerances, the hinge penalty of the multi-start added
+        slack = 3.0 * win.hin_sig
+        K0 = -np.floor(slack / ds + 1e-9).astype(np.int64)
+        K = np.floor((win.v_max + slack) / ds + 1e-9).astype(np.int64)
+        args = (np.ascontiguousarray(P), np.ascontiguousarray(sp), np.ascontiguousarray(c2), order, lev_start,
                 win.a[rows].astype(np.int64), win.b[rows].astype(np.int64), cura, curb,
                 np.ascontiguousarray(Bra), np.ascontiguousarray(Brb), win.r[rows], win.dz[rows], sig_eff[rows],
-                float(k_sigma), np.ascontiguousarray(Bf), ds, K)
-        cap = max(4 * max_states, 1 << 16)
-        while True:
-            Pn, spn, cn, st, ev, over = _expand(args, use_numba, cap, threads)
-            evals += ev
-            if not over:
-                break
-            if cap >= 32 * max_states:
-                truncated = True
-                Pn = np.zeros((0, n, 2))
-                spn, cn, st = np.zeros((0, n)), np.zeros(0), np.zeros(0, np.int64)
-                break
-            cap *= 4
-        cn = cn + c2[st]
-        P, sp, c2 = _merge(Pn, spn, cn, o, merge_m)
+                float(k_sigma), float(lim), np.ascontiguousarray(Bf), ds, K0, K, float(win.v_max), float(win.hin_sig))
+        # states in blocks, merged after each block, so memory stays bounded by the merged set
+        accP, accS, accC = np.zeros((0, n, 2)), np.zeros((0, n)), np.zeros(0)
+        block = 512
+        for lo in range(0, len(P), block):
+            hi = min(lo + block, len(P))
+            bargs = (args[0][lo:hi], args[1][lo:hi], args[2][lo:hi]) + args[3:]
+            cap = 1 << 18
+            while True:
+                Pn, spn, cn, st, ev, over = _expand(bargs, use_numba, cap, threads)
+                if not over:
+                    evals += ev
+                    break
+                if cap >= 1 << 24:
+                    truncated = True
+                    Pn, spn, cn, st = np.zeros((0, n, 2)), np.zeros((0, n)), np.zeros(0), np.zeros(0, np.int64)
+                    break
+                cap *= 4
+            accP, accS, accC = _merge(np.concatenate([accP, Pn]), np.concatenate([accS, spn]),
+                                      np.concatenate([accC, cn]), o, merge_m)
+        P, sp, c2 = accP, accS, accC
         if len(P) > max_states:
             keep = np.argsort(c2)[:max_states]
             P, sp, c2 = P[keep], sp[keep], c2[keep]
@@ -397,7 +439,7 @@ def global_search(win: HeadingWindow, *, grid_m: float = 0.1, rotation_step_deg:
 
 
 def sync_case(positions_m, headings_deg, speeds_mps, depths_m, *, period_s: float = 4.0,
-              sigma_range_m: float = 0.01, range_noise_m: float = 0.0, rng=None,
+              sigma_range_m: float = 0.1, range_noise_m: float = 0.0, rng=None,
               opts: HeadingOptions | None = None) -> HeadingWindow:
     """A window whose ranges are all measured at the node times (a hand-checkable reference).
 

@@ -1,0 +1,99 @@
+"""Method 2 (heading and depth, no speed; issue 4): Jacobians, reference cases, current, speeds, pruning."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from shoal.solve import HeadingOptions, solve
+from shoal.solve._heading import _prev_match, _search, heading_series, make_heading_window
+from shoal.solve._synthetic import exact_log
+from shoal.solve.epochs import build_epochs
+
+P0 = np.array([[0.0, 0.0], [12.0, 3.0], [4.0, 14.0], [-9.0, 7.0], [8.0, -10.0]])
+Z = np.array([10.0, 14.0, 8.0, 20.0, 15.0])
+V = np.array([[0.5, 0.2], [0.1, 0.6], [-0.3, 0.4], [0.6, -0.2], [0.0, -0.5]])
+#: near-exact sensors for the exact logs
+EXACT = dict(sigma_range_m=0.03, sigma_heading_deg=0.5, range_scale_frac=0.0, cross_sigma_mps=0.005)
+
+
+def _no_speed(hbs):
+    return [replace(h, speed=None) for h in hbs]
+
+
+def _rms(a, b):
+    ok = np.all(np.isfinite(a), axis=1)
+    return float(np.sqrt(np.mean(np.sum((a[ok] - b[ok]) ** 2, axis=1))))
+
+
+@pytest.mark.parametrize("model", ["along", "sign"])
+def test_jacobian_matches_finite_differences(model):
+    hbs, _ = exact_log(P0[:4], V[:4], Z[:4], n_cycles=3, range_noise_m=0.05, rng=1)
+    ep = build_epochs(_no_speed(hbs))
+    opts = HeadingOptions(model=model, speed_change_sigma_mps=0.1 if model == "along" else 0.0)
+    win = make_heading_window(ep, np.arange(4), 0, 0, 2, opts)
+    rng = np.random.default_rng(3)
+    x = win.pack(P0[:4] + rng.normal(0, 0.5, (4, 2)), np.abs(rng.normal(0.4, 0.2, (4, win.M, 2))))
+    J = win.jacobian_dense(x)
+    h = 1e-6
+    Jn = np.column_stack([(win.residuals(x + h * e) - win.residuals(x - h * e)) / (2 * h) for e in np.eye(win.n_x)])
+    assert np.allclose(J, Jn, atol=1e-5)
+    H, g = win.normal_equations(x, win.residuals(x), np.ones(win.n_res))
+    assert np.allclose(H, J.T @ J, atol=1e-8) and np.allclose(g, J.T @ win.residuals(x), atol=1e-8)
+
+
+def test_generic_motion_commits_to_the_truth_and_recovers_speeds():
+    hbs, truth = exact_log(P0, V, Z, n_cycles=5, range_noise_m=0.02, rng=2)
+    sol = solve(_no_speed(hbs), method="heading", **EXACT)
+    assert "unique" in sol.status
+    for c in sol.cycles:
+        if c.status == "unique":
+            assert _rms(c.positions, truth(c.t) - truth(c.t)[0]) < 0.3
+            assert c.n_candidates == 1
+            assert np.allclose(c.speed_mps, np.linalg.norm(V, axis=1), atol=0.05)
+
+
+def test_a_current_makes_course_differ_from_heading_and_changes_nothing():
+    # ground velocity = through-water velocity + current; the compass reports the through-water heading
+    cur = np.array([0.1, 0.0])
+    hbs, truth = exact_log(P0, V + cur, Z, n_cycles=5, range_noise_m=0.02, rng=2)
+    hd = {i + 1: float(np.mod(np.degrees(np.arctan2(V[i, 1], V[i, 0])), 360.0)) for i in range(5)}
+    hbs = [replace(h, speed=None, heading=hd[h.id]) for h in hbs]
+    sol = solve(hbs, method="heading", **EXACT)
+    assert "unique" in sol.status
+    for c in sol.cycles:
+        if c.status == "unique":
+            assert _rms(c.positions, truth(c.t) - truth(c.t)[0]) < 0.3
+            assert np.allclose(c.speed_mps, np.linalg.norm(V, axis=1), atol=0.05)  # through water
+
+
+def test_pruning_is_monotone_a_rejected_candidate_never_returns():
+    hbs, _ = exact_log(P0[:4], V[:4], Z[:4], n_cycles=4, range_noise_m=0.05, rng=4)
+    ep = build_epochs(_no_speed(hbs))
+    opts = HeadingOptions(window=2, n_rotations=24)
+    has = np.array([heading_series(ep, i)[0].size > 0 for i in range(ep.n_robots)])
+    first, _, _, _, _ = _search(ep, 0, 0, 1, opts, None, has)
+    prev = [(c.win.robots, c.fit.P[:, -1] - c.fit.P[c.win.origin, -1], float(ep.boundaries[2]), 1.5) for c in first]
+    free, _, _, _, _ = _search(ep, 0, 1, 2, opts, None, has)
+    pruned, _, _, _, dropped = _search(ep, 0, 1, 2, opts, prev, has)
+    assert not dropped
+    assert all(any(_prev_match(c.win, c, p) for p in prev) for c in pruned)
+    # every candidate of the free search that matches no previous candidate is gone
+    gone = [c for c in free if not any(_prev_match(c.win, c, p) for p in prev)]
+    for c in gone:
+        q = c.fit.P[:, -1] - c.fit.P[0, -1]
+        assert all(_rms(q, d.fit.P[:, -1] - d.fit.P[0, -1]) > 0.5 for d in pruned)
+    assert len(pruned) <= len(free)
+
+
+def test_options_are_checked_with_the_bad_value():
+    with pytest.raises(ValueError, match="'model' parameter of solve must be 'along' or 'sign'. Got 'x'"):
+        HeadingOptions(model="x")
+    with pytest.raises(ValueError, match="'window' parameter"):
+        HeadingOptions(window=0)
+
+
+def test_auto_picks_the_heading_method_without_speed():
+    hbs, _ = exact_log(P0, V, Z, n_cycles=2, range_noise_m=0.02, rng=2)
+    assert solve(hbs, method="auto").options["picked"] == "speed"
+    assert solve(_no_speed(hbs), method="auto").options["picked"] == "heading"
