@@ -96,7 +96,9 @@ class HeadingOptions:
         heading.
     speed_change_sigma_mps : float
         ``"along"``: prior std of a robot's speed change from one interval to
-        the next; 0 disables the prior.
+        the next (the simulator's flocking robots: 0.095 m/s measured); 0
+        disables the prior.  It keeps the speed of a robot with few ranges
+        in an interval from wandering within its bounds.
     bound_tol_mps : float
         Tolerance of the inequality constraints (hinge penalty scale), m/s.
     cluster_tol_m : float
@@ -117,11 +119,6 @@ class HeadingOptions:
     flocking_prior : bool
         Rank candidates by how alike the headings of neighbours are in each
         (flocking: neighbours align); ranking only, never a rejection.
-    close_robots_m : float
-        Fast mode (paper section 9): a neighbour of the origin closer than
-        this is taken at its range straight along the first start's reference
-        axis and rotated with each start, i.e. only the rotation grid remains
-        for it (0: off).
     fit : FitOptions
         Robust loss, outlier rejection and chi-square acceptance.
     """
@@ -138,7 +135,7 @@ class HeadingOptions:
     sigma_heading_deg: float = 2.0
     range_scale_frac: float = 0.003
     cross_sigma_mps: float = 0.02
-    speed_change_sigma_mps: float = 0.0
+    speed_change_sigma_mps: float = 0.15
     bound_tol_mps: float = 0.03
     cluster_tol_m: float = 1.0
     commit_extent_m: float = 1.0
@@ -147,7 +144,6 @@ class HeadingOptions:
     min_motion_m: float = 0.5
     max_extend: int = 8
     flocking_prior: bool = False
-    close_robots_m: float = 0.0
     fit: FitOptions = field(default_factory=FitOptions)
 
     def __post_init__(self):
@@ -1073,10 +1069,20 @@ def solve_heading(ep: Epochs, origin: int, opts: HeadingOptions = HeadingOptions
                 confs.append(q)
             if status != "unresolved":
                 positions = confs[0].copy()
+                # a robot ranged to fewer than 3 others in this cycle is not placed (its last
+                # interval is then only bounded by the speed constraints)
+                sel = best_win.rcycle == k
+                partners = [set() for _ in range(best_win.n)]
+                for a_, b_ in zip(best_win.a[sel][best_fit.keep[sel]], best_win.b[sel][best_fit.keep[sel]]):
+                    partners[a_].add(int(b_))
+                    partners[b_].add(int(a_))
+                weak = np.array([len(p) < 3 for p in partners]) & (np.arange(best_win.n) != best_win.origin)
+                positions[best_win.robots[weak]] = np.nan
                 cv = relative_covariance(best_win, best_fit)
                 cov[best_win.robots] = cv
                 sigma[best_win.robots] = np.sqrt(np.stack([cv[:, 0, 0], cv[:, 1, 1]], axis=1))
                 robot_status[best_win.robots] = status
+                robot_status[best_win.robots[weak]] = "unresolved"
                 if status == "unique":
                     _, U = best_win.split(best_win.theta(best_fit.x))
                     speed[best_win.robots] = best_win.speeds(U).mean(axis=1)

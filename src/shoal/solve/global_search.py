@@ -91,6 +91,9 @@ class GlobalSearchResult:
         Wall-clock time of the enumeration (excluding clustering).
     truncated : bool
         The state cap ``max_states`` was hit (the search is then not exhaustive).
+    kernel_s : float
+        Of ``elapsed_s``, the time inside the enumeration kernel (the rest is
+        merging and bookkeeping).
     """
 
     configurations: np.ndarray
@@ -102,10 +105,17 @@ class GlobalSearchResult:
     n_evaluations: int
     elapsed_s: float
     truncated: bool
+    kernel_s: float = 0.0
 
     @property
     def evaluations_per_s(self) -> float:
+        """Grid points evaluated per second of the whole search."""
         return self.n_evaluations / max(self.elapsed_s, 1e-12)
+
+    @property
+    def kernel_evaluations_per_s(self) -> float:
+        """Grid points evaluated per second inside the kernel."""
+        return self.n_evaluations / max(self.kernel_s, 1e-12)
 
 
 # ---------------------------------------------------------------------------------------
@@ -359,6 +369,7 @@ def global_search(win: HeadingWindow, *, grid_m: float = 0.1, rotation_step_deg:
         P, sp, c2 = P[ok], sp[ok], c2[ok]
     states = [len(P)]
     evals = 0
+    kernel_s = 0.0
     truncated = False
     # rows per step: a row is evaluated in the interval of its later end; an end exactly at a node
     # m >= 1 belongs to the end of interval m - 1
@@ -405,7 +416,9 @@ def global_search(win: HeadingWindow, *, grid_m: float = 0.1, rotation_step_deg:
             bargs = (args[0][lo:hi], args[1][lo:hi], args[2][lo:hi]) + args[3:]
             cap = 1 << 18
             while True:
+                tk = time.perf_counter()
                 Pn, spn, cn, st, ev, over = _expand(bargs, use_numba, cap, threads)
+                kernel_s += time.perf_counter() - tk
                 if not over:
                     evals += ev
                     break
@@ -431,7 +444,7 @@ def global_search(win: HeadingWindow, *, grid_m: float = 0.1, rotation_step_deg:
         reps.append((float(c2[idx].min()), Q[idx[np.argmin(c2[idx])]]))
     reps.sort(key=lambda t: t[0])
     return GlobalSearchResult(Q, c2, lab, len(reps), tuple(q for _, q in reps), tuple(states), int(evals),
-                              elapsed, truncated)
+                              elapsed, truncated, kernel_s)
 
 
 # ---------------------------------------------------------------------------------------
