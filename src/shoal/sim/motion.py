@@ -70,10 +70,15 @@ class Trajectory:
         return out.reshape(t.shape + (3,))
 
     def heading_speed_at(self, t, robot_index) -> tuple[np.ndarray, np.ndarray]:
-        """Heading (deg) and speed (m/s) through water at ``t`` (nearest earlier sample)."""
+        """Heading (deg) and speed (m/s) through water in effect at ``t``.
+
+        The integration step from ``times[k]`` to ``times[k+1]`` moves with the
+        heading and speed stored at ``k+1`` (they are updated first), so those
+        are the ones returned for any ``t`` in that step.
+        """
         t, robot_index = np.broadcast_arrays(np.asarray(t, float), np.asarray(robot_index))
         k, f = self._index(t)
-        k = np.where(f > 0.5, np.minimum(k + 1, len(self.times) - 1), k)
+        k = np.minimum(k + 1, len(self.times) - 1)
         return self.heading[k, robot_index], self.speed[k, robot_index]
 
 
