@@ -17,3 +17,14 @@ def test_heavy_extras_are_not_imported_by_the_package_or_the_cli():
             "'dask', 'pyarrow', 'numba', 'playwright']; print([m for m in heavy if m in sys.modules])")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
+
+
+def test_shoal_solve_is_callable_even_after_its_submodules_are_imported():
+    import shoal.solve.epochs  # noqa: F401  rebinds shoal.solve to the package
+    from shoal.model import Heartbeat
+
+    assert callable(shoal.solve)
+    hbs = [Heartbeat(1, 0.0, 10.0, 0.0, 0.5), Heartbeat(2, 0.5, 10.0, 0.0, 0.5),
+           Heartbeat(1, 4.0, 10.0, 0.0, 0.5), Heartbeat(2, 4.5, 10.0, 0.0, 0.5)]
+    sol = shoal.solve(hbs, method="speed")
+    assert isinstance(sol, shoal.Solution)

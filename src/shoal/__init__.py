@@ -32,11 +32,37 @@ from shoal.sim import Scenario, SimResult, default_scenario, load_scenario, simu
 
 __version__ = "0.1.0"
 
+# The solver and the evaluation pull in compiled kernels (numba, when installed):
+# they load on first use, so that `import shoal` and the CLI stay quick.
+_LAZY = {
+    "CycleEstimate": "shoal.solve", "Solution": "shoal.solve", "SpeedOptions": "shoal.solve",
+    "available_methods": "shoal.solve", "register_method": "shoal.solve", "solve": "shoal.solve",
+    "Evaluation": "shoal.eval", "compare": "shoal.eval", "crlb": "shoal.eval", "crlb_for_log": "shoal.eval",
+    "evaluate": "shoal.eval",
+}
+
+
+def __getattr__(name: str):
+    mod = _LAZY.get(name)
+    if mod is None:
+        raise AttributeError(f"module 'shoal' has no attribute {name!r}")
+    import importlib
+
+    value = getattr(importlib.import_module(mod), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_LAZY))
+
 __all__ = [
     "AuthenticationError",
     "ChecksumError",
     "ConfigError",
+    "CycleEstimate",
     "DecodeError",
+    "Evaluation",
     "GpsFix",
     "Heartbeat",
     "LogFormatError",
@@ -45,14 +71,23 @@ __all__ = [
     "Scenario",
     "ShoalError",
     "SimResult",
+    "Solution",
+    "SpeedOptions",
     "WireLayout",
+    "available_methods",
+    "compare",
+    "crlb",
+    "crlb_for_log",
     "default_scenario",
+    "evaluate",
     "load_scenario",
     "read_estimate",
     "read_log",
     "read_truth",
+    "register_method",
     "screen_heartbeats",
     "simulate",
+    "solve",
     "validate_log",
     "write_estimate",
     "write_log",

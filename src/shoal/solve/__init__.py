@@ -215,3 +215,18 @@ def _period_or_default(heartbeats) -> float | None:
         return infer_cycle_period(list(heartbeats))
     except ValueError:
         return 1.0
+
+
+class _CallableModule(__import__("types").ModuleType):
+    """``shoal.solve`` is both this package and the function :func:`solve`.
+
+    Importing a submodule (``shoal.solve.epochs``) rebinds ``shoal.solve`` to the
+    package, so the package itself is made callable: ``shoal.solve(log, ...)``
+    always means :func:`solve`.
+    """
+
+    def __call__(self, *args: Any, **kwargs: Any) -> Solution:
+        return solve(*args, **kwargs)
+
+
+__import__("sys").modules[__name__].__class__ = _CallableModule
