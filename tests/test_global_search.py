@@ -35,7 +35,10 @@ def _rel(w, v, hd):
 
 
 def _ms(w, p):
-    opts = HeadingOptions(cross_sigma_mps=0.0, fit=EXACT_FIT)
+    # two speed guesses: with the solver's one (0.6 m/s) the multi-start missed a clear candidate
+    # in 1 of the first 51 random cases (docs/method2.md)
+    opts = HeadingOptions(cross_sigma_mps=0.0, speed_change_sigma_mps=0.0, start_speeds_mps=(0.3, 0.8),
+                          fit=EXACT_FIT)
     cands, _, _ = multistart(w, starts(w, p - p[0], opts), opts)
     return cands
 

@@ -331,6 +331,9 @@ def global_search(win: HeadingWindow, *, grid_m: float = 0.1, rotation_step_deg:
     """
     if win.model != "along":
         raise ValueError(f"global_search needs model 'along'; got {win.model!r}")
+    if len(win.sc_cols) or len(win.prior_col):
+        raise ValueError("global_search models neither the cross-track freedom nor the speed-change prior; "
+                         "build the window with cross_sigma_mps=0 and speed_change_sigma_mps=0")
     use_numba = HAVE_NUMBA if use_numba is None else bool(use_numba and HAVE_NUMBA)
     n, M, o = win.n, win.M, win.origin
     merge_m = 3 * grid_m if merge_m is None else merge_m
@@ -470,7 +473,8 @@ def sync_case(positions_m, headings_deg, speeds_mps, depths_m, *, period_s: floa
     range_noise_m : float
         Gaussian noise added to the ranges.
     opts : HeadingOptions, optional
-        Default: model ``"along"`` with no cross-track freedom.
+        Default: model ``"along"`` with no cross-track freedom and no
+        speed-change prior (what :func:`global_search` models).
 
     Returns
     -------
@@ -482,7 +486,8 @@ def sync_case(positions_m, headings_deg, speeds_mps, depths_m, *, period_s: floa
     v = np.asarray(speeds_mps, float)
     z = np.asarray(depths_m, float)
     M, n = hd.shape
-    opts = HeadingOptions(cross_sigma_mps=0.0, sigma_range_m=sigma_range_m) if opts is None else opts
+    opts = HeadingOptions(cross_sigma_mps=0.0, speed_change_sigma_mps=0.0,
+                          sigma_range_m=sigma_range_m) if opts is None else opts
     gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
     nodes = period_s * np.arange(M + 1)
     P = np.zeros((M + 1, n, 2))
