@@ -101,6 +101,6 @@ def test_cli_solve_errors_are_one_line(generic, tmp_path, capsys):
     hbs, _ = generic
     log = tmp_path / "log.jsonl"
     write_log(log, [replace(h, speed=None) for h in hbs])
-    assert main(["solve", str(log), "--out", str(tmp_path / "e.csv")]) == 2
+    assert main(["solve", str(log), "--method", "speed", "--out", str(tmp_path / "e.csv")]) == 2
     assert "shoal: error:" in capsys.readouterr().err
     assert main(["solve", str(log), "--origin", "77", "--out", str(tmp_path / "e.csv")]) == 2

@@ -12,22 +12,29 @@ from shoal.cli._app import app
 
 @app.command()
 def solve(
-    log: Path = typer.Argument(..., help="Heartbeat log (JSON Lines)."),
+    log: Path = typer.Argument(..., help="Heartbeat log (JSON Lines) or frame file (shoal encode)."),
     out: Path = typer.Option(..., "--out", "-o", help="Estimate table to write (CSV)."),
-    method: str = typer.Option("speed", "--method", help="Solver method ('speed': Method 1, known speed)."),
+    method: str = typer.Option("auto", "--method",
+                               help="Solver method: 'speed' (Method 1, known speed), 'heading' (Method 2), "
+                                    "'auto' (speed when every robot logs it)."),
     origin: int | None = typer.Option(None, "--origin", help="Origin robot id (default: the smallest id)."),
     candidates: Path | None = typer.Option(None, "--candidates",
                                            help="Write every candidate configuration, one JSON line per cycle."),
     window: int = typer.Option(4, "--window", help="Cycles in the sliding window."),
-    skip_bad: bool = typer.Option(False, "--skip-bad", help="Skip malformed log lines instead of stopping."),
-    rejects: Path | None = typer.Option(None, "--rejects", help="With --skip-bad: write rejected lines here."),
+    skip_bad: bool = typer.Option(False, "--skip-bad", help="Skip malformed lines / frames instead of stopping."),
+    rejects: Path | None = typer.Option(None, "--rejects",
+                                        help="Write every rejected line, frame and screened-out range here."),
+    key: Path | None = typer.Option(None, "--key", help="Swarm key file, for authenticated frames."),
+    screen: bool = typer.Option(True, "--screen/--no-screen",
+                                help="Screen the log across heartbeats (duplicates, clock jumps, ...)."),
 ) -> None:
     """Solve the swarm's configuration at every heartbeat cycle of LOG.
 
     Positions (north, east, metres) are relative to the origin robot at the
     same time; status is unique (committed), ambiguous or unresolved.
+    Rejected input is counted by kind and, with --rejects, written aside.
     """
-    from shoal.io.log import read_log
+    from shoal.io.ingest import load_heartbeats
     from shoal.io.tables import write_estimate
     from shoal.solve import available_methods
     from shoal.solve import solve as _solve
@@ -35,15 +42,20 @@ def solve(
     if method not in available_methods():
         raise typer.BadParameter(f"unknown method {method!r}; available: {', '.join(available_methods())}",
                                  param_hint="--method")
-    res = read_log(log, on_error="skip" if skip_bad else "raise", rejects=rejects)
-    if res.n_rejected:
-        typer.echo(f"{log}: skipped {res.n_rejected} bad line(s)"
-                   + (f", written to {res.rejects_path}" if res.rejects_path else ""), err=True)
-    if not res.heartbeats:
+    key_bytes = None
+    if key is not None:
+        from shoal.cli.wire import _read_key
+
+        key_bytes = _read_key(key)
+    ing = load_heartbeats(log, key=key_bytes, on_error="skip" if skip_bad else "raise", rejects=rejects,
+                          screen=screen)
+    if ing.rejected or ing.screen.flags:
+        typer.echo(f"{log}: {ing.summary()}" + (f"; written to {rejects}" if rejects else ""), err=True)
+    if not ing.heartbeats:
         from shoal.errors import LogFormatError
         raise LogFormatError("no valid heartbeats", file=str(log))
     try:
-        sol = _solve(res.heartbeats, method=method, origin=origin, window=window)
+        sol = _solve(ing.heartbeats, method=method, origin=origin, window=window)
     except ValueError as exc:
         from shoal.errors import ShoalError
         if isinstance(exc, ShoalError):
@@ -55,7 +67,8 @@ def solve(
             for rec in sol.candidate_records():
                 fh.write(json.dumps(rec, allow_nan=False) + "\n")
     first = sol.first_unique_cycle
-    typer.echo(f"{out}: {len(sol.cycles)} cycles x {len(sol.ids)} robots, origin {sol.origin}; "
+    used = sol.method + (f" ({sol.options['picked']})" if "picked" in sol.options else "")
+    typer.echo(f"{out}: {len(sol.cycles)} cycles x {len(sol.ids)} robots, origin {sol.origin}, method {used}; "
                + (f"unique from cycle {first} (t = {sol.cycles[first].t:.1f} s)" if first is not None
                   else f"never unique: {sol.message}"))
 
