@@ -387,6 +387,7 @@ def solve_speed(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions()) ->
     n = ep.n_robots
     cycles = []
     track: _Track | None = None
+    prov: _Track | None = None  # a lone candidate followed, not committed, while its rotation is uncertain
     prev_cands: list[np.ndarray] | None = None   # previous cycle's candidates at its end node (rel)
     prev_free = True                            # previous cycle had a free rotation / nothing
     has_motion = ep.has_speed()
@@ -475,6 +476,33 @@ def solve_speed(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions()) ->
                 if msg_lost:
                     msg = msg_lost + ("; " + msg if msg else "")
 
+        # 2b. a lone candidate found again: follow it with the information of the cycles before
+        #     (fixed-lag, as when tracking), so its rotation can become known; it is committed
+        #     below only if that followed fit agrees with the fresh search's one candidate.
+        if status != "unique" and best_fit is not None and n_cand == 1 and opts.carry_prior:
+            pf = None
+            if prov is not None:
+                stay = _trackable(ep, prov.win.robots, origin, k0, k)
+                if len(stay) >= 3 and np.all(np.isin(stay, best_win.robots)):
+                    pwin = make_window(ep, stay, origin, k0, k, noise=opts.noise)
+                    if k0 == prov.win.cycles[0] + 1:
+                        pwin = prior_for(pwin, *marginal_prior(prov.win, prov.fit.x, prov.fit.keep))
+                    g = fit_window(pwin, pwin.pack(_shift(ep, prov, pwin)), opts.fit)
+                    nfev += g.nfev
+                    if g.passed and _agree(ep, pwin, g, best_win, best_fit, opts.consistency_tol_m):
+                        pf = (pwin, g)
+            if pf is not None:
+                prov = _Track(*pf)
+                rs = rotation_std(pf[0], pf[1], _normal_matrix(pf[0], pf[1]))
+                if rs < rot_std:  # the accumulated information decides; the fit stays the search's
+                    rot_std = rs
+            else:
+                prov = _Track(best_win, best_fit)
+        elif status != "unique":
+            prov = None
+        else:
+            prov = None
+
         # 3. decide
         positions = np.full((n, 2), np.nan)
         sigma = np.full((n, 2), np.nan)
@@ -543,6 +571,18 @@ def solve_speed(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions()) ->
             rotation_std_deg=float(np.rad2deg(rot_std)), solve_time_s=time.perf_counter() - t_start))
     return Solution("speed", ep.ids.copy(), int(ep.ids[origin]), ep.period_s, tuple(cycles),
                     options=asdict(opts))
+
+
+def _agree(ep: Epochs, wa: Window, fa: Fit, wb: Window, fb: Fit, tol: float) -> bool:
+    """Whether two fits give the same configuration (shared robots, last node, RMS within ``tol`` m)."""
+    ia = {int(g): i for i, g in enumerate(wa.robots)}
+    ib = {int(g): i for i, g in enumerate(wb.robots)}
+    common = [g for g in ia if g in ib]
+    if len(common) < 3:
+        return False
+    qa = np.array([fa.P[ia[g], -1] - fa.P[wa.origin, -1] for g in common])
+    qb = np.array([fb.P[ib[g], -1] - fb.P[wb.origin, -1] for g in common])
+    return float(np.sqrt(np.mean(np.sum((qa - qb) ** 2, axis=1)))) <= tol
 
 
 def _consistent(ep: Epochs, win: Window, fit: Fit, prev, tol: float) -> bool:
