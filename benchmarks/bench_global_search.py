@@ -20,7 +20,6 @@ import argparse
 import json
 import time
 
-import numpy as np
 
 
 def throughput(numpy_too: bool):
@@ -54,8 +53,9 @@ def solve_times(sizes, cycles):
 
     out = []
     for n, k in zip(sizes, cycles):
-        res = simulate(default_scenario().with_updates(swarm={"n_robots": n}, duration_s=4.0 * k,
-                                                       sensors={"speed_log": False}), rng=1)
+        radius = max(20.0, 20.0 * (n / 20) ** 0.5)   # the default 20 m disk cannot hold 200 robots 3 m apart
+        res = simulate(default_scenario().with_updates(swarm={"n_robots": n, "cluster_radius_m": radius},
+                                                       duration_s=4.0 * k, sensors={"speed_log": False}), rng=1)
         t0 = time.perf_counter()
         sol = solve(res.heartbeats, method="heading")
         dt = time.perf_counter() - t0
