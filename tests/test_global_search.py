@@ -134,9 +134,9 @@ def test_global_search_and_multistart_agree_on_random_cases():
     print(f"global search vs multi-start: {agree} of {decided} decided cases agree on the count "
           f"({ms_extra} with extra multi-start candidates), {excluded} of {n_cases} borderline; "
           f"clear global candidates missed by the multi-start: {missed}")
-    # Known: case 50 (SHOAL_SLOW=1) has a grid candidate of chi-square 5.6 that no multi-start
-    # variant tried (36 or 72 rotations, 2 or 3 speed guesses) finds -- a real gap of the fast
-    # route, reported in docs/method2.md; at most one such case in 50 is tolerated here.
+    # Known open gap (docs/method2.md): with SHOAL_SLOW=1 this fails -- 6 clear grid candidates in
+    # 5 of 100 cases (50, 64, 81, 86, 88) are missed by the multi-start (case 50 also with 72
+    # rotations or 3 speed guesses); the default 12 cases pass.
     assert len(missed) <= max(1, n_cases // 50)
     # Measured (SHOAL_SLOW=1, 100 cases): see docs/method2.md.  Disagreements are extra multi-start
     # candidates: the multi-start lets the first node's shape flex within the range noise, the grid
