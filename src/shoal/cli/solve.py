@@ -20,7 +20,9 @@ def solve(
     origin: int | None = typer.Option(None, "--origin", help="Origin robot id (default: the smallest id)."),
     candidates: Path | None = typer.Option(None, "--candidates",
                                            help="Write every candidate configuration, one JSON line per cycle."),
-    window: int = typer.Option(4, "--window", help="Cycles in the sliding window."),
+    window: int | None = typer.Option(None, "--window",
+                                      help="Cycles in the sliding window (default: the method's; 4 for speed, "
+                                           "8 for heading)."),
     skip_bad: bool = typer.Option(False, "--skip-bad", help="Skip malformed lines / frames instead of stopping."),
     rejects: Path | None = typer.Option(None, "--rejects",
                                         help="Write every rejected line, frame and screened-out range here."),
@@ -55,7 +57,8 @@ def solve(
         from shoal.errors import LogFormatError
         raise LogFormatError("no valid heartbeats", file=str(log))
     try:
-        sol = _solve(ing.heartbeats, method=method, origin=origin, window=window)
+        opts = {} if window is None else {"window": window}
+        sol = _solve(ing.heartbeats, method=method, origin=origin, **opts)
     except ValueError as exc:
         from shoal.errors import ShoalError
         if isinstance(exc, ShoalError):
