@@ -39,7 +39,6 @@ import logging
 import math
 import os
 import time
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
@@ -138,16 +137,10 @@ def load_sweep(path: str | os.PathLike) -> Sweep:
         Unreadable file, bad TOML, unknown keys or methods, bad values; lists
         every problem found.
     """
-    from shoal.sim.scenario import default_scenario, load_scenario, scenario_from_dict
+    from shoal.sim.scenario import default_scenario, load_scenario, read_toml, scenario_from_dict
 
     fname = os.fspath(path)
-    try:
-        with open(fname, "rb") as fh:
-            data = tomllib.load(fh)
-    except OSError as exc:
-        raise ConfigError(f"{fname}: cannot open: {exc.strerror}", file=fname) from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{fname}: bad TOML: {exc}", file=fname) from None
+    data = read_toml(fname)
     problems: list[tuple[str, str]] = []
     extra = sorted(set(data) - {"sweep", "base", "grid"})
     problems += [(k, "unknown table; expected [sweep], [base], [grid]") for k in extra]

@@ -358,14 +358,19 @@ def load_scenario(path: str | os.PathLike) -> Scenario:
         the message names every bad parameter, its value and the allowed range.
     """
     fname = os.fspath(path)
+    return scenario_from_dict(read_toml(fname), file=fname)
+
+
+def read_toml(path: str | os.PathLike) -> dict[str, Any]:
+    """Read a TOML configuration file; any failure is a :class:`ConfigError` naming the file."""
+    fname = os.fspath(path)
     try:
         with open(fname, "rb") as fh:
-            data = tomllib.load(fh)
+            return tomllib.load(fh)
     except OSError as exc:
         raise ConfigError(f"{fname}: cannot open: {exc.strerror}", file=fname) from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{fname}: bad TOML: {exc}", file=fname) from None
-    return scenario_from_dict(data, file=fname)
 
 
 def default_scenario() -> Scenario:
