@@ -32,6 +32,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from shoal.geometry import classical_mds, configuration_distance, multilaterate, reflect, rotation_matrix
+from shoal.solve._batch import BatchWindow, RigidWindow, fit_batch, multilaterate_batch
 from shoal.solve._fit import Fit, FitOptions, fit_window, relative_covariance, rotation_std, _normal_matrix
 from shoal.solve._result import CycleEstimate, Solution
 from shoal.solve._window import SensorNoise, Window, make_window, marginal_prior, prior_for
@@ -113,10 +114,8 @@ def _pair_ranges(ep: Epochs, k0: int, k1: int) -> tuple[np.ndarray, np.ndarray]:
     dz = ep.depth(a, R.t_rx[sel]) - ep.depth(b, R.t_tx[sel])
     h = np.sqrt(np.maximum(r * r - dz * dz, 0.0))
     n = ep.n_robots
-    s = np.zeros((n, n))
-    c = np.zeros((n, n))
-    np.add.at(s, (a, b), h)
-    np.add.at(c, (a, b), 1.0)
+    s = np.bincount(a * n + b, weights=h, minlength=n * n).reshape(n, n)
+    c = np.bincount(a * n + b, minlength=n * n).reshape(n, n).astype(float)
     s, c = s + s.T, c + c.T
     with np.errstate(invalid="ignore", divide="ignore"):
         m = np.where(c > 0, s / c, np.nan)
@@ -148,19 +147,20 @@ def choose_constellation(ep: Epochs, origin: int, k0: int, k1: int, size: int,
         cand = np.flatnonzero(conn)
         if cand.size == 0:
             break
-        best, best_score = None, -np.inf
-        for j in cand:
-            mm = members + [int(j)]
-            if len(mm) < 3:
-                score = (c[j, members].sum(), -abs(m[j, origin] - np.nanmedian(m[origin, cand])))
-                score = score[0] * 1e3 + score[1]
-            else:
-                x = classical_mds(m[np.ix_(mm, mm)])
-                sv = np.linalg.svd(x - x.mean(axis=0), compute_uv=False)
-                score = sv[-1] * 1e3 + c[j, members].sum()
-            if score > best_score:
-                best, best_score = int(j), score
-        members.append(best)
+        cnt = c[np.ix_(cand, members)].sum(axis=1)
+        if len(members) < 2:
+            score = cnt * 1e3 - np.abs(m[cand, origin] - np.nanmedian(m[origin, cand]))
+        else:
+            # smallest singular value of the centred classical-MDS coordinates of members + j,
+            # i.e. the square root of the second eigenvalue of B = -J D^2 J / 2, for every j at once
+            k = len(members) + 1
+            idx = np.concatenate([np.broadcast_to(members, (len(cand), k - 1)), cand[:, None]], axis=1)
+            D = m[idx[:, :, None], idx[:, None, :]]
+            Jc = np.eye(k) - 1.0 / k
+            B = -0.5 * Jc @ (D * D) @ Jc
+            w = np.linalg.eigvalsh(B)
+            score = np.sqrt(np.clip(w[:, -2], 0.0, None)) * 1e3 + cnt
+        members.append(int(cand[int(np.argmax(score))]))
     return np.array(members, np.int64)
 
 
@@ -199,8 +199,46 @@ def _initial_shape(ep: Epochs, win: Window) -> np.ndarray:
     return classical_mds(sub)
 
 
+def _starts(ep: Epochs, win: Window, n_rotations: int) -> np.ndarray:
+    """First-node shapes (2 n_rotations, n, 2): the ranges-only shape x {as is, mirrored} x rotations."""
+    X0 = _initial_shape(ep, win)
+    X0 = X0 - X0[win.origin]
+    th = 2 * np.pi * np.arange(n_rotations) / n_rotations
+    return np.array([(reflect(X0) if refl else X0) @ rotation_matrix(t).T for refl in (False, True) for t in th])
+
+
+def _cluster_shapes(X: np.ndarray, cost: np.ndarray, tol: float) -> list[int]:
+    """Greedy clustering of first-node shapes (K, n, 2) by RMS distance, lowest cost first."""
+    reps: list[int] = []
+    for i in np.argsort(cost, kind="stable"):
+        if reps:
+            d = np.sqrt(np.mean(np.sum((X[reps] - X[i]) ** 2, axis=2), axis=1))
+            if np.any(d < tol):
+                continue
+        reps.append(int(i))
+    return reps
+
+
 def search_candidates(ep: Epochs, win: Window, opts: SpeedOptions) -> tuple[list[Fit], list[Fit], int]:
-    """Multi-start over {reflection} x rotation grid on ``win``.
+    """Candidates on ``win``: {reflection} x rotation grid, dead-reckoned scan, then full fits.
+
+    1. Every start of the covering grid (the ranges-only shape, as is and
+       mirrored, at ``opts.n_rotations`` rotations) is refined in the
+       *dead-reckoned* model (:class:`~shoal.solve._batch.RigidWindow`: each
+       robot exactly on its speed-and-heading track, unknowns only the
+       first-node shape, robust loss), all starts at once;
+    2. the converged shapes are clustered (``opts.cluster_tol_m``): one start
+       per basin;
+    3. each basin's shape is refined in the full window model (per-node
+       positions, heading offsets, outlier rejection, chi-square test) --
+       :func:`~shoal.solve._batch.fit_batch`, i.e. ``fit_window`` for all of
+       them at once -- and the results clustered again.
+
+    The dead-reckoned model's minima sit within the odometry noise of the
+    full model's, so every full-model basin reached from the grid is still
+    reached (``tests/test_solve_speed.py`` compares with the exhaustive
+    multi-start), at a fraction of the cost: the expensive fit runs from a
+    handful of basins instead of every start.
 
     Returns
     -------
@@ -210,20 +248,14 @@ def search_candidates(ep: Epochs, win: Window, opts: SpeedOptions) -> tuple[list
         All distinct converged solutions (passed or not), best first.
     nfev : int
     """
-    X0 = _initial_shape(ep, win)
-    X0 = X0 - X0[win.origin]
-    fits = []
-    nfev = 0
-    for refl in (False, True):
-        Y = reflect(X0) if refl else X0
-        for th in 2 * np.pi * np.arange(opts.n_rotations) / opts.n_rotations:
-            P0 = win.initial_from_shape(Y @ rotation_matrix(th).T)
-            f = fit_window(win, win.pack(P0), opts.fit, max_iter=8, max_rounds=1)
-            nfev += f.nfev
-            fits.append(f)
-    # screen: refine fully only one start per basin
-    fits = [fit_window(win, f.x, opts.fit) for f in _cluster(win, fits, opts.cluster_tol_m)]
-    nfev += sum(f.nfev for f in fits)
+    bw = BatchWindow(win)
+    rw = RigidWindow(win, bw)
+    Z, cost = rw.fit(rw.pack(_starts(ep, win, opts.n_rotations)), huber_k=opts.fit.huber_k)
+    X = rw.shapes(Z)
+    reps = _cluster_shapes(X, cost, opts.cluster_tol_m)
+    X0 = np.stack([rw.to_x(X[i]) for i in reps], axis=1)
+    fits = fit_batch(win, X0, opts.fit, bw=bw)
+    nfev = sum(f.nfev for f in fits)
     distinct = _cluster(win, fits, opts.cluster_tol_m)
     return [f for f in distinct if f.passed], distinct, nfev
 
@@ -239,17 +271,22 @@ def _placeable(ep: Epochs, base: np.ndarray, pool: np.ndarray, k0: int, k1: int,
     Ranges count over cycles ``k0..k1``, or only the last ``recent`` of them.
     """
     _, c = _pair_ranges(ep, k0 if recent is None else max(k0, k1 - recent + 1), k1)
-    placed = list(base)
+    linked = c > 0
+    is_placed = np.zeros(len(c), bool)
+    is_placed[np.asarray(base, np.int64)] = True
+    left = np.zeros(len(c), bool)
+    left[np.asarray(pool, np.int64)] = True
+    left &= ~is_placed
+    cnt = linked[:, is_placed].sum(axis=1)
     order = []
-    left = set(int(j) for j in pool) - set(int(b) for b in base)
-    while left:
-        cnt = {j: int(np.sum(c[j, placed] > 0)) for j in left}
-        j = max(cnt, key=lambda q: (cnt[q], -q))
+    while left.any():
+        # most ranges to placed robots first, ties by the smaller index
+        j = int(np.argmax(np.where(left, cnt, -1)))
         if cnt[j] < 3:
             break
         order.append(j)
-        placed.append(j)
-        left.remove(j)
+        left[j] = False
+        cnt += linked[:, j]
     return order
 
 
@@ -269,40 +306,62 @@ def extend_to_swarm(ep: Epochs, cwin: Window, cfit: Fit, fwin: Window) -> np.nda
 def place_remaining(fwin: Window, P: np.ndarray) -> np.ndarray:
     """Fill the NaN rows of ``P`` (n, n_nodes, 2) by multilateration against the placed robots.
 
-    Each unplaced robot ``j`` is placed, in ``fwin.robots`` order, against the
-    robots placed before it, like a GPS receiver against satellites: its
-    position at the first node ``X_j`` is the unknown, its track
-    ``X_j + DR_j(t) - DR_j(T_0)``, and each range to a placed robot ``k`` gives
-    the anchor ``p_k(t_k) - (DR_j(t_j) - DR_j(T_0))``.  Rows that cannot be
-    placed stay NaN.
+    Each unplaced robot ``j`` is placed against the robots placed so far,
+    like a GPS receiver against satellites: its position at the first node
+    ``X_j`` is the unknown, its track ``X_j + DR_j(t) - DR_j(T_0)``, and each
+    range to a placed robot ``k`` gives the anchor
+    ``p_k(t_k) - (DR_j(t_j) - DR_j(T_0))``.  Robots are placed in waves: every
+    robot ranged to at least 3 placed robots at once
+    (:func:`~shoal.solve._batch.multilaterate_batch`), then those ranged to
+    the robots just placed, and so on.  Rows that cannot be placed stay NaN.
     """
     P = np.array(P, float)
-    n = fwin.n
     placed = np.all(np.isfinite(P), axis=(1, 2))
-    for j in range(n):
-        if placed[j]:
-            continue
-        sa = (fwin.a == j) & placed[fwin.b]
-        sb = (fwin.b == j) & placed[fwin.a]
-        if len(np.unique(np.concatenate([fwin.b[sa], fwin.a[sb]]))) < 3:
-            continue
-        anchors, rr, dzz = [], [], []
-        for sel, other, mo, wo, do, mj, wj, dj in (
-                (sa, fwin.b, fwin.mb, fwin.wb, fwin.dlt_b, fwin.ma, fwin.wa, fwin.dlt_a),
-                (sb, fwin.a, fwin.ma, fwin.wa, fwin.dlt_a, fwin.mb, fwin.wb, fwin.dlt_b)):
-            if not sel.any():
-                continue
-            pk = fwin.positions(P, other[sel], mo[sel], wo[sel], do[sel])
-            own = (1 - wj[sel])[:, None] * fwin.drn[j, mj[sel]] + wj[sel][:, None] * \
-                fwin.drn[j, mj[sel] + 1] + dj[sel] - fwin.drn[j, 0]
-            anchors.append(pk - own)
-            rr.append(fwin.r[sel])
-            dzz.append(fwin.dz[sel])
-        res = multilaterate(np.concatenate(anchors), np.concatenate(rr), sigma_m=0.1,
-                            depth_diff_m=np.concatenate(dzz), loss="huber", f_scale=2.5)
-        if np.all(np.isfinite(res.position)):
-            P[j] = res.position + fwin.drn[j] - fwin.drn[j, 0]
-            placed[j] = True
+    a, b = fwin.a, fwin.b
+    while not placed.all():
+        # ranges with one end placed, the other not: (robot to place, its side)
+        sa = ~placed[a] & placed[b]
+        sb = ~placed[b] & placed[a]
+        j_of = np.concatenate([a[sa], b[sb]])
+        other = np.concatenate([b[sa], a[sb]])
+        if not j_of.size:
+            break
+        pairs = np.unique(np.stack([j_of, other], axis=1), axis=0)
+        cnt = np.bincount(pairs[:, 0], minlength=fwin.n)
+        wave = np.flatnonzero((cnt >= 3) & ~placed)
+        if not wave.size:
+            break
+        rows_a, rows_b = np.flatnonzero(sa & np.isin(a, wave)), np.flatnonzero(sb & np.isin(b, wave))
+        # anchors: the placed robot at its time, minus the robot's own dead-reckoned wiggle
+        pk = np.concatenate([fwin.positions(P, b[rows_a], fwin.mb[rows_a], fwin.wb[rows_a], fwin.dlt_b[rows_a]),
+                             fwin.positions(P, a[rows_b], fwin.ma[rows_b], fwin.wa[rows_b], fwin.dlt_a[rows_b])])
+        jj = np.concatenate([a[rows_a], b[rows_b]])
+        mj = np.concatenate([fwin.ma[rows_a], fwin.mb[rows_b]])
+        wj = np.concatenate([fwin.wa[rows_a], fwin.wb[rows_b]])
+        dj = np.concatenate([fwin.dlt_a[rows_a], fwin.dlt_b[rows_b]])
+        own = (1 - wj)[:, None] * fwin.drn[jj, mj] + wj[:, None] * fwin.drn[jj, mj + 1] + dj - fwin.drn[jj, 0]
+        anc = pk - own
+        rr = np.concatenate([fwin.r[rows_a], fwin.r[rows_b]])
+        dzz = np.concatenate([fwin.dz[rows_a], -fwin.dz[rows_b]])
+        # pad per robot
+        slot = np.searchsorted(wave, jj)
+        order = np.argsort(slot, kind="stable")
+        slot, anc, rr, dzz = slot[order], anc[order], rr[order], dzz[order]
+        counts = np.bincount(slot, minlength=len(wave))
+        pos = np.arange(len(slot)) - np.repeat(np.cumsum(counts) - counts, counts)
+        m = int(counts.max())
+        A = np.zeros((len(wave), m, 2))
+        R_ = np.zeros((len(wave), m))
+        Dz = np.zeros((len(wave), m))
+        V = np.zeros((len(wave), m), bool)
+        A[slot, pos], R_[slot, pos], Dz[slot, pos], V[slot, pos] = anc, rr, dzz, True
+        X = multilaterate_batch(A, R_, Dz, V, sigma_m=0.1, f_scale=2.5)
+        ok = np.all(np.isfinite(X), axis=1)
+        if not ok.any():
+            break
+        for j, x in zip(wave[ok], X[ok]):
+            P[j] = x + fwin.drn[j] - fwin.drn[j, 0]
+        placed[wave[ok]] = True
     return P
 
 
@@ -449,7 +508,7 @@ def solve_speed(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions()) ->
                 order = _placeable(ep, const, np.flatnonzero(has_motion), k0, k)
                 robots = np.concatenate([const, np.array(order, np.int64)])
                 fwin = make_window(ep, robots, origin, k0, k, noise=opts.noise) if order else cwin
-                full = []
+                starts = []
                 base = None
                 for cf in c_passed[:opts.max_extend]:
                     if not order:
@@ -459,11 +518,12 @@ def solve_speed(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions()) ->
                         P0 = base[1]
                     else:               # ... and carry them to the others by the rigid map between them
                         P0 = _transfer(cwin, base[0], cf, fwin, base[1])
-                    if not np.all(np.isfinite(P0)):
-                        continue
-                    f = fit_window(fwin, fwin.pack(P0), opts.fit)
-                    nfev += f.nfev
-                    full.append(f)
+                    if np.all(np.isfinite(P0)):
+                        starts.append(fwin.pack(P0))
+                # the whole-swarm problem is large enough for fit_window's compiled kernel to beat
+                # the batched fit (benchmarks/bench_solve.py); the constellation's is not
+                full = [fit_window(fwin, x0, opts.fit) for x0 in starts]
+                nfev += sum(f.nfev for f in full)
                 distinct = _cluster(fwin, full, opts.cluster_tol_m)
                 passed = [f for f in distinct if f.passed]
                 n_cand = len(passed) + max(0, len(c_passed) - opts.max_extend)

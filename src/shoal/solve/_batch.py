@@ -1,0 +1,601 @@
+"""Many starts of one window problem fitted at once (vectorised Levenberg-Marquardt).
+
+Method 1's candidate search refines the same window from dozens of starts
+({as is, mirrored} x a rotation grid), and then the whole swarm from every
+constellation candidate that passes.  One :func:`~shoal.solve._fit.fit_window`
+per start spends most of its time in Python overhead on these small problems
+(a 5-robot window has ~50 unknowns): here all starts advance together, each
+with its own damping, outlier mask and convergence state, so one numpy call
+serves every start.
+
+The arithmetic is that of :func:`~shoal.solve._fit.fit_window` and
+:func:`~shoal.solve._lsq.levenberg_marquardt` (same residuals, Huber IRLS
+weights, Marquardt damping schedule, stopping rules, outlier-rejection rounds
+and chi-square test), only batched: ``tests/test_solve_speed.py`` checks that
+both reach the same solutions and verdicts from the same starts.
+
+The structure of :class:`~shoal.solve._window.Window` is used directly (read
+from its public arrays, nothing of it is changed):
+
+* every range residual depends on the unknowns only through the horizontal
+  separation ``d = p_a(t_rx) - p_b(t_tx)``, which is *linear* in the
+  parameter vector (``d = A x + c``), so ``J^T W J`` is a fixed sparse
+  combination of three numbers per range (``w g_n^2, w g_n g_e, w g_e^2``
+  with ``g = d / (rho sigma)``): one sparse-times-dense product per iteration
+  assembles the normal matrices of every start;
+* the odometry residuals are linear in the node positions and depend on the
+  common heading offsets only through ``R(delta_m) D``.
+
+Array layout: a batch of ``K`` parameter vectors is stored as columns,
+``X`` of shape ``(n_x, K)``; residuals ``E`` are ``(n_res, K)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.stats import chi2 as _chi2
+
+from shoal.solve._fit import Fit, FitOptions
+from shoal.solve._window import Window
+
+__all__ = ["BatchWindow", "fit_batch"]
+
+
+def _coo(rows, cols, vals, shape) -> sp.csr_matrix:
+    rows = np.concatenate(rows) if rows else np.zeros(0, np.int64)
+    cols = np.concatenate(cols) if cols else np.zeros(0, np.int64)
+    vals = np.concatenate(vals) if vals else np.zeros(0)
+    ok = (rows >= 0) & (cols >= 0) & (vals != 0)
+    return sp.csr_matrix((vals[ok], (rows[ok], cols[ok])), shape=shape)
+
+
+class BatchWindow:
+    """Residuals and normal equations of one :class:`Window` for a batch of parameter vectors."""
+
+    def __init__(self, win: Window):
+        self.win = win
+        n, M = win.n, win.n_nodes - 1
+        nx, n_p, R = win.n_x, win.n_p, win.n_ranges
+        self.nx, self.n_p, self.R, self.M, self.n = nx, n_p, R, M, n
+        self.n_delta = win.n_delta
+        self.n_res = win.n_res
+        cm = win.colmap()                                             # (n, M+1, 2), -1 fixed
+        # -- range separations: d (2R,) = A x + c -------------------------------------
+        slots = [(win.a, win.ma, 1 - win.wa), (win.a, win.ma + 1, win.wa),
+                 (win.b, win.mb, -(1 - win.wb)), (win.b, win.mb + 1, -win.wb)]
+        self._slot_cols = np.stack([np.stack([cm[r, m, 0], cm[r, m, 1]], axis=1) for r, m, _ in slots],
+                                   axis=1)                            # (R, 4, 2)
+        self._slot_coef = np.stack([c for _, _, c in slots], axis=1)  # (R, 4)
+        rr, cc, vv = [], [], []
+        for p in range(4):
+            for ax in (0, 1):
+                rr.append(2 * np.arange(R) + ax)
+                cc.append(self._slot_cols[:, p, ax])
+                vv.append(self._slot_coef[:, p])
+        self.A = _coo(rr, cc, vv, (2 * R, nx))
+        self.c = (win.dlt_a - win.dlt_b).ravel()                      # (2R,)
+        self.dz2 = win.dz ** 2
+        self.r = win.r
+        self.sig_r = win.sig_r
+        # -- odometry: P[i, m+1] - P[i, m] = B x ----------------------------------------
+        ii, mm, ax = (g.ravel() for g in np.meshgrid(np.arange(n), np.arange(M), np.arange(2), indexing="ij"))
+        c1, c2 = cm[ii, mm + 1, ax], cm[ii, mm, ax]
+        no = len(ii)
+        self.B = _coo([np.arange(no), np.arange(no)], [c1, c2], [np.ones(no), -np.ones(no)], (no, nx))
+        self.D = np.diff(win.drn, axis=1)                             # (n, M, 2)
+        self.s_odo = win.sig_odo[ii, mm]                              # (no,)
+        self._odo_idx = (ii, mm, ax)
+        self.no = no
+        # -- prior on the first node --------------------------------------------------
+        self.n_prior = win.n_prior
+        if self.n_prior:
+            c0 = cm[:, 0, :].ravel()
+            self.Cp = _coo([np.arange(2 * n)], [c0], [np.ones(2 * n)], (2 * n, nx))
+            self.L = np.asarray(win.prior_L, float)
+            self.mu = np.asarray(win.prior_mu, float).ravel()
+            self._LC = (sp.csr_matrix(self.L) @ self.Cp).toarray()    # (k, nx): prior rows of J
+        # -- normal equations as fixed sparse combinations of per-row terms -------------
+        self._build_terms(cm)
+
+    def _build_terms(self, cm):
+        nx, R, n_p = self.nx, self.R, self.n_p
+        sc, co = self._slot_cols, self._slot_coef
+        Hr, Hc, Hv, Gr, Gc, Gv = [], [], [], [], [], []
+        # ranges: terms t = 3 r + {0: g0 g0, 1: g0 g1, 2: g1 g1}; gradient terms 2 r + axis
+        for p in range(4):
+            for q in range(4):
+                cpq = co[:, p] * co[:, q]
+                for t, pairs in ((0, ((0, 0),)), (1, ((0, 1), (1, 0))), (2, ((1, 1),))):
+                    for al, be in pairs:
+                        ci, cj = sc[:, p, al], sc[:, q, be]
+                        Hr.append(np.where((ci >= 0) & (cj >= 0), ci * nx + cj, -1))
+                        Hc.append(3 * np.arange(R) + t)
+                        Hv.append(cpq)
+            for al in (0, 1):
+                Gr.append(sc[:, p, al])
+                Gc.append(2 * np.arange(R) + al)
+                Gv.append(co[:, p])
+        # odometry rows: terms (w, w dRD, w dRD^2) at offset 3R; gradient (w e, w e dRD) at 2R
+        ii, mm, ax = self._odo_idx
+        no = self.no
+        c1, c2 = cm[ii, mm + 1, ax], cm[ii, mm, ax]
+        s2 = 1.0 / self.s_odo ** 2
+        o = 3 * R
+        t0, t1, t2 = o + 3 * np.arange(no), o + 3 * np.arange(no) + 1, o + 3 * np.arange(no) + 2
+
+        def hp(ci, cj, t, v):
+            Hr.append(np.where((ci >= 0) & (cj >= 0), ci * nx + cj, -1))
+            Hc.append(t)
+            Hv.append(v)
+
+        hp(c1, c1, t0, s2)
+        hp(c2, c2, t0, s2)
+        hp(c1, c2, t0, -s2)
+        hp(c2, c1, t0, -s2)
+        go = 2 * R
+        Gr += [c1, c2]
+        Gc += [go + 2 * np.arange(no), go + 2 * np.arange(no)]
+        Gv += [1.0 / self.s_odo, -1.0 / self.s_odo]
+        if self.n_delta:
+            cd = n_p + mm
+            hp(c1, cd, t1, -s2)
+            hp(cd, c1, t1, -s2)
+            hp(c2, cd, t1, s2)
+            hp(cd, c2, t1, s2)
+            hp(cd, cd, t2, s2)
+            Gr.append(cd)
+            Gc.append(go + 2 * np.arange(no) + 1)
+            Gv.append(-1.0 / self.s_odo)
+            # heading-offset priors: one term each
+            od = o + 3 * no
+            gd = go + 2 * no
+            m = np.arange(self.n_delta)
+            hp(n_p + m, n_p + m, od + m, np.full(self.n_delta, 1.0 / self.win.sigma_delta ** 2))
+            Gr.append(n_p + m)
+            Gc.append(gd + m)
+            Gv.append(np.full(self.n_delta, 1.0 / self.win.sigma_delta))
+        self.n_hterms = 3 * R + 3 * no + self.n_delta
+        self.n_gterms = 2 * R + 2 * no + self.n_delta
+        self.TH = _coo(Hr, Hc, Hv, (nx * nx, self.n_hterms))
+        self.TG = _coo(Gr, Gc, Gv, (nx, self.n_gterms))
+
+    # -- evaluation ---------------------------------------------------------------------
+    def _rot(self, X):
+        """R(delta) D and its derivative, each (n, M, 2, K) (plain D and None without offsets)."""
+        D = self.D[..., None]
+        if not self.n_delta:
+            return np.broadcast_to(D, D.shape[:3] + (X.shape[1],)), None
+        dl = X[self.n_p:self.n_p + self.n_delta]                       # (M, K)
+        c, s = np.cos(dl)[None], np.sin(dl)[None]                      # (1, M, K)
+        D0, D1 = D[:, :, 0], D[:, :, 1]                                # (n, M, 1)
+        RD = np.stack([c * D0 - s * D1, s * D0 + c * D1], axis=2)
+        dRD = np.stack([-s * D0 - c * D1, c * D0 - s * D1], axis=2)
+        return RD, dRD
+
+    def _sep(self, X):
+        d = (self.A @ X).reshape(self.R, 2, -1) + self.c.reshape(self.R, 2)[:, :, None]
+        rho = np.sqrt(d[:, 0] ** 2 + d[:, 1] ** 2 + self.dz2[:, None])
+        return d, rho
+
+    def residuals(self, X: np.ndarray) -> np.ndarray:
+        """Normalised residuals (n_res, K) of the parameter vectors ``X`` (n_x, K)."""
+        X = np.asarray(X, float)
+        _, rho = self._sep(X)
+        er = (rho - self.r[:, None]) / self.sig_r[:, None]
+        RD, _ = self._rot(X)
+        eo = ((self.B @ X) - RD.reshape(self.no, -1)) / self.s_odo[:, None]
+        out = [er, eo]
+        if self.n_delta:
+            out.append(X[self.n_p:self.n_p + self.n_delta] / self.win.sigma_delta)
+        if self.n_prior:
+            out.append(self.L @ ((self.Cp @ X) - self.mu[:, None]))
+        return np.concatenate(out, axis=0)
+
+    def normal_equations(self, X: np.ndarray, E: np.ndarray, W: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``H = J^T W J`` (K, n_x, n_x) and ``g = J^T W e`` (n_x, K) for every column."""
+        K = X.shape[1]
+        R, no = self.R, self.no
+        d, rho = self._sep(X)
+        gg = d / (np.maximum(rho, 1e-9) * self.sig_r[:, None])[:, None, :]   # (R, 2, K)
+        wr, er = W[:R], E[:R]
+        UH = [wr[:, None, :] * np.stack([gg[:, 0] ** 2, gg[:, 0] * gg[:, 1], gg[:, 1] ** 2], axis=1)]
+        UG = [(wr * er)[:, None, :] * gg]
+        wo, eo = W[R:R + no], E[R:R + no]
+        if self.n_delta:
+            _, dRD = self._rot(X)
+            q = dRD.reshape(no, K)
+            UH.append(wo[:, None, :] * np.stack([np.ones_like(q), q, q * q], axis=1))
+            UG.append((wo * eo)[:, None, :] * np.stack([np.ones_like(q), q], axis=1))
+            nd = self.n_delta
+            UH.append(W[R + no:R + no + nd][:, None, :])
+            UG.append((W[R + no:R + no + nd] * E[R + no:R + no + nd])[:, None, :])
+        else:
+            z = np.zeros_like(wo)
+            UH.append(np.stack([wo, z, z], axis=1))
+            UG.append(np.stack([wo * eo, z], axis=1))
+        UH = np.concatenate([u.reshape(-1, K) for u in UH], axis=0)
+        UG = np.concatenate([u.reshape(-1, K) for u in UG], axis=0)
+        H = np.ascontiguousarray((self.TH @ UH).T).reshape(K, self.nx, self.nx)
+        g = self.TG @ UG
+        if self.n_prior:
+            k = len(self.L)
+            s0 = self.n_res - k
+            wp, ep = W[s0:], E[s0:]
+            for j in range(K):
+                LCw = self._LC * wp[:, j:j + 1]
+                H[j] += self._LC.T @ LCw
+            g = g + self._LC.T @ (wp * ep)
+        return H, g
+
+
+def _huber_w(E, k):
+    if k is None:
+        return np.ones_like(E)
+    a = np.abs(E)
+    return np.where(a <= k, 1.0, k / np.maximum(a, 1e-300))
+
+
+def _rho(E, k, mask):
+    if k is None:
+        return 0.5 * np.sum(np.where(mask, E * E, 0.0), axis=0)
+    a = np.abs(E)
+    return np.sum(np.where(mask, np.where(a <= k, 0.5 * E * E, k * a - 0.5 * k * k), 0.0), axis=0)
+
+
+@dataclass(frozen=True)
+class _LMBatch:
+    X: np.ndarray          # (n_x, K)
+    E: np.ndarray          # (n_res, K)
+    nfev: np.ndarray       # (K,)
+    converged: np.ndarray  # (K,)
+
+
+def _solve_batch(A: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Steps ``-A^-1 g`` for a stack; second output: which systems could be solved."""
+    ok = np.ones(len(A), bool)
+    try:
+        step = -np.linalg.solve(A, g[..., None])[..., 0]
+    except np.linalg.LinAlgError:
+        step = np.zeros_like(g)
+        for j in range(len(A)):
+            try:
+                step[j] = -np.linalg.solve(A[j], g[j])
+            except np.linalg.LinAlgError:
+                ok[j] = False
+    ok &= np.all(np.isfinite(step), axis=1)
+    return step, ok
+
+
+def lm_batch(bw: BatchWindow, X0: np.ndarray, mask: np.ndarray, *, huber_k: float | None,
+             max_iter: int = 50, xtol: float = 1e-4, ftol: float = 1e-4) -> _LMBatch:
+    """:func:`shoal.solve._lsq.levenberg_marquardt` for every column of ``X0`` at once.
+
+    ``mask`` (n_res, K) excludes residuals per column.  Each column keeps its
+    own damping ``lambda`` and stops on its own (step below ``xtol``, relative
+    cost decrease below ``ftol``, no descent in 12 damping increases, or
+    ``max_iter``), exactly as the sequential solver does.
+    """
+    X = np.array(X0, float)
+    K = X.shape[1]
+    E = bw.residuals(X)
+    cost = _rho(E, huber_k, mask)
+    lam = np.full(K, 1e-4)
+    nfev = np.ones(K, np.int64)
+    done = np.zeros(K, bool)
+    conv = np.zeros(K, bool)
+    eye = np.eye(bw.nx)
+    for _ in range(max_iter):
+        act = np.flatnonzero(~done)
+        if not act.size:
+            break
+        W = _huber_w(E[:, act], huber_k) * mask[:, act]
+        H, g = bw.normal_equations(X[:, act], E[:, act], W)
+        d = np.diagonal(H, axis1=1, axis2=2).copy()
+        d[d <= 0] = 1.0
+        gT = g.T
+        pend = np.arange(len(act))
+        moved = np.zeros(len(act), bool)
+        steps = np.zeros((len(act), bw.nx))
+        for _try in range(12):
+            if not pend.size:
+                break
+            cols = act[pend]
+            A = H[pend] + lam[cols][:, None, None] * (d[pend][:, :, None] * eye)
+            step, ok = _solve_batch(A, gT[pend])
+            lam[cols[~ok]] *= 10.0                   # factorisation failed: damp harder
+            pend_ok = pend[ok]
+            if pend_ok.size:
+                c_ok = act[pend_ok]
+                Xn = X[:, c_ok] + step[ok].T
+                En = bw.residuals(Xn)
+                nfev[c_ok] += 1
+                cn = _rho(En, huber_k, mask[:, c_ok])
+                good = np.isfinite(cn) & (cn <= cost[c_ok])
+                if good.any():
+                    gi = c_ok[good]
+                    dcost = cost[gi] - cn[good]
+                    X[:, gi] = Xn[:, good]
+                    E[:, gi] = En[:, good]
+                    cost[gi] = cn[good]
+                    lam[gi] = np.maximum(lam[gi] / 5.0, 1e-12)
+                    moved[pend_ok[good]] = True
+                    steps[pend_ok[good]] = step[ok][good]
+                    stop = (np.max(np.abs(step[ok][good]), axis=1) <= xtol) | \
+                        (dcost <= ftol * np.maximum(cost[gi], 1e-12))
+                    conv[gi[stop]] = True
+                    done[gi[stop]] = True
+                lam[c_ok[~good]] *= 5.0
+                keep_pend = np.ones(len(pend), bool)
+                keep_pend[np.flatnonzero(ok)[good]] = False
+                pend = pend[keep_pend]
+            # columns whose factorisation failed stay pending
+        if pend.size:   # no descent possible: at a (numerical) minimum
+            conv[act[pend]] = True
+            done[act[pend]] = True
+    return _LMBatch(X, E, nfev, conv)
+
+
+def fit_batch(win: Window, X0: np.ndarray, opts: FitOptions = FitOptions(), *, max_iter: int | None = None,
+              max_rounds: int = 4, bw: BatchWindow | None = None) -> list[Fit]:
+    """:func:`shoal.solve._fit.fit_window` from every column of ``X0`` (n_x, K) at once.
+
+    Returns one :class:`Fit` per column, as ``fit_window`` would from that start.
+    """
+    bw = BatchWindow(win) if bw is None else bw
+    X = np.array(X0, float).reshape(win.n_x, -1)
+    K = X.shape[1]
+    R = win.n_ranges
+    keep = np.ones((R, K), bool)
+    nfev = np.zeros(K, np.int64)
+    conv = np.zeros(K, bool)
+    E = np.zeros((win.n_res, K))
+    tail = np.ones((win.n_res - R, 1), bool)
+    active = np.arange(K)
+    for _ in range(max_rounds):
+        m = np.concatenate([keep[:, active], np.broadcast_to(tail, (len(tail), len(active)))], axis=0)
+        res = lm_batch(bw, X[:, active], m, huber_k=opts.huber_k, max_iter=max_iter or opts.max_iter)
+        nfev[active] += res.nfev
+        X[:, active] = res.X
+        E[:, active] = res.E
+        conv[active] = res.converged
+        new = np.abs(res.E[:R]) <= opts.reject_sigma
+        same = np.all(new == keep[:, active], axis=0)
+        keep[:, active] = new
+        active = active[~same]
+        if not active.size:
+            break
+    mfull = np.concatenate([keep, np.broadcast_to(tail, (len(tail), K))], axis=0)
+    c2 = np.sum(np.where(mfull, E * E, 0.0), axis=0)
+    dof = mfull.sum(axis=0) - win.n_x
+    lim = _chi2.ppf(1 - opts.chi2_alpha, np.maximum(dof, 1))
+    n_rej = R - keep.sum(axis=0)
+    out = []
+    for j in range(K):
+        c, dj, lj, nr = float(c2[j]), int(dof[j]), float(lim[j]), int(n_rej[j])
+        passed = bool(dj > 0 and c <= lj and nr <= opts.max_reject_frac * max(R, 1))
+        why = "ok" if passed else (
+            f"chi-square {c:.1f} > {lj:.1f} (dof {dj})" if c > lj else
+            f"{nr} of {R} ranges rejected" if nr > opts.max_reject_frac * R else f"dof {dj}")
+        x = X[:, j].copy()
+        P, delta = win.unpack(x)
+        out.append(Fit(x, P, delta, c, dj, lj, keep[:, j].copy(), nr, int(nfev[j]), bool(conv[j]), passed, why))
+    return out
+
+
+class RigidWindow:
+    """The window's range residuals with every robot on its dead-reckoned track.
+
+    Unknowns: each robot's position relative to the origin at the first node,
+    ``X`` (n, 2) (the origin's fixed at 0); robot ``i`` at time ``t`` is at
+    ``X_i + DR_i(t) - DR_i(T_0)`` (exactly the start
+    :meth:`Window.initial_from_shape` builds, heading offsets 0).  The range
+    separations are linear in ``X``: ``d = A X + c``.  With ``2 (n - 1)``
+    unknowns this is cheap enough to run from a dense grid of starts; its
+    minima are the starts of the full window fit (:func:`search_candidates`).
+    """
+
+    def __init__(self, win: Window, bw: BatchWindow | None = None):
+        bw = BatchWindow(win) if bw is None else bw
+        n = win.n
+        self.win, self.n = win, n
+        free = np.ones(n, bool)
+        free[win.origin] = False
+        self.free = free
+        # x = pack(X[:, None] + drn - drn[:, :1]) is affine in X: columns of each free X entry
+        base = win.pack(win.initial_from_shape(np.zeros((n, 2))))
+        cols = []
+        for i in np.flatnonzero(free):
+            for ax in (0, 1):
+                X = np.zeros((n, 2))
+                X[i, ax] = 1.0
+                cols.append(win.pack(win.initial_from_shape(X)) - base)
+        G = np.stack(cols, axis=1)                                     # (n_x, 2(n-1))
+        self.Ad = np.asarray(bw.A @ G).reshape(win.n_ranges, 2, -1)    # (R, 2, q)
+        self.Ad2 = self.Ad.reshape(2 * win.n_ranges, -1)
+        self.cd = (bw.A @ base + bw.c).reshape(win.n_ranges, 2)        # (R, 2)
+        self.dz2, self.r, self.sig_r = bw.dz2, bw.r, bw.sig_r
+        self.q = G.shape[1]
+
+    def to_x(self, X: np.ndarray) -> np.ndarray:
+        """Full parameter vector (n_x,) of the window from a first-node shape ``X`` (n, 2)."""
+        return self.win.pack(self.win.initial_from_shape(X))
+
+    def residuals(self, Z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Normalised range residuals (K, R), separations (K, R, 2), ranges (K, R) for ``Z`` (K, q)."""
+        d = (Z @ self.Ad2.T).reshape(len(Z), -1, 2) + self.cd[None]
+        rho = np.sqrt(np.sum(d * d, axis=2) + self.dz2[None])
+        return (rho - self.r[None]) / self.sig_r[None], d, rho
+
+    @staticmethod
+    def _retract(Z: np.ndarray, step: np.ndarray) -> np.ndarray:
+        """``Z + step`` with the step's rotation about the origin applied exactly.
+
+        The rotational part of a Gauss-Newton step, ``omega = sum X x dX / sum |X|^2``,
+        is a *linearised* rotation that stretches the shape; applied as a true
+        rotation, a start far from its basin swings there in a few steps
+        instead of creeping along the curved valley.  The minima are unchanged.
+        """
+        X = Z.reshape(len(Z), -1, 2)
+        dX = step.reshape(X.shape)
+        om = np.sum(X[..., 0] * dX[..., 1] - X[..., 1] * dX[..., 0], axis=1) / \
+            np.maximum(np.sum(X * X, axis=(1, 2)), 1e-12)
+        perp = np.stack([-X[..., 1], X[..., 0]], axis=2)
+        Y = X + dX - om[:, None, None] * perp
+        c, s = np.cos(om)[:, None], np.sin(om)[:, None]
+        out = np.stack([c * Y[..., 0] - s * Y[..., 1], s * Y[..., 0] + c * Y[..., 1]], axis=2)
+        return out.reshape(Z.shape)
+
+    def fit(self, Z0: np.ndarray, huber_k: float | None = 2.5, max_iter: int = 50,
+            xtol: float = 1e-3, ftol: float = 1e-4, rotate: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """Robust (Huber) Levenberg-Marquardt from every row of ``Z0`` (K, q).
+
+        ``rotate``: apply each step's rotation exactly (:meth:`_retract`).
+        Returns the converged ``Z`` (K, q) and each one's robust cost.
+        """
+        Z = np.array(Z0, float)
+        K = len(Z)
+        e, d, rho = self.residuals(Z)
+        mask = np.ones_like(e, bool).T
+        cost = _rho(e.T, huber_k, mask)
+        lam = np.full(K, 1e-4)
+        act = np.ones(K, bool)
+        eye = np.eye(self.q)
+        for _ in range(max_iter):
+            ia = np.flatnonzero(act)
+            if not ia.size:
+                break
+            ea, da, ra = e[ia], d[ia], rho[ia]
+            w = _huber_w(ea, huber_k)
+            gg = da / (np.maximum(ra, 1e-9) * self.sig_r[None])[:, :, None]      # (k, R, 2)
+            J = gg[:, :, 0, None] * self.Ad[None, :, 0, :] + gg[:, :, 1, None] * self.Ad[None, :, 1, :]
+            Jw = J * w[:, :, None]                                                # (k, R, q)
+            JwT = Jw.transpose(0, 2, 1)
+            H = JwT @ J
+            g = (JwT @ ea[:, :, None])[:, :, 0]
+            dg = np.diagonal(H, axis1=1, axis2=2).copy()
+            dg[dg <= 0] = 1.0
+            pend = np.arange(len(ia))
+            for _try in range(8):
+                if not pend.size:
+                    break
+                cols = ia[pend]
+                A = H[pend] + lam[cols][:, None, None] * (dg[pend][:, :, None] * eye)
+                step, ok = _solve_batch(A, g[pend])
+                Zn = self._retract(Z[cols], step) if rotate else Z[cols] + step
+                en, dn, rn = self.residuals(Zn)
+                cn = _rho(en.T, huber_k, np.ones_like(en, bool).T)
+                good = ok & np.isfinite(cn) & (cn <= cost[cols])
+                gi = cols[good]
+                dcost = cost[gi] - cn[good]
+                Z[gi], e[gi], d[gi], rho[gi], cost[gi] = Zn[good], en[good], dn[good], rn[good], cn[good]
+                lam[gi] = np.maximum(lam[gi] / 5.0, 1e-12)
+                stop = (np.max(np.abs(step[good]), axis=1) <= xtol) | (dcost <= ftol * np.maximum(cost[gi], 1e-12))
+                act[gi[stop]] = False
+                lam[cols[~good]] *= 5.0
+                pend = pend[~good]
+            act[ia[pend]] = False                   # no descent: at a minimum
+        return Z, cost
+
+    def shapes(self, Z: np.ndarray) -> np.ndarray:
+        """First-node shapes (K, n, 2) from rows of ``Z``."""
+        X = np.zeros((len(Z), self.n, 2))
+        X[:, self.free] = Z.reshape(len(Z), -1, 2)
+        return X
+
+    def pack(self, X: np.ndarray) -> np.ndarray:
+        """Rows of ``Z`` (K, q) from shapes (K, n, 2) (translated so the origin is at 0)."""
+        X = np.asarray(X, float)
+        X = X - X[:, self.win.origin:self.win.origin + 1]
+        return X[:, self.free].reshape(len(X), -1)
+
+
+def multilaterate_batch(anchors: np.ndarray, r: np.ndarray, dz: np.ndarray, valid: np.ndarray, *,
+                        sigma_m: float = 0.1, f_scale: float = 2.5, max_iter: int = 30) -> np.ndarray:
+    """Place many points at once from slant ranges to known anchors (Huber loss).
+
+    The batched counterpart of :func:`shoal.geometry.multilaterate` with
+    ``loss="huber"``: the same linearised start
+    (:func:`~shoal.geometry.trilaterate_linear` on the horizontal ranges), then
+    damped Gauss-Newton with Huber IRLS weights (threshold ``f_scale`` sigmas).
+
+    Parameters
+    ----------
+    anchors : ndarray, shape (J, m, 2)
+        Anchor (north, east) per range, metres; rows padded where ``valid`` is False.
+    r, dz : ndarray, shape (J, m)
+        Slant ranges and depth differences (point minus anchor), metres.
+    valid : ndarray of bool, shape (J, m)
+    sigma_m : float
+        Range noise std, metres.
+
+    Returns
+    -------
+    ndarray, shape (J, 2)
+        Positions; NaN where a point cannot be placed (fewer than 3 ranges or a
+        singular geometry).
+    """
+    a = np.where(valid[..., None], anchors, 0.0)
+    v = valid.astype(float)
+    J = len(a)
+    hr = np.sqrt(np.maximum(r * r - dz * dz, 0.0)) * v
+    # linear start: range k minus the first valid range of each point
+    first = np.argmax(valid, axis=1)
+    a0 = a[np.arange(J), first]
+    r0 = hr[np.arange(J), first]
+    Mx = 2.0 * (a - a0[:, None])
+    b = np.sum(a * a, axis=2) - np.sum(a0 * a0, axis=1)[:, None] - hr * hr + (r0 * r0)[:, None]
+    wl = v.copy()
+    wl[np.arange(J), first] = 0.0
+    N = np.einsum("jk,jka,jkb->jab", wl, Mx, Mx)
+    y = np.einsum("jk,jka,jk->ja", wl, Mx, b)
+    det = N[:, 0, 0] * N[:, 1, 1] - N[:, 0, 1] ** 2
+    scale = np.maximum(np.einsum("jaa->j", N) ** 2, 1e-300)
+    ok = (valid.sum(axis=1) >= 3) & (det > 1e-12 * scale)
+    x = np.zeros((J, 2))
+    dd = np.where(ok, det, 1.0)
+    x[:, 0] = (N[:, 1, 1] * y[:, 0] - N[:, 0, 1] * y[:, 1]) / dd
+    x[:, 1] = (N[:, 0, 0] * y[:, 1] - N[:, 0, 1] * y[:, 0]) / dd
+    dz2 = np.where(valid, dz * dz, 0.0)
+    rr = np.where(valid, r, 0.0)
+
+    def res(x):
+        d = x[:, None, :] - a
+        rho = np.sqrt(np.sum(d * d, axis=2) + dz2)
+        return d, rho, (rho - rr) / sigma_m * v
+
+    def cost(e):
+        ae = np.abs(e)
+        return np.sum(np.where(ae <= f_scale, 0.5 * e * e, f_scale * ae - 0.5 * f_scale ** 2), axis=1)
+
+    d, rho, e = res(x)
+    c = cost(e)
+    lam = np.full(J, 1e-3)
+    act = ok.copy()
+    for _ in range(max_iter):
+        if not act.any():
+            break
+        w = np.where(np.abs(e) <= f_scale, 1.0, f_scale / np.maximum(np.abs(e), 1e-300)) * v
+        g = d / (np.maximum(rho, 1e-12) * sigma_m)[:, :, None]
+        H = np.einsum("jk,jka,jkb->jab", w, g, g)
+        gr = np.einsum("jk,jka,jk->ja", w, g, e)
+        H = H + lam[:, None, None] * np.eye(2) * np.maximum(np.diagonal(H, axis1=1, axis2=2), 1e-12)[:, :, None]
+        dt = H[:, 0, 0] * H[:, 1, 1] - H[:, 0, 1] ** 2
+        dt = np.where(np.abs(dt) > 0, dt, 1.0)
+        step = -np.stack([H[:, 1, 1] * gr[:, 0] - H[:, 0, 1] * gr[:, 1],
+                          H[:, 0, 0] * gr[:, 1] - H[:, 0, 1] * gr[:, 0]], axis=1) / dt[:, None]
+        step[~act] = 0.0
+        xn = x + step
+        dn, rn, en = res(xn)
+        cn = cost(en)
+        better = act & np.isfinite(cn) & (cn <= c)
+        x[better], d[better], rho[better], e[better] = xn[better], dn[better], rn[better], en[better]
+        small = np.max(np.abs(step), axis=1) <= 1e-6
+        dc = c - cn
+        c[better] = cn[better]
+        lam = np.where(better, np.maximum(lam / 5, 1e-12), lam * 5)
+        act &= ~(better & (small | (dc <= 1e-10 * np.maximum(c, 1e-12)))) & (lam < 1e8)
+    x[~ok] = np.nan
+    return x
