@@ -1,13 +1,17 @@
 """Solve-time benchmark for Method 1 (issue 3): time per cycle, 20 and 200 robots.
 
-Target: under 20 ms per cycle for 20 robots on one core.  Printed per case:
-the cycles spent *searching* (multi-start candidate enumeration, until the
-first commit) and the cycles spent *tracking* the committed solution (warm
-start + fixed-lag prior), their median wall time per cycle, the mean over the
-whole run, and the first unique cycle.  One BLAS thread (the matrices are
-small; multi-threaded OpenBLAS is much slower for them on a loaded machine).
+Target: under 20 ms per cycle for 20 robots on one core.  Printed per case,
+split into the cycles spent *searching* (candidate enumeration: every cycle
+until the first commit, and any cycle that lost its track) and those spent
+*tracking* the committed solution (warm start + fixed-lag prior): mean, 95th
+percentile and maximum wall time per cycle (ms), and the same over all
+cycles; the first unique cycle; and the whole run's wall and CPU time (their
+ratio shows how loaded the machine was: per-cycle wall times are upper bounds
+when CPU < wall).  One BLAS thread (the matrices are small; multi-threaded
+OpenBLAS is much slower for them on a loaded machine).  ``--seeds`` runs
+several simulated swarms and pools their cycles.
 
-Run:  python benchmarks/bench_solve.py [--cycles 15] [--big 200] [--json OUT]
+Run:  python benchmarks/bench_solve.py [--cycles 15] [--seeds 1] [--big 200] [--json OUT]
 """
 
 from __future__ import annotations
@@ -23,45 +27,66 @@ import time
 import numpy as np
 
 
-def run_case(name, n, cycles, seed=1, radius=None, **solve_kw):
+def _stats(ms):
+    ms = np.asarray(ms, float)
+    if not ms.size:
+        return {"n": 0, "mean": None, "p95": None, "max": None}
+    return {"n": int(ms.size), "mean": round(float(ms.mean()), 1), "p95": round(float(np.percentile(ms, 95)), 1),
+            "max": round(float(ms.max()), 1)}
+
+
+def run_case(name, n, cycles, seeds=(1,), radius=None, **solve_kw):
     from shoal.sim import default_scenario, simulate
     from shoal.solve import solve
 
     upd = {"swarm": {"n_robots": n}, "duration_s": 4.0 * cycles}
     if radius:
         upd["swarm"]["cluster_radius_m"] = radius
-    res = simulate(default_scenario().with_updates(**upd), rng=seed)
-    hbs = res.heartbeats
-    t0 = time.perf_counter()
-    sol = solve(hbs, method="speed", **solve_kw)
-    total = time.perf_counter() - t0
-    t = np.array([c.solve_time_s for c in sol.cycles])
-    fu = sol.first_unique_cycle
-    tracking = np.array([c.solve_time_s for c in sol.cycles if c.status == "unique" and "tracking" in c.message])
-    search = np.array([c.solve_time_s for c in sol.cycles if not (c.status == "unique" and "tracking" in c.message)])
-    return {"case": name, "robots": n, "cycles": len(sol.cycles),
-            "ranges": int(sum(len(h.ranges) for h in hbs)),
-            "first_unique_cycle": fu, "search_cycles": int(search.size),
-            "search_ms_median": round(float(np.median(search)) * 1e3, 1) if search.size else None,
-            "tracking_cycles": int(tracking.size),
-            "tracking_ms_median": round(float(np.median(tracking)) * 1e3, 1) if tracking.size else None,
-            "mean_ms_per_cycle": round(float(t.mean()) * 1e3, 1), "total_s": round(total, 2)}
+    search, tracking, first, wall, cpu, n_ranges, n_cycles = [], [], [], 0.0, 0.0, 0, 0
+    for seed in seeds:
+        hbs = simulate(default_scenario().with_updates(**upd), rng=seed).heartbeats
+        t0, c0 = time.perf_counter(), time.process_time()
+        sol = solve(hbs, method="speed", **solve_kw)
+        wall += time.perf_counter() - t0
+        cpu += time.process_time() - c0
+        n_ranges += int(sum(len(h.ranges) for h in hbs))
+        n_cycles += len(sol.cycles)
+        first.append(sol.first_unique_cycle)
+        for c in sol.cycles:
+            (tracking if c.status == "unique" and "tracking" in c.message else search).append(c.solve_time_s * 1e3)
+    row = {"case": name, "robots": n, "seeds": len(seeds), "cycles": n_cycles, "ranges": n_ranges,
+           "first_unique_cycle": first if len(first) > 1 else first[0]}
+    for key, v in (("search", search), ("tracking", tracking), ("all", search + tracking)):
+        st = _stats(v)
+        row[f"{key}_cycles"] = st["n"]
+        for q in ("mean", "p95", "max"):
+            row[f"{key}_ms_{q}"] = st[q]
+    row["total_wall_s"] = round(wall, 2)
+    row["total_cpu_s"] = round(cpu, 2)
+    return row
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cycles", type=int, default=15)
+    ap.add_argument("--seeds", type=int, default=1, help="simulated swarms per case (cycles pooled)")
     ap.add_argument("--big", type=int, default=200, help="robots in the large case (0: skip)")
     ap.add_argument("--big-cycles", type=int, default=6)
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
-    rows = [run_case("20 robots", 20, a.cycles)]
+    seeds = tuple(range(1, a.seeds + 1))
+    print(f"load average at start: {' '.join(f'{x:.2f}' for x in os.getloadavg())} ({os.cpu_count()} cores)")
+    rows = [run_case("20 robots", 20, a.cycles, seeds)]
     if a.big:
-        rows.append(run_case(f"{a.big} robots", a.big, a.big_cycles, radius=max(20.0, 4.5 * np.sqrt(a.big))))
-    cols = list(rows[0])
-    print(" | ".join(cols))
+        rows.append(run_case(f"{a.big} robots", a.big, a.big_cycles, (1,), radius=max(20.0, 4.5 * np.sqrt(a.big))))
     for r in rows:
-        print(" | ".join(str(r[c]) for c in cols))
+        print(f"{r['case']}: {r['seeds']} seed(s), {r['cycles']} cycles, {r['ranges']} ranges, "
+              f"first unique cycle {r['first_unique_cycle']}, wall {r['total_wall_s']} s, CPU {r['total_cpu_s']} s")
+        print(f"  {'ms per cycle':>14} {'cycles':>6} {'mean':>8} {'p95':>8} {'max':>8}")
+        for key in ("search", "tracking", "all"):
+            print(f"  {key:>14} {r[key + '_cycles']:>6} " + " ".join(
+                f"{'-' if r[f'{key}_ms_{q}'] is None else r[f'{key}_ms_{q}']:>8}" for q in ("mean", "p95", "max")))
+    print(f"load average at end: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     if a.json:
         with open(a.json, "w") as fh:
             json.dump(rows, fh, indent=1)

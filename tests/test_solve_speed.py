@@ -239,3 +239,78 @@ def test_a_robot_that_falls_silent_is_dropped_not_dead_reckoned():
     assert last.status == "unique"
     assert last.robot_status[4] == "unresolved" and np.all(np.isnan(last.positions[4]))
     assert _rms(last.positions[:4], _rel(truth, last.t)[:4]) < 0.05
+
+
+# --- the fast candidate search against the exhaustive multi-start -------------------------
+
+def _exhaustive_candidates(ep, win, opts, max_iter=300):
+    """Reference: fit_window run to convergence from every start of the grid, then clustered."""
+    from shoal.solve._speed import _cluster, _starts
+    fits = [fit_window(win, win.pack(win.initial_from_shape(X)), opts.fit, max_iter=max_iter)
+            for X in _starts(ep, win, opts.n_rotations)]
+    return [f for f in _cluster(win, fits, opts.cluster_tol_m) if f.passed]
+
+
+def _same_candidates(win, a, b, tol):
+    from shoal.geometry import configuration_distance
+    from shoal.solve._speed import _relative_nodes
+    rel = [[_relative_nodes(win, f.P) for f in fs] for fs in (a, b)]
+    return all(any(configuration_distance(x, y) < tol for y in rel[1]) for x in rel[0]) and \
+        all(any(configuration_distance(x, y) < tol for y in rel[0]) for x in rel[1])
+
+
+@pytest.mark.parametrize("case", ["mirror", "generic", "swarm"])
+def test_fast_search_finds_the_exhaustive_multistarts_candidates(case):
+    from shoal.solve._speed import SpeedOptions, choose_constellation, search_candidates
+    if case == "swarm":
+        sim = pytest.importorskip("shoal.sim")
+        res = sim.simulate(sim.default_scenario().with_updates(swarm={"n_robots": 12}, duration_s=16.0), rng=4)
+        ep, opts, cycles = build_epochs(res.heartbeats), SpeedOptions(), [(0, 0), (0, 2)]
+    else:
+        v = np.array([[0.5, 0.5], [0.2, 0.2], [0.8, 0.8], [0.4, 0.4]]) if case == "mirror" else V_GENERIC
+        hbs, _ = exact_log(P0, v, Z, n_cycles=3, range_noise_m=0.005, rng=5)
+        ep, opts, cycles = build_epochs(hbs), SpeedOptions(noise=EXACT), [(0, 1), (0, 2)]
+    for k0, k1 in cycles:
+        const = choose_constellation(ep, 0, k0, k1, opts.constellation_size)
+        win = make_window(ep, const, 0, k0, k1, noise=opts.noise)
+        fast, _, _ = search_candidates(ep, win, opts)
+        ref = _exhaustive_candidates(ep, win, opts)
+        assert len(fast) == len(ref) >= 1
+        assert _same_candidates(win, fast, ref, opts.cluster_tol_m)
+        if case == "mirror":       # both mirror images fit, and both are found
+            assert len(fast) == 2
+
+
+def test_batched_fit_is_fit_window_from_every_start():
+    from shoal.solve._batch import fit_batch
+    from shoal.solve._speed import _starts
+    win = _window()
+    ep = build_epochs(exact_log(P0, V_GENERIC, Z, n_cycles=3, range_noise_m=0.05, rng=1)[0])
+    X0 = np.stack([win.pack(win.initial_from_shape(X)) for X in _starts(ep, win, 12)], axis=1)
+    batch = fit_batch(win, X0)
+    for j, fb in enumerate(batch):
+        fs = fit_window(win, X0[:, j])
+        assert np.allclose(fb.x, fs.x, atol=1e-8)
+        assert (fb.passed, fb.n_rejected, fb.nfev, fb.dof) == (fs.passed, fs.n_rejected, fs.nfev, fs.dof)
+        assert fb.chi2 == pytest.approx(fs.chi2, rel=1e-9, abs=1e-9)
+
+
+def test_batched_multilateration_matches_multilaterate():
+    from shoal.geometry import multilaterate
+    from shoal.solve._batch import multilaterate_batch
+    rng = np.random.default_rng(7)
+    J, m = 6, 5
+    A = rng.uniform(-30, 30, size=(J, m, 2))
+    X = rng.uniform(-20, 20, size=(J, 2))
+    dz = rng.uniform(-5, 5, size=(J, m))
+    r = np.sqrt(np.sum((A - X[:, None]) ** 2, axis=2) + dz ** 2) + rng.normal(0, 0.05, size=(J, m))
+    r[0, 1] += 3.0                              # an outlier: the Huber loss bends
+    valid = np.ones((J, m), bool)
+    valid[1, 3:] = False                        # only 3 ranges
+    valid[2, 2:] = False                        # too few: not placed
+    got = multilaterate_batch(A, r, dz, valid, sigma_m=0.1, f_scale=2.5)
+    assert np.all(np.isnan(got[2]))
+    for j in (0, 1, 3, 4, 5):
+        v = valid[j]
+        ref = multilaterate(A[j, v], r[j, v], sigma_m=0.1, depth_diff_m=dz[j, v], loss="huber", f_scale=2.5)
+        assert np.allclose(got[j], ref.position, atol=1e-4)

@@ -162,6 +162,28 @@ class BatchWindow:
         self.TH = _coo(Hr, Hc, Hv, (nx * nx, self.n_hterms))
         self.TG = _coo(Gr, Gc, Gv, (nx, self.n_gterms))
 
+    def retract(self, X: np.ndarray, step: np.ndarray) -> np.ndarray:
+        """``X + step.T`` with the step's rotation of the configuration applied exactly.
+
+        Node positions rotate about the origin's first node (fixed at 0): the
+        rotational part ``omega = sum P x dP / sum |P|^2`` of a Gauss-Newton
+        step is a linearised rotation that stretches the configuration, which
+        the ranges resist, so a poorly determined rotation (a flat, curved
+        valley) is otherwise followed in many small damped steps.  Heading
+        offsets are stepped as usual.
+        """
+        n_p = self.n_p
+        P = X[:n_p].reshape(-1, 2, X.shape[1])
+        dP = step[:, :n_p].T.reshape(P.shape)
+        om = np.sum(P[:, 0] * dP[:, 1] - P[:, 1] * dP[:, 0], axis=0) / np.maximum(np.sum(P * P, axis=(0, 1)), 1e-12)
+        Y0 = P[:, 0] + dP[:, 0] + om * P[:, 1]
+        Y1 = P[:, 1] + dP[:, 1] - om * P[:, 0]
+        c, s = np.cos(om), np.sin(om)
+        out = np.empty_like(X)
+        out[:n_p] = np.stack([c * Y0 - s * Y1, s * Y0 + c * Y1], axis=1).reshape(n_p, -1)
+        out[n_p:] = X[n_p:] + step[:, n_p:].T
+        return out
+
     # -- evaluation ---------------------------------------------------------------------
     def _rot(self, X):
         """R(delta) D and its derivative, each (n, M, 2, K) (plain D and None without offsets)."""
@@ -270,13 +292,15 @@ def _solve_batch(A: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def lm_batch(bw: BatchWindow, X0: np.ndarray, mask: np.ndarray, *, huber_k: float | None,
-             max_iter: int = 50, xtol: float = 1e-4, ftol: float = 1e-4) -> _LMBatch:
+             max_iter: int = 50, xtol: float = 1e-4, ftol: float = 1e-4, rotate: bool = False) -> _LMBatch:
     """:func:`shoal.solve._lsq.levenberg_marquardt` for every column of ``X0`` at once.
 
     ``mask`` (n_res, K) excludes residuals per column.  Each column keeps its
     own damping ``lambda`` and stops on its own (step below ``xtol``, relative
     cost decrease below ``ftol``, no descent in 12 damping increases, or
-    ``max_iter``), exactly as the sequential solver does.
+    ``max_iter``), exactly as the sequential solver does.  ``rotate``: apply
+    each step's rotation of the whole configuration exactly
+    (:meth:`BatchWindow.retract`) -- a different path to the same minima.
     """
     X = np.array(X0, float)
     K = X.shape[1]
@@ -309,7 +333,7 @@ def lm_batch(bw: BatchWindow, X0: np.ndarray, mask: np.ndarray, *, huber_k: floa
             pend_ok = pend[ok]
             if pend_ok.size:
                 c_ok = act[pend_ok]
-                Xn = X[:, c_ok] + step[ok].T
+                Xn = bw.retract(X[:, c_ok], step[ok]) if rotate else X[:, c_ok] + step[ok].T
                 En = bw.residuals(Xn)
                 nfev[c_ok] += 1
                 cn = _rho(En, huber_k, mask[:, c_ok])
@@ -339,10 +363,12 @@ def lm_batch(bw: BatchWindow, X0: np.ndarray, mask: np.ndarray, *, huber_k: floa
 
 
 def fit_batch(win: Window, X0: np.ndarray, opts: FitOptions = FitOptions(), *, max_iter: int | None = None,
-              max_rounds: int = 4, bw: BatchWindow | None = None) -> list[Fit]:
+              max_rounds: int = 4, bw: BatchWindow | None = None, rotate: bool = False) -> list[Fit]:
     """:func:`shoal.solve._fit.fit_window` from every column of ``X0`` (n_x, K) at once.
 
-    Returns one :class:`Fit` per column, as ``fit_window`` would from that start.
+    Returns one :class:`Fit` per column, as ``fit_window`` would from that
+    start (``rotate=False``: the same iterates; ``rotate=True``: rotations of
+    the configuration taken exactly, see :func:`lm_batch`).
     """
     bw = BatchWindow(win) if bw is None else bw
     X = np.array(X0, float).reshape(win.n_x, -1)
@@ -356,7 +382,8 @@ def fit_batch(win: Window, X0: np.ndarray, opts: FitOptions = FitOptions(), *, m
     active = np.arange(K)
     for _ in range(max_rounds):
         m = np.concatenate([keep[:, active], np.broadcast_to(tail, (len(tail), len(active)))], axis=0)
-        res = lm_batch(bw, X[:, active], m, huber_k=opts.huber_k, max_iter=max_iter or opts.max_iter)
+        res = lm_batch(bw, X[:, active], m, huber_k=opts.huber_k, max_iter=max_iter or opts.max_iter,
+                       rotate=rotate)
         nfev[active] += res.nfev
         X[:, active] = res.X
         E[:, active] = res.E
@@ -513,7 +540,8 @@ class RigidWindow:
 
 
 def multilaterate_batch(anchors: np.ndarray, r: np.ndarray, dz: np.ndarray, valid: np.ndarray, *,
-                        sigma_m: float = 0.1, f_scale: float = 2.5, max_iter: int = 30) -> np.ndarray:
+                        sigma_m: float = 0.1, f_scale: float = 2.5, max_iter: int = 30,
+                        xtol: float = 1e-5) -> np.ndarray:
     """Place many points at once from slant ranges to known anchors (Huber loss).
 
     The batched counterpart of :func:`shoal.geometry.multilaterate` with
@@ -530,6 +558,8 @@ def multilaterate_batch(anchors: np.ndarray, r: np.ndarray, dz: np.ndarray, vali
     valid : ndarray of bool, shape (J, m)
     sigma_m : float
         Range noise std, metres.
+    xtol : float
+        A point stops when its step is below this (m).
 
     Returns
     -------
@@ -578,24 +608,24 @@ def multilaterate_batch(anchors: np.ndarray, r: np.ndarray, dz: np.ndarray, vali
         if not act.any():
             break
         w = np.where(np.abs(e) <= f_scale, 1.0, f_scale / np.maximum(np.abs(e), 1e-300)) * v
-        g = d / (np.maximum(rho, 1e-12) * sigma_m)[:, :, None]
-        H = np.einsum("jk,jka,jkb->jab", w, g, g)
-        gr = np.einsum("jk,jka,jk->ja", w, g, e)
-        H = H + lam[:, None, None] * np.eye(2) * np.maximum(np.diagonal(H, axis1=1, axis2=2), 1e-12)[:, :, None]
-        dt = H[:, 0, 0] * H[:, 1, 1] - H[:, 0, 1] ** 2
+        s_ = 1.0 / (np.maximum(rho, 1e-12) * sigma_m)
+        g0, g1 = d[..., 0] * s_, d[..., 1] * s_
+        h00, h01, h11 = np.sum(w * g0 * g0, axis=1), np.sum(w * g0 * g1, axis=1), np.sum(w * g1 * g1, axis=1)
+        r0, r1 = np.sum(w * g0 * e, axis=1), np.sum(w * g1 * e, axis=1)
+        h00, h11 = h00 + lam * np.maximum(h00, 1e-12), h11 + lam * np.maximum(h11, 1e-12)
+        dt = h00 * h11 - h01 ** 2
         dt = np.where(np.abs(dt) > 0, dt, 1.0)
-        step = -np.stack([H[:, 1, 1] * gr[:, 0] - H[:, 0, 1] * gr[:, 1],
-                          H[:, 0, 0] * gr[:, 1] - H[:, 0, 1] * gr[:, 0]], axis=1) / dt[:, None]
+        step = -np.stack([h11 * r0 - h01 * r1, h00 * r1 - h01 * r0], axis=1) / dt[:, None]
         step[~act] = 0.0
         xn = x + step
         dn, rn, en = res(xn)
         cn = cost(en)
         better = act & np.isfinite(cn) & (cn <= c)
         x[better], d[better], rho[better], e[better] = xn[better], dn[better], rn[better], en[better]
-        small = np.max(np.abs(step), axis=1) <= 1e-6
+        small = np.max(np.abs(step), axis=1) <= xtol
         dc = c - cn
         c[better] = cn[better]
         lam = np.where(better, np.maximum(lam / 5, 1e-12), lam * 5)
-        act &= ~(better & (small | (dc <= 1e-10 * np.maximum(c, 1e-12)))) & (lam < 1e8)
+        act &= ~(better & (small | (dc <= 1e-8 * np.maximum(c, 1e-12)))) & (lam < 1e8)
     x[~ok] = np.nan
     return x

@@ -199,6 +199,10 @@ def _initial_shape(ep: Epochs, win: Window) -> np.ndarray:
     return classical_mds(sub)
 
 
+#: iteration limit of the candidate fits (the constellation problem is small; see search_candidates)
+_SEARCH_MAX_ITER = 300
+
+
 def _starts(ep: Epochs, win: Window, n_rotations: int) -> np.ndarray:
     """First-node shapes (2 n_rotations, n, 2): the ranges-only shape x {as is, mirrored} x rotations."""
     X0 = _initial_shape(ep, win)
@@ -254,7 +258,8 @@ def search_candidates(ep: Epochs, win: Window, opts: SpeedOptions) -> tuple[list
     X = rw.shapes(Z)
     reps = _cluster_shapes(X, cost, opts.cluster_tol_m)
     X0 = np.stack([rw.to_x(X[i]) for i in reps], axis=1)
-    fits = fit_batch(win, X0, opts.fit, bw=bw)
+    # run to convergence: a fit stopped half-way along a flat valley is no candidate of its own
+    fits = fit_batch(win, X0, opts.fit, bw=bw, max_iter=max(opts.fit.max_iter, _SEARCH_MAX_ITER), rotate=True)
     nfev = sum(f.nfev for f in fits)
     distinct = _cluster(win, fits, opts.cluster_tol_m)
     return [f for f in distinct if f.passed], distinct, nfev
