@@ -314,3 +314,19 @@ def test_batched_multilateration_matches_multilaterate():
         v = valid[j]
         ref = multilaterate(A[j, v], r[j, v], sigma_m=0.1, depth_diff_m=dz[j, v], loss="huber", f_scale=2.5)
         assert np.allclose(got[j], ref.position, atol=1e-4)
+
+
+def test_dead_reckoned_scan_compiled_and_numpy_paths_agree():
+    from shoal.solve._batch import HAVE_NUMBA, RigidWindow
+    from shoal.solve._speed import _starts
+    if not HAVE_NUMBA:
+        pytest.skip("numba not installed: only the numpy path exists")
+    hbs, _ = exact_log(P0, V_GENERIC, Z, n_cycles=3, range_noise_m=0.05, rng=1)
+    ep = build_epochs(hbs)
+    win = make_window(ep, np.arange(4), 0, 0, 2)
+    rw = RigidWindow(win)
+    Z0 = rw.pack(_starts(ep, win, 24))
+    for rotate in (True, False):
+        za, ca = rw.fit(Z0, rotate=rotate, compiled=False)
+        zb, cb = rw.fit(Z0, rotate=rotate, compiled=True)
+        assert np.allclose(za, zb, atol=1e-8) and np.allclose(ca, cb, rtol=1e-10, atol=1e-10)

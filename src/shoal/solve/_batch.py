@@ -39,6 +39,7 @@ import scipy.sparse as sp
 from scipy.stats import chi2 as _chi2
 
 from shoal.solve._fit import Fit, FitOptions
+from shoal.solve._kernels import HAVE_NUMBA
 from shoal.solve._window import Window
 
 __all__ = ["BatchWindow", "fit_batch"]
@@ -69,13 +70,9 @@ class BatchWindow:
         self._slot_cols = np.stack([np.stack([cm[r, m, 0], cm[r, m, 1]], axis=1) for r, m, _ in slots],
                                    axis=1)                            # (R, 4, 2)
         self._slot_coef = np.stack([c for _, _, c in slots], axis=1)  # (R, 4)
-        rr, cc, vv = [], [], []
-        for p in range(4):
-            for ax in (0, 1):
-                rr.append(2 * np.arange(R) + ax)
-                cc.append(self._slot_cols[:, p, ax])
-                vv.append(self._slot_coef[:, p])
-        self.A = _coo(rr, cc, vv, (2 * R, nx))
+        rr = np.broadcast_to(2 * np.arange(R)[:, None, None] + np.arange(2)[None, None, :], (R, 4, 2))
+        vv = np.broadcast_to(self._slot_coef[:, :, None], (R, 4, 2))
+        self.A = _coo([rr.ravel()], [self._slot_cols.ravel()], [vv.ravel()], (2 * R, nx))
         self.c = (win.dlt_a - win.dlt_b).ravel()                      # (2R,)
         self.dz2 = win.dz ** 2
         self.r = win.r
@@ -104,20 +101,18 @@ class BatchWindow:
         nx, R, n_p = self.nx, self.R, self.n_p
         sc, co = self._slot_cols, self._slot_coef
         Hr, Hc, Hv, Gr, Gc, Gv = [], [], [], [], [], []
-        # ranges: terms t = 3 r + {0: g0 g0, 1: g0 g1, 2: g1 g1}; gradient terms 2 r + axis
-        for p in range(4):
-            for q in range(4):
-                cpq = co[:, p] * co[:, q]
-                for t, pairs in ((0, ((0, 0),)), (1, ((0, 1), (1, 0))), (2, ((1, 1),))):
-                    for al, be in pairs:
-                        ci, cj = sc[:, p, al], sc[:, q, be]
-                        Hr.append(np.where((ci >= 0) & (cj >= 0), ci * nx + cj, -1))
-                        Hc.append(3 * np.arange(R) + t)
-                        Hv.append(cpq)
-            for al in (0, 1):
-                Gr.append(sc[:, p, al])
-                Gc.append(2 * np.arange(R) + al)
-                Gv.append(co[:, p])
+        # ranges: terms t = 3 r + {0: g0 g0, 1: g0 g1, 2: g1 g1}; gradient terms 2 r + axis.
+        # H[c(p, al), c(q, be)] += coef_p coef_q w g_al g_be for slots p, q and axes al, be.
+        ci = np.broadcast_to(sc[:, :, None, :, None], (R, 4, 4, 2, 2))
+        cj = np.broadcast_to(sc[:, None, :, None, :], (R, 4, 4, 2, 2))
+        ok = (ci >= 0) & (cj >= 0)
+        Hr.append(np.where(ok, ci * nx + cj, -1).ravel())
+        t = np.arange(2)[:, None] + np.arange(2)[None, :]                    # al + be
+        Hc.append(np.broadcast_to(3 * np.arange(R)[:, None, None, None, None] + t, (R, 4, 4, 2, 2)).ravel())
+        Hv.append(np.broadcast_to((co[:, :, None] * co[:, None, :])[:, :, :, None, None], (R, 4, 4, 2, 2)).ravel())
+        Gr.append(sc.ravel())
+        Gc.append(np.broadcast_to(2 * np.arange(R)[:, None, None] + np.arange(2), (R, 4, 2)).ravel())
+        Gv.append(np.broadcast_to(co[:, :, None], (R, 4, 2)).ravel())
         # odometry rows: terms (w, w dRD, w dRD^2) at offset 3R; gradient (w e, w e dRD) at 2R
         ii, mm, ax = self._odo_idx
         no = self.no
@@ -476,12 +471,25 @@ class RigidWindow:
         return out.reshape(Z.shape)
 
     def fit(self, Z0: np.ndarray, huber_k: float | None = 2.5, max_iter: int = 50,
-            xtol: float = 1e-3, ftol: float = 1e-4, rotate: bool = True) -> tuple[np.ndarray, np.ndarray]:
+            xtol: float = 1e-3, ftol: float = 1e-4, rotate: bool = True,
+            compiled: bool | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Robust (Huber) Levenberg-Marquardt from every row of ``Z0`` (K, q).
 
         ``rotate``: apply each step's rotation exactly (:meth:`_retract`).
+        ``compiled``: use the numba kernel (default: when numba is installed);
+        both follow the same iterations.
         Returns the converged ``Z`` (K, q) and each one's robust cost.
         """
+        if compiled is None:
+            compiled = HAVE_NUMBA
+        if compiled and HAVE_NUMBA:
+            Z = np.ascontiguousarray(Z0, dtype=np.float64)
+            k = -1.0 if huber_k is None else float(huber_k)
+            return _rigid_lm_numba(np.ascontiguousarray(self.Ad), np.ascontiguousarray(self.cd), self.dz2,
+                                   self.r, self.sig_r, Z, k, int(max_iter), float(xtol), float(ftol), bool(rotate))
+        return self._fit_numpy(Z0, huber_k, max_iter, xtol, ftol, rotate)
+
+    def _fit_numpy(self, Z0, huber_k, max_iter, xtol, ftol, rotate):
         Z = np.array(Z0, float)
         K = len(Z)
         e, d, rho = self.residuals(Z)
@@ -629,3 +637,152 @@ def multilaterate_batch(anchors: np.ndarray, r: np.ndarray, dz: np.ndarray, vali
         act &= ~(better & (small | (dc <= 1e-8 * np.maximum(c, 1e-12)))) & (lam < 1e8)
     x[~ok] = np.nan
     return x
+
+
+if HAVE_NUMBA:  # pragma: no cover - exercised when numba is installed
+    import numba
+
+    @numba.njit(cache=True, nogil=True)
+    def _rigid_cost(Ad, cd, dz2, r, sig, z, k, e, d, rho):
+        R = len(r)
+        q = len(z)
+        c = 0.0
+        for i in range(R):
+            d0 = cd[i, 0]
+            d1 = cd[i, 1]
+            for p in range(q):
+                d0 += Ad[i, 0, p] * z[p]
+                d1 += Ad[i, 1, p] * z[p]
+            d[i, 0] = d0
+            d[i, 1] = d1
+            rh = np.sqrt(d0 * d0 + d1 * d1 + dz2[i])
+            rho[i] = rh
+            ei = (rh - r[i]) / sig[i]
+            e[i] = ei
+            a = abs(ei)
+            if k < 0 or a <= k:
+                c += 0.5 * ei * ei
+            else:
+                c += k * a - 0.5 * k * k
+        return c
+
+    @numba.njit(cache=True, nogil=True)
+    def _chol_solve(A, b, out):
+        n = len(b)
+        L = np.zeros((n, n))
+        for i in range(n):
+            for j in range(i + 1):
+                s = A[i, j]
+                for m in range(j):
+                    s -= L[i, m] * L[j, m]
+                if i == j:
+                    if s <= 0.0:
+                        return False
+                    L[i, i] = np.sqrt(s)
+                else:
+                    L[i, j] = s / L[j, j]
+        y = np.zeros(n)
+        for i in range(n):
+            s = b[i]
+            for m in range(i):
+                s -= L[i, m] * y[m]
+            y[i] = s / L[i, i]
+        for i in range(n - 1, -1, -1):
+            s = y[i]
+            for m in range(i + 1, n):
+                s -= L[m, i] * out[m]
+            out[i] = s / L[i, i]
+        return True
+
+    @numba.njit(cache=True, nogil=True)
+    def _rigid_lm_numba(Ad, cd, dz2, r, sig, Z0, k, max_iter, xtol, ftol, rotate):
+        K, q = Z0.shape
+        R = len(r)
+        Z = Z0.copy()
+        costs = np.zeros(K)
+        e = np.zeros(R)
+        d = np.zeros((R, 2))
+        rho = np.zeros(R)
+        en = np.zeros(R)
+        dn = np.zeros((R, 2))
+        rn = np.zeros(R)
+        H = np.zeros((q, q))
+        g = np.zeros(q)
+        A = np.zeros((q, q))
+        step = np.zeros(q)
+        zn = np.zeros(q)
+        J = np.zeros(q)
+        for j in range(K):
+            z = Z[j]
+            cost = _rigid_cost(Ad, cd, dz2, r, sig, z, k, e, d, rho)
+            lam = 1e-4
+            for _it in range(max_iter):
+                H[:, :] = 0.0
+                g[:] = 0.0
+                for i in range(R):
+                    a = abs(e[i])
+                    w = 1.0 if (k < 0 or a <= k) else k / max(a, 1e-300)
+                    s_ = 1.0 / (max(rho[i], 1e-9) * sig[i])
+                    g0 = d[i, 0] * s_
+                    g1 = d[i, 1] * s_
+                    for p in range(q):
+                        J[p] = g0 * Ad[i, 0, p] + g1 * Ad[i, 1, p]
+                    for p in range(q):
+                        wp = w * J[p]
+                        g[p] += wp * e[i]
+                        for m in range(q):
+                            H[p, m] += wp * J[m]
+                improved = False
+                cn = cost
+                for _try in range(8):
+                    for p in range(q):
+                        for m in range(q):
+                            A[p, m] = H[p, m]
+                        dg = H[p, p] if H[p, p] > 0 else 1.0
+                        A[p, p] += lam * dg
+                    for p in range(q):
+                        g[p] = -g[p]
+                    ok = _chol_solve(A, g, step)
+                    for p in range(q):
+                        g[p] = -g[p]
+                    if not ok:
+                        lam *= 10.0
+                        continue
+                    if rotate:
+                        num = 0.0
+                        den = 0.0
+                        for p in range(0, q, 2):
+                            num += z[p] * step[p + 1] - z[p + 1] * step[p]
+                            den += z[p] * z[p] + z[p + 1] * z[p + 1]
+                        om = num / max(den, 1e-12)
+                        c_, s2 = np.cos(om), np.sin(om)
+                        for p in range(0, q, 2):
+                            y0 = z[p] + step[p] + om * z[p + 1]
+                            y1 = z[p + 1] + step[p + 1] - om * z[p]
+                            zn[p] = c_ * y0 - s2 * y1
+                            zn[p + 1] = s2 * y0 + c_ * y1
+                    else:
+                        for p in range(q):
+                            zn[p] = z[p] + step[p]
+                    cn = _rigid_cost(Ad, cd, dz2, r, sig, zn, k, en, dn, rn)
+                    if np.isfinite(cn) and cn <= cost:
+                        improved = True
+                        break
+                    lam *= 5.0
+                if not improved:
+                    break
+                dcost = cost - cn
+                for p in range(q):
+                    z[p] = zn[p]
+                e[:] = en
+                d[:, :] = dn
+                rho[:] = rn
+                cost = cn
+                lam = max(lam / 5.0, 1e-12)
+                smax = 0.0
+                for p in range(q):
+                    smax = max(smax, abs(step[p]))
+                if smax <= xtol or dcost <= ftol * max(cost, 1e-12):
+                    break
+            costs[j] = cost
+        return Z, costs

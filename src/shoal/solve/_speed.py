@@ -423,18 +423,20 @@ class _Track:
 
 def _shift(ep: Epochs, prev: _Track, new: Window) -> np.ndarray:
     """Warm start on ``new`` from a fit on ``prev.win`` (same robots or a subset)."""
-    P = np.zeros((new.n, new.n_nodes, 2))
-    gl = {int(g): i for i, g in enumerate(prev.win.robots)}
-    for i, g in enumerate(new.robots):
-        pi = gl.get(int(g))
-        for m, t in enumerate(new.nodes_t):
-            k = np.flatnonzero(np.isclose(prev.win.nodes_t, t))
-            if pi is None:
-                P[i, m] = np.nan
-            elif k.size:
-                P[i, m] = prev.fit.P[pi, k[0]]
-            else:  # a new node: dead-reckon from the latest known one
-                P[i, m] = P[i, m - 1] + new.drn[i, m] - new.drn[i, m - 1]
+    P = np.full((new.n, new.n_nodes, 2), np.nan)
+    loc = {int(g): i for i, g in enumerate(prev.win.robots)}
+    pi = np.array([loc.get(int(g), -1) for g in new.robots])
+    have = pi >= 0
+    # node m of the new window is node k of the previous one where their times agree
+    close = np.isclose(new.nodes_t[:, None], prev.win.nodes_t[None, :])
+    for m in range(new.n_nodes):
+        k = np.flatnonzero(close[m])
+        if k.size:
+            P[have, m] = prev.fit.P[pi[have], k[0]]
+        elif m > 0:  # a new node: dead-reckon from the latest known one
+            P[have, m] = P[have, m - 1] + new.drn[have, m] - new.drn[have, m - 1]
+        else:        # (unreachable while windows slide by one cycle; as the loop it replaces did)
+            P[have, m] = new.drn[have, m] - new.drn[have, -1]
     return P - P[new.origin, 0]
 
 
