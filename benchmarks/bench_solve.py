@@ -7,11 +7,14 @@ until the first commit, and any cycle that lost its track) and those spent
 percentile and maximum wall time per cycle (ms), and the same over all
 cycles; the first unique cycle; and the whole run's wall and CPU time (their
 ratio shows how loaded the machine was: per-cycle wall times are upper bounds
-when CPU < wall).  One BLAS thread (the matrices are small; multi-threaded
+when CPU < wall).  An untimed warm-up run first loads the compiled kernels.  One BLAS thread (the matrices are small; multi-threaded
 OpenBLAS is much slower for them on a loaded machine).  ``--seeds`` runs
 several simulated swarms and pools their cycles.
 
-Run:  python benchmarks/bench_solve.py [--cycles 15] [--seeds 1] [--big 200] [--json OUT]
+``--cpu`` reads the per-cycle times as process CPU time instead (a fair
+figure for one idle core when the machine is shared).
+
+Run:  python benchmarks/bench_solve.py [--cycles 15] [--seeds 1] [--big 200] [--cpu] [--json OUT]
 """
 
 from __future__ import annotations
@@ -35,20 +38,30 @@ def _stats(ms):
             "max": round(float(ms.max()), 1)}
 
 
-def run_case(name, n, cycles, seeds=(1,), radius=None, **solve_kw):
+class _CPUClock:
+    """Stand-in for the ``time`` module inside the solver: its per-cycle clock reads CPU time."""
+
+    perf_counter = staticmethod(time.process_time)
+
+
+def run_case(name, n, cycles, seeds=(1,), radius=None, cpu=False, **solve_kw):
     from shoal.sim import default_scenario, simulate
     from shoal.solve import solve
+    import shoal.solve._speed as speed
+
+    if cpu:  # per-cycle solve_time_s in process CPU seconds (a loaded machine inflates wall time)
+        speed.time = _CPUClock
 
     upd = {"swarm": {"n_robots": n}, "duration_s": 4.0 * cycles}
     if radius:
         upd["swarm"]["cluster_radius_m"] = radius
-    search, tracking, first, wall, cpu, n_ranges, n_cycles = [], [], [], 0.0, 0.0, 0, 0
+    search, tracking, first, wall, cpu_s, n_ranges, n_cycles = [], [], [], 0.0, 0.0, 0, 0
     for seed in seeds:
         hbs = simulate(default_scenario().with_updates(**upd), rng=seed).heartbeats
         t0, c0 = time.perf_counter(), time.process_time()
         sol = solve(hbs, method="speed", **solve_kw)
         wall += time.perf_counter() - t0
-        cpu += time.process_time() - c0
+        cpu_s += time.process_time() - c0
         n_ranges += int(sum(len(h.ranges) for h in hbs))
         n_cycles += len(sol.cycles)
         first.append(sol.first_unique_cycle)
@@ -62,7 +75,9 @@ def run_case(name, n, cycles, seeds=(1,), radius=None, **solve_kw):
         for q in ("mean", "p95", "max"):
             row[f"{key}_ms_{q}"] = st[q]
     row["total_wall_s"] = round(wall, 2)
-    row["total_cpu_s"] = round(cpu, 2)
+    row["total_cpu_s"] = round(cpu_s, 2)
+    row["clock"] = "cpu" if cpu else "wall"
+    speed.time = time
     return row
 
 
@@ -70,21 +85,25 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cycles", type=int, default=15)
     ap.add_argument("--seeds", type=int, default=1, help="simulated swarms per case (cycles pooled)")
+    ap.add_argument("--cpu", action="store_true",
+                    help="per-cycle times in process CPU time instead of wall time (on a loaded machine)")
     ap.add_argument("--big", type=int, default=200, help="robots in the large case (0: skip)")
     ap.add_argument("--big-cycles", type=int, default=6)
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
     seeds = tuple(range(1, a.seeds + 1))
+    run_case("warm-up", 8, 3)   # untimed: imports and numba's compiled kernels load once per process
     print(f"load average at start: {' '.join(f'{x:.2f}' for x in os.getloadavg())} ({os.cpu_count()} cores)")
-    rows = [run_case("20 robots", 20, a.cycles, seeds)]
+    rows = [run_case("20 robots", 20, a.cycles, seeds, cpu=a.cpu)]
     if a.big:
-        rows.append(run_case(f"{a.big} robots", a.big, a.big_cycles, (1,), radius=max(20.0, 4.5 * np.sqrt(a.big))))
+        rows.append(run_case(f"{a.big} robots", a.big, a.big_cycles, (1,), radius=max(20.0, 4.5 * np.sqrt(a.big)),
+                             cpu=a.cpu))
     for r in rows:
         print(f"{r['case']}: {r['seeds']} seed(s), {r['cycles']} cycles, {r['ranges']} ranges, "
               f"first unique cycle {r['first_unique_cycle']}, wall {r['total_wall_s']} s, CPU {r['total_cpu_s']} s")
-        print(f"  {'ms per cycle':>14} {'cycles':>6} {'mean':>8} {'p95':>8} {'max':>8}")
+        print(f"  {'ms per cycle (' + r['clock'] + ')':>19} {'cycles':>6} {'mean':>8} {'p95':>8} {'max':>8}")
         for key in ("search", "tracking", "all"):
-            print(f"  {key:>14} {r[key + '_cycles']:>6} " + " ".join(
+            print(f"  {key:>19} {r[key + '_cycles']:>6} " + " ".join(
                 f"{'-' if r[f'{key}_ms_{q}'] is None else r[f'{key}_ms_{q}']:>8}" for q in ("mean", "p95", "max")))
     print(f"load average at end: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     if a.json:

@@ -281,11 +281,17 @@ def test_fast_search_finds_the_exhaustive_multistarts_candidates(case):
             assert len(fast) == 2
 
 
-def test_batched_fit_is_fit_window_from_every_start():
+@pytest.mark.parametrize("with_prior", [False, True])
+def test_batched_fit_is_fit_window_from_every_start(with_prior):
     from shoal.solve._batch import fit_batch
     from shoal.solve._speed import _starts
-    win = _window()
-    ep = build_epochs(exact_log(P0, V_GENERIC, Z, n_cycles=3, range_noise_m=0.05, rng=1)[0])
+    from shoal.solve._window import marginal_prior, prior_for
+    ep = build_epochs(exact_log(P0, V_GENERIC, Z, n_cycles=4, range_noise_m=0.05, rng=1)[0])
+    win = make_window(ep, np.arange(4), 0, 0, 2)
+    if with_prior:   # the tracking window: the marginal of the previous window's first cycle as a prior
+        f0 = fit_window(win, win.pack(win.initial_from_shape(P0 - P0[0])))
+        win = prior_for(make_window(ep, np.arange(4), 0, 1, 3), *marginal_prior(win, f0.x, f0.keep))
+        assert win.n_prior > 0
     X0 = np.stack([win.pack(win.initial_from_shape(X)) for X in _starts(ep, win, 12)], axis=1)
     batch = fit_batch(win, X0)
     for j, fb in enumerate(batch):

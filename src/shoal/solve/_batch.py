@@ -316,8 +316,6 @@ def lm_batch(bw: BatchWindow, X0: np.ndarray, mask: np.ndarray, *, huber_k: floa
         d[d <= 0] = 1.0
         gT = g.T
         pend = np.arange(len(act))
-        moved = np.zeros(len(act), bool)
-        steps = np.zeros((len(act), bw.nx))
         for _try in range(12):
             if not pend.size:
                 break
@@ -340,8 +338,6 @@ def lm_batch(bw: BatchWindow, X0: np.ndarray, mask: np.ndarray, *, huber_k: floa
                     E[:, gi] = En[:, good]
                     cost[gi] = cn[good]
                     lam[gi] = np.maximum(lam[gi] / 5.0, 1e-12)
-                    moved[pend_ok[good]] = True
-                    steps[pend_ok[good]] = step[ok][good]
                     stop = (np.max(np.abs(step[ok][good]), axis=1) <= xtol) | \
                         (dcost <= ftol * np.maximum(cost[gi], 1e-12))
                     conv[gi[stop]] = True

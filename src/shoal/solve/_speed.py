@@ -9,11 +9,14 @@ measurement time) and the known displacements (speed along heading)?
 2. **Candidates** (:func:`search_candidates`): ranges alone fix the
    constellation only up to rotation and reflection, so the window problem is
    started from the ranges-only shape (classical MDS) x {as is, mirrored} x a
-   grid of rotations, each refined (robust loss, outlier rejection), the
-   converged solutions clustered, and each cluster accepted by a chi-square
-   test on its cost.
+   grid of rotations; every start descends in the dead-reckoned model (all
+   starts at once, :mod:`shoal.solve._batch`), one start per basin is refined
+   in the full window model (robust loss, outlier rejection), the converged
+   solutions clustered, and each cluster accepted by a chi-square test on its
+   cost.
 3. **Whole swarm**: every other robot is placed against each candidate like a
-   GPS receiver against satellites (:func:`shoal.geometry.multilaterate`),
+   GPS receiver against satellites (multilateration,
+   :func:`shoal.solve._batch.multilaterate_batch`),
    then the whole window is refined jointly and tested again.  A robot
    ranged to fewer than 3 placed robots stays ``unresolved``.
 4. **Decision**: ``unique`` when exactly one candidate passes, its rotation is
@@ -31,7 +34,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from shoal.geometry import classical_mds, configuration_distance, multilaterate, reflect, rotation_matrix
+from shoal.geometry import classical_mds, configuration_distance, reflect, rotation_matrix
 from shoal.solve._batch import BatchWindow, RigidWindow, fit_batch, multilaterate_batch
 from shoal.solve._fit import Fit, FitOptions, fit_window, relative_covariance, rotation_std, _normal_matrix
 from shoal.solve._result import CycleEstimate, Solution
