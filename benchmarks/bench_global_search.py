@@ -1,13 +1,25 @@
 """Benchmark of Method 2 (issue 4): global-search throughput and per-cycle solve time.
 
-1. Global search throughput: candidate evaluations (grid points whose ranges
-   are evaluated) per second, numba kernel (2 threads) and numpy fallback, on
-   synchronous reference cases with 3 and 4 robots at the paper's 0.1 m grid.
-   The paper's Mathematica examined 1e7 per second; the target is 1e8.
+1. Global search throughput, in candidate evaluations per second.  An
+   evaluation is one grid point examined: one value of one robot's speed on
+   its grid, for one surviving partial assignment (the robots before it in the
+   enumeration order, this interval), whose range rows to the robots already
+   placed are computed and tested (at least the first row and the chi-square
+   limit; the points passing those, every row).  Points of pruned subtrees are
+   not counted: a partial assignment that fails is never extended, and the
+   grid points below it are not evaluated.  ``implied`` is the size of the
+   unpruned grid those evaluations stand for (the product of the per-robot
+   grid sizes, per state and interval), printed for scale only.
+   Figures: evaluations per second of wall time for the whole search and for
+   the kernel alone, and per CPU-second of the kernel (all threads of the
+   process; on a shared machine this is the per-core rate, wall rates are
+   lower bounds).  Single- and two-thread runs, numba kernel; ``--numpy``
+   adds the numpy fallback.
 2. Per-cycle solve time of ``solve(method="heading")`` on simulated swarms of
    3, 20 and 200 robots (no speed log).
 
-Run:  python benchmarks/bench_global_search.py [--json OUT] [--skip-200] [--numpy]
+Run:  python benchmarks/bench_global_search.py [--json OUT] [--skip-solve] [--skip-200] [--numpy]
+      (``taskset -c 0`` with ``--threads 1`` for a per-core figure)
 """
 
 from __future__ import annotations
@@ -20,29 +32,47 @@ import argparse
 import json
 import time
 
+CASES = {
+    "3 robots, 2 steps": ([[0, 0], [12, 3], [4, 14]], [[0, 90, 200], [10, 80, 210]],
+                          [[0.5, 0.8, 0.3], [0.6, 0.7, 0.4]], [10, 14, 8]),
+    "4 robots, 2 steps": ([[0, 0], [12, 3], [4, 14], [-9, 7]], [[0, 90, 200, 300], [10, 80, 210, 290]],
+                          [[0.5, 0.8, 0.3, 0.6], [0.6, 0.7, 0.4, 0.5]], [10, 14, 8, 20]),
+}
 
 
-def throughput(numpy_too: bool):
+def throughput(threads, numpy_too: bool, grid_m: float = 0.1):
+    import numpy as np
+
     from shoal.solve.global_search import global_search, sync_case
 
     out = []
-    cases = {
-        "3 robots, 2 steps": sync_case([[0, 0], [12, 3], [4, 14]], [[0, 90, 200], [10, 80, 210]],
-                                       [[0.5, 0.8, 0.3], [0.6, 0.7, 0.4]], [10, 14, 8]),
-        "4 robots, 2 steps": sync_case([[0, 0], [12, 3], [4, 14], [-9, 7]], [[0, 90, 200, 300], [10, 80, 210, 290]],
-                                       [[0.5, 0.8, 0.3, 0.6], [0.6, 0.7, 0.4, 0.5]], [10, 14, 8, 20]),
-    }
-    global_search(cases["3 robots, 2 steps"], grid_m=0.5)  # compile (cached afterwards)
-    for name, w in cases.items():
-        for use in ((True, False) if numpy_too else (True,)):
-            g = global_search(w, grid_m=0.1, use_numba=use)
-            row = {"case": name, "kernel": "numba x2 threads" if use else "numpy", "grid_m": 0.1,
-                   "evaluations": g.n_evaluations, "elapsed_s": round(g.elapsed_s, 3),
-                   "evals_per_s": g.evaluations_per_s, "kernel_evals_per_s": g.kernel_evaluations_per_s,
+    global_search(sync_case(*CASES["3 robots, 2 steps"]), grid_m=0.5)  # compile (cached afterwards)
+    print(f"configuration: grid {grid_m} m (speeds on a grid of {grid_m} m of displacement per 4 s interval, "
+          f"rotation grid {grid_m} m at the farthest robot), window range sigma 0.1 m, chi-square alpha 1e-3, "
+          "merge lattice 3 grid cells, no slack")
+    kernels = [("numba", t) for t in threads] + ([("numpy", 1)] if numpy_too else [])
+    for name, args in CASES.items():
+        w = sync_case(*args)
+        for kind, t in kernels:
+            c0 = time.process_time()
+            g = global_search(w, grid_m=grid_m, use_numba=kind == "numba", threads=t)
+            cpu = time.process_time() - c0
+            # grid sizes per robot and interval: the unpruned grid the evaluations stand for
+            nk = [int(np.floor((w.v_max + 0.09) / (grid_m / np.linalg.norm(w.Bf[i, 0, 0])) + 1e-9)
+                      + np.floor(0.09 / (grid_m / np.linalg.norm(w.Bf[i, 0, 0])) + 1e-9) + 1) for i in range(w.n)]
+            implied = sum(s * float(np.prod(nk)) for s in g.states_per_step[:-1])
+            row = {"case": name, "kernel": f"{kind} x{t} thread{'s' if t > 1 else ''}", "grid_m": grid_m,
+                   "evaluations": g.n_evaluations, "implied_unpruned": implied, "elapsed_s": round(g.elapsed_s, 3),
+                   "kernel_s": round(g.kernel_s, 3), "kernel_cpu_s": round(g.kernel_cpu_s, 3),
+                   "search_cpu_s": round(cpu, 3), "evals_per_s": g.evaluations_per_s,
+                   "kernel_evals_per_s": g.kernel_evaluations_per_s,
+                   "kernel_evals_per_cpu_s": g.n_evaluations / max(g.kernel_cpu_s, 1e-12),
                    "states_per_step": list(g.states_per_step), "candidates": g.n_candidates}
-            print(f"{name:20s} {row['kernel']:17s} {g.n_evaluations:>12,d} evals  {g.elapsed_s:7.2f} s  "
-                  f"{g.evaluations_per_s:9.3g}/s overall  {g.kernel_evaluations_per_s:9.3g}/s in kernel  "
-                  f"candidates {g.n_candidates}")
+            print(f"{name:18s} {row['kernel']:16s} {g.n_evaluations:>12,d} evals (implied unpruned {implied:.2g})  "
+                  f"{g.elapsed_s:6.2f} s  {g.evaluations_per_s:8.3g}/s overall  "
+                  f"{g.kernel_evaluations_per_s:8.3g}/s kernel wall  "
+                  f"{row['kernel_evals_per_cpu_s']:8.3g}/s per kernel CPU-second  candidates {g.n_candidates}",
+                  flush=True)
             out.append(row)
     return out
 
@@ -72,16 +102,20 @@ def solve_times(sizes, cycles):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", default=None)
+    ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--skip-solve", action="store_true")
     ap.add_argument("--skip-200", action="store_true")
     ap.add_argument("--numpy", action="store_true", help="also time the numpy fallback (slow)")
     a = ap.parse_args(argv)
     print("1. global search throughput")
-    thr = throughput(a.numpy)
-    print("2. solve time per cycle, method 'heading'")
-    sizes, cycles = [3, 20], [6, 5]
-    if not a.skip_200:
-        sizes, cycles = sizes + [200], cycles + [3]
-    st = solve_times(sizes, cycles)
+    thr = throughput(a.threads, a.numpy)
+    st = []
+    if not a.skip_solve:
+        print("2. solve time per cycle, method 'heading'")
+        sizes, cycles = [3, 20], [6, 5]
+        if not a.skip_200:
+            sizes, cycles = sizes + [200], cycles + [3]
+        st = solve_times(sizes, cycles)
     if a.json:
         with open(a.json, "w") as fh:
             json.dump({"throughput": thr, "solve": st}, fh, indent=1)

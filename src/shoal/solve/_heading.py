@@ -789,6 +789,13 @@ def multistart(win: HeadingWindow, x_starts, opts: HeadingOptions):
     for i in reps:
         f = fit_heading(win, screened[i].x, opts.fit)
         nfev += f.nfev
+        # a refinement that stopped unconverged (a flat valley) is continued: stopped part-way down the
+        # valley of another solution it would count as a separate candidate (docs/method2.md, global search)
+        for _ in range(3):
+            if f.converged:
+                break
+            f = fit_heading(win, f.x, opts.fit)
+            nfev += f.nfev
         fits.append(f)
     passed = [f for f in fits if f.passed]
     return group_fits(win, passed, opts.cluster_tol_m), len(fits), nfev

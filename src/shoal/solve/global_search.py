@@ -53,7 +53,6 @@ where the ends are milliseconds apart); no cross-track freedom.
 from __future__ import annotations
 
 import time
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -62,8 +61,10 @@ from scipy.stats import chi2 as _chi2
 
 from shoal.geometry import classical_mds, reflect, rotation_matrix
 from shoal.solve._heading import HeadingOptions, HeadingWindow, cluster_configurations, window_from_arrays
+from shoal.solve._kernels import HAVE_NUMBA, grid_expand, merge_hash
 
-__all__ = ["GlobalSearchResult", "HAVE_NUMBA", "global_search", "sync_case"]
+__all__ = ["GlobalSearchResult", "HAVE_NUMBA", "RouteComparison", "compare_routes", "global_search", "random_sync_case", "refine",
+           "sync_case"]
 
 
 @dataclass(frozen=True)
@@ -94,6 +95,13 @@ class GlobalSearchResult:
     kernel_s : float
         Of ``elapsed_s``, the time inside the enumeration kernel (the rest is
         merging and bookkeeping).
+    initial : ndarray, shape (N, n, 2)
+        First-node positions (m, origin at 0) of each state.
+    speeds_mps : ndarray, shape (N, M, n)
+        Speed along the heading of each state, per interval and robot (m/s).
+    kernel_cpu_s : float
+        CPU time of the process (all threads) during the kernel calls: on a
+        shared machine, evaluations per CPU-second is the per-core rate.
     """
 
     configurations: np.ndarray
@@ -106,6 +114,9 @@ class GlobalSearchResult:
     elapsed_s: float
     truncated: bool
     kernel_s: float = 0.0
+    initial: np.ndarray = None
+    speeds_mps: np.ndarray = None
+    kernel_cpu_s: float = 0.0
 
     @property
     def evaluations_per_s(self) -> float:
@@ -119,170 +130,22 @@ class GlobalSearchResult:
 
 
 # ---------------------------------------------------------------------------------------
-# kernels
-
-
-def _expand_numpy(P, sp, c2s, order, lev_start, ra, rb, cura, curb, Ba, Bb, r, dz, sig, k_sigma, lim, Bf, ds, K0,
-                  K, vmax, sig_b, cap):
-    """Breadth-first expansion (numpy): every state x speed grid, level by level."""
-    S, n = sp.shape
-    evals = 0
-    # frontier: state index, speeds so far (n), chi2
-    st = np.arange(S)
-    spd = np.zeros((S, n))
-    c2 = c2s.copy()
-    for L in range(n):
-        i = order[L]
-        kk = np.arange(K0[i], K[i] + 1)
-        st = np.repeat(st, len(kk))
-        spd = np.repeat(spd, len(kk), axis=0)
-        c2 = np.repeat(c2, len(kk))
-        spd[:, i] = np.tile(kk * ds[i], len(st) // len(kk)) if len(kk) else spd[:, i]
-        evals += len(st)
-        hv = np.maximum(0.0, -spd[:, i]) + np.maximum(0.0, spd[:, i] - vmax)
-        c2 = c2 + (hv / sig_b) ** 2
-        ok = np.ones(len(st), bool)
-        for q in range(lev_start[L], lev_start[L + 1]):
-            a, b = ra[q], rb[q]
-            pa = P[st, a] + np.where(cura[q], spd[:, a], sp[st, a])[:, None] * Ba[q]
-            pb = P[st, b] + np.where(curb[q], spd[:, b], sp[st, b])[:, None] * Bb[q]
-            d = pa - pb
-            e = (np.sqrt(np.sum(d * d, axis=1) + dz[q] ** 2) - r[q]) / sig[q]
-            ok &= np.abs(e) <= k_sigma
-            c2 = c2 + e * e
-        ok &= c2 <= lim
-        st, spd, c2 = st[ok], spd[ok], c2[ok]
-    if len(st) > cap:
-        return None, None, None, None, evals
-    Pn = P[st] + spd[:, :, None] * Bf[None]
-    return Pn, spd, c2, st, evals
-
-
-try:  # pragma: no cover - exercised when numba is installed
-    import numba
-
-    @numba.njit(cache=True, nogil=True)
-    def _expand_numba(P, sp, c2s, order, lev_start, ra, rb, cura, curb, Ba, Bb, r, dz, sig, k_sigma, lim, Bf, ds,
-                      K0, K, vmax, sig_b, outP, outS, outC, outI, s_lo, s_hi):
-        n = sp.shape[1]
-        cap = outP.shape[0]
-        cnt = 0
-        evals = 0
-        kk = np.zeros(n, np.int64)
-        spd = np.zeros(n)
-        chi = np.zeros(n + 1)
-        for s in range(s_lo, s_hi):
-            L = 0
-            kk[0] = K0[order[0]]
-            chi[0] = c2s[s]
-            while L >= 0:
-                i = order[L]
-                if kk[L] > K[i]:
-                    L -= 1
-                    if L >= 0:
-                        kk[L] += 1
-                    continue
-                spd[i] = kk[L] * ds[i]
-                evals += 1
-                c2 = chi[L]
-                if spd[i] < 0.0:
-                    c2 += (spd[i] / sig_b) ** 2
-                elif spd[i] > vmax:
-                    c2 += ((spd[i] - vmax) / sig_b) ** 2
-                ok = True
-                for q in range(lev_start[L], lev_start[L + 1]):
-                    a = ra[q]
-                    b = rb[q]
-                    sa = spd[a] if cura[q] else sp[s, a]
-                    sb = spd[b] if curb[q] else sp[s, b]
-                    dx = P[s, a, 0] + sa * Ba[q, 0] - P[s, b, 0] - sb * Bb[q, 0]
-                    dy = P[s, a, 1] + sa * Ba[q, 1] - P[s, b, 1] - sb * Bb[q, 1]
-                    e = (np.sqrt(dx * dx + dy * dy + dz[q] * dz[q]) - r[q]) / sig[q]
-                    if e > k_sigma or e < -k_sigma:
-                        ok = False
-                        break
-                    c2 += e * e
-                if c2 > lim:
-                    ok = False
-                if not ok:
-                    kk[L] += 1
-                    continue
-                chi[L + 1] = c2
-                if L == n - 1:
-                    if cnt < cap:
-                        for j in range(n):
-                            outP[cnt, j, 0] = P[s, j, 0] + spd[j] * Bf[j, 0]
-                            outP[cnt, j, 1] = P[s, j, 1] + spd[j] * Bf[j, 1]
-                            outS[cnt, j] = spd[j]
-                        outC[cnt] = c2
-                        outI[cnt] = s
-                    cnt += 1
-                    kk[L] += 1
-                else:
-                    L += 1
-                    kk[L] = K0[order[L]]
-        return cnt, evals
-
-    HAVE_NUMBA = True
-except ImportError:  # pragma: no cover
-    HAVE_NUMBA = False
-
-
-def _expand(args, use_numba: bool, cap: int, threads: int = 2):
-    sp = args[1]
-    S, n = sp.shape
-    if not use_numba:
-        Pn, spn, c2, st, ev = _expand_numpy(*args, cap)
-        return Pn, spn, c2, st, ev, Pn is None
-    bounds = np.linspace(0, S, threads + 1).astype(np.int64) if S >= 64 else np.array([0, S])
-
-    def run(lo, hi, cap_):
-        outP = np.empty((cap_, n, 2))
-        outS = np.empty((cap_, n))
-        outC = np.empty(cap_)
-        outI = np.empty(cap_, np.int64)
-        cnt, ev = _expand_numba(*args, outP, outS, outC, outI, lo, hi)
-        return outP, outS, outC, outI, cnt, ev
-
-    parts = []
-    chunks = list(zip(bounds[:-1], bounds[1:]))
-    if len(chunks) > 1:
-        with ThreadPoolExecutor(len(chunks)) as ex:
-            parts = list(ex.map(lambda c: run(c[0], c[1], max(cap // len(chunks), 1024)), chunks))
-    else:
-        parts = [run(0, S, cap)]
-    ev = sum(p[5] for p in parts)
-    if any(p[4] > len(p[2]) for p in parts):
-        return None, None, None, None, ev, True
-    Pn = np.concatenate([p[0][:p[4]] for p in parts])
-    spn = np.concatenate([p[1][:p[4]] for p in parts])
-    c2 = np.concatenate([p[2][:p[4]] for p in parts])
-    st = np.concatenate([p[3][:p[4]] for p in parts])
-    return Pn, spn, c2, st, ev, False
-
-
-# ---------------------------------------------------------------------------------------
 # driver
 
 
 def _merge(P, sp, c2, origin, cell):
-    """Keep the lowest-chi-square state per lattice cell of the relative configuration."""
+    """Keep the lowest-chi-square state per lattice cell of the relative configuration (indices kept)."""
     if len(P) == 0:
-        return P, sp, c2
-    rel = P - P[:, origin:origin + 1]
-    key = np.floor(rel.reshape(len(P), -1) / cell).astype(np.int64)
-    # one int64 hash per cell (odd multipliers, wrap-around); a collision merges two cells (harmless)
-    mult = (np.arange(key.shape[1], dtype=np.int64) * 2 + 1) * np.int64(0x9E3779B97F4A7C15 & 0x7FFFFFFFFFFFFFFF)
-    h = np.sum(key * mult, axis=1)
+        return np.zeros(0, np.int64)
+    h = merge_hash(P, origin, cell)
     o = np.argsort(c2, kind="stable")
     _, first = np.unique(h[o], return_index=True)
-    keep = o[first]
-    return P[keep], sp[keep], c2[keep]
+    return o[first]
 
 
 def global_search(win: HeadingWindow, *, grid_m: float = 0.1, rotation_step_deg: float | None = None,
                   k_sigma: float | None = None, chi2_alpha: float = 1e-3, chi2_limit: float | None = None,
-                  merge_m: float | None = None, link_m: float = 1.0,
+                  prune_factor: float = 1.0, slack_m: float = 0.0, merge_slack: bool = False, merge_m: float | None = None, link_m: float = 1.0,
                   shape: np.ndarray | None = None, max_states: int = 2_000_000, use_numba: bool | None = None,
                   threads: int = 2) -> GlobalSearchResult:
     """Exhaustive pruned grid search over a Method-2 window (see the module docstring).
@@ -361,18 +224,24 @@ def global_search(win: HeadingWindow, *, grid_m: float = 0.1, rotation_step_deg:
     sig_eff = win.sig_r
     dof = max(win.n_obs - win.n_x, 1)
     lim = float(_chi2.ppf(1 - chi2_alpha, dof)) if chi2_limit is None else float(chi2_limit)
+    lim *= float(prune_factor)
     k_sigma = min(k_sigma, np.sqrt(lim)) if k_sigma is not None else np.sqrt(lim)
     t0 = time.perf_counter()
     # static rows prune the initial states (exact data: none is pruned)
     if static.any():
         d = P[:, win.a[static]] - P[:, win.b[static]]
-        e = (np.sqrt(np.sum(d * d, axis=2) + win.dz[static] ** 2) - win.r[static]) / sig_eff[static]
+        e = np.maximum(np.abs(np.sqrt(np.sum(d * d, axis=2) + win.dz[static] ** 2) - win.r[static]) - slack_m,
+                       0.0) / sig_eff[static]
         c2 = np.sum(e ** 2, axis=1)
         ok = np.all(np.abs(e) <= k_sigma, axis=1) & (c2 <= lim)
         P, sp, c2 = P[ok], sp[ok], c2[ok]
     states = [len(P)]
+    P_init = P.copy()
+    init = np.arange(len(P))
+    hist = np.zeros((len(P), 0, n))
     evals = 0
     kernel_s = 0.0
+    kernel_cpu_s = 0.0
     truncated = False
     # rows per step: a row is evaluated in the interval of its later end; an end exactly at a node
     # m >= 1 belongs to the end of interval m - 1
@@ -395,47 +264,68 @@ def global_search(win: HeadingWindow, *, grid_m: float = 0.1, rotation_step_deg:
             Bra[pa_prev] = -(win.Bf[win.a[rows][pa_prev], m - 1, 0] - Bra[pa_prev])
         if pb_prev.any():
             Brb[pb_prev] = -(win.Bf[win.b[rows][pb_prev], m - 1, 0] - Brb[pb_prev])
-        lev = np.maximum(np.where(cura, level_of[win.a[rows]], -1), np.where(curb, level_of[win.b[rows]], -1))
+        la = np.where(cura, level_of[win.a[rows]], -1)
+        lb = np.where(curb, level_of[win.b[rows]], -1)
+        lev = np.maximum(la, lb)
         srt = np.argsort(lev, kind="stable")
-        rows, cura, curb, Bra, Brb, lev = rows[srt], cura[srt], curb[srt], Bra[srt], Brb[srt], lev[srt]
+        rows, cura, curb, Bra, Brb, la, lb, lev = (v[srt] for v in (rows, cura, curb, Bra, Brb, la, lb, lev))
         lev_start = np.searchsorted(lev, np.arange(n + 1)).astype(np.int64)
+        # each row joins the level's robot (own end, this interval) to an end known before it
+        own_a = la >= lb
+        own = np.where(own_a, win.a[rows], win.b[rows]).astype(np.int64)
+        oth = np.where(own_a, win.b[rows], win.a[rows]).astype(np.int64)
+        oth_cur = np.where(own_a, curb, cura)
+        Bown = np.where(own_a[:, None], Bra, Brb)
+        Both = np.where(own_a[:, None], Brb, Bra)
         Bf = win.Bf[:, m, 0].copy()
         ln = np.maximum(np.linalg.norm(Bf, axis=1), 1e-9)
-        dt = win.nodes_t[m + 1] - win.nodes_t[m]
         ds = grid_m / ln
         # speeds from -3 to v_max + 3 bound tolerances, the hinge penalty of the multi-start added
-        slack = 3.0 * win.hin_sig
-        K0 = -np.floor(slack / ds + 1e-9).astype(np.int64)
-        K = np.floor((win.v_max + slack) / ds + 1e-9).astype(np.int64)
+        tol = 3.0 * win.hin_sig
+        K0 = -np.floor(tol / ds + 1e-9).astype(np.int64)
+        K = np.floor((win.v_max + tol) / ds + 1e-9).astype(np.int64)
+        kmat = K0[:, None] + np.arange(int(np.max(K - K0)) + 1)[None, :]
+        sv = kmat * ds[:, None]
+        hinge = ((np.maximum(0.0, -sv) + np.maximum(0.0, sv - win.v_max)) / win.hin_sig) ** 2
+        # slack: the caller's, plus what merging has moved a representative since the start (each
+        # merge moves every robot's relative position by < merge_m per coordinate)
+        sl_m = slack_m + (m * 2.0 * np.sqrt(2.0) * merge_m if merge_slack else 0.0)
+        rr, sl, sg = win.r[rows], np.full(len(rows), sl_m), sig_eff[rows]
+        lo2 = np.maximum(rr - sl - k_sigma * sg, 0.0) ** 2
+        hi2 = (rr + sl + k_sigma * sg) ** 2
         args = (np.ascontiguousarray(P), np.ascontiguousarray(sp), np.ascontiguousarray(c2), order, lev_start,
-                win.a[rows].astype(np.int64), win.b[rows].astype(np.int64), cura, curb,
-                np.ascontiguousarray(Bra), np.ascontiguousarray(Brb), win.r[rows], win.dz[rows], sig_eff[rows],
-                float(k_sigma), float(lim), np.ascontiguousarray(Bf), ds, K0, K, float(win.v_max), float(win.hin_sig))
+                own, oth, oth_cur, np.ascontiguousarray(Bown), np.ascontiguousarray(Both), rr,
+                win.dz[rows] ** 2, sg, lo2, hi2, sl, float(lim), np.ascontiguousarray(Bf), ds, K0, K,
+                np.ascontiguousarray(hinge))
         # states in blocks, merged after each block, so memory stays bounded by the merged set
         accP, accS, accC = np.zeros((0, n, 2)), np.zeros((0, n)), np.zeros(0)
-        block = 512
-        for lo in range(0, len(P), block):
-            hi = min(lo + block, len(P))
+        accH, accI = np.zeros((0, m + 1, n)), np.zeros(0, np.int64)
+        blocks = [(lo, min(lo + 4096, len(P))) for lo in range(0, len(P), 4096)]
+        while blocks:
+            lo, hi = blocks.pop(0)
             bargs = (args[0][lo:hi], args[1][lo:hi], args[2][lo:hi]) + args[3:]
-            cap = 1 << 18
-            while True:
-                tk = time.perf_counter()
-                Pn, spn, cn, st, ev, over = _expand(bargs, use_numba, cap, threads)
-                kernel_s += time.perf_counter() - tk
-                if not over:
-                    evals += ev
-                    break
-                if cap >= 1 << 24:
-                    truncated = True
-                    Pn, spn, cn, st = np.zeros((0, n, 2)), np.zeros((0, n)), np.zeros(0), np.zeros(0, np.int64)
-                    break
-                cap *= 4
-            accP, accS, accC = _merge(np.concatenate([accP, Pn]), np.concatenate([accS, spn]),
-                                      np.concatenate([accC, cn]), o, merge_m)
-        P, sp, c2 = accP, accS, accC
+            tk, ck = time.perf_counter(), time.process_time()
+            Pn, spn, cn, st, ev, over = grid_expand(bargs, 1 << 21, use_numba, threads, merge=(merge_m, o))
+            kernel_s += time.perf_counter() - tk
+            kernel_cpu_s += time.process_time() - ck
+            if over:      # too many survivors for the buffers: split the block (memory stays bounded)
+                if hi - lo > 1:
+                    mid = (lo + hi) // 2
+                    blocks[:0] = [(lo, mid), (mid, hi)]
+                    continue
+                truncated = True
+                continue
+            evals += ev
+            par = st + lo
+            Hn = np.concatenate([hist[par], spn[:, None, :]], axis=1)
+            allP, allS, allC = np.concatenate([accP, Pn]), np.concatenate([accS, spn]), np.concatenate([accC, cn])
+            allH, allI = np.concatenate([accH, Hn]), np.concatenate([accI, init[par]])
+            keep = _merge(allP, allS, allC, o, merge_m)
+            accP, accS, accC, accH, accI = allP[keep], allS[keep], allC[keep], allH[keep], allI[keep]
+        P, sp, c2, hist, init = accP, accS, accC, accH, accI
         if len(P) > max_states:
             keep = np.argsort(c2)[:max_states]
-            P, sp, c2 = P[keep], sp[keep], c2[keep]
+            P, sp, c2, hist, init = P[keep], sp[keep], c2[keep], hist[keep], init[keep]
             truncated = True
         states.append(len(P))
     elapsed = time.perf_counter() - t0
@@ -447,7 +337,7 @@ def global_search(win: HeadingWindow, *, grid_m: float = 0.1, rotation_step_deg:
         reps.append((float(c2[idx].min()), Q[idx[np.argmin(c2[idx])]]))
     reps.sort(key=lambda t: t[0])
     return GlobalSearchResult(Q, c2, lab, len(reps), tuple(q for _, q in reps), tuple(states), int(evals),
-                              elapsed, truncated, kernel_s)
+                              elapsed, truncated, kernel_s, P_init[init], hist, kernel_cpu_s)
 
 
 # ---------------------------------------------------------------------------------------
@@ -512,3 +402,108 @@ def sync_case(positions_m, headings_deg, speeds_mps, depths_m, *, period_s: floa
     t = np.asarray(t)
     return window_from_arrays(nodes_t=nodes, a=a, b=b, t_a=t, t_b=t, r=r, dz=dz,
                               sig_r=np.full(len(r), sigma_range_m), psi_fn=psi_fn, origin=0, n=n, opts=opts)
+
+
+def refine(win: HeadingWindow, res: GlobalSearchResult, fit, *, cluster_tol_m: float = 1.0,
+           pick_m: float = 1.0):
+    """Polish grid states with the multi-start's fit and acceptance test; the candidates that pass.
+
+    Greedy cover: the lowest-chi-square state is polished, every state within
+    ``pick_m`` (RMS) of it is dropped, repeat.  Polished fits that pass the
+    chi-square test are clustered exactly as the multi-start's
+    (:func:`~shoal.solve._heading.group_fits`).
+    """
+    from shoal.solve._heading import fit_heading, group_fits
+    from scipy.spatial import cKDTree
+
+    if len(res.chi2) == 0:
+        return [], 0
+    F = res.configurations.reshape(len(res.chi2), -1)
+    tree = cKDTree(F)
+    alive = np.ones(len(F), bool)
+    fits = []
+    for i in np.argsort(res.chi2, kind="stable"):
+        if not alive[i]:
+            continue
+        alive[tree.query_ball_point(F[i], pick_m * np.sqrt(win.n))] = False
+        U = np.zeros((win.n, win.M, 2))
+        U[..., 0] = res.speeds_mps[i].T
+        f = fit_heading(win, win.pack(res.initial[i], U), fit)
+        for _ in range(3):     # as the multi-start: an unconverged refinement (flat valley) is continued
+            if f.converged:
+                break
+            f = fit_heading(win, f.x, fit)
+        fits.append(f)
+    passed = [f for f in fits if f.passed]
+    return group_fits(win, passed, cluster_tol_m), len(fits)
+
+
+# ---------------------------------------------------------------------------------------
+# the equivalence check: global search vs multi-start on the same window
+
+
+def random_sync_case(rng, n: int = 4, M: int = 2, sigma_range_m: float = 0.2):
+    """A random synchronous case: robots 4 m apart or more within 15 m, headings within +-90 deg
+    of a common course (5 deg turns), speeds 0.2-1 m/s, exact ranges.  Returns ``(window, positions)``."""
+    while True:
+        p = rng.uniform(-15, 15, (n, 2))
+        p[0] = 0
+        d = np.linalg.norm(p[:, None] - p[None], axis=2) + 99 * np.eye(n)
+        if d.min() > 4:
+            break
+    hd = (rng.uniform(0, 360) + rng.uniform(-90, 90, (1, n)) + rng.normal(0, 5, (M, n))) % 360
+    v = rng.uniform(0.2, 1.0, (M, n))
+    return sync_case(p, hd, v, rng.uniform(10, 30, n), sigma_range_m=sigma_range_m), p
+
+
+@dataclass(frozen=True)
+class RouteComparison:
+    """Both routes' candidates on one window (last-node configurations relative to the origin, m).
+
+    ``missed``: global-search candidates the multi-start did not find;
+    ``extra``: multi-start candidates the global search did not find
+    (matched when within ``match_m`` RMS).
+    """
+
+    grid_chi2: tuple
+    ms_chi2: tuple
+    missed: tuple
+    extra: tuple
+    n_polished: int
+    grid_s: float
+    ms_s: float
+    truncated: bool
+
+    @property
+    def agree(self) -> bool:
+        return len(self.grid_chi2) == len(self.ms_chi2) and not self.missed and not self.extra
+
+
+def compare_routes(win: HeadingWindow, shape: np.ndarray, opts: HeadingOptions, *, grid_m: float = 0.2,
+                   match_m: float = 1.0, **search_kw) -> RouteComparison:
+    """Global search (:func:`global_search` + :func:`refine`) and the solver's multi-start on ``win``.
+
+    Both end in the same acceptance: :func:`~shoal.solve._heading.fit_heading` with ``opts.fit``
+    and :func:`~shoal.solve._heading.group_fits` at ``opts.cluster_tol_m``.  The multi-start
+    starts from ``shape`` exactly as the solver does (:func:`~shoal.solve._heading.starts`).
+    """
+    from shoal.solve._heading import multistart, starts
+
+    t0 = time.perf_counter()
+    g = global_search(win, grid_m=grid_m, chi2_alpha=opts.fit.chi2_alpha, **search_kw)
+    gc, npol = refine(win, g, opts.fit, cluster_tol_m=opts.cluster_tol_m)
+    t1 = time.perf_counter()
+    X0 = np.asarray(shape, float) - np.asarray(shape, float)[win.origin]
+    ms, _, _ = multistart(win, starts(win, X0, opts), opts)
+    t2 = time.perf_counter()
+
+    def q(c):
+        return c.fit.P[:, -1] - c.fit.P[win.origin, -1]
+
+    def near(c, others):
+        return any(np.sqrt(np.mean(np.sum((q(c) - q(o)) ** 2, axis=1))) <= match_m for o in others)
+
+    missed = tuple(round(c.fit.chi2, 2) for c in gc if not near(c, ms))
+    extra = tuple(round(c.fit.chi2, 2) for c in ms if not near(c, gc))
+    return RouteComparison(tuple(round(c.fit.chi2, 2) for c in gc), tuple(round(c.fit.chi2, 2) for c in ms),
+                           missed, extra, npol, t1 - t0, t2 - t1, g.truncated)
