@@ -5,6 +5,12 @@
 equations of a Jacobian stored as row blocks (``cols``, ``vals`` of shape
 (m, k)).  The numpy fallback uses ``np.bincount``; both give the same sums
 (``tests/test_solve_speed.py`` checks them against ``J^T W J``).
+
+``grid_expand(args, cap, ...)`` is one interval of the global search's pruned
+enumeration (:mod:`shoal.solve.global_search`; the comment above it says exactly
+what is evaluated), with ``merge_hash`` its merge lattice.  The numba version
+runs ``prange`` over chunks of states; the numpy version is a breadth-first
+expansion of the same grid (same evaluation count, same states).
 """
 
 from __future__ import annotations

@@ -5,8 +5,9 @@ unknowns can be put on a grid and searched exhaustively, pruned by the
 constraints (Mathematica examined 1e7 possibilities per second).  This module
 does that for the Method-2 window problem (:class:`~shoal.solve._heading.HeadingWindow`,
 model ``"along"``: each robot moves along its compass heading with unknown
-speed ``0 <= s <= v_max``), and is the reference that proves the multi-start
-route (:func:`shoal.solve._heading.multistart`) found every candidate.
+speed ``0 <= s <= v_max``), and is the reference the multi-start route
+(:func:`shoal.solve._heading.multistart`) is checked against
+(:func:`compare_routes`, ``benchmarks/equivalence_global_search.py``).
 
 What is enumerated, exactly
 ---------------------------
@@ -18,36 +19,49 @@ What is enumerated, exactly
    step`` initial states.
 2. **Each interval.**  For every state, every robot's displacement along its
    heading is enumerated on a ``grid_m`` grid from 0 to ``v_max * dt``
-   (about ``v_max dt / grid_m`` values per robot, extended by three
-   bound tolerances either side with the multi-start's hinge penalty added
-   to the chi-square), robot by robot
-   (origin first): as soon as both ends of a range are known the range is
-   evaluated and the partial assignment pruned when the range misses by
-   more than ``k_sigma`` sigmas (the paper's range bounds) or when its
-   cumulative chi-square exceeds the acceptance limit (the same chi-square
-   test as the multi-start; the window's range sigma must cover the grid
-   quantisation, about ``grid_m``).
-   The speed bounds are the grid's limits plus the tolerant hinge (the
-   paper's maximum-speed constraint); the heading sign holds by construction.
+   (extended by three bound tolerances either side with the multi-start's
+   hinge penalty added to the chi-square), robot by robot (origin first): as
+   soon as both ends of a range are known the range is evaluated and the
+   partial assignment pruned when the range misses by more than ``k_sigma``
+   sigmas (the paper's range bounds) or when its cumulative chi-square
+   exceeds the acceptance limit (the same chi-square test as the multi-start,
+   times ``prune_factor``).  ``slack_m`` (default 0) is subtracted from every
+   range miss before it is tested and squared: with it the test bounds the
+   chi-square of any configuration within ``slack_m / 2`` per robot of the
+   grid point from below.
 3. **Merging.**  Surviving states whose relative configurations fall in the
    same cell of a ``merge_m`` lattice are merged (the lowest cumulative
-   chi-square is kept), so the state count is bounded by the volume of the
-   feasible set, not by the number of paths (``merge_m`` default 3 grid
-   cells: a finer lattice multiplies the states by up to ``3^(2 n - 2)``).
-4. **Candidates.**  The final states (every grid point within tolerance) are
-   clustered by single linkage at ``link_m``
-   (:func:`~shoal.solve._heading.cluster_configurations`).
+   chi-square is kept; in the kernel as the survivors come, then across
+   chunks), so the state count is bounded by the volume of the feasible set,
+   not by the number of paths.  Merging is lossy: the state kept may fail
+   later where a merged one would not.  ``merge_slack=True`` adds the
+   distance a merge can move a representative (``2 sqrt(2) merge_m`` per
+   range and merge) to the slack of the later intervals, which makes the
+   search keep a representative of every grid path within tolerance, at the
+   cost of many more states.
+4. **Grid candidates.**  The final states (every grid point within
+   tolerance) are clustered by single linkage at ``link_m``
+   (:func:`~shoal.solve._heading.cluster_configurations`).  These are
+   regions of the grid, not solutions: one basin of the objective often
+   leaves several separate regions on its slopes.
+5. **Candidates** (:func:`refine`): grid states (a greedy cover at
+   ``pick_m``) are polished with the multi-start's fit and accepted by its
+   chi-square test, and the passing fits grouped as the multi-start groups
+   its own (:func:`~shoal.solve._heading.group_fits`).  Both routes then
+   count candidates by the same definition.
 
-Exhaustive up to the grid: every path of the true motion has a grid path
-within ``grid_m / 2`` per robot per step, which the tolerance accepts.  The
-kernel is JIT-compiled with numba (``cache=True``; the first call compiles,
-about a second) and falls back to a vectorised numpy breadth-first expansion
-of the same enumeration (same evaluation count) without it.
+The kernel (:func:`shoal.solve._kernels.grid_expand`) is JIT-compiled with numba
+(``cache=True``; the first call compiles, a few seconds) and falls back to a
+vectorised numpy breadth-first expansion of the same enumeration (same
+evaluation count, same states) without it.
 
-Limitations: ranges must be at the first node for the initial shape (the
-synchronous reference problems of :func:`sync_case`); a range whose two ends
-lie more than one interval apart is skipped (never the case in TDMA logs,
-where the ends are milliseconds apart); no cross-track freedom.
+Limitations: the first node's shape is rigid, so a basin that needs the first
+node's shape flexed within the range noise can be missed (measured in
+``docs/method2.md``: the multi-start then finds candidates this search does
+not); ranges must be at the first node for the initial shape (the synchronous
+reference problems of :func:`sync_case`); a range whose two ends lie more than
+one interval apart is skipped (never the case in TDMA logs, where the ends are
+milliseconds apart); no cross-track freedom.
 """
 
 from __future__ import annotations
@@ -63,8 +77,8 @@ from shoal.geometry import classical_mds, reflect, rotation_matrix
 from shoal.solve._heading import HeadingOptions, HeadingWindow, cluster_configurations, window_from_arrays
 from shoal.solve._kernels import HAVE_NUMBA, grid_expand, merge_hash
 
-__all__ = ["GlobalSearchResult", "HAVE_NUMBA", "RouteComparison", "compare_routes", "global_search", "random_sync_case", "refine",
-           "sync_case"]
+__all__ = ["GlobalSearchResult", "HAVE_NUMBA", "RouteComparison", "compare_routes", "global_search",
+           "random_sync_case", "refine", "sync_case"]
 
 
 @dataclass(frozen=True)
@@ -87,7 +101,10 @@ class GlobalSearchResult:
         States kept after each interval (after merging); the first entry is
         the initial rotation x reflection states.
     n_evaluations : int
-        Grid points (partial speed assignments) whose ranges were evaluated.
+        Grid points examined: one value of one robot's speed grid for one
+        surviving partial assignment, its range rows to the robots already
+        placed tested (points below a pruned partial assignment are not
+        examined and not counted).
     elapsed_s : float
         Wall-clock time of the enumeration (excluding clustering).
     truncated : bool
@@ -145,7 +162,8 @@ def _merge(P, sp, c2, origin, cell):
 
 def global_search(win: HeadingWindow, *, grid_m: float = 0.1, rotation_step_deg: float | None = None,
                   k_sigma: float | None = None, chi2_alpha: float = 1e-3, chi2_limit: float | None = None,
-                  prune_factor: float = 1.0, slack_m: float = 0.0, merge_slack: bool = False, merge_m: float | None = None, link_m: float = 1.0,
+                  prune_factor: float = 1.0, slack_m: float = 0.0, merge_slack: bool = False,
+                  merge_m: float | None = None, link_m: float = 1.0,
                   shape: np.ndarray | None = None, max_states: int = 2_000_000, use_numba: bool | None = None,
                   threads: int = 2) -> GlobalSearchResult:
     """Exhaustive pruned grid search over a Method-2 window (see the module docstring).
@@ -170,6 +188,14 @@ def global_search(win: HeadingWindow, *, grid_m: float = 0.1, rotation_step_deg:
         quantile with the window's degrees of freedom.
     chi2_limit : float, optional
         That limit given directly.
+    prune_factor : float
+        Prune at this multiple of the acceptance limit (the polished
+        candidates of :func:`refine` are accepted by the limit itself).
+    slack_m : float
+        Subtracted from every range miss before it is tested (m).
+    merge_slack : bool
+        Add what merging can move a representative to the slack of later
+        intervals (lossless over the grid paths; many more states).
     merge_m : float, optional
         Lattice cell for merging states (m); default ``3 * grid_m``.
     link_m : float
@@ -181,7 +207,7 @@ def global_search(win: HeadingWindow, *, grid_m: float = 0.1, rotation_step_deg:
     use_numba : bool, optional
         Default: numba when installed.
     threads : int
-        Threads of the numba kernel (states split in equal chunks).
+        Threads of the numba kernel (``prange`` over equal chunks of states).
 
     Returns
     -------
