@@ -130,7 +130,7 @@ def _make_options(spec: MethodSpec, kwargs: dict[str, Any]):
 def solve(heartbeats: Sequence[Heartbeat] | Epochs, *, method: str = "speed", origin: int | None = None,
           period_s: float | None = None, sound_speed_mps: float = 1500.0,
           rng: np.random.Generator | int | None = None, blas_threads: int | None = 1,
-          **options: Any) -> Solution:
+          clusters: str = "auto", **options: Any) -> Solution:
     """The swarm's configuration at every heartbeat cycle of a log.
 
     Parameters
@@ -152,6 +152,12 @@ def solve(heartbeats: Sequence[Heartbeat] | Epochs, *, method: str = "speed", or
         BLAS threads while solving (needs ``threadpoolctl``; None: leave as
         is).  The solver factorises many small matrices, for which
         multi-threaded OpenBLAS is up to 30x slower on a loaded 2-core machine.
+    clusters : {"auto", "on", "off"}
+        Solve the swarm as several constellations with different origins,
+        merged on their shared robots (:mod:`shoal.solve.swarm`, Method 1
+        only).  ``"auto"``: when some robot was never ranged with the origin
+        (a swarm wider than the acoustic range); ``"on"``: always (with
+        speed); ``"off"``: never (one constellation, the rest multilaterated).
     **options
         Method options, e.g. ``window=4``, ``n_rotations=24``; see
         :class:`SpeedOptions`.
@@ -181,6 +187,8 @@ def solve(heartbeats: Sequence[Heartbeat] | Epochs, *, method: str = "speed", or
     """
     if method not in _METHODS:
         raise ValueError(f"unknown method {method!r}; available: {', '.join(available_methods())}")
+    if clusters not in ("auto", "on", "off"):
+        raise ValueError(f"The 'clusters' parameter of solve must be 'auto', 'on' or 'off'. Got {clusters!r} instead.")
     spec = _METHODS[method]
     opts = _make_options(spec, options)
     ep = heartbeats if isinstance(heartbeats, Epochs) else build_epochs(
@@ -195,7 +203,33 @@ def solve(heartbeats: Sequence[Heartbeat] | Epochs, *, method: str = "speed", or
                              "(use a method without speed)")
     gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
     with _blas_limit(blas_threads):
+        if clusters != "off" and _swarm_applies(method, ep, oi, opts, clusters):
+            from shoal.solve.swarm import solve_swarm
+            sol = solve_swarm(ep, oi, SpeedOptions(**_speed_kwargs(opts)))
+            return replace(sol, method=method, options={**sol.options, **({"picked": "speed"} if method == "auto"
+                                                                           else {})})
         return spec.run(ep, oi, opts, gen)
+
+
+def _speed_kwargs(opts) -> dict[str, Any]:
+    if isinstance(opts, SpeedOptions):
+        return {f.name: getattr(opts, f.name) for f in fields(SpeedOptions)}
+    return {} if getattr(opts, "window", None) is None else {"window": opts.window}
+
+
+def _swarm_applies(method: str, ep: Epochs, oi: int, opts, clusters: str) -> bool:
+    """Whether ``solve`` takes the merged-constellations path (Method 1 data only)."""
+    if method not in ("speed", "auto"):
+        return False
+    hs = ep.has_speed()
+    if method == "auto" and not bool(np.all(hs)):
+        return False
+    if not hs.any() or ep.n_robots < 4:
+        return False
+    if clusters == "on":
+        return True
+    from shoal.solve.swarm import needs_clusters
+    return needs_clusters(ep, oi)
 
 
 def _blas_limit(n: int | None):

@@ -54,6 +54,13 @@ class CycleEstimate:
         Standard deviation of the configuration's rotation, degrees (inf: free).
     solve_time_s : float
         Wall-clock time spent on this cycle.
+    robot_flip_risk : ndarray of bool, shape (n_robots,), optional
+        Per robot: placed, but not braced by a robust quadrilateral of ranges
+        (it could reflect across a line of its neighbours); such a robot is
+        not ``unique``.  None when the method does not run the diagnostic.
+    robot_reason : tuple of str
+        Per robot, why it is not ``unique`` ("" when it is, or not reported;
+        empty tuple when the method gives no per-robot reasons).
     """
 
     cycle: int
@@ -73,6 +80,8 @@ class CycleEstimate:
     n_rejected: int
     rotation_std_deg: float
     solve_time_s: float = 0.0
+    robot_flip_risk: np.ndarray | None = None
+    robot_reason: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,636 @@
+"""Whole swarm (paper sections 8 and 10): several constellations, merged into one.
+
+When the swarm is wider than the acoustic range, no single origin hears
+everyone.  Then, like GPS receivers that see different satellites, the swarm
+is solved in pieces:
+
+1. **Clusters** (:func:`cluster_range_graph`): constellations with different
+   origins, each the origin's range-graph neighbourhood, chosen greedily so
+   that every robot is in one and neighbouring clusters share robots.
+2. **Per cluster**: Method 1 (:func:`shoal.solve._speed.solve_speed`) runs
+   on the cluster's robots only (:func:`restrict_epochs`); a committed
+   cluster solution is already in the compass (north) frame.
+3. **Merge** (:func:`merge_clusters`, :func:`check_merge`): each committed
+   cluster is mapped onto the configuration built so far by a rigid
+   alignment on the shared robots.  Handedness-safe: the best proper fit is
+   compared explicitly with the best mirror-image fit, and a merge is
+   refused when the mirror fits better, when it needs more than a small
+   rotation (both pieces are north-referenced, so a large rotation is a red
+   flag), when the shared robots are too few or too collinear to tell a
+   mirror from a rotation, or when they do not agree (RMS / largest residual).
+4. **Joint refinement**: one window fit of the whole merged swarm (all ranges
+   between every pair, odometry, the fixed-lag prior while tracking), tested
+   by chi-square like any candidate; once committed it is tracked, warm
+   started, cycle by cycle, and the clusters only serve to bring in robots
+   not yet placed or to start again when the track is lost.
+5. **Uniqueness per robot** (:func:`shoal.geometry.rigidity.flip_risk`): a
+   robot not braced by a robust quadrilateral of ranges is not ``unique``
+   (``ambiguous``, with the reason in the cycle message and in
+   ``CycleEstimate.robot_reason``).
+
+Positions are relative to the chosen origin robot, as everywhere in shoal.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from shoal.geometry import reflect, rigid_align
+from shoal.geometry.rigidity import flip_risk
+from shoal.solve._fit import fit_window, relative_covariance, rotation_std, _normal_matrix
+from shoal.solve._result import CycleEstimate, Solution
+from shoal.solve._speed import SpeedOptions, _placeable, _shift, _Track, _trackable, place_remaining, solve_speed
+from shoal.solve._window import make_window, marginal_prior, prior_for
+from shoal.solve.epochs import Epochs, RangeArrays
+
+__all__ = ["Cluster", "MergeCheck", "SwarmOptions", "check_merge", "cluster_range_graph", "merge_clusters",
+           "needs_clusters", "restrict_epochs", "solve_swarm"]
+
+
+@dataclass(frozen=True)
+class SwarmOptions:
+    """How the swarm is cut into constellations and merged back.
+
+    Attributes
+    ----------
+    min_pair_frac : float
+        Two robots are neighbours in the range graph when ranged in at least
+        this fraction of the first ``graph_cycles`` cycles.
+    graph_cycles : int
+        Cycles the range graph is read from (the start of the log).
+    max_cluster : int
+        At most this many robots per cluster (origin's best-ranged neighbours).
+    min_overlap : int
+        A new cluster must share at least this many robots with those chosen.
+    init_cycles : int
+        Per-cluster Method 1 runs on windows of at most this many cycles
+        (the joint track carries on afterwards).
+    max_merge_rotation_deg : float
+        Committed cluster solutions are north-referenced; a merge needing a
+        larger rotation is refused.
+    merge_tol_m : float
+        RMS residual on the shared robots above which a merge is refused.
+    merge_max_m : float
+        Largest residual of a shared robot above which a merge is refused.
+    min_shared_spread_m : float
+        Smallest singular value (RMS spread, m) of the centred shared robots:
+        below it they are too collinear to tell a mirror image from a rotation.
+    flip_d_min_m : float
+        Robust-quadrilateral threshold of the flip-risk diagnostic (m); 5 sigma of 0.1 m ranges.
+    """
+
+    min_pair_frac: float = 0.3
+    graph_cycles: int = 6
+    max_cluster: int = 40
+    min_overlap: int = 6
+    init_cycles: int = 6
+    max_merge_rotation_deg: float = 5.0
+    merge_tol_m: float = 1.0
+    merge_max_m: float = 2.5
+    min_shared_spread_m: float = 3.0
+    flip_d_min_m: float = 0.5
+
+
+# ---------------------------------------------------------------------------------------
+# range graph and clusters
+
+
+def pair_counts(ep: Epochs, k0: int = 0, k1: int | None = None) -> np.ndarray:
+    """Number of cycles in ``k0..k1`` in which each pair of robots was ranged, (n, n), symmetric."""
+    R = ep.ranges
+    k1 = ep.n_cycles - 1 if k1 is None else k1
+    sel = (R.cycle >= k0) & (R.cycle <= k1) & (R.rx != R.tx)
+    a, b, c = R.rx[sel], R.tx[sel], R.cycle[sel]
+    n = ep.n_robots
+    key = np.unique(np.stack([np.minimum(a, b), np.maximum(a, b), c], axis=1), axis=0)
+    out = np.zeros((n, n), np.int64)
+    np.add.at(out, (key[:, 0], key[:, 1]), 1)
+    return out + out.T
+
+
+def needs_clusters(ep: Epochs, origin: int) -> bool:
+    """Whether some robot with ranges in the log was never ranged with the origin (index)."""
+    R = ep.ranges
+    active = np.zeros(ep.n_robots, bool)
+    active[R.rx] = True
+    active[R.tx] = True
+    heard = np.zeros(ep.n_robots, bool)
+    heard[R.tx[R.rx == origin]] = True
+    heard[R.rx[R.tx == origin]] = True
+    heard[origin] = True
+    return bool(np.any(active & ~heard))
+
+
+@dataclass(frozen=True)
+class Cluster:
+    """One constellation of the swarm.
+
+    Attributes
+    ----------
+    origin : int
+        Global robot index of the cluster's origin.
+    robots : ndarray of int
+        Global robot indices, origin first.
+    """
+
+    origin: int
+    robots: np.ndarray
+
+
+def cluster_range_graph(counts: np.ndarray, origin: int, *, min_count: int = 1, max_cluster: int = 40,
+                        min_overlap: int = 6, allowed: np.ndarray | None = None) -> list[Cluster]:
+    """Cover the range graph with overlapping neighbourhoods (greedy set cover).
+
+    Parameters
+    ----------
+    counts : ndarray, shape (n, n)
+        Symmetric pair counts (e.g. cycles ranged, :func:`pair_counts`).
+    origin : int
+        The swarm's origin: the first cluster is its neighbourhood.
+    min_count : int
+        Pairs with ``counts >= min_count`` are edges.
+    max_cluster : int
+        Cluster size cap (the origin's neighbours with the most counts kept).
+    min_overlap : int
+        Each new cluster shares at least this many robots with the covered ones
+        (so it can be merged); a component that cannot be reached so gets its
+        own cluster anyway, reported as not mergeable by the merge.
+    allowed : ndarray of bool, optional
+        Robots that may be in clusters (e.g. those with speed logs).
+
+    Returns
+    -------
+    list of Cluster
+        The origin's first; every allowed robot with an edge is in at least one.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> n = 12   # robots on a line 10 m apart, heard to 25 m: neighbourhoods of 5
+    >>> x = 10.0 * np.arange(n)
+    >>> C = (np.abs(x[:, None] - x[None]) <= 25).astype(int); np.fill_diagonal(C, 0)
+    >>> [c.origin for c in cluster_range_graph(C, 0, min_overlap=2)]
+    [0, 2, 4, 6, 8, 10]
+    """
+    n = len(counts)
+    A = np.asarray(counts) >= min_count
+    np.fill_diagonal(A, False)
+    ok = np.ones(n, bool) if allowed is None else np.asarray(allowed, bool).copy()
+    A &= ok[:, None] & ok[None, :]
+
+    def hood(c):
+        nb = np.flatnonzero(A[c])
+        if nb.size > max_cluster - 1:
+            nb = nb[np.argsort(-counts[c, nb], kind="stable")[:max_cluster - 1]]
+        return np.concatenate([[c], np.sort(nb)]).astype(np.int64)
+
+    need = ok & A.any(axis=1)
+    need[origin] = True
+    clusters = [Cluster(int(origin), hood(origin))]
+    covered = np.zeros(n, bool)
+    covered[clusters[0].robots] = True
+    while np.any(need & ~covered):
+        best, best_gain = None, 0
+        for c in np.flatnonzero(covered & ok):
+            h = hood(c)
+            gain = int(np.sum(need[h] & ~covered[h]))
+            if gain > best_gain and int(np.sum(covered[h])) >= min_overlap:
+                best, best_gain = int(c), gain
+        if best is None:  # nothing reachable with enough overlap: start a new piece
+            left = np.flatnonzero(need & ~covered)
+            best = int(left[np.argmax(A[left].sum(axis=1))])
+        h = hood(best)
+        clusters.append(Cluster(best, h))
+        covered[h] = True
+    return clusters
+
+
+def restrict_epochs(ep: Epochs, robots: np.ndarray) -> Epochs:
+    """The log seen by ``robots`` only: their heartbeats and the ranges among them.
+
+    Robot indices are renumbered to ``0..len(robots)-1`` in sorted-id order
+    (``robots`` may be in any order); cycles and their boundaries are kept.
+    """
+    robots = np.sort(np.asarray(robots, np.int64))
+    loc = np.full(ep.n_robots, -1, np.int64)
+    loc[robots] = np.arange(len(robots))
+    h = loc[ep.hb_robot] >= 0
+    R = ep.ranges
+    r = (loc[R.rx] >= 0) & (loc[R.tx] >= 0)
+    Rs = R.select(r)
+    Rs = RangeArrays(loc[Rs.rx], loc[Rs.tx], Rs.t_rx, Rs.t_tx, Rs.r, Rs.cycle, Rs.heartbeat)
+    return Epochs(ep.ids[robots], ep.period_s, ep.boundaries, loc[ep.hb_robot[h]], ep.hb_t[h], ep.hb_cycle[h],
+                  ep.depth_m[h], ep.heading_deg[h], ep.speed_mps[h], Rs, ep.sound_speed_mps)
+
+
+def _window_epochs(ep: Epochs, k0: int, k1: int) -> Epochs:
+    """Cycles ``k0..k1`` of ``ep`` (renumbered from 0), with one period of heartbeats either side."""
+    t0, t1 = ep.boundaries[k0], ep.boundaries[k1 + 1]
+    p = ep.period_s
+    h = (ep.hb_t >= t0 - p) & (ep.hb_t < t1 + 0.5 * p)
+    # keep the motion samples around the window, but only heartbeats of k0..k1 decide its cycles
+    R = ep.ranges
+    r = (R.cycle >= k0) & (R.cycle <= k1)
+    Rs = R.select(r)
+    Rs = RangeArrays(Rs.rx, Rs.tx, Rs.t_rx, Rs.t_tx, Rs.r, Rs.cycle - k0, Rs.heartbeat)
+    return Epochs(ep.ids, p, ep.boundaries[k0:k1 + 2], ep.hb_robot[h], ep.hb_t[h],
+                  np.clip(ep.hb_cycle[h] - k0, 0, k1 - k0), ep.depth_m[h], ep.heading_deg[h], ep.speed_mps[h],
+                  Rs, ep.sound_speed_mps)
+
+
+# ---------------------------------------------------------------------------------------
+# merge
+
+
+@dataclass(frozen=True)
+class MergeCheck:
+    """The verdict on mapping one cluster's configuration onto the merged one.
+
+    Attributes
+    ----------
+    accepted : bool
+    reason : str
+        Why it was refused ("" when accepted).
+    n_shared : int
+        Robots placed in both.
+    rms_m, max_m : float
+        Residuals of the best proper (rotation + translation) fit on them, metres.
+    mirror_rms_m : float
+        RMS of the best mirror-image fit (the explicit handedness check).
+    rotation_deg : float
+        Rotation of the proper fit, degrees.
+    mirrored : bool
+        Whether the cluster is (or would have to be) a mirror image of the merged one.
+    translation : ndarray, shape (2,)
+        The fit's translation (metres), ``merged = R cluster + t``.
+    rotation : ndarray, shape (2, 2)
+    """
+
+    accepted: bool
+    reason: str
+    n_shared: int
+    rms_m: float = float("nan")
+    max_m: float = float("nan")
+    mirror_rms_m: float = float("nan")
+    rotation_deg: float = float("nan")
+    mirrored: bool = False
+    translation: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    rotation: np.ndarray = field(default_factory=lambda: np.eye(2))
+
+    def apply(self, Y: np.ndarray) -> np.ndarray:
+        """Map cluster positions (n, 2) into the merged frame."""
+        return np.asarray(Y, float) @ self.rotation.T + self.translation
+
+
+def check_merge(cluster_pos: np.ndarray, merged_pos: np.ndarray, opts: SwarmOptions = SwarmOptions()) -> MergeCheck:
+    """Can a cluster's configuration be merged onto the merged one?  (handedness-safe)
+
+    Parameters
+    ----------
+    cluster_pos, merged_pos : ndarray, shape (n, 2)
+        The same robots (rows), in the cluster's frame and in the merged frame
+        (north, east; m); NaN rows are not placed in that one.  Both are
+        north-referenced (Method 1's committed solutions are).
+
+    Returns
+    -------
+    MergeCheck
+        Refused when fewer than 3 robots are shared, when they are too
+        collinear (spread below ``min_shared_spread_m``) to tell a mirror from
+        a rotation, when the mirror-image fit is better than the proper one,
+        when the proper fit needs more than ``max_merge_rotation_deg``, or when
+        its residuals exceed ``merge_tol_m`` (RMS) / ``merge_max_m`` (largest).
+    """
+    Y = np.asarray(cluster_pos, float)
+    X = np.asarray(merged_pos, float)
+    sh = np.all(np.isfinite(Y), axis=1) & np.all(np.isfinite(X), axis=1)
+    ns = int(sh.sum())
+    if ns < 3:
+        return MergeCheck(False, f"only {ns} shared robot(s); at least 3 are needed", ns)
+    Ys, Xs = Y[sh], X[sh]
+    spread = float(np.linalg.svd(Xs - Xs.mean(axis=0), compute_uv=False)[-1] / np.sqrt(ns))
+    proper = rigid_align(Ys, Xs, allow_reflection=False)
+    mirror = rigid_align(reflect(Ys), Xs, allow_reflection=False)
+    res = np.linalg.norm(proper.apply(Ys) - Xs, axis=1)
+    rot = float(np.rad2deg(proper.angle))
+    mirrored = bool(mirror.rms_m < proper.rms_m)
+    out = dict(n_shared=ns, rms_m=proper.rms_m, max_m=float(res.max()), mirror_rms_m=mirror.rms_m,
+               rotation_deg=rot, mirrored=mirrored, translation=proper.translation, rotation=proper.rotation)
+    if spread < opts.min_shared_spread_m:
+        return MergeCheck(False, f"the {ns} shared robots are nearly collinear (spread {spread:.1f} m < "
+                                 f"{opts.min_shared_spread_m:g} m): a mirror image cannot be told apart", **out)
+    if mirrored:
+        return MergeCheck(False, f"mirror image: the reflected fit (RMS {mirror.rms_m:.2f} m) beats the proper "
+                                 f"one (RMS {proper.rms_m:.2f} m) on {ns} shared robots", **out)
+    if abs(rot) > opts.max_merge_rotation_deg:
+        return MergeCheck(False, f"needs a rotation of {rot:.1f} deg (> {opts.max_merge_rotation_deg:g} deg): "
+                                 "both pieces should be in the compass frame", **out)
+    if proper.rms_m > opts.merge_tol_m or res.max() > opts.merge_max_m:
+        return MergeCheck(False, f"shared robots disagree: RMS {proper.rms_m:.2f} m, largest {res.max():.2f} m "
+                                 f"(limits {opts.merge_tol_m:g} / {opts.merge_max_m:g} m)", **out)
+    return MergeCheck(True, "", **out)
+
+
+def merge_clusters(pieces: list[np.ndarray], reference: int = 0,
+                   opts: SwarmOptions = SwarmOptions()) -> tuple[np.ndarray, np.ndarray, list[MergeCheck | None]]:
+    """Merge cluster configurations into the frame of ``pieces[reference]``.
+
+    Parameters
+    ----------
+    pieces : list of ndarray, shape (n, 2) each
+        Each cluster's positions of every robot of the swarm (NaN: not in
+        that cluster or not placed), in its own north-referenced frame.
+    reference : int
+        The piece whose frame is kept (the one of the swarm's origin).
+
+    Returns
+    -------
+    merged : ndarray, shape (n, 2)
+        Positions in the reference frame (NaN: no merged piece places them);
+        a robot in several pieces gets the mean of their mapped positions.
+    source : ndarray of int, shape (n,)
+        First piece that placed each robot (-1 none).
+    checks : list of MergeCheck or None
+        Per piece: the last check made (None for the reference, or a piece never tried).
+
+    Pieces are tried in rounds, each against everything merged so far, until
+    no more can be added; a refused piece contributes nothing.
+    """
+    n = len(pieces[reference])
+    acc = np.zeros((n, 2))
+    cnt = np.zeros(n)
+    source = np.full(n, -1, np.int64)
+    ref = np.asarray(pieces[reference], float)
+    ok = np.all(np.isfinite(ref), axis=1)
+    acc[ok] += ref[ok]
+    cnt[ok] += 1
+    source[ok] = reference
+    checks: list[MergeCheck | None] = [None] * len(pieces)
+    left = [i for i in range(len(pieces)) if i != reference]
+    progress = True
+    while left and progress:
+        progress = False
+        merged = np.where(cnt[:, None] > 0, acc / np.maximum(cnt, 1)[:, None], np.nan)
+        # the piece sharing most robots first
+        order = sorted(left, key=lambda i: -int(np.sum(np.all(np.isfinite(pieces[i]), axis=1) & (cnt > 0))))
+        for i in order:
+            Y = np.asarray(pieces[i], float)
+            chk = check_merge(Y, merged, opts)
+            checks[i] = chk
+            if not chk.accepted:
+                continue
+            Z = chk.apply(Y)
+            okz = np.all(np.isfinite(Z), axis=1)
+            acc[okz] += Z[okz]
+            cnt[okz] += 1
+            source[okz & (source < 0)] = i
+            left.remove(i)
+            progress = True
+            break
+    merged = np.where(cnt[:, None] > 0, acc / np.maximum(cnt, 1)[:, None], np.nan)
+    return merged, source, checks
+
+
+# ---------------------------------------------------------------------------------------
+# driver
+
+
+def _cluster_solutions(ep: Epochs, clusters: list[Cluster], k0: int, k1: int, opts: SpeedOptions):
+    """Method 1 on each cluster over cycles k0..k1: per cluster, per cycle, positions (n, 2) or None."""
+    sub_t = _window_epochs(ep, k0, k1) if (k0, k1) != (0, ep.n_cycles - 1) else ep
+    out = []
+    for cl in clusters:
+        sub = restrict_epochs(sub_t, cl.robots)
+        o = int(np.searchsorted(sub.ids, ep.ids[cl.origin]))
+        sol = solve_speed(sub, o, opts)
+        glob = np.searchsorted(ep.ids, sub.ids)
+        per = {}
+        for c in sol.cycles:
+            if c.status != "unique":
+                continue
+            X = np.full((ep.n_robots, 2), np.nan)
+            ok = c.robot_status == "unique"
+            X[glob[ok]] = c.positions[ok]
+            per[k0 + c.cycle] = X
+        out.append(per)
+    return out
+
+
+def solve_swarm(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions(),
+                swarm: SwarmOptions = SwarmOptions(), *, cluster_hook=None) -> Solution:
+    """Method 1 over the whole swarm by merged constellations (see the module docstring).
+
+    Parameters
+    ----------
+    ep : Epochs
+    origin : int
+        Index of the swarm's origin robot (positions are relative to it).
+    opts : SpeedOptions
+        Method 1's options, for each cluster and the joint refinement.
+    swarm : SwarmOptions
+    cluster_hook : callable, optional
+        ``hook(cluster_index, cycle, positions) -> positions``: a test seam to
+        tamper with a cluster's committed solution before it is merged.
+
+    Returns
+    -------
+    Solution
+        ``method`` ``"speed"``, ``options["clusters"]`` the clusters' origin ids.
+    """
+    n = ep.n_robots
+    has_motion = ep.has_speed()
+    counts = pair_counts(ep, 0, min(ep.n_cycles, swarm.graph_cycles) - 1)
+    ncyc = min(ep.n_cycles, swarm.graph_cycles)
+    clusters = cluster_range_graph(counts, origin, min_count=max(1, int(np.ceil(swarm.min_pair_frac * ncyc))),
+                                   max_cluster=swarm.max_cluster, min_overlap=swarm.min_overlap,
+                                   allowed=has_motion)
+    cluster_sol: dict[int, list] = {}   # first cycle of a batch -> per-cluster results
+    batch_of: dict[int, int] = {}
+
+    def cluster_positions(k: int) -> list[np.ndarray]:
+        if k not in batch_of:
+            k0 = max(0, k - opts.window + 1) if k >= swarm.init_cycles else 0
+            k1 = min(ep.n_cycles - 1, max(k, k0 + swarm.init_cycles - 1))
+            res = _cluster_solutions(ep, clusters, k0, k1, opts)
+            for kk in range(k, k1 + 1):
+                batch_of[kk] = k0
+            cluster_sol[k0] = res
+        res = cluster_sol[batch_of[k]]
+        pcs = []
+        for ci, per in enumerate(res):
+            X = per.get(k)
+            if X is None:
+                X = np.full((n, 2), np.nan)
+            elif cluster_hook is not None:
+                X = np.asarray(cluster_hook(ci, k, X.copy()), float)
+            pcs.append(X)
+        return pcs
+
+    cycles = []
+    track: _Track | None = None
+    t_last = float(ep.hb_t.max())
+    for k in range(ep.n_cycles):
+        if k > 0 and ep.boundaries[k + 1] > t_last + 0.5 * ep.period_s:
+            break
+        t_start = time.perf_counter()
+        k0 = max(0, k - opts.window + 1)
+        t_end = ep.boundaries[k + 1]
+        depth = ep.depth(np.arange(n), np.full(n, t_end))
+        notes: list[str] = []
+        nfev = 0
+        fit = fwin = None
+        merged = None
+        # 1. pieces, only while something is not tracked
+        need_pieces = track is None or bool(np.any(has_motion & ~np.isin(np.arange(n), track.win.robots)
+                                                   & _recently_ranged(ep, k)))
+        if need_pieces:
+            pcs = cluster_positions(k)
+            ref = next(i for i, c in enumerate(clusters) if c.origin == origin)
+            n_comm = sum(bool(np.any(np.isfinite(p))) for p in pcs)
+            if np.any(np.isfinite(pcs[ref])):
+                merged, _, checks = merge_clusters(pcs, ref, swarm)
+                bad = [(ci, ch) for ci, ch in enumerate(checks) if ch is not None and not ch.accepted
+                       and np.any(np.isfinite(pcs[ci]))]
+                n_ok = sum(1 for ci, ch in enumerate(checks) if ch is not None and ch.accepted) + 1
+                notes.append(f"{len(clusters)} constellations, {n_comm} committed, {n_ok} merged")
+                for ci, ch in bad:
+                    notes.append(f"constellation of robot {int(ep.ids[clusters[ci].origin])} not merged: {ch.reason}")
+            else:
+                notes.append(f"{len(clusters)} constellations, {n_comm} committed; the origin's is not yet")
+        # 2. joint refinement: track (warm start), joining robots from the merged pieces
+        if track is not None:
+            stay = _trackable(ep, track.win.robots, origin, k0, k)
+            P_old = _shift(ep, track, make_window(ep, stay, origin, k0, k, noise=opts.noise))
+            join = []
+            if merged is not None:
+                new = np.flatnonzero(np.all(np.isfinite(merged), axis=1) & ~np.isin(np.arange(n), stay))
+                if new.size:
+                    # the merged pieces must agree with the track on the shared robots
+                    end = np.full((n, 2), np.nan)
+                    end[stay] = P_old[:, -1] - P_old[list(stay).index(origin), -1]
+                    chk = check_merge(merged, end, swarm)
+                    if chk.accepted:
+                        join = [int(j) for j in new]
+                        merged_in_track = chk.apply(merged)
+                    else:
+                        notes.append(f"merged constellations disagree with the track: {chk.reason}")
+            robots = np.concatenate([stay, np.array(join, np.int64)])
+            fwin = make_window(ep, robots, origin, k0, k, noise=opts.noise)
+            if opts.carry_prior and k0 == track.win.cycles[0] + 1:
+                fwin = prior_for(fwin, *marginal_prior(track.win, track.fit.x, track.fit.keep))
+            P0 = np.full((fwin.n, fwin.n_nodes, 2), np.nan)
+            P0[:len(stay)] = P_old
+            for q, j in enumerate(join):
+                P0[len(stay) + q] = (merged_in_track[j] + P_old[list(stay).index(origin), -1]
+                                     + fwin.drn[len(stay) + q] - fwin.drn[len(stay) + q, -1])
+            P0 = P0 - P0[fwin.origin, 0]
+            f = fit_window(fwin, fwin.pack(P0), opts.fit)
+            nfev += f.nfev
+            if f.passed:
+                fit = f
+                notes.append(f"tracking the merged swarm ({fwin.n} robots, chi-square {f.chi2:.1f}, dof {f.dof}, "
+                             f"{f.n_rejected} ranges rejected" + (f", {len(join)} joined" if join else "") + ")")
+            else:
+                notes.append(f"merged swarm no longer fits ({f.message}); merging again")
+                track = None
+                if merged is None:
+                    pcs = cluster_positions(k)
+                    ref = next(i for i, c in enumerate(clusters) if c.origin == origin)
+                    if np.any(np.isfinite(pcs[ref])):
+                        merged, _, _ = merge_clusters(pcs, ref, swarm)
+        status = "unresolved"
+        rot_std = float("inf")
+        if fit is None and merged is not None:
+            placed = np.flatnonzero(np.all(np.isfinite(merged), axis=1))
+            order = [int(j) for j in placed if j != origin]
+            robots = np.array([origin] + order, np.int64)
+            if len(robots) >= 3:
+                fwin = make_window(ep, robots, origin, k0, k, noise=opts.noise)
+                X = merged[robots] - merged[origin]
+                P0 = X[:, None, :] + fwin.drn - fwin.drn[:, -1:, :]
+                P0 = P0 - P0[0, 0]
+                f = fit_window(fwin, fwin.pack(P0), opts.fit)
+                nfev += f.nfev
+                if f.passed:
+                    rs = rotation_std(fwin, f, _normal_matrix(fwin, f))
+                    end = f.P[:, -1] - f.P[fwin.origin, -1]
+                    moved = float(np.sqrt(np.mean(np.sum((end - X) ** 2, axis=1))))
+                    if rs > np.deg2rad(opts.max_rotation_std_deg):
+                        notes.append(f"joint refinement: rotation std {np.rad2deg(rs):.1f} deg > "
+                                     f"{opts.max_rotation_std_deg} deg; waiting")
+                        status = "ambiguous"
+                    elif moved > 2 * opts.consistency_tol_m:
+                        notes.append(f"joint refinement moved the merged configuration by {moved:.2f} m RMS; "
+                                     "not committed")
+                        status = "ambiguous"
+                    else:
+                        fit = f
+                        rot_std = rs
+                        notes.append(f"joint refinement of {fwin.n} robots fits (chi-square {f.chi2:.1f}, "
+                                     f"dof {f.dof}, {f.n_rejected} ranges rejected, rotation std "
+                                     f"{np.rad2deg(rs):.2f} deg)")
+                else:
+                    notes.append(f"joint refinement does not fit ({f.message})")
+                    status = "ambiguous"
+        positions = np.full((n, 2), np.nan)
+        sigma = np.full((n, 2), np.nan)
+        cov = np.full((n, 2, 2), np.nan)
+        robot_status = np.full(n, "unresolved", dtype=object)
+        reason = [""] * n
+        risk = np.zeros(n, bool)
+        cands: tuple[np.ndarray, ...] = ()
+        if fit is not None:
+            status = "unique"
+            track = _Track(fwin, fit)
+            if not np.isfinite(rot_std):
+                rot_std = rotation_std(fwin, fit, _normal_matrix(fwin, fit))
+            q = fit.P[:, -1] - fit.P[fwin.origin, -1]
+            positions[fwin.robots] = q
+            cv = relative_covariance(fwin, fit)
+            cov[fwin.robots] = cv
+            sigma[fwin.robots] = np.sqrt(np.stack([cv[:, 0, 0], cv[:, 1, 1]], axis=1))
+            fr = flip_risk(q, np.stack([fwin.a[fit.keep], fwin.b[fit.keep]], axis=1), d_min_m=swarm.flip_d_min_m)
+            robot_status[fwin.robots] = np.where(fr.at_risk, "ambiguous", "unique")
+            for li, g in enumerate(fwin.robots):
+                reason[g] = fr.reason[li]
+                risk[g] = fr.at_risk[li]
+            risk[origin] = False
+            robot_status[origin] = "unique"
+            reason[origin] = ""
+            if risk.any():
+                ids_r = [int(ep.ids[g]) for g in np.flatnonzero(risk)]
+                notes.append(f"{len(ids_r)} robot(s) not placed uniquely (flip risk): "
+                             + ", ".join(f"{i}: {reason[g]}" for i, g in zip(ids_r[:5], np.flatnonzero(risk)[:5]))
+                             + (" ..." if len(ids_r) > 5 else ""))
+            cands = (positions.copy(),)
+        elif merged is not None and status == "ambiguous":
+            positions = merged - merged[origin]
+            robot_status[np.all(np.isfinite(positions), axis=1)] = "ambiguous"
+            cands = (positions.copy(),)
+        for g in np.flatnonzero(robot_status == "unresolved"):
+            if not reason[g]:
+                reason[g] = "not placed: no committed constellation places it" if has_motion[g] else \
+                    "no speed log"
+        cycles.append(CycleEstimate(
+            cycle=k, t=float(t_end), status=status, message="; ".join(notes), positions=positions,
+            robot_status=robot_status, depth=depth, sigma=sigma, covariance=cov, candidates=cands,
+            n_candidates=len(cands), cost=float(fit.chi2) if fit is not None else float("nan"),
+            dof=int(fit.dof) if fit is not None else 0, nfev=int(nfev),
+            n_rejected=int(fit.n_rejected) if fit is not None else 0,
+            rotation_std_deg=float(np.rad2deg(rot_std)), solve_time_s=time.perf_counter() - t_start,
+            robot_flip_risk=risk, robot_reason=tuple(reason)))
+    options = {**asdict(opts), "swarm": asdict(swarm),
+               "clusters": [int(ep.ids[c.origin]) for c in clusters]}
+    return Solution("speed", ep.ids.copy(), int(ep.ids[origin]), ep.period_s, tuple(cycles), options=options)
+
+
+def _recently_ranged(ep: Epochs, k: int) -> np.ndarray:
+    R = ep.ranges
+    sel = (R.cycle >= max(0, k - 1)) & (R.cycle <= k)
+    out = np.zeros(ep.n_robots, bool)
+    out[R.rx[sel]] = True
+    out[R.tx[sel]] = True
+    return out
