@@ -82,9 +82,9 @@ class FlipRisk:
         True where the robot is not braced by a robust quadrilateral: it could
         reflect across a line of its neighbours (or is not placed at all).
     robustness_m : ndarray, shape (n,)
-        Best quadrilateral robustness found for the robot (the smallest
-        ``b sin^2 theta`` of its four triangles), metres; 0 with fewer than
-        three braced neighbours.
+        Best quadrilateral robustness of the robot with three braced
+        neighbours (the smallest ``b sin^2 theta`` of its four triangles),
+        metres; 0 with fewer than three braced neighbours.
     reason : tuple of str
         Why each robot is at risk ("" when it is not).
     """
@@ -175,6 +175,9 @@ def flip_risk(positions: np.ndarray, edges: np.ndarray, *, d_min_m: float = 1.0,
             if rob[i] < d_min_m:
                 braced[i] = False
                 changed = True
+    for i in np.flatnonzero(placed):   # the final figures, against the final braced set (order-free)
+        nb = nbrs[i][braced[nbrs[i]]]
+        rob[i] = _best_quad(int(i), nb, X, max_neighbours)
     reasons = []
     for i in range(n):
         if braced[i]:

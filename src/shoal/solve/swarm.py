@@ -155,8 +155,9 @@ def cluster_range_graph(counts: np.ndarray, origin: int, *, min_count: int = 1, 
     max_cluster : int
         Cluster size cap (the origin's neighbours with the most counts kept).
     min_overlap : int
-        Each new cluster shares at least this many robots with the covered ones
-        (so it can be merged); a component that cannot be reached so gets its
+        Each new cluster shares at least this many robots with the covered
+        ones when any candidate can (so it can be merged), else as many as
+        possible (at least 3); a component that cannot be reached so gets its
         own cluster anyway, reported as not mergeable by the merge.
     allowed : ndarray of bool, optional
         Robots that may be in clusters (e.g. those with speed logs).
@@ -193,13 +194,17 @@ def cluster_range_graph(counts: np.ndarray, origin: int, *, min_count: int = 1, 
     covered = np.zeros(n, bool)
     covered[clusters[0].robots] = True
     while np.any(need & ~covered):
-        best, best_gain = None, 0
+        best, best_key = None, None
         for c in np.flatnonzero(covered & ok):
             h = hood(c)
             gain = int(np.sum(need[h] & ~covered[h]))
-            if gain > best_gain and int(np.sum(covered[h])) >= min_overlap:
-                best, best_gain = int(c), gain
-        if best is None:  # nothing reachable with enough overlap: start a new piece
+            over = int(np.sum(covered[h]))
+            if gain == 0 or over < 3:
+                continue
+            key = (1, gain, over) if over >= min_overlap else (0, over, gain)  # enough overlap first
+            if best_key is None or key > best_key:
+                best, best_key = int(c), key
+        if best is None:  # nothing reachable with 3 shared robots: start a new piece
             left = np.flatnonzero(need & ~covered)
             best = int(left[np.argmax(A[left].sum(axis=1))])
         h = hood(best)
@@ -398,25 +403,22 @@ def merge_clusters(pieces: list[np.ndarray], reference: int = 0,
 # driver
 
 
-def _cluster_solutions(ep: Epochs, clusters: list[Cluster], k0: int, k1: int, opts: SpeedOptions):
-    """Method 1 on each cluster over cycles k0..k1: per cluster, per cycle, positions (n, 2) or None."""
+def _cluster_solution(ep: Epochs, cl: Cluster, k0: int, k1: int, opts: SpeedOptions) -> dict[int, np.ndarray]:
+    """Method 1 on one cluster over cycles k0..k1: {cycle: positions (n, 2)} of its committed cycles."""
     sub_t = _window_epochs(ep, k0, k1) if (k0, k1) != (0, ep.n_cycles - 1) else ep
-    out = []
-    for cl in clusters:
-        sub = restrict_epochs(sub_t, cl.robots)
-        o = int(np.searchsorted(sub.ids, ep.ids[cl.origin]))
-        sol = solve_speed(sub, o, opts)
-        glob = np.searchsorted(ep.ids, sub.ids)
-        per = {}
-        for c in sol.cycles:
-            if c.status != "unique":
-                continue
-            X = np.full((ep.n_robots, 2), np.nan)
-            ok = c.robot_status == "unique"
-            X[glob[ok]] = c.positions[ok]
-            per[k0 + c.cycle] = X
-        out.append(per)
-    return out
+    sub = restrict_epochs(sub_t, cl.robots)
+    o = int(np.searchsorted(sub.ids, ep.ids[cl.origin]))
+    sol = solve_speed(sub, o, opts)
+    glob = np.searchsorted(ep.ids, sub.ids)
+    per = {}
+    for c in sol.cycles:
+        if c.status != "unique":
+            continue
+        X = np.full((ep.n_robots, 2), np.nan)
+        ok = c.robot_status == "unique"
+        X[glob[ok]] = c.positions[ok]
+        per[k0 + c.cycle] = X
+    return per
 
 
 def solve_swarm(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions(),
@@ -439,35 +441,56 @@ def solve_swarm(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions(),
     -------
     Solution
         ``method`` ``"speed"``, ``options["clusters"]`` the clusters' origin ids.
+        Per cycle, ``robot_flip_risk`` and ``robot_reason`` say which robots
+        are not placed uniquely and why.
     """
     n = ep.n_robots
     has_motion = ep.has_speed()
-    counts = pair_counts(ep, 0, min(ep.n_cycles, swarm.graph_cycles) - 1)
     ncyc = min(ep.n_cycles, swarm.graph_cycles)
+    counts = pair_counts(ep, 0, ncyc - 1)
     clusters = cluster_range_graph(counts, origin, min_count=max(1, int(np.ceil(swarm.min_pair_frac * ncyc))),
                                    max_cluster=swarm.max_cluster, min_overlap=swarm.min_overlap,
                                    allowed=has_motion)
-    cluster_sol: dict[int, list] = {}   # first cycle of a batch -> per-cluster results
-    batch_of: dict[int, int] = {}
+    ref = 0  # the origin's cluster
+    cache: dict[tuple[int, int], dict[int, np.ndarray]] = {}   # (batch start, cluster) -> {cycle: positions}
+    batch: dict[int, int] = {}                                  # cycle -> batch start
 
-    def cluster_positions(k: int) -> list[np.ndarray]:
-        if k not in batch_of:
+    def pieces(k: int, which) -> list[np.ndarray]:
+        """Committed cluster configurations at cycle k (all-NaN where not committed or not asked for)."""
+        if k not in batch:
             k0 = max(0, k - opts.window + 1) if k >= swarm.init_cycles else 0
             k1 = min(ep.n_cycles - 1, max(k, k0 + swarm.init_cycles - 1))
-            res = _cluster_solutions(ep, clusters, k0, k1, opts)
             for kk in range(k, k1 + 1):
-                batch_of[kk] = k0
-            cluster_sol[k0] = res
-        res = cluster_sol[batch_of[k]]
-        pcs = []
-        for ci, per in enumerate(res):
-            X = per.get(k)
+                batch.setdefault(kk, k0)
+        k0 = batch[k]
+        k1 = min(ep.n_cycles - 1, max(k, k0 + swarm.init_cycles - 1))
+        out = []
+        for ci, cl in enumerate(clusters):
+            X = None
+            if ci in which:
+                if (k0, ci) not in cache:
+                    cache[(k0, ci)] = _cluster_solution(ep, cl, k0, k1, opts)
+                X = cache[(k0, ci)].get(k)
             if X is None:
                 X = np.full((n, 2), np.nan)
             elif cluster_hook is not None:
                 X = np.asarray(cluster_hook(ci, k, X.copy()), float)
-            pcs.append(X)
-        return pcs
+            out.append(X)
+        return out
+
+    def merge_all(k: int, notes: list[str]):
+        pcs = pieces(k, range(len(clusters)))
+        n_comm = sum(bool(np.any(np.isfinite(p))) for p in pcs)
+        if not np.any(np.isfinite(pcs[ref])):
+            notes.append(f"{len(clusters)} constellations, {n_comm} committed; the origin's is not yet")
+            return None
+        merged, _, checks = merge_clusters(pcs, ref, swarm)
+        n_ok = 1 + sum(1 for ch in checks if ch is not None and ch.accepted)
+        notes.append(f"{len(clusters)} constellations, {n_comm} committed, {n_ok} merged")
+        for ci, ch in enumerate(checks):
+            if ch is not None and not ch.accepted and np.any(np.isfinite(pcs[ci])):
+                notes.append(f"constellation of robot {int(ep.ids[clusters[ci].origin])} not merged: {ch.reason}")
+        return merged - merged[origin]
 
     cycles = []
     track: _Track | None = None
@@ -483,49 +506,55 @@ def solve_swarm(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions(),
         nfev = 0
         fit = fwin = None
         merged = None
-        # 1. pieces, only while something is not tracked
-        need_pieces = track is None or bool(np.any(has_motion & ~np.isin(np.arange(n), track.win.robots)
-                                                   & _recently_ranged(ep, k)))
-        if need_pieces:
-            pcs = cluster_positions(k)
-            ref = next(i for i, c in enumerate(clusters) if c.origin == origin)
-            n_comm = sum(bool(np.any(np.isfinite(p))) for p in pcs)
-            if np.any(np.isfinite(pcs[ref])):
-                merged, _, checks = merge_clusters(pcs, ref, swarm)
-                bad = [(ci, ch) for ci, ch in enumerate(checks) if ch is not None and not ch.accepted
-                       and np.any(np.isfinite(pcs[ci]))]
-                n_ok = sum(1 for ci, ch in enumerate(checks) if ch is not None and ch.accepted) + 1
-                notes.append(f"{len(clusters)} constellations, {n_comm} committed, {n_ok} merged")
-                for ci, ch in bad:
-                    notes.append(f"constellation of robot {int(ep.ids[clusters[ci].origin])} not merged: {ch.reason}")
-            else:
-                notes.append(f"{len(clusters)} constellations, {n_comm} committed; the origin's is not yet")
-        # 2. joint refinement: track (warm start), joining robots from the merged pieces
+        status = "unresolved"
+        rot_std = float("inf")
+        # 1. tracking the merged swarm: warm start; robots not in it join from their clusters
         if track is not None:
             stay = _trackable(ep, track.win.robots, origin, k0, k)
             P_old = _shift(ep, track, make_window(ep, stay, origin, k0, k, noise=opts.noise))
-            join = []
-            if merged is not None:
-                new = np.flatnonzero(np.all(np.isfinite(merged), axis=1) & ~np.isin(np.arange(n), stay))
-                if new.size:
-                    # the merged pieces must agree with the track on the shared robots
-                    end = np.full((n, 2), np.nan)
-                    end[stay] = P_old[:, -1] - P_old[list(stay).index(origin), -1]
-                    chk = check_merge(merged, end, swarm)
-                    if chk.accepted:
-                        join = [int(j) for j in new]
-                        merged_in_track = chk.apply(merged)
-                    else:
-                        notes.append(f"merged constellations disagree with the track: {chk.reason}")
-            robots = np.concatenate([stay, np.array(join, np.int64)])
-            fwin = make_window(ep, robots, origin, k0, k, noise=opts.noise)
-            if opts.carry_prior and k0 == track.win.cycles[0] + 1:
-                fwin = prior_for(fwin, *marginal_prior(track.win, track.fit.x, track.fit.keep))
-            P0 = np.full((fwin.n, fwin.n_nodes, 2), np.nan)
-            P0[:len(stay)] = P_old
-            for q, j in enumerate(join):
-                P0[len(stay) + q] = (merged_in_track[j] + P_old[list(stay).index(origin), -1]
-                                     + fwin.drn[len(stay) + q] - fwin.drn[len(stay) + q, -1])
+            oi_s = int(np.flatnonzero(stay == origin)[0])
+            end = np.full((n, 2), np.nan)
+            end[stay] = P_old[:, -1] - P_old[oi_s, -1]
+            wanted = has_motion & ~np.isin(np.arange(n), stay) & _recently_ranged(ep, k)
+            join: dict[int, np.ndarray] = {}
+            if wanted.any():
+                which = [ci for ci, cl in enumerate(clusters) if wanted[cl.robots].any()]
+                for ci, Y in zip(range(len(clusters)), pieces(k, which)):
+                    if ci not in which or not np.any(np.isfinite(Y)):
+                        continue
+                    chk = check_merge(Y, end, swarm)
+                    if not chk.accepted:
+                        notes.append(f"constellation of robot {int(ep.ids[clusters[ci].origin])} not merged "
+                                     f"into the track: {chk.reason}")
+                        continue
+                    Z = chk.apply(Y)
+                    for j in np.flatnonzero(wanted & np.all(np.isfinite(Z), axis=1)):
+                        join.setdefault(int(j), Z[j])
+            base = np.concatenate([stay, np.array(sorted(join), np.int64)])
+            # the rest that can be: multilaterated against the track like GPS receivers (>= 3 ranges)
+            gps = _placeable(ep, base, np.flatnonzero(wanted & ~np.isin(np.arange(n), base)), k0, k, recent=2)
+            robots = np.concatenate([base, np.array(gps, np.int64)])
+
+            def start(robots):
+                fw = make_window(ep, robots, origin, k0, k, noise=opts.noise)
+                if opts.carry_prior and k0 == track.win.cycles[0] + 1:
+                    fw = prior_for(fw, *marginal_prior(track.win, track.fit.x, track.fit.keep))
+                P = np.full((fw.n, fw.n_nodes, 2), np.nan)
+                P[:len(stay)] = P_old
+                for q, j in enumerate(sorted(join)):
+                    li = len(stay) + q
+                    P[li] = join[j] + P_old[oi_s, -1] + fw.drn[li] - fw.drn[li, -1]
+                return fw, P
+
+            fwin, P0 = start(robots)
+            if gps:
+                P0 = place_remaining(fwin, P0)
+                ok = np.all(np.isfinite(P0), axis=(1, 2))
+                if not ok.all():
+                    fwin, P0 = start(robots[ok])
+                    P0 = place_remaining(fwin, P0)
+                gps = [int(g) for g in fwin.robots[len(base):]]
+            join.update({g: None for g in gps})
             P0 = P0 - P0[fwin.origin, 0]
             f = fit_window(fwin, fwin.pack(P0), opts.fit)
             nfev += f.nfev
@@ -536,24 +565,20 @@ def solve_swarm(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions(),
             else:
                 notes.append(f"merged swarm no longer fits ({f.message}); merging again")
                 track = None
-                if merged is None:
-                    pcs = cluster_positions(k)
-                    ref = next(i for i, c in enumerate(clusters) if c.origin == origin)
-                    if np.any(np.isfinite(pcs[ref])):
-                        merged, _, _ = merge_clusters(pcs, ref, swarm)
-        status = "unresolved"
-        rot_std = float("inf")
+        # 2. merge the committed constellations and refine the whole swarm jointly
+        if fit is None:
+            merged = merge_all(k, notes)
         if fit is None and merged is not None:
             placed = np.flatnonzero(np.all(np.isfinite(merged), axis=1))
-            order = [int(j) for j in placed if j != origin]
-            robots = np.array([origin] + order, np.int64)
+            robots = np.array([origin] + [int(j) for j in placed if j != origin], np.int64)
             if len(robots) >= 3:
                 fwin = make_window(ep, robots, origin, k0, k, noise=opts.noise)
-                X = merged[robots] - merged[origin]
+                X = merged[robots]
                 P0 = X[:, None, :] + fwin.drn - fwin.drn[:, -1:, :]
                 P0 = P0 - P0[0, 0]
                 f = fit_window(fwin, fwin.pack(P0), opts.fit)
                 nfev += f.nfev
+                status = "ambiguous"
                 if f.passed:
                     rs = rotation_std(fwin, f, _normal_matrix(fwin, f))
                     end = f.P[:, -1] - f.P[fwin.origin, -1]
@@ -561,11 +586,9 @@ def solve_swarm(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions(),
                     if rs > np.deg2rad(opts.max_rotation_std_deg):
                         notes.append(f"joint refinement: rotation std {np.rad2deg(rs):.1f} deg > "
                                      f"{opts.max_rotation_std_deg} deg; waiting")
-                        status = "ambiguous"
                     elif moved > 2 * opts.consistency_tol_m:
                         notes.append(f"joint refinement moved the merged configuration by {moved:.2f} m RMS; "
                                      "not committed")
-                        status = "ambiguous"
                     else:
                         fit = f
                         rot_std = rs
@@ -574,7 +597,6 @@ def solve_swarm(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions(),
                                      f"{np.rad2deg(rs):.2f} deg)")
                 else:
                     notes.append(f"joint refinement does not fit ({f.message})")
-                    status = "ambiguous"
         positions = np.full((n, 2), np.nan)
         sigma = np.full((n, 2), np.nan)
         cov = np.full((n, 2, 2), np.nan)
@@ -607,7 +629,7 @@ def solve_swarm(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions(),
                              + (" ..." if len(ids_r) > 5 else ""))
             cands = (positions.copy(),)
         elif merged is not None and status == "ambiguous":
-            positions = merged - merged[origin]
+            positions = merged.copy()
             robot_status[np.all(np.isfinite(positions), axis=1)] = "ambiguous"
             cands = (positions.copy(),)
         for g in np.flatnonzero(robot_status == "unresolved"):

@@ -1,0 +1,246 @@
+"""Issue 5: swarms wider than the acoustic range -- clusters, handedness-safe merge, flip risk."""
+
+import numpy as np
+import pytest
+
+from shoal.geometry import reflect, rotation_matrix
+from shoal.geometry.rigidity import flip_risk, triangle_robustness
+from shoal.solve.swarm import (SwarmOptions, check_merge, cluster_range_graph, merge_clusters, needs_clusters,
+                               restrict_epochs)
+
+atol_m = 1e-9  # a nanometre
+
+
+def _disk(n, radius, rng, min_sep=4.0):
+    pts = []
+    while len(pts) < n:
+        p = rng.uniform(-radius, radius, 2)
+        if np.hypot(*p) <= radius and all(np.hypot(*(p - q)) >= min_sep for q in pts):
+            pts.append(p)
+    return np.array(pts)
+
+
+# ---------------------------------------------------------------------------------------- clustering
+
+def test_clusters_cover_every_robot_and_overlap_enough_to_merge():
+    rng = np.random.default_rng(3)
+    X = _disk(60, 75.0, rng)
+    d = np.hypot(*(X[:, None] - X[None]).T)
+    C = (d < 40.0).astype(int)
+    np.fill_diagonal(C, 0)
+    cl = cluster_range_graph(C, 0, min_overlap=6, max_cluster=40)
+    assert cl[0].origin == 0 and cl[0].robots[0] == 0
+    assert len(cl) > 1                               # the origin does not hear everyone
+    covered = np.zeros(60, bool)
+    for c in cl:
+        assert c.robots[0] == c.origin
+        assert np.all(C[c.origin, c.robots[1:]] > 0)  # a cluster is its origin's neighbourhood
+        covered[c.robots] = True
+    assert covered.all()
+    for k in range(1, len(cl)):                       # each new one shares robots with those before it
+        before = np.unique(np.concatenate([c.robots for c in cl[:k]]))
+        assert np.isin(cl[k].robots, before).sum() >= 3
+
+
+def test_cluster_size_cap_and_disallowed_robots():
+    C = np.ones((30, 30), int)
+    np.fill_diagonal(C, 0)
+    allowed = np.ones(30, bool)
+    allowed[[5, 6]] = False
+    cl = cluster_range_graph(C, 0, max_cluster=10, min_overlap=3, allowed=allowed)
+    assert all(len(c.robots) <= 10 for c in cl)
+    members = np.unique(np.concatenate([c.robots for c in cl]))
+    assert 5 not in members and 6 not in members
+    assert set(members) == set(range(30)) - {5, 6}
+
+
+# ---------------------------------------------------------------------------------------- merge
+
+def _pieces(rng, n=40):
+    X = _disk(n, 50.0, rng)
+    left = X[:, 1] < 10.0                 # two halves of the disk sharing a 20 m band
+    right = X[:, 1] > -10.0
+    X = X - X[np.flatnonzero(left)[0]]    # the merged frame: relative to a robot of the left half
+    A = np.where(left[:, None], X, np.nan)
+    # piece B: its own origin (robot of the right part), positions relative to it, small noise
+    ob = int(np.flatnonzero(right & ~left)[0])
+    B = np.where(right[:, None], X - X[ob] + 0.05 * rng.standard_normal(X.shape), np.nan)
+    return X, A, B, left, right
+
+
+def test_merge_recovers_a_translated_piece():
+    rng = np.random.default_rng(1)
+    X, A, B, left, right = _pieces(rng)
+    merged, source, checks = merge_clusters([A, B], 0)
+    assert checks[1].accepted and not checks[1].mirrored
+    assert abs(checks[1].rotation_deg) < 1.0
+    ok = left | right
+    assert np.all(np.isfinite(merged[ok]))
+    assert np.sqrt(np.mean(np.sum((merged[ok] - X[ok]) ** 2, axis=1))) < 0.1
+    assert set(source[right & ~left]) == {1}
+
+
+def test_merge_refuses_a_mirror_image_piece():
+    """A cluster deliberately given a reflected solution is never merged."""
+    rng = np.random.default_rng(2)
+    X, A, B, left, right = _pieces(rng)
+    for mirrored in (reflect(B), B * np.array([-1.0, 1.0]), reflect(B @ rotation_matrix(0.7).T)):
+        chk = check_merge(mirrored, A)
+        assert not chk.accepted
+        assert chk.mirrored and "mirror" in chk.reason
+        assert chk.mirror_rms_m < chk.rms_m
+        merged, source, checks = merge_clusters([A, mirrored], 0)
+        assert not checks[1].accepted
+        only_b = right & ~left
+        assert np.all(np.isnan(merged[only_b]))      # its robots stay unplaced rather than mirrored
+        assert np.allclose(merged[left], A[left], atol=atol_m)
+
+
+def test_merge_refuses_a_large_rotation_and_inconsistent_shared_robots():
+    rng = np.random.default_rng(4)
+    X, A, B, left, right = _pieces(rng)
+    rot = check_merge(B @ rotation_matrix(np.deg2rad(20.0)).T, A)
+    assert not rot.accepted and "rotation" in rot.reason and abs(rot.rotation_deg + 20.0) < 1.0
+    assert check_merge(B @ rotation_matrix(np.deg2rad(2.0)).T, A).accepted  # small: the compass noise
+    bad = B.copy()
+    shared = np.flatnonzero(left & right)
+    bad[shared[:3]] += np.array([3.0, -2.0])          # three shared robots placed elsewhere
+    chk = check_merge(bad, A)
+    assert not chk.accepted and "disagree" in chk.reason
+    assert chk.max_m > SwarmOptions().merge_max_m
+
+
+def test_merge_refuses_too_few_or_collinear_shared_robots():
+    A = np.full((6, 2), np.nan)
+    B = np.full((6, 2), np.nan)
+    A[:4] = [[0, 0], [10, 0], [20, 0.1], [30, 0]]     # shared robots on a line: a mirror cannot be seen
+    B[:4] = A[:4] + [5.0, 5.0]
+    chk = check_merge(B, A)
+    assert not chk.accepted and "collinear" in chk.reason
+    assert not check_merge(B[[0, 1, 4, 5]], A[[0, 1, 4, 5]]).accepted  # 2 shared
+
+
+# ---------------------------------------------------------------------------------------- flip risk
+
+def test_triangle_robustness_reference_values():
+    # equilateral, side 10: b sin^2(60 deg) = 7.5 m; a sliver is ~0
+    p = np.array([0.0, 0.0]), np.array([10.0, 0.0]), np.array([5.0, 5.0 * np.sqrt(3)])
+    assert triangle_robustness(*p) == pytest.approx(7.5)
+    assert triangle_robustness(np.array([0.0, 0]), np.array([10.0, 0]), np.array([20.0, 0.01])) < 1e-4
+
+
+def test_flip_risk_flags_two_neighbours_and_collinear_ones_not_a_braced_quadrilateral():
+    X = np.array([[0.0, 0.0], [12.0, 0.0], [0.0, 12.0], [12.0, 12.0],   # 0-3: braced square + diagonals
+                  [6.0, 30.0],                                       # 4: ranged to 2 only
+                  [30.0, 6.0],                                       # 5: ranged to 1, 3 and 6
+                  [30.0, -20.0]])                                    # 6
+    E = [[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3], [4, 2], [4, 3]]
+    # robot 7 ranged to three nearly collinear robots (on the north axis)
+    X = np.vstack([X, [[-5.0, 40.0], [5.0, 40.0], [15.0, 40.2], [5.0, 50.0]]])
+    E += [[7, 8], [8, 9], [7, 9], [10, 7], [10, 8], [10, 9]]
+    fr = flip_risk(X, np.array(E))
+    assert not fr.at_risk[:4].any()
+    assert all(r == "" for r in fr.reason[:4])
+    assert fr.robustness_m[0] > 1.0
+    assert fr.at_risk[4] and "only 2" in fr.reason[4]
+    assert fr.at_risk[10] and fr.at_risk[7]
+    assert "collinear" in fr.reason[10] or "braced" in fr.reason[10]
+
+
+def test_flip_risk_propagates_a_neighbour_at_risk_braces_nobody():
+    # robot 4 is ranged to 0, 1 and 5; 5 itself is ranged to 2 robots only: 4 has just 2 braced neighbours
+    X = np.array([[0.0, 0.0], [12.0, 0.0], [0.0, 12.0], [12.0, 12.0], [25.0, 5.0], [30.0, -10.0]])
+    E = np.array([[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3], [4, 1], [4, 3], [4, 5], [5, 1]])
+    fr = flip_risk(X, E)
+    assert fr.at_risk[5] and fr.at_risk[4]
+    assert "braced" in fr.reason[4]
+    assert not fr.at_risk[:4].any()
+
+
+def test_flip_risk_is_invariant_to_a_rigid_motion_and_relabelling():
+    rng = np.random.default_rng(5)
+    X = _disk(25, 30.0, rng)
+    d = np.hypot(*(X[:, None] - X[None]).T)
+    i, j = np.nonzero(np.triu(d < 18.0, 1))
+    E = np.stack([i, j], axis=1)
+    a = flip_risk(X, E)
+    perm = rng.permutation(25)
+    inv = np.argsort(perm)
+    Y = X[perm] @ rotation_matrix(1.1).T + [40.0, -7.0]
+    b = flip_risk(Y, inv[E])
+    assert np.array_equal(a.at_risk, b.at_risk[inv])
+    assert np.allclose(a.robustness_m, b.robustness_m[inv])
+
+
+# ---------------------------------------------------------------------------------------- on a simulated swarm
+
+@pytest.fixture(scope="module")
+def sparse_log():
+    from shoal.sim import default_scenario, simulate
+    sc = default_scenario().with_updates(
+        swarm={"n_robots": 30, "cluster_radius_m": 45.0, "min_separation_m": 5.0}, duration_s=28.0,
+        motion={"swarm_radius_m": 45.0, "wander_dps": 4.0}, acoustics={"max_range_m": 40.0})
+    return simulate(sc, rng=11)
+
+
+def _errors(res, sol, c):
+    oi = int(np.searchsorted(sol.ids, sol.origin))
+    tr = res.positions_at(np.full(len(sol.ids), c.t), sol.ids)[:, :2]
+    tr = tr - tr[oi]
+    ok = c.robot_status == "unique"
+    return np.linalg.norm(c.positions[ok] - tr[ok], axis=1)
+
+
+def test_sparse_swarm_is_solved_by_merged_constellations(sparse_log):
+    from shoal.solve import build_epochs, solve
+    ep = build_epochs(sparse_log.heartbeats)
+    assert needs_clusters(ep, 0)
+    sol = solve(sparse_log.heartbeats, method="speed")
+    assert len(sol.options["clusters"]) > 1
+    last = sol.cycles[-1]
+    assert last.status == "unique"
+    assert np.mean(last.robot_status == "unique") > 0.8
+    assert last.robot_flip_risk is not None and len(last.robot_reason) == 30
+    for c in sol.cycles:
+        if c.status == "unique":
+            e = _errors(sparse_log, sol, c)
+            assert np.sqrt(np.mean(e ** 2)) < 3.0          # never a mirror image or a ghost
+        for k in np.flatnonzero(c.robot_status != "unique"):
+            assert c.robot_reason[k]                         # every robot not unique says why
+
+
+def test_a_reflected_cluster_is_refused_and_the_result_stays_right(sparse_log):
+    """Issue 5: one cluster is deliberately given a reflected solution; the merge must not take it."""
+    from shoal.solve import build_epochs
+    from shoal.solve.swarm import solve_swarm
+    ep = build_epochs(sparse_log.heartbeats)
+
+    def mirror_cluster_1(ci, k, X):
+        if ci != 1:
+            return X
+        c = X[np.flatnonzero(np.all(np.isfinite(X), axis=1))[0]]
+        return (X - c) * np.array([1.0, -1.0]) + c   # mirror across the north axis
+
+    from threadpoolctl import threadpool_limits
+    with threadpool_limits(limits=1, user_api="blas"):
+        sol = solve_swarm(ep, 0, cluster_hook=mirror_cluster_1)
+    refused = [c for c in sol.cycles if "not merged: mirror image" in c.message]
+    assert refused, [c.message for c in sol.cycles]
+    for c in sol.cycles:
+        if c.status == "unique":
+            e = _errors(sparse_log, sol, c)
+            assert np.sqrt(np.mean(e ** 2)) < 3.0
+
+
+def test_restrict_epochs_keeps_only_the_cluster(sparse_log):
+    from shoal.solve import build_epochs
+    ep = build_epochs(sparse_log.heartbeats)
+    keep = np.array([7, 2, 20, 11])
+    sub = restrict_epochs(ep, keep)
+    assert sub.ids.tolist() == sorted(ep.ids[keep].tolist())
+    assert np.all(np.isin(sub.ids[sub.ranges.rx], ep.ids[keep])) and np.all(np.isin(sub.ids[sub.ranges.tx],
+                                                                                     ep.ids[keep]))
+    full = np.isin(ep.ranges.rx, keep) & np.isin(ep.ranges.tx, keep)
+    assert len(sub.ranges) == int(full.sum())
+    assert np.allclose(sub.dead_reckon(np.arange(4), np.full(4, 10.0)),
+                       ep.dead_reckon(np.sort(keep), np.full(4, 10.0)))
