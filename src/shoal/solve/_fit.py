@@ -102,10 +102,34 @@ def _normal_matrix(win, fit: Fit) -> np.ndarray:
     return H
 
 
-def _solve_h(H: np.ndarray, B: np.ndarray):
+def _solve_h(H, B: np.ndarray, rows: np.ndarray | None = None):
+    """``H^-1 B`` (only ``rows`` of it when given); None when ``H`` is singular.
+
+    ``H`` dense (Cholesky) or sparse (:func:`shoal.solve._lsq.sparse_factor`,
+    right-hand sides in chunks so only the requested rows are kept).
+    """
+    if sp.issparse(H):
+        from shoal.solve._lsq import sparse_factor
+        try:
+            lu = sparse_factor(H)
+        except RuntimeError:
+            return None
+        if B.ndim == 1:
+            out = lu.solve(B)
+            out = out if rows is None else out[rows]
+        else:
+            parts = []
+            for j in range(0, B.shape[1], 256):
+                Bj = B[:, j:j + 256]
+                X = lu.solve(Bj.toarray() if sp.issparse(Bj) else np.asarray(Bj))
+                parts.append(X if rows is None else X[rows])
+            out = np.concatenate(parts, axis=1) if parts else np.zeros((len(rows) if rows is not None else
+                                                                        B.shape[0], 0))
+        return out if np.all(np.isfinite(out)) else None
     try:
         c = sla.cho_factor(H, check_finite=False)
-        return sla.cho_solve(c, B, check_finite=False)
+        out = sla.cho_solve(c, B, check_finite=False)
+        return out if rows is None else out[rows]
     except (np.linalg.LinAlgError, ValueError):
         return None
 
@@ -148,13 +172,16 @@ def relative_covariance(win, fit: Fit, H: np.ndarray | None = None) -> np.ndarra
     """
     H = _normal_matrix(win, fit) if H is None else H
     cols = _last_node_cols(win)
-    E = np.zeros((win.n_x, 2 * win.n))
-    E[cols.ravel(), np.arange(2 * win.n)] = 1.0
-    C = _solve_h(H, E)
+    if sp.issparse(H):   # unit right-hand sides, made dense a chunk at a time
+        E = sp.csc_matrix((np.ones(2 * win.n), (cols.ravel(), np.arange(2 * win.n))), shape=(win.n_x, 2 * win.n))
+    else:
+        E = np.zeros((win.n_x, 2 * win.n))
+        E[cols.ravel(), np.arange(2 * win.n)] = 1.0
+    C = _solve_h(H, E, rows=cols.ravel())
     out = np.full((win.n, 2, 2), np.nan)
     if C is None:
         return out
-    Cl = C[cols.ravel()].reshape(win.n, 2, win.n, 2)        # cov between last-node entries
+    Cl = C.reshape(win.n, 2, win.n, 2)                       # cov between last-node entries
     o = win.origin
     for i in range(win.n):
         out[i] = Cl[i, :, i, :] + Cl[o, :, o, :] - Cl[i, :, o, :] - Cl[o, :, i, :]

@@ -4,7 +4,11 @@ Why not :func:`scipy.optimize.least_squares` for the window smoother: its
 ``trf`` method factorises the tall Jacobian (SVD) at every step, while the
 smoother's normal matrix ``J^T J`` is small (2 x robots x nodes) and cheap to
 form from the sparse Jacobian; solving it with a Cholesky factorisation is
-5-10x faster here, and the same factor gives the covariance.  The Huber loss
+5-10x faster here, and the same factor gives the covariance.  For large
+problems (a whole swarm of hundreds of robots) ``normal`` may return a sparse
+``H``; it is then factorised by :func:`sparse_factor` (SuperLU with a
+fill-reducing symmetric ordering), so the cost grows with the number of
+ranges rather than with the cube of the number of unknowns.  The Huber loss
 is applied by iteratively reweighted least squares (IRLS), whose weights are
 also what the outlier acceptance test reads.  ``tests/test_solve_speed.py``
 checks that this solver and ``least_squares`` reach the same minimum.
@@ -19,7 +23,7 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
 
-__all__ = ["LMResult", "huber_weights", "levenberg_marquardt"]
+__all__ = ["LMResult", "huber_weights", "levenberg_marquardt", "sparse_factor"]
 
 
 @dataclass(frozen=True)
@@ -47,6 +51,31 @@ def _rho(e: np.ndarray, k: float | None, mask: np.ndarray) -> float:
         return 0.5 * float(e @ e)
     a = np.abs(e)
     return float(np.sum(np.where(a <= k, 0.5 * e * e, k * a - 0.5 * k * k)))
+
+
+def sparse_factor(A: sp.spmatrix):
+    """Factorise a sparse symmetric positive (semi-)definite matrix; ``.solve(b)`` solves it.
+
+    SuperLU with a symmetric minimum-degree ordering and diagonal pivots (the
+    matrix is symmetric and positive definite, so no pivoting is needed):
+    fill-in stays close to a sparse Cholesky factor.  Raises
+    ``RuntimeError`` when the matrix is singular.
+    """
+    from scipy.sparse.linalg import splu
+    return splu(sp.csc_matrix(A), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                options={"SymmetricMode": True})
+
+
+def _damped_step(H, g, damp, sparse: bool):
+    """``-(H + diag(damp))^-1 g``, or None when the damped matrix cannot be factorised."""
+    try:
+        if sparse:
+            step = -sparse_factor(H + sp.diags(damp, format="csc")).solve(g)
+            return step if np.all(np.isfinite(step)) else None
+        c = sla.cho_factor(H + np.diag(damp), check_finite=False)
+        return -sla.cho_solve(c, g, check_finite=False)
+    except (np.linalg.LinAlgError, ValueError, RuntimeError):
+        return None
 
 
 def levenberg_marquardt(fun: Callable[[np.ndarray], np.ndarray],
@@ -82,15 +111,13 @@ def levenberg_marquardt(fun: Callable[[np.ndarray], np.ndarray],
             Jw = sp.diags(w) @ J if sp.issparse(J) else J * w[:, None]
             H = (J.T @ Jw).toarray() if sp.issparse(J) else J.T @ Jw
             g = Jw.T @ e
-        d = np.diag(H).copy()
+        sparse = sp.issparse(H)
+        d = (H.diagonal() if sparse else np.diag(H)).copy()
         d[d <= 0] = 1.0
         improved = False
         for _ in range(12):
-            A = H + lam * np.diag(d)
-            try:
-                c = sla.cho_factor(A, check_finite=False)
-                step = -sla.cho_solve(c, g, check_finite=False)
-            except (np.linalg.LinAlgError, ValueError):
+            step = _damped_step(H, g, lam * d, sparse)
+            if step is None:
                 lam *= 10.0
                 continue
             xn = x + step

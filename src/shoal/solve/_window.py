@@ -42,6 +42,11 @@ from shoal.solve.epochs import Epochs
 
 __all__ = ["SensorNoise", "Window", "make_window"]
 
+#: Window problems with at least this many unknowns assemble and factorise the normal
+#: matrix sparse (below it, dense Cholesky is faster); ``benchmarks/bench_swarm.py``
+#: measures both sides.
+SPARSE_MIN_UNKNOWNS = 1200
+
 
 @dataclass(frozen=True)
 class SensorNoise:
@@ -277,8 +282,21 @@ class Window:
         return sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
                              shape=(self.n_res, self.n_x))
 
-    def normal_equations(self, x: np.ndarray, e: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``H = J^T W J`` (dense) and ``g = J^T W e`` without forming J (row-block kernel)."""
+    @property
+    def is_sparse(self) -> bool:
+        """Whether :meth:`normal_equations` returns a sparse ``H`` (``n_x >= SPARSE_MIN_UNKNOWNS``)."""
+        return self.n_x >= SPARSE_MIN_UNKNOWNS
+
+    def normal_equations(self, x: np.ndarray, e: np.ndarray, w: np.ndarray):
+        """``H = J^T W J`` and ``g = J^T W e`` without forming J (row-block kernel).
+
+        ``H`` is a dense ndarray for small problems, a ``scipy.sparse.csc_matrix``
+        with the same entries when ``n_x >= SPARSE_MIN_UNKNOWNS`` (each range
+        touches 8 unknowns, so ``H`` has about 64 non-zeros per range and the
+        cost grows with the number of ranges, not with ``n_x^2``).
+        """
+        if self.is_sparse:
+            return self._normal_sparse(x, e, w)
         nx = self.n_x
         H = np.zeros((nx, nx))
         g = np.zeros(nx)
@@ -297,6 +315,50 @@ class Window:
                 continue
             accumulate_normal(H, g, c, v, ww, ee)
         return H, g
+
+    def _sparse_pattern(self, blocks):
+        """CSC structure of ``H`` (every block's entries and the diagonal) and each entry's slot."""
+        if not hasattr(self, "_spat"):
+            nx = self.n_x
+            keys, sizes = [], []
+            for bi, (c, v) in enumerate(blocks):
+                if self.n_prior and bi == len(blocks) - 1:
+                    c0 = c[0]
+                    k = (c0[None, :] * nx + c0[:, None]).ravel()    # (row i, col j) at [i, j] -> col-major key
+                else:
+                    k = (c[:, None, :] * nx + c[:, :, None]).ravel()  # product [r, i, j]: row c_i, col c_j
+                keys.append(k)
+                sizes.append(k.size)
+            keys.append(np.arange(nx) * (nx + 1))
+            allk = np.concatenate(keys)
+            uk, inv = np.unique(allk, return_inverse=True)
+            col, row = np.divmod(uk, nx)
+            indptr = np.searchsorted(col, np.arange(nx + 1)).astype(np.int64)
+            slots = np.split(inv, np.cumsum(sizes))[:len(blocks)]
+            object.__setattr__(self, "_spat", (indptr, row.astype(np.int64), len(uk), slots))
+        return self._spat
+
+    def _normal_sparse(self, x, e, w):
+        nx = self.n_x
+        blocks = self._blocks(x)
+        indptr, indices, nnz, slots = self._sparse_pattern(blocks)
+        data = np.zeros(nnz)
+        g = np.zeros(nx)
+        start = 0
+        for bi, (c, v) in enumerate(blocks):
+            m = len(c)
+            ww = w[start:start + m]
+            ee = e[start:start + m]
+            start += m
+            vw = v * ww[:, None]
+            if self.n_prior and bi == len(blocks) - 1:
+                cc = c[0]
+                data += np.bincount(slots[bi], weights=(v.T @ vw).ravel(), minlength=nnz)
+                np.add.at(g, cc, vw.T @ ee)
+                continue
+            data += np.bincount(slots[bi], weights=(vw[:, :, None] * v[:, None, :]).ravel(), minlength=nnz)
+            g += np.bincount(c.ravel(), weights=(vw * ee[:, None]).ravel(), minlength=nx)
+        return sp.csc_matrix((data, indices, indptr), shape=(nx, nx)), g
 
     def range_mask(self, keep_ranges: np.ndarray) -> np.ndarray:
         """Residual mask from a per-range keep mask (odometry and priors always kept)."""

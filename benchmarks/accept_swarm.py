@@ -1,0 +1,128 @@
+"""Acceptance study for sparse swarms (issue 5): wider than the acoustic range, many seeds.
+
+Scenarios: ``examples/sparse60.toml`` (60 robots over ~150 m) and
+``examples/sparse200.toml`` (200 robots over ~250 m), pings heard to 50 m,
+range noise 0.1 m, 2 % multipath outliers; ``--cycles`` cycles each.
+``shoal.solve`` takes the merged-constellations path by itself (the origin
+does not hear everyone).  Per seed, over the robot-cycles after the 3rd
+cycle (cycle index >= 3) of every robot but the origin:
+
+* ``committed``: fraction with status ``unique``;
+* ``rmse_m``: RMS error of the committed ones against the truth, relative to
+  the origin in the north frame (what the estimate CSV claims);
+* ``shape_rmse_m``: the same after the best rigid motion (rotation and
+  translation) per cycle -- the configuration's shape, without the common
+  rotation that only the compass and speed logs can fix (and the origin's
+  own error, common to every row);
+* ``mirror``: cycles where a committed configuration is a mirror image
+  (the mirror-image fit to the truth beats the proper one by 1 m RMS or more);
+* ``wrong``: cycles committed more than ``--wrong-m`` RMS off the truth.
+
+Run:  python benchmarks/accept_swarm.py --scenario examples/sparse60.toml --seeds 20 [--jobs 1] [--json OUT]
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import argparse
+import json
+import time
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+
+
+def run_seed(seed: int, scenario: str, cycles: int, wrong_m: float, first_cycle: int):
+    from shoal.geometry import reflect, rigid_align
+    from shoal.sim import load_scenario, simulate
+    from shoal.solve import solve
+
+    sc = load_scenario(scenario).with_updates(duration_s=4.0 * cycles)
+    res = simulate(sc, rng=seed)
+    t0 = time.perf_counter()
+    sol = solve(res.heartbeats, method="speed")
+    dt = time.perf_counter() - t0
+    oi = int(np.searchsorted(sol.ids, sol.origin))
+    n_rows = n_comm = 0
+    se = se_shape = 0.0
+    mirror = wrong = 0
+    for c in sol.cycles:
+        if c.cycle < first_cycle:
+            continue
+        others = np.ones(len(sol.ids), bool)
+        others[oi] = False
+        n_rows += int(others.sum())
+        ok = (c.robot_status == "unique") & others & np.all(np.isfinite(c.positions), axis=1)
+        n_comm += int(ok.sum())
+        if ok.sum() < 3:
+            continue
+        tr = res.positions_at(np.full(len(sol.ids), c.t), sol.ids)[:, :2]
+        tr = tr - tr[oi]
+        e = np.linalg.norm(c.positions[ok] - tr[ok], axis=1)
+        se += float(np.sum(e ** 2))
+        P, T = c.positions[ok], tr[ok]
+        prop = rigid_align(P, T)           # shape: after the best rotation and translation
+        se_shape += float(np.sum((prop.apply(P) - T) ** 2))
+        mir = rigid_align(reflect(P), T)
+        if mir.rms_m + 1.0 <= prop.rms_m:
+            mirror += 1
+        if np.sqrt(np.mean(e ** 2)) > wrong_m:
+            wrong += 1
+    return {"seed": seed, "robots": len(sol.ids), "cycles": len(sol.cycles),
+            "clusters": len(sol.options.get("clusters", [])), "rows": n_rows, "committed_rows": n_comm,
+            "committed": n_comm / max(n_rows, 1),
+            "rmse_m": float(np.sqrt(se / n_comm)) if n_comm else float("nan"),
+            "shape_rmse_m": float(np.sqrt(se_shape / n_comm)) if n_comm else float("nan"),
+            "sse": se, "sse_shape": se_shape, "mirror_cycles": mirror, "wrong_cycles": wrong,
+            "solve_s": dt, "s_per_cycle": dt / max(len(sol.cycles), 1),
+            "first_unique_cycle": sol.first_unique_cycle}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", default="examples/sparse60.toml")
+    ap.add_argument("--seeds", type=int, default=20)
+    ap.add_argument("--first-seed", type=int, default=1)
+    ap.add_argument("--cycles", type=int, default=15)
+    ap.add_argument("--first-cycle", type=int, default=3, help="count robot-cycles from this cycle index on")
+    ap.add_argument("--wrong-m", type=float, default=3.0)
+    ap.add_argument("--jobs", type=int, default=1)
+    ap.add_argument("--json", default=None)
+    a = ap.parse_args(argv)
+    seeds = list(range(a.first_seed, a.first_seed + a.seeds))
+    args = ([a.scenario] * len(seeds), [a.cycles] * len(seeds), [a.wrong_m] * len(seeds),
+            [a.first_cycle] * len(seeds))
+    if a.jobs > 1:
+        with ProcessPoolExecutor(a.jobs) as ex:
+            rows = list(ex.map(run_seed, seeds, *args))
+    else:
+        rows = [run_seed(s, *(x[0] for x in args)) for s in seeds]
+    print(f"{'seed':>5} {'clusters':>8} {'unique@':>7} {'committed':>9} {'rmse_m':>7} {'shape_m':>7} "
+          f"{'mirror':>6} {'wrong':>5} {'s/cycle':>7}")
+    for r in rows:
+        fu = "-" if r["first_unique_cycle"] is None else r["first_unique_cycle"]
+        print(f"{r['seed']:>5} {r['clusters']:>8} {fu:>7} {r['committed']:>9.3f} {r['rmse_m']:>7.3f} "
+              f"{r['shape_rmse_m']:>7.3f} {r['mirror_cycles']:>6} {r['wrong_cycles']:>5} {r['s_per_cycle']:>7.3f}")
+    n_rows = sum(r["rows"] for r in rows)
+    n_comm = sum(r["committed_rows"] for r in rows)
+    summary = {
+        "scenario": a.scenario, "seeds": len(rows), "cycles": a.cycles, "from_cycle": a.first_cycle,
+        "committed_frac": n_comm / max(n_rows, 1),
+        "min_seed_committed_frac": float(min(r["committed"] for r in rows)),
+        "pooled_rmse_m": float(np.sqrt(sum(r["sse"] for r in rows) / max(n_comm, 1))),
+        "pooled_shape_rmse_m": float(np.sqrt(sum(r["sse_shape"] for r in rows) / max(n_comm, 1))),
+        "mirror_cycles": int(sum(r["mirror_cycles"] for r in rows)),
+        "wrong_cycles": int(sum(r["wrong_cycles"] for r in rows)),
+        "mean_s_per_cycle": float(np.mean([r["s_per_cycle"] for r in rows])),
+    }
+    print(json.dumps(summary, indent=1))
+    if a.json:
+        with open(a.json, "w") as fh:
+            json.dump({"summary": summary, "rows": rows}, fh, indent=1)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,145 @@
+"""Scale benchmark for whole-swarm solving (issue 5): sparse normal equations, 200 and 1000 robots.
+
+Targets (issue 5): 200 robots under 1 s per cycle, 1000 robots (sparse,
+range-limited) over 10 cycles under 60 s, memory under 4 GiB.  Printed:
+
+1. ``joint fit``: one joint window refinement of the whole swarm (all robots,
+   ``--window`` cycles, every range and odometry term, Huber loss, outlier
+   rounds, then rotation std and per-robot covariance) -- the work of one
+   tracking cycle -- started 0.3 m off the truth, with the normal matrix
+   dense (Cholesky) and sparse (SuperLU, fill-reducing ordering); both must
+   reach the same minimum.
+2. ``full solve``: ``shoal.solve`` on the whole log (clusters searched by
+   Method 1, merged, tracked), time per cycle split into cycles where
+   clusters were solved and tracking cycles (``--full`` robots; 0 skips).
+3. Peak resident memory of the process (``ru_maxrss``).
+
+Wall-clock seconds (``_s``) and CPU seconds of this process (``_cpu_s``) are
+both printed: on a shared, loaded machine the CPU figure is the one to
+compare (one BLAS thread, one core).
+
+Scenarios: ``examples/sparse200.toml`` scaled to ``n`` robots at the same
+density (disk radius ``125 m * sqrt(n / 200)``), pings heard to 50 m.
+
+Run:  python benchmarks/bench_swarm.py [--fit 200 1000] [--full 200] [--full-cycles 8] [--json OUT]
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import argparse
+import json
+import resource
+import time
+import warnings
+
+import numpy as np
+
+
+def _scenario(n: int, cycles: int):
+    from shoal.sim import load_scenario
+    here = os.path.dirname(os.path.abspath(__file__))
+    sc = load_scenario(os.path.join(here, "..", "examples", "sparse200.toml"))
+    r = 125.0 * np.sqrt(n / 200.0)
+    return sc.with_updates(swarm={"n_robots": n, "cluster_radius_m": r}, motion={"swarm_radius_m": r},
+                           duration_s=4.0 * cycles)
+
+
+def _simulate(n, cycles, seed):
+    from shoal.sim import simulate
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")   # TDMA slots shorter than a frame: not modelled, not relevant here
+        return simulate(_scenario(n, cycles), rng=seed)
+
+
+def joint_fit(n: int, window: int, seed: int, modes=("dense", "sparse")) -> list[dict]:
+    import shoal.solve._window as W
+    from shoal.solve import build_epochs
+    from shoal.solve._fit import _normal_matrix, fit_window, relative_covariance, rotation_std
+
+    res = _simulate(n, window + 2, seed)
+    ep = build_epochs(res.heartbeats)
+    robots = np.arange(ep.n_robots)
+    k0, k1 = 1, window
+    rng = np.random.default_rng(seed)
+    rows, ref = [], None
+    for mode in modes:
+        saved = W.SPARSE_MIN_UNKNOWNS
+        W.SPARSE_MIN_UNKNOWNS = 1 if mode == "sparse" else 10 ** 12
+        try:
+            c0 = time.process_time()
+            t0 = time.perf_counter()
+            win = W.make_window(ep, robots, 0, k0, k1)
+            tr = np.stack([res.positions_at(np.full(ep.n_robots, t), ep.ids)[:, :2] for t in win.nodes_t], axis=1)
+            x0 = win.pack(tr + 0.3 * np.random.default_rng(seed).standard_normal(tr.shape))
+            t1 = time.perf_counter()
+            f = fit_window(win, x0)
+            t2 = time.perf_counter()
+            H = _normal_matrix(win, f)
+            rs = rotation_std(win, f, H)
+            cv = relative_covariance(win, f, H)
+            t3 = time.perf_counter()
+            c3 = time.process_time()
+        finally:
+            W.SPARSE_MIN_UNKNOWNS = saved
+        same = None if ref is None else float(np.max(np.abs(f.x - ref)))
+        ref = f.x if ref is None else ref
+        rows.append({"case": f"joint fit {n} robots", "mode": mode, "unknowns": win.n_x, "ranges": win.n_ranges,
+                     "build_s": round(t1 - t0, 3), "fit_s": round(t2 - t1, 3), "cov_s": round(t3 - t2, 3),
+                     "cycle_s": round(t3 - t0, 3), "cycle_cpu_s": round(c3 - c0, 3), "nfev": f.nfev, "chi2": round(f.chi2, 3), "passed": f.passed,
+                     "rotation_std_deg": round(float(np.rad2deg(rs)), 3),
+                     "finite_cov": bool(np.isfinite(cv).all()),
+                     "max_dx_vs_dense_m": same})
+    _ = rng
+    return rows
+
+
+def full_solve(n: int, cycles: int, seed: int) -> dict:
+    from shoal.solve import solve
+    res = _simulate(n, cycles, seed)
+    c0 = time.process_time()
+    t0 = time.perf_counter()
+    sol = solve(res.heartbeats, method="speed")
+    total = time.perf_counter() - t0
+    cpu = time.process_time() - c0
+    track = [c.solve_time_s for c in sol.cycles if "tracking the merged swarm" in c.message]
+    other = [c.solve_time_s for c in sol.cycles if "tracking the merged swarm" not in c.message]
+    return {"case": f"full solve {n} robots", "cycles": len(sol.cycles), "clusters": len(sol.options["clusters"]),
+            "total_s": round(total, 2), "total_cpu_s": round(cpu, 2), "per_cycle_s": [round(c.solve_time_s, 2) for c in sol.cycles],
+            "tracking_median_s": round(float(np.median(track)), 3) if track else None,
+            "cluster_cycles_s": round(float(np.sum(other)), 2),
+            "unique_rows_last_cycle": int(np.sum(sol.cycles[-1].robot_status == "unique"))}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--fit", type=int, nargs="*", default=[200, 1000], help="robots of the joint-fit cases")
+    ap.add_argument("--dense-max", type=int, default=400, help="largest swarm also fitted dense")
+    ap.add_argument("--window", type=int, default=4)
+    ap.add_argument("--full", type=int, nargs="*", default=[200], help="robots of the full-solve cases")
+    ap.add_argument("--full-cycles", type=int, default=8)
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--json", default=None)
+    a = ap.parse_args(argv)
+    rows = []
+    for n in a.fit:
+        modes = ("dense", "sparse") if n <= a.dense_max else ("sparse",)
+        for r in joint_fit(n, a.window, a.seed, modes):
+            rows.append(r)
+            print(json.dumps(r))
+    for n in a.full:
+        r = full_solve(n, a.full_cycles, a.seed)
+        rows.append(r)
+        print(json.dumps(r))
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0   # KiB on Linux
+    print(json.dumps({"peak_rss_mib": round(peak, 1)}))
+    if a.json:
+        with open(a.json, "w") as fh:
+            json.dump({"rows": rows, "peak_rss_mib": peak}, fh, indent=1)
+
+
+if __name__ == "__main__":
+    main()
