@@ -95,17 +95,27 @@ def main(argv=None):
     seeds = list(range(a.first_seed, a.first_seed + a.seeds))
     args = ([a.scenario] * len(seeds), [a.cycles] * len(seeds), [a.wrong_m] * len(seeds),
             [a.first_cycle] * len(seeds))
+    rows = []
     if a.jobs > 1:
         with ProcessPoolExecutor(a.jobs) as ex:
             rows = list(ex.map(run_seed, seeds, *args))
-    else:
-        rows = [run_seed(s, *(x[0] for x in args)) for s in seeds]
     print(f"{'seed':>5} {'clusters':>8} {'unique@':>7} {'committed':>9} {'rmse_m':>7} {'shape_m':>7} "
-          f"{'mirror':>6} {'wrong':>5} {'s/cycle':>7}")
-    for r in rows:
+          f"{'mirror':>6} {'wrong':>5} {'s/cycle':>7}", flush=True)
+
+    def show(r):
         fu = "-" if r["first_unique_cycle"] is None else r["first_unique_cycle"]
         print(f"{r['seed']:>5} {r['clusters']:>8} {fu:>7} {r['committed']:>9.3f} {r['rmse_m']:>7.3f} "
-              f"{r['shape_rmse_m']:>7.3f} {r['mirror_cycles']:>6} {r['wrong_cycles']:>5} {r['s_per_cycle']:>7.3f}")
+              f"{r['shape_rmse_m']:>7.3f} {r['mirror_cycles']:>6} {r['wrong_cycles']:>5} {r['s_per_cycle']:>7.3f}",
+              flush=True)
+
+    if a.jobs > 1:
+        for r in rows:
+            show(r)
+    else:
+        rows = []
+        for s in seeds:
+            rows.append(run_seed(s, *(x[0] for x in args)))
+            show(rows[-1])
     n_rows = sum(r["rows"] for r in rows)
     n_comm = sum(r["committed_rows"] for r in rows)
     summary = {

@@ -244,3 +244,57 @@ def test_restrict_epochs_keeps_only_the_cluster(sparse_log):
     assert len(sub.ranges) == int(full.sum())
     assert np.allclose(sub.dead_reckon(np.arange(4), np.full(4, 10.0)),
                        ep.dead_reckon(np.sort(keep), np.full(4, 10.0)))
+
+
+# ---------------------------------------------------------------------------------------- sparse normal equations
+
+def test_sparse_normal_equations_equal_the_dense_ones(sparse_log, monkeypatch):
+    """Equivalence of two routes: the sparse path gives the dense path's H, g, minimum and covariance."""
+    import shoal.solve._window as W
+    from shoal.solve import build_epochs
+    from shoal.solve._fit import _normal_matrix, fit_window, relative_covariance, rotation_std
+
+    ep = build_epochs(sparse_log.heartbeats)
+    robots = np.arange(ep.n_robots)
+    out = {}
+    for mode, thr in (("dense", 10 ** 12), ("sparse", 1)):
+        monkeypatch.setattr(W, "SPARSE_MIN_UNKNOWNS", thr)
+        win = W.make_window(ep, robots, 0, 1, 3)
+        prior = W.marginal_prior(win, win.pack(win.initial_from_shape(
+            sparse_log.positions_at(np.full(30, win.nodes_t[0]), ep.ids)[:, :2])), np.ones(win.n_ranges, bool))
+        win = W.prior_for(W.make_window(ep, robots, 0, 2, 4), *prior)   # with the dense prior block too
+        tr = np.stack([sparse_log.positions_at(np.full(30, t), ep.ids)[:, :2] for t in win.nodes_t], axis=1)
+        x0 = win.pack(tr + 0.3 * np.random.default_rng(0).standard_normal(tr.shape))
+        e = win.residuals(x0)
+        w = np.random.default_rng(1).uniform(0.2, 1.0, e.size)
+        H, g = win.normal_equations(x0, e, w)
+        assert win.is_sparse == (mode == "sparse")
+        f = fit_window(win, x0)
+        Hf = _normal_matrix(win, f)
+        out[mode] = (H.toarray() if mode == "sparse" else H, g, f, rotation_std(win, f, Hf),
+                     relative_covariance(win, f, Hf))
+    (Hd, gd, fd, rd, cd), (Hs, gs, fs, rs, cs) = out["dense"], out["sparse"]
+    assert np.allclose(Hs, Hd, rtol=1e-12, atol=1e-9)
+    assert np.allclose(gs, gd, rtol=1e-12, atol=1e-9)
+    assert np.allclose(fs.x, fd.x, atol=1e-8) and fs.passed == fd.passed and fs.n_rejected == fd.n_rejected
+    assert rs == pytest.approx(rd, rel=1e-8)
+    assert np.allclose(cs, cd, rtol=1e-7, atol=1e-12)
+
+
+def test_sparse_examples_keep_a_spread_wider_than_the_acoustic_range():
+    """examples/sparse60.toml: the flocking keeps ~150 m of spread, so no single origin hears everyone."""
+    from pathlib import Path
+
+    from shoal.sim import load_scenario, simulate
+    from shoal.solve import build_epochs
+
+    root = Path(__file__).resolve().parents[1] / "examples"
+    big = load_scenario(root / "sparse200.toml")
+    assert big.swarm.n_robots == 200 and big.acoustics.max_range_m == 50.0 and big.swarm.cluster_radius_m == 125.0
+    sc = load_scenario(root / "sparse60.toml").with_updates(duration_s=40.0)
+    assert sc.swarm.n_robots == 60 and sc.acoustics.max_range_m == 50.0
+    res = simulate(sc, rng=1)
+    for t in (0.0, 40.0):
+        p = res.positions_at(np.full(60, t), np.array(sc.ids))[:, :2]
+        assert np.hypot(*(p[:, None] - p[None]).T).max() > 110.0
+    assert needs_clusters(build_epochs(res.heartbeats), 0)

@@ -167,7 +167,11 @@ def solve(heartbeats: Sequence[Heartbeat] | Epochs, *, method: str = "speed", or
     Solution
         Per cycle: status (``unique`` / ``ambiguous`` / ``unresolved``) with a
         message, the configuration relative to the origin, every candidate,
-        covariance.  Not converging is a status, never an exception.
+        covariance.  Not converging is a status, never an exception.  Every
+        method's robots also get the flip-risk diagnostic
+        (:func:`shoal.solve.swarm.annotate_flip_risk`): a placed robot not
+        braced by a robust quadrilateral of ranges is ``ambiguous``, never
+        ``unique``, and ``robot_reason`` says why.
 
     Raises
     ------
@@ -203,12 +207,13 @@ def solve(heartbeats: Sequence[Heartbeat] | Epochs, *, method: str = "speed", or
                              "(use a method without speed)")
     gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
     with _blas_limit(blas_threads):
+        from shoal.solve.swarm import annotate_flip_risk, solve_swarm
         if clusters != "off" and _swarm_applies(method, ep, oi, opts, clusters):
-            from shoal.solve.swarm import solve_swarm
             sol = solve_swarm(ep, oi, SpeedOptions(**_speed_kwargs(opts)))
             return replace(sol, method=method, options={**sol.options, **({"picked": "speed"} if method == "auto"
                                                                            else {})})
-        return spec.run(ep, oi, opts, gen)
+        sol = spec.run(ep, oi, opts, gen)
+        return annotate_flip_risk(sol, ep, window=getattr(opts, "window", None) or 4)
 
 
 def _speed_kwargs(opts) -> dict[str, Any]:

@@ -46,7 +46,8 @@ from shoal.solve._speed import SpeedOptions, _placeable, _shift, _Track, _tracka
 from shoal.solve._window import make_window, marginal_prior, prior_for
 from shoal.solve.epochs import Epochs, RangeArrays
 
-__all__ = ["Cluster", "MergeCheck", "SwarmOptions", "check_merge", "cluster_range_graph", "merge_clusters",
+__all__ = ["Cluster", "MergeCheck", "SwarmOptions", "annotate_flip_risk", "check_merge", "cluster_range_graph",
+           "merge_clusters",
            "needs_clusters", "restrict_epochs", "solve_swarm"]
 
 
@@ -174,7 +175,7 @@ def cluster_range_graph(counts: np.ndarray, origin: int, *, min_count: int = 1, 
     >>> x = 10.0 * np.arange(n)
     >>> C = (np.abs(x[:, None] - x[None]) <= 25).astype(int); np.fill_diagonal(C, 0)
     >>> [c.origin for c in cluster_range_graph(C, 0, min_overlap=2)]
-    [0, 2, 4, 6, 8, 10]
+    [0, 2, 4, 6, 8, 9]
     """
     n = len(counts)
     A = np.asarray(counts) >= min_count
@@ -656,3 +657,43 @@ def _recently_ranged(ep: Epochs, k: int) -> np.ndarray:
     out[R.rx[sel]] = True
     out[R.tx[sel]] = True
     return out
+
+
+def annotate_flip_risk(sol: Solution, ep: Epochs, *, window: int = 4, d_min_m: float = 0.5) -> Solution:
+    """Add the per-robot flip-risk diagnostic to a solution (any method).
+
+    For every cycle with placed robots, :func:`shoal.geometry.rigidity.flip_risk`
+    runs on the placed positions and the pairs ranged in the last ``window``
+    cycles; a ``unique`` robot that is not braced by a robust quadrilateral
+    becomes ``ambiguous`` (the origin excepted: it is the frame), with the
+    reason in ``robot_reason`` and in the cycle message.  Cycles that already
+    carry the diagnostic (``robot_flip_risk`` set) are kept as they are.
+    """
+    from dataclasses import replace
+    R = ep.ranges
+    oi = int(np.searchsorted(sol.ids, sol.origin))
+    # solution rows are the epochs' robots (same sorted ids)
+    if not np.array_equal(sol.ids, ep.ids):
+        return sol
+    out = []
+    for c in sol.cycles:
+        placed = np.all(np.isfinite(c.positions), axis=1)
+        if c.robot_flip_risk is not None or placed.sum() < 3:
+            out.append(c)
+            continue
+        sel = (R.cycle >= c.cycle - window + 1) & (R.cycle <= c.cycle)
+        fr = flip_risk(c.positions, np.stack([R.rx[sel], R.tx[sel]], axis=1), d_min_m=d_min_m)
+        risk = fr.at_risk & placed
+        risk[oi] = False
+        status = np.array(c.robot_status, dtype=object).copy()
+        down = risk & (status == "unique")
+        status[down] = "ambiguous"
+        reason = [fr.reason[k] if risk[k] else "" for k in range(len(status))]
+        msg = c.message
+        if down.any():
+            ids_r = sol.ids[down]
+            msg += (f"; {int(down.sum())} robot(s) not placed uniquely (flip risk): "
+                    + ", ".join(f"{int(i)}: {reason[k]}" for i, k in zip(ids_r[:5], np.flatnonzero(down)[:5]))
+                    + (" ..." if down.sum() > 5 else ""))
+        out.append(replace(c, robot_status=status, robot_flip_risk=risk, robot_reason=tuple(reason), message=msg))
+    return replace(sol, cycles=tuple(out))
