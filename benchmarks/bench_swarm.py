@@ -76,8 +76,10 @@ def joint_fit(n: int, window: int, seed: int, modes=("dense", "sparse")) -> list
             tr = np.stack([res.positions_at(np.full(ep.n_robots, t), ep.ids)[:, :2] for t in win.nodes_t], axis=1)
             x0 = win.pack(tr + 0.3 * np.random.default_rng(seed).standard_normal(tr.shape))
             t1 = time.perf_counter()
+            c1 = time.process_time()
             f = fit_window(win, x0)
             t2 = time.perf_counter()
+            c2 = time.process_time()
             H = _normal_matrix(win, f)
             rs = rotation_std(win, f, H)
             cv = relative_covariance(win, f, H)
@@ -89,7 +91,8 @@ def joint_fit(n: int, window: int, seed: int, modes=("dense", "sparse")) -> list
         ref = f.x if ref is None else ref
         rows.append({"case": f"joint fit {n} robots", "mode": mode, "unknowns": win.n_x, "ranges": win.n_ranges,
                      "build_s": round(t1 - t0, 3), "fit_s": round(t2 - t1, 3), "cov_s": round(t3 - t2, 3),
-                     "cycle_s": round(t3 - t0, 3), "cycle_cpu_s": round(c3 - c0, 3), "nfev": f.nfev, "chi2": round(f.chi2, 3), "passed": f.passed,
+                     "cycle_s": round(t3 - t0, 3), "cycle_cpu_s": round(c3 - c0, 3),
+                     "fit_cpu_s": round(c2 - c1, 3), "cov_cpu_s": round(c3 - c2, 3), "nfev": f.nfev, "chi2": round(f.chi2, 3), "passed": f.passed,
                      "rotation_std_deg": round(float(np.rad2deg(rs)), 3),
                      "finite_cov": bool(np.isfinite(cv).all()),
                      "max_dx_vs_dense_m": same})

@@ -298,3 +298,17 @@ def test_sparse_examples_keep_a_spread_wider_than_the_acoustic_range():
         p = res.positions_at(np.full(60, t), np.array(sc.ids))[:, :2]
         assert np.hypot(*(p[:, None] - p[None]).T).max() > 110.0
     assert needs_clusters(build_epochs(res.heartbeats), 0)
+
+
+def test_a_window_of_cycles_renumbers_them_and_keeps_the_motion(sparse_log):
+    from shoal.solve import build_epochs
+    from shoal.solve.swarm import _window_epochs
+    ep = build_epochs(sparse_log.heartbeats)
+    w = _window_epochs(ep, 2, 4)
+    assert w.n_cycles == 3 and np.allclose(w.boundaries, ep.boundaries[2:6])
+    sel = (ep.ranges.cycle >= 2) & (ep.ranges.cycle <= 4)
+    assert len(w.ranges) == int(sel.sum()) and np.array_equal(w.ranges.cycle, ep.ranges.cycle[sel] - 2)
+    t = np.linspace(ep.boundaries[2], ep.boundaries[5], 7)
+    d_full = ep.dead_reckon(np.full(7, 3), t) - ep.dead_reckon(3, t[0])
+    d_win = w.dead_reckon(np.full(7, 3), t) - w.dead_reckon(3, t[0])
+    assert np.allclose(d_full, d_win, atol=0.05)   # the same track (integration grid differs)

@@ -229,7 +229,7 @@ def _swarm_applies(method: str, ep: Epochs, oi: int, opts, clusters: str) -> boo
     hs = ep.has_speed()
     if method == "auto" and not bool(np.all(hs)):
         return False
-    if not hs.any() or ep.n_robots < 4:
+    if not hs[oi] or ep.n_robots < 4:   # the origin's own track anchors every cluster's frame
         return False
     if clusters == "on":
         return True
