@@ -110,10 +110,13 @@ def _solve_h(H, B: np.ndarray, rows: np.ndarray | None = None):
     """
     if sp.issparse(H):
         from shoal.solve._lsq import sparse_factor
-        try:
-            lu = sparse_factor(H)
-        except RuntimeError:
-            return None
+        lu = getattr(H, "_shoal_factor", None)   # one factorisation per H (rotation std + covariance)
+        if lu is None:
+            try:
+                lu = sparse_factor(H)
+            except RuntimeError:
+                return None
+            H._shoal_factor = lu
         if B.ndim == 1:
             out = lu.solve(B)
             out = out if rows is None else out[rows]

@@ -608,11 +608,12 @@ def solve_swarm(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions(),
         if fit is not None:
             status = "unique"
             track = _Track(fwin, fit)
+            H = _normal_matrix(fwin, fit)
             if not np.isfinite(rot_std):
-                rot_std = rotation_std(fwin, fit, _normal_matrix(fwin, fit))
+                rot_std = rotation_std(fwin, fit, H)
             q = fit.P[:, -1] - fit.P[fwin.origin, -1]
             positions[fwin.robots] = q
-            cv = relative_covariance(fwin, fit)
+            cv = relative_covariance(fwin, fit, H)
             cov[fwin.robots] = cv
             sigma[fwin.robots] = np.sqrt(np.stack([cv[:, 0, 0], cv[:, 1, 1]], axis=1))
             fr = flip_risk(q, np.stack([fwin.a[fit.keep], fwin.b[fit.keep]], axis=1), d_min_m=swarm.flip_d_min_m)
