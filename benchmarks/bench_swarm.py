@@ -9,10 +9,13 @@ range-limited) over 10 cycles under 60 s, memory under 4 GiB.  Printed:
    tracking cycle -- started 0.3 m off the truth, with the normal matrix
    dense (Cholesky) and sparse (SuperLU, fill-reducing ordering); both must
    reach the same minimum.
-2. ``full solve``: ``shoal.solve`` on the whole log (clusters searched by
+2. ``driver``: the merge / joint refinement / tracking loop alone, per
+   cycle (the clusters' Method 1 solutions memoised): what a cycle costs
+   once every cluster is committed.
+3. ``full solve``: ``shoal.solve`` on the whole log (clusters searched by
    Method 1, merged, tracked), time per cycle split into cycles where
    clusters were solved and tracking cycles (``--full`` robots; 0 skips).
-3. Peak resident memory of the process (``ru_maxrss``).
+4. Peak resident memory of the process (``ru_maxrss``).
 
 Wall-clock seconds (``_s``) and CPU seconds of this process (``_cpu_s``) are
 both printed: on a shared, loaded machine the CPU figure is the one to
@@ -21,7 +24,7 @@ compare (one BLAS thread, one core).
 Scenarios: ``examples/sparse200.toml`` scaled to ``n`` robots at the same
 density (disk radius ``125 m * sqrt(n / 200)``), pings heard to 50 m.
 
-Run:  python benchmarks/bench_swarm.py [--fit 200 1000] [--full 200] [--full-cycles 8] [--json OUT]
+Run:  python benchmarks/bench_swarm.py [--fit 200 1000] [--track 200] [--full 200] [--full-cycles 8] [--json OUT]
 """
 
 from __future__ import annotations
@@ -100,6 +103,40 @@ def joint_fit(n: int, window: int, seed: int, modes=("dense", "sparse")) -> list
     return rows
 
 
+def tracking_cpu(n: int, cycles: int, seed: int) -> dict:
+    """CPU seconds per cycle of the merge / joint refinement / tracking driver alone.
+
+    The clusters' Method 1 solutions are computed once and memoised, then the
+    driver runs again over the same log: its per-cycle CPU time is what a
+    cycle costs once every cluster is committed.
+    """
+    import shoal.solve.swarm as S
+    from shoal.solve import build_epochs
+    from threadpoolctl import threadpool_limits
+    res = _simulate(n, cycles, seed)
+    ep = build_epochs(res.heartbeats)
+    orig, memo = S._cluster_solution, {}
+
+    def cached(ep_, cl, k0, k1, opts):
+        key = (int(cl.origin), k0, k1)
+        if key not in memo:
+            memo[key] = orig(ep_, cl, k0, k1, opts)
+        return memo[key]
+
+    S._cluster_solution = cached
+    try:
+        with threadpool_limits(limits=1, user_api="blas"):
+            S.solve_swarm(ep, 0)
+            c0 = time.process_time()
+            sol = S.solve_swarm(ep, 0)
+            cpu = time.process_time() - c0
+    finally:
+        S._cluster_solution = orig
+    n_track = sum("tracking the merged swarm" in c.message for c in sol.cycles)
+    return {"case": f"driver {n} robots (clusters memoised)", "cycles": len(sol.cycles), "tracking_cycles": n_track,
+            "driver_cpu_s": round(cpu, 2), "cpu_per_cycle_s": round(cpu / max(len(sol.cycles), 1), 3)}
+
+
 def full_solve(n: int, cycles: int, seed: int) -> dict:
     from shoal.solve import solve
     res = _simulate(n, cycles, seed)
@@ -123,6 +160,8 @@ def main(argv=None):
     ap.add_argument("--dense-max", type=int, default=400, help="largest swarm also fitted dense")
     ap.add_argument("--window", type=int, default=4)
     ap.add_argument("--full", type=int, nargs="*", default=[200], help="robots of the full-solve cases")
+    ap.add_argument("--track", type=int, nargs="*", default=[200],
+                    help="robots of the driver-only cases (clusters memoised)")
     ap.add_argument("--full-cycles", type=int, default=8)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--json", default=None)
@@ -133,6 +172,10 @@ def main(argv=None):
         for r in joint_fit(n, a.window, a.seed, modes):
             rows.append(r)
             print(json.dumps(r))
+    for n in a.track:
+        r = tracking_cpu(n, a.full_cycles, a.seed)
+        rows.append(r)
+        print(json.dumps(r))
     for n in a.full:
         r = full_solve(n, a.full_cycles, a.seed)
         rows.append(r)

@@ -9,6 +9,12 @@ pass.  Registered here:
 * ``"heading"`` -- Method 2 (paper section 9): heading and depth, no speed.
 * ``"auto"`` -- ``"speed"`` when every robot reports speed, else ``"heading"``.
 
+A swarm wider than the acoustic range (some robot never ranged with the
+origin) is solved as several constellations with different origins, merged
+on their shared robots and refined jointly (:mod:`shoal.solve.swarm`;
+``solve(..., clusters="auto")``).  Every solution carries the per-robot
+flip-risk diagnostic (:mod:`shoal.geometry.rigidity`).
+
 Building blocks shared by the methods: :mod:`shoal.solve.epochs` (cycles,
 ranges at their measurement times, dead reckoning), the constellation and
 candidate search, and the frozen :class:`Solution`.
