@@ -2,9 +2,12 @@
 
 * truth: ``t,id,north,east,down`` -- absolute NED metres of each robot at ``t``.
 * estimate: ``t,id,north,east,down,status,candidates`` plus optional
-  ``sigma_north,sigma_east,lat,lon``; ``north,east`` are relative to the origin
-  robot at the same ``t``; ``status`` is ``unique``, ``ambiguous`` or
-  ``unresolved``; ``candidates`` is how many configurations fit the data.
+  ``sigma_north,sigma_east,lat,lon,sigma_lat_m,sigma_lon_m``; ``north,east``
+  are relative to the origin robot at the same ``t``; ``status`` is
+  ``unique``, ``ambiguous`` or ``unresolved``; ``candidates`` is how many
+  configurations fit the data; ``lat,lon`` (WGS84 degrees) and their
+  standard deviations in metres (north, east) are written by ``shoal solve``
+  when the log has GPS fixes (:mod:`shoal.solve.georef`), empty where not known.
 
 A :class:`Table` holds one numpy array per column.  Readers validate every row
 and name file, line and column for any bad value.
@@ -36,7 +39,7 @@ __all__ = [
 
 TRUTH_COLUMNS = ("t", "id", "north", "east", "down")
 ESTIMATE_COLUMNS = ("t", "id", "north", "east", "down", "status", "candidates")
-ESTIMATE_OPTIONAL = ("sigma_north", "sigma_east", "lat", "lon")
+ESTIMATE_OPTIONAL = ("sigma_north", "sigma_east", "lat", "lon", "sigma_lat_m", "sigma_lon_m")
 STATUSES = ("unique", "ambiguous", "unresolved")
 
 _INT_COLS = {"id", "candidates"}
@@ -164,9 +167,13 @@ def _data_line(path, k: int) -> int | None:
     return None
 
 
-def _fmt(v) -> str:
+#: decimals per column where 6 (a micrometre) is not the right resolution: 1e-9 deg is 0.1 mm
+_DECIMALS = {"lat": 9, "lon": 9}
+
+
+def _fmt(v, decimals: int = 6) -> str:
     if isinstance(v, (float, np.floating)):
-        return "" if not math.isfinite(v) else f"{v:.6f}".rstrip("0").rstrip(".") if v != 0 else "0"
+        return "" if not math.isfinite(v) else f"{v:.{decimals}f}".rstrip("0").rstrip(".") if v != 0 else "0"
     return str(v)
 
 
@@ -182,7 +189,8 @@ def _write(path: str | os.PathLike, cols: Iterable[str], data: Mapping[str, np.n
     conv = []
     for c, a in zip(cols, arrays):
         if a.dtype.kind == "f":
-            conv.append([_fmt(float(x)) for x in a])
+            dec = _DECIMALS.get(c, 6)
+            conv.append([_fmt(float(x), dec) for x in a])
         else:
             conv.append([str(x) for x in a.tolist()])
     for i in range(n):
