@@ -28,3 +28,15 @@ def test_shoal_solve_is_callable_even_after_its_submodules_are_imported():
            Heartbeat(1, 4.0, 10.0, 0.0, 0.5), Heartbeat(2, 4.5, 10.0, 0.0, 0.5)]
     sol = shoal.solve(hbs, method="speed")
     assert isinstance(sol, shoal.Solution)
+
+
+def test_georeference_and_sound_speed_are_public_and_load_lazily():
+    code = ("import sys, shoal; before = 'shoal.solve.georef' in sys.modules; "
+            "f = shoal.georeference; g = shoal.estimate_range_scale; "
+            "print(before, f.__module__, g.__module__, shoal.Georeference.__name__, shoal.RangeScale.__name__, "
+            "shoal.correct_sound_speed.__module__)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert out == ["False", "shoal.solve.georef", "shoal.solve.sound_speed", "Georeference", "RangeScale",
+                   "shoal.solve.sound_speed"]
+    for name in ("Georeference", "georeference", "RangeScale", "estimate_range_scale", "correct_sound_speed"):
+        assert name in shoal.__all__
