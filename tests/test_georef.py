@@ -193,5 +193,5 @@ def test_shoal_solve_writes_lat_lon_columns_when_the_log_has_fixes(tmp_path):
     assert any(len(s.split(",")[-4].split(".")[-1]) > 6 for s in out.read_text().splitlines()[1:] if s.split(",")[-4])
     # without fixes: no such columns
     write_log(log, exact_log(P0, V, Z, n_cycles=5)[0])
-    assert main(["solve", str(log), "--method", "speed", "--out", str(out)]) == 0
+    assert main(["solve", str(log), "--method", "speed", "--out", str(out), "--no-sound-speed"]) == 0
     assert "lat" not in read_estimate(out).names
