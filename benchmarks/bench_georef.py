@@ -8,7 +8,7 @@ origin, h = -depth).  Prints fixes used, rows placed (of the committed ones),
 RMS and worst horizontal error, and the fraction within 3 reported sigmas;
 ``--current`` adds a water current that dead reckoning cannot see.
 
-Run:  python benchmarks/bench_georef.py --seeds 10 [--robots 10] [--current 0.0] [--causal]
+Run:  python benchmarks/bench_georef.py --seeds 10 [--robots 10] [--current 0.0] [--causal] [--method heading]
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ import argparse
 import numpy as np
 
 
-def run(seed: int, n: int, current: float, causal: bool) -> dict:
+def run(seed: int, n: int, current: float, causal: bool, method: str = "speed") -> dict:
     import pymap3d
 
     from shoal.sim import default_scenario, simulate
@@ -31,10 +31,10 @@ def run(seed: int, n: int, current: float, causal: bool) -> dict:
 
     sc = default_scenario().with_updates(
         swarm={"n_robots": n, "start_depth_m": 6.0, "start_depth_spread_m": 1.0},
-        motion={"current_north_mps": current}, duration_s=100.0,
+        motion={"current_north_mps": current}, duration_s=100.0, sensors={"speed_log": method == "speed"},
         faults={"surface": [{"robot": 4, "start_s": 0.0, "end_s": 60.0}]})
     res = simulate(sc, rng=seed)
-    sol = solve(res.heartbeats, method="speed")
+    sol = solve(res.heartbeats, method=method)
     geo = georeference(sol, res.heartbeats, gps_sigma_m=sc.sensors.gps_noise_m, smooth=not causal,
                        current_std_mps=abs(current))
     errs, z = [], []
@@ -65,10 +65,12 @@ def main(argv=None) -> int:
     ap.add_argument("--robots", type=int, default=10)
     ap.add_argument("--current", type=float, default=0.0)
     ap.add_argument("--causal", action="store_true", help="forward filter only (what the swarm knew then)")
+    ap.add_argument("--method", choices=["speed", "heading"], default="speed",
+                    help="'heading': no speed log, Method 2 (the anchor is carried by its recovered speeds)")
     a = ap.parse_args(argv)
     rows = []
     for seed in range(1, a.seeds + 1):
-        r = run(seed, a.robots, a.current, a.causal)
+        r = run(seed, a.robots, a.current, a.causal, a.method)
         rows.append(r)
         print(f"seed {seed:3d}: {r['fixes']:2d} fixes, {r['rows']:4d} rows placed ({r['known_committed']} of "
               f"{r['committed']} committed), RMS {r['rms_m']:.2f} m, max {r['max_m']:.2f} m, median sigma "

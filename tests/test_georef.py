@@ -195,3 +195,25 @@ def test_shoal_solve_writes_lat_lon_columns_when_the_log_has_fixes(tmp_path):
     write_log(log, exact_log(P0, V, Z, n_cycles=5)[0])
     assert main(["solve", str(log), "--method", "speed", "--out", str(out), "--no-sound-speed"]) == 0
     assert "lat" not in read_estimate(out).names
+
+
+def test_method_2_recovered_speeds_carry_the_anchor_like_a_speed_log():
+    # equivalence of two routes: the same exact log dead-reckoned from the speed log, and with the
+    # speed log removed and the speeds given as Method 2 recovers them (HeadingCycleEstimate.speed_mps)
+    from dataclasses import fields
+
+    from shoal.solve._heading import HeadingCycleEstimate
+
+    hbs, truth, sol = _exact_case(cycles=(4,))
+    speeds = np.linalg.norm(V, axis=1)
+    cyc = tuple(HeadingCycleEstimate(**{f.name: getattr(c, f.name) for f in fields(c)}, speed_mps=speeds)
+                for c in sol.cycles)
+    m2 = replace(sol, method="heading", cycles=cyc)
+    no_speed = tuple(replace(hb, speed=None) for hb in hbs)
+    a = georeference(sol, hbs, dr_frac=0.05)
+    b = georeference(m2, no_speed, dr_frac=0.05)
+    assert np.array_equal(a.known, b.known) and a.known.sum() > 0
+    assert np.all(_horizontal_error_m(a.lat[a.known], a.lon[a.known], b.lat[b.known], b.lon[b.known]) < 1e-3)
+    # without any speed the anchor can only be bounded by the top speed: far larger sigma before the fix
+    c = georeference(sol, no_speed)
+    assert np.all(c.sigma_m[0][c.known[0]] > 3 * a.sigma_m[0][a.known[0]])

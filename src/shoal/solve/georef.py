@@ -21,19 +21,22 @@ origin robot's.  When a member surfaces and reports a GPS fix (the heartbeat's
    dead-reckons speed-log speed along the compass heading; Method 2 has no
    speed log and uses the speed it recovers
    (:class:`~shoal.solve._heading.HeadingCycleEstimate` ``speed_mps``) along
-   the heading.  The anchor's uncertainty grows per cycle by
-   ``(dr_frac * |motion|)^2 + (current_std_mps * dt)^2`` per axis: dead
-   reckoning is through the water, so an unknown current moves the whole swarm
-   unseen (``current_std_mps``, default 0, says how much current to allow for).
-3. **Re-anchoring** -- the anchor is a two-dimensional Kalman filter over
-   the cycles: every fix is combined with the carried anchor, each weighted by
-   its covariance.  When another member surfaces after a long dive the carried
-   anchor's dead-reckoning error has grown, so the new fix takes over (it is
-   combined, not blindly substituted: right after a previous fix the two are
-   averaged).  With ``smooth=True`` (default) a backward pass
-   (two-filter smoother) also places the cycles *before* the first fix and
-   lets later fixes improve earlier cycles -- what an offline log allows;
-   ``smooth=False`` gives what the swarm knew at each cycle (causal).
+   the heading.  The anchor's variance grows per cycle by
+   ``(dr_frac * |motion|)^2`` per axis.  Dead reckoning is through the
+   water, so a current moves the whole swarm unseen: with
+   ``current_std_mps > 0`` the current is a state of the filter (prior std
+   ``current_std_mps``, slowly wandering), estimated from successive fixes;
+   the anchor follows it between fixes and its std grows with the current's
+   remaining uncertainty times the time since the last fix.
+3. **Re-anchoring** -- the anchor is a Kalman filter over the cycles: every
+   fix is combined with the carried anchor, each weighted by its covariance.
+   When another member surfaces after a long dive the carried anchor's error
+   has grown, so the new fix takes over (it is combined, not blindly
+   substituted: right after a previous fix the two are averaged).  With
+   ``smooth=True`` (default) a backward pass (Rauch-Tung-Striebel) also
+   places the cycles *before* the first fix and lets later fixes improve
+   earlier cycles -- what an offline log allows; ``smooth=False`` gives what
+   the swarm knew at each cycle (causal).
 4. **Every member** -- ``p_i = O_k + q_i(t_k)``, covariance ``P_O + C_i``
    (the anchor's and the robot's relative covariance; their correlation is
    not kept, which errs on the large side), converted with pymap3d's
@@ -122,6 +125,9 @@ class Georeference:
     fixes : tuple of GeoFix
         Every fix of the log, used or not.
     message : str
+    current_mps : ndarray, shape (n_cycles, 2)
+        The water current the anchor filter estimated (north, east, m/s; 0
+        when ``current_std_mps`` is 0; NaN where the anchor is not known).
     """
 
     ids: np.ndarray
@@ -134,6 +140,7 @@ class Georeference:
     reference: tuple[float, float]
     fixes: tuple[GeoFix, ...]
     message: str
+    current_mps: np.ndarray | None = None
 
     @property
     def known(self) -> np.ndarray:
@@ -186,44 +193,67 @@ def _dead_reckoning(ep: Epochs, sol: Solution):
 
 
 # ---------------------------------------------------------------------------------------
-# the 2-D information filter
+# the anchor filter: state (O_north, O_east, current_north, current_east)
+
+#: prior variance of the anchor before any fix (m^2): "unknown", far above any real one
+_DIFFUSE = 1e10
 
 
-def _combine(m1, L1, m2, L2):
-    """Product of two Gaussians in information form (L: information matrix, 2x2)."""
-    L = L1 + L2
-    if not np.any(L):
-        return np.full(2, np.nan), L
-    v = (L1 @ np.nan_to_num(m1)) + (L2 @ np.nan_to_num(m2))
-    return np.linalg.solve(L, v), L
+def _kalman(times, motion, meas, Q, current_var, current_tau_s):
+    """Forward Kalman filter and RTS smoother over the cycles.
 
+    State: the anchor (north, east), plus the water current (north, east) when
+    ``current_var > 0``.  The anchor moves by the swarm's dead-reckoned motion
+    (plus the current times the time step); the current wanders slowly.
+    Returns the filtered and the smoothed (mean, covariance) per cycle, with
+    the anchor in the first two entries and the current (0 when not a state)
+    in the last two.
+    """
+    n = len(times)
+    ns = 4 if current_var > 0 else 2
+    H = np.eye(2, ns)
 
-def _predict(m, L, u, Q):
-    """Move by ``u`` and add process covariance ``Q`` (information form)."""
-    if not np.any(L):
-        return m, L
-    P = np.linalg.inv(L) + Q
-    return m + u, np.linalg.inv(P)
+    def transition(dt):
+        F = np.eye(ns)
+        if ns == 4:
+            F[0, 2] = F[1, 3] = dt
+        return F
 
-
-def _filter(order, motion, meas, Q):
-    """One pass over cycles in ``order``: returns (predicted, updated) (mean, information) per cycle."""
-    n = len(motion)
-    pm, pL = np.full((n, 2), np.nan), np.zeros((n, 2, 2))
-    um, uL = np.full((n, 2), np.nan), np.zeros((n, 2, 2))
-    m, L = np.full(2, np.nan), np.zeros((2, 2))
-    prev = None
-    for k in order:
-        if prev is not None:
-            step = motion[k] if k > prev else -motion[prev]
-            q = Q[k] if k > prev else Q[prev]
-            m, L = _predict(m, L, step, q)
-        pm[k], pL[k] = m, L
+    xp, Pp = np.zeros((n, ns)), np.zeros((n, ns, ns))
+    xf, Pf = np.zeros((n, ns)), np.zeros((n, ns, ns))
+    x = np.zeros(ns)
+    P = np.diag([_DIFFUSE, _DIFFUSE, current_var, current_var][:ns])
+    for k in range(n):
+        if k > 0:
+            dt = times[k] - times[k - 1]
+            F = transition(dt)
+            x = F @ x
+            x[:2] += motion[k]
+            Qk = np.zeros((ns, ns))
+            Qk[:2, :2] = Q[k]
+            if ns == 4:
+                Qk[2:, 2:] = current_var * min(dt / current_tau_s, 1.0) * np.eye(2)
+            P = F @ P @ F.T + Qk
+        xp[k], Pp[k] = x, P
         for z, R in meas.get(k, ()):
-            m, L = _combine(m, L, z, np.linalg.inv(R))
-        um[k], uL[k] = m, L
-        prev = k
-    return pm, pL, um, uL
+            S = H @ P @ H.T + R
+            K = np.linalg.solve(S, H @ P).T
+            x = x + K @ (z - H @ x)
+            IK = np.eye(ns) - K @ H
+            P = IK @ P @ IK.T + K @ R @ K.T                  # Joseph form: stays symmetric and positive
+        xf[k], Pf[k] = x, P
+    xs, Ps = xf.copy(), Pf.copy()
+    for k in range(n - 2, -1, -1):
+        F = transition(times[k + 1] - times[k])
+        C = np.linalg.solve(Pp[k + 1], F @ Pf[k]).T          # Pf F^T Pp^-1 (both symmetric)
+        xs[k] = xf[k] + C @ (xs[k + 1] - xp[k + 1])
+        Ps[k] = Pf[k] + C @ (Ps[k + 1] - Pp[k + 1]) @ C.T
+        Ps[k] = 0.5 * (Ps[k] + Ps[k].T)
+    if ns == 2:
+        pad = lambda a: np.concatenate([a, np.zeros(a.shape[:-1] + (2,))], axis=-1)  # noqa: E731
+        padP = lambda a: np.pad(a, ((0, 0), (0, 2), (0, 2)))  # noqa: E731
+        return pad(xf), padP(Pf), pad(xs), padP(Ps)
+    return xf, Pf, xs, Ps
 
 
 # ---------------------------------------------------------------------------------------
@@ -232,7 +262,7 @@ def _filter(order, motion, meas, Q):
 
 def georeference(solution: Solution, heartbeats: Sequence[Heartbeat], *, gps_sigma_m: float = 2.0,
                  gps_floor_m: float = 0.0, dr_frac: float | None = None, current_std_mps: float = 0.0,
-                 smooth: bool = True, epochs: Epochs | None = None) -> Georeference:
+                 current_tau_s: float = 600.0, smooth: bool = True, epochs: Epochs | None = None) -> Georeference:
     """Latitude / longitude of every robot at every cycle, from the log's GPS fixes.
 
     Parameters
@@ -252,8 +282,14 @@ def georeference(solution: Solution, heartbeats: Sequence[Heartbeat], *, gps_sig
         axis; default 0.05 with a speed log (3 % speed, 2 deg compass) and
         0.10 with Method 2's recovered speeds.
     current_std_mps : float
-        Unknown water current to allow for, std per axis, m/s: the anchor's
-        std grows by this times the time since the last fix.
+        Unknown water current to allow for, std per axis, m/s (0: none).  The
+        current is a state of the anchor filter: its prior std is this, and
+        successive fixes estimate it, so between fixes the anchor follows the
+        estimated current and its std grows with the current's remaining
+        uncertainty times the time since the last fix.
+    current_tau_s : float
+        How fast the current may change: its variance is renewed by
+        ``current_std_mps^2 * dt / current_tau_s`` per step, seconds.
     smooth : bool
         Use every fix for every cycle (True) or only the fixes up to each
         cycle (False, causal).
@@ -283,8 +319,13 @@ def georeference(solution: Solution, heartbeats: Sequence[Heartbeat], *, gps_sig
     """
     for name, v in (("gps_sigma_m", gps_sigma_m), ("gps_floor_m", gps_floor_m),
                     ("current_std_mps", current_std_mps)):
+        if not isinstance(v, (int, float, np.floating)):
+            raise TypeError(f"The '{name}' parameter of georeference must be a number. Got {v!r} instead.")
         if not (np.isfinite(v) and v >= 0):
             raise ValueError(f"The '{name}' parameter of georeference must be a number >= 0. Got {v!r} instead.")
+    if not (np.isfinite(current_tau_s) and current_tau_s > 0):
+        raise ValueError(f"The 'current_tau_s' parameter of georeference must be a number > 0. "
+                         f"Got {current_tau_s!r} instead.")
     if dr_frac is not None and not (np.isfinite(dr_frac) and dr_frac >= 0):
         raise ValueError(f"The 'dr_frac' parameter of georeference must be a number >= 0. Got {dr_frac!r} instead.")
     sol = solution
@@ -294,10 +335,11 @@ def georeference(solution: Solution, heartbeats: Sequence[Heartbeat], *, gps_sig
     times = sol.times
     empty = np.full((nc, n), np.nan)
 
-    def result(fixes, msg, lat=empty, lon=empty, sig=None, am=None, ac=None, ref=(np.nan, np.nan)):
+    def result(fixes, msg, lat=empty, lon=empty, sig=None, am=None, ac=None, ref=(np.nan, np.nan), cur=None):
         return Georeference(ids.copy(), times, lat, lon, np.full((nc, n, 2), np.nan) if sig is None else sig,
                             np.full((nc, 2), np.nan) if am is None else am,
-                            np.full((nc, 2, 2), np.nan) if ac is None else ac, ref, tuple(fixes), msg)
+                            np.full((nc, 2, 2), np.nan) if ac is None else ac, ref, tuple(fixes), msg,
+                            np.full((nc, 2), np.nan) if cur is None else cur)
 
     raw = [(hb.id, float(hb.t), float(hb.gps.lat), float(hb.gps.lon), hb.depth)
            for hb in hbs if hb.gps is not None]
@@ -346,7 +388,7 @@ def georeference(solution: Solution, heartbeats: Sequence[Heartbeat], *, gps_sig
         dt = abs(times[k] - t)
         if np.all(np.isfinite(d)):
             step = d[1] - d[0]
-            var_dr = (dr_frac * float(np.hypot(*step))) ** 2 + (current_std_mps * dt) ** 2
+            var_dr = (dr_frac * float(np.hypot(*step))) ** 2 + (current_std_mps * dt) ** 2  # current: not a state here
         else:
             step = np.zeros(2)
             var_dr = (_MAX_SPEED_MPS * dt) ** 2
@@ -368,7 +410,7 @@ def georeference(solution: Solution, heartbeats: Sequence[Heartbeat], *, gps_sig
         dt = times[k] - times[k - 1]
         if both.any():
             u = np.mean(d[both] - (rel[k, both] - rel[k - 1, both]), axis=0)
-            var = (dr_frac * float(np.hypot(*u))) ** 2 + (current_std_mps * dt) ** 2
+            var = (dr_frac * float(np.hypot(*u))) ** 2
         else:
             u = np.zeros(2)
             var = (_MAX_SPEED_MPS * dt) ** 2
@@ -376,23 +418,17 @@ def georeference(solution: Solution, heartbeats: Sequence[Heartbeat], *, gps_sig
         Q[k] = var * np.eye(2)
 
     # 3. filter (and smoother)
-    _, _, fm, fL = _filter(range(nc), motion, meas, Q)
-    if smooth:
-        bpm, bpL, _, _ = _filter(range(nc - 1, -1, -1), motion, meas, Q)
-        am = np.full((nc, 2), np.nan)
-        aL = np.zeros((nc, 2, 2))
-        for k in range(nc):
-            am[k], aL[k] = _combine(fm[k], fL[k], bpm[k], bpL[k])
-    else:
-        am, aL = fm, fL
-    ac = np.full((nc, 2, 2), np.nan)
-    for k in range(nc):
-        if np.linalg.matrix_rank(aL[k]) == 2:
-            ac[k] = np.linalg.inv(aL[k])
-            if gps_floor_m > 0:
-                ac[k] = ac[k] + max(0.0, gps_floor_m ** 2 - float(np.min(np.linalg.eigvalsh(ac[k])))) * np.eye(2)
-        else:
-            am[k] = np.nan
+    xf, Pf, xs, Ps = _kalman(times, motion, meas, Q, current_std_mps ** 2, current_tau_s)
+    x, P = (xs, Ps) if smooth else (xf, Pf)
+    am = x[:, :2].copy()
+    ac = P[:, :2, :2].copy()
+    unknown = ~(np.max(np.diagonal(ac, axis1=1, axis2=2), axis=1) < 1e-4 * _DIFFUSE)
+    am[unknown] = np.nan
+    ac[unknown] = np.nan
+    if gps_floor_m > 0:
+        for k in np.flatnonzero(~unknown):
+            ac[k] = ac[k] + max(0.0, gps_floor_m ** 2 - float(np.min(np.linalg.eigvalsh(ac[k])))) * np.eye(2)
+    current = np.where(unknown[:, None], np.nan, x[:, 2:])
 
     # 4. every member
     known = placed & np.all(np.isfinite(am), axis=1)[:, None]
@@ -412,4 +448,5 @@ def georeference(solution: Solution, heartbeats: Sequence[Heartbeat], *, gps_sig
            f"{', '.join(str(r) for r in sorted({f.robot for f in fixes if f.used}))}; "
            f"lat/lon known at {int(known.sum())} robot-cycles"
            + (f" (cycles {kk[0]}-{kk[-1]})" if kk.size else ""))
-    return result(fixes, msg, lat, lon, sig, np.where(known.any(axis=1)[:, None], am, np.nan), ac, (lat0, lon0))
+    return result(fixes, msg, lat, lon, sig, np.where(known.any(axis=1)[:, None], am, np.nan), ac, (lat0, lon0),
+                  current)
