@@ -30,7 +30,8 @@ QUIET = {"sensors": {"compass_noise_deg": 0.0, "compass_bias_std_deg": 0.0, "spe
 
 
 def run(seed: int, n: int, duration: float, ratio: float, spread: float | None, window: int = 2,
-        only_range_noise: bool = False, keep: str = "") -> dict:
+        only_range_noise: bool = False, keep: str = "", start_depth: float | None = None,
+        scout: bool = False) -> dict:
     from shoal.sim import default_scenario, simulate
     from shoal.solve import solve
     from shoal.solve.sound_speed import estimate_range_scale
@@ -38,16 +39,20 @@ def run(seed: int, n: int, duration: float, ratio: float, spread: float | None, 
     swarm = {"n_robots": n}
     if spread is not None:
         swarm["start_depth_spread_m"] = spread
+    if start_depth is not None:
+        swarm["start_depth_m"] = start_depth
     upd = {k: dict(v) for k, v in QUIET.items()} if only_range_noise else {"acoustics": {}}
     if only_range_noise and keep == "depth":
         upd["sensors"].pop("depth_noise_m")
         upd["sensors"].pop("depth_bias_std_m")
     upd["acoustics"].update({"sound_speed_model": "constant", "sound_speed_mps": 1500.0 * ratio})
+    if scout:   # robot 4 surfaces from t = 0 to 60 s (the georeference benchmark's scout)
+        upd["faults"] = {"surface": [{"robot": 4, "start_s": 0.0, "end_s": 60.0}]}
     sc = default_scenario().with_updates(swarm=swarm, duration_s=duration, **upd)
     res = simulate(sc, rng=seed)
     sol = solve(res.heartbeats, method="speed")
     t0 = time.perf_counter()
-    est = estimate_range_scale(sol, res.heartbeats, window=window)
+    est = estimate_range_scale(sol, res.heartbeats, window=window, max_std=1.0)   # every estimate, to judge
     return {"seed": seed, "ratio": ratio, "status": est.status, "scale": est.scale, "std": est.std,
             "windows": est.n_windows, "time_s": time.perf_counter() - t0, "message": est.message}
 
@@ -65,16 +70,20 @@ def main(argv=None) -> int:
                     help="switch every other sensor, clock and multipath error off")
     ap.add_argument("--keep", choices=["", "depth"], default="",
                     help="with --only-range-noise: keep the depth meter's noise and bias")
+    ap.add_argument("--start-depth", type=float, default=None, help="mean start depth (m), default the scenario's")
+    ap.add_argument("--scout", action="store_true", help="robot 4 surfaces from t = 0 to 60 s")
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
     rows = []
     for ratio in a.ratio:
         for seed in range(a.first_seed, a.first_seed + a.seeds):
-            r = run(seed, a.robots, a.duration, ratio, a.spread, a.window, a.only_range_noise, a.keep)
+            r = run(seed, a.robots, a.duration, ratio, a.spread, a.window, a.only_range_noise, a.keep,
+                    a.start_depth, a.scout)
             rows.append(r)
             z = (r["scale"] - ratio) / r["std"] if r["status"] == "estimated" else float("nan")
+            flag = "" if r["status"] != "estimated" or r["std"] <= 0.002 else " [std > 0.2 %: reported unobservable]"
             print(f"ratio {ratio:.4f} seed {seed:3d}: {r['status']:12s} scale {r['scale']:.5f} +/- {r['std']:.5f} "
-                  f"({z:+.2f} sigma, {r['windows']} windows, {r['time_s']:.2f} s)", flush=True)
+                  f"({z:+.2f} sigma, {r['windows']} windows, {r['time_s']:.2f} s){flag}", flush=True)
     for ratio in a.ratio:
         rr = [r for r in rows if r["ratio"] == ratio and r["status"] == "estimated"]
         if not rr:

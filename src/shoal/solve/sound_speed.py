@@ -36,8 +36,10 @@ When it is **not observable** the result says so (``status =
   is absorbed by the speeds; only depth differences could fix it, and this
   estimator does not use them without a speed log;
 * no committed Method 1 window (nothing to profile);
-* the curvature is too small (std above ``max_std``): e.g. robots all at
-  one depth with hardly any relative motion.
+* the curvature is too small (std above ``max_std``, 0.2 %): e.g. robots
+  at nearly one depth.  Such weak estimates are biased low by several std
+  in the simulator (near-surface swarms with a surfacing scout), so they are
+  withheld rather than reported.
 
 A speed-log scale error looks, to the odometry part, like a sound-speed error
 (both trade metres of displacement against metres of range); depth
@@ -172,7 +174,7 @@ def _initial_nodes(sol: Solution, win, k0: int, k1: int) -> np.ndarray:
 def estimate_range_scale(solution: Solution, heartbeats: Sequence[Heartbeat] | Epochs, *,
                          assumed_sound_speed_mps: float = 1500.0, window: int = 2,
                          noise: SensorNoise | None = None, fit: FitOptions | None = None,
-                         bounds: tuple[float, float] = (0.9, 1.1), max_std: float = 0.01,
+                         bounds: tuple[float, float] = (0.9, 1.1), max_std: float = 0.002,
                          blas_threads: int | None = 1) -> RangeScale:
     """Estimate the global range scale factor ``k = c_true / c_assumed``.
 
@@ -199,6 +201,9 @@ def estimate_range_scale(solution: Solution, heartbeats: Sequence[Heartbeat] | E
         Search interval for ``k``.
     max_std : float
         A std above this means "not observable" (no number is reported).
+        0.2 % by default: in logs whose depths barely differ the estimate
+        has a bias of several of its std (measured: -0.6 % to -3.5 % with
+        std 0.16-1.7 %), so only well-pinned estimates are reported.
     blas_threads : int or None
         BLAS threads while fitting (as in :func:`shoal.solve.solve`; many
         small factorisations are far slower multi-threaded).
@@ -317,8 +322,8 @@ def _estimate(solution, heartbeats, assumed_sound_speed_mps, window, noise, fit,
         infl = max(infl, birge)
     std *= float(infl)
     if std > max_std or not (lo < s_hat < hi):
-        return _unobservable(f"barely constrained by the data (std {std:.4f} > {max_std}, estimate "
-                             f"{s_hat:.4f}): too little relative motion and depth difference", assumed, **kw)
+        return _unobservable(f"barely constrained by the data (std {std:.4f} > {max_std}): too little depth "
+                             "difference and relative motion", assumed, **kw)
     msg = (f"range scale {s_hat:.5f} +/- {std:.5f} (sound speed {s_hat * assumed:.1f} m/s for an assumed "
            f"{assumed:.1f}) from {len(wins)} windows, {n_r} ranges, chi-square {c0:.1f} / dof {dof}")
     return RangeScale("estimated", s_hat, std, s_hat * assumed, assumed, msg, **kw)
