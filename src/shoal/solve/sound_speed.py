@@ -25,9 +25,11 @@ alone is optimistic: errors shared by many ranges (each depth sample serves
 every range of its robot over two cycles, each depth meter has its own bias)
 make the windows disagree more than their curvatures allow, so the std is
 inflated by the scatter of the windows' own estimates (Birge ratio), and by
-``sqrt(chi2 / dof)`` when the fit is worse than its sigmas say.  Measured
-over 10 seeds (``benchmarks/bench_sound_speed.py``): RMS error 0.13 %, RMS of
-error / std 1.3-1.4, so the std is still somewhat optimistic.
+``sqrt(chi2 / dof)`` when the fit is worse than its sigmas say.  The range
+sigmas are scaled with ``k`` too (range noise is timing noise times the sound
+speed).  Measured over 10 seeds of 12 robots (``benchmarks/bench_sound_speed.py``):
+RMS error 0.14 %, RMS of error / std 1.35-1.5, so the std is still somewhat
+optimistic.
 
 When it is **not observable** the result says so (``status =
 "unobservable"``, ``scale`` NaN) and never gives a number:
@@ -37,7 +39,7 @@ When it is **not observable** the result says so (``status =
   estimator does not use them without a speed log;
 * no committed Method 1 window (nothing to profile);
 * the curvature is too small (std above ``max_std``, 0.2 %): e.g. robots
-  at nearly one depth.  Such weak estimates are biased low by several std
+  at nearly one depth.  Such weak estimates scatter several times their std
   in the simulator (near-surface swarms with a surfacing scout), so they are
   withheld rather than reported.
 
@@ -152,8 +154,15 @@ def _blocks(sol: Solution, window: int) -> list[tuple[int, int]]:
 
 
 def _scaled(win, s: float):
-    """``win`` with every range multiplied by ``s`` (its sparsity pattern reused)."""
-    ws = replace(win, r=win.r * s)
+    """``win`` with every range multiplied by ``s`` (its sparsity pattern reused).
+
+    The range sigmas are multiplied too: range noise is timing noise times the
+    sound speed, in the logged metres, so the residual stays the logged-range
+    residual ``(rho / s - r) / sigma``.  Scaling only the ranges would shrink
+    every noise residual with ``s`` and pull the estimate low (a planar swarm,
+    where ``k`` is unobservable, would then "prefer" ``k -> 0``).
+    """
+    ws = replace(win, r=win.r * s, sig_r=win.sig_r * s)
     pat = getattr(win, "_pat", None)   # the Jacobian pattern does not depend on r
     if pat is not None:
         object.__setattr__(ws, "_pat", pat)
@@ -202,8 +211,8 @@ def estimate_range_scale(solution: Solution, heartbeats: Sequence[Heartbeat] | E
     max_std : float
         A std above this means "not observable" (no number is reported).
         0.2 % by default: in logs whose depths barely differ the estimate
-        has a bias of several of its std (measured: -0.6 % to -3.5 % with
-        std 0.16-1.7 %), so only well-pinned estimates are reported.
+        scatters several times its std (measured: RMS error / std 2.3, up
+        to 1.8 % off), so only well-pinned estimates are reported.
     blas_threads : int or None
         BLAS threads while fitting (as in :func:`shoal.solve.solve`; many
         small factorisations are far slower multi-threaded).
