@@ -42,6 +42,7 @@ def run_seed(seed: int, n: int, cycles: int, wrong_m: float, current: float, out
     sol = solve(res.heartbeats, method="heading", **(opts or {}))
     dt = time.perf_counter() - t0
     errs, wrong, cands = [], False, []
+    cyc_sq = {}
     true_top = []
     for c in sol.cycles:
         cands.append(int(c.n_candidates))
@@ -56,13 +57,24 @@ def run_seed(seed: int, n: int, cycles: int, wrong_m: float, current: float, out
         ok[np.searchsorted(sol.ids, sol.origin)] = False
         e = np.linalg.norm(c.positions[ok] - tr[ok], axis=1)
         errs.append(e)
+        cyc_sq[int(c.cycle)] = [float(np.sum(e ** 2)), int(e.size)]
         if np.sqrt(np.mean(e ** 2)) > wrong_m:
             wrong = True
     e = np.concatenate(errs) if errs else np.zeros(0)
     return {"seed": seed, "first_unique_cycle": sol.first_unique_cycle,
             "rmse_m": float(np.sqrt(np.mean(e ** 2))) if e.size else float("nan"),
             "committed_rows": int(e.size), "wrong_candidate": wrong, "candidates_per_cycle": cands,
-            "ambiguous_top_is_true": true_top, "s_per_cycle": dt / max(len(sol.cycles), 1)}
+            "ambiguous_top_is_true": true_top, "cycle_sq_err": cyc_sq, "s_per_cycle": dt / max(len(sol.cycles), 1)}
+
+
+def _by_cycle(rows, n_cycles):
+    """Pooled RMSE of the committed rows per cycle index (NaN where nothing was committed)."""
+    out = []
+    for k in range(n_cycles):
+        sq = sum(r["cycle_sq_err"].get(k, r["cycle_sq_err"].get(str(k), [0.0, 0]))[0] for r in rows)
+        cnt = sum(r["cycle_sq_err"].get(k, r["cycle_sq_err"].get(str(k), [0.0, 0]))[1] for r in rows)
+        out.append(round(float(np.sqrt(sq / cnt)), 3) if cnt else None)
+    return out
 
 
 def main(argv=None):
@@ -75,7 +87,7 @@ def main(argv=None):
     ap.add_argument("--wrong-m", type=float, default=3.0)
     ap.add_argument("--current", type=float, default=0.0, help="north current (m/s)")
     ap.add_argument("--outliers", type=float, default=None, help="outlier rate (default: scenario's 0.02)")
-    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--opt", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--json", default=None)
     ap.add_argument("--quiet", action="store_true")
@@ -116,6 +128,7 @@ def main(argv=None):
                                                             if len(r["candidates_per_cycle"]) > k])), 2)
                                       for k in range(max(len(r["candidates_per_cycle"]) for r in rows))],
         "ambiguous_cycles_top_candidate_true": f"{sum(top)}/{len(top)}",
+        "pooled_rmse_by_cycle_m": _by_cycle(rows, a.cycles),
         "mean_s_per_cycle": float(np.mean([r["s_per_cycle"] for r in rows])),
     }
     print(json.dumps(summary))

@@ -21,6 +21,13 @@ def _no_speed(hbs):
     return [replace(h, speed=None) for h in hbs]
 
 
+def _config(c):
+    """A candidate's last-node configuration relative to the origin, in robot-index order."""
+    q = np.full((c.win.n, 2), np.nan)
+    q[c.win.robots] = c.fit.P[:, -1] - c.fit.P[c.win.origin, -1]
+    return q
+
+
 def _rms(a, b):
     ok = np.all(np.isfinite(a), axis=1)
     return float(np.sqrt(np.mean(np.sum((a[ok] - b[ok]) ** 2, axis=1))))
@@ -97,3 +104,78 @@ def test_auto_picks_the_heading_method_without_speed():
     hbs, _ = exact_log(P0, V, Z, n_cycles=2, range_noise_m=0.02, rng=2)
     assert solve(hbs, method="auto").options["picked"] == "speed"
     assert solve(_no_speed(hbs), method="auto").options["picked"] == "heading"
+
+
+def test_fixed_lag_prior_keeps_the_information_of_the_cycle_leaving_the_window():
+    # window 1..3 plus the prior left by dropping cycle 0 of window 0..2 holds (to linearisation)
+    # the information of window 0..3: same solution, same rotation std; without it, a larger std
+    from shoal.solve._heading import carry, fit_heading, rotation_std, last_node_config
+    from shoal.solve._fit import FitOptions
+    hbs, truth = exact_log(P0, V, Z, n_cycles=5, range_noise_m=0.05, rng=7)
+    ep = build_epochs(_no_speed(hbs))
+    opts = HeadingOptions(sigma_range_m=0.05, range_scale_frac=0.0)
+    robots = np.arange(5)
+
+    def fit(k0, k1, x0=None, prior_from=None):
+        win = make_heading_window(ep, robots, 0, k0, k1, opts)
+        if prior_from is not None:
+            win = carry(*prior_from, win)
+        if x0 is None:
+            P = truth(ep.boundaries[k0])[:, :2]
+            x0 = win.pack(P - P[0], np.tile([[0.5, 0.0]], (5, win.M, 1)))
+        f = fit_heading(win, x0, FitOptions())
+        assert f.passed
+        return win, f
+
+    w02, f02 = fit(0, 2)
+    w03, f03 = fit(0, 3)
+    w13, f13 = fit(1, 3)
+    wp, fp = fit(1, 3, prior_from=(w02, f02))
+    assert wp.n_pr > 0 and w13.n_pr == 0
+    assert _rms(last_node_config(wp, fp), last_node_config(w03, f03)) < 0.05
+    r03, r13, rp = rotation_std(w03, f03), rotation_std(w13, f13), rotation_std(wp, fp)
+    assert abs(rp - r03) < 0.1 * r03
+    assert rp < 0.95 * r13
+    # the prior's rows are in the Jacobian (finite differences) and in the degrees of freedom
+    J = wp.jacobian_dense(fp.x)
+    h = 1e-6
+    Jn = np.column_stack([(wp.residuals(fp.x + h * e) - wp.residuals(fp.x - h * e)) / (2 * h)
+                          for e in np.eye(wp.n_x)])
+    assert np.allclose(J, Jn, atol=1e-5)
+    assert fp.dof == f13.dof + wp.n_pr
+
+
+def test_reference_parallel_headings_leave_exactly_four_images():
+    # Hand-checked count: every robot heads due north, at different speeds s_i.  Ranges see only
+    # relative positions, so these fit exact data exactly: the truth; its mirror across a
+    # north-south line (displacements stay along north); the truth turned 180 deg, with speeds
+    # c - s_i for a common c >= max s_i (relative displacements reverse, all speeds >= 0); and
+    # that one's mirror (across an east-west line).  Any other rotation turns the relative
+    # displacements off the heading.  So exactly 4 candidates, and never a commit.
+    Vn = np.array([[0.3, 0.0], [0.6, 0.0], [0.45, 0.0], [0.7, 0.0], [0.5, 0.0]])
+    hbs, truth = exact_log(P0, Vn, Z, n_cycles=3, rng=1)
+    ep = build_epochs(_no_speed(hbs))
+    has = np.ones(ep.n_robots, bool)
+    cands, _, _, _, _ = _search(ep, 0, 0, 2, HeadingOptions(**EXACT), None, has)
+    tr = truth(ep.boundaries[3]) - truth(ep.boundaries[3])[0]
+    images = [tr, tr * [1.0, -1.0], -tr, tr * [-1.0, 1.0]]
+    q = [_config(c) for c in cands]
+    match = [[_rms(x, im) < 0.1 for im in images] for x in q]
+    assert len(cands) == 4
+    assert all(sum(m) == 1 for m in match)                        # each candidate is one image ...
+    assert sorted(int(np.argmax(m)) for m in match) == [0, 1, 2, 3]  # ... and each image is found once
+    sol = solve(_no_speed(hbs), method="heading", **EXACT)
+    assert "unique" not in sol.status
+    assert sol.cycles[-1].n_candidates == 4
+
+
+def test_reference_generic_motion_leaves_one_candidate_after_two_cycles():
+    # Hand-checked count: distinct headings and speeds, exact data: no mirror or rotation keeps
+    # every displacement along its heading, so one candidate remains once the robots have moved.
+    hbs, truth = exact_log(P0, V, Z, n_cycles=3, rng=1)
+    ep = build_epochs(_no_speed(hbs))
+    has = np.ones(ep.n_robots, bool)
+    cands, _, _, _, _ = _search(ep, 0, 0, 2, HeadingOptions(**EXACT), None, has)
+    assert len(cands) == 1
+    tr = truth(ep.boundaries[3]) - truth(ep.boundaries[3])[0]
+    assert _rms(_config(cands[0]), tr) < 0.1

@@ -94,6 +94,16 @@ class HeadingOptions:
         ``"along"``: prior std of the cross-track speed (compass noise plus
         turns between heading samples); 0 forces motion exactly along the
         heading.
+    correlated_cross_track : bool
+        ``"along"``: the cross-track prior propagates the compass noise as it
+        enters the interpolated heading (adjacent intervals share samples) and
+        a per-robot compass bias common to all intervals
+        (:func:`cross_track_covariance`); ``cross_sigma_mps`` is then the
+        independent part.  False: independent ``cross_sigma_mps`` per interval.
+    compass_bias_deg : float
+        Std of a robot's constant compass bias (the simulator's 0.5 deg).
+    nominal_speed_mps : float
+        Speed at which a heading error becomes a cross-track speed in that prior.
     speed_change_sigma_mps : float
         ``"along"``: prior std of a robot's speed change from one interval to
         the next (the simulator's flocking robots: 0.095 m/s measured); 0
@@ -119,6 +129,20 @@ class HeadingOptions:
     flocking_prior : bool
         Rank candidates by how alike the headings of neighbours are in each
         (flocking: neighbours align); ranking only, never a rejection.
+    close_robots_m : float
+        Fast mode, the paper's close-robots approximation (off at 0): a
+        robot outside the constellation whose horizontal range to a placed
+        robot is below this is not an unknown of the whole-swarm fit; it is
+        reported at that robot's position (error bounded by the range, the
+        covariance widened by it).  See ``docs/method2.md`` for what it costs.
+    carry_prior : bool
+        Fixed-lag smoothing: when the window moves on, keep the information
+        of the cycle leaving it as a prior (:func:`marginal_prior`), both
+        while tracking a committed solution and while following a lone
+        candidate that is not yet committed ("provisional tracking", as
+        Method 1): its rotation uncertainty then keeps shrinking, and it is
+        committed once the followed fit agrees with the fresh search's one
+        candidate and its rotation std is below ``max_rotation_std_deg``.
     fit : FitOptions
         Robust loss, outlier rejection and chi-square acceptance.
     """
@@ -135,6 +159,9 @@ class HeadingOptions:
     sigma_heading_deg: float = 2.0
     range_scale_frac: float = 0.003
     cross_sigma_mps: float = 0.02
+    correlated_cross_track: bool = True
+    compass_bias_deg: float = 0.5
+    nominal_speed_mps: float = 0.6
     speed_change_sigma_mps: float = 0.15
     bound_tol_mps: float = 0.03
     cluster_tol_m: float = 1.0
@@ -144,6 +171,8 @@ class HeadingOptions:
     min_motion_m: float = 0.5
     max_extend: int = 8
     flocking_prior: bool = False
+    carry_prior: bool = True
+    close_robots_m: float = 0.0
     fit: FitOptions = field(default_factory=FitOptions)
 
     def __post_init__(self):
@@ -230,6 +259,12 @@ class HeadingWindow:
     hin_sign: np.ndarray    # +1: theta <= bound (upper), -1: theta >= bound (lower)
     hin_sig: float
     v_max: float
+    xt_cols: np.ndarray = None      # (n M, M) cross-track prior rows, correlated within a robot: columns
+    xt_vals: np.ndarray = None      # (n M, M) and values (rows of C_i^-1/2)
+    xt_var0: np.ndarray = None      # (n,) prior variance of each robot's first cross-track speed (m^2/s^2)
+    pr_cols: np.ndarray = None      # (Kp,) full columns of the fixed-lag prior (first-node X, first speed)
+    pr_L: np.ndarray = None         # (Kr, Kp) square root of its information
+    pr_mu: np.ndarray = None        # (Kp,) its mean
 
     # -- sizes -----------------------------------------------------------------------
     @property
@@ -259,7 +294,22 @@ class HeadingWindow:
     @property
     def n_obs(self) -> int:
         """Rows that are observations (ranges, priors); hinge rows are inequalities."""
-        return self.n_ranges + len(self.prior_col) + len(self.sc_cols)
+        return self.n_ranges + len(self.prior_col) + self.n_xt + len(self.sc_cols) + self.n_pr
+
+    @property
+    def n_xt(self) -> int:
+        """Rows of the correlated cross-track prior (0 when none)."""
+        return 0 if self.xt_cols is None else len(self.xt_cols)
+
+    @property
+    def n_pr(self) -> int:
+        """Rows of the fixed-lag prior (0 when none)."""
+        return 0 if self.pr_L is None else len(self.pr_L)
+
+    def with_prior(self, cols: np.ndarray, L: np.ndarray, mu: np.ndarray) -> "HeadingWindow":
+        """This window with the prior ``|L (theta[cols] - mu)|^2`` (see :func:`carry_prior`)."""
+        return replace(self, pr_cols=np.asarray(cols, np.int64), pr_L=np.asarray(L, float),
+                       pr_mu=np.asarray(mu, float))
 
     @property
     def n_res(self) -> int:
@@ -309,8 +359,12 @@ class HeadingWindow:
         d = pa - pb
         rho = np.sqrt(np.sum(d * d, axis=1) + self.dz * self.dz)
         out = [(rho - self.r) / self.sig_r, th[self.prior_col] / self.prior_sig]
+        if self.n_xt:
+            out.append(np.sum(th[self.xt_cols] * self.xt_vals, axis=1))
         if len(self.sc_cols):
             out.append((th[self.sc_cols[:, 1]] - th[self.sc_cols[:, 0]]) / self.sc_sig)
+        if self.n_pr:
+            out.append(self.pr_L @ (th[self.pr_cols] - self.pr_mu))
         v = th[self.hin_col]
         out.append(np.maximum(0.0, self.hin_sign * (v - self.hin_bound)) / self.hin_sig)
         return np.concatenate(out)
@@ -355,12 +409,25 @@ class HeadingWindow:
             accumulate_normal(H, g, np.maximum(cc, 0), np.where(cc >= 0, 1.0 / self.prior_sig[:, None], 0.0),
                               w[o:o + npr], e[o:o + npr])
             o += npr
+        if self.n_xt:
+            cc = cm[self.xt_cols]
+            accumulate_normal(H, g, np.maximum(cc, 0), np.where(cc >= 0, self.xt_vals, 0.0),
+                              w[o:o + self.n_xt], e[o:o + self.n_xt])
+            o += self.n_xt
         ns = len(self.sc_cols)
         if ns:
             cc = cm[self.sc_cols]
             vv = np.tile([-1.0 / self.sc_sig, 1.0 / self.sc_sig], (ns, 1))
             accumulate_normal(H, g, np.maximum(cc, 0), np.where(cc >= 0, vv, 0.0), w[o:o + ns], e[o:o + ns])
             o += ns
+        if self.n_pr:
+            cc = cm[self.pr_cols]
+            f = cc >= 0
+            L = self.pr_L[:, f]
+            wr = w[o:o + self.n_pr]
+            H[np.ix_(cc[f], cc[f])] += (L * wr[:, None]).T @ L
+            g[cc[f]] += L.T @ (wr * e[o:o + self.n_pr])
+            o += self.n_pr
         nh = len(self.hin_col)
         if nh:
             active = e[o:o + nh] > 0
@@ -385,12 +452,22 @@ class HeadingWindow:
             if cm[cj] >= 0:
                 J[o + k, cm[cj]] = 1.0 / self.prior_sig[k]
         o += len(self.prior_col)
+        for k in range(self.n_xt):
+            for cj, vj in zip(self.xt_cols[k], self.xt_vals[k]):
+                if cm[cj] >= 0:
+                    J[o + k, cm[cj]] += vj
+        o += self.n_xt
         for k, (ca, cb) in enumerate(self.sc_cols):
             if cm[ca] >= 0:
                 J[o + k, cm[ca]] -= 1.0 / self.sc_sig
             if cm[cb] >= 0:
                 J[o + k, cm[cb]] += 1.0 / self.sc_sig
         o += len(self.sc_cols)
+        for k in range(self.n_pr):
+            for cj, vj in zip(self.pr_cols, self.pr_L[k]):
+                if cm[cj] >= 0:
+                    J[o + k, cm[cj]] += vj
+        o += self.n_pr
         for k, cj in enumerate(self.hin_col):
             if e[o + k] > 0 and cm[cj] >= 0:
                 J[o + k, cm[cj]] = self.hin_sign[k] / self.hin_sig
@@ -415,6 +492,140 @@ class HeadingWindow:
         if self.model == "along":
             return np.sqrt(U[..., 0] ** 2 + U[..., 1] ** 2)
         return np.linalg.norm(U, axis=-1)
+
+
+def _ucol(n: int, M: int) -> np.ndarray:
+    """Full column of ``U[i, m, c]``, shape (n, M, 2)."""
+    return 2 * n + (np.arange(n)[:, None, None] * M + np.arange(M)[None, :, None]) * 2 + np.arange(2)[None, None, :]
+
+
+def marginal_prior(win: HeadingWindow, x: np.ndarray, keep: np.ndarray):
+    """Information left on the second node (and the next speed) by dropping the window's first cycle.
+
+    Fixed-lag smoothing, as Method 1's :func:`shoal.solve._window.marginal_prior`:
+    the rows that touch only the first interval -- its cycle's ranges, its
+    cross-track priors and active speed bounds, the speed-change prior
+    between intervals 0 and 1, and this window's own prior -- are
+    linearised at ``x`` and kept as a Gaussian prior on the second node's
+    positions ``X'`` and (``along`` model) the second interval's speed ``s_1``,
+    after the first interval's motion ``U[:, 0]`` is marginalised out (Schur
+    complement).  So the rotation information and the speed continuity
+    survive the window.  Computed without a gauge (invariant to a common
+    translation).
+
+    Returns
+    -------
+    robots : ndarray of int, shape (n,)
+        Global robot indices.
+    Lam : ndarray, shape (3n, 3n) or (2n, 2n)
+        Information on ``(X'_i north, X'_i east)`` per robot, then ``s_1`` per
+        robot when the model has a speed (1/m^2, s^2/m^2).
+    mu : ndarray, same length
+        The mean: ``X'`` relative to the origin (m), ``s_1`` (m/s).
+    """
+    n, M = win.n, win.M
+    th = win.theta(x)
+    X, U = win.split(th)
+    full = replace(win, free=np.ones(win.n_theta, bool))
+    uc = _ucol(n, M)
+    u0 = uc[:, 0, :].ravel()
+    rows = np.zeros(win.n_res, bool)
+    R = win.n_ranges
+    rows[:R] = (win.rcycle == win.cycles[0]) & (win.ma == 0) & (win.mb == 0) & np.asarray(keep, bool)
+    o = R
+    rows[o:o + len(win.prior_col)] = np.isin(win.prior_col, u0)
+    o += len(win.prior_col) + win.n_xt        # correlated cross-track rows: e_0's marginal, below
+    if len(win.sc_cols):
+        rows[o:o + len(win.sc_cols)] = np.isin(win.sc_cols[:, 0], u0)
+    o += len(win.sc_cols)
+    rows[o:o + win.n_pr] = True
+    o += win.n_pr
+    rows[o:] = np.isin(win.hin_col, u0)
+    H, _ = full.normal_equations(th, full.residuals(th), rows.astype(float))
+    if win.n_xt:
+        c0 = uc[:, 0, 1]
+        H[c0, c0] += 1.0 / win.xt_var0
+    speed = win.model == "along" and M > 1
+    kx = np.arange(2 * n)
+    ks = uc[:, 1, 0] if speed else np.zeros(0, np.int64)
+    keepc = np.concatenate([kx, ks])
+    sel = np.concatenate([keepc, u0])
+    Hs = H[np.ix_(sel, sel)]
+    # X = X' - sum_c U0[i, c] Bf[i, 0, c, :]: change of variables to (X', s_1, U0)
+    T = np.eye(len(sel))
+    nk = len(keepc)
+    for i in range(n):
+        for c in range(2):
+            T[2 * i:2 * i + 2, nk + 2 * i + c] = -win.Bf[i, 0, c, :]
+    Hs = T.T @ Hs @ T
+    Hkk, Hku, Huu = Hs[:nk, :nk], Hs[:nk, nk:], Hs[nk:, nk:]
+    reg = 1e-9 * max(float(np.trace(Huu)) / max(len(Huu), 1), 1e-12)
+    Lam = Hkk - Hku @ np.linalg.solve(Huu + reg * np.eye(len(Huu)), Hku.T)
+    P = win.node_positions(X, U)
+    mu = np.concatenate([(P[:, 1] - P[win.origin, 1]).ravel(), U[:, 1, 0] if speed else np.zeros(0)])
+    return win.robots.copy(), 0.5 * (Lam + Lam.T), mu
+
+
+def prior_for(new: HeadingWindow, robots: np.ndarray, Lam: np.ndarray, mu: np.ndarray) -> HeadingWindow:
+    """``new`` with a prior from :func:`marginal_prior` mapped onto its robots.
+
+    Robots of the prior missing from ``new`` are marginalised out; robots of
+    ``new`` without one get none.  The speed part is used only when both
+    carry it.  The translation null space is dropped (the origin is fixed).
+    """
+    n_old = len(robots)
+    has_s = len(mu) == 3 * n_old
+    gl = {int(g): i for i, g in enumerate(new.robots)}
+    common = [(j, gl[int(g)]) for j, g in enumerate(robots) if int(g) in gl]
+    if len(common) < 2:
+        return new
+    old_i = np.array([j for j, _ in common])
+    new_i = np.array([i for _, i in common])
+    keep = [np.stack([2 * old_i, 2 * old_i + 1], axis=1).ravel()]
+    cols = [np.stack([2 * new_i, 2 * new_i + 1], axis=1).ravel()]
+    use_s = has_s and new.model == "along" and new.M >= 1
+    if use_s:
+        keep.append(2 * n_old + old_i)
+        cols.append(_ucol(new.n, new.M)[new_i, 0, 0])
+    keep = np.concatenate(keep)
+    drop = np.setdiff1d(np.arange(len(mu)), keep)     # robots not in ``new`` (and unused speeds)
+    A = Lam[np.ix_(keep, keep)]
+    if drop.size:
+        Ld = Lam[np.ix_(drop, drop)]
+        reg = 1e-9 * max(float(np.trace(Ld)) / len(Ld), 1e-12)
+        A = A - Lam[np.ix_(keep, drop)] @ np.linalg.solve(Ld + reg * np.eye(len(Ld)), Lam[np.ix_(drop, keep)])
+    m = mu[keep].copy()
+    o_old = {int(g): j for j, g in enumerate(robots)}.get(int(new.robots[new.origin]))
+    if o_old is None:
+        return new
+    nx = 2 * len(old_i)
+    m[:nx] = (mu[:2 * n_old].reshape(n_old, 2)[old_i] - mu[:2 * n_old].reshape(n_old, 2)[o_old]).ravel()
+    w, V = np.linalg.eigh(0.5 * (A + A.T))
+    ok = w > 1e-9 * max(float(w.max()), 1e-300)
+    L = np.sqrt(w[ok])[:, None] * V[:, ok].T
+    return new.with_prior(np.concatenate(cols), L, m)
+
+
+def carry(old: HeadingWindow, fit: "Fit", new: HeadingWindow) -> HeadingWindow:
+    """``new`` with the information of ``old`` that it does not hold itself (fixed-lag smoothing).
+
+    Same first cycle: ``old``'s own prior, if any, carries over unchanged;
+    first cycle moved on by one: :func:`marginal_prior` of ``old``; else none.
+    """
+    if new.cycles[0] == old.cycles[0]:
+        if old.n_pr and np.array_equal(old.robots, new.robots) and old.model == new.model:
+            cols = old.pr_cols.copy()
+            if old.M != new.M:   # speed columns move with the number of intervals
+                nx = 2 * old.n
+                isx = cols < nx
+                i, r = np.divmod(cols[~isx] - nx, 2 * old.M)
+                m, c = np.divmod(r, 2)
+                cols[~isx] = _ucol(new.n, new.M)[i, m, c]
+            return new.with_prior(cols, old.pr_L, old.pr_mu)
+        return new
+    if new.cycles[0] == old.cycles[0] + 1 and old.M >= 1:
+        return prior_for(new, *marginal_prior(old, fit.x, fit.keep))
+    return new
 
 
 def _bases(model: str, psi_fn, robots_local, t_from: np.ndarray, t_to: np.ndarray, n_sub: int = 8):
@@ -445,7 +656,7 @@ def _bases(model: str, psi_fn, robots_local, t_from: np.ndarray, t_to: np.ndarra
 
 def window_from_arrays(*, nodes_t, a, b, t_a, t_b, r, dz, sig_r, psi_fn, origin: int = 0, n: int,
                        opts: HeadingOptions = HeadingOptions(), robots=None, gid=None, rcycle=None,
-                       cycles=(0, 0)) -> HeadingWindow:
+                       cycles=(0, 0), sample_t=None) -> HeadingWindow:
     """A :class:`HeadingWindow` from raw arrays (local robot indices ``0..n-1``).
 
     Parameters
@@ -460,6 +671,11 @@ def window_from_arrays(*, nodes_t, a, b, t_a, t_b, r, dz, sig_r, psi_fn, origin:
         Slant range, depth difference ``z_a - z_b`` and range std (m).
     psi_fn : callable
         ``psi_fn(i, t) -> heading (rad)`` of robot ``i`` at times ``t`` (array).
+    sample_t : list of ndarray, optional
+        Times of each robot's heading samples (s), the points ``psi_fn``
+        interpolates: with them the cross-track prior is correlated as the
+        compass noise makes it (:func:`cross_track_covariance`); without, it
+        is diagonal (``cross_sigma_mps``).
     """
     nodes = np.asarray(nodes_t, float)
     M = len(nodes) - 1
@@ -486,7 +702,18 @@ def window_from_arrays(*, nodes_t, a, b, t_a, t_b, r, dz, sig_r, psi_fn, origin:
     dt = np.diff(nodes)
     tol_heading = np.sin(2.0 * np.deg2rad(opts.sigma_heading_deg))
     if opts.model == "along":
-        if opts.cross_sigma_mps > 0:
+        xt = None
+        if opts.cross_sigma_mps > 0 and sample_t is not None and opts.correlated_cross_track:
+            prior_col, prior_sig = np.zeros(0, np.int64), np.zeros(0)
+            xc, xv, v0 = [], [], []
+            for i in range(n):
+                C = cross_track_covariance(nodes, sample_t[i], opts)
+                Lc = np.linalg.cholesky(C)
+                xv.append(sla.solve_triangular(Lc, np.eye(M), lower=True))     # rows of C^-1/2
+                xc.append(np.tile(ucol[i, :, 1], (M, 1)))
+                v0.append(C[0, 0])
+            xt = (np.concatenate(xc), np.concatenate(xv), np.array(v0))
+        elif opts.cross_sigma_mps > 0:
             prior_col = ucol[:, :, 1].ravel()
             prior_sig = np.full(len(prior_col), opts.cross_sigma_mps)
         else:
@@ -500,6 +727,7 @@ def window_from_arrays(*, nodes_t, a, b, t_a, t_b, r, dz, sig_r, psi_fn, origin:
         hin_bound = np.concatenate([np.zeros(len(s_cols)), np.full(len(s_cols), opts.v_max_mps)])
         hin_sign = np.concatenate([-np.ones(len(s_cols)), np.ones(len(s_cols))])
     else:
+        xt = None
         prior_col, prior_sig = np.zeros(0, np.int64), np.zeros(0)
         sc = np.zeros((0, 2), np.int64)
         cols, bounds, signs = [], [], []
@@ -525,7 +753,41 @@ def window_from_arrays(*, nodes_t, a, b, t_a, t_b, r, dz, sig_r, psi_fn, origin:
         prior_sig=np.asarray(prior_sig, float), sc_cols=np.asarray(sc, np.int64),
         sc_sig=float(opts.speed_change_sigma_mps), hin_col=np.asarray(hin_col, np.int64),
         hin_bound=np.asarray(hin_bound, float), hin_sign=np.asarray(hin_sign, float),
-        hin_sig=float(opts.bound_tol_mps), v_max=float(opts.v_max_mps))
+        hin_sig=float(opts.bound_tol_mps), v_max=float(opts.v_max_mps),
+        **({} if xt is None else dict(xt_cols=xt[0], xt_vals=xt[1], xt_var0=xt[2])))
+
+
+def cross_track_covariance(nodes_t: np.ndarray, sample_t: np.ndarray, opts: HeadingOptions,
+                           n_sub: int = 16) -> np.ndarray:
+    """Prior covariance (m^2/s^2) of one robot's mean cross-track speeds over the intervals, (M, M).
+
+    The heading between nodes is interpolated between compass samples, so a
+    sample's noise (``sigma_heading_deg``) enters every interval its
+    interpolation weight reaches (adjacent intervals share samples), and the
+    robot's compass bias (``compass_bias_deg``) enters all of them alike.  At
+    the speed ``nominal_speed_mps`` a heading error ``d`` is a cross-track
+    speed ``v d``.  Plus an independent ``cross_sigma_mps`` per interval
+    (turns between samples, model error):
+    ``C = (v s_psi)^2 W W^T + (v s_b)^2 1 1^T + s_x^2 I``, with ``W[m, j]`` the
+    mean over interval ``m`` of sample ``j``'s interpolation weight.
+    """
+    nodes = np.asarray(nodes_t, float)
+    M = len(nodes) - 1
+    ts = np.asarray(sample_t, float)
+    v = opts.nominal_speed_mps
+    C = np.eye(M) * opts.cross_sigma_mps ** 2 + (v * np.deg2rad(opts.compass_bias_deg)) ** 2
+    if ts.size and opts.sigma_heading_deg > 0:
+        lo, hi = np.searchsorted(ts, nodes[0], "right") - 1, np.searchsorted(ts, nodes[-1], "left") + 1
+        idx = np.arange(max(lo, 0), min(hi, len(ts) - 1) + 1)
+        fr = (np.arange(n_sub) + 0.5) / n_sub
+        tt = nodes[:-1, None] + np.diff(nodes)[:, None] * fr[None, :]             # (M, n_sub)
+        W = np.zeros((M, len(idx)))
+        for q, j in enumerate(idx):
+            e = np.zeros(len(ts))
+            e[j] = 1.0
+            W[:, q] = np.interp(tt, ts, e).mean(axis=1)
+        C = C + (v * np.deg2rad(opts.sigma_heading_deg)) ** 2 * (W @ W.T)
+    return C
 
 
 def heading_series(ep: Epochs, i: int):
@@ -575,7 +837,7 @@ def make_heading_window(ep: Epochs, robots: np.ndarray, origin: int, k0: int, k1
     return window_from_arrays(nodes_t=nodes, a=loc[R.rx[gid]], b=loc[R.tx[gid]], t_a=R.t_rx[gid],
                               t_b=R.t_tx[gid], r=r, dz=dz, sig_r=sig_r, psi_fn=psi_fn,
                               origin=int(loc[origin]), n=len(robots), opts=opts, robots=robots, gid=gid,
-                              rcycle=R.cycle[gid], cycles=(k0, k1))
+                              rcycle=R.cycle[gid], cycles=(k0, k1), sample_t=[t for t, _ in series])
 
 
 # ---------------------------------------------------------------------------------------
@@ -924,11 +1186,20 @@ def _search(ep: Epochs, origin: int, k0: int, k: int, opts: HeadingOptions, prev
         c.win = cwin
     msg = "" if passed else f"no candidate passes the chi-square test ({n_dist} distinct solutions)"
     others = np.array(_placeable(ep, const, np.flatnonzero(has_heading), k0, k), np.int64)
+    if opts.close_robots_m > 0 and others.size:
+        tied = _ties(ep, k, const, others, opts.close_robots_m, k0)
+        others = np.array(_placeable(ep, const, np.setdiff1d(others, list(tied)), k0, k), np.int64)
     if others.size and passed:
         robots = np.concatenate([const, others])
         full = []
+        fwin, base = None, None
         for c in passed[:opts.max_extend]:
-            fwin, f, nf = _fit_swarm(ep, cwin, c.fit, robots, origin, k, opts)
+            fwin, f, nf, x0 = _fit_swarm(ep, cwin, c.fit, robots, origin, k, opts, fwin, base)
+            if base is not None and not (f is not None and f.passed):     # a poor carried start: place afresh
+                nfev += nf
+                fwin, f, nf, x0 = _fit_swarm(ep, cwin, c.fit, robots, origin, k, opts, fwin, None)
+            if base is None and x0 is not None:
+                base = (c.fit, x0)
             nfev += nf
             if f is not None and f.passed:
                 full.append(Candidate(f, [f], c.extent_m, win=fwin))
@@ -962,14 +1233,69 @@ def _search(ep: Epochs, origin: int, k0: int, k: int, opts: HeadingOptions, prev
     return passed, n_found, msg, nfev, dropped
 
 
-def _fit_swarm(ep, cwin, cfit, robots, origin, k, opts):
-    k0 = max(cwin.cycles[0], k - opts.swarm_window + 1)
-    fwin = make_heading_window(ep, robots, origin, k0, k, opts)
-    x0 = _extend(ep, cwin, cfit, fwin, opts)
+def _ties(ep: Epochs, k: int, placed: np.ndarray, pool: np.ndarray, close_m: float, k0: int | None = None) -> dict:
+    """The close-robots approximation (paper section 9): robots of ``pool`` tied to a close placed robot.
+
+    A robot whose mean horizontal range to a robot of ``placed`` over cycles
+    ``k0..k`` (default: cycle ``k`` alone) is below ``close_m`` is not solved
+    for: it is reported at that robot's position, with an error bounded by
+    the range, which does not grow with time while they stay close.  Each
+    robot ties to its closest such robot.  Returns ``{robot: (partner, range_m)}``.
+    """
+    m, _ = _pair_ranges(ep, k if k0 is None else k0, k)
+    placed = np.asarray(placed, np.int64)
+    out = {}
+    if placed.size == 0:
+        return out
+    for j in np.asarray(pool, np.int64):
+        d = m[j, placed]
+        if np.any(np.isfinite(d)):
+            q = int(np.nanargmin(d))
+            if d[q] < close_m:
+                out[int(j)] = (int(placed[q]), float(d[q]))
+    return out
+
+
+def _fit_swarm(ep, cwin, cfit, robots, origin, k, opts, fwin=None, base=None):
+    """Whole-swarm fit of one constellation candidate; returns ``(fwin, fit or None, nfev, x0)``.
+
+    The first candidate's other robots are multilaterated (:func:`_extend`);
+    with ``base = (cfit0, x0_0)`` from it, they are instead carried to this
+    candidate by the rigid map (rotation, reflection) between the two
+    constellation candidates' shapes at ``fwin``'s first node, as Method 1 does
+    (one multilateration per search instead of one per candidate).
+    """
+    if fwin is None:
+        k0 = max(cwin.cycles[0], k - opts.swarm_window + 1)
+        fwin = make_heading_window(ep, robots, origin, k0, k, opts)
+    x0 = _extend(ep, cwin, cfit, fwin, opts) if base is None else _transfer(cwin, base[0], cfit, fwin, base[1])
     if x0 is None:
-        return fwin, None, 0
+        return fwin, None, 0, None
     f = fit_heading(fwin, x0, opts.fit)
-    return fwin, f, f.nfev
+    return fwin, f, f.nfev, x0
+
+
+def _transfer(cwin: HeadingWindow, cfit0: Fit, cfit: Fit, fwin: HeadingWindow, x0_0: np.ndarray) -> np.ndarray:
+    """Initial x of ``fwin`` for ``cfit`` from the one built for ``cfit0`` (rigid map between them)."""
+    from shoal.geometry import rigid_align
+    off = int(np.searchsorted(cwin.nodes_t, fwin.nodes_t[0] - 1e-9))
+    a = cfit0.P[:, off] - cfit0.P[cwin.origin, off]
+    b = cfit.P[:, off] - cfit.P[cwin.origin, off]
+    tf = rigid_align(a, b, allow_reflection=True)
+    X0, U0 = fwin.split(fwin.theta(x0_0))
+    X = X0 @ tf.rotation.T + tf.translation
+    U = U0.copy()
+    if fwin.model == "sign":       # velocity components turn with the configuration
+        U = U0 @ tf.rotation.T
+    elif tf.reflected:             # a mirror image turns left-of-heading into right-of-heading
+        U[..., 1] = -U[..., 1]
+    Pc, Uc = cwin.unpack(cfit.x)
+    gl = {int(g): i for i, g in enumerate(fwin.robots)}
+    for ci, g in enumerate(cwin.robots):
+        j = gl[int(g)]
+        X[j] = Pc[ci, off]
+        U[j] = Uc[ci, off:off + fwin.M]
+    return fwin.pack(X, U)
 
 
 def _shift_track(ep, win: HeadingWindow, fit: Fit, new: HeadingWindow):
@@ -988,12 +1314,53 @@ def _shift_track(ep, win: HeadingWindow, fit: Fit, new: HeadingWindow):
     return new.pack(X, Un)
 
 
+def _agree(wa: HeadingWindow, fa: Fit, wb: HeadingWindow, fb: Fit, tol: float) -> bool:
+    """Whether two fits give the same last-node configuration (common robots, RMS within ``tol`` m)."""
+    ia = {int(g): i for i, g in enumerate(wa.robots)}
+    common = [(ia[int(g)], j) for j, g in enumerate(wb.robots) if int(g) in ia]
+    if len(common) < 3:
+        return False
+    qa, qb = last_node_config(wa, fa), last_node_config(wb, fb)
+    return _rms(np.array([qa[i] for i, _ in common]), np.array([qb[j] for _, j in common])) <= tol
+
+
+def _follow(ep: Epochs, origin: int, k: int, prov, win: HeadingWindow, fit: Fit, rot: float,
+            opts: HeadingOptions):
+    """Provisional tracking: the lone candidate of earlier cycles refitted at cycle ``k`` with its prior.
+
+    ``prov`` is the followed ``(win, fit)`` of cycle ``k - 1``.  The refit
+    covers the cycles of this cycle's search window ``win``, plus, when that
+    window has moved on by one cycle, the information of the cycle that left
+    it (its prior, :func:`carry`).  Returns ``((win, fit), nfev)`` when the
+    refit passes and agrees with this cycle's search candidate ``fit`` (same
+    robots), else ``(None, nfev)``.
+    """
+    if prov is None:
+        return None, 0
+    pwin0, pfit0 = prov
+    if set(pwin0.robots.tolist()) != set(win.robots.tolist()) or pwin0.cycles[1] != k - 1:
+        return None, 0
+    if win.cycles[0] not in (pwin0.cycles[0], pwin0.cycles[0] + 1):
+        return None, 0
+    pwin = carry(pwin0, pfit0, make_heading_window(ep, pwin0.robots, origin, win.cycles[0], k, opts))
+    if pwin.n_pr == 0:
+        return None, 0       # nothing beyond the search's own information
+    g = fit_heading(pwin, _shift_track(ep, pwin0, pfit0, pwin), opts.fit)
+    q = last_node_config(win, fit)
+    radius = float(np.sqrt(np.mean(np.sum(q * q, axis=1))))
+    tol = max(opts.consistency_tol_m, 3.0 * rot * radius) if np.isfinite(rot) else opts.consistency_tol_m
+    if g.passed and _agree(pwin, g, win, fit, tol):
+        return (pwin, g), g.nfev
+    return None, g.nfev
+
+
 def solve_heading(ep: Epochs, origin: int, opts: HeadingOptions = HeadingOptions()) -> Solution:
     """Run Method 2 over every cycle of ``ep`` with ``origin`` (a robot *index*)."""
     n = ep.n_robots
     cycles = []
     track = None                      # (win, fit) of the committed whole swarm
     prev = None                       # previous cycle's candidates: list of (robots, rel at end, t_end)
+    prov = None                       # (win, fit) of a lone candidate followed, not committed
     has_heading = np.array([heading_series(ep, i)[0].size > 0 for i in range(n)])
     t_last = float(ep.hb_t.max())
     start_k = 0
@@ -1010,6 +1377,8 @@ def solve_heading(ep: Epochs, origin: int, opts: HeadingOptions = HeadingOptions
         if track is not None:
             twin, tfit = track
             fwin = make_heading_window(ep, twin.robots, origin, max(k0, k - opts.swarm_window + 1), k, opts)
+            if opts.carry_prior:
+                fwin = carry(twin, tfit, fwin)
             f = fit_heading(fwin, _shift_track(ep, twin, tfit, fwin), opts.fit)
             nfev += f.nfev
             if f.passed:
@@ -1029,18 +1398,37 @@ def solve_heading(ep: Epochs, origin: int, opts: HeadingOptions = HeadingOptions
             if dropped:
                 start_k = k
             n_cand = len(cands)
+            if not cands:
+                prov = None
             if cands:
                 best = cands[0]
                 best_win, best_fit, rot = best.win, best.fit, best.rotation_std
                 _, U = best_win.split(best_win.theta(best_fit.x))
                 motion = float(np.max((best_win.speeds(U) * np.diff(best_win.nodes_t)[None, :]).sum(axis=1)))
                 compact = best.extent_m <= opts.commit_extent_m
+                followed = ""
+                if opts.carry_prior and n_cand == 1 and compact:
+                    pf, nf = _follow(ep, origin, k, prov, best_win, best_fit, rot, opts)
+                    nfev += nf
+                    if pf is not None:
+                        prov = pf
+                        rs = rotation_std(*pf)
+                        if rs < rot:       # the followed fit holds the earlier cycles' information too
+                            best_win, best_fit, rot = pf[0], pf[1], rs
+                            cands = [Candidate(pf[1], [pf[1]], best.extent_m, rs, win=pf[0])]
+                            followed = " (followed since an earlier cycle with the fixed-lag prior)"
+                    else:
+                        prov = (best_win, best_fit)
+                else:
+                    prov = None
                 rot_ok = rot <= np.deg2rad(opts.max_rotation_std_deg)
                 if n_cand == 1 and compact and rot_ok:
                     status = "unique"
                     msg = (f"one candidate fits (chi-square {best_fit.chi2:.1f}, dof {best_fit.dof}, "
-                           f"{best_fit.n_rejected} ranges rejected, rotation std {np.rad2deg(rot):.2f} deg)")
+                           f"{best_fit.n_rejected} ranges rejected, rotation std {np.rad2deg(rot):.2f} deg)"
+                           + followed)
                     track = (best_win, best_fit)
+                    prov = None
                 elif motion < opts.min_motion_m and n_cand == 1:
                     status = "unresolved"
                     msg = (f"no motion yet (largest displacement {motion:.2f} m): ranges fix the shape "
@@ -1086,6 +1474,15 @@ def solve_heading(ep: Epochs, origin: int, opts: HeadingOptions = HeadingOptions
                 if status == "unique":
                     _, U = best_win.split(best_win.theta(best_fit.x))
                     speed[best_win.robots] = best_win.speeds(U).mean(axis=1)
+                if opts.close_robots_m > 0:
+                    out_w = np.setdiff1d(np.flatnonzero(has_heading), best_win.robots)
+                    placed_w = best_win.robots[~weak]
+                    for j, (i, d) in _ties(ep, k, placed_w, out_w, opts.close_robots_m).items():
+                        positions[j] = positions[i]
+                        cov[j] = cov[i] + np.eye(2) * d * d / 2.0
+                        sigma[j] = np.sqrt(np.diag(cov[j]))
+                        robot_status[j] = robot_status[i]
+                        speed[j] = speed[i]
             discrete = all(c.extent_m <= 2 * opts.consistency_tol_m and c.rotation_std <= np.deg2rad(30.0)
                            for c in cands)
             prev = None
