@@ -9,7 +9,11 @@ the origin), and whether a *wrong candidate* was ever committed (a committed
 configuration more than ``--wrong-m`` RMS from the truth).  Prints one row per
 seed and a summary line (the table of ``docs/method2.md``).
 
-Run:  python benchmarks/accept_heading.py --robots 4 --cycles 7 --target 4 --seeds 50 [--jobs 2]
+The summary gives the pooled RMSE, per cycle, and without the log's last
+cycle: the ranges measured in a cycle are reported in the receivers' next
+heartbeats, so a log's last cycle lacks about half of them.
+
+Run:  python benchmarks/accept_heading.py --robots 4 --cycles 7 --target 4 --seeds 50 [--jobs 1]
       [--outliers 0.05] [--current 0.1] [--opt model=sign] [--json OUT]
 """
 
@@ -77,6 +81,20 @@ def _by_cycle(rows, n_cycles):
     return out
 
 
+def _pooled_but_last(rows):
+    """Pooled RMSE without each run's last cycle (its ranges reported in the next cycle are missing)."""
+    sq, cnt = 0.0, 0
+    for r in rows:
+        cs = {int(k): v for k, v in r["cycle_sq_err"].items()}
+        if not cs:
+            continue
+        last = len(r["candidates_per_cycle"]) - 1
+        for k, (a, b) in cs.items():
+            if k != last:
+                sq, cnt = sq + a, cnt + b
+    return round(float(np.sqrt(sq / cnt)), 3) if cnt else None
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=50)
@@ -129,6 +147,7 @@ def main(argv=None):
                                       for k in range(max(len(r["candidates_per_cycle"]) for r in rows))],
         "ambiguous_cycles_top_candidate_true": f"{sum(top)}/{len(top)}",
         "pooled_rmse_by_cycle_m": _by_cycle(rows, a.cycles),
+        "pooled_rmse_m_but_last_cycle": _pooled_but_last(rows),
         "mean_s_per_cycle": float(np.mean([r["s_per_cycle"] for r in rows])),
     }
     print(json.dumps(summary))

@@ -135,6 +135,11 @@ class HeadingOptions:
         robot is below this is not an unknown of the whole-swarm fit; it is
         reported at that robot's position (error bounded by the range, the
         covariance widened by it).  See ``docs/method2.md`` for what it costs.
+    extend_stage : int
+        Swarms with more than this many robots outside the constellation
+        test each constellation candidate first with the first this many
+        (the first of the placement order); only the candidates passing
+        that are extended to everyone (0: always everyone at once).
     carry_prior : bool
         Fixed-lag smoothing: when the window moves on, keep the information
         of the cycle leaving it as a prior (:func:`marginal_prior`), both
@@ -173,6 +178,7 @@ class HeadingOptions:
     flocking_prior: bool = False
     carry_prior: bool = True
     close_robots_m: float = 0.0
+    extend_stage: int = 24
     fit: FitOptions = field(default_factory=FitOptions)
 
     def __post_init__(self):
@@ -1190,19 +1196,28 @@ def _search(ep: Epochs, origin: int, k0: int, k: int, opts: HeadingOptions, prev
         tied = _ties(ep, k, const, others, opts.close_robots_m, k0)
         others = np.array(_placeable(ep, const, np.setdiff1d(others, list(tied)), k0, k), np.int64)
     if others.size and passed:
-        robots = np.concatenate([const, others])
-        full = []
-        fwin, base = None, None
-        for c in passed[:opts.max_extend]:
-            fwin, f, nf, x0 = _fit_swarm(ep, cwin, c.fit, robots, origin, k, opts, fwin, base)
-            if base is not None and not (f is not None and f.passed):     # a poor carried start: place afresh
+        # staged extension: a big swarm first tests every candidate with the first
+        # ``extend_stage`` other robots of the placement order; only survivors are extended to all
+        stages = [others]
+        if 0 < opts.extend_stage < len(others):
+            stages = [others[:opts.extend_stage], others]
+        todo = passed[:opts.max_extend]
+        for st in stages:
+            robots = np.concatenate([const, st])
+            full, keep_c = [], []
+            fwin, base = None, None
+            for c in todo:
+                fwin, f, nf, x0 = _fit_swarm(ep, cwin, c.fit, robots, origin, k, opts, fwin, base)
+                if base is not None and not (f is not None and f.passed):     # a poor carried start: place afresh
+                    nfev += nf
+                    fwin, f, nf, x0 = _fit_swarm(ep, cwin, c.fit, robots, origin, k, opts, fwin, None)
+                if base is None and x0 is not None:
+                    base = (c.fit, x0)
                 nfev += nf
-                fwin, f, nf, x0 = _fit_swarm(ep, cwin, c.fit, robots, origin, k, opts, fwin, None)
-            if base is None and x0 is not None:
-                base = (c.fit, x0)
-            nfev += nf
-            if f is not None and f.passed:
-                full.append(Candidate(f, [f], c.extent_m, win=fwin))
+                if f is not None and f.passed:
+                    full.append(Candidate(f, [f], c.extent_m, win=fwin))
+                    keep_c.append(c)
+            todo = keep_c
         extra = passed[opts.max_extend:]
         if full:
             fwin = full[0].win
@@ -1219,11 +1234,12 @@ def _search(ep: Epochs, origin: int, k0: int, k: int, opts: HeadingOptions, prev
     dropped = False
     if prev is not None and passed:
         kept = [c for c in passed if any(_prev_match(c.win, c, p) for p in prev)]
-        if not kept:
+        if not kept:    # the preceding set missed these: keep them all (not committed this cycle)
             msg = (f"{n_found} candidate(s) fit but none is compatible with the preceding configurations; "
-                   "history dropped")
+                   "the preceding ones are dropped")
             dropped = True
-        passed = kept
+        else:
+            passed = kept
     for c in passed:
         c.rotation_std = rotation_std(c.win, c.fit)
         if opts.flocking_prior:
@@ -1363,14 +1379,13 @@ def solve_heading(ep: Epochs, origin: int, opts: HeadingOptions = HeadingOptions
     prov = None                       # (win, fit) of a lone candidate followed, not committed
     has_heading = np.array([heading_series(ep, i)[0].size > 0 for i in range(n)])
     t_last = float(ep.hb_t.max())
-    start_k = 0
     for k in range(ep.n_cycles):
         if k > 0 and ep.boundaries[k + 1] > t_last + 0.5 * ep.period_s:
             break
         t0 = time.perf_counter()
         t_end = float(ep.boundaries[k + 1])
         depth = ep.depth(np.arange(n), np.full(n, t_end))
-        k0 = max(start_k, k - opts.window + 1)
+        k0 = max(0, k - opts.window + 1)
         status, msg, nfev = "unresolved", "", 0
         best_win, best_fit, cands, n_cand, rot = None, None, [], 0, float("inf")
         lost = ""
@@ -1395,8 +1410,6 @@ def solve_heading(ep: Epochs, origin: int, opts: HeadingOptions = HeadingOptions
         if best_fit is None:
             cands, n_found, msg, nf, dropped = _search(ep, origin, k0, k, opts, prev, has_heading)
             nfev += nf
-            if dropped:
-                start_k = k
             n_cand = len(cands)
             if not cands:
                 prov = None
@@ -1422,7 +1435,7 @@ def solve_heading(ep: Epochs, origin: int, opts: HeadingOptions = HeadingOptions
                 else:
                     prov = None
                 rot_ok = rot <= np.deg2rad(opts.max_rotation_std_deg)
-                if n_cand == 1 and compact and rot_ok:
+                if n_cand == 1 and compact and rot_ok and not dropped:
                     status = "unique"
                     msg = (f"one candidate fits (chi-square {best_fit.chi2:.1f}, dof {best_fit.dof}, "
                            f"{best_fit.n_rejected} ranges rejected, rotation std {np.rad2deg(rot):.2f} deg)"
@@ -1436,6 +1449,8 @@ def solve_heading(ep: Epochs, origin: int, opts: HeadingOptions = HeadingOptions
                 else:
                     status = "ambiguous"
                     why = [] if n_cand == 1 else [f"{n_cand} candidates fit the data"]
+                    if dropped:
+                        why.append(msg)
                     if not compact:
                         why.append(f"the solutions span {best.extent_m:.1f} m (a continuum)")
                     if not rot_ok:
