@@ -179,3 +179,31 @@ def test_reference_generic_motion_leaves_one_candidate_after_two_cycles():
     assert len(cands) == 1
     tr = truth(ep.boundaries[3]) - truth(ep.boundaries[3])[0]
     assert _rms(_config(cands[0]), tr) < 0.1
+
+
+def test_close_robots_approximation_reports_a_close_robot_at_its_neighbour():
+    # robot 6 keeps 1.4 m from robot 2 (same velocity): with close_robots_m=2 one of the two
+    # (the one outside the constellation) is not solved for but reported at the other's
+    # position (error = their distance, covariance widened by it); without the option both
+    # are placed on their own, accurately
+    P = np.vstack([P0, P0[1] + [1.0, 1.0]])
+    Vc = np.vstack([V, V[1]])
+    Zc = np.append(Z, 12.0)
+    hbs, truth = exact_log(P, Vc, Zc, n_cycles=4, range_noise_m=0.02, rng=3)
+    fast = solve(_no_speed(hbs), method="heading", close_robots_m=2.0, **EXACT)
+    full = solve(_no_speed(hbs), method="heading", **EXACT)
+    for sol in (fast, full):
+        assert "unique" in sol.status
+    for c in fast.cycles:
+        if c.status == "unique":
+            tr = truth(c.t) - truth(c.t)[0]
+            assert np.array_equal(c.positions[5], c.positions[1])
+            tied = 5 if c.sigma[5, 0] > c.sigma[1, 0] else 1
+            assert np.all(c.sigma[tied] > 0.9) and np.all(c.sigma[6 - tied] < 0.5)
+            assert abs(np.linalg.norm(c.positions[tied] - tr[tied]) - np.sqrt(2.0)) < 0.3
+            rest = [i for i in range(6) if i != tied]
+            assert _rms(c.positions[rest], tr[rest]) < 0.3
+    for c in full.cycles:
+        if c.status == "unique":
+            tr = truth(c.t) - truth(c.t)[0]
+            assert _rms(c.positions, tr) < 0.3

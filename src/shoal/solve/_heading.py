@@ -127,8 +127,9 @@ class HeadingOptions:
     max_extend : int
         At most this many candidates are extended to the whole swarm.
     flocking_prior : bool
-        Rank candidates by how alike the headings of neighbours are in each
-        (flocking: neighbours align); ranking only, never a rejection.
+        Rank candidates by how alike near neighbours move in each (flocking:
+        neighbours align their velocities, :func:`flocking_score`); ranking
+        only, never a rejection.
     close_robots_m : float
         Fast mode, the paper's close-robots approximation (off at 0): a
         robot outside the constellation whose horizontal range to a placed
@@ -1062,12 +1063,19 @@ def multistart(win: HeadingWindow, x_starts, opts: HeadingOptions):
     return group_fits(win, passed, opts.cluster_tol_m), len(fits), nfev
 
 
-def flocking_score(win: HeadingWindow, q: np.ndarray) -> float:
-    """Flocking prior: mean ``1 - cos`` of heading differences of near neighbours (lower = likelier).
+def flocking_score(win: HeadingWindow, q: np.ndarray, x: np.ndarray | None = None) -> float:
+    """Flocking prior: how unlike near neighbours move in a candidate (lower = likelier).
 
-    In a flock, robots closer than the median distance align, so a
-    candidate that puts robots with alike headings next to each other is
-    likelier.  Used only to rank candidates.
+    In a flock, near robots align their velocities (Reynolds' alignment
+    rule).  Headings alone cannot rank the usual ghosts: a rotated or
+    mirrored configuration keeps every pairwise distance, so "alike headings
+    close together" scores it the same as the truth.  The recovered speeds
+    differ between candidates, though (a ghost turned by 180 deg needs
+    speeds ``c - s``), so with ``x`` the score is the distance-weighted mean
+    of ``|v_i - v_j|^2`` over pairs, ``v`` the last interval's velocity
+    through water (m^2/s^2); without ``x``, the mean ``1 - cos`` of heading
+    differences.  Weights ``exp(-d / median d)``.  Used only to rank
+    candidates, never to reject one.
     """
     psi = win.heading_rad[:, -1]
     d = np.linalg.norm(q[:, None] - q[None], axis=2)
@@ -1075,10 +1083,17 @@ def flocking_score(win: HeadingWindow, q: np.ndarray) -> float:
     dd = d[iu]
     if dd.size == 0:
         return 0.0
-    near = dd <= np.median(dd)
-    c = 1 - np.cos(psi[iu[0]] - psi[iu[1]])
     w = np.exp(-dd / max(np.median(dd), 1e-6))
-    return float(np.sum(w * c) / np.sum(w)) if near.any() else 0.0
+    if x is None:
+        c = 1 - np.cos(psi[iu[0]] - psi[iu[1]])
+    else:
+        _, U = win.split(win.theta(x))
+        if win.model == "along":
+            v = U[:, -1, 0, None] * np.column_stack([np.cos(psi), np.sin(psi)])
+        else:
+            v = U[:, -1]
+        c = np.sum((v[iu[0]] - v[iu[1]]) ** 2, axis=1)
+    return float(np.sum(w * c) / np.sum(w))
 
 
 # ---------------------------------------------------------------------------------------
@@ -1243,7 +1258,7 @@ def _search(ep: Epochs, origin: int, k0: int, k: int, opts: HeadingOptions, prev
     for c in passed:
         c.rotation_std = rotation_std(c.win, c.fit)
         if opts.flocking_prior:
-            c.prior_score = flocking_score(c.win, last_node_config(c.win, c.fit))
+            c.prior_score = flocking_score(c.win, last_node_config(c.win, c.fit), c.fit.x)
     if opts.flocking_prior:
         passed.sort(key=lambda c: c.prior_score)
     return passed, n_found, msg, nfev, dropped
