@@ -207,3 +207,17 @@ def test_close_robots_approximation_reports_a_close_robot_at_its_neighbour():
         if c.status == "unique":
             tr = truth(c.t) - truth(c.t)[0]
             assert _rms(c.positions, tr) < 0.3
+
+
+def test_flocking_score_headings_alone_cannot_rank_a_rotated_ghost_velocities_can():
+    from shoal.geometry import rotation_matrix
+    from shoal.solve._heading import flocking_score
+    hbs, truth = exact_log(P0, V, Z, n_cycles=2, rng=1)
+    ep = build_epochs(_no_speed(hbs))
+    win = make_heading_window(ep, np.arange(5), 0, 0, 1, HeadingOptions())
+    q = truth(ep.boundaries[2]) - truth(ep.boundaries[2])[0]
+    ghost = q @ rotation_matrix(np.pi).T                     # every pairwise distance kept
+    assert flocking_score(win, q) == pytest.approx(flocking_score(win, ghost))
+    alike = win.pack(P0, np.tile([[0.5, 0.0]], (5, win.M, 1)))
+    spread = win.pack(P0, np.stack([np.tile([[s, 0.0]], (win.M, 1)) for s in (0.1, 0.9, 0.2, 1.0, 0.3)]))
+    assert flocking_score(win, q, alike) < flocking_score(win, q, spread)

@@ -13,9 +13,10 @@ measured), and per robot and interval two motion unknowns ``U[i, m]``:
 
 * ``model="along"`` (default, the stronger model): ``U = (s, e)``, the speed
   through water along the compass heading and a small cross-track speed
-  ``e`` with a Gaussian prior (compass noise and turns between the
-  once-per-cycle heading samples).  The position at time ``t`` in interval
-  ``m`` is ``X_i + sum_{m'<m} (s D + e D_perp) + s G(t) + e G_perp(t)`` with
+  ``e`` with a Gaussian prior, correlated over one robot's intervals as
+  the compass noise and bias make it (:func:`cross_track_covariance`).
+  The position at time ``t`` in interval ``m`` is
+  ``X_i + sum_{m'<m} (s D + e D_perp) + s G(t) + e G_perp(t)`` with
   ``D``, ``G`` the integrals of the unit heading vector ``(cos psi, sin psi)``
   over the interval / from its start to ``t`` (heading interpolated on the
   circle).  Constraint: ``0 <= s <= v_max`` (a tolerant hinge penalty); an
@@ -91,9 +92,11 @@ class HeadingOptions:
     range_scale_frac : float
         Range error proportional to the range (sound speed), std fraction.
     cross_sigma_mps : float
-        ``"along"``: prior std of the cross-track speed (compass noise plus
-        turns between heading samples); 0 forces motion exactly along the
-        heading.
+        ``"along"``: prior std of the cross-track speed per interval, the
+        part independent between intervals (turns between heading samples,
+        model error) when ``correlated_cross_track`` adds the compass noise
+        and bias, else all of it; 0 forces motion exactly along the heading
+        (and no cross-track unknowns at all).
     correlated_cross_track : bool
         ``"along"``: the cross-track prior propagates the compass noise as it
         enters the interpolated heading (adjacent intervals share samples) and
