@@ -49,6 +49,7 @@ def run_seed(seed: int, scenario: str, cycles: int, wrong_m: float, first_cycle:
     n_rows = n_comm = 0
     se = se_shape = 0.0
     mirror = wrong = 0
+    per_cycle = []   # (cycle, committed rows, sse north, rotation error deg, reported rotation std deg)
     for c in sol.cycles:
         if c.cycle < first_cycle:
             continue
@@ -71,6 +72,8 @@ def run_seed(seed: int, scenario: str, cycles: int, wrong_m: float, first_cycle:
             mirror += 1
         if np.sqrt(np.mean(e ** 2)) > wrong_m:
             wrong += 1
+        rot = float(np.rad2deg(np.arctan2(prop.rotation[1, 0], prop.rotation[0, 0])))
+        per_cycle.append((int(c.cycle), int(ok.sum()), float(np.sum(e ** 2)), rot, float(c.rotation_std_deg)))
     return {"seed": seed, "robots": len(sol.ids), "cycles": len(sol.cycles),
             "clusters": len(sol.options.get("clusters", [])), "rows": n_rows, "committed_rows": n_comm,
             "committed": n_comm / max(n_rows, 1),
@@ -78,7 +81,7 @@ def run_seed(seed: int, scenario: str, cycles: int, wrong_m: float, first_cycle:
             "shape_rmse_m": float(np.sqrt(se_shape / n_comm)) if n_comm else float("nan"),
             "sse": se, "sse_shape": se_shape, "mirror_cycles": mirror, "wrong_cycles": wrong,
             "solve_s": dt, "s_per_cycle": dt / max(len(sol.cycles), 1),
-            "first_unique_cycle": sol.first_unique_cycle}
+            "first_unique_cycle": sol.first_unique_cycle, "per_cycle": per_cycle}
 
 
 def main(argv=None):
@@ -128,6 +131,20 @@ def main(argv=None):
         "wrong_cycles": int(sum(r["wrong_cycles"] for r in rows)),
         "mean_s_per_cycle": float(np.mean([r["s_per_cycle"] for r in rows])),
     }
+    by = {}
+    for r in rows:
+        for k, nc, sse, rot, rs in r["per_cycle"]:
+            b = by.setdefault(k, [0, 0.0, [], []])
+            b[0] += nc
+            b[1] += sse
+            b[2].append(rot)
+            b[3].append(rs)
+    print(f"{'cycle':>5} {'rows':>6} {'rmse_m':>7} {'rot_err_rms_deg':>15} {'rot_std_deg':>11}")
+    for k in sorted(by):
+        nc, sse, rot, rs = by[k]
+        print(f"{k:>5} {nc:>6} {np.sqrt(sse / max(nc, 1)):>7.3f} {np.sqrt(np.mean(np.square(rot))):>15.3f} "
+              f"{np.median(rs):>11.3f}")
+    summary["rmse_by_cycle_m"] = {int(k): float(np.sqrt(v[1] / max(v[0], 1))) for k, v in sorted(by.items())}
     print(json.dumps(summary, indent=1))
     if a.json:
         with open(a.json, "w") as fh:
