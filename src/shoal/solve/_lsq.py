@@ -66,11 +66,79 @@ def sparse_factor(A: sp.spmatrix):
                 options={"SymmetricMode": True})
 
 
-def _damped_step(H, g, damp, sparse: bool):
+def _pcg(A, b, M, *, rtol: float = 1e-10, max_iter: int = 30):
+    """Solve ``A x = b`` (SPD) by conjugate gradients preconditioned with ``M.solve``; None if not converged."""
+    x = M.solve(b)
+    r = b - A @ x
+    nb = float(np.linalg.norm(b))
+    if nb == 0.0:
+        return np.zeros_like(b)
+    z = M.solve(r)
+    p = z.copy()
+    rz = float(r @ z)
+    for _ in range(max_iter):
+        if float(np.linalg.norm(r)) <= rtol * nb:
+            return x
+        Ap = A @ p
+        pAp = float(p @ Ap)
+        if not np.isfinite(pAp) or pAp <= 0:
+            return None
+        a = rz / pAp
+        x = x + a * p
+        r = r - a * Ap
+        z = M.solve(r)
+        rz_new = float(r @ z)
+        p = z + (rz_new / rz) * p
+        rz = rz_new
+    return x if float(np.linalg.norm(r)) <= rtol * nb else None
+
+
+_LAST_FACTOR: dict = {}   # the last sparse factor made, by sparsity pattern (one kept): a preconditioner only
+
+
+def _pattern_key(A: sp.csc_matrix):
+    return (A.shape, A.nnz, hash(A.indptr.tobytes()), hash(A.indices.tobytes()))
+
+
+class _Factors:
+    """Sparse solves of one LM run, reusing an earlier factor as a preconditioner.
+
+    Between LM iterations (damping changes, reweighting, the next outlier
+    round of the same window) the damped normal matrix changes little, so
+    conjugate gradients preconditioned with a factor of an earlier one
+    converge in a few iterations (each a pair of triangular solves, ~1 % of
+    a factorisation).  The step is solved to a relative residual of 1e-10, so
+    the iterates are those of a fresh factor; when CG does not get there, a
+    fresh factor is made.  The last factor is kept (one, by sparsity
+    pattern) for the next run on the same pattern: it is only ever a
+    preconditioner, so a stale one costs iterations, never accuracy.
+    """
+
+    def __init__(self):
+        self.n_factor = 0
+        self.n_pcg = 0
+
+    def solve(self, A, b):
+        key = _pattern_key(A)
+        lu = _LAST_FACTOR.get(key)
+        if lu is not None:
+            x = _pcg(A, b, lu)
+            if x is not None and np.all(np.isfinite(x)):
+                self.n_pcg += 1
+                return x
+        lu = sparse_factor(A)
+        _LAST_FACTOR.clear()
+        _LAST_FACTOR[key] = lu
+        self.n_factor += 1
+        return lu.solve(b)
+
+
+def _damped_step(H, g, damp, sparse: bool, factors: "_Factors | None" = None):
     """``-(H + diag(damp))^-1 g``, or None when the damped matrix cannot be factorised."""
     try:
         if sparse:
-            step = -sparse_factor(H + sp.diags(damp, format="csc")).solve(g)
+            A = sp.csc_matrix(H + sp.diags(damp, format="csc"))
+            step = -(factors.solve(A, g) if factors is not None else sparse_factor(A).solve(g))
             return step if np.all(np.isfinite(step)) else None
         c = sla.cho_factor(H + np.diag(damp), check_finite=False)
         return -sla.cho_solve(c, g, check_finite=False)
@@ -102,6 +170,7 @@ def levenberg_marquardt(fun: Callable[[np.ndarray], np.ndarray],
     it = 0
     converged = False
     msg = "maximum number of iterations reached"
+    factors = _Factors()
     for it in range(1, max_iter + 1):
         w = huber_weights(e, huber_k) * m
         if normal is not None:
@@ -116,7 +185,7 @@ def levenberg_marquardt(fun: Callable[[np.ndarray], np.ndarray],
         d[d <= 0] = 1.0
         improved = False
         for _ in range(12):
-            step = _damped_step(H, g, lam * d, sparse)
+            step = _damped_step(H, g, lam * d, sparse, factors)
             if step is None:
                 lam *= 10.0
                 continue
