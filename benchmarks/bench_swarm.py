@@ -15,7 +15,11 @@ range-limited) over 10 cycles under 60 s, memory under 4 GiB.  Printed:
 3. ``full solve``: ``shoal.solve`` on the whole log (clusters searched by
    Method 1, merged, tracked), time per cycle split into cycles where
    clusters were solved and tracking cycles (``--full`` robots; 0 skips).
-4. Peak resident memory of the process (``ru_maxrss``).
+4. ``driver ... replaced by the truth`` (``--oracle``): the same driver with
+   the clusters' Method 1 solutions taken from the truth, for swarms where
+   Method 1 on every cluster is too slow to benchmark (1000 robots), over
+   ``--oracle-cycles`` cycles: the cost of merging, refining and tracking.
+5. Peak resident memory of the process (``ru_maxrss``).
 
 Wall-clock seconds (``_s``) and CPU seconds of this process (``_cpu_s``) are
 both printed: on a shared, loaded machine the CPU figure is the one to
@@ -24,7 +28,7 @@ compare (one BLAS thread, one core).
 Scenarios: ``examples/sparse200.toml`` scaled to ``n`` robots at the same
 density (disk radius ``125 m * sqrt(n / 200)``), pings heard to 50 m.
 
-Run:  python benchmarks/bench_swarm.py [--fit 200 1000] [--track 200] [--full 200] [--full-cycles 8] [--json OUT]
+Run:  python benchmarks/bench_swarm.py [--fit 200 1000] [--track 200] [--oracle 1000] [--full 200] [--full-cycles 8] [--json OUT]
 """
 
 from __future__ import annotations
@@ -137,6 +141,53 @@ def tracking_cpu(n: int, cycles: int, seed: int) -> dict:
             "driver_cpu_s": round(cpu, 2), "cpu_per_cycle_s": round(cpu / max(len(sol.cycles), 1), 3)}
 
 
+def tracking_oracle_cpu(n: int, cycles: int, seed: int) -> dict:
+    """CPU seconds of the merge / joint refinement / tracking driver with the clusters' Method 1 replaced by the truth.
+
+    For swarms where running Method 1 on every cluster once is itself too
+    slow for a benchmark (1000 robots: ~90 clusters), the clusters'
+    committed configurations are taken from the simulation's truth (every
+    cycle, each cluster's robots at the cycle end).  Everything after that
+    -- merge, joint refinement on the data, tracking cycle by cycle with the
+    fixed-lag prior, rotation std, covariance (``SwarmOptions.covariance_every``)
+    and flip risk -- is the real driver on the simulated log.
+    """
+    import shoal.solve.swarm as S
+    from shoal.solve import build_epochs
+    from threadpoolctl import threadpool_limits
+    res = _simulate(n, cycles, seed)
+    ep = build_epochs(res.heartbeats)
+    orig = S._cluster_solution
+
+    def oracle(ep_, cl, k0, k1, opts):
+        out = {}
+        for k in range(k0, k1 + 1):
+            X = np.full((ep_.n_robots, 2), np.nan)
+            X[cl.robots] = res.positions_at(np.full(len(cl.robots), ep_.boundaries[k + 1]), ep_.ids[cl.robots])[:, :2]
+            out[k] = X
+        return out
+
+    S._cluster_solution = oracle
+    try:
+        with threadpool_limits(limits=1, user_api="blas"):
+            c0 = time.process_time()
+            t0 = time.perf_counter()
+            sol = S.solve_swarm(ep, 0)
+            cpu = time.process_time() - c0
+            wall = time.perf_counter() - t0
+    finally:
+        S._cluster_solution = orig
+    n_track = sum("tracking the merged swarm" in c.message for c in sol.cycles)
+    n_cov = sum("covariance from cycle" not in c.message for c in sol.cycles if c.status == "unique")
+    return {"case": f"driver {n} robots (clusters' Method 1 replaced by the truth)", "cycles": len(sol.cycles),
+            "tracking_cycles": n_track, "unique_cycles": sum(c.status == "unique" for c in sol.cycles),
+            "covariance_computed_cycles": n_cov,
+            "unique_rows_last_cycle": int(np.sum(sol.cycles[-1].robot_status == "unique")),
+            "driver_cpu_s": round(cpu, 2), "driver_wall_s": round(wall, 2),
+            "cpu_per_cycle_s": round(cpu / max(len(sol.cycles), 1), 3),
+            "per_cycle_s": [round(c.solve_time_s, 2) for c in sol.cycles]}
+
+
 def full_solve(n: int, cycles: int, seed: int) -> dict:
     from shoal.solve import solve
     res = _simulate(n, cycles, seed)
@@ -162,6 +213,9 @@ def main(argv=None):
     ap.add_argument("--full", type=int, nargs="*", default=[200], help="robots of the full-solve cases")
     ap.add_argument("--track", type=int, nargs="*", default=[200],
                     help="robots of the driver-only cases (clusters memoised)")
+    ap.add_argument("--oracle", type=int, nargs="*", default=[1000],
+                    help="robots of the driver cases with the clusters' Method 1 replaced by the truth")
+    ap.add_argument("--oracle-cycles", type=int, default=10)
     ap.add_argument("--full-cycles", type=int, default=8)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--json", default=None)
@@ -174,6 +228,10 @@ def main(argv=None):
             print(json.dumps(r))
     for n in a.track:
         r = tracking_cpu(n, a.full_cycles, a.seed)
+        rows.append(r)
+        print(json.dumps(r))
+    for n in a.oracle:
+        r = tracking_oracle_cpu(n, a.oracle_cycles, a.seed)
         rows.append(r)
         print(json.dumps(r))
     for n in a.full:

@@ -312,3 +312,35 @@ def test_a_window_of_cycles_renumbers_them_and_keeps_the_motion(sparse_log):
     d_full = ep.dead_reckon(np.full(7, 3), t) - ep.dead_reckon(3, t[0])
     d_win = w.dead_reckon(np.full(7, 3), t) - w.dead_reckon(3, t[0])
     assert np.allclose(d_full, d_win, atol=0.05)   # the same track (integration grid differs)
+
+
+def test_cg_with_a_stale_factor_solves_to_the_fresh_factor_or_gives_up():
+    """The LM steps reuse an earlier sparse factor as a CG preconditioner: same answer, or None."""
+    import scipy.sparse as sp
+    from shoal.solve._lsq import _pcg, sparse_factor
+    rng = np.random.default_rng(3)
+    n = 300
+    B = sp.random(n, n, density=0.02, random_state=4) + sp.eye(n)
+    A = sp.csc_matrix(B @ B.T + sp.eye(n))
+    b = rng.standard_normal(n)
+    A2 = sp.csc_matrix(A + sp.diags(rng.uniform(0.0, 0.3, n)))     # the next step's damped matrix
+    x = _pcg(A2, b, sparse_factor(A))
+    assert x is not None
+    assert np.allclose(x, sparse_factor(A2).solve(b), rtol=1e-8, atol=1e-10)
+    far = sp.csc_matrix(A + 1e4 * sp.eye(n))                       # a preconditioner far off: no answer
+    assert _pcg(A2, b, sparse_factor(far), max_iter=3) is None
+
+
+def test_covariance_carried_between_recomputations_says_so(sparse_log):
+    from shoal.solve import build_epochs
+    from shoal.solve.swarm import solve_swarm
+    from threadpoolctl import threadpool_limits
+    ep = build_epochs(sparse_log.heartbeats)
+    with threadpool_limits(limits=1, user_api="blas"):
+        sol = solve_swarm(ep, 0, swarm=SwarmOptions(covariance_every=3))
+    carried = [c for c in sol.cycles if "covariance from cycle" in c.message]
+    assert carried
+    for c in sol.cycles:
+        if c.status == "unique":
+            ok = c.robot_status != "unresolved"
+            assert np.all(np.isfinite(c.sigma[ok])) and np.all(c.sigma[ok] >= 0)

@@ -109,8 +109,17 @@ def _solve_h(H, B: np.ndarray, rows: np.ndarray | None = None):
     right-hand sides in chunks so only the requested rows are kept).
     """
     if sp.issparse(H):
-        from shoal.solve._lsq import sparse_factor
+        from shoal.solve._lsq import _LAST_FACTOR, _pattern_key, _pcg, sparse_factor
         lu = getattr(H, "_shoal_factor", None)   # one factorisation per H (rotation std + covariance)
+        if lu is None and B.ndim == 1:
+            # one right-hand side (rotation std): CG preconditioned with the last LM factor of the
+            # same pattern (the damped H of the fit's last steps) avoids a new factorisation
+            A = sp.csc_matrix(H + sp.diags(np.zeros(H.shape[0]), format="csc"))
+            pre = _LAST_FACTOR.get(_pattern_key(A))
+            if pre is not None:
+                out = _pcg(A, np.asarray(B, float), pre)
+                if out is not None and np.all(np.isfinite(out)):
+                    return out if rows is None else out[rows]
         if lu is None:
             try:
                 lu = sparse_factor(H)

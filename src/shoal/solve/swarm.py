@@ -81,6 +81,16 @@ class SwarmOptions:
         below it they are too collinear to tell a mirror image from a rotation.
     flip_d_min_m : float
         Robust-quadrilateral threshold of the flip-risk diagnostic (m); 5 sigma of 0.1 m ranges.
+    covariance_every : int
+        While tracking, the per-robot covariance (``sigma``, ``covariance``:
+        2 solves per robot with the factor of the whole swarm's normal
+        matrix) is recomputed every this many cycles, and in between carried
+        from the last computation (the cycle message says from which cycle);
+        it is always recomputed when a tracked robot has none yet.  0: every
+        cycle for joint windows below ``covariance_full_unknowns`` unknowns,
+        every 5th cycle above.
+    covariance_full_unknowns : int
+        See ``covariance_every``.
     """
 
     min_pair_frac: float = 0.3
@@ -93,6 +103,8 @@ class SwarmOptions:
     merge_max_m: float = 2.5
     min_shared_spread_m: float = 3.0
     flip_d_min_m: float = 0.5
+    covariance_every: int = 0
+    covariance_full_unknowns: int = 5000
 
 
 # ---------------------------------------------------------------------------------------
@@ -495,6 +507,8 @@ def solve_swarm(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions(),
 
     cycles = []
     track: _Track | None = None
+    cov_last = np.full((n, 2, 2), np.nan)   # the last per-robot covariance computed, and its cycle
+    cov_cycle = -10 ** 9
     t_last = float(ep.hb_t.max())
     for k in range(ep.n_cycles):
         if k > 0 and ep.boundaries[k + 1] > t_last + 0.5 * ep.period_s:
@@ -613,7 +627,18 @@ def solve_swarm(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions(),
                 rot_std = rotation_std(fwin, fit, H)
             q = fit.P[:, -1] - fit.P[fwin.origin, -1]
             positions[fwin.robots] = q
-            cv = relative_covariance(fwin, fit, H)
+            every = swarm.covariance_every or (1 if fwin.n_x < swarm.covariance_full_unknowns else 5)
+            have = np.all(np.isfinite(cov_last[fwin.robots].reshape(fwin.n, 4)), axis=1)
+            have[fwin.origin] = True
+            if k - cov_cycle < every and have.all():
+                cv = cov_last[fwin.robots]
+                cv[fwin.origin] = 0.0
+                notes.append(f"covariance from cycle {cov_cycle}")
+            else:
+                cv = relative_covariance(fwin, fit, H)
+                cov_last[:] = np.nan
+                cov_last[fwin.robots] = cv
+                cov_cycle = k
             cov[fwin.robots] = cv
             sigma[fwin.robots] = np.sqrt(np.stack([cv[:, 0, 0], cv[:, 1, 1]], axis=1))
             fr = flip_risk(q, np.stack([fwin.a[fit.keep], fwin.b[fit.keep]], axis=1), d_min_m=swarm.flip_d_min_m)
