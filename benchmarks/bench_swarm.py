@@ -19,7 +19,10 @@ range-limited) over 10 cycles under 60 s, memory under 4 GiB.  Printed:
    the clusters' Method 1 solutions taken from the truth, for swarms where
    Method 1 on every cluster is too slow to benchmark (1000 robots), over
    ``--oracle-cycles`` cycles: the cost of merging, refining and tracking.
-5. Peak resident memory of the process (``ru_maxrss``).
+5. ``normal matrix ... prior`` (``--prior-cost``): non-zeros of one joint
+   window's normal matrix and of its factor, and the factorisation CPU,
+   without and with the fixed-lag prior (a dense block on node 1).
+6. Peak resident memory of the process (``ru_maxrss``).
 
 Wall-clock seconds (``_s``) and CPU seconds of this process (``_cpu_s``) are
 both printed: on a shared, loaded machine the CPU figure is the one to
@@ -188,6 +191,35 @@ def tracking_oracle_cpu(n: int, cycles: int, seed: int) -> dict:
             "per_cycle_s": [round(c.solve_time_s, 2) for c in sol.cycles]}
 
 
+def prior_cost(n: int, window: int, seed: int) -> list[dict]:
+    """Size and factorisation CPU of one joint window's normal matrix without and with the fixed-lag prior."""
+    import scipy.sparse as sp
+    import shoal.solve._window as W
+    from shoal.solve import build_epochs
+    from shoal.solve._lsq import sparse_factor
+    res = _simulate(n, window + 3, seed)
+    ep = build_epochs(res.heartbeats)
+    robots = np.arange(ep.n_robots)
+
+    def truth(win):
+        return win.pack(np.stack([res.positions_at(np.full(ep.n_robots, t), ep.ids)[:, :2] for t in win.nodes_t],
+                                 axis=1))
+
+    w0 = W.make_window(ep, robots, 0, 1, window)
+    prior = W.marginal_prior(w0, truth(w0), np.ones(w0.n_ranges, bool))
+    rows = []
+    for name, win in (("no prior", W.make_window(ep, robots, 0, 2, window + 1)),
+                      ("fixed-lag prior", W.prior_for(W.make_window(ep, robots, 0, 2, window + 1), *prior))):
+        x = truth(win)
+        e = win.residuals(x)
+        H = sp.csc_matrix(win.normal_equations(x, e, np.ones(e.size))[0])
+        c0 = time.process_time()
+        lu = sparse_factor(H + sp.diags(1e-6 * H.diagonal()))
+        rows.append({"case": f"normal matrix {n} robots, {name}", "nnz_H": int(H.nnz), "nnz_L": int(lu.L.nnz),
+                     "factor_cpu_s": round(time.process_time() - c0, 2)})
+    return rows
+
+
 def full_solve(n: int, cycles: int, seed: int) -> dict:
     from shoal.solve import solve
     res = _simulate(n, cycles, seed)
@@ -216,6 +248,8 @@ def main(argv=None):
     ap.add_argument("--oracle", type=int, nargs="*", default=[1000],
                     help="robots of the driver cases with the clusters' Method 1 replaced by the truth")
     ap.add_argument("--oracle-cycles", type=int, default=10)
+    ap.add_argument("--prior-cost", type=int, nargs="*", default=[1000],
+                    help="robots of the normal-matrix size cases without / with the fixed-lag prior")
     ap.add_argument("--full-cycles", type=int, default=8)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--json", default=None)
@@ -230,6 +264,10 @@ def main(argv=None):
         r = tracking_cpu(n, a.full_cycles, a.seed)
         rows.append(r)
         print(json.dumps(r))
+    for n in a.prior_cost:
+        for r in prior_cost(n, a.window, a.seed):
+            rows.append(r)
+            print(json.dumps(r))
     for n in a.oracle:
         r = tracking_oracle_cpu(n, a.oracle_cycles, a.seed)
         rows.append(r)
