@@ -147,6 +147,18 @@ def test_flip_risk_flags_two_neighbours_and_collinear_ones_not_a_braced_quadrila
     assert "collinear" in fr.reason[10] or "braced" in fr.reason[10]
 
 
+def test_a_ranged_triangle_cannot_flip_but_a_path_of_three_can():
+    # three robots ranged pairwise: reflecting one across the other two's line is the whole
+    # triangle's mirror image (congruent), which the solvers rule out from motion -- no flip
+    X = np.array([[0.0, 0.0], [12.0, 0.0], [4.0, 9.0], [np.nan, np.nan]])
+    fr = flip_risk(X, np.array([[0, 1], [1, 2], [2, 0], [0, 3]]))
+    assert not fr.at_risk[:3].any()
+    assert fr.at_risk[3] and fr.reason[3] == "not placed"
+    # a path 0-1-2 (0 and 2 not ranged) is not rigid: 2 can swing, and is flagged
+    fr = flip_risk(X[:3], np.array([[0, 1], [1, 2]]))
+    assert fr.at_risk.all()
+
+
 def test_flip_risk_propagates_a_neighbour_at_risk_braces_nobody():
     # robot 4 is ranged to 0, 1 and 5; 5 itself is ranged to 2 robots only: 4 has just 2 braced neighbours
     X = np.array([[0.0, 0.0], [12.0, 0.0], [0.0, 12.0], [12.0, 12.0], [25.0, 5.0], [30.0, -10.0]])

@@ -117,7 +117,10 @@ def flip_risk(positions: np.ndarray, edges: np.ndarray, *, d_min_m: float = 1.0,
     have ``b sin^2 theta >= d_min_m``; the triangle ``j, k, l`` is taken from
     the placed positions, as in Moore's cluster growth).  Starting from every
     placed robot with three or more ranged neighbours, robots that are not
-    braced are removed until nothing changes; the rest are at risk.
+    braced are removed until nothing changes; the rest are at risk.  Three
+    (or fewer) placed robots ranged pairwise are never at risk: the only other
+    realisation of a triangle is its mirror image as a whole, which the
+    solvers rule out from the motion, not a flip of one robot.
 
     Parameters
     ----------
@@ -165,6 +168,12 @@ def flip_risk(positions: np.ndarray, edges: np.ndarray, *, d_min_m: float = 1.0,
         split = np.searchsorted(both[:, 0], np.arange(n + 1))
         nbrs = [both[split[i]:split[i + 1], 1] for i in range(n)]
     braced = placed & np.array([len(v) >= 3 for v in nbrs])
+    if placed.sum() <= 3 and all(len(nbrs[i]) == placed.sum() - 1 for i in np.flatnonzero(placed)):
+        # a ranged triangle (or less) has no flip: reflecting one robot across the line of the
+        # other two is a mirror image of the whole, congruent configuration -- the global
+        # reflection that the solvers rule out from motion, not a flip ambiguity.
+        return FlipRisk(~placed, np.where(placed, np.inf, 0.0),
+                        tuple("" if placed[i] else "not placed" for i in range(n)))
     rob = np.zeros(n)
     changed = True
     while changed:
