@@ -37,7 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from shoal.solve._kernels import accumulate_normal
+from shoal.solve._kernels import HAVE_NUMBA, accumulate_normal
 from shoal.solve.epochs import Epochs
 
 __all__ = ["SensorNoise", "Window", "make_window"]
@@ -208,14 +208,33 @@ class Window:
             return RD, dRD
         return D, None
 
+    def _range_args(self):
+        """Contiguous range arrays for the compiled kernels (cached per window)."""
+        if not hasattr(self, "_rargs"):
+            f = np.ascontiguousarray
+            object.__setattr__(self, "_rargs", (
+                f(self.a, np.int64), f(self.ma, np.int64), f(self.wa, float), f(self.dlt_a, float),
+                f(self.b, np.int64), f(self.mb, np.int64), f(self.wb, float), f(self.dlt_b, float),
+                f(self.dz, float), f(self.r, float), f(self.sig_r, float)))
+        return self._rargs
+
+    def _colmap_cached(self) -> np.ndarray:
+        if not hasattr(self, "_cm"):
+            object.__setattr__(self, "_cm", self.colmap())
+        return self._cm
+
     def residuals(self, x: np.ndarray) -> np.ndarray:
         """Normalised residuals, shape (n_res,)."""
         P, delta = self.unpack(x)
-        pa = self.positions(P, self.a, self.ma, self.wa, self.dlt_a)
-        pb = self.positions(P, self.b, self.mb, self.wb, self.dlt_b)
-        d = pa - pb
-        rho = np.sqrt(np.sum(d * d, axis=1) + self.dz * self.dz)
-        er = (rho - self.r) / self.sig_r
+        if HAVE_NUMBA:
+            er = np.empty(self.n_ranges)
+            _range_residuals(P, *self._range_args(), er)
+        else:
+            pa = self.positions(P, self.a, self.ma, self.wa, self.dlt_a)
+            pb = self.positions(P, self.b, self.mb, self.wb, self.dlt_b)
+            d = pa - pb
+            rho = np.sqrt(np.sum(d * d, axis=1) + self.dz * self.dz)
+            er = (rho - self.r) / self.sig_r
         RD, _ = self._odo_parts(delta)
         eo = (P[:, 1:] - P[:, :-1] - RD) / self.sig_odo[:, :, None]
         out = [er, eo.ravel()]
@@ -240,17 +259,21 @@ class Window:
             object.__setattr__(self, "_pat", (rc, np.stack(oc, axis=1), ii, mm, cc))
         return self._pat
 
-    def _blocks(self, x: np.ndarray):
-        """Jacobian as row blocks: [(cols (m, k), vals (m, k))] for ranges, odometry, priors."""
+    def _blocks(self, x: np.ndarray, ranges: bool = True):
+        """Jacobian as row blocks: [(cols (m, k), vals (m, k))] for ranges, odometry, priors.
+
+        ``ranges=False`` leaves the range block out (the compiled kernel adds it directly).
+        """
         P, delta = self.unpack(x)
         rc, oc, ii, mm, cc = self._pattern()
-        pa = self.positions(P, self.a, self.ma, self.wa, self.dlt_a)
-        pb = self.positions(P, self.b, self.mb, self.wb, self.dlt_b)
-        d = pa - pb
-        rho = np.sqrt(np.sum(d * d, axis=1) + self.dz * self.dz)
-        g = d / (np.maximum(rho, 1e-9) * self.sig_r)[:, None]
-        wa, wb = self.wa[:, None], self.wb[:, None]
-        rv = np.concatenate([(1 - wa) * g, wa * g, -(1 - wb) * g, -wb * g], axis=1)
+        if ranges:
+            pa = self.positions(P, self.a, self.ma, self.wa, self.dlt_a)
+            pb = self.positions(P, self.b, self.mb, self.wb, self.dlt_b)
+            d = pa - pb
+            rho = np.sqrt(np.sum(d * d, axis=1) + self.dz * self.dz)
+            g = d / (np.maximum(rho, 1e-9) * self.sig_r)[:, None]
+            wa, wb = self.wa[:, None], self.wb[:, None]
+            rv = np.concatenate([(1 - wa) * g, wa * g, -(1 - wb) * g, -wb * g], axis=1)
         s = self.sig_odo[ii, mm]
         ov = [1.0 / s, -1.0 / s]
         if self.n_delta:
@@ -258,7 +281,7 @@ class Window:
             ov.append(-dRD[ii, mm, cc] / s)
         ov = np.stack(ov, axis=1)
         out = []
-        for c, v in ((rc, rv), (oc, ov)):
+        for c, v in (((rc, rv), (oc, ov)) if ranges else ((oc, ov),)):
             out.append((np.maximum(c, 0), np.where(c >= 0, v, 0.0)))
         if self.n_delta:
             out.append((self.n_p + np.arange(self.n_delta)[:, None],
@@ -301,8 +324,18 @@ class Window:
         H = np.zeros((nx, nx))
         g = np.zeros(nx)
         start = 0
-        blocks = self._blocks(x)
+        if HAVE_NUMBA:   # the range rows straight from x (fused: positions, Jacobian, products)
+            P, _ = self.unpack(x)
+            R = self.n_ranges
+            _range_normal(P, self._colmap_cached(), *self._range_args(),
+                          np.ascontiguousarray(w[:R], float), np.ascontiguousarray(e[:R], float), H, g)
+            blocks = [(np.zeros((0, 8), np.int64), np.zeros((0, 8)))] + self._blocks(x, ranges=False)
+            start = R
+        else:
+            blocks = self._blocks(x)
         for bi, (c, v) in enumerate(blocks):
+            if bi == 0 and HAVE_NUMBA:
+                continue
             m = len(c)
             ww = w[start:start + m]
             ee = e[start:start + m]
@@ -388,10 +421,17 @@ def make_window(ep: Epochs, robots: np.ndarray, origin: int, k0: int, k1: int, *
     nodes = ep.boundaries[k0:k1 + 2]
     M = len(nodes) - 1
     R = ep.ranges
-    sel = (R.cycle >= k0) & (R.cycle <= k1) & (loc[R.rx] >= 0) & (loc[R.tx] >= 0)
+    # per-range pieces that do not depend on the window (dead reckoning at both ends, depth
+    # difference), computed once per cycle and reused by every window containing it
+    parts = [_cycle_rows(ep, k) for k in range(k0, k1 + 1)]
+    gid, dr_rx, dr_tx, dz = (np.concatenate([p[i] for p in parts]) for i in range(4))
+    if len(parts) > 1 and np.any(np.diff(gid) < 0):   # ranges not stored cycle by cycle
+        o = np.argsort(gid, kind="stable")
+        gid, dr_rx, dr_tx, dz = gid[o], dr_rx[o], dr_tx[o], dz[o]
+    sel = (loc[R.rx[gid]] >= 0) & (loc[R.tx[gid]] >= 0)
     if exclude is not None:
-        sel &= ~exclude
-    gid = np.flatnonzero(sel)
+        sel &= ~exclude[gid]
+    gid, dr_rx, dr_tx, dz = gid[sel], dr_rx[sel], dr_tx[sel], dz[sel]
     a, b = loc[R.rx[gid]], loc[R.tx[gid]]
     ta, tb = R.t_rx[gid], R.t_tx[gid]
 
@@ -408,14 +448,12 @@ def make_window(ep: Epochs, robots: np.ndarray, origin: int, k0: int, k1: int, *
         raise ValueError("method 'speed' needs speed and heading from every robot; robot(s) "
                          f"{', '.join(str(int(ep.ids[i])) for i in bad)} report none")
 
-    def wiggle(li, gi, m, w, t):
-        dr = ep.dead_reckon(gi, t)
+    def wiggle(li, dr, m, w):
         return dr - (1 - w)[:, None] * drn[li, m] - w[:, None] * drn[li, m + 1]
 
-    dlt_a = wiggle(a, R.rx[gid], ma, wa, ta)
-    dlt_b = wiggle(b, R.tx[gid], mb, wb, tb)
+    dlt_a = wiggle(a, dr_rx, ma, wa)
+    dlt_b = wiggle(b, dr_tx, mb, wb)
     r = R.r[gid]
-    dz = ep.depth(R.rx[gid], ta) - ep.depth(R.tx[gid], tb)
     frac = np.clip(np.abs(dz) / np.maximum(r, 1e-6), 0, 1)
     sig_r = np.sqrt(noise.sigma_range_m ** 2 + 2 * (frac * noise.sigma_depth_m) ** 2
                     + (noise.range_scale_frac * r) ** 2)
@@ -425,6 +463,21 @@ def make_window(ep: Epochs, robots: np.ndarray, origin: int, k0: int, k1: int, *
     return Window(robots, int(loc[origin]), nodes, (k0, k1), gid, a, b, ma, wa, mb, wb, dlt_a, dlt_b,
                   r, dz, sig_r, drn, sig_odo, float(np.deg2rad(noise.sigma_common_heading_deg)),
                   rcycle=R.cycle[gid])
+
+
+def _cycle_rows(ep: Epochs, k: int):
+    """Ranges of cycle ``k``: (row in ``ep.ranges``, dead reckoning of the receiver at ``t_rx``
+    and of the pinger at ``t_tx`` (m), depth difference receiver - pinger (m)), cached on ``ep``."""
+    key = ("window_rows", int(k))
+    c = ep._cache.get(key)
+    if c is None:
+        R = ep.ranges
+        gid = np.flatnonzero(R.cycle == k)
+        rx, tx, ta, tb = R.rx[gid], R.tx[gid], R.t_rx[gid], R.t_tx[gid]
+        c = (gid, ep.dead_reckon(rx, ta).reshape(-1, 2), ep.dead_reckon(tx, tb).reshape(-1, 2),
+             ep.depth(rx, ta) - ep.depth(tx, tb))
+        ep._cache[key] = c
+    return c
 
 
 def marginal_prior(win: Window, x: np.ndarray, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -534,3 +587,54 @@ def prior_for(win: Window, robots: np.ndarray, Lam: np.ndarray, mu: np.ndarray) 
     m = np.zeros((n, 2))
     m[new] = mu[keep_old] - mu[gl[int(win.robots[win.origin])]] if int(win.robots[win.origin]) in gl else mu[keep_old]
     return win.with_prior(L, m)
+
+
+# ---------------------------------------------------------------------------------------
+# compiled range rows (numba; the numpy paths above are the reference and the fallback)
+
+if HAVE_NUMBA:  # pragma: no branch
+    import numba
+
+    @numba.njit(cache=True, nogil=True)
+    def _range_residuals(P, a, ma, wa, dlta, b, mb, wb, dltb, dz, r, sig, out):
+        for q in range(len(r)):
+            i, j, m, k = a[q], b[q], ma[q], mb[q]
+            d0 = ((1 - wa[q]) * P[i, m, 0] + wa[q] * P[i, m + 1, 0] + dlta[q, 0]
+                  - (1 - wb[q]) * P[j, k, 0] - wb[q] * P[j, k + 1, 0] - dltb[q, 0])
+            d1 = ((1 - wa[q]) * P[i, m, 1] + wa[q] * P[i, m + 1, 1] + dlta[q, 1]
+                  - (1 - wb[q]) * P[j, k, 1] - wb[q] * P[j, k + 1, 1] - dltb[q, 1])
+            out[q] = (np.sqrt(d0 * d0 + d1 * d1 + dz[q] * dz[q]) - r[q]) / sig[q]
+
+    @numba.njit(cache=True, nogil=True)
+    def _range_normal(P, cm, a, ma, wa, dlta, b, mb, wb, dltb, dz, r, sig, w, e, H, g):
+        cols = np.empty(8, np.int64)
+        vals = np.empty(8)
+        for q in range(len(r)):
+            wq = w[q]
+            if wq == 0.0:
+                continue
+            i, j, m, k = a[q], b[q], ma[q], mb[q]
+            d0 = ((1 - wa[q]) * P[i, m, 0] + wa[q] * P[i, m + 1, 0] + dlta[q, 0]
+                  - (1 - wb[q]) * P[j, k, 0] - wb[q] * P[j, k + 1, 0] - dltb[q, 0])
+            d1 = ((1 - wa[q]) * P[i, m, 1] + wa[q] * P[i, m + 1, 1] + dlta[q, 1]
+                  - (1 - wb[q]) * P[j, k, 1] - wb[q] * P[j, k + 1, 1] - dltb[q, 1])
+            rho = np.sqrt(d0 * d0 + d1 * d1 + dz[q] * dz[q])
+            s = 1.0 / (max(rho, 1e-9) * sig[q])
+            g0, g1 = d0 * s, d1 * s
+            cols[0], cols[1], cols[2], cols[3] = cm[i, m, 0], cm[i, m, 1], cm[i, m + 1, 0], cm[i, m + 1, 1]
+            cols[4], cols[5], cols[6], cols[7] = cm[j, k, 0], cm[j, k, 1], cm[j, k + 1, 0], cm[j, k + 1, 1]
+            vals[0], vals[1] = (1 - wa[q]) * g0, (1 - wa[q]) * g1
+            vals[2], vals[3] = wa[q] * g0, wa[q] * g1
+            vals[4], vals[5] = -(1 - wb[q]) * g0, -(1 - wb[q]) * g1
+            vals[6], vals[7] = -wb[q] * g0, -wb[q] * g1
+            eq = e[q]
+            for u in range(8):
+                cu = cols[u]
+                if cu < 0:
+                    continue
+                vu = vals[u] * wq
+                g[cu] += vu * eq
+                for v in range(8):
+                    cv = cols[v]
+                    if cv >= 0:
+                        H[cu, cv] += vu * vals[v]
