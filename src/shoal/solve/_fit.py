@@ -64,10 +64,16 @@ class Fit:
 
 
 def fit_window(win, x0: np.ndarray, opts: FitOptions = FitOptions(), *, max_iter: int | None = None,
-               max_rounds: int = 4) -> Fit:
-    """Refine ``x0`` on ``win`` with a Huber loss, reject outliers, refit, test chi-square."""
+               max_rounds: int = 4, keep: np.ndarray | None = None) -> Fit:
+    """Refine ``x0`` on ``win`` with a Huber loss, reject outliers, refit, test chi-square.
+
+    ``keep`` (bool, (n_ranges,)): the ranges to start with (default all), e.g. the previous
+    cycle's verdicts when tracking.  Every round re-tests *every* range (rejected ones too)
+    against ``opts.reject_sigma`` and refits while the verdicts change, so the start only
+    saves rounds: the fit ends where the rejection test is satisfied, as from all ranges.
+    """
     R = win.n_ranges
-    keep = np.ones(R, bool)
+    keep = np.ones(R, bool) if keep is None else np.array(keep, bool)
     x = np.asarray(x0, float)
     nfev = 0
     res = None

@@ -38,7 +38,7 @@ from shoal.geometry import classical_mds, configuration_distance, reflect, rotat
 from shoal.solve._batch import BatchWindow, RigidWindow, fit_batch, multilaterate_batch
 from shoal.solve._fit import Fit, FitOptions, fit_window, relative_covariance, rotation_std, _normal_matrix
 from shoal.solve._result import CycleEstimate, Solution
-from shoal.solve._window import SensorNoise, Window, make_window, marginal_prior, prior_for
+from shoal.solve._window import SensorNoise, Window, _cycle_rows, make_window, marginal_prior, prior_for
 from shoal.solve.epochs import Epochs
 
 __all__ = ["SpeedOptions", "choose_constellation", "search_candidates", "solve_speed"]
@@ -110,11 +110,32 @@ class SpeedOptions:
 
 
 def _pair_ranges(ep: Epochs, k0: int, k1: int) -> tuple[np.ndarray, np.ndarray]:
-    """Mean horizontal range and count per robot pair over cycles k0..k1, (n, n) each."""
+    """Mean horizontal range and count per robot pair over cycles k0..k1, (n, n) each.
+
+    Read-only arrays, cached on ``ep`` for the last few ``(k0, k1)`` asked (a cycle asks for
+    the same window several times); the depth differences come from the per-cycle cache of
+    :func:`shoal.solve._window.make_window`.
+    """
+    key = ("pair_ranges", int(k0), int(k1))
+    hit = ep._cache.get(key)
+    if hit is not None:
+        return hit
+    out = _pair_ranges_uncached(ep, k0, k1)
+    for a in out:
+        a.setflags(write=False)
+    old = [q for q in ep._cache if isinstance(q, tuple) and q and q[0] == "pair_ranges"]
+    for q in old[:-7]:
+        del ep._cache[q]
+    ep._cache[key] = out
+    return out
+
+
+def _pair_ranges_uncached(ep: Epochs, k0: int, k1: int) -> tuple[np.ndarray, np.ndarray]:
     R = ep.ranges
-    sel = (R.cycle >= k0) & (R.cycle <= k1)
-    a, b, r = R.rx[sel], R.tx[sel], R.r[sel]
-    dz = ep.depth(a, R.t_rx[sel]) - ep.depth(b, R.t_tx[sel])
+    parts = [_cycle_rows(ep, k) for k in range(k0, k1 + 1)]
+    gid = np.concatenate([p[0] for p in parts]) if parts else np.zeros(0, np.int64)
+    dz = np.concatenate([p[3] for p in parts]) if parts else np.zeros(0)
+    a, b, r = R.rx[gid], R.tx[gid], R.r[gid]
     h = np.sqrt(np.maximum(r * r - dz * dz, 0.0))
     n = ep.n_robots
     s = np.bincount(a * n + b, weights=h, minlength=n * n).reshape(n, n)
@@ -443,6 +464,15 @@ def _shift(ep: Epochs, prev: _Track, new: Window) -> np.ndarray:
     return P - P[new.origin, 0]
 
 
+def _carry_keep(prev: _Track, new: Window) -> np.ndarray:
+    """Start verdicts for ``new``'s ranges: those ``prev`` rejected stay out at first (see fit_window)."""
+    keep = np.ones(new.n_ranges, bool)
+    rejected = prev.win.gid[~prev.fit.keep]
+    if rejected.size:
+        keep[np.isin(new.gid, rejected)] = False
+    return keep
+
+
 def _positions_at_end(ep: Epochs, win: Window, fit: Fit) -> np.ndarray:
     """(n_robots, 2) positions relative to the origin at the window's last node (NaN: not in win)."""
     out = np.full((ep.n_robots, 2), np.nan)
@@ -473,6 +503,7 @@ def solve_speed(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions()) ->
         status, msg = "unresolved", ""
         best_fit, best_win, cands = None, None, []
         rot_std = float("inf")
+        best_H = None   # normal matrix of best_fit on best_win (shared by rotation std and covariance)
         n_cand = 0
 
         # 1. tracking a committed solution
@@ -492,11 +523,12 @@ def solve_speed(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions()) ->
                     if opts.carry_prior and k0 == track.win.cycles[0] + 1:
                         fwin = prior_for(fwin, *marginal_prior(track.win, track.fit.x, track.fit.keep))
                     P0 = P0[ok]
-            f = fit_window(fwin, fwin.pack(P0), opts.fit)
+            f = fit_window(fwin, fwin.pack(P0), opts.fit, keep=_carry_keep(track, fwin))
             nfev += f.nfev
             if f.passed:
                 H = _normal_matrix(fwin, f)
                 rs = rotation_std(fwin, f, H)
+                best_H = H
                 track = _Track(fwin, f)
                 best_fit, best_win, cands, rot_std, n_cand = f, fwin, [f], rs, 1
                 status = "unique"
@@ -540,7 +572,8 @@ def solve_speed(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions()) ->
                 if passed:
                     best_fit, best_win = passed[0], fwin
                     cands = passed
-                    rot_std = rotation_std(fwin, best_fit)
+                    best_H = _normal_matrix(fwin, best_fit)
+                    rot_std = rotation_std(fwin, best_fit, best_H)
                 elif c_all:
                     msg = f"no candidate passes the chi-square test (best: {(distinct or c_all)[0].message})"
                 if msg_lost:
@@ -557,7 +590,7 @@ def solve_speed(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions()) ->
                     pwin = make_window(ep, stay, origin, k0, k, noise=opts.noise)
                     if k0 == prov.win.cycles[0] + 1:
                         pwin = prior_for(pwin, *marginal_prior(prov.win, prov.fit.x, prov.fit.keep))
-                    g = fit_window(pwin, pwin.pack(_shift(ep, prov, pwin)), opts.fit)
+                    g = fit_window(pwin, pwin.pack(_shift(ep, prov, pwin)), opts.fit, keep=_carry_keep(prov, pwin))
                     nfev += g.nfev
                     if g.passed and _agree(ep, pwin, g, best_win, best_fit, opts.consistency_tol_m):
                         pf = (pwin, g)
@@ -624,7 +657,7 @@ def solve_speed(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions()) ->
                     msg = "one candidate fits but it matches none of the previous cycle's candidates"
             if status != "unresolved":
                 positions = cand_confs[0].copy()
-                cv = relative_covariance(best_win, best_fit)
+                cv = relative_covariance(best_win, best_fit, best_H)
                 cov[best_win.robots] = cv
                 sigma[best_win.robots] = np.sqrt(np.stack([cv[:, 0, 0], cv[:, 1, 1]], axis=1))
                 robot_status[best_win.robots] = status
