@@ -336,3 +336,55 @@ def test_dead_reckoned_scan_compiled_and_numpy_paths_agree():
         za, ca = rw.fit(Z0, rotate=rotate, compiled=False)
         zb, cb = rw.fit(Z0, rotate=rotate, compiled=True)
         assert np.allclose(za, zb, atol=1e-8) and np.allclose(ca, cb, rtol=1e-10, atol=1e-10)
+
+
+@pytest.mark.parametrize("rotate", [False, True])
+def test_compiled_window_fit_is_the_batched_fit(rotate):
+    from shoal.solve._batch import HAVE_NUMBA, fit_batch, fit_compiled
+    from shoal.solve._speed import _starts
+    if not HAVE_NUMBA:
+        pytest.skip("numba not installed: fit_compiled is fit_batch")
+    from dataclasses import replace
+    ep = build_epochs(exact_log(P0, V_GENERIC, Z, n_cycles=4, range_noise_m=0.05, rng=1)[0])
+    win = make_window(ep, np.arange(4), 0, 0, 2)
+    bad = np.zeros(win.n_ranges)
+    bad[3] = 2.0                                          # one outlier, so a rejection round runs
+    win = replace(win, r=win.r + bad)
+    X0 = np.stack([win.pack(win.initial_from_shape(X)) for X in _starts(ep, win, 12)], axis=1)
+    ref = fit_batch(win, X0, max_iter=300, rotate=rotate)
+    got = fit_compiled(win, X0, max_iter=300, rotate=rotate)
+    assert any(f.n_rejected for f in ref)
+    for fa, fb in zip(ref, got):
+        assert np.allclose(fa.x, fb.x, atol=1e-7)
+        assert (fa.passed, fa.n_rejected, fa.nfev, fa.dof, fa.converged) == \
+            (fb.passed, fb.n_rejected, fb.nfev, fb.dof, fb.converged)
+        assert np.array_equal(fa.keep, fb.keep)
+        assert fa.chi2 == pytest.approx(fb.chi2, rel=1e-9, abs=1e-9)
+
+
+def test_compiled_range_rows_match_the_numpy_path(monkeypatch):
+    import shoal.solve._window as W
+    if not W.HAVE_NUMBA:
+        pytest.skip("numba not installed: only the numpy path exists")
+    win = _window()
+    rng = np.random.default_rng(3)
+    x = rng.normal(size=win.n_x) * 3
+    w = rng.uniform(size=win.n_res)
+    e = win.residuals(x)
+    H, g = win.normal_equations(x, e, w)
+    monkeypatch.setattr(W, "HAVE_NUMBA", False)
+    assert np.allclose(e, win.residuals(x), rtol=1e-12, atol=1e-12)
+    H0, g0 = win.normal_equations(x, e, w)
+    assert np.allclose(H, H0, rtol=1e-12, atol=1e-10) and np.allclose(g, g0, rtol=1e-12, atol=1e-10)
+
+
+def test_fit_window_from_carried_verdicts_ends_at_the_same_test():
+    """Starting with some ranges rejected only saves rounds: every range is re-tested."""
+    win = _window()
+    x0 = win.pack(win.initial_from_shape(P0 - P0[0]))
+    ref = fit_window(win, x0)
+    wrong = np.ones(win.n_ranges, bool)
+    wrong[::7] = False                                   # good ranges wrongly out at the start
+    got = fit_window(win, x0, keep=wrong)
+    assert np.array_equal(got.keep, ref.keep)
+    assert got.passed == ref.passed and got.chi2 == pytest.approx(ref.chi2, rel=1e-6)

@@ -782,3 +782,294 @@ if HAVE_NUMBA:  # pragma: no cover - exercised when numba is installed
                     break
             costs[j] = cost
         return Z, costs
+
+
+# ---------------------------------------------------------------------------------------
+# one window problem, compiled end to end (the constellation fits of the candidate search)
+
+
+def fit_compiled(win: Window, X0: np.ndarray, opts: FitOptions = FitOptions(), *, max_iter: int | None = None,
+                 max_rounds: int = 4, rotate: bool = False) -> list[Fit]:
+    """:func:`fit_batch` for every column of ``X0`` (n_x, K), each start run by one numba kernel.
+
+    The same arithmetic, column by column: residuals, Huber IRLS weights,
+    Marquardt damping schedule (``lambda`` from 1e-4, x10 on a failed
+    factorisation, x5 on a rejected step, /5 on an accepted one, 12 tries per
+    iteration), stopping rules (step below 1e-4, relative cost decrease below
+    1e-4, no descent), ``rotate`` retraction, outlier-rejection rounds and the
+    chi-square test.  The normal matrix is factorised by Cholesky instead of
+    LU (it is positive definite once damped).  For the candidate search's
+    constellation windows (a few robots, tens of unknowns) the batched numpy
+    solver spends nearly all its time in call overhead; here a whole fit
+    costs about what one batched iteration did.  Windows with a first-node
+    prior are not handled (``ValueError``): the search never builds one.
+    """
+    if not HAVE_NUMBA:
+        return fit_batch(win, X0, opts, max_iter=max_iter, max_rounds=max_rounds, rotate=rotate)
+    if win.n_prior:
+        raise ValueError("fit_compiled: windows with a first-node prior are not supported")
+    X = np.array(X0, float).reshape(win.n_x, -1)
+    K = X.shape[1]
+    R = win.n_ranges
+    f = np.ascontiguousarray
+    D = f(np.diff(win.drn, axis=1))
+    rargs = (f(win.a, np.int64), f(win.ma, np.int64), f(win.wa, float), f(win.dlt_a, float),
+             f(win.b, np.int64), f(win.mb, np.int64), f(win.wb, float), f(win.dlt_b, float),
+             f(win.dz, float), f(win.r, float), f(win.sig_r, float))
+    cm = f(win.colmap())
+    sd = float(win.sigma_delta) if win.n_delta else 0.0
+    keep = np.ones((K, R), np.bool_)
+    E = np.zeros((K, win.n_res))
+    nfev = np.zeros(K, np.int64)
+    conv = np.zeros(K, np.bool_)
+    Xt = f(X.T)
+    _window_fit_numba(Xt, keep, E, nfev, conv, cm, *rargs, D, f(win.sig_odo, float), sd, int(win.n_delta),
+                      int(win.n_p), -1.0 if opts.huber_k is None else float(opts.huber_k),
+                      float(opts.reject_sigma), int(max_iter or opts.max_iter), int(max_rounds), bool(rotate))
+    out = []
+    n_other = win.n_res - R
+    for j in range(K):
+        c = float(np.sum(E[j, :R][keep[j]] ** 2) + np.sum(E[j, R:] ** 2))
+        dj = int(keep[j].sum() + n_other - win.n_x)
+        lj = float(_chi2.ppf(1 - opts.chi2_alpha, max(dj, 1)))
+        nr = int(R - keep[j].sum())
+        passed = bool(dj > 0 and c <= lj and nr <= opts.max_reject_frac * max(R, 1))
+        why = "ok" if passed else (
+            f"chi-square {c:.1f} > {lj:.1f} (dof {dj})" if c > lj else
+            f"{nr} of {R} ranges rejected" if nr > opts.max_reject_frac * R else f"dof {dj}")
+        x = Xt[j].copy()
+        P, delta = win.unpack(x)
+        out.append(Fit(x, P, delta, c, dj, lj, keep[j].copy(), nr, int(nfev[j]), bool(conv[j]), passed, why))
+    return out
+
+
+if HAVE_NUMBA:  # pragma: no cover - exercised when numba is installed
+
+    @numba.njit(cache=True, nogil=True)
+    def _wf_residuals(x, cm, a, ma, wa, dlta, b, mb, wb, dltb, dz, r, sig, D, so, sd, nd, n_p, e):
+        n, N = cm.shape[0], cm.shape[1]
+        P = np.zeros((n, N, 2))
+        for i in range(n):
+            for m in range(N):
+                for c in range(2):
+                    q = cm[i, m, c]
+                    if q >= 0:
+                        P[i, m, c] = x[q]
+        for q in range(len(r)):
+            i, j, m, k = a[q], b[q], ma[q], mb[q]
+            d0 = ((1 - wa[q]) * P[i, m, 0] + wa[q] * P[i, m + 1, 0] + dlta[q, 0]
+                  - (1 - wb[q]) * P[j, k, 0] - wb[q] * P[j, k + 1, 0] - dltb[q, 0])
+            d1 = ((1 - wa[q]) * P[i, m, 1] + wa[q] * P[i, m + 1, 1] + dlta[q, 1]
+                  - (1 - wb[q]) * P[j, k, 1] - wb[q] * P[j, k + 1, 1] - dltb[q, 1])
+            e[q] = (np.sqrt(d0 * d0 + d1 * d1 + dz[q] * dz[q]) - r[q]) / sig[q]
+        o = len(r)
+        M = N - 1
+        for i in range(n):
+            for m in range(M):
+                cs, sn = 1.0, 0.0
+                if nd > 0:
+                    cs, sn = np.cos(x[n_p + m]), np.sin(x[n_p + m])
+                rd0 = cs * D[i, m, 0] - sn * D[i, m, 1]
+                rd1 = sn * D[i, m, 0] + cs * D[i, m, 1]
+                e[o] = (P[i, m + 1, 0] - P[i, m, 0] - rd0) / so[i, m]
+                e[o + 1] = (P[i, m + 1, 1] - P[i, m, 1] - rd1) / so[i, m]
+                o += 2
+        for m in range(nd):
+            e[o + m] = x[n_p + m] / sd
+
+    @numba.njit(cache=True, nogil=True)
+    def _wf_cost(e, R, keep, k):
+        c = 0.0
+        for q in range(len(e)):
+            if q < R and not keep[q]:
+                continue
+            a = abs(e[q])
+            if k < 0 or a <= k:
+                c += 0.5 * e[q] * e[q]
+            else:
+                c += k * a - 0.5 * k * k
+        return c
+
+    @numba.njit(cache=True, nogil=True)
+    def _wf_normal(x, e, keep, k, cm, a, ma, wa, dlta, b, mb, wb, dltb, dz, r, sig, D, so, sd, nd, n_p, H, g):
+        n, N = cm.shape[0], cm.shape[1]
+        H[:, :] = 0.0
+        g[:] = 0.0
+        P = np.zeros((n, N, 2))
+        for i in range(n):
+            for m in range(N):
+                for c in range(2):
+                    q = cm[i, m, c]
+                    if q >= 0:
+                        P[i, m, c] = x[q]
+        cols = np.empty(8, np.int64)
+        vals = np.empty(8)
+        R = len(r)
+        for q in range(R):
+            if not keep[q]:
+                continue
+            aq = abs(e[q])
+            wq = 1.0 if (k < 0 or aq <= k) else k / max(aq, 1e-300)
+            i, j, m, kk = a[q], b[q], ma[q], mb[q]
+            d0 = ((1 - wa[q]) * P[i, m, 0] + wa[q] * P[i, m + 1, 0] + dlta[q, 0]
+                  - (1 - wb[q]) * P[j, kk, 0] - wb[q] * P[j, kk + 1, 0] - dltb[q, 0])
+            d1 = ((1 - wa[q]) * P[i, m, 1] + wa[q] * P[i, m + 1, 1] + dlta[q, 1]
+                  - (1 - wb[q]) * P[j, kk, 1] - wb[q] * P[j, kk + 1, 1] - dltb[q, 1])
+            rho = np.sqrt(d0 * d0 + d1 * d1 + dz[q] * dz[q])
+            s = 1.0 / (max(rho, 1e-9) * sig[q])
+            g0, g1 = d0 * s, d1 * s
+            cols[0], cols[1], cols[2], cols[3] = cm[i, m, 0], cm[i, m, 1], cm[i, m + 1, 0], cm[i, m + 1, 1]
+            cols[4], cols[5], cols[6], cols[7] = cm[j, kk, 0], cm[j, kk, 1], cm[j, kk + 1, 0], cm[j, kk + 1, 1]
+            vals[0], vals[1] = (1 - wa[q]) * g0, (1 - wa[q]) * g1
+            vals[2], vals[3] = wa[q] * g0, wa[q] * g1
+            vals[4], vals[5] = -(1 - wb[q]) * g0, -(1 - wb[q]) * g1
+            vals[6], vals[7] = -wb[q] * g0, -wb[q] * g1
+            for u in range(8):
+                cu = cols[u]
+                if cu < 0:
+                    continue
+                vu = vals[u] * wq
+                g[cu] += vu * e[q]
+                for v in range(8):
+                    cv = cols[v]
+                    if cv >= 0:
+                        H[cu, cv] += vu * vals[v]
+        o = R
+        M = N - 1
+        for i in range(n):
+            for m in range(M):
+                cs, sn = 1.0, 0.0
+                if nd > 0:
+                    cs, sn = np.cos(x[n_p + m]), np.sin(x[n_p + m])
+                for c in range(2):
+                    eq = e[o]
+                    aq = abs(eq)
+                    wq = 1.0 if (k < 0 or aq <= k) else k / max(aq, 1e-300)
+                    o += 1
+                    cols[0], cols[1] = cm[i, m + 1, c], cm[i, m, c]
+                    vals[0], vals[1] = 1.0 / so[i, m], -1.0 / so[i, m]
+                    nv = 2
+                    if nd > 0:
+                        drd = (-sn * D[i, m, 0] - cs * D[i, m, 1]) if c == 0 else (cs * D[i, m, 0] - sn * D[i, m, 1])
+                        cols[2] = n_p + m
+                        vals[2] = -drd / so[i, m]
+                        nv = 3
+                    for u in range(nv):
+                        cu = cols[u]
+                        if cu < 0:
+                            continue
+                        vu = vals[u] * wq
+                        g[cu] += vu * eq
+                        for v in range(nv):
+                            cv = cols[v]
+                            if cv >= 0:
+                                H[cu, cv] += vu * vals[v]
+        for m in range(nd):
+            eq = e[o + m]
+            aq = abs(eq)
+            wq = 1.0 if (k < 0 or aq <= k) else k / max(aq, 1e-300)
+            cu = n_p + m
+            H[cu, cu] += wq / (sd * sd)
+            g[cu] += wq * eq / sd
+
+    @numba.njit(cache=True, nogil=True)
+    def _wf_retract(x, step, n_p, rotate, out):
+        if not rotate:
+            for q in range(len(x)):
+                out[q] = x[q] + step[q]
+            return
+        num = 0.0
+        den = 0.0
+        for p in range(n_p // 2):
+            p0, p1 = x[2 * p], x[2 * p + 1]
+            num += p0 * step[2 * p + 1] - p1 * step[2 * p]
+            den += p0 * p0 + p1 * p1
+        om = num / max(den, 1e-12)
+        cs, sn = np.cos(om), np.sin(om)
+        for p in range(n_p // 2):
+            p0, p1 = x[2 * p], x[2 * p + 1]
+            y0 = p0 + step[2 * p] + om * p1
+            y1 = p1 + step[2 * p + 1] - om * p0
+            out[2 * p] = cs * y0 - sn * y1
+            out[2 * p + 1] = sn * y0 + cs * y1
+        for q in range(n_p, len(x)):
+            out[q] = x[q] + step[q]
+
+    @numba.njit(cache=True, nogil=True)
+    def _window_fit_numba(Xt, keep, E, nfev, conv, cm, a, ma, wa, dlta, b, mb, wb, dltb, dz, r, sig, D, so, sd,
+                          nd, n_p, k, reject, max_iter, max_rounds, rotate):
+        K, nx = Xt.shape
+        R = len(r)
+        nres = E.shape[1]
+        H = np.zeros((nx, nx))
+        A = np.zeros((nx, nx))
+        g = np.zeros(nx)
+        step = np.zeros(nx)
+        xn = np.zeros(nx)
+        en = np.zeros(nres)
+        e = np.zeros(nres)
+        for col in range(K):
+            x = Xt[col].copy()
+            kp = keep[col]
+            for _round in range(max_rounds):
+                # one levenberg_marquardt run from x with the range mask kp
+                _wf_residuals(x, cm, a, ma, wa, dlta, b, mb, wb, dltb, dz, r, sig, D, so, sd, nd, n_p, e)
+                cost = _wf_cost(e, R, kp, k)
+                lam = 1e-4
+                nfev[col] += 1
+                cv = False
+                for _it in range(max_iter):
+                    _wf_normal(x, e, kp, k, cm, a, ma, wa, dlta, b, mb, wb, dltb, dz, r, sig, D, so, sd, nd, n_p,
+                               H, g)
+                    improved = False
+                    stop = False
+                    for _try in range(12):
+                        for u in range(nx):
+                            for v in range(nx):
+                                A[u, v] = H[u, v]
+                            du = H[u, u]
+                            A[u, u] += lam * (du if du > 0 else 1.0)
+                        ok = _chol_solve(A, -g, step)
+                        if ok:
+                            for u in range(nx):
+                                if not np.isfinite(step[u]):
+                                    ok = False
+                                    break
+                        if not ok:
+                            lam *= 10.0
+                            continue
+                        _wf_retract(x, step, n_p, rotate, xn)
+                        _wf_residuals(xn, cm, a, ma, wa, dlta, b, mb, wb, dltb, dz, r, sig, D, so, sd, nd, n_p, en)
+                        nfev[col] += 1
+                        cn = _wf_cost(en, R, kp, k)
+                        if np.isfinite(cn) and cn <= cost:
+                            dcost = cost - cn
+                            x[:] = xn
+                            e[:] = en
+                            cost = cn
+                            lam = max(lam / 5.0, 1e-12)
+                            smax = 0.0
+                            for u in range(nx):
+                                smax = max(smax, abs(step[u]))
+                            if smax <= 1e-4 or dcost <= 1e-4 * max(cost, 1e-12):
+                                stop = True
+                            improved = True
+                            break
+                        lam *= 5.0
+                    if not improved:
+                        cv = True
+                        break
+                    if stop:
+                        cv = True
+                        break
+                conv[col] = cv
+                same = True
+                for q in range(R):
+                    nk = abs(e[q]) <= reject
+                    if nk != kp[q]:
+                        same = False
+                    kp[q] = nk
+                if same:
+                    break
+            Xt[col] = x
+            E[col] = e

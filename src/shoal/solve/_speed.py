@@ -35,7 +35,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from shoal.geometry import classical_mds, configuration_distance, reflect, rotation_matrix
-from shoal.solve._batch import BatchWindow, RigidWindow, fit_batch, multilaterate_batch
+from shoal.solve._batch import BatchWindow, RigidWindow, fit_batch, fit_compiled, multilaterate_batch
 from shoal.solve._fit import Fit, FitOptions, fit_window, relative_covariance, rotation_std, _normal_matrix
 from shoal.solve._result import CycleEstimate, Solution
 from shoal.solve._window import SensorNoise, Window, _cycle_rows, make_window, marginal_prior, prior_for
@@ -259,8 +259,9 @@ def search_candidates(ep: Epochs, win: Window, opts: SpeedOptions) -> tuple[list
        per basin;
     3. each basin's shape is refined in the full window model (per-node
        positions, heading offsets, outlier rejection, chi-square test) --
-       :func:`~shoal.solve._batch.fit_batch`, i.e. ``fit_window`` for all of
-       them at once -- and the results clustered again.
+       :func:`~shoal.solve._batch.fit_compiled`, i.e. ``fit_window`` (with
+       exact rotation steps) compiled end to end -- and the results
+       clustered again.
 
     The dead-reckoned model's minima sit within the odometry noise of the
     full model's, so every full-model basin reached from the grid is still
@@ -283,7 +284,9 @@ def search_candidates(ep: Epochs, win: Window, opts: SpeedOptions) -> tuple[list
     reps = _cluster_shapes(X, cost, opts.cluster_tol_m)
     X0 = np.stack([rw.to_x(X[i]) for i in reps], axis=1)
     # run to convergence: a fit stopped half-way along a flat valley is no candidate of its own
-    fits = fit_batch(win, X0, opts.fit, bw=bw, max_iter=max(opts.fit.max_iter, _SEARCH_MAX_ITER), rotate=True)
+    # compiled per start (same iterates as fit_batch, tests/test_solve_speed.py): the constellation
+    # problem is so small that the batched numpy solver's call overhead dominated the search cycle
+    fits = fit_compiled(win, X0, opts.fit, max_iter=max(opts.fit.max_iter, _SEARCH_MAX_ITER), rotate=True)
     nfev = sum(f.nfev for f in fits)
     distinct = _cluster(win, fits, opts.cluster_tol_m)
     return [f for f in distinct if f.passed], distinct, nfev
