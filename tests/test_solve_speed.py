@@ -388,3 +388,32 @@ def test_fit_window_from_carried_verdicts_ends_at_the_same_test():
     got = fit_window(win, x0, keep=wrong)
     assert np.array_equal(got.keep, ref.keep)
     assert got.passed == ref.passed and got.chi2 == pytest.approx(ref.chi2, rel=1e-6)
+
+
+@pytest.mark.parametrize("with_prior", [False, True])
+def test_compiled_fit_window_is_the_levenberg_marquardt_path(with_prior, monkeypatch):
+    import shoal.solve._fit as F
+    from dataclasses import replace
+    from shoal.solve._speed import _starts
+    from shoal.solve._window import marginal_prior, prior_for
+    if not F._compiled(_window()):
+        pytest.skip("numba not installed: only the reference path exists")
+    ep = build_epochs(exact_log(P0, V_GENERIC, Z, n_cycles=4, range_noise_m=0.05, rng=1)[0])
+    win = make_window(ep, np.arange(4), 0, 0, 2)
+    if with_prior:
+        f0 = fit_window(win, win.pack(win.initial_from_shape(P0 - P0[0])))
+        win = prior_for(make_window(ep, np.arange(4), 0, 1, 3), *marginal_prior(win, f0.x, f0.keep))
+        assert win.n_prior > 0
+    bad = np.zeros(win.n_ranges)
+    bad[5] = 1.5                                          # an outlier: rejection rounds run
+    win = replace(win, r=win.r + bad)
+    starts = [win.pack(win.initial_from_shape(X)) for X in _starts(ep, win, 6)]
+    fast = [fit_window(win, x0) for x0 in starts]
+    monkeypatch.setattr(F, "_compiled", lambda w: False)
+    ref = [fit_window(win, x0) for x0 in starts]
+    assert any(f.n_rejected for f in ref)
+    for fa, fb in zip(ref, fast):
+        assert np.allclose(fa.x, fb.x, atol=1e-7)
+        assert (fa.passed, fa.n_rejected, fa.nfev, fa.dof, fa.converged, fa.message) == \
+            (fb.passed, fb.n_rejected, fb.nfev, fb.dof, fb.converged, fb.message)
+        assert fa.chi2 == pytest.approx(fb.chi2, rel=1e-9, abs=1e-9)

@@ -789,7 +789,7 @@ if HAVE_NUMBA:  # pragma: no cover - exercised when numba is installed
 
 
 def fit_compiled(win: Window, X0: np.ndarray, opts: FitOptions = FitOptions(), *, max_iter: int | None = None,
-                 max_rounds: int = 4, rotate: bool = False) -> list[Fit]:
+                 max_rounds: int = 4, rotate: bool = False, keep: np.ndarray | None = None) -> list[Fit]:
     """:func:`fit_batch` for every column of ``X0`` (n_x, K), each start run by one numba kernel.
 
     The same arithmetic, column by column: residuals, Huber IRLS weights,
@@ -801,13 +801,15 @@ def fit_compiled(win: Window, X0: np.ndarray, opts: FitOptions = FitOptions(), *
     LU (it is positive definite once damped).  For the candidate search's
     constellation windows (a few robots, tens of unknowns) the batched numpy
     solver spends nearly all its time in call overhead; here a whole fit
-    costs about what one batched iteration did.  Windows with a first-node
-    prior are not handled (``ValueError``): the search never builds one.
+    costs about what one batched iteration did; for whole-swarm windows it
+    is :func:`~shoal.solve._fit.fit_window`'s compiled path (``rotate=False``:
+    the same iterates).  ``keep``: start verdicts on the ranges, as in
+    ``fit_window``.  Dense windows only (no sparse factorisation here).
     """
     if not HAVE_NUMBA:
+        if keep is not None:
+            raise ValueError("fit_compiled: keep= needs numba")
         return fit_batch(win, X0, opts, max_iter=max_iter, max_rounds=max_rounds, rotate=rotate)
-    if win.n_prior:
-        raise ValueError("fit_compiled: windows with a first-node prior are not supported")
     X = np.array(X0, float).reshape(win.n_x, -1)
     K = X.shape[1]
     R = win.n_ranges
@@ -818,13 +820,17 @@ def fit_compiled(win: Window, X0: np.ndarray, opts: FitOptions = FitOptions(), *
              f(win.dz, float), f(win.r, float), f(win.sig_r, float))
     cm = f(win.colmap())
     sd = float(win.sigma_delta) if win.n_delta else 0.0
-    keep = np.ones((K, R), np.bool_)
+    if win.n_prior:
+        Lp, mu, cm0 = f(win.prior_L, float), f(np.asarray(win.prior_mu, float).ravel()), f(cm[:, 0, :].ravel())
+    else:
+        Lp, mu, cm0 = np.zeros((0, 2 * win.n)), np.zeros(2 * win.n), f(cm[:, 0, :].ravel())
+    keep = np.ones((K, R), np.bool_) if keep is None else np.array(np.broadcast_to(keep, (K, R)), np.bool_)
     E = np.zeros((K, win.n_res))
     nfev = np.zeros(K, np.int64)
     conv = np.zeros(K, np.bool_)
     Xt = f(X.T)
     _window_fit_numba(Xt, keep, E, nfev, conv, cm, *rargs, D, f(win.sig_odo, float), sd, int(win.n_delta),
-                      int(win.n_p), -1.0 if opts.huber_k is None else float(opts.huber_k),
+                      int(win.n_p), Lp, mu, cm0, -1.0 if opts.huber_k is None else float(opts.huber_k),
                       float(opts.reject_sigma), int(max_iter or opts.max_iter), int(max_rounds), bool(rotate))
     out = []
     n_other = win.n_res - R
@@ -846,7 +852,7 @@ def fit_compiled(win: Window, X0: np.ndarray, opts: FitOptions = FitOptions(), *
 if HAVE_NUMBA:  # pragma: no cover - exercised when numba is installed
 
     @numba.njit(cache=True, nogil=True)
-    def _wf_residuals(x, cm, a, ma, wa, dlta, b, mb, wb, dltb, dz, r, sig, D, so, sd, nd, n_p, e):
+    def _wf_residuals(x, cm, a, ma, wa, dlta, b, mb, wb, dltb, dz, r, sig, D, so, sd, nd, n_p, Lp, mu, cm0, e):
         n, N = cm.shape[0], cm.shape[1]
         P = np.zeros((n, N, 2))
         for i in range(n):
@@ -876,6 +882,17 @@ if HAVE_NUMBA:  # pragma: no cover - exercised when numba is installed
                 o += 2
         for m in range(nd):
             e[o + m] = x[n_p + m] / sd
+        o += nd
+        npr = Lp.shape[0]
+        if npr:
+            p0 = np.empty(len(mu))
+            for c in range(len(mu)):
+                p0[c] = (x[cm0[c]] if cm0[c] >= 0 else 0.0) - mu[c]
+            for q in range(npr):
+                v = 0.0
+                for c in range(len(mu)):
+                    v += Lp[q, c] * p0[c]
+                e[o + q] = v
 
     @numba.njit(cache=True, nogil=True)
     def _wf_cost(e, R, keep, k):
@@ -891,7 +908,8 @@ if HAVE_NUMBA:  # pragma: no cover - exercised when numba is installed
         return c
 
     @numba.njit(cache=True, nogil=True)
-    def _wf_normal(x, e, keep, k, cm, a, ma, wa, dlta, b, mb, wb, dltb, dz, r, sig, D, so, sd, nd, n_p, H, g):
+    def _wf_normal(x, e, keep, k, cm, a, ma, wa, dlta, b, mb, wb, dltb, dz, r, sig, D, so, sd, nd, n_p, Lp, mu, cm0,
+                   H, g):
         n, N = cm.shape[0], cm.shape[1]
         H[:, :] = 0.0
         g[:] = 0.0
@@ -971,6 +989,42 @@ if HAVE_NUMBA:  # pragma: no cover - exercised when numba is installed
             cu = n_p + m
             H[cu, cu] += wq / (sd * sd)
             g[cu] += wq * eq / sd
+        o += nd
+        for q in range(Lp.shape[0]):
+            eq = e[o + q]
+            aq = abs(eq)
+            wq = 1.0 if (k < 0 or aq <= k) else k / max(aq, 1e-300)
+            for u in range(len(mu)):
+                cu = cm0[u]
+                if cu < 0:
+                    continue
+                vu = Lp[q, u] * wq
+                g[cu] += vu * eq
+                for v in range(len(mu)):
+                    cv = cm0[v]
+                    if cv >= 0:
+                        H[cu, cv] += vu * Lp[q, v]
+
+    @numba.njit(cache=True, nogil=True)
+    def _chol_solve_lapack(A, b, out):
+        """``A out = b`` by LAPACK Cholesky; False when ``A`` is not positive definite."""
+        try:
+            L = np.linalg.cholesky(A)
+        except Exception:  # noqa: BLE001 - numba raises LinAlgError for a non-PD matrix
+            return False
+        n = len(b)
+        y = np.zeros(n)
+        for i in range(n):
+            t = b[i]
+            for m in range(i):
+                t -= L[i, m] * y[m]
+            y[i] = t / L[i, i]
+        for i in range(n - 1, -1, -1):
+            t = y[i]
+            for m in range(i + 1, n):
+                t -= L[m, i] * out[m]
+            out[i] = t / L[i, i]
+        return True
 
     @numba.njit(cache=True, nogil=True)
     def _wf_retract(x, step, n_p, rotate, out):
@@ -997,7 +1051,7 @@ if HAVE_NUMBA:  # pragma: no cover - exercised when numba is installed
 
     @numba.njit(cache=True, nogil=True)
     def _window_fit_numba(Xt, keep, E, nfev, conv, cm, a, ma, wa, dlta, b, mb, wb, dltb, dz, r, sig, D, so, sd,
-                          nd, n_p, k, reject, max_iter, max_rounds, rotate):
+                          nd, n_p, Lp, mu, cm0, k, reject, max_iter, max_rounds, rotate):
         K, nx = Xt.shape
         R = len(r)
         nres = E.shape[1]
@@ -1013,14 +1067,14 @@ if HAVE_NUMBA:  # pragma: no cover - exercised when numba is installed
             kp = keep[col]
             for _round in range(max_rounds):
                 # one levenberg_marquardt run from x with the range mask kp
-                _wf_residuals(x, cm, a, ma, wa, dlta, b, mb, wb, dltb, dz, r, sig, D, so, sd, nd, n_p, e)
+                _wf_residuals(x, cm, a, ma, wa, dlta, b, mb, wb, dltb, dz, r, sig, D, so, sd, nd, n_p, Lp, mu, cm0, e)
                 cost = _wf_cost(e, R, kp, k)
                 lam = 1e-4
                 nfev[col] += 1
                 cv = False
                 for _it in range(max_iter):
                     _wf_normal(x, e, kp, k, cm, a, ma, wa, dlta, b, mb, wb, dltb, dz, r, sig, D, so, sd, nd, n_p,
-                               H, g)
+                               Lp, mu, cm0, H, g)
                     improved = False
                     stop = False
                     for _try in range(12):
@@ -1029,7 +1083,7 @@ if HAVE_NUMBA:  # pragma: no cover - exercised when numba is installed
                                 A[u, v] = H[u, v]
                             du = H[u, u]
                             A[u, u] += lam * (du if du > 0 else 1.0)
-                        ok = _chol_solve(A, -g, step)
+                        ok = _chol_solve_lapack(A, -g, step)
                         if ok:
                             for u in range(nx):
                                 if not np.isfinite(step[u]):
@@ -1039,7 +1093,7 @@ if HAVE_NUMBA:  # pragma: no cover - exercised when numba is installed
                             lam *= 10.0
                             continue
                         _wf_retract(x, step, n_p, rotate, xn)
-                        _wf_residuals(xn, cm, a, ma, wa, dlta, b, mb, wb, dltb, dz, r, sig, D, so, sd, nd, n_p, en)
+                        _wf_residuals(xn, cm, a, ma, wa, dlta, b, mb, wb, dltb, dz, r, sig, D, so, sd, nd, n_p, Lp, mu, cm0, en)
                         nfev[col] += 1
                         cn = _wf_cost(en, R, kp, k)
                         if np.isfinite(cn) and cn <= cost:

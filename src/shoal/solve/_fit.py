@@ -72,6 +72,10 @@ def fit_window(win, x0: np.ndarray, opts: FitOptions = FitOptions(), *, max_iter
     against ``opts.reject_sigma`` and refits while the verdicts change, so the start only
     saves rounds: the fit ends where the rejection test is satisfied, as from all ranges.
     """
+    if _compiled(win):   # the same iterations, compiled end to end (shoal.solve._batch.fit_compiled)
+        from shoal.solve._batch import fit_compiled
+        return fit_compiled(win, np.asarray(x0, float)[:, None], opts, max_iter=max_iter, max_rounds=max_rounds,
+                            keep=keep)[0]
     R = win.n_ranges
     keep = np.ones(R, bool) if keep is None else np.array(keep, bool)
     x = np.asarray(x0, float)
@@ -100,6 +104,15 @@ def fit_window(win, x0: np.ndarray, opts: FitOptions = FitOptions(), *, max_iter
         f"{n_rej} of {R} ranges rejected" if n_rej > opts.max_reject_frac * R else f"dof {dof}")
     P, delta = win.unpack(x)
     return Fit(x, P, delta, c2, dof, lim, keep, n_rej, nfev, res.converged, passed, why)
+
+
+def _compiled(win) -> bool:
+    """Whether ``fit_window`` runs ``win`` in the compiled kernel: a dense Method-1 window, numba present."""
+    from shoal.solve._kernels import HAVE_NUMBA
+    if not HAVE_NUMBA:
+        return False
+    from shoal.solve._window import Window
+    return type(win) is Window and not win.is_sparse
 
 
 def _normal_matrix(win, fit: Fit) -> np.ndarray:
