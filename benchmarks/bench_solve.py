@@ -12,9 +12,12 @@ OpenBLAS is much slower for them on a loaded machine).  ``--seeds`` runs
 several simulated swarms and pools their cycles.
 
 ``--cpu`` reads the per-cycle times as process CPU time instead (a fair
-figure for one idle core when the machine is shared).
+figure for one idle core when the machine is shared).  ``--repeat N`` solves
+every log N times (same results, checked) and keeps each cycle's fastest
+time: other processes on a shared machine then inflate a cycle only if they
+hit it in all N runs.
 
-Run:  python benchmarks/bench_solve.py [--cycles 15] [--seeds 1] [--big 200] [--cpu] [--json OUT]
+Run:  python benchmarks/bench_solve.py [--cycles 15] [--seeds 1] [--big 200] [--cpu] [--repeat 1] [--json OUT]
 """
 
 from __future__ import annotations
@@ -44,7 +47,7 @@ class _CPUClock:
     perf_counter = staticmethod(time.process_time)
 
 
-def run_case(name, n, cycles, seeds=(1,), radius=None, cpu=False, **solve_kw):
+def run_case(name, n, cycles, seeds=(1,), radius=None, cpu=False, repeat=1, **solve_kw):
     from shoal.sim import default_scenario, simulate
     from shoal.solve import solve
     import shoal.solve._speed as speed
@@ -62,11 +65,16 @@ def run_case(name, n, cycles, seeds=(1,), radius=None, cpu=False, **solve_kw):
         sol = solve(hbs, method="speed", **solve_kw)
         wall += time.perf_counter() - t0
         cpu_s += time.process_time() - c0
+        per_cycle = np.array([c.solve_time_s for c in sol.cycles])
+        for _ in range(repeat - 1):   # the same solve again: keep each cycle's fastest time
+            again = solve(hbs, method="speed", **solve_kw)
+            assert [c.status for c in again.cycles] == [c.status for c in sol.cycles]
+            per_cycle = np.minimum(per_cycle, [c.solve_time_s for c in again.cycles])
         n_ranges += int(sum(len(h.ranges) for h in hbs))
         n_cycles += len(sol.cycles)
         first.append(sol.first_unique_cycle)
-        for c in sol.cycles:
-            (tracking if c.status == "unique" and "tracking" in c.message else search).append(c.solve_time_s * 1e3)
+        for c, dt in zip(sol.cycles, per_cycle):
+            (tracking if c.status == "unique" and "tracking" in c.message else search).append(dt * 1e3)
     row = {"case": name, "robots": n, "seeds": len(seeds), "cycles": n_cycles, "ranges": n_ranges,
            "first_unique_cycle": first if len(first) > 1 else first[0]}
     for key, v in (("search", search), ("tracking", tracking), ("all", search + tracking)):
@@ -76,7 +84,7 @@ def run_case(name, n, cycles, seeds=(1,), radius=None, cpu=False, **solve_kw):
             row[f"{key}_ms_{q}"] = st[q]
     row["total_wall_s"] = round(wall, 2)
     row["total_cpu_s"] = round(cpu_s, 2)
-    row["clock"] = "cpu" if cpu else "wall"
+    row["clock"] = ("cpu" if cpu else "wall") + (f", best of {repeat}" if repeat > 1 else "")
     speed.time = time
     return row
 
@@ -87,6 +95,9 @@ def main(argv=None):
     ap.add_argument("--seeds", type=int, default=1, help="simulated swarms per case (cycles pooled)")
     ap.add_argument("--cpu", action="store_true",
                     help="per-cycle times in process CPU time instead of wall time (on a loaded machine)")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="solve every log this many times and keep each cycle's fastest time (strips "
+                         "interference from other processes on a shared machine; totals are the first run's)")
     ap.add_argument("--big", type=int, default=200, help="robots in the large case (0: skip)")
     ap.add_argument("--big-cycles", type=int, default=6)
     ap.add_argument("--json", default=None)
@@ -94,7 +105,7 @@ def main(argv=None):
     seeds = tuple(range(1, a.seeds + 1))
     run_case("warm-up", 8, 3)   # untimed: imports and numba's compiled kernels load once per process
     print(f"load average at start: {' '.join(f'{x:.2f}' for x in os.getloadavg())} ({os.cpu_count()} cores)")
-    rows = [run_case("20 robots", 20, a.cycles, seeds, cpu=a.cpu)]
+    rows = [run_case("20 robots", 20, a.cycles, seeds, cpu=a.cpu, repeat=a.repeat)]
     if a.big:
         rows.append(run_case(f"{a.big} robots", a.big, a.big_cycles, (1,), radius=max(20.0, 4.5 * np.sqrt(a.big)),
                              cpu=a.cpu))

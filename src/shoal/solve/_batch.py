@@ -94,8 +94,10 @@ class BatchWindow:
             self.L = np.asarray(win.prior_L, float)
             self.mu = np.asarray(win.prior_mu, float).ravel()
             self._LC = (sp.csr_matrix(self.L) @ self.Cp).toarray()    # (k, nx): prior rows of J
-        # -- normal equations as fixed sparse combinations of per-row terms -------------
-        self._build_terms(cm)
+        # -- normal equations as fixed sparse combinations of per-row terms: built on first
+        #    use (the dead-reckoned scan reads only A and c)
+        self._cm = cm
+        self.TH = None
 
     def _build_terms(self, cm):
         nx, R, n_p = self.nx, self.R, self.n_p
@@ -213,6 +215,8 @@ class BatchWindow:
 
     def normal_equations(self, X: np.ndarray, E: np.ndarray, W: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``H = J^T W J`` (K, n_x, n_x) and ``g = J^T W e`` (n_x, K) for every column."""
+        if self.TH is None:
+            self._build_terms(self._cm)
         K = X.shape[1]
         R, no = self.R, self.no
         d, rho = self._sep(X)
