@@ -1097,7 +1097,8 @@ if HAVE_NUMBA:  # pragma: no cover - exercised when numba is installed
                             lam *= 10.0
                             continue
                         _wf_retract(x, step, n_p, rotate, xn)
-                        _wf_residuals(xn, cm, a, ma, wa, dlta, b, mb, wb, dltb, dz, r, sig, D, so, sd, nd, n_p, Lp, mu, cm0, en)
+                        _wf_residuals(xn, cm, a, ma, wa, dlta, b, mb, wb, dltb, dz, r, sig, D, so, sd, nd, n_p,
+                                      Lp, mu, cm0, en)
                         nfev[col] += 1
                         cn = _wf_cost(en, R, kp, k)
                         if np.isfinite(cn) and cn <= cost:
