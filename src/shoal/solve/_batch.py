@@ -33,6 +33,7 @@ Array layout: a batch of ``K`` parameter vectors is stored as columns,
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 import scipy.sparse as sp
@@ -841,7 +842,7 @@ def fit_compiled(win: Window, X0: np.ndarray, opts: FitOptions = FitOptions(), *
     for j in range(K):
         c = float(np.sum(E[j, :R][keep[j]] ** 2) + np.sum(E[j, R:] ** 2))
         dj = int(keep[j].sum() + n_other - win.n_x)
-        lj = float(_chi2.ppf(1 - opts.chi2_alpha, max(dj, 1)))
+        lj = _chi2_limit(float(opts.chi2_alpha), max(dj, 1))
         nr = int(R - keep[j].sum())
         passed = bool(dj > 0 and c <= lj and nr <= opts.max_reject_frac * max(R, 1))
         why = "ok" if passed else (
@@ -851,6 +852,12 @@ def fit_compiled(win: Window, X0: np.ndarray, opts: FitOptions = FitOptions(), *
         P, delta = win.unpack(x)
         out.append(Fit(x, P, delta, c, dj, lj, keep[j].copy(), nr, int(nfev[j]), bool(conv[j]), passed, why))
     return out
+
+
+@lru_cache(maxsize=4096)
+def _chi2_limit(alpha: float, dof: int) -> float:
+    """Chi-square acceptance limit at significance ``alpha`` (scipy's ppf costs ~0.1 ms a call)."""
+    return float(_chi2.ppf(1 - alpha, dof))
 
 
 if HAVE_NUMBA:  # pragma: no cover - exercised when numba is installed
