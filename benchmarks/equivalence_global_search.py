@@ -35,27 +35,36 @@ def main(argv=None):
     ap.add_argument("--grid", type=float, default=0.2)
     ap.add_argument("--merge", type=float, default=None, help="merge lattice of the global search (m)")
     ap.add_argument("--merge-slack", action="store_true", help="compensate merging in the pruning bounds")
+    ap.add_argument("--rigid", action="store_true", help="the old rigid first-node shape")
+    ap.add_argument("--shape-grid", type=float, default=None, help="first-node lattice (m); default 2 x grid")
     a = ap.parse_args(argv)
     opts = HeadingOptions(cross_sigma_mps=0.0, speed_change_sigma_mps=0.0,
                           fit=FitOptions(huber_k=None, reject_sigma=1e9))
     rng = np.random.default_rng(2026)
-    agree = missed = extra = n = 0
+    agree = settled = missed = extra = ext_uns = mis_uns = n = 0
     t0 = time.perf_counter()
     for case in range(a.first + a.cases):
         w, p = random_sync_case(rng, sigma_range_m=a.grid)
         if case < a.first:
             continue
-        c = compare_routes(w, p, opts, grid_m=a.grid, merge_m=a.merge, merge_slack=a.merge_slack)
+        c = compare_routes(w, p, opts, grid_m=a.grid, merge_m=a.merge, merge_slack=a.merge_slack,
+                           rigid_shape=a.rigid, shape_grid_m=a.shape_grid)
         n += 1
         agree += c.agree
+        settled += c.agree_settled
         missed += len(c.missed)
         extra += len(c.extra)
+        ext_uns += len(c.extra_unsettled)
+        mis_uns += len(c.missed_unsettled)
         print(f"case {case:3d}  global {len(c.grid_chi2)} {list(c.grid_chi2)}  multi-start {len(c.ms_chi2)} "
-              f"{list(c.ms_chi2)}  missed {list(c.missed)}  extra {list(c.extra)}  polished {c.n_polished}  "
+              f"{list(c.ms_chi2)}  missed {list(c.missed)}  extra {list(c.extra)}  (not minima: extra "
+              f"{list(c.extra_unsettled)}, missed {list(c.missed_unsettled)})  polished {c.n_polished}  "
               f"{c.grid_s:.1f}+{c.ms_s:.1f} s{'  TRUNCATED' if c.truncated else ''}{'' if c.agree else '  <--'}",
               flush=True)
-    print(f"{n} cases: counts agree in {agree}; global candidates missed by the multi-start: {missed}; "
-          f"multi-start candidates not found by the global search: {extra}; {time.perf_counter() - t0:.0f} s")
+    print(f"{n} cases: counts agree in {agree}; global candidates missed by the multi-start: {missed} "
+          f"({mis_uns} of them not local minima); multi-start candidates not found by the global search: "
+          f"{extra} ({ext_uns} of them not local minima); every disagreement a non-minimum in {settled} "
+          f"cases; {time.perf_counter() - t0:.0f} s")
 
 
 if __name__ == "__main__":

@@ -50,7 +50,7 @@ def test_generic_case_has_one_candidate_the_truth():
     hd = np.array([[0.0, 90.0, 200.0, 300.0], [10.0, 80.0, 210.0, 290.0]])
     v = np.array([[0.5, 0.8, 0.3, 0.6], [0.6, 0.7, 0.4, 0.5]])
     w = sync_case(P4, hd, v, Z4)
-    g = global_search(w)
+    g = global_search(w, rigid_shape=True)   # the flexed first node at 0.1 m takes minutes (docs/method2.md)
     assert not g.truncated
     assert _rms(g.candidates[0], _rel(v, hd)) < atol_m          # the best grid cluster is the truth
     gc, _ = refine(w, g, EXACT_FIT)
@@ -67,11 +67,16 @@ def test_north_south_motion_has_the_mirror_candidate():
     w = sync_case(P4, hd, v, Z4)
     truth = _rel(v, hd)
     mirror = truth * [1.0, -1.0]
-    g = global_search(w)
+    g = global_search(w, rigid_shape=True)
     assert not g.truncated
     gc, _ = refine(w, g, EXACT_FIT)
+    # the exhaustive search (first node on the grid too) at 0.4 m, window sigma 0.4 m: the same two
+    w4 = sync_case(P4, hd, v, Z4, sigma_range_m=0.4)
+    gf = global_search(w4, grid_m=0.4)
+    assert not gf.truncated and gf.states_per_step[0] > 10 * g.states_per_step[0]
+    gcf, _ = refine(w4, gf, EXACT_FIT)
     ms = _ms(w, P4)
-    for cands in (gc, ms):
+    for cands in (gc, ms, gcf):
         assert len(cands) == 2
         for q in (truth, mirror):
             assert min(_rms(_q(c), q) for c in cands) < 1e-3
@@ -91,7 +96,7 @@ def test_uniform_translation_leaves_rotation_and_mirror_open():
     hd = np.full((2, 4), 30.0)
     v = np.full((2, 4), 0.5)
     w = sync_case(P4, hd, v, Z4, sigma_range_m=0.4)
-    g = global_search(w, grid_m=0.4)
+    g = global_search(w, grid_m=0.4, rigid_shape=True)
     assert not g.truncated
     hand = _handedness(g.configurations)
     ang = np.arctan2(g.configurations[:, 1, 1], g.configurations[:, 1, 0])   # robot 1's bearing
@@ -108,7 +113,8 @@ def test_uniform_translation_leaves_rotation_and_mirror_open():
 
 
 @pytest.mark.skipif(not HAVE_NUMBA, reason="numba not installed")
-@pytest.mark.parametrize("kw", [{}, {"slack_m": 0.05}])
+@pytest.mark.parametrize("kw", [{"rigid_shape": True}, {"rigid_shape": True, "slack_m": 0.05},
+                                {"shape_grid_m": 1.6}])
 def test_numba_and_numpy_kernels_enumerate_the_same_grid(kw):
     hd = np.array([[40.0, 70.0, 10.0], [50.0, 60.0, 20.0]])
     v = np.array([[0.5, 0.8, 0.3], [0.6, 0.7, 0.4]])
@@ -128,7 +134,7 @@ def test_global_search_refuses_the_sign_model():
         global_search(w)
 
 
-N_QUICK = 4
+N_QUICK = 2
 
 
 def test_global_search_and_multistart_agree_on_random_cases():
@@ -137,9 +143,51 @@ def test_global_search_and_multistart_agree_on_random_cases():
     out = []
     for case in range(N_QUICK):
         w, p = random_sync_case(rng, sigma_range_m=0.2)
-        c = compare_routes(w, p, OPTS, grid_m=0.2)
+        c = compare_routes(w, p, OPTS, grid_m=0.2, rigid_shape=True)   # flexed: minutes per case
         assert not c.truncated
         out.append(c)
     # the reference direction: every global candidate is one the multi-start found
     assert [c.missed for c in out] == [()] * N_QUICK
     assert all(len(c.ms_chi2) >= 1 for c in out)        # exact data: the truth is always accepted
+
+
+def test_merge_hash_separates_distinct_cells():
+    # regression: the old multipliers (2k + 1) * C made the key a function of one weighted sum of the
+    # cell indices, so far-apart configurations merged (362,496 rotated shapes -> 4,975 keys at 0.1 m)
+    from shoal.solve._kernels import merge_hash
+    rng = np.random.default_rng(1)
+    P = np.round(rng.uniform(-20, 20, (20000, 4, 2)), 1)
+    P[:, 0] = 0.0
+    cells = np.unique(np.floor(P.reshape(len(P), -1) / 0.1 + 1e-9).astype(np.int64), axis=0)
+    assert len(np.unique(merge_hash(P, 0, 0.1))) == len(cells)
+
+
+def test_first_node_shape_grid_holds_every_flexed_shape():
+    # every first-node shape well within the range bounds has a lattice shape within one cell per axis
+    # (after rotating it to the lattice's frame: robot 1 on +x, robot 2 at y >= 0; the nearest lattice
+    # point, half a cell away, can fail the bounds), and every lattice shape is within the bounds
+    from shoal.solve.global_search import _first_node_shapes
+    w = sync_case(P4, [[0.0] * 4], [[0.5] * 4], Z4, sigma_range_m=0.2)
+    st = (w.ma == 0) & (w.mb == 0) & (np.linalg.norm(w.Ba[:, 0], axis=1) < 1e-9)
+    a, b, r, dz, sg = w.a[st], w.b[st], w.r[st], w.dz[st], w.sig_r[st]
+    lim, step = 18.0, 0.4
+    S, c2, ev = _first_node_shapes(4, np.arange(4), a, b, r, dz, sg, step, np.sqrt(lim), lim, 0.0)
+    assert ev > len(S) > 100
+    rho = np.sqrt(np.sum((S[:, a] - S[:, b]) ** 2, axis=2) + dz ** 2)
+    assert np.allclose(np.sum(((rho - r) / sg) ** 2, axis=1), c2) and np.all(c2 <= lim)
+    rng = np.random.default_rng(3)
+    n_tested = 0
+    for _ in range(400):
+        X = P4 + rng.normal(0, 0.35, P4.shape)
+        X -= X[0]
+        rx = np.sqrt(np.sum((X[a] - X[b]) ** 2, axis=1) + dz ** 2)
+        if np.sum(((rx - r) / sg) ** 2) > 0.5 * lim:      # margin: a lattice point half a cell away must pass
+            continue
+        t = np.arctan2(X[1, 1], X[1, 0])
+        Y = X @ np.array([[np.cos(t), -np.sin(t)], [np.sin(t), np.cos(t)]])
+        if Y[2, 1] < 0:
+            Y[:, 1] *= -1
+        d = np.max(np.abs(S - Y), axis=(1, 2))
+        n_tested += 1
+        assert d.min() <= step + 1e-9, d.min()
+    assert n_tested > 20

@@ -299,7 +299,19 @@ def merge_hash(P: np.ndarray, origin: int, cell: float) -> np.ndarray:
 
 
 def merge_multipliers(n: int) -> np.ndarray:
-    return (np.arange(2 * n, dtype=np.int64) * 2 + 1) * np.int64(0x9E3779B97F4A7C15 & 0x7FFFFFFFFFFFFFFF)
+    """Independent odd 64-bit multipliers (splitmix64 outputs), one per coordinate.
+
+    The cell key is ``sum_k floor(x_k / cell) * mult_k`` with wrap-around.  The multipliers must
+    not be small multiples of one constant: with ``(2k + 1) * C`` (the earlier choice) the key
+    depended only on ``sum_k (2k + 1) floor(x_k / cell)``, so far-apart cells collided en masse
+    (362,496 rotated first-node shapes fell into 4,975 keys at a 0.1 m cell).
+    """
+    z = (np.arange(1, 2 * n + 1, dtype=np.uint64) * np.uint64(0x9E3779B97F4A7C15))
+    with np.errstate(over="ignore"):
+        z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+        z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+        z = z ^ (z >> np.uint64(31))
+    return (z | np.uint64(1)).view(np.int64)
 
 
 def grid_expand(args, cap: int, use_numba: bool = True, threads: int = 2, merge=None):

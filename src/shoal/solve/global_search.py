@@ -160,11 +160,73 @@ def _merge(P, sp, c2, origin, cell):
     return o[first]
 
 
+def _first_node_shapes(n, order, a, b, r, dz, sig, step, k_sigma, lim, slack_m, block=4_000_000):
+    """Every first-node shape on a ``step`` lattice within the range bounds (robot ``order[1]`` on the
+    +x axis, robot ``order[2]`` at y >= 0: rotation and reflection are enumerated by the caller).
+
+    Robots are placed one by one (``order``); as soon as both ends of a first-node row are placed it is
+    tested: each range within ``k_sigma`` sigmas (after ``slack_m``) and the cumulative chi-square at most
+    ``lim``.  Returns ``(shapes (N, n, 2), chi2 (N,), evaluations)``; positions relative to ``order[0]``.
+    """
+    pos = {int(order[0]): np.zeros((1, 2))}
+    placed = [int(order[0])]
+    S = np.zeros((1, n, 2))
+    c2 = np.zeros(1)
+    evals = 0
+    hmax = np.sqrt(np.maximum((r + slack_m + k_sigma * sig) ** 2 - dz ** 2, 0.0))
+    hmin = np.sqrt(np.maximum((np.maximum(r - slack_m - k_sigma * sig, 0.0)) ** 2 - dz ** 2, 0.0))
+    o = int(order[0])
+    for L in range(1, n):
+        j = int(order[L])
+        rows = np.flatnonzero(((a == j) & np.isin(b, placed)) | ((b == j) & np.isin(a, placed)))
+        oth = np.where(a[rows] == j, b[rows], a[rows])
+        to_o = rows[oth == o]
+        lo_h = float(np.max(hmin[to_o])) if len(to_o) else 0.0
+        hi_h = float(np.min(hmax[to_o])) if len(to_o) else float(np.max(hmax))
+        kmax = int(np.ceil(hi_h / step))
+        if L == 1:
+            kk = np.arange(int(np.floor(lo_h / step)), kmax + 1)
+            C = np.column_stack([kk * step, np.zeros(len(kk))])
+        else:
+            g = np.arange(-kmax, kmax + 1) * step
+            gx, gy = np.meshgrid(g, g[g >= (-0.5 * step if L == 2 else -np.inf)], indexing="ij")
+            C = np.column_stack([gx.ravel(), gy.ravel()])
+            h = np.hypot(C[:, 0], C[:, 1])
+            C = C[(h >= lo_h - step) & (h <= hi_h + step)]
+        outS, outC = [], []
+        per = max(1, block // max(len(C), 1))
+        for lo in range(0, len(S), per):
+            Sb, cb = S[lo:lo + per], c2[lo:lo + per]
+            nb = len(Sb) * len(C)
+            evals += nb
+            cc = np.repeat(cb, len(C))
+            ok = np.ones(nb, bool)
+            pj = np.tile(C, (len(Sb), 1))
+            for q, k in zip(rows, oth):
+                d = pj - np.repeat(Sb[:, k], len(C), axis=0)
+                rho = np.sqrt(np.sum(d * d, axis=1) + dz[q] ** 2)
+                e = np.maximum(np.abs(rho - r[q]) - slack_m, 0.0) / sig[q]
+                ok &= e <= k_sigma
+                cc = cc + e * e
+            ok &= cc <= lim
+            idx = np.flatnonzero(ok)
+            Sn = Sb[idx // len(C)].copy()
+            Sn[:, j] = C[idx % len(C)]
+            outS.append(Sn)
+            outC.append(cc[idx])
+        S = np.concatenate(outS) if outS else np.zeros((0, n, 2))
+        c2 = np.concatenate(outC) if outC else np.zeros(0)
+        placed.append(j)
+    return S, c2, evals
+
+
 def global_search(win: HeadingWindow, *, grid_m: float = 0.1, rotation_step_deg: float | None = None,
                   k_sigma: float | None = None, chi2_alpha: float = 1e-3, chi2_limit: float | None = None,
                   prune_factor: float = 1.0, slack_m: float = 0.0, merge_slack: bool = False,
                   merge_m: float | None = None, link_m: float = 1.0,
-                  shape: np.ndarray | None = None, max_states: int = 2_000_000, use_numba: bool | None = None,
+                  shape: np.ndarray | None = None, rigid_shape: bool = False, shape_grid_m: float | None = None,
+                  shape_merge_m: float | None = None,
+                  max_states: int = 2_000_000, use_numba: bool | None = None,
                   threads: int = 2) -> GlobalSearchResult:
     """Exhaustive pruned grid search over a Method-2 window (see the module docstring).
 
@@ -242,17 +304,49 @@ def global_search(win: HeadingWindow, *, grid_m: float = 0.1, rotation_step_deg:
         shape = classical_mds(D)
     X = np.asarray(shape, float) - np.asarray(shape, float)[o]
     radius = float(np.max(np.linalg.norm(X, axis=1)))
-    step = np.deg2rad(rotation_step_deg) if rotation_step_deg else grid_m / max(radius, 1e-6)
-    thetas = np.arange(0.0, 2 * np.pi - 1e-12, step)
-    P = np.array([(reflect(X) if f else X) @ rotation_matrix(t).T for f in (False, True) for t in thetas])
-    sp = np.zeros((len(P), n))
-    c2 = np.zeros(len(P))
     sig_eff = win.sig_r
     dof = max(win.n_obs - win.n_x, 1)
     lim = float(_chi2.ppf(1 - chi2_alpha, dof)) if chi2_limit is None else float(chi2_limit)
     lim *= float(prune_factor)
     k_sigma = min(k_sigma, np.sqrt(lim)) if k_sigma is not None else np.sqrt(lim)
+    level_of = np.empty(n, np.int64)
+    order = np.r_[o, np.delete(np.arange(n), o)].astype(np.int64)
+    level_of[order] = np.arange(n)
     t0 = time.perf_counter()
+    flex = not rigid_shape and n >= 2
+    if flex:
+        if not static.any():
+            raise ValueError("the first-node shape grid needs ranges at the first node (or rigid_shape=True)")
+        # the first node's positions on a lattice within the range bounds, then every rotation of
+        # each (at the lattice precision at the farthest robot) and both reflections, merged on the
+        # merge lattice (lowest chi-square per cell)
+        gs = 2 * grid_m if shape_grid_m is None else float(shape_grid_m)
+        S0, c0, ev0 = _first_node_shapes(n, order, win.a[static], win.b[static], win.r[static], win.dz[static],
+                                         sig_eff[static], gs, k_sigma, lim, slack_m)
+        radius = float(np.max(np.linalg.norm(S0, axis=2))) if len(S0) else radius
+        step = np.deg2rad(rotation_step_deg) if rotation_step_deg else gs / max(radius, 1e-6)
+        thetas = np.arange(0.0, 2 * np.pi - 1e-12, step)
+        Rs = np.array([rotation_matrix(t).T for t in thetas])
+        accP, accC = np.zeros((0, n, 2)), np.zeros(0)
+        per = max(1, 400_000 // max(2 * len(thetas), 1))
+        for lo in range(0, len(S0), per):
+            Sb, cb = S0[lo:lo + per], c0[lo:lo + per]
+            Pb = np.concatenate([np.einsum("snd,tde->stne", Y, Rs).reshape(-1, n, 2)
+                                 for Y in (Sb, Sb * [1.0, -1.0])])
+            cbb = np.tile(np.repeat(cb, len(thetas)), 2)
+            allP, allC = np.concatenate([accP, Pb]), np.concatenate([accC, cbb])
+            keep = _merge(allP, None, allC, o, gs if shape_merge_m is None else shape_merge_m)
+            accP, accC = allP[keep], allC[keep]
+        P, c2 = accP, accC
+        sp = np.zeros((len(P), n))
+        evals0 = int(ev0)
+    else:
+        step = np.deg2rad(rotation_step_deg) if rotation_step_deg else grid_m / max(radius, 1e-6)
+        thetas = np.arange(0.0, 2 * np.pi - 1e-12, step)
+        P = np.array([(reflect(X) if f else X) @ rotation_matrix(t).T for f in (False, True) for t in thetas])
+        sp = np.zeros((len(P), n))
+        c2 = np.zeros(len(P))
+        evals0 = 0
     # static rows prune the initial states (exact data: none is pruned)
     if static.any():
         d = P[:, win.a[static]] - P[:, win.b[static]]
@@ -265,7 +359,7 @@ def global_search(win: HeadingWindow, *, grid_m: float = 0.1, rotation_step_deg:
     P_init = P.copy()
     init = np.arange(len(P))
     hist = np.zeros((len(P), 0, n))
-    evals = 0
+    evals = evals0
     kernel_s = 0.0
     kernel_cpu_s = 0.0
     truncated = False
@@ -277,9 +371,6 @@ def global_search(win: HeadingWindow, *, grid_m: float = 0.1, rotation_step_deg:
         move = (Bn < 1e-9) & (m_ >= 1)
         m_[move] -= 1
         B_[move] = win.Bf[(win.a if m_ is ma else win.b)[move], m_[move], 0]
-    level_of = np.empty(n, np.int64)
-    order = np.r_[o, np.delete(np.arange(n), o)].astype(np.int64)
-    level_of[order] = np.arange(n)
     for m in range(M):
         rows = np.flatnonzero(~static & (np.maximum(ma, mb) == m) & (np.minimum(ma, mb) >= m - 1))
         cura, curb = ma[rows] == m, mb[rows] == m
@@ -499,6 +590,15 @@ class RouteComparison:
     grid_s: float
     ms_s: float
     truncated: bool
+    extra_unsettled: tuple = ()
+    missed_unsettled: tuple = ()
+
+    @property
+    def agree_settled(self) -> bool:
+        """Every disagreement is a reported candidate that is not a local minimum: refitted from its
+        own solution with ``settle_iter`` iterations it moves more than ``match_m`` (the route that
+        reported it stopped on a slope)."""
+        return (set(self.extra) <= set(self.extra_unsettled)) and (set(self.missed) <= set(self.missed_unsettled))
 
     @property
     def agree(self) -> bool:
@@ -506,7 +606,7 @@ class RouteComparison:
 
 
 def compare_routes(win: HeadingWindow, shape: np.ndarray, opts: HeadingOptions, *, grid_m: float = 0.2,
-                   match_m: float = 1.0, **search_kw) -> RouteComparison:
+                   match_m: float = 1.0, settle_iter: int = 400, **search_kw) -> RouteComparison:
     """Global search (:func:`global_search` + :func:`refine`) and the solver's multi-start on ``win``.
 
     Both end in the same acceptance: :func:`~shoal.solve._heading.fit_heading` with ``opts.fit``
@@ -529,7 +629,16 @@ def compare_routes(win: HeadingWindow, shape: np.ndarray, opts: HeadingOptions, 
     def near(c, others):
         return any(np.sqrt(np.mean(np.sum((q(c) - q(o)) ** 2, axis=1))) <= match_m for o in others)
 
-    missed = tuple(round(c.fit.chi2, 2) for c in gc if not near(c, ms))
-    extra = tuple(round(c.fit.chi2, 2) for c in ms if not near(c, gc))
-    return RouteComparison(tuple(round(c.fit.chi2, 2) for c in gc), tuple(round(c.fit.chi2, 2) for c in ms),
-                           missed, extra, npol, t1 - t0, t2 - t1, g.truncated)
+    from shoal.solve._heading import fit_heading
+
+    def unsettled(c):
+        # a local minimum stays put when its own solution is refitted for longer
+        f = fit_heading(win, c.fit.x, opts.fit, max_iter=settle_iter)
+        qq = f.P[:, -1] - f.P[win.origin, -1]
+        return np.sqrt(np.mean(np.sum((qq - q(c)) ** 2, axis=1))) > match_m
+
+    mis = [c for c in gc if not near(c, ms)]
+    ext = [c for c in ms if not near(c, gc)]
+    r2 = lambda cs: tuple(round(c.fit.chi2, 2) for c in cs)      # noqa: E731
+    return RouteComparison(r2(gc), r2(ms), r2(mis), r2(ext), npol, t1 - t0, t2 - t1, g.truncated,
+                           r2([c for c in ext if unsettled(c)]), r2([c for c in mis if unsettled(c)]))
