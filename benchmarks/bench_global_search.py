@@ -19,6 +19,7 @@
    3, 20 and 200 robots (no speed log).
 
 Run:  python benchmarks/bench_global_search.py [--json OUT] [--skip-solve] [--skip-200] [--numpy]
+      [--grid 0.1] [--rigid]
       (``taskset -c 0`` with ``--threads 1`` for a per-core figure)
 """
 
@@ -40,22 +41,24 @@ CASES = {
 }
 
 
-def throughput(threads, numpy_too: bool, grid_m: float = 0.1):
+def throughput(threads, numpy_too: bool, grid_m: float = 0.1, rigid: bool = False):
     import numpy as np
 
     from shoal.solve.global_search import global_search, sync_case
 
     out = []
     global_search(sync_case(*CASES["3 robots, 2 steps"]), grid_m=0.5)  # compile (cached afterwards)
-    print(f"configuration: grid {grid_m} m (speeds on a grid of {grid_m} m of displacement per 4 s interval, "
-          f"rotation grid {grid_m} m at the farthest robot), window range sigma 0.1 m, chi-square alpha 1e-3, "
-          "merge lattice 3 grid cells, no slack")
+    first = ("first node's shape rigid (MDS), rotation grid {g} m at the farthest robot" if rigid else
+             "first node's positions on a {g2} m lattice within the range bounds, rotation grid {g2} m at the "
+             "farthest robot").format(g=grid_m, g2=2 * grid_m)
+    print(f"configuration: grid {grid_m} m (speeds on a grid of {grid_m} m of displacement per 4 s interval), "
+          f"{first}, window range sigma {grid_m} m, chi-square alpha 1e-3, merge lattice 3 grid cells, no slack")
     kernels = [("numba", t) for t in threads] + ([("numpy", 1)] if numpy_too else [])
     for name, args in CASES.items():
-        w = sync_case(*args)
+        w = sync_case(*args, sigma_range_m=grid_m)
         for kind, t in kernels:
             c0 = time.process_time()
-            g = global_search(w, grid_m=grid_m, use_numba=kind == "numba", threads=t)
+            g = global_search(w, grid_m=grid_m, use_numba=kind == "numba", threads=t, rigid_shape=rigid)
             cpu = time.process_time() - c0
             # grid sizes per robot and interval: the unpruned grid the evaluations stand for
             nk = [int(np.floor((w.v_max + 0.09) / (grid_m / np.linalg.norm(w.Bf[i, 0, 0])) + 1e-9)
@@ -106,9 +109,11 @@ def main(argv=None):
     ap.add_argument("--skip-solve", action="store_true")
     ap.add_argument("--skip-200", action="store_true")
     ap.add_argument("--numpy", action="store_true", help="also time the numpy fallback (slow)")
+    ap.add_argument("--grid", type=float, default=0.1, help="grid (m); the window range sigma is set to it")
+    ap.add_argument("--rigid", action="store_true", help="the rigid first-node shape (the earlier search)")
     a = ap.parse_args(argv)
     print("1. global search throughput")
-    thr = throughput(a.threads, a.numpy)
+    thr = throughput(a.threads, a.numpy, a.grid, a.rigid)
     st = []
     if not a.skip_solve:
         print("2. solve time per cycle, method 'heading'")
