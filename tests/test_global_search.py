@@ -158,7 +158,7 @@ def test_merge_hash_separates_distinct_cells():
     rng = np.random.default_rng(1)
     P = np.round(rng.uniform(-20, 20, (20000, 4, 2)), 1)
     P[:, 0] = 0.0
-    cells = np.unique(np.floor(P.reshape(len(P), -1) / 0.1 + 1e-9).astype(np.int64), axis=0)
+    cells = np.unique(np.floor(P.reshape(len(P), -1) / 0.1).astype(np.int64), axis=0)   # as merge_hash
     assert len(np.unique(merge_hash(P, 0, 0.1))) == len(cells)
 
 

@@ -11,12 +11,18 @@ speed ``0 <= s <= v_max``), and is the reference the multi-start route
 
 What is enumerated, exactly
 ---------------------------
-1. **First node.**  The shape at the first node is fixed by the ranges
-   measured at that node (classical MDS of the horizontal distances; exact for
-   exact ranges).  Its rotation ``theta`` is enumerated on a grid of
-   ``rotation_step_deg`` (default: the angle that moves the farthest robot
-   by ``grid_m``, about 0.2 deg at 30 m), both reflections: ``2 * 360 /
-   step`` initial states.
+1. **First node.**  The first node's positions are on the grid too (the
+   paper's full brute force): the origin at 0, robot ``order[1]`` on the +x
+   axis, the others on a ``shape_grid_m`` lattice (default ``2 grid_m``),
+   robot by robot, each kept while every range to the robots already placed
+   is within the range bounds and the cumulative chi-square within the limit
+   (:func:`_first_node_shapes`).  Every such shape is rotated on a grid of
+   ``shape_grid_m`` at the farthest robot, both reflections, and the results
+   are merged on a ``shape_merge_m`` lattice (default ``shape_grid_m``).
+   ``rigid_shape=True`` is the earlier search: the MDS shape of the node-0
+   ranges, rigid, on a rotation grid of ``grid_m`` at the farthest robot
+   (about 0.2 deg at 30 m).  It misses basins that need the first node's
+   shape flexed within the range tolerance.
 2. **Each interval.**  For every state, every robot's displacement along its
    heading is enumerated on a ``grid_m`` grid from 0 to ``v_max * dt``
    (extended by three bound tolerances either side with the multi-start's
@@ -55,11 +61,9 @@ The kernel (:func:`shoal.solve._kernels.grid_expand`) is JIT-compiled with numba
 vectorised numpy breadth-first expansion of the same enumeration (same
 evaluation count, same states) without it.
 
-Limitations: the first node's shape is rigid, so a basin that needs the first
-node's shape flexed within the range noise can be missed (measured in
-``docs/method2.md``: the multi-start then finds candidates this search does
-not); ranges must be at the first node for the initial shape (the synchronous
-reference problems of :func:`sync_case`); a range whose two ends lie more than
+Limitations: it is slow (tens of seconds to minutes per 4-robot case at
+0.2 m, ``docs/method2.md``); ranges must be at the first node for the initial
+shape (the synchronous reference problems of :func:`sync_case`); a range whose two ends lie more than
 one interval apart is skipped (never the case in TDMA logs, where the ends are
 milliseconds apart); no cross-track freedom.
 """
@@ -263,7 +267,16 @@ def global_search(win: HeadingWindow, *, grid_m: float = 0.1, rotation_step_deg:
     link_m : float
         Single-linkage distance (RMS over robots, m) of the candidate clusters.
     shape : ndarray, shape (n, 2), optional
-        The first node's shape (any rotation); default from the node-0 ranges.
+        The first node's shape (any rotation) when ``rigid_shape``; default
+        from the node-0 ranges.
+    rigid_shape : bool
+        Keep the first node's shape rigid (the earlier search; fast, not
+        exhaustive).  Default: the first node's positions on the grid.
+    shape_grid_m : float, optional
+        Lattice of the first node's positions and its rotation grid at the
+        farthest robot (m); default ``2 * grid_m``.
+    shape_merge_m : float, optional
+        Merge lattice of the first node's states (m); default ``shape_grid_m``.
     max_states : int
         Cap on states per step (``truncated`` is set when hit).
     use_numba : bool, optional
