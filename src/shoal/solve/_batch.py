@@ -668,6 +668,22 @@ if HAVE_NUMBA:  # pragma: no cover - exercised when numba is installed
         return c
 
     @numba.njit(cache=True, nogil=True)
+    def _cho_substitute(L, b, out):
+        """``out = (L L^T)^-1 b`` by forward then back substitution (``L`` lower triangular)."""
+        n = len(b)
+        y = np.zeros(n)
+        for i in range(n):
+            s = b[i]
+            for m in range(i):
+                s -= L[i, m] * y[m]
+            y[i] = s / L[i, i]
+        for i in range(n - 1, -1, -1):
+            s = y[i]
+            for m in range(i + 1, n):
+                s -= L[m, i] * out[m]
+            out[i] = s / L[i, i]
+
+    @numba.njit(cache=True, nogil=True)
     def _chol_solve(A, b, out):
         n = len(b)
         L = np.zeros((n, n))
@@ -682,17 +698,7 @@ if HAVE_NUMBA:  # pragma: no cover - exercised when numba is installed
                     L[i, i] = np.sqrt(s)
                 else:
                     L[i, j] = s / L[j, j]
-        y = np.zeros(n)
-        for i in range(n):
-            s = b[i]
-            for m in range(i):
-                s -= L[i, m] * y[m]
-            y[i] = s / L[i, i]
-        for i in range(n - 1, -1, -1):
-            s = y[i]
-            for m in range(i + 1, n):
-                s -= L[m, i] * out[m]
-            out[i] = s / L[i, i]
+        _cho_substitute(L, b, out)
         return True
 
     @numba.njit(cache=True, nogil=True)
@@ -1023,18 +1029,7 @@ if HAVE_NUMBA:  # pragma: no cover - exercised when numba is installed
             L = np.linalg.cholesky(A)
         except Exception:  # noqa: BLE001 - numba raises LinAlgError for a non-PD matrix
             return False
-        n = len(b)
-        y = np.zeros(n)
-        for i in range(n):
-            t = b[i]
-            for m in range(i):
-                t -= L[i, m] * y[m]
-            y[i] = t / L[i, i]
-        for i in range(n - 1, -1, -1):
-            t = y[i]
-            for m in range(i + 1, n):
-                t -= L[m, i] * out[m]
-            out[i] = t / L[i, i]
+        _cho_substitute(L, b, out)
         return True
 
     @numba.njit(cache=True, nogil=True)
