@@ -65,3 +65,27 @@ def test_estimate_unplaced_rows_read_as_nan_but_not_when_unique(tmp_path):
     with pytest.raises(LogFormatError, match="'unique' but has no position") as ei:
         read_estimate(p)
     assert ei.value.line == 4
+
+
+def test_method_2_recovered_speed_is_an_estimate_column(tmp_path):
+    # Method 2 recovers each robot's speed (HeadingCycleEstimate.speed_mps); the estimate CSV carries it
+    # (NaN where not recovered), and a Method 1 table has no such column
+    from dataclasses import fields, replace
+
+    import shoal
+    from shoal.solve._heading import HeadingCycleEstimate
+
+    sc = shoal.default_scenario().with_updates(swarm={"n_robots": 4}, duration_s=12.0)
+    sol = shoal.solve(shoal.simulate(sc, rng=3).heartbeats, method="speed")
+    assert "speed_mps" not in sol.to_estimate_table()
+    n = len(sol.ids)
+    cyc = tuple(HeadingCycleEstimate(**{f.name: getattr(c, f.name) for f in fields(c)},
+                                     speed_mps=np.full(n, np.nan) if k == 0 else 0.5 + 0.1 * k + 0.01 * np.arange(n))
+                for k, c in enumerate(sol.cycles))
+    tab = replace(sol, method="heading", cycles=cyc).to_estimate_table()
+    p = tmp_path / "est.csv"
+    write_estimate(p, tab)
+    assert p.read_text().splitlines()[0].split(",")[-1] == "speed_mps"
+    back = read_estimate(p)
+    np.testing.assert_allclose(back["speed_mps"], np.concatenate([c.speed_mps for c in cyc]), atol=1e-6)
+    assert np.isnan(back["speed_mps"]).sum() == n and len(sol.cycles) > 1

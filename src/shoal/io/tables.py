@@ -39,7 +39,7 @@ __all__ = [
 
 TRUTH_COLUMNS = ("t", "id", "north", "east", "down")
 ESTIMATE_COLUMNS = ("t", "id", "north", "east", "down", "status", "candidates")
-ESTIMATE_OPTIONAL = ("sigma_north", "sigma_east", "lat", "lon", "sigma_lat_m", "sigma_lon_m")
+ESTIMATE_OPTIONAL = ("sigma_north", "sigma_east", "lat", "lon", "sigma_lat_m", "sigma_lon_m", "speed_mps")
 STATUSES = ("unique", "ambiguous", "unresolved")
 
 _INT_COLS = {"id", "candidates"}

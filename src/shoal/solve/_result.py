@@ -165,13 +165,16 @@ class Solution:
 
         One row per cycle and robot: ``t,id,north,east,down,status,candidates,
         sigma_north,sigma_east``; ``north, east`` relative to the origin robot
-        at the same ``t`` (NaN where a robot is not placed).
+        at the same ``t`` (NaN where a robot is not placed).  With Method 2
+        (cycles carrying a recovered ``speed_mps``) also ``speed_mps``: each
+        robot's speed through water recovered by the solver (m/s; NaN where
+        not committed).
         """
         n = len(self.ids)
         t = np.repeat(self.times, n)
         ids = np.tile(self.ids, len(self.cycles))
         pos = self.configurations.reshape(-1, 2)
-        return {
+        table = {
             "t": t,
             "id": ids,
             "north": pos[:, 0],
@@ -183,6 +186,10 @@ class Solution:
             "sigma_north": np.concatenate([c.sigma[:, 0] for c in self.cycles]) if self.cycles else np.zeros(0),
             "sigma_east": np.concatenate([c.sigma[:, 1] for c in self.cycles]) if self.cycles else np.zeros(0),
         }
+        speeds = [getattr(c, "speed_mps", None) for c in self.cycles]
+        if speeds and all(v is not None for v in speeds):
+            table["speed_mps"] = np.concatenate([np.asarray(v, float) for v in speeds])
+        return table
 
     def candidate_records(self) -> list[dict[str, Any]]:
         """One JSON-ready dict per cycle with every candidate configuration.
