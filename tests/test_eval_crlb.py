@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from shoal.eval.crlb import MotionNoise, crlb, range_jacobian
+from shoal.eval.crlb import MotionNoise, SensorNoise, crlb, crlb_sensors, dead_reckon_track, range_jacobian
 
 RTOL = 1e-9  # same linear algebra, different route
 SIGMA_R_M = 0.1
@@ -268,3 +268,180 @@ def test_log_bound_at_maps_cycle_end_to_its_cycle():
     got = lb.at([2.0, 4.0, 4.0000001, 5.0, 8.0, 11.0, 20.0], [2] * 7)
     np.testing.assert_allclose(got, [0.1, 0.1, 0.1, 0.2, 0.2, 0.3, 0.3])
     assert math.isinf(lb.at([2.0], [7])[0])  # not a robot of the log
+
+
+# ---------------------------------------------------------------------------
+# The bound under the simulator's sensor model (crlb_sensors)
+# ---------------------------------------------------------------------------
+
+RUNS = 200  # Monte-Carlo runs per case
+
+
+def _small_case():
+    """3 robots, 4 heartbeats each (4 s TDMA slots), turning differently; each ping heard by both others."""
+    T = 4.0
+    n, K = 3, 4
+    t = np.array([[T * k + 1.3 * i for k in range(K)] for i in range(n)])
+    psi = np.deg2rad(np.array([[10, 40, 75, 100], [200, 170, 150, 120], [300, 330, 0, 40]], float))
+    psi = np.unwrap(psi, axis=1)
+    spd = np.array([[0.9, 1.0, 1.1, 1.0], [0.8, 0.8, 0.9, 1.0], [1.2, 1.1, 1.0, 1.0]])
+    a = np.array([[0.0, 0.0], [18.0, 4.0], [6.0, 16.0]])
+    depth = np.array([10.0, 25.0, 40.0])
+    pings = [(i, j, t[j, k]) for k in range(K) for j in range(n) for i in range(n) if i != j]
+    rx = np.array([p[0] for p in pings])
+    tx = np.array([p[1] for p in pings])
+    ttx = np.array([p[2] for p in pings])
+    return dict(n=n, K=K, t=t, psi=psi, spd=spd, a=a, depth=depth, rx=rx, tx=tx, ttx=ttx)
+
+
+def _positions(c, a, psi, spd, robot, times):
+    out = np.empty((len(times), 2))
+    for i in np.unique(robot):
+        m = robot == i
+        out[m] = a[i] + dead_reckon_track(c["t"][i], psi[i], spd[i], times[m])[0]
+    return out
+
+
+def _ml_fit(c, h_meas, s_meas, r_meas, trx, speed, sh, f, sr, x0):
+    """Maximum likelihood (weighted least squares) over a (robots 1..), headings, speeds."""
+    from scipy.optimize import least_squares
+
+    n, K = c["n"], c["K"]
+    ns = K if speed == "log" or speed == "free" else 0
+
+    def unpack(x):
+        a = np.vstack([[0.0, 0.0], x[:2 * (n - 1)].reshape(n - 1, 2)])
+        psi = x[2 * (n - 1):2 * (n - 1) + n * K].reshape(n, K)
+        spd = x[2 * (n - 1) + n * K:].reshape(n, K) if ns else c["spd"]
+        return a, psi, spd
+
+    def res_jac(x):
+        a, psi, spd = unpack(x)
+        npar = len(x)
+        P, dP = {}, {}
+        for side, rob, tt in (("rx", c["rx"], trx), ("tx", c["tx"], c["ttx"])):
+            P[side] = np.empty((len(rob), 2))
+            dP[side] = np.zeros((len(rob), 2, npar))
+            for i in range(n):
+                m = np.flatnonzero(rob == i)
+                X, dX = dead_reckon_track(c["t"][i], psi[i], spd[i], tt[m])
+                P[side][m] = a[i] + X
+                if i > 0:
+                    dP[side][m, :, 2 * (i - 1):2 * i] = np.eye(2)
+                ph = 2 * (n - 1) + i * K
+                dP[side][m, :, ph:ph + K] = dX[:, :, :K]
+                if ns:
+                    ps = 2 * (n - 1) + n * K + i * K
+                    dP[side][m, :, ps:ps + K] = dX[:, :, K:]
+        dh = P["rx"] - P["tx"]
+        dz = c["depth"][c["rx"]] - c["depth"][c["tx"]]
+        r = np.sqrt((dh ** 2).sum(1) + dz ** 2)
+        g = dh / r[:, None]
+        Jr = np.einsum("mc,mcp->mp", g, dP["rx"] - dP["tx"]) / sr
+        res = [(r - r_meas) / sr, (psi.ravel() - h_meas.ravel()) / sh]
+        Jh = np.zeros((n * K, npar))
+        Jh[:, 2 * (n - 1):2 * (n - 1) + n * K] = np.eye(n * K) / sh
+        jac = [Jr, Jh]
+        if speed == "log":
+            res.append((spd.ravel() - s_meas.ravel()) / (f * s_meas.ravel()))
+            Js = np.zeros((n * K, npar))
+            Js[:, 2 * (n - 1) + n * K:] = np.eye(n * K) / (f * s_meas.ravel()[:, None])
+            jac.append(Js)
+        return np.concatenate(res), np.vstack(jac)
+
+    sol = least_squares(lambda x: res_jac(x)[0], x0, jac=lambda x: res_jac(x)[1], method="lm", xtol=1e-12)
+    return unpack(sol.x)
+
+
+@pytest.mark.parametrize("speed, heading_deg, sr", [("log", 2.0, 0.1), ("free", 0.2, 0.01)])
+def test_sensor_bound_is_reached_by_maximum_likelihood(speed, heading_deg, sr):
+    """Monte-Carlo of the ML estimate under exactly the bound's model: its error covariance is the bound.
+
+    Data are drawn from the bound's model itself (positions = a + dead reckoning of the
+    true samples, ranges at their own times, known depths); the ML fit is weighted
+    least squares (for the speed log the weight uses the measured speed, within 0.1 %
+    of exact ML at 3 % noise).  Without speeds, 3 robots over 4 cycles are barely
+    determined at the real noise (bound of metres, far from the asymptotic regime),
+    so that case runs with less noise.
+    """
+    c = _small_case()
+    n, K = c["n"], c["K"]
+    sh, f = math.radians(heading_deg), 0.03
+    # the pings' arrival times: flight time from the true positions (one fixed-point step)
+    ptx = _positions(c, c["a"], c["psi"], c["spd"], c["tx"], c["ttx"])
+    trx = c["ttx"] + 0.02
+    prx = _positions(c, c["a"], c["psi"], c["spd"], c["rx"], trx)
+    dz = c["depth"][c["rx"]] - c["depth"][c["tx"]]
+    sep = np.column_stack([prx - ptx, dz])
+    r_true = np.sqrt((sep ** 2).sum(1))
+    tq = np.array([c["t"].max() + 0.5])
+    pq = np.array([_positions(c, c["a"], c["psi"], c["spd"], np.arange(n), np.full(n, tq[0]))])
+    noise = SensorNoise(heading_sigma_deg=heading_deg, speed=speed, speed_sigma_frac=f, range_sigma_m=sr)
+    b = crlb_sensors(np.repeat(np.arange(n), K), c["t"].ravel(), np.rad2deg(c["psi"]).ravel(), c["spd"].ravel(),
+                     c["rx"], c["tx"], trx, c["ttx"], sep, tq, pq, n_robots=n, origin=0, noise=noise)
+    rng = np.random.default_rng(21)
+    x0 = np.concatenate([c["a"][1:].ravel(), c["psi"].ravel()] + ([c["spd"].ravel()] if speed != "known" else []))
+    errs, rots = [], []
+    q_true = pq[0] - pq[0, 0]
+    for _ in range(RUNS):
+        h = c["psi"] + sh * rng.standard_normal((n, K))
+        s = c["spd"] * (1 + f * rng.standard_normal((n, K)))
+        r = r_true + sr * rng.standard_normal(len(r_true))
+        a, psi, spd = _ml_fit(c, h, s, r, trx, speed, sh, f, sr, x0)
+        pe = _positions(c, a, psi, spd, np.arange(n), np.full(n, tq[0]))
+        e = (pe - pe[0]) - q_true
+        errs.append(e)
+    errs = np.array(errs)                           # (runs, robots, 2)
+    mse = (errs[:, 1:] ** 2).sum(axis=2).mean(axis=0)  # per robot but the origin
+    bound = b.per_robot_m[0, 1:] ** 2
+    # RUNS runs: the MSE of one robot is known to ~10 % (1 sigma); the bias of ML is negligible here
+    np.testing.assert_allclose(mse, bound, rtol=0.25)
+    assert abs(errs[:, 1:].mean(axis=0)).max() < 0.2 * b.per_robot_m[0, 1:].min()
+    # the full 4x4 covariance too, not only its trace
+    emp = np.cov(errs[:, 1:].reshape(len(errs), -1).T)
+    cb = b.covariance[0][2:, 2:]
+    assert np.linalg.norm(emp - cb) < 0.2 * np.linalg.norm(cb)
+
+
+def test_sensor_bound_jacobian_of_dead_reckoning():
+    """dead_reckon_track's derivatives equal finite differences; its path equals a fine trapezoid."""
+    rng = np.random.default_rng(2)
+    t = np.cumsum(rng.uniform(3.5, 4.5, 5))
+    psi, s = rng.uniform(0, 1.5, 5), rng.uniform(0.3, 0.9, 5)
+    tq = np.array([t[0] - 1.0, t[0], t[1] + 1.3, t[2], t[4], t[4] + 2.0])
+    X, dX = dead_reckon_track(t, psi, s, tq)
+    x0, h = np.r_[psi, s], 1e-6
+    for j in range(10):
+        e = np.zeros(10)
+        e[j] = h
+        num = (dead_reckon_track(t, *np.split(x0 + e, 2), tq)[0] - dead_reckon_track(t, *np.split(x0 - e, 2), tq)[0])
+        np.testing.assert_allclose(dX[:, :, j], num / (2 * h), atol=1e-7)
+    g = np.arange(t[0] - 2, t[-1] + 3, 1e-3)
+    hh, ss = np.interp(g, t, psi), np.interp(g, t, s)
+    v = ss[:, None] * np.column_stack([np.cos(hh), np.sin(hh)])
+    cum = np.vstack([[0, 0], np.cumsum(0.5 * (v[1:] + v[:-1]) * 1e-3, axis=0)])
+    ref = np.column_stack([np.interp(tq, g, cum[:, c]) - np.interp(t[0], g, cum[:, c]) for c in (0, 1)])
+    np.testing.assert_allclose(X, ref, atol=1e-6)
+
+
+def test_sensor_bound_on_a_simulation_orders_the_genies():
+    """More knowledge never bounds higher: speeds known <= speed log <= no log; bias known <= bias prior;
+    data of one more cycle (look-ahead) never bounds higher; the shape part is below the north-frame RMS."""
+    from shoal.eval.crlb import crlb_for_sim
+    from shoal.sim import default_scenario, simulate
+
+    res = simulate(default_scenario().with_updates(swarm={"n_robots": 5}, duration_s=20.0), rng=3)
+    cyc = [1, 3]
+    b = {sp: crlb_for_sim(res, noise=SensorNoise(speed=sp), cycles=cyc) for sp in ("known", "log", "free")}
+    biased = crlb_for_sim(res, noise=SensorNoise(speed="log", bias_sigma_deg=0.5), cycles=cyc)
+    now = crlb_for_sim(res, noise=SensorNoise(speed="log"), cycles=cyc, lookahead_cycles=0)
+    tol = 1 + 1e-9
+    assert np.all(b["known"].rms_m <= b["log"].rms_m * tol) and np.all(b["log"].rms_m <= b["free"].rms_m * tol)
+    assert np.all(b["log"].rms_m <= biased.rms_m * tol)
+    assert np.all(b["log"].rms_m <= now.rms_m * tol)
+    assert np.all(b["log"].rotation_std_deg <= biased.rotation_std_deg * tol)
+    assert np.all(np.isfinite(b["log"].rms_m)) and np.all(b["log"].shape_rms_m < b["log"].rms_m)
+    assert b["free"].rms_m[1] < b["free"].rms_m[0]  # all the data so far: later cycles know more
+    # the default noise follows the scenario (speed log fitted: "log", 3 %)
+    auto = crlb_for_sim(res, cycles=cyc)
+    np.testing.assert_allclose(auto.rms_m, b["log"].rms_m, rtol=1e-12)

@@ -63,7 +63,8 @@ from typing import Literal
 import numpy as np
 import scipy.linalg
 
-__all__ = ["Crlb", "LogBound", "MotionNoise", "crlb", "crlb_for_log"]
+__all__ = ["Crlb", "LogBound", "MotionNoise", "SensorBound", "SensorNoise", "crlb", "crlb_for_log",
+           "crlb_for_sim", "crlb_sensors", "dead_reckon_track", "SimBound"]
 
 #: Eigenvalues below this fraction of the largest count as zero information.
 EIG_RTOL = 1e-9
@@ -548,3 +549,509 @@ def crlb_for_log(heartbeats, truth, *, sigma_r_m: float, origin: int | None = No
         per[k] = b.per_robot_m[-1]
     return LogBound(ids=ids, cycle_times_s=centres, boundaries_s=np.asarray(ep.boundaries, float),
                     per_robot_m=per, origin=o_id, window=int(window), motion=motion)
+
+
+# ---------------------------------------------------------------------------
+# The bound under the simulator's own sensor model (heading and speed samples)
+# ---------------------------------------------------------------------------
+#
+# The odometry model above treats each cycle's displacement as one independent
+# measurement.  The logs are not made that way: a robot reports one compass
+# heading (and speed) per heartbeat, the dead reckoning interpolates between
+# consecutive samples, so one sample's error enters *both* intervals it
+# touches, and the compass has a per-robot bias.  The functions below bound
+# the configuration with the samples themselves as the measurements:
+#
+# * unknowns, per robot ``i``: its horizontal position ``a_i`` at its first
+#   sample, the true heading ``psi_ik`` and (with a speed log or without one)
+#   the true speed ``s_ik`` at each of its sample times ``t_ik``, and
+#   optionally its compass bias ``b_i``;
+# * motion: ``p_i(t) = a_i + X_i(t; psi, s) + m_i(t)``, ``X_i`` the dead
+#   reckoning of :meth:`shoal.solve.epochs.Epochs.dead_reckon` (heading and
+#   speed linear between samples, held before the first and after the last),
+#   ``m_i`` what the true motion does beyond it (wander between samples, a
+#   current).  ``m_i`` is taken as KNOWN: a genie that can only help the
+#   estimator, so the bound stays a lower bound on the real data;
+# * measurements: headings ``h_ik = psi_ik + b_i + N(0, heading_sigma^2)``;
+#   speeds ``s_ik (1 + N(0, f^2))`` (the simulator's multiplicative noise;
+#   its Fisher information ``1 / (f s)^2 + 2 / s^2`` includes the variance
+#   term); 3-D ranges between ``p_rx(t_rx)`` and ``p_tx(t_tx)`` at their own
+#   times, known depths, ``N(0, sigma_r^2)``, no outliers (all in the
+#   estimator's favour).
+#
+# Translation is the only gauge (headings are absolute): it is fixed by holding
+# the origin robot's ``a``, which no configuration (relative to the origin)
+# depends on.
+
+#: Gauss-Legendre nodes and weights on [0, 1] for the dead-reckoning integrals.
+_GL_X, _GL_W = np.polynomial.legendre.leggauss(8)
+_GL_X, _GL_W = 0.5 * (_GL_X + 1.0), 0.5 * _GL_W
+#: Speeds below this (m/s) count as this in the speed log's Fisher information.
+MIN_SPEED_MPS = 1e-3
+
+
+@dataclass(frozen=True)
+class SensorNoise:
+    """The sensors as the simulator makes them, for :func:`crlb_sensors`.
+
+    Parameters
+    ----------
+    heading_sigma_deg : float
+        Compass noise per heartbeat sample, degrees.
+    speed : {"log", "free", "known"}
+        ``"log"``: a speed log with noise ``speed_sigma_frac`` (method 1);
+        ``"free"``: no speed log, every sample's speed an unknown with no
+        measurement (method 2 as the data stand); ``"known"``: speeds known
+        exactly (a genie, in the estimator's favour).
+    speed_sigma_frac : float
+        Speed log noise, std as a fraction of the speed.
+    bias_sigma_deg : float or None
+        Per-robot compass bias: ``None`` known (in the estimator's favour);
+        a std in degrees makes it an unknown with a Gaussian prior (the
+        hybrid bound, valid for the MSE averaged over the bias).
+    range_sigma_m : float
+        Range noise std, metres.
+    """
+
+    heading_sigma_deg: float = 2.0
+    speed: Literal["log", "free", "known"] = "log"
+    speed_sigma_frac: float = 0.03
+    bias_sigma_deg: float | None = None
+    range_sigma_m: float = 0.1
+
+    def __post_init__(self):
+        if not (self.heading_sigma_deg > 0 and math.isfinite(self.heading_sigma_deg)):
+            raise ValueError(f"heading_sigma_deg must be > 0; got {self.heading_sigma_deg!r}")
+        if self.speed not in ("log", "free", "known"):
+            raise ValueError(f"speed must be 'log', 'free' or 'known'; got {self.speed!r}")
+        if not (self.speed_sigma_frac > 0 and math.isfinite(self.speed_sigma_frac)):
+            raise ValueError(f"speed_sigma_frac must be > 0; got {self.speed_sigma_frac!r}")
+        if self.bias_sigma_deg is not None and not (self.bias_sigma_deg > 0):
+            raise ValueError(f"bias_sigma_deg must be > 0 or None; got {self.bias_sigma_deg!r}")
+        if not (self.range_sigma_m > 0 and math.isfinite(self.range_sigma_m)):
+            raise ValueError(f"range_sigma_m must be > 0; got {self.range_sigma_m!r}")
+
+
+@dataclass(frozen=True)
+class SensorBound:
+    """:func:`crlb_sensors`: the bound on the north-frame configuration at query times.
+
+    Attributes
+    ----------
+    per_robot_m : ndarray, shape (n_query, n_robots)
+        ``sqrt(trace)`` of each robot's 2x2 covariance bound relative to the
+        origin at the query time, metres (0 for the origin, ``inf`` where the
+        data cannot place it).
+    rms_m : ndarray, shape (n_query,)
+        RMS of ``per_robot_m`` over the robots but the origin: the bound on
+        the north-frame RMSE.
+    rotation_std_deg : ndarray, shape (n_query,)
+        Bound on the std of the best-fit rotation of the configuration (about
+        its centroid, robots but the origin) to the truth, degrees.
+    shape_rms_m : ndarray, shape (n_query,)
+        Bound on the RMSE left after the best rigid motion (rotation and
+        translation), metres: the shape alone.
+    covariance : ndarray, shape (n_query, 2 * n_robots, 2 * n_robots)
+        Joint covariance bound of the relative positions ``(robot, north/east)``, m^2.
+    n_parameters : int
+        Unknowns in the Fisher matrix (after the gauge).
+    """
+
+    per_robot_m: np.ndarray
+    rms_m: np.ndarray
+    rotation_std_deg: np.ndarray
+    shape_rms_m: np.ndarray
+    covariance: np.ndarray = field(repr=False)
+    n_parameters: int = 0
+
+
+def dead_reckon_track(t_s, heading_rad, speed_mps, t_query) -> tuple[np.ndarray, np.ndarray]:
+    """One robot's dead reckoning from its samples, and its Jacobian.
+
+    Heading and speed are linear between samples (the heading already
+    unwrapped) and held before the first and after the last, as in
+    :meth:`shoal.solve.epochs.Epochs.dead_reckon`; each interval's integral
+    by 8-point Gauss-Legendre quadrature.
+
+    Parameters
+    ----------
+    t_s : ndarray, shape (K,)
+        Sample times, increasing, seconds.
+    heading_rad : ndarray, shape (K,)
+        Heading at each sample, radians clockwise from north, unwrapped.
+    speed_mps : ndarray, shape (K,)
+        Speed at each sample, m/s.
+    t_query : ndarray, shape (m,)
+        Times, seconds.
+
+    Returns
+    -------
+    X : ndarray, shape (m, 2)
+        (north, east) displacement from the position at ``t_s[0]``, metres.
+    dX : ndarray, shape (m, 2, 2K)
+        Its derivatives with respect to ``(heading_0..K-1, speed_0..K-1)``
+        (m/rad, s).
+    """
+    t = np.asarray(t_s, float)
+    psi = np.asarray(heading_rad, float)
+    s = np.asarray(speed_mps, float)
+    tq = np.asarray(t_query, float)
+    K = len(t)
+    if K == 0 or psi.shape != (K,) or s.shape != (K,):
+        raise ValueError("t_s, heading_rad and speed_mps must be non-empty and of one length")
+    if np.any(np.diff(t) <= 0):
+        raise ValueError("t_s must be strictly increasing")
+
+    def interval(T, p0, p1, s0, s1, tau):
+        a = tau[:, None] * _GL_X[None, :]
+        ps = (1 - a) * p0[:, None] + a * p1[:, None]
+        sp = (1 - a) * s0[:, None] + a * s1[:, None]
+        u = np.stack([np.cos(ps), np.sin(ps)], axis=-1)
+        up = np.stack([-np.sin(ps), np.cos(ps)], axis=-1)
+        c = (T * tau)[:, None] * _GL_W[None, :]
+        X = np.einsum("mg,mgc->mc", c * sp, u)
+        d = np.stack([np.einsum("mg,mgc->mc", c * sp * (1 - a), up),
+                      np.einsum("mg,mgc->mc", c * sp * a, up),
+                      np.einsum("mg,mgc->mc", c * (1 - a), u),
+                      np.einsum("mg,mgc->mc", c * a, u)], axis=-1)  # (m, 2, 4): psi0, psi1, s0, s1
+        return X, d
+
+    # cumulative displacement at each sample and its derivatives
+    C = np.zeros((K, 2))
+    dC = np.zeros((K, 2, 2 * K))
+    if K > 1:
+        j = np.arange(K - 1)
+        Ij, Dj = interval(np.diff(t), psi[:-1], psi[1:], s[:-1], s[1:], np.ones(K - 1))
+        C[1:] = np.cumsum(Ij, axis=0)
+        step = np.zeros((K - 1, 2, 2 * K))
+        for col, idx in enumerate((j, j + 1, K + j, K + j + 1)):
+            step[j, :, idx] = Dj[:, :, col]
+        dC[1:] = np.cumsum(step, axis=0)
+    k = np.searchsorted(t, tq, side="right") - 1
+    X = np.empty((len(tq), 2))
+    dX = np.zeros((len(tq), 2, 2 * K))
+    for sel, kk in ((k < 0, 0), (k >= K - 1, K - 1)):  # held heading and speed outside the samples
+        if sel.any():
+            dt = tq[sel] - t[kk]
+            u = np.array([math.cos(psi[kk]), math.sin(psi[kk])])
+            up = np.array([-u[1], u[0]])
+            X[sel] = C[kk] + dt[:, None] * s[kk] * u
+            dX[sel] = dC[kk]
+            dX[sel, :, kk] += dt[:, None] * s[kk] * up
+            dX[sel, :, K + kk] += dt[:, None] * u
+    mid = (k >= 0) & (k < K - 1)
+    if mid.any():
+        km = k[mid]
+        T = t[km + 1] - t[km]
+        Im, Dm = interval(T, psi[km], psi[km + 1], s[km], s[km + 1], (tq[mid] - t[km]) / T)
+        X[mid] = C[km] + Im
+        dm = dC[km].copy()
+        rows = np.arange(len(km))
+        for col, idx in enumerate((km, km + 1, K + km, K + km + 1)):
+            dm[rows, :, idx] += Dm[:, :, col]
+        dX[mid] = dm
+    return X, dX
+
+
+def crlb_sensors(sample_robot, sample_t_s, sample_heading_deg, sample_speed_mps,
+                 range_rx, range_tx, range_t_rx_s, range_t_tx_s, range_separation_m,
+                 query_t_s, query_positions_m=None, *, n_robots: int, origin: int = 0,
+                 noise: SensorNoise = SensorNoise()) -> SensorBound:
+    """Cramer-Rao bound on the north-frame configuration from the raw samples.
+
+    The model is in the comment block above this function's definition in
+    ``shoal/eval/crlb.py`` and in ``docs/bounds.md``: one compass heading (and
+    speed) per heartbeat, dead reckoning between samples, ranges at their own
+    times, the true motion beyond the dead reckoning known (genie), outliers
+    absent.  Evaluated at the true values.
+
+    Parameters
+    ----------
+    sample_robot : ndarray of int, shape (S,)
+        Robot index of each heartbeat sample.
+    sample_t_s, sample_heading_deg, sample_speed_mps : ndarray, shape (S,)
+        Its time (s), TRUE heading (deg clockwise from north) and TRUE speed
+        (m/s) at that time.
+    range_rx, range_tx : ndarray of int, shape (R,)
+        Receiver and transmitter of each range.
+    range_t_rx_s, range_t_tx_s : ndarray, shape (R,)
+        Arrival and emission times of each ping, seconds.
+    range_separation_m : ndarray, shape (R, 3)
+        TRUE NED vector from the transmitter at ``t_tx`` to the receiver at
+        ``t_rx``, metres (its horizontal part over its length is the range's
+        gradient; depths known).
+    query_t_s : ndarray, shape (Q,)
+        Times at which the configuration is bounded.
+    query_positions_m : ndarray, shape (Q, n_robots, 2 or 3), optional
+        True positions at the query times (NED, metres), for the rotation and
+        shape parts; without them those are ``inf``.
+    n_robots, origin : int
+        Robot count and the origin's index.
+    noise : SensorNoise
+
+    Returns
+    -------
+    SensorBound
+    """
+    rob = np.asarray(sample_robot, np.int64)
+    ts = np.asarray(sample_t_s, float)
+    hd = np.deg2rad(np.asarray(sample_heading_deg, float))
+    sp = np.asarray(sample_speed_mps, float)
+    rx, tx = np.asarray(range_rx, np.int64), np.asarray(range_tx, np.int64)
+    trx, ttx = np.asarray(range_t_rx_s, float), np.asarray(range_t_tx_s, float)
+    sep = np.asarray(range_separation_m, float).reshape(-1, 3)
+    tq = np.atleast_1d(np.asarray(query_t_s, float))
+    n = int(n_robots)
+    if not (0 <= origin < n):
+        raise ValueError(f"origin must be a robot index in [0, {n}); got {origin}")
+    for nm, a in (("sample_robot", rob), ("range_rx", rx), ("range_tx", tx)):
+        if len(a) and (a.min() < 0 or a.max() >= n):
+            raise ValueError(f"{nm} must hold robot indices in [0, {n})")
+    if not (len(rx) == len(tx) == len(trx) == len(ttx) == len(sep)):
+        raise ValueError("the range arrays must have one length")
+
+    # parameter layout per robot: a (2), heading (K), speed (K unless known), bias (1 if modelled)
+    keep_speed = noise.speed != "known"
+    has_bias = noise.bias_sigma_deg is not None
+    tracks, base, nxt = [], np.zeros(n, np.int64), 0
+    for i in range(n):
+        sel = np.flatnonzero(rob == i)
+        sel = sel[np.argsort(ts[sel], kind="stable")]
+        if len(sel) == 0:
+            raise ValueError(f"robot {i} has no heartbeat sample: it cannot be dead-reckoned")
+        K = len(sel)
+        tracks.append((sel, ts[sel], np.unwrap(hd[sel]), sp[sel], K))
+        base[i] = nxt
+        nxt += 2 + K + (K if keep_speed else 0) + (1 if has_bias else 0)
+    dim = nxt
+
+    def position_rows(i, t_at):
+        """(m, 2, cols) Jacobian of robot i's positions at times t_at and the column indices."""
+        sel, t_i, psi_i, s_i, K = tracks[i]
+        _, dX = dead_reckon_track(t_i, psi_i, s_i, t_at)
+        if not keep_speed:
+            dX = dX[:, :, :K]
+        J = np.concatenate([np.broadcast_to(np.eye(2), (len(t_at), 2, 2)), dX], axis=2)
+        cols = base[i] + np.arange(J.shape[2])
+        return J, cols
+
+    rows_i, cols_i, vals = [], [], []
+    r0 = 0
+    # ranges
+    if len(rx):
+        h = sep[:, :2]
+        rr = np.sqrt((sep ** 2).sum(axis=1))
+        g = np.where(rr[:, None] > 0, h / np.where(rr > 0, rr, 1.0)[:, None], 0.0) / noise.range_sigma_m
+        for end, t_end, sign in ((rx, trx, 1.0), (tx, ttx, -1.0)):
+            for i in np.unique(end):
+                m = np.flatnonzero(end == i)
+                J, cols = position_rows(int(i), t_end[m])
+                v = sign * np.einsum("mc,mcp->mp", g[m], J)
+                rows_i.append(np.repeat(r0 + m, len(cols)))
+                cols_i.append(np.tile(cols, len(m)))
+                vals.append(v.ravel())
+        r0 += len(rx)
+    # headings, speeds, bias priors (whitened rows)
+    sh = math.radians(noise.heading_sigma_deg)
+    for i in range(n):
+        sel, t_i, psi_i, s_i, K = tracks[i]
+        b = base[i]
+        k = np.arange(K)
+        rows_i.append(r0 + k), cols_i.append(b + 2 + k), vals.append(np.full(K, 1.0 / sh))
+        if has_bias:
+            rows_i.append(r0 + k), cols_i.append(np.full(K, b + 2 + K + (K if keep_speed else 0)))
+            vals.append(np.full(K, 1.0 / sh))
+        r0 += K
+        if noise.speed == "log":
+            sv = np.maximum(s_i, MIN_SPEED_MPS)
+            info = 1.0 / (noise.speed_sigma_frac * sv) ** 2 + 2.0 / sv ** 2
+            rows_i.append(r0 + k), cols_i.append(b + 2 + K + k), vals.append(np.sqrt(info))
+            r0 += K
+        if has_bias:
+            rows_i.append(np.array([r0])), cols_i.append(np.array([b + 2 + K + (K if keep_speed else 0)]))
+            vals.append(np.array([1.0 / math.radians(noise.bias_sigma_deg)]))
+            r0 += 1
+    import scipy.sparse
+
+    J = scipy.sparse.csr_matrix((np.concatenate(vals), (np.concatenate(rows_i), np.concatenate(cols_i))),
+                                shape=(r0, dim))
+    free = np.ones(dim, bool)
+    free[base[origin]:base[origin] + 2] = False  # the gauge: the origin's first position held
+    Jf = J[:, np.flatnonzero(free)]
+    F = (Jf.T @ Jf).toarray()
+
+    # the relative positions at the query times, as rows over the free parameters
+    G = np.zeros((len(tq), 2 * n, dim))
+    Jo, co = position_rows(origin, tq)
+    for i in range(n):
+        if i == origin:
+            continue
+        Ji, ci = position_rows(i, tq)
+        G[:, 2 * i:2 * i + 2, ci] += Ji
+        G[:, 2 * i:2 * i + 2, co] -= Jo
+    G = G[:, :, free].reshape(len(tq) * 2 * n, -1)
+    try:
+        cf = scipy.linalg.cho_factor(F, lower=True, check_finite=False)
+        Y = scipy.linalg.cho_solve(cf, G.T, check_finite=False)
+        unplaced = np.zeros(2 * n * len(tq), bool)
+    except np.linalg.LinAlgError:
+        w, V = np.linalg.eigh(F)
+        ok = w > EIG_RTOL * max(w.max(initial=0.0), 1e-300)
+        Y = V[:, ok] @ ((V[:, ok].T @ G.T) / w[ok, None])
+        unplaced = np.abs(G @ V[:, ~ok]).max(axis=1, initial=0.0) > 1e-9 * max(np.abs(G).max(), 1.0)
+    w2 = 2 * n
+    cov = np.stack([G[q * w2:(q + 1) * w2] @ Y[:, q * w2:(q + 1) * w2] for q in range(len(tq))])
+    cov = 0.5 * (cov + cov.transpose(0, 2, 1))
+    unplaced = unplaced.reshape(len(tq), n, 2).any(axis=2)
+    per = np.sqrt(np.clip(np.einsum("qicic->qi", cov.reshape(len(tq), n, 2, n, 2)), 0.0, None))
+    per[unplaced] = np.inf
+    per[:, origin] = 0.0
+    others = np.arange(n) != origin
+    rms = np.sqrt(np.mean(per[:, others] ** 2, axis=1)) if others.any() else np.zeros(len(tq))
+
+    # rotation about the centroid (robots but the origin) and the shape left after a rigid motion
+    rot = np.full(len(tq), np.inf)
+    shape = np.full(len(tq), np.inf)
+    idx = np.flatnonzero(others)
+    if query_positions_m is not None and len(idx) >= 2:
+        Pq = np.asarray(query_positions_m, float).reshape(len(tq), n, -1)[:, :, :2]
+        cidx = np.ravel(np.column_stack([2 * idx, 2 * idx + 1]))
+        for q in range(len(tq)):
+            if unplaced[q, idx].any():
+                continue
+            rot[q], shape[q] = _rotation_and_shape(cov[q][np.ix_(cidx, cidx)], Pq[q, idx] - Pq[q, origin])
+    return SensorBound(per_robot_m=per, rms_m=rms, rotation_std_deg=rot, shape_rms_m=shape,
+                       covariance=cov, n_parameters=int(free.sum()))
+
+
+def _rotation_and_shape(cov: np.ndarray, q: np.ndarray) -> tuple[float, float]:
+    """Bound on the best-fit rotation (deg) and on the RMS left after the best rigid motion (m).
+
+    ``cov`` (2m, 2m): covariance bound of the relative positions ``q`` (m, 2).
+    Linearised Procrustes: the rotation about the centroid is
+    ``sum(c x d) / sum(|c|^2)`` for errors ``d``, ``c = q - mean(q)``; the
+    residual is the error projected off the translations and that rotation.
+    """
+    m = len(q)
+    c = q - q.mean(axis=0)
+    rv = np.column_stack([-c[:, 1], c[:, 0]]).ravel()
+    g = rv / float(c.ravel() @ c.ravel())
+    rot = math.degrees(math.sqrt(max(float(g @ cov @ g), 0.0)))
+    B = np.column_stack([np.tile([1.0, 0.0], m), np.tile([0.0, 1.0], m), rv])
+    Q, _ = np.linalg.qr(B)
+    Pi = np.eye(2 * m) - Q @ Q.T
+    shape = math.sqrt(max(float(np.trace(Pi @ cov @ Pi)) / m, 0.0))
+    return rot, shape
+
+
+@dataclass(frozen=True)
+class SimBound:
+    """:func:`crlb_for_sim`: the sensor-model bound at the end of each cycle of a simulation.
+
+    Attributes
+    ----------
+    cycle : ndarray of int, shape (n,)
+        Cycle index (``shoal.solve.epochs`` numbering, 0-based).
+    t_s : ndarray, shape (n,)
+        Query time: the cycle's end (where the solver stamps its estimate), s.
+    rms_m, rotation_std_deg, shape_rms_m : ndarray, shape (n,)
+        As in :class:`SensorBound`, one value per cycle.
+    per_robot_m : ndarray, shape (n, n_robots)
+    ids : ndarray of int
+        Robot ids (columns of ``per_robot_m``).
+    origin : int
+        Origin robot id.
+    lookahead_cycles : int
+        Cycles of data after the bounded one that were used.
+    noise : SensorNoise
+    """
+
+    cycle: np.ndarray
+    t_s: np.ndarray
+    rms_m: np.ndarray
+    rotation_std_deg: np.ndarray
+    shape_rms_m: np.ndarray
+    per_robot_m: np.ndarray
+    ids: np.ndarray
+    origin: int
+    lookahead_cycles: int
+    noise: SensorNoise
+
+
+def crlb_for_sim(result, *, noise: SensorNoise | None = None, origin: int | None = None,
+                 lookahead_cycles: int = 1, cycles=None, query_t_s=None) -> SimBound:
+    """:func:`crlb_sensors` at every cycle of a simulation, with all the data so far.
+
+    The bound at cycle ``k`` uses every heartbeat sample and every range
+    carried by a heartbeat of cycles ``0 .. k + lookahead_cycles`` (the
+    solver's dead reckoning interpolates to the next heartbeat, so one cycle
+    of look-ahead gives the bound at least the solver's data), at the true
+    times, headings, speeds and positions of ``result`` (a
+    :class:`shoal.sim.SimResult`).  Cycles as :func:`shoal.solve.epochs.build_epochs`
+    cuts the log.
+
+    Parameters
+    ----------
+    result : SimResult
+    noise : SensorNoise, optional
+        Default: the scenario's compass noise and speed log (``"log"`` with its
+        ``speed_noise_frac``, ``"free"`` without a log), range noise, bias known.
+    origin : int, optional
+        Origin robot id (default: the smallest).
+    lookahead_cycles : int
+        >= 0.
+    cycles : sequence of int, optional
+        Cycles to bound (default: all).
+    query_t_s : sequence of float, optional
+        One query time per bounded cycle (default: each cycle's end).
+
+    Returns
+    -------
+    SimBound
+    """
+    from shoal.solve.epochs import build_epochs
+
+    if int(lookahead_cycles) < 0:
+        raise ValueError(f"lookahead_cycles must be >= 0; got {lookahead_cycles!r}")
+    sc = result.scenario
+    if noise is None:
+        noise = SensorNoise(heading_sigma_deg=sc.sensors.compass_noise_deg,
+                            speed="log" if sc.sensors.speed_log else "free",
+                            speed_sigma_frac=max(sc.sensors.speed_noise_frac, 1e-6),
+                            range_sigma_m=max(sc.acoustics.range_noise_m, 1e-6))
+    ids = np.asarray(result.ids)
+    ep = build_epochs(result.heartbeats)
+    if not np.array_equal(np.asarray(ep.ids), ids):
+        raise ValueError("the log's robots differ from the simulation's")
+    o = 0 if origin is None else int(np.searchsorted(ids, origin))
+    if origin is not None and (o >= len(ids) or ids[o] != origin):
+        raise ValueError(f"origin {origin} is not a robot of the simulation")
+    em, rc, tr = result.emissions, result.receptions, result.trajectory
+    logged = np.asarray(result.logged)
+    hb_of_em = np.full(len(em["robot"]), -1)
+    hb_of_em[logged] = np.arange(len(logged))
+    s_rob = em["robot"][logged]
+    s_t = em["t_true"][logged]
+    s_h, s_v = tr.heading_speed_at(s_t, s_rob)
+    s_cyc = ep.hb_cycle
+    rep = np.flatnonzero(rc["reported"] & (hb_of_em[np.maximum(rc["carried_by"], 0)] >= 0))
+    r_cyc = s_cyc[hb_of_em[rc["carried_by"][rep]]]
+    r_rx, r_tx = rc["rx"][rep], rc["tx"][rep]
+    r_trx = rc["t_arrival"][rep]
+    r_ttx = em["t_true"][rc["emission"][rep]]
+    r_sep = tr.positions_at(r_trx, r_rx) - tr.positions_at(r_ttx, r_tx)
+    ks = np.arange(ep.n_cycles) if cycles is None else np.asarray(cycles, int)
+    tqs = np.asarray(ep.boundaries, float)[ks + 1] if query_t_s is None else np.asarray(query_t_s, float)
+    n = len(ids)
+    out = {f: [] for f in ("rms", "rot", "shape", "per")}
+    for k, tq in zip(ks, tqs):
+        last = k + int(lookahead_cycles)
+        ss, rs = s_cyc <= last, r_cyc <= last
+        b = crlb_sensors(s_rob[ss], s_t[ss], s_h[ss], s_v[ss], r_rx[rs], r_tx[rs], r_trx[rs], r_ttx[rs],
+                         r_sep[rs], [tq], tr.positions_at(np.full(n, tq), np.arange(n))[None],
+                         n_robots=n, origin=o, noise=noise)
+        out["rms"].append(b.rms_m[0]), out["rot"].append(b.rotation_std_deg[0])
+        out["shape"].append(b.shape_rms_m[0]), out["per"].append(b.per_robot_m[0])
+    return SimBound(cycle=ks, t_s=tqs, rms_m=np.array(out["rms"]), rotation_std_deg=np.array(out["rot"]),
+                    shape_rms_m=np.array(out["shape"]), per_robot_m=np.array(out["per"]).reshape(len(ks), n),
+                    ids=ids, origin=int(ids[o]), lookahead_cycles=int(lookahead_cycles), noise=noise)
