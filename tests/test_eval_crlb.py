@@ -426,7 +426,8 @@ def test_sensor_bound_jacobian_of_dead_reckoning():
 
 def test_sensor_bound_on_a_simulation_orders_the_genies():
     """More knowledge never bounds higher: speeds known <= speed log <= no log; bias known <= bias prior;
-    data of one more cycle (look-ahead) never bounds higher; the shape part is below the north-frame RMS."""
+    data of one more cycle (look-ahead) or of older cycles (window) never bounds higher; the shape part
+    is below the north-frame RMS."""
     from shoal.eval.crlb import crlb_for_sim
     from shoal.sim import default_scenario, simulate
 
@@ -435,7 +436,9 @@ def test_sensor_bound_on_a_simulation_orders_the_genies():
     b = {sp: crlb_for_sim(res, noise=SensorNoise(speed=sp), cycles=cyc) for sp in ("known", "log", "free")}
     biased = crlb_for_sim(res, noise=SensorNoise(speed="log", bias_sigma_deg=0.5), cycles=cyc)
     now = crlb_for_sim(res, noise=SensorNoise(speed="log"), cycles=cyc, lookahead_cycles=0)
+    short = crlb_for_sim(res, noise=SensorNoise(speed="log"), cycles=cyc, window=1)
     tol = 1 + 1e-9
+    assert np.all(b["log"].rms_m <= short.rms_m * tol) and short.rms_m[1] > b["log"].rms_m[1] * 1.01
     assert np.all(b["known"].rms_m <= b["log"].rms_m * tol) and np.all(b["log"].rms_m <= b["free"].rms_m * tol)
     assert np.all(b["log"].rms_m <= biased.rms_m * tol)
     assert np.all(b["log"].rms_m <= now.rms_m * tol)

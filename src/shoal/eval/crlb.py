@@ -611,6 +611,11 @@ class SensorNoise:
         hybrid bound, valid for the MSE averaged over the bias).
     range_sigma_m : float
         Range noise std, metres.
+    speed_change_sigma_mps : float or None
+        A prior on each robot's speed change between consecutive samples
+        (zero mean, this std, m/s): what a solver's speed-smoothness prior can
+        bring at best if it were exactly right (hybrid bound).  ``None``: no
+        prior.  Ignored with ``speed="known"``.
     """
 
     heading_sigma_deg: float = 2.0
@@ -618,6 +623,7 @@ class SensorNoise:
     speed_sigma_frac: float = 0.03
     bias_sigma_deg: float | None = None
     range_sigma_m: float = 0.1
+    speed_change_sigma_mps: float | None = None
 
     def __post_init__(self):
         if not (self.heading_sigma_deg > 0 and math.isfinite(self.heading_sigma_deg)):
@@ -630,6 +636,8 @@ class SensorNoise:
             raise ValueError(f"bias_sigma_deg must be > 0 or None; got {self.bias_sigma_deg!r}")
         if not (self.range_sigma_m > 0 and math.isfinite(self.range_sigma_m)):
             raise ValueError(f"range_sigma_m must be > 0; got {self.range_sigma_m!r}")
+        if self.speed_change_sigma_mps is not None and not (self.speed_change_sigma_mps > 0):
+            raise ValueError(f"speed_change_sigma_mps must be > 0 or None; got {self.speed_change_sigma_mps!r}")
 
 
 @dataclass(frozen=True)
@@ -655,6 +663,13 @@ class SensorBound:
         Joint covariance bound of the relative positions ``(robot, north/east)``, m^2.
     n_parameters : int
         Unknowns in the Fisher matrix (after the gauge).
+    model_error_m : ndarray, shape (n_query, n_robots, 2) or None
+        With the model offsets given: the (linearised) error of the efficient
+        estimator that takes the dead reckoning as exact, i.e. ignores the
+        motion between samples, relative to the origin, metres.  Not part of
+        the bound: the price of the dead-reckoning model.
+    model_rms_m, model_rotation_deg : ndarray, shape (n_query,) or None
+        Its RMS over the robots but the origin, and its best-fit rotation.
     """
 
     per_robot_m: np.ndarray
@@ -663,6 +678,9 @@ class SensorBound:
     shape_rms_m: np.ndarray
     covariance: np.ndarray = field(repr=False)
     n_parameters: int = 0
+    model_error_m: np.ndarray | None = field(default=None, repr=False)
+    model_rms_m: np.ndarray | None = None
+    model_rotation_deg: np.ndarray | None = None
 
 
 def dead_reckon_track(t_s, heading_rad, speed_mps, t_query) -> tuple[np.ndarray, np.ndarray]:
@@ -756,7 +774,8 @@ def dead_reckon_track(t_s, heading_rad, speed_mps, t_query) -> tuple[np.ndarray,
 def crlb_sensors(sample_robot, sample_t_s, sample_heading_deg, sample_speed_mps,
                  range_rx, range_tx, range_t_rx_s, range_t_tx_s, range_separation_m,
                  query_t_s, query_positions_m=None, *, n_robots: int, origin: int = 0,
-                 noise: SensorNoise = SensorNoise()) -> SensorBound:
+                 noise: SensorNoise = SensorNoise(), range_model_offset_m=None,
+                 query_model_offset_m=None) -> SensorBound:
     """Cramer-Rao bound on the north-frame configuration from the raw samples.
 
     The model is in the comment block above this function's definition in
@@ -785,6 +804,10 @@ def crlb_sensors(sample_robot, sample_t_s, sample_heading_deg, sample_speed_mps,
     query_positions_m : ndarray, shape (Q, n_robots, 2 or 3), optional
         True positions at the query times (NED, metres), for the rotation and
         shape parts; without them those are ``inf``.
+    range_model_offset_m : ndarray, shape (R,), optional
+        What the motion beyond the dead reckoning (``m`` above) adds to each
+        true range, metres; with ``query_model_offset_m`` (Q, n_robots, 2),
+        ``m`` at the query times, it gives ``model_error_m``.
     n_robots, origin : int
         Robot count and the origin's index.
     noise : SensorNoise
@@ -867,6 +890,12 @@ def crlb_sensors(sample_robot, sample_t_s, sample_heading_deg, sample_speed_mps,
             info = 1.0 / (noise.speed_sigma_frac * sv) ** 2 + 2.0 / sv ** 2
             rows_i.append(r0 + k), cols_i.append(b + 2 + K + k), vals.append(np.sqrt(info))
             r0 += K
+        if keep_speed and noise.speed_change_sigma_mps is not None and K > 1:
+            k1 = np.arange(K - 1)
+            w = 1.0 / noise.speed_change_sigma_mps
+            rows_i.append(np.r_[r0 + k1, r0 + k1]), cols_i.append(np.r_[b + 2 + K + k1, b + 3 + K + k1])
+            vals.append(np.r_[np.full(K - 1, -w), np.full(K - 1, w)])
+            r0 += K - 1
         if has_bias:
             rows_i.append(np.array([r0])), cols_i.append(np.array([b + 2 + K + (K if keep_speed else 0)]))
             vals.append(np.array([1.0 / math.radians(noise.bias_sigma_deg)]))
@@ -901,6 +930,16 @@ def crlb_sensors(sample_robot, sample_t_s, sample_heading_deg, sample_speed_mps,
         unplaced = np.abs(G @ V[:, ~ok]).max(axis=1, initial=0.0) > 1e-9 * max(np.abs(G).max(), 1.0)
     w2 = 2 * n
     cov = np.stack([G[q * w2:(q + 1) * w2] @ Y[:, q * w2:(q + 1) * w2] for q in range(len(tq))])
+    model_err = None
+    if range_model_offset_m is not None:
+        # linearised efficient estimate with m = 0 assumed: d_theta = F^-1 J^T W (range offsets)
+        ew = np.zeros(J.shape[0])
+        ew[:len(rx)] = np.asarray(range_model_offset_m, float) / noise.range_sigma_m
+        dtheta = Y.T @ (Jf.T @ ew)  # = G F^-1 J^T W e, by the symmetry of F
+        mq = np.zeros((len(tq), n, 2)) if query_model_offset_m is None else \
+            np.asarray(query_model_offset_m, float).reshape(len(tq), n, 2)
+        model_err = dtheta.reshape(len(tq), n, 2) - (mq - mq[:, origin:origin + 1])
+        model_err[:, origin] = 0.0
     cov = 0.5 * (cov + cov.transpose(0, 2, 1))
     unplaced = unplaced.reshape(len(tq), n, 2).any(axis=2)
     per = np.sqrt(np.clip(np.einsum("qicic->qi", cov.reshape(len(tq), n, 2, n, 2)), 0.0, None))
@@ -920,8 +959,18 @@ def crlb_sensors(sample_robot, sample_t_s, sample_heading_deg, sample_speed_mps,
             if unplaced[q, idx].any():
                 continue
             rot[q], shape[q] = _rotation_and_shape(cov[q][np.ix_(cidx, cidx)], Pq[q, idx] - Pq[q, origin])
+    m_rms = m_rot = None
+    if model_err is not None:
+        m_rms = np.sqrt(np.mean(np.sum(model_err[:, others] ** 2, axis=2), axis=1))
+        m_rot = np.full(len(tq), np.nan)
+        if query_positions_m is not None and len(idx) >= 2:
+            for q in range(len(tq)):
+                c = Pq[q, idx] - Pq[q, idx].mean(axis=0)
+                d = model_err[q, idx]
+                m_rot[q] = math.degrees(float(np.sum(c[:, 0] * d[:, 1] - c[:, 1] * d[:, 0]) / np.sum(c ** 2)))
     return SensorBound(per_robot_m=per, rms_m=rms, rotation_std_deg=rot, shape_rms_m=shape,
-                       covariance=cov, n_parameters=int(free.sum()))
+                       covariance=cov, n_parameters=int(free.sum()), model_error_m=model_err,
+                       model_rms_m=m_rms, model_rotation_deg=m_rot)
 
 
 def _rotation_and_shape(cov: np.ndarray, q: np.ndarray) -> tuple[float, float]:
@@ -964,6 +1013,10 @@ class SimBound:
     lookahead_cycles : int
         Cycles of data after the bounded one that were used.
     noise : SensorNoise
+    model_rms_m, model_rotation_deg : ndarray, shape (n,)
+        :attr:`SensorBound.model_rms_m` and ``model_rotation_deg``: the error
+        an efficient estimator makes by taking the dead reckoning between
+        samples as exact (NaN when not computed).
     """
 
     cycle: np.ndarray
@@ -976,10 +1029,26 @@ class SimBound:
     origin: int
     lookahead_cycles: int
     noise: SensorNoise
+    model_rms_m: np.ndarray | None = None
+    model_rotation_deg: np.ndarray | None = None
+
+
+def _beyond_dead_reckoning(traj, s_rob, s_t, s_h, s_v, rob, t):
+    """``m_i(t)``: true horizontal position minus (position at the first sample + dead reckoning), m."""
+    out = np.zeros((len(t), 2))
+    for i in np.unique(rob):
+        m = np.flatnonzero(rob == i)
+        sel = np.flatnonzero(s_rob == i)
+        sel = sel[np.argsort(s_t[sel], kind="stable")]
+        X = dead_reckon_track(s_t[sel], np.unwrap(np.deg2rad(s_h[sel])), s_v[sel], t[m])[0]
+        p0 = traj.positions_at(s_t[sel[0]], i)[:2]
+        out[m] = traj.positions_at(t[m], np.full(len(m), i))[:, :2] - p0 - X
+    return out
 
 
 def crlb_for_sim(result, *, noise: SensorNoise | None = None, origin: int | None = None,
-                 lookahead_cycles: int = 1, cycles=None, query_t_s=None) -> SimBound:
+                 lookahead_cycles: int = 1, cycles=None, query_t_s=None,
+                 model_error: bool = False, window: int = 0) -> SimBound:
     """:func:`crlb_sensors` at every cycle of a simulation, with all the data so far.
 
     The bound at cycle ``k`` uses every heartbeat sample and every range
@@ -1004,6 +1073,13 @@ def crlb_for_sim(result, *, noise: SensorNoise | None = None, origin: int | None
         Cycles to bound (default: all).
     query_t_s : sequence of float, optional
         One query time per bounded cycle (default: each cycle's end).
+    model_error : bool
+        Also compute the error of taking the dead reckoning as exact
+        (``SimBound.model_rms_m``).
+    window : int
+        0 (default): all the data so far.  ``w >= 1``: only the heartbeats of
+        cycles ``k - w + 1 .. k + lookahead_cycles`` -- a solver that forgets
+        everything older (no prior carried over), for comparison.
 
     Returns
     -------
@@ -1013,6 +1089,8 @@ def crlb_for_sim(result, *, noise: SensorNoise | None = None, origin: int | None
 
     if int(lookahead_cycles) < 0:
         raise ValueError(f"lookahead_cycles must be >= 0; got {lookahead_cycles!r}")
+    if int(window) < 0:
+        raise ValueError(f"window must be >= 0 (0: all the data so far); got {window!r}")
     sc = result.scenario
     if noise is None:
         noise = SensorNoise(heading_sigma_deg=sc.sensors.compass_noise_deg,
@@ -1043,15 +1121,29 @@ def crlb_for_sim(result, *, noise: SensorNoise | None = None, origin: int | None
     ks = np.arange(ep.n_cycles) if cycles is None else np.asarray(cycles, int)
     tqs = np.asarray(ep.boundaries, float)[ks + 1] if query_t_s is None else np.asarray(query_t_s, float)
     n = len(ids)
-    out = {f: [] for f in ("rms", "rot", "shape", "per")}
+    out = {f: [] for f in ("rms", "rot", "shape", "per", "mrms", "mrot")}
     for k, tq in zip(ks, tqs):
         last = k + int(lookahead_cycles)
-        ss, rs = s_cyc <= last, r_cyc <= last
+        first = 0 if int(window) == 0 else k - int(window) + 1
+        ss = (s_cyc <= last) & (s_cyc >= first)
+        rs = (r_cyc <= last) & (r_cyc >= first)
+        kw = {}
+        if model_error:
+            a = (s_rob[ss], s_t[ss], s_h[ss], s_v[ss])
+            m_rx = _beyond_dead_reckoning(tr, *a, r_rx[rs], r_trx[rs])
+            m_tx = _beyond_dead_reckoning(tr, *a, r_tx[rs], r_ttx[rs])
+            sep = r_sep[rs]
+            ghat = sep[:, :2] / np.sqrt((sep ** 2).sum(axis=1))[:, None]
+            kw = dict(range_model_offset_m=np.einsum("mc,mc->m", ghat, m_rx - m_tx),
+                      query_model_offset_m=_beyond_dead_reckoning(tr, *a, np.arange(n), np.full(n, tq))[None])
         b = crlb_sensors(s_rob[ss], s_t[ss], s_h[ss], s_v[ss], r_rx[rs], r_tx[rs], r_trx[rs], r_ttx[rs],
                          r_sep[rs], [tq], tr.positions_at(np.full(n, tq), np.arange(n))[None],
-                         n_robots=n, origin=o, noise=noise)
+                         n_robots=n, origin=o, noise=noise, **kw)
         out["rms"].append(b.rms_m[0]), out["rot"].append(b.rotation_std_deg[0])
         out["shape"].append(b.shape_rms_m[0]), out["per"].append(b.per_robot_m[0])
+        out["mrms"].append(b.model_rms_m[0] if model_error else np.nan)
+        out["mrot"].append(b.model_rotation_deg[0] if model_error else np.nan)
     return SimBound(cycle=ks, t_s=tqs, rms_m=np.array(out["rms"]), rotation_std_deg=np.array(out["rot"]),
                     shape_rms_m=np.array(out["shape"]), per_robot_m=np.array(out["per"]).reshape(len(ks), n),
-                    ids=ids, origin=int(ids[o]), lookahead_cycles=int(lookahead_cycles), noise=noise)
+                    ids=ids, origin=int(ids[o]), lookahead_cycles=int(lookahead_cycles), noise=noise,
+                    model_rms_m=np.array(out["mrms"]), model_rotation_deg=np.array(out["mrot"]))

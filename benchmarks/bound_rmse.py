@@ -1,0 +1,266 @@
+"""Are the RMSE targets reachable?  The Cramer-Rao bound per cycle against the solver (issues #4, #5).
+
+For the same simulated logs the acceptance scripts use (same scenarios, seeds
+``1..N``), per cycle index:
+
+* ``achieved``: the solver's RMSE over its committed rows, relative to the
+  origin in the north frame (``benchmarks/accept_swarm.py`` /
+  ``accept_heading.py`` rows), with ``--solve``;
+* ``bound``: the Cramer-Rao bound on the north-frame RMSE over the same rows
+  (all robots but the origin without ``--solve``), from ALL data so far --
+  every heartbeat sample and range up to the next cycle's heartbeats -- under
+  the simulator's own sensor model (``shoal.eval.crlb.crlb_sensors``): one
+  compass/speed sample per heartbeat entering the dead reckoning of both
+  intervals it touches, speed log 3 %, ranges 0.1 m at their own times.  In
+  the estimator's favour: the motion between samples is known (genie),
+  compass biases known, no outliers, depths and clocks exact;
+* ``model``: the error of an efficient estimator that takes the dead
+  reckoning between samples as exact (heading and speed linear between
+  heartbeats, as the solver does), from the true motion it ignores -- not
+  part of the bound; ``b+m`` = sqrt(bound^2 + model^2);
+* ``rot_err``: the solver's best-fit rotation error (RMS over seeds), and
+  ``rot_bnd``: the bound on the rotation std (RMS over seeds; ``rb_med`` its
+  median over seeds), degrees; ``shape`` / ``shp_bnd``: the RMSE left after
+  the best rigid motion, achieved and bound; ``bnd_all``: the bound over all
+  robots but the origin (not only the committed rows).
+
+Variants (``--variants``): ``bias`` the compass bias unknown with its 0.5 deg
+prior (hybrid bound); ``prior`` (method 2) a speed-change prior at the std of
+the simulated speed changes between samples; ``known`` (method 2) speeds known
+exactly; ``now`` no look-ahead (only heartbeats up to the bounded cycle);
+``w4`` only the last 4 cycles of data (a solver that carried nothing older).
+
+Run:
+  python benchmarks/bound_rmse.py --case sparse60 --seeds 20 --cycles 15 --solve
+  python benchmarks/bound_rmse.py --case heading --robots 20 --cycles 6 --seeds 20 --solve --variants prior,known
+  python benchmarks/bound_rmse.py --case heading --robots 4 --cycles 7 --seeds 20 --variants prior,known
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+
+import argparse
+import dataclasses
+import json
+import time
+
+import numpy as np
+
+TARGET_M = {"sparse60": 0.3, "heading": 0.25}
+
+
+def simulate_case(case: str, seed: int, cycles: int, robots: int):
+    """The acceptance scripts' simulation for this case and seed."""
+    from shoal.sim import default_scenario, load_scenario, simulate
+
+    if case == "sparse60":
+        sc = load_scenario("examples/sparse60.toml").with_updates(duration_s=4.0 * cycles)
+    else:
+        sc = default_scenario().with_updates(swarm={"n_robots": robots}, duration_s=4.0 * cycles,
+                                             sensors={"speed_log": False})
+    return simulate(sc, rng=seed)
+
+
+def solve_case(case: str, res):
+    """Per cycle: query time, committed-row mask (robots), positions, rotation std, as the accept scripts count."""
+    from shoal.solve import solve
+
+    sol = solve(res.heartbeats, method="speed" if case == "sparse60" else "heading")
+    if int(sol.origin) != int(res.ids[0]) or not np.array_equal(sol.ids, res.ids):
+        raise SystemExit(f"solver origin {sol.origin} is not the smallest id, as the bound assumes")
+    oi = int(np.searchsorted(sol.ids, sol.origin))
+    out = {}
+    for c in sol.cycles:
+        fin = np.all(np.isfinite(c.positions), axis=1)
+        if case == "sparse60":
+            ok = (c.robot_status == "unique") & fin
+        else:
+            ok = fin & (c.status == "unique")
+        ok[oi] = False
+        out[int(c.cycle)] = (float(c.t), ok, np.asarray(c.positions, float),
+                             float(getattr(c, "rotation_std_deg", np.nan)))
+    return sol, out
+
+
+def speed_change_std(res) -> float:
+    """Std of the true speed change between a robot's consecutive heartbeats (m/s)."""
+    em, tr = res.emissions, res.trajectory
+    d = []
+    for i in range(len(res.ids)):
+        t = np.sort(em["t_true"][em["robot"] == i])
+        _, v = tr.heading_speed_at(t, np.full(len(t), i))
+        d.append(np.diff(v))
+    d = np.concatenate(d)
+    return float(np.sqrt(np.mean(d ** 2)))
+
+
+def run_seed(seed: int, a) -> dict:
+    from shoal.eval.crlb import SensorNoise, crlb_for_sim
+    from shoal.geometry import rigid_align
+
+    res = simulate_case(a.case, seed, a.cycles, a.robots)
+    n = len(res.ids)
+    cycles = list(range(a.from_cycle, a.cycles))
+    row = {"seed": seed, "robots": n, "cycles": {}}
+    q_t = None
+    solved = {}
+    t0 = time.perf_counter()
+    if a.solve:
+        sol, solved = solve_case(a.case, res)
+        cycles = [k for k in cycles if k in solved]
+        q_t = [solved[k][0] for k in cycles]
+    row["solve_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    main = crlb_for_sim(res, cycles=cycles, query_t_s=q_t, model_error=True)
+    row["bound_s"] = time.perf_counter() - t0
+    base = main.noise
+    variants = {}
+    for v in [x for x in a.variants.split(",") if x]:
+        if v == "bias":
+            nz, la = dataclasses.replace(base, bias_sigma_deg=0.5), 1
+        elif v == "prior":
+            nz, la = dataclasses.replace(base, speed_change_sigma_mps=speed_change_std(res)), 1
+        elif v == "known":
+            nz, la = dataclasses.replace(base, speed="known"), 1
+        elif v == "now":
+            nz, la = base, 0
+        elif v == "w4":
+            variants[v] = crlb_for_sim(res, cycles=cycles, query_t_s=q_t, window=4)
+            continue
+        else:
+            raise SystemExit(f"unknown variant {v!r}")
+        variants[v] = crlb_for_sim(res, cycles=cycles, query_t_s=q_t, noise=nz, lookahead_cycles=la)
+    oi = int(np.searchsorted(res.ids, main.origin))
+    others = np.arange(n) != oi
+    for j, k in enumerate(cycles):
+        per = main.per_robot_m[j]
+        rec = {"bound_all_mse": float(np.mean(per[others] ** 2)),
+               "model_mse": float(main.model_rms_m[j] ** 2),
+               "rot_bound_deg": float(main.rotation_std_deg[j]),
+               "shape_bound_mse": float(main.shape_rms_m[j] ** 2),
+               "model_rot_deg": float(main.model_rotation_deg[j])}
+        for v, b in variants.items():
+            rec[f"{v}_mse"] = float(np.mean(b.per_robot_m[j][others] ** 2))
+            rec[f"{v}_rot_deg"] = float(b.rotation_std_deg[j])
+        if k in solved:
+            t, ok, P, rstd = solved[k]
+            rec["rows"] = int(ok.sum())
+            if ok.sum():
+                tr = res.positions_at(np.full(n, t), res.ids)[:, :2]
+                tr = tr - tr[oi]
+                e2 = np.sum((P[ok] - tr[ok]) ** 2, axis=1)
+                rec["sse"] = float(e2.sum())
+                rec["bound_sse"] = float(np.sum(per[ok] ** 2))
+                for v, b in variants.items():
+                    rec[f"{v}_sse"] = float(np.sum(b.per_robot_m[j][ok] ** 2))
+                if ok.sum() >= 3:
+                    fit = rigid_align(P[ok], tr[ok])
+                    rec["rot_err_deg"] = float(np.rad2deg(np.arctan2(fit.rotation[1, 0], fit.rotation[0, 0])))
+                    rec["shape_sse"] = float(np.sum((fit.apply(P[ok]) - tr[ok]) ** 2))
+                rec["rot_std_deg"] = rstd
+        row["cycles"][k] = rec
+    return row
+
+
+def _rms(x):
+    x = [v for v in x if v is not None and np.isfinite(v)]
+    return float(np.sqrt(np.mean(np.square(x)))) if x else float("nan")
+
+
+def summarise(rows, a) -> dict:
+    ks = sorted({k for r in rows for k in r["cycles"]})
+    variants = [x for x in a.variants.split(",") if x]
+    table = []
+    for k in ks:
+        recs = [r["cycles"][k] for r in rows if k in r["cycles"]]
+        t = {"cycle": k, "seeds": len(recs),
+             "bound_all_m": float(np.sqrt(np.mean([c["bound_all_mse"] for c in recs]))),
+             "model_m": float(np.sqrt(np.mean([c["model_mse"] for c in recs]))),
+             "rot_bound_deg": _rms([c["rot_bound_deg"] for c in recs]),
+             "rot_bound_median_deg": float(np.median([c["rot_bound_deg"] for c in recs])),
+             "model_rot_deg": _rms([c["model_rot_deg"] for c in recs]),
+             "shape_bound_m": float(np.sqrt(np.mean([c["shape_bound_mse"] for c in recs])))}
+        for v in variants:
+            t[f"{v}_all_m"] = float(np.sqrt(np.mean([c[f"{v}_mse"] for c in recs])))
+            t[f"{v}_rot_deg"] = _rms([c[f"{v}_rot_deg"] for c in recs])
+        com = [c for c in recs if c.get("rows")]
+        if com:
+            nrows = sum(c["rows"] for c in com)
+            t["committed_seeds"] = len(com)
+            t["achieved_m"] = float(np.sqrt(sum(c["sse"] for c in com) / nrows))
+            t["bound_m"] = float(np.sqrt(sum(c["bound_sse"] for c in com) / nrows))
+            for v in variants:
+                t[f"{v}_m"] = float(np.sqrt(sum(c[f"{v}_sse"] for c in com) / nrows))
+            t["rot_err_deg"] = _rms([c.get("rot_err_deg") for c in com])
+            t["rot_std_deg"] = float(np.nanmedian([c.get("rot_std_deg", np.nan) for c in com]))
+            sh = [c["shape_sse"] for c in com if "shape_sse" in c]
+            t["achieved_shape_m"] = float(np.sqrt(sum(sh) / nrows)) if sh else float("nan")
+        table.append(t)
+    # pooled over every committed row of every cycle, as the acceptance scripts pool; and without
+    # each log's last cycle (half its ranges are reported in a next cycle the log does not have)
+    pooled = {}
+    for name, keep in (("all", lambda k: True), ("but_last_cycle", lambda k: int(k) != a.cycles - 1)):
+        allc = [c for r in rows for k, c in r["cycles"].items() if c.get("rows") and keep(k)]
+        if not allc:
+            continue
+        nrows = sum(c["rows"] for c in allc)
+        p = {"rows": nrows, "achieved_m": float(np.sqrt(sum(c["sse"] for c in allc) / nrows)),
+             "bound_m": float(np.sqrt(sum(c["bound_sse"] for c in allc) / nrows)),
+             "model_m": float(np.sqrt(sum(c["model_mse"] * c["rows"] for c in allc) / nrows))}
+        p["bound_plus_model_m"] = float(np.hypot(p["bound_m"], p["model_m"]))
+        for v in variants:
+            p[f"{v}_m"] = float(np.sqrt(sum(c[f"{v}_sse"] for c in allc) / nrows))
+        pooled[name] = {k: (round(v, 4) if isinstance(v, float) else v) for k, v in p.items()}
+    return {"table": table, "pooled": pooled}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--case", choices=["sparse60", "heading"], default="sparse60")
+    ap.add_argument("--robots", type=int, default=20, help="heading case: swarm size")
+    ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--first-seed", type=int, default=1)
+    ap.add_argument("--cycles", type=int, default=None, help="default 15 (sparse60), 6 (heading)")
+    ap.add_argument("--from-cycle", type=int, default=None, help="first cycle index (default 3 / 0)")
+    ap.add_argument("--solve", action="store_true", help="also run the solver for the achieved RMSE")
+    ap.add_argument("--variants", default="", help="comma list of bias, prior, known, now, w4")
+    ap.add_argument("--json", default=None)
+    a = ap.parse_args(argv)
+    if a.cycles is None:
+        a.cycles = 15 if a.case == "sparse60" else 6
+    if a.from_cycle is None:
+        a.from_cycle = 3 if a.case == "sparse60" else 0
+    rows = []
+    for s in range(a.first_seed, a.first_seed + a.seeds):
+        r = run_seed(s, a)
+        rows.append(r)
+        print(f"seed {s}: solve {r['solve_s']:.1f} s, bound {r['bound_s']:.1f} s", flush=True)
+    sm = summarise(rows, a)
+    variants = [x for x in a.variants.split(",") if x]
+    target = TARGET_M[a.case]
+    hdr = (f"{'cycle':>5} {'seeds':>5} {'achieved':>8} {'bound':>6} {'model':>6} {'b+m':>6} {'target':>6} "
+           f"{'rot_err':>7} {'rot_std':>7} {'rot_bnd':>7} {'rb_med':>7} {'shape':>6} {'shp_bnd':>7} {'bnd_all':>7}"
+           + "".join(f" {v + '_m':>8} {v + '_rot':>8}" for v in variants))
+    print(hdr)
+    for t in sm["table"]:
+        g = lambda key, f="{:>6.3f}": (f.format(t[key]) if key in t and np.isfinite(t[key]) else f"{'-':>{len(f.format(0.0))}}")
+        bm = float(np.hypot(t.get("bound_m", t["bound_all_m"]), t["model_m"]))
+        print(f"{t['cycle']:>5} {t.get('committed_seeds', t['seeds']):>5} {g('achieved_m', '{:>8.3f}')} "
+              f"{g('bound_m') if 'bound_m' in t else g('bound_all_m')} {g('model_m')} {bm:>6.3f} {target:>6.2f} "
+              f"{g('rot_err_deg', '{:>7.3f}')} {g('rot_std_deg', '{:>7.3f}')} {g('rot_bound_deg', '{:>7.3f}')} {g('rot_bound_median_deg', '{:>7.3f}')} "
+              f"{g('achieved_shape_m')} {g('shape_bound_m', '{:>7.3f}')} {g('bound_all_m', '{:>7.3f}')}"
+              + "".join(f" {g(v + '_m' if v + '_m' in t else v + '_all_m', '{:>8.3f}')} {g(v + '_rot_deg', '{:>8.3f}')}"
+                        for v in variants))
+    for name, p in sm["pooled"].items():
+        print(f"pooled over committed rows ({name}):", json.dumps(p))
+    if a.json:
+        with open(a.json, "w") as fh:
+            json.dump({"args": vars(a), "summary": sm, "rows": rows}, fh, indent=1)
+
+
+if __name__ == "__main__":
+    main()
