@@ -28,7 +28,10 @@ Variants (``--variants``): ``bias`` the compass bias unknown with its 0.5 deg
 prior (hybrid bound); ``prior`` (method 2) a speed-change prior at the std of
 the simulated speed changes between samples; ``known`` (method 2) speeds known
 exactly; ``now`` no look-ahead (only heartbeats up to the bounded cycle);
-``w4`` only the last 4 cycles of data (a solver that carried nothing older).
+``w4`` only the last 4 cycles of data (a solver that carried nothing older);
+``proc`` the motion between samples NOT known but a random walk at the
+simulated per-interval size (``motion_residual_sigma_m``) -- indicative, not
+a strict bound (the real steps are neither Gaussian nor independent).
 
 Run:
   python benchmarks/bound_rmse.py --case sparse60 --seeds 20 --cycles 15 --solve
@@ -98,8 +101,14 @@ def speed_change_std(res) -> float:
     return float(np.sqrt(np.mean(d ** 2)))
 
 
+def _finite_mean(x) -> float:
+    """Mean over the robots the data place (a robot with no heartbeat in a window is ``inf``)."""
+    x = np.asarray(x, float)
+    return float(np.mean(x[np.isfinite(x)])) if np.isfinite(x).any() else float("inf")
+
+
 def run_seed(seed: int, a) -> dict:
-    from shoal.eval.crlb import SensorNoise, crlb_for_sim
+    from shoal.eval.crlb import crlb_for_sim, motion_residual_sigma_m
     from shoal.geometry import rigid_align
 
     res = simulate_case(a.case, seed, a.cycles, a.robots)
@@ -128,6 +137,8 @@ def run_seed(seed: int, a) -> dict:
             nz, la = dataclasses.replace(base, speed="known"), 1
         elif v == "now":
             nz, la = base, 0
+        elif v == "proc":
+            nz, la = dataclasses.replace(base, process_sigma_m=motion_residual_sigma_m(res)), 1
         elif v == "w4":
             variants[v] = crlb_for_sim(res, cycles=cycles, query_t_s=q_t, window=4)
             continue
@@ -138,13 +149,13 @@ def run_seed(seed: int, a) -> dict:
     others = np.arange(n) != oi
     for j, k in enumerate(cycles):
         per = main.per_robot_m[j]
-        rec = {"bound_all_mse": float(np.mean(per[others] ** 2)),
+        rec = {"bound_all_mse": _finite_mean(per[others] ** 2),
                "model_mse": float(main.model_rms_m[j] ** 2),
                "rot_bound_deg": float(main.rotation_std_deg[j]),
                "shape_bound_mse": float(main.shape_rms_m[j] ** 2),
                "model_rot_deg": float(main.model_rotation_deg[j])}
         for v, b in variants.items():
-            rec[f"{v}_mse"] = float(np.mean(b.per_robot_m[j][others] ** 2))
+            rec[f"{v}_mse"] = _finite_mean(b.per_robot_m[j][others] ** 2)
             rec[f"{v}_rot_deg"] = float(b.rotation_std_deg[j])
         if k in solved:
             t, ok, P, rstd = solved[k]
@@ -227,7 +238,7 @@ def main(argv=None):
     ap.add_argument("--cycles", type=int, default=None, help="default 15 (sparse60), 6 (heading)")
     ap.add_argument("--from-cycle", type=int, default=None, help="first cycle index (default 3 / 0)")
     ap.add_argument("--solve", action="store_true", help="also run the solver for the achieved RMSE")
-    ap.add_argument("--variants", default="", help="comma list of bias, prior, known, now, w4")
+    ap.add_argument("--variants", default="", help="comma list of bias, prior, known, now, w4, proc")
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
     if a.cycles is None:

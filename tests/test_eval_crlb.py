@@ -428,7 +428,7 @@ def test_sensor_bound_on_a_simulation_orders_the_genies():
     """More knowledge never bounds higher: speeds known <= speed log <= no log; bias known <= bias prior;
     data of one more cycle (look-ahead) or of older cycles (window) never bounds higher; the shape part
     is below the north-frame RMS."""
-    from shoal.eval.crlb import crlb_for_sim
+    from shoal.eval.crlb import crlb_for_sim, motion_residual_sigma_m
     from shoal.sim import default_scenario, simulate
 
     res = simulate(default_scenario().with_updates(swarm={"n_robots": 5}, duration_s=20.0), rng=3)
@@ -437,6 +437,10 @@ def test_sensor_bound_on_a_simulation_orders_the_genies():
     biased = crlb_for_sim(res, noise=SensorNoise(speed="log", bias_sigma_deg=0.5), cycles=cyc)
     now = crlb_for_sim(res, noise=SensorNoise(speed="log"), cycles=cyc, lookahead_cycles=0)
     short = crlb_for_sim(res, noise=SensorNoise(speed="log"), cycles=cyc, window=1)
+    sw = motion_residual_sigma_m(res)
+    assert 0.0 < sw < 1.0
+    proc = crlb_for_sim(res, noise=SensorNoise(speed="log", process_sigma_m=sw), cycles=cyc)
+    assert np.all(proc.rms_m > b["log"].rms_m)
     tol = 1 + 1e-9
     assert np.all(b["log"].rms_m <= short.rms_m * tol) and short.rms_m[1] > b["log"].rms_m[1] * 1.01
     assert np.all(b["known"].rms_m <= b["log"].rms_m * tol) and np.all(b["log"].rms_m <= b["free"].rms_m * tol)

@@ -64,7 +64,7 @@ import numpy as np
 import scipy.linalg
 
 __all__ = ["Crlb", "LogBound", "MotionNoise", "SensorBound", "SensorNoise", "crlb", "crlb_for_log",
-           "crlb_for_sim", "crlb_sensors", "dead_reckon_track", "SimBound"]
+           "crlb_for_sim", "crlb_sensors", "dead_reckon_track", "motion_residual_sigma_m", "SimBound"]
 
 #: Eigenvalues below this fraction of the largest count as zero information.
 EIG_RTOL = 1e-9
@@ -616,6 +616,12 @@ class SensorNoise:
         (zero mean, this std, m/s): what a solver's speed-smoothness prior can
         bring at best if it were exactly right (hybrid bound).  ``None``: no
         prior.  Ignored with ``speed="known"``.
+    process_sigma_m : float or None
+        ``None`` (default): the motion beyond the dead reckoning is known
+        (genie).  A std in metres: it is unknown, a random walk in position
+        with independent zero-mean Gaussian steps of this std per axis per
+        interval between samples (linear within it) -- an indicative bound,
+        not a strict one (the real steps are neither Gaussian nor independent).
     """
 
     heading_sigma_deg: float = 2.0
@@ -624,6 +630,7 @@ class SensorNoise:
     bias_sigma_deg: float | None = None
     range_sigma_m: float = 0.1
     speed_change_sigma_mps: float | None = None
+    process_sigma_m: float | None = None
 
     def __post_init__(self):
         if not (self.heading_sigma_deg > 0 and math.isfinite(self.heading_sigma_deg)):
@@ -636,6 +643,8 @@ class SensorNoise:
             raise ValueError(f"bias_sigma_deg must be > 0 or None; got {self.bias_sigma_deg!r}")
         if not (self.range_sigma_m > 0 and math.isfinite(self.range_sigma_m)):
             raise ValueError(f"range_sigma_m must be > 0; got {self.range_sigma_m!r}")
+        if self.process_sigma_m is not None and not (self.process_sigma_m > 0):
+            raise ValueError(f"process_sigma_m must be > 0 or None; got {self.process_sigma_m!r}")
         if self.speed_change_sigma_mps is not None and not (self.speed_change_sigma_mps > 0):
             raise ValueError(f"speed_change_sigma_mps must be > 0 or None; got {self.speed_change_sigma_mps!r}")
 
@@ -836,26 +845,53 @@ def crlb_sensors(sample_robot, sample_t_s, sample_heading_deg, sample_speed_mps,
     # parameter layout per robot: a (2), heading (K), speed (K unless known), bias (1 if modelled)
     keep_speed = noise.speed != "known"
     has_bias = noise.bias_sigma_deg is not None
+    has_proc = noise.process_sigma_m is not None
     tracks, base, nxt = [], np.zeros(n, np.int64), 0
     for i in range(n):
         sel = np.flatnonzero(rob == i)
         sel = sel[np.argsort(ts[sel], kind="stable")]
-        if len(sel) == 0:
-            raise ValueError(f"robot {i} has no heartbeat sample: it cannot be dead-reckoned")
         K = len(sel)
+        if K == 0:  # never heard from: cannot be dead-reckoned, so it is not placed (its ranges dropped)
+            if i == origin:
+                raise ValueError(f"the origin (robot {i}) has no heartbeat sample: it cannot be dead-reckoned")
+            tracks.append(None)
+            base[i] = nxt
+            nxt += 2
+            continue
         tracks.append((sel, ts[sel], np.unwrap(hd[sel]), sp[sel], K))
         base[i] = nxt
-        nxt += 2 + K + (K if keep_speed else 0) + (1 if has_bias else 0)
+        nxt += 2 + K + (K if keep_speed else 0) + (1 if has_bias else 0) + (2 * K if has_proc else 0)
     dim = nxt
+
+    silent = np.array([tr_ is None for tr_ in tracks])
+    if silent.any():
+        ok = ~(silent[rx] | silent[tx])
+        rx, tx, trx, ttx, sep = rx[ok], tx[ok], trx[ok], ttx[ok], sep[ok]
+        if range_model_offset_m is not None:
+            range_model_offset_m = np.asarray(range_model_offset_m, float)[ok]
 
     def position_rows(i, t_at):
         """(m, 2, cols) Jacobian of robot i's positions at times t_at and the column indices."""
+        if tracks[i] is None:
+            return np.broadcast_to(np.eye(2), (len(t_at), 2, 2)).copy(), base[i] + np.arange(2)
         sel, t_i, psi_i, s_i, K = tracks[i]
         _, dX = dead_reckon_track(t_i, psi_i, s_i, t_at)
         if not keep_speed:
             dX = dX[:, :, :K]
         J = np.concatenate([np.broadcast_to(np.eye(2), (len(t_at), 2, 2)), dX], axis=2)
         cols = base[i] + np.arange(J.shape[2])
+        if has_proc:
+            # process steps: w_j moves the robot over its interval j (linear in time), and after it
+            w0 = base[i] + 2 + K + (K if keep_speed else 0) + (1 if has_bias else 0)
+            T_last = float(np.median(np.diff(t_i))) if K > 1 else 4.0
+            ends = np.r_[t_i[1:], t_i[-1] + T_last]
+            frac = np.clip((np.asarray(t_at, float)[:, None] - t_i[None, :]) / (ends - t_i)[None, :], 0.0, None)
+            frac[:, :-1] = np.minimum(frac[:, :-1], 1.0)
+            W = np.zeros((len(t_at), 2, 2 * K))
+            W[:, 0, 0::2] = frac
+            W[:, 1, 1::2] = frac
+            J = np.concatenate([J, W], axis=2)
+            cols = np.r_[cols, w0 + np.arange(2 * K)]
         return J, cols
 
     rows_i, cols_i, vals = [], [], []
@@ -877,6 +913,8 @@ def crlb_sensors(sample_robot, sample_t_s, sample_heading_deg, sample_speed_mps,
     # headings, speeds, bias priors (whitened rows)
     sh = math.radians(noise.heading_sigma_deg)
     for i in range(n):
+        if tracks[i] is None:
+            continue
         sel, t_i, psi_i, s_i, K = tracks[i]
         b = base[i]
         k = np.arange(K)
@@ -900,12 +938,19 @@ def crlb_sensors(sample_robot, sample_t_s, sample_heading_deg, sample_speed_mps,
             rows_i.append(np.array([r0])), cols_i.append(np.array([b + 2 + K + (K if keep_speed else 0)]))
             vals.append(np.array([1.0 / math.radians(noise.bias_sigma_deg)]))
             r0 += 1
+        if has_proc:
+            w0 = b + 2 + K + (K if keep_speed else 0) + (1 if has_bias else 0)
+            rows_i.append(r0 + np.arange(2 * K)), cols_i.append(w0 + np.arange(2 * K))
+            vals.append(np.full(2 * K, 1.0 / noise.process_sigma_m))
+            r0 += 2 * K
     import scipy.sparse
 
     J = scipy.sparse.csr_matrix((np.concatenate(vals), (np.concatenate(rows_i), np.concatenate(cols_i))),
                                 shape=(r0, dim))
     free = np.ones(dim, bool)
     free[base[origin]:base[origin] + 2] = False  # the gauge: the origin's first position held
+    for i in np.flatnonzero(silent):
+        free[base[i]:base[i] + 2] = False
     Jf = J[:, np.flatnonzero(free)]
     F = (Jf.T @ Jf).toarray()
 
@@ -941,7 +986,7 @@ def crlb_sensors(sample_robot, sample_t_s, sample_heading_deg, sample_speed_mps,
         model_err = dtheta.reshape(len(tq), n, 2) - (mq - mq[:, origin:origin + 1])
         model_err[:, origin] = 0.0
     cov = 0.5 * (cov + cov.transpose(0, 2, 1))
-    unplaced = unplaced.reshape(len(tq), n, 2).any(axis=2)
+    unplaced = unplaced.reshape(len(tq), n, 2).any(axis=2) | silent[None, :]
     per = np.sqrt(np.clip(np.einsum("qicic->qi", cov.reshape(len(tq), n, 2, n, 2)), 0.0, None))
     per[unplaced] = np.inf
     per[:, origin] = 0.0
@@ -956,17 +1001,20 @@ def crlb_sensors(sample_robot, sample_t_s, sample_heading_deg, sample_speed_mps,
         Pq = np.asarray(query_positions_m, float).reshape(len(tq), n, -1)[:, :, :2]
         cidx = np.ravel(np.column_stack([2 * idx, 2 * idx + 1]))
         for q in range(len(tq)):
-            if unplaced[q, idx].any():
+            iq = idx[~unplaced[q, idx]]
+            if len(iq) < 2:
                 continue
-            rot[q], shape[q] = _rotation_and_shape(cov[q][np.ix_(cidx, cidx)], Pq[q, idx] - Pq[q, origin])
+            cq = np.ravel(np.column_stack([2 * iq, 2 * iq + 1]))
+            rot[q], shape[q] = _rotation_and_shape(cov[q][np.ix_(cq, cq)], Pq[q, iq] - Pq[q, origin])
     m_rms = m_rot = None
     if model_err is not None:
-        m_rms = np.sqrt(np.mean(np.sum(model_err[:, others] ** 2, axis=2), axis=1))
+        m_rms = np.sqrt(np.mean(np.sum(model_err[:, others & ~silent] ** 2, axis=2), axis=1))
         m_rot = np.full(len(tq), np.nan)
         if query_positions_m is not None and len(idx) >= 2:
             for q in range(len(tq)):
-                c = Pq[q, idx] - Pq[q, idx].mean(axis=0)
-                d = model_err[q, idx]
+                iq = idx[~silent[idx]]
+                c = Pq[q, iq] - Pq[q, iq].mean(axis=0)
+                d = model_err[q, iq]
                 m_rot[q] = math.degrees(float(np.sum(c[:, 0] * d[:, 1] - c[:, 1] * d[:, 0]) / np.sum(c ** 2)))
     return SensorBound(per_robot_m=per, rms_m=rms, rotation_std_deg=rot, shape_rms_m=shape,
                        covariance=cov, n_parameters=int(free.sum()), model_error_m=model_err,
@@ -1013,10 +1061,11 @@ class SimBound:
     lookahead_cycles : int
         Cycles of data after the bounded one that were used.
     noise : SensorNoise
-    model_rms_m, model_rotation_deg : ndarray, shape (n,)
+    model_rms_m, model_rotation_deg, model_shape_m : ndarray, shape (n,)
         :attr:`SensorBound.model_rms_m` and ``model_rotation_deg``: the error
         an efficient estimator makes by taking the dead reckoning between
-        samples as exact (NaN when not computed).
+        samples as exact, and its RMS left after the best rigid motion
+        (NaN when not computed).
     """
 
     cycle: np.ndarray
@@ -1031,6 +1080,7 @@ class SimBound:
     noise: SensorNoise
     model_rms_m: np.ndarray | None = None
     model_rotation_deg: np.ndarray | None = None
+    model_shape_m: np.ndarray | None = None
 
 
 def _beyond_dead_reckoning(traj, s_rob, s_t, s_h, s_v, rob, t):
@@ -1044,6 +1094,30 @@ def _beyond_dead_reckoning(traj, s_rob, s_t, s_h, s_v, rob, t):
         p0 = traj.positions_at(s_t[sel[0]], i)[:2]
         out[m] = traj.positions_at(t[m], np.full(len(m), i))[:, :2] - p0 - X
     return out
+
+
+def motion_residual_sigma_m(result) -> float:
+    """Per-axis RMS (m) of what each interval's true displacement adds to its dead reckoning.
+
+    The dead reckoning is that of the TRUE heading and speed samples
+    (:func:`dead_reckon_track`), so this is the motion between heartbeats that
+    the samples do not show (wander, speed changes, current), the scale for
+    :attr:`SensorNoise.process_sigma_m`.
+    """
+    em, tr = result.emissions, result.trajectory
+    d = []
+    for i in range(len(result.ids)):
+        t = np.sort(em["t_true"][em["robot"] == i])
+        if len(t) < 2:
+            continue
+        h, v = tr.heading_speed_at(t, np.full(len(t), i))
+        X = dead_reckon_track(t, np.unwrap(np.deg2rad(h)), v, t)[0]
+        P = tr.positions_at(t, np.full(len(t), i))[:, :2]
+        d.append(np.diff(P - X, axis=0))
+    if not d:
+        raise ValueError("no robot has two heartbeats")
+    d = np.concatenate(d)
+    return float(np.sqrt(np.mean(d ** 2)))
 
 
 def crlb_for_sim(result, *, noise: SensorNoise | None = None, origin: int | None = None,
@@ -1121,7 +1195,7 @@ def crlb_for_sim(result, *, noise: SensorNoise | None = None, origin: int | None
     ks = np.arange(ep.n_cycles) if cycles is None else np.asarray(cycles, int)
     tqs = np.asarray(ep.boundaries, float)[ks + 1] if query_t_s is None else np.asarray(query_t_s, float)
     n = len(ids)
-    out = {f: [] for f in ("rms", "rot", "shape", "per", "mrms", "mrot")}
+    out = {f: [] for f in ("rms", "rot", "shape", "per", "mrms", "mrot", "mshape")}
     for k, tq in zip(ks, tqs):
         last = k + int(lookahead_cycles)
         first = 0 if int(window) == 0 else k - int(window) + 1
@@ -1143,7 +1217,26 @@ def crlb_for_sim(result, *, noise: SensorNoise | None = None, origin: int | None
         out["shape"].append(b.shape_rms_m[0]), out["per"].append(b.per_robot_m[0])
         out["mrms"].append(b.model_rms_m[0] if model_error else np.nan)
         out["mrot"].append(b.model_rotation_deg[0] if model_error else np.nan)
+        if model_error:
+            Pq = tr.positions_at(np.full(n, tq), np.arange(n))[:, :2]
+            keep = np.arange(n) != o
+            out["mshape"].append(_rigid_residual_rms(Pq[keep], b.model_error_m[0][keep]))
+        else:
+            out["mshape"].append(np.nan)
     return SimBound(cycle=ks, t_s=tqs, rms_m=np.array(out["rms"]), rotation_std_deg=np.array(out["rot"]),
                     shape_rms_m=np.array(out["shape"]), per_robot_m=np.array(out["per"]).reshape(len(ks), n),
                     ids=ids, origin=int(ids[o]), lookahead_cycles=int(lookahead_cycles), noise=noise,
-                    model_rms_m=np.array(out["mrms"]), model_rotation_deg=np.array(out["mrot"]))
+                    model_rms_m=np.array(out["mrms"]), model_rotation_deg=np.array(out["mrot"]),
+                    model_shape_m=np.array(out["mshape"]))
+
+
+def _rigid_residual_rms(q: np.ndarray, d: np.ndarray) -> float:
+    """RMS of small errors ``d`` (m, 2) at points ``q`` left after the best (linearised) rigid motion, m."""
+    m = len(q)
+    c = q - q.mean(axis=0)
+    rv = np.column_stack([-c[:, 1], c[:, 0]]).ravel()
+    B = np.column_stack([np.tile([1.0, 0.0], m), np.tile([0.0, 1.0], m), rv])
+    Q, _ = np.linalg.qr(B)
+    x = d.ravel()
+    r = x - Q @ (Q.T @ x)
+    return float(np.sqrt(r @ r / m))
