@@ -42,7 +42,16 @@ by one of two documented choices:
     ``U`` a basis of the constraints' null space.
 
 When odometry makes rotation observable the two choices give the same
-``cov(q)`` (tested).  A robot that the data cannot place (no range to it, or a single one) gets an
+``cov(q)`` (tested).
+
+The simulator's own sensor model
+--------------------------------
+:func:`crlb_sensors` (and :func:`crlb_for_sim` for a ``SimResult``) bound the
+configuration with the heartbeat samples themselves as measurements: one
+compass heading (and speed) per heartbeat, entering the dead reckoning of both
+intervals it touches, ranges at their own times, optional compass bias, the
+motion between samples known (or, indicatively, a random walk).  See the
+comment block above :class:`SensorNoise` and ``docs/bounds.md``.  A robot that the data cannot place (no range to it, or a single one) gets an
 infinite bound rather than the pseudo-inverse's misleading number; with
 ``gauge="pinv"`` such robots are marginalised out before the inverse, so they
 do not move the alignment of the others.
