@@ -33,10 +33,13 @@ exactly; ``now`` no look-ahead (only heartbeats up to the bounded cycle);
 simulated per-interval size (``motion_residual_sigma_m``) -- indicative, not
 a strict bound (the real steps are neither Gaussian nor independent).
 
-Run:
-  python benchmarks/bound_rmse.py --case sparse60 --seeds 20 --cycles 15 --solve
-  python benchmarks/bound_rmse.py --case heading --robots 20 --cycles 6 --seeds 20 --solve --variants prior,known
+Run (the tables of docs/bounds.md):
+  python benchmarks/bound_rmse.py --case sparse60 --cycles 15 --seeds 20 --solve
+  python benchmarks/bound_rmse.py --case sparse60 --cycles 15 --seeds 5 --variants bias,now,w4,proc
+  python benchmarks/bound_rmse.py --case heading --robots 20 --cycles 6 --seeds 20 --solve \
+      --variants prior,known,bias,now,w4,proc
   python benchmarks/bound_rmse.py --case heading --robots 4 --cycles 7 --seeds 20 --variants prior,known
+  python benchmarks/bound_rmse.py --case heading --robots 3 --cycles 9 --seeds 20 --variants prior,known
 """
 
 from __future__ import annotations
