@@ -133,7 +133,8 @@ def _solve_h(H, B: np.ndarray, rows: np.ndarray | None = None):
         if lu is None and B.ndim == 1:
             # one right-hand side (rotation std): CG preconditioned with the last LM factor of the
             # same pattern (the damped H of the fit's last steps) avoids a new factorisation
-            A = sp.csc_matrix(H + sp.diags(np.zeros(H.shape[0]), format="csc"))
+            A = sp.csc_matrix(H)   # the pattern as assembled (explicit zeros kept, as in the LM's factors)
+            A.sort_indices()
             pre = _LAST_FACTOR.get(_pattern_key(A))
             if pre is not None:
                 out = _pcg(A, np.asarray(B, float), pre)
@@ -203,6 +204,9 @@ def relative_covariance(win, fit: Fit, H: np.ndarray | None = None) -> np.ndarra
     """
     H = _normal_matrix(win, fit) if H is None else H
     cols = _last_node_cols(win)
+    Cl = _last_node_cov_blocks(win, H) if sp.issparse(H) else None
+    if Cl is not None:
+        return _relative_from_last(win, Cl.reshape(win.n, 2, win.n, 2))
     if sp.issparse(H):   # unit right-hand sides, made dense a chunk at a time
         E = sp.csc_matrix((np.ones(2 * win.n), (cols.ravel(), np.arange(2 * win.n))), shape=(win.n_x, 2 * win.n))
     else:
@@ -212,9 +216,85 @@ def relative_covariance(win, fit: Fit, H: np.ndarray | None = None) -> np.ndarra
     out = np.full((win.n, 2, 2), np.nan)
     if C is None:
         return out
-    Cl = C.reshape(win.n, 2, win.n, 2)                       # cov between last-node entries
+    return _relative_from_last(win, C.reshape(win.n, 2, win.n, 2))
+
+
+def _relative_from_last(win, Cl: np.ndarray) -> np.ndarray:
+    """Per-robot covariance of ``q_i = P[i, -1] - P[o, -1]`` from the last-node covariance (n, 2, n, 2)."""
     o = win.origin
+    out = np.full((win.n, 2, 2), np.nan)
     for i in range(win.n):
         out[i] = Cl[i, :, i, :] + Cl[o, :, o, :] - Cl[i, :, o, :] - Cl[o, :, i, :]
     out[o] = 0.0
     return out
+
+
+def _node_groups(win) -> list[np.ndarray]:
+    """Columns of ``x`` per node: node ``m``'s free positions, then the heading offset of interval ``m``."""
+    cm = win.colmap()
+    groups = []
+    for m in range(win.n_nodes):
+        c = cm[:, m, :].ravel()
+        c = c[c >= 0]
+        if win.n_delta and m < win.n_nodes - 1:
+            c = np.concatenate([c, [win.n_p + m]])
+        groups.append(c.astype(np.int64))
+    return groups
+
+
+def _last_node_cov_blocks(win, H) -> np.ndarray | None:
+    """``(H^-1)`` restricted to the last node's columns, (2n, 2n) in (robot, axis) order, by block elimination.
+
+    The window's unknowns, grouped by node (each node's positions with the
+    heading offset of the interval it starts), give ``H`` a block-banded
+    structure: odometry, heading offsets and ranges couple a node only to
+    its neighbours (a range whose two ends fall in adjacent intervals reaches
+    one node further; the band is read from ``H``).  Eliminating the groups
+    0..M-1 in order by dense block Cholesky leaves the Schur complement on
+    the last node, whose inverse is the covariance wanted: the same numbers
+    as ``2n`` solves with a sparse factor of ``H`` (the dense fixed-lag prior
+    on node 0 included), at the cost of ``M`` dense factorisations of
+    ``2n x 2n`` blocks instead of a sparse factor with the prior's fill.
+    Only for the Method-1 :class:`~shoal.solve._window.Window`; None when it does not
+    apply or a block is not positive definite (the caller then solves with a sparse factor).
+    """
+    from shoal.solve._window import Window
+    if type(win) is not Window:
+        return None
+    groups = _node_groups(win)
+    M = len(groups) - 1
+    gof = np.full(win.n_x, -1, np.int64)
+    for m, c in enumerate(groups):
+        gof[c] = m
+    if np.any(gof < 0):
+        return None
+    Hc = sp.csr_matrix(H)
+    Hcoo = Hc.tocoo()
+    band = int(np.max(np.abs(gof[Hcoo.row] - gof[Hcoo.col]))) if Hcoo.nnz else 0
+    band = max(band, 1)
+    A = {}
+    for i in range(M + 1):
+        Hi = Hc[groups[i]]
+        for j in range(max(0, i - band), i + 1):
+            A[i, j] = Hi[:, groups[j]].toarray()
+    try:
+        for k in range(M):
+            Lkk = np.linalg.cholesky(A[k, k])
+            below = range(k + 1, min(k + band, M) + 1)
+            for i in below:
+                A[i, k] = sla.solve_triangular(Lkk, A[i, k].T, lower=True, check_finite=False).T
+            for i in below:
+                for j in range(k + 1, i + 1):
+                    A[i, j] = A[i, j] - A[i, k] @ A[j, k].T
+        S = A[M, M]
+        c = sla.cho_factor(0.5 * (S + S.T), lower=True, check_finite=False)
+        C = sla.cho_solve(c, np.eye(len(S)), check_finite=False)
+    except (np.linalg.LinAlgError, ValueError):
+        return None
+    if not np.all(np.isfinite(C)):
+        return None
+    # the last group is node M's positions in (robot, axis) order, all free (the gauge is at node 0)
+    last = _last_node_cols(win).ravel()
+    if not np.array_equal(groups[M], last):
+        return None
+    return C

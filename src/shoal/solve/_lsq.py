@@ -23,7 +23,7 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
 
-__all__ = ["LMResult", "huber_weights", "levenberg_marquardt", "sparse_factor"]
+__all__ = ["LMResult", "add_diagonal", "huber_weights", "levenberg_marquardt", "sparse_factor"]
 
 
 @dataclass(frozen=True)
@@ -133,11 +133,33 @@ class _Factors:
         return lu.solve(b)
 
 
+def add_diagonal(H: sp.spmatrix, d: np.ndarray) -> sp.csc_matrix:
+    """``H + diag(d)`` (a new CSC matrix) with the sparsity pattern of ``H`` kept as it is.
+
+    ``H + sp.diags(d)`` drops explicit zeros (e.g. the entries of ranges
+    rejected as outliers, whose weights are 0), so the pattern -- the key of
+    the factor reused by :class:`_Factors` -- would change between the
+    outlier rounds of one window and force a new factorisation each round.
+    When ``H`` stores every diagonal entry the diagonal is added in place of
+    a copy; otherwise it falls back to the sparse sum.
+    """
+    A = sp.csc_matrix(H, copy=True)
+    A.sort_indices()
+    n = A.shape[0]
+    cnt = np.diff(A.indptr)
+    cols = np.repeat(np.arange(n), cnt)
+    pos = np.flatnonzero(A.indices == cols)
+    if pos.size != n:
+        return sp.csc_matrix(H + sp.diags(d, format="csc"))
+    A.data[pos] += d
+    return A
+
+
 def _damped_step(H, g, damp, sparse: bool, factors: "_Factors | None" = None):
     """``-(H + diag(damp))^-1 g``, or None when the damped matrix cannot be factorised."""
     try:
         if sparse:
-            A = sp.csc_matrix(H + sp.diags(damp, format="csc"))
+            A = add_diagonal(H, damp)
             step = -(factors.solve(A, g) if factors is not None else sparse_factor(A).solve(g))
             return step if np.all(np.isfinite(step)) else None
         c = sla.cho_factor(H + np.diag(damp), check_finite=False)

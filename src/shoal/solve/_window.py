@@ -35,6 +35,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.linalg as sla
 import scipy.sparse as sp
 
 from shoal.solve._kernels import HAVE_NUMBA, accumulate_normal
@@ -343,11 +344,23 @@ class Window:
             if self.n_prior and bi == len(blocks) - 1:   # dense prior block: add directly
                 cc = c[0]
                 vw = v * ww[:, None]
-                H[np.ix_(cc, cc)] += v.T @ vw
+                H[np.ix_(cc, cc)] += self._prior_gram(v, ww)
                 np.add.at(g, cc, vw.T @ ee)
                 continue
             accumulate_normal(H, g, c, v, ww, ee)
         return H, g
+
+    def _prior_gram(self, v: np.ndarray, ww: np.ndarray) -> np.ndarray:
+        """``v^T diag(ww) v`` of the prior rows ``v`` (k, 2n): ``v^T v`` once per window, then
+        only the rows whose (Huber) weight is not 1 are corrected (a rank-few update)."""
+        if not hasattr(self, "_pgram"):
+            object.__setattr__(self, "_pgram", v.T @ v)
+        G = self._pgram
+        d = ww - 1.0
+        nz = np.flatnonzero(d)
+        if nz.size:
+            G = G + (v[nz].T * d[nz]) @ v[nz]
+        return G
 
     def _sparse_pattern(self, blocks):
         """CSC structure of ``H`` (every block's entries and the diagonal) and each entry's slot."""
@@ -386,10 +399,10 @@ class Window:
             vw = v * ww[:, None]
             if self.n_prior and bi == len(blocks) - 1:
                 cc = c[0]
-                data += np.bincount(slots[bi], weights=(v.T @ vw).ravel(), minlength=nnz)
+                _scatter_add(data, slots[bi], self._prior_gram(v, ww).ravel())
                 np.add.at(g, cc, vw.T @ ee)
                 continue
-            data += np.bincount(slots[bi], weights=(vw[:, :, None] * v[:, None, :]).ravel(), minlength=nnz)
+            _scatter_outer(data, slots[bi], np.ascontiguousarray(vw), np.ascontiguousarray(v))
             g += np.bincount(c.ravel(), weights=(vw * ee[:, None]).ravel(), minlength=nx)
         return sp.csc_matrix((data, indices, indptr), shape=(nx, nx)), g
 
@@ -536,10 +549,12 @@ def marginal_prior(win: Window, x: np.ndarray, keep: np.ndarray) -> tuple[np.nda
             vals.append(-dRD / s)
         rows_c.append(np.stack(cols, axis=1))
         rows_v.append(np.stack(vals, axis=1))
-    H = np.zeros((nv, nv))
-    for c, v in zip(rows_c, rows_v):
-        idx = (c[:, :, None] * nv + c[:, None, :]).ravel()
-        H += np.bincount(idx, weights=(v[:, :, None] * v[:, None, :]).ravel(), minlength=nv * nv).reshape(nv, nv)
+    # J^T J of these rows, summed sparse (COO duplicates add up) and made dense once
+    ii = np.concatenate([np.broadcast_to(c[:, :, None], c.shape + (c.shape[1],)).ravel() for c in rows_c])
+    jj = np.concatenate([np.broadcast_to(c[:, None, :], c.shape[:1] + (c.shape[1], c.shape[1])).ravel()
+                         for c in rows_c])
+    vv = np.concatenate([(v[:, :, None] * v[:, None, :]).ravel() for v in rows_v])
+    H = sp.coo_matrix((vv, (ii, jj)), shape=(nv, nv)).toarray()
     if win.n_delta:
         H[4 * n, 4 * n] += 1.0 / win.sigma_delta ** 2
     else:
@@ -551,7 +566,12 @@ def marginal_prior(win: Window, x: np.ndarray, keep: np.ndarray) -> tuple[np.nda
     k = np.arange(2 * n, 4 * n)
     Hmm = H[np.ix_(m, m)]
     Hmk = H[np.ix_(m, k)]
-    Lam = H[np.ix_(k, k)] - Hmk.T @ np.linalg.solve(Hmm, Hmk)
+    try:   # Hmm is positive definite (node 0's odometry terms): Schur complement by Cholesky
+        C = np.linalg.cholesky(Hmm)
+        Wk = sla.solve_triangular(C, Hmk, lower=True, check_finite=False)
+        Lam = H[np.ix_(k, k)] - Wk.T @ Wk
+    except np.linalg.LinAlgError:
+        Lam = H[np.ix_(k, k)] - Hmk.T @ np.linalg.solve(Hmm, Hmk)
     Lam = 0.5 * (Lam + Lam.T)
     mu = P[:, 1] - P[win.origin, 1]
     return win.robots.copy(), Lam, mu
@@ -589,11 +609,37 @@ def prior_for(win: Window, robots: np.ndarray, Lam: np.ndarray, mu: np.ndarray) 
     return win.with_prior(L, m)
 
 
+def _scatter_add(data: np.ndarray, slots: np.ndarray, vals: np.ndarray) -> None:
+    """``data[slots] += vals`` with repeated slots summed (numpy reference of the kernel)."""
+    data += np.bincount(slots, weights=vals, minlength=len(data))
+
+
+def _scatter_outer(data: np.ndarray, slots: np.ndarray, vw: np.ndarray, v: np.ndarray) -> None:
+    """``data[slots] += (vw[:, :, None] * v[:, None, :]).ravel()`` (row-block products into CSC slots)."""
+    data += np.bincount(slots, weights=(vw[:, :, None] * v[:, None, :]).ravel(), minlength=len(data))
+
+
 # ---------------------------------------------------------------------------------------
 # compiled range rows (numba; the numpy paths above are the reference and the fallback)
 
 if HAVE_NUMBA:  # pragma: no branch
     import numba
+
+    @numba.njit(cache=True, nogil=True)
+    def _scatter_add(data, slots, vals):  # noqa: F811  (compiled version of the reference above)
+        for q in range(len(slots)):
+            data[slots[q]] += vals[q]
+
+    @numba.njit(cache=True, nogil=True)
+    def _scatter_outer(data, slots, vw, v):  # noqa: F811
+        m, k = v.shape
+        p = 0
+        for r in range(m):
+            for i in range(k):
+                a = vw[r, i]
+                for j in range(k):
+                    data[slots[p]] += a * v[r, j]
+                    p += 1
 
     @numba.njit(cache=True, nogil=True)
     def _range_residuals(P, a, ma, wa, dlta, b, mb, wb, dltb, dz, r, sig, out):

@@ -550,10 +550,14 @@ def solve_swarm(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions(),
             gps = _placeable(ep, base, np.flatnonzero(wanted & ~np.isin(np.arange(n), base)), k0, k, recent=2)
             robots = np.concatenate([base, np.array(gps, np.int64)])
 
+            carried: list = []   # the track's marginal prior, computed once per cycle
+
             def start(robots):
                 fw = make_window(ep, robots, origin, k0, k, noise=opts.noise)
                 if opts.carry_prior and k0 == track.win.cycles[0] + 1:
-                    fw = prior_for(fw, *marginal_prior(track.win, track.fit.x, track.fit.keep))
+                    if not carried:
+                        carried.append(marginal_prior(track.win, track.fit.x, track.fit.keep))
+                    fw = prior_for(fw, *carried[0])
                 P = np.full((fw.n, fw.n_nodes, 2), np.nan)
                 P[:len(stay)] = P_old
                 for q, j in enumerate(sorted(join)):
