@@ -406,15 +406,22 @@ def _trackable(ep: Epochs, robots: np.ndarray, origin: int, k0: int, k: int, rec
     stays.  Robots not yet tracked may join on the same terms.
     """
     _, c = _pair_ranges(ep, max(k0, k - recent + 1), k)
-    keep = set(int(r) for r in robots)
-    changed = True
-    while changed:
-        changed = False
-        for j in sorted(keep):
-            if j != origin and sum(1 for q in keep if q != j and c[j, q] > 0) < 3:
-                keep.discard(j)
-                changed = True
-    return np.array([origin] + sorted(keep - {origin}), np.int64)
+    # peeling to the largest set in which every member but the origin has >= 3 ranged members:
+    # that set is unique (removing a robot only lowers the others' counts), so removing every
+    # robot below 3 at once gives the same set as removing them one by one
+    A = np.asarray(c) > 0
+    A = A & ~np.eye(len(A), dtype=bool)
+    keep = np.zeros(len(A), bool)
+    keep[np.asarray(robots, np.int64)] = True
+    while True:
+        deg = A[:, keep].sum(axis=1)
+        bad = keep & (deg < 3)
+        bad[origin] = False
+        if not bad.any():
+            break
+        keep &= ~bad
+    keep[origin] = False
+    return np.concatenate([[origin], np.flatnonzero(keep)]).astype(np.int64)
 
 
 def _transfer(cwin: Window, cbase: Fit, cf: Fit, fwin: Window, Pbase: np.ndarray) -> np.ndarray:

@@ -352,7 +352,10 @@ class Window:
 
     def _prior_gram(self, v: np.ndarray, ww: np.ndarray) -> np.ndarray:
         """``v^T diag(ww) v`` of the prior rows ``v`` (k, 2n): ``v^T v`` once per window, then
-        only the rows whose (Huber) weight is not 1 are corrected (a rank-few update)."""
+        only the rows whose (Huber) weight is not 1 are corrected (a rank-few update).
+
+        ``v`` is always this window's prior block of :meth:`_blocks` (it depends on the window only).
+        """
         if not hasattr(self, "_pgram"):
             object.__setattr__(self, "_pgram", v.T @ v)
         G = self._pgram

@@ -1,0 +1,133 @@
+"""Issue 5, scale: the faster solve paths of large joint windows pinned to the old ones on a small case."""
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+
+@pytest.fixture(scope="module")
+def prior_window():
+    """A 30-robot joint window with the fixed-lag prior (dense block on node 0), its fit, and its normal matrix."""
+    import shoal.solve._window as W
+    from shoal.sim import default_scenario, simulate
+    from shoal.solve import build_epochs
+    from shoal.solve._fit import _normal_matrix, fit_window
+
+    sc = default_scenario().with_updates(
+        swarm={"n_robots": 30, "cluster_radius_m": 45.0, "min_separation_m": 5.0}, duration_s=28.0,
+        motion={"swarm_radius_m": 45.0, "wander_dps": 4.0}, acoustics={"max_range_m": 40.0})
+    res = simulate(sc, rng=11)
+    ep = build_epochs(res.heartbeats)
+    robots = np.arange(ep.n_robots)
+
+    def truth(win):
+        return np.stack([res.positions_at(np.full(ep.n_robots, t), ep.ids)[:, :2] for t in win.nodes_t], axis=1)
+
+    saved = W.SPARSE_MIN_UNKNOWNS
+    W.SPARSE_MIN_UNKNOWNS = 1   # the sparse path, as for hundreds of robots
+    try:
+        w0 = W.make_window(ep, robots, 0, 1, 3)
+        prior = W.marginal_prior(w0, w0.pack(truth(w0)), np.ones(w0.n_ranges, bool))
+        win = W.prior_for(W.make_window(ep, robots, 0, 2, 4), *prior)
+        tr = truth(win)
+        x0 = win.pack(tr + 0.3 * np.random.default_rng(0).standard_normal(tr.shape))
+        fit = fit_window(win, x0)
+        H = _normal_matrix(win, fit)
+    finally:
+        W.SPARSE_MIN_UNKNOWNS = saved
+    assert sp.issparse(H) and win.n_prior > 0
+    return win, fit, H
+
+
+def test_add_diagonal_keeps_explicit_zeros_and_adds_the_diagonal():
+    from shoal.solve._lsq import _pattern_key, add_diagonal
+    H = sp.csc_matrix((np.array([2.0, 0.0, 0.0, 3.0, 1.0]), np.array([0, 1, 0, 1, 2]), np.array([0, 2, 4, 5])),
+                      shape=(3, 3))   # explicit zeros at (1, 0) and (0, 1): a rejected range's entries
+    d = np.array([0.5, 0.25, 1.0])
+    A = add_diagonal(H, d)
+    assert A.nnz == H.nnz == 5                                       # the sparse sum would drop the zeros
+    assert sp.csc_matrix(H + sp.diags(d)).nnz == 3
+    assert np.array_equal(A.toarray(), (H + sp.diags(d)).toarray())
+    assert _pattern_key(A) == _pattern_key(add_diagonal(H, 2 * d))   # same pattern, so the factor is reused
+    assert np.array_equal(H.data, [2.0, 0.0, 0.0, 3.0, 1.0])         # H itself is left alone
+    # no stored diagonal entry: falls back to the sparse sum
+    B = sp.csc_matrix(np.array([[0.0, 1.0], [1.0, 0.0]]))
+    assert np.array_equal(add_diagonal(B, np.ones(2)).toarray(), [[1.0, 1.0], [1.0, 1.0]])
+
+
+def test_block_elimination_covariance_equals_the_sparse_factor_solves(prior_window, monkeypatch):
+    """The node-by-node elimination gives the covariance of 2n solves with a sparse factor of H."""
+    import shoal.solve._fit as F
+    win, fit, H = prior_window
+    new = F.relative_covariance(win, fit, H)
+    # the block route runs on this window (and declines a window that is not Method 1's)
+    assert F._last_node_cov_blocks(win, H) is not None
+    assert F._last_node_cov_blocks(object(), H) is None
+    monkeypatch.setattr(F, "_last_node_cov_blocks", lambda w, h: None)   # the old path
+    old = F.relative_covariance(win, fit, F._normal_matrix(win, fit))
+    assert np.all(np.isfinite(new)) and np.all(new[np.arange(win.n) != win.origin, 0, 0] > 0)
+    assert np.allclose(new, old, rtol=1e-8, atol=1e-14)
+
+
+def test_cached_prior_gram_equals_the_weighted_product(prior_window):
+    """``L^T W L`` from the per-window Gram and a correction of the rows whose Huber weight is not 1."""
+    win, fit, _ = prior_window
+    v = win._blocks(fit.x)[-1][1]   # the prior rows as the normal equations see them (fixed columns zeroed)
+    assert v.shape == win.prior_L.shape
+    w = np.ones(len(v))
+    w[[3, 17, 40]] = [0.3, 0.7, 0.0]
+    G1 = win._prior_gram(v, np.ones(len(v)))
+    G2 = win._prior_gram(v, w)
+    assert np.allclose(G1, v.T @ v, rtol=1e-12, atol=1e-10)
+    assert np.allclose(G2, v.T @ (v * w[:, None]), rtol=1e-12, atol=1e-10)
+
+
+def test_marginal_prior_by_cholesky_equals_the_schur_complement(prior_window, monkeypatch):
+    """The fixed-lag prior by Cholesky equals the one by a plain dense solve (the fallback, the old route)."""
+    import shoal.solve._window as W
+    win, fit, _ = prior_window
+    robots, Lam, mu = W.marginal_prior(win, fit.x, fit.keep)
+
+    def refuse(a):
+        raise np.linalg.LinAlgError("forced")
+
+    monkeypatch.setattr(W.np.linalg, "cholesky", refuse)
+    r2, Lam2, mu2 = W.marginal_prior(win, fit.x, fit.keep)
+    monkeypatch.undo()
+    assert np.array_equal(robots, r2) and np.array_equal(mu, mu2)
+    assert np.allclose(Lam, Lam2, rtol=1e-9, atol=1e-9 * np.abs(Lam2).max())
+    assert Lam.shape == (2 * win.n, 2 * win.n) and np.allclose(Lam, Lam.T)
+    # translation is not constrained: both axes' common shifts are in the null space
+    for ax in (0, 1):
+        t = np.zeros((win.n, 2))
+        t[:, ax] = 1.0
+        assert np.linalg.norm(Lam @ t.ravel()) <= 1e-6 * np.linalg.norm(Lam)
+    ev = np.linalg.eigvalsh(Lam)
+    assert ev.min() >= -1e-8 * ev.max()   # positive semi-definite
+
+
+def test_trackable_peeling_at_once_equals_one_by_one(monkeypatch):
+    """``_trackable`` removes every robot below 3 ranged members at once: the same set as the old loop."""
+    import shoal.solve._speed as S
+
+    def one_by_one(c, robots, origin):   # the former implementation
+        keep = set(int(r) for r in robots)
+        changed = True
+        while changed:
+            changed = False
+            for j in sorted(keep):
+                if j != origin and sum(1 for q in keep if q != j and c[j, q] > 0) < 3:
+                    keep.discard(j)
+                    changed = True
+        return np.array([origin] + sorted(keep - {origin}), np.int64)
+
+    rng = np.random.default_rng(5)
+    for trial in range(40):
+        n = int(rng.integers(5, 40))
+        c = (rng.random((n, n)) < rng.uniform(0.05, 0.4)).astype(int) * rng.integers(1, 4, (n, n))
+        c = np.triu(c, 1) + np.triu(c, 1).T
+        robots = np.sort(rng.choice(n, int(rng.integers(3, n + 1)), replace=False))
+        origin = int(robots[rng.integers(len(robots))])
+        monkeypatch.setattr(S, "_pair_ranges", lambda ep, a, b, c=c: (None, c))
+        got = S._trackable(None, robots, origin, 0, 3)
+        assert np.array_equal(got, one_by_one(c, robots, origin)), trial
