@@ -13,15 +13,21 @@ range-limited) over 10 cycles under 60 s, memory under 4 GiB.  Printed:
    cycle (the clusters' Method 1 solutions memoised): what a cycle costs
    once every cluster is committed.
 3. ``full solve``: ``shoal.solve`` on the whole log (clusters searched by
-   Method 1, merged, tracked), time per cycle split into cycles where
-   clusters were solved and tracking cycles (``--full`` robots; 0 skips).
+   Method 1, merged, tracked): CPU seconds per cycle (the driver's own
+   per-cycle timer switched to CPU time), the cycles over 1 s, and the CPU
+   of the clusters' Method 1 searches per cycle in which they ran
+   (``--full`` robots; none skips).  ``--save`` / ``--compare`` keep the
+   estimates and compare them with another checkout's (same minimum?).
 4. ``driver ... replaced by the truth`` (``--oracle``): the same driver with
    the clusters' Method 1 solutions taken from the truth, for swarms where
    Method 1 on every cluster is too slow to benchmark (1000 robots), over
    ``--oracle-cycles`` cycles: the cost of merging, refining and tracking.
 5. ``normal matrix ... prior`` (``--prior-cost``): non-zeros of one joint
    window's normal matrix and of its factor, and the factorisation CPU,
-   without and with the fixed-lag prior (a dense block on node 1).
+   without and with the fixed-lag prior (a dense block on node 1); then
+   the prior kept apart: conjugate-gradient iterations on the full matrix
+   preconditioned with the factor of the sparse part alone, against a
+   factor of the full matrix at another damping (what LM's later steps use).
 6. Peak resident memory of the process (``ru_maxrss``).
 
 Wall-clock seconds (``_s``) and CPU seconds of this process (``_cpu_s``) are
@@ -31,7 +37,8 @@ compare (one BLAS thread, one core).
 Scenarios: ``examples/sparse200.toml`` scaled to ``n`` robots at the same
 density (disk radius ``125 m * sqrt(n / 200)``), pings heard to 50 m.
 
-Run:  python benchmarks/bench_swarm.py [--fit 200 1000] [--track 200] [--oracle 1000] [--full 200] [--full-cycles 8] [--json OUT]
+Run:  python benchmarks/bench_swarm.py [--fit 200 1000] [--track 200] [--oracle 1000] [--prior-cost 1000]
+      [--full 200 1000] [--full-cycles 8] [--save NPZ | --compare NPZ] [--json OUT]
 """
 
 from __future__ import annotations
@@ -207,7 +214,7 @@ def prior_cost(n: int, window: int, seed: int) -> list[dict]:
 
     w0 = W.make_window(ep, robots, 0, 1, window)
     prior = W.marginal_prior(w0, truth(w0), np.ones(w0.n_ranges, bool))
-    rows = []
+    rows, mats = [], {}
     for name, win in (("no prior", W.make_window(ep, robots, 0, 2, window + 1)),
                       ("fixed-lag prior", W.prior_for(W.make_window(ep, robots, 0, 2, window + 1), *prior))):
         x = truth(win)
@@ -215,25 +222,117 @@ def prior_cost(n: int, window: int, seed: int) -> list[dict]:
         H = sp.csc_matrix(win.normal_equations(x, e, np.ones(e.size))[0])
         c0 = time.process_time()
         lu = sparse_factor(H + sp.diags(1e-6 * H.diagonal()))
+        mats[name] = (H, lu)
         rows.append({"case": f"normal matrix {n} robots, {name}", "nnz_H": int(H.nnz), "nnz_L": int(lu.L.nnz),
                      "factor_cpu_s": round(time.process_time() - c0, 2)})
+    # the prior kept apart: CG on the full matrix preconditioned with the factor of the sparse part alone,
+    # against CG preconditioned with a factor of the full matrix at another damping (what LM's later steps do)
+    (S, lu_s), (Hp, lu_p) = mats["no prior"], mats["fixed-lag prior"]
+    A = Hp + sp.diags(5e-6 * Hp.diagonal())
+    b = np.random.default_rng(seed).standard_normal(A.shape[0])
+    for name, M in (("sparse part's factor (prior apart)", lu_s), ("full factor, other damping", lu_p)):
+        c0 = time.process_time()
+        it = _pcg_iterations(A, b, M)
+        rows.append({"case": f"CG on the prior-including matrix {n} robots, preconditioner: {name}",
+                     "iterations_to_1e-10": it, "cg_cpu_s": round(time.process_time() - c0, 2)})
     return rows
 
 
-def full_solve(n: int, cycles: int, seed: int) -> dict:
+def _pcg_iterations(A, b, M, rtol: float = 1e-10, max_iter: int = 500):
+    """Iterations of conjugate gradients on ``A x = b`` preconditioned with ``M.solve`` to a relative residual ``rtol``."""
+    x = M.solve(b)
+    r = b - A @ x
+    nb = float(np.linalg.norm(b))
+    z = M.solve(r)
+    p = z.copy()
+    rz = float(r @ z)
+    for it in range(max_iter):
+        if float(np.linalg.norm(r)) <= rtol * nb:
+            return it
+        Ap = A @ p
+        a = rz / float(p @ Ap)
+        x += a * p
+        r -= a * Ap
+        z = M.solve(r)
+        rz_new = float(r @ z)
+        p = z + (rz_new / rz) * p
+        rz = rz_new
+    return None
+
+
+class _CpuClock:
+    """Stands in for the ``time`` module inside ``shoal.solve.swarm``: its per-cycle timer reads CPU seconds.
+
+    The driver reads the timer twice per cycle (start, end), so ``cycle`` counts the cycles begun.
+    """
+
+    def __init__(self):
+        self.calls = 0
+
+    @property
+    def cycle(self) -> int:
+        return (self.calls - 1) // 2
+
+    def perf_counter(self) -> float:
+        self.calls += 1
+        return time.process_time()
+
+
+def full_solve(n: int, cycles: int, seed: int, save: str | None = None, compare: str | None = None) -> dict:
+    """``shoal.solve`` on the whole simulated log, with per-cycle CPU seconds.
+
+    ``per_cycle_cpu_s`` is each cycle's ``solve_time_s`` with the swarm
+    driver's timer switched to process CPU time (on a loaded machine the
+    wall clock mostly measures the other processes); ``cluster_search_cpu_s``
+    is the part spent in the clusters' Method 1 (``_cluster_solution``),
+    per cycle in which it ran.  Wall seconds of the whole solve are printed too.
+    """
+    import shoal.solve.swarm as S
     from shoal.solve import solve
+    from threadpoolctl import threadpool_limits
     res = _simulate(n, cycles, seed)
-    c0 = time.process_time()
-    t0 = time.perf_counter()
-    sol = solve(res.heartbeats, method="speed")
-    total = time.perf_counter() - t0
-    cpu = time.process_time() - c0
+    orig = S._cluster_solution
+    spent: dict[int, float] = {}
+    clock = _CpuClock()
+
+    def timed(ep_, cl, k0, k1, opts):
+        c = time.process_time()
+        out = orig(ep_, cl, k0, k1, opts)
+        spent[clock.cycle] = spent.get(clock.cycle, 0.0) + time.process_time() - c
+        return out
+
+    S._cluster_solution, S.time = timed, clock
+    try:
+        with threadpool_limits(limits=1, user_api="blas"):
+            c0 = time.process_time()
+            t0 = time.perf_counter()
+            sol = solve(res.heartbeats, method="speed")
+            total = time.perf_counter() - t0
+            cpu = time.process_time() - c0
+    finally:
+        S._cluster_solution, S.time = orig, time
+    per = [c.solve_time_s for c in sol.cycles]
     track = [c.solve_time_s for c in sol.cycles if "tracking the merged swarm" in c.message]
-    other = [c.solve_time_s for c in sol.cycles if "tracking the merged swarm" not in c.message]
+    est = {"positions": np.stack([c.positions for c in sol.cycles]), "sigma": np.stack([c.sigma for c in sol.cycles]),
+           "status": np.stack([c.robot_status.astype(str) for c in sol.cycles]),
+           "rotation_std_deg": np.array([c.rotation_std_deg for c in sol.cycles])}
+    same = None
+    if compare:   # the estimates of another checkout (saved by --save): are they the same?
+        ref = np.load(compare)
+        same = {"status_equal": bool(np.array_equal(ref["status"], est["status"])),
+                "max_position_diff_m": float(np.nanmax(np.abs(ref["positions"] - est["positions"]))),
+                "max_sigma_diff_m": float(np.nanmax(np.abs(ref["sigma"] - est["sigma"]))),
+                "max_rotation_std_diff_deg": float(np.nanmax(np.abs(np.where(
+                    np.isfinite(ref["rotation_std_deg"]), ref["rotation_std_deg"] - est["rotation_std_deg"], 0.0))))}
+    if save:
+        np.savez(save, **est)
     return {"case": f"full solve {n} robots", "cycles": len(sol.cycles), "clusters": len(sol.options["clusters"]),
-            "total_s": round(total, 2), "total_cpu_s": round(cpu, 2), "per_cycle_s": [round(c.solve_time_s, 2) for c in sol.cycles],
-            "tracking_median_s": round(float(np.median(track)), 3) if track else None,
-            "cluster_cycles_s": round(float(np.sum(other)), 2),
+            "same_as_compared": same,
+            "total_s": round(total, 2), "total_cpu_s": round(cpu, 2),
+            "per_cycle_cpu_s": [round(x, 2) for x in per],
+            "cycles_over_1s_cpu": [c.cycle for c in sol.cycles if c.solve_time_s > 1.0],
+            "cluster_search_cpu_s": {str(k): round(v, 2) for k, v in sorted(spent.items())},
+            "tracking_median_cpu_s": round(float(np.median(track)), 3) if track else None,
             "unique_rows_last_cycle": int(np.sum(sol.cycles[-1].robot_status == "unique"))}
 
 
@@ -251,6 +350,9 @@ def main(argv=None):
     ap.add_argument("--prior-cost", type=int, nargs="*", default=[1000],
                     help="robots of the normal-matrix size cases without / with the fixed-lag prior")
     ap.add_argument("--full-cycles", type=int, default=8)
+    ap.add_argument("--save", default=None, help="save the full solve's estimates (npz; one --full case)")
+    ap.add_argument("--compare", default=None,
+                    help="compare the full solve's estimates with a --save of another checkout")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
@@ -273,7 +375,7 @@ def main(argv=None):
         rows.append(r)
         print(json.dumps(r))
     for n in a.full:
-        r = full_solve(n, a.full_cycles, a.seed)
+        r = full_solve(n, a.full_cycles, a.seed, a.save, a.compare)
         rows.append(r)
         print(json.dumps(r))
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0   # KiB on Linux
