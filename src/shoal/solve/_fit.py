@@ -128,7 +128,7 @@ def _solve_h(H, B: np.ndarray, rows: np.ndarray | None = None):
     right-hand sides in chunks so only the requested rows are kept).
     """
     if sp.issparse(H):
-        from shoal.solve._lsq import _LAST_FACTOR, _pattern_key, _pcg, sparse_factor
+        from shoal.solve._lsq import _LAST_FACTOR, _pattern_key, _pcg, pcg_budget, sparse_factor
         lu = getattr(H, "_shoal_factor", None)   # one factorisation per H (rotation std + covariance)
         if lu is None and B.ndim == 1:
             # one right-hand side (rotation std): CG preconditioned with the last LM factor of the
@@ -137,7 +137,7 @@ def _solve_h(H, B: np.ndarray, rows: np.ndarray | None = None):
             A.sort_indices()
             pre = _LAST_FACTOR.get(_pattern_key(A))
             if pre is not None:
-                out = _pcg(A, np.asarray(B, float), pre)
+                out = _pcg(A, np.asarray(B, float), pre, max_iter=pcg_budget(A))
                 if out is not None and np.all(np.isfinite(out)):
                     return out if rows is None else out[rows]
         if lu is None:

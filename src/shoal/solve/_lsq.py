@@ -93,6 +93,18 @@ def _pcg(A, b, M, *, rtol: float = 1e-10, max_iter: int = 30):
     return x if float(np.linalg.norm(r)) <= rtol * nb else None
 
 
+def pcg_budget(A: sp.spmatrix) -> int:
+    """Conjugate-gradient iterations worth trying with a reused factor before making a fresh one.
+
+    A fresh factor of a large normal matrix with the fixed-lag prior's dense
+    block costs a few hundred preconditioned iterations (1000 robots: 5.5 s
+    against ~24 ms per iteration; 200 robots: 0.13 s against ~2 ms), so the
+    budget grows with the matrix's non-zeros: 30 up to ~1.2 M, at most 150.
+    Only the cost changes: CG either reaches the tolerance or a fresh factor is made.
+    """
+    return int(np.clip(A.nnz // 40000, 30, 150))
+
+
 _LAST_FACTOR: dict = {}   # the last sparse factor made, by sparsity pattern (one kept): a preconditioner only
 
 
@@ -122,7 +134,7 @@ class _Factors:
         key = _pattern_key(A)
         lu = _LAST_FACTOR.get(key)
         if lu is not None:
-            x = _pcg(A, b, lu)
+            x = _pcg(A, b, lu, max_iter=pcg_budget(A))
             if x is not None and np.all(np.isfinite(x)):
                 self.n_pcg += 1
                 return x
