@@ -23,7 +23,7 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
 
-__all__ = ["LMResult", "huber_weights", "levenberg_marquardt", "sparse_factor"]
+__all__ = ["LMResult", "add_diagonal", "huber_weights", "levenberg_marquardt", "sparse_factor"]
 
 
 @dataclass(frozen=True)
@@ -93,6 +93,18 @@ def _pcg(A, b, M, *, rtol: float = 1e-10, max_iter: int = 30):
     return x if float(np.linalg.norm(r)) <= rtol * nb else None
 
 
+def pcg_budget(A: sp.spmatrix) -> int:
+    """Conjugate-gradient iterations worth trying with a reused factor before making a fresh one.
+
+    A fresh factor of a large normal matrix with the fixed-lag prior's dense
+    block costs a few hundred preconditioned iterations (1000 robots: 5.5 s
+    against ~24 ms per iteration; 200 robots: 0.13 s against ~2 ms), so the
+    budget grows with the matrix's non-zeros: 30 up to ~1.2 M, at most 150.
+    Only the cost changes: CG either reaches the tolerance or a fresh factor is made.
+    """
+    return int(np.clip(A.nnz // 40000, 30, 150))
+
+
 _LAST_FACTOR: dict = {}   # the last sparse factor made, by sparsity pattern (one kept): a preconditioner only
 
 
@@ -122,7 +134,7 @@ class _Factors:
         key = _pattern_key(A)
         lu = _LAST_FACTOR.get(key)
         if lu is not None:
-            x = _pcg(A, b, lu)
+            x = _pcg(A, b, lu, max_iter=pcg_budget(A))
             if x is not None and np.all(np.isfinite(x)):
                 self.n_pcg += 1
                 return x
@@ -133,11 +145,33 @@ class _Factors:
         return lu.solve(b)
 
 
+def add_diagonal(H: sp.spmatrix, d: np.ndarray) -> sp.csc_matrix:
+    """``H + diag(d)`` (a new CSC matrix) with the sparsity pattern of ``H`` kept as it is.
+
+    ``H + sp.diags(d)`` drops explicit zeros (e.g. the entries of ranges
+    rejected as outliers, whose weights are 0), so the pattern -- the key of
+    the factor reused by :class:`_Factors` -- would change between the
+    outlier rounds of one window and force a new factorisation each round.
+    When ``H`` stores every diagonal entry the diagonal is added in place of
+    a copy; otherwise it falls back to the sparse sum.
+    """
+    A = sp.csc_matrix(H, copy=True)
+    A.sort_indices()
+    n = A.shape[0]
+    cnt = np.diff(A.indptr)
+    cols = np.repeat(np.arange(n), cnt)
+    pos = np.flatnonzero(A.indices == cols)
+    if pos.size != n:
+        return sp.csc_matrix(H + sp.diags(d, format="csc"))
+    A.data[pos] += d
+    return A
+
+
 def _damped_step(H, g, damp, sparse: bool, factors: "_Factors | None" = None):
     """``-(H + diag(damp))^-1 g``, or None when the damped matrix cannot be factorised."""
     try:
         if sparse:
-            A = sp.csc_matrix(H + sp.diags(damp, format="csc"))
+            A = add_diagonal(H, damp)
             step = -(factors.solve(A, g) if factors is not None else sparse_factor(A).solve(g))
             return step if np.all(np.isfinite(step)) else None
         c = sla.cho_factor(H + np.diag(damp), check_finite=False)
