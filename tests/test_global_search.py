@@ -191,3 +191,24 @@ def test_first_node_shape_grid_holds_every_flexed_shape():
         n_tested += 1
         assert d.min() <= step + 1e-9, d.min()
     assert n_tested > 20
+
+
+def test_multistart_candidates_are_settled_minima():
+    # regression (docs/method2.md, global search): in cases 3, 29 and 31 of the 100-case run the
+    # multi-start reported fits stopped on the slope of a flat valley (chi-square 4.76, 9.11, 1.57) as
+    # extra candidates.  Every candidate must now be a local minimum: refitted from its own solution
+    # with 400 iterations it stays put, and no Gauss-Newton step promises a decrease.
+    from shoal.solve._heading import fit_heading, newton_decrement
+    rng = np.random.default_rng(2026)
+    cases = {}
+    for case in range(32):
+        w, p = random_sync_case(rng, sigma_range_m=0.2)
+        if case in (3, 29, 31):
+            cases[case] = (w, p)
+    for case, (w, p) in cases.items():
+        ms = _ms(w, p)
+        assert len(ms) >= 1
+        for c in ms:
+            assert c.fit.converged and newton_decrement(w, c.fit, EXACT_FIT) <= 0.01, (case, c.fit.chi2)
+            f = fit_heading(w, c.fit.x, EXACT_FIT, max_iter=400)
+            assert _rms(_q(c), f.P[:, -1] - f.P[0, -1]) < 0.05, (case, c.fit.chi2)

@@ -1059,18 +1059,68 @@ def multistart(win: HeadingWindow, x_starts, opts: HeadingOptions):
     reps = [i for i in reps if screened[i].chi2 <= 10.0 * screened[i].chi2_limit]
     fits = []
     for i in reps:
-        f = fit_heading(win, screened[i].x, opts.fit)
+        f = settle_fit(win, fit_heading(win, screened[i].x, opts.fit), opts.fit)
         nfev += f.nfev
-        # a refinement that stopped unconverged (a flat valley) is continued: stopped part-way down the
-        # valley of another solution it would count as a separate candidate (docs/method2.md, global search)
-        for _ in range(3):
-            if f.converged:
-                break
-            f = fit_heading(win, f.x, opts.fit)
-            nfev += f.nfev
         fits.append(f)
+    # grouped only now, after every fit has settled: a fit continued off a slope may join another's cluster
     passed = [f for f in fits if f.passed]
     return group_fits(win, passed, opts.cluster_tol_m), len(fits), nfev
+
+
+def newton_decrement(win: HeadingWindow, fit: Fit, fopts: FitOptions) -> float:
+    """Decrease of the objective (chi-square units) that one full Gauss-Newton step predicts at ``fit``.
+
+    ``g^T H^-1 g`` with ``H = J^T W J``, ``g = J^T W e`` of the fit's own
+    objective (kept ranges, Huber weights at ``fopts.huber_k``, hinge and prior
+    rows).  Zero at a stationary point; it does not depend on how the unknowns
+    are scaled, and unlike the step size it stays large on the slope of a flat
+    valley, where damped steps become tiny and the step and cost tests of the
+    Levenberg-Marquardt loop stop the fit part-way down (``docs/method2.md``,
+    global search).  ``H`` is regularised by ``1e-9`` of its diagonal, so a
+    direction the data leave open (an undetermined rotation), along which the
+    gradient vanishes, contributes nothing.
+    """
+    from shoal.solve._lsq import huber_weights
+    e = win.residuals(fit.x)
+    m = win.range_mask(fit.keep)
+    w = huber_weights(e, fopts.huber_k) * m
+    H, g = win.normal_equations(fit.x, e, w)
+    d = np.diag(H).copy()
+    d[d <= 0] = 1.0
+    try:
+        c = sla.cho_factor(H + np.diag(1e-9 * d), check_finite=False)
+        dec = float(g @ sla.cho_solve(c, g, check_finite=False))
+    except (np.linalg.LinAlgError, ValueError):
+        return float("inf")
+    return dec if np.isfinite(dec) else float("inf")
+
+
+SETTLE_TOL = 0.01        # chi-square units a Gauss-Newton step may still promise at an accepted minimum
+SETTLE_REL = 1e-3        # ... or this fraction of the fit's chi-square (large windows)
+SETTLE_ROUNDS = 6        # continuations of one refinement at most
+
+
+def settle_fit(win: HeadingWindow, f: Fit, fopts: FitOptions, rounds: int = SETTLE_ROUNDS) -> Fit:
+    """Continue a refinement until it is a local minimum: converged and stationary.
+
+    Stationary: the Gauss-Newton step still promises at most
+    ``max(SETTLE_TOL, SETTLE_REL * chi2)`` (:func:`newton_decrement`).  Each
+    continuation is a fresh :func:`fit_heading` from the fit's own solution
+    (the damping restarts small, so a fit stalled on a slope moves on).
+    ``nfev`` of the returned fit counts every continuation.  A fit still not
+    settled after ``rounds`` continuations is returned with ``converged=False``
+    and its message saying so (it may still pass the chi-square test: the
+    caller decides; the multi-start counts it, as before).
+    """
+    nfev = f.nfev
+    for _ in range(rounds + 1):
+        if f.converged and newton_decrement(win, f, fopts) <= max(SETTLE_TOL, SETTLE_REL * f.chi2):
+            return replace(f, nfev=nfev)
+        if _ == rounds:
+            break
+        f = fit_heading(win, f.x, fopts)
+        nfev += f.nfev
+    return replace(f, nfev=nfev, converged=False, message=f.message + "; not settled")
 
 
 def flocking_score(win: HeadingWindow, q: np.ndarray, x: np.ndarray | None = None) -> float:

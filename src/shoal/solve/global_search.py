@@ -536,14 +536,14 @@ def sync_case(positions_m, headings_deg, speeds_mps, depths_m, *, period_s: floa
 
 def refine(win: HeadingWindow, res: GlobalSearchResult, fit, *, cluster_tol_m: float = 1.0,
            pick_m: float = 1.0):
-    """Polish grid states with the multi-start's fit and acceptance test; the candidates that pass.
+    """Polish grid states with the multi-start's fit, settling and acceptance test; the candidates that pass.
 
     Greedy cover: the lowest-chi-square state is polished, every state within
     ``pick_m`` (RMS) of it is dropped, repeat.  Polished fits that pass the
     chi-square test are clustered exactly as the multi-start's
     (:func:`~shoal.solve._heading.group_fits`).
     """
-    from shoal.solve._heading import fit_heading, group_fits
+    from shoal.solve._heading import fit_heading, group_fits, settle_fit
     from scipy.spatial import cKDTree
 
     if len(res.chi2) == 0:
@@ -558,12 +558,8 @@ def refine(win: HeadingWindow, res: GlobalSearchResult, fit, *, cluster_tol_m: f
         alive[tree.query_ball_point(F[i], pick_m * np.sqrt(win.n))] = False
         U = np.zeros((win.n, win.M, 2))
         U[..., 0] = res.speeds_mps[i].T
-        f = fit_heading(win, win.pack(res.initial[i], U), fit)
-        for _ in range(3):     # as the multi-start: an unconverged refinement (flat valley) is continued
-            if f.converged:
-                break
-            f = fit_heading(win, f.x, fit)
-        fits.append(f)
+        # as the multi-start: continued until it is a local minimum (converged and stationary)
+        fits.append(settle_fit(win, fit_heading(win, win.pack(res.initial[i], U), fit), fit))
     passed = [f for f in fits if f.passed]
     return group_fits(win, passed, cluster_tol_m), len(fits)
 
