@@ -6,7 +6,11 @@ log, ``--robots`` robots, ``--cycles`` cycles; ``--outliers 0.05`` and
 ``--current 0.1`` for the robustness rows.  Per seed: the first cycle with
 status ``unique``, the RMSE of committed rows against the truth (all robots but
 the origin), and whether a *wrong candidate* was ever committed (a committed
-configuration more than ``--wrong-m`` RMS from the truth).  Prints one row per
+configuration more than ``--wrong-m`` RMS from the truth).  Also the calibration
+of the rotation std (best candidate within ``--wrong-m`` of the truth: its
+rotation error about the origin over its rotation std) and the median
+rotation std x RMS radius at the target cycle where one candidate remains
+(the position error that commit rule ``max_rotation_shift_m`` bounds).  Prints one row per
 seed and a summary line (the table of ``docs/method2.md``).
 
 The summary gives the pooled RMSE, per cycle, and without the log's last
@@ -48,10 +52,20 @@ def run_seed(seed: int, n: int, cycles: int, wrong_m: float, current: float, out
     errs, wrong, cands = [], False, []
     cyc_sq = {}
     true_top = []
+    rot_z, shift = [], {}
     for c in sol.cycles:
         cands.append(int(c.n_candidates))
         tr = res.positions_at(np.full(len(sol.ids), c.t), sol.ids)[:, :2]
         tr = tr - tr[np.searchsorted(sol.ids, sol.origin)]
+        ok = np.all(np.isfinite(c.positions), axis=1)
+        if c.status != "unresolved" and ok.sum() >= 3 and np.isfinite(c.rotation_std_deg):
+            q, t = c.positions[ok], tr[ok]
+            sh = float(np.deg2rad(c.rotation_std_deg) * np.sqrt(np.mean(np.sum(q * q, axis=1))))
+            shift[int(c.cycle)] = [sh, int(c.n_candidates)]
+            if np.sqrt(np.mean(np.sum((q - t) ** 2, axis=1))) < wrong_m and c.rotation_std_deg > 0:
+                # calibration: the best candidate's rotation error (vs the truth, about the origin) / its std
+                ang = np.arctan2(np.sum(q[:, 0] * t[:, 1] - q[:, 1] * t[:, 0]), np.sum(q * t))
+                rot_z.append(float(ang / np.deg2rad(c.rotation_std_deg)))
         if c.status == "ambiguous" and c.n_candidates > 1:
             ok = np.all(np.isfinite(c.positions), axis=1)
             true_top.append(float(np.sqrt(np.mean(np.sum((c.positions[ok] - tr[ok]) ** 2, axis=1)))) < wrong_m)
@@ -68,7 +82,7 @@ def run_seed(seed: int, n: int, cycles: int, wrong_m: float, current: float, out
     return {"seed": seed, "first_unique_cycle": sol.first_unique_cycle,
             "rmse_m": float(np.sqrt(np.mean(e ** 2))) if e.size else float("nan"),
             "committed_rows": int(e.size), "wrong_candidate": wrong, "candidates_per_cycle": cands,
-            "ambiguous_top_is_true": true_top, "cycle_sq_err": cyc_sq, "s_per_cycle": dt / max(len(sol.cycles), 1)}
+            "ambiguous_top_is_true": true_top, "rotation_z": rot_z, "rotation_shift_m": shift, "cycle_sq_err": cyc_sq, "s_per_cycle": dt / max(len(sol.cycles), 1)}
 
 
 def _by_cycle(rows, n_cycles):
@@ -93,6 +107,11 @@ def _pooled_but_last(rows):
             if k != last:
                 sq, cnt = sq + a, cnt + b
     return round(float(np.sqrt(sq / cnt)), 3) if cnt else None
+
+
+def _median_shift(rows, k):
+    v = [sh for r in rows for kk, (sh, nc) in r["rotation_shift_m"].items() if int(kk) == k and nc == 1]
+    return round(float(np.median(v)), 3) if v else None
 
 
 def main(argv=None):
@@ -149,6 +168,13 @@ def main(argv=None):
         "pooled_rmse_by_cycle_m": _by_cycle(rows, a.cycles),
         "pooled_rmse_m_but_last_cycle": _pooled_but_last(rows),
         "mean_s_per_cycle": float(np.mean([r["s_per_cycle"] for r in rows])),
+        # rotation std calibration: best candidate within --wrong-m of the truth, rotation error / std
+        "rotation_z_rms": round(float(np.sqrt(np.mean(np.square(z)))), 3) if (z := [v for r in rows
+                                                                                       for v in r["rotation_z"]])
+        else None,
+        "rotation_z_beyond_3": f"{sum(abs(v) > 3 for v in z)}/{len(z)}",
+        # rotation std x RMS radius (m) of the best candidate at the target cycle, seeds with one candidate
+        "median_rotation_shift_m_at_target_one_candidate": _median_shift(rows, a.target),
     }
     print(json.dumps(summary))
     if a.json:

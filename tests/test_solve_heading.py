@@ -221,3 +221,39 @@ def test_flocking_score_headings_alone_cannot_rank_a_rotated_ghost_velocities_ca
     alike = win.pack(P0, np.tile([[0.5, 0.0]], (5, win.M, 1)))
     spread = win.pack(P0, np.stack([np.tile([[s, 0.0]], (win.M, 1)) for s in (0.1, 0.9, 0.2, 1.0, 0.3)]))
     assert flocking_score(win, q, alike) < flocking_score(win, q, spread)
+
+
+def test_a_commit_needs_one_candidate_before_the_pruning_by_the_preceding_cycles(monkeypatch):
+    # A cycle whose pruning left one candidate of two (as when an earlier cycle missed the truth
+    # and the truth was pruned against that earlier set) is not committed; with the rule off it is.
+    import shoal.solve._heading as hm
+    hbs, _ = exact_log(P0, V, Z, n_cycles=4, range_noise_m=0.02, rng=2)
+    real = hm._search
+
+    def pruned_one_of_two(*a, **k):
+        cands, n_found, msg, nfev, dropped = real(*a, **k)
+        return cands, n_found + 1 if len(cands) == 1 else n_found, msg, nfev, dropped
+
+    monkeypatch.setattr(hm, "_search", pruned_one_of_two)
+    sol = solve(_no_speed(hbs), method="heading", **EXACT)
+    assert "unique" not in sol.status
+    assert any("before the pruning" in c.message for c in sol.cycles)
+    sol = solve(_no_speed(hbs), method="heading", commit_requires_unpruned=False, **EXACT)
+    assert "unique" in sol.status
+
+
+def test_the_rotation_commit_rule_can_be_a_position_error():
+    # max_rotation_shift_m: rotation std x RMS radius (m) instead of an angle.  Cycle 0 of this log
+    # has a 3.7 deg rotation std (0.7 m at its 11 m radius): not committed by the 2.5 deg rule,
+    # committed by a 1 m rule, and the error is then within 3 such stds.
+    hbs, truth = exact_log(P0, V, Z, n_cycles=4, range_noise_m=0.02, rng=2)
+    never = solve(_no_speed(hbs), method="heading", max_rotation_std_deg=0.0, **EXACT)
+    assert "unique" not in never.status
+    by_angle = solve(_no_speed(hbs), method="heading", **EXACT)
+    sol = solve(_no_speed(hbs), method="heading", max_rotation_std_deg=0.0, max_rotation_shift_m=1.0, **EXACT)
+    assert sol.first_unique_cycle < by_angle.first_unique_cycle
+    first = sol.cycles[sol.first_unique_cycle]
+    radius = np.sqrt(np.nanmean(np.sum(first.positions ** 2, axis=1)))
+    shift = np.deg2rad(first.rotation_std_deg) * radius
+    assert shift <= 1.0
+    assert _rms(first.positions, truth(first.t) - truth(first.t)[0]) < 3 * shift

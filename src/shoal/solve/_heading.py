@@ -121,7 +121,23 @@ class HeadingOptions:
         A candidate is compact when its solutions span at most this (RMS);
         only a compact candidate can be committed.
     max_rotation_std_deg : float
-        Commit only when the rotation's standard deviation is below this.
+        Commit when the rotation's standard deviation is below this, or (below)
+        when the position error that it implies is small enough.
+    max_rotation_shift_m : float
+        Commit also when the rotation std times the configuration's RMS radius
+        (the RMS position error of a rotation by one std) is at most this (m;
+        0: off).  What makes a commit wrong is a position error (a
+        configuration more than 3 m RMS off), not an angle: a small swarm has a
+        small radius, so its rotation may be less certain for the same
+        position error (``docs/method2.md``, small swarms).
+    commit_requires_unpruned : bool
+        Commit only when the search found one candidate *before* the pruning
+        by the preceding cycles (the window's chi-square already tests every
+        candidate against the window's earlier cycles).  Pruning stays
+        monotone and sets the reported count; but when an earlier cycle missed
+        the truth (no fit of it passed), pruning against that earlier set
+        removes the truth and can leave a lone ghost (measured: 4 robots, seed
+        4, a lone candidate 21 m off from cycle 2 on).
     consistency_tol_m : float
         A candidate must lie this close (RMS) to one of the previous cycle's
         candidates, else it is pruned (and never returns).
@@ -176,6 +192,8 @@ class HeadingOptions:
     cluster_tol_m: float = 1.0
     commit_extent_m: float = 1.0
     max_rotation_std_deg: float = 2.5
+    max_rotation_shift_m: float = 0.5
+    commit_requires_unpruned: bool = True
     consistency_tol_m: float = 1.5
     min_motion_m: float = 0.5
     max_extend: int = 8
@@ -939,6 +957,12 @@ class Candidate:
     win: "HeadingWindow" = None
 
 
+def _radius(q: np.ndarray) -> float:
+    """RMS distance (m) of a configuration's robots from its origin (``q`` relative to the origin)."""
+    ok = np.all(np.isfinite(q), axis=1)
+    return float(np.sqrt(np.mean(np.sum(q[ok] ** 2, axis=1)))) if ok.any() else float("inf")
+
+
 def _rms(a, b):
     ok = np.all(np.isfinite(a), axis=1) & np.all(np.isfinite(b), axis=1)
     return float(np.sqrt(np.mean(np.sum((a[ok] - b[ok]) ** 2, axis=1)))) if ok.any() else float("inf")
@@ -1509,8 +1533,10 @@ def solve_heading(ep: Epochs, origin: int, opts: HeadingOptions = HeadingOptions
                         prov = (best_win, best_fit)
                 else:
                     prov = None
-                rot_ok = rot <= np.deg2rad(opts.max_rotation_std_deg)
-                if n_cand == 1 and compact and rot_ok and not dropped:
+                shift = rot * _radius(last_node_config(best_win, best_fit))
+                rot_ok = rot <= np.deg2rad(opts.max_rotation_std_deg) or shift <= opts.max_rotation_shift_m
+                alone = n_found == 1 or not opts.commit_requires_unpruned
+                if n_cand == 1 and compact and rot_ok and alone and not dropped:
                     status = "unique"
                     msg = (f"one candidate fits (chi-square {best_fit.chi2:.1f}, dof {best_fit.dof}, "
                            f"{best_fit.n_rejected} ranges rejected, rotation std {np.rad2deg(rot):.2f} deg)"
@@ -1528,8 +1554,12 @@ def solve_heading(ep: Epochs, origin: int, opts: HeadingOptions = HeadingOptions
                         why.append(msg)
                     if not compact:
                         why.append(f"the solutions span {best.extent_m:.1f} m (a continuum)")
+                    if n_cand == 1 and not alone:
+                        why.append(f"{n_found} candidates fit before the pruning by the preceding cycles")
                     if not rot_ok:
-                        why.append(f"rotation std {np.rad2deg(rot):.1f} deg > {opts.max_rotation_std_deg} deg")
+                        why.append(f"rotation std {np.rad2deg(rot):.1f} deg > {opts.max_rotation_std_deg} deg"
+                                   + (f" and x radius {shift:.2f} m > {opts.max_rotation_shift_m} m"
+                                      if opts.max_rotation_shift_m > 0 else ""))
                     msg = "; ".join(why) + "; waiting for more motion"
             if lost:
                 msg = lost + "; " + msg
