@@ -247,9 +247,9 @@ def test_the_rotation_commit_rule_can_be_a_position_error():
     # has a 3.7 deg rotation std (0.7 m at its 11 m radius): not committed by the 2.5 deg rule,
     # committed by a 1 m rule, and the error is then within 3 such stds.
     hbs, truth = exact_log(P0, V, Z, n_cycles=4, range_noise_m=0.02, rng=2)
-    never = solve(_no_speed(hbs), method="heading", max_rotation_std_deg=0.0, **EXACT)
+    never = solve(_no_speed(hbs), method="heading", max_rotation_std_deg=0.0, max_rotation_shift_m=0.0, **EXACT)
     assert "unique" not in never.status
-    by_angle = solve(_no_speed(hbs), method="heading", **EXACT)
+    by_angle = solve(_no_speed(hbs), method="heading", max_rotation_shift_m=0.0, **EXACT)
     sol = solve(_no_speed(hbs), method="heading", max_rotation_std_deg=0.0, max_rotation_shift_m=1.0, **EXACT)
     assert sol.first_unique_cycle < by_angle.first_unique_cycle
     first = sol.cycles[sol.first_unique_cycle]
