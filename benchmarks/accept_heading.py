@@ -6,7 +6,8 @@ log, ``--robots`` robots, ``--cycles`` cycles; ``--outliers 0.05`` and
 ``--current 0.1`` for the robustness rows.  Per seed: the first cycle with
 status ``unique``, the RMSE of committed rows against the truth (all robots but
 the origin), and whether a *wrong candidate* was ever committed (a committed
-configuration more than ``--wrong-m`` RMS from the truth).  Also the calibration
+configuration more than ``--wrong-m`` RMS from the truth: the reported
+positions, and the best candidate's whole configuration).  Also the calibration
 of the rotation std (best candidate within ``--wrong-m`` of the truth: its
 rotation error about the origin over its rotation std) and the median
 rotation std x RMS radius at the target cycle where one candidate remains
@@ -66,11 +67,18 @@ def run_seed(seed: int, n: int, cycles: int, wrong_m: float, current: float, out
                 # calibration: the best candidate's rotation error (vs the truth, about the origin) / its std
                 ang = np.arctan2(np.sum(q[:, 0] * t[:, 1] - q[:, 1] * t[:, 0]), np.sum(q * t))
                 rot_z.append(float(ang / np.deg2rad(c.rotation_std_deg)))
-        if c.status == "ambiguous" and c.n_candidates > 1:
-            ok = np.all(np.isfinite(c.positions), axis=1)
-            true_top.append(float(np.sqrt(np.mean(np.sum((c.positions[ok] - tr[ok]) ** 2, axis=1)))) < wrong_m)
+        # the best candidate's whole configuration (positions leave out robots with too few ranges in
+        # the cycle; with 3 robots that was every robot but the origin, so nothing could be "wrong")
+        best = c.candidates[0] if len(c.candidates) else None
+        if c.status == "ambiguous" and c.n_candidates > 1 and best is not None:
+            ok = np.all(np.isfinite(best), axis=1)
+            true_top.append(float(np.sqrt(np.mean(np.sum((best[ok] - tr[ok]) ** 2, axis=1)))) < wrong_m)
         if c.status != "unique":
             continue
+        if best is not None:
+            ok = np.all(np.isfinite(best), axis=1)
+            if ok.sum() < 2 or np.sqrt(np.mean(np.sum((best[ok] - tr[ok]) ** 2, axis=1))) > wrong_m:
+                wrong = True
         ok = np.all(np.isfinite(c.positions), axis=1)
         ok[np.searchsorted(sol.ids, sol.origin)] = False
         e = np.linalg.norm(c.positions[ok] - tr[ok], axis=1)

@@ -126,10 +126,12 @@ class HeadingOptions:
     max_rotation_shift_m : float
         Commit also when the rotation std times the configuration's RMS radius
         (the RMS position error of a rotation by one std) is at most this (m;
-        0: off).  What makes a commit wrong is a position error (a
-        configuration more than 3 m RMS off), not an angle: a small swarm has a
-        small radius, so its rotation may be less certain for the same
-        position error (``docs/method2.md``, small swarms).
+        0, the default: off).  What makes a commit wrong is a position error (a
+        configuration more than 3 m RMS off), not an angle, and a small swarm
+        has a small radius.  Off because measured unsafe: at 0.5 m, 4 robots
+        committed in 7/50 seeds (1 by the 5th cycle) but with errors up to
+        2.2 m at a 0.39 m shift (a lone near-ghost, not a rotation within the
+        truth's basin), and 3 robots at 2.0 m (``docs/method2.md``, small swarms).
     commit_requires_unpruned : bool
         Commit only when the search found one candidate *before* the pruning
         by the preceding cycles (the window's chi-square already tests every
@@ -192,7 +194,7 @@ class HeadingOptions:
     cluster_tol_m: float = 1.0
     commit_extent_m: float = 1.0
     max_rotation_std_deg: float = 2.5
-    max_rotation_shift_m: float = 0.5
+    max_rotation_shift_m: float = 0.0
     commit_requires_unpruned: bool = True
     consistency_tol_m: float = 1.5
     min_motion_m: float = 0.5
@@ -1584,7 +1586,10 @@ def solve_heading(ep: Epochs, origin: int, opts: HeadingOptions = HeadingOptions
                 for a_, b_ in zip(best_win.a[sel][best_fit.keep[sel]], best_win.b[sel][best_fit.keep[sel]]):
                     partners[a_].add(int(b_))
                     partners[b_].add(int(a_))
-                weak = np.array([len(p) < 3 for p in partners]) & (np.arange(best_win.n) != best_win.origin)
+                # (3 robots: 2 partners, all there are, is enough -- the fit places them jointly; with
+                # "< 3" a committed 3-robot swarm reported no robot at all)
+                need = min(3, best_win.n - 1)
+                weak = np.array([len(p) < need for p in partners]) & (np.arange(best_win.n) != best_win.origin)
                 positions[best_win.robots[weak]] = np.nan
                 cv = relative_covariance(best_win, best_fit)
                 cov[best_win.robots] = cv
