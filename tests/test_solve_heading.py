@@ -250,10 +250,20 @@ def test_the_rotation_commit_rule_can_be_a_position_error():
     never = solve(_no_speed(hbs), method="heading", max_rotation_std_deg=0.0, max_rotation_shift_m=0.0, **EXACT)
     assert "unique" not in never.status
     by_angle = solve(_no_speed(hbs), method="heading", max_rotation_shift_m=0.0, **EXACT)
-    sol = solve(_no_speed(hbs), method="heading", max_rotation_std_deg=0.0, max_rotation_shift_m=1.0, **EXACT)
+    sol = solve(_no_speed(hbs), method="heading", max_rotation_std_deg=0.0, max_rotation_shift_m=1.0,
+                min_commit_dof=0, **EXACT)
     assert sol.first_unique_cycle < by_angle.first_unique_cycle
     first = sol.cycles[sol.first_unique_cycle]
     radius = np.sqrt(np.nanmean(np.sum(first.positions ** 2, axis=1)))
     shift = np.deg2rad(first.rotation_std_deg) * radius
     assert shift <= 1.0
     assert _rms(first.positions, truth(first.t) - truth(first.t)[0]) < 3 * shift
+
+
+def test_a_commit_needs_enough_degrees_of_freedom():
+    # cycle 1 of this log commits at dof 27 (>= 20); asking for more blocks it, and says why
+    hbs, _ = exact_log(P0, V, Z, n_cycles=4, range_noise_m=0.02, rng=2)
+    assert solve(_no_speed(hbs), method="heading", **EXACT).cycles[1].status == "unique"
+    sol = solve(_no_speed(hbs), method="heading", min_commit_dof=100, **EXACT)
+    assert "unique" not in sol.status
+    assert any("dof" in c.message and "< 100" in c.message for c in sol.cycles)

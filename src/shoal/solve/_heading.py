@@ -132,6 +132,13 @@ class HeadingOptions:
         committed in 7/50 seeds (1 by the 5th cycle) but with errors up to
         2.2 m at a 0.39 m shift (a lone near-ghost, not a rotation within the
         truth's basin), and 3 robots at 2.0 m (``docs/method2.md``, small swarms).
+    min_commit_dof : int
+        Commit only a fit with at least this many degrees of freedom.  With
+        few, one rejected range leaves a chi-square test that cannot tell a
+        ghost, and a rotation std that means nothing (measured: 3 robots, 5 %
+        outliers, seed 39, cycle 1: dof 4, one range rejected, chi-square 16.4
+        < 18.5, rotation std 2.4 deg -- and 12 m off; the next cycle's rotation
+        std was 21 deg).  A 20-robot window has hundreds.
     commit_requires_unpruned : bool
         Commit only when the search found one candidate *before* the pruning
         by the preceding cycles (the window's chi-square already tests every
@@ -196,6 +203,7 @@ class HeadingOptions:
     max_rotation_std_deg: float = 2.5
     max_rotation_shift_m: float = 0.0
     commit_requires_unpruned: bool = True
+    min_commit_dof: int = 20
     consistency_tol_m: float = 1.5
     min_motion_m: float = 0.5
     max_extend: int = 8
@@ -1538,7 +1546,8 @@ def solve_heading(ep: Epochs, origin: int, opts: HeadingOptions = HeadingOptions
                 shift = rot * _radius(last_node_config(best_win, best_fit))
                 rot_ok = rot <= np.deg2rad(opts.max_rotation_std_deg) or shift <= opts.max_rotation_shift_m
                 alone = n_found == 1 or not opts.commit_requires_unpruned
-                if n_cand == 1 and compact and rot_ok and alone and not dropped:
+                dof_ok = best_fit.dof >= opts.min_commit_dof
+                if n_cand == 1 and compact and rot_ok and alone and dof_ok and not dropped:
                     status = "unique"
                     msg = (f"one candidate fits (chi-square {best_fit.chi2:.1f}, dof {best_fit.dof}, "
                            f"{best_fit.n_rejected} ranges rejected, rotation std {np.rad2deg(rot):.2f} deg)"
@@ -1556,6 +1565,8 @@ def solve_heading(ep: Epochs, origin: int, opts: HeadingOptions = HeadingOptions
                         why.append(msg)
                     if not compact:
                         why.append(f"the solutions span {best.extent_m:.1f} m (a continuum)")
+                    if n_cand == 1 and not dof_ok:
+                        why.append(f"dof {best_fit.dof} < {opts.min_commit_dof}")
                     if n_cand == 1 and not alone:
                         why.append(f"{n_found} candidates fit before the pruning by the preceding cycles")
                     if not rot_ok:
