@@ -121,7 +121,32 @@ class HeadingOptions:
         A candidate is compact when its solutions span at most this (RMS);
         only a compact candidate can be committed.
     max_rotation_std_deg : float
-        Commit only when the rotation's standard deviation is below this.
+        Commit when the rotation's standard deviation is below this, or (below)
+        when the position error that it implies is small enough.
+    max_rotation_shift_m : float
+        Commit also when the rotation std times the configuration's RMS radius
+        (the RMS position error of a rotation by one std) is at most this (m;
+        0, the default: off).  What makes a commit wrong is a position error (a
+        configuration more than 3 m RMS off), not an angle, and a small swarm
+        has a small radius.  Off because measured unsafe: at 0.5 m, 4 robots
+        committed in 7/50 seeds (1 by the 5th cycle) but with errors up to
+        2.2 m at a 0.39 m shift (a lone near-ghost, not a rotation within the
+        truth's basin), and 3 robots at 2.0 m (``docs/method2.md``, small swarms).
+    min_commit_dof : int
+        Commit only a fit with at least this many degrees of freedom.  With
+        few, one rejected range leaves a chi-square test that cannot tell a
+        ghost, and a rotation std that means nothing (measured: 3 robots, 5 %
+        outliers, seed 39, cycle 1: dof 4, one range rejected, chi-square 16.4
+        < 18.5, rotation std 2.4 deg -- and 12 m off; the next cycle's rotation
+        std was 21 deg).  A 20-robot window has hundreds.
+    commit_requires_unpruned : bool
+        Commit only when the search found one candidate *before* the pruning
+        by the preceding cycles (the window's chi-square already tests every
+        candidate against the window's earlier cycles).  Pruning stays
+        monotone and sets the reported count; but when an earlier cycle missed
+        the truth (no fit of it passed), pruning against that earlier set
+        removes the truth and can leave a lone ghost (measured: 4 robots, seed
+        4, a lone candidate 21 m off from cycle 2 on).
     consistency_tol_m : float
         A candidate must lie this close (RMS) to one of the previous cycle's
         candidates, else it is pruned (and never returns).
@@ -176,6 +201,9 @@ class HeadingOptions:
     cluster_tol_m: float = 1.0
     commit_extent_m: float = 1.0
     max_rotation_std_deg: float = 2.5
+    max_rotation_shift_m: float = 0.0
+    commit_requires_unpruned: bool = True
+    min_commit_dof: int = 20
     consistency_tol_m: float = 1.5
     min_motion_m: float = 0.5
     max_extend: int = 8
@@ -939,6 +967,12 @@ class Candidate:
     win: "HeadingWindow" = None
 
 
+def _radius(q: np.ndarray) -> float:
+    """RMS distance (m) of a configuration's robots from its origin (``q`` relative to the origin)."""
+    ok = np.all(np.isfinite(q), axis=1)
+    return float(np.sqrt(np.mean(np.sum(q[ok] ** 2, axis=1)))) if ok.any() else float("inf")
+
+
 def _rms(a, b):
     ok = np.all(np.isfinite(a), axis=1) & np.all(np.isfinite(b), axis=1)
     return float(np.sqrt(np.mean(np.sum((a[ok] - b[ok]) ** 2, axis=1)))) if ok.any() else float("inf")
@@ -1059,18 +1093,68 @@ def multistart(win: HeadingWindow, x_starts, opts: HeadingOptions):
     reps = [i for i in reps if screened[i].chi2 <= 10.0 * screened[i].chi2_limit]
     fits = []
     for i in reps:
-        f = fit_heading(win, screened[i].x, opts.fit)
+        f = settle_fit(win, fit_heading(win, screened[i].x, opts.fit), opts.fit)
         nfev += f.nfev
-        # a refinement that stopped unconverged (a flat valley) is continued: stopped part-way down the
-        # valley of another solution it would count as a separate candidate (docs/method2.md, global search)
-        for _ in range(3):
-            if f.converged:
-                break
-            f = fit_heading(win, f.x, opts.fit)
-            nfev += f.nfev
         fits.append(f)
+    # grouped only now, after every fit has settled: a fit continued off a slope may join another's cluster
     passed = [f for f in fits if f.passed]
     return group_fits(win, passed, opts.cluster_tol_m), len(fits), nfev
+
+
+def newton_decrement(win: HeadingWindow, fit: Fit, fopts: FitOptions) -> float:
+    """Decrease of the objective (chi-square units) that one full Gauss-Newton step predicts at ``fit``.
+
+    ``g^T H^-1 g`` with ``H = J^T W J``, ``g = J^T W e`` of the fit's own
+    objective (kept ranges, Huber weights at ``fopts.huber_k``, hinge and prior
+    rows).  Zero at a stationary point; it does not depend on how the unknowns
+    are scaled, and unlike the step size it stays large on the slope of a flat
+    valley, where damped steps become tiny and the step and cost tests of the
+    Levenberg-Marquardt loop stop the fit part-way down (``docs/method2.md``,
+    global search).  ``H`` is regularised by ``1e-9`` of its diagonal, so a
+    direction the data leave open (an undetermined rotation), along which the
+    gradient vanishes, contributes nothing.
+    """
+    from shoal.solve._lsq import huber_weights
+    e = win.residuals(fit.x)
+    m = win.range_mask(fit.keep)
+    w = huber_weights(e, fopts.huber_k) * m
+    H, g = win.normal_equations(fit.x, e, w)
+    d = np.diag(H).copy()
+    d[d <= 0] = 1.0
+    try:
+        c = sla.cho_factor(H + np.diag(1e-9 * d), check_finite=False)
+        dec = float(g @ sla.cho_solve(c, g, check_finite=False))
+    except (np.linalg.LinAlgError, ValueError):
+        return float("inf")
+    return dec if np.isfinite(dec) else float("inf")
+
+
+SETTLE_TOL = 0.01        # chi-square units a Gauss-Newton step may still promise at an accepted minimum
+SETTLE_REL = 1e-3        # ... or this fraction of the fit's chi-square (large windows)
+SETTLE_ROUNDS = 6        # continuations of one refinement at most
+
+
+def settle_fit(win: HeadingWindow, f: Fit, fopts: FitOptions, rounds: int = SETTLE_ROUNDS) -> Fit:
+    """Continue a refinement until it is a local minimum: converged and stationary.
+
+    Stationary: the Gauss-Newton step still promises at most
+    ``max(SETTLE_TOL, SETTLE_REL * chi2)`` (:func:`newton_decrement`).  Each
+    continuation is a fresh :func:`fit_heading` from the fit's own solution
+    (the damping restarts small, so a fit stalled on a slope moves on).
+    ``nfev`` of the returned fit counts every continuation.  A fit still not
+    settled after ``rounds`` continuations is returned with ``converged=False``
+    and its message saying so (it may still pass the chi-square test: the
+    caller decides; the multi-start counts it, as before).
+    """
+    nfev = f.nfev
+    for _ in range(rounds + 1):
+        if f.converged and newton_decrement(win, f, fopts) <= max(SETTLE_TOL, SETTLE_REL * f.chi2):
+            return replace(f, nfev=nfev)
+        if _ == rounds:
+            break
+        f = fit_heading(win, f.x, fopts)
+        nfev += f.nfev
+    return replace(f, nfev=nfev, converged=False, message=f.message + "; not settled")
 
 
 def flocking_score(win: HeadingWindow, q: np.ndarray, x: np.ndarray | None = None) -> float:
@@ -1459,8 +1543,11 @@ def solve_heading(ep: Epochs, origin: int, opts: HeadingOptions = HeadingOptions
                         prov = (best_win, best_fit)
                 else:
                     prov = None
-                rot_ok = rot <= np.deg2rad(opts.max_rotation_std_deg)
-                if n_cand == 1 and compact and rot_ok and not dropped:
+                shift = rot * _radius(last_node_config(best_win, best_fit))
+                rot_ok = rot <= np.deg2rad(opts.max_rotation_std_deg) or shift <= opts.max_rotation_shift_m
+                alone = n_found == 1 or not opts.commit_requires_unpruned
+                dof_ok = best_fit.dof >= opts.min_commit_dof
+                if n_cand == 1 and compact and rot_ok and alone and dof_ok and not dropped:
                     status = "unique"
                     msg = (f"one candidate fits (chi-square {best_fit.chi2:.1f}, dof {best_fit.dof}, "
                            f"{best_fit.n_rejected} ranges rejected, rotation std {np.rad2deg(rot):.2f} deg)"
@@ -1478,8 +1565,14 @@ def solve_heading(ep: Epochs, origin: int, opts: HeadingOptions = HeadingOptions
                         why.append(msg)
                     if not compact:
                         why.append(f"the solutions span {best.extent_m:.1f} m (a continuum)")
+                    if n_cand == 1 and not dof_ok:
+                        why.append(f"dof {best_fit.dof} < {opts.min_commit_dof}")
+                    if n_cand == 1 and not alone:
+                        why.append(f"{n_found} candidates fit before the pruning by the preceding cycles")
                     if not rot_ok:
-                        why.append(f"rotation std {np.rad2deg(rot):.1f} deg > {opts.max_rotation_std_deg} deg")
+                        why.append(f"rotation std {np.rad2deg(rot):.1f} deg > {opts.max_rotation_std_deg} deg"
+                                   + (f" and x radius {shift:.2f} m > {opts.max_rotation_shift_m} m"
+                                      if opts.max_rotation_shift_m > 0 else ""))
                     msg = "; ".join(why) + "; waiting for more motion"
             if lost:
                 msg = lost + "; " + msg
@@ -1504,7 +1597,10 @@ def solve_heading(ep: Epochs, origin: int, opts: HeadingOptions = HeadingOptions
                 for a_, b_ in zip(best_win.a[sel][best_fit.keep[sel]], best_win.b[sel][best_fit.keep[sel]]):
                     partners[a_].add(int(b_))
                     partners[b_].add(int(a_))
-                weak = np.array([len(p) < 3 for p in partners]) & (np.arange(best_win.n) != best_win.origin)
+                # (3 robots: 2 partners, all there are, is enough -- the fit places them jointly; with
+                # "< 3" a committed 3-robot swarm reported no robot at all)
+                need = min(3, best_win.n - 1)
+                weak = np.array([len(p) < need for p in partners]) & (np.arange(best_win.n) != best_win.origin)
                 positions[best_win.robots[weak]] = np.nan
                 cv = relative_covariance(best_win, best_fit)
                 cov[best_win.robots] = cv
