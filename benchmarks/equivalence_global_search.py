@@ -1,15 +1,20 @@
 """Global search vs multi-start on random small synchronous cases (issue 4, the 100-case run).
 
-Each case: 4 robots, 2 intervals of 4 s, exact ranges, window range sigma 0.2 m
-(``shoal.solve.global_search.random_sync_case``, seed 2026 as in
-``tests/test_global_search.py``).  The global search (0.2 m grid) is polished with
-the multi-start's own fit and chi-square test (``refine``); the multi-start is the
-solver's (``starts`` + ``multistart``, default rotations and speed guesses), without
-Huber loss or outlier rejection for both.  Prints one line per case and a summary:
-candidate counts, global candidates the multi-start missed, multi-start candidates
-the global search did not find.
+Each case (``shoal.solve.global_search.random_sync_case``, seed 2026 as in
+``tests/test_global_search.py``): ``--robots`` robots (default 4), 2 intervals of
+4 s, exact ranges at ``--range-epochs`` epochs per interval (default 1: at the
+nodes; a 3-robot window needs 2 to have degrees of freedom), window range sigma =
+the grid (default 0.2 m).  The global search prunes at ``--prune-factor`` (default
+1.5) times the acceptance limit and is polished with the multi-start's own fit,
+settling and chi-square test (``refine``); the multi-start is the solver's
+(``starts`` + ``multistart``, default rotations and speed guesses), without Huber
+loss or outlier rejection for both.  Prints one line per case and a summary:
+candidate counts, global candidates the multi-start missed, multi-start
+candidates the global search did not find, which of those are not local minima
+(refitted 400 iterations from their own solution they move > 1 m), and whether
+each route found the truth (a candidate within 0.1 m RMS of it).
 
-Run:  python benchmarks/equivalence_global_search.py [--cases 100] [--first 0]
+Run:  python benchmarks/equivalence_global_search.py [--cases 100] [--first 0] [--robots 4] [--range-epochs 1]
 """
 
 from __future__ import annotations
@@ -27,28 +32,35 @@ import numpy as np
 def main(argv=None):
     from shoal.solve._fit import FitOptions
     from shoal.solve._heading import HeadingOptions
-    from shoal.solve.global_search import compare_routes, random_sync_case
+    from shoal.solve.global_search import PRUNE_FACTOR, compare_routes, random_sync_case
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", type=int, default=100)
     ap.add_argument("--first", type=int, default=0)
+    ap.add_argument("--robots", type=int, default=4)
+    ap.add_argument("--range-epochs", type=int, default=1, help="range epochs per interval (1: at the nodes)")
     ap.add_argument("--grid", type=float, default=0.2)
+    ap.add_argument("--prune-factor", type=float, default=PRUNE_FACTOR, help="prune at this x the limit")
     ap.add_argument("--merge", type=float, default=None, help="merge lattice of the global search (m)")
     ap.add_argument("--merge-slack", action="store_true", help="compensate merging in the pruning bounds")
     ap.add_argument("--rigid", action="store_true", help="the old rigid first-node shape")
     ap.add_argument("--shape-grid", type=float, default=None, help="first-node lattice (m); default 2 x grid")
+    ap.add_argument("--threads", type=int, default=2)
     a = ap.parse_args(argv)
     opts = HeadingOptions(cross_sigma_mps=0.0, speed_change_sigma_mps=0.0,
                           fit=FitOptions(huber_k=None, reject_sigma=1e9))
     rng = np.random.default_rng(2026)
-    agree = settled = missed = extra = ext_uns = mis_uns = n = 0
+    agree = settled = missed = extra = ext_uns = mis_uns = n = t_g = t_m = 0
+    bad = []
     t0 = time.perf_counter()
     for case in range(a.first + a.cases):
-        w, p = random_sync_case(rng, sigma_range_m=a.grid)
+        w, p, q = random_sync_case(rng, n=a.robots, sigma_range_m=a.grid, range_epochs=a.range_epochs,
+                                   return_truth=True)
         if case < a.first:
             continue
         c = compare_routes(w, p, opts, grid_m=a.grid, merge_m=a.merge, merge_slack=a.merge_slack,
-                           rigid_shape=a.rigid, shape_grid_m=a.shape_grid)
+                           rigid_shape=a.rigid, shape_grid_m=a.shape_grid, prune_factor=a.prune_factor,
+                           truth=q, threads=a.threads)
         n += 1
         agree += c.agree
         settled += c.agree_settled
@@ -56,15 +68,22 @@ def main(argv=None):
         extra += len(c.extra)
         ext_uns += len(c.extra_unsettled)
         mis_uns += len(c.missed_unsettled)
+        t_g += not c.truth_global
+        t_m += not c.truth_ms
+        if not c.agree:
+            bad.append(case)
         print(f"case {case:3d}  global {len(c.grid_chi2)} {list(c.grid_chi2)}  multi-start {len(c.ms_chi2)} "
               f"{list(c.ms_chi2)}  missed {list(c.missed)}  extra {list(c.extra)}  (not minima: extra "
-              f"{list(c.extra_unsettled)}, missed {list(c.missed_unsettled)})  polished {c.n_polished}  "
+              f"{list(c.extra_unsettled)}, missed {list(c.missed_unsettled)})  truth found: global "
+              f"{c.truth_global}, multi-start {c.truth_ms}  polished {c.n_polished}  "
               f"{c.grid_s:.1f}+{c.ms_s:.1f} s{'  TRUNCATED' if c.truncated else ''}{'' if c.agree else '  <--'}",
               flush=True)
-    print(f"{n} cases: counts agree in {agree}; global candidates missed by the multi-start: {missed} "
+    print(f"{n} cases ({a.robots} robots, {a.range_epochs} range epochs per interval, grid {a.grid} m, prune factor "
+          f"{a.prune_factor}): counts agree in {agree} / {n}; global candidates missed by the multi-start: {missed} "
           f"({mis_uns} of them not local minima); multi-start candidates not found by the global search: "
           f"{extra} ({ext_uns} of them not local minima); every disagreement a non-minimum in {settled} "
-          f"cases; {time.perf_counter() - t0:.0f} s")
+          f"cases; truth missed by the global search in {t_g}, by the multi-start in {t_m}; "
+          f"disagreeing cases {bad}; {time.perf_counter() - t0:.0f} s")
 
 
 if __name__ == "__main__":

@@ -134,21 +134,40 @@ def test_global_search_refuses_the_sign_model():
         global_search(w)
 
 
-N_QUICK = 2
+# The 100-case run (benchmarks/equivalence_global_search.py --cases 100 --robots 3 --range-epochs 2 --grid 0.3):
+# 3 robots, 2 intervals, ranges at the nodes and mid-interval, window sigma = grid = 0.3 m, the exhaustive
+# search (first node on the grid) pruned at PRUNE_FACTOR x the limit.  A case costs 5-60 s on the loaded
+# machine, so the suite runs the cheapest cases of that run (docs/method2.md has the full result).
+QUICK_CASES = (1, 2)
 
 
 def test_global_search_and_multistart_agree_on_random_cases():
-    # the first N_QUICK cases of the 100-case run (benchmarks/equivalence_global_search.py)
     rng = np.random.default_rng(2026)
     out = []
-    for case in range(N_QUICK):
-        w, p = random_sync_case(rng, sigma_range_m=0.2)
-        c = compare_routes(w, p, OPTS, grid_m=0.2, rigid_shape=True)   # flexed: minutes per case
+    for case in range(max(QUICK_CASES) + 1):
+        w, p, q = random_sync_case(rng, n=3, sigma_range_m=0.3, range_epochs=2, return_truth=True)
+        if case not in QUICK_CASES:
+            continue
+        c = compare_routes(w, p, OPTS, grid_m=0.3, truth=q)
         assert not c.truncated
         out.append(c)
-    # the reference direction: every global candidate is one the multi-start found
-    assert [c.missed for c in out] == [()] * N_QUICK
-    assert all(len(c.ms_chi2) >= 1 for c in out)        # exact data: the truth is always accepted
+    for c in out:
+        assert len(c.grid_chi2) == len(c.ms_chi2) >= 1       # the criterion: equal candidate counts
+        assert c.missed == () and c.extra == ()               # ... and the same candidates (1 m RMS)
+        assert c.truth_global and c.truth_ms                  # exact data: both have the truth
+
+
+def test_sync_case_range_epochs_add_ranges_not_unknowns():
+    hd = np.array([[40.0, 70.0, 10.0], [50.0, 60.0, 20.0]])
+    v = np.array([[0.5, 0.8, 0.3], [0.6, 0.7, 0.4]])
+    w1 = sync_case(P4[:3], hd, v, Z4[:3])
+    w2 = sync_case(P4[:3], hd, v, Z4[:3], range_epochs=2)
+    assert w1.n_x == w2.n_x and w1.n_ranges == 9 and w2.n_ranges == 15
+    assert w1.n_obs - w1.n_x < 0 < w2.n_obs - w2.n_x         # 3 robots: degrees of freedom only with them
+    U = np.zeros((3, 2, 2))
+    U[..., 0] = v.T
+    x = w2.pack(P4[:3] - P4[0], U)
+    assert np.max(np.abs(w2.residuals(x)[:w2.n_ranges])) < 1e-9   # the truth fits the mid-interval ranges
 
 
 def test_merge_hash_separates_distinct_cells():

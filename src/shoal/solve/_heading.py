@@ -1095,31 +1095,40 @@ def newton_decrement(win: HeadingWindow, fit: Fit, fopts: FitOptions) -> float:
     return dec if np.isfinite(dec) else float("inf")
 
 
-SETTLE_TOL = 0.01        # chi-square units a Gauss-Newton step may still promise at an accepted minimum
-SETTLE_REL = 1e-3        # ... or this fraction of the fit's chi-square (large windows)
-SETTLE_ROUNDS = 6        # continuations of one refinement at most
+SETTLE_TOL = 1e-4        # chi-square units a Gauss-Newton step may still promise at an accepted minimum
+SETTLE_ROUNDS = 4        # continuations of one refinement at most ...
+SETTLE_ITER = 200        # ... of at most this many iterations each
 
 
 def settle_fit(win: HeadingWindow, f: Fit, fopts: FitOptions, rounds: int = SETTLE_ROUNDS) -> Fit:
     """Continue a refinement until it is a local minimum: converged and stationary.
 
-    Stationary: the Gauss-Newton step still promises at most
-    ``max(SETTLE_TOL, SETTLE_REL * chi2)`` (:func:`newton_decrement`).  Each
-    continuation is a fresh :func:`fit_heading` from the fit's own solution
-    (the damping restarts small, so a fit stalled on a slope moves on).
+    Stationary: the Gauss-Newton step promises at most ``SETTLE_TOL`` x
+    ``max(1, chi2)`` (:func:`newton_decrement`).  A fit that is not is
+    continued from its own solution by Levenberg-Marquardt without the
+    relative cost-decrease stop (``ftol=0``; only a step below 1e-6 m, no
+    further descent or ``SETTLE_ITER`` iterations end it), on the fit's kept
+    ranges, then re-fitted by :func:`fit_heading` (outlier verdicts,
+    chi-square test).  That stop is what ends fits part-way down a flat
+    valley: damped steps there are tiny and decrease the cost by less than
+    1e-4 relative, and a Newton decrement as small as 0.002-0.01 was measured
+    at such slope points (they then slid 1-6 m, ``docs/method2.md``).
     ``nfev`` of the returned fit counts every continuation.  A fit still not
-    settled after ``rounds`` continuations is returned with ``converged=False``
-    and its message saying so (it may still pass the chi-square test: the
-    caller decides; the multi-start counts it, as before).
+    stationary after ``rounds`` continuations is returned with
+    ``converged=False`` and its message saying so (the caller decides; the
+    multi-start still counts it when it passes).
     """
+    from shoal.solve._lsq import levenberg_marquardt
     nfev = f.nfev
-    for _ in range(rounds + 1):
-        if f.converged and newton_decrement(win, f, fopts) <= max(SETTLE_TOL, SETTLE_REL * f.chi2):
+    for k in range(rounds + 1):
+        if f.converged and newton_decrement(win, f, fopts) <= SETTLE_TOL * max(1.0, f.chi2):
             return replace(f, nfev=nfev)
-        if _ == rounds:
+        if k == rounds:
             break
-        f = fit_heading(win, f.x, fopts)
-        nfev += f.nfev
+        r = levenberg_marquardt(win.residuals, None, f.x, normal=win.normal_equations, mask=win.range_mask(f.keep),
+                                huber_k=fopts.huber_k, max_iter=SETTLE_ITER, xtol=1e-6, ftol=0.0)
+        f = fit_heading(win, r.x, fopts, keep=f.keep)
+        nfev += r.nfev + f.nfev
     return replace(f, nfev=nfev, converged=False, message=f.message + "; not settled")
 
 

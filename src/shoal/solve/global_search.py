@@ -81,7 +81,7 @@ from shoal.geometry import classical_mds, reflect, rotation_matrix
 from shoal.solve._heading import HeadingOptions, HeadingWindow, cluster_configurations, window_from_arrays
 from shoal.solve._kernels import HAVE_NUMBA, grid_expand, merge_hash
 
-__all__ = ["GlobalSearchResult", "HAVE_NUMBA", "RouteComparison", "compare_routes", "global_search",
+__all__ = ["GlobalSearchResult", "HAVE_NUMBA", "PRUNE_FACTOR", "RouteComparison", "compare_routes", "global_search",
            "random_sync_case", "refine", "sync_case"]
 
 
@@ -476,7 +476,7 @@ def global_search(win: HeadingWindow, *, grid_m: float = 0.1, rotation_step_deg:
 
 def sync_case(positions_m, headings_deg, speeds_mps, depths_m, *, period_s: float = 4.0,
               sigma_range_m: float = 0.1, range_noise_m: float = 0.0, rng=None,
-              opts: HeadingOptions | None = None) -> HeadingWindow:
+              opts: HeadingOptions | None = None, range_epochs: int = 1) -> HeadingWindow:
     """A window whose ranges are all measured at the node times (a hand-checkable reference).
 
     Parameters
@@ -495,11 +495,15 @@ def sync_case(positions_m, headings_deg, speeds_mps, depths_m, *, period_s: floa
     opts : HeadingOptions, optional
         Default: model ``"along"`` with no cross-track freedom and no
         speed-change prior (what :func:`global_search` models).
+    range_epochs : int
+        Range epochs per interval: 1, at the nodes only; ``E``, also at
+        ``E - 1`` equally spaced times inside each interval (more ranges, no
+        more unknowns: a 3-robot window has degrees of freedom only so).
 
     Returns
     -------
     HeadingWindow
-        Origin robot 0; every pair ranged once at every node.
+        Origin robot 0; every pair ranged once at every range epoch.
     """
     p0 = np.asarray(positions_m, float)
     hd = np.deg2rad(np.asarray(headings_deg, float))
@@ -510,18 +514,24 @@ def sync_case(positions_m, headings_deg, speeds_mps, depths_m, *, period_s: floa
                           sigma_range_m=sigma_range_m) if opts is None else opts
     gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
     nodes = period_s * np.arange(M + 1)
-    P = np.zeros((M + 1, n, 2))
+    E = int(range_epochs)
+    if E < 1:
+        raise ValueError(f"range_epochs must be >= 1; got {range_epochs!r}")
+    # range epochs: every node, and E - 1 more equally spaced inside each interval
+    tk = np.r_[period_s * (np.arange(M * E) / E), nodes[-1]]
+    P = np.zeros((len(tk), n, 2))
     P[0] = p0
-    for m in range(M):
-        P[m + 1] = P[m] + period_s * v[m][:, None] * np.column_stack([np.cos(hd[m]), np.sin(hd[m])])
+    for k in range(1, len(tk)):
+        m = (k - 1) // E
+        P[k] = P[k - 1] + (tk[k] - tk[k - 1]) * v[m][:, None] * np.column_stack([np.cos(hd[m]), np.sin(hd[m])])
     a, b, t, r, dz = [], [], [], [], []
-    for m in range(M + 1):
+    for k in range(len(tk)):
         for i in range(n):
             for j in range(i + 1, n):
-                d = np.sqrt(np.sum((P[m, i] - P[m, j]) ** 2) + (z[i] - z[j]) ** 2)
+                d = np.sqrt(np.sum((P[k, i] - P[k, j]) ** 2) + (z[i] - z[j]) ** 2)
                 a.append(i)
                 b.append(j)
-                t.append(nodes[m])
+                t.append(tk[k])
                 r.append(d + range_noise_m * gen.standard_normal())
                 dz.append(z[i] - z[j])
 
@@ -568,9 +578,13 @@ def refine(win: HeadingWindow, res: GlobalSearchResult, fit, *, cluster_tol_m: f
 # the equivalence check: global search vs multi-start on the same window
 
 
-def random_sync_case(rng, n: int = 4, M: int = 2, sigma_range_m: float = 0.2):
+def random_sync_case(rng, n: int = 4, M: int = 2, sigma_range_m: float = 0.2, range_epochs: int = 1,
+                     return_truth: bool = False):
     """A random synchronous case: robots 4 m apart or more within 15 m, headings within +-90 deg
-    of a common course (5 deg turns), speeds 0.2-1 m/s, exact ranges.  Returns ``(window, positions)``."""
+    of a common course (5 deg turns), speeds 0.2-1 m/s, exact ranges (``range_epochs`` per interval,
+    :func:`sync_case`).  Returns ``(window, positions)``, and the true last-node configuration
+    relative to the origin, shape (n, 2), when ``return_truth``.  The random draws do not depend on
+    ``range_epochs`` or ``sigma_range_m``."""
     while True:
         p = rng.uniform(-15, 15, (n, 2))
         p[0] = 0
@@ -579,7 +593,12 @@ def random_sync_case(rng, n: int = 4, M: int = 2, sigma_range_m: float = 0.2):
             break
     hd = (rng.uniform(0, 360) + rng.uniform(-90, 90, (1, n)) + rng.normal(0, 5, (M, n))) % 360
     v = rng.uniform(0.2, 1.0, (M, n))
-    return sync_case(p, hd, v, rng.uniform(10, 30, n), sigma_range_m=sigma_range_m), p
+    w = sync_case(p, hd, v, rng.uniform(10, 30, n), sigma_range_m=sigma_range_m, range_epochs=range_epochs)
+    if not return_truth:
+        return w, p
+    h = np.deg2rad(hd)
+    q = p + 4.0 * np.sum(v[:, :, None] * np.stack([np.cos(h), np.sin(h)], axis=2), axis=0)
+    return w, p, q - q[0]
 
 
 @dataclass(frozen=True)
@@ -588,7 +607,9 @@ class RouteComparison:
 
     ``missed``: global-search candidates the multi-start did not find;
     ``extra``: multi-start candidates the global search did not find
-    (matched when within ``match_m`` RMS).
+    (matched when within ``match_m`` RMS); ``*_unsettled``: those of them
+    that are not local minima; ``truth_*``: whether that route has a
+    candidate within 0.1 m RMS of the true configuration (None: no truth given).
     """
 
     grid_chi2: tuple
@@ -601,6 +622,8 @@ class RouteComparison:
     truncated: bool
     extra_unsettled: tuple = ()
     missed_unsettled: tuple = ()
+    truth_global: bool | None = None
+    truth_ms: bool | None = None
 
     @property
     def agree_settled(self) -> bool:
@@ -614,18 +637,27 @@ class RouteComparison:
         return len(self.grid_chi2) == len(self.ms_chi2) and not self.missed and not self.extra
 
 
+PRUNE_FACTOR = 1.5   # compare_routes prunes at 1.5x the acceptance limit (docs/method2.md, global search)
+
+
 def compare_routes(win: HeadingWindow, shape: np.ndarray, opts: HeadingOptions, *, grid_m: float = 0.2,
-                   match_m: float = 1.0, settle_iter: int = 400, **search_kw) -> RouteComparison:
+                   match_m: float = 1.0, settle_iter: int = 400, prune_factor: float = PRUNE_FACTOR,
+                   truth: np.ndarray | None = None, **search_kw) -> RouteComparison:
     """Global search (:func:`global_search` + :func:`refine`) and the solver's multi-start on ``win``.
 
     Both end in the same acceptance: :func:`~shoal.solve._heading.fit_heading` with ``opts.fit``
-    and :func:`~shoal.solve._heading.group_fits` at ``opts.cluster_tol_m``.  The multi-start
+    (each fit settled to a local minimum, :func:`~shoal.solve._heading.settle_fit`) and
+    :func:`~shoal.solve._heading.group_fits` at ``opts.cluster_tol_m``.  The multi-start
     starts from ``shape`` exactly as the solver does (:func:`~shoal.solve._heading.starts`).
+    The grid is pruned at ``prune_factor`` times the acceptance limit (a grid point 0.1-0.2 m
+    from a minimum near the limit is above it, so pruning at the limit drops that minimum); the
+    candidates are accepted only after polishing, at the limit itself.  ``truth``: the true
+    last-node configuration (n, 2) relative to the origin, to report which route found it.
     """
     from shoal.solve._heading import multistart, starts
 
     t0 = time.perf_counter()
-    g = global_search(win, grid_m=grid_m, chi2_alpha=opts.fit.chi2_alpha, **search_kw)
+    g = global_search(win, grid_m=grid_m, chi2_alpha=opts.fit.chi2_alpha, prune_factor=prune_factor, **search_kw)
     gc, npol = refine(win, g, opts.fit, cluster_tol_m=opts.cluster_tol_m)
     t1 = time.perf_counter()
     X0 = np.asarray(shape, float) - np.asarray(shape, float)[win.origin]
@@ -646,8 +678,15 @@ def compare_routes(win: HeadingWindow, shape: np.ndarray, opts: HeadingOptions, 
         qq = f.P[:, -1] - f.P[win.origin, -1]
         return np.sqrt(np.mean(np.sum((qq - q(c)) ** 2, axis=1))) > match_m
 
+    def has_truth(cs):
+        if truth is None:
+            return None
+        T = np.asarray(truth, float)
+        return any(np.sqrt(np.mean(np.sum((q(c) - T) ** 2, axis=1))) <= 0.1 for c in cs)
+
     mis = [c for c in gc if not near(c, ms)]
     ext = [c for c in ms if not near(c, gc)]
     r2 = lambda cs: tuple(round(c.fit.chi2, 2) for c in cs)      # noqa: E731
     return RouteComparison(r2(gc), r2(ms), r2(mis), r2(ext), npol, t1 - t0, t2 - t1, g.truncated,
-                           r2([c for c in ext if unsettled(c)]), r2([c for c in mis if unsettled(c)]))
+                           r2([c for c in ext if unsettled(c)]), r2([c for c in mis if unsettled(c)]),
+                           has_truth(gc), has_truth(ms))
