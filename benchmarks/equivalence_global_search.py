@@ -15,6 +15,7 @@ candidates the global search did not find, which of those are not local minima
 each route found the truth (a candidate within 0.1 m RMS of it).
 
 Run:  python benchmarks/equivalence_global_search.py [--cases 100] [--first 0] [--robots 4] [--range-epochs 1]
+      [--grid 0.2] [--prune-factor 1.5] [--generic SIGMA]
 """
 
 from __future__ import annotations
@@ -46,9 +47,22 @@ def main(argv=None):
     ap.add_argument("--rigid", action="store_true", help="the old rigid first-node shape")
     ap.add_argument("--shape-grid", type=float, default=None, help="first-node lattice (m); default 2 x grid")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--generic", type=float, default=None, metavar="SIGMA",
+                    help="instead: the generic known-answer case of tests/test_global_search.py at this window sigma")
     a = ap.parse_args(argv)
     opts = HeadingOptions(cross_sigma_mps=0.0, speed_change_sigma_mps=0.0,
                           fit=FitOptions(huber_k=None, reject_sigma=1e9))
+    if a.generic is not None:
+        from shoal.solve.global_search import sync_case
+        p = np.array([[0.0, 0.0], [12.0, 3.0], [4.0, 14.0], [-9.0, 7.0]])
+        hd = np.array([[0.0, 90.0, 200.0, 300.0], [10.0, 80.0, 210.0, 290.0]])
+        v = np.array([[0.5, 0.8, 0.3, 0.6], [0.6, 0.7, 0.4, 0.5]])
+        w = sync_case(p, hd, v, np.array([10.0, 14.0, 8.0, 20.0]), sigma_range_m=a.generic)
+        c = compare_routes(w, p, opts, grid_m=a.grid, prune_factor=a.prune_factor, threads=a.threads)
+        print(f"generic case, window sigma {a.generic} m, grid {a.grid} m, prune factor {a.prune_factor}: global "
+              f"{list(c.grid_chi2)}  multi-start {list(c.ms_chi2)}  missed {list(c.missed)}  extra {list(c.extra)}  "
+              f"{c.grid_s:.1f}+{c.ms_s:.1f} s")
+        return
     rng = np.random.default_rng(2026)
     agree = settled = missed = extra = ext_uns = mis_uns = n = t_g = t_m = 0
     bad = []

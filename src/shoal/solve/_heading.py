@@ -1095,7 +1095,8 @@ def newton_decrement(win: HeadingWindow, fit: Fit, fopts: FitOptions) -> float:
     return dec if np.isfinite(dec) else float("inf")
 
 
-SETTLE_TOL = 1e-4        # chi-square units a Gauss-Newton step may still promise at an accepted minimum
+SETTLE_REL = 1e-4        # fraction of its chi-square a Gauss-Newton step may still promise at a minimum ...
+SETTLE_ABS = 1e-10       # ... plus this (chi-square units): exact solutions have chi-square ~1e-20
 SETTLE_ROUNDS = 4        # continuations of one refinement at most ...
 SETTLE_ITER = 200        # ... of at most this many iterations each
 
@@ -1103,8 +1104,10 @@ SETTLE_ITER = 200        # ... of at most this many iterations each
 def settle_fit(win: HeadingWindow, f: Fit, fopts: FitOptions, rounds: int = SETTLE_ROUNDS) -> Fit:
     """Continue a refinement until it is a local minimum: converged and stationary.
 
-    Stationary: the Gauss-Newton step promises at most ``SETTLE_TOL`` x
-    ``max(1, chi2)`` (:func:`newton_decrement`).  A fit that is not is
+    Stationary: the Gauss-Newton step promises at most ``SETTLE_REL * chi2 +
+    SETTLE_ABS`` (:func:`newton_decrement`; relative, because on the floor of
+    a valley of near-exact fits, chi-square 1e-5, a slope point has a
+    decrement of 1e-5 too).  A fit that is not is
     continued from its own solution by Levenberg-Marquardt without the
     relative cost-decrease stop (``ftol=0``; only a step below 1e-6 m, no
     further descent or ``SETTLE_ITER`` iterations end it), on the fit's kept
@@ -1121,7 +1124,7 @@ def settle_fit(win: HeadingWindow, f: Fit, fopts: FitOptions, rounds: int = SETT
     from shoal.solve._lsq import levenberg_marquardt
     nfev = f.nfev
     for k in range(rounds + 1):
-        if f.converged and newton_decrement(win, f, fopts) <= SETTLE_TOL * max(1.0, f.chi2):
+        if f.converged and newton_decrement(win, f, fopts) <= SETTLE_REL * f.chi2 + SETTLE_ABS:
             return replace(f, nfev=nfev)
         if k == rounds:
             break
