@@ -1067,18 +1067,20 @@ def multistart(win: HeadingWindow, x_starts, opts: HeadingOptions):
     return group_fits(win, passed, opts.cluster_tol_m), len(fits), nfev
 
 
-def newton_decrement(win: HeadingWindow, fit: Fit, fopts: FitOptions) -> float:
-    """Decrease of the objective (chi-square units) that one full Gauss-Newton step predicts at ``fit``.
+def gauss_newton_step(win: HeadingWindow, fit: Fit, fopts: FitOptions) -> tuple[float, float]:
+    """``(decrement, step)`` of one full Gauss-Newton step at ``fit``.
 
-    ``g^T H^-1 g`` with ``H = J^T W J``, ``g = J^T W e`` of the fit's own
-    objective (kept ranges, Huber weights at ``fopts.huber_k``, hinge and prior
-    rows).  Zero at a stationary point; it does not depend on how the unknowns
-    are scaled, and unlike the step size it stays large on the slope of a flat
-    valley, where damped steps become tiny and the step and cost tests of the
-    Levenberg-Marquardt loop stop the fit part-way down (``docs/method2.md``,
-    global search).  ``H`` is regularised by ``1e-9`` of its diagonal, so a
-    direction the data leave open (an undetermined rotation), along which the
-    gradient vanishes, contributes nothing.
+    ``decrement = g^T H^-1 g``: the decrease of the objective (chi-square
+    units) the step predicts, with ``H = J^T W J``, ``g = J^T W e`` of the
+    fit's own objective (kept ranges, Huber weights at ``fopts.huber_k``, hinge
+    and prior rows); ``step = max |H^-1 g|`` over the unknowns (m, m/s).  Both
+    are zero at a stationary point.  On the slope of a flat valley the damped
+    steps of Levenberg-Marquardt are tiny and its cost test stops the fit
+    part-way down, while the full step still reaches down the valley (metres)
+    and promises a decrease (``docs/method2.md``, global search).  ``H`` is
+    regularised by ``1e-9`` of its diagonal, so a direction the data leave
+    open (an undetermined rotation), along which the gradient vanishes,
+    contributes nothing.  ``(inf, inf)`` when ``H`` cannot be factorised.
     """
     from shoal.solve._lsq import huber_weights
     e = win.residuals(fit.x)
@@ -1089,14 +1091,21 @@ def newton_decrement(win: HeadingWindow, fit: Fit, fopts: FitOptions) -> float:
     d[d <= 0] = 1.0
     try:
         c = sla.cho_factor(H + np.diag(1e-9 * d), check_finite=False)
-        dec = float(g @ sla.cho_solve(c, g, check_finite=False))
+        dx = sla.cho_solve(c, g, check_finite=False)
     except (np.linalg.LinAlgError, ValueError):
-        return float("inf")
-    return dec if np.isfinite(dec) else float("inf")
+        return float("inf"), float("inf")
+    dec, step = float(g @ dx), float(np.max(np.abs(dx), initial=0.0))
+    return (dec, step) if np.isfinite(dec) and np.isfinite(step) else (float("inf"), float("inf"))
 
 
-SETTLE_REL = 1e-7        # fraction of its chi-square a Gauss-Newton step may still promise at a minimum ...
+def newton_decrement(win: HeadingWindow, fit: Fit, fopts: FitOptions) -> float:
+    """The chi-square decrease one full Gauss-Newton step predicts at ``fit`` (:func:`gauss_newton_step`)."""
+    return gauss_newton_step(win, fit, fopts)[0]
+
+
+SETTLE_REL = 1e-4        # fraction of its chi-square a Gauss-Newton step may still promise at a minimum ...
 SETTLE_ABS = 1e-10       # ... plus this (chi-square units): exact solutions have chi-square ~1e-20
+SETTLE_STEP = 0.05       # ... and the longest that step may be (m, m/s)
 SETTLE_ROUNDS = 4        # continuations of one refinement at most ...
 SETTLE_ITER = 200        # ... of at most this many iterations each
 
@@ -1104,10 +1113,12 @@ SETTLE_ITER = 200        # ... of at most this many iterations each
 def settle_fit(win: HeadingWindow, f: Fit, fopts: FitOptions, rounds: int = SETTLE_ROUNDS) -> Fit:
     """Continue a refinement until it is a local minimum: converged and stationary.
 
-    Stationary: the Gauss-Newton step promises at most ``SETTLE_REL * chi2 +
-    SETTLE_ABS`` (:func:`newton_decrement`; relative, because on the floor of
-    a valley of near-exact fits, chi-square 1e-5, a slope point has a
-    decrement of 1e-5 too).  A fit that is not is
+    Stationary: the full Gauss-Newton step (:func:`gauss_newton_step`)
+    promises at most ``SETTLE_REL * chi2 + SETTLE_ABS`` (relative, because on
+    the floor of a valley of near-exact fits, chi-square 1e-5, a slope point
+    has a decrement of 1e-5 too) and moves no unknown by more than
+    ``SETTLE_STEP`` (in a very flat valley a slope point can promise only
+    5e-6 of its chi-square while the step is a metre long).  A fit that is not is
     continued from its own solution by Levenberg-Marquardt without the
     relative cost-decrease stop (``ftol=0``; only a step below 1e-6 m, no
     further descent or ``SETTLE_ITER`` iterations end it), on the fit's kept
@@ -1124,8 +1135,10 @@ def settle_fit(win: HeadingWindow, f: Fit, fopts: FitOptions, rounds: int = SETT
     from shoal.solve._lsq import levenberg_marquardt
     nfev = f.nfev
     for k in range(rounds + 1):
-        if f.converged and newton_decrement(win, f, fopts) <= SETTLE_REL * f.chi2 + SETTLE_ABS:
-            return replace(f, nfev=nfev)
+        if f.converged:
+            dec, step = gauss_newton_step(win, f, fopts)
+            if dec <= SETTLE_REL * f.chi2 + SETTLE_ABS and step <= SETTLE_STEP:
+                return replace(f, nfev=nfev)
         if k == rounds:
             break
         r = levenberg_marquardt(win.residuals, None, f.x, normal=win.normal_equations, mask=win.range_mask(f.keep),
