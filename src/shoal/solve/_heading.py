@@ -1103,9 +1103,9 @@ def newton_decrement(win: HeadingWindow, fit: Fit, fopts: FitOptions) -> float:
     return gauss_newton_step(win, fit, fopts)[0]
 
 
-SETTLE_REL = 1e-4        # fraction of its chi-square a Gauss-Newton step may still promise at a minimum ...
+SETTLE_REL = 1e-7        # fraction of its chi-square a Gauss-Newton step may still promise at a minimum ...
 SETTLE_ABS = 1e-10       # ... plus this (chi-square units): exact solutions have chi-square ~1e-20
-SETTLE_STEP = 0.05       # ... and the longest that step may be (m, m/s)
+SETTLE_MOVE = 1e-3       # or: a continuation moved no unknown by more than this (m, m/s)
 SETTLE_ROUNDS = 4        # continuations of one refinement at most ...
 SETTLE_ITER = 200        # ... of at most this many iterations each
 
@@ -1113,38 +1113,38 @@ SETTLE_ITER = 200        # ... of at most this many iterations each
 def settle_fit(win: HeadingWindow, f: Fit, fopts: FitOptions, rounds: int = SETTLE_ROUNDS) -> Fit:
     """Continue a refinement until it is a local minimum: converged and stationary.
 
-    Stationary: the full Gauss-Newton step (:func:`gauss_newton_step`)
-    promises at most ``SETTLE_REL * chi2 + SETTLE_ABS`` (relative, because on
-    the floor of a valley of near-exact fits, chi-square 1e-5, a slope point
-    has a decrement of 1e-5 too) and moves no unknown by more than
-    ``SETTLE_STEP`` (in a very flat valley a slope point can promise only
-    5e-6 of its chi-square while the step is a metre long).  A fit that is not is
-    continued from its own solution by Levenberg-Marquardt without the
-    relative cost-decrease stop (``ftol=0``; only a step below 1e-6 m, no
+    Stationary: the full Gauss-Newton step promises at most ``SETTLE_REL * chi2 +
+    SETTLE_ABS`` (:func:`newton_decrement`; relative, because on the floor of
+    a valley of near-exact fits, chi-square 1e-5, a slope point has a
+    decrement of 1e-5 too, and tight, because in a very flat valley a slope
+    point 1.2 m from the minimum promised only 4e-6 of its chi-square).  A fit
+    that is not is continued from its own solution by Levenberg-Marquardt
+    without the relative cost-decrease stop (``ftol=0``; a step below 1e-4, no
     further descent or ``SETTLE_ITER`` iterations end it), on the fit's kept
     ranges, then re-fitted by :func:`fit_heading` (outlier verdicts,
-    chi-square test).  That stop is what ends fits part-way down a flat
-    valley: damped steps there are tiny and decrease the cost by less than
-    1e-4 relative, and a Newton decrement as small as 0.002-0.01 was measured
-    at such slope points (they then slid 1-6 m, ``docs/method2.md``).
-    ``nfev`` of the returned fit counts every continuation.  A fit still not
-    stationary after ``rounds`` continuations is returned with
-    ``converged=False`` and its message saying so (the caller decides; the
-    multi-start still counts it when it passes).
+    chi-square test); when that continuation moved no unknown by more than
+    ``SETTLE_MOVE`` the fit is settled too.  The cost-decrease stop is what
+    ends fits part-way down a flat valley: damped steps there are tiny and
+    decrease the cost by less than 1e-4 relative (``docs/method2.md``).
+    ``nfev`` of the returned fit counts every continuation.  A fit not settled
+    after ``rounds`` continuations is returned with ``converged=False`` and its
+    message saying so (the caller decides; the multi-start still counts it
+    when it passes).
     """
     from shoal.solve._lsq import levenberg_marquardt
     nfev = f.nfev
     for k in range(rounds + 1):
-        if f.converged:
-            dec, step = gauss_newton_step(win, f, fopts)
-            if dec <= SETTLE_REL * f.chi2 + SETTLE_ABS and step <= SETTLE_STEP:
-                return replace(f, nfev=nfev)
+        if f.converged and newton_decrement(win, f, fopts) <= SETTLE_REL * f.chi2 + SETTLE_ABS:
+            return replace(f, nfev=nfev)
         if k == rounds:
             break
         r = levenberg_marquardt(win.residuals, None, f.x, normal=win.normal_equations, mask=win.range_mask(f.keep),
-                                huber_k=fopts.huber_k, max_iter=SETTLE_ITER, xtol=1e-6, ftol=0.0)
+                                huber_k=fopts.huber_k, max_iter=SETTLE_ITER, xtol=1e-4, ftol=0.0)
+        moved = float(np.max(np.abs(r.x - f.x), initial=0.0))
         f = fit_heading(win, r.x, fopts, keep=f.keep)
         nfev += r.nfev + f.nfev
+        if f.converged and moved <= SETTLE_MOVE:
+            return replace(f, nfev=nfev)
     return replace(f, nfev=nfev, converged=False, message=f.message + "; not settled")
 
 
