@@ -51,10 +51,14 @@ What is enumerated, exactly
    regions of the grid, not solutions: one basin of the objective often
    leaves several separate regions on its slopes.
 5. **Candidates** (:func:`refine`): grid states (a greedy cover at
-   ``pick_m``) are polished with the multi-start's fit and accepted by its
-   chi-square test, and the passing fits grouped as the multi-start groups
-   its own (:func:`~shoal.solve._heading.group_fits`).  Both routes then
-   count candidates by the same definition.
+   ``pick_m``) are polished with the multi-start's fit, settled to a local
+   minimum as the multi-start settles its own
+   (:func:`~shoal.solve._heading.settle_fit`) and accepted by its chi-square
+   test at the limit itself (the search may prune at ``prune_factor`` times
+   it; :func:`compare_routes` uses :data:`PRUNE_FACTOR`), and the passing
+   fits grouped as the multi-start groups its own
+   (:func:`~shoal.solve._heading.group_fits`).  Both routes then count
+   candidates by the same definition.
 
 The kernel (:func:`shoal.solve._kernels.grid_expand`) is JIT-compiled with numba
 (``cache=True``; the first call compiles, a few seconds) and falls back to a
