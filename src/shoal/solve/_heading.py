@@ -1101,18 +1101,20 @@ def multistart(win: HeadingWindow, x_starts, opts: HeadingOptions):
     return group_fits(win, passed, opts.cluster_tol_m), len(fits), nfev
 
 
-def newton_decrement(win: HeadingWindow, fit: Fit, fopts: FitOptions) -> float:
-    """Decrease of the objective (chi-square units) that one full Gauss-Newton step predicts at ``fit``.
+def gauss_newton_step(win: HeadingWindow, fit: Fit, fopts: FitOptions) -> tuple[float, float]:
+    """``(decrement, step)`` of one full Gauss-Newton step at ``fit``.
 
-    ``g^T H^-1 g`` with ``H = J^T W J``, ``g = J^T W e`` of the fit's own
-    objective (kept ranges, Huber weights at ``fopts.huber_k``, hinge and prior
-    rows).  Zero at a stationary point; it does not depend on how the unknowns
-    are scaled, and unlike the step size it stays large on the slope of a flat
-    valley, where damped steps become tiny and the step and cost tests of the
-    Levenberg-Marquardt loop stop the fit part-way down (``docs/method2.md``,
-    global search).  ``H`` is regularised by ``1e-9`` of its diagonal, so a
-    direction the data leave open (an undetermined rotation), along which the
-    gradient vanishes, contributes nothing.
+    ``decrement = g^T H^-1 g``: the decrease of the objective (chi-square
+    units) the step predicts, with ``H = J^T W J``, ``g = J^T W e`` of the
+    fit's own objective (kept ranges, Huber weights at ``fopts.huber_k``, hinge
+    and prior rows); ``step = max |H^-1 g|`` over the unknowns (m, m/s).  Both
+    are zero at a stationary point.  On the slope of a flat valley the damped
+    steps of Levenberg-Marquardt are tiny and its cost test stops the fit
+    part-way down, while the full step still reaches down the valley (metres)
+    and promises a decrease (``docs/method2.md``, global search).  ``H`` is
+    regularised by ``1e-9`` of its diagonal, so a direction the data leave
+    open (an undetermined rotation), along which the gradient vanishes,
+    contributes nothing.  ``(inf, inf)`` when ``H`` cannot be factorised.
     """
     from shoal.solve._lsq import huber_weights
     e = win.residuals(fit.x)
@@ -1123,37 +1125,60 @@ def newton_decrement(win: HeadingWindow, fit: Fit, fopts: FitOptions) -> float:
     d[d <= 0] = 1.0
     try:
         c = sla.cho_factor(H + np.diag(1e-9 * d), check_finite=False)
-        dec = float(g @ sla.cho_solve(c, g, check_finite=False))
+        dx = sla.cho_solve(c, g, check_finite=False)
     except (np.linalg.LinAlgError, ValueError):
-        return float("inf")
-    return dec if np.isfinite(dec) else float("inf")
+        return float("inf"), float("inf")
+    dec, step = float(g @ dx), float(np.max(np.abs(dx), initial=0.0))
+    return (dec, step) if np.isfinite(dec) and np.isfinite(step) else (float("inf"), float("inf"))
 
 
-SETTLE_TOL = 0.01        # chi-square units a Gauss-Newton step may still promise at an accepted minimum
-SETTLE_REL = 1e-3        # ... or this fraction of the fit's chi-square (large windows)
-SETTLE_ROUNDS = 6        # continuations of one refinement at most
+def newton_decrement(win: HeadingWindow, fit: Fit, fopts: FitOptions) -> float:
+    """The chi-square decrease one full Gauss-Newton step predicts at ``fit`` (:func:`gauss_newton_step`)."""
+    return gauss_newton_step(win, fit, fopts)[0]
+
+
+SETTLE_REL = 1e-7        # fraction of its chi-square a Gauss-Newton step may still promise at a minimum ...
+SETTLE_ABS = 1e-10       # ... plus this (chi-square units): exact solutions have chi-square ~1e-20
+SETTLE_MOVE = 1e-3       # or: a continuation moved no unknown by more than this (m, m/s)
+SETTLE_ROUNDS = 4        # continuations of one refinement at most ...
+SETTLE_ITER = 200        # ... of at most this many iterations each
 
 
 def settle_fit(win: HeadingWindow, f: Fit, fopts: FitOptions, rounds: int = SETTLE_ROUNDS) -> Fit:
     """Continue a refinement until it is a local minimum: converged and stationary.
 
-    Stationary: the Gauss-Newton step still promises at most
-    ``max(SETTLE_TOL, SETTLE_REL * chi2)`` (:func:`newton_decrement`).  Each
-    continuation is a fresh :func:`fit_heading` from the fit's own solution
-    (the damping restarts small, so a fit stalled on a slope moves on).
-    ``nfev`` of the returned fit counts every continuation.  A fit still not
-    settled after ``rounds`` continuations is returned with ``converged=False``
-    and its message saying so (it may still pass the chi-square test: the
-    caller decides; the multi-start counts it, as before).
+    Stationary: the full Gauss-Newton step promises at most ``SETTLE_REL * chi2 +
+    SETTLE_ABS`` (:func:`newton_decrement`; relative, because on the floor of
+    a valley of near-exact fits, chi-square 1e-5, a slope point has a
+    decrement of 1e-5 too, and tight, because in a very flat valley a slope
+    point 1.2 m from the minimum promised only 4e-6 of its chi-square).  A fit
+    that is not is continued from its own solution by Levenberg-Marquardt
+    without the relative cost-decrease stop (``ftol=0``; a step below 1e-4, no
+    further descent or ``SETTLE_ITER`` iterations end it), on the fit's kept
+    ranges, then re-fitted by :func:`fit_heading` (outlier verdicts,
+    chi-square test); when that continuation moved no unknown by more than
+    ``SETTLE_MOVE`` the fit is settled too.  The cost-decrease stop is what
+    ends fits part-way down a flat valley: damped steps there are tiny and
+    decrease the cost by less than 1e-4 relative (``docs/method2.md``).
+    ``nfev`` of the returned fit counts every continuation.  A fit not settled
+    after ``rounds`` continuations is returned with ``converged=False`` and its
+    message saying so (the caller decides; the multi-start still counts it
+    when it passes).
     """
+    from shoal.solve._lsq import levenberg_marquardt
     nfev = f.nfev
-    for _ in range(rounds + 1):
-        if f.converged and newton_decrement(win, f, fopts) <= max(SETTLE_TOL, SETTLE_REL * f.chi2):
+    for k in range(rounds + 1):
+        if f.converged and newton_decrement(win, f, fopts) <= SETTLE_REL * f.chi2 + SETTLE_ABS:
             return replace(f, nfev=nfev)
-        if _ == rounds:
+        if k == rounds:
             break
-        f = fit_heading(win, f.x, fopts)
-        nfev += f.nfev
+        r = levenberg_marquardt(win.residuals, None, f.x, normal=win.normal_equations, mask=win.range_mask(f.keep),
+                                huber_k=fopts.huber_k, max_iter=SETTLE_ITER, xtol=1e-4, ftol=0.0)
+        moved = float(np.max(np.abs(r.x - f.x), initial=0.0))
+        f = fit_heading(win, r.x, fopts, keep=f.keep)
+        nfev += r.nfev + f.nfev
+        if f.converged and moved <= SETTLE_MOVE:
+            return replace(f, nfev=nfev)
     return replace(f, nfev=nfev, converged=False, message=f.message + "; not settled")
 
 
