@@ -203,7 +203,7 @@ def prior_cost(n: int, window: int, seed: int) -> list[dict]:
     import scipy.sparse as sp
     import shoal.solve._window as W
     from shoal.solve import build_epochs
-    from shoal.solve._lsq import sparse_factor
+    from shoal.solve._lsq import pcg_iterate, sparse_factor
     res = _simulate(n, window + 3, seed)
     ep = build_epochs(res.heartbeats)
     robots = np.arange(ep.n_robots)
@@ -232,32 +232,11 @@ def prior_cost(n: int, window: int, seed: int) -> list[dict]:
     b = np.random.default_rng(seed).standard_normal(A.shape[0])
     for name, M in (("sparse part's factor (prior apart)", lu_s), ("full factor, other damping", lu_p)):
         c0 = time.process_time()
-        it = _pcg_iterations(A, b, M)
+        _, it, ok = pcg_iterate(A, b, M, max_iter=500)
+        it = it if ok else None
         rows.append({"case": f"CG on the prior-including matrix {n} robots, preconditioner: {name}",
                      "iterations_to_1e-10": it, "cg_cpu_s": round(time.process_time() - c0, 2)})
     return rows
-
-
-def _pcg_iterations(A, b, M, rtol: float = 1e-10, max_iter: int = 500):
-    """Iterations of conjugate gradients on ``A x = b`` preconditioned with ``M.solve`` to a relative residual ``rtol``."""
-    x = M.solve(b)
-    r = b - A @ x
-    nb = float(np.linalg.norm(b))
-    z = M.solve(r)
-    p = z.copy()
-    rz = float(r @ z)
-    for it in range(max_iter):
-        if float(np.linalg.norm(r)) <= rtol * nb:
-            return it
-        Ap = A @ p
-        a = rz / float(p @ Ap)
-        x += a * p
-        r -= a * Ap
-        z = M.solve(r)
-        rz_new = float(r @ z)
-        p = z + (rz_new / rz) * p
-        rz = rz_new
-    return None
 
 
 class _CpuClock:

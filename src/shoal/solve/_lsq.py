@@ -66,23 +66,28 @@ def sparse_factor(A: sp.spmatrix):
                 options={"SymmetricMode": True})
 
 
-def _pcg(A, b, M, *, rtol: float = 1e-10, max_iter: int = 30):
-    """Solve ``A x = b`` (SPD) by conjugate gradients preconditioned with ``M.solve``; None if not converged."""
+def pcg_iterate(A, b, M, *, rtol: float = 1e-10, max_iter: int = 30):
+    """Conjugate gradients on ``A x = b`` (SPD) preconditioned with ``M.solve``, from ``x = M.solve(b)``.
+
+    Returns ``(x, iterations, converged)``: converged when the residual is at
+    most ``rtol`` times ``|b|`` within ``max_iter`` iterations (``x`` is then
+    the solution); not converged also when ``A`` proves indefinite.
+    """
     x = M.solve(b)
     r = b - A @ x
     nb = float(np.linalg.norm(b))
     if nb == 0.0:
-        return np.zeros_like(b)
+        return np.zeros_like(b), 0, True
     z = M.solve(r)
     p = z.copy()
     rz = float(r @ z)
-    for _ in range(max_iter):
+    for it in range(max_iter):
         if float(np.linalg.norm(r)) <= rtol * nb:
-            return x
+            return x, it, True
         Ap = A @ p
         pAp = float(p @ Ap)
         if not np.isfinite(pAp) or pAp <= 0:
-            return None
+            return x, it, False
         a = rz / pAp
         x = x + a * p
         r = r - a * Ap
@@ -90,7 +95,13 @@ def _pcg(A, b, M, *, rtol: float = 1e-10, max_iter: int = 30):
         rz_new = float(r @ z)
         p = z + (rz_new / rz) * p
         rz = rz_new
-    return x if float(np.linalg.norm(r)) <= rtol * nb else None
+    return x, max_iter, float(np.linalg.norm(r)) <= rtol * nb
+
+
+def _pcg(A, b, M, *, rtol: float = 1e-10, max_iter: int = 30):
+    """Solve ``A x = b`` (SPD) by conjugate gradients preconditioned with ``M.solve``; None if not converged."""
+    x, _, ok = pcg_iterate(A, b, M, rtol=rtol, max_iter=max_iter)
+    return x if ok else None
 
 
 def pcg_budget(A: sp.spmatrix) -> int:
