@@ -867,6 +867,7 @@ def _chi2_limit(alpha: float, dof: int) -> float:
 
 
 if HAVE_NUMBA:  # pragma: no cover - exercised when numba is installed
+    from shoal.solve._window import _add_row, _range_row
 
     @numba.njit(cache=True, nogil=True)
     def _wf_residuals(x, cm, a, ma, wa, dlta, b, mb, wb, dltb, dz, r, sig, D, so, sd, nd, n_p, Lp, mu, cm0, e):
@@ -945,30 +946,8 @@ if HAVE_NUMBA:  # pragma: no cover - exercised when numba is installed
                 continue
             aq = abs(e[q])
             wq = 1.0 if (k < 0 or aq <= k) else k / max(aq, 1e-300)
-            i, j, m, kk = a[q], b[q], ma[q], mb[q]
-            d0 = ((1 - wa[q]) * P[i, m, 0] + wa[q] * P[i, m + 1, 0] + dlta[q, 0]
-                  - (1 - wb[q]) * P[j, kk, 0] - wb[q] * P[j, kk + 1, 0] - dltb[q, 0])
-            d1 = ((1 - wa[q]) * P[i, m, 1] + wa[q] * P[i, m + 1, 1] + dlta[q, 1]
-                  - (1 - wb[q]) * P[j, kk, 1] - wb[q] * P[j, kk + 1, 1] - dltb[q, 1])
-            rho = np.sqrt(d0 * d0 + d1 * d1 + dz[q] * dz[q])
-            s = 1.0 / (max(rho, 1e-9) * sig[q])
-            g0, g1 = d0 * s, d1 * s
-            cols[0], cols[1], cols[2], cols[3] = cm[i, m, 0], cm[i, m, 1], cm[i, m + 1, 0], cm[i, m + 1, 1]
-            cols[4], cols[5], cols[6], cols[7] = cm[j, kk, 0], cm[j, kk, 1], cm[j, kk + 1, 0], cm[j, kk + 1, 1]
-            vals[0], vals[1] = (1 - wa[q]) * g0, (1 - wa[q]) * g1
-            vals[2], vals[3] = wa[q] * g0, wa[q] * g1
-            vals[4], vals[5] = -(1 - wb[q]) * g0, -(1 - wb[q]) * g1
-            vals[6], vals[7] = -wb[q] * g0, -wb[q] * g1
-            for u in range(8):
-                cu = cols[u]
-                if cu < 0:
-                    continue
-                vu = vals[u] * wq
-                g[cu] += vu * e[q]
-                for v in range(8):
-                    cv = cols[v]
-                    if cv >= 0:
-                        H[cu, cv] += vu * vals[v]
+            _range_row(P, cm, a, ma, wa, dlta, b, mb, wb, dltb, dz, sig, q, cols, vals)
+            _add_row(H, g, cols, vals, 8, wq, e[q])
         o = R
         M = N - 1
         for i in range(n):
@@ -989,16 +968,7 @@ if HAVE_NUMBA:  # pragma: no cover - exercised when numba is installed
                         cols[2] = n_p + m
                         vals[2] = -drd / so[i, m]
                         nv = 3
-                    for u in range(nv):
-                        cu = cols[u]
-                        if cu < 0:
-                            continue
-                        vu = vals[u] * wq
-                        g[cu] += vu * eq
-                        for v in range(nv):
-                            cv = cols[v]
-                            if cv >= 0:
-                                H[cu, cv] += vu * vals[v]
+                    _add_row(H, g, cols, vals, nv, wq, eq)
         for m in range(nd):
             eq = e[o + m]
             aq = abs(eq)
@@ -1011,16 +981,7 @@ if HAVE_NUMBA:  # pragma: no cover - exercised when numba is installed
             eq = e[o + q]
             aq = abs(eq)
             wq = 1.0 if (k < 0 or aq <= k) else k / max(aq, 1e-300)
-            for u in range(len(mu)):
-                cu = cm0[u]
-                if cu < 0:
-                    continue
-                vu = Lp[q, u] * wq
-                g[cu] += vu * eq
-                for v in range(len(mu)):
-                    cv = cm0[v]
-                    if cv >= 0:
-                        H[cu, cv] += vu * Lp[q, v]
+            _add_row(H, g, cm0, Lp[q], len(mu), wq, eq)
 
     @numba.njit(cache=True, nogil=True)
     def _chol_solve_lapack(A, b, out):

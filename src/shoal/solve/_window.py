@@ -655,6 +655,38 @@ if HAVE_NUMBA:  # pragma: no branch
             out[q] = (np.sqrt(d0 * d0 + d1 * d1 + dz[q] * dz[q]) - r[q]) / sig[q]
 
     @numba.njit(cache=True, nogil=True)
+    def _range_row(P, cm, a, ma, wa, dlta, b, mb, wb, dltb, dz, sig, q, cols, vals):
+        """Columns (-1: a fixed unknown) and whitened Jacobian of range row ``q`` into ``cols, vals`` (8)."""
+        i, j, m, k = a[q], b[q], ma[q], mb[q]
+        d0 = ((1 - wa[q]) * P[i, m, 0] + wa[q] * P[i, m + 1, 0] + dlta[q, 0]
+              - (1 - wb[q]) * P[j, k, 0] - wb[q] * P[j, k + 1, 0] - dltb[q, 0])
+        d1 = ((1 - wa[q]) * P[i, m, 1] + wa[q] * P[i, m + 1, 1] + dlta[q, 1]
+              - (1 - wb[q]) * P[j, k, 1] - wb[q] * P[j, k + 1, 1] - dltb[q, 1])
+        rho = np.sqrt(d0 * d0 + d1 * d1 + dz[q] * dz[q])
+        s = 1.0 / (max(rho, 1e-9) * sig[q])
+        g0, g1 = d0 * s, d1 * s
+        cols[0], cols[1], cols[2], cols[3] = cm[i, m, 0], cm[i, m, 1], cm[i, m + 1, 0], cm[i, m + 1, 1]
+        cols[4], cols[5], cols[6], cols[7] = cm[j, k, 0], cm[j, k, 1], cm[j, k + 1, 0], cm[j, k + 1, 1]
+        vals[0], vals[1] = (1 - wa[q]) * g0, (1 - wa[q]) * g1
+        vals[2], vals[3] = wa[q] * g0, wa[q] * g1
+        vals[4], vals[5] = -(1 - wb[q]) * g0, -(1 - wb[q]) * g1
+        vals[6], vals[7] = -wb[q] * g0, -wb[q] * g1
+
+    @numba.njit(cache=True, nogil=True)
+    def _add_row(H, g, cols, vals, nv, wq, eq):
+        """``H += wq v v^T``, ``g += wq v eq`` over the first ``nv`` columns of one row (-1 skipped)."""
+        for u in range(nv):
+            cu = cols[u]
+            if cu < 0:
+                continue
+            vu = vals[u] * wq
+            g[cu] += vu * eq
+            for v in range(nv):
+                cv = cols[v]
+                if cv >= 0:
+                    H[cu, cv] += vu * vals[v]
+
+    @numba.njit(cache=True, nogil=True)
     def _range_normal(P, cm, a, ma, wa, dlta, b, mb, wb, dltb, dz, r, sig, w, e, H, g):
         cols = np.empty(8, np.int64)
         vals = np.empty(8)
@@ -662,28 +694,5 @@ if HAVE_NUMBA:  # pragma: no branch
             wq = w[q]
             if wq == 0.0:
                 continue
-            i, j, m, k = a[q], b[q], ma[q], mb[q]
-            d0 = ((1 - wa[q]) * P[i, m, 0] + wa[q] * P[i, m + 1, 0] + dlta[q, 0]
-                  - (1 - wb[q]) * P[j, k, 0] - wb[q] * P[j, k + 1, 0] - dltb[q, 0])
-            d1 = ((1 - wa[q]) * P[i, m, 1] + wa[q] * P[i, m + 1, 1] + dlta[q, 1]
-                  - (1 - wb[q]) * P[j, k, 1] - wb[q] * P[j, k + 1, 1] - dltb[q, 1])
-            rho = np.sqrt(d0 * d0 + d1 * d1 + dz[q] * dz[q])
-            s = 1.0 / (max(rho, 1e-9) * sig[q])
-            g0, g1 = d0 * s, d1 * s
-            cols[0], cols[1], cols[2], cols[3] = cm[i, m, 0], cm[i, m, 1], cm[i, m + 1, 0], cm[i, m + 1, 1]
-            cols[4], cols[5], cols[6], cols[7] = cm[j, k, 0], cm[j, k, 1], cm[j, k + 1, 0], cm[j, k + 1, 1]
-            vals[0], vals[1] = (1 - wa[q]) * g0, (1 - wa[q]) * g1
-            vals[2], vals[3] = wa[q] * g0, wa[q] * g1
-            vals[4], vals[5] = -(1 - wb[q]) * g0, -(1 - wb[q]) * g1
-            vals[6], vals[7] = -wb[q] * g0, -wb[q] * g1
-            eq = e[q]
-            for u in range(8):
-                cu = cols[u]
-                if cu < 0:
-                    continue
-                vu = vals[u] * wq
-                g[cu] += vu * eq
-                for v in range(8):
-                    cv = cols[v]
-                    if cv >= 0:
-                        H[cu, cv] += vu * vals[v]
+            _range_row(P, cm, a, ma, wa, dlta, b, mb, wb, dltb, dz, sig, q, cols, vals)
+            _add_row(H, g, cols, vals, 8, wq, e[q])
