@@ -56,15 +56,21 @@ import time
 
 import numpy as np
 
-TARGET_M = {"sparse60": 0.3, "heading": 0.25}
+TARGET_M = {"sparse60": 0.3, "sparse200": 0.3, "scenario": 0.3, "heading": 0.25}
+#: The sparse-swarm cases (Method 1, merged constellations), as accept_swarm.py runs them.
+SCENARIOS = {"sparse60": "examples/sparse60.toml", "sparse200": "examples/sparse200.toml"}
+#: Default cycles per case (accept_swarm.py: 15 for sparse60, 10 for sparse200).
+DEFAULT_CYCLES = {"sparse60": 15, "sparse200": 10, "scenario": 15, "heading": 6}
+#: The range-scale prior of the ``scale`` variants: 5 %, i.e. effectively unknown (the data fix it to ~0.01 %).
+SCALE_SIGMA = 0.05
 
 
-def simulate_case(case: str, seed: int, cycles: int, robots: int):
+def simulate_case(case: str, seed: int, cycles: int, robots: int, scenario: str | None = None):
     """The acceptance scripts' simulation for this case and seed."""
     from shoal.sim import default_scenario, load_scenario, simulate
 
-    if case == "sparse60":
-        sc = load_scenario("examples/sparse60.toml").with_updates(duration_s=4.0 * cycles)
+    if case != "heading":
+        sc = load_scenario(scenario or SCENARIOS[case]).with_updates(duration_s=4.0 * cycles)
     else:
         sc = default_scenario().with_updates(swarm={"n_robots": robots}, duration_s=4.0 * cycles,
                                              sensors={"speed_log": False})
@@ -75,14 +81,14 @@ def solve_case(case: str, res):
     """Per cycle: query time, committed-row mask (robots), positions, rotation std, as the accept scripts count."""
     from shoal.solve import solve
 
-    sol = solve(res.heartbeats, method="speed" if case == "sparse60" else "heading")
+    sol = solve(res.heartbeats, method="heading" if case == "heading" else "speed")
     if int(sol.origin) != int(res.ids[0]) or not np.array_equal(sol.ids, res.ids):
         raise SystemExit(f"solver origin {sol.origin} is not the smallest id, as the bound assumes")
     oi = int(np.searchsorted(sol.ids, sol.origin))
     out = {}
     for c in sol.cycles:
         fin = np.all(np.isfinite(c.positions), axis=1)
-        if case == "sparse60":
+        if case != "heading":
             ok = (c.robot_status == "unique") & fin
         else:
             ok = fin & (c.status == "unique")
@@ -114,7 +120,7 @@ def run_seed(seed: int, a) -> dict:
     from shoal.eval.crlb import crlb_for_sim, motion_residual_sigma_m
     from shoal.geometry import rigid_align
 
-    res = simulate_case(a.case, seed, a.cycles, a.robots)
+    res = simulate_case(a.case, seed, a.cycles, a.robots, a.scenario)
     n = len(res.ids)
     cycles = list(range(a.from_cycle, a.cycles))
     row = {"seed": seed, "robots": n, "cycles": {}}
@@ -132,6 +138,14 @@ def run_seed(seed: int, a) -> dict:
     base = main.noise
     variants = {}
     for v in [x for x in a.variants.split(",") if x]:
+        if v in ("scale", "c", "scalec"):
+            # the sound speed: ``scale`` the range scale unknown (bound); ``c`` the model error with
+            # the simulated sound-speed error added (scale taken as exact, as the solver does);
+            # ``scalec`` both (the estimator with the scale unknown facing the real ranges)
+            nz = dataclasses.replace(base, range_scale_sigma=SCALE_SIGMA) if v != "c" else base
+            variants[v] = crlb_for_sim(res, cycles=cycles, query_t_s=q_t, noise=nz, model_error=v != "scale",
+                                       sound_speed_error=v != "scale")
+            continue
         if v == "bias":
             nz, la = dataclasses.replace(base, bias_sigma_deg=0.5), 1
         elif v == "prior":
@@ -160,6 +174,9 @@ def run_seed(seed: int, a) -> dict:
         for v, b in variants.items():
             rec[f"{v}_mse"] = _finite_mean(b.per_robot_m[j][others] ** 2)
             rec[f"{v}_rot_deg"] = float(b.rotation_std_deg[j])
+            if b.model_rms_m is not None and np.isfinite(b.model_rms_m[j]):
+                rec[f"{v}_model_mse"] = float(b.model_rms_m[j] ** 2)
+                rec[f"{v}_model_rot_deg"] = float(b.model_rotation_deg[j])
         if k in solved:
             t, ok, P, rstd = solved[k]
             rec["rows"] = int(ok.sum())
@@ -201,6 +218,9 @@ def summarise(rows, a) -> dict:
         for v in variants:
             t[f"{v}_all_m"] = float(np.sqrt(np.mean([c[f"{v}_mse"] for c in recs])))
             t[f"{v}_rot_deg"] = _rms([c[f"{v}_rot_deg"] for c in recs])
+            if all(f"{v}_model_mse" in c for c in recs):
+                t[f"{v}_model_m"] = float(np.sqrt(np.mean([c[f"{v}_model_mse"] for c in recs])))
+                t[f"{v}_model_rot_deg"] = _rms([c[f"{v}_model_rot_deg"] for c in recs])
         com = [c for c in recs if c.get("rows")]
         if com:
             nrows = sum(c["rows"] for c in com)
@@ -228,26 +248,36 @@ def summarise(rows, a) -> dict:
         p["bound_plus_model_m"] = float(np.hypot(p["bound_m"], p["model_m"]))
         for v in variants:
             p[f"{v}_m"] = float(np.sqrt(sum(c[f"{v}_sse"] for c in allc) / nrows))
+            if all(f"{v}_model_mse" in c for c in allc):
+                p[f"{v}_model_m"] = float(np.sqrt(sum(c[f"{v}_model_mse"] * c["rows"] for c in allc) / nrows))
+                p[f"{v}_plus_model_m"] = float(np.hypot(p[f"{v}_m"], p[f"{v}_model_m"]))
         pooled[name] = {k: (round(v, 4) if isinstance(v, float) else v) for k, v in p.items()}
     return {"table": table, "pooled": pooled}
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--case", choices=["sparse60", "heading"], default="sparse60")
+    ap.add_argument("--case", choices=["sparse60", "sparse200", "scenario", "heading"], default="sparse60",
+                    help="sparse60 / sparse200: examples/sparse*.toml (Method 1); scenario: --scenario FILE; "
+                         "heading: the default scenario without speed logs (Method 2)")
+    ap.add_argument("--scenario", default=None, help="a scenario TOML (Method 1) instead of the case's file")
     ap.add_argument("--robots", type=int, default=20, help="heading case: swarm size")
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--first-seed", type=int, default=1)
     ap.add_argument("--cycles", type=int, default=None, help="default 15 (sparse60), 6 (heading)")
     ap.add_argument("--from-cycle", type=int, default=None, help="first cycle index (default 3 / 0)")
     ap.add_argument("--solve", action="store_true", help="also run the solver for the achieved RMSE")
-    ap.add_argument("--variants", default="", help="comma list of bias, prior, known, now, w4, proc")
+    ap.add_argument("--variants", default="", help="comma list of bias, prior, known, now, w4, proc, scale, c, scalec")
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
+    if a.scenario and a.case == "sparse60":
+        a.case = "scenario"
+    if a.case == "scenario" and not a.scenario:
+        raise SystemExit("--case scenario needs --scenario FILE")
     if a.cycles is None:
-        a.cycles = 15 if a.case == "sparse60" else 6
+        a.cycles = DEFAULT_CYCLES[a.case]
     if a.from_cycle is None:
-        a.from_cycle = 3 if a.case == "sparse60" else 0
+        a.from_cycle = 0 if a.case == "heading" else 3
     rows = []
     for s in range(a.first_seed, a.first_seed + a.seeds):
         r = run_seed(s, a)
@@ -256,19 +286,22 @@ def main(argv=None):
     sm = summarise(rows, a)
     variants = [x for x in a.variants.split(",") if x]
     target = TARGET_M[a.case]
-    hdr = (f"{'cycle':>5} {'seeds':>5} {'achieved':>8} {'bound':>6} {'model':>6} {'b+m':>6} {'target':>6} "
+    hdr = (f"{'cycle':>5} {'seeds':>5} {'achieved':>8} {'bound':>6} {'model':>6} {'mod_rot':>7} {'b+m':>6} {'target':>6} "
            f"{'rot_err':>7} {'rot_std':>7} {'rot_bnd':>7} {'rb_med':>7} {'shape':>6} {'shp_bnd':>7} {'bnd_all':>7}"
-           + "".join(f" {v + '_m':>8} {v + '_rot':>8}" for v in variants))
+           + "".join(f" {v + '_m':>8} {v + '_rot':>8}" for v in variants)
+           + "".join(f" {v + '_mod':>8} {v + '_mrot':>8}" for v in variants if v in ("c", "scalec")))
     print(hdr)
     for t in sm["table"]:
         g = lambda key, f="{:>6.3f}": (f.format(t[key]) if key in t and np.isfinite(t[key]) else f"{'-':>{len(f.format(0.0))}}")
         bm = float(np.hypot(t.get("bound_m", t["bound_all_m"]), t["model_m"]))
         print(f"{t['cycle']:>5} {t.get('committed_seeds', t['seeds']):>5} {g('achieved_m', '{:>8.3f}')} "
-              f"{g('bound_m') if 'bound_m' in t else g('bound_all_m')} {g('model_m')} {bm:>6.3f} {target:>6.2f} "
+              f"{g('bound_m') if 'bound_m' in t else g('bound_all_m')} {g('model_m')} {g('model_rot_deg', '{:>7.3f}')} {bm:>6.3f} {target:>6.2f} "
               f"{g('rot_err_deg', '{:>7.3f}')} {g('rot_std_deg', '{:>7.3f}')} {g('rot_bound_deg', '{:>7.3f}')} {g('rot_bound_median_deg', '{:>7.3f}')} "
               f"{g('achieved_shape_m')} {g('shape_bound_m', '{:>7.3f}')} {g('bound_all_m', '{:>7.3f}')}"
               + "".join(f" {g(v + '_m' if v + '_m' in t else v + '_all_m', '{:>8.3f}')} {g(v + '_rot_deg', '{:>8.3f}')}"
-                        for v in variants))
+                        for v in variants)
+              + "".join(f" {g(v + '_model_m', '{:>8.3f}')} {g(v + '_model_rot_deg', '{:>8.3f}')}"
+                        for v in variants if v in ("c", "scalec")))
     for name, p in sm["pooled"].items():
         print(f"pooled over committed rows ({name}):", json.dumps(p))
     if a.json:

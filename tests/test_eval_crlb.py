@@ -452,3 +452,56 @@ def test_sensor_bound_on_a_simulation_orders_the_genies():
     # the default noise follows the scenario (speed log fitted: "log", 3 %)
     auto = crlb_for_sim(res, cycles=cyc)
     np.testing.assert_allclose(auto.rms_m, b["log"].rms_m, rtol=1e-12)
+
+
+def test_sensor_bound_range_scale_unknown():
+    """The range scale (sound speed) as an unknown: a tight prior gives the known-scale bound, a loose one
+    never bounds lower; without a speed log and with every robot at one depth the scale is unobservable
+    (only the prior holds it), with a speed log and depth differences the data fix it."""
+    c = _small_case()
+    n, K = c["n"], c["K"]
+    trx = c["ttx"] + 0.02
+    tq = np.array([c["t"].max() + 0.5])
+
+    def bound(speed, depth, **kw):
+        ptx = _positions(c, c["a"], c["psi"], c["spd"], c["tx"], c["ttx"])
+        prx = _positions(c, c["a"], c["psi"], c["spd"], c["rx"], trx)
+        sep = np.column_stack([prx - ptx, depth[c["rx"]] - depth[c["tx"]]])
+        pq = np.array([_positions(c, c["a"], c["psi"], c["spd"], np.arange(n), np.full(n, tq[0]))])
+        return crlb_sensors(np.repeat(np.arange(n), K), c["t"].ravel(), np.rad2deg(c["psi"]).ravel(),
+                            c["spd"].ravel(), c["rx"], c["tx"], trx, c["ttx"], sep, tq, pq, n_robots=n, origin=0,
+                            noise=SensorNoise(speed=speed, heading_sigma_deg=0.5, **kw)).per_robot_m[0, 1:]
+
+    flat = np.full(n, 20.0)
+    for speed, depth in (("log", c["depth"]), ("free", flat)):
+        known = bound(speed, depth)
+        np.testing.assert_allclose(bound(speed, depth, range_scale_sigma=1e-9), known, rtol=1e-6)
+        loose = bound(speed, depth, range_scale_sigma=0.05)
+        assert np.all(loose >= known * (1 - 1e-9))
+    # unobservable: no speed log and one depth, a scale of the ranges is a scale of the speeds, so the
+    # bound grows with the prior (about prior x separation); observable: it hardly depends on the prior
+    free = bound("free", flat, range_scale_sigma=5.0) / bound("free", flat, range_scale_sigma=0.5)
+    seen = bound("log", c["depth"], range_scale_sigma=5.0) / bound("log", c["depth"], range_scale_sigma=0.5)
+    assert np.all(free > 5.0) and np.all(seen < 1.2)
+    with pytest.raises(ValueError, match="range_scale_sigma"):
+        SensorNoise(range_scale_sigma=0.0)
+
+
+def test_sound_speed_error_is_absorbed_by_an_unknown_range_scale():
+    """A uniform sound-speed error (1510 m/s true, 1500 assumed: every range 0.66 % short) costs the
+    efficient estimator that takes the scale as exact decimetres; with the scale an unknown it is
+    absorbed (linearised error near zero); with the true and assumed speeds equal it adds nothing."""
+    from shoal.eval.crlb import crlb_for_sim
+    from shoal.sim import default_scenario, simulate
+
+    sc = default_scenario().with_updates(swarm={"n_robots": 6}, duration_s=16.0)
+    res = simulate(sc.with_updates(acoustics={"sound_speed_model": "constant", "sound_speed_mps": 1510.0}), rng=4)
+    cyc = [2]
+    known = crlb_for_sim(res, cycles=cyc, sound_speed_error=True)
+    loose = crlb_for_sim(res, cycles=cyc, sound_speed_error=True, noise=SensorNoise(range_scale_sigma=0.05))
+    assert known.model_rms_m[0] > 0.02
+    assert loose.model_rms_m[0] < 0.1 * known.model_rms_m[0]
+    np.testing.assert_allclose(loose.rms_m, crlb_for_sim(res, cycles=cyc, noise=SensorNoise(
+        range_scale_sigma=0.05)).rms_m, rtol=1e-12)
+    same = simulate(sc.with_updates(acoustics={"sound_speed_model": "constant", "sound_speed_mps": 1500.0}), rng=4)
+    np.testing.assert_allclose(crlb_for_sim(same, cycles=cyc, sound_speed_error=True).model_rms_m, 0.0, atol=1e-9)

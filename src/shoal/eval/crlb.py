@@ -631,6 +631,12 @@ class SensorNoise:
         with independent zero-mean Gaussian steps of this std per axis per
         interval between samples (linear within it) -- an indicative bound,
         not a strict one (the real steps are neither Gaussian nor independent).
+    range_scale_sigma : float or None
+        ``None`` (default): the range scale is known (the sound speed exact).
+        A std (a fraction, e.g. ``0.01``): every range is ``(1 + kappa)`` times
+        the true one, with ``kappa`` one unknown common to the whole log and a
+        zero-mean Gaussian prior of this std (hybrid bound) -- a wrong assumed
+        sound speed, which the dead reckoning alone can measure against the ranges.
     """
 
     heading_sigma_deg: float = 2.0
@@ -640,6 +646,7 @@ class SensorNoise:
     range_sigma_m: float = 0.1
     speed_change_sigma_mps: float | None = None
     process_sigma_m: float | None = None
+    range_scale_sigma: float | None = None
 
     def __post_init__(self):
         if not (self.heading_sigma_deg > 0 and math.isfinite(self.heading_sigma_deg)):
@@ -654,6 +661,8 @@ class SensorNoise:
             raise ValueError(f"range_sigma_m must be > 0; got {self.range_sigma_m!r}")
         if self.process_sigma_m is not None and not (self.process_sigma_m > 0):
             raise ValueError(f"process_sigma_m must be > 0 or None; got {self.process_sigma_m!r}")
+        if self.range_scale_sigma is not None and not (self.range_scale_sigma > 0):
+            raise ValueError(f"range_scale_sigma must be > 0 or None; got {self.range_scale_sigma!r}")
         if self.speed_change_sigma_mps is not None and not (self.speed_change_sigma_mps > 0):
             raise ValueError(f"speed_change_sigma_mps must be > 0 or None; got {self.speed_change_sigma_mps!r}")
 
@@ -870,7 +879,9 @@ def crlb_sensors(sample_robot, sample_t_s, sample_heading_deg, sample_speed_mps,
         tracks.append((sel, ts[sel], np.unwrap(hd[sel]), sp[sel], K))
         base[i] = nxt
         nxt += 2 + K + (K if keep_speed else 0) + (1 if has_bias else 0) + (2 * K if has_proc else 0)
-    dim = nxt
+    has_scale = noise.range_scale_sigma is not None
+    scale_col = nxt  # the common range scale, last (one column for the whole log)
+    dim = nxt + (1 if has_scale else 0)
 
     silent = np.array([tr_ is None for tr_ in tracks])
     if silent.any():
@@ -918,7 +929,14 @@ def crlb_sensors(sample_robot, sample_t_s, sample_heading_deg, sample_speed_mps,
                 rows_i.append(np.repeat(r0 + m, len(cols)))
                 cols_i.append(np.tile(cols, len(m)))
                 vals.append(v.ravel())
+        if has_scale:  # r = (1 + kappa) |sep|: d r / d kappa = |sep| at kappa = 0
+            rows_i.append(r0 + np.arange(len(rx))), cols_i.append(np.full(len(rx), scale_col))
+            vals.append(rr / noise.range_sigma_m)
         r0 += len(rx)
+    if has_scale:
+        rows_i.append(np.array([r0])), cols_i.append(np.array([scale_col]))
+        vals.append(np.array([1.0 / noise.range_scale_sigma]))
+        r0 += 1
     # headings, speeds, bias priors (whitened rows)
     sh = math.radians(noise.heading_sigma_deg)
     for i in range(n):
@@ -1131,7 +1149,7 @@ def motion_residual_sigma_m(result) -> float:
 
 def crlb_for_sim(result, *, noise: SensorNoise | None = None, origin: int | None = None,
                  lookahead_cycles: int = 1, cycles=None, query_t_s=None,
-                 model_error: bool = False, window: int = 0) -> SimBound:
+                 model_error: bool = False, window: int = 0, sound_speed_error: bool = False) -> SimBound:
     """:func:`crlb_sensors` at every cycle of a simulation, with all the data so far.
 
     The bound at cycle ``k`` uses every heartbeat sample and every range
@@ -1163,6 +1181,14 @@ def crlb_for_sim(result, *, noise: SensorNoise | None = None, origin: int | None
         0 (default): all the data so far.  ``w >= 1``: only the heartbeats of
         cycles ``k - w + 1 .. k + lookahead_cycles`` -- a solver that forgets
         everything older (no prior carried over), for comparison.
+    sound_speed_error : bool
+        Add to the model error (``model_rms_m``) what the simulated sound
+        speed does to the ranges: each is ``path * (c_assumed / c_true - 1)``
+        off (about -0.25 % for Mackenzie water at 1503-1505 m/s heard at an
+        assumed 1500 m/s), i.e. the error of the efficient estimator that
+        takes the range scale as exact.  With ``model_error=False`` it is
+        that error alone.  With ``noise.range_scale_sigma`` set, the bound's
+        estimator has the scale as an unknown and absorbs most of it.
 
     Returns
     -------
@@ -1201,6 +1227,9 @@ def crlb_for_sim(result, *, noise: SensorNoise | None = None, origin: int | None
     r_trx = rc["t_arrival"][rep]
     r_ttx = em["t_true"][rc["emission"][rep]]
     r_sep = tr.positions_at(r_trx, r_rx) - tr.positions_at(r_ttx, r_tx)
+    # what the sound speed does to each range (without noise or outliers): r_meas - path
+    r_c = (np.sqrt((r_sep ** 2).sum(axis=1)) * (sc.acoustics.assumed_sound_speed_mps / rc["c_true"][rep] - 1.0)
+           if sound_speed_error else None)
     ks = np.arange(ep.n_cycles) if cycles is None else np.asarray(cycles, int)
     tqs = np.asarray(ep.boundaries, float)[ks + 1] if query_t_s is None else np.asarray(query_t_s, float)
     n = len(ids)
@@ -1219,14 +1248,17 @@ def crlb_for_sim(result, *, noise: SensorNoise | None = None, origin: int | None
             ghat = sep[:, :2] / np.sqrt((sep ** 2).sum(axis=1))[:, None]
             kw = dict(range_model_offset_m=np.einsum("mc,mc->m", ghat, m_rx - m_tx),
                       query_model_offset_m=_beyond_dead_reckoning(tr, *a, np.arange(n), np.full(n, tq))[None])
+        if r_c is not None:
+            kw["range_model_offset_m"] = kw.get("range_model_offset_m", 0.0) + r_c[rs]
+        with_model = bool(kw)
         b = crlb_sensors(s_rob[ss], s_t[ss], s_h[ss], s_v[ss], r_rx[rs], r_tx[rs], r_trx[rs], r_ttx[rs],
                          r_sep[rs], [tq], tr.positions_at(np.full(n, tq), np.arange(n))[None],
                          n_robots=n, origin=o, noise=noise, **kw)
         out["rms"].append(b.rms_m[0]), out["rot"].append(b.rotation_std_deg[0])
         out["shape"].append(b.shape_rms_m[0]), out["per"].append(b.per_robot_m[0])
-        out["mrms"].append(b.model_rms_m[0] if model_error else np.nan)
-        out["mrot"].append(b.model_rotation_deg[0] if model_error else np.nan)
-        if model_error:
+        out["mrms"].append(b.model_rms_m[0] if with_model else np.nan)
+        out["mrot"].append(b.model_rotation_deg[0] if with_model else np.nan)
+        if with_model:
             Pq = tr.positions_at(np.full(n, tq), np.arange(n))[:, :2]
             keep = np.arange(n) != o
             out["mshape"].append(_rigid_residual_rms(Pq[keep], b.model_error_m[0][keep]))
