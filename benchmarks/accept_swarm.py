@@ -35,16 +35,72 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 
 
-def run_seed(seed: int, scenario: str, cycles: int, wrong_m: float, first_cycle: int):
-    from shoal.geometry import reflect, rigid_align
-    from shoal.sim import load_scenario, simulate
-    from shoal.solve import solve
+def _parse_kv(items) -> dict:
+    """``["a.b=1", "c=x"]`` -> ``{"a": {"b": 1.0}, "c": "x"}`` (numbers and true/false parsed)."""
+    out: dict = {}
+    for it in items or ():
+        if "=" not in it:
+            raise SystemExit(f"expected KEY=VALUE, got {it!r}")
+        k, v = it.split("=", 1)
+        try:
+            val = float(v)
+        except ValueError:
+            val = {"true": True, "false": False}.get(v.lower(), v)
+        d = out
+        *head, last = k.split(".")
+        for h in head:
+            d = d.setdefault(h, {})
+        d[last] = val
+    return out
 
-    sc = load_scenario(scenario).with_updates(duration_s=4.0 * cycles)
+
+def run_seed(seed: int, scenario: str, cycles: int, wrong_m: float, first_cycle: int,
+             sound_speed: str = "assumed", noise: dict | None = None, updates: dict | None = None,
+             opts: dict | None = None):
+    from shoal.sim import load_scenario, simulate
+    from shoal.solve import SensorNoise
+
+    sc = load_scenario(scenario).with_updates(duration_s=4.0 * cycles, **(updates or {}))
     res = simulate(sc, rng=seed)
+    kw = dict(opts or {})
+    for k, v in kw.items():   # integer options (window, n_rotations, ...) arrive as floats
+        if isinstance(v, float) and v.is_integer() and k in ("window", "constellation_size", "n_rotations",
+                                                             "max_extend"):
+            kw[k] = int(v)
+    if noise:
+        kw["noise"] = SensorNoise(**noise)
     t0 = time.perf_counter()
-    sol = solve(res.heartbeats, method="speed")
+    try:
+        sol, scale = _solve(res, sc, sound_speed, kw)
+    except Exception as exc:   # a solver crash is a finding, not the end of the study: count it, go on
+        n_rows = max(cycles - first_cycle, 0) * (len(res.ids) - 1)
+        return {"seed": seed, "robots": len(res.ids), "cycles": 0, "clusters": 0, "rows": n_rows,
+                "committed_rows": 0, "committed": 0.0, "rmse_m": float("nan"), "shape_rmse_m": float("nan"),
+                "sse": 0.0, "sse_shape": 0.0, "mirror_cycles": 0, "wrong_cycles": 0,
+                "solve_s": time.perf_counter() - t0, "s_per_cycle": float("nan"), "first_unique_cycle": None,
+                "per_cycle": [], "range_scale": None, "error": f"{type(exc).__name__}: {exc}"}
     dt = time.perf_counter() - t0
+    return _score(seed, res, sol, scale, dt, first_cycle, wrong_m)
+
+
+def _solve(res, sc, sound_speed, kw):
+    from shoal.solve import solve
+    from shoal.solve.sound_speed import correct_sound_speed
+
+    scale = None
+    if sound_speed == "correct":   # solve, estimate the range scale, re-solve the rescaled log
+        sol, est, _ = correct_sound_speed(res.heartbeats, method="speed",
+                                          assumed_sound_speed_mps=sc.acoustics.assumed_sound_speed_mps, **kw)
+        scale = {"status": est.status, "scale": est.scale, "std": est.std,
+                 "true_scale": float(np.mean(res.receptions["c_true"])) / sc.acoustics.assumed_sound_speed_mps}
+    else:
+        sol = solve(res.heartbeats, method="speed", **kw)
+    return sol, scale
+
+
+def _score(seed, res, sol, scale, dt, first_cycle, wrong_m):
+    from shoal.geometry import reflect, rigid_align
+
     oi = int(np.searchsorted(sol.ids, sol.origin))
     n_rows = n_comm = 0
     se = se_shape = 0.0
@@ -81,7 +137,7 @@ def run_seed(seed: int, scenario: str, cycles: int, wrong_m: float, first_cycle:
             "shape_rmse_m": float(np.sqrt(se_shape / n_comm)) if n_comm else float("nan"),
             "sse": se, "sse_shape": se_shape, "mirror_cycles": mirror, "wrong_cycles": wrong,
             "solve_s": dt, "s_per_cycle": dt / max(len(sol.cycles), 1),
-            "first_unique_cycle": sol.first_unique_cycle, "per_cycle": per_cycle}
+            "first_unique_cycle": sol.first_unique_cycle, "per_cycle": per_cycle, "range_scale": scale}
 
 
 def main(argv=None):
@@ -93,11 +149,22 @@ def main(argv=None):
     ap.add_argument("--first-cycle", type=int, default=3, help="count robot-cycles from this cycle index on")
     ap.add_argument("--wrong-m", type=float, default=3.0)
     ap.add_argument("--jobs", type=int, default=1)
+    ap.add_argument("--sound-speed", choices=["assumed", "correct"], default="assumed",
+                    help="assumed: solve with the assumed sound speed; correct: estimate the range scale "
+                         "(shoal.solve.sound_speed.correct_sound_speed) and re-solve the rescaled log")
+    ap.add_argument("--noise", action="append", default=[], metavar="FIELD=VALUE",
+                    help="a shoal.solve.SensorNoise field for the solver (repeatable), e.g. sigma_common_heading_deg=1")
+    ap.add_argument("--opt", action="append", default=[], metavar="KEY=VALUE",
+                    help="a solve() option (repeatable), e.g. carry_prior=false or window=6")
+    ap.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
+                    help="a scenario override (repeatable), e.g. acoustics.sound_speed_model=constant")
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
     seeds = list(range(a.first_seed, a.first_seed + a.seeds))
+    nz, up, op = _parse_kv(a.noise), _parse_kv(a.set), _parse_kv(a.opt)
     args = ([a.scenario] * len(seeds), [a.cycles] * len(seeds), [a.wrong_m] * len(seeds),
-            [a.first_cycle] * len(seeds))
+            [a.first_cycle] * len(seeds), [a.sound_speed] * len(seeds), [nz] * len(seeds), [up] * len(seeds),
+            [op] * len(seeds))
     rows = []
     if a.jobs > 1:
         with ProcessPoolExecutor(a.jobs) as ex:
@@ -107,9 +174,15 @@ def main(argv=None):
 
     def show(r):
         fu = "-" if r["first_unique_cycle"] is None else r["first_unique_cycle"]
+        if r.get("error"):
+            print(f"{r['seed']:>5} solver raised {r['error']}", flush=True)
+            return
+        sc = r.get("range_scale")
+        extra = "" if not sc else (f"  scale {sc['scale']:.5f} +/- {sc['std']:.5f} (true {sc['true_scale']:.5f})"
+                                   if sc["status"] == "estimated" else f"  scale {sc['status']}")
         print(f"{r['seed']:>5} {r['clusters']:>8} {fu:>7} {r['committed']:>9.3f} {r['rmse_m']:>7.3f} "
-              f"{r['shape_rmse_m']:>7.3f} {r['mirror_cycles']:>6} {r['wrong_cycles']:>5} {r['s_per_cycle']:>7.3f}",
-              flush=True)
+              f"{r['shape_rmse_m']:>7.3f} {r['mirror_cycles']:>6} {r['wrong_cycles']:>5} {r['s_per_cycle']:>7.3f}"
+              + extra, flush=True)
 
     if a.jobs > 1:
         for r in rows:
@@ -122,14 +195,17 @@ def main(argv=None):
     n_rows = sum(r["rows"] for r in rows)
     n_comm = sum(r["committed_rows"] for r in rows)
     summary = {
-        "scenario": a.scenario, "seeds": len(rows), "cycles": a.cycles, "from_cycle": a.first_cycle,
+        "scenario": a.scenario, "sound_speed": a.sound_speed, "noise": nz, "set": up, "opt": op, "seeds": len(rows), "cycles": a.cycles, "from_cycle": a.first_cycle,
         "committed_frac": n_comm / max(n_rows, 1),
         "min_seed_committed_frac": float(min(r["committed"] for r in rows)),
+        "min_seed_committed_frac_no_error": float(min([r["committed"] for r in rows if not r.get("error")],
+                                                      default=float("nan"))),
         "pooled_rmse_m": float(np.sqrt(sum(r["sse"] for r in rows) / max(n_comm, 1))),
         "pooled_shape_rmse_m": float(np.sqrt(sum(r["sse_shape"] for r in rows) / max(n_comm, 1))),
         "mirror_cycles": int(sum(r["mirror_cycles"] for r in rows)),
         "wrong_cycles": int(sum(r["wrong_cycles"] for r in rows)),
-        "mean_s_per_cycle": float(np.mean([r["s_per_cycle"] for r in rows])),
+        "mean_s_per_cycle": float(np.nanmean([r["s_per_cycle"] for r in rows])),
+        "solver_errors": {r["seed"]: r["error"] for r in rows if r.get("error")},
     }
     by = {}
     for r in rows:
