@@ -31,11 +31,22 @@ exactly; ``now`` no look-ahead (only heartbeats up to the bounded cycle);
 ``w4`` only the last 4 cycles of data (a solver that carried nothing older);
 ``proc`` the motion between samples NOT known but a random walk at the
 simulated per-interval size (``motion_residual_sigma_m``) -- indicative, not
-a strict bound (the real steps are neither Gaussian nor independent).
+a strict bound (the real steps are neither Gaussian nor independent);
+``scale`` the range scale (sound speed) one unknown for the whole log (5 %
+prior); ``c`` the model error with the simulated sound-speed error added (the
+logged ranges are ``c_assumed / c_true`` times the paths: ~0.25 % short for
+Mackenzie water heard at 1500 m/s) -- printed as ``c_mod`` / ``c_mrot``;
+``scalec`` both (the scale unknown, facing the real ranges).
+
+Cases: ``sparse60`` and ``sparse200`` (``examples/sparse*.toml``, Method 1,
+default 15 and 10 cycles as ``accept_swarm.py`` runs them), ``--scenario FILE``
+(any Method 1 scenario), ``heading`` (Method 2 on the default scenario).
 
 Run (the tables of docs/bounds.md):
   python benchmarks/bound_rmse.py --case sparse60 --cycles 15 --seeds 20 --solve
   python benchmarks/bound_rmse.py --case sparse60 --cycles 15 --seeds 5 --variants bias,now,w4,proc
+  python benchmarks/bound_rmse.py --case sparse60 --cycles 15 --seeds 5 --variants scale,c,scalec
+  python benchmarks/bound_rmse.py --case sparse200 --cycles 10 --seeds 10 --solve --variants scale,c,proc
   python benchmarks/bound_rmse.py --case heading --robots 20 --cycles 6 --seeds 20 --solve \
       --variants prior,known,bias,now,w4,proc
   python benchmarks/bound_rmse.py --case heading --robots 4 --cycles 7 --seeds 20 --variants prior,known
