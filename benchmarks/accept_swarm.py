@@ -18,7 +18,18 @@ cycle (cycle index >= 3) of every robot but the origin:
   (the mirror-image fit to the truth beats the proper one by 1 m RMS or more);
 * ``wrong``: cycles committed more than ``--wrong-m`` RMS off the truth.
 
+A solver exception is counted, not fatal: the seed's robot-cycles count as
+not committed and the summary's ``solver_errors`` names it.
+
+Options for experiments: ``--sound-speed correct`` (estimate the range scale
+from the committed windows and re-solve the rescaled log:
+``shoal.solve.sound_speed.correct_sound_speed``, as ``shoal solve
+--correct-sound-speed``), ``--opt KEY=VALUE`` (a ``solve()`` option, e.g.
+``window=8``), ``--noise FIELD=VALUE`` (the solver's ``SensorNoise``),
+``--set SECTION.FIELD=VALUE`` (the scenario).  docs/bounds.md has the table.
+
 Run:  python benchmarks/accept_swarm.py --scenario examples/sparse60.toml --seeds 20 [--jobs 1] [--json OUT]
+      python benchmarks/accept_swarm.py --seeds 20 --cycles 15 --jobs 1 --opt window=8 --sound-speed correct
 """
 
 from __future__ import annotations
