@@ -41,7 +41,7 @@ from shoal.solve._result import CycleEstimate, Solution
 from shoal.solve._window import SensorNoise, Window, _cycle_rows, make_window, marginal_prior, prior_for
 from shoal.solve.epochs import Epochs
 
-__all__ = ["SpeedOptions", "choose_constellation", "search_candidates", "solve_speed"]
+__all__ = ["SpeedOptions", "SpeedStepper", "choose_constellation", "search_candidates", "solve_speed"]
 
 
 @dataclass(frozen=True)
@@ -491,19 +491,65 @@ def _positions_at_end(ep: Epochs, win: Window, fit: Fit) -> np.ndarray:
     return out
 
 
-def solve_speed(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions()) -> Solution:
-    """Run Method 1 over every cycle of ``ep`` with ``origin`` (a robot *index*)."""
-    n = ep.n_robots
-    cycles = []
-    track: _Track | None = None
-    prov: _Track | None = None  # a lone candidate followed, not committed, while its rotation is uncertain
-    prev_cands: list[np.ndarray] | None = None   # previous cycle's candidates at its end node (rel)
-    prev_free = True                            # previous cycle had a free rotation / nothing
-    has_motion = ep.has_speed()
-    t_last = float(ep.hb_t.max())
-    for k in range(ep.n_cycles):
-        if k > 0 and ep.boundaries[k + 1] > t_last + 0.5 * ep.period_s:
-            break  # a trailing partial cycle: the log ends before it does
+class SpeedStepper:
+    """Method 1 resumable cycle by cycle: each :meth:`step` solves the next cycle of ``ep``.
+
+    It holds what Method 1 carries from one cycle to the next (the committed
+    track, a provisional lone candidate, the previous cycle's candidates), so
+    a caller can advance it one cycle at a time, as an on-board solver would,
+    instead of solving the whole log at once; :func:`solve_speed` is this
+    stepper run to the end (same estimates, ``tests/test_solve_speed.py``).
+
+    Cycle ``k`` reads the ranges of its window (cycles ``k - window + 1 .. k``)
+    and the heartbeats up to the first one after the cycle's end (speed,
+    heading and depth are interpolated to the node times), nothing later:
+    truncating the log after cycle ``k`` leaves cycle ``k``'s estimate unchanged
+    (``tests/test_solve_speed.py``) -- except through two whole-log facts read
+    once here: which robots ever report speed and heading, and the last
+    heartbeat time (a trailing partial cycle is not solved).
+
+    Parameters
+    ----------
+    ep : Epochs
+    origin : int
+        The origin robot's *index*.
+    opts : SpeedOptions
+    """
+
+    def __init__(self, ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions()):
+        self.ep, self.origin, self.opts = ep, int(origin), opts
+        self.cycles: list[CycleEstimate] = []       # estimates of the cycles solved so far
+        self._track: _Track | None = None
+        self._prov: _Track | None = None   # a lone candidate followed, not committed, while its rotation is uncertain
+        self._prev_cands: list | None = None   # previous cycle's candidates at its end node (rel)
+        self._prev_free = True                 # previous cycle had a free rotation / nothing
+        self._has_motion = ep.has_speed()
+        self._t_last = float(ep.hb_t.max())
+        self._done = False
+
+    @property
+    def next_cycle(self) -> int:
+        """The cycle the next :meth:`step` solves."""
+        return len(self.cycles)
+
+    @property
+    def done(self) -> bool:
+        """Whether every (complete) cycle of the log is solved."""
+        k = self.next_cycle
+        if not self._done and (k >= self.ep.n_cycles or
+                               (k > 0 and self.ep.boundaries[k + 1] > self._t_last + 0.5 * self.ep.period_s)):
+            self._done = True   # the end of the log, or a trailing partial cycle: the log ends before it does
+        return self._done
+
+    def step(self) -> CycleEstimate | None:
+        """Solve the next cycle; its estimate, or None when the log has no further complete cycle."""
+        if self.done:
+            return None
+        ep, origin, opts, k = self.ep, self.origin, self.opts, self.next_cycle
+        n = ep.n_robots
+        has_motion = self._has_motion
+        track, prov, prev_cands, prev_free = self._track, self._prov, self._prev_cands, self._prev_free
+
         t_start = time.perf_counter()
         k0 = max(0, k - opts.window + 1)
         t_end = ep.boundaries[k + 1]
@@ -675,15 +721,30 @@ def solve_speed(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions()) ->
         else:
             prev_cands = None
         prev_free = this_free
-        cycles.append(CycleEstimate(
+        est = CycleEstimate(
             cycle=k, t=float(t_end), status=status, message=msg, positions=positions,
             robot_status=robot_status, depth=depth, sigma=sigma, covariance=cov, candidates=cand_confs,
             n_candidates=int(n_cand), cost=float(best_fit.chi2) if best_fit else float("nan"),
             dof=int(best_fit.dof) if best_fit else 0, nfev=int(nfev),
             n_rejected=int(best_fit.n_rejected) if best_fit else 0,
-            rotation_std_deg=float(np.rad2deg(rot_std)), solve_time_s=time.perf_counter() - t_start))
-    return Solution("speed", ep.ids.copy(), int(ep.ids[origin]), ep.period_s, tuple(cycles),
-                    options=asdict(opts))
+            rotation_std_deg=float(np.rad2deg(rot_std)), solve_time_s=time.perf_counter() - t_start)
+        self._track, self._prov, self._prev_cands, self._prev_free = track, prov, prev_cands, prev_free
+        self.cycles.append(est)
+        return est
+
+    def solution(self) -> Solution:
+        """The cycles solved so far as a :class:`Solution`."""
+        ep = self.ep
+        return Solution("speed", ep.ids.copy(), int(ep.ids[self.origin]), ep.period_s, tuple(self.cycles),
+                        options=asdict(self.opts))
+
+
+def solve_speed(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions()) -> Solution:
+    """Run Method 1 over every cycle of ``ep`` with ``origin`` (a robot *index*); see :class:`SpeedStepper`."""
+    st = SpeedStepper(ep, origin, opts)
+    while st.step() is not None:
+        pass
+    return st.solution()
 
 
 def _agree(ep: Epochs, wa: Window, fa: Fit, wb: Window, fb: Fit, tol: float) -> bool:

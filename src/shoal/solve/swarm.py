@@ -42,7 +42,8 @@ from shoal.geometry import reflect, rigid_align
 from shoal.geometry.rigidity import flip_risk
 from shoal.solve._fit import fit_window, relative_covariance, rotation_std, _normal_matrix
 from shoal.solve._result import CycleEstimate, Solution
-from shoal.solve._speed import SpeedOptions, _placeable, _shift, _Track, _trackable, place_remaining, solve_speed
+from shoal.solve._speed import (SpeedOptions, SpeedStepper, _placeable, _shift, _Track, _trackable,
+                                place_remaining)
 from shoal.solve._window import make_window, marginal_prior, prior_for
 from shoal.solve.epochs import Epochs, RangeArrays
 
@@ -416,22 +417,44 @@ def merge_clusters(pieces: list[np.ndarray], reference: int = 0,
 # driver
 
 
+def _cluster_log(ep: Epochs, cl: Cluster, k0: int) -> Epochs:
+    """The log of a cluster's Method 1 run started at cycle ``k0``: its robots, cycles ``k0`` on."""
+    return restrict_epochs(_window_epochs(ep, k0, ep.n_cycles - 1) if k0 > 0 else ep, cl.robots)
+
+
 def _cluster_solution(ep: Epochs, cl: Cluster, k0: int, k1: int, opts: SpeedOptions) -> dict[int, np.ndarray]:
-    """Method 1 on one cluster over cycles k0..k1: {cycle: positions (n, 2)} of its committed cycles."""
-    sub_t = _window_epochs(ep, k0, k1) if (k0, k1) != (0, ep.n_cycles - 1) else ep
-    sub = restrict_epochs(sub_t, cl.robots)
-    o = int(np.searchsorted(sub.ids, ep.ids[cl.origin]))
-    sol = solve_speed(sub, o, opts)
-    glob = np.searchsorted(ep.ids, sub.ids)
-    per = {}
-    for c in sol.cycles:
-        if c.status != "unique":
-            continue
-        X = np.full((ep.n_robots, 2), np.nan)
-        ok = c.robot_status == "unique"
-        X[glob[ok]] = c.positions[ok]
-        per[k0 + c.cycle] = X
-    return per
+    """Method 1 on one cluster from cycle k0 to k1: {cycle: positions (n, 2)} of its committed cycles.
+
+    Resumable: the cluster's :class:`~shoal.solve._speed.SpeedStepper` (kept on
+    ``ep``'s cache per cluster and start cycle) is advanced from the cycle it
+    stopped at to ``k1`` only, so asking for ``k1 + 1`` next costs one cycle of
+    Method 1, as an on-board solver would spend it, instead of a batch of
+    cycles solved ahead of the data.  Cycle ``c`` of the run reads the ranges
+    of its window and the heartbeats up to each robot's next one after the
+    cycle (the dead reckoning interpolates towards it), nothing later
+    (``tests/test_swarm.py`` cuts the log after cycle ``c + 1``: same estimate).
+    A cluster's runs from earlier start cycles are dropped when a later one starts.
+    """
+    key = ("cluster_run", int(cl.origin), cl.robots.tobytes(), opts)
+    runs = ep._cache.setdefault(key, {})
+    if k0 not in runs:
+        for old in [q for q in runs if q < k0]:
+            del runs[old]
+        sub = _cluster_log(ep, cl, k0)
+        runs[k0] = (SpeedStepper(sub, int(np.searchsorted(sub.ids, ep.ids[cl.origin])), opts), {})
+    st, per = runs[k0]
+    glob = np.searchsorted(ep.ids, st.ep.ids)
+    while k0 + st.next_cycle <= k1:
+        c = k0 + st.next_cycle
+        est = st.step()
+        if est is None:
+            break
+        if est.status == "unique":
+            X = np.full((ep.n_robots, 2), np.nan)
+            ok = est.robot_status == "unique"
+            X[glob[ok]] = est.positions[ok]
+            per[c] = X
+    return {c: X for c, X in per.items() if c <= k1}
 
 
 def solve_swarm(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions(),
@@ -465,8 +488,7 @@ def solve_swarm(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions(),
                                    max_cluster=swarm.max_cluster, min_overlap=swarm.min_overlap,
                                    allowed=has_motion)
     ref = 0  # the origin's cluster
-    cache: dict[tuple[int, int], dict[int, np.ndarray]] = {}   # (batch start, cluster) -> {cycle: positions}
-    batch: dict[int, int] = {}                                  # cycle -> batch start
+    batch: dict[int, int] = {}   # cycle -> start cycle of the clusters' Method 1 run that serves it
 
     def pieces(k: int, which) -> list[np.ndarray]:
         """Committed cluster configurations at cycle k (all-NaN where not committed or not asked for)."""
@@ -476,14 +498,11 @@ def solve_swarm(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions(),
             for kk in range(k, k1 + 1):
                 batch.setdefault(kk, k0)
         k0 = batch[k]
-        k1 = min(ep.n_cycles - 1, max(k, k0 + swarm.init_cycles - 1))
         out = []
         for ci, cl in enumerate(clusters):
             X = None
-            if ci in which:
-                if (k0, ci) not in cache:
-                    cache[(k0, ci)] = _cluster_solution(ep, cl, k0, k1, opts)
-                X = cache[(k0, ci)].get(k)
+            if ci in which:   # advanced to cycle k on the data up to cycle k (one cycle if asked for at k - 1)
+                X = _cluster_solution(ep, cl, k0, k, opts).get(k)
             if X is None:
                 X = np.full((n, 2), np.nan)
             elif cluster_hook is not None:
