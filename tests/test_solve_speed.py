@@ -417,3 +417,40 @@ def test_compiled_fit_window_is_the_levenberg_marquardt_path(with_prior, monkeyp
         assert (fa.passed, fa.n_rejected, fa.nfev, fa.dof, fa.converged, fa.message) == \
             (fb.passed, fb.n_rejected, fb.nfev, fb.dof, fb.converged, fb.message)
         assert fa.chi2 == pytest.approx(fb.chi2, rel=1e-9, abs=1e-9)
+
+
+# --- Method 1 cycle by cycle -----------------------------------------------------------------
+
+
+def _same_estimate(a, b) -> bool:
+    return (a.cycle == b.cycle and a.status == b.status and a.message == b.message
+            and np.array_equal(a.robot_status, b.robot_status)
+            and all(np.array_equal(getattr(a, f), getattr(b, f), equal_nan=True)
+                    for f in ("positions", "sigma", "covariance", "depth"))
+            and len(a.candidates) == len(b.candidates)
+            and all(np.array_equal(p, q, equal_nan=True) for p, q in zip(a.candidates, b.candidates))
+            and a.nfev == b.nfev and np.array_equal(a.rotation_std_deg, b.rotation_std_deg, equal_nan=True))
+
+
+def test_the_stepper_cycle_by_cycle_is_solve_speed():
+    """SpeedStepper advanced one cycle at a time (two of them interleaved on one log, different
+    origins: no state shared through the log's caches) gives exactly solve_speed's estimates, cycle
+    by cycle, each on a fresh log; it stops at the log's end.  (solve_speed is this stepper run to
+    the end; that it equals the loop it replaced was checked bit for bit on four simulated logs
+    and by benchmarks/bench_swarm.py --compare.)"""
+    sim = pytest.importorskip("shoal.sim")
+    from shoal.solve._speed import SpeedOptions, SpeedStepper, solve_speed
+    res = sim.simulate(sim.default_scenario().with_updates(swarm={"n_robots": 12}, duration_s=28.0), rng=11)
+    ref = {o: solve_speed(build_epochs(res.heartbeats), o, SpeedOptions()) for o in (0, 3)}
+    # a case that searches, commits and then tracks: the state carried between cycles matters
+    assert any("tracking the committed candidate" in c.message for c in ref[0].cycles)
+    ep = build_epochs(res.heartbeats)
+    st = {o: SpeedStepper(ep, o, SpeedOptions()) for o in (0, 3)}
+    for k in range(len(ref[0].cycles)):
+        for o in (0, 3):
+            assert st[o].next_cycle == k and not st[o].done
+            est = st[o].step()
+            assert _same_estimate(est, ref[o].cycles[k]), (o, k)
+            assert len(st[o].solution().cycles) == k + 1
+    for o in (0, 3):
+        assert st[o].done and st[o].step() is None and len(st[o].solution().cycles) == len(ref[o].cycles)

@@ -227,7 +227,11 @@ def test_a_reflected_cluster_is_refused_and_the_result_stays_right(sparse_log):
     from shoal.solve.swarm import solve_swarm
     ep = build_epochs(sparse_log.heartbeats)
 
+    ahead = []   # (cycle solved, furthest cycle any cluster's Method 1 has reached): never beyond
+
     def mirror_cluster_1(ci, k, X):
+        runs = [r for q, v in ep._cache.items() if isinstance(q, tuple) and q[0] == "cluster_run" for r in v.items()]
+        ahead.append((k, max(k0 + st.next_cycle - 1 for k0, (st, _) in runs)))
         if ci != 1:
             return X
         c = X[np.flatnonzero(np.all(np.isfinite(X), axis=1))[0]]
@@ -238,6 +242,7 @@ def test_a_reflected_cluster_is_refused_and_the_result_stays_right(sparse_log):
         sol = solve_swarm(ep, 0, cluster_hook=mirror_cluster_1)
     refused = [c for c in sol.cycles if "not merged: mirror image" in c.message]
     assert refused, [c.message for c in sol.cycles]
+    assert ahead and all(reached == k for k, reached in ahead), ahead   # clusters solved cycle by cycle
     for c in sol.cycles:
         if c.status == "unique":
             e = _errors(sparse_log, sol, c)
@@ -356,3 +361,48 @@ def test_covariance_carried_between_recomputations_says_so(sparse_log):
         if c.status == "unique":
             ok = c.robot_status != "unresolved"
             assert np.all(np.isfinite(c.sigma[ok])) and np.all(c.sigma[ok] >= 0)
+
+
+# ---------------------------------------------------------------------------------------- the clusters' runs
+
+
+def test_a_clusters_run_advances_one_cycle_per_call_and_reads_no_later_data(sparse_log):
+    """Issue 5 (scale): the clusters' Method 1 is advanced cycle by cycle as the swarm is solved,
+    each call one cycle further, with the estimates of one run over the whole log; and cycle c
+    reads nothing after each robot's next heartbeat: on the log cut after cycle c + 1 (no range
+    of a later cycle, no later heartbeat) cycle c's estimate is exactly the same."""
+    from shoal.solve import build_epochs
+    from shoal.solve._speed import SpeedOptions, solve_speed
+    from shoal.solve.swarm import _cluster_solution, _window_epochs, pair_counts
+    ep = build_epochs(sparse_log.heartbeats)
+    opts = SpeedOptions()
+    cl = cluster_range_graph(pair_counts(ep, 0, 5), 0, min_count=2, allowed=ep.has_speed())[1]
+    sub = restrict_epochs(ep, cl.robots)
+    o = int(np.searchsorted(sub.ids, ep.ids[cl.origin]))
+    whole = solve_speed(sub, o, opts)
+    assert sum(c.status == "unique" for c in whole.cycles) >= 3
+    key = ("cluster_run", int(cl.origin), cl.robots.tobytes(), opts)
+    K = len(whole.cycles)
+    first = next(k for k, c in enumerate(whole.cycles) if c.status == "unique")
+    assert first < K - 3
+    for c in range(K):
+        got = _cluster_solution(ep, cl, 0, c, opts)
+        stepper = ep._cache[key][0][0]
+        assert stepper.next_cycle == c + 1                      # advanced to cycle c, not beyond
+        assert _cluster_solution(ep, cl, 0, c, opts).keys() == got.keys() and stepper.next_cycle == c + 1
+        assert sorted(got) == [k for k in range(c + 1) if whole.cycles[k].status == "unique"]
+        glob = np.searchsorted(ep.ids, sub.ids)
+        for k, X in got.items():
+            ok = whole.cycles[k].robot_status == "unique"
+            assert np.array_equal(X[glob[ok]], whole.cycles[k].positions[ok])
+            assert np.all(np.isnan(np.delete(X, glob[ok], axis=0)))
+        # the same cycle on the log cut after cycle c + 1 (a committed cycle and one tracked later)
+        if c in (first, K - 3):
+            cut = restrict_epochs(_window_epochs(ep, 0, c + 1), cl.robots)
+            assert cut.ranges.cycle.max() <= c + 1 and cut.hb_t.max() < ep.boundaries[c + 2] + ep.period_s
+            assert len(cut.ranges) < len(sub.ranges)
+            est = solve_speed(cut, o, opts).cycles[c]
+            ref = whole.cycles[c]
+            assert est.status == ref.status and est.message == ref.message
+            assert np.array_equal(est.positions, ref.positions, equal_nan=True)
+            assert np.array_equal(est.sigma, ref.sigma, equal_nan=True)
