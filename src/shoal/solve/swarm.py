@@ -68,8 +68,9 @@ class SwarmOptions:
     min_overlap : int
         A new cluster must share at least this many robots with those chosen.
     init_cycles : int
-        Per-cluster Method 1 runs on windows of at most this many cycles
-        (the joint track carries on afterwards).
+        A cluster's Method 1 run serves at most this many cycles from its start
+        (the joint track carries on afterwards); it is advanced cycle by cycle,
+        only while its pieces are asked for (:func:`_cluster_solution`).
     max_merge_rotation_deg : float
         Committed cluster solutions are north-referenced; a merge needing a
         larger rotation is refused.
