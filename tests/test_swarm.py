@@ -406,3 +406,24 @@ def test_a_clusters_run_advances_one_cycle_per_call_and_reads_no_later_data(spar
             assert est.status == ref.status and est.message == ref.message
             assert np.array_equal(est.positions, ref.positions, equal_nan=True)
             assert np.array_equal(est.sigma, ref.sigma, equal_nan=True)
+
+
+def test_the_clusters_runs_are_not_left_on_the_log(sparse_log):
+    from threadpoolctl import threadpool_limits
+    from shoal.solve import build_epochs
+    from shoal.solve.swarm import solve_swarm
+    ep = build_epochs(sparse_log.heartbeats)
+    seen = []
+
+    def count_runs(ci, k, X):
+        seen.append(sum(isinstance(q, tuple) and q[0] == "cluster_run" for q in ep._cache))
+        return X
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        a = solve_swarm(ep, 0, cluster_hook=count_runs)
+        assert seen and max(seen) >= 2                   # runs of several clusters while solving ...
+        assert not any(isinstance(q, tuple) and q[0] == "cluster_run" for q in ep._cache)   # ... none after
+        b = solve_swarm(ep, 0)                           # and a second solve on the same log is the same
+    for x, y in zip(a.cycles, b.cycles):
+        assert x.status == y.status and x.message == y.message
+        assert np.array_equal(x.positions, y.positions, equal_nan=True)
