@@ -108,3 +108,66 @@ def test_trilaterate_linear_matches_exact():
     a = np.array([[0.0, 0.0], [20.0, 1.0], [3.0, 15.0], [-8.0, 9.0]])
     x = np.array([5.5, 6.5])
     assert np.allclose(trilaterate_linear(a, np.linalg.norm(a - x, axis=1)), x, atol=1e-9)
+
+
+def _flip_risk_former(X, E, d_min_m=1.0, max_neighbours=10):
+    """The former flip_risk loop (every braced robot re-evaluated in every pass): braced set and figures."""
+    from itertools import combinations
+
+    from shoal.geometry.rigidity import triangle_robustness
+
+    def best_quad(i, nb):
+        if nb.size < 3:
+            return 0.0
+        if nb.size > max_neighbours:
+            d = np.linalg.norm(X[nb] - X[i], axis=1)
+            nb = nb[np.argsort(d)[:max_neighbours]]
+        tri = np.array(list(combinations(nb.tolist(), 3)), np.int64)
+        pi = np.broadcast_to(X[i], (len(tri), 2))
+        pj, pk, pl = X[tri[:, 0]], X[tri[:, 1]], X[tri[:, 2]]
+        return float(np.minimum.reduce([triangle_robustness(pi, pj, pk), triangle_robustness(pi, pj, pl),
+                                        triangle_robustness(pi, pk, pl), triangle_robustness(pj, pk, pl)]).max())
+
+    n = len(X)
+    placed = np.all(np.isfinite(X), axis=1)
+    E = E[(E[:, 0] != E[:, 1]) & placed[E[:, 0]] & placed[E[:, 1]]]
+    adj = np.zeros((n, n), bool)
+    adj[E[:, 0], E[:, 1]] = adj[E[:, 1], E[:, 0]] = True
+    nbrs = [np.flatnonzero(adj[i]) for i in range(n)]
+    braced = placed & np.array([len(v) >= 3 for v in nbrs])
+    rob = np.zeros(n)
+    changed = True
+    while changed:
+        changed = False
+        for i in np.flatnonzero(braced):
+            rob[i] = best_quad(int(i), nbrs[i][braced[nbrs[i]]])
+            if rob[i] < d_min_m:
+                braced[i] = False
+                changed = True
+    for i in np.flatnonzero(placed):
+        rob[i] = best_quad(int(i), nbrs[i][braced[nbrs[i]]])
+    return ~braced, rob
+
+
+def test_flip_risk_incremental_passes_equal_the_former_full_passes():
+    """Re-evaluating only robots whose braced neighbourhood changed gives the former verdicts and figures exactly."""
+    from shoal.geometry.rigidity import flip_risk
+    rng = np.random.default_rng(3)
+    n_removed = 0
+    for trial in range(30):
+        n = int(rng.integers(8, 90))
+        X = rng.uniform(0, rng.uniform(30, 120), (n, 2))
+        if trial % 3 == 0:   # some nearly collinear robots: flips to remove, passes that cascade
+            X[: n // 3, 1] = 0.2 * rng.standard_normal(n // 3)
+        if trial % 5 == 0:
+            X[rng.integers(n, size=3)] = np.nan
+        d = np.linalg.norm(X[:, None] - X[None], axis=-1)
+        i, j = np.nonzero(np.triu(d < rng.uniform(15, 40), 1))
+        E = np.stack([i, j], axis=1)
+        d_min = float(rng.choice([0.5, 1.0, 3.0]))
+        fr = flip_risk(X, E, d_min_m=d_min)
+        risk, rob = _flip_risk_former(X, E, d_min)
+        assert np.array_equal(fr.at_risk, risk), trial
+        assert np.array_equal(fr.robustness_m, rob), trial   # bit for bit
+        n_removed += int(np.sum(risk & np.all(np.isfinite(X), axis=1)))
+    assert n_removed > 20   # the cases exercise the removal passes, not only the first one

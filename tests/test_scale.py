@@ -131,3 +131,22 @@ def test_trackable_peeling_at_once_equals_one_by_one(monkeypatch):
         monkeypatch.setattr(S, "_pair_ranges", lambda ep, a, b, c=c: (None, c))
         got = S._trackable(None, robots, origin, 0, 3)
         assert np.array_equal(got, one_by_one(c, robots, origin)), trial
+
+
+def test_csc_pattern_equals_np_unique(prior_window):
+    """The column-by-column pattern kernel gives ``np.unique``'s distinct keys and inverse (the former route)."""
+    import shoal.solve._window as W
+    win, fit, H = prior_window
+    blocks = win._blocks(fit.x)
+    nx = win.n_x
+    keys = [(c[:, None, :] * nx + c[:, :, None]).ravel() for c, _ in blocks[:-1]]
+    c0 = blocks[-1][0][0]
+    keys += [(c0[None, :] * nx + c0[:, None]).ravel(), np.arange(nx) * (nx + 1)]
+    keys = np.concatenate(keys)
+    indptr, indices, nnz, slots = W._csc_pattern(keys, nx)
+    uk, inv = np.unique(keys, return_inverse=True)
+    assert nnz == len(uk) and np.array_equal(slots, inv.ravel())
+    assert np.array_equal(indices, uk % nx) and np.array_equal(indptr, np.searchsorted(uk // nx, np.arange(nx + 1)))
+    # H as assembled has exactly that structure
+    Hc = sp.csc_matrix(H)
+    assert np.array_equal(Hc.indptr, indptr) and np.array_equal(Hc.indices, indices)

@@ -94,17 +94,30 @@ class FlipRisk:
     reason: tuple[str, ...]
 
 
+_COMBOS: dict[int, np.ndarray] = {}
+
+
+def _combos3(m: int) -> np.ndarray:
+    """Index triples ``combinations(range(m), 3)``, (C(m, 3), 3), cached per ``m``."""
+    c = _COMBOS.get(m)
+    if c is None:
+        c = _COMBOS[m] = np.array(list(combinations(range(m), 3)), np.int64).reshape(-1, 3)
+    return c
+
+
 def _best_quad(i: int, nb: np.ndarray, X: np.ndarray, max_neighbours: int) -> float:
     if nb.size < 3:
         return 0.0
     if nb.size > max_neighbours:  # the nearest ones: the longest sides are the least robust in practice
         d = np.linalg.norm(X[nb] - X[i], axis=1)
         nb = nb[np.argsort(d)[:max_neighbours]]
-    tri = np.array(list(combinations(nb.tolist(), 3)), np.int64)
-    pi = np.broadcast_to(X[i], (len(tri), 2))
+    tri = nb[_combos3(nb.size)]
+    t = len(tri)
+    pi = np.broadcast_to(X[i], (t, 2))
     pj, pk, pl = X[tri[:, 0]], X[tri[:, 1]], X[tri[:, 2]]
-    rob = np.minimum.reduce([triangle_robustness(pi, pj, pk), triangle_robustness(pi, pj, pl),
-                             triangle_robustness(pi, pk, pl), triangle_robustness(pj, pk, pl)])
+    # the quadrilateral's four triangles in one call: (i j k), (i j l), (i k l), (j k l)
+    rob = triangle_robustness(np.concatenate([pi, pi, pi, pj]), np.concatenate([pj, pj, pk, pk]),
+                              np.concatenate([pk, pl, pl, pl])).reshape(4, t).min(axis=0)
     return float(rob.max())
 
 
@@ -175,16 +188,25 @@ def flip_risk(positions: np.ndarray, edges: np.ndarray, *, d_min_m: float = 1.0,
         return FlipRisk(~placed, np.where(placed, np.inf, 0.0),
                         tuple("" if placed[i] else "not placed" for i in range(n)))
     rob = np.zeros(n)
+    # Moore's growth run backwards: passes in index order over the braced robots until one
+    # changes nothing.  A robot's figure depends only on which of its neighbours are braced, so
+    # it is recomputed only when that set changed since it was last computed ("stale"): the same
+    # passes, the same verdicts, without re-evaluating every robot in every pass.
+    stale = np.ones(n, bool)
     changed = True
     while changed:
         changed = False
         for i in np.flatnonzero(braced):
+            if not stale[i]:
+                continue
             nb = nbrs[i][braced[nbrs[i]]]
             rob[i] = _best_quad(int(i), nb, X, max_neighbours)
+            stale[i] = False
             if rob[i] < d_min_m:
                 braced[i] = False
+                stale[nbrs[i]] = True
                 changed = True
-    for i in np.flatnonzero(placed):   # the final figures, against the final braced set (order-free)
+    for i in np.flatnonzero(placed & stale):   # the final figures, against the final braced set (order-free)
         nb = nbrs[i][braced[nbrs[i]]]
         rob[i] = _best_quad(int(i), nb, X, max_neighbours)
     reasons = []

@@ -379,12 +379,9 @@ class Window:
                 keys.append(k)
                 sizes.append(k.size)
             keys.append(np.arange(nx) * (nx + 1))
-            allk = np.concatenate(keys)
-            uk, inv = np.unique(allk, return_inverse=True)
-            col, row = np.divmod(uk, nx)
-            indptr = np.searchsorted(col, np.arange(nx + 1)).astype(np.int64)
+            indptr, row, nnz, inv = _csc_pattern(np.concatenate(keys), nx)
             slots = np.split(inv, np.cumsum(sizes))[:len(blocks)]
-            object.__setattr__(self, "_spat", (indptr, row.astype(np.int64), len(uk), slots))
+            object.__setattr__(self, "_spat", (indptr, row, nnz, slots))
         return self._spat
 
     def _normal_sparse(self, x, e, w):
@@ -612,6 +609,20 @@ def prior_for(win: Window, robots: np.ndarray, Lam: np.ndarray, mu: np.ndarray) 
     return win.with_prior(L, m)
 
 
+def _csc_pattern(keys: np.ndarray, nx: int):
+    """CSC structure of the entries ``keys = col * nx + row`` (repeats allowed) and each key's slot.
+
+    Returns ``(indptr, indices, nnz, slots)``: the distinct keys in ascending order (columns, then
+    rows within a column, sorted) and, per key, its position among them -- the same as
+    ``np.unique(keys, return_inverse=True)`` (the numpy reference; the compiled kernel below sorts
+    column by column instead of the whole array).
+    """
+    uk, inv = np.unique(keys, return_inverse=True)
+    col, row = np.divmod(uk, nx)
+    indptr = np.searchsorted(col, np.arange(nx + 1)).astype(np.int64)
+    return indptr, row.astype(np.int64), len(uk), inv.astype(np.int64).ravel()
+
+
 def _scatter_add(data: np.ndarray, slots: np.ndarray, vals: np.ndarray) -> None:
     """``data[slots] += vals`` with repeated slots summed (numpy reference of the kernel)."""
     data += np.bincount(slots, weights=vals, minlength=len(data))
@@ -632,6 +643,48 @@ if HAVE_NUMBA:  # pragma: no branch
     def _scatter_add(data, slots, vals):  # noqa: F811  (compiled version of the reference above)
         for q in range(len(slots)):
             data[slots[q]] += vals[q]
+
+    @numba.njit(cache=True, nogil=True)
+    def _csc_pattern_kernel(keys, nx):
+        K = len(keys)
+        start = np.zeros(nx + 1, np.int64)
+        for q in range(K):
+            start[keys[q] // nx + 1] += 1
+        for c in range(nx):
+            start[c + 1] += start[c]
+        pos = start[:-1].copy()
+        order = np.empty(K, np.int64)          # the keys grouped by column (counting sort)
+        for q in range(K):
+            c = keys[q] // nx
+            order[pos[c]] = q
+            pos[c] += 1
+        indptr = np.zeros(nx + 1, np.int64)
+        indices = np.empty(K, np.int64)
+        slots = np.empty(K, np.int64)
+        mark = np.full(nx, -1, np.int64)       # column in which a row was last seen
+        loc = np.empty(nx, np.int64)
+        nnz = 0
+        for c in range(nx):
+            m = 0
+            for p in range(start[c], start[c + 1]):
+                r = keys[order[p]] - c * nx
+                if mark[r] != c:
+                    mark[r] = c
+                    indices[nnz + m] = r
+                    m += 1
+            rows = np.sort(indices[nnz:nnz + m])   # the column's distinct rows, ascending
+            for t in range(m):
+                indices[nnz + t] = rows[t]
+                loc[rows[t]] = nnz + t
+            for p in range(start[c], start[c + 1]):
+                q = order[p]
+                slots[q] = loc[keys[q] - c * nx]
+            nnz += m
+            indptr[c + 1] = nnz
+        return indptr, indices[:nnz].copy(), nnz, slots
+
+    def _csc_pattern(keys, nx):  # noqa: F811
+        return _csc_pattern_kernel(np.ascontiguousarray(keys, np.int64), int(nx))
 
     @numba.njit(cache=True, nogil=True)
     def _scatter_outer(data, slots, vw, v):  # noqa: F811
