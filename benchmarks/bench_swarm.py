@@ -223,7 +223,7 @@ def prior_cost(n: int, window: int, seed: int) -> list[dict]:
         c0 = time.process_time()
         lu = sparse_factor(H + sp.diags(1e-6 * H.diagonal()))
         mats[name] = (H, lu)
-        rows.append({"case": f"normal matrix {n} robots, {name}", "nnz_H": int(H.nnz), "nnz_L": int(lu.L.nnz),
+        rows.append({"case": f"normal matrix {n} robots, {name}", "nnz_H": int(H.nnz), "nnz_L": int(lu.nnz_L if hasattr(lu, "nnz_L") else lu.L.nnz),
                      "factor_cpu_s": round(time.process_time() - c0, 2)})
     # the prior kept apart: CG on the full matrix preconditioned with the factor of the sparse part alone,
     # against CG preconditioned with a factor of the full matrix at another damping (what LM's later steps do)

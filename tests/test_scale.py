@@ -150,3 +150,31 @@ def test_csc_pattern_equals_np_unique(prior_window):
     # H as assembled has exactly that structure
     Hc = sp.csc_matrix(H)
     assert np.array_equal(Hc.indptr, indptr) and np.array_equal(Hc.indices, indices)
+
+
+def test_cholmod_factor_gives_the_superlu_fit(prior_window, monkeypatch):
+    """With the optional CHOLMOD (scikit-sparse) the sparse solves give SuperLU's fit, rotation std and covariance."""
+    pytest.importorskip("sksparse.cholmod")
+    import shoal.solve._fit as F
+    import shoal.solve._lsq as L
+    import shoal.solve._window as W
+    win, fit, H = prior_window
+    assert isinstance(L.sparse_factor(H + sp.eye(H.shape[0])), L._Cholmod)
+
+    def run(use):
+        monkeypatch.setattr(L, "USE_CHOLMOD", use)
+        monkeypatch.setattr(W, "SPARSE_MIN_UNKNOWNS", 1)
+        L._LAST_FACTOR.clear()
+        f = F.fit_window(win, fit.x + 0.05)
+        Hf = F._normal_matrix(win, f)
+        return f, F.rotation_std(win, f, Hf), F.relative_covariance(win, f, Hf)
+
+    (f1, r1, c1), (f0, r0, c0) = run(True), run(False)
+    assert np.array_equal(f1.keep, f0.keep) and f1.passed == f0.passed
+    assert np.max(np.abs(f1.x - f0.x)) < 1e-8
+    assert abs(r1 - r0) <= 1e-8 * r0 and np.allclose(c1, c0, rtol=1e-8, atol=1e-14)
+    # not positive definite: CHOLMOD declines, SuperLU reports the singular matrix as before
+    S = sp.csc_matrix(np.array([[1.0, 1.0], [1.0, 1.0]]))
+    assert L._cholmod_factor(S) is None
+    with pytest.raises(RuntimeError):
+        L.sparse_factor(S)

@@ -23,7 +23,7 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
 
-__all__ = ["LMResult", "add_diagonal", "huber_weights", "levenberg_marquardt", "sparse_factor"]
+__all__ = ["LMResult", "USE_CHOLMOD", "add_diagonal", "huber_weights", "levenberg_marquardt", "sparse_factor"]
 
 
 @dataclass(frozen=True)
@@ -56,14 +56,59 @@ def _rho(e: np.ndarray, k: float | None, mask: np.ndarray) -> float:
 def sparse_factor(A: sp.spmatrix):
     """Factorise a sparse symmetric positive (semi-)definite matrix; ``.solve(b)`` solves it.
 
-    SuperLU with a symmetric minimum-degree ordering and diagonal pivots (the
-    matrix is symmetric and positive definite, so no pivoting is needed):
-    fill-in stays close to a sparse Cholesky factor.  Raises
-    ``RuntimeError`` when the matrix is singular.
+    With the optional extra ``cholmod`` (scikit-sparse) installed: CHOLMOD's
+    supernodal Cholesky (its default fill-reducing ordering), whose dense
+    BLAS-3 kernels factor the fixed-lag prior's dense block ~8x faster than
+    SuperLU (1000 robots: 0.6 s against 5 s; ``benchmarks/bench_swarm.py
+    --prior-cost``).  Otherwise, or when CHOLMOD finds the matrix not
+    positive definite: SuperLU with a symmetric minimum-degree ordering and
+    diagonal pivots (no pivoting is needed for a symmetric positive definite
+    matrix), whose fill-in stays close to a sparse Cholesky factor.  Both
+    solve to rounding, so which one runs changes the cost, not the solution.
+    Raises ``RuntimeError`` when the matrix is singular.
     """
+    f = _cholmod_factor(A)
+    if f is not None:
+        return f
     from scipy.sparse.linalg import splu
     return splu(sp.csc_matrix(A), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                 options={"SymmetricMode": True})
+
+
+class _Cholmod:
+    """A CHOLMOD factor with SuperLU's ``.solve(b)`` (b of shape (n,) or (n, k)); ``nnz_L``: its non-zeros."""
+
+    def __init__(self, factor):
+        self._f = factor
+
+    def solve(self, b):
+        return self._f(np.asarray(b, float))
+
+    @property
+    def nnz_L(self) -> int:
+        return int(self._f.L().nnz)
+
+
+def _cholmod_factor(A) -> "_Cholmod | None":
+    """CHOLMOD's Cholesky factor of ``A`` (scikit-sparse), or None: not installed, or not positive definite."""
+    if not USE_CHOLMOD:
+        return None
+    try:
+        from sksparse.cholmod import CholmodError, CholmodTypeConversionWarning, CholmodWarning, cholesky
+    except ImportError:
+        return None
+    import warnings
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", CholmodWarning)   # a CHOLMOD warning (e.g. a tiny pivot): SuperLU instead
+            warnings.simplefilter("ignore", CholmodTypeConversionWarning)   # (checked first: index types)
+            return _Cholmod(cholesky(sp.csc_matrix(A), mode="supernodal"))
+    except (CholmodError, CholmodWarning, ValueError):
+        return None
+
+
+#: Use CHOLMOD (the ``cholmod`` extra) when it is importable; False: SuperLU always (tests pin one to the other).
+USE_CHOLMOD = True
 
 
 def pcg_iterate(A, b, M, *, rtol: float = 1e-10, max_iter: int = 30):
