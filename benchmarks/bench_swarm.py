@@ -28,7 +28,8 @@ range-limited) over 10 cycles under 60 s, memory under 4 GiB.  Printed:
    the prior kept apart: conjugate-gradient iterations on the full matrix
    preconditioned with the factor of the sparse part alone, against a
    factor of the full matrix at another damping (what LM's later steps use).
-6. Peak resident memory of the process (``ru_maxrss``).
+6. Peak resident memory of the process (``ru_maxrss``), and which sparse factorisation ran
+   (``sparse_factor``: ``cholmod`` when the optional extra scikit-sparse is installed, else ``superlu``).
 
 Wall-clock seconds (``_s``) and CPU seconds of this process (``_cpu_s``) are
 both printed: on a shared, loaded machine the CPU figure is the one to
@@ -38,7 +39,7 @@ Scenarios: ``examples/sparse200.toml`` scaled to ``n`` robots at the same
 density (disk radius ``125 m * sqrt(n / 200)``), pings heard to 50 m.
 
 Run:  python benchmarks/bench_swarm.py [--fit 200 1000] [--track 200] [--oracle 1000] [--prior-cost 1000]
-      [--full 200 1000] [--full-cycles 8] [--save NPZ | --compare NPZ] [--json OUT]
+      [--full 200 1000] [--full-cycles 8] [--save NPZ | --compare NPZ] [--superlu] [--json OUT]
 """
 
 from __future__ import annotations
@@ -223,7 +224,8 @@ def prior_cost(n: int, window: int, seed: int) -> list[dict]:
         c0 = time.process_time()
         lu = sparse_factor(H + sp.diags(1e-6 * H.diagonal()))
         mats[name] = (H, lu)
-        rows.append({"case": f"normal matrix {n} robots, {name}", "nnz_H": int(H.nnz), "nnz_L": int(lu.nnz_L if hasattr(lu, "nnz_L") else lu.L.nnz),
+        nnz_l = lu.nnz_L if hasattr(lu, "nnz_L") else lu.L.nnz   # CHOLMOD's L, or SuperLU's L
+        rows.append({"case": f"normal matrix {n} robots, {name}", "nnz_H": int(H.nnz), "nnz_L": int(nnz_l),
                      "factor_cpu_s": round(time.process_time() - c0, 2)})
     # the prior kept apart: CG on the full matrix preconditioned with the factor of the sparse part alone,
     # against CG preconditioned with a factor of the full matrix at another damping (what LM's later steps do)
@@ -332,9 +334,14 @@ def main(argv=None):
     ap.add_argument("--save", default=None, help="save the full solve's estimates (npz; one --full case)")
     ap.add_argument("--compare", default=None,
                     help="compare the full solve's estimates with a --save of another checkout")
+    ap.add_argument("--superlu", action="store_true",
+                    help="factorise with SuperLU even when CHOLMOD (the optional extra) is installed")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
+    if a.superlu:
+        import shoal.solve._lsq as L
+        L.USE_CHOLMOD = False
     rows = []
     for n in a.fit:
         modes = ("dense", "sparse") if n <= a.dense_max else ("sparse",)
@@ -357,8 +364,9 @@ def main(argv=None):
         r = full_solve(n, a.full_cycles, a.seed, a.save, a.compare)
         rows.append(r)
         print(json.dumps(r))
+    from shoal.solve._lsq import sparse_backend
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0   # KiB on Linux
-    print(json.dumps({"peak_rss_mib": round(peak, 1)}))
+    print(json.dumps({"peak_rss_mib": round(peak, 1), "sparse_factor": sparse_backend()}))
     if a.json:
         with open(a.json, "w") as fh:
             json.dump({"rows": rows, "peak_rss_mib": peak}, fh, indent=1)

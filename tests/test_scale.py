@@ -178,3 +178,29 @@ def test_cholmod_factor_gives_the_superlu_fit(prior_window, monkeypatch):
     assert L._cholmod_factor(S) is None
     with pytest.raises(RuntimeError):
         L.sparse_factor(S)
+
+
+def test_prior_info_from_the_cached_gram_equals_the_product(prior_window):
+    """``marginal_prior``'s ``L^T L`` read from the normal equations' Gram (origin's rows redone) is ``L^T L``."""
+    import shoal.solve._window as W
+    win, fit, _ = prior_window
+    assert getattr(win, "_pgram", None) is not None          # the fit made it
+    G = W._prior_info(win)
+    ref = win.prior_L.T @ win.prior_L
+    assert np.allclose(G, ref, rtol=1e-12, atol=1e-10 * np.abs(ref).max())
+    o = win.origin
+    assert np.abs(ref[2 * o:2 * o + 2]).max() > 0            # the origin's rows are not the zeroed ones
+
+
+def test_add_diagonal_at_the_stored_diagonal_slots_equals_the_general_route(prior_window):
+    """The window's normal matrix carries its diagonal's slots: adding there gives the general route's matrix."""
+    from shoal.solve._lsq import _pattern_key, add_diagonal
+    win, fit, H = prior_window
+    assert getattr(H, "_shoal_diag", None) is not None
+    d = np.linspace(0.5, 2.0, H.shape[0])
+    A = add_diagonal(H, d)
+    plain = sp.csc_matrix((H.data.copy(), H.indices.copy(), H.indptr.copy()), shape=H.shape)   # no slots
+    B = add_diagonal(plain, d)
+    assert np.array_equal(A.indptr, B.indptr) and np.array_equal(A.indices, B.indices)
+    assert np.array_equal(A.data, B.data) and _pattern_key(A) == _pattern_key(B)
+    assert np.array_equal(H.diagonal() + d, A.diagonal()) and not np.shares_memory(A.data, H.data)

@@ -111,6 +111,17 @@ def _cholmod_factor(A) -> "_Cholmod | None":
 USE_CHOLMOD = True
 
 
+def sparse_backend() -> str:
+    """Which factorisation :func:`sparse_factor` tries first: ``"cholmod"`` or ``"superlu"``."""
+    if USE_CHOLMOD:
+        try:
+            import sksparse.cholmod  # noqa: F401
+            return "cholmod"
+        except ImportError:
+            pass
+    return "superlu"
+
+
 def pcg_iterate(A, b, M, *, rtol: float = 1e-10, max_iter: int = 30):
     """Conjugate gradients on ``A x = b`` (SPD) preconditioned with ``M.solve``, from ``x = M.solve(b)``.
 
@@ -211,6 +222,12 @@ def add_diagonal(H: sp.spmatrix, d: np.ndarray) -> sp.csc_matrix:
     When ``H`` stores every diagonal entry the diagonal is added in place of
     a copy; otherwise it falls back to the sparse sum.
     """
+    pos = getattr(H, "_shoal_diag", None)   # the window's normal matrix says where its diagonal is stored
+    if pos is not None and sp.isspmatrix_csc(H) and len(pos) == H.shape[0]:
+        A = sp.csc_matrix((H.data + 0.0, H.indices, H.indptr), shape=H.shape)   # the pattern shared, not copied
+        A.has_sorted_indices = H.has_sorted_indices
+        A.data[pos] += d
+        return A
     A = sp.csc_matrix(H, copy=True)
     A.sort_indices()
     n = A.shape[0]

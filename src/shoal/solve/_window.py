@@ -382,6 +382,7 @@ class Window:
             indptr, row, nnz, inv = _csc_pattern(np.concatenate(keys), nx)
             slots = np.split(inv, np.cumsum(sizes))[:len(blocks)]
             object.__setattr__(self, "_spat", (indptr, row, nnz, slots))
+            object.__setattr__(self, "_sdiag", inv[-nx:].copy())   # slot of each diagonal entry (keys appended last)
         return self._spat
 
     def _normal_sparse(self, x, e, w):
@@ -404,7 +405,10 @@ class Window:
                 continue
             _scatter_outer(data, slots[bi], np.ascontiguousarray(vw), np.ascontiguousarray(v))
             g += np.bincount(c.ravel(), weights=(vw * ee[:, None]).ravel(), minlength=nx)
-        return sp.csc_matrix((data, indices, indptr), shape=(nx, nx)), g
+        H = sp.csc_matrix((data, indices, indptr), shape=(nx, nx))
+        H.has_sorted_indices = True      # the pattern's rows are sorted within each column
+        H._shoal_diag = self._sdiag      # where the diagonal is stored (read by _lsq.add_diagonal)
+        return H, g
 
     def range_mask(self, keep_ranges: np.ndarray) -> np.ndarray:
         """Residual mask from a per-range keep mask (odometry and priors always kept)."""
@@ -554,27 +558,44 @@ def marginal_prior(win: Window, x: np.ndarray, keep: np.ndarray) -> tuple[np.nda
     jj = np.concatenate([np.broadcast_to(c[:, None, :], c.shape[:1] + (c.shape[1], c.shape[1])).ravel()
                          for c in rows_c])
     vv = np.concatenate([(v[:, :, None] * v[:, None, :]).ravel() for v in rows_v])
-    H = sp.coo_matrix((vv, (ii, jj)), shape=(nv, nv)).toarray()
-    if win.n_delta:
-        H[4 * n, 4 * n] += 1.0 / win.sigma_delta ** 2
-    else:
-        H[4 * n, 4 * n] += 1.0
-    if win.n_prior:
-        c0 = np.arange(2 * n)
-        H[np.ix_(c0, c0)] += win.prior_L.T @ win.prior_L
+    Hs = sp.coo_matrix((vv, (ii, jj)), shape=(nv, nv)).tocsr()   # summed sparse; only its blocks made dense
     m = np.r_[np.arange(2 * n), 4 * n]
     k = np.arange(2 * n, 4 * n)
-    Hmm = H[np.ix_(m, m)]
-    Hmk = H[np.ix_(m, k)]
+    Hm = Hs[m]
+    Hmm = Hm[:, m].toarray()
+    Hmk = Hm[:, k].toarray()
+    Hkk = Hs[k][:, k].toarray()
+    Hmm[-1, -1] += 1.0 / win.sigma_delta ** 2 if win.n_delta else 1.0     # row 4n: delta_0
+    if win.n_prior:
+        Hmm[:2 * n, :2 * n] += _prior_info(win)
     try:   # Hmm is positive definite (node 0's odometry terms): Schur complement by Cholesky
         C = np.linalg.cholesky(Hmm)
         Wk = sla.solve_triangular(C, Hmk, lower=True, check_finite=False)
-        Lam = H[np.ix_(k, k)] - Wk.T @ Wk
+        Lam = Hkk - Wk.T @ Wk
     except np.linalg.LinAlgError:
-        Lam = H[np.ix_(k, k)] - Hmk.T @ np.linalg.solve(Hmm, Hmk)
+        Lam = Hkk - Hmk.T @ np.linalg.solve(Hmm, Hmk)
     Lam = 0.5 * (Lam + Lam.T)
     mu = P[:, 1] - P[win.origin, 1]
     return win.robots.copy(), Lam, mu
+
+
+def _prior_info(win: Window) -> np.ndarray:
+    """``L^T L`` of the window's first-node prior, (2n, 2n) in (robot, axis) order.
+
+    The normal equations keep ``v^T v`` of the prior rows as the solver sees them (the
+    origin's two fixed columns zeroed, :meth:`Window._prior_gram`); when it is there only
+    the origin's rows and columns are recomputed instead of the whole ``2n x 2n x k`` product.
+    """
+    L = win.prior_L
+    G = getattr(win, "_pgram", None)
+    if G is None or G.shape != (L.shape[1], L.shape[1]):
+        return L.T @ L
+    G = G.copy()
+    oc = [2 * win.origin, 2 * win.origin + 1]
+    col = L.T @ L[:, oc]
+    G[:, oc] = col
+    G[oc, :] = col.T
+    return G
 
 
 def prior_for(win: Window, robots: np.ndarray, Lam: np.ndarray, mu: np.ndarray) -> Window:
