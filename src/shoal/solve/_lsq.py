@@ -6,7 +6,8 @@ smoother's normal matrix ``J^T J`` is small (2 x robots x nodes) and cheap to
 form from the sparse Jacobian; solving it with a Cholesky factorisation is
 5-10x faster here, and the same factor gives the covariance.  For large
 problems (a whole swarm of hundreds of robots) ``normal`` may return a sparse
-``H``; it is then factorised by :func:`sparse_factor` (SuperLU with a
+``H``; it is then factorised by :func:`sparse_factor` (CHOLMOD's supernodal
+Cholesky with the optional extra ``cholmod``, else SuperLU with a
 fill-reducing symmetric ordering), so the cost grows with the number of
 ranges rather than with the cube of the number of unknowns.  The Huber loss
 is applied by iteratively reweighted least squares (IRLS), whose weights are
