@@ -131,3 +131,76 @@ def test_trackable_peeling_at_once_equals_one_by_one(monkeypatch):
         monkeypatch.setattr(S, "_pair_ranges", lambda ep, a, b, c=c: (None, c))
         got = S._trackable(None, robots, origin, 0, 3)
         assert np.array_equal(got, one_by_one(c, robots, origin)), trial
+
+
+def test_csc_pattern_equals_np_unique(prior_window):
+    """The column-by-column pattern kernel gives ``np.unique``'s distinct keys and inverse (the former route)."""
+    import shoal.solve._window as W
+    win, fit, H = prior_window
+    blocks = win._blocks(fit.x)
+    nx = win.n_x
+    keys = [(c[:, None, :] * nx + c[:, :, None]).ravel() for c, _ in blocks[:-1]]
+    c0 = blocks[-1][0][0]
+    keys += [(c0[None, :] * nx + c0[:, None]).ravel(), np.arange(nx) * (nx + 1)]
+    keys = np.concatenate(keys)
+    indptr, indices, nnz, slots = W._csc_pattern(keys, nx)
+    uk, inv = np.unique(keys, return_inverse=True)
+    assert nnz == len(uk) and np.array_equal(slots, inv.ravel())
+    assert np.array_equal(indices, uk % nx) and np.array_equal(indptr, np.searchsorted(uk // nx, np.arange(nx + 1)))
+    # H as assembled has exactly that structure
+    Hc = sp.csc_matrix(H)
+    assert np.array_equal(Hc.indptr, indptr) and np.array_equal(Hc.indices, indices)
+
+
+def test_cholmod_factor_gives_the_superlu_fit(prior_window, monkeypatch):
+    """With the optional CHOLMOD (scikit-sparse) the sparse solves give SuperLU's fit, rotation std and covariance."""
+    pytest.importorskip("sksparse.cholmod")
+    import shoal.solve._fit as F
+    import shoal.solve._lsq as L
+    import shoal.solve._window as W
+    win, fit, H = prior_window
+    assert isinstance(L.sparse_factor(H + sp.eye(H.shape[0])), L._Cholmod)
+
+    def run(use):
+        monkeypatch.setattr(L, "USE_CHOLMOD", use)
+        monkeypatch.setattr(W, "SPARSE_MIN_UNKNOWNS", 1)
+        L._LAST_FACTOR.clear()
+        f = F.fit_window(win, fit.x + 0.05)
+        Hf = F._normal_matrix(win, f)
+        return f, F.rotation_std(win, f, Hf), F.relative_covariance(win, f, Hf)
+
+    (f1, r1, c1), (f0, r0, c0) = run(True), run(False)
+    assert np.array_equal(f1.keep, f0.keep) and f1.passed == f0.passed
+    assert np.max(np.abs(f1.x - f0.x)) < 1e-8
+    assert abs(r1 - r0) <= 1e-8 * r0 and np.allclose(c1, c0, rtol=1e-8, atol=1e-14)
+    # not positive definite: CHOLMOD declines, SuperLU reports the singular matrix as before
+    S = sp.csc_matrix(np.array([[1.0, 1.0], [1.0, 1.0]]))
+    assert L._cholmod_factor(S) is None
+    with pytest.raises(RuntimeError):
+        L.sparse_factor(S)
+
+
+def test_prior_info_from_the_cached_gram_equals_the_product(prior_window):
+    """``marginal_prior``'s ``L^T L`` read from the normal equations' Gram (origin's rows redone) is ``L^T L``."""
+    import shoal.solve._window as W
+    win, fit, _ = prior_window
+    assert getattr(win, "_pgram", None) is not None          # the fit made it
+    G = W._prior_info(win)
+    ref = win.prior_L.T @ win.prior_L
+    assert np.allclose(G, ref, rtol=1e-12, atol=1e-10 * np.abs(ref).max())
+    o = win.origin
+    assert np.abs(ref[2 * o:2 * o + 2]).max() > 0            # the origin's rows are not the zeroed ones
+
+
+def test_add_diagonal_at_the_stored_diagonal_slots_equals_the_general_route(prior_window):
+    """The window's normal matrix carries its diagonal's slots: adding there gives the general route's matrix."""
+    from shoal.solve._lsq import _pattern_key, add_diagonal
+    win, fit, H = prior_window
+    assert getattr(H, "_shoal_diag", None) is not None
+    d = np.linspace(0.5, 2.0, H.shape[0])
+    A = add_diagonal(H, d)
+    plain = sp.csc_matrix((H.data.copy(), H.indices.copy(), H.indptr.copy()), shape=H.shape)   # no slots
+    B = add_diagonal(plain, d)
+    assert np.array_equal(A.indptr, B.indptr) and np.array_equal(A.indices, B.indices)
+    assert np.array_equal(A.data, B.data) and _pattern_key(A) == _pattern_key(B)
+    assert np.array_equal(H.diagonal() + d, A.diagonal()) and not np.shares_memory(A.data, H.data)
