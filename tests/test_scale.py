@@ -204,3 +204,25 @@ def test_add_diagonal_at_the_stored_diagonal_slots_equals_the_general_route(prio
     assert np.array_equal(A.indptr, B.indptr) and np.array_equal(A.indices, B.indices)
     assert np.array_equal(A.data, B.data) and _pattern_key(A) == _pattern_key(B)
     assert np.array_equal(H.diagonal() + d, A.diagonal()) and not np.shares_memory(A.data, H.data)
+
+
+def test_marginalising_a_robot_the_prior_knows_nothing_about_is_exact():
+    """A prior whose dropped robot has no information (singular block) marginalises by the pseudo-inverse:
+    the kept block is unchanged, and a dropped robot with information gives the ordinary Schur complement."""
+    from shoal.solve._window import _solve_psd
+
+    rng = np.random.default_rng(3)
+    J = rng.standard_normal((9, 6))
+    Lam = J.T @ J                                   # robots 0, 1, 2 (x, y each), full rank
+    Lam_blind = Lam.copy()
+    Lam_blind[4:, :] = 0.0                          # robot 2: no information at all
+    Lam_blind[:, 4:] = 0.0
+    kv, dv = np.arange(4), np.arange(4, 6)
+    with pytest.raises(np.linalg.LinAlgError):
+        np.linalg.solve(Lam_blind[np.ix_(dv, dv)], Lam_blind[np.ix_(dv, kv)])
+    A = Lam_blind[np.ix_(kv, kv)] - Lam_blind[np.ix_(kv, dv)] @ _solve_psd(Lam_blind[np.ix_(dv, dv)],
+                                                                           Lam_blind[np.ix_(dv, kv)])
+    np.testing.assert_allclose(A, Lam_blind[np.ix_(kv, kv)], atol=1e-12)
+    S = Lam[np.ix_(kv, kv)] - Lam[np.ix_(kv, dv)] @ np.linalg.inv(Lam[np.ix_(dv, dv)]) @ Lam[np.ix_(dv, kv)]
+    np.testing.assert_allclose(Lam[np.ix_(kv, kv)] - Lam[np.ix_(kv, dv)] @ _solve_psd(Lam[np.ix_(dv, dv)],
+                                                                                   Lam[np.ix_(dv, kv)]), S, atol=1e-9)

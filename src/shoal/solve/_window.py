@@ -598,6 +598,24 @@ def _prior_info(win: Window) -> np.ndarray:
     return G
 
 
+def _solve_psd(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """``A^-1 B`` for a symmetric positive semi-definite ``A``, by its pseudo-inverse where singular.
+
+    Marginalising robots out of an information matrix (a Schur complement)
+    meets a singular block when the prior says nothing about some direction
+    of the robots dropped (e.g. a robot whose every range was rejected).  For
+    a positive semi-definite matrix the columns of ``B`` then lie in the range
+    of ``A``, and the pseudo-inverse gives the exact marginal: the direction
+    without information contributes nothing.
+    """
+    try:
+        return np.linalg.solve(A, B)
+    except np.linalg.LinAlgError:
+        w, V = np.linalg.eigh(0.5 * (A + A.T))
+        ok = w > 1e-12 * max(float(w.max()), 1e-300)
+        return V[:, ok] @ ((V[:, ok].T @ B) / w[ok][:, None])
+
+
 def prior_for(win: Window, robots: np.ndarray, Lam: np.ndarray, mu: np.ndarray) -> Window:
     """``win`` with the prior (from :func:`marginal_prior`) mapped onto its robots.
 
@@ -614,7 +632,7 @@ def prior_for(win: Window, robots: np.ndarray, Lam: np.ndarray, mu: np.ndarray) 
     kv = np.stack([2 * keep_old, 2 * keep_old + 1], axis=1).ravel()
     if drop_old.size:
         dv = np.stack([2 * drop_old, 2 * drop_old + 1], axis=1).ravel()
-        A = Lam[np.ix_(kv, kv)] - Lam[np.ix_(kv, dv)] @ np.linalg.solve(Lam[np.ix_(dv, dv)], Lam[np.ix_(dv, kv)])
+        A = Lam[np.ix_(kv, kv)] - Lam[np.ix_(kv, dv)] @ _solve_psd(Lam[np.ix_(dv, dv)], Lam[np.ix_(dv, kv)])
     else:
         A = Lam[np.ix_(kv, kv)]
     n = win.n
