@@ -1,5 +1,7 @@
 """Issue 5, scale: the faster solve paths of large joint windows pinned to the old ones on a small case."""
 
+import os
+
 import numpy as np
 import pytest
 import scipy.sparse as sp
@@ -154,7 +156,13 @@ def test_csc_pattern_equals_np_unique(prior_window):
 
 def test_cholmod_factor_gives_the_superlu_fit(prior_window, monkeypatch):
     """With the optional CHOLMOD (scikit-sparse) the sparse solves give SuperLU's fit, rotation std and covariance."""
-    pytest.importorskip("sksparse.cholmod")
+    try:
+        import sksparse.cholmod  # noqa: F401
+    except ImportError:
+        msg = "the optional CHOLMOD factoriser is not installed (pip install -e '.[cholmod]', needs SuiteSparse)"
+        if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
+            pytest.fail(msg + " (CI=true: .ci/run installs it, so this check must run)")
+        pytest.skip(msg)
     import shoal.solve._fit as F
     import shoal.solve._lsq as L
     import shoal.solve._window as W
