@@ -14,8 +14,13 @@ candidates the global search did not find, which of those are not local minima
 (refitted 400 iterations from their own solution they move > 1 m), and whether
 each route found the truth (a candidate within 0.1 m RMS of it).
 
+``--save-global FILE`` stores each case's grid states that the global route polishes (pickle:
+``compare_routes``' ``grid_picks``); ``--load-global FILE`` reuses them instead of searching the grid
+again (the polishing, settling and the multi-start are rerun: for changes to those; the file must come
+from the same grid-search code and the same case arguments, which are checked).
+
 Run:  python benchmarks/equivalence_global_search.py [--cases 100] [--first 0] [--robots 4] [--range-epochs 1]
-      [--grid 0.2] [--prune-factor 1.5] [--generic SIGMA]
+      [--grid 0.2] [--prune-factor 1.5] [--generic SIGMA] [--save-global FILE | --load-global FILE]
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse
+import pickle
 import time
 
 import numpy as np
@@ -49,7 +55,18 @@ def main(argv=None):
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--generic", type=float, default=None, metavar="SIGMA",
                     help="instead: the generic known-answer case of tests/test_global_search.py at this window sigma")
+    ap.add_argument("--save-global", metavar="FILE", help="store the grid states polished in every case (pickle)")
+    ap.add_argument("--load-global", metavar="FILE", help="reuse the stored grid states (no grid search)")
     a = ap.parse_args(argv)
+    stored, key = {}, (a.robots, a.range_epochs, a.grid, a.prune_factor, a.merge, a.merge_slack, a.rigid,
+                       a.shape_grid)
+    if a.load_global:
+        with open(a.load_global, "rb") as fh:
+            blob = pickle.load(fh)
+        if blob["key"] != key:
+            raise SystemExit(f"equivalence_global_search: error: {a.load_global}: stored for {blob['key']}, "
+                             f"not {key}")
+        stored = blob["cases"]
     opts = HeadingOptions(cross_sigma_mps=0.0, speed_change_sigma_mps=0.0,
                           fit=FitOptions(huber_k=None, reject_sigma=1e9))
     if a.generic is not None:
@@ -72,9 +89,15 @@ def main(argv=None):
                                    return_truth=True)
         if case < a.first:
             continue
+        if a.load_global and case not in stored:
+            raise SystemExit(f"equivalence_global_search: error: {a.load_global}: case {case} not stored")
         c = compare_routes(w, p, opts, grid_m=a.grid, merge_m=a.merge, merge_slack=a.merge_slack,
                            rigid_shape=a.rigid, shape_grid_m=a.shape_grid, prune_factor=a.prune_factor,
-                           truth=q, threads=a.threads)
+                           truth=q, threads=a.threads, grid_picks=stored.get(case))
+        if a.save_global:
+            stored[case] = c.grid_picks
+            with open(a.save_global, "wb") as fh:
+                pickle.dump({"key": key, "cases": stored}, fh)
         n += 1
         agree += c.agree
         settled += c.agree_settled

@@ -85,6 +85,24 @@ class HeadingOptions:
         Rotation grid of the multi-start, per reflection.
     start_speeds_mps : tuple of float
         Initial speed guesses of the multi-start (all robots alike).
+    small_window_robots : int
+        Windows with at most this many robots also get per-robot speed
+        patterns (0: never): every combination of ``small_window_speeds_mps``
+        over the robots (2^n patterns), at ``small_window_rotations`` rotations
+        per reflection.  In a window of 3 robots the multi-start with one speed
+        guess for everyone misses minima in which some robots hardly move (at
+        the speed bound) while others move fast; the global search finds them
+        (``docs/method2.md``, global search vs multi-start).
+    small_window_speeds_mps : tuple of float
+        The per-robot speed levels of those patterns.
+    small_window_rotations : int
+        Rotation grid of the per-robot patterns, per reflection (coarser than
+        ``n_rotations``: with the right speeds a minimum's basin was measured
+        40-70 deg wide in rotation; 18 is a 20 deg spacing).
+    small_window_uniform_mps : tuple of float
+        Small windows only: further speed guesses for all robots alike, at
+        ``n_rotations`` rotations (0.2 m/s: a minimum with one robot stopped
+        and the others slow was reached from it, not from the patterns).
     v_max_mps : float
         Maximum speed through water (the paper: 4 km/h).
     sigma_range_m, sigma_depth_m, sigma_heading_deg : float
@@ -187,6 +205,10 @@ class HeadingOptions:
     constellation_size: int = 5
     n_rotations: int = 36
     start_speeds_mps: tuple = (0.6,)
+    small_window_robots: int = 3
+    small_window_speeds_mps: tuple = (0.3, 0.9)
+    small_window_rotations: int = 18
+    small_window_uniform_mps: tuple = (0.2,)
     v_max_mps: float = 4.0 * KMH
     sigma_range_m: float = 0.1
     sigma_depth_m: float = 0.05
@@ -217,7 +239,7 @@ class HeadingOptions:
         if self.model not in ("along", "sign"):
             raise ValueError(f"The 'model' parameter of solve must be 'along' or 'sign'. Got {self.model!r} instead.")
         for name, lo in (("window", 1), ("swarm_window", 1), ("constellation_size", 3), ("n_rotations", 1),
-                         ("max_extend", 1)):
+                         ("max_extend", 1), ("small_window_robots", 0), ("small_window_rotations", 1)):
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= lo):
                 raise ValueError(f"The {name!r} parameter of solve must be an int >= {lo}. Got {v!r} instead.")
@@ -1049,20 +1071,41 @@ def initial_shape(ep: Epochs, win: HeadingWindow) -> np.ndarray:
     return X - X[win.origin]
 
 
+def speed_patterns(n: int, opts: HeadingOptions) -> list:
+    """The multi-start's speed guesses for a window of ``n`` robots, ``(n_rotations, speeds)`` pairs.
+
+    Every window: ``opts.n_rotations`` rotations with each of ``opts.start_speeds_mps``
+    for all robots alike.  A window of at most ``opts.small_window_robots`` robots
+    also: ``opts.small_window_rotations`` rotations with every per-robot combination
+    of ``opts.small_window_speeds_mps``, and ``opts.n_rotations`` rotations with each
+    of ``opts.small_window_uniform_mps`` for all alike (``speeds`` has shape (n,), m/s).
+    """
+    out = [(opts.n_rotations, np.full(n, float(s))) for s in opts.start_speeds_mps]
+    if 0 < n <= opts.small_window_robots and opts.small_window_speeds_mps:
+        lv = np.asarray(opts.small_window_speeds_mps, float)
+        grid = np.stack(np.meshgrid(*([lv] * n), indexing="ij"), axis=-1).reshape(-1, n)
+        out += [(opts.small_window_rotations, g) for g in grid]
+        out += [(opts.n_rotations, np.full(n, float(s))) for s in opts.small_window_uniform_mps]
+    return out
+
+
 def starts(win: HeadingWindow, X0: np.ndarray, opts: HeadingOptions):
-    """The covering set of starts: reflection x rotation grid x speed guesses (x vectors)."""
+    """The covering set of starts: reflection x rotation grid x speed guesses (x vectors).
+
+    The speed guesses and their rotation grids are :func:`speed_patterns`'.
+    """
     out = []
     for refl in (False, True):
         Y = reflect(X0) if refl else X0
-        for th in 2 * np.pi * np.arange(opts.n_rotations) / opts.n_rotations:
-            X = Y @ rotation_matrix(th).T
-            for s in opts.start_speeds_mps:
+        for n_rot, sp in speed_patterns(win.n, opts):
+            for th in 2 * np.pi * np.arange(n_rot) / n_rot:
+                X = Y @ rotation_matrix(th).T
                 U = np.zeros((win.n, win.M, 2))
                 if win.model == "along":
-                    U[..., 0] = s
+                    U[..., 0] = sp[:, None]
                 else:
-                    U[..., 0] = s * np.cos(win.heading_rad)
-                    U[..., 1] = s * np.sin(win.heading_rad)
+                    U[..., 0] = sp[:, None] * np.cos(win.heading_rad)
+                    U[..., 1] = sp[:, None] * np.sin(win.heading_rad)
                 out.append(win.pack(X, U))
     return out
 
@@ -1101,7 +1144,7 @@ def multistart(win: HeadingWindow, x_starts, opts: HeadingOptions):
     return group_fits(win, passed, opts.cluster_tol_m), len(fits), nfev
 
 
-def gauss_newton_step(win: HeadingWindow, fit: Fit, fopts: FitOptions) -> tuple[float, float]:
+def gauss_newton_step(win: HeadingWindow, fit: Fit, fopts: FitOptions, *, direction: bool = False):
     """``(decrement, step)`` of one full Gauss-Newton step at ``fit``.
 
     ``decrement = g^T H^-1 g``: the decrease of the objective (chi-square
@@ -1115,6 +1158,8 @@ def gauss_newton_step(win: HeadingWindow, fit: Fit, fopts: FitOptions) -> tuple[
     regularised by ``1e-9`` of its diagonal, so a direction the data leave
     open (an undetermined rotation), along which the gradient vanishes,
     contributes nothing.  ``(inf, inf)`` when ``H`` cannot be factorised.
+    ``direction=True``: ``(decrement, step, dx)`` with the step itself (``x - dx`` is the
+    Gauss-Newton point; None when ``H`` cannot be factorised).
     """
     from shoal.solve._lsq import huber_weights
     e = win.residuals(fit.x)
@@ -1127,9 +1172,11 @@ def gauss_newton_step(win: HeadingWindow, fit: Fit, fopts: FitOptions) -> tuple[
         c = sla.cho_factor(H + np.diag(1e-9 * d), check_finite=False)
         dx = sla.cho_solve(c, g, check_finite=False)
     except (np.linalg.LinAlgError, ValueError):
-        return float("inf"), float("inf")
+        return (float("inf"), float("inf"), None) if direction else (float("inf"), float("inf"))
     dec, step = float(g @ dx), float(np.max(np.abs(dx), initial=0.0))
-    return (dec, step) if np.isfinite(dec) and np.isfinite(step) else (float("inf"), float("inf"))
+    if not (np.isfinite(dec) and np.isfinite(step)):
+        dec, step, dx = float("inf"), float("inf"), None
+    return (dec, step, dx) if direction else (dec, step)
 
 
 def newton_decrement(win: HeadingWindow, fit: Fit, fopts: FitOptions) -> float:
@@ -1142,6 +1189,34 @@ SETTLE_ABS = 1e-10       # ... plus this (chi-square units): exact solutions hav
 SETTLE_MOVE = 1e-3       # or: a continuation moved no unknown by more than this (m, m/s)
 SETTLE_ROUNDS = 4        # continuations of one refinement at most ...
 SETTLE_ITER = 200        # ... of at most this many iterations each
+SETTLE_LINE = 2.0 ** -np.arange(0, 21)   # fractions of the Gauss-Newton step tried when Levenberg-Marquardt is stuck
+
+
+def _line_search(win: HeadingWindow, f: Fit, fopts: FitOptions):
+    """A point down the Gauss-Newton direction from ``f`` with a lower objective, or None.
+
+    Tried at the fractions ``SETTLE_LINE`` of the full step (1 down to 1e-6), the
+    first that lowers the fit's objective (kept ranges, Huber at ``fopts.huber_k``,
+    hinge and prior rows) wins; None also when that point moves no unknown by more
+    than ``SETTLE_MOVE`` (numerical noise at a minimum).  Used where Levenberg-Marquardt stopped although
+    the full step still promises a decrease: in a valley so flat that the
+    Gauss-Newton step is tens of metres long, the damping has grown until the
+    steps are below its step stop (measured, ``docs/method2.md``: the 3-robot
+    case 3 of the equivalence run, a point at chi-square 0.054 promising 0.050,
+    with a 49 m step, reported as a candidate 2.7 m from the 0.029 minimum).
+    """
+    from shoal.solve._lsq import _rho
+    dec, _, dx = gauss_newton_step(win, f, fopts, direction=True)
+    if dx is None or not dec > 0:
+        return None
+    m = win.range_mask(f.keep)
+    c0 = _rho(win.residuals(f.x), fopts.huber_k, m)
+    for t in SETTLE_LINE:
+        x = f.x - t * dx
+        c = _rho(win.residuals(x), fopts.huber_k, m)
+        if np.isfinite(c) and c < c0 - 1e-12 * max(1.0, c0):
+            return x if t * float(np.max(np.abs(dx))) > SETTLE_MOVE else None
+    return None
 
 
 def settle_fit(win: HeadingWindow, f: Fit, fopts: FitOptions, rounds: int = SETTLE_ROUNDS) -> Fit:
@@ -1178,7 +1253,13 @@ def settle_fit(win: HeadingWindow, f: Fit, fopts: FitOptions, rounds: int = SETT
         f = fit_heading(win, r.x, fopts, keep=f.keep)
         nfev += r.nfev + f.nfev
         if f.converged and moved <= SETTLE_MOVE:
-            return replace(f, nfev=nfev)
+            # stuck: settled only when the Gauss-Newton direction does not descend either
+            x = _line_search(win, f, fopts)
+            nfev += len(SETTLE_LINE)
+            if x is None:
+                return replace(f, nfev=nfev)
+            f = fit_heading(win, x, fopts, keep=f.keep)
+            nfev += f.nfev
     return replace(f, nfev=nfev, converged=False, message=f.message + "; not settled")
 
 

@@ -75,7 +75,7 @@ milliseconds apart); no cross-track freedom.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -548,34 +548,53 @@ def sync_case(positions_m, headings_deg, speeds_mps, depths_m, *, period_s: floa
                               sig_r=np.full(len(r), sigma_range_m), psi_fn=psi_fn, origin=0, n=n, opts=opts)
 
 
-def refine(win: HeadingWindow, res: GlobalSearchResult, fit, *, cluster_tol_m: float = 1.0,
-           pick_m: float = 1.0):
-    """Polish grid states with the multi-start's fit, settling and acceptance test; the candidates that pass.
+def grid_picks(win: HeadingWindow, res: GlobalSearchResult, *, pick_m: float = 1.0) -> list:
+    """The grid states :func:`refine` polishes, as start vectors of the window's fit.
 
-    Greedy cover: the lowest-chi-square state is polished, every state within
-    ``pick_m`` (RMS) of it is dropped, repeat.  Polished fits that pass the
-    chi-square test are clustered exactly as the multi-start's
-    (:func:`~shoal.solve._heading.group_fits`).
+    Greedy cover: the lowest-chi-square state is picked, every state within
+    ``pick_m`` (RMS) of it is dropped, repeat.  Depends on the grid search only.
     """
-    from shoal.solve._heading import fit_heading, group_fits, settle_fit
     from scipy.spatial import cKDTree
 
     if len(res.chi2) == 0:
-        return [], 0
+        return []
     F = res.configurations.reshape(len(res.chi2), -1)
     tree = cKDTree(F)
     alive = np.ones(len(F), bool)
-    fits = []
+    out = []
     for i in np.argsort(res.chi2, kind="stable"):
         if not alive[i]:
             continue
         alive[tree.query_ball_point(F[i], pick_m * np.sqrt(win.n))] = False
         U = np.zeros((win.n, win.M, 2))
         U[..., 0] = res.speeds_mps[i].T
-        # as the multi-start: continued until it is a local minimum (converged and stationary)
-        fits.append(settle_fit(win, fit_heading(win, win.pack(res.initial[i], U), fit), fit))
+        out.append(win.pack(res.initial[i], U))
+    return out
+
+
+def polish(win: HeadingWindow, x_picks, fit, *, cluster_tol_m: float = 1.0):
+    """Fit each pick with the multi-start's fit, settle it, keep those passing the test, group them.
+
+    Exactly the multi-start's acceptance (:func:`~shoal.solve._heading.fit_heading`,
+    :func:`~shoal.solve._heading.settle_fit`, :func:`~shoal.solve._heading.group_fits`).
+    Returns ``(candidates, n_polished)``.
+    """
+    from shoal.solve._heading import fit_heading, group_fits, settle_fit
+
+    fits = [settle_fit(win, fit_heading(win, x0, fit), fit) for x0 in x_picks]
     passed = [f for f in fits if f.passed]
     return group_fits(win, passed, cluster_tol_m), len(fits)
+
+
+def refine(win: HeadingWindow, res: GlobalSearchResult, fit, *, cluster_tol_m: float = 1.0,
+           pick_m: float = 1.0):
+    """Polish grid states with the multi-start's fit, settling and acceptance test; the candidates that pass.
+
+    :func:`grid_picks` (a greedy cover of the grid states at ``pick_m``), then :func:`polish`:
+    polished fits that pass the chi-square test are clustered exactly as the multi-start's
+    (:func:`~shoal.solve._heading.group_fits`).
+    """
+    return polish(win, grid_picks(win, res, pick_m=pick_m), fit, cluster_tol_m=cluster_tol_m)
 
 
 # ---------------------------------------------------------------------------------------
@@ -628,6 +647,7 @@ class RouteComparison:
     missed_unsettled: tuple = ()
     truth_global: bool | None = None
     truth_ms: bool | None = None
+    grid_picks: tuple = field(default=(), repr=False, compare=False)
 
     @property
     def agree_settled(self) -> bool:
@@ -641,12 +661,13 @@ class RouteComparison:
         return len(self.grid_chi2) == len(self.ms_chi2) and not self.missed and not self.extra
 
 
+_grid_picks = grid_picks
 PRUNE_FACTOR = 1.5   # compare_routes prunes at 1.5x the acceptance limit (docs/method2.md, global search)
 
 
 def compare_routes(win: HeadingWindow, shape: np.ndarray, opts: HeadingOptions, *, grid_m: float = 0.2,
                    match_m: float = 1.0, settle_iter: int = 400, prune_factor: float = PRUNE_FACTOR,
-                   truth: np.ndarray | None = None, **search_kw) -> RouteComparison:
+                   truth: np.ndarray | None = None, grid_picks=None, **search_kw) -> RouteComparison:
     """Global search (:func:`global_search` + :func:`refine`) and the solver's multi-start on ``win``.
 
     Both end in the same acceptance: :func:`~shoal.solve._heading.fit_heading` with ``opts.fit``
@@ -657,13 +678,24 @@ def compare_routes(win: HeadingWindow, shape: np.ndarray, opts: HeadingOptions, 
     from a minimum near the limit is above it, so pruning at the limit drops that minimum); the
     candidates are accepted only after polishing, at the limit itself.  ``truth``: the true
     last-node configuration (n, 2) relative to the origin, to report which route found it.
+    ``grid_picks``: ``(picks, truncated, seconds)`` of an earlier grid search on this very window
+    with these arguments (``RouteComparison.grid_picks``: the grid states :func:`refine` polishes),
+    reused instead of searching the grid again; the polishing and the multi-start always run.
     """
     from shoal.solve._heading import multistart, starts
 
     t0 = time.perf_counter()
-    g = global_search(win, grid_m=grid_m, chi2_alpha=opts.fit.chi2_alpha, prune_factor=prune_factor, **search_kw)
-    gc, npol = refine(win, g, opts.fit, cluster_tol_m=opts.cluster_tol_m)
+    if grid_picks is None:
+        g = global_search(win, grid_m=grid_m, chi2_alpha=opts.fit.chi2_alpha, prune_factor=prune_factor,
+                          **search_kw)
+        picks, truncated = _grid_picks(win, g), g.truncated
+        grid_s = time.perf_counter() - t0
+    else:
+        picks, truncated, grid_s = grid_picks
+    t0 = time.perf_counter()
+    gc, npol = polish(win, picks, opts.fit, cluster_tol_m=opts.cluster_tol_m)
     t1 = time.perf_counter()
+    grid_s += t1 - t0
     X0 = np.asarray(shape, float) - np.asarray(shape, float)[win.origin]
     ms, _, _ = multistart(win, starts(win, X0, opts), opts)
     t2 = time.perf_counter()
@@ -691,6 +723,6 @@ def compare_routes(win: HeadingWindow, shape: np.ndarray, opts: HeadingOptions, 
     mis = [c for c in gc if not near(c, ms)]
     ext = [c for c in ms if not near(c, gc)]
     r2 = lambda cs: tuple(round(c.fit.chi2, 2) for c in cs)      # noqa: E731
-    return RouteComparison(r2(gc), r2(ms), r2(mis), r2(ext), npol, t1 - t0, t2 - t1, g.truncated,
+    return RouteComparison(r2(gc), r2(ms), r2(mis), r2(ext), npol, grid_s, t2 - t1, truncated,
                            r2([c for c in ext if unsettled(c)]), r2([c for c in mis if unsettled(c)]),
-                           has_truth(gc), has_truth(ms))
+                           has_truth(gc), has_truth(ms), (tuple(picks), truncated, grid_s - (t1 - t0)))
