@@ -138,7 +138,9 @@ def test_global_search_refuses_the_sign_model():
 # 3 robots, 2 intervals, ranges at the nodes and mid-interval, window sigma = grid = 0.3 m, the exhaustive
 # search (first node on the grid) pruned at PRUNE_FACTOR x the limit.  A case costs 5-60 s on the loaded
 # machine, so the suite runs the cheapest cases of that run (docs/method2.md has the full result).
-QUICK_CASES = (1, 2)
+# case 9: before the per-robot speed patterns of small windows the multi-start missed its minimum
+# at chi-square 17.13 (robots 0 and 1 stopped, robot 2 at 0.8-1.1 m/s), which the grid finds
+QUICK_CASES = (1, 2, 9)
 
 
 def test_global_search_and_multistart_agree_on_random_cases():
@@ -155,6 +157,21 @@ def test_global_search_and_multistart_agree_on_random_cases():
         assert len(c.grid_chi2) == len(c.ms_chi2) >= 1       # the criterion: equal candidate counts
         assert c.missed == () and c.extra == ()               # ... and the same candidates (1 m RMS)
         assert c.truth_global and c.truth_ms                  # exact data: both have the truth
+
+
+def test_small_windows_get_per_robot_speed_patterns():
+    from shoal.solve._heading import speed_patterns
+    o = HeadingOptions()
+    pats = speed_patterns(3, o)
+    # one uniform guess, 2^3 per-robot patterns, the extra uniform guess
+    assert len(pats) == 1 + 8 + len(o.small_window_uniform_mps)
+    assert {tuple(s) for r, s in pats if r == o.small_window_rotations} == {
+        (a, b, c) for a in (0.3, 0.9) for b in (0.3, 0.9) for c in (0.3, 0.9)}
+    assert len(speed_patterns(5, o)) == len(o.start_speeds_mps)            # big windows: unchanged
+    assert len(speed_patterns(3, HeadingOptions(small_window_robots=0))) == 1
+    w, p = random_sync_case(np.random.default_rng(1), n=3, sigma_range_m=0.3, range_epochs=2)
+    n_rot = sum(2 * r for r, _ in pats)
+    assert len(starts(w, p - p[0], o)) == n_rot
 
 
 def test_sync_case_range_epochs_add_ranges_not_unknowns():
