@@ -226,3 +226,90 @@ def test_marginalising_a_robot_the_prior_knows_nothing_about_is_exact():
     S = Lam[np.ix_(kv, kv)] - Lam[np.ix_(kv, dv)] @ np.linalg.inv(Lam[np.ix_(dv, dv)]) @ Lam[np.ix_(dv, kv)]
     np.testing.assert_allclose(Lam[np.ix_(kv, kv)] - Lam[np.ix_(kv, dv)] @ _solve_psd(Lam[np.ix_(dv, dv)],
                                                                                    Lam[np.ix_(dv, kv)]), S, atol=1e-9)
+
+
+@pytest.fixture(scope="module")
+def prior_case():
+    """Epochs of a 30-robot swarm, a fixed-lag prior from cycles 1-3 (at the truth), the next window's truth."""
+    import shoal.solve._window as W
+    from shoal.sim import default_scenario, simulate
+    from shoal.solve import build_epochs
+
+    sc = default_scenario().with_updates(
+        swarm={"n_robots": 30, "cluster_radius_m": 45.0, "min_separation_m": 5.0}, duration_s=28.0,
+        motion={"swarm_radius_m": 45.0, "wander_dps": 4.0}, acoustics={"max_range_m": 40.0})
+    res = simulate(sc, rng=11)
+    ep = build_epochs(res.heartbeats)
+    robots = np.arange(ep.n_robots)
+
+    def truth(win):
+        return np.stack([res.positions_at(np.full(ep.n_robots, t), ep.ids)[:, :2] for t in win.nodes_t], axis=1)
+
+    w0 = W.make_window(ep, robots, 0, 1, 3)
+    prior = W.marginal_prior(w0, w0.pack(truth(w0)), np.ones(w0.n_ranges, bool))
+    return ep, robots[1:], prior, truth   # the next window without robot 0: one robot marginalised out
+
+
+def test_prior_root_by_cholesky_equals_the_eigendecomposition(prior_case):
+    """The Cholesky square root of the prior has the eigendecomposition's rank (2c - 2 rows, the translations
+    dropped) and the same information matrix; its cheap Gram is its own L^T L."""
+    import shoal.solve._window as W
+    _, _, (_, Lam, _), _ = prior_case
+    A = 0.5 * (Lam + Lam.T)
+    L1, G1 = W._prior_root_eigh(A)
+    L2, G2 = W._prior_root(A)
+    c = len(A) // 2
+    assert len(L1) == len(L2) == 2 * c - 2
+    scale = np.abs(A).max()
+    assert np.abs(L2.T @ L2 - L1.T @ L1).max() <= 1e-9 * scale
+    assert np.abs(G2 - L2.T @ L2).max() <= 1e-9 * scale
+    assert np.abs(L2.reshape(len(L2), c, 2).sum(axis=1)).max() <= 1e-9 * np.abs(L2).max()   # translation free
+    # not translation invariant (a robot tied to the frame) or singular: the eigendecomposition decides
+    B = A.copy()
+    B[0, 0] += 0.1 * scale
+    assert len(W._prior_root(B)[0]) == len(W._prior_root_eigh(B)[0]) == 2 * c - 1
+    o = np.r_[0:2, 4:2 * c]   # robot 1 marginalised out, left without information: rank 2c - 4
+    Z = np.zeros_like(A)
+    Z[np.ix_(o, o)] = A[np.ix_(o, o)] - A[o, 2:4] @ np.linalg.solve(A[2:4, 2:4], A[2:4, o])
+    assert len(W._prior_root(Z)[0]) == len(W._prior_root_eigh(Z)[0]) == 2 * c - 4
+
+
+@pytest.mark.parametrize("sparse", [False, True])
+@pytest.mark.parametrize("shift_m", [0.0, 4.0])
+def test_tracked_fit_is_the_same_with_either_square_root(prior_case, monkeypatch, sparse, shift_m):
+    """Old (eigendecomposition) and new (Cholesky) prior rows give the same minimum, chi-square and dof, on the
+    dense (compiled) and the sparse path -- also with a prior 4 m off for one robot, where prior rows are far
+    beyond the Huber threshold (either basis): they keep weight 1, so the choice of basis cannot matter."""
+    import shoal.solve._window as W
+    from shoal.solve._fit import fit_window
+
+    ep, robots, (pr, Lam, mu), truth = prior_case
+    mu = mu.copy()
+    mu[5] += shift_m
+    if sparse:
+        monkeypatch.setattr(W, "SPARSE_MIN_UNKNOWNS", 1)
+    out = []
+    for root in (W._prior_root_eigh, W._prior_root):
+        monkeypatch.setattr(W, "_prior_root", root)
+        win = W.prior_for(W.make_window(ep, robots, 0, 2, 4), pr, Lam, mu)
+        assert win.is_sparse == sparse and win.n_prior == 2 * win.n - 2
+        tr = truth(win)[win.robots]
+        x0 = win.pack(tr + 0.3 * np.random.default_rng(0).standard_normal(tr.shape))
+        f = fit_window(win, x0)
+        e = win.residuals(f.x)[-win.n_prior:]
+        out.append((f, np.abs(e).max()))
+    (f1, m1), (f2, m2) = out
+    if shift_m:
+        assert min(m1, m2) > 2.5          # prior rows outside the Huber threshold (2.5 sigma)
+    assert f1.dof == f2.dof and np.array_equal(f1.keep, f2.keep)
+    assert abs(f1.chi2 - f2.chi2) <= 1e-6 * f1.chi2
+    assert np.abs(f1.x - f2.x).max() <= 1e-5
+
+
+def test_huber_weights_leave_the_non_robust_rows_at_one():
+    from shoal.solve._lsq import _rho, huber_weights
+    e = np.array([0.5, -4.0, 5.0, -6.0])
+    rb = np.array([True, True, False, False])
+    assert np.allclose(huber_weights(e, 2.5, rb), [1.0, 2.5 / 4.0, 1.0, 1.0])
+    m = np.array([True, True, True, False])
+    assert np.isclose(_rho(e, 2.5, m, rb), 0.125 + (2.5 * 4.0 - 0.5 * 2.5 ** 2) + 12.5)

@@ -260,9 +260,13 @@ def _huber_w(E, k):
     return np.where(a <= k, 1.0, k / np.maximum(a, 1e-300))
 
 
-def _rho(E, k, mask):
+def _rho(E, k, mask, n_plain=0):
+    """Huber cost per column; the last ``n_plain`` rows (a prior's) plain least squares."""
     if k is None:
         return 0.5 * np.sum(np.where(mask, E * E, 0.0), axis=0)
+    if n_plain:
+        s0 = len(E) - n_plain
+        return _rho(E[:s0], k, mask[:s0]) + 0.5 * np.sum(np.where(mask[s0:], E[s0:] ** 2, 0.0), axis=0)
     a = np.abs(E)
     return np.sum(np.where(mask, np.where(a <= k, 0.5 * E * E, k * a - 0.5 * k * k), 0.0), axis=0)
 
@@ -305,7 +309,8 @@ def lm_batch(bw: BatchWindow, X0: np.ndarray, mask: np.ndarray, *, huber_k: floa
     X = np.array(X0, float)
     K = X.shape[1]
     E = bw.residuals(X)
-    cost = _rho(E, huber_k, mask)
+    npl = bw.n_prior            # prior rows: weight 1, as in fit_window
+    cost = _rho(E, huber_k, mask, npl)
     lam = np.full(K, 1e-4)
     nfev = np.ones(K, np.int64)
     done = np.zeros(K, bool)
@@ -316,6 +321,8 @@ def lm_batch(bw: BatchWindow, X0: np.ndarray, mask: np.ndarray, *, huber_k: floa
         if not act.size:
             break
         W = _huber_w(E[:, act], huber_k) * mask[:, act]
+        if npl:
+            W[len(W) - npl:] = mask[len(W) - npl:, act]
         H, g = bw.normal_equations(X[:, act], E[:, act], W)
         d = np.diagonal(H, axis1=1, axis2=2).copy()
         d[d <= 0] = 1.0
@@ -334,7 +341,7 @@ def lm_batch(bw: BatchWindow, X0: np.ndarray, mask: np.ndarray, *, huber_k: floa
                 Xn = bw.retract(X[:, c_ok], step[ok]) if rotate else X[:, c_ok] + step[ok].T
                 En = bw.residuals(Xn)
                 nfev[c_ok] += 1
-                cn = _rho(En, huber_k, mask[:, c_ok])
+                cn = _rho(En, huber_k, mask[:, c_ok], npl)
                 good = np.isfinite(cn) & (cn <= cost[c_ok])
                 if good.any():
                     gi = c_ok[good]
@@ -913,13 +920,14 @@ if HAVE_NUMBA:  # pragma: no cover - exercised when numba is installed
                 e[o + q] = v
 
     @numba.njit(cache=True, nogil=True)
-    def _wf_cost(e, R, keep, k):
+    def _wf_cost(e, R, keep, k, npr):
         c = 0.0
+        p0 = len(e) - npr   # the prior's rows (the last npr): plain least squares
         for q in range(len(e)):
             if q < R and not keep[q]:
                 continue
             a = abs(e[q])
-            if k < 0 or a <= k:
+            if k < 0 or a <= k or q >= p0:
                 c += 0.5 * e[q] * e[q]
             else:
                 c += k * a - 0.5 * k * k
@@ -977,11 +985,8 @@ if HAVE_NUMBA:  # pragma: no cover - exercised when numba is installed
             H[cu, cu] += wq / (sd * sd)
             g[cu] += wq * eq / sd
         o += nd
-        for q in range(Lp.shape[0]):
-            eq = e[o + q]
-            aq = abs(eq)
-            wq = 1.0 if (k < 0 or aq <= k) else k / max(aq, 1e-300)
-            _add_row(H, g, cm0, Lp[q], len(mu), wq, eq)
+        for q in range(Lp.shape[0]):   # prior rows: weight 1 (past information, not an outlier candidate)
+            _add_row(H, g, cm0, Lp[q], len(mu), 1.0, e[o + q])
 
     @numba.njit(cache=True, nogil=True)
     def _chol_solve_lapack(A, b, out):
@@ -1035,7 +1040,7 @@ if HAVE_NUMBA:  # pragma: no cover - exercised when numba is installed
             for _round in range(max_rounds):
                 # one levenberg_marquardt run from x with the range mask kp
                 _wf_residuals(x, cm, a, ma, wa, dlta, b, mb, wb, dltb, dz, r, sig, D, so, sd, nd, n_p, Lp, mu, cm0, e)
-                cost = _wf_cost(e, R, kp, k)
+                cost = _wf_cost(e, R, kp, k, Lp.shape[0])
                 lam = 1e-4
                 nfev[col] += 1
                 cv = False
@@ -1063,7 +1068,7 @@ if HAVE_NUMBA:  # pragma: no cover - exercised when numba is installed
                         _wf_residuals(xn, cm, a, ma, wa, dlta, b, mb, wb, dltb, dz, r, sig, D, so, sd, nd, n_p,
                                       Lp, mu, cm0, en)
                         nfev[col] += 1
-                        cn = _wf_cost(en, R, kp, k)
+                        cn = _wf_cost(en, R, kp, k, Lp.shape[0])
                         if np.isfinite(cn) and cn <= cost:
                             dcost = cost - cn
                             x[:] = xn

@@ -71,6 +71,10 @@ def fit_window(win, x0: np.ndarray, opts: FitOptions = FitOptions(), *, max_iter
     cycle's verdicts when tracking.  Every round re-tests *every* range (rejected ones too)
     against ``opts.reject_sigma`` and refits while the verdicts change, so the start only
     saves rounds: the fit ends where the rejection test is satisfied, as from all ranges.
+
+    The Huber loss applies to the measurements only: a window's fixed-lag prior rows
+    (``win.robust_rows()`` False there) are marginalised past information, not a
+    measurement that can be an outlier, and keep weight 1.
     """
     if _compiled(win):   # the same iterations, compiled end to end (shoal.solve._batch.fit_compiled)
         from shoal.solve._batch import fit_compiled
@@ -79,11 +83,12 @@ def fit_window(win, x0: np.ndarray, opts: FitOptions = FitOptions(), *, max_iter
     R = win.n_ranges
     keep = np.ones(R, bool) if keep is None else np.array(keep, bool)
     x = np.asarray(x0, float)
+    robust = win.robust_rows() if hasattr(win, "robust_rows") else None   # a prior's rows: plain LSQ
     nfev = 0
     res = None
     for _ in range(max_rounds):
         res = levenberg_marquardt(win.residuals, None, x, normal=win.normal_equations,
-                                  mask=win.range_mask(keep),
+                                  mask=win.range_mask(keep), robust=robust,
                                   huber_k=opts.huber_k, max_iter=max_iter or opts.max_iter)
         nfev += res.nfev
         x = res.x

@@ -38,18 +38,29 @@ class LMResult:
     message: str
 
 
-def huber_weights(e: np.ndarray, k: float | None) -> np.ndarray:
-    """IRLS weights of the Huber loss at threshold ``k`` (1 inside, k/|e| outside)."""
+def huber_weights(e: np.ndarray, k: float | None, robust: np.ndarray | None = None) -> np.ndarray:
+    """IRLS weights of the Huber loss at threshold ``k`` (1 inside, k/|e| outside).
+
+    ``robust`` (bool, shape of ``e``): the residuals the Huber loss applies to (default all);
+    the others keep weight 1 (a quadratic loss), e.g. a fixed-lag prior's rows.
+    """
     if k is None:
         return np.ones_like(e)
     a = np.abs(e)
-    return np.where(a <= k, 1.0, k / np.maximum(a, 1e-300))
+    w = np.where(a <= k, 1.0, k / np.maximum(a, 1e-300))
+    if robust is not None:
+        w[~np.asarray(robust, bool)] = 1.0
+    return w
 
 
-def _rho(e: np.ndarray, k: float | None, mask: np.ndarray) -> float:
-    e = e[mask]
+def _rho(e: np.ndarray, k: float | None, mask: np.ndarray, robust: np.ndarray | None = None) -> float:
     if k is None:
+        e = e[mask]
         return 0.5 * float(e @ e)
+    if robust is not None:   # quadratic on the rows the Huber loss does not apply to
+        plain = e[mask & ~robust]
+        return _rho(e, k, mask & robust) + 0.5 * float(plain @ plain)
+    e = e[mask]
     a = np.abs(e)
     return float(np.sum(np.where(a <= k, 0.5 * e * e, k * a - 0.5 * k * k)))
 
@@ -258,13 +269,16 @@ def levenberg_marquardt(fun: Callable[[np.ndarray], np.ndarray],
                         jac: Callable[[np.ndarray], sp.spmatrix] | None, x0: np.ndarray, *,
                         normal: Callable | None = None,
                         mask: np.ndarray | None = None, huber_k: float | None = None,
-                        max_iter: int = 50, xtol: float = 1e-4, ftol: float = 1e-4) -> LMResult:
+                        robust: np.ndarray | None = None, max_iter: int = 50, xtol: float = 1e-4,
+                        ftol: float = 1e-4) -> LMResult:
     """Minimise ``sum rho(fun(x)[mask])`` by damped Gauss-Newton (Marquardt scaling).
 
     ``fun`` returns normalised residuals, shape (m,); ``jac`` their Jacobian,
     sparse or dense (m, n); or ``normal(x, e, w)`` returns ``(J^T W J, J^T W e)``
     directly (faster for structured problems).  ``mask`` (bool, shape (m,))
-    excludes residuals (rejected outliers).  Converged when a step is below
+    excludes residuals (rejected outliers).  ``robust`` (bool, shape (m,)): the
+    residuals the Huber loss (threshold ``huber_k``) applies to, default all; the
+    others are plain least squares (weight 1).  Converged when a step is below
     ``xtol`` (absolute, in the units of x) or the cost decreases by less than
     ``ftol`` relative.  Not converging within ``max_iter`` is reported in the
     result, never raised.
@@ -272,7 +286,8 @@ def levenberg_marquardt(fun: Callable[[np.ndarray], np.ndarray],
     x = np.array(x0, dtype=float)
     e = fun(x)
     m = np.ones(len(e), bool) if mask is None else np.asarray(mask, bool)
-    cost = _rho(e, huber_k, m)
+    rb = None if robust is None else np.asarray(robust, bool)
+    cost = _rho(e, huber_k, m, rb)
     lam = 1e-4
     nfev = 1
     it = 0
@@ -280,7 +295,7 @@ def levenberg_marquardt(fun: Callable[[np.ndarray], np.ndarray],
     msg = "maximum number of iterations reached"
     factors = _Factors()
     for it in range(1, max_iter + 1):
-        w = huber_weights(e, huber_k) * m
+        w = huber_weights(e, huber_k, rb) * m
         if normal is not None:
             H, g = normal(x, e, w)
         else:
@@ -300,7 +315,7 @@ def levenberg_marquardt(fun: Callable[[np.ndarray], np.ndarray],
             xn = x + step
             en = fun(xn)
             nfev += 1
-            cn = _rho(en, huber_k, m)
+            cn = _rho(en, huber_k, m, rb)
             if np.isfinite(cn) and cn <= cost:
                 improved = True
                 break

@@ -410,6 +410,17 @@ class Window:
         H._shoal_diag = self._sdiag      # where the diagonal is stored (read by _lsq.add_diagonal)
         return H, g
 
+    def robust_rows(self) -> np.ndarray:
+        """Residuals the Huber loss applies to: all but the first-node prior's rows.
+
+        The prior is marginalised past information (its rows' basis is arbitrary), not a
+        measurement that can be an outlier, so its rows keep weight 1 and only the matrix
+        ``L^T L`` matters, not the choice of ``L``.
+        """
+        out = np.ones(self.n_res, bool)
+        out[self.n_res - self.n_prior:] = False
+        return out
+
     def range_mask(self, keep_ranges: np.ndarray) -> np.ndarray:
         """Residual mask from a per-range keep mask (odometry and priors always kept)."""
         return np.concatenate([np.asarray(keep_ranges, bool), np.ones(self.n_res - self.n_ranges, bool)])
@@ -621,7 +632,10 @@ def prior_for(win: Window, robots: np.ndarray, Lam: np.ndarray, mu: np.ndarray) 
 
     Robots of the prior missing from ``win`` are marginalised out; robots of
     ``win`` without prior get none.  The translation null space of ``Lam``
-    is dropped, so only relative positions (and the rotation) are constrained.
+    is dropped, so only relative positions (and the rotation) are constrained:
+    the prior's ``2c - 2`` rows (``c`` robots in common) are a square root of
+    the information matrix (:func:`_prior_root`), and its rows keep weight 1 in
+    the robust fit (:meth:`Window.robust_rows`), so only ``L^T L`` matters.
     """
     gl = {int(g): i for i, g in enumerate(robots)}
     common = [(j, gl[int(g)]) for j, g in enumerate(win.robots) if int(g) in gl]
@@ -636,16 +650,82 @@ def prior_for(win: Window, robots: np.ndarray, Lam: np.ndarray, mu: np.ndarray) 
     else:
         A = Lam[np.ix_(kv, kv)]
     n = win.n
-    big = np.zeros((2 * n, 2 * n))
     new = np.array([j for j, _ in common])
     nv_ = np.stack([2 * new, 2 * new + 1], axis=1).ravel()
-    big[np.ix_(nv_, nv_)] = 0.5 * (A + A.T)
-    w, V = np.linalg.eigh(big)
-    ok = w > 1e-9 * max(w.max(), 1e-300)
-    L = (np.sqrt(w[ok])[:, None] * V[:, ok].T)
+    Lc, Gc = _prior_root(0.5 * (A + A.T))
+    L = np.zeros((len(Lc), 2 * n))
+    L[:, nv_] = Lc
     m = np.zeros((n, 2))
     m[new] = mu[keep_old] - mu[gl[int(win.robots[win.origin])]] if int(win.robots[win.origin]) in gl else mu[keep_old]
-    return win.with_prior(L, m)
+    out = win.with_prior(L, m)
+    # the normal matrix's prior block v^T v (origin columns zeroed, Window._prior_gram) is L^T L,
+    # known here without the (2n, k, 2n) product
+    G = np.zeros((2 * n, 2 * n))
+    G[np.ix_(nv_, nv_)] = Gc
+    oc = [2 * win.origin, 2 * win.origin + 1]
+    G[oc, :] = 0.0
+    G[:, oc] = 0.0
+    object.__setattr__(out, "_pgram", G)
+    return out
+
+
+#: Relative threshold below which an eigenvalue of the prior's information is taken as zero
+#: (:func:`_prior_root_eigh`); a Cholesky pivot this small sends :func:`_prior_root` there.
+PRIOR_RANK_RTOL = 1e-9
+
+
+def _prior_root(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``L`` (k, 2c) with ``L^T L = A`` for a translation-invariant information ``A`` (2c, 2c); and ``L^T L``.
+
+    ``A`` (robot, axis) order annihilates the common translations ``t_x = (1, 0, 1, 0, ...)``
+    and ``t_y`` (it comes from ranges, odometry and earlier priors, all translation free).
+    Then ``z^T A z = y^T A_rr y`` with ``y`` the positions relative to the first robot and
+    ``A_rr`` the block of the other robots, so a Cholesky factor ``A_rr = C C^T`` gives
+    ``L = C^T S`` (``S``: ``z -> y``): ``2c - 2`` rows, the rank of ``A`` with its
+    translation null space removed -- the same rows :func:`_prior_root_eigh` keeps when no
+    other eigenvalue falls below its threshold, at a fraction of the cost (a Cholesky of
+    ``2c - 2`` unknowns instead of a ``2c x 2c`` eigendecomposition).  Where ``A_rr`` is not
+    clearly positive definite (a Cholesky pivot below ``PRIOR_RANK_RTOL`` of the largest
+    diagonal entry, e.g. a robot the prior knows nothing about) or ``A`` does not annihilate
+    the translations (row sums above 1e-8 of it), the eigendecomposition decides the rank.
+    The second output ``L^T L`` is ``S^T A_rr S`` (sums of ``A_rr``'s blocks, no product).
+    """
+    Arr = A[2:, 2:]
+    if not len(Arr):
+        return np.zeros((0, len(A))), np.zeros_like(A)
+    scale = max(float(np.max(np.abs(np.diag(A)))), 1e-300)
+    if np.max(np.abs(A.reshape(len(A), -1, 2).sum(axis=1))) > 1e-8 * scale:
+        return _prior_root_eigh(A)     # not translation invariant: let the eigenvalues decide
+    try:
+        C = np.linalg.cholesky(Arr)
+    except np.linalg.LinAlgError:
+        return _prior_root_eigh(A)
+    dg = np.diag(C)
+    if dg.min() ** 2 <= PRIOR_RANK_RTOL * scale:
+        return _prior_root_eigh(A)
+    L = np.empty((len(Arr), len(A)))
+    L[:, 2:] = C.T
+    Ct = C.T.reshape(len(Arr), -1, 2)
+    L[:, :2] = -Ct.sum(axis=1)     # the first robot: minus the others (relative coordinates)
+    G = np.empty_like(A)
+    G[2:, 2:] = Arr
+    r = Arr.reshape(len(Arr), -1, 2).sum(axis=1)      # (2c - 2, 2): each row's sum per axis
+    G[2:, :2] = -r
+    G[:2, 2:] = -r.T
+    G[:2, :2] = r.reshape(-1, 2, 2).sum(axis=0)
+    return L, G
+
+
+def _prior_root_eigh(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``L = sqrt(w) V^T`` of the eigenvalues ``w`` of ``A`` above ``PRIOR_RANK_RTOL`` of the largest; ``L^T L``.
+
+    The general square root (any positive semi-definite ``A``), and the reference the Cholesky
+    path of :func:`_prior_root` is tested against (tests/test_scale.py).
+    """
+    w, V = np.linalg.eigh(A)
+    ok = w > PRIOR_RANK_RTOL * max(w.max(), 1e-300)
+    L = np.sqrt(w[ok])[:, None] * V[:, ok].T
+    return L, L.T @ L
 
 
 def _csc_pattern(keys: np.ndarray, nx: int):
