@@ -351,8 +351,9 @@ class Window:
         return H, g
 
     def _prior_gram(self, v: np.ndarray, ww: np.ndarray) -> np.ndarray:
-        """``v^T diag(ww) v`` of the prior rows ``v`` (k, 2n): ``v^T v`` once per window, then
-        only the rows whose (Huber) weight is not 1 are corrected (a rank-few update).
+        """``v^T diag(ww) v`` of the prior rows ``v`` (k, 2n): ``v^T v`` once per window (set by
+        :func:`prior_for` without the product), then only the rows whose weight is not 1 are
+        corrected (a rank-few update; the fit keeps the prior's weights at 1, so only a mask would).
 
         ``v`` is always this window's prior block of :meth:`_blocks` (it depends on the window only).
         """
