@@ -177,14 +177,14 @@ class Epochs:
         """
         robot = np.asarray(robot, int)
         t = np.asarray(t, float)
-        out = np.zeros(np.broadcast(robot, t).shape)
         rb, tb = np.broadcast_arrays(robot, t)
-        for i in np.unique(rb):
-            sel = rb == i
+        tf = tb.ravel()
+        out = np.zeros(tf.size)
+        for i, idx in _by_robot(rb.ravel()):
             ts, ds = self._series(i, "depth")
             if ts.size:
-                out[sel] = np.interp(tb[sel], ts, ds)
-        return out
+                out[idx] = np.interp(tf[idx], ts, ds)
+        return out.reshape(rb.shape)
 
     def _series(self, i: int, what: str):
         key = (i, what)
@@ -244,16 +244,33 @@ class Epochs:
         robot = np.asarray(robot, int)
         t = np.asarray(t, float)
         rb, tb = np.broadcast_arrays(robot, t)
-        out = np.full(rb.shape + (2,), np.nan)
-        for i in np.unique(rb):
-            g = self._dr_grid(int(i), step_s)
+        tf = tb.ravel()
+        out = np.full((tf.size, 2), np.nan)
+        for i, idx in _by_robot(rb.ravel()):
+            g = self._dr_grid(i, step_s)
             if g is None:
                 continue
-            sel = rb == i
             grid, cum = g
-            out[sel, 0] = np.interp(tb[sel], grid, cum[:, 0])
-            out[sel, 1] = np.interp(tb[sel], grid, cum[:, 1])
-        return out
+            tt = tf[idx]
+            out[idx, 0] = np.interp(tt, grid, cum[:, 0])
+            out[idx, 1] = np.interp(tt, grid, cum[:, 1])
+        return out.reshape(rb.shape + (2,))
+
+
+def _by_robot(rb: np.ndarray):
+    """``(robot, positions)`` for each distinct robot index in the flat array ``rb``.
+
+    One stable sort instead of a full-array mask per robot (same elements, same
+    order within a robot, so the per-robot interpolations are bit-identical).
+    """
+    if rb.size == 0:
+        return []
+    o = np.argsort(rb, kind="stable")
+    rs = rb[o]
+    cut = np.flatnonzero(rs[1:] != rs[:-1]) + 1
+    starts = np.concatenate([[0], cut])
+    ends = np.concatenate([cut, [rs.size]])
+    return [(int(rs[a]), o[a:b]) for a, b in zip(starts, ends)]
 
 
 def _fmt_ids(ids) -> str:
