@@ -247,6 +247,31 @@ def _node_groups(win) -> list[np.ndarray]:
     return groups
 
 
+def _sym_downdate(C: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """``C - B B^T`` for symmetric ``C`` (only its lower triangle is read), full symmetric result.
+
+    BLAS ``syrk`` forms one triangle: half the multiplications of ``B @ B.T``.
+    """
+    R = sla.blas.dsyrk(-1.0, B.T, beta=1.0, c=C.T, trans=1, lower=1)   # Fortran order: C.T is C
+    L = np.tril(R)
+    return L + np.tril(L, -1).T
+
+
+def _spd_inverse(S: np.ndarray) -> np.ndarray:
+    """Inverse of a symmetric positive-definite matrix from its Cholesky factor (LAPACK ``potri``).
+
+    Raises ``np.linalg.LinAlgError`` when ``S`` is not positive definite.
+    """
+    c, info = sla.lapack.dpotrf(S, lower=1)
+    if info != 0:
+        raise np.linalg.LinAlgError("matrix is not positive definite")
+    inv, info = sla.lapack.dpotri(c, lower=1)
+    if info != 0:
+        raise np.linalg.LinAlgError("singular factor")
+    L = np.tril(inv)
+    return L + np.tril(L, -1).T
+
+
 def _last_node_cov_blocks(win, H) -> np.ndarray | None:
     """``(H^-1)`` restricted to the last node's columns, (2n, 2n) in (robot, axis) order, by block elimination.
 
@@ -289,11 +314,11 @@ def _last_node_cov_blocks(win, H) -> np.ndarray | None:
             for i in below:
                 A[i, k] = sla.solve_triangular(Lkk, A[i, k].T, lower=True, check_finite=False).T
             for i in below:
-                for j in range(k + 1, i + 1):
+                A[i, i] = _sym_downdate(A[i, i], A[i, k])
+                for j in range(k + 1, i):
                     A[i, j] = A[i, j] - A[i, k] @ A[j, k].T
         S = A[M, M]
-        c = sla.cho_factor(0.5 * (S + S.T), lower=True, check_finite=False)
-        C = sla.cho_solve(c, np.eye(len(S)), check_finite=False)
+        C = _spd_inverse(0.5 * (S + S.T))
     except (np.linalg.LinAlgError, ValueError):
         return None
     if not np.all(np.isfinite(C)):
