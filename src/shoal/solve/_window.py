@@ -583,10 +583,13 @@ def marginal_prior(win: Window, x: np.ndarray, keep: np.ndarray) -> tuple[np.nda
     try:   # Hmm is positive definite (node 0's odometry terms): Schur complement by Cholesky
         C = np.linalg.cholesky(Hmm)
         Wk = sla.solve_triangular(C, Hmk, lower=True, check_finite=False)
-        Lam = Hkk - Wk.T @ Wk
+        # Hkk - Wk^T Wk by BLAS syrk (one triangle: half the products of a gemm), then mirrored
+        R = sla.blas.dsyrk(-1.0, Wk.T, beta=1.0, c=Hkk.T, trans=0, lower=1)
+        Lt = np.tril(R)
+        Lam = Lt + np.tril(Lt, -1).T
     except np.linalg.LinAlgError:
         Lam = Hkk - Hmk.T @ np.linalg.solve(Hmm, Hmk)
-    Lam = 0.5 * (Lam + Lam.T)
+        Lam = 0.5 * (Lam + Lam.T)
     mu = P[:, 1] - P[win.origin, 1]
     return win.robots.copy(), Lam, mu
 
