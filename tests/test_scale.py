@@ -321,3 +321,55 @@ def test_huber_weights_leave_the_non_robust_rows_at_one():
     assert np.allclose(huber_weights(e, 2.5, rb), [1.0, 2.5 / 4.0, 1.0, 1.0])
     m = np.array([True, True, True, False])
     assert np.isclose(_rho(e, 2.5, m, rb), 0.125 + (2.5 * 4.0 - 0.5 * 2.5 ** 2) + 12.5)
+
+
+def test_dead_reckon_and_depth_grouped_by_robot_equal_the_per_robot_masks():
+    """One sort by robot gives bit-identical values to interpolating each robot's points by a mask."""
+    from shoal.sim import default_scenario, simulate
+    from shoal.solve import build_epochs
+    sc = default_scenario().with_updates(swarm={"n_robots": 6}, duration_s=12.0)
+    ep = build_epochs(simulate(sc, rng=3).heartbeats)
+    rng = np.random.default_rng(4)
+    rb = rng.integers(0, ep.n_robots, size=(40, 3))
+    t = rng.uniform(ep.boundaries[0] - 2.0, ep.boundaries[-1] + 2.0, size=(40, 3))
+    dr, dz = ep.dead_reckon(rb, t), ep.depth(rb, t)
+    assert dr.shape == (40, 3, 2) and dz.shape == (40, 3) and np.all(np.isfinite(dr))
+    ref_dr, ref_dz = np.full_like(dr, np.nan), np.zeros_like(dz)
+    for i in np.unique(rb):
+        sel = rb == i
+        grid, cum = ep._dr_grid(int(i), 0.1)
+        ref_dr[sel, 0] = np.interp(t[sel], grid, cum[:, 0])
+        ref_dr[sel, 1] = np.interp(t[sel], grid, cum[:, 1])
+        ts, ds = ep._series(int(i), "depth")
+        ref_dz[sel] = np.interp(t[sel], ts, ds)
+    assert np.array_equal(dr, ref_dr) and np.array_equal(dz, ref_dz)
+    assert ep.dead_reckon(np.zeros(0, int), np.zeros(0)).shape == (0, 2)
+    assert ep.depth(1, float(t[0, 0])).shape == ()
+
+
+def test_marginal_prior_schur_complement_equals_the_dense_one(prior_window, monkeypatch):
+    """The syrk Schur complement of node 0 equals ``Hkk - Hmk^T Hmm^-1 Hmk`` (the fallback's formula)."""
+    import shoal.solve._window as W
+    win, fit, _ = prior_window
+    _, lam, mu = W.marginal_prior(win, fit.x, fit.keep)
+    boom = lambda a: (_ for _ in ()).throw(np.linalg.LinAlgError("forced"))  # noqa: E731
+    monkeypatch.setattr(W.np.linalg, "cholesky", boom)                    # the dense-solve fallback
+    _, ref, mu2 = W.marginal_prior(win, fit.x, fit.keep)
+    assert np.array_equal(lam, lam.T) and np.array_equal(mu, mu2)
+    assert np.allclose(lam, ref, rtol=1e-8, atol=1e-8 * np.abs(ref).max())
+
+
+def test_chained_syrk_downdates_equal_the_dense_products():
+    """Two downdates in a row (a block two nodes from an eliminated one) read the lower triangle only."""
+    from shoal.solve._fit import _mirror_lower, _spd_inverse, _sym_downdate_lower
+    rng = np.random.default_rng(5)
+    X = rng.standard_normal((60, 60))
+    C = X @ X.T + 60 * np.eye(60)
+    B1, B2 = 0.2 * rng.standard_normal((60, 60)), 0.2 * rng.standard_normal((60, 50))
+    Cu = C.copy()
+    Cu[np.triu_indices(60, 1)] = 7.0                        # a stale upper triangle is ignored
+    got = _mirror_lower(_sym_downdate_lower(_sym_downdate_lower(Cu, B1), B2))
+    assert np.allclose(got, C - B1 @ B1.T - B2 @ B2.T, rtol=0, atol=1e-12 * np.abs(C).max())
+    assert np.allclose(_spd_inverse(got), np.linalg.inv(got), rtol=1e-10, atol=1e-14)
+    with pytest.raises(np.linalg.LinAlgError):
+        _spd_inverse(-C)

@@ -247,13 +247,21 @@ def _node_groups(win) -> list[np.ndarray]:
     return groups
 
 
-def _sym_downdate(C: np.ndarray, B: np.ndarray) -> np.ndarray:
-    """``C - B B^T`` for symmetric ``C`` (only its lower triangle is read), full symmetric result.
+def _sym_downdate_lower(C: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """Lower triangle (and diagonal) of ``C - B B^T`` for symmetric ``C`` (only its lower triangle is read).
 
-    BLAS ``syrk`` forms one triangle: half the multiplications of ``B @ B.T``.
+    BLAS ``syrk`` forms one triangle: half the multiplications of ``B @ B.T``.  The strict
+    upper triangle of the result is meaningless (``np.linalg.cholesky`` reads only the lower
+    one; :func:`_mirror_lower` makes it symmetric).
     """
-    R = sla.blas.dsyrk(-1.0, B.T, beta=1.0, c=C.T, trans=1, lower=1)   # Fortran order: C.T is C
-    L = np.tril(R)
+    # BLAS works in Fortran order: an earlier result (Fortran, upper triangle stale) passes as it is;
+    # a C-ordered block is copied (its transpose would hand BLAS the upper triangle instead)
+    return sla.blas.dsyrk(-1.0, B.T, beta=1.0, c=np.asfortranarray(C), trans=1, lower=1)
+
+
+def _mirror_lower(A: np.ndarray) -> np.ndarray:
+    """The symmetric matrix whose lower triangle (and diagonal) is that of ``A``."""
+    L = np.tril(A)
     return L + np.tril(L, -1).T
 
 
@@ -268,8 +276,7 @@ def _spd_inverse(S: np.ndarray) -> np.ndarray:
     inv, info = sla.lapack.dpotri(c, lower=1)
     if info != 0:
         raise np.linalg.LinAlgError("singular factor")
-    L = np.tril(inv)
-    return L + np.tril(L, -1).T
+    return _mirror_lower(inv)
 
 
 def _last_node_cov_blocks(win, H) -> np.ndarray | None:
@@ -314,11 +321,11 @@ def _last_node_cov_blocks(win, H) -> np.ndarray | None:
             for i in below:
                 A[i, k] = sla.solve_triangular(Lkk, A[i, k].T, lower=True, check_finite=False).T
             for i in below:
-                A[i, i] = _sym_downdate(A[i, i], A[i, k])
+                A[i, i] = _sym_downdate_lower(A[i, i], A[i, k])   # lower triangle: all cholesky reads
                 for j in range(k + 1, i):
                     A[i, j] = A[i, j] - A[i, k] @ A[j, k].T
         S = A[M, M]
-        C = _spd_inverse(0.5 * (S + S.T))
+        C = _spd_inverse(_mirror_lower(S) if M else 0.5 * (S + S.T))
     except (np.linalg.LinAlgError, ValueError):
         return None
     if not np.all(np.isfinite(C)):
