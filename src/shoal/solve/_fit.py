@@ -247,6 +247,38 @@ def _node_groups(win) -> list[np.ndarray]:
     return groups
 
 
+def _sym_downdate_lower(C: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """Lower triangle (and diagonal) of ``C - B B^T`` for symmetric ``C`` (only its lower triangle is read).
+
+    BLAS ``syrk`` forms one triangle: half the multiplications of ``B @ B.T``.  The strict
+    upper triangle of the result is meaningless (``np.linalg.cholesky`` reads only the lower
+    one; :func:`_mirror_lower` makes it symmetric).
+    """
+    # BLAS works in Fortran order: an earlier result (Fortran, upper triangle stale) passes as it is;
+    # a C-ordered block is copied (its transpose would hand BLAS the upper triangle instead)
+    return sla.blas.dsyrk(-1.0, B.T, beta=1.0, c=np.asfortranarray(C), trans=1, lower=1)
+
+
+def _mirror_lower(A: np.ndarray) -> np.ndarray:
+    """The symmetric matrix whose lower triangle (and diagonal) is that of ``A``."""
+    L = np.tril(A)
+    return L + np.tril(L, -1).T
+
+
+def _spd_inverse(S: np.ndarray) -> np.ndarray:
+    """Inverse of a symmetric positive-definite matrix from its Cholesky factor (LAPACK ``potri``).
+
+    Raises ``np.linalg.LinAlgError`` when ``S`` is not positive definite.
+    """
+    c, info = sla.lapack.dpotrf(S, lower=1)
+    if info != 0:
+        raise np.linalg.LinAlgError("matrix is not positive definite")
+    inv, info = sla.lapack.dpotri(c, lower=1)
+    if info != 0:
+        raise np.linalg.LinAlgError("singular factor")
+    return _mirror_lower(inv)
+
+
 def _last_node_cov_blocks(win, H) -> np.ndarray | None:
     """``(H^-1)`` restricted to the last node's columns, (2n, 2n) in (robot, axis) order, by block elimination.
 
@@ -289,11 +321,11 @@ def _last_node_cov_blocks(win, H) -> np.ndarray | None:
             for i in below:
                 A[i, k] = sla.solve_triangular(Lkk, A[i, k].T, lower=True, check_finite=False).T
             for i in below:
-                for j in range(k + 1, i + 1):
+                A[i, i] = _sym_downdate_lower(A[i, i], A[i, k])   # lower triangle: all cholesky reads
+                for j in range(k + 1, i):
                     A[i, j] = A[i, j] - A[i, k] @ A[j, k].T
         S = A[M, M]
-        c = sla.cho_factor(0.5 * (S + S.T), lower=True, check_finite=False)
-        C = sla.cho_solve(c, np.eye(len(S)), check_finite=False)
+        C = _spd_inverse(_mirror_lower(S) if M else 0.5 * (S + S.T))
     except (np.linalg.LinAlgError, ValueError):
         return None
     if not np.all(np.isfinite(C)):
