@@ -3,7 +3,8 @@
 Reads the printed output of ``benchmarks/equivalence_global_search.py`` (one ``case K  global N ...``
 line per case, the global search's candidate count), regenerates the same random cases (seed 2026,
 ``random_sync_case``) and runs only the multi-start, with the solver's default starts
-(24 rotations x 2 reflections x one speed guess) and with denser ones, printing each count and time
+(`HeadingOptions.n_rotations` rotations x 2 reflections x the start speed guesses, plus the per-robot
+speed patterns of windows of at most `small_window_robots` robots) and with denser ones, printing each count and time
 next to the global count.  Only the cases listed (``--cases``; default: those the equivalence run
 marked as disagreeing) are run; ``--all`` runs every case in the file.
 
