@@ -8,23 +8,30 @@ import scipy.sparse as sp
 
 
 @pytest.fixture(scope="module")
-def prior_window():
-    """A 30-robot joint window with the fixed-lag prior (dense block on node 0), its fit, and its normal matrix."""
-    import shoal.solve._window as W
+def swarm30():
+    """A simulated 30-robot swarm wider than its 40 m range: its epochs, robots, and the truth at a window's nodes."""
     from shoal.sim import default_scenario, simulate
     from shoal.solve import build_epochs
-    from shoal.solve._fit import _normal_matrix, fit_window
 
     sc = default_scenario().with_updates(
         swarm={"n_robots": 30, "cluster_radius_m": 45.0, "min_separation_m": 5.0}, duration_s=28.0,
         motion={"swarm_radius_m": 45.0, "wander_dps": 4.0}, acoustics={"max_range_m": 40.0})
     res = simulate(sc, rng=11)
     ep = build_epochs(res.heartbeats)
-    robots = np.arange(ep.n_robots)
 
     def truth(win):
         return np.stack([res.positions_at(np.full(ep.n_robots, t), ep.ids)[:, :2] for t in win.nodes_t], axis=1)
 
+    return ep, np.arange(ep.n_robots), truth
+
+
+@pytest.fixture(scope="module")
+def prior_window(swarm30):
+    """A 30-robot joint window with the fixed-lag prior (dense block on node 0), its fit, and its normal matrix."""
+    import shoal.solve._window as W
+    from shoal.solve._fit import _normal_matrix, fit_window
+
+    ep, robots, truth = swarm30
     saved = W.SPARSE_MIN_UNKNOWNS
     W.SPARSE_MIN_UNKNOWNS = 1   # the sparse path, as for hundreds of robots
     try:
@@ -237,22 +244,11 @@ def test_marginalising_a_robot_the_prior_knows_nothing_about_is_exact():
 
 
 @pytest.fixture(scope="module")
-def prior_case():
+def prior_case(swarm30):
     """Epochs of a 30-robot swarm, a fixed-lag prior from cycles 1-3 (at the truth), the next window's truth."""
     import shoal.solve._window as W
-    from shoal.sim import default_scenario, simulate
-    from shoal.solve import build_epochs
 
-    sc = default_scenario().with_updates(
-        swarm={"n_robots": 30, "cluster_radius_m": 45.0, "min_separation_m": 5.0}, duration_s=28.0,
-        motion={"swarm_radius_m": 45.0, "wander_dps": 4.0}, acoustics={"max_range_m": 40.0})
-    res = simulate(sc, rng=11)
-    ep = build_epochs(res.heartbeats)
-    robots = np.arange(ep.n_robots)
-
-    def truth(win):
-        return np.stack([res.positions_at(np.full(ep.n_robots, t), ep.ids)[:, :2] for t in win.nodes_t], axis=1)
-
+    ep, robots, truth = swarm30
     w0 = W.make_window(ep, robots, 0, 1, 3)
     prior = W.marginal_prior(w0, w0.pack(truth(w0)), np.ones(w0.n_ranges, bool))
     return ep, robots[1:], prior, truth   # the next window without robot 0: one robot marginalised out
