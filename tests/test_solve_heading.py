@@ -98,6 +98,18 @@ def test_options_are_checked_with_the_bad_value():
         HeadingOptions(model="x")
     with pytest.raises(ValueError, match="'window' parameter"):
         HeadingOptions(window=0)
+    for bad in ({"sigma_range_m": 0.0}, {"sigma_heading_deg": float("nan")}, {"consistency_tol_m": -1.0},
+                {"cross_sigma_mps": -0.01}, {"min_commit_dof": -1}, {"max_rotation_std_deg": "2"},
+                {"max_rotation_std_deg": -1.0}):
+        (name, value), = bad.items()
+        with pytest.raises(ValueError, match=f"'{name}' parameter of solve must be .* Got {value!r} instead"):
+            HeadingOptions(**bad)
+    with pytest.raises(ValueError, match="'start_speeds_mps' parameter .* non-empty tuple of speeds"):
+        HeadingOptions(start_speeds_mps=())
+    with pytest.raises(ValueError, match="'small_window_speeds_mps' parameter .* v_max_mps"):
+        HeadingOptions(small_window_speeds_mps=(0.3, 5.0))
+    # the limits themselves are accepted: no cross-track unknowns, no uniform small-window guesses
+    HeadingOptions(cross_sigma_mps=0.0, speed_change_sigma_mps=0.0, small_window_uniform_mps=())
 
 
 def test_auto_picks_the_heading_method_without_speed():

@@ -243,8 +243,28 @@ class HeadingOptions:
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= lo):
                 raise ValueError(f"The {name!r} parameter of solve must be an int >= {lo}. Got {v!r} instead.")
-        if not self.v_max_mps > 0:
-            raise ValueError(f"The 'v_max_mps' parameter of solve must be > 0. Got {self.v_max_mps!r} instead.")
+        for name in ("min_commit_dof", "extend_stage"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and not isinstance(v, bool) and v >= 0):
+                raise ValueError(f"The {name!r} parameter of solve must be an int >= 0. Got {v!r} instead.")
+        for name in ("v_max_mps", "sigma_range_m", "sigma_depth_m", "sigma_heading_deg", "nominal_speed_mps",
+                     "bound_tol_mps", "cluster_tol_m", "commit_extent_m", "consistency_tol_m"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
+                raise ValueError(f"The {name!r} parameter of solve must be a finite number > 0. Got {v!r} instead.")
+        for name in ("range_scale_frac", "cross_sigma_mps", "compass_bias_deg", "speed_change_sigma_mps",
+                     "max_rotation_std_deg", "max_rotation_shift_m", "min_motion_m", "close_robots_m"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
+                raise ValueError(f"The {name!r} parameter of solve must be a finite number >= 0. Got {v!r} instead.")
+        for name, may_be_empty in (("start_speeds_mps", False), ("small_window_speeds_mps", False),
+                                   ("small_window_uniform_mps", True)):
+            v = getattr(self, name)
+            ok = isinstance(v, (tuple, list)) and (may_be_empty or len(v) > 0) and all(
+                isinstance(s, (int, float)) and np.isfinite(s) and 0 < s <= self.v_max_mps for s in v)
+            if not ok:
+                raise ValueError(f"The {name!r} parameter of solve must be a {'' if may_be_empty else 'non-empty '}"
+                                 f"tuple of speeds in (0, v_max_mps = {self.v_max_mps:g}] m/s. Got {v!r} instead.")
 
 
 @dataclass(frozen=True)
