@@ -72,10 +72,45 @@ def test_block_elimination_covariance_equals_the_sparse_factor_solves(prior_wind
     # the block route runs on this window (and declines a window that is not Method 1's)
     assert F._last_node_cov_blocks(win, H) is not None
     assert F._last_node_cov_blocks(object(), H) is None
+    monkeypatch.setattr(F, "marginal_inverse", lambda h, c: None)       # CHOLMOD's route off: the block route
+    blocks = F.relative_covariance(win, fit, H)
     monkeypatch.setattr(F, "_last_node_cov_blocks", lambda w, h: None)   # the old path
     old = F.relative_covariance(win, fit, F._normal_matrix(win, fit))
-    assert np.all(np.isfinite(new)) and np.all(new[np.arange(win.n) != win.origin, 0, 0] > 0)
-    assert np.allclose(new, old, rtol=1e-8, atol=1e-14)
+    for got in (new, blocks):
+        assert np.all(np.isfinite(got)) and np.all(got[np.arange(win.n) != win.origin, 0, 0] > 0)
+        assert np.allclose(got, old, rtol=1e-8, atol=1e-14)
+
+
+def _need_cholmod():
+    try:
+        import sksparse.cholmod  # noqa: F401
+    except ImportError:
+        msg = "the optional CHOLMOD factoriser is not installed (pip install -e '.[cholmod]', needs SuiteSparse)"
+        if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
+            pytest.fail(msg + " (CI=true: .ci/run installs it, so this check must run)")
+        pytest.skip(msg)
+
+
+def test_marginal_inverse_by_one_cholmod_factor_equals_the_dense_inverse(prior_window, monkeypatch):
+    """``(H^-1)`` on chosen columns from the trailing block of one CHOLMOD factor (those columns ordered
+    last) equals the dense inverse's block, for the last node, for scattered columns and for all of them;
+    without CHOLMOD, or for a matrix that is not positive definite, it declines (None)."""
+    _need_cholmod()
+    import shoal.solve._fit as F
+    import shoal.solve._lsq as L
+    win, fit, H = prior_window
+    Hinv = np.linalg.inv(H.toarray())
+    last = F._last_node_cols(win).ravel()
+    rng = np.random.default_rng(2)
+    for cols in (last, rng.permutation(H.shape[0])[:37], np.arange(H.shape[0])):
+        C = L.marginal_inverse(H, cols)
+        ref = Hinv[np.ix_(cols, cols)]
+        assert C.shape == (len(cols), len(cols)) and np.array_equal(C, C.T)
+        assert np.allclose(C, ref, rtol=1e-8, atol=1e-10 * np.abs(ref).max())
+    assert L.marginal_inverse(H, np.array([3, 3])) is None              # repeated columns
+    assert L.marginal_inverse(sp.csc_matrix(np.array([[1.0, 2.0], [2.0, 1.0]])), np.array([1])) is None
+    monkeypatch.setattr(L, "USE_CHOLMOD", False)
+    assert L.marginal_inverse(H, last) is None
 
 
 def test_cached_prior_gram_equals_the_weighted_product(prior_window):
@@ -163,13 +198,7 @@ def test_csc_pattern_equals_np_unique(prior_window):
 
 def test_cholmod_factor_gives_the_superlu_fit(prior_window, monkeypatch):
     """With the optional CHOLMOD (scikit-sparse) the sparse solves give SuperLU's fit, rotation std and covariance."""
-    try:
-        import sksparse.cholmod  # noqa: F401
-    except ImportError:
-        msg = "the optional CHOLMOD factoriser is not installed (pip install -e '.[cholmod]', needs SuiteSparse)"
-        if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
-            pytest.fail(msg + " (CI=true: .ci/run installs it, so this check must run)")
-        pytest.skip(msg)
+    _need_cholmod()
     import shoal.solve._fit as F
     import shoal.solve._lsq as L
     import shoal.solve._window as W

@@ -13,7 +13,7 @@ import scipy.linalg as sla
 import scipy.sparse as sp
 from scipy.stats import chi2 as _chi2
 
-from shoal.solve._lsq import levenberg_marquardt
+from shoal.solve._lsq import levenberg_marquardt, marginal_inverse
 
 __all__ = ["Fit", "FitOptions", "fit_window", "relative_covariance", "rotation_std"]
 
@@ -209,7 +209,10 @@ def relative_covariance(win, fit: Fit, H: np.ndarray | None = None) -> np.ndarra
     """
     H = _normal_matrix(win, fit) if H is None else H
     cols = _last_node_cols(win)
-    Cl = _last_node_cov_blocks(win, H) if sp.issparse(H) else None
+    Cl = None
+    if sp.issparse(H):   # one CHOLMOD factor with the last node ordered last, else the dense block elimination
+        Cl = marginal_inverse(H, cols.ravel())
+        Cl = _last_node_cov_blocks(win, H) if Cl is None else Cl
     if Cl is not None:
         return _relative_from_last(win, Cl.reshape(win.n, 2, win.n, 2))
     if sp.issparse(H):   # unit right-hand sides, made dense a chunk at a time

@@ -24,7 +24,8 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
 
-__all__ = ["LMResult", "USE_CHOLMOD", "add_diagonal", "huber_weights", "levenberg_marquardt", "sparse_factor"]
+__all__ = ["LMResult", "USE_CHOLMOD", "add_diagonal", "huber_weights", "levenberg_marquardt", "marginal_inverse",
+           "sparse_factor"]
 
 
 @dataclass(frozen=True)
@@ -101,26 +102,91 @@ class _Cholmod:
         return int(self._f.L().nnz)
 
 
-def _cholmod_factor(A) -> "_Cholmod | None":
-    """CHOLMOD's Cholesky factor of ``A`` (scikit-sparse), or None: not installed, or not positive definite."""
+def _cholmod(fn):
+    """``fn(cholmod_module)`` with CHOLMOD's warnings as errors; None when CHOLMOD is off, not installed,
+    or declines (not positive definite, a tiny pivot)."""
     if not USE_CHOLMOD:
         return None
     try:
-        from sksparse.cholmod import CholmodError, CholmodTypeConversionWarning, CholmodWarning, cholesky
+        import sksparse.cholmod as cm
     except ImportError:
         return None
     import warnings
     try:
         with warnings.catch_warnings():
-            warnings.simplefilter("error", CholmodWarning)   # a CHOLMOD warning (e.g. a tiny pivot): SuperLU instead
-            warnings.simplefilter("ignore", CholmodTypeConversionWarning)   # (checked first: index types)
-            return _Cholmod(cholesky(sp.csc_matrix(A), mode="supernodal"))
-    except (CholmodError, CholmodWarning, ValueError):
+            warnings.simplefilter("error", cm.CholmodWarning)   # a CHOLMOD warning (e.g. a tiny pivot): decline
+            warnings.simplefilter("ignore", cm.CholmodTypeConversionWarning)   # (checked first: index types)
+            return fn(cm)
+    except (cm.CholmodError, cm.CholmodWarning, ValueError):
         return None
+
+
+def _cholmod_factor(A) -> "_Cholmod | None":
+    """CHOLMOD's Cholesky factor of ``A`` (scikit-sparse), or None: not installed, or not positive definite."""
+    return _cholmod(lambda cm: _Cholmod(cm.cholesky(sp.csc_matrix(A), mode="supernodal",
+                                                    ordering_method=_ordering(A.shape[0]))))
+
+
+def marginal_inverse(H: sp.spmatrix, cols: np.ndarray) -> np.ndarray | None:
+    """``(H^-1)[cols][:, cols]`` of a sparse symmetric positive-definite ``H`` from one CHOLMOD factor.
+
+    The unknowns are ordered with ``cols`` last (the others by CHOLMOD's
+    fill-reducing ordering of their own block), so the factor's trailing
+    diagonal block ``L_cc`` is the Cholesky factor of the Schur complement
+    on ``cols``, and ``(H^-1)_cc = (L_cc L_cc^T)^-1`` (LAPACK ``potri``):
+    one sparse factorisation instead of ``len(cols)`` solves or a dense
+    elimination of every other block.  A tracking window of 1000 robots
+    (the last node's 2000 columns of 10002): ~1.7 s against 4.7 s for
+    :func:`shoal.solve._fit._last_node_cov_blocks`.  None when CHOLMOD is
+    not available or declines (then the caller takes another route).
+    """
+    cols = np.asarray(cols, np.int64)
+    n, m = H.shape[0], len(cols)
+    if m == 0 or len(np.unique(cols)) != m:
+        return None
+
+    def run(cm):
+        Hc = sp.csc_matrix(H)
+        rest = np.ones(n, bool)
+        rest[cols] = False
+        rest = np.flatnonzero(rest)
+        if len(rest):
+            Fr = cm.analyze(Hc[rest][:, rest], mode="supernodal", ordering_method=_ordering(len(rest)))
+            perm = np.concatenate([rest[Fr.P()], cols])
+        else:
+            perm = cols
+        Hp = Hc[perm][:, perm]
+        Fp = cm.cholesky(sp.csc_matrix(Hp), mode="supernodal", ordering_method="natural")
+        if not np.array_equal(Fp.P(), np.arange(n)):
+            return None
+        Lt = Fp.L()[:, n - m:].tocoo()          # lower triangular: these columns' entries lie in the last m rows
+        Lcc = np.zeros((m, m), order="F")
+        Lcc[Lt.row - (n - m), Lt.col] = Lt.data
+        inv, info = sla.lapack.dpotri(Lcc, lower=1, overwrite_c=1)
+        if info != 0:
+            return None
+        low = np.tril(inv)
+        C = low + np.tril(low, -1).T
+        return C if np.all(np.isfinite(C)) else None
+
+    return _cholmod(run)
 
 
 #: Use CHOLMOD (the ``cholmod`` extra) when it is importable; False: SuperLU always (tests pin one to the other).
 USE_CHOLMOD = True
+
+#: Matrices with at least this many unknowns are ordered by CHOLMOD's nested dissection
+#: (``nesdis``) instead of its default (AMD, or METIS when AMD's fill is high).  A tracking
+#: window of 1000 robots (10002 unknowns, the fixed-lag prior's dense block included):
+#: analysis and factorisation 0.62 s against 1.0 s, 7.2 M non-zeros in the factor against
+#: 9.9 M, so every solve with it (each CG iteration) 8.8 ms against 12 ms; 500 robots 0.18 s
+#: against 0.27 s.  At 200 robots (2002 unknowns) the default is faster (0.03 s against 0.05 s).
+NESDIS_MIN_UNKNOWNS = 4000
+
+
+def _ordering(n: int) -> str:
+    """CHOLMOD's fill-reducing ordering for a matrix of ``n`` unknowns (see ``NESDIS_MIN_UNKNOWNS``)."""
+    return "nesdis" if n >= NESDIS_MIN_UNKNOWNS else "default"
 
 
 def sparse_backend() -> str:
