@@ -398,3 +398,32 @@ def test_chained_syrk_downdates_equal_the_dense_products():
     assert np.allclose(_spd_inverse(got), np.linalg.inv(got), rtol=1e-10, atol=1e-14)
     with pytest.raises(np.linalg.LinAlgError):
         _spd_inverse(-C)
+
+
+def test_normal_operator_products_equal_the_assembled_matrix(prior_window, monkeypatch):
+    """The LM's matrix-free normal matrix: same g (bit for bit), diagonal, products and pattern key as the
+    assembled ``H``, and the fit through it reaches the fit through the assembled matrices."""
+    import shoal.solve._fit as F
+    import shoal.solve._lsq as L
+    import shoal.solve._window as W
+    win, fit, H = prior_window
+    monkeypatch.setattr(W, "SPARSE_MIN_UNKNOWNS", 1)
+    x = fit.x + 0.01 * np.random.default_rng(1).standard_normal(win.n_x)
+    e = win.residuals(x)
+    w = L.huber_weights(e, 2.5, win.robust_rows()) * win.range_mask(fit.keep)
+    Hs, g = win.normal_equations(x, e, w)
+    op, g2 = win.normal_operator(x, e, w)
+    assert isinstance(op, L.NormalOperator) and np.array_equal(g, g2)
+    assert np.allclose(op.diagonal(), Hs.diagonal(), rtol=1e-12, atol=0)
+    for v in (np.random.default_rng(2).standard_normal(win.n_x), np.eye(win.n_x)[3]):
+        assert np.allclose(op @ v, Hs @ v, rtol=1e-12, atol=1e-12 * np.abs(Hs @ v).max())
+    assert op.key == L._pattern_key(Hs) and op.nnz == Hs.nnz
+    A = op.matrix()
+    assert np.array_equal(A.data, Hs.data) and np.array_equal(A.indices, Hs.indices)
+    L._LAST_FACTOR.clear()
+    f1 = F.fit_window(win, fit.x + 0.05)
+    monkeypatch.setattr(W.Window, "normal_operator", W.Window.normal_equations)   # assembled every iteration
+    L._LAST_FACTOR.clear()
+    f0 = F.fit_window(win, fit.x + 0.05)
+    assert np.array_equal(f1.keep, f0.keep) and f1.nfev == f0.nfev
+    assert np.max(np.abs(f1.x - f0.x)) < 1e-8

@@ -87,7 +87,7 @@ def fit_window(win, x0: np.ndarray, opts: FitOptions = FitOptions(), *, max_iter
     nfev = 0
     res = None
     for _ in range(max_rounds):
-        res = levenberg_marquardt(win.residuals, None, x, normal=win.normal_equations,
+        res = levenberg_marquardt(win.residuals, None, x, normal=getattr(win, "normal_operator", win.normal_equations),
                                   mask=win.range_mask(keep), robust=robust,
                                   huber_k=opts.huber_k, max_iter=max_iter or opts.max_iter)
         nfev += res.nfev

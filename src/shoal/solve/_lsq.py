@@ -24,8 +24,8 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
 
-__all__ = ["LMResult", "USE_CHOLMOD", "add_diagonal", "huber_weights", "levenberg_marquardt", "marginal_inverse",
-           "sparse_factor"]
+__all__ = ["LMResult", "NormalOperator", "USE_CHOLMOD", "add_diagonal", "huber_weights", "levenberg_marquardt",
+           "marginal_inverse", "sparse_factor"]
 
 
 @dataclass(frozen=True)
@@ -257,6 +257,51 @@ def _pattern_key(A: sp.csc_matrix):
     return (A.shape, A.nnz, hash(A.indptr.tobytes()), hash(A.indices.tobytes()))
 
 
+class NormalOperator:
+    """A sparse normal matrix ``H = J^T W J`` known by its products and diagonal, assembled only on demand.
+
+    Conjugate gradients need only ``H @ v``, which a structured problem computes
+    from its Jacobian's row blocks (8 non-zeros per range) and a dense prior block
+    several times faster than a product with the assembled matrix (whose ~64
+    non-zeros per range and the prior's dense block are each read once per product);
+    and LM's damping needs only the diagonal.  The matrix itself is assembled
+    (``matrix()``, the same entries as the problem's ``normal_equations``) only when a
+    factorisation is made.  ``key``: the pattern key of the assembled matrix
+    (:func:`_pattern_key`), so a factor made here is found by any solve with the same pattern.
+    """
+
+    def __init__(self, shape, diag: np.ndarray, matvec: Callable[[np.ndarray], np.ndarray],
+                 assemble: Callable[[], sp.csc_matrix], key, nnz: int):
+        self.shape = shape
+        self._diag = diag
+        self._matvec = matvec
+        self._assemble = assemble
+        self._matrix = None
+        self.key = key
+        self.nnz = nnz
+
+    def diagonal(self) -> np.ndarray:
+        return self._diag.copy()
+
+    def __matmul__(self, v: np.ndarray) -> np.ndarray:
+        return self._matvec(np.asarray(v, float))
+
+    def matrix(self) -> sp.csc_matrix:
+        if self._matrix is None:
+            self._matrix = self._assemble()
+        return self._matrix
+
+
+class _Damped:
+    """``H + diag(d)`` as an operator for conjugate gradients (``@`` and ``nnz``, the budget's size)."""
+
+    def __init__(self, H: NormalOperator, d: np.ndarray):
+        self.H, self.d, self.nnz, self.shape = H, d, H.nnz, H.shape
+
+    def __matmul__(self, v: np.ndarray) -> np.ndarray:
+        return self.H @ v + self.d * v
+
+
 class _Factors:
     """Sparse solves of one LM run, reusing an earlier factor as a preconditioner.
 
@@ -276,13 +321,21 @@ class _Factors:
         self.n_pcg = 0
 
     def solve(self, A, b):
-        key = _pattern_key(A)
+        """Solve ``A x = b``: ``A`` a sparse matrix, or ``(H, d)`` for ``H + diag(d)`` with ``H`` a
+        :class:`NormalOperator` (assembled only when a factor is made)."""
+        if isinstance(A, tuple):
+            H, d = A
+            key, op = H.key, _Damped(H, d)
+        else:
+            key, op = _pattern_key(A), A
         lu = _LAST_FACTOR.get(key)
         if lu is not None:
-            x = _pcg(A, b, lu, max_iter=pcg_budget(A))
+            x = _pcg(op, b, lu, max_iter=pcg_budget(op))
             if x is not None and np.all(np.isfinite(x)):
                 self.n_pcg += 1
                 return x
+        if isinstance(A, tuple):
+            A = add_diagonal(A[0].matrix(), A[1])
         lu = sparse_factor(A)
         _LAST_FACTOR.clear()
         _LAST_FACTOR[key] = lu
@@ -322,7 +375,10 @@ def _damped_step(H, g, damp, sparse: bool, factors: "_Factors | None" = None):
     """``-(H + diag(damp))^-1 g``, or None when the damped matrix cannot be factorised."""
     try:
         if sparse:
-            A = add_diagonal(H, damp)
+            if isinstance(H, NormalOperator):
+                A = (H, damp) if factors is not None else add_diagonal(H.matrix(), damp)
+            else:
+                A = add_diagonal(H, damp)
             step = -(factors.solve(A, g) if factors is not None else sparse_factor(A).solve(g))
             return step if np.all(np.isfinite(step)) else None
         c = sla.cho_factor(H + np.diag(damp), check_finite=False)
@@ -341,7 +397,8 @@ def levenberg_marquardt(fun: Callable[[np.ndarray], np.ndarray],
 
     ``fun`` returns normalised residuals, shape (m,); ``jac`` their Jacobian,
     sparse or dense (m, n); or ``normal(x, e, w)`` returns ``(J^T W J, J^T W e)``
-    directly (faster for structured problems).  ``mask`` (bool, shape (m,))
+    directly (faster for structured problems; ``J^T W J`` dense, sparse, or a
+    :class:`NormalOperator`).  ``mask`` (bool, shape (m,))
     excludes residuals (rejected outliers).  ``robust`` (bool, shape (m,)): the
     residuals the Huber loss (threshold ``huber_k``) applies to, default all; the
     others are plain least squares (weight 1).  Converged when a step is below
@@ -369,7 +426,7 @@ def levenberg_marquardt(fun: Callable[[np.ndarray], np.ndarray],
             Jw = sp.diags(w) @ J if sp.issparse(J) else J * w[:, None]
             H = (J.T @ Jw).toarray() if sp.issparse(J) else J.T @ Jw
             g = Jw.T @ e
-        sparse = sp.issparse(H)
+        sparse = sp.issparse(H) or isinstance(H, NormalOperator)
         d = (H.diagonal() if sparse else np.diag(H)).copy()
         d[d <= 0] = 1.0
         improved = False

@@ -411,6 +411,63 @@ class Window:
         H._shoal_diag = self._sdiag      # where the diagonal is stored (read by _lsq.add_diagonal)
         return H, g
 
+    def normal_operator(self, x: np.ndarray, e: np.ndarray, w: np.ndarray):
+        """:meth:`normal_equations` for the LM solver: the sparse ``H`` as a
+        :class:`~shoal.solve._lsq.NormalOperator` (products from the Jacobian's row blocks and the
+        prior's dense block; the diagonal; the matrix assembled only when a factor is made).
+
+        ``g`` is the same as :meth:`normal_equations`' (the same sums in the same order); a
+        product ``H @ v`` equals the assembled matrix's to rounding.  Dense problems: as
+        :meth:`normal_equations`.
+        """
+        if not self.is_sparse:
+            return self.normal_equations(x, e, w)
+        from shoal.solve._lsq import NormalOperator
+        nx = self.n_x
+        blocks = self._blocks(x)
+        self._sparse_pattern(blocks)
+        g = np.zeros(nx)
+        diag = np.zeros(nx)
+        parts, prior = [], None
+        start = 0
+        for bi, (c, v) in enumerate(blocks):
+            m = len(c)
+            ww = w[start:start + m]
+            ee = e[start:start + m]
+            start += m
+            vw = v * ww[:, None]
+            if self.n_prior and bi == len(blocks) - 1:
+                cc = c[0]
+                G = self._prior_gram(v, ww)
+                np.add.at(g, cc, vw.T @ ee)
+                diag += np.bincount(cc, weights=np.diag(G), minlength=nx)
+                prior = (cc, G)
+                continue
+            g += np.bincount(c.ravel(), weights=(vw * ee[:, None]).ravel(), minlength=nx)
+            diag += np.bincount(c.ravel(), weights=(vw * v).ravel(), minlength=nx)
+            parts.append((np.ascontiguousarray(c, np.int64), np.ascontiguousarray(vw), np.ascontiguousarray(v)))
+
+        def matvec(p):
+            y = np.zeros(nx)
+            for c, vw, v in parts:
+                _rows_matvec(y, c, vw, v, p)
+            if prior is not None:
+                cc, G = prior
+                y += np.bincount(cc, weights=G @ p[cc], minlength=nx)
+            return y
+
+        return NormalOperator((nx, nx), diag, matvec, lambda: self._normal_sparse(x, e, w)[0],
+                              self._sparse_key(), self._spat[2]), g
+
+    def _sparse_key(self):
+        """:func:`shoal.solve._lsq._pattern_key` of the assembled sparse ``H`` (cached per window)."""
+        if not hasattr(self, "_skey"):
+            from shoal.solve._lsq import _pattern_key
+            indptr, indices, nnz, _ = self._spat
+            A = sp.csc_matrix((np.zeros(nnz), indices, indptr), shape=(self.n_x, self.n_x))   # as _normal_sparse builds it
+            object.__setattr__(self, "_skey", _pattern_key(A))
+        return self._skey
+
     def robust_rows(self) -> np.ndarray:
         """Residuals the Huber loss applies to: all but the first-node prior's rows.
 
@@ -756,6 +813,12 @@ def _scatter_outer(data: np.ndarray, slots: np.ndarray, vw: np.ndarray, v: np.nd
     data += np.bincount(slots, weights=(vw[:, :, None] * v[:, None, :]).ravel(), minlength=len(data))
 
 
+def _rows_matvec(y: np.ndarray, c: np.ndarray, vw: np.ndarray, v: np.ndarray, p: np.ndarray) -> None:
+    """``y += sum_r vw_r (v_r . p[c_r])`` scattered at ``c_r``: a row block's ``J^T W J p`` (numpy reference)."""
+    s = np.sum(v * p[c], axis=1)
+    y += np.bincount(c.ravel(), weights=(vw * s[:, None]).ravel(), minlength=len(y))
+
+
 # ---------------------------------------------------------------------------------------
 # compiled range rows (numba; the numpy paths above are the reference and the fallback)
 
@@ -819,6 +882,16 @@ if HAVE_NUMBA:  # pragma: no branch
                 for j in range(k):
                     data[slots[p]] += a * v[r, j]
                     p += 1
+
+    @numba.njit(cache=True, nogil=True)
+    def _rows_matvec(y, c, vw, v, p):  # noqa: F811
+        m, k = v.shape
+        for r in range(m):
+            s = 0.0
+            for i in range(k):
+                s += v[r, i] * p[c[r, i]]
+            for i in range(k):
+                y[c[r, i]] += vw[r, i] * s
 
     @numba.njit(cache=True, nogil=True)
     def _range_residuals(P, a, ma, wa, dlta, b, mb, wb, dltb, dz, r, sig, out):
