@@ -427,3 +427,34 @@ def test_normal_operator_products_equal_the_assembled_matrix(prior_window, monke
     f0 = F.fit_window(win, fit.x + 0.05)
     assert np.array_equal(f1.keep, f0.keep) and f1.nfev == f0.nfev
     assert np.max(np.abs(f1.x - f0.x)) < 1e-8
+
+
+def test_mirror_lower_copies_the_lower_triangle():
+    """The compiled mirror gives ``tril(A) + tril(A, -1).T`` exactly, for C and Fortran order (BLAS output)."""
+    from shoal.solve._kernels import _mirror_lower_numpy, mirror_lower
+    A = np.random.default_rng(7).standard_normal((150, 150))
+    for X in (A, np.asfortranarray(A), A[:1, :1]):
+        S = mirror_lower(X)
+        assert np.array_equal(S, _mirror_lower_numpy(X)) and np.array_equal(S, S.T)
+        assert np.array_equal(np.tril(S), np.tril(X))
+
+
+def test_csc_pattern_of_rows_equals_the_keys_pattern(prior_window):
+    """The pattern built from the Jacobian's rows (the prior one dense row) equals ``_csc_pattern`` of the keys
+    spelled out, on the window's own rows and on random rows with repeated columns."""
+    import shoal.solve._window as W
+    win, fit, _ = prior_window
+    blocks = win._blocks(fit.x)
+    rows = [c.ravel() for c, _ in blocks[:-1]] + [blocks[-1][0][0], np.arange(win.n_x)]
+    widths = [np.full(len(c), c.shape[1]) for c, _ in blocks[:-1]] + [[blocks[-1][0].shape[1]], np.ones(win.n_x)]
+    cases = [(np.concatenate([[0], np.cumsum(np.concatenate(widths))]).astype(np.int64), np.concatenate(rows), win.n_x)]
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        nx = int(rng.integers(5, 40))
+        w = rng.integers(1, 9, size=int(rng.integers(1, 30)))
+        w[rng.integers(len(w))] = nx + 3          # one wide row (repeats inside)
+        cases.append((np.concatenate([[0], np.cumsum(w)]).astype(np.int64), rng.integers(0, nx, w.sum()), nx))
+    for row_ptr, cols, nx in cases:
+        got = W._csc_pattern_rows(row_ptr, cols, nx)
+        ref = W._csc_pattern(W._row_keys(row_ptr, cols, nx), nx)
+        assert got[2] == ref[2] and all(np.array_equal(a, b) for a, b in zip(got, ref))

@@ -13,6 +13,7 @@ import scipy.linalg as sla
 import scipy.sparse as sp
 from scipy.stats import chi2 as _chi2
 
+from shoal.solve._kernels import mirror_lower
 from shoal.solve._lsq import levenberg_marquardt, marginal_inverse
 
 __all__ = ["Fit", "FitOptions", "fit_window", "relative_covariance", "rotation_std"]
@@ -264,8 +265,7 @@ def _sym_downdate_lower(C: np.ndarray, B: np.ndarray) -> np.ndarray:
 
 def _mirror_lower(A: np.ndarray) -> np.ndarray:
     """The symmetric matrix whose lower triangle (and diagonal) is that of ``A``."""
-    L = np.tril(A)
-    return L + np.tril(L, -1).T
+    return mirror_lower(A)
 
 
 def _spd_inverse(S: np.ndarray) -> np.ndarray:

@@ -24,6 +24,8 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
 
+from shoal.solve._kernels import mirror_lower
+
 __all__ = ["LMResult", "NormalOperator", "USE_CHOLMOD", "add_diagonal", "huber_weights", "levenberg_marquardt",
            "marginal_inverse", "sparse_factor"]
 
@@ -165,8 +167,7 @@ def marginal_inverse(H: sp.spmatrix, cols: np.ndarray) -> np.ndarray | None:
         inv, info = sla.lapack.dpotri(Lcc, lower=1, overwrite_c=1)
         if info != 0:
             return None
-        low = np.tril(inv)
-        C = low + np.tril(low, -1).T
+        C = mirror_lower(inv)
         return C if np.all(np.isfinite(C)) else None
 
     return _cholmod(run)

@@ -38,7 +38,7 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
 
-from shoal.solve._kernels import HAVE_NUMBA, accumulate_normal
+from shoal.solve._kernels import HAVE_NUMBA, accumulate_normal, mirror_lower
 from shoal.solve.epochs import Epochs
 
 __all__ = ["SensorNoise", "Window", "make_window"]
@@ -370,17 +370,17 @@ class Window:
         """CSC structure of ``H`` (every block's entries and the diagonal) and each entry's slot."""
         if not hasattr(self, "_spat"):
             nx = self.n_x
-            keys, sizes = [], []
+            rows, widths, sizes = [], [], []
             for bi, (c, v) in enumerate(blocks):
                 if self.n_prior and bi == len(blocks) - 1:
-                    c0 = c[0]
-                    k = (c0[None, :] * nx + c0[:, None]).ravel()    # (row i, col j) at [i, j] -> col-major key
-                else:
-                    k = (c[:, None, :] * nx + c[:, :, None]).ravel()  # product [r, i, j]: row c_i, col c_j
-                keys.append(k)
-                sizes.append(k.size)
-            keys.append(np.arange(nx) * (nx + 1))
-            indptr, row, nnz, inv = _csc_pattern(np.concatenate(keys), nx)
+                    c = c[:1]    # the prior's products are those of one row of all node-0 columns
+                rows.append(c.ravel())
+                widths.append(np.full(len(c), c.shape[1], np.int64))
+                sizes.append(len(c) * c.shape[1] ** 2)
+            rows.append(np.arange(nx))             # the diagonal: one-column rows
+            widths.append(np.ones(nx, np.int64))
+            row_ptr = np.concatenate([[0], np.cumsum(np.concatenate(widths))])
+            indptr, row, nnz, inv = _csc_pattern_rows(row_ptr, np.concatenate(rows), nx)
             slots = np.split(inv, np.cumsum(sizes))[:len(blocks)]
             object.__setattr__(self, "_spat", (indptr, row, nnz, slots))
             object.__setattr__(self, "_sdiag", inv[-nx:].copy())   # slot of each diagonal entry (keys appended last)
@@ -642,8 +642,7 @@ def marginal_prior(win: Window, x: np.ndarray, keep: np.ndarray) -> tuple[np.nda
         Wk = sla.solve_triangular(C, Hmk, lower=True, check_finite=False)
         # Hkk - Wk^T Wk by BLAS syrk (one triangle: half the products of a gemm), then mirrored
         R = sla.blas.dsyrk(-1.0, Wk.T, beta=1.0, c=Hkk.T, trans=0, lower=1)
-        Lt = np.tril(R)
-        Lam = Lt + np.tril(Lt, -1).T
+        Lam = mirror_lower(R)
     except np.linalg.LinAlgError:
         Lam = Hkk - Hmk.T @ np.linalg.solve(Hmm, Hmk)
         Lam = 0.5 * (Lam + Lam.T)
@@ -803,6 +802,22 @@ def _csc_pattern(keys: np.ndarray, nx: int):
     return indptr, row.astype(np.int64), len(uk), inv.astype(np.int64).ravel()
 
 
+def _row_keys(row_ptr: np.ndarray, cols: np.ndarray, nx: int) -> np.ndarray:
+    """The keys ``col * nx + row`` of every row's products ``[r, i, j]`` (row ``c_i``, column ``c_j``), in order."""
+    out = []
+    for r in range(len(row_ptr) - 1):
+        c = cols[row_ptr[r]:row_ptr[r + 1]]
+        out.append((c[None, :] * nx + c[:, None]).ravel())
+    return np.concatenate(out) if out else np.zeros(0, np.int64)
+
+
+def _csc_pattern_rows(row_ptr: np.ndarray, cols: np.ndarray, nx: int):
+    """:func:`_csc_pattern` of the products of Jacobian rows: row ``r`` has the columns
+    ``cols[row_ptr[r]:row_ptr[r + 1]]`` and its products ``[i, j]`` (row ``c_i``, column ``c_j``)
+    are the keys, row after row (numpy reference: the keys spelled out)."""
+    return _csc_pattern(_row_keys(row_ptr, cols, nx), nx)
+
+
 def _scatter_add(data: np.ndarray, slots: np.ndarray, vals: np.ndarray) -> None:
     """``data[slots] += vals`` with repeated slots summed (numpy reference of the kernel)."""
     data += np.bincount(slots, weights=vals, minlength=len(data))
@@ -871,6 +886,95 @@ if HAVE_NUMBA:  # pragma: no branch
 
     def _csc_pattern(keys, nx):  # noqa: F811
         return _csc_pattern_kernel(np.ascontiguousarray(keys, np.int64), int(nx))
+
+    @numba.njit(cache=True, nogil=True)
+    def _csc_pattern_rows_kernel(row_ptr, cols, nx):
+        nrow = len(row_ptr) - 1
+        kptr = np.zeros(nrow + 1, np.int64)      # row r's keys start at kptr[r] (w^2 products per row)
+        for r in range(nrow):
+            w = row_ptr[r + 1] - row_ptr[r]
+            kptr[r + 1] = kptr[r] + w * w
+        K = kptr[nrow]
+        istart = np.zeros(nx + 1, np.int64)      # each column's incidences (row, position in the row)
+        for p in range(len(cols)):
+            istart[cols[p] + 1] += 1
+        for c in range(nx):
+            istart[c + 1] += istart[c]
+        pos = istart[:-1].copy()
+        inc_row = np.empty(len(cols), np.int64)
+        inc_pos = np.empty(len(cols), np.int64)
+        for r in range(nrow):
+            for p in range(row_ptr[r], row_ptr[r + 1]):
+                c = cols[p]
+                inc_row[pos[c]] = r
+                inc_pos[pos[c]] = p - row_ptr[r]
+                pos[c] += 1
+        indptr = np.zeros(nx + 1, np.int64)
+        indices = np.empty(K, np.int64)
+        slots = np.empty(K, np.int64)
+        mark = np.full(nx, -1, np.int64)
+        loc = np.empty(nx, np.int64)
+        tmp = np.empty(nx, np.int64)
+        # the widest row (a dense prior block): its distinct columns, sorted once, are merged into
+        # every column it touches instead of being sorted again there
+        wide = 0
+        for r in range(nrow):
+            if row_ptr[r + 1] - row_ptr[r] > row_ptr[wide + 1] - row_ptr[wide]:
+                wide = r
+        u0 = np.unique(cols[row_ptr[wide]:row_ptr[wide + 1]]) if nrow else np.zeros(0, np.int64)
+        nnz = 0
+        for c in range(nx):
+            dense = False
+            for t in range(istart[c], istart[c + 1]):
+                if inc_row[t] == wide:
+                    dense = True
+            if dense:
+                for q in range(len(u0)):
+                    mark[u0[q]] = c
+            m = 0
+            for t in range(istart[c], istart[c + 1]):   # the column's rows: every column of its incident rows
+                r = inc_row[t]
+                if dense and r == wide:
+                    continue
+                for p in range(row_ptr[r], row_ptr[r + 1]):
+                    rr = cols[p]
+                    if mark[rr] != c:
+                        mark[rr] = c
+                        tmp[m] = rr
+                        m += 1
+            rws = np.sort(tmp[:m])
+            if dense:                                    # merge the two sorted lists
+                a = 0
+                b = 0
+                t = 0
+                while a < len(u0) or b < m:
+                    if b >= m or (a < len(u0) and u0[a] < rws[b]):
+                        indices[nnz + t] = u0[a]
+                        a += 1
+                    else:
+                        indices[nnz + t] = rws[b]
+                        b += 1
+                    t += 1
+                m = t
+            else:
+                for t in range(m):
+                    indices[nnz + t] = rws[t]
+            for t in range(m):
+                loc[indices[nnz + t]] = nnz + t
+            for t in range(istart[c], istart[c + 1]):   # the slots of products [r, i, j] with c_j = c
+                r = inc_row[t]
+                j = inc_pos[t]
+                w = row_ptr[r + 1] - row_ptr[r]
+                base = kptr[r] + j
+                for i in range(w):
+                    slots[base + i * w] = loc[cols[row_ptr[r] + i]]
+            nnz += m
+            indptr[c + 1] = nnz
+        return indptr, indices[:nnz].copy(), nnz, slots
+
+    def _csc_pattern_rows(row_ptr, cols, nx):  # noqa: F811
+        return _csc_pattern_rows_kernel(np.ascontiguousarray(row_ptr, np.int64), np.ascontiguousarray(cols, np.int64),
+                                        int(nx))
 
     @numba.njit(cache=True, nogil=True)
     def _scatter_outer(data, slots, vw, v):  # noqa: F811
