@@ -638,16 +638,24 @@ def marginal_prior(win: Window, x: np.ndarray, keep: np.ndarray) -> tuple[np.nda
     if win.n_prior:
         Hmm[:2 * n, :2 * n] += _prior_info(win)
     try:   # Hmm is positive definite (node 0's odometry terms): Schur complement by Cholesky
-        C = np.linalg.cholesky(Hmm)
-        Wk = sla.solve_triangular(C, Hmk, lower=True, check_finite=False)
-        # Hkk - Wk^T Wk by BLAS syrk (one triangle: half the products of a gemm), then mirrored
-        R = sla.blas.dsyrk(-1.0, Wk.T, beta=1.0, c=Hkk.T, trans=0, lower=1)
-        Lam = mirror_lower(R)
+        Lam = _schur_dense(Hmm, Hmk, Hkk)
     except np.linalg.LinAlgError:
         Lam = Hkk - Hmk.T @ np.linalg.solve(Hmm, Hmk)
         Lam = 0.5 * (Lam + Lam.T)
     mu = P[:, 1] - P[win.origin, 1]
     return win.robots.copy(), Lam, mu
+
+
+def _schur_dense(Hmm: np.ndarray, Hmk: np.ndarray, Hkk: np.ndarray) -> np.ndarray:
+    """``Hkk - Hmk^T Hmm^-1 Hmk`` by Cholesky, one triangular solve and BLAS syrk (symmetric result).
+
+    Raises ``np.linalg.LinAlgError`` when ``Hmm`` is not positive definite.
+    """
+    C = np.linalg.cholesky(Hmm)
+    Wk = sla.solve_triangular(C, Hmk, lower=True, check_finite=False)
+    # Hkk - Wk^T Wk by BLAS syrk (one triangle: half the products of a gemm), then mirrored
+    R = sla.blas.dsyrk(-1.0, Wk.T, beta=1.0, c=Hkk.T, trans=0, lower=1)
+    return mirror_lower(R)
 
 
 def _prior_info(win: Window) -> np.ndarray:
@@ -707,26 +715,46 @@ def prior_for(win: Window, robots: np.ndarray, Lam: np.ndarray, mu: np.ndarray) 
     if drop_old.size:
         dv = np.stack([2 * drop_old, 2 * drop_old + 1], axis=1).ravel()
         A = Lam[np.ix_(kv, kv)] - Lam[np.ix_(kv, dv)] @ _solve_psd(Lam[np.ix_(dv, dv)], Lam[np.ix_(dv, kv)])
-    else:
-        A = Lam[np.ix_(kv, kv)]
+        A = 0.5 * (A + A.T)
+    else:   # the prior's robots in the prior's order (tracking the same robots): the matrix itself, no copy
+        A = Lam if np.array_equal(kv, np.arange(len(Lam))) else Lam[np.ix_(kv, kv)]
+        A = A if _is_symmetric(A) else 0.5 * (A + A.T)
     n = win.n
     new = np.array([j for j, _ in common])
     nv_ = np.stack([2 * new, 2 * new + 1], axis=1).ravel()
-    Lc, Gc = _prior_root(0.5 * (A + A.T))
-    L = np.zeros((len(Lc), 2 * n))
-    L[:, nv_] = Lc
+    Lc, Gc = _prior_root(A)
+    prefix = np.array_equal(nv_, np.arange(len(nv_)))   # the common robots first, in order (joiners after)
+    if prefix and len(nv_) == 2 * n:
+        L = Lc
+    else:
+        L = np.zeros((len(Lc), 2 * n))
+        if prefix:
+            L[:, :len(nv_)] = Lc
+        else:
+            L[:, nv_] = Lc
     m = np.zeros((n, 2))
     m[new] = mu[keep_old] - mu[gl[int(win.robots[win.origin])]] if int(win.robots[win.origin]) in gl else mu[keep_old]
     out = win.with_prior(L, m)
     # the normal matrix's prior block v^T v (origin columns zeroed, Window._prior_gram) is L^T L,
     # known here without the (2n, k, 2n) product
-    G = np.zeros((2 * n, 2 * n))
-    G[np.ix_(nv_, nv_)] = Gc
+    if prefix and len(nv_) == 2 * n:
+        G = Gc
+    else:
+        G = np.zeros((2 * n, 2 * n))
+        if prefix:
+            G[:len(nv_), :len(nv_)] = Gc
+        else:
+            G[np.ix_(nv_, nv_)] = Gc
     oc = [2 * win.origin, 2 * win.origin + 1]
     G[oc, :] = 0.0
     G[:, oc] = 0.0
     object.__setattr__(out, "_pgram", G)
     return out
+
+
+def _is_symmetric(A: np.ndarray) -> bool:
+    """Whether square ``A`` equals its transpose exactly (then ``0.5 * (A + A.T)`` is ``A`` itself)."""
+    return bool(np.array_equal(A, A.T))
 
 
 #: Relative threshold below which an eigenvalue of the prior's information is taken as zero
