@@ -414,7 +414,8 @@ class Window:
     def normal_operator(self, x: np.ndarray, e: np.ndarray, w: np.ndarray):
         """:meth:`normal_equations` for the LM solver: the sparse ``H`` as a
         :class:`~shoal.solve._lsq.NormalOperator` (products from the Jacobian's row blocks and the
-        prior's dense block; the diagonal; the matrix assembled only when a factor is made).
+        prior's dense block, by BLAS ``symv``: half the memory of a ``gemv``; the diagonal; the
+        matrix assembled only when a factor is made).
 
         ``g`` is the same as :meth:`normal_equations`' (the same sums in the same order); a
         product ``H @ v`` equals the assembled matrix's to rounding.  Dense problems: as
@@ -441,7 +442,7 @@ class Window:
                 G = self._prior_gram(v, ww)
                 np.add.at(g, cc, vw.T @ ee)
                 diag += np.bincount(cc, weights=np.diag(G), minlength=nx)
-                prior = (cc, G)
+                prior = (cc, np.asfortranarray(G.T))   # symmetric: BLAS symv reads one triangle, no copy
                 continue
             g += np.bincount(c.ravel(), weights=(vw * ee[:, None]).ravel(), minlength=nx)
             diag += np.bincount(c.ravel(), weights=(vw * v).ravel(), minlength=nx)
@@ -452,8 +453,8 @@ class Window:
             for c, vw, v in parts:
                 _rows_matvec(y, c, vw, v, p)
             if prior is not None:
-                cc, G = prior
-                y += np.bincount(cc, weights=G @ p[cc], minlength=nx)
+                cc, Gt = prior
+                y += np.bincount(cc, weights=sla.blas.dsymv(1.0, Gt, p[cc], lower=0), minlength=nx)
             return y
 
         return NormalOperator((nx, nx), diag, matvec, lambda: self._normal_sparse(x, e, w)[0],
