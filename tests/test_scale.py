@@ -72,10 +72,45 @@ def test_block_elimination_covariance_equals_the_sparse_factor_solves(prior_wind
     # the block route runs on this window (and declines a window that is not Method 1's)
     assert F._last_node_cov_blocks(win, H) is not None
     assert F._last_node_cov_blocks(object(), H) is None
+    monkeypatch.setattr(F, "marginal_inverse", lambda h, c: None)       # CHOLMOD's route off: the block route
+    blocks = F.relative_covariance(win, fit, H)
     monkeypatch.setattr(F, "_last_node_cov_blocks", lambda w, h: None)   # the old path
     old = F.relative_covariance(win, fit, F._normal_matrix(win, fit))
-    assert np.all(np.isfinite(new)) and np.all(new[np.arange(win.n) != win.origin, 0, 0] > 0)
-    assert np.allclose(new, old, rtol=1e-8, atol=1e-14)
+    for got in (new, blocks):
+        assert np.all(np.isfinite(got)) and np.all(got[np.arange(win.n) != win.origin, 0, 0] > 0)
+        assert np.allclose(got, old, rtol=1e-8, atol=1e-14)
+
+
+def _need_cholmod():
+    try:
+        import sksparse.cholmod  # noqa: F401
+    except ImportError:
+        msg = "the optional CHOLMOD factoriser is not installed (pip install -e '.[cholmod]', needs SuiteSparse)"
+        if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
+            pytest.fail(msg + " (CI=true: .ci/run installs it, so this check must run)")
+        pytest.skip(msg)
+
+
+def test_marginal_inverse_by_one_cholmod_factor_equals_the_dense_inverse(prior_window, monkeypatch):
+    """``(H^-1)`` on chosen columns from the trailing block of one CHOLMOD factor (those columns ordered
+    last) equals the dense inverse's block, for the last node, for scattered columns and for all of them;
+    without CHOLMOD, or for a matrix that is not positive definite, it declines (None)."""
+    _need_cholmod()
+    import shoal.solve._fit as F
+    import shoal.solve._lsq as L
+    win, fit, H = prior_window
+    Hinv = np.linalg.inv(H.toarray())
+    last = F._last_node_cols(win).ravel()
+    rng = np.random.default_rng(2)
+    for cols in (last, rng.permutation(H.shape[0])[:37], np.arange(H.shape[0])):
+        C = L.marginal_inverse(H, cols)
+        ref = Hinv[np.ix_(cols, cols)]
+        assert C.shape == (len(cols), len(cols)) and np.array_equal(C, C.T)
+        assert np.allclose(C, ref, rtol=1e-8, atol=1e-10 * np.abs(ref).max())
+    assert L.marginal_inverse(H, np.array([3, 3])) is None              # repeated columns
+    assert L.marginal_inverse(sp.csc_matrix(np.array([[1.0, 2.0], [2.0, 1.0]])), np.array([1])) is None
+    monkeypatch.setattr(L, "USE_CHOLMOD", False)
+    assert L.marginal_inverse(H, last) is None
 
 
 def test_cached_prior_gram_equals_the_weighted_product(prior_window):
@@ -163,13 +198,7 @@ def test_csc_pattern_equals_np_unique(prior_window):
 
 def test_cholmod_factor_gives_the_superlu_fit(prior_window, monkeypatch):
     """With the optional CHOLMOD (scikit-sparse) the sparse solves give SuperLU's fit, rotation std and covariance."""
-    try:
-        import sksparse.cholmod  # noqa: F401
-    except ImportError:
-        msg = "the optional CHOLMOD factoriser is not installed (pip install -e '.[cholmod]', needs SuiteSparse)"
-        if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
-            pytest.fail(msg + " (CI=true: .ci/run installs it, so this check must run)")
-        pytest.skip(msg)
+    _need_cholmod()
     import shoal.solve._fit as F
     import shoal.solve._lsq as L
     import shoal.solve._window as W
@@ -369,3 +398,63 @@ def test_chained_syrk_downdates_equal_the_dense_products():
     assert np.allclose(_spd_inverse(got), np.linalg.inv(got), rtol=1e-10, atol=1e-14)
     with pytest.raises(np.linalg.LinAlgError):
         _spd_inverse(-C)
+
+
+def test_normal_operator_products_equal_the_assembled_matrix(prior_window, monkeypatch):
+    """The LM's matrix-free normal matrix: same g (bit for bit), diagonal, products and pattern key as the
+    assembled ``H``, and the fit through it reaches the fit through the assembled matrices."""
+    import shoal.solve._fit as F
+    import shoal.solve._lsq as L
+    import shoal.solve._window as W
+    win, fit, H = prior_window
+    monkeypatch.setattr(W, "SPARSE_MIN_UNKNOWNS", 1)
+    x = fit.x + 0.01 * np.random.default_rng(1).standard_normal(win.n_x)
+    e = win.residuals(x)
+    w = L.huber_weights(e, 2.5, win.robust_rows()) * win.range_mask(fit.keep)
+    Hs, g = win.normal_equations(x, e, w)
+    op, g2 = win.normal_operator(x, e, w)
+    assert isinstance(op, L.NormalOperator) and np.array_equal(g, g2)
+    assert np.allclose(op.diagonal(), Hs.diagonal(), rtol=1e-12, atol=0)
+    for v in (np.random.default_rng(2).standard_normal(win.n_x), np.eye(win.n_x)[3]):
+        assert np.allclose(op @ v, Hs @ v, rtol=1e-12, atol=1e-12 * np.abs(Hs @ v).max())
+    assert op.key == L._pattern_key(Hs) and op.nnz == Hs.nnz
+    A = op.matrix()
+    assert np.array_equal(A.data, Hs.data) and np.array_equal(A.indices, Hs.indices)
+    L._LAST_FACTOR.clear()
+    f1 = F.fit_window(win, fit.x + 0.05)
+    monkeypatch.setattr(W.Window, "normal_operator", W.Window.normal_equations)   # assembled every iteration
+    L._LAST_FACTOR.clear()
+    f0 = F.fit_window(win, fit.x + 0.05)
+    assert np.array_equal(f1.keep, f0.keep) and f1.nfev == f0.nfev
+    assert np.max(np.abs(f1.x - f0.x)) < 1e-8
+
+
+def test_mirror_lower_copies_the_lower_triangle():
+    """The compiled mirror gives ``tril(A) + tril(A, -1).T`` exactly, for C and Fortran order (BLAS output)."""
+    from shoal.solve._kernels import _mirror_lower_numpy, mirror_lower
+    A = np.random.default_rng(7).standard_normal((150, 150))
+    for X in (A, np.asfortranarray(A), A[:1, :1]):
+        S = mirror_lower(X)
+        assert np.array_equal(S, _mirror_lower_numpy(X)) and np.array_equal(S, S.T)
+        assert np.array_equal(np.tril(S), np.tril(X))
+
+
+def test_csc_pattern_of_rows_equals_the_keys_pattern(prior_window):
+    """The pattern built from the Jacobian's rows (the prior one dense row) equals ``_csc_pattern`` of the keys
+    spelled out, on the window's own rows and on random rows with repeated columns."""
+    import shoal.solve._window as W
+    win, fit, _ = prior_window
+    blocks = win._blocks(fit.x)
+    rows = [c.ravel() for c, _ in blocks[:-1]] + [blocks[-1][0][0], np.arange(win.n_x)]
+    widths = [np.full(len(c), c.shape[1]) for c, _ in blocks[:-1]] + [[blocks[-1][0].shape[1]], np.ones(win.n_x)]
+    cases = [(np.concatenate([[0], np.cumsum(np.concatenate(widths))]).astype(np.int64), np.concatenate(rows), win.n_x)]
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        nx = int(rng.integers(5, 40))
+        w = rng.integers(1, 9, size=int(rng.integers(1, 30)))
+        w[rng.integers(len(w))] = nx + 3          # one wide row (repeats inside)
+        cases.append((np.concatenate([[0], np.cumsum(w)]).astype(np.int64), rng.integers(0, nx, w.sum()), nx))
+    for row_ptr, cols, nx in cases:
+        got = W._csc_pattern_rows(row_ptr, cols, nx)
+        ref = W._csc_pattern(W._row_keys(row_ptr, cols, nx), nx)
+        assert got[2] == ref[2] and all(np.array_equal(a, b) for a, b in zip(got, ref))

@@ -13,7 +13,8 @@ import scipy.linalg as sla
 import scipy.sparse as sp
 from scipy.stats import chi2 as _chi2
 
-from shoal.solve._lsq import levenberg_marquardt
+from shoal.solve._kernels import mirror_lower
+from shoal.solve._lsq import levenberg_marquardt, marginal_inverse
 
 __all__ = ["Fit", "FitOptions", "fit_window", "relative_covariance", "rotation_std"]
 
@@ -87,7 +88,7 @@ def fit_window(win, x0: np.ndarray, opts: FitOptions = FitOptions(), *, max_iter
     nfev = 0
     res = None
     for _ in range(max_rounds):
-        res = levenberg_marquardt(win.residuals, None, x, normal=win.normal_equations,
+        res = levenberg_marquardt(win.residuals, None, x, normal=getattr(win, "normal_operator", win.normal_equations),
                                   mask=win.range_mask(keep), robust=robust,
                                   huber_k=opts.huber_k, max_iter=max_iter or opts.max_iter)
         nfev += res.nfev
@@ -209,7 +210,10 @@ def relative_covariance(win, fit: Fit, H: np.ndarray | None = None) -> np.ndarra
     """
     H = _normal_matrix(win, fit) if H is None else H
     cols = _last_node_cols(win)
-    Cl = _last_node_cov_blocks(win, H) if sp.issparse(H) else None
+    Cl = None
+    if sp.issparse(H):   # one CHOLMOD factor with the last node ordered last, else the dense block elimination
+        Cl = marginal_inverse(H, cols.ravel())
+        Cl = _last_node_cov_blocks(win, H) if Cl is None else Cl
     if Cl is not None:
         return _relative_from_last(win, Cl.reshape(win.n, 2, win.n, 2))
     if sp.issparse(H):   # unit right-hand sides, made dense a chunk at a time
@@ -261,8 +265,7 @@ def _sym_downdate_lower(C: np.ndarray, B: np.ndarray) -> np.ndarray:
 
 def _mirror_lower(A: np.ndarray) -> np.ndarray:
     """The symmetric matrix whose lower triangle (and diagonal) is that of ``A``."""
-    L = np.tril(A)
-    return L + np.tril(L, -1).T
+    return mirror_lower(A)
 
 
 def _spd_inverse(S: np.ndarray) -> np.ndarray:

@@ -24,7 +24,10 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
 
-__all__ = ["LMResult", "USE_CHOLMOD", "add_diagonal", "huber_weights", "levenberg_marquardt", "sparse_factor"]
+from shoal.solve._kernels import mirror_lower
+
+__all__ = ["LMResult", "NormalOperator", "USE_CHOLMOD", "add_diagonal", "huber_weights", "levenberg_marquardt",
+           "marginal_inverse", "sparse_factor"]
 
 
 @dataclass(frozen=True)
@@ -101,26 +104,90 @@ class _Cholmod:
         return int(self._f.L().nnz)
 
 
-def _cholmod_factor(A) -> "_Cholmod | None":
-    """CHOLMOD's Cholesky factor of ``A`` (scikit-sparse), or None: not installed, or not positive definite."""
+def _cholmod(fn):
+    """``fn(cholmod_module)`` with CHOLMOD's warnings as errors; None when CHOLMOD is off, not installed,
+    or declines (not positive definite, a tiny pivot)."""
     if not USE_CHOLMOD:
         return None
     try:
-        from sksparse.cholmod import CholmodError, CholmodTypeConversionWarning, CholmodWarning, cholesky
+        import sksparse.cholmod as cm
     except ImportError:
         return None
     import warnings
     try:
         with warnings.catch_warnings():
-            warnings.simplefilter("error", CholmodWarning)   # a CHOLMOD warning (e.g. a tiny pivot): SuperLU instead
-            warnings.simplefilter("ignore", CholmodTypeConversionWarning)   # (checked first: index types)
-            return _Cholmod(cholesky(sp.csc_matrix(A), mode="supernodal"))
-    except (CholmodError, CholmodWarning, ValueError):
+            warnings.simplefilter("error", cm.CholmodWarning)   # a CHOLMOD warning (e.g. a tiny pivot): decline
+            warnings.simplefilter("ignore", cm.CholmodTypeConversionWarning)   # (checked first: index types)
+            return fn(cm)
+    except (cm.CholmodError, cm.CholmodWarning, ValueError):
         return None
+
+
+def _cholmod_factor(A) -> "_Cholmod | None":
+    """CHOLMOD's Cholesky factor of ``A`` (scikit-sparse), or None: not installed, or not positive definite."""
+    return _cholmod(lambda cm: _Cholmod(cm.cholesky(sp.csc_matrix(A), mode="supernodal",
+                                                    ordering_method=_ordering(A.shape[0]))))
+
+
+def marginal_inverse(H: sp.spmatrix, cols: np.ndarray) -> np.ndarray | None:
+    """``(H^-1)[cols][:, cols]`` of a sparse symmetric positive-definite ``H`` from one CHOLMOD factor.
+
+    The unknowns are ordered with ``cols`` last (the others by CHOLMOD's
+    fill-reducing ordering of their own block), so the factor's trailing
+    diagonal block ``L_cc`` is the Cholesky factor of the Schur complement
+    on ``cols``, and ``(H^-1)_cc = (L_cc L_cc^T)^-1`` (LAPACK ``potri``):
+    one sparse factorisation instead of ``len(cols)`` solves or a dense
+    elimination of every other block.  A tracking window of 1000 robots
+    (the last node's 2000 columns of 10002): ~1.7 s against 4.7 s for
+    :func:`shoal.solve._fit._last_node_cov_blocks`.  None when CHOLMOD is
+    not available or declines (then the caller takes another route).
+    """
+    cols = np.asarray(cols, np.int64)
+    n, m = H.shape[0], len(cols)
+    if m == 0 or len(np.unique(cols)) != m:
+        return None
+
+    def run(cm):
+        Hc = sp.csc_matrix(H)
+        rest = np.ones(n, bool)
+        rest[cols] = False
+        rest = np.flatnonzero(rest)
+        if len(rest):
+            Fr = cm.analyze(Hc[rest][:, rest], mode="supernodal", ordering_method=_ordering(len(rest)))
+            perm = np.concatenate([rest[Fr.P()], cols])
+        else:
+            perm = cols
+        Hp = Hc[perm][:, perm]
+        Fp = cm.cholesky(sp.csc_matrix(Hp), mode="supernodal", ordering_method="natural")
+        if not np.array_equal(Fp.P(), np.arange(n)):
+            return None
+        Lt = Fp.L()[:, n - m:].tocoo()          # lower triangular: these columns' entries lie in the last m rows
+        Lcc = np.zeros((m, m), order="F")
+        Lcc[Lt.row - (n - m), Lt.col] = Lt.data
+        inv, info = sla.lapack.dpotri(Lcc, lower=1, overwrite_c=1)
+        if info != 0:
+            return None
+        C = mirror_lower(inv)
+        return C if np.all(np.isfinite(C)) else None
+
+    return _cholmod(run)
 
 
 #: Use CHOLMOD (the ``cholmod`` extra) when it is importable; False: SuperLU always (tests pin one to the other).
 USE_CHOLMOD = True
+
+#: Matrices with at least this many unknowns are ordered by CHOLMOD's nested dissection
+#: (``nesdis``) instead of its default (AMD, or METIS when AMD's fill is high).  A tracking
+#: window of 1000 robots (10002 unknowns, the fixed-lag prior's dense block included):
+#: analysis and factorisation 0.62 s against 1.0 s, 7.2 M non-zeros in the factor against
+#: 9.9 M, so every solve with it (each CG iteration) 8.8 ms against 12 ms; 500 robots 0.18 s
+#: against 0.27 s.  At 200 robots (2002 unknowns) the default is faster (0.03 s against 0.05 s).
+NESDIS_MIN_UNKNOWNS = 4000
+
+
+def _ordering(n: int) -> str:
+    """CHOLMOD's fill-reducing ordering for a matrix of ``n`` unknowns (see ``NESDIS_MIN_UNKNOWNS``)."""
+    return "nesdis" if n >= NESDIS_MIN_UNKNOWNS else "default"
 
 
 def sparse_backend() -> str:
@@ -191,6 +258,51 @@ def _pattern_key(A: sp.csc_matrix):
     return (A.shape, A.nnz, hash(A.indptr.tobytes()), hash(A.indices.tobytes()))
 
 
+class NormalOperator:
+    """A sparse normal matrix ``H = J^T W J`` known by its products and diagonal, assembled only on demand.
+
+    Conjugate gradients need only ``H @ v``, which a structured problem computes
+    from its Jacobian's row blocks (8 non-zeros per range) and a dense prior block
+    several times faster than a product with the assembled matrix (whose ~64
+    non-zeros per range and the prior's dense block are each read once per product);
+    and LM's damping needs only the diagonal.  The matrix itself is assembled
+    (``matrix()``, the same entries as the problem's ``normal_equations``) only when a
+    factorisation is made.  ``key``: the pattern key of the assembled matrix
+    (:func:`_pattern_key`), so a factor made here is found by any solve with the same pattern.
+    """
+
+    def __init__(self, shape, diag: np.ndarray, matvec: Callable[[np.ndarray], np.ndarray],
+                 assemble: Callable[[], sp.csc_matrix], key, nnz: int):
+        self.shape = shape
+        self._diag = diag
+        self._matvec = matvec
+        self._assemble = assemble
+        self._matrix = None
+        self.key = key
+        self.nnz = nnz
+
+    def diagonal(self) -> np.ndarray:
+        return self._diag.copy()
+
+    def __matmul__(self, v: np.ndarray) -> np.ndarray:
+        return self._matvec(np.asarray(v, float))
+
+    def matrix(self) -> sp.csc_matrix:
+        if self._matrix is None:
+            self._matrix = self._assemble()
+        return self._matrix
+
+
+class _Damped:
+    """``H + diag(d)`` as an operator for conjugate gradients (``@`` and ``nnz``, the budget's size)."""
+
+    def __init__(self, H: NormalOperator, d: np.ndarray):
+        self.H, self.d, self.nnz, self.shape = H, d, H.nnz, H.shape
+
+    def __matmul__(self, v: np.ndarray) -> np.ndarray:
+        return self.H @ v + self.d * v
+
+
 class _Factors:
     """Sparse solves of one LM run, reusing an earlier factor as a preconditioner.
 
@@ -210,13 +322,21 @@ class _Factors:
         self.n_pcg = 0
 
     def solve(self, A, b):
-        key = _pattern_key(A)
+        """Solve ``A x = b``: ``A`` a sparse matrix, or ``(H, d)`` for ``H + diag(d)`` with ``H`` a
+        :class:`NormalOperator` (assembled only when a factor is made)."""
+        if isinstance(A, tuple):
+            H, d = A
+            key, op = H.key, _Damped(H, d)
+        else:
+            key, op = _pattern_key(A), A
         lu = _LAST_FACTOR.get(key)
         if lu is not None:
-            x = _pcg(A, b, lu, max_iter=pcg_budget(A))
+            x = _pcg(op, b, lu, max_iter=pcg_budget(op))
             if x is not None and np.all(np.isfinite(x)):
                 self.n_pcg += 1
                 return x
+        if isinstance(A, tuple):
+            A = add_diagonal(A[0].matrix(), A[1])
         lu = sparse_factor(A)
         _LAST_FACTOR.clear()
         _LAST_FACTOR[key] = lu
@@ -256,7 +376,10 @@ def _damped_step(H, g, damp, sparse: bool, factors: "_Factors | None" = None):
     """``-(H + diag(damp))^-1 g``, or None when the damped matrix cannot be factorised."""
     try:
         if sparse:
-            A = add_diagonal(H, damp)
+            if isinstance(H, NormalOperator):
+                A = (H, damp) if factors is not None else add_diagonal(H.matrix(), damp)
+            else:
+                A = add_diagonal(H, damp)
             step = -(factors.solve(A, g) if factors is not None else sparse_factor(A).solve(g))
             return step if np.all(np.isfinite(step)) else None
         c = sla.cho_factor(H + np.diag(damp), check_finite=False)
@@ -275,7 +398,8 @@ def levenberg_marquardt(fun: Callable[[np.ndarray], np.ndarray],
 
     ``fun`` returns normalised residuals, shape (m,); ``jac`` their Jacobian,
     sparse or dense (m, n); or ``normal(x, e, w)`` returns ``(J^T W J, J^T W e)``
-    directly (faster for structured problems).  ``mask`` (bool, shape (m,))
+    directly (faster for structured problems; ``J^T W J`` dense, sparse, or a
+    :class:`NormalOperator`).  ``mask`` (bool, shape (m,))
     excludes residuals (rejected outliers).  ``robust`` (bool, shape (m,)): the
     residuals the Huber loss (threshold ``huber_k``) applies to, default all; the
     others are plain least squares (weight 1).  Converged when a step is below
@@ -303,7 +427,7 @@ def levenberg_marquardt(fun: Callable[[np.ndarray], np.ndarray],
             Jw = sp.diags(w) @ J if sp.issparse(J) else J * w[:, None]
             H = (J.T @ Jw).toarray() if sp.issparse(J) else J.T @ Jw
             g = Jw.T @ e
-        sparse = sp.issparse(H)
+        sparse = sp.issparse(H) or isinstance(H, NormalOperator)
         d = (H.diagonal() if sparse else np.diag(H)).copy()
         d[d <= 0] = 1.0
         improved = False

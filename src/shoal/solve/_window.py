@@ -38,7 +38,7 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
 
-from shoal.solve._kernels import HAVE_NUMBA, accumulate_normal
+from shoal.solve._kernels import HAVE_NUMBA, accumulate_normal, mirror_lower
 from shoal.solve.epochs import Epochs
 
 __all__ = ["SensorNoise", "Window", "make_window"]
@@ -370,17 +370,17 @@ class Window:
         """CSC structure of ``H`` (every block's entries and the diagonal) and each entry's slot."""
         if not hasattr(self, "_spat"):
             nx = self.n_x
-            keys, sizes = [], []
+            rows, widths, sizes = [], [], []
             for bi, (c, v) in enumerate(blocks):
                 if self.n_prior and bi == len(blocks) - 1:
-                    c0 = c[0]
-                    k = (c0[None, :] * nx + c0[:, None]).ravel()    # (row i, col j) at [i, j] -> col-major key
-                else:
-                    k = (c[:, None, :] * nx + c[:, :, None]).ravel()  # product [r, i, j]: row c_i, col c_j
-                keys.append(k)
-                sizes.append(k.size)
-            keys.append(np.arange(nx) * (nx + 1))
-            indptr, row, nnz, inv = _csc_pattern(np.concatenate(keys), nx)
+                    c = c[:1]    # the prior's products are those of one row of all node-0 columns
+                rows.append(c.ravel())
+                widths.append(np.full(len(c), c.shape[1], np.int64))
+                sizes.append(len(c) * c.shape[1] ** 2)
+            rows.append(np.arange(nx))             # the diagonal: one-column rows
+            widths.append(np.ones(nx, np.int64))
+            row_ptr = np.concatenate([[0], np.cumsum(np.concatenate(widths))])
+            indptr, row, nnz, inv = _csc_pattern_rows(row_ptr, np.concatenate(rows), nx)
             slots = np.split(inv, np.cumsum(sizes))[:len(blocks)]
             object.__setattr__(self, "_spat", (indptr, row, nnz, slots))
             object.__setattr__(self, "_sdiag", inv[-nx:].copy())   # slot of each diagonal entry (keys appended last)
@@ -410,6 +410,64 @@ class Window:
         H.has_sorted_indices = True      # the pattern's rows are sorted within each column
         H._shoal_diag = self._sdiag      # where the diagonal is stored (read by _lsq.add_diagonal)
         return H, g
+
+    def normal_operator(self, x: np.ndarray, e: np.ndarray, w: np.ndarray):
+        """:meth:`normal_equations` for the LM solver: the sparse ``H`` as a
+        :class:`~shoal.solve._lsq.NormalOperator` (products from the Jacobian's row blocks and the
+        prior's dense block, by BLAS ``symv``: half the memory of a ``gemv``; the diagonal; the
+        matrix assembled only when a factor is made).
+
+        ``g`` is the same as :meth:`normal_equations`' (the same sums in the same order); a
+        product ``H @ v`` equals the assembled matrix's to rounding.  Dense problems: as
+        :meth:`normal_equations`.
+        """
+        if not self.is_sparse:
+            return self.normal_equations(x, e, w)
+        from shoal.solve._lsq import NormalOperator
+        nx = self.n_x
+        blocks = self._blocks(x)
+        self._sparse_pattern(blocks)
+        g = np.zeros(nx)
+        diag = np.zeros(nx)
+        parts, prior = [], None
+        start = 0
+        for bi, (c, v) in enumerate(blocks):
+            m = len(c)
+            ww = w[start:start + m]
+            ee = e[start:start + m]
+            start += m
+            vw = v * ww[:, None]
+            if self.n_prior and bi == len(blocks) - 1:
+                cc = c[0]
+                G = self._prior_gram(v, ww)
+                np.add.at(g, cc, vw.T @ ee)
+                diag += np.bincount(cc, weights=np.diag(G), minlength=nx)
+                prior = (cc, np.asfortranarray(G.T))   # symmetric: BLAS symv reads one triangle, no copy
+                continue
+            g += np.bincount(c.ravel(), weights=(vw * ee[:, None]).ravel(), minlength=nx)
+            diag += np.bincount(c.ravel(), weights=(vw * v).ravel(), minlength=nx)
+            parts.append((np.ascontiguousarray(c, np.int64), np.ascontiguousarray(vw), np.ascontiguousarray(v)))
+
+        def matvec(p):
+            y = np.zeros(nx)
+            for c, vw, v in parts:
+                _rows_matvec(y, c, vw, v, p)
+            if prior is not None:
+                cc, Gt = prior
+                y += np.bincount(cc, weights=sla.blas.dsymv(1.0, Gt, p[cc], lower=0), minlength=nx)
+            return y
+
+        return NormalOperator((nx, nx), diag, matvec, lambda: self._normal_sparse(x, e, w)[0],
+                              self._sparse_key(), self._spat[2]), g
+
+    def _sparse_key(self):
+        """:func:`shoal.solve._lsq._pattern_key` of the assembled sparse ``H`` (cached per window)."""
+        if not hasattr(self, "_skey"):
+            from shoal.solve._lsq import _pattern_key
+            indptr, indices, nnz, _ = self._spat
+            A = sp.csc_matrix((np.zeros(nnz), indices, indptr), shape=(self.n_x, self.n_x))   # as _normal_sparse builds it
+            object.__setattr__(self, "_skey", _pattern_key(A))
+        return self._skey
 
     def robust_rows(self) -> np.ndarray:
         """Residuals the Huber loss applies to: all but the first-node prior's rows.
@@ -581,17 +639,24 @@ def marginal_prior(win: Window, x: np.ndarray, keep: np.ndarray) -> tuple[np.nda
     if win.n_prior:
         Hmm[:2 * n, :2 * n] += _prior_info(win)
     try:   # Hmm is positive definite (node 0's odometry terms): Schur complement by Cholesky
-        C = np.linalg.cholesky(Hmm)
-        Wk = sla.solve_triangular(C, Hmk, lower=True, check_finite=False)
-        # Hkk - Wk^T Wk by BLAS syrk (one triangle: half the products of a gemm), then mirrored
-        R = sla.blas.dsyrk(-1.0, Wk.T, beta=1.0, c=Hkk.T, trans=0, lower=1)
-        Lt = np.tril(R)
-        Lam = Lt + np.tril(Lt, -1).T
+        Lam = _schur_dense(Hmm, Hmk, Hkk)
     except np.linalg.LinAlgError:
         Lam = Hkk - Hmk.T @ np.linalg.solve(Hmm, Hmk)
         Lam = 0.5 * (Lam + Lam.T)
     mu = P[:, 1] - P[win.origin, 1]
     return win.robots.copy(), Lam, mu
+
+
+def _schur_dense(Hmm: np.ndarray, Hmk: np.ndarray, Hkk: np.ndarray) -> np.ndarray:
+    """``Hkk - Hmk^T Hmm^-1 Hmk`` by Cholesky, one triangular solve and BLAS syrk (symmetric result).
+
+    Raises ``np.linalg.LinAlgError`` when ``Hmm`` is not positive definite.
+    """
+    C = np.linalg.cholesky(Hmm)
+    Wk = sla.solve_triangular(C, Hmk, lower=True, check_finite=False)
+    # Hkk - Wk^T Wk by BLAS syrk (one triangle: half the products of a gemm), then mirrored
+    R = sla.blas.dsyrk(-1.0, Wk.T, beta=1.0, c=Hkk.T, trans=0, lower=1)
+    return mirror_lower(R)
 
 
 def _prior_info(win: Window) -> np.ndarray:
@@ -651,26 +716,46 @@ def prior_for(win: Window, robots: np.ndarray, Lam: np.ndarray, mu: np.ndarray) 
     if drop_old.size:
         dv = np.stack([2 * drop_old, 2 * drop_old + 1], axis=1).ravel()
         A = Lam[np.ix_(kv, kv)] - Lam[np.ix_(kv, dv)] @ _solve_psd(Lam[np.ix_(dv, dv)], Lam[np.ix_(dv, kv)])
-    else:
-        A = Lam[np.ix_(kv, kv)]
+        A = 0.5 * (A + A.T)
+    else:   # the prior's robots in the prior's order (tracking the same robots): the matrix itself, no copy
+        A = Lam if np.array_equal(kv, np.arange(len(Lam))) else Lam[np.ix_(kv, kv)]
+        A = A if _is_symmetric(A) else 0.5 * (A + A.T)
     n = win.n
     new = np.array([j for j, _ in common])
     nv_ = np.stack([2 * new, 2 * new + 1], axis=1).ravel()
-    Lc, Gc = _prior_root(0.5 * (A + A.T))
-    L = np.zeros((len(Lc), 2 * n))
-    L[:, nv_] = Lc
+    Lc, Gc = _prior_root(A)
+    prefix = np.array_equal(nv_, np.arange(len(nv_)))   # the common robots first, in order (joiners after)
+    if prefix and len(nv_) == 2 * n:
+        L = Lc
+    else:
+        L = np.zeros((len(Lc), 2 * n))
+        if prefix:
+            L[:, :len(nv_)] = Lc
+        else:
+            L[:, nv_] = Lc
     m = np.zeros((n, 2))
     m[new] = mu[keep_old] - mu[gl[int(win.robots[win.origin])]] if int(win.robots[win.origin]) in gl else mu[keep_old]
     out = win.with_prior(L, m)
     # the normal matrix's prior block v^T v (origin columns zeroed, Window._prior_gram) is L^T L,
     # known here without the (2n, k, 2n) product
-    G = np.zeros((2 * n, 2 * n))
-    G[np.ix_(nv_, nv_)] = Gc
+    if prefix and len(nv_) == 2 * n:
+        G = Gc
+    else:
+        G = np.zeros((2 * n, 2 * n))
+        if prefix:
+            G[:len(nv_), :len(nv_)] = Gc
+        else:
+            G[np.ix_(nv_, nv_)] = Gc
     oc = [2 * win.origin, 2 * win.origin + 1]
     G[oc, :] = 0.0
     G[:, oc] = 0.0
     object.__setattr__(out, "_pgram", G)
     return out
+
+
+def _is_symmetric(A: np.ndarray) -> bool:
+    """Whether square ``A`` equals its transpose exactly (then ``0.5 * (A + A.T)`` is ``A`` itself)."""
+    return bool(np.array_equal(A, A.T))
 
 
 #: Relative threshold below which an eigenvalue of the prior's information is taken as zero
@@ -746,6 +831,22 @@ def _csc_pattern(keys: np.ndarray, nx: int):
     return indptr, row.astype(np.int64), len(uk), inv.astype(np.int64).ravel()
 
 
+def _row_keys(row_ptr: np.ndarray, cols: np.ndarray, nx: int) -> np.ndarray:
+    """The keys ``col * nx + row`` of every row's products ``[r, i, j]`` (row ``c_i``, column ``c_j``), in order."""
+    out = []
+    for r in range(len(row_ptr) - 1):
+        c = cols[row_ptr[r]:row_ptr[r + 1]]
+        out.append((c[None, :] * nx + c[:, None]).ravel())
+    return np.concatenate(out) if out else np.zeros(0, np.int64)
+
+
+def _csc_pattern_rows(row_ptr: np.ndarray, cols: np.ndarray, nx: int):
+    """:func:`_csc_pattern` of the products of Jacobian rows: row ``r`` has the columns
+    ``cols[row_ptr[r]:row_ptr[r + 1]]`` and its products ``[i, j]`` (row ``c_i``, column ``c_j``)
+    are the keys, row after row (numpy reference: the keys spelled out)."""
+    return _csc_pattern(_row_keys(row_ptr, cols, nx), nx)
+
+
 def _scatter_add(data: np.ndarray, slots: np.ndarray, vals: np.ndarray) -> None:
     """``data[slots] += vals`` with repeated slots summed (numpy reference of the kernel)."""
     data += np.bincount(slots, weights=vals, minlength=len(data))
@@ -754,6 +855,12 @@ def _scatter_add(data: np.ndarray, slots: np.ndarray, vals: np.ndarray) -> None:
 def _scatter_outer(data: np.ndarray, slots: np.ndarray, vw: np.ndarray, v: np.ndarray) -> None:
     """``data[slots] += (vw[:, :, None] * v[:, None, :]).ravel()`` (row-block products into CSC slots)."""
     data += np.bincount(slots, weights=(vw[:, :, None] * v[:, None, :]).ravel(), minlength=len(data))
+
+
+def _rows_matvec(y: np.ndarray, c: np.ndarray, vw: np.ndarray, v: np.ndarray, p: np.ndarray) -> None:
+    """``y += sum_r vw_r (v_r . p[c_r])`` scattered at ``c_r``: a row block's ``J^T W J p`` (numpy reference)."""
+    s = np.sum(v * p[c], axis=1)
+    y += np.bincount(c.ravel(), weights=(vw * s[:, None]).ravel(), minlength=len(y))
 
 
 # ---------------------------------------------------------------------------------------
@@ -810,6 +917,95 @@ if HAVE_NUMBA:  # pragma: no branch
         return _csc_pattern_kernel(np.ascontiguousarray(keys, np.int64), int(nx))
 
     @numba.njit(cache=True, nogil=True)
+    def _csc_pattern_rows_kernel(row_ptr, cols, nx):
+        nrow = len(row_ptr) - 1
+        kptr = np.zeros(nrow + 1, np.int64)      # row r's keys start at kptr[r] (w^2 products per row)
+        for r in range(nrow):
+            w = row_ptr[r + 1] - row_ptr[r]
+            kptr[r + 1] = kptr[r] + w * w
+        K = kptr[nrow]
+        istart = np.zeros(nx + 1, np.int64)      # each column's incidences (row, position in the row)
+        for p in range(len(cols)):
+            istart[cols[p] + 1] += 1
+        for c in range(nx):
+            istart[c + 1] += istart[c]
+        pos = istart[:-1].copy()
+        inc_row = np.empty(len(cols), np.int64)
+        inc_pos = np.empty(len(cols), np.int64)
+        for r in range(nrow):
+            for p in range(row_ptr[r], row_ptr[r + 1]):
+                c = cols[p]
+                inc_row[pos[c]] = r
+                inc_pos[pos[c]] = p - row_ptr[r]
+                pos[c] += 1
+        indptr = np.zeros(nx + 1, np.int64)
+        indices = np.empty(K, np.int64)
+        slots = np.empty(K, np.int64)
+        mark = np.full(nx, -1, np.int64)
+        loc = np.empty(nx, np.int64)
+        tmp = np.empty(nx, np.int64)
+        # the widest row (a dense prior block): its distinct columns, sorted once, are merged into
+        # every column it touches instead of being sorted again there
+        wide = 0
+        for r in range(nrow):
+            if row_ptr[r + 1] - row_ptr[r] > row_ptr[wide + 1] - row_ptr[wide]:
+                wide = r
+        u0 = np.unique(cols[row_ptr[wide]:row_ptr[wide + 1]]) if nrow else np.zeros(0, np.int64)
+        nnz = 0
+        for c in range(nx):
+            dense = False
+            for t in range(istart[c], istart[c + 1]):
+                if inc_row[t] == wide:
+                    dense = True
+            if dense:
+                for q in range(len(u0)):
+                    mark[u0[q]] = c
+            m = 0
+            for t in range(istart[c], istart[c + 1]):   # the column's rows: every column of its incident rows
+                r = inc_row[t]
+                if dense and r == wide:
+                    continue
+                for p in range(row_ptr[r], row_ptr[r + 1]):
+                    rr = cols[p]
+                    if mark[rr] != c:
+                        mark[rr] = c
+                        tmp[m] = rr
+                        m += 1
+            rws = np.sort(tmp[:m])
+            if dense:                                    # merge the two sorted lists
+                a = 0
+                b = 0
+                t = 0
+                while a < len(u0) or b < m:
+                    if b >= m or (a < len(u0) and u0[a] < rws[b]):
+                        indices[nnz + t] = u0[a]
+                        a += 1
+                    else:
+                        indices[nnz + t] = rws[b]
+                        b += 1
+                    t += 1
+                m = t
+            else:
+                for t in range(m):
+                    indices[nnz + t] = rws[t]
+            for t in range(m):
+                loc[indices[nnz + t]] = nnz + t
+            for t in range(istart[c], istart[c + 1]):   # the slots of products [r, i, j] with c_j = c
+                r = inc_row[t]
+                j = inc_pos[t]
+                w = row_ptr[r + 1] - row_ptr[r]
+                base = kptr[r] + j
+                for i in range(w):
+                    slots[base + i * w] = loc[cols[row_ptr[r] + i]]
+            nnz += m
+            indptr[c + 1] = nnz
+        return indptr, indices[:nnz].copy(), nnz, slots
+
+    def _csc_pattern_rows(row_ptr, cols, nx):  # noqa: F811
+        return _csc_pattern_rows_kernel(np.ascontiguousarray(row_ptr, np.int64), np.ascontiguousarray(cols, np.int64),
+                                        int(nx))
+
+    @numba.njit(cache=True, nogil=True)
     def _scatter_outer(data, slots, vw, v):  # noqa: F811
         m, k = v.shape
         p = 0
@@ -819,6 +1015,16 @@ if HAVE_NUMBA:  # pragma: no branch
                 for j in range(k):
                     data[slots[p]] += a * v[r, j]
                     p += 1
+
+    @numba.njit(cache=True, nogil=True)
+    def _rows_matvec(y, c, vw, v, p):  # noqa: F811
+        m, k = v.shape
+        for r in range(m):
+            s = 0.0
+            for i in range(k):
+                s += v[r, i] * p[c[r, i]]
+            for i in range(k):
+                y[c[r, i]] += vw[r, i] * s
 
     @numba.njit(cache=True, nogil=True)
     def _range_residuals(P, a, ma, wa, dlta, b, mb, wb, dltb, dz, r, sig, out):
