@@ -34,7 +34,7 @@ Positions are relative to the chosen origin robot, as everywhere in shoal.
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
@@ -93,6 +93,22 @@ class SwarmOptions:
         every 5th cycle above.
     covariance_full_unknowns : int
         See ``covariance_every``.
+    joint_common_heading_deg : float or None
+        Prior std (deg) of the common heading offset per interval
+        (``SensorNoise.sigma_common_heading_deg``) in the joint window of the
+        whole merged swarm and its track; None: the clusters' own
+        (``opts.noise``, 2 deg by default).  Each cluster's Method 1 run keeps
+        the clusters' value.  With 2 deg the joint window hardly knows its
+        rotation beyond that prior (reported 0.8 deg at the 4th cycle of 200
+        robots): its cost is so flat in the rotation that the fit ends where
+        the merge started it, i.e. at the origin's cluster's rotation (seed 15
+        of ``examples/sparse200.toml``: 1.7 deg off at the first commit, started
+        1.7 deg further off it ends 3.1 deg off at the same chi-square).  The
+        simulator's flocks of the sparse scenarios have a common heading error
+        of 0.17-0.27 deg RMS per 4 s interval at 200 robots, 0.44-0.50 deg at 60
+        (dead-reckoned against true displacements; the 20-robot default
+        scenario's is 2.4 deg); 0.5 deg covers both.  docs/bounds.md ("where
+        the merged 200-robot swarm loses its accuracy") has the figures.
     """
 
     min_pair_frac: float = 0.3
@@ -107,6 +123,7 @@ class SwarmOptions:
     flip_d_min_m: float = 0.5
     covariance_every: int = 0
     covariance_full_unknowns: int = 5000
+    joint_common_heading_deg: float | None = 0.5
 
 
 # ---------------------------------------------------------------------------------------
@@ -483,6 +500,8 @@ def solve_swarm(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions(),
     """
     n = ep.n_robots
     has_motion = ep.has_speed()
+    jnoise = opts.noise if swarm.joint_common_heading_deg is None else \
+        replace(opts.noise, sigma_common_heading_deg=float(swarm.joint_common_heading_deg))
     ncyc = min(ep.n_cycles, swarm.graph_cycles)
     counts = pair_counts(ep, 0, ncyc - 1)
     clusters = cluster_range_graph(counts, origin, min_count=max(1, int(np.ceil(swarm.min_pair_frac * ncyc))),
@@ -546,7 +565,7 @@ def solve_swarm(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions(),
         # 1. tracking the merged swarm: warm start; robots not in it join from their clusters
         if track is not None:
             stay = _trackable(ep, track.win.robots, origin, k0, k)
-            P_old = _shift(ep, track, make_window(ep, stay, origin, k0, k, noise=opts.noise))
+            P_old = _shift(ep, track, make_window(ep, stay, origin, k0, k, noise=jnoise))
             oi_s = int(np.flatnonzero(stay == origin)[0])
             end = np.full((n, 2), np.nan)
             end[stay] = P_old[:, -1] - P_old[oi_s, -1]
@@ -573,7 +592,7 @@ def solve_swarm(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions(),
             carried: list = []   # the track's marginal prior, computed once per cycle
 
             def start(robots):
-                fw = make_window(ep, robots, origin, k0, k, noise=opts.noise)
+                fw = make_window(ep, robots, origin, k0, k, noise=jnoise)
                 if opts.carry_prior and k0 == track.win.cycles[0] + 1:
                     if not carried:
                         carried.append(marginal_prior(track.win, track.fit.x, track.fit.keep))
@@ -611,7 +630,7 @@ def solve_swarm(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions(),
             placed = np.flatnonzero(np.all(np.isfinite(merged), axis=1))
             robots = np.array([origin] + [int(j) for j in placed if j != origin], np.int64)
             if len(robots) >= 3:
-                fwin = make_window(ep, robots, origin, k0, k, noise=opts.noise)
+                fwin = make_window(ep, robots, origin, k0, k, noise=jnoise)
                 X = merged[robots]
                 P0 = X[:, None, :] + fwin.drn - fwin.drn[:, -1:, :]
                 P0 = P0 - P0[0, 0]
@@ -621,19 +640,27 @@ def solve_swarm(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions(),
                 if f.passed:
                     rs = rotation_std(fwin, f, _normal_matrix(fwin, f))
                     end = f.P[:, -1] - f.P[fwin.origin, -1]
-                    moved = float(np.sqrt(np.mean(np.sum((end - X) ** 2, axis=1))))
+                    # how far the refinement moved the merged configuration: its shape (after the best
+                    # rotation and translation) and, apart, its rotation.  The merge keeps the origin's
+                    # cluster's rotation, which the whole swarm's ranges and dead reckoning correct: over
+                    # 250 m, 1 deg is 2 m RMS, a better estimate of the same configuration, not another one.
+                    mv = rigid_align(X, end, allow_reflection=False)
+                    moved, turned = mv.rms_m, float(np.rad2deg(mv.angle))
                     if rs > np.deg2rad(opts.max_rotation_std_deg):
                         notes.append(f"joint refinement: rotation std {np.rad2deg(rs):.1f} deg > "
                                      f"{opts.max_rotation_std_deg} deg; waiting")
                     elif moved > 2 * opts.consistency_tol_m:
-                        notes.append(f"joint refinement moved the merged configuration by {moved:.2f} m RMS; "
-                                     "not committed")
+                        notes.append(f"joint refinement moved the merged configuration's shape by {moved:.2f} m "
+                                     "RMS; not committed")
+                    elif abs(turned) > swarm.max_merge_rotation_deg:
+                        notes.append(f"joint refinement turned the merged configuration by {turned:.1f} deg "
+                                     f"(> {swarm.max_merge_rotation_deg:g} deg); not committed")
                     else:
                         fit = f
                         rot_std = rs
                         notes.append(f"joint refinement of {fwin.n} robots fits (chi-square {f.chi2:.1f}, "
                                      f"dof {f.dof}, {f.n_rejected} ranges rejected, rotation std "
-                                     f"{np.rad2deg(rs):.2f} deg)")
+                                     f"{np.rad2deg(rs):.2f} deg, turned the merge by {turned:+.2f} deg)")
                 else:
                     notes.append(f"joint refinement does not fit ({f.message})")
         positions = np.full((n, 2), np.nan)
