@@ -427,3 +427,53 @@ def test_the_clusters_runs_are_not_left_on_the_log(sparse_log):
     for x, y in zip(a.cycles, b.cycles):
         assert x.status == y.status and x.message == y.message
         assert np.array_equal(x.positions, y.positions, equal_nan=True)
+
+
+# ---------------------------------------------------------------------------------------- the joint rotation
+
+
+def _rotation_error_deg(res, sol, c):
+    from shoal.geometry import rigid_align
+    ok = c.robot_status == "unique"
+    tr = res.positions_at(np.full(len(sol.ids), c.t), sol.ids)[:, :2]
+    tr = tr - tr[int(np.searchsorted(sol.ids, sol.origin))]
+    return float(np.rad2deg(rigid_align(c.positions[ok], tr[ok]).angle))
+
+
+def test_the_joint_refinement_finds_its_own_rotation_not_the_merges():
+    """The merged swarm starts at the origin's cluster's rotation; the joint window must correct it.
+
+    The origin's cluster is turned by +-3 deg before the merge (every other cluster follows it, within
+    the 5 deg a merge allows).  The whole swarm's ranges and dead reckoning fix the rotation better than
+    one cluster: the first commit must come at the same cycle, at the same rotation from both starts,
+    close to the truth.  With the clusters' 2 deg common-heading prior in the joint window
+    (``joint_common_heading_deg=None``) its cost is so flat in the rotation that it stayed near the
+    start (-0.72 against +0.12 deg on this log); and the "moved" check, when it measured positions, not
+    the shape, refused the turn back (3 deg over ~150 m is more than 2 m RMS).  (On a log cut after 3
+    cycles the first commit still depends on the start, -0.99 against -0.31 deg: the fit stops on the
+    relative cost decrease before the rotation has converged; here, and on 200 robots by the 3rd cycle,
+    within 0.02 deg.)
+    """
+    from pathlib import Path
+
+    from threadpoolctl import threadpool_limits
+
+    from shoal.sim import load_scenario, simulate
+    from shoal.solve import build_epochs
+    from shoal.solve.swarm import solve_swarm
+
+    sc = load_scenario(Path(__file__).resolve().parents[1] / "examples" / "sparse60.toml")
+    res = simulate(sc.with_updates(duration_s=24.0), rng=1)
+    first, rot = {}, {}
+    for deg in (0.0, 3.0, -3.0):
+        R = rotation_matrix(np.deg2rad(deg))
+        with threadpool_limits(limits=1, user_api="blas"):
+            sol = solve_swarm(build_epochs(res.heartbeats), 0,
+                              cluster_hook=lambda ci, k, X: X @ R.T if ci == 0 else X)
+        first[deg] = sol.first_unique_cycle
+        c = sol.cycles[first[deg]]
+        assert "joint refinement" in c.message and "turned the merge" in c.message, c.message
+        rot[deg] = _rotation_error_deg(res, sol, c)
+    assert first[3.0] == first[-3.0] == first[0.0]
+    assert abs(rot[3.0] - rot[-3.0]) < 0.1 and abs(rot[3.0] - rot[0.0]) < 0.1, rot
+    assert abs(rot[0.0]) < 0.5, rot
