@@ -14,6 +14,10 @@ cycle (cycle index >= 3) of every robot but the origin:
   translation) per cycle -- the configuration's shape, without the common
   rotation that only the compass and speed logs can fix (and the origin's
   own error, common to every row);
+* ``trans_rmse_m`` (summary ``pooled_trans_rmse_m``): the same after the best
+  translation only (the origin's own error, common to every row, taken out);
+  ``scaled_shape_rmse_m``: the shape after the best scale too (a range scale,
+  i.e. a sound speed, off), ``scale_ppm`` the median best scale - 1 (ppm);
 * ``mirror``: cycles where a committed configuration is a mirror image
   (the mirror-image fit to the truth beats the proper one by 1 m RMS or more);
 * ``wrong``: cycles committed more than ``--wrong-m`` RMS off the truth.
@@ -114,7 +118,8 @@ def _score(seed, res, sol, scale, dt, first_cycle, wrong_m):
 
     oi = int(np.searchsorted(sol.ids, sol.origin))
     n_rows = n_comm = 0
-    se = se_shape = 0.0
+    se = se_shape = se_trans = se_scaled = 0.0
+    scales = []
     mirror = wrong = 0
     per_cycle = []   # (cycle, committed rows, sse north, rotation error deg, reported rotation std deg)
     for c in sol.cycles:
@@ -134,6 +139,11 @@ def _score(seed, res, sol, scale, dt, first_cycle, wrong_m):
         P, T = c.positions[ok], tr[ok]
         prop = rigid_align(P, T)           # shape: after the best rotation and translation
         se_shape += float(np.sum((prop.apply(P) - T) ** 2))
+        se_trans += float(np.sum((P - P.mean(axis=0) - (T - T.mean(axis=0))) ** 2))   # the origin's own error out
+        Q, Tc = prop.apply(P) - T.mean(axis=0), T - T.mean(axis=0)   # and the scale (a sound speed off)
+        sc_ = float(np.sum(Q * Tc) / np.sum(Q * Q))
+        se_scaled += float(np.sum((sc_ * Q - Tc) ** 2))
+        scales.append(sc_)
         mir = rigid_align(reflect(P), T)
         if mir.rms_m + 1.0 <= prop.rms_m:
             mirror += 1
@@ -146,7 +156,11 @@ def _score(seed, res, sol, scale, dt, first_cycle, wrong_m):
             "committed": n_comm / max(n_rows, 1),
             "rmse_m": float(np.sqrt(se / n_comm)) if n_comm else float("nan"),
             "shape_rmse_m": float(np.sqrt(se_shape / n_comm)) if n_comm else float("nan"),
-            "sse": se, "sse_shape": se_shape, "mirror_cycles": mirror, "wrong_cycles": wrong,
+            "trans_rmse_m": float(np.sqrt(se_trans / n_comm)) if n_comm else float("nan"),
+            "scaled_shape_rmse_m": float(np.sqrt(se_scaled / n_comm)) if n_comm else float("nan"),
+            "scale_ppm": float(1e6 * (np.median(scales) - 1.0)) if scales else float("nan"),
+            "sse": se, "sse_shape": se_shape, "sse_trans": se_trans, "sse_scaled": se_scaled,
+            "mirror_cycles": mirror, "wrong_cycles": wrong,
             "solve_s": dt, "s_per_cycle": dt / max(len(sol.cycles), 1),
             "first_unique_cycle": sol.first_unique_cycle, "per_cycle": per_cycle, "range_scale": scale}
 
@@ -181,7 +195,7 @@ def main(argv=None):
         with ProcessPoolExecutor(a.jobs) as ex:
             rows = list(ex.map(run_seed, seeds, *args))
     print(f"{'seed':>5} {'clusters':>8} {'unique@':>7} {'committed':>9} {'rmse_m':>7} {'shape_m':>7} "
-          f"{'mirror':>6} {'wrong':>5} {'s/cycle':>7}", flush=True)
+          f"{'trans_m':>7} {'scl_ppm':>7} {'mirror':>6} {'wrong':>5} {'s/cycle':>7}", flush=True)
 
     def show(r):
         fu = "-" if r["first_unique_cycle"] is None else r["first_unique_cycle"]
@@ -192,7 +206,7 @@ def main(argv=None):
         extra = "" if not sc else (f"  scale {sc['scale']:.5f} +/- {sc['std']:.5f} (true {sc['true_scale']:.5f})"
                                    if sc["status"] == "estimated" else f"  scale {sc['status']}")
         print(f"{r['seed']:>5} {r['clusters']:>8} {fu:>7} {r['committed']:>9.3f} {r['rmse_m']:>7.3f} "
-              f"{r['shape_rmse_m']:>7.3f} {r['mirror_cycles']:>6} {r['wrong_cycles']:>5} {r['s_per_cycle']:>7.3f}"
+              f"{r['shape_rmse_m']:>7.3f} {r['trans_rmse_m']:>7.3f} {r['scale_ppm']:>7.0f} {r['mirror_cycles']:>6} {r['wrong_cycles']:>5} {r['s_per_cycle']:>7.3f}"
               + extra, flush=True)
 
     if a.jobs > 1:
@@ -213,6 +227,10 @@ def main(argv=None):
                                                       default=float("nan"))),
         "pooled_rmse_m": float(np.sqrt(sum(r["sse"] for r in rows) / max(n_comm, 1))),
         "pooled_shape_rmse_m": float(np.sqrt(sum(r["sse_shape"] for r in rows) / max(n_comm, 1))),
+        "pooled_trans_rmse_m": float(np.sqrt(sum(r.get("sse_trans", 0.0) for r in rows) / max(n_comm, 1))),
+        "pooled_scaled_shape_rmse_m": float(np.sqrt(sum(r.get("sse_scaled", 0.0) for r in rows) / max(n_comm, 1))),
+        "worst_seed_rmse_m": max(((r["rmse_m"], r["seed"]) for r in rows if np.isfinite(r["rmse_m"])),
+                                 default=(float("nan"), None)),
         "mirror_cycles": int(sum(r["mirror_cycles"] for r in rows)),
         "wrong_cycles": int(sum(r["wrong_cycles"] for r in rows)),
         "mean_s_per_cycle": float(np.nanmean([r["s_per_cycle"] for r in rows])),
