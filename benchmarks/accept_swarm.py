@@ -32,7 +32,12 @@ from the committed windows and re-solve the rescaled log:
 ``window=8``), ``--noise FIELD=VALUE`` (the solver's ``SensorNoise``),
 ``--set SECTION.FIELD=VALUE`` (the scenario).  docs/bounds.md has the table.
 
+``--common-heading`` only prints the flock's true common heading error per
+interval (:func:`common_heading_error`), what the solver's common-heading
+prior stands for.
+
 Run:  python benchmarks/accept_swarm.py --scenario examples/sparse60.toml --seeds 20 [--jobs 1] [--json OUT]
+      python benchmarks/accept_swarm.py --scenario examples/sparse200.toml --seeds 5 --cycles 10 --common-heading
       python benchmarks/accept_swarm.py --seeds 20 --cycles 15 --jobs 1 --opt window=8 --sound-speed correct
 """
 
@@ -165,6 +170,39 @@ def _score(seed, res, sol, scale, dt, first_cycle, wrong_m):
             "first_unique_cycle": sol.first_unique_cycle, "per_cycle": per_cycle, "range_scale": scale}
 
 
+def common_heading_error(scenario: str, seed: int, cycles: int, updates: dict | None = None) -> dict:
+    """The flock's common heading error per cycle interval: dead reckoning against the true motion.
+
+    Per interval between consecutive cycle boundaries (from the 2nd), the rotation (deg) that best maps
+    every robot's dead-reckoned displacement (``Epochs.dead_reckon``: heading and speed linear between
+    heartbeats, as the solver takes them) onto its true displacement: ``abs`` on the displacements as
+    they are, ``rel`` on them less their mean over the swarm (what the ranges see).  This is what the
+    solver's common-heading prior (``SensorNoise.sigma_common_heading_deg``) stands for.
+    """
+    from shoal.sim import load_scenario, simulate
+    from shoal.solve import build_epochs
+
+    sc = load_scenario(scenario).with_updates(duration_s=4.0 * cycles, **(updates or {}))
+    res = simulate(sc, rng=seed)
+    ep = build_epochs(res.heartbeats)
+    n = ep.n_robots
+    b = ep.boundaries[1:cycles]
+
+    def angle(u, v):
+        return float(np.rad2deg(np.arctan2(np.sum(u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]), np.sum(u * v))))
+
+    out = {"abs": [], "rel": []}
+    for t0, t1 in zip(b[:-1], b[1:]):
+        d = ep.dead_reckon(np.arange(n)[:, None], np.array([t0, t1])[None, :])
+        dd = d[:, 1] - d[:, 0]
+        tr = res.positions_at(np.full(n, t1), ep.ids)[:, :2] - res.positions_at(np.full(n, t0), ep.ids)[:, :2]
+        ok = np.all(np.isfinite(dd), axis=1)
+        dd, tr = dd[ok], tr[ok]
+        out["abs"].append(angle(dd, tr))
+        out["rel"].append(angle(dd - dd.mean(axis=0), tr - tr.mean(axis=0)))
+    return out
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default="examples/sparse60.toml")
@@ -184,9 +222,23 @@ def main(argv=None):
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                     help="a scenario override (repeatable), e.g. acoustics.sound_speed_model=constant")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--common-heading", action="store_true",
+                    help="only print the flock's true common heading error per interval (common_heading_error)")
     a = ap.parse_args(argv)
     seeds = list(range(a.first_seed, a.first_seed + a.seeds))
     nz, up, op = _parse_kv(a.noise), _parse_kv(a.set), _parse_kv(a.opt)
+    if a.common_heading:
+        allv = {"abs": [], "rel": []}
+        for s in seeds:
+            ch = common_heading_error(a.scenario, s, a.cycles, up)
+            for k in allv:
+                allv[k] += ch[k]
+            print(f"seed {s}: abs " + " ".join(f"{v:+.2f}" for v in ch["abs"]) + " | rel "
+                  + " ".join(f"{v:+.2f}" for v in ch["rel"]) + " deg", flush=True)
+        print(json.dumps({"scenario": a.scenario, "seeds": len(seeds), "intervals": len(allv["abs"]),
+                          "rms_abs_deg": float(np.sqrt(np.mean(np.square(allv["abs"])))),
+                          "rms_rel_deg": float(np.sqrt(np.mean(np.square(allv["rel"]))))}))
+        return
     args = ([a.scenario] * len(seeds), [a.cycles] * len(seeds), [a.wrong_m] * len(seeds),
             [a.first_cycle] * len(seeds), [a.sound_speed] * len(seeds), [nz] * len(seeds), [up] * len(seeds),
             [op] * len(seeds))
