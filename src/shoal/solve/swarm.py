@@ -20,7 +20,9 @@ is solved in pieces:
    mirror from a rotation, or when they do not agree (RMS / largest residual).
 4. **Joint refinement**: one window fit of the whole merged swarm (all ranges
    between every pair, odometry, the fixed-lag prior while tracking), tested
-   by chi-square like any candidate; once committed it is tracked, warm
+   by chi-square like any candidate, with its own common-heading prior
+   (``SwarmOptions.joint_common_heading_deg``) so that the whole swarm, not
+   the origin's cluster, fixes the rotation; once committed it is tracked, warm
    started, cycle by cycle, and the clusters only serve to bring in robots
    not yet placed or to start again when the track is lost.
 5. **Uniqueness per robot** (:func:`shoal.geometry.rigidity.flip_risk`): a
@@ -105,10 +107,13 @@ class SwarmOptions:
         of ``examples/sparse200.toml``: 1.7 deg off at the first commit, started
         1.7 deg further off it ends 3.1 deg off at the same chi-square).  The
         simulator's flocks of the sparse scenarios have a common heading error
-        of 0.17-0.27 deg RMS per 4 s interval at 200 robots, 0.44-0.50 deg at 60
-        (dead-reckoned against true displacements; the 20-robot default
-        scenario's is 2.4 deg); 0.5 deg covers both.  docs/bounds.md ("where
-        the merged 200-robot swarm loses its accuracy") has the figures.
+        of 0.18 deg RMS per 4 s interval at 200 robots, 0.40 deg at 60
+        (dead-reckoned against true displacements, ``benchmarks/accept_swarm.py
+        --common-heading``); 0.5 deg covers both.  It is a property of the
+        motion, not of the swarm's size: the 20-robot default scenario's flock
+        turns together (2.55 deg), and a swarm moving like that needs None (or
+        a larger value), or its joint rotation std is overconfident.  docs/bounds.md ("#5: where
+        the merged 200-robot swarm lost its accuracy") has the figures.
     """
 
     min_pair_frac: float = 0.3
