@@ -18,6 +18,9 @@ cycle (cycle index >= 3) of every robot but the origin:
   translation only (the origin's own error, common to every row, taken out);
   ``scaled_shape_rmse_m``: the shape after the best scale too (a range scale,
   i.e. a sound speed, off), ``scale_ppm`` the median best scale - 1 (ppm);
+  ``shape_p99_m`` / ``shape_max_m``: the 99th percentile and the largest
+  single row's error after the best rigid motion (a badly placed robot shows
+  here, not in an RMS);
 * ``mirror``: cycles where a committed configuration is a mirror image
   (the mirror-image fit to the truth beats the proper one by 1 m RMS or more);
 * ``wrong``: cycles committed more than ``--wrong-m`` RMS off the truth.
@@ -125,6 +128,7 @@ def _score(seed, res, sol, scale, dt, first_cycle, wrong_m):
     n_rows = n_comm = 0
     se = se_shape = se_trans = se_scaled = 0.0
     scales = []
+    row_shape = []   # per committed row: its error after the cycle's best rigid motion
     mirror = wrong = 0
     per_cycle = []   # (cycle, committed rows, sse north, rotation error deg, reported rotation std deg)
     for c in sol.cycles:
@@ -144,6 +148,7 @@ def _score(seed, res, sol, scale, dt, first_cycle, wrong_m):
         P, T = c.positions[ok], tr[ok]
         prop = rigid_align(P, T)           # shape: after the best rotation and translation
         se_shape += float(np.sum((prop.apply(P) - T) ** 2))
+        row_shape.append(np.linalg.norm(prop.apply(P) - T, axis=1))
         se_trans += float(np.sum((P - P.mean(axis=0) - (T - T.mean(axis=0))) ** 2))   # the origin's own error out
         Q, Tc = prop.apply(P) - T.mean(axis=0), T - T.mean(axis=0)   # and the scale (a sound speed off)
         sc_ = float(np.sum(Q * Tc) / np.sum(Q * Q))
@@ -164,6 +169,8 @@ def _score(seed, res, sol, scale, dt, first_cycle, wrong_m):
             "trans_rmse_m": float(np.sqrt(se_trans / n_comm)) if n_comm else float("nan"),
             "scaled_shape_rmse_m": float(np.sqrt(se_scaled / n_comm)) if n_comm else float("nan"),
             "scale_ppm": float(1e6 * (np.median(scales) - 1.0)) if scales else float("nan"),
+            "shape_p99_m": float(np.percentile(np.concatenate(row_shape), 99)) if row_shape else float("nan"),
+            "shape_max_m": float(np.max(np.concatenate(row_shape))) if row_shape else float("nan"),
             "sse": se, "sse_shape": se_shape, "sse_trans": se_trans, "sse_scaled": se_scaled,
             "mirror_cycles": mirror, "wrong_cycles": wrong,
             "solve_s": dt, "s_per_cycle": dt / max(len(sol.cycles), 1),
@@ -281,6 +288,8 @@ def main(argv=None):
         "pooled_shape_rmse_m": float(np.sqrt(sum(r["sse_shape"] for r in rows) / max(n_comm, 1))),
         "pooled_trans_rmse_m": float(np.sqrt(sum(r.get("sse_trans", 0.0) for r in rows) / max(n_comm, 1))),
         "pooled_scaled_shape_rmse_m": float(np.sqrt(sum(r.get("sse_scaled", 0.0) for r in rows) / max(n_comm, 1))),
+        "shape_p99_max_m": max((r.get("shape_p99_m", float("nan")) for r in rows), default=float("nan")),
+        "shape_max_m": max((r.get("shape_max_m", float("nan")) for r in rows), default=float("nan")),
         "worst_seed_rmse_m": max(((r["rmse_m"], r["seed"]) for r in rows if np.isfinite(r["rmse_m"])),
                                  default=(float("nan"), None)),
         "mirror_cycles": int(sum(r["mirror_cycles"] for r in rows)),
