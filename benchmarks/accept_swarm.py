@@ -14,6 +14,13 @@ cycle (cycle index >= 3) of every robot but the origin:
   translation) per cycle -- the configuration's shape, without the common
   rotation that only the compass and speed logs can fix (and the origin's
   own error, common to every row);
+* ``trans_rmse_m`` (summary ``pooled_trans_rmse_m``): the same after the best
+  translation only (the origin's own error, common to every row, taken out);
+  ``scaled_shape_rmse_m``: the shape after the best scale too (a range scale,
+  i.e. a sound speed, off), ``scale_ppm`` the median best scale - 1 (ppm);
+  ``shape_p99_m`` / ``shape_max_m``: the 99th percentile and the largest
+  single row's error after the best rigid motion (a badly placed robot shows
+  here, not in an RMS);
 * ``mirror``: cycles where a committed configuration is a mirror image
   (the mirror-image fit to the truth beats the proper one by 1 m RMS or more);
 * ``wrong``: cycles committed more than ``--wrong-m`` RMS off the truth.
@@ -28,7 +35,12 @@ from the committed windows and re-solve the rescaled log:
 ``window=8``), ``--noise FIELD=VALUE`` (the solver's ``SensorNoise``),
 ``--set SECTION.FIELD=VALUE`` (the scenario).  docs/bounds.md has the table.
 
+``--common-heading`` only prints the flock's true common heading error per
+interval (:func:`common_heading_error`), what the solver's common-heading
+prior stands for.
+
 Run:  python benchmarks/accept_swarm.py --scenario examples/sparse60.toml --seeds 20 [--jobs 1] [--json OUT]
+      python benchmarks/accept_swarm.py --scenario examples/sparse200.toml --seeds 5 --cycles 10 --common-heading
       python benchmarks/accept_swarm.py --seeds 20 --cycles 15 --jobs 1 --opt window=8 --sound-speed correct
 """
 
@@ -114,7 +126,9 @@ def _score(seed, res, sol, scale, dt, first_cycle, wrong_m):
 
     oi = int(np.searchsorted(sol.ids, sol.origin))
     n_rows = n_comm = 0
-    se = se_shape = 0.0
+    se = se_shape = se_trans = se_scaled = 0.0
+    scales = []
+    row_shape = []   # per committed row: its error after the cycle's best rigid motion
     mirror = wrong = 0
     per_cycle = []   # (cycle, committed rows, sse north, rotation error deg, reported rotation std deg)
     for c in sol.cycles:
@@ -134,6 +148,12 @@ def _score(seed, res, sol, scale, dt, first_cycle, wrong_m):
         P, T = c.positions[ok], tr[ok]
         prop = rigid_align(P, T)           # shape: after the best rotation and translation
         se_shape += float(np.sum((prop.apply(P) - T) ** 2))
+        row_shape.append(np.linalg.norm(prop.apply(P) - T, axis=1))
+        se_trans += float(np.sum((P - P.mean(axis=0) - (T - T.mean(axis=0))) ** 2))   # the origin's own error out
+        Q, Tc = prop.apply(P) - T.mean(axis=0), T - T.mean(axis=0)   # and the scale (a sound speed off)
+        sc_ = float(np.sum(Q * Tc) / np.sum(Q * Q))
+        se_scaled += float(np.sum((sc_ * Q - Tc) ** 2))
+        scales.append(sc_)
         mir = rigid_align(reflect(P), T)
         if mir.rms_m + 1.0 <= prop.rms_m:
             mirror += 1
@@ -146,9 +166,48 @@ def _score(seed, res, sol, scale, dt, first_cycle, wrong_m):
             "committed": n_comm / max(n_rows, 1),
             "rmse_m": float(np.sqrt(se / n_comm)) if n_comm else float("nan"),
             "shape_rmse_m": float(np.sqrt(se_shape / n_comm)) if n_comm else float("nan"),
-            "sse": se, "sse_shape": se_shape, "mirror_cycles": mirror, "wrong_cycles": wrong,
+            "trans_rmse_m": float(np.sqrt(se_trans / n_comm)) if n_comm else float("nan"),
+            "scaled_shape_rmse_m": float(np.sqrt(se_scaled / n_comm)) if n_comm else float("nan"),
+            "scale_ppm": float(1e6 * (np.median(scales) - 1.0)) if scales else float("nan"),
+            "shape_p99_m": float(np.percentile(np.concatenate(row_shape), 99)) if row_shape else float("nan"),
+            "shape_max_m": float(np.max(np.concatenate(row_shape))) if row_shape else float("nan"),
+            "sse": se, "sse_shape": se_shape, "sse_trans": se_trans, "sse_scaled": se_scaled,
+            "mirror_cycles": mirror, "wrong_cycles": wrong,
             "solve_s": dt, "s_per_cycle": dt / max(len(sol.cycles), 1),
             "first_unique_cycle": sol.first_unique_cycle, "per_cycle": per_cycle, "range_scale": scale}
+
+
+def common_heading_error(scenario: str, seed: int, cycles: int, updates: dict | None = None) -> dict:
+    """The flock's common heading error per cycle interval: dead reckoning against the true motion.
+
+    Per interval between consecutive cycle boundaries (from the 2nd), the rotation (deg) that best maps
+    every robot's dead-reckoned displacement (``Epochs.dead_reckon``: heading and speed linear between
+    heartbeats, as the solver takes them) onto its true displacement: ``abs`` on the displacements as
+    they are, ``rel`` on them less their mean over the swarm (what the ranges see).  This is what the
+    solver's common-heading prior (``SensorNoise.sigma_common_heading_deg``) stands for.
+    """
+    from shoal.sim import load_scenario, simulate
+    from shoal.solve import build_epochs
+
+    sc = load_scenario(scenario).with_updates(duration_s=4.0 * cycles, **(updates or {}))
+    res = simulate(sc, rng=seed)
+    ep = build_epochs(res.heartbeats)
+    n = ep.n_robots
+    b = ep.boundaries[1:cycles]
+
+    def angle(u, v):
+        return float(np.rad2deg(np.arctan2(np.sum(u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]), np.sum(u * v))))
+
+    out = {"abs": [], "rel": []}
+    for t0, t1 in zip(b[:-1], b[1:]):
+        d = ep.dead_reckon(np.arange(n)[:, None], np.array([t0, t1])[None, :])
+        dd = d[:, 1] - d[:, 0]
+        tr = res.positions_at(np.full(n, t1), ep.ids)[:, :2] - res.positions_at(np.full(n, t0), ep.ids)[:, :2]
+        ok = np.all(np.isfinite(dd), axis=1)
+        dd, tr = dd[ok], tr[ok]
+        out["abs"].append(angle(dd, tr))
+        out["rel"].append(angle(dd - dd.mean(axis=0), tr - tr.mean(axis=0)))
+    return out
 
 
 def main(argv=None):
@@ -170,9 +229,23 @@ def main(argv=None):
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                     help="a scenario override (repeatable), e.g. acoustics.sound_speed_model=constant")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--common-heading", action="store_true",
+                    help="only print the flock's true common heading error per interval (common_heading_error)")
     a = ap.parse_args(argv)
     seeds = list(range(a.first_seed, a.first_seed + a.seeds))
     nz, up, op = _parse_kv(a.noise), _parse_kv(a.set), _parse_kv(a.opt)
+    if a.common_heading:
+        allv = {"abs": [], "rel": []}
+        for s in seeds:
+            ch = common_heading_error(a.scenario, s, a.cycles, up)
+            for k in allv:
+                allv[k] += ch[k]
+            print(f"seed {s}: abs " + " ".join(f"{v:+.2f}" for v in ch["abs"]) + " | rel "
+                  + " ".join(f"{v:+.2f}" for v in ch["rel"]) + " deg", flush=True)
+        print(json.dumps({"scenario": a.scenario, "seeds": len(seeds), "intervals": len(allv["abs"]),
+                          "rms_abs_deg": float(np.sqrt(np.mean(np.square(allv["abs"])))),
+                          "rms_rel_deg": float(np.sqrt(np.mean(np.square(allv["rel"]))))}))
+        return
     args = ([a.scenario] * len(seeds), [a.cycles] * len(seeds), [a.wrong_m] * len(seeds),
             [a.first_cycle] * len(seeds), [a.sound_speed] * len(seeds), [nz] * len(seeds), [up] * len(seeds),
             [op] * len(seeds))
@@ -181,7 +254,7 @@ def main(argv=None):
         with ProcessPoolExecutor(a.jobs) as ex:
             rows = list(ex.map(run_seed, seeds, *args))
     print(f"{'seed':>5} {'clusters':>8} {'unique@':>7} {'committed':>9} {'rmse_m':>7} {'shape_m':>7} "
-          f"{'mirror':>6} {'wrong':>5} {'s/cycle':>7}", flush=True)
+          f"{'trans_m':>7} {'scl_ppm':>7} {'mirror':>6} {'wrong':>5} {'s/cycle':>7}", flush=True)
 
     def show(r):
         fu = "-" if r["first_unique_cycle"] is None else r["first_unique_cycle"]
@@ -192,7 +265,7 @@ def main(argv=None):
         extra = "" if not sc else (f"  scale {sc['scale']:.5f} +/- {sc['std']:.5f} (true {sc['true_scale']:.5f})"
                                    if sc["status"] == "estimated" else f"  scale {sc['status']}")
         print(f"{r['seed']:>5} {r['clusters']:>8} {fu:>7} {r['committed']:>9.3f} {r['rmse_m']:>7.3f} "
-              f"{r['shape_rmse_m']:>7.3f} {r['mirror_cycles']:>6} {r['wrong_cycles']:>5} {r['s_per_cycle']:>7.3f}"
+              f"{r['shape_rmse_m']:>7.3f} {r['trans_rmse_m']:>7.3f} {r['scale_ppm']:>7.0f} {r['mirror_cycles']:>6} {r['wrong_cycles']:>5} {r['s_per_cycle']:>7.3f}"
               + extra, flush=True)
 
     if a.jobs > 1:
@@ -213,6 +286,12 @@ def main(argv=None):
                                                       default=float("nan"))),
         "pooled_rmse_m": float(np.sqrt(sum(r["sse"] for r in rows) / max(n_comm, 1))),
         "pooled_shape_rmse_m": float(np.sqrt(sum(r["sse_shape"] for r in rows) / max(n_comm, 1))),
+        "pooled_trans_rmse_m": float(np.sqrt(sum(r.get("sse_trans", 0.0) for r in rows) / max(n_comm, 1))),
+        "pooled_scaled_shape_rmse_m": float(np.sqrt(sum(r.get("sse_scaled", 0.0) for r in rows) / max(n_comm, 1))),
+        "shape_p99_max_m": max((r.get("shape_p99_m", float("nan")) for r in rows), default=float("nan")),
+        "shape_max_m": max((r.get("shape_max_m", float("nan")) for r in rows), default=float("nan")),
+        "worst_seed_rmse_m": max(((r["rmse_m"], r["seed"]) for r in rows if np.isfinite(r["rmse_m"])),
+                                 default=(float("nan"), None)),
         "mirror_cycles": int(sum(r["mirror_cycles"] for r in rows)),
         "wrong_cycles": int(sum(r["wrong_cycles"] for r in rows)),
         "mean_s_per_cycle": float(np.nanmean([r["s_per_cycle"] for r in rows])),
