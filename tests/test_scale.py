@@ -108,6 +108,14 @@ def test_marginal_inverse_by_one_cholmod_factor_equals_the_dense_inverse(prior_w
         assert C.shape == (len(cols), len(cols)) and np.array_equal(C, C.T)
         assert np.allclose(C, ref, rtol=1e-8, atol=1e-10 * np.abs(ref).max())
     assert L.marginal_inverse(H, np.array([3, 3])) is None              # repeated columns
+    with pytest.raises(ValueError, match=r"columns must lie in \[0, "):
+        L.marginal_inverse(H, np.array([-1, 0]))
+    # the nested-dissection ordering (used from NESDIS_MIN_UNKNOWNS on) gives the same block
+    monkeypatch.setattr(L, "NESDIS_MIN_UNKNOWNS", 1)
+    assert L._ordering(H.shape[0]) == "nesdis"
+    assert np.allclose(L.marginal_inverse(H, last), Hinv[np.ix_(last, last)], rtol=1e-8,
+                       atol=1e-10 * np.abs(Hinv).max())
+    assert isinstance(L.sparse_factor(H), L._Cholmod)
     assert L.marginal_inverse(sp.csc_matrix(np.array([[1.0, 2.0], [2.0, 1.0]])), np.array([1])) is None
     monkeypatch.setattr(L, "USE_CHOLMOD", False)
     assert L.marginal_inverse(H, last) is None

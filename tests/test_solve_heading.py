@@ -99,17 +99,22 @@ def test_options_are_checked_with_the_bad_value():
     with pytest.raises(ValueError, match="'window' parameter"):
         HeadingOptions(window=0)
     for bad in ({"sigma_range_m": 0.0}, {"sigma_heading_deg": float("nan")}, {"consistency_tol_m": -1.0},
-                {"cross_sigma_mps": -0.01}, {"min_commit_dof": -1}, {"max_rotation_std_deg": "2"},
-                {"max_rotation_std_deg": -1.0}):
+                {"cross_sigma_mps": -0.01}, {"min_commit_dof": -1}, {"max_rotation_std_deg": -1.0}):
         (name, value), = bad.items()
         with pytest.raises(ValueError, match=f"'{name}' parameter of solve must be .* Got {value!r} instead"):
             HeadingOptions(**bad)
+    with pytest.raises(TypeError, match="'max_rotation_std_deg' parameter of solve must be a number. Got '2'"):
+        HeadingOptions(max_rotation_std_deg="2")
+    with pytest.raises(TypeError, match="'min_commit_dof' parameter of solve must be an int. Got True"):
+        HeadingOptions(min_commit_dof=True)
     with pytest.raises(ValueError, match="'start_speeds_mps' parameter .* non-empty tuple of speeds"):
         HeadingOptions(start_speeds_mps=())
     with pytest.raises(ValueError, match="'small_window_speeds_mps' parameter .* v_max_mps"):
         HeadingOptions(small_window_speeds_mps=(0.3, 5.0))
     # the limits themselves are accepted: no cross-track unknowns, no uniform small-window guesses
     HeadingOptions(cross_sigma_mps=0.0, speed_change_sigma_mps=0.0, small_window_uniform_mps=())
+    HeadingOptions(small_window_robots=0, small_window_speeds_mps=(), sigma_range_m=np.float32(0.2),
+                   min_commit_dof=np.int64(4))
 
 
 def test_auto_picks_the_heading_method_without_speed():

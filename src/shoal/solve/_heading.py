@@ -44,6 +44,7 @@ through water is recovered (:attr:`HeadingCycleEstimate.speed_mps`).
 
 from __future__ import annotations
 
+import numbers
 import time
 from dataclasses import asdict, dataclass, field, replace
 
@@ -245,26 +246,35 @@ class HeadingOptions:
                 raise ValueError(f"The {name!r} parameter of solve must be an int >= {lo}. Got {v!r} instead.")
         for name in ("min_commit_dof", "extend_stage"):
             v = getattr(self, name)
-            if not (isinstance(v, int) and not isinstance(v, bool) and v >= 0):
+            if not (isinstance(v, numbers.Integral) and not isinstance(v, bool)):
+                raise TypeError(f"The {name!r} parameter of solve must be an int. Got {v!r} instead.")
+            if v < 0:
                 raise ValueError(f"The {name!r} parameter of solve must be an int >= 0. Got {v!r} instead.")
-        for name in ("v_max_mps", "sigma_range_m", "sigma_depth_m", "sigma_heading_deg", "nominal_speed_mps",
-                     "bound_tol_mps", "cluster_tol_m", "commit_extent_m", "consistency_tol_m"):
+        positive = ("v_max_mps", "sigma_range_m", "sigma_depth_m", "sigma_heading_deg", "nominal_speed_mps",
+                    "bound_tol_mps", "cluster_tol_m", "commit_extent_m", "consistency_tol_m")
+        for name in positive + ("range_scale_frac", "cross_sigma_mps", "compass_bias_deg", "speed_change_sigma_mps",
+                                "max_rotation_std_deg", "max_rotation_shift_m", "min_motion_m", "close_robots_m"):
             v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
-                raise ValueError(f"The {name!r} parameter of solve must be a finite number > 0. Got {v!r} instead.")
-        for name in ("range_scale_frac", "cross_sigma_mps", "compass_bias_deg", "speed_change_sigma_mps",
-                     "max_rotation_std_deg", "max_rotation_shift_m", "min_motion_m", "close_robots_m"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
-                raise ValueError(f"The {name!r} parameter of solve must be a finite number >= 0. Got {v!r} instead.")
-        for name, may_be_empty in (("start_speeds_mps", False), ("small_window_speeds_mps", False),
+            if not _is_real(v):
+                raise TypeError(f"The {name!r} parameter of solve must be a number. Got {v!r} instead.")
+            if not (np.isfinite(v) and (v > 0 if name in positive else v >= 0)):
+                raise ValueError(f"The {name!r} parameter of solve must be a finite number "
+                                 f"{'> 0' if name in positive else '>= 0'}. Got {v!r} instead.")
+        # the per-robot patterns' speeds matter only where the patterns are on (small_window_robots > 0)
+        for name, may_be_empty in (("start_speeds_mps", False),
+                                   ("small_window_speeds_mps", self.small_window_robots == 0),
                                    ("small_window_uniform_mps", True)):
             v = getattr(self, name)
             ok = isinstance(v, (tuple, list)) and (may_be_empty or len(v) > 0) and all(
-                isinstance(s, (int, float)) and np.isfinite(s) and 0 < s <= self.v_max_mps for s in v)
+                _is_real(s) and np.isfinite(s) and 0 < s <= self.v_max_mps for s in v)
             if not ok:
                 raise ValueError(f"The {name!r} parameter of solve must be a {'' if may_be_empty else 'non-empty '}"
                                  f"tuple of speeds in (0, v_max_mps = {self.v_max_mps:g}] m/s. Got {v!r} instead.")
+
+
+def _is_real(v) -> bool:
+    """A real number (numpy scalars included), not a bool."""
+    return isinstance(v, numbers.Real) and not isinstance(v, (bool, np.bool_))
 
 
 @dataclass(frozen=True)

@@ -17,6 +17,8 @@ checks that this solver and ``least_squares`` reach the same minimum.
 
 from __future__ import annotations
 
+import functools
+
 from dataclasses import dataclass
 from typing import Callable
 
@@ -72,7 +74,7 @@ def sparse_factor(A: sp.spmatrix):
     """Factorise a sparse symmetric positive (semi-)definite matrix; ``.solve(b)`` solves it.
 
     With the optional extra ``cholmod`` (scikit-sparse) installed: CHOLMOD's
-    supernodal Cholesky (its default fill-reducing ordering), whose dense
+    supernodal Cholesky (fill-reducing ordering: :func:`_ordering`), whose dense
     BLAS-3 kernels factor the fixed-lag prior's dense block ~8x faster than
     SuperLU (1000 robots: 0.6 s against 5 s; ``benchmarks/bench_swarm.py
     --prior-cost``).  Otherwise, or when CHOLMOD finds the matrix not
@@ -141,9 +143,17 @@ def marginal_inverse(H: sp.spmatrix, cols: np.ndarray) -> np.ndarray | None:
     (the last node's 2000 columns of 10002): ~1.7 s against 4.7 s for
     :func:`shoal.solve._fit._last_node_cov_blocks`.  None when CHOLMOD is
     not available or declines (then the caller takes another route).
+
+    ``H`` must store both triangles (the reordering moves entries across the
+    diagonal, so a lower-only matrix would give wrong numbers, not an error);
+    ``cols`` are indices in ``[0, n)``, without repeats.  The result is in
+    the units of ``H^-1`` (m^2 for position unknowns of a window whose
+    residuals are normalised by their sigmas).
     """
     cols = np.asarray(cols, np.int64)
     n, m = H.shape[0], len(cols)
+    if m and (cols.min() < 0 or cols.max() >= n):
+        raise ValueError(f"marginal_inverse: columns must lie in [0, {n}); got {cols.min()}..{cols.max()}")
     if m == 0 or len(np.unique(cols)) != m:
         return None
 
@@ -186,8 +196,18 @@ NESDIS_MIN_UNKNOWNS = 4000
 
 
 def _ordering(n: int) -> str:
-    """CHOLMOD's fill-reducing ordering for a matrix of ``n`` unknowns (see ``NESDIS_MIN_UNKNOWNS``)."""
-    return "nesdis" if n >= NESDIS_MIN_UNKNOWNS else "default"
+    """CHOLMOD's fill-reducing ordering for a matrix of ``n`` unknowns (see ``NESDIS_MIN_UNKNOWNS``).
+
+    ``"default"`` when this CHOLMOD was built without nested dissection (METIS/CAMD), which would
+    otherwise make every large factorisation fail and fall back, silently, to SuperLU.
+    """
+    return "nesdis" if n >= NESDIS_MIN_UNKNOWNS and _has_nesdis() else "default"
+
+
+@functools.lru_cache(maxsize=1)
+def _has_nesdis() -> bool:
+    """Whether the installed CHOLMOD can order by nested dissection (probed once on a 2 x 2 matrix)."""
+    return bool(_cholmod(lambda cm: cm.analyze(sp.identity(2, format="csc"), ordering_method="nesdis") is not None))
 
 
 def sparse_backend() -> str:
@@ -244,7 +264,7 @@ def pcg_budget(A: sp.spmatrix) -> int:
 
     A fresh factor of a large normal matrix with the fixed-lag prior's dense
     block costs a few hundred preconditioned iterations (1000 robots: 5.5 s
-    against ~24 ms per iteration; 200 robots: 0.13 s against ~2 ms), so the
+    against ~9 ms per iteration with CHOLMOD's nested-dissection factor; 200 robots: 0.13 s against ~2 ms), so the
     budget grows with the matrix's non-zeros: 30 up to ~1.2 M, at most 150.
     Only the cost changes: CG either reaches the tolerance or a fresh factor is made.
     """
