@@ -206,8 +206,17 @@ def _ordering(n: int) -> str:
 
 @functools.lru_cache(maxsize=1)
 def _has_nesdis() -> bool:
-    """Whether the installed CHOLMOD can order by nested dissection (probed once on a 2 x 2 matrix)."""
-    return bool(_cholmod(lambda cm: cm.analyze(sp.identity(2, format="csc"), ordering_method="nesdis") is not None))
+    """Whether the installed CHOLMOD can order by nested dissection (probed once on a 2 x 2 matrix,
+    whatever ``USE_CHOLMOD`` says at the time)."""
+    try:
+        import sksparse.cholmod as cm
+    except ImportError:
+        return False
+    try:
+        cm.analyze(sp.identity(2, format="csc"), ordering_method="nesdis")
+    except (cm.CholmodError, ValueError):
+        return False
+    return True
 
 
 def sparse_backend() -> str:
