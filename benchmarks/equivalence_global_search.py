@@ -39,7 +39,8 @@ import numpy as np
 def main(argv=None):
     from shoal.solve._fit import FitOptions
     from shoal.solve._heading import HeadingOptions
-    from shoal.solve.global_search import PRUNE_FACTOR, compare_routes, random_sync_case
+    from shoal.solve.global_search import (PRUNE_FACTOR, compare_routes, global_search, grid_picks,
+                                          random_sync_case)
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", type=int, default=100)
@@ -57,7 +58,12 @@ def main(argv=None):
                     help="instead: the generic known-answer case of tests/test_global_search.py at this window sigma")
     ap.add_argument("--save-global", metavar="FILE", help="store the grid states polished in every case (pickle)")
     ap.add_argument("--load-global", metavar="FILE", help="reuse the stored grid states (no grid search)")
+    ap.add_argument("--grid-only", action="store_true",
+                    help="with --save-global: only search the grid and store its states (no polishing, no "
+                         "multi-start, nothing compared); a later --load-global run compares")
     a = ap.parse_args(argv)
+    if a.grid_only and not a.save_global:
+        ap.error("--grid-only needs --save-global")
     stored, key = {}, (a.robots, a.range_epochs, a.grid, a.prune_factor, a.merge, a.merge_slack, a.rigid,
                        a.shape_grid)
     if a.load_global:
@@ -91,6 +97,17 @@ def main(argv=None):
             continue
         if a.load_global and case not in stored:
             raise SystemExit(f"equivalence_global_search: error: {a.load_global}: case {case} not stored")
+        if a.grid_only:
+            tg = time.perf_counter()
+            g = global_search(w, grid_m=a.grid, chi2_alpha=opts.fit.chi2_alpha, prune_factor=a.prune_factor,
+                              merge_m=a.merge, merge_slack=a.merge_slack, rigid_shape=a.rigid,
+                              shape_grid_m=a.shape_grid, threads=a.threads)
+            stored[case] = (tuple(grid_picks(w, g)), g.truncated, time.perf_counter() - tg)
+            with open(a.save_global, "wb") as fh:
+                pickle.dump({"key": key, "cases": stored}, fh)
+            print(f"case {case:3d}  grid states {g.states_per_step}  picks {len(stored[case][0])}  "
+                  f"{stored[case][2]:.1f} s{'  TRUNCATED' if g.truncated else ''}", flush=True)
+            continue
         c = compare_routes(w, p, opts, grid_m=a.grid, merge_m=a.merge, merge_slack=a.merge_slack,
                            rigid_shape=a.rigid, shape_grid_m=a.shape_grid, prune_factor=a.prune_factor,
                            truth=q, threads=a.threads, grid_picks=stored.get(case))
@@ -115,6 +132,9 @@ def main(argv=None):
               f"{c.truth_global}, multi-start {c.truth_ms}  polished {c.n_polished}  "
               f"{c.grid_s:.1f}+{c.ms_s:.1f} s{'  TRUNCATED' if c.truncated else ''}{'' if c.agree else '  <--'}",
               flush=True)
+    if a.grid_only:
+        print(f"grid states of {a.cases} cases stored in {a.save_global}; {time.perf_counter() - t0:.0f} s")
+        return
     print(f"{n} cases ({a.robots} robots, {a.range_epochs} range epochs per interval, grid {a.grid} m, prune factor "
           f"{a.prune_factor}): counts agree in {agree} / {n}; global candidates missed by the multi-start: {missed} "
           f"({mis_uns} of them not local minima); multi-start candidates not found by the global search: "
