@@ -5,7 +5,7 @@ Each case (``shoal.solve.global_search.random_sync_case``, seed 2026 as in
 4 s, exact ranges at ``--range-epochs`` epochs per interval (default 1: at the
 nodes; a 3-robot window needs 2 to have degrees of freedom), window range sigma =
 the grid (default 0.2 m).  The global search prunes at ``--prune-factor`` (default
-1.5) times the acceptance limit and is polished with the multi-start's own fit,
+``PRUNE_FACTOR``, 2) times the acceptance limit and is polished with the multi-start's own fit,
 settling and chi-square test (``refine``); the multi-start is the solver's
 (``starts`` + ``multistart``, default rotations and speed guesses), without Huber
 loss or outlier rejection for both.  Prints one line per case and a summary:
@@ -20,7 +20,7 @@ again (the polishing, settling and the multi-start are rerun: for changes to tho
 from the same grid-search code and the same case arguments, which are checked).
 
 Run:  python benchmarks/equivalence_global_search.py [--cases 100] [--first 0] [--robots 4] [--range-epochs 1]
-      [--grid 0.2] [--prune-factor 1.5] [--generic SIGMA] [--save-global FILE | --load-global FILE]
+      [--grid 0.2] [--prune-factor 2] [--generic SIGMA] [--save-global FILE | --load-global FILE]
 """
 
 from __future__ import annotations

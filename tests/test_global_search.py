@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from shoal.solve._fit import FitOptions
-from shoal.solve._heading import HeadingOptions, multistart, starts
+from shoal.solve._heading import HeadingOptions, multistart, soft_deformation, start_shapes, starts
 from shoal.solve.global_search import (HAVE_NUMBA, compare_routes, global_search, random_sync_case, refine,
                                        sync_case)
 
@@ -171,7 +171,85 @@ def test_small_windows_get_per_robot_speed_patterns():
     assert len(speed_patterns(3, HeadingOptions(small_window_robots=0))) == 1
     w, p = random_sync_case(np.random.default_rng(1), n=3, sigma_range_m=0.3, range_epochs=2)
     n_rot = sum(2 * r for r, _ in pats)
-    assert len(starts(w, p - p[0], o)) == n_rot
+    assert len(starts(w, p - p[0], o)) == n_rot * len(start_shapes(w, p - p[0], o))
+
+
+def _case(k):
+    rng = np.random.default_rng(2026)
+    for _ in range(k + 1):
+        w, p, q = random_sync_case(rng, n=3, sigma_range_m=0.3, range_epochs=2, return_truth=True)
+    return w, p, q
+
+
+def _pair_ranges(X):
+    i, j = np.triu_indices(len(X), 1)
+    return np.linalg.norm(X[i] - X[j], axis=1)
+
+
+def test_near_collinear_small_windows_also_start_from_deformed_shapes():
+    # case 86 of the 100-case run: robots 0, 1, 2 nearly in line (17.7 + 12.7 m against 30.0 m), so
+    # changing the three ranges by one sigma (0.3 m) can bend the triangle by a metre and more
+    o = HeadingOptions()
+    w, p, _ = _case(86)
+    X0 = p - p[0]
+    S = start_shapes(w, X0, o)
+    assert len(S) == 3 and np.allclose(S[0], X0)
+    for Y in S[1:]:
+        # each deformed shape: its ranges changed by at most one sigma (root sum of squares; one to first
+        # order), a robot moved >= 0.5 m
+        dr = _pair_ranges(Y) - _pair_ranges(X0)
+        assert 0.1 < np.sqrt(np.sum(dr ** 2)) <= 0.3 * (1 + 1e-6)
+        assert np.max(np.linalg.norm(Y - X0 - (Y - X0).mean(axis=0), axis=1)) > 0.5
+        assert Y[0] == pytest.approx([0.0, 0.0])
+    assert len(starts(w, X0, o)) == 3 * len(starts(w, X0, HeadingOptions(small_window_flex_sigmas=0.0)))
+    # a well-conditioned triangle (case 1: one sigma moves no robot by 0.5 m) and a 5-robot window: no more
+    w1, p1, _ = _case(1)
+    assert len(start_shapes(w1, p1 - p1[0], o)) == 1
+    w5, p5 = random_sync_case(np.random.default_rng(3), n=5, sigma_range_m=0.3)
+    assert len(start_shapes(w5, p5 - p5[0], o)) == 1
+    # the deformation is the rigidity matrix's softest one: it moves no robot for a rigid motion
+    v = soft_deformation(X0, 0.3)
+    assert abs(np.sum(v[:, 0])) + abs(np.sum(v[:, 1])) < 1e-9          # orthogonal to the translations
+
+
+def test_deformed_starts_reach_a_minimum_the_rigid_start_shape_misses():
+    # case 86: a settled minimum at chi-square 0.86 (2.85 m from the truth) whose first node is bent
+    # about 1.3 m from the start shape; no start from the rigid start shape reached it
+    from shoal.solve._heading import fit_heading
+    w, p, _ = _case(86)
+    rigid = multistart(w, starts(w, p - p[0], HeadingOptions(small_window_flex_sigmas=0.0, cross_sigma_mps=0.0,
+                                                              speed_change_sigma_mps=0.0, fit=EXACT_FIT)), OPTS)[0]
+    flexed = _ms(w, p)
+    new = [c for c in flexed if all(_rms(_q(c), _q(r)) > 1.0 for r in rigid)]
+    assert len(new) >= 1
+    for c in new:                                    # each new one is a local minimum that passes the test
+        f = fit_heading(w, c.fit.x, EXACT_FIT, max_iter=400)
+        assert c.fit.passed and _rms(_q(c), f.P[:, -1] - f.P[0, -1]) < 0.05
+    for r in rigid:                                  # and nothing is lost
+        assert any(_rms(_q(c), _q(r)) <= 1.0 for c in flexed)
+
+
+def test_settling_continues_a_fit_down_a_flat_valley():
+    # case 6 of the 100-case run: the exact solution lies in a valley whose flattest direction has
+    # curvature 4e-6 (J^T J); a fit started 8 m down it stops metres away.  Four continuations (the
+    # earlier cap) left such fits part-way down and counted them as extra candidates; now it settles.
+    from shoal.solve._heading import fit_heading, settle_fit
+    w, p, q = _case(6)
+    X = p - p[0]
+    U = np.zeros((w.n, w.M, 2))
+    U[..., 0] = 0.6
+    f0 = settle_fit(w, fit_heading(w, w.pack(X, U), EXACT_FIT), EXACT_FIT)
+    assert f0.converged and f0.chi2 < 1e-12 and _rms(f0.P[:, -1] - f0.P[0, -1], q) < 1e-3    # the truth
+    H, _ = w.normal_equations(f0.x, w.residuals(f0.x), w.range_mask(f0.keep))
+    ev, V = np.linalg.eigh(H)
+    assert ev[0] < 1e-4
+    slid = []
+    for sg in (1.0, -1.0):
+        f = fit_heading(w, f0.x + sg * 8.0 * V[:, 0], EXACT_FIT)
+        g = settle_fit(w, f, EXACT_FIT)
+        assert g.converged and _rms(g.P[:, -1] - g.P[0, -1], q) < 0.01, sg
+        slid.append(_rms(f.P[:, -1] - f.P[0, -1], q))
+    assert max(slid) > 1.0                           # the plain fit did stop on the slope
 
 
 def test_sync_case_range_epochs_add_ranges_not_unknowns():

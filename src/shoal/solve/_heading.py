@@ -103,6 +103,21 @@ class HeadingOptions:
         Small windows only: further speed guesses for all robots alike, at
         ``n_rotations`` rotations (0.2 m/s: a minimum with one robot stopped
         and the others slow was reached from it, not from the patterns).
+    small_window_flex_sigmas : float
+        Small windows only: the start shape is also deformed along its
+        softest deformation (:func:`soft_deformation`: the one the start
+        shape's pairwise ranges determine least) by this many range sigmas,
+        either way, and both deformed shapes get every start the start shape
+        gets (0: never); that many sigmas to first order, and never more in
+        the actual ranges.  In a near-collinear triangle a deformation that
+        changes the ranges by one sigma moves a robot by metres, and minima
+        at such flexed first nodes were reached from no start of the rigid
+        start shape (3-robot case 86 of the equivalence run,
+        ``docs/method2.md``).
+    small_window_flex_min_m : float
+        ...only when that deformation moves some robot by at least this
+        (m); a well-conditioned shape, whose ranges hold it to a fraction of
+        a metre, gets no deformed starts.
     v_max_mps : float
         Maximum speed through water (the paper: 4 km/h).
     sigma_range_m, sigma_depth_m, sigma_heading_deg : float
@@ -209,6 +224,8 @@ class HeadingOptions:
     small_window_speeds_mps: tuple = (0.3, 0.9)
     small_window_rotations: int = 18
     small_window_uniform_mps: tuple = (0.2,)
+    small_window_flex_sigmas: float = 1.0
+    small_window_flex_min_m: float = 0.5
     v_max_mps: float = 4.0 * KMH
     sigma_range_m: float = 0.1
     sigma_depth_m: float = 0.05
@@ -1089,24 +1106,99 @@ def speed_patterns(n: int, opts: HeadingOptions) -> list:
     return out
 
 
-def starts(win: HeadingWindow, X0: np.ndarray, opts: HeadingOptions):
-    """The covering set of starts: reflection x rotation grid x speed guesses (x vectors).
+def soft_deformation(X: np.ndarray, sigma_m: float) -> np.ndarray:
+    """The start shape's least determined deformation, per range sigma, shape (n, 2) (m).
 
-    The speed guesses and their rotation grids are :func:`speed_patterns`'.
+    The rigidity matrix ``J`` of every pairwise range of ``X`` (rows ``u_ij^T / sigma_m``
+    at robots ``i`` and ``-u_ij^T / sigma_m`` at ``j``, ``u_ij`` the unit vector from
+    ``j`` to ``i``; horizontal, as the start shape) has the rigid motions in its null
+    space; among the other deformations the right singular vector of the smallest
+    nonzero singular value ``s`` changes the ranges least.  Returned is that vector
+    over ``s``: the deformation that changes the ranges by one sigma (root sum of
+    squares).  Its sign is arbitrary.  Zeros for fewer than 3 robots or coincident
+    robots.
+    """
+    X = np.asarray(X, float)
+    n = len(X)
+    if n < 3:
+        return np.zeros_like(X)
+    i, j = np.triu_indices(n, 1)
+    d = X[i] - X[j]
+    L = np.linalg.norm(d, axis=1)
+    if np.any(L <= 1e-9):
+        return np.zeros_like(X)
+    u = d / L[:, None] / float(sigma_m)
+    J = np.zeros((len(i), n, 2))
+    J[np.arange(len(i)), i] = u
+    J[np.arange(len(i)), j] = -u
+    _, sv, Vt = np.linalg.svd(J.reshape(len(i), 2 * n))
+    k = min(len(i), 2 * n - 3) - 1          # the last of the 2n - 3 deformation modes
+    if k < 0 or sv[k] <= 1e-12 * sv[0]:
+        return np.zeros_like(X)
+    return Vt[k].reshape(n, 2) / sv[k]
+
+
+def _flex(X: np.ndarray, v: np.ndarray, target: float) -> np.ndarray:
+    """``X + t v``, ``t = 1`` unless the pairwise ranges' actual change (root sum of squares, m) at
+    ``t = 1`` exceeds ``target``; then the smallest ``t`` in (0, 1) where it reaches ``target``
+    (bisection).  ``v`` changes the ranges by ``target`` to first order; a near-collinear shape
+    changes them to second order along ``v`` as well, and the linear deformation of one sigma
+    can then be tens of metres (measured: up to 62 m in the 100 cases)."""
+    i, j = np.triu_indices(len(X), 1)
+    L0 = np.linalg.norm(X[i] - X[j], axis=1)
+
+    def miss(t):
+        Y = X + t * v
+        return float(np.sqrt(np.sum((np.linalg.norm(Y[i] - Y[j], axis=1) - L0) ** 2)))
+
+    if miss(1.0) <= target:
+        return X + v
+    lo, hi = 0.0, 1.0
+    for _ in range(50):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if miss(mid) < target else (lo, mid)
+    return X + hi * v
+
+
+def start_shapes(win: HeadingWindow, X0: np.ndarray, opts: HeadingOptions) -> list:
+    """The first-node shapes the multi-start starts from: ``X0``, and for a small window the
+    shapes deformed by ``opts.small_window_flex_sigmas`` (see :class:`HeadingOptions`) at the
+    window's median range sigma, either way along :func:`soft_deformation`: that many sigmas to
+    first order, never more than that many in the actual ranges (:func:`_flex`).  Each relative
+    to the origin (m)."""
+    X0 = np.asarray(X0, float)
+    out = [X0]
+    c = float(opts.small_window_flex_sigmas)
+    if 0 < win.n <= opts.small_window_robots and c > 0 and len(win.sig_r):
+        sig = float(np.median(win.sig_r))
+        v = c * soft_deformation(X0, sig)
+        for sg in (1.0, -1.0):
+            Y = _flex(X0, sg * v, c * sig)
+            if float(np.max(np.linalg.norm(Y - X0, axis=1))) >= opts.small_window_flex_min_m:
+                out.append(Y - Y[win.origin])
+    return out
+
+
+def starts(win: HeadingWindow, X0: np.ndarray, opts: HeadingOptions):
+    """The covering set of starts: start shape x reflection x rotation grid x speed guesses (x vectors).
+
+    The start shapes are :func:`start_shapes`' (``X0``, deformed too in small windows), the
+    speed guesses and their rotation grids :func:`speed_patterns`'.
     """
     out = []
-    for refl in (False, True):
-        Y = reflect(X0) if refl else X0
-        for n_rot, sp in speed_patterns(win.n, opts):
-            for th in 2 * np.pi * np.arange(n_rot) / n_rot:
-                X = Y @ rotation_matrix(th).T
-                U = np.zeros((win.n, win.M, 2))
-                if win.model == "along":
-                    U[..., 0] = sp[:, None]
-                else:
-                    U[..., 0] = sp[:, None] * np.cos(win.heading_rad)
-                    U[..., 1] = sp[:, None] * np.sin(win.heading_rad)
-                out.append(win.pack(X, U))
+    for S in start_shapes(win, X0, opts):
+        for refl in (False, True):
+            Y = reflect(S) if refl else S
+            for n_rot, sp in speed_patterns(win.n, opts):
+                for th in 2 * np.pi * np.arange(n_rot) / n_rot:
+                    X = Y @ rotation_matrix(th).T
+                    U = np.zeros((win.n, win.M, 2))
+                    if win.model == "along":
+                        U[..., 0] = sp[:, None]
+                    else:
+                        U[..., 0] = sp[:, None] * np.cos(win.heading_rad)
+                        U[..., 1] = sp[:, None] * np.sin(win.heading_rad)
+                    out.append(win.pack(X, U))
     return out
 
 
@@ -1187,7 +1279,8 @@ def newton_decrement(win: HeadingWindow, fit: Fit, fopts: FitOptions) -> float:
 SETTLE_REL = 1e-7        # fraction of its chi-square a Gauss-Newton step may still promise at a minimum ...
 SETTLE_ABS = 1e-10       # ... plus this (chi-square units): exact solutions have chi-square ~1e-20
 SETTLE_MOVE = 1e-3       # or: a continuation moved no unknown by more than this (m, m/s)
-SETTLE_ROUNDS = 4        # continuations of one refinement at most ...
+SETTLE_ROUNDS = 30       # continuations of one refinement at most (was 4: in flat valleys fits still sliding after
+                         # 4 were counted, 3-robot cases 6 and 68; settling them took up to 16, docs/method2.md) ...
 SETTLE_ITER = 200        # ... of at most this many iterations each
 SETTLE_LINE = 2.0 ** -np.arange(0, 21)   # fractions of the Gauss-Newton step tried when Levenberg-Marquardt is stuck
 
@@ -1219,7 +1312,7 @@ def _line_search(win: HeadingWindow, f: Fit, fopts: FitOptions):
     return None
 
 
-def settle_fit(win: HeadingWindow, f: Fit, fopts: FitOptions, rounds: int = SETTLE_ROUNDS) -> Fit:
+def settle_fit(win: HeadingWindow, f: Fit, fopts: FitOptions, rounds: int | None = None) -> Fit:
     """Continue a refinement until it is a local minimum: converged and stationary.
 
     Stationary: the full Gauss-Newton step promises at most ``SETTLE_REL * chi2 +
@@ -1236,11 +1329,12 @@ def settle_fit(win: HeadingWindow, f: Fit, fopts: FitOptions, rounds: int = SETT
     ends fits part-way down a flat valley: damped steps there are tiny and
     decrease the cost by less than 1e-4 relative (``docs/method2.md``).
     ``nfev`` of the returned fit counts every continuation.  A fit not settled
-    after ``rounds`` continuations is returned with ``converged=False`` and its
-    message saying so (the caller decides; the multi-start still counts it
-    when it passes).
+    after ``rounds`` continuations (default ``SETTLE_ROUNDS``, read at the
+    call) is returned with ``converged=False`` and its message saying so (the
+    caller decides; the multi-start still counts it when it passes).
     """
     from shoal.solve._lsq import levenberg_marquardt
+    rounds = SETTLE_ROUNDS if rounds is None else int(rounds)
     nfev = f.nfev
     for k in range(rounds + 1):
         if f.converged and newton_decrement(win, f, fopts) <= SETTLE_REL * f.chi2 + SETTLE_ABS:

@@ -662,7 +662,12 @@ class RouteComparison:
 
 
 _grid_picks = grid_picks
-PRUNE_FACTOR = 1.5   # compare_routes prunes at 1.5x the acceptance limit (docs/method2.md, global search)
+# compare_routes prunes at 2x the acceptance limit L.  Why 2 (docs/method2.md, global search): the residuals
+# of a grid path are the minimum's plus the range changes delta (sigmas) the grid's discretisation makes, so by the
+# triangle inequality every partial sum of the path's chi-square is at most (sqrt(L) + |delta|)^2; pruning at
+# f L keeps the path whenever |delta| <= (sqrt(f) - 1) sqrt(L).  At 1.5 two minima of the 100-case run
+# (15.15, 11.24; L = 20.5) were pruned, at 2 none; 2 admits |delta| <= 0.41 sqrt(L) (1.9 sigmas at L = 20.5).
+PRUNE_FACTOR = 2.0
 
 
 def compare_routes(win: HeadingWindow, shape: np.ndarray, opts: HeadingOptions, *, grid_m: float = 0.2,
