@@ -39,7 +39,7 @@ import numpy as np
 def main(argv=None):
     from shoal.solve._fit import FitOptions
     from shoal.solve._heading import HeadingOptions
-    from shoal.solve.global_search import (PRUNE_FACTOR, compare_routes, global_search, grid_picks,
+    from shoal.solve.global_search import (PICKS_RULE, PRUNE_FACTOR, compare_routes, global_search, grid_picks,
                                           random_sync_case)
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -65,7 +65,7 @@ def main(argv=None):
     if a.grid_only and not a.save_global:
         ap.error("--grid-only needs --save-global")
     stored, key = {}, (a.robots, a.range_epochs, a.grid, a.prune_factor, a.merge, a.merge_slack, a.rigid,
-                       a.shape_grid)
+                       a.shape_grid, PICKS_RULE)
     if a.load_global:
         with open(a.load_global, "rb") as fh:
             blob = pickle.load(fh)

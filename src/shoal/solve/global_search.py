@@ -51,7 +51,7 @@ What is enumerated, exactly
    regions of the grid, not solutions: one basin of the objective often
    leaves several separate regions on its slopes.
 5. **Candidates** (:func:`refine`): grid states (a greedy cover at
-   ``pick_m``) are polished with the multi-start's fit, settled to a local
+   ``pick_m`` at both the first and the last node) are polished with the multi-start's fit, settled to a local
    minimum as the multi-start settles its own
    (:func:`~shoal.solve._heading.settle_fit`) and accepted by its chi-square
    test at the limit itself (the search may prune at ``prune_factor`` times
@@ -551,25 +551,39 @@ def sync_case(positions_m, headings_deg, speeds_mps, depths_m, *, period_s: floa
 def grid_picks(win: HeadingWindow, res: GlobalSearchResult, *, pick_m: float = 1.0) -> list:
     """The grid states :func:`refine` polishes, as start vectors of the window's fit.
 
-    Greedy cover: the lowest-chi-square state is picked, every state within
-    ``pick_m`` (RMS) of it is dropped, repeat.  Depends on the grid search only.
+    Greedy cover: the lowest-chi-square state is picked, every state within ``pick_m`` (RMS over
+    robots) of it at both the first and the last node (positions relative to the origin) is
+    dropped, repeat.  A refinement of a cover by the last node alone (it drops a subset of what
+    that drops): basins are regions of the unknowns, and two states with alike last nodes but
+    differently bent first nodes can lie in different ones (measured, ``docs/method2.md``: case
+    86 of the 3-robot run, where the cover by the last node alone picked a chi-square 1.29 state
+    0.5 m from a minimum at 0.905, which polished into the truth's basin 3.45 m away, and dropped
+    the states that lead to the minimum).  Depends on the grid search only.
     """
     from scipy.spatial import cKDTree
 
     if len(res.chi2) == 0:
         return []
-    F = res.configurations.reshape(len(res.chi2), -1)
-    tree = cKDTree(F)
-    alive = np.ones(len(F), bool)
+    N = len(res.chi2)
+    F0 = (res.initial - res.initial[:, win.origin:win.origin + 1]).reshape(N, -1)
+    F1 = res.configurations.reshape(N, -1)
+    r = pick_m * np.sqrt(win.n)
+    tree = cKDTree(F1)
+    alive = np.ones(N, bool)
     out = []
     for i in np.argsort(res.chi2, kind="stable"):
         if not alive[i]:
             continue
-        alive[tree.query_ball_point(F[i], pick_m * np.sqrt(win.n))] = False
+        near = np.asarray(tree.query_ball_point(F1[i], r), np.int64)
+        near = near[np.sum((F0[near] - F0[i]) ** 2, axis=1) <= r * r]
+        alive[near] = False
         U = np.zeros((win.n, win.M, 2))
         U[..., 0] = res.speeds_mps[i].T
         out.append(win.pack(res.initial[i], U))
     return out
+
+
+PICKS_RULE = "cover at the first and the last node"   # what grid_picks covers by: stored grid states name it (the benchmark)
 
 
 def polish(win: HeadingWindow, x_picks, fit, *, cluster_tol_m: float = 1.0):
