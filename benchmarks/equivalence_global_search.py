@@ -58,6 +58,10 @@ def main(argv=None):
                     help="instead: the generic known-answer case of tests/test_global_search.py at this window sigma")
     ap.add_argument("--save-global", metavar="FILE", help="store the grid states polished in every case (pickle)")
     ap.add_argument("--load-global", metavar="FILE", help="reuse the stored grid states (no grid search)")
+    ap.add_argument("--grid-paths", action="store_true",
+                    help="instead: per case, the exact solution's nearest grid path (first node snapped to the "
+                         "first-node lattice and rotation grid, speeds to the speed grid; merging ignored): how "
+                         "far its ranges move (D, sigmas, root sum of squares) and its chi-square")
     ap.add_argument("--grid-only", action="store_true",
                     help="with --save-global: only search the grid and store its states (no polishing, no "
                          "multi-start, nothing compared); a later --load-global run compares")
@@ -87,6 +91,8 @@ def main(argv=None):
               f"{c.grid_s:.1f}+{c.ms_s:.1f} s")
         return
     rng = np.random.default_rng(2026)
+    if a.grid_paths:
+        return _grid_paths(a, rng, opts)
     agree = settled = missed = extra = ext_uns = mis_uns = n = t_g = t_m = 0
     bad = []
     t0 = time.perf_counter()
@@ -141,6 +147,63 @@ def main(argv=None):
           f"{extra} ({ext_uns} of them not local minima); every disagreement a non-minimum in {settled} "
           f"cases; truth missed by the global search in {t_g}, by the multi-start in {t_m}; "
           f"disagreeing cases {bad}; {time.perf_counter() - t0:.0f} s")
+
+
+def nearest_grid_path(w, x, grid_m: float, shape_grid_m: float):
+    """The grid path of ``global_search`` (first node on its lattice, robot 1 on the +x axis, rotation
+    grid of ``shape_grid_m`` at the farthest robot; speeds on the ``grid_m`` displacement grid) nearest
+    to the window solution ``x``, as a solution vector.  Merging is ignored (the search may keep
+    another state of the cell)."""
+    from shoal.geometry import rotation_matrix
+
+    P, U = w.unpack(x)
+    X = P[:, 0] - P[w.origin, 0]
+    o = w.origin
+    order = [o] + [i for i in range(w.n) if i != o]
+    a1 = np.arctan2(X[order[1], 1], X[order[1], 0])
+    Y = X @ rotation_matrix(-a1).T
+    refl = w.n > 2 and Y[order[2], 1] < 0
+    Y = Y * [1.0, -1.0] if refl else Y
+    Z = np.round(Y / shape_grid_m) * shape_grid_m
+    Z[order[1]] = [np.round(np.hypot(*Y[order[1]]) / shape_grid_m) * shape_grid_m, 0.0]
+    Z[o] = 0.0
+    Z = Z * [1.0, -1.0] if refl else Z
+    step = shape_grid_m / np.max(np.linalg.norm(X, axis=1))
+    Xg = Z @ rotation_matrix(np.round(a1 / step) * step).T
+    ds = grid_m / np.linalg.norm(w.Bf[:, :, 0], axis=2)
+    Ug = U.copy()
+    Ug[..., 0] = np.round(U[..., 0] / ds) * ds
+    return w.pack(Xg, Ug)
+
+
+def _grid_paths(a, rng, opts):
+    from scipy.stats import chi2
+
+    from shoal.solve._heading import fit_heading, settle_fit
+    from shoal.solve.global_search import random_sync_case
+
+    D = []
+    for case in range(a.first + a.cases):
+        w, p, q = random_sync_case(rng, n=a.robots, sigma_range_m=a.grid, range_epochs=a.range_epochs,
+                                   return_truth=True)
+        if case < a.first:
+            continue
+        lim = float(chi2.ppf(1 - opts.fit.chi2_alpha, w.n_obs - w.n_x))
+        U = np.zeros((w.n, w.M, 2))
+        U[..., 0] = 0.6
+        f = settle_fit(w, fit_heading(w, w.pack(p - p[0], U), opts.fit), opts.fit)
+        if f.chi2 > 1e-8 or np.sqrt(np.mean(np.sum((f.P[:, -1] - f.P[0, -1] - q) ** 2, axis=1))) > 1e-3:
+            print(f"case {case:3d}  the fit from the truth did not reach it (chi-square {f.chi2:.3g}): skipped")
+            continue
+        e0 = w.residuals(f.x)[:w.n_ranges]
+        eg = w.residuals(nearest_grid_path(w, f.x, a.grid, a.shape_grid or 2 * a.grid))[:w.n_ranges]
+        D.append(float(np.linalg.norm(eg - e0)))
+        print(f"case {case:3d}  D {D[-1]:.2f} sigmas  nearest grid path chi-square {np.sum(eg ** 2):.2f} (limit {lim:.2f})")
+    D = np.array(D)
+    print(f"{len(D)} exact solutions: D median {np.median(D):.2f}, 90th percentile {np.percentile(D, 90):.2f}, "
+          f"max {D.max():.2f} sigmas; above sqrt(limit) = {np.sqrt(lim):.2f} (a minimum at the limit lost at prune "
+          f"factor 2, to second order): {int(np.sum(D > np.sqrt(lim)))}; above sqrt(limit / 2) (factor 1.5): "
+          f"{int(np.sum(D > np.sqrt(0.5 * lim)))}")
 
 
 if __name__ == "__main__":
