@@ -61,6 +61,13 @@ class CycleEstimate:
     robot_reason : tuple of str
         Per robot, why it is not ``unique`` ("" when it is, or not reported;
         empty tuple when the method gives no per-robot reasons).
+    range_scale : tuple of float
+        The on-board (causal) range scale estimate after this cycle, when
+        ``SpeedOptions.online_scale`` is on: ``(k, std, applied)``, ``k = c_true /
+        c_assumed`` from this and earlier cycles' ranges (NaN until a first block
+        is measured), its std, and the scale this cycle's ranges were multiplied
+        by (1.0 until ``std`` is small enough); empty when off
+        (:class:`shoal.solve.sound_speed.OnlineScale`).
     """
 
     cycle: int
@@ -82,6 +89,7 @@ class CycleEstimate:
     solve_time_s: float = 0.0
     robot_flip_risk: np.ndarray | None = None
     robot_reason: tuple[str, ...] = ()
+    range_scale: tuple[float, ...] = ()
 
 
 @dataclass(frozen=True)

@@ -30,7 +30,7 @@ measurement time) and the known displacements (speed along heading)?
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
@@ -39,7 +39,9 @@ from shoal.solve._batch import BatchWindow, RigidWindow, fit_batch, fit_compiled
 from shoal.solve._fit import Fit, FitOptions, fit_window, relative_covariance, rotation_std, _normal_matrix
 from shoal.solve._result import CycleEstimate, Solution
 from shoal.solve._window import SensorNoise, Window, _cycle_rows, make_window, marginal_prior, prior_for
+from shoal.solve._window import make_window as _make_window
 from shoal.solve.epochs import Epochs
+from shoal.solve.sound_speed import OnlineScale, block_scale_step, pool_online_scale, scale_window
 
 __all__ = ["SpeedOptions", "SpeedStepper", "choose_constellation", "search_candidates", "solve_speed"]
 
@@ -78,6 +80,17 @@ class SpeedOptions:
         While tracking a committed solution, keep the information of the
         cycle leaving the window as a prior (fixed-lag smoothing), so the
         rotation keeps improving over the whole track.
+    online_scale : bool
+        Estimate the range scale (sound speed) on board, causally: after each
+        committed cycle, a Gauss-Newton step in the scale on the last
+        ``online_scale_block`` cycles' ranges (disjoint blocks), pooled over
+        blocks; later windows' ranges are multiplied by it once its std is
+        below ``online_scale_max_std`` (:class:`~shoal.solve.sound_speed.OnlineScale`,
+        reported per cycle in ``CycleEstimate.range_scale``).
+    online_scale_block : int
+        Cycles per block of the online scale estimate.
+    online_scale_max_std : float
+        The running scale is applied only once its std is below this (fraction).
     noise : SensorNoise
     fit : FitOptions
     """
@@ -91,6 +104,9 @@ class SpeedOptions:
     min_motion_m: float = 0.5
     max_extend: int = 16
     carry_prior: bool = True
+    online_scale: bool = False
+    online_scale_block: int = 2
+    online_scale_max_std: float = 0.001
     noise: SensorNoise = field(default_factory=SensorNoise)
     fit: FitOptions = field(default_factory=FitOptions)
 
@@ -100,6 +116,9 @@ class SpeedOptions:
         if not (isinstance(self.constellation_size, int) and self.constellation_size >= 3):
             raise ValueError("The 'constellation_size' parameter of solve must be an int >= 3. "
                              f"Got {self.constellation_size!r} instead.")
+        if not (isinstance(self.online_scale_block, int) and self.online_scale_block >= 1):
+            raise ValueError(f"The 'online_scale_block' parameter of solve must be an int >= 1. "
+                             f"Got {self.online_scale_block!r} instead.")
         if not (isinstance(self.n_rotations, int) and self.n_rotations >= 1):
             raise ValueError(f"The 'n_rotations' parameter of solve must be an int >= 1. "
                              f"Got {self.n_rotations!r} instead.")
@@ -526,6 +545,7 @@ class SpeedStepper:
         self._has_motion = ep.has_speed()
         self._t_last = float(ep.hb_t.max())
         self._done = False
+        self.scale = OnlineScale()             # the on-board range scale (opts.online_scale)
 
     @property
     def next_cycle(self) -> int:
@@ -547,6 +567,11 @@ class SpeedStepper:
             return None
         ep, origin, opts, k = self.ep, self.origin, self.opts, self.next_cycle
         n = ep.n_robots
+        applied = self.scale.applied if opts.online_scale else 1.0
+
+        def make_window(*a, **kw):   # every window of this cycle: ranges at the running scale
+            return scale_window(_make_window(*a, **kw), applied)
+
         has_motion = self._has_motion
         track, prov, prev_cands, prev_free = self._track, self._prov, self._prev_cands, self._prev_free
 
@@ -728,6 +753,10 @@ class SpeedStepper:
             dof=int(best_fit.dof) if best_fit else 0, nfev=int(nfev),
             n_rejected=int(best_fit.n_rejected) if best_fit else 0,
             rotation_std_deg=float(np.rad2deg(rot_std)), solve_time_s=time.perf_counter() - t_start)
+        if opts.online_scale:
+            if status == "unique":
+                self.scale = online_scale_update(ep, origin, best_win, best_fit, self.scale, opts)
+            est = replace(est, range_scale=self.scale.report() if opts.online_scale else ())
         self._track, self._prov, self._prev_cands, self._prev_free = track, prov, prev_cands, prev_free
         self.cycles.append(est)
         return est
@@ -737,6 +766,34 @@ class SpeedStepper:
         ep = self.ep
         return Solution("speed", ep.ids.copy(), int(ep.ids[self.origin]), ep.period_s, tuple(self.cycles),
                         options=asdict(self.opts))
+
+
+def online_scale_update(ep: Epochs, origin: int, win: Window, fit: Fit, state: OnlineScale,
+                        opts: SpeedOptions) -> OnlineScale:
+    """``state`` after the committed fit ``fit`` of ``win`` (cycles ``k0..k``, ranges at ``state.applied``).
+
+    When the last ``opts.online_scale_block`` cycles are all after ``state.last_cycle``
+    (and inside ``win``), their ranges between ``win``'s robots (those the fit
+    rejected left out) form a block window, linearised at the fit's node
+    positions and heading offsets, whose Gauss-Newton scale step
+    (:func:`~shoal.solve.sound_speed.block_scale_step`) is pooled into ``state``.
+    Otherwise ``state`` is returned unchanged.  ``origin``: the global index of ``win``'s origin.
+    """
+    k0, k = win.cycles
+    j0 = k - opts.online_scale_block + 1
+    if j0 <= state.last_cycle or j0 < k0:
+        return state
+    excl = np.zeros(len(ep.ranges), bool)
+    excl[win.gid[~fit.keep]] = True
+    noise = replace(opts.noise, range_scale_frac=0.0)   # the scale term is what is estimated here
+    sub = scale_window(_make_window(ep, win.robots, origin, j0, k, noise=noise, exclude=excl), state.applied)
+    if sub.n_ranges == 0:
+        return state
+    P = fit.P[:, j0 - k0:]
+    delta = fit.delta[j0 - k0:] if len(fit.delta) else None
+    s, info = block_scale_step(sub, sub.pack(P, delta), np.ones(sub.n_ranges, bool), opts.fit.huber_k)
+    a = state.applied
+    return pool_online_scale(state, a * (1.0 + s), info / a ** 2, k, max_std=opts.online_scale_max_std)
 
 
 def solve_speed(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions()) -> Solution:

@@ -67,7 +67,8 @@ from shoal.solve._result import Solution
 from shoal.solve._window import SensorNoise, make_window
 from shoal.solve.epochs import Epochs, build_epochs
 
-__all__ = ["RangeScale", "correct_sound_speed", "estimate_range_scale", "rescale_ranges"]
+__all__ = ["OnlineScale", "RangeScale", "block_scale_step", "correct_sound_speed", "estimate_range_scale",
+           "pool_online_scale", "rescale_ranges", "scale_window"]
 
 
 @dataclass(frozen=True)
@@ -389,3 +390,143 @@ def correct_sound_speed(heartbeats: Sequence[Heartbeat], *, method: str = "speed
         return sol, est, hbs
     fixed = rescale_ranges(hbs, est.scale)
     return solve(fixed, **kw), est, fixed
+
+
+# ---------------------------------------------------------------------------------------
+# on board: a causal running estimate, one Gauss-Newton step per disjoint block of cycles
+
+
+@dataclass(frozen=True)
+class OnlineScale:
+    """The running, causal range scale estimate of Method 1 (``SpeedOptions.online_scale``).
+
+    After a committed cycle ``k``, the last ``block`` cycles' ranges (a block
+    disjoint from every earlier one: no range is counted twice) give one
+    Gauss-Newton step in the scale with the window's other unknowns profiled
+    out (:func:`block_scale_step`); the blocks' estimates are pooled by their
+    information, and the std is inflated by the blocks' scatter (Birge ratio)
+    as :func:`estimate_range_scale` does.  Cycle ``k + 1`` and later multiply
+    their ranges by ``applied``, which follows ``scale`` once ``std`` is below
+    the threshold (and at least two blocks agree): cycle ``k`` never uses data
+    after it.
+
+    Attributes
+    ----------
+    scale : float
+        ``k = c_true / c_assumed`` pooled so far (NaN before the first block).
+    std : float
+        Its std (NaN before the first block; inflated by the Birge ratio).
+    applied : float
+        The scale the next windows' ranges are multiplied by.
+    last_cycle : int
+        Last cycle of the last block used (-1: none).
+    blocks : tuple of (float, float)
+        Each block's own estimate and information (1 / variance, in ``k``).
+    """
+
+    scale: float = float("nan")
+    std: float = float("nan")
+    applied: float = 1.0
+    last_cycle: int = -1
+    blocks: tuple[tuple[float, float], ...] = ()
+
+    def report(self) -> tuple[float, float, float]:
+        """``(scale, std, applied)``, the :attr:`CycleEstimate.range_scale` field."""
+        return (float(self.scale), float(self.std), float(self.applied))
+
+
+def pool_online_scale(state: OnlineScale, k_block: float, info: float, last_cycle: int, *,
+                      max_std: float = 0.001, min_blocks: int = 2) -> OnlineScale:
+    """``state`` with one more block's estimate ``k_block`` (information ``info``, 1/var) pooled in.
+
+    The pooled std is ``1 / sqrt(sum info)`` times the Birge ratio
+    ``sqrt(chi2 / (n - 1))`` of the blocks about their mean when above 1 (the
+    blocks disagree more than their information allows: shared errors).  The
+    estimate is applied once its std is below ``max_std`` and ``min_blocks``
+    blocks are pooled (one block has no scatter to check its std with).
+
+    Examples
+    --------
+    >>> s = pool_online_scale(OnlineScale(), 1.01, 1e7, 3)
+    >>> round(s.scale, 4), s.applied
+    (1.01, 1.0)
+    >>> s = pool_online_scale(s, 1.0102, 1e7, 5)
+    >>> round(s.scale, 4), round(s.applied, 4)
+    (1.0101, 1.0101)
+    """
+    if not (np.isfinite(k_block) and np.isfinite(info) and info > 0):
+        return replace(state, last_cycle=int(last_cycle))
+    blocks = state.blocks + ((float(k_block), float(info)),)
+    kb, ib = np.array(blocks).T
+    k_hat = float(np.sum(ib * kb) / np.sum(ib))
+    std = float(1.0 / np.sqrt(np.sum(ib)))
+    if len(blocks) >= 2:
+        std *= max(1.0, float(np.sqrt(np.sum(ib * (kb - k_hat) ** 2) / (len(blocks) - 1))))
+    applied = k_hat if (std < max_std and len(blocks) >= min_blocks) else state.applied
+    return OnlineScale(k_hat, std, float(applied), int(last_cycle), blocks)
+
+
+def block_scale_step(win, x: np.ndarray, keep: np.ndarray, huber_k: float | None,
+                     iterations: int = 2) -> tuple[float, float]:
+    """A Gauss-Newton step in the range scale of ``win`` at ``x``, the other unknowns profiled out.
+
+    The ranges are taken as scaled by ``1 + s`` (sigmas too, see :func:`_scaled`),
+    so a range row's column in ``s`` is ``d e / d s = -rho / sigma_r``.  With the
+    normal matrix ``H`` (rejected ranges ``~keep`` weight 0, and the window's
+    fixed-lag prior rows left out: they hold earlier cycles' ranges, already
+    counted in earlier blocks) the joint step in ``(x, s)`` is, by the Schur
+    complement on ``s``::
+
+        s = -(g_s - H_sx H_xx^-1 g_x) / I,   I = H_ss - H_sx H_xx^-1 H_xs,
+        dx = -H_xx^-1 (g_x + H_xs s)
+
+    (one factorisation of ``H_xx``, two right-hand sides).  The first
+    iteration is plain least squares (at ``x`` the residuals carry the scale
+    error itself, which a Huber loss would take for outliers); each further
+    one re-weights with the Huber weights of the residuals the linear model
+    predicts after the step, from the same linearisation.  ``I`` is divided
+    by ``chi2 / dof`` (of those predicted residuals) when the fit is worse
+    than its sigmas say.  Returns ``(s, I)``; ``(nan, 0)`` when ``H_xx`` is
+    singular.  ``win`` should carry range sigmas *without* a scale term
+    (``SensorNoise.range_scale_frac = 0``): that term is the scale error itself.
+    """
+    from shoal.solve._fit import _solve_h
+    from shoal.solve._lsq import huber_weights
+    R = win.n_ranges
+    e = win.residuals(x)
+    m = win.range_mask(keep).astype(float)
+    if getattr(win, "n_prior", 0):
+        m[win.n_res - win.n_prior:] = 0.0
+    J = win.jacobian(x)
+    rho = e[:R] * win.sig_r + win.r
+    js = np.zeros(win.n_res)
+    js[:R] = -rho / win.sig_r
+    w = m
+    s, info, e1 = float("nan"), 0.0, e
+    for it in range(max(1, iterations)):
+        if it:
+            w = huber_weights(e1, huber_k, win.robust_rows()) * m
+        H, g = win.normal_equations(x, e, w)
+        h_xs = np.asarray(J.T @ (w * js)).ravel()
+        g_s = float(np.sum(w * js * e))
+        h_ss = float(np.sum(w * js * js))
+        sol = _solve_h(H, np.column_stack([h_xs, g]))
+        if sol is None:
+            return float("nan"), 0.0
+        info = h_ss - float(h_xs @ sol[:, 0])
+        if not info > 0:
+            return float("nan"), 0.0
+        s = -(g_s - float(h_xs @ sol[:, 1])) / info
+        dx = -(sol[:, 1] + sol[:, 0] * s)
+        e1 = e + np.asarray(J @ dx).ravel() + js * s
+    kept = m > 0
+    dof = int(kept.sum()) - win.n_x - 1
+    c2 = float(np.sum(w[kept] * e1[kept] ** 2))
+    if dof > 0 and c2 > dof:
+        info *= dof / c2
+    return float(s), float(info)
+
+
+def scale_window(win, s: float):
+    """``win`` with its ranges (and range sigmas) multiplied by ``s`` (1: ``win`` itself)."""
+    return win if s == 1.0 else _scaled(win, float(s))
