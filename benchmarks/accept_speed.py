@@ -56,7 +56,10 @@ def run_seed(seed: int, n: int, cycles: int, wrong_m: float, current: float, out
         if np.sqrt(np.mean(e ** 2)) > wrong_m:
             wrong = True
     e = np.concatenate(errs) if errs else np.zeros(0)
-    return {"seed": seed, "first_unique_cycle": sol.first_unique_cycle,
+    rs = sol.cycles[-1].range_scale if sol.cycles else ()
+    true_k = float(np.mean(res.receptions["c_true"])) / res.scenario.acoustics.assumed_sound_speed_mps \
+        if hasattr(res, "scenario") else float("nan")
+    return {"seed": seed, "range_scale": list(rs) if rs else None, "true_scale": true_k, "first_unique_cycle": sol.first_unique_cycle,
             "rmse_m": float(np.sqrt(np.mean(e ** 2))) if e.size else float("nan"),
             "max_m": float(e.max()) if e.size else float("nan"), "committed_rows": int(e.size),
             "rows_over_1m": rows_over_1m, "wrong_candidate": wrong, "solve_s": dt,
@@ -87,19 +90,25 @@ def main(argv=None):
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--opt", action="append", default=[], metavar="KEY=VALUE",
                     help="solver option, e.g. --opt max_rotation_std_deg=1.5 (repeatable)")
+    ap.add_argument("--online-scale", action="store_true",
+                    help="estimate the range scale (sound speed) on board (SpeedOptions.online_scale)")
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
     seeds = list(range(a.first_seed, a.first_seed + a.seeds))
     opts = {k: float(v) if "." in v else int(v) for k, v in (o.split("=", 1) for o in a.opt)}
+    if a.online_scale:
+        opts["online_scale"] = True
     with ProcessPoolExecutor(a.jobs) as ex:
         rows = list(ex.map(run_seed, seeds, [a.robots] * len(seeds), [a.cycles] * len(seeds),
                            [a.wrong_m] * len(seeds), [a.current] * len(seeds), [a.outliers] * len(seeds),
                            [opts] * len(seeds)))
-    print(f"{'seed':>5} {'unique@':>7} {'rmse_m':>7} {'max_m':>6} {'rows>1m':>7} {'wrong':>5} {'s/cycle':>7}")
+    print(f"{'seed':>5} {'unique@':>7} {'rmse_m':>7} {'max_m':>6} {'rows>1m':>7} {'wrong':>5} {'s/cycle':>7}"
+          f" {'scale(k,std,applied)':>28} {'true_k':>8}")
     for r in rows:
         fu = "-" if r["first_unique_cycle"] is None else r["first_unique_cycle"]
+        rs = "-" if not r["range_scale"] else " ".join(f"{v:.5f}" for v in r["range_scale"])
         print(f"{r['seed']:>5} {fu:>7} {r['rmse_m']:>7.3f} {r['max_m']:>6.2f} {r['rows_over_1m']:>7} "
-              f"{str(r['wrong_candidate']):>5} {r['s_per_cycle']:>7.3f}")
+              f"{str(r['wrong_candidate']):>5} {r['s_per_cycle']:>7.3f} {rs:>28} {r['true_scale']:>8.5f}")
     fu = np.array([np.inf if r["first_unique_cycle"] is None else r["first_unique_cycle"] for r in rows])
     allerr = np.array([r["rmse_m"] for r in rows])
     n_rows = sum(r["committed_rows"] for r in rows)

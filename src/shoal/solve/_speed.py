@@ -546,6 +546,7 @@ class SpeedStepper:
         self._t_last = float(ep.hb_t.max())
         self._done = False
         self.scale = OnlineScale()             # the on-board range scale (opts.online_scale)
+        self._applied_prev = 1.0
 
     @property
     def next_cycle(self) -> int:
@@ -569,8 +570,15 @@ class SpeedStepper:
         n = ep.n_robots
         applied = self.scale.applied if opts.online_scale else 1.0
 
+        ratio = applied / self._applied_prev   # the track (prior, warm start) is at the previous cycle's scale
+        self._applied_prev = applied
+
         def make_window(*a, **kw):   # every window of this cycle: ranges at the running scale
             return scale_window(_make_window(*a, **kw), applied)
+
+        def carried(tr):             # the track's fixed-lag prior, rescaled to this cycle's scale
+            rb, lam, mu = marginal_prior(tr.win, tr.fit.x, tr.fit.keep)
+            return rb, lam / ratio ** 2, mu * ratio
 
         has_motion = self._has_motion
         track, prov, prev_cands, prev_free = self._track, self._prov, self._prev_cands, self._prev_free
@@ -594,15 +602,17 @@ class SpeedStepper:
             robots = np.concatenate([stay, np.array(join, np.int64)])
             fwin = make_window(ep, robots, origin, k0, k, noise=opts.noise)
             if opts.carry_prior and k0 == track.win.cycles[0] + 1:
-                fwin = prior_for(fwin, *marginal_prior(track.win, track.fit.x, track.fit.keep))
+                fwin = prior_for(fwin, *carried(track))
             P0 = _shift(ep, track, fwin)
+            if ratio != 1.0:
+                P0 = P0[fwin.origin, 0] + (P0 - P0[fwin.origin, 0]) * ratio
             if join:
                 P0 = place_remaining(fwin, P0)
                 if not np.all(np.isfinite(P0)):   # a joining robot could not be placed: leave it out
                     ok = np.all(np.isfinite(P0), axis=(1, 2))
                     fwin = make_window(ep, robots[ok], origin, k0, k, noise=opts.noise)
                     if opts.carry_prior and k0 == track.win.cycles[0] + 1:
-                        fwin = prior_for(fwin, *marginal_prior(track.win, track.fit.x, track.fit.keep))
+                        fwin = prior_for(fwin, *carried(track))
                     P0 = P0[ok]
             f = fit_window(fwin, fwin.pack(P0), opts.fit, keep=_carry_keep(track, fwin))
             nfev += f.nfev
