@@ -31,7 +31,9 @@ not committed and the summary's ``solver_errors`` names it.
 Options for experiments: ``--sound-speed correct`` (estimate the range scale
 from the committed windows and re-solve the rescaled log:
 ``shoal.solve.sound_speed.correct_sound_speed``, as ``shoal solve
---correct-sound-speed``), ``--opt KEY=VALUE`` (a ``solve()`` option, e.g.
+--correct-sound-speed``), ``--sound-speed online`` (the causal on-board
+estimate inside Method 1, ``solve(online_scale=True)``: one solve; the last
+cycle's estimate is printed), ``--opt KEY=VALUE`` (a ``solve()`` option, e.g.
 ``window=8``), ``--noise FIELD=VALUE`` (the solver's ``SensorNoise``),
 ``--set SECTION.FIELD=VALUE`` (the scenario).  docs/bounds.md has the table.
 
@@ -115,6 +117,13 @@ def _solve(res, sc, sound_speed, kw):
         sol, est, _ = correct_sound_speed(res.heartbeats, method="speed",
                                           assumed_sound_speed_mps=sc.acoustics.assumed_sound_speed_mps, **kw)
         scale = {"status": est.status, "scale": est.scale, "std": est.std,
+                 "true_scale": float(np.mean(res.receptions["c_true"])) / sc.acoustics.assumed_sound_speed_mps}
+    elif sound_speed == "online":   # the on-board causal estimate (SpeedOptions.online_scale)
+        sol = solve(res.heartbeats, method="speed", **{**kw, "online_scale": True})
+        rs = next((c.range_scale for c in reversed(sol.cycles) if c.range_scale), ())
+        ok = bool(rs) and np.isfinite(rs[1])
+        scale = {"status": "estimated" if ok else "unobservable", "scale": rs[0] if ok else float("nan"),
+                 "std": rs[1] if ok else float("nan"), "applied": rs[2] if rs else 1.0,
                  "true_scale": float(np.mean(res.receptions["c_true"])) / sc.acoustics.assumed_sound_speed_mps}
     else:
         sol = solve(res.heartbeats, method="speed", **kw)
@@ -219,9 +228,10 @@ def main(argv=None):
     ap.add_argument("--first-cycle", type=int, default=3, help="count robot-cycles from this cycle index on")
     ap.add_argument("--wrong-m", type=float, default=3.0)
     ap.add_argument("--jobs", type=int, default=1)
-    ap.add_argument("--sound-speed", choices=["assumed", "correct"], default="assumed",
+    ap.add_argument("--sound-speed", choices=["assumed", "correct", "online"], default="assumed",
                     help="assumed: solve with the assumed sound speed; correct: estimate the range scale "
-                         "(shoal.solve.sound_speed.correct_sound_speed) and re-solve the rescaled log")
+                         "(shoal.solve.sound_speed.correct_sound_speed) and re-solve the rescaled log; "
+                         "online: the causal on-board estimate (solve(online_scale=True))")
     ap.add_argument("--noise", action="append", default=[], metavar="FIELD=VALUE",
                     help="a shoal.solve.SensorNoise field for the solver (repeatable), e.g. sigma_common_heading_deg=1")
     ap.add_argument("--opt", action="append", default=[], metavar="KEY=VALUE",
@@ -263,6 +273,7 @@ def main(argv=None):
             return
         sc = r.get("range_scale")
         extra = "" if not sc else (f"  scale {sc['scale']:.5f} +/- {sc['std']:.5f} (true {sc['true_scale']:.5f})"
+                                   + (f" applied {sc['applied']:.5f}" if "applied" in sc else "")
                                    if sc["status"] == "estimated" else f"  scale {sc['status']}")
         print(f"{r['seed']:>5} {r['clusters']:>8} {fu:>7} {r['committed']:>9.3f} {r['rmse_m']:>7.3f} "
               f"{r['shape_rmse_m']:>7.3f} {r['trans_rmse_m']:>7.3f} {r['scale_ppm']:>7.0f} {r['mirror_cycles']:>6} {r['wrong_cycles']:>5} {r['s_per_cycle']:>7.3f}"

@@ -45,7 +45,8 @@ from shoal.geometry.rigidity import flip_risk
 from shoal.solve._fit import fit_window, relative_covariance, rotation_std, _normal_matrix
 from shoal.solve._result import CycleEstimate, Solution
 from shoal.solve._speed import (SpeedOptions, SpeedStepper, _placeable, _shift, _Track, _trackable,
-                                place_remaining)
+                                online_scale_update, place_remaining)
+from shoal.solve.sound_speed import OnlineScale, scale_window
 from shoal.solve._window import make_window, marginal_prior, prior_for
 from shoal.solve.epochs import Epochs, RangeArrays
 
@@ -554,9 +555,17 @@ def solve_swarm(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions(),
     cov_last = np.full((n, 2, 2), np.nan)   # the last per-robot covariance computed, and its cycle
     cov_cycle = -10 ** 9
     t_last = float(ep.hb_t.max())
+    scale = OnlineScale()    # the joint window's on-board range scale (opts.online_scale); clusters keep their own
+    applied_prev = 1.0
     for k in range(ep.n_cycles):
         if k > 0 and ep.boundaries[k + 1] > t_last + 0.5 * ep.period_s:
             break
+        applied = scale.applied if opts.online_scale else 1.0
+        ratio = applied / applied_prev   # the track (prior, warm start) is at the previous cycle's scale
+        applied_prev = applied
+
+        def mkwin(robots, k0, k):        # the joint window: ranges at the running scale
+            return scale_window(make_window(ep, robots, origin, k0, k, noise=jnoise), applied)
         t_start = time.perf_counter()
         k0 = max(0, k - opts.window + 1)
         t_end = ep.boundaries[k + 1]
@@ -570,8 +579,10 @@ def solve_swarm(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions(),
         # 1. tracking the merged swarm: warm start; robots not in it join from their clusters
         if track is not None:
             stay = _trackable(ep, track.win.robots, origin, k0, k)
-            P_old = _shift(ep, track, make_window(ep, stay, origin, k0, k, noise=jnoise))
+            P_old = _shift(ep, track, mkwin(stay, k0, k))
             oi_s = int(np.flatnonzero(stay == origin)[0])
+            if ratio != 1.0:
+                P_old = P_old[oi_s, 0] + (P_old - P_old[oi_s, 0]) * ratio
             end = np.full((n, 2), np.nan)
             end[stay] = P_old[:, -1] - P_old[oi_s, -1]
             wanted = has_motion & ~np.isin(np.arange(n), stay) & _recently_ranged(ep, k)
@@ -597,10 +608,11 @@ def solve_swarm(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions(),
             carried: list = []   # the track's marginal prior, computed once per cycle
 
             def start(robots):
-                fw = make_window(ep, robots, origin, k0, k, noise=jnoise)
+                fw = mkwin(robots, k0, k)
                 if opts.carry_prior and k0 == track.win.cycles[0] + 1:
                     if not carried:
-                        carried.append(marginal_prior(track.win, track.fit.x, track.fit.keep))
+                        rb, lam, mu = marginal_prior(track.win, track.fit.x, track.fit.keep)
+                        carried.append((rb, lam / ratio ** 2, mu * ratio))
                     fw = prior_for(fw, *carried[0])
                 P = np.full((fw.n, fw.n_nodes, 2), np.nan)
                 P[:len(stay)] = P_old
@@ -635,7 +647,7 @@ def solve_swarm(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions(),
             placed = np.flatnonzero(np.all(np.isfinite(merged), axis=1))
             robots = np.array([origin] + [int(j) for j in placed if j != origin], np.int64)
             if len(robots) >= 3:
-                fwin = make_window(ep, robots, origin, k0, k, noise=jnoise)
+                fwin = mkwin(robots, k0, k)
                 X = merged[robots]
                 P0 = X[:, None, :] + fwin.drn - fwin.drn[:, -1:, :]
                 P0 = P0 - P0[0, 0]
@@ -678,6 +690,8 @@ def solve_swarm(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions(),
         if fit is not None:
             status = "unique"
             track = _Track(fwin, fit)
+            if opts.online_scale:
+                scale = online_scale_update(ep, origin, fwin, fit, scale, replace(opts, noise=jnoise))
             H = _normal_matrix(fwin, fit)
             if not np.isfinite(rot_std):
                 rot_std = rotation_std(fwin, fit, H)
@@ -726,7 +740,8 @@ def solve_swarm(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions(),
             dof=int(fit.dof) if fit is not None else 0, nfev=int(nfev),
             n_rejected=int(fit.n_rejected) if fit is not None else 0,
             rotation_std_deg=float(np.rad2deg(rot_std)), solve_time_s=time.perf_counter() - t_start,
-            robot_flip_risk=risk, robot_reason=tuple(reason)))
+            robot_flip_risk=risk, robot_reason=tuple(reason),
+            range_scale=scale.report() if opts.online_scale else ()))
     for q in [q for q in ep._cache if isinstance(q, tuple) and q and q[0] == "cluster_run"]:
         del ep._cache[q]   # the clusters' Method 1 runs (_cluster_solution): solver state, not the log's
     options = {**asdict(opts), "swarm": asdict(swarm),
