@@ -81,3 +81,36 @@ def test_correct_sound_speed_re_solves_on_corrected_ranges(exact_short):
     assert last.status == "unique"
     rel = truth(last.t) - truth(last.t)[0]
     assert np.sqrt(np.mean(np.sum((last.positions - rel) ** 2, axis=1))) < 0.01
+
+
+def _scale_of(pos, rel):
+    """Best similarity scale of ``pos`` onto ``rel`` (both relative to the origin)."""
+    P, T = pos - pos.mean(axis=0), rel - rel.mean(axis=0)
+    return float(np.linalg.svd(P.T @ T, compute_uv=False).sum() / np.sum(P * P))
+
+
+def test_online_scale_converges_causally_and_shrinks_the_scale_error(exact_short):
+    hbs, truth, short, off = exact_short
+    on = solve(short, method="speed", noise=NEAR_EXACT, online_scale=True)
+    assert all(c.range_scale == () for c in off.cycles)          # off by default: no field
+    rs = [c.range_scale for c in on.cycles]
+    assert all(len(r) == 3 for r in rs)
+    k, std, applied = rs[-1]
+    assert 0 < std < 1e-3 and abs(k - 1.01) <= 2 * std and abs(k - 1.01) < 3e-4
+    assert applied == k
+    # causal: a cycle's applied scale is the estimate of an earlier cycle (or 1 before any)
+    seen = {1.0} | {r[0] for r in rs}
+    assert all(r[2] in seen for r in rs)
+    first = next(i for i, r in enumerate(rs) if r[2] != 1.0)
+    assert all(not np.isfinite(r[0]) or r[2] == 1.0 for r in rs[:first]) and rs[first][2] == rs[first][0]
+    # truncating the log after the first applied cycle gives the same estimate there
+    cut = [hb for hb in short if hb.t <= on.cycles[first].t + on.period_s]   # the first heartbeats after it too
+    part = solve(cut, method="speed", noise=NEAR_EXACT, online_scale=True)
+    assert part.cycles[first].range_scale == pytest.approx(rs[first])
+    # the positions' scale error falls: 1 % short ranges shrink the off solution ~1 %
+    last_off, last_on = off.cycles[-1], on.cycles[-1]
+    assert last_off.status == last_on.status == "unique"
+    rel = truth(last_on.t) - truth(last_on.t)[0]
+    err_off = abs(_scale_of(last_off.positions, rel) - 1.0)
+    err_on = abs(_scale_of(last_on.positions, rel) - 1.0)
+    assert err_off > 5e-3 and err_on < 0.2 * err_off, (err_off, err_on)
