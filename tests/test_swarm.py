@@ -477,3 +477,25 @@ def test_the_joint_refinement_finds_its_own_rotation_not_the_merges():
     assert first[3.0] == first[-3.0] == first[0.0]
     assert abs(rot[3.0] - rot[-3.0]) < 0.1 and abs(rot[3.0] - rot[0.0]) < 0.1, rot
     assert abs(rot[0.0]) < 0.5, rot
+
+
+def test_the_joint_window_estimates_the_sound_speed_on_board(sparse_log):
+    """Issue 5, sound speed: ``online_scale`` in the merged swarm's joint window -- reported per cycle,
+    causal, near the simulated water's scale, and never a mirror or a ghost."""
+    from shoal.solve import solve
+    off = solve(sparse_log.heartbeats, method="speed")
+    on = solve(sparse_log.heartbeats, method="speed", online_scale=True)
+    assert len(on.options["clusters"]) > 1 and on.options["online_scale"]
+    assert all(c.range_scale == () for c in off.cycles)
+    rs = [c.range_scale for c in on.cycles]
+    assert all(len(r) == 3 for r in rs)
+    seen = {1.0} | {r[0] for r in rs}
+    assert all(r[2] in seen for r in rs)                     # applied: an earlier estimate, or 1
+    true_k = float(np.mean(sparse_log.receptions["c_true"])) / sparse_log.scenario.acoustics.assumed_sound_speed_mps
+    k, std, applied = rs[-1]
+    assert np.isfinite(k) and 0 < std < 3e-3 and abs(k - true_k) < max(4 * std, 1e-3), (k, std, true_k)
+    n_on = sum(c.status == "unique" for c in on.cycles)
+    assert n_on >= sum(c.status == "unique" for c in off.cycles) - 1
+    for c in on.cycles:
+        if c.status == "unique":
+            assert np.sqrt(np.mean(_errors(sparse_log, on, c) ** 2)) < 3.0
