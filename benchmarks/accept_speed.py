@@ -90,14 +90,15 @@ def main(argv=None):
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--opt", action="append", default=[], metavar="KEY=VALUE",
                     help="solver option, e.g. --opt max_rotation_std_deg=1.5 (repeatable)")
-    ap.add_argument("--online-scale", action="store_true",
-                    help="estimate the range scale (sound speed) on board (SpeedOptions.online_scale)")
+    ap.add_argument("--online-scale", action=argparse.BooleanOptionalAction, default=None,
+                    help="estimate the range scale (sound speed) on board (SpeedOptions.online_scale; "
+                         "default: the solver's default, on)")
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
     seeds = list(range(a.first_seed, a.first_seed + a.seeds))
     opts = {k: float(v) if "." in v else int(v) for k, v in (o.split("=", 1) for o in a.opt)}
-    if a.online_scale:
-        opts["online_scale"] = True
+    if a.online_scale is not None:
+        opts["online_scale"] = bool(a.online_scale)
     with ProcessPoolExecutor(a.jobs) as ex:
         rows = list(ex.map(run_seed, seeds, [a.robots] * len(seeds), [a.cycles] * len(seeds),
                            [a.wrong_m] * len(seeds), [a.current] * len(seeds), [a.outliers] * len(seeds),

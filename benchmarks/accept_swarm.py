@@ -31,9 +31,10 @@ not committed and the summary's ``solver_errors`` names it.
 Options for experiments: ``--sound-speed correct`` (estimate the range scale
 from the committed windows and re-solve the rescaled log:
 ``shoal.solve.sound_speed.correct_sound_speed``, as ``shoal solve
---correct-sound-speed``), ``--sound-speed online`` (the causal on-board
-estimate inside Method 1, ``solve(online_scale=True)``: one solve; the last
-cycle's estimate is printed), ``--opt KEY=VALUE`` (a ``solve()`` option, e.g.
+--correct-sound-speed``), ``--sound-speed online`` (the default: the causal
+on-board estimate inside Method 1, ``solve(online_scale=True)``, the solver's
+default; one solve; the last cycle's estimate is printed), ``--sound-speed
+assumed`` (the assumed 1500 m/s throughout, ``online_scale=False``), ``--opt KEY=VALUE`` (a ``solve()`` option, e.g.
 ``window=8``), ``--noise FIELD=VALUE`` (the solver's ``SensorNoise``),
 ``--set SECTION.FIELD=VALUE`` (the scenario).  docs/bounds.md has the table.
 
@@ -115,7 +116,8 @@ def _solve(res, sc, sound_speed, kw):
     scale = None
     if sound_speed == "correct":   # solve, estimate the range scale, re-solve the rescaled log
         sol, est, _ = correct_sound_speed(res.heartbeats, method="speed",
-                                          assumed_sound_speed_mps=sc.acoustics.assumed_sound_speed_mps, **kw)
+                                          assumed_sound_speed_mps=sc.acoustics.assumed_sound_speed_mps,
+                                          **{"online_scale": False, **kw})
         scale = {"status": est.status, "scale": est.scale, "std": est.std,
                  "true_scale": float(np.mean(res.receptions["c_true"])) / sc.acoustics.assumed_sound_speed_mps}
     elif sound_speed == "online":   # the on-board causal estimate (SpeedOptions.online_scale)
@@ -125,8 +127,8 @@ def _solve(res, sc, sound_speed, kw):
         scale = {"status": "estimated" if ok else "unobservable", "scale": rs[0] if ok else float("nan"),
                  "std": rs[1] if ok else float("nan"), "applied": rs[2] if rs else 1.0,
                  "true_scale": float(np.mean(res.receptions["c_true"])) / sc.acoustics.assumed_sound_speed_mps}
-    else:
-        sol = solve(res.heartbeats, method="speed", **kw)
+    else:   # the assumed sound speed throughout (the on-board estimate off)
+        sol = solve(res.heartbeats, method="speed", **{"online_scale": False, **kw})
     return sol, scale
 
 
@@ -228,10 +230,11 @@ def main(argv=None):
     ap.add_argument("--first-cycle", type=int, default=3, help="count robot-cycles from this cycle index on")
     ap.add_argument("--wrong-m", type=float, default=3.0)
     ap.add_argument("--jobs", type=int, default=1)
-    ap.add_argument("--sound-speed", choices=["assumed", "correct", "online"], default="assumed",
-                    help="assumed: solve with the assumed sound speed; correct: estimate the range scale "
-                         "(shoal.solve.sound_speed.correct_sound_speed) and re-solve the rescaled log; "
-                         "online: the causal on-board estimate (solve(online_scale=True))")
+    ap.add_argument("--sound-speed", choices=["assumed", "correct", "online"], default="online",
+                    help="online (the solver's default): the causal on-board estimate (solve(online_scale=True)); "
+                         "assumed: the assumed sound speed throughout (online_scale=False); correct: "
+                         "estimate the range scale (shoal.solve.sound_speed.correct_sound_speed) and "
+                         "re-solve the rescaled log (online_scale=False)")
     ap.add_argument("--noise", action="append", default=[], metavar="FIELD=VALUE",
                     help="a shoal.solve.SensorNoise field for the solver (repeatable), e.g. sigma_common_heading_deg=1")
     ap.add_argument("--opt", action="append", default=[], metavar="KEY=VALUE",

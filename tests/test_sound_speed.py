@@ -90,9 +90,10 @@ def _scale_of(pos, rel):
 
 
 def test_online_scale_converges_causally_and_shrinks_the_scale_error(exact_short):
-    hbs, truth, short, off = exact_short
+    hbs, truth, short, _ = exact_short
+    off = solve(short, method="speed", noise=NEAR_EXACT, online_scale=False)
     on = solve(short, method="speed", noise=NEAR_EXACT, online_scale=True)
-    assert all(c.range_scale == () for c in off.cycles)          # off by default: no field
+    assert all(c.range_scale == () for c in off.cycles)          # off: no field
     rs = [c.range_scale for c in on.cycles]
     assert all(len(r) == 3 for r in rs)
     k, std, applied = rs[-1]

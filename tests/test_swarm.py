@@ -483,7 +483,7 @@ def test_the_joint_window_estimates_the_sound_speed_on_board(sparse_log):
     """Issue 5, sound speed: ``online_scale`` in the merged swarm's joint window -- reported per cycle,
     causal, near the simulated water's scale, and never a mirror or a ghost."""
     from shoal.solve import solve
-    off = solve(sparse_log.heartbeats, method="speed")
+    off = solve(sparse_log.heartbeats, method="speed", online_scale=False)
     on = solve(sparse_log.heartbeats, method="speed", online_scale=True)
     assert len(on.options["clusters"]) > 1 and on.options["online_scale"]
     assert all(c.range_scale == () for c in off.cycles)

@@ -86,7 +86,10 @@ class SpeedOptions:
         ``online_scale_block`` cycles' ranges (disjoint blocks), pooled over
         blocks; later windows' ranges are multiplied by it once its std is
         below ``online_scale_max_std`` (:class:`~shoal.solve.sound_speed.OnlineScale`,
-        reported per cycle in ``CycleEstimate.range_scale``).
+        reported per cycle in ``CycleEstimate.range_scale``).  On by default: it
+        lowers the RMSE on every acceptance benchmark and commits nothing wrong
+        (figures: ``docs/bounds.md``, "#5: the sound speed on board");
+        ``False``: the assumed sound speed throughout.
     online_scale_block : int
         Cycles per block of the online scale estimate.
     online_scale_max_std : float
@@ -104,7 +107,7 @@ class SpeedOptions:
     min_motion_m: float = 0.5
     max_extend: int = 16
     carry_prior: bool = True
-    online_scale: bool = False
+    online_scale: bool = True
     online_scale_block: int = 2
     online_scale_max_std: float = 0.001
     noise: SensorNoise = field(default_factory=SensorNoise)

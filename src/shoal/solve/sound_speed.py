@@ -43,6 +43,21 @@ When it is **not observable** the result says so (``status =
   in the simulator (near-surface swarms with a surfacing scout), so they are
   withheld rather than reported.
 
+**On board** (:class:`OnlineScale`, ``SpeedOptions.online_scale``, on by
+default): the two-pass estimate above solves twice and reads the whole log.
+Method 1 instead, after each committed cycle, takes the last
+``online_scale_block`` (2) cycles' ranges -- a block disjoint from the earlier
+ones -- linearised at the committed fit, and makes one Gauss-Newton step in
+the scale with the other unknowns profiled out (:func:`block_scale_step`, a
+Schur complement: one more factorisation of the block's normal matrix); the
+blocks are pooled by their information with the same Birge-ratio inflation,
+and later cycles' ranges are multiplied by the pooled scale once its std is
+below 0.1 % (two blocks at least).  Causal: cycle ``k`` uses data up to ``k``.
+Measured (``docs/bounds.md``, "#5: the sound speed on board"): RMS error
+0.05-0.13 % of the final estimate over 20 seeds each of 12, 20, 60 and 200
+robots; its std is optimistic by RMS(error / std) 1.3-2.3, and on the
+200-robot swarms it is short by 0.04 % on average, like the two-pass one.
+
 A speed-log scale error looks, to the odometry part, like a sound-speed error
 (both trade metres of displacement against metres of range); depth
 differences do not share it.
