@@ -98,12 +98,12 @@ def test_online_scale_converges_causally_and_shrinks_the_scale_error(exact_short
     assert all(len(r) == 3 for r in rs)
     k, std, applied = rs[-1]
     assert 0 < std < 1e-3 and abs(k - 1.01) <= 2 * std and abs(k - 1.01) < 3e-4
-    assert applied == k
-    # causal: a cycle's applied scale is the estimate of an earlier cycle (or 1 before any)
-    seen = {1.0} | {r[0] for r in rs}
-    assert all(r[2] in seen for r in rs)
+    assert applied == pytest.approx(1.01, abs=3e-4)
+    # causal: a cycle's ranges are scaled by an estimate of the cycles before it (or 1 before any)
+    assert rs[0][2] == 1.0
+    assert all(r[2] in (p[2], p[0]) for p, r in zip(rs, rs[1:]))
     first = next(i for i, r in enumerate(rs) if r[2] != 1.0)
-    assert all(not np.isfinite(r[0]) or r[2] == 1.0 for r in rs[:first]) and rs[first][2] == rs[first][0]
+    assert rs[first][2] == rs[first - 1][0]
     # truncating the log after the first applied cycle gives the same estimate there
     cut = [hb for hb in short if hb.t <= on.cycles[first].t + on.period_s]   # the first heartbeats after it too
     part = solve(cut, method="speed", noise=NEAR_EXACT, online_scale=True)

@@ -63,10 +63,11 @@ class CycleEstimate:
         empty tuple when the method gives no per-robot reasons).
     range_scale : tuple of float
         The on-board (causal) range scale estimate after this cycle, when
-        ``SpeedOptions.online_scale`` is on: ``(k, std, applied)``, ``k = c_true /
+        ``SpeedOptions.online_scale`` is on: ``(k, std, used)``, ``k = c_true /
         c_assumed`` from this and earlier cycles' ranges (NaN until a first block
-        is measured), its std, and the scale this cycle's ranges were multiplied
-        by (1.0 until ``std`` is small enough); empty when off
+        is measured), its std, and the scale this cycle's own ranges were
+        multiplied by (an earlier cycle's ``k``; 1.0 until one's std is small
+        enough); empty when off
         (:class:`shoal.solve.sound_speed.OnlineScale`).
     """
 

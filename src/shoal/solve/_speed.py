@@ -94,6 +94,11 @@ class SpeedOptions:
         Cycles per block of the online scale estimate.
     online_scale_max_std : float
         The running scale is applied only once its std is below this (fraction).
+    online_scale_min_blocks : int
+        ... and once this many blocks are pooled.  1 (the default): the first block
+        already, when its std is small enough -- it has no scatter yet to check that std
+        with, but the next block follows two cycles later; 2 waits for it (sparse200
+        RMSE 0.406 m with 1, 0.428 m with 2: ``docs/bounds.md``).
     noise : SensorNoise
     fit : FitOptions
     """
@@ -110,6 +115,7 @@ class SpeedOptions:
     online_scale: bool = True
     online_scale_block: int = 2
     online_scale_max_std: float = 0.001
+    online_scale_min_blocks: int = 1
     noise: SensorNoise = field(default_factory=SensorNoise)
     fit: FitOptions = field(default_factory=FitOptions)
 
@@ -122,6 +128,9 @@ class SpeedOptions:
         if not (isinstance(self.online_scale_block, int) and self.online_scale_block >= 1):
             raise ValueError(f"The 'online_scale_block' parameter of solve must be an int >= 1. "
                              f"Got {self.online_scale_block!r} instead.")
+        if not (isinstance(self.online_scale_min_blocks, int) and self.online_scale_min_blocks >= 1):
+            raise ValueError(f"The 'online_scale_min_blocks' parameter of solve must be an int >= 1. "
+                             f"Got {self.online_scale_min_blocks!r} instead.")
         if not (isinstance(self.n_rotations, int) and self.n_rotations >= 1):
             raise ValueError(f"The 'n_rotations' parameter of solve must be an int >= 1. "
                              f"Got {self.n_rotations!r} instead.")
@@ -769,7 +778,7 @@ class SpeedStepper:
         if opts.online_scale:
             if status == "unique":
                 self.scale = online_scale_update(ep, origin, best_win, best_fit, self.scale, opts)
-            est = replace(est, range_scale=self.scale.report() if opts.online_scale else ())
+            est = replace(est, range_scale=self.scale.report(applied))
         self._track, self._prov, self._prev_cands, self._prev_free = track, prov, prev_cands, prev_free
         self.cycles.append(est)
         return est
@@ -806,7 +815,8 @@ def online_scale_update(ep: Epochs, origin: int, win: Window, fit: Fit, state: O
     delta = fit.delta[j0 - k0:] if len(fit.delta) else None
     s, info = block_scale_step(sub, sub.pack(P, delta), np.ones(sub.n_ranges, bool), opts.fit.huber_k)
     a = state.applied
-    return pool_online_scale(state, a * (1.0 + s), info / a ** 2, k, max_std=opts.online_scale_max_std)
+    return pool_online_scale(state, a * (1.0 + s), info / a ** 2, k, max_std=opts.online_scale_max_std,
+                             min_blocks=opts.online_scale_min_blocks)
 
 
 def solve_speed(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions()) -> Solution:

@@ -52,7 +52,7 @@ the scale with the other unknowns profiled out (:func:`block_scale_step`, a
 Schur complement: one more factorisation of the block's normal matrix); the
 blocks are pooled by their information with the same Birge-ratio inflation,
 and later cycles' ranges are multiplied by the pooled scale once its std is
-below 0.1 % (two blocks at least).  Causal: cycle ``k`` uses data up to ``k``.
+below 0.1 % (``online_scale_min_blocks``: from the first block on by default).  Causal: cycle ``k`` uses data up to ``k``.
 Measured (``docs/bounds.md``, "#5: the sound speed on board"): RMS error
 0.05-0.13 % of the final estimate over 20 seeds each of 12, 20, 60 and 200
 robots; its std is optimistic by RMS(error / std) 1.3-2.3, and on the
@@ -422,8 +422,8 @@ class OnlineScale:
     information, and the std is inflated by the blocks' scatter (Birge ratio)
     as :func:`estimate_range_scale` does.  Cycle ``k + 1`` and later multiply
     their ranges by ``applied``, which follows ``scale`` once ``std`` is below
-    the threshold (and at least two blocks agree): cycle ``k`` never uses data
-    after it.
+    the threshold (and ``min_blocks`` blocks are pooled): cycle ``k`` never
+    uses data after it.
 
     Attributes
     ----------
@@ -445,27 +445,29 @@ class OnlineScale:
     last_cycle: int = -1
     blocks: tuple[tuple[float, float], ...] = ()
 
-    def report(self) -> tuple[float, float, float]:
-        """``(scale, std, applied)``, the :attr:`CycleEstimate.range_scale` field."""
-        return (float(self.scale), float(self.std), float(self.applied))
+    def report(self, used: float) -> tuple[float, float, float]:
+        """``(scale, std, used)``, the :attr:`CycleEstimate.range_scale` field: this estimate
+        and the scale ``used`` on the cycle's own ranges (the ``applied`` of the state before it)."""
+        return (float(self.scale), float(self.std), float(used))
 
 
 def pool_online_scale(state: OnlineScale, k_block: float, info: float, last_cycle: int, *,
-                      max_std: float = 0.001, min_blocks: int = 2) -> OnlineScale:
+                      max_std: float = 0.001, min_blocks: int = 1) -> OnlineScale:
     """``state`` with one more block's estimate ``k_block`` (information ``info``, 1/var) pooled in.
 
     The pooled std is ``1 / sqrt(sum info)`` times the Birge ratio
     ``sqrt(chi2 / (n - 1))`` of the blocks about their mean when above 1 (the
     blocks disagree more than their information allows: shared errors).  The
     estimate is applied once its std is below ``max_std`` and ``min_blocks``
-    blocks are pooled (one block has no scatter to check its std with).
+    blocks are pooled (one block has no scatter to check its std with; while
+    the std is above ``max_std`` the last applied value stays).
 
     Examples
     --------
-    >>> s = pool_online_scale(OnlineScale(), 1.01, 1e7, 3)
+    >>> s = pool_online_scale(OnlineScale(), 1.01, 1e7, 3, min_blocks=2)
     >>> round(s.scale, 4), s.applied
     (1.01, 1.0)
-    >>> s = pool_online_scale(s, 1.0102, 1e7, 5)
+    >>> s = pool_online_scale(s, 1.0102, 1e7, 5, min_blocks=2)
     >>> round(s.scale, 4), round(s.applied, 4)
     (1.0101, 1.0101)
     """

@@ -741,7 +741,7 @@ def solve_swarm(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions(),
             n_rejected=int(fit.n_rejected) if fit is not None else 0,
             rotation_std_deg=float(np.rad2deg(rot_std)), solve_time_s=time.perf_counter() - t_start,
             robot_flip_risk=risk, robot_reason=tuple(reason),
-            range_scale=scale.report() if opts.online_scale else ()))
+            range_scale=scale.report(applied) if opts.online_scale else ()))
     for q in [q for q in ep._cache if isinstance(q, tuple) and q and q[0] == "cluster_run"]:
         del ep._cache[q]   # the clusters' Method 1 runs (_cluster_solution): solver state, not the log's
     options = {**asdict(opts), "swarm": asdict(swarm),
