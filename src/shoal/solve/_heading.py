@@ -1321,7 +1321,8 @@ def _line_search(win: HeadingWindow, f: Fit, fopts: FitOptions):
     Tried at the fractions ``SETTLE_LINE`` of the full step (1 down to 1e-6), the
     first that lowers the fit's objective (kept ranges, Huber at ``fopts.huber_k``,
     hinge and prior rows) wins; None also when that point moves no unknown by more
-    than ``SETTLE_MOVE`` (numerical noise at a minimum).  Used where Levenberg-Marquardt stopped although
+    than ``SETTLE_MOVE`` and lowers the objective by no more than
+    ``SETTLE_REL * chi2 + SETTLE_ABS`` (numerical noise at a minimum).  Used where Levenberg-Marquardt stopped although
     the full step still promises a decrease: in a valley so flat that the
     Gauss-Newton step is tens of metres long, the damping has grown until the
     steps are below its step stop (measured, ``docs/method2.md``: the 3-robot
@@ -1338,7 +1339,11 @@ def _line_search(win: HeadingWindow, f: Fit, fopts: FitOptions):
         x = f.x - t * dx
         c = _rho(win.residuals(x), fopts.huber_k, m)
         if np.isfinite(c) and c < c0 - 1e-12 * max(1.0, c0):
-            return x if t * float(np.max(np.abs(dx))) > SETTLE_MOVE else None
+            small = t * float(np.max(np.abs(dx))) <= SETTLE_MOVE
+            # a tiny move that still lowers the objective by more than rounding is a slope, not a minimum
+            # (equivalence case 68: a point at chi-square 0.016 whose whole chi-square was its Newton
+            # decrement, 10.6 m from the exact solution it slides to when continued)
+            return None if small and c0 - c <= SETTLE_REL * f.chi2 + SETTLE_ABS else x
     return None
 
 
