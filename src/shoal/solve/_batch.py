@@ -833,9 +833,7 @@ def fit_compiled(win: Window, X0: np.ndarray, opts: FitOptions = FitOptions(), *
     R = win.n_ranges
     f = np.ascontiguousarray
     D = f(np.diff(win.drn, axis=1))
-    rargs = (f(win.a, np.int64), f(win.ma, np.int64), f(win.wa, float), f(win.dlt_a, float),
-             f(win.b, np.int64), f(win.mb, np.int64), f(win.wb, float), f(win.dlt_b, float),
-             f(win.dz, float), f(win.r, float), f(win.sig_r, float))
+    rargs = win._range_args()
     cm = f(win.colmap())
     sd = float(win.sigma_delta) if win.n_delta else 0.0
     if win.n_prior:
@@ -874,10 +872,11 @@ def _chi2_limit(alpha: float, dof: int) -> float:
 
 
 if HAVE_NUMBA:  # pragma: no cover - exercised when numba is installed
-    from shoal.solve._window import _add_row, _range_row
+    from shoal.solve._window import _add_row, _range_residuals, _range_row
 
     @numba.njit(cache=True, nogil=True)
-    def _wf_residuals(x, cm, a, ma, wa, dlta, b, mb, wb, dltb, dz, r, sig, D, so, sd, nd, n_p, Lp, mu, cm0, e):
+    def _wf_nodes(x, cm):
+        """Node positions ``P`` (n, M+1, 2) from ``x`` (:meth:`Window.unpack`; ``cm``: :meth:`Window.colmap`)."""
         n, N = cm.shape[0], cm.shape[1]
         P = np.zeros((n, N, 2))
         for i in range(n):
@@ -886,13 +885,13 @@ if HAVE_NUMBA:  # pragma: no cover - exercised when numba is installed
                     q = cm[i, m, c]
                     if q >= 0:
                         P[i, m, c] = x[q]
-        for q in range(len(r)):
-            i, j, m, k = a[q], b[q], ma[q], mb[q]
-            d0 = ((1 - wa[q]) * P[i, m, 0] + wa[q] * P[i, m + 1, 0] + dlta[q, 0]
-                  - (1 - wb[q]) * P[j, k, 0] - wb[q] * P[j, k + 1, 0] - dltb[q, 0])
-            d1 = ((1 - wa[q]) * P[i, m, 1] + wa[q] * P[i, m + 1, 1] + dlta[q, 1]
-                  - (1 - wb[q]) * P[j, k, 1] - wb[q] * P[j, k + 1, 1] - dltb[q, 1])
-            e[q] = (np.sqrt(d0 * d0 + d1 * d1 + dz[q] * dz[q]) - r[q]) / sig[q]
+        return P
+
+    @numba.njit(cache=True, nogil=True)
+    def _wf_residuals(x, cm, a, ma, wa, dlta, b, mb, wb, dltb, dz, r, sig, D, so, sd, nd, n_p, Lp, mu, cm0, e):
+        n, N = cm.shape[0], cm.shape[1]
+        P = _wf_nodes(x, cm)
+        _range_residuals(P, a, ma, wa, dlta, b, mb, wb, dltb, dz, r, sig, e)   # the first len(r) rows of e
         o = len(r)
         M = N - 1
         for i in range(n):
@@ -939,13 +938,7 @@ if HAVE_NUMBA:  # pragma: no cover - exercised when numba is installed
         n, N = cm.shape[0], cm.shape[1]
         H[:, :] = 0.0
         g[:] = 0.0
-        P = np.zeros((n, N, 2))
-        for i in range(n):
-            for m in range(N):
-                for c in range(2):
-                    q = cm[i, m, c]
-                    if q >= 0:
-                        P[i, m, c] = x[q]
+        P = _wf_nodes(x, cm)
         cols = np.empty(8, np.int64)
         vals = np.empty(8)
         R = len(r)
