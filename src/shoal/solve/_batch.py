@@ -295,6 +295,27 @@ def _solve_batch(A: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return step, ok
 
 
+def _marquardt_scale(H: np.ndarray) -> np.ndarray:
+    """Marquardt's damping scale of a stack of normal matrices ``H`` (K, n, n): each diagonal, 1 where
+    it is not positive (as :func:`shoal.solve._lsq.levenberg_marquardt`)."""
+    d = np.diagonal(H, axis1=1, axis2=2).copy()
+    d[d <= 0] = 1.0
+    return d
+
+
+def _damped_steps(H: np.ndarray, g: np.ndarray, lam: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Damped Gauss-Newton steps ``-(H_j + lam_j diag(d_j))^-1 g_j`` for a stack (``H`` (K, n, n), ``g``
+    (K, n), ``lam`` (K,), ``d`` (K, n) from :func:`_marquardt_scale`); second output as :func:`_solve_batch`."""
+    A = H + lam[:, None, None] * (d[:, :, None] * np.eye(H.shape[1]))
+    return _solve_batch(A, g)
+
+
+def _lm_stopped(step: np.ndarray, dcost: np.ndarray, cost: np.ndarray, xtol: float, ftol: float) -> np.ndarray:
+    """After accepted steps (rows of ``step``): the step is below ``xtol`` or the cost fell by less than
+    ``ftol`` relative (``cost``: the new cost) -- :func:`shoal.solve._lsq.levenberg_marquardt`'s rule."""
+    return (np.max(np.abs(step), axis=1) <= xtol) | (dcost <= ftol * np.maximum(cost, 1e-12))
+
+
 def lm_batch(bw: BatchWindow, X0: np.ndarray, mask: np.ndarray, *, huber_k: float | None,
              max_iter: int = 50, xtol: float = 1e-4, ftol: float = 1e-4, rotate: bool = False) -> _LMBatch:
     """:func:`shoal.solve._lsq.levenberg_marquardt` for every column of ``X0`` at once.
@@ -315,7 +336,6 @@ def lm_batch(bw: BatchWindow, X0: np.ndarray, mask: np.ndarray, *, huber_k: floa
     nfev = np.ones(K, np.int64)
     done = np.zeros(K, bool)
     conv = np.zeros(K, bool)
-    eye = np.eye(bw.nx)
     for _ in range(max_iter):
         act = np.flatnonzero(~done)
         if not act.size:
@@ -324,16 +344,14 @@ def lm_batch(bw: BatchWindow, X0: np.ndarray, mask: np.ndarray, *, huber_k: floa
         if npl:
             W[len(W) - npl:] = mask[len(W) - npl:, act]
         H, g = bw.normal_equations(X[:, act], E[:, act], W)
-        d = np.diagonal(H, axis1=1, axis2=2).copy()
-        d[d <= 0] = 1.0
+        d = _marquardt_scale(H)
         gT = g.T
         pend = np.arange(len(act))
         for _try in range(12):
             if not pend.size:
                 break
             cols = act[pend]
-            A = H[pend] + lam[cols][:, None, None] * (d[pend][:, :, None] * eye)
-            step, ok = _solve_batch(A, gT[pend])
+            step, ok = _damped_steps(H[pend], gT[pend], lam[cols], d[pend])
             lam[cols[~ok]] *= 10.0                   # factorisation failed: damp harder
             pend_ok = pend[ok]
             if pend_ok.size:
@@ -350,8 +368,7 @@ def lm_batch(bw: BatchWindow, X0: np.ndarray, mask: np.ndarray, *, huber_k: floa
                     E[:, gi] = En[:, good]
                     cost[gi] = cn[good]
                     lam[gi] = np.maximum(lam[gi] / 5.0, 1e-12)
-                    stop = (np.max(np.abs(step[ok][good]), axis=1) <= xtol) | \
-                        (dcost <= ftol * np.maximum(cost[gi], 1e-12))
+                    stop = _lm_stopped(step[ok][good], dcost, cost[gi], xtol, ftol)
                     conv[gi[stop]] = True
                     done[gi[stop]] = True
                 lam[c_ok[~good]] *= 5.0
@@ -401,18 +418,23 @@ def fit_batch(win: Window, X0: np.ndarray, opts: FitOptions = FitOptions(), *, m
     c2 = np.sum(np.where(mfull, E * E, 0.0), axis=0)
     dof = mfull.sum(axis=0) - win.n_x
     lim = _chi2.ppf(1 - opts.chi2_alpha, np.maximum(dof, 1))
-    n_rej = R - keep.sum(axis=0)
-    out = []
-    for j in range(K):
-        c, dj, lj, nr = float(c2[j]), int(dof[j]), float(lim[j]), int(n_rej[j])
-        passed = bool(dj > 0 and c <= lj and nr <= opts.max_reject_frac * max(R, 1))
-        why = "ok" if passed else (
-            f"chi-square {c:.1f} > {lj:.1f} (dof {dj})" if c > lj else
-            f"{nr} of {R} ranges rejected" if nr > opts.max_reject_frac * R else f"dof {dj}")
-        x = X[:, j].copy()
-        P, delta = win.unpack(x)
-        out.append(Fit(x, P, delta, c, dj, lj, keep[:, j].copy(), nr, int(nfev[j]), bool(conv[j]), passed, why))
-    return out
+    return [_verdict(win, X[:, j].copy(), float(c2[j]), int(dof[j]), float(lim[j]), keep[:, j].copy(), int(nfev[j]),
+                     bool(conv[j]), opts) for j in range(K)]
+
+
+def _verdict(win: Window, x: np.ndarray, chi2: float, dof: int, limit: float, keep: np.ndarray, nfev: int,
+             converged: bool, opts: FitOptions) -> Fit:
+    """The :class:`Fit` of one converged start: the chi-square test (``chi2`` of the kept residuals against
+    ``limit``, ``dof`` > 0) and at most ``opts.max_reject_frac`` of the ranges rejected (``keep`` False),
+    with the reason when it fails -- :func:`shoal.solve._fit.fit_window`'s acceptance."""
+    R = win.n_ranges
+    nr = int(R - keep.sum())
+    passed = bool(dof > 0 and chi2 <= limit and nr <= opts.max_reject_frac * max(R, 1))
+    why = "ok" if passed else (
+        f"chi-square {chi2:.1f} > {limit:.1f} (dof {dof})" if chi2 > limit else
+        f"{nr} of {R} ranges rejected" if nr > opts.max_reject_frac * R else f"dof {dof}")
+    P, delta = win.unpack(x)
+    return Fit(x, P, delta, chi2, dof, limit, keep, nr, nfev, converged, passed, why)
 
 
 class RigidWindow:
@@ -505,7 +527,6 @@ class RigidWindow:
         cost = _rho(e.T, huber_k, mask)
         lam = np.full(K, 1e-4)
         act = np.ones(K, bool)
-        eye = np.eye(self.q)
         for _ in range(max_iter):
             ia = np.flatnonzero(act)
             if not ia.size:
@@ -518,15 +539,13 @@ class RigidWindow:
             JwT = Jw.transpose(0, 2, 1)
             H = JwT @ J
             g = (JwT @ ea[:, :, None])[:, :, 0]
-            dg = np.diagonal(H, axis1=1, axis2=2).copy()
-            dg[dg <= 0] = 1.0
+            dg = _marquardt_scale(H)
             pend = np.arange(len(ia))
             for _try in range(8):
                 if not pend.size:
                     break
                 cols = ia[pend]
-                A = H[pend] + lam[cols][:, None, None] * (dg[pend][:, :, None] * eye)
-                step, ok = _solve_batch(A, g[pend])
+                step, ok = _damped_steps(H[pend], g[pend], lam[cols], dg[pend])
                 Zn = self._retract(Z[cols], step) if rotate else Z[cols] + step
                 en, dn, rn = self.residuals(Zn)
                 cn = _rho(en.T, huber_k, np.ones_like(en, bool).T)
@@ -535,7 +554,7 @@ class RigidWindow:
                 dcost = cost[gi] - cn[good]
                 Z[gi], e[gi], d[gi], rho[gi], cost[gi] = Zn[good], en[good], dn[good], rn[good], cn[good]
                 lam[gi] = np.maximum(lam[gi] / 5.0, 1e-12)
-                stop = (np.max(np.abs(step[good]), axis=1) <= xtol) | (dcost <= ftol * np.maximum(cost[gi], 1e-12))
+                stop = _lm_stopped(step[good], dcost, cost[gi], xtol, ftol)
                 act[gi[stop]] = False
                 lam[cols[~good]] *= 5.0
                 pend = pend[~good]
@@ -709,6 +728,41 @@ if HAVE_NUMBA:  # pragma: no cover - exercised when numba is installed
         return True
 
     @numba.njit(cache=True, nogil=True)
+    def _retract_into(x, step, n_p, rotate, out):
+        """``out = x + step``, the rotation of the first ``n_p`` entries ((north, east) pairs, about 0)
+        applied exactly when ``rotate`` (:meth:`RigidWindow._retract`, :meth:`BatchWindow.retract`)."""
+        if not rotate:
+            for q in range(len(x)):
+                out[q] = x[q] + step[q]
+            return
+        num = 0.0
+        den = 0.0
+        for p in range(n_p // 2):
+            p0, p1 = x[2 * p], x[2 * p + 1]
+            num += p0 * step[2 * p + 1] - p1 * step[2 * p]
+            den += p0 * p0 + p1 * p1
+        om = num / max(den, 1e-12)
+        cs, sn = np.cos(om), np.sin(om)
+        for p in range(n_p // 2):
+            p0, p1 = x[2 * p], x[2 * p + 1]
+            y0 = p0 + step[2 * p] + om * p1
+            y1 = p1 + step[2 * p + 1] - om * p0
+            out[2 * p] = cs * y0 - sn * y1
+            out[2 * p + 1] = sn * y0 + cs * y1
+        for q in range(n_p, len(x)):
+            out[q] = x[q] + step[q]
+
+    @numba.njit(cache=True, nogil=True)
+    def _damped_into(H, lam, A):
+        """``A = H + lam diag(H)``, a diagonal entry that is not positive counting as 1 (Marquardt)."""
+        n = len(H)
+        for u in range(n):
+            for v in range(n):
+                A[u, v] = H[u, v]
+            du = H[u, u]
+            A[u, u] += lam * (du if du > 0 else 1.0)
+
+    @numba.njit(cache=True, nogil=True)
     def _rigid_lm_numba(Ad, cd, dz2, r, sig, Z0, k, max_iter, xtol, ftol, rotate):
         K, q = Z0.shape
         R = len(r)
@@ -749,11 +803,7 @@ if HAVE_NUMBA:  # pragma: no cover - exercised when numba is installed
                 improved = False
                 cn = cost
                 for _try in range(8):
-                    for p in range(q):
-                        for m in range(q):
-                            A[p, m] = H[p, m]
-                        dg = H[p, p] if H[p, p] > 0 else 1.0
-                        A[p, p] += lam * dg
+                    _damped_into(H, lam, A)
                     for p in range(q):
                         g[p] = -g[p]
                     ok = _chol_solve(A, g, step)
@@ -762,22 +812,7 @@ if HAVE_NUMBA:  # pragma: no cover - exercised when numba is installed
                     if not ok:
                         lam *= 10.0
                         continue
-                    if rotate:
-                        num = 0.0
-                        den = 0.0
-                        for p in range(0, q, 2):
-                            num += z[p] * step[p + 1] - z[p + 1] * step[p]
-                            den += z[p] * z[p] + z[p + 1] * z[p + 1]
-                        om = num / max(den, 1e-12)
-                        c_, s2 = np.cos(om), np.sin(om)
-                        for p in range(0, q, 2):
-                            y0 = z[p] + step[p] + om * z[p + 1]
-                            y1 = z[p + 1] + step[p + 1] - om * z[p]
-                            zn[p] = c_ * y0 - s2 * y1
-                            zn[p + 1] = s2 * y0 + c_ * y1
-                    else:
-                        for p in range(q):
-                            zn[p] = z[p] + step[p]
+                    _retract_into(z, step, q, rotate, zn)
                     cn = _rigid_cost(Ad, cd, dz2, r, sig, zn, k, en, dn, rn)
                     if np.isfinite(cn) and cn <= cost:
                         improved = True
@@ -854,14 +889,7 @@ def fit_compiled(win: Window, X0: np.ndarray, opts: FitOptions = FitOptions(), *
         c = float(np.sum(E[j, :R][keep[j]] ** 2) + np.sum(E[j, R:] ** 2))
         dj = int(keep[j].sum() + n_other - win.n_x)
         lj = _chi2_limit(float(opts.chi2_alpha), max(dj, 1))
-        nr = int(R - keep[j].sum())
-        passed = bool(dj > 0 and c <= lj and nr <= opts.max_reject_frac * max(R, 1))
-        why = "ok" if passed else (
-            f"chi-square {c:.1f} > {lj:.1f} (dof {dj})" if c > lj else
-            f"{nr} of {R} ranges rejected" if nr > opts.max_reject_frac * R else f"dof {dj}")
-        x = Xt[j].copy()
-        P, delta = win.unpack(x)
-        out.append(Fit(x, P, delta, c, dj, lj, keep[j].copy(), nr, int(nfev[j]), bool(conv[j]), passed, why))
+        out.append(_verdict(win, Xt[j].copy(), c, dj, lj, keep[j].copy(), int(nfev[j]), bool(conv[j]), opts))
     return out
 
 
@@ -992,29 +1020,6 @@ if HAVE_NUMBA:  # pragma: no cover - exercised when numba is installed
         return True
 
     @numba.njit(cache=True, nogil=True)
-    def _wf_retract(x, step, n_p, rotate, out):
-        if not rotate:
-            for q in range(len(x)):
-                out[q] = x[q] + step[q]
-            return
-        num = 0.0
-        den = 0.0
-        for p in range(n_p // 2):
-            p0, p1 = x[2 * p], x[2 * p + 1]
-            num += p0 * step[2 * p + 1] - p1 * step[2 * p]
-            den += p0 * p0 + p1 * p1
-        om = num / max(den, 1e-12)
-        cs, sn = np.cos(om), np.sin(om)
-        for p in range(n_p // 2):
-            p0, p1 = x[2 * p], x[2 * p + 1]
-            y0 = p0 + step[2 * p] + om * p1
-            y1 = p1 + step[2 * p + 1] - om * p0
-            out[2 * p] = cs * y0 - sn * y1
-            out[2 * p + 1] = sn * y0 + cs * y1
-        for q in range(n_p, len(x)):
-            out[q] = x[q] + step[q]
-
-    @numba.njit(cache=True, nogil=True)
     def _window_fit_numba(Xt, keep, E, nfev, conv, cm, a, ma, wa, dlta, b, mb, wb, dltb, dz, r, sig, D, so, sd,
                           nd, n_p, Lp, mu, cm0, k, reject, max_iter, max_rounds, rotate):
         K, nx = Xt.shape
@@ -1043,11 +1048,7 @@ if HAVE_NUMBA:  # pragma: no cover - exercised when numba is installed
                     improved = False
                     stop = False
                     for _try in range(12):
-                        for u in range(nx):
-                            for v in range(nx):
-                                A[u, v] = H[u, v]
-                            du = H[u, u]
-                            A[u, u] += lam * (du if du > 0 else 1.0)
+                        _damped_into(H, lam, A)
                         ok = _chol_solve_lapack(A, -g, step)
                         if ok:
                             for u in range(nx):
@@ -1057,7 +1058,7 @@ if HAVE_NUMBA:  # pragma: no cover - exercised when numba is installed
                         if not ok:
                             lam *= 10.0
                             continue
-                        _wf_retract(x, step, n_p, rotate, xn)
+                        _retract_into(x, step, n_p, rotate, xn)
                         _wf_residuals(xn, cm, a, ma, wa, dlta, b, mb, wb, dltb, dz, r, sig, D, so, sd, nd, n_p,
                                       Lp, mu, cm0, en)
                         nfev[col] += 1
