@@ -41,6 +41,7 @@ from scipy.stats import chi2 as _chi2
 
 from shoal.solve._fit import Fit, FitOptions
 from shoal.solve._kernels import HAVE_NUMBA
+from shoal.solve._lsq import huber_weights
 from shoal.solve._window import Window
 
 __all__ = ["BatchWindow", "fit_batch"]
@@ -253,13 +254,6 @@ class BatchWindow:
         return H, g
 
 
-def _huber_w(E, k):
-    if k is None:
-        return np.ones_like(E)
-    a = np.abs(E)
-    return np.where(a <= k, 1.0, k / np.maximum(a, 1e-300))
-
-
 def _rho(E, k, mask, n_plain=0):
     """Huber cost per column; the last ``n_plain`` rows (a prior's) plain least squares."""
     if k is None:
@@ -340,7 +334,7 @@ def lm_batch(bw: BatchWindow, X0: np.ndarray, mask: np.ndarray, *, huber_k: floa
         act = np.flatnonzero(~done)
         if not act.size:
             break
-        W = _huber_w(E[:, act], huber_k) * mask[:, act]
+        W = huber_weights(E[:, act], huber_k) * mask[:, act]
         if npl:
             W[len(W) - npl:] = mask[len(W) - npl:, act]
         H, g = bw.normal_equations(X[:, act], E[:, act], W)
@@ -532,7 +526,7 @@ class RigidWindow:
             if not ia.size:
                 break
             ea, da, ra = e[ia], d[ia], rho[ia]
-            w = _huber_w(ea, huber_k)
+            w = huber_weights(ea, huber_k)
             gg = da / (np.maximum(ra, 1e-9) * self.sig_r[None])[:, :, None]      # (k, R, 2)
             J = gg[:, :, 0, None] * self.Ad[None, :, 0, :] + gg[:, :, 1, None] * self.Ad[None, :, 1, :]
             Jw = J * w[:, :, None]                                                # (k, R, q)
