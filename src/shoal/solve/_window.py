@@ -324,24 +324,16 @@ class Window:
         nx = self.n_x
         H = np.zeros((nx, nx))
         g = np.zeros(nx)
-        start = 0
         if HAVE_NUMBA:   # the range rows straight from x (fused: positions, Jacobian, products)
             P, _ = self.unpack(x)
             R = self.n_ranges
             _range_normal(P, self._colmap_cached(), *self._range_args(),
                           np.ascontiguousarray(w[:R], float), np.ascontiguousarray(e[:R], float), H, g)
-            blocks = [(np.zeros((0, 8), np.int64), np.zeros((0, 8)))] + self._blocks(x, ranges=False)
-            start = R
+            blocks, start = self._blocks(x, ranges=False), R
         else:
-            blocks = self._blocks(x)
-        for bi, (c, v) in enumerate(blocks):
-            if bi == 0 and HAVE_NUMBA:
-                continue
-            m = len(c)
-            ww = w[start:start + m]
-            ee = e[start:start + m]
-            start += m
-            if self.n_prior and bi == len(blocks) - 1:   # dense prior block: add directly
+            blocks, start = self._blocks(x), 0
+        for c, v, ww, ee, is_prior in self._weighted_blocks(blocks, w, e, start):
+            if is_prior:   # dense prior block: add directly
                 cc = c[0]
                 vw = v * ww[:, None]
                 H[np.ix_(cc, cc)] += self._prior_gram(v, ww)
@@ -349,6 +341,16 @@ class Window:
                 continue
             accumulate_normal(H, g, c, v, ww, ee)
         return H, g
+
+    def _weighted_blocks(self, blocks, w: np.ndarray, e: np.ndarray, start: int = 0):
+        """The row blocks ``(c, v)`` of :meth:`_blocks` (the first at row ``start``), each with its rows'
+        weights ``ww`` and residuals ``ee`` and whether it is the dense first-node prior block (the last):
+        ``(c, v, ww, ee, is_prior)``."""
+        last = len(blocks) - 1
+        for bi, (c, v) in enumerate(blocks):
+            m = len(c)
+            yield c, v, w[start:start + m], e[start:start + m], bool(self.n_prior) and bi == last
+            start += m
 
     def _prior_gram(self, v: np.ndarray, ww: np.ndarray) -> np.ndarray:
         """``v^T diag(ww) v`` of the prior rows ``v`` (k, 2n): ``v^T v`` once per window (set by
@@ -392,14 +394,9 @@ class Window:
         indptr, indices, nnz, slots = self._sparse_pattern(blocks)
         data = np.zeros(nnz)
         g = np.zeros(nx)
-        start = 0
-        for bi, (c, v) in enumerate(blocks):
-            m = len(c)
-            ww = w[start:start + m]
-            ee = e[start:start + m]
-            start += m
+        for bi, (c, v, ww, ee, is_prior) in enumerate(self._weighted_blocks(blocks, w, e)):
             vw = v * ww[:, None]
-            if self.n_prior and bi == len(blocks) - 1:
+            if is_prior:
                 cc = c[0]
                 _scatter_add(data, slots[bi], self._prior_gram(v, ww).ravel())
                 np.add.at(g, cc, vw.T @ ee)
@@ -430,14 +427,9 @@ class Window:
         g = np.zeros(nx)
         diag = np.zeros(nx)
         parts, prior = [], None
-        start = 0
-        for bi, (c, v) in enumerate(blocks):
-            m = len(c)
-            ww = w[start:start + m]
-            ee = e[start:start + m]
-            start += m
+        for c, v, ww, ee, is_prior in self._weighted_blocks(blocks, w, e):
             vw = v * ww[:, None]
-            if self.n_prior and bi == len(blocks) - 1:
+            if is_prior:
                 cc = c[0]
                 G = self._prior_gram(v, ww)
                 np.add.at(g, cc, vw.T @ ee)
