@@ -30,7 +30,7 @@ from typing import Any, Iterable, Literal
 from shoal.errors import LogFormatError
 from shoal.model import GpsFix, Heartbeat, Range
 
-__all__ = ["LogReadResult", "Problem", "parse_heartbeat", "read_log", "validate_log", "write_log"]
+__all__ = ["LogReadResult", "Problem", "parse_heartbeat", "read_log", "validate_log", "write_log", "write_rejects"]
 
 OnError = Literal["raise", "skip", "collect"]
 
@@ -259,14 +259,22 @@ def read_log(path: str | os.PathLike, *, on_error: OnError = "raise",
                                  "text": text.rstrip("\r\n")})
             else:
                 heartbeats.append(hb)
-    rej_path = None
-    if rejects is not None and rejected:
-        rej_path = os.fspath(rejects)
-        Path(rej_path).parent.mkdir(parents=True, exist_ok=True)
-        with open(rej_path, "w", encoding="utf-8") as out:
-            for r in rejected:
-                out.write(json.dumps(r) + "\n")
+    rej_path = write_rejects(rejects, rejected) if rejects is not None and rejected else None
     return LogReadResult(tuple(heartbeats), tuple(problems), n_lines, len(rejected), rej_path)
+
+
+def write_rejects(path: str | os.PathLike, records: Iterable[dict]) -> str:
+    """Write rejected input aside, one JSON object a line (its folder made if missing); return the path.
+
+    The rejects file of every reader (:func:`read_log`'s lines, :func:`shoal.io.wire.read_frames`'
+    frames): each record says where the input was and why it was refused.
+    """
+    out_path = os.fspath(path)
+    Path(out_path).parent.mkdir(parents=True, exist_ok=True)
+    with open(out_path, "w", encoding="utf-8") as out:
+        for r in records:
+            out.write(json.dumps(r) + "\n")
+    return out_path
 
 
 def validate_log(path: str | os.PathLike) -> LogReadResult:

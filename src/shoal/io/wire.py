@@ -53,6 +53,7 @@ from pathlib import Path
 from typing import Any, Iterable, Iterator, Literal, Mapping, Sequence
 
 from shoal.errors import AuthenticationError, ChecksumError, DecodeError
+from shoal.io.log import write_rejects
 from shoal.model import GpsFix, Heartbeat, Range
 
 __all__ = [
@@ -1426,13 +1427,7 @@ def read_frames(path: str | os.PathLike, *, key: bytes | None = None, on_error: 
             err = {"checksum": ChecksumError, "authentication": AuthenticationError}.get(prob.kind, DecodeError)
             raise err(str(prob))
         problems.append(prob)
-    rej = None
-    if rejects is not None and problems:
-        rej = os.fspath(rejects)
-        Path(rej).parent.mkdir(parents=True, exist_ok=True)
-        with open(rej, "w", encoding="utf-8") as out:
-            for p in problems:
-                out.write(json.dumps(p.to_dict()) + "\n")
+    rej = write_rejects(rejects, (p.to_dict() for p in problems)) if rejects is not None and problems else None
     return WireReadResult(layout, tuple(hbs), tuple(problems), k, rej)
 
 
