@@ -56,6 +56,15 @@ def _new_figure(figsize):
     return Figure(figsize=figsize, dpi=100, layout="constrained")
 
 
+def _label_axes(ax, xlabel: str, ylabel: str, title: str, **legend) -> None:
+    """A figure's axis labels and title, the house grid and a small legend (``legend``: more ``ax.legend`` options)."""
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(True, lw=0.3, alpha=0.6)
+    ax.legend(loc="best", fontsize=7, **legend)
+
+
 def save_png(fig, path: str | os.PathLike, *, dpi: int = 110) -> str:
     """Write ``fig`` as a PNG file; returns the path written."""
     path = os.fspath(path)
@@ -154,11 +163,7 @@ def tracks_figure(truth, estimate=None, *, origin: int | None = None, title: str
         caption = (f"Lines: true tracks (absolute NED). Dots: the estimate, which is relative to robot {o}; "
                    f"it is placed by adding robot {o}'s true position at each t.")
     ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel("east (m)")
-    ax.set_ylabel("north (m)")
-    ax.grid(True, lw=0.3, alpha=0.6)
-    ax.set_title(title or "Tracks of every robot (cf. paper figure 7)")
-    ax.legend(loc="best", fontsize=7, framealpha=0.8)
+    _label_axes(ax, "east (m)", "north (m)", title or "Tracks of every robot (cf. paper figure 7)", framealpha=0.8)
     fig.supxlabel(caption, fontsize=7, color="#444444")
     return fig
 
@@ -402,11 +407,8 @@ def error_figure(times_s, rmse_committed_m, bound_m=None, *, rmse_all_m=None, fi
         ax.set_yscale("log")
     else:
         ax.set_ylim(bottom=0)
-    ax.set_xlabel("time (s)")
-    ax.set_ylabel("horizontal error (m)")
-    ax.set_title("Error of the configuration over time (robots other than the origin)")
-    ax.grid(True, lw=0.3, alpha=0.6)
-    ax.legend(loc="best", fontsize=7)
+    _label_axes(ax, "time (s)", "horizontal error (m)",
+                "Error of the configuration over time (robots other than the origin)")
     return fig
 
 
@@ -447,9 +449,5 @@ def candidate_count_figure(times_s, n_candidates, status):
     else:
         ax.set_ylim(0, max(2.0, float(np.nanmax(nc)) + 1 if nc.size else 2.0))
         ax.yaxis.get_major_locator().set_params(integer=True)
-    ax.set_xlabel("time (s)")
-    ax.set_ylabel("candidate configurations")
-    ax.set_title("Candidates per cycle (1 and green = unique, committed)")
-    ax.grid(True, lw=0.3, alpha=0.6)
-    ax.legend(loc="best", fontsize=7)
+    _label_axes(ax, "time (s)", "candidate configurations", "Candidates per cycle (1 and green = unique, committed)")
     return fig
