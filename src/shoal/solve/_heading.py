@@ -57,6 +57,7 @@ from shoal.solve._fit import Fit, FitOptions, fit_window
 from shoal.solve._kernels import accumulate_normal
 from shoal.solve._result import CycleEstimate, Solution
 from shoal.solve._speed import _pair_ranges, _placeable, choose_constellation
+from shoal.solve._window import _prior_root_eigh
 from shoal.solve.epochs import Epochs
 
 __all__ = ["AutoOptions", "HeadingCycleEstimate", "HeadingOptions", "HeadingWindow", "cluster_configurations",
@@ -707,9 +708,7 @@ def prior_for(new: HeadingWindow, robots: np.ndarray, Lam: np.ndarray, mu: np.nd
         return new
     nx = 2 * len(old_i)
     m[:nx] = (mu[:2 * n_old].reshape(n_old, 2)[old_i] - mu[:2 * n_old].reshape(n_old, 2)[o_old]).ravel()
-    w, V = np.linalg.eigh(0.5 * (A + A.T))
-    ok = w > 1e-9 * max(float(w.max()), 1e-300)
-    L = np.sqrt(w[ok])[:, None] * V[:, ok].T
+    L, _ = _prior_root_eigh(0.5 * (A + A.T))   # Method 1's general square root (eigenvalues above 1e-9 of the largest)
     return new.with_prior(np.concatenate(cols), L, m)
 
 
