@@ -664,6 +664,18 @@ if HAVE_NUMBA:  # pragma: no cover - exercised when numba is installed
     import numba
 
     @numba.njit(cache=True, nogil=True)
+    def _huber_w1(e, k):
+        """Huber IRLS weight of one normalised residual at threshold ``k`` (``k < 0``: no Huber, 1)."""
+        a = abs(e)
+        return 1.0 if (k < 0 or a <= k) else k / max(a, 1e-300)
+
+    @numba.njit(cache=True, nogil=True)
+    def _huber_rho1(e, k):
+        """Huber cost of one normalised residual at threshold ``k`` (``k < 0``: ``e^2 / 2``)."""
+        a = abs(e)
+        return 0.5 * e * e if (k < 0 or a <= k) else k * a - 0.5 * k * k
+
+    @numba.njit(cache=True, nogil=True)
     def _rigid_cost(Ad, cd, dz2, r, sig, z, k, e, d, rho):
         R = len(r)
         q = len(z)
@@ -680,11 +692,7 @@ if HAVE_NUMBA:  # pragma: no cover - exercised when numba is installed
             rho[i] = rh
             ei = (rh - r[i]) / sig[i]
             e[i] = ei
-            a = abs(ei)
-            if k < 0 or a <= k:
-                c += 0.5 * ei * ei
-            else:
-                c += k * a - 0.5 * k * k
+            c += _huber_rho1(ei, k)
         return c
 
     @numba.njit(cache=True, nogil=True)
@@ -782,8 +790,7 @@ if HAVE_NUMBA:  # pragma: no cover - exercised when numba is installed
                 H[:, :] = 0.0
                 g[:] = 0.0
                 for i in range(R):
-                    a = abs(e[i])
-                    w = 1.0 if (k < 0 or a <= k) else k / max(a, 1e-300)
+                    w = _huber_w1(e[i], k)
                     s_ = 1.0 / (max(rho[i], 1e-9) * sig[i])
                     g0 = d[i, 0] * s_
                     g1 = d[i, 1] * s_
@@ -947,11 +954,7 @@ if HAVE_NUMBA:  # pragma: no cover - exercised when numba is installed
         for q in range(len(e)):
             if q < R and not keep[q]:
                 continue
-            a = abs(e[q])
-            if k < 0 or a <= k or q >= p0:
-                c += 0.5 * e[q] * e[q]
-            else:
-                c += k * a - 0.5 * k * k
+            c += 0.5 * e[q] * e[q] if q >= p0 else _huber_rho1(e[q], k)
         return c
 
     @numba.njit(cache=True, nogil=True)
@@ -967,8 +970,7 @@ if HAVE_NUMBA:  # pragma: no cover - exercised when numba is installed
         for q in range(R):
             if not keep[q]:
                 continue
-            aq = abs(e[q])
-            wq = 1.0 if (k < 0 or aq <= k) else k / max(aq, 1e-300)
+            wq = _huber_w1(e[q], k)
             _range_row(P, cm, a, ma, wa, dlta, b, mb, wb, dltb, dz, sig, q, cols, vals)
             _add_row(H, g, cols, vals, 8, wq, e[q])
         o = R
@@ -980,8 +982,7 @@ if HAVE_NUMBA:  # pragma: no cover - exercised when numba is installed
                     cs, sn = np.cos(x[n_p + m]), np.sin(x[n_p + m])
                 for c in range(2):
                     eq = e[o]
-                    aq = abs(eq)
-                    wq = 1.0 if (k < 0 or aq <= k) else k / max(aq, 1e-300)
+                    wq = _huber_w1(eq, k)
                     o += 1
                     cols[0], cols[1] = cm[i, m + 1, c], cm[i, m, c]
                     vals[0], vals[1] = 1.0 / so[i, m], -1.0 / so[i, m]
@@ -994,8 +995,7 @@ if HAVE_NUMBA:  # pragma: no cover - exercised when numba is installed
                     _add_row(H, g, cols, vals, nv, wq, eq)
         for m in range(nd):
             eq = e[o + m]
-            aq = abs(eq)
-            wq = 1.0 if (k < 0 or aq <= k) else k / max(aq, 1e-300)
+            wq = _huber_w1(eq, k)
             cu = n_p + m
             H[cu, cu] += wq / (sd * sd)
             g[cu] += wq * eq / sd
