@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import typer
@@ -36,14 +37,23 @@ def solve(
     current_std: float = typer.Option(0.0, "--current-std", min=0.0,
                                       help="Unknown water current to allow for in the lat/lon uncertainty, std per "
                                            "axis (m/s)."),
+    online_scale: bool | None = typer.Option(
+        None, "--online-scale/--no-online-scale",
+        help="On board, causal (Method 1; default on): estimate the range scale (true / assumed sound speed) "
+             "while solving, each cycle from its own and earlier ranges only, and multiply the following "
+             "cycles' ranges by it once its std is under 0.1 %. Printed at the last cycle; per cycle in "
+             "--summary. Does not apply to Method 2 (said so, ignored)."),
     sound_speed: bool = typer.Option(True, "--sound-speed/--no-sound-speed",
-                                     help="Estimate the range scale (true / assumed sound speed) where the data "
-                                          "make it observable (Method 1) and print it."),
+                                     help="Post-hoc, after the whole solve: estimate the range scale (true / "
+                                          "assumed sound speed) from every committed cycle, where the data make "
+                                          "it observable (Method 1), and print it. Unlike --online-scale it "
+                                          "looks at the whole log and changes nothing unless "
+                                          "--correct-sound-speed."),
     assumed_sound_speed: float = typer.Option(1500.0, "--assumed-sound-speed", min=1300.0, max=1700.0,
                                               help="Sound speed the log's ranges were converted with (m/s)."),
     correct_sound_speed: bool = typer.Option(False, "--correct-sound-speed",
-                                             help="Re-solve with every range multiplied by the estimated scale "
-                                                  "(when estimated)."),
+                                             help="Post-hoc, two passes: re-solve with every range multiplied by "
+                                                  "the scale the post-hoc estimate found (when estimated)."),
     summary: Path | None = typer.Option(None, "--summary",
                                         help="Write a JSON summary (statuses, sound-speed scale, georeference)."),
 ) -> None:
@@ -53,8 +63,14 @@ def solve(
     same time; status is unique (committed), ambiguous or unresolved.
     Rejected input is counted by kind and, with --rejects, written aside.
     With GPS fixes in the log (a surfaced member), lat/lon of every committed
-    robot are added (docs/georef.md); with Method 1 the sound-speed range
-    scale is estimated and printed (not observable with Method 2: said so).
+    robot are added (docs/georef.md).
+
+    Sound speed (Method 1 only; not observable with Method 2: said so): the
+    range scale is estimated two ways.  On board (--online-scale, default):
+    causally while solving, each cycle from data up to it, applied to later
+    cycles' ranges once precise; the last cycle's value is printed and every
+    cycle's is in --summary.  Post-hoc (--sound-speed, default): once, from
+    the whole solved log; --correct-sound-speed re-solves with it (two passes).
     """
     from shoal.io.ingest import load_heartbeats
     from shoal.io.tables import write_estimate
@@ -78,23 +94,21 @@ def solve(
         raise LogFormatError("no valid heartbeats", file=str(log))
     hbs = ing.heartbeats
     opts = {} if window is None else {"window": window}
+    # "auto" takes only a window (AutoOptions): resolve it here, as shoal.solve does, so that Method 1's
+    # options (online_scale) reach Method 1 and the merged-swarm path alike
+    run_method, ep = _guarded(lambda: _resolve_method(method, hbs, assumed_sound_speed))
+    if run_method == "speed" and online_scale is not None:
+        opts["online_scale"] = bool(online_scale)
 
-    def run(hb):
-        try:
-            return _solve(hb, method=method, origin=origin, sound_speed_mps=assumed_sound_speed, **opts)
-        except ValueError as exc:
-            from shoal.errors import ShoalError
-            if isinstance(exc, ShoalError):
-                raise
-            raise _SolveInputError(str(exc)) from None
-
-    sol = run(hbs)
+    sol = _guarded(lambda: _solve(hbs if ep is None else ep, method=run_method, origin=origin,
+                                  sound_speed_mps=assumed_sound_speed, **opts))
     scale = None
     if correct_sound_speed:
         from shoal.solve.sound_speed import correct_sound_speed as _correct
 
-        sol, scale, hbs = _correct(hbs, method=method, origin=origin, assumed_sound_speed_mps=assumed_sound_speed,
-                                   solution=sol, **opts)
+        sol, scale, hbs = _guarded(lambda: _correct(hbs, method=run_method, origin=origin,
+                                                    assumed_sound_speed_mps=assumed_sound_speed,
+                                                    solution=sol, **opts))
     elif sound_speed:
         from shoal.solve.sound_speed import estimate_range_scale
 
@@ -104,6 +118,10 @@ def solve(
                    else f"sound speed: not observable: {scale.message}")
         if correct_sound_speed and scale.status == "estimated":
             typer.echo(f"re-solved with every range x {scale.scale:.5f} (sound speed {scale.sound_speed_mps:.1f} m/s)")
+    if run_method != method:   # auto that picked Method 1: labelled as shoal.solve(method="auto") labels it
+        sol = replace(sol, method=method, options={**sol.options, "picked": run_method})
+    board = online_scale_records(sol)
+    typer.echo(online_scale_line(sol, board, flag=online_scale, assumed_mps=assumed_sound_speed))
     table = sol.to_estimate_table()
     geo = None
     if georef and any(hb.gps is not None for hb in hbs):
@@ -128,6 +146,8 @@ def solve(
                "origin": int(sol.origin), "method": used, "first_unique_cycle": first,
                "status": list(sol.status),
                "sound_speed": None if scale is None else scale.to_dict(),
+               "online_scale": None if board is None else any(r is not None for r in board),
+               "online_range_scale": None if board is None else board,
                "corrected_sound_speed": bool(correct_sound_speed and scale is not None
                                              and scale.status == "estimated"),
                "georeference": None if geo is None else {
@@ -135,6 +155,82 @@ def solve(
                    "reference_lon_deg": _num_or_none(geo.reference[1]), "fixes": len(geo.fixes),
                    "fixes_used": geo.n_fixes_used, "robot_cycles_known": int(geo.known.sum())}}
         Path(summary).write_text(json.dumps(rec, indent=2, allow_nan=False) + "\n", encoding="utf-8")
+
+
+def _guarded(fn):
+    """``fn()``, a plain ValueError of the solver (no speed for Method 1, a bad origin) as a ShoalError."""
+    from shoal.errors import ShoalError
+
+    try:
+        return fn()
+    except ShoalError:
+        raise
+    except ValueError as exc:
+        raise _SolveInputError(str(exc)) from None
+
+
+def _resolve_method(method: str, hbs, sound_speed_mps: float):
+    """The method ``shoal.solve(method=method)`` runs, and the epochs built to decide it (or None).
+
+    ``"auto"`` runs Method 1 when every robot reports speed and heading
+    (``Epochs.has_speed``, the rule of ``shoal.solve``'s auto), else it is
+    left as ``"auto"`` (Method 2 then, with auto's own flip-risk window).
+    """
+    if method != "auto":
+        return method, None
+    import numpy as np
+
+    from shoal.solve import _period_or_default, build_epochs
+
+    ep = build_epochs(list(hbs), period_s=_period_or_default(hbs), sound_speed_mps=sound_speed_mps)
+    return ("speed" if bool(np.all(ep.has_speed())) else "auto"), ep
+
+
+def _method_ran(sol) -> str:
+    return str(sol.options.get("picked", sol.method)) if sol.method == "auto" else str(sol.method)
+
+
+def online_scale_records(sol) -> list | None:
+    """Per cycle, the on-board range scale as JSON: ``{"estimate", "std", "applied"}`` or None.
+
+    ``estimate`` (``c_true / c_assumed`` from this and earlier cycles) and
+    ``std`` are null until a first block is measured; ``applied`` is the scale
+    this cycle's own ranges were multiplied by (1.0 until one is applied).  An
+    entry is None where the cycle carries none (``--no-online-scale``); the
+    whole list is None when Method 1 did not run (Method 2).
+    """
+    if _method_ran(sol) != "speed":
+        return None
+    out = []
+    for c in sol.cycles:
+        rs = tuple(getattr(c, "range_scale", ()) or ())
+        out.append(None if len(rs) != 3 else
+                   {"estimate": _num_or_none(rs[0]), "std": _num_or_none(rs[1]), "applied": _num_or_none(rs[2])})
+    return out
+
+
+def online_scale_line(sol, board: list | None, *, flag: bool | None, assumed_mps: float) -> str:
+    """One line on the on-board range scale at the last cycle (``shoal solve``'s output)."""
+    head = "on-board sound speed: "
+    if board is None:
+        given = "" if flag is None else f"; --{'' if flag else 'no-'}online-scale ignored"
+        return head + f"does not apply to Method 2 ({_method_ran(sol)}: no speed log){given}"
+    if not board or all(r is None for r in board):
+        return head + "off (--no-online-scale): every range used as logged"
+    last = board[-1] or {}
+    k, std, used = last.get("estimate"), last.get("std"), last.get("applied")
+    if k is None or std is None:
+        return head + ("no estimate by the last cycle (it needs a block of "
+                       f"{sol.options.get('online_scale_block', 2)} committed cycles); every range used as logged")
+    max_std = float(sol.options.get("online_scale_max_std", 0.001))
+    line = (head + f"range scale {k:.5f} +- {std:.5f} at the last cycle ({k * assumed_mps:.1f} m/s for an "
+            f"assumed {assumed_mps:.1f})")
+    if used is not None and used != 1.0:
+        first = next(i for i, r in enumerate(board) if r is not None and r["applied"] != 1.0)
+        return line + f"; applied: its ranges x {used:.5f} (applied from cycle {first})"
+    if std < max_std:
+        return line + f"; std under {max_std:.1%}: applied from the next cycle"
+    return line + f"; not applied yet (applied once its std is under {max_std:.1%})"
 
 
 def _num_or_none(x: float):
