@@ -38,7 +38,8 @@ def main(argv: list[str] | None = None) -> int:
         code = exc.code
         return code if isinstance(code, int) else (0 if code is None else 1)
     except ShoalError as exc:
-        print(f"shoal: error: {exc}", file=sys.stderr)
+        for line in _error_lines(exc):
+            print(line, file=sys.stderr)
         return 2
     except OSError as exc:
         print(f"shoal: error: {exc}", file=sys.stderr)
@@ -47,6 +48,28 @@ def main(argv: list[str] | None = None) -> int:
         print("shoal: interrupted", file=sys.stderr)
         return 130
     return 0
+
+
+def _error_lines(exc) -> list[str]:
+    """``shoal: error: ...`` for an error shoal raised on purpose: the first line stands alone.
+
+    A configuration error lists its problems one a line, each as ``FILE line
+    N: PARAMETER: message`` (the line found by the parameter's key); the first
+    is on the ``shoal: error:`` line, the others (if any) follow, indented.
+    """
+    from shoal.errors import ConfigError
+
+    if isinstance(exc, ConfigError):
+        from shoal.cli._input import config_problem_lines
+
+        probs = config_problem_lines(exc)
+    else:
+        probs = [s.strip() for s in str(exc).splitlines() if s.strip()] or [type(exc).__name__]
+    hint = getattr(exc, "hint", None)
+    more = len(probs) - 1
+    first = probs[0] + (f" (and {more} more problem{'' if more == 1 else 's'}, below)" if more else "")
+    first += f"; {hint}" if hint else ""
+    return [f"shoal: error: {first}"] + [f"  {p}" for p in probs[1:]]
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -17,7 +17,8 @@ def validate(
 ) -> None:
     """Check a heartbeat log; list every problem with file, line and field.
 
-    Exit status 0 when the log is clean, 1 when it has problems.
+    Exit status 0 when the log is clean, 1 when it has problems (or holds no
+    heartbeat at all), 2 when it cannot be read.
     """
     from shoal.io.log import read_log
 
@@ -27,6 +28,9 @@ def validate(
     if len(res.problems) > max_shown:
         typer.echo(f"... and {len(res.problems) - max_shown} more problems", err=True)
     n_ok = len(res.heartbeats)
+    if res.ok and n_ok == 0:   # nothing wrong in it, but nothing to solve either: not a clean log
+        typer.echo(f"{log}: no heartbeats ({res.n_lines} non-blank lines)", err=True)
+        raise typer.Exit(1)
     if res.ok:
         typer.echo(f"{log}: OK, {n_ok} heartbeats")
         return

@@ -20,6 +20,17 @@ def _solver_window(default: int = 3) -> int:
     return int(getattr(SpeedOptions(), "window", default))
 
 
+def _read_truth(path: Path):
+    """The truth table; one with no rows is an error naming the file (not a later 'robot has no rows')."""
+    from shoal.errors import LogFormatError
+    from shoal.io.tables import read_truth
+
+    tab = read_truth(path)
+    if len(tab["t"]) == 0:
+        raise LogFormatError("no rows (only the header)", file=str(path))
+    return tab
+
+
 def _fmt_m(v) -> str:
     return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.3f} m"
 
@@ -68,30 +79,37 @@ def evaluate(
                                       "(default: the shoal solver's window; 0: every cycle so far)."),
     strict_times: bool = typer.Option(False, "--strict-times", help="Fail on an estimate row outside the "
                                       "truth's time span (default: leave it out and say how many)."),
+    skip_bad: bool = typer.Option(False, "--skip-bad", help="Skip malformed lines of --log instead of "
+                                  "stopping (counted and reported, like shoal solve --skip-bad)."),
+    rejects: Path | None = typer.Option(None, "--rejects", help="Write every rejected line of --log here."),
     as_json: bool = typer.Option(False, "--json", help="Print the figures as JSON."),
 ) -> None:
     """Score an estimate against the truth: RMSE, 95th percentile, wrong commits, time to unique.
 
     Truth is interpolated at each estimate time and made relative to the origin
     robot at that time; figures are over the robots other than the origin.
+    A malformed row of either table stops it (file, line, column).
     """
     from shoal.errors import ShoalError
     from shoal.eval.metrics import evaluate as _evaluate
-    from shoal.io.tables import read_estimate, read_truth
+    from shoal.io.tables import read_estimate
 
     est_t = read_estimate(estimate)
-    truth_t = read_truth(truth)
+    truth_t = _read_truth(truth)
+    if len(est_t["t"]) == 0:
+        raise ShoalError(f"{estimate}: no rows (only the header): nothing to score")
     if (log is None) != (sigma_r is None):
         raise ShoalError("--log and --sigma-r go together (the bound needs the ranges and their noise)")
     bound, note = None, None
     try:
         if log is not None:
+            from shoal.cli._input import read_heartbeats
             from shoal.eval.crlb import crlb_for_log
             from shoal.eval.metrics import default_origin
-            from shoal.io.log import read_log
 
             o = origin if origin is not None else default_origin(est_t)
-            lb = crlb_for_log(read_log(log).heartbeats, truth_t, sigma_r_m=sigma_r, origin=o,
+            hbs, _ = read_heartbeats(log, skip_bad=skip_bad, rejects=rejects)
+            lb = crlb_for_log(hbs, truth_t, sigma_r_m=sigma_r, origin=o,
                               window=_solver_window() if window is None else window)
             bound = lb.at(est_t["t"], est_t["id"])
             note = (("all cycles so far, " if lb.window == 0 else f"window {lb.window} cycles, ")
@@ -124,6 +142,9 @@ def compare(
     no_bound: bool = typer.Option(False, "--no-bound", help="Leave out the RMSE/CRLB column."),
     bound_window: int | None = typer.Option(None, "--bound-window", help="Cycles per bound for the "
                                             "unaligned rows (default: the solver's window; 0: every cycle so far)."),
+    skip_bad: bool = typer.Option(False, "--skip-bad", help="Skip malformed log lines instead of stopping "
+                                  "(counted and reported, like shoal solve --skip-bad)."),
+    rejects: Path | None = typer.Option(None, "--rejects", help="Write every rejected log line here."),
     as_json: bool = typer.Option(False, "--json", help="Print the rows as JSON."),
 ) -> None:
     """Peers side by side on one log: classical MDS, SMACOF, SDP, factor graph, and the shoal solver.
@@ -137,14 +158,13 @@ def compare(
 
     from shoal.errors import ShoalError
     from shoal.eval.peers import compare as _compare
+    from shoal.cli._input import read_heartbeats
     from shoal.eval.peers import format_table
-    from shoal.io.log import read_log
-    from shoal.io.tables import read_truth
 
     if not (sigma_r > 0):
         raise ShoalError(f"--sigma-r must be > 0 m; got {sigma_r}")
-    hbs = read_log(log).heartbeats
-    truth_t = read_truth(truth)
+    hbs, _ = read_heartbeats(log, skip_bad=skip_bad, rejects=rejects)
+    truth_t = _read_truth(truth)
     names = None if methods is None else [m.strip() for m in methods.split(",") if m.strip()]
     try:
         results = _compare(hbs, truth_t, origin=origin, methods=names, sigma_r_m=sigma_r,

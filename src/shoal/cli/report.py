@@ -19,14 +19,26 @@ def report(
     sigma_r: float | None = typer.Option(None, "--sigma-r", help="Range noise std (m) for the Cramer-Rao "
                                          "bound (default: the run's scenario.toml)."),
     threshold: float = typer.Option(1.0, "--threshold", help="Wrong-commit threshold (m)."),
+    skip_bad: bool = typer.Option(False, "--skip-bad", help="Skip malformed lines of RUN_DIR/heartbeats.jsonl "
+                                  "instead of stopping (counted and reported, like shoal solve --skip-bad)."),
+    rejects: Path | None = typer.Option(None, "--rejects", help="Write every rejected log line here."),
 ) -> None:
     """Write PNG figures and one offline HTML page (tracks, candidate ghosts, error vs bound,
     candidate count, interactive time slider) for RUN_DIR; print the page's path.
 
     Solves the log first when RUN_DIR lacks estimate.csv or candidates.jsonl
     (and writes them there). Positions: NED metres, relative to the origin robot.
+    A malformed file of the run folder stops it (file, line, field); for the
+    log, --skip-bad leaves bad lines out instead (counted, --rejects).
     """
     from shoal.viz.report import write_report
 
-    page = write_report(run_dir, out=out, method=method, sigma_r_m=sigma_r, wrong_threshold_m=threshold)
+    hbs = None
+    log = run_dir / "heartbeats.jsonl"
+    if skip_bad and log.is_file():
+        from shoal.cli._input import read_heartbeats
+
+        hbs, _ = read_heartbeats(log, skip_bad=True, rejects=rejects)
+    page = write_report(run_dir, out=out, method=method, sigma_r_m=sigma_r, wrong_threshold_m=threshold,
+                        heartbeats=hbs)
     typer.echo(str(page))

@@ -33,12 +33,6 @@ def _read_key(path: Path | None) -> bytes | None:
     return key
 
 
-def _line_numbers(path: Path) -> list[int]:
-    """1-based numbers of the non-blank lines (one heartbeat each in a clean log)."""
-    with open(path, "r", encoding="utf-8") as fh:
-        return [k for k, text in enumerate(fh, 1) if text.strip()]
-
-
 def _layout_for(log: Path, heartbeats: Any, *, cycle_period: float | None, t0: float | None,
                 sound_speed: float, time_tolerance: float | None, tag_bytes: int, tag_only: bool,
                 drop_stale: bool) -> Any:
@@ -58,11 +52,10 @@ def _layout_for(log: Path, heartbeats: Any, *, cycle_period: float | None, t0: f
         raise LogFormatError(f"cannot infer the wire layout: {exc}", file=str(log)) from None
 
 
-def _read(log: Path) -> tuple[Any, list[int]]:
-    from shoal.io.log import read_log
+def _read(log: Path, skip_bad: bool = False, rejects: Path | None = None) -> tuple[Any, list[int]]:
+    from shoal.cli._input import read_heartbeats
 
-    res = read_log(log, on_error="raise")
-    return res.heartbeats, _line_numbers(log)
+    return read_heartbeats(log, skip_bad=skip_bad, rejects=rejects)
 
 
 def _field_error(exc: Exception, log: Path, line: int) -> Exception:
@@ -81,6 +74,9 @@ _TOL = typer.Option(None, "--time-tolerance",
 _TAGB = typer.Option(4, "--tag-bytes", help="Authentication tag length, bytes (with --key).")
 _TAGONLY = typer.Option(False, "--tag-only", help="Authenticated frames carry no CRC (the tag protects them).")
 _STALE = typer.Option(False, "--drop-stale", help="Leave out ranges too old for the age field instead of failing.")
+_SKIP = typer.Option(False, "--skip-bad", help="Skip malformed log lines instead of stopping (counted and reported, "
+                     "like shoal solve --skip-bad).")
+_REJ = typer.Option(None, "--rejects", help="Write every rejected log line here, one JSON object a line.")
 
 
 @app.command("encode")
@@ -95,12 +91,18 @@ def encode_cmd(
     tag_bytes: int = _TAGB,
     tag_only: bool = _TAGONLY,
     drop_stale: bool = _STALE,
+    skip_bad: bool = _SKIP,
+    rejects: Path | None = _REJ,
 ) -> None:
-    """Encode a heartbeat log as binary frames (one per heartbeat) in a frame file."""
+    """Encode a heartbeat log as binary frames (one per heartbeat) in a frame file.
+
+    A malformed log line stops it (file, line, field) unless --skip-bad, which
+    leaves the line out, counts it and, with --rejects, writes it aside.
+    """
     from shoal.io.wire import _FieldValueError, encode, write_frames
 
     k = _read_key(key)
-    hbs, lines = _read(log)
+    hbs, lines = _read(log, skip_bad, rejects)
     layout = _layout_for(log, hbs, cycle_period=cycle_period, t0=t0, sound_speed=sound_speed,
                          time_tolerance=time_tolerance, tag_bytes=tag_bytes, tag_only=tag_only,
                          drop_stale=drop_stale)
@@ -166,6 +168,8 @@ def link_cmd(
     sound_speed: float = _C,
     time_tolerance: float | None = _TOL,
     drop_stale: bool = _STALE,
+    skip_bad: bool = _SKIP,
+    rejects: Path | None = _REJ,
 ) -> None:
     """Print what the log costs on the acoustic link: bytes per heartbeat, bits per cycle, cycle length.
 
@@ -173,6 +177,7 @@ def link_cmd(
     compact JSON (one log line without its newline).  The cycle length at a
     bit rate is n_robots x (largest frame / bit rate + guard), the guard being
     the propagation time over the longest range; modem preambles are not counted.
+    A malformed log line stops it unless --skip-bad (left out, counted, --rejects).
     """
     import statistics
 
@@ -184,7 +189,7 @@ def link_cmd(
             raise ConfigError(f"--bitrate must be > 0 bit/s; got {b}")
     if tag_bytes < 0:
         raise ConfigError(f"--tag-bytes must be >= 0; got {tag_bytes}")
-    hbs, lines = _read(log)
+    hbs, lines = _read(log, skip_bad, rejects)
     layout = _layout_for(log, hbs, cycle_period=cycle_period, t0=t0, sound_speed=sound_speed,
                          time_tolerance=time_tolerance, tag_bytes=tag_bytes or 4, tag_only=tag_only,
                          drop_stale=drop_stale)

@@ -371,6 +371,8 @@ def read_toml(path: str | os.PathLike) -> dict[str, Any]:
         raise ConfigError(f"{fname}: cannot open: {exc.strerror}", file=fname) from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{fname}: bad TOML: {exc}", file=fname) from None
+    except UnicodeDecodeError as exc:   # tomllib decodes the bytes itself
+        raise ConfigError(f"{fname}: not UTF-8 text ({exc.reason} at byte {exc.start})", file=fname) from None
 
 
 def default_scenario() -> Scenario:

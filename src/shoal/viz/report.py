@@ -88,16 +88,36 @@ def _auto_method(heartbeats) -> str:
 
 
 def _scenario_info(run_dir: Path) -> tuple[float, str]:
-    """Range noise (m) for the bound, and where it came from."""
-    path = run_dir / "scenario.toml"
-    if path.is_file():
-        try:
-            from shoal.sim import load_scenario
+    """Range noise (m) for the bound, and where it came from.
 
-            return float(load_scenario(path).acoustics.range_noise_m), "scenario.toml"
-        except (ShoalError, ValueError, OSError, AttributeError):
-            pass
-    return DEFAULT_SIGMA_R_M, "default (no readable scenario.toml)"
+    No ``scenario.toml``: the default, said so on the page.  A malformed one is
+    an error (it is bad input, not an absent file), naming the file; the
+    message says that ``sigma_r_m`` (``--sigma-r``) makes the report without it.
+    """
+    path = run_dir / "scenario.toml"
+    if not path.is_file():
+        return DEFAULT_SIGMA_R_M, "default (no scenario.toml)"
+    from shoal.errors import ConfigError
+    from shoal.sim import load_scenario
+
+    try:
+        return float(load_scenario(path).acoustics.range_noise_m), "scenario.toml"
+    except ConfigError as exc:
+        exc.hint = "give the range noise with --sigma-r to report without it"
+        raise
+
+
+def _run_summary(path: Path) -> dict:
+    """The run's ``summary.json`` (for the seed), {} when there is none; a malformed one is an error."""
+    if not path.is_file():
+        return {}
+    try:
+        meta = json.loads(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ReportError(f"not UTF-8 text ({exc.reason} at byte {exc.start})", path=path) from None
+    except json.JSONDecodeError as exc:
+        raise ReportError(f"{path} line {exc.lineno}: bad JSON: {exc.msg} at column {exc.colno}") from None
+    return meta if isinstance(meta, dict) else {}
 
 
 def _solver_window(solution) -> int:
@@ -204,7 +224,8 @@ Grey: truth; faint blue: every candidate configuration that fits the data; red: 
 
 
 def write_report(run_dir: str | os.PathLike, solution=None, out: str | os.PathLike | None = None, *,
-                 method: str = "auto", sigma_r_m: float | None = None, wrong_threshold_m: float = 1.0) -> Path:
+                 method: str = "auto", sigma_r_m: float | None = None, wrong_threshold_m: float = 1.0,
+                 heartbeats=None) -> Path:
     """Write the figures and the HTML page of a run; return the page's path.
 
     Parameters
@@ -227,6 +248,10 @@ def write_report(run_dir: str | os.PathLike, solution=None, out: str | os.PathLi
         ``acoustics.range_noise_m``.
     wrong_threshold_m : float
         A committed position off by more than this (m) is a wrong commit.
+    heartbeats : sequence of Heartbeat, optional
+        The run's log when already read (``shoal report --skip-bad`` passes
+        the lines it kept); default: ``run_dir/heartbeats.jsonl``, read
+        strictly (the first malformed line is an error).
 
     Returns
     -------
@@ -251,8 +276,10 @@ def write_report(run_dir: str | os.PathLike, solution=None, out: str | os.PathLi
     _check_run_dir(run)
     _need_viz()
     out_dir = run / "report" if out is None else Path(out)
+    meta = _run_summary(run / "summary.json")    # before any work: a malformed one fails fast
+    sig, sig_src = (float(sigma_r_m), "given") if sigma_r_m is not None else _scenario_info(run)
     truth = read_truth(run / "truth.csv")
-    heartbeats = read_log(run / "heartbeats.jsonl").heartbeats
+    heartbeats = read_log(run / "heartbeats.jsonl").heartbeats if heartbeats is None else tuple(heartbeats)
     if not heartbeats:
         raise ReportError("no heartbeats in the log", path=run / "heartbeats.jsonl")
     est_path, cand_path = run / "estimate.csv", run / "candidates.jsonl"
@@ -289,7 +316,6 @@ def write_report(run_dir: str | os.PathLike, solution=None, out: str | os.PathLi
         raise ReportError("the solve produced no cycles: nothing to report", path=run)
 
     # bound and figures of merit
-    sig, sig_src = (float(sigma_r_m), "given") if sigma_r_m is not None else _scenario_info(run)
     bound_rows, bound_cycle, bound_note = None, None, None
     try:
         from shoal.eval.crlb import crlb_for_log
@@ -350,7 +376,6 @@ def write_report(run_dir: str | os.PathLike, solution=None, out: str | os.PathLi
     plot = slider_figure(data)
     plot_div = plot.to_html(full_html=False, include_plotlyjs=True, div_id="shoal-view", auto_play=False,
                             config={"responsive": True, "displaylogo": False})
-    meta = json.loads((run / "summary.json").read_text(encoding="utf-8")) if (run / "summary.json").is_file() else {}
     meta_line = (f"Run folder <code>{html.escape(str(run))}</code>; {len(data.ids)} robots, "
                  f"{len(data.times_s)} cycles; estimate: {html.escape(source)}"
                  + (f"; seed {html.escape(str(meta.get('seed')))}" if isinstance(meta, dict) and "seed" in meta

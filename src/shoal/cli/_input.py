@@ -1,0 +1,139 @@
+"""What the commands share for reading user files: heartbeat logs with ``--skip-bad`` / ``--rejects``,
+and configuration errors located to their line.
+
+Every command that reads a heartbeat log goes through :func:`read_heartbeats`,
+which is the reader ``shoal solve`` uses for a JSON Lines log
+(:func:`shoal.io.log.read_log`, as :func:`shoal.io.ingest.load_heartbeats`
+calls it): stop at the first malformed line (default, ``shoal: error: FILE
+line N: FIELD: ...``), or with ``--skip-bad`` skip each malformed line, count
+it, say so on stderr and, with ``--rejects FILE``, write it aside.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+from typing import Any
+
+import typer
+
+SKIP_BAD_HELP = "Skip malformed lines instead of stopping (counted and reported, like shoal solve --skip-bad)."
+REJECTS_HELP = "Write every rejected line here, one JSON object a line (with --skip-bad)."
+
+
+def read_heartbeats(log: Path, *, skip_bad: bool = False, rejects: Path | None = None,
+                    what: str | None = None) -> tuple[tuple[Any, ...], list[int]]:
+    """The heartbeats of a JSON Lines log, in file order, and the line number of each.
+
+    Malformed lines stop the command (a :class:`~shoal.errors.LogFormatError`
+    naming file, line and field) unless ``skip_bad``; skipped lines are
+    counted by kind on stderr (``LOG: N heartbeats from M lines; refused
+    bad_line K; written to REJECTS``) and written to ``rejects``.  A log with
+    no valid heartbeat is an error either way.
+    """
+    from shoal.errors import LogFormatError
+    from shoal.io.ingest import Ingested
+    from shoal.io.log import read_log
+    from shoal.io.screen import ScreenResult
+
+    res = read_log(log, on_error="skip" if skip_bad else "raise", rejects=rejects)
+    if res.n_rejected:
+        acc = Ingested(res.heartbeats, "log", res.n_lines, {"bad_line": res.n_rejected},
+                       ScreenResult((), (), None), tuple(res.problems))
+        for p in res.problems[:5]:
+            typer.echo(f"  {p}", err=True)
+        if len(res.problems) > 5:
+            typer.echo(f"  ... and {len(res.problems) - 5} more problems", err=True)
+        typer.echo(f"{what or log}: {acc.summary()}" + (f"; written to {res.rejects_path}" if res.rejects_path
+                                                        else "; --rejects FILE writes them aside"), err=True)
+    if not res.heartbeats:
+        raise LogFormatError("no valid heartbeats" + (" (every line was rejected)" if res.n_rejected else ""),
+                             file=str(log))
+    bad = {p.line for p in res.problems}
+    with open(log, "rb") as fh:      # numbered as read_log numbers them: binary lines, blank ones skipped
+        lines = [k for k, raw in enumerate(fh, 1) if raw.decode("utf-8", errors="replace").strip() and k not in bad]
+    return res.heartbeats, lines
+
+
+# ---------------------------------------------------------------------------------------- TOML problems
+
+_HEADER = re.compile(r'^\s*\[\[?\s*([^\]]+?)\s*\]\]?\s*(#.*)?$')
+_KEY = re.compile(r'^\s*((?:"[^"]*"|\'[^\']*\'|[A-Za-z0-9_-]+)(?:\s*\.\s*(?:"[^"]*"|\'[^\']*\'|[A-Za-z0-9_-]+))*)\s*=')
+_PART = re.compile(r'"([^"]*)"|\'([^\']*)\'|([A-Za-z0-9_-]+)')
+
+
+def _parts(dotted: str) -> tuple[str, ...]:
+    return tuple(next(g for g in m.groups() if g is not None) for m in _PART.finditer(dotted))
+
+
+def toml_key_lines(text: str) -> dict[tuple[str, ...], int]:
+    """1-based line of every table header and key of a TOML text, by its full key path.
+
+    A light scan (no multi-line values are followed): good enough to point a
+    problem at its line, and a key not found simply has no line.
+
+    >>> toml_key_lines('[swarm]\\nn_robots = 5\\n[grid]\\n"a.b" = [1]\\n')[("grid", "a.b")]
+    4
+    """
+    out: dict[tuple[str, ...], int] = {}
+    table: tuple[str, ...] = ()
+    for k, raw in enumerate(text.splitlines(), 1):
+        m = _HEADER.match(raw)
+        if m:
+            table = _parts(m.group(1))
+            out.setdefault(table, k)
+            continue
+        m = _KEY.match(raw)
+        if m:
+            out.setdefault(table + _parts(m.group(1)), k)
+    return out
+
+
+def _key_path(param: str) -> tuple[str, ...]:
+    m = re.match(r'^grid\[(.+?)=.*\]\s', param)          # the sweep loader's "grid[KEY=VALUE] KEY"
+    if m:
+        return ("grid", m.group(1))
+    return tuple(param.split("."))
+
+
+def config_problem_lines(exc) -> list[str]:
+    """A :class:`~shoal.errors.ConfigError` as one line per problem: ``FILE line N: PARAM: message``.
+
+    The line is found by the parameter's key in the file (none when the key is
+    not written there, e.g. a missing one).  A scenario nested in a sweep's
+    ``[base]`` is unpacked to its own parameters.
+    """
+    file = getattr(exc, "file", None)
+    problems = list(getattr(exc, "problems", []) or [])
+    if not problems or not file:
+        text = "; ".join(s.strip() for s in str(exc).splitlines() if s.strip())
+        m = re.match(r"^(.*?): bad TOML: (.*) \(at line (\d+), column (\d+)\)$", text)   # tomllib's position
+        return [f"{m.group(1)} line {m.group(3)}: bad TOML: {m.group(2)} (column {m.group(4)})" if m else text]
+    flat: list[tuple[str, str, tuple[str, ...]]] = []     # (file, "param sep message", key path)
+    for param, msg in problems:
+        nested = str(msg).split("\n")
+        if len(nested) > 1 and nested[0].rstrip().endswith(":"):
+            for sub in nested[1:]:
+                sub = sub.strip()
+                m = re.match(r"^(.+?): ([A-Za-z0-9_.\[\]'\"=-]+?)(:? .*|:.*)$", sub)
+                if not m:
+                    flat.append((file, f"{param}: {sub}", _key_path(param)))
+                    continue
+                sfile, sparam, rest = m.groups()
+                prefix = (param,) if Path(sfile) == Path(file) and param == "base" else ()
+                flat.append((sfile, f"{'.'.join(prefix + (sparam,))}{rest if rest.startswith(':') else rest}",
+                             prefix + tuple(sparam.split("."))))
+            continue
+        sep = " " if str(msg).startswith("=") else ": "
+        flat.append((file, f"{param}{sep}{msg}", _key_path(param)))
+    cache: dict[str, dict] = {}
+    lines = []
+    for f, text, key in flat:
+        if f not in cache:
+            try:
+                cache[f] = toml_key_lines(Path(f).read_text(encoding="utf-8"))
+            except (OSError, UnicodeDecodeError):
+                cache[f] = {}
+        n = cache[f].get(key)
+        lines.append(f"{f}{'' if n is None else f' line {n}'}: {text}")
+    return lines
