@@ -145,7 +145,8 @@ def test_several_config_problems_one_line_each(run, tmp_path, capsys):
 def test_toml_key_lines_find_tables_keys_and_quoted_keys():
     from shoal.cli._input import toml_key_lines
 
-    text = '# c\n[sweep]\nmethods = ["speed"]\n\n[base.swarm]\nn_robots = 4  # x\n[grid]\n"acoustics.range_noise_m" = [1]\n'
+    text = ('# c\n[sweep]\nmethods = ["speed"]\n\n[base.swarm]\nn_robots = 4  # x\n'
+            '[grid]\n"acoustics.range_noise_m" = [1]\n')
     lines = toml_key_lines(text)
     assert lines[("sweep",)] == 2 and lines[("sweep", "methods")] == 3
     assert lines[("base", "swarm", "n_robots")] == 6 and lines[("grid", "acoustics.range_noise_m")] == 8
