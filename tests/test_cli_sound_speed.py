@@ -120,7 +120,7 @@ def test_the_flag_reaches_the_merged_swarm_path(tmp_path, capsys):
 def test_method_2_says_the_online_scale_does_not_apply(tmp_path, capsys):
     from shoal.sim import default_scenario, simulate
 
-    sc = default_scenario().with_updates(swarm={"n_robots": 5}, duration_s=10.0)
+    sc = default_scenario().with_updates(swarm={"n_robots": 4}, duration_s=6.0)
     write_log(tmp_path / "log.jsonl", simulate(sc, rng=3).heartbeats)
     rc, _, rec = _solve(tmp_path, "m2", "--method", "heading", "--no-online-scale", "--no-sound-speed")
     out = capsys.readouterr().out
