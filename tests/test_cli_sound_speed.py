@@ -77,22 +77,26 @@ def test_no_online_scale_keeps_the_assumed_sound_speed_and_the_default_applies_t
     assert "sound speed: range scale" in out_on and "sound speed: range scale" in out_off
 
 
-def test_auto_resolved_in_the_cli_gives_the_library_solution(fast_water, tmp_path, capsys):
-    # the CLI resolves "auto" itself so that Method 1's options reach it; with the defaults the
-    # estimate must be exactly shoal.solve(method="auto")'s, and --method speed --no-online-scale
-    # must be exactly the library's online_scale=False
+def test_the_cli_gives_the_library_solution_with_and_without_the_online_scale(fast_water, tmp_path, capsys):
+    # the CLI passes the flag to shoal.solve, whose "auto" hands it to Method 1 when it picks it:
+    # each CLI estimate must be exactly the library's with the same option, and off must differ from on
     from shoal.io.ingest import load_heartbeats
     from shoal.solve import solve
 
     d, _ = fast_water
     hbs = load_heartbeats(d / "log.jsonl").heartbeats      # what the CLI solves: the log as read and screened
-    for args, kw in (([], {"method": "auto"}), (["--method", "speed", "--no-online-scale"],
-                                                 {"method": "speed", "online_scale": False})):
+    got = {}
+    for args, kw in (([], {"method": "auto"}),
+                     (["--no-online-scale"], {"method": "auto", "online_scale": False}),
+                     (["--method", "speed", "--no-online-scale"], {"method": "speed", "online_scale": False})):
         out = tmp_path / "cli.csv"
         assert main(["solve", str(d / "log.jsonl"), "--out", str(out), "--no-sound-speed", *args]) == 0
         lib = tmp_path / "lib.csv"
         write_estimate(lib, solve(hbs, **kw).to_estimate_table())
         assert out.read_bytes() == lib.read_bytes(), args
+        got[tuple(args)] = out.read_bytes()
+    assert got[()] != got[("--no-online-scale",)]          # the option reached Method 1 through auto
+    assert got[("--no-online-scale",)] == got[("--method", "speed", "--no-online-scale")]
     capsys.readouterr()
 
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-from dataclasses import replace
 from pathlib import Path
 
 import typer
@@ -94,19 +93,16 @@ def solve(
         raise LogFormatError("no valid heartbeats", file=str(log))
     hbs = ing.heartbeats
     opts = {} if window is None else {"window": window}
-    # "auto" takes only a window (AutoOptions): resolve it here, as shoal.solve does, so that Method 1's
-    # options (online_scale) reach Method 1 and the merged-swarm path alike
-    run_method, ep = _guarded(lambda: _resolve_method(method, hbs, assumed_sound_speed))
-    if run_method == "speed" and online_scale is not None:
+    if method in ("speed", "auto") and online_scale is not None:   # Method 1's, also when auto picks it
         opts["online_scale"] = bool(online_scale)
 
-    sol = _guarded(lambda: _solve(hbs if ep is None else ep, method=run_method, origin=origin,
+    sol = _guarded(lambda: _solve(hbs, method=method, origin=origin,
                                   sound_speed_mps=assumed_sound_speed, **opts))
     scale = None
     if correct_sound_speed:
         from shoal.solve.sound_speed import correct_sound_speed as _correct
 
-        sol, scale, hbs = _guarded(lambda: _correct(hbs, method=run_method, origin=origin,
+        sol, scale, hbs = _guarded(lambda: _correct(hbs, method=method, origin=origin,
                                                     assumed_sound_speed_mps=assumed_sound_speed,
                                                     solution=sol, **opts))
     elif sound_speed:
@@ -118,8 +114,6 @@ def solve(
                    else f"sound speed: not observable: {scale.message}")
         if correct_sound_speed and scale.status == "estimated":
             typer.echo(f"re-solved with every range x {scale.scale:.5f} (sound speed {scale.sound_speed_mps:.1f} m/s)")
-    if run_method != method:   # auto that picked Method 1: labelled as shoal.solve(method="auto") labels it
-        sol = replace(sol, method=method, options={**sol.options, "picked": run_method})
     board = online_scale_records(sol)
     typer.echo(online_scale_line(sol, board, flag=online_scale, assumed_mps=assumed_sound_speed))
     table = sol.to_estimate_table()
@@ -167,23 +161,6 @@ def _guarded(fn):
         raise
     except ValueError as exc:
         raise _SolveInputError(str(exc)) from None
-
-
-def _resolve_method(method: str, hbs, sound_speed_mps: float):
-    """The method ``shoal.solve(method=method)`` runs, and the epochs built to decide it (or None).
-
-    ``"auto"`` runs Method 1 when every robot reports speed and heading
-    (``Epochs.has_speed``, the rule of ``shoal.solve``'s auto), else it is
-    left as ``"auto"`` (Method 2 then, with auto's own flip-risk window).
-    """
-    if method != "auto":
-        return method, None
-    import numpy as np
-
-    from shoal.solve import _period_or_default, build_epochs
-
-    ep = build_epochs(list(hbs), period_s=_period_or_default(hbs), sound_speed_mps=sound_speed_mps)
-    return ("speed" if bool(np.all(ep.has_speed())) else "auto"), ep
 
 
 def _method_ran(sol) -> str:

@@ -110,7 +110,7 @@ def _run_auto(ep: Epochs, origin: int, opts, rng: np.random.Generator) -> Soluti
     from shoal.solve._heading import AutoOptions, HeadingOptions, solve_heading  # noqa: F401
     kw = {} if opts.window is None else {"window": opts.window}
     if bool(np.all(ep.has_speed())):
-        sol, picked = solve_speed(ep, origin, SpeedOptions(**kw)), "speed"
+        sol, picked = solve_speed(ep, origin, SpeedOptions(**kw, online_scale=opts.online_scale)), "speed"
     else:
         sol, picked = solve_heading(ep, origin, HeadingOptions(**kw)), "heading"
     return replace(sol, method="auto", options={"picked": picked, **sol.options})
@@ -225,7 +225,8 @@ def solve(heartbeats: Sequence[Heartbeat] | Epochs, *, method: str = "speed", or
 def _speed_kwargs(opts) -> dict[str, Any]:
     if isinstance(opts, SpeedOptions):
         return {f.name: getattr(opts, f.name) for f in fields(SpeedOptions)}
-    return {} if getattr(opts, "window", None) is None else {"window": opts.window}
+    kw = {} if getattr(opts, "window", None) is None else {"window": opts.window}
+    return kw | ({"online_scale": opts.online_scale} if hasattr(opts, "online_scale") else {})
 
 
 def _swarm_applies(method: str, ep: Epochs, oi: int, opts, clusters: str) -> bool:

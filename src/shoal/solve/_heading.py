@@ -303,9 +303,14 @@ class AutoOptions:
     ----------
     window : int, optional
         Cycles in the window of whichever method runs (None: its default).
+    online_scale : bool
+        When Method 1 runs: estimate the sound-speed range scale on board and
+        apply it (:attr:`SpeedOptions.online_scale`); Method 2 ignores it (it
+        cannot observe the scale).
     """
 
     window: int | None = None
+    online_scale: bool = True
 
 
 @dataclass(frozen=True)
