@@ -317,6 +317,33 @@ def test_sparse_examples_keep_a_spread_wider_than_the_acoustic_range():
     assert needs_clusters(build_epochs(res.heartbeats), 0)
 
 
+def test_the_dead_reckoning_past_the_last_heartbeat_keeps_turning():
+    """A live solver's last node lies up to a period past a robot's last heartbeat: there the track
+    turns on at the rate between the last two heartbeats (for one period at most, then the heading
+    holds), instead of holding the last heading (0.39 m off here after 3 s)."""
+    from shoal.model import Heartbeat
+    from shoal.solve import build_epochs
+
+    w, v, T = np.deg2rad(5.0), 1.0, 4.0      # turn rate (rad/s), speed (m/s), period (s)
+    hbs = [Heartbeat(i, k * T + 0.5 * i, 10.0, float(np.rad2deg(w * (k * T + 0.5 * i)) % 360.0), v)
+           for k in range(5) for i in (1, 2)]
+    ep = build_epochs(hbs)
+    i, t_last = 0, 4 * T + 0.5                # robot 1, its last heartbeat
+
+    def arc(t0, t1):                          # the true displacement (north, east) on the circle
+        return v / w * np.array([np.sin(w * t1) - np.sin(w * t0), np.cos(w * t0) - np.cos(w * t1)])
+
+    between = ep.dead_reckon(np.full(2, i), np.array([T + 0.5, 3 * T + 0.5]))
+    assert np.allclose(between[1] - between[0], arc(T + 0.5, 3 * T + 0.5), atol=0.02)   # between samples
+    past = ep.dead_reckon(np.full(2, i), np.array([t_last, t_last + 3.0]))
+    assert np.allclose(past[1] - past[0], arc(t_last, t_last + 3.0), atol=0.01)
+    held = v * 3.0 * np.array([np.cos(w * t_last), np.sin(w * t_last)])
+    assert np.linalg.norm(held - arc(t_last, t_last + 3.0)) > 0.3   # what holding the heading gave
+    late = ep.dead_reckon(np.full(2, i), np.array([t_last + T, t_last + T + 2.0]))   # then it holds
+    psi = w * (t_last + T)
+    assert np.allclose(late[1] - late[0], 2.0 * v * np.array([np.cos(psi), np.sin(psi)]), atol=0.01)
+
+
 def test_a_window_of_cycles_renumbers_them_and_keeps_the_motion(sparse_log):
     from shoal.solve import build_epochs
     from shoal.solve.swarm import _window_epochs

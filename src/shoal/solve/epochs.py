@@ -214,6 +214,13 @@ class Epochs:
             grid = lo + step_s * np.arange(n)
             sp = np.interp(grid, ts, s)
             hd = np.interp(grid, ts, h)
+            if ts.size >= 2 and ts[-1] - ts[-2] >= 0.5 * self.period_s:
+                # beyond its last heartbeat the robot keeps turning at the rate between its last two
+                # (constant turn rate, for one period at most, then the heading holds): a live
+                # solver's last node lies up to a period past the samples, where a held heading is
+                # 1.3 times as far off (sparse60, per axis 0.26 m against 0.20 m; docs/bounds.md)
+                rate = (h[-1] - h[-2]) / (ts[-1] - ts[-2])
+                hd = hd + rate * np.clip(grid - ts[-1], 0.0, self.period_s)
             v = sp[:, None] * np.column_stack([np.cos(hd), np.sin(hd)])
             cum = np.zeros((n, 2))
             cum[1:] = np.cumsum(0.5 * (v[1:] + v[:-1]) * step_s, axis=0)
@@ -225,7 +232,9 @@ class Epochs:
 
         The velocity is ``speed * (cos psi, sin psi)`` in (north, east), speed
         interpolated linearly and heading on the circle between the robot's
-        heartbeats (held beyond its first/last), integrated with the
+        heartbeats (both held before its first; beyond its last the speed
+        holds and the heading turns on at the rate between its last two
+        heartbeats, at most ``period_s`` long, then holds), integrated with the
         trapezoid rule on a ``step_s`` grid.  Only differences are
         meaningful: the zero is arbitrary (but fixed per robot).
 
