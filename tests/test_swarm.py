@@ -344,34 +344,6 @@ def test_the_dead_reckoning_past_the_last_heartbeat_keeps_turning():
     assert np.allclose(late[1] - late[0], 2.0 * v * np.array([np.cos(psi), np.sin(psi)]), atol=0.01)
 
 
-def test_the_dead_reckoning_follows_a_turn_that_speeds_up_between_heartbeats():
-    """Between heartbeats the heading is the cubic Hermite curve through the samples (turn rates from
-    the neighbours), not the chord: a robot whose turn rate grows is tracked 3 times closer than by
-    linear heading interpolation (the per-interval error that rotates the merged swarm)."""
-    from shoal.model import Heartbeat
-    from shoal.solve import build_epochs
-
-    T, v, c = 4.0, 1.0, np.deg2rad(0.4)      # period (s), speed (m/s), psi(t) = c t^2 (rad)
-    hbs = [Heartbeat(i, k * T + 0.5 * i, 10.0, float(np.rad2deg(c * (k * T + 0.5 * i) ** 2) % 360.0), v)
-           for k in range(6) for i in (1, 2)]
-    ep = build_epochs(hbs)
-    t0, t1 = 2 * T + 0.5, 3 * T + 0.5        # robot 1 between two of its heartbeats
-    tt = np.linspace(t0, t1, 4001)
-    vel = v * np.column_stack([np.cos(c * tt ** 2), np.sin(c * tt ** 2)])
-    true = np.sum(0.5 * (vel[1:] + vel[:-1]) * np.diff(tt)[:, None], axis=0)
-    d = ep.dead_reckon(np.zeros(2, int), np.array([t0, t1]))
-    ts = np.arange(6) * T + 0.5
-    lin = np.interp(tt, ts, c * ts ** 2)
-    vl = v * np.column_stack([np.cos(lin), np.sin(lin)])
-    chord = np.sum(0.5 * (vl[1:] + vl[:-1]) * np.diff(tt)[:, None], axis=0)
-    err, err_lin = np.linalg.norm(d[1] - d[0] - true), np.linalg.norm(chord - true)
-    assert err_lin > 0.02 and err < err_lin / 3
-    # an interval longer than 1.5 periods (lost heartbeats) stays linear
-    from shoal.solve.epochs import heading_track
-    ts2, h2 = np.array([0.0, 4.0, 16.0, 20.0]), np.array([0.0, 0.1, 0.2, 0.6])
-    assert np.allclose(heading_track(np.array([10.0]), ts2, h2, T), np.interp(10.0, ts2, h2))
-
-
 def test_a_window_of_cycles_renumbers_them_and_keeps_the_motion(sparse_log):
     from shoal.solve import build_epochs
     from shoal.solve.swarm import _window_epochs

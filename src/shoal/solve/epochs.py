@@ -213,7 +213,14 @@ class Epochs:
             n = int(np.ceil((hi - lo) / step_s)) + 1
             grid = lo + step_s * np.arange(n)
             sp = np.interp(grid, ts, s)
-            hd = heading_track(grid, ts, h, self.period_s)
+            hd = np.interp(grid, ts, h)
+            if ts.size >= 2 and ts[-1] - ts[-2] >= 0.5 * self.period_s:
+                # beyond its last heartbeat the robot keeps turning at the rate between its last two
+                # (constant turn rate, for one period at most, then the heading holds): a live
+                # solver's last node lies up to a period past the samples, where a held heading is
+                # 1.3 times as far off (sparse60, per axis 0.26 m against 0.20 m; docs/bounds.md)
+                rate = (h[-1] - h[-2]) / (ts[-1] - ts[-2])
+                hd = hd + rate * np.clip(grid - ts[-1], 0.0, self.period_s)
             v = sp[:, None] * np.column_stack([np.cos(hd), np.sin(hd)])
             cum = np.zeros((n, 2))
             cum[1:] = np.cumsum(0.5 * (v[1:] + v[:-1]) * step_s, axis=0)
@@ -224,10 +231,10 @@ class Epochs:
         """Dead-reckoned position of robots at times, from speed along heading.
 
         The velocity is ``speed * (cos psi, sin psi)`` in (north, east), speed
-        interpolated linearly between the robot's heartbeats and heading as
-        :func:`heading_track` gives it (a cubic through the samples with the
-        turn rates of its neighbours; past the last sample turning on at the
-        last rate for one period), integrated with the
+        interpolated linearly and heading on the circle between the robot's
+        heartbeats (both held before its first; beyond its last the speed
+        holds and the heading turns on at the rate between its last two
+        heartbeats, at most ``period_s`` long, then holds), integrated with the
         trapezoid rule on a ``step_s`` grid.  Only differences are
         meaningful: the zero is arbitrary (but fixed per robot).
 
@@ -257,51 +264,6 @@ class Epochs:
             out[idx, 0] = np.interp(tt, grid, cum[:, 0])
             out[idx, 1] = np.interp(tt, grid, cum[:, 1])
         return out.reshape(rb.shape + (2,))
-
-
-def heading_track(t: np.ndarray, ts: np.ndarray, h: np.ndarray, period_s: float) -> np.ndarray:
-    """Heading (rad, unwrapped) at times ``t`` from one robot's samples ``h`` (rad, unwrapped) at ``ts``.
-
-    Between samples: the cubic Hermite curve through them with each sample's turn
-    rate taken from its neighbours (``np.gradient``: central differences, one-sided
-    at the ends), so a turn that speeds up or slows down between heartbeats is
-    followed, not cut by a chord; an interval longer than 1.5 ``period_s`` (lost
-    heartbeats) stays linear.  Before the first sample the heading holds; past the
-    last it turns on at the rate between the last two (constant turn rate) for one
-    ``period_s`` at most, then holds: a live solver's last node lies up to a
-    period past the samples.  On sparse60 (5 seeds) the Hermite curve took the
-    flock's common heading error per interval from 0.405 to 0.385 deg RMS and the
-    turn past the last sample the last interval's error from 0.26 to 0.20 m per
-    axis (docs/bounds.md).
-
-    Examples
-    --------
-    >>> ts = np.array([0.0, 4.0, 8.0, 12.0]); h = 0.01 * ts ** 2     # a turn that speeds up
-    >>> t = np.array([2.0, 14.0])
-    >>> bool(abs(heading_track(t, ts, h, 4.0)[0] - 0.04) < abs(np.interp(2.0, ts, h) - 0.04))
-    True
-    >>> round(float(heading_track(t, ts, h, 4.0)[1]), 6)   # 1.44 + 2 s at the last rate, 0.2 rad/s
-    1.84
-    """
-    t = np.asarray(t, float)
-    hd = np.interp(t, ts, h)
-    n = ts.size
-    if n < 2 or np.any(np.diff(ts) <= 0):
-        return hd
-    dts = np.diff(ts)
-    if n >= 3:
-        m = np.gradient(h, ts)
-        j = np.clip(np.searchsorted(ts, t, side="right") - 1, 0, n - 2)
-        inside = (t > ts[0]) & (t < ts[-1]) & (dts[j] <= 1.5 * period_s)
-        j = j[inside]
-        dt = dts[j]
-        u = (t[inside] - ts[j]) / dt
-        u2, u3 = u * u, u * u * u
-        hd[inside] = ((2 * u3 - 3 * u2 + 1) * h[j] + (u3 - 2 * u2 + u) * dt * m[j]
-                      + (3 * u2 - 2 * u3) * h[j + 1] + (u3 - u2) * dt * m[j + 1])
-    if dts[-1] >= 0.5 * period_s:
-        hd = hd + (h[-1] - h[-2]) / dts[-1] * np.clip(t - ts[-1], 0.0, period_s)
-    return hd
 
 
 def _by_robot(rb: np.ndarray):
