@@ -38,6 +38,9 @@ assumed`` (the assumed 1500 m/s throughout, ``online_scale=False``), ``--opt KEY
 ``window=8``), ``--noise FIELD=VALUE`` (the solver's ``SensorNoise``),
 ``--set SECTION.FIELD=VALUE`` (the scenario).  docs/bounds.md has the table.
 
+``--dead-reckoning`` only prints the dead-reckoning error per interval
+against the solver's odometry sigma (:func:`dead_reckoning_error`).
+
 ``--common-heading`` only prints the flock's true common heading error per
 interval (:func:`common_heading_error`), what the solver's common-heading
 prior stands for.
@@ -221,6 +224,45 @@ def common_heading_error(scenario: str, seed: int, cycles: int, updates: dict | 
     return out
 
 
+def dead_reckoning_error(scenario: str, seed: int, cycles: int, updates: dict | None = None,
+                         noise=None) -> dict:
+    """Per-interval dead-reckoning error against the truth, beside the solver's odometry sigma.
+
+    Per robot and interval between consecutive cycle boundaries (from the 2nd; the log's last
+    solved interval, whose end lies past the robots' last heartbeats, apart): ``err`` the true
+    displacement less the dead-reckoned one (``Epochs.dead_reckon``), per axis (m); ``sig`` the
+    solver's per-axis odometry sigma for it (``SensorNoise``: ``((speed_frac^2 + sigma_heading^2 +
+    odo_frac^2) |D|^2 + odo_floor^2) / 2``); ``D`` the dead-reckoned length (m); ``cross_deg`` the
+    cross-track error over ``|D|`` (deg, where ``|D| > 0.2 m``), as pairs of consecutive intervals
+    of a robot (``cross_pairs``); arrays flattened over robots and intervals.
+    """
+    from shoal.sim import load_scenario, simulate
+    from shoal.solve import SensorNoise, build_epochs
+
+    nz = noise or SensorNoise()
+    sc = load_scenario(scenario).with_updates(duration_s=4.0 * cycles, **(updates or {}))
+    res = simulate(sc, rng=seed)
+    ep = build_epochs(res.heartbeats)
+    n = ep.n_robots
+    K = next(k for k in range(ep.n_cycles, 0, -1) if ep.boundaries[k] <= float(ep.hb_t.max()) + 0.5 * ep.period_s)
+    b = ep.boundaries[1:K + 1]                                      # the last solved cycle ends at b[-1]
+    k2 = nz.speed_frac ** 2 + np.deg2rad(nz.sigma_heading_deg) ** 2 + nz.odo_frac ** 2
+    E, D, X = [], [], []
+    for t0, t1 in zip(b[:-1], b[1:]):
+        d = ep.dead_reckon(np.arange(n)[:, None], np.array([t0, t1])[None, :])
+        dd = d[:, 1] - d[:, 0]
+        tr = res.positions_at(np.full(n, t1), ep.ids)[:, :2] - res.positions_at(np.full(n, t0), ep.ids)[:, :2]
+        E.append(tr - dd)
+        D.append(np.linalg.norm(dd, axis=1))
+        u = dd / np.maximum(D[-1], 1e-9)[:, None]
+        X.append(np.where(D[-1] > 0.2, (u[:, 0] * (tr - dd)[:, 1] - u[:, 1] * (tr - dd)[:, 0]) / np.maximum(D[-1], 1e-9), np.nan))
+    E, D, X = np.array(E), np.array(D), np.array(X)                 # (intervals, robots[, 2])
+    sig = np.sqrt((k2 * D * D + nz.odo_floor_m ** 2) / 2.0)
+    X = np.rad2deg(X[:-1])
+    return {"err": E[:-1].reshape(-1, 2), "sig": sig[:-1].ravel(), "D": D[:-1].ravel(),
+            "cross_pairs": np.stack([X[:-1].ravel(), X[1:].ravel()]), "last_err": E[-1]}
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default="examples/sparse60.toml")
@@ -242,11 +284,36 @@ def main(argv=None):
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                     help="a scenario override (repeatable), e.g. acoustics.sound_speed_model=constant")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--dead-reckoning", action="store_true",
+                    help="only print the dead-reckoning error per interval against the solver's odometry sigma "
+                         "(dead_reckoning_error)")
     ap.add_argument("--common-heading", action="store_true",
                     help="only print the flock's true common heading error per interval (common_heading_error)")
     a = ap.parse_args(argv)
     seeds = list(range(a.first_seed, a.first_seed + a.seeds))
     nz, up, op = _parse_kv(a.noise), _parse_kv(a.set), _parse_kv(a.opt)
+    if a.dead_reckoning:
+        from shoal.solve import SensorNoise
+        nzo = SensorNoise(**nz) if nz else SensorNoise()
+        got = [dead_reckoning_error(a.scenario, s, a.cycles, up, nzo) for s in seeds]
+        E, L = (np.concatenate([g[k] for g in got]) for k in ("err", "last_err"))
+        S, D = (np.concatenate([g[k] for g in got]) for k in ("sig", "D"))
+        X = np.concatenate([g["cross_pairs"] for g in got], axis=1)
+        X = X[:, np.all(np.isfinite(X), axis=0)]
+        out = {"scenario": a.scenario, "seeds": len(seeds), "intervals": int(len(S)),
+               "err_rms_per_axis_m": float(np.sqrt(np.mean(E ** 2))),
+               "sigma_rms_per_axis_m": float(np.sqrt(np.mean(S ** 2))),
+               "chi2_per_dof_at_truth": float(np.mean((E / S[:, None]) ** 2)),
+               "last_interval_err_rms_per_axis_m": float(np.sqrt(np.mean(L ** 2))),
+               "cross_lag1_corr": float(np.corrcoef(X[0], X[1])[0, 1]),
+               "by_length": []}
+        for lo, hi in ((0, 2), (2, 3), (3, 4), (4, 5), (5, 100)):
+            m = (D >= lo) & (D < hi)
+            if m.any():
+                out["by_length"].append({"D_m": [lo, hi], "n": int(m.sum()), "err_m": float(np.sqrt(np.mean(E[m] ** 2))),
+                                         "sigma_m": float(np.sqrt(np.mean(S[m] ** 2)))})
+        print(json.dumps(out, indent=1))
+        return
     if a.common_heading:
         allv = {"abs": [], "rel": []}
         for s in seeds:
