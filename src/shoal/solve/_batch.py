@@ -39,7 +39,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.stats import chi2 as _chi2
 
-from shoal.solve._fit import Fit, FitOptions
+from shoal.solve._fit import Fit, FitOptions, _verdict
 from shoal.solve._kernels import HAVE_NUMBA
 from shoal.solve._lsq import huber_weights
 from shoal.solve._window import Window
@@ -414,21 +414,6 @@ def fit_batch(win: Window, X0: np.ndarray, opts: FitOptions = FitOptions(), *, m
     lim = _chi2.ppf(1 - opts.chi2_alpha, np.maximum(dof, 1))
     return [_verdict(win, X[:, j].copy(), float(c2[j]), int(dof[j]), float(lim[j]), keep[:, j].copy(), int(nfev[j]),
                      bool(conv[j]), opts) for j in range(K)]
-
-
-def _verdict(win: Window, x: np.ndarray, chi2: float, dof: int, limit: float, keep: np.ndarray, nfev: int,
-             converged: bool, opts: FitOptions) -> Fit:
-    """The :class:`Fit` of one converged start: the chi-square test (``chi2`` of the kept residuals against
-    ``limit``, ``dof`` > 0) and at most ``opts.max_reject_frac`` of the ranges rejected (``keep`` False),
-    with the reason when it fails -- :func:`shoal.solve._fit.fit_window`'s acceptance."""
-    R = win.n_ranges
-    nr = int(R - keep.sum())
-    passed = bool(dof > 0 and chi2 <= limit and nr <= opts.max_reject_frac * max(R, 1))
-    why = "ok" if passed else (
-        f"chi-square {chi2:.1f} > {limit:.1f} (dof {dof})" if chi2 > limit else
-        f"{nr} of {R} ranges rejected" if nr > opts.max_reject_frac * R else f"dof {dof}")
-    P, delta = win.unpack(x)
-    return Fit(x, P, delta, chi2, dof, limit, keep, nr, nfev, converged, passed, why)
 
 
 class RigidWindow:

@@ -103,13 +103,23 @@ def fit_window(win, x0: np.ndarray, opts: FitOptions = FitOptions(), *, max_iter
     c2 = float(np.sum(e[m] ** 2))
     dof = int(m.sum() - win.n_x)
     lim = float(_chi2.ppf(1 - opts.chi2_alpha, max(dof, 1)))
-    n_rej = int(R - keep.sum())
-    passed = bool(dof > 0 and c2 <= lim and n_rej <= opts.max_reject_frac * max(R, 1))
+    return _verdict(win, x, c2, dof, lim, keep, nfev, res.converged, opts)
+
+
+def _verdict(win, x: np.ndarray, chi2: float, dof: int, limit: float, keep: np.ndarray, nfev: int,
+             converged: bool, opts: FitOptions) -> Fit:
+    """The :class:`Fit` of one converged start: the chi-square test (``chi2`` of the kept residuals against
+    ``limit``, ``dof`` > 0) and at most ``opts.max_reject_frac`` of the ranges rejected (``keep`` False),
+    with the reason when it fails -- the acceptance of
+    :func:`fit_window` and of the batched fits (``_batch``)."""
+    R = win.n_ranges
+    nr = int(R - keep.sum())
+    passed = bool(dof > 0 and chi2 <= limit and nr <= opts.max_reject_frac * max(R, 1))
     why = "ok" if passed else (
-        f"chi-square {c2:.1f} > {lim:.1f} (dof {dof})" if c2 > lim else
-        f"{n_rej} of {R} ranges rejected" if n_rej > opts.max_reject_frac * R else f"dof {dof}")
+        f"chi-square {chi2:.1f} > {limit:.1f} (dof {dof})" if chi2 > limit else
+        f"{nr} of {R} ranges rejected" if nr > opts.max_reject_frac * R else f"dof {dof}")
     P, delta = win.unpack(x)
-    return Fit(x, P, delta, c2, dof, lim, keep, n_rej, nfev, res.converged, passed, why)
+    return Fit(x, P, delta, chi2, dof, limit, keep, nr, nfev, converged, passed, why)
 
 
 def _compiled(win) -> bool:
