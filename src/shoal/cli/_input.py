@@ -49,10 +49,7 @@ def read_heartbeats(log: Path, *, skip_bad: bool = False, rejects: Path | None =
     if not res.heartbeats:
         raise LogFormatError("no valid heartbeats" + (" (every line was rejected)" if res.n_rejected else ""),
                              file=str(log))
-    bad = {p.line for p in res.problems}
-    with open(log, "rb") as fh:      # numbered as read_log numbers them: binary lines, blank ones skipped
-        lines = [k for k, raw in enumerate(fh, 1) if raw.decode("utf-8", errors="replace").strip() and k not in bad]
-    return res.heartbeats, lines
+    return res.heartbeats, list(res.line_numbers)
 
 
 # ---------------------------------------------------------------------------------------- TOML problems

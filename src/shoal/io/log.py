@@ -68,6 +68,8 @@ class LogReadResult:
         Lines rejected (each may have several problems).
     rejects_path : str or None
         Where rejected lines were written, if anywhere.
+    line_numbers : tuple of int
+        The 1-based file line of each heartbeat (same order).
     """
 
     heartbeats: tuple[Heartbeat, ...]
@@ -75,6 +77,7 @@ class LogReadResult:
     n_lines: int
     n_rejected: int
     rejects_path: str | None = None
+    line_numbers: tuple[int, ...] = ()
 
     @property
     def ok(self) -> bool:
@@ -231,6 +234,7 @@ def read_log(path: str | os.PathLike, *, on_error: OnError = "raise",
     heartbeats: list[Heartbeat] = []
     problems: list[Problem] = []
     rejected: list[dict[str, Any]] = []
+    linenos: list[int] = []
     n_lines = 0
     with fh:
         for lineno, raw in enumerate(fh, start=1):
@@ -259,8 +263,9 @@ def read_log(path: str | os.PathLike, *, on_error: OnError = "raise",
                                  "text": text.rstrip("\r\n")})
             else:
                 heartbeats.append(hb)
+                linenos.append(lineno)
     rej_path = write_rejects(rejects, rejected) if rejects is not None and rejected else None
-    return LogReadResult(tuple(heartbeats), tuple(problems), n_lines, len(rejected), rej_path)
+    return LogReadResult(tuple(heartbeats), tuple(problems), n_lines, len(rejected), rej_path, tuple(linenos))
 
 
 def write_rejects(path: str | os.PathLike, records: Iterable[dict]) -> str:
