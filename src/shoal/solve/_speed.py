@@ -99,6 +99,12 @@ class SpeedOptions:
         already, when its std is small enough -- it has no scatter yet to check that std
         with, but the next block follows two cycles later; 2 waits for it (sparse200
         RMSE 0.406 m with 1, 0.428 m with 2: ``docs/bounds.md``).
+    causal : bool
+        Solve each cycle from what was known at its end only (the heartbeats
+        emitted before it, :meth:`~shoal.solve.epochs.Epochs.until`): the live
+        estimate, as the origin robot has it on board.  ``False``: each cycle
+        also reads the heartbeats up to the first one after its end, whose
+        speed and heading samples bound the dead reckoning of its last node.
     noise : SensorNoise
     fit : FitOptions
     """
@@ -116,6 +122,7 @@ class SpeedOptions:
     online_scale_block: int = 2
     online_scale_max_std: float = 0.001
     online_scale_min_blocks: int = 1
+    causal: bool = False
     noise: SensorNoise = field(default_factory=SensorNoise)
     fit: FitOptions = field(default_factory=FitOptions)
 
@@ -578,7 +585,8 @@ class SpeedStepper:
         """Solve the next cycle; its estimate, or None when the log has no further complete cycle."""
         if self.done:
             return None
-        ep, origin, opts, k = self.ep, self.origin, self.opts, self.next_cycle
+        origin, opts, k = self.origin, self.opts, self.next_cycle
+        ep = self.ep.until(self.ep.boundaries[k + 1]) if opts.causal else self.ep
         n = ep.n_robots
         applied = self.scale.applied if opts.online_scale else 1.0
 
@@ -592,7 +600,7 @@ class SpeedStepper:
             rb, lam, mu = marginal_prior(tr.win, tr.fit.x, tr.fit.keep)
             return rb, lam / ratio ** 2, mu * ratio
 
-        has_motion = self._has_motion
+        has_motion = ep.has_speed() if opts.causal else self._has_motion
         track, prov, prev_cands, prev_free = self._track, self._prov, self._prev_cands, self._prev_free
 
         t_start = time.perf_counter()

@@ -94,6 +94,10 @@ class RangeArrays:
         Cycle of the reception time.
     heartbeat : ndarray of int, shape (n,)
         Index of the heartbeat (in the input order) that carried the range.
+    carrier : ndarray of int, shape (n,), optional
+        Index of that heartbeat in :class:`Epochs`' arrays (emission order);
+        non-decreasing, so what a cut keeps is a prefix.  Defaults to
+        ``heartbeat``.
     """
 
     rx: np.ndarray
@@ -103,14 +107,21 @@ class RangeArrays:
     r: np.ndarray
     cycle: np.ndarray
     heartbeat: np.ndarray
+    carrier: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.carrier is None:
+            object.__setattr__(self, "carrier", self.heartbeat)
 
     def __len__(self) -> int:
         return len(self.r)
 
     def select(self, mask: np.ndarray) -> "RangeArrays":
         """The rows where ``mask`` is true (or at the given indices)."""
-        return RangeArrays(*(getattr(self, f)[mask] for f in
-                             ("rx", "tx", "t_rx", "t_tx", "r", "cycle", "heartbeat")))
+        return RangeArrays(*(getattr(self, f)[mask] for f in _RANGE_FIELDS))
+
+
+_RANGE_FIELDS = ("rx", "tx", "t_rx", "t_tx", "r", "cycle", "heartbeat", "carrier")
 
 
 @dataclass(frozen=True)
@@ -169,6 +180,50 @@ class Epochs:
         ok = np.isfinite(self.speed_mps) & np.isfinite(self.heading_deg)
         out[np.unique(self.hb_robot[ok])] = True
         return out
+
+    @property
+    def start_s(self) -> float:
+        """Time of the first cycle boundary (s): with :attr:`period_s`, the cycle grid."""
+        return float(self.boundaries[0])
+
+    def until(self, t_s: float) -> "Epochs":
+        """What was known just before time ``t_s``: the heartbeats emitted before it.
+
+        The heartbeats emitted before ``t_s`` (s) and the ranges they carried,
+        on the same cycle grid and with the same robot ids: a causal view, equal
+        to :func:`build_epochs` of the log cut before ``t_s`` with this
+        ``period_s`` and ``start_s`` (ids aside: a robot not heard yet is still
+        listed, with no data).  Heartbeats are stored in emission order, so the
+        view is a prefix of every array, and a range's index (``gid``) is the
+        same in the view as in the whole log.
+
+        Parameters
+        ----------
+        t_s : float
+            Cut time (s); typically a cycle boundary, ``boundaries[k + 1]`` for
+            what the origin knows at the end of cycle ``k``.
+
+        Returns
+        -------
+        Epochs
+            With at least one cycle; no heartbeat at all when ``t_s`` precedes the log.
+        """
+        n_hb = int(np.searchsorted(self.hb_t, t_s, side="left"))
+        if n_hb == len(self.hb_t):
+            return self
+        R = self.ranges
+        n_r = int(np.searchsorted(R.carrier, n_hb, side="left"))
+        last = self.hb_t[n_hb - 1] if n_hb else self.boundaries[0]
+        n_cycles = max(int(np.floor((last - self.boundaries[0]) / self.period_s)) + 1,
+                       int(np.ceil((t_s - self.boundaries[0]) / self.period_s - 1e-9)))
+        n_cycles = max(1, min(self.n_cycles, n_cycles))
+        hb = slice(0, n_hb)
+        rs = RangeArrays(*(getattr(R, f)[:n_r] for f in _RANGE_FIELDS))
+        return Epochs(self.ids, self.period_s, self.boundaries[:n_cycles + 1], self.hb_robot[hb], self.hb_t[hb],
+                      np.minimum(self.hb_cycle[hb], n_cycles - 1), self.depth_m[hb], self.heading_deg[hb],
+                      self.speed_mps[hb], RangeArrays(rs.rx, rs.tx, rs.t_rx, rs.t_tx, rs.r,
+                                                      np.minimum(rs.cycle, n_cycles - 1), rs.heartbeat, rs.carrier),
+                      self.sound_speed_mps)
 
     def depth(self, robot: np.ndarray, t: np.ndarray) -> np.ndarray:
         """Depth (m) of robots ``robot`` at times ``t``, linear between its samples.
@@ -288,7 +343,7 @@ def _fmt_ids(ids) -> str:
 
 
 def build_epochs(heartbeats: Sequence[Heartbeat], *, period_s: float | None = None,
-                 sound_speed_mps: float = 1500.0) -> Epochs:
+                 sound_speed_mps: float = 1500.0, start_s: float | None = None) -> Epochs:
     """Group heartbeats into cycles and collect every measurement into arrays.
 
     Cycle boundaries are placed in the widest gap of the TDMA schedule (the
@@ -304,10 +359,16 @@ def build_epochs(heartbeats: Sequence[Heartbeat], *, period_s: float | None = No
         Cycle period (s); inferred with :func:`infer_cycle_period` when None.
     sound_speed_mps : float
         Sound speed (m/s) for the ping emission time ``t_rx - r / c``.
+    start_s : float, optional
+        A cycle boundary (s) to lay the grid on, e.g. another log's
+        :attr:`Epochs.start_s`, so that a cut log keeps the whole log's cycles;
+        moved back by whole periods to precede the first heartbeat.  Default:
+        placed from the schedule as above.
 
     Returns
     -------
     Epochs
+        Heartbeats in emission order (stable for equal times).
 
     Raises
     ------
@@ -326,6 +387,8 @@ def build_epochs(heartbeats: Sequence[Heartbeat], *, period_s: float | None = No
     hbs = list(heartbeats)
     if not hbs:
         raise ValueError("no heartbeats")
+    order = sorted(range(len(hbs)), key=lambda i: hbs[i].t)   # emission order: every causal cut a prefix
+    hbs = [hbs[i] for i in order]
     if period_s is None:
         period_s = infer_cycle_period(hbs)
     if not period_s > 0:
@@ -339,8 +402,14 @@ def build_epochs(heartbeats: Sequence[Heartbeat], *, period_s: float | None = No
     heading = np.array([nan if hb.heading is None else hb.heading for hb in hbs], float)
     speed = np.array([nan if hb.speed is None else hb.speed for hb in hbs], float)
 
-    # Phase of the cycle boundary: middle of the widest schedule gap.
     tmin = float(hb_t.min())
+    if start_s is not None:
+        start = float(start_s) - period_s * np.ceil((float(start_s) - tmin) / period_s)
+        if start > tmin:   # rounding
+            start -= period_s
+        return _assemble(hbs, order, ids, index, hb_t, hb_robot, depth, heading, speed, float(period_s),
+                         float(start), sound_speed_mps)
+    # Phase of the cycle boundary: middle of the widest schedule gap.
     ph = np.sort(np.mod(hb_t - tmin, period_s))
     gaps = np.diff(np.concatenate([ph, [ph[0] + period_s]]))
     k = int(np.argmax(gaps))
@@ -357,6 +426,13 @@ def build_epochs(heartbeats: Sequence[Heartbeat], *, period_s: float | None = No
         start -= period_s
     while start + period_s <= tmin:
         start += period_s
+    return _assemble(hbs, order, ids, index, hb_t, hb_robot, depth, heading, speed, float(period_s),
+                     float(start), sound_speed_mps)
+
+
+def _assemble(hbs, order, ids, index, hb_t, hb_robot, depth, heading, speed, period_s: float, start: float,
+              sound_speed_mps: float) -> Epochs:
+    """:class:`Epochs` of heartbeats ``hbs`` (emission order; ``order``: their input positions) on the grid."""
     n_cycles = int(np.floor((hb_t.max() - start) / period_s)) + 1
     boundaries = start + period_s * np.arange(n_cycles + 1)
     hb_cycle = np.clip(np.floor((hb_t - start) / period_s).astype(np.int64), 0, n_cycles - 1)
@@ -369,12 +445,13 @@ def build_epochs(heartbeats: Sequence[Heartbeat], *, period_s: float | None = No
             trx.append(hb.t if rg.t is None else rg.t)
             rr.append(rg.r)
             hbi.append(h)
+    hbi_a = np.array(hbi, np.int64)
     rx_a = np.array(rx, np.int64)
     trx_a = np.array(trx, float)
     r_a = np.array(rr, float)
     cyc = np.clip(np.floor((trx_a - start) / period_s).astype(np.int64), 0, n_cycles - 1) if len(rr) else \
         np.zeros(0, np.int64)
     ranges = RangeArrays(rx_a, np.array(tx, np.int64), trx_a, trx_a - r_a / sound_speed_mps, r_a, cyc,
-                         np.array(hbi, np.int64))
+                         np.asarray(order, np.int64)[hbi_a] if hbi_a.size else hbi_a, hbi_a)
     return Epochs(ids, float(period_s), boundaries, hb_robot, hb_t, hb_cycle, depth, heading, speed,
                   ranges, float(sound_speed_mps))

@@ -264,9 +264,15 @@ def restrict_epochs(ep: Epochs, robots: np.ndarray) -> Epochs:
     R = ep.ranges
     r = (loc[R.rx] >= 0) & (loc[R.tx] >= 0)
     Rs = R.select(r)
-    Rs = RangeArrays(loc[Rs.rx], loc[Rs.tx], Rs.t_rx, Rs.t_tx, Rs.r, Rs.cycle, Rs.heartbeat)
+    Rs = RangeArrays(loc[Rs.rx], loc[Rs.tx], Rs.t_rx, Rs.t_tx, Rs.r, Rs.cycle, Rs.heartbeat,
+                     _kept_index(h, Rs.carrier))
     return Epochs(ep.ids[robots], ep.period_s, ep.boundaries, loc[ep.hb_robot[h]], ep.hb_t[h], ep.hb_cycle[h],
                   ep.depth_m[h], ep.heading_deg[h], ep.speed_mps[h], Rs, ep.sound_speed_mps)
+
+
+def _kept_index(kept: np.ndarray, carrier: np.ndarray) -> np.ndarray:
+    """Positions of heartbeats ``carrier`` among the ``kept`` ones (the next kept one where not kept)."""
+    return np.searchsorted(np.flatnonzero(kept), carrier, side="left").astype(np.int64)
 
 
 def _window_epochs(ep: Epochs, k0: int, k1: int) -> Epochs:
@@ -278,7 +284,7 @@ def _window_epochs(ep: Epochs, k0: int, k1: int) -> Epochs:
     R = ep.ranges
     r = (R.cycle >= k0) & (R.cycle <= k1)
     Rs = R.select(r)
-    Rs = RangeArrays(Rs.rx, Rs.tx, Rs.t_rx, Rs.t_tx, Rs.r, Rs.cycle - k0, Rs.heartbeat)
+    Rs = RangeArrays(Rs.rx, Rs.tx, Rs.t_rx, Rs.t_tx, Rs.r, Rs.cycle - k0, Rs.heartbeat, _kept_index(h, Rs.carrier))
     return Epochs(ep.ids, p, ep.boundaries[k0:k1 + 2], ep.hb_robot[h], ep.hb_t[h],
                   np.clip(ep.hb_cycle[h] - k0, 0, k1 - k0), ep.depth_m[h], ep.heading_deg[h], ep.speed_mps[h],
                   Rs, ep.sound_speed_mps)
