@@ -36,7 +36,7 @@ __version__ = "0.1.0"
 # they load on first use, so that `import shoal` and the CLI stay quick.
 _LAZY = {
     "CycleEstimate": "shoal.solve", "Solution": "shoal.solve", "SpeedOptions": "shoal.solve",
-    "available_methods": "shoal.solve", "register_method": "shoal.solve", "solve": "shoal.solve",
+    "Tracker": "shoal.solve", "TrackerStats": "shoal.solve", "available_methods": "shoal.solve", "register_method": "shoal.solve", "solve": "shoal.solve",
     "Evaluation": "shoal.eval", "compare": "shoal.eval", "crlb": "shoal.eval", "crlb_for_log": "shoal.eval",
     "evaluate": "shoal.eval",
     "Georeference": "shoal.solve.georef", "georeference": "shoal.solve.georef",
@@ -78,6 +78,8 @@ __all__ = [
     "SimResult",
     "Solution",
     "SpeedOptions",
+    "Tracker",
+    "TrackerStats",
     "WireLayout",
     "available_methods",
     "compare",

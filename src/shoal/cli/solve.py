@@ -53,6 +53,11 @@ def solve(
     correct_sound_speed: bool = typer.Option(False, "--correct-sound-speed",
                                              help="Post-hoc, two passes: re-solve with every range multiplied by "
                                                   "the scale the post-hoc estimate found (when estimated)."),
+    live: bool = typer.Option(False, "--live",
+                              help="Write the live estimate: every cycle from the heartbeats emitted before its "
+                                   "end only, as the origin robot computes it on board (shoal.Tracker). "
+                                   "Default: the window estimate, where each cycle also reads the heartbeats "
+                                   "just after its end."),
     summary: Path | None = typer.Option(None, "--summary",
                                         help="Write a JSON summary (statuses, sound-speed scale, georeference)."),
 ) -> None:
@@ -93,6 +98,8 @@ def solve(
         raise LogFormatError("no valid heartbeats", file=str(log))
     hbs = ing.heartbeats
     opts = {} if window is None else {"window": window}
+    if live:
+        opts["causal"] = True
     if method in ("speed", "auto") and online_scale is not None:   # Method 1's, also when auto picks it
         opts["online_scale"] = bool(online_scale)
 
@@ -132,11 +139,12 @@ def solve(
                 fh.write(json.dumps(rec, allow_nan=False) + "\n")
     first = sol.first_unique_cycle
     used = sol.method + (f" ({sol.options['picked']})" if "picked" in sol.options else "")
-    typer.echo(f"{out}: {len(sol.cycles)} cycles x {len(sol.ids)} robots, origin {sol.origin}, method {used}; "
+    typer.echo(f"{out}: {sol.estimate} estimate ({_ESTIMATE_WORDS[sol.estimate]}), "
+               f"{len(sol.cycles)} cycles x {len(sol.ids)} robots, origin {sol.origin}, method {used}; "
                + (f"unique from cycle {first} (t = {sol.cycles[first].t:.1f} s)" if first is not None
                   else f"never unique: {sol.message}"))
     if summary is not None:
-        rec = {"estimate": str(out), "cycles": len(sol.cycles), "robots": int(len(sol.ids)),
+        rec = {"estimate": str(out), "estimate_kind": sol.estimate, "cycles": len(sol.cycles), "robots": int(len(sol.ids)),
                "origin": int(sol.origin), "method": used, "first_unique_cycle": first,
                "status": list(sol.status),
                "sound_speed": None if scale is None else scale.to_dict(),
@@ -149,6 +157,12 @@ def solve(
                    "reference_lon_deg": _num_or_none(geo.reference[1]), "fixes": len(geo.fixes),
                    "fixes_used": geo.n_fixes_used, "robot_cycles_known": int(geo.known.sum())}}
         Path(summary).write_text(json.dumps(rec, indent=2, allow_nan=False) + "\n", encoding="utf-8")
+
+
+_ESTIMATE_WORDS = {
+    "live": "each cycle from the heartbeats emitted before its end",
+    "window": "each cycle from its window and the heartbeats just after it",
+}
 
 
 def _guarded(fn):

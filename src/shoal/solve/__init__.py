@@ -35,6 +35,7 @@ from shoal.solve._window import SensorNoise
 from shoal.solve.epochs import Epochs, build_epochs
 
 __all__ = [
+    "AutoOptions",
     "CycleEstimate",
     "FitOptions",
     "HeadingOptions",
@@ -42,6 +43,8 @@ __all__ = [
     "SensorNoise",
     "Solution",
     "SpeedOptions",
+    "Tracker",
+    "TrackerStats",
     "available_methods",
     "build_epochs",
     "register_method",
@@ -109,6 +112,8 @@ def _run_heading(ep: Epochs, origin: int, opts, rng: np.random.Generator) -> Sol
 def _run_auto(ep: Epochs, origin: int, opts, rng: np.random.Generator) -> Solution:
     from shoal.solve._heading import AutoOptions, HeadingOptions, solve_heading  # noqa: F401
     kw = {} if opts.window is None else {"window": opts.window}
+    if opts.causal:
+        kw["causal"] = True
     if bool(np.all(ep.has_speed())):
         sol, picked = solve_speed(ep, origin, SpeedOptions(**kw, online_scale=opts.online_scale)), "speed"
     else:
@@ -117,6 +122,7 @@ def _run_auto(ep: Epochs, origin: int, opts, rng: np.random.Generator) -> Soluti
 
 
 from shoal.solve._heading import AutoOptions, HeadingOptions  # noqa: E402
+from shoal.solve.tracker import Tracker, TrackerStats  # noqa: E402
 
 register_method("heading", _run_heading, HeadingOptions,
                 description="Method 2 (paper section 9): compass heading and depth, unknown speed")
@@ -166,7 +172,10 @@ def solve(heartbeats: Sequence[Heartbeat] | Epochs, *, method: str = "speed", or
         speed); ``"off"``: never (one constellation, the rest multilaterated).
     **options
         Method options, e.g. ``window=4``, ``n_rotations=24``; see
-        :class:`SpeedOptions`.
+        :class:`SpeedOptions`.  ``causal=True`` gives the live estimate
+        (``Solution.estimate == "live"``): every cycle from the heartbeats
+        emitted before its end, equal to what :class:`Tracker` computes
+        heartbeat by heartbeat.
 
     Returns
     -------
@@ -212,20 +221,22 @@ def solve(heartbeats: Sequence[Heartbeat] | Epochs, *, method: str = "speed", or
             raise ValueError(f"method {method!r} needs speed and heading in the heartbeats; this log has none "
                              "(use a method without speed)")
     gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+    kind = "live" if getattr(opts, "causal", False) else "window"
     with _blas_limit(blas_threads):
         from shoal.solve.swarm import annotate_flip_risk, solve_swarm
         if clusters != "off" and _swarm_applies(method, ep, oi, opts, clusters):
             sol = solve_swarm(ep, oi, SpeedOptions(**_speed_kwargs(opts)))
             return replace(sol, method=method, options={**sol.options, **({"picked": "speed"} if method == "auto"
-                                                                           else {})})
+                                                                           else {})}, estimate=kind)
         sol = spec.run(ep, oi, opts, gen)
-        return annotate_flip_risk(sol, ep, window=getattr(opts, "window", None) or 4)
+        return replace(annotate_flip_risk(sol, ep, window=getattr(opts, "window", None) or 4), estimate=kind)
 
 
 def _speed_kwargs(opts) -> dict[str, Any]:
     if isinstance(opts, SpeedOptions):
         return {f.name: getattr(opts, f.name) for f in fields(SpeedOptions)}
     kw = {} if getattr(opts, "window", None) is None else {"window": opts.window}
+    kw |= {"causal": True} if getattr(opts, "causal", False) else {}
     return kw | ({"online_scale": opts.online_scale} if hasattr(opts, "online_scale") else {})
 
 

@@ -307,10 +307,14 @@ class AutoOptions:
         When Method 1 runs: estimate the sound-speed range scale on board and
         apply it (:attr:`SpeedOptions.online_scale`); Method 2 ignores it (it
         cannot observe the scale).
+    causal : bool
+        Solve each cycle from what was known at its end only (the live
+        estimate; :attr:`SpeedOptions.causal`), whichever method runs.
     """
 
     window: int | None = None
     online_scale: bool = True
+    causal: bool = False
 
 
 @dataclass(frozen=True)

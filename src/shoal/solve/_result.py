@@ -111,6 +111,14 @@ class Solution:
         One per cycle of the log.
     options : dict
         The options the method ran with.
+    estimate : {"window", "live"}
+        Which estimate the cycles are (DESIGN.md, "Live and smoothed").
+        ``"live"``: each cycle from the heartbeats emitted before its end, as
+        the origin robot has it on board (``solve(..., causal=True)``,
+        :class:`~shoal.solve.tracker.Tracker`).  ``"window"``: each cycle from
+        its sliding window plus the heartbeats up to the first after its end
+        (the speed and heading samples that bound its last node's dead
+        reckoning): for a finished log, a little after the fact.
     """
 
     method: str
@@ -119,6 +127,7 @@ class Solution:
     period_s: float
     cycles: tuple[CycleEstimate, ...]
     options: dict[str, Any] = field(default_factory=dict)
+    estimate: str = "window"
 
     # -- the fixed fields the style guide asks for, across cycles -------------------
     @property

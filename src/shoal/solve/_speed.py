@@ -491,6 +491,7 @@ def _transfer(cwin: Window, cbase: Fit, cf: Fit, fwin: Window, Pbase: np.ndarray
 class _Track:
     win: Window
     fit: Fit
+    range_base: int = 0   # the Epochs' range_base when win was built: win.gid + range_base names a range
 
 
 def _shift(ep: Epochs, prev: _Track, new: Window) -> np.ndarray:
@@ -512,12 +513,15 @@ def _shift(ep: Epochs, prev: _Track, new: Window) -> np.ndarray:
     return P - P[new.origin, 0]
 
 
-def _carry_keep(prev: _Track, new: Window) -> np.ndarray:
-    """Start verdicts for ``new``'s ranges: those ``prev`` rejected stay out at first (see fit_window)."""
+def _carry_keep(prev: _Track, new: Window, range_base: int = 0) -> np.ndarray:
+    """Start verdicts for ``new``'s ranges: those ``prev`` rejected stay out at first (see fit_window).
+
+    ``range_base``: that of the Epochs ``new`` was built on (ranges are matched across tails of a log).
+    """
     keep = np.ones(new.n_ranges, bool)
-    rejected = prev.win.gid[~prev.fit.keep]
+    rejected = prev.win.gid[~prev.fit.keep] + prev.range_base
     if rejected.size:
-        keep[np.isin(new.gid, rejected)] = False
+        keep[np.isin(new.gid + range_base, rejected)] = False
     return keep
 
 
@@ -554,9 +558,12 @@ class SpeedStepper:
     opts : SpeedOptions
     """
 
-    def __init__(self, ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions()):
+    def __init__(self, ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions(), *,
+                 keep_history: bool = True):
         self.ep, self.origin, self.opts = ep, int(origin), opts
-        self.cycles: list[CycleEstimate] = []       # estimates of the cycles solved so far
+        self.cycles: list[CycleEstimate] = []       # estimates of the cycles solved so far (the last only
+        self._keep_history = keep_history           # without keep_history: a tracker's bounded memory)
+        self._next = 0
         self._track: _Track | None = None
         self._prov: _Track | None = None   # a lone candidate followed, not committed, while its rotation is uncertain
         self._prev_cands: list | None = None   # previous cycle's candidates at its end node (rel)
@@ -570,7 +577,7 @@ class SpeedStepper:
     @property
     def next_cycle(self) -> int:
         """The cycle the next :meth:`step` solves."""
-        return len(self.cycles)
+        return self._next
 
     @property
     def done(self) -> bool:
@@ -581,9 +588,16 @@ class SpeedStepper:
             self._done = True   # the end of the log, or a trailing partial cycle: the log ends before it does
         return self._done
 
-    def step(self) -> CycleEstimate | None:
-        """Solve the next cycle; its estimate, or None when the log has no further complete cycle."""
-        if self.done:
+    def step(self, ep: Epochs | None = None) -> CycleEstimate | None:
+        """Solve the next cycle; its estimate, or None when the log has no further complete cycle.
+
+        ``ep``: the log as known now, replacing :attr:`ep` (a tracker's tail of
+        the log, on the same cycle grid and ids, holding the next cycle): that
+        cycle is solved whatever the log's end.
+        """
+        if ep is not None:
+            self.ep = ep
+        elif self.done:
             return None
         origin, opts, k = self.origin, self.opts, self.next_cycle
         ep = self.ep.until(self.ep.boundaries[k + 1]) if opts.causal else self.ep
@@ -634,13 +648,13 @@ class SpeedStepper:
                     if opts.carry_prior and k0 == track.win.cycles[0] + 1:
                         fwin = prior_for(fwin, *carried(track))
                     P0 = P0[ok]
-            f = fit_window(fwin, fwin.pack(P0), opts.fit, keep=_carry_keep(track, fwin))
+            f = fit_window(fwin, fwin.pack(P0), opts.fit, keep=_carry_keep(track, fwin, ep.range_base))
             nfev += f.nfev
             if f.passed:
                 H = _normal_matrix(fwin, f)
                 rs = rotation_std(fwin, f, H)
                 best_H = H
-                track = _Track(fwin, f)
+                track = _Track(fwin, f, ep.range_base)
                 best_fit, best_win, cands, rot_std, n_cand = f, fwin, [f], rs, 1
                 status = "unique"
                 msg = f"tracking the committed candidate (chi-square {f.chi2:.1f}, dof {f.dof}, " \
@@ -701,17 +715,18 @@ class SpeedStepper:
                     pwin = make_window(ep, stay, origin, k0, k, noise=opts.noise)
                     if k0 == prov.win.cycles[0] + 1:
                         pwin = prior_for(pwin, *marginal_prior(prov.win, prov.fit.x, prov.fit.keep))
-                    g = fit_window(pwin, pwin.pack(_shift(ep, prov, pwin)), opts.fit, keep=_carry_keep(prov, pwin))
+                    g = fit_window(pwin, pwin.pack(_shift(ep, prov, pwin)), opts.fit,
+                                   keep=_carry_keep(prov, pwin, ep.range_base))
                     nfev += g.nfev
                     if g.passed and _agree(ep, pwin, g, best_win, best_fit, opts.consistency_tol_m):
                         pf = (pwin, g)
             if pf is not None:
-                prov = _Track(*pf)
+                prov = _Track(*pf, ep.range_base)
                 rs = rotation_std(pf[0], pf[1], _normal_matrix(pf[0], pf[1]))
                 if rs < rot_std:  # the accumulated information decides; the fit stays the search's
                     rot_std = rs
             else:
-                prov = _Track(best_win, best_fit)
+                prov = _Track(best_win, best_fit, ep.range_base)
         elif status != "unique":
             prov = None
         else:
@@ -762,7 +777,7 @@ class SpeedStepper:
                     msg = (f"one candidate fits (chi-square {best_fit.chi2:.1f}, dof {best_fit.dof}, "
                            f"{best_fit.n_rejected} ranges rejected, rotation std "
                            f"{np.rad2deg(rot_std):.2f} deg)")
-                    track = _Track(best_win, best_fit)
+                    track = _Track(best_win, best_fit, ep.range_base)
                 else:
                     status = "ambiguous"
                     msg = "one candidate fits but it matches none of the previous cycle's candidates"
@@ -788,8 +803,26 @@ class SpeedStepper:
                 self.scale = online_scale_update(ep, origin, best_win, best_fit, self.scale, opts)
             est = replace(est, range_scale=self.scale.report(applied))
         self._track, self._prov, self._prev_cands, self._prev_free = track, prov, prev_cands, prev_free
+        if not self._keep_history:
+            self.cycles.clear()
         self.cycles.append(est)
+        self._next += 1
         return est
+
+    def reindex(self, index: np.ndarray) -> None:
+        """Renumber the robots the carried state refers to: old index ``i`` becomes ``index[i]``.
+
+        For a roster that grows (a robot heard for the first time whose id
+        sorts before others'); :attr:`ep` must then be replaced on the next :meth:`step`.
+        """
+        index = np.asarray(index, np.int64)
+        self.origin = int(index[self.origin])
+        for name in ("_track", "_prov"):
+            tr = getattr(self, name)
+            if tr is not None:
+                setattr(self, name, _Track(replace(tr.win, robots=index[tr.win.robots]), tr.fit, tr.range_base))
+        if self._prev_cands is not None:
+            self._prev_cands = [(index[rb], rel) for rb, rel in self._prev_cands]
 
     def solution(self) -> Solution:
         """The cycles solved so far as a :class:`Solution`."""

@@ -144,6 +144,10 @@ class Epochs:
         Every range.
     sound_speed_mps : float
         Sound speed used for ``t_tx``.
+    range_base : int
+        Index of ``ranges``' first row in the whole log this one is the tail
+        of (0 for a whole log): ``range_base + i`` names range ``i`` across
+        the tails a tracker keeps as heartbeats arrive.
     """
 
     ids: np.ndarray
@@ -157,6 +161,7 @@ class Epochs:
     speed_mps: np.ndarray
     ranges: RangeArrays
     sound_speed_mps: float = 1500.0
+    range_base: int = 0
     _cache: dict = field(default_factory=dict, compare=False, repr=False)
 
     @property
@@ -223,7 +228,7 @@ class Epochs:
                       np.minimum(self.hb_cycle[hb], n_cycles - 1), self.depth_m[hb], self.heading_deg[hb],
                       self.speed_mps[hb], RangeArrays(rs.rx, rs.tx, rs.t_rx, rs.t_tx, rs.r,
                                                       np.minimum(rs.cycle, n_cycles - 1), rs.heartbeat, rs.carrier),
-                      self.sound_speed_mps)
+                      self.sound_speed_mps, self.range_base)
 
     def depth(self, robot: np.ndarray, t: np.ndarray) -> np.ndarray:
         """Depth (m) of robots ``robot`` at times ``t``, linear between its samples.
@@ -263,7 +268,10 @@ class Epochs:
             if ts.size == 0:
                 self._cache[key] = None
                 return None
-            lo = min(self.boundaries[0], self.hb_t.min()) - self.period_s
+            # a lattice of step_s anchored at the first boundary, from a period before the first
+            # heartbeat: the tail of a long log (a tracker's) integrates on the same grid points
+            b0 = float(self.boundaries[0])
+            lo = b0 + step_s * np.floor((float(self.hb_t.min()) - self.period_s - b0) / step_s)
             hi = max(self.boundaries[-1], self.hb_t.max()) + self.period_s
             n = int(np.ceil((hi - lo) / step_s)) + 1
             grid = lo + step_s * np.arange(n)
@@ -343,7 +351,8 @@ def _fmt_ids(ids) -> str:
 
 
 def build_epochs(heartbeats: Sequence[Heartbeat], *, period_s: float | None = None,
-                 sound_speed_mps: float = 1500.0, start_s: float | None = None) -> Epochs:
+                 sound_speed_mps: float = 1500.0, start_s: float | None = None,
+                 ids: Sequence[int] | None = None, range_base: int = 0) -> Epochs:
     """Group heartbeats into cycles and collect every measurement into arrays.
 
     Cycle boundaries are placed in the widest gap of the TDMA schedule (the
@@ -360,10 +369,16 @@ def build_epochs(heartbeats: Sequence[Heartbeat], *, period_s: float | None = No
     sound_speed_mps : float
         Sound speed (m/s) for the ping emission time ``t_rx - r / c``.
     start_s : float, optional
-        A cycle boundary (s) to lay the grid on, e.g. another log's
-        :attr:`Epochs.start_s`, so that a cut log keeps the whole log's cycles;
-        moved back by whole periods to precede the first heartbeat.  Default:
-        placed from the schedule as above.
+        The first cycle boundary (s), e.g. another log's :attr:`Epochs.start_s`,
+        so that a cut log, or the latest cycles of a long one, keep the whole
+        log's cycle numbers; moved back by whole periods if it follows the
+        first heartbeat.  Default: placed from the schedule as above.
+    ids : sequence of int, optional
+        Robot ids to index the arrays by (sorted here; must include every id
+        in the heartbeats): a roster known in advance.  Default: the ids seen.
+    range_base : int
+        Index of this log's first range in a longer log it is the tail of
+        (:attr:`Epochs.range_base`).
 
     Returns
     -------
@@ -393,7 +408,13 @@ def build_epochs(heartbeats: Sequence[Heartbeat], *, period_s: float | None = No
         period_s = infer_cycle_period(hbs)
     if not period_s > 0:
         raise ValueError(f"period_s must be > 0; got {period_s!r}")
-    ids = np.array(sorted({hb.id for hb in hbs} | {rg.id for hb in hbs for rg in hb.ranges}), dtype=np.int64)
+    seen = {hb.id for hb in hbs} | {rg.id for hb in hbs for rg in hb.ranges}
+    if ids is not None:
+        missing = seen - set(map(int, ids))
+        if missing:
+            raise ValueError(f"robot(s) {_fmt_ids(sorted(missing))} are not in the given ids")
+        seen = set(map(int, ids))
+    ids = np.array(sorted(seen), dtype=np.int64)
     index = {int(v): k for k, v in enumerate(ids)}
     hb_t = np.array([hb.t for hb in hbs], float)
     hb_robot = np.array([index[hb.id] for hb in hbs], np.int64)
@@ -404,11 +425,11 @@ def build_epochs(heartbeats: Sequence[Heartbeat], *, period_s: float | None = No
 
     tmin = float(hb_t.min())
     if start_s is not None:
-        start = float(start_s) - period_s * np.ceil((float(start_s) - tmin) / period_s)
-        if start > tmin:   # rounding
-            start -= period_s
+        start = float(start_s)
+        if start > tmin:
+            start -= period_s * np.ceil((start - tmin) / period_s)
         return _assemble(hbs, order, ids, index, hb_t, hb_robot, depth, heading, speed, float(period_s),
-                         float(start), sound_speed_mps)
+                         float(start), sound_speed_mps, range_base)
     # Phase of the cycle boundary: middle of the widest schedule gap.
     ph = np.sort(np.mod(hb_t - tmin, period_s))
     gaps = np.diff(np.concatenate([ph, [ph[0] + period_s]]))
@@ -427,11 +448,11 @@ def build_epochs(heartbeats: Sequence[Heartbeat], *, period_s: float | None = No
     while start + period_s <= tmin:
         start += period_s
     return _assemble(hbs, order, ids, index, hb_t, hb_robot, depth, heading, speed, float(period_s),
-                     float(start), sound_speed_mps)
+                     float(start), sound_speed_mps, range_base)
 
 
 def _assemble(hbs, order, ids, index, hb_t, hb_robot, depth, heading, speed, period_s: float, start: float,
-              sound_speed_mps: float) -> Epochs:
+              sound_speed_mps: float, range_base: int = 0) -> Epochs:
     """:class:`Epochs` of heartbeats ``hbs`` (emission order; ``order``: their input positions) on the grid."""
     n_cycles = int(np.floor((hb_t.max() - start) / period_s)) + 1
     boundaries = start + period_s * np.arange(n_cycles + 1)
@@ -454,4 +475,4 @@ def _assemble(hbs, order, ids, index, hb_t, hb_robot, depth, heading, speed, per
     ranges = RangeArrays(rx_a, np.array(tx, np.int64), trx_a, trx_a - r_a / sound_speed_mps, r_a, cyc,
                          np.asarray(order, np.int64)[hbi_a] if hbi_a.size else hbi_a, hbi_a)
     return Epochs(ids, float(period_s), boundaries, hb_robot, hb_t, hb_cycle, depth, heading, speed,
-                  ranges, float(sound_speed_mps))
+                  ranges, float(sound_speed_mps), int(range_base))

@@ -1,0 +1,165 @@
+"""The on-board tracker: heartbeat by heartbeat, equal to the causal solve, resumable, bounded."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+import shoal
+from shoal.solve import build_epochs
+
+atol_m = 1e-9  # 1 nanometre: the same arithmetic up to summation order
+
+
+def _mission(n=8, duration_s=64.0, seed=4, **upd):
+    res = shoal.simulate(shoal.default_scenario().with_updates(swarm={"n_robots": n}, duration_s=duration_s,
+                                                               **upd), rng=seed)
+    return list(res.heartbeats)
+
+
+def _track(hbs, ep, **kw):
+    tr = shoal.Tracker("speed", origin=int(ep.ids[0]), period_s=ep.period_s, start_s=ep.start_s, **kw)
+    out = []
+    for hb in hbs:
+        out += tr.push(hb)
+    out += tr.finish()
+    return tr, out
+
+
+def _same(a, b, ids_a, ids_b):
+    """Estimates ``a`` (rows ``ids_a``) and ``b`` (rows ``ids_b``) agree on the robots both have."""
+    assert a.cycle == b.cycle and a.status == b.status and a.n_candidates == b.n_candidates, (a.cycle, a.status,
+                                                                                             b.status)
+    ia, ib = np.searchsorted(ids_a, ids_b), np.arange(len(ids_b))
+    for f in ("positions", "sigma"):
+        x, y = getattr(a, f)[ia], getattr(b, f)[ib]
+        np.testing.assert_array_equal(np.isfinite(x), np.isfinite(y))
+        np.testing.assert_allclose(x[np.isfinite(x)], y[np.isfinite(y)], atol=atol_m, rtol=0)
+
+
+@pytest.fixture(scope="module")
+def mission():
+    hbs = _mission()
+    ep = build_epochs(hbs)
+    sol = shoal.solve(ep, method="speed", causal=True, clusters="off")
+    return hbs, ep, sol
+
+
+def test_the_tracker_equals_the_causal_solve_cycle_by_cycle(mission):
+    hbs, ep, sol = mission
+    tr, out = _track(hbs, ep)
+    assert sol.estimate == "live"
+    assert len(out) == len(sol.cycles) > 10
+    assert {c.status for c in out} >= {"unique"}     # it commits, so the comparison covers tracking
+    for a, b in zip(sol.cycles, out):
+        _same(a, b, sol.ids, tr.ids)
+    assert tr.estimate() is out[-1]
+    assert tr.stats.heartbeats == len(hbs) and tr.stats.late == 0 and tr.stats.cycles == len(out)
+
+
+def test_each_live_cycle_is_the_last_cycle_of_the_log_cut_after_it(mission):
+    hbs, ep, sol = mission
+    for k in (2, 7, 11):
+        cut = [h for h in hbs if h.t < ep.boundaries[k + 1]]
+        part = shoal.solve(build_epochs(cut, period_s=ep.period_s, start_s=ep.start_s), method="speed",
+                           causal=True, clusters="off")
+        assert len(part.cycles) == k + 1
+        _same(sol.cycles[k], part.cycles[-1], sol.ids, part.ids)
+
+
+def test_the_window_estimate_reads_past_the_cycle_end_and_the_live_one_does_not(mission):
+    hbs, ep, sol = mission
+    win = shoal.solve(ep, method="speed", clusters="off")
+    assert win.estimate == "window"
+    diff = [np.nanmax(np.abs(a.positions - b.positions)) for a, b in zip(win.cycles, sol.cycles)
+            if a.status == b.status == "unique"]
+    assert diff and max(diff) > 1e-3    # the two estimates are different things
+
+
+def test_checkpoint_and_restore_resume_exactly(mission):
+    hbs, ep, sol = mission
+    _, whole = _track(hbs, ep)
+    tr = shoal.Tracker("speed", origin=int(ep.ids[0]), period_s=ep.period_s, start_s=ep.start_s)
+    out = []
+    stop = len(hbs) // 2 + 3
+    for hb in hbs[:stop]:
+        out += tr.push(hb)
+    blob = tr.checkpoint()
+    del tr
+    tr2 = shoal.Tracker.restore(blob)
+    for hb in hbs[stop:]:
+        out += tr2.push(hb)
+    out += tr2.finish()
+    assert len(out) == len(whole)
+    for a, b in zip(whole, out):
+        assert a.status == b.status and a.message == b.message
+        np.testing.assert_array_equal(a.positions, b.positions)
+        np.testing.assert_array_equal(a.covariance, b.covariance)
+
+
+def test_memory_is_bounded_by_the_window_not_the_mission():
+    hbs = _mission(n=6, duration_s=160.0, seed=2)
+    tr = shoal.Tracker("speed", origin=1)
+    held = []
+    for hb in hbs:
+        tr.push(hb)
+        held.append(tr.stats.buffered)
+    n = len(held)
+    early, late = max(held[n // 4: n // 2]), max(held[3 * n // 4:])
+    assert late <= early + 6          # a heartbeat or so per robot of jitter, no growth
+    assert late < 0.25 * len(hbs)     # the window's heartbeats, not the log's
+    assert tr.period_s == pytest.approx(4.0, abs=0.05) and tr.stats.cycles >= 35
+
+
+def test_a_robot_heard_late_is_taken_into_the_roster():
+    hbs = _mission(n=7, seed=5)
+    ep = build_epochs(hbs)
+    late_id = int(ep.ids[1])           # sorts before the others: every index behind it moves
+    t_join = ep.boundaries[4]
+    cut = [replace(h, ranges=tuple(r for r in h.ranges if r.id != late_id or h.t >= t_join))
+           for h in hbs if h.id != late_id or h.t >= t_join]
+    ep2 = build_epochs(cut, period_s=ep.period_s, start_s=ep.start_s)
+    sol = shoal.solve(ep2, method="speed", causal=True, clusters="off")
+    tr = shoal.Tracker("speed", origin=int(ep.ids[0]), period_s=ep.period_s, start_s=ep.start_s)
+    out = []
+    for hb in cut:
+        ids = tr.ids                                      # rows: the roster when the estimate was made
+        out += [(est, ids) for est in tr.push(hb)]        # (the cycles a heartbeat closes come before it)
+    out += [(est, tr.ids) for est in tr.finish()]
+    assert late_id not in out[0][1].tolist() and late_id in tr.ids.tolist()
+    assert len(out) == len(sol.cycles)
+    for a, (b, ids) in zip(sol.cycles, out):
+        _same(a, b, sol.ids, ids)
+
+
+def test_bad_arguments_are_named():
+    with pytest.raises(ValueError, match="'method' parameter of Tracker"):
+        shoal.Tracker("nope")
+    with pytest.raises(ValueError, match="'period_s' parameter of Tracker"):
+        shoal.Tracker("speed", period_s=-4.0)
+    with pytest.raises(TypeError, match="unexpected option.*'windw'"):
+        shoal.Tracker("speed", windw=4)
+    with pytest.raises(TypeError, match="shoal.Heartbeat"):
+        shoal.Tracker("speed").push({"id": 1, "t": 0.0})
+    with pytest.raises(ValueError, match="not a shoal tracker checkpoint"):
+        shoal.Tracker.restore(b"garbage")
+    tr = shoal.Tracker("speed", ids=[1, 2, 3])
+    with pytest.raises(ValueError, match="robot\\(s\\) 9, not in the tracker's ids"):
+        tr.push(shoal.Heartbeat(id=9, t=0.0))
+
+
+def test_cli_live_writes_the_causal_estimate_and_says_so(tmp_path, capsys, mission):
+    hbs, ep, sol = mission
+    log = tmp_path / "hb.jsonl"
+    shoal.write_log(log, hbs)
+    from shoal.cli import main
+
+    assert main(["solve", str(log), "--out", str(tmp_path / "live.csv"), "--live", "--method", "speed",
+                 "--no-screen"]) == 0
+    text = capsys.readouterr().out
+    assert "live estimate (each cycle from the heartbeats emitted before its end)" in text
+    est = shoal.read_estimate(tmp_path / "live.csv")
+    table = sol.to_estimate_table()
+    ok = np.isfinite(table["north"])
+    assert ok.sum() > 0
+    np.testing.assert_allclose(np.asarray(est["north"], float)[ok], table["north"][ok], atol=1e-3)
