@@ -36,6 +36,7 @@ __version__ = "0.1.0"
 # they load on first use, so that `import shoal` and the CLI stay quick.
 _LAZY = {
     "CycleEstimate": "shoal.solve", "Solution": "shoal.solve", "SpeedOptions": "shoal.solve",
+    "Run": "shoal.pipeline", "run": "shoal.pipeline",
     "Tracker": "shoal.solve", "TrackerStats": "shoal.solve", "available_methods": "shoal.solve", "register_method": "shoal.solve", "solve": "shoal.solve",
     "Evaluation": "shoal.eval", "compare": "shoal.eval", "crlb": "shoal.eval", "crlb_for_log": "shoal.eval",
     "evaluate": "shoal.eval",
@@ -73,6 +74,7 @@ __all__ = [
     "Range",
     "RangeScale",
     "ReplayGuard",
+    "Run",
     "Scenario",
     "ShoalError",
     "SimResult",
@@ -95,6 +97,7 @@ __all__ = [
     "read_log",
     "read_truth",
     "register_method",
+    "run",
     "screen_heartbeats",
     "simulate",
     "solve",

@@ -79,7 +79,6 @@ def solve(
     from shoal.io.ingest import load_heartbeats
     from shoal.io.tables import write_estimate
     from shoal.solve import available_methods
-    from shoal.solve import solve as _solve
 
     if method not in available_methods():
         raise typer.BadParameter(f"unknown method {method!r}; available: {', '.join(available_methods())}",
@@ -96,42 +95,24 @@ def solve(
     if not ing.heartbeats:
         from shoal.errors import LogFormatError
         raise LogFormatError("no valid heartbeats", file=str(log))
-    hbs = ing.heartbeats
-    opts = {} if window is None else {"window": window}
-    if live:
-        opts["causal"] = True
-    if method in ("speed", "auto") and online_scale is not None:   # Method 1's, also when auto picks it
-        opts["online_scale"] = bool(online_scale)
+    from shoal.pipeline import run
 
-    sol = _guarded(lambda: _solve(hbs, method=method, origin=origin,
-                                  sound_speed_mps=assumed_sound_speed, **opts))
-    scale = None
-    if correct_sound_speed:
-        from shoal.solve.sound_speed import correct_sound_speed as _correct
-
-        sol, scale, hbs = _guarded(lambda: _correct(hbs, method=method, origin=origin,
-                                                    assumed_sound_speed_mps=assumed_sound_speed,
-                                                    solution=sol, **opts))
-    elif sound_speed:
-        from shoal.solve.sound_speed import estimate_range_scale
-
-        scale = estimate_range_scale(sol, hbs, assumed_sound_speed_mps=assumed_sound_speed)
+    r = _guarded(lambda: run(ing.heartbeats, method=method, origin=origin, estimate="live" if live else "window",
+                             screen=False, window=window, online_scale=online_scale,
+                             sound_speed="correct" if correct_sound_speed else
+                             ("estimate" if sound_speed else "off"),
+                             assumed_sound_speed_mps=assumed_sound_speed, georef=georef, gps_sigma_m=gps_sigma,
+                             current_std_mps=current_std))
+    sol, scale, geo, table = r.solution, r.range_scale, r.georeference, r.table
     if scale is not None:
         typer.echo(f"sound speed: {scale.message}" if scale.status == "estimated"
                    else f"sound speed: not observable: {scale.message}")
-        if correct_sound_speed and scale.status == "estimated":
+        if r.corrected:
             typer.echo(f"re-solved with every range x {scale.scale:.5f} (sound speed {scale.sound_speed_mps:.1f} m/s)")
     board = online_scale_records(sol)
     typer.echo(online_scale_line(sol, board, flag=online_scale, assumed_mps=assumed_sound_speed))
-    table = sol.to_estimate_table()
-    geo = None
-    if georef and any(hb.gps is not None for hb in hbs):
-        from shoal.solve.georef import georeference
-
-        geo = georeference(sol, hbs, gps_sigma_m=gps_sigma, current_std_mps=current_std)
+    if geo is not None:
         typer.echo(f"georeference: {geo.message}")
-        if geo.known.any():
-            table.update(geo.to_columns())
     write_estimate(out, table)
     if candidates is not None:
         with open(candidates, "w", encoding="utf-8") as fh:
@@ -150,8 +131,7 @@ def solve(
                "sound_speed": None if scale is None else scale.to_dict(),
                "online_scale": None if board is None else any(r is not None for r in board),
                "online_range_scale": None if board is None else board,
-               "corrected_sound_speed": bool(correct_sound_speed and scale is not None
-                                             and scale.status == "estimated"),
+               "corrected_sound_speed": r.corrected,
                "georeference": None if geo is None else {
                    "message": geo.message, "reference_lat_deg": _num_or_none(geo.reference[0]),
                    "reference_lon_deg": _num_or_none(geo.reference[1]), "fixes": len(geo.fixes),

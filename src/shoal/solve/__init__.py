@@ -259,11 +259,20 @@ def _blas_limit(n: int | None):
     import contextlib
     if n is None:
         return contextlib.nullcontext()
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:  # optional: only speed depends on it
+    ctl = _blas_controller()
+    if ctl is None:   # optional: only speed depends on it
         return contextlib.nullcontext()
-    return threadpool_limits(limits=n, user_api="blas")
+    return ctl.limit(limits=n, user_api="blas")
+
+
+@__import__("functools").lru_cache(maxsize=1)
+def _blas_controller():
+    """The process's threadpool controller, found once (scanning the loaded libraries takes ~7 ms)."""
+    try:
+        from threadpoolctl import ThreadpoolController
+    except ImportError:
+        return None
+    return ThreadpoolController()
 
 
 def _period_or_default(heartbeats) -> float | None:

@@ -82,6 +82,9 @@ class Tracker:
         The swarm's roster, when known in advance; default: the robots heard so far.
     sound_speed_mps : float
         Sound speed the ranges were converted with (m/s), for ping emission times.
+    blas_threads : int or None
+        BLAS threads while a cycle is solved, as :func:`shoal.solve`'s (None:
+        leave as is).
     **options
         Method 1's options (:class:`~shoal.solve.SpeedOptions`), e.g. ``window=4``.
 
@@ -107,7 +110,7 @@ class Tracker:
 
     def __init__(self, method: str = "speed", *, origin: int | None = None, period_s: float | None = None,
                  start_s: float | None = None, ids: Iterable[int] | None = None,
-                 sound_speed_mps: float = 1500.0, **options: Any):
+                 sound_speed_mps: float = 1500.0, blas_threads: int | None = 1, **options: Any):
         if method not in _METHODS:
             raise ValueError(f"The 'method' parameter of Tracker must be one of {', '.join(map(repr, _METHODS))}. "
                              f"Got {method!r} instead. (Method 2 and the merged swarm solve finished logs: "
@@ -122,6 +125,7 @@ class Tracker:
         self.method = method
         self.options = replace(SpeedOptions(**options), causal=True)
         self.sound_speed_mps = float(sound_speed_mps)
+        self.blas_threads = blas_threads
         self._origin_id = None if origin is None else int(origin)
         self._period = None if period_s is None else float(period_s)
         self._start = None if start_s is None else float(start_s)
@@ -315,7 +319,10 @@ class Tracker:
             o = int(self._ids[0]) if self._origin_id is None else self._origin_id
             self._origin_id = o
             self._stepper = SpeedStepper(ep, ep.index_of(o), self.options, keep_history=False)
-        est = self._stepper.step(ep)
+        from shoal.solve import _blas_limit
+
+        with _blas_limit(self.blas_threads):
+            est = self._stepper.step(ep)
         self._last = est
         self._trim(self.next_cycle)
         return est
