@@ -227,9 +227,11 @@ def solve(heartbeats: Sequence[Heartbeat] | Epochs, *, method: str = "speed", or
         if clusters != "off" and _swarm_applies(method, ep, oi, opts, clusters):
             sol = solve_swarm(ep, oi, SpeedOptions(**_speed_kwargs(opts)))
             return replace(sol, method=method, options={**sol.options, **({"picked": "speed"} if method == "auto"
-                                                                           else {})}, estimate=kind)
+                                                                           else {})}, estimate=kind,
+                           sound_speed_mps=ep.sound_speed_mps)
         sol = spec.run(ep, oi, opts, gen)
-        return replace(annotate_flip_risk(sol, ep, window=getattr(opts, "window", None) or 4), estimate=kind)
+        return replace(annotate_flip_risk(sol, ep, window=getattr(opts, "window", None) or 4), estimate=kind,
+                       sound_speed_mps=ep.sound_speed_mps)
 
 
 def _speed_kwargs(opts) -> dict[str, Any]:

@@ -119,6 +119,10 @@ class Solution:
         its sliding window plus the heartbeats up to the first after its end
         (the speed and heading samples that bound its last node's dead
         reckoning): for a finished log, a little after the fact.
+    sound_speed_mps : float
+        Sound speed the log's ranges were converted with (m/s), as given to
+        :func:`~shoal.solve.solve`: what later steps (georeferencing, the
+        sound-speed scale) rebuild the log's ping times with.
     """
 
     method: str
@@ -128,6 +132,7 @@ class Solution:
     cycles: tuple[CycleEstimate, ...]
     options: dict[str, Any] = field(default_factory=dict)
     estimate: str = "window"
+    sound_speed_mps: float = 1500.0
 
     # -- the fixed fields the style guide asks for, across cycles -------------------
     @property

@@ -348,7 +348,8 @@ def georeference(solution: Solution, heartbeats: Sequence[Heartbeat], *, gps_sig
         fixes = [GeoFix(r, t, la, lo, -1, False, "no solved cycle") for r, t, la, lo, _ in raw]
         return result(fixes, "no GPS fix in the log" if not raw else "no solved cycle")
 
-    ep = epochs if epochs is not None else build_epochs(hbs, period_s=sol.period_s)
+    ep = epochs if epochs is not None else build_epochs(hbs, period_s=sol.period_s,
+                                                        sound_speed_mps=sol.sound_speed_mps)
     if not np.array_equal(ep.ids, ids):
         raise ValueError("the epochs' robots differ from the solution's: georeference needs the same log")
     dr = _dead_reckoning(ep, sol)

@@ -197,7 +197,7 @@ def _initial_nodes(sol: Solution, win, k0: int, k1: int) -> np.ndarray:
 
 
 def estimate_range_scale(solution: Solution, heartbeats: Sequence[Heartbeat] | Epochs, *,
-                         assumed_sound_speed_mps: float = 1500.0, window: int = 2,
+                         assumed_sound_speed_mps: float | None = None, window: int = 2,
                          noise: SensorNoise | None = None, fit: FitOptions | None = None,
                          bounds: tuple[float, float] = (0.9, 1.1), max_std: float = 0.002,
                          blas_threads: int | None = 1) -> RangeScale:
@@ -210,9 +210,9 @@ def estimate_range_scale(solution: Solution, heartbeats: Sequence[Heartbeat] | E
         of the same log.
     heartbeats : sequence of Heartbeat, or Epochs
         The log.
-    assumed_sound_speed_mps : float
-        The speed the ranges were converted with (m/s); only scales the
-        reported corrected speed.
+    assumed_sound_speed_mps : float, optional
+        The speed the ranges were converted with (m/s); default the
+        solution's (:attr:`Solution.sound_speed_mps`).
     window : int
         Cycles per pooled window.  Short windows give more of them, so their
         scatter (which inflates the std) is better estimated; the scale is
@@ -249,7 +249,7 @@ def _estimate(solution, heartbeats, assumed_sound_speed_mps, window, noise, fit,
     if not (0 < lo < 1 < hi):
         raise ValueError(f"The 'bounds' parameter of estimate_range_scale must satisfy 0 < lo < 1 < hi. "
                          f"Got {bounds!r} instead.")
-    assumed = float(assumed_sound_speed_mps)
+    assumed = float(solution.sound_speed_mps if assumed_sound_speed_mps is None else assumed_sound_speed_mps)
     sol = solution
     method = _method_of(sol)
     if method != "speed":
