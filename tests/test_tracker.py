@@ -163,3 +163,17 @@ def test_cli_live_writes_the_causal_estimate_and_says_so(tmp_path, capsys, missi
     ok = np.isfinite(table["north"])
     assert ok.sum() > 0
     np.testing.assert_allclose(np.asarray(est["north"], float)[ok], table["north"][ok], atol=1e-3)
+
+
+def test_the_live_tracker_example_runs(capsys):
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "examples" / "live_tracker.py"
+    spec = importlib.util.spec_from_file_location("live_tracker", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    out = mod.main(["--robots", "8", "--seconds", "64", "--seed", "3"])
+    text = capsys.readouterr().out
+    assert "3. restarted from a" in text and "4. live estimate" in text
+    assert out["cycles"] >= 10 and out["committed"] >= 1 and out["rmse_m"] < 2.0
