@@ -1,4 +1,4 @@
-"""Acceptance study for Method 2 (issue 4): heading and depth only, many seeds.
+"""Acceptance study for Method 2: heading and depth only, many seeds.
 
 Scenario: the default (flocking at ~0.4-0.7 m/s, 4 s TDMA cycles, range noise
 0.1 m, compass 2 deg + 0.5 deg bias, 2 % multipath outliers) *without* a speed
@@ -135,6 +135,9 @@ def main(argv=None):
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--opt", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--results", default=None, metavar="FILE.json",
+                    help="write the rows, summary, command line, machine and date here "
+                         "(benchmarks/render_docs.py renders the docs' tables from such files)")
     ap.add_argument("--quiet", action="store_true")
     a = ap.parse_args(argv)
 
@@ -188,6 +191,9 @@ def main(argv=None):
     if a.json:
         with open(a.json, "w") as fh:
             json.dump({"summary": summary, "rows": rows}, fh, indent=1)
+    if a.results:
+        from _results import write_results
+        write_results(a.results, __file__, argv, summary, rows)
 
 
 if __name__ == "__main__":

@@ -1,4 +1,4 @@
-"""Acceptance study for Method 1 (issue 3): simulated 20-robot swarms, many seeds.
+"""Acceptance study for Method 1: simulated 20-robot swarms, many seeds.
 
 Scenario: the default (20 robots 3-50 m apart, flocking at ~0.7 m/s, 4 s TDMA
 cycles, range noise 0.1 m, 2 % multipath outliers, compass 2 deg (+0.5 deg
@@ -94,6 +94,9 @@ def main(argv=None):
                     help="estimate the range scale (sound speed) on board (SpeedOptions.online_scale; "
                          "default: the solver's default, on)")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--results", default=None, metavar="FILE.json",
+                    help="write the rows, summary, command line, machine and date here "
+                         "(benchmarks/render_docs.py renders the docs' tables from such files)")
     a = ap.parse_args(argv)
     seeds = list(range(a.first_seed, a.first_seed + a.seeds))
     opts = {k: float(v) if "." in v else int(v) for k, v in (o.split("=", 1) for o in a.opt)}
@@ -130,6 +133,9 @@ def main(argv=None):
     if a.json:
         with open(a.json, "w") as fh:
             json.dump({"summary": summary, "rows": rows}, fh, indent=1)
+    if a.results:
+        from _results import write_results
+        write_results(a.results, __file__, argv, summary, rows)
 
 
 if __name__ == "__main__":

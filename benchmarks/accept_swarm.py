@@ -1,4 +1,4 @@
-"""Acceptance study for sparse swarms (issue 5): wider than the acoustic range, many seeds.
+"""Acceptance study for sparse swarms: wider than the acoustic range, many seeds.
 
 Scenarios: ``examples/sparse60.toml`` (60 robots over ~150 m) and
 ``examples/sparse200.toml`` (200 robots over ~250 m), pings heard to 50 m,
@@ -284,6 +284,9 @@ def main(argv=None):
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                     help="a scenario override (repeatable), e.g. acoustics.sound_speed_model=constant")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--results", default=None, metavar="FILE.json",
+                    help="write the rows, summary, command line, machine and date here "
+                         "(benchmarks/render_docs.py renders the docs' tables from such files)")
     ap.add_argument("--dead-reckoning", action="store_true",
                     help="only print the dead-reckoning error per interval against the solver's odometry sigma "
                          "(dead_reckoning_error)")
@@ -396,6 +399,9 @@ def main(argv=None):
     if a.json:
         with open(a.json, "w") as fh:
             json.dump({"summary": summary, "rows": rows}, fh, indent=1)
+    if a.results:
+        from _results import write_results
+        write_results(a.results, __file__, argv, summary, rows)
 
 
 if __name__ == "__main__":

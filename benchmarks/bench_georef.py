@@ -1,4 +1,4 @@
-"""Absolute position (issue 5): lat/lon of a swarm with one surfaced scout, against the truth.
+"""Absolute position: lat/lon of a swarm with one surfaced scout, against the truth.
 
 Per seed: simulate ``--robots`` robots starting near 6 m depth with robot 4
 surfacing from t = 0 to 60 s (GPS fixes with ``gps_noise_m`` = 2 m per axis

@@ -1,4 +1,4 @@
-"""Benchmark of Method 2 (issue 4): global-search throughput and per-cycle solve time.
+"""Benchmark of Method 2: global-search throughput and per-cycle solve time.
 
 1. Global search throughput, in candidate evaluations per second.  An
    evaluation is one grid point examined: one value of one robot's speed on
@@ -110,7 +110,7 @@ def main(argv=None):
     ap.add_argument("--skip-200", action="store_true")
     ap.add_argument("--numpy", action="store_true", help="also time the numpy fallback (slow)")
     ap.add_argument("--grid", type=float, default=0.1, help="grid (m); the window range sigma is set to it")
-    ap.add_argument("--rigid", action="store_true", help="the rigid first-node shape (the earlier search)")
+    ap.add_argument("--rigid", action="store_true", help="the rigid first-node shape (a search that keeps the first node rigid)")
     a = ap.parse_args(argv)
     print("1. global search throughput")
     thr = throughput(a.threads, a.numpy, a.grid, a.rigid)

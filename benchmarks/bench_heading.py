@@ -1,4 +1,4 @@
-"""Per-cycle solve time of Method 2 (heading and depth, no speed; issue 4): 3, 20 and 200 robots.
+"""Per-cycle solve time of Method 2 (heading and depth, no speed): 3, 20 and 200 robots.
 
 Per case (default scenario without a speed log; 200 robots start in a 60 m
 disk so that they keep their 5 m separation): every cycle's wall time, its

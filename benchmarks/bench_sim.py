@@ -1,4 +1,4 @@
-"""Simulator benchmark: how long a mission takes to simulate (issue 2).
+"""Simulator benchmark: how long a mission takes to simulate.
 
 Targets (2-core machine): 20 robots for one hour of mission, and 1000 robots
 for 100 cycles, each under 30 s.  Run:  python benchmarks/bench_sim.py [--json OUT]

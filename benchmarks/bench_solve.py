@@ -1,4 +1,4 @@
-"""Solve-time benchmark for Method 1 (issue 3): time per cycle, 20 and 200 robots.
+"""Solve-time benchmark for Method 1: time per cycle, 20 and 200 robots.
 
 Target: under 20 ms per cycle for 20 robots on one core.  Printed per case,
 split into the cycles spent *searching* (candidate enumeration: every cycle

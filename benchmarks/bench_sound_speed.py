@@ -1,4 +1,4 @@
-"""Sound-speed range scale (issue 5): is the estimate right, and is its std honest?
+"""Sound-speed range scale: is the estimate right, and is its std honest?
 
 Per seed: simulate with the water's sound speed ``--ratio`` x the assumed
 1500 m/s (constant-speed water), solve with Method 1, estimate the range scale

@@ -1,6 +1,6 @@
-"""Scale benchmark for whole-swarm solving (issue 5): sparse normal equations, 200 and 1000 robots.
+"""Scale benchmark for whole-swarm solving: sparse normal equations, 200 and 1000 robots.
 
-Targets (issue 5): 200 robots under 1 s per cycle, 1000 robots (sparse,
+Targets: 200 robots under 1 s per cycle, 1000 robots (sparse,
 range-limited) over 10 cycles under 60 s, memory under 4 GiB.  Printed:
 
 1. ``joint fit``: one joint window refinement of the whole swarm (all robots,

@@ -1,4 +1,4 @@
-"""Are the RMSE targets reachable?  The Cramer-Rao bound per cycle against the solver (issues #4, #5).
+"""Are the RMSE targets reachable?  The Cramer-Rao bound per cycle against the solver.
 
 For the same simulated logs the acceptance scripts use (same scenarios, seeds
 ``1..N``), per cycle index:

@@ -1,4 +1,4 @@
-"""Global search vs multi-start on random small synchronous cases (issue 4, the 100-case run).
+"""Global search vs multi-start on random small synchronous cases (the 100-case run).
 
 Each case (``shoal.solve.global_search.random_sync_case``, seed 2026 as in
 ``tests/test_global_search.py``): ``--robots`` robots (default 4), 2 intervals of

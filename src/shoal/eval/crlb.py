@@ -51,7 +51,7 @@ configuration with the heartbeat samples themselves as measurements: one
 compass heading (and speed) per heartbeat, entering the dead reckoning of both
 intervals it touches, ranges at their own times, optional compass bias, the
 motion between samples known (or, indicatively, a random walk).  See the
-comment block above :class:`SensorNoise` and ``docs/bounds.md``.  A robot that the data cannot place (no range to it, or a single one) gets an
+comment block above :class:`SensorNoise` and ``docs/benchmarks/bounds.md``.  A robot that the data cannot place (no range to it, or a single one) gets an
 infinite bound rather than the pseudo-inverse's misleading number; with
 ``gauge="pinv"`` such robots are marginalised out before the inverse, so they
 do not move the alignment of the others.
@@ -806,7 +806,7 @@ def crlb_sensors(sample_robot, sample_t_s, sample_heading_deg, sample_speed_mps,
     """Cramer-Rao bound on the north-frame configuration from the raw samples.
 
     The model is in the comment block above this function's definition in
-    ``shoal/eval/crlb.py`` and in ``docs/bounds.md``: one compass heading (and
+    ``shoal/eval/crlb.py`` and in ``docs/benchmarks/bounds.md``: one compass heading (and
     speed) per heartbeat, dead reckoning between samples, ranges at their own
     times, the true motion beyond the dead reckoning known (genie), outliers
     absent.  Evaluated at the true values.

@@ -88,7 +88,7 @@ class SpeedOptions:
         below ``online_scale_max_std`` (:class:`~shoal.solve.sound_speed.OnlineScale`,
         reported per cycle in ``CycleEstimate.range_scale``).  On by default: it
         lowers the RMSE on every acceptance benchmark and commits nothing wrong
-        (figures: ``docs/bounds.md``, "#5: the sound speed on board");
+        (figures: ``docs/georef.md``, "The on-board estimate");
         ``False``: the assumed sound speed throughout.
     online_scale_block : int
         Cycles per block of the online scale estimate.
@@ -98,7 +98,7 @@ class SpeedOptions:
         ... and once this many blocks are pooled.  1 (the default): the first block
         already, when its std is small enough -- it has no scatter yet to check that std
         with, but the next block follows two cycles later; 2 waits for it (sparse200
-        RMSE 0.406 m with 1, 0.428 m with 2: ``docs/bounds.md``).
+        RMSE 0.406 m with 1, 0.428 m with 2: ``docs/georef.md``).
     noise : SensorNoise
     fit : FitOptions
     """

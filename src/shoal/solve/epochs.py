@@ -218,7 +218,7 @@ class Epochs:
                 # beyond its last heartbeat the robot keeps turning at the rate between its last two
                 # (constant turn rate, for one period at most, then the heading holds): a live
                 # solver's last node lies up to a period past the samples, where a held heading is
-                # 1.3 times as far off (sparse60, per axis 0.26 m against 0.20 m; docs/bounds.md)
+                # 1.3 times as far off (sparse60, per axis 0.26 m against 0.20 m; docs/benchmarks/swarm.md)
                 rate = (h[-1] - h[-2]) / (ts[-1] - ts[-2])
                 hd = hd + rate * np.clip(grid - ts[-1], 0.0, self.period_s)
             v = sp[:, None] * np.column_stack([np.cos(hd), np.sin(hd)])

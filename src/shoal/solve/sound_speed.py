@@ -53,7 +53,7 @@ Schur complement: one more factorisation of the block's normal matrix); the
 blocks are pooled by their information with the same Birge-ratio inflation,
 and later cycles' ranges are multiplied by the pooled scale once its std is
 below 0.1 % (``online_scale_min_blocks``: from the first block on by default).  Causal: cycle ``k`` uses data up to ``k``.
-Measured (``docs/bounds.md``, "#5: the sound speed on board"): RMS error
+Measured (``docs/georef.md``, "The on-board estimate"): RMS error
 0.05-0.13 % of the final estimate over 20 seeds each of 12, 20, 60 and 200
 robots; its std is optimistic by RMS(error / std) 1.3-2.3, and on the
 200-robot swarms it is short by 0.04 % on average, like the two-pass one.

@@ -113,8 +113,7 @@ class SwarmOptions:
         --common-heading``); 0.5 deg covers both.  It is a property of the
         motion, not of the swarm's size: the 20-robot default scenario's flock
         turns together (2.55 deg), and a swarm moving like that needs None (or
-        a larger value), or its joint rotation std is overconfident.  docs/bounds.md ("#5: where
-        the merged 200-robot swarm lost its accuracy") has the figures.
+        a larger value), or its joint rotation std is overconfident (``docs/benchmarks/swarm.md``).
     """
 
     min_pair_frac: float = 0.3
