@@ -11,6 +11,15 @@ theme:
     - navigation.sections
     - content.code.copy
 
+validation:           # with strict: true, each of these fails the build
+  nav:
+    omitted_files: warn
+    not_found: warn
+  links:
+    not_found: warn
+    anchors: warn
+    unrecognized_links: warn
+
 exclude_docs: |
   _hooks/
 
