@@ -166,7 +166,7 @@ class HeadingOptions:
         has a small radius.  Off because measured unsafe: at 0.5 m, 4 robots
         committed in 7/50 seeds (1 by the 5th cycle) but with errors up to
         2.2 m at a 0.39 m shift (a lone near-ghost, not a rotation within the
-        truth's basin), and 3 robots at 2.0 m (``docs/method2.md``, small swarms).
+        truth's basin), and 3 robots at 2.0 m (``docs/benchmarks/method2.md``, small swarms).
     min_commit_dof : int
         Commit only a fit with at least this many degrees of freedom.  With
         few, one rejected range leaves a chi-square test that cannot tell a

@@ -334,9 +334,9 @@ def merge_multipliers(n: int) -> np.ndarray:
     """Independent odd 64-bit multipliers (splitmix64 outputs), one per coordinate.
 
     The cell key is ``sum_k floor(x_k / cell) * mult_k`` with wrap-around.  The multipliers must
-    not be small multiples of one constant: with ``(2k + 1) * C`` (the earlier choice) the key
-    depended only on ``sum_k (2k + 1) floor(x_k / cell)``, so far-apart cells collided en masse
-    (362,496 rotated first-node shapes fell into 4,975 keys at a 0.1 m cell).
+    not be small multiples of one constant: with ``(2k + 1) * C`` the key would depend only on
+    ``sum_k (2k + 1) floor(x_k / cell)``, so far-apart cells would collide en masse (362,496
+    rotated first-node shapes into 4,975 keys at a 0.1 m cell).
     """
     z = (np.arange(1, 2 * n + 1, dtype=np.uint64) * np.uint64(0x9E3779B97F4A7C15))
     with np.errstate(over="ignore"):

@@ -19,7 +19,7 @@ What is enumerated, exactly
    (:func:`_first_node_shapes`).  Every such shape is rotated on a grid of
    ``shape_grid_m`` at the farthest robot, both reflections, and the results
    are merged on a ``shape_merge_m`` lattice (default ``shape_grid_m``).
-   ``rigid_shape=True`` is the earlier search: the MDS shape of the node-0
+   ``rigid_shape=True`` searches instead the MDS shape of the node-0
    ranges, rigid, on a rotation grid of ``grid_m`` at the farthest robot
    (about 0.2 deg at 30 m).  It misses basins that need the first node's
    shape flexed within the range tolerance.
@@ -274,7 +274,7 @@ def global_search(win: HeadingWindow, *, grid_m: float = 0.1, rotation_step_deg:
         The first node's shape (any rotation) when ``rigid_shape``; default
         from the node-0 ranges.
     rigid_shape : bool
-        Keep the first node's shape rigid (the earlier search; fast, not
+        Keep the first node's shape rigid (the MDS shape; fast, not
         exhaustive).  Default: the first node's positions on the grid.
     shape_grid_m : float, optional
         Lattice of the first node's positions and its rotation grid at the
