@@ -304,3 +304,15 @@ def test_render_docs_follows_the_results_and_refuses_incomplete_ones(tmp_path):
     (tmp_path / "r.json").write_text(json.dumps(doc))
     with pytest.raises(ValueError, match="machine"):
         rd.render_text(page, root=tmp_path)
+
+
+@pytest.mark.slow
+def test_status_messages_quoted_in_concepts_are_the_solvers(first_hour):
+    work, _ = first_hour
+    said = {json.loads(x)["message"] for f in ("shoal-demo/candidates.jsonl", "heading4/candidates.jsonl")
+            for x in (work / f).read_text().splitlines()}
+    table = _section((ROOT / "docs" / "concepts.md").read_text(), "Ambiguity: how many configurations fit")
+    quoted = [m for m in re.findall(r"\| `([^`|]+)` \|$", table, re.M) if "..." not in m]
+    assert len(quoted) >= 3
+    for m in quoted:
+        assert m in said, f"docs/concepts.md quotes a message the solver did not print: {m!r}"
