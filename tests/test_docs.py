@@ -221,6 +221,20 @@ def test_api_page_documents_every_public_name():
     shown = set(re.findall(r"^::: [\w.]*?(\w+)$", api, re.M)) | set(re.findall(r"^\s+- (\w+)$", api, re.M))
     missing = sorted(set(shoal.__all__) - shown)
     assert not missing, f"docs/api.md lacks {missing}"
+    # each ::: path is the public object itself, not a module of the same name (shoal.sim.simulate)
+    import importlib
+    import inspect
+
+    for path in re.findall(r"^::: ([\w.]+)$", api, re.M):
+        mod, _, name = path.rpartition(".")
+        try:
+            obj = getattr(importlib.import_module(mod), name)
+        except (ImportError, AttributeError):
+            obj = importlib.import_module(path)
+        if inspect.ismodule(obj):
+            assert path == "shoal.errors", f"docs/api.md: {path} is a module, not the public {name}"
+        else:
+            assert getattr(shoal, obj.__name__, None) is obj, f"docs/api.md: {path} is not shoal.{obj.__name__}"
 
 
 def _mkdocs():
