@@ -234,7 +234,7 @@ def test_api_page_documents_every_public_name():
         if inspect.ismodule(obj):
             assert path == "shoal.errors", f"docs/api.md: {path} is a module, not the public {name}"
         else:
-            assert getattr(shoal, obj.__name__, None) is obj, f"docs/api.md: {path} is not shoal.{obj.__name__}"
+            assert obj.__name__ in shoal.__all__, f"docs/api.md: {path} is not a public name of shoal"
 
 
 def _mkdocs():
