@@ -221,20 +221,23 @@ def test_api_page_documents_every_public_name():
     shown = set(re.findall(r"^::: [\w.]*?(\w+)$", api, re.M)) | set(re.findall(r"^\s+- (\w+)$", api, re.M))
     missing = sorted(set(shoal.__all__) - shown)
     assert not missing, f"docs/api.md lacks {missing}"
-    # each ::: path is the public object itself, not a module of the same name (shoal.sim.simulate)
-    import importlib
-    import inspect
 
-    for path in re.findall(r"^::: ([\w.]+)$", api, re.M):
-        mod, _, name = path.rpartition(".")
-        try:
-            obj = getattr(importlib.import_module(mod), name)
-        except (ImportError, AttributeError):
-            obj = importlib.import_module(path)
-        if inspect.ismodule(obj):
-            assert path == "shoal.errors", f"docs/api.md: {path} is a module, not the public {name}"
-        else:
-            assert obj.__name__ in shoal.__all__, f"docs/api.md: {path} is not a public name of shoal"
+
+def test_api_page_paths_are_the_public_objects_not_modules():
+    """As mkdocstrings reads them (griffe): ``shoal.sim.simulate`` is the module, not the function."""
+    _mkdocs()
+    import griffe
+    import shoal
+
+    pkg = griffe.load("shoal", search_paths=[str(ROOT / "src")])
+    paths = re.findall(r"^::: ([\w.]+)$", (ROOT / "docs" / "api.md").read_text(), re.M)
+    assert len(paths) >= 30
+    for path in paths:
+        obj = pkg[path.removeprefix("shoal.")]
+        if path == "shoal.errors":
+            continue
+        assert obj.kind.value != "module", f"docs/api.md: ::: {path} documents a module, not shoal.{obj.name}"
+        assert obj.name in shoal.__all__, f"docs/api.md: {path} is not a public name of shoal"
 
 
 def _mkdocs():
