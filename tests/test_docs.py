@@ -272,6 +272,7 @@ def test_site_builds_strict_with_generated_references(tmp_path):
     api = (site / "api" / "index.html").read_text()
     for name in ("Solution", "CycleEstimate", "read_log", "n_candidates"):
         assert name in api, f"the API reference lacks {name}"
+    assert ":func:" not in api and ":class:" not in api, "Sphinx roles leak into the API pages"
 
 
 # ---- benchmark tables rendered from results files ----------------------------------------------
