@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any, Iterable, Literal
 
 from shoal.errors import LogFormatError
+from shoal.io._text import decode_utf8
 from shoal.model import GpsFix, Heartbeat, Range
 
 __all__ = ["LogReadResult", "Problem", "parse_heartbeat", "read_log", "validate_log", "write_log", "write_rejects"]
@@ -239,10 +240,10 @@ def read_log(path: str | os.PathLike, *, on_error: OnError = "raise",
     with fh:
         for lineno, raw in enumerate(fh, start=1):
             try:
-                text = raw.decode("utf-8")
-            except UnicodeDecodeError as exc:
+                text = decode_utf8(raw, fname, first_line=lineno)   # a spreadsheet's byte-order mark dropped
+            except LogFormatError as exc:
                 text = raw.decode("utf-8", errors="replace")
-                probs = [Problem(fname, lineno, None, f"not UTF-8 text ({exc.reason} at byte {exc.start})")]
+                probs = [Problem(fname, lineno, None, exc.message)]
                 hb = None
             else:
                 if not text.strip():

@@ -10,12 +10,14 @@
   when the log has GPS fixes (:mod:`shoal.solve.georef`), empty where not known.
 
 A :class:`Table` holds one numpy array per column.  Readers validate every row
-and name file, line and column for any bad value.
+and name file, line and column for any bad value; a file is UTF-8 text, with or
+without the byte-order mark a spreadsheet writes.
 """
 
 from __future__ import annotations
 
 import csv
+import io
 import math
 import os
 from dataclasses import dataclass
@@ -24,6 +26,7 @@ from typing import Iterable, Mapping
 import numpy as np
 
 from shoal.errors import LogFormatError
+from shoal.io._text import read_utf8
 
 __all__ = [
     "ESTIMATE_COLUMNS",
@@ -69,11 +72,7 @@ class Table:
 def _read(path: str | os.PathLike, required: tuple[str, ...], optional: tuple[str, ...],
           nullable: tuple[str, ...] = ()) -> Table:
     fname = os.fspath(path)
-    try:
-        fh = open(fname, newline="", encoding="utf-8")
-    except OSError as exc:
-        raise LogFormatError(f"cannot open: {exc.strerror}", file=fname) from None
-    with fh:
+    with io.StringIO(read_utf8(fname), newline="") as fh:
         reader = csv.reader(fh)
         try:
             header = next(reader)
@@ -156,7 +155,7 @@ def read_estimate(path: str | os.PathLike) -> Table:
 
 def _data_line(path, k: int) -> int | None:
     """File line of data row ``k`` (skipping blank lines), for messages."""
-    with open(path, encoding="utf-8") as fh:
+    with io.StringIO(read_utf8(path)) as fh:
         n = -1
         for lineno, line in enumerate(fh, start=1):
             if lineno == 1 or not line.strip():

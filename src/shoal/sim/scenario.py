@@ -20,7 +20,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from shoal.errors import ConfigError
+from shoal.errors import ConfigError, LogFormatError
+from shoal.io._text import read_utf8
 
 __all__ = [
     "Acoustics",
@@ -365,14 +366,13 @@ def read_toml(path: str | os.PathLike) -> dict[str, Any]:
     """Read a TOML configuration file; any failure is a :class:`ConfigError` naming the file."""
     fname = os.fspath(path)
     try:
-        with open(fname, "rb") as fh:
-            return tomllib.load(fh)
-    except OSError as exc:
-        raise ConfigError(f"{fname}: cannot open: {exc.strerror}", file=fname) from None
+        text = read_utf8(fname)        # a byte-order mark (as some editors save TOML) dropped
+    except LogFormatError as exc:
+        raise ConfigError(str(exc), file=fname) from None
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{fname}: bad TOML: {exc}", file=fname) from None
-    except UnicodeDecodeError as exc:   # tomllib decodes the bytes itself
-        raise ConfigError(f"{fname}: not UTF-8 text ({exc.reason} at byte {exc.start})", file=fname) from None
 
 
 def default_scenario() -> Scenario:

@@ -7,11 +7,14 @@ routes give the same figures.
 
 from __future__ import annotations
 
+import io
 import json
 import os
 from dataclasses import dataclass
 
 import numpy as np
+
+from shoal.io._text import read_utf8
 
 __all__ = ["RunData", "from_files", "from_solution", "read_candidates", "read_estimate_table", "truth_relative_at"]
 
@@ -117,20 +120,19 @@ def read_candidates(path: str | os.PathLike) -> list[dict]:
 
     fname = os.fspath(path)
     out = []
-    with open(fname, encoding="utf-8") as fh:
-        for i, line in enumerate(fh, 1):
-            if not line.strip():
-                continue
-            try:
-                rec = json.loads(line)
-            except json.JSONDecodeError as exc:
-                raise LogFormatError(f"not JSON: {exc.msg}", file=fname, line=i) from None
-            for key in ("t", "status", "n_candidates", "ids", "candidates"):
-                if key not in rec:
-                    raise LogFormatError(f"missing key {key!r}; a candidates record has t, status, "
-                                         "n_candidates, ids, candidates", file=fname, line=i)
-            rec["_line"] = i
-            out.append(rec)
+    for i, line in enumerate(read_utf8(fname).split("\n"), 1):
+        if not line.strip():
+            continue
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError as exc:
+            raise LogFormatError(f"not JSON: {exc.msg}", file=fname, line=i) from None
+        for key in ("t", "status", "n_candidates", "ids", "candidates"):
+            if key not in rec:
+                raise LogFormatError(f"missing key {key!r}; a candidates record has t, status, "
+                                     "n_candidates, ids, candidates", file=fname, line=i)
+        rec["_line"] = i
+        out.append(rec)
     return out
 
 
@@ -154,7 +156,7 @@ def read_estimate_table(path: str | os.PathLike):
             raise
     # Re-read with the unplaced rows' positions replaced by a sentinel, then put NaN back.
     fname = os.fspath(path)
-    with open(fname, newline="", encoding="utf-8") as fh:
+    with io.StringIO(read_utf8(fname), newline="") as fh:
         rows = list(csv.reader(fh))
     header = [h.strip() for h in rows[0]]
     cols = [header.index(c) for c in ("north", "east") if c in header]

@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from shoal.errors import ShoalError
+from shoal.io._text import read_utf8
 
 __all__ = ["FIGURE_FILES", "ReportError", "write_report"]
 
@@ -112,9 +113,7 @@ def _run_summary(path: Path) -> dict:
     if not path.is_file():
         return {}
     try:
-        meta = json.loads(path.read_text(encoding="utf-8"))
-    except UnicodeDecodeError as exc:
-        raise ReportError(f"not UTF-8 text ({exc.reason} at byte {exc.start})", path=path) from None
+        meta = json.loads(read_utf8(path))
     except json.JSONDecodeError as exc:
         raise ReportError(f"{path} line {exc.lineno}: bad JSON: {exc.msg} at column {exc.colno}") from None
     return meta if isinstance(meta, dict) else {}
