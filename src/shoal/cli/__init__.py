@@ -41,8 +41,9 @@ def main(argv: list[str] | None = None) -> int:
         for line in _error_lines(exc):
             print(line, file=sys.stderr)
         return 2
-    except OSError as exc:
-        print(f"shoal: error: {exc}", file=sys.stderr)
+    except OSError as exc:   # the file system refused a read or write: say which file and why, not the errno
+        what = f"{exc.filename}: {exc.strerror}" if exc.filename and exc.strerror else str(exc)
+        print(f"shoal: error: {what}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("shoal: interrupted", file=sys.stderr)

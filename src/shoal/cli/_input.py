@@ -1,5 +1,5 @@
-"""What the commands share for reading user files: heartbeat logs with ``--skip-bad`` / ``--rejects``,
-and configuration errors located to their line.
+"""What the commands share for reading user files (heartbeat logs with ``--skip-bad`` / ``--rejects``,
+configuration errors located to their line) and for checking their output paths before any work.
 
 Every command that reads a heartbeat log goes through :func:`read_heartbeats`,
 which is the reader ``shoal solve`` uses for a JSON Lines log
@@ -16,6 +16,93 @@ from pathlib import Path
 from typing import Any
 
 import typer
+
+# ---------------------------------------------------------------------------------------- output paths
+
+
+def _error_type():
+    from shoal.errors import ShoalError
+
+    class OutputPathError(ShoalError):
+        """An output path a command was given cannot be written (checked before any work)."""
+
+    return OutputPathError
+
+
+OutputPathError = _error_type()
+
+
+def _first_existing(path: Path) -> Path:
+    p = path
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    return p
+
+
+def check_outputs(*files: tuple[str, Path | None], folders: tuple[tuple[str, Path | None], ...] = (),
+                  inputs: tuple[Path | None, ...] = ()) -> None:
+    """Check every output path of a command before it does any work; an unusable one is an OutputPathError.
+
+    Parameters
+    ----------
+    *files : (option, path)
+        Files the command writes (``None``: not asked for).  The folder a
+        file goes into must exist and be writable, the path must not be a
+        folder, no two outputs may be the same file, and none may be one of
+        ``inputs`` (it would be overwritten).
+    folders : sequence of (option, path)
+        Folders the command writes into; made (with their parents) when
+        missing, so only an existing non-folder on the way is refused.
+    inputs : sequence of Path
+        The files the command reads.
+
+    Raises
+    ------
+    OutputPathError
+        ``--out shoal-x/est.csv: folder shoal-x does not exist``, ``... is a
+        directory``, ``... exists and is a file, not a folder`` and the like.
+    """
+    import os
+
+    seen: dict[Path, str] = {}
+    ins = {Path(p).resolve() for p in inputs if p is not None}
+    for opt, path in files:
+        if path is None:
+            continue
+        path = Path(path)
+        where = f"{opt} {path}"
+        if path.is_dir():
+            raise OutputPathError(f"{where}: is a directory; give a file name")
+        parent = path.parent
+        if not parent.exists():
+            up = _first_existing(parent)
+            if up.exists() and not up.is_dir():
+                raise OutputPathError(f"{where}: {up} is a file, not a folder")
+            raise OutputPathError(f"{where}: folder {parent} does not exist")
+        if not parent.is_dir():
+            raise OutputPathError(f"{where}: {parent} is a file, not a folder")
+        if not os.access(parent, os.W_OK | os.X_OK) or (path.exists() and not os.access(path, os.W_OK)):
+            raise OutputPathError(f"{where}: not writable" if path.exists() else f"{where}: folder {parent} "
+                                  "is not writable")
+        real = path.resolve()
+        if real in ins:
+            raise OutputPathError(f"{where}: is an input of this command; it would be overwritten")
+        if real in seen:
+            raise OutputPathError(f"{where}: the same file as {seen[real]}")
+        seen[real] = opt
+    for opt, path in folders:
+        if path is None:
+            continue
+        path = Path(path)
+        where = f"{opt} {path}"
+        if path.exists() and not path.is_dir():
+            raise OutputPathError(f"{where}: exists and is a file, not a folder")
+        up = _first_existing(path)
+        if not up.is_dir():
+            raise OutputPathError(f"{where}: {up} is a file, not a folder")
+        if not os.access(up, os.W_OK | os.X_OK):
+            raise OutputPathError(f"{where}: folder {up} is not writable")
+
 
 SKIP_BAD_HELP = "Skip malformed lines instead of stopping (counted and reported, like shoal solve --skip-bad)."
 REJECTS_HELP = "Write every rejected line here, one JSON object a line (with --skip-bad)."
@@ -128,7 +215,7 @@ def config_problem_lines(exc) -> list[str]:
     for f, text, key in flat:
         if f not in cache:
             try:
-                cache[f] = toml_key_lines(Path(f).read_text(encoding="utf-8"))
+                cache[f] = toml_key_lines(Path(f).read_text(encoding="utf-8-sig"))
             except (OSError, UnicodeDecodeError):
                 cache[f] = {}
         n = cache[f].get(key)

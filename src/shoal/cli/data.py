@@ -20,8 +20,10 @@ def validate(
     Exit status 0 when the log is clean, 1 when it has problems (or holds no
     heartbeat at all), 2 when it cannot be read.
     """
+    from shoal.cli._input import check_outputs
     from shoal.io.log import read_log
 
+    check_outputs(("--rejects", rejects), inputs=(log,))
     res = read_log(log, on_error="collect", rejects=rejects)
     for p in res.problems[:max_shown]:
         typer.echo(str(p), err=True)
@@ -62,9 +64,11 @@ def simulate(
     seed: int | None = typer.Option(None, "--seed", help="Random seed (default: the scenario's, else fresh)."),
 ) -> None:
     """Simulate a swarm mission: writes heartbeats.jsonl, truth.csv, scenario.toml (resolved, with seed)."""
+    from shoal.cli._input import check_outputs
     from shoal.io.run import write_run
     from shoal.sim import load_scenario, simulate as run_sim
 
+    check_outputs(folders=(("--out", out),))
     sc = load_scenario(scenario)
     res = run_sim(sc, rng=seed)
     summary = write_run(res, out)
@@ -77,9 +81,11 @@ def demo(
     seed: int = typer.Option(1, "--seed", help="Random seed."),
 ) -> None:
     """Run the whole job on the embedded default scenario (20 robots, 4 s cycles)."""
+    from shoal.cli._input import check_outputs
     from shoal.io.run import write_run
     from shoal.sim import default_scenario, simulate as run_sim
 
+    check_outputs(folders=(("--out", out),))
     res = run_sim(default_scenario(), rng=seed)
     summary = write_run(res, out)
     _print_sim_summary(summary, out)

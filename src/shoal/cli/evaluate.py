@@ -90,9 +90,12 @@ def evaluate(
     robot at that time; figures are over the robots other than the origin.
     A malformed row of either table stops it (file, line, column).
     """
+    from shoal.cli._input import check_outputs
     from shoal.errors import ShoalError
     from shoal.eval.metrics import evaluate as _evaluate
     from shoal.io.tables import read_estimate
+
+    check_outputs(("--rejects", rejects), inputs=(estimate, truth, log))
 
     est_t = read_estimate(estimate)
     truth_t = _read_truth(truth)
@@ -158,9 +161,10 @@ def compare(
 
     from shoal.errors import ShoalError
     from shoal.eval.peers import compare as _compare
-    from shoal.cli._input import read_heartbeats
+    from shoal.cli._input import check_outputs, read_heartbeats
     from shoal.eval.peers import format_table
 
+    check_outputs(("--rejects", rejects), inputs=(log, truth))
     if not (sigma_r > 0):
         raise ShoalError(f"--sigma-r must be > 0 m; got {sigma_r}")
     hbs, _ = read_heartbeats(log, skip_bad=skip_bad, rejects=rejects)

@@ -31,8 +31,10 @@ def report(
     A malformed file of the run folder stops it (file, line, field); for the
     log, --skip-bad leaves bad lines out instead (counted, --rejects).
     """
+    from shoal.cli._input import check_outputs
     from shoal.viz.report import write_report
 
+    check_outputs(("--rejects", rejects), folders=(("--out", out),))
     hbs = None
     log = run_dir / "heartbeats.jsonl"
     if skip_bad and log.is_file():

@@ -71,6 +71,10 @@ def solve(
     cycle's is in --summary.  Post-hoc (--sound-speed, default): once, from
     the whole solved log; --correct-sound-speed re-solves with it (two passes).
     """
+    from shoal.cli._input import check_outputs
+
+    check_outputs(("--out", out), ("--candidates", candidates), ("--rejects", rejects), ("--summary", summary),
+                  inputs=(log, key))
     from shoal.io.ingest import load_heartbeats
     from shoal.io.tables import write_estimate
     from shoal.solve import available_methods

@@ -99,8 +99,10 @@ def encode_cmd(
     A malformed log line stops it (file, line, field) unless --skip-bad, which
     leaves the line out, counts it and, with --rejects, writes it aside.
     """
+    from shoal.cli._input import check_outputs
     from shoal.io.wire import _FieldValueError, encode, write_frames
 
+    check_outputs(("--out", out), ("--rejects", rejects), inputs=(log, key))
     k = _read_key(key)
     hbs, lines = _read(log, skip_bad, rejects)
     layout = _layout_for(log, hbs, cycle_period=cycle_period, t0=t0, sound_speed=sound_speed,
@@ -135,11 +137,13 @@ def decode_cmd(
     decoded, 1 when some were refused, 2 on an error (or any bad frame with
     --strict).
     """
+    from shoal.cli._input import check_outputs
     from shoal.io.log import write_log
     from shoal.io.wire import read_frames
 
-    k = _read_key(key)
     rej = rejects if rejects is not None else out.with_name(out.name + ".rejects.jsonl")
+    check_outputs(("--out", out), ("--rejects", None if strict else rej), inputs=(frames, key))
+    k = _read_key(key)
     res = read_frames(frames, key=k, on_error="raise" if strict else "skip", rejects=None if strict else rej)
     write_log(out, res.heartbeats)
     msg = f"{frames}: {len(res.heartbeats)} heartbeats decoded to {out}"
@@ -181,9 +185,11 @@ def link_cmd(
     """
     import statistics
 
+    from shoal.cli._input import check_outputs
     from shoal.errors import ConfigError
     from shoal.io.wire import _FieldValueError, frame_size_bytes, link_budget
 
+    check_outputs(("--rejects", rejects), inputs=(log,))
     for b in bitrate:
         if not b > 0:
             raise ConfigError(f"--bitrate must be > 0 bit/s; got {b}")
