@@ -23,12 +23,15 @@ def study(
     """Run a sweep: every parameter combination x method x seed; resumable; results as Parquet.
 
     Finished cells are kept in OUT/cells/ and not rerun when the same command
-    runs again; OUT/results.parquet holds every cell.  Needs shoal[study]
+    runs again (Ctrl-C stops it cleanly, says how many cells are kept, exit
+    status 130); OUT/results.parquet holds every cell.  Needs shoal[study]
     (dask.distributed, pyarrow).
     """
+    from shoal.cli._input import check_outputs
     from shoal.errors import ShoalError
-    from shoal.eval.study import load_sweep, plot_study, run_study, summarise
+    from shoal.eval.study import StudyInterrupted, load_sweep, plot_study, run_study, summarise
 
+    check_outputs(folders=(("--out", out),))
     try:
         import distributed  # noqa: F401
         import pyarrow  # noqa: F401
@@ -37,7 +40,11 @@ def study(
     sw = load_sweep(sweep)
     if workers is not None and workers < 1:
         raise ShoalError(f"--workers must be >= 1; got {workers}")
-    res = run_study(sw, out, workers=workers, scheduler=scheduler, progress=not quiet)
+    try:
+        res = run_study(sw, out, workers=workers, scheduler=scheduler, progress=not quiet)
+    except StudyInterrupted as exc:   # Ctrl-C: the cluster is closed, the finished cells kept
+        typer.echo(str(exc), err=True)
+        raise typer.Exit(130) from None
     typer.echo(summarise(res.results_path))
     typer.echo(f"{res.n_cells} cells: {res.n_run} run now, {res.n_skipped} finished before, "
                f"{res.n_failed} failed; {res.wall_s:.1f} s; results in {res.results_path}")

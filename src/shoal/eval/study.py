@@ -45,7 +45,8 @@ from typing import Any, Sequence
 
 from shoal.errors import ConfigError
 
-__all__ = ["PLOT_METRICS", "Cell", "StudyResult", "Sweep", "load_sweep", "plot_study", "run_cell", "run_study", "summarise"]
+__all__ = ["PLOT_METRICS", "Cell", "StudyInterrupted", "StudyResult", "Sweep", "load_sweep", "plot_study", "run_cell",
+           "run_study", "summarise"]
 
 _SWEEP_KEYS = {"methods", "seeds", "bound", "wrong_threshold_m", "base", "first_seed"}
 
@@ -134,13 +135,16 @@ def load_sweep(path: str | os.PathLike) -> Sweep:
     Raises
     ------
     ConfigError
-        Unreadable file, bad TOML, unknown keys or methods, bad values; lists
-        every problem found.
+        Unreadable or empty file, bad TOML, unknown keys or methods, bad
+        values; lists every problem found.
     """
     from shoal.sim.scenario import default_scenario, load_scenario, read_toml, scenario_from_dict
 
     fname = os.fspath(path)
     data = read_toml(fname)
+    if not data:   # an empty file (or comments only) is a mistake, not a request for the one default cell
+        raise ConfigError(f"{fname}: empty sweep file: nothing says what to run; write at least a [sweep] "
+                          "table (methods, seeds), like examples/sweeps/range_noise.toml", file=fname)
     problems: list[tuple[str, str]] = []
     extra = sorted(set(data) - {"sweep", "base", "grid"})
     problems += [(k, "unknown table; expected [sweep], [base], [grid]") for k in extra]
@@ -308,6 +312,65 @@ class StudyResult:
     wall_s: float
 
 
+class StudyInterrupted(KeyboardInterrupt):
+    """Ctrl-C stopped :func:`run_study`: the cluster is closed and every finished cell is kept.
+
+    Attributes
+    ----------
+    n_finished : int
+        Cells finished (now or before) and kept in ``cells_dir``; those with
+        status ``ok`` are not rerun when the same study runs again.
+    n_failed : int
+        Of those, cells whose status is not ``ok`` (rerun on resume).
+    n_cells : int
+        Cells in the sweep.
+    cells_dir : Path
+    """
+
+    def __init__(self, n_finished: int, n_failed: int, n_cells: int, cells_dir: Path):
+        self.n_finished, self.n_failed, self.n_cells, self.cells_dir = n_finished, n_failed, n_cells, cells_dir
+        failed = f" ({n_failed} of them failed and run again)" if n_failed else ""
+        super().__init__(f"interrupted: {n_finished} of {n_cells} cells finished and kept in {cells_dir}{failed}; "
+                         "run the same command again to resume")
+
+
+def _local_cluster(workers: int):
+    """An embedded LocalCluster whose worker processes ignore SIGINT.
+
+    Ctrl-C in a terminal reaches the whole process group; the workers leave it
+    to the client, which stops the study cleanly and closes them (instead of
+    each worker printing its own KeyboardInterrupt traceback).  The workers
+    inherit the ignored SIGINT from the client while they are started.
+    """
+    import signal
+    import threading
+
+    from distributed import LocalCluster
+
+    main = threading.current_thread() is threading.main_thread()
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+    try:
+        # no dashboard, and its HTTP endpoint on a free port (":0"): two studies at once do not collide on 8787
+        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, silence_logs=logging.ERROR,
+                            dashboard_address=":0", scheduler_kwargs={"dashboard": False})
+    finally:
+        if main:
+            signal.signal(signal.SIGINT, old)
+
+
+def _close_quietly(client, cluster) -> None:
+    """Close the client and (when embedded) the cluster with Dask's shutdown chatter silenced."""
+    log = logging.getLogger("distributed")
+    level = log.level
+    log.setLevel(logging.CRITICAL)
+    try:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    finally:
+        log.setLevel(level)
+
+
 def _write_row(path: Path, row: dict) -> None:
     import pyarrow as pa
     import pyarrow.parquet as pq
@@ -349,10 +412,17 @@ def run_study(sweep: Sweep, out: str | os.PathLike, *, workers: int | None = Non
     Returns
     -------
     StudyResult
+
+    Raises
+    ------
+    StudyInterrupted
+        On Ctrl-C (KeyboardInterrupt): the cluster is closed quietly, every
+        finished cell is kept in ``OUT/cells``, and the exception says how
+        many; running the same study again resumes.
     """
     import pyarrow as pa
     import pyarrow.parquet as pq
-    from distributed import Client, LocalCluster, as_completed
+    from distributed import Client, as_completed
 
     t_start = time.perf_counter()
     out = Path(out)
@@ -380,9 +450,9 @@ def run_study(sweep: Sweep, out: str | os.PathLike, *, workers: int | None = Non
         if scheduler:
             client = Client(scheduler, timeout="20s")
         else:
-            cluster = LocalCluster(n_workers=workers or 2, threads_per_worker=1, processes=True,
-                                   silence_logs=logging.ERROR, dashboard_address=None)
+            cluster = _local_cluster(workers or 2)
             client = Client(cluster)
+        interrupted = False
         try:
             futs = {client.submit(run_cell, sweep.base, c, bound=sweep.bound,
                                   wrong_threshold_m=sweep.wrong_threshold_m, pure=False, key=f"cell-{c.id}"): c
@@ -412,10 +482,13 @@ def run_study(sweep: Sweep, out: str | os.PathLike, *, workers: int | None = Non
             finally:
                 if bar is not None:
                     bar.stop()
+        except KeyboardInterrupt:
+            interrupted = True
         finally:
-            client.close()
-            if cluster is not None:
-                cluster.close()
+            _close_quietly(client, cluster)
+        if interrupted:
+            raise StudyInterrupted(len(rows), sum(r.get("status") != "ok" for r in rows.values()), len(cells),
+                                   cells_dir) from None
     ordered = [rows[c.id] for c in cells if c.id in rows]
     table = pa.Table.from_pylist(_uniform(ordered))
     res_path = out / "results.parquet"
