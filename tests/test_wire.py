@@ -720,8 +720,10 @@ def test_cli_keyed_and_corrupted(tmp_path, log_file, capsys):
     other.write_bytes(OTHER_KEY)
     assert main(["decode", str(out), "--out", str(back), "--key", str(other)]) == 1
     assert "60 refused (59 authentication, 1 checksum)" in capsys.readouterr().err
-    assert main(["decode", str(out), "--out", str(back)]) == 1  # no key for tagged frames
-    assert "but no key was given" in capsys.readouterr().err
+    assert main(["decode", str(out), "--out", str(back)]) == 2  # no key for tagged frames: one line, the hint
+    err = capsys.readouterr().err
+    assert err == (f"shoal: error: {out}: frames are authenticated (a tag on 59 of 60 frames) and no key was "
+                   "given; pass --key KEYFILE\n")
 
 
 @pytest.mark.parametrize("args, words", [

@@ -20,6 +20,7 @@ from shoal.errors import (
     ChecksumError,
     ConfigError,
     DecodeError,
+    KeyRequiredError,
     LogFormatError,
     ShoalError,
 )
@@ -69,6 +70,7 @@ __all__ = [
     "Georeference",
     "GpsFix",
     "Heartbeat",
+    "KeyRequiredError",
     "LogFormatError",
     "Range",
     "RangeScale",

@@ -8,6 +8,7 @@
      └── DecodeError                a binary frame cannot be decoded
           ├── ChecksumError         its CRC does not match
           └── AuthenticationError   its keyed tag is wrong, or it is a replay
+               └── KeyRequiredError tagged frames were read without the swarm key
 
 Each carries the offending input: ``file``, ``line`` and ``field`` where they
 are known, so a message can always name where the problem is.  All of them are
@@ -21,6 +22,7 @@ __all__ = [
     "ChecksumError",
     "ConfigError",
     "DecodeError",
+    "KeyRequiredError",
     "LogFormatError",
     "ShoalError",
 ]
@@ -89,3 +91,7 @@ class ChecksumError(DecodeError):
 
 class AuthenticationError(DecodeError):
     """A frame's keyed tag is wrong (forged, wrong key) or it is a replay."""
+
+
+class KeyRequiredError(AuthenticationError):
+    """Frames carry an authentication tag and no swarm key was given to check it."""

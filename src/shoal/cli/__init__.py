@@ -58,7 +58,7 @@ def _error_lines(exc) -> list[str]:
     N: PARAMETER: message`` (the line found by the parameter's key); the first
     is on the ``shoal: error:`` line, the others (if any) follow, indented.
     """
-    from shoal.errors import ConfigError
+    from shoal.errors import ConfigError, KeyRequiredError
 
     if isinstance(exc, ConfigError):
         from shoal.cli._input import config_problem_lines
@@ -66,7 +66,7 @@ def _error_lines(exc) -> list[str]:
         probs = config_problem_lines(exc)
     else:
         probs = [s.strip() for s in str(exc).splitlines() if s.strip()] or [type(exc).__name__]
-    hint = getattr(exc, "hint", None)
+    hint = getattr(exc, "hint", None) or ("pass --key KEYFILE" if isinstance(exc, KeyRequiredError) else None)
     more = len(probs) - 1
     first = probs[0] + (f" (and {more} more problem{'' if more == 1 else 's'}, below)" if more else "")
     first += f"; {hint}" if hint else ""

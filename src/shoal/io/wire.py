@@ -52,7 +52,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Iterator, Literal, Mapping, Sequence
 
-from shoal.errors import AuthenticationError, ChecksumError, DecodeError
+from shoal.errors import AuthenticationError, ChecksumError, DecodeError, KeyRequiredError
 from shoal.io.log import write_rejects
 from shoal.model import GpsFix, Heartbeat, Range
 
@@ -1037,7 +1037,7 @@ def decode(frame: bytes, layout: WireLayout, *, key: bytes | None = None, now: f
     payload = frame[: len(frame) - n_trailer]
     if tagged:
         if key is None:
-            raise AuthenticationError(f"frame from robot {sender} carries an authentication tag but no key was given")
+            raise KeyRequiredError(f"frame from robot {sender} carries an authentication tag but no key was given")
         tag = frame[len(payload): len(payload) + layout.tag_bytes]
         if not hmac.compare_digest(tag, _tag(key, cycle, payload, layout.tag_bytes)):
             raise AuthenticationError(f"authentication tag mismatch on a frame claiming robot {sender} cycle {cycle} "
@@ -1395,6 +1395,10 @@ def read_frames(path: str | os.PathLike, *, key: bytes | None = None, on_error: 
     DecodeError
         The file is not a frame file or its header is damaged (nothing can
         be decoded); with ``on_error="raise"``, the first bad frame.
+    KeyRequiredError
+        Without ``key``, frames carry authentication tags and either
+        ``on_error="raise"`` or no frame decoded: one error for the file,
+        with how many frames are tagged (not one per frame).
     """
     if on_error not in ("raise", "skip"):
         raise ValueError(f"on_error must be 'raise' or 'skip'; got {on_error!r}")
@@ -1409,6 +1413,7 @@ def read_frames(path: str | os.PathLike, *, key: bytes | None = None, on_error: 
     hbs: list[Heartbeat] = []
     problems: list[FrameProblem] = []
     k = 0
+    n_keyless = 0     # tagged frames refused for want of a key: judged once the whole file is read
     for rec in _records(data, start, fname):
         if isinstance(rec, FrameProblem):
             prob = rec
@@ -1423,10 +1428,17 @@ def read_frames(path: str | os.PathLike, *, key: bytes | None = None, on_error: 
                         "authentication" if isinstance(exc, AuthenticationError) else "decode")
                 prob = FrameProblem(fname, k, off, kind, str(exc), body)
                 k += 1
+                if isinstance(exc, KeyRequiredError):
+                    n_keyless += 1
+                    problems.append(prob)
+                    continue
         if on_error == "raise":
             err = {"checksum": ChecksumError, "authentication": AuthenticationError}.get(prob.kind, DecodeError)
             raise err(str(prob))
         problems.append(prob)
+    if n_keyless and (on_error == "raise" or not hbs):
+        raise KeyRequiredError(f"{fname}: frames are authenticated (a tag on {n_keyless} of {k} frames) "
+                               "and no key was given")
     rej = write_rejects(rejects, (p.to_dict() for p in problems)) if rejects is not None and problems else None
     return WireReadResult(layout, tuple(hbs), tuple(problems), k, rej)
 
