@@ -145,3 +145,160 @@ def test_report_with_a_latin1_estimate_is_one_error_line(run, tmp_path, capsys):
     lines[2] += b"\xe9"
     (d / "estimate.csv").write_bytes(b"\n".join(lines))
     _error_line(capsys, main(["report", str(d), "--out", str(tmp_path / "r")]), "estimate.csv line 3", "not UTF-8")
+
+
+# ------------------------------------------------------------------ output paths, before any work
+
+
+def _no_work(monkeypatch):
+    """Make every expensive step fail loudly: an output check must come before all of them."""
+    import shoal.io.log
+    import shoal.sim
+
+    def boom(*a, **k):
+        raise AssertionError("work started before the output paths were checked")
+
+    monkeypatch.setattr(shoal.io.log, "read_log", boom)
+    monkeypatch.setattr(shoal.sim, "simulate", boom)
+    monkeypatch.setattr(shoal.sim, "load_scenario", boom)
+
+
+OUT_CASES = {
+    # name: (argv, words of the one error line); {d} fixture folder, {t} tmp folder
+    "solve --out missing folder": (["solve", "{d}/run/heartbeats.jsonl", "--out", "{t}/shoal-x/est.csv"],
+                                   ["--out {t}/shoal-x/est.csv: folder {t}/shoal-x does not exist"]),
+    "solve --out a folder": (["solve", "{d}/run/heartbeats.jsonl", "--out", "{t}"], ["--out {t}: is a directory"]),
+    "solve --candidates missing folder": (["solve", "{d}/run/heartbeats.jsonl", "--out", "{t}/e.csv",
+                                           "--candidates", "{t}/no/c.jsonl"], ["--candidates", "does not exist"]),
+    "solve --summary under a file": (["solve", "{d}/run/heartbeats.jsonl", "--out", "{t}/e.csv", "--summary",
+                                      "{d}/run/truth.csv/s.json"], ["--summary", "truth.csv is a file, not a folder"]),
+    "solve --rejects missing folder": (["solve", "{d}/run/heartbeats.jsonl", "--out", "{t}/e.csv", "--rejects",
+                                        "{t}/no/r.jsonl"], ["--rejects", "does not exist"]),
+    "solve --out is the log": (["solve", "{d}/run/heartbeats.jsonl", "--out", "{d}/run/heartbeats.jsonl"],
+                               ["--out", "input", "overwritten"]),
+    "solve --out twice": (["solve", "{d}/run/heartbeats.jsonl", "--out", "{t}/e.csv", "--candidates", "{t}/e.csv"],
+                          ["--candidates", "same file as --out"]),
+    "simulate --out a file": (["simulate", "{d}/run/scenario.toml", "--out", "{d}/run/truth.csv"],
+                              ["--out {d}/run/truth.csv: exists and is a file, not a folder"]),
+    "demo --out a file": (["demo", "--out", "{d}/run/truth.csv"], ["exists and is a file, not a folder"]),
+    "study --out a file": (["study", "{d}/run/scenario.toml", "--out", "{d}/run/truth.csv"],
+                           ["exists and is a file, not a folder"]),
+    "report --out a file": (["report", "{d}/run", "--out", "{d}/run/truth.csv"], ["exists and is a file"]),
+    "encode --out missing folder": (["encode", "{d}/run/heartbeats.jsonl", "--out", "{t}/no/f.bin"],
+                                    ["--out", "does not exist"]),
+    "decode --out missing folder": (["decode", "{d}/run/heartbeats.jsonl", "--out", "{t}/no/h.jsonl"],
+                                    ["--out", "does not exist"]),
+    "validate --rejects a folder": (["validate", "{d}/run/heartbeats.jsonl", "--rejects", "{t}"],
+                                    ["--rejects", "is a directory"]),
+    "link --rejects missing folder": (["link", "{d}/run/heartbeats.jsonl", "--rejects", "{t}/no/r"],
+                                      ["--rejects", "does not exist"]),
+    "evaluate --rejects missing folder": (["evaluate", "{d}/run/estimate.csv", "--truth", "{d}/run/truth.csv",
+                                           "--rejects", "{t}/no/r"], ["--rejects", "does not exist"]),
+    "compare --rejects missing folder": (["compare", "{d}/run/heartbeats.jsonl", "--truth", "{d}/run/truth.csv",
+                                          "--rejects", "{t}/no/r"], ["--rejects", "does not exist"]),
+}
+
+
+@pytest.mark.parametrize("case", sorted(OUT_CASES))
+def test_an_unusable_output_path_is_one_clear_line_before_any_work(run, tmp_path, capsys, monkeypatch, case):
+    argv, words = OUT_CASES[case]
+    fmt = lambda s: s.format(d=run, t=tmp_path)  # noqa: E731
+    _no_work(monkeypatch)
+    err = _error_line(capsys, main([fmt(a) for a in argv]), *map(fmt, words))
+    assert "Errno" not in err
+
+
+def test_folder_outputs_are_made_with_their_parents(run, tmp_path, capsys):
+    out = tmp_path / "a" / "b"
+    assert main(["simulate", str(run / "run" / "scenario.toml"), "--out", str(out)]) == 0
+    assert (out / "heartbeats.jsonl").is_file()
+
+
+def test_a_write_the_file_system_refuses_names_the_file_without_the_errno(capsys, monkeypatch):
+    from shoal import cli
+
+    def refuse(*a, **k):
+        raise PermissionError(13, "Permission denied", "/x/estimate.csv")
+
+    monkeypatch.setattr(cli, "app", refuse)
+    assert main(["solve"]) == 2
+    assert capsys.readouterr().err == "shoal: error: /x/estimate.csv: Permission denied\n"
+
+
+# ------------------------------------------------------------------ shoal study: Ctrl-C, an empty sweep
+
+MANY_CELLS = """
+[sweep]
+methods = ["classical_mds"]
+seeds = 60
+bound = false
+
+[base]
+duration_s = 12.0
+[base.swarm]
+n_robots = 4
+"""
+
+
+def test_ctrl_c_on_study_stops_cleanly_says_what_is_kept_and_exits_130(tmp_path):
+    """SIGINT to the whole process group (what a terminal's Ctrl-C does) after the first cell is written."""
+    pytest.importorskip("distributed")
+    pytest.importorskip("pyarrow")
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    (tmp_path / "sweep.toml").write_text(MANY_CELLS)
+    src = str(Path(__file__).resolve().parents[1] / "src")
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([src, os.environ.get("PYTHONPATH", "")]))
+    cells = tmp_path / "out" / "cells"
+    p = subprocess.Popen([sys.executable, "-c", "import sys; from shoal.cli import main; sys.exit(main())", "study", "sweep.toml", "--out", "out", "--quiet",
+                          "--no-plots"], cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True, start_new_session=True)
+    try:
+        t_end = time.monotonic() + 90
+        while time.monotonic() < t_end and p.poll() is None and not (cells.is_dir() and any(cells.glob("*.parquet"))):
+            time.sleep(0.05)
+        assert p.poll() is None, p.communicate()
+        os.killpg(p.pid, signal.SIGINT)
+        out, err = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+    kept = len(list(cells.glob("*.parquet")))
+    assert p.returncode == 130, err
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
+    assert err.strip().splitlines() == [f"interrupted: {kept} of 60 cells finished and kept in "
+                                        f"{Path('out') / 'cells'}; run the same command again to resume"], err
+    assert 1 <= kept < 60
+
+
+def test_an_empty_sweep_file_is_an_error_naming_it(tmp_path, capsys):
+    pytest.importorskip("distributed")
+    pytest.importorskip("pyarrow")
+    sw = tmp_path / "empty.toml"
+    sw.write_text("# nothing here yet\n\n")
+    _error_line(capsys, main(["study", str(sw), "--out", str(tmp_path / "o"), "--quiet", "--no-plots"]),
+                f"{sw}: empty sweep file")
+    assert not (tmp_path / "o").exists()
+
+
+# ------------------------------------------------------------------ authenticated frames without --key
+
+
+@pytest.mark.parametrize("command", ["decode", "decode --strict", "solve", "solve --skip-bad"])
+def test_tagged_frames_without_a_key_are_one_line_with_the_hint(run, tmp_path, capsys, command):
+    key = tmp_path / "swarm.key"
+    key.write_bytes(bytes(range(16)))
+    frames = tmp_path / "f.bin"
+    assert main(["encode", str(run / "run" / "heartbeats.jsonl"), "--out", str(frames), "--key", str(key)]) == 0
+    n = int(re.search(r"(\d+) frames", capsys.readouterr().out).group(1))
+    name, *flags = command.split()
+    out = tmp_path / ("back.jsonl" if name == "decode" else "e.csv")
+    err = _error_line(capsys, main([name, str(frames), "--out", str(out), *flags]))
+    assert err == (f"shoal: error: {frames}: frames are authenticated (a tag on {n} of {n} frames) and no key "
+                   "was given; pass --key KEYFILE\n")
+    assert main([name, str(frames), "--out", str(out), "--key", str(key), *flags]) == 0
