@@ -302,3 +302,31 @@ def test_tagged_frames_without_a_key_are_one_line_with_the_hint(run, tmp_path, c
     assert err == (f"shoal: error: {frames}: frames are authenticated (a tag on {n} of {n} frames) and no key "
                    "was given; pass --key KEYFILE\n")
     assert main([name, str(frames), "--out", str(out), "--key", str(key), *flags]) == 0
+
+
+# ------------------------------------------------------------------ one convention for "first unique"
+
+
+def test_solve_and_evaluate_say_first_unique_the_same_way(tmp_path, capsys):
+    import json
+
+    from shoal.io.run import write_run
+    from shoal.sim import default_scenario, simulate
+
+    res = simulate(default_scenario().with_updates(swarm={"n_robots": 8}, duration_s=40.0), rng=3)
+    write_run(res, tmp_path)
+    est, summ = tmp_path / "estimate.csv", tmp_path / "s.json"
+    assert main(["solve", str(tmp_path / "heartbeats.jsonl"), "--out", str(est), "--summary", str(summ),
+                 "--no-sound-speed"]) == 0
+    solve_out = capsys.readouterr().out
+    assert main(["evaluate", str(est), "--truth", str(tmp_path / "truth.csv")]) == 0
+    eval_out = capsys.readouterr().out
+    pat = r"first unique:? +(cycle (\d+) of (\d+) \(t = ([\d.]+) s, ([\d.]+) s after the first cycle\))"
+    a, b = re.search(pat, solve_out), re.search(pat, eval_out)
+    assert a and b, (solve_out, eval_out)
+    assert a.group(1) == b.group(1)
+    rec = json.loads(summ.read_text())
+    assert int(a.group(2)) == rec["first_unique_cycle"] + 1 and int(a.group(3)) == rec["cycles"]
+    times = sorted({float(line.split(",")[0]) for line in est.read_text().splitlines()[1:]})
+    k = rec["first_unique_cycle"]
+    assert a.group(4) == f"{times[k]:.1f}" and a.group(5) == f"{times[k] - times[0]:.1f}"

@@ -68,7 +68,7 @@ def test_no_online_scale_keeps_the_assumed_sound_speed_and_the_default_applies_t
     assert 0 < last["std"] < 1e-3
     line = next(s for s in out_on.splitlines() if s.startswith("on-board sound speed:"))
     assert f"range scale {last['estimate']:.5f} +- {last['std']:.5f} at the last cycle" in line
-    assert f"x {last['applied']:.5f} (applied from cycle {first})" in line
+    assert f"x {last['applied']:.5f} (applied from cycle {first + 1} of {len(board)})" in line
 
     # and it changes the estimate: the off positions are shrunk by the short ranges
     a, b = read_estimate(est_on), read_estimate(est_off)

@@ -40,6 +40,8 @@ def _fmt_pct(v) -> str:
 
 
 def _summary(ev, est_path, truth_path, bound_note: str | None) -> str:
+    from shoal.cli._format import first_unique_text
+
     c = ev.candidates_per_cycle
     lines = [
         f"{est_path} against {truth_path} (origin robot {ev.origin})",
@@ -49,11 +51,8 @@ def _summary(ev, est_path, truth_path, bound_note: str | None) -> str:
         f"  max error          {_fmt_m(ev.max_error_m)}",
         f"  wrong commits      {_fmt_pct(ev.wrong_commit_rate)} (off by more than {ev.wrong_threshold_m:g} m)",
     ]
-    if ev.cycles_to_unique is None:
-        lines.append(f"  first unique       never, in {len(ev.cycle_times_s)} cycles")
-    else:
-        lines.append(f"  first unique       cycle {ev.cycles_to_unique} of {len(ev.cycle_times_s)}, "
-                     f"{ev.time_to_unique_s:.1f} s after the first")
+    first = None if ev.cycles_to_unique is None else ev.cycles_to_unique - 1
+    lines.append(f"  first unique       {first_unique_text(first, ev.cycle_times_s)}")
     if len(c):
         lines.append(f"  candidates/cycle   first {int(c[0])}, max {int(c.max())}, last {int(c[-1])}")
     if ev.n_outside:

@@ -71,6 +71,7 @@ def solve(
     cycle's is in --summary.  Post-hoc (--sound-speed, default): once, from
     the whole solved log; --correct-sound-speed re-solves with it (two passes).
     """
+    from shoal.cli._format import first_unique_text
     from shoal.cli._input import check_outputs
 
     check_outputs(("--out", out), ("--candidates", candidates), ("--rejects", rejects), ("--summary", summary),
@@ -137,8 +138,8 @@ def solve(
     first = sol.first_unique_cycle
     used = sol.method + (f" ({sol.options['picked']})" if "picked" in sol.options else "")
     typer.echo(f"{out}: {len(sol.cycles)} cycles x {len(sol.ids)} robots, origin {sol.origin}, method {used}; "
-               + (f"unique from cycle {first} (t = {sol.cycles[first].t:.1f} s)" if first is not None
-                  else f"never unique: {sol.message}"))
+               + "first unique: " + first_unique_text(first, [c.t for c in sol.cycles])
+               + ("" if first is not None else f": {sol.message}"))
     if summary is not None:
         rec = {"estimate": str(out), "cycles": len(sol.cycles), "robots": int(len(sol.ids)),
                "origin": int(sol.origin), "method": used, "first_unique_cycle": first,
@@ -207,8 +208,10 @@ def online_scale_line(sol, board: list | None, *, flag: bool | None, assumed_mps
     line = (head + f"range scale {k:.5f} +- {std:.5f} at the last cycle ({k * assumed_mps:.1f} m/s for an "
             f"assumed {assumed_mps:.1f})")
     if used is not None and used != 1.0:
+        from shoal.cli._format import cycle_text
+
         first = next(i for i, r in enumerate(board) if r is not None and r["applied"] != 1.0)
-        return line + f"; applied: its ranges x {used:.5f} (applied from cycle {first})"
+        return line + f"; applied: its ranges x {used:.5f} (applied from {cycle_text(first, len(board))})"
     if std < max_std:
         return line + f"; std under {max_std:.1%}: applied from the next cycle"
     return line + f"; not applied yet (applied once its std is under {max_std:.1%})"
