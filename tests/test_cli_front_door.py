@@ -330,3 +330,53 @@ def test_solve_and_evaluate_say_first_unique_the_same_way(tmp_path, capsys):
     times = sorted({float(line.split(",")[0]) for line in est.read_text().splitlines()[1:]})
     k = rec["first_unique_cycle"]
     assert a.group(4) == f"{times[k]:.1f}" and a.group(5) == f"{times[k] - times[0]:.1f}"
+
+
+# ------------------------------------------------------------------ progress on stderr; compare on shared rows
+
+
+def test_compare_says_which_method_is_working_and_scores_all_on_shared_rows(run, capsys):
+    import json
+
+    argv = ["compare", str(run / "run" / "heartbeats.jsonl"), "--truth", str(run / "run" / "truth.csv"),
+            "--methods", "classical_mds,shoal"]
+    assert main(argv + ["--no-bound"]) == 0
+    cap = capsys.readouterr()
+    assert cap.err.splitlines() == ["solving 1/2: classical_mds ...", "solving 2/2: shoal ..."]
+    head = cap.out.splitlines()[1]
+    assert "placed %" in head and "RMSE shared m" in head and "cycles" not in head
+    assert main(argv + ["--json"]) == 0
+    cap = capsys.readouterr()
+    assert "computing the Cramer-Rao bound" in cap.err
+    rows = {r["method"]: r for r in json.loads(cap.out)["rows"]}
+    assert rows["classical_mds"]["n_shared_rows"] == rows["shoal"]["n_shared_rows"]
+    assert rows["classical_mds"]["placed_fraction"] == 1.0
+
+
+def test_a_first_run_says_the_kernels_are_compiling_and_stdout_is_unchanged(run, tmp_path, capsys, monkeypatch):
+    """A compile during the solve (a fresh numba function stands in for the cache miss) is said once on stderr."""
+    numba = pytest.importorskip("numba")
+    import sys
+
+    from shoal.cli._format import COMPILING
+
+    argv = ["solve", str(run / "run" / "heartbeats.jsonl"), "--out", str(tmp_path / "e.csv"), "--no-sound-speed"]
+    assert main(argv) == 0
+    warm = capsys.readouterr()
+    assert COMPILING not in warm.err
+    mod = sys.modules["shoal.solve"]
+    real = mod.solve
+
+    def cold(*a, **k):
+        @numba.njit
+        def fresh(x):
+            return x + 1
+
+        fresh(1)
+        fresh(2.5)          # a second signature: a second compile, said no second time
+        return real(*a, **k)
+
+    monkeypatch.setattr(mod, "solve", cold)
+    assert main(argv) == 0
+    cap = capsys.readouterr()
+    assert cap.err.count(COMPILING) == 1 and cap.out == warm.out

@@ -181,3 +181,39 @@ def test_unknown_method():
     P, depth = _layout(4)
     with pytest.raises(ValueError, match="unknown method"):
         compare(_static_log(P, depth), _static_truth(P, depth, 20.0), methods=["nope"])
+
+
+def test_shared_rows_are_the_rows_every_method_placed(monkeypatch):
+    """A peer that places no robot in the second cycle: 2 of 3 cycles placed, and every method is also
+    scored on the rows of the other two cycles alone."""
+    from shoal.eval.metrics import horizontal_errors
+
+    P, depth = _layout(5)
+    rng = np.random.default_rng(7)
+    truth = _static_truth(P, depth, 3 * PERIOD_S + 1)
+    real = peers.PEERS["classical_mds"][0]
+    calls = []
+
+    def noisy(D, o, s):                      # errors of a few decimetres, so the RMSEs differ by rows
+        return real(D, o, s) + rng.normal(0, 0.3, (len(D), 2))
+
+    def skips_second(D, o, s):
+        calls.append(1)
+        X = real(D, o, s)
+        return np.full_like(X, np.nan) if len(calls) == 2 else X
+
+    monkeypatch.setitem(peers.PEERS, "noisy", (noisy, None))
+    monkeypatch.setitem(peers.PEERS, "skippy", (skips_second, None))
+    res = {r.method: r for r in compare(_static_log(P, depth), truth, methods=["noisy", "skippy"])}
+    cycles = sorted(set(np.asarray(res["noisy"].estimate["cycle"]).tolist()))
+    assert len(cycles) == 3
+    assert res["noisy"].placed_fraction == 1.0 and res["skippy"].placed_fraction == pytest.approx(2 / 3)
+    assert res["noisy"].n_shared_rows == res["skippy"].n_shared_rows == 2 * 4      # 2 cycles x 4 robots
+    est = res["noisy"].estimate
+    keep = (np.asarray(est["cycle"]) != cycles[1]) & (np.asarray(est["id"]) != 1)
+    sub = Table({k: np.asarray(est[k])[keep] for k in ("t", "id", "north", "east")})
+    want = float(np.sqrt(np.mean(horizontal_errors(sub, truth, 1) ** 2)))
+    assert res["noisy"].shared_rmse_m == pytest.approx(want, rel=1e-12)
+    assert res["noisy"].shared_rmse_m != pytest.approx(res["noisy"].evaluation.rmse_m, rel=1e-6)
+    text = format_table(list(res.values()))
+    assert "placed %" in text and "RMSE shared m" in text and "cycles" not in text

@@ -17,6 +17,7 @@ def run(res, out: Path, summary: dict):
 
     Returns the :class:`~shoal.solve.Solution` (``None`` when nothing was solved).
     """
+    from shoal.cli._format import compile_notice
     from shoal.cli.evaluate import _summary
     from shoal.eval import evaluate
     from shoal.io.tables import read_estimate, read_truth, write_estimate
@@ -25,7 +26,8 @@ def run(res, out: Path, summary: dict):
     if not any(h.speed is not None for h in res.heartbeats):
         typer.echo("  solve: skipped (no speed logs; Method 2 is not available yet)")
         return None
-    sol = solve(res.heartbeats, method="speed")
+    with compile_notice():
+        sol = solve(res.heartbeats, method="speed")
     out = Path(out)
     est_path, cand_path = out / "estimate.csv", out / "candidates.jsonl"
     write_estimate(est_path, sol.to_estimate_table())

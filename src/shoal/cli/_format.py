@@ -7,7 +7,10 @@ solve --summary``'s ``first_unique_cycle``).
 
 from __future__ import annotations
 
-from typing import Sequence
+import contextlib
+from typing import Iterator, Sequence
+
+import typer
 
 
 def first_unique_text(index: int | None, times_s: Sequence[float]) -> str:
@@ -42,3 +45,21 @@ def cycle_text(index: int, n_cycles: int) -> str:
     'cycle 1 of 30'
     """
     return f"cycle {index + 1} of {n_cycles}"
+
+
+#: what a command prints on stderr while a first run compiles the solver's numba kernels
+COMPILING = "compiling the solver's kernels (first run only; it can take a minute)..."
+
+
+@contextlib.contextmanager
+def compile_notice() -> Iterator[None]:
+    """Within the block, say on stderr (once) when the solver's kernels are compiled.
+
+    That happens on a first run (numba's on-disk cache is empty) and takes
+    tens of seconds with nothing else on screen; a run that finds the cache
+    prints nothing.
+    """
+    from shoal.solve._kernels import on_first_compile
+
+    with on_first_compile(lambda: typer.echo(COMPILING, err=True)):
+        yield

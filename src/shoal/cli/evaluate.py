@@ -31,6 +31,11 @@ def _read_truth(path: Path):
     return tab
 
 
+def _num(v):
+    """A float for JSON: None where it is not finite."""
+    return None if v is None or not math.isfinite(v) else float(v)
+
+
 def _fmt_m(v) -> str:
     return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.3f} m"
 
@@ -111,6 +116,7 @@ def evaluate(
 
             o = origin if origin is not None else default_origin(est_t)
             hbs, _ = read_heartbeats(log, skip_bad=skip_bad, rejects=rejects)
+            typer.echo(f"computing the Cramer-Rao bound over {log} ...", err=True)
             lb = crlb_for_log(hbs, truth_t, sigma_r_m=sigma_r, origin=o,
                               window=_solver_window() if window is None else window)
             bound = lb.at(est_t["t"], est_t["id"])
@@ -160,6 +166,7 @@ def compare(
 
     from shoal.errors import ShoalError
     from shoal.eval.peers import compare as _compare
+    from shoal.cli._format import compile_notice
     from shoal.cli._input import check_outputs, read_heartbeats
     from shoal.eval.peers import format_table
 
@@ -169,9 +176,13 @@ def compare(
     hbs, _ = read_heartbeats(log, skip_bad=skip_bad, rejects=rejects)
     truth_t = _read_truth(truth)
     names = None if methods is None else [m.strip() for m in methods.split(",") if m.strip()]
+    def said(k: int, n: int, name: str) -> None:
+        typer.echo(f"solving {k}/{n}: {name} ...", err=True)
+
     try:
-        results = _compare(hbs, truth_t, origin=origin, methods=names, sigma_r_m=sigma_r,
-                           wrong_threshold_m=threshold)
+        with compile_notice():
+            results = _compare(hbs, truth_t, origin=origin, methods=names, sigma_r_m=sigma_r,
+                               wrong_threshold_m=threshold, progress=said)
         bounds = ratios = None
         if not no_bound:
             from shoal.eval.crlb import crlb_for_log
@@ -184,6 +195,8 @@ def compare(
             lbs = {}
             for key, w, wanted in (("aligned", 1, any(r.aligned for r in results)),
                                    ("unaligned", uw, any(not r.aligned for r in results))):
+                if wanted:
+                    typer.echo(f"computing the Cramer-Rao bound for the {key} rows ...", err=True)
                 lbs[key] = crlb_for_log(hbs, truth_t, sigma_r_m=sigma_r, origin=o, window=w) if wanted else None
             ratios = bound_ratios(results, truth_t, aligned_bound=lbs["aligned"],
                                   unaligned_bound=lbs["unaligned"], wrong_threshold_m=threshold)
@@ -200,7 +213,8 @@ def compare(
         rows = []
         for r in results:
             d = {"method": r.method, "aligned": r.aligned, "status": r.status, "time_s": r.time_s,
-                 "n_cycles": r.n_cycles}
+                 "n_cycles": r.n_cycles, "placed_fraction": _num(r.placed_fraction),
+                 "shared_rmse_m": _num(r.shared_rmse_m), "n_shared_rows": r.n_shared_rows}
             if r.evaluation is not None:
                 d.update({k: v for k, v in r.evaluation.to_dict().items()
                           if k not in ("cycle_times_s", "candidates_per_cycle", "crlb_m", "rmse_to_crlb")})
@@ -213,6 +227,11 @@ def compare(
                f"{origin if origin is not None else min(hb.id for hb in hbs)}, "
                f"wrong commit = off by more than {threshold:g} m")
     typer.echo(format_table(results, ratios=ratios))
+    scored = [r for r in results if r.evaluation is not None]
+    if scored:
+        typer.echo(f"RMSE, p95, wrong: over each method's own committed rows. Placed: of the robot-cycles "
+                   f"(origin excluded) any method has a row for, those it committed a position for. RMSE shared: "
+                   f"over the {scored[0].n_shared_rows} rows every method placed, the same rows for all.")
     if bounds:
         fmt = lambda v: "-" if v is None else f"{v:.3f} m"  # noqa: E731
         span = "every cycle so far" if uw == 0 else f"the last {uw} cycles"

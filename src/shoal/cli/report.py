@@ -31,6 +31,7 @@ def report(
     A malformed file of the run folder stops it (file, line, field); for the
     log, --skip-bad leaves bad lines out instead (counted, --rejects).
     """
+    from shoal.cli._format import compile_notice
     from shoal.cli._input import check_outputs
     from shoal.viz.report import write_report
 
@@ -41,6 +42,7 @@ def report(
         from shoal.cli._input import read_heartbeats
 
         hbs, _ = read_heartbeats(log, skip_bad=True, rejects=rejects)
-    page = write_report(run_dir, out=out, method=method, sigma_r_m=sigma_r, wrong_threshold_m=threshold,
-                        heartbeats=hbs)
+    with compile_notice():   # when RUN_DIR has no estimate, the report solves the log
+        page = write_report(run_dir, out=out, method=method, sigma_r_m=sigma_r, wrong_threshold_m=threshold,
+                            heartbeats=hbs)
     typer.echo(str(page))

@@ -71,7 +71,7 @@ def solve(
     cycle's is in --summary.  Post-hoc (--sound-speed, default): once, from
     the whole solved log; --correct-sound-speed re-solves with it (two passes).
     """
-    from shoal.cli._format import first_unique_text
+    from shoal.cli._format import compile_notice, first_unique_text
     from shoal.cli._input import check_outputs
 
     check_outputs(("--out", out), ("--candidates", candidates), ("--rejects", rejects), ("--summary", summary),
@@ -101,15 +101,17 @@ def solve(
     if method in ("speed", "auto") and online_scale is not None:   # Method 1's, also when auto picks it
         opts["online_scale"] = bool(online_scale)
 
-    sol = _guarded(lambda: _solve(hbs, method=method, origin=origin,
-                                  sound_speed_mps=assumed_sound_speed, **opts))
+    with compile_notice():
+        sol = _guarded(lambda: _solve(hbs, method=method, origin=origin,
+                                      sound_speed_mps=assumed_sound_speed, **opts))
     scale = None
     if correct_sound_speed:
         from shoal.solve.sound_speed import correct_sound_speed as _correct
 
-        sol, scale, hbs = _guarded(lambda: _correct(hbs, method=method, origin=origin,
-                                                    assumed_sound_speed_mps=assumed_sound_speed,
-                                                    solution=sol, **opts))
+        with compile_notice():
+            sol, scale, hbs = _guarded(lambda: _correct(hbs, method=method, origin=origin,
+                                                        assumed_sound_speed_mps=assumed_sound_speed,
+                                                        solution=sol, **opts))
     elif sound_speed:
         from shoal.solve.sound_speed import estimate_range_scale
 

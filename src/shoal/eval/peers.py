@@ -85,12 +85,16 @@ class CycleRanges:
         zero diagonal.
     depth_m : ndarray, shape (n,)
         Depth of each robot at the centre, metres.
+    cycle : int
+        Index of the cycle in the log's epochs (0-based; the shoal solver's
+        ``Cycle.cycle``), so rows of different methods can be matched.
     """
 
     t_s: float
     ids: np.ndarray
     horizontal_m: np.ndarray
     depth_m: np.ndarray
+    cycle: int = 0
 
     @property
     def mask(self) -> np.ndarray:
@@ -146,7 +150,7 @@ def cycle_ranges(heartbeats, *, min_pairs: int = 2) -> list[CycleRanges]:
             continue
         Hk = H[np.ix_(keep, keep)]
         np.fill_diagonal(Hk, 0.0)
-        out.append(CycleRanges(float(t), np.asarray(ep.ids)[keep], Hk, depth[keep]))
+        out.append(CycleRanges(float(t), np.asarray(ep.ids)[keep], Hk, depth[keep], k))
     return out
 
 
@@ -382,7 +386,17 @@ class PeerResult:
     n_cycles : int
         Cycles it produced a configuration for.
     estimate : Table or None
-        Its estimate table (relative to the origin, after alignment if any).
+        Its estimate table (relative to the origin, after alignment if any),
+        with a ``cycle`` column (the cycle's index in the log).
+    placed_fraction : float
+        Robot-cycles (origin excluded) it committed a position for, over
+        every robot-cycle any compared method has a row for: the peers place
+        a cycle or not, the shoal solver commits robot by robot.
+    shared_rmse_m : float
+        RMSE over the rows every scored method placed (``n_shared_rows``
+        of them), metres: the methods compared on the same rows; NaN when
+        they share none.
+    n_shared_rows : int
     """
 
     method: str
@@ -392,6 +406,9 @@ class PeerResult:
     time_s: float = math.nan
     n_cycles: int = 0
     estimate: Table | None = field(default=None, repr=False)
+    placed_fraction: float = math.nan
+    shared_rmse_m: float = math.nan
+    n_shared_rows: int = 0
 
 
 def _installed(module: str | None) -> bool:
@@ -409,7 +426,7 @@ def _truth_at(truth: Table, t: float, ids: np.ndarray, origin: int) -> np.ndarra
 
 
 def _run_peer(name, fn, cycles, truth, origin, sigma_r_m, wrong_threshold_m) -> PeerResult:
-    rows = {k: [] for k in ("t", "id", "north", "east", "down", "status", "candidates")}
+    rows = {k: [] for k in ("t", "id", "north", "east", "down", "status", "candidates", "cycle")}
     spent = 0.0
     n_ok = 0
     for cyc in cycles:
@@ -434,6 +451,7 @@ def _run_peer(name, fn, cycles, truth, origin, sigma_r_m, wrong_threshold_m) -> 
         rows["down"] += cyc.depth_m.tolist()
         rows["status"] += ["unique"] * len(cyc.ids)
         rows["candidates"] += [1] * len(cyc.ids)
+        rows["cycle"] += [cyc.cycle] * len(cyc.ids)
     if not n_ok:
         return PeerResult(name, True, "failed: no cycle with the origin", time_s=spent)
     est = Table({k: np.array(v, dtype=object) if k == "status" else np.asarray(v) for k, v in rows.items()})
@@ -452,16 +470,19 @@ def _run_solver(heartbeats, truth, origin, wrong_threshold_m, solver_method) -> 
     except Exception as exc:  # a peer row reports failure; the table still prints
         return PeerResult(SOLVER, False, f"failed: {type(exc).__name__}: {exc}")
     spent = time.perf_counter() - t0
-    est = sol.to_estimate_table()
-    if not isinstance(est, Table):
-        est = Table({k: np.asarray(v) for k, v in dict(est).items()})
+    est = dict(sol.to_estimate_table().items())
+    times = np.array([c.t for c in sol.cycles], float)        # each row's cycle: the one at its time
+    est["cycle"] = np.array([c.cycle for c in sol.cycles])[
+        np.abs(np.asarray(est["t"], float)[:, None] - times[None, :]).argmin(axis=1)]
+    est = Table({k: np.asarray(v) for k, v in est.items()})
     ev = evaluate(est, truth, origin=origin, wrong_threshold_m=wrong_threshold_m, outside="drop")
     return PeerResult(SOLVER, False, "ok", ev, spent, len(ev.cycle_times_s), est)
 
 
 def compare(heartbeats, truth: Table, *, origin: int | None = None,
             methods: Sequence[str] | None = None, sigma_r_m: float = 0.1,
-            wrong_threshold_m: float = 1.0, solver_method: str = "speed") -> list[PeerResult]:
+            wrong_threshold_m: float = 1.0, solver_method: str = "speed",
+            progress: Callable[[int, int, str], None] | None = None) -> list[PeerResult]:
     """Run the peers (and the shoal solver) on one log and score each against the truth.
 
     Parameters
@@ -479,6 +500,9 @@ def compare(heartbeats, truth: Table, *, origin: int | None = None,
         Wrong-commit threshold, metres.
     solver_method : str
         ``method=`` for :func:`shoal.solve.solve`.
+    progress : callable, optional
+        Called as ``progress(k, n, name)`` before method ``k`` of ``n``
+        (1-based) runs, e.g. to say on a terminal which one is working.
 
     Returns
     -------
@@ -500,7 +524,9 @@ def compare(heartbeats, truth: Table, *, origin: int | None = None,
     if origin is None:
         origin = int(min(hb.id for hb in heartbeats))
     out = []
-    for name in names:
+    for k, name in enumerate(names, 1):
+        if progress is not None:
+            progress(k, len(names), name)
         if name == SOLVER:
             out.append(_run_solver(heartbeats, truth, origin, wrong_threshold_m, solver_method))
             continue
@@ -514,16 +540,57 @@ def compare(heartbeats, truth: Table, *, origin: int | None = None,
             out.append(PeerResult(name, True, "not installed"))
         except Exception as exc:  # one peer failing must not hide the others
             out.append(PeerResult(name, True, f"failed: {type(exc).__name__}: {exc}"))
+    return _on_shared_rows(out, truth, origin, wrong_threshold_m)
+
+
+def _rows(est: Table, origin: int, placed: bool) -> set[tuple[int, int]]:
+    """``(cycle, robot id)`` of the table's rows other than the origin's; ``placed``: committed with a position."""
+    ids = np.asarray(est["id"]).astype(int)
+    m = ids != origin
+    if placed:
+        m &= ((np.asarray(est["status"]) == "unique") & np.isfinite(np.asarray(est["north"], float))
+              & np.isfinite(np.asarray(est["east"], float)))
+    return set(zip(np.asarray(est["cycle"]).astype(int)[m].tolist(), ids[m].tolist()))
+
+
+def _on_shared_rows(results: list[PeerResult], truth: Table, origin: int,
+                    wrong_threshold_m: float) -> list[PeerResult]:
+    """Each scored result with its placed fraction and its RMSE over the rows every scored method placed."""
+    import dataclasses
+
+    scored = [r for r in results if r.estimate is not None and r.evaluation is not None]
+    if not scored:
+        return results
+    seen = set().union(*(_rows(r.estimate, origin, False) for r in scored))
+    placed = {r.method: _rows(r.estimate, origin, True) for r in scored}
+    shared = set.intersection(*placed.values())
+    out = []
+    for r in results:
+        if r.estimate is None or r.evaluation is None:
+            out.append(r)
+            continue
+        rmse = math.nan
+        if shared:
+            est = r.estimate
+            key = zip(np.asarray(est["cycle"]).astype(int).tolist(), np.asarray(est["id"]).astype(int).tolist())
+            m = np.array([k in shared for k in key])
+            sub = Table({k: np.asarray(v)[m] for k, v in est.columns.items()})
+            rmse = evaluate(sub, truth, origin=origin, wrong_threshold_m=wrong_threshold_m, outside="drop").rmse_m
+        out.append(dataclasses.replace(r, placed_fraction=len(placed[r.method]) / len(seen) if seen else math.nan,
+                                       shared_rmse_m=rmse, n_shared_rows=len(shared)))
     return out
 
 
 def format_table(results: Sequence[PeerResult], *, ratios: dict[str, float | None] | None = None) -> str:
     """The comparison as a plain-text table.
 
-    ``ratios`` maps a method to its RMSE / Cramer-Rao bound (see
+    ``RMSE m``, ``p95 m`` and ``wrong %`` are over each method's own
+    committed rows; ``placed %`` is :attr:`PeerResult.placed_fraction` and
+    ``RMSE shared m`` :attr:`PeerResult.shared_rmse_m` (the same rows for
+    every method).  ``ratios`` maps a method to its RMSE / Cramer-Rao bound (see
     :func:`bound_ratios`); when given, an ``RMSE/CRLB`` column is added.
     """
-    head = ["method", "aligned to truth", "RMSE m", "p95 m", "wrong %", "committed %", "cycles", "time s"]
+    head = ["method", "aligned to truth", "RMSE m", "p95 m", "wrong %", "placed %", "RMSE shared m", "time s"]
     if ratios is not None:
         head.append("RMSE/CRLB")
 
@@ -537,7 +604,7 @@ def format_table(results: Sequence[PeerResult], *, ratios: dict[str, float | Non
         else:
             e = r.evaluation
             row = [r.method, "yes (Procrustes)" if r.aligned else "no", f(e.rmse_m), f(e.p95_m),
-                   f(100 * e.wrong_commit_rate, 1), f(100 * e.committed_fraction, 1), str(r.n_cycles),
+                   f(100 * e.wrong_commit_rate, 1), f(100 * r.placed_fraction, 1), f(r.shared_rmse_m),
                    f(r.time_s, 2)]
             if ratios is not None:
                 row.append(f(ratios.get(r.method), 2))

@@ -11,13 +11,48 @@ enumeration (:mod:`shoal.solve.global_search`; the comment above it says exactly
 what is evaluated), with ``merge_hash`` its merge lattice.  The numba version
 runs ``prange`` over chunks of states; the numpy version is a breadth-first
 expansion of the same grid (same evaluation count, same states).
+
+The numba kernels are compiled on their first call and kept in numba's on-disk
+cache (``cache=True``); :func:`on_first_compile` lets a caller say so while the
+first run compiles them.
 """
 
 from __future__ import annotations
 
+import contextlib
+from typing import Callable, Iterator
+
 import numpy as np
 
-__all__ = ["HAVE_NUMBA", "accumulate_normal", "grid_expand", "merge_hash", "mirror_lower"]
+__all__ = ["HAVE_NUMBA", "accumulate_normal", "grid_expand", "merge_hash", "mirror_lower", "on_first_compile"]
+
+
+@contextlib.contextmanager
+def on_first_compile(callback: Callable[[], None]) -> Iterator[None]:
+    """Within the block, call ``callback()`` once, when numba starts compiling a kernel.
+
+    numba compiles only on a miss of its on-disk cache (a first run, a new
+    numba or changed sources), so the callback fires only then; a kernel
+    loaded from the cache, or no numba at all, never calls it.
+    """
+    if not HAVE_NUMBA:
+        yield
+        return
+    from numba.core import event
+
+    class _Once(event.Listener):
+        fired = False
+
+        def on_start(self, ev):
+            if not self.fired:
+                self.fired = True
+                callback()
+
+        def on_end(self, ev):
+            pass
+
+    with event.install_listener("numba:compile", _Once()):
+        yield
 
 
 def _accumulate_numpy(H, g, cols, vals, w, e):
