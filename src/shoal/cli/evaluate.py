@@ -160,7 +160,8 @@ def compare(
     The peers cannot know the swarm's rotation or reflection, so each is
     aligned to the truth by Procrustes (the table says so); the shoal solver is
     scored as it is.  Peers whose package is not installed say so in their row
-    (pip install 'shoal[peers]').
+    (pip install 'shoal[peers]').  Besides each method's own committed rows,
+    every method is scored on the rows all of them placed (RMSE shared).
     """
     import numpy as np
 
@@ -176,6 +177,7 @@ def compare(
     hbs, _ = read_heartbeats(log, skip_bad=skip_bad, rejects=rejects)
     truth_t = _read_truth(truth)
     names = None if methods is None else [m.strip() for m in methods.split(",") if m.strip()]
+
     def said(k: int, n: int, name: str) -> None:
         typer.echo(f"solving {k}/{n}: {name} ...", err=True)
 
