@@ -31,6 +31,11 @@ def _read_truth(path: Path):
     return tab
 
 
+def _num(v):
+    """A float for JSON: None where it is not finite."""
+    return None if v is None or not math.isfinite(v) else float(v)
+
+
 def _fmt_m(v) -> str:
     return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.3f} m"
 
@@ -40,6 +45,8 @@ def _fmt_pct(v) -> str:
 
 
 def _summary(ev, est_path, truth_path, bound_note: str | None) -> str:
+    from shoal.cli._format import first_unique_text
+
     c = ev.candidates_per_cycle
     lines = [
         f"{est_path} against {truth_path} (origin robot {ev.origin})",
@@ -49,11 +56,8 @@ def _summary(ev, est_path, truth_path, bound_note: str | None) -> str:
         f"  max error          {_fmt_m(ev.max_error_m)}",
         f"  wrong commits      {_fmt_pct(ev.wrong_commit_rate)} (off by more than {ev.wrong_threshold_m:g} m)",
     ]
-    if ev.cycles_to_unique is None:
-        lines.append(f"  first unique       never, in {len(ev.cycle_times_s)} cycles")
-    else:
-        lines.append(f"  first unique       cycle {ev.cycles_to_unique} of {len(ev.cycle_times_s)}, "
-                     f"{ev.time_to_unique_s:.1f} s after the first")
+    first = None if ev.cycles_to_unique is None else ev.cycles_to_unique - 1
+    lines.append(f"  first unique       {first_unique_text(first, ev.cycle_times_s)}")
     if len(c):
         lines.append(f"  candidates/cycle   first {int(c[0])}, max {int(c.max())}, last {int(c[-1])}")
     if ev.n_outside:
@@ -90,9 +94,12 @@ def evaluate(
     robot at that time; figures are over the robots other than the origin.
     A malformed row of either table stops it (file, line, column).
     """
+    from shoal.cli._input import check_outputs
     from shoal.errors import ShoalError
     from shoal.eval.metrics import evaluate as _evaluate
     from shoal.io.tables import read_estimate
+
+    check_outputs(("--rejects", rejects), inputs=(estimate, truth, log))
 
     est_t = read_estimate(estimate)
     truth_t = _read_truth(truth)
@@ -109,6 +116,7 @@ def evaluate(
 
             o = origin if origin is not None else default_origin(est_t)
             hbs, _ = read_heartbeats(log, skip_bad=skip_bad, rejects=rejects)
+            typer.echo(f"computing the Cramer-Rao bound over {log} ...", err=True)
             lb = crlb_for_log(hbs, truth_t, sigma_r_m=sigma_r, origin=o,
                               window=_solver_window() if window is None else window)
             bound = lb.at(est_t["t"], est_t["id"])
@@ -152,23 +160,31 @@ def compare(
     The peers cannot know the swarm's rotation or reflection, so each is
     aligned to the truth by Procrustes (the table says so); the shoal solver is
     scored as it is.  Peers whose package is not installed say so in their row
-    (pip install 'shoal[peers]').
+    (pip install 'shoal[peers]').  Besides each method's own committed rows,
+    every method is scored on the rows all of them placed (RMSE shared).
     """
     import numpy as np
 
     from shoal.errors import ShoalError
     from shoal.eval.peers import compare as _compare
-    from shoal.cli._input import read_heartbeats
+    from shoal.cli._format import compile_notice
+    from shoal.cli._input import check_outputs, read_heartbeats
     from shoal.eval.peers import format_table
 
+    check_outputs(("--rejects", rejects), inputs=(log, truth))
     if not (sigma_r > 0):
         raise ShoalError(f"--sigma-r must be > 0 m; got {sigma_r}")
     hbs, _ = read_heartbeats(log, skip_bad=skip_bad, rejects=rejects)
     truth_t = _read_truth(truth)
     names = None if methods is None else [m.strip() for m in methods.split(",") if m.strip()]
+
+    def said(k: int, n: int, name: str) -> None:
+        typer.echo(f"solving {k}/{n}: {name} ...", err=True)
+
     try:
-        results = _compare(hbs, truth_t, origin=origin, methods=names, sigma_r_m=sigma_r,
-                           wrong_threshold_m=threshold)
+        with compile_notice():
+            results = _compare(hbs, truth_t, origin=origin, methods=names, sigma_r_m=sigma_r,
+                               wrong_threshold_m=threshold, progress=said)
         bounds = ratios = None
         if not no_bound:
             from shoal.eval.crlb import crlb_for_log
@@ -181,6 +197,8 @@ def compare(
             lbs = {}
             for key, w, wanted in (("aligned", 1, any(r.aligned for r in results)),
                                    ("unaligned", uw, any(not r.aligned for r in results))):
+                if wanted:
+                    typer.echo(f"computing the Cramer-Rao bound for the {key} rows ...", err=True)
                 lbs[key] = crlb_for_log(hbs, truth_t, sigma_r_m=sigma_r, origin=o, window=w) if wanted else None
             ratios = bound_ratios(results, truth_t, aligned_bound=lbs["aligned"],
                                   unaligned_bound=lbs["unaligned"], wrong_threshold_m=threshold)
@@ -197,7 +215,8 @@ def compare(
         rows = []
         for r in results:
             d = {"method": r.method, "aligned": r.aligned, "status": r.status, "time_s": r.time_s,
-                 "n_cycles": r.n_cycles}
+                 "n_cycles": r.n_cycles, "placed_fraction": _num(r.placed_fraction),
+                 "shared_rmse_m": _num(r.shared_rmse_m), "n_shared_rows": r.n_shared_rows}
             if r.evaluation is not None:
                 d.update({k: v for k, v in r.evaluation.to_dict().items()
                           if k not in ("cycle_times_s", "candidates_per_cycle", "crlb_m", "rmse_to_crlb")})
@@ -210,6 +229,11 @@ def compare(
                f"{origin if origin is not None else min(hb.id for hb in hbs)}, "
                f"wrong commit = off by more than {threshold:g} m")
     typer.echo(format_table(results, ratios=ratios))
+    scored = [r for r in results if r.evaluation is not None]
+    if scored:
+        typer.echo(f"RMSE, p95, wrong: over each method's own committed rows. Placed: of the robot-cycles "
+                   f"(origin excluded) any method has a row for, those it committed a position for. RMSE shared: "
+                   f"over the {scored[0].n_shared_rows} rows every method placed, the same rows for all.")
     if bounds:
         fmt = lambda v: "-" if v is None else f"{v:.3f} m"  # noqa: E731
         span = "every cycle so far" if uw == 0 else f"the last {uw} cycles"

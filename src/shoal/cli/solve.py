@@ -76,6 +76,11 @@ def solve(
     cycle's is in --summary.  Post-hoc (--sound-speed, default): once, from
     the whole solved log; --correct-sound-speed re-solves with it (two passes).
     """
+    from shoal.cli._format import compile_notice, first_unique_text
+    from shoal.cli._input import check_outputs
+
+    check_outputs(("--out", out), ("--candidates", candidates), ("--rejects", rejects), ("--summary", summary),
+                  inputs=(log, key))
     from shoal.io.ingest import load_heartbeats
     from shoal.io.tables import write_estimate
     from shoal.solve import available_methods
@@ -97,12 +102,14 @@ def solve(
         raise LogFormatError("no valid heartbeats", file=str(log))
     from shoal.pipeline import run
 
-    r = _guarded(lambda: run(ing.heartbeats, method=method, origin=origin, estimate="live" if live else "window",
-                             screen=False, window=window, online_scale=online_scale,
-                             sound_speed="correct" if correct_sound_speed else
-                             ("estimate" if sound_speed else "off"),
-                             assumed_sound_speed_mps=assumed_sound_speed, georef=georef, gps_sigma_m=gps_sigma,
-                             current_std_mps=current_std))
+    with compile_notice():
+        r = _guarded(lambda: run(ing.heartbeats, method=method, origin=origin,
+                                 estimate="live" if live else "window", screen=False, window=window,
+                                 online_scale=online_scale,
+                                 sound_speed="correct" if correct_sound_speed else
+                                 ("estimate" if sound_speed else "off"),
+                                 assumed_sound_speed_mps=assumed_sound_speed, georef=georef,
+                                 gps_sigma_m=gps_sigma, current_std_mps=current_std))
     sol, scale, geo, table = r.solution, r.range_scale, r.georeference, r.table
     if scale is not None:
         typer.echo(f"sound speed: {scale.message}" if scale.status == "estimated"
@@ -122,10 +129,11 @@ def solve(
     used = sol.method + (f" ({sol.options['picked']})" if "picked" in sol.options else "")
     typer.echo(f"{out}: {sol.estimate} estimate ({_ESTIMATE_WORDS[sol.estimate]}), "
                f"{len(sol.cycles)} cycles x {len(sol.ids)} robots, origin {sol.origin}, method {used}; "
-               + (f"unique from cycle {first} (t = {sol.cycles[first].t:.1f} s)" if first is not None
-                  else f"never unique: {sol.message}"))
+               + "first unique: " + first_unique_text(first, [c.t for c in sol.cycles])
+               + ("" if first is not None else f": {sol.message}"))
     if summary is not None:
-        rec = {"estimate": str(out), "estimate_kind": sol.estimate, "cycles": len(sol.cycles), "robots": int(len(sol.ids)),
+        rec = {"estimate": str(out), "estimate_kind": sol.estimate, "cycles": len(sol.cycles),
+               "robots": int(len(sol.ids)),
                "origin": int(sol.origin), "method": used, "first_unique_cycle": first,
                "status": list(sol.status),
                "sound_speed": None if scale is None else scale.to_dict(),
@@ -197,8 +205,10 @@ def online_scale_line(sol, board: list | None, *, flag: bool | None, assumed_mps
     line = (head + f"range scale {k:.5f} +- {std:.5f} at the last cycle ({k * assumed_mps:.1f} m/s for an "
             f"assumed {assumed_mps:.1f})")
     if used is not None and used != 1.0:
+        from shoal.cli._format import cycle_text
+
         first = next(i for i, r in enumerate(board) if r is not None and r["applied"] != 1.0)
-        return line + f"; applied: its ranges x {used:.5f} (applied from cycle {first})"
+        return line + f"; applied: its ranges x {used:.5f} (applied from {cycle_text(first, len(board))})"
     if std < max_std:
         return line + f"; std under {max_std:.1%}: applied from the next cycle"
     return line + f"; not applied yet (applied once its std is under {max_std:.1%})"
