@@ -435,15 +435,23 @@ class OnlineScale:
         The scale the next windows' ranges are multiplied by.
     last_cycle : int
         Last cycle of the last block used (-1: none).
-    blocks : tuple of (float, float)
-        Each block's own estimate and information (1 / variance, in ``k``).
+    n_blocks : int
+        Blocks pooled so far.
+    info : float
+        Their total information (1 / variance, in ``k``).
+    scatter : float
+        Their information-weighted squared deviation from ``scale`` (the Birge
+        ratio's chi-square), updated block by block: the state has a fixed
+        size however long the mission.
     """
 
     scale: float = float("nan")
     std: float = float("nan")
     applied: float = 1.0
     last_cycle: int = -1
-    blocks: tuple[tuple[float, float], ...] = ()
+    n_blocks: int = 0
+    info: float = 0.0
+    scatter: float = 0.0
 
     def report(self, used: float) -> tuple[float, float, float]:
         """``(scale, std, used)``, the :attr:`CycleEstimate.range_scale` field: this estimate
@@ -473,14 +481,17 @@ def pool_online_scale(state: OnlineScale, k_block: float, info: float, last_cycl
     """
     if not (np.isfinite(k_block) and np.isfinite(info) and info > 0):
         return replace(state, last_cycle=int(last_cycle))
-    blocks = state.blocks + ((float(k_block), float(info)),)
-    kb, ib = np.array(blocks).T
-    k_hat = float(np.sum(ib * kb) / np.sum(ib))
-    std = float(1.0 / np.sqrt(np.sum(ib)))
-    if len(blocks) >= 2:
-        std *= max(1.0, float(np.sqrt(np.sum(ib * (kb - k_hat) ** 2) / (len(blocks) - 1))))
-    applied = k_hat if (std < max_std and len(blocks) >= min_blocks) else state.applied
-    return OnlineScale(k_hat, std, float(applied), int(last_cycle), blocks)
+    k, w = float(k_block), float(info)
+    n = state.n_blocks + 1
+    total = state.info + w
+    prev = state.scale if state.n_blocks else k
+    k_hat = prev + (w / total) * (k - prev)                       # weighted running mean (West 1979)
+    scatter = state.scatter + w * (k - prev) * (k - k_hat)
+    std = float(1.0 / np.sqrt(total))
+    if n >= 2:
+        std *= max(1.0, float(np.sqrt(max(scatter, 0.0) / (n - 1))))
+    applied = k_hat if (std < max_std and n >= min_blocks) else state.applied
+    return OnlineScale(float(k_hat), std, float(applied), int(last_cycle), n, float(total), float(scatter))
 
 
 def block_scale_step(win, x: np.ndarray, keep: np.ndarray, huber_k: float | None,
