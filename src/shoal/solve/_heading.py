@@ -212,6 +212,13 @@ class HeadingOptions:
         Method 1): its rotation uncertainty then keeps shrinking, and it is
         committed once the followed fit agrees with the fresh search's one
         candidate and its rotation std is below ``max_rotation_std_deg``.
+    causal : bool
+        Solve each cycle from what was known at its end only (the heartbeats
+        emitted before it, :meth:`~shoal.solve.epochs.Epochs.until`): the live
+        estimate, as the origin robot has it on board.  ``False``: each cycle
+        also reads the heartbeats up to the first one after its end, whose
+        heading and depth samples are interpolated to its last node, and the
+        robots that report a heading anywhere in the log.
     fit : FitOptions
         Robust loss, outlier rejection and chi-square acceptance.
     """
@@ -252,6 +259,7 @@ class HeadingOptions:
     carry_prior: bool = True
     close_robots_m: float = 0.0
     extend_stage: int = 24
+    causal: bool = False
     fit: FitOptions = field(default_factory=FitOptions)
 
     def __post_init__(self):
@@ -262,6 +270,8 @@ class HeadingOptions:
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= lo):
                 raise ValueError(f"The {name!r} parameter of solve must be an int >= {lo}. Got {v!r} instead.")
+        if not isinstance(self.causal, (bool, np.bool_)):
+            raise TypeError(f"The 'causal' parameter of solve must be a bool. Got {self.causal!r} instead.")
         for name in ("min_commit_dof", "extend_stage"):
             v = getattr(self, name)
             if not (isinstance(v, numbers.Integral) and not isinstance(v, bool)):
@@ -1719,17 +1729,30 @@ def _follow(ep: Epochs, origin: int, k: int, prov, win: HeadingWindow, fit: Fit,
 
 
 def solve_heading(ep: Epochs, origin: int, opts: HeadingOptions = HeadingOptions()) -> Solution:
-    """Run Method 2 over every cycle of ``ep`` with ``origin`` (a robot *index*)."""
-    n = ep.n_robots
+    """Run Method 2 over every cycle of ``ep`` with ``origin`` (a robot *index*).
+
+    Cycle ``k`` reads the ranges of its window and the heartbeats up to the
+    first one after its end; with ``opts.causal`` only the heartbeats emitted
+    before its end (``ep.until(ep.boundaries[k + 1])``), so that its estimate
+    equals the last cycle's of the log cut there (``tests/test_causal.py``).
+    """
+    log = ep
+    n = log.n_robots
     cycles = []
     track = None                      # (win, fit) of the committed whole swarm
     prev = None                       # previous cycle's candidates: list of (robots, rel at end, t_end)
     prov = None                       # (win, fit) of a lone candidate followed, not committed
-    has_heading = np.array([heading_series(ep, i)[0].size > 0 for i in range(n)])
-    t_last = float(ep.hb_t.max())
-    for k in range(ep.n_cycles):
-        if k > 0 and ep.boundaries[k + 1] > t_last + 0.5 * ep.period_s:
+
+    def heard(ep):                    # robots with a heading in ``ep``
+        return np.array([heading_series(ep, i)[0].size > 0 for i in range(n)])
+    has_heading = heard(log)
+    t_last = float(log.hb_t.max())   # the log's end: a trailing partial cycle is not solved
+    for k in range(log.n_cycles):
+        if k > 0 and log.boundaries[k + 1] > t_last + 0.5 * log.period_s:
             break
+        if opts.causal:               # every read of this cycle from its causal view
+            ep = log.until(log.boundaries[k + 1])
+            has_heading = heard(ep)
         t0 = time.perf_counter()
         t_end = float(ep.boundaries[k + 1])
         depth = ep.depth(np.arange(n), np.full(n, t_end))
@@ -1877,5 +1900,5 @@ def solve_heading(ep: Epochs, origin: int, opts: HeadingOptions = HeadingOptions
             dof=int(best_fit.dof) if best_fit else 0, nfev=int(nfev),
             n_rejected=int(best_fit.n_rejected) if best_fit else 0, rotation_std_deg=float(np.rad2deg(rot)),
             solve_time_s=time.perf_counter() - t0, speed_mps=speed))
-    return Solution("heading", ep.ids.copy(), int(ep.ids[origin]), ep.period_s, tuple(cycles),
+    return Solution("heading", log.ids.copy(), int(log.ids[origin]), log.period_s, tuple(cycles),
                     options=asdict(opts))

@@ -471,7 +471,8 @@ def _cluster_solution(ep: Epochs, cl: Cluster, k0: int, k1: int, opts: SpeedOpti
         for old in [q for q in runs if q < k0]:
             del runs[old]
         sub = _cluster_log(ep, cl, k0)
-        runs[k0] = (SpeedStepper(sub, int(np.searchsorted(sub.ids, ep.ids[cl.origin])), opts), {})
+        stepper = _LiveClusterStepper if opts.causal else SpeedStepper
+        runs[k0] = (stepper(sub, int(np.searchsorted(sub.ids, ep.ids[cl.origin])), opts), {})
     st, per = runs[k0]
     glob = np.searchsorted(ep.ids, st.ep.ids)
     while k0 + st.next_cycle <= k1:
@@ -485,6 +486,29 @@ def _cluster_solution(ep: Epochs, cl: Cluster, k0: int, k1: int, opts: SpeedOpti
             X[glob[ok]] = est.positions[ok]
             per[c] = X
     return {c: X for c, X in per.items() if c <= k1}
+
+
+class _LiveClusterStepper(SpeedStepper):
+    """A cluster's causal Method 1 run (``opts.causal``): it solves every cycle it is asked for.
+
+    Its log holds the cluster's heartbeats only, the last of which may come
+    early in the swarm log's last cycle; which cycles there are is the
+    swarm's decision (its own end-of-log rule), not the cluster's, or a
+    cluster whose robots emit early in the cycle would drop the last cycle of
+    a log cut there and not of the whole log.
+    """
+
+    @property
+    def done(self) -> bool:
+        return self.next_cycle >= self.ep.n_cycles
+
+
+def _clusters(ep: Epochs, origin: int, swarm: "SwarmOptions", allowed: np.ndarray) -> list[Cluster]:
+    """The constellations of ``ep``: its range graph over its first ``graph_cycles`` cycles."""
+    ncyc = min(ep.n_cycles, swarm.graph_cycles)
+    counts = pair_counts(ep, 0, ncyc - 1)
+    return cluster_range_graph(counts, origin, min_count=max(1, int(np.ceil(swarm.min_pair_frac * ncyc))),
+                               max_cluster=swarm.max_cluster, min_overlap=swarm.min_overlap, allowed=allowed)
 
 
 def solve_swarm(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions(),
@@ -506,19 +530,29 @@ def solve_swarm(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions(),
     Returns
     -------
     Solution
-        ``method`` ``"speed"``, ``options["clusters"]`` the clusters' origin ids.
+        ``method`` ``"speed"``, ``options["clusters"]`` the clusters' origin ids
+        (with ``opts.causal``, those of the last cycle).
         Per cycle, ``robot_flip_risk`` and ``robot_reason`` say which robots
         are not placed uniquely and why.
+
+    Notes
+    -----
+    With ``opts.causal`` every cycle ``k`` reads only ``ep.until(ep.boundaries[k + 1])``,
+    so that its estimate equals the last cycle's of the log cut there
+    (``tests/test_causal.py``): the clusters come from the range graph of the
+    cycles up to ``k`` (the first ``graph_cycles`` of them; re-clustered when it
+    changes, a changed cluster starting a run of its own), each cluster's
+    Method 1 run is causal too, and so is the joint window.  Otherwise the
+    clusters come from the whole log's first ``graph_cycles`` cycles and every
+    cycle reads the heartbeats up to the first one after its end.
     """
-    n = ep.n_robots
-    has_motion = ep.has_speed()
+    log = ep                 # the whole log; ``ep`` is what a cycle reads (its causal view with opts.causal)
+    n = log.n_robots
+    has_motion = log.has_speed()
     jnoise = opts.noise if swarm.joint_common_heading_deg is None else \
         replace(opts.noise, sigma_common_heading_deg=float(swarm.joint_common_heading_deg))
-    ncyc = min(ep.n_cycles, swarm.graph_cycles)
-    counts = pair_counts(ep, 0, ncyc - 1)
-    clusters = cluster_range_graph(counts, origin, min_count=max(1, int(np.ceil(swarm.min_pair_frac * ncyc))),
-                                   max_cluster=swarm.max_cluster, min_overlap=swarm.min_overlap,
-                                   allowed=has_motion)
+    clusters = [] if opts.causal else _clusters(log, origin, swarm, has_motion)
+    graph_key = None         # with opts.causal: what the clusters were last made from
     ref = 0  # the origin's cluster
     batch: dict[int, int] = {}   # cycle -> start cycle of the clusters' Method 1 run that serves it
 
@@ -526,7 +560,7 @@ def solve_swarm(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions(),
         """Committed cluster configurations at cycle k (all-NaN where not committed or not asked for)."""
         if k not in batch:
             k0 = max(0, k - opts.window + 1) if k >= swarm.init_cycles else 0
-            k1 = min(ep.n_cycles - 1, max(k, k0 + swarm.init_cycles - 1))
+            k1 = min(log.n_cycles - 1, max(k, k0 + swarm.init_cycles - 1))
             for kk in range(k, k1 + 1):
                 batch.setdefault(kk, k0)
         k0 = batch[k]
@@ -534,7 +568,7 @@ def solve_swarm(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions(),
         for ci, cl in enumerate(clusters):
             X = None
             if ci in which:   # advanced to cycle k on the data up to cycle k (one cycle if asked for at k - 1)
-                X = _cluster_solution(ep, cl, k0, k, opts).get(k)
+                X = _cluster_solution(log, cl, k0, k, opts).get(k)
             if X is None:
                 X = np.full((n, 2), np.nan)
             elif cluster_hook is not None:
@@ -560,12 +594,20 @@ def solve_swarm(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions(),
     track: _Track | None = None
     cov_last = np.full((n, 2, 2), np.nan)   # the last per-robot covariance computed, and its cycle
     cov_cycle = -10 ** 9
-    t_last = float(ep.hb_t.max())
+    t_last = float(log.hb_t.max())   # the log's end: a trailing partial cycle is not solved
     scale = OnlineScale()    # the joint window's on-board range scale (opts.online_scale); clusters keep their own
     applied_prev = 1.0
-    for k in range(ep.n_cycles):
-        if k > 0 and ep.boundaries[k + 1] > t_last + 0.5 * ep.period_s:
+    for k in range(log.n_cycles):
+        if k > 0 and log.boundaries[k + 1] > t_last + 0.5 * log.period_s:
             break
+        if opts.causal:      # every read of this cycle from its causal view
+            ep = log.until(log.boundaries[k + 1])
+            has_motion = ep.has_speed()
+            ncyc = min(ep.n_cycles, swarm.graph_cycles)
+            # the graph's cycles, its ranges (a prefix of the log's: their number says which) and who moves
+            key = (ncyc, int(np.count_nonzero(ep.ranges.cycle < ncyc)), has_motion.tobytes())
+            if key != graph_key:
+                clusters, graph_key = _clusters(ep, origin, swarm, has_motion), key
         applied = scale.applied if opts.online_scale else 1.0
         ratio = applied / applied_prev   # the track (prior, warm start) is at the previous cycle's scale
         applied_prev = applied
@@ -748,11 +790,11 @@ def solve_swarm(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions(),
             rotation_std_deg=float(np.rad2deg(rot_std)), solve_time_s=time.perf_counter() - t_start,
             robot_flip_risk=risk, robot_reason=tuple(reason),
             range_scale=scale.report(applied) if opts.online_scale else ()))
-    for q in [q for q in ep._cache if isinstance(q, tuple) and q and q[0] == "cluster_run"]:
-        del ep._cache[q]   # the clusters' Method 1 runs (_cluster_solution): solver state, not the log's
+    for q in [q for q in log._cache if isinstance(q, tuple) and q and q[0] == "cluster_run"]:
+        del log._cache[q]   # the clusters' Method 1 runs (_cluster_solution): solver state, not the log's
     options = {**asdict(opts), "swarm": asdict(swarm),
-               "clusters": [int(ep.ids[c.origin]) for c in clusters]}
-    return Solution("speed", ep.ids.copy(), int(ep.ids[origin]), ep.period_s, tuple(cycles), options=options)
+               "clusters": [int(log.ids[c.origin]) for c in clusters]}
+    return Solution("speed", log.ids.copy(), int(log.ids[origin]), log.period_s, tuple(cycles), options=options)
 
 
 def _recently_ranged(ep: Epochs, k: int) -> np.ndarray:
