@@ -143,3 +143,40 @@ def test_a_live_cluster_run_solves_the_last_cycle_of_a_cut_where_its_robots_spok
     _cluster_solution(cut, cl, 0, k, opts)
     run = cut._cache[("cluster_run", 0, cl.robots.tobytes(), opts)][0][0]
     assert run.next_cycle == k + 1
+
+
+def test_the_live_flip_risk_reads_the_pairs_known_at_the_cycles_end():
+    """Four robots, every pair ranged; the range of pair 1-4 is reported by robot 1 only, in its next
+    cycle's heartbeat.  Seen at the cycle's end robot 4 hangs on two ranges (it can flip across the
+    2-3 line); with the whole log's pairs it is braced."""
+    from shoal.model import Heartbeat, Range
+    from shoal.solve._result import CycleEstimate, Solution
+    from shoal.solve.swarm import annotate_flip_risk
+    P = np.array([[0.0, 0.0], [10.0, 0.0], [0.0, 10.0], [11.0, 12.0]])
+    c_mps, n_cycles = 1500.0, 3
+
+    def rng_(i, j, t_tx):
+        r = float(np.linalg.norm(P[i] - P[j]))
+        return Range(j + 1, r, t_tx + r / c_mps)
+
+    hbs = []
+    for c in range(n_cycles):
+        for j in range(4):
+            rs = [rng_(j, i, 4.0 * c + 0.5 * i) for i in range(j) if (i, j) != (0, 3)]
+            if j == 0 and c > 0:
+                rs.append(rng_(0, 3, 4.0 * (c - 1) + 1.5))      # robot 4's ping of the previous cycle
+            hbs.append(Heartbeat(id=j + 1, t=4.0 * c + 0.5 * j, ranges=tuple(rs)))
+    ep = build_epochs(hbs)
+    assert ep.n_cycles == n_cycles
+    nan = np.full((4, 2), np.nan)
+    cycles = tuple(CycleEstimate(cycle=k, t=float(ep.boundaries[k + 1]), status="unique", message="",
+                                 positions=P - P[0], robot_status=np.full(4, "unique", dtype=object),
+                                 depth=np.zeros(4), sigma=nan, covariance=np.full((4, 2, 2), np.nan),
+                                 candidates=(P - P[0],), n_candidates=1, cost=0.0, dof=1, nfev=0, n_rejected=0,
+                                 rotation_std_deg=0.1) for k in range(1, n_cycles - 1))
+    sol = Solution("speed", ep.ids.copy(), 1, ep.period_s, cycles)
+    smoothed = annotate_flip_risk(sol, ep, window=1)
+    live = annotate_flip_risk(sol, ep, window=1, causal=True)
+    for s, c in zip(smoothed.cycles, live.cycles):
+        assert not s.robot_flip_risk.any() and list(s.robot_status) == ["unique"] * 4
+        assert c.robot_flip_risk[3] and c.robot_status[3] == "ambiguous" and not c.robot_flip_risk[0]

@@ -219,7 +219,8 @@ def solve(heartbeats: Sequence[Heartbeat] | Epochs, *, method: str = "speed", or
             return replace(sol, method=method, options={**sol.options, **({"picked": "speed"} if method == "auto"
                                                                            else {})})
         sol = spec.run(ep, oi, opts, gen)
-        return annotate_flip_risk(sol, ep, window=getattr(opts, "window", None) or 4)
+        return annotate_flip_risk(sol, ep, window=getattr(opts, "window", None) or 4,
+                                  causal=bool(getattr(opts, "causal", False)))
 
 
 def _speed_kwargs(opts) -> dict[str, Any]:

@@ -806,7 +806,8 @@ def _recently_ranged(ep: Epochs, k: int) -> np.ndarray:
     return out
 
 
-def annotate_flip_risk(sol: Solution, ep: Epochs, *, window: int = 4, d_min_m: float = 0.5) -> Solution:
+def annotate_flip_risk(sol: Solution, ep: Epochs, *, window: int = 4, d_min_m: float = 0.5,
+                       causal: bool = False) -> Solution:
     """Add the per-robot flip-risk diagnostic to a solution (any method).
 
     For every cycle with placed robots, :func:`shoal.geometry.rigidity.flip_risk`
@@ -815,9 +816,11 @@ def annotate_flip_risk(sol: Solution, ep: Epochs, *, window: int = 4, d_min_m: f
     becomes ``ambiguous`` (the origin excepted: it is the frame), with the
     reason in ``robot_reason`` and in the cycle message.  Cycles that already
     carry the diagnostic (``robot_flip_risk`` set) are kept as they are.
+    ``causal``: the pairs as known at each cycle's end
+    (``ep.until(ep.boundaries[cycle + 1])``), for a live solution; else the
+    whole log's, whose ranges of a cycle include those reported in the next one.
     """
     from dataclasses import replace
-    R = ep.ranges
     oi = int(np.searchsorted(sol.ids, sol.origin))
     # solution rows are the epochs' robots (same sorted ids)
     if not np.array_equal(sol.ids, ep.ids):
@@ -828,6 +831,7 @@ def annotate_flip_risk(sol: Solution, ep: Epochs, *, window: int = 4, d_min_m: f
         if c.robot_flip_risk is not None or placed.sum() < 3:
             out.append(c)
             continue
+        R = (ep.until(ep.boundaries[c.cycle + 1]) if causal else ep).ranges
         sel = (R.cycle >= c.cycle - window + 1) & (R.cycle <= c.cycle)
         fr = flip_risk(c.positions, np.stack([R.rx[sel], R.tx[sel]], axis=1), d_min_m=d_min_m)
         risk = fr.at_risk & placed
