@@ -217,8 +217,8 @@ class HeadingOptions:
         emitted before it, :meth:`~shoal.solve.epochs.Epochs.until`): the live
         estimate, as the origin robot has it on board.  ``False``: each cycle
         also reads the heartbeats up to the first one after its end, whose
-        heading and depth samples are interpolated to its last node, and the
-        robots that report a heading anywhere in the log.
+        heading and depth samples are interpolated to its last node, and
+        takes the robots that report a heading anywhere in the log.
     fit : FitOptions
         Robust loss, outlier rejection and chi-square acceptance.
     """
