@@ -230,8 +230,9 @@ def solve(heartbeats: Sequence[Heartbeat] | Epochs, *, method: str = "speed", or
                                                                            else {})}, estimate=kind,
                            sound_speed_mps=ep.sound_speed_mps)
         sol = spec.run(ep, oi, opts, gen)
-        return replace(annotate_flip_risk(sol, ep, window=getattr(opts, "window", None) or 4), estimate=kind,
-                       sound_speed_mps=ep.sound_speed_mps)
+        sol = annotate_flip_risk(sol, ep, window=getattr(opts, "window", None) or 4,
+                                 causal=bool(getattr(opts, "causal", False)))
+        return replace(sol, estimate=kind, sound_speed_mps=ep.sound_speed_mps)
 
 
 def _speed_kwargs(opts) -> dict[str, Any]:
