@@ -1732,31 +1732,85 @@ def _follow(ep: Epochs, origin: int, k: int, prov, win: HeadingWindow, fit: Fit,
     return None, g.nfev
 
 
-def solve_heading(ep: Epochs, origin: int, opts: HeadingOptions = HeadingOptions()) -> Solution:
-    """Run Method 2 over every cycle of ``ep`` with ``origin`` (a robot *index*).
+class HeadingStepper:
+    """Method 2 resumable cycle by cycle: each :meth:`step` solves the next cycle of ``ep``.
 
+    It holds what Method 2 carries from one cycle to the next (the committed
+    track, a provisional lone candidate, the previous cycle's candidates);
+    :func:`solve_heading` is this stepper run to the end, and
+    :class:`~shoal.solve.tracker.Tracker` steps it as heartbeats arrive.
     Cycle ``k`` reads the ranges of its window and the heartbeats up to the
     first one after its end; with ``opts.causal`` only the heartbeats emitted
     before its end (``ep.until(ep.boundaries[k + 1])``), so that its estimate
     equals the last cycle's of the log cut there (``tests/test_causal.py``).
-    """
-    log = ep
-    n = log.n_robots
-    cycles = []
-    track = None                      # (win, fit) of the committed whole swarm
-    prev = None                       # previous cycle's candidates: list of (robots, rel at end, t_end)
-    prov = None                       # (win, fit) of a lone candidate followed, not committed
 
-    def heard(ep):                    # robots with a heading in ``ep``
-        return np.array([heading_series(ep, i)[0].size > 0 for i in range(n)])
-    has_heading = heard(log)
-    t_last = float(log.hb_t.max())   # the log's end: a trailing partial cycle is not solved
-    for k in range(log.n_cycles):
-        if k > 0 and log.boundaries[k + 1] > t_last + 0.5 * log.period_s:
-            break
+    Parameters
+    ----------
+    ep : Epochs
+    origin : int
+        The origin robot's *index*.
+    opts : HeadingOptions
+    keep_history : bool
+        Keep every cycle's estimate (:meth:`solution`); False keeps the last only.
+    """
+
+    def __init__(self, ep: Epochs, origin: int, opts: HeadingOptions = HeadingOptions(), *,
+                 keep_history: bool = True):
+        self.ep, self.origin, self.opts = ep, int(origin), opts
+        self.cycles: list = []
+        self._keep_history = keep_history
+        self._next = 0
+        self._track = None            # (win, fit) of the committed whole swarm
+        self._prev = None             # previous cycle's candidates: list of (robots, rel at end, t_end, tol)
+        self._prov = None             # (win, fit) of a lone candidate followed, not committed
+        self._has_heading = _heard(ep)
+        self._t_last = float(ep.hb_t.max())   # the log's end: a trailing partial cycle is not solved
+
+    @property
+    def next_cycle(self) -> int:
+        """The cycle the next :meth:`step` solves."""
+        return self._next
+
+    @property
+    def done(self) -> bool:
+        """Whether every (complete) cycle of the log is solved."""
+        k, log = self._next, self.ep
+        return k >= log.n_cycles or (k > 0 and log.boundaries[k + 1] > self._t_last + 0.5 * log.period_s)
+
+    def reindex(self, index: np.ndarray) -> None:
+        """Renumber the robots the carried state refers to: old index ``i`` becomes ``index[i]``."""
+        index = np.asarray(index, np.int64)
+        self.origin = int(index[self.origin])
+        for name in ("_track", "_prov"):
+            tr = getattr(self, name)
+            if tr is not None:
+                setattr(self, name, (replace(tr[0], robots=index[tr[0].robots]), tr[1]))
+        if self._prev is not None:
+            self._prev = [(index[rb], q, t, tol) for rb, q, t, tol in self._prev]
+
+    def solution(self) -> Solution:
+        """The cycles solved so far as a :class:`Solution`."""
+        log = self.ep
+        return Solution("heading", log.ids.copy(), int(log.ids[self.origin]), log.period_s, tuple(self.cycles),
+                        options=asdict(self.opts))
+
+    def step(self, ep: Epochs | None = None):
+        """Solve the next cycle; its estimate, or None when the log has no further complete cycle.
+
+        ``ep``: the log as known now, replacing :attr:`ep` (a tracker's tail of
+        the log, on the same cycle grid and ids, holding the next cycle).
+        """
+        if ep is not None:
+            self.ep = ep
+        elif self.done:
+            return None
+        log, opts, origin, k = self.ep, self.opts, self.origin, self._next
+        n = log.n_robots
+        track, prev, prov = self._track, self._prev, self._prov
+        ep, has_heading = log, (self._has_heading if ep is None else _heard(log))
         if opts.causal:               # every read of this cycle from its causal view
             ep = log.until(log.boundaries[k + 1])
-            has_heading = heard(ep)
+            has_heading = _heard(ep)
         t0 = time.perf_counter()
         t_end = float(ep.boundaries[k + 1])
         depth = ep.depth(np.arange(n), np.full(n, t_end))
@@ -1897,12 +1951,29 @@ def solve_heading(ep: Epochs, origin: int, opts: HeadingOptions = HeadingOptions
                     prev.append((c.win.robots, q, t_end, tol))
         else:
             prev = None
-        cycles.append(HeadingCycleEstimate(
+        est = HeadingCycleEstimate(
             cycle=k, t=t_end, status=status, message=msg or "no candidate yet", positions=positions,
             robot_status=robot_status, depth=depth, sigma=sigma, covariance=cov, candidates=tuple(confs),
             n_candidates=int(n_cand), cost=float(best_fit.chi2) if best_fit else float("nan"),
             dof=int(best_fit.dof) if best_fit else 0, nfev=int(nfev),
             n_rejected=int(best_fit.n_rejected) if best_fit else 0, rotation_std_deg=float(np.rad2deg(rot)),
-            solve_time_s=time.perf_counter() - t0, speed_mps=speed))
-    return Solution("heading", log.ids.copy(), int(log.ids[origin]), log.period_s, tuple(cycles),
-                    options=asdict(opts))
+            solve_time_s=time.perf_counter() - t0, speed_mps=speed)
+        self._track, self._prev, self._prov = track, prev, prov
+        if not self._keep_history:
+            self.cycles.clear()
+        self.cycles.append(est)
+        self._next += 1
+        return est
+
+
+def _heard(ep: Epochs) -> np.ndarray:
+    """Per robot: whether it has a heading sample in ``ep``."""
+    return np.array([heading_series(ep, i)[0].size > 0 for i in range(ep.n_robots)])
+
+
+def solve_heading(ep: Epochs, origin: int, opts: HeadingOptions = HeadingOptions()) -> Solution:
+    """Run Method 2 over every cycle of ``ep`` with ``origin`` (a robot *index*); see :class:`HeadingStepper`."""
+    st = HeadingStepper(ep, origin, opts)
+    while st.step() is not None:
+        pass
+    return st.solution()

@@ -824,26 +824,34 @@ def annotate_flip_risk(sol: Solution, ep: Epochs, *, window: int = 4, d_min_m: f
     # solution rows are the epochs' robots (same sorted ids)
     if not np.array_equal(sol.ids, ep.ids):
         return sol
-    out = []
-    for c in sol.cycles:
-        placed = np.all(np.isfinite(c.positions), axis=1)
-        if c.robot_flip_risk is not None or placed.sum() < 3:
-            out.append(c)
-            continue
-        R = (ep.until(ep.boundaries[c.cycle + 1]) if causal else ep).ranges
-        sel = (R.cycle >= c.cycle - window + 1) & (R.cycle <= c.cycle)
-        fr = flip_risk(c.positions, np.stack([R.rx[sel], R.tx[sel]], axis=1), d_min_m=d_min_m)
-        risk = fr.at_risk & placed
-        risk[oi] = False
-        status = np.array(c.robot_status, dtype=object).copy()
-        down = risk & (status == "unique")
-        status[down] = "ambiguous"
-        reason = [fr.reason[k] if risk[k] else "" for k in range(len(status))]
-        msg = c.message
-        if down.any():
-            ids_r = sol.ids[down]
-            msg += (f"; {int(down.sum())} robot(s) not placed uniquely (flip risk): "
-                    + ", ".join(f"{int(i)}: {reason[k]}" for i, k in zip(ids_r[:5], np.flatnonzero(down)[:5]))
-                    + (" ..." if down.sum() > 5 else ""))
-        out.append(replace(c, robot_status=status, robot_flip_risk=risk, robot_reason=tuple(reason), message=msg))
+    out = [flip_risk_cycle(c, (ep.until(ep.boundaries[c.cycle + 1]) if causal else ep), oi,
+                           window=window, d_min_m=d_min_m) for c in sol.cycles]
     return replace(sol, cycles=tuple(out))
+
+
+def flip_risk_cycle(c, ep: Epochs, origin: int, *, window: int = 4, d_min_m: float = 0.5):
+    """One cycle's estimate ``c`` with the flip-risk diagnostic (see :func:`annotate_flip_risk`).
+
+    ``ep``: the log (or its view) whose ranges of cycles ``c.cycle - window + 1 .. c.cycle`` brace
+    the placed robots; rows of ``c`` are ``ep``'s robots; ``origin``: the origin's index.
+    """
+    from dataclasses import replace
+    placed = np.all(np.isfinite(c.positions), axis=1)
+    if c.robot_flip_risk is not None or placed.sum() < 3:
+        return c
+    R = ep.ranges
+    sel = (R.cycle >= c.cycle - window + 1) & (R.cycle <= c.cycle)
+    fr = flip_risk(c.positions, np.stack([R.rx[sel], R.tx[sel]], axis=1), d_min_m=d_min_m)
+    risk = fr.at_risk & placed
+    risk[origin] = False
+    status = np.array(c.robot_status, dtype=object).copy()
+    down = risk & (status == "unique")
+    status[down] = "ambiguous"
+    reason = [fr.reason[k] if risk[k] else "" for k in range(len(status))]
+    msg = c.message
+    if down.any():
+        ids_r = ep.ids[down]
+        msg += (f"; {int(down.sum())} robot(s) not placed uniquely (flip risk): "
+                + ", ".join(f"{int(i)}: {reason[k]}" for i, k in zip(ids_r[:5], np.flatnonzero(down)[:5]))
+                + (" ..." if down.sum() > 5 else ""))
+    return replace(c, robot_status=status, robot_flip_risk=risk, robot_reason=tuple(reason), message=msg)
