@@ -454,6 +454,23 @@ def test_sensor_bound_on_a_simulation_orders_the_genies():
     np.testing.assert_allclose(auto.rms_m, b["log"].rms_m, rtol=1e-12)
 
 
+def test_whole_log_bound_shares_one_fisher_matrix_with_the_same_numbers():
+    """Cycles whose look-ahead reaches the end of the log see the same data (a smoother's whole-log
+    bound): bounded together (one Fisher matrix, all their queries) they get the numbers each gets alone."""
+    from shoal.eval.crlb import crlb_for_sim
+    from shoal.sim import default_scenario, simulate
+
+    res = simulate(default_scenario().with_updates(swarm={"n_robots": 5}, duration_s=20.0), rng=3)
+    together = crlb_for_sim(res, cycles=[1, 3], lookahead_cycles=99, model_error=True)
+    for j, k in enumerate((1, 3)):
+        alone = crlb_for_sim(res, cycles=[k], lookahead_cycles=99, model_error=True)
+        np.testing.assert_allclose(together.per_robot_m[j], alone.per_robot_m[0], rtol=1e-9)
+        np.testing.assert_allclose(together.model_rms_m[j], alone.model_rms_m[0], rtol=1e-9)
+        np.testing.assert_allclose(together.rotation_std_deg[j], alone.rotation_std_deg[0], rtol=1e-9)
+    live = crlb_for_sim(res, cycles=[1], lookahead_cycles=1)
+    assert together.rms_m[0] < live.rms_m[0]     # the later cycles' data help the earlier one
+
+
 def test_sensor_bound_range_scale_unknown():
     """The range scale (sound speed) as an unknown: a tight prior gives the known-scale bound, a loose one
     never bounds lower; without a speed log and with every robot at one depth the scale is unobservable

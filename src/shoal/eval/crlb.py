@@ -1233,12 +1233,20 @@ def crlb_for_sim(result, *, noise: SensorNoise | None = None, origin: int | None
     ks = np.arange(ep.n_cycles) if cycles is None else np.asarray(cycles, int)
     tqs = np.asarray(ep.boundaries, float)[ks + 1] if query_t_s is None else np.asarray(query_t_s, float)
     n = len(ids)
-    out = {f: [] for f in ("rms", "rot", "shape", "per", "mrms", "mrot", "mshape")}
-    for k, tq in zip(ks, tqs):
-        last = k + int(lookahead_cycles)
-        first = 0 if int(window) == 0 else k - int(window) + 1
+    out = {f: [None] * len(ks) for f in ("rms", "rot", "shape", "per", "mrms", "mrot", "mshape")}
+    # cycles that see the same data (e.g. a look-ahead reaching the end of the log: the
+    # whole-log bound of a smoother) share one Fisher matrix: one call with all their queries
+    s_max = int(s_cyc.max()) if len(s_cyc) else 0
+    groups: dict[tuple[int, int], list[int]] = {}
+    for j, k in enumerate(ks):
+        last = min(int(k) + int(lookahead_cycles), s_max)
+        first = 0 if int(window) == 0 else int(k) - int(window) + 1
+        groups.setdefault((first, last), []).append(j)
+    for (first, last), js in groups.items():
+        tq = tqs[js]
         ss = (s_cyc <= last) & (s_cyc >= first)
         rs = (r_cyc <= last) & (r_cyc >= first)
+        Pq = np.stack([tr.positions_at(np.full(n, t), np.arange(n)) for t in tq])
         kw = {}
         if model_error:
             a = (s_rob[ss], s_t[ss], s_h[ss], s_v[ss])
@@ -1247,23 +1255,21 @@ def crlb_for_sim(result, *, noise: SensorNoise | None = None, origin: int | None
             sep = r_sep[rs]
             ghat = sep[:, :2] / np.sqrt((sep ** 2).sum(axis=1))[:, None]
             kw = dict(range_model_offset_m=np.einsum("mc,mc->m", ghat, m_rx - m_tx),
-                      query_model_offset_m=_beyond_dead_reckoning(tr, *a, np.arange(n), np.full(n, tq))[None])
+                      query_model_offset_m=np.stack([_beyond_dead_reckoning(tr, *a, np.arange(n), np.full(n, t))
+                                                     for t in tq]))
         if r_c is not None:
             kw["range_model_offset_m"] = kw.get("range_model_offset_m", 0.0) + r_c[rs]
         with_model = bool(kw)
         b = crlb_sensors(s_rob[ss], s_t[ss], s_h[ss], s_v[ss], r_rx[rs], r_tx[rs], r_trx[rs], r_ttx[rs],
-                         r_sep[rs], [tq], tr.positions_at(np.full(n, tq), np.arange(n))[None],
-                         n_robots=n, origin=o, noise=noise, **kw)
-        out["rms"].append(b.rms_m[0]), out["rot"].append(b.rotation_std_deg[0])
-        out["shape"].append(b.shape_rms_m[0]), out["per"].append(b.per_robot_m[0])
-        out["mrms"].append(b.model_rms_m[0] if with_model else np.nan)
-        out["mrot"].append(b.model_rotation_deg[0] if with_model else np.nan)
-        if with_model:
-            Pq = tr.positions_at(np.full(n, tq), np.arange(n))[:, :2]
-            keep = np.arange(n) != o
-            out["mshape"].append(_rigid_residual_rms(Pq[keep], b.model_error_m[0][keep]))
-        else:
-            out["mshape"].append(np.nan)
+                         r_sep[rs], tq, Pq, n_robots=n, origin=o, noise=noise, **kw)
+        keep = np.arange(n) != o
+        for q, j in enumerate(js):
+            out["rms"][j], out["rot"][j] = b.rms_m[q], b.rotation_std_deg[q]
+            out["shape"][j], out["per"][j] = b.shape_rms_m[q], b.per_robot_m[q]
+            out["mrms"][j] = b.model_rms_m[q] if with_model else np.nan
+            out["mrot"][j] = b.model_rotation_deg[q] if with_model else np.nan
+            out["mshape"][j] = (_rigid_residual_rms(Pq[q][keep, :2], b.model_error_m[q][keep]) if with_model
+                                else np.nan)
     return SimBound(cycle=ks, t_s=tqs, rms_m=np.array(out["rms"]), rotation_std_deg=np.array(out["rot"]),
                     shape_rms_m=np.array(out["shape"]), per_robot_m=np.array(out["per"]).reshape(len(ks), n),
                     ids=ids, origin=int(ids[o]), lookahead_cycles=int(lookahead_cycles), noise=noise,

@@ -16,7 +16,7 @@ from scipy.stats import chi2 as _chi2
 from shoal.solve._kernels import mirror_lower
 from shoal.solve._lsq import levenberg_marquardt, marginal_inverse
 
-__all__ = ["Fit", "FitOptions", "fit_window", "relative_covariance", "rotation_std"]
+__all__ = ["Fit", "FitOptions", "fit_window", "node_relative_covariances", "relative_covariance", "rotation_std"]
 
 
 @dataclass(frozen=True)
@@ -348,3 +348,113 @@ def _last_node_cov_blocks(win, H) -> np.ndarray | None:
     if not np.array_equal(groups[M], last):
         return None
     return C
+
+
+def node_relative_covariances(win, fit: Fit, H=None) -> tuple[np.ndarray, np.ndarray]:
+    """Covariance (m^2) of every robot relative to the origin at *every* node, and the rotation std per node.
+
+    The per-node counterpart of :func:`relative_covariance` and :func:`rotation_std`
+    (which read the last node only), for a smoother that reports each node.  Both need
+    only the diagonal blocks of ``H^-1`` by node, which the block-banded structure of
+    a Method-1 :class:`~shoal.solve._window.Window` gives without the full inverse:
+    a block Cholesky factor ``H = L L^T`` over the node groups of :func:`_node_groups`
+    (no fill outside the band), then the selected inverse (Takahashi recursion) inside
+    the band, from the last node back::
+
+        Z_ki = L_kk^-T (delta_ki L_kk^-1 - sum_{j = k+1}^{k+b} L_jk^T Z_ji),   i >= k
+
+    (``b`` the band read from ``H``): ``M`` dense factorisations of ``2n x 2n`` blocks
+    and a few products per block, instead of ``n_x`` solves.  The sigmas are taken as
+    known (not rescaled by the fit), as in :func:`relative_covariance`.
+
+    Returns
+    -------
+    cov : ndarray, shape (n_nodes, n, 2, 2)
+        Per node and robot of the window, relative to the origin (0 for the origin),
+        m^2; NaN where ``H`` is singular.
+    rot_std : ndarray, shape (n_nodes,)
+        Standard deviation (rad) of the configuration's rotation at each node (as
+        :func:`rotation_std`); inf where undetermined.
+    """
+    H = _normal_matrix(win, fit) if H is None else H
+    N, n = win.n_nodes, win.n
+    cov = np.full((N, n, 2, 2), np.nan)
+    rot = np.full(N, np.inf)
+    blocks = _selected_inverse_by_node(win, H)
+    if blocks is None:
+        return cov, rot
+    cm = win.colmap()
+    for m, (cols, Z) in enumerate(blocks):
+        full = np.zeros((2 * n, 2 * n))      # (robot, axis) order; a fixed unknown (the gauge) has variance 0
+        pos = cm[:, m, :].ravel()
+        where = {int(c): q for q, c in enumerate(cols)}
+        src = np.array([where.get(int(c), -1) for c in pos])
+        ok = src >= 0
+        full[np.ix_(ok, ok)] = Z[np.ix_(src[ok], src[ok])]
+        C4 = full.reshape(n, 2, n, 2)
+        cov[m] = _relative_from_last(win, C4)
+        q = fit.P[:, m] - fit.P[win.origin, m]
+        S = float(np.sum(q * q))
+        if S > 0:
+            ga = np.column_stack([-q[:, 1], q[:, 0]]) / S
+            ga[win.origin] -= ga.sum(axis=0)
+            a = ga.ravel()
+            var = float(a @ full @ a)
+            rot[m] = np.sqrt(var) if var > 0 else np.inf
+    return cov, rot
+
+
+def _selected_inverse_by_node(win, H) -> list[tuple[np.ndarray, np.ndarray]] | None:
+    """Diagonal blocks of ``H^-1`` per node group: ``[(columns, block)]`` (see :func:`node_relative_covariances`).
+
+    None when a block is not positive definite (``H`` singular).
+    """
+    groups = _node_groups(win)
+    M = len(groups) - 1
+    gof = np.full(win.n_x, -1, np.int64)
+    for m, c in enumerate(groups):
+        gof[c] = m
+    if np.any(gof < 0):
+        return None
+    perm = np.concatenate(groups)
+    start = np.concatenate([[0], np.cumsum([len(c) for c in groups])])
+    Hp = sp.csr_matrix(H)[perm][:, perm].tocsr()
+    Hcoo = Hp.tocoo()
+    gp = np.repeat(np.arange(M + 1), np.diff(start))
+    band = max(int(np.max(np.abs(gp[Hcoo.row] - gp[Hcoo.col]))) if Hcoo.nnz else 0, 1)
+    L = {}
+    for i in range(M + 1):
+        Hi = Hp[start[i]:start[i + 1]]
+        for j in range(max(0, i - band), i + 1):
+            L[i, j] = Hi[:, start[j]:start[j + 1]].toarray()
+    try:   # block Cholesky inside the band (as _last_node_cov_blocks), factor blocks kept
+        for k in range(M + 1):
+            L[k, k] = np.linalg.cholesky(_mirror_lower(L[k, k]) if k else 0.5 * (L[k, k] + L[k, k].T))
+            below = range(k + 1, min(k + band, M) + 1)
+            for i in below:
+                L[i, k] = sla.solve_triangular(L[k, k], L[i, k].T, lower=True, check_finite=False).T
+            for i in below:
+                L[i, i] = _sym_downdate_lower(L[i, i], L[i, k])
+                for j in range(k + 1, i):
+                    L[i, j] = L[i, j] - L[i, k] @ L[j, k].T
+    except (np.linalg.LinAlgError, ValueError):
+        return None
+    Z = {}
+
+    def z(i, j):    # Z_ij inside the band, from the lower blocks kept
+        return Z[i, j] if i >= j else Z[j, i].T
+
+    for k in range(M, -1, -1):
+        Lkk = L[k, k]
+        js = range(k + 1, min(k + band, M) + 1)
+        for i in js:
+            S = sum(L[j, k].T @ z(j, i) for j in js)
+            Z[i, k] = -sla.solve_triangular(Lkk, S, trans="T", lower=True, check_finite=False).T
+        Linv = sla.solve_triangular(Lkk, np.eye(len(Lkk)), lower=True, check_finite=False)
+        S = Linv - sum((L[j, k].T @ Z[j, k] for j in js), np.zeros_like(Linv))
+        Zkk = sla.solve_triangular(Lkk, S, trans="T", lower=True, check_finite=False)
+        Z[k, k] = 0.5 * (Zkk + Zkk.T)
+    out = [(groups[m], Z[m, m]) for m in range(M + 1)]
+    if not all(np.all(np.isfinite(b)) for _, b in out):
+        return None
+    return out
