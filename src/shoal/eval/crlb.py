@@ -1158,7 +1158,8 @@ def crlb_for_sim(result, *, noise: SensorNoise | None = None, origin: int | None
     of look-ahead gives the bound at least the solver's data), at the true
     times, headings, speeds and positions of ``result`` (a
     :class:`shoal.sim.SimResult`).  Cycles as :func:`shoal.solve.epochs.build_epochs`
-    cuts the log.
+    cuts the log.  Cycles that see the same data (a look-ahead reaching the end
+    of the log, as in the whole-log bound of a smoother) share one Fisher matrix.
 
     Parameters
     ----------
