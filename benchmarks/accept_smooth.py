@@ -20,7 +20,7 @@ the dead reckoning between samples as exact) and ``b+m``; with ``--proc`` also
 the bound with that motion an unknown random walk (indicative, not strict).
 The ratio ``smoothed / bound`` is the figure of merit of a smoother.
 
-Run:  python benchmarks/accept_smooth.py --seeds 20 --bound [--proc] [--jobs 2] [--json OUT]
+Run:  python benchmarks/accept_smooth.py --seeds 20 --bound [--proc] [--estimate-noise] [--jobs 2] [--json OUT]
       python benchmarks/accept_smooth.py --scenario examples/sparse200.toml --cycles 10 --seeds 3
 """
 
@@ -85,7 +85,7 @@ def run_seed(seed: int, a) -> dict:
     sol = solve(ep, method="speed")
     t_live = time.perf_counter() - t0
     t0 = time.perf_counter()
-    sm = smooth(ep, sol)
+    sm = smooth(ep, sol, estimate_noise=a.estimate_noise)
     t_smooth = time.perf_counter() - t0
     live, smoothed = _rows(sol, res), _rows(sm, res)
     out = {"seed": seed, "robots": len(sol.ids), "cycles": len(sol.cycles), "live_s": t_live, "smooth_s": t_smooth,
@@ -130,6 +130,8 @@ def main(argv=None):
     ap.add_argument("--wrong-m", type=float, default=3.0)
     ap.add_argument("--bound", action="store_true", help="the whole-log Cramer-Rao bound on the same rows")
     ap.add_argument("--proc", action="store_true", help="with --bound: also the random-walk motion bound")
+    ap.add_argument("--estimate-noise", action="store_true",
+                    help="smooth(..., estimate_noise=True): odometry and common-heading sigmas from the residuals")
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
@@ -145,7 +147,7 @@ def main(argv=None):
         bd = np.sqrt(r["bound_sse"] / n) if "bound_sse" in r else float("nan")
         print(f"{r['seed']:>5} {r['smoothed']['rows']:>5} {lv:>7.3f} {sm:>8.3f} {bd:>7.3f} {sm / bd:>6.2f} "
               f"{r['live_s']:>6.1f} {r['smooth_s']:>8.1f}")
-    summary = {"seeds": len(rows), "scenario": a.scenario or "default", "robots": rows[0]["robots"] if rows else 0,
+    summary = {"seeds": len(rows), "scenario": a.scenario or "default", "estimate_noise": a.estimate_noise, "robots": rows[0]["robots"] if rows else 0,
                "cycles": a.cycles, "live": _pool(rows, "live"), "smoothed": _pool(rows, "smoothed"),
                "failed_runs": int(sum(not q["passed"] for r in rows for q in r["runs"])),
                "mean_smooth_s": float(np.mean([r["smooth_s"] for r in rows])),

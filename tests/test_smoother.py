@@ -145,6 +145,24 @@ def test_smoothed_covariance_is_calibrated(simulated):
     assert np.mean(np.sqrt(z) > 3.5) < 0.02    # a Gaussian has 0.05 % beyond 3.5 sigma
 
 
+def test_estimated_noise_does_not_depend_on_the_noise_it_starts_from():
+    """Variance components: the odometry sigma they find is the data's, so starting from a sigma 3x too
+    large ends (within 10 %) at the same sigma, i.e. a factor 3x smaller."""
+    res, ep, sol = _sim(2)
+    base = SensorNoise()
+    wide = replace(base, speed_frac=3 * base.speed_frac, sigma_heading_deg=3 * base.sigma_heading_deg,
+                   odo_frac=3 * base.odo_frac, odo_floor_m=3 * base.odo_floor_m)
+    a = smooth(ep, sol, noise=base, estimate_noise=True)
+    b = smooth(ep, sol, noise=wide, estimate_noise=True)
+    ra, rb = a.options["smoother"][0], b.options["smoother"][0]
+    assert ra["passed"] and rb["passed"]
+    assert 0.3 < ra["odometry_sigma_factor"] < 1.5
+    assert rb["odometry_sigma_factor"] * 3 == pytest.approx(ra["odometry_sigma_factor"], rel=0.1)
+    assert a.status == sol.status
+    ea, el = _errors(a, res)[0], _errors(sol, res)[0]
+    assert np.sqrt(ea.sum(axis=1).mean()) < np.sqrt(el.sum(axis=1).mean())
+
+
 def test_merged_swarm_solution_is_smoothed_too():
     sc = shoal.default_scenario().with_updates(swarm={"n_robots": 8}, duration_s=4.0 * 12)
     res = shoal.simulate(sc, rng=3)

@@ -16,7 +16,8 @@ from scipy.stats import chi2 as _chi2
 from shoal.solve._kernels import mirror_lower
 from shoal.solve._lsq import levenberg_marquardt, marginal_inverse
 
-__all__ = ["Fit", "FitOptions", "fit_window", "node_relative_covariances", "relative_covariance", "rotation_std"]
+__all__ = ["Fit", "FitOptions", "band_inverse", "fit_window", "node_relative_covariances", "relative_covariance",
+           "rotation_std"]
 
 
 @dataclass(frozen=True)
@@ -380,11 +381,13 @@ def node_relative_covariances(win, fit: Fit, H=None) -> tuple[np.ndarray, np.nda
     N, n = win.n_nodes, win.n
     cov = np.full((N, n, 2, 2), np.nan)
     rot = np.full(N, np.inf)
-    blocks = _selected_inverse_by_node(win, H)
-    if blocks is None:
+    band = band_inverse(win, H)
+    if band is None:
         return cov, rot
+    groups, Zb = band
     cm = win.colmap()
-    for m, (cols, Z) in enumerate(blocks):
+    for m, cols in enumerate(groups):
+        Z = Zb[m, m]
         full = np.zeros((2 * n, 2 * n))      # (robot, axis) order; a fixed unknown (the gauge) has variance 0
         pos = cm[:, m, :].ravel()
         where = {int(c): q for q, c in enumerate(cols)}
@@ -404,10 +407,15 @@ def node_relative_covariances(win, fit: Fit, H=None) -> tuple[np.ndarray, np.nda
     return cov, rot
 
 
-def _selected_inverse_by_node(win, H) -> list[tuple[np.ndarray, np.ndarray]] | None:
-    """Diagonal blocks of ``H^-1`` per node group: ``[(columns, block)]`` (see :func:`node_relative_covariances`).
+def band_inverse(win, H) -> tuple[list[np.ndarray], dict] | None:
+    """``H^-1`` inside the block band of a Method-1 window, by node group (see :func:`node_relative_covariances`).
 
-    None when a block is not positive definite (``H`` singular).
+    Returns ``(groups, Z)``: ``groups[m]`` the columns of node group ``m``
+    (:func:`_node_groups`) and ``Z[i, j]`` (``i >= j``, ``i - j`` at most the band
+    read from ``H``) the block of ``H^-1`` between groups ``i`` and ``j``; every
+    entry of ``H^-1`` that a residual row couples (a row touches at most the
+    nodes of the band) is there.  None when a block is not positive definite
+    (``H`` singular).
     """
     groups = _node_groups(win)
     M = len(groups) - 1
@@ -454,7 +462,6 @@ def _selected_inverse_by_node(win, H) -> list[tuple[np.ndarray, np.ndarray]] | N
         S = Linv - sum((L[j, k].T @ Z[j, k] for j in js), np.zeros_like(Linv))
         Zkk = sla.solve_triangular(Lkk, S, trans="T", lower=True, check_finite=False)
         Z[k, k] = 0.5 * (Zkk + Zkk.T)
-    out = [(groups[m], Z[m, m]) for m in range(M + 1)]
-    if not all(np.all(np.isfinite(b)) for _, b in out):
+    if not all(np.all(np.isfinite(b)) for b in Z.values()):
         return None
-    return out
+    return groups, Z

@@ -37,6 +37,17 @@ the range sigmas keep the live model's ``range_scale_frac``, which also covers
 the dead-reckoning error at the ranges' own times (without it a 200-robot
 run fails its chi-square test).
 
+Variance components (``estimate_noise=True``): a whole log has enough residuals to
+check the noise model's odometry sigma.  It is multiplied by ``sqrt(sum e^2 / r)``
+of the odometry rows (``e`` their normalised residuals, ``r = sum (1 - j^T H^-1 j)``
+their redundancy, from the band of ``H^-1``) and the run refitted, a few rounds
+(Helmert / Forstner variance-component estimation); it converges to the same
+sigma from a start 3x too large (``tests/test_smoother.py``).  On the default
+scenario it finds the odometry sigma 0.7-0.8 times the live model's and lowers
+the RMSE by about 5 % (``benchmarks/accept_smooth.py --estimate-noise``).  The
+common-heading prior is not estimated: once it is tight its rows carry almost
+no redundancy, and the estimate wandered (0.1-0.7 times) from start to start.
+
 Merged-swarm solutions (:func:`shoal.solve.swarm.solve_swarm`, e.g.
 ``examples/sparse200.toml``) have the same rows (relative to one origin,
 committed per cycle) and their joint window is the same problem, so
@@ -51,7 +62,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from shoal.solve._fit import FitOptions, _normal_matrix, fit_window, node_relative_covariances
+from shoal.solve._fit import FitOptions, _normal_matrix, band_inverse, fit_window, node_relative_covariances
 from shoal.solve._result import CycleEstimate, Solution
 from shoal.solve._window import SensorNoise, Window, make_window
 from shoal.solve.epochs import Epochs
@@ -59,8 +70,15 @@ from shoal.solve.sound_speed import scale_window
 
 __all__ = ["smooth"]
 
+#: At most this many variance-component rounds (``estimate_noise``): estimate, refit; they stop
+#: earlier once the factor changes by less than ``VCE_TOL``.
+VCE_ROUNDS = 4
+VCE_TOL = 0.02
+#: Bounds on the estimated odometry sigma factor (relative to the input noise).
+VCE_LIMITS = (0.1, 10.0)
+
 def smooth(ep: Epochs, sol: Solution, *, noise: SensorNoise | None = None,
-           fit: FitOptions | None = None) -> Solution:
+           fit: FitOptions | None = None, estimate_noise: bool = False) -> Solution:
     """The smoothed estimate of every committed cycle of a Method 1 solution.
 
     Parameters
@@ -72,11 +90,14 @@ def smooth(ep: Epochs, sol: Solution, *, noise: SensorNoise | None = None,
         A Method 1 solution: ``shoal.solve(..., method="speed")`` (or ``"auto"``
         that picked it), including merged-swarm solutions; the origin is ``sol``'s.
     noise : SensorNoise, optional
-        Sensor noise of the fit (default: the one ``sol`` ran with); its
-        ``range_scale_frac`` is replaced by the std of the run's scale estimate
-        where that estimate is used.
+        Sensor noise of the fit (default: the one ``sol`` ran with, with a
+        merged swarm's joint common-heading prior).
     fit : FitOptions, optional
         Robust loss, outlier rejection and chi-square test (default: ``sol``'s).
+    estimate_noise : bool
+        Also estimate, per run, a factor on the odometry sigma from the fit's
+        own residuals (variance components, module docstring), and refit with
+        it.  Off: the noise as given.
 
     Returns
     -------
@@ -120,7 +141,7 @@ def smooth(ep: Epochs, sol: Solution, *, noise: SensorNoise | None = None,
     records = []
     for k0, k1 in _committed_runs(sol):
         t0 = time.perf_counter()
-        rows, rec = _smooth_run(ep, sol, origin, k0, k1, max(0, k0 - lead), noise, fit)
+        rows, rec = _smooth_run(ep, sol, origin, k0, k1, max(0, k0 - lead), noise, fit, estimate_noise)
         rec["solve_time_s"] = time.perf_counter() - t0
         records.append(rec)
         for k, c in zip(range(k0, k1 + 1), rows):
@@ -195,7 +216,7 @@ def _live_scale(sol: Solution, k1: int) -> float:
 
 
 def _smooth_run(ep: Epochs, sol: Solution, origin: int, k0: int, k1: int, a: int, noise: SensorNoise,
-                fopts: FitOptions) -> tuple[list[CycleEstimate], dict]:
+                fopts: FitOptions, estimate_noise: bool) -> tuple[list[CycleEstimate], dict]:
     """The smoothed rows of the committed run ``k0..k1`` (window from cycle ``a``) and the run's record."""
     placed = _placed(sol, k0, k1)
     others = np.flatnonzero(placed.any(axis=0) & (np.arange(ep.n_robots) != origin))
@@ -208,6 +229,20 @@ def _smooth_run(ep: Epochs, sol: Solution, origin: int, k0: int, k1: int, a: int
     s = _live_scale(sol, k1)
     win = scale_window(make_window(ep, robots, origin, a, k1, noise=noise), s)
     f = fit_window(win, win.pack(_warm_start(sol, win, a, k0, k1)), fopts)
+    c_o = 1.0
+    for _ in range(VCE_ROUNDS if f.passed and estimate_noise else 0):
+        est = _odometry_factor(win, f)
+        if est is None:
+            break
+        c_o = float(np.clip(c_o * est, *VCE_LIMITS))
+        w1 = scale_window(make_window(ep, robots, origin, a, k1, noise=_scaled_noise(noise, c_o)), s)
+        g = fit_window(w1, f.x, fopts, keep=f.keep)
+        if not g.passed:
+            break
+        f, win = g, w1
+        rec["odometry_sigma_factor"] = c_o
+        if abs(est - 1) < VCE_TOL:
+            break
     rec.update(passed=bool(f.passed), chi2=float(f.chi2), dof=int(f.dof), n_rejected=int(f.n_rejected),
                n_ranges=int(win.n_ranges), n_unknowns=int(win.n_x), nfev=int(f.nfev), range_scale=float(s))
     if not f.passed:
@@ -233,3 +268,40 @@ def _smooth_run(ep: Epochs, sol: Solution, origin: int, k0: int, k1: int, a: int
                             cost=float(f.chi2), dof=int(f.dof), n_rejected=int(f.n_rejected),
                             rotation_std_deg=float(np.rad2deg(rot[m])), message=f"{what}; live: {c.message}"))
     return rows, rec
+
+
+def _scaled_noise(noise: SensorNoise, c: float) -> SensorNoise:
+    """``noise`` with the odometry sigma (every term of it) multiplied by ``c``."""
+    return replace(noise, speed_frac=noise.speed_frac * c, sigma_heading_deg=noise.sigma_heading_deg * c,
+                   odo_frac=noise.odo_frac * c, odo_floor_m=noise.odo_floor_m * c)
+
+
+def _odometry_factor(win: Window, f) -> float | None:
+    """Variance-component estimate at the fit: the factor ``sqrt(sum e^2 / r)`` of the odometry rows
+    (``e`` their normalised residuals, ``r = sum (1 - j^T H^-1 j)`` their redundancy, from the band
+    of ``H^-1``: :func:`shoal.solve._fit.band_inverse`); None when ``H`` is singular."""
+    band = band_inverse(win, _normal_matrix(win, f))
+    if band is None:
+        return None
+    groups, Z = band
+    R, M = win.n_ranges, win.n_nodes - 1
+    e = win.residuals(f.x)[R:R + 2 * win.n * M]
+    c, v = win._blocks(f.x, ranges=False)[0]      # the odometry rows: columns (node m+1, node m, delta_m)
+    mm = win._pattern()[3]
+    q = np.zeros(len(c))
+    pos = np.full(win.n_x, -1, np.int64)
+    for m in range(M):                            # the rows of interval m touch node groups m and m+1 only
+        rows = np.flatnonzero(mm == m)
+        cols = np.concatenate([groups[m], groups[m + 1]])
+        pos[cols] = np.arange(len(cols))
+        g0 = len(groups[m])
+        Zs = np.empty((len(cols), len(cols)))
+        Zs[:g0, :g0], Zs[g0:, g0:] = Z[m, m], Z[m + 1, m + 1]
+        Zs[g0:, :g0] = Z[m + 1, m]
+        Zs[:g0, g0:] = Z[m + 1, m].T
+        p = pos[c[rows]]
+        vv = np.where(p >= 0, v[rows], 0.0)       # a fixed unknown (the gauge) has no column
+        p = np.maximum(p, 0)
+        q[rows] = np.einsum("ri,rij,rj->r", vv, Zs[p[:, :, None], p[:, None, :]], vv)
+    r = float(np.sum(1.0 - q))
+    return float(np.sqrt(np.sum(e ** 2) / r)) if r > 0 else None
