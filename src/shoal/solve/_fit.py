@@ -412,10 +412,11 @@ def band_inverse(win, H) -> tuple[list[np.ndarray], dict] | None:
 
     Returns ``(groups, Z)``: ``groups[m]`` the columns of node group ``m``
     (:func:`_node_groups`) and ``Z[i, j]`` (``i >= j``, ``i - j`` at most the band
-    read from ``H``) the block of ``H^-1`` between groups ``i`` and ``j``; every
-    entry of ``H^-1`` that a residual row couples (a row touches at most the
-    nodes of the band) is there.  None when a block is not positive definite
-    (``H`` singular).
+    read from ``H``) the block of ``H^-1`` between groups ``i`` and ``j``: the
+    diagonal and first sub-diagonal blocks are kept (an odometry row couples
+    two adjacent nodes), the others dropped once the recursion has passed them,
+    so the memory stays that of a few blocks per node.  None when a block is
+    not positive definite (``H`` singular).
     """
     groups = _node_groups(win)
     M = len(groups) - 1
@@ -462,6 +463,11 @@ def band_inverse(win, H) -> tuple[list[np.ndarray], dict] | None:
         S = Linv - sum((L[j, k].T @ Z[j, k] for j in js), np.zeros_like(Linv))
         Zkk = sla.solve_triangular(Lkk, S, trans="T", lower=True, check_finite=False)
         Z[k, k] = 0.5 * (Zkk + Zkk.T)
+        for j in range(k, min(k + band, M) + 1):      # the factor's column k is read no more
+            del L[j, k]
+        j = k + band                                  # nor are the blocks of column k + band (beyond the
+        for i in range(j + 2, min(j + band, M) + 1):  # diagonal and the first sub-diagonal, kept)
+            Z.pop((i, j), None)
     if not all(np.all(np.isfinite(b)) for b in Z.values()):
         return None
     return groups, Z
