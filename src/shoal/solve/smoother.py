@@ -230,6 +230,7 @@ def _smooth_run(ep: Epochs, sol: Solution, origin: int, k0: int, k1: int, a: int
     s = _live_scale(sol, k1)
     win = scale_window(make_window(ep, robots, origin, a, k1, noise=noise), s)
     f = fit_window(win, win.pack(_warm_start(sol, win, a, k0, k1)), fopts)
+    nfev = f.nfev
     c_o = 1.0
     for _ in range(VCE_ROUNDS if f.passed and estimate_noise else 0):
         est = _odometry_factor(win, f)
@@ -238,6 +239,7 @@ def _smooth_run(ep: Epochs, sol: Solution, origin: int, k0: int, k1: int, a: int
         c_o = float(np.clip(c_o * est, *VCE_LIMITS))
         w1 = scale_window(make_window(ep, robots, origin, a, k1, noise=_scaled_noise(noise, c_o)), s)
         g = fit_window(w1, f.x, fopts, keep=f.keep)
+        nfev += g.nfev
         if not g.passed:
             break
         f, win = g, w1
@@ -245,7 +247,7 @@ def _smooth_run(ep: Epochs, sol: Solution, origin: int, k0: int, k1: int, a: int
         if abs(est - 1) < VCE_TOL:
             break
     rec.update(passed=bool(f.passed), chi2=float(f.chi2), dof=int(f.dof), n_rejected=int(f.n_rejected),
-               n_ranges=int(win.n_ranges), n_unknowns=int(win.n_x), nfev=int(f.nfev), range_scale=float(s))
+               n_ranges=int(win.n_ranges), n_unknowns=int(win.n_x), nfev=int(nfev), range_scale=float(s))
     if not f.passed:
         why = (f"smoother: the fit of cycles {a}..{k1} fails its test ({f.message}); live rows kept")
         rec["message"] = why
