@@ -44,7 +44,7 @@ their redundancy, from the band of ``H^-1``) and the run refitted, a few rounds
 (Helmert / Forstner variance-component estimation); it converges to the same
 sigma from a start 3x too large (``tests/test_smoother.py``).  On the default
 scenario it finds the odometry sigma 0.7-0.8 times the live model's and lowers
-the RMSE by about 4 % (``benchmarks/accept_smooth.py --estimate-noise``).  The
+the RMSE by about 3 % (``benchmarks/accept_smooth.py --estimate-noise``).  The
 common-heading prior is not estimated: once it is tight its rows carry almost
 no redundancy, and the estimate wandered (0.1-0.7 times) from start to start.
 
