@@ -79,7 +79,7 @@ VCE_LIMITS = (0.1, 10.0)
 
 
 def smooth(ep: Epochs, sol: Solution, *, noise: SensorNoise | None = None,
-           fit: FitOptions | None = None, estimate_noise: bool = False) -> Solution:
+           fit: FitOptions | None = None, estimate_noise: bool = False, blas_threads: int | None = 1) -> Solution:
     """The smoothed estimate of every committed cycle of a Method 1 solution.
 
     Parameters
@@ -99,6 +99,9 @@ def smooth(ep: Epochs, sol: Solution, *, noise: SensorNoise | None = None,
         Also estimate, per run, a factor on the odometry sigma from the fit's
         own residuals (variance components, module docstring), and refit with
         it.  Off: the noise as given.
+    blas_threads : int or None
+        BLAS threads while fitting (as in :func:`shoal.solve.solve`: many small
+        factorisations are far slower multi-threaded; None: leave as is).
 
     Returns
     -------
@@ -133,6 +136,13 @@ def smooth(ep: Epochs, sol: Solution, *, noise: SensorNoise | None = None,
                          f"({len(ep.ids)} robots against {len(sol.ids)})")
     if len(sol.cycles) > ep.n_cycles:
         raise ValueError(f"smooth: the solution has {len(sol.cycles)} cycles, the epochs only {ep.n_cycles}")
+    from shoal.solve import _blas_limit
+    with _blas_limit(blas_threads):
+        return _smooth(ep, sol, noise, fit, estimate_noise)
+
+
+def _smooth(ep: Epochs, sol: Solution, noise: SensorNoise | None, fit: FitOptions | None,
+            estimate_noise: bool) -> Solution:
     opts = sol.options or {}
     noise = _noise_of(opts) if noise is None else noise
     fit = _fit_of(opts) if fit is None else fit
