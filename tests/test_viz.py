@@ -128,11 +128,11 @@ def test_ghost_panel_draws_truth_every_candidate_the_committed_and_the_origin():
     assert len(lines) == 1 + 3 + 1 + 1 == len(ax.lines)
     assert lines[-2].get_label() == "committed"
     assert lines[1].get_alpha() < 0.5               # ghosts are faint
-    assert ax.get_title() == "unique: 3 candidate(s)"
+    assert ax.get_title() == "unique (committed)"
     ax = _new_figure((4, 4)).add_subplot()
     ghost_panel(ax, truth, cands[:2], cands[1], status="ambiguous", n_candidates=8)
     assert ax.lines[-2].get_label() == "best (not committed)"
-    assert "8 candidate(s), 2 drawn" in ax.get_title()
+    assert ax.get_title() == "ambiguous: 8 candidates, 2 drawn"
 
 
 @pytest.mark.parametrize("status, n_cand, expected", [
@@ -208,10 +208,29 @@ def test_candidate_count_figure_colours_each_status():
     from shoal.viz.figures import STATUS_COLOURS, candidate_count_figure
 
     ax = candidate_count_figure([0, 4, 8, 12], [20, 6, 1, 1], ["unresolved", "ambiguous", "unique", "unique"]).axes[0]
-    assert [c.get_label() for c in ax.collections] == ["unresolved", "ambiguous", "unique"]
+    assert [c.get_label() for c in ax.collections] == ["unresolved", "ambiguous: several candidates",
+                                                       "unique (committed)"]
     import matplotlib.colors as mc
     assert mc.to_hex(ax.collections[2].get_facecolor()[0]) == STATUS_COLOURS["unique"]
     assert ax.get_yscale() == "log"
+
+
+def test_candidate_count_figure_tells_the_two_non_unique_states_apart():
+    """Several candidates, and one candidate whose rotation is not yet known, get different legend entries."""
+    import matplotlib.colors as mc
+
+    from shoal.viz.figures import STATUS_COLOURS, candidate_count_figure
+
+    msgs = ["rotation not yet determined: std 9.0 deg > 2.5 deg with 1 candidate(s); waiting for more motion",
+            "3 candidates fit the data", "3 candidates fit the data", ""]
+    ax = candidate_count_figure([0, 4, 8, 12], [1, 3, 3, 1], ["ambiguous", "ambiguous", "ambiguous", "unique"],
+                                msgs).axes[0]
+    labels = [c.get_label() for c in ax.collections]
+    assert labels == ["rotation not yet known (1 candidate)", "ambiguous: several candidates", "unique (committed)"]
+    one, several = ax.collections[0], ax.collections[1]
+    assert mc.to_hex(one.get_facecolor()[0]) == "#ffffff"                     # hollow: one candidate
+    assert mc.to_hex(several.get_facecolor()[0]) == STATUS_COLOURS["ambiguous"]
+    assert len(one.get_offsets()) == 1 and len(several.get_offsets()) == 2
     ax = candidate_count_figure([0, 4], [2, 1], ["ambiguous", "unique"]).axes[0]
     assert ax.get_yscale() == "linear" and len(ax.collections) == 2
 
@@ -394,3 +413,81 @@ def test_slider_figure_caps_the_candidates_drawn_per_frame():
     assert fig.frames[0].data[1].name == f"candidates ({len(many)}, {MAX_FRAME_CANDIDATES} drawn)"
     assert fig.frames[1].data[1].name == "candidates (1)"
     assert fig.frames[1].data[2].name == "committed" and fig.frames[0].data[2].name == "best (not committed)"
+
+
+# -- the state of a cycle, in words -------------------------------------------------------
+
+@pytest.mark.parametrize("status, n, message, expected", [
+    ("unique", 1, "one candidate fits (chi-square 3.1, dof 5, 0 ranges rejected, rotation std 0.4 deg)",
+     "unique (committed)"),
+    ("ambiguous", 3, "3 candidates fit the data", "ambiguous: 3 candidates"),
+    ("ambiguous", 7, "7 candidates fit the data; rotation std 6.6 deg > 2.5 deg; waiting for more motion",
+     "ambiguous: 7 candidates"),
+    ("ambiguous", 1, "rotation not yet determined: std 9.1 deg > 2.5 deg with 1 candidate(s); waiting for more "
+     "motion", "rotation not yet known (1 candidate)"),
+    ("ambiguous", 1, "the motion carries no rotation information: relative displacements spread 0.01 m over the "
+     "window, below the odometry noise 0.05 m (a uniform translation); rotation std 40.0 deg, 1 candidate(s) found",
+     "rotation not observable: uniform translation (1 candidate)"),
+    ("ambiguous", 1, "one candidate fits but it matches none of the previous cycle's candidates",
+     "1 candidate, not yet confirmed"),
+    ("unresolved", 0, "no motion yet (largest displacement 0.00 m): ranges fix the shape only up to rotation",
+     "no motion yet: rotation and mirror free"),
+    ("unresolved", 0, "constellation incomplete: origin has full ranges to only 1 robot(s)",
+     "unresolved: no candidate yet"),
+])
+def test_cycle_state_names_the_two_non_unique_states_apart(status, n, message, expected):
+    from shoal.solve._result import cycle_state
+
+    assert cycle_state(status, n, message) == expected
+
+
+def test_cycle_estimate_state_is_cycle_state(data, run):
+    from shoal.solve._result import cycle_state
+
+    sol = run[1]
+    assert [c.state for c in sol.cycles] == [cycle_state(c.status, c.n_candidates, c.message) for c in sol.cycles]
+    assert sol.cycles[-1].state == "unique (committed)"
+
+
+def _overlap(a, b) -> bool:
+    return not (a.x1 <= b.x0 or b.x1 <= a.x0 or a.y1 <= b.y0 or b.y1 <= a.y0)
+
+
+def test_tracks_figure_labels_of_crowded_track_ends_do_not_overlap():
+    """Twelve tracks ending within a metre of each other: every id is drawn, no two labels overlap."""
+    from shoal.viz.figures import tracks_figure
+
+    rng = np.random.default_rng(0)
+    n, k = 12, 30
+    ends = rng.normal(0.0, 0.6, (n, 2)) + [40.0, 40.0]
+    starts = rng.uniform(-20, 20, (n, 2))
+    s = np.linspace(0, 1, k)[:, None, None]
+    P = starts[None] + s * (ends - starts)[None]                    # (k, n, 2) north, east
+    truth = Table({"t": np.repeat(np.arange(k, dtype=float), n), "id": np.tile(np.arange(1, n + 1), k),
+                   "north": P[..., 0].ravel(), "east": P[..., 1].ravel(), "down": np.zeros(n * k)})
+    fig = tracks_figure(truth, origin=1)
+    ax = fig.axes[0]
+    labels = [t for t in ax.texts if t.get_text().isdigit()]
+    assert sorted(int(t.get_text()) for t in labels) == list(range(1, n + 1))
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    from matplotlib.text import Text
+
+    boxes = [Text.get_window_extent(t, canvas.get_renderer()) for t in labels]   # the text, not its leader
+    clashes = [(labels[i].get_text(), labels[j].get_text()) for i in range(n) for j in range(i + 1, n)
+               if _overlap(boxes[i], boxes[j])]
+    assert clashes == []
+
+
+def test_write_report_draws_the_early_ghosts_when_given(run, tmp_path):
+    from shoal.viz.report import EARLY_GHOSTS_FILE, FIGURE_FILES, write_report
+
+    folder = _fresh_run(run, tmp_path)
+    page = write_report(folder, solution=run[1], early=run[1])
+    assert (folder / "report" / EARLY_GHOSTS_FILE).read_bytes()[:4] == b"\x89PNG"
+    text = page.read_text(encoding="utf-8")
+    assert 'id="figure-ghosts_heading"' in text
+    assert text.count('" src="data:image/png;base64,') == len(FIGURE_FILES) + 1
+    assert "First cycle" in text and "States before unique" in text

@@ -1,15 +1,56 @@
-"""The solver half of ``shoal demo``: solve the simulated log and score it against the truth.
+"""The solver half of ``shoal demo``: solve the simulated log, score it against the truth, report.
 
 ``shoal demo`` (``cli/data.py``) calls :func:`run` after writing the simulation
-run, when this module exists.
+run, then :func:`report`.
 """
 
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 import typer
+
+#: The demo solves this many first cycles heading-only (Method 2) to show the ghosts a swarm
+#: without speed logs sees (the whole log with Method 1 is unique from its first motion step).
+EARLY_CYCLES = 2
+
+
+def early_heartbeats(heartbeats, n_cycles: int = EARLY_CYCLES, period_s: float | None = None):
+    """The heartbeats of a log's first ``n_cycles`` cycles: those sent up to ``n_cycles`` periods after the first.
+
+    ``period_s``: the heartbeat cycle (s); default inferred from the log.
+    """
+    from shoal.solve.epochs import infer_cycle_period
+
+    hbs = list(heartbeats)
+    if not hbs:
+        return []
+    p = infer_cycle_period(hbs) if period_s is None else float(period_s)
+    t0 = min(h.t for h in hbs)
+    return [h for h in hbs if h.t <= t0 + n_cycles * p]
+
+
+def solve_early(heartbeats, n_cycles: int = EARLY_CYCLES):
+    """A heading-only (Method 2) solve of the first ``n_cycles`` cycles; None when it finds no cycle.
+
+    Compass heading and depth only, speeds ignored: the candidates (ghosts)
+    of a swarm without speed logs, before its motion rules them out.
+    """
+    from shoal.solve import solve
+
+    early = early_heartbeats(heartbeats, n_cycles)
+    if not early:
+        return None
+    sol = solve(early, method="heading")
+    return sol if sol.cycles else None
+
+
+def _state_line(sol) -> str:
+    """``first cycle (t = ... s): <state>`` of a solution (:func:`shoal.solve._result.cycle_state`)."""
+    first = sol.cycles[0]
+    return f"first cycle (t = {first.t:.1f} s): {first.state}"
 
 
 def run(res, out: Path, summary: dict):
@@ -37,5 +78,29 @@ def run(res, out: Path, summary: dict):
     t = [c.solve_time_s for c in sol.cycles]
     typer.echo(f"  solve (method speed): {len(sol.cycles)} cycles in {sum(t):.1f} s "
                f"({1e3 * sum(t) / max(len(t), 1):.0f} ms per cycle); wrote {est_path.name}, {cand_path.name}")
+    typer.echo(f"  {_state_line(sol)}")
     typer.echo(_summary(ev, est_path, summary["files"]["truth"], None))
     return sol
+
+
+def report(res, out: Path, sol) -> Path:
+    """The demo's report: the run's figures and page, plus the heading-only ghosts of the first cycles.
+
+    Prints the page's path, and one line for what is skipped when the
+    ``viz`` extra is missing.
+    """
+    from shoal.viz.report import viz_note, write_report
+
+    early = None
+    if sol is not None:
+        t0 = time.perf_counter()
+        early = solve_early(res.heartbeats)
+        if early is not None:
+            most = max(early.cycles, key=lambda c: c.n_candidates)
+            typer.echo(f"  without speed logs (Method 2, first {len(early.cycles)} cycles, "
+                       f"{time.perf_counter() - t0:.1f} s): cycle {most.cycle} (t = {most.t:.1f} s) "
+                       f"{most.state}")
+    page = write_report(out, solution=sol, early=early)
+    note = viz_note()
+    typer.echo(f"  report: {page}" + (f" ({note})" if note else ""))
+    return page

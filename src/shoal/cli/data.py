@@ -84,8 +84,6 @@ def demo(
     summary = write_run(res, out)
     _print_sim_summary(summary, out)
     from shoal.cli import _demo_pipeline
-    from shoal.viz.report import write_report
 
     sol = _demo_pipeline.run(res, out, summary)
-    page = write_report(out, solution=sol)
-    typer.echo(f"  report: {page}")
+    _demo_pipeline.report(res, out, sol)

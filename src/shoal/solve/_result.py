@@ -7,7 +7,65 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["CycleEstimate", "Solution"]
+__all__ = ["CycleEstimate", "Solution", "cycle_state"]
+
+
+def cycle_state(status: str, n_candidates: int, message: str = "") -> str:
+    """A cycle's state in words, for figures, reports and the terminal.
+
+    Two states are not unique and must not be confused: several discrete
+    candidates fit the data (``ambiguous: 3 candidates``), or one candidate
+    fits but its rotation (and mirror image) is not yet known because the
+    swarm has not moved enough (``rotation not yet known (1 candidate)``).
+    Both carry the status ``ambiguous``; the count and the solver's message
+    tell them apart.
+
+    Parameters
+    ----------
+    status : {"unique", "ambiguous", "unresolved"}
+        The cycle's status (:attr:`CycleEstimate.status`).
+    n_candidates : int
+        How many configurations fit (:attr:`CycleEstimate.n_candidates`).
+    message : str
+        The solver's reason (:attr:`CycleEstimate.message`).
+
+    Returns
+    -------
+    str
+        One of ``unique (committed)``, ``ambiguous: N candidates``,
+        ``rotation not yet known (1 candidate)``, ``rotation not observable:
+        uniform translation (1 candidate)``, ``1 candidate, not yet confirmed``,
+        ``no motion yet: rotation and mirror free``, ``unresolved`` (with the
+        reason when the message is short), or the status itself.
+
+    Examples
+    --------
+    >>> cycle_state("ambiguous", 3)
+    'ambiguous: 3 candidates'
+    >>> cycle_state("ambiguous", 1, "rotation not yet determined: std 9.1 deg > 2.5 deg with 1 candidate(s)")
+    'rotation not yet known (1 candidate)'
+    >>> cycle_state("unique", 1)
+    'unique (committed)'
+    """
+    n = int(n_candidates)
+    msg = message or ""
+    if status == "unique":
+        return "unique (committed)"
+    if status == "ambiguous":
+        if n > 1:
+            return f"ambiguous: {n} candidates"
+        if "uniform translation" in msg:
+            return "rotation not observable: uniform translation (1 candidate)"
+        if "rotation" in msg:
+            return "rotation not yet known (1 candidate)"
+        if n == 1:
+            return "1 candidate, not yet confirmed"
+        return "ambiguous"
+    if status == "unresolved":
+        if msg.startswith("no motion yet"):
+            return "no motion yet: rotation and mirror free"
+        return "unresolved: no candidate yet" if n == 0 else "unresolved"
+    return str(status)
 
 
 @dataclass(frozen=True)
@@ -91,6 +149,11 @@ class CycleEstimate:
     robot_flip_risk: np.ndarray | None = None
     robot_reason: tuple[str, ...] = ()
     range_scale: tuple[float, ...] = ()
+
+    @property
+    def state(self) -> str:
+        """This cycle's state in words (:func:`cycle_state`), e.g. ``ambiguous: 3 candidates``."""
+        return cycle_state(self.status, self.n_candidates, self.message)
 
 
 @dataclass(frozen=True)

@@ -30,6 +30,7 @@ __all__ = [
     "error_figure",
     "ghost_panel",
     "ghosts_figure",
+    "label_points",
     "save_png",
     "tracks_figure",
 ]
@@ -84,6 +85,98 @@ def _robot_colours(n: int) -> list:
     return [palette[i % len(palette)] for i in range(n)]
 
 
+def _densify(xy, step: int = 1):
+    """Every ``step``-th point of ``xy`` (shape (m, 2)); keeps the obstacle list of :func:`label_points` short."""
+    xy = np.asarray(xy, float).reshape(-1, 2)
+    return xy[::max(1, int(step))]
+
+
+def label_points(ax, xy, texts: Sequence[str], *, fontsize: float = 7.0, color: str = "#333333",
+                 leader_pt: float = 9.0, avoid=None) -> list:
+    """Label points so that no two labels overlap, nor a label a labelled point.
+
+    Each label is tried at growing offsets around its point (right, above,
+    left, below, the diagonals, out to 4 label heights) and put at the first
+    free one, the points taken from the most crowded first; a label placed
+    farther than ``leader_pt`` from its point gets a thin leader line.  The
+    axes' limits must be final (the function draws the figure once, without
+    rendering, to know them).
+
+    Parameters
+    ----------
+    ax : matplotlib Axes
+    xy : array_like, shape (n, 2)
+        The points, in data coordinates (x, y).
+    texts : sequence of str, length n
+    fontsize : float
+        Points.
+    color : str
+    leader_pt : float
+        Offsets longer than this (points) get a leader line.
+    avoid : array_like, shape (m, 2), optional
+        Further points (data coordinates) no label may cover, e.g. the ends
+        of the lines near the labelled points.
+
+    Returns
+    -------
+    list of Annotation
+        One per point, in the order given.
+    """
+    xy = np.asarray(xy, float).reshape(-1, 2)
+    if len(xy) == 0:
+        return []
+    fig = ax.figure
+    fig.draw_without_rendering()
+    pt = 72.0 / fig.dpi
+    P = ax.transData.transform(xy) * pt                       # the points, in points
+    h = 1.25 * fontsize
+    w = np.array([0.62 * fontsize * max(len(t), 1) + 2.0 for t in texts])
+    mark = 3.5                                                # half size of the marker at each point
+    boxes = [(p[0] - mark, p[1] - mark, p[0] + mark, p[1] + mark) for p in P]
+    if avoid is not None and len(avoid):
+        A = ax.transData.transform(np.asarray(avoid, float).reshape(-1, 2)) * pt
+        boxes += [(a[0] - 1.0, a[1] - 1.0, a[0] + 1.0, a[1] + 1.0) for a in A[np.all(np.isfinite(A), axis=1)]]
+    d = np.linalg.norm(P[:, None, :] - P[None, :, :], axis=-1)
+    crowd = np.sum(d < 4 * h, axis=1)
+    dirs = [(1, 0.2), (0, 1), (-1, 0.2), (0, -1), (1, 1), (-1, 1), (-1, -1), (1, -1)]
+    offsets = [None] * len(P)
+
+    def free(b):
+        return all(b[2] <= o[0] or b[0] >= o[2] or b[3] <= o[1] or b[1] >= o[3] for o in boxes)
+
+    for i in np.argsort(-crowd, kind="stable"):
+        px, py = P[i]
+        chosen = None
+        for r in (1.0, 2.0, 3.0, 4.0):
+            for dx, dy in dirs:
+                # box anchored on the side facing the point
+                ox, oy = dx * (mark + 1.5 + (r - 1) * h), dy * (mark + 1.0 + (r - 1) * h)
+                x0 = px + ox if dx > 0 else (px + ox - w[i] if dx < 0 else px - w[i] / 2)
+                y0 = py + oy if dy > 0 else (py + oy - h if dy < 0 else py - h / 2)
+                b = (x0, y0, x0 + w[i], y0 + h)
+                if free(b):
+                    chosen = b
+                    break
+            if chosen is not None:
+                break
+        if chosen is None:                                    # nowhere free: the first place, overlapping
+            chosen = (px + mark + 1.5, py - h / 2 + 0.2 * h, px + mark + 1.5 + w[i], py + h / 2 + 0.2 * h)
+        boxes.append(chosen)
+        offsets[i] = (chosen[0] - px, chosen[1] - py)
+    from matplotlib import patheffects
+
+    halo = [patheffects.withStroke(linewidth=2.2, foreground="white", alpha=0.9)]
+    out = []
+    for i, (t, (ox, oy)) in enumerate(zip(texts, offsets)):
+        far = np.hypot(ox + w[i] / 2, oy + h / 2) > leader_pt + max(w[i], h) / 2
+        out.append(ax.annotate(t, tuple(xy[i]), textcoords="offset points", xytext=(ox + 1.0, oy + 0.15 * h),
+                               ha="left", va="bottom", fontsize=fontsize, color=color, annotation_clip=False,
+                               path_effects=halo, zorder=6,
+                               arrowprops=dict(arrowstyle="-", lw=0.4, color="#888888", shrinkA=0, shrinkB=2)
+                               if far else None))
+    return out
+
+
 # -- tracks (the paper's figure 7) -------------------------------------------------
 
 
@@ -123,7 +216,7 @@ def tracks_figure(truth, estimate=None, *, origin: int | None = None, title: str
     cols = _robot_colours(len(ids))
     fig = _new_figure((8.0, 7.0))
     ax = fig.add_subplot()
-    starts, ends = [], []
+    starts, ends, tails = [], [], []
     for k, rid in enumerate(ids):
         sel = tid == rid
         order = np.argsort(tt[sel], kind="stable")
@@ -133,8 +226,7 @@ def tracks_figure(truth, estimate=None, *, origin: int | None = None, title: str
                 label=f"robot {int(rid)} (origin)" if rid == o else None)
         starts.append((e_[0], n_[0]))
         ends.append((e_[-1], n_[-1]))
-        ax.annotate(str(int(rid)), (e_[-1], n_[-1]), textcoords="offset points", xytext=(4, 3),
-                    fontsize=7, color="#333333")
+        tails.append(np.column_stack([e_, n_])[-max(2, len(e_) // 4):])   # the last quarter of the track
     starts, ends = np.array(starts), np.array(ends)
     ax.scatter(starts[:, 0], starts[:, 1], s=18, marker="o", facecolors="white", edgecolors="#555555",
                linewidths=0.8, zorder=3, label="start")
@@ -165,6 +257,8 @@ def tracks_figure(truth, estimate=None, *, origin: int | None = None, title: str
     ax.set_aspect("equal", adjustable="datalim")
     _label_axes(ax, "east (m)", "north (m)", title or "Tracks of every robot (cf. paper figure 7)", framealpha=0.8)
     fig.supxlabel(caption, fontsize=7, color="#444444")
+    label_points(ax, ends, [str(int(r)) for r in ids], fontsize=7.5, color="#222222",
+                 avoid=_densify(np.concatenate(tails), step=4))
     return fig
 
 
@@ -172,7 +266,8 @@ def tracks_figure(truth, estimate=None, *, origin: int | None = None, title: str
 
 
 def ghost_panel(ax, truth_rel, candidates, committed=None, *, ids=None, origin_index: int = 0,
-                status: str = "ambiguous", n_candidates: int | None = None, title: str | None = None):
+                status: str = "ambiguous", n_candidates: int | None = None, message: str = "",
+                title: str | None = None):
     """Draw one cycle's candidate configurations on ``ax``.
 
     Parameters
@@ -194,6 +289,9 @@ def ghost_panel(ax, truth_rel, candidates, committed=None, *, ids=None, origin_i
         The cycle's status.
     n_candidates : int, optional
         How many configurations fit (may exceed ``len(candidates)``).
+    message : str
+        The solver's reason for the status; with the status and the count it
+        names the state in the default title (:func:`shoal.solve._result.cycle_state`).
     title : str, optional
 
     Returns
@@ -203,6 +301,8 @@ def ghost_panel(ax, truth_rel, candidates, committed=None, *, ids=None, origin_i
         committed / best (bold red, or orange when not committed), the origin
         (green).
     """
+    from shoal.solve._result import cycle_state
+
     truth_rel = np.asarray(truth_rel, float)
     lines = []
     lines += ax.plot(truth_rel[:, 1], truth_rel[:, 0], linestyle="none", marker="o", ms=11,
@@ -227,7 +327,7 @@ def ghost_panel(ax, truth_rel, candidates, committed=None, *, ids=None, origin_i
                             fontsize=6, color="#555555")
     n = len(candidates) if n_candidates is None else int(n_candidates)
     shown = "" if n == len(candidates) else f", {len(candidates)} drawn"
-    ax.set_title(title or f"{status}: {n} candidate(s){shown}", fontsize=9)
+    ax.set_title(title or f"{cycle_state(status, n, message)}{shown}", fontsize=9)
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("east of origin (m)", fontsize=8)
     ax.set_ylabel("north of origin (m)", fontsize=8)
@@ -262,7 +362,8 @@ def choose_ghost_cycles(status: Sequence[str], n_candidates: Sequence[int], *, m
 
 
 def ghosts_figure(times_s, truth_rel, candidates, committed, status, n_candidates, *, ids=None,
-                  origin_index: int = 0, cycles: Sequence[int] | None = None, max_panels: int = 4):
+                  origin_index: int = 0, cycles: Sequence[int] | None = None, max_panels: int = 4,
+                  messages: Sequence[str] | None = None, title: str | None = None):
     """Candidate ghosts at chosen cycles, and the survivor (paper figures 5, 6 and 8).
 
     Parameters
@@ -282,12 +383,19 @@ def ghosts_figure(times_s, truth_rel, candidates, committed, status, n_candidate
     cycles : sequence of int, optional
         Which cycles to draw (default :func:`choose_ghost_cycles`).
     max_panels : int
+    messages : sequence of str, shape (n_cycles,), optional
+        The solver's message of each cycle (names the state in the panel titles).
+    title : str, optional
+        The figure's title.
 
     Returns
     -------
     Figure
-        One axes per chosen cycle, each drawn by :func:`ghost_panel`.
+        One axes per chosen cycle, each drawn by :func:`ghost_panel` and
+        titled ``cycle k, t = ... s: <state>`` (:func:`shoal.solve._result.cycle_state`).
     """
+    from shoal.solve._result import cycle_state
+
     times_s = np.asarray(times_s, float)
     if len(times_s) == 0:
         raise ValueError("no cycles to draw")
@@ -301,14 +409,15 @@ def ghosts_figure(times_s, truth_rel, candidates, committed, status, n_candidate
     fig = _new_figure((4.6 * ncol, 4.4 * nrow))
     axes = fig.subplots(nrow, ncol, squeeze=False).ravel()
     for ax, k in zip(axes, cycles):
+        msg = "" if messages is None else str(messages[k])
         ghost_panel(ax, truth_rel[k], candidates[k], committed[k], ids=ids, origin_index=origin_index,
-                    status=str(status[k]), n_candidates=int(n_candidates[k]),
-                    title=f"cycle {k}, t = {times_s[k]:.1f} s: {status[k]}, {int(n_candidates[k])} candidate(s)"
+                    status=str(status[k]), n_candidates=int(n_candidates[k]), message=msg,
+                    title=f"cycle {k}, t = {times_s[k]:.1f} s: {cycle_state(str(status[k]), int(n_candidates[k]), msg)}"
                     + ("" if len(candidates[k]) == int(n_candidates[k]) else f" ({len(candidates[k])} drawn)"))
     for ax in axes[npan:]:
         ax.set_visible(False)
     axes[0].legend(loc="best", fontsize=7, framealpha=0.8)
-    fig.suptitle("Candidate configurations (blue ghosts) and the survivor (red); truth grey, origin green",
+    fig.suptitle(title or "Candidate configurations (blue ghosts) and the survivor (red); truth grey, origin green",
                  fontsize=10)
     return fig
 
@@ -415,32 +524,54 @@ def error_figure(times_s, rmse_committed_m, bound_m=None, *, rmse_all_m=None, fi
 # -- candidate count over time ------------------------------------------------------
 
 
-def candidate_count_figure(times_s, n_candidates, status):
-    """How many configurations fit the data at each cycle, coloured by status.
+def candidate_count_figure(times_s, n_candidates, status, messages=None):
+    """How many configurations fit the data at each cycle, coloured by the cycle's state.
 
     Parameters
     ----------
     times_s : ndarray, shape (n_cycles,)
     n_candidates : ndarray of int, shape (n_cycles,)
     status : sequence of str, shape (n_cycles,)
+    messages : sequence of str, shape (n_cycles,), optional
+        The solver's message of each cycle: with it the two non-unique states
+        are told apart (several candidates, or one whose rotation is not yet
+        known; :func:`shoal.solve._result.cycle_state`).
 
     Returns
     -------
     Figure
-        One step line (grey) and one scatter collection per status present.
-        The y axis is logarithmic when the count exceeds 10.
+        One step line (grey) and one scatter collection per state present
+        (``ambiguous: N candidates`` pooled as ``ambiguous: several
+        candidates``), in the order unresolved, one candidate not yet
+        committed, several candidates, unique.  The y axis is logarithmic
+        when the count exceeds 10.
     """
+    from shoal.solve._result import cycle_state
+
     t = np.asarray(times_s, float)
     nc = np.asarray(n_candidates, float)
     st = np.asarray(status).astype(str)
+    msgs = [""] * len(st) if messages is None else [str(m) for m in messages]
+    kinds = []
+    for s_, n_, m_ in zip(st, nc, msgs):
+        label = cycle_state(s_, int(n_), m_)
+        kinds.append("ambiguous: several candidates" if label.startswith("ambiguous:") else label)
+    kinds = np.array(kinds, dtype=object)
     fig = _new_figure((8.0, 3.2))
     ax = fig.add_subplot()
     ax.step(t, nc, where="mid", color="#bbbbbb", lw=1.0)
-    for s in ("unresolved", "ambiguous", "unique"):
-        m = st == s
-        if m.any():
-            ax.scatter(t[m], nc[m], s=28, color=STATUS_COLOURS[s], label=s, zorder=3, edgecolors="black",
-                       linewidths=0.4)
+
+    def rank(kind):
+        s_ = st[np.flatnonzero(kinds == kind)[0]]
+        return {"unresolved": 0, "ambiguous": 2 if kind.startswith("ambiguous:") else 1, "unique": 3}.get(s_, 0)
+
+    for kind in sorted(set(kinds), key=rank):
+        m = kinds == kind
+        colour = STATUS_COLOURS.get(st[m][0], STATUS_COLOURS["unresolved"])
+        several = kind.startswith("ambiguous:") or st[m][0] == "unique"
+        ax.scatter(t[m], nc[m], s=28, marker="o", facecolors=colour if several else "white",
+                   edgecolors=colour if not several else "black", linewidths=0.4 if several else 1.4,
+                   label=kind, zorder=3)
     if nc.size and np.nanmax(nc) > 10:
         from matplotlib.ticker import FuncFormatter
 

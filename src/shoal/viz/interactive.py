@@ -53,8 +53,11 @@ def _frame_traces(data, k: int) -> list[dict]:
 
 
 def _title(data, k: int) -> str:
-    return (f"cycle {k}, t = {data.times_s[k]:.1f} s: <b>{data.status[k]}</b>, "
-            f"{int(data.n_candidates[k])} candidate(s)")
+    from shoal.solve._result import cycle_state
+
+    msg = data.messages[k] if k < len(data.messages) else ""
+    return (f"cycle {k}, t = {data.times_s[k]:.1f} s: "
+            f"<b>{cycle_state(str(data.status[k]), int(data.n_candidates[k]), msg)}</b>")
 
 
 def slider_figure(data, *, height: int = 640):

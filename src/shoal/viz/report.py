@@ -30,11 +30,13 @@ import numpy as np
 
 from shoal.errors import ShoalError
 
-__all__ = ["FIGURE_FILES", "ReportError", "write_report"]
+__all__ = ["EARLY_GHOSTS_FILE", "FIGURE_FILES", "ReportError", "early_ghosts_figure", "viz_note", "write_report"]
 
 #: The PNGs the report writes, by figure name.
 FIGURE_FILES = {"tracks": "tracks.png", "ghosts": "ghosts.png", "error": "error.png",
                 "candidates": "candidates.png"}
+#: The PNG of the heading-only ghosts of the first cycles (``early=`` of :func:`write_report`).
+EARLY_GHOSTS_FILE = "ghosts_heading.png"
 #: Range noise assumed for the bound when the run has no readable scenario (m).
 DEFAULT_SIGMA_R_M = 0.1
 
@@ -51,13 +53,28 @@ class ReportError(ShoalError):
         super().__init__(f"{self.path}: {message}" if self.path else message)
 
 
-def _need_viz():
+def _installed(module: str) -> bool:
+    import importlib.util
+
     try:
-        import matplotlib  # noqa: F401
-        import plotly  # noqa: F401
-    except ImportError as exc:
-        raise ReportError(f"shoal report needs matplotlib and plotly ({exc.name} is not installed): "
-                          "pip install 'shoal[viz]'") from None
+        return importlib.util.find_spec(module) is not None
+    except (ImportError, ValueError):
+        return False
+
+
+def viz_note() -> str | None:
+    """One line saying which parts of the report are skipped for want of the ``viz`` extra; None when none is.
+
+    Without matplotlib the PNG figures are skipped, without plotly the
+    interactive view; the page with the table of figures of merit is always
+    written.
+    """
+    skipped = []
+    if not _installed("matplotlib"):
+        skipped.append("figures skipped (matplotlib is not installed)")
+    if not _installed("plotly"):
+        skipped.append("interactive view skipped (plotly is not installed)")
+    return "; ".join(skipped) + ": pip install 'shoal[viz]'" if skipped else None
 
 
 def _check_run_dir(run_dir: Path) -> None:
@@ -158,7 +175,12 @@ def _fmt(v, unit: str = "", digits: int = 3) -> str:
 
 def _figures_rows(ev, data, bound_note: str | None, method: str) -> list[tuple[str, str, str]]:
     """(figure, value, how to read it) for the page's table."""
+    from shoal.solve._result import cycle_state
+
     nc = data.n_candidates
+    states = [cycle_state(s, n, m) for s, n, m in zip(data.status, nc, data.messages)]
+    not_unique = sorted({x for x in states if not x.startswith("unique")},
+                        key=lambda x: (not x.startswith("ambiguous:"), x))
     rows = [
         ("Method", html.escape(method or "?"), "solver method (speed = Method 1, paper section 8)"),
         ("Robots, cycles", f"{len(data.ids)}, {len(data.times_s)}", f"origin robot {data.origin}"),
@@ -174,6 +196,10 @@ def _figures_rows(ev, data, bound_note: str | None, method: str) -> list[tuple[s
         ("Committed", _fmt(100 * ev.committed_fraction, " %", 1), "fraction of robot-cycles committed"),
         ("Candidates per cycle", f"first {int(nc[0])}, max {int(nc.max())}, last {int(nc[-1])}" if len(nc) else "–",
          "configurations that fit the data"),
+        ("First cycle", html.escape(states[0]) if states else "–",
+         "the state before the swarm has moved much"),
+        ("States before unique", html.escape(", ".join(not_unique)) if not_unique else "–",
+         "several candidates fit (ambiguous), or one does but its rotation / mirror is not yet known"),
     ]
     if ev.crlb_m is not None:
         rows.append(("Cramér–Rao bound", _fmt(ev.crlb_m, " m"), html.escape(bound_note or "")))
@@ -197,35 +223,71 @@ figcaption { font-size: 0.88em; color: #444; max-width: 60em; }
 """
 
 
-def _html_page(*, title: str, meta: str, rows, plot_div: str, figures: list[tuple[str, str, str, str]]) -> str:
+def _html_page(*, title: str, meta: str, rows, plot_div: str, figures: list[tuple[str, str, str, str]],
+               note: str | None = None) -> str:
     trs = "\n".join(f'<tr><th>{a}</th><td class="v">{b}</td><td class="n">{c}</td></tr>' for a, b, c in rows)
     figs = "\n".join(
         f'<h2>{html.escape(h)}</h2>\n<figure id="figure-{name}"><img id="img-{name}" alt="{html.escape(h)}" '
         f'src="{uri}">\n<figcaption>{cap}</figcaption></figure>'
         for name, h, uri, cap in figures)
+    note_p = f'<p class="meta" id="viz-note">{html.escape(note)}</p>' if note else ""
+    view = (f"""<h2>Interactive view: candidates, reported configuration and truth at each cycle</h2>
+<p class="meta">Positions relative to the origin robot (green star), metres: east to the right, north up.
+Grey: truth; faint blue: every candidate configuration that fits the data; red: the committed configuration
+(orange: the best candidate while still ambiguous). Move the slider (cycle time, s) or press Play.</p>
+{plot_div}""" if plot_div else "")
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><title>{html.escape(title)}</title>
 <meta name="viewport" content="width=device-width, initial-scale=1"><style>{_CSS}</style></head>
 <body>
 <h1>{html.escape(title)}</h1>
 <p class="meta">{meta}</p>
+{note_p}
 <h2>Figures</h2>
 <table class="figures" id="figures-table">
 {trs}
 </table>
-<h2>Interactive view: candidates, reported configuration and truth at each cycle</h2>
-<p class="meta">Positions relative to the origin robot (green star), metres: east to the right, north up.
-Grey: truth; faint blue: every candidate configuration that fits the data; red: the committed configuration
-(orange: the best candidate while still ambiguous). Move the slider (cycle time, s) or press Play.</p>
-{plot_div}
+{view}
 {figs}
 </body></html>
 """
 
 
+def early_ghosts_figure(early, truth, *, max_panels: int = 2):
+    """The ghost panels of a heading-only solve of a log's first cycles.
+
+    Parameters
+    ----------
+    early : Solution
+        E.g. ``solve(first_cycles, method="heading")``.
+    truth : Table or mapping
+        Truth table (``t, id, north, east``), absolute NED metres.
+    max_panels : int
+        The cycle with the most candidates first, then the first unique one.
+
+    Returns
+    -------
+    Figure
+        :func:`shoal.viz.figures.ghosts_figure` of the chosen cycles.
+    """
+    from shoal.viz import _data, figures as F
+
+    d = _data.from_solution(early, truth)
+    nc = np.asarray(d.n_candidates, int)
+    most = int(np.argmax(nc)) if len(nc) else 0
+    cycles = [most]
+    fu = d.first_unique
+    if fu is not None and fu != most and max_panels > 1:
+        cycles.append(fu)
+    return F.ghosts_figure(d.times_s, d.truth_rel, d.candidates, d.positions, d.status, d.n_candidates,
+                           ids=d.ids, origin_index=d.origin_index, cycles=sorted(cycles), messages=d.messages,
+                           title="Without speed logs (Method 2, compass only): the candidate ghosts (blue) of "
+                                 "the first cycles; truth grey, origin green")
+
+
 def write_report(run_dir: str | os.PathLike, solution=None, out: str | os.PathLike | None = None, *,
                  method: str = "auto", sigma_r_m: float | None = None, wrong_threshold_m: float = 1.0,
-                 heartbeats=None) -> Path:
+                 heartbeats=None, early=None) -> Path:
     """Write the figures and the HTML page of a run; return the page's path.
 
     Parameters
@@ -252,17 +314,23 @@ def write_report(run_dir: str | os.PathLike, solution=None, out: str | os.PathLi
         The run's log when already read (``shoal report --skip-bad`` passes
         the lines it kept); default: ``run_dir/heartbeats.jsonl``, read
         strictly (the first malformed line is an error).
+    early : Solution, optional
+        A heading-only (Method 2) solve of the log's first cycles
+        (``shoal demo`` passes one): drawn as one more figure,
+        ``ghosts_heading.png``, the candidate ghosts a swarm without speed
+        logs sees before it has moved enough.
 
     Returns
     -------
     Path
-        ``out/report.html``.
+        ``out/report.html``.  Without matplotlib the PNG figures are left
+        out, without plotly the interactive view; the page says so
+        (:func:`viz_note`).
 
     Raises
     ------
     ReportError
-        Missing or invalid run folder, matplotlib/plotly not installed, or the
-        log cannot be solved.
+        Missing or invalid run folder, or the log cannot be solved.
     LogFormatError
         A malformed log, table or candidates file.
     """
@@ -270,11 +338,11 @@ def write_report(run_dir: str | os.PathLike, solution=None, out: str | os.PathLi
     from shoal.io.log import read_log
     from shoal.io.tables import Table, read_truth, write_estimate
     from shoal.viz import _data, figures as F
-    from shoal.viz.interactive import slider_figure
 
     run = Path(run_dir)
     _check_run_dir(run)
-    _need_viz()
+    note = viz_note()
+    have_mpl, have_plotly = _installed("matplotlib"), _installed("plotly")
     out_dir = run / "report" if out is None else Path(out)
     meta = _run_summary(run / "summary.json")    # before any work: a malformed one fails fast
     sig, sig_src = (float(sigma_r_m), "given") if sigma_r_m is not None else _scenario_info(run)
@@ -336,34 +404,27 @@ def write_report(run_dir: str | os.PathLike, solution=None, out: str | os.PathLi
                   outside="drop")
 
     out_dir.mkdir(parents=True, exist_ok=True)
-    oi = data.origin_index
-    rc, ra, bc = F.cycle_errors(data.positions, data.truth_rel, data.robot_status, origin_index=oi,
-                                bound_m=bound_cycle)
-    fu = data.first_unique
-    figs = {
-        "tracks": F.tracks_figure(truth, estimate, origin=data.origin),
-        "ghosts": F.ghosts_figure(data.times_s, data.truth_rel, data.candidates, data.positions, data.status,
-                                  data.n_candidates, ids=data.ids, origin_index=oi),
-        "error": F.error_figure(data.times_s, rc, None if bound_cycle is None else bc, rmse_all_m=ra,
-                                first_unique_s=None if fu is None else float(data.times_s[fu])),
-        "candidates": F.candidate_count_figure(data.times_s, data.n_candidates, data.status),
-    }
-    paths = {}
-    for name, fig in figs.items():
-        paths[name] = out_dir / FIGURE_FILES[name]
-        F.save_png(fig, paths[name])
     o = data.origin
     captions = {
         "tracks": ("Tracks (cf. paper figure 7)",
                    "Lines: every robot's true track, absolute NED metres (east right, north up); circle = start, "
-                   f"square = end; green, thick: the origin robot {o}. Dots: the committed estimate, which is "
-                   f"relative to robot {o}: it is drawn by adding robot {o}'s <em>true</em> position at each t, "
-                   "so it shows the shape the solver found, not an absolute fix. Hollow orange: rows not committed."),
+                   f"square = end, labelled with the robot's id; green, thick: the origin robot {o}. Dots: the "
+                   f"committed estimate, which is relative to robot {o}: it is drawn by adding robot {o}'s "
+                   "<em>true</em> position at each t, so it shows the shape the solver found, not an absolute fix. "
+                   "Hollow orange: rows not committed."),
         "ghosts": ("Candidate ghosts and the survivor (cf. paper figures 5, 6 and 8)",
                    "Each panel is one cycle, positions relative to the origin (green star) in metres. Grey: truth; "
                    "faint blue: every candidate configuration that fits the ranges so far (the ghosts); red: the "
-                   "committed configuration, orange while the solver still has several. Panels: the first cycle, "
-                   "where the candidate count or status changes, and the first unique cycle."),
+                   "committed configuration, orange while not committed. The panel title names the state: "
+                   "<em>ambiguous: N candidates</em> (several configurations fit) or <em>rotation not yet known "
+                   "(1 candidate)</em> (one fits, but the swarm has not moved enough to fix its rotation and "
+                   "mirror image). Panels: the first cycle, where the candidate count or state changes, and the "
+                   "first unique cycle."),
+        "ghosts_heading": ("Without speed logs: the ghosts of the first cycles (Method 2, compass only)",
+                           "The same log's first cycles solved with compass heading and depth only, as a swarm "
+                           "without speed logs would (paper section 9): ranges and headings alone leave several "
+                           "mirror and rotation candidates (faint blue) until the motion rules them out. "
+                           "With speed logs (Method 1, the figures above) the first motion step decides."),
         "error": ("Error over time, with its Cramér–Rao bound",
                   "Red: RMS horizontal error of the committed robots at each cycle (origin excluded), metres, "
                   "truth interpolated at the cycle time and made relative to the origin. Dashed: the RMS "
@@ -371,11 +432,40 @@ def write_report(run_dir: str | os.PathLike, solution=None, out: str | os.PathLi
                   "every placed robot, committed or not. An error near the bound is as good as the data allow."),
         "candidates": ("Candidate count over time",
                        "How many configurations fit the data at each cycle (log scale above 10), coloured by the "
-                       "cycle's status: green unique (committed), orange ambiguous, grey unresolved."),
+                       "cycle's state: green unique (committed), orange filled <em>ambiguous: several "
+                       "candidates</em>, orange hollow one candidate not yet committed (e.g. <em>rotation not yet "
+                       "known</em>), grey unresolved."),
     }
-    plot = slider_figure(data)
-    plot_div = plot.to_html(full_html=False, include_plotlyjs=True, div_id="shoal-view", auto_play=False,
-                            config={"responsive": True, "displaylogo": False})
+    figure_files = dict(FIGURE_FILES)
+    if early is not None:
+        figure_files["ghosts_heading"] = EARLY_GHOSTS_FILE
+    paths = {}
+    if have_mpl:
+        oi = data.origin_index
+        rc, ra, bc = F.cycle_errors(data.positions, data.truth_rel, data.robot_status, origin_index=oi,
+                                    bound_m=bound_cycle)
+        fu = data.first_unique
+        makers = {
+            "tracks": lambda: F.tracks_figure(truth, estimate, origin=data.origin),
+            "ghosts": lambda: F.ghosts_figure(data.times_s, data.truth_rel, data.candidates, data.positions,
+                                              data.status, data.n_candidates, ids=data.ids, origin_index=oi,
+                                              messages=data.messages),
+            "ghosts_heading": lambda: early_ghosts_figure(early, truth),
+            "error": lambda: F.error_figure(data.times_s, rc, None if bound_cycle is None else bc, rmse_all_m=ra,
+                                            first_unique_s=None if fu is None else float(data.times_s[fu])),
+            "candidates": lambda: F.candidate_count_figure(data.times_s, data.n_candidates, data.status,
+                                                           data.messages),
+        }
+        for name in figure_files:
+            paths[name] = out_dir / figure_files[name]
+            F.save_png(makers[name](), paths[name])
+    plot_div = ""
+    if have_plotly:
+        from shoal.viz.interactive import slider_figure
+
+        plot = slider_figure(data)
+        plot_div = plot.to_html(full_html=False, include_plotlyjs=True, div_id="shoal-view", auto_play=False,
+                                config={"responsive": True, "displaylogo": False})
     meta_line = (f"Run folder <code>{html.escape(str(run))}</code>; {len(data.ids)} robots, "
                  f"{len(data.times_s)} cycles; estimate: {html.escape(source)}"
                  + (f"; seed {html.escape(str(meta.get('seed')))}" if isinstance(meta, dict) and "seed" in meta
@@ -385,7 +475,7 @@ def write_report(run_dir: str | os.PathLike, solution=None, out: str | os.PathLi
     page = _html_page(title=f"shoal report: {run.resolve().name}", meta=meta_line,
                       rows=_figures_rows(ev, data, bound_note, method_name), plot_div=plot_div,
                       figures=[(name, captions[name][0], _png_uri(paths[name]), captions[name][1])
-                               for name in FIGURE_FILES])
+                               for name in figure_files if name in paths], note=note)
     page_path = out_dir / "report.html"
     page_path.write_text(page, encoding="utf-8")
     return page_path
