@@ -169,6 +169,27 @@ def test_plots_are_written(sweep_file, tmp_path):
         assert f.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and f.stat().st_size > 5000
 
 
+@pytest.mark.parametrize("key, label", [
+    ("acoustics.range_noise_m", "Gaussian range noise, std (m)"),
+    ("motion.cruise_speed_mps", "Mean cruise speed (m/s)"),
+    ("swarm.n_robots", "Number of robots"),
+    ("acoustics.no_such_m", "acoustics.no_such_m"),
+])
+def test_study_plots_name_the_parameter_in_words_with_its_unit(key, label):
+    from shoal.eval.study import parameter_label
+
+    assert parameter_label(key) == label
+
+
+def test_study_plots_name_the_methods():
+    from shoal.eval.study import method_label
+
+    assert method_label("speed") == "Method 1 (speed log)"
+    assert method_label("heading") == "Method 2 (compass only)"
+    assert method_label("factor_graph").endswith("(peer)")
+    assert method_label("made_up") == "made_up"
+
+
 def test_example_sweep_is_valid():
     root = Path(__file__).resolve().parents[1]
     sw = load_sweep(root / "examples" / "sweeps" / "range_noise.toml")

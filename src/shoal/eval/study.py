@@ -45,7 +45,7 @@ from typing import Any, Sequence
 
 from shoal.errors import ConfigError
 
-__all__ = ["PLOT_METRICS", "Cell", "StudyResult", "Sweep", "load_sweep", "plot_study", "run_cell", "run_study", "summarise"]
+__all__ = ["METHOD_LABELS", "PLOT_METRICS", "Cell", "StudyResult", "Sweep", "load_sweep", "method_label", "parameter_label", "plot_study", "run_cell", "run_study", "summarise"]
 
 _SWEEP_KEYS = {"methods", "seeds", "bound", "wrong_threshold_m", "base", "first_seed"}
 
@@ -478,10 +478,54 @@ def summarise(results_path: str | os.PathLike, by: Sequence[str] | None = None) 
     return "\n".join([fmt(head), fmt(["-" * w for w in widths])] + [fmt(b) for b in body])
 
 
-#: What the study plots show, per grid parameter: (column, axis label).
-PLOT_METRICS = (("rmse_m", "RMSE of committed positions (m)"),
-                ("cycles_to_unique", "cycles to a unique configuration"),
-                ("wrong_commit_rate", "wrong-commit rate"))
+#: What the study plots show, per grid parameter: (column, axis label, title).
+PLOT_METRICS = (("rmse_m", "RMSE of committed positions (m)", "Error of the committed positions"),
+                ("cycles_to_unique", "cycles to a unique configuration", "Cycles until the configuration is unique"),
+                ("wrong_commit_rate", "wrong-commit rate (fraction of committed rows)", "Wrong commits"))
+
+#: How the study plots name each method in their legends.
+METHOD_LABELS = {
+    "speed": "Method 1 (speed log)",
+    "heading": "Method 2 (compass only)",
+    "auto": "auto (Method 1 with speeds, else 2)",
+    "classical_mds": "classical MDS (peer)",
+    "smacof": "SMACOF (peer)",
+    "sdp": "SDP relaxation (peer)",
+    "factor_graph": "factor graph, GTSAM (peer)",
+}
+
+
+def parameter_label(key: str) -> str:
+    """A grid parameter's name in words, with its unit: the scenario field's description.
+
+    ``"acoustics.range_noise_m"`` -> ``"Gaussian range noise, std (m)"``; a key
+    the scenario does not describe is returned as it is.
+
+    Examples
+    --------
+    >>> parameter_label("swarm.n_robots")
+    'Number of robots'
+    >>> parameter_label("no.such_key")
+    'no.such_key'
+    """
+    from shoal.sim.scenario import Scenario
+
+    model, info = Scenario, None
+    for part in key.split("."):
+        fields = getattr(model, "model_fields", None)
+        if not fields or part not in fields:
+            return key
+        info = fields[part]
+        model = info.annotation
+    desc = getattr(info, "description", None) if info is not None else None
+    if not desc:
+        return key
+    return desc[0].upper() + desc[1:]
+
+
+def method_label(name: str) -> str:
+    """A method's name for a legend (:data:`METHOD_LABELS`; the name itself when not listed)."""
+    return METHOD_LABELS.get(name, name)
 
 
 def plot_study(results_path: str | os.PathLike, out_dir: str | os.PathLike) -> list[Path]:
@@ -490,7 +534,9 @@ def plot_study(results_path: str | os.PathLike, out_dir: str | os.PathLike) -> l
     For every grid parameter with more than one value and every metric of
     :data:`PLOT_METRICS`, the mean over seeds (line) and each seed (dots),
     the other parameters pooled; the RMSE figure also draws the mean
-    Cramer-Rao bound (dashed) where the study computed it.  Needs matplotlib.
+    Cramer-Rao bound (dashed) where the study computed it.  The x axis is
+    the parameter in words with its unit (:func:`parameter_label`), the
+    legend names the method (:func:`method_label`).  Needs matplotlib.
 
     Returns
     -------
@@ -509,13 +555,15 @@ def plot_study(results_path: str | os.PathLike, out_dir: str | os.PathLike) -> l
     fixed = {"cell", "method", "seed", "status", "rmse_m", "p95_m", "wrong_commit_rate", "committed_fraction",
              "cycles_to_unique", "time_to_unique_s", "crlb_m", "rmse_to_crlb", "solve_time_s", "n_cycles"}
     params = [k for k in (rows[0] if rows else {}) if k not in fixed]
+    n_seeds = len({r["seed"] for r in rows})
     written = []
     for p in params:
         xs = sorted({r[p] for r in rows if r[p] is not None})
         if len(xs) < 2 or not all(isinstance(x, (int, float)) for x in xs):
             continue
-        for metric, label in PLOT_METRICS:
-            fig, ax = plt.subplots(figsize=(6, 4), dpi=110)
+        xlabel = parameter_label(p)
+        for metric, label, title in PLOT_METRICS:
+            fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=110)
             drew = False
             for m in sorted({r["method"] for r in rows}):
                 pts = [(r[p], r[metric]) for r in rows if r["method"] == m and r[metric] is not None]
@@ -524,7 +572,8 @@ def plot_study(results_path: str | os.PathLike, out_dir: str | os.PathLike) -> l
                 drew = True
                 means = [(x, sum(b for a, b in pts if a == x) / max(1, sum(1 for a, _ in pts if a == x)))
                          for x in xs if any(a == x for a, _ in pts)]
-                (ln,) = ax.plot([a for a, _ in means], [b for _, b in means], marker="o", label=f"{m} (mean)")
+                (ln,) = ax.plot([a for a, _ in means], [b for _, b in means], marker="o",
+                                label=f"{method_label(m)}, mean over seeds")
                 ax.scatter([a for a, _ in pts], [b for _, b in pts], s=12, alpha=0.4, color=ln.get_color())
                 if metric == "rmse_m":
                     cb = [(x, [r["crlb_m"] for r in rows if r["method"] == m and r[p] == x and r["crlb_m"]])
@@ -532,14 +581,19 @@ def plot_study(results_path: str | os.PathLike, out_dir: str | os.PathLike) -> l
                     cb = [(x, sum(v) / len(v)) for x, v in cb if v]
                     if cb:
                         ax.plot([a for a, _ in cb], [b for _, b in cb], ls="--", color=ln.get_color(),
-                                label=f"{m}: Cramer-Rao bound")
+                                label=f"{method_label(m)}: Cramer-Rao bound")
             if not drew:
                 plt.close(fig)
                 continue
-            ax.set_xlabel(p)
+            ax.set_xlabel(xlabel)
             ax.set_ylabel(label)
+            if metric == "cycles_to_unique":
+                ax.yaxis.get_major_locator().set_params(integer=True)
+            ax.set_title(f"{title} vs {xlabel}\n"
+                         f"(dots: each of {n_seeds} seed{'s' if n_seeds != 1 else ''}; other parameters pooled)",
+                         fontsize=9.5)
             ax.grid(alpha=0.3)
-            ax.legend(fontsize=8)
+            ax.legend(fontsize=7.5)
             fig.tight_layout()
             f = out / f"{p}__{metric}.png"
             fig.savefig(f)
