@@ -102,5 +102,7 @@ def report(res, out: Path, sol) -> Path:
                        f"{most.state}")
     page = write_report(out, solution=sol, early=early)
     note = viz_note()
-    typer.echo(f"  report: {page}" + (f" ({note})" if note else ""))
+    typer.echo(f"  report: {page}")
+    if note:
+        typer.echo(f"  note: {note}")
     return page

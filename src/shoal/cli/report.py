@@ -30,8 +30,10 @@ def report(
     (and writes them there). Positions: NED metres, relative to the origin robot.
     A malformed file of the run folder stops it (file, line, field); for the
     log, --skip-bad leaves bad lines out instead (counted, --rejects).
+    Without matplotlib (plotly) the figures (the interactive view) are
+    skipped, with a one-line note on stderr: pip install 'shoal[viz]'.
     """
-    from shoal.viz.report import write_report
+    from shoal.viz.report import viz_note, write_report
 
     hbs = None
     log = run_dir / "heartbeats.jsonl"
@@ -42,3 +44,6 @@ def report(
     page = write_report(run_dir, out=out, method=method, sigma_r_m=sigma_r, wrong_threshold_m=threshold,
                         heartbeats=hbs)
     typer.echo(str(page))
+    note = viz_note()
+    if note:
+        typer.echo(f"shoal report: note: {note}", err=True)

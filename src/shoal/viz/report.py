@@ -69,12 +69,14 @@ def viz_note() -> str | None:
     interactive view; the page with the table of figures of merit is always
     written.
     """
-    skipped = []
-    if not _installed("matplotlib"):
-        skipped.append("figures skipped (matplotlib is not installed)")
-    if not _installed("plotly"):
-        skipped.append("interactive view skipped (plotly is not installed)")
-    return "; ".join(skipped) + ": pip install 'shoal[viz]'" if skipped else None
+    parts = [(what, mod) for what, mod in (("figures", "matplotlib"), ("interactive view", "plotly"))
+             if not _installed(mod)]
+    if not parts:
+        return None
+    what = " and ".join(w for w, _ in parts)
+    mods = " and ".join(m for _, m in parts)
+    return (f"{what} skipped: {mods} {'is' if len(parts) == 1 else 'are'} not installed "
+            "(pip install 'shoal[viz]')")
 
 
 def _check_run_dir(run_dir: Path) -> None:
@@ -437,8 +439,12 @@ def write_report(run_dir: str | os.PathLike, solution=None, out: str | os.PathLi
                        "known</em>), grey unresolved."),
     }
     figure_files = dict(FIGURE_FILES)
-    if early is not None:
+    if early is not None and early.cycles:
         figure_files["ghosts_heading"] = EARLY_GHOSTS_FILE
+        most = max(early.cycles, key=lambda c: c.n_candidates)
+        name, cap = captions["ghosts_heading"]
+        captions["ghosts_heading"] = (name, cap + f' <span id="early-state">Here: cycle {most.cycle} '
+                                      f"(t = {most.t:.1f} s), {html.escape(most.state)}.</span>")
     paths = {}
     if have_mpl:
         oi = data.origin_index

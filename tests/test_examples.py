@@ -1,0 +1,96 @@
+"""Every script in examples/ runs, on a small swarm, and does what its story says."""
+
+from __future__ import annotations
+
+import importlib.util
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import shoal
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+#: Committed positions of these small runs are within this of the truth (m); the solver gets ~0.1-0.3 m.
+RMSE_OK_M = 0.6
+
+
+def _load(name: str):
+    """The example module ``examples/<name>.py`` (examples/ is not a package)."""
+    spec = importlib.util.spec_from_file_location(f"example_{name}", EXAMPLES / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _steps(text: str) -> list[int]:
+    return [int(m) for m in re.findall(r"^(\d+)\. ", text, flags=re.M)]
+
+
+def test_every_example_script_has_main_and_a_test_here():
+    """An example without a smoke test rots: each examples/*.py has main() and is named in this file."""
+    this = Path(__file__).read_text(encoding="utf-8")
+    scripts = sorted(p.stem for p in EXAMPLES.glob("*.py"))
+    assert scripts, "no example scripts"
+    for name in scripts:
+        assert callable(getattr(_load(name), "main", None)), f"examples/{name}.py has no main()"
+        assert f'_load("{name}")' in this, f"examples/{name}.py has no smoke test in tests/test_examples.py"
+
+
+def test_simulate_solve_plot(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert _load("simulate_solve_plot").main(["--robots", "6", "--duration", "40", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert _steps(text) == [1, 2, 3, 4, 5, 6]
+    assert "unique (committed)" in text                    # the story reaches a committed configuration
+    # the files it says it wrote, and an estimate that matches the truth
+    est = shoal.read_estimate(out / "estimate.csv")
+    truth = shoal.read_truth(out / "truth.csv")
+    assert shoal.validate_log(out / "heartbeats.jsonl").ok
+    ev = shoal.evaluate(est, truth, origin=int(np.min(est["id"])), outside="drop")
+    assert ev.committed_fraction > 0 and ev.rmse_m < RMSE_OK_M and ev.wrong_commit_rate == 0
+    try:
+        import matplotlib  # noqa: F401
+    except ImportError:
+        assert "6. figure skipped (matplotlib is not installed" in text
+    else:
+        assert (out / "configuration.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_own_log(tmp_path, capsys):
+    out = tmp_path / "own"
+    assert _load("own_log").main(["--robots", "6", "--cycles", "10", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert _steps(text) == [1, 2, 3, 4, 5, 6]
+    # the hand-written log is valid, every heartbeat of it read
+    check = shoal.validate_log(out / "heartbeats.jsonl")
+    assert check.ok and len(check.heartbeats) == 6 * 10
+    # the broken copy is reported with file, line and field
+    assert re.search(r"broken\.jsonl line 4: ranges\[0\]\.r: .*-3\.1 m", text)
+    # the estimate has committed rows, close to the made-up robots' tracks
+    est = shoal.read_estimate(out / "estimate.csv")
+    assert (np.asarray(est["status"]) == "unique").any()
+    rmse = float(re.search(r"RMSE ([0-9.]+) m over (\d+) robot-cycles", text).group(1))
+    assert rmse < RMSE_OK_M
+
+
+def test_own_log_heartbeats_follow_the_design_format(tmp_path):
+    """The exported lines are the documented heartbeat: id, t, depth, heading, speed, ranges [{id, r, t}]."""
+    import json
+
+    mod = _load("own_log")
+    nav, pings = mod.vehicle_logs(4, 3, np.random.default_rng(0))
+    path = tmp_path / "hb.jsonl"
+    assert mod.export_heartbeats(nav, pings, path, n_robots=4, n_cycles=3) == 12
+    rows = [json.loads(x) for x in path.read_text(encoding="utf-8").splitlines()]
+    assert {tuple(sorted(r)) for r in rows} == {("depth", "heading", "id", "ranges", "speed", "t")}
+    later = [r for r in rows if r["t"] >= 4.0]
+    assert later and all(len(r["ranges"]) == 3 for r in later)     # each hears the 3 others every cycle
+    assert all(0.0 <= r["heading"] < 360.0 for r in rows)
+    # a range is the distance between the two robots when the sender's ping left
+    r0 = later[0]
+    for rg in r0["ranges"]:
+        i, j, t = rg["id"], r0["id"], rg["t"]
+        p = [np.array([np.interp(t, nav["t"], nav[k][c]) for c in ("north", "east", "depth")]) for k in (i, j)]
+        assert rg["r"] == pytest.approx(np.linalg.norm(p[0] - p[1]), abs=0.3)   # 0.05 m noise, 6 sigma
