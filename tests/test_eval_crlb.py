@@ -353,6 +353,7 @@ def _ml_fit(c, h_meas, s_meas, r_meas, trx, speed, sh, f, sr, x0):
     return unpack(sol.x)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("speed, heading_deg, sr", [("log", 2.0, 0.1), ("free", 0.2, 0.01)])
 def test_sensor_bound_is_reached_by_maximum_likelihood(speed, heading_deg, sr):
     """Monte-Carlo of the ML estimate under exactly the bound's model: its error covariance is the bound.

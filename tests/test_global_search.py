@@ -143,6 +143,7 @@ def test_global_search_refuses_the_sign_model():
 QUICK_CASES = (1, 2, 9)
 
 
+@pytest.mark.slow
 def test_global_search_and_multistart_agree_on_random_cases():
     rng = np.random.default_rng(2026)
     out = []
@@ -212,6 +213,7 @@ def test_near_collinear_small_windows_also_start_from_deformed_shapes():
     assert abs(np.sum(v[:, 0])) + abs(np.sum(v[:, 1])) < 1e-9          # orthogonal to the translations
 
 
+@pytest.mark.slow
 def test_deformed_starts_reach_a_minimum_the_rigid_start_shape_misses():
     # case 86: a settled minimum at chi-square 0.86 (2.85 m from the truth) whose first node is bent
     # about 1.3 m from the start shape; no start from the rigid start shape reached it

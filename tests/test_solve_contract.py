@@ -54,7 +54,8 @@ def test_committed_rows_are_right(method, generic):
             assert c.n_candidates == 1
 
 
-@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("method", [pytest.param(m, marks=pytest.mark.slow) if m == "heading" else m
+                                    for m in METHODS])   # Method 2 searches the free rotation for minutes
 def test_uniform_translation_is_never_unique(method):
     hbs, _ = exact_log(P0, np.tile([[0.4, -0.3]], (5, 1)), Z, n_cycles=3)
     sol = solve(hbs, method=method)
