@@ -132,17 +132,20 @@ def label_points(ax, xy, texts: Sequence[str], *, fontsize: float = 7.0, color: 
     h = 1.25 * fontsize
     w = np.array([0.62 * fontsize * max(len(t), 1) + 2.0 for t in texts])
     mark = 3.5                                                # half size of the marker at each point
-    boxes = [(p[0] - mark, p[1] - mark, p[0] + mark, p[1] + mark) for p in P]
+    boxes = [np.column_stack([P - mark, P + mark])]           # obstacles: (x0, y0, x1, y1) rows
     if avoid is not None and len(avoid):
         A = ax.transData.transform(np.asarray(avoid, float).reshape(-1, 2)) * pt
-        boxes += [(a[0] - 1.0, a[1] - 1.0, a[0] + 1.0, a[1] + 1.0) for a in A[np.all(np.isfinite(A), axis=1)]]
+        A = A[np.all(np.isfinite(A), axis=1)]
+        boxes.append(np.column_stack([A - 1.0, A + 1.0]))
+    boxes = np.concatenate(boxes)
     d = np.linalg.norm(P[:, None, :] - P[None, :, :], axis=-1)
     crowd = np.sum(d < 4 * h, axis=1)
     dirs = [(1, 0.2), (0, 1), (-1, 0.2), (0, -1), (1, 1), (-1, 1), (-1, -1), (1, -1)]
     offsets = [None] * len(P)
 
     def free(b):
-        return all(b[2] <= o[0] or b[0] >= o[2] or b[3] <= o[1] or b[1] >= o[3] for o in boxes)
+        o = boxes
+        return bool(np.all((b[2] <= o[:, 0]) | (b[0] >= o[:, 2]) | (b[3] <= o[:, 1]) | (b[1] >= o[:, 3])))
 
     for i in np.argsort(-crowd, kind="stable"):
         px, py = P[i]
@@ -161,7 +164,7 @@ def label_points(ax, xy, texts: Sequence[str], *, fontsize: float = 7.0, color: 
                 break
         if chosen is None:                                    # nowhere free: the first place, overlapping
             chosen = (px + mark + 1.5, py - h / 2 + 0.2 * h, px + mark + 1.5 + w[i], py + h / 2 + 0.2 * h)
-        boxes.append(chosen)
+        boxes = np.vstack([boxes, chosen])
         offsets[i] = (chosen[0] - px, chosen[1] - py)
     from matplotlib import patheffects
 
