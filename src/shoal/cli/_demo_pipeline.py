@@ -94,7 +94,10 @@ def report(res, out: Path, sol) -> Path:
     early = None
     if sol is not None:
         t0 = time.perf_counter()
-        early = solve_early(res.heartbeats)
+        try:
+            early = solve_early(res.heartbeats)
+        except ValueError as exc:             # e.g. too short a log for two cycles: the panel is left out
+            typer.echo(f"  without speed logs (Method 2): not shown ({exc})")
         if early is not None:
             most = max(early.cycles, key=lambda c: c.n_candidates)
             typer.echo(f"  without speed logs (Method 2, first {len(early.cycles)} cycles, "
