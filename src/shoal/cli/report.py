@@ -30,10 +30,12 @@ def report(
     (and writes them there). Positions: NED metres, relative to the origin robot.
     A malformed file of the run folder stops it (file, line, field); for the
     log, --skip-bad leaves bad lines out instead (counted, --rejects).
+    Without matplotlib (plotly) the figures (the interactive view) are
+    skipped, with a one-line note on stderr: pip install 'shoal[viz]'.
     """
     from shoal.cli._format import compile_notice
     from shoal.cli._input import check_outputs
-    from shoal.viz.report import write_report
+    from shoal.viz.report import viz_note, write_report
 
     check_outputs(("--rejects", rejects), folders=(("--out", out),))
     hbs = None
@@ -46,3 +48,6 @@ def report(
         page = write_report(run_dir, out=out, method=method, sigma_r_m=sigma_r, wrong_threshold_m=threshold,
                             heartbeats=hbs)
     typer.echo(str(page))
+    note = viz_note()
+    if note:
+        typer.echo(f"shoal report: note: {note}", err=True)
