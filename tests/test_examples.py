@@ -94,3 +94,11 @@ def test_own_log_heartbeats_follow_the_design_format(tmp_path):
         i, j, t = rg["id"], r0["id"], rg["t"]
         p = [np.array([np.interp(t, nav["t"], nav[k][c]) for c in ("north", "east", "depth")]) for k in (i, j)]
         assert rg["r"] == pytest.approx(np.linalg.norm(p[0] - p[1]), abs=0.3)   # 0.05 m noise, 6 sigma
+
+
+def test_live_tracker(capsys):
+    out = _load("live_tracker").main(["--robots", "8", "--seconds", "64", "--seed", "3"])
+    text = capsys.readouterr().out
+    assert _steps(text)[0] == 1 and {2, 3, 4} <= set(_steps(text))
+    assert "3. restarted from a" in text and "4. live estimate" in text
+    assert out["cycles"] >= 10 and out["committed"] >= 1 and out["rmse_m"] < 2.0

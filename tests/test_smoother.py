@@ -24,7 +24,7 @@ V = np.array([[0.5, 0.2], [0.1, 0.6], [-0.3, 0.4], [0.6, -0.2], [0.2, 0.3]])
 def _exact_case(n_cycles=6):
     hbs, truth = exact_log(P0, V, Z, n_cycles=n_cycles)
     ep = build_epochs(hbs)
-    return ep, solve(ep, method="speed", noise=EXACT), truth
+    return ep, solve(ep, method="speed", estimate="window", noise=EXACT), truth
 
 
 def _perturbed(sol, sigma_m, rng):
@@ -73,7 +73,7 @@ def test_statuses_and_other_rows_unchanged_and_marked_smoothed():
 def test_failed_fit_keeps_the_live_rows_and_says_so():
     hbs, _ = exact_log(P0, V, Z, n_cycles=6, range_noise_m=0.01, rng=3)
     ep = build_epochs(hbs)
-    sol = solve(ep, method="speed", noise=EXACT)
+    sol = solve(ep, method="speed", estimate="window", noise=EXACT)
     assert "unique" in sol.status
     # ranges claimed 10x better than they are: the whole fit fails its chi-square test
     sm = smooth(ep, sol, noise=replace(EXACT, sigma_range_m=0.001))
@@ -99,7 +99,7 @@ def _sim(seed, n_robots=8, cycles=16):
     sc = shoal.default_scenario().with_updates(swarm={"n_robots": n_robots}, duration_s=4.0 * cycles)
     res = shoal.simulate(sc, rng=seed)
     ep = build_epochs(res.heartbeats)
-    return res, ep, solve(ep, method="speed")
+    return res, ep, solve(ep, method="speed", estimate="window")
 
 
 def _errors(sol, res):
@@ -167,7 +167,7 @@ def test_merged_swarm_solution_is_smoothed_too():
     sc = shoal.default_scenario().with_updates(swarm={"n_robots": 8}, duration_s=4.0 * 12)
     res = shoal.simulate(sc, rng=3)
     ep = build_epochs(res.heartbeats)
-    sol = solve(ep, method="speed", clusters="on")
+    sol = solve(ep, method="speed", estimate="window", clusters="on")
     assert "clusters" in sol.options and "unique" in sol.status
     sm = smooth(ep, sol)
     assert sm.status == sol.status and all(r["passed"] for r in sm.options["smoother"])

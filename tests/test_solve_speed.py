@@ -193,9 +193,9 @@ def test_fixed_lag_prior_matches_the_batch_solution():
     hbs, truth = exact_log(P0, V_GENERIC, Z, n_cycles=7, range_noise_m=0.02, rng=8)
     noise = SensorNoise(sigma_range_m=0.02, sigma_depth_m=0.01, speed_frac=0.001, sigma_heading_deg=0.05,
                         odo_frac=0.0, odo_floor_m=0.005, range_scale_frac=0.0, sigma_common_heading_deg=0.05)
-    inc = solve(hbs, noise=noise, window=2)
-    bat = solve(hbs, noise=noise, window=7)
-    forgetful = solve(hbs, noise=noise, window=2, carry_prior=False)
+    inc = solve(hbs, estimate="window", noise=noise, window=2)
+    bat = solve(hbs, estimate="window", noise=noise, window=7)
+    forgetful = solve(hbs, estimate="window", noise=noise, window=2, carry_prior=False)
     a, b, f = inc.cycles[-1], bat.cycles[-1], forgetful.cycles[-1]
     assert a.status == b.status == "unique"
     assert _rms(a.positions, b.positions) < 0.01

@@ -69,7 +69,7 @@ def test_each_live_cycle_is_the_last_cycle_of_the_log_cut_after_it(mission):
 
 def test_the_window_estimate_reads_past_the_cycle_end_and_the_live_one_does_not(mission):
     hbs, ep, sol = mission
-    win = shoal.solve(ep, method="speed", clusters="off")
+    win = shoal.solve(ep, method="speed", estimate="window", clusters="off")
     assert win.estimate == "window"
     diff = [np.nanmax(np.abs(a.positions - b.positions)) for a, b in zip(win.cycles, sol.cycles)
             if a.status == b.status == "unique"]
@@ -164,16 +164,3 @@ def test_cli_live_writes_the_causal_estimate_and_says_so(tmp_path, capsys, missi
     assert ok.sum() > 0
     np.testing.assert_allclose(np.asarray(est["north"], float)[ok], table["north"][ok], atol=1e-3)
 
-
-def test_the_live_tracker_example_runs(capsys):
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[1] / "examples" / "live_tracker.py"
-    spec = importlib.util.spec_from_file_location("live_tracker", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    out = mod.main(["--robots", "8", "--seconds", "64", "--seed", "3"])
-    text = capsys.readouterr().out
-    assert "3. restarted from a" in text and "4. live estimate" in text
-    assert out["cycles"] >= 10 and out["committed"] >= 1 and out["rmse_m"] < 2.0

@@ -26,7 +26,7 @@ from shoal.model import Heartbeat
 __all__ = ["Run", "run"]
 
 _SOUND = ("estimate", "correct", "off")
-_ESTIMATES = ("window", "live")
+_ESTIMATES = ("smoothed", "live", "window")
 
 
 @dataclass(frozen=True)
@@ -71,7 +71,7 @@ class Run:
 
 
 def run(heartbeats: Sequence[Heartbeat], *, method: str = "auto", origin: int | None = None,
-        estimate: str = "window", screen: bool = True, window: int | None = None,
+        estimate: str = "smoothed", screen: bool = True, window: int | None = None,
         online_scale: bool | None = None, sound_speed: str = "estimate",
         assumed_sound_speed_mps: float = 1500.0, georef: bool = True, gps_sigma_m: float = 2.0,
         current_std_mps: float = 0.0, **options: Any) -> Run:
@@ -86,10 +86,12 @@ def run(heartbeats: Sequence[Heartbeat], *, method: str = "auto", origin: int | 
         ``"speed"`` or ``"heading"``.
     origin : int, optional
         Origin robot id (default: the smallest id).
-    estimate : {"window", "live"}
+    estimate : {"smoothed", "live", "window"}
+        ``"smoothed"`` (default): the window pass refitted over the whole log
+        (Method 1 and the merged swarm; Method 2's is the window estimate);
         ``"live"``: every cycle from the heartbeats emitted before its end (the
         origin robot's on-board estimate); ``"window"``: each cycle from its
-        sliding window and the heartbeats just after it.
+        sliding window and the heartbeats just after it.  See :func:`shoal.solve`.
     screen : bool
         Screen the log across heartbeats first (:func:`shoal.screen_heartbeats`).
     window : int, optional
@@ -148,16 +150,15 @@ def run(heartbeats: Sequence[Heartbeat], *, method: str = "auto", origin: int | 
     opts = dict(options)
     if window is not None:
         opts["window"] = window
-    if estimate == "live":
-        opts["causal"] = True
     if method in ("speed", "auto") and online_scale is not None:   # Method 1's, also when auto picks it
         opts["online_scale"] = bool(online_scale)
-    sol = solve(hbs, method=method, origin=origin, sound_speed_mps=assumed_sound_speed_mps, **opts)
+    sol = solve(hbs, method=method, origin=origin, estimate=estimate, live=False,
+                sound_speed_mps=assumed_sound_speed_mps, **opts)
     scale, corrected = None, False
     if sound_speed == "correct":
         from shoal.solve.sound_speed import correct_sound_speed
 
-        sol, scale, hbs = correct_sound_speed(hbs, method=method, origin=origin,
+        sol, scale, hbs = correct_sound_speed(hbs, method=method, origin=origin, estimate=estimate, live=False,
                                               assumed_sound_speed_mps=assumed_sound_speed_mps, solution=sol, **opts)
         corrected = scale.status == "estimated"
     elif sound_speed == "estimate":

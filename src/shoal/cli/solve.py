@@ -53,11 +53,12 @@ def solve(
     correct_sound_speed: bool = typer.Option(False, "--correct-sound-speed",
                                              help="Post-hoc, two passes: re-solve with every range multiplied by "
                                                   "the scale the post-hoc estimate found (when estimated)."),
-    live: bool = typer.Option(False, "--live",
-                              help="Write the live estimate: every cycle from the heartbeats emitted before its "
-                                   "end only, as the origin robot computes it on board (shoal.Tracker). "
-                                   "Default: the window estimate, where each cycle also reads the heartbeats "
-                                   "just after its end."),
+    estimate: str = typer.Option("smoothed", "--estimate",
+                                 help="Which estimate to write: 'smoothed' (the window pass refitted over the "
+                                      "whole log; Method 2: the window one), 'live' (every cycle from the "
+                                      "heartbeats emitted before its end, as on board), 'window' (each cycle "
+                                      "from its sliding window and the heartbeats just after it)."),
+    live: bool = typer.Option(False, "--live", help="Same as --estimate live."),
     summary: Path | None = typer.Option(None, "--summary",
                                         help="Write a JSON summary (statuses, sound-speed scale, georeference)."),
 ) -> None:
@@ -85,6 +86,9 @@ def solve(
     from shoal.io.tables import write_estimate
     from shoal.solve import available_methods
 
+    if estimate not in _ESTIMATE_WORDS:
+        raise typer.BadParameter(f"unknown estimate {estimate!r}; one of {', '.join(_ESTIMATE_WORDS)}",
+                                 param_hint="--estimate")
     if method not in available_methods():
         raise typer.BadParameter(f"unknown method {method!r}; available: {', '.join(available_methods())}",
                                  param_hint="--method")
@@ -104,7 +108,7 @@ def solve(
 
     with compile_notice():
         r = _guarded(lambda: run(ing.heartbeats, method=method, origin=origin,
-                                 estimate="live" if live else "window", screen=False, window=window,
+                                 estimate="live" if live else estimate, screen=False, window=window,
                                  online_scale=online_scale,
                                  sound_speed="correct" if correct_sound_speed else
                                  ("estimate" if sound_speed else "off"),
@@ -148,6 +152,7 @@ def solve(
 
 
 _ESTIMATE_WORDS = {
+    "smoothed": "the window pass refitted over the whole log",
     "live": "each cycle from the heartbeats emitted before its end",
     "window": "each cycle from its window and the heartbeats just after it",
 }

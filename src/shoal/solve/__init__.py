@@ -139,8 +139,12 @@ def _make_options(spec: MethodSpec, kwargs: dict[str, Any]):
     return spec.options(**kwargs)
 
 
-def solve(heartbeats: Sequence[Heartbeat] | Epochs, *, method: str = "speed", origin: int | None = None,
-          period_s: float | None = None, sound_speed_mps: float = 1500.0,
+_ESTIMATES = ("smoothed", "live", "window")
+
+
+def solve(heartbeats: Sequence[Heartbeat] | Epochs, *, method: str = "auto", origin: int | None = None,
+          estimate: str = "smoothed", live: bool = True, period_s: float | None = None,
+          sound_speed_mps: float = 1500.0,
           rng: np.random.Generator | int | None = None, blas_threads: int | None = 1,
           clusters: str = "auto", **options: Any) -> Solution:
     """The swarm's configuration at every heartbeat cycle of a log.
@@ -150,10 +154,25 @@ def solve(heartbeats: Sequence[Heartbeat] | Epochs, *, method: str = "speed", or
     heartbeats : sequence of Heartbeat, or Epochs
         The log (any order), e.g. ``read_log(path).heartbeats``.
     method : str
-        A registered method (:func:`available_methods`); ``"speed"`` is
-        Method 1, which needs speed and heading in the heartbeats.
+        A registered method (:func:`available_methods`): ``"auto"`` (the
+        default, as ``shoal solve``'s) is Method 1 when every robot logs its
+        speed, else Method 2; ``"speed"`` is Method 1, which needs speed and
+        heading in the heartbeats; ``"heading"`` Method 2.
     origin : int, optional
         Id of the origin robot; default the smallest id.
+    estimate : {"smoothed", "live", "window"}
+        ``"smoothed"`` (default): the window pass, then Method 1's (and the
+        merged swarm's) whole-log smoother over its committed cycles
+        (:func:`shoal.solve.smoother.smooth`: statuses and candidates are the
+        window pass's, positions and covariances from one fit of each committed
+        run).  Method 2 has no smoother: there it is the ``"window"`` estimate.
+        ``"live"``: every cycle from the heartbeats emitted before its end
+        only, equal to what :class:`Tracker` computes heartbeat by heartbeat.
+        ``"window"``: every cycle from its sliding window and the heartbeats
+        just after its end.
+    live : bool
+        With ``estimate="smoothed"`` or ``"window"``: also run the live pass and
+        return it as the result's ``live`` (a second solve of the log).
     period_s : float, optional
         Heartbeat cycle period (s); inferred from the log when None.
     sound_speed_mps : float
@@ -172,10 +191,7 @@ def solve(heartbeats: Sequence[Heartbeat] | Epochs, *, method: str = "speed", or
         speed); ``"off"``: never (one constellation, the rest multilaterated).
     **options
         Method options, e.g. ``window=4``, ``n_rotations=24``; see
-        :class:`SpeedOptions`.  ``causal=True`` gives the live estimate
-        (``Solution.estimate == "live"``): every cycle from the heartbeats
-        emitted before its end, equal to what :class:`Tracker` computes
-        heartbeat by heartbeat.
+        :class:`SpeedOptions`.  ``causal=True`` is ``estimate="live"``.
 
     Returns
     -------
@@ -201,18 +217,37 @@ def solve(heartbeats: Sequence[Heartbeat] | Epochs, *, method: str = "speed", or
     >>> import numpy as np
     >>> from shoal.model import Heartbeat, Range
     >>> sol = solve([Heartbeat(id=1, t=0.0, speed=0.0, heading=0.0)], method="speed")
-    >>> sol.status
-    ('unresolved',)
+    >>> sol.status, sol.estimate, sol.live.estimate
+    (('unresolved',), 'smoothed', 'live')
     """
+    if estimate not in _ESTIMATES:
+        raise ValueError(f"The 'estimate' parameter of solve must be one of {', '.join(map(repr, _ESTIMATES))}. "
+                         f"Got {estimate!r} instead.")
+    if options.get("causal"):
+        estimate = "live"
     if method not in _METHODS:
         raise ValueError(f"unknown method {method!r}; available: {', '.join(available_methods())}")
     if clusters not in ("auto", "on", "off"):
         raise ValueError(f"The 'clusters' parameter of solve must be 'auto', 'on' or 'off'. Got {clusters!r} instead.")
-    spec = _METHODS[method]
-    opts = _make_options(spec, options)
     ep = heartbeats if isinstance(heartbeats, Epochs) else build_epochs(
         list(heartbeats), period_s=period_s if period_s is not None else _period_or_default(heartbeats),
         sound_speed_mps=sound_speed_mps)
+    asked = method
+    if method == "auto":   # resolved here, so that every option of the method it picks is reachable
+        method = "speed" if bool(np.all(ep.has_speed())) else "heading"
+        if method == "heading":
+            options = {k: v for k, v in options.items() if k != "online_scale"}   # Method 2 cannot observe it
+    spec = _METHODS[method]
+    # the smoother refits Method 1's (and the merged swarm's) windows; Method 2's finished-log
+    # estimate is its window one
+    smoothed = estimate == "smoothed" and method == "speed"
+    options = {k: v for k, v in options.items() if k != "causal"}
+    has_live = "causal" in {f.name for f in fields(spec.options)}
+    if estimate == "live":
+        if not has_live:
+            raise ValueError(f"method {method!r} has no live (causal) mode; use estimate='window'")
+        options["causal"] = True
+    opts = _make_options(spec, options)
     o = int(ep.ids[0]) if origin is None else int(origin)
     oi = ep.index_of(o)
     if spec.needs_speed:
@@ -226,13 +261,22 @@ def solve(heartbeats: Sequence[Heartbeat] | Epochs, *, method: str = "speed", or
         from shoal.solve.swarm import annotate_flip_risk, solve_swarm
         if clusters != "off" and _swarm_applies(method, ep, oi, opts, clusters):
             sol = solve_swarm(ep, oi, SpeedOptions(**_speed_kwargs(opts)))
-            return replace(sol, method=method, options={**sol.options, **({"picked": "speed"} if method == "auto"
-                                                                           else {})}, estimate=kind,
-                           sound_speed_mps=ep.sound_speed_mps)
-        sol = spec.run(ep, oi, opts, gen)
-        sol = annotate_flip_risk(sol, ep, window=getattr(opts, "window", None) or 4,
-                                 causal=bool(getattr(opts, "causal", False)))
-        return replace(sol, estimate=kind, sound_speed_mps=ep.sound_speed_mps)
+        else:
+            sol = spec.run(ep, oi, opts, gen)
+            sol = annotate_flip_risk(sol, ep, window=getattr(opts, "window", None) or 4,
+                                     causal=bool(getattr(opts, "causal", False)))
+        sol = replace(sol, method=asked, estimate=kind, sound_speed_mps=ep.sound_speed_mps,
+                      options={**({"picked": method} if asked == "auto" else {}), **sol.options})
+        if estimate == "live":
+            return sol
+        passed = dict(origin=origin, rng=rng, blas_threads=None, clusters=clusters, **options)
+        online = solve(ep, method=asked, estimate="live", **passed) if live and has_live else None
+        if not smoothed:
+            return replace(sol, live=online)
+        from shoal.solve.smoother import smooth
+        sm = smooth(ep, sol, blas_threads=None)
+        return replace(sm, estimate="smoothed", live=online, sound_speed_mps=ep.sound_speed_mps)
+
 
 
 def _speed_kwargs(opts) -> dict[str, Any]:

@@ -174,14 +174,18 @@ class Solution:
         One per cycle of the log.
     options : dict
         The options the method ran with.
-    estimate : {"window", "live"}
+    estimate : {"smoothed", "live", "window"}
         Which estimate the cycles are (DESIGN.md, "Live and smoothed").
         ``"live"``: each cycle from the heartbeats emitted before its end, as
-        the origin robot has it on board (``solve(..., causal=True)``,
-        :class:`~shoal.solve.tracker.Tracker`).  ``"window"``: each cycle from
-        its sliding window plus the heartbeats up to the first after its end
-        (the speed and heading samples that bound its last node's dead
-        reckoning): for a finished log, a little after the fact.
+        the origin robot has it on board (``solve(..., estimate="live")``,
+        :class:`~shoal.solve.tracker.Tracker`).  ``"smoothed"``: the window
+        solution refitted over the whole log (:func:`shoal.solve.smoother.smooth`),
+        each committed cycle from every cycle of its committed run; statuses are
+        the window pass's.  ``"window"``: each cycle from its sliding window plus the
+        heartbeats up to the first after its end (a little after the fact).
+    live : Solution or None
+        The live solution of the same log, when :func:`~shoal.solve.solve` ran
+        it beside this one (``live=True``, the default).
     sound_speed_mps : float
         Sound speed the log's ranges were converted with (m/s), as given to
         :func:`~shoal.solve.solve`: what later steps (georeferencing, the
@@ -196,6 +200,7 @@ class Solution:
     options: dict[str, Any] = field(default_factory=dict)
     estimate: str = "window"
     sound_speed_mps: float = 1500.0
+    live: "Solution | None" = None
 
     # -- the fixed fields the style guide asks for, across cycles -------------------
     @property
