@@ -40,6 +40,7 @@ nav:
       - Evaluation: evaluation.md
       - Absolute position and sound speed: georef.md
       - "Method 2: heading and depth": method2.md
+      - Smoothed estimates: smoother.md
   - Command line: cli.md
   - Python API: api.md
   - Benchmarks:

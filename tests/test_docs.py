@@ -333,4 +333,6 @@ def test_status_messages_quoted_in_concepts_are_the_solvers(first_hour):
     quoted = [m for m in re.findall(r"\| `([^`|]+)` \|$", table, re.M) if "..." not in m]
     assert len(quoted) >= 3
     for m in quoted:
-        assert m in said, f"docs/concepts.md quotes a message the solver did not print: {m!r}"
+        # (a smoothed cycle's message quotes its window pass's: "smoothed: ...; window: <message>")
+        assert any(m == x or x.endswith(": " + m) for x in said), \
+            f"docs/concepts.md quotes a message the solver did not print: {m!r}"

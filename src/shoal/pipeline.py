@@ -74,7 +74,7 @@ def run(heartbeats: Sequence[Heartbeat], *, method: str = "auto", origin: int | 
         estimate: str = "smoothed", screen: bool = True, window: int | None = None,
         online_scale: bool | None = None, sound_speed: str = "estimate",
         assumed_sound_speed_mps: float = 1500.0, georef: bool = True, gps_sigma_m: float = 2.0,
-        current_std_mps: float = 0.0, **options: Any) -> Run:
+        current_std_mps: float = 0.0, live: bool = False, **options: Any) -> Run:
     """Screen, solve, scale and georeference a heartbeat log; the estimate table.
 
     Parameters
@@ -109,6 +109,9 @@ def run(heartbeats: Sequence[Heartbeat], *, method: str = "auto", origin: int | 
         GPS error, std per horizontal axis (m).
     current_std_mps : float
         Unknown water current to allow for in the lat/lon uncertainty, std per axis (m/s).
+    live : bool
+        Also run the live pass beside a smoothed or window estimate
+        (``solution.live``; a second solve).
     **options
         Further method options (:class:`shoal.SpeedOptions`, ``HeadingOptions``).
 
@@ -152,7 +155,7 @@ def run(heartbeats: Sequence[Heartbeat], *, method: str = "auto", origin: int | 
         opts["window"] = window
     if method in ("speed", "auto") and online_scale is not None:   # Method 1's, also when auto picks it
         opts["online_scale"] = bool(online_scale)
-    sol = solve(hbs, method=method, origin=origin, estimate=estimate, live=False,
+    sol = solve(hbs, method=method, origin=origin, estimate=estimate, live=live,
                 sound_speed_mps=assumed_sound_speed_mps, **opts)
     scale, corrected = None, False
     if sound_speed == "correct":
@@ -176,5 +179,5 @@ def run(heartbeats: Sequence[Heartbeat], *, method: str = "auto", origin: int | 
     record = {"method": method, "origin": origin, "estimate": estimate, "screen": screen, "window": window,
               "online_scale": online_scale, "sound_speed": sound_speed,
               "assumed_sound_speed_mps": assumed_sound_speed_mps, "georef": georef, "gps_sigma_m": gps_sigma_m,
-              "current_std_mps": current_std_mps, **options}
+              "current_std_mps": current_std_mps, "live": live, **options}
     return Run(sol, table, tuple(hbs), scr, scale, corrected, geo, record)

@@ -62,13 +62,13 @@ def run(res, out: Path, summary: dict):
     from shoal.cli.evaluate import _summary
     from shoal.eval import evaluate
     from shoal.io.tables import read_estimate, read_truth, write_estimate
-    from shoal.solve import solve
+    from shoal.pipeline import run as run_log
 
     if not any(h.speed is not None for h in res.heartbeats):
         typer.echo("  solve: skipped (no speed logs; Method 2 is not available yet)")
         return None
     with compile_notice():
-        sol = solve(res.heartbeats, method="speed")
+        sol = run_log(res.heartbeats, method="speed", screen=False, sound_speed="off", live=True).solution
     out = Path(out)
     est_path, cand_path = out / "estimate.csv", out / "candidates.jsonl"
     write_estimate(est_path, sol.to_estimate_table())
@@ -81,6 +81,11 @@ def run(res, out: Path, summary: dict):
     typer.echo(f"  solve (method speed): {len(sol.cycles)} cycles in {sum(t):.1f} s "
                f"({1e3 * sum(t) / max(len(t), 1):.0f} ms per cycle); wrote {est_path.name}, {cand_path.name}")
     typer.echo(f"  {_state_line(sol)}")
+    if sol.live is not None:
+        lv = evaluate(sol.live.to_estimate_table(), read_truth(summary["files"]["truth"]), origin=sol.origin,
+                      outside="drop")
+        typer.echo(f"  live (on board, each cycle from the data up to its end): RMSE {lv.rmse_m:.3f} m, "
+                   f"committed {lv.committed_fraction:.1%}; {sol.estimate} below")
     typer.echo(_summary(ev, est_path, summary["files"]["truth"], None))
     return sol
 

@@ -268,10 +268,11 @@ class Epochs:
             if ts.size == 0:
                 self._cache[key] = None
                 return None
-            # a lattice of step_s anchored at the first boundary, from a period before the first
-            # heartbeat: the tail of a long log (a tracker's) integrates on the same grid points
+            # a lattice of step_s anchored at the first boundary, from a period before the robot's
+            # first sample (earlier times: the held velocity, in dead_reckon): the same grid points
+            # and zero for the robot in any log holding its samples (a cluster's, a tracker's tail)
             b0 = float(self.boundaries[0])
-            lo = b0 + step_s * np.floor((float(self.hb_t.min()) - self.period_s - b0) / step_s)
+            lo = b0 + step_s * np.floor((float(ts[0]) - self.period_s - b0) / step_s)
             hi = max(self.boundaries[-1], self.hb_t.max()) + self.period_s
             n = int(np.ceil((hi - lo) / step_s)) + 1
             grid = lo + step_s * np.arange(n)
@@ -287,7 +288,7 @@ class Epochs:
             v = sp[:, None] * np.column_stack([np.cos(hd), np.sin(hd)])
             cum = np.zeros((n, 2))
             cum[1:] = np.cumsum(0.5 * (v[1:] + v[:-1]) * step_s, axis=0)
-            self._cache[key] = (grid, cum)
+            self._cache[key] = (grid, cum, v[0])
         return self._cache[key]
 
     def dead_reckon(self, robot: np.ndarray, t: np.ndarray, *, step_s: float = 0.1) -> np.ndarray:
@@ -322,10 +323,13 @@ class Epochs:
             g = self._dr_grid(i, step_s)
             if g is None:
                 continue
-            grid, cum = g
+            grid, cum, v0 = g
             tt = tf[idx]
             out[idx, 0] = np.interp(tt, grid, cum[:, 0])
             out[idx, 1] = np.interp(tt, grid, cum[:, 1])
+            early = tt < grid[0]
+            if early.any():   # before the grid: the velocity held from the first sample, backwards
+                out[idx[early]] = cum[0] + v0 * (tt[early] - grid[0])[:, None]
         return out.reshape(rb.shape + (2,))
 
 

@@ -279,7 +279,7 @@ def _smooth_run(ep: Epochs, sol: Solution, origin: int, k0: int, k1: int, a: int
         sig[robots[ok]] = np.sqrt(np.stack([cov[m][ok, 0, 0], cov[m][ok, 1, 1]], axis=1))
         rows.append(replace(c, positions=pos, sigma=sig, covariance=cv, candidates=(pos.copy(),) + c.candidates[1:],
                             cost=float(f.chi2), dof=int(f.dof), n_rejected=int(f.n_rejected),
-                            rotation_std_deg=float(np.rad2deg(rot[m])), message=f"{what}; live: {c.message}"))
+                            rotation_std_deg=float(np.rad2deg(rot[m])), message=f"{what}; {sol.estimate}: {c.message}"))
     return rows, rec
 
 
