@@ -637,6 +637,21 @@ class SensorNoise:
         the true one, with ``kappa`` one unknown common to the whole log and a
         zero-mean Gaussian prior of this std (hybrid bound) -- a wrong assumed
         sound speed, which the dead reckoning alone can measure against the ranges.
+    extrapolation_sigma_m : float or None
+        ``None`` (default): the motion after a robot's last sample is known
+        (the genie, as between samples).  A std in metres: what the dead
+        reckoning does not predict of it is unknown, independent of every
+        measurement, zero-mean with per-axis std
+        ``extrapolation_sigma_m * (gap / extrapolation_horizon_s) ** extrapolation_exponent``
+        at ``gap`` seconds past the last sample (0 at or before it); it is
+        added to the bound at query times past the last sample (a filtering
+        bound; see ``docs/bounds.md``).  Exact for that model; indicative as a
+        model of the real motion (:func:`calibrate_extrapolation`).
+    extrapolation_horizon_s : float
+        Gap (s) at which the extrapolation std is ``extrapolation_sigma_m``.
+    extrapolation_exponent : float
+        Growth of the extrapolation std with the gap (1.5: a velocity random
+        walk, i.e. white acceleration; 1: a position random walk).
     """
 
     heading_sigma_deg: float = 2.0
@@ -647,6 +662,9 @@ class SensorNoise:
     speed_change_sigma_mps: float | None = None
     process_sigma_m: float | None = None
     range_scale_sigma: float | None = None
+    extrapolation_sigma_m: float | None = None
+    extrapolation_horizon_s: float = 4.0
+    extrapolation_exponent: float = 1.5
 
     def __post_init__(self):
         if not (self.heading_sigma_deg > 0 and math.isfinite(self.heading_sigma_deg)):
@@ -665,6 +683,29 @@ class SensorNoise:
             raise ValueError(f"range_scale_sigma must be > 0 or None; got {self.range_scale_sigma!r}")
         if self.speed_change_sigma_mps is not None and not (self.speed_change_sigma_mps > 0):
             raise ValueError(f"speed_change_sigma_mps must be > 0 or None; got {self.speed_change_sigma_mps!r}")
+        if self.extrapolation_sigma_m is not None and not (self.extrapolation_sigma_m > 0
+                                                           and math.isfinite(self.extrapolation_sigma_m)):
+            raise ValueError(f"extrapolation_sigma_m must be > 0 or None; got {self.extrapolation_sigma_m!r}")
+        if not (self.extrapolation_horizon_s > 0 and math.isfinite(self.extrapolation_horizon_s)):
+            raise ValueError(f"extrapolation_horizon_s must be > 0; got {self.extrapolation_horizon_s!r}")
+        if not (self.extrapolation_exponent > 0 and math.isfinite(self.extrapolation_exponent)):
+            raise ValueError(f"extrapolation_exponent must be > 0; got {self.extrapolation_exponent!r}")
+
+    def extrapolation_variance_m2(self, gap_s) -> np.ndarray:
+        """Per-axis variance (m^2) of the unpredicted motion ``gap_s`` seconds past the last sample.
+
+        Zero without an extrapolation model or for ``gap_s <= 0``.
+
+        Examples
+        --------
+        >>> SensorNoise(extrapolation_sigma_m=0.2, extrapolation_horizon_s=4.0,
+        ...             extrapolation_exponent=1.5).extrapolation_variance_m2([0.0, 1.0, 4.0]).round(5)
+        array([0.     , 0.000625, 0.04  ])
+        """
+        g = np.clip(np.asarray(gap_s, float), 0.0, None)
+        if self.extrapolation_sigma_m is None:
+            return np.zeros_like(g)
+        return self.extrapolation_sigma_m ** 2 * (g / self.extrapolation_horizon_s) ** (2 * self.extrapolation_exponent)
 
 
 @dataclass(frozen=True)
@@ -798,6 +839,204 @@ def dead_reckon_track(t_s, heading_rad, speed_mps, t_query) -> tuple[np.ndarray,
     return X, dX
 
 
+class _SensorModel:
+    """The parameters and whitened measurement rows of :func:`crlb_sensors`' model.
+
+    One block of columns per robot over ALL its samples given here: ``a``
+    (2), the headings (K), the speeds (K, unless known), the compass bias
+    (1, if modelled), the process steps (2K, if modelled); the common range
+    scale last.  A view of the first ``n`` samples of each robot (what was
+    known at some time) uses a subset of these columns, so the information of
+    measurements whose rows do not change as later samples arrive can be
+    summed once (:func:`crlb_for_sim`).
+    """
+
+    def __init__(self, rob, ts, hd_rad, sp, n: int, noise: SensorNoise):
+        self.n, self.noise = n, noise
+        self.keep_speed = noise.speed != "known"
+        self.has_bias = noise.bias_sigma_deg is not None
+        self.has_proc = noise.process_sigma_m is not None
+        self.tracks, self.base, nxt = [], np.zeros(n, np.int64), 0
+        for i in range(n):
+            sel = np.flatnonzero(rob == i)
+            sel = sel[np.argsort(ts[sel], kind="stable")]
+            K = len(sel)
+            self.base[i] = nxt
+            if K == 0:  # never heard from: cannot be dead-reckoned, so it is not placed (its ranges dropped)
+                self.tracks.append(None)
+                nxt += 2
+                continue
+            self.tracks.append((sel, ts[sel], np.unwrap(hd_rad[sel]), sp[sel], K))
+            nxt += 2 + K + (K if self.keep_speed else 0) + (1 if self.has_bias else 0) + (2 * K if self.has_proc else 0)
+        self.has_scale = noise.range_scale_sigma is not None
+        self.scale_col = nxt  # the common range scale, last (one column for the whole log)
+        self.dim = nxt + (1 if self.has_scale else 0)
+
+    def n_samples(self, i: int) -> int:
+        return 0 if self.tracks[i] is None else self.tracks[i][4]
+
+    def _offsets(self, i: int):
+        """Column offsets of robot i's headings, speeds, bias and process steps (from its base)."""
+        K = self.n_samples(i)
+        o_s = 2 + K
+        o_b = o_s + (K if self.keep_speed else 0)
+        o_w = o_b + (1 if self.has_bias else 0)
+        return 2, o_s, o_b, o_w
+
+    def columns(self, i: int, k: int) -> np.ndarray:
+        """Columns of robot i's parameters that exist with its first ``k`` samples."""
+        if self.tracks[i] is None or k == 0:
+            return np.zeros(0, np.int64)
+        o_h, o_s, o_b, o_w = self._offsets(i)
+        c = [np.arange(2), o_h + np.arange(k)]
+        if self.keep_speed:
+            c.append(o_s + np.arange(k))
+        if self.has_bias:
+            c.append(np.array([o_b]))
+        if self.has_proc:
+            c.append(o_w + np.arange(2 * k))
+        return self.base[i] + np.concatenate(c)
+
+    def last_sample_t(self, i: int, k: int | None = None) -> float:
+        """Time of robot i's k-th sample (its last one with ``k=None``), s; -inf without samples."""
+        if self.tracks[i] is None or k == 0:
+            return -math.inf
+        t_i = self.tracks[i][1]
+        return float(t_i[-1] if k is None else t_i[k - 1])
+
+    def position_rows(self, i: int, t_at, k: int | None = None):
+        """(m, 2, cols) Jacobian of robot i's positions at times ``t_at`` and the column indices.
+
+        From robot i's first ``k`` samples (all with ``None``): positions past
+        the k-th sample are extrapolated as :func:`dead_reckon_track` does.
+        """
+        t_at = np.asarray(t_at, float)
+        if self.tracks[i] is None:
+            return np.broadcast_to(np.eye(2), (len(t_at), 2, 2)).copy(), self.base[i] + np.arange(2)
+        _, t_i, psi_i, s_i, K = self.tracks[i]
+        k = K if k is None else int(k)
+        t_i, psi_i, s_i = t_i[:k], psi_i[:k], s_i[:k]
+        _, dX = dead_reckon_track(t_i, psi_i, s_i, t_at)
+        if not self.keep_speed:
+            dX = dX[:, :, :k]
+        J = np.concatenate([np.broadcast_to(np.eye(2), (len(t_at), 2, 2)), dX], axis=2)
+        o_h, o_s, o_b, o_w = self._offsets(i)
+        cols = [np.arange(2), o_h + np.arange(k)] + ([o_s + np.arange(k)] if self.keep_speed else [])
+        if self.has_proc:
+            # process steps: w_j moves the robot over its interval j (linear in time), and after it
+            T_last = float(np.median(np.diff(t_i))) if k > 1 else 4.0
+            ends = np.r_[t_i[1:], t_i[-1] + T_last]
+            frac = np.clip((t_at[:, None] - t_i[None, :]) / (ends - t_i)[None, :], 0.0, None)
+            frac[:, :-1] = np.minimum(frac[:, :-1], 1.0)
+            W = np.zeros((len(t_at), 2, 2 * k))
+            W[:, 0, 0::2] = frac
+            W[:, 1, 1::2] = frac
+            J = np.concatenate([J, W], axis=2)
+            cols.append(o_w + np.arange(2 * k))
+        return J, self.base[i] + np.concatenate(cols)
+
+    def range_rows(self, rx, tx, trx, ttx, sep, k=None):
+        """COO ``(rows, cols, vals)`` of the whitened range rows, row ``m`` for range ``m``.
+
+        ``k`` (n_robots,): samples of each robot to dead-reckon from (all with
+        ``None``); no end may be a robot without samples.
+        """
+        rows_i, cols_i, vals = [], [], []
+        if len(rx):
+            h = sep[:, :2]
+            rr = np.sqrt((sep ** 2).sum(axis=1))
+            g = np.where(rr[:, None] > 0, h / np.where(rr > 0, rr, 1.0)[:, None], 0.0) / self.noise.range_sigma_m
+            for end, t_end, sign in ((rx, trx, 1.0), (tx, ttx, -1.0)):
+                for i in np.unique(end):
+                    m = np.flatnonzero(end == i)
+                    J, cols = self.position_rows(int(i), t_end[m], None if k is None else k[i])
+                    v = sign * np.einsum("mc,mcp->mp", g[m], J)
+                    rows_i.append(np.repeat(m, len(cols)))
+                    cols_i.append(np.tile(cols, len(m)))
+                    vals.append(v.ravel())
+            if self.has_scale:  # r = (1 + kappa) |sep|: d r / d kappa = |sep| at kappa = 0
+                rows_i.append(np.arange(len(rx))), cols_i.append(np.full(len(rx), self.scale_col))
+                vals.append(rr / self.noise.range_sigma_m)
+        return _coo(rows_i, cols_i, vals)
+
+    def prior_rows(self):
+        """COO ``(rows, cols, vals)`` of the sample and prior rows, and each row's ``(robot, sample)``.
+
+        A row needs robot ``robot``'s samples up to index ``sample``
+        (``(-1, -1)``: none, the range-scale prior).
+        """
+        noise = self.noise
+        rows_i, cols_i, vals, need = [], [], [], []
+        r0 = 0
+
+        def put(r, c, v, i, j):
+            nonlocal r0
+            rows_i.append(r0 + r), cols_i.append(c), vals.append(v)
+            need.append(np.column_stack([np.full(len(j), i), j]))
+            r0 += len(j)
+
+        if self.has_scale:
+            put(np.array([0]), np.array([self.scale_col]), np.array([1.0 / noise.range_scale_sigma]), -1, np.array([-1]))
+        sh = math.radians(noise.heading_sigma_deg)
+        for i in range(self.n):
+            if self.tracks[i] is None:
+                continue
+            _, t_i, psi_i, s_i, K = self.tracks[i]
+            b = self.base[i]
+            o_h, o_s, o_b, o_w = self._offsets(i)
+            k = np.arange(K)
+            if self.has_bias:  # h_k = psi_k + bias + noise: two entries per row
+                put(np.r_[k, k], np.r_[b + o_h + k, np.full(K, b + o_b)], np.full(2 * K, 1.0 / sh), i, k)
+                need[-1] = need[-1][:K]
+            else:
+                put(k, b + o_h + k, np.full(K, 1.0 / sh), i, k)
+            if noise.speed == "log":
+                sv = np.maximum(s_i, MIN_SPEED_MPS)
+                info = 1.0 / (noise.speed_sigma_frac * sv) ** 2 + 2.0 / sv ** 2
+                put(k, b + o_s + k, np.sqrt(info), i, k)
+            if self.keep_speed and noise.speed_change_sigma_mps is not None and K > 1:
+                k1 = np.arange(K - 1)
+                w = 1.0 / noise.speed_change_sigma_mps
+                put(np.r_[k1, k1], np.r_[b + o_s + k1, b + o_s + 1 + k1],
+                    np.r_[np.full(K - 1, -w), np.full(K - 1, w)], i, k1 + 1)
+                need[-1] = need[-1][:K - 1]
+            if self.has_bias:
+                put(np.array([0]), np.array([b + o_b]), np.array([1.0 / math.radians(noise.bias_sigma_deg)]),
+                    i, np.array([0]))
+            if self.has_proc:
+                put(np.arange(2 * K), b + o_w + np.arange(2 * K), np.full(2 * K, 1.0 / noise.process_sigma_m),
+                    i, np.repeat(k, 2))
+        r, c, v = _coo(rows_i, cols_i, vals)
+        return r, c, v, (np.concatenate(need) if need else np.zeros((0, 2), np.int64))
+
+    def query_rows(self, tq, origin: int, k=None) -> np.ndarray:
+        """(Q, 2n, dim) Jacobian of every robot's position relative to the origin at times ``tq``."""
+        tq = np.asarray(tq, float)
+        G = np.zeros((len(tq), 2 * self.n, self.dim))
+        Jo, co = self.position_rows(origin, tq, None if k is None else k[origin])
+        for i in range(self.n):
+            if i == origin:
+                continue
+            Ji, ci = self.position_rows(i, tq, None if k is None else k[i])
+            G[:, 2 * i:2 * i + 2, ci] += Ji
+            G[:, 2 * i:2 * i + 2, co] -= Jo
+        return G
+
+
+def _coo(rows_i, cols_i, vals):
+    if not vals:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
+    return np.concatenate(rows_i).astype(np.int64), np.concatenate(cols_i).astype(np.int64), np.concatenate(vals)
+
+
+def _gram(rows, cols, vals, n_rows: int, dim: int):
+    """``J^T J`` of the COO rows (sparse, ``dim`` x ``dim``)."""
+    import scipy.sparse
+
+    J = scipy.sparse.csr_matrix((vals, (rows, cols)), shape=(n_rows, dim))
+    return (J.T @ J).tocsr(), J
+
+
 def crlb_sensors(sample_robot, sample_t_s, sample_heading_deg, sample_speed_mps,
                  range_rx, range_tx, range_t_rx_s, range_t_tx_s, range_separation_m,
                  query_t_s, query_positions_m=None, *, n_robots: int, origin: int = 0,
@@ -809,7 +1048,11 @@ def crlb_sensors(sample_robot, sample_t_s, sample_heading_deg, sample_speed_mps,
     ``shoal/eval/crlb.py`` and in ``docs/bounds.md``: one compass heading (and
     speed) per heartbeat, dead reckoning between samples, ranges at their own
     times, the true motion beyond the dead reckoning known (genie), outliers
-    absent.  Evaluated at the true values.
+    absent.  Evaluated at the true values.  With
+    ``noise.extrapolation_sigma_m`` set, a query time past a robot's last
+    sample adds the unpredicted motion since that sample
+    (:meth:`SensorNoise.extrapolation_variance_m2`, independent per robot) to
+    the bound: the filtering bound.
 
     Parameters
     ----------
@@ -860,174 +1103,85 @@ def crlb_sensors(sample_robot, sample_t_s, sample_heading_deg, sample_speed_mps,
     if not (len(rx) == len(tx) == len(trx) == len(ttx) == len(sep)):
         raise ValueError("the range arrays must have one length")
 
-    # parameter layout per robot: a (2), heading (K), speed (K unless known), bias (1 if modelled)
-    keep_speed = noise.speed != "known"
-    has_bias = noise.bias_sigma_deg is not None
-    has_proc = noise.process_sigma_m is not None
-    tracks, base, nxt = [], np.zeros(n, np.int64), 0
-    for i in range(n):
-        sel = np.flatnonzero(rob == i)
-        sel = sel[np.argsort(ts[sel], kind="stable")]
-        K = len(sel)
-        if K == 0:  # never heard from: cannot be dead-reckoned, so it is not placed (its ranges dropped)
-            if i == origin:
-                raise ValueError(f"the origin (robot {i}) has no heartbeat sample: it cannot be dead-reckoned")
-            tracks.append(None)
-            base[i] = nxt
-            nxt += 2
-            continue
-        tracks.append((sel, ts[sel], np.unwrap(hd[sel]), sp[sel], K))
-        base[i] = nxt
-        nxt += 2 + K + (K if keep_speed else 0) + (1 if has_bias else 0) + (2 * K if has_proc else 0)
-    has_scale = noise.range_scale_sigma is not None
-    scale_col = nxt  # the common range scale, last (one column for the whole log)
-    dim = nxt + (1 if has_scale else 0)
-
-    silent = np.array([tr_ is None for tr_ in tracks])
+    model = _SensorModel(rob, ts, hd, sp, n, noise)
+    if model.tracks[origin] is None:
+        raise ValueError(f"the origin (robot {origin}) has no heartbeat sample: it cannot be dead-reckoned")
+    silent = np.array([tr_ is None for tr_ in model.tracks])
     if silent.any():
         ok = ~(silent[rx] | silent[tx])
         rx, tx, trx, ttx, sep = rx[ok], tx[ok], trx[ok], ttx[ok], sep[ok]
         if range_model_offset_m is not None:
             range_model_offset_m = np.asarray(range_model_offset_m, float)[ok]
-
-    def position_rows(i, t_at):
-        """(m, 2, cols) Jacobian of robot i's positions at times t_at and the column indices."""
-        if tracks[i] is None:
-            return np.broadcast_to(np.eye(2), (len(t_at), 2, 2)).copy(), base[i] + np.arange(2)
-        sel, t_i, psi_i, s_i, K = tracks[i]
-        _, dX = dead_reckon_track(t_i, psi_i, s_i, t_at)
-        if not keep_speed:
-            dX = dX[:, :, :K]
-        J = np.concatenate([np.broadcast_to(np.eye(2), (len(t_at), 2, 2)), dX], axis=2)
-        cols = base[i] + np.arange(J.shape[2])
-        if has_proc:
-            # process steps: w_j moves the robot over its interval j (linear in time), and after it
-            w0 = base[i] + 2 + K + (K if keep_speed else 0) + (1 if has_bias else 0)
-            T_last = float(np.median(np.diff(t_i))) if K > 1 else 4.0
-            ends = np.r_[t_i[1:], t_i[-1] + T_last]
-            frac = np.clip((np.asarray(t_at, float)[:, None] - t_i[None, :]) / (ends - t_i)[None, :], 0.0, None)
-            frac[:, :-1] = np.minimum(frac[:, :-1], 1.0)
-            W = np.zeros((len(t_at), 2, 2 * K))
-            W[:, 0, 0::2] = frac
-            W[:, 1, 1::2] = frac
-            J = np.concatenate([J, W], axis=2)
-            cols = np.r_[cols, w0 + np.arange(2 * K)]
-        return J, cols
-
-    rows_i, cols_i, vals = [], [], []
-    r0 = 0
-    # ranges
-    if len(rx):
-        h = sep[:, :2]
-        rr = np.sqrt((sep ** 2).sum(axis=1))
-        g = np.where(rr[:, None] > 0, h / np.where(rr > 0, rr, 1.0)[:, None], 0.0) / noise.range_sigma_m
-        for end, t_end, sign in ((rx, trx, 1.0), (tx, ttx, -1.0)):
-            for i in np.unique(end):
-                m = np.flatnonzero(end == i)
-                J, cols = position_rows(int(i), t_end[m])
-                v = sign * np.einsum("mc,mcp->mp", g[m], J)
-                rows_i.append(np.repeat(r0 + m, len(cols)))
-                cols_i.append(np.tile(cols, len(m)))
-                vals.append(v.ravel())
-        if has_scale:  # r = (1 + kappa) |sep|: d r / d kappa = |sep| at kappa = 0
-            rows_i.append(r0 + np.arange(len(rx))), cols_i.append(np.full(len(rx), scale_col))
-            vals.append(rr / noise.range_sigma_m)
-        r0 += len(rx)
-    if has_scale:
-        rows_i.append(np.array([r0])), cols_i.append(np.array([scale_col]))
-        vals.append(np.array([1.0 / noise.range_scale_sigma]))
-        r0 += 1
-    # headings, speeds, bias priors (whitened rows)
-    sh = math.radians(noise.heading_sigma_deg)
-    for i in range(n):
-        if tracks[i] is None:
-            continue
-        sel, t_i, psi_i, s_i, K = tracks[i]
-        b = base[i]
-        k = np.arange(K)
-        rows_i.append(r0 + k), cols_i.append(b + 2 + k), vals.append(np.full(K, 1.0 / sh))
-        if has_bias:
-            rows_i.append(r0 + k), cols_i.append(np.full(K, b + 2 + K + (K if keep_speed else 0)))
-            vals.append(np.full(K, 1.0 / sh))
-        r0 += K
-        if noise.speed == "log":
-            sv = np.maximum(s_i, MIN_SPEED_MPS)
-            info = 1.0 / (noise.speed_sigma_frac * sv) ** 2 + 2.0 / sv ** 2
-            rows_i.append(r0 + k), cols_i.append(b + 2 + K + k), vals.append(np.sqrt(info))
-            r0 += K
-        if keep_speed and noise.speed_change_sigma_mps is not None and K > 1:
-            k1 = np.arange(K - 1)
-            w = 1.0 / noise.speed_change_sigma_mps
-            rows_i.append(np.r_[r0 + k1, r0 + k1]), cols_i.append(np.r_[b + 2 + K + k1, b + 3 + K + k1])
-            vals.append(np.r_[np.full(K - 1, -w), np.full(K - 1, w)])
-            r0 += K - 1
-        if has_bias:
-            rows_i.append(np.array([r0])), cols_i.append(np.array([b + 2 + K + (K if keep_speed else 0)]))
-            vals.append(np.array([1.0 / math.radians(noise.bias_sigma_deg)]))
-            r0 += 1
-        if has_proc:
-            w0 = b + 2 + K + (K if keep_speed else 0) + (1 if has_bias else 0)
-            rows_i.append(r0 + np.arange(2 * K)), cols_i.append(w0 + np.arange(2 * K))
-            vals.append(np.full(2 * K, 1.0 / noise.process_sigma_m))
-            r0 += 2 * K
-    import scipy.sparse
-
-    J = scipy.sparse.csr_matrix((np.concatenate(vals), (np.concatenate(rows_i), np.concatenate(cols_i))),
-                                shape=(r0, dim))
-    free = np.ones(dim, bool)
-    free[base[origin]:base[origin] + 2] = False  # the gauge: the origin's first position held
+    r1, c1, v1 = model.range_rows(rx, tx, trx, ttx, sep)
+    r2, c2, v2, _ = model.prior_rows()
+    F, J = _gram(np.r_[r1, len(rx) + r2], np.r_[c1, c2], np.r_[v1, v2],
+                 len(rx) + (int(r2.max()) + 1 if len(r2) else 0), model.dim)
+    free = np.ones(model.dim, bool)
+    free[model.base[origin]:model.base[origin] + 2] = False  # the gauge: the origin's first position held
     for i in np.flatnonzero(silent):
-        free[base[i]:base[i] + 2] = False
-    Jf = J[:, np.flatnonzero(free)]
-    F = (Jf.T @ Jf).toarray()
-
-    # the relative positions at the query times, as rows over the free parameters
-    G = np.zeros((len(tq), 2 * n, dim))
-    Jo, co = position_rows(origin, tq)
-    for i in range(n):
-        if i == origin:
-            continue
-        Ji, ci = position_rows(i, tq)
-        G[:, 2 * i:2 * i + 2, ci] += Ji
-        G[:, 2 * i:2 * i + 2, co] -= Jo
-    G = G[:, :, free].reshape(len(tq) * 2 * n, -1)
-    try:
-        cf = scipy.linalg.cho_factor(F, lower=True, check_finite=False)
-        Y = scipy.linalg.cho_solve(cf, G.T, check_finite=False)
-        unplaced = np.zeros(2 * n * len(tq), bool)
-    except np.linalg.LinAlgError:
-        w, V = np.linalg.eigh(F)
-        ok = w > EIG_RTOL * max(w.max(initial=0.0), 1e-300)
-        Y = V[:, ok] @ ((V[:, ok].T @ G.T) / w[ok, None])
-        unplaced = np.abs(G @ V[:, ~ok]).max(axis=1, initial=0.0) > 1e-9 * max(np.abs(G).max(), 1.0)
-    w2 = 2 * n
-    cov = np.stack([G[q * w2:(q + 1) * w2] @ Y[:, q * w2:(q + 1) * w2] for q in range(len(tq))])
-    model_err = None
+        free[model.base[i]:model.base[i] + 2] = False
+    fi = np.flatnonzero(free)
+    jte = None
     if range_model_offset_m is not None:
         # linearised efficient estimate with m = 0 assumed: d_theta = F^-1 J^T W (range offsets)
         ew = np.zeros(J.shape[0])
         ew[:len(rx)] = np.asarray(range_model_offset_m, float) / noise.range_sigma_m
-        dtheta = Y.T @ (Jf.T @ ew)  # = G F^-1 J^T W e, by the symmetry of F
-        mq = np.zeros((len(tq), n, 2)) if query_model_offset_m is None else \
-            np.asarray(query_model_offset_m, float).reshape(len(tq), n, 2)
-        model_err = dtheta.reshape(len(tq), n, 2) - (mq - mq[:, origin:origin + 1])
+        jte = (J.T @ ew)[fi]
+    gaps = np.array([[t - model.last_sample_t(i) for i in range(n)] for t in tq]).reshape(len(tq), n)
+    return _sensor_bound(F[fi][:, fi].toarray(), model.query_rows(tq, origin)[:, :, fi], silent, origin,
+                         noise.extrapolation_variance_m2(gaps), query_positions_m, jte, query_model_offset_m)
+
+
+def _sensor_bound(F, G, silent, origin: int, extra_var_m2, query_positions_m=None, jte=None,
+                  query_model_offset_m=None) -> SensorBound:
+    """The bound at the query times from the information ``F`` over the free parameters.
+
+    ``G`` (Q, 2n, p): the relative positions' rows; ``extra_var_m2`` (Q, n):
+    per-axis variance of each robot's unpredicted motion since its last
+    sample (independent of the data), added to the bound; ``jte`` (p,):
+    ``J^T W e`` of the range model offsets, for the model error.
+    """
+    nq, w2 = G.shape[0], G.shape[1]
+    n = w2 // 2
+    Gf = G.reshape(nq * w2, -1)
+    try:
+        cf = scipy.linalg.cho_factor(F, lower=True, check_finite=False)
+        Y = scipy.linalg.cho_solve(cf, Gf.T, check_finite=False)
+        unplaced = np.zeros(w2 * nq, bool)
+    except np.linalg.LinAlgError:
+        w, V = np.linalg.eigh(F)
+        ok = w > EIG_RTOL * max(w.max(initial=0.0), 1e-300)
+        Y = V[:, ok] @ ((V[:, ok].T @ Gf.T) / w[ok, None])
+        unplaced = np.abs(Gf @ V[:, ~ok]).max(axis=1, initial=0.0) > 1e-9 * max(np.abs(Gf).max(), 1.0)
+    cov = np.stack([Gf[q * w2:(q + 1) * w2] @ Y[:, q * w2:(q + 1) * w2] for q in range(nq)]).reshape(nq, w2, w2)
+    others = np.arange(n) != origin
+    # the unpredicted motion: robot i's relative position moves by e_i - e_origin
+    ev = np.asarray(extra_var_m2, float).reshape(nq, n)
+    E = np.zeros((nq, n, n))
+    E[:, others[:, None] & others[None, :]] = ev[:, origin][:, None]
+    E[:, others, others] += ev[:, others]
+    cov = cov + np.kron(E, np.eye(2))
+    model_err = None
+    if jte is not None:
+        dtheta = Y.T @ jte  # = G F^-1 J^T W e, by the symmetry of F
+        mq = np.zeros((nq, n, 2)) if query_model_offset_m is None else \
+            np.asarray(query_model_offset_m, float).reshape(nq, n, 2)
+        model_err = dtheta.reshape(nq, n, 2) - (mq - mq[:, origin:origin + 1])
         model_err[:, origin] = 0.0
     cov = 0.5 * (cov + cov.transpose(0, 2, 1))
-    unplaced = unplaced.reshape(len(tq), n, 2).any(axis=2) | silent[None, :]
-    per = np.sqrt(np.clip(np.einsum("qicic->qi", cov.reshape(len(tq), n, 2, n, 2)), 0.0, None))
+    unplaced = unplaced.reshape(nq, n, 2).any(axis=2) | silent[None, :]
+    per = np.sqrt(np.clip(np.einsum("qicic->qi", cov.reshape(nq, n, 2, n, 2)), 0.0, None))
     per[unplaced] = np.inf
     per[:, origin] = 0.0
-    others = np.arange(n) != origin
-    rms = np.sqrt(np.mean(per[:, others] ** 2, axis=1)) if others.any() else np.zeros(len(tq))
+    rms = np.sqrt(np.mean(per[:, others] ** 2, axis=1)) if others.any() else np.zeros(nq)
 
     # rotation about the centroid (robots but the origin) and the shape left after a rigid motion
-    rot = np.full(len(tq), np.inf)
-    shape = np.full(len(tq), np.inf)
+    rot = np.full(nq, np.inf)
+    shape = np.full(nq, np.inf)
     idx = np.flatnonzero(others)
     if query_positions_m is not None and len(idx) >= 2:
-        Pq = np.asarray(query_positions_m, float).reshape(len(tq), n, -1)[:, :, :2]
-        cidx = np.ravel(np.column_stack([2 * idx, 2 * idx + 1]))
-        for q in range(len(tq)):
+        Pq = np.asarray(query_positions_m, float).reshape(nq, n, -1)[:, :, :2]
+        for q in range(nq):
             iq = idx[~unplaced[q, idx]]
             if len(iq) < 2:
                 continue
@@ -1036,15 +1190,15 @@ def crlb_sensors(sample_robot, sample_t_s, sample_heading_deg, sample_speed_mps,
     m_rms = m_rot = None
     if model_err is not None:
         m_rms = np.sqrt(np.mean(np.sum(model_err[:, others & ~silent] ** 2, axis=2), axis=1))
-        m_rot = np.full(len(tq), np.nan)
+        m_rot = np.full(nq, np.nan)
         if query_positions_m is not None and len(idx) >= 2:
-            for q in range(len(tq)):
+            for q in range(nq):
                 iq = idx[~silent[idx]]
                 c = Pq[q, iq] - Pq[q, iq].mean(axis=0)
                 d = model_err[q, iq]
                 m_rot[q] = math.degrees(float(np.sum(c[:, 0] * d[:, 1] - c[:, 1] * d[:, 0]) / np.sum(c ** 2)))
     return SensorBound(per_robot_m=per, rms_m=rms, rotation_std_deg=rot, shape_rms_m=shape,
-                       covariance=cov, n_parameters=int(free.sum()), model_error_m=model_err,
+                       covariance=cov, n_parameters=int(F.shape[0]), model_error_m=model_err,
                        model_rms_m=m_rms, model_rotation_deg=m_rot)
 
 
