@@ -72,8 +72,9 @@ from typing import Literal
 import numpy as np
 import scipy.linalg
 
-__all__ = ["Crlb", "LogBound", "MotionNoise", "SensorBound", "SensorNoise", "crlb", "crlb_for_log",
-           "crlb_for_sim", "crlb_sensors", "dead_reckon_track", "motion_residual_sigma_m", "SimBound"]
+__all__ = ["Crlb", "LogBound", "MotionNoise", "SensorBound", "SensorNoise", "SimBound", "calibrate_extrapolation",
+           "crlb", "crlb_for_log", "crlb_for_sim", "crlb_sensors", "dead_reckon_track",
+           "extrapolation_residual_sigma_m", "motion_residual_sigma_m"]
 
 #: Eigenvalues below this fraction of the largest count as zero information.
 EIG_RTOL = 1e-9
@@ -699,8 +700,8 @@ class SensorNoise:
         Examples
         --------
         >>> SensorNoise(extrapolation_sigma_m=0.2, extrapolation_horizon_s=4.0,
-        ...             extrapolation_exponent=1.5).extrapolation_variance_m2([0.0, 1.0, 4.0]).round(5)
-        array([0.     , 0.000625, 0.04  ])
+        ...             extrapolation_exponent=1.5).extrapolation_variance_m2([0.0, 1.0, 4.0]).round(6)
+        array([0.      , 0.000625, 0.04    ])
         """
         g = np.clip(np.asarray(gap_s, float), 0.0, None)
         if self.extrapolation_sigma_m is None:
@@ -1015,8 +1016,8 @@ class _SensorModel:
         G = np.zeros((len(tq), 2 * self.n, self.dim))
         Jo, co = self.position_rows(origin, tq, None if k is None else k[origin])
         for i in range(self.n):
-            if i == origin:
-                continue
+            if i == origin or (k is not None and k[i] == 0):
+                continue  # a robot without samples yet has no rows (it is not placed)
             Ji, ci = self.position_rows(i, tq, None if k is None else k[i])
             G[:, 2 * i:2 * i + 2, ci] += Ji
             G[:, 2 * i:2 * i + 2, co] -= Jo
@@ -1247,6 +1248,24 @@ class SimBound:
         an efficient estimator makes by taking the dead reckoning between
         samples as exact, and its RMS left after the best rigid motion
         (NaN when not computed).
+    mode : {"smoothing", "filtering"}
+        ``"filtering"``: from the heartbeats emitted before each query time
+        only, with the motion since each robot's last one unknown
+        (:func:`crlb_for_sim`).
+    covariance : ndarray, shape (n, n_robots, 2, 2)
+        Each robot's (north, east) covariance bound relative to the origin at
+        the query time, m^2 (``inf`` on the diagonal where the data cannot
+        place it; zero for the origin).
+    gap_s : ndarray, shape (n, n_robots)
+        Time from each robot's last sample used to the query time, s
+        (negative: the query falls before it; ``inf``: no sample yet).
+    extrapolation_m : ndarray, shape (n, n_robots)
+        The part of ``per_robot_m`` (in quadrature) that is the unpredicted
+        motion since the last samples of the robot and of the origin
+        (:meth:`SensorNoise.extrapolation_variance_m2`); zero without that model.
+    strict_rms_m : ndarray, shape (n,)
+        ``rms_m`` without that part: the bound with the motion past the last
+        samples known but for what the samples' own noise does to it.
     """
 
     cycle: np.ndarray
@@ -1262,6 +1281,11 @@ class SimBound:
     model_rms_m: np.ndarray | None = None
     model_rotation_deg: np.ndarray | None = None
     model_shape_m: np.ndarray | None = None
+    mode: str = "smoothing"
+    covariance: np.ndarray | None = field(default=None, repr=False)
+    gap_s: np.ndarray | None = field(default=None, repr=False)
+    extrapolation_m: np.ndarray | None = field(default=None, repr=False)
+    strict_rms_m: np.ndarray | None = None
 
 
 def _beyond_dead_reckoning(traj, s_rob, s_t, s_h, s_v, rob, t):
@@ -1301,29 +1325,145 @@ def motion_residual_sigma_m(result) -> float:
     return float(np.sqrt(np.mean(d ** 2)))
 
 
+def extrapolation_residual_sigma_m(result, gaps_s) -> np.ndarray:
+    """Per-axis RMS (m) of what the solver's extrapolation past a heartbeat misses, at each gap.
+
+    For every logged heartbeat of a robot with an earlier one, the solver's
+    dead reckoning (:meth:`shoal.solve.epochs.Epochs.dead_reckon` of the log
+    cut just after it: speed held, the heading turning on at the rate between
+    the last two samples for at most one period, then held) of the TRUE
+    heading and speed samples is compared with the true displacement
+    ``gap`` seconds later: the motion after a robot's last sample that the
+    samples do not predict (wander, speed changes, current), the scale for
+    :attr:`SensorNoise.extrapolation_sigma_m`.
+
+    Parameters
+    ----------
+    result : SimResult
+    gaps_s : sequence of float
+        Gaps past the heartbeat, s (> 0).
+
+    Returns
+    -------
+    ndarray, shape (len(gaps_s),)
+        Metres.
+    """
+    import dataclasses
+
+    from shoal.solve.epochs import build_epochs
+
+    g = np.asarray(gaps_s, float).reshape(-1)
+    if not (g.size and np.all(g > 0) and np.all(np.isfinite(g))):
+        raise ValueError(f"gaps_s must be positive and finite; got {gaps_s!r}")
+    em, tr = result.emissions, result.trajectory
+    lg = np.asarray(result.logged)
+    t_true, rob = em["t_true"][lg], em["robot"][lg]
+    h, v = tr.heading_speed_at(t_true, rob)
+    hbs = [dataclasses.replace(hb, t=float(t), heading=float(hh) % 360.0, speed=float(vv), ranges=())
+           for hb, t, hh, vv in zip(result.heartbeats, t_true, h, v)]
+    ep = build_epochs(hbs)
+    e, seen = [], np.zeros(len(ep.ids), int)
+    for rid_j, tj in zip(ep.hb_robot, ep.hb_t):
+        i = int(rid_j)
+        seen[i] += 1
+        if seen[i] < 2:
+            continue
+        view = ep.until(tj + 1e-6)
+        d = view.dead_reckon(np.full(len(g) + 1, i), np.r_[tj, tj + g])
+        P = tr.positions_at(np.r_[tj, tj + g], np.full(len(g) + 1, int(np.searchsorted(result.ids, ep.ids[i]))))
+        e.append((P[1:, :2] - P[0, :2]) - (d[1:] - d[0]))
+    if not e:
+        raise ValueError("no robot has two heartbeats")
+    return np.sqrt(np.mean(np.square(e), axis=(0, 2)))
+
+
+def _scenario_noise(sc) -> SensorNoise:
+    """The scenario's compass, speed log and range noise, bias known."""
+    return SensorNoise(heading_sigma_deg=sc.sensors.compass_noise_deg,
+                       speed="log" if sc.sensors.speed_log else "free",
+                       speed_sigma_frac=max(sc.sensors.speed_noise_frac, 1e-6),
+                       range_sigma_m=max(sc.acoustics.range_noise_m, 1e-6))
+
+
+def calibrate_extrapolation(result, noise: SensorNoise | None = None) -> SensorNoise:
+    """``noise`` with its extrapolation model fitted to a simulation.
+
+    :func:`extrapolation_residual_sigma_m` at a quarter, half, three
+    quarters and one cycle period; the power law
+    ``sigma(gap) = sigma_T (gap / T) ** gamma`` fitted to them in log-log
+    (least squares): ``extrapolation_sigma_m = sigma_T``,
+    ``extrapolation_horizon_s = T`` (the period),
+    ``extrapolation_exponent = gamma``.
+
+    Parameters
+    ----------
+    result : SimResult
+    noise : SensorNoise, optional
+        Default: the scenario's sensors (as :func:`crlb_for_sim`).
+
+    Returns
+    -------
+    SensorNoise
+    """
+    import dataclasses
+
+    from shoal.solve.epochs import build_epochs
+
+    noise = _scenario_noise(result.scenario) if noise is None else noise
+    T = float(build_epochs(result.heartbeats).period_s)
+    x = np.array([0.25, 0.5, 0.75, 1.0])
+    s = extrapolation_residual_sigma_m(result, x * T)
+    if not np.all(s > 0):
+        raise ValueError("the motion past the heartbeats is predicted exactly; no extrapolation model to fit")
+    gamma, log_s = np.polyfit(np.log(x), np.log(s), 1)
+    return dataclasses.replace(noise, extrapolation_sigma_m=float(np.exp(log_s)), extrapolation_horizon_s=T,
+                               extrapolation_exponent=float(gamma))
+
+
 def crlb_for_sim(result, *, noise: SensorNoise | None = None, origin: int | None = None,
-                 lookahead_cycles: int = 1, cycles=None, query_t_s=None,
-                 model_error: bool = False, window: int = 0, sound_speed_error: bool = False) -> SimBound:
+                 mode: Literal["smoothing", "filtering"] = "smoothing", lookahead_cycles: int | None = None,
+                 cycles=None, query_t_s=None, model_error: bool = False, window: int = 0,
+                 sound_speed_error: bool = False) -> SimBound:
     """:func:`crlb_sensors` at every cycle of a simulation, with all the data so far.
 
-    The bound at cycle ``k`` uses every heartbeat sample and every range
-    carried by a heartbeat of cycles ``0 .. k + lookahead_cycles`` (the
-    solver's dead reckoning interpolates to the next heartbeat, so one cycle
-    of look-ahead gives the bound at least the solver's data), at the true
-    times, headings, speeds and positions of ``result`` (a
-    :class:`shoal.sim.SimResult`).  Cycles as :func:`shoal.solve.epochs.build_epochs`
-    cuts the log.
+    ``mode="smoothing"`` (default): the bound at cycle ``k`` uses every
+    heartbeat sample and every range carried by a heartbeat of cycles
+    ``0 .. k + lookahead_cycles`` (the solver's dead reckoning interpolates to
+    the next heartbeat, so one cycle of look-ahead gives the bound at least the
+    solver's data), at the true times, headings, speeds and positions of
+    ``result`` (a :class:`shoal.sim.SimResult`).  Cycles as
+    :func:`shoal.solve.epochs.build_epochs` cuts the log.
+
+    ``mode="filtering"``: the bound on what the live estimate reports
+    (``shoal.solve(..., causal=True)``): at the end of cycle ``k`` from the
+    heartbeats emitted before it (cycles ``0 .. k``, no look-ahead), with the
+    motion since each robot's last heartbeat unknown beyond what the dead
+    reckoning predicts (``noise.extrapolation_sigma_m``; by default fitted to
+    ``result`` with :func:`calibrate_extrapolation`).  The part of the bound
+    the data give (``strict_rms_m``) is a lower bound under the same genie as
+    the smoothing bound; the added extrapolation is exact for its model and
+    indicative as a model of the real motion (``docs/bounds.md``).
+
+    With ``window=0`` the information of cycle ``k`` is that of cycle
+    ``k - 1`` plus the rows of the data that arrived in it: a measurement
+    whose dead reckoning no later sample changes (a time at or before its
+    robots' samples so far) is added once; one past its robot's last sample
+    (a ping whose own heartbeat was not logged) is re-linearised at every
+    cycle until a later sample fixes it.  Equal to :func:`crlb_sensors` on
+    the data of each cycle.
 
     Parameters
     ----------
     result : SimResult
     noise : SensorNoise, optional
         Default: the scenario's compass noise and speed log (``"log"`` with its
-        ``speed_noise_frac``, ``"free"`` without a log), range noise, bias known.
+        ``speed_noise_frac``, ``"free"`` without a log), range noise, bias
+        known; with ``mode="filtering"``, the extrapolation model fitted.
     origin : int, optional
         Origin robot id (default: the smallest).
-    lookahead_cycles : int
-        >= 0.
+    mode : {"smoothing", "filtering"}
+    lookahead_cycles : int, optional
+        >= 0; default 1 (smoothing) or 0 (filtering, which takes no other).
     cycles : sequence of int, optional
         Cycles to bound (default: all).
     query_t_s : sequence of float, optional
@@ -1350,16 +1490,19 @@ def crlb_for_sim(result, *, noise: SensorNoise | None = None, origin: int | None
     """
     from shoal.solve.epochs import build_epochs
 
+    if mode not in ("smoothing", "filtering"):
+        raise ValueError(f"mode must be 'smoothing' or 'filtering'; got {mode!r}")
+    if lookahead_cycles is None:
+        lookahead_cycles = 1 if mode == "smoothing" else 0
     if int(lookahead_cycles) < 0:
         raise ValueError(f"lookahead_cycles must be >= 0; got {lookahead_cycles!r}")
+    if mode == "filtering" and int(lookahead_cycles) != 0:
+        raise ValueError(f"a filtering bound has no look-ahead; got lookahead_cycles={lookahead_cycles!r}")
     if int(window) < 0:
         raise ValueError(f"window must be >= 0 (0: all the data so far); got {window!r}")
     sc = result.scenario
     if noise is None:
-        noise = SensorNoise(heading_sigma_deg=sc.sensors.compass_noise_deg,
-                            speed="log" if sc.sensors.speed_log else "free",
-                            speed_sigma_frac=max(sc.sensors.speed_noise_frac, 1e-6),
-                            range_sigma_m=max(sc.acoustics.range_noise_m, 1e-6))
+        noise = calibrate_extrapolation(result) if mode == "filtering" else _scenario_noise(sc)
     ids = np.asarray(result.ids)
     ep = build_epochs(result.heartbeats)
     if not np.array_equal(np.asarray(ep.ids), ids):
@@ -1387,27 +1530,33 @@ def crlb_for_sim(result, *, noise: SensorNoise | None = None, origin: int | None
     ks = np.arange(ep.n_cycles) if cycles is None else np.asarray(cycles, int)
     tqs = np.asarray(ep.boundaries, float)[ks + 1] if query_t_s is None else np.asarray(query_t_s, float)
     n = len(ids)
-    out = {f: [] for f in ("rms", "rot", "shape", "per", "mrms", "mrot", "mshape")}
-    for k, tq in zip(ks, tqs):
-        last = k + int(lookahead_cycles)
-        first = 0 if int(window) == 0 else k - int(window) + 1
-        ss = (s_cyc <= last) & (s_cyc >= first)
-        rs = (r_cyc <= last) & (r_cyc >= first)
-        kw = {}
-        if model_error:
+    samples = (s_rob, s_t, s_h, s_v, s_cyc)
+    ranges = (r_rx, r_tx, r_trx, r_ttx, r_sep, r_cyc, r_c)
+    if int(window) == 0:
+        bounds = _cumulative_bounds(tr, samples, ranges, ks, tqs, n, o, noise, int(lookahead_cycles), model_error)
+    else:
+        bounds = []
+        for k, tq in zip(ks, tqs):
+            last = k + int(lookahead_cycles)
+            first = k - int(window) + 1
+            ss = (s_cyc <= last) & (s_cyc >= first)
+            rs = (r_cyc <= last) & (r_cyc >= first)
             a = (s_rob[ss], s_t[ss], s_h[ss], s_v[ss])
-            m_rx = _beyond_dead_reckoning(tr, *a, r_rx[rs], r_trx[rs])
-            m_tx = _beyond_dead_reckoning(tr, *a, r_tx[rs], r_ttx[rs])
-            sep = r_sep[rs]
-            ghat = sep[:, :2] / np.sqrt((sep ** 2).sum(axis=1))[:, None]
-            kw = dict(range_model_offset_m=np.einsum("mc,mc->m", ghat, m_rx - m_tx),
-                      query_model_offset_m=_beyond_dead_reckoning(tr, *a, np.arange(n), np.full(n, tq))[None])
-        if r_c is not None:
-            kw["range_model_offset_m"] = kw.get("range_model_offset_m", 0.0) + r_c[rs]
-        with_model = bool(kw)
-        b = crlb_sensors(s_rob[ss], s_t[ss], s_h[ss], s_v[ss], r_rx[rs], r_tx[rs], r_trx[rs], r_ttx[rs],
-                         r_sep[rs], [tq], tr.positions_at(np.full(n, tq), np.arange(n))[None],
-                         n_robots=n, origin=o, noise=noise, **kw)
+            kw = {}
+            if model_error:
+                m_rx = _beyond_dead_reckoning(tr, *a, r_rx[rs], r_trx[rs])
+                m_tx = _beyond_dead_reckoning(tr, *a, r_tx[rs], r_ttx[rs])
+                kw = dict(range_model_offset_m=_range_offsets(r_sep[rs], m_rx, m_tx),
+                          query_model_offset_m=_query_offsets(tr, a, n, tq))
+            if r_c is not None:
+                kw["range_model_offset_m"] = kw.get("range_model_offset_m", 0.0) + r_c[rs]
+            b = crlb_sensors(*a, r_rx[rs], r_tx[rs], r_trx[rs], r_ttx[rs], r_sep[rs], [tq],
+                             tr.positions_at(np.full(n, tq), np.arange(n))[None], n_robots=n, origin=o,
+                             noise=noise, **kw)
+            last_t = np.array([s_t[ss][s_rob[ss] == i].max(initial=-np.inf) for i in range(n)])
+            bounds.append((b, tq - last_t, bool(kw)))
+    out = {f: [] for f in ("rms", "rot", "shape", "per", "mrms", "mrot", "mshape", "cov", "gap", "ext", "strict")}
+    for (b, gap, with_model), tq in zip(bounds, tqs):
         out["rms"].append(b.rms_m[0]), out["rot"].append(b.rotation_std_deg[0])
         out["shape"].append(b.shape_rms_m[0]), out["per"].append(b.per_robot_m[0])
         out["mrms"].append(b.model_rms_m[0] if with_model else np.nan)
@@ -1418,11 +1567,168 @@ def crlb_for_sim(result, *, noise: SensorNoise | None = None, origin: int | None
             out["mshape"].append(_rigid_residual_rms(Pq[keep], b.model_error_m[0][keep]))
         else:
             out["mshape"].append(np.nan)
+        c4 = b.covariance[0].reshape(n, 2, n, 2)
+        cov = np.stack([c4[i, :, i, :] for i in range(n)])
+        cov[~np.isfinite(b.per_robot_m[0])] = np.diag([np.inf, np.inf])
+        ev = noise.extrapolation_variance_m2(np.where(np.isfinite(gap), gap, 0.0))
+        ext = np.sqrt(2.0 * (ev + ev[o]))
+        ext[o] = 0.0
+        keep = (np.arange(n) != o)
+        strict = np.sqrt(np.mean(np.clip(b.per_robot_m[0][keep] ** 2 - ext[keep] ** 2, 0.0, None))) \
+            if keep.any() else 0.0
+        out["cov"].append(cov), out["gap"].append(gap), out["ext"].append(ext), out["strict"].append(strict)
+    nk = len(ks)
     return SimBound(cycle=ks, t_s=tqs, rms_m=np.array(out["rms"]), rotation_std_deg=np.array(out["rot"]),
-                    shape_rms_m=np.array(out["shape"]), per_robot_m=np.array(out["per"]).reshape(len(ks), n),
+                    shape_rms_m=np.array(out["shape"]), per_robot_m=np.array(out["per"]).reshape(nk, n),
                     ids=ids, origin=int(ids[o]), lookahead_cycles=int(lookahead_cycles), noise=noise,
                     model_rms_m=np.array(out["mrms"]), model_rotation_deg=np.array(out["mrot"]),
-                    model_shape_m=np.array(out["mshape"]))
+                    model_shape_m=np.array(out["mshape"]), mode=mode,
+                    covariance=np.array(out["cov"]).reshape(nk, n, 2, 2),
+                    gap_s=np.array(out["gap"]).reshape(nk, n), extrapolation_m=np.array(out["ext"]).reshape(nk, n),
+                    strict_rms_m=np.array(out["strict"]))
+
+
+def _range_offsets(sep, m_rx, m_tx) -> np.ndarray:
+    """What the motion beyond the dead reckoning at both ends adds to each range, m."""
+    ghat = sep[:, :2] / np.sqrt((sep ** 2).sum(axis=1))[:, None]
+    return np.einsum("mc,mc->m", ghat, m_rx - m_tx)
+
+
+def _query_offsets(tr, a, n: int, tq: float) -> np.ndarray:
+    """(1, n, 2): the motion beyond the dead reckoning of samples ``a`` at ``tq`` (0 for robots without one)."""
+    out = np.zeros((1, n, 2))
+    have = np.unique(a[0])
+    if len(have):
+        out[0, have] = _beyond_dead_reckoning(tr, *a, have, np.full(len(have), tq))
+    return out
+
+
+def _cumulative_bounds(tr, samples, ranges, ks, tqs, n: int, o: int, noise: SensorNoise, lookahead: int,
+                       model_error: bool):
+    """``crlb_for_sim(window=0)``: the bound of each cycle from the information summed cycle by cycle.
+
+    Returns ``[(SensorBound, gap_s (n,), with_model)]`` in the order of ``ks``.
+    """
+    s_rob, s_t, s_h, s_v, s_cyc = samples
+    r_rx, r_tx, r_trx, r_ttx, r_sep, r_cyc, r_c = ranges
+    model = _SensorModel(s_rob, s_t, np.deg2rad(s_h), s_v, n, noise)
+    # per robot, in time order: the cycle by which its first j + 1 samples are all known
+    known = [None if tk is None else np.maximum.accumulate(s_cyc[tk[0]]) for tk in model.tracks]
+
+    def n_known(c):
+        return np.array([0 if kn is None else int(np.searchsorted(kn, c, side="right")) for kn in known])
+
+    def fixed_from(rob, t):
+        """The cycle from which a sample at or after ``t`` is known for each range end (inf: never)."""
+        out = np.full(len(rob), np.inf)
+        for i in np.unique(rob):
+            if known[i] is None:
+                continue
+            m = np.flatnonzero(rob == i)
+            j = np.searchsorted(model.tracks[i][1], t[m], side="left")
+            ok = j < len(known[i])
+            out[m[ok]] = known[i][j[ok]]
+        return out
+
+    fin = np.maximum(r_cyc, np.maximum(fixed_from(r_rx, r_trx), fixed_from(r_tx, r_ttx)))
+    fixed = np.isfinite(fin)
+    with_model = model_error or r_c is not None
+    off = np.zeros(len(r_rx))
+    if model_error:
+        a = (s_rob, s_t, s_h, s_v)
+        off = _range_offsets(r_sep, _beyond_dead_reckoning(tr, *a, r_rx, r_trx),
+                             _beyond_dead_reckoning(tr, *a, r_tx, r_ttx))
+    if r_c is not None:
+        off = off + r_c
+    # every row that no later sample changes, with the cycle it arrives in
+    rr, rc_, rv = model.range_rows(r_rx[fixed], r_tx[fixed], r_trx[fixed], r_ttx[fixed], r_sep[fixed])
+    pr, pc, pv, need = model.prior_rows()
+    row_cyc = np.r_[fin[fixed], [-np.inf if i < 0 else known[i][j] for i, j in need]]
+    n_fixed = int(fixed.sum())
+    rows = np.r_[rr, n_fixed + pr]
+    ew = np.r_[off[fixed] / noise.range_sigma_m, np.zeros(len(need))]
+    targets = sorted(set(int(k) + lookahead for k in ks))
+    first = min(targets) if targets else 0
+    row_cyc = np.maximum(row_cyc, first)  # everything before the first bounded cycle arrives at once
+    F = np.zeros((model.dim, model.dim))
+    jte = np.zeros(model.dim)
+    per_target = {}
+    # the rows by arrival cycle; each cycle adds those that arrived since the previous one
+    order = np.argsort(row_cyc, kind="stable")
+    rcs = row_cyc[order]
+    done_upto = -np.inf
+    n_rows_all = len(row_cyc)
+    for c in targets:
+        lo = np.searchsorted(rcs, done_upto, side="right")
+        hi = np.searchsorted(rcs, c, side="right")
+        take = np.zeros(n_rows_all, bool)
+        take[order[lo:hi]] = True
+        sel = take[rows]
+        if sel.any():
+            S, J = _gram(rows[sel], np.r_[rc_, pc][sel], np.r_[rv, pv][sel], n_rows_all, model.dim)
+            F += S.toarray()
+            if with_model:
+                jte += J.T @ np.where(take, ew, 0.0)
+        done_upto = c
+        per_target[c] = _bound_at(model, F, jte if with_model else None, tr, samples, ranges, off, c, fin,
+                                  n_known(c), ks, tqs, lookahead, n, o, noise, model_error)
+    return [per_target[int(k) + lookahead][int(q)] for q, k in enumerate(ks)]
+
+
+def _bound_at(model, F, jte, tr, samples, ranges, off, c, fin, kv, ks, tqs, lookahead, n, o, noise, model_error):
+    """The bounds of the cycles ``k`` with ``k + lookahead == c``, from the summed information ``F``."""
+    s_rob, s_t, s_h, s_v, s_cyc = samples
+    r_rx, r_tx, r_trx, r_ttx, r_sep, r_cyc, r_c = ranges
+    with_model = jte is not None
+    res = {}
+    mine = [q for q, k in enumerate(ks) if int(k) + lookahead == c]
+    silent = kv == 0
+    last_t = np.array([model.last_sample_t(i, kv[i]) for i in range(n)])
+    if silent[o]:  # the origin not heard yet: nothing is placed
+        for q in mine:
+            nan = np.full(1, np.inf)
+            cov = np.zeros((1, 2 * n, 2 * n))
+            per = np.full((1, n), np.inf)
+            per[0, o] = 0.0
+            res[q] = (SensorBound(per_robot_m=per, rms_m=nan, rotation_std_deg=nan.copy(), shape_rms_m=nan.copy(),
+                                  covariance=cov, model_rms_m=np.full(1, np.nan), model_rotation_deg=np.full(1, np.nan)),
+                      np.full(n, np.inf), False)
+        return res
+    fi = np.sort(np.concatenate([model.columns(i, kv[i]) for i in range(n)]
+                                + ([np.array([model.scale_col])] if model.has_scale else [])))
+    fi = fi[(fi < model.base[o]) | (fi >= model.base[o] + 2)]  # the gauge: the origin's first position held
+    Ff = F[np.ix_(fi, fi)]
+    jf = None if jte is None else jte[fi].copy()
+    # the ranges still past their robot's last sample: linearised on the samples known now
+    pend = np.flatnonzero((r_cyc <= c) & (fin > c) & ~silent[r_rx] & ~silent[r_tx])
+    a = None
+    if len(pend) or model_error:
+        ss = np.zeros(len(s_rob), bool)
+        for i in range(n):
+            if model.tracks[i] is not None and kv[i]:
+                ss[model.tracks[i][0][:kv[i]]] = True
+        a = (s_rob[ss], s_t[ss], s_h[ss], s_v[ss])
+    if len(pend):
+        r, cc, v = model.range_rows(r_rx[pend], r_tx[pend], r_trx[pend], r_ttx[pend], r_sep[pend], k=kv)
+        S, J = _gram(r, cc, v, len(pend), model.dim)
+        Ff = Ff + S[fi][:, fi].toarray()
+        if with_model:
+            e = np.zeros(len(pend))
+            if model_error:
+                e = _range_offsets(r_sep[pend], _beyond_dead_reckoning(tr, *a, r_rx[pend], r_trx[pend]),
+                                   _beyond_dead_reckoning(tr, *a, r_tx[pend], r_ttx[pend]))
+            if r_c is not None:
+                e = e + r_c[pend]
+            jf += (J.T @ (e / noise.range_sigma_m))[fi]
+    for q in mine:
+        tq = float(tqs[q])
+        G = model.query_rows([tq], o, kv)[:, :, fi]
+        gaps = np.where(silent, 0.0, tq - last_t)
+        mq = _query_offsets(tr, a, n, tq) if model_error else None
+        b = _sensor_bound(Ff, G, silent, o, noise.extrapolation_variance_m2(gaps)[None],
+                          tr.positions_at(np.full(n, tq), np.arange(n))[None], jf, mq)
+        res[q] = (b, np.where(silent, np.inf, tq - last_t), with_model)
+    return res
 
 
 def _rigid_residual_rms(q: np.ndarray, d: np.ndarray) -> float:
