@@ -1128,9 +1128,10 @@ def crlb_sensors(sample_robot, sample_t_s, sample_heading_deg, sample_speed_mps,
         ew = np.zeros(J.shape[0])
         ew[:len(rx)] = np.asarray(range_model_offset_m, float) / noise.range_sigma_m
         jte = (J.T @ ew)[fi]
-    gaps = np.array([[t - model.last_sample_t(i) for i in range(n)] for t in tq]).reshape(len(tq), n)
+    gaps = np.array([[0.0 if silent[i] else t - model.last_sample_t(i) for i in range(n)] for t in tq])
     return _sensor_bound(F[fi][:, fi].toarray(), model.query_rows(tq, origin)[:, :, fi], silent, origin,
-                         noise.extrapolation_variance_m2(gaps), query_positions_m, jte, query_model_offset_m)
+                         noise.extrapolation_variance_m2(gaps.reshape(len(tq), n)), query_positions_m, jte,
+                         query_model_offset_m)
 
 
 def _sensor_bound(F, G, silent, origin: int, extra_var_m2, query_positions_m=None, jte=None,
@@ -1195,6 +1196,8 @@ def _sensor_bound(F, G, silent, origin: int, extra_var_m2, query_positions_m=Non
         if query_positions_m is not None and len(idx) >= 2:
             for q in range(nq):
                 iq = idx[~silent[idx]]
+                if len(iq) < 2:
+                    continue
                 c = Pq[q, iq] - Pq[q, iq].mean(axis=0)
                 d = model_err[q, iq]
                 m_rot[q] = math.degrees(float(np.sum(c[:, 0] * d[:, 1] - c[:, 1] * d[:, 0]) / np.sum(c ** 2)))
@@ -1289,11 +1292,16 @@ class SimBound:
 
 
 def _beyond_dead_reckoning(traj, s_rob, s_t, s_h, s_v, rob, t):
-    """``m_i(t)``: true horizontal position minus (position at the first sample + dead reckoning), m."""
+    """``m_i(t)``: true horizontal position minus (position at the first sample + dead reckoning), m.
+
+    Zero for a robot without samples (it is not placed; its ranges are dropped).
+    """
     out = np.zeros((len(t), 2))
     for i in np.unique(rob):
         m = np.flatnonzero(rob == i)
         sel = np.flatnonzero(s_rob == i)
+        if not len(sel):
+            continue
         sel = sel[np.argsort(s_t[sel], kind="stable")]
         X = dead_reckon_track(s_t[sel], np.unwrap(np.deg2rad(s_h[sel])), s_v[sel], t[m])[0]
         p0 = traj.positions_at(s_t[sel[0]], i)[:2]
