@@ -160,6 +160,22 @@ def test_origin_gap_moves_every_robot():
     np.testing.assert_allclose(d[0:2], 0.0, atol=1e-12)
 
 
+def test_correlated_extrapolation_by_hand():
+    """Correlation rho between robots: cov(e_i - e_o, e_j - e_o) = rho s_i s_j - rho s_i s_o - rho s_j s_o + s_o^2."""
+    nz = SensorNoise(extrapolation_sigma_m=0.3, extrapolation_horizon_s=4.0, extrapolation_exponent=1.0,
+                     extrapolation_correlation=0.4)
+    gaps = np.array([4.0, 2.0, 1.0])  # stds 0.3, 0.15, 0.075 m
+    s = np.array([0.3, 0.15, 0.075])
+    A = nz.extrapolation_covariance_m2(gaps)
+    np.testing.assert_allclose(np.diag(A), s ** 2)
+    np.testing.assert_allclose(A[1, 2], 0.4 * 0.15 * 0.075)
+    R = nz.extrapolation_covariance_m2(gaps, origin=0)
+    np.testing.assert_allclose(R[1, 1], 0.15 ** 2 + 0.3 ** 2 - 2 * 0.4 * 0.15 * 0.3)
+    np.testing.assert_allclose(R[1, 2], 0.4 * 0.15 * 0.075 - 0.4 * 0.15 * 0.3 - 0.4 * 0.075 * 0.3 + 0.09)
+    np.testing.assert_allclose(R[0], 0.0)
+    assert np.linalg.eigvalsh(R[1:, 1:]).min() > 0
+
+
 def test_calibrated_extrapolation_follows_the_measured_residual(small_sim):
     nz = calibrate_extrapolation(small_sim)
     T = nz.extrapolation_horizon_s
@@ -169,6 +185,7 @@ def test_calibrated_extrapolation_follows_the_measured_residual(small_sim):
     model = np.sqrt(nz.extrapolation_variance_m2(gaps))
     np.testing.assert_allclose(model, meas, rtol=0.25)
     assert 1.0 < nz.extrapolation_exponent < 3.0
+    assert 0.0 <= nz.extrapolation_correlation < 1.0
     # the default noise of a filtering bound is this calibration
     assert crlb_for_sim(small_sim, mode="filtering", cycles=[3]).noise == nz
 
@@ -183,7 +200,7 @@ def test_bad_arguments(small_sim, kwargs, match):
 
 
 @pytest.mark.parametrize("kwargs", [dict(extrapolation_sigma_m=-0.1), dict(extrapolation_horizon_s=0.0),
-                                    dict(extrapolation_exponent=float("nan"))])
+                                    dict(extrapolation_exponent=float("nan")), dict(extrapolation_correlation=1.0)])
 def test_bad_extrapolation_noise(kwargs):
     with pytest.raises(ValueError, match=next(iter(kwargs))):
         SensorNoise(**kwargs)

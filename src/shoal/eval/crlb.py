@@ -653,6 +653,12 @@ class SensorNoise:
     extrapolation_exponent : float
         Growth of the extrapolation std with the gap (1.5: a velocity random
         walk, i.e. white acceleration; 1: a position random walk).
+    extrapolation_correlation : float
+        Correlation, in [0, 1), of two robots' unpredicted motion on one axis
+        (a swarm turns and speeds up together): the covariance of robots
+        ``i`` and ``j`` is this times the product of their stds.  The
+        configuration is relative to the origin, so a common part cancels
+        where the gaps are alike.
     """
 
     heading_sigma_deg: float = 2.0
@@ -666,6 +672,7 @@ class SensorNoise:
     extrapolation_sigma_m: float | None = None
     extrapolation_horizon_s: float = 4.0
     extrapolation_exponent: float = 1.5
+    extrapolation_correlation: float = 0.0
 
     def __post_init__(self):
         if not (self.heading_sigma_deg > 0 and math.isfinite(self.heading_sigma_deg)):
@@ -691,6 +698,8 @@ class SensorNoise:
             raise ValueError(f"extrapolation_horizon_s must be > 0; got {self.extrapolation_horizon_s!r}")
         if not (self.extrapolation_exponent > 0 and math.isfinite(self.extrapolation_exponent)):
             raise ValueError(f"extrapolation_exponent must be > 0; got {self.extrapolation_exponent!r}")
+        if not (0.0 <= self.extrapolation_correlation < 1.0):
+            raise ValueError(f"extrapolation_correlation must be in [0, 1); got {self.extrapolation_correlation!r}")
 
     def extrapolation_variance_m2(self, gap_s) -> np.ndarray:
         """Per-axis variance (m^2) of the unpredicted motion ``gap_s`` seconds past the last sample.
@@ -707,6 +716,33 @@ class SensorNoise:
         if self.extrapolation_sigma_m is None:
             return np.zeros_like(g)
         return self.extrapolation_sigma_m ** 2 * (g / self.extrapolation_horizon_s) ** (2 * self.extrapolation_exponent)
+
+    def extrapolation_covariance_m2(self, gap_s, origin: int | None = None) -> np.ndarray:
+        """Per-axis covariance (m^2) of the robots' unpredicted motion, ``gap_s`` past their last samples.
+
+        Parameters
+        ----------
+        gap_s : ndarray, shape (..., n_robots)
+            Each robot's time since its last sample, s.
+        origin : int, optional
+            With an origin index: the covariance of ``e_i - e_origin`` (the
+            configuration's), zero in the origin's row and column.
+
+        Returns
+        -------
+        ndarray, shape (..., n_robots, n_robots)
+        """
+        s = np.sqrt(self.extrapolation_variance_m2(gap_s))
+        rho = self.extrapolation_correlation
+        E = rho * s[..., :, None] * s[..., None, :]
+        idx = np.arange(s.shape[-1])
+        E[..., idx, idx] = s ** 2
+        if origin is not None:
+            eo = E[..., :, origin]
+            E = E - eo[..., :, None] - eo[..., None, :] + E[..., origin, origin][..., None, None]
+            E[..., origin, :] = 0.0
+            E[..., :, origin] = 0.0
+        return E
 
 
 @dataclass(frozen=True)
@@ -1052,7 +1088,7 @@ def crlb_sensors(sample_robot, sample_t_s, sample_heading_deg, sample_speed_mps,
     absent.  Evaluated at the true values.  With
     ``noise.extrapolation_sigma_m`` set, a query time past a robot's last
     sample adds the unpredicted motion since that sample
-    (:meth:`SensorNoise.extrapolation_variance_m2`, independent per robot) to
+    (:meth:`SensorNoise.extrapolation_covariance_m2`, independent of the data) to
     the bound: the filtering bound.
 
     Parameters
@@ -1130,17 +1166,17 @@ def crlb_sensors(sample_robot, sample_t_s, sample_heading_deg, sample_speed_mps,
         jte = (J.T @ ew)[fi]
     gaps = np.array([[0.0 if silent[i] else t - model.last_sample_t(i) for i in range(n)] for t in tq])
     return _sensor_bound(F[fi][:, fi].toarray(), model.query_rows(tq, origin)[:, :, fi], silent, origin,
-                         noise.extrapolation_variance_m2(gaps.reshape(len(tq), n)), query_positions_m, jte,
+                         noise.extrapolation_covariance_m2(gaps.reshape(len(tq), n), origin), query_positions_m, jte,
                          query_model_offset_m)
 
 
-def _sensor_bound(F, G, silent, origin: int, extra_var_m2, query_positions_m=None, jte=None,
+def _sensor_bound(F, G, silent, origin: int, extra_cov_m2, query_positions_m=None, jte=None,
                   query_model_offset_m=None) -> SensorBound:
     """The bound at the query times from the information ``F`` over the free parameters.
 
-    ``G`` (Q, 2n, p): the relative positions' rows; ``extra_var_m2`` (Q, n):
-    per-axis variance of each robot's unpredicted motion since its last
-    sample (independent of the data), added to the bound; ``jte`` (p,):
+    ``G`` (Q, 2n, p): the relative positions' rows; ``extra_cov_m2`` (Q, n, n):
+    per-axis covariance of the robots' unpredicted motion since their last
+    samples relative to the origin (independent of the data), added to the bound; ``jte`` (p,):
     ``J^T W e`` of the range model offsets, for the model error.
     """
     nq, w2 = G.shape[0], G.shape[1]
@@ -1158,11 +1194,7 @@ def _sensor_bound(F, G, silent, origin: int, extra_var_m2, query_positions_m=Non
     cov = np.stack([Gf[q * w2:(q + 1) * w2] @ Y[:, q * w2:(q + 1) * w2] for q in range(nq)]).reshape(nq, w2, w2)
     others = np.arange(n) != origin
     # the unpredicted motion: robot i's relative position moves by e_i - e_origin
-    ev = np.asarray(extra_var_m2, float).reshape(nq, n)
-    E = np.zeros((nq, n, n))
-    E[:, others[:, None] & others[None, :]] = ev[:, origin][:, None]
-    E[:, others, others] += ev[:, others]
-    cov = cov + np.kron(E, np.eye(2))
+    cov = cov + np.kron(np.asarray(extra_cov_m2, float).reshape(nq, n, n), np.eye(2))
     model_err = None
     if jte is not None:
         dtheta = Y.T @ jte  # = G F^-1 J^T W e, by the symmetry of F
@@ -1265,7 +1297,7 @@ class SimBound:
     extrapolation_m : ndarray, shape (n, n_robots)
         The part of ``per_robot_m`` (in quadrature) that is the unpredicted
         motion since the last samples of the robot and of the origin
-        (:meth:`SensorNoise.extrapolation_variance_m2`); zero without that model.
+        (:meth:`SensorNoise.extrapolation_covariance_m2`); zero without that model.
     strict_rms_m : ndarray, shape (n,)
         ``rms_m`` without that part: the bound with the motion past the last
         samples known but for what the samples' own noise does to it.
@@ -1333,6 +1365,23 @@ def motion_residual_sigma_m(result) -> float:
     return float(np.sqrt(np.mean(d ** 2)))
 
 
+def _true_sample_epochs(result):
+    """The log's heartbeats at their true times with the TRUE heading and speed (no ranges), as epochs."""
+    import dataclasses
+
+    from shoal.solve.epochs import build_epochs
+
+    em, tr = result.emissions, result.trajectory
+    lg = np.asarray(result.logged)
+    t_true, rob = em["t_true"][lg], em["robot"][lg]
+    h, v = tr.heading_speed_at(t_true, rob)
+    ep = build_epochs([dataclasses.replace(hb, t=float(t), heading=float(hh) % 360.0, speed=float(vv), ranges=())
+                       for hb, t, hh, vv in zip(result.heartbeats, t_true, h, v)])
+    if not np.array_equal(np.asarray(ep.ids), np.asarray(result.ids)):
+        raise ValueError("the log's robots differ from the simulation's")
+    return ep
+
+
 def extrapolation_residual_sigma_m(result, gaps_s) -> np.ndarray:
     """Per-axis RMS (m) of what the solver's extrapolation past a heartbeat misses, at each gap.
 
@@ -1356,33 +1405,55 @@ def extrapolation_residual_sigma_m(result, gaps_s) -> np.ndarray:
     ndarray, shape (len(gaps_s),)
         Metres.
     """
-    import dataclasses
-
-    from shoal.solve.epochs import build_epochs
-
     g = np.asarray(gaps_s, float).reshape(-1)
     if not (g.size and np.all(g > 0) and np.all(np.isfinite(g))):
         raise ValueError(f"gaps_s must be positive and finite; got {gaps_s!r}")
-    em, tr = result.emissions, result.trajectory
-    lg = np.asarray(result.logged)
-    t_true, rob = em["t_true"][lg], em["robot"][lg]
-    h, v = tr.heading_speed_at(t_true, rob)
-    hbs = [dataclasses.replace(hb, t=float(t), heading=float(hh) % 360.0, speed=float(vv), ranges=())
-           for hb, t, hh, vv in zip(result.heartbeats, t_true, h, v)]
-    ep = build_epochs(hbs)
+    tr = result.trajectory
+    ep = _true_sample_epochs(result)
     e, seen = [], np.zeros(len(ep.ids), int)
-    for rid_j, tj in zip(ep.hb_robot, ep.hb_t):
-        i = int(rid_j)
+    for i, tj in zip(ep.hb_robot, ep.hb_t):
         seen[i] += 1
         if seen[i] < 2:
             continue
         view = ep.until(tj + 1e-6)
         d = view.dead_reckon(np.full(len(g) + 1, i), np.r_[tj, tj + g])
-        P = tr.positions_at(np.r_[tj, tj + g], np.full(len(g) + 1, int(np.searchsorted(result.ids, ep.ids[i]))))
+        P = tr.positions_at(np.r_[tj, tj + g], np.full(len(g) + 1, i))
         e.append((P[1:, :2] - P[0, :2]) - (d[1:] - d[0]))
     if not e:
         raise ValueError("no robot has two heartbeats")
     return np.sqrt(np.mean(np.square(e), axis=(0, 2)))
+
+
+def _extrapolation_correlation(result, noise: SensorNoise) -> float:
+    """Moment estimate of :attr:`SensorNoise.extrapolation_correlation` at the cycle ends.
+
+    At every cycle end each robot heard twice before it is extrapolated from
+    its last heartbeat as the solver does (true samples); with
+    ``z_i = e_i / sigma(gap_i)`` per axis,
+    ``rho = sum_{i != j} z_i z_j / ((m - 1) sum_i z_i^2)`` pooled over the
+    cycle ends and axes.  Gaps under a tenth of a period are left out.
+    """
+    tr = result.trajectory
+    ep = _true_sample_epochs(result)
+    num = den = 0.0
+    for cut in np.asarray(ep.boundaries, float)[1:]:
+        view = ep.until(cut)
+        rob = np.flatnonzero(np.bincount(view.hb_robot, minlength=len(ep.ids)) >= 2)
+        if len(rob) < 2:
+            continue
+        last = np.array([view.hb_t[view.hb_robot == i].max() for i in rob])
+        gap = cut - last
+        keep = gap > 0.1 * ep.period_s
+        rob, last, gap = rob[keep], last[keep], gap[keep]
+        if len(rob) < 2:
+            continue
+        d = view.dead_reckon(np.r_[rob, rob], np.r_[last, np.full(len(rob), cut)])
+        P = tr.positions_at(np.r_[last, np.full(len(rob), cut)], np.r_[rob, rob])[:, :2]
+        e = (P[len(rob):] - P[:len(rob)]) - (d[len(rob):] - d[:len(rob)])
+        z = e / np.sqrt(noise.extrapolation_variance_m2(gap))[:, None]
+        num += float(np.sum(z.sum(axis=0) ** 2 - (z ** 2).sum(axis=0)))
+        den += float((len(rob) - 1) * np.sum(z ** 2))
+    return float(np.clip(num / den, 0.0, 0.95)) if den > 0 else 0.0
 
 
 def _scenario_noise(sc) -> SensorNoise:
@@ -1401,7 +1472,9 @@ def calibrate_extrapolation(result, noise: SensorNoise | None = None) -> SensorN
     ``sigma(gap) = sigma_T (gap / T) ** gamma`` fitted to them in log-log
     (least squares): ``extrapolation_sigma_m = sigma_T``,
     ``extrapolation_horizon_s = T`` (the period),
-    ``extrapolation_exponent = gamma``.
+    ``extrapolation_exponent = gamma``; ``extrapolation_correlation`` the
+    pooled correlation of different robots' (normalised) extrapolation errors
+    at the cycle ends (the swarm's common turns and speed changes).
 
     Parameters
     ----------
@@ -1424,8 +1497,9 @@ def calibrate_extrapolation(result, noise: SensorNoise | None = None) -> SensorN
     if not np.all(s > 0):
         raise ValueError("the motion past the heartbeats is predicted exactly; no extrapolation model to fit")
     gamma, log_s = np.polyfit(np.log(x), np.log(s), 1)
-    return dataclasses.replace(noise, extrapolation_sigma_m=float(np.exp(log_s)), extrapolation_horizon_s=T,
-                               extrapolation_exponent=float(gamma))
+    fitted = dataclasses.replace(noise, extrapolation_sigma_m=float(np.exp(log_s)), extrapolation_horizon_s=T,
+                                 extrapolation_exponent=float(gamma), extrapolation_correlation=0.0)
+    return dataclasses.replace(fitted, extrapolation_correlation=_extrapolation_correlation(result, fitted))
 
 
 def crlb_for_sim(result, *, noise: SensorNoise | None = None, origin: int | None = None,
@@ -1578,9 +1652,7 @@ def crlb_for_sim(result, *, noise: SensorNoise | None = None, origin: int | None
         c4 = b.covariance[0].reshape(n, 2, n, 2)
         cov = np.stack([c4[i, :, i, :] for i in range(n)])
         cov[~np.isfinite(b.per_robot_m[0])] = np.diag([np.inf, np.inf])
-        ev = noise.extrapolation_variance_m2(np.where(np.isfinite(gap), gap, 0.0))
-        ext = np.sqrt(2.0 * (ev + ev[o]))
-        ext[o] = 0.0
+        ext = np.sqrt(2.0 * np.diagonal(noise.extrapolation_covariance_m2(np.where(np.isfinite(gap), gap, 0.0), o)))
         keep = (np.arange(n) != o)
         strict = np.sqrt(np.mean(np.clip(b.per_robot_m[0][keep] ** 2 - ext[keep] ** 2, 0.0, None))) \
             if keep.any() else 0.0
@@ -1733,7 +1805,7 @@ def _bound_at(model, F, jte, tr, samples, ranges, off, c, fin, kv, ks, tqs, look
         G = model.query_rows([tq], o, kv)[:, :, fi]
         gaps = np.where(silent, 0.0, tq - last_t)
         mq = _query_offsets(tr, a, n, tq) if model_error else None
-        b = _sensor_bound(Ff, G, silent, o, noise.extrapolation_variance_m2(gaps)[None],
+        b = _sensor_bound(Ff, G, silent, o, noise.extrapolation_covariance_m2(gaps, o)[None],
                           tr.positions_at(np.full(n, tq), np.arange(n))[None], jf, mq)
         res[q] = (b, np.where(silent, np.inf, tq - last_t), with_model)
     return res

@@ -1,0 +1,227 @@
+"""The live estimate against the filtering Cramer-Rao bound, the window estimate against the smoothing one.
+
+Scenario: the default (Method 1, ``--robots`` 20, ``--cycles`` 30: the 120 s
+mission), seeds ``--first-seed .. +--seeds``, as ``benchmarks/accept_speed.py``
+simulates them.  Per seed:
+
+* ``live``: ``shoal.solve(heartbeats, method="speed", causal=True)``, each
+  cycle from the heartbeats emitted before its end; ``window``: the default
+  solve (fixed-lag window, the next heartbeats included);
+* rows: the committed ones (cycle status ``unique``, finite position, robots
+  but the origin), positions relative to the origin at the cycle's time
+  against ``res.positions_at`` (``accept_speed.py``'s rows);
+* ``filt``: ``crlb_for_sim(res, mode="filtering")`` at the live rows' times:
+  the data of the heartbeats emitted before the cycle's end, the motion
+  since each robot's last heartbeat unknown (the extrapolation model fitted
+  to the solver's own extrapolation of the true samples:
+  ``calibrate_extrapolation``); ``strict``: its part without that motion
+  (the genie: the motion known but for what the samples' noise does to it);
+  ``filt-o``: the filtering bound without the origin's own unpredicted
+  motion (what a solver that dead-reckons the origin on board up to the
+  cycle's end could reach); ``smooth``: ``crlb_for_sim(res)`` (data up to
+  the next cycle, the genie) at the window rows' times;
+* figures per axis (north and east pooled): ``rmse`` the RMS error, ``bound``
+  the RMS over the same rows of the bound's per-axis std
+  (``sqrt(trace / 2)``), ``ratio`` = rmse / bound; the live calibration:
+  ``nees`` the mean over rows and axes of ``e^2 / sigma^2`` with the
+  estimate's own sigma (1 when calibrated), ``>3.5s`` the fraction of rows
+  with an axis beyond 3.5 sigma (0.05 % for a calibrated Gaussian).
+
+Run:  python benchmarks/bound_live.py --seeds 5 [--jobs 2] [--json OUT]
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # small matrices: one BLAS thread per process
+os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+
+import argparse
+import datetime
+import json
+import platform
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+
+#: A row is an outlier of its own sigma beyond this many standard deviations on an axis.
+SIGMA_OUT = 3.5
+
+
+def _rows(sol, res, bound):
+    """Per committed row: error (2,), estimate sigma (2,), bound per-axis variance (2,), cycle, robot."""
+    oi = int(np.searchsorted(sol.ids, sol.origin))
+    by_cycle = {int(k): q for q, k in enumerate(bound.cycle)}
+    out = []
+    for c in sol.cycles:
+        if c.status != "unique":
+            continue
+        tr = res.positions_at(np.full(len(sol.ids), c.t), sol.ids)[:, :2]
+        tr = tr - tr[oi]
+        ok = np.all(np.isfinite(c.positions), axis=1)
+        ok[oi] = False
+        q = by_cycle[int(c.cycle)]
+        if abs(float(bound.t_s[q]) - float(c.t)) > 1e-9:
+            raise SystemExit(f"cycle {c.cycle}: bound at {bound.t_s[q]} s, estimate at {c.t} s")
+        cov = bound.covariance[q]
+        for i in np.flatnonzero(ok):
+            out.append((c.positions[i] - tr[i], np.asarray(c.sigma[i], float), np.diag(cov[i]).copy(),
+                        int(c.cycle), int(i)))
+    return out
+
+
+def run_seed(seed: int, n: int, cycles: int) -> dict:
+    from shoal.eval.crlb import calibrate_extrapolation, crlb_for_sim
+    from shoal.sim import default_scenario, simulate
+    from shoal.solve import solve
+
+    res = simulate(default_scenario().with_updates(swarm={"n_robots": n}, duration_s=4.0 * cycles), rng=seed)
+    t0 = time.perf_counter()
+    live = solve(res.heartbeats, method="speed", causal=True)
+    t_live = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    window = solve(res.heartbeats, method="speed")
+    t_window = time.perf_counter() - t0
+    if live.estimate != "live" or window.estimate != "window":
+        raise SystemExit(f"seed {seed}: estimates {live.estimate!r} / {window.estimate!r}")
+    if int(live.origin) != int(res.ids[0]) or not np.array_equal(live.ids, res.ids):
+        raise SystemExit("the solver's origin is not the smallest id, as the bound assumes")
+    t0 = time.perf_counter()
+    noise = calibrate_extrapolation(res)
+    t_cal = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    filt = crlb_for_sim(res, mode="filtering", noise=noise, cycles=[c.cycle for c in live.cycles],
+                        query_t_s=[c.t for c in live.cycles])
+    t_filt = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    smooth = crlb_for_sim(res, cycles=[c.cycle for c in window.cycles], query_t_s=[c.t for c in window.cycles])
+    t_smooth = time.perf_counter() - t0
+    # the filtering bound's parts: strict (no unpredicted motion) and without the origin's
+    o = int(np.searchsorted(res.ids, filt.origin))
+    gap = np.where(np.isfinite(filt.gap_s), filt.gap_s, 0.0)
+    ext = np.diagonal(noise.extrapolation_covariance_m2(gap, o), axis1=1, axis2=2)
+    gap_no_o = gap.copy()
+    gap_no_o[:, o] = 0.0
+    ext_no_o = np.diagonal(noise.extrapolation_covariance_m2(gap_no_o, o), axis1=1, axis2=2)
+    strict_cov = filt.covariance - ext[:, :, None, None] * np.eye(2)
+    no_o_cov = strict_cov + ext_no_o[:, :, None, None] * np.eye(2)
+
+    def pack(rows, extra=()):
+        if not rows:
+            return {"rows": 0}
+        e = np.array([r[0] for r in rows])
+        s = np.array([r[1] for r in rows])
+        b = np.array([r[2] for r in rows])
+        d = {"rows": len(rows), "se_sum": float(np.sum(e ** 2)), "bvar_sum": float(np.sum(b)),
+             "nees_sum": float(np.sum(e ** 2 / s ** 2)), "out": int(np.sum(np.any(np.abs(e) > SIGMA_OUT * s, axis=1))),
+             "per_cycle": {}}
+        for name, cov in extra:
+            d[name + "_sum"] = float(sum(np.trace(cov[q_of[r[3]], r[4]]) for r in rows))
+        cyc = np.array([r[3] for r in rows])
+        for k in np.unique(cyc):
+            m = cyc == k
+            pc = {"rows": int(m.sum()), "se_sum": float(np.sum(e[m] ** 2)), "bvar_sum": float(np.sum(b[m])),
+                  "nees_sum": float(np.sum(e[m] ** 2 / s[m] ** 2))}
+            for name, cov in extra:
+                pc[name + "_sum"] = float(sum(np.trace(cov[q_of[r[3]], r[4]]) for r, mm in zip(rows, m) if mm))
+            d["per_cycle"][int(k)] = pc
+        return d
+
+    q_of = {int(k): q for q, k in enumerate(filt.cycle)}
+    live_rows = _rows(live, res, filt)
+    window_rows = _rows(window, res, smooth)
+    return {"seed": seed, "robots": n, "cycles": cycles,
+            "live": pack(live_rows, (("strict", strict_cov), ("no_origin", no_o_cov))),
+            "window": pack(window_rows),
+            "first_unique_live": live.first_unique_cycle, "first_unique_window": window.first_unique_cycle,
+            "extrapolation": {"sigma_m": noise.extrapolation_sigma_m, "horizon_s": noise.extrapolation_horizon_s,
+                              "exponent": noise.extrapolation_exponent,
+                              "correlation": noise.extrapolation_correlation},
+            "seconds": {"live_solve": t_live, "window_solve": t_window, "calibrate": t_cal,
+                        "filtering_bound": t_filt, "smoothing_bound": t_smooth}}
+
+
+def _pool(parts, key="se_sum"):
+    rows = sum(p.get("rows", 0) for p in parts)
+    return float(np.sqrt(sum(p.get(key, 0.0) for p in parts) / max(2 * rows, 1))), rows
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--first-seed", type=int, default=1)
+    ap.add_argument("--robots", type=int, default=20)
+    ap.add_argument("--cycles", type=int, default=30, help="cycles per run (30: the default 120 s mission)")
+    ap.add_argument("--jobs", type=int, default=1)
+    ap.add_argument("--json", default=None)
+    a = ap.parse_args(argv)
+    seeds = list(range(a.first_seed, a.first_seed + a.seeds))
+    t0 = time.perf_counter()
+    if a.jobs > 1:
+        with ProcessPoolExecutor(a.jobs) as ex:
+            out = list(ex.map(run_seed, seeds, [a.robots] * len(seeds), [a.cycles] * len(seeds)))
+    else:
+        out = [run_seed(s, a.robots, a.cycles) for s in seeds]
+    wall = time.perf_counter() - t0
+
+    def cyc_parts(est, k):
+        return [r[est]["per_cycle"][k] for r in out if r[est].get("rows") and k in r[est]["per_cycle"]]
+
+    ks = sorted({k for r in out for est in ("live", "window") if r[est].get("rows") for k in r[est]["per_cycle"]})
+    print(f"{'cycle':>5} | {'live rows':>9} {'rmse':>6} {'filt':>6} {'ratio':>5} {'strict':>6} {'filt-o':>6} "
+          f"{'nees':>5} | {'win rows':>8} {'rmse':>6} {'smooth':>6} {'ratio':>5}   (m per axis)")
+    per_cycle = []
+    for k in ks:
+        lp, wp = cyc_parts("live", k), cyc_parts("window", k)
+        lr, ln = _pool(lp)
+        lb, _ = _pool(lp, "bvar_sum")
+        ls, _ = _pool(lp, "strict_sum")
+        lo, _ = _pool(lp, "no_origin_sum")
+        nees = sum(p["nees_sum"] for p in lp) / max(2 * ln, 1)
+        wr, wn = _pool(wp)
+        wb, _ = _pool(wp, "bvar_sum")
+        per_cycle.append({"cycle": k, "live_rows": ln, "live_rmse_m": lr, "filtering_bound_m": lb,
+                          "strict_bound_m": ls, "bound_without_origin_motion_m": lo, "live_nees": nees,
+                          "window_rows": wn, "window_rmse_m": wr, "smoothing_bound_m": wb})
+        f = (lambda x, n_: f"{x:6.3f}" if n_ else f"{'-':>6}")
+        print(f"{k:>5} | {ln:>9} {f(lr, ln)} {f(lb, ln)} {(lr / lb if ln else float('nan')):5.2f} {f(ls, ln)} "
+              f"{f(lo, ln)} {(nees if ln else float('nan')):5.2f} | {wn:>8} {f(wr, wn)} {f(wb, wn)} "
+              f"{(wr / wb if wn else float('nan')):5.2f}")
+    L = [r["live"] for r in out]
+    W = [r["window"] for r in out]
+    lr, ln = _pool(L)
+    lb, _ = _pool(L, "bvar_sum")
+    ls, _ = _pool(L, "strict_sum")
+    lo, _ = _pool(L, "no_origin_sum")
+    wr, wn = _pool(W)
+    wb, _ = _pool(W, "bvar_sum")
+    summary = {
+        "seeds": len(out), "robots": a.robots, "cycles": a.cycles,
+        "live": {"rows": ln, "rmse_m": lr, "filtering_bound_m": lb, "ratio": lr / lb if lb else float("nan"),
+                 "strict_bound_m": ls, "bound_without_origin_motion_m": lo,
+                 "nees_per_axis": sum(p.get("nees_sum", 0.0) for p in L) / max(2 * ln, 1),
+                 "frac_rows_beyond_3p5_sigma": sum(p.get("out", 0) for p in L) / max(ln, 1)},
+        "window": {"rows": wn, "rmse_m": wr, "smoothing_bound_m": wb, "ratio": wr / wb if wb else float("nan"),
+                   "nees_per_axis": sum(p.get("nees_sum", 0.0) for p in W) / max(2 * wn, 1),
+                   "frac_rows_beyond_3p5_sigma": sum(p.get("out", 0) for p in W) / max(wn, 1)},
+        "extrapolation_sigma_m_median": float(np.median([r["extrapolation"]["sigma_m"] for r in out])),
+        "extrapolation_exponent_median": float(np.median([r["extrapolation"]["exponent"] for r in out])),
+        "extrapolation_correlation_median": float(np.median([r["extrapolation"]["correlation"] for r in out])),
+        "seconds_per_seed": {k: float(np.mean([r["seconds"][k] for r in out])) for k in out[0]["seconds"]},
+        "wall_s": wall,
+    }
+    print(json.dumps(summary, indent=1))
+    if a.json:
+        meta = {"command": " ".join([os.path.basename(sys.executable), *sys.argv]),
+                "machine": f"{platform.node()} {platform.machine()} {os.cpu_count()} cpus",
+                "python": platform.python_version(),
+                "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
+        with open(a.json, "w") as fh:
+            json.dump({"meta": meta, "summary": summary, "per_cycle": per_cycle, "seeds": out}, fh, indent=1)
+
+
+if __name__ == "__main__":
+    main()
