@@ -1425,35 +1425,34 @@ def extrapolation_residual_sigma_m(result, gaps_s) -> np.ndarray:
 
 
 def _extrapolation_correlation(result, noise: SensorNoise) -> float:
-    """Moment estimate of :attr:`SensorNoise.extrapolation_correlation` at the cycle ends.
+    """:attr:`SensorNoise.extrapolation_correlation` matched to the pairs' relative errors at the cycle ends.
 
     At every cycle end each robot heard twice before it is extrapolated from
-    its last heartbeat as the solver does (true samples); with
-    ``z_i = e_i / sigma(gap_i)`` per axis,
-    ``rho = sum_{i != j} z_i z_j / ((m - 1) sum_i z_i^2)`` pooled over the
-    cycle ends and axes.  Gaps under a tenth of a period are left out.
+    its last heartbeat as the solver does (true samples), error ``e_i`` at gap
+    ``tau_i``; the configuration sees the differences ``e_i - e_j``, so
+    ``rho`` is chosen to give their summed square over all pairs, cycle ends
+    and axes its model value
+    ``sum (s_i^2 + s_j^2 - 2 rho s_i s_j)``, ``s = sigma(tau)`` (clipped to
+    [0, 0.95]).
     """
     tr = result.trajectory
     ep = _true_sample_epochs(result)
-    num = den = 0.0
+    se = ss = sc = 0.0
     for cut in np.asarray(ep.boundaries, float)[1:]:
         view = ep.until(cut)
         rob = np.flatnonzero(np.bincount(view.hb_robot, minlength=len(ep.ids)) >= 2)
-        if len(rob) < 2:
+        m = len(rob)
+        if m < 2:
             continue
         last = np.array([view.hb_t[view.hb_robot == i].max() for i in rob])
-        gap = cut - last
-        keep = gap > 0.1 * ep.period_s
-        rob, last, gap = rob[keep], last[keep], gap[keep]
-        if len(rob) < 2:
-            continue
-        d = view.dead_reckon(np.r_[rob, rob], np.r_[last, np.full(len(rob), cut)])
-        P = tr.positions_at(np.r_[last, np.full(len(rob), cut)], np.r_[rob, rob])[:, :2]
-        e = (P[len(rob):] - P[:len(rob)]) - (d[len(rob):] - d[:len(rob)])
-        z = e / np.sqrt(noise.extrapolation_variance_m2(gap))[:, None]
-        num += float(np.sum(z.sum(axis=0) ** 2 - (z ** 2).sum(axis=0)))
-        den += float((len(rob) - 1) * np.sum(z ** 2))
-    return float(np.clip(num / den, 0.0, 0.95)) if den > 0 else 0.0
+        d = view.dead_reckon(np.r_[rob, rob], np.r_[last, np.full(m, cut)])
+        P = tr.positions_at(np.r_[last, np.full(m, cut)], np.r_[rob, rob])[:, :2]
+        e = (P[m:] - P[:m]) - (d[m:] - d[:m])
+        s = np.sqrt(noise.extrapolation_variance_m2(cut - last))
+        se += float(np.sum(m * (e ** 2).sum(axis=0) - e.sum(axis=0) ** 2))  # sum over pairs of (e_i - e_j)^2
+        ss += 2.0 * (m - 1) * float(np.sum(s ** 2))  # both axes
+        sc += 2.0 * float(s.sum() ** 2 - np.sum(s ** 2))  # 2 * sum over pairs of s_i s_j, both axes
+    return float(np.clip((ss - se) / sc, 0.0, 0.95)) if sc > 0 else 0.0
 
 
 def _scenario_noise(sc) -> SensorNoise:
@@ -1472,9 +1471,10 @@ def calibrate_extrapolation(result, noise: SensorNoise | None = None) -> SensorN
     ``sigma(gap) = sigma_T (gap / T) ** gamma`` fitted to them in log-log
     (least squares): ``extrapolation_sigma_m = sigma_T``,
     ``extrapolation_horizon_s = T`` (the period),
-    ``extrapolation_exponent = gamma``; ``extrapolation_correlation`` the
-    pooled correlation of different robots' (normalised) extrapolation errors
-    at the cycle ends (the swarm's common turns and speed changes).
+    ``extrapolation_exponent = gamma``; ``extrapolation_correlation`` such
+    that the model gives the summed square of the differences of two robots'
+    extrapolation errors at the cycle ends (what the configuration sees:
+    the swarm turns and speeds up together).
 
     Parameters
     ----------
