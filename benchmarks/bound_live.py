@@ -18,7 +18,11 @@ simulates them.  Per seed:
   (the genie: the motion known but for what the samples' noise does to it);
   ``filt-o``: the filtering bound without the origin's own unpredicted
   motion (what a solver that dead-reckons the origin on board up to the
-  cycle's end could reach); ``smooth``: ``crlb_for_sim(res)`` (data up to
+  cycle's end could reach); ``s+real``: ``strict`` plus the unpredicted
+  motion this run really had (``extrapolation_errors_m``: the solver's
+  extrapolation of the true samples against the truth, relative to the
+  origin) in place of its stationary model, which averages over the
+  mission; ``smooth``: ``crlb_for_sim(res)`` (data up to
   the next cycle, the genie) at the window rows' times;
 * figures per axis (north and east pooled): ``rmse`` the RMS error, ``bound``
   the RMS over the same rows of the bound's per-axis std
@@ -74,7 +78,7 @@ def _rows(sol, res, bound):
 
 
 def run_seed(seed: int, n: int, cycles: int) -> dict:
-    from shoal.eval.crlb import calibrate_extrapolation, crlb_for_sim
+    from shoal.eval.crlb import calibrate_extrapolation, crlb_for_sim, extrapolation_errors_m
     from shoal.sim import default_scenario, simulate
     from shoal.solve import solve
 
@@ -108,6 +112,10 @@ def run_seed(seed: int, n: int, cycles: int) -> dict:
     ext_no_o = np.diagonal(noise.extrapolation_covariance_m2(gap_no_o, o), axis1=1, axis2=2)
     strict_cov = filt.covariance - ext[:, :, None, None] * np.eye(2)
     no_o_cov = strict_cov + ext_no_o[:, :, None, None] * np.eye(2)
+    # the realised unpredicted motion of this run (true samples, the solver's extrapolation) instead of its model
+    err, _ = extrapolation_errors_m(res, filt.t_s)
+    rel = np.nan_to_num(err - err[:, o:o + 1])
+    realised_cov = strict_cov + rel[:, :, :, None] * np.eye(2) * rel[:, :, None, :]
 
     def pack(rows, extra=()):
         if not rows:
@@ -134,7 +142,7 @@ def run_seed(seed: int, n: int, cycles: int) -> dict:
     live_rows = _rows(live, res, filt)
     window_rows = _rows(window, res, smooth)
     return {"seed": seed, "robots": n, "cycles": cycles,
-            "live": pack(live_rows, (("strict", strict_cov), ("no_origin", no_o_cov))),
+            "live": pack(live_rows, (("strict", strict_cov), ("no_origin", no_o_cov), ("realised", realised_cov))),
             "window": pack(window_rows),
             "first_unique_live": live.first_unique_cycle, "first_unique_window": window.first_unique_cycle,
             "extrapolation": {"sigma_m": noise.extrapolation_sigma_m, "horizon_s": noise.extrapolation_horizon_s,
@@ -172,7 +180,7 @@ def main(argv=None):
 
     ks = sorted({k for r in out for est in ("live", "window") if r[est].get("rows") for k in r[est]["per_cycle"]})
     print(f"{'cycle':>5} | {'live rows':>9} {'rmse':>6} {'filt':>6} {'ratio':>5} {'strict':>6} {'filt-o':>6} "
-          f"{'nees':>5} | {'win rows':>8} {'rmse':>6} {'smooth':>6} {'ratio':>5}   (m per axis)")
+          f"{'s+real':>6} {'nees':>5} | {'win rows':>8} {'rmse':>6} {'smooth':>6} {'ratio':>5}   (m per axis)")
     per_cycle = []
     for k in ks:
         lp, wp = cyc_parts("live", k), cyc_parts("window", k)
@@ -180,15 +188,17 @@ def main(argv=None):
         lb, _ = _pool(lp, "bvar_sum")
         ls, _ = _pool(lp, "strict_sum")
         lo, _ = _pool(lp, "no_origin_sum")
+        lx, _ = _pool(lp, "realised_sum")
         nees = sum(p["nees_sum"] for p in lp) / max(2 * ln, 1)
         wr, wn = _pool(wp)
         wb, _ = _pool(wp, "bvar_sum")
         per_cycle.append({"cycle": k, "live_rows": ln, "live_rmse_m": lr, "filtering_bound_m": lb,
-                          "strict_bound_m": ls, "bound_without_origin_motion_m": lo, "live_nees": nees,
+                          "strict_bound_m": ls, "bound_without_origin_motion_m": lo,
+                          "strict_plus_realised_m": lx, "live_nees": nees,
                           "window_rows": wn, "window_rmse_m": wr, "smoothing_bound_m": wb})
         f = (lambda x, n_: f"{x:6.3f}" if n_ else f"{'-':>6}")
         print(f"{k:>5} | {ln:>9} {f(lr, ln)} {f(lb, ln)} {(lr / lb if ln else float('nan')):5.2f} {f(ls, ln)} "
-              f"{f(lo, ln)} {(nees if ln else float('nan')):5.2f} | {wn:>8} {f(wr, wn)} {f(wb, wn)} "
+              f"{f(lo, ln)} {f(lx, ln)} {(nees if ln else float('nan')):5.2f} | {wn:>8} {f(wr, wn)} {f(wb, wn)} "
               f"{(wr / wb if wn else float('nan')):5.2f}")
     L = [r["live"] for r in out]
     W = [r["window"] for r in out]
@@ -196,12 +206,13 @@ def main(argv=None):
     lb, _ = _pool(L, "bvar_sum")
     ls, _ = _pool(L, "strict_sum")
     lo, _ = _pool(L, "no_origin_sum")
+    lx, _ = _pool(L, "realised_sum")
     wr, wn = _pool(W)
     wb, _ = _pool(W, "bvar_sum")
     summary = {
         "seeds": len(out), "robots": a.robots, "cycles": a.cycles,
         "live": {"rows": ln, "rmse_m": lr, "filtering_bound_m": lb, "ratio": lr / lb if lb else float("nan"),
-                 "strict_bound_m": ls, "bound_without_origin_motion_m": lo,
+                 "strict_bound_m": ls, "bound_without_origin_motion_m": lo, "strict_plus_realised_m": lx,
                  "nees_per_axis": sum(p.get("nees_sum", 0.0) for p in L) / max(2 * ln, 1),
                  "frac_rows_beyond_3p5_sigma": sum(p.get("out", 0) for p in L) / max(ln, 1)},
         "window": {"rows": wn, "rmse_m": wr, "smoothing_bound_m": wb, "ratio": wr / wb if wb else float("nan"),

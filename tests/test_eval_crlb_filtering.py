@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from shoal.eval.crlb import (SensorNoise, calibrate_extrapolation, crlb_for_sim, crlb_sensors,
-                             extrapolation_residual_sigma_m)
+                             extrapolation_errors_m, extrapolation_residual_sigma_m)
 
 #: Two routes to one bound agree to this relative tolerance (rounding only).
 RTOL_ROUTES = 1e-8
@@ -188,6 +188,19 @@ def test_calibrated_extrapolation_follows_the_measured_residual(small_sim):
     assert 0.0 <= nz.extrapolation_correlation < 1.0
     # the default noise of a filtering bound is this calibration
     assert crlb_for_sim(small_sim, mode="filtering", cycles=[3]).noise == nz
+
+
+def test_extrapolation_errors_vanish_at_the_heartbeat_and_grow_after_it(small_sim):
+    from shoal.solve.epochs import build_epochs
+
+    ep = build_epochs(small_sim.heartbeats)
+    em = small_sim.emissions
+    j = int(np.flatnonzero(em["robot"] == 2)[3])  # robot 2's 4th heartbeat
+    t0 = float(em["t_true"][j])
+    err, gap = extrapolation_errors_m(small_sim, [t0 + 1e-4, t0 + 0.5 * ep.period_s])
+    np.testing.assert_allclose(gap[:, 2], [1e-4, 0.5 * ep.period_s], atol=1e-9)
+    assert np.abs(err[0, 2]).max() < 1e-3  # 0.1 ms past its sample: nothing to miss yet
+    assert np.linalg.norm(err[1, 2]) > 10 * np.linalg.norm(err[0, 2])
 
 
 @pytest.mark.parametrize("kwargs, match", [

@@ -74,7 +74,7 @@ import scipy.linalg
 
 __all__ = ["Crlb", "LogBound", "MotionNoise", "SensorBound", "SensorNoise", "SimBound", "calibrate_extrapolation",
            "crlb", "crlb_for_log", "crlb_for_sim", "crlb_sensors", "dead_reckon_track",
-           "extrapolation_residual_sigma_m", "motion_residual_sigma_m"]
+           "extrapolation_errors_m", "extrapolation_residual_sigma_m", "motion_residual_sigma_m"]
 
 #: Eigenvalues below this fraction of the largest count as zero information.
 EIG_RTOL = 1e-9
@@ -1424,31 +1424,72 @@ def extrapolation_residual_sigma_m(result, gaps_s) -> np.ndarray:
     return np.sqrt(np.mean(np.square(e), axis=(0, 2)))
 
 
-def _extrapolation_correlation(result, noise: SensorNoise) -> float:
-    """:attr:`SensorNoise.extrapolation_correlation` matched to the pairs' relative errors at the cycle ends.
+def extrapolation_errors_m(result, t_s) -> tuple[np.ndarray, np.ndarray]:
+    """What the solver's extrapolation of the TRUE samples misses at given times, robot by robot.
 
-    At every cycle end each robot heard twice before it is extrapolated from
-    its last heartbeat as the solver does (true samples), error ``e_i`` at gap
-    ``tau_i``; the configuration sees the differences ``e_i - e_j``, so
-    ``rho`` is chosen to give their summed square over all pairs, cycle ends
-    and axes its model value
-    ``sum (s_i^2 + s_j^2 - 2 rho s_i s_j)``, ``s = sigma(tau)`` (clipped to
-    [0, 0.95]).
+    At each time, each robot is extrapolated from its last logged heartbeat
+    before it as the solver does (:meth:`shoal.solve.epochs.Epochs.dead_reckon`
+    of the log cut there, with the true heading and speed samples): the
+    realised unpredicted motion that :attr:`SensorNoise.extrapolation_sigma_m`
+    models.
+
+    Parameters
+    ----------
+    result : SimResult
+    t_s : sequence of float
+        Times, s (e.g. the cycle ends).
+
+    Returns
+    -------
+    error_m : ndarray, shape (Q, n_robots, 2)
+        True position minus the extrapolation (north, east), metres; NaN for a
+        robot with fewer than two heartbeats before the time.
+    gap_s : ndarray, shape (Q, n_robots)
+        Time since that last heartbeat, s (``inf`` without one).
     """
     tr = result.trajectory
     ep = _true_sample_epochs(result)
-    se = ss = sc = 0.0
-    for cut in np.asarray(ep.boundaries, float)[1:]:
+    tq = np.asarray(t_s, float).reshape(-1)
+    n = len(ep.ids)
+    err = np.full((len(tq), n, 2), np.nan)
+    gap = np.full((len(tq), n), np.inf)
+    for q, cut in enumerate(tq):
         view = ep.until(cut)
-        rob = np.flatnonzero(np.bincount(view.hb_robot, minlength=len(ep.ids)) >= 2)
-        m = len(rob)
-        if m < 2:
+        cnt = np.bincount(view.hb_robot, minlength=n)
+        for i in np.flatnonzero(cnt >= 1):
+            gap[q, i] = cut - view.hb_t[view.hb_robot == i].max()
+        rob = np.flatnonzero(cnt >= 2)
+        if not len(rob):
             continue
-        last = np.array([view.hb_t[view.hb_robot == i].max() for i in rob])
+        m = len(rob)
+        last = cut - gap[q, rob]
         d = view.dead_reckon(np.r_[rob, rob], np.r_[last, np.full(m, cut)])
         P = tr.positions_at(np.r_[last, np.full(m, cut)], np.r_[rob, rob])[:, :2]
-        e = (P[m:] - P[:m]) - (d[m:] - d[:m])
-        s = np.sqrt(noise.extrapolation_variance_m2(cut - last))
+        err[q, rob] = (P[m:] - P[:m]) - (d[m:] - d[:m])
+    return err, gap
+
+
+def _extrapolation_correlation(result, noise: SensorNoise) -> float:
+    """:attr:`SensorNoise.extrapolation_correlation` matched to the pairs' relative errors at the cycle ends.
+
+    At every cycle end, :func:`extrapolation_errors_m` ``e_i`` at gap
+    ``tau_i`` of each robot heard twice before it; the configuration sees the
+    differences ``e_i - e_j``, so ``rho`` is chosen to give their summed
+    square over all pairs, cycle ends and axes its model value
+    ``sum (s_i^2 + s_j^2 - 2 rho s_i s_j)``, ``s = sigma(tau)`` (clipped to
+    [0, 0.95]).
+    """
+    from shoal.solve.epochs import build_epochs
+
+    err, gap = extrapolation_errors_m(result, np.asarray(build_epochs(result.heartbeats).boundaries, float)[1:])
+    se = ss = sc = 0.0
+    for e, g in zip(err, gap):
+        ok = np.isfinite(e[:, 0])
+        m = int(ok.sum())
+        if m < 2:
+            continue
+        e = e[ok]
+        s = np.sqrt(noise.extrapolation_variance_m2(g[ok]))
         se += float(np.sum(m * (e ** 2).sum(axis=0) - e.sum(axis=0) ** 2))  # sum over pairs of (e_i - e_j)^2
         ss += 2.0 * (m - 1) * float(np.sum(s ** 2))  # both axes
         sc += 2.0 * float(s.sum() ** 2 - np.sum(s ** 2))  # 2 * sum over pairs of s_i s_j, both axes
