@@ -51,7 +51,12 @@ configuration with the heartbeat samples themselves as measurements: one
 compass heading (and speed) per heartbeat, entering the dead reckoning of both
 intervals it touches, ranges at their own times, optional compass bias, the
 motion between samples known (or, indicatively, a random walk).  See the
-comment block above :class:`SensorNoise` and ``docs/bounds.md``.  A robot that the data cannot place (no range to it, or a single one) gets an
+comment block above :class:`SensorNoise` and ``docs/bounds.md``.
+``crlb_for_sim(..., mode="filtering")`` is the bound on the live estimate:
+at each cycle's end from the heartbeats emitted before it, the motion since
+each robot's last heartbeat unknown beyond what the dead reckoning predicts
+(:attr:`SensorNoise.extrapolation_sigma_m`, fitted by
+:func:`calibrate_extrapolation`).  A robot that the data cannot place (no range to it, or a single one) gets an
 infinite bound rather than the pseudo-inverse's misleading number; with
 ``gauge="pinv"`` such robots are marginalised out before the inverse, so they
 do not move the alignment of the others.
