@@ -154,7 +154,9 @@ def run_seed(seed: int, n: int, cycles: int) -> dict:
 
 def _pool(parts, key="se_sum"):
     rows = sum(p.get("rows", 0) for p in parts)
-    return float(np.sqrt(sum(p.get(key, 0.0) for p in parts) / max(2 * rows, 1))), rows
+    if not rows:
+        return float("nan"), 0
+    return float(np.sqrt(sum(p.get(key, 0.0) for p in parts) / (2 * rows))), rows
 
 
 def main(argv=None):
@@ -211,13 +213,13 @@ def main(argv=None):
     wb, _ = _pool(W, "bvar_sum")
     summary = {
         "seeds": len(out), "robots": a.robots, "cycles": a.cycles,
-        "live": {"rows": ln, "rmse_m": lr, "filtering_bound_m": lb, "ratio": lr / lb if lb else float("nan"),
+        "live": {"rows": ln, "rmse_m": lr, "filtering_bound_m": lb, "ratio": lr / lb,
                  "strict_bound_m": ls, "bound_without_origin_motion_m": lo, "strict_plus_realised_m": lx,
-                 "nees_per_axis": sum(p.get("nees_sum", 0.0) for p in L) / max(2 * ln, 1),
-                 "frac_rows_beyond_3p5_sigma": sum(p.get("out", 0) for p in L) / max(ln, 1)},
-        "window": {"rows": wn, "rmse_m": wr, "smoothing_bound_m": wb, "ratio": wr / wb if wb else float("nan"),
-                   "nees_per_axis": sum(p.get("nees_sum", 0.0) for p in W) / max(2 * wn, 1),
-                   "frac_rows_beyond_3p5_sigma": sum(p.get("out", 0) for p in W) / max(wn, 1)},
+                 "nees_per_axis": sum(p.get("nees_sum", 0.0) for p in L) / (2 * ln) if ln else float("nan"),
+                 "frac_rows_beyond_3p5_sigma": sum(p.get("out", 0) for p in L) / ln if ln else float("nan")},
+        "window": {"rows": wn, "rmse_m": wr, "smoothing_bound_m": wb, "ratio": wr / wb,
+                   "nees_per_axis": sum(p.get("nees_sum", 0.0) for p in W) / (2 * wn) if wn else float("nan"),
+                   "frac_rows_beyond_3p5_sigma": sum(p.get("out", 0) for p in W) / wn if wn else float("nan")},
         "extrapolation_sigma_m_median": float(np.median([r["extrapolation"]["sigma_m"] for r in out])),
         "extrapolation_exponent_median": float(np.median([r["extrapolation"]["exponent"] for r in out])),
         "extrapolation_correlation_median": float(np.median([r["extrapolation"]["correlation"] for r in out])),

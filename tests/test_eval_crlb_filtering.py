@@ -217,3 +217,23 @@ def test_bad_arguments(small_sim, kwargs, match):
 def test_bad_extrapolation_noise(kwargs):
     with pytest.raises(ValueError, match=next(iter(kwargs))):
         SensorNoise(**kwargs)
+
+
+def test_bound_live_benchmark_runs(tmp_path, capsys):
+    """benchmarks/bound_live.py on a small swarm: the table, and the JSON with its command, machine and date."""
+    import importlib.util
+    import json
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "bound_live.py"
+    spec = importlib.util.spec_from_file_location("bound_live", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    out = tmp_path / "live.json"
+    mod.main(["--seeds", "1", "--robots", "10", "--cycles", "6", "--json", str(out)])
+    d = json.loads(out.read_text())
+    assert {"command", "machine", "date"} <= set(d["meta"])
+    live = d["summary"]["live"]
+    assert live["rows"] > 0 and live["filtering_bound_m"] > live["strict_bound_m"] > 0
+    assert d["summary"]["window"]["smoothing_bound_m"] > 0
+    assert "filt" in capsys.readouterr().out
