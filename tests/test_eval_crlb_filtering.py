@@ -53,6 +53,11 @@ def test_information_summed_cycle_by_cycle_equals_each_cycle_bounded_alone(lossy
     np.testing.assert_allclose(inc.per_robot_m[fin], alone.per_robot_m[fin], rtol=RTOL_ROUTES)
     np.testing.assert_allclose(inc.model_rms_m, alone.model_rms_m, rtol=1e-6)
     np.testing.assert_allclose(inc.gap_s, alone.gap_s)
+    # a subset of cycles, out of order, at other query times
+    kw.update(cycles=[4, 1], query_t_s=[float(inc.t_s[4]) - 0.5, float(inc.t_s[1]) - 1.5])
+    a, b = crlb_for_sim(lossy_sim, **kw), crlb_for_sim(lossy_sim, window=10 ** 6, **kw)
+    np.testing.assert_array_equal(a.cycle, [4, 1])
+    np.testing.assert_allclose(a.covariance, b.covariance, rtol=RTOL_ROUTES, atol=ATOL_COV_M2)
 
 
 def test_filtering_bound_is_at_least_the_smoothing_bound(small_sim):
