@@ -1796,13 +1796,18 @@ def _cumulative_bounds(tr, samples, ranges, ks, tqs, n: int, o: int, noise: Sens
             if with_model:
                 jte += J.T @ np.where(take, ew, 0.0)
         done_upto = c
-        per_target[c] = _bound_at(model, F, jte if with_model else None, tr, samples, ranges, off, c, fin,
+        per_target[c] = _bound_at(model, F, jte if with_model else None, tr, samples, ranges, c, fin,
                                   n_known(c), ks, tqs, lookahead, n, o, noise, model_error)
     return [per_target[int(k) + lookahead][int(q)] for q, k in enumerate(ks)]
 
 
-def _bound_at(model, F, jte, tr, samples, ranges, off, c, fin, kv, ks, tqs, lookahead, n, o, noise, model_error):
-    """The bounds of the cycles ``k`` with ``k + lookahead == c``, from the summed information ``F``."""
+def _bound_at(model, F, jte, tr, samples, ranges, c, fin, kv, ks, tqs, lookahead, n, o, noise, model_error):
+    """The bounds of the cycles ``k`` with ``k + lookahead == c``, from the summed information ``F``.
+
+    ``fin``: the cycle from which each range's rows are final (summed in
+    ``F``); ``kv`` (n,): the samples of each robot known at ``c``.  Returns
+    ``{query index: (SensorBound, gap_s (n,), with_model)}``.
+    """
     s_rob, s_t, s_h, s_v, s_cyc = samples
     r_rx, r_tx, r_trx, r_ttx, r_sep, r_cyc, r_c = ranges
     with_model = jte is not None
@@ -1812,12 +1817,11 @@ def _bound_at(model, F, jte, tr, samples, ranges, off, c, fin, kv, ks, tqs, look
     last_t = np.array([model.last_sample_t(i, kv[i]) for i in range(n)])
     if silent[o]:  # the origin not heard yet: nothing is placed
         for q in mine:
-            nan = np.full(1, np.inf)
-            cov = np.zeros((1, 2 * n, 2 * n))
             per = np.full((1, n), np.inf)
             per[0, o] = 0.0
-            res[q] = (SensorBound(per_robot_m=per, rms_m=nan, rotation_std_deg=nan.copy(), shape_rms_m=nan.copy(),
-                                  covariance=cov, model_rms_m=np.full(1, np.nan), model_rotation_deg=np.full(1, np.nan)),
+            res[q] = (SensorBound(per_robot_m=per, rms_m=np.full(1, np.inf), rotation_std_deg=np.full(1, np.inf),
+                                  shape_rms_m=np.full(1, np.inf), covariance=np.zeros((1, 2 * n, 2 * n)),
+                                  model_rms_m=np.full(1, np.nan), model_rotation_deg=np.full(1, np.nan)),
                       np.full(n, np.inf), False)
         return res
     fi = np.sort(np.concatenate([model.columns(i, kv[i]) for i in range(n)]
