@@ -1670,6 +1670,10 @@ def crlb_for_sim(result, *, noise: SensorNoise | None = None, origin: int | None
             ss = (s_cyc <= last) & (s_cyc >= first)
             rs = (r_cyc <= last) & (r_cyc >= first)
             a = (s_rob[ss], s_t[ss], s_h[ss], s_v[ss])
+            last_t = np.array([s_t[ss][s_rob[ss] == i].max(initial=-np.inf) for i in range(n)])
+            if not np.isfinite(last_t[o]):  # the origin not heard in the window: nothing is placed
+                bounds.append((_nothing_placed(n, o), np.full(n, np.inf), False))
+                continue
             kw = {}
             if model_error:
                 m_rx = _beyond_dead_reckoning(tr, *a, r_rx[rs], r_trx[rs])
@@ -1681,7 +1685,6 @@ def crlb_for_sim(result, *, noise: SensorNoise | None = None, origin: int | None
             b = crlb_sensors(*a, r_rx[rs], r_tx[rs], r_trx[rs], r_ttx[rs], r_sep[rs], [tq],
                              tr.positions_at(np.full(n, tq), np.arange(n))[None], n_robots=n, origin=o,
                              noise=noise, **kw)
-            last_t = np.array([s_t[ss][s_rob[ss] == i].max(initial=-np.inf) for i in range(n)])
             bounds.append((b, tq - last_t, bool(kw)))
     out = {f: [] for f in ("rms", "rot", "shape", "per", "mrms", "mrot", "mshape", "cov", "gap", "ext", "strict")}
     for (b, gap, with_model), tq in zip(bounds, tqs):
@@ -1801,6 +1804,15 @@ def _cumulative_bounds(tr, samples, ranges, ks, tqs, n: int, o: int, noise: Sens
     return [per_target[int(k) + lookahead][int(q)] for q, k in enumerate(ks)]
 
 
+def _nothing_placed(n: int, o: int) -> SensorBound:
+    """The bound at one query time before the origin's first sample: no robot placed."""
+    per = np.full((1, n), np.inf)
+    per[0, o] = 0.0
+    return SensorBound(per_robot_m=per, rms_m=np.full(1, np.inf), rotation_std_deg=np.full(1, np.inf),
+                       shape_rms_m=np.full(1, np.inf), covariance=np.zeros((1, 2 * n, 2 * n)),
+                       model_rms_m=np.full(1, np.nan), model_rotation_deg=np.full(1, np.nan))
+
+
 def _bound_at(model, F, jte, tr, samples, ranges, c, fin, kv, ks, tqs, lookahead, n, o, noise, model_error):
     """The bounds of the cycles ``k`` with ``k + lookahead == c``, from the summed information ``F``.
 
@@ -1816,14 +1828,7 @@ def _bound_at(model, F, jte, tr, samples, ranges, c, fin, kv, ks, tqs, lookahead
     silent = kv == 0
     last_t = np.array([model.last_sample_t(i, kv[i]) for i in range(n)])
     if silent[o]:  # the origin not heard yet: nothing is placed
-        for q in mine:
-            per = np.full((1, n), np.inf)
-            per[0, o] = 0.0
-            res[q] = (SensorBound(per_robot_m=per, rms_m=np.full(1, np.inf), rotation_std_deg=np.full(1, np.inf),
-                                  shape_rms_m=np.full(1, np.inf), covariance=np.zeros((1, 2 * n, 2 * n)),
-                                  model_rms_m=np.full(1, np.nan), model_rotation_deg=np.full(1, np.nan)),
-                      np.full(n, np.inf), False)
-        return res
+        return {q: (_nothing_placed(n, o), np.full(n, np.inf), False) for q in mine}
     fi = np.sort(np.concatenate([model.columns(i, kv[i]) for i in range(n)]
                                 + ([np.array([model.scale_col])] if model.has_scale else [])))
     fi = fi[(fi < model.base[o]) | (fi >= model.base[o] + 2)]  # the gauge: the origin's first position held
