@@ -36,7 +36,7 @@ on-board estimate inside Method 1, ``solve(online_scale=True)``, the solver's
 default; one solve; the last cycle's estimate is printed), ``--sound-speed
 assumed`` (the assumed 1500 m/s throughout, ``online_scale=False``), ``--opt KEY=VALUE`` (a ``solve()`` option, e.g.
 ``window=8``), ``--noise FIELD=VALUE`` (the solver's ``SensorNoise``),
-``--set SECTION.FIELD=VALUE`` (the scenario).  docs/bounds.md has the table.
+``--set SECTION.FIELD=VALUE`` (the scenario).  docs/benchmarks/bounds.md has the table.
 
 ``--dead-reckoning`` only prints the dead-reckoning error per interval
 against the solver's odometry sigma (:func:`dead_reckoning_error`).

@@ -42,7 +42,7 @@ Cases: ``sparse60`` and ``sparse200`` (``examples/sparse*.toml``, Method 1,
 default 15 and 10 cycles as ``accept_swarm.py`` runs them), ``--scenario FILE``
 (any Method 1 scenario), ``heading`` (Method 2 on the default scenario).
 
-Run (the tables of docs/bounds.md):
+Run (the tables of docs/benchmarks/bounds.md):
   python benchmarks/bound_rmse.py --case sparse60 --cycles 15 --seeds 20 --solve
   python benchmarks/bound_rmse.py --case sparse60 --cycles 15 --seeds 5 --variants bias,now,w4,proc
   python benchmarks/bound_rmse.py --case sparse60 --cycles 15 --seeds 5 --variants scale,c,scalec

@@ -51,7 +51,12 @@ configuration with the heartbeat samples themselves as measurements: one
 compass heading (and speed) per heartbeat, entering the dead reckoning of both
 intervals it touches, ranges at their own times, optional compass bias, the
 motion between samples known (or, indicatively, a random walk).  See the
-comment block above :class:`SensorNoise` and ``docs/benchmarks/bounds.md``.  A robot that the data cannot place (no range to it, or a single one) gets an
+comment block above :class:`SensorNoise` and ``docs/benchmarks/bounds.md``.
+``crlb_for_sim(..., mode="filtering")`` is the bound on the live estimate:
+at each cycle's end from the heartbeats emitted before it, the motion since
+each robot's last heartbeat unknown beyond what the dead reckoning predicts
+(:attr:`SensorNoise.extrapolation_sigma_m`, fitted by
+:func:`calibrate_extrapolation`).  A robot that the data cannot place (no range to it, or a single one) gets an
 infinite bound rather than the pseudo-inverse's misleading number; with
 ``gauge="pinv"`` such robots are marginalised out before the inverse, so they
 do not move the alignment of the others.
@@ -72,8 +77,9 @@ from typing import Literal
 import numpy as np
 import scipy.linalg
 
-__all__ = ["Crlb", "LogBound", "MotionNoise", "SensorBound", "SensorNoise", "crlb", "crlb_for_log",
-           "crlb_for_sim", "crlb_sensors", "dead_reckon_track", "motion_residual_sigma_m", "SimBound"]
+__all__ = ["Crlb", "LogBound", "MotionNoise", "SensorBound", "SensorNoise", "SimBound", "calibrate_extrapolation",
+           "crlb", "crlb_for_log", "crlb_for_sim", "crlb_sensors", "dead_reckon_track",
+           "extrapolation_errors_m", "extrapolation_residual_sigma_m", "motion_residual_sigma_m"]
 
 #: Eigenvalues below this fraction of the largest count as zero information.
 EIG_RTOL = 1e-9
@@ -637,6 +643,27 @@ class SensorNoise:
         the true one, with ``kappa`` one unknown common to the whole log and a
         zero-mean Gaussian prior of this std (hybrid bound) -- a wrong assumed
         sound speed, which the dead reckoning alone can measure against the ranges.
+    extrapolation_sigma_m : float or None
+        ``None`` (default): the motion after a robot's last sample is known
+        (the genie, as between samples).  A std in metres: what the dead
+        reckoning does not predict of it is unknown, independent of every
+        measurement, zero-mean with per-axis std
+        ``extrapolation_sigma_m * (gap / extrapolation_horizon_s) ** extrapolation_exponent``
+        at ``gap`` seconds past the last sample (0 at or before it); it is
+        added to the bound at query times past the last sample (a filtering
+        bound; see ``docs/benchmarks/bounds.md``).  Exact for that model; indicative as a
+        model of the real motion (:func:`calibrate_extrapolation`).
+    extrapolation_horizon_s : float
+        Gap (s) at which the extrapolation std is ``extrapolation_sigma_m``.
+    extrapolation_exponent : float
+        Growth of the extrapolation std with the gap (1.5: a velocity random
+        walk, i.e. white acceleration; 1: a position random walk).
+    extrapolation_correlation : float
+        Correlation, in [0, 1), of two robots' unpredicted motion on one axis
+        (a swarm turns and speeds up together): the covariance of robots
+        ``i`` and ``j`` is this times the product of their stds.  The
+        configuration is relative to the origin, so a common part cancels
+        where the gaps are alike.
     """
 
     heading_sigma_deg: float = 2.0
@@ -647,6 +674,10 @@ class SensorNoise:
     speed_change_sigma_mps: float | None = None
     process_sigma_m: float | None = None
     range_scale_sigma: float | None = None
+    extrapolation_sigma_m: float | None = None
+    extrapolation_horizon_s: float = 4.0
+    extrapolation_exponent: float = 1.5
+    extrapolation_correlation: float = 0.0
 
     def __post_init__(self):
         if not (self.heading_sigma_deg > 0 and math.isfinite(self.heading_sigma_deg)):
@@ -665,6 +696,58 @@ class SensorNoise:
             raise ValueError(f"range_scale_sigma must be > 0 or None; got {self.range_scale_sigma!r}")
         if self.speed_change_sigma_mps is not None and not (self.speed_change_sigma_mps > 0):
             raise ValueError(f"speed_change_sigma_mps must be > 0 or None; got {self.speed_change_sigma_mps!r}")
+        if self.extrapolation_sigma_m is not None and not (self.extrapolation_sigma_m > 0
+                                                           and math.isfinite(self.extrapolation_sigma_m)):
+            raise ValueError(f"extrapolation_sigma_m must be > 0 or None; got {self.extrapolation_sigma_m!r}")
+        if not (self.extrapolation_horizon_s > 0 and math.isfinite(self.extrapolation_horizon_s)):
+            raise ValueError(f"extrapolation_horizon_s must be > 0; got {self.extrapolation_horizon_s!r}")
+        if not (self.extrapolation_exponent > 0 and math.isfinite(self.extrapolation_exponent)):
+            raise ValueError(f"extrapolation_exponent must be > 0; got {self.extrapolation_exponent!r}")
+        if not (0.0 <= self.extrapolation_correlation < 1.0):
+            raise ValueError(f"extrapolation_correlation must be in [0, 1); got {self.extrapolation_correlation!r}")
+
+    def extrapolation_variance_m2(self, gap_s) -> np.ndarray:
+        """Per-axis variance (m^2) of the unpredicted motion ``gap_s`` seconds past the last sample.
+
+        Zero without an extrapolation model or for ``gap_s <= 0``.
+
+        Examples
+        --------
+        >>> SensorNoise(extrapolation_sigma_m=0.2, extrapolation_horizon_s=4.0,
+        ...             extrapolation_exponent=1.5).extrapolation_variance_m2([0.0, 1.0, 4.0]).round(6)
+        array([0.      , 0.000625, 0.04    ])
+        """
+        g = np.clip(np.asarray(gap_s, float), 0.0, None)
+        if self.extrapolation_sigma_m is None:
+            return np.zeros_like(g)
+        return self.extrapolation_sigma_m ** 2 * (g / self.extrapolation_horizon_s) ** (2 * self.extrapolation_exponent)
+
+    def extrapolation_covariance_m2(self, gap_s, origin: int | None = None) -> np.ndarray:
+        """Per-axis covariance (m^2) of the robots' unpredicted motion, ``gap_s`` past their last samples.
+
+        Parameters
+        ----------
+        gap_s : ndarray, shape (..., n_robots)
+            Each robot's time since its last sample, s.
+        origin : int, optional
+            With an origin index: the covariance of ``e_i - e_origin`` (the
+            configuration's), zero in the origin's row and column.
+
+        Returns
+        -------
+        ndarray, shape (..., n_robots, n_robots)
+        """
+        s = np.sqrt(self.extrapolation_variance_m2(gap_s))
+        rho = self.extrapolation_correlation
+        E = rho * s[..., :, None] * s[..., None, :]
+        idx = np.arange(s.shape[-1])
+        E[..., idx, idx] = s ** 2
+        if origin is not None:
+            eo = E[..., :, origin]
+            E = E - eo[..., :, None] - eo[..., None, :] + E[..., origin, origin][..., None, None]
+            E[..., origin, :] = 0.0
+            E[..., :, origin] = 0.0
+        return E
 
 
 @dataclass(frozen=True)
@@ -798,6 +881,204 @@ def dead_reckon_track(t_s, heading_rad, speed_mps, t_query) -> tuple[np.ndarray,
     return X, dX
 
 
+class _SensorModel:
+    """The parameters and whitened measurement rows of :func:`crlb_sensors`' model.
+
+    One block of columns per robot over ALL its samples given here: ``a``
+    (2), the headings (K), the speeds (K, unless known), the compass bias
+    (1, if modelled), the process steps (2K, if modelled); the common range
+    scale last.  A view of the first ``n`` samples of each robot (what was
+    known at some time) uses a subset of these columns, so the information of
+    measurements whose rows do not change as later samples arrive can be
+    summed once (:func:`crlb_for_sim`).
+    """
+
+    def __init__(self, rob, ts, hd_rad, sp, n: int, noise: SensorNoise):
+        self.n, self.noise = n, noise
+        self.keep_speed = noise.speed != "known"
+        self.has_bias = noise.bias_sigma_deg is not None
+        self.has_proc = noise.process_sigma_m is not None
+        self.tracks, self.base, nxt = [], np.zeros(n, np.int64), 0
+        for i in range(n):
+            sel = np.flatnonzero(rob == i)
+            sel = sel[np.argsort(ts[sel], kind="stable")]
+            K = len(sel)
+            self.base[i] = nxt
+            if K == 0:  # never heard from: cannot be dead-reckoned, so it is not placed (its ranges dropped)
+                self.tracks.append(None)
+                nxt += 2
+                continue
+            self.tracks.append((sel, ts[sel], np.unwrap(hd_rad[sel]), sp[sel], K))
+            nxt += 2 + K + (K if self.keep_speed else 0) + (1 if self.has_bias else 0) + (2 * K if self.has_proc else 0)
+        self.has_scale = noise.range_scale_sigma is not None
+        self.scale_col = nxt  # the common range scale, last (one column for the whole log)
+        self.dim = nxt + (1 if self.has_scale else 0)
+
+    def n_samples(self, i: int) -> int:
+        return 0 if self.tracks[i] is None else self.tracks[i][4]
+
+    def _offsets(self, i: int):
+        """Column offsets of robot i's headings, speeds, bias and process steps (from its base)."""
+        K = self.n_samples(i)
+        o_s = 2 + K
+        o_b = o_s + (K if self.keep_speed else 0)
+        o_w = o_b + (1 if self.has_bias else 0)
+        return 2, o_s, o_b, o_w
+
+    def columns(self, i: int, k: int) -> np.ndarray:
+        """Columns of robot i's parameters that exist with its first ``k`` samples."""
+        if self.tracks[i] is None or k == 0:
+            return np.zeros(0, np.int64)
+        o_h, o_s, o_b, o_w = self._offsets(i)
+        c = [np.arange(2), o_h + np.arange(k)]
+        if self.keep_speed:
+            c.append(o_s + np.arange(k))
+        if self.has_bias:
+            c.append(np.array([o_b]))
+        if self.has_proc:
+            c.append(o_w + np.arange(2 * k))
+        return self.base[i] + np.concatenate(c)
+
+    def last_sample_t(self, i: int, k: int | None = None) -> float:
+        """Time of robot i's k-th sample (its last one with ``k=None``), s; -inf without samples."""
+        if self.tracks[i] is None or k == 0:
+            return -math.inf
+        t_i = self.tracks[i][1]
+        return float(t_i[-1] if k is None else t_i[k - 1])
+
+    def position_rows(self, i: int, t_at, k: int | None = None):
+        """(m, 2, cols) Jacobian of robot i's positions at times ``t_at`` and the column indices.
+
+        From robot i's first ``k`` samples (all with ``None``): positions past
+        the k-th sample are extrapolated as :func:`dead_reckon_track` does.
+        """
+        t_at = np.asarray(t_at, float)
+        if self.tracks[i] is None:
+            return np.broadcast_to(np.eye(2), (len(t_at), 2, 2)).copy(), self.base[i] + np.arange(2)
+        _, t_i, psi_i, s_i, K = self.tracks[i]
+        k = K if k is None else int(k)
+        t_i, psi_i, s_i = t_i[:k], psi_i[:k], s_i[:k]
+        _, dX = dead_reckon_track(t_i, psi_i, s_i, t_at)
+        if not self.keep_speed:
+            dX = dX[:, :, :k]
+        J = np.concatenate([np.broadcast_to(np.eye(2), (len(t_at), 2, 2)), dX], axis=2)
+        o_h, o_s, o_b, o_w = self._offsets(i)
+        cols = [np.arange(2), o_h + np.arange(k)] + ([o_s + np.arange(k)] if self.keep_speed else [])
+        if self.has_proc:
+            # process steps: w_j moves the robot over its interval j (linear in time), and after it
+            T_last = float(np.median(np.diff(t_i))) if k > 1 else 4.0
+            ends = np.r_[t_i[1:], t_i[-1] + T_last]
+            frac = np.clip((t_at[:, None] - t_i[None, :]) / (ends - t_i)[None, :], 0.0, None)
+            frac[:, :-1] = np.minimum(frac[:, :-1], 1.0)
+            W = np.zeros((len(t_at), 2, 2 * k))
+            W[:, 0, 0::2] = frac
+            W[:, 1, 1::2] = frac
+            J = np.concatenate([J, W], axis=2)
+            cols.append(o_w + np.arange(2 * k))
+        return J, self.base[i] + np.concatenate(cols)
+
+    def range_rows(self, rx, tx, trx, ttx, sep, k=None):
+        """COO ``(rows, cols, vals)`` of the whitened range rows, row ``m`` for range ``m``.
+
+        ``k`` (n_robots,): samples of each robot to dead-reckon from (all with
+        ``None``); no end may be a robot without samples.
+        """
+        rows_i, cols_i, vals = [], [], []
+        if len(rx):
+            h = sep[:, :2]
+            rr = np.sqrt((sep ** 2).sum(axis=1))
+            g = np.where(rr[:, None] > 0, h / np.where(rr > 0, rr, 1.0)[:, None], 0.0) / self.noise.range_sigma_m
+            for end, t_end, sign in ((rx, trx, 1.0), (tx, ttx, -1.0)):
+                for i in np.unique(end):
+                    m = np.flatnonzero(end == i)
+                    J, cols = self.position_rows(int(i), t_end[m], None if k is None else k[i])
+                    v = sign * np.einsum("mc,mcp->mp", g[m], J)
+                    rows_i.append(np.repeat(m, len(cols)))
+                    cols_i.append(np.tile(cols, len(m)))
+                    vals.append(v.ravel())
+            if self.has_scale:  # r = (1 + kappa) |sep|: d r / d kappa = |sep| at kappa = 0
+                rows_i.append(np.arange(len(rx))), cols_i.append(np.full(len(rx), self.scale_col))
+                vals.append(rr / self.noise.range_sigma_m)
+        return _coo(rows_i, cols_i, vals)
+
+    def prior_rows(self):
+        """COO ``(rows, cols, vals)`` of the sample and prior rows, and each row's ``(robot, sample)``.
+
+        A row needs robot ``robot``'s samples up to index ``sample``
+        (``(-1, -1)``: none, the range-scale prior).
+        """
+        noise = self.noise
+        rows_i, cols_i, vals, need = [], [], [], []
+        r0 = 0
+
+        def put(r, c, v, i, j):
+            nonlocal r0
+            rows_i.append(r0 + r), cols_i.append(c), vals.append(v)
+            need.append(np.column_stack([np.full(len(j), i), j]))
+            r0 += len(j)
+
+        if self.has_scale:
+            put(np.array([0]), np.array([self.scale_col]), np.array([1.0 / noise.range_scale_sigma]), -1, np.array([-1]))
+        sh = math.radians(noise.heading_sigma_deg)
+        for i in range(self.n):
+            if self.tracks[i] is None:
+                continue
+            _, t_i, psi_i, s_i, K = self.tracks[i]
+            b = self.base[i]
+            o_h, o_s, o_b, o_w = self._offsets(i)
+            k = np.arange(K)
+            if self.has_bias:  # h_k = psi_k + bias + noise: two entries per row
+                put(np.r_[k, k], np.r_[b + o_h + k, np.full(K, b + o_b)], np.full(2 * K, 1.0 / sh), i, k)
+                need[-1] = need[-1][:K]
+            else:
+                put(k, b + o_h + k, np.full(K, 1.0 / sh), i, k)
+            if noise.speed == "log":
+                sv = np.maximum(s_i, MIN_SPEED_MPS)
+                info = 1.0 / (noise.speed_sigma_frac * sv) ** 2 + 2.0 / sv ** 2
+                put(k, b + o_s + k, np.sqrt(info), i, k)
+            if self.keep_speed and noise.speed_change_sigma_mps is not None and K > 1:
+                k1 = np.arange(K - 1)
+                w = 1.0 / noise.speed_change_sigma_mps
+                put(np.r_[k1, k1], np.r_[b + o_s + k1, b + o_s + 1 + k1],
+                    np.r_[np.full(K - 1, -w), np.full(K - 1, w)], i, k1 + 1)
+                need[-1] = need[-1][:K - 1]
+            if self.has_bias:
+                put(np.array([0]), np.array([b + o_b]), np.array([1.0 / math.radians(noise.bias_sigma_deg)]),
+                    i, np.array([0]))
+            if self.has_proc:
+                put(np.arange(2 * K), b + o_w + np.arange(2 * K), np.full(2 * K, 1.0 / noise.process_sigma_m),
+                    i, np.repeat(k, 2))
+        r, c, v = _coo(rows_i, cols_i, vals)
+        return r, c, v, (np.concatenate(need) if need else np.zeros((0, 2), np.int64))
+
+    def query_rows(self, tq, origin: int, k=None) -> np.ndarray:
+        """(Q, 2n, dim) Jacobian of every robot's position relative to the origin at times ``tq``."""
+        tq = np.asarray(tq, float)
+        G = np.zeros((len(tq), 2 * self.n, self.dim))
+        Jo, co = self.position_rows(origin, tq, None if k is None else k[origin])
+        for i in range(self.n):
+            if i == origin or (k is not None and k[i] == 0):
+                continue  # a robot without samples yet has no rows (it is not placed)
+            Ji, ci = self.position_rows(i, tq, None if k is None else k[i])
+            G[:, 2 * i:2 * i + 2, ci] += Ji
+            G[:, 2 * i:2 * i + 2, co] -= Jo
+        return G
+
+
+def _coo(rows_i, cols_i, vals):
+    if not vals:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
+    return np.concatenate(rows_i).astype(np.int64), np.concatenate(cols_i).astype(np.int64), np.concatenate(vals)
+
+
+def _gram(rows, cols, vals, n_rows: int, dim: int):
+    """``J^T J`` of the COO rows (sparse, ``dim`` x ``dim``)."""
+    import scipy.sparse
+
+    J = scipy.sparse.csr_matrix((vals, (rows, cols)), shape=(n_rows, dim))
+    return (J.T @ J).tocsr(), J
+
+
 def crlb_sensors(sample_robot, sample_t_s, sample_heading_deg, sample_speed_mps,
                  range_rx, range_tx, range_t_rx_s, range_t_tx_s, range_separation_m,
                  query_t_s, query_positions_m=None, *, n_robots: int, origin: int = 0,
@@ -809,7 +1090,11 @@ def crlb_sensors(sample_robot, sample_t_s, sample_heading_deg, sample_speed_mps,
     ``shoal/eval/crlb.py`` and in ``docs/benchmarks/bounds.md``: one compass heading (and
     speed) per heartbeat, dead reckoning between samples, ranges at their own
     times, the true motion beyond the dead reckoning known (genie), outliers
-    absent.  Evaluated at the true values.
+    absent.  Evaluated at the true values.  With
+    ``noise.extrapolation_sigma_m`` set, a query time past a robot's last
+    sample adds the unpredicted motion since that sample
+    (:meth:`SensorNoise.extrapolation_covariance_m2`, independent of the data) to
+    the bound: the filtering bound.
 
     Parameters
     ----------
@@ -860,174 +1145,82 @@ def crlb_sensors(sample_robot, sample_t_s, sample_heading_deg, sample_speed_mps,
     if not (len(rx) == len(tx) == len(trx) == len(ttx) == len(sep)):
         raise ValueError("the range arrays must have one length")
 
-    # parameter layout per robot: a (2), heading (K), speed (K unless known), bias (1 if modelled)
-    keep_speed = noise.speed != "known"
-    has_bias = noise.bias_sigma_deg is not None
-    has_proc = noise.process_sigma_m is not None
-    tracks, base, nxt = [], np.zeros(n, np.int64), 0
-    for i in range(n):
-        sel = np.flatnonzero(rob == i)
-        sel = sel[np.argsort(ts[sel], kind="stable")]
-        K = len(sel)
-        if K == 0:  # never heard from: cannot be dead-reckoned, so it is not placed (its ranges dropped)
-            if i == origin:
-                raise ValueError(f"the origin (robot {i}) has no heartbeat sample: it cannot be dead-reckoned")
-            tracks.append(None)
-            base[i] = nxt
-            nxt += 2
-            continue
-        tracks.append((sel, ts[sel], np.unwrap(hd[sel]), sp[sel], K))
-        base[i] = nxt
-        nxt += 2 + K + (K if keep_speed else 0) + (1 if has_bias else 0) + (2 * K if has_proc else 0)
-    has_scale = noise.range_scale_sigma is not None
-    scale_col = nxt  # the common range scale, last (one column for the whole log)
-    dim = nxt + (1 if has_scale else 0)
-
-    silent = np.array([tr_ is None for tr_ in tracks])
+    model = _SensorModel(rob, ts, hd, sp, n, noise)
+    if model.tracks[origin] is None:
+        raise ValueError(f"the origin (robot {origin}) has no heartbeat sample: it cannot be dead-reckoned")
+    silent = np.array([tr_ is None for tr_ in model.tracks])
     if silent.any():
         ok = ~(silent[rx] | silent[tx])
         rx, tx, trx, ttx, sep = rx[ok], tx[ok], trx[ok], ttx[ok], sep[ok]
         if range_model_offset_m is not None:
             range_model_offset_m = np.asarray(range_model_offset_m, float)[ok]
-
-    def position_rows(i, t_at):
-        """(m, 2, cols) Jacobian of robot i's positions at times t_at and the column indices."""
-        if tracks[i] is None:
-            return np.broadcast_to(np.eye(2), (len(t_at), 2, 2)).copy(), base[i] + np.arange(2)
-        sel, t_i, psi_i, s_i, K = tracks[i]
-        _, dX = dead_reckon_track(t_i, psi_i, s_i, t_at)
-        if not keep_speed:
-            dX = dX[:, :, :K]
-        J = np.concatenate([np.broadcast_to(np.eye(2), (len(t_at), 2, 2)), dX], axis=2)
-        cols = base[i] + np.arange(J.shape[2])
-        if has_proc:
-            # process steps: w_j moves the robot over its interval j (linear in time), and after it
-            w0 = base[i] + 2 + K + (K if keep_speed else 0) + (1 if has_bias else 0)
-            T_last = float(np.median(np.diff(t_i))) if K > 1 else 4.0
-            ends = np.r_[t_i[1:], t_i[-1] + T_last]
-            frac = np.clip((np.asarray(t_at, float)[:, None] - t_i[None, :]) / (ends - t_i)[None, :], 0.0, None)
-            frac[:, :-1] = np.minimum(frac[:, :-1], 1.0)
-            W = np.zeros((len(t_at), 2, 2 * K))
-            W[:, 0, 0::2] = frac
-            W[:, 1, 1::2] = frac
-            J = np.concatenate([J, W], axis=2)
-            cols = np.r_[cols, w0 + np.arange(2 * K)]
-        return J, cols
-
-    rows_i, cols_i, vals = [], [], []
-    r0 = 0
-    # ranges
-    if len(rx):
-        h = sep[:, :2]
-        rr = np.sqrt((sep ** 2).sum(axis=1))
-        g = np.where(rr[:, None] > 0, h / np.where(rr > 0, rr, 1.0)[:, None], 0.0) / noise.range_sigma_m
-        for end, t_end, sign in ((rx, trx, 1.0), (tx, ttx, -1.0)):
-            for i in np.unique(end):
-                m = np.flatnonzero(end == i)
-                J, cols = position_rows(int(i), t_end[m])
-                v = sign * np.einsum("mc,mcp->mp", g[m], J)
-                rows_i.append(np.repeat(r0 + m, len(cols)))
-                cols_i.append(np.tile(cols, len(m)))
-                vals.append(v.ravel())
-        if has_scale:  # r = (1 + kappa) |sep|: d r / d kappa = |sep| at kappa = 0
-            rows_i.append(r0 + np.arange(len(rx))), cols_i.append(np.full(len(rx), scale_col))
-            vals.append(rr / noise.range_sigma_m)
-        r0 += len(rx)
-    if has_scale:
-        rows_i.append(np.array([r0])), cols_i.append(np.array([scale_col]))
-        vals.append(np.array([1.0 / noise.range_scale_sigma]))
-        r0 += 1
-    # headings, speeds, bias priors (whitened rows)
-    sh = math.radians(noise.heading_sigma_deg)
-    for i in range(n):
-        if tracks[i] is None:
-            continue
-        sel, t_i, psi_i, s_i, K = tracks[i]
-        b = base[i]
-        k = np.arange(K)
-        rows_i.append(r0 + k), cols_i.append(b + 2 + k), vals.append(np.full(K, 1.0 / sh))
-        if has_bias:
-            rows_i.append(r0 + k), cols_i.append(np.full(K, b + 2 + K + (K if keep_speed else 0)))
-            vals.append(np.full(K, 1.0 / sh))
-        r0 += K
-        if noise.speed == "log":
-            sv = np.maximum(s_i, MIN_SPEED_MPS)
-            info = 1.0 / (noise.speed_sigma_frac * sv) ** 2 + 2.0 / sv ** 2
-            rows_i.append(r0 + k), cols_i.append(b + 2 + K + k), vals.append(np.sqrt(info))
-            r0 += K
-        if keep_speed and noise.speed_change_sigma_mps is not None and K > 1:
-            k1 = np.arange(K - 1)
-            w = 1.0 / noise.speed_change_sigma_mps
-            rows_i.append(np.r_[r0 + k1, r0 + k1]), cols_i.append(np.r_[b + 2 + K + k1, b + 3 + K + k1])
-            vals.append(np.r_[np.full(K - 1, -w), np.full(K - 1, w)])
-            r0 += K - 1
-        if has_bias:
-            rows_i.append(np.array([r0])), cols_i.append(np.array([b + 2 + K + (K if keep_speed else 0)]))
-            vals.append(np.array([1.0 / math.radians(noise.bias_sigma_deg)]))
-            r0 += 1
-        if has_proc:
-            w0 = b + 2 + K + (K if keep_speed else 0) + (1 if has_bias else 0)
-            rows_i.append(r0 + np.arange(2 * K)), cols_i.append(w0 + np.arange(2 * K))
-            vals.append(np.full(2 * K, 1.0 / noise.process_sigma_m))
-            r0 += 2 * K
-    import scipy.sparse
-
-    J = scipy.sparse.csr_matrix((np.concatenate(vals), (np.concatenate(rows_i), np.concatenate(cols_i))),
-                                shape=(r0, dim))
-    free = np.ones(dim, bool)
-    free[base[origin]:base[origin] + 2] = False  # the gauge: the origin's first position held
+    r1, c1, v1 = model.range_rows(rx, tx, trx, ttx, sep)
+    r2, c2, v2, _ = model.prior_rows()
+    F, J = _gram(np.r_[r1, len(rx) + r2], np.r_[c1, c2], np.r_[v1, v2],
+                 len(rx) + (int(r2.max()) + 1 if len(r2) else 0), model.dim)
+    free = np.ones(model.dim, bool)
+    free[model.base[origin]:model.base[origin] + 2] = False  # the gauge: the origin's first position held
     for i in np.flatnonzero(silent):
-        free[base[i]:base[i] + 2] = False
-    Jf = J[:, np.flatnonzero(free)]
-    F = (Jf.T @ Jf).toarray()
-
-    # the relative positions at the query times, as rows over the free parameters
-    G = np.zeros((len(tq), 2 * n, dim))
-    Jo, co = position_rows(origin, tq)
-    for i in range(n):
-        if i == origin:
-            continue
-        Ji, ci = position_rows(i, tq)
-        G[:, 2 * i:2 * i + 2, ci] += Ji
-        G[:, 2 * i:2 * i + 2, co] -= Jo
-    G = G[:, :, free].reshape(len(tq) * 2 * n, -1)
-    try:
-        cf = scipy.linalg.cho_factor(F, lower=True, check_finite=False)
-        Y = scipy.linalg.cho_solve(cf, G.T, check_finite=False)
-        unplaced = np.zeros(2 * n * len(tq), bool)
-    except np.linalg.LinAlgError:
-        w, V = np.linalg.eigh(F)
-        ok = w > EIG_RTOL * max(w.max(initial=0.0), 1e-300)
-        Y = V[:, ok] @ ((V[:, ok].T @ G.T) / w[ok, None])
-        unplaced = np.abs(G @ V[:, ~ok]).max(axis=1, initial=0.0) > 1e-9 * max(np.abs(G).max(), 1.0)
-    w2 = 2 * n
-    cov = np.stack([G[q * w2:(q + 1) * w2] @ Y[:, q * w2:(q + 1) * w2] for q in range(len(tq))])
-    model_err = None
+        free[model.base[i]:model.base[i] + 2] = False
+    fi = np.flatnonzero(free)
+    jte = None
     if range_model_offset_m is not None:
         # linearised efficient estimate with m = 0 assumed: d_theta = F^-1 J^T W (range offsets)
         ew = np.zeros(J.shape[0])
         ew[:len(rx)] = np.asarray(range_model_offset_m, float) / noise.range_sigma_m
-        dtheta = Y.T @ (Jf.T @ ew)  # = G F^-1 J^T W e, by the symmetry of F
-        mq = np.zeros((len(tq), n, 2)) if query_model_offset_m is None else \
-            np.asarray(query_model_offset_m, float).reshape(len(tq), n, 2)
-        model_err = dtheta.reshape(len(tq), n, 2) - (mq - mq[:, origin:origin + 1])
+        jte = (J.T @ ew)[fi]
+    gaps = np.array([[0.0 if silent[i] else t - model.last_sample_t(i) for i in range(n)] for t in tq])
+    return _sensor_bound(F[fi][:, fi].toarray(), model.query_rows(tq, origin)[:, :, fi], silent, origin,
+                         noise.extrapolation_covariance_m2(gaps.reshape(len(tq), n), origin), query_positions_m, jte,
+                         query_model_offset_m)
+
+
+def _sensor_bound(F, G, silent, origin: int, extra_cov_m2, query_positions_m=None, jte=None,
+                  query_model_offset_m=None) -> SensorBound:
+    """The bound at the query times from the information ``F`` over the free parameters.
+
+    ``G`` (Q, 2n, p): the relative positions' rows; ``extra_cov_m2`` (Q, n, n):
+    per-axis covariance of the robots' unpredicted motion since their last
+    samples relative to the origin (independent of the data), added to the bound; ``jte`` (p,):
+    ``J^T W e`` of the range model offsets, for the model error.
+    """
+    nq, w2 = G.shape[0], G.shape[1]
+    n = w2 // 2
+    Gf = G.reshape(nq * w2, -1)
+    try:
+        cf = scipy.linalg.cho_factor(F, lower=True, check_finite=False)
+        Y = scipy.linalg.cho_solve(cf, Gf.T, check_finite=False)
+        unplaced = np.zeros(w2 * nq, bool)
+    except np.linalg.LinAlgError:
+        w, V = np.linalg.eigh(F)
+        ok = w > EIG_RTOL * max(w.max(initial=0.0), 1e-300)
+        Y = V[:, ok] @ ((V[:, ok].T @ Gf.T) / w[ok, None])
+        unplaced = np.abs(Gf @ V[:, ~ok]).max(axis=1, initial=0.0) > 1e-9 * max(np.abs(Gf).max(), 1.0)
+    cov = np.stack([Gf[q * w2:(q + 1) * w2] @ Y[:, q * w2:(q + 1) * w2] for q in range(nq)]).reshape(nq, w2, w2)
+    others = np.arange(n) != origin
+    # the unpredicted motion: robot i's relative position moves by e_i - e_origin
+    cov = cov + np.kron(np.asarray(extra_cov_m2, float).reshape(nq, n, n), np.eye(2))
+    model_err = None
+    if jte is not None:
+        dtheta = Y.T @ jte  # = G F^-1 J^T W e, by the symmetry of F
+        mq = np.zeros((nq, n, 2)) if query_model_offset_m is None else \
+            np.asarray(query_model_offset_m, float).reshape(nq, n, 2)
+        model_err = dtheta.reshape(nq, n, 2) - (mq - mq[:, origin:origin + 1])
         model_err[:, origin] = 0.0
     cov = 0.5 * (cov + cov.transpose(0, 2, 1))
-    unplaced = unplaced.reshape(len(tq), n, 2).any(axis=2) | silent[None, :]
-    per = np.sqrt(np.clip(np.einsum("qicic->qi", cov.reshape(len(tq), n, 2, n, 2)), 0.0, None))
+    unplaced = unplaced.reshape(nq, n, 2).any(axis=2) | silent[None, :]
+    per = np.sqrt(np.clip(np.einsum("qicic->qi", cov.reshape(nq, n, 2, n, 2)), 0.0, None))
     per[unplaced] = np.inf
     per[:, origin] = 0.0
-    others = np.arange(n) != origin
-    rms = np.sqrt(np.mean(per[:, others] ** 2, axis=1)) if others.any() else np.zeros(len(tq))
+    rms = np.sqrt(np.mean(per[:, others] ** 2, axis=1)) if others.any() else np.zeros(nq)
 
     # rotation about the centroid (robots but the origin) and the shape left after a rigid motion
-    rot = np.full(len(tq), np.inf)
-    shape = np.full(len(tq), np.inf)
+    rot = np.full(nq, np.inf)
+    shape = np.full(nq, np.inf)
     idx = np.flatnonzero(others)
     if query_positions_m is not None and len(idx) >= 2:
-        Pq = np.asarray(query_positions_m, float).reshape(len(tq), n, -1)[:, :, :2]
-        cidx = np.ravel(np.column_stack([2 * idx, 2 * idx + 1]))
-        for q in range(len(tq)):
+        Pq = np.asarray(query_positions_m, float).reshape(nq, n, -1)[:, :, :2]
+        for q in range(nq):
             iq = idx[~unplaced[q, idx]]
             if len(iq) < 2:
                 continue
@@ -1036,15 +1229,17 @@ def crlb_sensors(sample_robot, sample_t_s, sample_heading_deg, sample_speed_mps,
     m_rms = m_rot = None
     if model_err is not None:
         m_rms = np.sqrt(np.mean(np.sum(model_err[:, others & ~silent] ** 2, axis=2), axis=1))
-        m_rot = np.full(len(tq), np.nan)
+        m_rot = np.full(nq, np.nan)
         if query_positions_m is not None and len(idx) >= 2:
-            for q in range(len(tq)):
+            for q in range(nq):
                 iq = idx[~silent[idx]]
+                if len(iq) < 2:
+                    continue
                 c = Pq[q, iq] - Pq[q, iq].mean(axis=0)
                 d = model_err[q, iq]
                 m_rot[q] = math.degrees(float(np.sum(c[:, 0] * d[:, 1] - c[:, 1] * d[:, 0]) / np.sum(c ** 2)))
     return SensorBound(per_robot_m=per, rms_m=rms, rotation_std_deg=rot, shape_rms_m=shape,
-                       covariance=cov, n_parameters=int(free.sum()), model_error_m=model_err,
+                       covariance=cov, n_parameters=int(F.shape[0]), model_error_m=model_err,
                        model_rms_m=m_rms, model_rotation_deg=m_rot)
 
 
@@ -1093,6 +1288,24 @@ class SimBound:
         an efficient estimator makes by taking the dead reckoning between
         samples as exact, and its RMS left after the best rigid motion
         (NaN when not computed).
+    mode : {"smoothing", "filtering"}
+        ``"filtering"``: from the heartbeats emitted before each query time
+        only, with the motion since each robot's last one unknown
+        (:func:`crlb_for_sim`).
+    covariance : ndarray, shape (n, n_robots, 2, 2)
+        Each robot's (north, east) covariance bound relative to the origin at
+        the query time, m^2 (``inf`` on the diagonal where the data cannot
+        place it; zero for the origin).
+    gap_s : ndarray, shape (n, n_robots)
+        Time from each robot's last sample used to the query time, s
+        (negative: the query falls before it; ``inf``: no sample yet).
+    extrapolation_m : ndarray, shape (n, n_robots)
+        The part of ``per_robot_m`` (in quadrature) that is the unpredicted
+        motion since the last samples of the robot and of the origin
+        (:meth:`SensorNoise.extrapolation_covariance_m2`); zero without that model.
+    strict_rms_m : ndarray, shape (n,)
+        ``rms_m`` without that part: the bound with the motion past the last
+        samples known but for what the samples' own noise does to it.
     """
 
     cycle: np.ndarray
@@ -1108,14 +1321,24 @@ class SimBound:
     model_rms_m: np.ndarray | None = None
     model_rotation_deg: np.ndarray | None = None
     model_shape_m: np.ndarray | None = None
+    mode: str = "smoothing"
+    covariance: np.ndarray | None = field(default=None, repr=False)
+    gap_s: np.ndarray | None = field(default=None, repr=False)
+    extrapolation_m: np.ndarray | None = field(default=None, repr=False)
+    strict_rms_m: np.ndarray | None = None
 
 
 def _beyond_dead_reckoning(traj, s_rob, s_t, s_h, s_v, rob, t):
-    """``m_i(t)``: true horizontal position minus (position at the first sample + dead reckoning), m."""
+    """``m_i(t)``: true horizontal position minus (position at the first sample + dead reckoning), m.
+
+    Zero for a robot without samples (it is not placed; its ranges are dropped).
+    """
     out = np.zeros((len(t), 2))
     for i in np.unique(rob):
         m = np.flatnonzero(rob == i)
         sel = np.flatnonzero(s_rob == i)
+        if not len(sel):
+            continue
         sel = sel[np.argsort(s_t[sel], kind="stable")]
         X = dead_reckon_track(s_t[sel], np.unwrap(np.deg2rad(s_h[sel])), s_v[sel], t[m])[0]
         p0 = traj.positions_at(s_t[sel[0]], i)[:2]
@@ -1147,30 +1370,228 @@ def motion_residual_sigma_m(result) -> float:
     return float(np.sqrt(np.mean(d ** 2)))
 
 
+def _true_sample_epochs(result):
+    """The log's heartbeats at their true times with the TRUE heading and speed (no ranges), as epochs."""
+    import dataclasses
+
+    from shoal.solve.epochs import build_epochs
+
+    em, tr = result.emissions, result.trajectory
+    lg = np.asarray(result.logged)
+    t_true, rob = em["t_true"][lg], em["robot"][lg]
+    h, v = tr.heading_speed_at(t_true, rob)
+    ep = build_epochs([dataclasses.replace(hb, t=float(t), heading=float(hh) % 360.0, speed=float(vv), ranges=())
+                       for hb, t, hh, vv in zip(result.heartbeats, t_true, h, v)])
+    if not np.array_equal(np.asarray(ep.ids), np.asarray(result.ids)):
+        raise ValueError("the log's robots differ from the simulation's")
+    return ep
+
+
+def extrapolation_residual_sigma_m(result, gaps_s) -> np.ndarray:
+    """Per-axis RMS (m) of what the solver's extrapolation past a heartbeat misses, at each gap.
+
+    For every logged heartbeat of a robot with an earlier one, the solver's
+    dead reckoning (:meth:`shoal.solve.epochs.Epochs.dead_reckon` of the log
+    cut just after it: speed held, the heading turning on at the rate between
+    the last two samples for at most one period, then held) of the TRUE
+    heading and speed samples is compared with the true displacement
+    ``gap`` seconds later: the motion after a robot's last sample that the
+    samples do not predict (wander, speed changes, current), the scale for
+    :attr:`SensorNoise.extrapolation_sigma_m`.
+
+    Parameters
+    ----------
+    result : SimResult
+    gaps_s : sequence of float
+        Gaps past the heartbeat, s (> 0).
+
+    Returns
+    -------
+    ndarray, shape (len(gaps_s),)
+        Metres.
+    """
+    g = np.asarray(gaps_s, float).reshape(-1)
+    if not (g.size and np.all(g > 0) and np.all(np.isfinite(g))):
+        raise ValueError(f"gaps_s must be positive and finite; got {gaps_s!r}")
+    tr = result.trajectory
+    ep = _true_sample_epochs(result)
+    e, seen = [], np.zeros(len(ep.ids), int)
+    for i, tj in zip(ep.hb_robot, ep.hb_t):
+        seen[i] += 1
+        if seen[i] < 2:
+            continue
+        view = ep.until(tj + 1e-6)
+        d = view.dead_reckon(np.full(len(g) + 1, i), np.r_[tj, tj + g])
+        P = tr.positions_at(np.r_[tj, tj + g], np.full(len(g) + 1, i))
+        e.append((P[1:, :2] - P[0, :2]) - (d[1:] - d[0]))
+    if not e:
+        raise ValueError("no robot has two heartbeats")
+    return np.sqrt(np.mean(np.square(e), axis=(0, 2)))
+
+
+def extrapolation_errors_m(result, t_s) -> tuple[np.ndarray, np.ndarray]:
+    """What the solver's extrapolation of the TRUE samples misses at given times, robot by robot.
+
+    At each time, each robot is extrapolated from its last logged heartbeat
+    before it as the solver does (:meth:`shoal.solve.epochs.Epochs.dead_reckon`
+    of the log cut there, with the true heading and speed samples): the
+    realised unpredicted motion that :attr:`SensorNoise.extrapolation_sigma_m`
+    models.
+
+    Parameters
+    ----------
+    result : SimResult
+    t_s : sequence of float
+        Times, s (e.g. the cycle ends).
+
+    Returns
+    -------
+    error_m : ndarray, shape (Q, n_robots, 2)
+        True position minus the extrapolation (north, east), metres; NaN for a
+        robot with fewer than two heartbeats before the time.
+    gap_s : ndarray, shape (Q, n_robots)
+        Time since that last heartbeat, s (``inf`` without one).
+    """
+    tr = result.trajectory
+    ep = _true_sample_epochs(result)
+    tq = np.asarray(t_s, float).reshape(-1)
+    n = len(ep.ids)
+    err = np.full((len(tq), n, 2), np.nan)
+    gap = np.full((len(tq), n), np.inf)
+    for q, cut in enumerate(tq):
+        view = ep.until(cut)
+        cnt = np.bincount(view.hb_robot, minlength=n)
+        for i in np.flatnonzero(cnt >= 1):
+            gap[q, i] = cut - view.hb_t[view.hb_robot == i].max()
+        rob = np.flatnonzero(cnt >= 2)
+        if not len(rob):
+            continue
+        m = len(rob)
+        last = cut - gap[q, rob]
+        d = view.dead_reckon(np.r_[rob, rob], np.r_[last, np.full(m, cut)])
+        P = tr.positions_at(np.r_[last, np.full(m, cut)], np.r_[rob, rob])[:, :2]
+        err[q, rob] = (P[m:] - P[:m]) - (d[m:] - d[:m])
+    return err, gap
+
+
+def _extrapolation_correlation(result, noise: SensorNoise) -> float:
+    """:attr:`SensorNoise.extrapolation_correlation` matched to the pairs' relative errors at the cycle ends.
+
+    At every cycle end, :func:`extrapolation_errors_m` ``e_i`` at gap
+    ``tau_i`` of each robot heard twice before it; the configuration sees the
+    differences ``e_i - e_j``, so ``rho`` is chosen to give their summed
+    square over all pairs, cycle ends and axes its model value
+    ``sum (s_i^2 + s_j^2 - 2 rho s_i s_j)``, ``s = sigma(tau)`` (clipped to
+    [0, 0.95]).
+    """
+    from shoal.solve.epochs import build_epochs
+
+    err, gap = extrapolation_errors_m(result, np.asarray(build_epochs(result.heartbeats).boundaries, float)[1:])
+    se = ss = sc = 0.0
+    for e, g in zip(err, gap):
+        ok = np.isfinite(e[:, 0])
+        m = int(ok.sum())
+        if m < 2:
+            continue
+        e = e[ok]
+        s = np.sqrt(noise.extrapolation_variance_m2(g[ok]))
+        se += float(np.sum(m * (e ** 2).sum(axis=0) - e.sum(axis=0) ** 2))  # sum over pairs of (e_i - e_j)^2
+        ss += 2.0 * (m - 1) * float(np.sum(s ** 2))  # both axes
+        sc += 2.0 * float(s.sum() ** 2 - np.sum(s ** 2))  # 2 * sum over pairs of s_i s_j, both axes
+    return float(np.clip((ss - se) / sc, 0.0, 0.95)) if sc > 0 else 0.0
+
+
+def _scenario_noise(sc) -> SensorNoise:
+    """The scenario's compass, speed log and range noise, bias known."""
+    return SensorNoise(heading_sigma_deg=sc.sensors.compass_noise_deg,
+                       speed="log" if sc.sensors.speed_log else "free",
+                       speed_sigma_frac=max(sc.sensors.speed_noise_frac, 1e-6),
+                       range_sigma_m=max(sc.acoustics.range_noise_m, 1e-6))
+
+
+def calibrate_extrapolation(result, noise: SensorNoise | None = None) -> SensorNoise:
+    """``noise`` with its extrapolation model fitted to a simulation.
+
+    :func:`extrapolation_residual_sigma_m` at a quarter, half, three
+    quarters and one cycle period; the power law
+    ``sigma(gap) = sigma_T (gap / T) ** gamma`` fitted to them in log-log
+    (least squares): ``extrapolation_sigma_m = sigma_T``,
+    ``extrapolation_horizon_s = T`` (the period),
+    ``extrapolation_exponent = gamma``; ``extrapolation_correlation`` such
+    that the model gives the summed square of the differences of two robots'
+    extrapolation errors at the cycle ends (what the configuration sees:
+    the swarm turns and speeds up together).
+
+    Parameters
+    ----------
+    result : SimResult
+    noise : SensorNoise, optional
+        Default: the scenario's sensors (as :func:`crlb_for_sim`).
+
+    Returns
+    -------
+    SensorNoise
+    """
+    import dataclasses
+
+    from shoal.solve.epochs import build_epochs
+
+    noise = _scenario_noise(result.scenario) if noise is None else noise
+    T = float(build_epochs(result.heartbeats).period_s)
+    x = np.array([0.25, 0.5, 0.75, 1.0])
+    s = extrapolation_residual_sigma_m(result, x * T)
+    if not np.all(s > 0):
+        raise ValueError("the motion past the heartbeats is predicted exactly; no extrapolation model to fit")
+    gamma, log_s = np.polyfit(np.log(x), np.log(s), 1)
+    fitted = dataclasses.replace(noise, extrapolation_sigma_m=float(np.exp(log_s)), extrapolation_horizon_s=T,
+                                 extrapolation_exponent=float(gamma), extrapolation_correlation=0.0)
+    return dataclasses.replace(fitted, extrapolation_correlation=_extrapolation_correlation(result, fitted))
+
+
 def crlb_for_sim(result, *, noise: SensorNoise | None = None, origin: int | None = None,
-                 lookahead_cycles: int = 1, cycles=None, query_t_s=None,
-                 model_error: bool = False, window: int = 0, sound_speed_error: bool = False) -> SimBound:
+                 mode: Literal["smoothing", "filtering"] = "smoothing", lookahead_cycles: int | None = None,
+                 cycles=None, query_t_s=None, model_error: bool = False, window: int = 0,
+                 sound_speed_error: bool = False) -> SimBound:
     """:func:`crlb_sensors` at every cycle of a simulation, with all the data so far.
 
-    The bound at cycle ``k`` uses every heartbeat sample and every range
-    carried by a heartbeat of cycles ``0 .. k + lookahead_cycles`` (the
-    solver's dead reckoning interpolates to the next heartbeat, so one cycle
-    of look-ahead gives the bound at least the solver's data), at the true
-    times, headings, speeds and positions of ``result`` (a
-    :class:`shoal.sim.SimResult`).  Cycles as :func:`shoal.solve.epochs.build_epochs`
-    cuts the log.  Cycles that see the same data (a look-ahead reaching the end
-    of the log, as in the whole-log bound of a smoother) share one Fisher matrix.
+    ``mode="smoothing"`` (default): the bound at cycle ``k`` uses every
+    heartbeat sample and every range carried by a heartbeat of cycles
+    ``0 .. k + lookahead_cycles`` (the solver's dead reckoning interpolates to
+    the next heartbeat, so one cycle of look-ahead gives the bound at least the
+    solver's data), at the true times, headings, speeds and positions of
+    ``result`` (a :class:`shoal.sim.SimResult`).  Cycles as
+    :func:`shoal.solve.epochs.build_epochs` cuts the log.
+
+    ``mode="filtering"``: the bound on what the live estimate reports
+    (``shoal.solve(..., causal=True)``): at the end of cycle ``k`` from the
+    heartbeats emitted before it (cycles ``0 .. k``, no look-ahead), with the
+    motion since each robot's last heartbeat unknown beyond what the dead
+    reckoning predicts (``noise.extrapolation_sigma_m``; by default fitted to
+    ``result`` with :func:`calibrate_extrapolation`).  The part of the bound
+    the data give (``strict_rms_m``) is a lower bound under the same genie as
+    the smoothing bound; the added extrapolation is exact for its model and
+    indicative as a model of the real motion (``docs/benchmarks/bounds.md``).
+
+    With ``window=0`` the information of cycle ``k`` is that of cycle
+    ``k - 1`` plus the rows of the data that arrived in it: a measurement
+    whose dead reckoning no later sample changes (a time at or before its
+    robots' samples so far) is added once; one past its robot's last sample
+    (a ping whose own heartbeat was not logged) is re-linearised at every
+    cycle until a later sample fixes it.  Equal to :func:`crlb_sensors` on
+    the data of each cycle.
 
     Parameters
     ----------
     result : SimResult
     noise : SensorNoise, optional
         Default: the scenario's compass noise and speed log (``"log"`` with its
-        ``speed_noise_frac``, ``"free"`` without a log), range noise, bias known.
+        ``speed_noise_frac``, ``"free"`` without a log), range noise, bias
+        known; with ``mode="filtering"``, the extrapolation model fitted.
     origin : int, optional
         Origin robot id (default: the smallest).
-    lookahead_cycles : int
-        >= 0.
+    mode : {"smoothing", "filtering"}
+    lookahead_cycles : int, optional
+        >= 0; default 1 (smoothing) or 0 (filtering, which takes no other).
     cycles : sequence of int, optional
         Cycles to bound (default: all).
     query_t_s : sequence of float, optional
@@ -1197,16 +1618,19 @@ def crlb_for_sim(result, *, noise: SensorNoise | None = None, origin: int | None
     """
     from shoal.solve.epochs import build_epochs
 
+    if mode not in ("smoothing", "filtering"):
+        raise ValueError(f"mode must be 'smoothing' or 'filtering'; got {mode!r}")
+    if lookahead_cycles is None:
+        lookahead_cycles = 1 if mode == "smoothing" else 0
     if int(lookahead_cycles) < 0:
         raise ValueError(f"lookahead_cycles must be >= 0; got {lookahead_cycles!r}")
+    if mode == "filtering" and int(lookahead_cycles) != 0:
+        raise ValueError(f"a filtering bound has no look-ahead; got lookahead_cycles={lookahead_cycles!r}")
     if int(window) < 0:
         raise ValueError(f"window must be >= 0 (0: all the data so far); got {window!r}")
     sc = result.scenario
     if noise is None:
-        noise = SensorNoise(heading_sigma_deg=sc.sensors.compass_noise_deg,
-                            speed="log" if sc.sensors.speed_log else "free",
-                            speed_sigma_frac=max(sc.sensors.speed_noise_frac, 1e-6),
-                            range_sigma_m=max(sc.acoustics.range_noise_m, 1e-6))
+        noise = calibrate_extrapolation(result) if mode == "filtering" else _scenario_noise(sc)
     ids = np.asarray(result.ids)
     ep = build_epochs(result.heartbeats)
     if not np.array_equal(np.asarray(ep.ids), ids):
@@ -1234,48 +1658,212 @@ def crlb_for_sim(result, *, noise: SensorNoise | None = None, origin: int | None
     ks = np.arange(ep.n_cycles) if cycles is None else np.asarray(cycles, int)
     tqs = np.asarray(ep.boundaries, float)[ks + 1] if query_t_s is None else np.asarray(query_t_s, float)
     n = len(ids)
-    out = {f: [None] * len(ks) for f in ("rms", "rot", "shape", "per", "mrms", "mrot", "mshape")}
-    # cycles that see the same data (e.g. a look-ahead reaching the end of the log: the
-    # whole-log bound of a smoother) share one Fisher matrix: one call with all their queries
-    s_max = int(s_cyc.max()) if len(s_cyc) else 0
-    groups: dict[tuple[int, int], list[int]] = {}
-    for j, k in enumerate(ks):
-        last = min(int(k) + int(lookahead_cycles), s_max)
-        first = 0 if int(window) == 0 else int(k) - int(window) + 1
-        groups.setdefault((first, last), []).append(j)
-    for (first, last), js in groups.items():
-        tq = tqs[js]
-        ss = (s_cyc <= last) & (s_cyc >= first)
-        rs = (r_cyc <= last) & (r_cyc >= first)
-        Pq = np.stack([tr.positions_at(np.full(n, t), np.arange(n)) for t in tq])
-        kw = {}
-        if model_error:
+    samples = (s_rob, s_t, s_h, s_v, s_cyc)
+    ranges = (r_rx, r_tx, r_trx, r_ttx, r_sep, r_cyc, r_c)
+    if int(window) == 0:
+        bounds = _cumulative_bounds(tr, samples, ranges, ks, tqs, n, o, noise, int(lookahead_cycles), model_error)
+    else:
+        bounds = []
+        for k, tq in zip(ks, tqs):
+            last = k + int(lookahead_cycles)
+            first = k - int(window) + 1
+            ss = (s_cyc <= last) & (s_cyc >= first)
+            rs = (r_cyc <= last) & (r_cyc >= first)
             a = (s_rob[ss], s_t[ss], s_h[ss], s_v[ss])
-            m_rx = _beyond_dead_reckoning(tr, *a, r_rx[rs], r_trx[rs])
-            m_tx = _beyond_dead_reckoning(tr, *a, r_tx[rs], r_ttx[rs])
-            sep = r_sep[rs]
-            ghat = sep[:, :2] / np.sqrt((sep ** 2).sum(axis=1))[:, None]
-            kw = dict(range_model_offset_m=np.einsum("mc,mc->m", ghat, m_rx - m_tx),
-                      query_model_offset_m=np.stack([_beyond_dead_reckoning(tr, *a, np.arange(n), np.full(n, t))
-                                                     for t in tq]))
-        if r_c is not None:
-            kw["range_model_offset_m"] = kw.get("range_model_offset_m", 0.0) + r_c[rs]
-        with_model = bool(kw)
-        b = crlb_sensors(s_rob[ss], s_t[ss], s_h[ss], s_v[ss], r_rx[rs], r_tx[rs], r_trx[rs], r_ttx[rs],
-                         r_sep[rs], tq, Pq, n_robots=n, origin=o, noise=noise, **kw)
-        keep = np.arange(n) != o
-        for q, j in enumerate(js):
-            out["rms"][j], out["rot"][j] = b.rms_m[q], b.rotation_std_deg[q]
-            out["shape"][j], out["per"][j] = b.shape_rms_m[q], b.per_robot_m[q]
-            out["mrms"][j] = b.model_rms_m[q] if with_model else np.nan
-            out["mrot"][j] = b.model_rotation_deg[q] if with_model else np.nan
-            out["mshape"][j] = (_rigid_residual_rms(Pq[q][keep, :2], b.model_error_m[q][keep]) if with_model
-                                else np.nan)
+            last_t = np.array([s_t[ss][s_rob[ss] == i].max(initial=-np.inf) for i in range(n)])
+            if not np.isfinite(last_t[o]):  # the origin not heard in the window: nothing is placed
+                bounds.append((_nothing_placed(n, o), np.full(n, np.inf), False))
+                continue
+            kw = {}
+            if model_error:
+                m_rx = _beyond_dead_reckoning(tr, *a, r_rx[rs], r_trx[rs])
+                m_tx = _beyond_dead_reckoning(tr, *a, r_tx[rs], r_ttx[rs])
+                kw = dict(range_model_offset_m=_range_offsets(r_sep[rs], m_rx, m_tx),
+                          query_model_offset_m=_query_offsets(tr, a, n, tq))
+            if r_c is not None:
+                kw["range_model_offset_m"] = kw.get("range_model_offset_m", 0.0) + r_c[rs]
+            b = crlb_sensors(*a, r_rx[rs], r_tx[rs], r_trx[rs], r_ttx[rs], r_sep[rs], [tq],
+                             tr.positions_at(np.full(n, tq), np.arange(n))[None], n_robots=n, origin=o,
+                             noise=noise, **kw)
+            bounds.append((b, tq - last_t, bool(kw)))
+    out = {f: [] for f in ("rms", "rot", "shape", "per", "mrms", "mrot", "mshape", "cov", "gap", "ext", "strict")}
+    for (b, gap, with_model), tq in zip(bounds, tqs):
+        out["rms"].append(b.rms_m[0]), out["rot"].append(b.rotation_std_deg[0])
+        out["shape"].append(b.shape_rms_m[0]), out["per"].append(b.per_robot_m[0])
+        out["mrms"].append(b.model_rms_m[0] if with_model else np.nan)
+        out["mrot"].append(b.model_rotation_deg[0] if with_model else np.nan)
+        if with_model:
+            Pq = tr.positions_at(np.full(n, tq), np.arange(n))[:, :2]
+            keep = np.arange(n) != o
+            out["mshape"].append(_rigid_residual_rms(Pq[keep], b.model_error_m[0][keep]))
+        else:
+            out["mshape"].append(np.nan)
+        c4 = b.covariance[0].reshape(n, 2, n, 2)
+        cov = np.stack([c4[i, :, i, :] for i in range(n)])
+        cov[~np.isfinite(b.per_robot_m[0])] = np.diag([np.inf, np.inf])
+        ext = np.sqrt(2.0 * np.diagonal(noise.extrapolation_covariance_m2(np.where(np.isfinite(gap), gap, 0.0), o)))
+        keep = (np.arange(n) != o)
+        strict = np.sqrt(np.mean(np.clip(b.per_robot_m[0][keep] ** 2 - ext[keep] ** 2, 0.0, None))) \
+            if keep.any() else 0.0
+        out["cov"].append(cov), out["gap"].append(gap), out["ext"].append(ext), out["strict"].append(strict)
+    nk = len(ks)
     return SimBound(cycle=ks, t_s=tqs, rms_m=np.array(out["rms"]), rotation_std_deg=np.array(out["rot"]),
-                    shape_rms_m=np.array(out["shape"]), per_robot_m=np.array(out["per"]).reshape(len(ks), n),
+                    shape_rms_m=np.array(out["shape"]), per_robot_m=np.array(out["per"]).reshape(nk, n),
                     ids=ids, origin=int(ids[o]), lookahead_cycles=int(lookahead_cycles), noise=noise,
                     model_rms_m=np.array(out["mrms"]), model_rotation_deg=np.array(out["mrot"]),
-                    model_shape_m=np.array(out["mshape"]))
+                    model_shape_m=np.array(out["mshape"]), mode=mode,
+                    covariance=np.array(out["cov"]).reshape(nk, n, 2, 2),
+                    gap_s=np.array(out["gap"]).reshape(nk, n), extrapolation_m=np.array(out["ext"]).reshape(nk, n),
+                    strict_rms_m=np.array(out["strict"]))
+
+
+def _range_offsets(sep, m_rx, m_tx) -> np.ndarray:
+    """What the motion beyond the dead reckoning at both ends adds to each range, m."""
+    ghat = sep[:, :2] / np.sqrt((sep ** 2).sum(axis=1))[:, None]
+    return np.einsum("mc,mc->m", ghat, m_rx - m_tx)
+
+
+def _query_offsets(tr, a, n: int, tq: float) -> np.ndarray:
+    """(1, n, 2): the motion beyond the dead reckoning of samples ``a`` at ``tq`` (0 for robots without one)."""
+    out = np.zeros((1, n, 2))
+    have = np.unique(a[0])
+    if len(have):
+        out[0, have] = _beyond_dead_reckoning(tr, *a, have, np.full(len(have), tq))
+    return out
+
+
+def _cumulative_bounds(tr, samples, ranges, ks, tqs, n: int, o: int, noise: SensorNoise, lookahead: int,
+                       model_error: bool):
+    """``crlb_for_sim(window=0)``: the bound of each cycle from the information summed cycle by cycle.
+
+    Returns ``[(SensorBound, gap_s (n,), with_model)]`` in the order of ``ks``.
+    """
+    s_rob, s_t, s_h, s_v, s_cyc = samples
+    r_rx, r_tx, r_trx, r_ttx, r_sep, r_cyc, r_c = ranges
+    model = _SensorModel(s_rob, s_t, np.deg2rad(s_h), s_v, n, noise)
+    # per robot, in time order: the cycle by which its first j + 1 samples are all known
+    known = [None if tk is None else np.maximum.accumulate(s_cyc[tk[0]]) for tk in model.tracks]
+
+    def n_known(c):
+        return np.array([0 if kn is None else int(np.searchsorted(kn, c, side="right")) for kn in known])
+
+    def fixed_from(rob, t):
+        """The cycle from which a sample at or after ``t`` is known for each range end (inf: never)."""
+        out = np.full(len(rob), np.inf)
+        for i in np.unique(rob):
+            if known[i] is None:
+                continue
+            m = np.flatnonzero(rob == i)
+            j = np.searchsorted(model.tracks[i][1], t[m], side="left")
+            ok = j < len(known[i])
+            out[m[ok]] = known[i][j[ok]]
+        return out
+
+    fin = np.maximum(r_cyc, np.maximum(fixed_from(r_rx, r_trx), fixed_from(r_tx, r_ttx)))
+    fixed = np.isfinite(fin)
+    with_model = model_error or r_c is not None
+    off = np.zeros(len(r_rx))
+    if model_error:
+        a = (s_rob, s_t, s_h, s_v)
+        off = _range_offsets(r_sep, _beyond_dead_reckoning(tr, *a, r_rx, r_trx),
+                             _beyond_dead_reckoning(tr, *a, r_tx, r_ttx))
+    if r_c is not None:
+        off = off + r_c
+    # every row that no later sample changes, with the cycle it arrives in
+    rr, rc_, rv = model.range_rows(r_rx[fixed], r_tx[fixed], r_trx[fixed], r_ttx[fixed], r_sep[fixed])
+    pr, pc, pv, need = model.prior_rows()
+    row_cyc = np.r_[fin[fixed], [-np.inf if i < 0 else known[i][j] for i, j in need]]
+    n_fixed = int(fixed.sum())
+    rows = np.r_[rr, n_fixed + pr]
+    ew = np.r_[off[fixed] / noise.range_sigma_m, np.zeros(len(need))]
+    targets = sorted(set(int(k) + lookahead for k in ks))
+    first = min(targets) if targets else 0
+    row_cyc = np.maximum(row_cyc, first)  # everything before the first bounded cycle arrives at once
+    F = np.zeros((model.dim, model.dim))
+    jte = np.zeros(model.dim)
+    per_target = {}
+    # the rows by arrival cycle; each cycle adds those that arrived since the previous one
+    order = np.argsort(row_cyc, kind="stable")
+    rcs = row_cyc[order]
+    done_upto = -np.inf
+    n_rows_all = len(row_cyc)
+    for c in targets:
+        lo = np.searchsorted(rcs, done_upto, side="right")
+        hi = np.searchsorted(rcs, c, side="right")
+        take = np.zeros(n_rows_all, bool)
+        take[order[lo:hi]] = True
+        sel = take[rows]
+        if sel.any():
+            S, J = _gram(rows[sel], np.r_[rc_, pc][sel], np.r_[rv, pv][sel], n_rows_all, model.dim)
+            F += S.toarray()
+            if with_model:
+                jte += J.T @ np.where(take, ew, 0.0)
+        done_upto = c
+        per_target[c] = _bound_at(model, F, jte if with_model else None, tr, samples, ranges, c, fin,
+                                  n_known(c), ks, tqs, lookahead, n, o, noise, model_error)
+    return [per_target[int(k) + lookahead][int(q)] for q, k in enumerate(ks)]
+
+
+def _nothing_placed(n: int, o: int) -> SensorBound:
+    """The bound at one query time before the origin's first sample: no robot placed."""
+    per = np.full((1, n), np.inf)
+    per[0, o] = 0.0
+    return SensorBound(per_robot_m=per, rms_m=np.full(1, np.inf), rotation_std_deg=np.full(1, np.inf),
+                       shape_rms_m=np.full(1, np.inf), covariance=np.zeros((1, 2 * n, 2 * n)),
+                       model_rms_m=np.full(1, np.nan), model_rotation_deg=np.full(1, np.nan))
+
+
+def _bound_at(model, F, jte, tr, samples, ranges, c, fin, kv, ks, tqs, lookahead, n, o, noise, model_error):
+    """The bounds of the cycles ``k`` with ``k + lookahead == c``, from the summed information ``F``.
+
+    ``fin``: the cycle from which each range's rows are final (summed in
+    ``F``); ``kv`` (n,): the samples of each robot known at ``c``.  Returns
+    ``{query index: (SensorBound, gap_s (n,), with_model)}``.
+    """
+    s_rob, s_t, s_h, s_v, s_cyc = samples
+    r_rx, r_tx, r_trx, r_ttx, r_sep, r_cyc, r_c = ranges
+    with_model = jte is not None
+    res = {}
+    mine = [q for q, k in enumerate(ks) if int(k) + lookahead == c]
+    silent = kv == 0
+    last_t = np.array([model.last_sample_t(i, kv[i]) for i in range(n)])
+    if silent[o]:  # the origin not heard yet: nothing is placed
+        return {q: (_nothing_placed(n, o), np.full(n, np.inf), False) for q in mine}
+    fi = np.sort(np.concatenate([model.columns(i, kv[i]) for i in range(n)]
+                                + ([np.array([model.scale_col])] if model.has_scale else [])))
+    fi = fi[(fi < model.base[o]) | (fi >= model.base[o] + 2)]  # the gauge: the origin's first position held
+    Ff = F[np.ix_(fi, fi)]
+    jf = None if jte is None else jte[fi].copy()
+    # the ranges still past their robot's last sample: linearised on the samples known now
+    pend = np.flatnonzero((r_cyc <= c) & (fin > c) & ~silent[r_rx] & ~silent[r_tx])
+    a = None
+    if len(pend) or model_error:
+        ss = np.zeros(len(s_rob), bool)
+        for i in range(n):
+            if model.tracks[i] is not None and kv[i]:
+                ss[model.tracks[i][0][:kv[i]]] = True
+        a = (s_rob[ss], s_t[ss], s_h[ss], s_v[ss])
+    if len(pend):
+        r, cc, v = model.range_rows(r_rx[pend], r_tx[pend], r_trx[pend], r_ttx[pend], r_sep[pend], k=kv)
+        S, J = _gram(r, cc, v, len(pend), model.dim)
+        Ff = Ff + S[fi][:, fi].toarray()
+        if with_model:
+            e = np.zeros(len(pend))
+            if model_error:
+                e = _range_offsets(r_sep[pend], _beyond_dead_reckoning(tr, *a, r_rx[pend], r_trx[pend]),
+                                   _beyond_dead_reckoning(tr, *a, r_tx[pend], r_ttx[pend]))
+            if r_c is not None:
+                e = e + r_c[pend]
+            jf += (J.T @ (e / noise.range_sigma_m))[fi]
+    for q in mine:
+        tq = float(tqs[q])
+        G = model.query_rows([tq], o, kv)[:, :, fi]
+        gaps = np.where(silent, 0.0, tq - last_t)
+        mq = _query_offsets(tr, a, n, tq) if model_error else None
+        b = _sensor_bound(Ff, G, silent, o, noise.extrapolation_covariance_m2(gaps, o)[None],
+                          tr.positions_at(np.full(n, tq), np.arange(n))[None], jf, mq)
+        res[q] = (b, np.where(silent, np.inf, tq - last_t), with_model)
+    return res
 
 
 def _rigid_residual_rms(q: np.ndarray, d: np.ndarray) -> float:
