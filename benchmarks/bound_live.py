@@ -1,12 +1,17 @@
-"""The live estimate against the filtering Cramer-Rao bound, the window estimate against the smoothing one.
+"""Live, window and smoothed estimates against their Cramer-Rao bounds (filtering, smoothing, whole log).
 
 Scenario: the default (Method 1, ``--robots`` 20, ``--cycles`` 30: the 120 s
 mission), seeds ``--first-seed .. +--seeds``, as ``benchmarks/accept_speed.py``
 simulates them.  Per seed:
 
-* ``live``: ``shoal.solve(heartbeats, method="speed", causal=True)``, each
-  cycle from the heartbeats emitted before its end; ``window``: the default
-  solve (fixed-lag window, the next heartbeats included);
+* ``live``: ``shoal.solve(heartbeats, method="speed", estimate="live")``, each
+  cycle from the heartbeats emitted before its end; ``window``: each cycle
+  from its fixed-lag window and the next heartbeats (``estimate="window"``);
+  ``smoothed``: the default solve, the window pass refitted over the whole
+  log (``estimate="smoothed"``), against the whole-log bound (``crlb_for_sim``
+  with the look-ahead reaching the end);
+* wrong commits: committed cycles more than 3 m RMS from the truth, per
+  estimate, and live commits whose smoothed configuration is another candidate;
 * rows: the committed ones (cycle status ``unique``, finite position, robots
   but the origin), positions relative to the origin at the cycle's time
   against ``res.positions_at`` (``accept_speed.py``'s rows);
@@ -84,13 +89,16 @@ def run_seed(seed: int, n: int, cycles: int) -> dict:
 
     res = simulate(default_scenario().with_updates(swarm={"n_robots": n}, duration_s=4.0 * cycles), rng=seed)
     t0 = time.perf_counter()
-    live = solve(res.heartbeats, method="speed", causal=True)
+    live = solve(res.heartbeats, method="speed", estimate="live")
     t_live = time.perf_counter() - t0
     t0 = time.perf_counter()
-    window = solve(res.heartbeats, method="speed")
+    window = solve(res.heartbeats, method="speed", estimate="window", live=False)
     t_window = time.perf_counter() - t0
-    if live.estimate != "live" or window.estimate != "window":
-        raise SystemExit(f"seed {seed}: estimates {live.estimate!r} / {window.estimate!r}")
+    t0 = time.perf_counter()
+    smoothed = solve(res.heartbeats, method="speed", estimate="smoothed", live=False)
+    t_smoothed = time.perf_counter() - t0
+    if (live.estimate, window.estimate, smoothed.estimate) != ("live", "window", "smoothed"):
+        raise SystemExit(f"seed {seed}: estimates {live.estimate!r} / {window.estimate!r} / {smoothed.estimate!r}")
     if int(live.origin) != int(res.ids[0]) or not np.array_equal(live.ids, res.ids):
         raise SystemExit("the solver's origin is not the smallest id, as the bound assumes")
     t0 = time.perf_counter()
@@ -103,6 +111,10 @@ def run_seed(seed: int, n: int, cycles: int) -> dict:
     t0 = time.perf_counter()
     smooth = crlb_for_sim(res, cycles=[c.cycle for c in window.cycles], query_t_s=[c.t for c in window.cycles])
     t_smooth = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    whole = crlb_for_sim(res, cycles=[c.cycle for c in smoothed.cycles], query_t_s=[c.t for c in smoothed.cycles],
+                         lookahead_cycles=len(smoothed.cycles) + 1)
+    t_whole = time.perf_counter() - t0
     # the filtering bound's parts: strict (no unpredicted motion) and without the origin's
     o = int(np.searchsorted(res.ids, filt.origin))
     gap = np.where(np.isfinite(filt.gap_s), filt.gap_s, 0.0)
@@ -141,15 +153,56 @@ def run_seed(seed: int, n: int, cycles: int) -> dict:
     q_of = {int(k): q for q, k in enumerate(filt.cycle)}
     live_rows = _rows(live, res, filt)
     window_rows = _rows(window, res, smooth)
+    smoothed_rows = _rows(smoothed, res, whole)
     return {"seed": seed, "robots": n, "cycles": cycles,
+            "smoothed": pack(smoothed_rows),
+            "wrong": {name: _wrong_commits(sol, res) for name, sol in
+                      (("live", live), ("window", window), ("smoothed", smoothed))},
+            "live_reversed_by_smoothed": _reversed(live, smoothed),
             "live": pack(live_rows, (("strict", strict_cov), ("no_origin", no_o_cov), ("realised", realised_cov))),
             "window": pack(window_rows),
             "first_unique_live": live.first_unique_cycle, "first_unique_window": window.first_unique_cycle,
             "extrapolation": {"sigma_m": noise.extrapolation_sigma_m, "horizon_s": noise.extrapolation_horizon_s,
                               "exponent": noise.extrapolation_exponent,
                               "correlation": noise.extrapolation_correlation},
-            "seconds": {"live_solve": t_live, "window_solve": t_window, "calibrate": t_cal,
-                        "filtering_bound": t_filt, "smoothing_bound": t_smooth}}
+            "seconds": {"live_solve": t_live, "window_solve": t_window, "smoothed_solve": t_smoothed,
+                        "calibrate": t_cal, "filtering_bound": t_filt, "smoothing_bound": t_smooth,
+                        "whole_log_bound": t_whole}}
+
+
+#: A committed configuration more than this RMS from the truth is a wrong candidate (mirror, ghost), m.
+WRONG_M = 3.0
+
+
+def _config_rms(a, b) -> float:
+    ok = np.all(np.isfinite(a), axis=1) & np.all(np.isfinite(b), axis=1)
+    return float(np.sqrt(np.mean(np.sum((a[ok] - b[ok]) ** 2, axis=1)))) if ok.any() else 0.0
+
+
+def _wrong_commits(sol, res) -> int:
+    """Committed cycles whose configuration is more than WRONG_M RMS from the truth."""
+    oi = int(np.searchsorted(sol.ids, sol.origin))
+    bad = 0
+    for c in sol.cycles:
+        if c.status == "unique":
+            tr = res.positions_at(np.full(len(sol.ids), c.t), sol.ids)[:, :2]
+            bad += _config_rms(c.positions, tr - tr[oi]) > WRONG_M
+    return int(bad)
+
+
+def _reversed(live, smoothed) -> int:
+    """Cycles committed live whose smoothed configuration (of a committed cycle) is another candidate."""
+    by = {c.cycle: c for c in smoothed.cycles}
+    return int(sum(1 for c in live.cycles if c.status == "unique" and by.get(c.cycle) is not None
+                   and by[c.cycle].status == "unique" and _config_rms(c.positions, by[c.cycle].positions) > WRONG_M))
+
+
+def _summary_of(parts, bound_name: str) -> dict:
+    r, n = _pool(parts)
+    b, _ = _pool(parts, "bvar_sum")
+    return {"rows": n, "rmse_m": r, bound_name: b, "ratio": r / b if n else float("nan"),
+            "nees_per_axis": sum(p.get("nees_sum", 0.0) for p in parts) / (2 * n) if n else float("nan"),
+            "frac_rows_beyond_3p5_sigma": sum(p.get("out", 0) for p in parts) / n if n else float("nan")}
 
 
 def _pool(parts, key="se_sum"):
@@ -220,6 +273,9 @@ def main(argv=None):
         "window": {"rows": wn, "rmse_m": wr, "smoothing_bound_m": wb, "ratio": wr / wb,
                    "nees_per_axis": sum(p.get("nees_sum", 0.0) for p in W) / (2 * wn) if wn else float("nan"),
                    "frac_rows_beyond_3p5_sigma": sum(p.get("out", 0) for p in W) / wn if wn else float("nan")},
+        "smoothed": _summary_of([r["smoothed"] for r in out], "whole_log_bound_m"),
+        "wrong_commits": {k: int(sum(r["wrong"][k] for r in out)) for k in ("live", "window", "smoothed")},
+        "live_commits_reversed_by_smoothed": int(sum(r["live_reversed_by_smoothed"] for r in out)),
         "extrapolation_sigma_m_median": float(np.median([r["extrapolation"]["sigma_m"] for r in out])),
         "extrapolation_exponent_median": float(np.median([r["extrapolation"]["exponent"] for r in out])),
         "extrapolation_correlation_median": float(np.median([r["extrapolation"]["correlation"] for r in out])),
