@@ -260,7 +260,10 @@ class _CpuClock:
 
 
 def full_solve(n: int, cycles: int, seed: int, save: str | None = None, compare: str | None = None) -> dict:
-    """``shoal.solve`` on the whole simulated log, with per-cycle CPU seconds.
+    """``shoal.solve`` on the whole simulated log (the window pass), with per-cycle CPU seconds.
+
+    ``smoother_cpu_s``: the whole-log smoother run on it after (what ``estimate="smoothed"``,
+    the default, adds).
 
     ``per_cycle_cpu_s`` is each cycle's ``solve_time_s`` with the swarm
     driver's timer switched to process CPU time (on a loaded machine the
@@ -287,9 +290,14 @@ def full_solve(n: int, cycles: int, seed: int, save: str | None = None, compare:
         with threadpool_limits(limits=1, user_api="blas"):
             c0 = time.process_time()
             t0 = time.perf_counter()
-            sol = solve(res.heartbeats, method="speed")
+            sol = solve(res.heartbeats, method="speed", estimate="window", live=False)
             total = time.perf_counter() - t0
             cpu = time.process_time() - c0
+            from shoal.solve import build_epochs
+            from shoal.solve.smoother import smooth
+            c1 = time.process_time()
+            smooth(build_epochs(res.heartbeats), sol)
+            smooth_cpu = time.process_time() - c1
     finally:
         S._cluster_solution, S.time = orig, time
     per = [c.solve_time_s for c in sol.cycles]
@@ -309,7 +317,7 @@ def full_solve(n: int, cycles: int, seed: int, save: str | None = None, compare:
         np.savez(save, **est)
     return {"case": f"full solve {n} robots", "cycles": len(sol.cycles), "clusters": len(sol.options["clusters"]),
             "same_as_compared": same,
-            "total_s": round(total, 2), "total_cpu_s": round(cpu, 2),
+            "total_s": round(total, 2), "total_cpu_s": round(cpu, 2), "smoother_cpu_s": round(smooth_cpu, 2),
             "per_cycle_cpu_s": [round(x, 2) for x in per],
             "cycles_over_1s_cpu": [c.cycle for c in sol.cycles if c.solve_time_s > 1.0],
             "cluster_search_cpu_s": {str(k): round(v, 2) for k, v in sorted(spent.items())},
