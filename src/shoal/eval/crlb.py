@@ -737,17 +737,15 @@ class SensorNoise:
         -------
         ndarray, shape (..., n_robots, n_robots)
         """
-        s = np.sqrt(self.extrapolation_variance_m2(gap_s))
-        rho = self.extrapolation_correlation
-        E = rho * s[..., :, None] * s[..., None, :]
-        idx = np.arange(s.shape[-1])
-        E[..., idx, idx] = s ** 2
-        if origin is not None:
-            eo = E[..., :, origin]
-            E = E - eo[..., :, None] - eo[..., None, :] + E[..., origin, origin][..., None, None]
-            E[..., origin, :] = 0.0
-            E[..., :, origin] = 0.0
-        return E
+        from shoal.solve.epochs import extrapolation_covariance_m2
+
+        g = np.asarray(gap_s, float)
+        if self.extrapolation_sigma_m is None:
+            return np.zeros(g.shape + g.shape[-1:])
+        return extrapolation_covariance_m2(g, sigma_m=self.extrapolation_sigma_m,
+                                           horizon_s=self.extrapolation_horizon_s,
+                                           exponent=self.extrapolation_exponent,
+                                           correlation=self.extrapolation_correlation, origin=origin)
 
 
 @dataclass(frozen=True)

@@ -78,6 +78,20 @@ class SensorNoise:
     range_scale_frac : float
         Range error proportional to the range, std as a fraction (an assumed
         sound speed 0.3 % off, e.g. 1500 vs 1505 m/s, scales every range).
+    extrapolation_sigma_m, extrapolation_horizon_s, extrapolation_exponent, extrapolation_correlation : float
+        The motion a robot's dead reckoning misses past its last heartbeat
+        (:func:`shoal.solve.epochs.extrapolation_covariance_m2`): per-axis std
+        ``extrapolation_sigma_m`` (m) at ``extrapolation_horizon_s`` (s) past
+        it, growing with exponent ``extrapolation_exponent``, correlated
+        ``extrapolation_correlation`` between robots.  The live estimate's
+        covariance is inflated by it (each robot relative to the origin, whose
+        own last heartbeat counts too); 0 disables.  The defaults are for the
+        simulator's default flock: ``shoal.eval.crlb.calibrate_extrapolation``
+        finds 0.22 m at 4 s, exponent 1.8, correlation 0.26 there (medians over
+        50 seeds, ``benchmarks/bound_live.py``); the window's odometry sigma of
+        the last interval covers part of it, and 0.14 m gives a mean normalised
+        squared error per axis near 0.8 (calibrated: 1).  Refit them for other
+        vehicles with ``calibrate_extrapolation`` on a log with truth.
     """
 
     sigma_range_m: float = 0.1
@@ -88,6 +102,10 @@ class SensorNoise:
     odo_floor_m: float = 0.15
     range_scale_frac: float = 0.003
     sigma_common_heading_deg: float = 2.0
+    extrapolation_sigma_m: float = 0.14
+    extrapolation_horizon_s: float = 4.0
+    extrapolation_exponent: float = 1.8
+    extrapolation_correlation: float = 0.26
 
 
 @dataclass(frozen=True)

@@ -28,7 +28,7 @@ import numpy as np
 
 from shoal.model import Heartbeat
 
-__all__ = ["Epochs", "RangeArrays", "build_epochs", "infer_cycle_period"]
+__all__ = ["Epochs", "RangeArrays", "build_epochs", "extrapolation_covariance_m2", "infer_cycle_period"]
 
 
 def infer_cycle_period(heartbeats: Sequence[Heartbeat]) -> float:
@@ -331,6 +331,50 @@ class Epochs:
             if early.any():   # before the grid: the velocity held from the first sample, backwards
                 out[idx[early]] = cum[0] + v0 * (tt[early] - grid[0])[:, None]
         return out.reshape(rb.shape + (2,))
+
+
+def extrapolation_covariance_m2(gap_s, *, sigma_m: float, horizon_s: float, exponent: float,
+                                correlation: float = 0.0, origin: int | None = None) -> np.ndarray:
+    """Covariance (m^2, per axis) of the motion a dead reckoning misses ``gap_s`` past each robot's last sample.
+
+    The model of the live estimate's extrapolation (:meth:`Epochs.dead_reckon`
+    past a robot's last heartbeat): per axis zero-mean with std
+    ``sigma_m * (gap / horizon_s) ** exponent`` (0 for ``gap <= 0``), correlated
+    ``correlation`` between two robots (a swarm turning together), independent
+    of every measurement.  With ``origin``, the covariance of ``e_i - e_origin``
+    (a configuration's), zero in the origin's row and column.  The solver
+    inflates its live covariance by it (``SensorNoise.extrapolation_sigma_m``)
+    and the filtering Cramér-Rao bound adds it (``shoal.eval.crlb``).
+
+    Parameters
+    ----------
+    gap_s : ndarray, shape (..., n_robots)
+        Each robot's time since its last sample, s.
+    sigma_m, horizon_s, exponent, correlation : float
+        The model: std (m) at a gap of ``horizon_s`` (s), its growth exponent, the correlation.
+    origin : int, optional
+
+    Returns
+    -------
+    ndarray, shape (..., n_robots, n_robots)
+
+    Examples
+    --------
+    >>> E = extrapolation_covariance_m2([0.0, 4.0, 2.0], sigma_m=0.2, horizon_s=4.0, exponent=1.0, origin=0)
+    >>> E.diagonal().round(4).tolist()
+    [0.0, 0.04, 0.01]
+    """
+    g = np.clip(np.asarray(gap_s, float), 0.0, None)
+    sd = float(sigma_m) * (g / float(horizon_s)) ** float(exponent)
+    E = float(correlation) * sd[..., :, None] * sd[..., None, :]
+    idx = np.arange(sd.shape[-1])
+    E[..., idx, idx] = sd ** 2
+    if origin is not None:
+        eo = E[..., :, origin]
+        E = E - eo[..., :, None] - eo[..., None, :] + E[..., origin, origin][..., None, None]
+        E[..., origin, :] = 0.0
+        E[..., :, origin] = 0.0
+    return E
 
 
 def _by_robot(rb: np.ndarray):
