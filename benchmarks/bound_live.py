@@ -36,7 +36,7 @@ simulates them.  Per seed:
   estimate's own sigma (1 when calibrated), ``>3.5s`` the fraction of rows
   with an axis beyond 3.5 sigma (0.05 % for a calibrated Gaussian).
 
-Run:  python benchmarks/bound_live.py --seeds 5 [--jobs 2] [--json OUT]
+Run:  python benchmarks/bound_live.py --seeds 5 [--jobs 2] [--json OUT] [--results FILE.json]
 """
 
 from __future__ import annotations
@@ -220,6 +220,7 @@ def main(argv=None):
     ap.add_argument("--cycles", type=int, default=30, help="cycles per run (30: the default 120 s mission)")
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--results", default=None, help="write a results file (benchmarks/_results.py) here")
     a = ap.parse_args(argv)
     seeds = list(range(a.first_seed, a.first_seed + a.seeds))
     t0 = time.perf_counter()
@@ -283,6 +284,10 @@ def main(argv=None):
         "wall_s": wall,
     }
     print(json.dumps(summary, indent=1))
+    if a.results:
+        sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+        from _results import write_results
+        write_results(a.results, __file__, argv, summary, out)
     if a.json:
         meta = {"command": " ".join([os.path.basename(sys.executable), *sys.argv]),
                 "machine": f"{platform.node()} {platform.machine()} {os.cpu_count()} cpus",
