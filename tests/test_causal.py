@@ -13,8 +13,7 @@ import numpy as np
 import pytest
 
 from shoal.sim import default_scenario, simulate
-from shoal.solve import HeadingOptions, build_epochs, solve
-from shoal.solve._synthetic import exact_log
+from shoal.solve import HeadingOptions, build_epochs, exact_log, solve
 
 ATOL_M = 1e-9          # 1 nanometre: positions and sigma of the two routes
 
@@ -130,8 +129,8 @@ def test_a_robot_heard_late_is_in_no_live_cluster_before_it_is_heard():
 def test_a_live_cluster_run_solves_the_last_cycle_of_a_cut_where_its_robots_spoke_early():
     """The cluster of the first robots of the TDMA schedule: in a log cut at a cycle's end its last
     heartbeat is most of a period before the cut, yet the cycle is one the swarm solves."""
-    from shoal.solve._speed import SpeedOptions
-    from shoal.solve.swarm import Cluster, _cluster_solution
+    from shoal.solve import SpeedOptions
+    from shoal.solve.swarm import Cluster, _cluster_solution  # internal building block, no public route: private on purpose
     hbs = _sim(11, 14, 24.0)
     ep = build_epochs(hbs)
     k = 3
@@ -150,7 +149,7 @@ def test_the_live_flip_risk_reads_the_pairs_known_at_the_cycles_end():
     cycle's heartbeat.  Seen at the cycle's end robot 4 hangs on two ranges (it can flip across the
     2-3 line); with the whole log's pairs it is braced."""
     from shoal.model import Heartbeat, Range
-    from shoal.solve._result import CycleEstimate, Solution
+    from shoal.solve import CycleEstimate, Solution
     from shoal.solve.swarm import annotate_flip_risk
     P = np.array([[0.0, 0.0], [10.0, 0.0], [0.0, 10.0], [11.0, 12.0]])
     c_mps, n_cycles = 1500.0, 3

@@ -143,7 +143,7 @@ def test_several_config_problems_one_line_each(run, tmp_path, capsys):
 
 
 def test_toml_key_lines_find_tables_keys_and_quoted_keys():
-    from shoal.cli._input import toml_key_lines
+    from shoal.cli._input import toml_key_lines  # internal building block, no public route: private on purpose
 
     text = ('# c\n[sweep]\nmethods = ["speed"]\n\n[base.swarm]\nn_robots = 4  # x\n'
             '[grid]\n"acoustics.range_noise_m" = [1]\n')

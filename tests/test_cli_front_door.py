@@ -4,6 +4,7 @@ work, a clean Ctrl-C on a study, and one convention for "first unique"."""
 
 from __future__ import annotations
 
+import codecs
 import re
 
 import pytest
@@ -69,9 +70,7 @@ def run(tmp_path_factory):
 
 
 def _with_bom(src, dst):
-    from shoal.io._text import BOM
-
-    dst.write_bytes(BOM + src.read_bytes())
+    dst.write_bytes(codecs.BOM_UTF8 + src.read_bytes())
     return dst
 
 
@@ -358,7 +357,7 @@ def test_a_first_run_says_the_kernels_are_compiling_and_stdout_is_unchanged(run,
     numba = pytest.importorskip("numba")
     import sys
 
-    from shoal.cli._format import COMPILING
+    COMPILING = "compiling the solver's kernels"   # the line `shoal solve` prints on stderr
 
     argv = ["solve", str(run / "run" / "heartbeats.jsonl"), "--out", str(tmp_path / "e.csv"), "--no-sound-speed"]
     assert main(argv) == 0

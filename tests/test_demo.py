@@ -28,8 +28,8 @@ class Refuse(importlib.abc.MetaPathFinder):
 sys.meta_path.insert(0, Refuse())
 from shoal.cli import main
 rc = main(["demo", "--out", {out!r}])
-from shoal.solve import _kernels
-print("BOOTSTRAP " + json.dumps({{"rc": rc, "have_numba": _kernels.HAVE_NUMBA,
+from shoal.solve.global_search import HAVE_NUMBA
+print("BOOTSTRAP " + json.dumps({{"rc": rc, "have_numba": HAVE_NUMBA,
       "loaded": sorted(m for m in sys.modules if m.partition(".")[0] in BLOCKED)}}))
 """
 

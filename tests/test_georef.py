@@ -10,8 +10,7 @@ import pytest
 from shoal.io.tables import read_estimate
 from shoal.model import GpsFix
 from shoal.sim import default_scenario, simulate
-from shoal.solve import SensorNoise, solve
-from shoal.solve._synthetic import exact_log
+from shoal.solve import SensorNoise, exact_log, solve
 from shoal.solve.georef import georeference
 
 LAT0, LON0 = 42.14, 12.24
@@ -202,7 +201,7 @@ def test_method_2_recovered_speeds_carry_the_anchor_like_a_speed_log():
     # speed log removed and the speeds given as Method 2 recovers them (HeadingCycleEstimate.speed_mps)
     from dataclasses import fields
 
-    from shoal.solve._heading import HeadingCycleEstimate
+    from shoal.solve import HeadingCycleEstimate
 
     hbs, truth, sol = _exact_case(cycles=(4,))
     speeds = np.linalg.norm(V, axis=1)

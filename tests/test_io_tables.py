@@ -73,7 +73,7 @@ def test_method_2_recovered_speed_is_an_estimate_column(tmp_path):
     from dataclasses import fields, replace
 
     import shoal
-    from shoal.solve._heading import HeadingCycleEstimate
+    from shoal.solve import HeadingCycleEstimate
 
     sc = shoal.default_scenario().with_updates(swarm={"n_robots": 4}, duration_s=12.0)
     sol = shoal.solve(shoal.simulate(sc, rng=3).heartbeats, method="speed")

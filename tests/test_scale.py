@@ -28,8 +28,8 @@ def swarm30():
 @pytest.fixture(scope="module")
 def prior_window(swarm30):
     """A 30-robot joint window with the fixed-lag prior (dense block on node 0), its fit, and its normal matrix."""
-    import shoal.solve._window as W
-    from shoal.solve._fit import _normal_matrix, fit_window
+    import shoal.solve._window as W  # kernel-equivalence test: private on purpose
+    from shoal.solve._fit import _normal_matrix, fit_window  # kernel-equivalence test: private on purpose
 
     ep, robots, truth = swarm30
     saved = W.SPARSE_MIN_UNKNOWNS
@@ -49,7 +49,7 @@ def prior_window(swarm30):
 
 
 def test_add_diagonal_keeps_explicit_zeros_and_adds_the_diagonal():
-    from shoal.solve._lsq import _pattern_key, add_diagonal
+    from shoal.solve._lsq import _pattern_key, add_diagonal  # internal building block, no public route: private on purpose
     H = sp.csc_matrix((np.array([2.0, 0.0, 0.0, 3.0, 1.0]), np.array([0, 1, 0, 1, 2]), np.array([0, 2, 4, 5])),
                       shape=(3, 3))   # explicit zeros at (1, 0) and (0, 1): a rejected range's entries
     d = np.array([0.5, 0.25, 1.0])
@@ -66,7 +66,7 @@ def test_add_diagonal_keeps_explicit_zeros_and_adds_the_diagonal():
 
 def test_block_elimination_covariance_equals_the_sparse_factor_solves(prior_window, monkeypatch):
     """The node-by-node elimination gives the covariance of 2n solves with a sparse factor of H."""
-    import shoal.solve._fit as F
+    import shoal.solve._fit as F  # kernel-equivalence test: private on purpose
     win, fit, H = prior_window
     new = F.relative_covariance(win, fit, H)
     # the block route runs on this window (and declines a window that is not Method 1's)
@@ -96,8 +96,8 @@ def test_marginal_inverse_by_one_cholmod_factor_equals_the_dense_inverse(prior_w
     last) equals the dense inverse's block, for the last node, for scattered columns and for all of them;
     without CHOLMOD, or for a matrix that is not positive definite, it declines (None)."""
     _need_cholmod()
-    import shoal.solve._fit as F
-    import shoal.solve._lsq as L
+    import shoal.solve._fit as F  # kernel-equivalence test: private on purpose
+    import shoal.solve._lsq as L  # kernel-equivalence test: private on purpose
     win, fit, H = prior_window
     Hinv = np.linalg.inv(H.toarray())
     last = F._last_node_cols(win).ravel()
@@ -136,7 +136,7 @@ def test_cached_prior_gram_equals_the_weighted_product(prior_window):
 
 def test_marginal_prior_by_cholesky_equals_the_schur_complement(prior_window, monkeypatch):
     """The fixed-lag prior by Cholesky equals the one by a plain dense solve (the fallback, the old route)."""
-    import shoal.solve._window as W
+    import shoal.solve._window as W  # kernel-equivalence test: private on purpose
     win, fit, _ = prior_window
     robots, Lam, mu = W.marginal_prior(win, fit.x, fit.keep)
 
@@ -160,7 +160,7 @@ def test_marginal_prior_by_cholesky_equals_the_schur_complement(prior_window, mo
 
 def test_trackable_peeling_at_once_equals_one_by_one(monkeypatch):
     """``_trackable`` removes every robot below 3 ranged members at once: the same set as the old loop."""
-    import shoal.solve._speed as S
+    import shoal.solve._speed as S  # kernel-equivalence test: private on purpose
 
     def one_by_one(c, robots, origin):   # the former implementation
         keep = set(int(r) for r in robots)
@@ -187,7 +187,7 @@ def test_trackable_peeling_at_once_equals_one_by_one(monkeypatch):
 
 def test_csc_pattern_equals_np_unique(prior_window):
     """The column-by-column pattern kernel gives ``np.unique``'s distinct keys and inverse (the former route)."""
-    import shoal.solve._window as W
+    import shoal.solve._window as W  # kernel-equivalence test: private on purpose
     win, fit, H = prior_window
     blocks = win._blocks(fit.x)
     nx = win.n_x
@@ -207,9 +207,9 @@ def test_csc_pattern_equals_np_unique(prior_window):
 def test_cholmod_factor_gives_the_superlu_fit(prior_window, monkeypatch):
     """With the optional CHOLMOD (scikit-sparse) the sparse solves give SuperLU's fit, rotation std and covariance."""
     _need_cholmod()
-    import shoal.solve._fit as F
-    import shoal.solve._lsq as L
-    import shoal.solve._window as W
+    import shoal.solve._fit as F  # kernel-equivalence test: private on purpose
+    import shoal.solve._lsq as L  # kernel-equivalence test: private on purpose
+    import shoal.solve._window as W  # kernel-equivalence test: private on purpose
     win, fit, H = prior_window
     assert isinstance(L.sparse_factor(H + sp.eye(H.shape[0])), L._Cholmod)
 
@@ -234,7 +234,7 @@ def test_cholmod_factor_gives_the_superlu_fit(prior_window, monkeypatch):
 
 def test_prior_info_from_the_cached_gram_equals_the_product(prior_window):
     """``marginal_prior``'s ``L^T L`` read from the normal equations' Gram (origin's rows redone) is ``L^T L``."""
-    import shoal.solve._window as W
+    import shoal.solve._window as W  # kernel-equivalence test: private on purpose
     win, fit, _ = prior_window
     assert getattr(win, "_pgram", None) is not None          # the fit made it
     G = W._prior_info(win)
@@ -246,7 +246,7 @@ def test_prior_info_from_the_cached_gram_equals_the_product(prior_window):
 
 def test_add_diagonal_at_the_stored_diagonal_slots_equals_the_general_route(prior_window):
     """The window's normal matrix carries its diagonal's slots: adding there gives the general route's matrix."""
-    from shoal.solve._lsq import _pattern_key, add_diagonal
+    from shoal.solve._lsq import _pattern_key, add_diagonal  # kernel-equivalence test: private on purpose
     win, fit, H = prior_window
     assert getattr(H, "_shoal_diag", None) is not None
     d = np.linspace(0.5, 2.0, H.shape[0])
@@ -261,7 +261,7 @@ def test_add_diagonal_at_the_stored_diagonal_slots_equals_the_general_route(prio
 def test_marginalising_a_robot_the_prior_knows_nothing_about_is_exact():
     """A prior whose dropped robot has no information (singular block) marginalises by the pseudo-inverse:
     the kept block is unchanged, and a dropped robot with information gives the ordinary Schur complement."""
-    from shoal.solve._window import _solve_psd
+    from shoal.solve._window import _solve_psd  # internal building block, no public route: private on purpose
 
     rng = np.random.default_rng(3)
     J = rng.standard_normal((9, 6))
@@ -283,7 +283,7 @@ def test_marginalising_a_robot_the_prior_knows_nothing_about_is_exact():
 @pytest.fixture(scope="module")
 def prior_case(swarm30):
     """Epochs of a 30-robot swarm, a fixed-lag prior from cycles 1-3 (at the truth), the next window's truth."""
-    import shoal.solve._window as W
+    import shoal.solve._window as W  # kernel-equivalence test: private on purpose
 
     ep, robots, truth = swarm30
     w0 = W.make_window(ep, robots, 0, 1, 3)
@@ -294,7 +294,7 @@ def prior_case(swarm30):
 def test_prior_root_by_cholesky_equals_the_eigendecomposition(prior_case):
     """The Cholesky square root of the prior has the eigendecomposition's rank (2c - 2 rows, the translations
     dropped) and the same information matrix; its cheap Gram is its own L^T L."""
-    import shoal.solve._window as W
+    import shoal.solve._window as W  # kernel-equivalence test: private on purpose
     _, _, (_, Lam, _), _ = prior_case
     A = 0.5 * (Lam + Lam.T)
     L1, G1 = W._prior_root_eigh(A)
@@ -321,8 +321,8 @@ def test_tracked_fit_is_the_same_with_either_square_root(prior_case, monkeypatch
     """Old (eigendecomposition) and new (Cholesky) prior rows give the same minimum, chi-square and dof, on the
     dense (compiled) and the sparse path -- also with a prior 4 m off for one robot, where prior rows are far
     beyond the Huber threshold (either basis): they keep weight 1, so the choice of basis cannot matter."""
-    import shoal.solve._window as W
-    from shoal.solve._fit import fit_window
+    import shoal.solve._window as W  # kernel-equivalence test: private on purpose
+    from shoal.solve._fit import fit_window  # kernel-equivalence test: private on purpose
 
     ep, robots, (pr, Lam, mu), truth = prior_case
     mu = mu.copy()
@@ -348,7 +348,7 @@ def test_tracked_fit_is_the_same_with_either_square_root(prior_case, monkeypatch
 
 
 def test_huber_weights_leave_the_non_robust_rows_at_one():
-    from shoal.solve._lsq import _rho, huber_weights
+    from shoal.solve._lsq import _rho, huber_weights  # internal building block, no public route: private on purpose
     e = np.array([0.5, -4.0, 5.0, -6.0])
     rb = np.array([True, True, False, False])
     assert np.allclose(huber_weights(e, 2.5, rb), [1.0, 2.5 / 4.0, 1.0, 1.0])
@@ -382,7 +382,7 @@ def test_dead_reckon_and_depth_grouped_by_robot_equal_the_per_robot_masks():
 
 def test_marginal_prior_schur_complement_equals_the_dense_one(prior_window, monkeypatch):
     """The syrk Schur complement of node 0 equals ``Hkk - Hmk^T Hmm^-1 Hmk`` (the fallback's formula)."""
-    import shoal.solve._window as W
+    import shoal.solve._window as W  # kernel-equivalence test: private on purpose
     win, fit, _ = prior_window
     _, lam, mu = W.marginal_prior(win, fit.x, fit.keep)
     boom = lambda a: (_ for _ in ()).throw(np.linalg.LinAlgError("forced"))  # noqa: E731
@@ -394,7 +394,7 @@ def test_marginal_prior_schur_complement_equals_the_dense_one(prior_window, monk
 
 def test_chained_syrk_downdates_equal_the_dense_products():
     """Two downdates in a row (a block two nodes from an eliminated one) read the lower triangle only."""
-    from shoal.solve._fit import _mirror_lower, _spd_inverse, _sym_downdate_lower
+    from shoal.solve._fit import _mirror_lower, _spd_inverse, _sym_downdate_lower  # kernel-equivalence test: private on purpose
     rng = np.random.default_rng(5)
     X = rng.standard_normal((60, 60))
     C = X @ X.T + 60 * np.eye(60)
@@ -411,9 +411,9 @@ def test_chained_syrk_downdates_equal_the_dense_products():
 def test_normal_operator_products_equal_the_assembled_matrix(prior_window, monkeypatch):
     """The LM's matrix-free normal matrix: same g (bit for bit), diagonal, products and pattern key as the
     assembled ``H``, and the fit through it reaches the fit through the assembled matrices."""
-    import shoal.solve._fit as F
-    import shoal.solve._lsq as L
-    import shoal.solve._window as W
+    import shoal.solve._fit as F  # kernel-equivalence test: private on purpose
+    import shoal.solve._lsq as L  # kernel-equivalence test: private on purpose
+    import shoal.solve._window as W  # kernel-equivalence test: private on purpose
     win, fit, H = prior_window
     monkeypatch.setattr(W, "SPARSE_MIN_UNKNOWNS", 1)
     x = fit.x + 0.01 * np.random.default_rng(1).standard_normal(win.n_x)
@@ -439,7 +439,7 @@ def test_normal_operator_products_equal_the_assembled_matrix(prior_window, monke
 
 def test_mirror_lower_copies_the_lower_triangle():
     """The compiled mirror gives ``tril(A) + tril(A, -1).T`` exactly, for C and Fortran order (BLAS output)."""
-    from shoal.solve._kernels import _mirror_lower_numpy, mirror_lower
+    from shoal.solve._kernels import _mirror_lower_numpy, mirror_lower  # kernel-equivalence test: private on purpose
     A = np.random.default_rng(7).standard_normal((150, 150))
     for X in (A, np.asfortranarray(A), A[:1, :1]):
         S = mirror_lower(X)
@@ -450,7 +450,7 @@ def test_mirror_lower_copies_the_lower_triangle():
 def test_csc_pattern_of_rows_equals_the_keys_pattern(prior_window):
     """The pattern built from the Jacobian's rows (the prior one dense row) equals ``_csc_pattern`` of the keys
     spelled out, on the window's own rows and on random rows with repeated columns."""
-    import shoal.solve._window as W
+    import shoal.solve._window as W  # kernel-equivalence test: private on purpose
     win, fit, _ = prior_window
     blocks = win._blocks(fit.x)
     rows = [c.ravel() for c, _ in blocks[:-1]] + [blocks[-1][0][0], np.arange(win.n_x)]

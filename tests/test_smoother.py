@@ -6,10 +6,9 @@ import numpy as np
 import pytest
 
 import shoal
-from shoal.solve import FitOptions, SensorNoise, build_epochs, solve
-from shoal.solve._fit import fit_window, node_relative_covariances, relative_covariance, rotation_std
-from shoal.solve._synthetic import exact_log
-from shoal.solve._window import make_window
+from shoal.solve import FitOptions, SensorNoise, build_epochs, exact_log, solve
+from shoal.solve._fit import fit_window, node_relative_covariances, relative_covariance, rotation_std  # kernel-equivalence test: private on purpose
+from shoal.solve._window import make_window  # kernel-equivalence test: private on purpose
 from shoal.solve.smoother import smooth
 
 atol_exact_m = 1e-6   # a micrometre: the smoother on exact data
@@ -184,7 +183,7 @@ def test_node_covariances_equal_the_dense_inverse(n_robots, n_cycles):
     win = make_window(ep, robots, 0, 0, ep.n_cycles - 1, noise=SensorNoise())
     P = np.stack([res.positions_at(np.full(ep.n_robots, t), res.ids)[:, :2] for t in win.nodes_t], axis=1)
     f = fit_window(win, win.pack(P), FitOptions())
-    from shoal.solve._fit import _normal_matrix
+    from shoal.solve._fit import _normal_matrix  # kernel-equivalence test: private on purpose
     H = _normal_matrix(win, f)
     assert (hasattr(H, "toarray")) == (win.n_x >= 1200)
     cov, rot = node_relative_covariances(win, f, H)

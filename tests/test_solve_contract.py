@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 
 from shoal.io.tables import ESTIMATE_COLUMNS, STATUSES, read_estimate, write_estimate
-from shoal.solve import Solution, available_methods, solve
-from shoal.solve._synthetic import exact_log
+from shoal.solve import Solution, available_methods, exact_log, solve
 
 P0 = np.array([[0.0, 0.0], [12.0, 3.0], [4.0, 14.0], [-9.0, 7.0], [8.0, -10.0]])
 Z = np.array([10.0, 14.0, 8.0, 20.0, 15.0])

@@ -6,11 +6,10 @@ import scipy.optimize as so
 
 from shoal.geometry import reflect, rotation_matrix
 from shoal.model import Heartbeat, Range
-from shoal.solve import SensorNoise, solve
-from shoal.solve._fit import fit_window
-from shoal.solve._lsq import levenberg_marquardt
-from shoal.solve._synthetic import exact_log
-from shoal.solve._window import make_window
+from shoal.solve import SensorNoise, exact_log, solve
+from shoal.solve._fit import fit_window  # kernel-equivalence test: private on purpose
+from shoal.solve._lsq import levenberg_marquardt  # kernel-equivalence test: private on purpose
+from shoal.solve._window import make_window  # kernel-equivalence test: private on purpose
 from shoal.solve.epochs import build_epochs, infer_cycle_period
 
 atol_m = 1e-3  # a millimetre: exact-data answers
@@ -205,7 +204,7 @@ def test_fixed_lag_prior_matches_the_batch_solution():
 
 
 def test_normal_equation_kernels_agree():
-    from shoal.solve import _kernels
+    from shoal.solve import _kernels  # kernel-equivalence test: private on purpose
     rng = np.random.default_rng(3)
     cols = rng.integers(0, 30, size=(200, 8))
     vals = rng.normal(size=(200, 8))
@@ -245,7 +244,7 @@ def test_a_robot_that_falls_silent_is_dropped_not_dead_reckoned():
 
 def _exhaustive_candidates(ep, win, opts, max_iter=300):
     """Reference: fit_window run to convergence from every start of the grid, then clustered."""
-    from shoal.solve._speed import _cluster, _starts
+    from shoal.solve._speed import _cluster, _starts  # kernel-equivalence test: private on purpose
     fits = [fit_window(win, win.pack(win.initial_from_shape(X)), opts.fit, max_iter=max_iter)
             for X in _starts(ep, win, opts.n_rotations)]
     return [f for f in _cluster(win, fits, opts.cluster_tol_m) if f.passed]
@@ -253,7 +252,7 @@ def _exhaustive_candidates(ep, win, opts, max_iter=300):
 
 def _same_candidates(win, a, b, tol):
     from shoal.geometry import configuration_distance
-    from shoal.solve._speed import _relative_nodes
+    from shoal.solve._speed import _relative_nodes  # kernel-equivalence test: private on purpose
     rel = [[_relative_nodes(win, f.P) for f in fs] for fs in (a, b)]
     return all(any(configuration_distance(x, y) < tol for y in rel[1]) for x in rel[0]) and \
         all(any(configuration_distance(x, y) < tol for y in rel[0]) for x in rel[1])
@@ -261,7 +260,8 @@ def _same_candidates(win, a, b, tol):
 
 @pytest.mark.parametrize("case", ["mirror", "generic", "swarm"])
 def test_fast_search_finds_the_exhaustive_multistarts_candidates(case):
-    from shoal.solve._speed import SpeedOptions, choose_constellation, search_candidates
+    from shoal.solve import SpeedOptions
+    from shoal.solve._speed import choose_constellation, search_candidates  # kernel-equivalence test: private on purpose
     if case == "swarm":
         sim = pytest.importorskip("shoal.sim")
         res = sim.simulate(sim.default_scenario().with_updates(swarm={"n_robots": 12}, duration_s=16.0), rng=4)
@@ -283,9 +283,9 @@ def test_fast_search_finds_the_exhaustive_multistarts_candidates(case):
 
 @pytest.mark.parametrize("with_prior", [False, True])
 def test_batched_fit_is_fit_window_from_every_start(with_prior):
-    from shoal.solve._batch import fit_batch
-    from shoal.solve._speed import _starts
-    from shoal.solve._window import marginal_prior, prior_for
+    from shoal.solve._batch import fit_batch  # kernel-equivalence test: private on purpose
+    from shoal.solve._speed import _starts  # kernel-equivalence test: private on purpose
+    from shoal.solve._window import marginal_prior, prior_for  # kernel-equivalence test: private on purpose
     ep = build_epochs(exact_log(P0, V_GENERIC, Z, n_cycles=4, range_noise_m=0.05, rng=1)[0])
     win = make_window(ep, np.arange(4), 0, 0, 2)
     if with_prior:   # the tracking window: the marginal of the previous window's first cycle as a prior
@@ -303,7 +303,7 @@ def test_batched_fit_is_fit_window_from_every_start(with_prior):
 
 def test_batched_multilateration_matches_multilaterate():
     from shoal.geometry import multilaterate
-    from shoal.solve._batch import multilaterate_batch
+    from shoal.solve._batch import multilaterate_batch  # kernel-equivalence test: private on purpose
     rng = np.random.default_rng(7)
     J, m = 6, 5
     A = rng.uniform(-30, 30, size=(J, m, 2))
@@ -323,8 +323,8 @@ def test_batched_multilateration_matches_multilaterate():
 
 
 def test_dead_reckoned_scan_compiled_and_numpy_paths_agree():
-    from shoal.solve._batch import HAVE_NUMBA, RigidWindow
-    from shoal.solve._speed import _starts
+    from shoal.solve._batch import HAVE_NUMBA, RigidWindow  # kernel-equivalence test: private on purpose
+    from shoal.solve._speed import _starts  # kernel-equivalence test: private on purpose
     if not HAVE_NUMBA:
         pytest.skip("numba not installed: only the numpy path exists")
     hbs, _ = exact_log(P0, V_GENERIC, Z, n_cycles=3, range_noise_m=0.05, rng=1)
@@ -340,8 +340,8 @@ def test_dead_reckoned_scan_compiled_and_numpy_paths_agree():
 
 @pytest.mark.parametrize("rotate", [False, True])
 def test_compiled_window_fit_is_the_batched_fit(rotate):
-    from shoal.solve._batch import HAVE_NUMBA, fit_batch, fit_compiled
-    from shoal.solve._speed import _starts
+    from shoal.solve._batch import HAVE_NUMBA, fit_batch, fit_compiled  # kernel-equivalence test: private on purpose
+    from shoal.solve._speed import _starts  # kernel-equivalence test: private on purpose
     if not HAVE_NUMBA:
         pytest.skip("numba not installed: fit_compiled is fit_batch")
     from dataclasses import replace
@@ -363,7 +363,7 @@ def test_compiled_window_fit_is_the_batched_fit(rotate):
 
 
 def test_compiled_range_rows_match_the_numpy_path(monkeypatch):
-    import shoal.solve._window as W
+    import shoal.solve._window as W  # kernel-equivalence test: private on purpose
     if not W.HAVE_NUMBA:
         pytest.skip("numba not installed: only the numpy path exists")
     win = _window()
@@ -392,10 +392,10 @@ def test_fit_window_from_carried_verdicts_ends_at_the_same_test():
 
 @pytest.mark.parametrize("with_prior", [False, True])
 def test_compiled_fit_window_is_the_levenberg_marquardt_path(with_prior, monkeypatch):
-    import shoal.solve._fit as F
+    import shoal.solve._fit as F  # kernel-equivalence test: private on purpose
     from dataclasses import replace
-    from shoal.solve._speed import _starts
-    from shoal.solve._window import marginal_prior, prior_for
+    from shoal.solve._speed import _starts  # kernel-equivalence test: private on purpose
+    from shoal.solve._window import marginal_prior, prior_for  # kernel-equivalence test: private on purpose
     if not F._compiled(_window()):
         pytest.skip("numba not installed: only the reference path exists")
     ep = build_epochs(exact_log(P0, V_GENERIC, Z, n_cycles=4, range_noise_m=0.05, rng=1)[0])
@@ -439,7 +439,8 @@ def test_the_stepper_cycle_by_cycle_is_solve_speed():
     the end; that it equals the loop it replaced was checked bit for bit on four simulated logs
     and by benchmarks/bench_swarm.py --compare.)"""
     sim = pytest.importorskip("shoal.sim")
-    from shoal.solve._speed import SpeedOptions, SpeedStepper, solve_speed
+    from shoal.solve import SpeedOptions
+    from shoal.solve._speed import SpeedStepper, solve_speed  # kernel-equivalence test: private on purpose
     res = sim.simulate(sim.default_scenario().with_updates(swarm={"n_robots": 12}, duration_s=28.0), rng=11)
     ref = {o: solve_speed(build_epochs(res.heartbeats), o, SpeedOptions()) for o in (0, 3)}
     # a case that searches, commits and then tracks: the state carried between cycles matters

@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 
 from shoal.sim import default_scenario, simulate
-from shoal.solve import SensorNoise, solve
-from shoal.solve._synthetic import exact_log
+from shoal.solve import SensorNoise, exact_log, solve
 from shoal.solve.sound_speed import correct_sound_speed, estimate_range_scale, rescale_ranges
 
 P0 = np.array([[0.0, 0.0], [12.0, 3.0], [4.0, 14.0], [-9.0, 7.0], [6.0, -10.0]])

@@ -267,9 +267,9 @@ def test_restrict_epochs_keeps_only_the_cluster(sparse_log):
 
 def test_sparse_normal_equations_equal_the_dense_ones(sparse_log, monkeypatch):
     """Equivalence of two routes: the sparse path gives the dense path's H, g, minimum and covariance."""
-    import shoal.solve._window as W
+    import shoal.solve._window as W  # kernel-equivalence test: private on purpose
     from shoal.solve import build_epochs
-    from shoal.solve._fit import _normal_matrix, fit_window, relative_covariance, rotation_std
+    from shoal.solve._fit import _normal_matrix, fit_window, relative_covariance, rotation_std  # kernel-equivalence test: private on purpose
 
     ep = build_epochs(sparse_log.heartbeats)
     robots = np.arange(ep.n_robots)
@@ -346,7 +346,7 @@ def test_the_dead_reckoning_past_the_last_heartbeat_keeps_turning():
 
 def test_a_window_of_cycles_renumbers_them_and_keeps_the_motion(sparse_log):
     from shoal.solve import build_epochs
-    from shoal.solve.swarm import _window_epochs
+    from shoal.solve.swarm import _window_epochs  # internal building block, no public route: private on purpose
     ep = build_epochs(sparse_log.heartbeats)
     w = _window_epochs(ep, 2, 4)
     assert w.n_cycles == 3 and np.allclose(w.boundaries, ep.boundaries[2:6])
@@ -361,7 +361,7 @@ def test_a_window_of_cycles_renumbers_them_and_keeps_the_motion(sparse_log):
 def test_cg_with_a_stale_factor_solves_to_the_fresh_factor_or_gives_up():
     """The LM steps reuse an earlier sparse factor as a CG preconditioner: same answer, or None."""
     import scipy.sparse as sp
-    from shoal.solve._lsq import _pcg, sparse_factor
+    from shoal.solve._lsq import _pcg, sparse_factor  # kernel-equivalence test: private on purpose
     rng = np.random.default_rng(3)
     n = 300
     B = sp.random(n, n, density=0.02, random_state=4) + sp.eye(n)
@@ -399,8 +399,9 @@ def test_a_clusters_run_advances_one_cycle_per_call_and_reads_no_later_data(spar
     reads nothing after each robot's next heartbeat: on the log cut after cycle c + 1 (no range
     of a later cycle, no later heartbeat) cycle c's estimate is exactly the same."""
     from shoal.solve import build_epochs
-    from shoal.solve._speed import SpeedOptions, solve_speed
-    from shoal.solve.swarm import _cluster_solution, _window_epochs, pair_counts
+    from shoal.solve import SpeedOptions
+    from shoal.solve._speed import solve_speed  # kernel-equivalence test: private on purpose
+    from shoal.solve.swarm import _cluster_solution, _window_epochs, pair_counts  # kernel-equivalence test: private on purpose
     ep = build_epochs(sparse_log.heartbeats)
     opts = SpeedOptions()
     cl = cluster_range_graph(pair_counts(ep, 0, 5), 0, min_count=2, allowed=ep.has_speed())[1]

@@ -47,7 +47,7 @@ def run(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def data(run):
-    from shoal.viz import _data
+    from shoal.viz import _data  # internal building block, no public route: private on purpose
 
     _, sol, truth = run
     return _data.from_solution(sol, truth)
@@ -119,17 +119,19 @@ def test_overlay_of_a_perfect_estimate_lies_on_the_truth():
 
 
 def test_ghost_panel_draws_truth_every_candidate_the_committed_and_the_origin():
-    from shoal.viz.figures import _new_figure, ghost_panel
+    from matplotlib.figure import Figure
+
+    from shoal.viz.figures import ghost_panel
 
     truth = np.array([[0.0, 0.0], [3.0, 4.0], [-2.0, 6.0]])
     cands = [truth, truth * [1, -1], truth * [-1, 1]]
-    ax = _new_figure((4, 4)).add_subplot()
+    ax = Figure(figsize=(4, 4)).add_subplot()
     lines = ghost_panel(ax, truth, cands, truth, ids=[1, 2, 3], status="unique", n_candidates=3)
     assert len(lines) == 1 + 3 + 1 + 1 == len(ax.lines)
     assert lines[-2].get_label() == "committed"
     assert lines[1].get_alpha() < 0.5               # ghosts are faint
     assert ax.get_title() == "unique (committed)"
-    ax = _new_figure((4, 4)).add_subplot()
+    ax = Figure(figsize=(4, 4)).add_subplot()
     ghost_panel(ax, truth, cands[:2], cands[1], status="ambiguous", n_candidates=8)
     assert ax.lines[-2].get_label() == "best (not committed)"
     assert ax.get_title() == "ambiguous: 8 candidates, 2 drawn"
@@ -248,7 +250,7 @@ def test_save_png_writes_a_png(tmp_path):
 def test_files_and_solution_give_the_same_data(run, data, tmp_path):
     """estimate.csv + candidates.jsonl (as ``shoal solve`` writes them) read back to the solution's arrays."""
     from shoal.io.tables import write_estimate
-    from shoal.viz import _data
+    from shoal.viz import _data  # internal building block, no public route: private on purpose
 
     _, sol, truth = run
     write_estimate(tmp_path / "e.csv", sol.to_estimate_table())
@@ -280,7 +282,7 @@ def test_truth_relative_at_matches_the_evaluator(run, data):
 
 def test_a_bad_candidates_file_names_its_line(tmp_path):
     from shoal.errors import LogFormatError
-    from shoal.viz._data import read_candidates
+    from shoal.viz._data import read_candidates  # internal building block, no public route: private on purpose
 
     p = tmp_path / "c.jsonl"
     p.write_text('{"t": 1, "status": "unique", "n_candidates": 1, "ids": [1], "candidates": [[[0, 0]]]}\n{"t": 2}\n')
@@ -398,7 +400,7 @@ def test_report_error_is_a_shoal_error():
 
 
 def test_slider_figure_caps_the_candidates_drawn_per_frame():
-    from shoal.viz._data import RunData
+    from shoal.viz._data import RunData  # internal building block, no public route: private on purpose
     from shoal.viz.interactive import MAX_FRAME_CANDIDATES, slider_figure
 
     truth = np.array([[0.0, 0.0], [3.0, 4.0], [-2.0, 6.0]])
@@ -435,14 +437,15 @@ def test_slider_figure_caps_the_candidates_drawn_per_frame():
     ("unresolved", 0, "constellation incomplete: origin has full ranges to only 1 robot(s)",
      "unresolved: no candidate yet"),
 ])
-def test_cycle_state_names_the_two_non_unique_states_apart(status, n, message, expected):
-    from shoal.solve._result import cycle_state
+def test_cycle_state_names_the_two_non_unique_states_apart(run, status, n, message, expected):
+    from dataclasses import replace
 
-    assert cycle_state(status, n, message) == expected
+    cycle = replace(run[1].cycles[0], status=status, n_candidates=n, message=message)
+    assert cycle.state == expected
 
 
 def test_cycle_estimate_state_is_cycle_state(data, run):
-    from shoal.solve._result import cycle_state
+    from shoal.solve._result import cycle_state  # kernel-equivalence test: private on purpose
 
     sol = run[1]
     assert [c.state for c in sol.cycles] == [cycle_state(c.status, c.n_candidates, c.message) for c in sol.cycles]

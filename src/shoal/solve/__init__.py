@@ -17,7 +17,10 @@ flip-risk diagnostic (:mod:`shoal.geometry.rigidity`).
 
 Building blocks shared by the methods: :mod:`shoal.solve.epochs` (cycles,
 ranges at their measurement times, dead reckoning), the constellation and
-candidate search, and the frozen :class:`Solution`.
+candidate search, and the frozen :class:`Solution` (Method 2's cycles are
+:class:`HeadingCycleEstimate`, with the recovered speeds).  Reference cases:
+:func:`exact_log`, an exact heartbeat log of robots on straight tracks and its
+truth.
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ from shoal.model import Heartbeat
 from shoal.solve._fit import FitOptions
 from shoal.solve._result import CycleEstimate, Solution
 from shoal.solve._speed import SpeedOptions, solve_speed
+from shoal.solve._synthetic import exact_log
 from shoal.solve._window import SensorNoise
 from shoal.solve.epochs import Epochs, build_epochs
 
@@ -38,6 +42,7 @@ __all__ = [
     "AutoOptions",
     "CycleEstimate",
     "FitOptions",
+    "HeadingCycleEstimate",
     "HeadingOptions",
     "MethodSpec",
     "SensorNoise",
@@ -47,6 +52,7 @@ __all__ = [
     "TrackerStats",
     "available_methods",
     "build_epochs",
+    "exact_log",
     "register_method",
     "solve",
 ]
@@ -121,7 +127,7 @@ def _run_auto(ep: Epochs, origin: int, opts, rng: np.random.Generator) -> Soluti
     return replace(sol, method="auto", options={"picked": picked, **sol.options})
 
 
-from shoal.solve._heading import AutoOptions, HeadingOptions  # noqa: E402
+from shoal.solve._heading import AutoOptions, HeadingCycleEstimate, HeadingOptions  # noqa: E402
 from shoal.solve.tracker import Tracker, TrackerStats  # noqa: E402
 
 register_method("heading", _run_heading, HeadingOptions,

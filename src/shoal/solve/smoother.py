@@ -120,7 +120,7 @@ def smooth(ep: Epochs, sol: Solution, *, noise: SensorNoise | None = None,
     Examples
     --------
     >>> from shoal.solve import build_epochs, solve
-    >>> from shoal.solve._synthetic import exact_log
+    >>> from shoal.solve import exact_log
     >>> hbs, truth = exact_log([[0, 0], [12, 3], [4, 14], [-9, 7]],
     ...                        [[0.5, 0.2], [0.1, 0.6], [-0.3, 0.4], [0.6, -0.2]], [10, 14, 8, 20], n_cycles=4)
     >>> ep = build_epochs(hbs)
