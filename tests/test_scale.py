@@ -370,9 +370,11 @@ def test_dead_reckon_and_depth_grouped_by_robot_equal_the_per_robot_masks():
     ref_dr, ref_dz = np.full_like(dr, np.nan), np.zeros_like(dz)
     for i in np.unique(rb):
         sel = rb == i
-        grid, cum = ep._dr_grid(int(i), 0.1)
+        grid, cum, v0 = ep._dr_grid(int(i), 0.1)
         ref_dr[sel, 0] = np.interp(t[sel], grid, cum[:, 0])
         ref_dr[sel, 1] = np.interp(t[sel], grid, cum[:, 1])
+        early = sel & (t < grid[0])   # before the robot's grid: its first velocity held, backwards
+        ref_dr[early] = cum[0] + v0 * (t[early] - grid[0])[:, None]
         ts, ds = ep._series(int(i), "depth")
         ref_dz[sel] = np.interp(t[sel], ts, ds)
     assert np.array_equal(dr, ref_dr) and np.array_equal(dz, ref_dz)
