@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 import pytest
@@ -233,7 +234,12 @@ def test_bound_live_benchmark_runs(tmp_path, capsys):
     path = Path(__file__).resolve().parents[1] / "benchmarks" / "bound_live.py"
     spec = importlib.util.spec_from_file_location("bound_live", path)
     mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    env = dict(os.environ)
+    try:   # the script sets thread counts in os.environ for its own processes: not for this test process
+        spec.loader.exec_module(mod)
+    finally:
+        os.environ.clear()
+        os.environ.update(env)
     out = tmp_path / "live.json"
     mod.main(["--seeds", "1", "--robots", "10", "--cycles", "6", "--json", str(out)])
     d = json.loads(out.read_text())
