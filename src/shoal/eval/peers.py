@@ -461,12 +461,13 @@ def _run_peer(name, fn, cycles, truth, origin, sigma_r_m, wrong_threshold_m) -> 
 
 def _run_solver(heartbeats, truth, origin, wrong_threshold_m, solver_method) -> PeerResult:
     try:
-        from shoal.solve import solve
+        from shoal.pipeline import run as run_log
     except ImportError:
         return PeerResult(SOLVER, False, "not installed")
     t0 = time.perf_counter()
-    try:
-        sol = solve(list(heartbeats), method=solver_method, origin=origin)
+    try:   # the same screening and solve as shoal solve
+        sol = run_log(list(heartbeats), method=solver_method, origin=origin, sound_speed="off",
+                      georef=False).solution
     except Exception as exc:  # a peer row reports failure; the table still prints
         return PeerResult(SOLVER, False, f"failed: {type(exc).__name__}: {exc}")
     spent = time.perf_counter() - t0

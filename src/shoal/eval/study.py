@@ -255,9 +255,9 @@ def run_cell(base: dict, cell: Cell, *, bound: bool = True, wrong_threshold_m: f
                 return {**row, **empty, "status": pr.status}
             est, spent = pr.estimate, pr.time_s
         else:
-            from shoal.solve import solve
+            from shoal.pipeline import run as run_log
 
-            d = solve(hbs, method=cell.method, origin=origin).to_estimate_table()
+            d = run_log(hbs, method=cell.method, origin=origin, sound_speed="off", georef=False).table
             est = d if isinstance(d, Table) else Table({k: np.asarray(v) for k, v in d.items()})
             spent = time.perf_counter() - t0
         crlb_rows = None

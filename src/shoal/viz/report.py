@@ -93,20 +93,6 @@ def _check_run_dir(run_dir: Path) -> None:
                           "heartbeats.jsonl and truth.csv, as shoal simulate writes them)", path=run_dir)
 
 
-def _auto_method(heartbeats) -> str:
-    from shoal.solve import available_methods
-
-    avail = available_methods()
-    has_speed = any(h.speed is not None for h in heartbeats)
-    if has_speed and "speed" in avail:
-        return "speed"
-    for m in ("heading", "method2"):
-        if m in avail:
-            return m
-    raise ReportError("the log has no speeds and no registered solver method works without them "
-                      f"(available: {', '.join(avail)})")
-
-
 def _scenario_info(run_dir: Path) -> tuple[float, str]:
     """Range noise (m) for the bound, and where it came from.
 
@@ -360,17 +346,17 @@ def write_report(run_dir: str | os.PathLike, solution=None, out: str | os.PathLi
         method_name = "from files"
     else:
         if solution is None:
-            from shoal.solve import solve
+            from shoal.pipeline import run as run_log
 
-            method_name = _auto_method(heartbeats) if method == "auto" else method
-            try:
-                solution = solve(heartbeats, method=method_name)
+            try:   # the same screening, method choice and solve as shoal solve
+                ran = run_log(heartbeats, method=method, sound_speed="off", georef=False)
             except ShoalError:
                 raise
             except ValueError as exc:
-                raise ReportError(f"cannot solve the log with method {method_name!r}: {exc}",
+                raise ReportError(f"cannot solve the log with method {method!r}: {exc}",
                                   path=run / "heartbeats.jsonl") from None
-            source = f"solved here (method {method_name})"
+            solution, method_name = ran.solution, ran.method_ran
+            source = f"solved here (method {method_name}, {solution.estimate} estimate)"
         table = solution.to_estimate_table()
         if not est_path.exists():
             write_estimate(est_path, table)
