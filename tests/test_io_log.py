@@ -5,6 +5,7 @@ import json
 import pytest
 
 from shoal import Heartbeat, LogFormatError, Range, read_log, validate_log, write_log
+from shoal.io.log import parse_heartbeat
 from shoal.cli import main
 from shoal.model import GpsFix
 
@@ -112,3 +113,33 @@ def test_cli_validate(tmp_path, capsys):
     assert len(rej.read_text().splitlines()) == 2
     assert main(["validate", str(tmp_path / "nope.jsonl")]) == 2
     assert "Traceback" not in capsys.readouterr().err
+
+
+# --- move: the sender's own movement estimate --------------------------------------------------
+
+@pytest.mark.parametrize("move", [{"north": 1.5, "east": -0.3, "dt": 4.0}, {"heading": 47.5, "dt": 2.0},
+                                  {"north": 0.0, "east": 0.0, "heading": 10.0, "dt": 1.0}])
+def test_move_round_trips_through_the_log(tmp_path, move):
+    hb, probs = parse_heartbeat({"id": 1, "t": 4.0, "move": move})
+    assert probs == [] and hb.move is not None
+    p = tmp_path / "m.jsonl"
+    write_log(p, [hb])
+    back = read_log(p).heartbeats[0]
+    assert back.move == hb.move
+    assert back.to_dict()["move"] == move
+
+
+@pytest.mark.parametrize("move, field, words", [
+    ({"north": 1.0, "east": 0.0}, "move.dt", "missing"),
+    ({"north": 1.0, "east": 0.0, "dt": 0.0}, "move.dt", "> 0"),
+    ({"north": 1.0, "dt": 4.0}, "move.east", "both"),
+    ({"dt": 4.0}, "move", "displacement"),
+    ({"north": float("nan"), "east": 0.0, "dt": 4.0}, "move.north", "finite"),
+    ({"heading": 360.0, "dt": 4.0}, "move.heading", "[0, 360)"),
+    ([1, 2], "move", "object"),
+])
+def test_bad_move_names_its_field(move, field, words):
+    hb, probs = parse_heartbeat({"id": 1, "t": 4.0, "move": move}, file="x.jsonl", line=7)
+    assert hb is None
+    assert probs[0].field == field and words in probs[0].message
+    assert str(probs[0]).startswith("x.jsonl line 7")

@@ -28,7 +28,7 @@ from shoal.io.log import read_log, validate_log, write_log
 from shoal.io.screen import screen_heartbeats
 from shoal.io.tables import read_estimate, read_truth, write_estimate, write_truth
 from shoal.io.wire import ReplayGuard, WireLayout
-from shoal.model import GpsFix, Heartbeat, Range
+from shoal.model import GpsFix, Heartbeat, Move, Range
 from shoal.sim import Scenario, SimResult, default_scenario, load_scenario, simulate
 
 __version__ = "0.1.0"
@@ -73,6 +73,7 @@ __all__ = [
     "Heartbeat",
     "KeyRequiredError",
     "LogFormatError",
+    "Move",
     "Range",
     "RangeScale",
     "ReplayGuard",

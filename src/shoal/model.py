@@ -19,7 +19,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
-__all__ = ["GpsFix", "Heartbeat", "Range"]
+__all__ = ["GpsFix", "Heartbeat", "Move", "Range"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -51,6 +51,55 @@ class GpsFix:
 
 
 @dataclass(frozen=True, slots=True)
+class Move:
+    """The sender's own estimate of its horizontal movement over the ``dt`` seconds that end at the heartbeat.
+
+    The robot integrates its compass and speed log on board at their own rate
+    (the paper's "last estimated movement vector").  A robot with a speed log
+    sends the displacement (``north``, ``east``); one without sends only the
+    direction, the circular mean of its compass over the interval (``heading``).
+
+    Parameters
+    ----------
+    dt : float
+        Length of the interval, seconds, ending at the heartbeat's ``t``.
+    north, east : float or None
+        Displacement over the interval, metres (NED); both or neither.
+    heading : float or None
+        Circular mean of the compass over the interval, degrees clockwise from
+        north, [0, 360); set when the displacement is not.
+
+    Examples
+    --------
+    >>> Move(dt=4.0, north=1.52, east=-0.31).has_vector
+    True
+    >>> Move(dt=4.0, heading=47.5).has_vector
+    False
+    """
+
+    dt: float
+    north: float | None = None
+    east: float | None = None
+    heading: float | None = None
+
+    @property
+    def has_vector(self) -> bool:
+        """Whether the displacement itself (not only its direction) is known."""
+        return self.north is not None and self.east is not None
+
+    def to_dict(self) -> dict[str, float]:
+        """The JSON-ready form of ``docs/formats.md``."""
+        out: dict[str, float] = {}
+        if self.has_vector:
+            out["north"] = _num(self.north)
+            out["east"] = _num(self.east)
+        if self.heading is not None:
+            out["heading"] = _num(self.heading)
+        out["dt"] = _num(self.dt)
+        return out
+
+
+@dataclass(frozen=True, slots=True)
 class Heartbeat:
     """One heartbeat, as broadcast by robot ``id`` at time ``t``.
 
@@ -72,6 +121,8 @@ class Heartbeat:
         A GPS fix, when the sender is at the surface.
     extra : mapping
         Any other key found in the log line, kept and ignored.
+    move : Move or None
+        The sender's own estimate of its movement over the interval ending at ``t``.
 
     Examples
     --------
@@ -89,6 +140,7 @@ class Heartbeat:
     ranges: tuple[Range, ...] = ()
     gps: GpsFix | None = None
     extra: Mapping[str, Any] = field(default_factory=dict, compare=False)
+    move: Move | None = None
 
     def range_times(self) -> tuple[float, ...]:
         """Measurement time of each range, defaulting to the emission time."""
@@ -112,6 +164,8 @@ class Heartbeat:
         out["ranges"] = rs
         if self.gps is not None:
             out["gps"] = {"lat": self.gps.lat, "lon": self.gps.lon}
+        if self.move is not None:
+            out["move"] = self.move.to_dict()
         for k, v in self.extra.items():
             out.setdefault(k, v)
         return out

@@ -7,8 +7,9 @@ Format (``docs/formats.md`` has the full text)::
      "gps": {"lat": 42.14, "lon": 12.24}}
 
 ``id`` and ``t`` are required; ``depth`` (m, positive down), ``heading`` (deg
-clockwise from north, [0, 360)), ``speed`` (m/s through water), ``ranges`` and
-``gps`` are optional.  Any other key is kept in :attr:`Heartbeat.extra` and
+clockwise from north, [0, 360)), ``speed`` (m/s through water), ``ranges``,
+``gps`` and ``move`` (the sender's own movement estimate, ``{north, east, dt}``
+in metres and seconds, or ``{heading, dt}``) are optional.  Any other key is kept in :attr:`Heartbeat.extra` and
 otherwise ignored.
 
 Every reader in shoal goes through :func:`read_log`, which either stops at the
@@ -29,7 +30,7 @@ from typing import Any, Iterable, Literal
 
 from shoal.errors import LogFormatError
 from shoal.io._text import decode_utf8
-from shoal.model import GpsFix, Heartbeat, Range
+from shoal.model import GpsFix, Heartbeat, Move, Range
 
 __all__ = ["LogReadResult", "Problem", "parse_heartbeat", "read_log", "validate_log", "write_log", "write_rejects"]
 
@@ -195,11 +196,47 @@ def parse_heartbeat(obj: Any, *, file: str = "<log>", line: int = 0) -> tuple[He
             else:
                 gps = GpsFix(float(lat), float(lon))
 
+    move = _parse_move(obj.get("move"), bad)
+
     if probs:
         return None, probs
-    known = {"id", "t", "depth", "heading", "speed", "ranges", "gps"}
+    known = {"id", "t", "depth", "heading", "speed", "ranges", "gps", "move"}
     extra = {k: v for k, v in obj.items() if k not in known}
-    return Heartbeat(int(rid), float(t), depth, heading, speed, tuple(ranges), gps, extra), []
+    return Heartbeat(int(rid), float(t), depth, heading, speed, tuple(ranges), gps, extra, move=move), []
+
+
+def _parse_move(m: Any, bad) -> Move | None:
+    """Check one heartbeat's ``move`` object on its own; report through ``bad(field, message)``."""
+    if m is None:
+        return None
+    if not isinstance(m, dict):
+        bad("move", f"must be an object {{north, east, dt}} or {{heading, dt}}, got {m!r}")
+        return None
+    ok = True
+    vals: dict[str, float | None] = {}
+    for k, unit in (("dt", "s"), ("north", "m"), ("east", "m"), ("heading", "deg")):
+        v = m.get(k)
+        if v is None:
+            vals[k] = None
+        elif not _is_num(v) or not math.isfinite(v):
+            bad(f"move.{k}", f"must be a finite number ({unit}), got {v!r}"); ok = False
+        else:
+            vals[k] = float(v)
+    if ok:
+        if vals["dt"] is None:
+            bad("move.dt", "missing the interval 'dt' (s) the movement covers"); ok = False
+        elif vals["dt"] <= 0:
+            bad("move.dt", f"is {vals['dt']} s; must be > 0"); ok = False
+        if (vals["north"] is None) != (vals["east"] is None):
+            which = "east" if vals["east"] is None else "north"
+            bad(f"move.{which}", "missing: a displacement needs both 'north' and 'east'"); ok = False
+        elif vals["north"] is None and vals["heading"] is None:
+            bad("move", "needs a displacement {north, east} or a mean heading"); ok = False
+        if vals["heading"] is not None and not 0.0 <= vals["heading"] < 360.0:
+            bad("move.heading", f"is {vals['heading']} deg; must be in [0, 360)"); ok = False
+    if not ok:
+        return None
+    return Move(dt=vals["dt"], north=vals["north"], east=vals["east"], heading=vals["heading"])
 
 
 def read_log(path: str | os.PathLike, *, on_error: OnError = "raise",
