@@ -133,7 +133,7 @@ def test_a_robot_heard_late_is_taken_into_the_roster():
 
 
 def test_bad_arguments_are_named():
-    with pytest.raises(ValueError, match="'method' parameter of Tracker"):
+    with pytest.raises(ValueError, match="'method' parameter of Tracker.*'speed', 'heading'"):
         shoal.Tracker("nope")
     with pytest.raises(ValueError, match="'period_s' parameter of Tracker"):
         shoal.Tracker("speed", period_s=-4.0)
@@ -164,3 +164,61 @@ def test_cli_live_writes_the_causal_estimate_and_says_so(tmp_path, capsys, missi
     assert ok.sum() > 0
     np.testing.assert_allclose(np.asarray(est["north"], float)[ok], table["north"][ok], atol=1e-3)
 
+
+
+# ---------------------------------------------------------------------------------------- Method 2
+
+#: a cheaper Method 2 multi-start (the equalities hold for any options; the default one takes seconds a cycle)
+QUICK = dict(n_rotations=12, small_window_robots=0)
+
+
+@pytest.fixture(scope="module")
+def heading_mission():
+    hbs = _mission(n=5, duration_s=40.0, seed=3, sensors={"speed_log": False})
+    ep = build_epochs(hbs)
+    sol = shoal.solve(ep, method="heading", estimate="live", **QUICK)
+    return hbs, ep, sol
+
+
+def test_method_2_tracker_equals_the_causal_solve_cycle_by_cycle(heading_mission):
+    hbs, ep, sol = heading_mission
+    tr = shoal.Tracker("heading", origin=int(ep.ids[0]), period_s=ep.period_s, start_s=ep.start_s, **QUICK)
+    out = []
+    for hb in hbs:
+        out += tr.push(hb)
+    out += tr.finish()
+    assert tr.method == "heading" and sol.estimate == "live"
+    assert len(out) == len(sol.cycles) > 5
+    assert any(c.status != "unresolved" for c in out)     # the comparison covers solved cycles
+    for a, b in zip(sol.cycles, out):
+        _same(a, b, sol.ids, tr.ids)
+        assert a.message == b.message
+
+
+def test_method_2_checkpoint_and_restore_resume_exactly(heading_mission):
+    hbs, ep, _ = heading_mission
+    kw = dict(origin=int(ep.ids[0]), period_s=ep.period_s, start_s=ep.start_s, **QUICK)
+    whole = []
+    tr = shoal.Tracker("heading", **kw)
+    for hb in hbs:
+        whole += tr.push(hb)
+    whole += tr.finish()
+    tr = shoal.Tracker("heading", **kw)
+    out, stop = [], 2 * len(hbs) // 3
+    for hb in hbs[:stop]:
+        out += tr.push(hb)
+    tr2 = shoal.Tracker.restore(tr.checkpoint())
+    assert tr2.method == "heading"
+    for hb in hbs[stop:]:
+        out += tr2.push(hb)
+    out += tr2.finish()
+    assert len(out) == len(whole)
+    for a, b in zip(whole, out):
+        assert a.status == b.status and a.message == b.message
+        np.testing.assert_array_equal(a.positions, b.positions)
+
+
+def test_method_2_options_are_its_own():
+    with pytest.raises(TypeError, match="unexpected option.*'online_scale'.*method 'heading'"):
+        shoal.Tracker("heading", online_scale=True)
+    assert shoal.Tracker("heading", n_rotations=8).options.n_rotations == 8

@@ -15,9 +15,13 @@ the last cycle of solving the log cut just after it
 (``tests/test_tracker.py``).
 
 Methods: ``"speed"`` (Method 1, one constellation with the rest
-multilaterated).  Method 2 and the merged multi-constellation swarm solve a
-finished log (``shoal.solve``) and are not yet available heartbeat by
-heartbeat.
+multilaterated) and ``"heading"`` (Method 2, compass without speed logs): each
+is a *stepper* (:class:`~shoal.solve._speed.SpeedStepper`,
+:class:`~shoal.solve._heading.HeadingStepper`) that solves the next cycle from
+the log as known now, and the tracker drives either through the same
+buffering, grid, roster and checkpoints.  The merged multi-constellation swarm
+solves a finished log (``shoal.solve(..., clusters="on")``) and is not yet
+available heartbeat by heartbeat.
 """
 
 from __future__ import annotations
@@ -29,6 +33,7 @@ from typing import Any, Iterable
 import numpy as np
 
 from shoal.model import Heartbeat
+from shoal.solve._heading import HeadingOptions, HeadingStepper
 from shoal.solve._result import CycleEstimate
 from shoal.solve._speed import SpeedOptions, SpeedStepper
 from shoal.solve.epochs import build_epochs, infer_cycle_period
@@ -36,7 +41,9 @@ from shoal.solve.epochs import build_epochs, infer_cycle_period
 __all__ = ["Tracker", "TrackerStats"]
 
 _FORMAT = b"shoal-tracker-1\n"
-_METHODS = ("speed",)
+# method -> (its options, its stepper): the stepper solves the next cycle of the log it is given
+_STEPPERS: dict[str, tuple[type, type]] = {"speed": (SpeedOptions, SpeedStepper),
+                                           "heading": (HeadingOptions, HeadingStepper)}
 
 
 @dataclass(frozen=True)
@@ -67,8 +74,10 @@ class Tracker:
 
     Parameters
     ----------
-    method : {"speed"}
+    method : {"speed", "heading"}
         ``"speed"``: Method 1 (paper section 8), speed logs and compass.
+        ``"heading"``: Method 2 (paper section 9), compass only; each robot's
+        speed is estimated.
     origin : int, optional
         Id of the origin robot; default the smallest id heard before the first
         cycle is solved.
@@ -86,7 +95,9 @@ class Tracker:
         BLAS threads while a cycle is solved, as :func:`shoal.solve`'s (None:
         leave as is).
     **options
-        Method 1's options (:class:`~shoal.solve.SpeedOptions`), e.g. ``window=4``.
+        The method's options (:class:`~shoal.solve.SpeedOptions`,
+        :class:`~shoal.solve.HeadingOptions`), e.g. ``window=4``; ``causal``
+        is always on.
 
     Raises
     ------
@@ -111,19 +122,19 @@ class Tracker:
     def __init__(self, method: str = "speed", *, origin: int | None = None, period_s: float | None = None,
                  start_s: float | None = None, ids: Iterable[int] | None = None,
                  sound_speed_mps: float = 1500.0, blas_threads: int | None = 1, **options: Any):
-        if method not in _METHODS:
-            raise ValueError(f"The 'method' parameter of Tracker must be one of {', '.join(map(repr, _METHODS))}. "
-                             f"Got {method!r} instead. (Method 2 and the merged swarm solve finished logs: "
-                             f"shoal.solve.)")
+        if method not in _STEPPERS:
+            raise ValueError(f"The 'method' parameter of Tracker must be one of {', '.join(map(repr, _STEPPERS))}. "
+                             f"Got {method!r} instead. (The merged swarm solves finished logs: shoal.solve.)")
         if period_s is not None and not (isinstance(period_s, (int, float)) and period_s > 0):
             raise ValueError(f"The 'period_s' parameter of Tracker must be a number > 0. Got {period_s!r} instead.")
-        names = {f.name for f in fields(SpeedOptions)}
+        opt_cls, self._stepper_cls = _STEPPERS[method]
+        names = {f.name for f in fields(opt_cls)}
         bad = sorted(set(options) - names)
         if bad:
             raise TypeError(f"Tracker() got unexpected option(s) {', '.join(map(repr, bad))} for method "
                             f"{method!r}; its options are {', '.join(sorted(names))}")
         self.method = method
-        self.options = replace(SpeedOptions(**options), causal=True)
+        self.options = replace(opt_cls(**options), causal=True)
         self.sound_speed_mps = float(sound_speed_mps)
         self.blas_threads = blas_threads
         self._origin_id = None if origin is None else int(origin)
@@ -133,7 +144,7 @@ class Tracker:
         self._fixed_roster = ids is not None
         self._buf: list[Heartbeat] = []      # emission order
         self._dropped_ranges = 0             # ranges of heartbeats no longer buffered (range_base of the tail)
-        self._stepper: SpeedStepper | None = None
+        self._stepper: SpeedStepper | HeadingStepper | None = None
         self._last: CycleEstimate | None = None
         self._n_hb = 0
         self._n_late = 0
@@ -318,7 +329,7 @@ class Tracker:
         if self._stepper is None:
             o = int(self._ids[0]) if self._origin_id is None else self._origin_id
             self._origin_id = o
-            self._stepper = SpeedStepper(ep, ep.index_of(o), self.options, keep_history=False)
+            self._stepper = self._stepper_cls(ep, ep.index_of(o), self.options, keep_history=False)
         from shoal.solve import _blas_limit
 
         with _blas_limit(self.blas_threads):
@@ -334,7 +345,7 @@ class Tracker:
         robot's last two before it with their ranges stripped (the speed,
         heading and depth samples its dead reckoning interpolates from).
         """
-        k0 = max(0, k_next - self.options.window + 1)
+        k0 = max(0, k_next - self.options.window + 1)   # every window a method opens starts at or after it
         t0 = self._boundary(k0)
         cut = 0
         while cut < len(self._buf) and self._buf[cut].t < t0:
@@ -351,8 +362,8 @@ class Tracker:
         self._buf = before + keep
 
 
-def _copy_stepper(st: SpeedStepper) -> SpeedStepper:
-    c = SpeedStepper.__new__(SpeedStepper)
+def _copy_stepper(st):
+    c = type(st).__new__(type(st))
     c.__dict__.update(st.__dict__)
     c.cycles = list(st.cycles)
     return c
