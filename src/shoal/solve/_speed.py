@@ -492,7 +492,12 @@ def _transfer(cwin: Window, cbase: Fit, cf: Fit, fwin: Window, Pbase: np.ndarray
 class _Track:
     win: Window
     fit: Fit
-    range_base: int = 0   # the Epochs' range_base when win was built: win.gid + range_base names a range
+    rejected: np.ndarray   # uids (RangeArrays.uid) of the ranges the fit rejected
+
+
+def _track_of(ep: Epochs, win: Window, fit: Fit) -> _Track:
+    """A fit to carry to the next cycle; ``win`` was built on ``ep``."""
+    return _Track(win, fit, ep.ranges.uid[win.gid[~np.asarray(fit.keep, bool)]])
 
 
 def _shift(ep: Epochs, prev: _Track, new: Window) -> np.ndarray:
@@ -514,15 +519,14 @@ def _shift(ep: Epochs, prev: _Track, new: Window) -> np.ndarray:
     return P - P[new.origin, 0]
 
 
-def _carry_keep(prev: _Track, new: Window, range_base: int = 0) -> np.ndarray:
-    """Start verdicts for ``new``'s ranges: those ``prev`` rejected stay out at first (see fit_window).
+def _carry_keep(prev: _Track, new: Window, ep: Epochs) -> np.ndarray:
+    """Start verdicts for ``new``'s ranges (built on ``ep``): those ``prev`` rejected stay out at first.
 
-    ``range_base``: that of the Epochs ``new`` was built on (ranges are matched across tails of a log).
+    Ranges are matched by :attr:`RangeArrays.uid`, across the tails and subsets of a log (see fit_window).
     """
     keep = np.ones(new.n_ranges, bool)
-    rejected = prev.win.gid[~prev.fit.keep] + prev.range_base
-    if rejected.size:
-        keep[np.isin(new.gid + range_base, rejected)] = False
+    if prev.rejected.size:
+        keep[np.isin(ep.ranges.uid[new.gid], prev.rejected)] = False
     return keep
 
 
@@ -649,13 +653,13 @@ class SpeedStepper:
                     if opts.carry_prior and k0 == track.win.cycles[0] + 1:
                         fwin = prior_for(fwin, *carried(track))
                     P0 = P0[ok]
-            f = fit_window(fwin, fwin.pack(P0), opts.fit, keep=_carry_keep(track, fwin, ep.range_base))
+            f = fit_window(fwin, fwin.pack(P0), opts.fit, keep=_carry_keep(track, fwin, ep))
             nfev += f.nfev
             if f.passed:
                 H = _normal_matrix(fwin, f)
                 rs = rotation_std(fwin, f, H)
                 best_H = H
-                track = _Track(fwin, f, ep.range_base)
+                track = _track_of(ep, fwin, f)
                 best_fit, best_win, cands, rot_std, n_cand = f, fwin, [f], rs, 1
                 status = "unique"
                 msg = f"tracking the committed candidate (chi-square {f.chi2:.1f}, dof {f.dof}, " \
@@ -717,17 +721,17 @@ class SpeedStepper:
                     if k0 == prov.win.cycles[0] + 1:
                         pwin = prior_for(pwin, *marginal_prior(prov.win, prov.fit.x, prov.fit.keep))
                     g = fit_window(pwin, pwin.pack(_shift(ep, prov, pwin)), opts.fit,
-                                   keep=_carry_keep(prov, pwin, ep.range_base))
+                                   keep=_carry_keep(prov, pwin, ep))
                     nfev += g.nfev
                     if g.passed and _agree(ep, pwin, g, best_win, best_fit, opts.consistency_tol_m):
                         pf = (pwin, g)
             if pf is not None:
-                prov = _Track(*pf, ep.range_base)
+                prov = _track_of(ep, *pf)
                 rs = rotation_std(pf[0], pf[1], _normal_matrix(pf[0], pf[1]))
                 if rs < rot_std:  # the accumulated information decides; the fit stays the search's
                     rot_std = rs
             else:
-                prov = _Track(best_win, best_fit, ep.range_base)
+                prov = _track_of(ep, best_win, best_fit)
         elif status != "unique":
             prov = None
         else:
@@ -778,7 +782,7 @@ class SpeedStepper:
                     msg = (f"one candidate fits (chi-square {best_fit.chi2:.1f}, dof {best_fit.dof}, "
                            f"{best_fit.n_rejected} ranges rejected, rotation std "
                            f"{np.rad2deg(rot_std):.2f} deg)")
-                    track = _Track(best_win, best_fit, ep.range_base)
+                    track = _track_of(ep, best_win, best_fit)
                 else:
                     status = "ambiguous"
                     msg = "one candidate fits but it matches none of the previous cycle's candidates"
@@ -823,7 +827,7 @@ class SpeedStepper:
         for name in ("_track", "_prov"):
             tr = getattr(self, name)
             if tr is not None:
-                setattr(self, name, _Track(replace(tr.win, robots=index[tr.win.robots]), tr.fit, tr.range_base))
+                setattr(self, name, _Track(replace(tr.win, robots=index[tr.win.robots]), tr.fit, tr.rejected))
         if self._prev_cands is not None:
             self._prev_cands = [(index[rb], rel) for rb, rel in self._prev_cands]
 

@@ -21,7 +21,7 @@ arrays.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Sequence
 
 import numpy as np
@@ -98,6 +98,10 @@ class RangeArrays:
         Index of that heartbeat in :class:`Epochs`' arrays (emission order);
         non-decreasing, so what a cut keeps is a prefix.  Defaults to
         ``heartbeat``.
+    uid : ndarray of int, shape (n,), optional
+        The range's number in the whole log, kept by every view and subset
+        (a causal cut, a tracker's tail, a cluster's robots), so that a range
+        is recognised across them.  Defaults to ``0..n-1``.
     """
 
     rx: np.ndarray
@@ -108,10 +112,13 @@ class RangeArrays:
     cycle: np.ndarray
     heartbeat: np.ndarray
     carrier: np.ndarray | None = None
+    uid: np.ndarray | None = None
 
     def __post_init__(self):
         if self.carrier is None:
             object.__setattr__(self, "carrier", self.heartbeat)
+        if self.uid is None:
+            object.__setattr__(self, "uid", np.arange(len(self.r), dtype=np.int64))
 
     def __len__(self) -> int:
         return len(self.r)
@@ -121,7 +128,7 @@ class RangeArrays:
         return RangeArrays(*(getattr(self, f)[mask] for f in _RANGE_FIELDS))
 
 
-_RANGE_FIELDS = ("rx", "tx", "t_rx", "t_tx", "r", "cycle", "heartbeat", "carrier")
+_RANGE_FIELDS = ("rx", "tx", "t_rx", "t_tx", "r", "cycle", "heartbeat", "carrier", "uid")
 
 
 @dataclass(frozen=True)
@@ -144,10 +151,6 @@ class Epochs:
         Every range.
     sound_speed_mps : float
         Sound speed used for ``t_tx``.
-    range_base : int
-        Index of ``ranges``' first row in the whole log this one is the tail
-        of (0 for a whole log): ``range_base + i`` names range ``i`` across
-        the tails a tracker keeps as heartbeats arrive.
     """
 
     ids: np.ndarray
@@ -161,7 +164,6 @@ class Epochs:
     speed_mps: np.ndarray
     ranges: RangeArrays
     sound_speed_mps: float = 1500.0
-    range_base: int = 0
     _cache: dict = field(default_factory=dict, compare=False, repr=False)
 
     @property
@@ -226,9 +228,8 @@ class Epochs:
         rs = RangeArrays(*(getattr(R, f)[:n_r] for f in _RANGE_FIELDS))
         return Epochs(self.ids, self.period_s, self.boundaries[:n_cycles + 1], self.hb_robot[hb], self.hb_t[hb],
                       np.minimum(self.hb_cycle[hb], n_cycles - 1), self.depth_m[hb], self.heading_deg[hb],
-                      self.speed_mps[hb], RangeArrays(rs.rx, rs.tx, rs.t_rx, rs.t_tx, rs.r,
-                                                      np.minimum(rs.cycle, n_cycles - 1), rs.heartbeat, rs.carrier),
-                      self.sound_speed_mps, self.range_base)
+                      self.speed_mps[hb], replace(rs, cycle=np.minimum(rs.cycle, n_cycles - 1)),
+                      self.sound_speed_mps)
 
     def depth(self, robot: np.ndarray, t: np.ndarray) -> np.ndarray:
         """Depth (m) of robots ``robot`` at times ``t``, linear between its samples.
@@ -425,8 +426,8 @@ def build_epochs(heartbeats: Sequence[Heartbeat], *, period_s: float | None = No
         Robot ids to index the arrays by (sorted here; must include every id
         in the heartbeats): a roster known in advance.  Default: the ids seen.
     range_base : int
-        Index of this log's first range in a longer log it is the tail of
-        (:attr:`Epochs.range_base`).
+        Number of this log's first range in a longer log it is the tail of:
+        the ranges' :attr:`RangeArrays.uid` start there.
 
     Returns
     -------
@@ -521,6 +522,7 @@ def _assemble(hbs, order, ids, index, hb_t, hb_robot, depth, heading, speed, per
     cyc = np.clip(np.floor((trx_a - start) / period_s).astype(np.int64), 0, n_cycles - 1) if len(rr) else \
         np.zeros(0, np.int64)
     ranges = RangeArrays(rx_a, np.array(tx, np.int64), trx_a, trx_a - r_a / sound_speed_mps, r_a, cyc,
-                         np.asarray(order, np.int64)[hbi_a] if hbi_a.size else hbi_a, hbi_a)
+                         np.asarray(order, np.int64)[hbi_a] if hbi_a.size else hbi_a, hbi_a,
+                         int(range_base) + np.arange(len(rr), dtype=np.int64))
     return Epochs(ids, float(period_s), boundaries, hb_robot, hb_t, hb_cycle, depth, heading, speed,
-                  ranges, float(sound_speed_mps), int(range_base))
+                  ranges, float(sound_speed_mps))

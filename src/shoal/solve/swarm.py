@@ -44,11 +44,11 @@ from shoal.geometry import reflect, rigid_align
 from shoal.geometry.rigidity import flip_risk
 from shoal.solve._fit import fit_window, relative_covariance, rotation_std, _normal_matrix
 from shoal.solve._result import CycleEstimate, Solution
-from shoal.solve._speed import (SpeedOptions, SpeedStepper, _placeable, _shift, _Track, _trackable,
+from shoal.solve._speed import (SpeedOptions, SpeedStepper, _placeable, _shift, _Track, _track_of, _trackable,
                                 online_scale_update, place_remaining)
 from shoal.solve.sound_speed import OnlineScale, scale_window
 from shoal.solve._window import make_window, marginal_prior, prior_for
-from shoal.solve.epochs import Epochs, RangeArrays
+from shoal.solve.epochs import Epochs
 
 __all__ = ["Cluster", "MergeCheck", "SwarmOptions", "annotate_flip_risk", "check_merge", "cluster_range_graph",
            "merge_clusters",
@@ -263,8 +263,7 @@ def restrict_epochs(ep: Epochs, robots: np.ndarray) -> Epochs:
     R = ep.ranges
     r = (loc[R.rx] >= 0) & (loc[R.tx] >= 0)
     Rs = R.select(r)
-    Rs = RangeArrays(loc[Rs.rx], loc[Rs.tx], Rs.t_rx, Rs.t_tx, Rs.r, Rs.cycle, Rs.heartbeat,
-                     _kept_index(h, Rs.carrier))
+    Rs = replace(Rs, rx=loc[Rs.rx], tx=loc[Rs.tx], carrier=_kept_index(h, Rs.carrier))
     return Epochs(ep.ids[robots], ep.period_s, ep.boundaries, loc[ep.hb_robot[h]], ep.hb_t[h], ep.hb_cycle[h],
                   ep.depth_m[h], ep.heading_deg[h], ep.speed_mps[h], Rs, ep.sound_speed_mps)
 
@@ -283,7 +282,7 @@ def _window_epochs(ep: Epochs, k0: int, k1: int) -> Epochs:
     R = ep.ranges
     r = (R.cycle >= k0) & (R.cycle <= k1)
     Rs = R.select(r)
-    Rs = RangeArrays(Rs.rx, Rs.tx, Rs.t_rx, Rs.t_tx, Rs.r, Rs.cycle - k0, Rs.heartbeat, _kept_index(h, Rs.carrier))
+    Rs = replace(Rs, cycle=Rs.cycle - k0, carrier=_kept_index(h, Rs.carrier))
     return Epochs(ep.ids, p, ep.boundaries[k0:k1 + 2], ep.hb_robot[h], ep.hb_t[h],
                   np.clip(ep.hb_cycle[h] - k0, 0, k1 - k0), ep.depth_m[h], ep.heading_deg[h], ep.speed_mps[h],
                   Rs, ep.sound_speed_mps)
@@ -736,7 +735,7 @@ def solve_swarm(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions(),
         cands: tuple[np.ndarray, ...] = ()
         if fit is not None:
             status = "unique"
-            track = _Track(fwin, fit)
+            track = _track_of(ep, fwin, fit)
             if opts.online_scale:
                 scale = online_scale_update(ep, origin, fwin, fit, scale, replace(opts, noise=jnoise))
             H = _normal_matrix(fwin, fit)
