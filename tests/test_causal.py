@@ -130,7 +130,7 @@ def test_a_live_cluster_run_solves_the_last_cycle_of_a_cut_where_its_robots_spok
     """The cluster of the first robots of the TDMA schedule: in a log cut at a cycle's end its last
     heartbeat is most of a period before the cut, yet the cycle is one the swarm solves."""
     from shoal.solve import SpeedOptions
-    from shoal.solve.swarm import Cluster, _cluster_solution  # internal building block, no public route: private on purpose
+    from shoal.solve.swarm import Cluster, SwarmStepper  # internal building block, no public route: private on purpose
     hbs = _sim(11, 14, 24.0)
     ep = build_epochs(hbs)
     k = 3
@@ -139,8 +139,9 @@ def test_a_live_cluster_run_solves_the_last_cycle_of_a_cut_where_its_robots_spok
     spoke = np.isin(cut.hb_robot, cl.robots)
     assert cut.boundaries[k + 1] - cut.hb_t[spoke].max() > 0.5 * cut.period_s    # what makes it a case
     opts = SpeedOptions(causal=True)
-    _cluster_solution(cut, cl, 0, k, opts)
-    run = cut._cache[("cluster_run", 0, cl.robots.tobytes(), opts)][0][0]
+    st = SwarmStepper(cut, 0, opts)
+    st._cluster_solution(cl, 0, k)
+    run = st._runs[(int(cut.ids[0]), cut.ids[cl.robots].tobytes())][0][0]
     assert run.next_cycle == k + 1
 
 

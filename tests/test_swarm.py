@@ -224,13 +224,13 @@ def test_sparse_swarm_is_solved_by_merged_constellations(sparse_log):
 def test_a_reflected_cluster_is_refused_and_the_result_stays_right(sparse_log):
     """Issue 5: one cluster is deliberately given a reflected solution; the merge must not take it."""
     from shoal.solve import build_epochs
-    from shoal.solve.swarm import solve_swarm
+    from shoal.solve.swarm import SwarmStepper
     ep = build_epochs(sparse_log.heartbeats)
 
     ahead = []   # (cycle solved, furthest cycle any cluster's Method 1 has reached): never beyond
 
     def mirror_cluster_1(ci, k, X):
-        runs = [r for q, v in ep._cache.items() if isinstance(q, tuple) and q[0] == "cluster_run" for r in v.items()]
+        runs = [r for v in stepper._runs.values() for r in v.items()]
         ahead.append((k, max(k0 + st.next_cycle - 1 for k0, (st, _) in runs)))
         if ci != 1:
             return X
@@ -238,8 +238,11 @@ def test_a_reflected_cluster_is_refused_and_the_result_stays_right(sparse_log):
         return (X - c) * np.array([1.0, -1.0]) + c   # mirror across the north axis
 
     from threadpoolctl import threadpool_limits
+    stepper = SwarmStepper(ep, 0, cluster_hook=mirror_cluster_1)
     with threadpool_limits(limits=1, user_api="blas"):
-        sol = solve_swarm(ep, 0, cluster_hook=mirror_cluster_1)
+        while stepper.step() is not None:
+            pass
+    sol = stepper.solution()
     refused = [c for c in sol.cycles if "not merged: mirror image" in c.message]
     assert refused, [c.message for c in sol.cycles]
     assert ahead and all(reached == k for k, reached in ahead), ahead   # clusters solved cycle by cycle
@@ -401,23 +404,24 @@ def test_a_clusters_run_advances_one_cycle_per_call_and_reads_no_later_data(spar
     from shoal.solve import build_epochs
     from shoal.solve import SpeedOptions
     from shoal.solve._speed import solve_speed  # kernel-equivalence test: private on purpose
-    from shoal.solve.swarm import _cluster_solution, _window_epochs, pair_counts  # kernel-equivalence test: private on purpose
+    from shoal.solve.swarm import SwarmStepper, _window_epochs, pair_counts  # kernel-equivalence test: private on purpose
     ep = build_epochs(sparse_log.heartbeats)
     opts = SpeedOptions()
+    swarm_stepper = SwarmStepper(ep, 0, opts)
     cl = cluster_range_graph(pair_counts(ep, 0, 5), 0, min_count=2, allowed=ep.has_speed())[1]
     sub = restrict_epochs(ep, cl.robots)
     o = int(np.searchsorted(sub.ids, ep.ids[cl.origin]))
     whole = solve_speed(sub, o, opts)
     assert sum(c.status == "unique" for c in whole.cycles) >= 3
-    key = ("cluster_run", int(cl.origin), cl.robots.tobytes(), opts)
+    key = (int(ep.ids[cl.origin]), ep.ids[cl.robots].tobytes())
     K = len(whole.cycles)
     first = next(k for k, c in enumerate(whole.cycles) if c.status == "unique")
     assert first < K - 3
     for c in range(K):
-        got = _cluster_solution(ep, cl, 0, c, opts)
-        stepper = ep._cache[key][0][0]
+        got = swarm_stepper._cluster_solution(cl, 0, c)
+        stepper = swarm_stepper._runs[key][0][0]
         assert stepper.next_cycle == c + 1                      # advanced to cycle c, not beyond
-        assert _cluster_solution(ep, cl, 0, c, opts).keys() == got.keys() and stepper.next_cycle == c + 1
+        assert swarm_stepper._cluster_solution(cl, 0, c).keys() == got.keys() and stepper.next_cycle == c + 1
         assert sorted(got) == [k for k in range(c + 1) if whole.cycles[k].status == "unique"]
         glob = np.searchsorted(ep.ids, sub.ids)
         for k, X in got.items():
@@ -436,22 +440,27 @@ def test_a_clusters_run_advances_one_cycle_per_call_and_reads_no_later_data(spar
             assert np.array_equal(est.sigma, ref.sigma, equal_nan=True)
 
 
-def test_the_clusters_runs_are_not_left_on_the_log(sparse_log):
+def test_the_clusters_runs_are_the_steppers_not_the_logs(sparse_log):
+    """The clusters' Method 1 runs are solver state: held by the stepper, never cached on the log."""
     from threadpoolctl import threadpool_limits
     from shoal.solve import build_epochs
-    from shoal.solve.swarm import solve_swarm
+    from shoal.solve.swarm import SwarmStepper, solve_swarm
     ep = build_epochs(sparse_log.heartbeats)
     seen = []
 
     def count_runs(ci, k, X):
-        seen.append(sum(isinstance(q, tuple) and q[0] == "cluster_run" for q in ep._cache))
+        seen.append(len(st._runs))
         return X
 
+    st = SwarmStepper(ep, 0, cluster_hook=count_runs)
     with threadpool_limits(limits=1, user_api="blas"):
-        a = solve_swarm(ep, 0, cluster_hook=count_runs)
+        while st.step() is not None:
+            pass
+        a = st.solution()
         assert seen and max(seen) >= 2                   # runs of several clusters while solving ...
-        assert not any(isinstance(q, tuple) and q[0] == "cluster_run" for q in ep._cache)   # ... none after
-        b = solve_swarm(ep, 0)                           # and a second solve on the same log is the same
+        assert not any(isinstance(v, dict) and v and isinstance(next(iter(v.values())), tuple)
+                       for v in ep._cache.values())      # ... and none on the log
+        b = solve_swarm(ep, 0)                           # a second solve on the same log is the same
     for x, y in zip(a.cycles, b.cycles):
         assert x.status == y.status and x.message == y.message
         assert np.array_equal(x.positions, y.positions, equal_nan=True)

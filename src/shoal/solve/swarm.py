@@ -450,42 +450,6 @@ def _cluster_log(ep: Epochs, cl: Cluster, k0: int) -> Epochs:
     return restrict_epochs(_window_epochs(ep, k0, ep.n_cycles - 1) if k0 > 0 else ep, cl.robots)
 
 
-def _cluster_solution(ep: Epochs, cl: Cluster, k0: int, k1: int, opts: SpeedOptions) -> dict[int, np.ndarray]:
-    """Method 1 on one cluster from cycle k0 to k1: {cycle: positions (n, 2)} of its committed cycles.
-
-    Resumable: the cluster's :class:`~shoal.solve._speed.SpeedStepper` (kept on
-    ``ep``'s cache per cluster and start cycle) is advanced from the cycle it
-    stopped at to ``k1`` only, so asking for ``k1 + 1`` next costs one cycle of
-    Method 1, as an on-board solver would spend it, instead of a batch of
-    cycles solved ahead of the data.  Cycle ``c`` of the run reads the ranges
-    of its window and the heartbeats up to each robot's next one after the
-    cycle (the dead reckoning interpolates towards it), nothing later
-    (``tests/test_swarm.py`` cuts the log after cycle ``c + 1``: same estimate).
-    A cluster's runs from earlier start cycles are dropped when a later one starts.
-    """
-    key = ("cluster_run", int(cl.origin), cl.robots.tobytes(), opts)
-    runs = ep._cache.setdefault(key, {})
-    if k0 not in runs:
-        for old in [q for q in runs if q < k0]:
-            del runs[old]
-        sub = _cluster_log(ep, cl, k0)
-        stepper = _LiveClusterStepper if opts.causal else SpeedStepper
-        runs[k0] = (stepper(sub, int(np.searchsorted(sub.ids, ep.ids[cl.origin])), opts), {})
-    st, per = runs[k0]
-    glob = np.searchsorted(ep.ids, st.ep.ids)
-    while k0 + st.next_cycle <= k1:
-        c = k0 + st.next_cycle
-        est = st.step()
-        if est is None:
-            break
-        if est.status == "unique":
-            X = np.full((ep.n_robots, 2), np.nan)
-            ok = est.robot_status == "unique"
-            X[glob[ok]] = est.positions[ok]
-            per[c] = X
-    return {c: X for c, X in per.items() if c <= k1}
-
-
 class _LiveClusterStepper(SpeedStepper):
     """A cluster's causal Method 1 run (``opts.causal``): it solves every cycle it is asked for.
 
@@ -501,17 +465,26 @@ class _LiveClusterStepper(SpeedStepper):
         return self.next_cycle >= self.ep.n_cycles
 
 
-def _clusters(ep: Epochs, origin: int, swarm: "SwarmOptions", allowed: np.ndarray) -> list[Cluster]:
-    """The constellations of ``ep``: its range graph over its first ``graph_cycles`` cycles."""
+def _clusters(ep: Epochs, origin: int, swarm: "SwarmOptions", allowed: np.ndarray,
+              counts: np.ndarray | None = None) -> list[Cluster]:
+    """The constellations of ``ep``: its range graph over its first ``graph_cycles`` cycles (or ``counts``)."""
     ncyc = min(ep.n_cycles, swarm.graph_cycles)
-    counts = pair_counts(ep, 0, ncyc - 1)
+    if counts is None:
+        counts = pair_counts(ep, 0, ncyc - 1)
     return cluster_range_graph(counts, origin, min_count=max(1, int(np.ceil(swarm.min_pair_frac * ncyc))),
                                max_cluster=swarm.max_cluster, min_overlap=swarm.min_overlap, allowed=allowed)
 
 
-def solve_swarm(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions(),
-                swarm: SwarmOptions = SwarmOptions(), *, cluster_hook=None) -> Solution:
-    """Method 1 over the whole swarm by merged constellations (see the module docstring).
+class SwarmStepper:
+    """Method 1 over the whole swarm by merged constellations, resumable cycle by cycle.
+
+    Each :meth:`step` solves the next cycle of ``ep`` (see the module
+    docstring): it holds what the merged swarm carries from one cycle to the
+    next (the constellations, each constellation's Method 1 run, the joint
+    track, the last covariance, the running range scale).  :func:`solve_swarm`
+    is this stepper run to the end; :class:`~shoal.solve.tracker.Tracker`
+    steps it as heartbeats arrive (``method="swarm"``), giving each step the
+    log as known then.
 
     Parameters
     ----------
@@ -521,66 +494,158 @@ def solve_swarm(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions(),
     opts : SpeedOptions
         Method 1's options, for each cluster and the joint refinement.
     swarm : SwarmOptions
+    keep_history : bool
+        Keep every cycle's estimate (:meth:`solution`); False keeps the last only.
     cluster_hook : callable, optional
         ``hook(cluster_index, cycle, positions) -> positions``: a test seam to
         tamper with a cluster's committed solution before it is merged.
-
-    Returns
-    -------
-    Solution
-        ``method`` ``"speed"``, ``options["clusters"]`` the clusters' origin ids
-        (with ``opts.causal``, those of the last cycle).
-        Per cycle, ``robot_flip_risk`` and ``robot_reason`` say which robots
-        are not placed uniquely and why.
 
     Notes
     -----
     With ``opts.causal`` every cycle ``k`` reads only ``ep.until(ep.boundaries[k + 1])``,
     so that its estimate equals the last cycle's of the log cut there
     (``tests/test_causal.py``): the clusters come from the range graph of the
-    cycles up to ``k`` (the first ``graph_cycles`` of them; re-clustered when it
+    cycles up to ``k`` (the first ``graph_cycles`` of them, read until cycle
+    ``graph_cycles + 1`` and then kept; re-clustered when it or who moves
     changes, a changed cluster starting a run of its own), each cluster's
     Method 1 run is causal too, and so is the joint window.  Otherwise the
     clusters come from the whole log's first ``graph_cycles`` cycles and every
     cycle reads the heartbeats up to the first one after its end.
     """
-    log = ep                 # the whole log; ``ep`` is what a cycle reads (its causal view with opts.causal)
-    n = log.n_robots
-    has_motion = log.has_speed()
-    jnoise = opts.noise if swarm.joint_common_heading_deg is None else \
-        replace(opts.noise, sigma_common_heading_deg=float(swarm.joint_common_heading_deg))
-    clusters = [] if opts.causal else _clusters(log, origin, swarm, has_motion)
-    graph_key = None         # with opts.causal: what the clusters were last made from
-    ref = 0  # the origin's cluster
-    batch: dict[int, int] = {}   # cycle -> start cycle of the clusters' Method 1 run that serves it
 
-    def pieces(k: int, which) -> list[np.ndarray]:
+    def __init__(self, ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions(),
+                 swarm: SwarmOptions = SwarmOptions(), *, keep_history: bool = True, cluster_hook=None):
+        self.ep, self.origin, self.opts, self.swarm = ep, int(origin), opts, swarm
+        self.cycles: list[CycleEstimate] = []
+        self._keep_history = keep_history
+        self._hook = cluster_hook
+        self._next = 0
+        self._jnoise = opts.noise if swarm.joint_common_heading_deg is None else \
+            replace(opts.noise, sigma_common_heading_deg=float(swarm.joint_common_heading_deg))
+        self._has_motion = ep.has_speed()
+        self._clusters: list[Cluster] = [] if opts.causal else _clusters(ep, self.origin, swarm, self._has_motion)
+        self._graph_key = None       # with opts.causal: what the clusters were last made from
+        self._graph = None           # with opts.causal: (ids, pair counts, ranges, cycles) once the graph is read
+        self._batch: dict[int, int] = {}   # cycle -> start cycle of the clusters' Method 1 run that serves it
+        self._runs: dict = {}        # (cluster origin id, robot ids) -> {start cycle: (stepper, {cycle: positions})}
+        self._track: _Track | None = None
+        n = ep.n_robots
+        self._cov_last = np.full((n, 2, 2), np.nan)   # the last per-robot covariance computed, and its cycle
+        self._cov_cycle = -10 ** 9
+        self._t_last = float(ep.hb_t.max())   # the log's end: a trailing partial cycle is not solved
+        self._scale = OnlineScale()   # the joint window's range scale (opts.online_scale); clusters keep their own
+        self._applied_prev = 1.0
+        self._given = False           # step() is given the log as known now: cluster runs re-read it each cycle
+
+    @property
+    def next_cycle(self) -> int:
+        """The cycle the next :meth:`step` solves."""
+        return self._next
+
+    @property
+    def done(self) -> bool:
+        """Whether every (complete) cycle of the log is solved."""
+        k, log = self._next, self.ep
+        return k >= log.n_cycles or (k > 0 and log.boundaries[k + 1] > self._t_last + 0.5 * log.period_s)
+
+    def reads_from(self, k: int) -> int:
+        """The earliest cycle whose heartbeats cycle ``k`` and later still read (a tracker keeps them)."""
+        first = max(0, k - self.opts.window + 1)
+        if self.opts.causal and self._graph is None:
+            return 0                  # the range graph is read from the first cycles
+        starts = [k0 for runs in self._runs.values() for k0 in runs] + \
+            [k0 for c, k0 in self._batch.items() if c >= k]
+        return max(0, min([first] + [k0 - 1 for k0 in starts]))   # a run's log: one period before its start
+
+    def reindex(self, index: np.ndarray) -> None:
+        """Renumber the robots the carried state refers to: old index ``i`` becomes ``index[i]``."""
+        index = np.asarray(index, np.int64)
+        self.origin = int(index[self.origin])
+        self._clusters = [Cluster(int(index[c.origin]), index[c.robots]) for c in self._clusters]
+        if self._track is not None:
+            tr = self._track
+            self._track = _Track(replace(tr.win, robots=index[tr.win.robots]), tr.fit, tr.rejected)
+        cov = np.full((int(index.max()) + 1, 2, 2), np.nan)
+        cov[index] = self._cov_last
+        self._cov_last = cov
+
+    def solution(self) -> Solution:
+        """The cycles solved so far as a :class:`Solution`."""
+        log = self.ep
+        options = {**asdict(self.opts), "swarm": asdict(self.swarm),
+                   "clusters": [int(log.ids[c.origin]) for c in self._clusters]}
+        return Solution("speed", log.ids.copy(), int(log.ids[self.origin]), log.period_s, tuple(self.cycles),
+                        options=options)
+
+    # ------------------------------------------------------------------ the constellations
+    def _cluster_solution(self, cl: Cluster, k0: int, k1: int) -> dict[int, np.ndarray]:
+        """Method 1 on one cluster from cycle k0 to k1: {cycle: positions (n, 2)} of its committed cycles.
+
+        Resumable: the cluster's :class:`~shoal.solve._speed.SpeedStepper`
+        (kept per cluster and start cycle) is advanced from the cycle it
+        stopped at to ``k1`` only, so asking for ``k1 + 1`` next costs one
+        cycle of Method 1, as an on-board solver would spend it, instead of a
+        batch of cycles solved ahead of the data.  Cycle ``c`` of the run reads
+        the ranges of its window and the heartbeats up to each robot's next one
+        after the cycle (the dead reckoning interpolates towards it), nothing
+        later (``tests/test_swarm.py`` cuts the log after cycle ``c + 1``: same
+        estimate).  A cluster's runs from earlier start cycles are dropped
+        when a later one starts.
+        """
+        log, opts = self.ep, self.opts
+        key = (int(log.ids[cl.origin]), log.ids[cl.robots].tobytes())
+        runs = self._runs.setdefault(key, {})
+        if k0 not in runs:
+            for old in [q for q in runs if q < k0]:
+                del runs[old]
+            sub = _cluster_log(log, cl, k0)
+            stepper = _LiveClusterStepper if opts.causal else SpeedStepper
+            runs[k0] = (stepper(sub, int(np.searchsorted(sub.ids, log.ids[cl.origin])), opts), {})
+        st, per = runs[k0]
+        while k0 + st.next_cycle <= k1:
+            c = k0 + st.next_cycle
+            est = st.step(_cluster_log(log, cl, k0) if self._given else None)
+            if est is None:
+                break
+            if est.status == "unique":
+                ok = est.robot_status == "unique"
+                per[c] = (st.ep.ids[ok], est.positions[ok])
+        out = {}
+        for c, (ids, X) in per.items():
+            if c <= k1:
+                Y = np.full((log.n_robots, 2), np.nan)
+                Y[np.searchsorted(log.ids, ids)] = X
+                out[c] = Y
+        return out
+
+    def _pieces(self, k: int, which) -> list[np.ndarray]:
         """Committed cluster configurations at cycle k (all-NaN where not committed or not asked for)."""
-        if k not in batch:
-            k0 = max(0, k - opts.window + 1) if k >= swarm.init_cycles else 0
-            k1 = min(log.n_cycles - 1, max(k, k0 + swarm.init_cycles - 1))
-            for kk in range(k, k1 + 1):
-                batch.setdefault(kk, k0)
-        k0 = batch[k]
+        swarm, n = self.swarm, self.ep.n_robots
+        if k not in self._batch:
+            k0 = max(0, k - self.opts.window + 1) if k >= swarm.init_cycles else 0
+            for kk in range(k, max(k, k0 + swarm.init_cycles - 1) + 1):
+                self._batch.setdefault(kk, k0)
+        k0 = self._batch[k]
         out = []
-        for ci, cl in enumerate(clusters):
+        for ci, cl in enumerate(self._clusters):
             X = None
             if ci in which:   # advanced to cycle k on the data up to cycle k (one cycle if asked for at k - 1)
-                X = _cluster_solution(log, cl, k0, k, opts).get(k)
+                X = self._cluster_solution(cl, k0, k).get(k)
             if X is None:
                 X = np.full((n, 2), np.nan)
-            elif cluster_hook is not None:
-                X = np.asarray(cluster_hook(ci, k, X.copy()), float)
+            elif self._hook is not None:
+                X = np.asarray(self._hook(ci, k, X.copy()), float)
             out.append(X)
         return out
 
-    def merge_all(k: int, notes: list[str]):
-        pcs = pieces(k, range(len(clusters)))
+    def _merge_all(self, ep: Epochs, k: int, notes: list[str]):
+        clusters, origin = self._clusters, self.origin
+        pcs = self._pieces(k, range(len(clusters)))
         n_comm = sum(bool(np.any(np.isfinite(p))) for p in pcs)
-        if not np.any(np.isfinite(pcs[ref])):
+        if not np.any(np.isfinite(pcs[0])):     # the origin's cluster comes first
             notes.append(f"{len(clusters)} constellations, {n_comm} committed; the origin's is not yet")
             return None
-        merged, _, checks = merge_clusters(pcs, ref, swarm)
+        merged, _, checks = merge_clusters(pcs, 0, self.swarm)
         n_ok = 1 + sum(1 for ch in checks if ch is not None and ch.accepted)
         notes.append(f"{len(clusters)} constellations, {n_comm} committed, {n_ok} merged")
         for ci, ch in enumerate(checks):
@@ -588,27 +653,51 @@ def solve_swarm(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions(),
                 notes.append(f"constellation of robot {int(ep.ids[clusters[ci].origin])} not merged: {ch.reason}")
         return merged - merged[origin]
 
-    cycles = []
-    track: _Track | None = None
-    cov_last = np.full((n, 2, 2), np.nan)   # the last per-robot covariance computed, and its cycle
-    cov_cycle = -10 ** 9
-    t_last = float(log.hb_t.max())   # the log's end: a trailing partial cycle is not solved
-    scale = OnlineScale()    # the joint window's on-board range scale (opts.online_scale); clusters keep their own
-    applied_prev = 1.0
-    for k in range(log.n_cycles):
-        if k > 0 and log.boundaries[k + 1] > t_last + 0.5 * log.period_s:
-            break
+    def _regraph(self, ep: Epochs, k: int, has_motion: np.ndarray) -> None:
+        """With ``opts.causal``: the clusters of the range graph known at cycle ``k`` (made again if it changed)."""
+        swarm = self.swarm
+        ncyc = min(ep.n_cycles, swarm.graph_cycles)
+        if self._graph is None:
+            counts, n_r = pair_counts(ep, 0, ncyc - 1), int(np.count_nonzero(ep.ranges.cycle < ncyc))
+            if k >= swarm.graph_cycles + 1:   # every heartbeat carrying a range of the graph's cycles is in
+                self._graph = (ep.ids.copy(), counts, n_r, ncyc)
+        else:
+            gids, C, n_r, ncyc = self._graph
+            loc = np.searchsorted(ep.ids, gids)
+            counts = np.zeros((ep.n_robots, ep.n_robots), np.int64)
+            counts[np.ix_(loc, loc)] = C
+        # the graph's cycles, its ranges (a prefix of the log's: their number says which) and who moves
+        key = (ncyc, n_r, ep.ids.tobytes(), has_motion.tobytes())
+        if key != self._graph_key:
+            self._clusters, self._graph_key = _clusters(ep, self.origin, swarm, has_motion, counts), key
+
+    # ------------------------------------------------------------------ one cycle
+    def step(self, ep: Epochs | None = None) -> CycleEstimate | None:
+        """Solve the next cycle; its estimate, or None when the log has no further complete cycle.
+
+        ``ep``: the log as known now, replacing :attr:`ep` (a tracker's tail of
+        the log, on the same cycle grid and ids, holding the next cycle).
+        """
+        if ep is not None:
+            self.ep, self._given = ep, True
+        elif self.done:
+            return None
+        log, opts, swarm, origin, k = self.ep, self.opts, self.swarm, self.origin, self._next
+        n = log.n_robots
+        ep, has_motion = log, self._has_motion
         if opts.causal:      # every read of this cycle from its causal view
             ep = log.until(log.boundaries[k + 1])
             has_motion = ep.has_speed()
-            ncyc = min(ep.n_cycles, swarm.graph_cycles)
-            # the graph's cycles, its ranges (a prefix of the log's: their number says which) and who moves
-            key = (ncyc, int(np.count_nonzero(ep.ranges.cycle < ncyc)), has_motion.tobytes())
-            if key != graph_key:
-                clusters, graph_key = _clusters(ep, origin, swarm, has_motion), key
-        applied = scale.applied if opts.online_scale else 1.0
-        ratio = applied / applied_prev   # the track (prior, warm start) is at the previous cycle's scale
-        applied_prev = applied
+            self._regraph(ep, k, has_motion)
+        clusters, track = self._clusters, self._track
+        if self._cov_last.shape[0] < n:   # the roster grew
+            cov = np.full((n, 2, 2), np.nan)
+            cov[:self._cov_last.shape[0]] = self._cov_last
+            self._cov_last = cov
+        applied = self._scale.applied if opts.online_scale else 1.0
+        ratio = applied / self._applied_prev   # the track (prior, warm start) is at the previous cycle's scale
+        self._applied_prev = applied
+        jnoise = self._jnoise
 
         def mkwin(robots, k0, k):        # the joint window: ranges at the running scale
             return scale_window(make_window(ep, robots, origin, k0, k, noise=jnoise), applied)
@@ -635,7 +724,7 @@ def solve_swarm(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions(),
             join: dict[int, np.ndarray] = {}
             if wanted.any():
                 which = [ci for ci, cl in enumerate(clusters) if wanted[cl.robots].any()]
-                for ci, Y in zip(range(len(clusters)), pieces(k, which)):
+                for ci, Y in zip(range(len(clusters)), self._pieces(k, which)):
                     if ci not in which or not np.any(np.isfinite(Y)):
                         continue
                     chk = check_merge(Y, end, swarm)
@@ -688,7 +777,7 @@ def solve_swarm(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions(),
                 track = None
         # 2. merge the committed constellations and refine the whole swarm jointly
         if fit is None:
-            merged = merge_all(k, notes)
+            merged = self._merge_all(ep, k, notes)
         if fit is None and merged is not None:
             placed = np.flatnonzero(np.all(np.isfinite(merged), axis=1))
             robots = np.array([origin] + [int(j) for j in placed if j != origin], np.int64)
@@ -737,24 +826,24 @@ def solve_swarm(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions(),
             status = "unique"
             track = _track_of(ep, fwin, fit)
             if opts.online_scale:
-                scale = online_scale_update(ep, origin, fwin, fit, scale, replace(opts, noise=jnoise))
+                self._scale = online_scale_update(ep, origin, fwin, fit, self._scale, replace(opts, noise=jnoise))
             H = _normal_matrix(fwin, fit)
             if not np.isfinite(rot_std):
                 rot_std = rotation_std(fwin, fit, H)
             q = fit.P[:, -1] - fit.P[fwin.origin, -1]
             positions[fwin.robots] = q
             every = swarm.covariance_every or (1 if fwin.n_x < swarm.covariance_full_unknowns else 5)
-            have = np.all(np.isfinite(cov_last[fwin.robots].reshape(fwin.n, 4)), axis=1)
+            have = np.all(np.isfinite(self._cov_last[fwin.robots].reshape(fwin.n, 4)), axis=1)
             have[fwin.origin] = True
-            if k - cov_cycle < every and have.all():
-                cv = cov_last[fwin.robots]
+            if k - self._cov_cycle < every and have.all():
+                cv = self._cov_last[fwin.robots]
                 cv[fwin.origin] = 0.0
-                notes.append(f"covariance from cycle {cov_cycle}")
+                notes.append(f"covariance from cycle {self._cov_cycle}")
             else:
                 cv = relative_covariance(fwin, fit, H)
-                cov_last[:] = np.nan
-                cov_last[fwin.robots] = cv
-                cov_cycle = k
+                self._cov_last[:] = np.nan
+                self._cov_last[fwin.robots] = cv
+                self._cov_cycle = k
             cov[fwin.robots] = cv
             sigma[fwin.robots] = np.sqrt(np.stack([cv[:, 0, 0], cv[:, 1, 1]], axis=1))
             fr = flip_risk(q, np.stack([fwin.a[fit.keep], fwin.b[fit.keep]], axis=1), d_min_m=swarm.flip_d_min_m)
@@ -779,7 +868,7 @@ def solve_swarm(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions(),
             if not reason[g]:
                 reason[g] = "not placed: no committed constellation places it" if has_motion[g] else \
                     "no speed log"
-        cycles.append(CycleEstimate(
+        est = CycleEstimate(
             cycle=k, t=float(t_end), status=status, message="; ".join(notes), positions=positions,
             robot_status=robot_status, depth=depth, sigma=sigma, covariance=cov, candidates=cands,
             n_candidates=len(cands), cost=float(fit.chi2) if fit is not None else float("nan"),
@@ -787,12 +876,45 @@ def solve_swarm(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions(),
             n_rejected=int(fit.n_rejected) if fit is not None else 0,
             rotation_std_deg=float(np.rad2deg(rot_std)), solve_time_s=time.perf_counter() - t_start,
             robot_flip_risk=risk, robot_reason=tuple(reason),
-            range_scale=scale.report(applied) if opts.online_scale else ()))
-    for q in [q for q in log._cache if isinstance(q, tuple) and q and q[0] == "cluster_run"]:
-        del log._cache[q]   # the clusters' Method 1 runs (_cluster_solution): solver state, not the log's
-    options = {**asdict(opts), "swarm": asdict(swarm),
-               "clusters": [int(log.ids[c.origin]) for c in clusters]}
-    return Solution("speed", log.ids.copy(), int(log.ids[origin]), log.period_s, tuple(cycles), options=options)
+            range_scale=self._scale.report(applied) if opts.online_scale else ())
+        self._track = track
+        if not self._keep_history:
+            self.cycles.clear()
+        self.cycles.append(est)
+        self._next = k + 1
+        for c in [c for c in self._batch if c < k]:
+            del self._batch[c]
+        return est
+
+
+def solve_swarm(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions(),
+                swarm: SwarmOptions = SwarmOptions(), *, cluster_hook=None) -> Solution:
+    """Method 1 over the whole swarm by merged constellations (see the module docstring and :class:`SwarmStepper`).
+
+    Parameters
+    ----------
+    ep : Epochs
+    origin : int
+        Index of the swarm's origin robot (positions are relative to it).
+    opts : SpeedOptions
+        Method 1's options, for each cluster and the joint refinement.
+    swarm : SwarmOptions
+    cluster_hook : callable, optional
+        ``hook(cluster_index, cycle, positions) -> positions``: a test seam to
+        tamper with a cluster's committed solution before it is merged.
+
+    Returns
+    -------
+    Solution
+        ``method`` ``"speed"``, ``options["clusters"]`` the clusters' origin ids
+        (with ``opts.causal``, those of the last cycle).
+        Per cycle, ``robot_flip_risk`` and ``robot_reason`` say which robots
+        are not placed uniquely and why.
+    """
+    st = SwarmStepper(ep, origin, opts, swarm, cluster_hook=cluster_hook)
+    while st.step() is not None:
+        pass
+    return st.solution()
 
 
 def _recently_ranged(ep: Epochs, k: int) -> np.ndarray:
