@@ -30,7 +30,9 @@ def _same(a, b, ids_a, ids_b):
     """Estimates ``a`` (rows ``ids_a``) and ``b`` (rows ``ids_b``) agree on the robots both have."""
     assert a.cycle == b.cycle and a.status == b.status and a.n_candidates == b.n_candidates, (a.cycle, a.status,
                                                                                              b.status)
+    assert a.message == b.message
     ia, ib = np.searchsorted(ids_a, ids_b), np.arange(len(ids_b))
+    assert a.robot_status[ia].tolist() == b.robot_status[ib].tolist()
     for f in ("positions", "sigma"):
         x, y = getattr(a, f)[ia], getattr(b, f)[ib]
         np.testing.assert_array_equal(np.isfinite(x), np.isfinite(y))
@@ -192,7 +194,6 @@ def test_method_2_tracker_equals_the_causal_solve_cycle_by_cycle(heading_mission
     assert any(c.status != "unresolved" for c in out)     # the comparison covers solved cycles
     for a, b in zip(sol.cycles, out):
         _same(a, b, sol.ids, tr.ids)
-        assert a.message == b.message
 
 
 def test_method_2_checkpoint_and_restore_resume_exactly(heading_mission):
@@ -222,3 +223,38 @@ def test_method_2_options_are_its_own():
     with pytest.raises(TypeError, match="unexpected option.*'online_scale'.*method 'heading'"):
         shoal.Tracker("heading", online_scale=True)
     assert shoal.Tracker("heading", n_rotations=8).options.n_rotations == 8
+
+
+# ---------------------------------------------------------------------------------------- merged swarm
+
+SPARSE = dict(swarm={"n_robots": 14, "cluster_radius_m": 35.0, "min_separation_m": 5.0},
+              motion={"swarm_radius_m": 35.0, "wander_dps": 4.0}, acoustics={"max_range_m": 30.0})
+
+
+@pytest.fixture(scope="module")
+def swarm_mission():
+    hbs = list(shoal.simulate(shoal.default_scenario().with_updates(duration_s=72.0, **SPARSE), rng=11).heartbeats)
+    ep = build_epochs(hbs)
+    sol = shoal.solve(ep, method="speed", estimate="live", clusters="on")
+    return hbs, ep, sol
+
+
+def test_merged_swarm_tracker_equals_the_causal_solve_and_restores_exactly(swarm_mission):
+    hbs, ep, sol = swarm_mission
+    kw = dict(origin=int(ep.ids[0]), period_s=ep.period_s, start_s=ep.start_s)
+    assert any("merged" in c.message for c in sol.cycles)         # the merged path, not one constellation
+    assert sum(c.status == "unique" for c in sol.cycles) >= 3
+    tr = shoal.Tracker("swarm", **kw)
+    out, held, stop = [], [], 2 * len(hbs) // 3
+    for hb in hbs[:stop]:
+        out += tr.push(hb)
+        held.append(tr.stats.buffered)
+    tr = shoal.Tracker.restore(tr.checkpoint())
+    for hb in hbs[stop:]:
+        out += tr.push(hb)
+        held.append(tr.stats.buffered)
+    out += tr.finish()
+    assert len(out) == len(sol.cycles)
+    for a, b in zip(sol.cycles, out):
+        _same(a, b, sol.ids, tr.ids)
+    assert max(held[len(held) // 2:]) < 0.6 * len(hbs)           # the buffer is trimmed as it goes

@@ -553,8 +553,7 @@ class SwarmStepper:
         first = max(0, k - self.opts.window + 1)
         if self.opts.causal and self._graph is None:
             return 0                  # the range graph is read from the first cycles
-        starts = [k0 for runs in self._runs.values() for k0 in runs] + \
-            [k0 for c, k0 in self._batch.items() if c >= k]
+        starts = [k0 for runs in self._runs.values() for k0 in runs] + list(self._batch.values())
         return max(0, min([first] + [k0 - 1 for k0 in starts]))   # a run's log: one period before its start
 
     def reindex(self, index: np.ndarray) -> None:
@@ -882,8 +881,15 @@ class SwarmStepper:
             self.cycles.clear()
         self.cycles.append(est)
         self._next = k + 1
-        for c in [c for c in self._batch if c < k]:
+        for c in [c for c in self._batch if c <= k]:
             del self._batch[c]
+        serving = set(self._batch.values())   # the runs no later cycle is served by are dropped
+        for key in list(self._runs):
+            runs = self._runs[key]
+            for k0 in [q for q in runs if q not in serving]:
+                del runs[k0]
+            if not runs:
+                del self._runs[key]
         return est
 
 

@@ -15,13 +15,14 @@ the last cycle of solving the log cut just after it
 (``tests/test_tracker.py``).
 
 Methods: ``"speed"`` (Method 1, one constellation with the rest
-multilaterated) and ``"heading"`` (Method 2, compass without speed logs): each
-is a *stepper* (:class:`~shoal.solve._speed.SpeedStepper`,
-:class:`~shoal.solve._heading.HeadingStepper`) that solves the next cycle from
-the log as known now, and the tracker drives either through the same
-buffering, grid, roster and checkpoints.  The merged multi-constellation swarm
-solves a finished log (``shoal.solve(..., clusters="on")``) and is not yet
-available heartbeat by heartbeat.
+multilaterated), ``"heading"`` (Method 2, compass without speed logs) and
+``"swarm"`` (Method 1 over several constellations merged, for a swarm wider
+than the acoustic range).  Each is a *stepper*
+(:class:`~shoal.solve._speed.SpeedStepper`,
+:class:`~shoal.solve._heading.HeadingStepper`,
+:class:`~shoal.solve.swarm.SwarmStepper`) that solves the next cycle from the
+log as known now, and the tracker drives every one through the same
+buffering, grid, roster and checkpoints.
 """
 
 from __future__ import annotations
@@ -37,13 +38,15 @@ from shoal.solve._heading import HeadingOptions, HeadingStepper
 from shoal.solve._result import CycleEstimate
 from shoal.solve._speed import SpeedOptions, SpeedStepper
 from shoal.solve.epochs import build_epochs, infer_cycle_period
+from shoal.solve.swarm import SwarmStepper, flip_risk_cycle
 
 __all__ = ["Tracker", "TrackerStats"]
 
 _FORMAT = b"shoal-tracker-1\n"
 # method -> (its options, its stepper): the stepper solves the next cycle of the log it is given
 _STEPPERS: dict[str, tuple[type, type]] = {"speed": (SpeedOptions, SpeedStepper),
-                                           "heading": (HeadingOptions, HeadingStepper)}
+                                           "heading": (HeadingOptions, HeadingStepper),
+                                           "swarm": (SpeedOptions, SwarmStepper)}
 
 
 @dataclass(frozen=True)
@@ -74,10 +77,11 @@ class Tracker:
 
     Parameters
     ----------
-    method : {"speed", "heading"}
+    method : {"speed", "heading", "swarm"}
         ``"speed"``: Method 1 (paper section 8), speed logs and compass.
         ``"heading"``: Method 2 (paper section 9), compass only; each robot's
-        speed is estimated.
+        speed is estimated.  ``"swarm"``: Method 1 by constellations merged
+        into one (paper section 10), as ``shoal.solve(..., clusters="on")``.
     origin : int, optional
         Id of the origin robot; default the smallest id heard before the first
         cycle is solved.
@@ -124,7 +128,7 @@ class Tracker:
                  sound_speed_mps: float = 1500.0, blas_threads: int | None = 1, **options: Any):
         if method not in _STEPPERS:
             raise ValueError(f"The 'method' parameter of Tracker must be one of {', '.join(map(repr, _STEPPERS))}. "
-                             f"Got {method!r} instead. (The merged swarm solves finished logs: shoal.solve.)")
+                             f"Got {method!r} instead.")
         if period_s is not None and not (isinstance(period_s, (int, float)) and period_s > 0):
             raise ValueError(f"The 'period_s' parameter of Tracker must be a number > 0. Got {period_s!r} instead.")
         opt_cls, self._stepper_cls = _STEPPERS[method]
@@ -144,7 +148,7 @@ class Tracker:
         self._fixed_roster = ids is not None
         self._buf: list[Heartbeat] = []      # emission order
         self._dropped_ranges = 0             # ranges of heartbeats no longer buffered (range_base of the tail)
-        self._stepper: SpeedStepper | HeadingStepper | None = None
+        self._stepper: SpeedStepper | HeadingStepper | SwarmStepper | None = None
         self._last: CycleEstimate | None = None
         self._n_hb = 0
         self._n_late = 0
@@ -334,6 +338,10 @@ class Tracker:
 
         with _blas_limit(self.blas_threads):
             est = self._stepper.step(ep)
+        # the robots not braced by the ranges of the window, as shoal.solve marks them (the merged swarm
+        # marks its own)
+        est = flip_risk_cycle(est, ep.until(ep.boundaries[k + 1]), ep.index_of(self._origin_id),
+                              window=self.options.window)
         self._last = est
         self._trim(self.next_cycle)
         return est
@@ -341,11 +349,14 @@ class Tracker:
     def _trim(self, k_next: int) -> None:
         """Drop what cycle ``k_next`` and later no longer read (bounded memory).
 
-        Kept: every heartbeat from the start of ``k_next``'s window on, and each
-        robot's last two before it with their ranges stripped (the speed,
-        heading and depth samples its dead reckoning interpolates from).
+        Kept: every heartbeat from the first cycle the stepper still reads
+        (the start of ``k_next``'s window; for the merged swarm, the start of
+        its constellations' runs too) on, and each robot's last two before it
+        with their ranges stripped (the speed, heading and depth samples its
+        dead reckoning interpolates from).
         """
-        k0 = max(0, k_next - self.options.window + 1)   # every window a method opens starts at or after it
+        reads = getattr(self._stepper, "reads_from", None)
+        k0 = reads(k_next) if reads is not None else max(0, k_next - self.options.window + 1)
         t0 = self._boundary(k0)
         cut = 0
         while cut < len(self._buf) and self._buf[cut].t < t0:
