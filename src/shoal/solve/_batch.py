@@ -33,13 +33,12 @@ Array layout: a batch of ``K`` parameter vectors is stored as columns,
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
 
 import numpy as np
 import scipy.sparse as sp
 from scipy.stats import chi2 as _chi2
 
-from shoal.solve._fit import Fit, FitOptions, _verdict
+from shoal.solve._acceptance import Fit, FitOptions, chi2_limit, verdict
 from shoal.solve._kernels import HAVE_NUMBA
 from shoal.solve._lsq import huber_weights
 from shoal.solve._window import Window
@@ -412,7 +411,7 @@ def fit_batch(win: Window, X0: np.ndarray, opts: FitOptions = FitOptions(), *, m
     c2 = np.sum(np.where(mfull, E * E, 0.0), axis=0)
     dof = mfull.sum(axis=0) - win.n_x
     lim = _chi2.ppf(1 - opts.chi2_alpha, np.maximum(dof, 1))
-    return [_verdict(win, X[:, j].copy(), float(c2[j]), int(dof[j]), float(lim[j]), keep[:, j].copy(), int(nfev[j]),
+    return [verdict(win, X[:, j].copy(), float(c2[j]), int(dof[j]), float(lim[j]), keep[:, j].copy(), int(nfev[j]),
                      bool(conv[j]), opts) for j in range(K)]
 
 
@@ -874,15 +873,9 @@ def fit_compiled(win: Window, X0: np.ndarray, opts: FitOptions = FitOptions(), *
     for j in range(K):
         c = float(np.sum(E[j, :R][keep[j]] ** 2) + np.sum(E[j, R:] ** 2))
         dj = int(keep[j].sum() + n_other - win.n_x)
-        lj = _chi2_limit(float(opts.chi2_alpha), max(dj, 1))
-        out.append(_verdict(win, Xt[j].copy(), c, dj, lj, keep[j].copy(), int(nfev[j]), bool(conv[j]), opts))
+        lj = chi2_limit(float(opts.chi2_alpha), max(dj, 1))
+        out.append(verdict(win, Xt[j].copy(), c, dj, lj, keep[j].copy(), int(nfev[j]), bool(conv[j]), opts))
     return out
-
-
-@lru_cache(maxsize=4096)
-def _chi2_limit(alpha: float, dof: int) -> float:
-    """Chi-square acceptance limit at significance ``alpha`` (scipy's ppf costs ~0.1 ms a call)."""
-    return float(_chi2.ppf(1 - alpha, dof))
 
 
 if HAVE_NUMBA:  # pragma: no cover - exercised when numba is installed

@@ -6,63 +6,16 @@ problems (``residuals``, ``jacobian``, ``pack``/``unpack``, ``range_mask``).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
-from scipy.stats import chi2 as _chi2
 
+from shoal.solve._acceptance import Fit, FitOptions, chi2_limit, verdict
 from shoal.solve._kernels import mirror_lower
 from shoal.solve._lsq import levenberg_marquardt, marginal_inverse
 
 __all__ = ["Fit", "FitOptions", "band_inverse", "fit_window", "node_relative_covariances", "relative_covariance",
            "rotation_std"]
-
-
-@dataclass(frozen=True)
-class FitOptions:
-    """How a window is refined and accepted.
-
-    Attributes
-    ----------
-    huber_k : float
-        Huber threshold in sigmas (robust loss during refinement).
-    reject_sigma : float
-        A range whose normalised residual exceeds this after refinement is
-        flagged as an outlier and excluded (then the window is refitted).
-    max_reject_frac : float
-        A candidate needing more than this fraction of its ranges rejected fails.
-    chi2_alpha : float
-        Significance of the chi-square acceptance test: a correct candidate
-        is rejected with this probability when the sigmas are right.
-    max_iter : int
-        Iterations per refinement.
-    """
-
-    huber_k: float = 2.5
-    reject_sigma: float = 4.0
-    max_reject_frac: float = 0.1
-    chi2_alpha: float = 1e-3
-    max_iter: int = 40
-
-
-@dataclass(frozen=True)
-class Fit:
-    """One converged solution of a window problem."""
-
-    x: np.ndarray
-    P: np.ndarray          # (n, n_nodes, 2) node positions (origin at node 0 is (0, 0))
-    delta: np.ndarray      # (n_intervals,) common heading offsets, rad
-    chi2: float            # sum of squared normalised residuals of the kept residuals
-    dof: int
-    chi2_limit: float
-    keep: np.ndarray       # (n_ranges,) ranges kept
-    n_rejected: int
-    nfev: int
-    converged: bool
-    passed: bool
-    message: str
 
 
 def fit_window(win, x0: np.ndarray, opts: FitOptions = FitOptions(), *, max_iter: int | None = None,
@@ -103,24 +56,8 @@ def fit_window(win, x0: np.ndarray, opts: FitOptions = FitOptions(), *, max_iter
     m = win.range_mask(keep)
     c2 = float(np.sum(e[m] ** 2))
     dof = int(m.sum() - win.n_x)
-    lim = float(_chi2.ppf(1 - opts.chi2_alpha, max(dof, 1)))
-    return _verdict(win, x, c2, dof, lim, keep, nfev, res.converged, opts)
-
-
-def _verdict(win, x: np.ndarray, chi2: float, dof: int, limit: float, keep: np.ndarray, nfev: int,
-             converged: bool, opts: FitOptions) -> Fit:
-    """The :class:`Fit` of one converged start: the chi-square test (``chi2`` of the kept residuals against
-    ``limit``, ``dof`` > 0) and at most ``opts.max_reject_frac`` of the ranges rejected (``keep`` False),
-    with the reason when it fails -- the acceptance of
-    :func:`fit_window` and of the batched fits (``_batch``)."""
-    R = win.n_ranges
-    nr = int(R - keep.sum())
-    passed = bool(dof > 0 and chi2 <= limit and nr <= opts.max_reject_frac * max(R, 1))
-    why = "ok" if passed else (
-        f"chi-square {chi2:.1f} > {limit:.1f} (dof {dof})" if chi2 > limit else
-        f"{nr} of {R} ranges rejected" if nr > opts.max_reject_frac * R else f"dof {dof}")
-    P, delta = win.unpack(x)
-    return Fit(x, P, delta, chi2, dof, limit, keep, nr, nfev, converged, passed, why)
+    lim = chi2_limit(opts.chi2_alpha, max(dof, 1))
+    return verdict(win, x, c2, dof, lim, keep, nfev, res.converged, opts)
 
 
 def _compiled(win) -> bool:
