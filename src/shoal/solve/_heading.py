@@ -46,7 +46,7 @@ from __future__ import annotations
 
 import numbers
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import scipy.linalg as sla
@@ -59,6 +59,7 @@ from shoal.solve._result import CycleEstimate, Solution
 from shoal.solve._speed import _pair_ranges, _placeable, choose_constellation
 from shoal.solve._window import _prior_root_eigh
 from shoal.solve.epochs import Epochs
+from shoal.solve.stepper import Stepper
 
 __all__ = ["AutoOptions", "HeadingCycleEstimate", "HeadingOptions", "HeadingWindow", "cluster_configurations",
            "make_heading_window", "multistart", "solve_heading", "window_from_arrays"]
@@ -1732,7 +1733,7 @@ def _follow(ep: Epochs, origin: int, k: int, prov, win: HeadingWindow, fit: Fit,
     return None, g.nfev
 
 
-class HeadingStepper:
+class HeadingStepper(Stepper):
     """Method 2 resumable cycle by cycle: each :meth:`step` solves the next cycle of ``ep``.
 
     It holds what Method 2 carries from one cycle to the next (the committed
@@ -1754,28 +1755,15 @@ class HeadingStepper:
         Keep every cycle's estimate (:meth:`solution`); False keeps the last only.
     """
 
+    method = "heading"
+
     def __init__(self, ep: Epochs, origin: int, opts: HeadingOptions = HeadingOptions(), *,
                  keep_history: bool = True):
-        self.ep, self.origin, self.opts = ep, int(origin), opts
-        self.cycles: list = []
-        self._keep_history = keep_history
-        self._next = 0
+        super().__init__(ep, origin, opts, keep_history=keep_history)
         self._track = None            # (win, fit) of the committed whole swarm
         self._prev = None             # previous cycle's candidates: list of (robots, rel at end, t_end, tol)
         self._prov = None             # (win, fit) of a lone candidate followed, not committed
         self._has_heading = _heard(ep)
-        self._t_last = float(ep.hb_t.max())   # the log's end: a trailing partial cycle is not solved
-
-    @property
-    def next_cycle(self) -> int:
-        """The cycle the next :meth:`step` solves."""
-        return self._next
-
-    @property
-    def done(self) -> bool:
-        """Whether every (complete) cycle of the log is solved."""
-        k, log = self._next, self.ep
-        return k >= log.n_cycles or (k > 0 and log.boundaries[k + 1] > self._t_last + 0.5 * log.period_s)
 
     def reindex(self, index: np.ndarray) -> None:
         """Renumber the robots the carried state refers to: old index ``i`` becomes ``index[i]``."""
@@ -1788,26 +1776,11 @@ class HeadingStepper:
         if self._prev is not None:
             self._prev = [(index[rb], q, t, tol) for rb, q, t, tol in self._prev]
 
-    def solution(self) -> Solution:
-        """The cycles solved so far as a :class:`Solution`."""
-        log = self.ep
-        return Solution("heading", log.ids.copy(), int(log.ids[self.origin]), log.period_s, tuple(self.cycles),
-                        options=asdict(self.opts))
-
-    def step(self, ep: Epochs | None = None):
-        """Solve the next cycle; its estimate, or None when the log has no further complete cycle.
-
-        ``ep``: the log as known now, replacing :attr:`ep` (a tracker's tail of
-        the log, on the same cycle grid and ids, holding the next cycle).
-        """
-        if ep is not None:
-            self.ep = ep
-        elif self.done:
-            return None
-        log, opts, origin, k = self.ep, self.opts, self.origin, self._next
+    def _solve(self, k: int):
+        log, opts, origin = self.ep, self.opts, self.origin
         n = log.n_robots
         track, prev, prov = self._track, self._prev, self._prov
-        ep, has_heading = log, (self._has_heading if ep is None else _heard(log))
+        ep, has_heading = log, (_heard(log) if self._given else self._has_heading)
         if opts.causal:               # every read of this cycle from its causal view
             ep = log.until(log.boundaries[k + 1])
             has_heading = _heard(ep)
@@ -1959,10 +1932,6 @@ class HeadingStepper:
             n_rejected=int(best_fit.n_rejected) if best_fit else 0, rotation_std_deg=float(np.rad2deg(rot)),
             solve_time_s=time.perf_counter() - t0, speed_mps=speed)
         self._track, self._prev, self._prov = track, prev, prov
-        if not self._keep_history:
-            self.cycles.clear()
-        self.cycles.append(est)
-        self._next += 1
         return est
 
 

@@ -30,7 +30,7 @@ measurement time) and the known displacements (speed along heading)?
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -40,6 +40,7 @@ from shoal.solve._fit import Fit, FitOptions, fit_window, relative_covariance, r
 from shoal.solve._result import CycleEstimate, Solution
 from shoal.solve._window import SensorNoise, Window, _cycle_rows, make_window, marginal_prior, prior_for
 from shoal.solve.epochs import extrapolation_covariance_m2
+from shoal.solve.stepper import Stepper
 from shoal.solve._window import make_window as _make_window
 from shoal.solve.epochs import Epochs
 from shoal.solve.sound_speed import OnlineScale, block_scale_step, pool_online_scale, scale_window
@@ -538,7 +539,7 @@ def _positions_at_end(ep: Epochs, win: Window, fit: Fit) -> np.ndarray:
     return out
 
 
-class SpeedStepper:
+class SpeedStepper(Stepper):
     """Method 1 resumable cycle by cycle: each :meth:`step` solves the next cycle of ``ep``.
 
     It holds what Method 1 carries from one cycle to the next (the committed
@@ -563,48 +564,21 @@ class SpeedStepper:
     opts : SpeedOptions
     """
 
+    method = "speed"
+
     def __init__(self, ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions(), *,
                  keep_history: bool = True):
-        self.ep, self.origin, self.opts = ep, int(origin), opts
-        self.cycles: list[CycleEstimate] = []       # estimates of the cycles solved so far (the last only
-        self._keep_history = keep_history           # without keep_history: a tracker's bounded memory)
-        self._next = 0
+        super().__init__(ep, origin, opts, keep_history=keep_history)
         self._track: _Track | None = None
         self._prov: _Track | None = None   # a lone candidate followed, not committed, while its rotation is uncertain
         self._prev_cands: list | None = None   # previous cycle's candidates at its end node (rel)
         self._prev_free = True                 # previous cycle had a free rotation / nothing
         self._has_motion = ep.has_speed()
-        self._t_last = float(ep.hb_t.max())
-        self._done = False
         self.scale = OnlineScale()             # the on-board range scale (opts.online_scale)
         self._applied_prev = 1.0
 
-    @property
-    def next_cycle(self) -> int:
-        """The cycle the next :meth:`step` solves."""
-        return self._next
-
-    @property
-    def done(self) -> bool:
-        """Whether every (complete) cycle of the log is solved."""
-        k = self.next_cycle
-        if not self._done and (k >= self.ep.n_cycles or
-                               (k > 0 and self.ep.boundaries[k + 1] > self._t_last + 0.5 * self.ep.period_s)):
-            self._done = True   # the end of the log, or a trailing partial cycle: the log ends before it does
-        return self._done
-
-    def step(self, ep: Epochs | None = None) -> CycleEstimate | None:
-        """Solve the next cycle; its estimate, or None when the log has no further complete cycle.
-
-        ``ep``: the log as known now, replacing :attr:`ep` (a tracker's tail of
-        the log, on the same cycle grid and ids, holding the next cycle): that
-        cycle is solved whatever the log's end.
-        """
-        if ep is not None:
-            self.ep = ep
-        elif self.done:
-            return None
-        origin, opts, k = self.origin, self.opts, self.next_cycle
+    def _solve(self, k: int) -> CycleEstimate:
+        origin, opts = self.origin, self.opts
         ep = self.ep.until(self.ep.boundaries[k + 1]) if opts.causal else self.ep
         n = ep.n_robots
         applied = self.scale.applied if opts.online_scale else 1.0
@@ -810,10 +784,6 @@ class SpeedStepper:
                 self.scale = online_scale_update(ep, origin, best_win, best_fit, self.scale, opts)
             est = replace(est, range_scale=self.scale.report(applied))
         self._track, self._prov, self._prev_cands, self._prev_free = track, prov, prev_cands, prev_free
-        if not self._keep_history:
-            self.cycles.clear()
-        self.cycles.append(est)
-        self._next += 1
         return est
 
     def reindex(self, index: np.ndarray) -> None:
@@ -830,12 +800,6 @@ class SpeedStepper:
                 setattr(self, name, _Track(replace(tr.win, robots=index[tr.win.robots]), tr.fit, tr.rejected))
         if self._prev_cands is not None:
             self._prev_cands = [(index[rb], rel) for rb, rel in self._prev_cands]
-
-    def solution(self) -> Solution:
-        """The cycles solved so far as a :class:`Solution`."""
-        ep = self.ep
-        return Solution("speed", ep.ids.copy(), int(ep.ids[self.origin]), ep.period_s, tuple(self.cycles),
-                        options=asdict(self.opts))
 
 
 def extrapolation_inflation(ep: Epochs, robots: np.ndarray, origin: int, t_s: float,

@@ -49,6 +49,7 @@ from shoal.solve._speed import (SpeedOptions, SpeedStepper, _placeable, _shift, 
 from shoal.solve.sound_speed import OnlineScale, scale_window
 from shoal.solve._window import make_window, marginal_prior, prior_for
 from shoal.solve.epochs import Epochs
+from shoal.solve.stepper import Stepper
 
 __all__ = ["Cluster", "MergeCheck", "SwarmOptions", "annotate_flip_risk", "check_merge", "cluster_range_graph",
            "merge_clusters",
@@ -475,7 +476,7 @@ def _clusters(ep: Epochs, origin: int, swarm: "SwarmOptions", allowed: np.ndarra
                                max_cluster=swarm.max_cluster, min_overlap=swarm.min_overlap, allowed=allowed)
 
 
-class SwarmStepper:
+class SwarmStepper(Stepper):
     """Method 1 over the whole swarm by merged constellations, resumable cycle by cycle.
 
     Each :meth:`step` solves the next cycle of ``ep`` (see the module
@@ -513,13 +514,13 @@ class SwarmStepper:
     cycle reads the heartbeats up to the first one after its end.
     """
 
+    method = "speed"
+
     def __init__(self, ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions(),
                  swarm: SwarmOptions = SwarmOptions(), *, keep_history: bool = True, cluster_hook=None):
-        self.ep, self.origin, self.opts, self.swarm = ep, int(origin), opts, swarm
-        self.cycles: list[CycleEstimate] = []
-        self._keep_history = keep_history
+        super().__init__(ep, origin, opts, keep_history=keep_history)
+        self.swarm = swarm
         self._hook = cluster_hook
-        self._next = 0
         self._jnoise = opts.noise if swarm.joint_common_heading_deg is None else \
             replace(opts.noise, sigma_common_heading_deg=float(swarm.joint_common_heading_deg))
         self._has_motion = ep.has_speed()
@@ -532,21 +533,8 @@ class SwarmStepper:
         n = ep.n_robots
         self._cov_last = np.full((n, 2, 2), np.nan)   # the last per-robot covariance computed, and its cycle
         self._cov_cycle = -10 ** 9
-        self._t_last = float(ep.hb_t.max())   # the log's end: a trailing partial cycle is not solved
         self._scale = OnlineScale()   # the joint window's range scale (opts.online_scale); clusters keep their own
         self._applied_prev = 1.0
-        self._given = False           # step() is given the log as known now: cluster runs re-read it each cycle
-
-    @property
-    def next_cycle(self) -> int:
-        """The cycle the next :meth:`step` solves."""
-        return self._next
-
-    @property
-    def done(self) -> bool:
-        """Whether every (complete) cycle of the log is solved."""
-        k, log = self._next, self.ep
-        return k >= log.n_cycles or (k > 0 and log.boundaries[k + 1] > self._t_last + 0.5 * log.period_s)
 
     def reads_from(self, k: int) -> int:
         """The earliest cycle whose heartbeats cycle ``k`` and later still read (a tracker keeps them)."""
@@ -568,13 +556,9 @@ class SwarmStepper:
         cov[index] = self._cov_last
         self._cov_last = cov
 
-    def solution(self) -> Solution:
-        """The cycles solved so far as a :class:`Solution`."""
-        log = self.ep
-        options = {**asdict(self.opts), "swarm": asdict(self.swarm),
-                   "clusters": [int(log.ids[c.origin]) for c in self._clusters]}
-        return Solution("speed", log.ids.copy(), int(log.ids[self.origin]), log.period_s, tuple(self.cycles),
-                        options=options)
+    def _solution_options(self) -> dict:
+        return {**asdict(self.opts), "swarm": asdict(self.swarm),
+                "clusters": [int(self.ep.ids[c.origin]) for c in self._clusters]}
 
     # ------------------------------------------------------------------ the constellations
     def _cluster_solution(self, cl: Cluster, k0: int, k1: int) -> dict[int, np.ndarray]:
@@ -671,17 +655,8 @@ class SwarmStepper:
             self._clusters, self._graph_key = _clusters(ep, self.origin, swarm, has_motion, counts), key
 
     # ------------------------------------------------------------------ one cycle
-    def step(self, ep: Epochs | None = None) -> CycleEstimate | None:
-        """Solve the next cycle; its estimate, or None when the log has no further complete cycle.
-
-        ``ep``: the log as known now, replacing :attr:`ep` (a tracker's tail of
-        the log, on the same cycle grid and ids, holding the next cycle).
-        """
-        if ep is not None:
-            self.ep, self._given = ep, True
-        elif self.done:
-            return None
-        log, opts, swarm, origin, k = self.ep, self.opts, self.swarm, self.origin, self._next
+    def _solve(self, k: int) -> CycleEstimate:
+        log, opts, swarm, origin = self.ep, self.opts, self.swarm, self.origin
         n = log.n_robots
         ep, has_motion = log, self._has_motion
         if opts.causal:      # every read of this cycle from its causal view
@@ -877,10 +852,6 @@ class SwarmStepper:
             robot_flip_risk=risk, robot_reason=tuple(reason),
             range_scale=self._scale.report(applied) if opts.online_scale else ())
         self._track = track
-        if not self._keep_history:
-            self.cycles.clear()
-        self.cycles.append(est)
-        self._next = k + 1
         for c in [c for c in self._batch if c <= k]:
             del self._batch[c]
         serving = set(self._batch.values())   # the runs no later cycle is served by are dropped

@@ -37,6 +37,7 @@ from shoal.model import Heartbeat
 from shoal.solve._heading import HeadingOptions, HeadingStepper
 from shoal.solve._result import CycleEstimate
 from shoal.solve._speed import SpeedOptions, SpeedStepper
+from shoal.solve.stepper import Stepper
 from shoal.solve.epochs import build_epochs, infer_cycle_period
 from shoal.solve.swarm import SwarmStepper, flip_risk_cycle
 
@@ -148,7 +149,7 @@ class Tracker:
         self._fixed_roster = ids is not None
         self._buf: list[Heartbeat] = []      # emission order
         self._dropped_ranges = 0             # ranges of heartbeats no longer buffered (range_base of the tail)
-        self._stepper: SpeedStepper | HeadingStepper | SwarmStepper | None = None
+        self._stepper: Stepper | None = None
         self._last: CycleEstimate | None = None
         self._n_hb = 0
         self._n_late = 0
@@ -355,8 +356,7 @@ class Tracker:
         with their ranges stripped (the speed, heading and depth samples its
         dead reckoning interpolates from).
         """
-        reads = getattr(self._stepper, "reads_from", None)
-        k0 = reads(k_next) if reads is not None else max(0, k_next - self.options.window + 1)
+        k0 = self._stepper.reads_from(k_next)
         t0 = self._boundary(k0)
         cut = 0
         while cut < len(self._buf) and self._buf[cut].t < t0:

@@ -1,0 +1,99 @@
+"""A method resumable cycle by cycle: what the tracker drives, whatever the method.
+
+Every method (Method 1, Method 2, the merged swarm) is a :class:`Stepper`:
+it holds what the method carries from one cycle to the next and solves the
+next cycle from the log it is given.  :func:`shoal.solve` runs a stepper to
+the end of a finished log; :class:`~shoal.solve.tracker.Tracker` steps it as
+heartbeats arrive, giving each step the log as known then.  The bookkeeping
+they share (which cycle is next, when the log is done, the estimates kept,
+the :class:`~shoal.solve._result.Solution`) lives here once; a method
+supplies :meth:`Stepper._solve` (one cycle) and :meth:`Stepper.reindex`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict
+from typing import Any
+
+from shoal.solve._result import CycleEstimate, Solution
+from shoal.solve.epochs import Epochs
+
+__all__ = ["Stepper"]
+
+
+class Stepper:
+    """A method resumable cycle by cycle: each :meth:`step` solves the next cycle of :attr:`ep`.
+
+    Parameters
+    ----------
+    ep : Epochs
+        The log (a finished one, or a tracker's tail of it).
+    origin : int
+        The origin robot's *index* in ``ep``.
+    opts : options dataclass
+        The method's options; ``opts.window`` cycles of ranges per estimate.
+    keep_history : bool
+        Keep every cycle's estimate (:meth:`solution`); False keeps the last
+        only (a tracker's bounded memory).
+    """
+
+    #: the :attr:`Solution.method` of the estimates
+    method = ""
+
+    def __init__(self, ep: Epochs, origin: int, opts: Any, *, keep_history: bool = True):
+        self.ep, self.origin, self.opts = ep, int(origin), opts
+        self.cycles: list[CycleEstimate] = []
+        self._keep_history = keep_history
+        self._next = 0
+        self._given = False                     # step() is given the log as known now (a tracker)
+        self._t_last = float(ep.hb_t.max())     # the log's end: a trailing partial cycle is not solved
+
+    @property
+    def next_cycle(self) -> int:
+        """The cycle the next :meth:`step` solves."""
+        return self._next
+
+    @property
+    def done(self) -> bool:
+        """Whether every complete cycle of the log is solved (a trailing partial one is not)."""
+        k, ep = self._next, self.ep
+        return k >= ep.n_cycles or (k > 0 and ep.boundaries[k + 1] > self._t_last + 0.5 * ep.period_s)
+
+    def reads_from(self, k: int) -> int:
+        """The earliest cycle whose heartbeats cycle ``k`` and later still read (a tracker keeps them)."""
+        return max(0, k - self.opts.window + 1)
+
+    def step(self, ep: Epochs | None = None) -> CycleEstimate | None:
+        """Solve the next cycle; its estimate, or None when the log has no further complete cycle.
+
+        ``ep``: the log as known now, replacing :attr:`ep` (a tracker's tail of
+        the log, on the same cycle grid and ids, holding the next cycle): that
+        cycle is solved whatever the log's end.
+        """
+        if ep is not None:
+            self.ep, self._given = ep, True
+        elif self.done:
+            return None
+        est = self._solve(self._next)
+        if not self._keep_history:
+            self.cycles.clear()
+        self.cycles.append(est)
+        self._next += 1
+        return est
+
+    def solution(self) -> Solution:
+        """The cycles solved so far as a :class:`Solution`."""
+        ep = self.ep
+        return Solution(self.method, ep.ids.copy(), int(ep.ids[self.origin]), ep.period_s, tuple(self.cycles),
+                        options=self._solution_options())
+
+    def _solution_options(self) -> dict[str, Any]:
+        return asdict(self.opts)
+
+    def _solve(self, k: int) -> CycleEstimate:   # pragma: no cover - every method defines it
+        """Cycle ``k``'s estimate from :attr:`ep`; updates the carried state."""
+        raise NotImplementedError
+
+    def reindex(self, index) -> None:   # pragma: no cover - every method defines it
+        """Renumber the robots the carried state refers to: old index ``i`` becomes ``index[i]``."""
+        raise NotImplementedError
