@@ -143,3 +143,80 @@ def test_bad_move_names_its_field(move, field, words):
     assert hb is None
     assert probs[0].field == field and words in probs[0].message
     assert str(probs[0]).startswith("x.jsonl line 7")
+
+
+# --- move across lines: the interval against the previous heartbeat, the speed ------------------
+
+def _mv(rid, t, dt, north=None, east=None, heading=None):
+    m = {"dt": dt}
+    if north is not None:
+        m.update(north=north, east=east)
+    if heading is not None:
+        m["heading"] = heading
+    return {"id": rid, "t": t, "move": m}
+
+
+def test_move_consistent_with_the_previous_heartbeat_is_accepted(tmp_path):
+    # robot 1 every 4 s (its first covers time before the log); robot 2 lost the heartbeat at t=9,
+    # so its next dt (4 s) is shorter than the gap (8 s): accepted, the interval lies inside it
+    lines = [_mv(1, 4.0, 4.0, 1.0, 0.5), _mv(2, 5.0, 4.0, heading=10.0), _mv(1, 8.0, 4.05, 1.0, 0.5),
+             _mv(2, 13.0, 4.0, heading=12.0), _mv(1, 12.0, 3.95, -2.0, 1.0)]
+    res = read_log(_write(tmp_path, lines))
+    assert res.ok and len(res.heartbeats) == 5
+
+
+def test_move_reaching_before_the_previous_heartbeat_names_line_and_field(tmp_path):
+    p = _write(tmp_path, [_mv(1, 4.0, 4.0, 1.0, 0.0), {"id": 2, "t": 5.0}, _mv(1, 8.0, 8.0, 1.0, 0.0)])
+    with pytest.raises(LogFormatError) as exc:
+        read_log(p)
+    e = exc.value
+    assert (e.file, e.line, e.field) == (str(p), 3, "move.dt")
+    assert "previous heartbeat (line 1" in e.message and "4 s earlier" in e.message
+    # collected by shoal validate's mode: the line rejected, the others kept
+    res = validate_log(p)
+    assert [x.line for x in res.problems] == [3] and len(res.heartbeats) == 2
+
+
+def test_move_dt_tolerance_is_the_larger_of_a_tenth_of_a_second_and_one_percent(tmp_path):
+    ok = _write(tmp_path, [_mv(1, 0.0, 1.0, 0.0, 0.0), _mv(1, 4.0, 4.09, 0.0, 0.0),
+                           _mv(1, 104.0, 100.9, 0.0, 0.0)], "ok.jsonl")
+    assert read_log(ok).ok                              # 0.09 s over a 4 s gap; 0.9 s over 100 s
+    bad = _write(tmp_path, [_mv(1, 0.0, 1.0, 0.0, 0.0), _mv(2, 4.0, 1.0, 0.0, 0.0), _mv(1, 4.0, 4.11, 0.0, 0.0),
+                            _mv(2, 104.0, 101.1, 0.0, 0.0)], "bad.jsonl")
+    assert [p.line for p in validate_log(bad).problems] == [3, 4]
+
+
+def test_first_heartbeat_and_out_of_order_lines_use_the_earlier_emitted_one(tmp_path):
+    # a robot's first heartbeat has no previous one: any dt; a line that arrives late is judged
+    # against the heartbeat emitted before it, not the one read before it
+    p = _write(tmp_path, [_mv(1, 100.0, 99.0, 0.0, 0.0), _mv(1, 108.0, 4.0, 0.0, 0.0),
+                          _mv(1, 104.0, 4.0, 0.0, 0.0), _mv(1, 104.0, 4.0, 0.0, 0.0)])
+    assert read_log(p).ok
+    late = _write(tmp_path, [_mv(1, 100.0, 4.0, 0.0, 0.0), _mv(1, 108.0, 4.0, 0.0, 0.0),
+                             _mv(1, 104.0, 6.0, 0.0, 0.0)], "late.jsonl")
+    (prob,) = validate_log(late).problems
+    assert prob.line == 3 and "line 1" in prob.message
+
+
+def test_a_rejected_line_is_not_the_previous_heartbeat_of_the_next(tmp_path):
+    p = _write(tmp_path, [_mv(1, 0.0, 1.0, 0.0, 0.0), _mv(1, 4.0, 4.0, 1.0, 0.0, heading=400.0),
+                          _mv(1, 8.0, 8.0, 1.0, 0.0)])
+    res = validate_log(p)
+    assert [x.line for x in res.problems] == [2] and len(res.heartbeats) == 2
+
+
+def test_move_faster_than_the_limit_is_refused_and_the_limit_is_overridable(tmp_path, capsys):
+    at_limit = _write(tmp_path, [_mv(1, 4.0, 4.0, 12.0, 16.0)])   # 20 m in 4 s = 5 m/s, the limit itself
+    assert read_log(at_limit).ok
+    fast = _write(tmp_path, [_mv(1, 4.0, 4.0, 12.0, 16.01)], "fast.jsonl")
+    with pytest.raises(LogFormatError) as exc:
+        read_log(fast)
+    assert exc.value.field == "move" and "5 m/s limit" in exc.value.message
+    assert read_log(fast, move_max_speed_mps=6.0).ok
+    slow = _write(tmp_path, [_mv(1, 4.0, 4.0, 2.0, 0.0)], "slow.jsonl")
+    assert read_log(slow).ok and not read_log(slow, move_max_speed_mps=0.4, on_error="skip").ok
+    assert main(["validate", str(slow), "--max-speed", "0.4"]) == 1
+    err = capsys.readouterr().err
+    assert f"{slow} line 1: move: displacement of 2 m in 4 s is 0.5 m/s, above the 0.4 m/s limit" in err
+    assert main(["validate", str(slow), "--max-speed", "0"]) == 2
+    assert "--max-speed must be > 0" in capsys.readouterr().err

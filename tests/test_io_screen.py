@@ -95,3 +95,24 @@ def test_simulated_multipath_flags_are_true_outliers():
         rg = next(r for r in by[(f.robot, round(f.t, 6))].ranges if r.id == f.neighbour)
         hits.append(truth[(f.robot, f.neighbour, round(rg.t, 6))])
     assert all(hits), f"{hits.count(False)} of {len(hits)} flagged ranges were not outliers"
+
+
+def test_bad_move_is_removed_and_its_heartbeat_kept():
+    from shoal.model import Move
+
+    rg = (Range(2, 10.0),)
+    hbs = [Heartbeat(1, 0.0, ranges=rg, move=Move(dt=4.0, north=1.0, east=0.0)),
+           Heartbeat(2, 1.0, ranges=(Range(1, 10.0),)),
+           Heartbeat(1, 4.0, ranges=rg, move=Move(dt=9.0, heading=30.0)),          # reaches before t=0
+           Heartbeat(1, 8.0, ranges=rg, move=Move(dt=4.0, north=0.0, east=-30.0)),  # 7.5 m/s
+           Heartbeat(1, 12.0, ranges=rg, move=Move(dt=4.0, north=2.0, east=1.0))]
+    res = screen_heartbeats(hbs, triangle=False)
+    bad = [f for f in res.flags if f.kind == "bad_move"]
+    assert [(f.position, f.excluded, f.neighbour) for f in bad] == [(2, True, None), (3, True, None)]
+    assert "move.dt" in bad[0].detail and "position 0" in bad[0].detail and "7.5 m/s" in bad[1].detail
+    by_t = {h.t: h for h in res.heartbeats}
+    assert len(res.heartbeats) == 5 and by_t[4.0].move is None and by_t[8.0].move is None
+    assert by_t[4.0].ranges == rg and by_t[12.0].move == hbs[4].move
+    assert res.n_moves_excluded == 2 and res.n_heartbeats_excluded == 0
+    assert "0 heartbeats, 2 moves and 0 ranges excluded" in res.summary()
+    assert screen_heartbeats(hbs, triangle=False, move_max_speed_mps=8.0).n_moves_excluded == 1

@@ -14,8 +14,14 @@ def validate(
     log: Path = typer.Argument(..., help="Heartbeat log (JSON Lines)."),
     rejects: Path | None = typer.Option(None, "--rejects", help="Write each bad line, with its problems, here."),
     max_shown: int = typer.Option(50, "--max-shown", help="Print at most this many problems (all are counted)."),
+    max_speed: float | None = typer.Option(None, "--max-speed", help="Largest speed a heartbeat's move may imply, "
+                                           "m/s (default: shoal.io.screen.MOVE_MAX_SPEED_MPS, 5)."),
 ) -> None:
     """Check a heartbeat log; list every problem with file, line and field.
+
+    Each ``move`` is also checked against the robot's previous heartbeat: its
+    interval may not reach back before it, and its displacement may not
+    imply more than --max-speed.
 
     Exit status 0 when the log is clean, 1 when it has problems (or holds no
     heartbeat at all), 2 when it cannot be read.
@@ -23,8 +29,14 @@ def validate(
     from shoal.cli._input import check_outputs
     from shoal.io.log import read_log
 
+    from shoal.errors import ConfigError
+    from shoal.io.screen import MOVE_MAX_SPEED_MPS
+
     check_outputs(("--rejects", rejects), inputs=(log,))
-    res = read_log(log, on_error="collect", rejects=rejects)
+    if max_speed is not None and not max_speed > 0:
+        raise ConfigError(f"--max-speed must be > 0 m/s; got {max_speed}")
+    res = read_log(log, on_error="collect", rejects=rejects,
+                   move_max_speed_mps=MOVE_MAX_SPEED_MPS if max_speed is None else max_speed)
     for p in res.problems[:max_shown]:
         typer.echo(str(p), err=True)
     if len(res.problems) > max_shown:

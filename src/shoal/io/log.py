@@ -12,6 +12,10 @@ clockwise from north, [0, 360)), ``speed`` (m/s through water), ``ranges``,
 in metres and seconds, or ``{heading, dt}``) are optional.  Any other key is kept in :attr:`Heartbeat.extra` and
 otherwise ignored.
 
+A heartbeat's ``move`` is also checked against the sender's previous
+heartbeat (its interval must not reach back before it, its speed must be
+plausible): :func:`shoal.io.screen.move_problems` holds those rules.
+
 Every reader in shoal goes through :func:`read_log`, which either stops at the
 first bad line (``on_error="raise"``, a :class:`~shoal.errors.LogFormatError`
 naming file, line and field) or skips bad lines (``on_error="skip"``), counting
@@ -21,6 +25,7 @@ Nothing is dropped silently.
 
 from __future__ import annotations
 
+import bisect
 import json
 import math
 import os
@@ -30,6 +35,7 @@ from typing import Any, Iterable, Literal
 
 from shoal.errors import LogFormatError
 from shoal.io._text import decode_utf8
+from shoal.io.screen import MOVE_MAX_SPEED_MPS, move_problems
 from shoal.model import GpsFix, Heartbeat, Move, Range
 
 __all__ = ["LogReadResult", "Problem", "parse_heartbeat", "read_log", "validate_log", "write_log", "write_rejects"]
@@ -240,7 +246,8 @@ def _parse_move(m: Any, bad) -> Move | None:
 
 
 def read_log(path: str | os.PathLike, *, on_error: OnError = "raise",
-             rejects: str | os.PathLike | None = None) -> LogReadResult:
+             rejects: str | os.PathLike | None = None,
+             move_max_speed_mps: float = MOVE_MAX_SPEED_MPS) -> LogReadResult:
     """Read a heartbeat log, validating every line.
 
     Parameters
@@ -255,6 +262,11 @@ def read_log(path: str | os.PathLike, *, on_error: OnError = "raise",
     rejects : path-like, optional
         With ``"skip"``/``"collect"``, write each rejected line here as JSON
         ``{"line": N, "problems": [...], "text": "<the raw line>"}``.
+    move_max_speed_mps : float
+        Largest speed (m/s) a heartbeat's ``move`` may imply (default 5 m/s).
+        Each ``move`` is checked against the same robot's previous valid
+        heartbeat (:func:`shoal.io.screen.move_problems`); a bad one rejects
+        its line like any other bad field.
 
     Raises
     ------
@@ -273,6 +285,7 @@ def read_log(path: str | os.PathLike, *, on_error: OnError = "raise",
     problems: list[Problem] = []
     rejected: list[dict[str, Any]] = []
     linenos: list[int] = []
+    sent: dict[int, list[tuple[float, int]]] = {}   # each robot's valid (t, line), sorted by t
     n_lines = 0
     with fh:
         for lineno, raw in enumerate(fh, start=1):
@@ -292,6 +305,10 @@ def read_log(path: str | os.PathLike, *, on_error: OnError = "raise",
                     hb = None
                 else:
                     hb, probs = parse_heartbeat(obj, file=fname, line=lineno)
+                    if hb is not None and hb.move is not None:
+                        probs = _move_against_previous(hb, sent.get(hb.id, ()), fname, lineno, move_max_speed_mps)
+                        if probs:
+                            hb = None
             n_lines += 1
             if probs:
                 if on_error == "raise":
@@ -302,8 +319,18 @@ def read_log(path: str | os.PathLike, *, on_error: OnError = "raise",
             else:
                 heartbeats.append(hb)
                 linenos.append(lineno)
+                bisect.insort(sent.setdefault(hb.id, []), (hb.t, lineno))
     rej_path = write_rejects(rejects, rejected) if rejects is not None and rejected else None
     return LogReadResult(tuple(heartbeats), tuple(problems), n_lines, len(rejected), rej_path, tuple(linenos))
+
+
+def _move_against_previous(hb: Heartbeat, sent: list[tuple[float, int]], fname: str, line: int,
+                           max_speed_mps: float) -> list[Problem]:
+    """The cross-line ``move`` check, against the robot's latest valid heartbeat emitted before ``hb``."""
+    k = bisect.bisect_left(sent, (hb.t - 1e-9, -1))   # a repeat at the same t is not a previous heartbeat
+    prev_t, prev_line = sent[k - 1] if k else (None, None)
+    return [Problem(fname, line, f, m) for f, m in
+            move_problems(hb, prev_t, prev=f"previous heartbeat (line {prev_line})", max_speed_mps=max_speed_mps)]
 
 
 def write_rejects(path: str | os.PathLike, records: Iterable[dict]) -> str:
@@ -320,9 +347,9 @@ def write_rejects(path: str | os.PathLike, records: Iterable[dict]) -> str:
     return out_path
 
 
-def validate_log(path: str | os.PathLike) -> LogReadResult:
+def validate_log(path: str | os.PathLike, *, move_max_speed_mps: float = MOVE_MAX_SPEED_MPS) -> LogReadResult:
     """Check a log and collect every problem (``shoal validate``)."""
-    return read_log(path, on_error="collect")
+    return read_log(path, on_error="collect", move_max_speed_mps=move_max_speed_mps)
 
 
 def write_log(path: str | os.PathLike, heartbeats: Iterable[Heartbeat]) -> int:

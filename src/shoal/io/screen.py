@@ -24,7 +24,26 @@ kind                              excluded    what
 ``beyond_max_range``              range       longer than ``max_range_m``
 ``triangle_inequality``           range       breaks r_ik <= r_ij + r_jk beyond noise + motion
 ``vanished``                      no          a robot's last heartbeat is long before the end
+``bad_move``                      move        ``move`` overlaps the previous heartbeat or is too fast
 ================================  ==========  =================================================
+
+The movement check (:func:`move_problems`) is the one place that judges a
+heartbeat's ``move`` against the sender's previous heartbeat;
+:func:`~shoal.io.log.read_log` runs it line by line (a bad move rejects its
+line, with file, line and field) and :func:`screen_heartbeats` runs it on
+heartbeats that did not come through a log (decoded frames, a simulation),
+where it removes the move and keeps the heartbeat.  Its rules:
+
+* the displacement ``hypot(north, east)`` is at most ``max_speed_mps * dt``
+  (default :data:`MOVE_MAX_SPEED_MPS`, 5 m/s: far above any swarm AUV, so only
+  a unit or sign slip trips it);
+* the interval ``[t - dt, t]`` does not reach back before the robot's
+  previous heartbeat: ``dt <= t - t_prev + tolerance``, the tolerance
+  :func:`move_dt_tolerance_s` being 0.1 s or 1 % of the gap, whichever is
+  larger (emission jitter and clock resolution).  A ``dt`` *shorter* than the
+  gap is accepted: the heartbeats in between may have been lost on the way,
+  and the robot still reports its own interval.  A robot's first heartbeat has
+  no previous one and is checked for speed only.
 """
 
 from __future__ import annotations
@@ -40,10 +59,75 @@ import numpy as np
 
 from shoal.model import Heartbeat
 
-__all__ = ["Flag", "ScreenResult", "screen_heartbeats", "write_flags"]
+__all__ = ["MOVE_MAX_SPEED_MPS", "Flag", "ScreenResult", "move_dt_tolerance_s", "move_problems",
+           "screen_heartbeats", "write_flags"]
 
 EXCLUDING = frozenset({"duplicate", "clock_jump", "unknown_neighbour", "range_after_emission",
-                       "stale_range", "beyond_max_range", "triangle_inequality"})
+                       "stale_range", "beyond_max_range", "triangle_inequality", "bad_move"})
+
+#: Default largest speed (m/s) a heartbeat's ``move`` may imply: generous (the
+#: paper's robots make 4 km/h = 1.1 m/s), so it catches unit slips, not fast robots.
+MOVE_MAX_SPEED_MPS = 5.0
+
+
+def move_dt_tolerance_s(gap_s: float) -> float:
+    """How far (s) a move's ``dt`` may exceed the gap since the robot's previous heartbeat.
+
+    0.1 s, or 1 % of the gap when that is larger: emission jitter (a few
+    milliseconds in TDMA), time stamps rounded to the log's microsecond, and a
+    robot clock that drifts over a long gap.
+
+    >>> move_dt_tolerance_s(4.0), move_dt_tolerance_s(64.0)
+    (0.1, 0.64)
+    """
+    return max(0.1, 0.01 * gap_s)
+
+
+def move_problems(hb: Heartbeat, prev_t: float | None, *, prev: str = "previous heartbeat",
+                  max_speed_mps: float = MOVE_MAX_SPEED_MPS) -> list[tuple[str, str]]:
+    """Check ``hb.move`` against the sender's previous heartbeat; ``[(field, message), ...]``.
+
+    Parameters
+    ----------
+    hb : Heartbeat
+        The heartbeat; nothing to check when it has no ``move``.
+    prev_t : float or None
+        Emission time (s) of the same robot's previous heartbeat (the latest
+        one emitted before ``hb.t``); ``None`` for its first.
+    prev : str
+        How a message names that heartbeat (``"line 12"``, ``"position 3"``).
+    max_speed_mps : float
+        Largest speed (m/s) the displacement may imply (default 5 m/s).
+
+    Returns
+    -------
+    list of (str, str)
+        The field (``move``, ``move.dt``) and what is wrong; empty when sound.
+
+    Examples
+    --------
+    >>> from shoal.model import Move
+    >>> move_problems(Heartbeat(3, 8.0, move=Move(dt=8.0, north=1.0, east=0.0)), 4.0)
+    [('move.dt', "covers 8 s back to t=0 s, before robot 3's previous heartbeat (t=4 s, 4 s earlier; tolerance 0.1 s)")]
+    >>> move_problems(Heartbeat(3, 8.0, move=Move(dt=4.0, north=30.0, east=0.0)), 4.0)
+    [('move', 'displacement of 30 m in 4 s is 7.5 m/s, above the 5 m/s limit')]
+    """
+    mv = hb.move
+    if mv is None:
+        return []
+    out: list[tuple[str, str]] = []
+    if mv.has_vector:
+        d = math.hypot(mv.north, mv.east)
+        if d > max_speed_mps * mv.dt + 1e-6:
+            out.append(("move", f"displacement of {d:.6g} m in {mv.dt:.6g} s is {d / mv.dt:.3g} m/s, "
+                                f"above the {max_speed_mps:g} m/s limit"))
+    if prev_t is not None:
+        gap = hb.t - prev_t
+        tol = move_dt_tolerance_s(gap)
+        if mv.dt > gap + tol:
+            out.append(("move.dt", f"covers {mv.dt:.6g} s back to t={hb.t - mv.dt:.6g} s, before robot {hb.id}'s "
+                                   f"{prev} (t={prev_t:.6g} s, {gap:.6g} s earlier; tolerance {tol:.2g} s)"))
+    return out
 
 
 @dataclass(frozen=True, slots=True)
@@ -95,7 +179,12 @@ class ScreenResult:
 
     @property
     def n_heartbeats_excluded(self) -> int:
-        return sum(1 for f in self.flags if f.excluded and f.neighbour is None)
+        return sum(1 for f in self.flags if f.excluded and f.neighbour is None and f.kind != "bad_move")
+
+    @property
+    def n_moves_excluded(self) -> int:
+        """Heartbeats kept without their ``move`` (kind ``bad_move``)."""
+        return sum(1 for f in self.flags if f.kind == "bad_move")
 
     @property
     def n_ranges_excluded(self) -> int:
@@ -105,7 +194,8 @@ class ScreenResult:
         if not self.flags:
             return "screening: nothing to report"
         parts = ", ".join(f"{k} {v}" for k, v in sorted(self.counts.items()))
-        return (f"screening: {self.n_heartbeats_excluded} heartbeats and {self.n_ranges_excluded} ranges "
+        moves = f", {self.n_moves_excluded} moves" if self.n_moves_excluded else ""
+        return (f"screening: {self.n_heartbeats_excluded} heartbeats{moves} and {self.n_ranges_excluded} ranges "
                 f"excluded ({parts})")
 
 
@@ -131,6 +221,7 @@ def screen_heartbeats(
     slot_tolerance_s: float | None = None,
     max_age_cycles: float = 3.0,
     triangle: bool = True,
+    move_max_speed_mps: float = MOVE_MAX_SPEED_MPS,
 ) -> ScreenResult:
     """Screen a log across heartbeats; see the module docstring for the kinds.
 
@@ -154,6 +245,9 @@ def screen_heartbeats(
         A range older than this many cycles at emission is stale.
     triangle : bool
         Run the triangle-inequality test (per cycle, for swarms up to 300).
+    move_max_speed_mps : float
+        Largest speed (m/s) a heartbeat's ``move`` may imply
+        (:func:`move_problems`); a bad move is removed, its heartbeat kept.
 
     Examples
     --------
@@ -214,8 +308,16 @@ def screen_heartbeats(
     # 3. per-range checks
     out: list[Heartbeat] = []
     out_pos: list[int] = []
+    last_t: dict[int, tuple[float, int]] = {}
     for k in kept:
         hb = hbs[k]
+        prev = last_t.get(hb.id)
+        last_t[hb.id] = (hb.t, k)
+        bad_move = move_problems(hb, None if prev is None else prev[0], max_speed_mps=move_max_speed_mps,
+                                 prev=f"previous heartbeat (position {prev[1]})" if prev else "")
+        if bad_move:
+            flags.append(Flag("bad_move", hb.id, hb.t, k, "; ".join(f"{f}: {m}" for f, m in bad_move)))
+            hb = replace(hb, move=None)
         keep_r = []
         for rg in hb.ranges:
             t_m = hb.t if rg.t is None else rg.t
