@@ -32,7 +32,7 @@ from shoal.io.wire import (
     read_frames,
     write_frames,
 )
-from shoal.model import GpsFix, Heartbeat, Range
+from shoal.model import GpsFix, Heartbeat, Move, Range
 
 C = 1500.0  # m/s, the default assumed sound speed
 KEY = b"shoal-test-swarm-key-0123456789!"
@@ -157,6 +157,54 @@ def test_golden_escape_age_gps_frame():
     assert d.ranges[1].t == pytest.approx(hb.ranges[1].t, abs=atol_t)
 
 
+GOLDEN_MOVE_VECTOR = "95846407b4059620ab18"
+GOLDEN_MOVE_HEADING = "d5846407b4049000e43c"
+GOLDEN_FULL20_MOVE = "8ef0ffffe1e1b940d2824dad19ae67fc62634ab1df32baee3f80d22bebb0659d"
+SMALL_MOVE_VECTOR = Heartbeat(id=1, t=18.0, depth=12.3, heading=90.0, ranges=(Range(0, 20.0),),
+                              move=Move(dt=8.0, north=4.0, east=-2.4))
+
+
+def full20_move(**move):
+    return dataclasses.replace(full20(), move=Move(**(move or dict(dt=64.0, north=30.0, east=-20.0))))
+
+
+def test_golden_move_vector_frame_bit_by_bit():
+    frame = encode(SMALL_MOVE_VECTOR, LAY4)
+    assert frame.hex() == GOLDEN_MOVE_VECTOR
+    b = _bits(frame)
+    plain = _bits(bytes.fromhex(GOLDEN_SMALL))
+    assert int(b[0:2], 2) == 2                 # version 2: a displacement over one cycle (dt implied)
+    assert b[2:45] == plain[2:45]              # then the frame without a move, bit for bit
+    assert int(b[45:52], 2) == 64 + 25         # north: 4.0 m / 8 s = +0.50 m/s, in 0.02 m/s (64 is zero)
+    assert int(b[52:59], 2) == 64 - 15         # east: -2.4 m / 8 s = -0.30 m/s
+    assert b[59:64] == "00000" and int(b[64:80], 2) == crc16(frame[:8])
+    d = decode(frame, LAY4, now=18.0)
+    assert d.move == Move(dt=8.0, north=4.0, east=-2.4)
+    assert d.speed == pytest.approx(math.hypot(0.5, 0.3))   # the mean speed, which the vector replaces
+    assert (d.depth, d.heading) == (12.3, 90.0)
+
+
+def test_golden_move_heading_frame_bit_by_bit():
+    hb = dataclasses.replace(SMALL_MOVE_VECTOR, move=Move(dt=16.0, heading=45.0))
+    frame = encode(hb, LAY4)
+    assert frame.hex() == GOLDEN_MOVE_HEADING
+    b = _bits(frame)
+    assert int(b[0:2], 2) == 3                 # version 3: form and length follow
+    assert b[45] == "1"                        # move_form: a mean heading
+    assert int(b[46:49], 2) == 1               # move_cycles: code 1 = 2 cycles = 16 s
+    assert int(b[49:58], 2) * 360 / 512 == 45.0
+    assert decode(frame, LAY4, now=18.0).move == Move(dt=16.0, heading=45.0)
+
+
+def test_golden_full_20_robot_frame_with_a_movement_vector():
+    hb = full20_move()
+    frame = encode(hb, LAY20)
+    assert frame.hex() == GOLDEN_FULL20_MOVE
+    d = decode(frame, LAY20, now=hb.t)
+    assert d == quantise(hb, LAY20) and d.heading == quantise(full20(), LAY20).heading
+    assert d.move.dt == 64.0 and d.move.north == pytest.approx(29.44) and d.move.east == pytest.approx(-20.48)
+
+
 def test_crc16_is_ccitt_false():
     assert crc16(b"123456789") == 0x29B1  # the catalogue check value of CRC-16/CCITT-FALSE
     assert crc16(b"") == 0xFFFF
@@ -174,6 +222,48 @@ def test_20_robots_19_ranges_fit_one_32_byte_frame():
     assert frame_size_bytes(hb, LAY20) == len(encode(hb, LAY20)) == 31
     # the same heartbeat as compact JSON is more than 20 times longer
     assert len(json.dumps(hb.to_dict(), separators=(",", ":"))) > 20 * 31
+
+
+def test_20_robots_19_ranges_depth_heading_and_movement_vector_fit_32_bytes():
+    hb = full20_move()
+    assert len(hb.ranges) == 19 and hb.depth is not None and hb.heading is not None
+    assert len(encode(hb, LAY20)) == frame_size_bytes(hb, LAY20) == max_frame_size_bytes(LAY20, move=True) == 32
+    # the vector replaces the speed: the same frame whatever the speed was
+    assert encode(dataclasses.replace(hb, speed=None), LAY20) == encode(hb, LAY20)
+    # a mean heading (a robot without a speed log) fits too; a move over several cycles costs 4 bits more
+    hd = dataclasses.replace(full20_move(dt=64.0, heading=200.0), speed=None)
+    assert len(encode(hd, LAY20)) == 32
+    assert len(encode(full20_move(dt=128.0, north=30.0, east=-20.0), LAY20)) == 33
+    # frames without a move are unchanged
+    assert encode(full20(), LAY20).hex() == GOLDEN_FULL20
+
+
+def test_move_dt_comes_from_the_schedule():
+    hbs, lay = swarm_log(n=6, cycles=4, period=8.0, jitter=0.005, seed=3)
+    prev: dict[int, float] = {}
+    out = []
+    for h in hbs:   # each robot's displacement since its previous heartbeat, jittered time stamps and all
+        dt = h.t - prev.get(h.id, h.t - 8.0)
+        prev[h.id] = h.t
+        out.append(dataclasses.replace(h, move=Move(dt=dt, north=0.7 * dt, east=-0.2 * dt)))
+    for h in out:
+        d = quantise(h, lay)
+        assert d.move.dt == 8.0 and d.t == pytest.approx(h.t, abs=0.02)
+        assert abs(d.move.north - h.move.north) <= 0.01 * 8.0 * (1 + 1e-9) + 0.7 * abs(h.move.dt - 8.0)
+
+
+@pytest.mark.parametrize("move, field, words", [
+    (dict(dt=5.0, north=1.0, east=0.0), "move.dt", "whole number of TDMA cycles"),
+    (dict(dt=72.0, north=1.0, east=0.0), "move.dt", "1 to 8 cycles"),
+    (dict(dt=8.0, north=10.5, east=0.0), "move.north", "mean velocity of 1.3125 m/s is outside"),
+    (dict(dt=8.0, north=0.0, east=-10.5), "move.east", "[-1.28, 1.26] m/s"),
+    (dict(dt=8.0, north=float("inf"), east=0.0), "move.north", "finite"),
+])
+def test_encode_refuses_a_move_the_wire_cannot_carry(move, field, words):
+    hb = dataclasses.replace(SMALL_MOVE_VECTOR, move=Move(**move))
+    with pytest.raises(ValueError) as exc:
+        encode(hb, LAY4)
+    assert exc.value.field == field and words in str(exc.value)
 
 
 def test_sizes_with_tag():
@@ -260,7 +350,18 @@ def layout_and_heartbeat(draw):
         "speed": st.none() | st.floats(0.0, 2.52),
         "gps": st.none() | st.builds(GpsFix, st.floats(-90.0, 90.0), st.floats(-180.0, 180.0)),
     }))
-    return lay, Heartbeat(sender, t, ranges=tuple(ranges), **opt)
+    move = None
+    form = draw(st.sampled_from(["none", "vector", "heading"]))
+    if form != "none":   # over k cycles, dt off by up to the two slot snaps
+        k = draw(st.integers(1, 8))
+        dt = k * period + draw(st.floats(-0.99, 0.99)) * 2 * tol
+        assume(dt > 0)
+        if form == "vector":
+            vn, ve = draw(st.floats(-1.28, 1.26)), draw(st.floats(-1.28, 1.26))
+            move = Move(dt=dt, north=vn * k * period, east=ve * k * period)
+        else:
+            move = Move(dt=dt, heading=draw(st.floats(0.0, 360.0, exclude_max=True)))
+    return lay, Heartbeat(sender, t, ranges=tuple(ranges), move=move, **opt)
 
 
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.filter_too_much, HealthCheck.too_slow])
@@ -275,7 +376,8 @@ def test_round_trip_within_quantisation_step(case, keyed):
     d = decode(frame, lay, key=key, now=now)
     assert d.id == hb.id
     assert abs(d.t - hb.t) <= lay.tolerance_s + atol_t
-    for name, step in (("depth", 0.1), ("speed", 0.04)):
+    vector = hb.move is not None and hb.move.has_vector
+    for name, step in (("depth", 0.1),) + ((("speed", 0.04),) if not vector else ()):
         a, b = getattr(hb, name), getattr(d, name)
         assert (a is None) == (b is None)
         if a is not None:
@@ -285,6 +387,20 @@ def test_round_trip_within_quantisation_step(case, keyed):
     else:
         diff = (d.heading - hb.heading + 180.0) % 360.0 - 180.0
         assert abs(diff) <= 360 / 1024 + 1e-9 and 0 <= d.heading < 360
+    if hb.move is None:
+        assert d.move is None
+    else:   # dt: a whole number of cycles; the move's values within half a step (of mean velocity * dt)
+        k = round(hb.move.dt / lay.cycle_period_s)
+        assert d.move.dt == pytest.approx(k * lay.cycle_period_s, rel=1e-12)
+        assert abs(d.move.dt - hb.move.dt) <= 2 * lay.tolerance_s + atol_t
+        if vector:
+            half = lay.move_resolution_mps / 2 * d.move.dt + 1e-6
+            assert abs(d.move.north - hb.move.north) <= half and abs(d.move.east - hb.move.east) <= half
+            assert d.speed == pytest.approx(math.hypot(d.move.north, d.move.east) / d.move.dt, abs=1e-8)
+            assert d.move.heading is None
+        else:
+            diff = (d.move.heading - hb.move.heading + 180.0) % 360.0 - 180.0
+            assert abs(diff) <= 360 / 1024 + 1e-9 and 0 <= d.move.heading < 360 and not d.move.has_vector
     if hb.gps is None:
         assert d.gps is None
     else:
@@ -394,6 +510,8 @@ def test_short_key_refused():
     (dict(ids=(1,), cycle_period_s=4.0, slot_offsets_s=(0.0,), tag_bytes=1), r"'tag_bytes'"),
     (dict(ids=(1,), cycle_period_s=4.0, slot_offsets_s=(0.0,), time_tolerance_s=2.0), r"'time_tolerance_s'"),
     (dict(ids=(1,), cycle_period_s=4.0, slot_offsets_s=(0.0,), on_stale="ignore"), r"'on_stale'"),
+    (dict(ids=(1,), cycle_period_s=4.0, slot_offsets_s=(0.0,), move_bits=1), r"'move_bits' .* \[2, 16\]. Got 1"),
+    (dict(ids=(1,), cycle_period_s=4.0, slot_offsets_s=(0.0,), move_resolution_mps=0.0), r"'move_resolution_mps'"),
 ])
 def test_layout_validation_names_parameter_and_value(kw, words):
     with pytest.raises((ValueError, TypeError), match=words):
@@ -414,8 +532,11 @@ def test_layout_inferred_from_log_matches_schedule():
 
 
 def test_layout_json_round_trip():
-    lay = WireLayout((4, 9, 2), 12.0, (0.0, None, 6.5), t0_s=3.0, tag_bytes=8, on_stale="drop")
+    lay = WireLayout((4, 9, 2), 12.0, (0.0, None, 6.5), t0_s=3.0, tag_bytes=8, on_stale="drop", move_bits=9,
+                     move_resolution_mps=0.005)
     assert WireLayout.from_dict(json.loads(json.dumps(lay.to_dict()))) == lay
+    old = {k: v for k, v in lay.to_dict().items() if not k.startswith("move_")}  # a header without them
+    assert WireLayout.from_dict(old).move_bits == 7
     with pytest.raises(ValueError, match="unknown wire layout parameters: \\['colour'\\]"):
         WireLayout.from_dict({**lay.to_dict(), "colour": 1})
 
@@ -425,7 +546,9 @@ def test_layout_json_round_trip():
 # ---------------------------------------------------------------------------
 
 FRAMES = [encode(full20(), LAY20), encode(full20(sender=0, cycle=9), LAY20),
-          encode(Heartbeat(1, 18.0, depth=12.3, heading=90.0, ranges=(Range(0, 20.0),)), LAY4)]
+          encode(Heartbeat(1, 18.0, depth=12.3, heading=90.0, ranges=(Range(0, 20.0),)), LAY4),
+          bytes.fromhex(GOLDEN_FULL20_MOVE), encode(full20_move(dt=192.0, north=-50.0, east=3.0), LAY20),
+          bytes.fromhex(GOLDEN_MOVE_VECTOR), bytes.fromhex(GOLDEN_MOVE_HEADING)]
 
 
 def _decode_or_decode_error(frame, lay, key=None, now=200.0):
@@ -509,12 +632,24 @@ def test_decode_error_messages():
     f = FRAMES[0]
     with pytest.raises(DecodeError, match="truncated"):
         decode(f[:3], LAY20, now=200.0)
-    b = bytearray(f[:-2]); b[0] = (b[0] & 0x3F) | 0x80  # version 2
-    with pytest.raises(DecodeError, match="unsupported wire version 2"):
+    b = bytearray(f[:-2]); b[0] = b[0] & 0x3F  # version 0, reserved
+    with pytest.raises(DecodeError, match="unsupported wire version 0"):
         decode(bytes(b) + crc16(bytes(b)).to_bytes(2, "big"), LAY20, now=200.0)
     b = bytearray(f[:-2]); b[0] = (b[0] & 0xC1) | (25 << 1)  # sender index 25 of 20
     with pytest.raises(DecodeError, match="sender index 25 is not in the layout"):
         decode(bytes(b) + crc16(bytes(b)).to_bytes(2, "big"), LAY20, now=200.0)
+    b = bytes.fromhex(GOLDEN_MOVE_VECTOR)[:-2]   # turned into version 3: a move's form and cycles should follow
+    b = bytes([b[0] | 0x40]) + b[1:]
+    with pytest.raises(DecodeError):
+        decode(b + crc16(b).to_bytes(2, "big"), LAY4, now=18.0)
+    from shoal.io.wire import _pack, _plan
+
+    for change, words in (({"has_speed": 1, "speed": 10}, "a speed and a movement vector"),
+                          ({"version": 3, "move_x": 1, "move_form": 0, "move_cycles": 0}, "which is version 2")):
+        v, items, _ = _plan(SMALL_MOVE_VECTOR, LAY4, False)   # a frame no encoder makes: one heartbeat, one frame
+        b = _pack({**v, **change}, items, LAY4)
+        with pytest.raises(DecodeError, match=words):
+            decode(b + crc16(b).to_bytes(2, "big"), LAY4, now=18.0)
     b = f[:-2] + b"\0"
     with pytest.raises(DecodeError, match="unexpected trailing bytes"):
         decode(b + crc16(b).to_bytes(2, "big"), LAY20, now=200.0)
@@ -762,6 +897,55 @@ def test_cli_link_prints_sizes(log_file, capsys):
     assert re.search(rf"bytes/heartbeat, max\s+{max(sizes) + 4}\s", capsys.readouterr().out)
 
 
+def _with_moves(hbs, period):
+    prev: dict[int, float] = {}
+    out = []
+    for h in hbs:
+        dt = h.t - prev.get(h.id, h.t - period)
+        prev[h.id] = h.t
+        out.append(dataclasses.replace(h, move=Move(dt=dt, north=0.6 * dt, east=-0.3 * dt)))
+    return out
+
+
+def test_link_budget_with_and_without_moves():
+    hbs = [full20(sender=i, cycle=2) for i in range(20)]
+    plain = link_budget(hbs, LAY20)
+    assert plain.n_moves == 0 and plain.wire_bytes_max_without_move == plain.wire_bytes_max == 31
+    lb = link_budget([dataclasses.replace(h, move=Move(dt=64.0, north=20.0, east=5.0)) for h in hbs], LAY20)
+    assert lb.n_moves == 20 and lb.wire_bytes_max == 32 and lb.wire_bytes_max_without_move == 31
+    assert lb.json_bytes_max_without_move == plain.json_bytes_max < lb.json_bytes_max
+
+
+def test_cli_link_shows_the_cost_of_the_move(tmp_path, capsys):
+    hbs, _ = swarm_log(n=20, cycles=3, period=64.0, loss=0.05, seed=2)
+    p = tmp_path / "moves.jsonl"
+    write_log(p, _with_moves(hbs, 64.0))
+    assert main(["link", str(p)]) == 0
+    out = capsys.readouterr().out
+    back = read_log(p).heartbeats
+    lay = WireLayout.from_heartbeats(back)
+    with_move = [frame_size_bytes(h, lay) for h in back]
+    without = [frame_size_bytes(dataclasses.replace(h, move=None), lay) for h in back]
+    assert max(with_move) == max(without) + 1          # 8 more bits in place of 6 for the speed
+    assert "move: 60 of 60 heartbeats carry one" in out
+    assert re.search(rf"bytes/heartbeat, max\s+{max(with_move)}\s", out)
+    assert re.search(rf"without it:\n.*\nbytes/heartbeat, max\s+{max(without)}\s", out)
+    assert f"{cycle_length_s(max(without), 20, 80.0, guard_s=max(r.r for h in back for r in h.ranges) / C):.2f} s" in out
+    # encode and decode carry it; a move the wire cannot carry names its line and field
+    f, back_log = tmp_path / "m.bin", tmp_path / "back.jsonl"
+    assert main(["encode", str(p), "--out", str(f)]) == 0 and main(["decode", str(f), "--out", str(back_log)]) == 0
+    dec = read_log(back_log).heartbeats
+    assert all(d.move is not None and d.move.dt == 64.0 for d in dec)
+    capsys.readouterr()
+    lines = p.read_text().splitlines()
+    bad = json.loads(lines[4]); bad["move"]["dt"] = 50.0
+    lines[4] = json.dumps(bad)
+    p.write_text("\n".join(lines) + "\n")
+    assert main(["encode", str(p), "--out", str(tmp_path / "x.bin")]) == 2
+    err = capsys.readouterr().err
+    assert f"{p} line 5: move.dt: dt = 50.0 s is not a whole number of TDMA cycles" in err and "Traceback" not in err
+
+
 # ---------------------------------------------------------------------------
 # The document matches the code
 # ---------------------------------------------------------------------------
@@ -777,18 +961,27 @@ def test_docs_field_table_matches_code():
 
 def test_docs_size_tables_match_code():
     doc = (Path(__file__).resolve().parents[1] / "docs" / "wire.md").read_text()
-    rows = re.findall(r"^\| (\d+) \| (\d+) \| (\d+) \| (\d+) \| (\d+) \| (\d+) \|$", doc, re.M)
+    rows = re.findall(r"^\| (\d+) \| (\d+) \| (\d+) \| (\d+) \| (\d+) \| (\d+) \| (\d+) \|$", doc, re.M)
     assert len(rows) >= 5
     for n, *sizes in rows:
         lay = WireLayout.tdma(int(n), 60.0)
         compact = WireLayout.tdma(int(n), 60.0, tag_bytes=3, crc_with_tag=False)
         want = [max_frame_size_bytes(lay), max_frame_size_bytes(lay, key=KEY), max_frame_size_bytes(compact, key=KEY),
-                max_frame_size_bytes(lay, gps=True), max_frame_size_bytes(lay, ages=True)]
+                max_frame_size_bytes(lay, gps=True), max_frame_size_bytes(lay, ages=True),
+                max_frame_size_bytes(lay, move=True)]
         assert [int(x) for x in sizes] == want, f"docs/wire.md size row for {n} robots"
     hb = full20()
     assert f"| no tag (CRC-16) | **{len(encode(hb, LAY20))}** |" in doc
     assert f"| 4-byte tag + CRC-16 (default) | {len(encode(hb, LAY20, key=KEY))} |" in doc
     assert "683 bytes" in doc and len(json.dumps(hb.to_dict(), separators=(",", ":"))) == 683
+    moves = {"movement vector over one cycle, in place of the speed": full20_move(),
+             "mean heading over one cycle, no speed": dataclasses.replace(full20_move(dt=64.0, heading=9.0), speed=None),
+             "movement vector over 2 to 8 cycles": full20_move(dt=512.0, north=1.0, east=2.0)}
+    for what, h in moves.items():
+        assert re.search(rf"^\| {what} \| \**{len(encode(h, LAY20))}\** \|$", doc, re.M), what
+    b = _bits(bytes.fromhex(GOLDEN_MOVE_VECTOR))
+    assert " ".join(f"{x:02x}" for x in bytes.fromhex(GOLDEN_MOVE_VECTOR)[:-2]) in doc
+    assert f"{b[0:2]} {b[2:4]} {b[4:7]} {b[7:13]} {b[13:16]} {b[16:25]} {b[25:36]} {b[36:45]} {b[45:52]} {b[52:59]}" in doc
 
 
 def test_fault_injection_counts_match(tmp_path):

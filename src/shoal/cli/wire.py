@@ -177,6 +177,9 @@ def link_cmd(
 ) -> None:
     """Print what the log costs on the acoustic link: bytes per heartbeat, bits per cycle, cycle length.
 
+    When heartbeats carry a ``move``, the sizes and cycle lengths are shown
+    again without it, so its cost can be read off.
+
     Each size is shown for the binary wire frame and for the same heartbeat as
     compact JSON (one log line without its newline).  The cycle length at a
     bit rate is n_robots x (largest frame / bit rate + guard), the guard being
@@ -187,7 +190,7 @@ def link_cmd(
 
     from shoal.cli._input import check_outputs
     from shoal.errors import ConfigError
-    from shoal.io.wire import _FieldValueError, frame_size_bytes, link_budget
+    from shoal.io.wire import _FieldValueError, cycle_length_s, frame_size_bytes, link_budget
 
     check_outputs(("--rejects", rejects), inputs=(log,))
     for b in bitrate:
@@ -220,3 +223,15 @@ def link_cmd(
                f"{sound_speed:g} m/s):")
     for b, cw, cj in lb.cycles:
         typer.echo(f"{f'  at {b:g} bit/s':24}{cw:>16.2f} s{cj:>10.1f} s")
+    if not lb.n_moves:
+        typer.echo("move: no heartbeat carries one")
+        return
+    typer.echo(f"move: {lb.n_moves} of {lb.n_heartbeats} heartbeats carry one (on the wire in place of the speed); "
+               "without it:")
+    typer.echo(f"{'bytes/heartbeat, mean':24}{lb.wire_bytes_mean_without_move:>18.1f}"
+               f"{lb.json_bytes_mean_without_move:>12.1f}")
+    typer.echo(f"{'bytes/heartbeat, max':24}{lb.wire_bytes_max_without_move:>18d}{lb.json_bytes_max_without_move:>12d}")
+    for b, _, _ in lb.cycles:
+        cw = cycle_length_s(lb.wire_bytes_max_without_move, n, b, guard_s=lb.guard_s)
+        cj = cycle_length_s(lb.json_bytes_max_without_move, n, b, guard_s=lb.guard_s)
+        typer.echo(f"{f'  cycle at {b:g} bit/s':24}{cw:>16.2f} s{cj:>10.1f} s")

@@ -108,7 +108,7 @@ def move_problems(hb: Heartbeat, prev_t: float | None, *, prev: str = "previous 
     --------
     >>> from shoal.model import Move
     >>> move_problems(Heartbeat(3, 8.0, move=Move(dt=8.0, north=1.0, east=0.0)), 4.0)
-    [('move.dt', "covers 8 s back to t=0 s, before robot 3's previous heartbeat (t=4 s, 4 s earlier; tolerance 0.1 s)")]
+    [('move.dt', "covers 8 s back to t=0 s, before robot 3's previous heartbeat, emitted at t=4 s, 4 s earlier (tolerance 0.1 s)")]
     >>> move_problems(Heartbeat(3, 8.0, move=Move(dt=4.0, north=30.0, east=0.0)), 4.0)
     [('move', 'displacement of 30 m in 4 s is 7.5 m/s, above the 5 m/s limit')]
     """
@@ -126,7 +126,7 @@ def move_problems(hb: Heartbeat, prev_t: float | None, *, prev: str = "previous 
         tol = move_dt_tolerance_s(gap)
         if mv.dt > gap + tol:
             out.append(("move.dt", f"covers {mv.dt:.6g} s back to t={hb.t - mv.dt:.6g} s, before robot {hb.id}'s "
-                                   f"{prev} (t={prev_t:.6g} s, {gap:.6g} s earlier; tolerance {tol:.2g} s)"))
+                                   f"{prev}, emitted at t={prev_t:.6g} s, {gap:.6g} s earlier (tolerance {tol:.2g} s)"))
     return out
 
 

@@ -21,10 +21,19 @@ What makes the frame small:
   the neighbour's latest ping before the heartbeat, ``emission_j + r / c``
   (``c`` = the layout's assumed sound speed, the same one that turned time of
   flight into ``r``); a range from an older ping carries a 2-bit age in cycles;
-* **optional fields** (depth, heading, speed, GPS) have presence bits.
+* **optional fields** (depth, heading, speed, GPS) have presence bits;
+* the sender's **move** (:class:`~shoal.model.Move`) is told by the version
+  field, which has the room: version 2 is a displacement over one cycle, its
+  ``dt`` implied by the schedule (the interval since the sender's previous
+  slot) and its value sent as a mean velocity, 7 bits a component in steps of
+  0.02 m/s, *in place of the speed* (``|displacement| / dt`` is the mean
+  speed, which the decoder puts in ``speed``); version 3 is any other move, with
+  its form (displacement or mean heading) and its length in cycles (1 to 8).
+  Frames without a move are version 1, unchanged.
 
 A 20-robot heartbeat with all 19 ranges, depth, heading and speed is 29 bytes
 plus a 2-byte CRC-16: **31 bytes**, one WHOI Micro-Modem 32-byte frame.  With
+a movement vector in place of the speed it is **32 bytes**.  With
 the default 4-byte authentication tag it is 35 bytes; with a 3-byte tag that
 replaces the CRC (``WireLayout(tag_bytes=3, crc_with_tag=False)``) it is 32.
 
@@ -48,13 +57,13 @@ import json
 import math
 import os
 import struct
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Iterable, Iterator, Literal, Mapping, Sequence
 
 from shoal.errors import AuthenticationError, ChecksumError, DecodeError, KeyRequiredError
 from shoal.io.log import write_rejects
-from shoal.model import GpsFix, Heartbeat, Range
+from shoal.model import GpsFix, Heartbeat, Move, Range
 
 __all__ = [
     "FIELDS",
@@ -78,8 +87,15 @@ __all__ = [
     "write_frames",
 ]
 
-#: Version number carried in every frame (2 bits; 0 is reserved).
+#: Version number of a frame without a movement (2 bits; 0 is reserved).  A frame
+#: with the sender's ``move`` is version :data:`_V_MOVE1` (a displacement over one
+#: cycle, the usual case, in the fewest bits) or :data:`_V_MOVE` (any other move:
+#: its form and its length in cycles follow), so frames without a move are
+#: unchanged and a decoder that knows only version 1 refuses the others.
 WIRE_VERSION = 1
+_V_MOVE1 = 2
+_V_MOVE = 3
+_VERSIONS = (WIRE_VERSION, _V_MOVE1, _V_MOVE)
 
 _TAG_DOMAIN = b"shoal-wire/1"
 
@@ -148,13 +164,14 @@ _HEADING_STEP = 360.0 / 512
 
 #: The frame, in transmission order (most significant bit first).
 FIELDS: tuple[Field, ...] = (
-    Field("version", 2, description=f"wire format version, {WIRE_VERSION}"),
+    Field("version", 2, description=f"wire format version: {WIRE_VERSION} no move, {_V_MOVE1} a displacement over "
+          f"one cycle, {_V_MOVE} any other move (0 reserved)"),
     Field("sender", "id_bits", description="index of the sender in the layout's id list"),
     Field("cycle", "counter_bits", unit="cycles",
           description="TDMA cycle number modulo 2**counter_bits; emission time = t0 + cycle * period + slot"),
     Field("has_depth", 1, description="depth follows"),
     Field("has_heading", 1, description="heading follows"),
-    Field("has_speed", 1, description="speed follows"),
+    Field("has_speed", 1, description="speed follows (0 when a displacement is sent: it replaces the speed)"),
     Field("has_gps", 1, description="GPS fix follows"),
     Field("has_ages", 1, description="each range carries an age"),
     Field("tagged", 1, description="an authentication tag follows the payload"),
@@ -170,6 +187,16 @@ FIELDS: tuple[Field, ...] = (
     Field("heading", 9, unit="deg", resolution=_HEADING_STEP, hi=360.0, when="has_heading", wrap=True,
           description="compass heading, clockwise from north"),
     Field("speed", 6, unit="m/s", resolution=0.04, when="has_speed", description="speed through water"),
+    Field("move_form", 1, when="move_x", description="0: the move is a displacement, 1: a mean heading"),
+    Field("move_cycles", 3, unit="cycles", resolution=1.0, lo=1.0, when="move_x",
+          description="the move's dt in cycles (dt = cycles * cycle period)"),
+    Field("move_north", "move_bits", unit="m/s", resolution="move_resolution_mps", when="move_v",
+          description="mean velocity north over the move, displacement north / dt (offset binary: code "
+                      "2**(move_bits - 1) is 0)"),
+    Field("move_east", "move_bits", unit="m/s", resolution="move_resolution_mps", when="move_v",
+          description="mean velocity east over the move, displacement east / dt"),
+    Field("move_heading", 9, unit="deg", resolution=_HEADING_STEP, hi=360.0, when="move_h", wrap=True,
+          description="circular mean of the compass over the move, clockwise from north"),
     Field("gps_lat", 25, unit="deg", resolution=1e-5, lo=-90.0, hi=90.0, when="has_gps", description="WGS84 latitude"),
     Field("gps_lon", 26, unit="deg", resolution=1e-5, lo=-180.0, hi=180.0, when="has_gps", description="WGS84 longitude"),
     Field("pad", "(to byte)", group="trailer", description="0 to 7 zero bits up to a byte boundary"),
@@ -183,6 +210,7 @@ _BY_NAME = {f.name: f for f in FIELDS}
 _PAYLOAD = tuple(f for f in FIELDS if f.group != "trailer")
 _RANGE_GROUP = tuple(f for f in FIELDS if f.group == "range")
 _FLAGS = ("has_depth", "has_heading", "has_speed", "has_gps", "has_ages", "tagged")
+_MOVE_FLAGS = ("move_x", "move_v", "move_h")   # not sent: read off the version and move_form
 _OPTIONAL = {"has_depth": ("depth",), "has_heading": ("heading",), "has_speed": ("speed",),
              "has_gps": ("gps_lat", "gps_lon")}
 
@@ -206,9 +234,7 @@ def field_range(f: Field, layout: "WireLayout") -> tuple[float, float] | None:
     step = f.step(layout)
     if step is None:
         return None
-    lo = f.lo
-    if f.name == "range_ext":
-        lo = layout.range_escape_m
+    lo = layout._lo[f.name]
     if f.wrap:
         return lo, lo + ((1 << layout._w[f.name]) - 1) * step
     top = lo + _max_code(f, layout) * step
@@ -296,6 +322,13 @@ class WireLayout:
     on_stale : {"raise", "drop"}
         A range older than ``2**age_bits - 1`` cycles: refuse (``"raise"``) or
         leave it out of the frame (``"drop"``).
+    move_bits : int
+        Width of each component of a move's mean velocity (default 7: -1.28
+        to 1.26 m/s, two's complement in steps of ``move_resolution_mps``).
+    move_resolution_mps : float
+        One step of a move's mean velocity, m/s (default 0.02: the
+        displacement over one cycle of ``T`` seconds is within ``0.01 * T`` m
+        on each axis).
 
     Examples
     --------
@@ -318,6 +351,8 @@ class WireLayout:
     tag_bytes: int = 4
     crc_with_tag: bool = True
     on_stale: StalePolicy = "raise"
+    move_bits: int = 7
+    move_resolution_mps: float = 0.02
     _index: Mapping[int, int] = field(init=False, repr=False, compare=False, hash=False)
     _tol: float = field(init=False, repr=False, compare=False, hash=False)
     _w: Mapping[str, int] = field(init=False, repr=False, compare=False, hash=False)
@@ -358,6 +393,7 @@ class WireLayout:
         num("t0_s", self.t0_s)
         pos("sound_speed_mps", self.sound_speed_mps)
         pos("range_resolution_m", self.range_resolution_m)
+        pos("move_resolution_mps", self.move_resolution_mps)
         for k, o in enumerate(offs):
             if o is not None:
                 num(f"slot_offsets_s[{k}]", o)
@@ -371,6 +407,7 @@ class WireLayout:
         integer("counter_bits", self.counter_bits, 1, 16)
         integer("age_bits", self.age_bits, 1, 8)
         integer("tag_bytes", self.tag_bytes, 2, 32)
+        integer("move_bits", self.move_bits, 2, 16)
         if not isinstance(self.crc_with_tag, bool):
             raise TypeError(f"The 'crc_with_tag' parameter of WireLayout must be a bool. Got {self.crc_with_tag!r} instead.")
         if self.on_stale not in ("raise", "drop"):
@@ -390,6 +427,7 @@ class WireLayout:
         object.__setattr__(self, "_step", {f.name: f.step(self) for f in _PAYLOAD})
         lo = {f.name: f.lo for f in _PAYLOAD}
         lo["range_ext"] = self.range_escape_m
+        lo["move_north"] = lo["move_east"] = -(1 << (self.move_bits - 1)) * self.move_resolution_mps
         object.__setattr__(self, "_lo", lo)
         object.__setattr__(self, "_top", {n: (1 << b) - 1 - (n == "range") for n, b in w.items()})
 
@@ -562,7 +600,8 @@ class WireLayout:
                 "range_bits": self.range_bits, "range_ext_bits": self.range_ext_bits,
                 "counter_bits": self.counter_bits, "age_bits": self.age_bits,
                 "time_tolerance_s": self.time_tolerance_s, "tag_bytes": self.tag_bytes,
-                "crc_with_tag": self.crc_with_tag, "on_stale": self.on_stale}
+                "crc_with_tag": self.crc_with_tag, "on_stale": self.on_stale,
+                "move_bits": self.move_bits, "move_resolution_mps": self.move_resolution_mps}
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> "WireLayout":
@@ -681,9 +720,14 @@ def _plan(hb: Heartbeat, layout: WireLayout, tagged: bool) -> tuple[dict[str, in
         raise _FieldValueError(
             f"emission time {t!r} s is {t - t_sched:+.4g} s off robot {hb.id}'s TDMA slot "
             f"(nearest slot {t_sched:.6g} s, tolerance {layout.tolerance_s} s)", "t")
-    v: dict[str, int] = {"version": WIRE_VERSION, "sender": idx, "cycle": cycle % (1 << layout.counter_bits)}
+    v: dict[str, int] = {"version": WIRE_VERSION, "sender": idx, "cycle": cycle % (1 << layout.counter_bits),
+                         "move_x": 0, "move_v": 0, "move_h": 0}
+    if hb.move is not None:
+        _plan_move(hb.move, layout, v)
     for flag, attr in (("has_depth", "depth"), ("has_heading", "heading"), ("has_speed", "speed")):
         x = getattr(hb, attr)
+        if attr == "speed" and v.get("move_v"):
+            x = None  # the displacement replaces the speed: the receiver has its mean, |move| / dt
         v[flag] = int(x is not None)
         if x is not None:
             f = _BY_NAME[attr]
@@ -756,6 +800,37 @@ def _plan(hb: Heartbeat, layout: WireLayout, tagged: bool) -> tuple[dict[str, in
     return v, ordered, cycle
 
 
+def _plan_move(mv: Move, layout: WireLayout, v: dict[str, int]) -> None:
+    """Codes of a move: its version, form and length in cycles, then the mean velocity or the mean heading."""
+    dt = _finite(mv.dt, "move.dt", "s")
+    T = layout.cycle_period_s
+    k = round(dt / T)
+    f_k = _BY_NAME["move_cycles"]
+    k_max = int(f_k.lo) + (1 << f_k.width(layout)) - 1
+    tol = 2 * layout.tolerance_s  # both ends of the interval are snapped to their slots
+    if not 1 <= k <= k_max or abs(dt - k * T) > tol:
+        raise _FieldValueError(
+            f"dt = {dt!r} s is not a whole number of TDMA cycles: the wire carries a move over 1 to {k_max} "
+            f"cycles of {T:.6g} s (the interval since a previous slot), within {tol:.3g} s", "move.dt")
+    vector = mv.north is not None and mv.east is not None
+    v["move_v"], v["move_h"] = int(vector), int(not vector)
+    v["version"] = _V_MOVE1 if vector and k == 1 else _V_MOVE
+    v["move_x"] = int(v["version"] == _V_MOVE)
+    v["move_form"] = int(not vector)
+    v["move_cycles"] = _to_code(f_k, float(k), layout, "move.dt")
+    if vector:
+        for name in ("north", "east"):
+            x = _finite(getattr(mv, name), f"move.{name}", "m")
+            try:
+                v[f"move_{name}"] = _to_code(_BY_NAME[f"move_{name}"], x / (k * T), layout, f"move.{name}")
+            except _FieldValueError as exc:
+                raise _FieldValueError(f"{x!r} m in {k * T:.6g} s is a mean velocity of {exc.message}",
+                                       exc.field) from None
+    else:
+        v["move_heading"] = _to_code(_BY_NAME["move_heading"], _finite(mv.heading, "move.heading", "deg"),
+                                     layout, "move.heading")
+
+
 def _ids_text(layout: WireLayout) -> str:
     ids = layout.ids
     if len(ids) > 8:
@@ -767,6 +842,15 @@ def _range_value(item: Mapping[str, int], layout: WireLayout) -> float:
     if item["escaped"]:
         return _from_code(_BY_NAME["range_ext"], item["range_ext"], layout)
     return _from_code(_BY_NAME["range"], item["range"], layout)
+
+
+def _move_flags(values: dict[str, int]) -> None:
+    """The move's presence flags, read off the version (and, in version 3, ``move_form``)."""
+    ver = values["version"]
+    values["move_x"] = int(ver == _V_MOVE)
+    form = values.get("move_form", 0) if ver == _V_MOVE else 0
+    values["move_v"] = int(ver == _V_MOVE1 or (ver == _V_MOVE and form == 0))
+    values["move_h"] = int(ver == _V_MOVE and form == 1)
 
 
 def _present(f: Field, scope: Mapping[str, int], outer: Mapping[str, int]) -> bool:
@@ -829,13 +913,18 @@ def encode(hb: Heartbeat, layout: WireLayout, *, key: bytes | None = None) -> by
     -------
     bytes
         The frame (31 bytes for a 20-robot heartbeat with 19 ranges, depth,
-        heading and speed; see ``docs/wire.md``).
+        heading and speed; 32 with a movement vector in place of the speed;
+        see ``docs/wire.md``).  A ``move`` with a displacement travels as its
+        mean velocity over ``dt`` and replaces ``speed``; a move with both a
+        displacement and a heading travels as the displacement.
 
     Raises
     ------
     ValueError
         A value the wire cannot carry (off-schedule time, unknown robot,
-        range beyond ``layout.max_range_m``, ...); the message names the field.
+        range beyond ``layout.max_range_m``, a move whose ``dt`` is not 1 to 8
+        cycles within twice ``layout.tolerance_s``, a mean velocity beyond
+        the ``move_bits`` field, ...); the message names the field.
 
     Examples
     --------
@@ -867,7 +956,7 @@ def frame_size_bytes(hb: Heartbeat, layout: WireLayout, *, key: bytes | None = N
 
 
 def max_frame_size_bytes(layout: WireLayout, *, key: bytes | None = None, gps: bool = False,
-                         ages: bool = False) -> int:
+                         ages: bool = False, move: bool = False) -> int:
     """Largest frame a robot of ``layout`` sends: all ranges (none escaped), depth, heading, speed.
 
     Needs no schedule, so a simulator can size its TDMA slots with it before
@@ -879,19 +968,24 @@ def max_frame_size_bytes(layout: WireLayout, *, key: bytes | None = None, gps: b
         Include a GPS fix (a surfaced robot): 51 more bits.
     ages : bool
         Include range ages (some range older than the latest ping).
+    move : bool
+        Include a movement vector over one cycle, in place of the speed: two
+        ``move_bits`` mean-velocity components (8 more bits by default).  A
+        move over several cycles, or a mean heading, adds 4 bits more.
 
     Examples
     --------
     >>> lay = WireLayout.tdma(20, cycle_period_s=60.0)
-    >>> max_frame_size_bytes(lay), max_frame_size_bytes(lay, key=b"k" * 16)
-    (31, 35)
+    >>> max_frame_size_bytes(lay), max_frame_size_bytes(lay, key=b"k" * 16), max_frame_size_bytes(lay, move=True)
+    (31, 35, 32)
     >>> max_frame_size_bytes(WireLayout.tdma(20, 60.0, tag_bytes=3, crc_with_tag=False), key=b"k" * 16)
     32
     """
     n = layout.n_robots - 1
     bits = sum(layout._w[f.name] for f in _PAYLOAD if f.group is None and f.when is None)
     bits += n * (layout.range_bits + (layout.age_bits if ages else 0))
-    bits += sum(_BY_NAME[x].width(layout) for x in ("depth", "heading", "speed"))
+    bits += sum(_BY_NAME[x].width(layout) for x in ("depth", "heading") + (("move_north", "move_east") if move
+                                                                          else ("speed",)))
     if gps:
         bits += _BY_NAME["gps_lat"].width(layout) + _BY_NAME["gps_lon"].width(layout)
     return (bits + 7) // 8 + _trailer_bytes(layout, key is not None)
@@ -977,6 +1071,8 @@ def decode(frame: bytes, layout: WireLayout, *, key: bytes | None = None, now: f
     Heartbeat
         Emission time on the schedule; each range's ``t`` at its ping's
         arrival (``emission + r / sound_speed``); ranges in layout order.
+        A move's ``dt`` is a whole number of cycle periods; with a
+        displacement, ``speed`` is its mean speed ``|displacement| / dt``.
 
     Raises
     ------
@@ -1021,8 +1117,9 @@ def decode(frame: bytes, layout: WireLayout, *, key: bytes | None = None, now: f
         body, crc = frame[:-2], int.from_bytes(frame[-2:], "big")
         if crc16(body) != crc:
             raise ChecksumError(f"CRC mismatch: frame says {crc:#06x}, contents give {crc16(body):#06x}")
-    if head["version"] != WIRE_VERSION:
-        raise DecodeError(f"unsupported wire version {head['version']} (this decoder reads version {WIRE_VERSION})")
+    if head["version"] not in _VERSIONS:
+        raise DecodeError(f"unsupported wire version {head['version']} (this decoder reads versions "
+                          f"{', '.join(map(str, _VERSIONS))})")
     idx = head["sender"]
     if idx >= layout.n_robots:
         raise DecodeError(f"sender index {idx} is not in the layout ({layout.n_robots} robots)")
@@ -1064,6 +1161,8 @@ def decode(frame: bytes, layout: WireLayout, *, key: bytes | None = None, now: f
             continue
         if _present(f, values, values):
             values[f.name] = rd.get(layout._w[f.name], f.name)
+            if f.name in ("version", "move_form"):
+                _move_flags(values)
     spare = rd.n - rd.pos
     if spare >= 8:
         raise DecodeError(f"frame has {spare // 8} unexpected trailing bytes (payload is {(rd.pos + 7) // 8} bytes)")
@@ -1073,6 +1172,11 @@ def decode(frame: bytes, layout: WireLayout, *, key: bytes | None = None, now: f
         raise DecodeError("neighbour bitmap names a robot in a one-robot swarm")
     if values["has_ages"] and not any(it["range_age"] for it in items):
         raise DecodeError("frame says ranges carry ages, but every age is 0 (not a canonical frame)")
+    if values["move_v"] and values["has_speed"]:
+        raise DecodeError("frame carries a speed and a movement vector, which replaces it (not a canonical frame)")
+    if values["move_x"] and values["move_v"] and values["move_cycles"] == 0:
+        raise DecodeError(f"frame of version {_V_MOVE} carries a displacement over one cycle, which is version "
+                          f"{_V_MOVE1} (not a canonical frame)")
     if replay_guard is not None:
         replay_guard.check(sender, cycle)
 
@@ -1101,16 +1205,29 @@ def decode(frame: bytes, layout: WireLayout, *, key: bytes | None = None, now: f
         if not (-90 <= lat <= 90 and -180 <= lon <= 180):
             raise DecodeError(f"GPS fix out of range: lat {lat}, lon {lon}")
         gps = GpsFix(lat, lon)
+    move = None
+    if values["move_v"] or values["move_h"]:
+        dt = (_from_code(_BY_NAME["move_cycles"], values["move_cycles"], layout) if values["move_x"] else 1.0)
+        dt *= layout.cycle_period_s
+        if values["move_v"]:
+            vn = _from_code(_BY_NAME["move_north"], values["move_north"], layout)
+            ve = _from_code(_BY_NAME["move_east"], values["move_east"], layout)
+            move = Move(dt=dt, north=round(vn * dt, 9), east=round(ve * dt, 9))
+            opt["speed"] = round(math.hypot(vn, ve), 9)  # the mean speed, carried by the vector
+        else:
+            move = Move(dt=dt, heading=_from_code(_BY_NAME["move_heading"], values["move_heading"], layout))
     if replay_guard is not None:
         replay_guard.record(sender, cycle)
-    return Heartbeat(sender, t_emit, opt["depth"], opt["heading"], opt["speed"], tuple(ranges), gps)
+    return Heartbeat(sender, t_emit, opt["depth"], opt["heading"], opt["speed"], tuple(ranges), gps, move=move)
 
 
 def quantise(hb: Heartbeat, layout: WireLayout) -> Heartbeat:
     """What a receiver sees of ``hb``: ``decode(encode(hb, layout), layout, now=hb.t)``.
 
     Times move to the schedule, values to their wire steps, ranges to layout
-    order; ``extra`` keys do not travel.  Raises like :func:`encode`.
+    order; a move's ``dt`` to whole cycles, a displacement to its mean-velocity
+    step times ``dt``, and ``speed`` to the displacement's mean speed;
+    ``extra`` keys do not travel.  Raises like :func:`encode`.
 
     Examples
     --------
@@ -1155,6 +1272,13 @@ class LinkBudget:
         Guard per slot: the longest range (m) and its propagation time (s).
     cycles : tuple of (float, float, float)
         ``(bit rate in bit/s, wire cycle length s, JSON cycle length s)``.
+    n_moves : int
+        Heartbeats that carry a ``move``.
+    wire_bytes_mean_without_move, wire_bytes_max_without_move : float, int
+        The wire sizes with every ``move`` left out (the speed then travels
+        in its place); equal to the sizes above when no heartbeat has a move.
+    json_bytes_mean_without_move, json_bytes_max_without_move : float, int
+        The same for the JSON lines.
     """
 
     n_heartbeats: int
@@ -1166,6 +1290,11 @@ class LinkBudget:
     guard_m: float
     guard_s: float
     cycles: tuple[tuple[float, float, float], ...]
+    n_moves: int = 0
+    wire_bytes_mean_without_move: float = 0.0
+    wire_bytes_max_without_move: int = 0
+    json_bytes_mean_without_move: float = 0.0
+    json_bytes_max_without_move: int = 0
 
     @property
     def wire_bits_per_cycle_max(self) -> int:
@@ -1203,8 +1332,13 @@ def link_budget(heartbeats: Sequence[Heartbeat], layout: WireLayout, *, bitrates
     hbs = list(heartbeats)
     if not hbs:
         raise ValueError("link_budget needs at least one heartbeat")
-    wire = [frame_size_bytes(hb, layout, key=key) for hb in hbs]
-    js = [len(json.dumps(hb.to_dict(), separators=(",", ":"), allow_nan=False).encode("utf-8")) for hb in hbs]
+    def sizes(hbs: Sequence[Heartbeat]) -> tuple[list[int], list[int]]:
+        return ([frame_size_bytes(hb, layout, key=key) for hb in hbs],
+                [len(json.dumps(hb.to_dict(), separators=(",", ":"), allow_nan=False).encode("utf-8")) for hb in hbs])
+
+    wire, js = sizes(hbs)
+    n_moves = sum(hb.move is not None for hb in hbs)
+    wire0, js0 = sizes([replace(hb, move=None) for hb in hbs]) if n_moves else (wire, js)
     if guard_m is None:
         guard_m = max((rg.r for hb in hbs for rg in hb.ranges), default=0.0)
     guard_s = guard_m / layout.sound_speed_mps
@@ -1212,7 +1346,8 @@ def link_budget(heartbeats: Sequence[Heartbeat], layout: WireLayout, *, bitrates
     cycles = tuple((float(b), cycle_length_s(max(wire), n, b, guard_s=guard_s),
                     cycle_length_s(max(js), n, b, guard_s=guard_s)) for b in bitrates_bps)
     return LinkBudget(len(hbs), n, sum(wire) / len(wire), max(wire), sum(js) / len(js), max(js),
-                      float(guard_m), guard_s, cycles)
+                      float(guard_m), guard_s, cycles, n_moves, sum(wire0) / len(wire0), max(wire0),
+                      sum(js0) / len(js0), max(js0))
 
 
 # ---------------------------------------------------------------------------
@@ -1477,5 +1612,8 @@ def field_table_markdown(layout: WireLayout | None = None) -> str:
             when = (when + ", " if when else "") + f"`{f.when}`"
         if f.name == "crc":
             when = "untagged, or `crc_with_tag`"
+        when = {"move_x": f"`version` = {_V_MOVE}",
+                "move_v": f"`version` = {_V_MOVE1}, or {_V_MOVE} with `move_form` = 0",
+                "move_h": f"`version` = {_V_MOVE} with `move_form` = 1"}.get(f.when, when)
         rows.append(f"| {k} | `{f.name}` | {bits} | {f.unit} | {res} | {rtxt} | {when} | {f.description} |")
     return "\n".join(rows) + "\n"
