@@ -116,3 +116,20 @@ def test_bad_move_is_removed_and_its_heartbeat_kept():
     assert res.n_moves_excluded == 2 and res.n_heartbeats_excluded == 0
     assert "0 heartbeats, 2 moves and 0 ranges excluded" in res.summary()
     assert screen_heartbeats(hbs, triangle=False, move_max_speed_mps=8.0).n_moves_excluded == 1
+
+
+def test_every_copy_of_a_heartbeat_keeps_its_move():
+    """Screening (a range dropped), the sound-speed rescale and the wire all rebuild heartbeats."""
+    from shoal.io.wire import WireLayout, quantise
+    from shoal.model import Move
+    from shoal.solve.sound_speed import rescale_ranges
+
+    mv = Move(dt=4.0, north=1.2, east=-0.4)
+    hbs = [Heartbeat(1, 0.0, ranges=(Range(2, 10.0),)), Heartbeat(2, 2.0, ranges=(Range(1, 10.0),)),
+           Heartbeat(1, 4.0, ranges=(Range(2, 10.0), Range(9, 5.0)), move=mv)]
+    res = screen_heartbeats(hbs, triangle=False)
+    (kept,) = [h for h in res.heartbeats if h.t == 4.0]
+    assert kept.ranges == (Range(2, 10.0),) and kept.move == mv          # range to 9 excluded, move kept
+    assert rescale_ranges([kept], 1.01)[0].move == mv
+    q = quantise(kept, WireLayout.tdma([1, 2], cycle_period_s=4.0))
+    assert q.move.dt == 4.0 and abs(q.move.north - 1.2) <= 0.04 and abs(q.move.east + 0.4) <= 0.04

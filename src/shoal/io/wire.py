@@ -129,6 +129,8 @@ class Field:
         could carry (latitude 90 deg); for wrapping fields the exclusive end.
     when : str or None
         The flag that makes the field present; ``None``: always present.
+        ``move_x``, ``move_v`` and ``move_h`` are not sent: they are read off
+        ``version`` (and ``move_form``), see :data:`WIRE_VERSION`.
     group : str or None
         ``"range"``: repeated once per neighbour set in the bitmap, in layout
         order.  ``"trailer"``: byte-aligned bytes after the payload.
