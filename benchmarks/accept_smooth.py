@@ -42,18 +42,10 @@ import numpy as np
 
 def _rows(sol, res):
     """Per committed row (cycle, robot): cycle index, robot index, error (2,), variance (2,)."""
-    oi = int(np.searchsorted(sol.ids, sol.origin))
-    out = []
-    for j, c in enumerate(sol.cycles):
-        if c.status != "unique":
-            continue
-        tr = res.positions_at(np.full(len(sol.ids), c.t), sol.ids)[:, :2]
-        tr = tr - tr[oi]
-        ok = np.all(np.isfinite(c.positions), axis=1)
-        ok[oi] = False
-        for i in np.flatnonzero(ok):
-            out.append((j, i, c.positions[i] - tr[i], np.array([c.covariance[i, 0, 0], c.covariance[i, 1, 1]])))
-    return out
+    from shoal.eval import row_errors
+
+    r = row_errors(sol, res)
+    return list(zip(r.cycle.tolist(), r.robot.tolist(), r.error_m, r.variance_m2))
 
 
 def _stats(rows, wrong_m):

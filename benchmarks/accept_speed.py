@@ -28,6 +28,7 @@ import numpy as np
 
 def run_seed(seed: int, n: int, cycles: int, wrong_m: float, current: float, outliers: float | None,
              opts: dict | None = None):
+    from shoal.eval import row_errors
     from shoal.sim import default_scenario, simulate
     from shoal.solve import solve
 
@@ -40,22 +41,11 @@ def run_seed(seed: int, n: int, cycles: int, wrong_m: float, current: float, out
     t0 = time.perf_counter()
     sol = solve(res.heartbeats, method="speed", **(opts or {}))
     dt = time.perf_counter() - t0
-    errs, wrong, rows_over_1m = [], False, 0
-    errs_by_cycle = {}
-    for c in sol.cycles:
-        if c.status != "unique":
-            continue
-        tr = res.positions_at(np.full(len(sol.ids), c.t), sol.ids)[:, :2]
-        tr = tr - tr[np.searchsorted(sol.ids, sol.origin)]
-        ok = np.all(np.isfinite(c.positions), axis=1)
-        ok[np.searchsorted(sol.ids, sol.origin)] = False
-        e = np.linalg.norm(c.positions[ok] - tr[ok], axis=1)
-        errs.append(e)
-        errs_by_cycle[c.cycle] = e
-        rows_over_1m += int(np.sum(e > 1.0))
-        if np.sqrt(np.mean(e ** 2)) > wrong_m:
-            wrong = True
-    e = np.concatenate(errs) if errs else np.zeros(0)
+    rows = row_errors(sol, res)
+    e = np.linalg.norm(rows.error_m, axis=1)
+    errs_by_cycle = {int(k): e[rows.cycle == k] for k in np.unique(rows.cycle)}
+    rows_over_1m = int(np.sum(e > 1.0))
+    wrong = any(r > wrong_m for r in rows.per_cycle_rmse_m().values())
     rs = sol.cycles[-1].range_scale if sol.cycles else ()
     true_k = float(np.mean(res.receptions["c_true"])) / res.scenario.acoustics.assumed_sound_speed_mps \
         if hasattr(res, "scenario") else float("nan")

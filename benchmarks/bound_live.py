@@ -62,23 +62,16 @@ SIGMA_OUT = 3.5
 
 def _rows(sol, res, bound):
     """Per committed row: error (2,), estimate sigma (2,), bound per-axis variance (2,), cycle, robot."""
-    oi = int(np.searchsorted(sol.ids, sol.origin))
+    from shoal.eval import row_errors
+
     by_cycle = {int(k): q for q, k in enumerate(bound.cycle)}
+    rows = row_errors(sol, res)
     out = []
-    for c in sol.cycles:
-        if c.status != "unique":
-            continue
-        tr = res.positions_at(np.full(len(sol.ids), c.t), sol.ids)[:, :2]
-        tr = tr - tr[oi]
-        ok = np.all(np.isfinite(c.positions), axis=1)
-        ok[oi] = False
-        q = by_cycle[int(c.cycle)]
-        if abs(float(bound.t_s[q]) - float(c.t)) > 1e-9:
-            raise SystemExit(f"cycle {c.cycle}: bound at {bound.t_s[q]} s, estimate at {c.t} s")
-        cov = bound.covariance[q]
-        for i in np.flatnonzero(ok):
-            out.append((c.positions[i] - tr[i], np.asarray(c.sigma[i], float), np.diag(cov[i]).copy(),
-                        int(c.cycle), int(i)))
+    for e, s, k, t, i in zip(rows.error_m, np.sqrt(rows.variance_m2), rows.cycle, rows.t_s, rows.robot):
+        q = by_cycle[int(k)]
+        if abs(float(bound.t_s[q]) - float(t)) > 1e-9:
+            raise SystemExit(f"cycle {k}: bound at {bound.t_s[q]} s, estimate at {t} s")
+        out.append((e, s, np.diag(bound.covariance[q][i]).copy(), int(k), int(i)))
     return out
 
 

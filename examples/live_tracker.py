@@ -53,20 +53,11 @@ def main(argv=None) -> dict:
     live.extend(tracker.finish())
 
     # 4. how far off the live estimate is
-    errors = []
-    for est in live:
-        if est.status != "unique":
-            continue
-        truth = res.positions_at(np.full(len(tracker.ids), est.t), tracker.ids)[:, :2]
-        truth = truth - truth[np.searchsorted(tracker.ids, tracker.origin)]
-        ok = np.all(np.isfinite(est.positions), axis=1)
-        ok[np.searchsorted(tracker.ids, tracker.origin)] = False
-        errors.append(np.linalg.norm(est.positions[ok] - truth[ok], axis=1))
-    e = np.concatenate(errors) if errors else np.zeros(0)
-    rmse = float(np.sqrt(np.mean(e ** 2))) if e.size else float("nan")
-    print(f"4. live estimate: {len(live)} cycles, {len(errors)} committed, RMSE {rmse:.2f} m over {e.size} "
+    rows = shoal.row_errors(live, res, ids=tracker.ids, origin=tracker.origin)   # against the simulation's truth
+    committed = sum(est.status == "unique" for est in live)
+    print(f"4. live estimate: {len(live)} cycles, {committed} committed, RMSE {rows.rmse_m:.2f} m over {len(rows)} "
           f"robot-cycles ({tracker.stats.buffered} heartbeats held at the end)")
-    return {"cycles": len(live), "committed": len(errors), "rmse_m": rmse, "stats": tracker.stats}
+    return {"cycles": len(live), "committed": committed, "rmse_m": rows.rmse_m, "stats": tracker.stats}
 
 
 if __name__ == "__main__":

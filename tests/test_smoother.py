@@ -103,19 +103,8 @@ def _sim(seed, n_robots=8, cycles=16):
 
 def _errors(sol, res):
     """Committed rows: squared errors (m^2) and squared errors over variance, per axis (both (rows, 2))."""
-    oi = int(np.searchsorted(sol.ids, sol.origin))
-    e, z = [], []
-    for c in sol.cycles:
-        if c.status != "unique":
-            continue
-        tr = res.positions_at(np.full(len(sol.ids), c.t), sol.ids)[:, :2]
-        tr = tr - tr[oi]
-        ok = np.all(np.isfinite(c.positions), axis=1)
-        ok[oi] = False
-        d = c.positions[ok] - tr[ok]
-        e.append(d ** 2)
-        z.append(d ** 2 / np.stack([c.covariance[ok, 0, 0], c.covariance[ok, 1, 1]], axis=1))
-    return np.concatenate(e), np.concatenate(z)
+    r = shoal.row_errors(sol, res)
+    return r.error_m ** 2, r.error_m ** 2 / r.variance_m2
 
 
 @pytest.fixture(scope="module")

@@ -1,7 +1,8 @@
 """Evaluation: scores against truth, the Cramer-Rao bound, peers side by side.
 
 * :func:`evaluate` -- RMSE, 95th percentile, wrong commits, time to a unique
-  configuration, of an estimate table against a truth table
+  configuration, of an estimate table against a truth table; :func:`row_errors`,
+  each committed row of a solution against its simulation's truth
   (:mod:`shoal.eval.metrics`);
 * :func:`crlb`, :func:`crlb_for_log` -- the Cramer-Rao bound on the
   configuration for ranges, known depths and (optionally) compass + speed
@@ -13,7 +14,7 @@
 """
 
 from shoal.eval.crlb import Crlb, LogBound, MotionNoise, crlb, crlb_for_log
-from shoal.eval.metrics import Evaluation, evaluate
+from shoal.eval.metrics import Evaluation, RowErrors, evaluate, row_errors
 from shoal.eval.peers import PeerResult, compare, format_table
 
 __all__ = [
@@ -22,9 +23,11 @@ __all__ = [
     "LogBound",
     "MotionNoise",
     "PeerResult",
+    "RowErrors",
     "compare",
     "crlb",
     "crlb_for_log",
     "evaluate",
     "format_table",
+    "row_errors",
 ]

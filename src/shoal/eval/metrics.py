@@ -28,7 +28,7 @@ import numpy as np
 
 from shoal.io.tables import Table
 
-__all__ = ["Evaluation", "default_origin", "evaluate", "horizontal_errors", "truth_relative"]
+__all__ = ["Evaluation", "RowErrors", "default_origin", "evaluate", "horizontal_errors", "row_errors", "truth_relative"]
 
 #: Estimate north/east within this of zero (metres) count as "the origin row".
 ORIGIN_ATOL_M = 1e-6
@@ -349,3 +349,107 @@ def _inside_truth(estimate: Table, truth: Table, origin: int) -> np.ndarray:
         m = ids == i
         ok[m] &= (t[m] >= lo - TIME_ATOL_S) & (t[m] <= hi + TIME_ATOL_S)
     return ok
+
+
+@dataclass(frozen=True)
+class RowErrors:
+    """The committed rows of estimates against a simulation's truth, one entry per (cycle, robot).
+
+    Rows: the robots other than the origin with a finite position, in the
+    cycles whose status is among those asked for (``unique``: committed).
+
+    Attributes
+    ----------
+    cycle : ndarray of int, shape (m,)
+        The row's cycle.
+    robot : ndarray of int, shape (m,)
+        The row's robot, an index into the estimates' ids.
+    t_s : ndarray, shape (m,)
+        The cycle's time (s).
+    error_m : ndarray, shape (m, 2)
+        Estimate minus truth (north, east; metres), both relative to the origin at ``t_s``.
+    covariance_m2 : ndarray, shape (m, 2, 2)
+        The estimate's own covariance of the row (m^2; NaN where it gave none).
+    """
+
+    cycle: np.ndarray
+    robot: np.ndarray
+    t_s: np.ndarray
+    error_m: np.ndarray
+    covariance_m2: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.cycle)
+
+    @property
+    def variance_m2(self) -> np.ndarray:
+        """(m, 2) the estimate's own per-axis variance (north, east)."""
+        return np.stack([self.covariance_m2[:, 0, 0], self.covariance_m2[:, 1, 1]], axis=1)
+
+    @property
+    def rmse_m(self) -> float:
+        """RMS horizontal error over the rows (m; NaN without rows)."""
+        return float(np.sqrt(np.mean(np.sum(self.error_m ** 2, axis=1)))) if len(self) else float("nan")
+
+    def per_cycle_rmse_m(self) -> dict[int, float]:
+        """RMS horizontal error of each cycle's rows (m)."""
+        d2 = np.sum(self.error_m ** 2, axis=1)
+        return {int(k): float(np.sqrt(np.mean(d2[self.cycle == k]))) for k in np.unique(self.cycle)}
+
+
+def row_errors(estimates, sim, *, ids=None, origin: int | None = None,
+               statuses: tuple[str, ...] = ("unique",)) -> RowErrors:
+    """Each committed row of ``estimates`` against the truth of the simulation ``sim``.
+
+    Parameters
+    ----------
+    estimates : Solution or iterable of CycleEstimate
+        A :class:`~shoal.solve.Solution` (its ids and origin are used), or
+        estimates as a :class:`~shoal.Tracker` returns them (then give ``ids``
+        and ``origin``: the rows' robot ids and the origin's id).
+    sim : SimResult
+        The simulation the log came from (``sim.positions_at``: true NED positions).
+    statuses : tuple of str
+        Cycle statuses whose rows count (default: committed only).
+
+    Returns
+    -------
+    RowErrors
+
+    Examples
+    --------
+    >>> import shoal
+    >>> res = shoal.simulate(shoal.default_scenario().with_updates(swarm={"n_robots": 8}, duration_s=40.0), rng=4)
+    >>> err = row_errors(shoal.solve(res.heartbeats, method="speed", estimate="window"), res)
+    >>> len(err) > 0, err.error_m.shape[1], bool(err.rmse_m < 1.0)   # committed rows, north/east, metres
+    (True, 2, True)
+    """
+    cycles = getattr(estimates, "cycles", None)
+    if cycles is not None:
+        ids, origin = estimates.ids, estimates.origin
+    elif ids is None or origin is None:
+        raise TypeError("row_errors: give ids= and origin= with estimates that are not a Solution")
+    else:
+        cycles = estimates
+    ids = np.asarray(ids, np.int64)
+    oi = int(np.searchsorted(ids, int(origin)))
+    cyc, rob, ts, err, cov = [], [], [], [], []
+    for c in cycles:
+        if c.status not in statuses:
+            continue
+        tr = sim.positions_at(np.full(len(ids), c.t), ids)[:, :2]
+        tr = tr - tr[oi]
+        ok = np.all(np.isfinite(c.positions), axis=1)
+        ok[oi] = False
+        idx = np.flatnonzero(ok)
+        cyc.append(np.full(idx.size, int(c.cycle)))
+        rob.append(idx)
+        ts.append(np.full(idx.size, float(c.t)))
+        err.append(c.positions[idx] - tr[idx])
+        cv = getattr(c, "covariance", None)
+        cov.append(np.asarray(cv, float)[idx] if cv is not None else np.full((idx.size, 2, 2), np.nan))
+    if not cyc:
+        return RowErrors(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 2)),
+                         np.zeros((0, 2, 2)))
+    return RowErrors(np.concatenate(cyc), np.concatenate(rob), np.concatenate(ts), np.concatenate(err),
+                     np.concatenate(cov))
