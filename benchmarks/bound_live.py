@@ -36,7 +36,14 @@ simulates them.  Per seed:
   estimate's own sigma (1 when calibrated), ``>3.5s`` the fraction of rows
   with an axis beyond 3.5 sigma (0.05 % for a calibrated Gaussian).
 
-Run:  python benchmarks/bound_live.py --seeds 5 [--jobs 2] [--json OUT] [--results FILE.json]
+``--method heading`` runs Method 2 on the same scenario without speed logs
+(its finished-log estimate is the window one: the ``smoothed`` rows are
+those); ``--scenario FILE.toml`` another scenario (e.g. ``examples/sparse60.toml``:
+a swarm wider than the acoustic range, solved by merged constellations as
+``shoal.solve`` chooses), ``--cycles`` of it.
+
+Run:  python benchmarks/bound_live.py --seeds 5 [--jobs 2] [--method heading] [--scenario FILE.toml]
+      [--json OUT] [--results FILE.json]
 """
 
 from __future__ import annotations
@@ -75,22 +82,37 @@ def _rows(sol, res, bound):
     return out
 
 
-def run_seed(seed: int, n: int, cycles: int) -> dict:
+def scenario_for(n: int | None, cycles: int, method: str = "speed", scenario: str | None = None):
+    """The benchmark's scenario: the default (or ``scenario``, a TOML file), ``n`` robots, ``cycles`` cycles."""
+    from shoal.sim import cycle_period, default_scenario, load_scenario
+
+    sc = load_scenario(scenario) if scenario else default_scenario()
+    upd = {"duration_s": cycle_period(sc) * cycles}
+    if n is not None:
+        upd["swarm"] = {"n_robots": n}
+    if method == "heading":
+        upd["sensors"] = {"speed_log": False}
+    return sc.with_updates(**upd)
+
+
+def run_seed(seed: int, n: int | None, cycles: int, method: str = "speed", scenario: str | None = None) -> dict:
     from shoal.eval.crlb import calibrate_extrapolation, crlb_for_sim, extrapolation_errors_m
-    from shoal.sim import default_scenario, simulate
+    from shoal.sim import simulate
     from shoal.solve import solve
 
-    res = simulate(default_scenario().with_updates(swarm={"n_robots": n}, duration_s=4.0 * cycles), rng=seed)
+    res = simulate(scenario_for(n, cycles, method, scenario), rng=seed)
+    n = res.scenario.swarm.n_robots
     t0 = time.perf_counter()
-    live = solve(res.heartbeats, method="speed", estimate="live")
+    live = solve(res.heartbeats, method=method, estimate="live")
     t_live = time.perf_counter() - t0
     t0 = time.perf_counter()
-    window = solve(res.heartbeats, method="speed", estimate="window", live=False)
+    window = solve(res.heartbeats, method=method, estimate="window", live=False)
     t_window = time.perf_counter() - t0
     t0 = time.perf_counter()
-    smoothed = solve(res.heartbeats, method="speed", estimate="smoothed", live=False)
+    smoothed = solve(res.heartbeats, method=method, estimate="smoothed", live=False)
     t_smoothed = time.perf_counter() - t0
-    if (live.estimate, window.estimate, smoothed.estimate) != ("live", "window", "smoothed"):
+    expect = ("live", "window", "smoothed" if method == "speed" else "window")
+    if (live.estimate, window.estimate, smoothed.estimate) != expect:
         raise SystemExit(f"seed {seed}: estimates {live.estimate!r} / {window.estimate!r} / {smoothed.estimate!r}")
     if int(live.origin) != int(res.ids[0]) or not np.array_equal(live.ids, res.ids):
         raise SystemExit("the solver's origin is not the smallest id, as the bound assumes")
@@ -209,19 +231,24 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--first-seed", type=int, default=1)
-    ap.add_argument("--robots", type=int, default=20)
+    ap.add_argument("--robots", type=int, default=None, help="default: 20, or the scenario's with --scenario")
     ap.add_argument("--cycles", type=int, default=30, help="cycles per run (30: the default 120 s mission)")
+    ap.add_argument("--method", choices=("speed", "heading"), default="speed")
+    ap.add_argument("--scenario", default=None, metavar="FILE.toml", help="default: the default scenario")
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--json", default=None)
     ap.add_argument("--results", default=None, help="write a results file (benchmarks/_results.py) here")
     a = ap.parse_args(argv)
+    if a.robots is None and a.scenario is None:
+        a.robots = 20
     seeds = list(range(a.first_seed, a.first_seed + a.seeds))
     t0 = time.perf_counter()
     if a.jobs > 1:
         with ProcessPoolExecutor(a.jobs) as ex:
-            out = list(ex.map(run_seed, seeds, [a.robots] * len(seeds), [a.cycles] * len(seeds)))
+            out = list(ex.map(run_seed, seeds, [a.robots] * len(seeds), [a.cycles] * len(seeds),
+                              [a.method] * len(seeds), [a.scenario] * len(seeds)))
     else:
-        out = [run_seed(s, a.robots, a.cycles) for s in seeds]
+        out = [run_seed(s, a.robots, a.cycles, a.method, a.scenario) for s in seeds]
     wall = time.perf_counter() - t0
 
     def cyc_parts(est, k):
@@ -259,7 +286,8 @@ def main(argv=None):
     wr, wn = _pool(W)
     wb, _ = _pool(W, "bvar_sum")
     summary = {
-        "seeds": len(out), "robots": a.robots, "cycles": a.cycles,
+        "seeds": len(out), "robots": out[0]["robots"], "cycles": a.cycles, "method": a.method,
+        "scenario": a.scenario or "default",
         "live": {"rows": ln, "rmse_m": lr, "filtering_bound_m": lb, "ratio": lr / lb,
                  "strict_bound_m": ls, "bound_without_origin_motion_m": lo, "strict_plus_realised_m": lx,
                  "nees_per_axis": sum(p.get("nees_sum", 0.0) for p in L) / (2 * ln) if ln else float("nan"),
