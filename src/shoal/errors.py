@@ -8,6 +8,7 @@
      └── DecodeError                a binary frame cannot be decoded
           ├── ChecksumError         its CRC does not match
           └── AuthenticationError   its keyed tag is wrong, or it is a replay
+               ├── ReplayError      a (sender, cycle) already accepted, or older than the replay window
                └── KeyRequiredError tagged frames were read without the swarm key
 
 Each carries the offending input: ``file``, ``line`` and ``field`` where they
@@ -24,6 +25,7 @@ __all__ = [
     "DecodeError",
     "KeyRequiredError",
     "LogFormatError",
+    "ReplayError",
     "ShoalError",
 ]
 
@@ -91,6 +93,10 @@ class ChecksumError(DecodeError):
 
 class AuthenticationError(DecodeError):
     """A frame's keyed tag is wrong (forged, wrong key) or it is a replay."""
+
+
+class ReplayError(AuthenticationError):
+    """A frame repeats a (sender, cycle) already accepted, or is older than the replay window."""
 
 
 class KeyRequiredError(AuthenticationError):

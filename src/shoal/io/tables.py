@@ -34,6 +34,8 @@ __all__ = [
     "STATUSES",
     "TRUTH_COLUMNS",
     "Table",
+    "estimate_columns",
+    "estimate_rows",
     "read_estimate",
     "read_truth",
     "write_estimate",
@@ -205,7 +207,39 @@ def write_truth(path: str | os.PathLike, data: Mapping[str, np.ndarray]) -> int:
     return _write(path, TRUTH_COLUMNS, data)
 
 
+def estimate_columns(data: Mapping[str, np.ndarray]) -> list[str]:
+    """The estimate table's columns for ``data``, in file order: the required ones, then the optional ones present."""
+    return list(ESTIMATE_COLUMNS) + [c for c in ESTIMATE_OPTIONAL if c in data]
+
+
 def write_estimate(path: str | os.PathLike, data: Mapping[str, np.ndarray]) -> int:
     """Write an estimate table; optional columns are written when present in ``data``."""
-    cols = list(ESTIMATE_COLUMNS) + [c for c in ESTIMATE_OPTIONAL if c in data]
-    return _write(path, cols, data)
+    return _write(path, estimate_columns(data), data)
+
+
+def estimate_rows(data: Mapping[str, np.ndarray]) -> list[dict]:
+    """The estimate table as JSON-ready rows, one dict per row with the CSV's columns.
+
+    The same columns, in the same order, as :func:`write_estimate` writes;
+    numbers as JSON numbers (full precision), a missing value (NaN) as None.
+
+    Examples
+    --------
+    >>> estimate_rows({"t": np.array([4.0]), "id": np.array([1]), "north": np.array([np.nan]),
+    ...                "east": np.array([0.5]), "down": np.array([10.0]),
+    ...                "status": np.array(["unresolved"], object), "candidates": np.array([0])})
+    [{'t': 4.0, 'id': 1, 'north': None, 'east': 0.5, 'down': 10.0, 'status': 'unresolved', 'candidates': 0}]
+    """
+    cols = estimate_columns(data)
+    lists = []
+    for c in cols:
+        a = np.asarray(data[c])
+        if a.dtype.kind == "f":
+            lists.append([float(x) if math.isfinite(x) else None for x in a.tolist()])
+        else:
+            lists.append(a.tolist())
+    n = len(lists[0]) if lists else 0
+    for c, col in zip(cols, lists):
+        if len(col) != n:
+            raise ValueError(f"column {c!r} has {len(col)} rows; expected {n}")
+    return [dict(zip(cols, row)) for row in zip(*lists)]

@@ -52,7 +52,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Iterator, Literal, Mapping, Sequence
 
-from shoal.errors import AuthenticationError, ChecksumError, DecodeError, KeyRequiredError
+from shoal.errors import AuthenticationError, ChecksumError, DecodeError, KeyRequiredError, ReplayError
 from shoal.io.log import write_rejects
 from shoal.model import GpsFix, Heartbeat, Range
 
@@ -75,6 +75,7 @@ __all__ = [
     "max_frame_size_bytes",
     "quantise",
     "read_frames",
+    "rejection_reason",
     "write_frames",
 ]
 
@@ -923,7 +924,7 @@ class ReplayGuard:
     >>> g.check(3, 10)
     Traceback (most recent call last):
     ...
-    shoal.errors.AuthenticationError: replayed frame: robot 3 cycle 10 was already accepted
+    shoal.errors.ReplayError: replayed frame: robot 3 cycle 10 was already accepted
     """
 
     def __init__(self, window_cycles: int = 64):
@@ -937,10 +938,10 @@ class ReplayGuard:
         """Raise :class:`~shoal.errors.AuthenticationError` if (sender, cycle) must be refused."""
         newest = self._newest.get(sender_id)
         if newest is not None and cycle <= newest - self.window_cycles:
-            raise AuthenticationError(f"replayed frame: robot {sender_id} cycle {cycle} is older than the "
+            raise ReplayError(f"replayed frame: robot {sender_id} cycle {cycle} is older than the "
                                       f"replay window ({self.window_cycles} cycles behind cycle {newest})")
         if cycle in self._seen.get(sender_id, ()):
-            raise AuthenticationError(f"replayed frame: robot {sender_id} cycle {cycle} was already accepted")
+            raise ReplayError(f"replayed frame: robot {sender_id} cycle {cycle} was already accepted")
 
     def record(self, sender_id: int, cycle: int) -> None:
         """Remember an accepted (sender, cycle)."""
@@ -950,6 +951,38 @@ class ReplayGuard:
         self._newest[sender_id] = newest
         if len(seen) > 2 * self.window_cycles:
             self._seen[sender_id] = {c for c in seen if c > newest - self.window_cycles}
+
+
+def rejection_reason(exc: DecodeError) -> str:
+    """Why :func:`decode` refused a frame, as one word: what a receiver counts refusals by.
+
+    ``"replay"`` (a (sender, cycle) already accepted or too old:
+    :class:`~shoal.errors.ReplayError`), ``"key_required"`` (a tagged frame
+    and no key), ``"authentication"`` (a wrong or missing tag), ``"checksum"``
+    (CRC mismatch), ``"truncated"`` (shorter than any frame, or cut), or
+    ``"malformed"`` (any other decoding error: bad version, unknown sender,
+    trailing bytes, bad padding, out-of-range field).
+
+    Examples
+    --------
+    >>> lay = WireLayout.tdma(4, cycle_period_s=8.0)
+    >>> try:
+    ...     decode(b"\\x55", lay, now=0.0)
+    ... except DecodeError as exc:
+    ...     rejection_reason(exc)
+    'truncated'
+    """
+    if isinstance(exc, ReplayError):
+        return "replay"
+    if isinstance(exc, KeyRequiredError):
+        return "key_required"
+    if isinstance(exc, AuthenticationError):
+        return "authentication"
+    if isinstance(exc, ChecksumError):
+        return "checksum"
+    if str(exc).startswith("frame truncated"):
+        return "truncated"
+    return "malformed"
 
 
 def decode(frame: bytes, layout: WireLayout, *, key: bytes | None = None, now: float | None = None,
