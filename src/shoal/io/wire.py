@@ -75,6 +75,7 @@ __all__ = [
     "max_frame_size_bytes",
     "quantise",
     "read_frames",
+    "read_raw_frames",
     "rejection_reason",
     "write_frames",
 ]
@@ -1474,6 +1475,32 @@ def read_frames(path: str | os.PathLike, *, key: bytes | None = None, on_error: 
                                "and no key was given")
     rej = write_rejects(rejects, (p.to_dict() for p in problems)) if rejects is not None and problems else None
     return WireReadResult(layout, tuple(hbs), tuple(problems), k, rej)
+
+
+def read_raw_frames(path: str | os.PathLike) -> tuple[WireLayout, list[tuple[float, bytes]], int]:
+    """The layout and the undecoded frames of a frame file: what a sender puts on the link again.
+
+    Returns ``(layout, [(receive_time_s, frame), ...], n_damaged)``: every
+    sound record in file order, and how many damaged stretches were skipped.
+
+    Raises
+    ------
+    DecodeError
+        The file is not a frame file or its header is damaged.
+    """
+    fname = os.fspath(path)
+    try:
+        data = Path(fname).read_bytes()
+    except OSError as exc:
+        raise DecodeError(f"{fname}: cannot open: {exc.strerror}") from None
+    layout, start = _read_header(data, fname)
+    out, bad = [], 0
+    for rec in _records(data, start, fname):
+        if isinstance(rec, FrameProblem):
+            bad += 1
+        else:
+            out.append((rec[1], rec[2]))
+    return layout, out, bad
 
 
 # ---------------------------------------------------------------------------
