@@ -64,8 +64,9 @@ def live_cmd(
                                      help="Swarm seconds per wall-clock second: 1 in the field; the replay's "
                                           "--speed in a rehearsal. Resolves the frames' cycle counter only."),
     clock_start: float | None = typer.Option(None, "--clock-start",
-                                             help="Swarm time (s) until the first heartbeat is accepted (default: "
-                                                  "the layout's t0)."),
+                                             help="What the swarm clock reads now (s); it stands there until the "
+                                                  "first heartbeat is accepted. Default: the layout's t0 for a new "
+                                                  "journal; a resumed one runs on from its last heartbeat."),
     checkpoint_every: int = typer.Option(5, "--checkpoint-every", min=1,
                                          help="Journal the tracker's state every this many cycles."),
 ) -> None:

@@ -270,11 +270,15 @@ def serve(service, *, http: Endpoint, listen: Sequence[Endpoint], announce: Call
             config = uvicorn.Config(make_app(service, hub), log_level="warning", lifespan="off",
                                     timeout_graceful_shutdown=1, access_log=False)
             server = uvicorn.Server(config)
-            for w in where:
-                announce(f"shoal live: receiving {w}")
-            announce(f"shoal live: console and API on http://{http.host}:{hport}/ (read-only: GET only)")
-            announce("shoal live: ready")
-            await server.serve(sockets=[hsock])
+            task = asyncio.create_task(server.serve(sockets=[hsock]))
+            while not server.started and not task.done():
+                await asyncio.sleep(0.01)
+            if server.started:
+                for w in where:
+                    announce(f"shoal live: receiving {w}")
+                announce(f"shoal live: console and API on http://{http.host}:{hport}/ (read-only: GET only)")
+                announce("shoal live: ready")
+            await task
         finally:
             for c in closers:
                 c()

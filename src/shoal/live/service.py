@@ -16,10 +16,11 @@ key, the :class:`~shoal.io.wire.ReplayGuard`, the receiver's swarm clock, the
    of the newest is refused, ``clock_jump``).  Refusals are counted by reason
    (:data:`REASONS`), the last few kept with their message; none enters the
    journal;
-3. **journal**: the accepted heartbeat, as its heartbeat-log line, is
-   committed before anything else happens to it.  The tracker is fed that
-   line parsed back, so a restart that re-reads the journal pushes exactly
-   the heartbeats the first run pushed;
+3. **journal**: the accepted item (the frame's bytes and the clock reading it
+   was decoded with, or the JSON line) and its heartbeat-log line are
+   committed before anything else happens to it.  A restart decodes (or
+   parses) the journaled items again, so it pushes exactly the heartbeats
+   the first run pushed;
 4. **track**: :meth:`Tracker.push`; each estimate it returns is journaled
    (with a checkpoint every few cycles) and published to the HTTP side.
 
@@ -138,7 +139,11 @@ class LiveService:
     origin : int, optional
         Origin robot id (default: the tracker's choice, the smallest id).
     clock_rate, clock_start_s : float
-        :class:`SwarmClock` parameters (default start: the layout's ``t0_s``).
+        :class:`SwarmClock` parameters.  Default start: the layout's ``t0_s``
+        for a new session; a resumed one anchors the clock at its last
+        journaled heartbeat and its arrival, and lets it run since.  A
+        ``clock_start_s`` given says what the swarm clock reads now, and
+        wins over the journal's anchor.
     checkpoint_every : int
         Journal the tracker's checkpoint every this many cycles.
     queue_max : int
@@ -189,6 +194,7 @@ class LiveService:
         self.method, self.origin_arg, self.tracker_options = method, origin, opts
         self.max_frame_bytes = (max_frame_size_bytes(layout, key=key, gps=True) if layout is not None else 255)
         self.guard = _new_guard()
+        self._clock_given = clock_start_s is not None
         self.clock = SwarmClock(clock_rate, layout.t0_s if clock_start_s is None and layout is not None
                                 else (clock_start_s or 0.0))
         self._seen_t: dict[int, deque] = {}
@@ -237,11 +243,10 @@ class LiveService:
             self._t_newest = max(self._t_newest, t)
         n = 0
         for row in self.journal.frames(after):
-            hb = _parse_line(row.heartbeat)
-            self._track(hb, row.seq, row.rx_wall, resumed=True)
+            self._track(self._replayed(row), row.seq, row.rx_wall, resumed=True)
             n += 1
         last = self.journal.last_frame()
-        if last is not None:
+        if last is not None and not self._clock_given:   # the swarm clock went on while the service was down
             self.clock.observe(last.t, last.rx_wall)
         self._health.resumed_frames = n
         self._health.accepted = self.journal.frame_count()
@@ -322,7 +327,6 @@ class LiveService:
         if hb is None:
             return
         line = json.dumps(hb.to_dict(), separators=(",", ":"), allow_nan=False)
-        hb = _parse_line(line)          # what the journal holds is what the tracker gets
         seq = self.journal.append_frame(rx_wall=wall, source=source, kind=kind, now=now, sender=hb.id,
                                         cycle=cycle, t=hb.t, raw=data, heartbeat=line)
         if cycle is not None:
@@ -386,6 +390,24 @@ class LiveService:
                                                f"ahead of the newest heartbeat (at most {jump:g} s)",
                          len(data), wall, data)
             return None
+        return hb
+
+    def _replayed(self, row) -> Heartbeat:
+        """The heartbeat of a journaled row, exactly as it was first pushed (decoded or parsed again)."""
+        from shoal.errors import KeyRequiredError
+        from shoal.io.log import parse_heartbeat
+        from shoal.io.wire import decode
+
+        if row.kind == "frame":
+            try:
+                return decode(row.raw, self.layout, key=self.key, now=row.now)
+            except KeyRequiredError:
+                raise LiveError("the journal holds authenticated frames: resume it with the same --key") from None
+            except DecodeError as exc:
+                raise LiveError(f"journaled frame {row.seq} does not decode with this key: {exc}") from None
+        hb, probs = parse_heartbeat(json.loads(row.raw.decode("utf-8")), file="journal", line=row.seq)
+        if hb is None:   # the journal only holds lines accepted once
+            raise LiveError(f"journaled line {row.seq} is not a valid heartbeat: {probs[0]}")
         return hb
 
     def _remember_t(self, rid: int, t: float) -> None:
@@ -538,12 +560,3 @@ def _new_guard():
     from shoal.io.wire import ReplayGuard
 
     return ReplayGuard(window_cycles=_GUARD_CYCLES)
-
-
-def _parse_line(line: str) -> Heartbeat:
-    from shoal.io.log import parse_heartbeat
-
-    hb, probs = parse_heartbeat(json.loads(line), file="journal")
-    if hb is None:   # the journal only holds lines this module wrote from valid heartbeats
-        raise ValueError(f"journal holds an invalid heartbeat line: {probs[0]}")
-    return hb
