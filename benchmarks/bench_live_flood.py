@@ -34,6 +34,9 @@ from pathlib import Path
 import numpy as np
 
 
+_SPEED = 50.0     # the mission is replayed at this rate after the flood, and the service's clock runs at it
+
+
 def _rss_mib(pid: int) -> float:
     with open(f"/proc/{pid}/status") as fh:
         for line in fh:
@@ -71,6 +74,7 @@ def main(argv: list[str] | None = None) -> dict:
 
     import shoal
     from shoal.io.wire import WireLayout, encode, write_frames
+    from shoal.live.replay import replay
 
     work = Path(tempfile.mkdtemp(prefix="shoal-flood-"))
     res = shoal.simulate(shoal.default_scenario().with_updates(duration_s=40.0), rng=args.seed)
@@ -81,7 +85,7 @@ def main(argv: list[str] | None = None) -> dict:
     env = dict(os.environ, PYTHONPATH=f"{src}{os.pathsep}{os.environ.get('PYTHONPATH', '')}", PYTHONUNBUFFERED="1")
     proc = subprocess.Popen([sys.executable, "-m", "shoal", "live", "--journal", str(work / "journal"),
                              "--layout", str(work / "frames.wf"), "--listen", "udp://127.0.0.1:0",
-                             "--http", "127.0.0.1:0", "--clock-rate", "1000"],
+                             "--http", "127.0.0.1:0", "--clock-rate", str(_SPEED)],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
     lines = []
     try:
@@ -113,12 +117,13 @@ def main(argv: list[str] | None = None) -> dict:
         t_flood = time.perf_counter() - t0
         rss1 = _rss_mib(proc.pid)
 
-        for _, fr in raw:           # the real mission after the flood, at 1000x (the clock's rate)
-            sock.sendto(fr, udp)
-            time.sleep(0.001)
         sock.close()
+        replay(raw, udp, speed=_SPEED)   # the real mission after the flood, at the clock's rate
         h2 = _settle(base, h1["frames"]["received"] + len(raw))
         rss2 = _rss_mib(proc.pid)
+        errs = [r for r in h2["recent_rejects"] if r["reason"] == "tracker"]
+        if errs:
+            print("worker errors, the last: " + errs[-1]["message"])
     finally:
         proc.send_signal(signal.SIGTERM)
         try:
