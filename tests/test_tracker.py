@@ -164,3 +164,18 @@ def test_cli_live_writes_the_causal_estimate_and_says_so(tmp_path, capsys, missi
     assert ok.sum() > 0
     np.testing.assert_allclose(np.asarray(est["north"], float)[ok], table["north"][ok], atol=1e-3)
 
+
+
+def test_cycles_in_which_nobody_is_heard_are_solved_as_the_causal_solve_solves_them():
+    # a live service meets this whenever the link goes quiet for a few cycles; the tracker raised
+    # IndexError on the first empty cycle, then on every heartbeat after it
+    hbs = _mission()
+    ep = build_epochs(hbs)
+    b = ep.boundaries
+    cut = [h for h in hbs if not b[6] <= h.t < b[9]]        # three cycles of silence
+    sol = shoal.solve(build_epochs(cut, period_s=ep.period_s, start_s=ep.start_s), method="speed",
+                      causal=True, clusters="off")
+    tr, out = _track(cut, ep)
+    assert len(out) == len(sol.cycles) >= 12
+    for a, b_ in zip(sol.cycles, out):
+        _same(a, b_, sol.ids, tr.ids)

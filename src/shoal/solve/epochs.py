@@ -400,7 +400,7 @@ def _fmt_ids(ids) -> str:
 
 def build_epochs(heartbeats: Sequence[Heartbeat], *, period_s: float | None = None,
                  sound_speed_mps: float = 1500.0, start_s: float | None = None,
-                 ids: Sequence[int] | None = None, range_base: int = 0) -> Epochs:
+                 ids: Sequence[int] | None = None, range_base: int = 0, end_s: float | None = None) -> Epochs:
     """Group heartbeats into cycles and collect every measurement into arrays.
 
     Cycle boundaries are placed in the widest gap of the TDMA schedule (the
@@ -427,6 +427,10 @@ def build_epochs(heartbeats: Sequence[Heartbeat], *, period_s: float | None = No
     range_base : int
         Index of this log's first range in a longer log it is the tail of
         (:attr:`Epochs.range_base`).
+    end_s : float, optional
+        The grid covers at least up to this time (s), as :meth:`Epochs.until`
+        keeps it: a log cut at a cycle boundary whose last cycles heard no
+        heartbeat still has those cycles (a tracker's tail after a silence).
 
     Returns
     -------
@@ -477,7 +481,7 @@ def build_epochs(heartbeats: Sequence[Heartbeat], *, period_s: float | None = No
         if start > tmin:
             start -= period_s * np.ceil((start - tmin) / period_s)
         return _assemble(hbs, order, ids, index, hb_t, hb_robot, depth, heading, speed, float(period_s),
-                         float(start), sound_speed_mps, range_base)
+                         float(start), sound_speed_mps, range_base, end_s)
     # Phase of the cycle boundary: middle of the widest schedule gap.
     ph = np.sort(np.mod(hb_t - tmin, period_s))
     gaps = np.diff(np.concatenate([ph, [ph[0] + period_s]]))
@@ -496,13 +500,15 @@ def build_epochs(heartbeats: Sequence[Heartbeat], *, period_s: float | None = No
     while start + period_s <= tmin:
         start += period_s
     return _assemble(hbs, order, ids, index, hb_t, hb_robot, depth, heading, speed, float(period_s),
-                     float(start), sound_speed_mps, range_base)
+                     float(start), sound_speed_mps, range_base, end_s)
 
 
 def _assemble(hbs, order, ids, index, hb_t, hb_robot, depth, heading, speed, period_s: float, start: float,
-              sound_speed_mps: float, range_base: int = 0) -> Epochs:
+              sound_speed_mps: float, range_base: int = 0, end_s: float | None = None) -> Epochs:
     """:class:`Epochs` of heartbeats ``hbs`` (emission order; ``order``: their input positions) on the grid."""
     n_cycles = int(np.floor((hb_t.max() - start) / period_s)) + 1
+    if end_s is not None:   # as Epochs.until counts the cycles of a cut
+        n_cycles = max(n_cycles, int(np.ceil((float(end_s) - start) / period_s - 1e-9)))
     boundaries = start + period_s * np.arange(n_cycles + 1)
     hb_cycle = np.clip(np.floor((hb_t - start) / period_s).astype(np.int64), 0, n_cycles - 1)
 

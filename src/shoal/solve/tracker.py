@@ -308,7 +308,7 @@ class Tracker:
         if not hbs:
             return None
         return build_epochs(hbs, period_s=self._period, sound_speed_mps=self.sound_speed_mps,
-                            start_s=self._start, ids=self._ids, range_base=self._dropped_ranges)
+                            start_s=self._start, ids=self._ids, range_base=self._dropped_ranges, end_s=t_end)
 
     def _solve_next(self) -> CycleEstimate | None:
         k = self.next_cycle
