@@ -112,19 +112,20 @@ def test_console_shows_the_swarm_follows_updates_and_shows_the_ghosts_while_ambi
             assert page.text_content("#status") == "waiting"
             assert page.locator("#robots .robot").count() == 0
 
-            half = len(raw) // 2
-            sender = threading.Thread(target=_send, args=(raw[:half], live.udp))
+            # one continuous stream, as a gateway sends it (a pause would freeze the replayed swarm's
+            # clock while the receiver's runs on at 20x)
+            sender = threading.Thread(target=_send, args=(raw, live.udp))
             sender.start()
-            page.wait_for_function("/cycle [1-9]/.test(document.querySelector('#cycle').textContent)",
+            page.wait_for_function("/cycle [0-9]/.test(document.querySelector('#cycle').textContent)",
                                    timeout=20_000)
-            sender.join()
             first = _cycle(page)
-            _send(raw[half:], live.udp)
+            sender.join()
             last = live.wait_for(lambda h: h["frames"]["accepted"] == len(raw) and h["queue"]["waiting"] == 0)
             want = last["tracker"]["cycles"] - 1
             page.wait_for_function(f"document.querySelector('#cycle').textContent.startsWith('cycle {want},')",
                                    timeout=20_000)
             assert _cycle(page) == want > first              # the page followed the frames as they came
+            assert live.get("/api/estimate")["t"] < raw[-1][0]
 
             est = live.get("/api/estimate")
             assert page.locator("#robots .robot").count() == 20
