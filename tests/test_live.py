@@ -160,3 +160,59 @@ def test_kill_9_mid_replay_then_restart_loses_nothing_and_estimates_are_identica
         for col, arr in (("north", e.positions[:, 0]), ("east", e.positions[:, 1]), ("sigma_north", e.sigma[:, 0])):
             got = [r[col] for r in rec["rows"]]
             assert got == [None if np.isnan(x) else float(x) for x in arr], (e.cycle, col)
+
+
+def _records(folder):
+    db = sqlite3.connect(f"file:{folder / 'journal.sqlite'}?mode=ro", uri=True)
+    try:
+        return {c: json.loads(r) for c, r in db.execute("SELECT cycle, record FROM estimates")}
+    finally:
+        db.close()
+
+
+def test_lat_lon_appear_once_a_member_surfaced_and_survive_a_restart(mission20, tmp_path):
+    import dataclasses
+
+    import shoal
+    from shoal.live import LiveService
+    from shoal.model import GpsFix
+    from shoal.solve._result import Solution
+
+    # the origin robot at the surface with GPS for a few heartbeats, in the middle of the mission
+    hbs = [dataclasses.replace(h, depth=0.3, gps=GpsFix(42.1 + 2e-6 * h.t, 12.2 - 1e-6 * h.t))
+           if h.id == 1 and 14.0 < h.t < 26.0 else h for h in mission20["heartbeats"]]
+    lines = [json.dumps(h.to_dict()).encode() for h in hbs]
+    lay = mission20["layout"]
+
+    def run(folder, items):
+        svc = LiveService(folder, layout=lay, checkpoint_every=2)
+        svc.start()
+        for line in items:
+            svc.submit(line, kind="json", source="local")
+        assert svc.wait_idle(60.0)
+        svc.stop()
+
+    run(tmp_path / "whole", lines)
+    half = len(lines) // 2 + 7
+    run(tmp_path / "cut", lines[:half])            # stopped mid-mission, then resumed from its journal
+    run(tmp_path / "cut", lines[half:])
+    whole, cut = _records(tmp_path / "whole"), _records(tmp_path / "cut")
+    assert whole == cut
+
+    before = [c for c, r in whole.items() if r["t"] < 14.0]
+    after = [c for c, r in whole.items() if r["t"] > 18.0]
+    assert before and after
+    assert all("lat" not in r for c in before for r in whole[c]["rows"])
+    last = whole[max(whole)]
+    placed = [r for r in last["rows"] if r["status"] == "unique"]
+    assert len(placed) >= 15 and all(r["lat"] is not None and abs(r["lat"] - 42.1) < 1e-3 for r in placed)
+
+    # the causal georeference of the whole live solution gives the same lat/lon at that cycle
+    parsed = [shoal.io.log.parse_heartbeat(json.loads(x))[0] for x in lines]
+    tr = shoal.Tracker("speed", ids=lay.ids)
+    ests = [e for h in parsed for e in tr.push(h)]
+    sol = Solution("speed", tr.ids, tr.origin, tr.period_s, tuple(ests), estimate="live")
+    geo = shoal.georeference(sol, parsed, smooth=False)
+    k = [e.cycle for e in ests].index(last["cycle"])
+    got = np.array([np.nan if r["lat"] is None else r["lat"] for r in last["rows"]])
+    np.testing.assert_allclose(got, geo.lat[k], atol=1e-8, equal_nan=True)   # 1e-8 deg: about a millimetre

@@ -34,11 +34,12 @@ from __future__ import annotations
 
 import json
 import math
+import pickle
 import queue
 import threading
 import time
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable
 
 import numpy as np
@@ -152,6 +153,12 @@ class LiveService:
         Longest JSON line accepted, bytes.
     tracker_options : dict, optional
         Further options for the tracker (e.g. ``{"window": 4}``).
+    geo_window : int
+        Latitude and longitude (:func:`shoal.solve.georef.georeference`,
+        causal) come from the GPS fixes of the last this many cycles: a
+        member that surfaced longer ago no longer anchors the swarm.
+    gps_sigma_m : float
+        GPS error, std per horizontal axis (m).
 
     Raises
     ------
@@ -163,12 +170,16 @@ class LiveService:
     def __init__(self, journal_dir, *, layout=None, key: bytes | None = None, method: str = "speed",
                  origin: int | None = None, clock_rate: float = 1.0, clock_start_s: float | None = None,
                  checkpoint_every: int = 5, queue_max: int = 4096, max_line_bytes: int = 65536,
-                 tracker_options: dict | None = None):
+                 tracker_options: dict | None = None, geo_window: int = 100, gps_sigma_m: float = 2.0):
         from shoal.io.wire import WireLayout, max_frame_size_bytes
 
         self.journal = Journal(journal_dir)
         self.key = key
         self.checkpoint_every = max(1, int(checkpoint_every))
+        self.geo_window = max(2, int(geo_window))
+        self.gps_sigma_m = float(gps_sigma_m)
+        self._geo_cycles: deque = deque(maxlen=self.geo_window)   # recent estimates (candidates stripped)
+        self._geo_hbs: deque = deque()                             # the heartbeats they were made from
         self.max_line_bytes = int(max_line_bytes)
         self._lock = threading.Lock()
         self._queue: queue.Queue = queue.Queue(maxsize=int(queue_max))
@@ -233,7 +244,10 @@ class LiveService:
         after = 0
         if ck is not None:
             after, cycle, data = ck
-            self.tracker = Tracker.restore(data)
+            state = pickle.loads(data)
+            self.tracker = Tracker.restore(state["tracker"])
+            self._geo_cycles.extend(state["geo_cycles"])
+            self._geo_hbs.extend(state["geo_heartbeats"])
             self._health.resumed_from_cycle = cycle
         for kind, sender, cycle, t in self.journal.recent_keys(2 * _GUARD_CYCLES):
             if kind == "frame" and cycle is not None:
@@ -415,12 +429,14 @@ class LiveService:
 
     def _track(self, hb: Heartbeat, seq: int, wall: float, resumed: bool = False) -> None:
         ests = self.tracker.push(hb)
+        self._geo_hbs.append(hb)
         if not ests:
             return
         done = time.time()
         rows, recs = [], []
         for est in ests:
-            rec = self._record(est)
+            self._geo_cycles.append(replace(est, candidates=()))
+            rec = self._record(est, self._georef())
             text = json.dumps(rec, allow_nan=False, separators=(",", ":"))
             if resumed:
                 old = self.journal.estimate_record(est.cycle)
@@ -429,8 +445,9 @@ class LiveService:
             rows.append((est.cycle, float(est.t), est.status, seq, done, text))
             recs.append(rec)
         ck = None
+        self._trim_geo()
         if self.tracker.next_cycle % self.checkpoint_every == 0:
-            ck = (seq, self.tracker.next_cycle, done, self.tracker.checkpoint())
+            ck = (seq, self.tracker.next_cycle, done, self._checkpoint())
         self.journal.put_estimates(rows, ck)
         if not resumed:
             lat = done - wall
@@ -440,7 +457,47 @@ class LiveService:
                 h.latency_max = max(h.latency_max, lat)
         self._publish(recs[-1], notify=not resumed)
 
-    def _record(self, est) -> dict:
+    def _checkpoint(self) -> bytes:
+        """The tracker's checkpoint and the georeferencing window: all the state the estimates depend on."""
+        return pickle.dumps({"tracker": self.tracker.checkpoint(), "geo_cycles": list(self._geo_cycles),
+                             "geo_heartbeats": list(self._geo_hbs)}, protocol=pickle.HIGHEST_PROTOCOL)
+
+    def _trim_geo(self) -> None:
+        """Keep the heartbeats the georeferencing window reads (from a cycle before its first on)."""
+        if self._geo_cycles and self.tracker.period_s:
+            t0 = self._geo_cycles[0].t - 2.0 * self.tracker.period_s
+            while self._geo_hbs and self._geo_hbs[0].t < t0:
+                self._geo_hbs.popleft()
+
+    def _georef(self) -> dict | None:
+        """lat/lon columns of the latest cycle from the window's GPS fixes (causal), or None without a fix."""
+        if not any(h.gps is not None for h in self._geo_hbs):
+            return None
+        from shoal.solve._result import Solution
+        from shoal.solve.georef import georeference
+
+        from shoal.solve.epochs import build_epochs
+
+        tr = self.tracker
+        n = len(tr.ids)
+        cycles = []
+        for c in reversed(self._geo_cycles):     # the latest cycles on the current roster
+            if len(c.positions) != n:
+                break
+            cycles.append(c)
+        sol = Solution(self.method, tr.ids, int(tr.origin), float(tr.period_s), tuple(reversed(cycles)),
+                       estimate="live", sound_speed_mps=tr.sound_speed_mps)
+        hbs = sorted((h for h in self._geo_hbs if h.t < cycles[0].t), key=lambda h: h.t)
+        try:
+            ep = build_epochs(hbs, period_s=tr.period_s, sound_speed_mps=tr.sound_speed_mps, ids=tr.ids)
+            geo = georeference(sol, hbs, gps_sigma_m=self.gps_sigma_m, smooth=False, epochs=ep)
+        except ValueError:
+            return None
+        if not geo.known[-1].any():
+            return None
+        return {k: v[-n:] for k, v in geo.to_columns().items()}
+
+    def _record(self, est, geo: dict | None = None) -> dict:
         """The JSON of one estimate: the API's estimate and candidates together (no wall-clock field)."""
         from shoal.io.tables import estimate_rows
         from shoal.solve._result import Solution
@@ -448,12 +505,15 @@ class LiveService:
         tr = self.tracker
         sol = Solution(self.method, tr.ids, int(tr.origin), float(tr.period_s), (est,), estimate="live")
         cand = sol.candidate_records()[0]
+        table = sol.to_estimate_table()
+        if geo is not None:
+            table.update(geo)
         cov = [None if not np.all(np.isfinite(c)) else [float(c[0, 0]), float(c[0, 1]), float(c[1, 1])]
                for c in est.covariance]
         return {"cycle": int(est.cycle), "t": float(est.t), "status": est.status, "state": est.state,
                 "message": est.message, "origin": int(tr.origin), "method": self.method, "estimate": "live",
                 "n_candidates": int(est.n_candidates), "ids": [int(i) for i in tr.ids],
-                "rows": estimate_rows(sol.to_estimate_table()), "covariance": cov,
+                "rows": estimate_rows(table), "covariance": cov,
                 "robot_reason": list(est.robot_reason), "candidates": cand["candidates"]}
 
     def _publish(self, rec: dict, *, notify: bool) -> None:
