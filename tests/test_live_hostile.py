@@ -4,12 +4,16 @@ memory bounded under a flood; the HTTP side serves its assets and the API only, 
 from __future__ import annotations
 
 import json
+import os
 import socket
+import subprocess
+import sys
 import sqlite3
 import time
 import tracemalloc
 import urllib.error
 import urllib.request
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -173,7 +177,7 @@ def test_a_full_queue_refuses_rather_than_grows(mission20, tmp_path):
     svc.stop()
 
 
-def test_a_journal_from_another_session_or_a_refused_method_is_one_clear_error(mission20, tmp_path, capsys):
+def test_a_journal_made_with_other_settings_or_a_refused_method_is_one_clear_error(mission20, tmp_path, capsys):
     from shoal.cli import main
     from shoal.live import LiveError, LiveService
 
@@ -231,3 +235,12 @@ def test_over_the_network_hostile_input_is_counted_and_the_http_side_is_read_onl
     t0 = time.monotonic()
     live.stop()
     assert time.monotonic() - t0 < 10
+
+
+def test_import_shoal_and_the_cli_do_not_load_the_web_stack():
+    code = ("import sys, shoal, shoal.cli, shoal.live; "
+            "print(sorted(m for m in ('starlette', 'uvicorn', 'anyio') if m in sys.modules))")
+    src = Path(__file__).resolve().parents[1] / "src"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env={**os.environ, "PYTHONPATH": str(src)})
+    assert out.stdout.strip() == "[]"

@@ -73,13 +73,19 @@ def live_cmd(
     """Receive heartbeats, journal and track them, and serve the live configuration over HTTP.
 
     Every accepted heartbeat is committed to the journal before it is used;
-    after a crash, the same command resumes the session where it stopped.
+    after a crash, the same command resumes where it stopped.
     Garbage, truncated, oversized, corrupted, forged and replayed input is
     refused and counted by reason (GET /api/health), never journaled.
     """
     from shoal.cli.wire import _read_key
     from shoal.live.app import is_loopback, serve
-    from shoal.live.service import LiveService
+    from shoal.live.service import LiveError, LiveService
+
+    try:
+        import starlette  # noqa: F401
+        import uvicorn  # noqa: F401
+    except ImportError as exc:
+        raise LiveError(f"shoal live needs {exc.name}, which is not installed: pip install 'shoal[live]'") from None
 
     eps = [_endpoint(x, "--listen", ("udp", "tcp", "stdin")) for x in listen]
     hep = _endpoint(f"http://{http}" if "://" not in http else http, "--http", ("http",))
@@ -105,7 +111,7 @@ def live_cmd(
             + (f", latest cycle {est['cycle']}" if est else "")
             + f"; {h['resumed']['frames_pushed_again']} pushed again after the last checkpoint")
     else:
-        say(f"shoal live: journal {journal}: new session")
+        say(f"shoal live: journal {journal}: new")
     lay = svc.layout
     say(f"shoal live: tracking with method {svc.method!r}, origin "
         + (str(svc.origin_arg) if svc.origin_arg is not None else "the smallest id")
@@ -173,10 +179,10 @@ def replay_cmd(
 
 @journal_app.command("export")
 def journal_export_cmd(
-    folder: Path = typer.Argument(..., help="Journal folder of a 'shoal live' session."),
+    folder: Path = typer.Argument(..., help="Journal folder of a 'shoal live' run."),
     out: Path = typer.Option(..., "--out", "-o", help="Heartbeat log (JSON Lines) to write."),
 ) -> None:
-    """Write the session's accepted heartbeats as a heartbeat log, for shoal solve and shoal report."""
+    """Write the journal's accepted heartbeats as a heartbeat log, for shoal solve and shoal report."""
     from shoal.cli._input import check_outputs
     from shoal.errors import ConfigError
     from shoal.live.journal import Journal

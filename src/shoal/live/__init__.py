@@ -1,6 +1,6 @@
 """Live operation: heartbeats as they arrive, journaled, tracked and served to the operator.
 
-* :mod:`shoal.live.journal` -- the session's SQLite journal (every accepted
+* :mod:`shoal.live.journal` -- the SQLite journal of a run (every accepted
   heartbeat, every estimate, the tracker's checkpoints); no network, no HTTP;
 * :mod:`shoal.live.service` -- the receive path (screen, decode, authenticate,
   journal, track) and the figures the HTTP side serves;

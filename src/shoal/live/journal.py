@@ -1,16 +1,16 @@
-"""The live session's journal: every accepted heartbeat, every estimate and the tracker's checkpoints, in SQLite.
+"""The journal of a ``shoal live`` run: every accepted heartbeat, every estimate, the checkpoints; SQLite.
 
-One folder holds one session: ``journal.sqlite`` in WAL mode.  Each accepted
-heartbeat is committed in its own transaction *before* the tracker sees it, so
-after ``kill -9`` at any moment every heartbeat the service accepted is on
-disk; the estimates and checkpoints that followed it are committed after.  A
+One folder holds one run, resumed as often as it is restarted: ``journal.sqlite``
+in WAL mode.  Each accepted heartbeat is committed in its own transaction
+*before* the tracker sees it, so after ``kill -9`` at any moment every
+heartbeat the service accepted is on disk; the estimates and checkpoints that followed it are committed after.  A
 restart restores the last checkpoint and pushes the heartbeats journaled
 after it again (:class:`shoal.live.service.LiveService`), so the estimates go
 on exactly as an uninterrupted run's.
 
 Tables::
 
-    meta(key, value)                     the session's settings (JSON values): layout, method, origin, ...
+    meta(key, value)                     the run's settings (JSON values): layout, method, origin, ...
     frames(seq, rx_wall, source, kind,   one row per accepted heartbeat, in acceptance order:
            now, sender, cycle, t,          kind 'frame' (raw = the wire frame, now = the receiver's
            raw, heartbeat)                 clock it was decoded with, cycle = its absolute cycle) or
@@ -18,7 +18,8 @@ Tables::
                                            heartbeat as a heartbeat-log line
     estimates(cycle, t, status, seq,     one row per solved cycle: seq = the last heartbeat pushed
               wall, record)                before it was made; record = its JSON (estimate and candidates)
-    checkpoints(seq, cycle, wall, data)  the tracker's state after heartbeat seq (the last few kept)
+    checkpoints(seq, cycle, wall, data)  the service's state after heartbeat seq: the tracker's checkpoint
+                                           and the georeferencing window (the last few kept)
 
 Rejected input never enters the journal: it is counted in the service's
 health, not stored.  Times: ``rx_wall`` and ``wall`` are UNIX seconds (the
@@ -70,7 +71,7 @@ class FrameRow:
 
 
 class Journal:
-    """A live session's SQLite journal (WAL mode), created or reopened in ``folder``.
+    """A ``shoal live`` run's SQLite journal (WAL mode), created or reopened in ``folder``.
 
     Parameters
     ----------
@@ -115,7 +116,7 @@ class Journal:
 
     # ------------------------------------------------------------------ meta
     def meta(self) -> dict[str, Any]:
-        """The session's settings, as stored (empty for a new journal)."""
+        """The run's settings, as stored (empty for a new journal)."""
         return {k: json.loads(v) for k, v in self._db.execute("SELECT key, value FROM meta")}
 
     def set_meta(self, **values: Any) -> None:

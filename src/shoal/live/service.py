@@ -63,7 +63,7 @@ _SILENT_CYCLES = 3           # a robot not heard for this many cycles is flagged
 
 
 class LiveError(ShoalError):
-    """The live service cannot start: a journal from another session, a method the tracker refuses, ..."""
+    """The live service cannot start: a journal made with other settings, a method the tracker refuses, ..."""
 
 
 class SwarmClock:
@@ -127,7 +127,7 @@ class LiveService:
     Parameters
     ----------
     journal_dir : path-like
-        The session's journal folder (:class:`~shoal.live.journal.Journal`);
+        The journal folder (:class:`~shoal.live.journal.Journal`);
         an existing journal is resumed.
     layout : WireLayout, optional
         The swarm's wire layout, needed to decode frames (a resumed journal
@@ -141,7 +141,7 @@ class LiveService:
         Origin robot id (default: the tracker's choice, the smallest id).
     clock_rate, clock_start_s : float
         :class:`SwarmClock` parameters.  Default start: the layout's ``t0_s``
-        for a new session; a resumed one anchors the clock at its last
+        for a new journal; a resumed one anchors the clock at its last
         journaled heartbeat and its arrival, and lets it run since.  A
         ``clock_start_s`` given says what the swarm clock reads now, and
         wins over the journal's anchor.
@@ -198,7 +198,7 @@ class LiveService:
         want = {"method": method, "origin": origin, "tracker_options": opts,
                 "layout": None if layout is None else layout.to_dict()}
         if meta:
-            self._check_same_session(meta, want, layout_given=layout is not None)
+            self._check_same_settings(meta, want, layout_given=layout is not None)
             method, origin, opts = meta["method"], meta["origin"], meta["tracker_options"]
             layout = None if meta["layout"] is None else WireLayout.from_dict(meta["layout"])
         self.layout = layout
@@ -218,7 +218,7 @@ class LiveService:
 
     # ------------------------------------------------------------------ set-up
     @staticmethod
-    def _check_same_session(meta: dict, want: dict, *, layout_given: bool) -> None:
+    def _check_same_settings(meta: dict, want: dict, *, layout_given: bool) -> None:
         for k in ("method", "origin", "tracker_options"):
             if k in meta and meta[k] != want[k]:
                 raise LiveError(f"the journal was started with {k} {meta[k]!r}, not {want[k]!r}: resume it with "
