@@ -41,6 +41,7 @@ nav:
       - Absolute position and sound speed: georef.md
       - "Method 2: heading and depth": method2.md
       - Smoothed estimates: smoother.md
+      - Live operation: live.md
   - Command line: cli.md
   - Python API: api.md
   - Benchmarks:
