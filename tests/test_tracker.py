@@ -30,7 +30,9 @@ def _same(a, b, ids_a, ids_b):
     """Estimates ``a`` (rows ``ids_a``) and ``b`` (rows ``ids_b``) agree on the robots both have."""
     assert a.cycle == b.cycle and a.status == b.status and a.n_candidates == b.n_candidates, (a.cycle, a.status,
                                                                                              b.status)
+    assert a.message == b.message
     ia, ib = np.searchsorted(ids_a, ids_b), np.arange(len(ids_b))
+    assert a.robot_status[ia].tolist() == b.robot_status[ib].tolist()
     for f in ("positions", "sigma"):
         x, y = getattr(a, f)[ia], getattr(b, f)[ib]
         np.testing.assert_array_equal(np.isfinite(x), np.isfinite(y))
@@ -133,7 +135,7 @@ def test_a_robot_heard_late_is_taken_into_the_roster():
 
 
 def test_bad_arguments_are_named():
-    with pytest.raises(ValueError, match="'method' parameter of Tracker"):
+    with pytest.raises(ValueError, match="'method' parameter of Tracker.*'speed', 'heading'"):
         shoal.Tracker("nope")
     with pytest.raises(ValueError, match="'period_s' parameter of Tracker"):
         shoal.Tracker("speed", period_s=-4.0)
@@ -179,3 +181,95 @@ def test_cycles_in_which_nobody_is_heard_are_solved_as_the_causal_solve_solves_t
     assert len(out) == len(sol.cycles) >= 12
     for a, b_ in zip(sol.cycles, out):
         _same(a, b_, sol.ids, tr.ids)
+
+
+# ---------------------------------------------------------------------------------------- Method 2
+
+#: a cheaper Method 2 multi-start (the equalities hold for any options; the default one takes seconds a cycle)
+QUICK = dict(n_rotations=12, small_window_robots=0)
+
+
+@pytest.fixture(scope="module")
+def heading_mission():
+    hbs = _mission(n=5, duration_s=40.0, seed=3, sensors={"speed_log": False})
+    ep = build_epochs(hbs)
+    sol = shoal.solve(ep, method="heading", estimate="live", **QUICK)
+    return hbs, ep, sol
+
+
+def test_method_2_tracker_equals_the_causal_solve_cycle_by_cycle(heading_mission):
+    hbs, ep, sol = heading_mission
+    tr = shoal.Tracker("heading", origin=int(ep.ids[0]), period_s=ep.period_s, start_s=ep.start_s, **QUICK)
+    out = []
+    for hb in hbs:
+        out += tr.push(hb)
+    out += tr.finish()
+    assert tr.method == "heading" and sol.estimate == "live"
+    assert len(out) == len(sol.cycles) > 5
+    assert any(c.status != "unresolved" for c in out)     # the comparison covers solved cycles
+    for a, b in zip(sol.cycles, out):
+        _same(a, b, sol.ids, tr.ids)
+
+
+def test_method_2_checkpoint_and_restore_resume_exactly(heading_mission):
+    hbs, ep, _ = heading_mission
+    kw = dict(origin=int(ep.ids[0]), period_s=ep.period_s, start_s=ep.start_s, **QUICK)
+    whole = []
+    tr = shoal.Tracker("heading", **kw)
+    for hb in hbs:
+        whole += tr.push(hb)
+    whole += tr.finish()
+    tr = shoal.Tracker("heading", **kw)
+    out, stop = [], 2 * len(hbs) // 3
+    for hb in hbs[:stop]:
+        out += tr.push(hb)
+    tr2 = shoal.Tracker.restore(tr.checkpoint())
+    assert tr2.method == "heading"
+    for hb in hbs[stop:]:
+        out += tr2.push(hb)
+    out += tr2.finish()
+    assert len(out) == len(whole)
+    for a, b in zip(whole, out):
+        assert a.status == b.status and a.message == b.message
+        np.testing.assert_array_equal(a.positions, b.positions)
+
+
+def test_method_2_options_are_its_own():
+    with pytest.raises(TypeError, match="unexpected option.*'online_scale'.*method 'heading'"):
+        shoal.Tracker("heading", online_scale=True)
+    assert shoal.Tracker("heading", n_rotations=8).options.n_rotations == 8
+
+
+# ---------------------------------------------------------------------------------------- merged swarm
+
+SPARSE = dict(swarm={"n_robots": 14, "cluster_radius_m": 35.0, "min_separation_m": 5.0},
+              motion={"swarm_radius_m": 35.0, "wander_dps": 4.0}, acoustics={"max_range_m": 30.0})
+
+
+@pytest.fixture(scope="module")
+def swarm_mission():
+    hbs = list(shoal.simulate(shoal.default_scenario().with_updates(duration_s=72.0, **SPARSE), rng=11).heartbeats)
+    ep = build_epochs(hbs)
+    sol = shoal.solve(ep, method="speed", estimate="live", clusters="on")
+    return hbs, ep, sol
+
+
+def test_merged_swarm_tracker_equals_the_causal_solve_and_restores_exactly(swarm_mission):
+    hbs, ep, sol = swarm_mission
+    kw = dict(origin=int(ep.ids[0]), period_s=ep.period_s, start_s=ep.start_s)
+    assert any("merged" in c.message for c in sol.cycles)         # the merged path, not one constellation
+    assert sum(c.status == "unique" for c in sol.cycles) >= 3
+    tr = shoal.Tracker("swarm", **kw)
+    out, held, stop = [], [], 2 * len(hbs) // 3
+    for hb in hbs[:stop]:
+        out += tr.push(hb)
+        held.append(tr.stats.buffered)
+    tr = shoal.Tracker.restore(tr.checkpoint())
+    for hb in hbs[stop:]:
+        out += tr.push(hb)
+        held.append(tr.stats.buffered)
+    out += tr.finish()
+    assert len(out) == len(sol.cycles)
+    for a, b in zip(sol.cycles, out):
+        _same(a, b, sol.ids, tr.ids)
+    assert max(held[len(held) // 2:]) < 0.6 * len(hbs)           # the buffer is trimmed as it goes
