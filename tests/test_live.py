@@ -104,6 +104,7 @@ def _journal(folder):
     return frames, ests, lines
 
 
+@pytest.mark.slow   # two service starts (about 5 s each on a loaded 2-core machine) and a replay: 16-30 s
 def test_kill_9_mid_replay_then_restart_loses_nothing_and_estimates_are_identical(live_process, mission20,
                                                                                    tmp_path):
     jdir = tmp_path / "journal"

@@ -580,7 +580,7 @@ class LiveService:
         st = tr.stats
         out["tracker"] = {"method": self.method, "origin": tr.origin, "heartbeats": st.heartbeats, "late": st.late,
                           "buffered": st.buffered, "cycles": st.cycles, "period_s": tr.period_s}
-        out["queue"] = {"waiting": self._queue.qsize(), "max": self._queue.maxsize}
+        out["queue"] = {"waiting": self._queue.unfinished_tasks, "max": self._queue.maxsize}   # queued or being handled
         out["clock"] = {"now_s": self.clock.now(wall), "rate": self.clock.rate,
                         "anchored": self.clock.anchor is not None}
         out["authenticated"] = self.key is not None
