@@ -57,7 +57,9 @@ def live_cmd(
                                             "frame file (shoal encode), whose header holds it. Needed for frames; "
                                             "a resumed journal keeps its own."),
     key: Path | None = typer.Option(None, "--key", help="Swarm key file: frames must carry a valid tag."),
-    method: str = typer.Option("speed", "--method", help="The tracker's method (Method 1: 'speed')."),
+    method: str = typer.Option("speed", "--method",
+                               help="The tracker's method: 'speed' (Method 1), 'heading' (Method 2), 'swarm' "
+                                    "(the merged swarm); one the tracker refuses is an error."),
     origin: int | None = typer.Option(None, "--origin", help="Origin robot id (default: the smallest id)."),
     window: int | None = typer.Option(None, "--window", help="Cycles in the tracker's sliding window."),
     clock_rate: float = typer.Option(1.0, "--clock-rate",
@@ -142,9 +144,9 @@ def replay_cmd(
     A JSON log is encoded with the layout inferred from it (as shoal encode
     does); a frame file is sent as it is.  Rehearses a mission end to end.
     """
-    from shoal.cli.wire import _field_error, _layout_for, _read, _read_key
+    from shoal.cli.wire import _layout_for, _read, _read_key, encode_log
     from shoal.io.ingest import is_frame_file
-    from shoal.io.wire import _FieldValueError, encode, read_raw_frames
+    from shoal.io.wire import read_raw_frames
     from shoal.live.replay import replay
 
     ep = _endpoint(to, "--to", ("udp",))
@@ -161,12 +163,7 @@ def replay_cmd(
         hbs, lines = _read(log)
         lay = _layout_for(log, hbs, cycle_period=None, t0=None, sound_speed=1500.0, time_tolerance=None,
                           tag_bytes=4, tag_only=False, drop_stale=False)
-        frames = []
-        for hb, line in zip(hbs, lines):
-            try:
-                frames.append((hb.t, encode(hb, lay, key=k)))
-            except _FieldValueError as exc:
-                raise _field_error(exc, log, line) from None
+        frames = encode_log(log, hbs, lines, lay, k)
     if layout_out is not None:
         layout_out.write_text(json.dumps(lay.to_dict(), indent=1) + "\n", encoding="utf-8")
     span = (max(t for t, _ in frames) - min(t for t, _ in frames)) if frames else 0.0

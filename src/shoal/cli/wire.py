@@ -66,6 +66,19 @@ def _field_error(exc: Exception, log: Path, line: int) -> Exception:
     return LogFormatError(f"{msg} (the wire format cannot carry it)", file=str(log), line=line, field=fld)
 
 
+def encode_log(log: Path, heartbeats: Any, lines: list[int], layout: Any, key: bytes | None) -> list:
+    """``(t, frame)`` of every heartbeat of ``log``; the first the wire cannot carry is a LogFormatError (its line)."""
+    from shoal.io.wire import _FieldValueError, encode
+
+    frames = []
+    for hb, line in zip(heartbeats, lines):
+        try:
+            frames.append((hb.t, encode(hb, layout, key=key)))
+        except _FieldValueError as exc:
+            raise _field_error(exc, log, line) from None
+    return frames
+
+
 _CYCLE = typer.Option(None, "--cycle-period", help="TDMA cycle period, s (default: inferred from the log).")
 _T0 = typer.Option(None, "--t0", help="Start of cycle 0, s (default: the log's first emission).")
 _C = typer.Option(1500.0, "--sound-speed", help="Sound speed assumed for ranges, m/s.")
@@ -100,7 +113,7 @@ def encode_cmd(
     leaves the line out, counts it and, with --rejects, writes it aside.
     """
     from shoal.cli._input import check_outputs
-    from shoal.io.wire import _FieldValueError, encode, write_frames
+    from shoal.io.wire import write_frames
 
     check_outputs(("--out", out), ("--rejects", rejects), inputs=(log, key))
     k = _read_key(key)
@@ -108,12 +121,7 @@ def encode_cmd(
     layout = _layout_for(log, hbs, cycle_period=cycle_period, t0=t0, sound_speed=sound_speed,
                          time_tolerance=time_tolerance, tag_bytes=tag_bytes, tag_only=tag_only,
                          drop_stale=drop_stale)
-    frames = []
-    for hb, line in zip(hbs, lines):
-        try:
-            frames.append((hb.t, encode(hb, layout, key=k)))
-        except _FieldValueError as exc:
-            raise _field_error(exc, log, line) from None
+    frames = encode_log(log, hbs, lines, layout, k)
     n = write_frames(out, layout, frames)
     total = sum(len(f) for _, f in frames)
     typer.echo(f"{out}: {n} frames, {total} bytes of frames ({total / max(n, 1):.1f} per heartbeat); "

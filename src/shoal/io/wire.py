@@ -1508,6 +1508,17 @@ def _read_header(data: bytes, fname: str) -> tuple[WireLayout, int]:
     return layout, 14 + L
 
 
+def _open_frame_file(path: str | os.PathLike) -> tuple[str, bytes, WireLayout, int]:
+    """``(file name, its bytes, the layout of its header, where the records start)``; DecodeError if unreadable."""
+    fname = os.fspath(path)
+    try:
+        data = Path(fname).read_bytes()
+    except OSError as exc:
+        raise DecodeError(f"{fname}: cannot open: {exc.strerror}") from None
+    layout, start = _read_header(data, fname)
+    return fname, data, layout, start
+
+
 def _records(data: bytes, start: int, fname: str) -> Iterator[tuple[int, float, bytes] | FrameProblem]:
     """Yield (offset, rx time, frame) for each sound record, FrameProblem for damage."""
     p = start
@@ -1573,12 +1584,7 @@ def read_frames(path: str | os.PathLike, *, key: bytes | None = None, on_error: 
     """
     if on_error not in ("raise", "skip"):
         raise ValueError(f"on_error must be 'raise' or 'skip'; got {on_error!r}")
-    fname = os.fspath(path)
-    try:
-        data = Path(fname).read_bytes()
-    except OSError as exc:
-        raise DecodeError(f"{fname}: cannot open: {exc.strerror}") from None
-    layout, start = _read_header(data, fname)
+    fname, data, layout, start = _open_frame_file(path)
     if replay_guard is None and key is not None:
         replay_guard = ReplayGuard()
     hbs: list[Heartbeat] = []
@@ -1625,12 +1631,7 @@ def read_raw_frames(path: str | os.PathLike) -> tuple[WireLayout, list[tuple[flo
     DecodeError
         The file is not a frame file or its header is damaged.
     """
-    fname = os.fspath(path)
-    try:
-        data = Path(fname).read_bytes()
-    except OSError as exc:
-        raise DecodeError(f"{fname}: cannot open: {exc.strerror}") from None
-    layout, start = _read_header(data, fname)
+    fname, data, layout, start = _open_frame_file(path)
     out, bad = [], 0
     for rec in _records(data, start, fname):
         if isinstance(rec, FrameProblem):
