@@ -123,7 +123,7 @@ def test_kill_9_mid_replay_then_restart_loses_nothing_and_estimates_are_identica
     kept, ests_a, _ = _journal(jdir)
     assert accepted_before <= len(kept) < len(part)    # every heartbeat it had accepted is on disk
     assert [fr for _, fr, _ in kept] == sent[: len(kept)]
-    assert len(ests_a) >= 3
+    assert len(ests_a) >= 2      # the estimate of the cycle just closed may not be committed yet: recomputed
 
     # restart on the same journal (it keeps the layout); the gateway sends again from a little before
     # where the journal stops: the repeats are refused as replays, the rest accepted
