@@ -179,7 +179,7 @@ class LiveService:
         self.geo_window = max(2, int(geo_window))
         self.gps_sigma_m = float(gps_sigma_m)
         self._geo_cycles: deque = deque(maxlen=self.geo_window)   # recent estimates (candidates stripped)
-        self._geo_hbs: deque = deque()                             # the heartbeats they were made from
+        self._geo_hbs: deque = deque(maxlen=256 * self.geo_window)  # the heartbeats they were made from
         self.max_line_bytes = int(max_line_bytes)
         self._lock = threading.Lock()
         self._queue: queue.Queue = queue.Queue(maxsize=int(queue_max))
@@ -256,7 +256,7 @@ class LiveService:
                 self._remember_t(sender, t)
             self._t_newest = max(self._t_newest, t)
         n = 0
-        for row in self.journal.frames(after):
+        for row in list(self.journal.frames(after)):     # read first: pushing writes estimates
             self._track(self._replayed(row), row.seq, row.rx_wall, resumed=True)
             n += 1
         last = self.journal.last_frame()
