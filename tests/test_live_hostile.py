@@ -81,6 +81,8 @@ def test_each_kind_of_bad_frame_is_refused_by_its_reason_and_the_good_ones_still
     for kind, items in bad.items():
         for b in items:
             _feed(svc, b, t)
+    svc.submit(json.dumps(mission20["heartbeats"][20].to_dict()).encode(), kind="json", source="tcp")
+    bad["authentication"].append(b"a JSON line: no tag")
     for t_, fr_ in good[20:]:
         _feed(svc, fr_, t_)
     h = svc.health()

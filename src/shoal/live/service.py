@@ -133,8 +133,8 @@ class LiveService:
         The swarm's wire layout, needed to decode frames (a resumed journal
         holds its own).  With a layout the roster is fixed to its ids.
     key : bytes, optional
-        Swarm key: frames must then carry a valid tag (JSON lines, which carry
-        none, are bench input and are accepted as they are).
+        Swarm key: frames must then carry a valid tag, and JSON lines (bench
+        input, which carry none) are refused.
     method : str
         The tracker's method (:class:`~shoal.solve.tracker.Tracker`).
     origin : int, optional
@@ -377,6 +377,10 @@ class LiveService:
     def _decode_line(self, data: bytes, source: str, wall: float) -> Heartbeat | None:
         from shoal.io.log import parse_heartbeat
 
+        if self.key is not None:
+            self._reject(source, "authentication", "a JSON line carries no tag: with a swarm key only "
+                                                   "authenticated frames are accepted", len(data), wall, data)
+            return None
         try:
             obj = json.loads(data.decode("utf-8"))
         except (UnicodeDecodeError, ValueError) as exc:
