@@ -217,3 +217,34 @@ def test_lat_lon_appear_once_a_member_surfaced_and_survive_a_restart(mission20, 
     k = [e.cycle for e in ests].index(last["cycle"])
     got = np.array([np.nan if r["lat"] is None else r["lat"] for r in last["rows"]])
     np.testing.assert_allclose(got, geo.lat[k], atol=1e-8, equal_nan=True)   # 1e-8 deg: about a millimetre
+
+
+def test_replay_sends_in_time_order_and_drops_and_corrupts_what_it_says(mission20):
+    from shoal.live.replay import replay
+
+    raw = mission20["raw"]
+    got = []
+    st = replay(list(reversed(raw)), ("127.0.0.1", 9), speed=float("inf"), send=got.append)
+    assert st.sent == len(raw) and st.dropped == st.corrupted == 0 and got == [fr for _, fr in raw]
+    got = []
+    st = replay(raw, ("127.0.0.1", 9), speed=float("inf"), loss=0.25, corrupt=1.0, rng=4, send=got.append)
+    assert st.dropped + st.sent == len(raw) and 25 < st.dropped < 75 and st.corrupted == st.sent == len(got)
+    sent = {fr for _, fr in raw}
+    for fr in got:   # one bit flipped in each, so none is a frame of the log
+        assert fr not in sent
+        assert min(bin(int.from_bytes(fr, "big") ^ int.from_bytes(o, "big")).count("1")
+                   for _, o in raw if len(o) == len(fr)) == 1
+    with pytest.raises(ValueError, match="'loss' parameter of replay"):
+        replay(raw, ("127.0.0.1", 9), loss=1.5, send=got.append)
+
+
+def test_a_port_in_use_is_one_clear_error(mission20, tmp_path, capsys):
+    from shoal.cli import main
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as busy:
+        busy.bind(("127.0.0.1", 0))
+        port = busy.getsockname()[1]
+        assert main(["live", "--journal", str(tmp_path / "j"), "--layout", str(mission20["frames"]),
+                     "--listen", f"udp://127.0.0.1:{port}", "--http", "127.0.0.1:0"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"shoal: error: cannot listen on udp 127.0.0.1:{port}: Address already in use"]

@@ -228,11 +228,18 @@ def _stdin_reader(service) -> None:
 
 
 def _bind(host: str, port: int, kind: int) -> socket.socket:
+    from shoal.live.service import LiveError
+
     fam = socket.AF_INET6 if ":" in host else socket.AF_INET
     s = socket.socket(fam, kind)
     if kind == socket.SOCK_STREAM:
         s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-    s.bind((host, port))
+    try:
+        s.bind((host, port))
+    except OSError as exc:
+        s.close()
+        what = "udp" if kind == socket.SOCK_DGRAM else "tcp"
+        raise LiveError(f"cannot listen on {what} {host}:{port}: {exc.strerror or exc}") from None
     return s
 
 
