@@ -15,34 +15,29 @@ look like a pass in CI.
 
 from __future__ import annotations
 
-import os
+import importlib.util
 import re
 import socket
 import threading
 import time
+from pathlib import Path
 
 import pytest
 
-CHROMIUM = os.environ.get("SHOAL_CHROMIUM", "/usr/bin/chromium")
-CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                 "--disable-component-update", "--disable-sync", "--no-first-run"]
 SPEED = 20.0
 
 
-def _missing(what: str):
-    msg = f"browser test cannot run: {what}"
-    if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
-        pytest.fail(msg + " (CI=true: this check must run, so a missing browser is a failure)")
-    pytest.skip(msg)
+def _sibling(name: str):
+    """A module of this folder (the suite imports test files by path, not as a package)."""
+    spec = importlib.util.spec_from_file_location(f"_shoal_{name}", Path(__file__).with_name(f"{name}.py"))
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
 
 
-def _require_browser():
-    try:
-        import playwright.sync_api  # noqa: F401
-    except ImportError:
-        _missing("the playwright package is not installed (pip install 'shoal[browser]')")
-    if not (os.path.isfile(CHROMIUM) and os.access(CHROMIUM, os.X_OK)):
-        _missing(f"{CHROMIUM} not found (apt-get install -y chromium; .ci/run does this)")
+_report_browser = _sibling("test_report_browser")   # the same browser, launch options and skip rule
+CHROMIUM, CHROMIUM_ARGS, _require_browser = (_report_browser.CHROMIUM, _report_browser.CHROMIUM_ARGS,
+                                            _report_browser._require_browser)
 
 
 @pytest.fixture(scope="module")
