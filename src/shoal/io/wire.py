@@ -61,7 +61,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Iterable, Iterator, Literal, Mapping, Sequence
 
-from shoal.errors import AuthenticationError, ChecksumError, DecodeError, KeyRequiredError
+from shoal.errors import AuthenticationError, ChecksumError, DecodeError, KeyRequiredError, ReplayError
 from shoal.io.log import write_rejects
 from shoal.model import GpsFix, Heartbeat, Move, Range
 
@@ -84,6 +84,8 @@ __all__ = [
     "max_frame_size_bytes",
     "quantise",
     "read_frames",
+    "read_raw_frames",
+    "rejection_reason",
     "write_frames",
 ]
 
@@ -1019,7 +1021,7 @@ class ReplayGuard:
     >>> g.check(3, 10)
     Traceback (most recent call last):
     ...
-    shoal.errors.AuthenticationError: replayed frame: robot 3 cycle 10 was already accepted
+    shoal.errors.ReplayError: replayed frame: robot 3 cycle 10 was already accepted
     """
 
     def __init__(self, window_cycles: int = 64):
@@ -1033,10 +1035,10 @@ class ReplayGuard:
         """Raise :class:`~shoal.errors.AuthenticationError` if (sender, cycle) must be refused."""
         newest = self._newest.get(sender_id)
         if newest is not None and cycle <= newest - self.window_cycles:
-            raise AuthenticationError(f"replayed frame: robot {sender_id} cycle {cycle} is older than the "
+            raise ReplayError(f"replayed frame: robot {sender_id} cycle {cycle} is older than the "
                                       f"replay window ({self.window_cycles} cycles behind cycle {newest})")
         if cycle in self._seen.get(sender_id, ()):
-            raise AuthenticationError(f"replayed frame: robot {sender_id} cycle {cycle} was already accepted")
+            raise ReplayError(f"replayed frame: robot {sender_id} cycle {cycle} was already accepted")
 
     def record(self, sender_id: int, cycle: int) -> None:
         """Remember an accepted (sender, cycle)."""
@@ -1046,6 +1048,38 @@ class ReplayGuard:
         self._newest[sender_id] = newest
         if len(seen) > 2 * self.window_cycles:
             self._seen[sender_id] = {c for c in seen if c > newest - self.window_cycles}
+
+
+def rejection_reason(exc: DecodeError) -> str:
+    """Why :func:`decode` refused a frame, as one word: what a receiver counts refusals by.
+
+    ``"replay"`` (a (sender, cycle) already accepted or too old:
+    :class:`~shoal.errors.ReplayError`), ``"key_required"`` (a tagged frame
+    and no key), ``"authentication"`` (a wrong or missing tag), ``"checksum"``
+    (CRC mismatch), ``"truncated"`` (shorter than any frame, or cut), or
+    ``"malformed"`` (any other decoding error: bad version, unknown sender,
+    trailing bytes, bad padding, out-of-range field).
+
+    Examples
+    --------
+    >>> lay = WireLayout.tdma(4, cycle_period_s=8.0)
+    >>> try:
+    ...     decode(b"\\x55", lay, now=0.0)
+    ... except DecodeError as exc:
+    ...     rejection_reason(exc)
+    'truncated'
+    """
+    if isinstance(exc, ReplayError):
+        return "replay"
+    if isinstance(exc, KeyRequiredError):
+        return "key_required"
+    if isinstance(exc, AuthenticationError):
+        return "authentication"
+    if isinstance(exc, ChecksumError):
+        return "checksum"
+    if str(exc).startswith("frame truncated"):
+        return "truncated"
+    return "malformed"
 
 
 def decode(frame: bytes, layout: WireLayout, *, key: bytes | None = None, now: float | None = None,
@@ -1474,6 +1508,17 @@ def _read_header(data: bytes, fname: str) -> tuple[WireLayout, int]:
     return layout, 14 + L
 
 
+def _open_frame_file(path: str | os.PathLike) -> tuple[str, bytes, WireLayout, int]:
+    """``(file name, its bytes, the layout of its header, where the records start)``; DecodeError if unreadable."""
+    fname = os.fspath(path)
+    try:
+        data = Path(fname).read_bytes()
+    except OSError as exc:
+        raise DecodeError(f"{fname}: cannot open: {exc.strerror}") from None
+    layout, start = _read_header(data, fname)
+    return fname, data, layout, start
+
+
 def _records(data: bytes, start: int, fname: str) -> Iterator[tuple[int, float, bytes] | FrameProblem]:
     """Yield (offset, rx time, frame) for each sound record, FrameProblem for damage."""
     p = start
@@ -1539,12 +1584,7 @@ def read_frames(path: str | os.PathLike, *, key: bytes | None = None, on_error: 
     """
     if on_error not in ("raise", "skip"):
         raise ValueError(f"on_error must be 'raise' or 'skip'; got {on_error!r}")
-    fname = os.fspath(path)
-    try:
-        data = Path(fname).read_bytes()
-    except OSError as exc:
-        raise DecodeError(f"{fname}: cannot open: {exc.strerror}") from None
-    layout, start = _read_header(data, fname)
+    fname, data, layout, start = _open_frame_file(path)
     if replay_guard is None and key is not None:
         replay_guard = ReplayGuard()
     hbs: list[Heartbeat] = []
@@ -1578,6 +1618,27 @@ def read_frames(path: str | os.PathLike, *, key: bytes | None = None, on_error: 
                                "and no key was given")
     rej = write_rejects(rejects, (p.to_dict() for p in problems)) if rejects is not None and problems else None
     return WireReadResult(layout, tuple(hbs), tuple(problems), k, rej)
+
+
+def read_raw_frames(path: str | os.PathLike) -> tuple[WireLayout, list[tuple[float, bytes]], int]:
+    """The layout and the undecoded frames of a frame file: what a sender puts on the link again.
+
+    Returns ``(layout, [(receive_time_s, frame), ...], n_damaged)``: every
+    sound record in file order, and how many damaged stretches were skipped.
+
+    Raises
+    ------
+    DecodeError
+        The file is not a frame file or its header is damaged.
+    """
+    fname, data, layout, start = _open_frame_file(path)
+    out, bad = [], 0
+    for rec in _records(data, start, fname):
+        if isinstance(rec, FrameProblem):
+            bad += 1
+        else:
+            out.append((rec[1], rec[2]))
+    return layout, out, bad
 
 
 # ---------------------------------------------------------------------------
