@@ -273,3 +273,25 @@ def test_merged_swarm_tracker_equals_the_causal_solve_and_restores_exactly(swarm
     for a, b in zip(sol.cycles, out):
         _same(a, b, sol.ids, tr.ids)
     assert max(held[len(held) // 2:]) < 0.6 * len(hbs)           # the buffer is trimmed as it goes
+
+
+def test_the_merged_swarms_live_covariance_carries_the_motion_since_each_last_heartbeat(swarm_mission):
+    """Every method's live estimate goes through one inflation (Stepper): the merged swarm's too."""
+    from shoal.solve import SensorNoise
+    from shoal.solve.stepper import extrapolation_inflation
+    hbs, ep, sol = swarm_mission
+    bare = shoal.solve(ep, method="speed", estimate="live", clusters="on", noise=SensorNoise(extrapolation_sigma_m=0.0))
+    noise = SensorNoise()
+    grown = 0
+    for a, b in zip(sol.cycles, bare.cycles):
+        np.testing.assert_array_equal(a.positions, b.positions)      # the inflation changes no estimate
+        placed = np.flatnonzero(np.isfinite(b.covariance[:, 0, 0]))
+        if a.status != "unique" or placed.size < 3:
+            continue
+        oi = int(np.searchsorted(ep.ids, sol.origin))
+        robots = np.union1d(placed, [oi])
+        want = extrapolation_inflation(ep.until(a.t), robots, int(np.searchsorted(robots, oi)), a.t, noise)
+        add = a.covariance[placed] - b.covariance[placed]
+        np.testing.assert_allclose(add, want[np.searchsorted(robots, placed)], atol=1e-12)
+        grown += int(np.sum(add[:, 0, 0] > 1e-4))
+    assert grown > 10                                               # most robots' last heartbeat is seconds old

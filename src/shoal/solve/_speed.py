@@ -39,7 +39,6 @@ from shoal.solve._batch import BatchWindow, RigidWindow, fit_batch, fit_compiled
 from shoal.solve._fit import Fit, FitOptions, fit_window, relative_covariance, rotation_std, _normal_matrix
 from shoal.solve._result import CycleEstimate, Solution
 from shoal.solve._window import SensorNoise, Window, _cycle_rows, make_window, marginal_prior, prior_for
-from shoal.solve.epochs import extrapolation_covariance_m2
 from shoal.solve.stepper import Stepper
 from shoal.solve._window import make_window as _make_window
 from shoal.solve.epochs import Epochs
@@ -762,9 +761,7 @@ class SpeedStepper(Stepper):
                     msg = "one candidate fits but it matches none of the previous cycle's candidates"
             if status != "unresolved":
                 positions = cand_confs[0].copy()
-                cv = relative_covariance(best_win, best_fit, best_H)
-                if opts.causal:   # the motion since each robot's (and the origin's) last heartbeat
-                    cv = cv + extrapolation_inflation(ep, best_win.robots, best_win.origin, t_end, opts.noise)
+                cv = relative_covariance(best_win, best_fit, best_H)   # live: inflated in Stepper.step
                 cov[best_win.robots] = cv
                 sigma[best_win.robots] = np.sqrt(np.stack([cv[:, 0, 0], cv[:, 1, 1]], axis=1))
                 robot_status[best_win.robots] = status
@@ -800,28 +797,6 @@ class SpeedStepper(Stepper):
                 setattr(self, name, _Track(replace(tr.win, robots=index[tr.win.robots]), tr.fit, tr.rejected))
         if self._prev_cands is not None:
             self._prev_cands = [(index[rb], rel) for rb, rel in self._prev_cands]
-
-
-def extrapolation_inflation(ep: Epochs, robots: np.ndarray, origin: int, t_s: float,
-                            noise: SensorNoise) -> np.ndarray:
-    """(n, 2, 2) covariance (m^2) to add to a live estimate of ``robots`` at ``t_s`` for their extrapolation.
-
-    Each robot's dead reckoning runs from its last heartbeat in ``ep`` to
-    ``t_s``; what it misses (:func:`shoal.solve.epochs.extrapolation_covariance_m2`,
-    the ``noise.extrapolation_*`` model) enters its position relative to the
-    origin (``origin``: the local index in ``robots``), the origin's own gap included.
-    """
-    robots = np.asarray(robots, np.int64)
-    last = np.full(ep.n_robots, -np.inf)
-    np.maximum.at(last, ep.hb_robot, ep.hb_t)
-    gap = np.where(np.isfinite(last[robots]), t_s - last[robots], 0.0)
-    if noise.extrapolation_sigma_m <= 0:
-        return np.zeros((len(robots), 2, 2))
-    E = extrapolation_covariance_m2(gap, sigma_m=noise.extrapolation_sigma_m,
-                                    horizon_s=noise.extrapolation_horizon_s,
-                                    exponent=noise.extrapolation_exponent,
-                                    correlation=noise.extrapolation_correlation, origin=int(origin))
-    return np.diagonal(E)[:, None, None] * np.eye(2)
 
 
 def online_scale_update(ep: Epochs, origin: int, win: Window, fit: Fit, state: OnlineScale,

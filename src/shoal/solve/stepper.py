@@ -6,19 +6,26 @@ next cycle from the log it is given.  :func:`shoal.solve` runs a stepper to
 the end of a finished log; :class:`~shoal.solve.tracker.Tracker` steps it as
 heartbeats arrive, giving each step the log as known then.  The bookkeeping
 they share (which cycle is next, when the log is done, the estimates kept,
-the :class:`~shoal.solve._result.Solution`) lives here once; a method
-supplies :meth:`Stepper._solve` (one cycle) and :meth:`Stepper.reindex`.
+the :class:`~shoal.solve._result.Solution`, and the live estimate's
+uncertainty for the motion since each robot's last heartbeat) lives here
+once; a method supplies :meth:`Stepper._solve` (one cycle) and
+:meth:`Stepper.reindex`.
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict
-from typing import Any
+from dataclasses import asdict, replace
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
 
 from shoal.solve._result import CycleEstimate, Solution
-from shoal.solve.epochs import Epochs
+from shoal.solve.epochs import Epochs, extrapolation_covariance_m2
 
-__all__ = ["Stepper"]
+if TYPE_CHECKING:
+    from shoal.solve._window import SensorNoise
+
+__all__ = ["Stepper", "extrapolation_inflation"]
 
 
 class Stepper:
@@ -74,7 +81,7 @@ class Stepper:
             self.ep, self._given = ep, True
         elif self.done:
             return None
-        est = self._solve(self._next)
+        est = self._live_covariance(self._solve(self._next))
         if not self._keep_history:
             self.cycles.clear()
         self.cycles.append(est)
@@ -90,6 +97,33 @@ class Stepper:
     def _solution_options(self) -> dict[str, Any]:
         return asdict(self.opts)
 
+    def _live_covariance(self, est: CycleEstimate) -> CycleEstimate:
+        """A live estimate (``opts.causal``) with the motion since each robot's last heartbeat in its covariance.
+
+        Each robot's position at the cycle's end is extrapolated from its last
+        heartbeat before it (the origin's too); what that misses
+        (:func:`~shoal.solve.epochs.extrapolation_covariance_m2`, the
+        ``opts.noise.extrapolation_*`` model of :class:`~shoal.solve.SensorNoise`)
+        is added to the covariance of every placed robot relative to the origin.
+        Methods without that model (no ``opts.noise``) are left as they are.
+        """
+        noise = getattr(self.opts, "noise", None)
+        if not getattr(self.opts, "causal", False) or noise is None or noise.extrapolation_sigma_m <= 0:
+            return est
+        cov = np.asarray(est.covariance, float)
+        placed = np.flatnonzero(np.isfinite(cov[:, 0, 0]))
+        if placed.size == 0:
+            return est
+        robots = np.union1d(placed, [self.origin])
+        add = np.zeros_like(cov)
+        add[robots] = extrapolation_inflation(self.ep.until(est.t), robots, int(np.searchsorted(robots, self.origin)),
+                                              est.t, noise)
+        cov = cov.copy()
+        cov[placed] += add[placed]
+        sigma = np.array(est.sigma, float)
+        sigma[placed] = np.sqrt(np.stack([cov[placed, 0, 0], cov[placed, 1, 1]], axis=1))
+        return replace(est, covariance=cov, sigma=sigma)
+
     def _solve(self, k: int) -> CycleEstimate:   # pragma: no cover - every method defines it
         """Cycle ``k``'s estimate from :attr:`ep`; updates the carried state."""
         raise NotImplementedError
@@ -97,3 +131,25 @@ class Stepper:
     def reindex(self, index) -> None:   # pragma: no cover - every method defines it
         """Renumber the robots the carried state refers to: old index ``i`` becomes ``index[i]``."""
         raise NotImplementedError
+
+
+def extrapolation_inflation(ep: Epochs, robots: np.ndarray, origin: int, t_s: float,
+                            noise: "SensorNoise") -> np.ndarray:
+    """(n, 2, 2) covariance (m^2) to add to a live estimate of ``robots`` at ``t_s`` for their extrapolation.
+
+    Each robot's dead reckoning runs from its last heartbeat in ``ep`` to
+    ``t_s``; what it misses (:func:`shoal.solve.epochs.extrapolation_covariance_m2`,
+    the ``noise.extrapolation_*`` model) enters its position relative to the
+    origin (``origin``: the local index in ``robots``), the origin's own gap included.
+    """
+    robots = np.asarray(robots, np.int64)
+    last = np.full(ep.n_robots, -np.inf)
+    np.maximum.at(last, ep.hb_robot, ep.hb_t)
+    gap = np.where(np.isfinite(last[robots]), t_s - last[robots], 0.0)
+    if noise.extrapolation_sigma_m <= 0:
+        return np.zeros((len(robots), 2, 2))
+    E = extrapolation_covariance_m2(gap, sigma_m=noise.extrapolation_sigma_m,
+                                    horizon_s=noise.extrapolation_horizon_s,
+                                    exponent=noise.extrapolation_exponent,
+                                    correlation=noise.extrapolation_correlation, origin=int(origin))
+    return np.diagonal(E)[:, None, None] * np.eye(2)
