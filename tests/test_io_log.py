@@ -46,7 +46,6 @@ def test_design_example_reads_exactly(tmp_path):
     ({"id": 1, "t": 1.0, "depth": -0.5}, "depth", "must be >= 0"),
     ({"id": 1, "t": 1.0, "speed": -0.1}, "speed", "must be >= 0"),
     ({"id": 7, "t": 1.0, "ranges": [{"id": 7, "r": 3.0}]}, "ranges[0].id", "range to itself"),
-    ({"id": 1, "t": 1.0, "ranges": [{"id": 2, "r": 3.0}, {"id": 2, "r": 4.0}]}, "ranges[1].id", "second range"),
     ({"id": 1, "t": 1.0, "ranges": [{"r": 3.0}]}, "ranges[0].id", "missing neighbour id"),
     ({"id": 1, "t": 1.0, "ranges": [{"id": 2}]}, "ranges[0].r", "missing range"),
     ({"id": 1, "t": 1.0, "ranges": {"id": 2}}, "ranges", "must be a list"),

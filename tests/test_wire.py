@@ -367,7 +367,7 @@ def test_stale_ranges_raise_or_drop():
     (dict(gps=GpsFix(91.0, 0.0)), r"gps.lat: 91.0 deg is outside"),
     (dict(ranges=(Range(1, 3.0),)), r"ranges\[0\].id: range to itself"),
     (dict(ranges=(Range(7, 3.0),)), r"ranges\[0\].id: neighbour 7 is not in the wire layout"),
-    (dict(ranges=(Range(0, 3.0), Range(0, 4.0))), r"ranges\[1\].id: second range to robot 0"),
+    (dict(ranges=(Range(0, 3.0), Range(0, 4.0))), r"ranges\[1\].id: second range to robot 0 in one heartbeat: a frame carries one range per neighbour"),
     (dict(ranges=(Range(0, -0.2),)), r"ranges\[0\].r: range to robot 0 is -0.2 m; ranges must be >= 0"),
     (dict(ranges=(Range(0, 2000.0),)), r"ranges\[0\].r: range to robot 0 is 2000.0 m; the wire carries at most 1689.4 m"),
     (dict(ranges=(Range(0, 20.0, 17.9),)), r"ranges\[0\].t: range to robot 0 measured at 17.9 s, \+1.887 s off the arrival"),

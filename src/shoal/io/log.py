@@ -12,6 +12,13 @@ clockwise from north, [0, 360)), ``speed`` (m/s through water), ``ranges``,
 in metres and seconds, or ``{heading, dt}``) are optional.  Any other key is kept in :attr:`Heartbeat.extra` and
 otherwise ignored.
 
+A heartbeat may carry several ranges to the same neighbour, each at its own
+``t`` (a modem that heard that neighbour more than once since the sender's
+previous heartbeat): each is a measurement and is kept, in file order.  An
+exact repeat (same neighbour, ``r`` and ``t``) is still a valid line;
+screening (:mod:`shoal.io.screen`, kind ``duplicate_range``) keeps the first
+copy so that no measurement counts twice.
+
 Every reader in shoal goes through :func:`read_log`, which either stops at the
 first bad line (``on_error="raise"``, a :class:`~shoal.errors.LogFormatError`
 naming file, line and field) or skips bad lines (``on_error="skip"``), counting
@@ -153,7 +160,6 @@ def parse_heartbeat(obj: Any, *, file: str = "<log>", line: int = 0) -> tuple[He
     if not isinstance(raw_ranges, list):
         bad("ranges", f"must be a list of {{id, r[, t]}} objects, got {type(raw_ranges).__name__}")
         raw_ranges = []
-    seen: set[int] = set()
     for k, rr in enumerate(raw_ranges):
         fld = f"ranges[{k}]"
         if not isinstance(rr, dict):
@@ -167,8 +173,6 @@ def parse_heartbeat(obj: Any, *, file: str = "<log>", line: int = 0) -> tuple[He
             bad(f"{fld}.id", f"must be a non-negative integer robot id, got {nid!r}"); ok = False
         elif _is_int(rid) and nid == rid:
             bad(f"{fld}.id", f"range to itself (robot {nid})"); ok = False
-        elif nid in seen:
-            bad(f"{fld}.id", f"second range to robot {nid} in one heartbeat"); ok = False
         if "r" not in rr:
             bad(f"{fld}.r", "missing range 'r'"); ok = False
         elif not _is_num(r) or not math.isfinite(r):
@@ -179,7 +183,6 @@ def parse_heartbeat(obj: Any, *, file: str = "<log>", line: int = 0) -> tuple[He
         if rt is not None and (not _is_num(rt) or not math.isfinite(rt)):
             bad(f"{fld}.t", f"must be a finite number of seconds, got {rt!r}"); ok = False
         if ok:
-            seen.add(nid)
             ranges.append(Range(int(nid), float(r), None if rt is None else float(rt)))
 
     gps = None

@@ -19,12 +19,21 @@ kind                              excluded    what
 ``out_of_order``                  no          arrived before an earlier-emitted one; re-sorted
 ``clock_jump``                    heartbeat   emission time off the robot's TDMA slot phase
 ``unknown_neighbour``             range       range to an id that never sends heartbeats
+``duplicate_range``               range       same pair, ``r`` and time as a range already kept
 ``range_after_emission``          range       measured after the heartbeat carrying it was sent
 ``stale_range``                   range       measured more than ``max_age_cycles`` before it
 ``beyond_max_range``              range       longer than ``max_range_m``
 ``triangle_inequality``           range       breaks r_ik <= r_ij + r_jk beyond noise + motion
 ``vanished``                      no          a robot's last heartbeat is long before the end
+``no_depth``                      no          never reports depth while others do (taken at 0 m)
 ================================  ==========  =================================================
+
+Several ranges to the same neighbour in one heartbeat, each at its own time,
+are separate measurements and all kept; so are the two ends' ranges of a pair
+(two-way ranging reported by either end, or both).  Only an exact repeat is a
+``duplicate_range``: the same two robots, whichever end reported it, the same
+range and the same measurement time (to 1e-6 m and 1e-6 s), which is one
+measurement written twice; its first copy is kept.
 """
 
 from __future__ import annotations
@@ -42,7 +51,7 @@ from shoal.model import Heartbeat
 
 __all__ = ["Flag", "ScreenResult", "screen_heartbeats", "write_flags"]
 
-EXCLUDING = frozenset({"duplicate", "clock_jump", "unknown_neighbour", "range_after_emission",
+EXCLUDING = frozenset({"duplicate", "clock_jump", "unknown_neighbour", "duplicate_range", "range_after_emission",
                        "stale_range", "beyond_max_range", "triangle_inequality"})
 
 
@@ -214,14 +223,20 @@ def screen_heartbeats(
     # 3. per-range checks
     out: list[Heartbeat] = []
     out_pos: list[int] = []
+    measured: dict[tuple[int, int, float, float], tuple[int, float]] = {}   # one measurement: pair, time, range
     for k in kept:
         hb = hbs[k]
         keep_r = []
         for rg in hb.ranges:
             t_m = hb.t if rg.t is None else rg.t
             why = None
+            key = (min(hb.id, rg.id), max(hb.id, rg.id), round(t_m, 6), round(rg.r, 6))
             if rg.id not in known:
                 why = ("unknown_neighbour", f"robot {rg.id} never sends a heartbeat")
+            elif key in measured:
+                who, t0 = measured[key]
+                why = ("duplicate_range", f"repeats the range {rg.r:.3f} m at t={t_m:.3f} s that robot {who}'s "
+                                          f"heartbeat at t={t0:.3f} s carries")
             elif t_m > hb.t + 1e-6:
                 why = ("range_after_emission", f"measured at t={t_m:.3f} s, after the heartbeat was sent")
             elif period is not None and hb.t - t_m > max_age_cycles * period:
@@ -232,6 +247,7 @@ def screen_heartbeats(
             if why:
                 flags.append(Flag(why[0], hb.id, hb.t, k, why[1], rg.id))
             else:
+                measured[key] = (hb.id, hb.t)
                 keep_r.append(rg)
         out.append(hb if len(keep_r) == len(hb.ranges) else replace(hb, ranges=tuple(keep_r)))
         out_pos.append(k)
@@ -248,6 +264,18 @@ def screen_heartbeats(
             if t_end - t_last > 3 * period:
                 flags.append(Flag("vanished", r, t_last, k,
                                   f"last heard at t={t_last:.1f} s, {t_end - t_last:.0f} s before the end of the log"))
+    # 6. robots without depth among robots with it: the solver takes them at 0 m, which a slant range then misfits
+    depths = [h.depth for h in out if h.depth is not None]
+    if depths:
+        deep = {h.id for h in out if h.depth is not None}
+        first: dict[int, tuple[float, int]] = {}
+        for h, k in zip(out, out_pos):
+            first.setdefault(h.id, (h.t, k))
+        d_max = max(depths)
+        for r, (t_first, k) in sorted(first.items()):
+            if r not in deep:
+                flags.append(Flag("no_depth", r, t_first, k,
+                                  f"never reports depth while other robots do (up to {d_max:.1f} m); taken at 0 m"))
     return ScreenResult(tuple(out), tuple(flags), period)
 
 
@@ -259,18 +287,18 @@ def _triangle(out, out_pos, period, sigma, vmax, flags):
     t0 = min(h.t for h in out)
     cyc = {}
     for q, h in enumerate(out):
-        for rg in h.ranges:
+        for m, rg in enumerate(h.ranges):   # (q, m): the heartbeat and the range's place in it
             t_m = h.t if rg.t is None else rg.t
             c = int(math.floor((t_m - t0) / period))
-            cyc.setdefault(c, []).append((q, rg.id, idx[h.id], idx[rg.id], rg.r, t_m))
+            cyc.setdefault(c, []).append((q, m, idx[h.id], idx[rg.id], rg.r, t_m))
     drop: set[tuple[int, int]] = set()
     for c, rows in cyc.items():
         D = np.full((n, n), np.nan)
         T = np.full((n, n), np.nan)
         src: dict[tuple[int, int], list[tuple[int, int]]] = {}
-        for q, nb, i, j, r, t_m in rows:
+        for q, m, i, j, r, t_m in rows:
             a, b = min(i, j), max(i, j)
-            src.setdefault((a, b), []).append((q, nb))
+            src.setdefault((a, b), []).append((q, m))
             if np.isnan(D[a, b]) or r < D[a, b]:  # the shorter of two directions (late echoes are long)
                 D[a, b] = D[b, a] = r
                 T[a, b] = T[b, a] = t_m
@@ -285,18 +313,19 @@ def _triangle(out, out_pos, period, sigma, vmax, flags):
                 break
             count = v.sum(axis=1)  # per (i, k): triangles in which the long side (i,k) is too long
             a, b = np.unravel_index(np.argmax(count + count.T), count.shape)
-            for q, nb in src.get((min(a, b), max(a, b)), []):
-                drop.add((q, nb))
+            for q, m in src.get((min(a, b), max(a, b)), []):
+                drop.add((q, m))
             D[a, b] = D[b, a] = np.nan
     if not drop:
         return out
     res = []
     for q, h in enumerate(out):
-        bad = [rg for rg in h.ranges if (q, rg.id) in drop]
+        bad = [rg for m, rg in enumerate(h.ranges) if (q, m) in drop]
         for rg in bad:
             flags.append(Flag("triangle_inequality", h.id, h.t, out_pos[q],
                               f"range {rg.r:.2f} m is longer than a path through two other robots allows", rg.id))
-        res.append(h if not bad else replace(h, ranges=tuple(rg for rg in h.ranges if (q, rg.id) not in drop)))
+        res.append(h if not bad else replace(h, ranges=tuple(rg for m, rg in enumerate(h.ranges)
+                                                             if (q, m) not in drop)))
     return res
 
 

@@ -706,7 +706,9 @@ def _plan(hb: Heartbeat, layout: WireLayout, tagged: bool) -> tuple[dict[str, in
                                    f"{where}.id")
         j = layout._index[rg.id]
         if j in items:
-            raise _FieldValueError(f"second range to robot {rg.id} in one heartbeat", f"{where}.id")
+            raise _FieldValueError(f"second range to robot {rg.id} in one heartbeat: a frame carries one range "
+                                   f"per neighbour (its latest, the TDMA link's format); send one heartbeat "
+                                   f"per range or keep the latest", f"{where}.id")
         r = _finite(rg.r, f"{where}.r", "m")
         if r < 0:
             raise _FieldValueError(f"range to robot {rg.id} is {r} m; ranges must be >= 0", f"{where}.r")
