@@ -171,3 +171,27 @@ def test_triangle_screening_drops_only_the_bad_range_of_a_neighbour_ranged_twice
     assert [(f.robot, f.neighbour, f.t) for f in tri] == [(2, 4, h.t)]
     kept = next(g for g in res.heartbeats if g.id == 2 and g.t == h.t)
     assert [r for r in kept.ranges if r.id == 4] == [r for m, r in enumerate(h.ranges) if r.id == 4 and m != late]
+
+
+def test_robots_at_different_rates_and_without_a_schedule(tmp_path):
+    hbs, truth = exact_log(P0, V, Z, n_cycles=8)
+    # robot 3 sends every other cycle, carrying the ranges it measured in between
+    slow, held = [], ()
+    for h in hbs:
+        if h.id == 3 and int(h.t // 4.0) % 2 == 0:
+            held = h.ranges
+            continue
+        slow.append(replace(h, ranges=held + h.ranges) if h.id == 3 else h)
+        held = () if h.id == 3 else held
+    ing = _through_the_file(tmp_path, slow, "slow.jsonl")
+    assert ing.screen.flags == () and ing.screen.period_s == pytest.approx(4.0)
+    sol = solve(ing.heartbeats, noise=EXACT)
+    assert sol.status[-1] == "unique" and _max_error(sol, truth) < atol_m
+    # no TDMA at all: each heartbeat sent up to 1.5 s off the cycle, so there is no slot to judge a clock by
+    rng = np.random.default_rng(1)
+    loose = [replace(h, t=h.t + rng.uniform(-1.5, 1.5)) for h in hbs]
+    loose = [replace(h, ranges=tuple(r for r in h.ranges if r.t <= h.t)) for h in loose]
+    res = screen_heartbeats(loose)
+    assert "clock_jump" not in res.counts and len(res.heartbeats) == len(loose)
+    sol = solve(res.heartbeats, noise=EXACT)
+    assert sol.status[-1] == "unique" and _max_error(sol, truth) < atol_m

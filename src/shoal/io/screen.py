@@ -17,7 +17,7 @@ kind                              excluded    what
 ================================  ==========  =================================================
 ``duplicate``                     heartbeat   same robot and emission time as an earlier one
 ``out_of_order``                  no          arrived before an earlier-emitted one; re-sorted
-``clock_jump``                    heartbeat   emission time off the robot's TDMA slot phase
+``clock_jump``                    heartbeat   emission time off the robot's TDMA slot phase (*)
 ``unknown_neighbour``             range       range to an id that never sends heartbeats
 ``duplicate_range``               range       same pair, ``r`` and time as a range already kept
 ``range_after_emission``          range       measured after the heartbeat carrying it was sent
@@ -27,6 +27,10 @@ kind                              excluded    what
 ``vanished``                      no          a robot's last heartbeat is long before the end
 ``no_depth``                      no          never reports depth while others do (taken at 0 m)
 ================================  ==========  =================================================
+
+(*) Only in a log that keeps a TDMA schedule: when more than a fifth of the
+heartbeats are off their robot's slot, the robots send when they like (as in
+many real experiments) and no heartbeat is judged by a slot.
 
 Several ranges to the same neighbour in one heartbeat, each at its own time,
 are separate measurements and all kept; so are the two ends' ranges of a pair
@@ -53,6 +57,9 @@ __all__ = ["Flag", "ScreenResult", "screen_heartbeats", "write_flags"]
 
 EXCLUDING = frozenset({"duplicate", "clock_jump", "unknown_neighbour", "duplicate_range", "range_after_emission",
                        "stale_range", "beyond_max_range", "triangle_inequality"})
+
+#: above this fraction of heartbeats off their robot's slot, the log keeps no TDMA schedule: no clock jumps judged
+NO_SCHEDULE_FRACTION = 0.2
 
 
 @dataclass(frozen=True, slots=True)
@@ -198,18 +205,20 @@ def screen_heartbeats(
         for r, ts in ts_arr.items():
             ph = np.angle(np.exp(2j * np.pi * ts / period))
             phase_ref[r] = float(np.angle(np.median(np.cos(ph)) + 1j * np.median(np.sin(ph))))
-        good = []
-        for k in kept:
-            hb = hbs[k]
-            ph = np.angle(np.exp(1j * (2 * np.pi * hb.t / period - phase_ref[hb.id])))
-            off = abs(ph) * period / (2 * np.pi)
-            if off > tol:
-                flags.append(Flag("clock_jump", hb.id, hb.t, k,
-                                  f"{off:.2f} s off robot {hb.id}'s TDMA slot (cycle {period:.2f} s, "
-                                  f"tolerance {tol:.2f} s)"))
-            else:
-                good.append(k)
-        kept = good
+        offs = [abs(np.angle(np.exp(1j * (2 * np.pi * hbs[k].t / period - phase_ref[hbs[k].id]))))
+                * period / (2 * np.pi) for k in kept]
+        # a log that keeps no TDMA schedule (robots sending when they like) has no slot to jump from
+        if sum(off > tol for off in offs) <= NO_SCHEDULE_FRACTION * len(offs):
+            good = []
+            for k, off in zip(kept, offs):
+                hb = hbs[k]
+                if off > tol:
+                    flags.append(Flag("clock_jump", hb.id, hb.t, k,
+                                      f"{off:.2f} s off robot {hb.id}'s TDMA slot (cycle {period:.2f} s, "
+                                      f"tolerance {tol:.2f} s)"))
+                else:
+                    good.append(k)
+            kept = good
     # order, judged without the heartbeats whose clock jumped
     latest_t = -math.inf
     for k in kept:
