@@ -45,7 +45,7 @@ ESTIMATE_COLUMNS = ("t", "id", "north", "east", "down", "status", "candidates")
 ESTIMATE_OPTIONAL = ("sigma_north", "sigma_east", "lat", "lon", "sigma_lat_m", "sigma_lon_m", "speed_mps")
 STATUSES = ("unique", "ambiguous", "unresolved")
 
-_INT_COLS = {"id", "candidates"}
+_INT_COLS = {"id", "candidates", "neighbour"}
 _STR_COLS = {"status"}
 
 
@@ -70,8 +70,15 @@ class Table:
 
 
 def _read(path: str | os.PathLike, required: tuple[str, ...], optional: tuple[str, ...],
-          nullable: tuple[str, ...] = ()) -> Table:
+          nullable: tuple[str, ...] = (), bounds: Mapping[str, tuple] = ()) -> Table:
+    """Read a CSV table: ``required`` columns (a missing one is an error), ``optional`` ones (empty cells NaN).
+
+    ``bounds`` maps a numeric column to ``(lo, hi, hi_open, unit)``: a value
+    below ``lo`` or above ``hi`` (or at it, with ``hi_open``) is an error naming
+    file, line and column (``None``: no bound on that side).
+    """
     fname = os.fspath(path)
+    bounds = dict(bounds)
     with io.StringIO(read_utf8(fname), newline="") as fh:
         reader = csv.reader(fh)
         try:
@@ -118,8 +125,10 @@ def _read(path: str | os.PathLike, required: tuple[str, ...], optional: tuple[st
                     except ValueError:
                         raise LogFormatError(f"is {s!r}; must be a number", file=fname,
                                              line=lineno, field=c) from None
-                    if not math.isfinite(v) and c not in optional:
+                    if not math.isfinite(v) and (c not in optional or c in bounds):
                         raise LogFormatError(f"is {s!r}; must be finite", file=fname, line=lineno, field=c)
+                    if c in bounds:
+                        _check_bound(v, bounds[c], fname, lineno, c)
                     data[c].append(v)
     out = {}
     for c in cols:
@@ -130,6 +139,15 @@ def _read(path: str | os.PathLike, required: tuple[str, ...], optional: tuple[st
         else:
             out[c] = np.array(data[c], dtype=float)
     return Table(out)
+
+
+def _check_bound(v: float, bound: tuple, fname: str, lineno: int, column: str) -> None:
+    lo, hi, hi_open, unit = bound
+    if lo is not None and v < lo:
+        raise LogFormatError(f"is {v:g} {unit}; must be >= {lo:g}", file=fname, line=lineno, field=column)
+    if hi is not None and (v >= hi if hi_open else v > hi):
+        raise LogFormatError(f"is {v:g} {unit}; must be {'<' if hi_open else '<='} {hi:g}",
+                             file=fname, line=lineno, field=column)
 
 
 def read_truth(path: str | os.PathLike) -> Table:
