@@ -24,7 +24,9 @@ from shoal.errors import (
     LogFormatError,
     ShoalError,
 )
+from shoal.io.csvlog import read_csv_log, write_csv_log
 from shoal.io.log import read_log, validate_log, write_log
+from shoal.io.pyfg import read_pyfg, write_pyfg
 from shoal.io.screen import screen_heartbeats
 from shoal.io.tables import read_estimate, read_truth, write_estimate, write_truth
 from shoal.io.wire import ReplayGuard, WireLayout
@@ -96,8 +98,10 @@ __all__ = [
     "evaluate",
     "georeference",
     "load_scenario",
+    "read_csv_log",
     "read_estimate",
     "read_log",
+    "read_pyfg",
     "read_truth",
     "register_method",
     "run",
@@ -105,7 +109,9 @@ __all__ = [
     "simulate",
     "solve",
     "validate_log",
+    "write_csv_log",
     "write_estimate",
     "write_log",
+    "write_pyfg",
     "write_truth",
 ]

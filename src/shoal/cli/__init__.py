@@ -17,7 +17,7 @@ from shoal.cli._app import app
 # Command modules register themselves on `app` when imported.  Each group of
 # commands has its own module; a module named here that is not yet written is
 # skipped (and only that: an ImportError inside an existing module is raised).
-_COMMAND_MODULES = ("data", "solve", "wire", "evaluate", "study", "report")
+_COMMAND_MODULES = ("data", "solve", "wire", "evaluate", "study", "report", "convert")
 for _name in _COMMAND_MODULES:
     try:
         importlib.import_module(f"shoal.cli.{_name}")
