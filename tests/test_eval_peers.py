@@ -217,3 +217,69 @@ def test_shared_rows_are_the_rows_every_method_placed(monkeypatch):
     assert res["noisy"].shared_rmse_m != pytest.approx(res["noisy"].evaluation.rmse_m, rel=1e-6)
     text = format_table(list(res.values()))
     assert "placed %" in text and "RMSE shared m" in text and "cycles" not in text
+
+
+# ---- the GTSAM track peers: the whole log as a pose graph (batch LM, ISAM2) ---------------------
+
+def _moving():
+    from shoal.solve import exact_log
+
+    P0 = np.array([[0.0, 0.0], [12.0, 3.0], [4.0, 14.0], [-9.0, 7.0], [3.0, -10.0]])
+    V = np.array([[0.5, 0.2], [0.1, 0.6], [-0.3, 0.4], [0.6, -0.2], [0.2, 0.5]])
+    return P0, V, np.array([10.0, 14.0, 8.0, 20.0, 12.0])
+
+
+@pytest.mark.parametrize("incremental", [False, True])
+def test_gtsam_track_recovers_a_moving_swarm_exactly(incremental):
+    pytest.importorskip("gtsam")
+    from shoal.eval._gtsam import gtsam_track
+    from shoal.solve import exact_log
+
+    P0, V, Z = _moving()
+    hbs, truth = exact_log(P0, V, Z, n_cycles=6)
+    est = gtsam_track(hbs, incremental=incremental)
+    assert est.cycle.tolist() == (list(range(2, 6)) if incremental else list(range(6)))   # ISAM2 after its warmup
+    for t, X in zip(est.t_s, est.positions):
+        rel = truth(t) - truth(t)[0]
+        # the compass fixes the rotation: right without any alignment
+        np.testing.assert_allclose(X - X[0], rel, atol=SOLVER_ATOL_M)
+
+
+def test_gtsam_isam2_is_causal():
+    """Changing the ranges of the last cycles changes none of ISAM2's earlier estimates (and the batch's)."""
+    pytest.importorskip("gtsam")
+    from dataclasses import replace
+
+    from shoal.eval._gtsam import gtsam_track
+    from shoal.solve import exact_log
+
+    P0, V, Z = _moving()
+    hbs, _ = exact_log(P0, V, Z, n_cycles=7, range_noise_m=0.05, rng=2)
+    later = [replace(h, ranges=tuple(replace(r, r=r.r + 3.0) for r in h.ranges)) if h.t >= 20.0 else h
+             for h in hbs]
+    a, b = gtsam_track(hbs, incremental=True), gtsam_track(later, incremental=True)
+    early = a.t_s + 2.0 < 20.0 - 2.0               # cycles that end before the change
+    assert early.sum() >= 2
+    np.testing.assert_allclose(a.positions[early], b.positions[early], atol=1e-9)
+    assert np.abs(a.positions[~early] - b.positions[~early]).max() > 0.01
+    c, d = gtsam_track(hbs), gtsam_track(later)
+    assert np.abs(c.positions[:2] - d.positions[:2]).max() > 1e-6   # the smoothed batch sees the whole log
+
+
+def test_compare_runs_the_gtsam_track_peers_aligned():
+    pytest.importorskip("gtsam")
+    from shoal.solve import exact_log
+
+    P0, V, Z = _moving()
+    hbs, truth = exact_log(P0, V, Z, n_cycles=6, range_noise_m=0.05, rng=1)
+    ts = np.arange(0.0, 25.0, 0.5)
+    pos = np.array([truth(t) for t in ts])
+    tab = Table({"t": np.repeat(ts, 5), "id": np.tile(np.arange(1, 6), len(ts)),
+                 "north": pos[:, :, 0].ravel(), "east": pos[:, :, 1].ravel(), "down": np.tile(Z, len(ts))})
+    res = compare(hbs, tab, methods=["classical_mds", "gtsam_batch", "gtsam_isam2"])
+    by = {r.method: r for r in res}
+    assert all(r.status == "ok" and r.aligned for r in res), [r.status for r in res]
+    assert by["gtsam_isam2"].n_cycles == 4 and by["gtsam_batch"].n_cycles == 6
+    # odometry and each range at its own time beat the snapshot of each cycle
+    assert by["gtsam_batch"].evaluation.rmse_m < 0.5 * by["classical_mds"].evaluation.rmse_m
+    assert by["gtsam_isam2"].evaluation.rmse_m < 0.5 * by["classical_mds"].evaluation.rmse_m

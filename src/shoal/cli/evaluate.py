@@ -143,7 +143,7 @@ def compare(
     truth: Path = typer.Option(..., "--truth", help="Truth table (CSV: t,id,north,east,down)."),
     origin: int | None = typer.Option(None, "--origin", help="Origin robot id (default: the smallest id)."),
     methods: str | None = typer.Option(None, "--methods", help="Comma-separated subset of "
-                                       "classical_mds,smacof,sdp,factor_graph,shoal (default: all)."),
+                                       "classical_mds,smacof,sdp,factor_graph,gtsam_batch,gtsam_isam2,shoal (default: all)."),
     sigma_r: float = typer.Option(0.1, "--sigma-r", help="Range noise std (m): told to the factor graph, "
                                   "and used for the Cramer-Rao bound column."),
     threshold: float = typer.Option(1.0, "--threshold", help="Wrong-commit threshold (m)."),
@@ -155,7 +155,11 @@ def compare(
     rejects: Path | None = typer.Option(None, "--rejects", help="Write every rejected log line here."),
     as_json: bool = typer.Option(False, "--json", help="Print the rows as JSON."),
 ) -> None:
-    """Peers side by side on one log: classical MDS, SMACOF, SDP, factor graph, and the shoal solver.
+    """Peers side by side on one log: classical MDS, SMACOF, SDP, factor graphs, and the shoal solver.
+
+    The snapshot peers solve each cycle's ranges alone; gtsam_batch (Levenberg-Marquardt,
+    smoothed) and gtsam_isam2 (incremental, live) solve the whole log as a GTSAM pose
+    graph: odometry from speed and compass, each range at its own time.
 
     The peers cannot know the swarm's rotation or reflection, so each is
     aligned to the truth by Procrustes (the table says so); the shoal solver is

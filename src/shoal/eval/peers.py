@@ -19,6 +19,16 @@ depths, ``h = sqrt(r^2 - dz^2)``.  On it run
     Point2) per measured pair with a Huber-robust noise model, a prior holding
     the origin at zero, started from classical MDS, Levenberg-Marquardt.
 
+Two more peers take the whole log at once, as a GTSAM user with odometry
+builds it (:mod:`shoal.eval._gtsam`): a ``Pose2`` per robot at each heartbeat
+and range end, odometry between-factors from speed and compass, a range factor
+per range at its own time, compass priors:
+
+``gtsam_batch``
+    Levenberg-Marquardt on the whole graph (smoothed: every cycle from the whole log);
+``gtsam_isam2``
+    ISAM2 fed cycle by cycle (live: every cycle from the data up to its end).
+
 None of them can know the rotation or the reflection of the swarm (ranges do
 not carry it), so each is given its best chance: its configuration, relative
 to the origin robot, is rotated -- and reflected where that fits better -- onto
@@ -30,9 +40,10 @@ The peers' packages (scikit-learn, cvxpy + clarabel, gtsam) are optional
 extras imported inside the functions; a peer whose package is missing gets
 the status ``"not installed"`` instead of an exception.
 
-Every range of a cycle is used as if taken at the cycle's centre, which is
-what a snapshot method has to do; the robots move during a cycle, so this is
-part of the peers' error (the shoal solver uses each range at its own time).
+The snapshot peers use every range of a cycle as if taken at the cycle's
+centre, which is what a snapshot method has to do; the robots move during a
+cycle, so this is part of their error (the shoal solver and the two GTSAM
+track peers use each range at its own time).
 """
 
 from __future__ import annotations
@@ -51,6 +62,7 @@ __all__ = [
     "CycleRanges",
     "PEERS",
     "PeerResult",
+    "TRACK_PEERS",
     "bound_ratios",
     "classical_mds",
     "compare",
@@ -362,6 +374,22 @@ PEERS: dict[str, tuple[Callable[..., np.ndarray], str | None]] = {
     "sdp": (lambda D, o, s: sdp_relaxation(D), "cvxpy"),
     "factor_graph": (lambda D, o, s: factor_graph(D, origin_index=o, sigma_r_m=s), "gtsam"),
 }
+
+
+def _gtsam_track(incremental: bool):
+    def run(heartbeats, origin, sigma_r_m):
+        from shoal.eval._gtsam import gtsam_track
+
+        return gtsam_track(heartbeats, incremental=incremental, origin=origin, sigma_r_m=sigma_r_m)
+
+    return run
+
+
+#: Peers that take the whole log (heartbeats, origin id, sigma_r_m) -> TrackEstimate, and the package they import.
+TRACK_PEERS: dict[str, tuple[Callable, str | None]] = {
+    "gtsam_batch": (_gtsam_track(False), "gtsam"),
+    "gtsam_isam2": (_gtsam_track(True), "gtsam"),
+}
 SOLVER = "shoal"
 
 
@@ -426,9 +454,8 @@ def _truth_at(truth: Table, t: float, ids: np.ndarray, origin: int) -> np.ndarra
 
 
 def _run_peer(name, fn, cycles, truth, origin, sigma_r_m, wrong_threshold_m) -> PeerResult:
-    rows = {k: [] for k in ("t", "id", "north", "east", "down", "status", "candidates", "cycle")}
+    configs = []
     spent = 0.0
-    n_ok = 0
     for cyc in cycles:
         if origin not in cyc.ids:
             continue
@@ -436,22 +463,40 @@ def _run_peer(name, fn, cycles, truth, origin, sigma_r_m, wrong_threshold_m) -> 
         t0 = time.perf_counter()
         X = fn(cyc.horizontal_m, o, sigma_r_m)
         spent += time.perf_counter() - t0
-        if not np.all(np.isfinite(X)):
+        configs.append((cyc.t_s, cyc.ids, X, cyc.depth_m, cyc.cycle))
+    return _aligned_result(name, configs, truth, origin, wrong_threshold_m, spent)
+
+
+def _run_track_peer(name, fn, heartbeats, truth, origin, sigma_r_m, wrong_threshold_m) -> PeerResult:
+    t0 = time.perf_counter()
+    est = fn(heartbeats, origin, sigma_r_m)
+    spent = time.perf_counter() - t0
+    configs = [(t, est.ids, X, d, int(k)) for t, X, d, k in zip(est.t_s, est.positions, est.depth_m, est.cycle)]
+    return _aligned_result(name, configs, truth, origin, wrong_threshold_m, spent)
+
+
+def _aligned_result(name, configs, truth, origin, wrong_threshold_m, spent) -> PeerResult:
+    """Score configurations ``(t, ids, positions (n, 2), depths, cycle)``, each aligned to the truth (Procrustes)."""
+    rows = {k: [] for k in ("t", "id", "north", "east", "down", "status", "candidates", "cycle")}
+    n_ok = 0
+    for t_s, ids, X, depth_m, cycle in configs:
+        if origin not in ids or not np.all(np.isfinite(X)):
             continue
+        o = int(np.flatnonzero(ids == origin)[0])
         try:
-            ref = _truth_at(truth, cyc.t_s, cyc.ids, origin)
+            ref = _truth_at(truth, t_s, ids, origin)
         except ValueError:  # the cycle lies outside the truth: nothing to align it to
             continue
         Xa = procrustes_align(X, ref, o)
         n_ok += 1
-        rows["t"] += [cyc.t_s] * len(cyc.ids)
-        rows["id"] += [int(i) for i in cyc.ids]
+        rows["t"] += [t_s] * len(ids)
+        rows["id"] += [int(i) for i in ids]
         rows["north"] += Xa[:, 0].tolist()
         rows["east"] += Xa[:, 1].tolist()
-        rows["down"] += cyc.depth_m.tolist()
-        rows["status"] += ["unique"] * len(cyc.ids)
-        rows["candidates"] += [1] * len(cyc.ids)
-        rows["cycle"] += [cyc.cycle] * len(cyc.ids)
+        rows["down"] += np.asarray(depth_m).tolist()
+        rows["status"] += ["unique"] * len(ids)
+        rows["candidates"] += [1] * len(ids)
+        rows["cycle"] += [cycle] * len(ids)
     if not n_ok:
         return PeerResult(name, True, "failed: no cycle with the origin", time_s=spent)
     est = Table({k: np.array(v, dtype=object) if k == "status" else np.asarray(v) for k, v in rows.items()})
@@ -515,11 +560,11 @@ def compare(heartbeats, truth: Table, *, origin: int | None = None,
     ValueError
         An unknown method name.
     """
-    names = list(PEERS) + [SOLVER] if methods is None else list(methods)
-    unknown = [m for m in names if m not in PEERS and m != SOLVER]
+    every = list(PEERS) + list(TRACK_PEERS) + [SOLVER]
+    names = every if methods is None else list(methods)
+    unknown = [m for m in names if m not in every]
     if unknown:
-        raise ValueError(f"unknown method(s) {', '.join(map(repr, unknown))}; "
-                         f"choose from {', '.join(list(PEERS) + [SOLVER])}")
+        raise ValueError(f"unknown method(s) {', '.join(map(repr, unknown))}; choose from {', '.join(every)}")
     heartbeats = list(heartbeats)
     cycles = cycle_ranges(heartbeats)
     if origin is None:
@@ -531,12 +576,15 @@ def compare(heartbeats, truth: Table, *, origin: int | None = None,
         if name == SOLVER:
             out.append(_run_solver(heartbeats, truth, origin, wrong_threshold_m, solver_method))
             continue
-        fn, module = PEERS[name]
+        fn, module = PEERS[name] if name in PEERS else TRACK_PEERS[name]
         if not _installed(module):
             out.append(PeerResult(name, True, "not installed"))
             continue
         try:
-            out.append(_run_peer(name, fn, cycles, truth, origin, sigma_r_m, wrong_threshold_m))
+            if name in PEERS:
+                out.append(_run_peer(name, fn, cycles, truth, origin, sigma_r_m, wrong_threshold_m))
+            else:
+                out.append(_run_track_peer(name, fn, heartbeats, truth, origin, sigma_r_m, wrong_threshold_m))
         except ImportError:
             out.append(PeerResult(name, True, "not installed"))
         except Exception as exc:  # one peer failing must not hide the others

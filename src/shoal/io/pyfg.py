@@ -151,7 +151,9 @@ def pose_graph(heartbeats: Sequence[Heartbeat], *, truth=None, sigma_range_m: fl
     sigma_heading_deg : float
         Compass noise, degrees (the heading change has ``sqrt(2)`` times it).
     odo_floor_m, odo_frac : float
-        Odometry translation standard deviation: ``odo_floor_m + odo_frac * distance`` (m).
+        Odometry translation standard deviation (m): ``odo_floor_m`` per cycle
+        of the log (growing with the square root of the interval) and
+        ``odo_frac`` of the distance, added in quadrature.
     max_speed_mps : float
         Bounds the unknown displacement of a robot without speed (m/s).
     merge_s : float
@@ -222,7 +224,9 @@ def pose_graph(heartbeats: Sequence[Heartbeat], *, truth=None, sigma_range_m: fl
     dy = -s * d_ne[:, 0] + c * d_ne[:, 1]
     dth = np.angle(np.exp(1j * (np.nan_to_num(heading[b]) - np.nan_to_num(heading[a]))))
     dist = np.hypot(dx, dy)
-    sig_t = np.where(known, odo_floor_m + odo_frac * dist, max_speed_mps * (pose_t[b] - pose_t[a]) + odo_floor_m)
+    gap = pose_t[b] - pose_t[a]
+    floor = odo_floor_m * np.sqrt(gap / ep.period_s)          # odo_floor_m per cycle, a random walk in time
+    sig_t = np.where(known, np.hypot(floor, odo_frac * dist), max_speed_mps * gap + floor)
     h_known = np.isfinite(heading[a]) & np.isfinite(heading[b])
     sig_th = np.where(h_known, math.sqrt(2.0) * math.radians(sigma_heading_deg), math.pi)
     # ranges: receiver's pose at the arrival, transmitter's at the emission
