@@ -15,9 +15,11 @@ origin robot's first position (the gauge).
 
 Initial guess: classical MDS of the first cycles' ranges gives the robots'
 starting points up to a rotation and a reflection; each robot's dead reckoning
-continues from its point.  The 2 x 12 reflections and rotations (30 degree steps) are tried and the one
-whose graph error is smallest is kept (for ISAM2, judged on the first
-``warmup`` cycles, which it solves in one batch and gives no estimate before).
+continues from its point.  The 2 x 12 reflections and rotations (30 degree
+steps) are tried: the batch solves from the 3 with the smallest graph error
+and keeps the solution with the smallest error.  ISAM2 starts after ``warmup`` cycles,
+solved in one batch from each of the 24 starts, the solution with the smallest
+error handed on; it gives no estimate before.
 Each cycle's configuration is the poses interpolated at the cycle's centre
 (carried on by dead reckoning past a robot's last pose).
 """
@@ -168,10 +170,6 @@ def gtsam_track(heartbeats, *, incremental: bool = False, origin: int | None = N
     rotations = [np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]]) @ np.diag([1.0, s])
                  for s in (1.0, -1.0) for a in np.deg2rad(np.arange(0, 360, 30))]
 
-    def best_start(fg, rows, start_values=None) -> "gtsam.Values":
-        errs = [(fg.error(v), v) for v in (initial(Q, rows) for Q in rotations)]
-        return min(errs, key=lambda e: e[0])[1]
-
     centres = 0.5 * (ep.boundaries[:-1] + ep.boundaries[1:])
     end_t = ep.boundaries[1:]
 
@@ -186,8 +184,9 @@ def gtsam_track(heartbeats, *, incremental: bool = False, origin: int | None = N
     if not incremental:
         rows = np.arange(g.n_poses)
         fg = factors(np.ones(g.n_poses, bool), np.ones(len(g.odo_from), bool), np.ones(len(g.range_rx), bool))
-        v0 = best_start(fg, rows)
-        res = gtsam.LevenbergMarquardtOptimizer(fg, v0, gtsam.LevenbergMarquardtParams()).optimize()
+        starts = sorted((initial(Q, rows) for Q in rotations), key=fg.error)[:3]   # the 3 best starts, solved
+        res = min((gtsam.LevenbergMarquardtOptimizer(fg, v0, gtsam.LevenbergMarquardtParams()).optimize()
+                   for v0 in starts), key=fg.error)
         xy = pose_xy_of(res, rows)
         for k, t in enumerate(centres):
             cyc_out.append(k); t_out.append(t); pos_out.append(_interp_poses(g, xy, t, ep))
@@ -206,9 +205,10 @@ def gtsam_track(heartbeats, *, incremental: bool = False, origin: int | None = N
             new_pose, new_odo, new_rng = pose_now & ~in_pose, odo_now & ~in_odo, rng_now & ~in_rng
             fg = factors(new_pose, new_odo, new_rng)
             rows = np.flatnonzero(new_pose)
-            if latest is None:   # the first cycles: solved in one batch, then handed to ISAM2
-                v = gtsam.LevenbergMarquardtOptimizer(fg, best_start(fg, rows),
-                                                      gtsam.LevenbergMarquardtParams()).optimize()
+            if latest is None:   # the first cycles: solved in one batch from every start, the best to ISAM2
+                sols = [gtsam.LevenbergMarquardtOptimizer(fg, initial(Q, rows), gtsam.LevenbergMarquardtParams())
+                        .optimize() for Q in rotations]
+                v = min(sols, key=fg.error)
             else:   # the new poses continue each robot's latest estimate by its dead reckoning
                 v = gtsam.Values()
                 for q in rows:

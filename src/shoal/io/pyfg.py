@@ -114,6 +114,14 @@ def _heading_at(ts: np.ndarray, hs_deg: np.ndarray, t: np.ndarray) -> np.ndarray
     return np.mod(np.interp(t, ts, un), 2 * np.pi)
 
 
+def _nearest(ts: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Index into the sorted, non-empty ``ts`` of the element nearest to each of ``t``."""
+    if len(ts) == 1:
+        return np.zeros(len(t), np.int64)
+    k = np.clip(np.searchsorted(ts, t), 1, len(ts) - 1)
+    return np.where(np.abs(ts[k - 1] - t) <= np.abs(ts[k] - t), k - 1, k)
+
+
 def _truth_at(truth, ids: np.ndarray, robot: np.ndarray, t: np.ndarray) -> np.ndarray:
     """Absolute (north, east) of robots at times from a truth table, linear in time (held beyond its ends)."""
     tt, tid = np.asarray(truth["t"], float), np.asarray(truth["id"])
@@ -189,11 +197,7 @@ def pose_graph(heartbeats: Sequence[Heartbeat], *, truth=None, sigma_range_m: fl
         for i in range(n):
             m = robot == i
             if m.any():
-                ts = rows_t[i]
-                k = np.clip(np.searchsorted(ts, t[m]), 1, len(ts) - 1) if len(ts) > 1 else np.zeros(m.sum(), int)
-                if len(ts) > 1:   # the nearest pose
-                    k = np.where(np.abs(ts[k - 1] - t[m]) <= np.abs(ts[k] - t[m]), k - 1, k)
-                out[m] = starts[i] + k
+                out[m] = starts[i] + _nearest(rows_t[i], t[m])
         return out
 
     heading = np.full(pose_t.size, np.nan)
@@ -382,10 +386,7 @@ def _decimate(nav: list[NavSample], period_s: float, anchors: dict[int, float]) 
         t_a = anchors.get(rid, ts[0])
         grid = t_a + period_s * np.arange(-int(np.floor((t_a - ts[0]) / period_s)),
                                           int(np.floor((ts[-1] - t_a) / period_s)) + 1)
-        k = np.clip(np.searchsorted(ts, grid), 1, len(ts) - 1) if len(ts) > 1 else np.zeros(len(grid), int)
-        if len(ts) > 1:
-            k = np.where(np.abs(ts[k - 1] - grid) <= np.abs(ts[k] - grid), k - 1, k)
-        keep = set(np.unique(k).tolist())
+        keep = set(np.unique(_nearest(ts, grid)).tolist())
         north = east = dt = 0.0
         moved = False
         for q, s in enumerate(ss):
