@@ -258,9 +258,10 @@ def test_gtsam_isam2_is_causal():
     later = [replace(h, ranges=tuple(replace(r, r=r.r + 3.0) for r in h.ranges)) if h.t >= 20.0 else h
              for h in hbs]
     a, b = gtsam_track(hbs, incremental=True), gtsam_track(later, incremental=True)
-    early = a.t_s + 2.0 < 20.0 - 2.0               # cycles that end before the change
+    early = a.t_s < 20.0                           # estimated before the changed heartbeats were sent
     assert early.sum() >= 2
-    np.testing.assert_allclose(a.positions[early], b.positions[early], atol=1e-9)
+    # equal up to the solver's rounding: later poses shift the variables' numbering, so their elimination order
+    np.testing.assert_allclose(a.positions[early], b.positions[early], rtol=0, atol=1e-5)
     assert np.abs(a.positions[~early] - b.positions[~early]).max() > 0.01
     c, d = gtsam_track(hbs), gtsam_track(later)
     assert np.abs(c.positions[:2] - d.positions[:2]).max() > 1e-6   # the smoothed batch sees the whole log

@@ -10,8 +10,9 @@ pose a loose prior holding its heading to the compass; one prior fixing the
 origin robot's first position (the gauge).
 
 * **batch**: Levenberg-Marquardt on the whole graph (a smoothed estimate);
-* **incremental**: ISAM2, fed cycle by cycle with the poses and factors up to
-  the cycle's end (a live estimate: each cycle from the data up to it).
+* **incremental**: ISAM2, fed cycle by cycle with the poses and the factors
+  whose data were sent (in a heartbeat) before the cycle's centre, where it
+  estimates the configuration (a live estimate: each from the data up to its time).
 
 Initial guess: classical MDS of the first cycles' ranges gives the robots'
 starting points up to a rotation and a reflection; each robot's dead reckoning
@@ -171,7 +172,7 @@ def gtsam_track(heartbeats, *, incremental: bool = False, origin: int | None = N
                  for s in (1.0, -1.0) for a in np.deg2rad(np.arange(0, 360, 30))]
 
     centres = 0.5 * (ep.boundaries[:-1] + ep.boundaries[1:])
-    end_t = ep.boundaries[1:]
+    end_t = centres          # live: the estimate of a cycle's centre from the data up to it (DESIGN.md)
 
     def pose_xy_of(values, rows) -> np.ndarray:
         out = np.full((g.n_poses, 2), np.nan)
@@ -199,7 +200,7 @@ def gtsam_track(heartbeats, *, incremental: bool = False, origin: int | None = N
         for k, t_end in enumerate(end_t):
             pose_now = g.pose_t < t_end
             odo_now = pose_now[g.odo_from] & pose_now[g.odo_to]
-            rng_now = pose_now[g.range_rx] & pose_now[g.range_tx] & (g.range_t < t_end)
+            rng_now = pose_now[g.range_rx] & pose_now[g.range_tx] & (g.range_sent_t < t_end)
             if k + 1 < warmup and k + 1 < len(end_t):
                 continue
             new_pose, new_odo, new_rng = pose_now & ~in_pose, odo_now & ~in_odo, rng_now & ~in_rng

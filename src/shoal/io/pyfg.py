@@ -78,6 +78,8 @@ class PoseGraph:
         Pose rows of the receiver (at the arrival time) and the transmitter (at the ping's emission).
     range_t : ndarray, shape (n_ranges,)
         Arrival time (s).
+    range_sent_t : ndarray, shape (n_ranges,)
+        Emission time of the heartbeat that carried the range (s): when the swarm could know it.
     range_r, range_horizontal : ndarray, shape (n_ranges,)
         The slant range and its horizontal part ``sqrt(r^2 - dz^2)``, metres.
     sigma_range_m : float
@@ -97,6 +99,7 @@ class PoseGraph:
     range_rx: np.ndarray
     range_tx: np.ndarray
     range_t: np.ndarray
+    range_sent_t: np.ndarray
     range_r: np.ndarray
     range_horizontal: np.ndarray
     sigma_range_m: float
@@ -239,7 +242,8 @@ def pose_graph(heartbeats: Sequence[Heartbeat], *, truth=None, sigma_range_m: fl
     dz = ep.depth(R.rx, R.t_rx) - ep.depth(R.tx, R.t_tx)
     horiz = np.sqrt(np.maximum(R.r ** 2 - dz ** 2, 0.0))
     return PoseGraph(ep.ids, pose_robot, pose_t, pose_index, np.asarray(xy, float), heading, depth,
-                     a, b, np.c_[dx, dy, dth], np.c_[sig_t, sig_t, sig_th], rx, tx, R.t_rx.copy(), R.r.copy(),
+                     a, b, np.c_[dx, dy, dth], np.c_[sig_t, sig_t, sig_th], rx, tx, R.t_rx.copy(),
+                     ep.hb_t[R.carrier] if len(R) else np.zeros(0), R.r.copy(),
                      horiz, float(sigma_range_m))
 
 
