@@ -55,7 +55,8 @@ def test_pyfg_export_then_import_with_truth(log, tmp_path, capsys):
 
 @pytest.mark.parametrize("args, words", [
     (["import", "{dir}/r.csv", "--from", "xls", "--out", "{dir}/o.jsonl"], "unknown format 'xls'"),
-    (["import", "{dir}/r.csv", "--from", "csv", "--out", "{dir}/o.jsonl", "--period", "4"], "go with --from pyfg"),
+    (["import", "{dir}/r.csv", "--from", "csv", "--out", "{dir}/o.jsonl", "--truth", "{dir}/t.csv"],
+     "goes with --from pyfg"),
     (["import", "{dir}/bad.csv", "--from", "csv", "--out", "{dir}/o.jsonl"], "bad.csv line 3: r: is -4 m"),
     (["import", "{dir}/bad.pyfg", "--from", "pyfg", "--out", "{dir}/o.jsonl"],
      "bad.pyfg line 1: VERTEX_SE2 has 4 fields; expected 5"),

@@ -87,3 +87,21 @@ def test_bad_csv_is_one_error_naming_file_line_and_column(tmp_path, which, text,
     err = ei.value
     assert (err.file, err.line, err.field) == (str(bad), line, field)
     assert words in err.message
+
+
+def test_fast_navigation_decimated_to_a_period(tmp_path):
+    """10 Hz navigation and ranges at their own times: one heartbeat per robot every 2 s, no range lost."""
+    rows = ["t,id,heading,depth,speed"]
+    for i in (1, 2):
+        rows += [f"{k / 10:.1f},{i},{(10 * i + k) % 360},5,0.5" for k in range(0, 81)]
+    (tmp_path / "n.csv").write_text("\n".join(rows) + "\n")
+    rng = np.random.default_rng(3)
+    rt = np.sort(rng.uniform(0.0, 8.0, 40))
+    (tmp_path / "r.csv").write_text("t,id,neighbour,r\n" + "".join(f"{t:.3f},{1 + k % 2},{2 - k % 2},{10 + t:.3f}\n"
+                                                                   for k, t in enumerate(rt)))
+    full = read_csv_log(tmp_path / "r.csv", tmp_path / "n.csv")
+    hbs = read_csv_log(tmp_path / "r.csv", tmp_path / "n.csv", period_s=2.0)
+    assert len(full) == 162
+    assert sorted((h.id, h.t) for h in hbs) == [(i, t) for i in (1, 2) for t in (0.0, 2.0, 4.0, 6.0, 8.0)]
+    assert sorted((h.id, r.t) for h in hbs for r in h.ranges) == sorted((h.id, r.t) for h in full for r in h.ranges)
+    assert all(r.t <= h.t for h in hbs for r in h.ranges)      # each carried by a heartbeat sent after it

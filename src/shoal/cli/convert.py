@@ -26,16 +26,16 @@ def import_(
     truth: Path | None = typer.Option(None, "--truth", help="pyfg: write the vertices' positions here as a "
                                                              "truth table (CSV)."),
     period: float | None = typer.Option(None, "--period", min=0.001,
-                                        help="pyfg: at most one heartbeat per robot every PERIOD seconds "
-                                             "(default: one per pose)."),
+                                        help="At most one heartbeat per robot every PERIOD seconds "
+                                             "(default: one per pose / navigation row)."),
 ) -> None:
     """Import another tool's log as a heartbeat log (docs/formats.md says what maps to what)."""
     from shoal.cli._input import check_outputs
 
     if from_ not in _FROM:
         raise typer.BadParameter(f"unknown format {from_!r}; one of {', '.join(_FROM)}", param_hint="--from")
-    if from_ == "csv" and (truth is not None or period is not None):
-        raise typer.BadParameter("--truth and --period go with --from pyfg", param_hint="--from")
+    if from_ == "csv" and truth is not None:
+        raise typer.BadParameter("--truth goes with --from pyfg", param_hint="--truth")
     if from_ == "pyfg" and nav is not None:
         raise typer.BadParameter("--nav goes with --from csv", param_hint="--nav")
     check_outputs(("--out", out), ("--truth", truth), inputs=(file, nav))
@@ -44,7 +44,7 @@ def import_(
     if from_ == "csv":
         from shoal.io.csvlog import read_csv_log
 
-        hbs = read_csv_log(file, nav)
+        hbs = read_csv_log(file, nav, period_s=period)
         note = ""
     else:
         from shoal.io.pyfg import read_pyfg

@@ -13,9 +13,11 @@ import bisect
 from dataclasses import dataclass
 from typing import Iterable, Sequence
 
+import numpy as np
+
 from shoal.model import GpsFix, Heartbeat, Move, Range
 
-__all__ = ["NavSample", "RangeSample", "assemble_heartbeats"]
+__all__ = ["NavSample", "RangeSample", "assemble_heartbeats", "decimate", "nearest_index", "split_heartbeats"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -91,3 +93,45 @@ def split_heartbeats(heartbeats: Sequence[Heartbeat]) -> tuple[list[NavSample], 
     nav = [NavSample(h.id, h.t, h.heading, h.depth, h.speed, h.gps, h.move) for h in heartbeats]
     rs = [RangeSample(t, h.id, rg.id, rg.r) for h in heartbeats for rg, t in zip(h.ranges, h.range_times())]
     return nav, rs
+
+
+def decimate(nav: Sequence[NavSample], period_s: float, anchors: dict[int, float] | None = None) -> list[NavSample]:
+    """One sample per robot every ``period_s``; a skipped sample's movement adds to the next kept one's.
+
+    A robot's kept samples are those nearest to its grid: ``anchors[id]``
+    (default its first sample's time) plus every multiple of ``period_s``,
+    forward and back.
+    """
+    by: dict[int, list[NavSample]] = {}
+    for s in nav:
+        by.setdefault(s.id, []).append(s)
+    out = []
+    for rid, ss in by.items():
+        ss.sort(key=lambda s: s.t)
+        ts = np.array([s.t for s in ss])
+        t_a = (anchors or {}).get(rid, ts[0])
+        grid = t_a + period_s * np.arange(-int(np.floor((t_a - ts[0]) / period_s)),
+                                          int(np.floor((ts[-1] - t_a) / period_s)) + 1)
+        keep = set(np.unique(nearest_index(ts, grid)).tolist())
+        north = east = dt = 0.0
+        moved = False
+        for q, s in enumerate(ss):
+            if s.move is not None and s.move.has_vector:
+                north, east, dt = north + s.move.north, east + s.move.east, dt + s.move.dt
+                moved = True
+            if q not in keep:
+                continue
+            if moved and dt > 0:
+                s = NavSample(s.id, s.t, s.heading, s.depth, s.speed, s.gps, Move(dt=dt, north=north, east=east))
+            out.append(s)
+            north = east = dt = 0.0
+            moved = False
+    return out
+
+
+def nearest_index(ts: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Index into the sorted, non-empty ``ts`` of the element nearest to each of ``t``."""
+    if len(ts) == 1:
+        return np.zeros(len(t), np.int64)
+    k = np.clip(np.searchsorted(ts, t), 1, len(ts) - 1)
+    return np.where(np.abs(ts[k - 1] - t) <= np.abs(ts[k] - t), k - 1, k)

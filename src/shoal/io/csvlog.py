@@ -27,7 +27,7 @@ from typing import Iterable, Sequence
 import numpy as np
 
 from shoal.errors import LogFormatError
-from shoal.io._assemble import NavSample, RangeSample, assemble_heartbeats, split_heartbeats
+from shoal.io._assemble import NavSample, RangeSample, assemble_heartbeats, decimate, split_heartbeats
 from shoal.io.tables import _data_line, _read, _write
 from shoal.model import GpsFix, Heartbeat
 
@@ -47,7 +47,8 @@ def _opt(v: float) -> float | None:
     return None if math.isnan(v) else float(v)
 
 
-def read_csv_log(ranges_path: str | os.PathLike, nav_path: str | os.PathLike | None = None) -> list[Heartbeat]:
+def read_csv_log(ranges_path: str | os.PathLike, nav_path: str | os.PathLike | None = None, *,
+                 period_s: float | None = None) -> list[Heartbeat]:
     """Heartbeats from a ranges CSV and, optionally, a navigation CSV.
 
     Parameters
@@ -57,6 +58,12 @@ def read_csv_log(ranges_path: str | os.PathLike, nav_path: str | os.PathLike | N
     nav_path : path-like, optional
         ``t,id`` and any of ``heading,depth,speed,lat,lon``; without it, every
         robot's heartbeats are its range times, with no navigation (ranges alone).
+    period_s : float, optional
+        At most one heartbeat per robot every ``period_s`` seconds: its
+        navigation rows nearest a grid of that step through its first row
+        (a 10 Hz navigation log would make cycles of 0.1 s); the ranges in
+        between travel in the next heartbeat, each at its own time.  Default:
+        one heartbeat per navigation row.
 
     Returns
     -------
@@ -95,6 +102,10 @@ def read_csv_log(ranges_path: str | os.PathLike, nav_path: str | os.PathLike | N
             gps = None if np.isnan(col["lat"][k]) else GpsFix(float(col["lat"][k]), float(col["lon"][k]))
             nav.append(NavSample(int(nt["id"][k]), float(nt["t"][k]), _opt(col["heading"][k]),
                                  _opt(col["depth"][k]), _opt(col["speed"][k]), gps))
+    if period_s is not None:
+        if not period_s > 0:
+            raise ValueError(f"period_s must be > 0; got {period_s!r}")
+        nav = decimate(nav, float(period_s))
     return assemble_heartbeats(nav, ranges)
 
 

@@ -33,7 +33,7 @@ from typing import Sequence
 import numpy as np
 
 from shoal.errors import LogFormatError
-from shoal.io._assemble import NavSample, RangeSample, assemble_heartbeats
+from shoal.io._assemble import NavSample, RangeSample, nearest_index, assemble_heartbeats, decimate
 from shoal.io._text import read_utf8
 from shoal.model import Heartbeat, Move
 
@@ -117,14 +117,6 @@ def _heading_at(ts: np.ndarray, hs_deg: np.ndarray, t: np.ndarray) -> np.ndarray
     return np.mod(np.interp(t, ts, un), 2 * np.pi)
 
 
-def _nearest(ts: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """Index into the sorted, non-empty ``ts`` of the element nearest to each of ``t``."""
-    if len(ts) == 1:
-        return np.zeros(len(t), np.int64)
-    k = np.clip(np.searchsorted(ts, t), 1, len(ts) - 1)
-    return np.where(np.abs(ts[k - 1] - t) <= np.abs(ts[k] - t), k - 1, k)
-
-
 def _truth_at(truth, ids: np.ndarray, robot: np.ndarray, t: np.ndarray) -> np.ndarray:
     """Absolute (north, east) of robots at times from a truth table, linear in time (held beyond its ends)."""
     tt, tid = np.asarray(truth["t"], float), np.asarray(truth["id"])
@@ -200,7 +192,7 @@ def pose_graph(heartbeats: Sequence[Heartbeat], *, truth=None, sigma_range_m: fl
         for i in range(n):
             m = robot == i
             if m.any():
-                out[m] = starts[i] + _nearest(rows_t[i], t[m])
+                out[m] = starts[i] + nearest_index(rows_t[i], t[m])
         return out
 
     heading = np.full(pose_t.size, np.nan)
@@ -371,40 +363,6 @@ _FIELDS = {  # line type -> (dimension, number of fields after the type)
 def _yaw(qx: float, qy: float, qz: float, qw: float) -> float:
     """Yaw (rad) of a unit quaternion: the rotation about z."""
     return math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-
-
-def _decimate(nav: list[NavSample], period_s: float, anchors: dict[int, float]) -> list[NavSample]:
-    """One sample per robot every ``period_s``; a skipped sample's movement adds to the next kept one's.
-
-    A robot's kept samples are those nearest to its grid: ``anchors[id]``
-    (default its first sample's time) plus every multiple of ``period_s``,
-    forward and back.
-    """
-    by: dict[int, list[NavSample]] = {}
-    for s in nav:
-        by.setdefault(s.id, []).append(s)
-    out = []
-    for rid, ss in by.items():
-        ss.sort(key=lambda s: s.t)
-        ts = np.array([s.t for s in ss])
-        t_a = anchors.get(rid, ts[0])
-        grid = t_a + period_s * np.arange(-int(np.floor((t_a - ts[0]) / period_s)),
-                                          int(np.floor((ts[-1] - t_a) / period_s)) + 1)
-        keep = set(np.unique(_nearest(ts, grid)).tolist())
-        north = east = dt = 0.0
-        moved = False
-        for q, s in enumerate(ss):
-            if s.move is not None and s.move.has_vector:
-                north, east, dt = north + s.move.north, east + s.move.east, dt + s.move.dt
-                moved = True
-            if q not in keep:
-                continue
-            if moved and dt > 0:
-                s = NavSample(s.id, s.t, s.heading, s.depth, s.speed, s.gps, Move(dt=dt, north=north, east=east))
-            out.append(s)
-            north = east = dt = 0.0
-            moved = False
-    return out
 
 
 def read_pyfg(path: str | os.PathLike, *, period_s: float | None = None) -> PyfgRead:
@@ -603,7 +561,7 @@ def read_pyfg(path: str | os.PathLike, *, period_s: float | None = None) -> Pyfg
     if period_s is not None:
         if not period_s > 0:
             raise ValueError(f"period_s must be > 0; got {period_s!r}")
-        nav = _decimate(nav, float(period_s), pinged)
+        nav = decimate(nav, float(period_s), pinged)
     hbs = assemble_heartbeats(nav, rsamples)
     order = np.lexsort((np.asarray(truth["id"]), np.asarray(truth["t"])))
     tab = {"t": np.asarray(truth["t"], float)[order], "id": np.asarray(truth["id"], np.int64)[order],
