@@ -1,5 +1,7 @@
 """File formats: the heartbeat log (JSON Lines) and the truth / estimate tables (CSV),
-cross-heartbeat screening of logs, and the binary wire codec (``shoal.io.wire``).
+cross-heartbeat screening of logs, the binary wire codec (``shoal.io.wire``), and
+other tools' logs: two CSV tables (``shoal.io.csvlog``) and PyFactorGraph ``.pyfg``
+files (``shoal.io.pyfg``).
 
 The formats are documented in ``docs/formats.md``; every reader validates at
 the boundary and reports problems with file, line and field.
