@@ -30,7 +30,7 @@ measurement time) and the known displacements (speed along heading)?
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -40,6 +40,7 @@ from shoal.solve._fit import Fit, FitOptions, fit_window, relative_covariance, r
 from shoal.solve._result import CycleEstimate, Solution
 from shoal.solve._window import SensorNoise, Window, _cycle_rows, make_window, marginal_prior, prior_for
 from shoal.solve.epochs import extrapolation_covariance_m2
+from shoal.solve.stepper import Stepper
 from shoal.solve._window import make_window as _make_window
 from shoal.solve.epochs import Epochs
 from shoal.solve.sound_speed import OnlineScale, block_scale_step, pool_online_scale, scale_window
@@ -492,7 +493,12 @@ def _transfer(cwin: Window, cbase: Fit, cf: Fit, fwin: Window, Pbase: np.ndarray
 class _Track:
     win: Window
     fit: Fit
-    range_base: int = 0   # the Epochs' range_base when win was built: win.gid + range_base names a range
+    rejected: np.ndarray   # uids (RangeArrays.uid) of the ranges the fit rejected
+
+
+def _track_of(ep: Epochs, win: Window, fit: Fit) -> _Track:
+    """A fit to carry to the next cycle; ``win`` was built on ``ep``."""
+    return _Track(win, fit, ep.ranges.uid[win.gid[~np.asarray(fit.keep, bool)]])
 
 
 def _shift(ep: Epochs, prev: _Track, new: Window) -> np.ndarray:
@@ -514,15 +520,14 @@ def _shift(ep: Epochs, prev: _Track, new: Window) -> np.ndarray:
     return P - P[new.origin, 0]
 
 
-def _carry_keep(prev: _Track, new: Window, range_base: int = 0) -> np.ndarray:
-    """Start verdicts for ``new``'s ranges: those ``prev`` rejected stay out at first (see fit_window).
+def _carry_keep(prev: _Track, new: Window, ep: Epochs) -> np.ndarray:
+    """Start verdicts for ``new``'s ranges (built on ``ep``): those ``prev`` rejected stay out at first.
 
-    ``range_base``: that of the Epochs ``new`` was built on (ranges are matched across tails of a log).
+    Ranges are matched by :attr:`RangeArrays.uid`, across the tails and subsets of a log (see fit_window).
     """
     keep = np.ones(new.n_ranges, bool)
-    rejected = prev.win.gid[~prev.fit.keep] + prev.range_base
-    if rejected.size:
-        keep[np.isin(new.gid + range_base, rejected)] = False
+    if prev.rejected.size:
+        keep[np.isin(ep.ranges.uid[new.gid], prev.rejected)] = False
     return keep
 
 
@@ -534,7 +539,7 @@ def _positions_at_end(ep: Epochs, win: Window, fit: Fit) -> np.ndarray:
     return out
 
 
-class SpeedStepper:
+class SpeedStepper(Stepper):
     """Method 1 resumable cycle by cycle: each :meth:`step` solves the next cycle of ``ep``.
 
     It holds what Method 1 carries from one cycle to the next (the committed
@@ -559,48 +564,21 @@ class SpeedStepper:
     opts : SpeedOptions
     """
 
+    method = "speed"
+
     def __init__(self, ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions(), *,
                  keep_history: bool = True):
-        self.ep, self.origin, self.opts = ep, int(origin), opts
-        self.cycles: list[CycleEstimate] = []       # estimates of the cycles solved so far (the last only
-        self._keep_history = keep_history           # without keep_history: a tracker's bounded memory)
-        self._next = 0
+        super().__init__(ep, origin, opts, keep_history=keep_history)
         self._track: _Track | None = None
         self._prov: _Track | None = None   # a lone candidate followed, not committed, while its rotation is uncertain
         self._prev_cands: list | None = None   # previous cycle's candidates at its end node (rel)
         self._prev_free = True                 # previous cycle had a free rotation / nothing
         self._has_motion = ep.has_speed()
-        self._t_last = float(ep.hb_t.max())
-        self._done = False
         self.scale = OnlineScale()             # the on-board range scale (opts.online_scale)
         self._applied_prev = 1.0
 
-    @property
-    def next_cycle(self) -> int:
-        """The cycle the next :meth:`step` solves."""
-        return self._next
-
-    @property
-    def done(self) -> bool:
-        """Whether every (complete) cycle of the log is solved."""
-        k = self.next_cycle
-        if not self._done and (k >= self.ep.n_cycles or
-                               (k > 0 and self.ep.boundaries[k + 1] > self._t_last + 0.5 * self.ep.period_s)):
-            self._done = True   # the end of the log, or a trailing partial cycle: the log ends before it does
-        return self._done
-
-    def step(self, ep: Epochs | None = None) -> CycleEstimate | None:
-        """Solve the next cycle; its estimate, or None when the log has no further complete cycle.
-
-        ``ep``: the log as known now, replacing :attr:`ep` (a tracker's tail of
-        the log, on the same cycle grid and ids, holding the next cycle): that
-        cycle is solved whatever the log's end.
-        """
-        if ep is not None:
-            self.ep = ep
-        elif self.done:
-            return None
-        origin, opts, k = self.origin, self.opts, self.next_cycle
+    def _solve(self, k: int) -> CycleEstimate:
+        origin, opts = self.origin, self.opts
         ep = self.ep.until(self.ep.boundaries[k + 1]) if opts.causal else self.ep
         n = ep.n_robots
         applied = self.scale.applied if opts.online_scale else 1.0
@@ -649,13 +627,13 @@ class SpeedStepper:
                     if opts.carry_prior and k0 == track.win.cycles[0] + 1:
                         fwin = prior_for(fwin, *carried(track))
                     P0 = P0[ok]
-            f = fit_window(fwin, fwin.pack(P0), opts.fit, keep=_carry_keep(track, fwin, ep.range_base))
+            f = fit_window(fwin, fwin.pack(P0), opts.fit, keep=_carry_keep(track, fwin, ep))
             nfev += f.nfev
             if f.passed:
                 H = _normal_matrix(fwin, f)
                 rs = rotation_std(fwin, f, H)
                 best_H = H
-                track = _Track(fwin, f, ep.range_base)
+                track = _track_of(ep, fwin, f)
                 best_fit, best_win, cands, rot_std, n_cand = f, fwin, [f], rs, 1
                 status = "unique"
                 msg = f"tracking the committed candidate (chi-square {f.chi2:.1f}, dof {f.dof}, " \
@@ -717,17 +695,17 @@ class SpeedStepper:
                     if k0 == prov.win.cycles[0] + 1:
                         pwin = prior_for(pwin, *marginal_prior(prov.win, prov.fit.x, prov.fit.keep))
                     g = fit_window(pwin, pwin.pack(_shift(ep, prov, pwin)), opts.fit,
-                                   keep=_carry_keep(prov, pwin, ep.range_base))
+                                   keep=_carry_keep(prov, pwin, ep))
                     nfev += g.nfev
                     if g.passed and _agree(ep, pwin, g, best_win, best_fit, opts.consistency_tol_m):
                         pf = (pwin, g)
             if pf is not None:
-                prov = _Track(*pf, ep.range_base)
+                prov = _track_of(ep, *pf)
                 rs = rotation_std(pf[0], pf[1], _normal_matrix(pf[0], pf[1]))
                 if rs < rot_std:  # the accumulated information decides; the fit stays the search's
                     rot_std = rs
             else:
-                prov = _Track(best_win, best_fit, ep.range_base)
+                prov = _track_of(ep, best_win, best_fit)
         elif status != "unique":
             prov = None
         else:
@@ -778,7 +756,7 @@ class SpeedStepper:
                     msg = (f"one candidate fits (chi-square {best_fit.chi2:.1f}, dof {best_fit.dof}, "
                            f"{best_fit.n_rejected} ranges rejected, rotation std "
                            f"{np.rad2deg(rot_std):.2f} deg)")
-                    track = _Track(best_win, best_fit, ep.range_base)
+                    track = _track_of(ep, best_win, best_fit)
                 else:
                     status = "ambiguous"
                     msg = "one candidate fits but it matches none of the previous cycle's candidates"
@@ -806,10 +784,6 @@ class SpeedStepper:
                 self.scale = online_scale_update(ep, origin, best_win, best_fit, self.scale, opts)
             est = replace(est, range_scale=self.scale.report(applied))
         self._track, self._prov, self._prev_cands, self._prev_free = track, prov, prev_cands, prev_free
-        if not self._keep_history:
-            self.cycles.clear()
-        self.cycles.append(est)
-        self._next += 1
         return est
 
     def reindex(self, index: np.ndarray) -> None:
@@ -823,15 +797,9 @@ class SpeedStepper:
         for name in ("_track", "_prov"):
             tr = getattr(self, name)
             if tr is not None:
-                setattr(self, name, _Track(replace(tr.win, robots=index[tr.win.robots]), tr.fit, tr.range_base))
+                setattr(self, name, _Track(replace(tr.win, robots=index[tr.win.robots]), tr.fit, tr.rejected))
         if self._prev_cands is not None:
             self._prev_cands = [(index[rb], rel) for rb, rel in self._prev_cands]
-
-    def solution(self) -> Solution:
-        """The cycles solved so far as a :class:`Solution`."""
-        ep = self.ep
-        return Solution("speed", ep.ids.copy(), int(ep.ids[self.origin]), ep.period_s, tuple(self.cycles),
-                        options=asdict(self.opts))
 
 
 def extrapolation_inflation(ep: Epochs, robots: np.ndarray, origin: int, t_s: float,

@@ -21,7 +21,7 @@ arrays.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Sequence
 
 import numpy as np
@@ -98,6 +98,10 @@ class RangeArrays:
         Index of that heartbeat in :class:`Epochs`' arrays (emission order);
         non-decreasing, so what a cut keeps is a prefix.  Defaults to
         ``heartbeat``.
+    uid : ndarray of int, shape (n,), optional
+        The range's number in the whole log, kept by every view and subset
+        (a causal cut, a tracker's tail, a cluster's robots), so that a range
+        is recognised across them.  Defaults to ``0..n-1``.
     """
 
     rx: np.ndarray
@@ -108,10 +112,13 @@ class RangeArrays:
     cycle: np.ndarray
     heartbeat: np.ndarray
     carrier: np.ndarray | None = None
+    uid: np.ndarray | None = None
 
     def __post_init__(self):
         if self.carrier is None:
             object.__setattr__(self, "carrier", self.heartbeat)
+        if self.uid is None:
+            object.__setattr__(self, "uid", np.arange(len(self.r), dtype=np.int64))
 
     def __len__(self) -> int:
         return len(self.r)
@@ -121,7 +128,7 @@ class RangeArrays:
         return RangeArrays(*(getattr(self, f)[mask] for f in _RANGE_FIELDS))
 
 
-_RANGE_FIELDS = ("rx", "tx", "t_rx", "t_tx", "r", "cycle", "heartbeat", "carrier")
+_RANGE_FIELDS = ("rx", "tx", "t_rx", "t_tx", "r", "cycle", "heartbeat", "carrier", "uid")
 
 
 @dataclass(frozen=True)
@@ -144,10 +151,6 @@ class Epochs:
         Every range.
     sound_speed_mps : float
         Sound speed used for ``t_tx``.
-    range_base : int
-        Index of ``ranges``' first row in the whole log this one is the tail
-        of (0 for a whole log): ``range_base + i`` names range ``i`` across
-        the tails a tracker keeps as heartbeats arrive.
     """
 
     ids: np.ndarray
@@ -161,7 +164,6 @@ class Epochs:
     speed_mps: np.ndarray
     ranges: RangeArrays
     sound_speed_mps: float = 1500.0
-    range_base: int = 0
     _cache: dict = field(default_factory=dict, compare=False, repr=False)
 
     @property
@@ -226,9 +228,8 @@ class Epochs:
         rs = RangeArrays(*(getattr(R, f)[:n_r] for f in _RANGE_FIELDS))
         return Epochs(self.ids, self.period_s, self.boundaries[:n_cycles + 1], self.hb_robot[hb], self.hb_t[hb],
                       np.minimum(self.hb_cycle[hb], n_cycles - 1), self.depth_m[hb], self.heading_deg[hb],
-                      self.speed_mps[hb], RangeArrays(rs.rx, rs.tx, rs.t_rx, rs.t_tx, rs.r,
-                                                      np.minimum(rs.cycle, n_cycles - 1), rs.heartbeat, rs.carrier),
-                      self.sound_speed_mps, self.range_base)
+                      self.speed_mps[hb], replace(rs, cycle=np.minimum(rs.cycle, n_cycles - 1)),
+                      self.sound_speed_mps)
 
     def depth(self, robot: np.ndarray, t: np.ndarray) -> np.ndarray:
         """Depth (m) of robots ``robot`` at times ``t``, linear between its samples.
@@ -400,7 +401,7 @@ def _fmt_ids(ids) -> str:
 
 def build_epochs(heartbeats: Sequence[Heartbeat], *, period_s: float | None = None,
                  sound_speed_mps: float = 1500.0, start_s: float | None = None,
-                 ids: Sequence[int] | None = None, range_base: int = 0) -> Epochs:
+                 ids: Sequence[int] | None = None, range_base: int = 0, end_s: float | None = None) -> Epochs:
     """Group heartbeats into cycles and collect every measurement into arrays.
 
     Cycle boundaries are placed in the widest gap of the TDMA schedule (the
@@ -425,8 +426,12 @@ def build_epochs(heartbeats: Sequence[Heartbeat], *, period_s: float | None = No
         Robot ids to index the arrays by (sorted here; must include every id
         in the heartbeats): a roster known in advance.  Default: the ids seen.
     range_base : int
-        Index of this log's first range in a longer log it is the tail of
-        (:attr:`Epochs.range_base`).
+        Number of this log's first range in a longer log it is the tail of:
+        the ranges' :attr:`RangeArrays.uid` start there.
+    end_s : float, optional
+        The grid covers at least up to this time (s), as :meth:`Epochs.until`
+        keeps it: a log cut at a cycle boundary whose last cycles heard no
+        heartbeat still has those cycles (a tracker's tail after a silence).
 
     Returns
     -------
@@ -477,7 +482,7 @@ def build_epochs(heartbeats: Sequence[Heartbeat], *, period_s: float | None = No
         if start > tmin:
             start -= period_s * np.ceil((start - tmin) / period_s)
         return _assemble(hbs, order, ids, index, hb_t, hb_robot, depth, heading, speed, float(period_s),
-                         float(start), sound_speed_mps, range_base)
+                         float(start), sound_speed_mps, range_base, end_s)
     # Phase of the cycle boundary: middle of the widest schedule gap.
     ph = np.sort(np.mod(hb_t - tmin, period_s))
     gaps = np.diff(np.concatenate([ph, [ph[0] + period_s]]))
@@ -496,13 +501,15 @@ def build_epochs(heartbeats: Sequence[Heartbeat], *, period_s: float | None = No
     while start + period_s <= tmin:
         start += period_s
     return _assemble(hbs, order, ids, index, hb_t, hb_robot, depth, heading, speed, float(period_s),
-                     float(start), sound_speed_mps, range_base)
+                     float(start), sound_speed_mps, range_base, end_s)
 
 
 def _assemble(hbs, order, ids, index, hb_t, hb_robot, depth, heading, speed, period_s: float, start: float,
-              sound_speed_mps: float, range_base: int = 0) -> Epochs:
+              sound_speed_mps: float, range_base: int = 0, end_s: float | None = None) -> Epochs:
     """:class:`Epochs` of heartbeats ``hbs`` (emission order; ``order``: their input positions) on the grid."""
     n_cycles = int(np.floor((hb_t.max() - start) / period_s)) + 1
+    if end_s is not None:   # as Epochs.until counts the cycles of a cut
+        n_cycles = max(n_cycles, int(np.ceil((float(end_s) - start) / period_s - 1e-9)))
     boundaries = start + period_s * np.arange(n_cycles + 1)
     hb_cycle = np.clip(np.floor((hb_t - start) / period_s).astype(np.int64), 0, n_cycles - 1)
 
@@ -521,6 +528,7 @@ def _assemble(hbs, order, ids, index, hb_t, hb_robot, depth, heading, speed, per
     cyc = np.clip(np.floor((trx_a - start) / period_s).astype(np.int64), 0, n_cycles - 1) if len(rr) else \
         np.zeros(0, np.int64)
     ranges = RangeArrays(rx_a, np.array(tx, np.int64), trx_a, trx_a - r_a / sound_speed_mps, r_a, cyc,
-                         np.asarray(order, np.int64)[hbi_a] if hbi_a.size else hbi_a, hbi_a)
+                         np.asarray(order, np.int64)[hbi_a] if hbi_a.size else hbi_a, hbi_a,
+                         int(range_base) + np.arange(len(rr), dtype=np.int64))
     return Epochs(ids, float(period_s), boundaries, hb_robot, hb_t, hb_cycle, depth, heading, speed,
-                  ranges, float(sound_speed_mps), int(range_base))
+                  ranges, float(sound_speed_mps))
