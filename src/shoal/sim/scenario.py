@@ -178,6 +178,34 @@ class Sensors(_Model):
     speed_noise_frac: float = Field(0.03, ge=0, le=1, description="speed log noise, std as a fraction of speed")
     gps_noise_m: float = Field(2.0, ge=0, le=1000, description="GPS noise per horizontal axis, std (m)")
     surface_depth_m: float = Field(0.5, ge=0, le=10, description="a robot shallower than this gets GPS fixes (m)")
+    move: Literal["off", "all", "listed"] = Field(
+        "off", description="which robots send their movement vector (heartbeat 'move'): none, all, or move_robots")
+    move_robots: list[int] = Field(default_factory=list, description="robot ids that send it, with move = 'listed'")
+    sample_rate_hz: float = Field(10.0, gt=0, le=1000,
+                                  description="on-board compass and speed log rate the movement vector integrates (Hz)")
+    compass_noise_tau_s: float = Field(1.0, ge=0, le=3600,
+                                       description="correlation time of the compass noise between samples (s); 0: white")
+    speed_noise_tau_s: float = Field(1.0, ge=0, le=3600,
+                                     description="correlation time of the speed log noise between samples (s); 0: white")
+    speed_scale_std_frac: float = Field(0.0, ge=0, le=1,
+                                        description="per-robot speed log scale error, std as a fraction of speed")
+
+    @model_validator(mode="after")
+    def _move(self):
+        if self.move == "listed" and not self.move_robots:
+            raise ValueError("move = 'listed' needs move_robots (robot ids)")
+        if self.move != "listed" and self.move_robots:
+            raise ValueError(f"move_robots is given but move = {self.move!r}; set move = 'listed'")
+        return self
+
+    def sends_move(self, ids) -> list[bool]:
+        """Per robot id in ``ids``: whether it sends its movement vector."""
+        if self.move == "off":
+            return [False for _ in ids]
+        if self.move == "all":
+            return [True for _ in ids]
+        listed = set(self.move_robots)
+        return [int(i) in listed for i in ids]
 
 
 class RobotWindow(_Model):
@@ -251,6 +279,7 @@ class Scenario(_Model):
         refs = [("motion.waypoints", w.robot) for w in self.motion.waypoints]
         for kind in ("lost", "silent", "surface"):
             refs += [(f"faults.{kind}", w.robot) for w in getattr(self.faults, kind)]
+        refs += [("sensors.move_robots", r) for r in self.sensors.move_robots]
         if self.output.log_receiver is not None:
             refs.append(("output.log_receiver", self.output.log_receiver))
         for where, rid in refs:

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from shoal.model import GpsFix, Heartbeat, Range
+from shoal.model import GpsFix, Heartbeat, Move, Range
 from shoal.sim.acoustics import detection_loss_probability, sound_speed
 from shoal.sim.motion import Trajectory, simulate_motion
 from shoal.sim.scenario import Scenario, default_scenario
@@ -183,7 +183,24 @@ class SimResult:
             yield Heartbeat(
                 id=int(ids[em["robot"][e]]), t=float(em["t_stamp"][e]), depth=float(em["depth"][e]),
                 heading=float(em["heading"][e]), speed=float(em["speed"][e]) if speed_log else None,
-                ranges=ranges, gps=gps)
+                ranges=ranges, gps=gps, move=_move_of(em, e))
+
+    def through_water(self, e: int) -> np.ndarray:
+        """True displacement through water (north, east; m) over the interval of emission ``e``'s ``move``.
+
+        What a perfect on-board integration would send: the ground track minus
+        the current over the same interval; NaN where the heartbeat has no move.
+        """
+        em = self.emissions
+        dt = em["move_dt"][e]
+        if not np.isfinite(dt):
+            return np.full(2, np.nan)
+        k = int(em["robot"][e])
+        same = np.flatnonzero((em["robot"] == k) & (em["t_true"] < em["t_true"][e]))
+        t0, t1 = float(em["t_true"][same[-1]]), float(em["t_true"][e])
+        p = self.trajectory.positions_at(np.array([t0, t1]), np.array([k, k]))
+        m = self.scenario.motion
+        return (p[1, :2] - p[0, :2]) - np.array([m.current_north_mps, m.current_east_mps]) * (t1 - t0)
 
     def truth(self, period_s: float | None = None) -> dict[str, np.ndarray]:
         """Truth table columns ``t,id,north,east,down`` sampled every ``period_s``."""
@@ -195,6 +212,112 @@ class SimResult:
         kk = np.tile(np.arange(n), len(t))
         p = tr.positions_at(tt, kk)
         return {"t": tt, "id": self.ids[kk], "north": p[:, 0], "east": p[:, 1], "down": p[:, 2]}
+
+
+def _ou_bridge(t: np.ndarray, valid: np.ndarray, ends: np.ndarray, tau_s: float, sigma: float,
+               rng: np.random.Generator) -> np.ndarray:
+    """Ornstein-Uhlenbeck paths (std ``sigma``, correlation time ``tau_s``) pinned at both ends.
+
+    One path per row: ``t`` (s, shape (n, L)) are its sample times, the first
+    ``valid.sum(1)`` of each row used (its first and last used sample are the
+    interval's ends), ``ends`` (shape (n, 2)) the values the path takes there.
+    A free stationary path is drawn and conditioned on its two ends
+    (pathwise conditioning, exact for a Markov process: the samples inside an
+    interval depend on its two ends only).  ``tau_s = 0`` is white noise.
+    """
+    n, L = t.shape
+    last = valid.sum(axis=1) - 1
+    a = t[:, :1]
+    b = t[np.arange(n), last][:, None]
+    xi = sigma * rng.standard_normal((n, L))
+    if tau_s <= 0:
+        x = xi
+        wa = (np.arange(L) == 0)[None, :] * np.ones((n, 1))
+        wb = (np.arange(L)[None, :] == last[:, None]).astype(float)
+    else:
+        rho = np.exp(-np.diff(t, axis=1) / tau_s)
+        x = np.empty((n, L))
+        x[:, 0] = xi[:, 0]
+        for j in range(1, L):                     # exact discretisation, all intervals at once
+            x[:, j] = rho[:, j - 1] * x[:, j - 1] + np.sqrt(1.0 - rho[:, j - 1] ** 2) * xi[:, j]
+        th = 1.0 / tau_s
+        tt = np.minimum(t, b)
+        den = -np.expm1(-2.0 * th * (b - a))
+        den = np.where(den > 0, den, 1.0)
+        wb = np.exp(-th * (b - tt)) * -np.expm1(-2.0 * th * (tt - a)) / den
+        wa = np.exp(-th * (tt - a)) * -np.expm1(-2.0 * th * (b - tt)) / den
+    xa, xb = x[:, :1], x[np.arange(n), last][:, None]
+    return x + wa * (ends[:, :1] - xa) + wb * (ends[:, 1:] - xb)
+
+
+def _movement_vectors(sc: Scenario, traj: Trajectory, rob: np.ndarray, t_em: np.ndarray, t_stamp: np.ndarray,
+                      sends: np.ndarray, compass_bias: np.ndarray, speed_scale: np.ndarray,
+                      z_heading: np.ndarray, z_speed: np.ndarray, g: np.random.Generator) -> dict[str, np.ndarray]:
+    """Each heartbeat's movement vector, as its sender integrates its own sensors on board.
+
+    Between two heartbeats of a robot its compass and speed log are sampled
+    at ``sensors.sample_rate_hz`` (the interval cut into equal steps no longer
+    than ``1 / sample_rate_hz``): true heading + the robot's compass bias + a
+    correlated noise (Ornstein-Uhlenbeck, std ``compass_noise_deg``,
+    correlation time ``compass_noise_tau_s``); true speed through water times
+    the robot's scale and ``1 +`` a correlated noise (``speed_noise_frac``,
+    ``speed_noise_tau_s``).  The noise is pinned to the heartbeats' own
+    samples at both ends, so the vector and the samples share their errors.
+    The displacement is the trapezoid sum of ``speed * (cos, sin)(heading)``
+    (north, east; m): speed through water, so the current is not in it.  A
+    robot without a speed log gets the circular mean of its compass samples
+    (deg, trapezoid weights) instead.  ``dt`` is the time since the robot's
+    previous heartbeat on its own clock (s).  NaN where a heartbeat has none:
+    robots that do not send it, and each robot's first heartbeat.
+    """
+    n_em = len(rob)
+    out = {k: np.full(n_em, np.nan) for k in ("move_north", "move_east", "move_heading", "move_dt")}
+    if not sends.any() or n_em == 0:
+        return out
+    se = sc.sensors
+    order = np.lexsort((t_em, rob))
+    ro = rob[order]
+    nxt = np.flatnonzero((ro[1:] == ro[:-1]) & sends[ro[1:]]) + 1   # heartbeats with a previous one
+    if nxt.size == 0:
+        return out
+    e1, e0 = order[nxt], order[nxt - 1]
+    span = t_em[e1] - t_em[e0]
+    steps = np.maximum(np.ceil(span * se.sample_rate_hz - 1e-9), 1).astype(np.int64)
+    L = int(steps.max()) + 1
+    j = np.arange(L)[None, :]
+    valid = j <= steps[:, None]
+    t = np.where(valid, t_em[e0][:, None] + np.minimum(j, steps[:, None]) * (span / steps)[:, None],
+                 t_em[e1][:, None])
+    t[np.arange(len(e1)), steps] = t_em[e1]       # the ends are the heartbeats' own times exactly
+    k = np.broadcast_to(rob[e1][:, None], t.shape)
+    head_true, speed_true = traj.heading_speed_at(t, k)
+    ends_h = se.compass_noise_deg * np.column_stack([z_heading[e0], z_heading[e1]])
+    comp = np.deg2rad(head_true + compass_bias[k]
+                      + _ou_bridge(t, valid, ends_h, se.compass_noise_tau_s, se.compass_noise_deg, g))
+    w = np.zeros(t.shape)                          # trapezoid weights (s)
+    h = np.diff(t, axis=1) * valid[:, 1:]
+    w[:, 1:] += 0.5 * h
+    w[:, :-1] += 0.5 * h
+    if se.speed_log:
+        ends_s = se.speed_noise_frac * np.column_stack([z_speed[e0], z_speed[e1]])
+        f = _ou_bridge(t, valid, ends_s, se.speed_noise_tau_s, se.speed_noise_frac, g)
+        sp = np.maximum(speed_true * speed_scale[k] * (1.0 + f), 0.0)
+        out["move_north"][e1] = np.sum(w * sp * np.cos(comp), axis=1)
+        out["move_east"][e1] = np.sum(w * sp * np.sin(comp), axis=1)
+    else:
+        c, s = np.sum(w * np.cos(comp), axis=1), np.sum(w * np.sin(comp), axis=1)
+        out["move_heading"][e1] = np.mod(np.rad2deg(np.arctan2(s, c)), 360.0)
+    out["move_dt"][e1] = t_stamp[e1] - t_stamp[e0]
+    return out
+
+
+def _move_of(em: dict[str, np.ndarray], e: int) -> Move | None:
+    dt = em["move_dt"][e]
+    if not np.isfinite(dt):
+        return None
+    if np.isfinite(em["move_north"][e]):
+        return Move(dt=float(dt), north=float(em["move_north"][e]), east=float(em["move_east"][e]))
+    return Move(dt=float(dt), heading=float(em["move_heading"][e]))
 
 
 def _as_rng(rng) -> tuple[np.random.Generator, int]:
@@ -279,12 +402,17 @@ def simulate(scenario: Scenario | None = None, *, rng: np.random.Generator | int
     p_em = traj.positions_at(t_em, rob)
     head_true, speed_true = traj.heading_speed_at(t_em, rob)
     se = sc.sensors
-    heading_meas = (head_true + compass_bias[rob] + se.compass_noise_deg * g.standard_normal(n_em)) % 360.0
+    z_heading = g.standard_normal(n_em)
+    heading_meas = (head_true + compass_bias[rob] + se.compass_noise_deg * z_heading) % 360.0
     heading_meas = np.where(heading_meas >= 360.0, 0.0, heading_meas)
     depth_meas = np.maximum(p_em[:, 2] + depth_bias[rob] + se.depth_noise_m * g.standard_normal(n_em), 0.0)
+    g_on_board = np.random.default_rng([seed, 3])   # its own stream: the samples above stay as they are
+    speed_scale = 1.0 + se.speed_scale_std_frac * g_on_board.standard_normal(n)
     if se.speed_log:
-        speed_meas = np.maximum(speed_true * (1.0 + se.speed_noise_frac * g.standard_normal(n_em)), 0.0)
+        z_speed = g.standard_normal(n_em)
+        speed_meas = np.maximum(speed_true * speed_scale[rob] * (1.0 + se.speed_noise_frac * z_speed), 0.0)
     else:
+        z_speed = np.zeros(n_em)
         speed_meas = np.full(n_em, np.nan)
     lat = np.full(n_em, np.nan)
     lon = np.full(n_em, np.nan)
@@ -298,6 +426,9 @@ def simulate(scenario: Scenario | None = None, *, rng: np.random.Generator | int
         lat[surf], lon[surf] = la, lo
     emissions = {"robot": rob, "cycle": cyc, "t_true": t_em, "t_stamp": clock(rob, t_em),
                  "heading": heading_meas, "depth": depth_meas, "speed": speed_meas, "lat": lat, "lon": lon}
+    sends = np.asarray(se.sends_move(ids), bool)
+    emissions.update(_movement_vectors(sc, traj, rob, t_em, emissions["t_stamp"], sends, compass_bias,
+                                       speed_scale, z_heading, z_speed, g_on_board))
 
     # ---- pings: every emission to every other robot in range ----
     ac = sc.acoustics
