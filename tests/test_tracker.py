@@ -164,3 +164,16 @@ def test_cli_live_writes_the_causal_estimate_and_says_so(tmp_path, capsys, missi
     assert ok.sum() > 0
     np.testing.assert_allclose(np.asarray(est["north"], float)[ok], table["north"][ok], atol=1e-3)
 
+
+
+def test_the_tracker_equals_the_causal_solve_with_movement_vectors():
+    """Each heartbeat's vector is known from its emission on: the tracker's tails and the causal solve agree."""
+    hbs = _mission(sensors={"move": "all"})
+    assert sum(hb.move is not None for hb in hbs) > 0.8 * len(hbs)
+    ep = build_epochs(hbs)
+    sol = shoal.solve(ep, method="speed", causal=True, clusters="off")
+    tr, out = _track(hbs, ep)
+    assert len(out) == len(sol.cycles) > 10
+    assert {c.status for c in out} >= {"unique"}
+    for a, b in zip(sol.cycles, out):
+        _same(a, b, sol.ids, tr.ids)

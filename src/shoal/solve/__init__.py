@@ -36,7 +36,7 @@ from shoal.solve._result import CycleEstimate, Solution
 from shoal.solve._speed import SpeedOptions, solve_speed
 from shoal.solve._synthetic import exact_log
 from shoal.solve._window import SensorNoise
-from shoal.solve.epochs import Epochs, build_epochs
+from shoal.solve.epochs import Epochs, build_epochs, screen_moves
 
 __all__ = [
     "AutoOptions",
@@ -254,6 +254,7 @@ def solve(heartbeats: Sequence[Heartbeat] | Epochs, *, method: str = "auto", ori
             raise ValueError(f"method {method!r} has no live (causal) mode; use estimate='window'")
         options["causal"] = True
     opts = _make_options(spec, options)
+    ep = screen_moves(ep, getattr(opts, "noise", None) or SensorNoise())   # the movement vectors every method reads
     o = int(ep.ids[0]) if origin is None else int(origin)
     oi = ep.index_of(o)
     if spec.needs_speed:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -119,6 +119,11 @@ class CycleEstimate:
     robot_reason : tuple of str
         Per robot, why it is not ``unique`` ("" when it is, or not reported;
         empty tuple when the method gives no per-robot reasons).
+    robot_move : tuple of str
+        Per robot, why its movement vectors (``Heartbeat.move``) were not used
+        (:meth:`shoal.solve.epochs.Epochs.move_rejections`, over the heartbeats
+        this cycle read); "" where they were or it sends none; empty tuple
+        when no robot's was rejected.  The message names those robots too.
     range_scale : tuple of float
         The on-board (causal) range scale estimate after this cycle, when
         ``SpeedOptions.online_scale`` is on: ``(k, std, used)``, ``k = c_true /
@@ -149,11 +154,30 @@ class CycleEstimate:
     robot_flip_risk: np.ndarray | None = None
     robot_reason: tuple[str, ...] = ()
     range_scale: tuple[float, ...] = ()
+    robot_move: tuple[str, ...] = ()
 
     @property
     def state(self) -> str:
         """This cycle's state in words (:func:`cycle_state`), e.g. ``ambiguous: 3 candidates``."""
         return cycle_state(self.status, self.n_candidates, self.message)
+
+
+def with_move_report(est: CycleEstimate, ep) -> CycleEstimate:
+    """``est`` with the robots whose movement vectors were rejected in ``ep`` (``robot_move``, message).
+
+    ``ep``: the :class:`~shoal.solve.epochs.Epochs` the cycle was solved
+    from, screened (:func:`~shoal.solve.epochs.screen_moves`); only its
+    heartbeats emitted before the cycle's end count.
+    """
+    rej = ep.move_rejections(est.t) if ep.move_check is not None else {}
+    if not rej:
+        return est
+    note = [""] * ep.n_robots
+    for i, why in rej.items():
+        note[i] = why
+    names = "; ".join(f"robot {int(ep.ids[i])}: {why}" for i, why in sorted(rej.items()))
+    msg = f"{est.message}; {names}" if est.message else names
+    return replace(est, robot_move=tuple(note), message=msg)
 
 
 @dataclass(frozen=True)

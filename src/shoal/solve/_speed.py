@@ -37,11 +37,11 @@ import numpy as np
 from shoal.geometry import classical_mds, configuration_distance, reflect, rotation_matrix
 from shoal.solve._batch import BatchWindow, RigidWindow, fit_batch, fit_compiled, multilaterate_batch
 from shoal.solve._fit import Fit, FitOptions, fit_window, relative_covariance, rotation_std, _normal_matrix
-from shoal.solve._result import CycleEstimate, Solution
+from shoal.solve._result import CycleEstimate, Solution, with_move_report
 from shoal.solve._window import SensorNoise, Window, _cycle_rows, make_window, marginal_prior, prior_for
 from shoal.solve.epochs import extrapolation_covariance_m2
 from shoal.solve._window import make_window as _make_window
-from shoal.solve.epochs import Epochs
+from shoal.solve.epochs import Epochs, screen_moves
 from shoal.solve.sound_speed import OnlineScale, block_scale_step, pool_online_scale, scale_window
 
 __all__ = ["SpeedOptions", "SpeedStepper", "choose_constellation", "search_candidates", "solve_speed"]
@@ -561,7 +561,7 @@ class SpeedStepper:
 
     def __init__(self, ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions(), *,
                  keep_history: bool = True):
-        self.ep, self.origin, self.opts = ep, int(origin), opts
+        self.ep, self.origin, self.opts = screen_moves(ep, opts.noise), int(origin), opts
         self.cycles: list[CycleEstimate] = []       # estimates of the cycles solved so far (the last only
         self._keep_history = keep_history           # without keep_history: a tracker's bounded memory)
         self._next = 0
@@ -597,7 +597,7 @@ class SpeedStepper:
         cycle is solved whatever the log's end.
         """
         if ep is not None:
-            self.ep = ep
+            self.ep = screen_moves(ep, self.opts.noise)
         elif self.done:
             return None
         origin, opts, k = self.origin, self.opts, self.next_cycle
@@ -801,6 +801,7 @@ class SpeedStepper:
             dof=int(best_fit.dof) if best_fit else 0, nfev=int(nfev),
             n_rejected=int(best_fit.n_rejected) if best_fit else 0,
             rotation_std_deg=float(np.rad2deg(rot_std)), solve_time_s=time.perf_counter() - t_start)
+        est = with_move_report(est, ep)
         if opts.online_scale:
             if status == "unique":
                 self.scale = online_scale_update(ep, origin, best_win, best_fit, self.scale, opts)

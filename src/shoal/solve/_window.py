@@ -92,6 +92,26 @@ class SensorNoise:
         the last interval covers part of it, and 0.14 m gives a mean normalised
         squared error per axis near 0.8 (calibrated: 1).  Refit them for other
         vehicles with ``calibrate_extrapolation`` on a log with truth.
+    move_frac, move_floor_m : float
+        The movement vector a robot sends (``Heartbeat.move``, its own
+        compass and speed log integrated on board): its error as a fraction
+        of its length and a floor (m), in the odometry's form: per axis
+        ``sigma^2 = (move_frac^2 |D|^2 + move_floor_m^2) / 2`` over an interval
+        the vectors cover (``|D|`` its displacement), the samples' model over
+        the part they do not (:func:`make_window`).
+    move_split : float
+        Where a node cuts a vector at fraction ``u`` of its interval, the
+        split between the two sides follows the samples' dead reckoning:
+        ``move_split * u (1 - u)`` times the samples' odometry variance is
+        added to each interval it bounds (0.4: the odometry's normalised
+        error with the vectors equals that without, 0.7-0.8 per axis on
+        sparse60, seeds 1-2; :meth:`shoal.solve.epochs.Epochs.move_split`).
+    sigma_move_heading_deg : float
+        Std (deg) of a heading-only vector's mean heading (a robot without a speed log).
+    move_gate_chi2 : float
+        A vector farther from the dead reckoning of the robot's own samples
+        than this chi-square (2 dof; 13.8: p = 0.001) is not used
+        (:func:`shoal.solve.epochs.screen_moves`).
     """
 
     sigma_range_m: float = 0.1
@@ -106,6 +126,11 @@ class SensorNoise:
     extrapolation_horizon_s: float = 4.0
     extrapolation_exponent: float = 1.8
     extrapolation_correlation: float = 0.26
+    move_frac: float = 0.03
+    move_floor_m: float = 0.03
+    move_split: float = 0.4
+    sigma_move_heading_deg: float = 1.0
+    move_gate_chi2: float = 13.8
 
 
 @dataclass(frozen=True)
@@ -556,7 +581,13 @@ def make_window(ep: Epochs, robots: np.ndarray, origin: int, k0: int, k1: int, *
                     + (noise.range_scale_frac * r) ** 2)
     D = np.linalg.norm(np.diff(drn, axis=1), axis=2)                # (n, M)
     k2 = noise.speed_frac ** 2 + np.deg2rad(noise.sigma_heading_deg) ** 2 + noise.odo_frac ** 2
-    sig_odo = np.sqrt((k2 * D * D + noise.odo_floor_m ** 2) / 2.0)
+    var = k2 * D * D + noise.odo_floor_m ** 2
+    if ep.move_check is not None and ep.has_moves():   # the movement vectors' share of each interval
+        cov = ep.move_coverage(robots[:, None], nodes[None, :-1], nodes[None, 1:])
+        cut = ep.move_split(robots[:, None], nodes[None, :])
+        var = ((1.0 - cov + noise.move_split * (cut[:, :-1] + cut[:, 1:])) * var
+               + cov * (noise.move_frac ** 2 * D * D + noise.move_floor_m ** 2))
+    sig_odo = np.sqrt(var / 2.0)
     return Window(robots, int(loc[origin]), nodes, (k0, k1), gid, a, b, ma, wa, mb, wb, dlt_a, dlt_b,
                   r, dz, sig_r, drn, sig_odo, float(np.deg2rad(noise.sigma_common_heading_deg)),
                   rcycle=R.cycle[gid])

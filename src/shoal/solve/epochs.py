@@ -28,7 +28,8 @@ import numpy as np
 
 from shoal.model import Heartbeat
 
-__all__ = ["Epochs", "RangeArrays", "build_epochs", "extrapolation_covariance_m2", "infer_cycle_period"]
+__all__ = ["Epochs", "RangeArrays", "build_epochs", "extrapolation_covariance_m2", "infer_cycle_period",
+           "screen_moves"]
 
 
 def infer_cycle_period(heartbeats: Sequence[Heartbeat]) -> float:
@@ -148,6 +149,15 @@ class Epochs:
         Index of ``ranges``' first row in the whole log this one is the tail
         of (0 for a whole log): ``range_base + i`` names range ``i`` across
         the tails a tracker keeps as heartbeats arrive.
+    move : ndarray, shape (n_heartbeats, 4), optional
+        Each heartbeat's movement vector (``Heartbeat.move``): ``north``,
+        ``east`` (m), ``dt`` (s) and ``heading`` (deg), NaN where absent.
+    move_check : ndarray, shape (n_heartbeats, 3), optional
+        The verdict of :func:`screen_moves` on each vector: used (1.0) or
+        rejected (0.0; NaN: no vector, or not checked), its length over that
+        of the dead reckoning from the samples over the same interval, and
+        its direction minus that one's (deg, (-180, 180]).  None until
+        screened: :meth:`dead_reckon` uses the vectors marked used only.
     """
 
     ids: np.ndarray
@@ -162,6 +172,8 @@ class Epochs:
     ranges: RangeArrays
     sound_speed_mps: float = 1500.0
     range_base: int = 0
+    move: np.ndarray | None = None
+    move_check: np.ndarray | None = None
     _cache: dict = field(default_factory=dict, compare=False, repr=False)
 
     @property
@@ -228,7 +240,16 @@ class Epochs:
                       np.minimum(self.hb_cycle[hb], n_cycles - 1), self.depth_m[hb], self.heading_deg[hb],
                       self.speed_mps[hb], RangeArrays(rs.rx, rs.tx, rs.t_rx, rs.t_tx, rs.r,
                                                       np.minimum(rs.cycle, n_cycles - 1), rs.heartbeat, rs.carrier),
-                      self.sound_speed_mps, self.range_base)
+                      self.sound_speed_mps, self.range_base, **self.move_rows(hb))
+
+    def move_rows(self, rows) -> dict[str, np.ndarray | None]:
+        """The movement-vector fields (``move``, ``move_check``) of heartbeats ``rows``, for a view's constructor."""
+        return {"move": None if self.move is None else self.move[rows],
+                "move_check": None if self.move_check is None else self.move_check[rows]}
+
+    def has_moves(self) -> bool:
+        """Whether any heartbeat carries a movement vector."""
+        return self.move is not None and bool(np.isfinite(self.move[:, 2]).any())
 
     def depth(self, robot: np.ndarray, t: np.ndarray) -> np.ndarray:
         """Depth (m) of robots ``robot`` at times ``t``, linear between its samples.
@@ -288,8 +309,28 @@ class Epochs:
             v = sp[:, None] * np.column_stack([np.cos(hd), np.sin(hd)])
             cum = np.zeros((n, 2))
             cum[1:] = np.cumsum(0.5 * (v[1:] + v[:-1]) * step_s, axis=0)
-            self._cache[key] = (grid, cum, v[0])
+            self._cache[key] = (grid, cum, v[0], self._move_corrections(i, grid, cum))
         return self._cache[key]
+
+    def _used_moves(self, i: int):
+        """Robot ``i``'s movement vectors that :func:`screen_moves` accepted: starts, ends (s), (north, east) (m)."""
+        if self.move_check is None:
+            return None
+        sel = np.flatnonzero((self.hb_robot == i) & (self.move_check[:, 0] == 1.0))
+        if sel.size == 0:
+            return None
+        return self.hb_t[sel] - self.move[sel, 2], self.hb_t[sel], self.move[sel, :2]
+
+    def _move_corrections(self, i: int, grid: np.ndarray, cum: np.ndarray):
+        """Per used vector of robot ``i``: its interval and what it adds to the samples' dead reckoning over it."""
+        mv = self._used_moves(i)
+        if mv is None:
+            return None
+        a, b, d = mv
+        def at(t):
+            return np.column_stack([np.interp(t, grid, cum[:, 0]), np.interp(t, grid, cum[:, 1])])
+        c = d - (at(b) - at(a))
+        return a, b, c, np.vstack([np.zeros((1, 2)), np.cumsum(c, axis=0)])
 
     def dead_reckon(self, robot: np.ndarray, t: np.ndarray, *, step_s: float = 0.1) -> np.ndarray:
         """Dead-reckoned position of robots at times, from speed along heading.
@@ -323,14 +364,94 @@ class Epochs:
             g = self._dr_grid(i, step_s)
             if g is None:
                 continue
-            grid, cum, v0 = g
+            grid, cum, v0, corr = g
             tt = tf[idx]
             out[idx, 0] = np.interp(tt, grid, cum[:, 0])
             out[idx, 1] = np.interp(tt, grid, cum[:, 1])
             early = tt < grid[0]
             if early.any():   # before the grid: the velocity held from the first sample, backwards
                 out[idx[early]] = cum[0] + v0 * (tt[early] - grid[0])[:, None]
+            if corr is not None:   # each used vector's interval: the samples' path moved to end on it
+                a, b, c, S = corr
+                j = np.searchsorted(b, tt, side="left")          # the first interval not ended before t
+                jj = np.minimum(j, len(b) - 1)
+                f = np.clip((tt - a[jj]) / np.maximum(b[jj] - a[jj], 1e-12), 0.0, 1.0) * (j < len(b))
+                out[idx] += S[j] + f[:, None] * c[jj]
         return out.reshape(rb.shape + (2,))
+
+    def move_coverage(self, robot: np.ndarray, t0: np.ndarray, t1: np.ndarray) -> np.ndarray:
+        """Fraction of each interval ``[t0, t1]`` (s) that robot ``robot``'s used movement vectors cover.
+
+        0 where the dead reckoning there is the samples' alone, 1 where it is
+        the vectors' (:meth:`dead_reckon`).  Shapes broadcast.
+        """
+        rb, a0, a1 = np.broadcast_arrays(np.asarray(robot, int), np.asarray(t0, float), np.asarray(t1, float))
+        out = np.zeros(rb.shape)
+        if self.move_check is None:
+            return out
+        flat = out.reshape(-1)
+        r, x0, x1 = rb.ravel(), a0.ravel(), a1.ravel()
+        for i, idx in _by_robot(r):
+            mv = self._used_moves(i)
+            if mv is None:
+                continue
+            a, b, _ = mv
+            cov = np.clip(np.minimum(b[None, :], x1[idx, None]) - np.maximum(a[None, :], x0[idx, None]), 0.0, None)
+            flat[idx] = np.clip(cov.sum(axis=1) / np.maximum(x1[idx] - x0[idx], 1e-12), 0.0, 1.0)
+        return out
+
+    def move_split(self, robot: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """``u (1 - u)`` where time ``t`` (s) cuts a used movement vector of ``robot`` at fraction ``u``; 0 elsewhere.
+
+        Where a vector is cut (a node inside its interval), how its
+        displacement splits between the two sides is the samples' guess: its
+        error is largest mid-interval and zero at the ends (a bridge).
+        """
+        rb, tb = np.broadcast_arrays(np.asarray(robot, int), np.asarray(t, float))
+        out = np.zeros(rb.shape)
+        if self.move_check is None:
+            return out
+        flat, r, tf = out.reshape(-1), rb.ravel(), tb.ravel()
+        for i, idx in _by_robot(r):
+            mv = self._used_moves(i)
+            if mv is None:
+                continue
+            a, b, _ = mv
+            j = np.minimum(np.searchsorted(b, tf[idx], side="left"), len(b) - 1)
+            u = np.clip((tf[idx] - a[j]) / np.maximum(b[j] - a[j], 1e-12), 0.0, 1.0)
+            flat[idx] = u * (1.0 - u)
+        return out
+
+    def move_rejections(self, t_s: float | None = None) -> dict[int, str]:
+        """Robots whose movement vectors :func:`screen_moves` rejected, with the reason.
+
+        Over the heartbeats emitted before ``t_s`` (s; all when None).  A robot
+        is listed when at least a quarter of its checked vectors were rejected
+        (an occasional rejection of a sharp turn is the gate's false alarm):
+        ``{robot index: "movement vector rejected in 12 of 14 intervals: ..."}``.
+        """
+        if self.move_check is None:
+            return {}
+        n_hb = len(self.hb_t) if t_s is None else int(np.searchsorted(self.hb_t, t_s, side="left"))
+        mc = self.move_check[:n_hb]
+        rob = self.hb_robot[:n_hb]
+        out = {}
+        for i in np.unique(rob[np.isfinite(mc[:, 0])]):
+            sel = (rob == i) & np.isfinite(mc[:, 0])
+            bad = sel & (mc[:, 0] == 0.0)
+            nb, nc = int(bad.sum()), int(sel.sum())
+            if nb == 0 or 4 * nb < nc:
+                continue
+            ratio = float(np.nanmedian(mc[bad, 1]))
+            ang = float(np.nanmedian(np.abs(mc[bad, 2])))
+            if np.isfinite(ratio) and (ratio > 1.5 or ratio < 1 / 1.5):
+                why = f"length {ratio:.2g}x the dead reckoning from its heading and speed samples (median)"
+            elif np.isfinite(ang):
+                why = f"direction {ang:.0f} deg off the dead reckoning from its heading samples (median)"
+            else:
+                why = "longer than the time since its previous heartbeat"
+            out[int(i)] = f"movement vector rejected in {nb} of {nc} intervals: {why}"
+        return out
 
 
 def extrapolation_covariance_m2(gap_s, *, sigma_m: float, horizon_s: float, exponent: float,
@@ -375,6 +496,113 @@ def extrapolation_covariance_m2(gap_s, *, sigma_m: float, horizon_s: float, expo
         E[..., origin, :] = 0.0
         E[..., :, origin] = 0.0
     return E
+
+
+def screen_moves(ep: Epochs, noise) -> Epochs:
+    """``ep`` with each movement vector checked against the robot's own samples: which :meth:`~Epochs.dead_reckon` uses.
+
+    A vector ``m`` over ``[t - dt, t]`` is compared with the dead reckoning
+    ``d`` from the robot's heading and speed samples over the same interval
+    (what the solver would use without it).  Per axis their difference has
+    variance ``((k2 + move_frac^2) |d|^2 + odo_floor_m^2 + move_floor_m^2) / 2``
+    with ``k2 = speed_frac^2 + sigma_heading^2 + odo_frac^2`` (the odometry
+    model of the window, ``shoal.solve._window``); the vector is used when
+    ``|m - d|^2 / variance <= noise.move_gate_chi2`` (chi-square, 2 dof).  A
+    vector whose robot has no earlier heartbeat in ``ep`` (nothing to check it
+    against), or whose ``dt`` is longer than the time since that one, is not
+    used.  A heading-only vector (no speed log) is checked against the mean
+    of the two heading samples around it: ``(delta / std)^2 <=
+    move_gate_chi2`` with ``std = sqrt(sigma_heading^2 / 2 +
+    sigma_move_heading^2 + odo_frac^2)`` (rad).
+
+    The verdict depends on the vector and the robot's two samples around it
+    only, so it is the same in any view holding both (:meth:`Epochs.until`,
+    a tracker's tail).  A dead reckoning that failed on board (a scale error,
+    a stuck compass) is rejected where it departs from the samples by more
+    than their own error; :meth:`Epochs.move_rejections` says which robots.
+
+    Parameters
+    ----------
+    ep : Epochs
+    noise : SensorNoise
+        ``move_frac``, ``move_floor_m``, ``sigma_move_heading_deg``,
+        ``move_gate_chi2`` and the odometry model's fields.
+
+    Returns
+    -------
+    Epochs
+        ``ep`` itself when it has no vector or was screened with this
+        ``noise`` already; else a copy with :attr:`Epochs.move_check` set.
+    """
+    if not ep.has_moves():
+        return ep
+    key = ("screened", noise)
+    if ep._cache.get("screened_with") == noise:
+        return ep
+    hit = ep._cache.get(key)
+    if hit is not None:
+        return hit
+    n_hb = len(ep.hb_t)
+    mv = ep.move
+    check = np.full((n_hb, 3), np.nan)
+    has = np.flatnonzero(np.isfinite(mv[:, 2]))
+    prev = np.full(n_hb, -1, np.int64)
+    order = np.lexsort((np.arange(n_hb), ep.hb_robot))
+    same = ep.hb_robot[order][1:] == ep.hb_robot[order][:-1]
+    prev[order[1:][same]] = order[:-1][same]
+    has = has[prev[has] >= 0]
+    gap = ep.hb_t[has] - ep.hb_t[prev[has]]
+    dt = mv[has, 2]
+    fits = (dt > 0) & (dt <= gap + 1e-6)
+    check[has, 0] = 0.0
+    has = has[fits]
+    dt = dt[fits]
+    k2 = noise.speed_frac ** 2 + np.deg2rad(noise.sigma_heading_deg) ** 2 + noise.odo_frac ** 2
+    p = prev
+    vec = has[np.isfinite(mv[has, 0]) & np.isfinite(ep.speed_mps[has]) & np.isfinite(ep.heading_deg[has])
+              & np.isfinite(ep.speed_mps[p[has]]) & np.isfinite(ep.heading_deg[p[has]])]
+    if vec.size:
+        # the samples' dead reckoning over the vector's interval, from the two samples around it only
+        # (speed linear, heading linear on the circle between them; 8-point Gauss-Legendre), so the
+        # verdict is the same in every view that holds both
+        t0, t1 = ep.hb_t[p[vec]], ep.hb_t[vec]
+        h0 = np.deg2rad(ep.heading_deg[p[vec]])
+        dh = np.deg2rad(_wrap_deg(ep.heading_deg[vec] - ep.heading_deg[p[vec]]))
+        s0, s1 = ep.speed_mps[p[vec]], ep.speed_mps[vec]
+        x, wq = np.polynomial.legendre.leggauss(8)
+        a = t1 - mv[vec, 2]
+        tq = a[:, None] + (t1 - a)[:, None] * (x[None, :] + 1.0) / 2.0
+        u = (tq - t0[:, None]) / np.maximum(t1 - t0, 1e-12)[:, None]
+        sp = s0[:, None] + u * (s1 - s0)[:, None]
+        hq = h0[:, None] + u * dh[:, None]
+        half = ((t1 - a) / 2.0)[:, None]
+        d = np.stack([np.sum(wq * sp * np.cos(hq) * half, axis=1), np.sum(wq * sp * np.sin(hq) * half, axis=1)], 1)
+        m = mv[vec, :2]
+        D2 = np.sum(d * d, axis=1)
+        var = ((k2 + noise.move_frac ** 2) * D2 + noise.odo_floor_m ** 2 + noise.move_floor_m ** 2) / 2.0
+        chi2 = np.sum((m - d) ** 2, axis=1) / var
+        check[vec, 0] = (chi2 <= noise.move_gate_chi2).astype(float)
+        check[vec, 1] = np.linalg.norm(m, axis=1) / np.maximum(np.sqrt(D2), 1e-9)
+        check[vec, 2] = _wrap_deg(np.rad2deg(np.arctan2(m[:, 1], m[:, 0]) - np.arctan2(d[:, 1], d[:, 0])))
+    hdg = has[np.isfinite(mv[has, 3]) & ~np.isfinite(mv[has, 0])]
+    if hdg.size:
+        h0, h1 = ep.heading_deg[prev[hdg]], ep.heading_deg[hdg]
+        ok = np.isfinite(h0) & np.isfinite(h1)
+        hdg, h0, h1 = hdg[ok], h0[ok], h1[ok]
+        mid = h0 + 0.5 * _wrap_deg(h1 - h0)
+        delta = _wrap_deg(mv[hdg, 3] - mid)
+        sd = np.rad2deg(np.sqrt(np.deg2rad(noise.sigma_heading_deg) ** 2 / 2
+                                + np.deg2rad(noise.sigma_move_heading_deg) ** 2 + noise.odo_frac ** 2))
+        check[hdg, 0] = ((delta / sd) ** 2 <= noise.move_gate_chi2).astype(float)
+        check[hdg, 2] = delta
+    from dataclasses import replace
+    out = replace(ep, move_check=check, _cache={"screened_with": noise})
+    ep._cache[key] = out
+    return out
+
+
+def _wrap_deg(a):
+    return -np.mod(-np.asarray(a, float) + 180.0, 360.0) + 180.0
 
 
 def _by_robot(rb: np.ndarray):
@@ -522,5 +750,11 @@ def _assemble(hbs, order, ids, index, hb_t, hb_robot, depth, heading, speed, per
         np.zeros(0, np.int64)
     ranges = RangeArrays(rx_a, np.array(tx, np.int64), trx_a, trx_a - r_a / sound_speed_mps, r_a, cyc,
                          np.asarray(order, np.int64)[hbi_a] if hbi_a.size else hbi_a, hbi_a)
+    move = None
+    if any(hb.move is not None for hb in hbs):
+        nan = float("nan")
+        move = np.array([(nan, nan, nan, nan) if hb.move is None else
+                         (nan if hb.move.north is None else hb.move.north, nan if hb.move.east is None else hb.move.east,
+                          hb.move.dt, nan if hb.move.heading is None else hb.move.heading) for hb in hbs], float)
     return Epochs(ids, float(period_s), boundaries, hb_robot, hb_t, hb_cycle, depth, heading, speed,
-                  ranges, float(sound_speed_mps), int(range_base))
+                  ranges, float(sound_speed_mps), int(range_base), move=move)

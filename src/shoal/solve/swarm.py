@@ -266,7 +266,7 @@ def restrict_epochs(ep: Epochs, robots: np.ndarray) -> Epochs:
     Rs = RangeArrays(loc[Rs.rx], loc[Rs.tx], Rs.t_rx, Rs.t_tx, Rs.r, Rs.cycle, Rs.heartbeat,
                      _kept_index(h, Rs.carrier))
     return Epochs(ep.ids[robots], ep.period_s, ep.boundaries, loc[ep.hb_robot[h]], ep.hb_t[h], ep.hb_cycle[h],
-                  ep.depth_m[h], ep.heading_deg[h], ep.speed_mps[h], Rs, ep.sound_speed_mps)
+                  ep.depth_m[h], ep.heading_deg[h], ep.speed_mps[h], Rs, ep.sound_speed_mps, **ep.move_rows(h))
 
 
 def _kept_index(kept: np.ndarray, carrier: np.ndarray) -> np.ndarray:
@@ -286,7 +286,7 @@ def _window_epochs(ep: Epochs, k0: int, k1: int) -> Epochs:
     Rs = RangeArrays(Rs.rx, Rs.tx, Rs.t_rx, Rs.t_tx, Rs.r, Rs.cycle - k0, Rs.heartbeat, _kept_index(h, Rs.carrier))
     return Epochs(ep.ids, p, ep.boundaries[k0:k1 + 2], ep.hb_robot[h], ep.hb_t[h],
                   np.clip(ep.hb_cycle[h] - k0, 0, k1 - k0), ep.depth_m[h], ep.heading_deg[h], ep.speed_mps[h],
-                  Rs, ep.sound_speed_mps)
+                  Rs, ep.sound_speed_mps, **ep.move_rows(h))
 
 
 # ---------------------------------------------------------------------------------------
