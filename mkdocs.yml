@@ -49,6 +49,7 @@ nav:
       - Method 2: benchmarks/method2.md
       - Large swarms: benchmarks/swarm.md
       - Bounds: benchmarks/bounds.md
+      - The movement vector: benchmarks/move.md
       - Peers: benchmarks/peers.md
       - Simulator and link: benchmarks/simulator-link.md
       - Studies: benchmarks/study.md

@@ -158,3 +158,52 @@ def test_a_vector_longer_than_the_gap_is_not_used(res):
     ep = screen_moves(build_epochs(hbs), SensorNoise())
     h = int(np.flatnonzero((ep.hb_robot == ep.index_of(3)) & np.isfinite(ep.move[:, 2]))[0])
     assert ep.move_check[h, 0] == 0.0
+
+
+# -- Method 2: the mean heading of a robot without a speed log ---------------------------------------
+
+
+@pytest.fixture(scope="module")
+def heading_log():
+    return _sim(n=8, duration_s=40.0, seed=11, speed_log=False, compass_noise_deg=2.0)
+
+
+def test_the_heading_curve_takes_the_vectors_mean_heading(heading_log):
+    from shoal.solve._heading import heading_series
+
+    raw = build_epochs(heading_log.heartbeats)
+    ep = screen_moves(raw, SensorNoise())
+    i = 2
+    t0, h0 = heading_series(raw, i)
+    t1, h1 = heading_series(ep, i)
+    assert t1.size > t0.size                       # points inside the intervals the vectors cover
+    np.testing.assert_array_equal(np.interp(t0, t1, h1), h0)   # ... through the samples themselves
+    rows = np.flatnonzero((ep.hb_robot == i) & (ep.move_check[:, 0] == 1.0))
+    assert rows.size > 3
+    for h in rows[:5]:
+        t_end, dt = ep.hb_t[h], ep.move[h, 2]
+        tt = np.linspace(t_end - dt, t_end, 4001)
+        mean = np.mean(np.interp(tt, t1, h1))
+        d = np.angle(np.exp(1j * (mean - np.deg2rad(ep.move[h, 3]))))
+        assert abs(d) < np.deg2rad(0.05), np.rad2deg(d)   # the piecewise-linear bump's mean: 8 points
+
+
+def test_a_stuck_compass_in_the_mean_heading_is_not_used_and_said_so(heading_log):
+    hbs = []
+    first = None
+    for hb in heading_log.heartbeats:
+        if hb.id == 4 and hb.move is not None:
+            first = hb.move.heading if first is None else first
+            hb = replace(hb, move=replace(hb.move, heading=(first + 40.0) % 360.0))
+        hbs.append(hb)
+    bad = screen_moves(build_epochs(hbs), SensorNoise())
+    rej = bad.move_rejections()
+    assert set(rej) == {bad.index_of(4)} and "direction" in rej[bad.index_of(4)]
+
+
+@pytest.mark.slow
+def test_method_2_with_the_mean_heading_commits_nothing_wrong():
+    res = _sim(n=20, duration_s=24.0, seed=2, speed_log=False)
+    sol = shoal.solve(res.heartbeats, method="heading")
+    ev = evaluate(sol.to_estimate_table(), res.truth(), wrong_threshold_m=WRONG_M)
+    assert ev.n_committed > 0 and ev.wrong_commit_rate == 0.0

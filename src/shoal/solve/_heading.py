@@ -55,7 +55,7 @@ from scipy.stats import chi2 as _chi2
 from shoal.geometry import classical_mds, multilaterate, reflect, rotation_matrix
 from shoal.solve._fit import Fit, FitOptions, fit_window
 from shoal.solve._kernels import accumulate_normal
-from shoal.solve._result import CycleEstimate, Solution
+from shoal.solve._result import CycleEstimate, Solution, with_move_report
 from shoal.solve._speed import _pair_ranges, _placeable, choose_constellation
 from shoal.solve._window import _prior_root_eigh
 from shoal.solve.epochs import Epochs
@@ -895,6 +895,10 @@ def cross_track_covariance(nodes_t: np.ndarray, sample_t: np.ndarray, opts: Head
     (turns between samples, model error):
     ``C = (v s_psi)^2 W W^T + (v s_b)^2 1 1^T + s_x^2 I``, with ``W[m, j]`` the
     mean over interval ``m`` of sample ``j``'s interpolation weight.
+    The same where a movement vector's mean heading bends the curve
+    (:func:`heading_series`): shrinking it there by the vector's own noise
+    committed earlier and overconfidently (NEES 1.3-1.9 per axis against
+    0.94, ``benchmarks/accept_move.py --case heading --seeds 2``).
     """
     nodes = np.asarray(nodes_t, float)
     M = len(nodes) - 1
@@ -915,15 +919,54 @@ def cross_track_covariance(nodes_t: np.ndarray, sample_t: np.ndarray, opts: Head
     return C
 
 
+#: Points per interval of the heading curve between two compass samples a movement vector shapes.
+_MOVE_POINTS = 8
+
+
 def heading_series(ep: Epochs, i: int):
-    """Times and unwrapped headings (rad) of robot ``i`` (global index); empty when none."""
+    """Times and unwrapped headings (rad) of robot ``i`` (global index), to interpolate linearly; empty when none.
+
+    The compass samples, and where the robot's movement vector over the
+    interval between two of them was used (:func:`shoal.solve.epochs.screen_moves`:
+    its mean heading, or the direction of its displacement), the curve
+    between them bends to that mean: ``psi(u) = (1 - u) h0 + u h1 + 6 (m -
+    (h0 + h1) / 2) u (1 - u)`` at ``_MOVE_POINTS - 1`` points inside (``u``
+    the fraction of the interval, ``m`` the vector's mean heading), whose
+    mean over the interval is ``m``: the conditional mean of a deviation
+    from the chord pinned at both samples, given its mean.
+    """
     key = (i, "heading_only")
     if key not in ep._cache:
         sel = (ep.hb_robot == i) & np.isfinite(ep.heading_deg)
         t = ep.hb_t[sel]
         o = np.argsort(t)
-        ep._cache[key] = (t[o], np.unwrap(np.deg2rad(ep.heading_deg[sel][o])))
+        t, h = t[o], np.unwrap(np.deg2rad(ep.heading_deg[sel][o]))
+        ep._cache[key] = _bend_to_moves(ep, np.flatnonzero(sel)[o], t, h)
     return ep._cache[key]
+
+
+def _bend_to_moves(ep: Epochs, rows: np.ndarray, t: np.ndarray, h: np.ndarray):
+    """The heading curve of :func:`heading_series` through samples ``(t, h)`` (heartbeat rows ``rows``)."""
+    if ep.move_check is None or t.size < 2:
+        return t, h
+    used = ep.move_check[rows[1:], 0] == 1.0
+    mv = ep.move[rows[1:]]
+    starts = t[1:] - mv[:, 2]
+    used &= np.abs(starts - t[:-1]) <= 1e-6 * np.maximum(1.0, np.abs(t[:-1]))   # the whole interval
+    if not used.any():
+        return t, h
+    mean = np.where(np.isfinite(mv[:, 3]), np.deg2rad(mv[:, 3]), np.arctan2(mv[:, 1], mv[:, 0]))
+    chord = 0.5 * (h[:-1] + h[1:])
+    bump = 6.0 * (np.mod(mean - chord + np.pi, 2 * np.pi) - np.pi)
+    u = np.arange(1, _MOVE_POINTS) / _MOVE_POINTS
+    ts, hs = [t[:1]], [h[:1]]
+    for k in range(len(t) - 1):
+        if used[k]:
+            ts.append(t[k] + u * (t[k + 1] - t[k]))
+            hs.append((1 - u) * h[k] + u * h[k + 1] + bump[k] * u * (1 - u))
+        ts.append(t[k + 1:k + 2])
+        hs.append(h[k + 1:k + 2])
+    return np.concatenate(ts), np.concatenate(hs)
 
 
 def make_heading_window(ep: Epochs, robots: np.ndarray, origin: int, k0: int, k1: int,
@@ -962,7 +1005,9 @@ def make_heading_window(ep: Epochs, robots: np.ndarray, origin: int, k0: int, k1
     return window_from_arrays(nodes_t=nodes, a=loc[R.rx[gid]], b=loc[R.tx[gid]], t_a=R.t_rx[gid],
                               t_b=R.t_tx[gid], r=r, dz=dz, sig_r=sig_r, psi_fn=psi_fn,
                               origin=int(loc[origin]), n=len(robots), opts=opts, robots=robots, gid=gid,
-                              rcycle=R.cycle[gid], cycles=(k0, k1), sample_t=[t for t, _ in series])
+                              rcycle=R.cycle[gid], cycles=(k0, k1),
+                              sample_t=[np.sort(ep.hb_t[(ep.hb_robot == g) & np.isfinite(ep.heading_deg)])
+                                        for g in robots])   # the compass samples, not the curve's points
 
 
 # ---------------------------------------------------------------------------------------
@@ -1958,6 +2003,7 @@ class HeadingStepper:
             dof=int(best_fit.dof) if best_fit else 0, nfev=int(nfev),
             n_rejected=int(best_fit.n_rejected) if best_fit else 0, rotation_std_deg=float(np.rad2deg(rot)),
             solve_time_s=time.perf_counter() - t0, speed_mps=speed)
+        est = with_move_report(est, ep)
         self._track, self._prev, self._prov = track, prev, prov
         if not self._keep_history:
             self.cycles.clear()

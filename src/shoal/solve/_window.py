@@ -98,7 +98,9 @@ class SensorNoise:
         of its length and a floor (m), in the odometry's form: per axis
         ``sigma^2 = (move_frac^2 |D|^2 + move_floor_m^2) / 2`` over an interval
         the vectors cover (``|D|`` its displacement), the samples' model over
-        the part they do not (:func:`make_window`).
+        the part they do not (:func:`make_window`).  0.03 and 0.03 m: the
+        simulator's vectors are 0.04 m off per axis over 1.6 m intervals
+        (default scenario) and 0.05 m over 2.4 m (sparse60).
     move_split : float
         Where a node cuts a vector at fraction ``u`` of its interval, the
         split between the two sides follows the samples' dead reckoning:
@@ -107,7 +109,8 @@ class SensorNoise:
         error with the vectors equals that without, 0.7-0.8 per axis on
         sparse60, seeds 1-2; :meth:`shoal.solve.epochs.Epochs.move_split`).
     sigma_move_heading_deg : float
-        Std (deg) of a heading-only vector's mean heading (a robot without a speed log).
+        Std (deg) of a heading-only vector's mean heading (a robot without a
+        speed log), in the gate of :func:`shoal.solve.epochs.screen_moves`.
     move_gate_chi2 : float
         A vector farther from the dead reckoning of the robot's own samples
         than this chi-square (2 dof; 13.8: p = 0.001) is not used

@@ -316,10 +316,12 @@ class Epochs:
         """Robot ``i``'s movement vectors that :func:`screen_moves` accepted: starts, ends (s), (north, east) (m)."""
         if self.move_check is None:
             return None
-        sel = np.flatnonzero((self.hb_robot == i) & (self.move_check[:, 0] == 1.0))
-        if sel.size == 0:
-            return None
-        return self.hb_t[sel] - self.move[sel, 2], self.hb_t[sel], self.move[sel, :2]
+        key = (i, "used_moves")
+        if key not in self._cache:
+            sel = np.flatnonzero((self.hb_robot == i) & (self.move_check[:, 0] == 1.0))
+            self._cache[key] = None if sel.size == 0 else (self.hb_t[sel] - self.move[sel, 2], self.hb_t[sel],
+                                                           self.move[sel, :2])
+        return self._cache[key]
 
     def _move_corrections(self, i: int, grid: np.ndarray, cum: np.ndarray):
         """Per used vector of robot ``i``: its interval and what it adds to the samples' dead reckoning over it."""
@@ -426,8 +428,9 @@ class Epochs:
         """Robots whose movement vectors :func:`screen_moves` rejected, with the reason.
 
         Over the heartbeats emitted before ``t_s`` (s; all when None).  A robot
-        is listed when at least a quarter of its checked vectors were rejected
-        (an occasional rejection of a sharp turn is the gate's false alarm):
+        is listed when at least two, and at least a quarter, of its checked
+        vectors were rejected (an occasional rejection of a sharp turn or a
+        hard acceleration between samples is the gate's false alarm):
         ``{robot index: "movement vector rejected in 12 of 14 intervals: ..."}``.
         """
         if self.move_check is None:
@@ -440,10 +443,11 @@ class Epochs:
             sel = (rob == i) & np.isfinite(mc[:, 0])
             bad = sel & (mc[:, 0] == 0.0)
             nb, nc = int(bad.sum()), int(sel.sum())
-            if nb == 0 or 4 * nb < nc:
+            if nb < 2 or 4 * nb < nc:
                 continue
-            ratio = float(np.nanmedian(mc[bad, 1]))
-            ang = float(np.nanmedian(np.abs(mc[bad, 2])))
+            r, a = mc[bad, 1], np.abs(mc[bad, 2])
+            ratio = float(np.median(r[np.isfinite(r)])) if np.isfinite(r).any() else float("nan")
+            ang = float(np.median(a[np.isfinite(a)])) if np.isfinite(a).any() else float("nan")
             if np.isfinite(ratio) and (ratio > 1.5 or ratio < 1 / 1.5):
                 why = f"length {ratio:.2g}x the dead reckoning from its heading and speed samples (median)"
             elif np.isfinite(ang):

@@ -43,7 +43,7 @@ import numpy as np
 from shoal.geometry import reflect, rigid_align
 from shoal.geometry.rigidity import flip_risk
 from shoal.solve._fit import fit_window, relative_covariance, rotation_std, _normal_matrix
-from shoal.solve._result import CycleEstimate, Solution
+from shoal.solve._result import CycleEstimate, Solution, with_move_report
 from shoal.solve._speed import (SpeedOptions, SpeedStepper, _placeable, _shift, _Track, _trackable,
                                 online_scale_update, place_remaining)
 from shoal.solve.sound_speed import OnlineScale, scale_window
@@ -789,6 +789,7 @@ def solve_swarm(ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions(),
             rotation_std_deg=float(np.rad2deg(rot_std)), solve_time_s=time.perf_counter() - t_start,
             robot_flip_risk=risk, robot_reason=tuple(reason),
             range_scale=scale.report(applied) if opts.online_scale else ()))
+        cycles[-1] = with_move_report(cycles[-1], ep)
     for q in [q for q in log._cache if isinstance(q, tuple) and q and q[0] == "cluster_run"]:
         del log._cache[q]   # the clusters' Method 1 runs (_cluster_solution): solver state, not the log's
     options = {**asdict(opts), "swarm": asdict(swarm),
