@@ -512,9 +512,9 @@ def screen_moves(ep: Epochs, noise) -> Epochs:
     with ``k2 = speed_frac^2 + sigma_heading^2 + odo_frac^2`` (the odometry
     model of the window, ``shoal.solve._window``); the vector is used when
     ``|m - d|^2 / variance <= noise.move_gate_chi2`` (chi-square, 2 dof).  A
-    vector whose robot has no earlier heartbeat in ``ep`` (nothing to check it
-    against), or whose ``dt`` is longer than the time since that one, is not
-    used.  A heading-only vector (no speed log) is checked against the mean
+    vector whose robot has no earlier heartbeat in ``ep``, or no samples at
+    both ends (nothing to check it against), or whose ``dt`` is longer than
+    the time since that heartbeat, is not used.  A heading-only vector (no speed log) is checked against the mean
     of the two heading samples around it: ``(delta / std)^2 <=
     move_gate_chi2`` with ``std = sqrt(sigma_heading^2 / 2 +
     sigma_move_heading^2 + odo_frac^2)`` (rad).
@@ -558,7 +558,7 @@ def screen_moves(ep: Epochs, noise) -> Epochs:
     gap = ep.hb_t[has] - ep.hb_t[prev[has]]
     dt = mv[has, 2]
     fits = (dt > 0) & (dt <= gap + 1e-6)
-    check[has, 0] = 0.0
+    check[has[~fits], 0] = 0.0              # a vector over more than the time since the previous heartbeat
     has = has[fits]
     dt = dt[fits]
     k2 = noise.speed_frac ** 2 + np.deg2rad(noise.sigma_heading_deg) ** 2 + noise.odo_frac ** 2
