@@ -25,6 +25,7 @@ Method 2 has no smoother: its ``window`` estimate) and per column:
 * ``shape``: the same after each cycle's best rigid motion (``shoal.geometry.rigid_align``), m;
 * ``nees``: mean over rows and axes of ``e^2 / sigma^2`` with the estimate's own sigma (1: calibrated);
 * ``commits``: committed rows; ``wrong``: committed cycles more than 3 m RMS off (another candidate);
+  a cycle that ends after the mission (no truth there) is left out;
 * ``filt``: live only, ``--bound``: the filtering Cramer-Rao bound
   (``crlb_for_sim(mode="filtering")``) over the live rows, per axis.  It is the
   bound **without** the vector (the bound's sensor model is one compass and
@@ -102,10 +103,11 @@ def score(sol, res) -> dict:
     from shoal.geometry import rigid_align
 
     truth = res.truth()
+    t_max = float(np.max(truth["t"]))
     oi = int(np.searchsorted(sol.ids, sol.origin))
     out = {"rows": 0, "se": 0.0, "se_shape": 0.0, "nees": 0.0, "nees_rows": 0, "wrong": 0, "cycles_committed": 0}
     for c in sol.cycles:
-        if c.status != "unique":
+        if c.status != "unique" or c.t > t_max:   # a last cycle ending after the mission: no truth there
             continue
         ok = np.all(np.isfinite(c.positions), axis=1)
         ok[oi] = False
@@ -155,17 +157,17 @@ def run_seed(case: str, seed: int, bound: bool) -> dict:
 
                 filt = crlb_for_sim(res, mode="filtering", noise=calibrate_extrapolation(res),
                                     cycles=[c.cycle for c in live.cycles], query_t_s=[c.t for c in live.cycles])
-            out[col]["filt"] = _bound_over_rows(filt, live)
+            out[col]["filt"] = _bound_over_rows(filt, live, float(np.max(res.truth()["t"])))
     return out
 
 
-def _bound_over_rows(b, live) -> dict:
-    """The filtering bound ``b``'s per-axis variance summed over the live committed rows."""
+def _bound_over_rows(b, live, t_max: float) -> dict:
+    """The filtering bound ``b``'s per-axis variance summed over the live committed rows (those :func:`score` counts)."""
     q_of = {int(k): q for q, k in enumerate(b.cycle)}
     oi = int(np.searchsorted(live.ids, live.origin))
     var, rows = 0.0, 0
     for c in live.cycles:
-        if c.status != "unique":
+        if c.status != "unique" or c.t > t_max or int(c.cycle) not in q_of:
             continue
         ok = np.all(np.isfinite(c.positions), axis=1)
         ok[oi] = False
