@@ -295,3 +295,16 @@ def test_the_merged_swarms_live_covariance_carries_the_motion_since_each_last_he
         np.testing.assert_allclose(add, want[np.searchsorted(robots, placed)], atol=1e-12)
         grown += int(np.sum(add[:, 0, 0] > 1e-4))
     assert grown > 10                                               # most robots' last heartbeat is seconds old
+
+
+def test_the_tracker_equals_the_causal_solve_with_movement_vectors():
+    """Each heartbeat's vector is known from its emission on: the tracker's tails and the causal solve agree."""
+    hbs = _mission(sensors={"move": "all"})
+    assert sum(hb.move is not None for hb in hbs) > 0.8 * len(hbs)
+    ep = build_epochs(hbs)
+    sol = shoal.solve(ep, method="speed", causal=True, clusters="off")
+    tr, out = _track(hbs, ep)
+    assert len(out) == len(sol.cycles) > 10
+    assert {c.status for c in out} >= {"unique"}
+    for a, b in zip(sol.cycles, out):
+        _same(a, b, sol.ids, tr.ids)

@@ -37,11 +37,11 @@ import numpy as np
 from shoal.geometry import classical_mds, configuration_distance, reflect, rotation_matrix
 from shoal.solve._batch import BatchWindow, RigidWindow, fit_batch, fit_compiled, multilaterate_batch
 from shoal.solve._fit import Fit, FitOptions, fit_window, relative_covariance, rotation_std, _normal_matrix
-from shoal.solve._result import CycleEstimate, Solution
+from shoal.solve._result import CycleEstimate, Solution, with_move_report
 from shoal.solve._window import SensorNoise, Window, _cycle_rows, make_window, marginal_prior, prior_for
 from shoal.solve.stepper import Stepper
 from shoal.solve._window import make_window as _make_window
-from shoal.solve.epochs import Epochs
+from shoal.solve.epochs import Epochs, screen_moves
 from shoal.solve.sound_speed import OnlineScale, block_scale_step, pool_online_scale, scale_window
 
 __all__ = ["SpeedOptions", "SpeedStepper", "choose_constellation", "search_candidates", "solve_speed"]
@@ -567,7 +567,7 @@ class SpeedStepper(Stepper):
 
     def __init__(self, ep: Epochs, origin: int, opts: SpeedOptions = SpeedOptions(), *,
                  keep_history: bool = True):
-        super().__init__(ep, origin, opts, keep_history=keep_history)
+        super().__init__(self._screen(ep, opts), origin, opts, keep_history=keep_history)
         self._track: _Track | None = None
         self._prov: _Track | None = None   # a lone candidate followed, not committed, while its rotation is uncertain
         self._prev_cands: list | None = None   # previous cycle's candidates at its end node (rel)
@@ -575,6 +575,13 @@ class SpeedStepper(Stepper):
         self._has_motion = ep.has_speed()
         self.scale = OnlineScale()             # the on-board range scale (opts.online_scale)
         self._applied_prev = 1.0
+
+    @staticmethod
+    def _screen(ep: Epochs, opts: SpeedOptions) -> Epochs:
+        return screen_moves(ep, opts.noise)   # each movement vector checked against the robot's own samples
+
+    def _view(self, ep: Epochs) -> Epochs:
+        return self._screen(ep, self.opts)
 
     def _solve(self, k: int) -> CycleEstimate:
         origin, opts = self.origin, self.opts
@@ -776,6 +783,7 @@ class SpeedStepper(Stepper):
             dof=int(best_fit.dof) if best_fit else 0, nfev=int(nfev),
             n_rejected=int(best_fit.n_rejected) if best_fit else 0,
             rotation_std_deg=float(np.rad2deg(rot_std)), solve_time_s=time.perf_counter() - t_start)
+        est = with_move_report(est, ep)
         if opts.online_scale:
             if status == "unique":
                 self.scale = online_scale_update(ep, origin, best_win, best_fit, self.scale, opts)

@@ -78,7 +78,7 @@ class Stepper:
         cycle is solved whatever the log's end.
         """
         if ep is not None:
-            self.ep, self._given = ep, True
+            self.ep, self._given = self._view(ep), True
         elif self.done:
             return None
         est = self._live_covariance(self._solve(self._next))
@@ -93,6 +93,10 @@ class Stepper:
         ep = self.ep
         return Solution(self.method, ep.ids.copy(), int(ep.ids[self.origin]), ep.period_s, tuple(self.cycles),
                         options=self._solution_options())
+
+    def _view(self, ep: Epochs) -> Epochs:
+        """The log as the method reads it (a method may screen it first, as Method 1 its movement vectors)."""
+        return ep
 
     def _solution_options(self) -> dict[str, Any]:
         return asdict(self.opts)

@@ -43,7 +43,7 @@ import numpy as np
 from shoal.geometry import reflect, rigid_align
 from shoal.geometry.rigidity import flip_risk
 from shoal.solve._fit import fit_window, relative_covariance, rotation_std, _normal_matrix
-from shoal.solve._result import CycleEstimate, Solution
+from shoal.solve._result import CycleEstimate, Solution, with_move_report
 from shoal.solve._speed import (SpeedOptions, SpeedStepper, _placeable, _shift, _Track, _track_of, _trackable,
                                 online_scale_update, place_remaining)
 from shoal.solve.sound_speed import OnlineScale, scale_window
@@ -266,7 +266,7 @@ def restrict_epochs(ep: Epochs, robots: np.ndarray) -> Epochs:
     Rs = R.select(r)
     Rs = replace(Rs, rx=loc[Rs.rx], tx=loc[Rs.tx], carrier=_kept_index(h, Rs.carrier))
     return Epochs(ep.ids[robots], ep.period_s, ep.boundaries, loc[ep.hb_robot[h]], ep.hb_t[h], ep.hb_cycle[h],
-                  ep.depth_m[h], ep.heading_deg[h], ep.speed_mps[h], Rs, ep.sound_speed_mps)
+                  ep.depth_m[h], ep.heading_deg[h], ep.speed_mps[h], Rs, ep.sound_speed_mps, **ep.move_rows(h))
 
 
 def _kept_index(kept: np.ndarray, carrier: np.ndarray) -> np.ndarray:
@@ -286,7 +286,7 @@ def _window_epochs(ep: Epochs, k0: int, k1: int) -> Epochs:
     Rs = replace(Rs, cycle=Rs.cycle - k0, carrier=_kept_index(h, Rs.carrier))
     return Epochs(ep.ids, p, ep.boundaries[k0:k1 + 2], ep.hb_robot[h], ep.hb_t[h],
                   np.clip(ep.hb_cycle[h] - k0, 0, k1 - k0), ep.depth_m[h], ep.heading_deg[h], ep.speed_mps[h],
-                  Rs, ep.sound_speed_mps)
+                  Rs, ep.sound_speed_mps, **ep.move_rows(h))
 
 
 # ---------------------------------------------------------------------------------------
@@ -851,6 +851,7 @@ class SwarmStepper(Stepper):
             rotation_std_deg=float(np.rad2deg(rot_std)), solve_time_s=time.perf_counter() - t_start,
             robot_flip_risk=risk, robot_reason=tuple(reason),
             range_scale=self._scale.report(applied) if opts.online_scale else ())
+        est = with_move_report(est, ep)
         self._track = track
         for c in [c for c in self._batch if c <= k]:
             del self._batch[c]
