@@ -59,17 +59,22 @@ def _print_sim_summary(summary: dict, out: Path) -> None:
 
 @app.command()
 def simulate(
-    scenario: Path = typer.Argument(..., help="Scenario file (TOML); see docs/scenario.md."),
+    scenario: Path | None = typer.Argument(None, help="Scenario file (TOML); see docs/scenario.md."),
     out: Path = typer.Option(..., "--out", "-o", help="Output folder."),
     seed: int | None = typer.Option(None, "--seed", help="Random seed (default: the scenario's, else fresh)."),
+    preset: str | None = typer.Option(None, "--preset", help="An embedded scenario instead of a file: "
+                                      "acoustic-random, intermittent, radio, rates (docs/scenario.md, Presets)."),
 ) -> None:
     """Simulate a swarm mission: writes heartbeats.jsonl, truth.csv, scenario.toml (resolved, with seed)."""
     from shoal.cli._input import check_outputs
+    from shoal.errors import ConfigError
     from shoal.io.run import write_run
-    from shoal.sim import load_scenario, simulate as run_sim
+    from shoal.sim import load_scenario, preset_scenario, simulate as run_sim
 
+    if (scenario is None) == (preset is None):
+        raise ConfigError("shoal simulate needs a scenario file or --preset NAME (one of them)")
     check_outputs(folders=(("--out", out),))
-    sc = load_scenario(scenario)
+    sc = load_scenario(scenario) if preset is None else preset_scenario(preset)
     res = run_sim(sc, rng=seed)
     summary = write_run(res, out)
     _print_sim_summary(summary, out)

@@ -10,8 +10,10 @@ from shoal.sim.acoustics import detection_loss_probability, mackenzie_sound_spee
 from shoal.sim.motion import Trajectory
 from shoal.sim.scenario import (
     Scenario,
+    available_presets,
     default_scenario,
     load_scenario,
+    preset_scenario,
     scenario_from_dict,
     scenario_to_toml,
 )
@@ -21,11 +23,13 @@ __all__ = [
     "Scenario",
     "SimResult",
     "Trajectory",
+    "available_presets",
     "cycle_period",
     "default_scenario",
     "detection_loss_probability",
     "load_scenario",
     "mackenzie_sound_speed",
+    "preset_scenario",
     "scenario_from_dict",
     "scenario_to_toml",
     "simulate",

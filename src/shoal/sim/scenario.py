@@ -29,12 +29,15 @@ __all__ = [
     "Faults",
     "Motion",
     "Output",
+    "Ranging",
     "Scenario",
     "Schedule",
     "Sensors",
     "Swarm",
+    "available_presets",
     "default_scenario",
     "load_scenario",
+    "preset_scenario",
     "scenario_from_dict",
     "scenario_reference_markdown",
     "scenario_to_toml",
@@ -152,11 +155,20 @@ class Clocks(_Model):
 
 
 class Schedule(_Model):
-    """TDMA heartbeat schedule: one slot per robot, in id order, every cycle."""
+    """Heartbeat schedule: TDMA (one slot per robot, in id order, every cycle) or no cycle at all."""
 
-    mode: Literal["fixed", "tdma"] = Field(
-        "fixed", description="'fixed': cycle_period_s; 'tdma': slot from heartbeat size and bit rate")
-    cycle_period_s: float = Field(4.0, gt=0, le=100_000, description="heartbeat cycle (s), mode 'fixed'")
+    mode: Literal["fixed", "tdma", "random", "rates"] = Field(
+        "fixed", description="'fixed': cycle_period_s; 'tdma': slot from heartbeat size and bit rate; 'random': "
+        "round robin in id order, each gap cycle_period_s / n_robots times 1 +/- interval_jitter; 'rates': each "
+        "robot at its own period (robot_periods_s, period_spread), no common cycle")
+    cycle_period_s: float = Field(4.0, gt=0, le=100_000,
+                                  description="heartbeat cycle (s), mode 'fixed'; the nominal one of 'random' and 'rates'")
+    period_spread: float = Field(0.0, ge=0, le=0.9, description="'rates': each robot's period is uniform within "
+                                 "cycle_period_s * (1 +/- this)")
+    robot_periods_s: list[float] = Field(default_factory=list, description="'rates': each robot's heartbeat period "
+                                         "(s), in id order, repeated over the swarm; replaces period_spread")
+    interval_jitter: float = Field(0.0, ge=0, le=0.9, description="'random' and 'rates': every interval between "
+                                   "heartbeats is its nominal length times 1 +/- this (uniform)")
     bit_rate_bps: float = Field(10_000.0, gt=0, le=1e7,
                                 description="acoustic link bit rate (bit/s): sizes 'tdma' slots, checks 'fixed' ones")
     heartbeat_bytes: int = Field(32, ge=1, le=65_536, description="heartbeat frame size (bytes), mode 'tdma'")
@@ -165,6 +177,28 @@ class Schedule(_Model):
                              "holds what receivers decode; in 'tdma' mode the slot fits the largest frame")
     jitter_std_s: float = Field(0.005, ge=0, le=10, description="emission time jitter, std (s)")
     start_s: float = Field(0.0, ge=0, description="time of the first slot (s)")
+
+    @model_validator(mode="after")
+    def _periods(self):
+        bad = [p for p in self.robot_periods_s if not (0 < p <= 100_000)]
+        if bad:
+            raise ValueError(f"robot_periods_s = {bad[0]!r}: every period must be in (0, 100000] s")
+        return self
+
+
+class Ranging(_Model):
+    """How pairs get ranged: by every heartbeat (acoustic one-way travel time) or by a separate two-way link."""
+
+    mode: Literal["heartbeat", "pairs"] = Field(
+        "heartbeat", description="'heartbeat': every heartbeat is a ping its neighbours range (one-way travel "
+        "time); 'pairs': every pair is ranged two-way at pair_rate_hz, apart from the heartbeats (a radio)")
+    pair_rate_hz: float = Field(10.0, gt=0, le=1000, description="'pairs': rangings per second of each pair")
+    report: Literal["latest", "all"] = Field(
+        "latest", description="a heartbeat carries the latest range to each neighbour since the previous one, or all")
+    occlusion_mean_s: float = Field(0.0, ge=0, le=86_400, description="line of sight: mean length of a pair's "
+                                    "occlusion (s; nothing heard across it); 0: never occluded")
+    visible_mean_s: float = Field(60.0, gt=0, le=86_400, description="line of sight: mean time a pair stays in "
+                                  "view between occlusions (s)")
 
 
 class Sensors(_Model):
@@ -178,6 +212,8 @@ class Sensors(_Model):
     speed_noise_frac: float = Field(0.03, ge=0, le=1, description="speed log noise, std as a fraction of speed")
     gps_noise_m: float = Field(2.0, ge=0, le=1000, description="GPS noise per horizontal axis, std (m)")
     surface_depth_m: float = Field(0.5, ge=0, le=10, description="a robot shallower than this gets GPS fixes (m)")
+    no_depth: list[int] = Field(default_factory=list, description="robot ids without a depth meter: surface craft, "
+                                "held at depth 0; their heartbeats carry no depth")
 
 
 class RobotWindow(_Model):
@@ -236,6 +272,7 @@ class Scenario(_Model):
     acoustics: Acoustics = Field(default_factory=Acoustics)
     clocks: Clocks = Field(default_factory=Clocks)
     schedule: Schedule = Field(default_factory=Schedule)
+    ranging: Ranging = Field(default_factory=Ranging)
     sensors: Sensors = Field(default_factory=Sensors)
     faults: Faults = Field(default_factory=Faults)
     output: Output = Field(default_factory=Output)
@@ -249,6 +286,7 @@ class Scenario(_Model):
     def _robot_refs(self):
         ids = set(self.ids)
         refs = [("motion.waypoints", w.robot) for w in self.motion.waypoints]
+        refs += [("sensors.no_depth", r) for r in self.sensors.no_depth]
         for kind in ("lost", "silent", "surface"):
             refs += [(f"faults.{kind}", w.robot) for w in getattr(self.faults, kind)]
         if self.output.log_receiver is not None:
@@ -379,6 +417,33 @@ def default_scenario() -> Scenario:
     """The embedded default scenario (``shoal/data/default.toml``)."""
     text = resources.files("shoal").joinpath("data/default.toml").read_text(encoding="utf-8")
     return scenario_from_dict(tomllib.loads(text), file="<default scenario>")
+
+
+def available_presets() -> tuple[str, ...]:
+    """Names of the embedded scenario presets (``shoal/data/presets/NAME.toml``), sorted.
+
+    Examples
+    --------
+    >>> "radio" in available_presets()
+    True
+    """
+    folder = resources.files("shoal").joinpath("data/presets")
+    return tuple(sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml")))
+
+
+def preset_scenario(name: str) -> Scenario:
+    """The embedded scenario preset ``name`` (:func:`available_presets`; ``docs/scenario.md``, "Presets").
+
+    Raises
+    ------
+    ConfigError
+        If there is no preset of that name.
+    """
+    names = available_presets()
+    if name not in names:
+        raise ConfigError(f"unknown scenario preset {name!r}; presets: {', '.join(names)}")
+    text = resources.files("shoal").joinpath(f"data/presets/{name}.toml").read_text(encoding="utf-8")
+    return scenario_from_dict(tomllib.loads(text), file=f"<preset {name}>")
 
 
 def _strip(obj: Any) -> Any:

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -25,6 +25,7 @@ from shoal.model import GpsFix, Heartbeat, Range
 from shoal.sim.acoustics import detection_loss_probability, sound_speed
 from shoal.sim.motion import Trajectory, simulate_motion
 from shoal.sim.scenario import Scenario, default_scenario
+from shoal.sim.schedule import LineOfSight, emission_times, pair_rangings
 
 __all__ = ["SimResult", "cycle_period", "simulate"]
 
@@ -34,7 +35,8 @@ def cycle_period(sc: Scenario) -> float:
 
     ``fixed``: ``cycle_period_s``.  ``tdma``: ``n_robots`` slots, each long
     enough for the frame at the link bit rate, the longest flight time at the
-    maximum range (at 1500 m/s) and a guard time.
+    maximum range (at 1500 m/s) and a guard time.  ``random`` and ``rates``
+    keep no cycle: ``cycle_period_s`` is their nominal one.
 
     Examples
     --------
@@ -43,7 +45,7 @@ def cycle_period(sc: Scenario) -> float:
     68.0
     """
     s = sc.schedule
-    if s.mode == "fixed":
+    if s.mode != "tdma":
         return s.cycle_period_s
     nbytes = s.heartbeat_bytes
     if s.wire_codec:  # the largest frame of this swarm (the period does not change frame sizes)
@@ -69,11 +71,12 @@ class SimResult:
     emissions : dict of ndarray
         One row per heartbeat emitted: ``robot`` (index), ``cycle``,
         ``t_true`` (s), ``t_stamp`` (sender's clock, s), ``heading`` (deg,
-        measured), ``depth`` (m, measured), ``speed`` (m/s, measured, NaN
-        without a speed log), ``lat``/``lon`` (deg, NaN unless surfaced).
+        measured), ``depth`` (m, measured; NaN for ``sensors.no_depth``),
+        ``speed`` (m/s, measured, NaN without a speed log), ``lat``/``lon`` (deg, NaN unless surfaced).
     receptions : dict of ndarray
         One row per ping that arrived: ``rx``/``tx`` (robot index),
-        ``emission`` (row in ``emissions``), ``t_arrival`` (true, s),
+        ``emission`` (row in ``emissions``; -1 for a two-way ranging of
+        ``ranging.mode = "pairs"``), ``t_arrival`` (true, s),
         ``t_stamp`` (receiver's clock, s), ``r`` (measured range, m),
         ``path_m`` (true travel path, m), ``c_true`` (m/s), ``outlier``
         (bool), ``reported`` (bool: carried in a later heartbeat).
@@ -119,7 +122,8 @@ class SimResult:
             else:
                 k = int(np.searchsorted(self.ids, rcv))
                 heard = np.zeros(n_em, bool)
-                heard[self.receptions["emission"][self.receptions["rx"] == k]] = True
+                em_heard = self.receptions["emission"][self.receptions["rx"] == k]
+                heard[em_heard[em_heard >= 0]] = True   # (a two-way ranging carries no emission: -1)
                 heard |= self.emissions["robot"] == k
                 sel = np.nonzero(heard)[0]
             self._cache["logged"] = sel
@@ -181,7 +185,8 @@ class SimResult:
             lat = em["lat"][e]
             gps = None if math.isnan(lat) else GpsFix(float(lat), float(em["lon"][e]))
             yield Heartbeat(
-                id=int(ids[em["robot"][e]]), t=float(em["t_stamp"][e]), depth=float(em["depth"][e]),
+                id=int(ids[em["robot"][e]]), t=float(em["t_stamp"][e]),
+                depth=None if math.isnan(em["depth"][e]) else float(em["depth"][e]),
                 heading=float(em["heading"][e]), speed=float(em["speed"][e]) if speed_log else None,
                 ranges=ranges, gps=gps)
 
@@ -236,6 +241,11 @@ def simulate(scenario: Scenario | None = None, *, rng: np.random.Generator | int
     index = {int(r): k for k, r in enumerate(ids)}
 
     traj = simulate_motion(sc, np.random.default_rng([seed, 1]))
+    no_depth = np.array([index[r] for r in sc.sensors.no_depth], np.int64)
+    if no_depth.size:   # surface craft: at depth 0, without a depth meter
+        pos = traj.pos.copy()
+        pos[:, no_depth, 2] = 0.0
+        traj = replace(traj, pos=pos)
     g = np.random.default_rng([seed, 2])
 
     # per-robot constants: clocks and sensor biases
@@ -247,7 +257,7 @@ def simulate(scenario: Scenario | None = None, *, rng: np.random.Generator | int
     def clock(k, t):
         return t + clk_off[k] + clk_drift[k] * t
 
-    # ---- emissions (TDMA) ----
+    # ---- emissions (schedule.mode: TDMA, round robin at a random rate, or per-robot rates) ----
     T = cycle_period(sc)
     slot = T / n
     if sc.schedule.mode == "fixed":
@@ -259,12 +269,9 @@ def simulate(scenario: Scenario | None = None, *, rng: np.random.Generator | int
                 f"over {sc.acoustics.max_range_m:g} m ({need:.3f} s): real frames would collide; the simulator does "
                 f"not model collisions (use schedule.mode = 'tdma' to size slots from the link)", stacklevel=2)
     t_end = min(float(traj.times[-1]), sc.duration_s)  # no heartbeat after the mission ends
-    n_cycles = int(np.floor((t_end - sc.schedule.start_s) / T)) + 1
-    cyc = np.repeat(np.arange(n_cycles), n)
-    rob = np.tile(np.arange(n), n_cycles)
-    jitter = np.clip(sc.schedule.jitter_std_s * g.standard_normal(len(cyc)), -0.25 * slot, 0.25 * slot)
-    t_em = sc.schedule.start_s + cyc * T + rob * slot + jitter
-    t_em = np.maximum(t_em, 0.0)
+    cyc, rob, t_em = emission_times(sc, T, t_end, g, np.random.default_rng([seed, 3]))
+    n_cycles = (int(np.floor((t_end - sc.schedule.start_s) / T)) + 1 if sc.schedule.mode in ("fixed", "tdma")
+                else int(cyc.max(initial=-1)) + 1)
     keep = t_em <= t_end
     lost_at = np.full(n, np.inf)
     for w in sc.faults.lost:
@@ -282,6 +289,7 @@ def simulate(scenario: Scenario | None = None, *, rng: np.random.Generator | int
     heading_meas = (head_true + compass_bias[rob] + se.compass_noise_deg * g.standard_normal(n_em)) % 360.0
     heading_meas = np.where(heading_meas >= 360.0, 0.0, heading_meas)
     depth_meas = np.maximum(p_em[:, 2] + depth_bias[rob] + se.depth_noise_m * g.standard_normal(n_em), 0.0)
+    depth_meas[np.isin(rob, no_depth)] = np.nan
     if se.speed_log:
         speed_meas = np.maximum(speed_true * (1.0 + se.speed_noise_frac * g.standard_normal(n_em)), 0.0)
     else:
@@ -299,54 +307,66 @@ def simulate(scenario: Scenario | None = None, *, rng: np.random.Generator | int
     emissions = {"robot": rob, "cycle": cyc, "t_true": t_em, "t_stamp": clock(rob, t_em),
                  "heading": heading_meas, "depth": depth_meas, "speed": speed_meas, "lat": lat, "lon": lon}
 
-    # ---- pings: every emission to every other robot in range ----
+    # ---- pings: every emission to every other robot in range (or, ranging.mode = 'pairs', every pair
+    #      ranged two-way at its own rate) ----
     ac = sc.acoustics
     c_kw = dict(temperature_c=ac.temperature_c, temperature_gradient_c_per_m=ac.temperature_gradient_c_per_m,
                 salinity_psu=ac.salinity_psu, constant_mps=ac.sound_speed_mps,
                 latitude_deg=ac.latitude_deg, longitude_deg=sc.origin_lon_deg)
-    margin = sc.motion.max_speed_mps * T + 1.0  # pairs are culled at mid-cycle positions
-    E, RX = [], []
-    for c in range(n_cycles):
-        sel = np.nonzero(cyc == c)[0]
-        if len(sel) == 0:
-            continue
-        if n <= 200:
-            e = np.repeat(sel, n)
-            r = np.tile(np.arange(n), len(sel))
-            ok = r != rob[e]
-        else:
-            from scipy.spatial import cKDTree
+    los = LineOfSight(n, t_end, visible_mean_s=sc.ranging.visible_mean_s,
+                      occlusion_mean_s=sc.ranging.occlusion_mean_s, rng=np.random.default_rng([seed, 4]))
+    if sc.ranging.mode == "pairs":   # two-way: the distance at the ranging time, clocks cancel
+        rx, tx, te = pair_rangings(n, sc.ranging.pair_rate_hz, sc.schedule.start_s, t_end,
+                                   np.random.default_rng([seed, 5]))
+        alive = (te < lost_at[rx]) & (te < lost_at[tx])
+        rx, tx, te = rx[alive], tx[alive], te[alive]
+        e = np.full(len(te), -1, np.int64)
+        ps, pr, ta = traj.positions_at(te, tx), traj.positions_at(te, rx), te
+        c_true = np.full(len(te), ac.assumed_sound_speed_mps)
+    else:
+        margin = sc.motion.max_speed_mps * T + 1.0  # pairs are culled at mid-cycle positions
+        E, RX = [], []
+        for c in range(n_cycles):
+            sel = np.nonzero(cyc == c)[0]
+            if len(sel) == 0:
+                continue
+            if n <= 200:
+                e = np.repeat(sel, n)
+                r = np.tile(np.arange(n), len(sel))
+                ok = r != rob[e]
+            else:
+                from scipy.spatial import cKDTree
 
-            pm = traj.positions_at(np.full(n, t_em[sel].mean()), np.arange(n))
-            pairs = cKDTree(pm).query_pairs(ac.max_range_m + margin, output_type="ndarray")
-            a = np.concatenate([pairs[:, 0], pairs[:, 1]])
-            b = np.concatenate([pairs[:, 1], pairs[:, 0]])
-            pos_of = np.full(n, -1)
-            pos_of[rob[sel]] = sel
-            e, r = pos_of[a], b
-            ok = e >= 0
-        E.append(e[ok])
-        RX.append(r[ok])
-    e = np.concatenate(E) if E else np.zeros(0, np.int64)
-    rx = np.concatenate(RX) if RX else np.zeros(0, np.int64)
-    tx = rob[e]
-    te = t_em[e]
-    ps = p_em[e]
-    if np.isfinite(lost_at).any():  # a lost robot hears nothing any more
-        alive = te < lost_at[rx]
-        e, rx, tx, te, ps = e[alive], rx[alive], tx[alive], te[alive], ps[alive]
-    # true sound speed: mean of the speeds at both ends' depths (straight ray)
-    pr = traj.positions_at(te, rx)
-    c_true = 0.5 * (sound_speed(ac.sound_speed_model, ps[:, 2], **c_kw)
-                    + sound_speed(ac.sound_speed_model, pr[:, 2], **c_kw))
-    # motion during flight: the receiver moves while the ping travels
-    ta = te + np.linalg.norm(pr - ps, axis=1) / c_true
-    for _ in range(1):  # each step gains a factor v/c ~ 1e-3: one leaves < 1e-4 m
-        pr = traj.positions_at(ta, rx)
+                pm = traj.positions_at(np.full(n, t_em[sel].mean()), np.arange(n))
+                pairs = cKDTree(pm).query_pairs(ac.max_range_m + margin, output_type="ndarray")
+                a = np.concatenate([pairs[:, 0], pairs[:, 1]])
+                b = np.concatenate([pairs[:, 1], pairs[:, 0]])
+                pos_of = np.full(n, -1)
+                pos_of[rob[sel]] = sel
+                e, r = pos_of[a], b
+                ok = e >= 0
+            E.append(e[ok])
+            RX.append(r[ok])
+        e = np.concatenate(E) if E else np.zeros(0, np.int64)
+        rx = np.concatenate(RX) if RX else np.zeros(0, np.int64)
+        tx = rob[e]
+        te = t_em[e]
+        ps = p_em[e]
+        if np.isfinite(lost_at).any():  # a lost robot hears nothing any more
+            alive = te < lost_at[rx]
+            e, rx, tx, te, ps = e[alive], rx[alive], tx[alive], te[alive], ps[alive]
+        # true sound speed: mean of the speeds at both ends' depths (straight ray)
+        pr = traj.positions_at(te, rx)
+        c_true = 0.5 * (sound_speed(ac.sound_speed_model, ps[:, 2], **c_kw)
+                        + sound_speed(ac.sound_speed_model, pr[:, 2], **c_kw))
+        # motion during flight: the receiver moves while the ping travels
         ta = te + np.linalg.norm(pr - ps, axis=1) / c_true
-    if np.isfinite(lost_at).any():  # ... nor anything arriving after it was lost
-        alive = ta < lost_at[rx]
-        e, rx, tx, te, ps, pr, ta, c_true = (a[alive] for a in (e, rx, tx, te, ps, pr, ta, c_true))
+        for _ in range(1):  # each step gains a factor v/c ~ 1e-3: one leaves < 1e-4 m
+            pr = traj.positions_at(ta, rx)
+            ta = te + np.linalg.norm(pr - ps, axis=1) / c_true
+        if np.isfinite(lost_at).any():  # ... nor anything arriving after it was lost
+            alive = ta < lost_at[rx]
+            e, rx, tx, te, ps, pr, ta, c_true = (a[alive] for a in (e, rx, tx, te, ps, pr, ta, c_true))
     path = np.linalg.norm(pr - ps, axis=1)
     in_range = path < ac.max_range_m
     p_loss = detection_loss_probability(path, base=ac.loss_base, exponent=ac.loss_exponent,
@@ -355,11 +375,15 @@ def simulate(scenario: Scenario | None = None, *, rng: np.random.Generator | int
         inb = (te >= b.start_s) & (te < b.end_s)
         p_loss = np.where(inb, np.maximum(p_loss, b.loss), p_loss)
     heard = g.uniform(size=len(e)) >= p_loss
+    heard &= ~los.occluded(rx, tx, te)
     outlier = g.uniform(size=len(e)) < ac.outlier_rate
     extra = np.where(outlier, g.exponential(ac.outlier_extra_m, size=len(e)), 0.0)
     noise = ac.range_noise_m * g.standard_normal(len(e))
     t_rx_stamp = clock(rx, ta)
-    r_meas = ac.assumed_sound_speed_mps * (t_rx_stamp - emissions["t_stamp"][e]) + noise + extra
+    if sc.ranging.mode == "pairs":
+        r_meas = path + noise + extra
+    else:
+        r_meas = ac.assumed_sound_speed_mps * (t_rx_stamp - emissions["t_stamp"][e]) + noise + extra
     stats = {
         "seed": seed,
         "n_robots": n,
@@ -380,7 +404,7 @@ def simulate(scenario: Scenario | None = None, *, rng: np.random.Generator | int
     stats["n_outliers"] = int(rc["outlier"].sum())
 
     # ---- which reception each heartbeat reports: per receiver, the latest range to each
-    #      neighbour since its previous heartbeat ----
+    #      neighbour since its previous heartbeat (ranging.report = 'all': every one) ----
     m = len(rc["rx"])
     carried = np.full(m, -1, dtype=np.int64)
     reported = np.zeros(m, bool)
@@ -393,12 +417,14 @@ def simulate(scenario: Scenario | None = None, *, rng: np.random.Generator | int
         ok[ok] = rob[em_order[nxt[ok]]] == rc["rx"][ok]  # the next emission is the receiver's own
         carried[ok] = em_order[nxt[ok]]
         q = np.nonzero(ok)[0]
-        # keep only the latest range per (carrier, neighbour)
-        key = carried[q] * (n + 1) + rc["tx"][q]
-        order = np.lexsort((rc["t_arrival"][q], key))
-        qs, ks = q[order], key[order]
-        last = np.r_[ks[1:] != ks[:-1], True]
-        reported[qs[last]] = True
+        if sc.ranging.report == "all":
+            reported[q] = True
+        else:   # only the latest range per (carrier, neighbour)
+            key = carried[q] * (n + 1) + rc["tx"][q]
+            order = np.lexsort((rc["t_arrival"][q], key))
+            qs, ks = q[order], key[order]
+            last = np.r_[ks[1:] != ks[:-1], True]
+            reported[qs[last]] = True
     rc["carried_by"] = carried
     rc["reported"] = reported
     stats["n_reported"] = int(reported.sum())
