@@ -573,6 +573,7 @@ class SpeedStepper:
         self._t_last = float(ep.hb_t.max())
         self._done = False
         self.scale = OnlineScale()             # the on-board range scale (opts.online_scale)
+        self._placed_at: dict[int, tuple] = {}  # robot index -> (t, position rel. origin, covariance) last placed
         self._applied_prev = 1.0
 
     @property
@@ -641,8 +642,8 @@ class SpeedStepper:
             P0 = _shift(ep, track, fwin)
             if ratio != 1.0:
                 P0 = P0[fwin.origin, 0] + (P0 - P0[fwin.origin, 0]) * ratio
-            if join:
-                P0 = place_remaining(fwin, P0)
+            if join:   # a robot placed before rejoins where its track has carried it, else by multilateration
+                P0 = place_remaining(fwin, self._carried_rows(ep, fwin, P0))
                 if not np.all(np.isfinite(P0)):   # a joining robot could not be placed: leave it out
                     ok = np.all(np.isfinite(P0), axis=(1, 2))
                     fwin = make_window(ep, robots[ok], origin, k0, k, noise=opts.noise)
@@ -794,13 +795,19 @@ class SpeedStepper:
         else:
             prev_cands = None
         prev_free = this_free
+        reason: tuple[str, ...] = ()
+        if status == "unique":
+            reason = self._dead_reckon_unplaced(ep, t_end, positions, robot_status, sigma, cov, has_motion)
+            if any(reason):
+                msg += f"; {sum(map(bool, reason))} robot(s) not ranged lately, dead-reckoned from their last placement"
         est = CycleEstimate(
             cycle=k, t=float(t_end), status=status, message=msg, positions=positions,
             robot_status=robot_status, depth=depth, sigma=sigma, covariance=cov, candidates=cand_confs,
             n_candidates=int(n_cand), cost=float(best_fit.chi2) if best_fit else float("nan"),
             dof=int(best_fit.dof) if best_fit else 0, nfev=int(nfev),
             n_rejected=int(best_fit.n_rejected) if best_fit else 0,
-            rotation_std_deg=float(np.rad2deg(rot_std)), solve_time_s=time.perf_counter() - t_start)
+            rotation_std_deg=float(np.rad2deg(rot_std)), solve_time_s=time.perf_counter() - t_start,
+            robot_reason=reason)
         if opts.online_scale:
             if status == "unique":
                 self.scale = online_scale_update(ep, origin, best_win, best_fit, self.scale, opts)
@@ -811,6 +818,72 @@ class SpeedStepper:
         self.cycles.append(est)
         self._next += 1
         return est
+
+    def _dead_reckon_unplaced(self, ep: Epochs, t_end: float, positions: np.ndarray, robot_status: np.ndarray,
+                              sigma: np.ndarray, cov: np.ndarray, has_motion: np.ndarray) -> tuple[str, ...]:
+        """Place, in a committed cycle, the robots the fit left out from their last placement and their track.
+
+        Every robot placed ``unique`` is remembered with its time, position
+        (relative to the origin) and covariance.  One the window could not
+        place (not ranged to enough placed robots lately) but whose heartbeats
+        keep coming (speed and heading: its track is known) is carried from
+        its last placement along its own and the origin's dead reckoning
+        (:meth:`~shoal.solve.epochs.Epochs.dead_reckon`); its covariance is the
+        last one plus what dead reckoning misses over the time since
+        (:func:`~shoal.solve.epochs.extrapolation_covariance_m2`, the
+        ``noise.extrapolation_*`` model, both ends' share), so it grows with
+        the gap.  Its row stays ``unique`` (the frame is committed) and its
+        reason says ``dead-reckoned since t=...``.  The arrays are filled in
+        place; returns the per-robot reasons (empty strings elsewhere).
+        """
+        n, o, noise = ep.n_robots, self.origin, self.opts.noise
+        last = self._placed_at
+        placed = robot_status == "unique"
+        for i in np.flatnonzero(placed):
+            last[int(i)] = (float(t_end), positions[i].copy(), cov[i].copy())
+        reason = [""] * n
+        if not has_motion[o]:
+            return tuple(reason)
+        last_hb = np.full(n, -np.inf)
+        np.maximum.at(last_hb, ep.hb_robot, ep.hb_t)
+        todo = [i for i in range(n) if not placed[i] and i in last and has_motion[i]
+                and t_end - last_hb[i] <= 2.0 * ep.period_s]
+        for i in todo:
+            t0, p0, c0 = last[i]
+            d = ep.dead_reckon(np.array([i, i, o, o]), np.array([t0, t_end, t0, t_end]))
+            positions[i] = p0 + (d[1] - d[0]) - (d[3] - d[2])
+            E = extrapolation_covariance_m2(np.array([t_end - t0, t_end - t0]), sigma_m=noise.extrapolation_sigma_m,
+                                            horizon_s=noise.extrapolation_horizon_s,
+                                            exponent=noise.extrapolation_exponent,
+                                            correlation=noise.extrapolation_correlation, origin=1)[0, 0]
+            cov[i] = c0 + E * np.eye(2) if noise.extrapolation_sigma_m > 0 else c0
+            sigma[i] = np.sqrt(np.diagonal(cov[i]))
+            robot_status[i] = "unique"
+            reason[i] = f"dead-reckoned since t={t0:.1f} s (last placed), sigma {float(np.max(sigma[i])):.2f} m"
+        return tuple(reason)
+
+    def _carried_rows(self, ep: Epochs, win: Window, P: np.ndarray) -> np.ndarray:
+        """``P`` (n, n_nodes, 2) with the NaN rows of robots placed before filled from their last placement.
+
+        At each node the robot is where its dead reckoning since its last
+        placement puts it relative to the origin's node (as
+        :meth:`_dead_reckon_unplaced` places it), so a robot that was not
+        ranged for a while rejoins the fit in its own basin, not in the mirror
+        image a few fresh ranges could multilaterate it into.
+        """
+        P = np.array(P, float)
+        o = win.robots[win.origin]
+        nn = win.n_nodes
+        for li, g in enumerate(win.robots):
+            if np.all(np.isfinite(P[li])) or int(g) not in self._placed_at:
+                continue
+            t0, p0, _ = self._placed_at[int(g)]
+            t = np.concatenate([[t0], win.nodes_t])
+            d = ep.dead_reckon(np.repeat([int(g), int(o)], nn + 1), np.tile(t, 2)).reshape(2, nn + 1, 2)
+            rel = p0 + (d[0, 1:] - d[0, 0]) - (d[1, 1:] - d[1, 0])
+            if np.all(np.isfinite(rel)):
+                P[li] = P[win.origin] + rel
+        return P
 
     def reindex(self, index: np.ndarray) -> None:
         """Renumber the robots the carried state refers to: old index ``i`` becomes ``index[i]``.
@@ -826,6 +899,7 @@ class SpeedStepper:
                 setattr(self, name, _Track(replace(tr.win, robots=index[tr.win.robots]), tr.fit, tr.range_base))
         if self._prev_cands is not None:
             self._prev_cands = [(index[rb], rel) for rb, rel in self._prev_cands]
+        self._placed_at = {int(index[i]): v for i, v in self._placed_at.items()}
 
     def solution(self) -> Solution:
         """The cycles solved so far as a :class:`Solution`."""

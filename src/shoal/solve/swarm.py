@@ -839,15 +839,20 @@ def flip_risk_cycle(c, ep: Epochs, origin: int, *, window: int = 4, d_min_m: flo
     placed = np.all(np.isfinite(c.positions), axis=1)
     if c.robot_flip_risk is not None or placed.sum() < 3:
         return c
+    # a robot dead-reckoned from its last placement (Method 1) has no ranges in the window to brace it
+    # or others with: it is left out of the test and keeps its reason
+    dr = np.array([r.startswith("dead-reckoned") for r in c.robot_reason], bool) \
+        if len(c.robot_reason) == len(placed) else np.zeros(len(placed), bool)
     R = ep.ranges
     sel = (R.cycle >= c.cycle - window + 1) & (R.cycle <= c.cycle)
-    fr = flip_risk(c.positions, np.stack([R.rx[sel], R.tx[sel]], axis=1), d_min_m=d_min_m)
-    risk = fr.at_risk & placed
+    pos = np.where(dr[:, None], np.nan, c.positions) if dr.any() else c.positions
+    fr = flip_risk(pos, np.stack([R.rx[sel], R.tx[sel]], axis=1), d_min_m=d_min_m)
+    risk = fr.at_risk & placed & ~dr
     risk[origin] = False
     status = np.array(c.robot_status, dtype=object).copy()
     down = risk & (status == "unique")
     status[down] = "ambiguous"
-    reason = [fr.reason[k] if risk[k] else "" for k in range(len(status))]
+    reason = [fr.reason[k] if risk[k] else (c.robot_reason[k] if dr[k] else "") for k in range(len(status))]
     msg = c.message
     if down.any():
         ids_r = ep.ids[down]

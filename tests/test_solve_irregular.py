@@ -1,0 +1,134 @@
+"""Method 1 on logs without the simulator's tidy TDMA cycle: each accepted irregularity on a small log.
+
+Each log is simulated here from a small scenario written in the test, then (where the irregularity
+is the log's, not the simulator's) edited as Heartbeat objects; the solver reads the Heartbeat
+objects directly.  Rows committed ``unique`` must be right: within ``tol_m`` of the truth.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from shoal.model import Heartbeat
+from shoal.sim import default_scenario, simulate
+from shoal.solve import SensorNoise, solve
+from shoal.solve.epochs import build_epochs, infer_cycle_period
+
+tol_m = 1.5     # a committed row farther than this from the truth is wrong (mirrors are metres off)
+
+
+def _scenario(**upd):
+    # six robots, each wandering on its own within the flock: relative motion, so the rotation is found
+    base = {"swarm": {"n_robots": 6}, "duration_s": 80.0,
+            "motion": {"wander_dps": 4.0, "w_alignment": 0.2, "w_migration": 0.2}}
+    for k, v in upd.items():
+        base[k] = {**base.get(k, {}), **v} if isinstance(v, dict) else v
+    return default_scenario().with_updates(**base)
+
+
+def _errors(res, sol, status="unique"):
+    """Per committed row: (cycle index, robot index, error m, sigma m, reason)."""
+    oi = int(np.searchsorted(sol.ids, sol.origin))
+    out = []
+    for k, c in enumerate(sol.cycles):
+        tr = res.positions_at(np.full(len(sol.ids), c.t), sol.ids)[:, :2]
+        tr = tr - tr[oi]
+        for i in range(len(sol.ids)):
+            if i != oi and c.robot_status[i] == status and np.all(np.isfinite(c.positions[i])):
+                reason = c.robot_reason[i] if c.robot_reason else ""
+                out.append((k, i, float(np.linalg.norm(c.positions[i] - tr[i])), float(np.max(c.sigma[i])), reason))
+    return out
+
+
+def _assert_commits_right(res, sol, min_rows=10):
+    rows = _errors(res, sol)
+    assert len(rows) >= min_rows, [c.message for c in sol.cycles[-3:]]
+    worst = max(e for _, _, e, _, _ in rows)
+    assert worst < tol_m, worst
+    return rows
+
+
+def test_robots_at_different_heartbeat_rates():
+    sc = _scenario(schedule={"mode": "rates", "robot_periods_s": [1.0, 2.0, 3.0, 4.0, 6.0, 2.5]})
+    res = simulate(sc, rng=11)
+    sol = solve(res.heartbeats, method="speed", estimate="window", live=False, period_s=4.0)
+    _assert_commits_right(res, sol)
+    np.testing.assert_allclose(np.diff([c.t for c in sol.cycles]), 4.0, atol=1e-9)   # regular output times
+
+
+def test_no_cycle_round_robin_at_a_random_rate_gets_estimates_at_regular_times():
+    sc = _scenario(schedule={"mode": "random", "cycle_period_s": 4.0, "interval_jitter": 0.6})
+    res = simulate(sc, rng=12)
+    hbs = res.heartbeats
+    p = infer_cycle_period(hbs)
+    assert 3.0 < p < 5.0                   # the median heartbeat interval of a robot, about 5 gaps of 0.8 s
+    sol = solve(hbs, method="speed", estimate="window", live=False)
+    assert sol.period_s == pytest.approx(p)
+    _assert_commits_right(res, sol)
+
+
+def _drop(hbs, keep):
+    """``hbs`` with only the ranges ``keep(rx_id, tx_id, t)`` accepts."""
+    return [replace(h, ranges=tuple(rg for rg in h.ranges if keep(h.id, rg.id, h.t if rg.t is None else rg.t)))
+            for h in hbs]
+
+
+def test_a_pair_ranged_only_now_and_then():
+    res = simulate(_scenario(), rng=13)
+    # robots 2 and 3 range each other only in one heartbeat cycle out of five
+    hbs = _drop(res.heartbeats, lambda a, b, t: {a, b} != {2, 3} or int(t // 4.0) % 5 == 0)
+    sol = solve(hbs, method="speed", estimate="window", live=False)
+    _assert_commits_right(res, sol)
+
+
+def test_a_robot_unranged_for_tens_of_seconds_is_dead_reckoned_with_a_growing_sigma():
+    res = simulate(_scenario(duration_s=100.0), rng=14)
+    gap = (50.0, 80.0)                      # robot 4 not ranged for 30 s; its heartbeats keep coming
+    hbs = _drop(res.heartbeats, lambda a, b, t: not (4 in (a, b) and gap[0] <= t < gap[1]))
+    for est in ("window", "live"):
+        sol = solve(hbs, method="speed", estimate=est, live=False)
+        rows = _assert_commits_right(res, sol) if est == "window" else _errors(res, sol)
+        dr = [(sol.cycles[k].t, e, s) for k, i, e, s, why in rows if i == 3 and why.startswith("dead-reckoned since")]
+        assert len(dr) >= 4, est            # placed from its track, not left unresolved
+        assert all(gap[0] - 8.0 < t <= gap[1] + 8.0 for t, _, _ in dr)
+        sig = [s for _, _, s in dr]
+        assert np.all(np.diff(sig) > 0)     # the uncertainty grows with the time since it was last placed
+        # honest: the error stays within a few sigma
+        assert all(e < 3.0 * s + 0.3 for _, e, s in dr)
+
+
+def test_a_lost_robot_is_not_dead_reckoned_on():
+    res = simulate(_scenario(faults={"lost": [{"robot": 4, "start_s": 40.0}]}), rng=15)
+    sol = solve(res.heartbeats, method="speed", estimate="window", live=False)
+    late = [c for c in sol.cycles if c.t > 52.0]
+    assert late and all(c.robot_status[3] == "unresolved" for c in late)
+
+
+def test_robots_without_depth_are_taken_at_the_surface():
+    sc = _scenario(swarm={"start_depth_m": 8.0, "start_depth_spread_m": 3.0, "depth_min_m": 2.0, "depth_max_m": 15.0},
+                   sensors={"no_depth": [5]})
+    res = simulate(sc, rng=16)
+    assert all(h.depth is None for h in res.heartbeats if h.id == 5)
+    ep = build_epochs(res.heartbeats)
+    assert np.all(ep.depth(np.array([4]), np.array([10.0, 50.0])) == 0.0)   # depth absent: 0 m
+    sol = solve(res.heartbeats, method="speed", estimate="window", live=False)
+    rows = _assert_commits_right(res, sol)
+    assert any(i == 4 for _, i, _, _, _ in rows)
+
+
+def test_several_ranges_per_neighbour_in_one_heartbeat_each_at_its_own_time():
+    sc = _scenario(swarm={"cluster_radius_m": 6.0, "min_separation_m": 1.0},
+                   schedule={"mode": "rates", "cycle_period_s": 1.0},
+                   ranging={"mode": "pairs", "pair_rate_hz": 5.0, "report": "all"},
+                   acoustics={"range_noise_m": 0.05, "max_range_m": 30.0},
+                   motion={"wander_dps": 6.0, "w_alignment": 0.1, "w_migration": 0.1, "separation_m": 1.5,
+                           "swarm_radius_m": 6.0}, duration_s=60.0)
+    res = simulate(sc, rng=17)
+    hbs = res.heartbeats
+    assert any(len({rg.id for rg in h.ranges}) < len(h.ranges) for h in hbs)
+    sol = solve(hbs, method="speed", estimate="window", live=False, period_s=4.0,
+                noise=SensorNoise(sigma_range_m=0.05))
+    _assert_commits_right(res, sol, min_rows=4)
