@@ -90,7 +90,7 @@ def test_a_robot_unranged_for_tens_of_seconds_is_dead_reckoned_with_a_growing_si
     hbs = _drop(res.heartbeats, lambda a, b, t: not (4 in (a, b) and gap[0] <= t < gap[1]))
     for est in ("window", "live"):
         sol = solve(hbs, method="speed", estimate=est, live=False)
-        rows = _assert_commits_right(res, sol) if est == "window" else _errors(res, sol)
+        rows = _assert_commits_right(res, sol)   # its rejoining too: an outlier among its first ranges stays out
         dr = [(sol.cycles[k].t, e, s) for k, i, e, s, why in rows if i == 3 and why.startswith("dead-reckoned since")]
         assert len(dr) >= 4, est            # placed from its track, not left unresolved
         assert all(gap[0] - 8.0 < t <= gap[1] + 8.0 for t, _, _ in dr)

@@ -637,8 +637,10 @@ class SpeedStepper:
             join = [int(j) for j in _placeable(ep, stay, np.flatnonzero(has_motion), k0, k, recent=2)]
             robots = np.concatenate([stay, np.array(join, np.int64)])
             fwin = make_window(ep, robots, origin, k0, k, noise=opts.noise)
-            if opts.carry_prior and k0 == track.win.cycles[0] + 1:
-                fwin = prior_for(fwin, *carried(track))
+            prior = carried(track) if opts.carry_prior and k0 == track.win.cycles[0] + 1 else None
+            prior = self._with_carried(ep, prior, join, float(fwin.nodes_t[0]))
+            if prior is not None:
+                fwin = prior_for(fwin, *prior)
             P0 = _shift(ep, track, fwin)
             if ratio != 1.0:
                 P0 = P0[fwin.origin, 0] + (P0 - P0[fwin.origin, 0]) * ratio
@@ -647,8 +649,8 @@ class SpeedStepper:
                 if not np.all(np.isfinite(P0)):   # a joining robot could not be placed: leave it out
                     ok = np.all(np.isfinite(P0), axis=(1, 2))
                     fwin = make_window(ep, robots[ok], origin, k0, k, noise=opts.noise)
-                    if opts.carry_prior and k0 == track.win.cycles[0] + 1:
-                        fwin = prior_for(fwin, *carried(track))
+                    if prior is not None:
+                        fwin = prior_for(fwin, *prior)
                     P0 = P0[ok]
             f = fit_window(fwin, fwin.pack(P0), opts.fit, keep=_carry_keep(track, fwin, ep.range_base))
             nfev += f.nfev
@@ -849,18 +851,73 @@ class SpeedStepper:
         todo = [i for i in range(n) if not placed[i] and i in last and has_motion[i]
                 and t_end - last_hb[i] <= 2.0 * ep.period_s]
         for i in todo:
-            t0, p0, c0 = last[i]
-            d = ep.dead_reckon(np.array([i, i, o, o]), np.array([t0, t_end, t0, t_end]))
-            positions[i] = p0 + (d[1] - d[0]) - (d[3] - d[2])
-            E = extrapolation_covariance_m2(np.array([t_end - t0, t_end - t0]), sigma_m=noise.extrapolation_sigma_m,
-                                            horizon_s=noise.extrapolation_horizon_s,
-                                            exponent=noise.extrapolation_exponent,
-                                            correlation=noise.extrapolation_correlation, origin=1)[0, 0]
-            cov[i] = c0 + E * np.eye(2) if noise.extrapolation_sigma_m > 0 else c0
+            positions[i], cov[i] = self._carried(ep, i, t_end)
             sigma[i] = np.sqrt(np.diagonal(cov[i]))
             robot_status[i] = "unique"
-            reason[i] = f"dead-reckoned since t={t0:.1f} s (last placed), sigma {float(np.max(sigma[i])):.2f} m"
+            reason[i] = f"dead-reckoned since t={last[i][0]:.1f} s (last placed), sigma {float(np.max(sigma[i])):.2f} m"
         return tuple(reason)
+
+    def _carried(self, ep: Epochs, i: int, t_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """Robot ``i``'s position relative to the origin at ``t_s`` (m) and its covariance (m^2), carried.
+
+        From its last placement ``(t0, p0, C0)`` along its own and the origin's
+        dead reckoning; covariance ``C0`` plus the extrapolation model's share of
+        both ends over ``|t_s - t0|`` (correlated as ``noise.extrapolation_correlation``).
+        NaN position for a robot without a track.
+        """
+        o, noise = self.origin, self.opts.noise
+        t0, p0, c0 = self._placed_at[int(i)]
+        d = ep.dead_reckon(np.array([i, i, o, o]), np.array([t0, t_s, t0, t_s]))
+        pos = p0 + (d[1] - d[0]) - (d[3] - d[2])
+        if noise.extrapolation_sigma_m <= 0:
+            return pos, c0.copy()
+        g = abs(t_s - t0)
+        E = extrapolation_covariance_m2(np.array([g, g]), sigma_m=noise.extrapolation_sigma_m,
+                                        horizon_s=noise.extrapolation_horizon_s, exponent=noise.extrapolation_exponent,
+                                        correlation=noise.extrapolation_correlation, origin=1)[0, 0]
+        return pos, c0 + E * np.eye(2)
+
+    def _with_carried(self, ep: Epochs, prior, join, t0: float):
+        """The window prior ``prior`` (``(robots, Lambda, mu)`` or None) with the joiners' carried positions added.
+
+        A joining robot placed before has a Gaussian estimate of its position
+        relative to the origin at the window's first node ``t0`` (s) from its
+        last placement and its track (:meth:`_carried`): its information
+        ``J = C^-1`` enters the prior on ``p_j - p_origin``, so that a robot
+        ranged again by only a few neighbours stays in its own basin instead of
+        sliding to the mirror image those ranges allow.
+        """
+        add = [int(g) for g in join if int(g) in self._placed_at]
+        if prior is not None:
+            add = [g for g in add if g not in set(map(int, prior[0]))]
+        if not add:
+            return prior
+        o = self.origin
+        if prior is None:
+            rb, lam, mu = np.array([o], np.int64), np.zeros((2, 2)), np.zeros((1, 2))
+        else:
+            rb, lam, mu = prior
+        io = int(np.flatnonzero(np.asarray(rb) == o)[0]) if o in set(map(int, rb)) else None
+        if io is None:
+            return prior
+        n0, n1 = len(rb), len(rb) + len(add)
+        L = np.zeros((2 * n1, 2 * n1))
+        L[:2 * n0, :2 * n0] = lam
+        mu2 = np.zeros((n1, 2))
+        mu2[:n0] = mu
+        so = slice(2 * io, 2 * io + 2)
+        for j, g in enumerate(add):
+            rel, C = self._carried(ep, g, t0)
+            if not np.all(np.isfinite(rel)):
+                continue
+            J = np.linalg.inv(C + 1e-9 * np.eye(2))
+            sa = slice(2 * (n0 + j), 2 * (n0 + j) + 2)
+            L[sa, sa] += J
+            L[so, so] += J
+            L[sa, so] -= J
+            L[so, sa] -= J
+            mu2[n0 + j] = mu2[io] + rel
+        return np.concatenate([np.asarray(rb, np.int64), np.array(add, np.int64)]), L, mu2
 
     def _carried_rows(self, ep: Epochs, win: Window, P: np.ndarray) -> np.ndarray:
         """``P`` (n, n_nodes, 2) with the NaN rows of robots placed before filled from their last placement.
@@ -872,15 +929,10 @@ class SpeedStepper:
         image a few fresh ranges could multilaterate it into.
         """
         P = np.array(P, float)
-        o = win.robots[win.origin]
-        nn = win.n_nodes
         for li, g in enumerate(win.robots):
             if np.all(np.isfinite(P[li])) or int(g) not in self._placed_at:
                 continue
-            t0, p0, _ = self._placed_at[int(g)]
-            t = np.concatenate([[t0], win.nodes_t])
-            d = ep.dead_reckon(np.repeat([int(g), int(o)], nn + 1), np.tile(t, 2)).reshape(2, nn + 1, 2)
-            rel = p0 + (d[0, 1:] - d[0, 0]) - (d[1, 1:] - d[1, 0])
+            rel = np.array([self._carried(ep, int(g), float(t))[0] for t in win.nodes_t])
             if np.all(np.isfinite(rel)):
                 P[li] = P[win.origin] + rel
         return P
