@@ -8,8 +8,9 @@ first commit time, the RMSE, whether a *wrong candidate* was ever committed (a
 committed cycle more than ``--wrong-m`` RMS off: a mirror image or a ghost),
 the rows dead-reckoned (``robot_reason`` "dead-reckoned since ..."), and the
 solve time as a fraction of the log's duration.  Beside each preset, the TDMA
-reference: the default scenario with the preset's robots, duration, range
-noise and sensors (4 s cycles), same seeds, same options.
+reference: the preset itself on the default TDMA schedule and ranging (4 s
+cycles, every heartbeat a ping, the latest range per neighbour), same seeds,
+same options.
 
 Run:  python benchmarks/accept_irregular.py --seeds 20 [--jobs 2] [--presets radio,rates] [--results OUT.json]
 """
@@ -31,12 +32,12 @@ PRESETS = ("acoustic-random", "rates", "intermittent", "radio")
 
 
 def _tdma_reference(sc):
-    """The default TDMA scenario matching preset ``sc`` in robots, duration, range noise and sensors."""
-    from shoal.sim import default_scenario
-    return default_scenario().with_updates(
-        swarm={"n_robots": sc.swarm.n_robots}, duration_s=sc.duration_s,
-        acoustics={"range_noise_m": sc.acoustics.range_noise_m},
-        sensors={"speed_log": sc.sensors.speed_log})
+    """Preset ``sc`` on the default TDMA schedule and ranging: 4 s cycles, one range per neighbour per heartbeat.
+
+    Everything else (swarm, motion, range noise and limit, sensors) is the preset's.
+    """
+    from shoal.sim.scenario import Ranging, Schedule
+    return sc.with_updates(schedule=Schedule().model_dump(), ranging=Ranging().model_dump())
 
 
 def run_seed(preset: str, seed: int, period: float, estimate: str, wrong_m: float, tdma: bool) -> dict:

@@ -264,13 +264,13 @@ def solve(heartbeats: Sequence[Heartbeat] | Epochs, *, method: str = "auto", ori
     gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
     kind = "live" if getattr(opts, "causal", False) else "window"
     with _blas_limit(blas_threads):
-        from shoal.solve.swarm import annotate_flip_risk, solve_swarm
+        from shoal.solve.swarm import annotate_flip_risk, flip_d_min_m, solve_swarm
         if clusters != "off" and _swarm_applies(method, ep, oi, opts, clusters):
             sol = solve_swarm(ep, oi, SpeedOptions(**_speed_kwargs(opts)))
         else:
             sol = spec.run(ep, oi, opts, gen)
             sol = annotate_flip_risk(sol, ep, window=getattr(opts, "window", None) or 4,
-                                     causal=bool(getattr(opts, "causal", False)))
+                                     causal=bool(getattr(opts, "causal", False)), d_min_m=flip_d_min_m(opts))
         sol = replace(sol, method=asked, estimate=kind, sound_speed_mps=ep.sound_speed_mps,
                       options={**({"picked": method} if asked == "auto" else {}), **sol.options})
         if estimate == "live":

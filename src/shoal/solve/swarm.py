@@ -52,7 +52,7 @@ from shoal.solve.epochs import Epochs
 from shoal.solve.stepper import Stepper
 
 __all__ = ["Cluster", "MergeCheck", "SwarmOptions", "annotate_flip_risk", "check_merge", "cluster_range_graph",
-           "merge_clusters",
+           "flip_d_min_m", "merge_clusters",
            "needs_clusters", "restrict_epochs", "solve_swarm"]
 
 
@@ -901,6 +901,29 @@ def _recently_ranged(ep: Epochs, k: int) -> np.ndarray:
     out[R.rx[sel]] = True
     out[R.tx[sel]] = True
     return out
+
+
+#: The flip-risk threshold in range sigmas: ``d_min = FLIP_D_MIN_SIGMAS * sigma_range`` (0.5 m for 0.1 m ranges).
+FLIP_D_MIN_SIGMAS = 5.0
+
+
+def flip_d_min_m(opts) -> float:
+    """The robust-quadrilateral threshold (m) for a method's options: 5 range sigmas.
+
+    ``opts.noise.sigma_range_m`` (Method 1) or ``opts.sigma_range_m`` (Method 2);
+    0.5 m when neither is there.  A quadrilateral whose triangles are this far
+    from degenerate cannot flip under range noise of that sigma.
+
+    Examples
+    --------
+    >>> from shoal.solve import SensorNoise, SpeedOptions
+    >>> flip_d_min_m(SpeedOptions()), flip_d_min_m(SpeedOptions(noise=SensorNoise(sigma_range_m=0.05)))
+    (0.5, 0.25)
+    """
+    sig = getattr(getattr(opts, "noise", None), "sigma_range_m", None)
+    if sig is None:
+        sig = getattr(opts, "sigma_range_m", None)
+    return 0.5 if sig is None else round(FLIP_D_MIN_SIGMAS * float(sig), 12)
 
 
 def annotate_flip_risk(sol: Solution, ep: Epochs, *, window: int = 4, d_min_m: float = 0.5,

@@ -39,7 +39,7 @@ from shoal.solve._result import CycleEstimate
 from shoal.solve._speed import SpeedOptions, SpeedStepper
 from shoal.solve.stepper import Stepper
 from shoal.solve.epochs import build_epochs, infer_cycle_period
-from shoal.solve.swarm import SwarmStepper, flip_risk_cycle
+from shoal.solve.swarm import SwarmStepper, flip_d_min_m, flip_risk_cycle
 
 __all__ = ["Tracker", "TrackerStats"]
 
@@ -342,7 +342,7 @@ class Tracker:
         # the robots not braced by the ranges of the window, as shoal.solve marks them (the merged swarm
         # marks its own)
         est = flip_risk_cycle(est, ep.until(ep.boundaries[k + 1]), ep.index_of(self._origin_id),
-                              window=self.options.window)
+                              window=self.options.window, d_min_m=flip_d_min_m(self.options))
         self._last = est
         self._trim(self.next_cycle)
         return est
