@@ -132,3 +132,16 @@ def test_several_ranges_per_neighbour_in_one_heartbeat_each_at_its_own_time():
     sol = solve(hbs, method="speed", estimate="window", live=False, period_s=4.0,
                 noise=SensorNoise(sigma_range_m=0.05))
     _assert_commits_right(res, sol, min_rows=4)
+
+
+def test_radio_preset_commits_the_rotation_within_30_s_and_right():
+    from shoal.sim import preset_scenario
+    sc = preset_scenario("radio").with_updates(duration_s=45.0)
+    res = simulate(sc, rng=1)
+    sol = solve(res.heartbeats, method="speed", estimate="window", live=False, period_s=4.0,
+                noise=SensorNoise(sigma_range_m=sc.acoustics.range_noise_m))
+    first = next(c.t for c in sol.cycles if c.status == "unique")
+    assert first <= 30.0
+    # (rows of robots the flip-risk test cannot brace stay ambiguous: fewer rows than cycles x robots)
+    rows = _assert_commits_right(res, sol, min_rows=3)
+    assert max(e for _, _, e, _, _ in rows) < 0.6     # 5 cm ranges: decimetres, not metres
