@@ -180,7 +180,13 @@ def solve(heartbeats: Sequence[Heartbeat] | Epochs, *, method: str = "auto", ori
         With ``estimate="smoothed"`` or ``"window"``: also run the live pass and
         return it as the result's ``live`` (a second solve of the log).
     period_s : float, optional
-        Heartbeat cycle period (s); inferred from the log when None.
+        Output period (s): an estimate every ``period_s``, the nodes of the
+        window problem (a window is ``window`` periods long).  Inferred from the
+        log when None: the TDMA cycle, or, in a log without one, the median
+        interval between a robot's heartbeats.  Every range is used at its own
+        time whatever the period; a log at 1 Hz heartbeats of a slow swarm wants
+        ``period_s=4.0`` or so, for windows that hold enough motion
+        (``docs/concepts.md``, "Logs without a cycle").
     sound_speed_mps : float
         Sound speed the ranges were converted with (m/s), for ping emission times.
     rng : Generator, int or None

@@ -1,8 +1,12 @@
 """From a heartbeat log to measurement arrays: cycles, ranges at their times, tracks.
 
-Heartbeats arrive one robot at a time (TDMA): every robot broadcasts once per
-cycle, in its slot, and each heartbeat carries the ranges the sender measured
+Heartbeats arrive one robot at a time: in a TDMA log every robot broadcasts
+once per cycle, in its slot; a real log may keep no cycle at all (robots at
+their own rates, several ranges to one neighbour in one heartbeat, pairs
+ranged now and then).  Each heartbeat carries the ranges the sender measured
 since its previous one, each stamped with when the neighbour's ping arrived.
+The "cycle" here is the output grid: estimates at regular times, every
+``period_s``, whatever the schedule.
 Everyone moves during a cycle, so a solver must use each range at its own
 time: the receiver at ``t_rx`` and the sender at its emission time
 ``t_tx = t_rx - r / c``.
