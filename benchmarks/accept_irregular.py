@@ -2,9 +2,9 @@
 
 Per preset (``docs/scenario.md``, "Presets") and seed: simulate, solve with
 Method 1 (``--estimate``, output period ``--period`` s, default 4: the
-window is 4 periods, so a shorter period is a shorter window), then score the
-rows committed ``unique`` against the truth (all robots but the origin): the
-first commit time, the RMSE, whether a *wrong candidate* was ever committed (a
+window is 4 periods, so a shorter period is a shorter window), then score every
+placed row of the cycles committed ``unique`` against the truth
+(``shoal.eval.metrics.row_errors``, all robots but the origin): the first commit time, the RMSE, whether a *wrong candidate* was ever committed (a
 committed cycle more than ``--wrong-m`` RMS off: a mirror image or a ghost),
 the rows dead-reckoned (``robot_reason`` "dead-reckoned since ..."), and the
 solve time as a fraction of the log's duration.  Beside each preset, the TDMA
@@ -41,6 +41,7 @@ def _tdma_reference(sc):
 
 
 def run_seed(preset: str, seed: int, period: float, estimate: str, wrong_m: float, tdma: bool) -> dict:
+    from shoal.eval.metrics import row_errors
     from shoal.sim import preset_scenario, simulate
     from shoal.solve import SensorNoise, solve
 
@@ -53,27 +54,14 @@ def run_seed(preset: str, seed: int, period: float, estimate: str, wrong_m: floa
     t0 = time.perf_counter()
     sol = solve(res.heartbeats, method="speed", estimate=estimate, live=False, period_s=period, noise=noise)
     dt = time.perf_counter() - t0
-    oi = int(np.searchsorted(sol.ids, sol.origin))
-    errs, wrong, first, n_dr, rows = [], False, None, 0, 0
-    for c in sol.cycles:
-        if c.status != "unique":
-            continue
-        first = c.t if first is None else first
-        tr = res.positions_at(np.full(len(sol.ids), c.t), sol.ids)[:, :2]
-        tr = tr - tr[oi]
-        ok = np.all(np.isfinite(c.positions), axis=1) & (np.asarray(c.robot_status) == "unique")
-        ok[oi] = False
-        e = np.linalg.norm(c.positions[ok] - tr[ok], axis=1)
-        errs.append(e)
-        rows += int(ok.sum())
-        n_dr += sum(1 for r in c.robot_reason if r.startswith("dead-reckoned"))
-        if e.size and np.sqrt(np.mean(e ** 2)) > wrong_m:
-            wrong = True
-    e = np.concatenate(errs) if errs else np.zeros(0)
+    err = row_errors(sol, res)                       # every placed row of the committed cycles
+    wrong = any(v > wrong_m for v in err.per_cycle_rmse_m().values())
+    first = next((c.t for c in sol.cycles if c.status == "unique"), None)
+    n_dr = sum(r.startswith("dead-reckoned") for c in sol.cycles if c.status == "unique" for r in c.robot_reason)
     return {"preset": preset + (" (tdma)" if tdma else ""), "seed": seed, "duration_s": sc.duration_s,
             "n_ranges": n_ranges, "solve_s": dt, "solve_fraction": dt / sc.duration_s, "first_unique_t": first,
-            "rmse_m": float(np.sqrt(np.mean(e ** 2))) if e.size else float("nan"), "committed_rows": rows,
-            "dead_reckoned_rows": n_dr, "wrong_candidate": wrong}
+            "rmse_m": err.rmse_m if len(err) else float("nan"), "committed_rows": len(err),
+            "dead_reckoned_rows": int(n_dr), "wrong_candidate": wrong}
 
 
 def main(argv=None):

@@ -12,7 +12,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from shoal.model import Heartbeat
+from shoal.eval.metrics import row_errors
 from shoal.sim import default_scenario, simulate
 from shoal.solve import SensorNoise, solve
 from shoal.solve.epochs import build_epochs, infer_cycle_period
@@ -29,17 +29,15 @@ def _scenario(**upd):
     return default_scenario().with_updates(**base)
 
 
-def _errors(res, sol, status="unique"):
-    """Per committed row: (cycle index, robot index, error m, sigma m, reason)."""
-    oi = int(np.searchsorted(sol.ids, sol.origin))
+def _errors(res, sol):
+    """Per committed row whose robot is ``unique`` too: (cycle index, robot index, error m, sigma m, reason)."""
+    err = row_errors(sol, res)
     out = []
-    for k, c in enumerate(sol.cycles):
-        tr = res.positions_at(np.full(len(sol.ids), c.t), sol.ids)[:, :2]
-        tr = tr - tr[oi]
-        for i in range(len(sol.ids)):
-            if i != oi and c.robot_status[i] == status and np.all(np.isfinite(c.positions[i])):
-                reason = c.robot_reason[i] if c.robot_reason else ""
-                out.append((k, i, float(np.linalg.norm(c.positions[i] - tr[i])), float(np.max(c.sigma[i])), reason))
+    for k, i, e, cv in zip(err.cycle, err.robot, np.linalg.norm(err.error_m, axis=1), err.covariance_m2):
+        c = sol.cycles[int(k)]
+        if c.robot_status[i] == "unique":
+            out.append((int(k), int(i), float(e), float(np.sqrt(np.max(np.diagonal(cv)))),
+                        c.robot_reason[i] if c.robot_reason else ""))
     return out
 
 
