@@ -144,3 +144,25 @@ def test_radio_preset_commits_the_rotation_within_30_s_and_right():
     # (rows of robots the flip-risk test cannot brace stay ambiguous: fewer rows than cycles x robots)
     rows = _assert_commits_right(res, sol, min_rows=3)
     assert max(e for _, _, e, _, _ in rows) < 0.6     # 5 cm ranges: decimetres, not metres
+
+
+def test_the_tracker_dead_reckons_as_the_live_solve_does():
+    import shoal
+    res = simulate(_scenario(duration_s=100.0), rng=14)
+    gap = (50.0, 80.0)
+    hbs = sorted(_drop(res.heartbeats, lambda a, b, t: not (4 in (a, b) and gap[0] <= t < gap[1])),
+                 key=lambda h: h.t)
+    ep = build_epochs(hbs)
+    sol = solve(ep, method="speed", estimate="live", live=False, clusters="off")
+    tr = shoal.Tracker("speed", origin=int(ep.ids[0]), period_s=ep.period_s, start_s=ep.start_s)
+    out = [e for hb in hbs for e in tr.push(hb)] + list(tr.finish())
+    assert len(out) == len(sol.cycles)
+    n_dr = 0
+    for a, b in zip(sol.cycles, out):
+        assert a.status == b.status and list(a.robot_status) == list(b.robot_status), a.cycle
+        assert tuple(a.robot_reason) == tuple(b.robot_reason), a.cycle
+        n_dr += sum(r.startswith("dead-reckoned") for r in a.robot_reason)
+        ok = np.isfinite(a.positions)
+        np.testing.assert_array_equal(ok, np.isfinite(b.positions))
+        np.testing.assert_allclose(a.positions[ok], b.positions[ok], atol=1e-6, rtol=0)
+    assert n_dr >= 4

@@ -575,7 +575,8 @@ class SpeedStepper(Stepper):
         self._prev_free = True                 # previous cycle had a free rotation / nothing
         self._has_motion = ep.has_speed()
         self.scale = OnlineScale()             # the on-board range scale (opts.online_scale)
-        self._placed_at: dict[int, tuple] = {}  # robot index -> (t, position rel. origin, covariance) last placed
+        # robot index -> (t placed, its covariance, t carried to, position rel. origin there)
+        self._placed_at: dict[int, tuple] = {}
         self._applied_prev = 1.0
 
     def _solve(self, k: int) -> CycleEstimate:
@@ -775,9 +776,9 @@ class SpeedStepper(Stepper):
         else:
             prev_cands = None
         prev_free = this_free
-        reason: tuple[str, ...] = ()
+        reason = self._dead_reckon_unplaced(ep, t_end, positions, robot_status, sigma, cov, has_motion,
+                                            place=status == "unique")
         if status == "unique":
-            reason = self._dead_reckon_unplaced(ep, t_end, positions, robot_status, sigma, cov, has_motion)
             if any(reason):
                 msg += f"; {sum(map(bool, reason))} robot(s) not ranged lately, dead-reckoned from their last placement"
         est = CycleEstimate(
@@ -796,35 +797,45 @@ class SpeedStepper(Stepper):
         return est
 
     def _dead_reckon_unplaced(self, ep: Epochs, t_end: float, positions: np.ndarray, robot_status: np.ndarray,
-                              sigma: np.ndarray, cov: np.ndarray, has_motion: np.ndarray) -> tuple[str, ...]:
-        """Place, in a committed cycle, the robots the fit left out from their last placement and their track.
+                              sigma: np.ndarray, cov: np.ndarray, has_motion: np.ndarray, *,
+                              place: bool) -> tuple[str, ...]:
+        """Carry every robot placed before to ``t_end``; with ``place`` (a committed cycle), place those the fit left out.
 
-        Every robot placed ``unique`` is remembered with its time, position
-        (relative to the origin) and covariance.  One the window could not
-        place (not ranged to enough placed robots lately) but whose heartbeats
-        keep coming (speed and heading: its track is known) is carried from
-        its last placement along its own and the origin's dead reckoning
-        (:meth:`~shoal.solve.epochs.Epochs.dead_reckon`); its covariance is the
-        last one plus what dead reckoning misses over the time since
+        Every robot placed ``unique`` is remembered with its time and
+        covariance, and its position (relative to the origin) is carried from
+        cycle to cycle along its own and the origin's dead reckoning
+        (:meth:`~shoal.solve.epochs.Epochs.dead_reckon`, one cycle at a time,
+        so a tracker's tail of the log carries it the same way) while its
+        heartbeats keep coming with speed and heading; a robot whose heartbeats
+        stop (lost) is forgotten.  In a committed cycle, a robot the window
+        could not place (not ranged to enough placed robots lately) gets the
+        carried position; its covariance is the one of its last placement plus
+        what dead reckoning misses over the time since
         (:func:`~shoal.solve.epochs.extrapolation_covariance_m2`, the
         ``noise.extrapolation_*`` model, both ends' share), so it grows with
-        the gap.  Its row stays ``unique`` (the frame is committed) and its
-        reason says ``dead-reckoned since t=...``.  The arrays are filled in
-        place; returns the per-robot reasons (empty strings elsewhere).
+        the gap.  Its row is ``unique`` (the frame is committed) and its reason
+        says ``dead-reckoned since t=...``.  The arrays are filled in place;
+        returns the per-robot reasons (empty strings elsewhere; empty without ``place``).
         """
-        n, o, noise = ep.n_robots, self.origin, self.opts.noise
+        n, o = ep.n_robots, self.origin
         last = self._placed_at
         placed = robot_status == "unique"
-        for i in np.flatnonzero(placed):
-            last[int(i)] = (float(t_end), positions[i].copy(), cov[i].copy())
-        reason = [""] * n
-        if not has_motion[o]:
-            return tuple(reason)
+        if place:
+            for i in np.flatnonzero(placed):
+                last[int(i)] = (float(t_end), cov[i].copy(), float(t_end), positions[i].copy())
         last_hb = np.full(n, -np.inf)
         np.maximum.at(last_hb, ep.hb_robot, ep.hb_t)
-        todo = [i for i in range(n) if not placed[i] and i in last and has_motion[i]
-                and t_end - last_hb[i] <= 2.0 * ep.period_s]
-        for i in todo:
+        for i in [i for i in last if not (place and placed[i])]:
+            if not (has_motion[i] and has_motion[o] and t_end - last_hb[i] <= 2.0 * ep.period_s):
+                del last[i]
+                continue
+            last[i] = (last[i][0], last[i][1], float(t_end), self._carried(ep, i, t_end)[0])
+        reason = [""] * n
+        if not place:
+            return ()
+        for i in range(n):
+            if placed[i] or i not in last:
+                continue
             positions[i], cov[i] = self._carried(ep, i, t_end)
             sigma[i] = np.sqrt(np.diagonal(cov[i]))
             robot_status[i] = "unique"
@@ -832,17 +843,20 @@ class SpeedStepper(Stepper):
         return tuple(reason)
 
     def _carried(self, ep: Epochs, i: int, t_s: float) -> tuple[np.ndarray, np.ndarray]:
-        """Robot ``i``'s position relative to the origin at ``t_s`` (m) and its covariance (m^2), carried.
+        """Robot ``i``'s carried position relative to the origin at ``t_s`` (m) and its covariance (m^2).
 
-        From its last placement ``(t0, p0, C0)`` along its own and the origin's
-        dead reckoning; covariance ``C0`` plus the extrapolation model's share of
-        both ends over ``|t_s - t0|`` (correlated as ``noise.extrapolation_correlation``).
-        NaN position for a robot without a track.
+        From where it was last carried to ``(t_ref, p_ref)`` along its own and
+        the origin's dead reckoning; covariance that of its last placement
+        ``C0`` (at ``t0``) plus the extrapolation model's share of both ends over
+        ``|t_s - t0|`` (correlated as ``noise.extrapolation_correlation``).
         """
         o, noise = self.origin, self.opts.noise
-        t0, p0, c0 = self._placed_at[int(i)]
-        d = ep.dead_reckon(np.array([i, i, o, o]), np.array([t0, t_s, t0, t_s]))
-        pos = p0 + (d[1] - d[0]) - (d[3] - d[2])
+        t0, c0, t_ref, p_ref = self._placed_at[int(i)]
+        if t_s == t_ref:
+            pos = p_ref.copy()
+        else:
+            d = ep.dead_reckon(np.array([i, i, o, o]), np.array([t_ref, t_s, t_ref, t_s]))
+            pos = p_ref + (d[1] - d[0]) - (d[3] - d[2])
         if noise.extrapolation_sigma_m <= 0:
             return pos, c0.copy()
         g = abs(t_s - t0)
