@@ -168,6 +168,21 @@ def test_cli_live_writes_the_causal_estimate_and_says_so(tmp_path, capsys, missi
 
 
 
+def test_cycles_in_which_nobody_is_heard_are_solved_as_the_causal_solve_solves_them():
+    # a live service meets this whenever the link goes quiet for a few cycles; the tracker raised
+    # IndexError on the first empty cycle, then on every heartbeat after it
+    hbs = _mission()
+    ep = build_epochs(hbs)
+    b = ep.boundaries
+    cut = [h for h in hbs if not b[6] <= h.t < b[9]]        # three cycles of silence
+    sol = shoal.solve(build_epochs(cut, period_s=ep.period_s, start_s=ep.start_s), method="speed",
+                      causal=True, clusters="off")
+    tr, out = _track(cut, ep)
+    assert len(out) == len(sol.cycles) >= 12
+    for a, b_ in zip(sol.cycles, out):
+        _same(a, b_, sol.ids, tr.ids)
+
+
 # ---------------------------------------------------------------------------------------- Method 2
 
 #: a cheaper Method 2 multi-start (the equalities hold for any options; the default one takes seconds a cycle)
@@ -258,3 +273,25 @@ def test_merged_swarm_tracker_equals_the_causal_solve_and_restores_exactly(swarm
     for a, b in zip(sol.cycles, out):
         _same(a, b, sol.ids, tr.ids)
     assert max(held[len(held) // 2:]) < 0.6 * len(hbs)           # the buffer is trimmed as it goes
+
+
+def test_the_merged_swarms_live_covariance_carries_the_motion_since_each_last_heartbeat(swarm_mission):
+    """Every method's live estimate goes through one inflation (Stepper): the merged swarm's too."""
+    from shoal.solve import SensorNoise
+    from shoal.solve.stepper import extrapolation_inflation
+    hbs, ep, sol = swarm_mission
+    bare = shoal.solve(ep, method="speed", estimate="live", clusters="on", noise=SensorNoise(extrapolation_sigma_m=0.0))
+    noise = SensorNoise()
+    grown = 0
+    for a, b in zip(sol.cycles, bare.cycles):
+        np.testing.assert_array_equal(a.positions, b.positions)      # the inflation changes no estimate
+        placed = np.flatnonzero(np.isfinite(b.covariance[:, 0, 0]))
+        if a.status != "unique" or placed.size < 3:
+            continue
+        oi = int(np.searchsorted(ep.ids, sol.origin))
+        robots = np.union1d(placed, [oi])
+        want = extrapolation_inflation(ep.until(a.t), robots, int(np.searchsorted(robots, oi)), a.t, noise)
+        add = a.covariance[placed] - b.covariance[placed]
+        np.testing.assert_allclose(add, want[np.searchsorted(robots, placed)], atol=1e-12)
+        grown += int(np.sum(add[:, 0, 0] > 1e-4))
+    assert grown > 10                                               # most robots' last heartbeat is seconds old

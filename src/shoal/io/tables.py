@@ -34,6 +34,8 @@ __all__ = [
     "STATUSES",
     "TRUTH_COLUMNS",
     "Table",
+    "estimate_columns",
+    "estimate_rows",
     "read_estimate",
     "read_truth",
     "write_estimate",
@@ -45,7 +47,7 @@ ESTIMATE_COLUMNS = ("t", "id", "north", "east", "down", "status", "candidates")
 ESTIMATE_OPTIONAL = ("sigma_north", "sigma_east", "lat", "lon", "sigma_lat_m", "sigma_lon_m", "speed_mps")
 STATUSES = ("unique", "ambiguous", "unresolved")
 
-_INT_COLS = {"id", "candidates"}
+_INT_COLS = {"id", "candidates", "neighbour"}
 _STR_COLS = {"status"}
 
 
@@ -70,8 +72,15 @@ class Table:
 
 
 def _read(path: str | os.PathLike, required: tuple[str, ...], optional: tuple[str, ...],
-          nullable: tuple[str, ...] = ()) -> Table:
+          nullable: tuple[str, ...] = (), bounds: Mapping[str, tuple] = ()) -> Table:
+    """Read a CSV table: ``required`` columns (a missing one is an error), ``optional`` ones (empty cells NaN).
+
+    ``bounds`` maps a numeric column to ``(lo, hi, hi_open, unit)``: a value
+    below ``lo`` or above ``hi`` (or at it, with ``hi_open``) is an error naming
+    file, line and column (``None``: no bound on that side).
+    """
     fname = os.fspath(path)
+    bounds = dict(bounds)
     with io.StringIO(read_utf8(fname), newline="") as fh:
         reader = csv.reader(fh)
         try:
@@ -118,8 +127,10 @@ def _read(path: str | os.PathLike, required: tuple[str, ...], optional: tuple[st
                     except ValueError:
                         raise LogFormatError(f"is {s!r}; must be a number", file=fname,
                                              line=lineno, field=c) from None
-                    if not math.isfinite(v) and c not in optional:
+                    if not math.isfinite(v) and (c not in optional or c in bounds):
                         raise LogFormatError(f"is {s!r}; must be finite", file=fname, line=lineno, field=c)
+                    if c in bounds:
+                        _check_bound(v, bounds[c], fname, lineno, c)
                     data[c].append(v)
     out = {}
     for c in cols:
@@ -130,6 +141,15 @@ def _read(path: str | os.PathLike, required: tuple[str, ...], optional: tuple[st
         else:
             out[c] = np.array(data[c], dtype=float)
     return Table(out)
+
+
+def _check_bound(v: float, bound: tuple, fname: str, lineno: int, column: str) -> None:
+    lo, hi, hi_open, unit = bound
+    if lo is not None and v < lo:
+        raise LogFormatError(f"is {v:g} {unit}; must be >= {lo:g}", file=fname, line=lineno, field=column)
+    if hi is not None and (v >= hi if hi_open else v > hi):
+        raise LogFormatError(f"is {v:g} {unit}; must be {'<' if hi_open else '<='} {hi:g}",
+                             file=fname, line=lineno, field=column)
 
 
 def read_truth(path: str | os.PathLike) -> Table:
@@ -205,7 +225,39 @@ def write_truth(path: str | os.PathLike, data: Mapping[str, np.ndarray]) -> int:
     return _write(path, TRUTH_COLUMNS, data)
 
 
+def estimate_columns(data: Mapping[str, np.ndarray]) -> list[str]:
+    """The estimate table's columns for ``data``, in file order: the required ones, then the optional ones present."""
+    return list(ESTIMATE_COLUMNS) + [c for c in ESTIMATE_OPTIONAL if c in data]
+
+
 def write_estimate(path: str | os.PathLike, data: Mapping[str, np.ndarray]) -> int:
     """Write an estimate table; optional columns are written when present in ``data``."""
-    cols = list(ESTIMATE_COLUMNS) + [c for c in ESTIMATE_OPTIONAL if c in data]
-    return _write(path, cols, data)
+    return _write(path, estimate_columns(data), data)
+
+
+def estimate_rows(data: Mapping[str, np.ndarray]) -> list[dict]:
+    """The estimate table as JSON-ready rows, one dict per row with the CSV's columns.
+
+    The same columns, in the same order, as :func:`write_estimate` writes;
+    numbers as JSON numbers (full precision), a missing value (NaN) as None.
+
+    Examples
+    --------
+    >>> estimate_rows({"t": np.array([4.0]), "id": np.array([1]), "north": np.array([np.nan]),
+    ...                "east": np.array([0.5]), "down": np.array([10.0]),
+    ...                "status": np.array(["unresolved"], object), "candidates": np.array([0])})
+    [{'t': 4.0, 'id': 1, 'north': None, 'east': 0.5, 'down': 10.0, 'status': 'unresolved', 'candidates': 0}]
+    """
+    cols = estimate_columns(data)
+    lists = []
+    for c in cols:
+        a = np.asarray(data[c])
+        if a.dtype.kind == "f":
+            lists.append([float(x) if math.isfinite(x) else None for x in a.tolist()])
+        else:
+            lists.append(a.tolist())
+    n = len(lists[0]) if lists else 0
+    for c, col in zip(cols, lists):
+        if len(col) != n:
+            raise ValueError(f"column {c!r} has {len(col)} rows; expected {n}")
+    return [dict(zip(cols, row)) for row in zip(*lists)]
