@@ -166,3 +166,21 @@ def test_the_tracker_dead_reckons_as_the_live_solve_does():
         np.testing.assert_array_equal(ok, np.isfinite(b.positions))
         np.testing.assert_allclose(a.positions[ok], b.positions[ok], atol=1e-6, rtol=0)
     assert n_dr >= 4
+
+
+def test_several_ranges_per_neighbour_go_through_the_log_file_unchanged(tmp_path):
+    from shoal.io.log import read_log, write_log
+    from shoal.sim import preset_scenario
+    sc = preset_scenario("radio").with_updates(duration_s=30.0)
+    res = simulate(sc, rng=2)
+    write_log(tmp_path / "radio.jsonl", res.heartbeats)
+    got = read_log(tmp_path / "radio.jsonl")
+    assert got.ok and len(got.heartbeats) == len(res.heartbeats)
+    n_multi = sum(len(h.ranges) - len({rg.id for rg in h.ranges}) for h in got.heartbeats)
+    assert n_multi > 100
+    kw = dict(method="speed", estimate="window", live=False, period_s=4.0, noise=SensorNoise(sigma_range_m=0.05))
+    a, b = solve(res.heartbeats, **kw), solve(got.heartbeats, **kw)
+    assert [c.status for c in a.cycles] == [c.status for c in b.cycles]
+    assert "unique" in {c.status for c in b.cycles}
+    for ca, cb in zip(a.cycles, b.cycles):   # the text log keeps a micrometre and a microsecond
+        np.testing.assert_allclose(ca.positions, cb.positions, atol=1e-3, equal_nan=True)

@@ -41,7 +41,7 @@ from shoal.solve._result import CycleEstimate, Solution
 from shoal.solve._window import SensorNoise, Window, _cycle_rows, make_window, marginal_prior, prior_for
 from shoal.solve.stepper import Stepper
 from shoal.solve._window import make_window as _make_window
-from shoal.solve.epochs import Epochs
+from shoal.solve.epochs import Epochs, extrapolation_covariance_m2
 from shoal.solve.sound_speed import OnlineScale, block_scale_step, pool_online_scale, scale_window
 
 __all__ = ["SpeedOptions", "SpeedStepper", "choose_constellation", "search_candidates", "solve_speed"]
