@@ -180,7 +180,13 @@ def solve(heartbeats: Sequence[Heartbeat] | Epochs, *, method: str = "auto", ori
         With ``estimate="smoothed"`` or ``"window"``: also run the live pass and
         return it as the result's ``live`` (a second solve of the log).
     period_s : float, optional
-        Heartbeat cycle period (s); inferred from the log when None.
+        Output period (s): an estimate every ``period_s``, the nodes of the
+        window problem (a window is ``window`` periods long).  Inferred from the
+        log when None: the TDMA cycle, or, in a log without one, the median
+        interval between a robot's heartbeats.  Every range is used at its own
+        time whatever the period; a log at 1 Hz heartbeats of a slow swarm wants
+        ``period_s=4.0`` or so, for windows that hold enough motion
+        (``docs/concepts.md``, "Logs without a cycle").
     sound_speed_mps : float
         Sound speed the ranges were converted with (m/s), for ping emission times.
     rng : Generator, int or None
@@ -238,6 +244,7 @@ def solve(heartbeats: Sequence[Heartbeat] | Epochs, *, method: str = "auto", ori
     ep = heartbeats if isinstance(heartbeats, Epochs) else build_epochs(
         list(heartbeats), period_s=period_s if period_s is not None else _period_or_default(heartbeats),
         sound_speed_mps=sound_speed_mps)
+    _note_no_depth(ep)
     asked = method
     if method == "auto":   # resolved here, so that every option of the method it picks is reachable
         method = "speed" if bool(np.all(ep.has_speed())) else "heading"
@@ -265,13 +272,13 @@ def solve(heartbeats: Sequence[Heartbeat] | Epochs, *, method: str = "auto", ori
     gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
     kind = "live" if getattr(opts, "causal", False) else "window"
     with _blas_limit(blas_threads):
-        from shoal.solve.swarm import annotate_flip_risk, solve_swarm
+        from shoal.solve.swarm import annotate_flip_risk, flip_d_min_m, solve_swarm
         if clusters != "off" and _swarm_applies(method, ep, oi, opts, clusters):
             sol = solve_swarm(ep, oi, SpeedOptions(**_speed_kwargs(opts)))
         else:
             sol = spec.run(ep, oi, opts, gen)
             sol = annotate_flip_risk(sol, ep, window=getattr(opts, "window", None) or 4,
-                                     causal=bool(getattr(opts, "causal", False)))
+                                     causal=bool(getattr(opts, "causal", False)), d_min_m=flip_d_min_m(opts))
         sol = replace(sol, method=asked, estimate=kind, sound_speed_mps=ep.sound_speed_mps,
                       options={**({"picked": method} if asked == "auto" else {}), **sol.options})
         if estimate == "live":
@@ -284,6 +291,19 @@ def solve(heartbeats: Sequence[Heartbeat] | Epochs, *, method: str = "auto", ori
         sm = smooth(ep, sol, blas_threads=None)
         return replace(sm, estimate="smoothed", live=online, sound_speed_mps=ep.sound_speed_mps)
 
+
+
+def _note_no_depth(ep: Epochs) -> None:
+    """Warn once about robots that send heartbeats but never a depth: they are taken at the surface (0 m)."""
+    sent = np.zeros(ep.n_robots, bool)
+    sent[ep.hb_robot] = True
+    has = np.zeros(ep.n_robots, bool)
+    has[ep.hb_robot[np.isfinite(ep.depth_m)]] = True
+    none = np.flatnonzero(sent & ~has)
+    if none.size and has.any():   # (a log without any depth at all is a planar swarm: nothing to note)
+        import warnings
+        ids = ", ".join(str(int(i)) for i in ep.ids[none][:8]) + (" ..." if none.size > 8 else "")
+        warnings.warn(f"robot(s) {ids} report no depth: taken at the surface (depth 0 m)", UserWarning, stacklevel=3)
 
 
 def _speed_kwargs(opts) -> dict[str, Any]:

@@ -41,7 +41,7 @@ from shoal.solve._result import CycleEstimate, Solution, with_move_report
 from shoal.solve._window import SensorNoise, Window, _cycle_rows, make_window, marginal_prior, prior_for
 from shoal.solve.stepper import Stepper
 from shoal.solve._window import make_window as _make_window
-from shoal.solve.epochs import Epochs, screen_moves
+from shoal.solve.epochs import Epochs, extrapolation_covariance_m2, screen_moves
 from shoal.solve.sound_speed import OnlineScale, block_scale_step, pool_online_scale, scale_window
 
 __all__ = ["SpeedOptions", "SpeedStepper", "choose_constellation", "search_candidates", "solve_speed"]
@@ -574,6 +574,8 @@ class SpeedStepper(Stepper):
         self._prev_free = True                 # previous cycle had a free rotation / nothing
         self._has_motion = ep.has_speed()
         self.scale = OnlineScale()             # the on-board range scale (opts.online_scale)
+        # robot index -> (t placed, its covariance, t carried to, position rel. origin there)
+        self._placed_at: dict[int, tuple] = {}
         self._applied_prev = 1.0
 
     @staticmethod
@@ -620,18 +622,20 @@ class SpeedStepper(Stepper):
             join = [int(j) for j in _placeable(ep, stay, np.flatnonzero(has_motion), k0, k, recent=2)]
             robots = np.concatenate([stay, np.array(join, np.int64)])
             fwin = make_window(ep, robots, origin, k0, k, noise=opts.noise)
-            if opts.carry_prior and k0 == track.win.cycles[0] + 1:
-                fwin = prior_for(fwin, *carried(track))
+            prior = carried(track) if opts.carry_prior and k0 == track.win.cycles[0] + 1 else None
+            prior = self._with_carried(ep, prior, join, float(fwin.nodes_t[0]))
+            if prior is not None:
+                fwin = prior_for(fwin, *prior)
             P0 = _shift(ep, track, fwin)
             if ratio != 1.0:
                 P0 = P0[fwin.origin, 0] + (P0 - P0[fwin.origin, 0]) * ratio
-            if join:
-                P0 = place_remaining(fwin, P0)
+            if join:   # a robot placed before rejoins where its track has carried it, else by multilateration
+                P0 = place_remaining(fwin, self._carried_rows(ep, fwin, P0))
                 if not np.all(np.isfinite(P0)):   # a joining robot could not be placed: leave it out
                     ok = np.all(np.isfinite(P0), axis=(1, 2))
                     fwin = make_window(ep, robots[ok], origin, k0, k, noise=opts.noise)
-                    if opts.carry_prior and k0 == track.win.cycles[0] + 1:
-                        fwin = prior_for(fwin, *carried(track))
+                    if prior is not None:
+                        fwin = prior_for(fwin, *prior)
                     P0 = P0[ok]
             f = fit_window(fwin, fwin.pack(P0), opts.fit, keep=_carry_keep(track, fwin, ep))
             nfev += f.nfev
@@ -776,13 +780,19 @@ class SpeedStepper(Stepper):
         else:
             prev_cands = None
         prev_free = this_free
+        reason = self._dead_reckon_unplaced(ep, t_end, positions, robot_status, sigma, cov, has_motion,
+                                            place=status == "unique")
+        if status == "unique":
+            if any(reason):
+                msg += f"; {sum(map(bool, reason))} robot(s) not ranged lately, dead-reckoned from their last placement"
         est = CycleEstimate(
             cycle=k, t=float(t_end), status=status, message=msg, positions=positions,
             robot_status=robot_status, depth=depth, sigma=sigma, covariance=cov, candidates=cand_confs,
             n_candidates=int(n_cand), cost=float(best_fit.chi2) if best_fit else float("nan"),
             dof=int(best_fit.dof) if best_fit else 0, nfev=int(nfev),
             n_rejected=int(best_fit.n_rejected) if best_fit else 0,
-            rotation_std_deg=float(np.rad2deg(rot_std)), solve_time_s=time.perf_counter() - t_start)
+            rotation_std_deg=float(np.rad2deg(rot_std)), solve_time_s=time.perf_counter() - t_start,
+            robot_reason=reason)
         est = with_move_report(est, ep)
         if opts.online_scale:
             if status == "unique":
@@ -790,6 +800,135 @@ class SpeedStepper(Stepper):
             est = replace(est, range_scale=self.scale.report(applied))
         self._track, self._prov, self._prev_cands, self._prev_free = track, prov, prev_cands, prev_free
         return est
+
+    def _dead_reckon_unplaced(self, ep: Epochs, t_end: float, positions: np.ndarray, robot_status: np.ndarray,
+                              sigma: np.ndarray, cov: np.ndarray, has_motion: np.ndarray, *,
+                              place: bool) -> tuple[str, ...]:
+        """Carry every robot placed before to ``t_end``; with ``place`` (a committed cycle), place those the fit left out.
+
+        Every robot placed ``unique`` is remembered with its time and
+        covariance, and its position (relative to the origin) is carried from
+        cycle to cycle along its own and the origin's dead reckoning
+        (:meth:`~shoal.solve.epochs.Epochs.dead_reckon`, one cycle at a time,
+        so a tracker's tail of the log carries it the same way) while its
+        heartbeats keep coming with speed and heading; a robot whose heartbeats
+        stop (lost) is forgotten.  In a committed cycle, a robot the window
+        could not place (not ranged to enough placed robots lately) gets the
+        carried position; its covariance is the one of its last placement plus
+        what dead reckoning misses over the time since
+        (:func:`~shoal.solve.epochs.extrapolation_covariance_m2`, the
+        ``noise.extrapolation_*`` model, both ends' share), so it grows with
+        the gap.  Its row is ``unique`` (the frame is committed) and its reason
+        says ``dead-reckoned since t=...``.  The arrays are filled in place;
+        returns the per-robot reasons (empty strings elsewhere; empty without ``place``).
+        """
+        n, o = ep.n_robots, self.origin
+        last = self._placed_at
+        placed = robot_status == "unique"
+        if place:
+            for i in np.flatnonzero(placed):
+                last[int(i)] = (float(t_end), cov[i].copy(), float(t_end), positions[i].copy())
+        last_hb = np.full(n, -np.inf)
+        np.maximum.at(last_hb, ep.hb_robot, ep.hb_t)
+        for i in [i for i in last if not (place and placed[i])]:
+            if not (has_motion[i] and has_motion[o] and t_end - last_hb[i] <= 2.0 * ep.period_s):
+                del last[i]
+                continue
+            last[i] = (last[i][0], last[i][1], float(t_end), self._carried(ep, i, t_end)[0])
+        reason = [""] * n
+        if not place:
+            return ()
+        for i in range(n):
+            if placed[i] or i not in last:
+                continue
+            positions[i], cov[i] = self._carried(ep, i, t_end)
+            sigma[i] = np.sqrt(np.diagonal(cov[i]))
+            robot_status[i] = "unique"
+            reason[i] = f"dead-reckoned since t={last[i][0]:.1f} s (last placed), sigma {float(np.max(sigma[i])):.2f} m"
+        return tuple(reason)
+
+    def _carried(self, ep: Epochs, i: int, t_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """Robot ``i``'s carried position relative to the origin at ``t_s`` (m) and its covariance (m^2).
+
+        From where it was last carried to ``(t_ref, p_ref)`` along its own and
+        the origin's dead reckoning; covariance that of its last placement
+        ``C0`` (at ``t0``) plus the extrapolation model's share of both ends over
+        ``|t_s - t0|`` (correlated as ``noise.extrapolation_correlation``).
+        """
+        o, noise = self.origin, self.opts.noise
+        t0, c0, t_ref, p_ref = self._placed_at[int(i)]
+        if t_s == t_ref:
+            pos = p_ref.copy()
+        else:
+            d = ep.dead_reckon(np.array([i, i, o, o]), np.array([t_ref, t_s, t_ref, t_s]))
+            pos = p_ref + (d[1] - d[0]) - (d[3] - d[2])
+        if noise.extrapolation_sigma_m <= 0:
+            return pos, c0.copy()
+        g = abs(t_s - t0)
+        E = extrapolation_covariance_m2(np.array([g, g]), sigma_m=noise.extrapolation_sigma_m,
+                                        horizon_s=noise.extrapolation_horizon_s, exponent=noise.extrapolation_exponent,
+                                        correlation=noise.extrapolation_correlation, origin=1)[0, 0]
+        return pos, c0 + E * np.eye(2)
+
+    def _with_carried(self, ep: Epochs, prior, join, t0: float):
+        """The window prior ``prior`` (``(robots, Lambda, mu)`` or None) with the joiners' carried positions added.
+
+        A joining robot placed before has a Gaussian estimate of its position
+        relative to the origin at the window's first node ``t0`` (s) from its
+        last placement and its track (:meth:`_carried`): its information
+        ``J = C^-1`` enters the prior on ``p_j - p_origin``, so that a robot
+        ranged again by only a few neighbours stays in its own basin instead of
+        sliding to the mirror image those ranges allow.
+        """
+        add = [int(g) for g in join if int(g) in self._placed_at]
+        if prior is not None:
+            add = [g for g in add if g not in set(map(int, prior[0]))]
+        if not add:
+            return prior
+        o = self.origin
+        if prior is None:
+            rb, lam, mu = np.array([o], np.int64), np.zeros((2, 2)), np.zeros((1, 2))
+        else:
+            rb, lam, mu = prior
+        io = int(np.flatnonzero(np.asarray(rb) == o)[0]) if o in set(map(int, rb)) else None
+        if io is None:
+            return prior
+        n0, n1 = len(rb), len(rb) + len(add)
+        L = np.zeros((2 * n1, 2 * n1))
+        L[:2 * n0, :2 * n0] = lam
+        mu2 = np.zeros((n1, 2))
+        mu2[:n0] = mu
+        so = slice(2 * io, 2 * io + 2)
+        for j, g in enumerate(add):
+            rel, C = self._carried(ep, g, t0)
+            if not np.all(np.isfinite(rel)):
+                continue
+            J = np.linalg.inv(C + 1e-9 * np.eye(2))
+            sa = slice(2 * (n0 + j), 2 * (n0 + j) + 2)
+            L[sa, sa] += J
+            L[so, so] += J
+            L[sa, so] -= J
+            L[so, sa] -= J
+            mu2[n0 + j] = mu2[io] + rel
+        return np.concatenate([np.asarray(rb, np.int64), np.array(add, np.int64)]), L, mu2
+
+    def _carried_rows(self, ep: Epochs, win: Window, P: np.ndarray) -> np.ndarray:
+        """``P`` (n, n_nodes, 2) with the NaN rows of robots placed before filled from their last placement.
+
+        At each node the robot is where its dead reckoning since its last
+        placement puts it relative to the origin's node (as
+        :meth:`_dead_reckon_unplaced` places it), so a robot that was not
+        ranged for a while rejoins the fit in its own basin, not in the mirror
+        image a few fresh ranges could multilaterate it into.
+        """
+        P = np.array(P, float)
+        for li, g in enumerate(win.robots):
+            if np.all(np.isfinite(P[li])) or int(g) not in self._placed_at:
+                continue
+            rel = np.array([self._carried(ep, int(g), float(t))[0] for t in win.nodes_t])
+            if np.all(np.isfinite(rel)):
+                P[li] = P[win.origin] + rel
+        return P
 
     def reindex(self, index: np.ndarray) -> None:
         """Renumber the robots the carried state refers to: old index ``i`` becomes ``index[i]``.
@@ -805,6 +944,7 @@ class SpeedStepper(Stepper):
                 setattr(self, name, _Track(replace(tr.win, robots=index[tr.win.robots]), tr.fit, tr.rejected))
         if self._prev_cands is not None:
             self._prev_cands = [(index[rb], rel) for rb, rel in self._prev_cands]
+        self._placed_at = {int(index[i]): v for i, v in self._placed_at.items()}
 
 
 def online_scale_update(ep: Epochs, origin: int, win: Window, fit: Fit, state: OnlineScale,

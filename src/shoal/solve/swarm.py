@@ -52,7 +52,7 @@ from shoal.solve.epochs import Epochs
 from shoal.solve.stepper import Stepper
 
 __all__ = ["Cluster", "MergeCheck", "SwarmOptions", "annotate_flip_risk", "check_merge", "cluster_range_graph",
-           "merge_clusters",
+           "flip_d_min_m", "merge_clusters",
            "needs_clusters", "restrict_epochs", "solve_swarm"]
 
 
@@ -904,6 +904,29 @@ def _recently_ranged(ep: Epochs, k: int) -> np.ndarray:
     return out
 
 
+#: The flip-risk threshold in range sigmas: ``d_min = FLIP_D_MIN_SIGMAS * sigma_range`` (0.5 m for 0.1 m ranges).
+FLIP_D_MIN_SIGMAS = 5.0
+
+
+def flip_d_min_m(opts) -> float:
+    """The robust-quadrilateral threshold (m) for a method's options: 5 range sigmas.
+
+    ``opts.noise.sigma_range_m`` (Method 1) or ``opts.sigma_range_m`` (Method 2);
+    0.5 m when neither is there.  A quadrilateral whose triangles are this far
+    from degenerate cannot flip under range noise of that sigma.
+
+    Examples
+    --------
+    >>> from shoal.solve import SensorNoise, SpeedOptions
+    >>> flip_d_min_m(SpeedOptions()), flip_d_min_m(SpeedOptions(noise=SensorNoise(sigma_range_m=0.05)))
+    (0.5, 0.25)
+    """
+    sig = getattr(getattr(opts, "noise", None), "sigma_range_m", None)
+    if sig is None:
+        sig = getattr(opts, "sigma_range_m", None)
+    return 0.5 if sig is None else round(FLIP_D_MIN_SIGMAS * float(sig), 12)
+
+
 def annotate_flip_risk(sol: Solution, ep: Epochs, *, window: int = 4, d_min_m: float = 0.5,
                        causal: bool = False) -> Solution:
     """Add the per-robot flip-risk diagnostic to a solution (any method).
@@ -938,15 +961,20 @@ def flip_risk_cycle(c, ep: Epochs, origin: int, *, window: int = 4, d_min_m: flo
     placed = np.all(np.isfinite(c.positions), axis=1)
     if c.robot_flip_risk is not None or placed.sum() < 3:
         return c
+    # a robot dead-reckoned from its last placement (Method 1) has no ranges in the window to brace it
+    # or others with: it is left out of the test and keeps its reason
+    dr = np.array([r.startswith("dead-reckoned") for r in c.robot_reason], bool) \
+        if len(c.robot_reason) == len(placed) else np.zeros(len(placed), bool)
     R = ep.ranges
     sel = (R.cycle >= c.cycle - window + 1) & (R.cycle <= c.cycle)
-    fr = flip_risk(c.positions, np.stack([R.rx[sel], R.tx[sel]], axis=1), d_min_m=d_min_m)
-    risk = fr.at_risk & placed
+    pos = np.where(dr[:, None], np.nan, c.positions) if dr.any() else c.positions
+    fr = flip_risk(pos, np.stack([R.rx[sel], R.tx[sel]], axis=1), d_min_m=d_min_m)
+    risk = fr.at_risk & placed & ~dr
     risk[origin] = False
     status = np.array(c.robot_status, dtype=object).copy()
     down = risk & (status == "unique")
     status[down] = "ambiguous"
-    reason = [fr.reason[k] if risk[k] else "" for k in range(len(status))]
+    reason = [fr.reason[k] if risk[k] else (c.robot_reason[k] if dr[k] else "") for k in range(len(status))]
     msg = c.message
     if down.any():
         ids_r = ep.ids[down]
