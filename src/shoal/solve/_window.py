@@ -113,8 +113,11 @@ class SensorNoise:
         speed log), in the gate of :func:`shoal.solve.epochs.screen_moves`.
     move_gate_chi2 : float
         A vector farther from the dead reckoning of the robot's own samples
-        than this chi-square (2 dof; 13.8: p = 0.001) is not used
-        (:func:`shoal.solve.epochs.screen_moves`).
+        than this chi-square (2 dof; 13.8: p = 0.001 for a Gaussian) is not
+        used (:func:`shoal.solve.epochs.screen_moves`).  The samples' own
+        error has heavier tails (sharp turns, hard accelerations between
+        samples): 3-4 % of the healthy vectors of sparse60 and sparse200
+        (seed 1) fall outside it and fall back to the samples.
     """
 
     sigma_range_m: float = 0.1

@@ -152,12 +152,13 @@ class Epochs:
     move : ndarray, shape (n_heartbeats, 4), optional
         Each heartbeat's movement vector (``Heartbeat.move``): ``north``,
         ``east`` (m), ``dt`` (s) and ``heading`` (deg), NaN where absent.
-    move_check : ndarray, shape (n_heartbeats, 3), optional
+    move_check : ndarray, shape (n_heartbeats, 4), optional
         The verdict of :func:`screen_moves` on each vector: used (1.0) or
         rejected (0.0; NaN: no vector, or not checked), its length over that
-        of the dead reckoning from the samples over the same interval, and
-        its direction minus that one's (deg, (-180, 180]).  None until
-        screened: :meth:`dead_reckon` uses the vectors marked used only.
+        of the dead reckoning from the samples over the same interval, its
+        direction minus that one's (deg, (-180, 180]), and the gate's
+        chi-square.  None until screened: :meth:`dead_reckon` uses the
+        vectors marked used only.
     """
 
     ids: np.ndarray
@@ -548,7 +549,7 @@ def screen_moves(ep: Epochs, noise) -> Epochs:
         return hit
     n_hb = len(ep.hb_t)
     mv = ep.move
-    check = np.full((n_hb, 3), np.nan)
+    check = np.full((n_hb, 4), np.nan)
     has = np.flatnonzero(np.isfinite(mv[:, 2]))
     prev = np.full(n_hb, -1, np.int64)
     order = np.lexsort((np.arange(n_hb), ep.hb_robot))
@@ -586,6 +587,7 @@ def screen_moves(ep: Epochs, noise) -> Epochs:
         var = ((k2 + noise.move_frac ** 2) * D2 + noise.odo_floor_m ** 2 + noise.move_floor_m ** 2) / 2.0
         chi2 = np.sum((m - d) ** 2, axis=1) / var
         check[vec, 0] = (chi2 <= noise.move_gate_chi2).astype(float)
+        check[vec, 3] = chi2
         check[vec, 1] = np.linalg.norm(m, axis=1) / np.maximum(np.sqrt(D2), 1e-9)
         check[vec, 2] = _wrap_deg(np.rad2deg(np.arctan2(m[:, 1], m[:, 0]) - np.arctan2(d[:, 1], d[:, 0])))
     hdg = has[np.isfinite(mv[has, 3]) & ~np.isfinite(mv[has, 0])]
@@ -598,6 +600,7 @@ def screen_moves(ep: Epochs, noise) -> Epochs:
         sd = np.rad2deg(np.sqrt(np.deg2rad(noise.sigma_heading_deg) ** 2 / 2
                                 + np.deg2rad(noise.sigma_move_heading_deg) ** 2 + noise.odo_frac ** 2))
         check[hdg, 0] = ((delta / sd) ** 2 <= noise.move_gate_chi2).astype(float)
+        check[hdg, 3] = (delta / sd) ** 2
         check[hdg, 2] = delta
     from dataclasses import replace
     out = replace(ep, move_check=check, _cache={"screened_with": noise})
