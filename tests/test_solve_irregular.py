@@ -112,8 +112,10 @@ def test_robots_without_depth_are_taken_at_the_surface():
     assert all(h.depth is None for h in res.heartbeats if h.id == 5)
     ep = build_epochs(res.heartbeats)
     assert np.all(ep.depth(np.array([4]), np.array([10.0, 50.0])) == 0.0)   # depth absent: 0 m
-    with pytest.warns(UserWarning, match=r"robot\(s\) 5 report no depth: taken at the surface"):
-        sol = solve(res.heartbeats, method="speed", estimate="window", live=False)
+    from shoal.io.screen import screen_heartbeats
+    flags = [f for f in screen_heartbeats(res.heartbeats).flags if f.kind == "no_depth"]
+    assert [f.robot for f in flags] == [5]          # the screening notes it
+    sol = solve(res.heartbeats, method="speed", estimate="window", live=False)
     rows = _assert_commits_right(res, sol)
     assert any(i == 4 for _, i, _, _, _ in rows)
 

@@ -244,7 +244,6 @@ def solve(heartbeats: Sequence[Heartbeat] | Epochs, *, method: str = "auto", ori
     ep = heartbeats if isinstance(heartbeats, Epochs) else build_epochs(
         list(heartbeats), period_s=period_s if period_s is not None else _period_or_default(heartbeats),
         sound_speed_mps=sound_speed_mps)
-    _note_no_depth(ep)
     asked = method
     if method == "auto":   # resolved here, so that every option of the method it picks is reachable
         method = "speed" if bool(np.all(ep.has_speed())) else "heading"
@@ -290,19 +289,6 @@ def solve(heartbeats: Sequence[Heartbeat] | Epochs, *, method: str = "auto", ori
         sm = smooth(ep, sol, blas_threads=None)
         return replace(sm, estimate="smoothed", live=online, sound_speed_mps=ep.sound_speed_mps)
 
-
-
-def _note_no_depth(ep: Epochs) -> None:
-    """Warn once about robots that send heartbeats but never a depth: they are taken at the surface (0 m)."""
-    sent = np.zeros(ep.n_robots, bool)
-    sent[ep.hb_robot] = True
-    has = np.zeros(ep.n_robots, bool)
-    has[ep.hb_robot[np.isfinite(ep.depth_m)]] = True
-    none = np.flatnonzero(sent & ~has)
-    if none.size and has.any():   # (a log without any depth at all is a planar swarm: nothing to note)
-        import warnings
-        ids = ", ".join(str(int(i)) for i in ep.ids[none][:8]) + (" ..." if none.size > 8 else "")
-        warnings.warn(f"robot(s) {ids} report no depth: taken at the surface (depth 0 m)", UserWarning, stacklevel=3)
 
 
 def _speed_kwargs(opts) -> dict[str, Any]:
