@@ -186,3 +186,15 @@ def test_several_ranges_per_neighbour_go_through_the_log_file_unchanged(tmp_path
     assert "unique" in {c.status for c in b.cycles}
     for ca, cb in zip(a.cycles, b.cycles):   # the text log keeps a micrometre and a microsecond
         np.testing.assert_allclose(ca.positions, cb.positions, atol=1e-3, equal_nan=True)
+
+
+def test_cli_solve_takes_the_output_period(tmp_path):
+    from shoal.cli import main
+    from shoal.io.log import write_log
+    from shoal.io.tables import read_estimate
+    res = simulate(_scenario(schedule={"mode": "rates", "cycle_period_s": 1.0}, duration_s=30.0), rng=18)
+    write_log(tmp_path / "hb.jsonl", res.heartbeats)
+    assert main(["solve", str(tmp_path / "hb.jsonl"), "--out", str(tmp_path / "est.csv"), "--period", "4",
+                 "--estimate", "window"]) == 0
+    t = np.unique(read_estimate(tmp_path / "est.csv")["t"])
+    np.testing.assert_allclose(np.diff(t), 4.0, atol=1e-6)

@@ -23,6 +23,10 @@ def solve(
     window: int | None = typer.Option(None, "--window",
                                       help="Cycles in the sliding window (default: the method's; 4 for speed, "
                                            "8 for heading)."),
+    period: float | None = typer.Option(None, "--period", min=0.001,
+                                        help="Output period (s): an estimate every PERIOD seconds, the window's node "
+                                             "spacing (default: the log's TDMA cycle, or its median heartbeat "
+                                             "interval). A log at 1 Hz heartbeats of a slow swarm wants --period 4."),
     skip_bad: bool = typer.Option(False, "--skip-bad", help="Skip malformed lines / frames instead of stopping."),
     rejects: Path | None = typer.Option(None, "--rejects",
                                         help="Write every rejected line, frame and screened-out range here."),
@@ -113,7 +117,8 @@ def solve(
                                  sound_speed="correct" if correct_sound_speed else
                                  ("estimate" if sound_speed else "off"),
                                  assumed_sound_speed_mps=assumed_sound_speed, georef=georef,
-                                 gps_sigma_m=gps_sigma, current_std_mps=current_std))
+                                 gps_sigma_m=gps_sigma, current_std_mps=current_std,
+                                 **({} if period is None else {"period_s": period})))
     sol, scale, geo, table = r.solution, r.range_scale, r.georeference, r.table
     if scale is not None:
         typer.echo(f"sound speed: {scale.message}" if scale.status == "estimated"

@@ -37,7 +37,7 @@ def robot_periods(sc: Scenario, rng: np.random.Generator) -> np.ndarray:
 
 def emission_times(sc: Scenario, T: float, t_end: float, g: np.random.Generator,
                    rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Every heartbeat to emit before ``t_end``: ``(cycle, robot, t_true)``, ordered by cycle then robot.
+    """Every heartbeat to emit before ``t_end``: ``(cycle, robot, t_true)``, in emission order.
 
     Parameters
     ----------
@@ -57,7 +57,8 @@ def emission_times(sc: Scenario, T: float, t_end: float, g: np.random.Generator,
     -------
     cycle, robot : ndarray of int
     t_true : ndarray
-        Seconds, never below 0; faults are not applied here.
+        Seconds, never below 0; faults are not applied here.  TDMA: by cycle then
+        robot (its slot order); ``random`` and ``rates``: by time.
     """
     s, n = sc.schedule, sc.swarm.n_robots
     if s.mode in ("fixed", "tdma"):
@@ -89,7 +90,7 @@ def emission_times(sc: Scenario, T: float, t_end: float, g: np.random.Generator,
     t = np.maximum(t + s.jitter_std_s * rng.standard_normal(len(t)), 0.0)
     keep = t <= t_end
     cyc, rob, t = cyc[keep], rob[keep], t[keep]
-    o = np.lexsort((rob, cyc))
+    o = np.argsort(t, kind="stable")   # emission order (the log's order)
     return cyc[o].astype(np.int64), rob[o].astype(np.int64), t[o]
 
 
