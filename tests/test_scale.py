@@ -370,7 +370,8 @@ def test_dead_reckon_and_depth_grouped_by_robot_equal_the_per_robot_masks():
     ref_dr, ref_dz = np.full_like(dr, np.nan), np.zeros_like(dz)
     for i in np.unique(rb):
         sel = rb == i
-        grid, cum, v0 = ep._dr_grid(int(i), 0.1)
+        grid, cum, v0, moves = ep._dr_grid(int(i), 0.1)
+        assert moves is None                   # no movement vectors in this log: the samples alone
         ref_dr[sel, 0] = np.interp(t[sel], grid, cum[:, 0])
         ref_dr[sel, 1] = np.interp(t[sel], grid, cum[:, 1])
         early = sel & (t < grid[0])   # before the robot's grid: its first velocity held, backwards
