@@ -17,8 +17,8 @@ RMSE_OK_M = 0.6
 
 
 def _load(name: str):
-    """The example module ``examples/<name>.py`` (examples/ is not a package)."""
-    spec = importlib.util.spec_from_file_location(f"example_{name}", EXAMPLES / f"{name}.py")
+    """The example module ``examples/<name>.py`` (examples/ is not a package; ``name`` may hold a folder)."""
+    spec = importlib.util.spec_from_file_location(f"example_{name.replace('/', '_')}", EXAMPLES / f"{name}.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
@@ -31,7 +31,7 @@ def _steps(text: str) -> list[int]:
 def test_every_example_script_has_main_and_a_test_here():
     """An example without a smoke test rots: each examples/*.py has main() and is named in this file."""
     this = Path(__file__).read_text(encoding="utf-8")
-    scripts = sorted(p.stem for p in EXAMPLES.glob("*.py"))
+    scripts = sorted(p.relative_to(EXAMPLES).with_suffix("").as_posix() for p in EXAMPLES.rglob("*.py"))
     assert scripts, "no example scripts"
     for name in scripts:
         assert callable(getattr(_load(name), "main", None)), f"examples/{name}.py has no main()"
@@ -102,3 +102,76 @@ def test_live_tracker(capsys):
     assert _steps(text)[0] == 1 and {2, 3, 4} <= set(_steps(text))
     assert "3. restarted from a" in text and "4. live estimate" in text
     assert out["cycles"] >= 10 and out["committed"] >= 1 and out["rmse_m"] < 2.0
+
+
+def _murp_trial(folder: Path, duration_s: int = 30) -> dict:
+    """Write a made-up trial in the MURP data set's parsed layout; return the robots' tracks.
+
+    Robot 1 stands at the room's centre (yaw 10 deg), robot 2 drives along +x at
+    0.4 m/s (yaw 0), robot 3 along +y at 0.3 m/s (yaw 90, counter-clockwise from
+    x, z up).  Each antenna pair's range is the centre distance plus 1 cm per
+    antenna index, antenna pair 1_1 reads 2 m long (a reflection) and 6_6 is empty.
+    """
+    t = np.arange(duration_s + 1, dtype=float)
+    one = np.ones_like(t)
+    tracks = {1: (0 * t, 0 * t, 1.75 * one, 10.0 * one),
+              2: (3.0 + 0.4 * t, 0 * t, 0.5 * one, 0 * t),
+              3: (-3.0 * one, -4.0 + 0.3 * t, 0.5 * one, 90.0 * one)}
+    antennas = [f"{a}_{b}" for a in range(1, 7) for b in range(1, 7)]
+    folder.mkdir(parents=True)
+    for i in tracks:
+        for j in tracks:
+            if i == j:
+                continue
+            pi, pj = (np.array(tracks[k][:3]) for k in (i, j))
+            d = np.linalg.norm(pj - pi, axis=0)
+            cols = ["t"] + [f"{w}_{k}" for w in "AB" for k in ("x", "y", "z", "roll", "pitch", "yaw")] + antennas
+            lines = [",".join(cols)]
+            for k in range(len(t)):
+                pose = [tracks[i][0][k], tracks[i][1][k], tracks[i][2][k], 0, 0, tracks[i][3][k],
+                        tracks[j][0][k], tracks[j][1][k], tracks[j][2][k], 0, 0, tracks[j][3][k]]
+                ranges = [d[k] + 0.01 * (n % 7 - 3) for n in range(36)]
+                ranges[0] += 2.0
+                cells = [f"{t[k]:.1f}"] + [f"{v:.6f}" for v in pose + ranges]
+                cells[-1] = ""
+                lines.append(",".join(cells))
+            (folder / f"99_base-{i}_targ-{j}_win-1_step-1.csv").write_text("\n".join(lines) + "\n")
+    return tracks
+
+
+def test_murp_to_shoal_frames_and_ranges(tmp_path, capsys):
+    """The MURP converter's compass, speed, depth and truth follow shoal's frame; a range is the antennas' median.
+
+    Made-up files in the data set's layout (its repository states no licence,
+    so none of it is shipped): noise off, every figure is known exactly.
+    """
+    mod = _load("real/murp_to_shoal")
+    _murp_trial(tmp_path / "99")
+    out = tmp_path / "out"
+    quiet = ["--compass-noise-deg", "0", "--compass-bias-deg", "0", "--speed-noise-frac", "0",
+             "--depth-noise-m", "0", "--no-run"]
+    figures = mod.main([str(tmp_path / "99"), "--out", str(out), *quiet])
+    assert _steps(capsys.readouterr().out) == [1, 2]
+    nav = np.genfromtxt(out / "nav.csv", delimiter=",", names=True)
+    atol_deg, atol_mps, atol_m = 0.01, 1e-3, 1e-3
+    for rid, heading, speed, depth in ((1, 350.0, 0.0, 0.25), (2, 0.0, 0.4, 1.5), (3, 270.0, 0.3, 1.5)):
+        row = nav[nav["id"] == rid]
+        assert len(row) == 31
+        assert np.allclose(row["heading"], heading, atol=atol_deg)     # yaw 90 ccw (+y) is west: east = -y
+        assert np.allclose(row["speed"], speed, atol=atol_mps)
+        assert np.allclose(row["depth"], depth, atol=atol_m)            # down = 2 m - z
+    truth = shoal.read_truth(out / "truth.csv")
+    east3 = np.asarray(truth["east"])[np.asarray(truth["id"]) == 3]
+    assert east3[0] == pytest.approx(4.0) and east3[-1] == pytest.approx(4.0 - 9.0)
+    # the median of the antenna pairs ignores the 2 m reflection and the empty cell
+    assert all(abs(e["mean_m"]) < 0.006 and e["std_m"] < 1e-3 for e in figures["range_error"].values())
+    # and the tables import: one heartbeat per robot every 4 s, every range kept
+    log = tmp_path / "hb.jsonl"
+    from shoal.cli import main
+
+    assert main(["import", str(out / "ranges.csv"), "--from", "csv", "--nav", str(out / "nav.csv"),
+                 "--period", "4", "--out", str(log)]) == 0
+    hbs = shoal.read_log(log)
+    hbs = getattr(hbs, "heartbeats", hbs)
+    assert sum(len(h.ranges) for h in hbs) == 6 * 31
+    assert {h.id for h in hbs} == {1, 2, 3}
