@@ -20,7 +20,9 @@ What is measured and what is derived from the motion capture (a genie):
   around each robot's centre, so a range is not exactly the distance between
   the two motion-capture centres: against those it is biased by -0.12 to
   +0.17 m depending on the pair, with 0.03-0.11 m of scatter (printed by
-  step 2).  Nothing corrects it.
+  step 2).  Nothing corrects it.  ``--genie-ranges SIGMA`` replaces every
+  range by the motion-capture distance plus ``N(0, SIGMA)``: a control, with
+  the robots' real motion, that tells the data's part from the solver's.
 * **heading -- genie with compass noise.**  The robots logged no compass: the
   heading is the motion-capture yaw turned to a compass heading (clockwise
   from north, north = the room's x axis, east = -y), plus a per-robot bias
@@ -86,9 +88,12 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--period", type=float, default=4.0,
                     help="shoal import --period: one heartbeat per robot every PERIOD s, the ranges in between "
                          "carried by the next (default 4, the solver's default cycle); 0: one per second")
+    ap.add_argument("--genie-ranges", type=float, default=None, metavar="SIGMA",
+                    help="control: ranges = motion-capture distance + N(0, SIGMA) (m) instead of the UWB ranges")
     ap.add_argument("--method", default="speed", help="shoal solve --method (default speed)")
-    ap.add_argument("--threshold", type=float, default=0.5,
-                    help="a committed position off by more than this (m) is a wrong commit (default 0.5)")
+    ap.add_argument("--threshold", type=float, default=1.0,
+                    help="a committed position off by more than this (m) is a wrong commit (default 1, "
+                         "shoal evaluate's)")
     ap.add_argument("--no-run", action="store_true", help="only convert (steps 1-2)")
     return ap.parse_args(argv)
 
@@ -186,6 +191,8 @@ def write_csvs(pairs: dict, poses: dict, out: Path, args: argparse.Namespace) ->
             dist = np.sqrt((np.interp(t, tj, nj) - np.interp(t, ti, ni)) ** 2
                            + (np.interp(t, tj, ej) - np.interp(t, ti, ei)) ** 2
                            + (np.interp(t, tj, dj) - np.interp(t, ti, di)) ** 2)
+            if args.genie_ranges is not None:
+                r = dist + rng.normal(0.0, args.genie_ranges, len(t))
             err = r - dist
             errors[f"{i}-{j}"] = {"mean_m": round(float(np.nanmean(err)), 3), "std_m": round(float(np.nanstd(err)), 3)}
             for k in range(len(t)):
@@ -219,7 +226,7 @@ def main(argv=None) -> dict:
     figures = {"trial": str(args.trial), "duration_s": duration_s, "range_error": errors,
                "noise": {"compass_deg": args.compass_noise_deg, "compass_bias_deg": args.compass_bias_deg,
                          "speed_frac": args.speed_noise_frac, "depth_m": args.depth_noise_m,
-                         "seed": args.seed}, "period_s": args.period,
+                         "seed": args.seed}, "period_s": args.period, "genie_ranges_m": args.genie_ranges,
                "method": args.method, "threshold_m": args.threshold}
     if args.no_run:
         return figures
