@@ -53,6 +53,7 @@ nav:
       - Peers: benchmarks/peers.md
       - Simulator and link: benchmarks/simulator-link.md
       - Studies: benchmarks/study.md
+      - "Real data: MURP UWB": real_data.md
 
 markdown_extensions:
   - mkdocs-click
