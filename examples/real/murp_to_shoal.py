@@ -45,7 +45,9 @@ The story, in numbered steps:
 2. write shoal's two-file CSV (ranges, navigation) and the truth table, and
    print the ranges' error against the motion-capture distances;
 3. ``shoal import`` them into a heartbeat log (``--period 4``: one heartbeat
-   per robot every 4 s, the ranges in between carried by the next);
+   per robot every 4 s, the ranges in between carried by the next), and
+   print how far the solver's dead reckoning from those heartbeats drifts in
+   a cycle, beside the same from every navigation row;
 4. ``shoal solve`` it (Method 1, the origin robot 1 at the centre), once for
    each estimate (``smoothed``, ``window``, ``live``), timed;
 5. ``shoal evaluate`` each against the truth and write ``figures.json``.
@@ -201,6 +203,32 @@ def write_csvs(pairs: dict, poses: dict, out: Path, args: argparse.Namespace) ->
     return errors
 
 
+def dead_reckoning_error(heartbeats, truth_csv: Path, step_s: float) -> dict:
+    """RMS error (m) of each robot's dead reckoning over ``step_s``, as the solver integrates it.
+
+    The solver's own dead reckoning (:meth:`shoal.solve.epochs.Epochs.dead_reckon`:
+    speed along heading, both interpolated between heartbeats) over every
+    ``step_s`` seconds of the truth table, against the motion-capture
+    displacement.
+    """
+    import shoal
+    from shoal.solve.epochs import build_epochs
+
+    ep = build_epochs(heartbeats)
+    truth = shoal.read_truth(truth_csv)
+    ids, t = np.asarray(truth["id"]), np.asarray(truth["t"])
+    out = {}
+    for rid in ep.ids:
+        sel = ids == rid
+        tt, pos = t[sel], np.column_stack([np.asarray(truth["north"])[sel], np.asarray(truth["east"])[sel]])
+        t0 = tt[tt + step_s <= tt[-1]]
+        true = np.column_stack([np.interp(t0 + step_s, tt, pos[:, c]) - np.interp(t0, tt, pos[:, c]) for c in (0, 1)])
+        k = np.full(len(t0), ep.index_of(int(rid)))
+        dr = ep.dead_reckon(k, t0 + step_s) - ep.dead_reckon(k, t0)
+        out[int(rid)] = round(float(np.sqrt(np.nanmean(np.sum((dr - true) ** 2, axis=1)))), 3)
+    return out
+
+
 def shoal(*args: str) -> str:
     """Run one ``shoal`` command in this interpreter; its output, or SystemExit with its error."""
     cmd = [sys.executable, "-m", "shoal", *args]
@@ -236,6 +264,16 @@ def main(argv=None) -> dict:
     period = ["--period", str(args.period)] if args.period > 0 else []
     shoal("import", str(out / "ranges.csv"), "--from", "csv", "--nav", str(out / "nav.csv"), "--out", str(log), *period)
     print(f"3. shoal import -> {log}")
+    import shoal as _shoal
+
+    step = args.period if args.period > 0 else 4.0
+    dr = {"heartbeats": dead_reckoning_error(_shoal.read_log(log).heartbeats, out / "truth.csv", step),
+          "every_row": dead_reckoning_error(_shoal.read_csv_log(out / "ranges.csv", out / "nav.csv"),
+                                            out / "truth.csv", step)}
+    figures["dead_reckoning_rms_m"] = {"over_s": step, **dr}
+    print(f"3. dead reckoning error over {step:g} s (m rms, per robot), from the heartbeats: "
+          + ", ".join(f"{k} {v:.2f}" for k, v in dr["heartbeats"].items())
+          + "; from every navigation row: " + ", ".join(f"{k} {v:.2f}" for k, v in dr["every_row"].items()))
 
     # 4-5. Solve each estimate, timed, and score it.
     for est in ESTIMATES:
