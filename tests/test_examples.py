@@ -108,15 +108,15 @@ def _murp_trial(folder: Path, duration_s: int = 30) -> dict:
     """Write a made-up trial in the MURP data set's parsed layout; return the robots' tracks.
 
     Robot 1 stands at the room's centre (yaw 10 deg), robot 2 drives along +x at
-    0.4 m/s (yaw 0), robot 3 along +y at 0.3 m/s (yaw 90, counter-clockwise from
-    x, z up).  Each antenna pair's range is the centre distance plus 1 cm per
+    0.4 m/s (yaw 0), robot 3 backwards along +y at 0.3 m/s (yaw -90,
+    counter-clockwise from x, z up: facing -y).  Each antenna pair's range is the centre distance plus 1 cm per
     antenna index, antenna pair 1_1 reads 2 m long (a reflection) and 6_6 is empty.
     """
     t = np.arange(duration_s + 1, dtype=float)
     one = np.ones_like(t)
     tracks = {1: (0 * t, 0 * t, 1.75 * one, 10.0 * one),
               2: (3.0 + 0.4 * t, 0 * t, 0.5 * one, 0 * t),
-              3: (-3.0 * one, -4.0 + 0.3 * t, 0.5 * one, 90.0 * one)}
+              3: (-3.0 * one, -4.0 + 0.3 * t, 0.5 * one, -90.0 * one)}
     antennas = [f"{a}_{b}" for a in range(1, 7) for b in range(1, 7)]
     folder.mkdir(parents=True)
     for i in tracks:
@@ -157,7 +157,7 @@ def test_murp_to_shoal_frames_and_ranges(tmp_path, capsys):
     for rid, heading, speed, depth in ((1, 350.0, 0.0, 0.25), (2, 0.0, 0.4, 1.5), (3, 270.0, 0.3, 1.5)):
         row = nav[nav["id"] == rid]
         assert len(row) == 31
-        assert np.allclose(row["heading"], heading, atol=atol_deg)     # yaw 90 ccw (+y) is west: east = -y
+        assert np.allclose(row["heading"], heading, atol=atol_deg)     # +y is west (east = -y), reversing or not
         assert np.allclose(row["speed"], speed, atol=atol_mps)
         assert np.allclose(row["depth"], depth, atol=atol_m)            # down = 2 m - z
     truth = shoal.read_truth(out / "truth.csv")

@@ -28,9 +28,11 @@ What is measured and what is derived from the motion capture (a genie):
   from north, north = the room's x axis, east = -y), plus a per-robot bias
   (std ``--compass-bias-deg``, 0.5 deg) and a per-sample error (std
   ``--compass-noise-deg``, 2 deg): shoal's simulator defaults for a cheap
-  AUV compass.  The robots drive forward along their yaw (course over ground
-  within 2-4 deg of it, median, in trials 16-22), so it is also the direction
-  of travel.
+  AUV compass.  The robots drive along their yaw (course over ground within
+  2-4 deg of it, median), mostly forward; while one reverses (robot 2 for
+  50-128 s of trials 14, 15 and 19) the heading is turned by 180 deg, since
+  shoal's speed is along the heading and never negative.  The sign is what
+  wheel odometry would tell; here it comes from the motion capture.
 * **speed -- genie with log noise.**  No wheel odometry in the data: the speed
   is the horizontal motion-capture displacement over the neighbouring seconds
   (central difference), times ``1 + N(0, --speed-noise-frac)`` (3 %).
@@ -176,8 +178,12 @@ def write_csvs(pairs: dict, poses: dict, out: Path, args: argparse.Namespace) ->
         w.writerow(["t", "id", "heading", "depth", "speed"])
         for rid, (t, n, e, d, yaw) in ned.items():
             bias = rng.normal(0.0, args.compass_bias_deg)
-            heading = np.round((-yaw + bias + rng.normal(0.0, args.compass_noise_deg, len(t))) % 360.0, 2) % 360.0
-            speed = np.hypot(np.gradient(n, t), np.gradient(e, t)) * (1.0 + rng.normal(0.0, args.speed_noise_frac, len(t)))
+            vn, ve = np.gradient(n, t), np.gradient(e, t)
+            compass = -yaw + bias + rng.normal(0.0, args.compass_noise_deg, len(t))
+            # shoal's speed is >= 0 along the heading: reversing, the robot moves against its compass
+            reversing = vn * np.cos(np.deg2rad(-yaw)) + ve * np.sin(np.deg2rad(-yaw)) < 0.0
+            heading = np.round((compass + 180.0 * reversing) % 360.0, 2) % 360.0
+            speed = np.hypot(vn, ve) * (1.0 + rng.normal(0.0, args.speed_noise_frac, len(t)))
             depth = d + rng.normal(0.0, args.depth_noise_m, len(t))
             for k in range(len(t)):
                 if np.isfinite([heading[k], speed[k], depth[k]]).all():
