@@ -51,6 +51,7 @@ nav:
       - Large swarms: benchmarks/swarm.md
       - Bounds: benchmarks/bounds.md
       - The movement vector: benchmarks/move.md
+      - Logs without a cycle: benchmarks/irregular.md
       - Peers: benchmarks/peers.md
       - Simulator and link: benchmarks/simulator-link.md
       - Studies: benchmarks/study.md
