@@ -195,3 +195,13 @@ def test_robots_at_different_rates_and_without_a_schedule(tmp_path):
     assert "clock_jump" not in res.counts and len(res.heartbeats) == len(loose)
     sol = solve(res.heartbeats, noise=EXACT)
     assert sol.status[-1] == "unique" and _max_error(sol, truth) < atol_m
+
+
+def test_a_jittered_radio_log_loses_no_heartbeat_to_clock_jumps():
+    """Over a tenth of the radio preset's jittered 1 Hz heartbeats are off any slot: the log keeps no TDMA
+    schedule, so none is a clock jump (judged by slots, 113 of 600 were dropped and the solve of what was left
+    committed a robot 6.9 m off at 0.18 m sigma)."""
+    from shoal.sim import preset_scenario, simulate
+    hbs = list(simulate(preset_scenario("radio").with_updates(duration_s=60.0), rng=2).heartbeats)
+    res = screen_heartbeats(hbs)
+    assert "clock_jump" not in res.counts and len(res.heartbeats) == len(hbs)

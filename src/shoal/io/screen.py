@@ -29,9 +29,10 @@ kind                              excluded    what
 ``bad_move``                      move        ``move`` overlaps the previous heartbeat or is too fast
 ================================  ==========  =================================================
 
-(*) Only in a log that keeps a TDMA schedule: when more than a fifth of the
+(*) Only in a log that keeps a TDMA schedule: when more than 5 % of the
 heartbeats are off their robot's slot, the robots send when they like (as in
-many real experiments) and no heartbeat is judged by a slot.
+many real experiments, or a radio's jittered 1 Hz) and no heartbeat is judged
+by a slot.
 
 Several ranges to the same neighbour in one heartbeat, each at its own time,
 are separate measurements and all kept; so are the two ends' ranges of a pair
@@ -144,7 +145,7 @@ def move_problems(hb: Heartbeat, prev_t: float | None, *, prev: str = "previous 
 
 
 #: above this fraction of heartbeats off their robot's slot, the log keeps no TDMA schedule: no clock jumps judged
-NO_SCHEDULE_FRACTION = 0.2
+NO_SCHEDULE_FRACTION = 0.05   # a jittered 1 Hz radio log has about 19 % off: not clock jumps
 
 
 @dataclass(frozen=True, slots=True)
