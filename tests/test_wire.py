@@ -642,7 +642,7 @@ def test_decode_error_messages():
     b = bytes([b[0] | 0x40]) + b[1:]
     with pytest.raises(DecodeError):
         decode(b + crc16(b).to_bytes(2, "big"), LAY4, now=18.0)
-    from shoal.io.wire import _pack, _plan
+    from shoal.io.wire.encode import _pack, _plan
 
     for change, words in (({"has_speed": 1, "speed": 10}, "a speed and a movement vector"),
                           ({"version": 3, "move_x": 1, "move_form": 0, "move_cycles": 0}, "which is version 2")):

@@ -68,7 +68,8 @@ def _field_error(exc: Exception, log: Path, line: int) -> Exception:
 
 def encode_log(log: Path, heartbeats: Any, lines: list[int], layout: Any, key: bytes | None) -> list:
     """``(t, frame)`` of every heartbeat of ``log``; the first the wire cannot carry is a LogFormatError (its line)."""
-    from shoal.io.wire import _FieldValueError, encode
+    from shoal.io.wire import encode
+    from shoal.io.wire.frame import _FieldValueError
 
     frames = []
     for hb, line in zip(heartbeats, lines):
@@ -198,7 +199,8 @@ def link_cmd(
 
     from shoal.cli._input import check_outputs
     from shoal.errors import ConfigError
-    from shoal.io.wire import _FieldValueError, cycle_length_s, frame_size_bytes, link_budget
+    from shoal.io.wire import cycle_length_s, frame_size_bytes, link_budget
+    from shoal.io.wire.frame import _FieldValueError
 
     check_outputs(("--rejects", rejects), inputs=(log,))
     for b in bitrate:
