@@ -40,9 +40,16 @@ simulates them.  Per seed:
 (its finished-log estimate is the window one: the ``smoothed`` rows are
 those); ``--scenario FILE.toml`` another scenario (e.g. ``examples/sparse60.toml``:
 a swarm wider than the acoustic range, solved by merged constellations as
-``shoal.solve`` chooses), ``--cycles`` of it.
+``shoal.solve`` chooses), ``--cycles`` of it; ``--preset NAME`` an embedded
+preset instead (``docs/scenario.md``, "Presets"; e.g. ``radio``: pairs ranged
+two-way at 10 Hz apart from the 1 Hz heartbeats, the bounds taking every
+range at its own time; ``intermittent``).  ``--cycles`` counts output periods
+(``--period``: the solver's ``period_s``, which the bounds' cycles follow;
+default the log's cycle, or 4 s for a log without one -- ``schedule.mode =
+"rates"`` -- as ``benchmarks/accept_irregular.py``); the solver's range
+sigma is the scenario's range noise.
 
-Run:  python benchmarks/bound_live.py --seeds 5 [--jobs 2] [--method heading] [--scenario FILE.toml]
+Run:  python benchmarks/bound_live.py --seeds 5 [--jobs 2] [--method heading] [--scenario FILE.toml | --preset NAME]
       [--json OUT] [--results FILE.json]
 """
 
@@ -82,12 +89,35 @@ def _rows(sol, res, bound):
     return out
 
 
-def scenario_for(n: int | None, cycles: int, method: str = "speed", scenario: str | None = None):
-    """The benchmark's scenario: the default (or ``scenario``, a TOML file), ``n`` robots, ``cycles`` cycles."""
-    from shoal.sim import cycle_period, default_scenario, load_scenario
+#: Output period (s) for a log without a common cycle (``schedule.mode = "rates"``: 1 Hz heartbeats of a
+#: slow swarm; ``docs/concepts.md``, "Logs without a cycle").
+NO_CYCLE_PERIOD_S = 4.0
 
-    sc = load_scenario(scenario) if scenario else default_scenario()
-    upd = {"duration_s": cycle_period(sc) * cycles}
+
+def base_scenario(scenario: str | None = None, preset: str | None = None):
+    """The default scenario, ``scenario`` (a TOML file) or the embedded ``preset``."""
+    from shoal.sim import default_scenario, load_scenario, preset_scenario
+
+    if scenario and preset:
+        raise SystemExit("give --scenario or --preset, not both")
+    return load_scenario(scenario) if scenario else preset_scenario(preset) if preset else default_scenario()
+
+
+def output_period(sc, period: float | None = None) -> float | None:
+    """The solver's output period (s): ``period``; else None (the log's cycle, inferred) or, without one, 4 s."""
+    if period is not None:
+        return float(period)
+    return NO_CYCLE_PERIOD_S if sc.schedule.mode == "rates" else None
+
+
+def scenario_for(n: int | None, cycles: int, method: str = "speed", scenario: str | None = None,
+                 preset: str | None = None, period: float | None = None):
+    """The benchmark's scenario (:func:`base_scenario`), ``n`` robots, ``cycles`` output periods long."""
+    from shoal.sim import cycle_period
+
+    sc = base_scenario(scenario, preset)
+    p = output_period(sc, period)
+    upd = {"duration_s": (cycle_period(sc) if p is None else p) * cycles}
     if n is not None:
         upd["swarm"] = {"n_robots": n}
     if method == "heading":
@@ -95,21 +125,24 @@ def scenario_for(n: int | None, cycles: int, method: str = "speed", scenario: st
     return sc.with_updates(**upd)
 
 
-def run_seed(seed: int, n: int | None, cycles: int, method: str = "speed", scenario: str | None = None) -> dict:
+def run_seed(seed: int, n: int | None, cycles: int, method: str = "speed", scenario: str | None = None,
+             preset: str | None = None, period: float | None = None) -> dict:
     from shoal.eval.crlb import calibrate_extrapolation, crlb_for_sim, extrapolation_errors_m
     from shoal.sim import simulate
-    from shoal.solve import solve
+    from shoal.solve import SensorNoise, solve
 
-    res = simulate(scenario_for(n, cycles, method, scenario), rng=seed)
+    res = simulate(scenario_for(n, cycles, method, scenario, preset, period), rng=seed)
     n = res.scenario.swarm.n_robots
+    per = output_period(res.scenario, period)
+    kw = {"period_s": per, "noise": SensorNoise(sigma_range_m=max(res.scenario.acoustics.range_noise_m, 0.01))}
     t0 = time.perf_counter()
-    live = solve(res.heartbeats, method=method, estimate="live")
+    live = solve(res.heartbeats, method=method, estimate="live", **kw)
     t_live = time.perf_counter() - t0
     t0 = time.perf_counter()
-    window = solve(res.heartbeats, method=method, estimate="window", live=False)
+    window = solve(res.heartbeats, method=method, estimate="window", live=False, **kw)
     t_window = time.perf_counter() - t0
     t0 = time.perf_counter()
-    smoothed = solve(res.heartbeats, method=method, estimate="smoothed", live=False)
+    smoothed = solve(res.heartbeats, method=method, estimate="smoothed", live=False, **kw)
     t_smoothed = time.perf_counter() - t0
     expect = ("live", "window", "smoothed" if method == "speed" else "window")
     if (live.estimate, window.estimate, smoothed.estimate) != expect:
@@ -121,14 +154,15 @@ def run_seed(seed: int, n: int | None, cycles: int, method: str = "speed", scena
     t_cal = time.perf_counter() - t0
     t0 = time.perf_counter()
     filt = crlb_for_sim(res, mode="filtering", noise=noise, cycles=[c.cycle for c in live.cycles],
-                        query_t_s=[c.t for c in live.cycles])
+                        query_t_s=[c.t for c in live.cycles], period_s=per)
     t_filt = time.perf_counter() - t0
     t0 = time.perf_counter()
-    smooth = crlb_for_sim(res, cycles=[c.cycle for c in window.cycles], query_t_s=[c.t for c in window.cycles])
+    smooth = crlb_for_sim(res, cycles=[c.cycle for c in window.cycles], query_t_s=[c.t for c in window.cycles],
+                          period_s=per)
     t_smooth = time.perf_counter() - t0
     t0 = time.perf_counter()
     whole = crlb_for_sim(res, cycles=[c.cycle for c in smoothed.cycles], query_t_s=[c.t for c in smoothed.cycles],
-                         lookahead_cycles=len(smoothed.cycles) + 1)
+                         lookahead_cycles=len(smoothed.cycles) + 1, period_s=per)
     t_whole = time.perf_counter() - t0
     # the filtering bound's parts: strict (no unpredicted motion) and without the origin's
     o = int(np.searchsorted(res.ids, filt.origin))
@@ -231,24 +265,31 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--first-seed", type=int, default=1)
-    ap.add_argument("--robots", type=int, default=None, help="default: 20, or the scenario's with --scenario")
+    ap.add_argument("--robots", type=int, default=None,
+                    help="default: 20, or the scenario's with --scenario or --preset")
     ap.add_argument("--cycles", type=int, default=30, help="cycles per run (30: the default 120 s mission)")
     ap.add_argument("--method", choices=("speed", "heading"), default="speed")
     ap.add_argument("--scenario", default=None, metavar="FILE.toml", help="default: the default scenario")
+    ap.add_argument("--preset", default=None, metavar="NAME", help="an embedded scenario preset (e.g. radio)")
+    ap.add_argument("--period", type=float, default=None,
+                    help="output period (s; default: the log's cycle, or 4 s for a log without one)")
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--json", default=None)
     ap.add_argument("--results", default=None, help="write a results file (benchmarks/_results.py) here")
     a = ap.parse_args(argv)
-    if a.robots is None and a.scenario is None:
+    if a.scenario and a.preset:
+        ap.error("give --scenario or --preset, not both")
+    if a.robots is None and a.scenario is None and a.preset is None:
         a.robots = 20
     seeds = list(range(a.first_seed, a.first_seed + a.seeds))
     t0 = time.perf_counter()
     if a.jobs > 1:
         with ProcessPoolExecutor(a.jobs) as ex:
             out = list(ex.map(run_seed, seeds, [a.robots] * len(seeds), [a.cycles] * len(seeds),
-                              [a.method] * len(seeds), [a.scenario] * len(seeds)))
+                              [a.method] * len(seeds), [a.scenario] * len(seeds), [a.preset] * len(seeds),
+                              [a.period] * len(seeds)))
     else:
-        out = [run_seed(s, a.robots, a.cycles, a.method, a.scenario) for s in seeds]
+        out = [run_seed(s, a.robots, a.cycles, a.method, a.scenario, a.preset, a.period) for s in seeds]
     wall = time.perf_counter() - t0
 
     def cyc_parts(est, k):
@@ -287,7 +328,8 @@ def main(argv=None):
     wb, _ = _pool(W, "bvar_sum")
     summary = {
         "seeds": len(out), "robots": out[0]["robots"], "cycles": a.cycles, "method": a.method,
-        "scenario": a.scenario or "default",
+        "scenario": a.scenario or (f"preset {a.preset}" if a.preset else "default"),
+        "period_s": output_period(base_scenario(a.scenario, a.preset), a.period),
         "live": {"rows": ln, "rmse_m": lr, "filtering_bound_m": lb, "ratio": lr / lb,
                  "strict_bound_m": ls, "bound_without_origin_motion_m": lo, "strict_plus_realised_m": lx,
                  "nees_per_axis": sum(p.get("nees_sum", 0.0) for p in L) / (2 * ln) if ln else float("nan"),

@@ -106,7 +106,7 @@ def _beyond_dead_reckoning(traj, s_rob, s_t, s_h, s_v, rob, t):
 def crlb_for_sim(result, *, noise: SensorNoise | None = None, origin: int | None = None,
                  mode: Literal["smoothing", "filtering"] = "smoothing", lookahead_cycles: int | None = None,
                  cycles=None, query_t_s=None, model_error: bool = False, window: int = 0,
-                 sound_speed_error: bool = False) -> SimBound:
+                 sound_speed_error: bool = False, period_s: float | None = None) -> SimBound:
     """:func:`crlb_sensors` at every cycle of a simulation, with all the data so far.
 
     ``mode="smoothing"`` (default): the bound at cycle ``k`` uses every
@@ -115,7 +115,12 @@ def crlb_for_sim(result, *, noise: SensorNoise | None = None, origin: int | None
     the next heartbeat, so one cycle of look-ahead gives the bound at least the
     solver's data), at the true times, headings, speeds and positions of
     ``result`` (a :class:`shoal.sim.SimResult`).  Cycles as
-    :func:`shoal.solve.epochs.build_epochs` cuts the log.
+    :func:`shoal.solve.epochs.build_epochs` cuts the log.  Each range enters
+    at its own times, as many to a pair and a cycle as the log carries: a
+    heartbeat ping between the transmitter at its emission and the receiver
+    at the arrival, a two-way ranging (``ranging.mode = "pairs"``) between
+    both ends at its ranging time; it counts from the cycle of the heartbeat
+    that carries it.
 
     ``mode="filtering"``: the bound on what the live estimate reports
     (``shoal.solve(..., causal=True)``): at the end of cycle ``k`` from the
@@ -166,6 +171,10 @@ def crlb_for_sim(result, *, noise: SensorNoise | None = None, origin: int | None
         takes the range scale as exact.  With ``model_error=False`` it is
         that error alone.  With ``noise.range_scale_sigma`` set, the bound's
         estimator has the scale as an unknown and absorbs most of it.
+    period_s : float, optional
+        Cycle period (s) the log is cut with, as ``shoal.solve(...,
+        period_s=)`` cuts it (so that ``cycles`` are the solver's); None:
+        inferred as :func:`shoal.solve.epochs.build_epochs` does.
 
     Returns
     -------
@@ -187,7 +196,7 @@ def crlb_for_sim(result, *, noise: SensorNoise | None = None, origin: int | None
     if noise is None:
         noise = calibrate_extrapolation(result) if mode == "filtering" else _scenario_noise(sc)
     ids = np.asarray(result.ids)
-    ep = build_epochs(result.heartbeats)
+    ep = build_epochs(result.heartbeats, period_s=period_s)
     if not np.array_equal(np.asarray(ep.ids), ids):
         raise ValueError("the log's robots differ from the simulation's")
     o = 0 if origin is None else int(np.searchsorted(ids, origin))
@@ -205,7 +214,10 @@ def crlb_for_sim(result, *, noise: SensorNoise | None = None, origin: int | None
     r_cyc = s_cyc[hb_of_em[rc["carried_by"][rep]]]
     r_rx, r_tx = rc["rx"][rep], rc["tx"][rep]
     r_trx = rc["t_arrival"][rep]
-    r_ttx = em["t_true"][rc["emission"][rep]]
+    # a ping's transmitter at its emission; a two-way ranging (ranging.mode = "pairs", no emission)
+    # measures the distance at its own time at both ends
+    r_em = rc["emission"][rep]
+    r_ttx = np.where(r_em >= 0, em["t_true"][np.maximum(r_em, 0)], r_trx)
     r_sep = tr.positions_at(r_trx, r_rx) - tr.positions_at(r_ttx, r_tx)
     # what the sound speed does to each range (without noise or outliers): r_meas - path
     r_c = (np.sqrt((r_sep ** 2).sum(axis=1)) * (sc.acoustics.assumed_sound_speed_mps / rc["c_true"][rep] - 1.0)
