@@ -40,7 +40,11 @@ Mackenzie water heard at 1500 m/s) -- printed as ``c_mod`` / ``c_mrot``;
 
 Cases: ``sparse60`` and ``sparse200`` (``examples/sparse*.toml``, Method 1,
 default 15 and 10 cycles as ``accept_swarm.py`` runs them), ``--scenario FILE``
-(any Method 1 scenario), ``heading`` (Method 2 on the default scenario).
+(any Method 1 scenario), ``--preset NAME`` (an embedded preset, Method 1, e.g.
+``radio``: pairs ranged two-way at 10 Hz, every range at its own time),
+``heading`` (Method 2 on the default scenario).  Cycles are 4 s: a log without
+a common cycle (``schedule.mode = "rates"``) is solved and bounded at
+``period_s=4.0``; the solver's range sigma is the scenario's range noise.
 
 Run (the tables of docs/benchmarks/bounds.md):
   python benchmarks/bound_rmse.py --case sparse60 --cycles 15 --seeds 20 --solve
@@ -67,32 +71,46 @@ import time
 
 import numpy as np
 
-TARGET_M = {"sparse60": 0.3, "sparse200": 0.3, "scenario": 0.3, "heading": 0.25}
+TARGET_M = {"sparse60": 0.3, "sparse200": 0.3, "scenario": 0.3, "preset": 0.3, "heading": 0.25}
 #: The sparse-swarm cases (Method 1, merged constellations), as accept_swarm.py runs them.
 SCENARIOS = {"sparse60": "examples/sparse60.toml", "sparse200": "examples/sparse200.toml"}
 #: Default cycles per case (accept_swarm.py: 15 for sparse60, 10 for sparse200).
-DEFAULT_CYCLES = {"sparse60": 15, "sparse200": 10, "scenario": 15, "heading": 6}
+DEFAULT_CYCLES = {"sparse60": 15, "sparse200": 10, "scenario": 15, "preset": 15, "heading": 6}
+#: Cycle (and output) period of every case, s.
+PERIOD_S = 4.0
 #: The range-scale prior of the ``scale`` variants: 5 %, i.e. effectively unknown (the data fix it to ~0.01 %).
 SCALE_SIGMA = 0.05
 
 
-def simulate_case(case: str, seed: int, cycles: int, robots: int, scenario: str | None = None):
+def simulate_case(case: str, seed: int, cycles: int, robots: int, scenario: str | None = None,
+                  preset: str | None = None):
     """The acceptance scripts' simulation for this case and seed."""
-    from shoal.sim import default_scenario, load_scenario, simulate
+    from shoal.sim import default_scenario, load_scenario, preset_scenario, simulate
 
-    if case != "heading":
-        sc = load_scenario(scenario or SCENARIOS[case]).with_updates(duration_s=4.0 * cycles)
+    if case == "preset":
+        sc = preset_scenario(preset).with_updates(duration_s=PERIOD_S * cycles)
+    elif case != "heading":
+        sc = load_scenario(scenario or SCENARIOS[case]).with_updates(duration_s=PERIOD_S * cycles)
     else:
-        sc = default_scenario().with_updates(swarm={"n_robots": robots}, duration_s=4.0 * cycles,
+        sc = default_scenario().with_updates(swarm={"n_robots": robots}, duration_s=PERIOD_S * cycles,
                                              sensors={"speed_log": False})
     return simulate(sc, rng=seed)
 
 
+def period_of(res) -> float | None:
+    """The period the log is cut with: None (its own cycle, inferred) or, without one, ``PERIOD_S``."""
+    return PERIOD_S if res.scenario.schedule.mode == "rates" else None
+
+
 def solve_case(case: str, res):
     """Per cycle: query time, committed-row mask (robots), positions, rotation std, as the accept scripts count."""
-    from shoal.solve import solve
+    from shoal.solve import SensorNoise, solve
 
-    sol = solve(res.heartbeats, method="heading" if case == "heading" else "speed")
+    sigma_r = max(res.scenario.acoustics.range_noise_m, 0.01)
+    if case == "heading":
+        sol = solve(res.heartbeats, method="heading", period_s=period_of(res), sigma_range_m=sigma_r)
+    else:
+        sol = solve(res.heartbeats, method="speed", period_s=period_of(res), noise=SensorNoise(sigma_range_m=sigma_r))
     if int(sol.origin) != int(res.ids[0]) or not np.array_equal(sol.ids, res.ids):
         raise SystemExit(f"solver origin {sol.origin} is not the smallest id, as the bound assumes")
     oi = int(np.searchsorted(sol.ids, sol.origin))
@@ -128,10 +146,13 @@ def _finite_mean(x) -> float:
 
 
 def run_seed(seed: int, a) -> dict:
+    import functools
+
     from shoal.eval.crlb import crlb_for_sim, motion_residual_sigma_m
     from shoal.geometry import rigid_align
 
-    res = simulate_case(a.case, seed, a.cycles, a.robots, a.scenario)
+    res = simulate_case(a.case, seed, a.cycles, a.robots, a.scenario, a.preset)
+    bound = functools.partial(crlb_for_sim, res, period_s=period_of(res))  # cycles cut as the solver cuts them
     n = len(res.ids)
     cycles = list(range(a.from_cycle, a.cycles))
     row = {"seed": seed, "robots": n, "cycles": {}}
@@ -144,7 +165,7 @@ def run_seed(seed: int, a) -> dict:
         q_t = [solved[k][0] for k in cycles]
     row["solve_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    main = crlb_for_sim(res, cycles=cycles, query_t_s=q_t, model_error=True)
+    main = bound(cycles=cycles, query_t_s=q_t, model_error=True)
     row["bound_s"] = time.perf_counter() - t0
     base = main.noise
     variants = {}
@@ -154,8 +175,8 @@ def run_seed(seed: int, a) -> dict:
             # the simulated sound-speed error added (scale taken as exact, as the solver does);
             # ``scalec`` both (the estimator with the scale unknown facing the real ranges)
             nz = dataclasses.replace(base, range_scale_sigma=SCALE_SIGMA) if v != "c" else base
-            variants[v] = crlb_for_sim(res, cycles=cycles, query_t_s=q_t, noise=nz, model_error=v != "scale",
-                                       sound_speed_error=v != "scale")
+            variants[v] = bound(cycles=cycles, query_t_s=q_t, noise=nz, model_error=v != "scale",
+                                sound_speed_error=v != "scale")
             continue
         if v == "bias":
             nz, la = dataclasses.replace(base, bias_sigma_deg=0.5), 1
@@ -168,11 +189,11 @@ def run_seed(seed: int, a) -> dict:
         elif v == "proc":
             nz, la = dataclasses.replace(base, process_sigma_m=motion_residual_sigma_m(res)), 1
         elif v == "w4":
-            variants[v] = crlb_for_sim(res, cycles=cycles, query_t_s=q_t, window=4)
+            variants[v] = bound(cycles=cycles, query_t_s=q_t, window=4)
             continue
         else:
             raise SystemExit(f"unknown variant {v!r}")
-        variants[v] = crlb_for_sim(res, cycles=cycles, query_t_s=q_t, noise=nz, lookahead_cycles=la)
+        variants[v] = bound(cycles=cycles, query_t_s=q_t, noise=nz, lookahead_cycles=la)
     oi = int(np.searchsorted(res.ids, main.origin))
     others = np.arange(n) != oi
     for j, k in enumerate(cycles):
@@ -268,10 +289,11 @@ def summarise(rows, a) -> dict:
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--case", choices=["sparse60", "sparse200", "scenario", "heading"], default="sparse60",
+    ap.add_argument("--case", choices=["sparse60", "sparse200", "scenario", "preset", "heading"], default="sparse60",
                     help="sparse60 / sparse200: examples/sparse*.toml (Method 1); scenario: --scenario FILE; "
-                         "heading: the default scenario without speed logs (Method 2)")
+                         "preset: --preset NAME; heading: the default scenario without speed logs (Method 2)")
     ap.add_argument("--scenario", default=None, help="a scenario TOML (Method 1) instead of the case's file")
+    ap.add_argument("--preset", default=None, metavar="NAME", help="an embedded scenario preset (Method 1, e.g. radio)")
     ap.add_argument("--robots", type=int, default=20, help="heading case: swarm size")
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--first-seed", type=int, default=1)
@@ -281,10 +303,16 @@ def main(argv=None):
     ap.add_argument("--variants", default="", help="comma list of bias, prior, known, now, w4, proc, scale, c, scalec")
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
+    if a.scenario and a.preset:
+        ap.error("give --scenario or --preset, not both")
+    if a.preset:
+        a.case = "preset"
     if a.scenario and a.case == "sparse60":
         a.case = "scenario"
     if a.case == "scenario" and not a.scenario:
         raise SystemExit("--case scenario needs --scenario FILE")
+    if a.case == "preset" and not a.preset:
+        raise SystemExit("--case preset needs --preset NAME")
     if a.cycles is None:
         a.cycles = DEFAULT_CYCLES[a.case]
     if a.from_cycle is None:
