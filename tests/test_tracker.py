@@ -290,7 +290,8 @@ def test_the_merged_swarms_live_covariance_carries_the_motion_since_each_last_he
             continue
         oi = int(np.searchsorted(ep.ids, sol.origin))
         robots = np.union1d(placed, [oi])
-        want = extrapolation_inflation(ep.until(a.t), robots, int(np.searchsorted(robots, oi)), a.t, noise)
+        want = extrapolation_inflation(ep.until(a.t), robots, int(np.searchsorted(robots, oi)), a.t, noise,
+                                      since_s=a.t - shoal.SpeedOptions().window * ep.period_s)
         add = a.covariance[placed] - b.covariance[placed]
         np.testing.assert_allclose(add, want[np.searchsorted(robots, placed)], atol=1e-12)
         grown += int(np.sum(add[:, 0, 0] > 1e-4))

@@ -89,9 +89,23 @@ class SensorNoise:
         simulator's default flock: ``shoal.eval.crlb.calibrate_extrapolation``
         finds 0.22 m at 4 s, exponent 1.8, correlation 0.26 there (medians over
         50 seeds, ``benchmarks/bound_live.py``); the window's odometry sigma of
-        the last interval covers part of it, and 0.14 m gives a mean normalised
-        squared error per axis near 0.8 (calibrated: 1).  Refit them for other
+        the last interval covers part of it, and 0.14 m (with
+        ``extrapolation_gain``) gives a mean normalised squared error per axis
+        of 0.76 there and 1.14 on sparse60 (calibrated: 1;
+        ``benchmarks/bound_live.py``, 4 seeds and 1 seed).  Refit them for other
         vehicles with ``calibrate_extrapolation`` on a log with truth.
+    extrapolation_gain : float
+        A robot's std at the horizon is at least this times how far its own
+        extrapolations have missed lately (each recent heartbeat extrapolated
+        to the next against the dead reckoning through both,
+        :func:`shoal.solve.epochs.extrapolation_misses_m`): the live
+        covariance follows a robot that turns and accelerates more than the
+        flock the fixed model was fitted on, from its navigation alone.  0.65
+        is the fixed model's share of what those misses measure on the default
+        flock (0.14 m of 0.19-0.24 m); it takes sparse60's wandering robots
+        from a normalised squared error of 1.68 to 1.14 per axis, and its rows
+        beyond 3.5 sigma from 6.5 % to 1.2 % (seed 1, 20 cycles).  0 keeps the
+        fixed model alone.
     move_frac, move_floor_m : float
         The movement vector a robot sends (``Heartbeat.move``, its own
         compass and speed log integrated on board): its error as a fraction
@@ -132,6 +146,7 @@ class SensorNoise:
     extrapolation_horizon_s: float = 4.0
     extrapolation_exponent: float = 1.8
     extrapolation_correlation: float = 0.26
+    extrapolation_gain: float = 0.65
     move_frac: float = 0.03
     move_floor_m: float = 0.03
     move_split: float = 0.4

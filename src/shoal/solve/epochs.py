@@ -32,7 +32,7 @@ import numpy as np
 
 from shoal.model import Heartbeat
 
-__all__ = ["Epochs", "RangeArrays", "build_epochs", "extrapolation_covariance_m2", "infer_cycle_period",
+__all__ = ["Epochs", "RangeArrays", "build_epochs", "extrapolation_covariance_m2", "extrapolation_misses_m", "infer_cycle_period",
            "screen_moves"]
 
 
@@ -464,7 +464,85 @@ class Epochs:
         return out
 
 
-def extrapolation_covariance_m2(gap_s, *, sigma_m: float, horizon_s: float, exponent: float,
+def extrapolation_misses_m(ep: Epochs, robots, *, horizon_s: float, exponent: float, since_s: float = -np.inf,
+                           prior_count: float = 4.0) -> np.ndarray:
+    """Per robot, how far its dead reckoning's extrapolations have missed lately: RMS per axis (m) at ``horizon_s``.
+
+    Each of a robot's heartbeats ``k`` whose next one is at ``since_s`` or
+    later is extrapolated to the next one's time as :meth:`Epochs.dead_reckon` does past
+    a robot's last sample (the speed held, the heading turning on at the rate
+    between samples ``k - 1`` and ``k`` for at most a period), and compared
+    with the dead reckoning through both samples (speed and heading
+    interpolated).  The difference is what the later sample showed the
+    extrapolation to have missed: the robot's own turns and accelerations,
+    known from its navigation alone, without ranges or truth.  Each interval's
+    miss is scaled to ``horizon_s`` by ``(horizon_s / dt) ** exponent`` (the
+    growth of :func:`extrapolation_covariance_m2`); a robot's mean square is
+    shrunk towards the swarm's (``prior_count`` intervals of it), so a robot
+    with few intervals takes the swarm's.
+
+    On the simulator this follows the extrapolation error measured against
+    the truth (``shoal.eval.crlb.calibrate_extrapolation``): 0.19-0.24 m
+    against 0.24-0.27 m on the default flock, 0.36-0.38 m against
+    0.38-0.42 m on sparse60 and sparse200 (seeds 1-2, 20 cycles).
+
+    Parameters
+    ----------
+    ep : Epochs
+        The log as known at the estimate's time (:meth:`Epochs.until`).
+    robots : array of int
+        Robot indices.
+    horizon_s, exponent : float
+        The extrapolation model's horizon (s) and growth exponent.
+    since_s : float
+        The intervals that end at this time (s) or later are judged (a live
+        estimate: its window's start, from which a tracker keeps the log, with
+        each robot's two heartbeats before it).
+    prior_count : float
+        Weight of the swarm's mean square in each robot's, in intervals.
+
+    Returns
+    -------
+    ndarray, shape (len(robots),)
+        Metres per axis; NaN where no robot of ``ep`` has an interval to judge (fewer than three
+        heartbeats with speed and heading).
+    """
+    robots = np.asarray(robots, np.int64)
+    ok = np.isfinite(ep.speed_mps) & np.isfinite(ep.heading_deg)
+    rob, t = ep.hb_robot[ok], ep.hb_t[ok]
+    order = np.lexsort((t, rob))
+    rob, t = rob[order], t[order]
+    spd = ep.speed_mps[ok][order]
+    hdg = np.deg2rad(ep.heading_deg[ok][order])
+    # k - 1, k, k + 1 of one robot; the heading unwrapped along the triple
+    k = np.flatnonzero((rob[1:-1] == rob[:-2]) & (rob[1:-1] == rob[2:])) + 1
+    per = float(ep.period_s)
+    k = k[(t[k + 1] >= since_s) & (t[k + 1] - t[k] >= 0.1 * per)]
+    dtp, dt = t[k] - t[k - 1], t[k + 1] - t[k]
+    out = np.full(len(robots), np.nan)
+    if k.size == 0:
+        return out
+    h0 = hdg[k]
+    dh_prev = np.angle(np.exp(1j * (h0 - hdg[k - 1])))
+    dh = np.angle(np.exp(1j * (hdg[k + 1] - h0)))
+    rate = np.where(dtp >= 0.5 * per, dh_prev / dtp, 0.0)
+    u = np.linspace(0.0, 1.0, 9)
+    tau = dt[:, None] * u[None, :]
+    h_ex = h0[:, None] + rate[:, None] * np.minimum(tau, per)
+    h_in = h0[:, None] + dh[:, None] * u[None, :]
+    s_in = spd[k][:, None] + (spd[k + 1] - spd[k])[:, None] * u[None, :]
+    dv = np.stack([spd[k][:, None] * np.cos(h_ex) - s_in * np.cos(h_in),
+                   spd[k][:, None] * np.sin(h_ex) - s_in * np.sin(h_in)], axis=-1)
+    miss = 0.5 * (dv[:, 1:] + dv[:, :-1]).sum(axis=1) * (dt / (len(u) - 1))[:, None]
+    sq = 0.5 * np.sum(miss ** 2, axis=1) * (horizon_s / dt) ** (2.0 * exponent)
+    n_rob = max(int(ep.n_robots), int(robots.max(initial=-1)) + 1)
+    total = np.bincount(rob[k], weights=sq, minlength=n_rob)
+    count = np.bincount(rob[k], minlength=n_rob).astype(float)
+    pool = float(sq.mean())
+    return np.sqrt((total[robots] + prior_count * pool) / (count[robots] + prior_count))
+
+
+def extrapolation_covariance_m2(gap_s, *, sigma_m, horizon_s: float, exponent: float,
                                 correlation: float = 0.0, origin: int | None = None) -> np.ndarray:
     """Covariance (m^2, per axis) of the motion a dead reckoning misses ``gap_s`` past each robot's last sample.
 
@@ -481,8 +559,10 @@ def extrapolation_covariance_m2(gap_s, *, sigma_m: float, horizon_s: float, expo
     ----------
     gap_s : ndarray, shape (..., n_robots)
         Each robot's time since its last sample, s.
-    sigma_m, horizon_s, exponent, correlation : float
-        The model: std (m) at a gap of ``horizon_s`` (s), its growth exponent, the correlation.
+    sigma_m : float or ndarray, shape (..., n_robots)
+        The model's std (m) at a gap of ``horizon_s``: one for every robot, or each robot's.
+    horizon_s, exponent, correlation : float
+        The model: the horizon (s), its growth exponent, the correlation.
     origin : int, optional
 
     Returns
@@ -496,7 +576,7 @@ def extrapolation_covariance_m2(gap_s, *, sigma_m: float, horizon_s: float, expo
     [0.0, 0.04, 0.01]
     """
     g = np.clip(np.asarray(gap_s, float), 0.0, None)
-    sd = float(sigma_m) * (g / float(horizon_s)) ** float(exponent)
+    sd = np.asarray(sigma_m, float) * (g / float(horizon_s)) ** float(exponent)
     E = float(correlation) * sd[..., :, None] * sd[..., None, :]
     idx = np.arange(sd.shape[-1])
     E[..., idx, idx] = sd ** 2

@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from shoal.solve._result import CycleEstimate, Solution
-from shoal.solve.epochs import Epochs, extrapolation_covariance_m2
+from shoal.solve.epochs import Epochs, extrapolation_covariance_m2, extrapolation_misses_m
 
 if TYPE_CHECKING:
     from shoal.solve._window import SensorNoise
@@ -121,7 +121,7 @@ class Stepper:
         robots = np.union1d(placed, [self.origin])
         add = np.zeros_like(cov)
         add[robots] = extrapolation_inflation(self.ep.until(est.t), robots, int(np.searchsorted(robots, self.origin)),
-                                              est.t, noise)
+                                              est.t, noise, since_s=est.t - self.opts.window * self.ep.period_s)
         cov = cov.copy()
         cov[placed] += add[placed]
         sigma = np.array(est.sigma, float)
@@ -138,13 +138,19 @@ class Stepper:
 
 
 def extrapolation_inflation(ep: Epochs, robots: np.ndarray, origin: int, t_s: float,
-                            noise: "SensorNoise") -> np.ndarray:
+                            noise: "SensorNoise", *, since_s: float = -np.inf) -> np.ndarray:
     """(n, 2, 2) covariance (m^2) to add to a live estimate of ``robots`` at ``t_s`` for their extrapolation.
 
     Each robot's dead reckoning runs from its last heartbeat in ``ep`` to
     ``t_s``; what it misses (:func:`shoal.solve.epochs.extrapolation_covariance_m2`,
     the ``noise.extrapolation_*`` model) enters its position relative to the
-    origin (``origin``: the local index in ``robots``), the origin's own gap included.
+    origin (``origin``: the local index in ``robots``), the origin's own gap
+    included.  Each robot's std at the horizon is ``extrapolation_sigma_m``,
+    or ``extrapolation_gain`` times how far its own extrapolations have missed
+    lately (:func:`shoal.solve.epochs.extrapolation_misses_m`, over the
+    intervals that end at ``since_s`` or later) where that is larger: a robot
+    that turns and accelerates more than the model's flock is less predictable
+    past its last heartbeat.
     """
     robots = np.asarray(robots, np.int64)
     last = np.full(ep.n_robots, -np.inf)
@@ -152,7 +158,12 @@ def extrapolation_inflation(ep: Epochs, robots: np.ndarray, origin: int, t_s: fl
     gap = np.where(np.isfinite(last[robots]), t_s - last[robots], 0.0)
     if noise.extrapolation_sigma_m <= 0:
         return np.zeros((len(robots), 2, 2))
-    E = extrapolation_covariance_m2(gap, sigma_m=noise.extrapolation_sigma_m,
+    sigma = np.full(len(robots), float(noise.extrapolation_sigma_m))
+    if noise.extrapolation_gain > 0:
+        miss = extrapolation_misses_m(ep, robots, horizon_s=noise.extrapolation_horizon_s,
+                                      exponent=noise.extrapolation_exponent, since_s=since_s)
+        sigma = np.fmax(sigma, noise.extrapolation_gain * miss)
+    E = extrapolation_covariance_m2(gap, sigma_m=sigma,
                                     horizon_s=noise.extrapolation_horizon_s,
                                     exponent=noise.extrapolation_exponent,
                                     correlation=noise.extrapolation_correlation, origin=int(origin))
