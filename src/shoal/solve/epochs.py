@@ -340,6 +340,32 @@ class Epochs:
         c = d - (at(b) - at(a))
         return a, b, c, np.vstack([np.zeros((1, 2)), np.cumsum(c, axis=0)])
 
+    def motion_samples(self, robots: np.ndarray, nodes: np.ndarray) -> np.ndarray:
+        """Per robot and interval ``[nodes[j], nodes[j + 1])``: how many of its heartbeats carry both speed and heading.
+
+        Parameters
+        ----------
+        robots : ndarray of int, shape (n,)
+            Robot indices.
+        nodes : ndarray, shape (M + 1,)
+            Increasing times (s).
+
+        Returns
+        -------
+        ndarray of int, shape (n, M)
+        """
+        key = ("motion_keys",)
+        if key not in self._cache:   # (robot, time) of every motion sample as one sorted key
+            ok = np.isfinite(self.speed_mps) & np.isfinite(self.heading_deg)
+            t = self.hb_t[ok]
+            lo, span = (float(t.min()) - 1.0, float(t.max() - t.min()) + 3.0) if t.size else (0.0, 3.0)
+            self._cache[key] = (np.sort(self.hb_robot[ok] * span + (t - lo)), lo, span)
+        keys, lo, span = self._cache[key]
+        robots = np.asarray(robots, np.int64)
+        q = np.clip(np.asarray(nodes, float) - lo, 0.5, span - 0.5)   # beyond the samples: no sample between
+        pos = np.searchsorted(keys, robots[:, None] * span + q[None, :], side="left")
+        return np.diff(pos, axis=1)
+
     def dead_reckon(self, robot: np.ndarray, t: np.ndarray, *, step_s: float = 0.1) -> np.ndarray:
         """Dead-reckoned position of robots at times, from speed along heading.
 
