@@ -78,7 +78,13 @@ class SensorNoise:
         their spacing.  On the radio preset (1 Hz heartbeats, 4 s nodes:
         ``n = 4``) this takes the rotation std at 20 s from 2.2-3.3 deg to
         1.5-1.9 deg and the first commit from 27-37 s to 11-17 s on its late
-        seeds (3, 9, 11, 17), with a lower RMSE.
+        seeds (3, 9, 11, 17), with a lower RMSE.  ``n`` counts at most
+        ``odo_samples_max``.
+    odo_samples_max : int
+        The most samples an interval's odometry variance is divided among (4:
+        what was measured).  A compass's error is correlated over seconds and
+        a speed log's scale error not at all, so ten samples a second of one
+        vehicle's navigation are not ten independent measurements.
     sigma_common_heading_deg : float
         Prior std (deg) of a heading error common to every robot in one
         interval (the flock turns together between the once-per-cycle compass
@@ -150,6 +156,7 @@ class SensorNoise:
     sigma_heading_deg: float = 2.0
     odo_frac: float = 0.05
     odo_floor_m: float = 0.15
+    odo_samples_max: int = 4
     range_scale_frac: float = 0.003
     sigma_common_heading_deg: float = 2.0
     extrapolation_sigma_m: float = 0.14
@@ -614,7 +621,7 @@ def make_window(ep: Epochs, robots: np.ndarray, origin: int, k0: int, k1: int, *
     k2 = noise.speed_frac ** 2 + np.deg2rad(noise.sigma_heading_deg) ** 2 + noise.odo_frac ** 2
     # the model error (odo_frac, odo_floor_m) is that of one heading and speed sample per interval; an
     # interval its robot sampled n times is n dead reckonings of a fraction of it, each closer to the motion
-    var = (k2 * D * D + noise.odo_floor_m ** 2) / np.maximum(ep.motion_samples(robots, nodes), 1)
+    var = (k2 * D * D + noise.odo_floor_m ** 2) / np.clip(ep.motion_samples(robots, nodes), 1, max(1, noise.odo_samples_max))
     if ep.move_check is not None and ep.has_moves():   # the movement vectors' share of each interval
         cov = ep.move_coverage(robots[:, None], nodes[None, :-1], nodes[None, 1:])
         cut = ep.move_split(robots[:, None], nodes[None, :])
