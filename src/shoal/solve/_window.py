@@ -621,7 +621,8 @@ def make_window(ep: Epochs, robots: np.ndarray, origin: int, k0: int, k1: int, *
     k2 = noise.speed_frac ** 2 + np.deg2rad(noise.sigma_heading_deg) ** 2 + noise.odo_frac ** 2
     # the model error (odo_frac, odo_floor_m) is that of one heading and speed sample per interval; an
     # interval its robot sampled n times is n dead reckonings of a fraction of it, each closer to the motion
-    var = (k2 * D * D + noise.odo_floor_m ** 2) / np.clip(ep.motion_samples(robots, nodes), 1, max(1, noise.odo_samples_max))
+    n_samples = np.clip(ep.motion_samples(robots, nodes), 1, max(1, noise.odo_samples_max))
+    var = (k2 * D * D + noise.odo_floor_m ** 2) / n_samples
     if ep.move_check is not None and ep.has_moves():   # the movement vectors' share of each interval
         cov = ep.move_coverage(robots[:, None], nodes[None, :-1], nodes[None, 1:])
         cut = ep.move_split(robots[:, None], nodes[None, :])
