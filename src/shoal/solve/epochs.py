@@ -32,7 +32,8 @@ import numpy as np
 
 from shoal.model import Heartbeat
 
-__all__ = ["Epochs", "RangeArrays", "build_epochs", "extrapolation_covariance_m2", "extrapolation_misses_m", "infer_cycle_period",
+__all__ = ["Epochs", "RangeArrays", "build_epochs", "extrapolation_covariance_m2", "extrapolation_misses_m",
+           "infer_cycle_period",
            "screen_moves"]
 
 
