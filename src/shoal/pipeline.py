@@ -74,7 +74,7 @@ def run(heartbeats: Sequence[Heartbeat], *, method: str = "auto", origin: int | 
         estimate: str = "smoothed", screen: bool = True, window: int | None = None,
         online_scale: bool | None = None, sound_speed: str = "estimate",
         assumed_sound_speed_mps: float = 1500.0, georef: bool = True, gps_sigma_m: float = 2.0,
-        current_std_mps: float = 0.0, live: bool = False, **options: Any) -> Run:
+        current_std_mps: float = 0.0, live: bool = False, at: Any = "cycles", **options: Any) -> Run:
     """Screen, solve, scale and georeference a heartbeat log; the estimate table.
 
     Parameters
@@ -112,6 +112,10 @@ def run(heartbeats: Sequence[Heartbeat], *, method: str = "auto", origin: int | 
     live : bool
         Also run the live pass beside a smoothed or window estimate
         (``solution.live``; a second solve).
+    at : {"cycles", "heartbeats"} or sequence of float
+        The table's times: the cycle ends (default), every heartbeat's time
+        (every robot at each), or the given times (s); see :func:`shoal.solve`.
+        The lat/lon columns are the cycles' only: not added to other times.
     **options
         Further method options (:class:`shoal.SpeedOptions`, ``HeadingOptions``).
 
@@ -155,6 +159,7 @@ def run(heartbeats: Sequence[Heartbeat], *, method: str = "auto", origin: int | 
         opts["window"] = window
     if method in ("speed", "auto") and online_scale is not None:   # Method 1's, also when auto picks it
         opts["online_scale"] = bool(online_scale)
+    opts["at"] = at
     sol = solve(hbs, method=method, origin=origin, estimate=estimate, live=live,
                 sound_speed_mps=assumed_sound_speed_mps, **opts)
     scale, corrected = None, False
@@ -174,10 +179,10 @@ def run(heartbeats: Sequence[Heartbeat], *, method: str = "auto", origin: int | 
         from shoal.solve.georef import georeference
 
         geo = georeference(sol, hbs, gps_sigma_m=gps_sigma_m, current_std_mps=current_std_mps)
-        if geo.known.any():
+        if geo.known.any() and not sol.resampled:   # per (cycle, robot)
             table.update(geo.to_columns())
     record = {"method": method, "origin": origin, "estimate": estimate, "screen": screen, "window": window,
               "online_scale": online_scale, "sound_speed": sound_speed,
               "assumed_sound_speed_mps": assumed_sound_speed_mps, "georef": georef, "gps_sigma_m": gps_sigma_m,
-              "current_std_mps": current_std_mps, "live": live, **options}
+              "current_std_mps": current_std_mps, "live": live, "at": at, **options}
     return Run(sol, table, tuple(hbs), scr, scale, corrected, geo, record)

@@ -50,6 +50,7 @@ def _summary(ev, est_path, truth_path, bound_note: str | None) -> str:
     c = ev.candidates_per_cycle
     lines = [
         f"{est_path} against {truth_path} (origin robot {ev.origin})",
+        f"  truth              interpolated linearly per robot at the {len(ev.cycle_times_s)} estimate times",
         f"  committed          {ev.n_committed} of {ev.n_rows} robot-cycles ({_fmt_pct(ev.committed_fraction)})",
         f"  RMSE               {_fmt_m(ev.rmse_m)}",
         f"  95th percentile    {_fmt_m(ev.p95_m)}",
@@ -61,7 +62,8 @@ def _summary(ev, est_path, truth_path, bound_note: str | None) -> str:
     if len(c):
         lines.append(f"  candidates/cycle   first {int(c[0])}, max {int(c.max())}, last {int(c[-1])}")
     if ev.n_outside:
-        lines.append(f"  not scored         {ev.n_outside} rows outside the truth's time span")
+        lines.append(f"  not scored         {ev.n_outside} rows (origin's included): their time lies "
+                     "outside the truth's time span (--strict-times: an error)")
     if ev.crlb_m is not None:
         ratio = "-" if ev.rmse_to_crlb is None else f"{ev.rmse_to_crlb:.2f}"
         lines.append(f"  Cramer-Rao bound   {_fmt_m(ev.crlb_m)} ({bound_note}); RMSE/bound {ratio}")

@@ -27,6 +27,12 @@ def solve(
                                         help="Output period (s): an estimate every PERIOD seconds, the window's node "
                                              "spacing (default: the log's TDMA cycle, or its median heartbeat "
                                              "interval). A log at 1 Hz heartbeats of a slow swarm wants --period 4."),
+    at: str = typer.Option("cycles", "--at",
+                           help="Output times: 'cycles' (an estimate every PERIOD) or 'heartbeats' (at every "
+                                "heartbeat's time t, every robot; live: the last cycle dead-reckoned on to t "
+                                "from the data up to t; smoothed/window: the track between the cycle ends). "
+                                "With --period, the window's nodes stay every PERIOD. --candidates stays per "
+                                "cycle."),
     skip_bad: bool = typer.Option(False, "--skip-bad", help="Skip malformed lines / frames instead of stopping."),
     rejects: Path | None = typer.Option(None, "--rejects",
                                         help="Write every rejected line, frame and screened-out range here."),
@@ -90,6 +96,9 @@ def solve(
     from shoal.io.tables import write_estimate
     from shoal.solve import available_methods
 
+    if at not in _AT_CHOICES:
+        from shoal.errors import ShoalError
+        raise ShoalError(f"--at must be {' or '.join(map(repr, _AT_CHOICES))}; got {at!r}")
     if estimate not in _ESTIMATE_WORDS:
         raise typer.BadParameter(f"unknown estimate {estimate!r}; one of {', '.join(_ESTIMATE_WORDS)}",
                                  param_hint="--estimate")
@@ -117,7 +126,7 @@ def solve(
                                  sound_speed="correct" if correct_sound_speed else
                                  ("estimate" if sound_speed else "off"),
                                  assumed_sound_speed_mps=assumed_sound_speed, georef=georef,
-                                 gps_sigma_m=gps_sigma, current_std_mps=current_std,
+                                 gps_sigma_m=gps_sigma, current_std_mps=current_std, at=at,
                                  **({} if period is None else {"period_s": period})))
     sol, scale, geo, table = r.solution, r.range_scale, r.georeference, r.table
     if scale is not None:
@@ -128,7 +137,8 @@ def solve(
     board = online_scale_records(sol)
     typer.echo(online_scale_line(sol, board, flag=online_scale, assumed_mps=assumed_sound_speed))
     if geo is not None:
-        typer.echo(f"georeference: {geo.message}")
+        typer.echo(f"georeference: {geo.message}" + ("" if "lat" in table or not geo.known.any() else
+                                                        "; lat/lon columns only with --at cycles"))
     write_estimate(out, table)
     if candidates is not None:
         with open(candidates, "w", encoding="utf-8") as fh:
@@ -136,12 +146,15 @@ def solve(
                 fh.write(json.dumps(rec, allow_nan=False) + "\n")
     first = sol.first_unique_cycle
     used = sol.method + (f" ({sol.options['picked']})" if "picked" in sol.options else "")
+    rows = (f"{len(sol.cycles)} cycles x {len(sol.ids)} robots" if not sol.resampled else
+            f"{len(sol.resampled)} heartbeat times x {len(sol.ids)} robots (from {len(sol.cycles)} cycles)")
     typer.echo(f"{out}: {sol.estimate} estimate ({_ESTIMATE_WORDS[sol.estimate]}), "
-               f"{len(sol.cycles)} cycles x {len(sol.ids)} robots, origin {sol.origin}, method {used}; "
+               f"{rows}, origin {sol.origin}, method {used}; "
                + "first unique: " + first_unique_text(first, [c.t for c in sol.cycles])
                + ("" if first is not None else f": {sol.message}"))
     if summary is not None:
-        rec = {"estimate": str(out), "estimate_kind": sol.estimate, "cycles": len(sol.cycles),
+        rec = {"estimate": str(out), "estimate_kind": sol.estimate, "at": at, "cycles": len(sol.cycles),
+               "times": len(sol.resampled) if sol.resampled else len(sol.cycles),
                "robots": int(len(sol.ids)),
                "origin": int(sol.origin), "method": used, "first_unique_cycle": first,
                "status": list(sol.status),
@@ -155,6 +168,8 @@ def solve(
                    "fixes_used": geo.n_fixes_used, "robot_cycles_known": int(geo.known.sum())}}
         Path(summary).write_text(json.dumps(rec, indent=2, allow_nan=False) + "\n", encoding="utf-8")
 
+
+_AT_CHOICES = ("cycles", "heartbeats")
 
 _ESTIMATE_WORDS = {
     "smoothed": "the window pass refitted over the whole log",

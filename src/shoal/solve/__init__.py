@@ -31,6 +31,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from shoal.model import Heartbeat
+from shoal.solve._at import estimate_at, output_times
 from shoal.solve._fit import FitOptions
 from shoal.solve._result import CycleEstimate, Solution
 from shoal.solve._speed import SpeedOptions, solve_speed
@@ -150,7 +151,7 @@ _ESTIMATES = ("smoothed", "live", "window")
 
 def solve(heartbeats: Sequence[Heartbeat] | Epochs, *, method: str = "auto", origin: int | None = None,
           estimate: str = "smoothed", live: bool = True, period_s: float | None = None,
-          sound_speed_mps: float = 1500.0,
+          at: str | Sequence[float] = "cycles", sound_speed_mps: float = 1500.0,
           rng: np.random.Generator | int | None = None, blas_threads: int | None = 1,
           clusters: str = "auto", **options: Any) -> Solution:
     """The swarm's configuration at every heartbeat cycle of a log.
@@ -187,6 +188,16 @@ def solve(heartbeats: Sequence[Heartbeat] | Epochs, *, method: str = "auto", ori
         time whatever the period; a log at 1 Hz heartbeats of a slow swarm wants
         ``period_s=4.0`` or so, for windows that hold enough motion
         (``docs/concepts.md``, "Logs without a cycle").
+    at : {"cycles", "heartbeats"} or sequence of float
+        Where the estimate is wanted besides the cycles (:attr:`Solution.resampled`,
+        which :meth:`Solution.to_estimate_table` then writes): ``"cycles"``
+        (default) the cycle ends alone; ``"heartbeats"`` every heartbeat's
+        emission time ``t``, every robot at each; or the given times (s).
+        Live: what the origin knew once the heartbeat at ``t`` was in (the
+        last cycle solved by then, each robot dead-reckoned on to ``t``);
+        smoothed and window: the fitted track between the cycle ends around
+        ``t``.  The window's nodes stay every ``period_s``
+        (:mod:`shoal.solve._at`).
     sound_speed_mps : float
         Sound speed the ranges were converted with (m/s), for ping emission times.
     rng : Generator, int or None
@@ -261,6 +272,7 @@ def solve(heartbeats: Sequence[Heartbeat] | Epochs, *, method: str = "auto", ori
         options["causal"] = True
     opts = _make_options(spec, options)
     ep = screen_moves(ep, getattr(opts, "noise", None) or SensorNoise())   # the movement vectors every method reads
+    times = output_times(at, ep)
     o = int(ep.ids[0]) if origin is None else int(origin)
     oi = ep.index_of(o)
     if spec.needs_speed:
@@ -281,14 +293,22 @@ def solve(heartbeats: Sequence[Heartbeat] | Epochs, *, method: str = "auto", ori
         sol = replace(sol, method=asked, estimate=kind, sound_speed_mps=ep.sound_speed_mps,
                       options={**({"picked": method} if asked == "auto" else {}), **sol.options})
         if estimate == "live":
-            return sol
+            return _resample(sol, ep, times)
         passed = dict(origin=origin, rng=rng, blas_threads=None, clusters=clusters, **options)
         online = solve(ep, method=asked, estimate="live", **passed) if live and has_live else None
         if not smoothed:
-            return replace(sol, live=online)
+            return _resample(replace(sol, live=online), ep, times)
         from shoal.solve.smoother import smooth
         sm = smooth(ep, sol, blas_threads=None)
-        return replace(sm, estimate="smoothed", live=online, sound_speed_mps=ep.sound_speed_mps)
+        return _resample(replace(sm, estimate="smoothed", live=online, sound_speed_mps=ep.sound_speed_mps),
+                         ep, times)
+
+
+def _resample(sol: Solution, ep: Epochs, times) -> Solution:
+    """``sol`` with its estimate at ``times`` (s; None: the cycles alone)."""
+    if times is None:
+        return sol
+    return replace(sol, resampled=estimate_at(sol, ep, times))
 
 
 

@@ -214,6 +214,12 @@ class Solution:
         Sound speed the log's ranges were converted with (m/s), as given to
         :func:`~shoal.solve.solve`: what later steps (georeferencing, the
         sound-speed scale) rebuild the log's ping times with.
+    resampled : tuple of CycleEstimate
+        The estimate at the output times ``solve(..., at=...)`` asked for
+        (``at="heartbeats"``: every heartbeat's emission time), one entry per
+        time, ``t`` that time and ``cycle`` the cycle its status comes from
+        (:mod:`shoal.solve._at`); empty for the cycles alone (the default).
+        :meth:`to_estimate_table` writes these rows when there are any.
     """
 
     method: str
@@ -225,6 +231,7 @@ class Solution:
     estimate: str = "window"
     sound_speed_mps: float = 1500.0
     live: "Solution | None" = None
+    resampled: tuple[CycleEstimate, ...] = ()
 
     # -- the fixed fields the style guide asks for, across cycles -------------------
     @property
@@ -275,33 +282,36 @@ class Solution:
                 return c.cycle
         return None
 
-    def to_estimate_table(self) -> dict[str, np.ndarray]:
+    def to_estimate_table(self, *, cycles: bool = False) -> dict[str, np.ndarray]:
         """Columns of the estimate CSV (:func:`shoal.io.tables.write_estimate`).
 
-        One row per cycle and robot: ``t,id,north,east,down,status,candidates,
-        sigma_north,sigma_east``; ``north, east`` relative to the origin robot
-        at the same ``t`` (NaN where a robot is not placed).  With Method 2
+        One row per output time and robot: ``t,id,north,east,down,status,
+        candidates,sigma_north,sigma_east``; ``north, east`` relative to the
+        origin robot at the same ``t`` (NaN where a robot is not placed).  The
+        output times are the cycles', or those of :attr:`resampled` when
+        there are any (``cycles=True``: the cycles' whatever).  With Method 2
         (cycles carrying a recovered ``speed_mps``) also ``speed_mps``: each
         robot's speed through water recovered by the solver (m/s; NaN where
         not committed).
         """
+        rows = self.cycles if cycles or not self.resampled else self.resampled
         n = len(self.ids)
-        t = np.repeat(self.times, n)
-        ids = np.tile(self.ids, len(self.cycles))
-        pos = self.configurations.reshape(-1, 2)
+        t = np.repeat(np.array([c.t for c in rows], float), n)
+        ids = np.tile(self.ids, len(rows))
+        pos = np.array([c.positions for c in rows], float).reshape(-1, 2)
         table = {
             "t": t,
             "id": ids,
             "north": pos[:, 0],
             "east": pos[:, 1],
-            "down": np.concatenate([c.depth for c in self.cycles]) if self.cycles else np.zeros(0),
-            "status": np.concatenate([c.robot_status for c in self.cycles]).astype(object)
-            if self.cycles else np.zeros(0, object),
-            "candidates": np.repeat(self.n_candidates, n),
-            "sigma_north": np.concatenate([c.sigma[:, 0] for c in self.cycles]) if self.cycles else np.zeros(0),
-            "sigma_east": np.concatenate([c.sigma[:, 1] for c in self.cycles]) if self.cycles else np.zeros(0),
+            "down": np.concatenate([c.depth for c in rows]) if rows else np.zeros(0),
+            "status": np.concatenate([c.robot_status for c in rows]).astype(object)
+            if rows else np.zeros(0, object),
+            "candidates": np.repeat(np.array([c.n_candidates for c in rows], np.int64), n),
+            "sigma_north": np.concatenate([c.sigma[:, 0] for c in rows]) if rows else np.zeros(0),
+            "sigma_east": np.concatenate([c.sigma[:, 1] for c in rows]) if rows else np.zeros(0),
         }
-        speeds = [getattr(c, "speed_mps", None) for c in self.cycles]
+        speeds = [getattr(c, "speed_mps", None) for c in rows]
         if speeds and all(v is not None for v in speeds):
             table["speed_mps"] = np.concatenate([np.asarray(v, float) for v in speeds])
         return table

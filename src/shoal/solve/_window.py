@@ -138,6 +138,18 @@ class SensorNoise:
     sigma_move_heading_deg: float = 1.0
     move_gate_chi2: float = 13.8
 
+    def odometry_variance_m2(self, distance_m, cycles=1.0):
+        """Variance (m^2, both axes together) of a dead-reckoned displacement of ``distance_m`` metres.
+
+        ``(speed_frac^2 + sigma_heading^2 + odo_frac^2) |D|^2 + cycles odo_floor_m^2``
+        (heading in radians; ``cycles``: the displacement's duration in cycle
+        periods, for the per-cycle floor); half of it per axis.  The window's
+        odometry residuals are normalised with it (:func:`make_window`).
+        """
+        d = np.asarray(distance_m, float)
+        k2 = self.speed_frac ** 2 + np.deg2rad(self.sigma_heading_deg) ** 2 + self.odo_frac ** 2
+        return k2 * d * d + np.asarray(cycles, float) * self.odo_floor_m ** 2
+
 
 @dataclass(frozen=True)
 class Window:
@@ -586,8 +598,7 @@ def make_window(ep: Epochs, robots: np.ndarray, origin: int, k0: int, k1: int, *
     sig_r = np.sqrt(noise.sigma_range_m ** 2 + 2 * (frac * noise.sigma_depth_m) ** 2
                     + (noise.range_scale_frac * r) ** 2)
     D = np.linalg.norm(np.diff(drn, axis=1), axis=2)                # (n, M)
-    k2 = noise.speed_frac ** 2 + np.deg2rad(noise.sigma_heading_deg) ** 2 + noise.odo_frac ** 2
-    var = k2 * D * D + noise.odo_floor_m ** 2
+    var = noise.odometry_variance_m2(D)
     if ep.move_check is not None and ep.has_moves():   # the movement vectors' share of each interval
         cov = ep.move_coverage(robots[:, None], nodes[None, :-1], nodes[None, 1:])
         cut = ep.move_split(robots[:, None], nodes[None, :])

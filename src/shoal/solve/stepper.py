@@ -25,7 +25,7 @@ from shoal.solve.epochs import Epochs, extrapolation_covariance_m2
 if TYPE_CHECKING:
     from shoal.solve._window import SensorNoise
 
-__all__ = ["Stepper", "extrapolation_inflation"]
+__all__ = ["Stepper", "extrapolation_inflation", "gap_inflation"]
 
 
 class Stepper:
@@ -150,8 +150,19 @@ def extrapolation_inflation(ep: Epochs, robots: np.ndarray, origin: int, t_s: fl
     last = np.full(ep.n_robots, -np.inf)
     np.maximum.at(last, ep.hb_robot, ep.hb_t)
     gap = np.where(np.isfinite(last[robots]), t_s - last[robots], 0.0)
+    return gap_inflation(gap, origin, noise)
+
+
+def gap_inflation(gap_s: np.ndarray, origin: int, noise: "SensorNoise") -> np.ndarray:
+    """(n, 2, 2) covariance (m^2) of each robot relative to the origin for gaps ``gap_s`` (s) past its last sample.
+
+    The diagonal of :func:`shoal.solve.epochs.extrapolation_covariance_m2`
+    (the ``noise.extrapolation_*`` model) per axis; ``origin`` is the local
+    index of the origin in ``gap_s``.
+    """
+    gap = np.asarray(gap_s, float)
     if noise.extrapolation_sigma_m <= 0:
-        return np.zeros((len(robots), 2, 2))
+        return np.zeros((len(gap), 2, 2))
     E = extrapolation_covariance_m2(gap, sigma_m=noise.extrapolation_sigma_m,
                                     horizon_s=noise.extrapolation_horizon_s,
                                     exponent=noise.extrapolation_exponent,
