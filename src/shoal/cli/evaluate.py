@@ -62,8 +62,8 @@ def _summary(ev, est_path, truth_path, bound_note: str | None) -> str:
     if len(c):
         lines.append(f"  candidates/cycle   first {int(c[0])}, max {int(c.max())}, last {int(c[-1])}")
     if ev.n_outside:
-        lines.append(f"  not scored         {ev.n_outside} rows (origin's included): their time lies "
-                     "outside the truth's time span (--strict-times: an error)")
+        lines.append(f"  not scored         {ev.n_outside} rows outside the truth's time span "
+                     "(left out; --strict-times: an error)")
     if ev.crlb_m is not None:
         ratio = "-" if ev.rmse_to_crlb is None else f"{ev.rmse_to_crlb:.2f}"
         lines.append(f"  Cramer-Rao bound   {_fmt_m(ev.crlb_m)} ({bound_note}); RMSE/bound {ratio}")
