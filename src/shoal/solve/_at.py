@@ -106,68 +106,70 @@ def estimate_at(sol: Solution, ep: Epochs, times_s) -> tuple[CycleEstimate, ...]
 
     noise = _noise_of(sol.options)
     if sol.estimate == "live":
-        return tuple(_live_at(sol, ep, float(t), noise) for t in times)
+        return _live_at(sol, ep, times, noise)
     return _track_at(sol, ep, times, noise)
 
 
 # ------------------------------------------------------------------------------------- live
 
-def _live_at(sol: Solution, ep: Epochs, t: float, noise) -> CycleEstimate:
+def _live_at(sol: Solution, ep: Epochs, times: np.ndarray, noise) -> tuple[CycleEstimate, ...]:
+    """The live rows at ``times`` (ascending): each from the last cycle by then and the heartbeats up to it."""
     ct = sol.times
-    k = int(np.searchsorted(ct, t + TIME_ATOL_S, side="right")) - 1
-    if k < 0:
-        return _nothing_yet(sol, ep, t)
-    est, tk = sol.cycles[k], float(ct[k])
     n, o = ep.n_robots, int(np.searchsorted(sol.ids, sol.origin))
-    view = _recent(ep, tk - ep.period_s, t)
-    dr = _dead_reckoning(view, replace(sol, cycles=sol.cycles[:k + 1]))
-    d = dr(np.arange(n)[:, None], np.array([[tk, t]]))
-    disp = np.nan_to_num(d[:, 1] - d[:, 0])                       # (n, 2); a robot without any: held
-    pos = est.positions + disp - disp[o]
-    # the extrapolation past each robot's last heartbeat: from the one up to t, in place of the cycle's
-    # own where no heartbeat of the robot came in since the cycle's end
-    last_t, last_k = _last_heartbeat(view, t, right=True), _last_heartbeat(view, tk, right=False)
-    heard = np.isfinite(last_t)
-    gap = np.where(heard, t - last_t, 0.0)
-    carried = np.where(heard & (last_t == last_k), tk - last_k, 0.0)
-    add = _gap_cov(gap, o, noise)
-    if "noise" in sol.options:              # the cycle's covariance holds the extrapolation to its end
-        add = add - _gap_cov(carried, o, noise)
-    var = (np.clip(_axis_var(est.covariance) + _axis_var(add), 0.0, None)
-           + _odometry_axis(noise, disp, o, (t - tk) / ep.period_s))
-    depth = view.depth(np.arange(n), np.full(n, t))
-    return _moved(est, t, pos, var, depth)
+    kt = np.searchsorted(ct, times + TIME_ATOL_S, side="right") - 1
+    rows = [np.flatnonzero(ep.hb_robot == i) for i in range(n)]    # each robot's, in emission order
+    inflated = "noise" in sol.options          # the cycles' covariance holds the extrapolation to their end
+    out: list[CycleEstimate] = []
+    for k in np.unique(kt):
+        tg = times[kt == k]
+        if k < 0:
+            out += [_nothing_yet(sol, ep, float(t)) for t in tg]
+            continue
+        est, tk = sol.cycles[k], float(ct[k])
+        disp, depth = np.zeros((len(tg), n, 2)), np.zeros((len(tg), n))
+        last_t, last_k = np.full((len(tg), n), np.nan), np.full(n, np.nan)
+        cut = replace(sol, cycles=sol.cycles[:k + 1])                 # Method 2: the speeds recovered by then
+        for i in range(n):
+            ts = ep.hb_t[rows[i]]
+            nk = int(np.searchsorted(ts, tk, side="left"))
+            last_k[i] = ts[nk - 1] if nk else np.nan
+            lo = max(0, int(np.searchsorted(ts, tk - ep.period_s, side="left")) - 2)
+            hi_t = np.searchsorted(ts, tg, side="right")              # its heartbeats up to each time
+            for hi in np.unique(hi_t[hi_t > 0]):
+                q = np.flatnonzero(hi_t == hi)
+                view = _own_view(ep, rows[i][lo:hi], k, float(tg[q[-1]]))
+                d = _dead_reckoning(view, cut)(np.full(len(q) + 1, i), np.concatenate([[tk], tg[q]]))
+                disp[q, i] = np.nan_to_num(d[1:] - d[0])              # a robot without any: held
+                depth[q, i] = view.depth(np.full(len(q), i), tg[q])
+                last_t[q, i] = ts[hi - 1]
+        for q, t in enumerate(tg):
+            # the extrapolation past each robot's last heartbeat: from the one up to t, in place of the
+            # cycle's own where no heartbeat of the robot came in since the cycle's end
+            heard = np.isfinite(last_t[q])
+            gap = np.where(heard, t - last_t[q], 0.0)
+            add = _gap_cov(gap, o, noise)
+            if inflated:
+                add = add - _gap_cov(np.where(heard & (last_t[q] == last_k), tk - last_k, 0.0), o, noise)
+            var = (np.clip(_axis_var(est.covariance) + _axis_var(add), 0.0, None)
+                   + _odometry_axis(noise, disp[q], o, (t - tk) / ep.period_s))
+            out.append(_moved(est, float(t), est.positions + disp[q] - disp[q, o], var, depth[q]))
+    return tuple(out)
 
 
-def _recent(ep: Epochs, t_from: float, t_to: float) -> Epochs:
-    """The heartbeats emitted in ``[t_from, t_to]`` (s) and each robot's last two before, without ranges.
+def _own_view(ep: Epochs, rows: np.ndarray, k: int, t: float) -> Epochs:
+    """Heartbeats ``rows`` of one robot alone, without ranges, on ``ep``'s grid through cycle ``k + 1`` and ``t``.
 
-    What a dead reckoning over ``[t_from, t_to]`` reads, with what was known
-    at ``t_to`` only: the same as the log cut just after ``t_to``, on the same
-    grid (a causal, bounded view).
+    What that robot's dead reckoning and depth read (:meth:`Epochs.dead_reckon`
+    reads a robot's own samples and the grid's start only): its heartbeats
+    from a period before cycle ``k``'s end up to an output time and its last
+    two before, so that the rows at a time read nothing emitted after it.
     """
-    n_hi = int(np.searchsorted(ep.hb_t, t_to, side="right"))
-    n_lo = int(np.searchsorted(ep.hb_t, t_from, side="left"))
-    before = np.arange(n_lo)
-    keep = []
-    if n_lo:
-        rb = ep.hb_robot[:n_lo]
-        for i in np.unique(rb):
-            keep.append(before[rb == i][-2:])
-    rows = np.sort(np.concatenate(keep + [np.arange(n_lo, n_hi)])).astype(np.int64)
-    n_cycles = max(1, min(ep.n_cycles, int(np.ceil((t_to - ep.start_s) / ep.period_s + 1e-9)) + 1))
+    P = ep.period_s
+    m = max(k + 2, int(np.ceil((t - ep.start_s) / P + TIME_ATOL_S)) + 1)
     R = ep.ranges.select(np.zeros(len(ep.ranges), bool))
-    return Epochs(ep.ids, ep.period_s, ep.boundaries[:n_cycles + 1], ep.hb_robot[rows], ep.hb_t[rows],
-                  np.minimum(ep.hb_cycle[rows], n_cycles - 1), ep.depth_m[rows], ep.heading_deg[rows],
+    return Epochs(ep.ids, P, ep.start_s + P * np.arange(m + 1), ep.hb_robot[rows], ep.hb_t[rows],
+                  np.minimum(ep.hb_cycle[rows], m - 1), ep.depth_m[rows], ep.heading_deg[rows],
                   ep.speed_mps[rows], R, ep.sound_speed_mps, **ep.move_rows(rows))
-
-
-def _last_heartbeat(ep: Epochs, t: float, *, right: bool) -> np.ndarray:
-    """Per robot, the time of its last heartbeat at (``right``) or before ``t`` (s); -inf when none."""
-    n_hb = int(np.searchsorted(ep.hb_t, t, side="right" if right else "left"))
-    last = np.full(ep.n_robots, -np.inf)
-    np.maximum.at(last, ep.hb_robot[:n_hb], ep.hb_t[:n_hb])
-    return np.where(np.isfinite(last), last, np.nan)
 
 
 # ------------------------------------------------------------------------------ smoothed / window
