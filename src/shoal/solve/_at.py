@@ -119,6 +119,7 @@ def _live_at(sol: Solution, ep: Epochs, times: np.ndarray, noise) -> tuple[Cycle
     kt = np.searchsorted(ct, times + TIME_ATOL_S, side="right") - 1
     rows = [np.flatnonzero(ep.hb_robot == i) for i in range(n)]    # each robot's, in emission order
     inflated = "noise" in sol.options          # the cycles' covariance holds the extrapolation to their end
+    window = int(sol.options.get("window") or 4)
     out: list[CycleEstimate] = []
     for k in np.unique(kt):
         tg = times[kt == k]
@@ -129,6 +130,7 @@ def _live_at(sol: Solution, ep: Epochs, times: np.ndarray, noise) -> tuple[Cycle
         disp, depth = np.zeros((len(tg), n, 2)), np.zeros((len(tg), n))
         last_t, last_k = np.full((len(tg), n), np.nan), np.full(n, np.nan)
         cut = replace(sol, cycles=sol.cycles[:k + 1])                 # Method 2: the speeds recovered by then
+        sig = _extrapolation_sigma(ep, tk, noise, window)             # each robot's, as the cycle's had it
         for i in range(n):
             ts = ep.hb_t[rows[i]]
             nk = int(np.searchsorted(ts, tk, side="left"))
@@ -147,9 +149,9 @@ def _live_at(sol: Solution, ep: Epochs, times: np.ndarray, noise) -> tuple[Cycle
             # cycle's own where no heartbeat of the robot came in since the cycle's end
             heard = np.isfinite(last_t[q])
             gap = np.where(heard, t - last_t[q], 0.0)
-            add = _gap_cov(gap, o, noise)
+            add = _gap_cov(gap, o, noise, sig)
             if inflated:
-                add = add - _gap_cov(np.where(heard & (last_t[q] == last_k), tk - last_k, 0.0), o, noise)
+                add = add - _gap_cov(np.where(heard & (last_t[q] == last_k), tk - last_k, 0.0), o, noise, sig)
             var = (np.clip(_axis_var(est.covariance) + _axis_var(add), 0.0, None)
                    + _odometry_axis(noise, disp[q], o, (t - tk) / ep.period_s))
             out.append(_moved(est, float(t), est.positions + disp[q] - disp[q, o], var, depth[q]))
@@ -219,10 +221,18 @@ def _dead_reckoning(ep: Epochs, sol: Solution):
     return dead_reckoning(ep, sol)
 
 
-def _gap_cov(gap: np.ndarray, origin: int, noise) -> np.ndarray:
+def _gap_cov(gap: np.ndarray, origin: int, noise, sigma_m: np.ndarray) -> np.ndarray:
     from shoal.solve.stepper import gap_inflation
 
-    return gap_inflation(gap, origin, noise)
+    return gap_inflation(gap, origin, noise, sigma_m)
+
+
+def _extrapolation_sigma(ep: Epochs, t_s: float, noise, window: int) -> np.ndarray:
+    """Each robot's extrapolation std at the horizon (m) from the log before ``t_s``, over the window before it."""
+    from shoal.solve.stepper import extrapolation_sigma
+
+    return extrapolation_sigma(ep.until(t_s), np.arange(ep.n_robots), noise,
+                               since_s=t_s - window * ep.period_s)
 
 
 def _rank(robot_status) -> np.ndarray:
