@@ -25,7 +25,7 @@ from shoal.solve.epochs import Epochs, extrapolation_covariance_m2, extrapolatio
 if TYPE_CHECKING:
     from shoal.solve._window import SensorNoise
 
-__all__ = ["Stepper", "extrapolation_inflation"]
+__all__ = ["Stepper", "extrapolation_inflation", "extrapolation_sigma", "gap_inflation"]
 
 
 class Stepper:
@@ -145,12 +145,7 @@ def extrapolation_inflation(ep: Epochs, robots: np.ndarray, origin: int, t_s: fl
     ``t_s``; what it misses (:func:`shoal.solve.epochs.extrapolation_covariance_m2`,
     the ``noise.extrapolation_*`` model) enters its position relative to the
     origin (``origin``: the local index in ``robots``), the origin's own gap
-    included.  Each robot's std at the horizon is ``extrapolation_sigma_m``,
-    or ``extrapolation_gain`` times how far its own extrapolations have missed
-    lately (:func:`shoal.solve.epochs.extrapolation_misses_m`, over the
-    intervals that end at ``since_s`` or later) where that is larger: a robot
-    that turns and accelerates more than the model's flock is less predictable
-    past its last heartbeat.
+    included.  Each robot's std at the horizon is :func:`extrapolation_sigma`.
     """
     robots = np.asarray(robots, np.int64)
     last = np.full(ep.n_robots, -np.inf)
@@ -158,11 +153,41 @@ def extrapolation_inflation(ep: Epochs, robots: np.ndarray, origin: int, t_s: fl
     gap = np.where(np.isfinite(last[robots]), t_s - last[robots], 0.0)
     if noise.extrapolation_sigma_m <= 0:
         return np.zeros((len(robots), 2, 2))
+    return gap_inflation(gap, origin, noise, extrapolation_sigma(ep, robots, noise, since_s=since_s))
+
+
+def extrapolation_sigma(ep: Epochs, robots: np.ndarray, noise: "SensorNoise", *,
+                        since_s: float = -np.inf) -> np.ndarray:
+    """Per robot, the extrapolation model's std at its horizon (m per axis), from the log as known (``ep``).
+
+    ``noise.extrapolation_sigma_m``, or ``noise.extrapolation_gain`` times how
+    far the robot's own extrapolations have missed lately
+    (:func:`shoal.solve.epochs.extrapolation_misses_m`, over the intervals that
+    end at ``since_s`` or later) where that is larger: a robot that turns and
+    accelerates more than the model's flock is less predictable past its last
+    heartbeat.
+    """
+    robots = np.asarray(robots, np.int64)
     sigma = np.full(len(robots), float(noise.extrapolation_sigma_m))
     if noise.extrapolation_gain > 0:
         miss = extrapolation_misses_m(ep, robots, horizon_s=noise.extrapolation_horizon_s,
                                       exponent=noise.extrapolation_exponent, since_s=since_s)
         sigma = np.fmax(sigma, noise.extrapolation_gain * miss)
+    return sigma
+
+
+def gap_inflation(gap_s: np.ndarray, origin: int, noise: "SensorNoise", sigma_m=None) -> np.ndarray:
+    """(n, 2, 2) covariance (m^2) of each robot relative to the origin for gaps ``gap_s`` (s) past its last sample.
+
+    The diagonal of :func:`shoal.solve.epochs.extrapolation_covariance_m2`
+    (the ``noise.extrapolation_*`` model) per axis; ``origin`` is the local
+    index of the origin in ``gap_s``; ``sigma_m`` each robot's std at the
+    horizon (:func:`extrapolation_sigma`; default ``noise.extrapolation_sigma_m``).
+    """
+    gap = np.asarray(gap_s, float)
+    if noise.extrapolation_sigma_m <= 0:
+        return np.zeros((len(gap), 2, 2))
+    sigma = np.full(len(gap), float(noise.extrapolation_sigma_m)) if sigma_m is None else np.asarray(sigma_m, float)
     E = extrapolation_covariance_m2(gap, sigma_m=sigma,
                                     horizon_s=noise.extrapolation_horizon_s,
                                     exponent=noise.extrapolation_exponent,
