@@ -41,7 +41,7 @@ from shoal.solve._result import CycleEstimate, Solution, with_move_report
 from shoal.solve._window import SensorNoise, Window, _cycle_rows, make_window, marginal_prior, prior_for
 from shoal.solve.stepper import Stepper
 from shoal.solve._window import make_window as _make_window
-from shoal.solve.epochs import Epochs, extrapolation_covariance_m2, screen_moves
+from shoal.solve.epochs import Epochs, screen_moves
 from shoal.solve.sound_speed import OnlineScale, block_scale_step, pool_online_scale, scale_window
 
 __all__ = ["SpeedOptions", "SpeedStepper", "choose_constellation", "search_candidates", "solve_speed"]
@@ -574,8 +574,6 @@ class SpeedStepper(Stepper):
         self._prev_free = True                 # previous cycle had a free rotation / nothing
         self._has_motion = ep.has_speed()
         self.scale = OnlineScale()             # the on-board range scale (opts.online_scale)
-        # robot index -> (t placed, its covariance, t carried to, position rel. origin there)
-        self._placed_at: dict[int, tuple] = {}
         self._applied_prev = 1.0
 
     @staticmethod
@@ -782,9 +780,7 @@ class SpeedStepper(Stepper):
         prev_free = this_free
         reason = self._dead_reckon_unplaced(ep, t_end, positions, robot_status, sigma, cov, has_motion,
                                             place=status == "unique")
-        if status == "unique":
-            if any(reason):
-                msg += f"; {sum(map(bool, reason))} robot(s) not ranged lately, dead-reckoned from their last placement"
+        msg += self._dead_reckoned_note(reason)
         est = CycleEstimate(
             cycle=k, t=float(t_end), status=status, message=msg, positions=positions,
             robot_status=robot_status, depth=depth, sigma=sigma, covariance=cov, candidates=cand_confs,
@@ -801,74 +797,17 @@ class SpeedStepper(Stepper):
         self._track, self._prov, self._prev_cands, self._prev_free = track, prov, prev_cands, prev_free
         return est
 
-    def _dead_reckon_unplaced(self, ep: Epochs, t_end: float, positions: np.ndarray, robot_status: np.ndarray,
-                              sigma: np.ndarray, cov: np.ndarray, has_motion: np.ndarray, *,
-                              place: bool) -> tuple[str, ...]:
-        """Carry every robot placed before to ``t_end``; with ``place`` (a committed cycle), place those the fit left out.
+    def _carry_motion(self, ep: Epochs, i: int, t_from: float, t_to: float, p_from: np.ndarray,
+                      state: None) -> tuple[np.ndarray, None]:
+        """Robot ``i`` carried from ``p_from`` at ``t_from`` to ``t_to`` along its own and the origin's dead reckoning.
 
-        Every robot placed ``unique`` is remembered with its time and
-        covariance, and its position (relative to the origin) is carried from
-        cycle to cycle along its own and the origin's dead reckoning
-        (:meth:`~shoal.solve.epochs.Epochs.dead_reckon`, one cycle at a time,
-        so a tracker's tail of the log carries it the same way) while its
-        heartbeats keep coming with speed and heading; a robot whose heartbeats
-        stop (lost) is forgotten.  In a committed cycle, a robot the window
-        could not place (not ranged to enough placed robots lately) gets the
-        carried position; its covariance is the one of its last placement plus
-        what dead reckoning misses over the time since
-        (:func:`~shoal.solve.epochs.extrapolation_covariance_m2`, the
-        ``noise.extrapolation_*`` model, both ends' share), so it grows with
-        the gap.  Its row is ``unique`` (the frame is committed) and its reason
-        says ``dead-reckoned since t=...``.  The arrays are filled in place;
-        returns the per-robot reasons (empty strings elsewhere; empty without ``place``).
+        (:meth:`~shoal.solve.epochs.Epochs.dead_reckon`: speed along heading);
+        what it misses is the extrapolation model's (``opts.noise.extrapolation_*``,
+        :meth:`~shoal.solve.stepper.Stepper._carried`).
         """
-        n, o = ep.n_robots, self.origin
-        last = self._placed_at
-        placed = robot_status == "unique"
-        if place:
-            for i in np.flatnonzero(placed):
-                last[int(i)] = (float(t_end), cov[i].copy(), float(t_end), positions[i].copy())
-        last_hb = np.full(n, -np.inf)
-        np.maximum.at(last_hb, ep.hb_robot, ep.hb_t)
-        for i in [i for i in last if not (place and placed[i])]:
-            if not (has_motion[i] and has_motion[o] and t_end - last_hb[i] <= 2.0 * ep.period_s):
-                del last[i]
-                continue
-            last[i] = (last[i][0], last[i][1], float(t_end), self._carried(ep, i, t_end)[0])
-        reason = [""] * n
-        if not place:
-            return ()
-        for i in range(n):
-            if placed[i] or i not in last:
-                continue
-            positions[i], cov[i] = self._carried(ep, i, t_end)
-            sigma[i] = np.sqrt(np.diagonal(cov[i]))
-            robot_status[i] = "unique"
-            reason[i] = f"dead-reckoned since t={last[i][0]:.1f} s (last placed), sigma {float(np.max(sigma[i])):.2f} m"
-        return tuple(reason)
-
-    def _carried(self, ep: Epochs, i: int, t_s: float) -> tuple[np.ndarray, np.ndarray]:
-        """Robot ``i``'s carried position relative to the origin at ``t_s`` (m) and its covariance (m^2).
-
-        From where it was last carried to ``(t_ref, p_ref)`` along its own and
-        the origin's dead reckoning; covariance that of its last placement
-        ``C0`` (at ``t0``) plus the extrapolation model's share of both ends over
-        ``|t_s - t0|`` (correlated as ``noise.extrapolation_correlation``).
-        """
-        o, noise = self.origin, self.opts.noise
-        t0, c0, t_ref, p_ref = self._placed_at[int(i)]
-        if t_s == t_ref:
-            pos = p_ref.copy()
-        else:
-            d = ep.dead_reckon(np.array([i, i, o, o]), np.array([t_ref, t_s, t_ref, t_s]))
-            pos = p_ref + (d[1] - d[0]) - (d[3] - d[2])
-        if noise.extrapolation_sigma_m <= 0:
-            return pos, c0.copy()
-        g = abs(t_s - t0)
-        E = extrapolation_covariance_m2(np.array([g, g]), sigma_m=noise.extrapolation_sigma_m,
-                                        horizon_s=noise.extrapolation_horizon_s, exponent=noise.extrapolation_exponent,
-                                        correlation=noise.extrapolation_correlation, origin=1)[0, 0]
-        return pos, c0 + E * np.eye(2)
+        o = self.origin
+        d = ep.dead_reckon(np.array([i, i, o, o]), np.array([t_from, t_to, t_from, t_to]))
+        return p_from + (d[1] - d[0]) - (d[3] - d[2]), None
 
     def _with_carried(self, ep: Epochs, prior, join, t0: float):
         """The window prior ``prior`` (``(robots, Lambda, mu)`` or None) with the joiners' carried positions added.
@@ -944,7 +883,7 @@ class SpeedStepper(Stepper):
                 setattr(self, name, _Track(replace(tr.win, robots=index[tr.win.robots]), tr.fit, tr.rejected))
         if self._prev_cands is not None:
             self._prev_cands = [(index[rb], rel) for rb, rel in self._prev_cands]
-        self._placed_at = {int(index[i]): v for i, v in self._placed_at.items()}
+        self._reindex_placed(index)
 
 
 def online_scale_update(ep: Epochs, origin: int, win: Window, fit: Fit, state: OnlineScale,

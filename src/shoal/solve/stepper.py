@@ -6,10 +6,11 @@ next cycle from the log it is given.  :func:`shoal.solve` runs a stepper to
 the end of a finished log; :class:`~shoal.solve.tracker.Tracker` steps it as
 heartbeats arrive, giving each step the log as known then.  The bookkeeping
 they share (which cycle is next, when the log is done, the estimates kept,
-the :class:`~shoal.solve._result.Solution`, and the live estimate's
-uncertainty for the motion since each robot's last heartbeat) lives here
-once; a method supplies :meth:`Stepper._solve` (one cycle) and
-:meth:`Stepper.reindex`.
+the :class:`~shoal.solve._result.Solution`, the live estimate's uncertainty
+for the motion since each robot's last heartbeat, and the robots not ranged
+lately, carried along their tracks from their last placement) lives here
+once; a method supplies :meth:`Stepper._solve` (one cycle),
+:meth:`Stepper.reindex` and, to carry robots, :meth:`Stepper._carry_motion`.
 """
 
 from __future__ import annotations
@@ -54,6 +55,9 @@ class Stepper:
         self._next = 0
         self._given = False                     # step() is given the log as known now (a tracker)
         self._t_last = float(ep.hb_t.max())     # the log's end: a trailing partial cycle is not solved
+        # robot index -> (t placed, its covariance, t carried to, position rel. origin there,
+        # the method's motion state there: see _carry_motion)
+        self._placed_at: dict[int, tuple] = {}
 
     @property
     def next_cycle(self) -> int:
@@ -127,6 +131,113 @@ class Stepper:
         sigma = np.array(est.sigma, float)
         sigma[placed] = np.sqrt(np.stack([cov[placed, 0, 0], cov[placed, 1, 1]], axis=1))
         return replace(est, covariance=cov, sigma=sigma)
+
+    # ------------------------------------------------------------- robots not ranged lately
+    def _dead_reckon_unplaced(self, ep: Epochs, t_end: float, positions: np.ndarray, robot_status: np.ndarray,
+                              sigma: np.ndarray, cov: np.ndarray, tracked: np.ndarray, *,
+                              place: bool) -> tuple[str, ...]:
+        """Carry every robot placed before to ``t_end``; with ``place`` (a committed cycle), place those the fit left out.
+
+        Every robot placed ``unique`` is remembered with its time and
+        covariance, and its position (relative to the origin) is carried from
+        cycle to cycle along its own and the origin's track
+        (:meth:`_carry_motion`, one cycle at a time, so a tracker's tail of
+        the log carries it the same way) while its heartbeats keep coming and
+        ``tracked`` holds for it and the origin (the method can follow its
+        track: Method 1 its speed and heading, Method 2 its heading); a robot
+        whose heartbeats stop (lost) is forgotten.  In a committed cycle, a
+        robot the window could not place (not ranged to enough placed robots
+        lately) gets the carried position and covariance (:meth:`_carried`:
+        the one of its last placement, grown with the time since).  Its row is
+        ``unique`` (the frame is committed) and its reason says
+        ``dead-reckoned since t=...``.  The arrays are filled in place;
+        returns the per-robot reasons (empty strings elsewhere; empty without ``place``).
+        """
+        n, o = ep.n_robots, self.origin
+        last = self._placed_at
+        placed = robot_status == "unique"
+        if place:
+            for i in np.flatnonzero(placed):
+                last[int(i)] = (float(t_end), cov[i].copy(), float(t_end), positions[i].copy(),
+                                self._carry_start(int(i)))
+        last_hb = np.full(n, -np.inf)
+        np.maximum.at(last_hb, ep.hb_robot, ep.hb_t)
+        for i in [i for i in last if not (place and placed[i])]:
+            if not (tracked[i] and tracked[o] and t_end - last_hb[i] <= 2.0 * ep.period_s):
+                del last[i]
+                continue
+            pos, state = self._carry_to(ep, i, t_end)
+            last[i] = (last[i][0], last[i][1], float(t_end), pos, state)
+        reason = [""] * n
+        if not place:
+            return ()
+        for i in range(n):
+            if placed[i] or i not in last:
+                continue
+            positions[i], cov[i] = self._carried(ep, i, t_end)
+            sigma[i] = np.sqrt(np.diagonal(cov[i]))
+            robot_status[i] = "unique"
+            reason[i] = f"dead-reckoned since t={last[i][0]:.1f} s (last placed), sigma {float(np.max(sigma[i])):.2f} m"
+        return tuple(reason)
+
+    @staticmethod
+    def _dead_reckoned_note(reason: tuple[str, ...]) -> str:
+        """The cycle message's note on the robots :meth:`_dead_reckon_unplaced` placed ('' when none)."""
+        n = sum(map(bool, reason))
+        return f"; {n} robot(s) not ranged lately, dead-reckoned from their last placement" if n else ""
+
+    def _carry_to(self, ep: Epochs, i: int, t_s: float) -> tuple[np.ndarray, Any]:
+        """Robot ``i``'s carried position relative to the origin at ``t_s`` (m) and the motion state there."""
+        _, _, t_ref, p_ref, state = self._placed_at[int(i)]
+        if t_s == t_ref:
+            return p_ref.copy(), state
+        return self._carry_motion(ep, int(i), t_ref, t_s, p_ref, state)
+
+    def _carried(self, ep: Epochs, i: int, t_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """Robot ``i``'s carried position relative to the origin at ``t_s`` (m) and its covariance (m^2).
+
+        From where it was last carried, along its own and the origin's track
+        (:meth:`_carry_to`); covariance that of its last placement ``C0`` (at
+        ``t0``), plus what the method's carried motion adds
+        (:meth:`_carry_covariance`), plus the extrapolation model's share of
+        both ends over ``|t_s - t0|``
+        (:func:`~shoal.solve.epochs.extrapolation_covariance_m2`, the
+        ``extrapolation_*`` model of :class:`~shoal.solve.SensorNoise` that
+        :meth:`_extrapolation_noise` gives, correlated as its
+        ``extrapolation_correlation``): the motion the track misses.
+        """
+        t0, c0 = self._placed_at[int(i)][:2]
+        pos, state = self._carry_to(ep, i, t_s)
+        c = c0 + self._carry_covariance(state)
+        noise = self._extrapolation_noise()
+        if noise is None or noise.extrapolation_sigma_m <= 0:
+            return pos, c
+        g = abs(t_s - t0)
+        E = extrapolation_covariance_m2(np.array([g, g]), sigma_m=noise.extrapolation_sigma_m,
+                                        horizon_s=noise.extrapolation_horizon_s, exponent=noise.extrapolation_exponent,
+                                        correlation=noise.extrapolation_correlation, origin=1)[0, 0]
+        return pos, c + E * np.eye(2)
+
+    def _extrapolation_noise(self) -> "SensorNoise | None":
+        """The model whose ``extrapolation_*`` fields say what a carried track misses (``opts.noise``)."""
+        return getattr(self.opts, "noise", None)
+
+    def _carry_start(self, i: int) -> Any:
+        """The motion state of robot ``i`` just placed, which :meth:`_carry_motion` carries on (None: none)."""
+        return None
+
+    def _carry_covariance(self, state: Any) -> np.ndarray:
+        """Covariance (m^2, (2, 2)) the carried motion ``state`` adds to the last placement's (none by default)."""
+        return np.zeros((2, 2))
+
+    def _carry_motion(self, ep: Epochs, i: int, t_from: float, t_to: float, p_from: np.ndarray,
+                      state: Any) -> tuple[np.ndarray, Any]:   # pragma: no cover - every carrying method defines it
+        """Robot ``i`` at ``p_from`` (relative to the origin, m) at ``t_from`` carried to ``t_to``: position, state."""
+        raise NotImplementedError
+
+    def _reindex_placed(self, index: np.ndarray) -> None:
+        """Renumber the robots carried (:meth:`reindex`): old index ``i`` becomes ``index[i]``."""
+        self._placed_at = {int(index[i]): v for i, v in self._placed_at.items()}
 
     def _solve(self, k: int) -> CycleEstimate:   # pragma: no cover - every method defines it
         """Cycle ``k``'s estimate from :attr:`ep`; updates the carried state."""
