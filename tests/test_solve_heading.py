@@ -283,3 +283,36 @@ def test_a_commit_needs_enough_degrees_of_freedom():
     sol = solve(_no_speed(hbs), method="heading", min_commit_dof=100, **EXACT)
     assert "unique" not in sol.status
     assert any("dof" in c.message and "< 100" in c.message for c in sol.cycles)
+
+
+def _unranged(hbs, robot, t0, t1):
+    """``hbs`` without the ranges robot ``robot`` takes part in between ``t0`` and ``t1`` (s); heartbeats kept."""
+    return [replace(h, ranges=tuple(rg for rg in h.ranges
+                                    if not (robot in (h.id, rg.id) and t0 <= (h.t if rg.t is None else rg.t) < t1)))
+            for h in hbs]
+
+
+def test_a_robot_not_ranged_for_several_cycles_is_placed_from_its_track_and_rejoins():
+    hbs, truth = exact_log(P0, V, Z, n_cycles=10, range_noise_m=0.02, rng=2)
+    gap = (12.0, 28.0)                      # robot 5 not ranged for four cycles; its heartbeats keep coming
+    sol = solve(_unranged(_no_speed(hbs), 5, *gap), method="heading", estimate="window", live=False, n_rotations=12,
+                small_window_robots=0, **EXACT)
+    first = next(c.t for c in sol.cycles if c.status == "unique")
+    assert first < gap[0]
+    rows = []
+    for c in sol.cycles:
+        if c.status != "unique":
+            continue
+        q = truth(c.t) - truth(c.t)[0]
+        e = float(np.linalg.norm(c.positions[4] - q[4]))
+        rows.append((c.t, c.robot_status[4], c.robot_reason[4], e, float(np.max(c.sigma[4]))))
+    dr = [r for r in rows if r[2].startswith("dead-reckoned since")]
+    assert len(dr) >= 3                                    # placed from its track, not left unresolved
+    assert all(s == "unique" for _, s, _, _, _ in dr)
+    assert all(gap[0] < t <= gap[1] + 4.0 for t, *_ in dr)
+    sig = [s for *_, s in dr]
+    assert np.all(np.diff(sig) > 0)                        # it grows with the time since the last placement
+    assert all(e < 3.0 * s for *_, e, s in dr)             # and holds the truth
+    assert any("not ranged lately" in c.message for c in sol.cycles)
+    after = [r for r in rows if r[0] > gap[1] + 4.0]
+    assert after and all(why == "" and e < 0.3 for _, _, why, e, _ in after)   # ranged again: placed by the fit

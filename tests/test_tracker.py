@@ -191,7 +191,10 @@ QUICK = dict(n_rotations=12, small_window_robots=0)
 
 @pytest.fixture(scope="module")
 def heading_mission():
-    hbs = _mission(n=5, duration_s=40.0, seed=3, sensors={"speed_log": False})
+    # robots wandering within the flock (relative motion: it commits), robot 4 not ranged from 28 s on
+    hbs = _mission(n=5, duration_s=44.0, seed=3, sensors={"speed_log": False},
+                   motion={"wander_dps": 4.0, "w_alignment": 0.2, "w_migration": 0.2})
+    hbs = [replace(h, ranges=tuple(rg for rg in h.ranges if not (4 in (h.id, rg.id) and h.t >= 28.0))) for h in hbs]
     ep = build_epochs(hbs)
     sol = shoal.solve(ep, method="heading", estimate="live", **QUICK)
     return hbs, ep, sol
@@ -206,9 +209,12 @@ def test_method_2_tracker_equals_the_causal_solve_cycle_by_cycle(heading_mission
     out += tr.finish()
     assert tr.method == "heading" and sol.estimate == "live"
     assert len(out) == len(sol.cycles) > 5
-    assert any(c.status != "unresolved" for c in out)     # the comparison covers solved cycles
+    assert any(c.status == "unique" for c in out)         # the comparison covers committed cycles ...
+    i4 = int(np.searchsorted(tr.ids, 4))
+    assert any(c.robot_reason[i4].startswith("dead-reckoned since") for c in out if c.robot_reason)   # ... and carried robots
     for a, b in zip(sol.cycles, out):
         _same(a, b, sol.ids, tr.ids)
+        assert tuple(a.robot_reason) == tuple(b.robot_reason), a.cycle
 
 
 def test_method_2_checkpoint_and_restore_resume_exactly(heading_mission):

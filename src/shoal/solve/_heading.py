@@ -57,7 +57,7 @@ from shoal.solve._fit import Fit, FitOptions, fit_window
 from shoal.solve._kernels import accumulate_normal
 from shoal.solve._result import CycleEstimate, Solution, with_move_report
 from shoal.solve._speed import _pair_ranges, _placeable, choose_constellation
-from shoal.solve._window import _prior_root_eigh
+from shoal.solve._window import SensorNoise, _prior_root_eigh
 from shoal.solve.epochs import Epochs
 from shoal.solve.stepper import Stepper
 
@@ -220,6 +220,12 @@ class HeadingOptions:
         also reads the heartbeats up to the first one after its end, whose
         heading and depth samples are interpolated to its last node, and
         takes the robots that report a heading anywhere in the log.
+    extrapolation : SensorNoise
+        Only its ``extrapolation_*`` fields are read: the motion a robot's
+        track misses, growing with the time since its last placement
+        (:func:`~shoal.solve.epochs.extrapolation_covariance_m2`), for a robot
+        not ranged lately and placed from its track (as Method 1 places it;
+        :class:`HeadingStepper`).  The defaults are Method 1's.
     fit : FitOptions
         Robust loss, outlier rejection and chi-square acceptance.
     """
@@ -261,6 +267,7 @@ class HeadingOptions:
     close_robots_m: float = 0.0
     extend_stage: int = 24
     causal: bool = False
+    extrapolation: SensorNoise = field(default_factory=SensorNoise)
     fit: FitOptions = field(default_factory=FitOptions)
 
     def __post_init__(self):
@@ -1166,6 +1173,43 @@ def relative_covariance(win: HeadingWindow, fit: Fit) -> np.ndarray:
     return out
 
 
+def last_motion(win: HeadingWindow, fit: Fit) -> tuple[np.ndarray, np.ndarray]:
+    """Each robot's motion unknowns over the window's last interval and their covariance.
+
+    Returns
+    -------
+    U : ndarray, shape (n, 2)
+        ``model="along"``: speed along the compass heading and cross-track
+        speed; ``"sign"``: velocity (north, east); m/s.
+    cov : ndarray, shape (n, 2, 2)
+        Their covariance (m^2/s^2) from ``(J^T J)^-1`` of the ranges the fit
+        kept and the priors, not the speed bounds: a speed the ranges hardly
+        see sits at a bound, and its active hinge row (``bound_tol_mps``)
+        would claim it known to a few cm/s.  0 for an unknown held fixed, NaN
+        when the normal matrix is singular.
+    """
+    m = win.range_mask(fit.keep).astype(float)
+    m[win.n_obs:] = 0.0                                          # the hinge rows
+    H, _ = win.normal_equations(fit.x, win.residuals(fit.x), m)
+    U = win.split(win.theta(fit.x))[1][:, -1].copy()
+    cols = win.colmap()[_ucol(win.n, win.M)[:, -1, :]]          # (n, 2) columns of x, -1 where fixed
+    out = np.zeros((win.n, 2, 2))
+    sel = cols[cols >= 0]
+    try:
+        c = sla.cho_factor(H, check_finite=False)
+        S = sla.cho_solve(c, np.eye(len(H))[:, sel], check_finite=False)[sel]
+    except (np.linalg.LinAlgError, ValueError):
+        return U, np.full((win.n, 2, 2), np.nan)
+    at = np.full(cols.shape, -1, np.int64)
+    at[cols >= 0] = np.arange(len(sel))
+    for i in range(win.n):
+        for a in range(2):
+            for b in range(2):
+                if at[i, a] >= 0 and at[i, b] >= 0:
+                    out[i, a, b] = S[at[i, a], at[i, b]]
+    return U, out
+
+
 def initial_shape(ep: Epochs, win: HeadingWindow) -> np.ndarray:
     """Ranges-only shape at the window's first cycle (classical MDS), relative to the origin."""
     k0 = win.cycles[0]
@@ -1790,6 +1834,18 @@ class HeadingStepper(Stepper):
     before its end (``ep.until(ep.boundaries[k + 1])``), so that its estimate
     equals the last cycle's of the log cut there (``tests/test_causal.py``).
 
+    A robot not ranged lately (ranged to fewer than 3 others in the cycle, or
+    left out of the window) is still placed in a committed cycle, as Method 1
+    places it (:meth:`~shoal.solve.stepper.Stepper._dead_reckon_unplaced`):
+    from its last placement, carried along its compass headings since at the
+    motion the fit estimated for it then (:func:`last_motion`: its speed along
+    the heading and cross-track over the last interval), the origin along its
+    own at its latest estimate.  Its covariance is the last placement's, plus
+    the error of those speeds times the heading integrals since (each robot's
+    speed error taken as constant over the gap), plus the extrapolation model
+    (``opts.extrapolation``) for the speed changes since; its reason says
+    ``dead-reckoned since t=...``.
+
     Parameters
     ----------
     ep : Epochs
@@ -1809,6 +1865,8 @@ class HeadingStepper(Stepper):
         self._prev = None             # previous cycle's candidates: list of (robots, rel at end, t_end, tol)
         self._prov = None             # (win, fit) of a lone candidate followed, not committed
         self._has_heading = _heard(ep)
+        # robot index -> its last-interval motion unknowns and their covariance at its last placement
+        self._motion: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
     def reindex(self, index: np.ndarray) -> None:
         """Renumber the robots the carried state refers to: old index ``i`` becomes ``index[i]``."""
@@ -1820,6 +1878,41 @@ class HeadingStepper(Stepper):
                 setattr(self, name, (replace(tr[0], robots=index[tr[0].robots]), tr[1]))
         if self._prev is not None:
             self._prev = [(index[rb], q, t, tol) for rb, q, t, tol in self._prev]
+        self._motion = {int(index[i]): v for i, v in self._motion.items()}
+        self._reindex_placed(index)
+
+    def _extrapolation_noise(self) -> SensorNoise:
+        return self.opts.extrapolation
+
+    def _carry_start(self, i: int):
+        """Nothing carried yet: the square roots of the motion's covariance integrated so far (robot, origin)."""
+        return np.zeros((2, 2)), np.zeros((2, 2))
+
+    def _carry_motion(self, ep: Epochs, i: int, t_from: float, t_to: float, p_from: np.ndarray, state):
+        """Robot ``i`` carried from ``p_from`` at ``t_from`` to ``t_to``: each end along its heading at its motion.
+
+        Robot ``i`` moves at the motion of its last placement, the origin at
+        its latest (:attr:`_motion`), along the basis the window uses
+        (:func:`_bases`: the integrals of the interpolated heading);
+        ``state`` accumulates each end's ``B^T C^{1/2}`` (``C`` the motion's
+        covariance), so that :meth:`_carry_covariance` is the error of a
+        constant motion over the whole gap.
+        """
+        o = self.origin
+        pos = p_from.copy()
+        roots = []
+        for j, sign, acc in ((i, 1.0, state[0]), (o, -1.0, state[1])):
+            U, C = self._motion[j]
+            ts, h = heading_series(ep, j)
+            B = _bases(self.opts.model, lambda _, t: np.interp(t, ts, h), np.zeros(1, np.int64),
+                       np.array([t_from]), np.array([t_to]))[0]          # (2 unknowns, 2 axes)
+            pos = pos + sign * (U @ B)
+            w, V = np.linalg.eigh(np.nan_to_num(C))
+            roots.append(acc + B.T @ (V * np.sqrt(np.clip(w, 0.0, None))))
+        return pos, tuple(roots)
+
+    def _carry_covariance(self, state) -> np.ndarray:
+        return state[0] @ state[0].T + state[1] @ state[1].T
 
     def _solve(self, k: int):
         log, opts, origin = self.ep, self.opts, self.origin
@@ -1948,15 +2041,23 @@ class HeadingStepper(Stepper):
                 if status == "unique":
                     _, U = best_win.split(best_win.theta(best_fit.x))
                     speed[best_win.robots] = best_win.speeds(U).mean(axis=1)
+                tied = {}
                 if opts.close_robots_m > 0:
                     out_w = np.setdiff1d(np.flatnonzero(has_heading), best_win.robots)
                     placed_w = best_win.robots[~weak]
-                    for j, (i, d) in _ties(ep, k, placed_w, out_w, opts.close_robots_m).items():
+                    tied = _ties(ep, k, placed_w, out_w, opts.close_robots_m)
+                    for j, (i, d) in tied.items():
                         positions[j] = positions[i]
                         cov[j] = cov[i] + np.eye(2) * d * d / 2.0
                         sigma[j] = np.sqrt(np.diag(cov[j]))
                         robot_status[j] = robot_status[i]
                         speed[j] = speed[i]
+                if status == "unique":   # the motion each robot placed now is carried on with once unranged
+                    U_last, C_last = last_motion(best_win, best_fit)
+                    for li in np.flatnonzero(~weak):
+                        self._motion[int(best_win.robots[li])] = (U_last[li], C_last[li])
+                    for j, (i, _) in tied.items():
+                        self._motion[int(j)] = self._motion[int(i)]
             discrete = all(c.extent_m <= 2 * opts.consistency_tol_m and c.rotation_std <= np.deg2rad(30.0)
                            for c in cands)
             prev = None
@@ -1969,13 +2070,16 @@ class HeadingStepper(Stepper):
                     prev.append((c.win.robots, q, t_end, tol))
         else:
             prev = None
+        tracked = has_heading & np.isin(np.arange(n), list(self._motion))
+        reason = self._dead_reckon_unplaced(ep, t_end, positions, robot_status, sigma, cov, tracked,
+                                            place=status == "unique")
         est = HeadingCycleEstimate(
-            cycle=k, t=t_end, status=status, message=msg or "no candidate yet", positions=positions,
-            robot_status=robot_status, depth=depth, sigma=sigma, covariance=cov, candidates=tuple(confs),
-            n_candidates=int(n_cand), cost=float(best_fit.chi2) if best_fit else float("nan"),
+            cycle=k, t=t_end, status=status, message=(msg or "no candidate yet") + self._dead_reckoned_note(reason),
+            positions=positions, robot_status=robot_status, depth=depth, sigma=sigma, covariance=cov,
+            candidates=tuple(confs), n_candidates=int(n_cand), cost=float(best_fit.chi2) if best_fit else float("nan"),
             dof=int(best_fit.dof) if best_fit else 0, nfev=int(nfev),
             n_rejected=int(best_fit.n_rejected) if best_fit else 0, rotation_std_deg=float(np.rad2deg(rot)),
-            solve_time_s=time.perf_counter() - t0, speed_mps=speed)
+            solve_time_s=time.perf_counter() - t0, speed_mps=speed, robot_reason=reason)
         est = with_move_report(est, ep)
         self._track, self._prev, self._prov = track, prev, prov
         return est
