@@ -1842,9 +1842,12 @@ class HeadingStepper(Stepper):
     the heading and cross-track over the last interval), the origin along its
     own at its latest estimate.  Its covariance is the last placement's, plus
     the error of those speeds times the heading integrals since (each robot's
-    speed error taken as constant over the gap), plus the extrapolation model
-    (``opts.extrapolation``) for the speed changes since; its reason says
-    ``dead-reckoned since t=...``.
+    speed error taken as constant over the gap; the speed's variance is the
+    fit's plus ``speed_change_sigma_mps ** 2``, one interval's change: the
+    fit's alone was measured 7 sigma off a robot's next intervals on the
+    intermittent preset), plus the extrapolation model
+    (``opts.extrapolation``) for the speed changes further on; its reason
+    says ``dead-reckoned since t=...``.
 
     Parameters
     ----------
@@ -2054,6 +2057,8 @@ class HeadingStepper(Stepper):
                         speed[j] = speed[i]
                 if status == "unique":   # the motion each robot placed now is carried on with once unranged
                     U_last, C_last = last_motion(best_win, best_fit)
+                    if opts.model == "along":   # the next interval's speed: the last one's and a change
+                        C_last[:, 0, 0] += opts.speed_change_sigma_mps ** 2
                     for li in np.flatnonzero(~weak):
                         self._motion[int(best_win.robots[li])] = (U_last[li], C_last[li])
                     for j, (i, _) in tied.items():
