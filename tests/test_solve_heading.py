@@ -98,12 +98,15 @@ def test_options_are_checked_with_the_bad_value():
     with pytest.raises(ValueError, match="'window' parameter"):
         HeadingOptions(window=0)
     for bad in ({"sigma_range_m": 0.0}, {"sigma_heading_deg": float("nan")}, {"consistency_tol_m": -1.0},
-                {"cross_sigma_mps": -0.01}, {"min_commit_dof": -1}, {"max_rotation_std_deg": -1.0}):
+                {"cross_sigma_mps": -0.01}, {"min_commit_dof": -1}, {"max_rotation_std_deg": -1.0},
+                {"carry_max_sigma_m": -1.0}):
         (name, value), = bad.items()
         with pytest.raises(ValueError, match=f"'{name}' parameter of solve must be .* Got {value!r} instead"):
             HeadingOptions(**bad)
     with pytest.raises(TypeError, match="'max_rotation_std_deg' parameter of solve must be a number. Got '2'"):
         HeadingOptions(max_rotation_std_deg="2")
+    with pytest.raises(TypeError, match="'extrapolation' parameter of solve must be a SensorNoise. Got 0.14"):
+        HeadingOptions(extrapolation=0.14)
     with pytest.raises(TypeError, match="'min_commit_dof' parameter of solve must be an int. Got True"):
         HeadingOptions(min_commit_dof=True)
     with pytest.raises(ValueError, match="'start_speeds_mps' parameter .* non-empty tuple of speeds"):
@@ -295,8 +298,9 @@ def _unranged(hbs, robot, t0, t1):
 def test_a_robot_not_ranged_for_several_cycles_is_placed_from_its_track_and_rejoins():
     hbs, truth = exact_log(P0, V, Z, n_cycles=10, range_noise_m=0.02, rng=2)
     gap = (12.0, 28.0)                      # robot 5 not ranged for four cycles; its heartbeats keep coming
-    sol = solve(_unranged(_no_speed(hbs), 5, *gap), method="heading", estimate="window", live=False, n_rotations=12,
-                small_window_robots=0, **EXACT)
+    hbs_gap = _unranged(_no_speed(hbs), 5, *gap)
+    sol = solve(hbs_gap, method="heading", estimate="window", live=False, n_rotations=12, small_window_robots=0,
+                **EXACT)
     first = next(c.t for c in sol.cycles if c.status == "unique")
     assert first < gap[0]
     rows = []
@@ -316,3 +320,16 @@ def test_a_robot_not_ranged_for_several_cycles_is_placed_from_its_track_and_rejo
     assert any("not ranged lately" in c.message for c in sol.cycles)
     after = [r for r in rows if r[0] > gap[1] + 4.0]
     assert after and all(why == "" and e < 0.3 for _, _, why, e, _ in after)   # ranged again: placed by the fit
+    # a limit on the carried sigma: placed while below it, then unresolved, saying why
+    lim = 0.5 * (sig[0] + sig[-1])
+    capped = solve(hbs_gap, method="heading", estimate="window", live=False, n_rotations=12, small_window_robots=0,
+                   carry_max_sigma_m=lim, **EXACT)
+    out = {c.t: c for c in capped.cycles}
+    for t, _, _, _, s in dr:
+        c = out[t]
+        if s <= lim:
+            assert c.robot_status[4] == "unique" and c.robot_reason[4].startswith("dead-reckoned since")
+        else:
+            assert c.robot_status[4] == "unresolved" and np.all(np.isnan(c.positions[4]))
+            assert "the most a carried robot may have" in c.robot_reason[4]
+    assert any(s > lim for *_, s in dr) and any(s <= lim for *_, s in dr)

@@ -220,6 +220,11 @@ class HeadingOptions:
         also reads the heartbeats up to the first one after its end, whose
         heading and depth samples are interpolated to its last node, and
         takes the robots that report a heading anywhere in the log.
+    carry_max_sigma_m : float
+        A robot placed from its track (not ranged lately) is placed only while
+        its sigma (the larger axis's, m) is at most this; beyond, it is
+        ``unresolved`` and its ``robot_reason`` says why (inf: always placed,
+        as Method 1 places it).
     extrapolation : SensorNoise
         Only its ``extrapolation_*`` fields are read: the motion a robot's
         track misses, growing with the time since its last placement
@@ -267,6 +272,7 @@ class HeadingOptions:
     close_robots_m: float = 0.0
     extend_stage: int = 24
     causal: bool = False
+    carry_max_sigma_m: float = float("inf")
     extrapolation: SensorNoise = field(default_factory=SensorNoise)
     fit: FitOptions = field(default_factory=FitOptions)
 
@@ -296,6 +302,12 @@ class HeadingOptions:
             if not (np.isfinite(v) and (v > 0 if name in positive else v >= 0)):
                 raise ValueError(f"The {name!r} parameter of solve must be a finite number "
                                  f"{'> 0' if name in positive else '>= 0'}. Got {v!r} instead.")
+        if not (_is_real(self.carry_max_sigma_m) and self.carry_max_sigma_m >= 0):
+            raise ValueError("The 'carry_max_sigma_m' parameter of solve must be a number >= 0 (inf: no limit). "
+                             f"Got {self.carry_max_sigma_m!r} instead.")
+        if not isinstance(self.extrapolation, SensorNoise):
+            raise TypeError("The 'extrapolation' parameter of solve must be a SensorNoise. "
+                            f"Got {self.extrapolation!r} instead.")
         # the per-robot patterns' speeds matter only where the patterns are on (small_window_robots > 0)
         for name, may_be_empty in (("start_speeds_mps", False),
                                    ("small_window_speeds_mps", self.small_window_robots == 0),
@@ -2077,7 +2089,7 @@ class HeadingStepper(Stepper):
             prev = None
         tracked = has_heading & np.isin(np.arange(n), list(self._motion))
         reason = self._dead_reckon_unplaced(ep, t_end, positions, robot_status, sigma, cov, tracked,
-                                            place=status == "unique")
+                                            place=status == "unique", max_sigma_m=opts.carry_max_sigma_m)
         est = HeadingCycleEstimate(
             cycle=k, t=t_end, status=status, message=(msg or "no candidate yet") + self._dead_reckoned_note(reason),
             positions=positions, robot_status=robot_status, depth=depth, sigma=sigma, covariance=cov,

@@ -135,7 +135,7 @@ class Stepper:
     # ------------------------------------------------------------- robots not ranged lately
     def _dead_reckon_unplaced(self, ep: Epochs, t_end: float, positions: np.ndarray, robot_status: np.ndarray,
                               sigma: np.ndarray, cov: np.ndarray, tracked: np.ndarray, *,
-                              place: bool) -> tuple[str, ...]:
+                              place: bool, max_sigma_m: float = np.inf) -> tuple[str, ...]:
         """Carry every robot placed before to ``t_end``; with ``place`` (a committed cycle), place those the fit left out.
 
         Every robot placed ``unique`` is remembered with its time and
@@ -150,8 +150,11 @@ class Stepper:
         lately) gets the carried position and covariance (:meth:`_carried`:
         the one of its last placement, grown with the time since).  Its row is
         ``unique`` (the frame is committed) and its reason says
-        ``dead-reckoned since t=...``.  The arrays are filled in place;
-        returns the per-robot reasons (empty strings elsewhere; empty without ``place``).
+        ``dead-reckoned since t=...``; unless its sigma (the larger axis's)
+        exceeds ``max_sigma_m`` (m): then it stays ``unresolved`` and its
+        reason says so (it is still carried, should the limit allow it later).
+        The arrays are filled in place; returns the per-robot reasons (empty
+        strings elsewhere; empty without ``place``).
         """
         n, o = ep.n_robots, self.origin
         last = self._placed_at
@@ -174,16 +177,22 @@ class Stepper:
         for i in range(n):
             if placed[i] or i not in last:
                 continue
-            positions[i], cov[i] = self._carried(ep, i, t_end)
-            sigma[i] = np.sqrt(np.diagonal(cov[i]))
+            p, c = self._carried(ep, i, t_end)
+            s = float(np.sqrt(np.max(np.diagonal(c))))
+            if s > max_sigma_m:
+                reason[i] = (f"not ranged since t={last[i][0]:.1f} s (last placed): its track's sigma {s:.2f} m "
+                             f"> {max_sigma_m:.2f} m, the most a carried robot may have")
+                continue
+            positions[i], cov[i] = p, c
+            sigma[i] = np.sqrt(np.diagonal(c))
             robot_status[i] = "unique"
-            reason[i] = f"dead-reckoned since t={last[i][0]:.1f} s (last placed), sigma {float(np.max(sigma[i])):.2f} m"
+            reason[i] = f"dead-reckoned since t={last[i][0]:.1f} s (last placed), sigma {s:.2f} m"
         return tuple(reason)
 
     @staticmethod
     def _dead_reckoned_note(reason: tuple[str, ...]) -> str:
         """The cycle message's note on the robots :meth:`_dead_reckon_unplaced` placed ('' when none)."""
-        n = sum(map(bool, reason))
+        n = sum(r.startswith("dead-reckoned") for r in reason)
         return f"; {n} robot(s) not ranged lately, dead-reckoned from their last placement" if n else ""
 
     def _carry_to(self, ep: Epochs, i: int, t_s: float) -> tuple[np.ndarray, Any]:
