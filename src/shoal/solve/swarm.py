@@ -974,7 +974,8 @@ def flip_risk_cycle(c, ep: Epochs, origin: int, *, window: int = 4, d_min_m: flo
     status = np.array(c.robot_status, dtype=object).copy()
     down = risk & (status == "unique")
     status[down] = "ambiguous"
-    reason = [fr.reason[k] if risk[k] else (c.robot_reason[k] if dr[k] or not placed[k] else "")
+    own = c.robot_reason if len(c.robot_reason) == len(placed) else ("",) * len(placed)
+    reason = [fr.reason[k] if risk[k] else (own[k] if dr[k] or not placed[k] else "")
               for k in range(len(status))]   # an unplaced robot keeps its method's reason
     msg = c.message
     if down.any():
