@@ -856,7 +856,7 @@ class SpeedStepper(Stepper):
 
         At each node the robot is where its dead reckoning since its last
         placement puts it relative to the origin's node (as
-        :meth:`_dead_reckon_unplaced` places it), so a robot that was not
+        :meth:`~shoal.solve.stepper.Stepper._dead_reckon_unplaced` places it), so a robot that was not
         ranged for a while rejoins the fit in its own basin, not in the mirror
         image a few fresh ranges could multilaterate it into.
         """
