@@ -300,7 +300,7 @@ def test_a_robot_not_ranged_for_several_cycles_is_placed_from_its_track_and_rejo
     gap = (12.0, 28.0)                      # robot 5 not ranged for four cycles; its heartbeats keep coming
     hbs_gap = _unranged(_no_speed(hbs), 5, *gap)
     sol = solve(hbs_gap, method="heading", estimate="window", live=False, n_rotations=12, small_window_robots=0,
-                **EXACT)
+                carry_max_sigma_m=float("inf"), **EXACT)
     first = next(c.t for c in sol.cycles if c.status == "unique")
     assert first < gap[0]
     rows = []

@@ -186,7 +186,7 @@ def test_cycles_in_which_nobody_is_heard_are_solved_as_the_causal_solve_solves_t
 # ---------------------------------------------------------------------------------------- Method 2
 
 #: a cheaper Method 2 multi-start (the equalities hold for any options; the default one takes seconds a cycle)
-QUICK = dict(n_rotations=12, small_window_robots=0)
+QUICK = dict(n_rotations=12, small_window_robots=0, carry_max_sigma_m=float("inf"))   # every carried row kept
 
 
 @pytest.fixture(scope="module")
