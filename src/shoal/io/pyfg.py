@@ -134,7 +134,8 @@ def _truth_at(truth, ids: np.ndarray, robot: np.ndarray, t: np.ndarray) -> np.nd
 
 def pose_graph(heartbeats: Sequence[Heartbeat], *, truth=None, sigma_range_m: float = 0.1,
                sigma_heading_deg: float = 2.0, odo_floor_m: float = 0.15, odo_frac: float = 0.05,
-               max_speed_mps: float = 1.2, merge_s: float = 1e-3, sound_speed_mps: float = 1500.0) -> PoseGraph:
+               max_speed_mps: float = 1.2, merge_s: float = 1e-3, sound_speed_mps: float = 1500.0,
+               period_s: float | None = None) -> PoseGraph:
     """The factor graph of a heartbeat log, every range at its own time.
 
     Each robot has a pose at each of its heartbeats, at each arrival of a ping
@@ -163,10 +164,13 @@ def pose_graph(heartbeats: Sequence[Heartbeat], *, truth=None, sigma_range_m: fl
         Poses of one robot closer than this are one (s).
     sound_speed_mps : float
         For the ping's emission time ``t - r / c``.
+    period_s : float, optional
+        The cycle of ``odo_floor_m`` (s); default the log's
+        (:func:`shoal.solve.epochs.build_epochs`).
     """
     from shoal.solve.epochs import build_epochs
 
-    ep = build_epochs(heartbeats, sound_speed_mps=sound_speed_mps)
+    ep = build_epochs(heartbeats, sound_speed_mps=sound_speed_mps, period_s=period_s)
     R = ep.ranges
     n = ep.n_robots
     rows_robot, rows_t = [], []
