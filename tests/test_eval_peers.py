@@ -284,3 +284,31 @@ def test_compare_runs_the_gtsam_track_peers_aligned():
     # odometry and each range at its own time beat the snapshot of each cycle
     assert by["gtsam_batch"].evaluation.rmse_m < 0.5 * by["classical_mds"].evaluation.rmse_m
     assert by["gtsam_isam2"].evaluation.rmse_m < 0.5 * by["classical_mds"].evaluation.rmse_m
+
+
+def test_gtsam_track_peers_use_every_range_of_an_irregular_log():
+    """The radio preset: 1 Hz heartbeats at each robot's own phase, every pair ranged two-way twice a second,
+    several ranges to one neighbour in a heartbeat.  Each range at its own time, both GTSAM peers land within
+    a few range sigmas of the truth, well under the snapshot of each cycle, on the cycle asked for."""
+    pytest.importorskip("gtsam")
+    from collections import Counter
+
+    from shoal.sim import preset_scenario, simulate
+
+    scn = preset_scenario("radio").with_updates(duration_s=30.0, ranging={"pair_rate_hz": 2.0})
+    res = simulate(scn, rng=1)
+    hbs = list(res.heartbeats)
+    truth = Table({k: np.asarray(v) for k, v in res.truth().items()})
+    assert max(max(Counter(r.id for r in h.ranges).values()) for h in hbs if h.ranges) >= 2
+    sigma_r_m = scn.acoustics.range_noise_m
+    out = compare(hbs, truth, methods=["classical_mds", "gtsam_batch", "gtsam_isam2"], sigma_r_m=sigma_r_m,
+                  period_s=2.0)
+    by = {r.method: r for r in out}
+    assert all(r.status == "ok" for r in out), [r.status for r in out]
+    for m in ("gtsam_batch", "gtsam_isam2"):
+        ev = by[m].evaluation
+        assert ev.rmse_m < 3 * sigma_r_m and ev.wrong_commit_rate == 0.0, (m, ev.rmse_m)
+        assert ev.rmse_m < 0.6 * by["classical_mds"].evaluation.rmse_m, m
+        ts = np.unique(np.asarray(by[m].estimate["t"], float))
+        np.testing.assert_allclose(np.diff(ts), 2.0, atol=1e-9)           # the cycle of period_s, not the log's 1 s
+    assert by["gtsam_batch"].n_cycles >= 14 and by["gtsam_isam2"].n_cycles >= 13

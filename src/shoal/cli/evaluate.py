@@ -153,6 +153,10 @@ def compare(
     skip_bad: bool = typer.Option(False, "--skip-bad", help="Skip malformed log lines instead of stopping "
                                   "(counted and reported, like shoal solve --skip-bad)."),
     rejects: Path | None = typer.Option(None, "--rejects", help="Write every rejected log line here."),
+    period: float | None = typer.Option(None, "--period", min=0.001,
+                                        help="Cycle (s) of every method, as shoal solve --period: an estimate every "
+                                             "PERIOD seconds (default: the log's TDMA cycle, or its median heartbeat "
+                                             "interval). A log at 1 Hz heartbeats of a slow swarm wants --period 4."),
     as_json: bool = typer.Option(False, "--json", help="Print the rows as JSON."),
 ) -> None:
     """Peers side by side on one log: classical MDS, SMACOF, SDP, factor graphs, and the shoal solver.
@@ -188,7 +192,7 @@ def compare(
     try:
         with compile_notice():
             results = _compare(hbs, truth_t, origin=origin, methods=names, sigma_r_m=sigma_r,
-                               wrong_threshold_m=threshold, progress=said)
+                               wrong_threshold_m=threshold, period_s=period, progress=said)
         bounds = ratios = None
         if not no_bound:
             from shoal.eval.crlb import crlb_for_log
@@ -203,7 +207,8 @@ def compare(
                                    ("unaligned", uw, any(not r.aligned for r in results))):
                 if wanted:
                     typer.echo(f"computing the Cramer-Rao bound for the {key} rows ...", err=True)
-                lbs[key] = crlb_for_log(hbs, truth_t, sigma_r_m=sigma_r, origin=o, window=w) if wanted else None
+                lbs[key] = (crlb_for_log(hbs, truth_t, sigma_r_m=sigma_r, origin=o, window=w, period_s=period)
+                            if wanted else None)
             ratios = bound_ratios(results, truth_t, aligned_bound=lbs["aligned"],
                                   unaligned_bound=lbs["unaligned"], wrong_threshold_m=threshold)
             bounds = {}

@@ -495,7 +495,7 @@ class LogBound:
 
 def crlb_for_log(heartbeats, truth, *, sigma_r_m: float, origin: int | None = None, window: int = 3,
                  motion: MotionNoise | None | Literal["auto"] = "auto",
-                 gauge: Literal["pinv", "origin"] = "pinv") -> LogBound:
+                 gauge: Literal["pinv", "origin"] = "pinv", period_s: float | None = None) -> LogBound:
     """The bound at every cycle of a log, at the true positions.
 
     Heartbeats are cut into cycles by :func:`shoal.solve.epochs.build_epochs`.
@@ -522,6 +522,8 @@ def crlb_for_log(heartbeats, truth, *, sigma_r_m: float, origin: int | None = No
         (heading only otherwise, none without headings).
     gauge : {"pinv", "origin"}
         See :func:`crlb`.
+    period_s : float, optional
+        Cycle (s); default the log's (:func:`shoal.solve.epochs.build_epochs`).
 
     Returns
     -------
@@ -531,7 +533,7 @@ def crlb_for_log(heartbeats, truth, *, sigma_r_m: float, origin: int | None = No
 
     if int(window) < 0:
         raise ValueError(f"window must be >= 0 (0: every cycle so far); got {window!r}")
-    ep = build_epochs(heartbeats)
+    ep = build_epochs(heartbeats, period_s=period_s)
     ids = np.asarray(ep.ids)
     o_id = int(ids[0]) if origin is None else int(origin)
     o = ep.index_of(o_id)

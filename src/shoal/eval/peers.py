@@ -116,7 +116,7 @@ class CycleRanges:
         return m
 
 
-def cycle_ranges(heartbeats, *, min_pairs: int = 2) -> list[CycleRanges]:
+def cycle_ranges(heartbeats, *, min_pairs: int = 2, period_s: float | None = None) -> list[CycleRanges]:
     """Cut a log into cycles and build each cycle's horizontal range matrix.
 
     Parameters
@@ -124,6 +124,8 @@ def cycle_ranges(heartbeats, *, min_pairs: int = 2) -> list[CycleRanges]:
     heartbeats : sequence of Heartbeat
     min_pairs : int
         A robot with fewer measured pairs in a cycle is left out of it.
+    period_s : float, optional
+        Cycle (s); default the log's (:func:`shoal.solve.epochs.build_epochs`).
 
     Returns
     -------
@@ -132,7 +134,7 @@ def cycle_ranges(heartbeats, *, min_pairs: int = 2) -> list[CycleRanges]:
     """
     from shoal.solve.epochs import build_epochs
 
-    ep = build_epochs(heartbeats)
+    ep = build_epochs(heartbeats, period_s=period_s)
     n = ep.n_robots
     rg = ep.ranges
     out = []
@@ -377,15 +379,16 @@ PEERS: dict[str, tuple[Callable[..., np.ndarray], str | None]] = {
 
 
 def _gtsam_track(incremental: bool):
-    def run(heartbeats, origin, sigma_r_m):
+    def run(heartbeats, origin, sigma_r_m, period_s=None):
         from shoal.eval._gtsam import gtsam_track
 
-        return gtsam_track(heartbeats, incremental=incremental, origin=origin, sigma_r_m=sigma_r_m)
+        return gtsam_track(heartbeats, incremental=incremental, origin=origin, sigma_r_m=sigma_r_m,
+                           period_s=period_s)
 
     return run
 
 
-#: Peers that take the whole log (heartbeats, origin id, sigma_r_m) -> TrackEstimate, and the package they import.
+#: Peers that take the whole log (heartbeats, origin id, sigma_r_m, period_s) -> TrackEstimate, and their package.
 TRACK_PEERS: dict[str, tuple[Callable, str | None]] = {
     "gtsam_batch": (_gtsam_track(False), "gtsam"),
     "gtsam_isam2": (_gtsam_track(True), "gtsam"),
@@ -467,9 +470,9 @@ def _run_peer(name, fn, cycles, truth, origin, sigma_r_m, wrong_threshold_m) -> 
     return _aligned_result(name, configs, truth, origin, wrong_threshold_m, spent)
 
 
-def _run_track_peer(name, fn, heartbeats, truth, origin, sigma_r_m, wrong_threshold_m) -> PeerResult:
+def _run_track_peer(name, fn, heartbeats, truth, origin, sigma_r_m, wrong_threshold_m, period_s) -> PeerResult:
     t0 = time.perf_counter()
-    est = fn(heartbeats, origin, sigma_r_m)
+    est = fn(heartbeats, origin, sigma_r_m, period_s)
     spent = time.perf_counter() - t0
     configs = [(t, est.ids, X, d, int(k)) for t, X, d, k in zip(est.t_s, est.positions, est.depth_m, est.cycle)]
     return _aligned_result(name, configs, truth, origin, wrong_threshold_m, spent)
@@ -504,7 +507,7 @@ def _aligned_result(name, configs, truth, origin, wrong_threshold_m, spent) -> P
     return PeerResult(name, True, "ok", ev, spent, n_ok, est)
 
 
-def _run_solver(heartbeats, truth, origin, wrong_threshold_m, solver_method) -> PeerResult:
+def _run_solver(heartbeats, truth, origin, wrong_threshold_m, solver_method, period_s) -> PeerResult:
     try:
         from shoal.pipeline import run as run_log
     except ImportError:
@@ -512,7 +515,7 @@ def _run_solver(heartbeats, truth, origin, wrong_threshold_m, solver_method) -> 
     t0 = time.perf_counter()
     try:   # the same screening and solve as shoal solve
         sol = run_log(list(heartbeats), method=solver_method, origin=origin, sound_speed="off",
-                      georef=False).solution
+                      georef=False, **({} if period_s is None else {"period_s": period_s})).solution
     except Exception as exc:  # a peer row reports failure; the table still prints
         return PeerResult(SOLVER, False, f"failed: {type(exc).__name__}: {exc}")
     spent = time.perf_counter() - t0
@@ -527,7 +530,7 @@ def _run_solver(heartbeats, truth, origin, wrong_threshold_m, solver_method) -> 
 
 def compare(heartbeats, truth: Table, *, origin: int | None = None,
             methods: Sequence[str] | None = None, sigma_r_m: float = 0.1,
-            wrong_threshold_m: float = 1.0, solver_method: str = "speed",
+            wrong_threshold_m: float = 1.0, solver_method: str = "speed", period_s: float | None = None,
             progress: Callable[[int, int, str], None] | None = None) -> list[PeerResult]:
     """Run the peers (and the shoal solver) on one log and score each against the truth.
 
@@ -546,6 +549,11 @@ def compare(heartbeats, truth: Table, *, origin: int | None = None,
         Wrong-commit threshold, metres.
     solver_method : str
         ``method=`` for :func:`shoal.solve.solve`.
+    period_s : float, optional
+        Cycle (s) of every method: the snapshot peers' range matrices, the
+        track peers' and the solver's output times (default: the log's TDMA
+        cycle, or its median heartbeat interval).  A log of 1 Hz heartbeats
+        from a slow swarm wants 4, as ``shoal solve --period``.
     progress : callable, optional
         Called as ``progress(k, n, name)`` before method ``k`` of ``n``
         (1-based) runs, e.g. to say on a terminal which one is working.
@@ -566,7 +574,7 @@ def compare(heartbeats, truth: Table, *, origin: int | None = None,
     if unknown:
         raise ValueError(f"unknown method(s) {', '.join(map(repr, unknown))}; choose from {', '.join(every)}")
     heartbeats = list(heartbeats)
-    cycles = cycle_ranges(heartbeats)
+    cycles = cycle_ranges(heartbeats, period_s=period_s)
     if origin is None:
         origin = int(min(hb.id for hb in heartbeats))
     out = []
@@ -574,7 +582,7 @@ def compare(heartbeats, truth: Table, *, origin: int | None = None,
         if progress is not None:
             progress(k, len(names), name)
         if name == SOLVER:
-            out.append(_run_solver(heartbeats, truth, origin, wrong_threshold_m, solver_method))
+            out.append(_run_solver(heartbeats, truth, origin, wrong_threshold_m, solver_method, period_s))
             continue
         fn, module = PEERS[name] if name in PEERS else TRACK_PEERS[name]
         if not _installed(module):
@@ -584,7 +592,8 @@ def compare(heartbeats, truth: Table, *, origin: int | None = None,
             if name in PEERS:
                 out.append(_run_peer(name, fn, cycles, truth, origin, sigma_r_m, wrong_threshold_m))
             else:
-                out.append(_run_track_peer(name, fn, heartbeats, truth, origin, sigma_r_m, wrong_threshold_m))
+                out.append(_run_track_peer(name, fn, heartbeats, truth, origin, sigma_r_m, wrong_threshold_m,
+                                           period_s))
         except ImportError:
             out.append(PeerResult(name, True, "not installed"))
         except Exception as exc:  # one peer failing must not hide the others
