@@ -7,7 +7,7 @@ markers is replaced by the table this script makes from the named files::
     (generated table)
     <!-- /render_docs -->
 
-The table kind (``accept_speed``, ``accept_heading``, ``accept_swarm``) says
+The table kind (``accept_speed``, ``accept_heading``, ``accept_swarm``, ``bench_peers``) says
 which columns to take from each file's ``summary``; every table is followed by
 the command, machine and date of each run.  The results files come from the
 acceptance scripts' ``--results FILE.json`` option (``benchmarks/_results.py``).
@@ -95,7 +95,23 @@ def _bound_live(doc: dict) -> list[list[str]]:
     return out
 
 
+def _bench_peers(doc: dict) -> list[list[str]]:
+    out = []
+    for preset, by in doc["summary"]["presets"].items():
+        for method, m in by.items():
+            seeds = ", ".join(map(str, m["seeds"]))
+            rmse = _m(m["pooled_rmse_m"]) + ("" if not m["committed_rows"] else f" ({_m(m['worst_seed_rmse_m'])})")
+            as_is = "-" if m["as_is_wrong_rows"] is None or not m["aligned"] else \
+                f"{_m(m['pooled_as_is_rmse_m'])}, {m['as_is_wrong_rows']} wrong"
+            out.append([preset, method, "yes" if m["aligned"] else "no", seeds, str(m["committed_rows"]), rmse,
+                        str(m["wrong_rows"]), f"{100 * m['mean_placed_fraction']:.1f} %",
+                        _m(m["pooled_shared_rmse_m"]), as_is, f"{m['mean_time_s']:.1f}"])
+    return out
+
+
 TABLES = {
+    "bench_peers": (["preset", "method", "aligned to truth", "seeds", "committed rows", "RMSE (worst seed)",
+                     "wrong rows", "placed", "RMSE shared", "as is (not aligned)", "time s (mean)"], _bench_peers),
     "bound_live": (["estimate", "seeds", "committed rows", "RMSE per axis", "Cramér-Rao bound per axis",
                     "ratio", "NEES per axis", "rows beyond 3.5 sigma", "wrong commits"], _bound_live),
     "accept_speed": (["case (options)", "seeds", "unique by cycle 2", "median first unique cycle",

@@ -312,3 +312,34 @@ def test_gtsam_track_peers_use_every_range_of_an_irregular_log():
         ts = np.unique(np.asarray(by[m].estimate["t"], float))
         np.testing.assert_allclose(np.diff(ts), 2.0, atol=1e-9)           # the cycle of period_s, not the log's 1 s
     assert by["gtsam_batch"].n_cycles >= 14 and by["gtsam_isam2"].n_cycles >= 13
+
+
+def test_track_peers_are_also_scored_as_they_came(monkeypatch):
+    """The compass fixes the GTSAM peers' frame: unaligned they are as good as aligned on a clean log, and
+    a mirror image of their output is scored as the error it is, not aligned away."""
+    pytest.importorskip("gtsam")
+    from shoal.eval._gtsam import TrackEstimate
+    from shoal.solve import exact_log
+
+    P0, V, Z = _moving()
+    hbs, truth = exact_log(P0, V, Z, n_cycles=6, range_noise_m=0.05, rng=1)
+    ts = np.arange(0.0, 25.0, 0.5)
+    pos = np.array([truth(t) for t in ts])
+    tab = Table({"t": np.repeat(ts, 5), "id": np.tile(np.arange(1, 6), len(ts)),
+                 "north": pos[:, :, 0].ravel(), "east": pos[:, :, 1].ravel(), "down": np.tile(Z, len(ts))})
+    by = {r.method: r for r in compare(hbs, tab, methods=["classical_mds", "gtsam_batch"])}
+    assert by["classical_mds"].as_is is None
+    ok = by["gtsam_batch"]
+    assert ok.as_is.rmse_m < 1.5 * ok.evaluation.rmse_m + SOLVER_ATOL_M and ok.as_is.wrong_commit_rate == 0
+    text = format_table(list(by.values()))
+    assert "as is RMSE m" in text
+
+    def mirrored(heartbeats, origin, sigma_r_m, period_s=None):
+        from shoal.eval._gtsam import gtsam_track
+        est = gtsam_track(heartbeats, origin=origin, sigma_r_m=sigma_r_m, period_s=period_s)
+        return TrackEstimate(est.ids, est.cycle, est.t_s, est.positions * [1.0, -1.0], est.depth_m)
+
+    monkeypatch.setitem(peers.TRACK_PEERS, "mirrored", (mirrored, "gtsam"))
+    m, = compare(hbs, tab, methods=["mirrored"])
+    assert m.evaluation.rmse_m == pytest.approx(ok.evaluation.rmse_m, rel=1e-6)   # aligned: the mirror is undone
+    assert m.as_is.rmse_m > 10 * ok.as_is.rmse_m and m.as_is.wrong_commit_rate > 0.5

@@ -230,6 +230,9 @@ def compare(
                 d.update({k: v for k, v in r.evaluation.to_dict().items()
                           if k not in ("cycle_times_s", "candidates_per_cycle", "crlb_m", "rmse_to_crlb")})
                 d["rmse_to_crlb"] = None if ratios is None else ratios.get(r.method)
+            if r.as_is is not None:
+                d.update(as_is_rmse_m=_num(r.as_is.rmse_m), as_is_p95_m=_num(r.as_is.p95_m),
+                         as_is_wrong_commit_rate=_num(r.as_is.wrong_commit_rate))
             rows.append(d)
         typer.echo(json.dumps({"log": str(log), "truth": str(truth), "crlb_m": bounds, "rows": rows},
                               indent=2, default=lambda v: None))
@@ -243,6 +246,9 @@ def compare(
         typer.echo(f"RMSE, p95, wrong: over each method's own committed rows. Placed: of the robot-cycles "
                    f"(origin excluded) any method has a row for, those it committed a position for. RMSE shared: "
                    f"over the {scored[0].n_shared_rows} rows every method placed, the same rows for all.")
+        if any(r.aligned and r.as_is is not None for r in scored):
+            typer.echo("As is: the GTSAM track peers scored without the alignment, in the frame their compass "
+                       "priors fix (a mirror image or a turned shape counts as the error it is).")
     if bounds:
         fmt = lambda v: "-" if v is None else f"{v:.3f} m"  # noqa: E731
         span = "every cycle so far" if uw == 0 else f"the last {uw} cycles"

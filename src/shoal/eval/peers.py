@@ -1,9 +1,10 @@
 """Peers side by side: other ways to get a shape from ranges, on the same log.
 
-Each TDMA cycle of the log (cut by :func:`shoal.solve.epochs.build_epochs`)
-gives one matrix of horizontal ranges: every range reported in the cycle, the
-median of a pair's reports (both directions), made horizontal with the known
-depths, ``h = sqrt(r^2 - dz^2)``.  On it run
+Each cycle of the log (its TDMA cycle, or ``period_s``; cut by
+:func:`shoal.solve.epochs.build_epochs`) gives one matrix of horizontal
+ranges: every range reported in the cycle, the median of a pair's reports
+(both directions), made horizontal with the known depths,
+``h = sqrt(r^2 - dz^2)``.  On it run
 
 ``classical_mds``
     Torgerson's classical MDS, own numpy code, eigenvector signs fixed so the
@@ -25,9 +26,10 @@ and range end, odometry between-factors from speed and compass, a range factor
 per range at its own time, compass priors:
 
 ``gtsam_batch``
-    Levenberg-Marquardt on the whole graph (smoothed: every cycle from the whole log);
+    Levenberg-Marquardt on the whole graph, started from the ISAM2 pass's
+    last estimate (smoothed: every cycle from the whole log);
 ``gtsam_isam2``
-    ISAM2 fed cycle by cycle (live: every cycle from the data up to its end).
+    ISAM2 fed cycle by cycle (live: every cycle from the data up to its centre).
 
 None of them can know the rotation or the reflection of the swarm (ranges do
 not carry it), so each is given its best chance: its configuration, relative
@@ -428,6 +430,11 @@ class PeerResult:
         of them), metres: the methods compared on the same rows; NaN when
         they share none.
     n_shared_rows : int
+    as_is : Evaluation or None
+        The configurations scored as they came, not aligned: for the track
+        peers, whose frame the compass fixes (north up, a mirror image or a
+        wrong rotation counts as the error it is), and the solver (its own
+        evaluation); None for the snapshot peers, whose frame is arbitrary.
     """
 
     method: str
@@ -440,6 +447,7 @@ class PeerResult:
     placed_fraction: float = math.nan
     shared_rmse_m: float = math.nan
     n_shared_rows: int = 0
+    as_is: Evaluation | None = field(default=None, repr=False)
 
 
 def _installed(module: str | None) -> bool:
@@ -475,12 +483,16 @@ def _run_track_peer(name, fn, heartbeats, truth, origin, sigma_r_m, wrong_thresh
     est = fn(heartbeats, origin, sigma_r_m, period_s)
     spent = time.perf_counter() - t0
     configs = [(t, est.ids, X, d, int(k)) for t, X, d, k in zip(est.t_s, est.positions, est.depth_m, est.cycle)]
-    return _aligned_result(name, configs, truth, origin, wrong_threshold_m, spent)
+    return _aligned_result(name, configs, truth, origin, wrong_threshold_m, spent, as_is=True)
 
 
-def _aligned_result(name, configs, truth, origin, wrong_threshold_m, spent) -> PeerResult:
-    """Score configurations ``(t, ids, positions (n, 2), depths, cycle)``, each aligned to the truth (Procrustes)."""
+def _aligned_result(name, configs, truth, origin, wrong_threshold_m, spent, as_is: bool = False) -> PeerResult:
+    """Score configurations ``(t, ids, positions (n, 2), depths, cycle)``, each aligned to the truth (Procrustes).
+
+    ``as_is``: also score them unaligned (relative to the origin), as :attr:`PeerResult.as_is`.
+    """
     rows = {k: [] for k in ("t", "id", "north", "east", "down", "status", "candidates", "cycle")}
+    unaligned: list[np.ndarray] = []
     n_ok = 0
     for t_s, ids, X, depth_m, cycle in configs:
         if origin not in ids or not np.all(np.isfinite(X)):
@@ -491,6 +503,7 @@ def _aligned_result(name, configs, truth, origin, wrong_threshold_m, spent) -> P
         except ValueError:  # the cycle lies outside the truth: nothing to align it to
             continue
         Xa = procrustes_align(X, ref, o)
+        unaligned.append(np.asarray(X, float) - np.asarray(X, float)[o])
         n_ok += 1
         rows["t"] += [t_s] * len(ids)
         rows["id"] += [int(i) for i in ids]
@@ -504,7 +517,12 @@ def _aligned_result(name, configs, truth, origin, wrong_threshold_m, spent) -> P
         return PeerResult(name, True, "failed: no cycle with the origin", time_s=spent)
     est = Table({k: np.array(v, dtype=object) if k == "status" else np.asarray(v) for k, v in rows.items()})
     ev = evaluate(est, truth, origin=origin, wrong_threshold_m=wrong_threshold_m, outside="drop")
-    return PeerResult(name, True, "ok", ev, spent, n_ok, est)
+    ev_as_is = None
+    if as_is:
+        U = np.concatenate(unaligned)
+        raw = Table({**{k: est[k] for k in est.columns}, "north": U[:, 0], "east": U[:, 1]})
+        ev_as_is = evaluate(raw, truth, origin=origin, wrong_threshold_m=wrong_threshold_m, outside="drop")
+    return PeerResult(name, True, "ok", ev, spent, n_ok, est, as_is=ev_as_is)
 
 
 def _run_solver(heartbeats, truth, origin, wrong_threshold_m, solver_method, period_s) -> PeerResult:
@@ -525,7 +543,7 @@ def _run_solver(heartbeats, truth, origin, wrong_threshold_m, solver_method, per
         np.abs(np.asarray(est["t"], float)[:, None] - times[None, :]).argmin(axis=1)]
     est = Table({k: np.asarray(v) for k, v in est.items()})
     ev = evaluate(est, truth, origin=origin, wrong_threshold_m=wrong_threshold_m, outside="drop")
-    return PeerResult(SOLVER, False, "ok", ev, spent, len(ev.cycle_times_s), est)
+    return PeerResult(SOLVER, False, "ok", ev, spent, len(ev.cycle_times_s), est, as_is=ev)
 
 
 def compare(heartbeats, truth: Table, *, origin: int | None = None,
@@ -646,9 +664,14 @@ def format_table(results: Sequence[PeerResult], *, ratios: dict[str, float | Non
     committed rows; ``placed %`` is :attr:`PeerResult.placed_fraction` and
     ``RMSE shared m`` :attr:`PeerResult.shared_rmse_m` (the same rows for
     every method).  ``ratios`` maps a method to its RMSE / Cramer-Rao bound (see
-    :func:`bound_ratios`); when given, an ``RMSE/CRLB`` column is added.
+    :func:`bound_ratios`); when given, an ``RMSE/CRLB`` column is added.  Where
+    an aligned method is also scored as it came (:attr:`PeerResult.as_is`),
+    ``as is RMSE m`` and ``as is wrong %`` give that score.
     """
     head = ["method", "aligned to truth", "RMSE m", "p95 m", "wrong %", "placed %", "RMSE shared m", "time s"]
+    with_as_is = any(r.aligned and r.as_is is not None for r in results)
+    if with_as_is:
+        head += ["as is RMSE m", "as is wrong %"]
     if ratios is not None:
         head.append("RMSE/CRLB")
 
@@ -664,6 +687,9 @@ def format_table(results: Sequence[PeerResult], *, ratios: dict[str, float | Non
             row = [r.method, "yes (Procrustes)" if r.aligned else "no", f(e.rmse_m), f(e.p95_m),
                    f(100 * e.wrong_commit_rate, 1), f(100 * r.placed_fraction, 1), f(r.shared_rmse_m),
                    f(r.time_s, 2)]
+            if with_as_is:
+                a = r.as_is
+                row += ["-", "-"] if a is None else [f(a.rmse_m), f(100 * a.wrong_commit_rate, 1)]
             if ratios is not None:
                 row.append(f(ratios.get(r.method), 2))
         rows.append(row)
