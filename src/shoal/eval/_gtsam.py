@@ -22,7 +22,9 @@ cycle, or ``period_s``); a cycle's centre is where an estimate is reported.
 
 Warm-up and starting point: the incremental pass begins at the first cycle,
 from the ``warmup``-th on, by whose centre every robot has been ranged with at
-least two others (in TDMA logs, cycle ``warmup - 1``).  Classical MDS of each
+least three others (all the others in a swarm of three): with two, a robot
+may sit at the mirror image of itself across its partners, and ISAM2 would
+carry it there (in TDMA logs, cycle ``warmup - 1``).  Classical MDS of each
 pair's median horizontal range so far gives the robots' points up to a
 rotation and a reflection; each robot's dead reckoning continues from its
 point.  Of 72 rotations (5 degree steps) of each reflection, the two with
@@ -51,6 +53,8 @@ FREE_M = 1e4
 START_STEP_DEG = 5.0
 #: starts solved per reflection on the warm-up graph
 STARTS_PER_REFLECTION = 2
+#: others a robot must have been ranged with before the first estimate (fewer in a smaller swarm: all of them)
+MIN_PARTNERS = 3
 
 
 @dataclass(frozen=True)
@@ -103,7 +107,7 @@ def _interp_poses(g, xy: np.ndarray, ts: np.ndarray, ep) -> np.ndarray:
     return out
 
 
-def _start_shape(g, rng_sel: np.ndarray, min_partners: int = 2):
+def _start_shape(g, rng_sel: np.ndarray, min_partners: int = MIN_PARTNERS):
     """Classical MDS of the selected ranges: (positions (n, 2), median range time) or None.
 
     None unless every robot is paired with ``min_partners`` others (fewer
@@ -174,7 +178,7 @@ def gtsam_track(heartbeats, *, incremental: bool = False, origin: int | None = N
     Raises
     ------
     ValueError
-        No cycle by which every robot has been ranged with two others (no starting shape).
+        No cycle by which every robot has been ranged with three others (no starting shape).
     """
     import gtsam
 
@@ -302,7 +306,7 @@ def gtsam_track(heartbeats, *, incremental: bool = False, origin: int | None = N
             cyc_out.append(k)
             t_out.append(centres[k])
     if not started:
-        raise ValueError("no cycle by which every robot has been ranged with two others: no starting shape")
+        raise ValueError("no cycle by which every robot has been ranged with three others (all the others in a swarm of three): no starting shape")
     if not incremental:
         start = isam.calculateEstimate()
         res = gtsam.LevenbergMarquardtOptimizer(whole, start, gtsam.LevenbergMarquardtParams()).optimize()
