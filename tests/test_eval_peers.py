@@ -267,8 +267,8 @@ def test_gtsam_isam2_is_causal():
     assert np.abs(c.positions[:2] - d.positions[:2]).max() > 1e-6   # the smoothed batch sees the whole log
 
 
-def test_compare_runs_the_gtsam_track_peers_aligned():
-    pytest.importorskip("gtsam")
+def _moving_log():
+    """The moving swarm, 6 cycles, 5 cm range noise: (heartbeats, truth table every 0.5 s)."""
     from shoal.solve import exact_log
 
     P0, V, Z = _moving()
@@ -277,6 +277,12 @@ def test_compare_runs_the_gtsam_track_peers_aligned():
     pos = np.array([truth(t) for t in ts])
     tab = Table({"t": np.repeat(ts, 5), "id": np.tile(np.arange(1, 6), len(ts)),
                  "north": pos[:, :, 0].ravel(), "east": pos[:, :, 1].ravel(), "down": np.tile(Z, len(ts))})
+    return hbs, tab
+
+
+def test_compare_runs_the_gtsam_track_peers_aligned():
+    pytest.importorskip("gtsam")
+    hbs, tab = _moving_log()
     res = compare(hbs, tab, methods=["classical_mds", "gtsam_batch", "gtsam_isam2"])
     by = {r.method: r for r in res}
     assert all(r.status == "ok" and r.aligned for r in res), [r.status for r in res]
@@ -319,14 +325,8 @@ def test_track_peers_are_also_scored_as_they_came(monkeypatch):
     a mirror image of their output is scored as the error it is, not aligned away."""
     pytest.importorskip("gtsam")
     from shoal.eval._gtsam import TrackEstimate
-    from shoal.solve import exact_log
 
-    P0, V, Z = _moving()
-    hbs, truth = exact_log(P0, V, Z, n_cycles=6, range_noise_m=0.05, rng=1)
-    ts = np.arange(0.0, 25.0, 0.5)
-    pos = np.array([truth(t) for t in ts])
-    tab = Table({"t": np.repeat(ts, 5), "id": np.tile(np.arange(1, 6), len(ts)),
-                 "north": pos[:, :, 0].ravel(), "east": pos[:, :, 1].ravel(), "down": np.tile(Z, len(ts))})
+    hbs, tab = _moving_log()
     by = {r.method: r for r in compare(hbs, tab, methods=["classical_mds", "gtsam_batch"])}
     assert by["classical_mds"].as_is is None
     ok = by["gtsam_batch"]
