@@ -255,7 +255,7 @@ def gtsam_track(heartbeats, *, incremental: bool = False, origin: int | None = N
     last_xy = np.full((n_poses, 2), np.nan)     # estimate of each robot's latest pose in the graph (its row)
     last_of = np.full(n, -1)                    # each robot's latest pose in the graph
     cyc_out, t_out, pos_out = [], [], []
-    steps = [(k, t) for k, t in enumerate(centres)]
+    steps: list = list(enumerate(centres))
     if not incremental:
         steps.append((None, math.inf))          # the batch: every pose and factor, after the last cycle
     started = False
