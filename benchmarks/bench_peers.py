@@ -4,7 +4,7 @@ Per preset (``docs/scenario.md``, "Presets"; ``default`` is the TDMA
 scenario of ``shoal demo``) and seed: simulate, then run
 :func:`shoal.eval.peers.compare` on the log and its truth, as ``shoal compare
 LOG --truth TRUTH --methods ... --period ...`` does: the peers aligned to the
-truth by Procrustes, shoal (its smoothed estimate) as it is.  Per method it
+truth by Procrustes, shoal (its ``--estimate``, smoothed by default) as it is.  Per method it
 records the committed rows, their RMSE and p95, the wrong commits (rows more
 than ``--threshold`` m off), the placed fraction, the RMSE on the rows every
 method placed, the method's wall time and, for the GTSAM peers, the RMSE and
@@ -31,7 +31,7 @@ METHODS = ("gtsam_batch", "gtsam_isam2", "shoal")
 
 
 def run_seed(preset: str, seed: int, methods: tuple[str, ...], period: float | None, sigma_r: float,
-             threshold: float) -> dict:
+             threshold: float, estimate: str = "smoothed") -> dict:
     """One preset and seed: the log's size and a record per method."""
     from shoal.eval.peers import compare
     from shoal.io.tables import Table
@@ -43,7 +43,7 @@ def run_seed(preset: str, seed: int, methods: tuple[str, ...], period: float | N
     n_ranges = sum(len(h.ranges) for h in res.heartbeats)
     out = []
     for r in compare(res.heartbeats, truth, methods=list(methods), sigma_r_m=sigma_r, wrong_threshold_m=threshold,
-                     period_s=period):
+                     period_s=period, solver_estimate=estimate):
         ev, raw = r.evaluation, r.as_is
         out.append({"method": r.method, "aligned": r.aligned, "status": r.status,
                     "committed_rows": 0 if ev is None else int(ev.n_committed),
@@ -59,9 +59,9 @@ def run_seed(preset: str, seed: int, methods: tuple[str, ...], period: float | N
             "ranges": n_ranges, "methods": out}
 
 
-def summarise(runs: list[dict], period: float | None) -> dict:
+def summarise(runs: list[dict], period: float | None, estimate: str = "smoothed") -> dict:
     """Per preset, per method: the committed rows pooled over the seeds."""
-    out: dict = {"seeds": len(runs), "period_s": period, "presets": {}}
+    out: dict = {"seeds": len(runs), "period_s": period, "solver_estimate": estimate, "presets": {}}
     rows = [{"preset": run["preset"], "seed": run["seed"], **m} for run in runs for m in run["methods"]]
     for preset in dict.fromkeys(r["preset"] for r in rows):
         out["presets"][preset] = by = {}
@@ -99,20 +99,22 @@ def main(argv=None):
     ap.add_argument("--period", type=float, default=None, help="cycle (s) of every method, as shoal compare --period")
     ap.add_argument("--sigma-r", type=float, default=0.1, help="range noise told to the peers (m)")
     ap.add_argument("--threshold", type=float, default=1.0, help="wrong-commit threshold (m)")
+    ap.add_argument("--estimate", default="smoothed", choices=("smoothed", "live", "window"),
+                    help="shoal's estimate scored, as shoal compare --estimate")
     ap.add_argument("--results", default=None, metavar="FILE.json")
     a = ap.parse_args(argv)
     methods = tuple(m.strip() for m in a.methods.split(",") if m.strip())
     runs = []
     for preset in a.presets.split(","):
         for seed in range(a.first_seed, a.first_seed + a.seeds):
-            run = run_seed(preset, seed, methods, a.period, a.sigma_r, a.threshold)
+            run = run_seed(preset, seed, methods, a.period, a.sigma_r, a.threshold, a.estimate)
             for r in run["methods"]:
                 print(f"{preset:>16} {seed:>3} {r['method']:>12} rmse {r['rmse_m']:.3f} m "
                       f"as is {r['as_is_rmse_m']:.3f} m "
                       f"rows {r['committed_rows']:>4} wrong {r['wrong_rows']:>3} placed {r['placed_fraction']:.3f} "
                       f"shared {r['shared_rmse_m']:.3f} m  {r['time_s']:.1f} s  {r['status']}", flush=True)
             runs.append(run)
-    summary = summarise(runs, a.period)
+    summary = summarise(runs, a.period, a.estimate)
     print(json.dumps(summary, indent=1))
     if a.results:
         from _results import write_results

@@ -103,6 +103,8 @@ def _bench_peers(doc: dict) -> list[list[str]]:
             rmse = _m(m["pooled_rmse_m"]) + ("" if not m["committed_rows"] else f" ({_m(m['worst_seed_rmse_m'])})")
             as_is = "-" if m["as_is_wrong_rows"] is None or not m["aligned"] else \
                 f"{_m(m['pooled_as_is_rmse_m'])}, {m['as_is_wrong_rows']} wrong"
+            if method == "shoal":
+                method = f"shoal ({doc['summary'].get('solver_estimate', 'smoothed')})"
             out.append([preset, method, "yes" if m["aligned"] else "no", seeds, str(m["committed_rows"]), rmse,
                         str(m["wrong_rows"]), f"{100 * m['mean_placed_fraction']:.1f} %",
                         _m(m["pooled_shared_rmse_m"]), as_is, f"{m['mean_time_s']:.1f}"])

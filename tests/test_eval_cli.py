@@ -128,3 +128,23 @@ def test_compare_json_and_solver_row(run, capsys):
 def test_compare_unknown_method_is_an_error(run, capsys):
     rc = main(["compare", str(run / "log.jsonl"), "--truth", str(run / "truth.csv"), "--methods", "nope"])
     assert rc == 2 and "unknown method" in capsys.readouterr().err
+
+
+def test_compare_period_and_estimate_reach_every_method(run, capsys):
+    """--period puts the peers and the solver on one grid; --estimate reaches the solver."""
+    pytest.importorskip("gtsam")
+    base = ["compare", str(run / "log.jsonl"), "--truth", str(run / "truth.csv"), "--json", "--no-bound"]
+    assert main([*base, "--methods", "classical_mds,gtsam_isam2,shoal", "--period", "8"]) == 0
+    rows = {r["method"]: r for r in json.loads(capsys.readouterr().out)["rows"]}
+    assert rows["classical_mds"]["n_cycles"] == 3            # 24 s in cycles of 8 s, not the log's 4 s
+    assert rows["shoal"]["status"] == "ok" and rows["shoal"]["n_rows"] == 3 * 5   # the origin's rows left out
+    assert rows["gtsam_isam2"]["as_is_rmse_m"] is not None
+    assert main([*base, "--methods", "shoal", "--estimate", "live"]) == 0
+    assert json.loads(capsys.readouterr().out)["rows"][0]["status"] == "ok"
+
+
+def test_compare_bad_estimate_is_one_error_line(run, capsys):
+    rc = main(["compare", str(run / "log.jsonl"), "--truth", str(run / "truth.csv"), "--estimate", "later"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--estimate must be one of smoothed, live, window; got 'later'" in err
+    assert "Traceback" not in err

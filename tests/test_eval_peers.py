@@ -343,3 +343,15 @@ def test_track_peers_are_also_scored_as_they_came(monkeypatch):
     m, = compare(hbs, tab, methods=["mirrored"])
     assert m.evaluation.rmse_m == pytest.approx(ok.evaluation.rmse_m, rel=1e-6)   # aligned: the mirror is undone
     assert m.as_is.rmse_m > 10 * ok.as_is.rmse_m and m.as_is.wrong_commit_rate > 0.5
+
+
+def test_compare_scores_the_solver_estimate_asked_for():
+    """The live estimate (each cycle from the heartbeats before its end) is not the smoothed one."""
+    from shoal.sim import default_scenario, simulate
+
+    res = simulate(default_scenario().with_updates(swarm={"n_robots": 8}, duration_s=40.0), rng=3)
+    truth = Table({k: np.asarray(v) for k, v in res.truth().items()})
+    got = {est: compare(res.heartbeats, truth, methods=["shoal"], solver_estimate=est)[0].evaluation
+           for est in ("smoothed", "live")}
+    assert got["smoothed"].n_committed > 0 and got["live"].n_committed > 0
+    assert got["smoothed"].rmse_m < got["live"].rmse_m          # the whole log beats the data up to each cycle

@@ -157,6 +157,9 @@ def compare(
                                         help="Cycle (s) of every method, as shoal solve --period: an estimate every "
                                              "PERIOD seconds (default: the log's TDMA cycle, or its median heartbeat "
                                              "interval). A log at 1 Hz heartbeats of a slow swarm wants --period 4."),
+    estimate: str = typer.Option("smoothed", "--estimate", help="The shoal solver's estimate scored: 'smoothed' "
+                                 "(beside gtsam_batch), 'live' (beside gtsam_isam2) or 'window', as shoal solve "
+                                 "--estimate."),
     as_json: bool = typer.Option(False, "--json", help="Print the rows as JSON."),
 ) -> None:
     """Peers side by side on one log: classical MDS, SMACOF, SDP, factor graphs, and the shoal solver.
@@ -182,6 +185,8 @@ def compare(
     check_outputs(("--rejects", rejects), inputs=(log, truth))
     if not (sigma_r > 0):
         raise ShoalError(f"--sigma-r must be > 0 m; got {sigma_r}")
+    if estimate not in ("smoothed", "live", "window"):
+        raise ShoalError(f"--estimate must be one of smoothed, live, window; got {estimate!r}")
     hbs, _ = read_heartbeats(log, skip_bad=skip_bad, rejects=rejects)
     truth_t = _read_truth(truth)
     names = None if methods is None else [m.strip() for m in methods.split(",") if m.strip()]
@@ -192,7 +197,8 @@ def compare(
     try:
         with compile_notice():
             results = _compare(hbs, truth_t, origin=origin, methods=names, sigma_r_m=sigma_r,
-                               wrong_threshold_m=threshold, period_s=period, progress=said)
+                               wrong_threshold_m=threshold, period_s=period, solver_estimate=estimate,
+                               progress=said)
         bounds = ratios = None
         if not no_bound:
             from shoal.eval.crlb import crlb_for_log

@@ -525,14 +525,14 @@ def _aligned_result(name, configs, truth, origin, wrong_threshold_m, spent, as_i
     return PeerResult(name, True, "ok", ev, spent, n_ok, est, as_is=ev_as_is)
 
 
-def _run_solver(heartbeats, truth, origin, wrong_threshold_m, solver_method, period_s) -> PeerResult:
+def _run_solver(heartbeats, truth, origin, wrong_threshold_m, solver_method, period_s, estimate) -> PeerResult:
     try:
         from shoal.pipeline import run as run_log
     except ImportError:
         return PeerResult(SOLVER, False, "not installed")
     t0 = time.perf_counter()
     try:   # the same screening and solve as shoal solve
-        sol = run_log(list(heartbeats), method=solver_method, origin=origin, sound_speed="off",
+        sol = run_log(list(heartbeats), method=solver_method, origin=origin, sound_speed="off", estimate=estimate,
                       georef=False, **({} if period_s is None else {"period_s": period_s})).solution
     except Exception as exc:  # a peer row reports failure; the table still prints
         return PeerResult(SOLVER, False, f"failed: {type(exc).__name__}: {exc}")
@@ -549,7 +549,7 @@ def _run_solver(heartbeats, truth, origin, wrong_threshold_m, solver_method, per
 def compare(heartbeats, truth: Table, *, origin: int | None = None,
             methods: Sequence[str] | None = None, sigma_r_m: float = 0.1,
             wrong_threshold_m: float = 1.0, solver_method: str = "speed", period_s: float | None = None,
-            progress: Callable[[int, int, str], None] | None = None) -> list[PeerResult]:
+            solver_estimate: str = "smoothed", progress: Callable[[int, int, str], None] | None = None) -> list[PeerResult]:
     """Run the peers (and the shoal solver) on one log and score each against the truth.
 
     Parameters
@@ -567,6 +567,10 @@ def compare(heartbeats, truth: Table, *, origin: int | None = None,
         Wrong-commit threshold, metres.
     solver_method : str
         ``method=`` for :func:`shoal.solve.solve`.
+    solver_estimate : {"smoothed", "live", "window"}
+        Which estimate of the shoal solver is scored (``estimate=`` of
+        :func:`shoal.run`): the smoothed one beside ``gtsam_batch``, the live
+        one beside ``gtsam_isam2``.
     period_s : float, optional
         Cycle (s) of every method: the snapshot peers' range matrices, the
         track peers' and the solver's output times (default: the log's TDMA
@@ -600,7 +604,8 @@ def compare(heartbeats, truth: Table, *, origin: int | None = None,
         if progress is not None:
             progress(k, len(names), name)
         if name == SOLVER:
-            out.append(_run_solver(heartbeats, truth, origin, wrong_threshold_m, solver_method, period_s))
+            out.append(_run_solver(heartbeats, truth, origin, wrong_threshold_m, solver_method, period_s,
+                                   solver_estimate))
             continue
         fn, module = PEERS[name] if name in PEERS else TRACK_PEERS[name]
         if not _installed(module):
