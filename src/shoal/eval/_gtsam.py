@@ -193,9 +193,7 @@ def gtsam_track(heartbeats, *, incremental: bool = False, origin: int | None = N
     dr = g.pose_xy                                   # dead reckoning from (0, 0) per robot
     heading = np.nan_to_num(g.pose_heading)
     compass_known = np.isfinite(g.pose_heading)
-    robot_of = g.pose_robot
-    # a robot's poses are consecutive rows in time order: the previous pose of the same robot, -1 for its first
-    prev_pose = np.where(np.r_[False, robot_of[1:] == robot_of[:-1]], np.arange(n_poses) - 1, -1)
+    robot_of = g.pose_robot                          # a robot's poses: consecutive rows, in time order
 
     Huber = gtsam.noiseModel.mEstimator.Huber.Create(HUBER_K)
     range_noise = gtsam.noiseModel.Robust.Create(Huber, gtsam.noiseModel.Isotropic.Sigma(1, sigma_r_m))
@@ -291,9 +289,8 @@ def gtsam_track(heartbeats, *, incremental: bool = False, origin: int | None = N
         in_pose |= new_pose
         in_odo |= new_odo
         in_rng |= new_rng
-        for i in np.unique(robot_of[np.flatnonzero(new_pose)]):
-            q = int(np.flatnonzero(in_pose & (robot_of == i))[-1])
-            last_of[i] = q
+        added = np.flatnonzero(new_pose)
+        np.maximum.at(last_of, robot_of[added], added)     # rows grow in time within a robot: the latest is the largest
         for i in range(n):
             if last_of[i] >= 0:
                 p = isam.calculateEstimatePose2(int(last_of[i]))
