@@ -69,6 +69,22 @@ class SensorNoise:
         simulator's flocking robots).
     odo_floor_m : float
         Odometry model error per cycle, std, metres.
+
+        These, ``speed_frac`` and ``sigma_heading_deg`` are the error of an
+        interval between nodes that the robot sampled once (a heartbeat with
+        heading and speed), as in a TDMA cycle.  An interval it sampled ``n``
+        times has ``1/n`` of that variance: the samples' noise averages, and
+        the motion between samples that the dead reckoning misses shrinks with
+        their spacing.  On the radio preset (1 Hz heartbeats, 4 s nodes:
+        ``n = 4``) this takes the rotation std at 20 s from 2.2-3.3 deg to
+        1.5-1.9 deg and the first commit from 27-37 s to 11-17 s on its late
+        seeds (3, 9, 11, 17), with a lower RMSE.  ``n`` counts at most
+        ``odo_samples_max``.
+    odo_samples_max : int
+        The most samples an interval's odometry variance is divided among (4:
+        what was measured).  A compass's error is correlated over seconds and
+        a speed log's scale error not at all, so ten samples a second of one
+        vehicle's navigation are not ten independent measurements.
     sigma_common_heading_deg : float
         Prior std (deg) of a heading error common to every robot in one
         interval (the flock turns together between the once-per-cycle compass
@@ -89,9 +105,23 @@ class SensorNoise:
         simulator's default flock: ``shoal.eval.crlb.calibrate_extrapolation``
         finds 0.22 m at 4 s, exponent 1.8, correlation 0.26 there (medians over
         50 seeds, ``benchmarks/bound_live.py``); the window's odometry sigma of
-        the last interval covers part of it, and 0.14 m gives a mean normalised
-        squared error per axis near 0.8 (calibrated: 1).  Refit them for other
+        the last interval covers part of it, and 0.14 m (with
+        ``extrapolation_gain``) gives a mean normalised squared error per axis
+        of 0.76 there and 1.14 on sparse60 (calibrated: 1;
+        ``benchmarks/bound_live.py``, 4 seeds and 1 seed).  Refit them for other
         vehicles with ``calibrate_extrapolation`` on a log with truth.
+    extrapolation_gain : float
+        A robot's std at the horizon is at least this times how far its own
+        extrapolations have missed lately (each recent heartbeat extrapolated
+        to the next against the dead reckoning through both,
+        :func:`shoal.solve.epochs.extrapolation_misses_m`): the live
+        covariance follows a robot that turns and accelerates more than the
+        flock the fixed model was fitted on, from its navigation alone.  0.65
+        is the fixed model's share of what those misses measure on the default
+        flock (0.14 m of 0.19-0.24 m); it takes sparse60's wandering robots
+        from a normalised squared error of 1.68 to 1.14 per axis, and its rows
+        beyond 3.5 sigma from 6.5 % to 1.2 % (seed 1, 20 cycles).  0 keeps the
+        fixed model alone.
     move_frac, move_floor_m : float
         The movement vector a robot sends (``Heartbeat.move``, its own
         compass and speed log integrated on board): its error as a fraction
@@ -126,12 +156,14 @@ class SensorNoise:
     sigma_heading_deg: float = 2.0
     odo_frac: float = 0.05
     odo_floor_m: float = 0.15
+    odo_samples_max: int = 4
     range_scale_frac: float = 0.003
     sigma_common_heading_deg: float = 2.0
     extrapolation_sigma_m: float = 0.14
     extrapolation_horizon_s: float = 4.0
     extrapolation_exponent: float = 1.8
     extrapolation_correlation: float = 0.26
+    extrapolation_gain: float = 0.65
     move_frac: float = 0.03
     move_floor_m: float = 0.03
     move_split: float = 0.4
@@ -587,7 +619,10 @@ def make_window(ep: Epochs, robots: np.ndarray, origin: int, k0: int, k1: int, *
                     + (noise.range_scale_frac * r) ** 2)
     D = np.linalg.norm(np.diff(drn, axis=1), axis=2)                # (n, M)
     k2 = noise.speed_frac ** 2 + np.deg2rad(noise.sigma_heading_deg) ** 2 + noise.odo_frac ** 2
-    var = k2 * D * D + noise.odo_floor_m ** 2
+    # the model error (odo_frac, odo_floor_m) is that of one heading and speed sample per interval; an
+    # interval its robot sampled n times is n dead reckonings of a fraction of it, each closer to the motion
+    n_samples = np.clip(ep.motion_samples(robots, nodes), 1, max(1, noise.odo_samples_max))
+    var = (k2 * D * D + noise.odo_floor_m ** 2) / n_samples
     if ep.move_check is not None and ep.has_moves():   # the movement vectors' share of each interval
         cov = ep.move_coverage(robots[:, None], nodes[None, :-1], nodes[None, 1:])
         cut = ep.move_split(robots[:, None], nodes[None, :])
