@@ -267,8 +267,8 @@ def test_gtsam_isam2_is_causal():
     assert np.abs(c.positions[:2] - d.positions[:2]).max() > 1e-6   # the smoothed batch sees the whole log
 
 
-def test_compare_runs_the_gtsam_track_peers_aligned():
-    pytest.importorskip("gtsam")
+def _moving_log():
+    """The moving swarm, 6 cycles, 5 cm range noise: (heartbeats, truth table every 0.5 s)."""
     from shoal.solve import exact_log
 
     P0, V, Z = _moving()
@@ -277,6 +277,12 @@ def test_compare_runs_the_gtsam_track_peers_aligned():
     pos = np.array([truth(t) for t in ts])
     tab = Table({"t": np.repeat(ts, 5), "id": np.tile(np.arange(1, 6), len(ts)),
                  "north": pos[:, :, 0].ravel(), "east": pos[:, :, 1].ravel(), "down": np.tile(Z, len(ts))})
+    return hbs, tab
+
+
+def test_compare_runs_the_gtsam_track_peers_aligned():
+    pytest.importorskip("gtsam")
+    hbs, tab = _moving_log()
     res = compare(hbs, tab, methods=["classical_mds", "gtsam_batch", "gtsam_isam2"])
     by = {r.method: r for r in res}
     assert all(r.status == "ok" and r.aligned for r in res), [r.status for r in res]
@@ -284,3 +290,68 @@ def test_compare_runs_the_gtsam_track_peers_aligned():
     # odometry and each range at its own time beat the snapshot of each cycle
     assert by["gtsam_batch"].evaluation.rmse_m < 0.5 * by["classical_mds"].evaluation.rmse_m
     assert by["gtsam_isam2"].evaluation.rmse_m < 0.5 * by["classical_mds"].evaluation.rmse_m
+
+
+def test_gtsam_track_peers_use_every_range_of_an_irregular_log():
+    """The radio preset: 1 Hz heartbeats at each robot's own phase, every pair ranged two-way twice a second,
+    several ranges to one neighbour in a heartbeat.  Each range at its own time, both GTSAM peers land within
+    a few range sigmas of the truth, well under the snapshot of each cycle, on the cycle asked for."""
+    pytest.importorskip("gtsam")
+    from collections import Counter
+
+    from shoal.sim import preset_scenario, simulate
+
+    scn = preset_scenario("radio").with_updates(duration_s=30.0, ranging={"pair_rate_hz": 2.0})
+    res = simulate(scn, rng=1)
+    hbs = list(res.heartbeats)
+    truth = Table({k: np.asarray(v) for k, v in res.truth().items()})
+    assert max(max(Counter(r.id for r in h.ranges).values()) for h in hbs if h.ranges) >= 2
+    sigma_r_m = scn.acoustics.range_noise_m
+    out = compare(hbs, truth, methods=["classical_mds", "gtsam_batch", "gtsam_isam2"], sigma_r_m=sigma_r_m,
+                  period_s=2.0)
+    by = {r.method: r for r in out}
+    assert all(r.status == "ok" for r in out), [r.status for r in out]
+    for m in ("gtsam_batch", "gtsam_isam2"):
+        ev = by[m].evaluation
+        assert ev.rmse_m < 3 * sigma_r_m and ev.wrong_commit_rate == 0.0, (m, ev.rmse_m)
+        assert ev.rmse_m < 0.6 * by["classical_mds"].evaluation.rmse_m, m
+        ts = np.unique(np.asarray(by[m].estimate["t"], float))
+        np.testing.assert_allclose(np.diff(ts), 2.0, atol=1e-9)           # the cycle of period_s, not the log's 1 s
+    assert by["gtsam_batch"].n_cycles >= 14 and by["gtsam_isam2"].n_cycles >= 13
+
+
+def test_track_peers_are_also_scored_as_they_came(monkeypatch):
+    """The compass fixes the GTSAM peers' frame: unaligned they are as good as aligned on a clean log, and
+    a mirror image of their output is scored as the error it is, not aligned away."""
+    pytest.importorskip("gtsam")
+    from shoal.eval._gtsam import TrackEstimate
+
+    hbs, tab = _moving_log()
+    by = {r.method: r for r in compare(hbs, tab, methods=["classical_mds", "gtsam_batch"])}
+    assert by["classical_mds"].as_is is None
+    ok = by["gtsam_batch"]
+    assert ok.as_is.rmse_m < 1.5 * ok.evaluation.rmse_m + SOLVER_ATOL_M and ok.as_is.wrong_commit_rate == 0
+    text = format_table(list(by.values()))
+    assert "as is RMSE m" in text
+
+    def mirrored(heartbeats, origin, sigma_r_m, period_s=None):
+        from shoal.eval._gtsam import gtsam_track
+        est = gtsam_track(heartbeats, origin=origin, sigma_r_m=sigma_r_m, period_s=period_s)
+        return TrackEstimate(est.ids, est.cycle, est.t_s, est.positions * [1.0, -1.0], est.depth_m)
+
+    monkeypatch.setitem(peers.TRACK_PEERS, "mirrored", (mirrored, "gtsam"))
+    m, = compare(hbs, tab, methods=["mirrored"])
+    assert m.evaluation.rmse_m == pytest.approx(ok.evaluation.rmse_m, rel=1e-6)   # aligned: the mirror is undone
+    assert m.as_is.rmse_m > 10 * ok.as_is.rmse_m and m.as_is.wrong_commit_rate > 0.5
+
+
+def test_compare_scores_the_solver_estimate_asked_for():
+    """The live estimate (each cycle from the heartbeats before its end) is not the smoothed one."""
+    from shoal.sim import default_scenario, simulate
+
+    res = simulate(default_scenario().with_updates(swarm={"n_robots": 8}, duration_s=40.0), rng=3)
+    truth = Table({k: np.asarray(v) for k, v in res.truth().items()})
+    got = {est: compare(res.heartbeats, truth, methods=["shoal"], solver_estimate=est)[0].evaluation
+           for est in ("smoothed", "live")}
+    assert got["smoothed"].n_committed > 0 and got["live"].n_committed > 0
+    assert got["smoothed"].rmse_m < got["live"].rmse_m          # the whole log beats the data up to each cycle

@@ -155,6 +155,13 @@ def compare(
     skip_bad: bool = typer.Option(False, "--skip-bad", help="Skip malformed log lines instead of stopping "
                                   "(counted and reported, like shoal solve --skip-bad)."),
     rejects: Path | None = typer.Option(None, "--rejects", help="Write every rejected log line here."),
+    period: float | None = typer.Option(None, "--period", min=0.001,
+                                        help="Cycle (s) of every method, as shoal solve --period: an estimate every "
+                                             "PERIOD seconds (default: the log's TDMA cycle, or its median heartbeat "
+                                             "interval). A log at 1 Hz heartbeats of a slow swarm wants --period 4."),
+    estimate: str = typer.Option("smoothed", "--estimate", help="The shoal solver's estimate scored: 'smoothed' "
+                                 "(beside gtsam_batch), 'live' (beside gtsam_isam2) or 'window', as shoal solve "
+                                 "--estimate."),
     as_json: bool = typer.Option(False, "--json", help="Print the rows as JSON."),
 ) -> None:
     """Peers side by side on one log: classical MDS, SMACOF, SDP, factor graphs, and the shoal solver.
@@ -180,6 +187,8 @@ def compare(
     check_outputs(("--rejects", rejects), inputs=(log, truth))
     if not (sigma_r > 0):
         raise ShoalError(f"--sigma-r must be > 0 m; got {sigma_r}")
+    if estimate not in ("smoothed", "live", "window"):
+        raise ShoalError(f"--estimate must be one of smoothed, live, window; got {estimate!r}")
     hbs, _ = read_heartbeats(log, skip_bad=skip_bad, rejects=rejects)
     truth_t = _read_truth(truth)
     names = None if methods is None else [m.strip() for m in methods.split(",") if m.strip()]
@@ -190,7 +199,8 @@ def compare(
     try:
         with compile_notice():
             results = _compare(hbs, truth_t, origin=origin, methods=names, sigma_r_m=sigma_r,
-                               wrong_threshold_m=threshold, progress=said)
+                               wrong_threshold_m=threshold, period_s=period, solver_estimate=estimate,
+                               progress=said)
         bounds = ratios = None
         if not no_bound:
             from shoal.eval.crlb import crlb_for_log
@@ -205,7 +215,8 @@ def compare(
                                    ("unaligned", uw, any(not r.aligned for r in results))):
                 if wanted:
                     typer.echo(f"computing the Cramer-Rao bound for the {key} rows ...", err=True)
-                lbs[key] = crlb_for_log(hbs, truth_t, sigma_r_m=sigma_r, origin=o, window=w) if wanted else None
+                lbs[key] = (crlb_for_log(hbs, truth_t, sigma_r_m=sigma_r, origin=o, window=w, period_s=period)
+                            if wanted else None)
             ratios = bound_ratios(results, truth_t, aligned_bound=lbs["aligned"],
                                   unaligned_bound=lbs["unaligned"], wrong_threshold_m=threshold)
             bounds = {}
@@ -227,6 +238,9 @@ def compare(
                 d.update({k: v for k, v in r.evaluation.to_dict().items()
                           if k not in ("cycle_times_s", "candidates_per_cycle", "crlb_m", "rmse_to_crlb")})
                 d["rmse_to_crlb"] = None if ratios is None else ratios.get(r.method)
+            if r.as_is is not None:
+                d.update(as_is_rmse_m=_num(r.as_is.rmse_m), as_is_p95_m=_num(r.as_is.p95_m),
+                         as_is_wrong_commit_rate=_num(r.as_is.wrong_commit_rate))
             rows.append(d)
         typer.echo(json.dumps({"log": str(log), "truth": str(truth), "crlb_m": bounds, "rows": rows},
                               indent=2, default=lambda v: None))
@@ -240,6 +254,9 @@ def compare(
         typer.echo(f"RMSE, p95, wrong: over each method's own committed rows. Placed: of the robot-cycles "
                    f"(origin excluded) any method has a row for, those it committed a position for. RMSE shared: "
                    f"over the {scored[0].n_shared_rows} rows every method placed, the same rows for all.")
+        if any(r.aligned and r.as_is is not None for r in scored):
+            typer.echo("As is: the GTSAM track peers scored without the alignment, in the frame their compass "
+                       "priors fix (a mirror image or a turned shape counts as the error it is).")
     if bounds:
         fmt = lambda v: "-" if v is None else f"{v:.3f} m"  # noqa: E731
         span = "every cycle so far" if uw == 0 else f"the last {uw} cycles"

@@ -1,9 +1,10 @@
 """Peers side by side: other ways to get a shape from ranges, on the same log.
 
-Each TDMA cycle of the log (cut by :func:`shoal.solve.epochs.build_epochs`)
-gives one matrix of horizontal ranges: every range reported in the cycle, the
-median of a pair's reports (both directions), made horizontal with the known
-depths, ``h = sqrt(r^2 - dz^2)``.  On it run
+Each cycle of the log (its TDMA cycle, or ``period_s``; cut by
+:func:`shoal.solve.epochs.build_epochs`) gives one matrix of horizontal
+ranges: every range reported in the cycle, the median of a pair's reports
+(both directions), made horizontal with the known depths,
+``h = sqrt(r^2 - dz^2)``.  On it run
 
 ``classical_mds``
     Torgerson's classical MDS, own numpy code, eigenvector signs fixed so the
@@ -25,9 +26,10 @@ and range end, odometry between-factors from speed and compass, a range factor
 per range at its own time, compass priors:
 
 ``gtsam_batch``
-    Levenberg-Marquardt on the whole graph (smoothed: every cycle from the whole log);
+    Levenberg-Marquardt on the whole graph, started from the ISAM2 pass's
+    last estimate (smoothed: every cycle from the whole log);
 ``gtsam_isam2``
-    ISAM2 fed cycle by cycle (live: every cycle from the data up to its end).
+    ISAM2 fed cycle by cycle (live: every cycle from the data up to its centre).
 
 None of them can know the rotation or the reflection of the swarm (ranges do
 not carry it), so each is given its best chance: its configuration, relative
@@ -116,7 +118,7 @@ class CycleRanges:
         return m
 
 
-def cycle_ranges(heartbeats, *, min_pairs: int = 2) -> list[CycleRanges]:
+def cycle_ranges(heartbeats, *, min_pairs: int = 2, period_s: float | None = None) -> list[CycleRanges]:
     """Cut a log into cycles and build each cycle's horizontal range matrix.
 
     Parameters
@@ -124,6 +126,8 @@ def cycle_ranges(heartbeats, *, min_pairs: int = 2) -> list[CycleRanges]:
     heartbeats : sequence of Heartbeat
     min_pairs : int
         A robot with fewer measured pairs in a cycle is left out of it.
+    period_s : float, optional
+        Cycle (s); default the log's (:func:`shoal.solve.epochs.build_epochs`).
 
     Returns
     -------
@@ -132,7 +136,7 @@ def cycle_ranges(heartbeats, *, min_pairs: int = 2) -> list[CycleRanges]:
     """
     from shoal.solve.epochs import build_epochs
 
-    ep = build_epochs(heartbeats)
+    ep = build_epochs(heartbeats, period_s=period_s)
     n = ep.n_robots
     rg = ep.ranges
     out = []
@@ -377,15 +381,16 @@ PEERS: dict[str, tuple[Callable[..., np.ndarray], str | None]] = {
 
 
 def _gtsam_track(incremental: bool):
-    def run(heartbeats, origin, sigma_r_m):
+    def run(heartbeats, origin, sigma_r_m, period_s=None):
         from shoal.eval._gtsam import gtsam_track
 
-        return gtsam_track(heartbeats, incremental=incremental, origin=origin, sigma_r_m=sigma_r_m)
+        return gtsam_track(heartbeats, incremental=incremental, origin=origin, sigma_r_m=sigma_r_m,
+                           period_s=period_s)
 
     return run
 
 
-#: Peers that take the whole log (heartbeats, origin id, sigma_r_m) -> TrackEstimate, and the package they import.
+#: Peers that take the whole log (heartbeats, origin id, sigma_r_m, period_s) -> TrackEstimate, and their package.
 TRACK_PEERS: dict[str, tuple[Callable, str | None]] = {
     "gtsam_batch": (_gtsam_track(False), "gtsam"),
     "gtsam_isam2": (_gtsam_track(True), "gtsam"),
@@ -425,6 +430,11 @@ class PeerResult:
         of them), metres: the methods compared on the same rows; NaN when
         they share none.
     n_shared_rows : int
+    as_is : Evaluation or None
+        The configurations scored as they came, not aligned: for the track
+        peers, whose frame the compass fixes (north up, a mirror image or a
+        wrong rotation counts as the error it is), and the solver (its own
+        evaluation); None for the snapshot peers, whose frame is arbitrary.
     """
 
     method: str
@@ -437,6 +447,7 @@ class PeerResult:
     placed_fraction: float = math.nan
     shared_rmse_m: float = math.nan
     n_shared_rows: int = 0
+    as_is: Evaluation | None = field(default=None, repr=False)
 
 
 def _installed(module: str | None) -> bool:
@@ -467,17 +478,21 @@ def _run_peer(name, fn, cycles, truth, origin, sigma_r_m, wrong_threshold_m) -> 
     return _aligned_result(name, configs, truth, origin, wrong_threshold_m, spent)
 
 
-def _run_track_peer(name, fn, heartbeats, truth, origin, sigma_r_m, wrong_threshold_m) -> PeerResult:
+def _run_track_peer(name, fn, heartbeats, truth, origin, sigma_r_m, wrong_threshold_m, period_s) -> PeerResult:
     t0 = time.perf_counter()
-    est = fn(heartbeats, origin, sigma_r_m)
+    est = fn(heartbeats, origin, sigma_r_m, period_s)
     spent = time.perf_counter() - t0
     configs = [(t, est.ids, X, d, int(k)) for t, X, d, k in zip(est.t_s, est.positions, est.depth_m, est.cycle)]
-    return _aligned_result(name, configs, truth, origin, wrong_threshold_m, spent)
+    return _aligned_result(name, configs, truth, origin, wrong_threshold_m, spent, as_is=True)
 
 
-def _aligned_result(name, configs, truth, origin, wrong_threshold_m, spent) -> PeerResult:
-    """Score configurations ``(t, ids, positions (n, 2), depths, cycle)``, each aligned to the truth (Procrustes)."""
+def _aligned_result(name, configs, truth, origin, wrong_threshold_m, spent, as_is: bool = False) -> PeerResult:
+    """Score configurations ``(t, ids, positions (n, 2), depths, cycle)``, each aligned to the truth (Procrustes).
+
+    ``as_is``: also score them unaligned (relative to the origin), as :attr:`PeerResult.as_is`.
+    """
     rows = {k: [] for k in ("t", "id", "north", "east", "down", "status", "candidates", "cycle")}
+    unaligned: list[np.ndarray] = []
     n_ok = 0
     for t_s, ids, X, depth_m, cycle in configs:
         if origin not in ids or not np.all(np.isfinite(X)):
@@ -488,6 +503,7 @@ def _aligned_result(name, configs, truth, origin, wrong_threshold_m, spent) -> P
         except ValueError:  # the cycle lies outside the truth: nothing to align it to
             continue
         Xa = procrustes_align(X, ref, o)
+        unaligned.append(np.asarray(X, float) - np.asarray(X, float)[o])
         n_ok += 1
         rows["t"] += [t_s] * len(ids)
         rows["id"] += [int(i) for i in ids]
@@ -501,18 +517,23 @@ def _aligned_result(name, configs, truth, origin, wrong_threshold_m, spent) -> P
         return PeerResult(name, True, "failed: no cycle with the origin", time_s=spent)
     est = Table({k: np.array(v, dtype=object) if k == "status" else np.asarray(v) for k, v in rows.items()})
     ev = evaluate(est, truth, origin=origin, wrong_threshold_m=wrong_threshold_m, outside="drop")
-    return PeerResult(name, True, "ok", ev, spent, n_ok, est)
+    ev_as_is = None
+    if as_is:
+        U = np.concatenate(unaligned)
+        raw = Table({**{k: est[k] for k in est.columns}, "north": U[:, 0], "east": U[:, 1]})
+        ev_as_is = evaluate(raw, truth, origin=origin, wrong_threshold_m=wrong_threshold_m, outside="drop")
+    return PeerResult(name, True, "ok", ev, spent, n_ok, est, as_is=ev_as_is)
 
 
-def _run_solver(heartbeats, truth, origin, wrong_threshold_m, solver_method) -> PeerResult:
+def _run_solver(heartbeats, truth, origin, wrong_threshold_m, solver_method, period_s, estimate) -> PeerResult:
     try:
         from shoal.pipeline import run as run_log
     except ImportError:
         return PeerResult(SOLVER, False, "not installed")
     t0 = time.perf_counter()
     try:   # the same screening and solve as shoal solve
-        sol = run_log(list(heartbeats), method=solver_method, origin=origin, sound_speed="off",
-                      georef=False).solution
+        sol = run_log(list(heartbeats), method=solver_method, origin=origin, sound_speed="off", estimate=estimate,
+                      georef=False, **({} if period_s is None else {"period_s": period_s})).solution
     except Exception as exc:  # a peer row reports failure; the table still prints
         return PeerResult(SOLVER, False, f"failed: {type(exc).__name__}: {exc}")
     spent = time.perf_counter() - t0
@@ -522,13 +543,13 @@ def _run_solver(heartbeats, truth, origin, wrong_threshold_m, solver_method) -> 
         np.abs(np.asarray(est["t"], float)[:, None] - times[None, :]).argmin(axis=1)]
     est = Table({k: np.asarray(v) for k, v in est.items()})
     ev = evaluate(est, truth, origin=origin, wrong_threshold_m=wrong_threshold_m, outside="drop")
-    return PeerResult(SOLVER, False, "ok", ev, spent, len(ev.cycle_times_s), est)
+    return PeerResult(SOLVER, False, "ok", ev, spent, len(ev.cycle_times_s), est, as_is=ev)
 
 
 def compare(heartbeats, truth: Table, *, origin: int | None = None,
             methods: Sequence[str] | None = None, sigma_r_m: float = 0.1,
-            wrong_threshold_m: float = 1.0, solver_method: str = "speed",
-            progress: Callable[[int, int, str], None] | None = None) -> list[PeerResult]:
+            wrong_threshold_m: float = 1.0, solver_method: str = "speed", period_s: float | None = None,
+            solver_estimate: str = "smoothed", progress: Callable[[int, int, str], None] | None = None) -> list[PeerResult]:
     """Run the peers (and the shoal solver) on one log and score each against the truth.
 
     Parameters
@@ -546,6 +567,15 @@ def compare(heartbeats, truth: Table, *, origin: int | None = None,
         Wrong-commit threshold, metres.
     solver_method : str
         ``method=`` for :func:`shoal.solve.solve`.
+    solver_estimate : {"smoothed", "live", "window"}
+        Which estimate of the shoal solver is scored (``estimate=`` of
+        :func:`shoal.run`): the smoothed one beside ``gtsam_batch``, the live
+        one beside ``gtsam_isam2``.
+    period_s : float, optional
+        Cycle (s) of every method: the snapshot peers' range matrices, the
+        track peers' and the solver's output times (default: the log's TDMA
+        cycle, or its median heartbeat interval).  A log of 1 Hz heartbeats
+        from a slow swarm wants 4, as ``shoal solve --period``.
     progress : callable, optional
         Called as ``progress(k, n, name)`` before method ``k`` of ``n``
         (1-based) runs, e.g. to say on a terminal which one is working.
@@ -566,7 +596,7 @@ def compare(heartbeats, truth: Table, *, origin: int | None = None,
     if unknown:
         raise ValueError(f"unknown method(s) {', '.join(map(repr, unknown))}; choose from {', '.join(every)}")
     heartbeats = list(heartbeats)
-    cycles = cycle_ranges(heartbeats)
+    cycles = cycle_ranges(heartbeats, period_s=period_s)
     if origin is None:
         origin = int(min(hb.id for hb in heartbeats))
     out = []
@@ -574,7 +604,8 @@ def compare(heartbeats, truth: Table, *, origin: int | None = None,
         if progress is not None:
             progress(k, len(names), name)
         if name == SOLVER:
-            out.append(_run_solver(heartbeats, truth, origin, wrong_threshold_m, solver_method))
+            out.append(_run_solver(heartbeats, truth, origin, wrong_threshold_m, solver_method, period_s,
+                                   solver_estimate))
             continue
         fn, module = PEERS[name] if name in PEERS else TRACK_PEERS[name]
         if not _installed(module):
@@ -584,7 +615,8 @@ def compare(heartbeats, truth: Table, *, origin: int | None = None,
             if name in PEERS:
                 out.append(_run_peer(name, fn, cycles, truth, origin, sigma_r_m, wrong_threshold_m))
             else:
-                out.append(_run_track_peer(name, fn, heartbeats, truth, origin, sigma_r_m, wrong_threshold_m))
+                out.append(_run_track_peer(name, fn, heartbeats, truth, origin, sigma_r_m, wrong_threshold_m,
+                                           period_s))
         except ImportError:
             out.append(PeerResult(name, True, "not installed"))
         except Exception as exc:  # one peer failing must not hide the others
@@ -637,9 +669,14 @@ def format_table(results: Sequence[PeerResult], *, ratios: dict[str, float | Non
     committed rows; ``placed %`` is :attr:`PeerResult.placed_fraction` and
     ``RMSE shared m`` :attr:`PeerResult.shared_rmse_m` (the same rows for
     every method).  ``ratios`` maps a method to its RMSE / Cramer-Rao bound (see
-    :func:`bound_ratios`); when given, an ``RMSE/CRLB`` column is added.
+    :func:`bound_ratios`); when given, an ``RMSE/CRLB`` column is added.  Where
+    an aligned method is also scored as it came (:attr:`PeerResult.as_is`),
+    ``as is RMSE m`` and ``as is wrong %`` give that score.
     """
     head = ["method", "aligned to truth", "RMSE m", "p95 m", "wrong %", "placed %", "RMSE shared m", "time s"]
+    with_as_is = any(r.aligned and r.as_is is not None for r in results)
+    if with_as_is:
+        head += ["as is RMSE m", "as is wrong %"]
     if ratios is not None:
         head.append("RMSE/CRLB")
 
@@ -655,6 +692,9 @@ def format_table(results: Sequence[PeerResult], *, ratios: dict[str, float | Non
             row = [r.method, "yes (Procrustes)" if r.aligned else "no", f(e.rmse_m), f(e.p95_m),
                    f(100 * e.wrong_commit_rate, 1), f(100 * r.placed_fraction, 1), f(r.shared_rmse_m),
                    f(r.time_s, 2)]
+            if with_as_is:
+                a = r.as_is
+                row += ["-", "-"] if a is None else [f(a.rmse_m), f(100 * a.wrong_commit_rate, 1)]
             if ratios is not None:
                 row.append(f(ratios.get(r.method), 2))
         rows.append(row)
