@@ -27,9 +27,10 @@ Method 2 has no smoother: its ``window`` estimate) and per column:
 * ``commits``: committed rows; ``wrong``: committed cycles more than 3 m RMS off (another candidate);
   a cycle that ends after the mission (no truth there) is left out;
 * ``filt``: live only, ``--bound``: the filtering Cramer-Rao bound
-  (``crlb_for_sim(mode="filtering")``) over the live rows, per axis.  It is the
-  bound **without** the vector (the bound's sensor model is one compass and
-  speed sample per heartbeat); ``live/filt`` compares both columns with it.
+  (``crlb_for_sim(mode="filtering")``) over the live rows, per axis, of each
+  column's own data: ``without`` the bound without the vectors
+  (``moves=False``), ``with`` the bound that takes them as displacement
+  measurements; ``live/filt`` compares each column with its own.
 
 Run:  python benchmarks/accept_move.py --case default --seeds 50 [--jobs 2] [--json OUT]
       python benchmarks/accept_move.py --case sparse60 --seeds 20 --bound
@@ -139,7 +140,6 @@ def run_seed(case: str, seed: int, bound: bool) -> dict:
     method = CASES[case]["method"]
     logs = {"without": [replace(h, move=None) for h in res.heartbeats], "with": list(res.heartbeats)}
     out = {"seed": seed, "case": case}
-    filt = None
     for col, hbs in logs.items():
         t0 = time.perf_counter()
         sol = solve(hbs, method=method)
@@ -151,12 +151,11 @@ def run_seed(case: str, seed: int, bound: bool) -> dict:
         rejected = sorted({int(sol.ids[i]) for c in sol.cycles for i, r in enumerate(c.robot_move) if r})
         out[col] = {"estimates": est, "bytes": _frame_bytes(res, hbs), "solve_s": dt,
                     "robots_with_rejected_vectors": rejected}
-        if bound and live is not None:
-            if filt is None:   # the bound is the log's, the same for both columns (it has no vector)
-                from shoal.eval.crlb import calibrate_extrapolation, crlb_for_sim
+        if bound and live is not None:   # each column against the bound of its own data
+            from shoal.eval.crlb import calibrate_extrapolation, crlb_for_sim
 
-                filt = crlb_for_sim(res, mode="filtering", noise=calibrate_extrapolation(res),
-                                    cycles=[c.cycle for c in live.cycles], query_t_s=[c.t for c in live.cycles])
+            filt = crlb_for_sim(res, mode="filtering", noise=calibrate_extrapolation(res), moves=col == "with",
+                                cycles=[c.cycle for c in live.cycles], query_t_s=[c.t for c in live.cycles])
             out[col]["filt"] = _bound_over_rows(filt, live, float(np.max(res.truth()["t"])))
     return out
 

@@ -70,6 +70,15 @@ class SensorNoise:
         ``i`` and ``j`` is this times the product of their stds.  The
         configuration is relative to the origin, so a common part cancels
         where the gaps are alike.
+    move_sigma_frac, move_floor_m : float
+        A heartbeat's movement vector (``Heartbeat.move``: the sender's own
+        displacement over ``dt``, integrated on board) measures the robot's
+        displacement over its interval with per-axis variance
+        ``(move_sigma_frac^2 |D|^2 + move_floor_m^2) / 2``, rotated by the
+        robot's compass bias where that is modelled (the same compass).  The
+        solver's model (``shoal.solve.SensorNoise.move_frac``,
+        ``move_floor_m``): the simulator's vectors are 0.04-0.05 m off per
+        axis over 1.6-2.4 m.
     """
 
     heading_sigma_deg: float = 2.0
@@ -84,6 +93,8 @@ class SensorNoise:
     extrapolation_horizon_s: float = 4.0
     extrapolation_exponent: float = 1.5
     extrapolation_correlation: float = 0.0
+    move_sigma_frac: float = 0.03
+    move_floor_m: float = 0.03
 
     def __post_init__(self):
         if not (self.heading_sigma_deg > 0 and math.isfinite(self.heading_sigma_deg)):
@@ -111,6 +122,10 @@ class SensorNoise:
             raise ValueError(f"extrapolation_exponent must be > 0; got {self.extrapolation_exponent!r}")
         if not (0.0 <= self.extrapolation_correlation < 1.0):
             raise ValueError(f"extrapolation_correlation must be in [0, 1); got {self.extrapolation_correlation!r}")
+        if not (self.move_sigma_frac >= 0 and self.move_floor_m > 0 and math.isfinite(self.move_sigma_frac)
+                and math.isfinite(self.move_floor_m)):
+            raise ValueError(f"move_sigma_frac must be >= 0 and move_floor_m > 0; got {self.move_sigma_frac!r}, "
+                             f"{self.move_floor_m!r}")
 
     def extrapolation_variance_m2(self, gap_s) -> np.ndarray:
         """Per-axis variance (m^2) of the unpredicted motion ``gap_s`` seconds past the last sample.

@@ -106,12 +106,14 @@ class _SensorModel:
     summed once (:func:`crlb_for_sim`).
     """
 
-    def __init__(self, rob, ts, hd_rad, sp, n: int, noise: SensorNoise):
+    def __init__(self, rob, ts, hd_rad, sp, n: int, noise: SensorNoise, move_dt=None):
         self.n, self.noise = n, noise
+        # each sample's movement vector interval (s), NaN where it carries none
+        move_dt = np.full(len(ts), np.nan) if move_dt is None else np.asarray(move_dt, float)
         self.keep_speed = noise.speed != "known"
         self.has_bias = noise.bias_sigma_deg is not None
         self.has_proc = noise.process_sigma_m is not None
-        self.tracks, self.base, nxt = [], np.zeros(n, np.int64), 0
+        self.tracks, self.moves, self.base, nxt = [], [], np.zeros(n, np.int64), 0
         for i in range(n):
             sel = np.flatnonzero(rob == i)
             sel = sel[np.argsort(ts[sel], kind="stable")]
@@ -119,9 +121,11 @@ class _SensorModel:
             self.base[i] = nxt
             if K == 0:  # never heard from: cannot be dead-reckoned, so it is not placed (its ranges dropped)
                 self.tracks.append(None)
+                self.moves.append(None)
                 nxt += 2
                 continue
             self.tracks.append((sel, ts[sel], np.unwrap(hd_rad[sel]), sp[sel], K))
+            self.moves.append(move_dt[sel])
             nxt += 2 + K + (K if self.keep_speed else 0) + (1 if self.has_bias else 0) + (2 * K if self.has_proc else 0)
         self.has_scale = noise.range_scale_sigma is not None
         self.scale_col = nxt  # the common range scale, last (one column for the whole log)
@@ -261,8 +265,40 @@ class _SensorModel:
             if self.has_proc:
                 put(np.arange(2 * K), b + o_w + np.arange(2 * K), np.full(2 * K, 1.0 / noise.process_sigma_m),
                     i, np.repeat(k, 2))
+            mv = np.flatnonzero(np.isfinite(self.moves[i]) & (self.moves[i] > 0))
+            if mv.size:
+                r, c, v = self.move_rows(i, mv)
+                put(r, c, v, i, np.repeat(mv, 2))
         r, c, v = _coo(rows_i, cols_i, vals)
         return r, c, v, (np.concatenate(need) if need else np.zeros((0, 2), np.int64))
+
+    def move_rows(self, i: int, mv: np.ndarray):
+        """COO ``(rows, cols, vals)`` of robot i's movement vectors at its samples ``mv``: two rows each (north, east).
+
+        The vector of sample ``k`` measures ``p_i(t_k) - p_i(t_k - dt_k)``
+        (the motion beyond the dead reckoning known, as everywhere here),
+        rotated by the compass bias where it is modelled.
+        """
+        noise = self.noise
+        _, t_i, psi_i, s_i, K = self.tracks[i]
+        t1 = t_i[mv]
+        t0 = t1 - self.moves[i][mv]
+        J, cols = self.position_rows(i, np.r_[t1, t0])
+        m = len(mv)
+        dJ = J[:m] - J[m:]                                         # (m, 2, cols): the first position cancels
+        X, _ = dead_reckon_track(t_i, psi_i, s_i, np.r_[t1, t0])
+        D = X[:m] - X[m:]                                          # (m, 2) the displacement, metres
+        sd = np.sqrt((noise.move_sigma_frac ** 2 * np.sum(D ** 2, axis=1) + noise.move_floor_m ** 2) / 2.0)
+        vals = dJ / sd[:, None, None]
+        rows = np.repeat(np.arange(2 * m), len(cols))
+        cc = np.tile(cols, 2 * m)
+        vv = vals.reshape(2 * m, len(cols)).ravel()
+        if self.has_bias:   # R(b) D: d/db at b = 0 is (-east, north)
+            o_b = self._offsets(i)[2]
+            rows = np.r_[rows, np.arange(2 * m)]
+            cc = np.r_[cc, np.full(2 * m, self.base[i] + o_b)]
+            vv = np.r_[vv, (np.column_stack([-D[:, 1], D[:, 0]]) / sd[:, None]).ravel()]
+        return rows, cc, vv
 
     def query_rows(self, tq, origin: int, k=None) -> np.ndarray:
         """(Q, 2n, dim) Jacobian of every robot's position relative to the origin at times ``tq``."""
@@ -296,7 +332,7 @@ def crlb_sensors(sample_robot, sample_t_s, sample_heading_deg, sample_speed_mps,
                  range_rx, range_tx, range_t_rx_s, range_t_tx_s, range_separation_m,
                  query_t_s, query_positions_m=None, *, n_robots: int, origin: int = 0,
                  noise: SensorNoise = SensorNoise(), range_model_offset_m=None,
-                 query_model_offset_m=None) -> SensorBound:
+                 query_model_offset_m=None, sample_move_dt_s=None) -> SensorBound:
     """Cramer-Rao bound on the north-frame configuration from the raw samples.
 
     The model is in this module's docstring (:mod:`shoal.eval.crlb._sensors`)
@@ -336,6 +372,11 @@ def crlb_sensors(sample_robot, sample_t_s, sample_heading_deg, sample_speed_mps,
     n_robots, origin : int
         Robot count and the origin's index.
     noise : SensorNoise
+    sample_move_dt_s : ndarray, shape (S,), optional
+        The interval (s) of each sample's movement vector (``Heartbeat.move``,
+        a displacement), NaN where it carries none: a measurement of the
+        robot's displacement over ``[t - dt, t]`` (``noise.move_sigma_frac``,
+        ``move_floor_m``).
 
     Returns
     -------
@@ -358,7 +399,7 @@ def crlb_sensors(sample_robot, sample_t_s, sample_heading_deg, sample_speed_mps,
     if not (len(rx) == len(tx) == len(trx) == len(ttx) == len(sep)):
         raise ValueError("the range arrays must have one length")
 
-    model = _SensorModel(rob, ts, hd, sp, n, noise)
+    model = _SensorModel(rob, ts, hd, sp, n, noise, move_dt=sample_move_dt_s)
     if model.tracks[origin] is None:
         raise ValueError(f"the origin (robot {origin}) has no heartbeat sample: it cannot be dead-reckoned")
     silent = np.array([tr_ is None for tr_ in model.tracks])

@@ -106,7 +106,7 @@ def _beyond_dead_reckoning(traj, s_rob, s_t, s_h, s_v, rob, t):
 def crlb_for_sim(result, *, noise: SensorNoise | None = None, origin: int | None = None,
                  mode: Literal["smoothing", "filtering"] = "smoothing", lookahead_cycles: int | None = None,
                  cycles=None, query_t_s=None, model_error: bool = False, window: int = 0,
-                 sound_speed_error: bool = False, period_s: float | None = None) -> SimBound:
+                 sound_speed_error: bool = False, period_s: float | None = None, moves: bool = True) -> SimBound:
     """:func:`crlb_sensors` at every cycle of a simulation, with all the data so far.
 
     ``mode="smoothing"`` (default): the bound at cycle ``k`` uses every
@@ -175,6 +175,11 @@ def crlb_for_sim(result, *, noise: SensorNoise | None = None, origin: int | None
         Cycle period (s) the log is cut with, as ``shoal.solve(...,
         period_s=)`` cuts it (so that ``cycles`` are the solver's); None:
         inferred as :func:`shoal.solve.epochs.build_epochs` does.
+    moves : bool
+        Take the heartbeats' movement vectors (``Heartbeat.move``, the
+        displacement form) as measurements of each robot's displacement
+        (:func:`crlb_sensors`' ``sample_move_dt_s``); False: the bound without
+        them, on the same log.
 
     Returns
     -------
@@ -210,6 +215,9 @@ def crlb_for_sim(result, *, noise: SensorNoise | None = None, origin: int | None
     s_t = em["t_true"][logged]
     s_h, s_v = tr.heading_speed_at(s_t, s_rob)
     s_cyc = ep.hb_cycle
+    hbs = result.heartbeats
+    s_mv = np.array([h.move.dt if moves and h.move is not None and h.move.north is not None else np.nan
+                     for h in hbs], float)
     rep = np.flatnonzero(rc["reported"] & (hb_of_em[np.maximum(rc["carried_by"], 0)] >= 0))
     r_cyc = s_cyc[hb_of_em[rc["carried_by"][rep]]]
     r_rx, r_tx = rc["rx"][rep], rc["tx"][rep]
@@ -225,7 +233,7 @@ def crlb_for_sim(result, *, noise: SensorNoise | None = None, origin: int | None
     ks = np.arange(ep.n_cycles) if cycles is None else np.asarray(cycles, int)
     tqs = np.asarray(ep.boundaries, float)[ks + 1] if query_t_s is None else np.asarray(query_t_s, float)
     n = len(ids)
-    samples = (s_rob, s_t, s_h, s_v, s_cyc)
+    samples = (s_rob, s_t, s_h, s_v, s_cyc, s_mv)
     ranges = (r_rx, r_tx, r_trx, r_ttx, r_sep, r_cyc, r_c)
     if int(window) == 0:
         bounds = _cumulative_bounds(tr, samples, ranges, ks, tqs, n, o, noise, int(lookahead_cycles), model_error)
@@ -251,7 +259,7 @@ def crlb_for_sim(result, *, noise: SensorNoise | None = None, origin: int | None
                 kw["range_model_offset_m"] = kw.get("range_model_offset_m", 0.0) + r_c[rs]
             b = crlb_sensors(*a, r_rx[rs], r_tx[rs], r_trx[rs], r_ttx[rs], r_sep[rs], [tq],
                              tr.positions_at(np.full(n, tq), np.arange(n))[None], n_robots=n, origin=o,
-                             noise=noise, **kw)
+                             noise=noise, sample_move_dt_s=s_mv[ss], **kw)
             bounds.append((b, tq - last_t, bool(kw)))
     out = {f: [] for f in ("rms", "rot", "shape", "per", "mrms", "mrot", "mshape", "cov", "gap", "ext", "strict")}
     for (b, gap, with_model), tq in zip(bounds, tqs):
@@ -305,9 +313,9 @@ def _cumulative_bounds(tr, samples, ranges, ks, tqs, n: int, o: int, noise: Sens
 
     Returns ``[(SensorBound, gap_s (n,), with_model)]`` in the order of ``ks``.
     """
-    s_rob, s_t, s_h, s_v, s_cyc = samples
+    s_rob, s_t, s_h, s_v, s_cyc, s_mv = samples
     r_rx, r_tx, r_trx, r_ttx, r_sep, r_cyc, r_c = ranges
-    model = _SensorModel(s_rob, s_t, np.deg2rad(s_h), s_v, n, noise)
+    model = _SensorModel(s_rob, s_t, np.deg2rad(s_h), s_v, n, noise, move_dt=s_mv)
     # per robot, in time order: the cycle by which its first j + 1 samples are all known
     known = [None if tk is None else np.maximum.accumulate(s_cyc[tk[0]]) for tk in model.tracks]
 
@@ -387,7 +395,7 @@ def _bound_at(model, F, jte, tr, samples, ranges, c, fin, kv, ks, tqs, lookahead
     ``F``); ``kv`` (n,): the samples of each robot known at ``c``.  Returns
     ``{query index: (SensorBound, gap_s (n,), with_model)}``.
     """
-    s_rob, s_t, s_h, s_v, s_cyc = samples
+    s_rob, s_t, s_h, s_v, s_cyc, _ = samples
     r_rx, r_tx, r_trx, r_ttx, r_sep, r_cyc, r_c = ranges
     with_model = jte is not None
     res = {}
