@@ -114,7 +114,7 @@ def _start_shape(g, rng_sel: np.ndarray, min_partners: int = MIN_PARTNERS):
     robots: all of them) and the pairs connect every robot.  Each pair's
     median horizontal range over the selection.
     """
-    from shoal.eval.peers import classical_mds
+    from shoal.geometry import classical_mds, complete_distances
 
     n = len(g.ids)
     a, b = g.pose_robot[g.range_rx], g.pose_robot[g.range_tx]
@@ -133,7 +133,7 @@ def _start_shape(g, rng_sel: np.ndarray, min_partners: int = MIN_PARTNERS):
     if np.any(partners < min(min_partners, n - 1)):
         return None
     try:
-        return classical_mds(D), float(np.median(g.range_t[sel]))
+        return classical_mds(complete_distances(D)), float(np.median(g.range_t[sel]))
     except ValueError:   # not connected
         return None
 

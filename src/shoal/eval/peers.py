@@ -58,6 +58,8 @@ from typing import Callable, Sequence
 import numpy as np
 
 from shoal.eval.metrics import Evaluation, evaluate
+from shoal.geometry import complete_distances
+from shoal.geometry import classical_mds as _classical_mds
 from shoal.io.tables import Table
 
 __all__ = [
@@ -170,18 +172,6 @@ def cycle_ranges(heartbeats, *, min_pairs: int = 2, period_s: float | None = Non
     return out
 
 
-def _complete(D: np.ndarray) -> np.ndarray:
-    """Fill missing distances with graph shortest paths (NaN where disconnected)."""
-    if np.all(np.isfinite(D)):
-        return D
-    from scipy.sparse.csgraph import shortest_path
-
-    W = np.where(np.isfinite(D), D, 0.0)
-    S = shortest_path(W, method="D", directed=False)
-    S[np.isinf(S)] = np.nan
-    return np.where(np.isfinite(D), D, S)
-
-
 # --------------------------------------------------------------------------- #
 # The peers: distances (n, n) -> positions (n, 2), arbitrary rotation
 
@@ -211,18 +201,10 @@ def classical_mds(distances_m: np.ndarray) -> np.ndarray:
     >>> bool(np.allclose(np.linalg.norm(X[:, None] - X[None], axis=-1), D))
     True
     """
-    D = _complete(np.asarray(distances_m, float))
+    D = complete_distances(distances_m)
     if not np.all(np.isfinite(D)):
         raise ValueError("classical_mds needs a connected set of distances")
-    n = len(D)
-    J = np.eye(n) - 1.0 / n
-    B = -0.5 * J @ (D ** 2) @ J
-    w, V = np.linalg.eigh(B)
-    top = np.argsort(w)[::-1][:2]
-    w, V = np.clip(w[top], 0.0, None), V[:, top]
-    signs = np.sign(V[np.argmax(np.abs(V), axis=0), np.arange(2)])
-    signs[signs == 0] = 1.0
-    return V * signs * np.sqrt(w)
+    return _classical_mds(D)
 
 
 def smacof(distances_m: np.ndarray, *, rng: int = 0) -> np.ndarray:
@@ -242,7 +224,7 @@ def smacof(distances_m: np.ndarray, *, rng: int = 0) -> np.ndarray:
     """
     from sklearn.manifold import MDS
 
-    D = _complete(np.asarray(distances_m, float))
+    D = complete_distances(distances_m)
     mds = MDS(n_components=2, metric_mds=True, metric="precomputed", init="classical_mds",
               random_state=rng, normalized_stress="auto")
     return np.asarray(mds.fit_transform(D), float)

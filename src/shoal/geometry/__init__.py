@@ -16,7 +16,7 @@ i.e. it is clockwise seen from above, like a compass heading.
   :func:`configuration_distance` -- small helpers.
 """
 
-from shoal.geometry._mds import classical_mds
+from shoal.geometry._mds import classical_mds, complete_distances
 from shoal.geometry._multilat import Multilateration, multilaterate, trilaterate_linear
 from shoal.geometry._planar import (
     configuration_distance,
@@ -30,6 +30,7 @@ __all__ = [
     "Multilateration",
     "RigidTransform",
     "classical_mds",
+    "complete_distances",
     "configuration_distance",
     "horizontal_range",
     "multilaterate",

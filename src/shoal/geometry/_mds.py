@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["classical_mds"]
+__all__ = ["classical_mds", "complete_distances"]
 
 
 def classical_mds(distances: np.ndarray, n_components: int = 2) -> np.ndarray:
@@ -69,3 +69,32 @@ def classical_mds(distances: np.ndarray, n_components: int = 2) -> np.ndarray:
     signs = np.sign(v[big, np.arange(v.shape[1])])
     signs[signs == 0] = 1.0
     return x * signs
+
+
+def complete_distances(distances: np.ndarray) -> np.ndarray:
+    """``distances`` with each missing (NaN) entry filled by the shortest path through the known ones.
+
+    Parameters
+    ----------
+    distances : ndarray, shape (n, n)
+        Symmetric distances, metres; NaN where unknown.
+
+    Returns
+    -------
+    ndarray, shape (n, n)
+        The same distances, NaN left only between disconnected robots.
+
+    Examples
+    --------
+    >>> d = np.array([[0.0, 3.0, np.nan], [3.0, 0.0, 4.0], [np.nan, 4.0, 0.0]])
+    >>> complete_distances(d)[0, 2]
+    np.float64(7.0)
+    """
+    d = np.asarray(distances, dtype=float)
+    if np.all(np.isfinite(d)):
+        return d
+    from scipy.sparse.csgraph import shortest_path
+
+    s = shortest_path(np.where(np.isfinite(d), d, 0.0), method="D", directed=False)
+    s[np.isinf(s)] = np.nan
+    return np.where(np.isfinite(d), d, s)
