@@ -412,7 +412,7 @@ def fit_batch(win: Window, X0: np.ndarray, opts: FitOptions = FitOptions(), *, m
     dof = mfull.sum(axis=0) - win.n_x
     lim = _chi2.ppf(1 - opts.chi2_alpha, np.maximum(dof, 1))
     return [verdict(win, X[:, j].copy(), float(c2[j]), int(dof[j]), float(lim[j]), keep[:, j].copy(), int(nfev[j]),
-                     bool(conv[j]), opts) for j in range(K)]
+                    bool(conv[j]), opts, e=E[:, j]) for j in range(K)]
 
 
 class RigidWindow:
@@ -874,7 +874,7 @@ def fit_compiled(win: Window, X0: np.ndarray, opts: FitOptions = FitOptions(), *
         c = float(np.sum(E[j, :R][keep[j]] ** 2) + np.sum(E[j, R:] ** 2))
         dj = int(keep[j].sum() + n_other - win.n_x)
         lj = chi2_limit(float(opts.chi2_alpha), max(dj, 1))
-        out.append(verdict(win, Xt[j].copy(), c, dj, lj, keep[j].copy(), int(nfev[j]), bool(conv[j]), opts))
+        out.append(verdict(win, Xt[j].copy(), c, dj, lj, keep[j].copy(), int(nfev[j]), bool(conv[j]), opts, e=E[j]))
     return out
 
 

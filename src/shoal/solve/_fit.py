@@ -57,7 +57,7 @@ def fit_window(win, x0: np.ndarray, opts: FitOptions = FitOptions(), *, max_iter
     c2 = float(np.sum(e[m] ** 2))
     dof = int(m.sum() - win.n_x)
     lim = chi2_limit(opts.chi2_alpha, max(dof, 1))
-    return verdict(win, x, c2, dof, lim, keep, nfev, res.converged, opts)
+    return verdict(win, x, c2, dof, lim, keep, nfev, res.converged, opts, e=e)
 
 
 def _compiled(win) -> bool:

@@ -521,6 +521,18 @@ class Window:
         out[self.n_res - self.n_prior:] = False
         return out
 
+    def own_rows(self) -> np.ndarray:
+        """The robot (local index) that alone makes each residual row, -1 for shared rows, shape (n_res,).
+
+        A robot's odometry rows are its own; ranges (two robots), the common
+        heading offsets and the prior are shared.  The acceptance test checks
+        each robot's own rows (:func:`shoal.solve._acceptance.robot_consistency`).
+        """
+        out = np.full(self.n_res, -1, np.int64)
+        M = self.n_nodes - 1
+        out[self.n_ranges:self.n_ranges + 2 * M * self.n] = np.repeat(np.arange(self.n), 2 * M)
+        return out
+
     def range_mask(self, keep_ranges: np.ndarray) -> np.ndarray:
         """Residual mask from a per-range keep mask (odometry and priors always kept)."""
         return np.concatenate([np.asarray(keep_ranges, bool), np.ones(self.n_res - self.n_ranges, bool)])
