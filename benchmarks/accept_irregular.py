@@ -1,7 +1,8 @@
 """Acceptance study for logs without a TDMA cycle: the scenario presets, many seeds, Method 1.
 
-Per preset (``docs/scenario.md``, "Presets") and seed: simulate, solve with
-Method 1 (``--estimate``, output period ``--period`` s, default 4: the
+Per preset (``docs/scenario.md``, "Presets") and seed: simulate, then screen and
+solve the log as ``shoal solve`` does (:func:`shoal.run`: the screening across
+heartbeats first, then Method 1; ``--estimate``, output period ``--period`` s, default 4: the
 window is 4 periods, so a shorter period is a shorter window), then score every
 placed row of the cycles committed ``unique`` against the truth
 (``shoal.eval.metrics.row_errors``, all robots but the origin): the first commit time, the RMSE, whether a *wrong candidate* was ever committed (a
@@ -42,8 +43,9 @@ def _tdma_reference(sc):
 
 def run_seed(preset: str, seed: int, period: float, estimate: str, wrong_m: float, tdma: bool) -> dict:
     from shoal.eval.metrics import row_errors
+    from shoal.pipeline import run
     from shoal.sim import preset_scenario, simulate
-    from shoal.solve import SensorNoise, solve
+    from shoal.solve import SensorNoise
 
     sc = preset_scenario(preset)
     noise = SensorNoise(sigma_range_m=max(sc.acoustics.range_noise_m, 0.01))
@@ -52,8 +54,11 @@ def run_seed(preset: str, seed: int, period: float, estimate: str, wrong_m: floa
     res = simulate(sc, rng=seed)
     n_ranges = sum(len(h.ranges) for h in res.heartbeats)
     t0 = time.perf_counter()
-    sol = solve(res.heartbeats, method="speed", estimate=estimate, live=False, period_s=period, noise=noise)
+    r = run(res.heartbeats, method="speed", estimate=estimate, screen=True, sound_speed="off", georef=False,
+            period_s=period, noise=noise)   # screened and solved as `shoal solve` does
+    sol = r.solution
     dt = time.perf_counter() - t0
+    excluded = sum(f.excluded for f in r.screen.flags) if r.screen is not None else 0
     err = row_errors(sol, res)                       # every placed row of the committed cycles
     wrong = any(v > wrong_m for v in err.per_cycle_rmse_m().values())
     first = next((c.t for c in sol.cycles if c.status == "unique"), None)
@@ -61,7 +66,7 @@ def run_seed(preset: str, seed: int, period: float, estimate: str, wrong_m: floa
     return {"preset": preset + (" (tdma)" if tdma else ""), "seed": seed, "duration_s": sc.duration_s,
             "n_ranges": n_ranges, "solve_s": dt, "solve_fraction": dt / sc.duration_s, "first_unique_t": first,
             "rmse_m": err.rmse_m if len(err) else float("nan"), "committed_rows": len(err),
-            "dead_reckoned_rows": int(n_dr), "wrong_candidate": wrong}
+            "dead_reckoned_rows": int(n_dr), "wrong_candidate": wrong, "screen_excluded": int(excluded)}
 
 
 def main(argv=None):
@@ -82,11 +87,12 @@ def main(argv=None):
     with ProcessPoolExecutor(a.jobs) as ex:
         rows = list(ex.map(run_seed, *zip(*jobs)))
     print(f"{'preset':>24} {'seed':>4} {'ranges':>6} {'unique@s':>8} {'rmse_m':>7} {'dr_rows':>7} {'wrong':>5} "
-          f"{'solve/dur':>9}")
+          f"{'solve/dur':>9} {'excl':>5}")
     for r in rows:
         fu = "-" if r["first_unique_t"] is None else f"{r['first_unique_t']:.1f}"
         print(f"{r['preset']:>24} {r['seed']:>4} {r['n_ranges']:>6} {fu:>8} {r['rmse_m']:>7.3f} "
-              f"{r['dead_reckoned_rows']:>7} {str(r['wrong_candidate']):>5} {r['solve_fraction']:>9.4f}")
+              f"{r['dead_reckoned_rows']:>7} {str(r['wrong_candidate']):>5} {r['solve_fraction']:>9.4f} "
+              f"{r['screen_excluded']:>5}")
     summary = {}
     for name in dict.fromkeys(r["preset"] for r in rows):
         rr = [r for r in rows if r["preset"] == name]
@@ -99,6 +105,7 @@ def main(argv=None):
                          "median_first_unique_s": float(np.median(fu)),
                          "committed_by_30s": int(np.sum(fu <= 30.0)),
                          "dead_reckoned_rows": int(sum(r["dead_reckoned_rows"] for r in rr)),
+                         "screen_excluded": int(sum(r["screen_excluded"] for r in rr)),
                          "max_solve_fraction": float(max(r["solve_fraction"] for r in rr))}
     for name in list(summary):
         ref = summary.get(name + " (tdma)")
