@@ -148,15 +148,19 @@ def test_radio_preset_commits_the_rotation_within_30_s_and_right():
     assert max(e for _, _, e, _, _ in rows) < 0.6     # 5 cm ranges: decimetres, not metres
 
 
+def _radio_robot_5_silent_from_95_s():
+    from shoal.sim import preset_scenario
+    res = simulate(preset_scenario("radio"), rng=2)
+    return res, [h for h in res.heartbeats if h.t <= 103.0 and not (h.id == 5 and h.t > 95.5)]
+
+
 def test_a_robot_whose_heartbeats_stop_while_it_is_still_ranged_is_not_committed_mirrored():
     """Robot 5's heartbeats stop at 95 s (lost frames) while robots 1 and 2 keep ranging it: its track past
     95 s is extrapolated, metres off by 102 s.  Held by only those two ranges, it fits as well at its
     mirror image across their line, where the wrong track puts it; the whole window's chi-square (446.7,
     dof 362) passed and robot 5 was committed 6.8 m off at 0.18 m sigma.  Its own odometry residuals
     (chi-square 325 over 8 rows) fail the per-robot test: the cycle is not committed."""
-    from shoal.sim import preset_scenario
-    res = simulate(preset_scenario("radio"), rng=2)
-    hbs = [h for h in res.heartbeats if h.t <= 103.0 and not (h.id == 5 and h.t > 95.5)]
+    res, hbs = _radio_robot_5_silent_from_95_s()
     sol = solve(hbs, method="speed", estimate="window", live=False, period_s=4.0)
     rows = _errors(res, sol)
     assert len(rows) >= 8                       # the cycles before still commit their braced robots
@@ -165,6 +169,20 @@ def test_a_robot_whose_heartbeats_stop_while_it_is_still_ranged_is_not_committed
     last = sol.cycles[-1]
     assert last.t > 100.0 and last.status != "unique"
     assert "fail their own residuals" in last.message, last.message
+
+
+def test_a_triangle_robot_whose_motion_is_not_observed_is_at_flip_risk():
+    """The same log with the per-robot residual test off: the window of robots 1, 2 and 5 is a ranged
+    triangle, whose mirror the motion rules out only where it is known; robot 5's is not (no heartbeat
+    for 6 s), so the flip-risk test does not exempt it and its mirrored row is not committed."""
+    from shoal.solve import FitOptions
+    res, hbs = _radio_robot_5_silent_from_95_s()
+    sol = solve(hbs, method="speed", estimate="window", live=False, period_s=4.0,
+                fit=FitOptions(robot_chi2_factor=np.inf))
+    last = sol.cycles[-1]
+    i5 = int(np.flatnonzero(sol.ids == 5)[0])
+    assert last.t > 100.0 and last.robot_status[i5] == "ambiguous", last.robot_status
+    assert "not observed" in last.robot_reason[i5]
 
 
 def test_the_tracker_dead_reckons_as_the_live_solve_does():

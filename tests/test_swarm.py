@@ -159,6 +159,31 @@ def test_a_ranged_triangle_cannot_flip_but_a_path_of_three_can():
     assert fr.at_risk.all()
 
 
+def test_a_ranged_triangle_robot_whose_motion_is_not_observed_can_flip():
+    # the motion rules out the triangle's mirror only where it is known: a robot whose heartbeats
+    # stopped (its track extrapolated) can sit on either side of the other two's line
+    X = np.array([[0.0, 0.0], [12.0, 0.0], [4.0, 9.0]])
+    E = np.array([[0, 1], [1, 2], [2, 0]])
+    fr = flip_risk(X, E, motion_known=np.array([True, True, False]))
+    assert fr.at_risk.tolist() == [False, False, True]
+    assert "not observed" in fr.reason[2] and fr.reason[0] == ""
+    assert not flip_risk(X, E, motion_known=np.ones(3, bool)).at_risk.any()
+
+
+def test_motion_observed_ends_after_a_robots_last_heartbeat():
+    from shoal.solve import build_epochs, exact_log
+    from shoal.solve.swarm import motion_observed
+    pos = np.array([[0.0, 0.0], [10.0, 0.0], [0.0, 10.0], [10.0, 10.0]])
+    hbs, _ = exact_log(pos, np.full((4, 2), 0.5), np.full(4, 5.0), n_cycles=12)   # 4 s cycles, ids 1-4
+    cut = [h for h in hbs if not (h.id == 4 and h.t > 20.0)]   # robot 4 silent from 20 s (28 s before the end)
+    ep = build_epochs(cut)
+    t_end = float(ep.boundaries[-1])
+    seen = motion_observed(ep, t_end)
+    assert seen.tolist() == [True, True, True, False]
+    assert motion_observed(ep, 22.0).all()              # within a period of its last heartbeat
+    assert motion_observed(build_epochs(hbs), t_end).all()
+
+
 def test_flip_risk_propagates_a_neighbour_at_risk_braces_nobody():
     # robot 4 is ranged to 0, 1 and 5; 5 itself is ranged to 2 robots only: 4 has just 2 braced neighbours
     X = np.array([[0.0, 0.0], [12.0, 0.0], [0.0, 12.0], [12.0, 12.0], [25.0, 5.0], [30.0, -10.0]])

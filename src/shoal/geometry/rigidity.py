@@ -122,7 +122,7 @@ def _best_quad(i: int, nb: np.ndarray, X: np.ndarray, max_neighbours: int) -> fl
 
 
 def flip_risk(positions: np.ndarray, edges: np.ndarray, *, d_min_m: float = 1.0,
-              max_neighbours: int = 10) -> FlipRisk:
+              max_neighbours: int = 10, motion_known: np.ndarray | None = None) -> FlipRisk:
     """Which robots of a placed configuration could flip across a line of neighbours.
 
     A robot is *braced* when it is ranged to three braced robots ``j, k, l``
@@ -148,6 +148,12 @@ def flip_risk(positions: np.ndarray, edges: np.ndarray, *, d_min_m: float = 1.0,
         about 15 deg at 15 m sides.
     max_neighbours : int
         Only the nearest this many ranged neighbours are tried per robot (cost).
+    motion_known : ndarray of bool, shape (n,), optional
+        Whether each robot's own motion was observed up to the placement's
+        time (default: every robot's).  The mirror image of a ranged triangle
+        is ruled out by the motion only where the motion is known: a robot of
+        the triangle whose heartbeats stopped (its track extrapolated) is at
+        risk -- its two ranges leave its mirror across the line of the other two.
 
     Returns
     -------
@@ -185,8 +191,13 @@ def flip_risk(positions: np.ndarray, edges: np.ndarray, *, d_min_m: float = 1.0,
         # a ranged triangle (or less) has no flip: reflecting one robot across the line of the
         # other two is a mirror image of the whole, congruent configuration -- the global
         # reflection that the solvers rule out from motion, not a flip ambiguity.
-        return FlipRisk(~placed, np.where(placed, np.inf, 0.0),
-                        tuple("" if placed[i] else "not placed" for i in range(n)))
+        known = np.ones(n, bool) if motion_known is None else np.asarray(motion_known, bool)
+        blind = placed & ~known
+        return FlipRisk(~placed | blind, np.where(placed & known, np.inf, 0.0),
+                        tuple("not placed" if not placed[i] else
+                              ("its own motion is not observed lately (track extrapolated) and it is ranged to "
+                               f"only {len(nbrs[i])} placed robot(s): it can reflect across the line through them"
+                               if blind[i] else "") for i in range(n)))
     rob = np.zeros(n)
     # Moore's growth run backwards: passes in index order over the braced robots until one
     # changes nothing.  A robot's figure depends only on which of its neighbours are braced, so

@@ -951,6 +951,26 @@ def annotate_flip_risk(sol: Solution, ep: Epochs, *, window: int = 4, d_min_m: f
     return replace(sol, cycles=tuple(out))
 
 
+def motion_observed(ep: Epochs, t_s: float) -> np.ndarray:
+    """Whether each robot's own motion is observed up to ``t_s`` (s), shape (n_robots,) bool.
+
+    A robot's dead reckoning past its last heading sample is a guess
+    (:meth:`~shoal.solve.epochs.Epochs.dead_reckon` holds its speed and turn
+    rate); its motion counts as observed while its last sample at or before
+    ``t_s + ep.period_s`` (the heartbeats a cycle reads) is at most
+    ``max(ep.period_s, 2 x its median sample interval)`` before ``t_s``.
+    """
+    out = np.zeros(ep.n_robots, bool)
+    ok = np.isfinite(ep.heading_deg) & (ep.hb_t <= t_s + ep.period_s)
+    for i in range(ep.n_robots):
+        ts = np.sort(ep.hb_t[ok & (ep.hb_robot == i)])
+        if not ts.size:
+            continue
+        step = float(np.median(np.diff(ts))) if ts.size >= 2 else float(ep.period_s)
+        out[i] = t_s - ts[-1] <= max(float(ep.period_s), 2.0 * step)
+    return out
+
+
 def flip_risk_cycle(c, ep: Epochs, origin: int, *, window: int = 4, d_min_m: float = 0.5):
     """One cycle's estimate ``c`` with the flip-risk diagnostic (see :func:`annotate_flip_risk`).
 
@@ -968,7 +988,8 @@ def flip_risk_cycle(c, ep: Epochs, origin: int, *, window: int = 4, d_min_m: flo
     R = ep.ranges
     sel = (R.cycle >= c.cycle - window + 1) & (R.cycle <= c.cycle)
     pos = np.where(dr[:, None], np.nan, c.positions) if dr.any() else c.positions
-    fr = flip_risk(pos, np.stack([R.rx[sel], R.tx[sel]], axis=1), d_min_m=d_min_m)
+    fr = flip_risk(pos, np.stack([R.rx[sel], R.tx[sel]], axis=1), d_min_m=d_min_m,
+                   motion_known=motion_observed(ep, float(c.t)))
     risk = fr.at_risk & placed & ~dr
     risk[origin] = False
     status = np.array(c.robot_status, dtype=object).copy()
