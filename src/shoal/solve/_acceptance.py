@@ -10,7 +10,8 @@ A candidate configuration is accepted when
    rows that only that robot's data make (Method 1: its odometry, the
    displacement from its speed and heading between the window's nodes), each
    robot tested at ``chi2_alpha / n`` (Bonferroni over the window's ``n``
-   robots).  The global test alone cannot see one robot placed wrong: a
+   robots) with the allowance ``FitOptions.robot_chi2_factor`` for the
+   odometry's heavy tails.  The global test alone cannot see one robot placed wrong: a
    window of a few hundred ranges has a few hundred degrees of freedom, and a
    robot whose dead reckoning is off by metres (its heartbeats stopped while
    its neighbours kept ranging it, so its track was extrapolated) adds a few
@@ -54,10 +55,13 @@ class FitOptions:
         residuals' chi-square exceeds this many times its Gaussian limit.
         Odometry errors have heavier tails than a Gaussian (a sharp turn or a
         hard acceleration between two heading and speed samples): in the
-        simulator's default swarm a correct candidate's worst robot reaches
-        chi-square 50 over 2 to 8 rows, about 1.5 times its limit, while a
-        robot placed by an extrapolated track metres off reaches 325 over 8
-        rows (10 times).  ``inf`` disables the per-robot test.
+        simulator's default swarm (20 robots) a correct candidate's worst
+        robot reaches chi-square 46-50 over 2 to 8 rows, 1.5 to 2.5 times its
+        limit (19.8 for 2 rows, 33.5 for 8), while a robot placed by a track
+        extrapolated metres off reached 325 over 8 rows in a window of 3
+        robots (limit 28.9: 11 times).  With 4, Method 1's acceptance
+        benchmarks commit exactly what they did without the test.  ``inf``
+        disables the per-robot test.
     max_iter : int
         Iterations per refinement.
     """
