@@ -160,15 +160,20 @@ def test_a_robot_whose_heartbeats_stop_while_it_is_still_ranged_is_not_committed
     mirror image across their line, where the wrong track puts it; the whole window's chi-square (446.7,
     dof 362) passed and robot 5 was committed 6.8 m off at 0.18 m sigma.  Its own odometry residuals
     (chi-square 325 over 8 rows) fail the per-robot test: the cycle is not committed."""
+    from shoal.solve import SensorNoise
     res, hbs = _radio_robot_5_silent_from_95_s()
-    sol = solve(hbs, method="speed", estimate="window", live=False, period_s=4.0)
-    rows = _errors(res, sol)
-    assert len(rows) >= 8                       # the cycles before still commit their braced robots
-    worst = max(e for _, _, e, _, _ in rows)
-    assert worst < 1.0, worst
-    last = sol.cycles[-1]
-    assert last.t > 100.0 and last.status != "unique"
-    assert "fail their own residuals" in last.message, last.message
+    # each 4 s interval weighted as one sample (as a TDMA cycle): the window's chi-square passes, the
+    # robot's own does not.  With the default weighting of its four samples the window fails as well.
+    for noise, why in ((SensorNoise(odo_samples_max=1), "fail their own residuals"),
+                       (SensorNoise(), "no candidate passes")):
+        sol = solve(hbs, method="speed", estimate="window", live=False, period_s=4.0, noise=noise)
+        rows = _errors(res, sol)
+        assert len(rows) >= 8                       # the cycles before still commit their braced robots
+        worst = max(e for _, _, e, _, _ in rows)
+        assert worst < 1.0, worst
+        last = sol.cycles[-1]
+        assert last.t > 100.0 and last.status != "unique"
+        assert why in last.message, last.message
 
 
 def test_a_triangle_robot_whose_motion_is_not_observed_is_at_flip_risk():
@@ -177,8 +182,9 @@ def test_a_triangle_robot_whose_motion_is_not_observed_is_at_flip_risk():
     for 6 s), so the flip-risk test does not exempt it and its mirrored row is not committed."""
     from shoal.solve import FitOptions
     res, hbs = _radio_robot_5_silent_from_95_s()
+    from shoal.solve import SensorNoise
     sol = solve(hbs, method="speed", estimate="window", live=False, period_s=4.0,
-                fit=FitOptions(robot_chi2_factor=np.inf))
+                fit=FitOptions(robot_chi2_factor=np.inf), noise=SensorNoise(odo_samples_max=1))
     last = sol.cycles[-1]
     i5 = int(np.flatnonzero(sol.ids == 5)[0])
     assert last.t > 100.0 and last.robot_status[i5] == "ambiguous", last.robot_status
