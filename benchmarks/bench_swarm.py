@@ -130,15 +130,15 @@ def tracking_cpu(n: int, cycles: int, seed: int) -> dict:
     from threadpoolctl import threadpool_limits
     res = _simulate(n, cycles, seed)
     ep = build_epochs(res.heartbeats)
-    orig, memo = S._cluster_solution, {}
+    orig, memo = S.SwarmStepper._cluster_solution, {}
 
-    def cached(ep_, cl, k0, k1, opts):
+    def cached(self, cl, k0, k1):
         key = (int(cl.origin), k0, k1)
         if key not in memo:
-            memo[key] = orig(ep_, cl, k0, k1, opts)
+            memo[key] = orig(self, cl, k0, k1)
         return memo[key]
 
-    S._cluster_solution = cached
+    S.SwarmStepper._cluster_solution = cached
     try:
         with threadpool_limits(limits=1, user_api="blas"):
             S.solve_swarm(ep, 0)
@@ -146,7 +146,7 @@ def tracking_cpu(n: int, cycles: int, seed: int) -> dict:
             sol = S.solve_swarm(ep, 0)
             cpu = time.process_time() - c0
     finally:
-        S._cluster_solution = orig
+        S.SwarmStepper._cluster_solution = orig
     n_track = sum("tracking the merged swarm" in c.message for c in sol.cycles)
     return {"case": f"driver {n} robots (clusters memoised)", "cycles": len(sol.cycles), "tracking_cycles": n_track,
             "driver_cpu_s": round(cpu, 2), "cpu_per_cycle_s": round(cpu / max(len(sol.cycles), 1), 3)}
@@ -168,9 +168,10 @@ def tracking_oracle_cpu(n: int, cycles: int, seed: int) -> dict:
     from threadpoolctl import threadpool_limits
     res = _simulate(n, cycles, seed)
     ep = build_epochs(res.heartbeats)
-    orig = S._cluster_solution
+    orig = S.SwarmStepper._cluster_solution
 
-    def oracle(ep_, cl, k0, k1, opts):
+    def oracle(self, cl, k0, k1):
+        ep_ = self.ep
         out = {}
         for k in range(k0, k1 + 1):
             X = np.full((ep_.n_robots, 2), np.nan)
@@ -178,7 +179,7 @@ def tracking_oracle_cpu(n: int, cycles: int, seed: int) -> dict:
             out[k] = X
         return out
 
-    S._cluster_solution = oracle
+    S.SwarmStepper._cluster_solution = oracle
     try:
         with threadpool_limits(limits=1, user_api="blas"):
             c0 = time.process_time()
@@ -187,7 +188,7 @@ def tracking_oracle_cpu(n: int, cycles: int, seed: int) -> dict:
             cpu = time.process_time() - c0
             wall = time.perf_counter() - t0
     finally:
-        S._cluster_solution = orig
+        S.SwarmStepper._cluster_solution = orig
     n_track = sum("tracking the merged swarm" in c.message for c in sol.cycles)
     n_cov = sum("covariance from cycle" not in c.message for c in sol.cycles if c.status == "unique")
     return {"case": f"driver {n} robots (clusters' Method 1 replaced by the truth)", "cycles": len(sol.cycles),
@@ -268,24 +269,25 @@ def full_solve(n: int, cycles: int, seed: int, save: str | None = None, compare:
     ``per_cycle_cpu_s`` is each cycle's ``solve_time_s`` with the swarm
     driver's timer switched to process CPU time (on a loaded machine the
     wall clock mostly measures the other processes); ``cluster_search_cpu_s``
-    is the part spent in the clusters' Method 1 (``_cluster_solution``),
+    is the part spent in the clusters' Method 1 (``SwarmStepper._cluster_solution``),
     per cycle in which it ran.  Wall seconds of the whole solve are printed too.
     """
     import shoal.solve.swarm as S
     from shoal.solve import solve
     from threadpoolctl import threadpool_limits
     res = _simulate(n, cycles, seed)
-    orig = S._cluster_solution
+    orig = S.SwarmStepper._cluster_solution
+    orig_time = S.time
     spent: dict[int, float] = {}
     clock = _CpuClock()
 
-    def timed(ep_, cl, k0, k1, opts):
+    def timed(self, cl, k0, k1):
         c = time.process_time()
-        out = orig(ep_, cl, k0, k1, opts)
+        out = orig(self, cl, k0, k1)
         spent[clock.cycle] = spent.get(clock.cycle, 0.0) + time.process_time() - c
         return out
 
-    S._cluster_solution, S.time = timed, clock
+    S.SwarmStepper._cluster_solution, S.time = timed, clock
     try:
         with threadpool_limits(limits=1, user_api="blas"):
             c0 = time.process_time()
@@ -299,7 +301,7 @@ def full_solve(n: int, cycles: int, seed: int, save: str | None = None, compare:
             smooth(build_epochs(res.heartbeats), sol)
             smooth_cpu = time.process_time() - c1
     finally:
-        S._cluster_solution, S.time = orig, time
+        S.SwarmStepper._cluster_solution, S.time = orig, orig_time
     per = [c.solve_time_s for c in sol.cycles]
     track = [c.solve_time_s for c in sol.cycles if "tracking the merged swarm" in c.message]
     est = {"positions": np.stack([c.positions for c in sol.cycles]), "sigma": np.stack([c.sigma for c in sol.cycles]),
