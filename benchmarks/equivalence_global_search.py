@@ -38,7 +38,7 @@ import numpy as np
 
 def main(argv=None):
     from shoal.solve._fit import FitOptions
-    from shoal.solve._heading import HeadingOptions
+    from shoal.solve._heading_options import HeadingOptions
     from shoal.solve.global_search import (PICKS_RULE, PRUNE_FACTOR, compare_routes, global_search, grid_picks,
                                           random_sync_case)
 
@@ -179,7 +179,7 @@ def nearest_grid_path(w, x, grid_m: float, shape_grid_m: float):
 def _grid_paths(a, rng, opts):
     from scipy.stats import chi2
 
-    from shoal.solve._heading import fit_heading, settle_fit
+    from shoal.solve._heading_fit import fit_heading, settle_fit
     from shoal.solve.global_search import random_sync_case
 
     D = []

@@ -29,7 +29,8 @@ import numpy as np
 
 def main() -> None:
     from shoal.solve._fit import FitOptions
-    from shoal.solve._heading import HeadingOptions, multistart, starts
+    from shoal.solve._heading_options import HeadingOptions
+    from shoal.solve._heading_search import multistart, starts
     from shoal.solve.global_search import random_sync_case
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from shoal.solve import FitOptions, HeadingOptions
-from shoal.solve._heading import multistart, soft_deformation, start_shapes, starts  # kernel-equivalence test: private on purpose
+from shoal.solve._heading_search import multistart, soft_deformation, start_shapes, starts  # kernel-equivalence test: private on purpose
 from shoal.solve.global_search import (HAVE_NUMBA, compare_routes, global_search, random_sync_case, refine,
                                        sync_case)
 
@@ -161,7 +161,7 @@ def test_global_search_and_multistart_agree_on_random_cases():
 
 
 def test_small_windows_get_per_robot_speed_patterns():
-    from shoal.solve._heading import speed_patterns  # internal building block, no public route: private on purpose
+    from shoal.solve._heading_search import speed_patterns  # internal building block, no public route: private on purpose
     o = HeadingOptions()
     pats = speed_patterns(3, o)
     # one uniform guess, 2^3 per-robot patterns, the extra uniform guess
@@ -217,7 +217,7 @@ def test_near_collinear_small_windows_also_start_from_deformed_shapes():
 def test_deformed_starts_reach_a_minimum_the_rigid_start_shape_misses():
     # case 86: a settled minimum at chi-square 0.86 (2.85 m from the truth) whose first node is bent
     # about 1.3 m from the start shape; no start from the rigid start shape reached it
-    from shoal.solve._heading import fit_heading  # internal building block, no public route: private on purpose
+    from shoal.solve._heading_fit import fit_heading  # internal building block, no public route: private on purpose
     w, p, _ = _case(86)
     rigid = multistart(w, starts(w, p - p[0], HeadingOptions(small_window_flex_sigmas=0.0, cross_sigma_mps=0.0,
                                                               speed_change_sigma_mps=0.0, fit=EXACT_FIT)), OPTS)[0]
@@ -235,7 +235,7 @@ def test_settling_continues_a_fit_down_a_flat_valley():
     # case 6 of the 100-case run: the exact solution lies in a valley whose flattest direction has
     # curvature 4e-6 (J^T J); a fit started 8 m down it stops metres away.  Four continuations (the
     # earlier cap) left such fits part-way down and counted them as extra candidates; now it settles.
-    from shoal.solve._heading import fit_heading, settle_fit  # internal building block, no public route: private on purpose
+    from shoal.solve._heading_fit import fit_heading, settle_fit  # internal building block, no public route: private on purpose
     w, p, q = _case(6)
     X = p - p[0]
     U = np.zeros((w.n, w.M, 2))
@@ -314,7 +314,7 @@ def test_multistart_candidates_are_settled_minima():
     # multi-start reported fits stopped on the slope of a flat valley (chi-square 4.76, 9.11, 1.57) as
     # extra candidates.  Every candidate must now be a local minimum: refitted from its own solution
     # with 400 iterations it stays put, and no Gauss-Newton step promises a decrease.
-    from shoal.solve._heading import fit_heading, newton_decrement  # internal building block, no public route: private on purpose
+    from shoal.solve._heading_fit import fit_heading, newton_decrement  # internal building block, no public route: private on purpose
     rng = np.random.default_rng(2026)
     cases = {}
     for case in range(32):

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from shoal.solve import HeadingOptions, exact_log, solve
-from shoal.solve._heading import _prev_match, _search, heading_series, make_heading_window  # kernel-equivalence test: private on purpose
+from shoal.solve._heading_build import heading_series, make_heading_window  # kernel-equivalence test: private on purpose
+from shoal.solve._heading_search import _prev_match, _search  # kernel-equivalence test: private on purpose
 from shoal.solve.epochs import build_epochs
 
 P0 = np.array([[0.0, 0.0], [12.0, 3.0], [4.0, 14.0], [-9.0, 7.0], [8.0, -10.0]])
@@ -129,7 +130,8 @@ def test_fixed_lag_prior_keeps_the_information_of_the_cycle_leaving_the_window()
     # window 1..3 plus the prior left by dropping cycle 0 of window 0..2 holds (to linearisation)
     # the information of window 0..3: same solution, same rotation std; without it, a larger std
     from shoal.solve import FitOptions
-    from shoal.solve._heading import carry, fit_heading, last_node_config, rotation_std  # kernel-equivalence test: private on purpose
+    from shoal.solve._heading_fit import fit_heading, last_node_config, rotation_std  # kernel-equivalence test: private on purpose
+    from shoal.solve._heading_window import carry  # kernel-equivalence test: private on purpose
     hbs, truth = exact_log(P0, V, Z, n_cycles=5, range_noise_m=0.05, rng=7)
     ep = build_epochs(_no_speed(hbs))
     opts = HeadingOptions(sigma_range_m=0.05, range_scale_frac=0.0)
@@ -230,7 +232,7 @@ def test_close_robots_approximation_reports_a_close_robot_at_its_neighbour():
 
 def test_flocking_score_headings_alone_cannot_rank_a_rotated_ghost_velocities_can():
     from shoal.geometry import rotation_matrix
-    from shoal.solve._heading import flocking_score  # internal building block, no public route: private on purpose
+    from shoal.solve._heading_fit import flocking_score  # internal building block, no public route: private on purpose
     hbs, truth = exact_log(P0, V, Z, n_cycles=2, rng=1)
     ep = build_epochs(_no_speed(hbs))
     win = make_heading_window(ep, np.arange(5), 0, 0, 1, HeadingOptions())

@@ -169,7 +169,7 @@ def heading_log():
 
 
 def test_the_heading_curve_takes_the_vectors_mean_heading(heading_log):
-    from shoal.solve._heading import heading_series
+    from shoal.solve._heading_build import heading_series
 
     raw = build_epochs(heading_log.heartbeats)
     ep = screen_moves(raw, SensorNoise())

@@ -117,7 +117,8 @@ def _run_heading(ep: Epochs, origin: int, opts, rng: np.random.Generator) -> Sol
 
 
 def _run_auto(ep: Epochs, origin: int, opts, rng: np.random.Generator) -> Solution:
-    from shoal.solve._heading import AutoOptions, HeadingOptions, solve_heading  # noqa: F401
+    from shoal.solve._heading import solve_heading
+    from shoal.solve._heading_options import AutoOptions, HeadingOptions  # noqa: F401
     kw = {} if opts.window is None else {"window": opts.window}
     if opts.causal:
         kw["causal"] = True
@@ -128,7 +129,7 @@ def _run_auto(ep: Epochs, origin: int, opts, rng: np.random.Generator) -> Soluti
     return replace(sol, method="auto", options={"picked": picked, **sol.options})
 
 
-from shoal.solve._heading import AutoOptions, HeadingCycleEstimate, HeadingOptions  # noqa: E402
+from shoal.solve._heading_options import AutoOptions, HeadingCycleEstimate, HeadingOptions  # noqa: E402
 from shoal.solve.tracker import Tracker, TrackerStats  # noqa: E402
 
 register_method("heading", _run_heading, HeadingOptions,

@@ -20,7 +20,7 @@ origin robot's.  When a member surfaces and reports a GPS fix (the heartbeat's
    origin's own dead reckoning when no robot is committed in both).  Method 1
    dead-reckons speed-log speed along the compass heading; Method 2 has no
    speed log and uses the speed it recovers
-   (:class:`~shoal.solve._heading.HeadingCycleEstimate` ``speed_mps``) along
+   (:class:`~shoal.solve._heading_options.HeadingCycleEstimate` ``speed_mps``) along
    the heading.  The anchor's variance grows per cycle by
    ``(dr_frac * |motion|)^2`` per axis.  Dead reckoning is through the
    water, so a current moves the whole swarm unseen: with

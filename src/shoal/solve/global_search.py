@@ -3,10 +3,10 @@
 The paper notes that with a 50 m working radius and a 0.1 m precision the
 unknowns can be put on a grid and searched exhaustively, pruned by the
 constraints (Mathematica examined 1e7 possibilities per second).  This module
-does that for the Method-2 window problem (:class:`~shoal.solve._heading.HeadingWindow`,
+does that for the Method-2 window problem (:class:`~shoal.solve._heading_window.HeadingWindow`,
 model ``"along"``: each robot moves along its compass heading with unknown
 speed ``0 <= s <= v_max``), and is the reference the multi-start route
-(:func:`shoal.solve._heading.multistart`) is checked against
+(:func:`shoal.solve._heading_search.multistart`) is checked against
 (:func:`compare_routes`, ``benchmarks/equivalence_global_search.py``).
 
 What is enumerated, exactly
@@ -47,17 +47,17 @@ What is enumerated, exactly
    cost of many more states.
 4. **Grid candidates.**  The final states (every grid point within
    tolerance) are clustered by single linkage at ``link_m``
-   (:func:`~shoal.solve._heading.cluster_configurations`).  These are
+   (:func:`~shoal.solve._heading_fit.cluster_configurations`).  These are
    regions of the grid, not solutions: one basin of the objective often
    leaves several separate regions on its slopes.
 5. **Candidates** (:func:`refine`): grid states (a greedy cover at
    ``pick_m`` at both the first and the last node) are polished with the multi-start's fit, settled to a local
    minimum as the multi-start settles its own
-   (:func:`~shoal.solve._heading.settle_fit`) and accepted by its chi-square
+   (:func:`~shoal.solve._heading_fit.settle_fit`) and accepted by its chi-square
    test at the limit itself (the search may prune at ``prune_factor`` times
    it; :func:`compare_routes` uses :data:`PRUNE_FACTOR`), and the passing
    fits grouped as the multi-start groups its own
-   (:func:`~shoal.solve._heading.group_fits`).  Both routes then count
+   (:func:`~shoal.solve._heading_fit.group_fits`).  Both routes then count
    candidates by the same definition.
 
 The kernel (:func:`shoal.solve._kernels.grid_expand`) is JIT-compiled with numba
@@ -82,7 +82,10 @@ import numpy as np
 from scipy.stats import chi2 as _chi2
 
 from shoal.geometry import classical_mds, reflect, rotation_matrix
-from shoal.solve._heading import HeadingOptions, HeadingWindow, cluster_configurations, window_from_arrays
+from shoal.solve._heading_build import window_from_arrays
+from shoal.solve._heading_fit import cluster_configurations
+from shoal.solve._heading_options import HeadingOptions
+from shoal.solve._heading_window import HeadingWindow
 from shoal.solve._kernels import HAVE_NUMBA, grid_expand, merge_hash
 
 __all__ = ["GlobalSearchResult", "HAVE_NUMBA", "PRUNE_FACTOR", "RouteComparison", "compare_routes", "global_search",
@@ -589,11 +592,11 @@ PICKS_RULE = "cover at the first and the last node"   # what grid_picks covers b
 def polish(win: HeadingWindow, x_picks, fit, *, cluster_tol_m: float = 1.0):
     """Fit each pick with the multi-start's fit, settle it, keep those passing the test, group them.
 
-    Exactly the multi-start's acceptance (:func:`~shoal.solve._heading.fit_heading`,
-    :func:`~shoal.solve._heading.settle_fit`, :func:`~shoal.solve._heading.group_fits`).
+    Exactly the multi-start's acceptance (:func:`~shoal.solve._heading_fit.fit_heading`,
+    :func:`~shoal.solve._heading_fit.settle_fit`, :func:`~shoal.solve._heading_fit.group_fits`).
     Returns ``(candidates, n_polished)``.
     """
-    from shoal.solve._heading import fit_heading, group_fits, settle_fit
+    from shoal.solve._heading_fit import fit_heading, group_fits, settle_fit
 
     fits = [settle_fit(win, fit_heading(win, x0, fit), fit) for x0 in x_picks]
     passed = [f for f in fits if f.passed]
@@ -606,7 +609,7 @@ def refine(win: HeadingWindow, res: GlobalSearchResult, fit, *, cluster_tol_m: f
 
     :func:`grid_picks` (a greedy cover of the grid states at ``pick_m``), then :func:`polish`:
     polished fits that pass the chi-square test are clustered exactly as the multi-start's
-    (:func:`~shoal.solve._heading.group_fits`).
+    (:func:`~shoal.solve._heading_fit.group_fits`).
     """
     return polish(win, grid_picks(win, res, pick_m=pick_m), fit, cluster_tol_m=cluster_tol_m)
 
@@ -689,10 +692,10 @@ def compare_routes(win: HeadingWindow, shape: np.ndarray, opts: HeadingOptions, 
                    truth: np.ndarray | None = None, grid_picks=None, **search_kw) -> RouteComparison:
     """Global search (:func:`global_search` + :func:`refine`) and the solver's multi-start on ``win``.
 
-    Both end in the same acceptance: :func:`~shoal.solve._heading.fit_heading` with ``opts.fit``
-    (each fit settled to a local minimum, :func:`~shoal.solve._heading.settle_fit`) and
-    :func:`~shoal.solve._heading.group_fits` at ``opts.cluster_tol_m``.  The multi-start
-    starts from ``shape`` exactly as the solver does (:func:`~shoal.solve._heading.starts`).
+    Both end in the same acceptance: :func:`~shoal.solve._heading_fit.fit_heading` with ``opts.fit``
+    (each fit settled to a local minimum, :func:`~shoal.solve._heading_fit.settle_fit`) and
+    :func:`~shoal.solve._heading_fit.group_fits` at ``opts.cluster_tol_m``.  The multi-start
+    starts from ``shape`` exactly as the solver does (:func:`~shoal.solve._heading_search.starts`).
     The grid is pruned at ``prune_factor`` times the acceptance limit (a grid point 0.1-0.2 m
     from a minimum near the limit is above it, so pruning at the limit drops that minimum); the
     candidates are accepted only after polishing, at the limit itself.  ``truth``: the true
@@ -701,7 +704,7 @@ def compare_routes(win: HeadingWindow, shape: np.ndarray, opts: HeadingOptions, 
     with these arguments (``RouteComparison.grid_picks``: the grid states :func:`refine` polishes),
     reused instead of searching the grid again; the polishing and the multi-start always run.
     """
-    from shoal.solve._heading import multistart, starts
+    from shoal.solve._heading_search import multistart, starts
 
     t0 = time.perf_counter()
     if grid_picks is None:
@@ -725,7 +728,7 @@ def compare_routes(win: HeadingWindow, shape: np.ndarray, opts: HeadingOptions, 
     def near(c, others):
         return any(np.sqrt(np.mean(np.sum((q(c) - q(o)) ** 2, axis=1))) <= match_m for o in others)
 
-    from shoal.solve._heading import fit_heading
+    from shoal.solve._heading_fit import fit_heading
 
     def unsettled(c):
         # a local minimum stays put when its own solution is refitted for longer

@@ -34,7 +34,8 @@ from typing import Any, Iterable
 import numpy as np
 
 from shoal.model import Heartbeat
-from shoal.solve._heading import HeadingOptions, HeadingStepper
+from shoal.solve._heading import HeadingStepper
+from shoal.solve._heading_options import HeadingOptions
 from shoal.solve._result import CycleEstimate
 from shoal.solve._speed import SpeedOptions, SpeedStepper
 from shoal.solve.stepper import Stepper
