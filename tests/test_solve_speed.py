@@ -244,7 +244,7 @@ def test_a_robot_that_falls_silent_is_dropped_not_dead_reckoned():
 
 def _exhaustive_candidates(ep, win, opts, max_iter=300):
     """Reference: fit_window run to convergence from every start of the grid, then clustered."""
-    from shoal.solve._speed import _cluster, _starts  # kernel-equivalence test: private on purpose
+    from shoal.solve._speed_search import _cluster, _starts  # kernel-equivalence test: private on purpose
     fits = [fit_window(win, win.pack(win.initial_from_shape(X)), opts.fit, max_iter=max_iter)
             for X in _starts(ep, win, opts.n_rotations)]
     return [f for f in _cluster(win, fits, opts.cluster_tol_m) if f.passed]
@@ -252,7 +252,7 @@ def _exhaustive_candidates(ep, win, opts, max_iter=300):
 
 def _same_candidates(win, a, b, tol):
     from shoal.geometry import configuration_distance
-    from shoal.solve._speed import _relative_nodes  # kernel-equivalence test: private on purpose
+    from shoal.solve._speed_search import _relative_nodes  # kernel-equivalence test: private on purpose
     rel = [[_relative_nodes(win, f.P) for f in fs] for fs in (a, b)]
     return all(any(configuration_distance(x, y) < tol for y in rel[1]) for x in rel[0]) and \
         all(any(configuration_distance(x, y) < tol for y in rel[0]) for x in rel[1])
@@ -261,7 +261,8 @@ def _same_candidates(win, a, b, tol):
 @pytest.mark.parametrize("case", ["mirror", "generic", "swarm"])
 def test_fast_search_finds_the_exhaustive_multistarts_candidates(case):
     from shoal.solve import SpeedOptions
-    from shoal.solve._speed import choose_constellation, search_candidates  # kernel-equivalence test: private on purpose
+    from shoal.solve._constellation import choose_constellation  # kernel-equivalence test: private on purpose
+    from shoal.solve._speed_search import search_candidates  # kernel-equivalence test: private on purpose
     if case == "swarm":
         sim = pytest.importorskip("shoal.sim")
         res = sim.simulate(sim.default_scenario().with_updates(swarm={"n_robots": 12}, duration_s=16.0), rng=4)
@@ -284,7 +285,7 @@ def test_fast_search_finds_the_exhaustive_multistarts_candidates(case):
 @pytest.mark.parametrize("with_prior", [False, True])
 def test_batched_fit_is_fit_window_from_every_start(with_prior):
     from shoal.solve._batch import fit_batch  # kernel-equivalence test: private on purpose
-    from shoal.solve._speed import _starts  # kernel-equivalence test: private on purpose
+    from shoal.solve._speed_search import _starts  # kernel-equivalence test: private on purpose
     from shoal.solve._window import marginal_prior, prior_for  # kernel-equivalence test: private on purpose
     ep = build_epochs(exact_log(P0, V_GENERIC, Z, n_cycles=4, range_noise_m=0.05, rng=1)[0])
     win = make_window(ep, np.arange(4), 0, 0, 2)
@@ -324,7 +325,7 @@ def test_batched_multilateration_matches_multilaterate():
 
 def test_dead_reckoned_scan_compiled_and_numpy_paths_agree():
     from shoal.solve._batch import HAVE_NUMBA, RigidWindow  # kernel-equivalence test: private on purpose
-    from shoal.solve._speed import _starts  # kernel-equivalence test: private on purpose
+    from shoal.solve._speed_search import _starts  # kernel-equivalence test: private on purpose
     if not HAVE_NUMBA:
         pytest.skip("numba not installed: only the numpy path exists")
     hbs, _ = exact_log(P0, V_GENERIC, Z, n_cycles=3, range_noise_m=0.05, rng=1)
@@ -341,7 +342,7 @@ def test_dead_reckoned_scan_compiled_and_numpy_paths_agree():
 @pytest.mark.parametrize("rotate", [False, True])
 def test_compiled_window_fit_is_the_batched_fit(rotate):
     from shoal.solve._batch import HAVE_NUMBA, fit_batch, fit_compiled  # kernel-equivalence test: private on purpose
-    from shoal.solve._speed import _starts  # kernel-equivalence test: private on purpose
+    from shoal.solve._speed_search import _starts  # kernel-equivalence test: private on purpose
     if not HAVE_NUMBA:
         pytest.skip("numba not installed: fit_compiled is fit_batch")
     from dataclasses import replace
@@ -394,7 +395,7 @@ def test_fit_window_from_carried_verdicts_ends_at_the_same_test():
 def test_compiled_fit_window_is_the_levenberg_marquardt_path(with_prior, monkeypatch):
     import shoal.solve._fit as F  # kernel-equivalence test: private on purpose
     from dataclasses import replace
-    from shoal.solve._speed import _starts  # kernel-equivalence test: private on purpose
+    from shoal.solve._speed_search import _starts  # kernel-equivalence test: private on purpose
     from shoal.solve._window import marginal_prior, prior_for  # kernel-equivalence test: private on purpose
     if not F._compiled(_window()):
         pytest.skip("numba not installed: only the reference path exists")

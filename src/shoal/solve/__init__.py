@@ -34,7 +34,8 @@ from shoal.model import Heartbeat
 from shoal.solve._at import estimate_at, output_times
 from shoal.solve._fit import FitOptions
 from shoal.solve._result import CycleEstimate, Solution
-from shoal.solve._speed import SpeedOptions, solve_speed
+from shoal.solve._speed import solve_speed
+from shoal.solve._speed_options import SpeedOptions
 from shoal.solve._synthetic import exact_log
 from shoal.solve._window import SensorNoise
 from shoal.solve.epochs import Epochs, build_epochs, screen_moves

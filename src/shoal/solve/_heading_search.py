@@ -14,13 +14,14 @@ from __future__ import annotations
 import numpy as np
 
 from shoal.geometry import classical_mds, multilaterate, reflect, rotation_matrix
+from shoal.solve._constellation import _pair_ranges, choose_constellation
 from shoal.solve._fit import Fit
 from shoal.solve._heading_build import make_heading_window
 from shoal.solve._heading_fit import (Candidate, _rms, cluster_configurations, fit_heading, flocking_score, group_fits,
                                       last_node_config, rotation_std, settle_fit)
 from shoal.solve._heading_options import HeadingOptions
 from shoal.solve._heading_window import HeadingWindow
-from shoal.solve._speed import _pair_ranges, _placeable, choose_constellation
+from shoal.solve._speed import _placeable
 from shoal.solve.epochs import Epochs
 
 __all__ = ["multistart"]

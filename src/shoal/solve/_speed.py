@@ -4,9 +4,9 @@ At every cycle ``k`` the solver looks at a window of the last ``window``
 cycles and asks: which configurations fit *both* the ranges (each at its own
 measurement time) and the known displacements (speed along heading)?
 
-1. **Constellation** (:func:`choose_constellation`): the origin plus a few
+1. **Constellation** (:func:`~shoal.solve._constellation.choose_constellation`): the origin plus a few
    neighbours, all pairwise ranged, chosen for good triangle geometry.
-2. **Candidates** (:func:`search_candidates`): ranges alone fix the
+2. **Candidates** (:func:`~shoal.solve._speed_search.search_candidates`): ranges alone fix the
    constellation only up to rotation and reflection, so the window problem is
    started from the ranges-only shape (classical MDS) x {as is, mirrored} x a
    grid of rotations; every start descends in the dead-reckoned model (all
@@ -25,314 +25,32 @@ measurement time) and the known displacements (speed along heading)?
    solution is tracked (warm-started each cycle) while it keeps passing.
    When the rotation is not determined -- e.g. a uniform translation, where
    all relative displacements vanish -- the status says so and never guesses.
+
+This module is steps 3 and 4 (:class:`SpeedStepper`, :func:`solve_speed`);
+the options are :mod:`shoal.solve._speed_options`, step 1
+:mod:`shoal.solve._constellation` and step 2 :mod:`shoal.solve._speed_search`.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from shoal.geometry import classical_mds, configuration_distance, reflect, rotation_matrix
-from shoal.solve._batch import BatchWindow, RigidWindow, fit_batch, fit_compiled, multilaterate_batch
-from shoal.solve._fit import Fit, FitOptions, fit_window, relative_covariance, rotation_std, _normal_matrix
+from shoal.solve._batch import multilaterate_batch
+from shoal.solve._constellation import _pair_ranges, choose_constellation
+from shoal.solve._fit import Fit, _normal_matrix, fit_window, relative_covariance, rotation_std
 from shoal.solve._result import CycleEstimate, Solution, with_move_report
-from shoal.solve._window import SensorNoise, Window, _cycle_rows, make_window, marginal_prior, prior_for
-from shoal.solve.stepper import Stepper
+from shoal.solve._speed_options import SpeedOptions
+from shoal.solve._speed_search import _cluster, search_candidates
+from shoal.solve._window import Window, marginal_prior, prior_for
 from shoal.solve._window import make_window as _make_window
 from shoal.solve.epochs import Epochs, screen_moves
 from shoal.solve.sound_speed import OnlineScale, block_scale_step, pool_online_scale, scale_window
+from shoal.solve.stepper import Stepper
 
-__all__ = ["SpeedOptions", "SpeedStepper", "choose_constellation", "search_candidates", "solve_speed"]
-
-
-@dataclass(frozen=True)
-class SpeedOptions:
-    """Parameters of Method 1 (all have defaults matching the paper's robots).
-
-    Attributes
-    ----------
-    window : int
-        Cycles in the sliding window.
-    constellation_size : int
-        Robots in the constellation, origin included (at least 3).
-    n_rotations : int
-        Rotation grid of the multi-start (per reflection); 24 is every 15 deg.
-    cluster_tol_m : float
-        Two solutions closer than this (RMS over robots and nodes, relative to
-        the origin) are the same candidate.
-    max_rotation_std_deg : float
-        Commit only when the rotation's standard deviation is below this.
-        It guards precision, not identity (ghosts and mirrors are excluded by
-        the chi-square test): 2 deg commits the simulator's 20-robot swarms by
-        the 2nd-3rd cycle; 1.5 deg waits longer (median 4th cycle) for a lower
-        early error (``benchmarks/accept_speed.py --opt max_rotation_std_deg=1.5``).
-    consistency_tol_m : float
-        A new unique solution must lie this close (RMS) to one of the previous
-        cycle's candidates.
-    min_motion_m : float
-        Below this dead-reckoned displacement in the window nobody has moved
-        (``unresolved``); above it an undetermined rotation is ``ambiguous``.
-    max_extend : int
-        At most this many constellation candidates are extended to the whole
-        swarm per cycle (best first); when more pass, the cycle is ambiguous.
-    carry_prior : bool
-        While tracking a committed solution, keep the information of the
-        cycle leaving the window as a prior (fixed-lag smoothing), so the
-        rotation keeps improving over the whole track.
-    online_scale : bool
-        Estimate the range scale (sound speed) on board, causally: after each
-        committed cycle, a Gauss-Newton step in the scale on the last
-        ``online_scale_block`` cycles' ranges (disjoint blocks), pooled over
-        blocks; later windows' ranges are multiplied by it once its std is
-        below ``online_scale_max_std`` (:class:`~shoal.solve.sound_speed.OnlineScale`,
-        reported per cycle in ``CycleEstimate.range_scale``).  On by default: it
-        lowers the RMSE on every acceptance benchmark and commits nothing wrong
-        (figures: ``docs/georef.md``, "The on-board estimate");
-        ``False``: the assumed sound speed throughout.
-    online_scale_block : int
-        Cycles per block of the online scale estimate.
-    online_scale_max_std : float
-        The running scale is applied only once its std is below this (fraction).
-    online_scale_min_blocks : int
-        ... and once this many blocks are pooled.  1 (the default): the first block
-        already, when its std is small enough -- it has no scatter yet to check that std
-        with, but the next block follows two cycles later; 2 waits for it (sparse200
-        RMSE 0.406 m with 1, 0.428 m with 2: ``docs/georef.md``).
-    causal : bool
-        Solve each cycle from what was known at its end only (the heartbeats
-        emitted before it, :meth:`~shoal.solve.epochs.Epochs.until`): the live
-        estimate, as the origin robot has it on board.  ``False``: each cycle
-        also reads the heartbeats up to the first one after its end, whose
-        speed and heading samples bound the dead reckoning of its last node.
-    noise : SensorNoise
-    fit : FitOptions
-    """
-
-    window: int = 4
-    constellation_size: int = 5
-    n_rotations: int = 24
-    cluster_tol_m: float = 0.5
-    max_rotation_std_deg: float = 2.0
-    consistency_tol_m: float = 1.0
-    min_motion_m: float = 0.5
-    max_extend: int = 16
-    carry_prior: bool = True
-    online_scale: bool = True
-    online_scale_block: int = 2
-    online_scale_max_std: float = 0.001
-    online_scale_min_blocks: int = 1
-    causal: bool = False
-    noise: SensorNoise = field(default_factory=SensorNoise)
-    fit: FitOptions = field(default_factory=FitOptions)
-
-    def __post_init__(self):
-        if not (isinstance(self.window, int) and self.window >= 1):
-            raise ValueError(f"The 'window' parameter of solve must be an int >= 1. Got {self.window!r} instead.")
-        if not (isinstance(self.constellation_size, int) and self.constellation_size >= 3):
-            raise ValueError("The 'constellation_size' parameter of solve must be an int >= 3. "
-                             f"Got {self.constellation_size!r} instead.")
-        if not (isinstance(self.online_scale_block, int) and self.online_scale_block >= 1):
-            raise ValueError(f"The 'online_scale_block' parameter of solve must be an int >= 1. "
-                             f"Got {self.online_scale_block!r} instead.")
-        if not (isinstance(self.online_scale_min_blocks, int) and self.online_scale_min_blocks >= 1):
-            raise ValueError(f"The 'online_scale_min_blocks' parameter of solve must be an int >= 1. "
-                             f"Got {self.online_scale_min_blocks!r} instead.")
-        if not (isinstance(self.n_rotations, int) and self.n_rotations >= 1):
-            raise ValueError(f"The 'n_rotations' parameter of solve must be an int >= 1. "
-                             f"Got {self.n_rotations!r} instead.")
-
-
-# ---------------------------------------------------------------------------------------
-# constellation
-
-
-def _pair_ranges(ep: Epochs, k0: int, k1: int) -> tuple[np.ndarray, np.ndarray]:
-    """Mean horizontal range and count per robot pair over cycles k0..k1, (n, n) each.
-
-    Read-only arrays, cached on ``ep`` for the last few ``(k0, k1)`` asked (a cycle asks for
-    the same window several times); the depth differences come from the per-cycle cache of
-    :func:`shoal.solve._window.make_window`.
-    """
-    key = ("pair_ranges", int(k0), int(k1))
-    hit = ep._cache.get(key)
-    if hit is not None:
-        return hit
-    out = _pair_ranges_uncached(ep, k0, k1)
-    for a in out:
-        a.setflags(write=False)
-    old = [q for q in ep._cache if isinstance(q, tuple) and q and q[0] == "pair_ranges"]
-    for q in old[:-7]:
-        del ep._cache[q]
-    ep._cache[key] = out
-    return out
-
-
-def _pair_ranges_uncached(ep: Epochs, k0: int, k1: int) -> tuple[np.ndarray, np.ndarray]:
-    R = ep.ranges
-    parts = [_cycle_rows(ep, k) for k in range(k0, k1 + 1)]
-    gid = np.concatenate([p[0] for p in parts]) if parts else np.zeros(0, np.int64)
-    dz = np.concatenate([p[3] for p in parts]) if parts else np.zeros(0)
-    a, b, r = R.rx[gid], R.tx[gid], R.r[gid]
-    h = np.sqrt(np.maximum(r * r - dz * dz, 0.0))
-    n = ep.n_robots
-    s = np.bincount(a * n + b, weights=h, minlength=n * n).reshape(n, n)
-    c = np.bincount(a * n + b, minlength=n * n).reshape(n, n).astype(float)
-    s, c = s + s.T, c + c.T
-    with np.errstate(invalid="ignore", divide="ignore"):
-        m = np.where(c > 0, s / c, np.nan)
-    np.fill_diagonal(m, 0.0)
-    return m, c
-
-
-def choose_constellation(ep: Epochs, origin: int, k0: int, k1: int, size: int,
-                         allowed: np.ndarray | None = None) -> np.ndarray:
-    """Origin plus up to ``size - 1`` neighbours, all pairwise ranged, well spread.
-
-    Greedy: each new member must have ranges to every current member; among
-    those, the one maximising the smallest singular value of the centred
-    members' MDS coordinates (a fat, not collinear, constellation), ties by
-    number of ranges.
-
-    Returns
-    -------
-    ndarray of int
-        Global robot indices, origin first.
-    """
-    m, c = _pair_ranges(ep, k0, k1)
-    n = ep.n_robots
-    ok = np.ones(n, bool) if allowed is None else allowed.copy()
-    members = [origin]
-    while len(members) < size:
-        conn = np.all(c[np.ix_(np.arange(n), members)] > 0, axis=1) & ok
-        conn[members] = False
-        cand = np.flatnonzero(conn)
-        if cand.size == 0:
-            break
-        cnt = c[np.ix_(cand, members)].sum(axis=1)
-        if len(members) < 2:
-            score = cnt * 1e3 - np.abs(m[cand, origin] - np.nanmedian(m[origin, cand]))
-        else:
-            # smallest singular value of the centred classical-MDS coordinates of members + j,
-            # i.e. the square root of the second eigenvalue of B = -J D^2 J / 2, for every j at once
-            k = len(members) + 1
-            idx = np.concatenate([np.broadcast_to(members, (len(cand), k - 1)), cand[:, None]], axis=1)
-            D = m[idx[:, :, None], idx[:, None, :]]
-            Jc = np.eye(k) - 1.0 / k
-            B = -0.5 * Jc @ (D * D) @ Jc
-            w = np.linalg.eigvalsh(B)
-            score = np.sqrt(np.clip(w[:, -2], 0.0, None)) * 1e3 + cnt
-        members.append(int(cand[int(np.argmax(score))]))
-    return np.array(members, np.int64)
-
-
-# ---------------------------------------------------------------------------------------
-# candidates on one window
-
-
-def _relative_nodes(win: Window, P: np.ndarray) -> np.ndarray:
-    """Node positions relative to the origin, shape (n_nodes, n, 2) (nodes first)."""
-    return np.swapaxes(P - P[win.origin][None], 0, 1)
-
-
-def _cluster(win: Window, fits: list[Fit], tol: float) -> list[Fit]:
-    """Greedy clustering, best (lowest chi-square) first."""
-    order = sorted(range(len(fits)), key=lambda i: fits[i].chi2)
-    reps: list[Fit] = []
-    for i in order:
-        f = fits[i]
-        rel = _relative_nodes(win, f.P)
-        if any(configuration_distance(rel, _relative_nodes(win, g.P), origin=win.origin) < tol for g in reps):
-            continue
-        reps.append(f)
-    return reps
-
-
-def _initial_shape(ep: Epochs, win: Window) -> np.ndarray:
-    """Ranges-only shape of the window's robots (MDS of the mean horizontal ranges)."""
-    k0, k1 = win.cycles
-    m, c = _pair_ranges(ep, k0, k1)
-    sub = m[np.ix_(win.robots, win.robots)]
-    if np.any(~np.isfinite(sub)):
-        from scipy.sparse.csgraph import shortest_path
-        g = np.where(np.isfinite(sub), sub, 0.0)
-        sub = shortest_path(g, directed=False)
-        sub[~np.isfinite(sub)] = np.nanmax(sub[np.isfinite(sub)]) if np.isfinite(sub).any() else 10.0
-    return classical_mds(sub)
-
-
-#: iteration limit of the candidate fits (the constellation problem is small; see search_candidates)
-_SEARCH_MAX_ITER = 300
-
-
-def _starts(ep: Epochs, win: Window, n_rotations: int) -> np.ndarray:
-    """First-node shapes (2 n_rotations, n, 2): the ranges-only shape x {as is, mirrored} x rotations."""
-    X0 = _initial_shape(ep, win)
-    X0 = X0 - X0[win.origin]
-    th = 2 * np.pi * np.arange(n_rotations) / n_rotations
-    return np.array([(reflect(X0) if refl else X0) @ rotation_matrix(t).T for refl in (False, True) for t in th])
-
-
-def _cluster_shapes(X: np.ndarray, cost: np.ndarray, tol: float) -> list[int]:
-    """Greedy clustering of first-node shapes (K, n, 2) by RMS distance, lowest cost first."""
-    reps: list[int] = []
-    for i in np.argsort(cost, kind="stable"):
-        if reps:
-            d = np.sqrt(np.mean(np.sum((X[reps] - X[i]) ** 2, axis=2), axis=1))
-            if np.any(d < tol):
-                continue
-        reps.append(int(i))
-    return reps
-
-
-def search_candidates(ep: Epochs, win: Window, opts: SpeedOptions) -> tuple[list[Fit], list[Fit], int]:
-    """Candidates on ``win``: {reflection} x rotation grid, dead-reckoned scan, then full fits.
-
-    1. Every start of the covering grid (the ranges-only shape, as is and
-       mirrored, at ``opts.n_rotations`` rotations) is refined in the
-       *dead-reckoned* model (:class:`~shoal.solve._batch.RigidWindow`: each
-       robot exactly on its speed-and-heading track, unknowns only the
-       first-node shape, robust loss), all starts at once;
-    2. the converged shapes are clustered (``opts.cluster_tol_m``): one start
-       per basin;
-    3. each basin's shape is refined in the full window model (per-node
-       positions, heading offsets, outlier rejection, chi-square test) --
-       :func:`~shoal.solve._batch.fit_compiled`, i.e. ``fit_window`` (with
-       exact rotation steps) compiled end to end -- and the results
-       clustered again.
-
-    The dead-reckoned model's minima sit within the odometry noise of the
-    full model's, so every full-model basin reached from the grid is still
-    reached (``tests/test_solve_speed.py`` compares with the exhaustive
-    multi-start), at a fraction of the cost: the expensive fit runs from a
-    handful of basins instead of every start.
-
-    Returns
-    -------
-    passed : list of Fit
-        Distinct candidates passing the chi-square test, best first.
-    distinct : list of Fit
-        All distinct converged solutions (passed or not), best first.
-    nfev : int
-    """
-    bw = BatchWindow(win)
-    rw = RigidWindow(win, bw)
-    Z, cost = rw.fit(rw.pack(_starts(ep, win, opts.n_rotations)), huber_k=opts.fit.huber_k)
-    X = rw.shapes(Z)
-    reps = _cluster_shapes(X, cost, opts.cluster_tol_m)
-    X0 = np.stack([rw.to_x(X[i]) for i in reps], axis=1)
-    # run to convergence: a fit stopped half-way along a flat valley is no candidate of its own
-    # compiled per start (same iterates as fit_batch, tests/test_solve_speed.py): the constellation
-    # problem is so small that the batched numpy solver's call overhead dominated the search cycle
-    fits = fit_compiled(win, X0, opts.fit, max_iter=max(opts.fit.max_iter, _SEARCH_MAX_ITER), rotate=True)
-    nfev = sum(f.nfev for f in fits)
-    distinct = _cluster(win, fits, opts.cluster_tol_m)
-    return [f for f in distinct if f.passed], distinct, nfev
-
-
-# ---------------------------------------------------------------------------------------
-# whole swarm
+__all__ = ["SpeedStepper", "solve_speed"]
 
 
 def _placeable(ep: Epochs, base: np.ndarray, pool: np.ndarray, k0: int, k1: int,

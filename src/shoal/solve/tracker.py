@@ -37,7 +37,8 @@ from shoal.model import Heartbeat
 from shoal.solve._heading import HeadingStepper
 from shoal.solve._heading_options import HeadingOptions
 from shoal.solve._result import CycleEstimate
-from shoal.solve._speed import SpeedOptions, SpeedStepper
+from shoal.solve._speed import SpeedStepper
+from shoal.solve._speed_options import SpeedOptions
 from shoal.solve.stepper import Stepper
 from shoal.solve.epochs import build_epochs, infer_cycle_period
 from shoal.solve.swarm import SwarmStepper, flip_d_min_m, flip_risk_cycle
