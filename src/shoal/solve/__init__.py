@@ -34,7 +34,8 @@ from shoal.model import Heartbeat
 from shoal.solve._at import estimate_at, output_times
 from shoal.solve._fit import FitOptions
 from shoal.solve._result import CycleEstimate, Solution
-from shoal.solve._speed import SpeedOptions, solve_speed
+from shoal.solve._speed import solve_speed
+from shoal.solve._speed_options import SpeedOptions
 from shoal.solve._synthetic import exact_log
 from shoal.solve._window import SensorNoise
 from shoal.solve.epochs import Epochs, build_epochs, screen_moves
@@ -117,7 +118,8 @@ def _run_heading(ep: Epochs, origin: int, opts, rng: np.random.Generator) -> Sol
 
 
 def _run_auto(ep: Epochs, origin: int, opts, rng: np.random.Generator) -> Solution:
-    from shoal.solve._heading import AutoOptions, HeadingOptions, solve_heading  # noqa: F401
+    from shoal.solve._heading import solve_heading
+    from shoal.solve._heading_options import AutoOptions, HeadingOptions  # noqa: F401
     kw = {} if opts.window is None else {"window": opts.window}
     if opts.causal:
         kw["causal"] = True
@@ -128,7 +130,7 @@ def _run_auto(ep: Epochs, origin: int, opts, rng: np.random.Generator) -> Soluti
     return replace(sol, method="auto", options={"picked": picked, **sol.options})
 
 
-from shoal.solve._heading import AutoOptions, HeadingCycleEstimate, HeadingOptions  # noqa: E402
+from shoal.solve._heading_options import AutoOptions, HeadingCycleEstimate, HeadingOptions  # noqa: E402
 from shoal.solve.tracker import Tracker, TrackerStats  # noqa: E402
 
 register_method("heading", _run_heading, HeadingOptions,
