@@ -44,8 +44,9 @@ from shoal.geometry import reflect, rigid_align
 from shoal.geometry.rigidity import flip_risk
 from shoal.solve._fit import fit_window, relative_covariance, rotation_std, _normal_matrix
 from shoal.solve._result import CycleEstimate, Solution, with_move_report
-from shoal.solve._speed import (SpeedOptions, SpeedStepper, _placeable, _shift, _Track, _track_of, _trackable,
+from shoal.solve._speed import (SpeedStepper, _placeable, _shift, _Track, _track_of, _trackable,
                                 online_scale_update, place_remaining)
+from shoal.solve._speed_options import SpeedOptions
 from shoal.solve.sound_speed import OnlineScale, scale_window
 from shoal.solve._window import make_window, marginal_prior, prior_for
 from shoal.solve.epochs import Epochs
