@@ -229,7 +229,7 @@ def test_a_write_the_file_system_refuses_names_the_file_without_the_errno(capsys
 MANY_CELLS = """
 [sweep]
 methods = ["classical_mds"]
-seeds = 60
+seeds = 400
 bound = false
 
 [base]
@@ -270,9 +270,9 @@ def test_ctrl_c_on_study_stops_cleanly_says_what_is_kept_and_exits_130(tmp_path)
     kept = len(list(cells.glob("*.parquet")))
     assert p.returncode == 130, err
     assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
-    assert err.strip().splitlines() == [f"interrupted: {kept} of 60 cells finished and kept in "
+    assert err.strip().splitlines() == [f"interrupted: {kept} of 400 cells finished and kept in "
                                         f"{Path('out') / 'cells'}; run the same command again to resume"], err
-    assert 1 <= kept < 60
+    assert 1 <= kept < 400
 
 
 def test_an_empty_sweep_file_is_an_error_naming_it(tmp_path, capsys):

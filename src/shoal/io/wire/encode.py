@@ -269,6 +269,7 @@ def encode(hb: Heartbeat, layout: WireLayout, *, key: bytes | None = None) -> by
 
     Examples
     --------
+    >>> from shoal.model import Range
     >>> lay = WireLayout.tdma(4, cycle_period_s=8.0)
     >>> hb = Heartbeat(id=1, t=18.0, depth=12.3, heading=90.0, ranges=(Range(0, 20.0),))
     >>> encode(hb, lay).hex()
