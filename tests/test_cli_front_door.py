@@ -256,7 +256,10 @@ def test_ctrl_c_on_study_stops_cleanly_says_what_is_kept_and_exits_130(tmp_path)
     cells = tmp_path / "out" / "cells"
     p = subprocess.Popen([sys.executable, "-c", "import sys; from shoal.cli import main; sys.exit(main())", "study", "sweep.toml", "--out", "out", "--quiet",
                           "--no-plots"], cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                         text=True, start_new_session=True)
+                         text=True, start_new_session=True,
+                         # SIGINT as a terminal delivers it: a test run started in the background by a
+                         # non-interactive shell (``cmd &``) would hand the study an ignored SIGINT
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         t_end = time.monotonic() + 90
         while time.monotonic() < t_end and p.poll() is None and not (cells.is_dir() and any(cells.glob("*.parquet"))):
