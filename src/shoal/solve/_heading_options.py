@@ -181,13 +181,14 @@ class HeadingOptions:
         A robot placed from its track (not ranged lately) is placed only while
         its sigma (the larger axis's, m) is at most this; beyond, it is
         ``unresolved`` and its ``robot_reason`` says why (inf: always placed,
-        as Method 1 places it).  1 m: Method 2's carried speeds are poor (the
-        fit's speed of a robot's last interval can be 0.3 m/s off), so a
-        robot carried for long is metres off; its sigma says so, but a row
-        reported ``unique`` that far off reads as a wrong commit (the
-        intermittent preset, seeds 1-2: with no limit 82-86 carried rows at
-        2-3.8 m per axis, 21 % of the committed robot-cycles more than 3 m
-        off; at 1 m, 19-20 rows at 0.8-1.0 m and no cycle 3 m off from them).
+        as Method 1 places it).  0, the default: never carried.  Method 2's
+        carried speeds are poor (the fit's speed of a robot's last interval can
+        be 0.3 m/s off), so a carried robot is soon a metre off; its sigma
+        says so, but its row is ``unique``.  Measured with 1 m:
+        ``shoal simulate --preset intermittent --seed 1``, ``shoal solve
+        --method heading --period 4``, ``shoal evaluate``: 66 robot-cycles
+        committed, 13.6 % of them more than 1 m off, against 48 and 2.1 % with
+        none carried.
     extrapolation : SensorNoise
         Only its ``extrapolation_*`` fields are read: the motion a robot's
         track misses, growing with the time since its last placement
@@ -235,7 +236,7 @@ class HeadingOptions:
     close_robots_m: float = 0.0
     extend_stage: int = 24
     causal: bool = False
-    carry_max_sigma_m: float = 1.0
+    carry_max_sigma_m: float = 0.0
     extrapolation: SensorNoise = field(default_factory=SensorNoise)
     fit: FitOptions = field(default_factory=FitOptions)
 

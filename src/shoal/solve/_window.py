@@ -76,9 +76,10 @@ class SensorNoise:
         times has ``1/n`` of that variance: the samples' noise averages, and
         the motion between samples that the dead reckoning misses shrinks with
         their spacing.  On the radio preset (1 Hz heartbeats, 4 s nodes:
-        ``n = 4``) this takes the rotation std at 20 s from 2.2-3.3 deg to
-        1.5-1.9 deg and the first commit from 27-37 s to 11-17 s on its late
-        seeds (3, 9, 11, 17), with a lower RMSE.  ``n`` counts at most
+        ``n = 4``; ``python benchmarks/accept_irregular.py --seeds 20
+        --presets radio``) it takes the first commit of the late seeds 3, 9,
+        11, 17 from 27.0-37.1 s to 8.6-17.1 s, and the window RMSE from 0.242
+        to 0.166 m.  ``n`` counts at most
         ``odo_samples_max``.
     odo_samples_max : int
         The most samples an interval's odometry variance is divided among (4:
