@@ -179,7 +179,8 @@ def nearest_grid_path(w, x, grid_m: float, shape_grid_m: float):
 def _grid_paths(a, rng, opts):
     from scipy.stats import chi2
 
-    from shoal.solve._heading_fit import fit_heading, settle_fit
+    from shoal.solve._fit import fit_window
+    from shoal.solve._heading_fit import settle_fit
     from shoal.solve.global_search import random_sync_case
 
     D = []
@@ -191,7 +192,7 @@ def _grid_paths(a, rng, opts):
         lim = float(chi2.ppf(1 - opts.fit.chi2_alpha, w.n_obs - w.n_x))
         U = np.zeros((w.n, w.M, 2))
         U[..., 0] = 0.6
-        f = settle_fit(w, fit_heading(w, w.pack(p - p[0], U), opts.fit), opts.fit)
+        f = settle_fit(w, fit_window(w, w.pack(p - p[0], U), opts.fit), opts.fit)
         if f.chi2 > 1e-8 or np.sqrt(np.mean(np.sum((f.P[:, -1] - f.P[0, -1] - q) ** 2, axis=1))) > 1e-3:
             print(f"case {case:3d}  the fit from the truth did not reach it (chi-square {f.chi2:.3g}): skipped")
             continue

@@ -2,7 +2,7 @@
 
 Both routes end in the same acceptance: every candidate is a cluster
 (``group_fits``, 1 m) of converged fits that pass the same chi-square test
-(``fit_heading``, no Huber loss, no outlier rejection: exact data).  The global
+(``fit_window``, no Huber loss, no outlier rejection: exact data).  The global
 search's grid states are polished with that fit (``refine``), the multi-start
 is the solver's own (``starts`` + ``multistart``, default rotations and speed
 guesses).  ``benchmarks/equivalence_global_search.py`` runs the 100-case
@@ -217,7 +217,7 @@ def test_near_collinear_small_windows_also_start_from_deformed_shapes():
 def test_deformed_starts_reach_a_minimum_the_rigid_start_shape_misses():
     # case 86: a settled minimum at chi-square 0.86 (2.85 m from the truth) whose first node is bent
     # about 1.3 m from the start shape; no start from the rigid start shape reached it
-    from shoal.solve._heading_fit import fit_heading  # internal building block, no public route: private on purpose
+    from shoal.solve._fit import fit_window  # internal building block, no public route: private on purpose
     w, p, _ = _case(86)
     rigid = multistart(w, starts(w, p - p[0], HeadingOptions(small_window_flex_sigmas=0.0, cross_sigma_mps=0.0,
                                                               speed_change_sigma_mps=0.0, fit=EXACT_FIT)), OPTS)[0]
@@ -225,7 +225,7 @@ def test_deformed_starts_reach_a_minimum_the_rigid_start_shape_misses():
     new = [c for c in flexed if all(_rms(_q(c), _q(r)) > 1.0 for r in rigid)]
     assert len(new) >= 1
     for c in new:                                    # each new one is a local minimum that passes the test
-        f = fit_heading(w, c.fit.x, EXACT_FIT, max_iter=400)
+        f = fit_window(w, c.fit.x, EXACT_FIT, max_iter=400)
         assert c.fit.passed and _rms(_q(c), f.P[:, -1] - f.P[0, -1]) < 0.05
     for r in rigid:                                  # and nothing is lost
         assert any(_rms(_q(c), _q(r)) <= 1.0 for c in flexed)
@@ -235,19 +235,20 @@ def test_settling_continues_a_fit_down_a_flat_valley():
     # case 6 of the 100-case run: the exact solution lies in a valley whose flattest direction has
     # curvature 4e-6 (J^T J); a fit started 8 m down it stops metres away.  Four continuations (the
     # earlier cap) left such fits part-way down and counted them as extra candidates; now it settles.
-    from shoal.solve._heading_fit import fit_heading, settle_fit  # internal building block, no public route: private on purpose
+    from shoal.solve._fit import fit_window
+    from shoal.solve._heading_fit import settle_fit  # internal building block, no public route: private on purpose
     w, p, q = _case(6)
     X = p - p[0]
     U = np.zeros((w.n, w.M, 2))
     U[..., 0] = 0.6
-    f0 = settle_fit(w, fit_heading(w, w.pack(X, U), EXACT_FIT), EXACT_FIT)
+    f0 = settle_fit(w, fit_window(w, w.pack(X, U), EXACT_FIT), EXACT_FIT)
     assert f0.converged and f0.chi2 < 1e-12 and _rms(f0.P[:, -1] - f0.P[0, -1], q) < 1e-3    # the truth
     H, _ = w.normal_equations(f0.x, w.residuals(f0.x), w.range_mask(f0.keep))
     ev, V = np.linalg.eigh(H)
     assert ev[0] < 1e-4
     slid = []
     for sg in (1.0, -1.0):
-        f = fit_heading(w, f0.x + sg * 8.0 * V[:, 0], EXACT_FIT)
+        f = fit_window(w, f0.x + sg * 8.0 * V[:, 0], EXACT_FIT)
         g = settle_fit(w, f, EXACT_FIT)
         assert g.converged and _rms(g.P[:, -1] - g.P[0, -1], q) < 0.01, sg
         slid.append(_rms(f.P[:, -1] - f.P[0, -1], q))
@@ -314,7 +315,8 @@ def test_multistart_candidates_are_settled_minima():
     # multi-start reported fits stopped on the slope of a flat valley (chi-square 4.76, 9.11, 1.57) as
     # extra candidates.  Every candidate must now be a local minimum: refitted from its own solution
     # with 400 iterations it stays put, and no Gauss-Newton step promises a decrease.
-    from shoal.solve._heading_fit import fit_heading, newton_decrement  # internal building block, no public route: private on purpose
+    from shoal.solve._fit import fit_window  # internal building block, no public route: private on purpose
+    from shoal.solve._heading_fit import newton_decrement
     rng = np.random.default_rng(2026)
     cases = {}
     for case in range(32):
@@ -326,5 +328,5 @@ def test_multistart_candidates_are_settled_minima():
         assert len(ms) >= 1
         for c in ms:
             assert c.fit.converged and newton_decrement(w, c.fit, EXACT_FIT) <= 0.01, (case, c.fit.chi2)
-            f = fit_heading(w, c.fit.x, EXACT_FIT, max_iter=400)
+            f = fit_window(w, c.fit.x, EXACT_FIT, max_iter=400)
             assert _rms(_q(c), f.P[:, -1] - f.P[0, -1]) < 0.05, (case, c.fit.chi2)

@@ -130,7 +130,8 @@ def test_fixed_lag_prior_keeps_the_information_of_the_cycle_leaving_the_window()
     # window 1..3 plus the prior left by dropping cycle 0 of window 0..2 holds (to linearisation)
     # the information of window 0..3: same solution, same rotation std; without it, a larger std
     from shoal.solve import FitOptions
-    from shoal.solve._heading_fit import fit_heading, last_node_config, rotation_std  # kernel-equivalence test: private on purpose
+    from shoal.solve._fit import fit_window  # kernel-equivalence test: private on purpose
+    from shoal.solve._heading_fit import last_node_config, rotation_std
     from shoal.solve._heading_window import carry  # kernel-equivalence test: private on purpose
     hbs, truth = exact_log(P0, V, Z, n_cycles=5, range_noise_m=0.05, rng=7)
     ep = build_epochs(_no_speed(hbs))
@@ -144,7 +145,7 @@ def test_fixed_lag_prior_keeps_the_information_of_the_cycle_leaving_the_window()
         if x0 is None:
             P = truth(ep.boundaries[k0])[:, :2]
             x0 = win.pack(P - P[0], np.tile([[0.5, 0.0]], (5, win.M, 1)))
-        f = fit_heading(win, x0, FitOptions())
+        f = fit_window(win, x0, FitOptions())
         assert f.passed
         return win, f
 

@@ -31,7 +31,7 @@ from functools import lru_cache
 import numpy as np
 from scipy.stats import chi2 as _chi2
 
-__all__ = ["Fit", "FitOptions", "chi2_limit", "robot_consistency", "verdict"]
+__all__ = ["Fit", "FitOptions", "chi2_limit", "degrees_of_freedom", "robot_consistency", "verdict"]
 
 
 @dataclass(frozen=True)
@@ -99,6 +99,13 @@ def chi2_limit(alpha: float, dof: int) -> float:
     """Chi-square acceptance limit at significance ``alpha`` for ``dof`` degrees of freedom (cached:
     scipy's ppf costs ~0.1 ms a call)."""
     return float(_chi2.ppf(1 - alpha, dof))
+
+
+def degrees_of_freedom(win, n_kept):
+    """A window fit's degrees of freedom: its kept residual rows (``n_kept``, an int or an array of them)
+    less its inequality rows (``win.n_inequality``: hinge rows are zero when satisfied, so they add to the
+    chi-square when violated but not to the degrees of freedom) less its unknowns (``win.n_x``)."""
+    return n_kept - win.n_inequality - win.n_x
 
 
 def robot_consistency(win, e: np.ndarray, alpha: float) -> tuple[np.ndarray, np.ndarray] | None:

@@ -38,7 +38,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.stats import chi2 as _chi2
 
-from shoal.solve._acceptance import Fit, FitOptions, chi2_limit, verdict
+from shoal.solve._acceptance import Fit, FitOptions, chi2_limit, degrees_of_freedom, verdict
 from shoal.solve._kernels import HAVE_NUMBA
 from shoal.solve._lsq import huber_weights
 from shoal.solve._window import Window
@@ -409,7 +409,7 @@ def fit_batch(win: Window, X0: np.ndarray, opts: FitOptions = FitOptions(), *, m
             break
     mfull = np.concatenate([keep, np.broadcast_to(tail, (len(tail), K))], axis=0)
     c2 = np.sum(np.where(mfull, E * E, 0.0), axis=0)
-    dof = mfull.sum(axis=0) - win.n_x
+    dof = degrees_of_freedom(win, mfull.sum(axis=0))
     lim = _chi2.ppf(1 - opts.chi2_alpha, np.maximum(dof, 1))
     return [verdict(win, X[:, j].copy(), float(c2[j]), int(dof[j]), float(lim[j]), keep[:, j].copy(), int(nfev[j]),
                     bool(conv[j]), opts, e=E[:, j]) for j in range(K)]

@@ -10,7 +10,7 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
 
-from shoal.solve._acceptance import Fit, FitOptions, chi2_limit, verdict
+from shoal.solve._acceptance import Fit, FitOptions, chi2_limit, degrees_of_freedom, verdict
 from shoal.solve._kernels import mirror_lower
 from shoal.solve._lsq import levenberg_marquardt, marginal_inverse
 
@@ -55,7 +55,7 @@ def fit_window(win, x0: np.ndarray, opts: FitOptions = FitOptions(), *, max_iter
     e = res.residuals
     m = win.range_mask(keep)
     c2 = float(np.sum(e[m] ** 2))
-    dof = int(m.sum() - win.n_x)
+    dof = int(degrees_of_freedom(win, int(m.sum())))
     lim = chi2_limit(opts.chi2_alpha, max(dof, 1))
     return verdict(win, x, c2, dof, lim, keep, nfev, res.converged, opts, e=e)
 

@@ -57,9 +57,9 @@ from dataclasses import replace
 
 import numpy as np
 
-from shoal.solve._fit import Fit
+from shoal.solve._fit import Fit, fit_window
 from shoal.solve._heading_build import _bases, heading_series, make_heading_window
-from shoal.solve._heading_fit import (Candidate, _radius, _rms, fit_heading, last_motion, last_node_config,
+from shoal.solve._heading_fit import (Candidate, _radius, _rms, last_motion, last_node_config,
                                       relative_covariance, rotation_std)
 from shoal.solve._heading_options import HeadingCycleEstimate, HeadingOptions
 from shoal.solve._heading_search import _search, _ties
@@ -119,7 +119,7 @@ def _follow(ep: Epochs, origin: int, k: int, prov, win: HeadingWindow, fit: Fit,
     pwin = carry(pwin0, pfit0, make_heading_window(ep, pwin0.robots, origin, win.cycles[0], k, opts))
     if pwin.n_pr == 0:
         return None, 0       # nothing beyond the search's own information
-    g = fit_heading(pwin, _shift_track(ep, pwin0, pfit0, pwin), opts.fit)
+    g = fit_window(pwin, _shift_track(ep, pwin0, pfit0, pwin), opts.fit)
     q = last_node_config(win, fit)
     radius = float(np.sqrt(np.mean(np.sum(q * q, axis=1))))
     tol = max(opts.consistency_tol_m, 3.0 * rot * radius) if np.isfinite(rot) else opts.consistency_tol_m
@@ -243,7 +243,7 @@ class HeadingStepper(Stepper):
             fwin = make_heading_window(ep, twin.robots, origin, max(k0, k - opts.swarm_window + 1), k, opts)
             if opts.carry_prior:
                 fwin = carry(twin, tfit, fwin)
-            f = fit_heading(fwin, _shift_track(ep, twin, tfit, fwin), opts.fit)
+            f = fit_window(fwin, _shift_track(ep, twin, tfit, fwin), opts.fit)
             nfev += f.nfev
             if f.passed:
                 track = (fwin, f)

@@ -1,8 +1,8 @@
 """Method 2's fits and their judgement: one fit, settling, clustering, spread.
 
-:func:`fit_heading` is the shared Levenberg-Marquardt / Huber / outlier /
-chi-square machinery (:func:`shoal.solve._fit.fit_window`) on a
-:class:`~shoal.solve._heading_window.HeadingWindow`; :func:`settle_fit` carries a fit
+A :class:`~shoal.solve._heading_window.HeadingWindow` is fitted by the shared
+Levenberg-Marquardt / Huber / outlier / chi-square machinery
+(:func:`shoal.solve._fit.fit_window`); :func:`settle_fit` carries a fit
 on to a local minimum; :func:`cluster_configurations` and :func:`group_fits`
 group converged fits by their last-node configuration into :class:`Candidate`
 objects; :func:`rotation_std`, :func:`relative_covariance`, :func:`last_motion`
@@ -15,29 +15,11 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 import scipy.linalg as sla
-from scipy.stats import chi2 as _chi2
 
 from shoal.solve._fit import Fit, FitOptions, fit_window
 from shoal.solve._heading_window import HeadingWindow, _ucol
 
 __all__ = ["cluster_configurations"]
-
-
-def fit_heading(win: HeadingWindow, x0: np.ndarray, fopts: FitOptions, **kw) -> Fit:
-    """:func:`fit_window` with the degrees of freedom counted without the hinge rows.
-
-    ``fit_window`` counts every residual row; hinge rows are inequalities
-    (zero when satisfied), so they add to chi-square when violated but not to
-    the degrees of freedom (adapter: see the report on refactoring ``_fit``).
-    """
-    f = fit_window(win, x0, fopts, **kw)
-    dof = int(f.keep.sum() + win.n_obs - win.n_ranges - win.n_x)
-    lim = float(_chi2.ppf(1 - fopts.chi2_alpha, max(dof, 1)))
-    n_rej = f.n_rejected
-    passed = bool(dof > 0 and f.chi2 <= lim and n_rej <= fopts.max_reject_frac * max(win.n_ranges, 1))
-    why = "ok" if passed else (f"chi-square {f.chi2:.1f} > {lim:.1f} (dof {dof})" if f.chi2 > lim else
-                               f"{n_rej} of {win.n_ranges} ranges rejected" if dof > 0 else f"dof {dof}")
-    return replace(f, dof=dof, chi2_limit=lim, passed=passed, message=why)
 
 
 def last_node_config(win: HeadingWindow, fit: Fit) -> np.ndarray:
@@ -303,7 +285,7 @@ def settle_fit(win: HeadingWindow, f: Fit, fopts: FitOptions, rounds: int | None
     that is not is continued from its own solution by Levenberg-Marquardt
     without the relative cost-decrease stop (``ftol=0``; a step below 1e-4, no
     further descent or ``SETTLE_ITER`` iterations end it), on the fit's kept
-    ranges, then re-fitted by :func:`fit_heading` (outlier verdicts,
+    ranges, then re-fitted by :func:`~shoal.solve._fit.fit_window` (outlier verdicts,
     chi-square test); when that continuation moved no unknown by more than
     ``SETTLE_MOVE`` the fit is settled too.  The cost-decrease stop is what
     ends fits part-way down a flat valley: damped steps there are tiny and
@@ -324,7 +306,7 @@ def settle_fit(win: HeadingWindow, f: Fit, fopts: FitOptions, rounds: int | None
         r = levenberg_marquardt(win.residuals, None, f.x, normal=win.normal_equations, mask=win.range_mask(f.keep),
                                 huber_k=fopts.huber_k, max_iter=SETTLE_ITER, xtol=1e-4, ftol=0.0)
         moved = float(np.max(np.abs(r.x - f.x), initial=0.0))
-        f = fit_heading(win, r.x, fopts, keep=f.keep)
+        f = fit_window(win, r.x, fopts, keep=f.keep)
         nfev += r.nfev + f.nfev
         if f.converged and moved <= SETTLE_MOVE:
             # stuck: settled only when the Gauss-Newton direction does not descend either
@@ -332,7 +314,7 @@ def settle_fit(win: HeadingWindow, f: Fit, fopts: FitOptions, rounds: int | None
             nfev += len(SETTLE_LINE)
             if x is None:
                 return replace(f, nfev=nfev)
-            f = fit_heading(win, x, fopts, keep=f.keep)
+            f = fit_window(win, x, fopts, keep=f.keep)
             nfev += f.nfev
     return replace(f, nfev=nfev, converged=False, message=f.message + "; not settled")
 

@@ -15,9 +15,9 @@ import numpy as np
 
 from shoal.geometry import classical_mds, multilaterate, reflect, rotation_matrix
 from shoal.solve._constellation import _pair_ranges, choose_constellation
-from shoal.solve._fit import Fit
+from shoal.solve._fit import Fit, fit_window
 from shoal.solve._heading_build import make_heading_window
-from shoal.solve._heading_fit import (Candidate, _rms, cluster_configurations, fit_heading, flocking_score, group_fits,
+from shoal.solve._heading_fit import (Candidate, _rms, cluster_configurations, flocking_score, group_fits,
                                       last_node_config, rotation_std, settle_fit)
 from shoal.solve._heading_options import HeadingOptions
 from shoal.solve._heading_window import HeadingWindow
@@ -171,7 +171,7 @@ def multistart(win: HeadingWindow, x_starts, opts: HeadingOptions):
     nfev = 0
     screened = []
     for x0 in x_starts:
-        f = fit_heading(win, x0, opts.fit, max_iter=10, max_rounds=1)
+        f = fit_window(win, x0, opts.fit, max_iter=10, max_rounds=1)
         nfev += f.nfev
         screened.append(f)
     # one refinement per basin (tight linkage so that separate basins are not merged)
@@ -183,7 +183,7 @@ def multistart(win: HeadingWindow, x_starts, opts: HeadingOptions):
     reps = [i for i in reps if screened[i].chi2 <= 10.0 * screened[i].chi2_limit]
     fits = []
     for i in reps:
-        f = settle_fit(win, fit_heading(win, screened[i].x, opts.fit), opts.fit)
+        f = settle_fit(win, fit_window(win, screened[i].x, opts.fit), opts.fit)
         nfev += f.nfev
         fits.append(f)
     # grouped only now, after every fit has settled: a fit continued off a slope may join another's cluster
@@ -389,7 +389,7 @@ def _fit_swarm(ep, cwin, cfit, robots, origin, k, opts, fwin=None, base=None):
     x0 = _extend(ep, cwin, cfit, fwin, opts) if base is None else _transfer(cwin, base[0], cfit, fwin, base[1])
     if x0 is None:
         return fwin, None, 0, None
-    f = fit_heading(fwin, x0, opts.fit)
+    f = fit_window(fwin, x0, opts.fit)
     return fwin, f, f.nfev, x0
 
 

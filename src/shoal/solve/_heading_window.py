@@ -116,8 +116,13 @@ class HeadingWindow:
                        pr_mu=np.asarray(mu, float))
 
     @property
+    def n_inequality(self) -> int:
+        """Hinge rows: inequality constraints, zero when satisfied (not degrees of freedom)."""
+        return len(self.hin_col)
+
+    @property
     def n_res(self) -> int:
-        return self.n_obs + len(self.hin_col)
+        return self.n_obs + self.n_inequality
 
     # -- parameters --------------------------------------------------------------------
     def colmap(self) -> np.ndarray:

@@ -248,6 +248,11 @@ class Window:
         return 0 if self.prior_L is None else len(self.prior_L)
 
     @property
+    def n_inequality(self) -> int:
+        """Residual rows that are inequalities (none: every row is an observation)."""
+        return 0
+
+    @property
     def n_res(self) -> int:
         return self.n_ranges + 2 * self.n * (self.n_nodes - 1) + self.n_delta + self.n_prior
 

@@ -592,13 +592,14 @@ PICKS_RULE = "cover at the first and the last node"   # what grid_picks covers b
 def polish(win: HeadingWindow, x_picks, fit, *, cluster_tol_m: float = 1.0):
     """Fit each pick with the multi-start's fit, settle it, keep those passing the test, group them.
 
-    Exactly the multi-start's acceptance (:func:`~shoal.solve._heading_fit.fit_heading`,
+    Exactly the multi-start's acceptance (:func:`~shoal.solve._fit.fit_window`,
     :func:`~shoal.solve._heading_fit.settle_fit`, :func:`~shoal.solve._heading_fit.group_fits`).
     Returns ``(candidates, n_polished)``.
     """
-    from shoal.solve._heading_fit import fit_heading, group_fits, settle_fit
+    from shoal.solve._fit import fit_window
+    from shoal.solve._heading_fit import group_fits, settle_fit
 
-    fits = [settle_fit(win, fit_heading(win, x0, fit), fit) for x0 in x_picks]
+    fits = [settle_fit(win, fit_window(win, x0, fit), fit) for x0 in x_picks]
     passed = [f for f in fits if f.passed]
     return group_fits(win, passed, cluster_tol_m), len(fits)
 
@@ -692,7 +693,7 @@ def compare_routes(win: HeadingWindow, shape: np.ndarray, opts: HeadingOptions, 
                    truth: np.ndarray | None = None, grid_picks=None, **search_kw) -> RouteComparison:
     """Global search (:func:`global_search` + :func:`refine`) and the solver's multi-start on ``win``.
 
-    Both end in the same acceptance: :func:`~shoal.solve._heading_fit.fit_heading` with ``opts.fit``
+    Both end in the same acceptance: :func:`~shoal.solve._fit.fit_window` with ``opts.fit``
     (each fit settled to a local minimum, :func:`~shoal.solve._heading_fit.settle_fit`) and
     :func:`~shoal.solve._heading_fit.group_fits` at ``opts.cluster_tol_m``.  The multi-start
     starts from ``shape`` exactly as the solver does (:func:`~shoal.solve._heading_search.starts`).
@@ -728,11 +729,11 @@ def compare_routes(win: HeadingWindow, shape: np.ndarray, opts: HeadingOptions, 
     def near(c, others):
         return any(np.sqrt(np.mean(np.sum((q(c) - q(o)) ** 2, axis=1))) <= match_m for o in others)
 
-    from shoal.solve._heading_fit import fit_heading
+    from shoal.solve._fit import fit_window
 
     def unsettled(c):
         # a local minimum stays put when its own solution is refitted for longer
-        f = fit_heading(win, c.fit.x, opts.fit, max_iter=settle_iter)
+        f = fit_window(win, c.fit.x, opts.fit, max_iter=settle_iter)
         qq = f.P[:, -1] - f.P[win.origin, -1]
         return np.sqrt(np.mean(np.sum((qq - q(c)) ** 2, axis=1))) > match_m
 
