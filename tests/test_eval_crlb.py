@@ -382,7 +382,7 @@ def test_sensor_bound_is_reached_by_maximum_likelihood(speed, heading_deg, sr):
                      c["rx"], c["tx"], trx, c["ttx"], sep, tq, pq, n_robots=n, origin=0, noise=noise)
     rng = np.random.default_rng(21)
     x0 = np.concatenate([c["a"][1:].ravel(), c["psi"].ravel()] + ([c["spd"].ravel()] if speed != "known" else []))
-    errs, rots = [], []
+    errs = []
     q_true = pq[0] - pq[0, 0]
     for _ in range(RUNS):
         h = c["psi"] + sh * rng.standard_normal((n, K))

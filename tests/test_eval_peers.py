@@ -222,8 +222,6 @@ def test_shared_rows_are_the_rows_every_method_placed(monkeypatch):
 # ---- the GTSAM track peers: the whole log as a pose graph (batch LM, ISAM2) ---------------------
 
 def _moving():
-    from shoal.solve import exact_log
-
     P0 = np.array([[0.0, 0.0], [12.0, 3.0], [4.0, 14.0], [-9.0, 7.0], [3.0, -10.0]])
     V = np.array([[0.5, 0.2], [0.1, 0.6], [-0.3, 0.4], [0.6, -0.2], [0.2, 0.5]])
     return P0, V, np.array([10.0, 14.0, 8.0, 20.0, 12.0])

@@ -15,7 +15,7 @@ import pytest
 from shoal import read_log, write_log
 from shoal.io.ingest import load_heartbeats
 from shoal.io.screen import screen_heartbeats
-from shoal.model import Heartbeat, Range
+from shoal.model import Range
 from shoal.solve import SensorNoise, exact_log, solve
 from shoal.solve.epochs import build_epochs
 

@@ -119,7 +119,6 @@ def _run_heading(ep: Epochs, origin: int, opts, rng: np.random.Generator) -> Sol
 
 def _run_auto(ep: Epochs, origin: int, opts, rng: np.random.Generator) -> Solution:
     from shoal.solve._heading import solve_heading
-    from shoal.solve._heading_options import AutoOptions, HeadingOptions  # noqa: F401
     kw = {} if opts.window is None else {"window": opts.window}
     if opts.causal:
         kw["causal"] = True

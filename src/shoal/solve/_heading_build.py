@@ -91,7 +91,6 @@ def window_from_arrays(*, nodes_t, a, b, t_a, t_b, r, dz, sig_r, psi_fn, origin:
             + np.arange(2)[None, None, :])                                      # (n, M, 2)
     free = np.ones(n_theta, bool)
     free[2 * origin:2 * origin + 2] = False
-    dt = np.diff(nodes)
     tol_heading = np.sin(2.0 * np.deg2rad(opts.sigma_heading_deg))
     if opts.model == "along":
         xt = None

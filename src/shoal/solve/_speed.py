@@ -474,7 +474,6 @@ class SpeedStepper(Stepper):
                 status = "ambiguous"
                 msg = f"{n_cand} candidates fit the data"
             else:
-                cur = cand_confs[0]
                 consistent = prev_free or prev_cands is None or any(
                     _consistent(ep, best_win, best_fit, pc, opts.consistency_tol_m) for pc in prev_cands)
                 if consistent:

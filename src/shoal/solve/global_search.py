@@ -179,7 +179,6 @@ def _first_node_shapes(n, order, a, b, r, dz, sig, step, k_sigma, lim, slack_m, 
     tested: each range within ``k_sigma`` sigmas (after ``slack_m``) and the cumulative chi-square at most
     ``lim``.  Returns ``(shapes (N, n, 2), chi2 (N,), evaluations)``; positions relative to ``order[0]``.
     """
-    pos = {int(order[0]): np.zeros((1, 2))}
     placed = [int(order[0])]
     S = np.zeros((1, n, 2))
     c2 = np.zeros(1)
