@@ -33,8 +33,7 @@ import numpy as np
 from shoal.model import Heartbeat
 
 __all__ = ["Epochs", "RangeArrays", "build_epochs", "extrapolation_covariance_m2", "extrapolation_misses_m",
-           "infer_cycle_period",
-           "screen_moves"]
+           "infer_cycle_period", "screen_moves", "turn_past_last"]
 
 
 def infer_cycle_period(heartbeats: Sequence[Heartbeat]) -> float:
@@ -306,13 +305,10 @@ class Epochs:
             grid = lo + step_s * np.arange(n)
             sp = np.interp(grid, ts, s)
             hd = np.interp(grid, ts, h)
-            if ts.size >= 2 and ts[-1] - ts[-2] >= 0.5 * self.period_s:
-                # beyond its last heartbeat the robot keeps turning at the rate between its last two
-                # (constant turn rate, for one period at most, then the heading holds): a live
-                # solver's last node lies up to a period past the samples, where a held heading is
-                # 1.3 times as far off (sparse60, per axis 0.26 m against 0.20 m; docs/benchmarks/swarm.md)
-                rate = (h[-1] - h[-2]) / (ts[-1] - ts[-2])
-                hd = hd + rate * np.clip(grid - ts[-1], 0.0, self.period_s)
+            if ts.size >= 2:
+                # a live solver's last node lies up to a period past the samples, where a held heading
+                # is 1.3 times as far off (sparse60, per axis 0.26 m against 0.20 m; docs/benchmarks/swarm.md)
+                hd = hd + turn_past_last(h[-1] - h[-2], ts[-1] - ts[-2], grid - ts[-1], self.period_s)
             v = sp[:, None] * np.column_stack([np.cos(hd), np.sin(hd)])
             cum = np.zeros((n, 2))
             cum[1:] = np.cumsum(0.5 * (v[1:] + v[:-1]) * step_s, axis=0)
@@ -491,6 +487,20 @@ class Epochs:
         return out
 
 
+def turn_past_last(dh_rad, dt_prev_s, tau_s, period_s: float):
+    """The heading change (rad) a robot's dead reckoning assumes ``tau_s`` seconds past its last sample.
+
+    It keeps turning at the rate between its last two samples (``dh_rad`` over
+    ``dt_prev_s`` seconds) for at most ``period_s``, then the heading holds;
+    samples closer than half a period give no rate (a held heading): their
+    difference is mostly compass noise.  Broadcasts over its arguments;
+    ``tau_s <= 0`` gives 0 (at or before the last sample).
+    """
+    dh, dtp = np.broadcast_arrays(np.asarray(dh_rad, float), np.asarray(dt_prev_s, float))
+    rate = np.divide(dh, dtp, out=np.zeros(dh.shape), where=dtp >= 0.5 * period_s)
+    return rate * np.clip(tau_s, 0.0, period_s)
+
+
 def extrapolation_misses_m(ep: Epochs, robots, *, horizon_s: float, exponent: float, since_s: float = -np.inf,
                            prior_count: float = 4.0) -> np.ndarray:
     """Per robot, how far its dead reckoning's extrapolations have missed lately: RMS per axis (m) at ``horizon_s``.
@@ -552,10 +562,8 @@ def extrapolation_misses_m(ep: Epochs, robots, *, horizon_s: float, exponent: fl
     h0 = hdg[k]
     dh_prev = np.angle(np.exp(1j * (h0 - hdg[k - 1])))
     dh = np.angle(np.exp(1j * (hdg[k + 1] - h0)))
-    rate = np.where(dtp >= 0.5 * per, dh_prev / dtp, 0.0)
     u = np.linspace(0.0, 1.0, 9)
-    tau = dt[:, None] * u[None, :]
-    h_ex = h0[:, None] + rate[:, None] * np.minimum(tau, per)
+    h_ex = h0[:, None] + turn_past_last(dh_prev[:, None], dtp[:, None], dt[:, None] * u[None, :], per)
     h_in = h0[:, None] + dh[:, None] * u[None, :]
     s_in = spd[k][:, None] + (spd[k + 1] - spd[k])[:, None] * u[None, :]
     dv = np.stack([spd[k][:, None] * np.cos(h_ex) - s_in * np.cos(h_in),
