@@ -456,3 +456,18 @@ def test_the_stepper_cycle_by_cycle_is_solve_speed():
             assert len(st[o].solution().cycles) == k + 1
     for o in (0, 3):
         assert st[o].done and st[o].step() is None and len(st[o].solution().cycles) == len(ref[o].cycles)
+
+
+@pytest.mark.parametrize("field, value", [("sigma_range_m", 0.0), ("sigma_range_m", float("nan")),
+                                          ("odo_floor_m", -0.1), ("extrapolation_gain", -0.65),
+                                          ("odo_samples_max", 0), ("odo_samples_max", 2.5),
+                                          ("extrapolation_correlation", 1.0), ("move_gate_chi2", float("inf"))])
+def test_the_solvers_sensor_noise_refuses_a_value_it_cannot_use_and_names_it(field, value):
+    with pytest.raises(ValueError, match=f"SensorNoise.{field} must be"):
+        SensorNoise(**{field: value})
+
+
+def test_the_solvers_sensor_noise_takes_zero_where_zero_leaves_a_term_out():
+    n = SensorNoise(sigma_common_heading_deg=0.0, extrapolation_sigma_m=0.0, extrapolation_gain=0.0,
+                    range_scale_frac=0.0)
+    assert n.odometry_variance_m2(0.0) == pytest.approx(n.odo_floor_m ** 2)

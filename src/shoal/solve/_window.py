@@ -32,6 +32,7 @@ only the ~1/1500 s range timing sees it (millimetres).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -170,6 +171,25 @@ class SensorNoise:
     move_split: float = 0.4
     sigma_move_heading_deg: float = 1.0
     move_gate_chi2: float = 13.8
+
+    def __post_init__(self):
+        def bad(name, need):
+            return ValueError(f"SensorNoise.{name} must be {need}; got {getattr(self, name)!r}")
+        for name in ("sigma_range_m", "extrapolation_horizon_s", "extrapolation_exponent", "move_gate_chi2"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise bad(name, "a finite number > 0")
+        for name in ("sigma_depth_m", "speed_frac", "sigma_heading_deg", "odo_frac", "odo_floor_m",
+                     "range_scale_frac", "sigma_common_heading_deg", "extrapolation_sigma_m", "extrapolation_gain",
+                     "move_frac", "move_floor_m", "move_split", "sigma_move_heading_deg"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise bad(name, "a finite number >= 0 (0: left out)")
+        if not (isinstance(self.odo_samples_max, (int, np.integer)) and self.odo_samples_max >= 1):
+            raise bad("odo_samples_max", "an integer >= 1")
+        if not (isinstance(self.extrapolation_correlation, (int, float))
+                and 0.0 <= self.extrapolation_correlation < 1.0):
+            raise bad("extrapolation_correlation", "in [0, 1)")
 
     def odometry_variance_m2(self, distance_m, cycles=1.0):
         """Variance (m^2, both axes together) of a dead-reckoned displacement of ``distance_m`` metres.
