@@ -57,11 +57,14 @@ class FitOptions:
         hard acceleration between two heading and speed samples): in the
         simulator's default swarm (20 robots) a correct candidate's worst
         robot reaches chi-square 46-50 over 2 to 8 rows, 1.5 to 2.5 times its
-        limit (19.8 for 2 rows, 33.5 for 8), while a robot placed by a track
-        extrapolated metres off reached 325 over 8 rows in a window of 3
-        robots (limit 28.9: 11 times).  With 4, Method 1's acceptance
-        benchmarks commit exactly what they did without the test.  ``inf``
-        disables the per-robot test.
+        limit (19.8 for 2 rows, 33.5 for 8); in sparse200's wandering flock
+        (4 deg/s) up to 5.6 times (seeds 1-20, every fit that passes the
+        window's own test); a robot placed by a track extrapolated metres off
+        reached 325 over 8 rows in a window of 3 robots (limit 28.9: 11
+        times).  8 lies between the two (their geometric mean): at 4,
+        sparse200's constellations of seeds 13 and 17 failed the test on a
+        correct fit, merged cycles later, and the 20 seeds' window RMSE went
+        from 0.394 to 0.406 m.  ``inf`` disables the per-robot test.
     max_iter : int
         Iterations per refinement.
     """
@@ -70,7 +73,7 @@ class FitOptions:
     reject_sigma: float = 4.0
     max_reject_frac: float = 0.1
     chi2_alpha: float = 1e-3
-    robot_chi2_factor: float = 4.0
+    robot_chi2_factor: float = 8.0
     max_iter: int = 40
 
 
