@@ -217,6 +217,31 @@ def test_method_2_tracker_equals_the_causal_solve_cycle_by_cycle(heading_mission
         assert tuple(a.robot_reason) == tuple(b.robot_reason), a.cycle
 
 
+def test_method_2_live_covariance_carries_the_motion_since_each_last_heartbeat(heading_mission):
+    """Method 2's live estimate goes through the one inflation too, with its extrapolation model."""
+    from shoal.solve import HeadingOptions, SensorNoise
+    from shoal.solve.stepper import extrapolation_inflation
+    hbs, ep, _ = heading_mission
+    bare = shoal.solve(ep, method="heading", estimate="live", **{**QUICK, "carry_max_sigma_m": 0.0},
+                       extrapolation=SensorNoise(extrapolation_sigma_m=0.0))
+    mine = shoal.solve(ep, method="heading", estimate="live", **{**QUICK, "carry_max_sigma_m": 0.0})
+    noise = HeadingOptions().extrapolation
+    grown = 0
+    for a, b in zip(mine.cycles, bare.cycles):
+        np.testing.assert_array_equal(a.positions, b.positions)      # the inflation changes no estimate
+        placed = np.flatnonzero(np.isfinite(b.covariance[:, 0, 0]))
+        if a.status != "unique" or placed.size < 3:
+            continue
+        oi = int(np.searchsorted(ep.ids, mine.origin))
+        robots = np.union1d(placed, [oi])
+        want = extrapolation_inflation(ep.until(a.t), robots, int(np.searchsorted(robots, oi)), a.t, noise,
+                                      since_s=a.t - HeadingOptions().window * ep.period_s)
+        add = a.covariance[placed] - b.covariance[placed]
+        np.testing.assert_allclose(add, want[np.searchsorted(robots, placed)], atol=1e-12)
+        grown += int(np.sum(add[:, 0, 0] > 1e-4))
+    assert grown > 5
+
+
 def test_method_2_checkpoint_and_restore_resume_exactly(heading_mission):
     hbs, ep, _ = heading_mission
     kw = dict(origin=int(ep.ids[0]), period_s=ep.period_s, start_s=ep.start_s, **QUICK)

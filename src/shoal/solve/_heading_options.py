@@ -191,10 +191,13 @@ class HeadingOptions:
         none carried.
     extrapolation : SensorNoise
         Only its ``extrapolation_*`` fields are read: the motion a robot's
-        track misses, growing with the time since its last placement
-        (:func:`~shoal.solve.epochs.extrapolation_covariance_m2`), for a robot
-        not ranged lately and placed from its track (as Method 1 places it;
-        :class:`~shoal.solve._heading.HeadingStepper`).  The defaults are Method 1's.
+        track misses, growing with the time since its last heartbeat (the
+        live estimate's covariance, as Method 1's) or its last placement (a
+        robot not ranged lately and placed from its track;
+        :class:`~shoal.solve._heading.HeadingStepper`)
+        (:func:`~shoal.solve.epochs.extrapolation_covariance_m2`).  The
+        defaults are Method 1's; without speed samples a robot's own misses
+        are unknown and the fixed model holds.
     fit : FitOptions
         Robust loss, outlier rejection and chi-square acceptance.
     """

@@ -111,11 +111,13 @@ class Stepper:
         Each robot's position at the cycle's end is extrapolated from its last
         heartbeat before it (the origin's too); what that misses
         (:func:`~shoal.solve.epochs.extrapolation_covariance_m2`, the
-        ``opts.noise.extrapolation_*`` model of :class:`~shoal.solve.SensorNoise`)
-        is added to the covariance of every placed robot relative to the origin.
-        Methods without that model (no ``opts.noise``) are left as they are.
+        ``extrapolation_*`` model of the :class:`~shoal.solve.SensorNoise` that
+        :meth:`_extrapolation_noise` gives: Method 1's and the merged swarm's
+        ``opts.noise``, Method 2's ``opts.extrapolation``) is added to the
+        covariance of every placed robot relative to the origin, as for a
+        robot carried on its track.
         """
-        noise = getattr(self.opts, "noise", None)
+        noise = self._extrapolation_noise()
         if not getattr(self.opts, "causal", False) or noise is None or noise.extrapolation_sigma_m <= 0:
             return est
         cov = np.asarray(est.covariance, float)
