@@ -120,7 +120,8 @@ class SensorNoise:
         covariance follows a robot that turns and accelerates more than the
         flock the fixed model was fitted on, from its navigation alone.  0.65
         is the fixed model's share of what those misses measure on the default
-        flock (0.14 m of 0.19-0.24 m); it takes sparse60's wandering robots
+        flock (0.14 m of 0.19-0.24 m, seeds 1-2:
+        ``python benchmarks/extrapolation_misses.py``); it takes sparse60's wandering robots
         from a normalised squared error of 1.68 to 1.14 per axis, and its rows
         beyond 3.5 sigma from 6.5 % to 1.2 % (seed 1, 20 cycles).  0 keeps the
         fixed model alone.

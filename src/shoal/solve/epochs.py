@@ -521,7 +521,8 @@ def extrapolation_misses_m(ep: Epochs, robots, *, horizon_s: float, exponent: fl
     On the simulator this follows the extrapolation error measured against
     the truth (``shoal.eval.crlb.calibrate_extrapolation``): 0.19-0.24 m
     against 0.24-0.27 m on the default flock, 0.36-0.38 m against
-    0.38-0.42 m on sparse60 and sparse200 (seeds 1-2, 20 cycles).
+    0.38-0.42 m on sparse60 and sparse200 (seeds 1-2, 20 cycles;
+    ``python benchmarks/extrapolation_misses.py``).
 
     Parameters
     ----------
