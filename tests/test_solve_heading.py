@@ -336,3 +336,19 @@ def test_a_robot_not_ranged_for_several_cycles_is_placed_from_its_track_and_rejo
             assert c.robot_status[4] == "unresolved" and np.all(np.isnan(c.positions[4]))
             assert "the most a carried robot may have" in c.robot_reason[4]
     assert any(s > lim for *_, s in dr) and any(s <= lim for *_, s in dr)
+
+
+def test_a_method_2_fit_counts_its_hinge_rows_out_of_the_degrees_of_freedom():
+    # the speed bounds are inequality rows (zero when satisfied): they add to the chi-square when violated
+    # but are no measurement, so the one verdict's degrees of freedom leave them out
+    from shoal.solve import FitOptions
+    from shoal.solve._fit import fit_window  # kernel-equivalence test: private on purpose
+    hbs, truth = exact_log(P0, V, Z, n_cycles=4, range_noise_m=0.05, rng=3)
+    ep = build_epochs(_no_speed(hbs))
+    win = make_heading_window(ep, np.arange(5), 0, 0, 2, HeadingOptions(sigma_range_m=0.05))
+    assert win.n_inequality > 0
+    P = truth(ep.boundaries[0])[:, :2]
+    f = fit_window(win, win.pack(P - P[0], np.tile([[0.5, 0.0]], (5, win.M, 1))), FitOptions())
+    observations = int(f.keep.sum()) + win.n_obs - win.n_ranges       # kept ranges, priors
+    assert f.dof == observations - win.n_x
+    assert f.dof < int(win.range_mask(f.keep).sum()) - win.n_x         # every kept row would count the hinges

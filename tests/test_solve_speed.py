@@ -461,13 +461,18 @@ def test_the_stepper_cycle_by_cycle_is_solve_speed():
 @pytest.mark.parametrize("field, value", [("sigma_range_m", 0.0), ("sigma_range_m", float("nan")),
                                           ("odo_floor_m", -0.1), ("extrapolation_gain", -0.65),
                                           ("odo_samples_max", 0), ("odo_samples_max", 2.5),
-                                          ("extrapolation_correlation", 1.0), ("move_gate_chi2", float("inf"))])
+                                          ("extrapolation_correlation", 1.0), ("move_gate_chi2", float("inf")),
+                                          ("sigma_range_m", True), ("odo_frac", "0.05")])
 def test_the_solvers_sensor_noise_refuses_a_value_it_cannot_use_and_names_it(field, value):
     with pytest.raises(ValueError, match=f"SensorNoise.{field} must be"):
         SensorNoise(**{field: value})
 
 
-def test_the_solvers_sensor_noise_takes_zero_where_zero_leaves_a_term_out():
+def test_the_solvers_sensor_noise_takes_zero_where_zero_leaves_a_term_out_and_any_real_number():
     n = SensorNoise(sigma_common_heading_deg=0.0, extrapolation_sigma_m=0.0, extrapolation_gain=0.0,
                     range_scale_frac=0.0)
     assert n.odometry_variance_m2(0.0) == pytest.approx(n.odo_floor_m ** 2)
+    # numpy scalars and a whole-number float (as a command line parses "2") are numbers too
+    m = SensorNoise(sigma_range_m=np.float32(0.2), odo_samples_max=2.0, extrapolation_correlation=np.float32(0.5),
+                    odo_floor_m=np.int64(0))
+    assert m.odometry_variance_m2(0.0) == 0.0

@@ -872,7 +872,7 @@ def fit_compiled(win: Window, X0: np.ndarray, opts: FitOptions = FitOptions(), *
     n_other = win.n_res - R
     for j in range(K):
         c = float(np.sum(E[j, :R][keep[j]] ** 2) + np.sum(E[j, R:] ** 2))
-        dj = int(keep[j].sum() + n_other - win.n_x)
+        dj = int(degrees_of_freedom(win, int(keep[j].sum()) + n_other))
         lj = chi2_limit(float(opts.chi2_alpha), max(dj, 1))
         out.append(verdict(win, Xt[j].copy(), c, dj, lj, keep[j].copy(), int(nfev[j]), bool(conv[j]), opts, e=E[j]))
     return out

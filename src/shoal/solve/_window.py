@@ -33,6 +33,7 @@ only the ~1/1500 s range timing sees it (millimetres).
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass
 
 import numpy as np
@@ -176,20 +177,21 @@ class SensorNoise:
     def __post_init__(self):
         def bad(name, need):
             return ValueError(f"SensorNoise.{name} must be {need}; got {getattr(self, name)!r}")
+        def real(v):
+            return isinstance(v, numbers.Real) and not isinstance(v, (bool, np.bool_)) and math.isfinite(v)
         for name in ("sigma_range_m", "extrapolation_horizon_s", "extrapolation_exponent", "move_gate_chi2"):
             v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            if not (real(v) and v > 0):
                 raise bad(name, "a finite number > 0")
         for name in ("sigma_depth_m", "speed_frac", "sigma_heading_deg", "odo_frac", "odo_floor_m",
                      "range_scale_frac", "sigma_common_heading_deg", "extrapolation_sigma_m", "extrapolation_gain",
                      "move_frac", "move_floor_m", "move_split", "sigma_move_heading_deg"):
             v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+            if not (real(v) and v >= 0):
                 raise bad(name, "a finite number >= 0 (0: left out)")
-        if not (isinstance(self.odo_samples_max, (int, np.integer)) and self.odo_samples_max >= 1):
-            raise bad("odo_samples_max", "an integer >= 1")
-        if not (isinstance(self.extrapolation_correlation, (int, float))
-                and 0.0 <= self.extrapolation_correlation < 1.0):
+        if not (real(self.odo_samples_max) and float(self.odo_samples_max).is_integer() and self.odo_samples_max >= 1):
+            raise bad("odo_samples_max", "a whole number >= 1")
+        if not (real(self.extrapolation_correlation) and 0.0 <= self.extrapolation_correlation < 1.0):
             raise bad("extrapolation_correlation", "in [0, 1)")
 
     def odometry_variance_m2(self, distance_m, cycles=1.0):
