@@ -16,7 +16,7 @@ import numpy as np
 
 from shoal.solve._fit import FitOptions
 from shoal.solve._result import CycleEstimate
-from shoal.solve._window import SensorNoise
+from shoal.solve._window import SensorNoise, is_real as _is_real
 
 __all__ = ["AutoOptions", "HeadingCycleEstimate", "HeadingOptions"]
 
@@ -285,11 +285,6 @@ class HeadingOptions:
             if not ok:
                 raise ValueError(f"The {name!r} parameter of solve must be a {'' if may_be_empty else 'non-empty '}"
                                  f"tuple of speeds in (0, v_max_mps = {self.v_max_mps:g}] m/s. Got {v!r} instead.")
-
-
-def _is_real(v) -> bool:
-    """A real number (numpy scalars included), not a bool."""
-    return isinstance(v, numbers.Real) and not isinstance(v, (bool, np.bool_))
 
 
 @dataclass(frozen=True)

@@ -51,6 +51,11 @@ __all__ = ["SensorNoise", "Window", "make_window"]
 SPARSE_MIN_UNKNOWNS = 1200
 
 
+def is_real(v) -> bool:
+    """A real number (numpy scalars included), not a bool: what the options' checks accept as a number."""
+    return isinstance(v, numbers.Real) and not isinstance(v, (bool, np.bool_))
+
+
 @dataclass(frozen=True)
 class SensorNoise:
     """Sensor noise the residuals are normalised with (defaults: the paper's robots).
@@ -178,7 +183,7 @@ class SensorNoise:
         def bad(name, need):
             return ValueError(f"SensorNoise.{name} must be {need}; got {getattr(self, name)!r}")
         def real(v):
-            return isinstance(v, numbers.Real) and not isinstance(v, (bool, np.bool_)) and math.isfinite(v)
+            return is_real(v) and math.isfinite(v)
         for name in ("sigma_range_m", "extrapolation_horizon_s", "extrapolation_exponent", "move_gate_chi2"):
             v = getattr(self, name)
             if not (real(v) and v > 0):
