@@ -220,26 +220,31 @@ def test_method_2_tracker_equals_the_causal_solve_cycle_by_cycle(heading_mission
 def test_method_2_live_covariance_carries_the_motion_since_each_last_heartbeat(heading_mission):
     """Method 2's live estimate goes through the one inflation too, with its extrapolation model."""
     from shoal.solve import HeadingOptions, SensorNoise
-    from shoal.solve.stepper import extrapolation_inflation
     hbs, ep, _ = heading_mission
     bare = shoal.solve(ep, method="heading", estimate="live", **{**QUICK, "carry_max_sigma_m": 0.0},
                        extrapolation=SensorNoise(extrapolation_sigma_m=0.0))
     mine = shoal.solve(ep, method="heading", estimate="live", **{**QUICK, "carry_max_sigma_m": 0.0})
-    noise = HeadingOptions().extrapolation
+    assert _inflated_rows(mine, bare, ep, HeadingOptions().extrapolation, HeadingOptions().window) > 5
+
+
+def _inflated_rows(sol, bare, ep, noise, window) -> int:
+    """Check that ``sol``'s live covariance is ``bare``'s (the same solve without the extrapolation model)
+    plus the one inflation, cycle by cycle, with its positions unchanged; return the rows it grew."""
+    from shoal.solve.stepper import extrapolation_inflation
     grown = 0
-    for a, b in zip(mine.cycles, bare.cycles):
+    for a, b in zip(sol.cycles, bare.cycles):
         np.testing.assert_array_equal(a.positions, b.positions)      # the inflation changes no estimate
         placed = np.flatnonzero(np.isfinite(b.covariance[:, 0, 0]))
         if a.status != "unique" or placed.size < 3:
             continue
-        oi = int(np.searchsorted(ep.ids, mine.origin))
+        oi = int(np.searchsorted(ep.ids, sol.origin))
         robots = np.union1d(placed, [oi])
         want = extrapolation_inflation(ep.until(a.t), robots, int(np.searchsorted(robots, oi)), a.t, noise,
-                                      since_s=a.t - HeadingOptions().window * ep.period_s)
+                                      since_s=a.t - window * ep.period_s)
         add = a.covariance[placed] - b.covariance[placed]
         np.testing.assert_allclose(add, want[np.searchsorted(robots, placed)], atol=1e-12)
         grown += int(np.sum(add[:, 0, 0] > 1e-4))
-    assert grown > 5
+    return grown
 
 
 def test_method_2_checkpoint_and_restore_resume_exactly(heading_mission):
@@ -309,24 +314,9 @@ def test_merged_swarm_tracker_equals_the_causal_solve_and_restores_exactly(swarm
 def test_the_merged_swarms_live_covariance_carries_the_motion_since_each_last_heartbeat(swarm_mission):
     """Every method's live estimate goes through one inflation (Stepper): the merged swarm's too."""
     from shoal.solve import SensorNoise
-    from shoal.solve.stepper import extrapolation_inflation
     hbs, ep, sol = swarm_mission
     bare = shoal.solve(ep, method="speed", estimate="live", clusters="on", noise=SensorNoise(extrapolation_sigma_m=0.0))
-    noise = SensorNoise()
-    grown = 0
-    for a, b in zip(sol.cycles, bare.cycles):
-        np.testing.assert_array_equal(a.positions, b.positions)      # the inflation changes no estimate
-        placed = np.flatnonzero(np.isfinite(b.covariance[:, 0, 0]))
-        if a.status != "unique" or placed.size < 3:
-            continue
-        oi = int(np.searchsorted(ep.ids, sol.origin))
-        robots = np.union1d(placed, [oi])
-        want = extrapolation_inflation(ep.until(a.t), robots, int(np.searchsorted(robots, oi)), a.t, noise,
-                                      since_s=a.t - shoal.SpeedOptions().window * ep.period_s)
-        add = a.covariance[placed] - b.covariance[placed]
-        np.testing.assert_allclose(add, want[np.searchsorted(robots, placed)], atol=1e-12)
-        grown += int(np.sum(add[:, 0, 0] > 1e-4))
-    assert grown > 10                                               # most robots' last heartbeat is seconds old
+    assert _inflated_rows(sol, bare, ep, SensorNoise(), shoal.SpeedOptions().window) > 10   # last heartbeats seconds old
 
 
 def test_the_tracker_equals_the_causal_solve_with_movement_vectors():
