@@ -59,7 +59,7 @@ class FitOptions:
         robot reaches chi-square 46-50 over 2 to 8 rows, 1.5 to 2.5 times its
         limit (19.8 for 2 rows, 33.5 for 8); in sparse200's wandering flock
         (4 deg/s) up to 5.6 times (seeds 1-20, every fit that passes the
-        window's own test); a robot placed by a track extrapolated metres off
+        window's own test: ``python benchmarks/robot_residual_ratios.py``); a robot placed by a track extrapolated metres off
         reached 325 over 8 rows in a window of 3 robots (limit 28.9: 11
         times).  8 lies between the two (their geometric mean): at 4,
         sparse200's constellations of seeds 13 and 17 failed the test on a
