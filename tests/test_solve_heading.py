@@ -100,7 +100,7 @@ def test_options_are_checked_with_the_bad_value():
         HeadingOptions(window=0)
     for bad in ({"sigma_range_m": 0.0}, {"sigma_heading_deg": float("nan")}, {"consistency_tol_m": -1.0},
                 {"cross_sigma_mps": -0.01}, {"min_commit_dof": -1}, {"max_rotation_std_deg": -1.0},
-                {"carry_max_sigma_m": -1.0}):
+                {"carry_max_sigma_m": -1.0}, {"carry_speed_sigma_mps": -0.1}):
         (name, value), = bad.items()
         with pytest.raises(ValueError, match=f"'{name}' parameter of solve must be .* Got {value!r} instead"):
             HeadingOptions(**bad)
@@ -303,7 +303,7 @@ def test_a_robot_not_ranged_for_several_cycles_is_placed_from_its_track_and_rejo
     gap = (12.0, 28.0)                      # robot 5 not ranged for four cycles; its heartbeats keep coming
     hbs_gap = _unranged(_no_speed(hbs), 5, *gap)
     sol = solve(hbs_gap, method="heading", estimate="window", live=False, n_rotations=12, small_window_robots=0,
-                carry_max_sigma_m=float("inf"), **EXACT)
+                **EXACT)            # the default carry_max_sigma_m (inf): always placed, as Method 1 places it
     first = next(c.t for c in sol.cycles if c.status == "unique")
     assert first < gap[0]
     rows = []

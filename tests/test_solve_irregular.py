@@ -94,6 +94,9 @@ def test_a_robot_unranged_for_tens_of_seconds_is_dead_reckoned_with_a_growing_si
         assert all(gap[0] - 8.0 < t <= gap[1] + 8.0 for t, _, _ in dr)
         sig = [s for _, _, s in dr]
         assert np.all(np.diff(sig) > 0)     # the uncertainty grows with the time since it was last placed
+        # ... as the odometry of its and the origin's tracks does (its heartbeats keep coming): well under
+        # a metre after 30 s, not the metres of a motion extrapolated 30 s past a last heartbeat
+        assert max(sig) < 1.0, est
         # honest: the error stays within a few sigma
         assert all(e < 3.0 * s + 0.3 for _, e, s in dr)
 

@@ -149,11 +149,11 @@ class HeadingStepper(Stepper):
     own at its latest estimate.  Its covariance is the last placement's, plus
     the error of those speeds times the heading integrals since (each robot's
     speed error taken as constant over the gap; the speed's variance is the
-    fit's plus ``speed_change_sigma_mps ** 2``, one interval's change: the
-    fit's alone was measured 7 sigma off a robot's next intervals on the
-    intermittent preset), plus the extrapolation model
-    (``opts.extrapolation``) for the speed changes further on; its reason
-    says ``dead-reckoned since t=...``.
+    fit's plus ``carry_speed_sigma_mps ** 2``): on the intermittent preset
+    the carried robots' errors grow as that constant speed error does, about
+    linearly with the gap, not as the extrapolation model's power law
+    (``python benchmarks/carried_calibration.py``); its reason says
+    ``dead-reckoned since t=...``.
 
     Parameters
     ----------
@@ -363,8 +363,8 @@ class HeadingStepper(Stepper):
                         speed[j] = speed[i]
                 if status == "unique":   # the motion each robot placed now is carried on with once unranged
                     U_last, C_last = last_motion(best_win, best_fit)
-                    if opts.model == "along":   # the next interval's speed: the last one's and a change
-                        C_last[:, 0, 0] += opts.speed_change_sigma_mps ** 2
+                    if opts.model == "along":   # the speed over the gap: the last interval's and how far it strays
+                        C_last[:, 0, 0] += opts.carry_speed_sigma_mps ** 2
                     for li in np.flatnonzero(~weak):
                         self._motion[int(best_win.robots[li])] = (U_last[li], C_last[li])
                     for j, (i, _) in tied.items():

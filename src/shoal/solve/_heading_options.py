@@ -105,6 +105,23 @@ class HeadingOptions:
         the next (the simulator's flocking robots: 0.095 m/s measured); 0
         disables the prior.  It keeps the speed of a robot with few ranges
         in an interval from wandering within its bounds.
+    carry_speed_sigma_mps : float
+        A robot placed from its track is carried at the motion the fit
+        estimated for its last interval (:class:`~shoal.solve._heading.HeadingStepper`);
+        this is the std (m/s) of how far its speed along the heading over
+        the gap is from that, beyond the fit's own error.  Its sigma grows by
+        it times the distance carried, about linearly with the gap, as the
+        carried robots' errors do on the intermittent preset (the
+        extrapolation model's power law, fitted to the seconds past a
+        heartbeat, overstates them 10-100 times once 20 s past, and is not
+        added).  Measured at 0.3 (``python benchmarks/carried_calibration.py
+        --seeds 20 --jobs 2``, 1472 carried rows): mean normalised squared
+        error per axis 0.80, 0.6 % of rows beyond 3.5 sigma; 0.47-0.71 by
+        gap under 20 s, 1.12-1.38 beyond.  At 0.25: 1.07 and 1.0 %, but 1.87
+        at 20-40 s.  The one interval's ``speed_change_sigma_mps`` (0.15)
+        in its place, with the extrapolation model added, left the first
+        4.5 s at 1.49 (4.9 % beyond 3.5 sigma) and the gaps past 40 s at
+        0.09-0.17 (seeds 1-10).
     bound_tol_mps : float
         Tolerance of the inequality constraints (hinge penalty scale), m/s.
     cluster_tol_m : float
@@ -180,22 +197,15 @@ class HeadingOptions:
     carry_max_sigma_m : float
         A robot placed from its track (not ranged lately) is placed only while
         its sigma (the larger axis's, m) is at most this; beyond, it is
-        ``unresolved`` and its ``robot_reason`` says why (inf: always placed,
-        as Method 1 places it).  0, the default: never carried.  Method 2's
-        carried speeds are poor (the fit's speed of a robot's last interval can
-        be 0.3 m/s off), so a carried robot is soon a metre off; its sigma
-        says so, but its row is ``unique``.  Measured with 1 m:
-        ``shoal simulate --preset intermittent --seed 1``, ``shoal solve
-        --method heading --period 4``, ``shoal evaluate``: 66 robot-cycles
-        committed, 13.6 % of them more than 1 m off, against 48 and 2.1 % with
-        none carried.
+        ``unresolved`` and its ``robot_reason`` says why.  inf, the default:
+        always placed, as Method 1 places it, its sigma growing with the gap
+        (``carry_speed_sigma_mps``); 0: never carried.
     extrapolation : SensorNoise
         Only its ``extrapolation_*`` fields are read: the motion a robot's
         track misses, growing with the time since its last heartbeat (the
-        live estimate's covariance, as Method 1's) or its last placement (a
-        robot not ranged lately and placed from its track;
-        :class:`~shoal.solve._heading.HeadingStepper`)
-        (:func:`~shoal.solve.epochs.extrapolation_covariance_m2`).  The
+        live estimate's covariance, as Method 1's;
+        :func:`~shoal.solve.epochs.extrapolation_covariance_m2`); a robot
+        placed from its track grows by ``carry_speed_sigma_mps`` instead.  The
         defaults are Method 1's; without speed samples a robot's own misses
         are unknown and the fixed model holds.
     fit : FitOptions
@@ -224,6 +234,7 @@ class HeadingOptions:
     compass_bias_deg: float = 0.5
     nominal_speed_mps: float = 0.6
     speed_change_sigma_mps: float = 0.15
+    carry_speed_sigma_mps: float = 0.3
     bound_tol_mps: float = 0.03
     cluster_tol_m: float = 1.0
     commit_extent_m: float = 1.0
@@ -239,7 +250,7 @@ class HeadingOptions:
     close_robots_m: float = 0.0
     extend_stage: int = 24
     causal: bool = False
-    carry_max_sigma_m: float = 0.0
+    carry_max_sigma_m: float = float("inf")
     extrapolation: SensorNoise = field(default_factory=SensorNoise)
     fit: FitOptions = field(default_factory=FitOptions)
 
@@ -262,7 +273,7 @@ class HeadingOptions:
         positive = ("v_max_mps", "sigma_range_m", "sigma_depth_m", "sigma_heading_deg", "nominal_speed_mps",
                     "bound_tol_mps", "cluster_tol_m", "commit_extent_m", "consistency_tol_m")
         for name in positive + ("range_scale_frac", "cross_sigma_mps", "compass_bias_deg", "speed_change_sigma_mps",
-                                "max_rotation_std_deg", "max_rotation_shift_m", "min_motion_m", "close_robots_m"):
+                                "carry_speed_sigma_mps", "max_rotation_std_deg", "max_rotation_shift_m", "min_motion_m", "close_robots_m"):
             v = getattr(self, name)
             if not _is_real(v):
                 raise TypeError(f"The {name!r} parameter of solve must be a number. Got {v!r} instead.")

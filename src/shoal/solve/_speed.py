@@ -44,7 +44,7 @@ from shoal.solve._fit import Fit, _normal_matrix, fit_window, relative_covarianc
 from shoal.solve._result import CycleEstimate, Solution, with_move_report
 from shoal.solve._speed_options import SpeedOptions
 from shoal.solve._speed_search import _cluster, search_candidates
-from shoal.solve._window import Window, marginal_prior, prior_for
+from shoal.solve._window import Window, interval_odometry_variance_m2, marginal_prior, prior_for
 from shoal.solve._window import make_window as _make_window
 from shoal.solve.epochs import Epochs, screen_moves
 from shoal.solve.sound_speed import OnlineScale, block_scale_step, pool_online_scale, scale_window
@@ -514,17 +514,32 @@ class SpeedStepper(Stepper):
         self._track, self._prov, self._prev_cands, self._prev_free = track, prov, prev_cands, prev_free
         return est
 
+    def _carry_start(self, i: int) -> float:
+        """Nothing carried yet: the odometry variance added up so far (m^2, both axes together)."""
+        return 0.0
+
     def _carry_motion(self, ep: Epochs, i: int, t_from: float, t_to: float, p_from: np.ndarray,
-                      state: None) -> tuple[np.ndarray, None]:
+                      state: float) -> tuple[np.ndarray, float]:
         """Robot ``i`` carried from ``p_from`` at ``t_from`` to ``t_to`` along its own and the origin's dead reckoning.
 
-        (:meth:`~shoal.solve.epochs.Epochs.dead_reckon`: speed along heading);
-        what it misses is the extrapolation model's (``opts.noise.extrapolation_*``,
-        :meth:`~shoal.solve.stepper.Stepper._carried`).
+        (:meth:`~shoal.solve.epochs.Epochs.dead_reckon`: speed along heading.)
+        ``state`` adds up the odometry variance of both displacements, as the
+        window weighs one interval's
+        (:func:`~shoal.solve._window.interval_odometry_variance_m2`),
+        independent from step to step: the covariance a carried robot gains
+        (:meth:`_carry_covariance`).
         """
         o = self.origin
         d = ep.dead_reckon(np.array([i, i, o, o]), np.array([t_from, t_to, t_from, t_to]))
-        return p_from + (d[1] - d[0]) - (d[3] - d[2]), None
+        step = np.array([[np.linalg.norm(d[1] - d[0])], [np.linalg.norm(d[3] - d[2])]])
+        nodes = np.sort([t_from, t_to])
+        var = interval_odometry_variance_m2(ep, self.opts.noise, np.array([i, o]), nodes, step)
+        ok = np.isfinite(var)
+        return p_from + (d[1] - d[0]) - (d[3] - d[2]), state + float(np.sum(var[ok]))
+
+    def _carry_covariance(self, state: float) -> np.ndarray:
+        """The odometry variance added up (``state``), half per axis (m^2)."""
+        return 0.5 * float(state) * np.eye(2)
 
     def _with_carried(self, ep: Epochs, prior, join, t0: float):
         """The window prior ``prior`` (``(robots, Lambda, mu)`` or None) with the joiners' carried positions added.

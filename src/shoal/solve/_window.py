@@ -676,10 +676,7 @@ def make_window(ep: Epochs, robots: np.ndarray, origin: int, k0: int, k1: int, *
     sig_r = np.sqrt(noise.sigma_range_m ** 2 + 2 * (frac * noise.sigma_depth_m) ** 2
                     + (noise.range_scale_frac * r) ** 2)
     D = np.linalg.norm(np.diff(drn, axis=1), axis=2)                # (n, M)
-    # the model error (odo_frac, odo_floor_m) is that of one heading and speed sample per interval; an
-    # interval its robot sampled n times is n dead reckonings of a fraction of it, each closer to the motion
-    n_samples = np.clip(ep.motion_samples(robots, nodes), 1, max(1, noise.odo_samples_max))
-    var = noise.odometry_variance_m2(D) / n_samples
+    var = interval_odometry_variance_m2(ep, noise, robots, nodes, D)
     if ep.move_check is not None and ep.has_moves():   # the movement vectors' share of each interval
         cov = ep.move_coverage(robots[:, None], nodes[None, :-1], nodes[None, 1:])
         cut = ep.move_split(robots[:, None], nodes[None, :])
@@ -689,6 +686,24 @@ def make_window(ep: Epochs, robots: np.ndarray, origin: int, k0: int, k1: int, *
     return Window(robots, int(loc[origin]), nodes, (k0, k1), gid, a, b, ma, wa, mb, wb, dlt_a, dlt_b,
                   r, dz, sig_r, drn, sig_odo, float(np.deg2rad(noise.sigma_common_heading_deg)),
                   rcycle=R.cycle[gid])
+
+
+def interval_odometry_variance_m2(ep: Epochs, noise: SensorNoise, robots: np.ndarray, nodes: np.ndarray,
+                                  distance_m: np.ndarray) -> np.ndarray:
+    """Variance (m^2, both axes together) of each robot's dead reckoning over each interval between ``nodes``.
+
+    :meth:`SensorNoise.odometry_variance_m2` of the displacement
+    ``distance_m`` (m, shape ``(n, M)``: robot ``robots[i]`` over ``[nodes[m],
+    nodes[m + 1])``, s), whose model error (``odo_frac``, ``odo_floor_m``) is
+    that of one heading and speed sample per interval: an interval its robot
+    sampled ``n`` times is ``n`` dead reckonings of a fraction of it, each
+    closer to the motion, so it is divided by ``n`` (at least 1, at most
+    ``odo_samples_max``).  The window's odometry rows are normalised with it
+    (:func:`make_window`), and a robot carried on its track adds it up
+    (:class:`~shoal.solve._speed.SpeedStepper`).
+    """
+    n_samples = np.clip(ep.motion_samples(robots, nodes), 1, max(1, noise.odo_samples_max))
+    return noise.odometry_variance_m2(distance_m) / n_samples
 
 
 def _cycle_rows(ep: Epochs, k: int):

@@ -114,8 +114,8 @@ class Stepper:
         ``extrapolation_*`` model of the :class:`~shoal.solve.SensorNoise` that
         :meth:`_extrapolation_noise` gives: Method 1's and the merged swarm's
         ``opts.noise``, Method 2's ``opts.extrapolation``) is added to the
-        covariance of every placed robot relative to the origin, as for a
-        robot carried on its track.
+        covariance of every placed robot relative to the origin, a robot
+        carried on its track included (:meth:`_carried`).
         """
         noise = self._extrapolation_noise()
         if not getattr(self.opts, "causal", False) or noise is None or noise.extrapolation_sigma_m <= 0:
@@ -208,29 +208,20 @@ class Stepper:
         """Robot ``i``'s carried position relative to the origin at ``t_s`` (m) and its covariance (m^2).
 
         From where it was last carried, along its own and the origin's track
-        (:meth:`_carry_to`); covariance that of its last placement ``C0`` (at
-        ``t0``), plus what the method's carried motion adds
-        (:meth:`_carry_covariance`), plus the extrapolation model's share of
-        both ends over ``|t_s - t0|``
-        (:func:`~shoal.solve.epochs.extrapolation_covariance_m2`, the
-        ``extrapolation_*`` model of :class:`~shoal.solve.SensorNoise` that
-        :meth:`_extrapolation_noise` gives, correlated as its
-        ``extrapolation_correlation``): the motion the track misses.
+        (:meth:`_carry_to`); covariance that of its last placement, plus what
+        the method's carried motion adds over the time since
+        (:meth:`_carry_covariance`: Method 1 the odometry of both tracks,
+        Method 2 the error of the carried speeds).  Its heartbeats keep
+        coming, so the extrapolation model (the motion past a robot's last
+        heartbeat) is not added here: a live estimate adds it to every placed
+        robot (:meth:`_live_covariance`).
         """
         t0, c0 = self._placed_at[int(i)][:2]
         pos, state = self._carry_to(ep, i, t_s)
-        c = c0 + self._carry_covariance(state)
-        noise = self._extrapolation_noise()
-        if noise is None or noise.extrapolation_sigma_m <= 0:
-            return pos, c
-        g = abs(t_s - t0)
-        E = extrapolation_covariance_m2(np.array([g, g]), sigma_m=noise.extrapolation_sigma_m,
-                                        horizon_s=noise.extrapolation_horizon_s, exponent=noise.extrapolation_exponent,
-                                        correlation=noise.extrapolation_correlation, origin=1)[0, 0]
-        return pos, c + E * np.eye(2)
+        return pos, c0 + self._carry_covariance(state)
 
     def _extrapolation_noise(self) -> "SensorNoise | None":
-        """The model whose ``extrapolation_*`` fields say what a carried track misses (``opts.noise``)."""
+        """The model whose ``extrapolation_*`` fields say what a track misses past its last heartbeat (``opts.noise``)."""
         return getattr(self.opts, "noise", None)
 
     def _carry_start(self, i: int) -> Any:
