@@ -561,3 +561,13 @@ def test_the_joint_window_estimates_the_sound_speed_on_board(sparse_log):
     for c in on.cycles:
         if c.status == "unique":
             assert np.sqrt(np.mean(_errors(sparse_log, on, c) ** 2)) < 3.0
+
+
+def test_swarm_options_are_checked_with_the_bad_value():
+    SwarmOptions(joint_common_heading_deg=None)          # None: the clusters' own prior
+    for bad, need in (({"joint_common_heading_deg": -1.0}, ">= 0"), ({"max_cluster": 2}, "int >= 3"),
+                      ({"min_pair_frac": 1.5}, r"in \(0, 1\]"), ({"merge_tol_m": float("nan")}, "> 0"),
+                      ({"graph_cycles": True}, "int >= 1"), ({"flip_d_min_m": "0.5"}, ">= 0")):
+        (name, value), = bad.items()
+        with pytest.raises(ValueError, match=f"'{name}' parameter of solve must be .*{need}.* Got {value!r} instead"):
+            SwarmOptions(**bad)

@@ -35,6 +35,7 @@ Positions are relative to the chosen origin robot, as everywhere in shoal.
 
 from __future__ import annotations
 
+import numbers
 import time
 from dataclasses import asdict, dataclass, field, replace
 
@@ -48,7 +49,7 @@ from shoal.solve._speed import (SpeedStepper, _placeable, _shift, _Track, _track
                                 online_scale_update, place_remaining)
 from shoal.solve._speed_options import SpeedOptions
 from shoal.solve.sound_speed import OnlineScale, scale_window
-from shoal.solve._window import make_window, marginal_prior, prior_for
+from shoal.solve._window import is_real, make_window, marginal_prior, prior_for
 from shoal.solve.epochs import Epochs
 from shoal.solve.stepper import Stepper
 
@@ -131,6 +132,25 @@ class SwarmOptions:
     covariance_every: int = 0
     covariance_full_unknowns: int = 5000
     joint_common_heading_deg: float | None = 0.5
+
+    def __post_init__(self):
+        for name, lo in (("graph_cycles", 1), ("max_cluster", 3), ("min_overlap", 2), ("init_cycles", 1),
+                         ("covariance_every", 0), ("covariance_full_unknowns", 1)):
+            v = getattr(self, name)
+            if not (isinstance(v, numbers.Integral) and not isinstance(v, (bool, np.bool_)) and v >= lo):
+                raise ValueError(f"The {name!r} parameter of solve must be an int >= {lo}. Got {v!r} instead.")
+        positive = ("max_merge_rotation_deg", "merge_tol_m", "merge_max_m")
+        checks = [(n, "> 0") for n in positive] + [(n, ">= 0") for n in ("min_shared_spread_m", "flip_d_min_m")]
+        checks += [("min_pair_frac", "in (0, 1]")]
+        if self.joint_common_heading_deg is not None:
+            checks += [("joint_common_heading_deg", ">= 0 (None: the clusters' own)")]
+        for name, need in checks:
+            v = getattr(self, name)
+            ok = is_real(v) and np.isfinite(v) and (v > 0 if need == "> 0" else
+                                                   0 < v <= 1 if need == "in (0, 1]" else v >= 0)
+            if not ok:
+                raise ValueError(f"The {name!r} parameter of solve must be a finite number {need}. "
+                                 f"Got {v!r} instead.")
 
 
 # ---------------------------------------------------------------------------------------
