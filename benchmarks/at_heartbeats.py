@@ -28,15 +28,10 @@ import time
 
 import numpy as np
 
-SIGMA_OUT = 3.5
-
-
 def scores(rows) -> dict:
-    """RMSE per axis (m), NEES per axis and the fraction beyond 3.5 sigma of a :class:`shoal.eval.metrics.RowErrors`."""
-    e, s = rows.error_m, np.sqrt(rows.variance_m2)
-    z = e / s
-    return {"rows": len(rows), "rmse_m": float(np.sqrt(np.mean(e ** 2))), "nees": float(np.mean(z ** 2)),
-            "out": float(np.mean(np.any(np.abs(z) > SIGMA_OUT, axis=1)))}
+    """Rows, RMSE per axis (m), NEES per axis and the fraction beyond 3.5 sigma of a :class:`shoal.eval.metrics.RowErrors`."""
+    return {"rows": len(rows), "rmse_m": rows.rmse_m / np.sqrt(2.0), "nees": rows.nees_per_axis,
+            "out": rows.fraction_beyond(3.5)}
 
 
 def one(scenario: str, seed: int, method: str, estimate: str) -> dict:

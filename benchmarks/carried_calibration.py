@@ -31,13 +31,12 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
-SIGMA_OUT = 3.5
 BINS_S = (0.0, 4.5, 8.5, 12.5, 20.5, 40.5, 80.5, np.inf)
 _SINCE = re.compile(r"^dead-reckoned since t=([-0-9.]+) s")
 
 
-def one(seed: int, method: str, estimate: str, opts: dict) -> dict:
-    """Seed ``seed``'s committed rows: errors (m), sigmas (m) and gaps (s; NaN where placed by the fit)."""
+def one(seed: int, method: str, estimate: str, opts: dict):
+    """Seed ``seed``'s committed rows (:class:`shoal.eval.metrics.RowErrors`) and each one's gap (s; NaN: placed by the fit)."""
     import shoal
     from shoal.sim.scenario import preset_scenario
 
@@ -52,15 +51,14 @@ def one(seed: int, method: str, estimate: str, opts: dict) -> dict:
         m = _SINCE.match(str(c.robot_reason[rb])) if c.robot_reason else None
         if m:
             gap[k] = c.t - float(m.group(1))
-    return {"seed": seed, "error_m": rows.error_m, "sigma_m": np.sqrt(rows.variance_m2), "gap_s": gap}
+    return rows, gap
 
 
-def line(label: str, e: np.ndarray, s: np.ndarray) -> str:
-    if not len(e):
+def line(label: str, rows) -> str:
+    if not len(rows):
         return f"{label:<14} {0:>5}"
-    z = e / s
-    return (f"{label:<14} {len(e):>5} {np.sqrt(np.mean(e ** 2)):>7.3f} {np.sqrt(np.mean(s ** 2)):>7.3f} "
-            f"{np.mean(z ** 2):>5.2f} {np.mean(np.any(np.abs(z) > SIGMA_OUT, axis=1)):>6.1%}")
+    return (f"{label:<14} {len(rows):>5} {rows.rmse_m / np.sqrt(2.0):>7.3f} "
+            f"{np.sqrt(np.mean(rows.variance_m2)):>7.3f} {rows.nees_per_axis:>5.2f} {rows.fraction_beyond(3.5):>6.1%}")
 
 
 def main(argv=None) -> int:
@@ -71,24 +69,31 @@ def main(argv=None) -> int:
     ap.add_argument("--method", default="heading", choices=("heading", "speed"))
     ap.add_argument("--estimate", default="window", choices=("window", "live", "smoothed"))
     ap.add_argument("--opt", action="append", default=[], metavar="KEY=VALUE",
-                    help="a Method 2 option (HeadingOptions), e.g. carry_speed_sigma_mps=0.2")
+                    help="a method option, e.g. carry_speed_sigma_mps=0.2 (HeadingOptions)")
     a = ap.parse_args(argv)
-    opts = {k: float(v) for k, v in (o.split("=", 1) for o in a.opt)}
+    opts = {}
+    for o in a.opt:
+        key, _, value = o.partition("=")
+        try:
+            opts[key] = float(value)
+        except ValueError:
+            ap.error(f"--opt {o!r}: expected KEY=NUMBER")
+    from shoal.eval.metrics import RowErrors
+
     seeds = range(a.first, a.first + a.seeds)
     with ProcessPoolExecutor(a.jobs) as ex:
         res = list(ex.map(one, seeds, [a.method] * len(seeds), [a.estimate] * len(seeds), [opts] * len(seeds)))
-    e = np.concatenate([r["error_m"] for r in res])
-    s = np.concatenate([r["sigma_m"] for r in res])
-    g = np.concatenate([r["gap_s"] for r in res])
-    print(f"intermittent, {'Method 2' if a.method == 'heading' else 'Method 1'}, {a.estimate}, seeds {a.first}-{a.first + a.seeds - 1}"
-          + (f", {' '.join(a.opt)}" if a.opt else "") + "; per axis over the committed rows")
+    rows = RowErrors.concatenate(r for r, _ in res)
+    g = np.concatenate([gap for _, gap in res])
+    print(f"intermittent, {'Method 2' if a.method == 'heading' else 'Method 1'}, {a.estimate}, "
+          f"seeds {a.first}-{a.first + a.seeds - 1}" + (f", {' '.join(a.opt)}" if a.opt else "")
+          + "; per axis over the committed rows")
     print(f"{'rows':<14} {'n':>5} {'rmse':>7} {'sigma':>7} {'nees':>5} {'>3.5s':>6}")
     fit = np.isnan(g)
-    print(line("placed by fit", e[fit], s[fit]))
-    print(line("carried", e[~fit], s[~fit]))
+    print(line("placed by fit", rows.subset(fit)))
+    print(line("carried", rows.subset(~fit)))
     for lo, hi in zip(BINS_S[:-1], BINS_S[1:]):
-        m = ~fit & (g > lo) & (g <= hi)
-        print(line(f"  gap {lo:g}-{hi:g} s", e[m], s[m]))
+        print(line(f"  gap {lo:g}-{hi:g} s", rows.subset(~fit & (g > lo) & (g <= hi))))
     return 0
 
 

@@ -277,3 +277,25 @@ def test_public_surface_is_pinned():
               and not isinstance(getattr(shoal.eval, n), types.ModuleType)}
     assert public == set(shoal.eval.__all__)
     assert callable(shoal.eval.crlb)  # the function, not the module of the same name
+
+
+def test_row_errors_calibration_figures_subsets_and_concatenation():
+    from shoal.eval.metrics import RowErrors
+    rng = np.random.default_rng(5)
+    m = 20_000
+    sig = rng.uniform(0.1, 2.0, (m, 2))                     # each row's own sigma per axis
+    cov = np.zeros((m, 2, 2))
+    cov[:, 0, 0], cov[:, 1, 1] = sig[:, 0] ** 2, sig[:, 1] ** 2
+    honest = RowErrors(np.arange(m), np.zeros(m, int), np.zeros(m), rng.normal(size=(m, 2)) * sig, cov)
+    assert honest.nees_per_axis == pytest.approx(1.0, abs=0.03)
+    assert honest.fraction_beyond(3.5) < 0.003              # 0.09 % for two Gaussian axes
+    assert honest.fraction_beyond(1.0) == pytest.approx(1 - 0.6827 ** 2, abs=0.01)
+    bold = RowErrors(honest.cycle, honest.robot, honest.t_s, 2.0 * honest.error_m, cov)   # sigmas half the truth
+    assert bold.nees_per_axis == pytest.approx(4.0, rel=0.03)
+    sel = honest.cycle < 100
+    part = honest.subset(sel)
+    assert len(part) == 100 and np.array_equal(part.error_m, honest.error_m[:100])
+    both = RowErrors.concatenate([part, honest.subset(~sel)])
+    assert len(both) == m and both.nees_per_axis == pytest.approx(honest.nees_per_axis)
+    empty = honest.subset(np.zeros(m, bool))
+    assert math.isnan(empty.nees_per_axis) and math.isnan(empty.fraction_beyond())

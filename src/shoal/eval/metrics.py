@@ -396,6 +396,29 @@ class RowErrors:
         d2 = np.sum(self.error_m ** 2, axis=1)
         return {int(k): float(np.sqrt(np.mean(d2[self.cycle == k]))) for k in np.unique(self.cycle)}
 
+    @property
+    def nees_per_axis(self) -> float:
+        """Mean over rows and axes of ``e^2 / sigma^2`` with the row's own sigma: 1 when calibrated (NaN without rows)."""
+        return float(np.mean(self.error_m ** 2 / self.variance_m2)) if len(self) else float("nan")
+
+    def fraction_beyond(self, sigmas: float = 3.5) -> float:
+        """Fraction of the rows with an axis more than ``sigmas`` of its own sigma off (0.05 % at 3.5 when calibrated)."""
+        if not len(self):
+            return float("nan")
+        return float(np.mean(np.any(np.abs(self.error_m) > sigmas * np.sqrt(self.variance_m2), axis=1)))
+
+    def subset(self, mask) -> "RowErrors":
+        """The rows ``mask`` selects (bool or index array)."""
+        return RowErrors(self.cycle[mask], self.robot[mask], self.t_s[mask], self.error_m[mask],
+                         self.covariance_m2[mask])
+
+    @staticmethod
+    def concatenate(parts) -> "RowErrors":
+        """The rows of several :class:`RowErrors` (e.g. one per seed) as one."""
+        parts = list(parts)
+        return RowErrors(*(np.concatenate([getattr(p, f) for p in parts])
+                           for f in ("cycle", "robot", "t_s", "error_m", "covariance_m2")))
+
 
 def row_errors(estimates, sim, *, ids=None, origin: int | None = None,
                statuses: tuple[str, ...] = ("unique",)) -> RowErrors:

@@ -139,16 +139,14 @@ class SwarmOptions:
             v = getattr(self, name)
             if not (isinstance(v, numbers.Integral) and not isinstance(v, (bool, np.bool_)) and v >= lo):
                 raise ValueError(f"The {name!r} parameter of solve must be an int >= {lo}. Got {v!r} instead.")
-        positive = ("max_merge_rotation_deg", "merge_tol_m", "merge_max_m")
-        checks = [(n, "> 0") for n in positive] + [(n, ">= 0") for n in ("min_shared_spread_m", "flip_d_min_m")]
-        checks += [("min_pair_frac", "in (0, 1]")]
+        rules = [(n, "> 0", lambda v: v > 0) for n in ("max_merge_rotation_deg", "merge_tol_m", "merge_max_m")]
+        rules += [(n, ">= 0", lambda v: v >= 0) for n in ("min_shared_spread_m", "flip_d_min_m")]
+        rules += [("min_pair_frac", "in (0, 1]", lambda v: 0 < v <= 1)]
         if self.joint_common_heading_deg is not None:
-            checks += [("joint_common_heading_deg", ">= 0 (None: the clusters' own)")]
-        for name, need in checks:
+            rules += [("joint_common_heading_deg", ">= 0 (None: the clusters' own)", lambda v: v >= 0)]
+        for name, need, ok in rules:
             v = getattr(self, name)
-            ok = is_real(v) and np.isfinite(v) and (v > 0 if need == "> 0" else
-                                                   0 < v <= 1 if need == "in (0, 1]" else v >= 0)
-            if not ok:
+            if not (is_real(v) and np.isfinite(v) and ok(v)):
                 raise ValueError(f"The {name!r} parameter of solve must be a finite number {need}. "
                                  f"Got {v!r} instead.")
 
