@@ -12,10 +12,11 @@ comparison (docs/method2.md reports it); here a quick subset of the same cases.
 import numpy as np
 import pytest
 
-from shoal.solve import FitOptions, HeadingOptions
+import shoal
+from shoal import HeadingOptions, compare_routes, global_search, sync_case
+from shoal.solve import FitOptions
 from shoal.solve._heading_search import multistart, soft_deformation, start_shapes, starts  # kernel-equivalence test: private on purpose
-from shoal.solve.global_search import (HAVE_NUMBA, compare_routes, global_search, random_sync_case, refine,
-                                       sync_case)
+from shoal.solve.global_search import HAVE_NUMBA, random_sync_case, refine
 
 P4 = np.array([[0.0, 0.0], [12.0, 3.0], [4.0, 14.0], [-9.0, 7.0]])
 Z4 = np.array([10.0, 14.0, 8.0, 20.0])
@@ -80,6 +81,19 @@ def test_north_south_motion_has_the_mirror_candidate():
         assert len(cands) == 2
         for q in (truth, mirror):
             assert min(_rms(_q(c), q) for c in cands) < 1e-3
+
+
+@pytest.mark.parametrize("headings, n_expected", [
+    ([[0.0, 90.0, 200.0, 300.0], [10.0, 80.0, 210.0, 290.0]], 1),    # spread headings: the truth alone
+    ([[0.0, 180.0, 0.0, 180.0], [0.0, 180.0, 0.0, 0.0]], 2),         # north-south: the mirror fits too
+])
+def test_the_global_search_checks_the_solvers_candidate_set_from_the_public_api(headings, n_expected):
+    v = np.array([[0.5, 0.8, 0.3, 0.6], [0.6, 0.7, 0.4, 0.5]])
+    w = shoal.sync_case(P4, headings, v, Z4)
+    c = shoal.compare_routes(w, P4, OPTS, grid_m=0.1, rigid_shape=True, truth=_rel(v, np.asarray(headings)))
+    assert isinstance(c, shoal.RouteComparison) and not c.truncated
+    assert len(c.grid_chi2) == len(c.ms_chi2) == n_expected     # both routes count the same candidates
+    assert c.agree and c.truth_global and c.truth_ms
 
 
 def _handedness(Q):

@@ -3,6 +3,8 @@
 import numpy as np
 import pytest
 
+import shoal
+
 from shoal.geometry import reflect, rotation_matrix
 from shoal.geometry.rigidity import flip_risk, triangle_robustness
 from shoal.solve.swarm import (SwarmOptions, check_merge, cluster_range_graph, merge_clusters, needs_clusters,
@@ -404,12 +406,9 @@ def test_cg_with_a_stale_factor_solves_to_the_fresh_factor_or_gives_up():
 
 
 def test_covariance_carried_between_recomputations_says_so(sparse_log):
-    from shoal.solve import build_epochs
-    from shoal.solve.swarm import solve_swarm
-    from threadpoolctl import threadpool_limits
-    ep = build_epochs(sparse_log.heartbeats)
-    with threadpool_limits(limits=1, user_api="blas"):
-        sol = solve_swarm(ep, 0, swarm=SwarmOptions(covariance_every=3))
+    sol = shoal.solve(sparse_log.heartbeats, method="speed", estimate="window", live=False,
+                      swarm={"covariance_every": 3})      # the merged swarm's options, from the public API
+    assert sol.options["swarm"]["covariance_every"] == 3
     carried = [c for c in sol.cycles if "covariance from cycle" in c.message]
     assert carried
     for c in sol.cycles:
@@ -561,6 +560,17 @@ def test_the_joint_window_estimates_the_sound_speed_on_board(sparse_log):
     for c in on.cycles:
         if c.status == "unique":
             assert np.sqrt(np.mean(_errors(sparse_log, on, c) ** 2)) < 3.0
+
+
+def test_swarm_options_are_refused_where_no_merged_swarm_runs(sparse_log):
+    with pytest.raises(ValueError, match="'swarm' parameter of Tracker sets the merged swarm"):
+        shoal.Tracker(method="speed", swarm={"max_cluster": 8})
+    with pytest.raises(ValueError, match="'swarm' parameter of solve sets the merged swarm.*clusters 'off'"):
+        shoal.solve(sparse_log.heartbeats[:50], method="speed", clusters="off", swarm={"max_cluster": 8})
+    with pytest.raises(TypeError, match="unknown swarm option.*'max_clusters'"):
+        shoal.solve(sparse_log.heartbeats[:50], method="speed", swarm={"max_clusters": 8})
+    with pytest.raises(TypeError, match="'swarm' parameter must be a SwarmOptions or a mapping"):
+        shoal.Tracker(method="swarm", swarm=8)
 
 
 def test_swarm_options_are_checked_with_the_bad_value():

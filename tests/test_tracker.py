@@ -311,6 +311,23 @@ def test_merged_swarm_tracker_equals_the_causal_solve_and_restores_exactly(swarm
     assert max(held[len(held) // 2:]) < 0.6 * len(hbs)           # the buffer is trimmed as it goes
 
 
+def test_the_merged_swarms_options_reach_the_tracker_as_they_reach_solve(swarm_mission):
+    hbs, ep, _ = swarm_mission
+    kw = dict(origin=int(ep.ids[0]), period_s=ep.period_s, start_s=ep.start_s, ids=ep.ids)
+    small = shoal.SwarmOptions(max_cluster=6, min_overlap=2)
+    tr = shoal.Tracker("swarm", swarm=small, **kw)
+    assert tr.swarm == small
+    cut = hbs[: len(hbs) // 2]
+    out = [e for hb in cut for e in tr.push(hb)]
+    assert out
+    for sw, same in ((small, True), ({}, False)):        # the tracker's options, then the defaults
+        sol = shoal.solve(build_epochs(cut, period_s=ep.period_s, start_s=ep.start_s, ids=ep.ids), method="speed",
+                          estimate="live", clusters="on", swarm=sw, origin=kw["origin"])
+        a, b = out[-1], sol.cycles[len(out) - 1]
+        assert a.t == pytest.approx(b.t)
+        assert np.allclose(a.positions, b.positions, atol=1e-9, equal_nan=True) == same
+
+
 def test_the_merged_swarms_live_covariance_carries_the_motion_since_each_last_heartbeat(swarm_mission):
     """Every method's live estimate goes through one inflation (Stepper): the merged swarm's too."""
     from shoal.solve import SensorNoise

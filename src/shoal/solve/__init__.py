@@ -26,7 +26,7 @@ truth.
 from __future__ import annotations
 
 from dataclasses import dataclass, fields, replace
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -50,6 +50,7 @@ __all__ = [
     "SensorNoise",
     "Solution",
     "SpeedOptions",
+    "SwarmOptions",
     "Tracker",
     "TrackerStats",
     "available_methods",
@@ -131,6 +132,7 @@ def _run_auto(ep: Epochs, origin: int, opts, rng: np.random.Generator) -> Soluti
 
 from shoal.solve._heading_options import AutoOptions, HeadingCycleEstimate, HeadingOptions  # noqa: E402
 from shoal.solve.tracker import Tracker, TrackerStats  # noqa: E402
+from shoal.solve.swarm import SwarmOptions, swarm_options  # noqa: E402
 
 register_method("heading", _run_heading, HeadingOptions,
                 description="Method 2 (paper section 9): compass heading and depth, unknown speed")
@@ -154,7 +156,8 @@ def solve(heartbeats: Sequence[Heartbeat] | Epochs, *, method: str = "auto", ori
           estimate: str = "smoothed", live: bool = True, period_s: float | None = None,
           at: str | Sequence[float] = "cycles", sound_speed_mps: float = 1500.0,
           rng: np.random.Generator | int | None = None, blas_threads: int | None = 1,
-          clusters: str = "auto", **options: Any) -> Solution:
+          clusters: str = "auto", swarm: SwarmOptions | Mapping[str, Any] | None = None,
+          **options: Any) -> Solution:
     """The swarm's configuration at every heartbeat cycle of a log.
 
     Parameters
@@ -213,6 +216,11 @@ def solve(heartbeats: Sequence[Heartbeat] | Epochs, *, method: str = "auto", ori
         only).  ``"auto"``: when some robot was never ranged with the origin
         (a swarm wider than the acoustic range); ``"on"``: always (with
         speed); ``"off"``: never (one constellation, the rest multilaterated).
+    swarm : SwarmOptions or mapping, optional
+        How the merged swarm cuts the robots into constellations and merges
+        them (:class:`SwarmOptions`, or a mapping of its fields, e.g.
+        ``{"max_cluster": 8}``); default ``SwarmOptions()``.  Only with Method 1
+        data and ``clusters`` not ``"off"``.
     **options
         Method options, e.g. ``window=4``, ``n_rotations=24``; see
         :class:`SpeedOptions`.  ``causal=True`` is ``estimate="live"``.
@@ -253,6 +261,11 @@ def solve(heartbeats: Sequence[Heartbeat] | Epochs, *, method: str = "auto", ori
         raise ValueError(f"unknown method {method!r}; available: {', '.join(available_methods())}")
     if clusters not in ("auto", "on", "off"):
         raise ValueError(f"The 'clusters' parameter of solve must be 'auto', 'on' or 'off'. Got {clusters!r} instead.")
+    swarm_opts = swarm_options(swarm)
+    if swarm is not None and (clusters == "off" or method == "heading"):
+        raise ValueError("The 'swarm' parameter of solve sets the merged swarm, which needs Method 1 "
+                         f"(method 'speed' or 'auto') and clusters 'auto' or 'on'; got method {method!r}, "
+                         f"clusters {clusters!r}")
     ep = heartbeats if isinstance(heartbeats, Epochs) else build_epochs(
         list(heartbeats), period_s=period_s if period_s is not None else _period_or_default(heartbeats),
         sound_speed_mps=sound_speed_mps)
@@ -286,7 +299,7 @@ def solve(heartbeats: Sequence[Heartbeat] | Epochs, *, method: str = "auto", ori
     with _blas_limit(blas_threads):
         from shoal.solve.swarm import annotate_flip_risk, flip_d_min_m, solve_swarm
         if clusters != "off" and _swarm_applies(method, ep, oi, opts, clusters):
-            sol = solve_swarm(ep, oi, SpeedOptions(**_speed_kwargs(opts)))
+            sol = solve_swarm(ep, oi, SpeedOptions(**_speed_kwargs(opts)), swarm_opts)
         else:
             sol = spec.run(ep, oi, opts, gen)
             sol = annotate_flip_risk(sol, ep, window=getattr(opts, "window", None) or 4,
@@ -295,7 +308,7 @@ def solve(heartbeats: Sequence[Heartbeat] | Epochs, *, method: str = "auto", ori
                       options={**({"picked": method} if asked == "auto" else {}), **sol.options})
         if estimate == "live":
             return _resample(sol, ep, times)
-        passed = dict(origin=origin, rng=rng, blas_threads=None, clusters=clusters, **options)
+        passed = dict(origin=origin, rng=rng, blas_threads=None, clusters=clusters, swarm=swarm, **options)
         online = solve(ep, method=asked, estimate="live", **passed) if live and has_live else None
         if not smoothed:
             return _resample(replace(sol, live=online), ep, times)

@@ -37,7 +37,9 @@ from __future__ import annotations
 
 import numbers
 import time
-from dataclasses import asdict, dataclass, field, replace
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field, fields, replace
+from typing import Any
 
 import numpy as np
 
@@ -55,7 +57,7 @@ from shoal.solve.stepper import Stepper
 
 __all__ = ["Cluster", "MergeCheck", "SwarmOptions", "annotate_flip_risk", "check_merge", "cluster_range_graph",
            "flip_d_min_m", "merge_clusters",
-           "needs_clusters", "restrict_epochs", "solve_swarm"]
+           "needs_clusters", "restrict_epochs", "solve_swarm", "swarm_options"]
 
 
 @dataclass(frozen=True)
@@ -149,6 +151,35 @@ class SwarmOptions:
             if not (is_real(v) and np.isfinite(v) and ok(v)):
                 raise ValueError(f"The {name!r} parameter of solve must be a finite number {need}. "
                                  f"Got {v!r} instead.")
+
+
+def swarm_options(swarm: SwarmOptions | Mapping[str, Any] | None) -> SwarmOptions:
+    """``swarm`` as :class:`SwarmOptions`: itself, the defaults (None), or built from a mapping of its fields.
+
+    Raises
+    ------
+    TypeError
+        A mapping with a key that is not a field of :class:`SwarmOptions`, or
+        anything else than the three.
+
+    Examples
+    --------
+    >>> swarm_options({"max_cluster": 8}).max_cluster, swarm_options(None) == SwarmOptions()
+    (8, True)
+    """
+    if swarm is None:
+        return SwarmOptions()
+    if isinstance(swarm, SwarmOptions):
+        return swarm
+    if not isinstance(swarm, Mapping):
+        raise TypeError(f"The 'swarm' parameter must be a SwarmOptions or a mapping of its fields. "
+                        f"Got {type(swarm).__name__} instead.")
+    names = {f.name for f in fields(SwarmOptions)}
+    bad = sorted(set(swarm) - names)
+    if bad:
+        raise TypeError(f"unknown swarm option(s) {', '.join(map(repr, bad))}; "
+                        f"SwarmOptions has {', '.join(sorted(names))}")
+    return SwarmOptions(**swarm)
 
 
 # ---------------------------------------------------------------------------------------

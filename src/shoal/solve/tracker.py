@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import pickle
 from dataclasses import dataclass, fields, replace
-from typing import Any, Iterable
+from typing import Any, Iterable, Mapping
 
 import numpy as np
 
@@ -41,7 +41,7 @@ from shoal.solve._speed import SpeedStepper
 from shoal.solve._speed_options import SpeedOptions
 from shoal.solve.stepper import Stepper
 from shoal.solve.epochs import build_epochs, infer_cycle_period
-from shoal.solve.swarm import SwarmStepper, flip_d_min_m, flip_risk_cycle
+from shoal.solve.swarm import SwarmOptions, SwarmStepper, flip_d_min_m, flip_risk_cycle, swarm_options
 
 __all__ = ["Tracker", "TrackerStats"]
 
@@ -101,6 +101,9 @@ class Tracker:
     blas_threads : int or None
         BLAS threads while a cycle is solved, as :func:`shoal.solve`'s (None:
         leave as is).
+    swarm : SwarmOptions or mapping, optional
+        With ``method="swarm"``: how the robots are cut into constellations and
+        merged (as :func:`shoal.solve`'s ``swarm``); default ``SwarmOptions()``.
     **options
         The method's options (:class:`~shoal.solve.SpeedOptions`,
         :class:`~shoal.solve.HeadingOptions`), e.g. ``window=4``; ``causal``
@@ -109,7 +112,7 @@ class Tracker:
     Raises
     ------
     ValueError
-        Unknown method, bad period.
+        Unknown method, bad period, ``swarm`` without ``method="swarm"``.
     TypeError
         An option the method does not have.
 
@@ -128,7 +131,8 @@ class Tracker:
 
     def __init__(self, method: str = "speed", *, origin: int | None = None, period_s: float | None = None,
                  start_s: float | None = None, ids: Iterable[int] | None = None,
-                 sound_speed_mps: float = 1500.0, blas_threads: int | None = 1, **options: Any):
+                 sound_speed_mps: float = 1500.0, blas_threads: int | None = 1,
+                 swarm: SwarmOptions | Mapping[str, Any] | None = None, **options: Any):
         if method not in _STEPPERS:
             raise ValueError(f"The 'method' parameter of Tracker must be one of {', '.join(map(repr, _STEPPERS))}. "
                              f"Got {method!r} instead.")
@@ -140,8 +144,12 @@ class Tracker:
         if bad:
             raise TypeError(f"Tracker() got unexpected option(s) {', '.join(map(repr, bad))} for method "
                             f"{method!r}; its options are {', '.join(sorted(names))}")
+        if swarm is not None and method != "swarm":
+            raise ValueError(f"The 'swarm' parameter of Tracker sets the merged swarm (method 'swarm'); "
+                             f"got method {method!r}")
         self.method = method
         self.options = replace(opt_cls(**options), causal=True)
+        self.swarm = swarm_options(swarm) if method == "swarm" else None
         self.sound_speed_mps = float(sound_speed_mps)
         self.blas_threads = blas_threads
         self._origin_id = None if origin is None else int(origin)
@@ -336,7 +344,8 @@ class Tracker:
         if self._stepper is None:
             o = int(self._ids[0]) if self._origin_id is None else self._origin_id
             self._origin_id = o
-            self._stepper = self._stepper_cls(ep, ep.index_of(o), self.options, keep_history=False)
+            extra = () if self.swarm is None else (self.swarm,)
+            self._stepper = self._stepper_cls(ep, ep.index_of(o), self.options, *extra, keep_history=False)
         from shoal.solve import _blas_limit
 
         with _blas_limit(self.blas_threads):
