@@ -48,7 +48,7 @@ def run_seed(preset: str, seed: int, period: float, estimate: str, wrong_m: floa
     from shoal.solve import SensorNoise
 
     sc = preset_scenario(preset)
-    noise = SensorNoise(sigma_range_m=max(sc.acoustics.range_noise_m, 0.01))
+    noise = SensorNoise(range_noise_m=max(sc.acoustics.range_noise_m, 0.01))
     if tdma:
         sc = _tdma_reference(sc)
     res = simulate(sc, rng=seed)

@@ -231,7 +231,7 @@ def dead_reckoning_error(scenario: str, seed: int, cycles: int, updates: dict | 
     Per robot and interval between consecutive cycle boundaries (from the 2nd; the log's last
     solved interval, whose end lies past the robots' last heartbeats, apart): ``err`` the true
     displacement less the dead-reckoned one (``Epochs.dead_reckon``), per axis (m); ``sig`` the
-    solver's per-axis odometry sigma for it (``SensorNoise``: ``((speed_frac^2 + sigma_heading^2 +
+    solver's per-axis odometry sigma for it (``SensorNoise``: ``((speed_noise_frac^2 + sigma_heading^2 +
     odo_frac^2) |D|^2 + odo_floor^2) / 2``); ``D`` the dead-reckoned length (m); ``cross_deg`` the
     cross-track error over ``|D|`` (deg, where ``|D| > 0.2 m``), as pairs of consecutive intervals
     of a robot (``cross_pairs``); arrays flattened over robots and intervals.
@@ -246,7 +246,7 @@ def dead_reckoning_error(scenario: str, seed: int, cycles: int, updates: dict | 
     n = ep.n_robots
     K = next(k for k in range(ep.n_cycles, 0, -1) if ep.boundaries[k] <= float(ep.hb_t.max()) + 0.5 * ep.period_s)
     b = ep.boundaries[1:K + 1]                                      # the last solved cycle ends at b[-1]
-    k2 = nz.speed_frac ** 2 + np.deg2rad(nz.sigma_heading_deg) ** 2 + nz.odo_frac ** 2
+    k2 = nz.speed_noise_frac ** 2 + np.deg2rad(nz.compass_noise_deg) ** 2 + nz.odo_frac ** 2
     E, D, X = [], [], []
     for t0, t1 in zip(b[:-1], b[1:]):
         d = ep.dead_reckon(np.arange(n)[:, None], np.array([t0, t1])[None, :])

@@ -35,7 +35,7 @@ def run(seed: int, n: int, current: float, causal: bool, method: str = "speed") 
         faults={"surface": [{"robot": 4, "start_s": 0.0, "end_s": 60.0}]})
     res = simulate(sc, rng=seed)
     sol = solve(res.heartbeats, method=method)
-    geo = georeference(sol, res.heartbeats, gps_sigma_m=sc.sensors.gps_noise_m, smooth=not causal,
+    geo = georeference(sol, res.heartbeats, gps_noise_m=sc.sensors.gps_noise_m, smooth=not causal,
                        current_std_mps=abs(current))
     errs, z = [], []
     committed = 0

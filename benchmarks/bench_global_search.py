@@ -55,7 +55,7 @@ def throughput(threads, numpy_too: bool, grid_m: float = 0.1, rigid: bool = Fals
           f"{first}, window range sigma {grid_m} m, chi-square alpha 1e-3, merge lattice 3 grid cells, no slack")
     kernels = [("numba", t) for t in threads] + ([("numpy", 1)] if numpy_too else [])
     for name, args in CASES.items():
-        w = sync_case(*args, sigma_range_m=grid_m)
+        w = sync_case(*args, assumed_range_noise_m=grid_m)
         for kind, t in kernels:
             c0 = time.process_time()
             g = global_search(w, grid_m=grid_m, use_numba=kind == "numba", threads=t, rigid_shape=rigid)

@@ -32,7 +32,7 @@ def run(case: str, rate: float | None, seed: int, period: float, estimate: str) 
     res = simulate(sc, rng=seed)
     hbs = res.heartbeats
     n_r = sum(len(h.ranges) for h in hbs)
-    noise = SensorNoise(sigma_range_m=max(sc.acoustics.range_noise_m, 0.01))
+    noise = SensorNoise(range_noise_m=max(sc.acoustics.range_noise_m, 0.01))
     t0 = time.perf_counter()
     sol = solve(hbs, method="speed", estimate=estimate, live=False, period_s=period, noise=noise)
     dt = time.perf_counter() - t0

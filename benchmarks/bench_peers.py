@@ -30,7 +30,7 @@ PRESETS = ("acoustic-random", "rates", "intermittent", "radio")
 METHODS = ("gtsam_batch", "gtsam_isam2", "shoal")
 
 
-def run_seed(preset: str, seed: int, methods: tuple[str, ...], period: float | None, sigma_r: float,
+def run_seed(preset: str, seed: int, methods: tuple[str, ...], period: float | None, range_noise: float,
              threshold: float, estimate: str = "smoothed") -> dict:
     """One preset and seed: the log's size and a record per method."""
     from shoal.eval.peers import compare
@@ -42,7 +42,7 @@ def run_seed(preset: str, seed: int, methods: tuple[str, ...], period: float | N
     truth = Table({k: np.asarray(v) for k, v in res.truth().items()})
     n_ranges = sum(len(h.ranges) for h in res.heartbeats)
     out = []
-    for r in compare(res.heartbeats, truth, methods=list(methods), sigma_r_m=sigma_r, wrong_threshold_m=threshold,
+    for r in compare(res.heartbeats, truth, methods=list(methods), range_noise_m=range_noise, wrong_threshold_m=threshold,
                      period_s=period, solver_estimate=estimate):
         ev, raw = r.evaluation, r.as_is
         out.append({"method": r.method, "aligned": r.aligned, "status": r.status,
@@ -97,7 +97,7 @@ def main(argv=None):
     ap.add_argument("--first-seed", type=int, default=1)
     ap.add_argument("--methods", default=",".join(METHODS), help="as shoal compare --methods")
     ap.add_argument("--period", type=float, default=None, help="cycle (s) of every method, as shoal compare --period")
-    ap.add_argument("--sigma-r", type=float, default=0.1, help="range noise told to the peers (m)")
+    ap.add_argument("--range-noise", type=float, default=0.1, help="range noise told to the peers (m)")
     ap.add_argument("--threshold", type=float, default=1.0, help="wrong-commit threshold (m)")
     ap.add_argument("--estimate", default="smoothed", choices=("smoothed", "live", "window"),
                     help="shoal's estimate scored, as shoal compare --estimate")
@@ -107,7 +107,7 @@ def main(argv=None):
     runs = []
     for preset in a.presets.split(","):
         for seed in range(a.first_seed, a.first_seed + a.seeds):
-            run = run_seed(preset, seed, methods, a.period, a.sigma_r, a.threshold, a.estimate)
+            run = run_seed(preset, seed, methods, a.period, a.range_noise, a.threshold, a.estimate)
             for r in run["methods"]:
                 print(f"{preset:>16} {seed:>3} {r['method']:>12} rmse {r['rmse_m']:.3f} m "
                       f"as is {r['as_is_rmse_m']:.3f} m "

@@ -84,7 +84,7 @@ def main(argv=None):
         p = np.array([[0.0, 0.0], [12.0, 3.0], [4.0, 14.0], [-9.0, 7.0]])
         hd = np.array([[0.0, 90.0, 200.0, 300.0], [10.0, 80.0, 210.0, 290.0]])
         v = np.array([[0.5, 0.8, 0.3, 0.6], [0.6, 0.7, 0.4, 0.5]])
-        w = sync_case(p, hd, v, np.array([10.0, 14.0, 8.0, 20.0]), sigma_range_m=a.generic)
+        w = sync_case(p, hd, v, np.array([10.0, 14.0, 8.0, 20.0]), assumed_range_noise_m=a.generic)
         c = compare_routes(w, p, opts, grid_m=a.grid, prune_factor=a.prune_factor, threads=a.threads)
         print(f"generic case, window sigma {a.generic} m, grid {a.grid} m, prune factor {a.prune_factor}: global "
               f"{list(c.grid_chi2)}  multi-start {list(c.ms_chi2)}  missed {list(c.missed)}  extra {list(c.extra)}  "
@@ -97,7 +97,7 @@ def main(argv=None):
     bad = []
     t0 = time.perf_counter()
     for case in range(a.first + a.cases):
-        w, p, q = random_sync_case(rng, n=a.robots, sigma_range_m=a.grid, range_epochs=a.range_epochs,
+        w, p, q = random_sync_case(rng, n=a.robots, assumed_range_noise_m=a.grid, range_epochs=a.range_epochs,
                                    return_truth=True)
         if case < a.first:
             continue
@@ -185,7 +185,7 @@ def _grid_paths(a, rng, opts):
 
     D = []
     for case in range(a.first + a.cases):
-        w, p, q = random_sync_case(rng, n=a.robots, sigma_range_m=a.grid, range_epochs=a.range_epochs,
+        w, p, q = random_sync_case(rng, n=a.robots, assumed_range_noise_m=a.grid, range_epochs=a.range_epochs,
                                    return_truth=True)
         if case < a.first:
             continue

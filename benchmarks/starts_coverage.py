@@ -62,7 +62,7 @@ def main() -> None:
     secs = {name: 0.0 for name, _ in variants}
     rng = np.random.default_rng(2026)
     for case in range(max(todo) + 1):
-        w, p, _ = random_sync_case(rng, n=a.robots, sigma_range_m=a.grid, range_epochs=a.range_epochs,
+        w, p, _ = random_sync_case(rng, n=a.robots, assumed_range_noise_m=a.grid, range_epochs=a.range_epochs,
                                    return_truth=True)
         if case not in todo:
             continue

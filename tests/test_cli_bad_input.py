@@ -81,7 +81,7 @@ CASES = {
     "evaluate truth": (["evaluate", "{d}/run/estimate.csv", "--truth", "{d}/bad_truth.csv"],
                        ["bad_truth.csv line 5", "north", "'x'"]),
     "evaluate --log": (["evaluate", "{d}/run/estimate.csv", "--truth", "{d}/run/truth.csv", "--log", "{d}/bad.jsonl",
-                        "--sigma-r", "0.1"], ["bad.jsonl line 3", "depth"]),
+                        "--range-noise", "0.1"], ["bad.jsonl line 3", "depth"]),
     "compare log": (["compare", "{d}/bad.jsonl", "--truth", "{d}/run/truth.csv", "--methods", "classical_mds"],
                     ["bad.jsonl line 3", "depth"]),
     "compare truth": (["compare", "{d}/run/heartbeats.jsonl", "--truth", "{d}/bad_truth.csv", "--methods",
@@ -92,7 +92,7 @@ CASES = {
     "report candidates": (["report", "{d}/run_cand", "--out", "{d}/r"], ["candidates.jsonl line 2"]),
     "report summary.json": (["report", "{d}/run_summary", "--out", "{d}/r"], ["summary.json line 2", "bad JSON"]),
     "report scenario.toml": (["report", "{d}/run_scenario", "--out", "{d}/r"],
-                             ["scenario.toml line", "swarm.n_robots", "'five'", "--sigma-r"]),
+                             ["scenario.toml line", "swarm.n_robots", "'five'", "--range-noise"]),
     "encode": (["encode", "{d}/bad.jsonl", "--out", "{d}/f.bin"], ["bad.jsonl line 3", "depth"]),
     "link": (["link", "{d}/bad.jsonl"], ["bad.jsonl line 3", "depth"]),
     "decode": (["decode", "{d}/bad.jsonl", "--out", "{d}/back.jsonl"], ["bad.jsonl", "not a shoal frame file"]),
@@ -213,7 +213,7 @@ def test_evaluate_log_skip_bad(run, tmp_path, capsys):
     rej = tmp_path / "rej.jsonl"
     est = tmp_path / "est.csv"       # the solver's rows taken as committed, so that the bound is scored
     est.write_text((run / "run" / "estimate.csv").read_text().replace(",ambiguous,", ",unique,"))
-    args = [str(est), "--truth", str(run / "run" / "truth.csv"), "--sigma-r", "0.1", "--json"]
+    args = [str(est), "--truth", str(run / "run" / "truth.csv"), "--range-noise", "0.1", "--json"]
     out = _skipped(capsys, run, rej, main(["evaluate", *args, "--log", str(run / "bad.jsonl"), "--skip-bad",
                                            "--rejects", str(rej)]))
     assert main(["evaluate", *args, "--log", str(run / "clean_without_bad_line.jsonl")]) == 0
@@ -248,6 +248,6 @@ def test_a_log_with_every_line_bad_is_an_error_even_when_skipping(run, tmp_path,
 def test_report_with_a_bad_scenario_runs_when_the_range_noise_is_given(run, tmp_path, capsys):
     pytest.importorskip("matplotlib")
     pytest.importorskip("plotly")
-    rc = main(["report", str(run / "run_scenario"), "--out", str(tmp_path / "r"), "--sigma-r", "0.1"])
+    rc = main(["report", str(run / "run_scenario"), "--out", str(tmp_path / "r"), "--range-noise", "0.1"])
     assert rc == 0 and (tmp_path / "r" / "report.html").is_file()
     capsys.readouterr()

@@ -67,7 +67,7 @@ def test_evaluate_json_matches_library(run, capsys):
 
 def test_evaluate_with_bound(run, capsys):
     rc = main(["evaluate", str(run / "est.csv"), "--truth", str(run / "truth.csv"), "--json",
-               "--log", str(run / "log.jsonl"), "--sigma-r", "0.1"])
+               "--log", str(run / "log.jsonl"), "--range-noise", "0.1"])
     d = json.loads(capsys.readouterr().out)
     assert rc == 0
     assert d["crlb_m"] > 0 and d["rmse_to_crlb"] == pytest.approx(d["rmse_m"] / d["crlb_m"])

@@ -17,7 +17,7 @@ SQ3 = math.sqrt(3.0)
 def test_two_robots_depth_offset_closed_form():
     """One range, known depths: the horizontal bound is sigma * r3d / r_horizontal."""
     h, dz = 12.0, 5.0
-    b = crlb([[0.0, 0.0], [h, 0.0]], [10.0, 10.0 + dz], sigma_r_m=SIGMA_R_M, gauge="origin")
+    b = crlb([[0.0, 0.0], [h, 0.0]], [10.0, 10.0 + dz], range_noise_m=SIGMA_R_M, gauge="origin")
     r3 = math.hypot(h, dz)
     assert b.per_robot_m[0, 1] == pytest.approx(SIGMA_R_M * r3 / h, rel=RTOL)
     assert b.per_robot_m[0, 0] == 0.0
@@ -45,7 +45,7 @@ def test_equilateral_triangle_by_hand():
     C = np.linalg.inv(F)
     want_b = math.sqrt(C[0, 0])            # B_e is fixed by the gauge
     want_c = math.sqrt(C[1, 1] + C[2, 2])
-    b = crlb(pos, depth, sigma_r_m=SIGMA_R_M, gauge="origin")
+    b = crlb(pos, depth, range_noise_m=SIGMA_R_M, gauge="origin")
     assert b.per_robot_m[0, 1] == pytest.approx(want_b, rel=RTOL)
     assert b.per_robot_m[0, 2] == pytest.approx(want_c, rel=RTOL)
     np.testing.assert_allclose(b.covariance[0, 2], C[1:, 1:], rtol=RTOL, atol=1e-15)
@@ -69,7 +69,7 @@ def test_equilateral_pinv_by_hand():
         rel[2 * i:2 * i + 2, 2 * i:2 * i + 2] += np.eye(2)
         rel[2 * i:2 * i + 2, 0:2] -= np.eye(2)
     Cq = rel @ Fp @ rel.T
-    b = crlb(pos, sigma_r_m=SIGMA_R_M)
+    b = crlb(pos, range_noise_m=SIGMA_R_M)
     for i in (1, 2):
         assert b.per_robot_m[0, i] == pytest.approx(math.sqrt(np.trace(Cq[2 * i:2 * i + 2, 2 * i:2 * i + 2])), rel=RTOL)
     # symmetry: B and C are alike relative to A once the rotation is aligned
@@ -87,8 +87,8 @@ def test_bound_shrinks_as_one_over_sqrt_of_number_of_ranges(gauge, k):
     pos = _grid()
     iu, ju = np.triu_indices(len(pos), 1)
     pairs = np.column_stack([iu, ju])
-    once = crlb(pos, sigma_r_m=SIGMA_R_M, pairs=pairs, gauge=gauge)
-    many = crlb(pos, sigma_r_m=SIGMA_R_M, pairs=np.tile(pairs, (k, 1)), gauge=gauge)
+    once = crlb(pos, range_noise_m=SIGMA_R_M, pairs=pairs, gauge=gauge)
+    many = crlb(pos, range_noise_m=SIGMA_R_M, pairs=np.tile(pairs, (k, 1)), gauge=gauge)
     assert many.n_ranges == k * once.n_ranges
     np.testing.assert_allclose(many.per_robot_m, once.per_robot_m / math.sqrt(k), rtol=1e-7)
     assert many.rms_m == pytest.approx(once.rms_m / math.sqrt(k), rel=1e-7)
@@ -96,8 +96,8 @@ def test_bound_shrinks_as_one_over_sqrt_of_number_of_ranges(gauge, k):
 
 def test_bound_scales_with_sigma():
     pos = _grid()
-    a = crlb(pos, sigma_r_m=0.1)
-    b = crlb(pos, sigma_r_m=0.3)
+    a = crlb(pos, range_noise_m=0.1)
+    b = crlb(pos, range_noise_m=0.3)
     np.testing.assert_allclose(b.per_robot_m, 3 * a.per_robot_m, rtol=1e-7)
 
 
@@ -113,9 +113,9 @@ def test_invariant_under_rigid_motion(gauge):
     nodes = rng.uniform(-25, 25, (3, 6, 2))
     depths = rng.uniform(5, 40, (3, 6))
     moved = np.array([_rotate(x, 0.7, [300.0, -80.0]) for x in nodes])
-    for motion in (None, MotionNoise(), MotionNoise(speed_sigma_frac=None)):
-        a = crlb(nodes, depths, sigma_r_m=SIGMA_R_M, motion=motion, gauge=gauge, origin=2)
-        b = crlb(moved, depths, sigma_r_m=SIGMA_R_M, motion=motion, gauge=gauge, origin=2)
+    for motion in (None, MotionNoise(), MotionNoise(speed_noise_frac=None)):
+        a = crlb(nodes, depths, range_noise_m=SIGMA_R_M, motion=motion, gauge=gauge, origin=2)
+        b = crlb(moved, depths, range_noise_m=SIGMA_R_M, motion=motion, gauge=gauge, origin=2)
         np.testing.assert_allclose(b.per_robot_m, a.per_robot_m, rtol=1e-6)
 
 
@@ -123,9 +123,9 @@ def test_invariant_under_rigid_motion(gauge):
 def test_gauges_agree_when_odometry_fixes_rotation(speed):
     rng = np.random.default_rng(11)
     nodes = np.cumsum(rng.normal(0, 3, (4, 5, 2)), axis=0) + rng.uniform(-20, 20, (1, 5, 2))
-    motion = MotionNoise(heading_sigma_deg=1.0, speed_sigma_frac=speed)
-    a = crlb(nodes, sigma_r_m=SIGMA_R_M, motion=motion, gauge="pinv")
-    b = crlb(nodes, sigma_r_m=SIGMA_R_M, motion=motion, gauge="origin")
+    motion = MotionNoise(compass_noise_deg=1.0, speed_noise_frac=speed)
+    a = crlb(nodes, range_noise_m=SIGMA_R_M, motion=motion, gauge="pinv")
+    b = crlb(nodes, range_noise_m=SIGMA_R_M, motion=motion, gauge="origin")
     assert a.rotation_observable and b.rotation_observable
     np.testing.assert_allclose(a.covariance, b.covariance, rtol=1e-6, atol=1e-12)
 
@@ -133,9 +133,9 @@ def test_gauges_agree_when_odometry_fixes_rotation(speed):
 def test_odometry_only_adds_information():
     rng = np.random.default_rng(3)
     nodes = np.cumsum(rng.normal(0, 2, (3, 5, 2)), axis=0) + rng.uniform(-20, 20, (1, 5, 2))
-    snap = crlb(nodes, sigma_r_m=SIGMA_R_M, gauge="origin")
-    coarse = crlb(nodes, sigma_r_m=SIGMA_R_M, motion=MotionNoise(heading_sigma_deg=5.0, speed_sigma_frac=0.2))
-    fine = crlb(nodes, sigma_r_m=SIGMA_R_M, motion=MotionNoise(heading_sigma_deg=0.5, speed_sigma_frac=0.01))
+    snap = crlb(nodes, range_noise_m=SIGMA_R_M, gauge="origin")
+    coarse = crlb(nodes, range_noise_m=SIGMA_R_M, motion=MotionNoise(compass_noise_deg=5.0, speed_noise_frac=0.2))
+    fine = crlb(nodes, range_noise_m=SIGMA_R_M, motion=MotionNoise(compass_noise_deg=0.5, speed_noise_frac=0.01))
     assert np.all(fine.per_robot_m <= coarse.per_robot_m + 1e-12)
     assert not snap.rotation_observable and coarse.rotation_observable
 
@@ -145,9 +145,9 @@ def test_unplaced_robot_is_infinite_and_others_unaffected():
     iu, ju = np.triu_indices(8, 1)  # robot 8 gets no range at all
     pairs = np.column_stack([iu, ju])
     for gauge in ("pinv", "origin"):
-        with_free = crlb(pos, sigma_r_m=SIGMA_R_M, pairs=np.vstack([pairs, [[7, 8]]]), gauge=gauge)
+        with_free = crlb(pos, range_noise_m=SIGMA_R_M, pairs=np.vstack([pairs, [[7, 8]]]), gauge=gauge)
         assert math.isinf(with_free.per_robot_m[0, 8])  # one range: it can swing about robot 7
-        without = crlb(pos[:8], sigma_r_m=SIGMA_R_M, pairs=pairs, gauge=gauge)
+        without = crlb(pos[:8], range_noise_m=SIGMA_R_M, pairs=pairs, gauge=gauge)
         np.testing.assert_allclose(with_free.per_robot_m[0, :8], without.per_robot_m[0], rtol=1e-6)
 
 
@@ -171,8 +171,8 @@ def test_odometry_information_matches_finite_differences():
     """Fisher of the speed odometry equals J^T C^-1 J with J by finite differences of the displacement."""
     rng = np.random.default_rng(9)
     p = rng.uniform(-10, 10, (2, 3, 2))
-    motion = MotionNoise(heading_sigma_deg=3.0, speed_sigma_frac=0.1)
-    full = crlb(p, sigma_r_m=SIGMA_R_M, motion=motion, pairs=np.zeros((0, 3), int))
+    motion = MotionNoise(compass_noise_deg=3.0, speed_noise_frac=0.1)
+    full = crlb(p, range_noise_m=SIGMA_R_M, motion=motion, pairs=np.zeros((0, 3), int))
     F = np.zeros((12, 12))
     for i in range(3):
         dl = p[1, i] - p[0, i]
@@ -187,11 +187,11 @@ def test_odometry_information_matches_finite_differences():
 
 
 @pytest.mark.parametrize("kwargs, match", [
-    (dict(sigma_r_m=0.0), "sigma_r_m"),
-    (dict(sigma_r_m=0.1, origin=5), "origin"),
-    (dict(sigma_r_m=0.1, gauge="free"), "gauge"),
-    (dict(sigma_r_m=0.1, pairs=[(0, 0)]), "pairs"),
-    (dict(sigma_r_m=0.1, pairs=[(0, 7)]), "pairs"),
+    (dict(range_noise_m=0.0), "range_noise_m"),
+    (dict(range_noise_m=0.1, origin=5), "origin"),
+    (dict(range_noise_m=0.1, gauge="free"), "gauge"),
+    (dict(range_noise_m=0.1, pairs=[(0, 0)]), "pairs"),
+    (dict(range_noise_m=0.1, pairs=[(0, 7)]), "pairs"),
 ])
 def test_bad_arguments(kwargs, match):
     with pytest.raises(ValueError, match=match):
@@ -199,8 +199,8 @@ def test_bad_arguments(kwargs, match):
 
 
 def test_bad_motion_noise():
-    with pytest.raises(ValueError, match="heading_sigma_deg"):
-        MotionNoise(heading_sigma_deg=0)
+    with pytest.raises(ValueError, match="compass_noise_deg"):
+        MotionNoise(compass_noise_deg=0)
 
 
 def test_bound_for_log_equals_direct_bound_on_the_same_ranges():
@@ -212,7 +212,7 @@ def test_bound_for_log_equals_direct_bound_on_the_same_ranges():
 
     res = simulate(default_scenario().with_updates(swarm={"n_robots": 5}, duration_s=16.0), rng=2)
     truth = Table({k: np.asarray(v) for k, v in res.truth().items()})
-    lb = crlb_for_log(res.heartbeats, truth, sigma_r_m=SIGMA_R_M, window=1)
+    lb = crlb_for_log(res.heartbeats, truth, range_noise_m=SIGMA_R_M, window=1)
     ep = build_epochs(res.heartbeats)
     k = 1
     centre = lb.cycle_times_s[k]
@@ -222,11 +222,11 @@ def test_bound_for_log_equals_direct_bound_on_the_same_ranges():
         P[j] = [np.interp(centre, truth["t"][sel], truth[c][sel]) for c in ("north", "east")]
         D[j] = np.interp(centre, truth["t"][sel], truth["down"][sel])
     sel = ep.ranges.cycle == k
-    direct = crlb(P, D, np.column_stack([ep.ranges.rx[sel], ep.ranges.tx[sel]]), sigma_r_m=SIGMA_R_M)
+    direct = crlb(P, D, np.column_stack([ep.ranges.rx[sel], ep.ranges.tx[sel]]), range_noise_m=SIGMA_R_M)
     np.testing.assert_allclose(lb.per_robot_m[k], direct.per_robot_m[0], rtol=1e-9)
     assert lb.at([centre], [int(ep.ids[2])])[0] == pytest.approx(direct.per_robot_m[0, 2])
     # a longer window with odometry also fixes the rotation, so it bounds more: never below zero, finite
-    lb3 = crlb_for_log(res.heartbeats, truth, sigma_r_m=SIGMA_R_M, window=3)
+    lb3 = crlb_for_log(res.heartbeats, truth, range_noise_m=SIGMA_R_M, window=3)
     assert np.all(np.isfinite(lb3.per_robot_m[2]))
 
 
@@ -238,7 +238,7 @@ def test_fisher_of_ranges_is_jacobian_product():
     pairs = np.array([(0, 0, 1), (0, 2, 3), (1, 0, 3), (1, 1, 2), (1, 3, 1), (0, 0, 1), (1, 4, 0)])
     sig = rng.uniform(0.05, 0.3, len(pairs))
     J = range_jacobian(p, d, pairs)
-    b = crlb(p, d, pairs, sigma_r_m=sig)
+    b = crlb(p, d, pairs, range_noise_m=sig)
     np.testing.assert_allclose(b.fisher, (J / sig[:, None] ** 2).T @ J, rtol=1e-12, atol=1e-12)
 
 
@@ -250,13 +250,13 @@ def test_longer_windows_never_bound_higher():
 
     res = simulate(default_scenario().with_updates(swarm={"n_robots": 4}, duration_s=20.0), rng=4)
     truth = Table({k: np.asarray(v) for k, v in res.truth().items()})
-    b2 = crlb_for_log(res.heartbeats, truth, sigma_r_m=SIGMA_R_M, window=2).per_robot_m
-    b0 = crlb_for_log(res.heartbeats, truth, sigma_r_m=SIGMA_R_M, window=0).per_robot_m
+    b2 = crlb_for_log(res.heartbeats, truth, range_noise_m=SIGMA_R_M, window=2).per_robot_m
+    b0 = crlb_for_log(res.heartbeats, truth, range_noise_m=SIGMA_R_M, window=0).per_robot_m
     full = np.isfinite(b2).all(axis=1)
     assert full.sum() >= 3
     assert np.all(b0[full] <= b2[full] * (1 + 1e-9))
     with pytest.raises(ValueError, match="window"):
-        crlb_for_log(res.heartbeats, truth, sigma_r_m=SIGMA_R_M, window=-1)
+        crlb_for_log(res.heartbeats, truth, range_noise_m=SIGMA_R_M, window=-1)
 
 
 def test_log_bound_at_maps_cycle_end_to_its_cycle():
@@ -377,7 +377,7 @@ def test_sensor_bound_is_reached_by_maximum_likelihood(speed, heading_deg, sr):
     r_true = np.sqrt((sep ** 2).sum(1))
     tq = np.array([c["t"].max() + 0.5])
     pq = np.array([_positions(c, c["a"], c["psi"], c["spd"], np.arange(n), np.full(n, tq[0]))])
-    noise = SensorNoise(heading_sigma_deg=heading_deg, speed=speed, speed_sigma_frac=f, range_sigma_m=sr)
+    noise = SensorNoise(compass_noise_deg=heading_deg, speed=speed, speed_noise_frac=f, range_noise_m=sr)
     b = crlb_sensors(np.repeat(np.arange(n), K), c["t"].ravel(), np.rad2deg(c["psi"]).ravel(), c["spd"].ravel(),
                      c["rx"], c["tx"], trx, c["ttx"], sep, tq, pq, n_robots=n, origin=0, noise=noise)
     rng = np.random.default_rng(21)
@@ -488,7 +488,7 @@ def test_sensor_bound_range_scale_unknown():
         pq = np.array([_positions(c, c["a"], c["psi"], c["spd"], np.arange(n), np.full(n, tq[0]))])
         return crlb_sensors(np.repeat(np.arange(n), K), c["t"].ravel(), np.rad2deg(c["psi"]).ravel(),
                             c["spd"].ravel(), c["rx"], c["tx"], trx, c["ttx"], sep, tq, pq, n_robots=n, origin=0,
-                            noise=SensorNoise(speed=speed, heading_sigma_deg=0.5, **kw)).per_robot_m[0, 1:]
+                            noise=SensorNoise(speed=speed, compass_noise_deg=0.5, **kw)).per_robot_m[0, 1:]
 
     flat = np.full(n, 20.0)
     for speed, depth in (("log", c["depth"]), ("free", flat)):

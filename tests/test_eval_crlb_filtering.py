@@ -119,7 +119,7 @@ def test_one_robot_dead_reckoned_forward_grows_as_the_model_says(speed):
     not depend on them), and the origin is sampled at every query time.
     """
     taus = np.array([0.0, 1.0, 2.5, 4.0, 6.0])
-    noise = SensorNoise(heading_sigma_deg=2.0, speed=speed, speed_sigma_frac=0.03, range_sigma_m=0.1,
+    noise = SensorNoise(compass_noise_deg=2.0, speed=speed, speed_noise_frac=0.03, range_noise_m=0.1,
                         extrapolation_sigma_m=0.2, extrapolation_horizon_s=4.0, extrapolation_exponent=1.5)
     args = _three_robots(taus)
     b = crlb_sensors(*args, taus, n_robots=3, origin=0, noise=noise)
@@ -135,7 +135,7 @@ def test_one_robot_dead_reckoned_forward_grows_as_the_model_says(speed):
         np.testing.assert_allclose(c1[q] - c1[0], grow, atol=1e-6)  # the origin's speed (0 m/s) known to 3e-5 m/s
     # the genie (no extrapolation model) grows by the sample noise alone
     strict = crlb_sensors(*args, taus, n_robots=3, origin=0,
-                          noise=SensorNoise(heading_sigma_deg=2.0, speed=speed, range_sigma_m=0.1))
+                          noise=SensorNoise(compass_noise_deg=2.0, speed=speed, range_noise_m=0.1))
     np.testing.assert_allclose(c1 - strict.covariance[:, 2:4, 2:4],
                                0.2 ** 2 * (taus[:, None, None] / 4.0) ** 3 * np.eye(2), atol=1e-12)
 
@@ -144,10 +144,10 @@ def test_no_extrapolation_when_every_robot_was_heard_at_the_query_time():
     """A query at every robot's last sample: the extrapolation model adds nothing."""
     taus = np.array([0.0])
     args = _three_robots(taus)
-    base = SensorNoise(heading_sigma_deg=2.0, speed="log", range_sigma_m=0.1)
+    base = SensorNoise(compass_noise_deg=2.0, speed="log", range_noise_m=0.1)
     a = crlb_sensors(*args, taus, n_robots=3, origin=0, noise=base)
     b = crlb_sensors(*args, taus, n_robots=3, origin=0, noise=SensorNoise(
-        heading_sigma_deg=2.0, speed="log", range_sigma_m=0.1, extrapolation_sigma_m=0.5))
+        compass_noise_deg=2.0, speed="log", range_noise_m=0.1, extrapolation_sigma_m=0.5))
     np.testing.assert_allclose(a.covariance, b.covariance, atol=1e-14)
 
 

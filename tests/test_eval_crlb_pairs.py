@@ -79,7 +79,7 @@ def test_pairs_bound_is_finite_positive_and_below_the_window_rmse(radio):
     from shoal.solve import SensorNoise, solve
 
     sol = solve(radio.heartbeats, method="speed", estimate="window", live=False, period_s=PERIOD_S,
-                noise=SensorNoise(sigma_range_m=radio.scenario.acoustics.range_noise_m))
+                noise=SensorNoise(range_noise_m=radio.scenario.acoustics.range_noise_m))
     ks, tqs = [c.cycle for c in sol.cycles], [c.t for c in sol.cycles]
     smooth = crlb_for_sim(radio, cycles=ks, query_t_s=tqs, period_s=PERIOD_S)
     filt = crlb_for_sim(radio, mode="filtering", cycles=ks, query_t_s=tqs, period_s=PERIOD_S)

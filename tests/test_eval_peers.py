@@ -304,14 +304,14 @@ def test_gtsam_track_peers_use_every_range_of_an_irregular_log():
     hbs = list(res.heartbeats)
     truth = Table({k: np.asarray(v) for k, v in res.truth().items()})
     assert max(max(Counter(r.id for r in h.ranges).values()) for h in hbs if h.ranges) >= 2
-    sigma_r_m = scn.acoustics.range_noise_m
-    out = compare(hbs, truth, methods=["classical_mds", "gtsam_batch", "gtsam_isam2"], sigma_r_m=sigma_r_m,
+    range_noise_m = scn.acoustics.range_noise_m
+    out = compare(hbs, truth, methods=["classical_mds", "gtsam_batch", "gtsam_isam2"], range_noise_m=range_noise_m,
                   period_s=2.0)
     by = {r.method: r for r in out}
     assert all(r.status == "ok" for r in out), [r.status for r in out]
     for m in ("gtsam_batch", "gtsam_isam2"):
         ev = by[m].evaluation
-        assert ev.rmse_m < 3 * sigma_r_m and ev.wrong_commit_rate == 0.0, (m, ev.rmse_m)
+        assert ev.rmse_m < 3 * range_noise_m and ev.wrong_commit_rate == 0.0, (m, ev.rmse_m)
         assert ev.rmse_m < 0.6 * by["classical_mds"].evaluation.rmse_m, m
         ts = np.unique(np.asarray(by[m].estimate["t"], float))
         np.testing.assert_allclose(np.diff(ts), 2.0, atol=1e-9)           # the cycle of period_s, not the log's 1 s
@@ -332,9 +332,9 @@ def test_track_peers_are_also_scored_as_they_came(monkeypatch):
     text = format_table(list(by.values()))
     assert "as is RMSE m" in text
 
-    def mirrored(heartbeats, origin, sigma_r_m, period_s=None):
+    def mirrored(heartbeats, origin, range_noise_m, period_s=None):
         from shoal.eval._gtsam import gtsam_track
-        est = gtsam_track(heartbeats, origin=origin, sigma_r_m=sigma_r_m, period_s=period_s)
+        est = gtsam_track(heartbeats, origin=origin, range_noise_m=range_noise_m, period_s=period_s)
         return TrackEstimate(est.ids, est.cycle, est.t_s, est.positions * [1.0, -1.0], est.depth_m)
 
     monkeypatch.setitem(peers.TRACK_PEERS, "mirrored", (mirrored, "gtsam"))

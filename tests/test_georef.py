@@ -15,7 +15,7 @@ from shoal.solve.georef import georeference
 
 LAT0, LON0 = 42.14, 12.24
 atol_m = 0.01  # a centimetre: exact-data answers
-EXACT = SensorNoise(sigma_range_m=0.01, sigma_depth_m=0.01, speed_frac=0.001, sigma_heading_deg=0.05,
+EXACT = SensorNoise(range_noise_m=0.01, depth_noise_m=0.01, speed_noise_frac=0.001, compass_noise_deg=0.05,
                     odo_frac=0.0, odo_floor_m=0.005, range_scale_frac=0.0, sigma_common_heading_deg=0.05)
 P0 = np.array([[0.0, 0.0], [12.0, 3.0], [4.0, 14.0], [-9.0, 7.0]])
 Z = np.array([10.0, 14.0, 8.0, 20.0])
@@ -48,7 +48,7 @@ def _exact_case(robot=3, cycles=(2,)):
 
 def test_an_exact_fix_places_every_committed_robot_exactly():
     hbs, truth, sol = _exact_case()
-    geo = georeference(sol, hbs, gps_sigma_m=0.001)
+    geo = georeference(sol, hbs, gps_noise_m=0.001)
     assert geo.n_fixes_used == 1 and geo.reference == pytest.approx((geo.fixes[0].lat, geo.fixes[0].lon))
     n_known = 0
     for k, c in enumerate(sol.cycles):
@@ -83,8 +83,8 @@ def test_without_fixes_or_with_unusable_ones_nothing_is_known():
     geo = georeference(sol, _with_fixes(hbs, truth, 1, (1,)))
     assert geo.n_fixes_used == 1
     assert np.all(geo.known[:, 0]) and not geo.known[:, 1:].any()
-    with pytest.raises(ValueError, match="gps_sigma_m"):
-        georeference(sol, hbs2, gps_sigma_m=-1.0)
+    with pytest.raises(ValueError, match="gps_noise_m"):
+        georeference(sol, hbs2, gps_noise_m=-1.0)
 
 
 def test_causal_filter_knows_nothing_before_the_first_fix():
@@ -120,7 +120,7 @@ def test_a_surfaced_member_places_the_whole_swarm_within_the_gps_error_plus_half
     assert sum(hb.gps is not None for hb in hbs) >= 5
     sol = solve(hbs, method="speed")
     gps = res.scenario.sensors.gps_noise_m
-    geo = georeference(sol, hbs, gps_sigma_m=gps)
+    geo = georeference(sol, hbs, gps_noise_m=gps)
     assert geo.n_fixes_used >= 5
     committed = np.array([c.robot_status == "unique" for c in sol.cycles])
     assert committed.sum() >= 0.6 * committed.size            # the swarm is solved ...

@@ -72,7 +72,7 @@ def test_north_south_motion_has_the_mirror_candidate():
     assert not g.truncated
     gc, _ = refine(w, g, EXACT_FIT)
     # the exhaustive search (first node on the grid too) at 0.4 m, window sigma 0.4 m: the same two
-    w4 = sync_case(P4, hd, v, Z4, sigma_range_m=0.4)
+    w4 = sync_case(P4, hd, v, Z4, assumed_range_noise_m=0.4)
     gf = global_search(w4, grid_m=0.4)
     assert not gf.truncated and gf.states_per_step[0] > 10 * g.states_per_step[0]
     gcf, _ = refine(w4, gf, EXACT_FIT)
@@ -109,7 +109,7 @@ def test_uniform_translation_leaves_rotation_and_mirror_open():
     # of its start rotations (nothing excludes them), each the true shape.
     hd = np.full((2, 4), 30.0)
     v = np.full((2, 4), 0.5)
-    w = sync_case(P4, hd, v, Z4, sigma_range_m=0.4)
+    w = sync_case(P4, hd, v, Z4, assumed_range_noise_m=0.4)
     g = global_search(w, grid_m=0.4, rigid_shape=True)
     assert not g.truncated
     hand = _handedness(g.configurations)
@@ -132,7 +132,7 @@ def test_uniform_translation_leaves_rotation_and_mirror_open():
 def test_numba_and_numpy_kernels_enumerate_the_same_grid(kw):
     hd = np.array([[40.0, 70.0, 10.0], [50.0, 60.0, 20.0]])
     v = np.array([[0.5, 0.8, 0.3], [0.6, 0.7, 0.4]])
-    w = sync_case(P4[:3], hd, v, Z4[:3], sigma_range_m=0.4)
+    w = sync_case(P4[:3], hd, v, Z4[:3], assumed_range_noise_m=0.4)
     a = global_search(w, grid_m=0.4, use_numba=True, **kw)
     b = global_search(w, grid_m=0.4, use_numba=False, **kw)
     assert a.n_evaluations == b.n_evaluations > 0
@@ -162,7 +162,7 @@ def test_global_search_and_multistart_agree_on_random_cases():
     rng = np.random.default_rng(2026)
     out = []
     for case in range(max(QUICK_CASES) + 1):
-        w, p, q = random_sync_case(rng, n=3, sigma_range_m=0.3, range_epochs=2, return_truth=True)
+        w, p, q = random_sync_case(rng, n=3, assumed_range_noise_m=0.3, range_epochs=2, return_truth=True)
         if case not in QUICK_CASES:
             continue
         c = compare_routes(w, p, OPTS, grid_m=0.3, truth=q)
@@ -184,7 +184,7 @@ def test_small_windows_get_per_robot_speed_patterns():
         (a, b, c) for a in (0.3, 0.9) for b in (0.3, 0.9) for c in (0.3, 0.9)}
     assert len(speed_patterns(5, o)) == len(o.start_speeds_mps)            # big windows: unchanged
     assert len(speed_patterns(3, HeadingOptions(small_window_robots=0))) == 1
-    w, p = random_sync_case(np.random.default_rng(1), n=3, sigma_range_m=0.3, range_epochs=2)
+    w, p = random_sync_case(np.random.default_rng(1), n=3, assumed_range_noise_m=0.3, range_epochs=2)
     n_rot = sum(2 * r for r, _ in pats)
     assert len(starts(w, p - p[0], o)) == n_rot * len(start_shapes(w, p - p[0], o))
 
@@ -192,7 +192,7 @@ def test_small_windows_get_per_robot_speed_patterns():
 def _case(k):
     rng = np.random.default_rng(2026)
     for _ in range(k + 1):
-        w, p, q = random_sync_case(rng, n=3, sigma_range_m=0.3, range_epochs=2, return_truth=True)
+        w, p, q = random_sync_case(rng, n=3, assumed_range_noise_m=0.3, range_epochs=2, return_truth=True)
     return w, p, q
 
 
@@ -220,7 +220,7 @@ def test_near_collinear_small_windows_also_start_from_deformed_shapes():
     # a well-conditioned triangle (case 1: one sigma moves no robot by 0.5 m) and a 5-robot window: no more
     w1, p1, _ = _case(1)
     assert len(start_shapes(w1, p1 - p1[0], o)) == 1
-    w5, p5 = random_sync_case(np.random.default_rng(3), n=5, sigma_range_m=0.3)
+    w5, p5 = random_sync_case(np.random.default_rng(3), n=5, assumed_range_noise_m=0.3)
     assert len(start_shapes(w5, p5 - p5[0], o)) == 1
     # the deformation is the rigidity matrix's softest one: it moves no robot for a rigid motion
     v = soft_deformation(X0, 0.3)
@@ -298,7 +298,7 @@ def test_first_node_shape_grid_holds_every_flexed_shape():
     # (after rotating it to the lattice's frame: robot 1 on +x, robot 2 at y >= 0; the nearest lattice
     # point, half a cell away, can fail the bounds), and every lattice shape is within the bounds
     from shoal.solve.global_search import _first_node_shapes  # internal building block, no public route: private on purpose
-    w = sync_case(P4, [[0.0] * 4], [[0.5] * 4], Z4, sigma_range_m=0.2)
+    w = sync_case(P4, [[0.0] * 4], [[0.5] * 4], Z4, assumed_range_noise_m=0.2)
     st = (w.ma == 0) & (w.mb == 0) & (np.linalg.norm(w.Ba[:, 0], axis=1) < 1e-9)
     a, b, r, dz, sg = w.a[st], w.b[st], w.r[st], w.dz[st], w.sig_r[st]
     lim, step = 18.0, 0.4
@@ -334,7 +334,7 @@ def test_multistart_candidates_are_settled_minima():
     rng = np.random.default_rng(2026)
     cases = {}
     for case in range(32):
-        w, p = random_sync_case(rng, sigma_range_m=0.2)
+        w, p = random_sync_case(rng, assumed_range_noise_m=0.2)
         if case in (3, 29, 31):
             cases[case] = (w, p)
     for case, (w, p) in cases.items():

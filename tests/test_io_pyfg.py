@@ -15,7 +15,7 @@ from shoal.solve import SensorNoise, exact_log, solve
 P0 = np.array([[0.0, 0.0], [12.0, 3.0], [4.0, 14.0], [-9.0, 7.0]])
 Z = np.array([10.0, 14.0, 8.0, 20.0])
 V = np.array([[0.5, 0.2], [0.1, 0.6], [-0.3, 0.4], [0.6, -0.2]])
-EXACT = SensorNoise(sigma_range_m=0.01, sigma_depth_m=0.01, speed_frac=0.001, sigma_heading_deg=0.05,
+EXACT = SensorNoise(range_noise_m=0.01, depth_noise_m=0.01, speed_noise_frac=0.001, compass_noise_deg=0.05,
                     odo_frac=0.0, odo_floor_m=0.005, range_scale_frac=0.0, sigma_common_heading_deg=0.05)
 atol_m = 1e-6      # the file's 9 decimals, rounded once more by the log
 atol_deg = 1e-4    # headings: the odometry's rotations (7 decimals of a radian) added up

@@ -26,7 +26,7 @@ def test_a_1_hz_log_commits_its_rotation_early_at_4_s_nodes(seed):
     sc = preset_scenario("radio").with_updates(duration_s=40.0)
     res = shoal.simulate(sc, rng=seed)
     sol = shoal.solve(res.heartbeats, method="speed", estimate="window", live=False, period_s=4.0,
-                      noise=SensorNoise(sigma_range_m=0.05))
+                      noise=SensorNoise(range_noise_m=0.05))
     first = next(c.t for c in sol.cycles if c.status == "unique")
     assert first <= 20.0
     rows = shoal.row_errors(sol, res)

@@ -13,7 +13,7 @@ from shoal.solve.smoother import smooth
 
 atol_exact_m = 1e-6   # a micrometre: the smoother on exact data
 #: near-exact sensors for the exact logs (as tests/test_solve_speed.py)
-EXACT = SensorNoise(sigma_range_m=0.01, sigma_depth_m=0.01, speed_frac=0.001, sigma_heading_deg=0.05,
+EXACT = SensorNoise(range_noise_m=0.01, depth_noise_m=0.01, speed_noise_frac=0.001, compass_noise_deg=0.05,
                     odo_frac=0.0, odo_floor_m=0.005, range_scale_frac=0.0, sigma_common_heading_deg=0.05)
 P0 = np.array([[0.0, 0.0], [12.0, 3.0], [4.0, 14.0], [-9.0, 7.0], [3.0, -8.0]])
 Z = np.array([10.0, 14.0, 8.0, 20.0, 12.0])
@@ -75,7 +75,7 @@ def test_failed_fit_keeps_the_live_rows_and_says_so():
     sol = solve(ep, method="speed", estimate="window", noise=EXACT)
     assert "unique" in sol.status
     # ranges claimed 10x better than they are: the whole fit fails its chi-square test
-    sm = smooth(ep, sol, noise=replace(EXACT, sigma_range_m=0.001))
+    sm = smooth(ep, sol, noise=replace(EXACT, range_noise_m=0.001))
     rec = sm.options["smoother"][0]
     assert not rec["passed"] and "chi-square" in rec["message"] and "live rows kept" in rec["message"]
     for a, b in zip(sm.cycles, sol.cycles):
@@ -138,7 +138,7 @@ def test_estimated_noise_does_not_depend_on_the_noise_it_starts_from():
     large ends (within 10 %) at the same sigma, i.e. a factor 3x smaller."""
     res, ep, sol = _sim(2)
     base = SensorNoise()
-    wide = replace(base, speed_frac=3 * base.speed_frac, sigma_heading_deg=3 * base.sigma_heading_deg,
+    wide = replace(base, speed_noise_frac=3 * base.speed_noise_frac, compass_noise_deg=3 * base.compass_noise_deg,
                    odo_frac=3 * base.odo_frac, odo_floor_m=3 * base.odo_floor_m)
     a = smooth(ep, sol, noise=base, estimate_noise=True)
     b = smooth(ep, sol, noise=wide, estimate_noise=True)

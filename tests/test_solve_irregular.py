@@ -134,7 +134,7 @@ def test_several_ranges_per_neighbour_in_one_heartbeat_each_at_its_own_time():
     hbs = res.heartbeats
     assert any(len({rg.id for rg in h.ranges}) < len(h.ranges) for h in hbs)
     sol = solve(hbs, method="speed", estimate="window", live=False, period_s=4.0,
-                noise=SensorNoise(sigma_range_m=0.05))
+                noise=SensorNoise(range_noise_m=0.05))
     _assert_commits_right(res, sol, min_rows=4)
 
 
@@ -143,7 +143,7 @@ def test_radio_preset_commits_the_rotation_within_30_s_and_right():
     sc = preset_scenario("radio").with_updates(duration_s=45.0)
     res = simulate(sc, rng=1)
     sol = solve(res.heartbeats, method="speed", estimate="window", live=False, period_s=4.0,
-                noise=SensorNoise(sigma_range_m=sc.acoustics.range_noise_m))
+                noise=SensorNoise(range_noise_m=sc.acoustics.range_noise_m))
     first = next(c.t for c in sol.cycles if c.status == "unique")
     assert first <= 30.0
     # (rows of robots the flip-risk test cannot brace stay ambiguous: fewer rows than cycles x robots)
@@ -226,7 +226,7 @@ def test_several_ranges_per_neighbour_go_through_the_log_file_unchanged(tmp_path
     assert got.ok and len(got.heartbeats) == len(res.heartbeats)
     n_multi = sum(len(h.ranges) - len({rg.id for rg in h.ranges}) for h in got.heartbeats)
     assert n_multi > 100
-    kw = dict(method="speed", estimate="window", live=False, period_s=4.0, noise=SensorNoise(sigma_range_m=0.05))
+    kw = dict(method="speed", estimate="window", live=False, period_s=4.0, noise=SensorNoise(range_noise_m=0.05))
     a, b = solve(res.heartbeats, **kw), solve(got.heartbeats, **kw)
     assert [c.status for c in a.cycles] == [c.status for c in b.cycles]
     assert "unique" in {c.status for c in b.cycles}

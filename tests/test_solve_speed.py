@@ -14,7 +14,7 @@ from shoal.solve.epochs import build_epochs, infer_cycle_period
 
 atol_m = 1e-3  # a millimetre: exact-data answers
 #: near-exact sensors for the hand-built cases (the defaults model the simulator's robots)
-EXACT = SensorNoise(sigma_range_m=0.01, sigma_depth_m=0.01, speed_frac=0.001, sigma_heading_deg=0.05,
+EXACT = SensorNoise(range_noise_m=0.01, depth_noise_m=0.01, speed_noise_frac=0.001, compass_noise_deg=0.05,
                     odo_frac=0.0, odo_floor_m=0.005, range_scale_frac=0.0, sigma_common_heading_deg=0.05)
 
 P0 = np.array([[0.0, 0.0], [12.0, 3.0], [4.0, 14.0], [-9.0, 7.0]])
@@ -190,7 +190,7 @@ def test_simulated_swarm_commits_early_and_close(tmp_path):
 def test_fixed_lag_prior_matches_the_batch_solution():
     # incremental (window 2 + marginalised prior) vs batch (one window over every cycle)
     hbs, truth = exact_log(P0, V_GENERIC, Z, n_cycles=7, range_noise_m=0.02, rng=8)
-    noise = SensorNoise(sigma_range_m=0.02, sigma_depth_m=0.01, speed_frac=0.001, sigma_heading_deg=0.05,
+    noise = SensorNoise(range_noise_m=0.02, depth_noise_m=0.01, speed_noise_frac=0.001, compass_noise_deg=0.05,
                         odo_frac=0.0, odo_floor_m=0.005, range_scale_frac=0.0, sigma_common_heading_deg=0.05)
     inc = solve(hbs, estimate="window", noise=noise, window=2)
     bat = solve(hbs, estimate="window", noise=noise, window=7)
@@ -458,11 +458,11 @@ def test_the_stepper_cycle_by_cycle_is_solve_speed():
         assert st[o].done and st[o].step() is None and len(st[o].solution().cycles) == len(ref[o].cycles)
 
 
-@pytest.mark.parametrize("field, value", [("sigma_range_m", 0.0), ("sigma_range_m", float("nan")),
+@pytest.mark.parametrize("field, value", [("range_noise_m", 0.0), ("range_noise_m", float("nan")),
                                           ("odo_floor_m", -0.1), ("extrapolation_gain", -0.65),
                                           ("odo_samples_max", 0), ("odo_samples_max", 2.5),
                                           ("extrapolation_correlation", 1.0), ("move_gate_chi2", float("inf")),
-                                          ("sigma_range_m", True), ("odo_frac", "0.05")])
+                                          ("range_noise_m", True), ("odo_frac", "0.05")])
 def test_the_solvers_sensor_noise_refuses_a_value_it_cannot_use_and_names_it(field, value):
     with pytest.raises(ValueError, match=f"SensorNoise.{field} must be"):
         SensorNoise(**{field: value})
@@ -473,6 +473,6 @@ def test_the_solvers_sensor_noise_takes_zero_where_zero_leaves_a_term_out_and_an
                     range_scale_frac=0.0)
     assert n.odometry_variance_m2(0.0) == pytest.approx(n.odo_floor_m ** 2)
     # numpy scalars and a whole-number float (as a command line parses "2") are numbers too
-    m = SensorNoise(sigma_range_m=np.float32(0.2), odo_samples_max=2.0, extrapolation_correlation=np.float32(0.5),
+    m = SensorNoise(range_noise_m=np.float32(0.2), odo_samples_max=2.0, extrapolation_correlation=np.float32(0.5),
                     odo_floor_m=np.int64(0))
     assert m.odometry_variance_m2(0.0) == 0.0

@@ -12,7 +12,7 @@ from shoal.solve.sound_speed import correct_sound_speed, estimate_range_scale, r
 P0 = np.array([[0.0, 0.0], [12.0, 3.0], [4.0, 14.0], [-9.0, 7.0], [6.0, -10.0]])
 Z = np.array([10.0, 22.0, 6.0, 30.0, 15.0])            # depths differ by up to 24 m
 V = np.array([[0.5, 0.2], [0.1, 0.6], [-0.3, 0.4], [0.6, -0.2], [0.2, 0.2]])
-NEAR_EXACT = SensorNoise(sigma_range_m=0.01, sigma_depth_m=0.01, speed_frac=0.001, sigma_heading_deg=0.05,
+NEAR_EXACT = SensorNoise(range_noise_m=0.01, depth_noise_m=0.01, speed_noise_frac=0.001, compass_noise_deg=0.05,
                          odo_frac=0.0, odo_floor_m=0.005, range_scale_frac=0.02, sigma_common_heading_deg=0.05)
 
 

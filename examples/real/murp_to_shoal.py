@@ -259,7 +259,7 @@ def main(argv=None) -> dict:
           ", ".join(f"{k} {v['mean_m']:+.3f} +/- {v['std_m']:.3f}" for k, v in errors.items()))
     figures = {"trial": str(args.trial), "duration_s": duration_s, "range_error": errors,
                "noise": {"compass_deg": args.compass_noise_deg, "compass_bias_deg": args.compass_bias_deg,
-                         "speed_frac": args.speed_noise_frac, "depth_m": args.depth_noise_m,
+                         "speed_noise_frac": args.speed_noise_frac, "depth_m": args.depth_noise_m,
                          "seed": args.seed}, "period_s": args.period, "genie_ranges_m": args.genie_ranges,
                "method": args.method, "threshold_m": args.threshold}
     if args.no_run:

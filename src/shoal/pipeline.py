@@ -73,7 +73,7 @@ class Run:
 def run(heartbeats: Sequence[Heartbeat], *, method: str = "auto", origin: int | None = None,
         estimate: str = "smoothed", screen: bool = True, window: int | None = None,
         online_scale: bool | None = None, sound_speed: str = "estimate",
-        assumed_sound_speed_mps: float = 1500.0, georef: bool = True, gps_sigma_m: float = 2.0,
+        assumed_sound_speed_mps: float = 1500.0, georef: bool = True, gps_noise_m: float = 2.0,
         current_std_mps: float = 0.0, live: bool = False, at: Any = "cycles", **options: Any) -> Run:
     """Screen, solve, scale and georeference a heartbeat log; the estimate table.
 
@@ -105,7 +105,7 @@ def run(heartbeats: Sequence[Heartbeat], *, method: str = "auto", origin: int | 
         Sound speed the ranges were converted with (m/s).
     georef : bool
         Georeference from the log's GPS fixes, when it has any.
-    gps_sigma_m : float
+    gps_noise_m : float
         GPS error, std per horizontal axis (m).
     current_std_mps : float
         Unknown water current to allow for in the lat/lon uncertainty, std per axis (m/s).
@@ -178,11 +178,11 @@ def run(heartbeats: Sequence[Heartbeat], *, method: str = "auto", origin: int | 
     if georef and any(hb.gps is not None for hb in hbs):
         from shoal.solve.georef import georeference
 
-        geo = georeference(sol, hbs, gps_sigma_m=gps_sigma_m, current_std_mps=current_std_mps)
+        geo = georeference(sol, hbs, gps_noise_m=gps_noise_m, current_std_mps=current_std_mps)
         if geo.known.any() and not sol.resampled:   # per (cycle, robot)
             table.update(geo.to_columns())
     record = {"method": method, "origin": origin, "estimate": estimate, "screen": screen, "window": window,
               "online_scale": online_scale, "sound_speed": sound_speed,
-              "assumed_sound_speed_mps": assumed_sound_speed_mps, "georef": georef, "gps_sigma_m": gps_sigma_m,
+              "assumed_sound_speed_mps": assumed_sound_speed_mps, "georef": georef, "gps_noise_m": gps_noise_m,
               "current_std_mps": current_std_mps, "live": live, "at": at, **options}
     return Run(sol, table, tuple(hbs), scr, scale, corrected, geo, record)

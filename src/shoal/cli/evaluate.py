@@ -78,9 +78,9 @@ def evaluate(
                                       "estimate is all zero, else the smallest id)."),
     threshold: float = typer.Option(1.0, "--threshold", help="A committed position off by more than this "
                                     "(m) is a wrong commit."),
-    log: Path | None = typer.Option(None, "--log", help="Heartbeat log of the run: with --sigma-r, "
+    log: Path | None = typer.Option(None, "--log", help="Heartbeat log of the run: with --range-noise, "
                                     "report the Cramer-Rao bound and RMSE/bound."),
-    sigma_r: float | None = typer.Option(None, "--sigma-r", help="Range noise std (m) for the bound."),
+    range_noise: float | None = typer.Option(None, "--range-noise", help="Range noise std (m) for the bound."),
     window: int | None = typer.Option(None, "--window", help="Cycles of ranges and odometry per bound "
                                       "(default: the shoal solver's window; 0: every cycle so far)."),
     strict_times: bool = typer.Option(False, "--strict-times", help="Fail on an estimate row outside the "
@@ -107,8 +107,8 @@ def evaluate(
     truth_t = _read_truth(truth)
     if len(est_t["t"]) == 0:
         raise ShoalError(f"{estimate}: no rows (only the header): nothing to score")
-    if (log is None) != (sigma_r is None):
-        raise ShoalError("--log and --sigma-r go together (the bound needs the ranges and their noise)")
+    if (log is None) != (range_noise is None):
+        raise ShoalError("--log and --range-noise go together (the bound needs the ranges and their noise)")
     bound, note = None, None
     try:
         if log is not None:
@@ -119,12 +119,12 @@ def evaluate(
             o = origin if origin is not None else default_origin(est_t)
             hbs, _ = read_heartbeats(log, skip_bad=skip_bad, rejects=rejects)
             typer.echo(f"computing the Cramer-Rao bound over {log} ...", err=True)
-            lb = crlb_for_log(hbs, truth_t, sigma_r_m=sigma_r, origin=o,
+            lb = crlb_for_log(hbs, truth_t, range_noise_m=range_noise, origin=o,
                               window=_solver_window() if window is None else window)
             bound = lb.at(est_t["t"], est_t["id"])
             note = (("all cycles so far, " if lb.window == 0 else f"window {lb.window} cycles, ")
                     + ("ranges only" if lb.motion is None else
-                       "ranges + compass" + (" + speed" if lb.motion.speed_sigma_frac else "")))
+                       "ranges + compass" + (" + speed" if lb.motion.speed_noise_frac else "")))
         ev = _evaluate(est_t, truth_t, origin=origin, wrong_threshold_m=threshold, crlb_m=bound,
                        outside="raise" if strict_times else "drop")
     except ShoalError:
@@ -146,7 +146,7 @@ def compare(
     origin: int | None = typer.Option(None, "--origin", help="Origin robot id (default: the smallest id)."),
     methods: str | None = typer.Option(None, "--methods", help="Comma-separated subset of "
                                        "classical_mds,smacof,sdp,factor_graph,gtsam_batch,gtsam_isam2,shoal (default: all)."),
-    sigma_r: float = typer.Option(0.1, "--sigma-r", help="Range noise std (m): told to the factor graph, "
+    range_noise: float = typer.Option(0.1, "--range-noise", help="Range noise std (m): told to the factor graph, "
                                   "and used for the Cramer-Rao bound column."),
     threshold: float = typer.Option(1.0, "--threshold", help="Wrong-commit threshold (m)."),
     no_bound: bool = typer.Option(False, "--no-bound", help="Leave out the RMSE/CRLB column."),
@@ -185,8 +185,8 @@ def compare(
     from shoal.eval.peers import format_table
 
     check_outputs(("--rejects", rejects), inputs=(log, truth))
-    if not (sigma_r > 0):
-        raise ShoalError(f"--sigma-r must be > 0 m; got {sigma_r}")
+    if not (range_noise > 0):
+        raise ShoalError(f"--range-noise must be > 0 m; got {range_noise}")
     if estimate not in ("smoothed", "live", "window"):
         raise ShoalError(f"--estimate must be one of smoothed, live, window; got {estimate!r}")
     hbs, _ = read_heartbeats(log, skip_bad=skip_bad, rejects=rejects)
@@ -198,7 +198,7 @@ def compare(
 
     try:
         with compile_notice():
-            results = _compare(hbs, truth_t, origin=origin, methods=names, sigma_r_m=sigma_r,
+            results = _compare(hbs, truth_t, origin=origin, methods=names, range_noise_m=range_noise,
                                wrong_threshold_m=threshold, period_s=period, solver_estimate=estimate,
                                progress=said)
         bounds = ratios = None
@@ -215,7 +215,7 @@ def compare(
                                    ("unaligned", uw, any(not r.aligned for r in results))):
                 if wanted:
                     typer.echo(f"computing the Cramer-Rao bound for the {key} rows ...", err=True)
-                lbs[key] = (crlb_for_log(hbs, truth_t, sigma_r_m=sigma_r, origin=o, window=w, period_s=period)
+                lbs[key] = (crlb_for_log(hbs, truth_t, range_noise_m=range_noise, origin=o, window=w, period_s=period)
                             if wanted else None)
             ratios = bound_ratios(results, truth_t, aligned_bound=lbs["aligned"],
                                   unaligned_bound=lbs["unaligned"], wrong_threshold_m=threshold)
@@ -260,7 +260,7 @@ def compare(
     if bounds:
         fmt = lambda v: "-" if v is None else f"{v:.3f} m"  # noqa: E731
         span = "every cycle so far" if uw == 0 else f"the last {uw} cycles"
-        typer.echo(f"RMSE/CRLB over each method's committed rows (sigma_r {sigma_r:g} m). Aligned rows: one-cycle "
+        typer.echo(f"RMSE/CRLB over each method's committed rows (range noise {range_noise:g} m). Aligned rows: one-cycle "
                    f"bound, rotation aligned (RMS {fmt(bounds['aligned'])}); unaligned rows: bound from {span} "
                    f"with compass/speed odometry (RMS {fmt(bounds['unaligned'])}).")
         below = [m for m, v in ratios.items() if v is not None and v < 1

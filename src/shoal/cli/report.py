@@ -16,7 +16,7 @@ def report(
                                     "(default: RUN_DIR/report)."),
     method: str = typer.Option("auto", "--method", help="Solver method when RUN_DIR has no estimate.csv + "
                                "candidates.jsonl ('auto': speed when the log has speeds)."),
-    sigma_r: float | None = typer.Option(None, "--sigma-r", help="Range noise std (m) for the Cramer-Rao "
+    range_noise: float | None = typer.Option(None, "--range-noise", help="Range noise std (m) for the Cramer-Rao "
                                          "bound (default: the run's scenario.toml)."),
     threshold: float = typer.Option(1.0, "--threshold", help="Wrong-commit threshold (m)."),
     skip_bad: bool = typer.Option(False, "--skip-bad", help="Skip malformed lines of RUN_DIR/heartbeats.jsonl "
@@ -45,7 +45,7 @@ def report(
 
         hbs, _ = read_heartbeats(log, skip_bad=True, rejects=rejects)
     with compile_notice():   # when RUN_DIR has no estimate, the report solves the log
-        page = write_report(run_dir, out=out, method=method, sigma_r_m=sigma_r, wrong_threshold_m=threshold,
+        page = write_report(run_dir, out=out, method=method, range_noise_m=range_noise, wrong_threshold_m=threshold,
                             heartbeats=hbs)
     typer.echo(str(page))
     note = viz_note()

@@ -126,7 +126,7 @@ def solve(
                                  sound_speed="correct" if correct_sound_speed else
                                  ("estimate" if sound_speed else "off"),
                                  assumed_sound_speed_mps=assumed_sound_speed, georef=georef,
-                                 gps_sigma_m=gps_sigma, current_std_mps=current_std, at=at,
+                                 gps_noise_m=gps_sigma, current_std_mps=current_std, at=at,
                                  **({} if period is None else {"period_s": period})))
     sol, scale, geo, table = r.solution, r.range_scale, r.georeference, r.table
     if scale is not None:

@@ -150,8 +150,8 @@ def _huber(u: np.ndarray) -> np.ndarray:
     return np.where(a <= HUBER_K, 0.5 * u ** 2, HUBER_K * a - 0.5 * HUBER_K ** 2)
 
 
-def gtsam_track(heartbeats, *, incremental: bool = False, origin: int | None = None, sigma_r_m: float = 0.1,
-                sigma_heading_deg: float = 2.0, warmup: int = 3, extra_iterations: int = 2,
+def gtsam_track(heartbeats, *, incremental: bool = False, origin: int | None = None, range_noise_m: float = 0.1,
+                compass_noise_deg: float = 2.0, warmup: int = 3, extra_iterations: int = 2,
                 period_s: float | None = None) -> TrackEstimate:
     """Solve a log as a GTSAM factor graph (batch LM or ISAM2); positions at each cycle's centre.
 
@@ -162,9 +162,9 @@ def gtsam_track(heartbeats, *, incremental: bool = False, origin: int | None = N
         ISAM2 fed cycle by cycle (live) instead of one batch solve (smoothed).
     origin : int, optional
         Robot id whose first position is held (default: the smallest id).
-    sigma_r_m : float
+    range_noise_m : float
         Range noise standard deviation, metres.
-    sigma_heading_deg : float
+    compass_noise_deg : float
         Compass noise, degrees.
     warmup : int
         Cycles gathered at least before the first estimate (solved in one batch, then incremental).
@@ -187,7 +187,7 @@ def gtsam_track(heartbeats, *, incremental: bool = False, origin: int | None = N
 
     hbs = list(heartbeats)
     ep = build_epochs(hbs, period_s=period_s)
-    g = pose_graph(hbs, sigma_range_m=sigma_r_m, sigma_heading_deg=sigma_heading_deg, period_s=ep.period_s)
+    g = pose_graph(hbs, range_noise_m=range_noise_m, compass_noise_deg=compass_noise_deg, period_s=ep.period_s)
     n, n_poses = len(g.ids), g.n_poses
     o = 0 if origin is None else ep.index_of(origin)
     dr = g.pose_xy                                   # dead reckoning from (0, 0) per robot
@@ -196,8 +196,8 @@ def gtsam_track(heartbeats, *, incremental: bool = False, origin: int | None = N
     robot_of = g.pose_robot                          # a robot's poses: consecutive rows, in time order
 
     Huber = gtsam.noiseModel.mEstimator.Huber.Create(HUBER_K)
-    range_noise = gtsam.noiseModel.Robust.Create(Huber, gtsam.noiseModel.Isotropic.Sigma(1, sigma_r_m))
-    compass_noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([FREE_M, FREE_M, math.radians(sigma_heading_deg)]))
+    range_noise = gtsam.noiseModel.Robust.Create(Huber, gtsam.noiseModel.Isotropic.Sigma(1, range_noise_m))
+    compass_noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([FREE_M, FREE_M, math.radians(compass_noise_deg)]))
     gauge_noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([1e-3, 1e-3, FREE_M]))
     gauge_pose = int(np.flatnonzero(robot_of == o)[0]) if (robot_of == o).any() else -1
 
@@ -235,7 +235,7 @@ def gtsam_track(heartbeats, *, incremental: bool = False, origin: int | None = N
         pts[:, rows] = np.einsum("rij,nj->rni", Qs, X0)[:, robot_of[rows]] + rel[None]
         k = np.flatnonzero(rng_sel)
         d = np.linalg.norm(pts[:, g.range_rx[k]] - pts[:, g.range_tx[k]], axis=-1)
-        cost = _huber((d - g.range_horizontal[k][None]) / sigma_r_m).sum(axis=1)
+        cost = _huber((d - g.range_horizontal[k][None]) / range_noise_m).sum(axis=1)
         half = len(Qs) // 2
         best = [s * half + int(j) for s in (0, 1) for j in np.argsort(cost[s * half:(s + 1) * half])
                 [:STARTS_PER_REFLECTION]]

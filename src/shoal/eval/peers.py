@@ -274,7 +274,7 @@ def sdp_relaxation(distances_m: np.ndarray) -> np.ndarray:
     return unit * V[:, top] * np.sqrt(np.clip(w[top], 0.0, None))
 
 
-def factor_graph(distances_m: np.ndarray, *, origin_index: int = 0, sigma_r_m: float = 0.1,
+def factor_graph(distances_m: np.ndarray, *, origin_index: int = 0, range_noise_m: float = 0.1,
                  init: np.ndarray | None = None) -> np.ndarray:
     """Robust least squares on a GTSAM factor graph of point-to-point ranges.
 
@@ -284,9 +284,9 @@ def factor_graph(distances_m: np.ndarray, *, origin_index: int = 0, sigma_r_m: f
         Symmetric distances, metres; NaN where not measured.
     origin_index : int
         Robot held at zero by a tight prior.
-    sigma_r_m : float
+    range_noise_m : float
         Range noise standard deviation, metres (Huber threshold
-        ``HUBER_K * sigma_r_m``).
+        ``HUBER_K * range_noise_m``).
     init : ndarray, shape (n, 2), optional
         Starting positions (default: classical MDS).
 
@@ -301,7 +301,7 @@ def factor_graph(distances_m: np.ndarray, *, origin_index: int = 0, sigma_r_m: f
     x0 = classical_mds(D) if init is None else np.asarray(init, float)
     x0 = x0 - x0[origin_index]
     graph = gtsam.NonlinearFactorGraph()
-    base = gtsam.noiseModel.Isotropic.Sigma(1, sigma_r_m)
+    base = gtsam.noiseModel.Isotropic.Sigma(1, range_noise_m)
     robust = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(HUBER_K), base)
     for i, j in zip(*np.triu_indices(n, 1)):
         if np.isfinite(D[i, j]):
@@ -353,26 +353,26 @@ def procrustes_align(positions_m: np.ndarray, truth_rel_m: np.ndarray, origin_in
     return X @ (U @ Vt)
 
 
-#: The peers by name: (function taking (distances, origin_index, sigma_r_m), package to import).
+#: The peers by name: (function taking (distances, origin_index, range_noise_m), package to import).
 PEERS: dict[str, tuple[Callable[..., np.ndarray], str | None]] = {
     "classical_mds": (lambda D, o, s: classical_mds(D), None),
     "smacof": (lambda D, o, s: smacof(D), "sklearn"),
     "sdp": (lambda D, o, s: sdp_relaxation(D), "cvxpy"),
-    "factor_graph": (lambda D, o, s: factor_graph(D, origin_index=o, sigma_r_m=s), "gtsam"),
+    "factor_graph": (lambda D, o, s: factor_graph(D, origin_index=o, range_noise_m=s), "gtsam"),
 }
 
 
 def _gtsam_track(incremental: bool):
-    def run(heartbeats, origin, sigma_r_m, period_s=None):
+    def run(heartbeats, origin, range_noise_m, period_s=None):
         from shoal.eval._gtsam import gtsam_track
 
-        return gtsam_track(heartbeats, incremental=incremental, origin=origin, sigma_r_m=sigma_r_m,
+        return gtsam_track(heartbeats, incremental=incremental, origin=origin, range_noise_m=range_noise_m,
                            period_s=period_s)
 
     return run
 
 
-#: Peers that take the whole log (heartbeats, origin id, sigma_r_m, period_s) -> TrackEstimate, and their package.
+#: Peers that take the whole log (heartbeats, origin id, range_noise_m, period_s) -> TrackEstimate, and their package.
 TRACK_PEERS: dict[str, tuple[Callable, str | None]] = {
     "gtsam_batch": (_gtsam_track(False), "gtsam"),
     "gtsam_isam2": (_gtsam_track(True), "gtsam"),
@@ -446,7 +446,7 @@ def _truth_at(truth: Table, t: float, ids: np.ndarray, origin: int) -> np.ndarra
     return truth_relative(truth, np.full(len(ids), t), ids, origin)
 
 
-def _run_peer(name, fn, cycles, truth, origin, sigma_r_m, wrong_threshold_m) -> PeerResult:
+def _run_peer(name, fn, cycles, truth, origin, range_noise_m, wrong_threshold_m) -> PeerResult:
     configs = []
     spent = 0.0
     for cyc in cycles:
@@ -454,15 +454,15 @@ def _run_peer(name, fn, cycles, truth, origin, sigma_r_m, wrong_threshold_m) -> 
             continue
         o = int(np.flatnonzero(cyc.ids == origin)[0])
         t0 = time.perf_counter()
-        X = fn(cyc.horizontal_m, o, sigma_r_m)
+        X = fn(cyc.horizontal_m, o, range_noise_m)
         spent += time.perf_counter() - t0
         configs.append((cyc.t_s, cyc.ids, X, cyc.depth_m, cyc.cycle))
     return _aligned_result(name, configs, truth, origin, wrong_threshold_m, spent)
 
 
-def _run_track_peer(name, fn, heartbeats, truth, origin, sigma_r_m, wrong_threshold_m, period_s) -> PeerResult:
+def _run_track_peer(name, fn, heartbeats, truth, origin, range_noise_m, wrong_threshold_m, period_s) -> PeerResult:
     t0 = time.perf_counter()
-    est = fn(heartbeats, origin, sigma_r_m, period_s)
+    est = fn(heartbeats, origin, range_noise_m, period_s)
     spent = time.perf_counter() - t0
     configs = [(t, est.ids, X, d, int(k)) for t, X, d, k in zip(est.t_s, est.positions, est.depth_m, est.cycle)]
     return _aligned_result(name, configs, truth, origin, wrong_threshold_m, spent, as_is=True)
@@ -529,7 +529,7 @@ def _run_solver(heartbeats, truth, origin, wrong_threshold_m, solver_method, per
 
 
 def compare(heartbeats, truth: Table, *, origin: int | None = None,
-            methods: Sequence[str] | None = None, sigma_r_m: float = 0.1,
+            methods: Sequence[str] | None = None, range_noise_m: float = 0.1,
             wrong_threshold_m: float = 1.0, solver_method: str = "speed", period_s: float | None = None,
             solver_estimate: str = "smoothed", progress: Callable[[int, int, str], None] | None = None) -> list[PeerResult]:
     """Run the peers (and the shoal solver) on one log and score each against the truth.
@@ -543,7 +543,7 @@ def compare(heartbeats, truth: Table, *, origin: int | None = None,
         Origin robot id (default: the smallest id in the log).
     methods : sequence of str, optional
         Any of :data:`PEERS` and ``"shoal"``; default all.
-    sigma_r_m : float
+    range_noise_m : float
         Range noise the factor graph is told, metres.
     wrong_threshold_m : float
         Wrong-commit threshold, metres.
@@ -595,9 +595,9 @@ def compare(heartbeats, truth: Table, *, origin: int | None = None,
             continue
         try:
             if name in PEERS:
-                out.append(_run_peer(name, fn, cycles, truth, origin, sigma_r_m, wrong_threshold_m))
+                out.append(_run_peer(name, fn, cycles, truth, origin, range_noise_m, wrong_threshold_m))
             else:
-                out.append(_run_track_peer(name, fn, heartbeats, truth, origin, sigma_r_m, wrong_threshold_m,
+                out.append(_run_track_peer(name, fn, heartbeats, truth, origin, range_noise_m, wrong_threshold_m,
                                            period_s))
         except ImportError:
             out.append(PeerResult(name, True, "not installed"))

@@ -250,7 +250,7 @@ def run_cell(base: dict, cell: Cell, *, bound: bool = True, wrong_threshold_m: f
         t0 = time.perf_counter()
         if cell.method in PEERS:
             pr = compare(hbs, truth, origin=origin, methods=[cell.method],
-                         sigma_r_m=max(sc.acoustics.range_noise_m, 1e-3), wrong_threshold_m=wrong_threshold_m)[0]
+                         range_noise_m=max(sc.acoustics.range_noise_m, 1e-3), wrong_threshold_m=wrong_threshold_m)[0]
             if pr.evaluation is None:
                 return {**row, **empty, "status": pr.status}
             est, spent = pr.estimate, pr.time_s
@@ -265,7 +265,7 @@ def run_cell(base: dict, cell: Cell, *, bound: bool = True, wrong_threshold_m: f
             from shoal.eval.crlb import crlb_for_log
 
             window = 1 if cell.method in PEERS else _solver_window()
-            lb = crlb_for_log(hbs, truth, sigma_r_m=max(sc.acoustics.range_noise_m, 1e-3), origin=origin,
+            lb = crlb_for_log(hbs, truth, range_noise_m=max(sc.acoustics.range_noise_m, 1e-3), origin=origin,
                               window=window)
             crlb_rows = lb.at(est["t"], est["id"])
         ev = evaluate(est, truth, origin=origin, wrong_threshold_m=wrong_threshold_m, crlb_m=crlb_rows,

@@ -82,7 +82,7 @@ class PoseGraph:
         Emission time of the heartbeat that carried the range (s): when the swarm could know it.
     range_r, range_horizontal : ndarray, shape (n_ranges,)
         The slant range and its horizontal part ``sqrt(r^2 - dz^2)``, metres.
-    sigma_range_m : float
+    range_noise_m : float
     """
 
     ids: np.ndarray
@@ -102,7 +102,7 @@ class PoseGraph:
     range_sent_t: np.ndarray
     range_r: np.ndarray
     range_horizontal: np.ndarray
-    sigma_range_m: float
+    range_noise_m: float
 
     @property
     def n_poses(self) -> int:
@@ -132,8 +132,8 @@ def _truth_at(truth, ids: np.ndarray, robot: np.ndarray, t: np.ndarray) -> np.nd
     return out
 
 
-def pose_graph(heartbeats: Sequence[Heartbeat], *, truth=None, sigma_range_m: float = 0.1,
-               sigma_heading_deg: float = 2.0, odo_floor_m: float = 0.15, odo_frac: float = 0.05,
+def pose_graph(heartbeats: Sequence[Heartbeat], *, truth=None, range_noise_m: float = 0.1,
+               compass_noise_deg: float = 2.0, odo_floor_m: float = 0.15, odo_frac: float = 0.05,
                max_speed_mps: float = 1.2, merge_s: float = 1e-3, sound_speed_mps: float = 1500.0,
                period_s: float | None = None) -> PoseGraph:
     """The factor graph of a heartbeat log, every range at its own time.
@@ -150,9 +150,9 @@ def pose_graph(heartbeats: Sequence[Heartbeat], *, truth=None, sigma_range_m: fl
     heartbeats : sequence of Heartbeat
     truth : Table, optional
         Truth table (``t,id,north,east,down``): the poses' positions, interpolated in time.
-    sigma_range_m : float
+    range_noise_m : float
         Range noise standard deviation, metres.
-    sigma_heading_deg : float
+    compass_noise_deg : float
         Compass noise, degrees (the heading change has ``sqrt(2)`` times it).
     odo_floor_m, odo_frac : float
         Odometry translation standard deviation (m): ``odo_floor_m`` per cycle
@@ -231,7 +231,7 @@ def pose_graph(heartbeats: Sequence[Heartbeat], *, truth=None, sigma_range_m: fl
     floor = odo_floor_m * np.sqrt(gap / ep.period_s)          # odo_floor_m per cycle, a random walk in time
     sig_t = np.where(known, np.hypot(floor, odo_frac * dist), max_speed_mps * gap + floor)
     h_known = np.isfinite(heading[a]) & np.isfinite(heading[b])
-    sig_th = np.where(h_known, math.sqrt(2.0) * math.radians(sigma_heading_deg), math.pi)
+    sig_th = np.where(h_known, math.sqrt(2.0) * math.radians(compass_noise_deg), math.pi)
     # ranges: receiver's pose at the arrival, transmitter's at the emission
     rx = row_of(R.rx, R.t_rx)
     tx = row_of(R.tx, R.t_tx)
@@ -240,7 +240,7 @@ def pose_graph(heartbeats: Sequence[Heartbeat], *, truth=None, sigma_range_m: fl
     return PoseGraph(ep.ids, pose_robot, pose_t, pose_index, np.asarray(xy, float), heading, depth,
                      a, b, np.c_[dx, dy, dth], np.c_[sig_t, sig_t, sig_th], rx, tx, R.t_rx.copy(),
                      ep.hb_t[R.carrier] if len(R) else np.zeros(0), R.r.copy(),
-                     horiz, float(sigma_range_m))
+                     horiz, float(range_noise_m))
 
 
 # --------------------------------------------------------------------------------------------- writing
@@ -280,7 +280,7 @@ def write_pyfg(path: str | os.PathLike, heartbeats: Sequence[Heartbeat], *, trut
         ranges made horizontal with it); 3: ``VERTEX_SE3:QUAT`` with ``z`` the
         depth (down) and slant ranges.  Default: 3 when the log has depths, else 2.
     **graph_options
-        Passed to :func:`pose_graph` (``sigma_range_m``, ``odo_floor_m``, ...).
+        Passed to :func:`pose_graph` (``range_noise_m``, ``odo_floor_m``, ...).
 
     Raises
     ------
@@ -314,7 +314,7 @@ def write_pyfg(path: str | os.PathLike, heartbeats: Sequence[Heartbeat], *, trut
             cov = " ".join(_f(v) for v in _upper([sx ** 2, sy ** 2, 0.01 ** 2, 1e-6, 1e-6, sth ** 2]))
             lines.append(f"EDGE_SE3:QUAT {_f(g.pose_t[b])} {names[a]} {names[b]} {_f(dx)} {_f(dy)} {_f(dz)} "
                          f"{_f(0.0, 7)} {_f(0.0, 7)} {_f(math.sin(dth / 2), 7)} {_f(math.cos(dth / 2), 7)} {cov}")
-    var = _f(g.sigma_range_m ** 2)
+    var = _f(g.range_noise_m ** 2)
     r = g.range_horizontal if dim == 2 else g.range_r
     for a, b, t, rr in zip(g.range_rx, g.range_tx, g.range_t, r):
         lines.append(f"EDGE_RANGE {_f(t)} {names[a]} {names[b]} {_f(rr)} {var}")

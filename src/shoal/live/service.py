@@ -157,7 +157,7 @@ class LiveService:
         Latitude and longitude (:func:`shoal.solve.georef.georeference`,
         causal) come from the GPS fixes of the last this many cycles: a
         member that surfaced longer ago no longer anchors the swarm.
-    gps_sigma_m : float
+    gps_noise_m : float
         GPS error, std per horizontal axis (m).
 
     Raises
@@ -170,14 +170,14 @@ class LiveService:
     def __init__(self, journal_dir, *, layout=None, key: bytes | None = None, method: str = "speed",
                  origin: int | None = None, clock_rate: float = 1.0, clock_start_s: float | None = None,
                  checkpoint_every: int = 5, queue_max: int = 4096, max_line_bytes: int = 65536,
-                 tracker_options: dict | None = None, geo_window: int = 100, gps_sigma_m: float = 2.0):
+                 tracker_options: dict | None = None, geo_window: int = 100, gps_noise_m: float = 2.0):
         from shoal.io.wire import WireLayout, max_frame_size_bytes
 
         self.journal = Journal(journal_dir)
         self.key = key
         self.checkpoint_every = max(1, int(checkpoint_every))
         self.geo_window = max(2, int(geo_window))
-        self.gps_sigma_m = float(gps_sigma_m)
+        self.gps_noise_m = float(gps_noise_m)
         self._geo_cycles: deque = deque(maxlen=self.geo_window)   # recent estimates (candidates stripped)
         self._geo_hbs: deque = deque(maxlen=256 * self.geo_window)  # the heartbeats they were made from
         self.max_line_bytes = int(max_line_bytes)
@@ -494,7 +494,7 @@ class LiveService:
         hbs = sorted((h for h in self._geo_hbs if h.t < cycles[0].t), key=lambda h: h.t)
         try:
             ep = build_epochs(hbs, period_s=tr.period_s, sound_speed_mps=tr.sound_speed_mps, ids=tr.ids)
-            geo = georeference(sol, hbs, gps_sigma_m=self.gps_sigma_m, smooth=False, epochs=ep)
+            geo = georeference(sol, hbs, gps_noise_m=self.gps_noise_m, smooth=False, epochs=ep)
         except ValueError:
             return None
         if not geo.known[-1].any():

@@ -91,7 +91,7 @@ def window_from_arrays(*, nodes_t, a, b, t_a, t_b, r, dz, sig_r, psi_fn, origin:
             + np.arange(2)[None, None, :])                                      # (n, M, 2)
     free = np.ones(n_theta, bool)
     free[2 * origin:2 * origin + 2] = False
-    tol_heading = np.sin(2.0 * np.deg2rad(opts.sigma_heading_deg))
+    tol_heading = np.sin(2.0 * np.deg2rad(opts.compass_noise_deg))
     if opts.model == "along":
         xt = None
         if opts.cross_sigma_mps > 0 and sample_t is not None and opts.correlated_cross_track:
@@ -153,7 +153,7 @@ def cross_track_covariance(nodes_t: np.ndarray, sample_t: np.ndarray, opts: Head
     """Prior covariance (m^2/s^2) of one robot's mean cross-track speeds over the intervals, (M, M).
 
     The heading between nodes is interpolated between compass samples, so a
-    sample's noise (``sigma_heading_deg``) enters every interval its
+    sample's noise (``compass_noise_deg``) enters every interval its
     interpolation weight reaches (adjacent intervals share samples), and the
     robot's compass bias (``compass_bias_deg``) enters all of them alike.  At
     the speed ``nominal_speed_mps`` a heading error ``d`` is a cross-track
@@ -171,7 +171,7 @@ def cross_track_covariance(nodes_t: np.ndarray, sample_t: np.ndarray, opts: Head
     ts = np.asarray(sample_t, float)
     v = opts.nominal_speed_mps
     C = np.eye(M) * opts.cross_sigma_mps ** 2 + (v * np.deg2rad(opts.compass_bias_deg)) ** 2
-    if ts.size and opts.sigma_heading_deg > 0:
+    if ts.size and opts.compass_noise_deg > 0:
         lo, hi = np.searchsorted(ts, nodes[0], "right") - 1, np.searchsorted(ts, nodes[-1], "left") + 1
         idx = np.arange(max(lo, 0), min(hi, len(ts) - 1) + 1)
         fr = (np.arange(n_sub) + 0.5) / n_sub
@@ -181,7 +181,7 @@ def cross_track_covariance(nodes_t: np.ndarray, sample_t: np.ndarray, opts: Head
             e = np.zeros(len(ts))
             e[j] = 1.0
             W[:, q] = np.interp(tt, ts, e).mean(axis=1)
-        C = C + (v * np.deg2rad(opts.sigma_heading_deg)) ** 2 * (W @ W.T)
+        C = C + (v * np.deg2rad(opts.compass_noise_deg)) ** 2 * (W @ W.T)
     return C
 
 
@@ -266,7 +266,7 @@ def make_heading_window(ep: Epochs, robots: np.ndarray, origin: int, k0: int, k1
     r = R.r[gid]
     dz = ep.depth(R.rx[gid], R.t_rx[gid]) - ep.depth(R.tx[gid], R.t_tx[gid])
     frac = np.clip(np.abs(dz) / np.maximum(r, 1e-6), 0, 1)
-    sig_r = np.sqrt(opts.sigma_range_m ** 2 + 2 * (frac * opts.sigma_depth_m) ** 2
+    sig_r = np.sqrt(opts.range_noise_m ** 2 + 2 * (frac * opts.depth_noise_m) ** 2
                     + (opts.range_scale_frac * r) ** 2)
     return window_from_arrays(nodes_t=nodes, a=loc[R.rx[gid]], b=loc[R.tx[gid]], t_a=R.t_rx[gid],
                               t_b=R.t_tx[gid], r=r, dz=dz, sig_r=sig_r, psi_fn=psi_fn,

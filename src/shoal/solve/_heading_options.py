@@ -80,7 +80,7 @@ class HeadingOptions:
         a metre, gets no deformed starts.
     v_max_mps : float
         Maximum speed through water (the paper: 4 km/h).
-    sigma_range_m, sigma_depth_m, sigma_heading_deg : float
+    range_noise_m, depth_noise_m, compass_noise_deg : float
         Sensor noise (range, depth meter, compass), std.
     range_scale_frac : float
         Range error proportional to the range (sound speed), std fraction.
@@ -225,9 +225,9 @@ class HeadingOptions:
     small_window_flex_sigmas: float = 1.0
     small_window_flex_min_m: float = 0.5
     v_max_mps: float = 4.0 * KMH
-    sigma_range_m: float = 0.1
-    sigma_depth_m: float = 0.05
-    sigma_heading_deg: float = 2.0
+    range_noise_m: float = 0.1
+    depth_noise_m: float = 0.05
+    compass_noise_deg: float = 2.0
     range_scale_frac: float = 0.003
     cross_sigma_mps: float = 0.02
     correlated_cross_track: bool = True
@@ -270,7 +270,7 @@ class HeadingOptions:
                 raise TypeError(f"The {name!r} parameter of solve must be an int. Got {v!r} instead.")
             if v < 0:
                 raise ValueError(f"The {name!r} parameter of solve must be an int >= 0. Got {v!r} instead.")
-        positive = ("v_max_mps", "sigma_range_m", "sigma_depth_m", "sigma_heading_deg", "nominal_speed_mps",
+        positive = ("v_max_mps", "range_noise_m", "depth_noise_m", "compass_noise_deg", "nominal_speed_mps",
                     "bound_tol_mps", "cluster_tol_m", "commit_extent_m", "consistency_tol_m")
         for name in positive + ("range_scale_frac", "cross_sigma_mps", "compass_bias_deg", "speed_change_sigma_mps",
                                 "carry_speed_sigma_mps", "max_rotation_std_deg", "max_rotation_shift_m", "min_motion_m", "close_robots_m"):

@@ -17,7 +17,7 @@ standard deviation:
   ranges are compared directly with the measured depth difference ``dz``, so
   no ``sqrt(r^2 - dz^2)`` of a noisy ``r < |dz|`` is ever taken;
 * odometry: ``(P[i, m+1] - P[i, m] - R(delta_m) (DR_i(T_m+1) - DR_i(T_m))) / sigma_odo``,
-  ``sigma_odo^2 = ((speed_frac^2 + sigma_heading^2 + odo_frac^2) |D|^2 + floor^2) / 2`` per axis.
+  ``sigma_odo^2 = ((speed_noise_frac^2 + sigma_heading^2 + odo_frac^2) |D|^2 + floor^2) / 2`` per axis.
 
 * prior: ``delta_m / sigma_delta``.
 
@@ -62,13 +62,13 @@ class SensorNoise:
 
     Attributes
     ----------
-    sigma_range_m : float
+    range_noise_m : float
         Range noise, std, metres.
-    sigma_depth_m : float
+    depth_noise_m : float
         Depth meter noise, std, metres (enters the slant-range sigma).
-    speed_frac : float
+    speed_noise_frac : float
         Speed log noise, std as a fraction of the speed.
-    sigma_heading_deg : float
+    compass_noise_deg : float
         Compass noise, std, degrees.
     odo_frac : float
         Odometry model error as a fraction of the displacement (heading and
@@ -77,7 +77,7 @@ class SensorNoise:
     odo_floor_m : float
         Odometry model error per cycle, std, metres.
 
-        These, ``speed_frac`` and ``sigma_heading_deg`` are the error of an
+        These, ``speed_noise_frac`` and ``compass_noise_deg`` are the error of an
         interval between nodes that the robot sampled once (a heartbeat with
         heading and speed), as in a TDMA cycle.  An interval it sampled ``n``
         times has ``1/n`` of that variance: the samples' noise averages, and
@@ -159,10 +159,10 @@ class SensorNoise:
         (seed 1) fall outside it and fall back to the samples.
     """
 
-    sigma_range_m: float = 0.1
-    sigma_depth_m: float = 0.05
-    speed_frac: float = 0.03
-    sigma_heading_deg: float = 2.0
+    range_noise_m: float = 0.1
+    depth_noise_m: float = 0.05
+    speed_noise_frac: float = 0.03
+    compass_noise_deg: float = 2.0
     odo_frac: float = 0.05
     odo_floor_m: float = 0.15
     odo_samples_max: int = 4
@@ -184,11 +184,11 @@ class SensorNoise:
             return ValueError(f"SensorNoise.{name} must be {need}; got {getattr(self, name)!r}")
         def real(v):
             return is_real(v) and math.isfinite(v)
-        for name in ("sigma_range_m", "extrapolation_horizon_s", "extrapolation_exponent", "move_gate_chi2"):
+        for name in ("range_noise_m", "extrapolation_horizon_s", "extrapolation_exponent", "move_gate_chi2"):
             v = getattr(self, name)
             if not (real(v) and v > 0):
                 raise bad(name, "a finite number > 0")
-        for name in ("sigma_depth_m", "speed_frac", "sigma_heading_deg", "odo_frac", "odo_floor_m",
+        for name in ("depth_noise_m", "speed_noise_frac", "compass_noise_deg", "odo_frac", "odo_floor_m",
                      "range_scale_frac", "sigma_common_heading_deg", "extrapolation_sigma_m", "extrapolation_gain",
                      "move_frac", "move_floor_m", "move_split", "sigma_move_heading_deg"):
             v = getattr(self, name)
@@ -202,13 +202,13 @@ class SensorNoise:
     def odometry_variance_m2(self, distance_m, cycles=1.0):
         """Variance (m^2, both axes together) of a dead-reckoned displacement of ``distance_m`` metres.
 
-        ``(speed_frac^2 + sigma_heading^2 + odo_frac^2) |D|^2 + cycles odo_floor_m^2``
+        ``(speed_noise_frac^2 + sigma_heading^2 + odo_frac^2) |D|^2 + cycles odo_floor_m^2``
         (heading in radians; ``cycles``: the displacement's duration in cycle
         periods, for the per-cycle floor); half of it per axis.  The window's
         odometry residuals are normalised with it (:func:`make_window`).
         """
         d = np.asarray(distance_m, float)
-        k2 = self.speed_frac ** 2 + np.deg2rad(self.sigma_heading_deg) ** 2 + self.odo_frac ** 2
+        k2 = self.speed_noise_frac ** 2 + np.deg2rad(self.compass_noise_deg) ** 2 + self.odo_frac ** 2
         return k2 * d * d + np.asarray(cycles, float) * self.odo_floor_m ** 2
 
 
@@ -673,7 +673,7 @@ def make_window(ep: Epochs, robots: np.ndarray, origin: int, k0: int, k1: int, *
     dlt_b = wiggle(b, dr_tx, mb, wb)
     r = R.r[gid]
     frac = np.clip(np.abs(dz) / np.maximum(r, 1e-6), 0, 1)
-    sig_r = np.sqrt(noise.sigma_range_m ** 2 + 2 * (frac * noise.sigma_depth_m) ** 2
+    sig_r = np.sqrt(noise.range_noise_m ** 2 + 2 * (frac * noise.depth_noise_m) ** 2
                     + (noise.range_scale_frac * r) ** 2)
     D = np.linalg.norm(np.diff(drn, axis=1), axis=2)                # (n, M)
     var = interval_odometry_variance_m2(ep, noise, robots, nodes, D)

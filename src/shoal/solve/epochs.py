@@ -631,7 +631,7 @@ def screen_moves(ep: Epochs, noise) -> Epochs:
     ``d`` from the robot's heading and speed samples over the same interval
     (what the solver would use without it).  Per axis their difference has
     variance ``((k2 + move_frac^2) |d|^2 + odo_floor_m^2 + move_floor_m^2) / 2``
-    with ``k2 = speed_frac^2 + sigma_heading^2 + odo_frac^2`` (the odometry
+    with ``k2 = speed_noise_frac^2 + sigma_heading^2 + odo_frac^2`` (the odometry
     model of the window, ``shoal.solve._window``); the vector is used when
     ``|m - d|^2 / variance <= noise.move_gate_chi2`` (chi-square, 2 dof).  A
     vector whose robot has no earlier heartbeat in ``ep``, or no samples at
@@ -683,7 +683,7 @@ def screen_moves(ep: Epochs, noise) -> Epochs:
     check[has[~fits], 0] = 0.0              # a vector over more than the time since the previous heartbeat
     has = has[fits]
     dt = dt[fits]
-    k2 = noise.speed_frac ** 2 + np.deg2rad(noise.sigma_heading_deg) ** 2 + noise.odo_frac ** 2
+    k2 = noise.speed_noise_frac ** 2 + np.deg2rad(noise.compass_noise_deg) ** 2 + noise.odo_frac ** 2
     p = prev
     vec = has[np.isfinite(mv[has, 0]) & np.isfinite(ep.speed_mps[has]) & np.isfinite(ep.heading_deg[has])
               & np.isfinite(ep.speed_mps[p[has]]) & np.isfinite(ep.heading_deg[p[has]])]
@@ -718,7 +718,7 @@ def screen_moves(ep: Epochs, noise) -> Epochs:
         hdg, h0, h1 = hdg[ok], h0[ok], h1[ok]
         mid = h0 + 0.5 * _wrap_deg(h1 - h0)
         delta = _wrap_deg(mv[hdg, 3] - mid)
-        sd = np.rad2deg(np.sqrt(np.deg2rad(noise.sigma_heading_deg) ** 2 / 2
+        sd = np.rad2deg(np.sqrt(np.deg2rad(noise.compass_noise_deg) ** 2 / 2
                                 + np.deg2rad(noise.sigma_move_heading_deg) ** 2 + noise.odo_frac ** 2))
         check[hdg, 0] = ((delta / sd) ** 2 <= noise.move_gate_chi2).astype(float)
         check[hdg, 3] = (delta / sd) ** 2

@@ -11,7 +11,7 @@ origin robot's.  When a member surfaces and reports a GPS fix (the heartbeat's
    says ``O_k = fix + [DR_j(t_k) - DR_j(t_f)] - q_j(t_k)``, with ``q_j`` the
    robot's position relative to the origin (the solved configuration at the
    nearest cycle) and ``DR`` its dead-reckoned track; its covariance is the
-   GPS error ``gps_sigma_m^2 I`` plus the relative covariance of ``q_j``
+   GPS error ``gps_noise_m^2 I`` plus the relative covariance of ``q_j``
    plus the dead-reckoning error over ``|t_k - t_f|``.  Only fixes of the
    origin itself or of a robot committed (``unique``) in that cycle are used.
 2. **Carried between fixes** by the swarm's dead-reckoned motion: from cycle
@@ -43,7 +43,7 @@ origin robot's.  When a member surfaces and reports a GPS fix (the heartbeat's
    ``ned2geodetic`` at ``h = -depth``.  Positions are given for the origin
    and for every robot committed (``unique``) in that cycle; NaN elsewhere.
 
-GPS fixes are taken as independent, each with ``gps_sigma_m`` per horizontal
+GPS fixes are taken as independent, each with ``gps_noise_m`` per horizontal
 axis (the heartbeat carries no accuracy figure).  Real GPS errors are
 correlated over tens of seconds, so averaging many fixes of one surfacing is
 optimistic there; the sigma never goes below ``gps_floor_m``.
@@ -260,7 +260,7 @@ def _kalman(times, motion, meas, Q, current_var, current_tau_s):
 # entry point
 
 
-def georeference(solution: Solution, heartbeats: Sequence[Heartbeat], *, gps_sigma_m: float = 2.0,
+def georeference(solution: Solution, heartbeats: Sequence[Heartbeat], *, gps_noise_m: float = 2.0,
                  gps_floor_m: float = 0.0, dr_frac: float | None = None, current_std_mps: float = 0.0,
                  current_tau_s: float = 600.0, smooth: bool = True, epochs: Epochs | None = None) -> Georeference:
     """Latitude / longitude of every robot at every cycle, from the log's GPS fixes.
@@ -271,7 +271,7 @@ def georeference(solution: Solution, heartbeats: Sequence[Heartbeat], *, gps_sig
         From :func:`shoal.solve.solve` on the same log.
     heartbeats : sequence of Heartbeat
         The log; fixes are the heartbeats' ``gps`` fields.
-    gps_sigma_m : float
+    gps_noise_m : float
         GPS error, std per horizontal axis, metres (the heartbeat carries no
         accuracy figure; the simulator's default is 2 m).
     gps_floor_m : float
@@ -317,7 +317,7 @@ def georeference(solution: Solution, heartbeats: Sequence[Heartbeat], *, gps_sig
     >>> round(float(geo.lat[0, 0]), 6), round(float(geo.sigma_m[0, 0, 0]), 2)
     (42.0, 2.0)
     """
-    for name, v in (("gps_sigma_m", gps_sigma_m), ("gps_floor_m", gps_floor_m),
+    for name, v in (("gps_noise_m", gps_noise_m), ("gps_floor_m", gps_floor_m),
                     ("current_std_mps", current_std_mps)):
         if not isinstance(v, (int, float, np.floating)):
             raise TypeError(f"The '{name}' parameter of georeference must be a number. Got {v!r} instead.")
@@ -394,7 +394,7 @@ def georeference(solution: Solution, heartbeats: Sequence[Heartbeat], *, gps_sig
             step = np.zeros(2)
             var_dr = (_MAX_SPEED_MPS * dt) ** 2
         z = np.array([fn, fe]) + step - rel[k, j]
-        R = (gps_sigma_m ** 2 + var_dr) * np.eye(2) + rcov[k, j]
+        R = (gps_noise_m ** 2 + var_dr) * np.eye(2) + rcov[k, j]
         R = 0.5 * (R + R.T) + 1e-12 * np.eye(2)
         meas.setdefault(k, []).append((z, R))
         fixes.append(GeoFix(rid, t, la, lo, k, True))

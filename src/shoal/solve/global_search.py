@@ -481,7 +481,7 @@ def global_search(win: HeadingWindow, *, grid_m: float = 0.1, rotation_step_deg:
 
 
 def sync_case(positions_m, headings_deg, speeds_mps, depths_m, *, period_s: float = 4.0,
-              sigma_range_m: float = 0.1, range_noise_m: float = 0.0, rng=None,
+              assumed_range_noise_m: float = 0.1, range_noise_m: float = 0.0, rng=None,
               opts: HeadingOptions | None = None, range_epochs: int = 1) -> HeadingWindow:
     """A window whose ranges are all measured at the node times (a hand-checkable reference).
 
@@ -494,8 +494,8 @@ def sync_case(positions_m, headings_deg, speeds_mps, depths_m, *, period_s: floa
     speeds_mps : array, shape (M, n)
         Speed through water during each interval.
     depths_m : array, shape (n,)
-    sigma_range_m : float
-        The range std the window assumes.
+    assumed_range_noise_m : float
+        The range noise std the window assumes (m).
     range_noise_m : float
         Gaussian noise added to the ranges.
     opts : HeadingOptions, optional
@@ -517,7 +517,7 @@ def sync_case(positions_m, headings_deg, speeds_mps, depths_m, *, period_s: floa
     z = np.asarray(depths_m, float)
     M, n = hd.shape
     opts = HeadingOptions(cross_sigma_mps=0.0, speed_change_sigma_mps=0.0,
-                          sigma_range_m=sigma_range_m) if opts is None else opts
+                          range_noise_m=assumed_range_noise_m) if opts is None else opts
     gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
     nodes = period_s * np.arange(M + 1)
     E = int(range_epochs)
@@ -547,7 +547,7 @@ def sync_case(positions_m, headings_deg, speeds_mps, depths_m, *, period_s: floa
 
     t = np.asarray(t)
     return window_from_arrays(nodes_t=nodes, a=a, b=b, t_a=t, t_b=t, r=r, dz=dz,
-                              sig_r=np.full(len(r), sigma_range_m), psi_fn=psi_fn, origin=0, n=n, opts=opts)
+                              sig_r=np.full(len(r), assumed_range_noise_m), psi_fn=psi_fn, origin=0, n=n, opts=opts)
 
 
 def grid_picks(win: HeadingWindow, res: GlobalSearchResult, *, pick_m: float = 1.0) -> list:
@@ -618,13 +618,13 @@ def refine(win: HeadingWindow, res: GlobalSearchResult, fit, *, cluster_tol_m: f
 # the equivalence check: global search vs multi-start on the same window
 
 
-def random_sync_case(rng, n: int = 4, M: int = 2, sigma_range_m: float = 0.2, range_epochs: int = 1,
+def random_sync_case(rng, n: int = 4, M: int = 2, assumed_range_noise_m: float = 0.2, range_epochs: int = 1,
                      return_truth: bool = False):
     """A random synchronous case: robots 4 m apart or more within 15 m, headings within +-90 deg
     of a common course (5 deg turns), speeds 0.2-1 m/s, exact ranges (``range_epochs`` per interval,
     :func:`sync_case`).  Returns ``(window, positions)``, and the true last-node configuration
     relative to the origin, shape (n, 2), when ``return_truth``.  The random draws do not depend on
-    ``range_epochs`` or ``sigma_range_m``."""
+    ``range_epochs`` or ``assumed_range_noise_m``."""
     while True:
         p = rng.uniform(-15, 15, (n, 2))
         p[0] = 0
@@ -633,7 +633,7 @@ def random_sync_case(rng, n: int = 4, M: int = 2, sigma_range_m: float = 0.2, ra
             break
     hd = (rng.uniform(0, 360) + rng.uniform(-90, 90, (1, n)) + rng.normal(0, 5, (M, n))) % 360
     v = rng.uniform(0.2, 1.0, (M, n))
-    w = sync_case(p, hd, v, rng.uniform(10, 30, n), sigma_range_m=sigma_range_m, range_epochs=range_epochs)
+    w = sync_case(p, hd, v, rng.uniform(10, 30, n), assumed_range_noise_m=assumed_range_noise_m, range_epochs=range_epochs)
     if not return_truth:
         return w, p
     h = np.deg2rad(hd)

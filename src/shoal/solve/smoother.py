@@ -285,7 +285,7 @@ def _smooth_run(ep: Epochs, sol: Solution, origin: int, k0: int, k1: int, a: int
 
 def _scaled_noise(noise: SensorNoise, c: float) -> SensorNoise:
     """``noise`` with the odometry sigma (every term of it, the movement vectors' too) multiplied by ``c``."""
-    return replace(noise, speed_frac=noise.speed_frac * c, sigma_heading_deg=noise.sigma_heading_deg * c,
+    return replace(noise, speed_noise_frac=noise.speed_noise_frac * c, compass_noise_deg=noise.compass_noise_deg * c,
                    odo_frac=noise.odo_frac * c, odo_floor_m=noise.odo_floor_m * c,
                    move_frac=noise.move_frac * c, move_floor_m=noise.move_floor_m * c)
 

@@ -98,7 +98,7 @@ def _scenario_info(run_dir: Path) -> tuple[float, str]:
 
     No ``scenario.toml``: the default, said so on the page.  A malformed one is
     an error (it is bad input, not an absent file), naming the file; the
-    message says that ``sigma_r_m`` (``--sigma-r``) makes the report without it.
+    message says that ``range_noise_m`` (``--range-noise``) makes the report without it.
     """
     path = run_dir / "scenario.toml"
     if not path.is_file():
@@ -109,7 +109,7 @@ def _scenario_info(run_dir: Path) -> tuple[float, str]:
     try:
         return float(load_scenario(path).acoustics.range_noise_m), "scenario.toml"
     except ConfigError as exc:
-        exc.hint = "give the range noise with --sigma-r to report without it"
+        exc.hint = "give the range noise with --range-noise to report without it"
         raise
 
 
@@ -273,7 +273,7 @@ def early_ghosts_figure(early, truth, *, max_panels: int = 2):
 
 
 def write_report(run_dir: str | os.PathLike, solution=None, out: str | os.PathLike | None = None, *,
-                 method: str = "auto", sigma_r_m: float | None = None, wrong_threshold_m: float = 1.0,
+                 method: str = "auto", range_noise_m: float | None = None, wrong_threshold_m: float = 1.0,
                  heartbeats=None, early=None) -> Path:
     """Write the figures and the HTML page of a run; return the page's path.
 
@@ -292,7 +292,7 @@ def write_report(run_dir: str | os.PathLike, solution=None, out: str | os.PathLi
     method : str
         Solver method when it has to solve: ``"auto"`` (Method 1 ``speed``
         when the log has speeds) or a registered name.
-    sigma_r_m : float, optional
+    range_noise_m : float, optional
         Range noise (m) for the Cramér–Rao bound; default the scenario's
         ``acoustics.range_noise_m``.
     wrong_threshold_m : float
@@ -332,7 +332,7 @@ def write_report(run_dir: str | os.PathLike, solution=None, out: str | os.PathLi
     have_mpl, have_plotly = _installed("matplotlib"), _installed("plotly")
     out_dir = run / "report" if out is None else Path(out)
     meta = _run_summary(run / "summary.json")    # before any work: a malformed one fails fast
-    sig, sig_src = (float(sigma_r_m), "given") if sigma_r_m is not None else _scenario_info(run)
+    sig, sig_src = (float(range_noise_m), "given") if range_noise_m is not None else _scenario_info(run)
     truth = read_truth(run / "truth.csv")
     heartbeats = read_log(run / "heartbeats.jsonl").heartbeats if heartbeats is None else tuple(heartbeats)
     if not heartbeats:
@@ -376,7 +376,7 @@ def write_report(run_dir: str | os.PathLike, solution=None, out: str | os.PathLi
         from shoal.eval.crlb import crlb_for_log
 
         with _one_blas_thread():
-            lb = crlb_for_log(heartbeats, truth, sigma_r_m=sig, origin=data.origin,
+            lb = crlb_for_log(heartbeats, truth, range_noise_m=sig, origin=data.origin,
                               window=_solver_window(solution))
         bound_rows = lb.at(estimate["t"], estimate["id"])
         k_n, n = len(data.times_s), len(data.ids)
@@ -384,7 +384,7 @@ def write_report(run_dir: str | os.PathLike, solution=None, out: str | os.PathLi
         bound_note = (f"σ_r = {sig:g} m ({sig_src}), " + ("all cycles so far, " if lb.window == 0
                                                           else f"window {lb.window} cycles, ")
                       + ("ranges only" if lb.motion is None else
-                         "ranges + compass" + (" + speed" if lb.motion.speed_sigma_frac else "")))
+                         "ranges + compass" + (" + speed" if lb.motion.speed_noise_frac else "")))
     except (ValueError, ImportError) as exc:
         bound_note = f"not computed: {exc}"
     ev = evaluate(estimate, truth, origin=data.origin, wrong_threshold_m=wrong_threshold_m, crlb_m=bound_rows,

@@ -68,7 +68,7 @@ class LogBound:
         return np.where(self.ids[col] == np.asarray(ids), out, np.inf)
 
 
-def crlb_for_log(heartbeats, truth, *, sigma_r_m: float, origin: int | None = None, window: int = 3,
+def crlb_for_log(heartbeats, truth, *, range_noise_m: float, origin: int | None = None, window: int = 3,
                  motion: MotionNoise | None | Literal["auto"] = "auto",
                  gauge: Literal["pinv", "origin"] = "pinv", period_s: float | None = None) -> LogBound:
     """The bound at every cycle of a log, at the true positions.
@@ -85,7 +85,7 @@ def crlb_for_log(heartbeats, truth, *, sigma_r_m: float, origin: int | None = No
     heartbeats : sequence of Heartbeat
     truth : Table
         Truth table (absolute NED, metres); depths are taken from it.
-    sigma_r_m : float
+    range_noise_m : float
         Range noise standard deviation, metres.
     origin : int, optional
         Origin robot id (default: the smallest id).
@@ -137,7 +137,7 @@ def crlb_for_log(heartbeats, truth, *, sigma_r_m: float, origin: int | None = No
         if not sel.any():
             continue
         pairs = np.column_stack([rg.cycle[sel] - k0, rg.rx[sel], rg.tx[sel]])
-        b = crlb(P[k0:k + 1], D[k0:k + 1], pairs, sigma_r_m=sigma_r_m, motion=motion, origin=o, gauge=gauge)
+        b = crlb(P[k0:k + 1], D[k0:k + 1], pairs, range_noise_m=range_noise_m, motion=motion, origin=o, gauge=gauge)
         per[k] = b.per_robot_m[-1]
     return LogBound(ids=ids, cycle_times_s=centres, boundaries_s=np.asarray(ep.boundaries, float),
                     per_robot_m=per, origin=o_id, window=int(window), motion=motion)

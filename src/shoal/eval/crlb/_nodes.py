@@ -12,9 +12,9 @@ Measurement model (the one the solver uses, paper sections 8 and 9):
 * optional compass + speed odometry between consecutive nodes (method 1): the
   displacement ``p[k+1,i] - p[k,i]`` is measured with covariance
   ``s_a^2 u u^T + s_c^2 w w^T``, ``u`` the unit displacement, ``w`` its normal,
-  ``s_a = speed_sigma_frac * L`` along track and ``s_c = L * heading_sigma`` across
+  ``s_a = speed_noise_frac * L`` along track and ``s_c = L * heading_sigma`` across
   (``L`` the distance run), each at least ``min_sigma_m``;
-* or compass only (method 2, ``speed_sigma_frac=None``): the direction
+* or compass only (method 2, ``speed_noise_frac=None``): the direction
   ``atan2(de, dn)`` of each displacement is measured with ``heading_sigma``.
 
 The bound is computed from the Fisher information ``F`` at the true positions
@@ -79,9 +79,9 @@ class MotionNoise:
 
     Parameters
     ----------
-    heading_sigma_deg : float
+    compass_noise_deg : float
         Compass standard deviation, degrees.
-    speed_sigma_frac : float or None
+    speed_noise_frac : float or None
         Speed standard deviation as a fraction of the speed (0.05: 5 %).
         ``None``: no speed log, only the heading is known (method 2).
     min_sigma_m : float
@@ -89,16 +89,16 @@ class MotionNoise:
         not move is not known to within zero).
     """
 
-    heading_sigma_deg: float = 2.0
-    speed_sigma_frac: float | None = 0.05
+    compass_noise_deg: float = 2.0
+    speed_noise_frac: float | None = 0.05
     min_sigma_m: float = 0.01
 
     def __post_init__(self):
-        if not (self.heading_sigma_deg > 0 and math.isfinite(self.heading_sigma_deg)):
-            raise ValueError(f"heading_sigma_deg must be > 0; got {self.heading_sigma_deg!r}")
-        if self.speed_sigma_frac is not None and not (self.speed_sigma_frac > 0
-                                                      and math.isfinite(self.speed_sigma_frac)):
-            raise ValueError(f"speed_sigma_frac must be > 0 or None; got {self.speed_sigma_frac!r}")
+        if not (self.compass_noise_deg > 0 and math.isfinite(self.compass_noise_deg)):
+            raise ValueError(f"compass_noise_deg must be > 0; got {self.compass_noise_deg!r}")
+        if self.speed_noise_frac is not None and not (self.speed_noise_frac > 0
+                                                      and math.isfinite(self.speed_noise_frac)):
+            raise ValueError(f"speed_noise_frac must be > 0 or None; got {self.speed_noise_frac!r}")
         if not (self.min_sigma_m > 0):
             raise ValueError(f"min_sigma_m must be > 0; got {self.min_sigma_m!r}")
 
@@ -208,16 +208,16 @@ def range_jacobian(p: np.ndarray, d: np.ndarray, pairs: np.ndarray) -> np.ndarra
 def _odometry_information(p: np.ndarray, motion: MotionNoise) -> np.ndarray:
     n_nodes, n = p.shape[:2]
     F = np.zeros((2 * n_nodes * n,) * 2)
-    sig_psi = math.radians(motion.heading_sigma_deg)
+    sig_psi = math.radians(motion.compass_noise_deg)
     for k in range(n_nodes - 1):
         for i in range(n):
             a, b = 2 * (k * n + i), 2 * ((k + 1) * n + i)
             delta = p[k + 1, i] - p[k, i]
             L = float(np.hypot(*delta))
-            if motion.speed_sigma_frac is not None:
+            if motion.speed_noise_frac is not None:
                 u = delta / L if L > 0 else np.array([1.0, 0.0])
                 w = np.array([-u[1], u[0]])
-                s_a = max(motion.speed_sigma_frac * L, motion.min_sigma_m)
+                s_a = max(motion.speed_noise_frac * L, motion.min_sigma_m)
                 s_c = max(L * sig_psi, motion.min_sigma_m)
                 info = np.outer(u, u) / s_a ** 2 + np.outer(w, w) / s_c ** 2
             else:
@@ -305,7 +305,7 @@ def _inverse_on(F, U):
     return cov, U @ V[:, ~keep]
 
 
-def crlb(positions_m, depths_m=None, pairs=None, *, sigma_r_m: float | np.ndarray,
+def crlb(positions_m, depths_m=None, pairs=None, *, range_noise_m: float | np.ndarray,
          motion: MotionNoise | None = None, origin: int = 0,
          gauge: Literal["pinv", "origin"] = "pinv", reference: int | None = None) -> Crlb:
     """Cramer-Rao bound on the configuration, at the true positions.
@@ -320,7 +320,7 @@ def crlb(positions_m, depths_m=None, pairs=None, *, sigma_r_m: float | np.ndarra
         ``(node, i, j)`` of each range measurement (``(i, j)`` for one node);
         a pair listed twice counts as two independent ranges.  Default: every
         pair once at every node.
-    sigma_r_m : float or ndarray, shape (m,)
+    range_noise_m : float or ndarray, shape (m,)
         Range standard deviation, metres.
     motion : MotionNoise, optional
         Heading/speed odometry between consecutive nodes; ``None``: ranges only.
@@ -347,7 +347,7 @@ def crlb(positions_m, depths_m=None, pairs=None, *, sigma_r_m: float | np.ndarra
 
     >>> import numpy as np
     >>> tri = np.array([[0.0, 0.0], [10.0, 0.0], [5.0, 5.0 * np.sqrt(3)]])
-    >>> b = crlb(tri, sigma_r_m=0.1, gauge="origin")
+    >>> b = crlb(tri, range_noise_m=0.1, gauge="origin")
     >>> b.per_robot_m.round(3)
     array([[0.   , 0.1  , 0.173]])
     """
@@ -358,9 +358,9 @@ def crlb(positions_m, depths_m=None, pairs=None, *, sigma_r_m: float | np.ndarra
     if gauge not in ("pinv", "origin"):
         raise ValueError(f"gauge must be 'pinv' or 'origin'; got {gauge!r}")
     pr = _as_pairs(pairs, n_nodes, n)
-    sig = np.broadcast_to(np.asarray(sigma_r_m, dtype=float), (len(pr),))
+    sig = np.broadcast_to(np.asarray(range_noise_m, dtype=float), (len(pr),))
     if not np.all((sig > 0) & np.isfinite(sig)):
-        raise ValueError(f"sigma_r_m must be positive and finite; got {sigma_r_m!r}")
+        raise ValueError(f"range_noise_m must be positive and finite; got {range_noise_m!r}")
 
     F = _range_information(p, d, pr, sig)
     linked = motion is not None and n_nodes > 1

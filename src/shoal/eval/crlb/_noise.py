@@ -17,20 +17,20 @@ class SensorNoise:
 
     Parameters
     ----------
-    heading_sigma_deg : float
+    compass_noise_deg : float
         Compass noise per heartbeat sample, degrees.
     speed : {"log", "free", "known"}
-        ``"log"``: a speed log with noise ``speed_sigma_frac`` (method 1);
+        ``"log"``: a speed log with noise ``speed_noise_frac`` (method 1);
         ``"free"``: no speed log, every sample's speed an unknown with no
         measurement (method 2 as the data stand); ``"known"``: speeds known
         exactly (a genie, in the estimator's favour).
-    speed_sigma_frac : float
+    speed_noise_frac : float
         Speed log noise, std as a fraction of the speed.
     bias_sigma_deg : float or None
         Per-robot compass bias: ``None`` known (in the estimator's favour);
         a std in degrees makes it an unknown with a Gaussian prior (the
         hybrid bound, valid for the MSE averaged over the bias).
-    range_sigma_m : float
+    range_noise_m : float
         Range noise std, metres.
     speed_change_sigma_mps : float or None
         A prior on each robot's speed change between consecutive samples
@@ -70,22 +70,22 @@ class SensorNoise:
         ``i`` and ``j`` is this times the product of their stds.  The
         configuration is relative to the origin, so a common part cancels
         where the gaps are alike.
-    move_sigma_frac, move_floor_m : float
+    move_frac, move_floor_m : float
         A heartbeat's movement vector (``Heartbeat.move``: the sender's own
         displacement over ``dt``, integrated on board) measures the robot's
         displacement over its interval with per-axis variance
-        ``(move_sigma_frac^2 |D|^2 + move_floor_m^2) / 2``, rotated by the
+        ``(move_frac^2 |D|^2 + move_floor_m^2) / 2``, rotated by the
         robot's compass bias where that is modelled (the same compass).  The
         solver's model (``shoal.solve.SensorNoise.move_frac``,
         ``move_floor_m``): the simulator's vectors are 0.04-0.05 m off per
         axis over 1.6-2.4 m.
     """
 
-    heading_sigma_deg: float = 2.0
+    compass_noise_deg: float = 2.0
     speed: Literal["log", "free", "known"] = "log"
-    speed_sigma_frac: float = 0.03
+    speed_noise_frac: float = 0.03
     bias_sigma_deg: float | None = None
-    range_sigma_m: float = 0.1
+    range_noise_m: float = 0.1
     speed_change_sigma_mps: float | None = None
     process_sigma_m: float | None = None
     range_scale_sigma: float | None = None
@@ -93,20 +93,20 @@ class SensorNoise:
     extrapolation_horizon_s: float = 4.0
     extrapolation_exponent: float = 1.5
     extrapolation_correlation: float = 0.0
-    move_sigma_frac: float = 0.03
+    move_frac: float = 0.03
     move_floor_m: float = 0.03
 
     def __post_init__(self):
-        if not (self.heading_sigma_deg > 0 and math.isfinite(self.heading_sigma_deg)):
-            raise ValueError(f"heading_sigma_deg must be > 0; got {self.heading_sigma_deg!r}")
+        if not (self.compass_noise_deg > 0 and math.isfinite(self.compass_noise_deg)):
+            raise ValueError(f"compass_noise_deg must be > 0; got {self.compass_noise_deg!r}")
         if self.speed not in ("log", "free", "known"):
             raise ValueError(f"speed must be 'log', 'free' or 'known'; got {self.speed!r}")
-        if not (self.speed_sigma_frac > 0 and math.isfinite(self.speed_sigma_frac)):
-            raise ValueError(f"speed_sigma_frac must be > 0; got {self.speed_sigma_frac!r}")
+        if not (self.speed_noise_frac > 0 and math.isfinite(self.speed_noise_frac)):
+            raise ValueError(f"speed_noise_frac must be > 0; got {self.speed_noise_frac!r}")
         if self.bias_sigma_deg is not None and not (self.bias_sigma_deg > 0):
             raise ValueError(f"bias_sigma_deg must be > 0 or None; got {self.bias_sigma_deg!r}")
-        if not (self.range_sigma_m > 0 and math.isfinite(self.range_sigma_m)):
-            raise ValueError(f"range_sigma_m must be > 0; got {self.range_sigma_m!r}")
+        if not (self.range_noise_m > 0 and math.isfinite(self.range_noise_m)):
+            raise ValueError(f"range_noise_m must be > 0; got {self.range_noise_m!r}")
         if self.process_sigma_m is not None and not (self.process_sigma_m > 0):
             raise ValueError(f"process_sigma_m must be > 0 or None; got {self.process_sigma_m!r}")
         if self.range_scale_sigma is not None and not (self.range_scale_sigma > 0):
@@ -122,9 +122,9 @@ class SensorNoise:
             raise ValueError(f"extrapolation_exponent must be > 0; got {self.extrapolation_exponent!r}")
         if not (0.0 <= self.extrapolation_correlation < 1.0):
             raise ValueError(f"extrapolation_correlation must be in [0, 1); got {self.extrapolation_correlation!r}")
-        if not (self.move_sigma_frac >= 0 and self.move_floor_m > 0 and math.isfinite(self.move_sigma_frac)
+        if not (self.move_frac >= 0 and self.move_floor_m > 0 and math.isfinite(self.move_frac)
                 and math.isfinite(self.move_floor_m)):
-            raise ValueError(f"move_sigma_frac must be >= 0 and move_floor_m > 0; got {self.move_sigma_frac!r}, "
+            raise ValueError(f"move_frac must be >= 0 and move_floor_m > 0; got {self.move_frac!r}, "
                              f"{self.move_floor_m!r}")
 
     def extrapolation_variance_m2(self, gap_s) -> np.ndarray:
@@ -171,7 +171,7 @@ class SensorNoise:
 
 def _scenario_noise(sc) -> SensorNoise:
     """The scenario's compass, speed log and range noise, bias known."""
-    return SensorNoise(heading_sigma_deg=sc.sensors.compass_noise_deg,
+    return SensorNoise(compass_noise_deg=sc.sensors.compass_noise_deg,
                        speed="log" if sc.sensors.speed_log else "free",
-                       speed_sigma_frac=max(sc.sensors.speed_noise_frac, 1e-6),
-                       range_sigma_m=max(sc.acoustics.range_noise_m, 1e-6))
+                       speed_noise_frac=max(sc.sensors.speed_noise_frac, 1e-6),
+                       range_noise_m=max(sc.acoustics.range_noise_m, 1e-6))

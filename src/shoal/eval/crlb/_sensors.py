@@ -204,7 +204,7 @@ class _SensorModel:
         if len(rx):
             h = sep[:, :2]
             rr = np.sqrt((sep ** 2).sum(axis=1))
-            g = np.where(rr[:, None] > 0, h / np.where(rr > 0, rr, 1.0)[:, None], 0.0) / self.noise.range_sigma_m
+            g = np.where(rr[:, None] > 0, h / np.where(rr > 0, rr, 1.0)[:, None], 0.0) / self.noise.range_noise_m
             for end, t_end, sign in ((rx, trx, 1.0), (tx, ttx, -1.0)):
                 for i in np.unique(end):
                     m = np.flatnonzero(end == i)
@@ -215,7 +215,7 @@ class _SensorModel:
                     vals.append(v.ravel())
             if self.has_scale:  # r = (1 + kappa) |sep|: d r / d kappa = |sep| at kappa = 0
                 rows_i.append(np.arange(len(rx))), cols_i.append(np.full(len(rx), self.scale_col))
-                vals.append(rr / self.noise.range_sigma_m)
+                vals.append(rr / self.noise.range_noise_m)
         return _coo(rows_i, cols_i, vals)
 
     def prior_rows(self):
@@ -236,7 +236,7 @@ class _SensorModel:
 
         if self.has_scale:
             put(np.array([0]), np.array([self.scale_col]), np.array([1.0 / noise.range_scale_sigma]), -1, np.array([-1]))
-        sh = math.radians(noise.heading_sigma_deg)
+        sh = math.radians(noise.compass_noise_deg)
         for i in range(self.n):
             if self.tracks[i] is None:
                 continue
@@ -251,7 +251,7 @@ class _SensorModel:
                 put(k, b + o_h + k, np.full(K, 1.0 / sh), i, k)
             if noise.speed == "log":
                 sv = np.maximum(s_i, MIN_SPEED_MPS)
-                info = 1.0 / (noise.speed_sigma_frac * sv) ** 2 + 2.0 / sv ** 2
+                info = 1.0 / (noise.speed_noise_frac * sv) ** 2 + 2.0 / sv ** 2
                 put(k, b + o_s + k, np.sqrt(info), i, k)
             if self.keep_speed and noise.speed_change_sigma_mps is not None and K > 1:
                 k1 = np.arange(K - 1)
@@ -288,7 +288,7 @@ class _SensorModel:
         dJ = J[:m] - J[m:]                                         # (m, 2, cols): the first position cancels
         X, _ = dead_reckon_track(t_i, psi_i, s_i, np.r_[t1, t0])
         D = X[:m] - X[m:]                                          # (m, 2) the displacement, metres
-        sd = np.sqrt((noise.move_sigma_frac ** 2 * np.sum(D ** 2, axis=1) + noise.move_floor_m ** 2) / 2.0)
+        sd = np.sqrt((noise.move_frac ** 2 * np.sum(D ** 2, axis=1) + noise.move_floor_m ** 2) / 2.0)
         vals = dJ / sd[:, None, None]
         rows = np.repeat(np.arange(2 * m), len(cols))
         cc = np.tile(cols, 2 * m)
@@ -375,7 +375,7 @@ def crlb_sensors(sample_robot, sample_t_s, sample_heading_deg, sample_speed_mps,
     sample_move_dt_s : ndarray, shape (S,), optional
         The interval (s) of each sample's movement vector (``Heartbeat.move``,
         a displacement), NaN where it carries none: a measurement of the
-        robot's displacement over ``[t - dt, t]`` (``noise.move_sigma_frac``,
+        robot's displacement over ``[t - dt, t]`` (``noise.move_frac``,
         ``move_floor_m``).
 
     Returns
@@ -421,7 +421,7 @@ def crlb_sensors(sample_robot, sample_t_s, sample_heading_deg, sample_speed_mps,
     if range_model_offset_m is not None:
         # linearised efficient estimate with m = 0 assumed: d_theta = F^-1 J^T W (range offsets)
         ew = np.zeros(J.shape[0])
-        ew[:len(rx)] = np.asarray(range_model_offset_m, float) / noise.range_sigma_m
+        ew[:len(rx)] = np.asarray(range_model_offset_m, float) / noise.range_noise_m
         jte = (J.T @ ew)[fi]
     gaps = np.array([[0.0 if silent[i] else t - model.last_sample_t(i) for i in range(n)] for t in tq])
     return _sensor_bound(F[fi][:, fi].toarray(), model.query_rows(tq, origin)[:, :, fi], silent, origin,

@@ -350,7 +350,7 @@ def _cumulative_bounds(tr, samples, ranges, ks, tqs, n: int, o: int, noise: Sens
     row_cyc = np.r_[fin[fixed], [-np.inf if i < 0 else known[i][j] for i, j in need]]
     n_fixed = int(fixed.sum())
     rows = np.r_[rr, n_fixed + pr]
-    ew = np.r_[off[fixed] / noise.range_sigma_m, np.zeros(len(need))]
+    ew = np.r_[off[fixed] / noise.range_noise_m, np.zeros(len(need))]
     targets = sorted(set(int(k) + lookahead for k in ks))
     first = min(targets) if targets else 0
     row_cyc = np.maximum(row_cyc, first)  # everything before the first bounded cycle arrives at once
@@ -429,7 +429,7 @@ def _bound_at(model, F, jte, tr, samples, ranges, c, fin, kv, ks, tqs, lookahead
                                    _beyond_dead_reckoning(tr, *a, r_tx[pend], r_ttx[pend]))
             if r_c is not None:
                 e = e + r_c[pend]
-            jf += (J.T @ (e / noise.range_sigma_m))[fi]
+            jf += (J.T @ (e / noise.range_noise_m))[fi]
     for q in mine:
         tq = float(tqs[q])
         G = model.query_rows([tq], o, kv)[:, :, fi]
