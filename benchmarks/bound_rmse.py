@@ -167,33 +167,33 @@ def run_seed(seed: int, a) -> dict:
     t0 = time.perf_counter()
     main = bound(cycles=cycles, query_t_s=q_t, model_error=True)
     row["bound_s"] = time.perf_counter() - t0
-    base = main.noise
+    base = main.unknowns
     variants = {}
     for v in [x for x in a.variants.split(",") if x]:
         if v in ("scale", "c", "scalec"):
             # the sound speed: ``scale`` the range scale unknown (bound); ``c`` the model error with
             # the simulated sound-speed error added (scale taken as exact, as the solver does);
             # ``scalec`` both (the estimator with the scale unknown facing the real ranges)
-            nz = dataclasses.replace(base, range_scale_sigma=SCALE_SIGMA) if v != "c" else base
-            variants[v] = bound(cycles=cycles, query_t_s=q_t, noise=nz, model_error=v != "scale",
+            uk = dataclasses.replace(base, range_scale_sigma=SCALE_SIGMA) if v != "c" else base
+            variants[v] = bound(cycles=cycles, query_t_s=q_t, unknowns=uk, model_error=v != "scale",
                                 sound_speed_error=v != "scale")
             continue
         if v == "bias":
-            nz, la = dataclasses.replace(base, bias_sigma_deg=0.5), 1
+            uk, la = dataclasses.replace(base, compass_bias_std_deg=0.5), 1
         elif v == "prior":
-            nz, la = dataclasses.replace(base, speed_change_sigma_mps=speed_change_std(res)), 1
+            uk, la = dataclasses.replace(base, speed_change_sigma_mps=speed_change_std(res)), 1
         elif v == "known":
-            nz, la = dataclasses.replace(base, speed="known"), 1
+            uk, la = dataclasses.replace(base, speed="known"), 1
         elif v == "now":
-            nz, la = base, 0
+            uk, la = base, 0
         elif v == "proc":
-            nz, la = dataclasses.replace(base, process_sigma_m=motion_residual_sigma_m(res)), 1
+            uk, la = dataclasses.replace(base, process_sigma_m=motion_residual_sigma_m(res)), 1
         elif v == "w4":
             variants[v] = bound(cycles=cycles, query_t_s=q_t, window=4)
             continue
         else:
             raise SystemExit(f"unknown variant {v!r}")
-        variants[v] = bound(cycles=cycles, query_t_s=q_t, noise=nz, lookahead_cycles=la)
+        variants[v] = bound(cycles=cycles, query_t_s=q_t, unknowns=uk, lookahead_cycles=la)
     oi = int(np.searchsorted(res.ids, main.origin))
     others = np.arange(n) != oi
     for j, k in enumerate(cycles):

@@ -40,3 +40,22 @@ def test_georeference_and_sound_speed_are_public_and_load_lazily():
                    "shoal.solve.sound_speed"]
     for name in ("Georeference", "georeference", "RangeScale", "estimate_range_scale", "correct_sound_speed"):
         assert name in shoal.__all__
+
+
+def test_one_sensor_noise_for_the_simulator_the_solver_and_the_bound():
+    import dataclasses
+
+    import shoal.solve
+    from shoal.eval.crlb import crlb_for_sim
+
+    assert shoal.SensorNoise is shoal.solve.SensorNoise is shoal.SpeedOptions().noise.__class__
+    sc = shoal.default_scenario().with_updates(swarm={"n_robots": 4}, duration_s=16.0,
+                                               acoustics={"range_noise_m": 0.05}, sensors={"compass_noise_deg": 1.5})
+    nz = sc.sensor_noise()
+    assert (nz.range_noise_m, nz.compass_noise_deg, nz.speed_noise_frac, nz.depth_noise_m) == (
+        0.05, 1.5, sc.sensors.speed_noise_frac, sc.sensors.depth_noise_m)
+    # the bound's sensors are the scenario's, with the motion past each last sample known (its smoothing genie)
+    b = crlb_for_sim(shoal.simulate(sc, rng=1), cycles=[2])
+    assert b.noise == dataclasses.replace(nz, extrapolation_sigma_m=0.0)
+    # the solver takes the same object
+    assert shoal.SpeedOptions(noise=nz).noise.range_noise_m == 0.05

@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from shoal.eval.crlb import MotionNoise, SensorNoise, crlb, crlb_sensors, dead_reckon_track, range_jacobian
+from shoal import SensorNoise
+from shoal.eval.crlb import BoundUnknowns, MotionNoise, crlb, crlb_sensors, dead_reckon_track, range_jacobian
 
 RTOL = 1e-9  # same linear algebra, different route
 SIGMA_R_M = 0.1
@@ -377,9 +378,10 @@ def test_sensor_bound_is_reached_by_maximum_likelihood(speed, heading_deg, sr):
     r_true = np.sqrt((sep ** 2).sum(1))
     tq = np.array([c["t"].max() + 0.5])
     pq = np.array([_positions(c, c["a"], c["psi"], c["spd"], np.arange(n), np.full(n, tq[0]))])
-    noise = SensorNoise(compass_noise_deg=heading_deg, speed=speed, speed_noise_frac=f, range_noise_m=sr)
+    noise = SensorNoise(compass_noise_deg=heading_deg, speed_noise_frac=f, range_noise_m=sr, extrapolation_sigma_m=0.0)
     b = crlb_sensors(np.repeat(np.arange(n), K), c["t"].ravel(), np.rad2deg(c["psi"]).ravel(), c["spd"].ravel(),
-                     c["rx"], c["tx"], trx, c["ttx"], sep, tq, pq, n_robots=n, origin=0, noise=noise)
+                     c["rx"], c["tx"], trx, c["ttx"], sep, tq, pq, n_robots=n, origin=0, noise=noise,
+                     unknowns=BoundUnknowns(speed=speed))
     rng = np.random.default_rng(21)
     x0 = np.concatenate([c["a"][1:].ravel(), c["psi"].ravel()] + ([c["spd"].ravel()] if speed != "known" else []))
     errs = []
@@ -434,13 +436,13 @@ def test_sensor_bound_on_a_simulation_orders_the_genies():
 
     res = simulate(default_scenario().with_updates(swarm={"n_robots": 5}, duration_s=20.0), rng=3)
     cyc = [1, 3]
-    b = {sp: crlb_for_sim(res, noise=SensorNoise(speed=sp), cycles=cyc) for sp in ("known", "log", "free")}
-    biased = crlb_for_sim(res, noise=SensorNoise(speed="log", bias_sigma_deg=0.5), cycles=cyc)
-    now = crlb_for_sim(res, noise=SensorNoise(speed="log"), cycles=cyc, lookahead_cycles=0)
-    short = crlb_for_sim(res, noise=SensorNoise(speed="log"), cycles=cyc, window=1)
+    b = {sp: crlb_for_sim(res, unknowns=BoundUnknowns(speed=sp), cycles=cyc) for sp in ("known", "log", "free")}
+    biased = crlb_for_sim(res, unknowns=BoundUnknowns(speed="log", compass_bias_std_deg=0.5), cycles=cyc)
+    now = crlb_for_sim(res, unknowns=BoundUnknowns(speed="log"), cycles=cyc, lookahead_cycles=0)
+    short = crlb_for_sim(res, unknowns=BoundUnknowns(speed="log"), cycles=cyc, window=1)
     sw = motion_residual_sigma_m(res)
     assert 0.0 < sw < 1.0
-    proc = crlb_for_sim(res, noise=SensorNoise(speed="log", process_sigma_m=sw), cycles=cyc)
+    proc = crlb_for_sim(res, unknowns=BoundUnknowns(speed="log", process_sigma_m=sw), cycles=cyc)
     assert np.all(proc.rms_m > b["log"].rms_m)
     tol = 1 + 1e-9
     assert np.all(b["log"].rms_m <= short.rms_m * tol) and short.rms_m[1] > b["log"].rms_m[1] * 1.01
@@ -488,7 +490,8 @@ def test_sensor_bound_range_scale_unknown():
         pq = np.array([_positions(c, c["a"], c["psi"], c["spd"], np.arange(n), np.full(n, tq[0]))])
         return crlb_sensors(np.repeat(np.arange(n), K), c["t"].ravel(), np.rad2deg(c["psi"]).ravel(),
                             c["spd"].ravel(), c["rx"], c["tx"], trx, c["ttx"], sep, tq, pq, n_robots=n, origin=0,
-                            noise=SensorNoise(speed=speed, compass_noise_deg=0.5, **kw)).per_robot_m[0, 1:]
+                            noise=SensorNoise(compass_noise_deg=0.5, extrapolation_sigma_m=0.0),
+                            unknowns=BoundUnknowns(speed=speed, **kw)).per_robot_m[0, 1:]
 
     flat = np.full(n, 20.0)
     for speed, depth in (("log", c["depth"]), ("free", flat)):
@@ -502,7 +505,7 @@ def test_sensor_bound_range_scale_unknown():
     seen = bound("log", c["depth"], range_scale_sigma=5.0) / bound("log", c["depth"], range_scale_sigma=0.5)
     assert np.all(free > 5.0) and np.all(seen < 1.2)
     with pytest.raises(ValueError, match="range_scale_sigma"):
-        SensorNoise(range_scale_sigma=0.0)
+        BoundUnknowns(range_scale_sigma=0.0)
 
 
 def test_sound_speed_error_is_absorbed_by_an_unknown_range_scale():
@@ -516,10 +519,10 @@ def test_sound_speed_error_is_absorbed_by_an_unknown_range_scale():
     res = simulate(sc.with_updates(acoustics={"sound_speed_model": "constant", "sound_speed_mps": 1510.0}), rng=4)
     cyc = [2]
     known = crlb_for_sim(res, cycles=cyc, sound_speed_error=True)
-    loose = crlb_for_sim(res, cycles=cyc, sound_speed_error=True, noise=SensorNoise(range_scale_sigma=0.05))
+    loose = crlb_for_sim(res, cycles=cyc, sound_speed_error=True, unknowns=BoundUnknowns(range_scale_sigma=0.05))
     assert known.model_rms_m[0] > 0.02
     assert loose.model_rms_m[0] < 0.1 * known.model_rms_m[0]
-    np.testing.assert_allclose(loose.rms_m, crlb_for_sim(res, cycles=cyc, noise=SensorNoise(
+    np.testing.assert_allclose(loose.rms_m, crlb_for_sim(res, cycles=cyc, unknowns=BoundUnknowns(
         range_scale_sigma=0.05)).rms_m, rtol=1e-12)
     same = simulate(sc.with_updates(acoustics={"sound_speed_model": "constant", "sound_speed_mps": 1500.0}), rng=4)
     np.testing.assert_allclose(crlb_for_sim(same, cycles=cyc, sound_speed_error=True).model_rms_m, 0.0, atol=1e-9)

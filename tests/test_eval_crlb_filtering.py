@@ -8,8 +8,12 @@ import os
 import numpy as np
 import pytest
 
-from shoal.eval.crlb import (SensorNoise, calibrate_extrapolation, crlb_for_sim, crlb_sensors,
+from shoal import SensorNoise
+from shoal.eval.crlb import (BoundUnknowns, calibrate_extrapolation, crlb_for_sim, crlb_sensors,
                              extrapolation_errors_m, extrapolation_residual_sigma_m)
+
+#: The sensors' defaults with the motion past each last sample known (the genie of the strict bound).
+GENIE = SensorNoise(extrapolation_sigma_m=0.0)
 
 #: Two routes to one bound agree to this relative tolerance (rounding only).
 RTOL_ROUTES = 1e-8
@@ -40,13 +44,14 @@ def small_sim():
 
 
 @pytest.mark.parametrize("mode", ["smoothing", "filtering"])
-@pytest.mark.parametrize("noise", [SensorNoise(extrapolation_sigma_m=0.2),
-                                   SensorNoise(bias_sigma_deg=0.5, range_scale_sigma=0.05),
-                                   SensorNoise(speed="free", speed_change_sigma_mps=0.05, process_sigma_m=0.1,
-                                               extrapolation_sigma_m=0.2, extrapolation_exponent=2.0)])
-def test_information_summed_cycle_by_cycle_equals_each_cycle_bounded_alone(lossy_sim, mode, noise):
+@pytest.mark.parametrize("noise, unknowns", [
+    (SensorNoise(extrapolation_sigma_m=0.2), BoundUnknowns()),
+    (GENIE, BoundUnknowns(compass_bias_std_deg=0.5, range_scale_sigma=0.05)),
+    (SensorNoise(extrapolation_sigma_m=0.2, extrapolation_exponent=2.0),
+     BoundUnknowns(speed="free", speed_change_sigma_mps=0.05, process_sigma_m=0.1))])
+def test_information_summed_cycle_by_cycle_equals_each_cycle_bounded_alone(lossy_sim, mode, noise, unknowns):
     """Equivalence of two routes: the cumulative information (window=0) and crlb_sensors on each cycle's data."""
-    kw = dict(noise=noise, mode=mode, model_error=True, sound_speed_error=True)
+    kw = dict(noise=noise, unknowns=unknowns, mode=mode, model_error=True, sound_speed_error=True)
     inc = crlb_for_sim(lossy_sim, **kw)
     alone = crlb_for_sim(lossy_sim, window=10 ** 6, **kw)  # a window longer than the log: all the data so far
     fin = np.isfinite(alone.per_robot_m)
@@ -65,7 +70,7 @@ def test_filtering_bound_is_at_least_the_smoothing_bound(small_sim):
     """Less data and the motion since the last heartbeat unknown: never a smaller bound, robot by robot."""
     nz = calibrate_extrapolation(small_sim)
     smooth = crlb_for_sim(small_sim)
-    for noise in (nz, SensorNoise(extrapolation_sigma_m=None)):  # with the extrapolation and the strict part alone
+    for noise in (nz, GENIE):  # with the extrapolation and the strict part alone
         filt = crlb_for_sim(small_sim, mode="filtering", noise=noise)
         assert filt.mode == "filtering" and filt.lookahead_cycles == 0
         d = filt.covariance - smooth.covariance
@@ -119,10 +124,11 @@ def test_one_robot_dead_reckoned_forward_grows_as_the_model_says(speed):
     not depend on them), and the origin is sampled at every query time.
     """
     taus = np.array([0.0, 1.0, 2.5, 4.0, 6.0])
-    noise = SensorNoise(compass_noise_deg=2.0, speed=speed, speed_noise_frac=0.03, range_noise_m=0.1,
-                        extrapolation_sigma_m=0.2, extrapolation_horizon_s=4.0, extrapolation_exponent=1.5)
+    noise = SensorNoise(compass_noise_deg=2.0, speed_noise_frac=0.03, range_noise_m=0.1,
+                        extrapolation_sigma_m=0.2, extrapolation_horizon_s=4.0, extrapolation_exponent=1.5,
+                        extrapolation_correlation=0.0)
     args = _three_robots(taus)
-    b = crlb_sensors(*args, taus, n_robots=3, origin=0, noise=noise)
+    b = crlb_sensors(*args, taus, n_robots=3, origin=0, noise=noise, unknowns=BoundUnknowns(speed=speed))
     c1 = b.covariance[:, 2:4, 2:4]
     assert np.all(np.isfinite(b.per_robot_m))
     v, psi = 1.0, math.radians(30.0)
@@ -135,7 +141,8 @@ def test_one_robot_dead_reckoned_forward_grows_as_the_model_says(speed):
         np.testing.assert_allclose(c1[q] - c1[0], grow, atol=1e-6)  # the origin's speed (0 m/s) known to 3e-5 m/s
     # the genie (no extrapolation model) grows by the sample noise alone
     strict = crlb_sensors(*args, taus, n_robots=3, origin=0,
-                          noise=SensorNoise(compass_noise_deg=2.0, speed=speed, range_noise_m=0.1))
+                          noise=SensorNoise(compass_noise_deg=2.0, range_noise_m=0.1, extrapolation_sigma_m=0.0),
+                          unknowns=BoundUnknowns(speed=speed))
     np.testing.assert_allclose(c1 - strict.covariance[:, 2:4, 2:4],
                                0.2 ** 2 * (taus[:, None, None] / 4.0) ** 3 * np.eye(2), atol=1e-12)
 
@@ -144,10 +151,10 @@ def test_no_extrapolation_when_every_robot_was_heard_at_the_query_time():
     """A query at every robot's last sample: the extrapolation model adds nothing."""
     taus = np.array([0.0])
     args = _three_robots(taus)
-    base = SensorNoise(compass_noise_deg=2.0, speed="log", range_noise_m=0.1)
+    base = SensorNoise(compass_noise_deg=2.0, range_noise_m=0.1, extrapolation_sigma_m=0.0)
     a = crlb_sensors(*args, taus, n_robots=3, origin=0, noise=base)
     b = crlb_sensors(*args, taus, n_robots=3, origin=0, noise=SensorNoise(
-        compass_noise_deg=2.0, speed="log", range_noise_m=0.1, extrapolation_sigma_m=0.5))
+        compass_noise_deg=2.0, range_noise_m=0.1, extrapolation_sigma_m=0.5))
     np.testing.assert_allclose(a.covariance, b.covariance, atol=1e-14)
 
 
@@ -155,10 +162,10 @@ def test_origin_gap_moves_every_robot():
     """The origin's own motion since its last sample enters every relative position (e_i - e_origin)."""
     taus = np.array([2.0])
     rob, ts, hd, sp, *rng = _three_robots(np.zeros(0))
-    nz = SensorNoise(speed="known", extrapolation_sigma_m=0.2)
-    b = crlb_sensors(rob, ts, hd, sp, *rng, taus, n_robots=3, origin=0, noise=nz)
-    g = crlb_sensors(rob, ts, hd, sp, *rng, taus, n_robots=3, origin=0,
-                     noise=SensorNoise(speed="known"))
+    nz = SensorNoise(extrapolation_sigma_m=0.2, extrapolation_correlation=0.0)
+    known = BoundUnknowns(speed="known")
+    b = crlb_sensors(rob, ts, hd, sp, *rng, taus, n_robots=3, origin=0, noise=nz, unknowns=known)
+    g = crlb_sensors(rob, ts, hd, sp, *rng, taus, n_robots=3, origin=0, noise=GENIE, unknowns=known)
     var = nz.extrapolation_variance_m2(2.0)  # every robot, the origin included, last sampled at t=0
     d = b.covariance[0] - g.covariance[0]
     np.testing.assert_allclose(d[2:4, 2:4], 2 * var * np.eye(2), atol=1e-12)  # robot 1: e_1 - e_0

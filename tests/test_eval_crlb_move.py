@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 import shoal
-from shoal.eval.crlb import SensorNoise, calibrate_extrapolation, crlb_for_sim
+from shoal import SensorNoise
+from shoal.eval.crlb import calibrate_extrapolation, crlb_for_sim
 
 
 @pytest.fixture(scope="module")
@@ -38,6 +39,8 @@ def test_a_log_without_vectors_is_bounded_the_same_either_way():
     np.testing.assert_array_equal(crlb_for_sim(res, moves=True).rms_m, crlb_for_sim(res, moves=False).rms_m)
 
 
-def test_bad_vector_noise():
+def test_bad_vector_noise(with_moves):
     with pytest.raises(ValueError, match="move_floor_m"):
-        SensorNoise(move_floor_m=0.0)
+        SensorNoise(move_floor_m=-0.1)
+    with pytest.raises(ValueError, match="the bound needs SensorNoise.move_floor_m > 0"):   # a vector without noise
+        crlb_for_sim(with_moves, noise=SensorNoise(move_floor_m=0.0), cycles=[2])

@@ -148,7 +148,7 @@ def test_murp_to_shoal_frames_and_ranges(tmp_path, capsys):
     mod = _load("real/murp_to_shoal")
     _murp_trial(tmp_path / "99")
     out = tmp_path / "out"
-    quiet = ["--compass-noise-deg", "0", "--compass-bias-deg", "0", "--speed-noise-frac", "0",
+    quiet = ["--compass-noise-deg", "0", "--compass-bias-std-deg", "0", "--speed-noise-frac", "0",
              "--depth-noise-m", "0", "--no-run"]
     figures = mod.main([str(tmp_path / "99"), "--out", str(out), *quiet])
     assert _steps(capsys.readouterr().out) == [1, 2]

@@ -26,7 +26,7 @@ What is measured and what is derived from the motion capture (a genie):
 * **heading -- genie with compass noise.**  The robots logged no compass: the
   heading is the motion-capture yaw turned to a compass heading (clockwise
   from north, north = the room's x axis, east = -y), plus a per-robot bias
-  (std ``--compass-bias-deg``, 0.5 deg) and a per-sample error (std
+  (std ``--compass-bias-std-deg``, 0.5 deg) and a per-sample error (std
   ``--compass-noise-deg``, 2 deg): shoal's simulator defaults for a cheap
   AUV compass.  The robots drive along their yaw (course over ground within
   2-4 deg of it, median), mostly forward; while one reverses (robot 2 for
@@ -86,7 +86,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--out", type=Path, default=Path("murp-out"), help="output folder")
     ap.add_argument("--seed", type=int, default=1, help="seed of the compass, speed and depth noise (default 1)")
     ap.add_argument("--compass-noise-deg", type=float, default=2.0, help="compass error per sample, std (deg)")
-    ap.add_argument("--compass-bias-deg", type=float, default=0.5, help="compass bias per robot, std (deg)")
+    ap.add_argument("--compass-bias-std-deg", type=float, default=0.5, help="compass bias per robot, std (deg)")
     ap.add_argument("--speed-noise-frac", type=float, default=0.03, help="speed error, std as a fraction")
     ap.add_argument("--depth-noise-m", type=float, default=0.05, help="depth error per sample, std (m)")
     ap.add_argument("--period", type=float, default=4.0,
@@ -177,7 +177,7 @@ def write_csvs(pairs: dict, poses: dict, out: Path, args: argparse.Namespace) ->
         w = csv.writer(fh)
         w.writerow(["t", "id", "heading", "depth", "speed"])
         for rid, (t, n, e, d, yaw) in ned.items():
-            bias = rng.normal(0.0, args.compass_bias_deg)
+            bias = rng.normal(0.0, args.compass_bias_std_deg)
             vn, ve = np.gradient(n, t), np.gradient(e, t)
             compass = -yaw + bias + rng.normal(0.0, args.compass_noise_deg, len(t))
             # shoal's speed is >= 0 along the heading: reversing, the robot moves against its compass
@@ -258,8 +258,8 @@ def main(argv=None) -> dict:
     print("2. ranges - motion-capture distance (m), per pair:",
           ", ".join(f"{k} {v['mean_m']:+.3f} +/- {v['std_m']:.3f}" for k, v in errors.items()))
     figures = {"trial": str(args.trial), "duration_s": duration_s, "range_error": errors,
-               "noise": {"compass_deg": args.compass_noise_deg, "compass_bias_deg": args.compass_bias_deg,
-                         "speed_noise_frac": args.speed_noise_frac, "depth_m": args.depth_noise_m,
+               "noise": {"compass_noise_deg": args.compass_noise_deg, "compass_bias_std_deg": args.compass_bias_std_deg,
+                         "speed_noise_frac": args.speed_noise_frac, "depth_noise_m": args.depth_noise_m,
                          "seed": args.seed}, "period_s": args.period, "genie_ranges_m": args.genie_ranges,
                "method": args.method, "threshold_m": args.threshold}
     if args.no_run:

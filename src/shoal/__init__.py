@@ -31,6 +31,7 @@ from shoal.io.screen import screen_heartbeats
 from shoal.io.tables import read_estimate, read_truth, write_estimate, write_truth
 from shoal.io.wire import ReplayGuard, WireLayout
 from shoal.model import GpsFix, Heartbeat, Move, Range
+from shoal.noise import SensorNoise
 from shoal.sim import Scenario, SimResult, default_scenario, load_scenario, simulate
 
 __version__ = "0.1.0"
@@ -89,6 +90,7 @@ __all__ = [
     "RowErrors",
     "Run",
     "Scenario",
+    "SensorNoise",
     "ShoalError",
     "SimResult",
     "Solution",

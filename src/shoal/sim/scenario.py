@@ -22,6 +22,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from shoal.errors import ConfigError, LogFormatError
 from shoal.io._text import read_utf8
+from shoal.noise import SensorNoise
 
 __all__ = [
     "Acoustics",
@@ -346,6 +347,25 @@ class Scenario(_Model):
             else:
                 data[key] = val
         return scenario_from_dict(data)
+
+    def sensor_noise(self, *, range_floor_m: float = 1e-6) -> SensorNoise:
+        """The :class:`shoal.SensorNoise` of this swarm's sensors: range, depth, compass and speed-log noise.
+
+        What the solver assumes when told the simulated sensors exactly (and
+        the sample-level bound's sensors).  Everything else (the dead
+        reckoning's model error, the extrapolation model) is the default's.
+        A range noise below ``range_floor_m`` (m; a noiseless simulation) is
+        given as that floor: a residual's sigma must be > 0.
+
+        Examples
+        --------
+        >>> nz = default_scenario().with_updates(acoustics={"range_noise_m": 0.05}).sensor_noise()
+        >>> nz.range_noise_m, nz.compass_noise_deg
+        (0.05, 2.0)
+        """
+        s = self.sensors
+        return SensorNoise(range_noise_m=max(self.acoustics.range_noise_m, range_floor_m), depth_noise_m=s.depth_noise_m,
+                           compass_noise_deg=s.compass_noise_deg, speed_noise_frac=s.speed_noise_frac)
 
 
 def _field_info(loc: tuple) -> tuple[str, str]:

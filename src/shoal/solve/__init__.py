@@ -37,7 +37,7 @@ from shoal.solve._result import CycleEstimate, Solution
 from shoal.solve._speed import solve_speed
 from shoal.solve._speed_options import SpeedOptions
 from shoal.solve._synthetic import exact_log
-from shoal.solve._window import SensorNoise
+from shoal.noise import SensorNoise
 from shoal.solve.epochs import Epochs, build_epochs, screen_moves
 
 __all__ = [

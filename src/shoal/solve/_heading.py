@@ -65,7 +65,7 @@ from shoal.solve._heading_options import HeadingCycleEstimate, HeadingOptions
 from shoal.solve._heading_search import _search, _ties
 from shoal.solve._heading_window import HeadingWindow, carry
 from shoal.solve._result import Solution, with_move_report
-from shoal.solve._window import SensorNoise
+from shoal.noise import SensorNoise
 from shoal.solve.epochs import Epochs
 from shoal.solve.stepper import Stepper
 

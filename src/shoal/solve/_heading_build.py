@@ -155,7 +155,7 @@ def cross_track_covariance(nodes_t: np.ndarray, sample_t: np.ndarray, opts: Head
     The heading between nodes is interpolated between compass samples, so a
     sample's noise (``compass_noise_deg``) enters every interval its
     interpolation weight reaches (adjacent intervals share samples), and the
-    robot's compass bias (``compass_bias_deg``) enters all of them alike.  At
+    robot's compass bias (``compass_bias_std_deg``) enters all of them alike.  At
     the speed ``nominal_speed_mps`` a heading error ``d`` is a cross-track
     speed ``v d``.  Plus an independent ``cross_sigma_mps`` per interval
     (turns between samples, model error):
@@ -170,7 +170,7 @@ def cross_track_covariance(nodes_t: np.ndarray, sample_t: np.ndarray, opts: Head
     M = len(nodes) - 1
     ts = np.asarray(sample_t, float)
     v = opts.nominal_speed_mps
-    C = np.eye(M) * opts.cross_sigma_mps ** 2 + (v * np.deg2rad(opts.compass_bias_deg)) ** 2
+    C = np.eye(M) * opts.cross_sigma_mps ** 2 + (v * np.deg2rad(opts.compass_bias_std_deg)) ** 2
     if ts.size and opts.compass_noise_deg > 0:
         lo, hi = np.searchsorted(ts, nodes[0], "right") - 1, np.searchsorted(ts, nodes[-1], "left") + 1
         idx = np.arange(max(lo, 0), min(hi, len(ts) - 1) + 1)

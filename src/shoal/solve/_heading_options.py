@@ -16,7 +16,7 @@ import numpy as np
 
 from shoal.solve._fit import FitOptions
 from shoal.solve._result import CycleEstimate
-from shoal.solve._window import SensorNoise, is_real as _is_real
+from shoal.noise import SensorNoise, is_real as _is_real
 
 __all__ = ["AutoOptions", "HeadingCycleEstimate", "HeadingOptions"]
 
@@ -96,7 +96,7 @@ class HeadingOptions:
         a per-robot compass bias common to all intervals
         (:func:`~shoal.solve._heading_build.cross_track_covariance`); ``cross_sigma_mps`` is then the
         independent part.  False: independent ``cross_sigma_mps`` per interval.
-    compass_bias_deg : float
+    compass_bias_std_deg : float
         Std of a robot's constant compass bias (the simulator's 0.5 deg).
     nominal_speed_mps : float
         Speed at which a heading error becomes a cross-track speed in that prior.
@@ -231,7 +231,7 @@ class HeadingOptions:
     range_scale_frac: float = 0.003
     cross_sigma_mps: float = 0.02
     correlated_cross_track: bool = True
-    compass_bias_deg: float = 0.5
+    compass_bias_std_deg: float = 0.5
     nominal_speed_mps: float = 0.6
     speed_change_sigma_mps: float = 0.15
     carry_speed_sigma_mps: float = 0.3
@@ -272,7 +272,7 @@ class HeadingOptions:
                 raise ValueError(f"The {name!r} parameter of solve must be an int >= 0. Got {v!r} instead.")
         positive = ("v_max_mps", "range_noise_m", "depth_noise_m", "compass_noise_deg", "nominal_speed_mps",
                     "bound_tol_mps", "cluster_tol_m", "commit_extent_m", "consistency_tol_m")
-        for name in positive + ("range_scale_frac", "cross_sigma_mps", "compass_bias_deg", "speed_change_sigma_mps",
+        for name in positive + ("range_scale_frac", "cross_sigma_mps", "compass_bias_std_deg", "speed_change_sigma_mps",
                                 "carry_speed_sigma_mps", "max_rotation_std_deg", "max_rotation_shift_m", "min_motion_m", "close_robots_m"):
             v = getattr(self, name)
             if not _is_real(v):

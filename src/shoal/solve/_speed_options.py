@@ -8,7 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from shoal.solve._fit import FitOptions
-from shoal.solve._window import SensorNoise
+from shoal.noise import SensorNoise
 
 __all__ = ["SpeedOptions"]
 

@@ -31,6 +31,7 @@ from typing import Sequence
 import numpy as np
 
 from shoal.model import Heartbeat
+from shoal.noise import extrapolation_covariance_m2
 
 __all__ = ["Epochs", "RangeArrays", "build_epochs", "extrapolation_covariance_m2", "extrapolation_misses_m",
            "infer_cycle_period", "screen_moves", "turn_past_last"]
@@ -576,52 +577,6 @@ def extrapolation_misses_m(ep: Epochs, robots, *, horizon_s: float, exponent: fl
     count = np.bincount(rob[k], minlength=n_rob).astype(float)
     pool = float(sq.mean())
     return np.sqrt((total[robots] + prior_count * pool) / (count[robots] + prior_count))
-
-
-def extrapolation_covariance_m2(gap_s, *, sigma_m, horizon_s: float, exponent: float,
-                                correlation: float = 0.0, origin: int | None = None) -> np.ndarray:
-    """Covariance (m^2, per axis) of the motion a dead reckoning misses ``gap_s`` past each robot's last sample.
-
-    The model of the live estimate's extrapolation (:meth:`Epochs.dead_reckon`
-    past a robot's last heartbeat): per axis zero-mean with std
-    ``sigma_m * (gap / horizon_s) ** exponent`` (0 for ``gap <= 0``), correlated
-    ``correlation`` between two robots (a swarm turning together), independent
-    of every measurement.  With ``origin``, the covariance of ``e_i - e_origin``
-    (a configuration's), zero in the origin's row and column.  The solver
-    inflates its live covariance by it (``SensorNoise.extrapolation_sigma_m``)
-    and the filtering Cramér-Rao bound adds it (``shoal.eval.crlb``).
-
-    Parameters
-    ----------
-    gap_s : ndarray, shape (..., n_robots)
-        Each robot's time since its last sample, s.
-    sigma_m : float or ndarray, shape (..., n_robots)
-        The model's std (m) at a gap of ``horizon_s``: one for every robot, or each robot's.
-    horizon_s, exponent, correlation : float
-        The model: the horizon (s), its growth exponent, the correlation.
-    origin : int, optional
-
-    Returns
-    -------
-    ndarray, shape (..., n_robots, n_robots)
-
-    Examples
-    --------
-    >>> E = extrapolation_covariance_m2([0.0, 4.0, 2.0], sigma_m=0.2, horizon_s=4.0, exponent=1.0, origin=0)
-    >>> E.diagonal().round(4).tolist()
-    [0.0, 0.04, 0.01]
-    """
-    g = np.clip(np.asarray(gap_s, float), 0.0, None)
-    sd = np.asarray(sigma_m, float) * (g / float(horizon_s)) ** float(exponent)
-    E = float(correlation) * sd[..., :, None] * sd[..., None, :]
-    idx = np.arange(sd.shape[-1])
-    E[..., idx, idx] = sd ** 2
-    if origin is not None:
-        eo = E[..., :, origin]
-        E = E - eo[..., :, None] - eo[..., None, :] + E[..., origin, origin][..., None, None]
-        E[..., origin, :] = 0.0
-        E[..., :, origin] = 0.0
-    return E
 
 
 def screen_moves(ep: Epochs, noise) -> Epochs:

@@ -64,7 +64,8 @@ import numpy as np
 
 from shoal.solve._fit import FitOptions, _normal_matrix, band_inverse, fit_window, node_relative_covariances
 from shoal.solve._result import CycleEstimate, Solution
-from shoal.solve._window import SensorNoise, Window, make_window
+from shoal.noise import SensorNoise
+from shoal.solve._window import Window, make_window
 from shoal.solve.epochs import Epochs
 from shoal.solve.sound_speed import scale_window
 

@@ -79,7 +79,8 @@ from shoal.model import Heartbeat
 from shoal.solve._fit import FitOptions, fit_window
 from shoal.solve._lsq import levenberg_marquardt
 from shoal.solve._result import Solution
-from shoal.solve._window import SensorNoise, make_window
+from shoal.noise import SensorNoise
+from shoal.solve._window import make_window
 from shoal.solve.epochs import Epochs, build_epochs
 
 __all__ = ["OnlineScale", "RangeScale", "block_scale_step", "correct_sound_speed", "estimate_range_scale",

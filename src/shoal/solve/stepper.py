@@ -24,7 +24,7 @@ from shoal.solve._result import CycleEstimate, Solution
 from shoal.solve.epochs import Epochs, extrapolation_covariance_m2, extrapolation_misses_m
 
 if TYPE_CHECKING:
-    from shoal.solve._window import SensorNoise
+    from shoal.noise import SensorNoise
 
 __all__ = ["Stepper", "extrapolation_inflation", "extrapolation_sigma", "gap_inflation"]
 

@@ -51,7 +51,8 @@ from shoal.solve._speed import (SpeedStepper, _placeable, _shift, _Track, _track
                                 online_scale_update, place_remaining)
 from shoal.solve._speed_options import SpeedOptions
 from shoal.solve.sound_speed import OnlineScale, scale_window
-from shoal.solve._window import is_real, make_window, marginal_prior, prior_for
+from shoal.noise import is_real
+from shoal.solve._window import make_window, marginal_prior, prior_for
 from shoal.solve.epochs import Epochs
 from shoal.solve.stepper import Stepper
 

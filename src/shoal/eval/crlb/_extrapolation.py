@@ -14,7 +14,8 @@ from __future__ import annotations
 import numpy as np
 
 from shoal.eval.crlb._dead_reckoning import dead_reckon_track
-from shoal.eval.crlb._noise import SensorNoise, _scenario_noise
+from shoal.eval.crlb._noise import scenario_noise
+from shoal.noise import SensorNoise
 
 __all__ = ["calibrate_extrapolation", "extrapolation_errors_m", "extrapolation_residual_sigma_m",
            "motion_residual_sigma_m"]
@@ -26,7 +27,7 @@ def motion_residual_sigma_m(result) -> float:
     The dead reckoning is that of the TRUE heading and speed samples
     (:func:`dead_reckon_track`), so this is the motion between heartbeats that
     the samples do not show (wander, speed changes, current), the scale for
-    :attr:`SensorNoise.process_sigma_m`.
+    :attr:`BoundUnknowns.process_sigma_m`.
     """
     em, tr = result.emissions, result.trajectory
     d = []
@@ -202,7 +203,7 @@ def calibrate_extrapolation(result, noise: SensorNoise | None = None) -> SensorN
 
     from shoal.solve.epochs import build_epochs
 
-    noise = _scenario_noise(result.scenario) if noise is None else noise
+    noise = scenario_noise(result.scenario)[0] if noise is None else noise
     T = float(build_epochs(result.heartbeats).period_s)
     x = np.array([0.25, 0.5, 0.75, 1.0])
     s = extrapolation_residual_sigma_m(result, x * T)

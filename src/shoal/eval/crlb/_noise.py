@@ -1,37 +1,36 @@
-"""The sensors as the simulator makes them, for the sample-level bound (:mod:`shoal.eval.crlb._sensors`)."""
+"""What the sample-level bound (:mod:`shoal.eval.crlb._sensors`) treats as unknown, beyond the sensors' noise.
+
+The sensors' noise itself is :class:`shoal.SensorNoise`, the solver's and the
+simulator's one model; :class:`BoundUnknowns` says which of the quantities a
+genie would know the bound leaves unknown, and with what prior.
+"""
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal
 
-import numpy as np
+from shoal.noise import SensorNoise
 
-__all__ = ["SensorNoise"]
+__all__ = ["BoundUnknowns"]
 
 
 @dataclass(frozen=True)
-class SensorNoise:
-    """The sensors as the simulator makes them, for :func:`crlb_sensors`.
+class BoundUnknowns:
+    """The unknowns of :func:`crlb_sensors` beyond the positions (defaults: a genie knows them).
 
     Parameters
     ----------
-    compass_noise_deg : float
-        Compass noise per heartbeat sample, degrees.
     speed : {"log", "free", "known"}
-        ``"log"``: a speed log with noise ``speed_noise_frac`` (method 1);
-        ``"free"``: no speed log, every sample's speed an unknown with no
-        measurement (method 2 as the data stand); ``"known"``: speeds known
-        exactly (a genie, in the estimator's favour).
-    speed_noise_frac : float
-        Speed log noise, std as a fraction of the speed.
-    bias_sigma_deg : float or None
+        ``"log"``: a speed log with noise ``SensorNoise.speed_noise_frac``
+        (method 1); ``"free"``: no speed log, every sample's speed an unknown
+        with no measurement (method 2 as the data stand); ``"known"``: speeds
+        known exactly (a genie, in the estimator's favour).
+    compass_bias_std_deg : float or None
         Per-robot compass bias: ``None`` known (in the estimator's favour);
         a std in degrees makes it an unknown with a Gaussian prior (the
         hybrid bound, valid for the MSE averaged over the bias).
-    range_noise_m : float
-        Range noise std, metres.
     speed_change_sigma_mps : float or None
         A prior on each robot's speed change between consecutive samples
         (zero mean, this std, m/s): what a solver's speed-smoothness prior can
@@ -49,129 +48,41 @@ class SensorNoise:
         the true one, with ``kappa`` one unknown common to the whole log and a
         zero-mean Gaussian prior of this std (hybrid bound) -- a wrong assumed
         sound speed, which the dead reckoning alone can measure against the ranges.
-    extrapolation_sigma_m : float or None
-        ``None`` (default): the motion after a robot's last sample is known
-        (the genie, as between samples).  A std in metres: what the dead
-        reckoning does not predict of it is unknown, independent of every
-        measurement, zero-mean with per-axis std
-        ``extrapolation_sigma_m * (gap / extrapolation_horizon_s) ** extrapolation_exponent``
-        at ``gap`` seconds past the last sample (0 at or before it); it is
-        added to the bound at query times past the last sample (a filtering
-        bound; see ``docs/benchmarks/bounds.md``).  Exact for that model; indicative as a
-        model of the real motion (:func:`calibrate_extrapolation`).
-    extrapolation_horizon_s : float
-        Gap (s) at which the extrapolation std is ``extrapolation_sigma_m``.
-    extrapolation_exponent : float
-        Growth of the extrapolation std with the gap (1.5: a velocity random
-        walk, i.e. white acceleration; 1: a position random walk).
-    extrapolation_correlation : float
-        Correlation, in [0, 1), of two robots' unpredicted motion on one axis
-        (a swarm turns and speeds up together): the covariance of robots
-        ``i`` and ``j`` is this times the product of their stds.  The
-        configuration is relative to the origin, so a common part cancels
-        where the gaps are alike.
-    move_frac, move_floor_m : float
-        A heartbeat's movement vector (``Heartbeat.move``: the sender's own
-        displacement over ``dt``, integrated on board) measures the robot's
-        displacement over its interval with per-axis variance
-        ``(move_frac^2 |D|^2 + move_floor_m^2) / 2``, rotated by the
-        robot's compass bias where that is modelled (the same compass).  The
-        solver's model (``shoal.solve.SensorNoise.move_frac``,
-        ``move_floor_m``): the simulator's vectors are 0.04-0.05 m off per
-        axis over 1.6-2.4 m.
+
+    The motion past a robot's last sample is unknown as far as
+    ``SensorNoise.extrapolation_sigma_m`` says (0: known, the genie); a
+    movement vector measures the robot's displacement with
+    ``SensorNoise.move_frac`` and ``move_floor_m``, rotated by the robot's
+    compass bias where that is unknown (the same compass).
     """
 
-    compass_noise_deg: float = 2.0
     speed: Literal["log", "free", "known"] = "log"
-    speed_noise_frac: float = 0.03
-    bias_sigma_deg: float | None = None
-    range_noise_m: float = 0.1
+    compass_bias_std_deg: float | None = None
     speed_change_sigma_mps: float | None = None
     process_sigma_m: float | None = None
     range_scale_sigma: float | None = None
-    extrapolation_sigma_m: float | None = None
-    extrapolation_horizon_s: float = 4.0
-    extrapolation_exponent: float = 1.5
-    extrapolation_correlation: float = 0.0
-    move_frac: float = 0.03
-    move_floor_m: float = 0.03
 
     def __post_init__(self):
-        if not (self.compass_noise_deg > 0 and math.isfinite(self.compass_noise_deg)):
-            raise ValueError(f"compass_noise_deg must be > 0; got {self.compass_noise_deg!r}")
         if self.speed not in ("log", "free", "known"):
             raise ValueError(f"speed must be 'log', 'free' or 'known'; got {self.speed!r}")
-        if not (self.speed_noise_frac > 0 and math.isfinite(self.speed_noise_frac)):
-            raise ValueError(f"speed_noise_frac must be > 0; got {self.speed_noise_frac!r}")
-        if self.bias_sigma_deg is not None and not (self.bias_sigma_deg > 0):
-            raise ValueError(f"bias_sigma_deg must be > 0 or None; got {self.bias_sigma_deg!r}")
-        if not (self.range_noise_m > 0 and math.isfinite(self.range_noise_m)):
-            raise ValueError(f"range_noise_m must be > 0; got {self.range_noise_m!r}")
-        if self.process_sigma_m is not None and not (self.process_sigma_m > 0):
-            raise ValueError(f"process_sigma_m must be > 0 or None; got {self.process_sigma_m!r}")
-        if self.range_scale_sigma is not None and not (self.range_scale_sigma > 0):
-            raise ValueError(f"range_scale_sigma must be > 0 or None; got {self.range_scale_sigma!r}")
-        if self.speed_change_sigma_mps is not None and not (self.speed_change_sigma_mps > 0):
-            raise ValueError(f"speed_change_sigma_mps must be > 0 or None; got {self.speed_change_sigma_mps!r}")
-        if self.extrapolation_sigma_m is not None and not (self.extrapolation_sigma_m > 0
-                                                           and math.isfinite(self.extrapolation_sigma_m)):
-            raise ValueError(f"extrapolation_sigma_m must be > 0 or None; got {self.extrapolation_sigma_m!r}")
-        if not (self.extrapolation_horizon_s > 0 and math.isfinite(self.extrapolation_horizon_s)):
-            raise ValueError(f"extrapolation_horizon_s must be > 0; got {self.extrapolation_horizon_s!r}")
-        if not (self.extrapolation_exponent > 0 and math.isfinite(self.extrapolation_exponent)):
-            raise ValueError(f"extrapolation_exponent must be > 0; got {self.extrapolation_exponent!r}")
-        if not (0.0 <= self.extrapolation_correlation < 1.0):
-            raise ValueError(f"extrapolation_correlation must be in [0, 1); got {self.extrapolation_correlation!r}")
-        if not (self.move_frac >= 0 and self.move_floor_m > 0 and math.isfinite(self.move_frac)
-                and math.isfinite(self.move_floor_m)):
-            raise ValueError(f"move_frac must be >= 0 and move_floor_m > 0; got {self.move_frac!r}, "
-                             f"{self.move_floor_m!r}")
-
-    def extrapolation_variance_m2(self, gap_s) -> np.ndarray:
-        """Per-axis variance (m^2) of the unpredicted motion ``gap_s`` seconds past the last sample.
-
-        Zero without an extrapolation model or for ``gap_s <= 0``.
-
-        Examples
-        --------
-        >>> SensorNoise(extrapolation_sigma_m=0.2, extrapolation_horizon_s=4.0,
-        ...             extrapolation_exponent=1.5).extrapolation_variance_m2([0.0, 1.0, 4.0]).round(6)
-        array([0.      , 0.000625, 0.04    ])
-        """
-        g = np.clip(np.asarray(gap_s, float), 0.0, None)
-        if self.extrapolation_sigma_m is None:
-            return np.zeros_like(g)
-        return self.extrapolation_sigma_m ** 2 * (g / self.extrapolation_horizon_s) ** (2 * self.extrapolation_exponent)
-
-    def extrapolation_covariance_m2(self, gap_s, origin: int | None = None) -> np.ndarray:
-        """Per-axis covariance (m^2) of the robots' unpredicted motion, ``gap_s`` past their last samples.
-
-        Parameters
-        ----------
-        gap_s : ndarray, shape (..., n_robots)
-            Each robot's time since its last sample, s.
-        origin : int, optional
-            With an origin index: the covariance of ``e_i - e_origin`` (the
-            configuration's), zero in the origin's row and column.
-
-        Returns
-        -------
-        ndarray, shape (..., n_robots, n_robots)
-        """
-        from shoal.solve.epochs import extrapolation_covariance_m2
-
-        g = np.asarray(gap_s, float)
-        if self.extrapolation_sigma_m is None:
-            return np.zeros(g.shape + g.shape[-1:])
-        return extrapolation_covariance_m2(g, sigma_m=self.extrapolation_sigma_m,
-                                           horizon_s=self.extrapolation_horizon_s,
-                                           exponent=self.extrapolation_exponent,
-                                           correlation=self.extrapolation_correlation, origin=origin)
+        for name in ("compass_bias_std_deg", "speed_change_sigma_mps", "process_sigma_m", "range_scale_sigma"):
+            v = getattr(self, name)
+            if v is not None and not (isinstance(v, (int, float)) and v > 0 and math.isfinite(v)):
+                raise ValueError(f"{name} must be > 0 or None; got {v!r}")
 
 
-def _scenario_noise(sc) -> SensorNoise:
-    """The scenario's compass, speed log and range noise, bias known."""
-    return SensorNoise(compass_noise_deg=sc.sensors.compass_noise_deg,
-                       speed="log" if sc.sensors.speed_log else "free",
-                       speed_noise_frac=max(sc.sensors.speed_noise_frac, 1e-6),
-                       range_noise_m=max(sc.acoustics.range_noise_m, 1e-6))
+def check_bound_noise(noise: SensorNoise, unknowns: BoundUnknowns) -> None:
+    """Refuse a noise the bound cannot weigh: a measurement it uses with zero noise has infinite information."""
+    need = ["range_noise_m", "compass_noise_deg", "move_floor_m"] + (["speed_noise_frac"] if unknowns.speed == "log"
+                                                                     else [])
+    for name in need:
+        if not getattr(noise, name) > 0:
+            raise ValueError(f"the bound needs SensorNoise.{name} > 0 (a measurement without noise pins its "
+                             f"unknown exactly); got {getattr(noise, name)!r}")
+
+
+def scenario_noise(sc) -> tuple[SensorNoise, BoundUnknowns]:
+    """The scenario's compass, speed log and range noise (the last two floored at 1e-6), bias known, no extrapolation model."""
+    nz = sc.sensor_noise()
+    nz = replace(nz, speed_noise_frac=max(nz.speed_noise_frac, 1e-6), extrapolation_sigma_m=0.0)
+    return nz, BoundUnknowns(speed="log" if sc.sensors.speed_log else "free")

@@ -42,13 +42,17 @@ import numpy as np
 import scipy.linalg
 
 from shoal.eval.crlb._dead_reckoning import dead_reckon_track
-from shoal.eval.crlb._noise import SensorNoise
 from shoal.eval.crlb._nodes import EIG_RTOL
+from shoal.eval.crlb._noise import BoundUnknowns, check_bound_noise
+from shoal.noise import SensorNoise
 
 __all__ = ["SensorBound", "crlb_sensors"]
 
 #: Speeds below this (m/s) count as this in the speed log's Fisher information.
 MIN_SPEED_MPS = 1e-3
+
+#: The default sensors with no extrapolation model: a bound that knows the motion past each last sample.
+NO_EXTRAPOLATION = SensorNoise(extrapolation_sigma_m=0.0)
 
 
 @dataclass(frozen=True)
@@ -106,13 +110,14 @@ class _SensorModel:
     summed once (:func:`crlb_for_sim`).
     """
 
-    def __init__(self, rob, ts, hd_rad, sp, n: int, noise: SensorNoise, move_dt=None):
-        self.n, self.noise = n, noise
+    def __init__(self, rob, ts, hd_rad, sp, n: int, noise: SensorNoise, unknowns: BoundUnknowns, move_dt=None):
+        check_bound_noise(noise, unknowns)
+        self.n, self.noise, self.unknowns = n, noise, unknowns
         # each sample's movement vector interval (s), NaN where it carries none
         move_dt = np.full(len(ts), np.nan) if move_dt is None else np.asarray(move_dt, float)
-        self.keep_speed = noise.speed != "known"
-        self.has_bias = noise.bias_sigma_deg is not None
-        self.has_proc = noise.process_sigma_m is not None
+        self.keep_speed = unknowns.speed != "known"
+        self.has_bias = unknowns.compass_bias_std_deg is not None
+        self.has_proc = unknowns.process_sigma_m is not None
         self.tracks, self.moves, self.base, nxt = [], [], np.zeros(n, np.int64), 0
         for i in range(n):
             sel = np.flatnonzero(rob == i)
@@ -127,7 +132,7 @@ class _SensorModel:
             self.tracks.append((sel, ts[sel], np.unwrap(hd_rad[sel]), sp[sel], K))
             self.moves.append(move_dt[sel])
             nxt += 2 + K + (K if self.keep_speed else 0) + (1 if self.has_bias else 0) + (2 * K if self.has_proc else 0)
-        self.has_scale = noise.range_scale_sigma is not None
+        self.has_scale = unknowns.range_scale_sigma is not None
         self.scale_col = nxt  # the common range scale, last (one column for the whole log)
         self.dim = nxt + (1 if self.has_scale else 0)
 
@@ -224,7 +229,7 @@ class _SensorModel:
         A row needs robot ``robot``'s samples up to index ``sample``
         (``(-1, -1)``: none, the range-scale prior).
         """
-        noise = self.noise
+        noise, unk = self.noise, self.unknowns
         rows_i, cols_i, vals, need = [], [], [], []
         r0 = 0
 
@@ -235,7 +240,7 @@ class _SensorModel:
             r0 += len(j)
 
         if self.has_scale:
-            put(np.array([0]), np.array([self.scale_col]), np.array([1.0 / noise.range_scale_sigma]), -1, np.array([-1]))
+            put(np.array([0]), np.array([self.scale_col]), np.array([1.0 / unk.range_scale_sigma]), -1, np.array([-1]))
         sh = math.radians(noise.compass_noise_deg)
         for i in range(self.n):
             if self.tracks[i] is None:
@@ -249,21 +254,21 @@ class _SensorModel:
                 need[-1] = need[-1][:K]
             else:
                 put(k, b + o_h + k, np.full(K, 1.0 / sh), i, k)
-            if noise.speed == "log":
+            if unk.speed == "log":
                 sv = np.maximum(s_i, MIN_SPEED_MPS)
                 info = 1.0 / (noise.speed_noise_frac * sv) ** 2 + 2.0 / sv ** 2
                 put(k, b + o_s + k, np.sqrt(info), i, k)
-            if self.keep_speed and noise.speed_change_sigma_mps is not None and K > 1:
+            if self.keep_speed and unk.speed_change_sigma_mps is not None and K > 1:
                 k1 = np.arange(K - 1)
-                w = 1.0 / noise.speed_change_sigma_mps
+                w = 1.0 / unk.speed_change_sigma_mps
                 put(np.r_[k1, k1], np.r_[b + o_s + k1, b + o_s + 1 + k1],
                     np.r_[np.full(K - 1, -w), np.full(K - 1, w)], i, k1 + 1)
                 need[-1] = need[-1][:K - 1]
             if self.has_bias:
-                put(np.array([0]), np.array([b + o_b]), np.array([1.0 / math.radians(noise.bias_sigma_deg)]),
+                put(np.array([0]), np.array([b + o_b]), np.array([1.0 / math.radians(unk.compass_bias_std_deg)]),
                     i, np.array([0]))
             if self.has_proc:
-                put(np.arange(2 * K), b + o_w + np.arange(2 * K), np.full(2 * K, 1.0 / noise.process_sigma_m),
+                put(np.arange(2 * K), b + o_w + np.arange(2 * K), np.full(2 * K, 1.0 / unk.process_sigma_m),
                     i, np.repeat(k, 2))
             mv = np.flatnonzero(np.isfinite(self.moves[i]) & (self.moves[i] > 0))
             if mv.size:
@@ -331,7 +336,8 @@ def _gram(rows, cols, vals, n_rows: int, dim: int):
 def crlb_sensors(sample_robot, sample_t_s, sample_heading_deg, sample_speed_mps,
                  range_rx, range_tx, range_t_rx_s, range_t_tx_s, range_separation_m,
                  query_t_s, query_positions_m=None, *, n_robots: int, origin: int = 0,
-                 noise: SensorNoise = SensorNoise(), range_model_offset_m=None,
+                 noise: SensorNoise = NO_EXTRAPOLATION, unknowns: BoundUnknowns = BoundUnknowns(),
+                 range_model_offset_m=None,
                  query_model_offset_m=None, sample_move_dt_s=None) -> SensorBound:
     """Cramer-Rao bound on the north-frame configuration from the raw samples.
 
@@ -340,7 +346,7 @@ def crlb_sensors(sample_robot, sample_t_s, sample_heading_deg, sample_speed_mps,
     speed) per heartbeat, dead reckoning between samples, ranges at their own
     times, the true motion beyond the dead reckoning known (genie), outliers
     absent.  Evaluated at the true values.  With
-    ``noise.extrapolation_sigma_m`` set, a query time past a robot's last
+    ``noise.extrapolation_sigma_m`` > 0, a query time past a robot's last
     sample adds the unpredicted motion since that sample
     (:meth:`SensorNoise.extrapolation_covariance_m2`, independent of the data) to
     the bound: the filtering bound.
@@ -372,6 +378,12 @@ def crlb_sensors(sample_robot, sample_t_s, sample_heading_deg, sample_speed_mps,
     n_robots, origin : int
         Robot count and the origin's index.
     noise : SensorNoise
+        The sensors (range, compass, speed-log and movement-vector noise) and
+        the extrapolation model; default :data:`NO_EXTRAPOLATION`, the
+        defaults without one (the genie past the last sample too).
+    unknowns : BoundUnknowns
+        What the bound leaves unknown beyond the positions (default: speeds
+        from a speed log, the rest known).
     sample_move_dt_s : ndarray, shape (S,), optional
         The interval (s) of each sample's movement vector (``Heartbeat.move``,
         a displacement), NaN where it carries none: a measurement of the
@@ -399,7 +411,7 @@ def crlb_sensors(sample_robot, sample_t_s, sample_heading_deg, sample_speed_mps,
     if not (len(rx) == len(tx) == len(trx) == len(ttx) == len(sep)):
         raise ValueError("the range arrays must have one length")
 
-    model = _SensorModel(rob, ts, hd, sp, n, noise, move_dt=sample_move_dt_s)
+    model = _SensorModel(rob, ts, hd, sp, n, noise, unknowns, move_dt=sample_move_dt_s)
     if model.tracks[origin] is None:
         raise ValueError(f"the origin (robot {origin}) has no heartbeat sample: it cannot be dead-reckoned")
     silent = np.array([tr_ is None for tr_ in model.tracks])

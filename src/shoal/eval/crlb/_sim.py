@@ -14,7 +14,8 @@ import numpy as np
 
 from shoal.eval.crlb._dead_reckoning import dead_reckon_track
 from shoal.eval.crlb._extrapolation import calibrate_extrapolation
-from shoal.eval.crlb._noise import SensorNoise, _scenario_noise
+from shoal.eval.crlb._noise import BoundUnknowns, scenario_noise
+from shoal.noise import SensorNoise
 from shoal.eval.crlb._sensors import SensorBound, _gram, _SensorModel, _sensor_bound, crlb_sensors
 
 __all__ = ["SimBound", "crlb_for_sim"]
@@ -40,6 +41,8 @@ class SimBound:
     lookahead_cycles : int
         Cycles of data after the bounded one that were used.
     noise : SensorNoise
+    unknowns : BoundUnknowns
+        What the bound left unknown (:func:`crlb_sensors`).
     model_rms_m, model_rotation_deg, model_shape_m : ndarray, shape (n,)
         :attr:`SensorBound.model_rms_m` and ``model_rotation_deg``: the error
         an efficient estimator makes by taking the dead reckoning between
@@ -75,6 +78,7 @@ class SimBound:
     origin: int
     lookahead_cycles: int
     noise: SensorNoise
+    unknowns: BoundUnknowns = BoundUnknowns()
     model_rms_m: np.ndarray | None = None
     model_rotation_deg: np.ndarray | None = None
     model_shape_m: np.ndarray | None = None
@@ -103,7 +107,8 @@ def _beyond_dead_reckoning(traj, s_rob, s_t, s_h, s_v, rob, t):
     return out
 
 
-def crlb_for_sim(result, *, noise: SensorNoise | None = None, origin: int | None = None,
+def crlb_for_sim(result, *, noise: SensorNoise | None = None, unknowns: BoundUnknowns | None = None,
+                 origin: int | None = None,
                  mode: Literal["smoothing", "filtering"] = "smoothing", lookahead_cycles: int | None = None,
                  cycles=None, query_t_s=None, model_error: bool = False, window: int = 0,
                  sound_speed_error: bool = False, period_s: float | None = None, moves: bool = True) -> SimBound:
@@ -144,9 +149,12 @@ def crlb_for_sim(result, *, noise: SensorNoise | None = None, origin: int | None
     ----------
     result : SimResult
     noise : SensorNoise, optional
-        Default: the scenario's compass noise and speed log (``"log"`` with its
-        ``speed_noise_frac``, ``"free"`` without a log), range noise, bias
-        known; with ``mode="filtering"``, the extrapolation model fitted.
+        Default: the scenario's (:meth:`shoal.sim.Scenario.sensor_noise`)
+        without an extrapolation model; with ``mode="filtering"``, the
+        extrapolation model fitted (:func:`calibrate_extrapolation`).
+    unknowns : BoundUnknowns, optional
+        Default: speeds from the speed log (``"log"``), or unknown without one
+        (``"free"``); the compass bias and the range scale known.
     origin : int, optional
         Origin robot id (default: the smallest).
     mode : {"smoothing", "filtering"}
@@ -169,7 +177,7 @@ def crlb_for_sim(result, *, noise: SensorNoise | None = None, origin: int | None
         off (about -0.25 % for Mackenzie water at 1503-1505 m/s heard at an
         assumed 1500 m/s), i.e. the error of the efficient estimator that
         takes the range scale as exact.  With ``model_error=False`` it is
-        that error alone.  With ``noise.range_scale_sigma`` set, the bound's
+        that error alone.  With ``unknowns.range_scale_sigma`` set, the bound's
         estimator has the scale as an unknown and absorbs most of it.
     period_s : float, optional
         Cycle period (s) the log is cut with, as ``shoal.solve(...,
@@ -198,8 +206,10 @@ def crlb_for_sim(result, *, noise: SensorNoise | None = None, origin: int | None
     if int(window) < 0:
         raise ValueError(f"window must be >= 0 (0: all the data so far); got {window!r}")
     sc = result.scenario
+    sc_noise, sc_unknowns = scenario_noise(sc)
     if noise is None:
-        noise = calibrate_extrapolation(result) if mode == "filtering" else _scenario_noise(sc)
+        noise = calibrate_extrapolation(result) if mode == "filtering" else sc_noise
+    unknowns = sc_unknowns if unknowns is None else unknowns
     ids = np.asarray(result.ids)
     ep = build_epochs(result.heartbeats, period_s=period_s)
     if not np.array_equal(np.asarray(ep.ids), ids):
@@ -236,7 +246,8 @@ def crlb_for_sim(result, *, noise: SensorNoise | None = None, origin: int | None
     samples = (s_rob, s_t, s_h, s_v, s_cyc, s_mv)
     ranges = (r_rx, r_tx, r_trx, r_ttx, r_sep, r_cyc, r_c)
     if int(window) == 0:
-        bounds = _cumulative_bounds(tr, samples, ranges, ks, tqs, n, o, noise, int(lookahead_cycles), model_error)
+        bounds = _cumulative_bounds(tr, samples, ranges, ks, tqs, n, o, noise, unknowns, int(lookahead_cycles),
+                                    model_error)
     else:
         bounds = []
         for k, tq in zip(ks, tqs):
@@ -259,7 +270,7 @@ def crlb_for_sim(result, *, noise: SensorNoise | None = None, origin: int | None
                 kw["range_model_offset_m"] = kw.get("range_model_offset_m", 0.0) + r_c[rs]
             b = crlb_sensors(*a, r_rx[rs], r_tx[rs], r_trx[rs], r_ttx[rs], r_sep[rs], [tq],
                              tr.positions_at(np.full(n, tq), np.arange(n))[None], n_robots=n, origin=o,
-                             noise=noise, sample_move_dt_s=s_mv[ss], **kw)
+                             noise=noise, unknowns=unknowns, sample_move_dt_s=s_mv[ss], **kw)
             bounds.append((b, tq - last_t, bool(kw)))
     out = {f: [] for f in ("rms", "rot", "shape", "per", "mrms", "mrot", "mshape", "cov", "gap", "ext", "strict")}
     for (b, gap, with_model), tq in zip(bounds, tqs):
@@ -285,6 +296,7 @@ def crlb_for_sim(result, *, noise: SensorNoise | None = None, origin: int | None
     return SimBound(cycle=ks, t_s=tqs, rms_m=np.array(out["rms"]), rotation_std_deg=np.array(out["rot"]),
                     shape_rms_m=np.array(out["shape"]), per_robot_m=np.array(out["per"]).reshape(nk, n),
                     ids=ids, origin=int(ids[o]), lookahead_cycles=int(lookahead_cycles), noise=noise,
+                    unknowns=unknowns,
                     model_rms_m=np.array(out["mrms"]), model_rotation_deg=np.array(out["mrot"]),
                     model_shape_m=np.array(out["mshape"]), mode=mode,
                     covariance=np.array(out["cov"]).reshape(nk, n, 2, 2),
@@ -307,15 +319,15 @@ def _query_offsets(tr, a, n: int, tq: float) -> np.ndarray:
     return out
 
 
-def _cumulative_bounds(tr, samples, ranges, ks, tqs, n: int, o: int, noise: SensorNoise, lookahead: int,
-                       model_error: bool):
+def _cumulative_bounds(tr, samples, ranges, ks, tqs, n: int, o: int, noise: SensorNoise, unknowns: BoundUnknowns,
+                       lookahead: int, model_error: bool):
     """``crlb_for_sim(window=0)``: the bound of each cycle from the information summed cycle by cycle.
 
     Returns ``[(SensorBound, gap_s (n,), with_model)]`` in the order of ``ks``.
     """
     s_rob, s_t, s_h, s_v, s_cyc, s_mv = samples
     r_rx, r_tx, r_trx, r_ttx, r_sep, r_cyc, r_c = ranges
-    model = _SensorModel(s_rob, s_t, np.deg2rad(s_h), s_v, n, noise, move_dt=s_mv)
+    model = _SensorModel(s_rob, s_t, np.deg2rad(s_h), s_v, n, noise, unknowns, move_dt=s_mv)
     # per robot, in time order: the cycle by which its first j + 1 samples are all known
     known = [None if tk is None else np.maximum.accumulate(s_cyc[tk[0]]) for tk in model.tracks]
 
