@@ -134,9 +134,8 @@ def run_seed(seed: int, n: int | None, cycles: int, method: str = "speed", scena
     res = simulate(scenario_for(n, cycles, method, scenario, preset, period), rng=seed)
     n = res.scenario.swarm.n_robots
     per = output_period(res.scenario, period)
-    range_noise = max(res.scenario.acoustics.range_noise_m, 0.01)  # Method 2 takes the range sigma itself
-    kw = {"period_s": per, **({"noise": SensorNoise(range_noise_m=range_noise)} if method == "speed"
-                              else {"range_noise_m": range_noise})}
+    range_noise = max(res.scenario.acoustics.range_noise_m, 0.01)
+    kw = {"period_s": per, "noise": SensorNoise(range_noise_m=range_noise)}
     t0 = time.perf_counter()
     live = solve(res.heartbeats, method=method, estimate="live", **kw)
     t_live = time.perf_counter() - t0

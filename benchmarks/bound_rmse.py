@@ -107,10 +107,8 @@ def solve_case(case: str, res):
     from shoal.solve import SensorNoise, solve
 
     range_noise = max(res.scenario.acoustics.range_noise_m, 0.01)
-    if case == "heading":
-        sol = solve(res.heartbeats, method="heading", period_s=period_of(res), range_noise_m=range_noise)
-    else:
-        sol = solve(res.heartbeats, method="speed", period_s=period_of(res), noise=SensorNoise(range_noise_m=range_noise))
+    sol = solve(res.heartbeats, method="heading" if case == "heading" else "speed", period_s=period_of(res),
+                noise=SensorNoise(range_noise_m=range_noise))
     if int(sol.origin) != int(res.ids[0]) or not np.array_equal(sol.ids, res.ids):
         raise SystemExit(f"solver origin {sol.origin} is not the smallest id, as the bound assumes")
     oi = int(np.searchsorted(sol.ids, sol.origin))

@@ -12,6 +12,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from shoal import SensorNoise
 from shoal.sim import default_scenario, simulate
 from shoal.solve import HeadingOptions, build_epochs, exact_log, solve
 
@@ -21,7 +22,7 @@ ATOL_M = 1e-9          # 1 nanometre: positions and sigma of the two routes
 SPARSE = dict(swarm={"n_robots": 14, "cluster_radius_m": 35.0, "min_separation_m": 5.0},
               motion={"swarm_radius_m": 35.0, "wander_dps": 4.0}, acoustics={"max_range_m": 30.0})
 #: near-exact sensors for the synthetic Method 2 log
-EXACT = dict(range_noise_m=0.03, compass_noise_deg=0.5, range_scale_frac=0.0, cross_sigma_mps=0.005)
+EXACT = dict(noise=SensorNoise(range_noise_m=0.03, compass_noise_deg=0.5, range_scale_frac=0.0), cross_sigma_mps=0.005)
 #: a cheaper Method 2 multi-start (the property holds for any options; the default one takes seconds a cycle)
 QUICK = dict(n_rotations=12, small_window_robots=0)
 

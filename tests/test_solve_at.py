@@ -15,6 +15,7 @@ import re
 import numpy as np
 import pytest
 
+from shoal import SensorNoise
 from shoal.cli import main
 from shoal.eval.metrics import evaluate
 from shoal.io.tables import Table, read_estimate
@@ -183,7 +184,7 @@ def test_cli_bad_at_is_one_error_line(tmp_path, capsys, args):
 # ---------------------------------------------------------------------------------------- Method 2
 
 #: near-exact sensors for the synthetic Method 2 log, and a cheaper multi-start (as tests/test_causal.py)
-EXACT = dict(range_noise_m=0.03, compass_noise_deg=0.5, range_scale_frac=0.0, cross_sigma_mps=0.005)
+EXACT = dict(noise=SensorNoise(range_noise_m=0.03, compass_noise_deg=0.5, range_scale_frac=0.0), cross_sigma_mps=0.005)
 QUICK = dict(n_rotations=12, small_window_robots=0)
 
 

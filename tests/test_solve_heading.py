@@ -5,6 +5,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from shoal import SensorNoise
 from shoal.solve import HeadingOptions, exact_log, solve
 from shoal.solve._heading_build import heading_series, make_heading_window  # kernel-equivalence test: private on purpose
 from shoal.solve._heading_search import _prev_match, _search  # kernel-equivalence test: private on purpose
@@ -14,7 +15,7 @@ P0 = np.array([[0.0, 0.0], [12.0, 3.0], [4.0, 14.0], [-9.0, 7.0], [8.0, -10.0]])
 Z = np.array([10.0, 14.0, 8.0, 20.0, 15.0])
 V = np.array([[0.5, 0.2], [0.1, 0.6], [-0.3, 0.4], [0.6, -0.2], [0.0, -0.5]])
 #: near-exact sensors for the exact logs
-EXACT = dict(range_noise_m=0.03, compass_noise_deg=0.5, range_scale_frac=0.0, cross_sigma_mps=0.005)
+EXACT = dict(noise=SensorNoise(range_noise_m=0.03, compass_noise_deg=0.5, range_scale_frac=0.0), cross_sigma_mps=0.005)
 
 
 def _no_speed(hbs):
@@ -98,7 +99,7 @@ def test_options_are_checked_with_the_bad_value():
         HeadingOptions(model="x")
     with pytest.raises(ValueError, match="'window' parameter"):
         HeadingOptions(window=0)
-    for bad in ({"range_noise_m": 0.0}, {"compass_noise_deg": float("nan")}, {"consistency_tol_m": -1.0},
+    for bad in ({"consistency_tol_m": -1.0},
                 {"cross_sigma_mps": -0.01}, {"min_commit_dof": -1}, {"max_rotation_std_deg": -1.0},
                 {"carry_max_sigma_m": -1.0}, {"carry_speed_sigma_mps": -0.1}):
         (name, value), = bad.items()
@@ -106,8 +107,11 @@ def test_options_are_checked_with_the_bad_value():
             HeadingOptions(**bad)
     with pytest.raises(TypeError, match="'max_rotation_std_deg' parameter of solve must be a number. Got '2'"):
         HeadingOptions(max_rotation_std_deg="2")
-    with pytest.raises(TypeError, match="'extrapolation' parameter of solve must be a SensorNoise. Got 0.14"):
-        HeadingOptions(extrapolation=0.14)
+    with pytest.raises(TypeError, match="'noise' parameter of solve must be a SensorNoise. Got 0.14"):
+        HeadingOptions(noise=0.14)
+    for bad in ({"range_noise_m": 0.0}, {"compass_noise_deg": float("nan")}):   # the sensors' noise checks itself
+        with pytest.raises(ValueError, match=f"SensorNoise.{next(iter(bad))} must be"):
+            HeadingOptions(noise=SensorNoise(**bad))
     with pytest.raises(TypeError, match="'min_commit_dof' parameter of solve must be an int. Got True"):
         HeadingOptions(min_commit_dof=True)
     with pytest.raises(ValueError, match="'start_speeds_mps' parameter .* non-empty tuple of speeds"):
@@ -116,7 +120,7 @@ def test_options_are_checked_with_the_bad_value():
         HeadingOptions(small_window_speeds_mps=(0.3, 5.0))
     # the limits themselves are accepted: no cross-track unknowns, no uniform small-window guesses
     HeadingOptions(cross_sigma_mps=0.0, speed_change_sigma_mps=0.0, small_window_uniform_mps=())
-    HeadingOptions(small_window_robots=0, small_window_speeds_mps=(), range_noise_m=np.float32(0.2),
+    HeadingOptions(small_window_robots=0, small_window_speeds_mps=(), noise=SensorNoise(range_noise_m=np.float32(0.2)),
                    min_commit_dof=np.int64(4))
 
 
@@ -135,7 +139,7 @@ def test_fixed_lag_prior_keeps_the_information_of_the_cycle_leaving_the_window()
     from shoal.solve._heading_window import carry  # kernel-equivalence test: private on purpose
     hbs, truth = exact_log(P0, V, Z, n_cycles=5, range_noise_m=0.05, rng=7)
     ep = build_epochs(_no_speed(hbs))
-    opts = HeadingOptions(range_noise_m=0.05, range_scale_frac=0.0)
+    opts = HeadingOptions(noise=SensorNoise(range_noise_m=0.05, range_scale_frac=0.0))
     robots = np.arange(5)
 
     def fit(k0, k1, x0=None, prior_from=None):
@@ -345,7 +349,7 @@ def test_a_method_2_fit_counts_its_hinge_rows_out_of_the_degrees_of_freedom():
     from shoal.solve._fit import fit_window  # kernel-equivalence test: private on purpose
     hbs, truth = exact_log(P0, V, Z, n_cycles=4, range_noise_m=0.05, rng=3)
     ep = build_epochs(_no_speed(hbs))
-    win = make_heading_window(ep, np.arange(5), 0, 0, 2, HeadingOptions(range_noise_m=0.05))
+    win = make_heading_window(ep, np.arange(5), 0, 0, 2, HeadingOptions(noise=SensorNoise(range_noise_m=0.05)))
     assert win.n_inequality > 0
     P = truth(ep.boundaries[0])[:, :2]
     f = fit_window(win, win.pack(P - P[0], np.tile([[0.5, 0.0]], (5, win.M, 1))), FitOptions())

@@ -222,9 +222,9 @@ def test_method_2_live_covariance_carries_the_motion_since_each_last_heartbeat(h
     from shoal.solve import HeadingOptions, SensorNoise
     hbs, ep, _ = heading_mission
     bare = shoal.solve(ep, method="heading", estimate="live", **{**QUICK, "carry_max_sigma_m": 0.0},
-                       extrapolation=SensorNoise(extrapolation_sigma_m=0.0))
+                       noise=SensorNoise(extrapolation_sigma_m=0.0))
     mine = shoal.solve(ep, method="heading", estimate="live", **{**QUICK, "carry_max_sigma_m": 0.0})
-    assert _inflated_rows(mine, bare, ep, HeadingOptions().extrapolation, HeadingOptions().window) > 5
+    assert _inflated_rows(mine, bare, ep, HeadingOptions().noise, HeadingOptions().window) > 5
 
 
 def _inflated_rows(sol, bare, ep, noise, window) -> int:

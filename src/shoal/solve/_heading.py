@@ -65,7 +65,6 @@ from shoal.solve._heading_options import HeadingCycleEstimate, HeadingOptions
 from shoal.solve._heading_search import _search, _ties
 from shoal.solve._heading_window import HeadingWindow, carry
 from shoal.solve._result import Solution, with_move_report
-from shoal.noise import SensorNoise
 from shoal.solve.epochs import Epochs
 from shoal.solve.stepper import Stepper
 
@@ -189,9 +188,6 @@ class HeadingStepper(Stepper):
             self._prev = [(index[rb], q, t, tol) for rb, q, t, tol in self._prev]
         self._motion = {int(index[i]): v for i, v in self._motion.items()}
         self._reindex_placed(index)
-
-    def _extrapolation_noise(self) -> SensorNoise:
-        return self.opts.extrapolation
 
     def _carry_start(self, i: int):
         """Nothing carried yet: the square roots of the motion's covariance integrated so far (robot, origin)."""

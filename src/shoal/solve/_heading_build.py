@@ -91,7 +91,7 @@ def window_from_arrays(*, nodes_t, a, b, t_a, t_b, r, dz, sig_r, psi_fn, origin:
             + np.arange(2)[None, None, :])                                      # (n, M, 2)
     free = np.ones(n_theta, bool)
     free[2 * origin:2 * origin + 2] = False
-    tol_heading = np.sin(2.0 * np.deg2rad(opts.compass_noise_deg))
+    tol_heading = np.sin(2.0 * np.deg2rad(opts.noise.compass_noise_deg))
     if opts.model == "along":
         xt = None
         if opts.cross_sigma_mps > 0 and sample_t is not None and opts.correlated_cross_track:
@@ -171,7 +171,7 @@ def cross_track_covariance(nodes_t: np.ndarray, sample_t: np.ndarray, opts: Head
     ts = np.asarray(sample_t, float)
     v = opts.nominal_speed_mps
     C = np.eye(M) * opts.cross_sigma_mps ** 2 + (v * np.deg2rad(opts.compass_bias_std_deg)) ** 2
-    if ts.size and opts.compass_noise_deg > 0:
+    if ts.size and opts.noise.compass_noise_deg > 0:
         lo, hi = np.searchsorted(ts, nodes[0], "right") - 1, np.searchsorted(ts, nodes[-1], "left") + 1
         idx = np.arange(max(lo, 0), min(hi, len(ts) - 1) + 1)
         fr = (np.arange(n_sub) + 0.5) / n_sub
@@ -181,7 +181,7 @@ def cross_track_covariance(nodes_t: np.ndarray, sample_t: np.ndarray, opts: Head
             e = np.zeros(len(ts))
             e[j] = 1.0
             W[:, q] = np.interp(tt, ts, e).mean(axis=1)
-        C = C + (v * np.deg2rad(opts.compass_noise_deg)) ** 2 * (W @ W.T)
+        C = C + (v * np.deg2rad(opts.noise.compass_noise_deg)) ** 2 * (W @ W.T)
     return C
 
 
@@ -266,8 +266,8 @@ def make_heading_window(ep: Epochs, robots: np.ndarray, origin: int, k0: int, k1
     r = R.r[gid]
     dz = ep.depth(R.rx[gid], R.t_rx[gid]) - ep.depth(R.tx[gid], R.t_tx[gid])
     frac = np.clip(np.abs(dz) / np.maximum(r, 1e-6), 0, 1)
-    sig_r = np.sqrt(opts.range_noise_m ** 2 + 2 * (frac * opts.depth_noise_m) ** 2
-                    + (opts.range_scale_frac * r) ** 2)
+    sig_r = np.sqrt(opts.noise.range_noise_m ** 2 + 2 * (frac * opts.noise.depth_noise_m) ** 2
+                    + (opts.noise.range_scale_frac * r) ** 2)
     return window_from_arrays(nodes_t=nodes, a=loc[R.rx[gid]], b=loc[R.tx[gid]], t_a=R.t_rx[gid],
                               t_b=R.t_tx[gid], r=r, dz=dz, sig_r=sig_r, psi_fn=psi_fn,
                               origin=int(loc[origin]), n=len(robots), opts=opts, robots=robots, gid=gid,

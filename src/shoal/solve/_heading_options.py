@@ -80,10 +80,17 @@ class HeadingOptions:
         a metre, gets no deformed starts.
     v_max_mps : float
         Maximum speed through water (the paper: 4 km/h).
-    range_noise_m, depth_noise_m, compass_noise_deg : float
-        Sensor noise (range, depth meter, compass), std.
-    range_scale_frac : float
-        Range error proportional to the range (sound speed), std fraction.
+    noise : SensorNoise
+        The sensors' noise (as Method 1's ``SpeedOptions.noise``): Method 2
+        reads its range, depth-meter and compass noise, its range error
+        proportional to the range (``range_scale_frac``) and its
+        ``extrapolation_*`` model, the motion a robot's track misses, growing
+        with the time since its last heartbeat (the live estimate's
+        covariance, as Method 1's;
+        :func:`~shoal.noise.extrapolation_covariance_m2`); a robot placed
+        from its track grows by ``carry_speed_sigma_mps`` instead.  Without
+        speed samples a robot's own misses are unknown and the fixed model
+        holds.
     cross_sigma_mps : float
         ``"along"``: prior std of the cross-track speed per interval, the
         part independent between intervals (turns between heading samples,
@@ -200,14 +207,6 @@ class HeadingOptions:
         ``unresolved`` and its ``robot_reason`` says why.  inf, the default:
         always placed, as Method 1 places it, its sigma growing with the gap
         (``carry_speed_sigma_mps``); 0: never carried.
-    extrapolation : SensorNoise
-        Only its ``extrapolation_*`` fields are read: the motion a robot's
-        track misses, growing with the time since its last heartbeat (the
-        live estimate's covariance, as Method 1's;
-        :func:`~shoal.solve.epochs.extrapolation_covariance_m2`); a robot
-        placed from its track grows by ``carry_speed_sigma_mps`` instead.  The
-        defaults are Method 1's; without speed samples a robot's own misses
-        are unknown and the fixed model holds.
     fit : FitOptions
         Robust loss, outlier rejection and chi-square acceptance.
     """
@@ -225,10 +224,7 @@ class HeadingOptions:
     small_window_flex_sigmas: float = 1.0
     small_window_flex_min_m: float = 0.5
     v_max_mps: float = 4.0 * KMH
-    range_noise_m: float = 0.1
-    depth_noise_m: float = 0.05
-    compass_noise_deg: float = 2.0
-    range_scale_frac: float = 0.003
+    noise: SensorNoise = SensorNoise()
     cross_sigma_mps: float = 0.02
     correlated_cross_track: bool = True
     compass_bias_std_deg: float = 0.5
@@ -251,7 +247,6 @@ class HeadingOptions:
     extend_stage: int = 24
     causal: bool = False
     carry_max_sigma_m: float = float("inf")
-    extrapolation: SensorNoise = field(default_factory=SensorNoise)
     fit: FitOptions = field(default_factory=FitOptions)
 
     def __post_init__(self):
@@ -270,9 +265,9 @@ class HeadingOptions:
                 raise TypeError(f"The {name!r} parameter of solve must be an int. Got {v!r} instead.")
             if v < 0:
                 raise ValueError(f"The {name!r} parameter of solve must be an int >= 0. Got {v!r} instead.")
-        positive = ("v_max_mps", "range_noise_m", "depth_noise_m", "compass_noise_deg", "nominal_speed_mps",
+        positive = ("v_max_mps", "nominal_speed_mps",
                     "bound_tol_mps", "cluster_tol_m", "commit_extent_m", "consistency_tol_m")
-        for name in positive + ("range_scale_frac", "cross_sigma_mps", "compass_bias_std_deg", "speed_change_sigma_mps",
+        for name in positive + ("cross_sigma_mps", "compass_bias_std_deg", "speed_change_sigma_mps",
                                 "carry_speed_sigma_mps", "max_rotation_std_deg", "max_rotation_shift_m", "min_motion_m", "close_robots_m"):
             v = getattr(self, name)
             if not _is_real(v):
@@ -283,9 +278,9 @@ class HeadingOptions:
         if not (_is_real(self.carry_max_sigma_m) and self.carry_max_sigma_m >= 0):
             raise ValueError("The 'carry_max_sigma_m' parameter of solve must be a number >= 0 (inf: no limit). "
                              f"Got {self.carry_max_sigma_m!r} instead.")
-        if not isinstance(self.extrapolation, SensorNoise):
-            raise TypeError("The 'extrapolation' parameter of solve must be a SensorNoise. "
-                            f"Got {self.extrapolation!r} instead.")
+        if not isinstance(self.noise, SensorNoise):
+            raise TypeError("The 'noise' parameter of solve must be a SensorNoise. "
+                            f"Got {self.noise!r} instead.")
         # the per-robot patterns' speeds matter only where the patterns are on (small_window_robots > 0)
         for name, may_be_empty in (("start_speeds_mps", False),
                                    ("small_window_speeds_mps", self.small_window_robots == 0),

@@ -82,6 +82,7 @@ import numpy as np
 from scipy.stats import chi2 as _chi2
 
 from shoal.geometry import classical_mds, reflect, rotation_matrix
+from shoal.noise import SensorNoise
 from shoal.solve._heading_build import window_from_arrays
 from shoal.solve._heading_fit import cluster_configurations
 from shoal.solve._heading_options import HeadingOptions
@@ -517,7 +518,7 @@ def sync_case(positions_m, headings_deg, speeds_mps, depths_m, *, period_s: floa
     z = np.asarray(depths_m, float)
     M, n = hd.shape
     opts = HeadingOptions(cross_sigma_mps=0.0, speed_change_sigma_mps=0.0,
-                          range_noise_m=assumed_range_noise_m) if opts is None else opts
+                          noise=SensorNoise(range_noise_m=assumed_range_noise_m)) if opts is None else opts
     gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
     nodes = period_s * np.arange(M + 1)
     E = int(range_epochs)

@@ -110,14 +110,12 @@ class Stepper:
 
         Each robot's position at the cycle's end is extrapolated from its last
         heartbeat before it (the origin's too); what that misses
-        (:func:`~shoal.solve.epochs.extrapolation_covariance_m2`, the
-        ``extrapolation_*`` model of the :class:`~shoal.solve.SensorNoise` that
-        :meth:`_extrapolation_noise` gives: Method 1's and the merged swarm's
-        ``opts.noise``, Method 2's ``opts.extrapolation``) is added to the
+        (:func:`~shoal.noise.extrapolation_covariance_m2`, the
+        ``extrapolation_*`` model of the method's ``opts.noise``) is added to the
         covariance of every placed robot relative to the origin, a robot
         carried on its track included (:meth:`_carried`).
         """
-        noise = self._extrapolation_noise()
+        noise = getattr(self.opts, "noise", None)
         if not getattr(self.opts, "causal", False) or noise is None or noise.extrapolation_sigma_m <= 0:
             return est
         cov = np.asarray(est.covariance, float)
@@ -219,10 +217,6 @@ class Stepper:
         t0, c0 = self._placed_at[int(i)][:2]
         pos, state = self._carry_to(ep, i, t_s)
         return pos, c0 + self._carry_covariance(state)
-
-    def _extrapolation_noise(self) -> "SensorNoise | None":
-        """The model whose ``extrapolation_*`` fields say what a track misses past its last heartbeat (``opts.noise``)."""
-        return getattr(self.opts, "noise", None)
 
     def _carry_start(self, i: int) -> Any:
         """The motion state of robot ``i`` just placed, which :meth:`_carry_motion` carries on (None: none)."""

@@ -962,8 +962,8 @@ FLIP_D_MIN_SIGMAS = 5.0
 def flip_d_min_m(opts) -> float:
     """The robust-quadrilateral threshold (m) for a method's options: 5 range sigmas.
 
-    ``opts.noise.range_noise_m`` (Method 1) or ``opts.range_noise_m`` (Method 2);
-    0.5 m when neither is there.  A quadrilateral whose triangles are this far
+    ``opts.noise.range_noise_m`` (either method's options); 0.5 m without
+    one.  A quadrilateral whose triangles are this far
     from degenerate cannot flip under range noise of that sigma.
 
     Examples
@@ -973,8 +973,6 @@ def flip_d_min_m(opts) -> float:
     (0.5, 0.25)
     """
     sig = getattr(getattr(opts, "noise", None), "range_noise_m", None)
-    if sig is None:
-        sig = getattr(opts, "range_noise_m", None)
     return 0.5 if sig is None else round(FLIP_D_MIN_SIGMAS * float(sig), 12)
 
 
