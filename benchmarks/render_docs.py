@@ -95,6 +95,22 @@ def _bound_live(doc: dict) -> list[list[str]]:
     return out
 
 
+def _live_smoothed(doc: dict) -> list[str]:
+    """One bound_live run on one row: the live estimate against the filtering bound, the smoothed one against the
+    whole-log bound (Method 2, which has no smoother, gives its window estimate there)."""
+    s = doc["summary"]
+    live, sm = s["live"], s["smoothed"]
+    wrong = s.get("wrong_commits", {})
+    scenario = Path(s["scenario"]).stem if s["scenario"].endswith(".toml") else s["scenario"]
+    what = f"{'Method 1' if s['method'] == 'speed' else 'Method 2'}, {scenario}, {s['robots']} robots"
+
+    def cal(e):
+        return f"{e['nees_per_axis']:.2f}, {100 * e['frac_rows_beyond_3p5_sigma']:.2f} %"
+    return [what, str(s["seeds"]), f"{_m(live['rmse_m'])} ({live['ratio']:.2f} x)", cal(live),
+            f"{_m(sm['rmse_m'])} ({sm['ratio']:.2f} x)", cal(sm),
+            f"{wrong.get('live', '-')} / {wrong.get('smoothed', '-')}", str(s.get("live_commits_reversed_by_smoothed", "-"))]
+
+
 def _bench_peers(doc: dict) -> list[list[str]]:
     out = []
     for preset, by in doc["summary"]["presets"].items():
@@ -116,6 +132,9 @@ TABLES = {
                      "wrong rows", "placed", "RMSE shared", "as is (not aligned)", "time s (mean)"], _bench_peers),
     "bound_live": (["estimate", "seeds", "committed rows", "RMSE per axis", "Cramér-Rao bound per axis",
                     "ratio", "NEES per axis", "rows beyond 3.5 sigma", "wrong commits"], _bound_live),
+    "live_smoothed": (["benchmark", "seeds", "live RMSE per axis (x filtering bound)", "live NEES, beyond 3.5 sigma",
+                       "smoothed RMSE per axis (x whole-log bound)", "smoothed NEES, beyond 3.5 sigma",
+                       "wrong commits live / smoothed", "live commits the smoothed pass reverses"], _live_smoothed),
     "accept_speed": (["case (options)", "seeds", "unique by cycle 2", "median first unique cycle",
                       "RMSE, committed rows", "RMSE from cycle 5", "seeds with a wrong candidate",
                       "committed rows > 1 m off"], _accept_speed),
