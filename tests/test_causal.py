@@ -152,7 +152,7 @@ def test_the_live_flip_risk_reads_the_pairs_known_at_the_cycles_end():
     2-3 line); with the whole log's pairs it is braced."""
     from shoal.model import Heartbeat, Range
     from shoal.solve import CycleEstimate, Solution
-    from shoal.solve.swarm import annotate_flip_risk
+    from shoal.solve.flip_risk import annotate_flip_risk
     P = np.array([[0.0, 0.0], [10.0, 0.0], [0.0, 10.0], [11.0, 12.0]])
     c_mps, n_cycles = 1500.0, 3
 

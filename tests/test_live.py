@@ -177,7 +177,7 @@ def test_lat_lon_appear_once_a_member_surfaced_and_survive_a_restart(mission20, 
     import shoal
     from shoal.live import LiveService
     from shoal.model import GpsFix
-    from shoal.solve._result import Solution
+    from shoal import Solution
 
     # the origin robot at the surface with GPS for a few heartbeats, in the middle of the mission
     hbs = [dataclasses.replace(h, depth=0.3, gps=GpsFix(42.1 + 2e-6 * h.t, 12.2 - 1e-6 * h.t))

@@ -187,7 +187,7 @@ def test_trackable_peeling_at_once_equals_one_by_one(monkeypatch):
 
 def test_csc_pattern_equals_np_unique(prior_window):
     """The column-by-column pattern kernel gives ``np.unique``'s distinct keys and inverse (the former route)."""
-    import shoal.solve._window as W  # kernel-equivalence test: private on purpose
+    import shoal.solve._csc as C  # kernel-equivalence test: private on purpose
     win, fit, H = prior_window
     blocks = win._blocks(fit.x)
     nx = win.n_x
@@ -195,7 +195,7 @@ def test_csc_pattern_equals_np_unique(prior_window):
     c0 = blocks[-1][0][0]
     keys += [(c0[None, :] * nx + c0[:, None]).ravel(), np.arange(nx) * (nx + 1)]
     keys = np.concatenate(keys)
-    indptr, indices, nnz, slots = W._csc_pattern(keys, nx)
+    indptr, indices, nnz, slots = C._csc_pattern(keys, nx)
     uk, inv = np.unique(keys, return_inverse=True)
     assert nnz == len(uk) and np.array_equal(slots, inv.ravel())
     assert np.array_equal(indices, uk % nx) and np.array_equal(indptr, np.searchsorted(uk // nx, np.arange(nx + 1)))
@@ -453,7 +453,7 @@ def test_mirror_lower_copies_the_lower_triangle():
 def test_csc_pattern_of_rows_equals_the_keys_pattern(prior_window):
     """The pattern built from the Jacobian's rows (the prior one dense row) equals ``_csc_pattern`` of the keys
     spelled out, on the window's own rows and on random rows with repeated columns."""
-    import shoal.solve._window as W  # kernel-equivalence test: private on purpose
+    import shoal.solve._csc as C  # kernel-equivalence test: private on purpose
     win, fit, _ = prior_window
     blocks = win._blocks(fit.x)
     rows = [c.ravel() for c, _ in blocks[:-1]] + [blocks[-1][0][0], np.arange(win.n_x)]
@@ -466,6 +466,6 @@ def test_csc_pattern_of_rows_equals_the_keys_pattern(prior_window):
         w[rng.integers(len(w))] = nx + 3          # one wide row (repeats inside)
         cases.append((np.concatenate([[0], np.cumsum(w)]).astype(np.int64), rng.integers(0, nx, w.sum()), nx))
     for row_ptr, cols, nx in cases:
-        got = W._csc_pattern_rows(row_ptr, cols, nx)
-        ref = W._csc_pattern(W._row_keys(row_ptr, cols, nx), nx)
+        got = C._csc_pattern_rows(row_ptr, cols, nx)
+        ref = C._csc_pattern(C._row_keys(row_ptr, cols, nx), nx)
         assert got[2] == ref[2] and all(np.array_equal(a, b) for a, b in zip(got, ref))

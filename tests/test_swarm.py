@@ -174,7 +174,7 @@ def test_a_ranged_triangle_robot_whose_motion_is_not_observed_can_flip():
 
 def test_motion_observed_ends_after_a_robots_last_heartbeat():
     from shoal.solve import build_epochs, exact_log
-    from shoal.solve.swarm import motion_observed
+    from shoal.solve.flip_risk import motion_observed
     pos = np.array([[0.0, 0.0], [10.0, 0.0], [0.0, 10.0], [10.0, 10.0]])
     hbs, _ = exact_log(pos, np.full((4, 2), 0.5), np.full(4, 5.0), n_cycles=12)   # 4 s cycles, ids 1-4
     cut = [h for h in hbs if not (h.id == 4 and h.t > 20.0)]   # robot 4 silent from 20 s (28 s before the end)

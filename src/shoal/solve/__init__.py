@@ -232,7 +232,7 @@ def solve(heartbeats: Sequence[Heartbeat] | Epochs, *, method: str = "auto", ori
         message, the configuration relative to the origin, every candidate,
         covariance.  Not converging is a status, never an exception.  Every
         method's robots also get the flip-risk diagnostic
-        (:func:`shoal.solve.swarm.annotate_flip_risk`): a placed robot not
+        (:func:`shoal.solve.flip_risk.annotate_flip_risk`): a placed robot not
         braced by a robust quadrilateral of ranges is ``ambiguous``, never
         ``unique``, and ``robot_reason`` says why.
 
@@ -297,7 +297,8 @@ def solve(heartbeats: Sequence[Heartbeat] | Epochs, *, method: str = "auto", ori
     gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
     kind = "live" if getattr(opts, "causal", False) else "window"
     with _blas_limit(blas_threads):
-        from shoal.solve.swarm import annotate_flip_risk, flip_d_min_m, solve_swarm
+        from shoal.solve.flip_risk import annotate_flip_risk, flip_d_min_m
+        from shoal.solve.swarm import solve_swarm
         if clusters != "off" and _swarm_applies(method, ep, oi, opts, clusters):
             sol = solve_swarm(ep, oi, SpeedOptions(**_speed_kwargs(opts)), swarm_opts)
         else:
