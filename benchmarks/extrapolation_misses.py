@@ -5,7 +5,7 @@ extrapolation model's horizon (``SensorNoise.extrapolation_horizon_s``, 4 s)
 and growth exponent (``extrapolation_exponent``, 1.8):
 
 * ``misses``: the RMS over robots of
-  :func:`shoal.solve.epochs.extrapolation_misses_m` on the whole log -- each
+  :func:`shoal.solve.extrapolation.extrapolation_misses_m` on the whole log -- each
   heartbeat extrapolated to the next against the dead reckoning through
   both, what the live covariance's per-robot term
   (``SensorNoise.extrapolation_gain``) reads without ranges or truth;
@@ -33,7 +33,7 @@ def one(scenario: str, seed: int, cycles: int) -> dict:
     from shoal.eval.crlb._extrapolation import calibrate_extrapolation
     from shoal.sim import load_scenario
     from shoal.solve import SensorNoise, build_epochs
-    from shoal.solve.epochs import extrapolation_misses_m
+    from shoal.solve.extrapolation import extrapolation_misses_m
 
     sc = shoal.default_scenario() if scenario == "default" else load_scenario(scenario)
     res = shoal.simulate(sc.with_updates(duration_s=4.0 * cycles), rng=seed)

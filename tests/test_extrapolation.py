@@ -5,8 +5,8 @@ import pytest
 
 from shoal.model import Heartbeat
 from shoal.solve import SensorNoise, build_epochs
-from shoal.solve.epochs import extrapolation_misses_m
-from shoal.solve.stepper import extrapolation_inflation
+from shoal.solve.extrapolation import extrapolation_misses_m
+from shoal.solve.extrapolation import extrapolation_inflation
 
 
 def _log(headings_by_robot, speeds_by_robot, period_s=4.0):

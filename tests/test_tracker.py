@@ -230,7 +230,7 @@ def test_method_2_live_covariance_carries_the_motion_since_each_last_heartbeat(h
 def _inflated_rows(sol, bare, ep, noise, window) -> int:
     """Check that ``sol``'s live covariance is ``bare``'s (the same solve without the extrapolation model)
     plus the one inflation, cycle by cycle, with its positions unchanged; return the rows it grew."""
-    from shoal.solve.stepper import extrapolation_inflation
+    from shoal.solve.extrapolation import extrapolation_inflation
     grown = 0
     for a, b in zip(sol.cycles, bare.cycles):
         np.testing.assert_array_equal(a.positions, b.positions)      # the inflation changes no estimate

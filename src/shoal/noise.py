@@ -73,7 +73,7 @@ class SensorNoise:
         sound speed 0.3 % off, e.g. 1500 vs 1505 m/s, scales every range).
     extrapolation_sigma_m, extrapolation_horizon_s, extrapolation_exponent, extrapolation_correlation : float
         The motion a robot's dead reckoning misses past its last heartbeat
-        (:func:`shoal.solve.epochs.extrapolation_covariance_m2`): per-axis std
+        (:func:`shoal.noise.extrapolation_covariance_m2`): per-axis std
         ``extrapolation_sigma_m`` (m) at ``extrapolation_horizon_s`` (s) past
         it, growing with exponent ``extrapolation_exponent``, correlated
         ``extrapolation_correlation`` between robots.  The live estimate's
@@ -91,7 +91,7 @@ class SensorNoise:
         A robot's std at the horizon is at least this times how far its own
         extrapolations have missed lately (each recent heartbeat extrapolated
         to the next against the dead reckoning through both,
-        :func:`shoal.solve.epochs.extrapolation_misses_m`): the live
+        :func:`shoal.solve.extrapolation.extrapolation_misses_m`): the live
         covariance follows a robot that turns and accelerates more than the
         flock the fixed model was fitted on, from its navigation alone.  0.65
         is the fixed model's share of what those misses measure on the default

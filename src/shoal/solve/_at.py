@@ -12,7 +12,7 @@ placed), as in the cycle table.
   ``t`` by its dead reckoning from the heartbeats emitted up to ``t``
   (inclusive) and nothing later.  Status and candidates are that cycle's.  The
   covariance gains the extrapolation term
-  (:func:`~shoal.solve.stepper.gap_inflation`) for the time since each robot's
+  (:func:`~shoal.solve.extrapolation.gap_inflation`) for the time since each robot's
   last heartbeat, in place of the cycle's own where no heartbeat of the robot
   came in since, plus the odometry of the displacement.  Before the first
   cycle is solved every row is ``unresolved``.
@@ -222,14 +222,14 @@ def _dead_reckoning(ep: Epochs, sol: Solution):
 
 
 def _gap_cov(gap: np.ndarray, origin: int, noise, sigma_m: np.ndarray) -> np.ndarray:
-    from shoal.solve.stepper import gap_inflation
+    from shoal.solve.extrapolation import gap_inflation
 
     return gap_inflation(gap, origin, noise, sigma_m)
 
 
 def _extrapolation_sigma(ep: Epochs, t_s: float, noise, window: int) -> np.ndarray:
     """Each robot's extrapolation std at the horizon (m) from the log before ``t_s``, over the window before it."""
-    from shoal.solve.stepper import extrapolation_sigma
+    from shoal.solve.extrapolation import extrapolation_sigma
 
     return extrapolation_sigma(ep.until(t_s), np.arange(ep.n_robots), noise,
                                since_s=t_s - window * ep.period_s)

@@ -31,9 +31,8 @@ from typing import Sequence
 import numpy as np
 
 from shoal.model import Heartbeat
-from shoal.noise import extrapolation_covariance_m2
 
-__all__ = ["Epochs", "RangeArrays", "build_epochs", "extrapolation_covariance_m2", "extrapolation_misses_m",
+__all__ = ["Epochs", "RangeArrays", "build_epochs",
            "infer_cycle_period", "screen_moves", "turn_past_last"]
 
 
@@ -500,83 +499,6 @@ def turn_past_last(dh_rad, dt_prev_s, tau_s, period_s: float):
     dh, dtp = np.broadcast_arrays(np.asarray(dh_rad, float), np.asarray(dt_prev_s, float))
     rate = np.divide(dh, dtp, out=np.zeros(dh.shape), where=dtp >= 0.5 * period_s)
     return rate * np.clip(tau_s, 0.0, period_s)
-
-
-def extrapolation_misses_m(ep: Epochs, robots, *, horizon_s: float, exponent: float, since_s: float = -np.inf,
-                           prior_count: float = 4.0) -> np.ndarray:
-    """Per robot, how far its dead reckoning's extrapolations have missed lately: RMS per axis (m) at ``horizon_s``.
-
-    Each of a robot's heartbeats ``k`` whose next one is at ``since_s`` or
-    later is extrapolated to the next one's time as :meth:`Epochs.dead_reckon` does past
-    a robot's last sample (the speed held, the heading turning on at the rate
-    between samples ``k - 1`` and ``k`` for at most a period), and compared
-    with the dead reckoning through both samples (speed and heading
-    interpolated).  The difference is what the later sample showed the
-    extrapolation to have missed: the robot's own turns and accelerations,
-    known from its navigation alone, without ranges or truth.  Each interval's
-    miss is scaled to ``horizon_s`` by ``(horizon_s / dt) ** exponent`` (the
-    growth of :func:`extrapolation_covariance_m2`); a robot's mean square is
-    shrunk towards the swarm's (``prior_count`` intervals of it), so a robot
-    with few intervals takes the swarm's.
-
-    On the simulator this follows the extrapolation error measured against
-    the truth (``shoal.eval.crlb.calibrate_extrapolation``): 0.19-0.24 m
-    against 0.24-0.27 m on the default flock, 0.36-0.38 m against
-    0.38-0.42 m on sparse60 and sparse200 (seeds 1-2, 20 cycles;
-    ``python benchmarks/extrapolation_misses.py``).
-
-    Parameters
-    ----------
-    ep : Epochs
-        The log as known at the estimate's time (:meth:`Epochs.until`).
-    robots : array of int
-        Robot indices.
-    horizon_s, exponent : float
-        The extrapolation model's horizon (s) and growth exponent.
-    since_s : float
-        The intervals that end at this time (s) or later are judged (a live
-        estimate: its window's start, from which a tracker keeps the log, with
-        each robot's two heartbeats before it).
-    prior_count : float
-        Weight of the swarm's mean square in each robot's, in intervals.
-
-    Returns
-    -------
-    ndarray, shape (len(robots),)
-        Metres per axis; NaN where no robot of ``ep`` has an interval to judge (fewer than three
-        heartbeats with speed and heading).
-    """
-    robots = np.asarray(robots, np.int64)
-    ok = np.isfinite(ep.speed_mps) & np.isfinite(ep.heading_deg)
-    rob, t = ep.hb_robot[ok], ep.hb_t[ok]
-    order = np.lexsort((t, rob))
-    rob, t = rob[order], t[order]
-    spd = ep.speed_mps[ok][order]
-    hdg = np.deg2rad(ep.heading_deg[ok][order])
-    # k - 1, k, k + 1 of one robot; the heading unwrapped along the triple
-    k = np.flatnonzero((rob[1:-1] == rob[:-2]) & (rob[1:-1] == rob[2:])) + 1
-    per = float(ep.period_s)
-    k = k[(t[k + 1] >= since_s) & (t[k + 1] - t[k] >= 0.1 * per)]
-    dtp, dt = t[k] - t[k - 1], t[k + 1] - t[k]
-    out = np.full(len(robots), np.nan)
-    if k.size == 0:
-        return out
-    h0 = hdg[k]
-    dh_prev = np.angle(np.exp(1j * (h0 - hdg[k - 1])))
-    dh = np.angle(np.exp(1j * (hdg[k + 1] - h0)))
-    u = np.linspace(0.0, 1.0, 9)
-    h_ex = h0[:, None] + turn_past_last(dh_prev[:, None], dtp[:, None], dt[:, None] * u[None, :], per)
-    h_in = h0[:, None] + dh[:, None] * u[None, :]
-    s_in = spd[k][:, None] + (spd[k + 1] - spd[k])[:, None] * u[None, :]
-    dv = np.stack([spd[k][:, None] * np.cos(h_ex) - s_in * np.cos(h_in),
-                   spd[k][:, None] * np.sin(h_ex) - s_in * np.sin(h_in)], axis=-1)
-    miss = 0.5 * (dv[:, 1:] + dv[:, :-1]).sum(axis=1) * (dt / (len(u) - 1))[:, None]
-    sq = 0.5 * np.sum(miss ** 2, axis=1) * (horizon_s / dt) ** (2.0 * exponent)
-    n_rob = max(int(ep.n_robots), int(robots.max(initial=-1)) + 1)
-    total = np.bincount(rob[k], weights=sq, minlength=n_rob)
-    count = np.bincount(rob[k], minlength=n_rob).astype(float)
-    pool = float(sq.mean())
-    return np.sqrt((total[robots] + prior_count * pool) / (count[robots] + prior_count))
 
 
 def screen_moves(ep: Epochs, noise) -> Epochs:

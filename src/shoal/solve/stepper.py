@@ -16,17 +16,15 @@ once; a method supplies :meth:`Stepper._solve` (one cycle),
 from __future__ import annotations
 
 from dataclasses import asdict, replace
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
 from shoal.solve._result import CycleEstimate, Solution
-from shoal.solve.epochs import Epochs, extrapolation_covariance_m2, extrapolation_misses_m
+from shoal.solve.epochs import Epochs
+from shoal.solve.extrapolation import extrapolation_inflation
 
-if TYPE_CHECKING:
-    from shoal.noise import SensorNoise
-
-__all__ = ["Stepper", "extrapolation_inflation", "extrapolation_sigma", "gap_inflation"]
+__all__ = ["Stepper"]
 
 
 class Stepper:
@@ -110,7 +108,7 @@ class Stepper:
 
         Each robot's position at the cycle's end is extrapolated from its last
         heartbeat before it (the origin's too); what that misses
-        (:func:`~shoal.noise.extrapolation_covariance_m2`, the
+        (:func:`~shoal.solve.extrapolation.extrapolation_inflation`, the
         ``extrapolation_*`` model of the method's ``opts.noise``) is added to the
         covariance of every placed robot relative to the origin, a robot
         carried on its track included (:meth:`_carried`).
@@ -242,61 +240,3 @@ class Stepper:
     def reindex(self, index) -> None:   # pragma: no cover - every method defines it
         """Renumber the robots the carried state refers to: old index ``i`` becomes ``index[i]``."""
         raise NotImplementedError
-
-
-def extrapolation_inflation(ep: Epochs, robots: np.ndarray, origin: int, t_s: float,
-                            noise: "SensorNoise", *, since_s: float = -np.inf) -> np.ndarray:
-    """(n, 2, 2) covariance (m^2) to add to a live estimate of ``robots`` at ``t_s`` for their extrapolation.
-
-    Each robot's dead reckoning runs from its last heartbeat in ``ep`` to
-    ``t_s``; what it misses (:func:`shoal.solve.epochs.extrapolation_covariance_m2`,
-    the ``noise.extrapolation_*`` model) enters its position relative to the
-    origin (``origin``: the local index in ``robots``), the origin's own gap
-    included.  Each robot's std at the horizon is :func:`extrapolation_sigma`.
-    """
-    robots = np.asarray(robots, np.int64)
-    last = np.full(ep.n_robots, -np.inf)
-    np.maximum.at(last, ep.hb_robot, ep.hb_t)
-    gap = np.where(np.isfinite(last[robots]), t_s - last[robots], 0.0)
-    if noise.extrapolation_sigma_m <= 0:
-        return np.zeros((len(robots), 2, 2))
-    return gap_inflation(gap, origin, noise, extrapolation_sigma(ep, robots, noise, since_s=since_s))
-
-
-def extrapolation_sigma(ep: Epochs, robots: np.ndarray, noise: "SensorNoise", *,
-                        since_s: float = -np.inf) -> np.ndarray:
-    """Per robot, the extrapolation model's std at its horizon (m per axis), from the log as known (``ep``).
-
-    ``noise.extrapolation_sigma_m``, or ``noise.extrapolation_gain`` times how
-    far the robot's own extrapolations have missed lately
-    (:func:`shoal.solve.epochs.extrapolation_misses_m`, over the intervals that
-    end at ``since_s`` or later) where that is larger: a robot that turns and
-    accelerates more than the model's flock is less predictable past its last
-    heartbeat.
-    """
-    robots = np.asarray(robots, np.int64)
-    sigma = np.full(len(robots), float(noise.extrapolation_sigma_m))
-    if noise.extrapolation_gain > 0:
-        miss = extrapolation_misses_m(ep, robots, horizon_s=noise.extrapolation_horizon_s,
-                                      exponent=noise.extrapolation_exponent, since_s=since_s)
-        sigma = np.fmax(sigma, noise.extrapolation_gain * miss)
-    return sigma
-
-
-def gap_inflation(gap_s: np.ndarray, origin: int, noise: "SensorNoise", sigma_m=None) -> np.ndarray:
-    """(n, 2, 2) covariance (m^2) of each robot relative to the origin for gaps ``gap_s`` (s) past its last sample.
-
-    The diagonal of :func:`shoal.solve.epochs.extrapolation_covariance_m2`
-    (the ``noise.extrapolation_*`` model) per axis; ``origin`` is the local
-    index of the origin in ``gap_s``; ``sigma_m`` each robot's std at the
-    horizon (:func:`extrapolation_sigma`; default ``noise.extrapolation_sigma_m``).
-    """
-    gap = np.asarray(gap_s, float)
-    if noise.extrapolation_sigma_m <= 0:
-        return np.zeros((len(gap), 2, 2))
-    sigma = np.full(len(gap), float(noise.extrapolation_sigma_m)) if sigma_m is None else np.asarray(sigma_m, float)
-    E = extrapolation_covariance_m2(gap, sigma_m=sigma,
-                                    horizon_s=noise.extrapolation_horizon_s,
-                                    exponent=noise.extrapolation_exponent,
-                                    correlation=noise.extrapolation_correlation, origin=int(origin))
-    return np.diagonal(E)[:, None, None] * np.eye(2)
