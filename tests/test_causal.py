@@ -131,7 +131,8 @@ def test_a_live_cluster_run_solves_the_last_cycle_of_a_cut_where_its_robots_spok
     """The cluster of the first robots of the TDMA schedule: in a log cut at a cycle's end its last
     heartbeat is most of a period before the cut, yet the cycle is one the swarm solves."""
     from shoal.solve import SpeedOptions
-    from shoal.solve.swarm import Cluster, SwarmStepper  # internal building block, no public route: private on purpose
+    from shoal.solve.constellations import Cluster
+    from shoal.solve.swarm import SwarmStepper  # internal building block, no public route: private on purpose
     hbs = _sim(11, 14, 24.0)
     ep = build_epochs(hbs)
     k = 3

@@ -104,7 +104,7 @@ def test_the_flag_reaches_the_merged_swarm_path(tmp_path, capsys):
     # a swarm wider than the acoustic range: shoal.solve takes the merged-constellations path
     from shoal.sim import default_scenario, simulate
     from shoal.solve import build_epochs
-    from shoal.solve.swarm import needs_clusters
+    from shoal.solve.constellations import needs_clusters
 
     sc = default_scenario().with_updates(
         swarm={"n_robots": 30, "cluster_radius_m": 45.0, "min_separation_m": 5.0}, duration_s=28.0,

@@ -7,8 +7,8 @@ import shoal
 
 from shoal.geometry import reflect, rotation_matrix
 from shoal.geometry.rigidity import flip_risk, triangle_robustness
-from shoal.solve.swarm import (SwarmOptions, check_merge, cluster_range_graph, merge_clusters, needs_clusters,
-                               restrict_epochs)
+from shoal.solve.constellations import (SwarmOptions, check_merge, cluster_range_graph, merge_clusters,
+                                        needs_clusters, restrict_epochs)
 
 atol_m = 1e-9  # a nanometre
 
@@ -376,7 +376,7 @@ def test_the_dead_reckoning_past_the_last_heartbeat_keeps_turning():
 
 def test_a_window_of_cycles_renumbers_them_and_keeps_the_motion(sparse_log):
     from shoal.solve import build_epochs
-    from shoal.solve.swarm import _window_epochs  # internal building block, no public route: private on purpose
+    from shoal.solve.constellations import _window_epochs  # internal building block, no public route: private on purpose
     ep = build_epochs(sparse_log.heartbeats)
     w = _window_epochs(ep, 2, 4)
     assert w.n_cycles == 3 and np.allclose(w.boundaries, ep.boundaries[2:6])
@@ -428,7 +428,8 @@ def test_a_clusters_run_advances_one_cycle_per_call_and_reads_no_later_data(spar
     from shoal.solve import build_epochs
     from shoal.solve import SpeedOptions
     from shoal.solve._speed import solve_speed  # kernel-equivalence test: private on purpose
-    from shoal.solve.swarm import SwarmStepper, _window_epochs, pair_counts  # kernel-equivalence test: private on purpose
+    from shoal.solve.constellations import _window_epochs, pair_counts  # kernel-equivalence test: private on purpose
+    from shoal.solve.swarm import SwarmStepper
     ep = build_epochs(sparse_log.heartbeats)
     opts = SpeedOptions()
     swarm_stepper = SwarmStepper(ep, 0, opts)

@@ -132,7 +132,7 @@ def _run_auto(ep: Epochs, origin: int, opts, rng: np.random.Generator) -> Soluti
 
 from shoal.solve._heading_options import AutoOptions, HeadingCycleEstimate, HeadingOptions  # noqa: E402
 from shoal.solve.tracker import Tracker, TrackerStats  # noqa: E402
-from shoal.solve.swarm import SwarmOptions, swarm_options  # noqa: E402
+from shoal.solve.constellations import SwarmOptions, swarm_options  # noqa: E402
 
 register_method("heading", _run_heading, HeadingOptions,
                 description="Method 2 (paper section 9): compass heading and depth, unknown speed")
@@ -346,7 +346,7 @@ def _swarm_applies(method: str, ep: Epochs, oi: int, opts, clusters: str) -> boo
         return False
     if clusters == "on":
         return True
-    from shoal.solve.swarm import needs_clusters
+    from shoal.solve.constellations import needs_clusters
     return needs_clusters(ep, oi)
 
 

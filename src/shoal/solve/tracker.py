@@ -42,7 +42,8 @@ from shoal.solve._speed_options import SpeedOptions
 from shoal.solve.stepper import Stepper
 from shoal.solve.epochs import build_epochs, infer_cycle_period
 from shoal.solve.flip_risk import flip_d_min_m, flip_risk_cycle
-from shoal.solve.swarm import SwarmOptions, SwarmStepper, swarm_options
+from shoal.solve.constellations import SwarmOptions, swarm_options
+from shoal.solve.swarm import SwarmStepper
 
 __all__ = ["Tracker", "TrackerStats"]
 
