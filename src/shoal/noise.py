@@ -12,17 +12,13 @@ degrees, seconds; a ``*_frac`` is a fraction of a distance or speed.
 from __future__ import annotations
 
 import math
-import numbers
 from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["SensorNoise", "extrapolation_covariance_m2", "is_real"]
+from shoal._checks import is_real
 
-
-def is_real(v) -> bool:
-    """A real number (numpy scalars included), not a bool: what the options' checks accept as a number."""
-    return isinstance(v, numbers.Real) and not isinstance(v, (bool, np.bool_))
+__all__ = ["SensorNoise", "extrapolation_covariance_m2"]
 
 
 @dataclass(frozen=True)

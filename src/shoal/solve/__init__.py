@@ -30,6 +30,7 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
+from shoal._checks import field_names, unknown_fields
 from shoal.model import Heartbeat
 from shoal.solve._at import estimate_at, output_times
 from shoal.solve._fit import FitOptions
@@ -141,11 +142,10 @@ register_method("auto", _run_auto, AutoOptions,
 
 
 def _make_options(spec: MethodSpec, kwargs: dict[str, Any]):
-    names = {f.name for f in fields(spec.options)}
-    bad = sorted(set(kwargs) - names)
+    bad = unknown_fields(spec.options, kwargs)
     if bad:
         raise TypeError(f"solve() got unexpected option(s) {', '.join(map(repr, bad))} for method "
-                        f"{spec.name!r}; its options are {', '.join(sorted(names))}")
+                        f"{spec.name!r}; its options are {', '.join(field_names(spec.options))}")
     return spec.options(**kwargs)
 
 

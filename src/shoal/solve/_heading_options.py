@@ -16,7 +16,8 @@ import numpy as np
 
 from shoal.solve._fit import FitOptions
 from shoal.solve._result import CycleEstimate
-from shoal.noise import SensorNoise, is_real as _is_real
+from shoal._checks import is_real as _is_real
+from shoal.noise import SensorNoise
 
 __all__ = ["AutoOptions", "HeadingCycleEstimate", "HeadingOptions"]
 

@@ -15,13 +15,13 @@ from __future__ import annotations
 
 import numbers
 from collections.abc import Mapping
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
 from shoal.geometry import reflect, rigid_align
-from shoal.noise import is_real
+from shoal._checks import field_names, is_real, unknown_fields
 from shoal.solve.epochs import Epochs
 
 __all__ = ["Cluster", "MergeCheck", "SwarmOptions", "check_merge", "cluster_range_graph", "merge_clusters",
@@ -142,11 +142,10 @@ def swarm_options(swarm: SwarmOptions | Mapping[str, Any] | None) -> SwarmOption
     if not isinstance(swarm, Mapping):
         raise TypeError(f"The 'swarm' parameter must be a SwarmOptions or a mapping of its fields. "
                         f"Got {type(swarm).__name__} instead.")
-    names = {f.name for f in fields(SwarmOptions)}
-    bad = sorted(set(swarm) - names)
+    bad = unknown_fields(SwarmOptions, swarm)
     if bad:
         raise TypeError(f"unknown swarm option(s) {', '.join(map(repr, bad))}; "
-                        f"SwarmOptions has {', '.join(sorted(names))}")
+                        f"SwarmOptions has {', '.join(field_names(SwarmOptions))}")
     return SwarmOptions(**swarm)
 
 

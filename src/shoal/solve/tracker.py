@@ -28,11 +28,12 @@ buffering, grid, roster and checkpoints.
 from __future__ import annotations
 
 import pickle
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, replace
 from typing import Any, Iterable, Mapping
 
 import numpy as np
 
+from shoal._checks import field_names, unknown_fields
 from shoal.model import Heartbeat
 from shoal.solve._heading import HeadingStepper
 from shoal.solve._heading_options import HeadingOptions
@@ -141,11 +142,10 @@ class Tracker:
         if period_s is not None and not (isinstance(period_s, (int, float)) and period_s > 0):
             raise ValueError(f"The 'period_s' parameter of Tracker must be a number > 0. Got {period_s!r} instead.")
         opt_cls, self._stepper_cls = _STEPPERS[method]
-        names = {f.name for f in fields(opt_cls)}
-        bad = sorted(set(options) - names)
+        bad = unknown_fields(opt_cls, options)
         if bad:
             raise TypeError(f"Tracker() got unexpected option(s) {', '.join(map(repr, bad))} for method "
-                            f"{method!r}; its options are {', '.join(sorted(names))}")
+                            f"{method!r}; its options are {', '.join(field_names(opt_cls))}")
         if swarm is not None and method != "swarm":
             raise ValueError(f"The 'swarm' parameter of Tracker sets the merged swarm (method 'swarm'); "
                              f"got method {method!r}")
