@@ -61,12 +61,14 @@ def _print_sim_summary(summary: dict, out: Path) -> None:
     total = sum(summary["bytes"].values())
     typer.echo(f"simulated {summary['robots']} robots for {summary['duration_s']:.0f} s "
                f"({summary['cycles']} cycles of {summary['cycle_period_s']:.2f} s), seed {summary['seed']}")
+    own = summary.get("own_navigation_records", 0)
     typer.echo(f"  heartbeats {summary['heartbeats']}, ranges {summary['ranges']} "
-               f"(pings in range {st['n_pings_in_range']}, lost {st['n_lost']}, late multipath {st['n_outliers']})")
+               f"(pings in range {st['n_pings_in_range']}, lost {st['n_lost']}, late multipath {st['n_outliers']})"
+               + (f"; {own} own navigation records of the log robot" if own else ""))
     typer.echo(f"  range error vs truth: mean {re['bias_m']:+.3f} m, mean |err| {re['mean_abs_m']:.3f} m, "
                f"rms {re['rms_m']:.3f} m (sound-speed scale {re['scale_predicted']:.5f})")
     typer.echo(f"  wrote {total} bytes to {out}/ ({', '.join(Path(p).name for p in summary['files'].values())}); "
-               f"{summary['bytes_per_heartbeat_json']:.0f} bytes per heartbeat as JSON")
+               f"{summary['bytes_per_heartbeat_json']:.0f} bytes per log line as JSON")
 
 
 @app.command()

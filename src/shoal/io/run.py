@@ -53,18 +53,19 @@ def write_run(result, out_dir: str | os.PathLike) -> dict:
     text = scenario_to_toml(result.scenario)
     paths["scenario"].write_text(text, encoding="utf-8")
     nbytes["scenario"] = len(text.encode())
-    hbs = result.heartbeats
+    hbs = result.sent_heartbeats
     summary = {
         "seed": result.seed,
         "robots": int(len(result.ids)),
         "heartbeats": len(hbs),
+        "own_navigation_records": len(result.heartbeats) - len(hbs),
         "ranges": int(sum(len(h.ranges) for h in hbs)),
         "cycles": result.stats["n_cycles"],
         "cycle_period_s": result.stats["cycle_period_s"],
         "duration_s": result.scenario.duration_s,
         "stats": result.stats,
         "range_error": range_error_summary(result),
-        "bytes_per_heartbeat_json": nbytes["log"] / max(len(hbs), 1),
+        "bytes_per_heartbeat_json": nbytes["log"] / max(len(result.heartbeats), 1),
         "wire": result.wire_stats if result.scenario.schedule.wire_codec else None,
         "files": {k: str(v) for k, v in paths.items()},
         "bytes": nbytes,

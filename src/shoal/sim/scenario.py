@@ -286,6 +286,9 @@ class Output(_Model):
 
     truth_period_s: float = Field(1.0, gt=0, le=3600, description="truth table sampling period (s)")
     log_receiver: int | None = Field(None, ge=0, description="log only what this robot heard (default: everything)")
+    own_navigation_hz: float = Field(0.0, ge=0, le=50,
+                                     description="the log robot's own navigation records (Hz): its heading, speed "
+                                                 "and depth, no ranges, not sent; 0: none")
 
 
 class Scenario(_Model):

@@ -86,6 +86,10 @@ class SimResult:
         Every ping attempted within ``max_range_m``, heard or not: ``tx``,
         ``rx``, ``t_emit`` (s), ``path_m``, ``p_loss`` (the loss probability
         applied) and ``heard`` (bool); for checking the loss model.
+    own_navigation : dict of ndarray
+        With ``output.own_navigation_hz``: one row per navigation record of
+        the log robot (``output.log_receiver``, else the smallest id), the columns of
+        ``emissions`` but ``cycle``, ``lat`` and ``lon``.  Empty otherwise.
     """
 
     scenario: Scenario
@@ -95,6 +99,7 @@ class SimResult:
     receptions: dict[str, np.ndarray]
     stats: dict[str, Any]
     pings: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
+    own_navigation: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
     _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     @property
@@ -131,10 +136,18 @@ class SimResult:
 
     @property
     def heartbeats(self) -> tuple[Heartbeat, ...]:
-        """The heartbeat log, in emission order."""
+        """The heartbeat log, in emission order; the log robot's own navigation records among them, if any."""
         if "heartbeats" not in self._cache:
-            self._cache["heartbeats"] = tuple(self.iter_heartbeats())
+            log = list(self._iter_log())
+            self._cache["heartbeats"] = tuple(hb for hb, _ in log)
+            self._cache["sent"] = tuple(hb for hb, sent in log if sent)
         return self._cache["heartbeats"]
+
+    @property
+    def sent_heartbeats(self) -> tuple[Heartbeat, ...]:
+        """:attr:`heartbeats` without the own navigation records (``output.own_navigation_hz``): those sent."""
+        self.heartbeats
+        return self._cache["sent"]
 
     def wire_layout(self):
         """The codec layout of this run's schedule (``shoal.io.wire.WireLayout``)."""
@@ -151,6 +164,10 @@ class SimResult:
 
     def iter_heartbeats(self):
         """Heartbeats in emission order; through the codec when ``schedule.wire_codec`` is set."""
+        yield from (hb for hb, _ in self._iter_log())
+
+    def _iter_log(self):
+        """``(heartbeat, sent)`` of :meth:`iter_heartbeats`; ``sent`` False for an own navigation record."""
         if not self.scenario.schedule.wire_codec:
             yield from self._raw_heartbeats()
             return
@@ -158,7 +175,10 @@ class SimResult:
 
         layout = self.wire_layout()
         st = self._cache.setdefault("wire", {"refused": 0, "ranges_dropped": 0, "reasons": {}})
-        for hb in self._raw_heartbeats():
+        for hb, sent in self._raw_heartbeats():
+            if not sent:   # the log robot's own navigation record: kept on board, never on the wire
+                yield hb, False
+                continue
             try:
                 q = quantise(hb, layout)
             except ValueError as exc:  # a value the wire cannot carry: counted, with the reason
@@ -167,9 +187,10 @@ class SimResult:
                 st["reasons"][key] = st["reasons"].get(key, 0) + 1
                 continue
             st["ranges_dropped"] += len(hb.ranges) - len(q.ranges)
-            yield q
+            yield q, True
 
     def _raw_heartbeats(self):
+        """``(heartbeat, sent)`` in time order: the logged emissions (sent) and the own navigation records (not)."""
         em, rc = self.emissions, self.receptions
         rep = np.nonzero(rc["reported"])[0]
         carrier = rc["carried_by"][rep]
@@ -179,7 +200,13 @@ class SimResult:
         starts = np.searchsorted(carrier, np.arange(len(em["robot"]) + 1))
         ids = self.ids
         speed_log = self.scenario.sensors.speed_log
+        own = self.own_navigation
+        t_own = own.get("t_true", np.zeros(0))
+        q = 0
         for e in self.logged:
+            while q < len(t_own) and t_own[q] < em["t_true"][e]:
+                yield self._own_record(q), False
+                q += 1
             rows = rep[starts[e]:starts[e + 1]]
             ranges = tuple(Range(int(ids[rc["tx"][q]]), float(rc["r"][q]), float(rc["t_stamp"][q])) for q in rows)
             lat = em["lat"][e]
@@ -188,7 +215,18 @@ class SimResult:
                 id=int(ids[em["robot"][e]]), t=float(em["t_stamp"][e]),
                 depth=None if math.isnan(em["depth"][e]) else float(em["depth"][e]),
                 heading=float(em["heading"][e]), speed=float(em["speed"][e]) if speed_log else None,
-                ranges=ranges, gps=gps, move=_move_of(em, e))
+                ranges=ranges, gps=gps, move=_move_of(em, e)), True
+        for q in range(q, len(t_own)):
+            yield self._own_record(q), False
+
+    def _own_record(self, q: int) -> Heartbeat:
+        """The log robot's own navigation record ``q`` (:attr:`own_navigation`): a heartbeat without ranges."""
+        own = self.own_navigation
+        return Heartbeat(id=int(self.ids[own["robot"][q]]), t=float(own["t_stamp"][q]),
+                         depth=None if math.isnan(own["depth"][q]) else float(own["depth"][q]),
+                         heading=float(own["heading"][q]),
+                         speed=None if math.isnan(own["speed"][q]) else float(own["speed"][q]),
+                         ranges=(), move=_move_of(own, q))
 
     def through_water(self, e: int) -> np.ndarray:
         """True displacement through water (north, east; m) over the interval of emission ``e``'s ``move``.
@@ -316,6 +354,64 @@ def _movement_vectors(sc: Scenario, traj: Trajectory, rob: np.ndarray, t_em: np.
     return out
 
 
+def _own_navigation(sc: Scenario, traj: Trajectory, index: dict[int, int], emissions: dict[str, np.ndarray],
+                    lost_at: np.ndarray, t_end: float, clock, compass_bias: np.ndarray, depth_bias: np.ndarray,
+                    speed_scale: np.ndarray, z_heading: np.ndarray, z_speed: np.ndarray, sends: np.ndarray,
+                    seed: int) -> dict[str, np.ndarray]:
+    """The log robot's own navigation records (``output.own_navigation_hz``): :attr:`SimResult.own_navigation`.
+
+    The robot that keeps the log (``output.log_receiver``, else the smallest
+    id: the solver's default origin) knows its own navigation at all times, not
+    only at its heartbeats.  Its records are taken every ``1 /
+    own_navigation_hz`` s from t = 0 to the mission's end (none within 1 ms of
+    one of its heartbeats, none once it is lost), with the sensor model of its
+    heartbeats: compass (bias + noise), speed log (scale + noise) and depth
+    meter (bias + noise), drawn from their own random stream so that the rest
+    of the run is the same with or without them.  Where the robot sends a
+    movement vector, its records carry one too, and every movement vector of
+    its own (records and heartbeats) covers the time since its previous record
+    of either kind, integrated as :func:`_movement_vectors` does.
+    """
+    hz = sc.output.own_navigation_hz
+    if hz <= 0:
+        return {}
+    rid = sc.output.log_receiver if sc.output.log_receiver is not None else min(index)
+    k = index[int(rid)]
+    se = sc.sensors
+    mine = np.flatnonzero(emissions["robot"] == k)
+    t = np.arange(0.0, t_end + 1e-9, 1.0 / hz)
+    t = t[t < lost_at[k]]
+    if mine.size:
+        near = np.min(np.abs(t[:, None] - emissions["t_true"][mine][None, :]), axis=1)
+        t = t[near > 1e-3]
+    g = np.random.default_rng([seed, 7])
+    m = len(t)
+    kk = np.full(m, k)
+    h_true, v_true = traj.heading_speed_at(t, kk)
+    zh = g.standard_normal(m)
+    heading = (h_true + compass_bias[k] + se.compass_noise_deg * zh) % 360.0
+    depth = np.maximum(traj.positions_at(t, kk)[:, 2] + depth_bias[k] + se.depth_noise_m * g.standard_normal(m), 0.0)
+    if rid in se.no_depth:
+        depth[:] = np.nan
+    zs = g.standard_normal(m) if se.speed_log else np.zeros(m)
+    speed = (np.maximum(v_true * speed_scale[k] * (1.0 + se.speed_noise_frac * zs), 0.0) if se.speed_log
+             else np.full(m, np.nan))
+    own = {"robot": kk, "t_true": t, "t_stamp": clock(kk, t), "heading": np.where(heading >= 360.0, 0.0, heading),
+           "depth": depth, "speed": speed}
+    own.update({c: np.full(m, np.nan) for c in ("move_north", "move_east", "move_heading", "move_dt")})
+    if sends[k] and m:
+        n_mine = mine.size
+        tc = np.concatenate([emissions["t_true"][mine], t])
+        mv = _movement_vectors(sc, traj, np.full(len(tc), k), tc, np.concatenate([emissions["t_stamp"][mine],
+                                                                                  own["t_stamp"]]),
+                               sends, compass_bias, speed_scale, np.concatenate([z_heading[mine], zh]),
+                               np.concatenate([z_speed[mine], zs]), np.random.default_rng([seed, 8]))
+        for c, v in mv.items():
+            emissions[c][mine] = v[:n_mine]
+            own[c] = v[n_mine:]
+    return own
+
+
 def _move_of(em: dict[str, np.ndarray], e: int) -> Move | None:
     dt = em["move_dt"][e]
     if not np.isfinite(dt):
@@ -437,6 +533,9 @@ def simulate(scenario: Scenario | None = None, *, rng: np.random.Generator | int
     sends = np.asarray(se.sends_move(ids), bool)
     emissions.update(_movement_vectors(sc, traj, rob, t_em, emissions["t_stamp"], sends, compass_bias,
                                        speed_scale, z_heading, z_speed, g_on_board))
+
+    own = _own_navigation(sc, traj, index, emissions, lost_at, t_end, clock, compass_bias, depth_bias, speed_scale,
+                          z_heading, z_speed, sends, seed)
 
     # ---- pings: every emission to every other robot in range (or, ranging.mode = 'pairs', every pair
     #      ranged two-way at its own rate) ----
@@ -560,4 +659,4 @@ def simulate(scenario: Scenario | None = None, *, rng: np.random.Generator | int
     rc["reported"] = reported
     stats["n_reported"] = int(reported.sum())
     stats["n_unreported"] = int(m - reported.sum())
-    return SimResult(sc, ids, traj, emissions, rc, stats, pings)
+    return SimResult(sc, ids, traj, emissions, rc, stats, pings, own)

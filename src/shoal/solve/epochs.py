@@ -33,7 +33,7 @@ import numpy as np
 from shoal.model import Heartbeat
 
 __all__ = ["Epochs", "RangeArrays", "build_epochs",
-           "infer_cycle_period", "screen_moves", "turn_past_last"]
+           "infer_cycle_period", "schedule_heartbeats", "schedule_mask", "screen_moves", "turn_past_last"]
 
 
 def infer_cycle_period(heartbeats: Sequence[Heartbeat]) -> float:
@@ -42,7 +42,9 @@ def infer_cycle_period(heartbeats: Sequence[Heartbeat]) -> float:
     Every robot broadcasts once per cycle, so most gaps between a robot's
     consecutive heartbeats equal the period; a lost heartbeat makes a gap of
     two (or more) periods.  The estimate is the median gap, refined by
-    dividing every gap by its nearest integer multiple of it.
+    dividing every gap by its nearest integer multiple of it.  Navigation
+    records between a robot's heartbeats are left out
+    (:func:`schedule_mask`: not slots of the schedule).
 
     Parameters
     ----------
@@ -67,7 +69,7 @@ def infer_cycle_period(heartbeats: Sequence[Heartbeat]) -> float:
     4.0
     """
     by: dict[int, list[float]] = {}
-    for hb in heartbeats:
+    for hb in schedule_heartbeats(heartbeats):
         by.setdefault(hb.id, []).append(hb.t)
     gaps = []
     for ts in by.values():
@@ -80,6 +82,56 @@ def infer_cycle_period(heartbeats: Sequence[Heartbeat]) -> float:
     k = np.maximum(np.round(g / p0), 1.0)
     keep = np.abs(g / k - p0) < 0.25 * p0
     return float(np.median(g[keep] / k[keep])) if keep.any() else p0
+
+
+def schedule_heartbeats(heartbeats: Sequence[Heartbeat]) -> list[Heartbeat]:
+    """The heartbeats that show the broadcast schedule (:func:`schedule_mask`), in their order.
+
+    >>> from shoal.model import Heartbeat, Range
+    >>> r = (Range(2, 9.0),)
+    >>> hbs = [Heartbeat(id=1, t=0.0), Heartbeat(id=1, t=4.0, ranges=r), Heartbeat(id=1, t=5.0),
+    ...        Heartbeat(id=1, t=6.0), Heartbeat(id=1, t=8.0, ranges=r)]
+    >>> [hb.t for hb in schedule_heartbeats(hbs)]
+    [0.0, 4.0, 8.0]
+    """
+    hbs = list(heartbeats)
+    return [hb for hb, keep in zip(hbs, schedule_mask(hbs)) if keep]
+
+
+def schedule_mask(heartbeats: Sequence[Heartbeat]) -> np.ndarray:
+    """Per heartbeat, whether it is a slot of the broadcast schedule rather than a navigation record.
+
+    A heartbeat without ranges that lies closer than half its robot's usual
+    gap (the median between its heartbeats with ranges) to another heartbeat
+    of the same robot is a navigation record, one of several between its
+    slots (the origin's own, ``output.own_navigation_hz`` of the simulator):
+    it does not move the cycle period or its phase.  Every other heartbeat is
+    a slot; in a log without records, all of them.
+    """
+    hbs = list(heartbeats)
+    keep = np.ones(len(hbs), bool)
+    times: dict[int, list[float]] = {}
+    ranged: dict[int, list[float]] = {}
+    bare: dict[int, list[int]] = {}
+    for k, hb in enumerate(hbs):
+        times.setdefault(hb.id, []).append(hb.t)
+        if hb.ranges:
+            ranged.setdefault(hb.id, []).append(hb.t)
+        else:
+            bare.setdefault(hb.id, []).append(k)
+    for rid, qs in bare.items():
+        d = np.diff(np.sort(np.asarray(ranged.get(rid, ()), float)))
+        d = d[d > 1e-9]
+        if d.size == 0:
+            continue
+        ts = np.sort(np.asarray(times[rid], float))
+        q = np.asarray(qs, np.int64)
+        t = np.array([hbs[k].t for k in q])
+        j = np.searchsorted(ts, t)          # t == ts[j]; its neighbours are ts[j - 1] and ts[j + 1]
+        prev = np.where(j > 0, t - ts[np.maximum(j - 1, 0)], np.inf)
+        nxt = np.where(j + 1 < ts.size, ts[np.minimum(j + 1, ts.size - 1)] - t, np.inf)
+        keep[q[np.minimum(prev, nxt) < 0.5 * float(np.median(d))]] = False
+    return keep
 
 
 @dataclass(frozen=True)
@@ -715,11 +767,13 @@ def build_epochs(heartbeats: Sequence[Heartbeat], *, period_s: float | None = No
             start -= period_s * np.ceil((start - tmin) / period_s)
         return _assemble(hbs, order, ids, index, hb_t, hb_robot, depth, heading, speed, float(period_s),
                          float(start), sound_speed_mps, range_base, end_s)
-    # Phase of the cycle boundary: middle of the widest schedule gap.
-    ph = np.sort(np.mod(hb_t - tmin, period_s))
+    # Phase of the cycle boundary: middle of the widest schedule gap (navigation records aside).
+    slot = schedule_mask(hbs)
+    t_sl, r_sl = hb_t[slot], hb_robot[slot]
+    ph = np.sort(np.mod(t_sl - tmin, period_s))
     gaps = np.diff(np.concatenate([ph, [ph[0] + period_s]]))
     k = int(np.argmax(gaps))
-    first_ph = np.median(np.mod(hb_t[hb_robot == hb_robot.min()] - tmin, period_s))
+    first_ph = np.median(np.mod(t_sl[r_sl == r_sl.min()] - tmin, period_s))
     # Prefer the gap that ends at the smallest id's slot when it is nearly as wide.
     ends = np.mod(ph + gaps, period_s)
     circ = np.abs(np.mod(ends - first_ph + period_s / 2, period_s) - period_s / 2)

@@ -112,6 +112,15 @@ class Tracker:
         :class:`~shoal.solve.HeadingOptions`), e.g. ``window=4``; ``causal``
         is always on.
 
+    Notes
+    -----
+    On board, push the origin's own navigation too: a heartbeat of the origin
+    with its ``heading``, ``speed`` and ``depth`` and no ranges, about once a
+    second.  Each live estimate then carries the origin from its latest record
+    rather than from its last heartbeat, up to a period old; the cycle grid is
+    read from the heartbeats that carry ranges, so the records do not move it
+    (``docs/concepts.md``, "Live and smoothed").
+
     Raises
     ------
     ValueError

@@ -56,7 +56,7 @@ def _true_sample_epochs(result):
     t_true, rob = em["t_true"][lg], em["robot"][lg]
     h, v = tr.heading_speed_at(t_true, rob)
     ep = build_epochs([dataclasses.replace(hb, t=float(t), heading=float(hh) % 360.0, speed=float(vv), ranges=())
-                       for hb, t, hh, vv in zip(result.heartbeats, t_true, h, v)])
+                       for hb, t, hh, vv in zip(result.sent_heartbeats, t_true, h, v)])
     if not np.array_equal(np.asarray(ep.ids), np.asarray(result.ids)):
         raise ValueError("the log's robots differ from the simulation's")
     return ep
@@ -161,7 +161,7 @@ def _extrapolation_correlation(result, noise: SensorNoise) -> float:
     """
     from shoal.solve.epochs import build_epochs
 
-    err, gap = extrapolation_errors_m(result, np.asarray(build_epochs(result.heartbeats).boundaries, float)[1:])
+    err, gap = extrapolation_errors_m(result, np.asarray(build_epochs(result.sent_heartbeats).boundaries, float)[1:])
     se = ss = sc = 0.0
     for e, g in zip(err, gap):
         ok = np.isfinite(e[:, 0])
@@ -204,7 +204,7 @@ def calibrate_extrapolation(result, noise: SensorNoise | None = None) -> SensorN
     from shoal.solve.epochs import build_epochs
 
     noise = scenario_noise(result.scenario)[0] if noise is None else noise
-    T = float(build_epochs(result.heartbeats).period_s)
+    T = float(build_epochs(result.sent_heartbeats).period_s)
     x = np.array([0.25, 0.5, 0.75, 1.0])
     s = extrapolation_residual_sigma_m(result, x * T)
     if not np.all(s > 0):

@@ -211,7 +211,7 @@ def crlb_for_sim(result, *, noise: SensorNoise | None = None, unknowns: BoundUnk
         noise = calibrate_extrapolation(result) if mode == "filtering" else sc_noise
     unknowns = sc_unknowns if unknowns is None else unknowns
     ids = np.asarray(result.ids)
-    ep = build_epochs(result.heartbeats, period_s=period_s)
+    ep = build_epochs(result.sent_heartbeats, period_s=period_s)
     if not np.array_equal(np.asarray(ep.ids), ids):
         raise ValueError("the log's robots differ from the simulation's")
     o = 0 if origin is None else int(np.searchsorted(ids, origin))
@@ -225,7 +225,7 @@ def crlb_for_sim(result, *, noise: SensorNoise | None = None, unknowns: BoundUnk
     s_t = em["t_true"][logged]
     s_h, s_v = tr.heading_speed_at(s_t, s_rob)
     s_cyc = ep.hb_cycle
-    hbs = result.heartbeats
+    hbs = result.sent_heartbeats
     s_mv = np.array([h.move.dt if moves and h.move is not None and h.move.north is not None else np.nan
                      for h in hbs], float)
     rep = np.flatnonzero(rc["reported"] & (hb_of_em[np.maximum(rc["carried_by"], 0)] >= 0))
