@@ -36,6 +36,12 @@ simulates them.  Per seed:
   estimate's own sigma (1 when calibrated), ``>3.5s`` the fraction of rows
   with an axis beyond 3.5 sigma (0.05 % for a calibrated Gaussian).
 
+``--own-navigation HZ`` puts the origin's own navigation records in the log
+(``output.own_navigation_hz``: what the robot that computes the estimate knows
+of itself between its heartbeats), on the cycle grid of the heartbeats sent
+(the schedule, known on board); its live rows are then scored against
+``filt-o``, the filtering bound with the origin's motion known.
+
 ``--method heading`` runs Method 2 on the same scenario without speed logs
 (its finished-log estimate is the window one: the ``smoothed`` rows are
 those); ``--scenario FILE.toml`` another scenario (e.g. ``examples/sparse60.toml``:
@@ -50,7 +56,7 @@ default the log's cycle, or 4 s for a log without one -- ``schedule.mode =
 sigma is the scenario's range noise.
 
 Run:  python benchmarks/bound_live.py --seeds 5 [--jobs 2] [--method heading] [--scenario FILE.toml | --preset NAME]
-      [--json OUT] [--results FILE.json]
+      [--own-navigation HZ] [--json OUT] [--results FILE.json]
 """
 
 from __future__ import annotations
@@ -111,8 +117,11 @@ def output_period(sc, period: float | None = None) -> float | None:
 
 
 def scenario_for(n: int | None, cycles: int, method: str = "speed", scenario: str | None = None,
-                 preset: str | None = None, period: float | None = None):
-    """The benchmark's scenario (:func:`base_scenario`), ``n`` robots, ``cycles`` output periods long."""
+                 preset: str | None = None, period: float | None = None, own_navigation_hz: float = 0.0):
+    """The benchmark's scenario (:func:`base_scenario`), ``n`` robots, ``cycles`` output periods long.
+
+    ``own_navigation_hz``: the origin's own navigation records in the log (``output.own_navigation_hz``).
+    """
     from shoal.sim import cycle_period
 
     sc = base_scenario(scenario, preset)
@@ -122,28 +131,34 @@ def scenario_for(n: int | None, cycles: int, method: str = "speed", scenario: st
         upd["swarm"] = {"n_robots": n}
     if method == "heading":
         upd["sensors"] = {"speed_log": False}
+    if own_navigation_hz:
+        upd["output"] = {"own_navigation_hz": float(own_navigation_hz)}
     return sc.with_updates(**upd)
 
 
 def run_seed(seed: int, n: int | None, cycles: int, method: str = "speed", scenario: str | None = None,
-             preset: str | None = None, period: float | None = None) -> dict:
+             preset: str | None = None, period: float | None = None, own_navigation_hz: float = 0.0) -> dict:
     from shoal.eval.crlb import calibrate_extrapolation, crlb_for_sim, extrapolation_errors_m
     from shoal.sim import simulate
-    from shoal.solve import SensorNoise, solve
+    from shoal.solve import SensorNoise, build_epochs, solve
 
-    res = simulate(scenario_for(n, cycles, method, scenario, preset, period), rng=seed)
+    res = simulate(scenario_for(n, cycles, method, scenario, preset, period, own_navigation_hz), rng=seed)
     n = res.scenario.swarm.n_robots
     per = output_period(res.scenario, period)
     range_noise = max(res.scenario.acoustics.range_noise_m, 0.01)
     kw = {"period_s": per, "noise": SensorNoise(range_noise_m=range_noise)}
+    log = res.heartbeats
+    if own_navigation_hz:   # the schedule as the swarm runs it, known on board: the grid of the heartbeats sent
+        sched = build_epochs(res.sent_heartbeats, period_s=per)
+        log = build_epochs(res.heartbeats, period_s=sched.period_s, start_s=sched.start_s)
     t0 = time.perf_counter()
-    live = solve(res.heartbeats, method=method, estimate="live", **kw)
+    live = solve(log, method=method, estimate="live", **kw)
     t_live = time.perf_counter() - t0
     t0 = time.perf_counter()
-    window = solve(res.heartbeats, method=method, estimate="window", live=False, **kw)
+    window = solve(log, method=method, estimate="window", live=False, **kw)
     t_window = time.perf_counter() - t0
     t0 = time.perf_counter()
-    smoothed = solve(res.heartbeats, method=method, estimate="smoothed", live=False, **kw)
+    smoothed = solve(log, method=method, estimate="smoothed", live=False, **kw)
     t_smoothed = time.perf_counter() - t0
     expect = ("live", "window", "smoothed" if method == "speed" else "window")
     if (live.estimate, window.estimate, smoothed.estimate) != expect:
@@ -274,6 +289,9 @@ def main(argv=None):
     ap.add_argument("--preset", default=None, metavar="NAME", help="an embedded scenario preset (e.g. radio)")
     ap.add_argument("--period", type=float, default=None,
                     help="output period (s; default: the log's cycle, or 4 s for a log without one)")
+    ap.add_argument("--own-navigation", type=float, default=0.0, metavar="HZ",
+                    help="the origin's own navigation records in the log at this rate (Hz); the live estimate "
+                         "is then scored against the filtering bound with the origin's motion known")
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--json", default=None)
     ap.add_argument("--results", default=None, help="write a results file (benchmarks/_results.py) here")
@@ -288,9 +306,10 @@ def main(argv=None):
         with ProcessPoolExecutor(a.jobs) as ex:
             out = list(ex.map(run_seed, seeds, [a.robots] * len(seeds), [a.cycles] * len(seeds),
                               [a.method] * len(seeds), [a.scenario] * len(seeds), [a.preset] * len(seeds),
-                              [a.period] * len(seeds)))
+                              [a.period] * len(seeds), [a.own_navigation] * len(seeds)))
     else:
-        out = [run_seed(s, a.robots, a.cycles, a.method, a.scenario, a.preset, a.period) for s in seeds]
+        out = [run_seed(s, a.robots, a.cycles, a.method, a.scenario, a.preset, a.period, a.own_navigation)
+               for s in seeds]
     wall = time.perf_counter() - t0
 
     def cyc_parts(est, k):
@@ -327,11 +346,15 @@ def main(argv=None):
     lx, _ = _pool(L, "realised_sum")
     wr, wn = _pool(W)
     wb, _ = _pool(W, "bvar_sum")
+    own = a.own_navigation > 0
     summary = {
         "seeds": len(out), "robots": out[0]["robots"], "cycles": a.cycles, "method": a.method,
         "scenario": a.scenario or (f"preset {a.preset}" if a.preset else "default"),
         "period_s": output_period(base_scenario(a.scenario, a.preset), a.period),
-        "live": {"rows": ln, "rmse_m": lr, "filtering_bound_m": lb, "ratio": lr / lb,
+        "own_navigation_hz": a.own_navigation,
+        "live": {"rows": ln, "rmse_m": lr, "filtering_bound_m": lo if own else lb, "ratio": lr / (lo if own else lb),
+                 "filtering_bound": ("the origin's own motion known (its navigation records)" if own
+                                     else "every robot's motion since its last heartbeat unknown"),
                  "strict_bound_m": ls, "bound_without_origin_motion_m": lo, "strict_plus_realised_m": lx,
                  "nees_per_axis": sum(p.get("nees_sum", 0.0) for p in L) / (2 * ln) if ln else float("nan"),
                  "frac_rows_beyond_3p5_sigma": sum(p.get("out", 0) for p in L) / ln if ln else float("nan")},

@@ -85,12 +85,14 @@ def _accept_swarm(doc: dict) -> list[str]:
 def _bound_live(doc: dict) -> list[list[str]]:
     s = doc["summary"]
     wrong = s.get("wrong_commits", {})
+    own = f", the origin's own navigation at {s['own_navigation_hz']:g} Hz" if s.get("own_navigation_hz") else ""
     out = []
     for est, bound, what in (("live", "filtering_bound_m", "filtering"), ("window", "smoothing_bound_m", "smoothing"),
                              ("smoothed", "whole_log_bound_m", "whole log")):
         e = s[est]
-        out.append([f"{est} (`estimate=\"{est}\"`)", str(s["seeds"]), str(e["rows"]), _m(e["rmse_m"]),
-                    f"{_m(e[bound])} ({what})", f"{e['ratio']:.2f}", f"{e['nees_per_axis']:.2f}",
+        what_bound = what + (", the origin's motion known" if own and est == "live" else "")
+        out.append([f"{est} (`estimate=\"{est}\"`){own}", str(s["seeds"]), str(e["rows"]), _m(e["rmse_m"]),
+                    f"{_m(e[bound])} ({what_bound})", f"{e['ratio']:.2f}", f"{e['nees_per_axis']:.2f}",
                     f"{100 * e['frac_rows_beyond_3p5_sigma']:.2f} %", str(wrong.get(est, "-"))])
     return out
 
@@ -103,6 +105,8 @@ def _live_smoothed(doc: dict) -> list[str]:
     wrong = s.get("wrong_commits", {})
     scenario = Path(s["scenario"]).stem if s["scenario"].endswith(".toml") else s["scenario"]
     what = f"{'Method 1' if s['method'] == 'speed' else 'Method 2'}, {scenario}, {s['robots']} robots"
+    if s.get("own_navigation_hz"):
+        what += f", the origin's own navigation at {s['own_navigation_hz']:g} Hz (x the bound with it known)"
 
     def cal(e):
         return f"{e['nees_per_axis']:.2f}, {100 * e['frac_rows_beyond_3p5_sigma']:.2f} %"
