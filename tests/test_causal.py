@@ -12,17 +12,14 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from shoal import SensorNoise
 from shoal.sim import default_scenario, simulate
-from shoal.solve import HeadingOptions, build_epochs, exact_log, solve
+from shoal.solve import EXACT_HEADING_OPTIONS, HeadingOptions, build_epochs, exact_log, solve
 
 ATOL_M = 1e-9          # 1 nanometre: positions and sigma of the two routes
 
 #: a swarm wider than its acoustic range: robots 35 m around the centre, heard to 30 m
 SPARSE = dict(swarm={"n_robots": 14, "cluster_radius_m": 35.0, "min_separation_m": 5.0},
               motion={"swarm_radius_m": 35.0, "wander_dps": 4.0}, acoustics={"max_range_m": 30.0})
-#: near-exact sensors for the synthetic Method 2 log
-EXACT = dict(noise=SensorNoise(range_noise_m=0.03, compass_noise_deg=0.5, range_scale_frac=0.0), cross_sigma_mps=0.005)
 #: a cheaper Method 2 multi-start (the property holds for any options; the default one takes seconds a cycle)
 QUICK = dict(n_rotations=12, small_window_robots=0)
 
@@ -87,7 +84,7 @@ def test_method_2_live_cycle_equals_the_log_cut_after_it_synthetic():
     Z = np.array([10.0, 14.0, 8.0, 20.0, 15.0])
     V = np.array([[0.5, 0.2], [0.1, 0.6], [-0.3, 0.4], [0.6, -0.2], [0.0, -0.5]])
     hbs, _ = exact_log(P0, V, Z, n_cycles=5, range_noise_m=0.02, rng=2)
-    whole = _assert_live([replace(h, speed=None) for h in hbs], seed=2, method="heading", **EXACT, **QUICK)
+    whole = _assert_live([replace(h, speed=None) for h in hbs], seed=2, method="heading", **EXACT_HEADING_OPTIONS, **QUICK)
     assert whole.first_unique_cycle is not None
 
 

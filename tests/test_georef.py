@@ -10,13 +10,11 @@ import pytest
 from shoal.io.tables import read_estimate
 from shoal.model import GpsFix
 from shoal.sim import default_scenario, simulate
-from shoal.solve import SensorNoise, exact_log, solve
+from shoal.solve import EXACT_SPEED_NOISE, exact_log, solve
 from shoal.solve.georef import georeference
 
 LAT0, LON0 = 42.14, 12.24
 atol_m = 0.01  # a centimetre: exact-data answers
-EXACT = SensorNoise(range_noise_m=0.01, depth_noise_m=0.01, speed_noise_frac=0.001, compass_noise_deg=0.05,
-                    odo_frac=0.0, odo_floor_m=0.005, range_scale_frac=0.0, sigma_common_heading_deg=0.05)
 P0 = np.array([[0.0, 0.0], [12.0, 3.0], [4.0, 14.0], [-9.0, 7.0]])
 Z = np.array([10.0, 14.0, 8.0, 20.0])
 V = np.array([[0.5, 0.2], [0.1, 0.6], [-0.3, 0.4], [0.6, -0.2]])
@@ -43,7 +41,7 @@ def _with_fixes(hbs, truth, robot, cycles, period=4.0, depth_of=None):
 def _exact_case(robot=3, cycles=(2,)):
     hbs, truth = exact_log(P0, V, Z, n_cycles=5)
     hbs = _with_fixes(hbs, truth, robot, cycles)
-    return hbs, truth, solve(hbs, noise=EXACT)
+    return hbs, truth, solve(hbs, noise=EXACT_SPEED_NOISE)
 
 
 def test_an_exact_fix_places_every_committed_robot_exactly():
@@ -67,13 +65,13 @@ def test_an_exact_fix_places_every_committed_robot_exactly():
 
 def test_without_fixes_or_with_unusable_ones_nothing_is_known():
     hbs, truth = exact_log(P0, V, Z, n_cycles=5)
-    sol = solve(hbs, noise=EXACT)
+    sol = solve(hbs, noise=EXACT_SPEED_NOISE)
     geo = georeference(sol, hbs)
     assert not geo.known.any() and geo.message == "no GPS fix in the log"
     # parallel tracks leave a mirror candidate: never committed, so a member's fix cannot be used ...
     par = np.array([[0.5, 0.5], [0.2, 0.2], [0.8, 0.8], [0.4, 0.4]])
     hbs, truth = exact_log(P0, par, Z, n_cycles=3)
-    sol = solve(hbs, noise=EXACT)
+    sol = solve(hbs, noise=EXACT_SPEED_NOISE)
     assert "unique" not in sol.status
     hbs2 = _with_fixes(hbs, truth, 3, (1,))
     geo = georeference(sol, hbs2)

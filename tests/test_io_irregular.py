@@ -16,12 +16,10 @@ from shoal import read_log, write_log
 from shoal.io.ingest import load_heartbeats
 from shoal.io.screen import screen_heartbeats
 from shoal.model import Range
-from shoal.solve import SensorNoise, exact_log, solve
+from shoal.solve import EXACT_SPEED_NOISE, exact_log, solve
 from shoal.solve.epochs import build_epochs
 
 atol_m = 0.01   # a centimetre: exact data, near-exact noise model
-EXACT = SensorNoise(range_noise_m=0.01, depth_noise_m=0.01, speed_noise_frac=0.001, compass_noise_deg=0.05,
-                    odo_frac=0.0, odo_floor_m=0.005, range_scale_frac=0.0, sigma_common_heading_deg=0.05)
 P0 = np.array([[0.0, 0.0], [12.0, 3.0], [4.0, 14.0], [-9.0, 7.0]])
 Z = np.array([10.0, 14.0, 8.0, 20.0])
 V = np.array([[0.5, 0.2], [0.1, 0.6], [-0.3, 0.4], [0.6, -0.2]])
@@ -83,7 +81,7 @@ def test_ranges_carried_late_reach_the_solver_once_each_at_their_own_time(tmp_pa
     assert ing.screen.flags == ()                      # nothing to screen out: each is a measurement
     # the solver's range rows are exactly the regular log's: none dropped, none counted twice
     assert _rows(build_epochs(ing.heartbeats)) == _rows(build_epochs(hbs))
-    sol = solve(ing.heartbeats, noise=EXACT)
+    sol = solve(ing.heartbeats, noise=EXACT_SPEED_NOISE)
     assert sol.status[-1] == "unique"
     assert _max_error(sol, truth) < atol_m
 
@@ -113,7 +111,7 @@ def test_two_way_ranges_reported_by_either_end_or_both(tmp_path):
     assert 0 < n_either < sum(len(h.ranges) for h in hbs)
     ing = _through_the_file(tmp_path, either, "either.jsonl")
     assert ing.screen.flags == ()
-    sol = solve(ing.heartbeats, noise=EXACT)
+    sol = solve(ing.heartbeats, noise=EXACT_SPEED_NOISE)
     assert sol.status[-1] == "unique" and _max_error(sol, truth) < atol_m
     # both: the other end repeats the same measurement (same range, same time) in its next heartbeat
     both = [list(h.ranges) for h in either]
@@ -138,7 +136,7 @@ def test_robots_without_depth_a_flat_swarm(tmp_path):
     assert '"depth"' not in p.read_text()
     ing = load_heartbeats(p, on_error="raise")
     assert ing.screen.flags == ()
-    sol = solve(ing.heartbeats, noise=EXACT)
+    sol = solve(ing.heartbeats, noise=EXACT_SPEED_NOISE)
     assert sol.status[-1] == "unique" and _max_error(sol, truth) < atol_m
 
 
@@ -185,7 +183,7 @@ def test_robots_at_different_rates_and_without_a_schedule(tmp_path):
         held = () if h.id == 3 else held
     ing = _through_the_file(tmp_path, slow, "slow.jsonl")
     assert ing.screen.flags == () and ing.screen.period_s == pytest.approx(4.0)
-    sol = solve(ing.heartbeats, noise=EXACT)
+    sol = solve(ing.heartbeats, noise=EXACT_SPEED_NOISE)
     assert sol.status[-1] == "unique" and _max_error(sol, truth) < atol_m
     # no TDMA at all: each heartbeat sent up to 1.5 s off the cycle, so there is no slot to judge a clock by
     rng = np.random.default_rng(1)
@@ -193,7 +191,7 @@ def test_robots_at_different_rates_and_without_a_schedule(tmp_path):
     loose = [replace(h, ranges=tuple(r for r in h.ranges if r.t <= h.t)) for h in loose]
     res = screen_heartbeats(loose)
     assert "clock_jump" not in res.counts and len(res.heartbeats) == len(loose)
-    sol = solve(res.heartbeats, noise=EXACT)
+    sol = solve(res.heartbeats, noise=EXACT_SPEED_NOISE)
     assert sol.status[-1] == "unique" and _max_error(sol, truth) < atol_m
 
 

@@ -10,13 +10,11 @@ import pytest
 from shoal import LogFormatError
 from shoal.io.pyfg import LANDMARK_ID0, pose_graph, read_pyfg, write_pyfg
 from shoal.model import Heartbeat
-from shoal.solve import SensorNoise, exact_log, solve
+from shoal.solve import EXACT_SPEED_NOISE, exact_log, solve
 
 P0 = np.array([[0.0, 0.0], [12.0, 3.0], [4.0, 14.0], [-9.0, 7.0]])
 Z = np.array([10.0, 14.0, 8.0, 20.0])
 V = np.array([[0.5, 0.2], [0.1, 0.6], [-0.3, 0.4], [0.6, -0.2]])
-EXACT = SensorNoise(range_noise_m=0.01, depth_noise_m=0.01, speed_noise_frac=0.001, compass_noise_deg=0.05,
-                    odo_frac=0.0, odo_floor_m=0.005, range_scale_frac=0.0, sigma_common_heading_deg=0.05)
 atol_m = 1e-6      # the file's 9 decimals, rounded once more by the log
 atol_deg = 1e-4    # headings: the odometry's rotations (7 decimals of a radian) added up
 
@@ -88,7 +86,7 @@ def test_log_to_pyfg_and_back(tmp_path):
     # one heartbeat a cycle again, and the solver finds the shape
     cyc = read_pyfg(p, period_s=4.0)
     assert sorted((h.id, h.t) for h in cyc.heartbeats) == sorted((h.id, h.t) for h in hbs)
-    sol = solve(cyc.heartbeats, noise=EXACT)
+    sol = solve(cyc.heartbeats, noise=EXACT_SPEED_NOISE)
     assert sol.status[-1] == "unique"
     c = sol.cycles[-1]
     assert np.max(np.linalg.norm(c.positions - (truth(c.t) - truth(c.t)[0]), axis=1)) < 0.01

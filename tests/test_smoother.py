@@ -6,15 +6,13 @@ import numpy as np
 import pytest
 
 import shoal
-from shoal.solve import FitOptions, SensorNoise, build_epochs, exact_log, solve
+from shoal.solve import EXACT_SPEED_NOISE, FitOptions, SensorNoise, build_epochs, exact_log, solve
 from shoal.solve._fit import fit_window, node_relative_covariances, relative_covariance, rotation_std  # kernel-equivalence test: private on purpose
 from shoal.solve._window import make_window  # kernel-equivalence test: private on purpose
 from shoal.solve.smoother import smooth
 
 atol_exact_m = 1e-6   # a micrometre: the smoother on exact data
 #: near-exact sensors for the exact logs (as tests/test_solve_speed.py)
-EXACT = SensorNoise(range_noise_m=0.01, depth_noise_m=0.01, speed_noise_frac=0.001, compass_noise_deg=0.05,
-                    odo_frac=0.0, odo_floor_m=0.005, range_scale_frac=0.0, sigma_common_heading_deg=0.05)
 P0 = np.array([[0.0, 0.0], [12.0, 3.0], [4.0, 14.0], [-9.0, 7.0], [3.0, -8.0]])
 Z = np.array([10.0, 14.0, 8.0, 20.0, 12.0])
 V = np.array([[0.5, 0.2], [0.1, 0.6], [-0.3, 0.4], [0.6, -0.2], [0.2, 0.3]])
@@ -23,7 +21,7 @@ V = np.array([[0.5, 0.2], [0.1, 0.6], [-0.3, 0.4], [0.6, -0.2], [0.2, 0.3]])
 def _exact_case(n_cycles=6):
     hbs, truth = exact_log(P0, V, Z, n_cycles=n_cycles)
     ep = build_epochs(hbs)
-    return ep, solve(ep, method="speed", estimate="window", noise=EXACT), truth
+    return ep, solve(ep, method="speed", estimate="window", noise=EXACT_SPEED_NOISE), truth
 
 
 def _perturbed(sol, sigma_m, rng):
@@ -72,10 +70,10 @@ def test_statuses_and_other_rows_unchanged_and_marked_smoothed():
 def test_failed_fit_keeps_the_live_rows_and_says_so():
     hbs, _ = exact_log(P0, V, Z, n_cycles=6, range_noise_m=0.01, rng=3)
     ep = build_epochs(hbs)
-    sol = solve(ep, method="speed", estimate="window", noise=EXACT)
+    sol = solve(ep, method="speed", estimate="window", noise=EXACT_SPEED_NOISE)
     assert "unique" in sol.status
     # ranges claimed 10x better than they are: the whole fit fails its chi-square test
-    sm = smooth(ep, sol, noise=replace(EXACT, range_noise_m=0.001))
+    sm = smooth(ep, sol, noise=replace(EXACT_SPEED_NOISE, range_noise_m=0.001))
     rec = sm.options["smoother"][0]
     assert not rec["passed"] and "chi-square" in rec["message"] and "live rows kept" in rec["message"]
     for a, b in zip(sm.cycles, sol.cycles):

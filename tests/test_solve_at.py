@@ -15,12 +15,11 @@ import re
 import numpy as np
 import pytest
 
-from shoal import SensorNoise
 from shoal.cli import main
 from shoal.eval.metrics import evaluate
 from shoal.io.tables import Table, read_estimate
 from shoal.sim import default_scenario, simulate
-from shoal.solve import Tracker, build_epochs, solve
+from shoal.solve import EXACT_HEADING_OPTIONS, Tracker, build_epochs, solve
 
 ATOL_M = 1e-9          # 1 nanometre: positions and sigma of the two routes
 
@@ -183,8 +182,7 @@ def test_cli_bad_at_is_one_error_line(tmp_path, capsys, args):
 
 # ---------------------------------------------------------------------------------------- Method 2
 
-#: near-exact sensors for the synthetic Method 2 log, and a cheaper multi-start (as tests/test_causal.py)
-EXACT = dict(noise=SensorNoise(range_noise_m=0.03, compass_noise_deg=0.5, range_scale_frac=0.0), cross_sigma_mps=0.005)
+#: a cheaper Method 2 multi-start (as tests/test_causal.py)
 QUICK = dict(n_rotations=12, small_window_robots=0)
 
 
@@ -209,7 +207,7 @@ def heading_log():
 
 def test_method_2_window_rows_between_cycles_follow_the_recovered_speeds(heading_log):
     hbs, ep, truth = heading_log
-    sol = solve(ep, method="heading", estimate="window", live=False, at="heartbeats", **EXACT, **QUICK)
+    sol = solve(ep, method="heading", estimate="window", live=False, at="heartbeats", **EXACT_HEADING_OPTIONS, **QUICK)
     assert "speed_mps" in sol.to_estimate_table()
     per_hb = evaluate(Table(sol.to_estimate_table()), truth)
     per_cycle = evaluate(Table(sol.to_estimate_table(cycles=True)), truth)
@@ -219,7 +217,7 @@ def test_method_2_window_rows_between_cycles_follow_the_recovered_speeds(heading
 
 def test_method_2_live_rows_are_causal(heading_log):
     hbs, ep, _ = heading_log
-    kw = dict(method="heading", estimate="live", at="heartbeats", **EXACT, **QUICK)
+    kw = dict(method="heading", estimate="live", at="heartbeats", **EXACT_HEADING_OPTIONS, **QUICK)
     # "the whole log": its first four cycles, enough to commit and solve a cycle after that (whose
     # recovered speeds the rows before it must not read)
     whole = solve(build_epochs([h for h in hbs if h.t < ep.boundaries[4]], period_s=ep.period_s,

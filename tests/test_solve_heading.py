@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from shoal import SensorNoise
-from shoal.solve import HeadingOptions, exact_log, solve
+from shoal.solve import EXACT_HEADING_OPTIONS, HeadingOptions, exact_log, solve
 from shoal.solve._heading_build import heading_series, make_heading_window  # kernel-equivalence test: private on purpose
 from shoal.solve._heading_search import _prev_match, _search  # kernel-equivalence test: private on purpose
 from shoal.solve.epochs import build_epochs
@@ -14,8 +14,6 @@ from shoal.solve.epochs import build_epochs
 P0 = np.array([[0.0, 0.0], [12.0, 3.0], [4.0, 14.0], [-9.0, 7.0], [8.0, -10.0]])
 Z = np.array([10.0, 14.0, 8.0, 20.0, 15.0])
 V = np.array([[0.5, 0.2], [0.1, 0.6], [-0.3, 0.4], [0.6, -0.2], [0.0, -0.5]])
-#: near-exact sensors for the exact logs
-EXACT = dict(noise=SensorNoise(range_noise_m=0.03, compass_noise_deg=0.5, range_scale_frac=0.0), cross_sigma_mps=0.005)
 
 
 def _no_speed(hbs):
@@ -52,7 +50,7 @@ def test_jacobian_matches_finite_differences(model):
 
 def test_generic_motion_commits_to_the_truth_and_recovers_speeds():
     hbs, truth = exact_log(P0, V, Z, n_cycles=5, range_noise_m=0.02, rng=2)
-    sol = solve(_no_speed(hbs), method="heading", **EXACT)
+    sol = solve(_no_speed(hbs), method="heading", **EXACT_HEADING_OPTIONS)
     assert "unique" in sol.status
     for c in sol.cycles:
         if c.status == "unique":
@@ -67,7 +65,7 @@ def test_a_current_makes_course_differ_from_heading_and_changes_nothing():
     hbs, truth = exact_log(P0, V + cur, Z, n_cycles=5, range_noise_m=0.02, rng=2)
     hd = {i + 1: float(np.mod(np.degrees(np.arctan2(V[i, 1], V[i, 0])), 360.0)) for i in range(5)}
     hbs = [replace(h, speed=None, heading=hd[h.id]) for h in hbs]
-    sol = solve(hbs, method="heading", **EXACT)
+    sol = solve(hbs, method="heading", **EXACT_HEADING_OPTIONS)
     assert "unique" in sol.status
     for c in sol.cycles:
         if c.status == "unique":
@@ -182,7 +180,7 @@ def test_reference_parallel_headings_leave_exactly_four_images():
     hbs, truth = exact_log(P0, Vn, Z, n_cycles=3, rng=1)
     ep = build_epochs(_no_speed(hbs))
     has = np.ones(ep.n_robots, bool)
-    cands, _, _, _, _ = _search(ep, 0, 0, 2, HeadingOptions(**EXACT), None, has)
+    cands, _, _, _, _ = _search(ep, 0, 0, 2, HeadingOptions(**EXACT_HEADING_OPTIONS), None, has)
     tr = truth(ep.boundaries[3]) - truth(ep.boundaries[3])[0]
     images = [tr, tr * [1.0, -1.0], -tr, tr * [-1.0, 1.0]]
     q = [_config(c) for c in cands]
@@ -190,7 +188,7 @@ def test_reference_parallel_headings_leave_exactly_four_images():
     assert len(cands) == 4
     assert all(sum(m) == 1 for m in match)                        # each candidate is one image ...
     assert sorted(int(np.argmax(m)) for m in match) == [0, 1, 2, 3]  # ... and each image is found once
-    sol = solve(_no_speed(hbs), method="heading", **EXACT)
+    sol = solve(_no_speed(hbs), method="heading", **EXACT_HEADING_OPTIONS)
     assert "unique" not in sol.status
     assert sol.cycles[-1].n_candidates == 4
 
@@ -201,7 +199,7 @@ def test_reference_generic_motion_leaves_one_candidate_after_two_cycles():
     hbs, truth = exact_log(P0, V, Z, n_cycles=3, rng=1)
     ep = build_epochs(_no_speed(hbs))
     has = np.ones(ep.n_robots, bool)
-    cands, _, _, _, _ = _search(ep, 0, 0, 2, HeadingOptions(**EXACT), None, has)
+    cands, _, _, _, _ = _search(ep, 0, 0, 2, HeadingOptions(**EXACT_HEADING_OPTIONS), None, has)
     assert len(cands) == 1
     tr = truth(ep.boundaries[3]) - truth(ep.boundaries[3])[0]
     assert _rms(_config(cands[0]), tr) < 0.1
@@ -216,8 +214,8 @@ def test_close_robots_approximation_reports_a_close_robot_at_its_neighbour():
     Vc = np.vstack([V, V[1]])
     Zc = np.append(Z, 12.0)
     hbs, truth = exact_log(P, Vc, Zc, n_cycles=4, range_noise_m=0.02, rng=3)
-    fast = solve(_no_speed(hbs), method="heading", close_robots_m=2.0, **EXACT)
-    full = solve(_no_speed(hbs), method="heading", **EXACT)
+    fast = solve(_no_speed(hbs), method="heading", close_robots_m=2.0, **EXACT_HEADING_OPTIONS)
+    full = solve(_no_speed(hbs), method="heading", **EXACT_HEADING_OPTIONS)
     for sol in (fast, full):
         assert "unique" in sol.status
     for c in fast.cycles:
@@ -261,10 +259,10 @@ def test_a_commit_needs_one_candidate_before_the_pruning_by_the_preceding_cycles
         return cands, n_found + 1 if len(cands) == 1 else n_found, msg, nfev, dropped
 
     monkeypatch.setattr(hm, "_search", pruned_one_of_two)
-    sol = solve(_no_speed(hbs), method="heading", **EXACT)
+    sol = solve(_no_speed(hbs), method="heading", **EXACT_HEADING_OPTIONS)
     assert "unique" not in sol.status
     assert any("before the pruning" in c.message for c in sol.cycles)
-    sol = solve(_no_speed(hbs), method="heading", commit_requires_unpruned=False, **EXACT)
+    sol = solve(_no_speed(hbs), method="heading", commit_requires_unpruned=False, **EXACT_HEADING_OPTIONS)
     assert "unique" in sol.status
 
 
@@ -273,11 +271,11 @@ def test_the_rotation_commit_rule_can_be_a_position_error():
     # has a 3.7 deg rotation std (0.7 m at its 11 m radius): not committed by the 2.5 deg rule,
     # committed by a 1 m rule, and the error is then within 3 such stds.
     hbs, truth = exact_log(P0, V, Z, n_cycles=4, range_noise_m=0.02, rng=2)
-    never = solve(_no_speed(hbs), method="heading", max_rotation_std_deg=0.0, max_rotation_shift_m=0.0, **EXACT)
+    never = solve(_no_speed(hbs), method="heading", max_rotation_std_deg=0.0, max_rotation_shift_m=0.0, **EXACT_HEADING_OPTIONS)
     assert "unique" not in never.status
-    by_angle = solve(_no_speed(hbs), method="heading", max_rotation_shift_m=0.0, **EXACT)
+    by_angle = solve(_no_speed(hbs), method="heading", max_rotation_shift_m=0.0, **EXACT_HEADING_OPTIONS)
     sol = solve(_no_speed(hbs), method="heading", max_rotation_std_deg=0.0, max_rotation_shift_m=1.0,
-                min_commit_dof=0, **EXACT)
+                min_commit_dof=0, **EXACT_HEADING_OPTIONS)
     assert sol.first_unique_cycle < by_angle.first_unique_cycle
     first = sol.cycles[sol.first_unique_cycle]
     radius = np.sqrt(np.nanmean(np.sum(first.positions ** 2, axis=1)))
@@ -289,8 +287,8 @@ def test_the_rotation_commit_rule_can_be_a_position_error():
 def test_a_commit_needs_enough_degrees_of_freedom():
     # cycle 1 of this log commits at dof 27 (>= 20); asking for more blocks it, and says why
     hbs, _ = exact_log(P0, V, Z, n_cycles=4, range_noise_m=0.02, rng=2)
-    assert solve(_no_speed(hbs), method="heading", **EXACT).cycles[1].status == "unique"
-    sol = solve(_no_speed(hbs), method="heading", min_commit_dof=100, **EXACT)
+    assert solve(_no_speed(hbs), method="heading", **EXACT_HEADING_OPTIONS).cycles[1].status == "unique"
+    sol = solve(_no_speed(hbs), method="heading", min_commit_dof=100, **EXACT_HEADING_OPTIONS)
     assert "unique" not in sol.status
     assert any("dof" in c.message and "< 100" in c.message for c in sol.cycles)
 
@@ -307,7 +305,7 @@ def test_a_robot_not_ranged_for_several_cycles_is_placed_from_its_track_and_rejo
     gap = (12.0, 28.0)                      # robot 5 not ranged for four cycles; its heartbeats keep coming
     hbs_gap = _unranged(_no_speed(hbs), 5, *gap)
     sol = solve(hbs_gap, method="heading", estimate="window", live=False, n_rotations=12, small_window_robots=0,
-                **EXACT)            # the default carry_max_sigma_m (inf): always placed, as Method 1 places it
+                **EXACT_HEADING_OPTIONS)            # the default carry_max_sigma_m (inf): always placed, as Method 1 places it
     first = next(c.t for c in sol.cycles if c.status == "unique")
     assert first < gap[0]
     rows = []
@@ -330,7 +328,7 @@ def test_a_robot_not_ranged_for_several_cycles_is_placed_from_its_track_and_rejo
     # a limit on the carried sigma: placed while below it, then unresolved, saying why
     lim = 0.5 * (sig[0] + sig[-1])
     capped = solve(hbs_gap, method="heading", estimate="window", live=False, n_rotations=12, small_window_robots=0,
-                   carry_max_sigma_m=lim, **EXACT)
+                   carry_max_sigma_m=lim, **EXACT_HEADING_OPTIONS)
     out = {c.t: c for c in capped.cycles}
     for t, _, _, _, s in dr:
         c = out[t]

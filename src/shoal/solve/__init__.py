@@ -37,7 +37,7 @@ from shoal.solve._fit import FitOptions
 from shoal.solve._result import CycleEstimate, Solution
 from shoal.solve._speed import solve_speed
 from shoal.solve._speed_options import SpeedOptions
-from shoal.solve._synthetic import exact_log
+from shoal.solve._synthetic import EXACT_HEADING_OPTIONS, EXACT_SPEED_NOISE, exact_log
 from shoal.noise import SensorNoise
 from shoal.solve.epochs import Epochs, build_epochs, screen_moves
 
@@ -56,6 +56,8 @@ __all__ = [
     "TrackerStats",
     "available_methods",
     "build_epochs",
+    "EXACT_HEADING_OPTIONS",
+    "EXACT_SPEED_NOISE",
     "exact_log",
     "register_method",
     "solve",

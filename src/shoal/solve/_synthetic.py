@@ -10,9 +10,22 @@ from __future__ import annotations
 
 import numpy as np
 
-from shoal.model import Heartbeat, Range
+from types import MappingProxyType
 
-__all__ = ["exact_log"]
+from shoal.model import Heartbeat, Range
+from shoal.noise import SensorNoise
+
+__all__ = ["EXACT_HEADING_OPTIONS", "EXACT_SPEED_NOISE", "exact_log"]
+
+#: Method 1's sensor noise for an exact log (:func:`exact_log`): every sigma small, no model error, so the
+#: fit follows the exact data to the numerics' precision (``solve(log, noise=EXACT_SPEED_NOISE)``).
+EXACT_SPEED_NOISE = SensorNoise(range_noise_m=0.01, depth_noise_m=0.01, speed_noise_frac=0.001,
+                                compass_noise_deg=0.05, odo_frac=0.0, odo_floor_m=0.005, range_scale_frac=0.0,
+                                sigma_common_heading_deg=0.05)
+#: Method 2's options for an exact log: near-exact sensors and a tight prior on the cross-track speed
+#: (``solve(log, method="heading", **EXACT_HEADING_OPTIONS)``, or ``HeadingOptions(**EXACT_HEADING_OPTIONS)``).
+EXACT_HEADING_OPTIONS = MappingProxyType(
+    {"noise": SensorNoise(range_noise_m=0.03, compass_noise_deg=0.5, range_scale_frac=0.0), "cross_sigma_mps": 0.005})
 
 
 def exact_log(positions_m, velocities_mps, depths_m, *, n_cycles: int = 4, period_s: float = 4.0,
