@@ -354,6 +354,23 @@ def _movement_vectors(sc: Scenario, traj: Trajectory, rob: np.ndarray, t_em: np.
     return out
 
 
+def _sensor_samples(se, head_true: np.ndarray, speed_true: np.ndarray, depth_true: np.ndarray, compass_bias,
+                    depth_bias, speed_scale, z_heading: np.ndarray, z_depth: np.ndarray,
+                    z_speed: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A robot's sensor samples (``sensors`` ``se``) from the truth and standard normal draws ``z_*``.
+
+    Compass: true heading + bias + ``compass_noise_deg`` noise (deg, in [0, 360)); depth meter: true depth +
+    bias + ``depth_noise_m`` noise, never below 0 (m); speed log: true speed through water times its scale
+    and ``1 + speed_noise_frac`` noise, never below 0 (m/s; NaN without a speed log).
+    """
+    heading = (head_true + compass_bias + se.compass_noise_deg * z_heading) % 360.0
+    heading = np.where(heading >= 360.0, 0.0, heading)
+    depth = np.maximum(depth_true + depth_bias + se.depth_noise_m * z_depth, 0.0)
+    speed = (np.maximum(speed_true * speed_scale * (1.0 + se.speed_noise_frac * z_speed), 0.0) if se.speed_log
+             else np.full(np.shape(z_heading), np.nan))
+    return heading, depth, speed
+
+
 def _own_navigation(sc: Scenario, traj: Trajectory, index: dict[int, int], emissions: dict[str, np.ndarray],
                     lost_at: np.ndarray, t_end: float, clock, compass_bias: np.ndarray, depth_bias: np.ndarray,
                     speed_scale: np.ndarray, z_heading: np.ndarray, z_speed: np.ndarray, sends: np.ndarray,
@@ -365,8 +382,8 @@ def _own_navigation(sc: Scenario, traj: Trajectory, index: dict[int, int], emiss
     only at its heartbeats.  Its records are taken every ``1 /
     own_navigation_hz`` s from t = 0 to the mission's end (none within 1 ms of
     one of its heartbeats, none once it is lost), with the sensor model of its
-    heartbeats: compass (bias + noise), speed log (scale + noise) and depth
-    meter (bias + noise), drawn from their own random stream so that the rest
+    heartbeats (:func:`_sensor_samples`): compass, speed log and depth
+    meter, drawn from their own random stream so that the rest
     of the run is the same with or without them.  Where the robot sends a
     movement vector, its records carry one too, and every movement vector of
     its own (records and heartbeats) covers the time since its previous record
@@ -388,16 +405,13 @@ def _own_navigation(sc: Scenario, traj: Trajectory, index: dict[int, int], emiss
     m = len(t)
     kk = np.full(m, k)
     h_true, v_true = traj.heading_speed_at(t, kk)
-    zh = g.standard_normal(m)
-    heading = (h_true + compass_bias[k] + se.compass_noise_deg * zh) % 360.0
-    depth = np.maximum(traj.positions_at(t, kk)[:, 2] + depth_bias[k] + se.depth_noise_m * g.standard_normal(m), 0.0)
+    zh, zd = g.standard_normal(m), g.standard_normal(m)
+    zs = g.standard_normal(m) if se.speed_log else np.zeros(m)
+    heading, depth, speed = _sensor_samples(se, h_true, v_true, traj.positions_at(t, kk)[:, 2], compass_bias[k],
+                                            depth_bias[k], speed_scale[k], zh, zd, zs)
     if rid in se.no_depth:
         depth[:] = np.nan
-    zs = g.standard_normal(m) if se.speed_log else np.zeros(m)
-    speed = (np.maximum(v_true * speed_scale[k] * (1.0 + se.speed_noise_frac * zs), 0.0) if se.speed_log
-             else np.full(m, np.nan))
-    own = {"robot": kk, "t_true": t, "t_stamp": clock(kk, t), "heading": np.where(heading >= 360.0, 0.0, heading),
-           "depth": depth, "speed": speed}
+    own = {"robot": kk, "t_true": t, "t_stamp": clock(kk, t), "heading": heading, "depth": depth, "speed": speed}
     own.update({c: np.full(m, np.nan) for c in ("move_north", "move_east", "move_heading", "move_dt")})
     if sends[k] and m:
         n_mine = mine.size
@@ -506,18 +520,14 @@ def simulate(scenario: Scenario | None = None, *, rng: np.random.Generator | int
     head_true, speed_true = traj.heading_speed_at(t_em, rob)
     se = sc.sensors
     z_heading = g.standard_normal(n_em)
-    heading_meas = (head_true + compass_bias[rob] + se.compass_noise_deg * z_heading) % 360.0
-    heading_meas = np.where(heading_meas >= 360.0, 0.0, heading_meas)
-    depth_meas = np.maximum(p_em[:, 2] + depth_bias[rob] + se.depth_noise_m * g.standard_normal(n_em), 0.0)
+    z_depth = g.standard_normal(n_em)
     g_on_board = np.random.default_rng([seed, 3])   # its own stream: the samples above stay as they are
     speed_scale = 1.0 + se.speed_scale_std_frac * g_on_board.standard_normal(n)
+    z_speed = g.standard_normal(n_em) if se.speed_log else np.zeros(n_em)
+    heading_meas, depth_meas, speed_meas = _sensor_samples(se, head_true, speed_true, p_em[:, 2], compass_bias[rob],
+                                                           depth_bias[rob], speed_scale[rob], z_heading, z_depth,
+                                                           z_speed)
     depth_meas[np.isin(rob, no_depth)] = np.nan
-    if se.speed_log:
-        z_speed = g.standard_normal(n_em)
-        speed_meas = np.maximum(speed_true * speed_scale[rob] * (1.0 + se.speed_noise_frac * z_speed), 0.0)
-    else:
-        z_speed = np.zeros(n_em)
-        speed_meas = np.full(n_em, np.nan)
     lat = np.full(n_em, np.nan)
     lon = np.full(n_em, np.nan)
     surf = p_em[:, 2] < se.surface_depth_m
